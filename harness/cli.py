@@ -1,0 +1,62 @@
+"""The ``flypend`` command line.
+
+Each subcommand lives in its own module ``flypend.harness.cmd_<name>`` with a
+``register(subparsers)`` function that adds its parser and sets ``func``.
+Modules keep their heavy imports inside the command function, so ``flypend
+--help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from collections.abc import Sequence
+
+import flypend.harness as _pkg
+
+__all__ = ["build_parser", "main"]
+
+
+def _command_modules() -> list[str]:
+    return sorted(m.name for m in pkgutil.iter_modules(_pkg.__path__) if m.name.startswith("cmd_"))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the top-level parser with every subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog="flypend",
+        description="Co-simulate, test and fly the flying inverted pendulum.",
+    )
+    parser.add_argument(
+        "--traceback", action="store_true", help="show the full traceback on errors"
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in _command_modules():
+        importlib.import_module(f"{_pkg.__name__}.{name}").register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; return the process exit code.
+
+    Bad input (``ValueError``, ``OSError``) ends with a one-line message and exit
+    code 2 instead of a traceback, unless ``--traceback`` is given.
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("flypend: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, OSError) as exc:
+        if args.traceback:
+            raise
+        print(f"flypend {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
