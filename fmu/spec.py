@@ -28,6 +28,7 @@ __all__ = [
     "INPUTS",
     "OUTPUTS",
     "STATES",
+    "DERIVATIVES",
     "BY_NAME",
     "MODEL_NAME",
     "MODEL_IDENTIFIER",
@@ -66,6 +67,8 @@ class Variable:
     state : bool
         True if the variable is a continuous state of the model (it then has a
         derivative in Model Exchange and a settable start value).
+    derivative_of : str or None
+        For the Model Exchange derivative variables ``der(<state>)``: the state's name.
     """
 
     name: str
@@ -77,6 +80,7 @@ class Variable:
     description: str
     source: str
     state: bool = False
+    derivative_of: str | None = None
 
 
 _G = 9.81
@@ -182,11 +186,38 @@ VARIABLES: tuple[Variable, ...] = (
 )
 # fmt: on
 
+_DER_UNIT = {"m": "m/s", "m/s": "m/s2", "": "1/s", "rad/s": "rad/s2", "m/s2": "m/s3"}
+
+
+def _derivatives(variables: tuple[Variable, ...]) -> tuple[Variable, ...]:
+    first = 1 + max(v.vr for v in variables if v.type == "Real")
+    states = [v for v in variables if v.state]
+    return tuple(
+        Variable(
+            f"der({v.name})",
+            first + i,
+            "local",
+            "Real",
+            0.0,
+            _DER_UNIT[v.unit],
+            f"time derivative of {v.name} (Model Exchange)",
+            "model",
+            False,
+            v.name,
+        )
+        for i, v in enumerate(states)
+    )
+
+
+# The Model Exchange derivative variables der(x), ..., der(s_dot): locals, after the others.
+VARIABLES = VARIABLES + _derivatives(VARIABLES)
+
 BY_NAME: dict[str, Variable] = {v.name: v for v in VARIABLES}
 PARAMETERS: tuple[Variable, ...] = tuple(v for v in VARIABLES if v.causality == "parameter")
 INPUTS: tuple[Variable, ...] = tuple(v for v in VARIABLES if v.causality == "input")
 OUTPUTS: tuple[Variable, ...] = tuple(v for v in VARIABLES if v.causality == "output")
 STATES: tuple[Variable, ...] = tuple(v for v in VARIABLES if v.state)
+DERIVATIVES: tuple[Variable, ...] = tuple(v for v in VARIABLES if v.derivative_of is not None)
 
 
 def default(name: str) -> float | bool:

@@ -1,0 +1,68 @@
+/* model.h: the flying inverted pendulum plant (Hehn & D'Andrea, ICRA 2011, Section II).
+ *
+ * This is the model half of the FMU (like a Reference-FMUs model.c/config.h): states,
+ * parameters, derivatives, validation and the Co-Simulation step. It knows nothing of
+ * the FMI API, which lives once in fmi2.c. Variable names, value references and start
+ * values come from fmu_vars.h, generated from fmu/spec.py by fmu/build.py.
+ *
+ * Frames: O inertial, z up, gravity -g along z; body x forward, y left, z up; thrust
+ * along body +z; quaternion (qw, qx, qy, qz) rotates body vectors into O.
+ */
+#ifndef FLYPEND_MODEL_H
+#define FLYPEND_MODEL_H
+
+#include <stddef.h>
+
+#include "fmu_vars.h"
+
+/* The pendulum is also taken as fallen when it comes within this fraction of L of
+ * the horizontal plane through its base (zeta/L below it), where (r, s) is singular. */
+#define FP_MIN_ZETA_RATIO 0.05
+/* Gain [1/s] pulling the quaternion back to unit norm in Model Exchange. */
+#define FP_QUAT_STAB 1.0
+
+typedef struct {
+    double real[FP_N_REAL];   /* every Real variable, indexed by value reference */
+    int boolean[FP_N_BOOL];   /* every Boolean variable, indexed by value reference */
+    double time;              /* [s] */
+    double drop_time;         /* [s], valid once boolean[VRB_pendulum_dropped] */
+    double cos_max_angle;     /* cos(max_pendulum_angle), set by model_initialize */
+} ModelData;
+
+/* Start values from the spec. */
+void model_defaults(ModelData *m);
+
+/* Check every parameter, start value and input. On error write a message that names
+ * the variable into msg and return nonzero. */
+int model_validate(const ModelData *m, char *msg, size_t n);
+
+/* After a successful validation: normalise the quaternion, cache derived constants. */
+void model_initialize(ModelData *m);
+
+/* Time derivative dx of the state vector x (FP_N_STATES, order of FP_STATE_VR). */
+void model_derivatives(const ModelData *m, const double *x, double *dx);
+
+/* Drop event indicator at state x: > 0 while the pendulum is on, <= 0 once it falls;
+ * a constant 1 while it is held or after it has dropped. */
+double model_event_indicator(const ModelData *m, const double *x);
+
+/* Latch the drop at the current time: pendulum rates zeroed, pendulum frozen. */
+void model_latch_drop(ModelData *m);
+
+/* Held by hand: zero the pendulum rates (r and s then stay put). */
+void model_set_held(ModelData *m, int held);
+
+/* Fill the calculated outputs (Euler angles, tip) and optionally the derivative
+ * variables from the current state. */
+void model_calculate(ModelData *m, int with_derivatives);
+
+/* Advance from m->time by h > 0 with RK4 substeps of at most max_solver_step.
+ * Returns 0, or 1 if the step stopped early at a drop with terminate_on_drop (m->time
+ * is then the drop time). */
+int model_do_step(ModelData *m, double h);
+
+/* Pointer to the state vector inside m->real. */
+static inline double *model_states(ModelData *m) { return &m->real[FP_STATE_VR0]; }
+static inline const double *model_states_c(const ModelData *m) { return &m->real[FP_STATE_VR0]; }
+
+#endif /* FLYPEND_MODEL_H */
