@@ -1,0 +1,463 @@
+"""The plant FMU as the co-simulation master drives it: fast, allocation-free stepping.
+
+:class:`FmuPlant` loads ``FlyingPendulum.fmu`` (FMI 2.0 Co-Simulation) once through
+fmpy and then talks to the shared library with raw ``fmi2SetReal`` / ``fmi2DoStep`` /
+``fmi2GetReal`` calls on preallocated ctypes arrays: no per-step allocation, about
+1-3 microseconds of Python overhead per call (see ``python -m flypend.fmu.bench``).
+
+Between runs call :meth:`FmuPlant.reset`; the instance is never freed and
+re-instantiated, because fmpy's ``freeInstance`` unloads the library.
+
+All quantities are in the paper's frame O (z up) and body frame (x forward, y left,
+z up); names, units and defaults are those of :mod:`flypend.fmu.spec`.
+"""
+
+from __future__ import annotations
+
+import collections
+import ctypes
+import shutil
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+from flypend.fmu import spec
+
+__all__ = ["FmuPlant", "PlantError", "OUTPUT_NAMES"]
+
+#: The Real outputs in the order of :meth:`FmuPlant.read` (the spec's order).
+OUTPUT_NAMES: tuple[str, ...] = tuple(v.name for v in spec.OUTPUTS if v.type == "Real")
+
+_OK, _WARNING, _DISCARD, _ERROR, _FATAL = 0, 1, 2, 3, 4
+_STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
+_FMI2_TERMINATED = 3  # fmi2StatusKind fmi2Terminated
+_FMI2_LAST_SUCCESSFUL_TIME = 2  # fmi2StatusKind fmi2LastSuccessfulTime
+_PARAMETER_NAMES = tuple(v.name for v in spec.PARAMETERS)
+_STATE_NAMES = tuple(v.name for v in spec.STATES)
+
+
+class PlantError(ValueError):
+    """An FMI call failed; the message carries the FMU's own log lines.
+
+    Attributes
+    ----------
+    function : str
+        The FMI function, e.g. ``"fmi2ExitInitializationMode"``.
+    status : int
+        Its fmi2Status.
+    log : tuple of str
+        The FMU's log lines since the last successful call.
+    """
+
+    def __init__(self, function: str, status: int, log: tuple[str, ...]):
+        label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+        detail = "; ".join(log) if log else "no log message"
+        super().__init__(f"{function} returned {label}: {detail}")
+        self.function = function
+        self.status = status
+        self.log = log
+
+
+class FmuPlant:
+    """One instance of the plant FMU, instantiated once, reset between runs.
+
+    Parameters
+    ----------
+    fmu_path : Path, optional
+        The FMU. ``None`` builds it (or takes the cached build) with
+        :func:`flypend.fmu.build.build_fmu`.
+    instance_name : str
+        FMI instance name, shown in log lines.
+
+    Notes
+    -----
+    After construction the plant is initialised with the spec's defaults at t = 0,
+    hovering at rest with the pendulum upright; call :meth:`reset` to change that.
+    Typical loop::
+
+        plant = FmuPlant()
+        plant.reset({"mount_offset": 0.05}, {"r": 0.01})
+        while plant.step_to(t_next):
+            y = plant.read()          # reused array, see read()
+            plant.set_command(wx, wy, wz, a)
+    """
+
+    output_names: tuple[str, ...] = OUTPUT_NAMES
+
+    def __init__(self, fmu_path: Path | None = None, instance_name: str = "plant") -> None:
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+
+        if fmu_path is None:
+            from flypend.fmu.build import build_fmu
+
+            fmu_path = build_fmu()
+        fmu_path = Path(fmu_path)
+        if not fmu_path.is_file():
+            raise FileNotFoundError(f"no FMU at {fmu_path}")
+        self._closed = True
+        self._tmpdir = tempfile.mkdtemp(prefix="flypend-plant-")
+        try:
+            extract(str(fmu_path), self._tmpdir)
+            md = read_model_description(self._tmpdir)
+            if md.coSimulation is None:
+                raise ValueError(f"{fmu_path} has no Co-Simulation interface")
+            names = {v.name for v in md.modelVariables}
+            missing = [n for n in spec.BY_NAME if n not in names]
+            if missing:
+                raise ValueError(f"{fmu_path} lacks variables {missing}: built from another spec?")
+            self._log: collections.deque[str] = collections.deque(maxlen=20)
+            libc = ctypes.CDLL(None)
+            libc.calloc.restype = ctypes.c_void_p
+            libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
+            libc.free.argtypes = [ctypes.c_void_p]
+            libc.free.restype = None
+            cb = fmi2CallbackFunctions()
+            cb.logger = fmi2CallbackLoggerTYPE(self._on_log)
+            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(libc.calloc)
+            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(libc.free)
+            try:
+                from fmpy.logging import addLoggerProxy
+
+                addLoggerProxy(ctypes.byref(cb))  # formats the variadic message natively
+            except Exception:  # noqa: BLE001 - without the proxy the raw format string is logged
+                pass
+            self._callbacks = cb  # keep the callbacks alive as long as the instance
+            self._fmu = FMU2Slave(
+                guid=md.guid,
+                unzipDirectory=self._tmpdir,
+                modelIdentifier=md.coSimulation.modelIdentifier,
+                instanceName=instance_name,
+            )
+            self._fmu.instantiate(callbacks=cb, loggingOn=False)
+        except BaseException:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            raise
+        self._closed = False
+        self._c = self._fmu.component
+        dll = self._fmu.dll
+        self._bind(dll)
+
+        vr = spec.BY_NAME
+        self._index = {n: i for i, n in enumerate(self.output_names)}
+        n_out = len(self.output_names)
+        self._out_vr = (ctypes.c_uint * n_out)(*(vr[n].vr for n in self.output_names))
+        self._out_buf = (ctypes.c_double * n_out)()
+        self._out = np.frombuffer(self._out_buf, dtype=np.float64)
+        self._n_out = n_out
+        self._cmd_vr = (ctypes.c_uint * 4)(
+            *(vr[n].vr for n in ("omega_x_cmd", "omega_y_cmd", "omega_z_cmd", "a_cmd"))
+        )
+        self._cmd_buf = (ctypes.c_double * 4)()
+        self._held_vr = (ctypes.c_uint * 1)(vr["pendulum_held"].vr)
+        self._drop_vr = (ctypes.c_uint * 1)(vr["pendulum_dropped"].vr)
+        self._bool_buf = (ctypes.c_int * 1)()
+        self._one_real_vr = (ctypes.c_uint * 1)()
+        self._one_real = (ctypes.c_double * 1)()
+        self._one_bool_vr = (ctypes.c_uint * 1)()
+        self._status_bool = ctypes.c_int()
+        self._status_real = ctypes.c_double()
+        self._time = 0.0
+        self._terminated = False
+        self.reset()
+
+    # ------------------------------------------------------------------ plumbing
+    def _bind(self, dll: ctypes.CDLL) -> None:
+        vp, u, d, sz, i = (
+            ctypes.c_void_p,
+            ctypes.c_uint,
+            ctypes.c_double,
+            ctypes.c_size_t,
+            ctypes.c_int,
+        )
+        sigs = {
+            "fmi2SetReal": [vp, ctypes.POINTER(u), sz, ctypes.POINTER(d)],
+            "fmi2GetReal": [vp, ctypes.POINTER(u), sz, ctypes.POINTER(d)],
+            "fmi2SetBoolean": [vp, ctypes.POINTER(u), sz, ctypes.POINTER(i)],
+            "fmi2GetBoolean": [vp, ctypes.POINTER(u), sz, ctypes.POINTER(i)],
+            "fmi2DoStep": [vp, d, d, i],
+            "fmi2GetBooleanStatus": [vp, i, ctypes.POINTER(i)],
+            "fmi2GetRealStatus": [vp, i, ctypes.POINTER(d)],
+            "fmi2Reset": [vp],
+            "fmi2SetupExperiment": [vp, i, d, d, i, d],
+            "fmi2EnterInitializationMode": [vp],
+            "fmi2ExitInitializationMode": [vp],
+            "fmi2Terminate": [vp],
+            "fmi2GetFMUstate": [vp, ctypes.POINTER(vp)],
+            "fmi2SetFMUstate": [vp, vp],
+            "fmi2FreeFMUstate": [vp, ctypes.POINTER(vp)],
+            "fmi2SerializedFMUstateSize": [vp, vp, ctypes.POINTER(sz)],
+            "fmi2SerializeFMUstate": [vp, vp, ctypes.c_char_p, sz],
+            "fmi2DeSerializeFMUstate": [vp, ctypes.c_char_p, sz, ctypes.POINTER(vp)],
+        }
+        self._f = {}
+        for name, argtypes in sigs.items():
+            f = getattr(dll, name)
+            f.argtypes = argtypes
+            f.restype = ctypes.c_int
+            self._f[name] = f
+        self._set_real = self._f["fmi2SetReal"]
+        self._get_real = self._f["fmi2GetReal"]
+        self._set_bool = self._f["fmi2SetBoolean"]
+        self._get_bool = self._f["fmi2GetBoolean"]
+        self._do_step = self._f["fmi2DoStep"]
+
+    def _on_log(self, env, instance, status, category, message) -> None:  # noqa: ANN001
+        text = message.decode("utf-8", "replace") if message else ""
+        self._log.append(text)
+
+    def _error(self, name: str, status: int) -> PlantError:
+        err = PlantError(name, status, tuple(self._log))
+        self._log.clear()
+        return err
+
+    def _call(self, name: str, *args: object) -> int:
+        self._log.clear()
+        status = self._f[name](self._c, *args)
+        if status > _WARNING:
+            raise PlantError(name, status, tuple(self._log))
+        return status
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("the plant is closed")
+
+    # ------------------------------------------------------------------ public API
+    def index(self, name: str) -> int:
+        """Return the position of Real output ``name`` in :meth:`read`'s array.
+
+        Raises
+        ------
+        KeyError
+            Unknown name; the message lists the outputs.
+        """
+        try:
+            return self._index[name]
+        except KeyError:
+            raise KeyError(
+                f"no Real output {name!r}; outputs: {', '.join(self.output_names)}"
+            ) from None
+
+    def reset(
+        self,
+        parameters: Mapping[str, float | bool] | None = None,
+        start_values: Mapping[str, float] | None = None,
+        t0: float = 0.0,
+    ) -> None:
+        """Reset to the spec's defaults, apply ``parameters`` and ``start_values``, initialise.
+
+        Parameters
+        ----------
+        parameters : mapping, optional
+            Parameter name -> value (Real parameters as float, ``terminate_on_drop``
+            as bool), in the units of :mod:`flypend.fmu.spec`.
+        start_values : mapping, optional
+            State name -> start value (``x ... s_dot``, e.g. ``{"r": 0.01}``).
+        t0 : float
+            Start time [s].
+
+        Raises
+        ------
+        ValueError
+            An unknown or mistyped name (the message lists the known ones).
+        PlantError
+            The FMU refused a value; the message holds its log line naming the variable.
+        """
+        self._check_open()
+        parameters = dict(parameters or {})
+        start_values = dict(start_values or {})
+        reals: list[tuple[int, float]] = []
+        bools: list[tuple[int, bool]] = []
+        for name, value in parameters.items():
+            if name not in _PARAMETER_NAMES:
+                raise ValueError(
+                    f"unknown plant parameter {name!r}; parameters: {', '.join(_PARAMETER_NAMES)}"
+                )
+            var = spec.BY_NAME[name]
+            if var.type == "Boolean":
+                if not isinstance(value, bool | np.bool_):
+                    raise ValueError(f"parameter {name} is Boolean, got {value!r}")
+                bools.append((var.vr, bool(value)))
+            else:
+                if isinstance(value, bool | np.bool_) or not isinstance(
+                    value, int | float | np.number
+                ):
+                    raise ValueError(f"parameter {name} is Real [{var.unit}], got {value!r}")
+                reals.append((var.vr, float(value)))
+        for name, value in start_values.items():
+            if name not in _STATE_NAMES:
+                raise ValueError(f"unknown plant state {name!r}; states: {', '.join(_STATE_NAMES)}")
+            if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.number):
+                raise ValueError(f"start value {name} must be a number, got {value!r}")
+            reals.append((spec.BY_NAME[name].vr, float(value)))
+
+        self._call("fmi2Reset")
+        self._terminated = False
+        if reals:
+            n = len(reals)
+            self._call(
+                "fmi2SetReal",
+                (ctypes.c_uint * n)(*(v for v, _ in reals)),
+                n,
+                (ctypes.c_double * n)(*(x for _, x in reals)),
+            )
+        if bools:
+            n = len(bools)
+            self._call(
+                "fmi2SetBoolean",
+                (ctypes.c_uint * n)(*(v for v, _ in bools)),
+                n,
+                (ctypes.c_int * n)(*(int(x) for _, x in bools)),
+            )
+        self._call("fmi2SetupExperiment", 0, 0.0, float(t0), 0, 0.0)
+        self._call("fmi2EnterInitializationMode")
+        self._call("fmi2ExitInitializationMode")
+        self._time = float(t0)
+
+    def set_command(self, omega_x: float, omega_y: float, omega_z: float, a: float) -> None:
+        """Set the commanded body rates [rad/s] (body x, y, z) and thrust ``a`` [m/s^2].
+
+        Held constant (zero-order hold) until the next call.
+        """
+        b = self._cmd_buf
+        b[0] = omega_x
+        b[1] = omega_y
+        b[2] = omega_z
+        b[3] = a
+        if self._set_real(self._c, self._cmd_vr, 4, b) > _WARNING:
+            raise self._error("fmi2SetReal", _ERROR)
+
+    def set_held(self, held: bool) -> None:
+        """Hold (True) or release (False) the pendulum: held, r and s stay fixed."""
+        self._bool_buf[0] = 1 if held else 0
+        if self._set_bool(self._c, self._held_vr, 1, self._bool_buf) > _WARNING:
+            raise self._error("fmi2SetBoolean", _ERROR)
+
+    def step_to(self, t: float) -> bool:
+        """Advance the plant to time ``t`` [s] (> the current time).
+
+        Returns
+        -------
+        bool
+            True, or False once the FMU terminated at a pendulum drop (with
+            ``terminate_on_drop``); :attr:`time` is then the drop time and further
+            calls return False without stepping.
+        """
+        if self._terminated:
+            return False
+        h = t - self._time
+        if not h > 0.0:
+            raise ValueError(f"step_to({t!r}): must be after the current time {self._time!r}")
+        status = self._do_step(self._c, self._time, h, 1)
+        if status == _OK:
+            self._time = t
+            return True
+        if status == _DISCARD:
+            f = self._f["fmi2GetBooleanStatus"]
+            if f(self._c, _FMI2_TERMINATED, ctypes.byref(self._status_bool)) == _OK and (
+                self._status_bool.value
+            ):
+                g = self._f["fmi2GetRealStatus"]
+                g(self._c, _FMI2_LAST_SUCCESSFUL_TIME, ctypes.byref(self._status_real))
+                self._time = self._status_real.value
+                self._terminated = True
+                self._log.clear()
+                return False
+        raise self._error("fmi2DoStep", status)
+
+    def read(self) -> np.ndarray:
+        """Return all Real outputs, in :attr:`output_names` order, at the current time.
+
+        The returned array is the SAME array on every call, overwritten in place:
+        copy it (``plant.read().copy()``) to keep a value.
+        """
+        if self._get_real(self._c, self._out_vr, self._n_out, self._out_buf) > _WARNING:
+            raise self._error("fmi2GetReal", _ERROR)
+        return self._out
+
+    def get(self, name: str) -> float | bool:
+        """Return one variable of any causality by name (slow path, for tests and logs)."""
+        try:
+            var = spec.BY_NAME[name]
+        except KeyError:
+            raise KeyError(f"no FMU variable {name!r}; known: {', '.join(spec.BY_NAME)}") from None
+        if var.type == "Boolean":
+            self._one_bool_vr[0] = var.vr
+            self._call("fmi2GetBoolean", self._one_bool_vr, 1, self._bool_buf)
+            return bool(self._bool_buf[0])
+        self._one_real_vr[0] = var.vr
+        self._call("fmi2GetReal", self._one_real_vr, 1, self._one_real)
+        return float(self._one_real[0])
+
+    @property
+    def time(self) -> float:
+        """Current plant time [s]; the drop time after a terminating drop."""
+        return self._time
+
+    @property
+    def dropped(self) -> bool:
+        """True once the pendulum has fallen off (latched until :meth:`reset`)."""
+        self._get_bool(self._c, self._drop_vr, 1, self._bool_buf)
+        return bool(self._bool_buf[0])
+
+    @property
+    def terminated(self) -> bool:
+        """True once the FMU stopped at a drop (fmi2Terminated)."""
+        return self._terminated
+
+    def snapshot(self) -> bytes:
+        """Return the whole FMU state, serialised (fmi2SerializeFMUstate)."""
+        self._check_open()
+        st = ctypes.c_void_p()
+        self._call("fmi2GetFMUstate", ctypes.byref(st))
+        try:
+            size = ctypes.c_size_t()
+            self._call("fmi2SerializedFMUstateSize", st, ctypes.byref(size))
+            buf = ctypes.create_string_buffer(size.value)
+            self._call("fmi2SerializeFMUstate", st, buf, size.value)
+        finally:
+            self._f["fmi2FreeFMUstate"](self._c, ctypes.byref(st))
+        return bytes(buf.raw) + np.float64(self._time).tobytes() + bytes([self._terminated])
+
+    def restore(self, blob: bytes) -> None:
+        """Restore a state from :meth:`snapshot` (of this FMU build)."""
+        self._check_open()
+        if len(blob) < 10:
+            raise ValueError("not a plant snapshot")
+        data, t, term = blob[:-9], float(np.frombuffer(blob[-9:-1])[0]), bool(blob[-1])
+        st = ctypes.c_void_p()
+        self._call("fmi2DeSerializeFMUstate", data, len(data), ctypes.byref(st))
+        try:
+            self._call("fmi2SetFMUstate", st)
+        finally:
+            self._f["fmi2FreeFMUstate"](self._c, ctypes.byref(st))
+        self._time = t
+        self._terminated = term
+
+    def close(self) -> None:
+        """Free the instance and unload the library. The plant is unusable afterwards."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._fmu.freeInstance()
+        finally:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+
+    def __enter__(self) -> FmuPlant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        # unload nothing here: freeing from a finaliser can race with other users
+        if not getattr(self, "_closed", True):
+            shutil.rmtree(getattr(self, "_tmpdir", ""), ignore_errors=True)
