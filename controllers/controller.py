@@ -1,0 +1,338 @@
+"""The paper's controller: observer, mode logic, LQR designs and command conversion.
+
+:class:`PendulumController` implements :class:`~flypend.controllers.interface.Controller`
+for both scenarios. All designs, gains and observer matrices are computed in the
+constructor; :meth:`~PendulumController.observe` and :meth:`~PendulumController.step`
+only do float arithmetic.
+
+Command path at ``step(t)``: the estimate is projected to ``t + command_latency``, the
+time the command will act (VI-A); the mode machine picks the law; the law's output is
+converted to body rates and thrust and clipped to :class:`~flypend.controllers.params.Limits`;
+the command is recorded for later projections.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any, Literal
+
+from . import layout
+from .conversion import body_rates_from_w_rates, to_rotating, yaw_rate_hold
+from .dynamics import body_rates_from_euler_rates
+from .interface import Command, MocapSample
+from .lqr import circle_design, hover_design
+from .modes import Mode, ModeInputs, ModeMachine
+from .nominal import CircleNominal, circle_nominal
+from .observer import Observer, measure
+from .params import (
+    CircleTuning,
+    HoverTuning,
+    Limits,
+    ModeTuning,
+    ObserverTuning,
+    PlantModel,
+    Timing,
+)
+
+__all__ = ["ControllerConfig", "PendulumController", "DIAGNOSTIC_KEYS"]
+
+Scenario = Literal["hover", "circle"]
+
+_NESTED = {
+    "plant": PlantModel,
+    "hover_tuning": HoverTuning,
+    "circle_tuning": CircleTuning,
+    "observer": ObserverTuning,
+    "timing": Timing,
+    "limits": Limits,
+    "modes": ModeTuning,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerConfig:
+    """Everything a :class:`PendulumController` needs.
+
+    Attributes
+    ----------
+    scenario : {"hover", "circle"}
+        Balance at the setpoint only, or switch to the circle at ``circle_start``.
+    setpoint : 3 floats
+        Hover position in O [m]. The circle starts there: its centre is
+        ``setpoint - (radius, 0, 0)`` and its phase is zero at the switch.
+    radius : float or None
+        Circle radius R [m] (circle only; required there). Source: paper VI-C uses 0.1.
+    p0 : float or None
+        Pendulum offset [m] (circle only); default -R/2 (paper VI-C).
+    omega : float or None
+        Circle rate [rad/s] (circle only), instead of p0.
+    circle_start : float
+        Ground time of the switch from hover balancing to the circle [s]. Source: paper
+        VI-C (t = 2 s).
+    plant, hover_tuning, circle_tuning, observer, timing, limits, modes
+        The parameter groups of :mod:`flypend.controllers.params`.
+    """
+
+    scenario: Scenario = "hover"
+    setpoint: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    radius: float | None = None
+    p0: float | None = None
+    omega: float | None = None
+    circle_start: float = 2.0
+    plant: PlantModel = field(default_factory=PlantModel)
+    hover_tuning: HoverTuning = field(default_factory=HoverTuning)
+    circle_tuning: CircleTuning = field(default_factory=CircleTuning)
+    observer: ObserverTuning = field(default_factory=ObserverTuning)
+    timing: Timing = field(default_factory=Timing)
+    limits: Limits = field(default_factory=Limits)
+    modes: ModeTuning = field(default_factory=ModeTuning)
+
+    def __post_init__(self) -> None:
+        if self.scenario not in ("hover", "circle"):
+            raise ValueError(f"scenario must be 'hover' or 'circle', got {self.scenario!r}")
+        sp = tuple(self.setpoint)
+        if len(sp) != 3 or not all(isinstance(c, (int, float)) and math.isfinite(c) for c in sp):
+            raise ValueError(f"setpoint must be 3 finite numbers [m], got {self.setpoint!r}")
+        object.__setattr__(self, "setpoint", tuple(float(c) for c in sp))
+        if not math.isfinite(self.circle_start):
+            raise ValueError(f"circle_start must be finite, got {self.circle_start!r}")
+        if self.scenario == "circle":
+            if self.radius is None:
+                raise ValueError("the circle scenario needs a radius [m]")
+            circle_nominal(self.radius, self.p0, self.omega, self.plant)  # validates
+        elif any(v is not None for v in (self.radius, self.p0, self.omega)):
+            raise ValueError("radius, p0 and omega apply to the circle scenario only")
+        for name, cls in _NESTED.items():
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"{name} must be a {cls.__name__}")
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> ControllerConfig:
+        """Build from a plain mapping (e.g. a TOML table); nested groups are mappings.
+
+        Raises
+        ------
+        ValueError
+            For unknown keys, at the top level or in a group.
+        """
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown controller config keys {unknown}; known: {sorted(known)}")
+        kwargs: dict[str, Any] = {}
+        for key, value in data.items():
+            if key in _NESTED and isinstance(value, Mapping):
+                group = _NESTED[key]
+                gknown = {f.name for f in fields(group)}
+                bad = sorted(set(value) - gknown)
+                if bad:
+                    raise ValueError(f"unknown keys {bad} in {key}; known: {sorted(gknown)}")
+                value = group(**value)
+            elif key == "setpoint":
+                value = tuple(value)
+            kwargs[key] = value
+        return cls(**kwargs)
+
+    def circle(self) -> CircleNominal | None:
+        """The circle nominal of this config, or None for hover."""
+        if self.scenario != "circle":
+            return None
+        return circle_nominal(self.radius, self.p0, self.omega, self.plant)  # type: ignore[arg-type]
+
+
+_ERROR_KEYS = ("x_err", "y_err", "z_err", "r_err", "s_err")
+_CIRCLE_KEYS = ("u_err", "v_err", "w_err", "p_err", "q_err")
+_NOMINAL_KEYS = ("nom_x", "nom_y", "nom_z", "nom_r", "nom_s")
+_CMD_KEYS = ("cmd_omega_x", "cmd_omega_y", "cmd_omega_z", "cmd_a")
+DIAGNOSTIC_KEYS: tuple[str, ...] = (
+    ("mode", "pendulum_seen")
+    + tuple(f"est_{n}" for n in layout.STATE_NAMES)
+    + _ERROR_KEYS
+    + _CIRCLE_KEYS
+    + _NOMINAL_KEYS
+    + _CMD_KEYS
+)
+"""The keys of :meth:`PendulumController.diagnostics`, always all present (NaN where a
+value does not apply, e.g. the circle errors while hovering)."""
+
+
+_M_R = layout.MEASURED_NAMES.index("r")
+_M_S = layout.MEASURED_NAMES.index("s")
+_C_MU = layout.CIRCLE_STATES.index("mu")
+_C_NU = layout.CIRCLE_STATES.index("nu")
+_N_ERR = layout.CIRCLE_STATES.index("q") + 1  # u, v, w, p, q
+
+
+def _dot(k: list[float], x: list[float]) -> float:
+    return sum(a * b for a, b in zip(k, x, strict=False))
+
+
+class PendulumController:
+    """The paper's controller for the "hover" and "circle" scenarios.
+
+    Parameters
+    ----------
+    config : ControllerConfig
+    """
+
+    def __init__(self, config: ControllerConfig | None = None) -> None:
+        self.config = config = config or ControllerConfig()
+        plant = config.plant
+        self._g = plant.g
+        self._latency = config.timing.command_latency
+        self.hover = hover_design(plant, config.hover_tuning)
+        self.nominal = config.circle()
+        self.circle = (
+            None if self.nominal is None else circle_design(self.nominal, config.circle_tuning)
+        )
+        row = lambda d: [float(v) for v in d.K[0]]  # noqa: E731
+        self._kx, self._ky, self._kz = row(self.hover.x), row(self.hover.y), row(self.hover.z)
+        self._khx, self._khy = row(self.hover.hold_x), row(self.hover.hold_y)
+        self._idx_x = layout.index(layout.HOVER_X_STATES)
+        self._idx_y = layout.index(layout.HOVER_Y_STATES)
+        self._idx_hx = layout.index(layout.HOLD_X_STATES)
+        self._idx_hy = layout.index(layout.HOLD_Y_STATES)
+        if self.circle is not None:
+            nom = self.nominal
+            self._kc = [[float(v) for v in r] for r in self.circle.K]
+            self._xc0 = [float(v) for v in nom.rotating_state(0.0)]
+            sp = config.setpoint
+            self._center = (sp[0] - nom.radius, sp[1], sp[2])
+        self.observer = Observer(plant, config.timing, config.observer)
+        self.machine = ModeMachine(
+            config.modes, config.circle_start if config.scenario == "circle" else None
+        )
+        self.reset()
+
+    # -- Controller protocol -----------------------------------------------------------
+    def reset(self) -> None:
+        """Back to WAITING; forget estimates and command history."""
+        self.observer.reset()
+        self.machine.reset()
+        self._meas = (math.nan,) * len(layout.MEASURED_NAMES)
+        self._seen = False
+        self._last_seen = -math.inf
+        self._circle_t0 = math.nan
+        self._diag = dict.fromkeys(DIAGNOSTIC_KEYS, math.nan)
+        self._diag["mode"] = float(Mode.WAITING)
+        self._diag["pendulum_seen"] = 0.0
+
+    def observe(self, sample: MocapSample) -> None:
+        """Take one motion-capture sample (frame O, quaternion body to O, w first)."""
+        meas, seen = measure(
+            sample.position,
+            sample.quaternion,
+            sample.marker,
+            self.config.plant,
+            self.config.modes.marker_tolerance,
+        )
+        self.observer.update(sample.t, meas, seen)
+        self._meas, self._seen = meas, seen
+        if seen:
+            self._last_seen = sample.t
+
+    @property
+    def mode(self) -> Mode:
+        """The current mode."""
+        return self.machine.mode
+
+    def step(self, t: float) -> Command:
+        """Return the command to send at ground time ``t`` [s] (acting at t + latency)."""
+        g = self._g
+        obs = self.observer
+        d = self._diag
+        if not obs.initialised:
+            cmd = (0.0, 0.0, 0.0, g)
+            obs.record_command(t + self._latency, cmd)
+            return Command(*cmd)
+        t_act = t + self._latency
+        xs = obs.project(t_act)
+        sp = self.config.setpoint
+        meas = self._meas
+        r_m, s_m = meas[_M_R], meas[_M_S]
+        angle = math.nan
+        if self._seen:
+            L = self.config.plant.L
+            angle = math.acos(max(-1.0, min(1.0, math.sqrt(max(0.0, L * L - r_m**2 - s_m**2)) / L)))
+        prev = self.machine.mode
+        mode = self.machine.update(ModeInputs(t, self._seen, self._last_seen, r_m, s_m, angle))
+        if mode is Mode.CIRCLING and prev is not Mode.CIRCLING:
+            self._circle_t0 = t
+        for k in _CIRCLE_KEYS:
+            d[k] = math.nan
+        ex, ey, ez = xs[layout.I_X] - sp[0], xs[layout.I_Y] - sp[1], xs[layout.I_Z] - sp[2]
+        beta, gamma, alpha = xs[layout.I_BETA], xs[layout.I_GAMMA], xs[layout.I_ALPHA]
+        alpha_dot = -self.config.hover_tuning.yaw_gain * alpha
+        if mode is Mode.CIRCLING:
+            wx, wy, wz, a = self._circle_law(xs, t_act, alpha_dot, d)
+        else:
+            err = list(xs)
+            err[layout.I_X], err[layout.I_Y], err[layout.I_Z] = ex, ey, ez
+            if mode is Mode.BALANCING:
+                bd = -_dot(self._kx, [err[i] for i in self._idx_x])
+                gd = -_dot(self._ky, [err[i] for i in self._idx_y])
+            else:
+                bd = -_dot(self._khx, [err[i] for i in self._idx_hx])
+                gd = -_dot(self._khy, [err[i] for i in self._idx_hy])
+            a = g - (self._kz[0] * ez + self._kz[1] * xs[layout.I_VZ])
+            wx, wy, wz = body_rates_from_euler_rates(beta, gamma, alpha_dot, bd, gd)
+            d["nom_x"], d["nom_y"], d["nom_z"], d["nom_r"], d["nom_s"] = (*sp, 0.0, 0.0)
+            d["x_err"], d["y_err"], d["z_err"] = ex, ey, ez
+            d["r_err"], d["s_err"] = xs[layout.I_R], xs[layout.I_S]
+        lim = self.config.limits
+        mx, mz = lim.max_rate_xy, lim.max_rate_z
+        wx = mx if wx > mx else (-mx if wx < -mx else wx)
+        wy = mx if wy > mx else (-mx if wy < -mx else wy)
+        wz = mz if wz > mz else (-mz if wz < -mz else wz)
+        a = lim.a_max if a > lim.a_max else (lim.a_min if a < lim.a_min else a)
+        cmd = (wx, wy, wz, a)
+        obs.record_command(t_act, cmd)
+        d["mode"] = float(int(mode))
+        d["pendulum_seen"] = 1.0 if self._seen else 0.0
+        for name, v in zip(layout.STATE_NAMES, xs, strict=False):
+            d["est_" + name] = v
+        d["cmd_omega_x"], d["cmd_omega_y"], d["cmd_omega_z"], d["cmd_a"] = cmd
+        return Command(wx, wy, wz, a)
+
+    def _circle_law(
+        self, xs: list[float], t_act: float, alpha_dot: float, d: dict[str, float]
+    ) -> tuple[float, float, float, float]:
+        nom = self.nominal
+        assert nom is not None
+        tau = t_act - self._circle_t0
+        theta = nom.omega * tau
+        xc = to_rotating(xs, theta, nom.omega, self._center)
+        err = [a - b for a, b in zip(xc, self._xc0, strict=False)]
+        k = self._kc
+        mu_dot, nu_dot = -_dot(k[0], err), -_dot(k[1], err)
+        a = nom.a0 - _dot(k[2], err)
+        alpha, beta, gamma = xs[layout.I_ALPHA], xs[layout.I_BETA], xs[layout.I_GAMMA]
+        wx, wy = body_rates_from_w_rates(
+            alpha, beta, gamma, xc[_C_MU], xc[_C_NU], mu_dot, nu_dot, theta, nom.omega
+        )
+        wz = yaw_rate_hold(beta, gamma, wy, alpha_dot)
+        c, s = math.cos(theta), math.sin(theta)
+        cx, cy, cz = self._center
+        nx, ny = cx + nom.radius * c, cy + nom.radius * s
+        nr, ns = nom.p0 * c, nom.p0 * s
+        d["nom_x"], d["nom_y"], d["nom_z"], d["nom_r"], d["nom_s"] = nx, ny, cz, nr, ns
+        d["x_err"], d["y_err"], d["z_err"] = (
+            xs[layout.I_X] - nx,
+            xs[layout.I_Y] - ny,
+            xs[layout.I_Z] - cz,
+        )
+        d["r_err"], d["s_err"] = xs[layout.I_R] - nr, xs[layout.I_S] - ns
+        d["u_err"], d["v_err"], d["w_err"], d["p_err"], d["q_err"] = err[:_N_ERR]
+        return wx, wy, wz, a
+
+    def diagnostics(self) -> Mapping[str, float]:
+        """Named floats of the latest step: see :data:`DIAGNOSTIC_KEYS`.
+
+        ``mode`` is ``int(Mode)`` as a float; ``est_<name>`` the projected estimate used by
+        the law (at t + latency); ``*_err`` the errors from the nominal (the paper's r~,
+        s~, x~, y~; on the circle also p~, q~, u~, v~, w~); ``nom_*`` the nominal vehicle
+        position and pendulum offset in O; ``cmd_*`` the command sent.
+        """
+        return dict(self._diag)

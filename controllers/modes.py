@@ -1,0 +1,128 @@
+"""The controller's modes as an explicit state machine (paper VI-B, VI-C).
+
+::
+
+    WAITING --pendulum seen, |r~|,|s~| < threshold--> SETTLING
+    SETTLING --lost or outside threshold--> WAITING
+    SETTLING --held for engage_hold_time--> BALANCING
+    BALANCING --t >= circle_start (circle scenario)--> CIRCLING
+    BALANCING, CIRCLING --angle > drop_angle or marker gone--> DROPPED (latched)
+
+WAITING, SETTLING and DROPPED hold the vehicle's position with the vehicle-only
+controller; BALANCING runs the hover design, CIRCLING the circle design.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+from .params import ModeTuning
+
+__all__ = ["Mode", "ModeInputs", "ModeMachine"]
+
+
+class Mode(IntEnum):
+    """Controller modes; the int value is the ``mode`` diagnostic."""
+
+    WAITING = 0
+    """Position hold, no pendulum (or not upright) seen."""
+    SETTLING = 1
+    """Position hold, the pendulum is upright; waiting for it to stay so."""
+    BALANCING = 2
+    """Balancing about the hover point (V-A)."""
+    CIRCLING = 3
+    """Balancing on the circle (V-B)."""
+    DROPPED = 4
+    """The pendulum fell: position hold, latched until reset."""
+
+    @property
+    def balancing(self) -> bool:
+        """True in the modes that balance the pendulum."""
+        return self in (Mode.BALANCING, Mode.CIRCLING)
+
+
+@dataclass(frozen=True, slots=True)
+class ModeInputs:
+    """What the mode logic looks at, at one command time.
+
+    Attributes
+    ----------
+    t : float
+        Ground time [s].
+    pendulum_seen : bool
+        The latest sample had a valid pendulum marker.
+    last_seen : float
+        Time of the latest sample with a valid marker [s] (-inf if none).
+    r_err, s_err : float
+        Pendulum position error from the hover nominal [m] (NaN if not seen).
+    angle : float
+        Pendulum angle from the vertical of O [rad] (NaN if not seen).
+    """
+
+    t: float
+    pendulum_seen: bool
+    last_seen: float
+    r_err: float
+    s_err: float
+    angle: float
+
+
+class ModeMachine:
+    """The mode state machine.
+
+    Parameters
+    ----------
+    tuning : ModeTuning
+        Thresholds and hold time.
+    circle_start : float or None
+        Ground time [s] at which BALANCING switches to CIRCLING; None for hover only.
+    """
+
+    def __init__(self, tuning: ModeTuning, circle_start: float | None = None) -> None:
+        self.tuning = tuning
+        self.circle_start = circle_start
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to WAITING."""
+        self.mode = Mode.WAITING
+        self.since = float("-inf")
+        """Time the current mode was entered [s]."""
+
+    def _enter(self, mode: Mode, t: float) -> Mode:
+        self.mode = mode
+        self.since = t
+        return mode
+
+    def update(self, m: ModeInputs) -> Mode:
+        """Advance the machine with the inputs at time ``m.t``; return the mode."""
+        tu = self.tuning
+        mode = self.mode
+        upright = (
+            m.pendulum_seen
+            and abs(m.r_err) < tu.engage_threshold
+            and abs(m.s_err) < tu.engage_threshold
+        )
+        if mode is Mode.WAITING:
+            if upright:
+                mode = self._enter(Mode.SETTLING, m.t)
+        if mode is Mode.SETTLING:
+            if not upright:
+                return self._enter(Mode.WAITING, m.t)
+            if m.t - self.since >= tu.engage_hold_time:
+                mode = self._enter(Mode.BALANCING, m.t)
+            else:
+                return mode
+        if mode.balancing:
+            lost = m.t - m.last_seen > tu.marker_timeout
+            fallen = m.pendulum_seen and m.angle > tu.drop_angle
+            if lost or fallen:
+                return self._enter(Mode.DROPPED, m.t)
+            if (
+                mode is Mode.BALANCING
+                and self.circle_start is not None
+                and m.t >= self.circle_start
+            ):
+                return self._enter(Mode.CIRCLING, m.t)
+        return mode

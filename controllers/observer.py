@@ -1,0 +1,275 @@
+"""State observer with latency compensation, paper VI-A.
+
+A Luenberger observer on the nonlinear model: between samples the estimate is propagated
+with :func:`~flypend.controllers.dynamics.full_dynamics` (RK2 substeps) driven by the
+commands the vehicle was actually executing (each command acts from its send time plus
+the command latency); at each sample it is corrected with a constant gain. The gain is
+the steady-state Kalman gain of the hover linearisation (13 states) discretised at the
+motion-capture period, so the observer is the steady-state Kalman filter as a special
+case of a Luenberger observer.
+
+Measurements (from :func:`measure`): position (x, y, z) [m], ZYX Euler angles (alpha,
+beta, gamma) [rad] from the quaternion, and (r, s) [m] from the pendulum marker:
+``marker = base + (pendulum_length / L) (r, s, zeta)``, ``base = p + R (0, 0, d)``.
+
+While no pendulum is seen the pendulum states are held at zero and only the vehicle is
+estimated (with the vehicle-only Kalman gain); the pendulum estimate starts from the
+first valid marker with zero rates.
+
+:meth:`Observer.project` returns the estimate projected to a later time with the inputs
+already sent: that is the latency compensation.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+import scipy.linalg
+
+from . import layout
+from .dynamics import full_dynamics, quat_to_euler, rot_zyx
+from .linear import hover_full
+from .params import ObserverTuning, PlantModel, Timing
+
+__all__ = ["Observer", "measure", "kalman_gain"]
+
+_MEAS = layout.index(layout.MEASURED_NAMES)
+_VEHICLE = layout.index(("x", "y", "z", "vx", "vy", "vz", "alpha", "beta", "gamma"))
+_VEHICLE_MEAS = layout.index(("x", "y", "z", "alpha", "beta", "gamma"))
+_PEND = (layout.I_R, layout.I_S, layout.I_RD, layout.I_SD)
+_PEND_LIST = list(_PEND)
+_VEHICLE_LIST = list(_VEHICLE)
+_J_ALPHA = layout.MEASURED_NAMES.index("alpha")
+_J_R = layout.MEASURED_NAMES.index("r")
+_J_S = layout.MEASURED_NAMES.index("s")
+# the vehicle measurements come first, so a prefix of MEASURED_NAMES is the vehicle set
+assert _VEHICLE_MEAS == _MEAS[: len(_VEHICLE_MEAS)]
+_TWO_PI = 2.0 * math.pi
+
+
+def measure(
+    position: tuple[float, float, float],
+    quaternion: tuple[float, float, float, float],
+    marker: tuple[float, float, float],
+    plant: PlantModel,
+    tolerance: float = 0.1,
+) -> tuple[tuple[float, ...], bool]:
+    """Convert one motion-capture sample into the measured states.
+
+    Parameters
+    ----------
+    position : 3 floats
+        Vehicle centre of mass in O [m].
+    quaternion : 4 floats
+        Attitude body to O, scalar first.
+    marker : 3 floats
+        Pendulum top marker in O [m]; NaN if not seen.
+    plant : PlantModel
+        Geometry: L, pendulum_length, mount_offset.
+    tolerance : float
+        Largest relative mismatch of the base-to-marker distance against
+        ``pendulum_length`` for the marker to count as the pendulum on its base.
+
+    Returns
+    -------
+    values : tuple of 8 floats
+        (x, y, z, alpha, beta, gamma, r, s) in the order of ``MEASURED_NAMES``;
+        r, s are NaN if the marker is not valid.
+    pendulum_seen : bool
+        True if the marker is finite, above the base and at the expected distance.
+    """
+    alpha, beta, gamma = quat_to_euler(*quaternion)
+    x, y, z = position
+    R = rot_zyx(alpha, beta, gamma)
+    d = plant.mount_offset
+    bx, by, bz = x + R[0, 2] * d, y + R[1, 2] * d, z + R[2, 2] * d
+    mx, my, mz = marker
+    dx, dy, dz = mx - bx, my - by, mz - bz
+    dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+    ell = plant.pendulum_length
+    seen = math.isfinite(dist) and dz > 0.0 and abs(dist - ell) <= tolerance * ell
+    if seen:
+        k = plant.L / dist  # normalise: the tube is rigid
+        return (x, y, z, alpha, beta, gamma, k * dx, k * dy), True
+    return (x, y, z, alpha, beta, gamma, math.nan, math.nan), False
+
+
+def kalman_gain(Ad: np.ndarray, C: np.ndarray, Qd: np.ndarray, Rd: np.ndarray) -> np.ndarray:
+    """Steady-state Kalman update gain ``M = P C^T (C P C^T + Rd)^-1`` of the prior DARE.
+
+    Raises
+    ------
+    ValueError
+        If the DARE has no stabilising solution for these matrices.
+    """
+    try:
+        P = scipy.linalg.solve_discrete_are(Ad.T, C.T, Qd, Rd)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ValueError(f"observer gain: no stabilising Riccati solution ({exc})") from None
+    M = P @ C.T @ np.linalg.inv(C @ P @ C.T + Rd)
+    err = np.linalg.eigvals((np.eye(Ad.shape[0]) - M @ C) @ Ad)
+    if not np.all(np.abs(err) < 1.0):
+        raise ValueError(f"observer error dynamics not stable: |eig| max {np.abs(err).max()}")
+    return M
+
+
+class Observer:
+    """Luenberger observer of the 13-state model with latency projection.
+
+    Parameters
+    ----------
+    plant : PlantModel
+    timing : Timing
+        Sample period and command latency.
+    tuning : ObserverTuning
+        Noise model of the Kalman gain.
+    max_substep : float
+        Largest RK2 substep of the propagation [s].
+    """
+
+    def __init__(
+        self,
+        plant: PlantModel,
+        timing: Timing,
+        tuning: ObserverTuning,
+        max_substep: float = 0.01,
+    ) -> None:
+        self.plant = plant
+        self.timing = timing
+        self.tuning = tuning
+        self.max_substep = float(max_substep)
+        dt = 1.0 / timing.mocap_rate
+        lin = hover_full(plant)
+        n = layout.N_STATES
+        Ad = scipy.linalg.expm(lin.A * dt)
+        q = np.zeros(n)
+        q[[layout.I_VX, layout.I_VY, layout.I_VZ]] = (tuning.accel_noise * dt) ** 2
+        q[[layout.I_ALPHA, layout.I_BETA, layout.I_GAMMA]] = (tuning.rate_noise * dt) ** 2
+        q[[layout.I_RD, layout.I_SD]] = (tuning.pendulum_accel_noise * dt) ** 2
+        Qd = np.diag(q)
+        rv = np.array(
+            [tuning.position_noise] * 3 + [tuning.angle_noise] * 3 + [tuning.pendulum_noise] * 2
+        )
+        C = np.zeros((len(_MEAS), n))
+        C[np.arange(len(_MEAS)), _MEAS] = 1.0
+        self.gain = kalman_gain(Ad, C, Qd, np.diag(rv**2))
+        iv = list(_VEHICLE)
+        Cv = C[: len(_VEHICLE_MEAS)][:, iv]  # prefix rows, see above
+        self.gain_vehicle = kalman_gain(
+            Ad[np.ix_(iv, iv)], Cv, Qd[np.ix_(iv, iv)], np.diag(rv[:6] ** 2)
+        )
+        self._hover_inputs = (0.0, 0.0, 0.0, plant.g)
+        self._history: deque[tuple[float, tuple[float, float, float, float]]] = deque(maxlen=64)
+        self.reset()
+
+    # -- state ---------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the estimate and the command history."""
+        self.x = np.zeros(layout.N_STATES)
+        self.t: float | None = None
+        self.pendulum_valid = False
+        self._history.clear()
+
+    @property
+    def initialised(self) -> bool:
+        """True once a first sample has been taken."""
+        return self.t is not None
+
+    def record_command(self, t_apply: float, inputs: tuple[float, float, float, float]) -> None:
+        """Remember that ``inputs`` (omega_x, omega_y, omega_z, a) act from ``t_apply`` [s]."""
+        if self._history and t_apply < self._history[-1][0]:
+            raise ValueError("commands must be recorded in time order")
+        self._history.append((float(t_apply), tuple(map(float, inputs))))
+
+    def input_at(self, t: float) -> tuple[float, float, float, float]:
+        """The inputs acting on the vehicle at time ``t`` [s] (hover thrust before any)."""
+        for t_apply, u in reversed(self._history):
+            if t_apply <= t:
+                return u
+        return self._hover_inputs
+
+    # -- propagation ------------------------------------------------------------
+    def _propagate(self, xs: list[float], t0: float, t1: float, pend: bool) -> list[float]:
+        g, L = self.plant.g, self.plant.L
+        hist = self._history
+        # breakpoints where the input changes inside (t0, t1)
+        points = [t0]
+        for t_apply, _ in hist:
+            if t0 < t_apply < t1:
+                points.append(t_apply)
+        points.append(t1)
+        for a, b in zip(points[:-1], points[1:], strict=False):
+            span = b - a
+            if span <= 0.0:
+                continue
+            u = self.input_at(a)
+            nsub = max(1, math.ceil(span / self.max_substep - 1e-9))
+            h = span / nsub
+            for _ in range(nsub):
+                k1 = full_dynamics(xs, u, g, L)
+                mid = [xi + 0.5 * h * ki for xi, ki in zip(xs, k1, strict=False)]
+                if not pend:
+                    for i in _PEND:
+                        mid[i] = 0.0
+                k2 = full_dynamics(mid, u, g, L)
+                xs = [xi + h * ki for xi, ki in zip(xs, k2, strict=False)]
+                if not pend:
+                    for i in _PEND:
+                        xs[i] = 0.0
+        return xs
+
+    def _pendulum_ok(self, xs: list[float]) -> bool:
+        r, s = xs[layout.I_R], xs[layout.I_S]
+        return r * r + s * s < 0.9 * self.plant.L**2
+
+    def update(self, t: float, meas: tuple[float, ...], pendulum_seen: bool) -> None:
+        """Predict to sample time ``t`` [s] and correct with ``meas`` (see :func:`measure`)."""
+        if self.t is None:
+            self.x[:] = 0.0
+            for j in range(len(_VEHICLE_MEAS)):
+                self.x[_MEAS[j]] = meas[j]
+            if pendulum_seen:
+                self.x[layout.I_R], self.x[layout.I_S] = meas[_J_R], meas[_J_S]
+            self.pendulum_valid = pendulum_seen
+            self.t = float(t)
+            return
+        if t < self.t:
+            return  # out-of-order sample: older than the estimate, drop it
+        xs = self.x.tolist()
+        pend = self.pendulum_valid and self._pendulum_ok(xs)
+        xs = self._propagate(xs, self.t, float(t), pend)
+        x = self.x
+        x[:] = xs
+        nmeas = len(_MEAS) if (pendulum_seen and pend) else len(_VEHICLE_MEAS)
+        innov = [meas[j] - xs[_MEAS[j]] for j in range(nmeas)]
+        ia = innov[_J_ALPHA]
+        innov[_J_ALPHA] = ia - _TWO_PI * round(ia / _TWO_PI)
+        if nmeas == len(_MEAS):
+            x += self.gain @ np.array(innov)
+        else:
+            x[_VEHICLE_LIST] += self.gain_vehicle @ np.array(innov)
+            if pendulum_seen:  # (re)start the pendulum estimate from the marker
+                x[layout.I_R], x[layout.I_S] = meas[_J_R], meas[_J_S]
+                x[layout.I_RD] = x[layout.I_SD] = 0.0
+            elif not pend:
+                x[_PEND_LIST] = 0.0
+            # else: marker missed once, keep the propagated pendulum estimate
+        self.pendulum_valid = pendulum_seen or pend
+        if x[layout.I_ALPHA] > math.pi or x[layout.I_ALPHA] < -math.pi:
+            x[layout.I_ALPHA] -= _TWO_PI * round(x[layout.I_ALPHA] / _TWO_PI)
+        self.t = float(t)
+
+    def project(self, t: float) -> list[float]:
+        """The estimate projected to time ``t`` [s] with the recorded inputs (VI-A).
+
+        Does not change the estimate. Returns a list of 13 floats in ``STATE_NAMES`` order.
+        """
+        if self.t is None:
+            raise ValueError("observer has no sample yet")
+        xs = self.x.tolist()
+        if t <= self.t:
+            return xs
+        pend = self.pendulum_valid and self._pendulum_ok(xs)
+        return self._propagate(xs, self.t, float(t), pend)

@@ -1,0 +1,277 @@
+"""Parameters of the controllers: the plant model they assume and their tuning.
+
+Every number the control design uses lives here, once, with its unit and source.
+The plant numbers (g, L, pendulum length, mounting offset) default to the values in
+:mod:`flypend.fmu.spec`, a pure-data module that is the one home of the plant's
+defaults; the controller only reads it, it never talks to the FMU.
+
+Sources are "paper, <section>" (Hehn & D'Andrea, ICRA 2011) or "assumed".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from flypend.fmu import spec as _spec
+
+__all__ = [
+    "PlantModel",
+    "HoverTuning",
+    "CircleTuning",
+    "ObserverTuning",
+    "Timing",
+    "Limits",
+    "ModeTuning",
+]
+
+
+def _finite(name: str, value: float) -> None:
+    if not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+
+
+def _positive(name: str, value: float) -> None:
+    _finite(name, value)
+    if value <= 0.0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+
+
+def _nonnegative(name: str, value: float) -> None:
+    _finite(name, value)
+    if value < 0.0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+
+
+def _spec_default(name: str) -> float:
+    return float(_spec.default(name))
+
+
+@dataclass(frozen=True, slots=True)
+class PlantModel:
+    """The controller's model of the plant.
+
+    Attributes
+    ----------
+    g : float
+        Gravitational acceleration [m/s^2], along -z of O. Source: fmu/spec.py (assumed).
+    L : float
+        Pendulum base to centre of mass [m]. Source: paper, VI-A (0.565 m).
+    pendulum_length : float
+        Pendulum base to top marker [m]. Source: paper, VI-A (1.15 m).
+    mount_offset : float
+        Pendulum base above the vehicle centre of mass along body +z [m]. Used by the
+        observer's marker geometry only; the dynamics neglect it as the paper does
+        (II-B). Source: fmu/spec.py.
+    """
+
+    g: float = field(default_factory=lambda: _spec_default("g"))
+    L: float = field(default_factory=lambda: _spec_default("L"))
+    pendulum_length: float = field(default_factory=lambda: _spec_default("pendulum_length"))
+    mount_offset: float = field(default_factory=lambda: _spec_default("mount_offset"))
+
+    def __post_init__(self) -> None:
+        _positive("g", self.g)
+        _positive("L", self.L)
+        _positive("pendulum_length", self.pendulum_length)
+        _finite("mount_offset", self.mount_offset)
+        if self.pendulum_length < self.L:
+            raise ValueError(
+                f"pendulum_length ({self.pendulum_length} m) must be >= L ({self.L} m): "
+                "the marker sits at the top end, beyond the centre of mass"
+            )
+
+
+@dataclass(frozen=True, slots=True)
+class HoverTuning:
+    """LQR weights at standstill, paper V-A: only position and effort are penalised.
+
+    The cost is ``integral(q * position^2 + effort^2)``, so each field is the ratio of
+    the position penalty to the control-effort penalty.
+
+    Attributes
+    ----------
+    lateral_ratio : float
+        x (or y) penalty over omega_y (or omega_x) penalty [(rad/s)^2 / m^2].
+        Source: assumed (tuned for 30 ms latency at 50 Hz, paper V-A tunes it by hand).
+    vertical_ratio : float
+        z penalty over thrust penalty [(m/s^2)^2 / m^2]. Source: assumed.
+    hold_ratio : float
+        Position penalty of the separate vehicle-only position-hold controller used
+        before the pendulum is balanced [(rad/s)^2 / m^2] (paper VI-B names it, no value).
+        Source: assumed.
+    yaw_gain : float
+        Proportional yaw hold, ``alpha_dot = -yaw_gain * alpha`` [1/s]; alpha0 = 0 as in
+        paper III-A. Source: assumed.
+    """
+
+    lateral_ratio: float = 4.0
+    vertical_ratio: float = 25.0
+    hold_ratio: float = 4.0
+    yaw_gain: float = 2.0
+
+    def __post_init__(self) -> None:
+        _positive("lateral_ratio", self.lateral_ratio)
+        _positive("vertical_ratio", self.vertical_ratio)
+        _positive("hold_ratio", self.hold_ratio)
+        _nonnegative("yaw_gain", self.yaw_gain)
+
+
+@dataclass(frozen=True, slots=True)
+class CircleTuning:
+    """LQR weights on the circle, paper V-B: penalise u~, v~, w~ and (mu', nu', a~).
+
+    Attributes
+    ----------
+    horizontal_ratio : float
+        u and v penalty over the mu' and nu' penalty [(rad/s)^2 / m^2]; carried over
+        from the standstill lateral ratio (paper V-B). Source: assumed.
+    vertical_ratio : float
+        w penalty over the mu' penalty [(rad/s)^2 / m^2]. Source: assumed.
+    thrust_weight : float
+        a~ penalty over the mu' penalty [(rad/s)^2 / (m/s^2)^2]; with the standstill
+        vertical design this is ``lateral / vertical`` ratio scaling. Source: assumed.
+    """
+
+    horizontal_ratio: float = 4.0
+    vertical_ratio: float = 4.0
+    thrust_weight: float = 0.16
+
+    def __post_init__(self) -> None:
+        _positive("horizontal_ratio", self.horizontal_ratio)
+        _positive("vertical_ratio", self.vertical_ratio)
+        _positive("thrust_weight", self.thrust_weight)
+
+
+@dataclass(frozen=True, slots=True)
+class ObserverTuning:
+    """Noise model of the steady-state Kalman gain (the Luenberger gain, paper VI-A).
+
+    Attributes
+    ----------
+    accel_noise : float
+        Process noise on the vehicle accelerations [m/s^2 per sqrt(Hz)... as a per-step
+        standard deviation in m/s^2]. Source: assumed.
+    rate_noise : float
+        Process noise on the Euler-angle rates (body-rate tracking error) [rad/s].
+        Source: assumed.
+    pendulum_accel_noise : float
+        Process noise on r'' and s'' [m/s^2]. Source: assumed.
+    position_noise : float
+        Motion-capture position noise, standard deviation [m]. Source: assumed.
+    angle_noise : float
+        Motion-capture attitude noise, standard deviation [rad]. Source: assumed.
+    pendulum_noise : float
+        Noise of r and s derived from the marker, standard deviation [m]. Source: assumed.
+    """
+
+    accel_noise: float = 1.0
+    rate_noise: float = 0.3
+    pendulum_accel_noise: float = 2.0
+    position_noise: float = 1e-3
+    angle_noise: float = 5e-3
+    pendulum_noise: float = 2e-3
+
+    def __post_init__(self) -> None:
+        for name in (
+            "accel_noise",
+            "rate_noise",
+            "pendulum_accel_noise",
+            "position_noise",
+            "angle_noise",
+            "pendulum_noise",
+        ):
+            _positive(name, getattr(self, name))
+
+
+@dataclass(frozen=True, slots=True)
+class Timing:
+    """Rates and latencies the controller assumes.
+
+    Attributes
+    ----------
+    command_rate : float
+        Rate of :meth:`Controller.step` [Hz]. Source: paper, VI-A (50 Hz).
+    mocap_rate : float
+        Motion-capture sample rate [Hz]. Source: paper, VI-A (200 Hz).
+    command_latency : float
+        Time from ``step(t)`` to the command acting on the vehicle [s]: the radio uplink.
+        Source: assumed (project latency split, 20 ms of the paper's 30 ms, VI-A).
+    """
+
+    command_rate: float = 50.0
+    mocap_rate: float = 200.0
+    command_latency: float = 0.02
+
+    def __post_init__(self) -> None:
+        _positive("command_rate", self.command_rate)
+        _positive("mocap_rate", self.mocap_rate)
+        _nonnegative("command_latency", self.command_latency)
+        if self.command_latency > 0.5:
+            raise ValueError(f"command_latency must be <= 0.5 s, got {self.command_latency}")
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """Command limits the controller respects (the paper gives none).
+
+    Attributes
+    ----------
+    a_min, a_max : float
+        Collective thrust range [m/s^2]. Source: fmu/spec.py (assumed).
+    max_rate_xy : float
+        Largest commanded roll/pitch body rate [rad/s]. Source: assumed.
+    max_rate_z : float
+        Largest commanded yaw body rate [rad/s]; holding alpha = 0 on an R = 0.5 m
+        circle needs about 2.7 rad/s. Source: assumed.
+    """
+
+    a_min: float = field(default_factory=lambda: _spec_default("a_min"))
+    a_max: float = field(default_factory=lambda: _spec_default("a_max"))
+    max_rate_xy: float = 6.0
+    max_rate_z: float = 4.0
+
+    def __post_init__(self) -> None:
+        _nonnegative("a_min", self.a_min)
+        _positive("a_max", self.a_max)
+        _positive("max_rate_xy", self.max_rate_xy)
+        _positive("max_rate_z", self.max_rate_z)
+        if self.a_max <= self.a_min:
+            raise ValueError(f"a_max ({self.a_max}) must exceed a_min ({self.a_min})")
+
+
+@dataclass(frozen=True, slots=True)
+class ModeTuning:
+    """Thresholds of the mode logic (paper VI-B).
+
+    Attributes
+    ----------
+    engage_threshold : float
+        |r~| and |s~| below this engage balancing [m]. Source: assumed (paper VI-B:
+        "sufficiently small").
+    engage_hold_time : float
+        How long they must stay below it [s]. Source: paper, VI-B (0.5 s).
+    drop_angle : float
+        Pendulum angle from the vertical of O beyond which it is reported dropped [rad].
+        Source: assumed (below the paper's 50 degree fall-off, VI-A).
+    marker_tolerance : float
+        Largest relative mismatch between the measured base-to-marker distance and
+        ``pendulum_length`` for the marker to count as the pendulum [-]. Source: assumed.
+    marker_timeout : float
+        While balancing, a marker missing this long counts as a drop [s]. Source: assumed.
+    """
+
+    engage_threshold: float = 0.02
+    engage_hold_time: float = 0.5
+    drop_angle: float = math.radians(40.0)
+    marker_tolerance: float = 0.1
+    marker_timeout: float = 0.1
+
+    def __post_init__(self) -> None:
+        _positive("engage_threshold", self.engage_threshold)
+        _nonnegative("engage_hold_time", self.engage_hold_time)
+        _positive("drop_angle", self.drop_angle)
+        if self.drop_angle >= math.pi / 2:
+            raise ValueError(f"drop_angle must be below pi/2 rad, got {self.drop_angle}")
+        _positive("marker_tolerance", self.marker_tolerance)
+        _positive("marker_timeout", self.marker_timeout)

@@ -1,0 +1,122 @@
+"""A pure-Python closed loop on the controller's own model, for tuning and tests.
+
+This is not the plant (that is the FMU, run by the harness). It integrates
+:func:`~flypend.controllers.dynamics.full_dynamics` with RK4, samples it for the
+controller at the mocap rate with a feed delay, and applies each command after the
+uplink delay (zero-order hold) — the same timing the harness emulates, minus the
+radio and the on-board loops.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import layout
+from .dynamics import euler_to_quat, full_dynamics
+from .interface import Command, Controller, MocapSample
+from .params import PlantModel
+
+__all__ = ["SimResult", "simulate"]
+
+
+@dataclass(frozen=True, slots=True)
+class SimResult:
+    """Logged closed-loop run.
+
+    Attributes
+    ----------
+    t : ndarray, shape (k,)
+        Command times [s].
+    states : ndarray, shape (k, 13)
+        True model state at those times (``STATE_NAMES`` order).
+    commands : ndarray, shape (k, 4)
+        Commands sent (omega_x, omega_y, omega_z, a).
+    diagnostics : list of dict
+        ``controller.diagnostics()`` after each step.
+    """
+
+    t: np.ndarray
+    states: np.ndarray
+    commands: np.ndarray
+    diagnostics: list[dict[str, float]]
+
+
+def _rk4(x: list[float], u: tuple[float, ...], h: float, g: float, L: float) -> list[float]:
+    k1 = full_dynamics(x, u, g, L)
+    k2 = full_dynamics([a + 0.5 * h * b for a, b in zip(x, k1, strict=False)], u, g, L)
+    k3 = full_dynamics([a + 0.5 * h * b for a, b in zip(x, k2, strict=False)], u, g, L)
+    k4 = full_dynamics([a + h * b for a, b in zip(x, k3, strict=False)], u, g, L)
+    return [
+        a + h / 6.0 * (b + 2 * c + 2 * d + e)
+        for a, b, c, d, e in zip(x, k1, k2, k3, k4, strict=False)
+    ]
+
+
+def simulate(
+    controller: Controller,
+    x0: np.ndarray,
+    duration: float,
+    plant: PlantModel | None = None,
+    command_rate: float = 50.0,
+    mocap_rate: float = 200.0,
+    mocap_delay: float = 0.01,
+    uplink_delay: float = 0.02,
+    substeps: int = 5,
+    noise: float = 0.0,
+    seed: int = 0,
+) -> SimResult:
+    """Run ``controller`` against the model from ``x0`` for ``duration`` [s].
+
+    Mocap samples (position, quaternion, top marker, with Gaussian ``noise`` [m] on
+    position and marker) reach the controller ``mocap_delay`` after capture; commands
+    act ``uplink_delay`` after ``step``. Time is ``k * dt``, never accumulated.
+    """
+    plant = plant or PlantModel()
+    g, L, ell = plant.g, plant.L, plant.pendulum_length
+    rng = np.random.default_rng(seed)
+    base = 1.0 / mocap_rate
+    per_cmd = round(mocap_rate / command_rate)
+    if abs(per_cmd * command_rate - mocap_rate) > 1e-9:
+        raise ValueError("mocap_rate must be a multiple of command_rate")
+    h = base / substeps
+    x = [float(v) for v in x0]
+    u: tuple[float, ...] = (0.0, 0.0, 0.0, g)
+    pending: deque[tuple[float, tuple[float, ...]]] = deque()
+    samples: deque[MocapSample] = deque()
+    ts, xs_log, us_log, diags = [], [], [], []
+    n = int(round(duration * mocap_rate))
+    for k in range(n):
+        t = k * base
+        # capture
+        a_, b_, c_ = x[layout.I_ALPHA], x[layout.I_BETA], x[layout.I_GAMMA]
+        q = euler_to_quat(a_, b_, c_)
+        r, s = x[layout.I_R], x[layout.I_S]
+        zeta = math.sqrt(max(0.0, L * L - r * r - s * s))
+        kk = ell / L
+        pos = tuple(x[i] + noise * rng.standard_normal() for i in range(3))
+        marker = (
+            x[0] + kk * r + noise * rng.standard_normal(),
+            x[1] + kk * s + noise * rng.standard_normal(),
+            x[2] + kk * zeta + noise * rng.standard_normal(),
+        )
+        samples.append(MocapSample(t, pos, q, marker))  # type: ignore[arg-type]
+        while samples and samples[0].t + mocap_delay <= t + 1e-12:
+            controller.observe(samples.popleft())
+        if k % per_cmd == 0:
+            cmd: Command = controller.step(t)
+            cu = (cmd.omega_x, cmd.omega_y, cmd.omega_z, cmd.a)
+            pending.append((t + uplink_delay, cu))
+            ts.append(t)
+            xs_log.append(list(x))
+            us_log.append(cu)
+            diags.append(dict(controller.diagnostics()))
+        for j in range(substeps):
+            tj = t + j * h
+            while pending and pending[0][0] <= tj + 1e-12:
+                u = pending.popleft()[1]
+            x = _rk4(x, u, h, g, L)
+    return SimResult(np.array(ts), np.array(xs_log), np.array(us_log), diags)
