@@ -1,0 +1,781 @@
+"""MAVLink 2 codec: one :class:`LinkEnd` per end of a link, packing and parsing bytes.
+
+A link end owns one pymavlink ``MAVLink`` instance (flypend dialect, no file)
+that frames and signs what it sends and parses what it receives. Its API takes
+and returns the project's frames (O = ENU, body FLU, scalar-first quaternions,
+SI units); the conversion to MAVLink's NED/FRD happens here, through
+:mod:`flypend.link.frames`, and nowhere else.
+
+Wire formats
+------------
+- Command: SET_ATTITUDE_TARGET, ``type_mask = 0x80`` (attitude ignored, all three
+  body rates and thrust used), ``q = (1, 0, 0, 0)``, rates ``(p, q, r)`` FRD [rad/s],
+  ``thrust = clip(a / full_scale, 0, 1)`` with ``a`` the mass-normalised collective
+  thrust [m/s^2] and ``full_scale`` the :class:`ThrustScale` both ends must agree on
+  (PX4 reads thrust as the 0..1 fraction of full thrust; ArduPilot does so with
+  ``GUID_OPTIONS`` bit 3).
+- Vehicle pose: ATT_POS_MOCAP, ``q`` body FRD -> NED, ``x, y, z`` NED [m],
+  ``covariance[0] = NaN`` (unknown).
+- Pendulum marker: PENDULUM_MARKER (flypend dialect, id 48100), NED [m].
+- HEARTBEAT, COMMAND_LONG (arm 400, set mode 176), COMMAND_ACK, ATTITUDE,
+  LOCAL_POSITION_NED.
+
+Receiving
+---------
+:meth:`LinkEnd.feed` never raises on input bytes. Each frame ends as exactly one of:
+
+- *delivered*: a typed message of :mod:`flypend.link.messages`;
+- *corrupted*: bad CRC, bad framing or length. In ``"datagram"`` framing this
+  counts datagrams with at least one such error (a frame cut short at the end of a
+  datagram is discarded and counted too); in ``"stream"`` framing, error events;
+- *rejected*, with a reason in ``stats.rejected_reasons``: ``unsigned``,
+  ``bad_signature``, ``replay`` (signing), ``mavlink1``, ``unknown_msgid``,
+  ``unexpected`` (a type this end does not accept), ``foreign_system`` (not
+  from the peer), ``not_for_us`` (addressed elsewhere), ``bad_value`` (NaN,
+  out-of-range thrust, non-unit quaternion), ``bad_type_mask``,
+  ``unsupported_command``, ``unsigned_command``.
+
+Malformed or unexpected bytes never become a command.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import struct
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Literal
+
+from . import dialect as _dialect
+from . import frames as _f
+from .messages import (
+    ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_SET_MODE,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    PX4_CUSTOM_MAIN_MODE_OFFBOARD,
+    Attitude,
+    AttitudeTargetCmd,
+    CommandAck,
+    CommandLong,
+    Decoded,
+    Heartbeat,
+    LocalPosition,
+    MarkerSample,
+    MocapPose,
+)
+from .signing import SigningConfig, timestamp_from_unix
+
+__all__ = [
+    "ThrustScale",
+    "LinkStats",
+    "LinkEnd",
+    "VEHICLE_ACCEPTS",
+    "GROUND_ACCEPTS",
+    "MOCAP_ACCEPTS",
+    "COMMAND_MESSAGES",
+    "SUPPORTED_COMMANDS",
+]
+
+_mod = _dialect.mavlink()
+
+COMMAND_MESSAGES = frozenset({"SET_ATTITUDE_TARGET", "COMMAND_LONG"})
+VEHICLE_ACCEPTS = frozenset({"SET_ATTITUDE_TARGET", "COMMAND_LONG", "HEARTBEAT"})
+GROUND_ACCEPTS = frozenset(
+    {
+        "HEARTBEAT",
+        "COMMAND_ACK",
+        "ATTITUDE",
+        "LOCAL_POSITION_NED",
+        "ATT_POS_MOCAP",
+        "PENDULUM_MARKER",
+    }
+)
+MOCAP_ACCEPTS = frozenset({"ATT_POS_MOCAP", "PENDULUM_MARKER"})
+SUPPORTED_COMMANDS = frozenset({MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE})
+
+_ID = {
+    "SET_ATTITUDE_TARGET": _mod.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+    "COMMAND_LONG": _mod.MAVLINK_MSG_ID_COMMAND_LONG,
+    "COMMAND_ACK": _mod.MAVLINK_MSG_ID_COMMAND_ACK,
+    "HEARTBEAT": _mod.MAVLINK_MSG_ID_HEARTBEAT,
+    "ATTITUDE": _mod.MAVLINK_MSG_ID_ATTITUDE,
+    "LOCAL_POSITION_NED": _mod.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    "ATT_POS_MOCAP": _mod.MAVLINK_MSG_ID_ATT_POS_MOCAP,
+    "PENDULUM_MARKER": _mod.MAVLINK_MSG_ID_PENDULUM_MARKER,
+}
+_COMMAND_IDS = frozenset(_ID[n] for n in COMMAND_MESSAGES)
+_IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
+_NAN_COV = (math.nan,) + (0.0,) * 20
+_isfinite = math.isfinite
+_MAVError = _mod.MAVError
+_BadData = _mod.MAVLink_bad_data
+_Unknown = _mod.MAVLink_unknown
+_SIG_PREFIX = "Invalid signature"
+
+
+@dataclass(frozen=True, slots=True)
+class ThrustScale:
+    """Full-scale collective thrust: wire thrust 1.0 means ``full_scale_mps2``.
+
+    Attributes
+    ----------
+    full_scale_mps2 : float
+        Mass-normalised thrust [m/s^2] at wire thrust 1.0. No default: the caller
+        gives it (the harness passes the plant's ``a_max``; on a real vehicle it is
+        the vehicle's maximum thrust over its mass).
+    """
+
+    full_scale_mps2: float
+
+    def __post_init__(self) -> None:
+        if not (_isfinite(self.full_scale_mps2) and self.full_scale_mps2 > 0.0):
+            raise ValueError(f"full_scale_mps2 must be finite and > 0, got {self.full_scale_mps2}")
+
+
+@dataclass(slots=True)
+class LinkStats:
+    """Counters of one link end (mutable; read them, don't write them).
+
+    Attributes
+    ----------
+    sent : int
+        Frames packed by this end.
+    delivered : int
+        Messages handed to the application by :meth:`LinkEnd.feed`.
+    corrupted : int
+        Frames dropped for bad CRC, framing or length.
+    rejected : int
+        Well-formed frames refused; reasons in ``rejected_reasons``.
+    rejected_reasons : dict of str to int
+        Rejections by reason (see the module docstring).
+    thrust_clipped : int
+        Commands whose thrust was clipped into [0, 1] when packed.
+    stamp_age_sum_s, stamp_age_max_s : float
+        Sum and maximum of ``t_arrival - message time stamp`` [s] over delivered
+        messages that carry one (commands, mocap, marker, telemetry). Meaningful
+        when sender and receiver share a clock, as in co-simulation.
+    stamp_age_count : int
+        Number of messages in the age statistics.
+    """
+
+    sent: int = 0
+    delivered: int = 0
+    corrupted: int = 0
+    rejected: int = 0
+    rejected_reasons: dict[str, int] = field(default_factory=dict)
+    thrust_clipped: int = 0
+    stamp_age_sum_s: float = 0.0
+    stamp_age_max_s: float = 0.0
+    stamp_age_count: int = 0
+
+    @property
+    def mean_stamp_age_s(self) -> float:
+        """Mean age on arrival [s] (NaN before the first stamped message)."""
+        return self.stamp_age_sum_s / self.stamp_age_count if self.stamp_age_count else math.nan
+
+    def as_dict(self) -> dict[str, object]:
+        """Plain-dict copy, for logs and JSON."""
+        return {
+            "sent": self.sent,
+            "delivered": self.delivered,
+            "corrupted": self.corrupted,
+            "rejected": self.rejected,
+            "rejected_reasons": dict(self.rejected_reasons),
+            "thrust_clipped": self.thrust_clipped,
+            "mean_stamp_age_s": self.mean_stamp_age_s,
+            "max_stamp_age_s": self.stamp_age_max_s,
+        }
+
+
+class _SafeMAVLink(_mod.MAVLink):
+    """pymavlink's MAVLink with a signature check that verifies before it trusts.
+
+    pymavlink 2.4.50 stores a stream's time stamp *before* checking the HMAC, so one
+    forged frame with a far-future time stamp locks out the genuine sender. Here the
+    HMAC is checked first and only an authentic frame advances the stream.
+    """
+
+    sig_failure = ""
+
+    def check_signature(self, msgbuf, srcSystem, srcComponent):  # noqa: N803 - pymavlink API
+        signing = self.signing
+        h = hashlib.sha256(signing.secret_key)
+        h.update(msgbuf[:-6])
+        if h.digest()[:6] != msgbuf[-6:]:
+            self.sig_failure = "bad_signature"
+            return False
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream_key = (msgbuf[-13], srcSystem, srcComponent)
+        last = signing.stream_timestamps.get(stream_key)
+        if last is not None:
+            if timestamp <= last:
+                self.sig_failure = "replay"
+                return False
+        elif timestamp + 6_000_000 < signing.timestamp:  # new stream over 1 min old
+            self.sig_failure = "replay"
+            return False
+        signing.stream_timestamps[stream_key] = timestamp
+        if timestamp > signing.timestamp:
+            signing.timestamp = timestamp
+        return True
+
+
+def _check_ids(system_id: int, component_id: int) -> None:
+    if not (1 <= system_id <= 255 and 0 <= component_id <= 255):
+        raise ValueError(f"bad MAVLink ids system={system_id} component={component_id}")
+
+
+class LinkEnd:
+    """One end of a MAVLink 2 link: packs outgoing frames, parses incoming bytes.
+
+    Parameters
+    ----------
+    system_id, component_id : int
+        This end's MAVLink ids (e.g. vehicle 1/1, ground station 255/190).
+    peer_system, peer_component : int
+        The other end's ids: targets of outgoing commands and acks. Incoming
+        messages from another system are rejected (``foreign_system``) unless
+        ``peer_system`` is 0 (accept any).
+    accept : iterable of str
+        Message names this end delivers, a subset of the link's messages
+        (:data:`VEHICLE_ACCEPTS`, :data:`GROUND_ACCEPTS`, :data:`MOCAP_ACCEPTS`).
+    thrust_scale : ThrustScale or None
+        Full-scale thrust; required for packing or accepting commands.
+    signing : SigningConfig or None
+        MAVLink 2 signing of everything sent and required on everything received.
+    framing : {"datagram", "stream"}
+        ``"datagram"``: each :meth:`feed` call holds whole frames (UDP, the emulated
+        radio); a partial frame left at its end is dropped as corrupted.
+        ``"stream"``: bytes may split frames anywhere (serial).
+    """
+
+    def __init__(
+        self,
+        *,
+        system_id: int,
+        component_id: int,
+        peer_system: int,
+        peer_component: int,
+        accept: Iterable[str],
+        thrust_scale: ThrustScale | None,
+        signing: SigningConfig | None = None,
+        framing: Literal["datagram", "stream"] = "datagram",
+    ) -> None:
+        _check_ids(system_id, component_id)
+        if not (0 <= peer_system <= 255 and 0 <= peer_component <= 255):
+            raise ValueError(f"bad peer ids {peer_system}/{peer_component}")
+        accept = frozenset(accept)
+        unknown = accept - set(_ID)
+        if unknown:
+            raise ValueError(f"unknown message names in accept: {sorted(unknown)}")
+        if framing not in ("datagram", "stream"):
+            raise ValueError(f"framing must be 'datagram' or 'stream', got {framing!r}")
+        if thrust_scale is not None and not isinstance(thrust_scale, ThrustScale):
+            raise TypeError("thrust_scale must be a ThrustScale or None")
+        if "SET_ATTITUDE_TARGET" in accept and thrust_scale is None:
+            raise ValueError("an end that accepts SET_ATTITUDE_TARGET needs a thrust_scale")
+        self.system_id = system_id
+        self.component_id = component_id
+        self.peer_system = peer_system
+        self.peer_component = peer_component
+        self.accept = accept
+        self.thrust_scale = thrust_scale
+        self.signing = signing
+        self.framing = framing
+        self.stats = LinkStats()
+        self._full = thrust_scale.full_scale_mps2 if thrust_scale else math.nan
+        self._inv_full = 1.0 / self._full if thrust_scale else math.nan
+        self._datagram = framing == "datagram"
+        self._nbad = 0
+        self._handlers = {_ID[n]: getattr(self, "_on_" + n.lower()) for n in accept}
+        self._mav = self._new_mav()
+
+    def _new_mav(self) -> _SafeMAVLink:
+        mav = _SafeMAVLink(None, self.system_id, self.component_id)
+        mav.robust_parsing = True
+        s = self.signing
+        if s is not None:
+            mav.signing.secret_key = s.key
+            mav.signing.link_id = s.link_id
+            mav.signing.timestamp = s.initial_timestamp
+            mav.signing.sign_outgoing = True
+            if s.allow_unsigned:
+                ok = frozenset(getattr(_mod, "MAVLINK_MSG_ID_" + n) for n in s.allow_unsigned)
+                ok = ok - _COMMAND_IDS
+                mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in ok
+        return mav
+
+    # --- factories -------------------------------------------------------------------
+
+    @classmethod
+    def vehicle(
+        cls,
+        *,
+        thrust_scale: ThrustScale,
+        signing: SigningConfig | None = None,
+        system_id: int = 1,
+        component_id: int = 1,
+        ground_system: int = 255,
+        ground_component: int = 190,
+        framing: Literal["datagram", "stream"] = "datagram",
+    ) -> LinkEnd:
+        """The vehicle's radio end: accepts commands and heartbeats from the ground."""
+        return cls(
+            system_id=system_id,
+            component_id=component_id,
+            peer_system=ground_system,
+            peer_component=ground_component,
+            accept=VEHICLE_ACCEPTS,
+            thrust_scale=thrust_scale,
+            signing=signing,
+            framing=framing,
+        )
+
+    @classmethod
+    def ground(
+        cls,
+        *,
+        thrust_scale: ThrustScale,
+        signing: SigningConfig | None = None,
+        system_id: int = 255,
+        component_id: int = 190,
+        vehicle_system: int = 1,
+        vehicle_component: int = 1,
+        framing: Literal["datagram", "stream"] = "datagram",
+    ) -> LinkEnd:
+        """The ground station's radio end: sends commands, accepts telemetry and acks."""
+        return cls(
+            system_id=system_id,
+            component_id=component_id,
+            peer_system=vehicle_system,
+            peer_component=vehicle_component,
+            accept=GROUND_ACCEPTS - MOCAP_ACCEPTS,
+            thrust_scale=thrust_scale,
+            signing=signing,
+            framing=framing,
+        )
+
+    @classmethod
+    def mocap(
+        cls,
+        *,
+        system_id: int,
+        component_id: int,
+        peer_system: int,
+        signing: SigningConfig | None = None,
+        framing: Literal["datagram", "stream"] = "datagram",
+    ) -> LinkEnd:
+        """A motion-capture end: the sender (mocap system) or the ground's receiver."""
+        return cls(
+            system_id=system_id,
+            component_id=component_id,
+            peer_system=peer_system,
+            peer_component=0,
+            accept=MOCAP_ACCEPTS,
+            thrust_scale=None,
+            signing=signing,
+            framing=framing,
+        )
+
+    # --- housekeeping ----------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget parser state, sequence numbers, signing streams and statistics."""
+        self.stats = LinkStats()
+        self._mav = self._new_mav()
+
+    def update_signing_clock(self, unix_time_s: float) -> None:
+        """Raise the outgoing signing time stamp to the wall clock (real links only)."""
+        if self.signing is None:
+            raise ValueError("this link end has no signing configured")
+        ts = timestamp_from_unix(unix_time_s)
+        if ts > self._mav.signing.timestamp:
+            self._mav.signing.timestamp = ts
+
+    @property
+    def mavlink(self) -> _mod.MAVLink:
+        """The underlying pymavlink instance (for inspection; don't share it)."""
+        return self._mav
+
+    # --- packing -----------------------------------------------------------------------
+
+    def _finish(self, msg) -> bytes:
+        mav = self._mav
+        try:
+            buf = msg.pack(mav)
+        except struct.error as e:
+            raise ValueError(f"{msg.msgname}: field out of range: {e}") from None
+        mav.seq = (mav.seq + 1) & 0xFF
+        self.stats.sent += 1
+        return buf
+
+    def pack_command(
+        self, time_boot_ms: int, omega_flu: tuple[float, float, float], a_mps2: float
+    ) -> bytes:
+        """SET_ATTITUDE_TARGET frame for body rates (FLU) and thrust [m/s^2].
+
+        Parameters
+        ----------
+        time_boot_ms : int
+            Sender's time stamp [ms], 0..2^32-1.
+        omega_flu : tuple of 3 float
+            Body rates about body FLU x, y, z [rad/s]; must be finite.
+        a_mps2 : float
+            Mass-normalised collective thrust [m/s^2]; must be finite. Sent as
+            ``clip(a_mps2 / full_scale, 0, 1)`` (clips are counted).
+
+        Raises
+        ------
+        ValueError
+            Non-finite input, missing thrust scale, or a field out of range.
+        """
+        inv = self._inv_full
+        if inv != inv:
+            raise ValueError("pack_command needs a thrust_scale")
+        wx, wy, wz = omega_flu
+        if not (_isfinite(a_mps2) and _isfinite(wx) and _isfinite(wy) and _isfinite(wz)):
+            raise ValueError(f"non-finite command: omega={omega_flu}, a={a_mps2}")
+        th = a_mps2 * inv
+        if th < 0.0:
+            th = 0.0
+            self.stats.thrust_clipped += 1
+        elif th > 1.0:
+            th = 1.0
+            self.stats.thrust_clipped += 1
+        return self._finish(
+            _mod.MAVLink_set_attitude_target_message(
+                time_boot_ms,
+                self.peer_system,
+                self.peer_component,
+                ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+                _IDENTITY_Q,
+                wx,
+                -wy,
+                -wz,
+                th,
+            )
+        )
+
+    def pack_mocap(
+        self,
+        time_usec: int,
+        position_o: tuple[float, float, float],
+        quat_o_flu: tuple[float, float, float, float],
+    ) -> bytes:
+        """ATT_POS_MOCAP frame for a vehicle pose in O (ENU) [m], body FLU -> O."""
+        x, y, z = position_o
+        w, qx, qy, qz = quat_o_flu
+        s = 0.7071067811865476
+        return self._finish(
+            _mod.MAVLink_att_pos_mocap_message(
+                time_usec,
+                (s * (w + qz), s * (qx + qy), s * (qx - qy), s * (w - qz)),
+                y,
+                x,
+                -z,
+                _NAN_COV,
+            )
+        )
+
+    def pack_marker(
+        self, time_usec: int, marker_o: tuple[float, float, float], quality: int = 255
+    ) -> bytes:
+        """PENDULUM_MARKER frame for the marker position in O (ENU) [m]; quality 0 = lost."""
+        x, y, z = marker_o
+        return self._finish(_mod.MAVLink_pendulum_marker_message(time_usec, y, x, -z, quality))
+
+    def pack_heartbeat(
+        self, mav_type: int, autopilot: int, base_mode: int, custom_mode: int, system_status: int
+    ) -> bytes:
+        """HEARTBEAT frame (MAV_TYPE, MAV_AUTOPILOT, MAV_MODE_FLAG, custom mode, MAV_STATE)."""
+        return self._finish(
+            _mod.MAVLink_heartbeat_message(
+                mav_type, autopilot, base_mode, custom_mode, system_status, 3
+            )
+        )
+
+    def pack_command_long(
+        self, command: int, params: tuple[float, ...], confirmation: int = 0
+    ) -> bytes:
+        """COMMAND_LONG frame to the peer; ``params`` holds param1..param7 (shorter is 0-padded)."""
+        p = tuple(float(v) for v in params) + (0.0,) * (7 - len(params))
+        if len(p) != 7:
+            raise ValueError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
+        return self._finish(
+            _mod.MAVLink_command_long_message(
+                self.peer_system, self.peer_component, command, confirmation, *p
+            )
+        )
+
+    def pack_arm(self, arm: bool, confirmation: int = 0) -> bytes:
+        """MAV_CMD_COMPONENT_ARM_DISARM (400): param1 = 1 arm, 0 disarm."""
+        return self.pack_command_long(
+            MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0,), confirmation
+        )
+
+    def pack_set_mode(
+        self, custom_main_mode: int, custom_sub_mode: int = 0, confirmation: int = 0
+    ) -> bytes:
+        """MAV_CMD_DO_SET_MODE (176) with custom mode: p1 = 1, p2 = main, p3 = sub mode."""
+        return self.pack_command_long(
+            MAV_CMD_DO_SET_MODE,
+            (
+                float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                float(custom_main_mode),
+                float(custom_sub_mode),
+            ),
+            confirmation,
+        )
+
+    def pack_set_offboard(self, confirmation: int = 0) -> bytes:
+        """PX4 OFFBOARD: MAV_CMD_DO_SET_MODE, p1 = 1, p2 = 6."""
+        return self.pack_set_mode(PX4_CUSTOM_MAIN_MODE_OFFBOARD, 0, confirmation)
+
+    def pack_command_ack(
+        self, command: int, result: int, target_system: int, target_component: int
+    ) -> bytes:
+        """COMMAND_ACK frame (MAV_RESULT ``result``) for ``command`` to the given target."""
+        return self._finish(
+            _mod.MAVLink_command_ack_message(command, result, 0, 0, target_system, target_component)
+        )
+
+    def pack_attitude(
+        self,
+        time_boot_ms: int,
+        quat_o_flu: tuple[float, float, float, float],
+        omega_flu: tuple[float, float, float],
+    ) -> bytes:
+        """ATTITUDE telemetry: attitude body FLU -> O and body rates FLU [rad/s]."""
+        roll, pitch, yaw = _f.quat_to_euler_zyx(_f.quat_o_flu_to_ned_frd(quat_o_flu))
+        wx, wy, wz = omega_flu
+        return self._finish(
+            _mod.MAVLink_attitude_message(time_boot_ms, roll, pitch, yaw, wx, -wy, -wz)
+        )
+
+    def pack_local_position(
+        self,
+        time_boot_ms: int,
+        position_o: tuple[float, float, float],
+        velocity_o: tuple[float, float, float],
+    ) -> bytes:
+        """LOCAL_POSITION_NED telemetry from position [m] and velocity [m/s] in O (ENU)."""
+        x, y, z = position_o
+        vx, vy, vz = velocity_o
+        return self._finish(
+            _mod.MAVLink_local_position_ned_message(time_boot_ms, y, x, -z, vy, vx, -vz)
+        )
+
+    # --- receiving ---------------------------------------------------------------------
+
+    def _reject(self, reason: str) -> None:
+        st = self.stats
+        st.rejected += 1
+        st.rejected_reasons[reason] = st.rejected_reasons.get(reason, 0) + 1
+
+    def _age(self, age: float) -> None:
+        st = self.stats
+        st.stamp_age_sum_s += age
+        st.stamp_age_count += 1
+        if age > st.stamp_age_max_s:
+            st.stamp_age_max_s = age
+
+    def feed(self, data: bytes, t_arrival: float) -> list[Decoded]:
+        """Parse received bytes; return the messages delivered, in order.
+
+        Parameters
+        ----------
+        data : bytes
+            Received bytes: whole frames (``"datagram"``) or any chunk (``"stream"``).
+        t_arrival : float
+            Arrival time [s] on the receiver's clock (for the age statistics).
+
+        Returns
+        -------
+        list
+            Typed messages (see :mod:`flypend.link.messages`). Never raises on
+            bad input; corrupted and rejected frames are counted in :attr:`stats`.
+        """
+        mav = self._mav
+        out: list[Decoded] = []
+        n = len(data)
+        self._nbad = 0
+        # fast path: one whole MAVLink 2 frame, as the radio and UDP deliver it
+        if self._datagram and n >= 12 and data[0] == 0xFD and mav.buf_index == len(mav.buf):
+            flags = data[2]
+            if data[1] + (25 if flags & 1 else 12) == n:
+                if flags & 0xFE:
+                    self.stats.corrupted += 1
+                    return out
+                try:
+                    m = mav.decode(bytearray(data))
+                except _MAVError as e:
+                    self._bad(e.message, data)
+                    self.stats.corrupted += self._nbad
+                    return out
+                except Exception:
+                    self.stats.corrupted += 1
+                    return out
+                self._dispatch(m, t_arrival, out)
+                return out
+        try:
+            m = mav.parse_char(data)
+            while m is not None:
+                self._dispatch(m, t_arrival, out)
+                if mav.buf_index == len(mav.buf):
+                    break
+                m = mav.parse_char(b"")
+        except Exception:
+            self._nbad += 1
+            self._flush()
+        if self._datagram:
+            if len(mav.buf) != mav.buf_index:
+                self._nbad += 1
+                self._flush()
+            if self._nbad:
+                self.stats.corrupted += 1  # one per corrupted datagram
+        else:
+            self.stats.corrupted += self._nbad
+        return out
+
+    def _flush(self) -> None:
+        mav = self._mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = 8  # HEADER_LEN_V1 + 2, pymavlink's idle state
+
+    def _bad(self, reason: str, frame) -> None:
+        if reason.startswith(_SIG_PREFIX):
+            if len(frame) > 2 and not frame[2] & 1:
+                self._reject("unsigned")
+            else:
+                self._reject(self._mav.sig_failure or "bad_signature")
+            self._mav.sig_failure = ""
+        else:
+            self._nbad += 1
+
+    def _dispatch(self, m, t_arrival: float, out: list) -> None:
+        cls = m.__class__
+        if cls is _BadData:
+            self._bad(m.reason, m._msgbuf)
+            return
+        if cls is _Unknown:
+            self._reject("unknown_msgid")
+            return
+        buf = m._msgbuf
+        if buf[0] != 0xFD:
+            self._reject("mavlink1")
+            return
+        handler = self._handlers.get(m.id)
+        if handler is None:
+            self._reject("unexpected")
+            return
+        hdr = m._header
+        if self.peer_system and hdr.srcSystem != self.peer_system:
+            self._reject("foreign_system")
+            return
+        if m.id in _COMMAND_IDS and self.signing is not None and not m._signed:
+            self._reject("unsigned_command")  # e.g. through an allow_unsigned whitelist
+            return
+        r = handler(m, t_arrival)
+        if r is not None:
+            self.stats.delivered += 1
+            out.append(r)
+
+    def _for_us(self, m) -> bool:
+        if m.target_system != self.system_id or m.target_component not in (
+            self.component_id,
+            0,
+        ):
+            self._reject("not_for_us")
+            return False
+        return True
+
+    def _on_set_attitude_target(self, m, t):
+        if not self._for_us(m):
+            return None
+        if m.type_mask != ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+            self._reject("bad_type_mask")
+            return None
+        p, q, r, th = m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate, m.thrust
+        if not (_isfinite(p) and _isfinite(q) and _isfinite(r) and 0.0 <= th <= 1.0):
+            self._reject("bad_value")
+            return None
+        self._age(t - m.time_boot_ms * 1e-3)
+        return AttitudeTargetCmd(m.time_boot_ms, (p, -q, -r), th * self._full, m._signed)
+
+    def _on_att_pos_mocap(self, m, t):
+        w, x, y, z = m.q
+        nn = w * w + x * x + y * y + z * z
+        px, py, pz = m.x, m.y, m.z
+        if not (abs(nn - 1.0) < 1e-3 and _isfinite(px) and _isfinite(py) and _isfinite(pz)):
+            self._reject("bad_value")
+            return None
+        s = 0.7071067811865476
+        self._age(t - m.time_usec * 1e-6)
+        return MocapPose(
+            m.time_usec, (py, px, -pz), (s * (w + z), s * (x + y), s * (x - y), s * (w - z))
+        )
+
+    def _on_pendulum_marker(self, m, t):
+        x, y, z = m.x, m.y, m.z
+        if m.quality and not (_isfinite(x) and _isfinite(y) and _isfinite(z)):
+            self._reject("bad_value")
+            return None
+        self._age(t - m.time_usec * 1e-6)
+        return MarkerSample(m.time_usec, (y, x, -z), m.quality)
+
+    def _on_heartbeat(self, m, t):
+        h = m._header
+        return Heartbeat(
+            h.srcSystem,
+            h.srcComponent,
+            m.type,
+            m.autopilot,
+            m.base_mode,
+            m.custom_mode,
+            m.system_status,
+        )
+
+    def _on_command_long(self, m, t):
+        if not self._for_us(m):
+            return None
+        cmd = m.command
+        if cmd not in SUPPORTED_COMMANDS:
+            self._reject("unsupported_command")
+            return None
+        params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
+        if cmd == MAV_CMD_COMPONENT_ARM_DISARM and params[0] not in (0.0, 1.0):
+            self._reject("bad_value")
+            return None
+        if cmd == MAV_CMD_DO_SET_MODE and not (_isfinite(params[0]) and _isfinite(params[1])):
+            self._reject("bad_value")
+            return None
+        h = m._header
+        return CommandLong(cmd, params, m.confirmation, h.srcSystem, h.srcComponent, m._signed)
+
+    def _on_command_ack(self, m, t):
+        if m.target_system and m.target_system != self.system_id:
+            self._reject("not_for_us")
+            return None
+        h = m._header
+        return CommandAck(m.command, m.result, h.srcSystem, h.srcComponent)
+
+    def _on_attitude(self, m, t):
+        vals = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
+        if not all(map(_isfinite, vals)):
+            self._reject("bad_value")
+            return None
+        q = _f.quat_ned_frd_to_o_flu(_f.euler_zyx_to_quat(m.roll, m.pitch, m.yaw))
+        self._age(t - m.time_boot_ms * 1e-3)
+        return Attitude(m.time_boot_ms, q, (m.rollspeed, -m.pitchspeed, -m.yawspeed))
+
+    def _on_local_position_ned(self, m, t):
+        vals = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
+        if not all(map(_isfinite, vals)):
+            self._reject("bad_value")
+            return None
+        self._age(t - m.time_boot_ms * 1e-3)
+        return LocalPosition(m.time_boot_ms, (m.y, m.x, -m.z), (m.vy, m.vx, -m.vz))

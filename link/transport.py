@@ -1,0 +1,273 @@
+"""Wall-clock transports: UDP sockets, pymavlink connection strings, and radio emulation.
+
+Nothing here opens a socket in a constructor: :meth:`UdpTransport.open` and
+:meth:`MavutilTransport.open` do, explicitly, and the result is injected where it
+is needed. Sockets bind to 127.0.0.1 by default.
+
+- :class:`UdpTransport`: one UDP socket, datagram framing (one frame per datagram).
+- :class:`MavutilTransport`: any pymavlink ``mavutil`` connection string
+  (``udpin:0.0.0.0:14550``, ``udpout:127.0.0.1:14540``, ``tcp:127.0.0.1:5760``,
+  ``/dev/ttyUSB0`` with ``baud``) for real vehicles and SITL; raw bytes only, the
+  parsing stays in :class:`flypend.link.codec.LinkEnd`.
+- :class:`WallClockChannel`: puts the emulated radio (:class:`RadioModel`) in front
+  of any transport's send side: a scheduler thread hands each copy to the
+  transport at its emulated wall-clock arrival time.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import select
+import socket
+import threading
+import time
+from collections.abc import Callable
+from typing import Literal, Protocol, runtime_checkable
+
+from .radio import ChannelStats, RadioConfig, RadioModel
+
+__all__ = ["Transport", "UdpTransport", "MavutilTransport", "WallClockChannel"]
+
+
+@runtime_checkable
+class Transport(Protocol):
+    """Raw byte transport. ``framing`` tells the LinkEnd how to parse what it returns."""
+
+    framing: Literal["datagram", "stream"]
+
+    def send(self, data: bytes) -> None:
+        """Send bytes (best effort, never blocks for long)."""
+
+    def recv(self, timeout_s: float) -> bytes:
+        """Wait up to ``timeout_s`` [s]; return received bytes, ``b""`` on timeout."""
+
+    def close(self) -> None:
+        """Release the OS resources."""
+
+
+class UdpTransport:
+    """A UDP socket talking to one remote address.
+
+    Parameters
+    ----------
+    sock : socket.socket
+        A bound UDP socket (see :meth:`open`).
+    remote : (str, int) or None
+        Where :meth:`send` goes. None: reply to the last sender seen by
+        :meth:`recv` (like mavutil's ``udpin``); sends before that are dropped and
+        counted in ``unsent``.
+    """
+
+    framing: Literal["datagram", "stream"] = "datagram"
+
+    def __init__(self, sock: socket.socket, remote: tuple[str, int] | None) -> None:
+        self._sock = sock
+        self.remote = remote
+        self._fixed = remote is not None
+        self.unsent = 0
+
+    @classmethod
+    def open(
+        cls, local: tuple[str, int] = ("127.0.0.1", 0), remote: tuple[str, int] | None = None
+    ) -> UdpTransport:
+        """Bind a UDP socket to ``local`` (port 0: any free port) and wrap it."""
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind(local)
+            sock.setblocking(False)
+        except OSError:
+            sock.close()
+            raise
+        return cls(sock, remote)
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        """The bound ``(host, port)``."""
+        return self._sock.getsockname()
+
+    def send(self, data: bytes) -> None:
+        if self.remote is None:
+            self.unsent += 1
+            return
+        try:
+            self._sock.sendto(data, self.remote)
+        except (BlockingIOError, ConnectionRefusedError):
+            self.unsent += 1
+
+    def recv(self, timeout_s: float) -> bytes:
+        try:
+            data, addr = self._sock.recvfrom(65535)
+        except (BlockingIOError, ConnectionRefusedError):
+            r, _, _ = select.select([self._sock], [], [], max(timeout_s, 0.0))
+            if not r:
+                return b""
+            try:
+                data, addr = self._sock.recvfrom(65535)
+            except (BlockingIOError, ConnectionRefusedError):
+                return b""
+        if not self._fixed:
+            self.remote = addr
+        return data
+
+    def close(self) -> None:
+        self._sock.close()
+
+    def __enter__(self) -> UdpTransport:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class MavutilTransport:
+    """Raw bytes over a pymavlink ``mavutil`` connection (serial, UDP, TCP).
+
+    Parameters
+    ----------
+    conn : mavutil.mavfile
+        An open connection (see :meth:`open`).
+    framing : {"datagram", "stream"}
+        ``"datagram"`` for UDP, ``"stream"`` for serial and TCP.
+    """
+
+    def __init__(self, conn: object, framing: Literal["datagram", "stream"]) -> None:
+        self._conn = conn
+        self.framing = framing
+
+    @classmethod
+    def open(cls, device: str, *, baud: int = 57600) -> MavutilTransport:
+        """Open a mavutil connection string, e.g. ``udpin:0.0.0.0:14550`` or ``/dev/ttyUSB0``."""
+        from pymavlink import mavutil
+
+        conn = mavutil.mavlink_connection(device, baud=baud, autoreconnect=True)
+        framing: Literal["datagram", "stream"] = (
+            "datagram" if device.startswith(("udp", "udpin", "udpout", "udpbcast")) else "stream"
+        )
+        return cls(conn, framing)
+
+    def send(self, data: bytes) -> None:
+        self._conn.write(data)
+
+    def recv(self, timeout_s: float) -> bytes:
+        conn = self._conn
+        data = conn.recv(4096)
+        if not data and conn.select(max(timeout_s, 0.0)):
+            data = conn.recv(4096)
+        if isinstance(data, str):  # mavutil returns "" on EAGAIN
+            data = data.encode("latin-1")
+        return bytes(data)
+
+    def close(self) -> None:
+        self._conn.close()
+
+
+class WallClockChannel:
+    """The emulated radio on the wall clock, in front of a transport's send side.
+
+    :meth:`send` runs the radio model at ``clock()`` and queues each surviving copy;
+    a daemon thread hands it to ``transport.send`` at its arrival time. Latency in
+    :attr:`stats` is measured when the copy is handed over.
+
+    Parameters
+    ----------
+    transport : Transport
+        Where the copies go.
+    config : RadioConfig
+        Knobs.
+    seed : int
+        Seed of the radio model.
+    name : str
+        Channel name (part of the seed).
+    clock : callable
+        Wall clock [s], default ``time.monotonic``; outages use this clock.
+    """
+
+    def __init__(
+        self,
+        transport: Transport,
+        config: RadioConfig,
+        seed: int,
+        name: str,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._tx = transport
+        self._model = RadioModel(config, seed, name)
+        self._clock = clock
+        self._heap: list[tuple[float, int, float, bytes]] = []
+        self._seq = 0
+        self._pending = 0
+        self._cv = threading.Condition()
+        self._closed = False
+        self._thread: threading.Thread | None = None
+
+    @property
+    def stats(self) -> ChannelStats:
+        return self._model.stats
+
+    def start(self) -> WallClockChannel:
+        """Start the delivery thread (idempotent)."""
+        if self._thread is None:
+            self._thread = threading.Thread(
+                target=self._run, name=f"radio-{self._model.name}", daemon=True
+            )
+            self._thread.start()
+        return self
+
+    def _emit(self, arrival: float, t_send: float, frame: bytes) -> None:
+        self._seq += 1
+        self._pending += 1
+        heapq.heappush(self._heap, (arrival, self._seq, t_send, frame))
+
+    def send(self, data: bytes) -> None:
+        """Send ``data`` now, through the emulated radio."""
+        with self._cv:
+            if self._closed:
+                raise RuntimeError("channel is closed")
+            self._model.transmit(self._clock(), data, self._emit)
+            self._cv.notify()
+
+    def _run(self) -> None:
+        st = self._model.stats
+        while True:
+            with self._cv:
+                while not self._closed:
+                    wait = self._heap[0][0] - self._clock() if self._heap else math.inf
+                    if wait <= 0.0:
+                        break
+                    self._cv.wait(None if wait == math.inf else wait)
+                if self._closed:
+                    return
+                _, _, ts, frame = heapq.heappop(self._heap)
+            self._tx.send(frame)
+            lat = self._clock() - ts
+            with self._cv:
+                self._pending -= 1
+                st.delivered += 1
+                st.latency_sum_s += lat
+                if lat > st.latency_max_s:
+                    st.latency_max_s = lat
+
+    def flush(self, timeout_s: float) -> bool:
+        """Wait until nothing is in flight or ``timeout_s`` passed; True if empty."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            with self._cv:
+                if not self._pending:
+                    return True
+            time.sleep(0.001)
+        return False
+
+    def close(self) -> None:
+        """Stop the thread; copies still in flight are dropped. Does not close the transport."""
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+
+    def __enter__(self) -> WallClockChannel:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
