@@ -18,6 +18,7 @@ Only this module of ``flypend.fmu`` imports sympy.
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from pathlib import Path
 
@@ -41,6 +42,7 @@ _SYM = dict(
 )
 
 
+@functools.cache
 def derive() -> tuple[sp.Expr, sp.Expr]:
     """Return ``(r_dd, s_dd)`` from Lagrange's equations of (9).
 
