@@ -1,0 +1,121 @@
+"""MAVLink 2 signing on the command path: accepts what it must, rejects what it must."""
+
+from __future__ import annotations
+
+import base64
+import hashlib
+
+import pytest
+from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.signing import (
+    SigningConfig,
+    key_from_passphrase,
+    load_key,
+    timestamp_from_unix,
+)
+from pymavlink.dialects.v20 import common as stock
+
+SCALE = ThrustScale(20.0)
+KEY = bytes(range(32))
+OTHER = bytes(range(1, 33))
+T0 = timestamp_from_unix(1_800_000_000.0)
+
+
+def pair(vehicle_allow=frozenset(), ground_key=KEY, ground_ts=T0):
+    g = LinkEnd.ground(thrust_scale=SCALE, signing=SigningConfig(ground_key, 7, ground_ts))
+    v = LinkEnd.vehicle(
+        thrust_scale=SCALE, signing=SigningConfig(KEY, 1, T0, allow_unsigned=vehicle_allow)
+    )
+    return g, v
+
+
+def test_signed_command_is_accepted_and_marked():
+    g, v = pair()
+    buf = g.pack_command(1, (0.1, 0.2, 0.3), 10.0)
+    assert buf[2] & 1 and len(buf) == 51 + 13
+    (c,) = v.feed(buf, 0.0)
+    assert c.signed and c.a_mps2 == pytest.approx(10.0)
+    (arm,) = v.feed(g.pack_arm(True), 0.0)
+    assert arm.signed
+    # the stock common decoder still reads the signed frame
+    assert stock.MAVLink(None).parse_buffer(buf)[0].thrust == pytest.approx(0.5)
+
+
+def test_unsigned_wrong_key_and_replayed_commands_are_rejected():
+    g, v = pair()
+    plain = LinkEnd.ground(thrust_scale=SCALE)
+    assert v.feed(plain.pack_command(1, (0, 0, 0), 5.0), 0.0) == []
+    assert v.feed(plain.pack_arm(True), 0.0) == []
+    assert v.stats.rejected_reasons == {"unsigned": 2}
+    forger, _ = pair(ground_key=OTHER)
+    assert v.feed(forger.pack_command(2, (0, 0, 0), 5.0), 0.0) == []
+    assert v.stats.rejected_reasons["bad_signature"] == 1
+    good = g.pack_command(3, (0, 0, 0), 5.0)
+    assert len(v.feed(good, 0.0)) == 1
+    assert v.feed(good, 0.0) == []  # the same bytes again: a replay
+    older = SigningConfig(KEY, 7, T0 - 10)  # same stream, older time stamps
+    g_old = LinkEnd.ground(thrust_scale=SCALE, signing=older)
+    assert v.feed(g_old.pack_command(4, (0, 0, 0), 5.0), 0.0) == []
+    assert v.stats.rejected_reasons["replay"] == 2
+    # a new stream more than a minute behind the receiver's clock is a replay too
+    stale = LinkEnd.ground(thrust_scale=SCALE, signing=SigningConfig(KEY, 9, T0 - 7_000_000))
+    assert v.feed(stale.pack_command(5, (0, 0, 0), 5.0), 0.0) == []
+    assert v.stats.rejected_reasons["replay"] == 3
+    assert v.stats.delivered == 1
+    assert v.stats.rejected == 6
+    # the genuine stream carries on
+    assert len(v.feed(g.pack_command(6, (0, 0, 0), 5.0), 0.0)) == 1
+
+
+def test_a_forged_future_time_stamp_does_not_lock_out_the_real_sender():
+    g, v = pair()
+    forger = LinkEnd.ground(thrust_scale=SCALE, signing=SigningConfig(OTHER, 7, (1 << 48) - 1000))
+    assert v.feed(forger.pack_command(1, (0, 0, 0), 5.0), 0.0) == []
+    assert len(v.feed(g.pack_command(2, (0, 0, 0), 5.0), 0.0)) == 1
+
+
+def test_whitelist_hole_lets_no_command_through():
+    # pymavlink's allow_unsigned_callback accepts whitelisted ids even when wrongly signed:
+    g, v = pair(vehicle_allow=frozenset({"HEARTBEAT"}))
+    forger, _ = pair(ground_key=OTHER)
+    (hb,) = v.feed(forger.pack_heartbeat(6, 8, 0, 0, 4), 0.0)  # the documented hole
+    assert hb.system_id == 255
+    assert v.feed(forger.pack_command(1, (0, 0, 0), 5.0), 0.0) == []
+    assert v.feed(forger.pack_arm(True), 0.0) == []
+    assert v.stats.rejected_reasons == {"bad_signature": 2}
+    # commands can't be whitelisted at all...
+    for name in ("SET_ATTITUDE_TARGET", "COMMAND_LONG", "COMMAND_INT", "SET_MODE"):
+        with pytest.raises(ValueError, match="allow_unsigned may not contain"):
+            SigningConfig(KEY, 1, T0, allow_unsigned=frozenset({name}))
+    # ...and even a callback that lets everything through delivers no unsigned command
+    v.mavlink.signing.allow_unsigned_callback = lambda mav, msg_id: True
+    plain = LinkEnd.ground(thrust_scale=SCALE)
+    assert v.feed(forger.pack_command(2, (0, 0, 0), 5.0), 0.0) == []
+    assert v.feed(plain.pack_command(3, (0, 0, 0), 5.0), 0.0) == []
+    assert v.feed(plain.pack_arm(True), 0.0) == []
+    assert v.stats.rejected_reasons["unsigned_command"] == 3
+    assert v.stats.delivered == 1  # the heartbeat only
+
+
+def test_key_files(tmp_path):
+    raw = tmp_path / "raw.key"
+    raw.write_bytes(KEY)
+    hexf = tmp_path / "hex.key"
+    hexf.write_text(KEY.hex() + "\n")
+    b64 = tmp_path / "b64.key"
+    b64.write_text(base64.b64encode(KEY).decode() + "\n")
+    assert load_key(raw) == load_key(hexf) == load_key(b64) == KEY
+    for i, bad in enumerate((b"short", b"zz" * 32, base64.b64encode(KEY[:16]), b"")):
+        p = tmp_path / f"bad{i}.key"
+        p.write_bytes(bad)
+        with pytest.raises(ValueError, match="expected 32 raw bytes"):
+            load_key(p)
+    cfg = SigningConfig.from_file(hexf, link_id=3, initial_timestamp=T0)
+    assert cfg.key == KEY and str(KEY) not in repr(cfg) and KEY.hex() not in repr(cfg)
+    assert key_from_passphrase("secret") == hashlib.sha256(b"secret").digest()
+    with pytest.raises(ValueError, match="32 bytes"):
+        SigningConfig(b"x" * 31, 1, T0)
+    with pytest.raises(ValueError, match="link_id"):
+        SigningConfig(KEY, 256, T0)
+    assert timestamp_from_unix(1420070400.0) == 0
+    assert timestamp_from_unix(1420070401.0) == 100_000

@@ -1,0 +1,106 @@
+"""Wall-clock transports on loopback: UDP round trip, the radio on the wall clock, mavutil."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.radio import RadioConfig, VirtualChannel
+from flypend.link.transport import MavutilTransport, Transport, UdpTransport, WallClockChannel
+
+SCALE = ThrustScale(20.0)
+
+
+def recv_all(tr, n, timeout_s=3.0):
+    out = []
+    end = time.monotonic() + timeout_s
+    while len(out) < n and time.monotonic() < end:
+        data = tr.recv(0.05)
+        if data:
+            out.append((time.monotonic(), data))
+    return out
+
+
+def test_udp_loopback_round_trip_on_random_ports():
+    with UdpTransport.open() as a, UdpTransport.open() as b:
+        assert a.local_address[0] == "127.0.0.1" and a.local_address[1] != 0
+        assert isinstance(a, Transport)
+        a.remote = b.local_address
+        b_reply = b  # replies go to the last sender (udpin style)
+        g = LinkEnd.ground(thrust_scale=SCALE)
+        v = LinkEnd.vehicle(thrust_scale=SCALE)
+        a.send(g.pack_command(42, (0.1, 0.2, 0.3), 12.0))
+        a.send(g.pack_arm(True))
+        got = []
+        for t, data in recv_all(b, 2):
+            got += v.feed(data, t)
+        assert [type(m).__name__ for m in got] == ["AttitudeTargetCmd", "CommandLong"]
+        assert got[0].time_boot_ms == 42 and got[0].a_mps2 == pytest.approx(12.0)
+        b_reply.send(v.pack_command_ack(400, 0, 255, 190))
+        ((t, data),) = recv_all(a, 1)
+        (ack,) = g.feed(data, t)
+        assert ack.command == 400 and ack.result == 0
+        assert b.recv(0.01) == b""  # nothing more: a timeout gives empty bytes
+
+
+def test_udp_without_remote_drops_and_counts():
+    with UdpTransport.open() as a:
+        a.send(b"x")
+        assert a.unsent == 1
+
+
+def test_wall_clock_channel_applies_the_same_model():
+    cfg = RadioConfig(latency_s=0.02, loss_rate=0.3)
+    with UdpTransport.open() as rx, UdpTransport.open(remote=rx.local_address) as tx:
+        g = LinkEnd.ground(thrust_scale=SCALE)
+        v = LinkEnd.vehicle(thrust_scale=SCALE)
+        frames = [g.pack_command(i, (0.0, 0.0, 0.0), 5.0) for i in range(60)]
+        sent_at = {}
+        with WallClockChannel(tx, cfg, seed=9, name="uplink") as ch:
+            for i, fr in enumerate(frames):
+                sent_at[i] = time.monotonic()
+                ch.send(fr)
+            assert ch.flush(3.0)
+            got = []
+            for t, data in recv_all(rx, 60 - ch.stats.lost, timeout_s=3.0):
+                got += [(t, m) for m in v.feed(data, t)]
+        # the same seed on virtual time loses exactly the same frames
+        vc = VirtualChannel(cfg, 9, "uplink")
+        for i, fr in enumerate(frames):
+            vc.send(i * 0.001, fr)
+        expected = [int(m.time_boot_ms) for _, fr in vc.pop_due(1e9) for m in v.feed(fr, 0.0)]
+        assert [m.time_boot_ms for _, m in got] == expected
+        assert ch.stats.lost == vc.stats.lost > 0
+        # arrival never earlier than the emulated latency
+        assert all(t - sent_at[m.time_boot_ms] >= 0.02 for t, m in got)
+        assert ch.stats.mean_latency_s >= 0.02
+
+
+def test_wall_clock_channel_refuses_sends_after_close():
+    with UdpTransport.open() as tr:
+        ch = WallClockChannel(tr, RadioConfig.ideal(), seed=1, name="x").start()
+        ch.close()
+        with pytest.raises(RuntimeError, match="closed"):
+            ch.send(b"x")
+
+
+def test_mavutil_connection_strings_on_loopback():
+    with UdpTransport.open() as probe:
+        port = probe.local_address[1]
+    server = MavutilTransport.open(f"udpin:127.0.0.1:{port}")
+    client = MavutilTransport.open(f"udpout:127.0.0.1:{port}")
+    try:
+        assert server.framing == client.framing == "datagram"
+        g = LinkEnd.ground(thrust_scale=SCALE)
+        v = LinkEnd.vehicle(thrust_scale=SCALE)
+        client.send(g.pack_heartbeat(6, 8, 0, 0, 4))
+        ((t, data),) = recv_all(server, 1)
+        (hb,) = v.feed(data, t)
+        assert hb.system_id == 255
+        server.send(v.pack_heartbeat(2, 12, 0, 0, 3))  # back to the client that spoke
+        ((t, data),) = recv_all(client, 1)
+        assert g.feed(data, t)[0].mav_type == 2
+    finally:
+        server.close()
+        client.close()
