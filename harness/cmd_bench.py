@@ -1,0 +1,63 @@
+"""``flypend bench``: speed figures of the closed loop and of its parts."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+__all__ = ["register"]
+
+_TARGETS = ("closed-loop", "fmu", "link")
+
+
+def _bench(args: argparse.Namespace) -> int:
+    out: dict[str, object] = {}
+    if args.target in ("closed-loop", "all"):
+        from flypend.harness.bench import bench_closed_loop
+
+        out = bench_closed_loop(args.scenario, duration_s=args.duration, runs=args.runs)
+    parts = {}
+    if args.target in ("fmu", "all"):
+        from flypend.fmu import bench as fmu_bench
+
+        parts["fmu"] = fmu_bench.run()
+    if args.target in ("link", "all"):
+        from flypend.link import bench as link_bench
+
+        parts["link"] = link_bench.run()
+    if parts:
+        out = out | parts if out else parts
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    if "real_time_factor" in out:
+        print(
+            f"closed loop ({out['scenario']}, {out['duration_s']:g} s, MAVLink, "
+            f"{out['uplink_loss_rate']:.1%} loss, {out['closed_loop_latency_s'] * 1e3:.0f} ms):"
+            f" {out['real_time_factor']:.0f}x real time"
+        )
+        print(
+            f"bare FMU loop, {out['events_per_sim_s']:.0f} events/s:"
+            f" {out['bare_fmu_real_time_factor']:.0f}x real time;"
+            f" overhead ratio {out['overhead_ratio']:.1f}"
+        )
+    for name, figures in parts.items():
+        print(f"{name}:")
+        for key, value in figures.items():
+            print(f"  {key}: {value:.3g}" if isinstance(value, float) else f"  {key}: {value}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "bench",
+        help="benchmark the closed loop (default), the FMU or the link",
+        description="Real-time factor of the closed-loop circle run against the bare FMU "
+        "stepping loop; --target fmu|link|all for the parts.",
+    )
+    p.add_argument("--target", choices=(*_TARGETS, "all"), default="closed-loop")
+    p.add_argument("--scenario", default="circle", help="scenario for the closed loop")
+    p.add_argument("--duration", type=float, default=20.0, metavar="S", help="simulated s")
+    p.add_argument("--runs", type=int, default=5, help="timed runs (median reported)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=_bench)

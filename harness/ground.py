@@ -1,0 +1,144 @@
+"""The ground node: the controller behind its two MAVLink ends.
+
+It receives motion capture (ATT_POS_MOCAP + PENDULUM_MARKER) and the vehicle's
+telemetry, drives a :class:`flypend.controllers.interface.Controller`, and sends
+its commands (SET_ATTITUDE_TARGET) with heartbeats and the PX4 offboard handshake:
+the setpoint stream flows first, then DO_SET_MODE(OFFBOARD) is requested and
+re-requested while the vehicle's heartbeat or ACK says it is not in offboard.
+
+Like the vehicle node it is clock-agnostic: each call carries the time [s] of the
+clock that runs it. Frames: O (z up), body FLU.
+"""
+
+from __future__ import annotations
+
+import math
+
+from flypend.controllers.interface import Controller, MocapSample
+from flypend.link.codec import LinkEnd
+from flypend.link.messages import (
+    MAV_CMD_DO_SET_MODE,
+    MAV_RESULT_ACCEPTED,
+    PX4_CUSTOM_MAIN_MODE_OFFBOARD,
+    CommandAck,
+    Heartbeat,
+    MarkerSample,
+    MocapPose,
+)
+
+__all__ = ["GroundNode"]
+
+_NAN3 = (math.nan, math.nan, math.nan)
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
+
+
+class GroundNode:
+    """Controller + radio end + mocap end.
+
+    Parameters
+    ----------
+    controller : Controller
+        Any implementation of the controller protocol.
+    radio : LinkEnd
+        The ground's radio end (``LinkEnd.ground(...)``).
+    mocap : LinkEnd
+        The ground's motion-capture receiver (``LinkEnd.mocap(...)``).
+    request_offboard : bool
+        Run the offboard handshake (False if the vehicle starts in offboard).
+    stream_before_request_s : float
+        Setpoint streaming time before the first mode request [s].
+    retry_s : float
+        Period of mode requests while the vehicle is not in offboard [s].
+    """
+
+    def __init__(
+        self,
+        controller: Controller,
+        radio: LinkEnd,
+        mocap: LinkEnd,
+        *,
+        request_offboard: bool = True,
+        stream_before_request_s: float = 0.1,
+        retry_s: float = 0.5,
+    ) -> None:
+        self.controller = controller
+        self.radio = radio
+        self.mocap = mocap
+        self.request_offboard = request_offboard
+        self.stream_before_request_s = stream_before_request_s
+        self.retry_s = retry_s
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget everything: controller, link ends, handshake state."""
+        self.controller.reset()
+        self.radio.reset()
+        self.mocap.reset()
+        self._pose: MocapPose | None = None
+        self.vehicle_offboard = not self.request_offboard
+        self.vehicle_heartbeat: Heartbeat | None = None
+        self._first_tick = math.nan
+        self._last_request = -math.inf
+        self.last_command = (math.nan, math.nan, math.nan, math.nan)
+        self.events: list[tuple[float, str]] = []
+
+    def _flush_pose(self, marker: tuple[float, float, float]) -> None:
+        pose = self._pose
+        if pose is not None:
+            self._pose = None
+            self.controller.observe(
+                MocapSample(pose.time_usec * 1e-6, pose.position_o, pose.quat_o_flu, marker)
+            )
+
+    def receive_mocap(self, t: float, data: bytes) -> None:
+        """Handle mocap bytes arriving at ``t`` [s]: pose and marker make one sample."""
+        for msg in self.mocap.feed(data, t):
+            if type(msg) is MocapPose:
+                self._flush_pose(_NAN3)
+                self._pose = msg
+            elif type(msg) is MarkerSample:
+                pose = self._pose
+                if pose is not None and pose.time_usec == msg.time_usec:
+                    self._flush_pose(msg.marker_o if msg.quality else _NAN3)
+
+    def receive_radio(self, t: float, data: bytes) -> None:
+        """Handle telemetry bytes arriving at ``t`` [s]: heartbeats and ACKs."""
+        for msg in self.radio.feed(data, t):
+            kind = type(msg)
+            if kind is Heartbeat:
+                self.vehicle_heartbeat = msg
+                offboard = (msg.custom_mode >> 16) & 0xFF == PX4_CUSTOM_MAIN_MODE_OFFBOARD
+                if offboard != self.vehicle_offboard:
+                    self.events.append((t, f"vehicle offboard: {offboard}"))
+                self.vehicle_offboard = offboard
+            elif kind is CommandAck and msg.command == MAV_CMD_DO_SET_MODE:
+                if msg.result == MAV_RESULT_ACCEPTED and not self.vehicle_offboard:
+                    self.vehicle_offboard = True
+                    self.events.append((t, "offboard accepted"))
+
+    def tick(self, t: float) -> list[bytes]:
+        """One command period at ground time ``t`` [s]: the frames to send now."""
+        self._flush_pose(_NAN3)
+        cmd = self.controller.step(t)
+        self.last_command = (cmd.omega_x, cmd.omega_y, cmd.omega_z, cmd.a)
+        frames = [
+            self.radio.pack_command(
+                int(t * 1000.0) & 0xFFFFFFFF, (cmd.omega_x, cmd.omega_y, cmd.omega_z), cmd.a
+            )
+        ]
+        if self._first_tick != self._first_tick:
+            self._first_tick = t
+        if (
+            self.request_offboard
+            and not self.vehicle_offboard
+            and t - self._first_tick >= self.stream_before_request_s
+            and t - self._last_request >= self.retry_s
+        ):
+            self._last_request = t
+            frames.append(self.radio.pack_set_offboard())
+        return frames
+
+    def heartbeat(self) -> bytes:
+        """A ground-station HEARTBEAT frame."""
+        return self.radio.pack_heartbeat(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 4)

@@ -1,0 +1,445 @@
+"""The co-simulation master: FMU, link and controller on one virtual clock.
+
+Events, each at its exact time (no arrival is rounded onto a grid):
+
+- motion-capture samples at ``mocap.rate_hz`` (200 Hz): the plant is sampled, the
+  sample is framed (ATT_POS_MOCAP + PENDULUM_MARKER) and sent over the mocap
+  channel; the vehicle's on-board loop runs (failsafe levelling);
+- controller ticks at the controller's command rate (50 Hz): the ground node's
+  controller computes a command that is framed (SET_ATTITUDE_TARGET) and sent over
+  the radio uplink; a time-series row is logged;
+- telemetry (ATTITUDE + LOCAL_POSITION_NED) and heartbeats over the downlink,
+  heartbeats over the uplink;
+- every arrival of a frame on any channel, at its emulated arrival time.
+
+The FMU (through :class:`flypend.harness.plant.FmuPlant`, fmpy's FMU2Slave with
+variable communication steps) is advanced exactly to each event time. The
+controller sees only what the link delivers; the vehicle node sets the FMU inputs
+(zero-order hold). Periodic event times are ``k / rate``, never accumulated.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flypend.controllers.controller import PendulumController
+from flypend.controllers.modes import Mode
+from flypend.fmu import spec
+from flypend.harness import results
+from flypend.harness.ground import GroundNode
+from flypend.harness.plant import FmuPlant
+from flypend.harness.scenario import Scenario
+from flypend.harness.sensors import MocapSampler
+from flypend.harness.vehicle import VehicleMode, VehicleNode
+from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.radio import VirtualChannel, channel_record
+
+__all__ = ["RunResult", "Runner", "TIMESERIES_COLUMNS"]
+
+MOCAP_SYSTEM, MOCAP_COMPONENT = 1, 197
+VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
+GROUND_SYSTEM, GROUND_COMPONENT = 255, 190
+
+_PLANT_COLUMNS = tuple(v.name for v in spec.OUTPUTS if v.type == "Real")
+_ERROR_COLUMNS = (
+    "x_err", "y_err", "z_err", "r_err", "s_err",
+    "u_err", "v_err", "w_err", "p_err", "q_err",
+)  # fmt: skip
+_EST_COLUMNS = tuple(
+    f"est_{n}"
+    for n in (
+        "x", "y", "z", "vx", "vy", "vz", "alpha", "beta", "gamma", "r", "s", "r_dot", "s_dot",
+    )
+)  # fmt: skip
+#: Columns of ``timeseries.csv``, in order. Units: SI, frame O; ``*_err`` are the
+#: true errors (plant outputs minus the controller's nominal), in O for x..s and in
+#: the rotating frame C for u..q; ``est_*`` the controller's estimates; ``cmd_*``
+#: the command the ground sent at that tick; ``in_*`` what the vehicle applied.
+TIMESERIES_COLUMNS: tuple[str, ...] = (
+    ("t",)
+    + _PLANT_COLUMNS
+    + ("pendulum_dropped", "zeta", "on_vehicle", "held")
+    + ("mode", "balancing", "circling", "vehicle_mode", "failsafe", "eta")
+    + ("nom_x", "nom_y", "nom_z", "nom_r", "nom_s")
+    + _ERROR_COLUMNS
+    + _EST_COLUMNS
+    + ("cmd_omega_x", "cmd_omega_y", "cmd_omega_z", "cmd_a")
+    + ("in_omega_x", "in_omega_y", "in_omega_z", "in_a")
+)
+
+
+@dataclass
+class RunResult:
+    """What one run produced.
+
+    Attributes
+    ----------
+    summary : dict
+        The ``summary.json`` content.
+    timeseries : results.TimeSeries
+        The logged rows (``TIMESERIES_COLUMNS``).
+    events : list of (float, str)
+        Mode changes and failsafe events of the vehicle and the ground, in time order.
+    out_dir : Path or None
+        Where the files went, if anywhere.
+    figures : list of Path
+        The figures drawn.
+    """
+
+    summary: dict[str, Any]
+    timeseries: results.TimeSeries
+    events: list[tuple[float, str]]
+    out_dir: Path | None = None
+    figures: list[Path] = field(default_factory=list)
+
+
+class Runner:
+    """Runs scenarios on one FMU instance, reset between runs.
+
+    Parameters
+    ----------
+    plant : FmuPlant, optional
+        An existing plant; by default one is built and instantiated on first use.
+    """
+
+    def __init__(self, plant: FmuPlant | None = None) -> None:
+        self._plant = plant
+
+    @property
+    def plant(self) -> FmuPlant:
+        if self._plant is None:
+            self._plant = FmuPlant()
+        return self._plant
+
+    def close(self) -> None:
+        if self._plant is not None:
+            self._plant.close()
+            self._plant = None
+
+    def run(
+        self,
+        scenario: Scenario,
+        out_dir: Path | None = None,
+        *,
+        progress: bool = False,
+        figures: bool = True,
+    ) -> RunResult:
+        """Co-simulate ``scenario``; write results into ``out_dir`` if given.
+
+        Parameters
+        ----------
+        scenario : Scenario
+            The validated set-up (``load_scenario``).
+        out_dir : Path, optional
+            Run directory: ``timeseries.csv``, ``summary.json``, ``figures/*.png``.
+        progress : bool
+            Show a progress bar (for interactive terminals).
+        figures : bool
+            Draw the paper's figures into ``out_dir/figures``.
+        """
+        wall0 = time.perf_counter()
+        sim = _Simulation(self.plant, scenario)
+        ts = sim.run(progress)
+        wall = time.perf_counter() - wall0
+        summary = sim.summary(ts, wall)
+        res = RunResult(summary, ts, sim.events())
+        if out_dir is not None:
+            out_dir = Path(out_dir)
+            ts.write(out_dir / "timeseries.csv")
+            if figures:
+                from flypend.harness.figures import draw_figures
+
+                res.figures = draw_figures(ts, summary["kind"], out_dir)
+            results.write_json(out_dir / "summary.json", summary)
+            res.out_dir = out_dir
+        return res
+
+
+def _split_plant_values(values: dict[str, float | bool]) -> tuple[dict, dict]:
+    params = {k: v for k, v in values.items() if spec.BY_NAME[k].causality == "parameter"}
+    starts = {k: v for k, v in values.items() if k not in params}
+    return params, starts
+
+
+class _Simulation:
+    """One run: builds the nodes and channels for a scenario and steps the events."""
+
+    def __init__(self, plant: FmuPlant, sc: Scenario) -> None:
+        self.plant = plant
+        self.sc = sc
+        params, starts = _split_plant_values(sc.plant_values())
+        self.g = float(params.get("g", spec.default("g")))
+        self.L = float(params.get("L", spec.default("L")))
+        a_max = float(params.get("a_max", spec.default("a_max")))
+        hand = sc.hand
+        starts = {"r": hand.r0_m, "s": hand.s0_m} | starts
+        plant.reset(params, starts)
+        plant.set_held(True)
+        self.held = True
+
+        seeds = np.random.SeedSequence(sc.seed).generate_state(4)
+        scale = ThrustScale(a_max)
+        self.uplink = VirtualChannel(sc.uplink, int(seeds[0]), "uplink")
+        self.downlink = VirtualChannel(sc.downlink, int(seeds[1]), "downlink")
+        self.mocap_ch = VirtualChannel(sc.mocap.link, int(seeds[2]), "mocap")
+        self.vehicle = VehicleNode(
+            LinkEnd.vehicle(thrust_scale=scale),
+            hover_thrust=self.g,
+            failsafe_timeout_s=sc.vehicle.failsafe_timeout_s,
+            level_gain_per_s=sc.vehicle.level_gain_per_s,
+            armed=True,
+            offboard=sc.vehicle.start_offboard,
+        )
+        self.controller = PendulumController(sc.controller)
+        self.ground = GroundNode(
+            self.controller,
+            LinkEnd.ground(thrust_scale=scale),
+            LinkEnd.mocap(
+                system_id=GROUND_SYSTEM, component_id=GROUND_COMPONENT, peer_system=MOCAP_SYSTEM
+            ),
+            request_offboard=not sc.vehicle.start_offboard,
+        )
+        self.mocap_end = LinkEnd.mocap(
+            system_id=MOCAP_SYSTEM, component_id=MOCAP_COMPONENT, peer_system=GROUND_SYSTEM
+        )
+        self.mocap_rate = sc.mocap.rate_hz
+        self.ctrl_rate = sc.controller.timing.command_rate
+        n_mocap = int(math.ceil(sc.duration_s * self.mocap_rate)) + 2
+        idx = {name: i for i, name in enumerate(plant.output_names)}
+        self.idx = idx
+        self.sampler = MocapSampler(
+            idx,
+            position_noise_m=sc.mocap.position_noise_m,
+            attitude_noise_rad=sc.mocap.attitude_noise_rad,
+            marker_noise_m=sc.mocap.marker_noise_m,
+            attitude_bias_rad=sc.biases.attitude_bias_rad if sc.biases.enabled else (0, 0, 0),
+            seed=int(seeds[3]),
+            capacity=n_mocap,
+        )
+        circle = sc.controller.circle()
+        self.circle_omega = circle.omega if circle is not None else 0.0
+        self.circle_start = sc.controller.circle_start
+        n_rows = int(math.ceil(sc.duration_s * self.ctrl_rate)) + 3
+        self.ts = results.TimeSeries.empty(TIMESERIES_COLUMNS, n_rows)
+        self.col = {c: i for i, c in enumerate(TIMESERIES_COLUMNS)}
+        self.inputs = (0.0, 0.0, 0.0, self.g)
+        self.dropped_at: float | None = None
+        self.on_vehicle = hand.place_at_s <= 0.0
+        self.released_at: float | None = None
+        self._engaged_at: float | None = None
+
+    # --- the event loop --------------------------------------------------------------
+
+    def run(self, progress: bool) -> results.TimeSeries:
+        plant, sc = self.plant, self.sc
+        up, down, mo = self.uplink, self.downlink, self.mocap_ch
+        vehicle, ground = self.vehicle, self.ground
+        t_end = sc.duration_s
+        r_mocap, r_ctrl = self.mocap_rate, self.ctrl_rate
+        r_tel, r_hb = sc.vehicle.telemetry_rate_hz, sc.vehicle.heartbeat_rate_hz
+        k_mocap = k_ctrl = k_tel = k_hb = 0
+        t_mocap = t_ctrl = t_tel = t_hb = 0.0
+        t_place = sc.hand.place_at_s
+        release_delay = sc.hand.release_delay_s
+        inf = math.inf
+        plant.set_command(*self.inputs)
+        bar = _progress(progress, t_end, sc.name)
+        next_bar = 1.0
+        t = 0.0
+        steps = 0
+        while True:
+            t_next = min(t_mocap, t_ctrl, t_tel, t_hb, t_end)
+            a = up.next_arrival()
+            if a < t_next:
+                t_next = a
+            a = down.next_arrival()
+            if a < t_next:
+                t_next = a
+            a = mo.next_arrival()
+            if a < t_next:
+                t_next = a
+            if t_next > plant.time:
+                steps += 1
+                if not plant.step_to(t_next):
+                    self.dropped_at = plant.time
+                    self._log(plant.time)
+                    break
+            t = t_next
+            if t >= t_end:
+                self._log(t)
+                break
+            if bar is not None and t >= next_bar:
+                bar.update(int(t) - bar.n)
+                next_bar = math.floor(t) + 1.0
+
+            if up.next_arrival() <= t:
+                for ta, data in up.pop_due(t):
+                    vehicle.receive(ta, data)
+                if vehicle.outbox:
+                    for frame in vehicle.outbox:
+                        down.send(t, frame)
+                    vehicle.outbox.clear()
+                self._actuate(t, plant.read())
+            if down.next_arrival() <= t:
+                for ta, data in down.pop_due(t):
+                    ground.receive_radio(ta, data)
+            if mo.next_arrival() <= t:
+                for ta, data in mo.pop_due(t):
+                    ground.receive_mocap(ta, data)
+
+            if t == t_mocap:
+                out = plant.read()
+                if not self.on_vehicle and t >= t_place:
+                    self.on_vehicle = True
+                pos, quat, marker = self.sampler.sample(out)
+                usec = int(round(t * 1e6))
+                mend = self.mocap_end
+                mo.send(t, mend.pack_mocap(usec, pos, quat))
+                mo.send(t, mend.pack_marker(usec, marker, 255 if self.on_vehicle else 0))
+                self._actuate(t, out)
+                k_mocap += 1
+                t_mocap = k_mocap / r_mocap
+            if t == t_ctrl:
+                for frame in ground.tick(t):
+                    up.send(t, frame)
+                if self.held and self.on_vehicle:
+                    if self.controller.mode.balancing:
+                        if self._engaged_at is None:
+                            self._engaged_at = t
+                        if t - self._engaged_at >= release_delay:
+                            plant.set_held(False)
+                            self.held = False
+                            self.released_at = t
+                self._log(t)
+                k_ctrl += 1
+                t_ctrl = k_ctrl / r_ctrl
+            if t == t_tel:
+                out = plant.read()
+                idx = self.idx
+                quat = (out[idx["qw"]], out[idx["qx"]], out[idx["qy"]], out[idx["qz"]])
+                omega = (out[idx["omega_x"]], out[idx["omega_y"]], out[idx["omega_z"]])
+                pos = (out[idx["x"]], out[idx["y"]], out[idx["z"]])
+                vel = (out[idx["vx"]], out[idx["vy"]], out[idx["vz"]])
+                for frame in vehicle.telemetry(t, quat, omega, pos, vel):
+                    down.send(t, frame)
+                k_tel += 1
+                t_tel = k_tel / r_tel
+            if t == t_hb:
+                down.send(t, vehicle.heartbeat())
+                up.send(t, ground.heartbeat())
+                k_hb += 1
+                t_hb = k_hb / r_hb
+            if t_mocap == inf:  # pragma: no cover - guards a zero rate
+                break
+        if bar is not None:
+            bar.update(bar.total - bar.n)
+            bar.close()
+        self.plant_steps = steps
+        return self.ts
+
+    def _actuate(self, t: float, out: np.ndarray) -> None:
+        idx = self.idx
+        quat = (out[idx["qw"]], out[idx["qx"]], out[idx["qy"]], out[idx["qz"]])
+        inputs = self.vehicle.control(t, quat)
+        if inputs != self.inputs:
+            self.inputs = inputs
+            self.plant.set_command(*inputs)
+
+    # --- logging -----------------------------------------------------------------------
+
+    def _log(self, t: float) -> None:
+        if self.ts.n >= self.ts.data.shape[0]:
+            return
+        out = self.plant.read()
+        row = self.ts.row()
+        c = self.col
+        n_plant = len(_PLANT_COLUMNS)
+        row[0] = t
+        row[1 : 1 + n_plant] = out
+        r, s = out[self.idx["r"]], out[self.idx["s"]]
+        dropped = self.dropped_at is not None or self.plant.dropped
+        row[c["pendulum_dropped"]] = dropped
+        row[c["zeta"]] = math.sqrt(max(self.L * self.L - r * r - s * s, 0.0))
+        row[c["on_vehicle"]] = self.on_vehicle
+        row[c["held"]] = self.held
+        d = self.controller.diagnostics()
+        mode = Mode(int(d.get("mode", 0)))
+        row[c["mode"]] = int(mode)
+        row[c["balancing"]] = mode.balancing
+        row[c["circling"]] = mode is Mode.CIRCLING
+        row[c["vehicle_mode"]] = int(self.vehicle.mode)
+        row[c["failsafe"]] = self.vehicle.mode in (VehicleMode.FAILSAFE, VehicleMode.LAND)
+        eta = self.circle_omega * (t - self.circle_start) if mode is Mode.CIRCLING else 0.0
+        row[c["eta"]] = eta
+        nom = [d.get(k, math.nan) for k in ("nom_x", "nom_y", "nom_z", "nom_r", "nom_s")]
+        i = c["nom_x"]
+        row[i : i + 5] = nom
+        ex = out[self.idx["x"]] - nom[0]
+        ey = out[self.idx["y"]] - nom[1]
+        ez = out[self.idx["z"]] - nom[2]
+        er, es = (r - nom[3], s - nom[4]) if self.on_vehicle else (math.nan, math.nan)
+        ce, se = math.cos(eta), math.sin(eta)
+        i = c["x_err"]
+        row[i : i + 10] = (
+            ex, ey, ez, er, es,
+            ce * ex + se * ey, -se * ex + ce * ey, ez,
+            ce * er + se * es, -se * er + ce * es,
+        )  # fmt: skip
+        i = c["est_x"]
+        row[i : i + len(_EST_COLUMNS)] = [d.get(k, math.nan) for k in _EST_COLUMNS]
+        i = c["cmd_omega_x"]
+        row[i : i + 4] = self.ground.last_command
+        i = c["in_omega_x"]
+        row[i : i + 4] = self.inputs
+
+    # --- results -----------------------------------------------------------------------
+
+    def events(self) -> list[tuple[float, str]]:
+        ev = [(t, f"vehicle: {m}") for t, m in self.vehicle.events]
+        ev += [(t, f"ground: {m}") for t, m in self.ground.events]
+        if self.released_at is not None:
+            ev.append((self.released_at, "hand: released the pendulum"))
+        if self.dropped_at is not None:
+            ev.append((self.dropped_at, "plant: pendulum dropped"))
+        return sorted(ev)
+
+    def summary(self, ts: results.TimeSeries, wall_s: float) -> dict[str, Any]:
+        sc = self.sc
+        sim_time = float(ts["t"][-1]) if ts.n else 0.0
+        metrics = results.summary_metrics(ts)
+        vehicle_rx = self.vehicle.link.stats
+        ground_rx = self.ground.radio.stats
+        mocap_rx = self.ground.mocap.stats
+        return {
+            "scenario": sc.name,
+            "kind": sc.controller.scenario,
+            "seed": sc.seed,
+            "sim_time_s": sim_time,
+            "wall_time_s": wall_s,
+            "real_time_factor": sim_time / wall_s if wall_s > 0 else math.inf,
+            "plant_steps": self.plant_steps,
+            **metrics,
+            "released_at_s": self.released_at,
+            "failsafe": any("FAILSAFE" in m for _, m in self.vehicle.events),
+            "link": {
+                "uplink": channel_record(self.uplink.stats, vehicle_rx),
+                "downlink": channel_record(self.downlink.stats, ground_rx),
+                "mocap": channel_record(self.mocap_ch.stats, mocap_rx),
+            },
+            "events": [{"t": t, "event": m} for t, m in self.events()],
+            "config": sc.to_dict(),
+        }
+
+
+def _progress(enabled: bool, total: float, name: str):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=int(math.ceil(total)), desc=name, unit="sim s", leave=False)

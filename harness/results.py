@@ -1,0 +1,197 @@
+"""Run results: the time series, the summary figures computed from it, atomic files.
+
+Every file is written to a temporary name in its target folder and moved into place
+with :func:`os.replace`, so a crash never leaves a half-written result file.
+``summary.json`` is written last: a run directory without it is incomplete.
+
+Units are SI throughout; positions in frame O (z up).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "TimeSeries",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "read_timeseries",
+    "summary_metrics",
+    "write_json",
+]
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and an atomic rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return _jsonable(value.item())
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def write_json(path: Path, data: Mapping[str, Any]) -> None:
+    """Write ``data`` as indented JSON atomically; NaN and inf become null."""
+    atomic_write_text(path, json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n")
+
+
+@dataclass
+class TimeSeries:
+    """Named columns of equal length, preallocated for a known number of rows.
+
+    Parameters
+    ----------
+    columns : sequence of str
+        Column names, in file order.
+    capacity : int
+        Maximum number of rows.
+    """
+
+    columns: tuple[str, ...]
+    data: np.ndarray
+    n: int = 0
+
+    @classmethod
+    def empty(cls, columns: Sequence[str], capacity: int) -> TimeSeries:
+        cols = tuple(columns)
+        if len(set(cols)) != len(cols):
+            dup = sorted({c for c in cols if cols.count(c) > 1})
+            raise ValueError(f"duplicate time-series columns: {', '.join(dup)}")
+        return cls(cols, np.full((capacity, len(cols)), np.nan))
+
+    def row(self) -> np.ndarray:
+        """Return the next row to fill (a view); the row is committed at once."""
+        if self.n >= self.data.shape[0]:
+            raise ValueError(f"time series full at {self.n} rows")
+        out = self.data[self.n]
+        self.n += 1
+        return out
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.data[: self.n, self.columns.index(name)]
+        except ValueError:
+            raise KeyError(f"no column {name!r}") from None
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.columns
+
+    def to_csv(self) -> str:
+        """The table as CSV text, with a header line; NaN is written as ``nan``."""
+        buf = io.StringIO()
+        buf.write(",".join(self.columns) + "\n")
+        np.savetxt(buf, self.data[: self.n], delimiter=",", fmt="%.9g")
+        return buf.getvalue()
+
+    def write(self, path: Path) -> None:
+        """Write the CSV atomically."""
+        atomic_write_text(path, self.to_csv())
+
+
+def read_timeseries(path: Path) -> TimeSeries:
+    """Read a ``timeseries.csv`` written by :meth:`TimeSeries.write`."""
+    path = Path(path)
+    with path.open() as fh:
+        header = next(csv.reader(fh))
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    if data.size and data.shape[1] != len(header):
+        raise ValueError(f"{path}: {data.shape[1]} values per row for {len(header)} columns")
+    data = data.reshape(-1, len(header))
+    return TimeSeries(tuple(header), data, data.shape[0])
+
+
+def _rms(values: np.ndarray) -> float:
+    values = values[np.isfinite(values)]
+    return float(np.sqrt(np.mean(values**2))) if values.size else math.nan
+
+
+def summary_metrics(ts: TimeSeries, *, steady_window_s: float = 3.0) -> dict[str, Any]:
+    """Compute the summary figures of a run from its time series alone.
+
+    Parameters
+    ----------
+    ts : TimeSeries
+        Needs columns ``t``, ``balancing`` (1 while the balance controller is
+        engaged), ``on_vehicle`` (1 while the pendulum is on the vehicle),
+        ``pendulum_dropped``, ``x_err y_err z_err`` and ``r_err s_err`` (true
+        errors against the nominal trajectory, frame O [m]) and ``r s`` and
+        ``zeta`` (pendulum relative position [m]).
+    steady_window_s : float
+        Length of the final window [s] over which the steady offset is taken.
+
+    Returns
+    -------
+    dict
+        ``balanced`` (engaged and never dropped), ``engaged_at_s``,
+        ``dropped_at_s`` (None if never), ``max_pendulum_angle_deg`` (from the
+        vertical, while on the vehicle), ``rms_position_error_m`` (3-D, while
+        balancing), ``steady_position_error_m`` (norm of the mean 3-D error over
+        the final window, while balancing), ``rms_pendulum_error_m`` (norm of
+        (r~, s~), while balancing).
+    """
+    t = ts["t"]
+    balancing = ts["balancing"] > 0.5
+    dropped = ts["pendulum_dropped"] > 0.5
+    on = ts["on_vehicle"] > 0.5
+    engaged_at = float(t[np.argmax(balancing)]) if balancing.any() else None
+    dropped_at = float(t[np.argmax(dropped)]) if dropped.any() else None
+    angle = np.degrees(np.arctan2(np.hypot(ts["r"], ts["s"]), ts["zeta"]))
+    max_angle = float(np.max(angle[on])) if on.any() else math.nan
+    bal = balancing & ~dropped
+    err = np.stack([ts["x_err"], ts["y_err"], ts["z_err"]], axis=1)[bal]
+    pend = np.hypot(ts["r_err"], ts["s_err"])[bal]
+    rms_pos = _rms(np.linalg.norm(err, axis=1)) if len(err) else math.nan
+    steady = math.nan
+    if len(err):
+        tb = t[bal]
+        window = tb >= tb[-1] - steady_window_s
+        steady = float(np.linalg.norm(np.mean(err[window], axis=0)))
+    return {
+        "balanced": engaged_at is not None and dropped_at is None,
+        "engaged_at_s": engaged_at,
+        "dropped_at_s": dropped_at,
+        "max_pendulum_angle_deg": max_angle,
+        "rms_position_error_m": rms_pos,
+        "steady_position_error_m": steady,
+        "rms_pendulum_error_m": _rms(pend),
+    }

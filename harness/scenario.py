@@ -1,0 +1,369 @@
+"""Scenarios: TOML files in ``harness/scenarios/`` turned into validated, frozen configs.
+
+A scenario file has top-level keys ``name``, ``duration_s`` and ``seed`` and one table
+per part of the set-up::
+
+    [controller]  -> flypend.controllers.ControllerConfig  (the ground-side controller)
+    [uplink]      -> flypend.link.radio.RadioConfig        (commands over the radio)
+    [downlink]    -> flypend.link.radio.RadioConfig        (telemetry over the radio)
+    [mocap]       -> MocapConfig, with [mocap.link] a RadioConfig (the wired mocap feed)
+    [vehicle]     -> VehicleConfig                         (the vehicle node's on-board logic)
+    [hand]        -> HandConfig                            (placing the pendulum by hand)
+    [biases]      -> BiasConfig                            (paper-like sensor biases)
+    [plant]       -> FMU parameters and start values by their FMU names
+
+Overrides are dotted keys (``uplink.loss=0.05``); values are TOML literals. Every
+unknown key, in a file or an override, is an error that names it and lists the
+known ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from flypend.controllers.controller import ControllerConfig
+from flypend.fmu import spec
+from flypend.link.radio import RadioConfig
+
+__all__ = [
+    "BiasConfig",
+    "HandConfig",
+    "MocapConfig",
+    "Scenario",
+    "ScenarioError",
+    "VehicleConfig",
+    "builtin_scenarios",
+    "load_scenario",
+    "parse_override",
+]
+
+SCENARIO_DIR = Path(__file__).with_name("scenarios")
+
+
+class ScenarioError(ValueError):
+    """A scenario file or override is invalid; the message says where and why."""
+
+
+def _finite(name: str, value: float, *, positive: bool = False, nonneg: bool = False) -> None:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if positive and value <= 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    if nonneg and value < 0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+
+
+def _vec3(name: str, value: Any) -> tuple[float, float, float]:
+    vec = tuple(value)
+    if len(vec) != 3:
+        raise ValueError(f"{name} must have 3 elements, got {len(vec)}")
+    for i, v in enumerate(vec):
+        _finite(f"{name}[{i}]", v)
+    return (float(vec[0]), float(vec[1]), float(vec[2]))
+
+
+@dataclass(frozen=True)
+class HandConfig:
+    """A hand that places the pendulum on the vehicle and lets go (paper VI-B).
+
+    Before ``place_at_s`` the pendulum is not on the vehicle: the FMU holds it and
+    motion capture does not see its marker. From ``place_at_s`` it is held near
+    upright at ``(r0_m, s0_m)`` (FMU input ``pendulum_held``) and visible; the hand
+    lets go ``release_delay_s`` after the controller reports that balancing is
+    engaged.
+    """
+
+    place_at_s: float = 4.25  # s, paper VI-B (about 4.25 s)
+    r0_m: float = 0.015  # m, pendulum offset while held, assumed
+    s0_m: float = -0.01  # m, assumed
+    release_delay_s: float = 0.0  # s, assumed
+
+    def __post_init__(self) -> None:
+        _finite("hand.place_at_s", self.place_at_s, nonneg=True)
+        _finite("hand.r0_m", self.r0_m)
+        _finite("hand.s0_m", self.s0_m)
+        _finite("hand.release_delay_s", self.release_delay_s, nonneg=True)
+
+
+@dataclass(frozen=True)
+class MocapConfig:
+    """The motion-capture system: sampling, noise and its (wired) link to the ground.
+
+    Noise is white Gaussian, one standard deviation per axis, in frame O.
+    """
+
+    rate_hz: float = 200.0  # Hz, paper VI-A
+    position_noise_m: float = 2e-4  # m, assumed (sub-mm mocap)
+    attitude_noise_rad: float = 2e-3  # rad, assumed
+    marker_noise_m: float = 5e-4  # m, assumed
+    link: RadioConfig = field(default_factory=lambda: RadioConfig(latency_s=0.010, loss=0.0))
+
+    def __post_init__(self) -> None:
+        _finite("mocap.rate_hz", self.rate_hz, positive=True)
+        _finite("mocap.position_noise_m", self.position_noise_m, nonneg=True)
+        _finite("mocap.attitude_noise_rad", self.attitude_noise_rad, nonneg=True)
+        _finite("mocap.marker_noise_m", self.marker_noise_m, nonneg=True)
+
+
+@dataclass(frozen=True)
+class BiasConfig:
+    """Systematic sensor errors of the kind the paper blames for its offsets (VI-B).
+
+    Attributes
+    ----------
+    enabled : bool
+        Off by default; ``flypend run --biases`` turns them on.
+    attitude_bias_rad : tuple of 3 float
+        Constant motion-capture attitude error (roll, pitch, yaw) [rad], applied as
+        a body-fixed rotation to the measured attitude. Assumed values.
+    gyro_bias_rad_s : tuple of 3 float
+        Gyro bias about body x, y, z [rad/s], passed to the FMU's rate loop.
+        Assumed values.
+    """
+
+    enabled: bool = False
+    attitude_bias_rad: tuple[float, float, float] = (0.003, -0.003, 0.0)
+    gyro_bias_rad_s: tuple[float, float, float] = (0.005, -0.005, 0.0)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise ValueError(f"biases.enabled must be true or false, got {self.enabled!r}")
+        object.__setattr__(
+            self, "attitude_bias_rad", _vec3("biases.attitude_bias_rad", self.attitude_bias_rad)
+        )
+        object.__setattr__(
+            self, "gyro_bias_rad_s", _vec3("biases.gyro_bias_rad_s", self.gyro_bias_rad_s)
+        )
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """The vehicle node: what the flight controller on the vehicle does.
+
+    Attributes
+    ----------
+    failsafe_timeout_s : float
+        With no command for this long, the vehicle levels and holds hover thrust.
+    level_gain_per_s : float
+        Proportional gain of the levelling loop in failsafe [1/s].
+    telemetry_rate_hz, heartbeat_rate_hz : float
+        Downlink message rates.
+    start_offboard : bool
+        True: the vehicle is already armed and in offboard at t = 0 (the
+        co-simulation starts in the air). False: it starts armed in hold and the
+        ground must request offboard, as on PX4.
+    """
+
+    failsafe_timeout_s: float = 0.5  # s, assumed (PX4 COM_OF_LOSS_T is 1 s)
+    level_gain_per_s: float = 4.0  # 1/s, assumed
+    telemetry_rate_hz: float = 10.0  # Hz, assumed
+    heartbeat_rate_hz: float = 1.0  # Hz, MAVLink convention
+    start_offboard: bool = False
+
+    def __post_init__(self) -> None:
+        _finite("vehicle.failsafe_timeout_s", self.failsafe_timeout_s, positive=True)
+        _finite("vehicle.level_gain_per_s", self.level_gain_per_s, positive=True)
+        _finite("vehicle.telemetry_rate_hz", self.telemetry_rate_hz, positive=True)
+        _finite("vehicle.heartbeat_rate_hz", self.heartbeat_rate_hz, positive=True)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete, validated experiment set-up.
+
+    ``plant`` maps FMU parameter and start-value names (``flypend.fmu.spec``) to
+    values; the FMU's own defaults apply to everything not named.
+    """
+
+    name: str
+    duration_s: float
+    seed: int
+    controller: ControllerConfig
+    uplink: RadioConfig
+    downlink: RadioConfig
+    mocap: MocapConfig = field(default_factory=MocapConfig)
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    hand: HandConfig = field(default_factory=HandConfig)
+    biases: BiasConfig = field(default_factory=BiasConfig)
+    plant: Mapping[str, float | bool] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        _finite("duration_s", self.duration_s, positive=True)
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        for key, value in self.plant.items():
+            var = spec.BY_NAME.get(key)
+            if var is None or not (var.causality == "parameter" or var.state):
+                settable = [v.name for v in spec.VARIABLES if v.causality == "parameter" or v.state]
+                raise ValueError(
+                    f"plant.{key} is not an FMU parameter or state; known: {', '.join(settable)}"
+                )
+            if var.type == "Boolean":
+                if not isinstance(value, bool):
+                    raise ValueError(f"plant.{key} must be true or false, got {value!r}")
+            else:
+                _finite(f"plant.{key}", value)
+
+    def plant_values(self) -> dict[str, float | bool]:
+        """FMU parameter and start values for this run, biases included [FMU units]."""
+        values: dict[str, float | bool] = dict(self.plant)
+        if self.biases.enabled:
+            for axis, bias in zip("xyz", self.biases.gyro_bias_rad_s, strict=True):
+                values.setdefault(f"gyro_bias_{axis}", bias)
+        return values
+
+    def to_dict(self) -> dict[str, Any]:
+        """The whole set-up as plain data (for summary.json)."""
+        return dataclasses.asdict(self) | {"plant": dict(self.plant)}
+
+
+def builtin_scenarios() -> list[str]:
+    """Names of the scenario files shipped in ``harness/scenarios``."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse ``KEY=VALUE`` with a dotted KEY and a TOML literal VALUE.
+
+    A VALUE that is not a TOML literal is taken as a string.
+
+    >>> parse_override("uplink.loss=0.05")
+    ('uplink.loss', 0.05)
+    >>> parse_override("plant.terminate_on_drop=false")
+    ('plant.terminate_on_drop', False)
+    """
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part for part in key.split(".")):
+        raise ScenarioError(f"override {text!r} is not of the form KEY=VALUE")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key, value
+
+
+def _apply(data: dict[str, Any], key: str, value: Any) -> None:
+    *parents, leaf = key.split(".")
+    node = data
+    for i, part in enumerate(parents):
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ScenarioError(f"override {key}: {'.'.join(parents[: i + 1])} is not a table")
+        node = child
+    if isinstance(node.get(leaf), dict):
+        raise ScenarioError(f"override {key}: is a table, give one of its keys")
+    node[leaf] = value
+
+
+def _tuples(value: Any) -> Any:
+    if isinstance(value, list):
+        return tuple(_tuples(v) for v in value)
+    if isinstance(value, dict):
+        return {k: _tuples(v) for k, v in value.items()}
+    return value
+
+
+def _build(cls: type, table: Any, where: str, nested: Mapping[str, type] = {}) -> Any:
+    if not isinstance(table, dict):
+        raise ScenarioError(f"[{where}] must be a table, got {table!r}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(table) - names)
+    if unknown:
+        raise ScenarioError(
+            f"[{where}] unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}"
+        )
+    kwargs = {}
+    for key, value in table.items():
+        if key in nested:
+            kwargs[key] = _build(nested[key], value, f"{where}.{key}")
+        else:
+            kwargs[key] = _tuples(value)
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"[{where}] {exc}") from None
+
+
+def _build_controller(table: Any) -> ControllerConfig:
+    if not isinstance(table, dict):
+        raise ScenarioError(f"[controller] must be a table, got {table!r}")
+    try:
+        return ControllerConfig.from_mapping(_tuples(table))
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"[controller] {exc}") from None
+
+
+_TABLES: dict[str, tuple[type, Mapping[str, type]]] = {
+    "controller": (ControllerConfig, {}),
+    "uplink": (RadioConfig, {}),
+    "downlink": (RadioConfig, {}),
+    "mocap": (MocapConfig, {"link": RadioConfig}),
+    "vehicle": (VehicleConfig, {}),
+    "hand": (HandConfig, {}),
+    "biases": (BiasConfig, {}),
+}
+
+
+def load_scenario(name_or_path: str | Path, overrides: Iterable[tuple[str, Any]] = ()) -> Scenario:
+    """Load a scenario by built-in name (``"hover"``, ``"circle"``) or TOML path.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A name from :func:`builtin_scenarios` or the path of a TOML file.
+    overrides : iterable of (dotted key, value)
+        Applied on top of the file, e.g. ``[("uplink.loss", 0.05)]``.
+
+    Raises
+    ------
+    ScenarioError
+        For a missing file, bad TOML, an unknown key or an invalid value.
+    """
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        if str(name_or_path) not in builtin_scenarios():
+            raise ScenarioError(
+                f"no scenario {str(name_or_path)!r}; built-in: {', '.join(builtin_scenarios())}"
+                " (or give a .toml path)"
+            )
+        path = SCENARIO_DIR / f"{name_or_path}.toml"
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ScenarioError(f"scenario file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario file {path}: {exc}") from None
+    for key, value in overrides:
+        _apply(data, key, value)
+
+    top = {"name", "duration_s", "seed", "plant", *_TABLES}
+    unknown = sorted(set(data) - top)
+    if unknown:
+        raise ScenarioError(
+            f"{path.name}: unknown key(s) {', '.join(unknown)}; known: {', '.join(sorted(top))}"
+        )
+    for required in ("name", "duration_s", "controller", "uplink", "downlink"):
+        if required not in data:
+            raise ScenarioError(f"{path.name}: missing {required!r}")
+    kwargs: dict[str, Any] = {
+        "name": data["name"],
+        "duration_s": data["duration_s"],
+        "seed": data.get("seed", 0),
+        "plant": dict(data.get("plant", {})),
+    }
+    for key, (cls, nested) in _TABLES.items():
+        if key == "controller":
+            kwargs[key] = _build_controller(data[key])
+        elif key in data:
+            kwargs[key] = _build(cls, data[key], key, nested)
+    try:
+        return Scenario(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"{path.name}: {exc}") from None

@@ -1,0 +1,273 @@
+"""The vehicle node: what the flight controller on the quadrotor does with the radio.
+
+It speaks MAVLink through a :class:`flypend.link.codec.LinkEnd` and behaves like a
+PX4 vehicle in offboard mode:
+
+- answers COMMAND_LONG arm/disarm (400) and set mode (176) with COMMAND_ACK;
+- enters OFFBOARD only while armed and with the setpoint stream already flowing;
+- in OFFBOARD applies each SET_ATTITUDE_TARGET (body rates + thrust) at once and
+  holds it (zero-order hold) until the next one;
+- without a command for ``failsafe_timeout_s`` it enters FAILSAFE: it levels
+  (body rates proportional to roll and pitch) and holds hover thrust, and reports
+  the event; after ``land_after_s`` more it descends (LAND);
+- sends HEARTBEAT (PX4-style custom mode) and ATTITUDE / LOCAL_POSITION_NED.
+
+The node is clock-agnostic: every call gets the time [s] of whatever clock runs it
+(virtual in co-simulation, the wall clock in SITL). It never reads the plant: the
+caller passes the on-board attitude estimate where the node needs it.
+Attitudes are quaternions body (FLU) to O (z up), scalar first.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from enum import IntEnum
+
+from flypend.link.codec import LinkEnd
+from flypend.link.messages import (
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_SET_MODE,
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_TEMPORARILY_REJECTED,
+    MAV_RESULT_UNSUPPORTED,
+    PX4_CUSTOM_MAIN_MODE_OFFBOARD,
+    AttitudeTargetCmd,
+    CommandLong,
+)
+
+__all__ = ["VehicleMode", "VehicleNode", "px4_custom_mode"]
+
+MAV_TYPE_QUADROTOR = 2
+MAV_AUTOPILOT_PX4 = 12
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL = 3, 4, 5
+PX4_MAIN_AUTO = 4
+PX4_SUB_AUTO_LOITER, PX4_SUB_AUTO_LAND = 3, 6
+
+
+class VehicleMode(IntEnum):
+    """Flight modes of the vehicle node; the value is logged as ``vehicle_mode``."""
+
+    DISARMED = 0
+    HOLD = 1
+    """Armed, levelling at hover thrust (PX4 AUTO.LOITER stand-in)."""
+    OFFBOARD = 2
+    """Applying the ground's body-rate and thrust commands."""
+    FAILSAFE = 3
+    """Commands stopped: levelling at hover thrust."""
+    LAND = 4
+    """Commands stopped for long: levelling and descending."""
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """PX4's HEARTBEAT custom_mode: main mode in bits 16-23, sub mode in 24-31."""
+    return (main << 16) | (sub << 24)
+
+
+_CUSTOM = {
+    VehicleMode.DISARMED: px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER),
+    VehicleMode.HOLD: px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER),
+    VehicleMode.OFFBOARD: px4_custom_mode(PX4_CUSTOM_MAIN_MODE_OFFBOARD),
+    VehicleMode.FAILSAFE: px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER),
+    VehicleMode.LAND: px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND),
+}
+
+
+class VehicleNode:
+    """The vehicle's MAVLink-facing logic.
+
+    Parameters
+    ----------
+    link : LinkEnd
+        The vehicle's radio end (``LinkEnd.vehicle(...)``).
+    hover_thrust : float
+        Mass-normalised thrust that holds altitude when level [m/s^2] (g).
+    failsafe_timeout_s : float
+        Command silence that triggers FAILSAFE [s].
+    level_gain_per_s : float
+        Levelling gain: body rate = -gain * tilt angle [1/s].
+    land_after_s : float
+        Time in FAILSAFE before LAND [s]; ``math.inf`` never lands.
+    land_descent_mps2 : float
+        Thrust reduction below hover in LAND [m/s^2].
+    armed, offboard : bool
+        Start state (a co-simulation starts in the air, armed).
+    min_setpoints : int
+        Commands needed within the last second before OFFBOARD is accepted (PX4
+        wants a stream of more than 2 Hz).
+    """
+
+    def __init__(
+        self,
+        link: LinkEnd,
+        *,
+        hover_thrust: float,
+        failsafe_timeout_s: float,
+        level_gain_per_s: float,
+        land_after_s: float = math.inf,
+        land_descent_mps2: float = 1.0,
+        armed: bool = True,
+        offboard: bool = False,
+        min_setpoints: int = 3,
+    ) -> None:
+        if not hover_thrust > 0:
+            raise ValueError(f"hover_thrust must be > 0, got {hover_thrust}")
+        self.link = link
+        self.hover_thrust = float(hover_thrust)
+        self.failsafe_timeout_s = float(failsafe_timeout_s)
+        self.level_gain = float(level_gain_per_s)
+        self.land_after_s = float(land_after_s)
+        self.land_descent = float(land_descent_mps2)
+        self.min_setpoints = int(min_setpoints)
+        self._start = (armed, offboard)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the start state; forget commands, events and the outbox."""
+        armed, offboard = self._start
+        self.mode = (
+            VehicleMode.OFFBOARD
+            if armed and offboard
+            else VehicleMode.HOLD
+            if armed
+            else VehicleMode.DISARMED
+        )
+        self.command: tuple[float, float, float, float] | None = None
+        self.last_command_t = -math.inf
+        self._recent: deque[float] = deque(maxlen=64)
+        self._failsafe_since = math.nan
+        self.events: list[tuple[float, str]] = []
+        self.outbox: list[bytes] = []
+        self.link.reset()
+
+    @property
+    def armed(self) -> bool:
+        return self.mode is not VehicleMode.DISARMED
+
+    def _set_mode(self, t: float, mode: VehicleMode, why: str) -> None:
+        if mode is not self.mode:
+            self.events.append((t, f"{self.mode.name} -> {mode.name}: {why}"))
+            self.mode = mode
+
+    def receive(self, t: float, data: bytes) -> bool:
+        """Handle received bytes at time ``t`` [s]; True if a new command applies now."""
+        applied = False
+        for msg in self.link.feed(data, t):
+            if type(msg) is AttitudeTargetCmd:
+                self.last_command_t = t
+                self._recent.append(t)
+                if self.mode is VehicleMode.FAILSAFE or self.mode is VehicleMode.LAND:
+                    self.command = None
+                elif self.mode is VehicleMode.OFFBOARD:
+                    wx, wy, wz = msg.omega_flu
+                    self.command = (wx, wy, wz, msg.a_mps2)
+                    applied = True
+            elif type(msg) is CommandLong:
+                self._on_command(t, msg)
+        return applied
+
+    def _ack(self, msg: CommandLong, result: int) -> None:
+        self.outbox.append(
+            self.link.pack_command_ack(msg.command, result, msg.source_system, msg.source_component)
+        )
+
+    def _on_command(self, t: float, msg: CommandLong) -> None:
+        if msg.command == MAV_CMD_COMPONENT_ARM_DISARM:
+            if msg.params[0] == 1.0:
+                if not self.armed:
+                    self._set_mode(t, VehicleMode.HOLD, "armed")
+            else:
+                self.command = None
+                self._set_mode(t, VehicleMode.DISARMED, "disarmed")
+            self._ack(msg, MAV_RESULT_ACCEPTED)
+        elif msg.command == MAV_CMD_DO_SET_MODE:
+            p1, main = msg.params[0], msg.params[1]
+            if not int(p1) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or main != (
+                PX4_CUSTOM_MAIN_MODE_OFFBOARD
+            ):
+                self._ack(msg, MAV_RESULT_UNSUPPORTED)
+            elif not self.armed:
+                self._ack(msg, MAV_RESULT_DENIED)
+            elif not self._stream_flowing(t):
+                self._ack(msg, MAV_RESULT_TEMPORARILY_REJECTED)
+            else:
+                self.command = None
+                self._set_mode(t, VehicleMode.OFFBOARD, "requested by the ground")
+                self._ack(msg, MAV_RESULT_ACCEPTED)
+
+    def _stream_flowing(self, t: float) -> bool:
+        recent = sum(1 for tc in self._recent if t - tc <= 1.0)
+        return recent >= self.min_setpoints and t - self.last_command_t <= 0.5
+
+    def control(self, t: float, quat: tuple[float, float, float, float]) -> tuple:
+        """The plant inputs at time ``t``: ``(omega_x, omega_y, omega_z, a)``.
+
+        Parameters
+        ----------
+        t : float
+            Vehicle time [s].
+        quat : tuple of 4 float
+            On-board attitude estimate, body to O, scalar first.
+
+        Returns
+        -------
+        tuple of 4 float
+            Body rates [rad/s] (FLU) and mass-normalised thrust [m/s^2].
+        """
+        mode = self.mode
+        if mode is VehicleMode.OFFBOARD:
+            if t - self.last_command_t <= self.failsafe_timeout_s and self.command is not None:
+                return self.command
+            if t - self.last_command_t > self.failsafe_timeout_s:
+                self._failsafe_since = t
+                self._set_mode(
+                    t, VehicleMode.FAILSAFE, f"no command for {self.failsafe_timeout_s:g} s"
+                )
+                mode = self.mode
+        if mode is VehicleMode.FAILSAFE and t - self._failsafe_since > self.land_after_s:
+            self._set_mode(t, VehicleMode.LAND, f"failsafe for {self.land_after_s:g} s")
+            mode = self.mode
+        if mode is VehicleMode.DISARMED:
+            return (0.0, 0.0, 0.0, 0.0)
+        descent = self.land_descent if mode is VehicleMode.LAND else 0.0
+        return self._level(quat, self.hover_thrust - descent)
+
+    def _level(self, quat: tuple, thrust: float) -> tuple[float, float, float, float]:
+        w, x, y, z = quat
+        roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+        k = self.level_gain
+        tilt = max(math.cos(roll) * math.cos(pitch), 0.5)
+        return (-k * roll, -k * pitch * math.cos(roll), 0.0, thrust / tilt)
+
+    def heartbeat(self) -> bytes:
+        """A HEARTBEAT frame: quadrotor, PX4, armed flag and PX4 custom mode."""
+        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        status = (
+            MAV_STATE_CRITICAL
+            if self.mode in (VehicleMode.FAILSAFE, VehicleMode.LAND)
+            else MAV_STATE_ACTIVE
+            if self.armed
+            else MAV_STATE_STANDBY
+        )
+        return self.link.pack_heartbeat(
+            MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base, _CUSTOM[self.mode], status
+        )
+
+    def telemetry(
+        self,
+        t: float,
+        quat: tuple[float, float, float, float],
+        omega: tuple[float, float, float],
+        position: tuple[float, float, float],
+        velocity: tuple[float, float, float],
+    ) -> tuple[bytes, bytes]:
+        """ATTITUDE and LOCAL_POSITION_NED frames from the on-board state (frame O, FLU)."""
+        ms = int(t * 1000.0) & 0xFFFFFFFF
+        return (
+            self.link.pack_attitude(ms, quat, omega),
+            self.link.pack_local_position(ms, position, velocity),
+        )
