@@ -428,9 +428,12 @@ class _Simulation:
             "released_at_s": self.released_at,
             "failsafe": any("FAILSAFE" in m for _, m in self.vehicle.events),
             "link": {
-                "uplink": channel_record(self.uplink.stats, vehicle_rx),
-                "downlink": channel_record(self.downlink.stats, ground_rx),
-                "mocap": channel_record(self.mocap_ch.stats, mocap_rx),
+                name: channel_record(ch.stats, rx) | {"in_flight": ch.in_flight()}
+                for name, ch, rx in (
+                    ("uplink", self.uplink, vehicle_rx),
+                    ("downlink", self.downlink, ground_rx),
+                    ("mocap", self.mocap_ch, mocap_rx),
+                )
             },
             "events": [{"t": t, "event": m} for t, m in self.events()],
             "config": sc.to_dict(),

@@ -1,0 +1,82 @@
+"""The flypend CLI: run, plot, errors."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from flypend.harness.cli import main
+
+
+def _flypend(*args, cwd=None):
+    return subprocess.run(
+        [sys.executable, "-m", "flypend.harness", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=300,
+    )
+
+
+def test_run_writes_results_and_plot_redraws_them(tmp_path):
+    out = tmp_path / "run"
+    p = _flypend("run", "circle", "--duration", "3", "--out", str(out), "--seed", "4")
+    assert p.returncode == 0, p.stderr
+    assert f"results: {out}" in p.stdout
+    assert "figure:" in p.stdout and "fig5.png" in p.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scenario"] == "circle" and summary["seed"] == 4
+    assert summary["sim_time_s"] == pytest.approx(3.0)
+    for key in (
+        "wall_time_s", "real_time_factor", "balanced", "dropped_at_s", "max_pendulum_angle_deg",
+        "rms_position_error_m", "steady_position_error_m", "rms_pendulum_error_m", "link",
+    ):  # fmt: skip
+        assert key in summary
+    assert set(summary["link"]) == {"uplink", "downlink", "mocap"}
+    header = (out / "timeseries.csv").read_text().splitlines()[0].split(",")
+    for col in ("t", "x", "r", "est_r", "cmd_a", "mode", "r_err", "p_err", "u_err"):
+        assert col in header
+    assert not any(p.name.startswith(".") for p in out.rglob("*"))
+    (out / "figures" / "fig5.png").unlink()
+    p = _flypend("plot", str(out), "--animate", "--fps", "5")
+    assert p.returncode == 0, p.stderr
+    assert (out / "figures" / "fig5.png").is_file()
+    assert (out / "figures" / "animation.gif").stat().st_size > 1000
+
+
+def test_loss_and_latency_options_reach_both_radio_directions(tmp_path):
+    out = tmp_path / "run"
+    assert main(["run", "hover", "--duration", "1", "--loss", "0.2", "--latency", "0.05",
+                 "--out", str(out), "--no-figures", "--quiet"]) == 0  # fmt: skip
+    cfg = json.loads((out / "summary.json").read_text())["config"]
+    for name in ("uplink", "downlink"):
+        assert cfg[name]["loss_rate"] == 0.2 and cfg[name]["latency_s"] == 0.05
+    assert cfg["mocap"]["link"]["loss_rate"] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["run", "hover", "--set", "controller.nope=1"], "nope"),
+        (["run", "hover", "--set", "plant.L=-1", "--duration", "1"], "L"),
+        (["run", "nowhere"], "no scenario 'nowhere'"),
+        (["plot", "/nonexistent/run"], "not a complete run directory"),
+    ],
+)
+def test_bad_input_is_one_clear_line(args, match, capsys, tmp_path):
+    assert (
+        main([*args[:2], *args[2:], *(["--out", str(tmp_path / "o")] if args[0] == "run" else [])])
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("flypend ")
+    assert match in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_option_values_are_refused(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "hover", "--loss", "1.5"])
+    assert exc.value.code == 2
+    assert "must be in [0, 1)" in capsys.readouterr().err

@@ -1,0 +1,164 @@
+"""Vehicle node, ground node and the mocap sampler, without the FMU."""
+
+import math
+
+import numpy as np
+import pytest
+
+from flypend.controllers.interface import Command, MocapSample
+from flypend.harness.ground import GroundNode
+from flypend.harness.sensors import MocapSampler, quat_multiply, rotvec_to_quat
+from flypend.harness.vehicle import VehicleMode, VehicleNode, px4_custom_mode
+from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.messages import (
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_TEMPORARILY_REJECTED,
+    CommandAck,
+    Heartbeat,
+)
+
+SCALE = ThrustScale(20.0)
+
+
+def _pair():
+    vehicle = VehicleNode(
+        LinkEnd.vehicle(thrust_scale=SCALE),
+        hover_thrust=9.81,
+        failsafe_timeout_s=0.5,
+        level_gain_per_s=4.0,
+        land_after_s=2.0,
+    )
+    ground = LinkEnd.ground(thrust_scale=SCALE)
+    return vehicle, ground
+
+
+LEVEL = (1.0, 0.0, 0.0, 0.0)
+
+
+def test_offboard_needs_the_setpoint_stream_first():
+    vehicle, ground = _pair()
+    assert vehicle.mode is VehicleMode.HOLD
+    vehicle.receive(0.0, ground.pack_set_offboard())
+    (ack,) = ground.feed(vehicle.outbox.pop(), 0.0)
+    assert isinstance(ack, CommandAck) and ack.result == MAV_RESULT_TEMPORARILY_REJECTED
+    for k in range(5):
+        vehicle.receive(0.02 * k, ground.pack_command(20 * k, (0.1, 0.0, 0.0), 9.81))
+    # still in HOLD: commands are not applied, the vehicle levels at hover thrust
+    assert vehicle.control(0.1, LEVEL) == pytest.approx((0.0, 0.0, 0.0, 9.81))
+    vehicle.receive(0.1, ground.pack_set_offboard())
+    (ack,) = ground.feed(vehicle.outbox.pop(), 0.1)
+    assert ack.result == MAV_RESULT_ACCEPTED and vehicle.mode is VehicleMode.OFFBOARD
+    assert vehicle.receive(0.12, ground.pack_command(120, (0.1, -0.2, 0.3), 12.0))
+    wx, wy, wz, a = vehicle.control(0.13, LEVEL)
+    assert (wx, wy, wz) == pytest.approx((0.1, -0.2, 0.3), abs=1e-6)
+    assert a == pytest.approx(12.0, abs=1e-5)
+    # zero-order hold until the failsafe timeout, then level at hover thrust
+    assert vehicle.control(0.6, LEVEL)[3] == pytest.approx(12.0, abs=1e-5)
+    tilted = rotvec_to_quat(0.1, 0.0, 0.0)
+    wx, wy, wz, a = vehicle.control(0.63, tilted)
+    assert vehicle.mode is VehicleMode.FAILSAFE
+    assert wx == pytest.approx(-0.4) and a == pytest.approx(9.81 / math.cos(0.1))
+    assert any("FAILSAFE" in m for _, m in vehicle.events)
+    vehicle.control(2.7, LEVEL)
+    assert vehicle.mode is VehicleMode.LAND
+    assert vehicle.control(2.71, LEVEL)[3] < 9.81
+
+
+def test_heartbeat_reports_px4_modes_and_arming():
+    vehicle, ground = _pair()
+    (hb,) = ground.feed(vehicle.heartbeat(), 0.0)
+    assert isinstance(hb, Heartbeat) and hb.armed and hb.mav_type == 2
+    vehicle.receive(0.0, ground.pack_arm(False))
+    assert vehicle.mode is VehicleMode.DISARMED
+    assert vehicle.control(0.0, LEVEL) == (0.0, 0.0, 0.0, 0.0)
+    (hb,) = ground.feed(vehicle.heartbeat(), 0.0)
+    assert not hb.armed
+    assert px4_custom_mode(6) == 6 << 16
+
+
+def test_garbage_never_commands_the_vehicle():
+    vehicle, _ = _pair()
+    vehicle.mode = VehicleMode.OFFBOARD
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        assert not vehicle.receive(0.0, rng.bytes(int(rng.integers(1, 80))))
+    assert vehicle.command is None
+    assert vehicle.link.stats.delivered == 0
+
+
+class _Recorder:
+    def __init__(self):
+        self.samples = []
+
+    def reset(self):
+        self.samples.clear()
+
+    def observe(self, sample: MocapSample) -> None:
+        self.samples.append(sample)
+
+    def step(self, t: float) -> Command:
+        return Command(0.0, 0.0, 0.0, 9.81)
+
+    def diagnostics(self):
+        return {}
+
+
+def test_ground_pairs_pose_and_marker_and_handles_a_missing_marker():
+    sender = LinkEnd.mocap(system_id=1, component_id=197, peer_system=255)
+    rx = LinkEnd.mocap(system_id=255, component_id=190, peer_system=1)
+    rec = _Recorder()
+    node = GroundNode(rec, LinkEnd.ground(thrust_scale=SCALE), rx)
+    node.receive_mocap(0.01, sender.pack_mocap(0, (1.0, 2.0, 3.0), LEVEL))
+    node.receive_mocap(0.01, sender.pack_marker(0, (1.0, 2.0, 4.15)))
+    node.receive_mocap(0.015, sender.pack_mocap(5000, (1.0, 2.0, 3.0), LEVEL))
+    node.receive_mocap(0.015, sender.pack_marker(5000, (0.0, 0.0, 0.0), quality=0))
+    node.receive_mocap(0.02, sender.pack_mocap(10000, (1.0, 2.0, 3.0), LEVEL))
+    frames = node.tick(0.02)  # flushes the pose whose marker never came
+    assert len(frames) == 1
+    t, pos, marker = zip(*((s.t, s.position, s.marker) for s in rec.samples), strict=True)
+    assert t == pytest.approx((0.0, 0.005, 0.01))
+    assert pos[0] == pytest.approx((1.0, 2.0, 3.0))
+    assert marker[0] == pytest.approx((1.0, 2.0, 4.15))
+    assert all(math.isnan(v) for v in marker[1]) and all(math.isnan(v) for v in marker[2])
+
+
+def test_ground_requests_offboard_until_accepted():
+    rec = _Recorder()
+    radio = LinkEnd.ground(thrust_scale=SCALE)
+    node = GroundNode(rec, radio, LinkEnd.mocap(system_id=255, component_id=190, peer_system=1))
+    vehicle_end = LinkEnd.vehicle(thrust_scale=SCALE)
+    counts = [len(node.tick(0.02 * k)) for k in range(60)]
+    assert counts[0] == 1 and counts[5] == 2  # stream first, then a request ...
+    assert sum(c == 2 for c in counts) == 3  # ... repeated every 0.5 s
+    node.receive_radio(1.2, vehicle_end.pack_command_ack(176, MAV_RESULT_ACCEPTED, 255, 190))
+    assert node.vehicle_offboard
+    assert len(node.tick(1.22)) == 1
+
+
+def test_mocap_sampler_noise_free_and_biased():
+    names = ["x", "y", "z", "qw", "qx", "qy", "qz", "tip_x", "tip_y", "tip_z"]
+    idx = {n: i for i, n in enumerate(names)}
+    q_true = rotvec_to_quat(0.0, 0.2, 0.0)
+    out = np.array([1.0, 2.0, 3.0, *q_true, 0.1, 0.2, 4.0])
+    clean = MocapSampler(idx, position_noise_m=0.0, attitude_noise_rad=0.0, marker_noise_m=0.0,
+                         attitude_bias_rad=(0.0, 0.0, 0.0), seed=1, capacity=2)  # fmt: skip
+    pos, q, marker = clean.sample(out)
+    assert pos == (1.0, 2.0, 3.0) and marker == (0.1, 0.2, 4.0)
+    assert q == pytest.approx(q_true)
+    biased = MocapSampler(idx, position_noise_m=0.0, attitude_noise_rad=0.0, marker_noise_m=0.0,
+                          attitude_bias_rad=(0.0, 0.01, 0.0), seed=1, capacity=1)  # fmt: skip
+    _, q, _ = biased.sample(out)
+    assert q == pytest.approx(rotvec_to_quat(0.0, 0.21, 0.0))  # body-fixed pitch bias
+    with pytest.raises(ValueError, match="exhausted"):
+        biased.sample(out)
+    noisy = MocapSampler(idx, position_noise_m=0.01, attitude_noise_rad=0.0, marker_noise_m=0.0,
+                         attitude_bias_rad=(0.0, 0.0, 0.0), seed=3, capacity=4000)  # fmt: skip
+    xs = np.array([noisy.sample(out)[0][0] for _ in range(4000)])
+    assert np.std(xs) == pytest.approx(0.01, rel=0.05)
+    assert np.mean(xs) == pytest.approx(1.0, abs=4 * 0.01 / math.sqrt(4000))
+
+
+def test_quaternion_helpers():
+    a = rotvec_to_quat(0.3, 0.0, 0.0)
+    assert quat_multiply(a, a) == pytest.approx(rotvec_to_quat(0.6, 0.0, 0.0))
+    assert rotvec_to_quat(0.0, 0.0, 0.0) == (1.0, 0.0, 0.0, 0.0)
