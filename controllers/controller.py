@@ -301,8 +301,8 @@ class PendulumController:
     ) -> tuple[float, float, float, float]:
         nom = self.nominal
         assert nom is not None
-        tau = t_act - self._circle_t0
-        theta = nom.omega * tau
+        tau_c = t_act - self._circle_t0  # time on the circle
+        theta = nom.omega * tau_c
         xc = to_rotating(xs, theta, nom.omega, self._center)
         err = [a - b for a, b in zip(xc, self._xc0, strict=False)]
         k = self._kc
@@ -313,6 +313,16 @@ class PendulumController:
             alpha, beta, gamma, xc[_C_MU], xc[_C_NU], mu_dot, nu_dot, theta, nom.omega
         )
         wz = yaw_rate_hold(beta, gamma, wy, alpha_dot)
+        tau = self.config.plant.tau_rate
+        if tau > 0.0:
+            # lead for the on-board rate lag: the nominal rates turn at Omega, so a
+            # first-order loop would trail them; add tau * d/dt of the nominal rates
+            h = 1e-3
+            ap, am = nom.body_rates(tau_c + h), nom.body_rates(tau_c - h)
+            k = tau / (2.0 * h)
+            wx += k * (ap[0] - am[0])
+            wy += k * (ap[1] - am[1])
+            wz += k * (ap[2] - am[2])
         c, s = math.cos(theta), math.sin(theta)
         cx, cy, cz = self._center
         nx, ny = cx + nom.radius * c, cy + nom.radius * s

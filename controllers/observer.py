@@ -171,6 +171,7 @@ class Observer:
         self.t: float | None = None
         self.pendulum_valid = False
         self._history.clear()
+        self._ua = list(self._hover_inputs)  # input acting at self.t
 
     @property
     def initialised(self) -> bool:
@@ -191,8 +192,13 @@ class Observer:
         return self._hover_inputs
 
     # -- propagation ------------------------------------------------------------
-    def _propagate(self, xs: list[float], t0: float, t1: float, pend: bool) -> list[float]:
+    def _propagate(
+        self, xs: list[float], ua: list[float], t0: float, t1: float, pend: bool
+    ) -> tuple[list[float], list[float]]:
+        """Integrate from t0 to t1; ``ua`` is the input actually acting at t0 (it follows
+        the commands through the first-order lags ``tau_rate``, ``tau_thrust``)."""
         g, L = self.plant.g, self.plant.L
+        tr, tt = self.plant.tau_rate, self.plant.tau_thrust
         hist = self._history
         # breakpoints where the input changes inside (t0, t1)
         points = [t0]
@@ -204,21 +210,38 @@ class Observer:
             span = b - a
             if span <= 0.0:
                 continue
-            u = self.input_at(a)
+            uc = self.input_at(a)
             nsub = max(1, math.ceil(span / self.max_substep - 1e-9))
             h = span / nsub
+            er = math.exp(-h / tr) if tr > 0.0 else 0.0
+            et = math.exp(-h / tt) if tt > 0.0 else 0.0
+            lr, lt = math.sqrt(er), math.sqrt(et)
             for _ in range(nsub):
-                k1 = full_dynamics(xs, u, g, L)
+                # midpoint RK2; the lagged inputs are exact at the start and midpoint
+                u0 = ua
+                um = (
+                    uc[0] + (ua[0] - uc[0]) * lr,
+                    uc[1] + (ua[1] - uc[1]) * lr,
+                    uc[2] + (ua[2] - uc[2]) * lr,
+                    uc[3] + (ua[3] - uc[3]) * lt,
+                )
+                ua = [
+                    uc[0] + (ua[0] - uc[0]) * er,
+                    uc[1] + (ua[1] - uc[1]) * er,
+                    uc[2] + (ua[2] - uc[2]) * er,
+                    uc[3] + (ua[3] - uc[3]) * et,
+                ]
+                k1 = full_dynamics(xs, u0, g, L)
                 mid = [xi + 0.5 * h * ki for xi, ki in zip(xs, k1, strict=False)]
                 if not pend:
                     for i in _PEND:
                         mid[i] = 0.0
-                k2 = full_dynamics(mid, u, g, L)
+                k2 = full_dynamics(mid, um, g, L)
                 xs = [xi + h * ki for xi, ki in zip(xs, k2, strict=False)]
                 if not pend:
                     for i in _PEND:
                         xs[i] = 0.0
-        return xs
+        return xs, ua
 
     def _pendulum_ok(self, xs: list[float]) -> bool:
         r, s = xs[layout.I_R], xs[layout.I_S]
@@ -239,7 +262,7 @@ class Observer:
             return  # out-of-order sample: older than the estimate, drop it
         xs = self.x.tolist()
         pend = self.pendulum_valid and self._pendulum_ok(xs)
-        xs = self._propagate(xs, self.t, float(t), pend)
+        xs, self._ua = self._propagate(xs, self._ua, self.t, float(t), pend)
         x = self.x
         x[:] = xs
         nmeas = len(_MEAS) if (pendulum_seen and pend) else len(_VEHICLE_MEAS)
@@ -272,4 +295,4 @@ class Observer:
         if t <= self.t:
             return xs
         pend = self.pendulum_valid and self._pendulum_ok(xs)
-        return self._propagate(xs, self.t, float(t), pend)
+        return self._propagate(xs, self._ua, self.t, float(t), pend)[0]

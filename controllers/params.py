@@ -63,14 +63,29 @@ class PlantModel:
         Pendulum base above the vehicle centre of mass along body +z [m]. Used by the
         observer's marker geometry only; the dynamics neglect it as the paper does
         (II-B). Source: fmu/spec.py.
+    tau_rate : float
+        Time constant of the on-board body-rate loop [s] the observer assumes when it
+        propagates and projects the state; 0 is the paper's ideal rate tracking (II-A).
+        Source: fmu/spec.py (paper II-A, about 20 ms).
+    tau_thrust : float
+        Time constant of the thrust response [s] the observer assumes; 0 is ideal.
+        Source: assumed (mean of fmu/spec.py tau_thrust_up and tau_thrust_down).
     """
 
     g: float = field(default_factory=lambda: _spec_default("g"))
     L: float = field(default_factory=lambda: _spec_default("L"))
     pendulum_length: float = field(default_factory=lambda: _spec_default("pendulum_length"))
     mount_offset: float = field(default_factory=lambda: _spec_default("mount_offset"))
+    tau_rate: float = field(default_factory=lambda: _spec_default("tau_rate"))
+    tau_thrust: float = field(
+        default_factory=lambda: (
+            0.5 * (_spec_default("tau_thrust_up") + _spec_default("tau_thrust_down"))
+        )
+    )
 
     def __post_init__(self) -> None:
+        _nonnegative("tau_rate", self.tau_rate)
+        _nonnegative("tau_thrust", self.tau_thrust)
         _positive("g", self.g)
         _positive("L", self.L)
         _positive("pendulum_length", self.pendulum_length)

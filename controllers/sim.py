@@ -37,12 +37,15 @@ class SimResult:
         Commands sent (omega_x, omega_y, omega_z, a).
     diagnostics : list of dict
         ``controller.diagnostics()`` after each step.
+    fell_at : float or None
+        Time [s] the pendulum passed ``fall_angle`` (the run stops there), else None.
     """
 
     t: np.ndarray
     states: np.ndarray
     commands: np.ndarray
     diagnostics: list[dict[str, float]]
+    fell_at: float | None = None
 
 
 def _rk4(x: list[float], u: tuple[float, ...], h: float, g: float, L: float) -> list[float]:
@@ -68,12 +71,18 @@ def simulate(
     substeps: int = 5,
     noise: float = 0.0,
     seed: int = 0,
+    tau_rate: float = 0.0,
+    fall_angle: float = math.radians(50.0),
 ) -> SimResult:
     """Run ``controller`` against the model from ``x0`` for ``duration`` [s].
 
     Mocap samples (position, quaternion, top marker, with Gaussian ``noise`` [m] on
     position and marker) reach the controller ``mocap_delay`` after capture; commands
-    act ``uplink_delay`` after ``step``. Time is ``k * dt``, never accumulated.
+    act ``uplink_delay`` after ``step``. With ``tau_rate`` > 0 [s] the body rates and
+    thrust follow the command through a first-order lag (the on-board loops, paper II-A),
+    which the controller does not model: a robustness check. Time is ``k * dt``, never
+    accumulated. The run stops when the pendulum leans past ``fall_angle`` [rad] from
+    the vertical (paper VI-A: about 50 degrees).
     """
     plant = plant or PlantModel()
     g, L, ell = plant.g, plant.L, plant.pendulum_length
@@ -85,10 +94,13 @@ def simulate(
     h = base / substeps
     x = [float(v) for v in x0]
     u: tuple[float, ...] = (0.0, 0.0, 0.0, g)
+    u_cmd = u
     pending: deque[tuple[float, tuple[float, ...]]] = deque()
     samples: deque[MocapSample] = deque()
     ts, xs_log, us_log, diags = [], [], [], []
     n = int(round(duration * mocap_rate))
+    fall2 = (L * math.sin(fall_angle)) ** 2
+    fell_at = None
     for k in range(n):
         t = k * base
         # capture
@@ -117,6 +129,16 @@ def simulate(
         for j in range(substeps):
             tj = t + j * h
             while pending and pending[0][0] <= tj + 1e-12:
-                u = pending.popleft()[1]
+                u_cmd = pending.popleft()[1]
+            if tau_rate > 0.0:
+                lag = math.exp(-h / tau_rate)
+                u = tuple(c + (a - c) * lag for a, c in zip(u, u_cmd, strict=True))
+            else:
+                u = u_cmd
             x = _rk4(x, u, h, g, L)
-    return SimResult(np.array(ts), np.array(xs_log), np.array(us_log), diags)
+            if x[layout.I_R] ** 2 + x[layout.I_S] ** 2 > fall2:
+                fell_at = tj + h
+                break
+        if fell_at is not None:
+            break
+    return SimResult(np.array(ts), np.array(xs_log), np.array(us_log), diags, fell_at)

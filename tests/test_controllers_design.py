@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from flypend.controllers import layout
 from flypend.controllers.dynamics import full_dynamics_array, rotating_dynamics_array
 from flypend.controllers.linear import (

@@ -6,6 +6,9 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from flypend.controllers import layout
 from flypend.controllers.dynamics import (
     body_rates_from_euler_rates,
@@ -27,8 +30,6 @@ from flypend.controllers.params import (
     Timing,
 )
 from flypend.fmu import spec
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 P = PlantModel()
 angle = st.floats(-1.2, 1.2)

@@ -1,0 +1,89 @@
+"""Contract test over every Controller implementation (flypend.controllers.FACTORIES)."""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import math
+import pkgutil
+
+import pytest
+
+import flypend.controllers as pkg
+from flypend.controllers import FACTORIES, Command, Controller, MocapSample
+from flypend.controllers.params import Limits
+
+ELL = 1.15
+
+
+def _samples(n, t0=0.0):
+    for k in range(n):
+        t = t0 + 0.005 * k
+        yield MocapSample(t, (0.01 * math.sin(t), 0.0, 1.0), (1.0, 0.0, 0.0, 0.0),
+                          (0.002, 0.0, 1.0 + ELL))  # fmt: skip
+
+
+def _run(ctrl, seconds=3.0):
+    out = []
+    for k, s in enumerate(_samples(int(seconds / 0.005))):
+        ctrl.observe(s)
+        if k % 4 == 0:
+            c = ctrl.step(s.t + 0.01)
+            out.append(((c.omega_x, c.omega_y, c.omega_z, c.a), dict(ctrl.diagnostics())))
+    return out
+
+
+def test_every_implementation_is_registered():
+    found = set()
+    for m in pkgutil.iter_modules(pkg.__path__):
+        mod = importlib.import_module(f"{pkg.__name__}.{m.name}")
+        for _, cls in inspect.getmembers(mod, inspect.isclass):
+            if cls.__module__ == mod.__name__ and cls is not Controller:
+                if all(callable(getattr(cls, a, None)) for a in ("reset", "observe", "step",
+                                                                  "diagnostics")):  # fmt: skip
+                    found.add(cls)
+    registered = {type(f()) for f in FACTORIES.values()}
+    assert found and found <= registered
+
+
+@pytest.fixture(params=sorted(FACTORIES))
+def ctrl(request):
+    return FACTORIES[request.param]()
+
+
+def test_is_a_controller(ctrl):
+    assert isinstance(ctrl, Controller)
+
+
+def test_step_before_any_sample_is_safe(ctrl):
+    c = ctrl.step(0.0)
+    assert isinstance(c, Command)
+    assert all(math.isfinite(v) for v in (c.omega_x, c.omega_y, c.omega_z, c.a))
+    assert Limits().a_min <= c.a <= Limits().a_max
+
+
+def test_commands_finite_within_limits_and_diagnostics_floats(ctrl):
+    lim = Limits()
+    out = _run(ctrl)
+    keys = set(out[0][1])
+    assert "mode" in keys
+    for cmd, diag in out:
+        assert all(math.isfinite(v) for v in cmd)
+        assert abs(cmd[0]) <= lim.max_rate_xy and abs(cmd[1]) <= lim.max_rate_xy
+        assert abs(cmd[2]) <= lim.max_rate_z and lim.a_min <= cmd[3] <= lim.a_max
+        assert set(diag) == keys
+        assert all(type(v) is float for v in diag.values())
+
+
+def test_reset_gives_the_same_run(ctrl):
+    first = _run(ctrl, 2.5)
+    ctrl.reset()
+    second = _run(ctrl, 2.5)
+    assert first == second
+
+
+def test_diagnostics_is_a_copy(ctrl):
+    _run(ctrl, 0.1)
+    d = ctrl.diagnostics()
+    d["mode"] = -1.0
+    assert ctrl.diagnostics()["mode"] != -1.0

@@ -1,0 +1,157 @@
+"""Mode logic (VI-B, VI-C) and frame conversions for the circle."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flypend.controllers import layout
+from flypend.controllers.controller import ControllerConfig, PendulumController
+from flypend.controllers.conversion import (
+    body_rates_from_w_rates,
+    from_rotating,
+    to_rotating,
+    yaw_rate_hold,
+)
+from flypend.controllers.dynamics import euler_rates_from_body_rates
+from flypend.controllers.interface import MocapSample
+from flypend.controllers.modes import Mode, ModeInputs, ModeMachine
+from flypend.controllers.nominal import circle_nominal
+from flypend.controllers.params import ModeTuning, PlantModel
+
+P = PlantModel()
+ELL = P.pendulum_length
+ABSENT = (math.nan, math.nan, math.nan)
+
+
+def _marker(tilt=0.0, pos=(0.0, 0.0, 1.0)):
+    return (pos[0] + ELL * math.sin(tilt), pos[1], pos[2] + ELL * math.cos(tilt))
+
+
+def _drive(ctrl, t_end, marker_at, t0=0.0):
+    """Feed 200 Hz samples of a vehicle at rest, step at 50 Hz; return (t, mode) pairs."""
+    modes = []
+    for k in range(int(round(t0 / 0.005)), int(round(t_end / 0.005))):
+        t = k * 0.005
+        ctrl.observe(MocapSample(t, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), marker_at(t)))
+        if k % 4 == 0:
+            ctrl.step(t + 0.01)
+            modes.append((t + 0.01, Mode(int(ctrl.diagnostics()["mode"]))))
+    return modes
+
+
+def _first(modes, mode):
+    return next(t for t, m in modes if m is mode)
+
+
+def test_engage_after_half_a_second_as_in_the_paper():
+    """Pendulum placed at 4.25 s; balancing engages once r~, s~ stayed small 0.5 s."""
+    ctrl = PendulumController(ControllerConfig())
+    modes = _drive(ctrl, 6.0, lambda t: ABSENT if t < 4.25 else _marker())
+    assert all(m is Mode.WAITING for t, m in modes if t < 4.25)
+    assert 4.25 <= _first(modes, Mode.SETTLING) < 4.3
+    assert 4.75 <= _first(modes, Mode.BALANCING) < 4.8
+    assert modes[-1][1] is Mode.BALANCING
+
+
+def test_settling_restarts_when_pendulum_moves():
+    ctrl = PendulumController(ControllerConfig())
+    modes = _drive(ctrl, 2.0, lambda t: _marker(0.2 if 0.3 < t < 0.4 else 0.0))
+    assert 0.9 <= _first(modes, Mode.BALANCING) < 0.95  # 0.5 s after 0.4 s
+
+
+def test_drop_reported_and_position_held():
+    ctrl = PendulumController(ControllerConfig())
+    modes = _drive(ctrl, 1.5, lambda t: _marker(0.0 if t < 1.0 else math.radians(45)))
+    assert _first(modes, Mode.DROPPED) >= 1.0
+    assert modes[-1][1] is Mode.DROPPED
+    # latched even if the marker comes back upright
+    modes = _drive(ctrl, 2.0, lambda t: _marker(), t0=1.5)
+    assert all(m is Mode.DROPPED for _, m in modes)
+    ctrl.reset()
+    assert ctrl.mode is Mode.WAITING
+
+
+def test_marker_loss_while_balancing_is_a_drop():
+    ctrl = PendulumController(ControllerConfig())
+    modes = _drive(ctrl, 1.5, lambda t: _marker() if t < 1.0 else ABSENT)
+    t_drop = _first(modes, Mode.DROPPED)
+    assert 1.1 <= t_drop < 1.15  # marker_timeout = 0.1 s
+
+
+def test_circle_switch_at_given_time():
+    cfg = ControllerConfig(scenario="circle", radius=0.1, circle_start=2.0)
+    ctrl = PendulumController(cfg)
+    modes = _drive(ctrl, 2.5, lambda t: _marker())
+    assert _first(modes, Mode.BALANCING) < 2.0
+    assert 2.0 <= _first(modes, Mode.CIRCLING) < 2.03
+    d = ctrl.diagnostics()
+    assert math.isfinite(d["u_err"]) and math.isfinite(d["p_err"])
+
+
+def test_machine_direct():
+    m = ModeMachine(ModeTuning(engage_hold_time=0.0), circle_start=None)
+    assert m.update(ModeInputs(0.0, True, 0.0, 0.0, 0.0, 0.0)) is Mode.BALANCING
+    assert m.update(ModeInputs(100.0, True, 100.0, 0.0, 0.0, 0.0)) is Mode.BALANCING  # no circle
+    assert m.update(ModeInputs(100.1, True, 100.1, 0.3, 0.0, 0.8)) is Mode.DROPPED
+    assert [int(x) for x in Mode] == [0, 1, 2, 3, 4]
+
+
+# ---------------------------------------------------------------- conversions
+@pytest.mark.parametrize("theta", (0.0, 0.7, -2.5))
+def test_rotating_round_trip(theta):
+    rng = np.random.default_rng(3)
+    center = (0.3, -0.2, 1.0)
+    for _ in range(5):
+        xc = list(rng.normal(0, 0.1, 12))
+        xs = from_rotating(xc, theta, 2.0, center, alpha=0.3)
+        assert np.allclose(to_rotating(xs, theta, 2.0, center), xc, atol=1e-12)
+
+
+def test_nominal_maps_to_constant_rotating_state():
+    n = circle_nominal(0.3)
+    center = (0.0, 0.0, 1.0)
+    for t in (0.0, 0.4, 1.3):
+        xc = to_rotating(list(n.state(t, center)), n.omega * t, n.omega, center)
+        assert np.allclose(xc, n.rotating_state(0.0), atol=1e-12)
+
+
+@pytest.mark.parametrize("R", (0.1, 0.5))
+def test_w_rates_to_body_rates_reproduce_nominal(R):
+    """(mu', nu') = 0 with yaw held at 0 gives the nominal body rates of (26)-(28), (6)."""
+    n = circle_nominal(R)
+    for t in (0.0, 0.3, 1.1):
+        alpha, beta, gamma = n.attitude(t)
+        wx, wy = body_rates_from_w_rates(
+            alpha, beta, gamma, n.mu0, n.nu0, 0.0, 0.0, n.omega * t, n.omega
+        )
+        wz = yaw_rate_hold(beta, gamma, wy, 0.0)
+        assert np.allclose((wx, wy, wz), n.body_rates(t), atol=1e-12)
+        assert euler_rates_from_body_rates(beta, gamma, wx, wy, wz)[0] == pytest.approx(0.0)
+
+
+def test_w_rates_turn_the_thrust_direction():
+    """Finite check: the body rates make d = R e_z move as Ry(mu) Rx(nu) e_z asks."""
+    from flypend.controllers.dynamics import rot_zyx, thrust_direction_w
+
+    alpha, beta, gamma = 0.2, 0.1, -0.05
+    R = rot_zyx(alpha, beta, gamma)
+    dO = R[:, 2]
+    theta, omega = 0.4, 3.0
+    c, s = math.cos(theta), math.sin(theta)
+    dw = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) @ dO
+    nu = -math.asin(dw[1])
+    mu = math.atan2(dw[0], dw[2])
+    mu_dot, nu_dot = 0.7, -0.4
+    wx, wy = body_rates_from_w_rates(alpha, beta, gamma, mu, nu, mu_dot, nu_dot, theta, omega)
+    h = 1e-6
+    d_next = (
+        np.array([[math.cos(theta + omega * h), -math.sin(theta + omega * h), 0],
+                  [math.sin(theta + omega * h), math.cos(theta + omega * h), 0], [0, 0, 1]])
+        @ np.array(thrust_direction_w(mu + mu_dot * h, nu + nu_dot * h))
+    )  # fmt: skip
+    d_rate = (d_next - dO) / h
+    assert np.allclose(d_rate, R @ np.array([wy, -wx, 0.0]), atol=1e-5)
+    assert layout.CIRCLE_STATES[-2:] == ("mu", "nu")
