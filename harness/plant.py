@@ -22,6 +22,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
+
 from flypend.fmu import spec
 
 __all__ = ["FmuPlant", "PlantError", "OUTPUT_NAMES"]
@@ -86,6 +87,7 @@ class FmuPlant:
     output_names: tuple[str, ...] = OUTPUT_NAMES
 
     def __init__(self, fmu_path: Path | None = None, instance_name: str = "plant") -> None:
+        import fmpy
         from fmpy import extract, read_model_description
         from fmpy.fmi2 import (
             FMU2Slave,
@@ -114,21 +116,13 @@ class FmuPlant:
             if missing:
                 raise ValueError(f"{fmu_path} lacks variables {missing}: built from another spec?")
             self._log: collections.deque[str] = collections.deque(maxlen=20)
-            libc = ctypes.CDLL(None)
-            libc.calloc.restype = ctypes.c_void_p
-            libc.calloc.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
-            libc.free.argtypes = [ctypes.c_void_p]
-            libc.free.restype = None
             cb = fmi2CallbackFunctions()
             cb.logger = fmi2CallbackLoggerTYPE(self._on_log)
-            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(libc.calloc)
-            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(libc.free)
-            try:
-                from fmpy.logging import addLoggerProxy
-
-                addLoggerProxy(ctypes.byref(cb))  # formats the variadic message natively
-            except Exception:  # noqa: BLE001 - without the proxy the raw format string is logged
-                pass
+            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+            # No fmpy.logging.addLoggerProxy: it keeps ONE process-wide slot, so a second
+            # plant or simulate_fmu would redirect (or dangle) this plant's log. The FMU
+            # passes finished text with '%' doubled, which _on_log undoes.
             self._callbacks = cb  # keep the callbacks alive as long as the instance
             self._fmu = FMU2Slave(
                 guid=md.guid,
@@ -210,7 +204,7 @@ class FmuPlant:
         self._do_step = self._f["fmi2DoStep"]
 
     def _on_log(self, env, instance, status, category, message) -> None:  # noqa: ANN001
-        text = message.decode("utf-8", "replace") if message else ""
+        text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
         self._log.append(text)
 
     def _error(self, name: str, status: int) -> PlantError:

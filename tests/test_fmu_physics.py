@@ -6,9 +6,10 @@ import math
 
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
+
 from flypend.fmu import spec
 from flypend.harness.plant import FmuPlant, PlantError
-from scipy.integrate import solve_ivp
 
 G = spec.default("g")
 L = spec.default("L")

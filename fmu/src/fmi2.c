@@ -72,8 +72,17 @@ static void logmsg(Instance *c, fmi2Status status, const char *category, const c
     va_start(ap, fmt);
     vsnprintf(buf, sizeof buf, fmt, ap);
     va_end(ap);
-    /* the logger formats its message with printf rules: pass ours through "%s" */
-    c->cb.logger(c->cb.componentEnvironment, c->name, status, category, "%s", buf);
+    /* The logger treats the message as a printf format. Pass the finished text with
+     * every '%' doubled and no arguments: then a logger that formats prints it right,
+     * and one that cannot read variadic arguments (ctypes) still gets readable text. */
+    char esc[2 * sizeof buf];
+    size_t j = 0;
+    for (size_t i = 0; buf[i] && j + 2 < sizeof esc; i++) {
+        if (buf[i] == '%') esc[j++] = '%';
+        esc[j++] = buf[i];
+    }
+    esc[j] = '\0';
+    c->cb.logger(c->cb.componentEnvironment, c->name, status, category, esc);
 }
 
 /* Check the instance and that its mode is in `allowed`. */
