@@ -47,6 +47,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Literal
 
+from . import _wire
 from . import dialect as _dialect
 from . import frames as _f
 from .messages import (
@@ -113,6 +114,29 @@ _MAVError = _mod.MAVError
 _BadData = _mod.MAVLink_bad_data
 _Unknown = _mod.MAVLink_unknown
 _SIG_PREFIX = "Invalid signature"
+
+
+class _Hot:
+    """Wire layout of one high-rate message (see :mod:`flypend.link._wire`)."""
+
+    def __init__(self, name: str) -> None:
+        cls = _wire.HOT[name]
+        self.id = cls.id
+        self.extra = bytes((cls.crc_extra,))
+        self.pack = cls.unpacker.pack
+        self.unpack = cls.unpacker.unpack
+        self.size = cls.unpacker.size
+        self.idx = _wire.flat_index(cls)
+
+
+_SAT = _Hot("SET_ATTITUDE_TARGET")
+_MOCAP = _Hot("ATT_POS_MOCAP")
+_MARK = _Hot("PENDULUM_MARKER")
+_ATT = _Hot("ATTITUDE")
+_LPOS = _Hot("LOCAL_POSITION_NED")
+_pack_frame = _wire.pack_frame
+_crc_ok = _wire.crc_ok
+_S2 = 0.7071067811865476
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,6 +274,10 @@ class LinkEnd:
         ``"datagram"``: each :meth:`feed` call holds whole frames (UDP, the emulated
         radio); a partial frame left at its end is dropped as corrupted.
         ``"stream"``: bytes may split frames anywhere (serial).
+    fast_path : bool
+        Frame and unframe the five high-rate messages directly with the generated
+        classes' layouts (byte-identical to pymavlink, about 3x faster). False sends
+        everything through pymavlink's own pack and decode (the reference path).
     """
 
     def __init__(
@@ -263,6 +291,7 @@ class LinkEnd:
         thrust_scale: ThrustScale | None,
         signing: SigningConfig | None = None,
         framing: Literal["datagram", "stream"] = "datagram",
+        fast_path: bool = True,
     ) -> None:
         _check_ids(system_id, component_id)
         if not (0 <= peer_system <= 255 and 0 <= peer_component <= 255):
@@ -291,6 +320,22 @@ class LinkEnd:
         self._datagram = framing == "datagram"
         self._nbad = 0
         self._handlers = {_ID[n]: getattr(self, "_on_" + n.lower()) for n in accept}
+        self.fast_path = bool(fast_path)
+        self._fast = (
+            {
+                h.id: (h, getattr(self, "_fast_" + n.lower()))
+                for n, h in (
+                    ("SET_ATTITUDE_TARGET", _SAT),
+                    ("ATT_POS_MOCAP", _MOCAP),
+                    ("PENDULUM_MARKER", _MARK),
+                    ("ATTITUDE", _ATT),
+                    ("LOCAL_POSITION_NED", _LPOS),
+                )
+                if n in accept
+            }
+            if fast_path
+            else {}
+        )
         self._mav = self._new_mav()
 
     def _new_mav(self) -> _SafeMAVLink:
@@ -321,6 +366,7 @@ class LinkEnd:
         ground_system: int = 255,
         ground_component: int = 190,
         framing: Literal["datagram", "stream"] = "datagram",
+        fast_path: bool = True,
     ) -> LinkEnd:
         """The vehicle's radio end: accepts commands and heartbeats from the ground."""
         return cls(
@@ -332,6 +378,7 @@ class LinkEnd:
             thrust_scale=thrust_scale,
             signing=signing,
             framing=framing,
+            fast_path=fast_path,
         )
 
     @classmethod
@@ -345,6 +392,7 @@ class LinkEnd:
         vehicle_system: int = 1,
         vehicle_component: int = 1,
         framing: Literal["datagram", "stream"] = "datagram",
+        fast_path: bool = True,
     ) -> LinkEnd:
         """The ground station's radio end: sends commands, accepts telemetry and acks."""
         return cls(
@@ -356,6 +404,7 @@ class LinkEnd:
             thrust_scale=thrust_scale,
             signing=signing,
             framing=framing,
+            fast_path=fast_path,
         )
 
     @classmethod
@@ -367,6 +416,7 @@ class LinkEnd:
         peer_system: int,
         signing: SigningConfig | None = None,
         framing: Literal["datagram", "stream"] = "datagram",
+        fast_path: bool = True,
     ) -> LinkEnd:
         """A motion-capture end: the sender (mocap system) or the ground's receiver."""
         return cls(
@@ -378,6 +428,7 @@ class LinkEnd:
             thrust_scale=None,
             signing=signing,
             framing=framing,
+            fast_path=fast_path,
         )
 
     # --- housekeeping ----------------------------------------------------------------
@@ -412,6 +463,16 @@ class LinkEnd:
         self.stats.sent += 1
         return buf
 
+    def _hot(self, h: _Hot, name: str, msg_cls_args: tuple, *wire: object) -> bytes:
+        try:
+            payload = h.pack(*wire)
+        except struct.error as e:
+            raise ValueError(f"{name}: field out of range: {e}") from None
+        if not self.fast_path:
+            return self._finish(getattr(_mod, f"MAVLink_{name.lower()}_message")(*msg_cls_args))
+        self.stats.sent += 1
+        return _pack_frame(self._mav, h.id, h.extra, payload)
+
     def pack_command(
         self, time_boot_ms: int, omega_flu: tuple[float, float, float], a_mps2: float
     ) -> bytes:
@@ -445,17 +506,23 @@ class LinkEnd:
         elif th > 1.0:
             th = 1.0
             self.stats.thrust_clipped += 1
+        ps, pc, mask = (
+            self.peer_system,
+            self.peer_component,
+            ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+        )
+        if self.fast_path:
+            try:
+                payload = _SAT.pack(
+                    time_boot_ms, 1.0, 0.0, 0.0, 0.0, wx, -wy, -wz, th, ps, pc, mask
+                )
+            except struct.error as e:
+                raise ValueError(f"SET_ATTITUDE_TARGET: field out of range: {e}") from None
+            self.stats.sent += 1
+            return _pack_frame(self._mav, _SAT.id, _SAT.extra, payload)
         return self._finish(
             _mod.MAVLink_set_attitude_target_message(
-                time_boot_ms,
-                self.peer_system,
-                self.peer_component,
-                ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
-                _IDENTITY_Q,
-                wx,
-                -wy,
-                -wz,
-                th,
+                time_boot_ms, ps, pc, mask, _IDENTITY_Q, wx, -wy, -wz, th
             )
         )
 
@@ -468,16 +535,18 @@ class LinkEnd:
         """ATT_POS_MOCAP frame for a vehicle pose in O (ENU) [m], body FLU -> O."""
         x, y, z = position_o
         w, qx, qy, qz = quat_o_flu
-        s = 0.7071067811865476
-        return self._finish(
-            _mod.MAVLink_att_pos_mocap_message(
-                time_usec,
-                (s * (w + qz), s * (qx + qy), s * (qx - qy), s * (w - qz)),
-                y,
-                x,
-                -z,
-                _NAN_COV,
-            )
+        s = _S2
+        qn = (s * (w + qz), s * (qx + qy), s * (qx - qy), s * (w - qz))
+        return self._hot(
+            _MOCAP,
+            "ATT_POS_MOCAP",
+            (time_usec, qn, y, x, -z, _NAN_COV),
+            time_usec,
+            *qn,
+            y,
+            x,
+            -z,
+            *_NAN_COV,
         )
 
     def pack_marker(
@@ -485,7 +554,9 @@ class LinkEnd:
     ) -> bytes:
         """PENDULUM_MARKER frame for the marker position in O (ENU) [m]; quality 0 = lost."""
         x, y, z = marker_o
-        return self._finish(_mod.MAVLink_pendulum_marker_message(time_usec, y, x, -z, quality))
+        return self._hot(
+            _MARK, "PENDULUM_MARKER", (time_usec, y, x, -z, quality), time_usec, y, x, -z, quality
+        )
 
     def pack_heartbeat(
         self, mav_type: int, autopilot: int, base_mode: int, custom_mode: int, system_status: int
@@ -551,9 +622,8 @@ class LinkEnd:
         """ATTITUDE telemetry: attitude body FLU -> O and body rates FLU [rad/s]."""
         roll, pitch, yaw = _f.quat_to_euler_zyx(_f.quat_o_flu_to_ned_frd(quat_o_flu))
         wx, wy, wz = omega_flu
-        return self._finish(
-            _mod.MAVLink_attitude_message(time_boot_ms, roll, pitch, yaw, wx, -wy, -wz)
-        )
+        v = (time_boot_ms, roll, pitch, yaw, wx, -wy, -wz)
+        return self._hot(_ATT, "ATTITUDE", v, *v)
 
     def pack_local_position(
         self,
@@ -564,9 +634,8 @@ class LinkEnd:
         """LOCAL_POSITION_NED telemetry from position [m] and velocity [m/s] in O (ENU)."""
         x, y, z = position_o
         vx, vy, vz = velocity_o
-        return self._finish(
-            _mod.MAVLink_local_position_ned_message(time_boot_ms, y, x, -z, vy, vx, -vz)
-        )
+        v = (time_boot_ms, y, x, -z, vy, vx, -vz)
+        return self._hot(_LPOS, "LOCAL_POSITION_NED", v, *v)
 
     # --- receiving ---------------------------------------------------------------------
 
@@ -608,6 +677,10 @@ class LinkEnd:
             if data[1] + (25 if flags & 1 else 12) == n:
                 if flags & 0xFE:
                     self.stats.corrupted += 1
+                    return out
+                fast = self._fast.get(data[7] | (data[8] << 8) | (data[9] << 16))
+                if fast is not None:
+                    self._feed_fast(data, flags, fast, t_arrival, out)
                     return out
                 try:
                     m = mav.decode(bytearray(data))
@@ -684,6 +757,43 @@ class LinkEnd:
             self.stats.delivered += 1
             out.append(r)
 
+    def _feed_fast(self, data: bytes, flags: int, fast: tuple, t: float, out: list) -> None:
+        """Unframe one hot message; the same checks, in the same order, as the slow path."""
+        h, fn = fast
+        mlen = data[1]
+        if not _crc_ok(data, mlen, h.extra):
+            self.stats.corrupted += 1
+            return
+        mav = self._mav
+        signing = mav.signing
+        signed = False
+        if signing.secret_key is not None:
+            if flags & 1:
+                signed = mav.check_signature(data, data[5], data[6])
+            if not signed:
+                cb = signing.allow_unsigned_callback
+                if cb is None or not cb(mav, h.id):
+                    self._reject((mav.sig_failure or "bad_signature") if flags & 1 else "unsigned")
+                    mav.sig_failure = ""
+                    return
+                mav.sig_failure = ""
+        if self.peer_system and data[5] != self.peer_system:
+            self._reject("foreign_system")
+            return
+        if h.id in _COMMAND_IDS and self.signing is not None and not signed:
+            self._reject("unsigned_command")
+            return
+        payload = data[10 : 10 + mlen]
+        size = h.size
+        if mlen < size:
+            payload += bytes(size - mlen)
+        elif mlen > size:
+            payload = payload[:size]
+        r = fn(h.unpack(payload), t, signed)
+        if r is not None:
+            self.stats.delivered += 1
+            out.append(r)
+
     def _for_us(self, m) -> bool:
         if m.target_system != self.system_id or m.target_component not in (
             self.component_id,
@@ -693,39 +803,105 @@ class LinkEnd:
             return False
         return True
 
-    def _on_set_attitude_target(self, m, t):
-        if not self._for_us(m):
+    # validators shared by the fast and the pymavlink path (NED/FRD in, O/FLU out)
+
+    def _cmd(self, tb, ts, tc, mask, p, q, r, th, signed, t):
+        if ts != self.system_id or (tc != self.component_id and tc != 0):
+            self._reject("not_for_us")
             return None
-        if m.type_mask != ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+        if mask != ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
             self._reject("bad_type_mask")
             return None
-        p, q, r, th = m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate, m.thrust
         if not (_isfinite(p) and _isfinite(q) and _isfinite(r) and 0.0 <= th <= 1.0):
             self._reject("bad_value")
             return None
-        self._age(t - m.time_boot_ms * 1e-3)
-        return AttitudeTargetCmd(m.time_boot_ms, (p, -q, -r), th * self._full, m._signed)
+        self._age(t - tb * 1e-3)
+        return AttitudeTargetCmd(tb, (p, -q, -r), th * self._full, signed)
 
-    def _on_att_pos_mocap(self, m, t):
-        w, x, y, z = m.q
+    def _pose(self, tu, w, x, y, z, px, py, pz, t):
         nn = w * w + x * x + y * y + z * z
-        px, py, pz = m.x, m.y, m.z
         if not (abs(nn - 1.0) < 1e-3 and _isfinite(px) and _isfinite(py) and _isfinite(pz)):
             self._reject("bad_value")
             return None
-        s = 0.7071067811865476
-        self._age(t - m.time_usec * 1e-6)
-        return MocapPose(
-            m.time_usec, (py, px, -pz), (s * (w + z), s * (x + y), s * (x - y), s * (w - z))
-        )
+        s = _S2
+        self._age(t - tu * 1e-6)
+        return MocapPose(tu, (py, px, -pz), (s * (w + z), s * (x + y), s * (x - y), s * (w - z)))
 
-    def _on_pendulum_marker(self, m, t):
-        x, y, z = m.x, m.y, m.z
-        if m.quality and not (_isfinite(x) and _isfinite(y) and _isfinite(z)):
+    def _marker(self, tu, x, y, z, quality, t):
+        if quality and not (_isfinite(x) and _isfinite(y) and _isfinite(z)):
             self._reject("bad_value")
             return None
-        self._age(t - m.time_usec * 1e-6)
-        return MarkerSample(m.time_usec, (y, x, -z), m.quality)
+        self._age(t - tu * 1e-6)
+        return MarkerSample(tu, (y, x, -z), quality)
+
+    def _att(self, tb, roll, pitch, yaw, rs, ps, ys, t):
+        if not (
+            _isfinite(roll)
+            and _isfinite(pitch)
+            and _isfinite(yaw)
+            and _isfinite(rs)
+            and _isfinite(ps)
+            and _isfinite(ys)
+        ):
+            self._reject("bad_value")
+            return None
+        q = _f.quat_ned_frd_to_o_flu(_f.euler_zyx_to_quat(roll, pitch, yaw))
+        self._age(t - tb * 1e-3)
+        return Attitude(tb, q, (rs, -ps, -ys))
+
+    def _lpos(self, tb, x, y, z, vx, vy, vz, t):
+        if not (
+            _isfinite(x)
+            and _isfinite(y)
+            and _isfinite(z)
+            and _isfinite(vx)
+            and _isfinite(vy)
+            and _isfinite(vz)
+        ):
+            self._reject("bad_value")
+            return None
+        self._age(t - tb * 1e-3)
+        return LocalPosition(tb, (y, x, -z), (vy, vx, -vz))
+
+    # fast path: v is the flat struct tuple in wire order (see _wire._EXPECTED_ORDER)
+
+    def _fast_set_attitude_target(self, v, t, signed):
+        return self._cmd(v[0], v[9], v[10], v[11], v[5], v[6], v[7], v[8], signed, t)
+
+    def _fast_att_pos_mocap(self, v, t, signed):
+        return self._pose(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], t)
+
+    def _fast_pendulum_marker(self, v, t, signed):
+        return self._marker(v[0], v[1], v[2], v[3], v[4], t)
+
+    def _fast_attitude(self, v, t, signed):
+        return self._att(v[0], v[1], v[2], v[3], v[4], v[5], v[6], t)
+
+    def _fast_local_position_ned(self, v, t, signed):
+        return self._lpos(v[0], v[1], v[2], v[3], v[4], v[5], v[6], t)
+
+    # pymavlink path: m is a decoded pymavlink message
+
+    def _on_set_attitude_target(self, m, t):
+        return self._cmd(
+            m.time_boot_ms,
+            m.target_system,
+            m.target_component,
+            m.type_mask,
+            m.body_roll_rate,
+            m.body_pitch_rate,
+            m.body_yaw_rate,
+            m.thrust,
+            m._signed,
+            t,
+        )
+
+    def _on_att_pos_mocap(self, m, t):
+        w, x, y, z = m.q
+        return self._pose(m.time_usec, w, x, y, z, m.x, m.y, m.z, t)
+
+    def _on_pendulum_marker(self, m, t):
+        return self._marker(m.time_usec, m.x, m.y, m.z, m.quality, t)
 
     def _on_heartbeat(self, m, t):
         h = m._header
@@ -764,18 +940,9 @@ class LinkEnd:
         return CommandAck(m.command, m.result, h.srcSystem, h.srcComponent)
 
     def _on_attitude(self, m, t):
-        vals = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
-        if not all(map(_isfinite, vals)):
-            self._reject("bad_value")
-            return None
-        q = _f.quat_ned_frd_to_o_flu(_f.euler_zyx_to_quat(m.roll, m.pitch, m.yaw))
-        self._age(t - m.time_boot_ms * 1e-3)
-        return Attitude(m.time_boot_ms, q, (m.rollspeed, -m.pitchspeed, -m.yawspeed))
+        return self._att(
+            m.time_boot_ms, m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed, t
+        )
 
     def _on_local_position_ned(self, m, t):
-        vals = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
-        if not all(map(_isfinite, vals)):
-            self._reject("bad_value")
-            return None
-        self._age(t - m.time_boot_ms * 1e-3)
-        return LocalPosition(m.time_boot_ms, (m.y, m.x, -m.z), (m.vy, m.vx, -m.vz))
+        return self._lpos(m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz, t)

@@ -6,6 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink.dialects.v10 import common as common_v1
+from pymavlink.dialects.v20 import common as stock
+
 from flypend.link import dialect, frames
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.messages import (
@@ -16,10 +21,6 @@ from flypend.link.messages import (
     MarkerSample,
     MocapPose,
 )
-from hypothesis import given, settings
-from hypothesis import strategies as st
-from pymavlink.dialects.v10 import common as common_v1
-from pymavlink.dialects.v20 import common as stock
 
 A_MAX = 20.0
 SCALE = ThrustScale(A_MAX)

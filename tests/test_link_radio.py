@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.radio import RadioConfig, VirtualChannel, channel_record
 

@@ -6,6 +6,8 @@ import base64
 import hashlib
 
 import pytest
+from pymavlink.dialects.v20 import common as stock
+
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.signing import (
     SigningConfig,
@@ -13,7 +15,6 @@ from flypend.link.signing import (
     load_key,
     timestamp_from_unix,
 )
-from pymavlink.dialects.v20 import common as stock
 
 SCALE = ThrustScale(20.0)
 KEY = bytes(range(32))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
+
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.radio import RadioConfig, VirtualChannel
 from flypend.link.transport import MavutilTransport, Transport, UdpTransport, WallClockChannel
