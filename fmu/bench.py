@@ -9,9 +9,11 @@ Keys of the result (microseconds per call unless named otherwise):
 
 - ``fmpy_do_step_us``: ``FMU2Slave.doStep`` (fmpy's checked wrapper)
 - ``fmpy_get_real_us``: ``FMU2Slave.getReal`` of every Real output (builds arrays per call)
-- ``raw_do_step_us``: ``FmuPlant.step_to``, raw ``fmi2DoStep`` on ctypes
-- ``raw_read_us``: ``FmuPlant.read``, raw ``fmi2GetReal`` into a preallocated array
-- ``raw_set_command_us``: ``FmuPlant.set_command``
+- ``raw_do_step_us``: raw ``fmi2DoStep`` through ctypes (as ``FmuPlant.step_to`` calls it)
+- ``raw_read_us``: raw ``fmi2GetReal`` of every Real output into a preallocated array
+  (as ``FmuPlant.read``)
+- ``raw_set_command_us``: raw ``fmi2SetReal`` of the four commands (as
+  ``FmuPlant.set_command``)
 - ``c_do_step_us``: ``model_do_step`` timed in C (a small driver compiled from the FMU's
   own ``sources/``), without any FMI or Python layer
 - ``substeps_per_step``: RK4 substeps in one doStep
@@ -22,6 +24,7 @@ Keys of the result (microseconds per call unless named otherwise):
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import subprocess
 import tempfile
@@ -136,29 +139,11 @@ def run(
     from fmpy.fmi2 import FMU2Slave
 
     from flypend.fmu.build import build_fmu
-    from flypend.harness.plant import FmuPlant
 
     fmu = Path(fmu_path) if fmu_path is not None else build_fmu()
     res: dict[str, float] = {"step_s": step, "steps": float(steps)}
     hmax = float(spec.default("max_solver_step"))
     res["substeps_per_step"] = float(max(1, -(-round(step * 1e12) // round(hmax * 1e12))))
-
-    with FmuPlant(fmu) as p:
-        p.reset({"terminate_on_drop": False})
-
-        t = [0.0]
-
-        def steps_raw(n: int) -> None:
-            t0 = t[0]
-            for k in range(1, n + 1):
-                p.step_to(t0 + k * step)
-            t[0] = t0 + n * step
-
-        res["raw_do_step_us"] = _best(steps_raw, steps, repeats)
-        res["raw_read_us"] = _best(lambda n: [p.read() for _ in range(n)], steps, repeats)
-        res["raw_set_command_us"] = _best(
-            lambda n: [p.set_command(0.0, 0.0, 0.0, 9.81) for _ in range(n)], steps, repeats
-        )
 
     with tempfile.TemporaryDirectory(prefix="flypend-bench-") as tmp:
         extract(str(fmu), tmp)
@@ -187,6 +172,49 @@ def run(
         res["fmpy_get_real_us"] = _best(
             lambda n: [s.getReal(vrs) for _ in range(n)], steps, repeats
         )
+
+        # the same library through raw ctypes calls on preallocated arrays (what the
+        # co-simulation master's FmuPlant does)
+        c = ctypes.c_void_p(s.component)
+        do_step = s.dll.fmi2DoStep
+        do_step.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int]
+        do_step.restype = ctypes.c_int
+        get_real = s.dll.fmi2GetReal
+        set_real = s.dll.fmi2SetReal
+        for f in (get_real, set_real):
+            f.argtypes = [
+                ctypes.c_void_p,
+                ctypes.POINTER(ctypes.c_uint),
+                ctypes.c_size_t,
+                ctypes.POINTER(ctypes.c_double),
+            ]
+            f.restype = ctypes.c_int
+        out_vr = (ctypes.c_uint * len(vrs))(*vrs)
+        out = (ctypes.c_double * len(vrs))()
+        cmd_names = ("omega_x_cmd", "omega_y_cmd", "omega_z_cmd", "a_cmd")
+        cmd_vr = (ctypes.c_uint * 4)(*(spec.BY_NAME[n].vr for n in cmd_names))
+        cmd = (ctypes.c_double * 4)(0.0, 0.0, 0.0, float(spec.default("a_cmd")))
+
+        def steps_raw(n: int) -> None:
+            t0 = tf[0]
+            for k in range(n):
+                if do_step(c, t0 + k * step, step, 1) != 0:
+                    raise RuntimeError("fmi2DoStep failed")
+            tf[0] = t0 + n * step
+
+        def reads_raw(n: int) -> None:
+            nv = len(vrs)
+            for _ in range(n):
+                get_real(c, out_vr, nv, out)
+
+        def commands_raw(n: int) -> None:
+            for _ in range(n):
+                cmd[3] = 9.81
+                set_real(c, cmd_vr, 4, cmd)
+
+        res["raw_do_step_us"] = _best(steps_raw, steps, repeats)
+        res["raw_read_us"] = _best(reads_raw, steps, repeats)
+        res["raw_set_command_us"] = _best(commands_raw, steps, repeats)
         s.terminate()
         s.freeInstance()
 

@@ -139,10 +139,24 @@ def emit_c() -> str:
         "                                double zdd, double *r_dd, double *s_dd)",
         "{",
     ]
+    # small integer powers of symbols as products: pow() is a libm call at -O2
+    small_pow = {
+        "Pow": [
+            (
+                lambda b, e: b.is_Symbol and e.is_Integer and 2 <= e <= 4,
+                lambda b, e: "(" + "*".join([b] * int(e)) + ")",
+            ),
+            (lambda b, e: True, "pow"),
+        ]
+    }
+
+    def c(e: sp.Expr) -> str:
+        return sp.ccode(e, user_functions=small_pow)
+
     for sym, e in reps:
-        lines.append(f"    const double {sym} = {sp.ccode(e)};")
-    lines.append(f"    *r_dd = {sp.ccode(reduced[0])};")
-    lines.append(f"    *s_dd = {sp.ccode(reduced[1])};")
+        lines.append(f"    const double {sym} = {c(e)};")
+    lines.append(f"    *r_dd = {c(reduced[0])};")
+    lines.append(f"    *s_dd = {c(reduced[1])};")
     used = set().union(*(e.free_symbols for e in exprs))
     for name in ("L", "g", "r", "s", "rd", "sd", "zeta", "xdd", "ydd", "zdd"):
         if S[name] not in used:

@@ -16,23 +16,23 @@ static inline void pendulum_eom(double L, double g, double r, double s, double r
                                 double sd, double zeta, double xdd, double ydd,
                                 double zdd, double *r_dd, double *s_dd)
 {
-    const double t0 = pow(zeta, 4);
-    const double t1 = pow(rd, 2);
-    const double t2 = pow(zeta, 3);
+    const double t0 = (zeta*zeta*zeta*zeta);
+    const double t1 = (rd*rd);
+    const double t2 = (zeta*zeta*zeta);
     const double t3 = r*t2;
-    const double t4 = pow(zeta, 2);
+    const double t4 = (zeta*zeta);
     const double t5 = r*t4;
-    const double t6 = pow(sd, 2);
-    const double t7 = pow(s, 2);
+    const double t6 = (sd*sd);
+    const double t7 = (s*s);
     const double t8 = r*t7;
     const double t9 = s*t5;
-    const double t10 = pow(r, 2);
+    const double t10 = (r*r);
     const double t11 = 2*rd*sd;
-    const double t12 = 1/(pow(L, 2)*t4);
+    const double t12 = 1/((L*L)*t4);
     const double t13 = s*t2;
     const double t14 = s*t1;
-    *r_dd = -t12*(-g*t3 + pow(r, 3)*t1 + s*t10*t11 + t0*xdd + t1*t5 - t3*zdd + t4*t7*xdd + t5*t6 + t6*t8 - t9*ydd);
-    *s_dd = -t12*(-g*t13 + pow(s, 3)*t6 + s*t4*t6 + t0*ydd + t10*t14 + t10*t4*ydd + t11*t8 - t13*zdd + t14*t4 - t9*xdd);
+    *r_dd = -t12*(-g*t3 + (r*r*r)*t1 + s*t10*t11 + t0*xdd + t1*t5 - t3*zdd + t4*t7*xdd + t5*t6 + t6*t8 - t9*ydd);
+    *s_dd = -t12*(-g*t13 + (s*s*s)*t6 + s*t4*t6 + t0*ydd + t10*t14 + t10*t4*ydd + t11*t8 - t13*zdd + t14*t4 - t9*xdd);
 }
 
 #endif /* FLYPEND_PENDULUM_EOM_H */
