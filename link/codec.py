@@ -680,7 +680,10 @@ class LinkEnd:
                     return out
                 fast = self._fast.get(data[7] | (data[8] << 8) | (data[9] << 16))
                 if fast is not None:
-                    self._feed_fast(data, flags, fast, t_arrival, out)
+                    try:
+                        self._feed_fast(data, flags, fast, t_arrival, out)
+                    except Exception:  # never raise on input bytes
+                        self.stats.corrupted += 1
                     return out
                 try:
                     m = mav.decode(bytearray(data))

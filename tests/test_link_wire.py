@@ -133,3 +133,41 @@ def test_fast_and_reference_paths_agree_for_any_command(tb, omega, a):
     assert fa == fb
     ra, rb = v_fast.feed(fa, 0.0), v_slow.feed(fa, 0.0)
     assert ra == rb and len(ra) == 1
+
+
+HOT_IDS = {
+    "SET_ATTITUDE_TARGET": 82,
+    "ATT_POS_MOCAP": 138,
+    "PENDULUM_MARKER": 48100,
+    "ATTITUDE": 30,
+    "LOCAL_POSITION_NED": 32,
+}
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    st.sampled_from(sorted(HOT_IDS)),
+    st.binary(min_size=1, max_size=120),
+    st.integers(0, 255),
+    st.booleans(),
+)
+def test_structured_fuzz_any_payload_with_a_valid_crc(name, payload, src, good_crc):
+    """Well-framed hot frames with arbitrary payloads: both paths agree and never raise."""
+    from flypend.link import _wire, dialect
+
+    mod = dialect.mavlink()
+    cls = _wire.HOT[name]
+    msg_id = HOT_IDS[name]
+    assert cls.id == msg_id
+    head = bytes(
+        [0xFD, len(payload), 0, 0, 7, src, 0, msg_id & 0xFF, (msg_id >> 8) & 0xFF, msg_id >> 16]
+    )
+    crc = mod.x25crc(head[1:] + payload)
+    crc.accumulate(bytes([cls.crc_extra]))
+    c = crc.crc if good_crc else crc.crc ^ 0x5A5A
+    frame = head + payload + bytes([c & 0xFF, c >> 8])
+    for rx_kind in ("vehicle", "ground", "mocap_rx"):
+        fast, slow = _both(rx_kind, False)
+        _same(fast, slow, frame)
+        if not good_crc:
+            assert fast.stats.delivered == 0 and fast.stats.corrupted == 1
