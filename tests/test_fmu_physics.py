@@ -395,3 +395,89 @@ def test_variable_step_sizes_agree_with_fixed(plant):
     for t in (0.0007, 0.05, 0.1234, 0.3, 0.5999, 0.6):
         plant.step_to(t)
     np.testing.assert_allclose(plant.read(), y1, rtol=1e-8, atol=1e-10)
+
+
+def _rot(q):
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_all_derivatives_match_an_independent_newton_model(plant, seed):
+    """Random state, inputs and parameters: every der() against numpy + Newton's law."""
+    rng = np.random.default_rng(100 + seed)
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w = rng.uniform(-3, 3, 3)
+    wc = rng.uniform(-3, 3, 3)
+    bias = rng.uniform(-0.1, 0.1, 3)
+    v = rng.uniform(-2, 2, 3)
+    r, s = rng.uniform(-0.3, 0.3, 2)
+    rd, sd = rng.uniform(-1, 1, 2)
+    a, a_cmd = rng.uniform(2, 18, 2)
+    d, drag, tau = 0.05, 0.2, 0.02
+    amax = 30.0  # low enough that some axes saturate
+    params = {
+        "mount_offset": d,
+        "drag": drag,
+        "max_angular_accel": amax,
+        "max_pendulum_angle": 1.5,
+        **{f"gyro_bias_{k}": b for k, b in zip("xyz", bias, strict=True)},
+    }
+    starts = {
+        **dict(zip(("qw", "qx", "qy", "qz"), q, strict=True)),
+        **{f"omega_{k}": x for k, x in zip("xyz", w, strict=True)},
+        **dict(zip(("vx", "vy", "vz"), v, strict=True)),
+        "a": a,
+        "r": r,
+        "s": s,
+        "r_dot": rd,
+        "s_dot": sd,
+    }
+    plant.reset(params, starts)
+    plant.set_command(*wc, a_cmd)
+    R = _rot(q)
+    wdot = np.clip((wc - bias - w) / tau, -amax, amax)
+    tau_a = spec.default("tau_thrust_up") if a_cmd > a else spec.default("tau_thrust_down")
+    vdot = R[:, 2] * a - np.array([0, 0, G]) - drag * v
+    dvec = np.array([0.0, 0.0, d])
+    base_acc = vdot + R @ (np.cross(wdot, dvec) + np.cross(w, np.cross(w, dvec)))
+    zeta = math.sqrt(L**2 - r**2 - s**2)
+    p = np.array([r, s, zeta])
+    pv = np.array([rd, sd, -(r * rd + s * sd) / zeta])
+    force = -np.array([0.0, 0.0, G]) - base_acc
+    pdd = force - (pv @ pv + p @ force) / (p @ p) * p
+    qw, qx, qy, qz = q
+    qdot = 0.5 * np.array(
+        [
+            -qx * w[0] - qy * w[1] - qz * w[2],
+            qw * w[0] + qy * w[2] - qz * w[1],
+            qw * w[1] - qx * w[2] + qz * w[0],
+            qw * w[2] + qx * w[1] - qy * w[0],
+        ]
+    )
+    want = {
+        "der(vx)": vdot[0],
+        "der(vy)": vdot[1],
+        "der(vz)": vdot[2],
+        "der(x)": v[0],
+        "der(qw)": qdot[0],
+        "der(qx)": qdot[1],
+        "der(qy)": qdot[2],
+        "der(qz)": qdot[3],
+        "der(omega_x)": wdot[0],
+        "der(omega_y)": wdot[1],
+        "der(omega_z)": wdot[2],
+        "der(a)": (min(max(a_cmd, 1.0), 20.0) - a) / tau_a,
+        "der(r)": rd,
+        "der(s_dot)": pdd[1],
+        "der(r_dot)": pdd[0],
+    }
+    for name, value in want.items():
+        assert plant.get(name) == pytest.approx(value, rel=1e-9, abs=1e-11), name

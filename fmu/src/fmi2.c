@@ -488,6 +488,10 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component component, fmi2EventInfo *info)
     info->valuesOfContinuousStatesChanged = fmi2False;
     info->nextEventTimeDefined = fmi2False;
     info->nextEventTime = 0.0;
+    if (c->m.states_changed) { /* pendulum_held zeroed the pendulum rates */
+        info->valuesOfContinuousStatesChanged = fmi2True;
+        c->m.states_changed = 0;
+    }
     if (!c->m.boolean[VRB_pendulum_dropped] &&
         model_event_indicator(&c->m, model_states_c(&c->m)) <= 0.0) {
         model_latch_drop(&c->m);

@@ -150,6 +150,7 @@ void model_set_held(ModelData *m, int held)
 {
     m->boolean[VRB_pendulum_held] = held ? 1 : 0;
     if (held) {
+        if (m->real[VR_r_dot] != 0.0 || m->real[VR_s_dot] != 0.0) m->states_changed = 1;
         m->real[VR_r_dot] = 0.0;
         m->real[VR_s_dot] = 0.0;
     }
@@ -208,6 +209,7 @@ void model_initialize(ModelData *m)
     if (m->boolean[VRB_pendulum_held]) model_set_held(m, 1);
     m->boolean[VRB_pendulum_dropped] = 0;
     m->drop_time = 0.0;
+    m->states_changed = 0;
 }
 
 void model_calculate(ModelData *m, int with_derivatives)

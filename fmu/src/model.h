@@ -27,6 +27,7 @@ typedef struct {
     double time;              /* [s] */
     double drop_time;         /* [s], valid once boolean[VRB_pendulum_dropped] */
     double cos_max_angle;     /* cos(max_pendulum_angle), set by model_initialize */
+    int states_changed;       /* an input changed continuous states (ME: report at event) */
 } ModelData;
 
 /* Start values from the spec. */
@@ -49,7 +50,8 @@ double model_event_indicator(const ModelData *m, const double *x);
 /* Latch the drop at the current time: pendulum rates zeroed, pendulum frozen. */
 void model_latch_drop(ModelData *m);
 
-/* Held by hand: zero the pendulum rates (r and s then stay put). */
+/* Held by hand: zero the pendulum rates (r and s then stay put). Sets states_changed
+ * if that changed a state. */
 void model_set_held(ModelData *m, int held);
 
 /* Fill the calculated outputs (Euler angles, tip) and optionally the derivative
