@@ -158,6 +158,7 @@ DIAGNOSTIC_KEYS: tuple[str, ...] = (
 value does not apply, e.g. the circle errors while hovering)."""
 
 
+_EST_KEYS = tuple(f"est_{n}" for n in layout.STATE_NAMES)
 _M_R = layout.MEASURED_NAMES.index("r")
 _M_S = layout.MEASURED_NAMES.index("s")
 _C_MU = layout.CIRCLE_STATES.index("mu")
@@ -291,8 +292,8 @@ class PendulumController:
         obs.record_command(t_act, cmd)
         d["mode"] = float(int(mode))
         d["pendulum_seen"] = 1.0 if self._seen else 0.0
-        for name, v in zip(layout.STATE_NAMES, xs, strict=False):
-            d["est_" + name] = v
+        for key, v in zip(_EST_KEYS, xs, strict=True):
+            d[key] = v
         d["cmd_omega_x"], d["cmd_omega_y"], d["cmd_omega_z"], d["cmd_a"] = cmd
         return Command(wx, wy, wz, a)
 

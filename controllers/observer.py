@@ -23,13 +23,13 @@ already sent: that is the latency compensation.
 from __future__ import annotations
 
 import math
-from collections import deque
+from bisect import bisect_right
 
 import numpy as np
 import scipy.linalg
 
 from . import layout
-from .dynamics import full_dynamics, quat_to_euler, rot_zyx
+from .dynamics import full_dynamics, quat_to_euler
 from .linear import hover_full
 from .params import ObserverTuning, PlantModel, Timing
 
@@ -40,6 +40,7 @@ _VEHICLE = layout.index(("x", "y", "z", "vx", "vy", "vz", "alpha", "beta", "gamm
 _VEHICLE_MEAS = layout.index(("x", "y", "z", "alpha", "beta", "gamma"))
 _PEND = (layout.I_R, layout.I_S, layout.I_RD, layout.I_SD)
 _PEND_LIST = list(_PEND)
+_I_R, _I_S, _I_RD, _I_SD = _PEND
 _VEHICLE_LIST = list(_VEHICLE)
 _J_ALPHA = layout.MEASURED_NAMES.index("alpha")
 _J_R = layout.MEASURED_NAMES.index("r")
@@ -80,12 +81,19 @@ def measure(
     pendulum_seen : bool
         True if the marker is finite, above the base and at the expected distance.
     """
-    alpha, beta, gamma = quat_to_euler(*quaternion)
-    x, y, z = position
-    R = rot_zyx(alpha, beta, gamma)
+    qw, qx, qy, qz = quaternion
+    alpha, beta, gamma = quat_to_euler(qw, qx, qy, qz)
+    x, y, z = float(position[0]), float(position[1]), float(position[2])
     d = plant.mount_offset
-    bx, by, bz = x + R[0, 2] * d, y + R[1, 2] * d, z + R[2, 2] * d
-    mx, my, mz = marker
+    if d != 0.0:  # base = p + R (0, 0, d); the third column of R from the quaternion
+        n2 = qw * qw + qx * qx + qy * qy + qz * qz
+        f = 2.0 * d / n2
+        bx = x + f * (qx * qz + qw * qy)
+        by = y + f * (qy * qz - qw * qx)
+        bz = z + d - f * (qx * qx + qy * qy)
+    else:
+        bx, by, bz = x, y, z
+    mx, my, mz = float(marker[0]), float(marker[1]), float(marker[2])
     dx, dy, dz = mx - bx, my - by, mz - bz
     dist = math.sqrt(dx * dx + dy * dy + dz * dz)
     ell = plant.pendulum_length
@@ -134,7 +142,7 @@ class Observer:
         plant: PlantModel,
         timing: Timing,
         tuning: ObserverTuning,
-        max_substep: float = 0.01,
+        max_substep: float = 0.02,
     ) -> None:
         self.plant = plant
         self.timing = timing
@@ -160,18 +168,27 @@ class Observer:
         self.gain_vehicle = kalman_gain(
             Ad[np.ix_(iv, iv)], Cv, Qd[np.ix_(iv, iv)], np.diag(rv[:6] ** 2)
         )
+        self._pend_limit2 = 0.9 * plant.L**2
         self._hover_inputs = (0.0, 0.0, 0.0, plant.g)
-        self._history: deque[tuple[float, tuple[float, float, float, float]]] = deque(maxlen=64)
+        # command history: apply times (sorted) and inputs, trimmed to the recent past
+        self._hist_t: list[float] = []
+        self._hist_u: list[tuple[float, float, float, float]] = []
         self.reset()
 
     # -- state ---------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the estimate and the command history."""
-        self.x = np.zeros(layout.N_STATES)
+        self._x = [0.0] * layout.N_STATES
         self.t: float | None = None
         self.pendulum_valid = False
-        self._history.clear()
+        self._hist_t.clear()
+        self._hist_u.clear()
         self._ua = list(self._hover_inputs)  # input acting at self.t
+
+    @property
+    def x(self) -> np.ndarray:
+        """The estimate at :attr:`t` (a copy), ``STATE_NAMES`` order."""
+        return np.array(self._x)
 
     @property
     def initialised(self) -> bool:
@@ -180,16 +197,20 @@ class Observer:
 
     def record_command(self, t_apply: float, inputs: tuple[float, float, float, float]) -> None:
         """Remember that ``inputs`` (omega_x, omega_y, omega_z, a) act from ``t_apply`` [s]."""
-        if self._history and t_apply < self._history[-1][0]:
+        ht = self._hist_t
+        if ht and t_apply < ht[-1]:
             raise ValueError("commands must be recorded in time order")
-        self._history.append((float(t_apply), tuple(map(float, inputs))))
+        ht.append(float(t_apply))
+        self._hist_u.append(tuple(map(float, inputs)))  # type: ignore[arg-type]
+        if len(ht) > 256:  # keep what the estimate time can still need
+            keep = max(0, bisect_right(ht, self.t if self.t is not None else -math.inf) - 2)
+            del ht[:keep]
+            del self._hist_u[:keep]
 
     def input_at(self, t: float) -> tuple[float, float, float, float]:
         """The inputs acting on the vehicle at time ``t`` [s] (hover thrust before any)."""
-        for t_apply, u in reversed(self._history):
-            if t_apply <= t:
-                return u
-        return self._hover_inputs
+        i = bisect_right(self._hist_t, t)
+        return self._hist_u[i - 1] if i else self._hover_inputs
 
     # -- propagation ------------------------------------------------------------
     def _propagate(
@@ -199,89 +220,99 @@ class Observer:
         the commands through the first-order lags ``tau_rate``, ``tau_thrust``)."""
         g, L = self.plant.g, self.plant.L
         tr, tt = self.plant.tau_rate, self.plant.tau_thrust
-        hist = self._history
-        # breakpoints where the input changes inside (t0, t1)
-        points = [t0]
-        for t_apply, _ in hist:
-            if t0 < t_apply < t1:
-                points.append(t_apply)
-        points.append(t1)
-        for a, b in zip(points[:-1], points[1:], strict=False):
+        ht, hu = self._hist_t, self._hist_u
+        i = bisect_right(ht, t0)
+        uc = hu[i - 1] if i else self._hover_inputs
+        a = t0
+        while a < t1:
+            # the segment ends where the next command starts acting, or at t1
+            b = ht[i] if i < len(ht) and ht[i] < t1 else t1
             span = b - a
-            if span <= 0.0:
+            if span <= 0.0:  # a command acting at the same instant as the previous one
+                uc = hu[i]
+                i += 1
                 continue
-            uc = self.input_at(a)
             nsub = max(1, math.ceil(span / self.max_substep - 1e-9))
             h = span / nsub
             er = math.exp(-h / tr) if tr > 0.0 else 0.0
             et = math.exp(-h / tt) if tt > 0.0 else 0.0
             lr, lt = math.sqrt(er), math.sqrt(et)
+            c0, c1, c2, c3 = uc
             for _ in range(nsub):
                 # midpoint RK2; the lagged inputs are exact at the start and midpoint
                 u0 = ua
                 um = (
-                    uc[0] + (ua[0] - uc[0]) * lr,
-                    uc[1] + (ua[1] - uc[1]) * lr,
-                    uc[2] + (ua[2] - uc[2]) * lr,
-                    uc[3] + (ua[3] - uc[3]) * lt,
+                    c0 + (ua[0] - c0) * lr,
+                    c1 + (ua[1] - c1) * lr,
+                    c2 + (ua[2] - c2) * lr,
+                    c3 + (ua[3] - c3) * lt,
                 )
                 ua = [
-                    uc[0] + (ua[0] - uc[0]) * er,
-                    uc[1] + (ua[1] - uc[1]) * er,
-                    uc[2] + (ua[2] - uc[2]) * er,
-                    uc[3] + (ua[3] - uc[3]) * et,
+                    c0 + (ua[0] - c0) * er,
+                    c1 + (ua[1] - c1) * er,
+                    c2 + (ua[2] - c2) * er,
+                    c3 + (ua[3] - c3) * et,
                 ]
                 k1 = full_dynamics(xs, u0, g, L)
-                mid = [xi + 0.5 * h * ki for xi, ki in zip(xs, k1, strict=False)]
+                hh = 0.5 * h
+                mid = [xi + hh * ki for xi, ki in zip(xs, k1, strict=True)]
                 if not pend:
-                    for i in _PEND:
-                        mid[i] = 0.0
+                    mid[_I_R] = mid[_I_S] = mid[_I_RD] = mid[_I_SD] = 0.0
                 k2 = full_dynamics(mid, um, g, L)
-                xs = [xi + h * ki for xi, ki in zip(xs, k2, strict=False)]
+                xs = [xi + h * ki for xi, ki in zip(xs, k2, strict=True)]
                 if not pend:
-                    for i in _PEND:
-                        xs[i] = 0.0
+                    xs[_I_R] = xs[_I_S] = xs[_I_RD] = xs[_I_SD] = 0.0
+            if b < t1 or (i < len(ht) and ht[i] == t1):
+                uc = hu[i]
+                i += 1
+            a = b
         return xs, ua
 
     def _pendulum_ok(self, xs: list[float]) -> bool:
-        r, s = xs[layout.I_R], xs[layout.I_S]
-        return r * r + s * s < 0.9 * self.plant.L**2
+        r, s = xs[_I_R], xs[_I_S]
+        return r * r + s * s < self._pend_limit2
 
     def update(self, t: float, meas: tuple[float, ...], pendulum_seen: bool) -> None:
         """Predict to sample time ``t`` [s] and correct with ``meas`` (see :func:`measure`)."""
         if self.t is None:
-            self.x[:] = 0.0
+            x = [0.0] * layout.N_STATES
             for j in range(len(_VEHICLE_MEAS)):
-                self.x[_MEAS[j]] = meas[j]
+                x[_MEAS[j]] = meas[j]
             if pendulum_seen:
-                self.x[layout.I_R], self.x[layout.I_S] = meas[_J_R], meas[_J_S]
+                x[_I_R], x[_I_S] = meas[_J_R], meas[_J_S]
+            self._x = x
             self.pendulum_valid = pendulum_seen
             self.t = float(t)
             return
         if t < self.t:
             return  # out-of-order sample: older than the estimate, drop it
-        xs = self.x.tolist()
+        xs = self._x
         pend = self.pendulum_valid and self._pendulum_ok(xs)
         xs, self._ua = self._propagate(xs, self._ua, self.t, float(t), pend)
-        x = self.x
-        x[:] = xs
-        nmeas = len(_MEAS) if (pendulum_seen and pend) else len(_VEHICLE_MEAS)
+        full = pendulum_seen and pend
+        nmeas = len(_MEAS) if full else len(_VEHICLE_MEAS)
         innov = [meas[j] - xs[_MEAS[j]] for j in range(nmeas)]
         ia = innov[_J_ALPHA]
-        innov[_J_ALPHA] = ia - _TWO_PI * round(ia / _TWO_PI)
-        if nmeas == len(_MEAS):
-            x += self.gain @ np.array(innov)
+        if ia > math.pi or ia < -math.pi:
+            innov[_J_ALPHA] = ia - _TWO_PI * round(ia / _TWO_PI)
+        if full:
+            corr = (self.gain @ np.array(innov)).tolist()
+            xs = [xi + ci for xi, ci in zip(xs, corr, strict=True)]
         else:
-            x[_VEHICLE_LIST] += self.gain_vehicle @ np.array(innov)
+            corr = (self.gain_vehicle @ np.array(innov)).tolist()
+            for i, ci in zip(_VEHICLE, corr, strict=True):
+                xs[i] += ci
             if pendulum_seen:  # (re)start the pendulum estimate from the marker
-                x[layout.I_R], x[layout.I_S] = meas[_J_R], meas[_J_S]
-                x[layout.I_RD] = x[layout.I_SD] = 0.0
+                xs[_I_R], xs[_I_S] = meas[_J_R], meas[_J_S]
+                xs[_I_RD] = xs[_I_SD] = 0.0
             elif not pend:
-                x[_PEND_LIST] = 0.0
+                xs[_I_R] = xs[_I_S] = xs[_I_RD] = xs[_I_SD] = 0.0
             # else: marker missed once, keep the propagated pendulum estimate
         self.pendulum_valid = pendulum_seen or pend
-        if x[layout.I_ALPHA] > math.pi or x[layout.I_ALPHA] < -math.pi:
-            x[layout.I_ALPHA] -= _TWO_PI * round(x[layout.I_ALPHA] / _TWO_PI)
+        a = xs[layout.I_ALPHA]
+        if a > math.pi or a < -math.pi:
+            xs[layout.I_ALPHA] = a - _TWO_PI * round(a / _TWO_PI)
+        self._x = xs
         self.t = float(t)
 
     def project(self, t: float) -> list[float]:
@@ -291,8 +322,8 @@ class Observer:
         """
         if self.t is None:
             raise ValueError("observer has no sample yet")
-        xs = self.x.tolist()
+        xs = self._x
         if t <= self.t:
-            return xs
+            return list(xs)
         pend = self.pendulum_valid and self._pendulum_ok(xs)
         return self._propagate(xs, self._ua, self.t, float(t), pend)[0]

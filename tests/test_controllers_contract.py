@@ -38,7 +38,11 @@ def test_every_implementation_is_registered():
     for m in pkgutil.iter_modules(pkg.__path__):
         mod = importlib.import_module(f"{pkg.__name__}.{m.name}")
         for _, cls in inspect.getmembers(mod, inspect.isclass):
-            if cls.__module__ == mod.__name__ and cls is not Controller:
+            if (
+                cls.__module__ == mod.__name__
+                and cls is not Controller
+                and not cls.__name__.startswith("_")
+            ):
                 if all(callable(getattr(cls, a, None)) for a in ("reset", "observe", "step",
                                                                   "diagnostics")):  # fmt: skip
                     found.add(cls)

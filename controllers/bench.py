@@ -1,0 +1,80 @@
+"""Benchmark of the controller's hot path: ``python -m flypend.controllers.bench``.
+
+Drives :class:`~flypend.controllers.controller.PendulumController` through the closed
+loop of :mod:`flypend.controllers.sim` (200 Hz observe, 50 Hz step) while timing each
+call, and prints the mean and 99th percentile per call in microseconds (median, robust to a
+loaded machine; and the 99th percentile) and the real-time factor the controller alone
+would allow at 200 Hz observe + 50 Hz step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from . import layout
+from .controller import ControllerConfig, PendulumController
+from .interface import Command, MocapSample
+from .params import ModeTuning
+from .sim import simulate
+
+__all__ = ["main"]
+
+
+class _Timed:
+    """Wraps a controller and records the wall time of every observe and step call."""
+
+    def __init__(self, inner: PendulumController) -> None:
+        self.inner = inner
+        self.observe_s: list[float] = []
+        self.step_s: list[float] = []
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def observe(self, sample: MocapSample) -> None:
+        t0 = time.perf_counter()
+        self.inner.observe(sample)
+        self.observe_s.append(time.perf_counter() - t0)
+
+    def step(self, t: float) -> Command:
+        t0 = time.perf_counter()
+        c = self.inner.step(t)
+        self.step_s.append(time.perf_counter() - t0)
+        return c
+
+    def diagnostics(self):
+        return self.inner.diagnostics()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark for both scenarios and print the figures."""
+    ap = argparse.ArgumentParser(prog="python -m flypend.controllers.bench")
+    ap.add_argument("--seconds", type=float, default=10.0, help="simulated time per scenario")
+    args = ap.parse_args(argv)
+    modes = ModeTuning(engage_hold_time=0.0)
+    configs = {
+        "hover": ControllerConfig(modes=modes),
+        "circle": ControllerConfig(scenario="circle", radius=0.1, circle_start=1.0, modes=modes),
+    }
+    for name, cfg in configs.items():
+        timed = _Timed(PendulumController(cfg))
+        x0 = np.zeros(layout.N_STATES)
+        x0[layout.I_Z], x0[layout.I_R] = 1.0, 0.005
+        simulate(timed, x0, args.seconds, tau_rate=cfg.plant.tau_rate, noise=1e-3)
+        ob = np.array(timed.observe_s) * 1e6
+        st = np.array(timed.step_s) * 1e6
+        om, sm = np.median(ob), np.median(st)
+        per_s = (om * cfg.timing.mocap_rate + sm * cfg.timing.command_rate) * 1e-6
+        print(
+            f"{name:7s} observe median {om:5.1f} us (p99 {np.percentile(ob, 99):6.1f})  "
+            f"step median {sm:5.1f} us (p99 {np.percentile(st, 99):6.1f})  "
+            f"controller alone: {1.0 / per_s:5.0f}x real time"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
