@@ -28,9 +28,11 @@ Receiving
 - *corrupted*: bad CRC, bad framing or length. In ``"datagram"`` framing this
   counts datagrams with at least one such error (a frame cut short at the end of a
   datagram is discarded and counted too); in ``"stream"`` framing, error events;
+- *ignored*, with a reason in ``stats.ignored_reasons``: ``unexpected`` (a valid
+  message of a type this end does not take, e.g. the many telemetry streams a real
+  autopilot sends) or ``unknown_msgid`` (an id outside the dialect);
 - *rejected*, with a reason in ``stats.rejected_reasons``: ``unsigned``,
-  ``bad_signature``, ``replay`` (signing), ``mavlink1``, ``unknown_msgid``,
-  ``unexpected`` (a type this end does not accept), ``foreign_system`` (not
+  ``bad_signature``, ``replay`` (signing), ``mavlink1``, ``foreign_system`` (not
   from the peer), ``not_for_us`` (addressed elsewhere), ``bad_value`` (NaN,
   out-of-range thrust, non-unit quaternion), ``bad_type_mask``,
   ``unsupported_command``, ``unsigned_command``.
@@ -174,6 +176,10 @@ class LinkStats:
         Well-formed frames refused; reasons in ``rejected_reasons``.
     rejected_reasons : dict of str to int
         Rejections by reason (see the module docstring).
+    ignored : int
+        Valid frames of types this end does not take; reasons in ``ignored_reasons``.
+    ignored_reasons : dict of str to int
+        ``unexpected`` or ``unknown_msgid``.
     thrust_clipped : int
         Commands whose thrust was clipped into [0, 1] when packed.
     stamp_age_sum_s, stamp_age_max_s : float
@@ -189,6 +195,8 @@ class LinkStats:
     corrupted: int = 0
     rejected: int = 0
     rejected_reasons: dict[str, int] = field(default_factory=dict)
+    ignored: int = 0
+    ignored_reasons: dict[str, int] = field(default_factory=dict)
     thrust_clipped: int = 0
     stamp_age_sum_s: float = 0.0
     stamp_age_max_s: float = 0.0
@@ -207,6 +215,8 @@ class LinkStats:
             "corrupted": self.corrupted,
             "rejected": self.rejected,
             "rejected_reasons": dict(self.rejected_reasons),
+            "ignored": self.ignored,
+            "ignored_reasons": dict(self.ignored_reasons),
             "thrust_clipped": self.thrust_clipped,
             "mean_stamp_age_s": self.mean_stamp_age_s,
             "max_stamp_age_s": self.stamp_age_max_s,
@@ -644,6 +654,11 @@ class LinkEnd:
         st.rejected += 1
         st.rejected_reasons[reason] = st.rejected_reasons.get(reason, 0) + 1
 
+    def _ignore(self, reason: str) -> None:
+        st = self.stats
+        st.ignored += 1
+        st.ignored_reasons[reason] = st.ignored_reasons.get(reason, 0) + 1
+
     def _age(self, age: float) -> None:
         st = self.stats
         st.stamp_age_sum_s += age
@@ -738,7 +753,7 @@ class LinkEnd:
             self._bad(m.reason, m._msgbuf)
             return
         if cls is _Unknown:
-            self._reject("unknown_msgid")
+            self._ignore("unknown_msgid")
             return
         buf = m._msgbuf
         if buf[0] != 0xFD:
@@ -746,7 +761,7 @@ class LinkEnd:
             return
         handler = self._handlers.get(m.id)
         if handler is None:
-            self._reject("unexpected")
+            self._ignore("unexpected")
             return
         hdr = m._header
         if self.peer_system and hdr.srcSystem != self.peer_system:

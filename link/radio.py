@@ -236,11 +236,12 @@ def channel_record(channel: ChannelStats, receiver: Any | None = None) -> dict[s
     Returns
     -------
     dict
-        ``{sent, delivered, lost, corrupted, duplicated, rejected, mean_latency_s,
-        max_latency_s}``. ``sent``, ``lost``, ``duplicated`` and the latencies are the
-        channel's; with a receiver, ``delivered``, ``corrupted`` and ``rejected`` are
-        what the receiving end delivered, detected as corrupted and refused;
-        without one they are the channel's arrivals, injected corruptions and 0.
+        ``{sent, delivered, lost, corrupted, duplicated, rejected, ignored,
+        mean_latency_s, max_latency_s}``. ``sent``, ``lost``, ``duplicated`` and the
+        latencies are the channel's. With a receiver, ``delivered``, ``corrupted``,
+        ``rejected`` and ``ignored`` are what the receiving end delivered, detected
+        as corrupted, refused, and set aside as types it does not take; without one
+        they are the channel's arrivals, its injected corruptions, 0 and 0.
     """
     rec: dict[str, float | int] = {
         "sent": channel.sent,
@@ -249,6 +250,7 @@ def channel_record(channel: ChannelStats, receiver: Any | None = None) -> dict[s
         "corrupted": channel.corrupted,
         "duplicated": channel.duplicated,
         "rejected": 0,
+        "ignored": 0,
         "mean_latency_s": channel.mean_latency_s,
         "max_latency_s": channel.latency_max_s,
     }
@@ -256,6 +258,7 @@ def channel_record(channel: ChannelStats, receiver: Any | None = None) -> dict[s
         rec["delivered"] = receiver.delivered
         rec["corrupted"] = receiver.corrupted
         rec["rejected"] = receiver.rejected
+        rec["ignored"] = receiver.ignored
     return rec
 
 

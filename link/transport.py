@@ -180,7 +180,9 @@ class WallClockChannel:
     name : str
         Channel name (part of the seed).
     clock : callable
-        Wall clock [s], default ``time.monotonic``; outages use this clock.
+        Wall clock [s], default ``time.monotonic``. The radio model runs on
+        ``clock() - t_start`` with ``t_start`` taken by :meth:`start`, so
+        ``outages`` are in seconds since the channel started.
     """
 
     def __init__(
@@ -199,6 +201,7 @@ class WallClockChannel:
         self._pending = 0
         self._cv = threading.Condition()
         self._closed = False
+        self._t0 = math.nan
         self._thread: threading.Thread | None = None
 
     @property
@@ -208,6 +211,7 @@ class WallClockChannel:
     def start(self) -> WallClockChannel:
         """Start the delivery thread (idempotent)."""
         if self._thread is None:
+            self._t0 = self._clock()
             self._thread = threading.Thread(
                 target=self._run, name=f"radio-{self._model.name}", daemon=True
             )
@@ -224,15 +228,18 @@ class WallClockChannel:
         with self._cv:
             if self._closed:
                 raise RuntimeError("channel is closed")
-            self._model.transmit(self._clock(), data, self._emit)
+            if self._thread is None:
+                raise RuntimeError("channel not started: call start() or use it as a context")
+            self._model.transmit(self._clock() - self._t0, data, self._emit)
             self._cv.notify()
 
     def _run(self) -> None:
         st = self._model.stats
+        clock, t0 = self._clock, self._t0
         while True:
             with self._cv:
                 while not self._closed:
-                    wait = self._heap[0][0] - self._clock() if self._heap else math.inf
+                    wait = self._heap[0][0] - (clock() - t0) if self._heap else math.inf
                     if wait <= 0.0:
                         break
                     self._cv.wait(None if wait == math.inf else wait)
@@ -240,7 +247,7 @@ class WallClockChannel:
                     return
                 _, _, ts, frame = heapq.heappop(self._heap)
             self._tx.send(frame)
-            lat = self._clock() - ts
+            lat = clock() - t0 - ts
             with self._cv:
                 self._pending -= 1
                 st.delivered += 1

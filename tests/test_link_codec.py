@@ -155,11 +155,11 @@ def test_housekeeping_round_trip():
 
 
 def _reason(end, data):
-    before = dict(end.stats.rejected_reasons)
+    before = {**end.stats.rejected_reasons, **end.stats.ignored_reasons}
     out = end.feed(data, 0.0)
     assert out == []
-    diff = {k: v - before.get(k, 0) for k, v in end.stats.rejected_reasons.items()}
-    return [k for k, v in diff.items() if v]
+    after = {**end.stats.rejected_reasons, **end.stats.ignored_reasons}
+    return [k for k, v in after.items() if v - before.get(k, 0)]
 
 
 def test_malformed_or_unexpected_messages_never_become_commands():
@@ -214,6 +214,7 @@ def test_malformed_or_unexpected_messages_never_become_commands():
     assert _reason(v, bytes(unknown)) == ["unknown_msgid"]
     assert v.stats.delivered == 1
     assert v.stats.rejected == sum(v.stats.rejected_reasons.values())
+    assert v.stats.ignored == 2 == sum(v.stats.ignored_reasons.values())
 
 
 def test_every_single_byte_error_is_caught():
@@ -232,9 +233,10 @@ def test_every_single_byte_error_is_caught():
             for x in (0x01, 0x80, 0xFF, int(rng.integers(1, 256))):
                 bad = bytearray(buf)
                 bad[i] ^= x
-                c0, r0 = end.stats.corrupted, end.stats.rejected
+                st = end.stats
+                c0, r0 = st.corrupted, st.rejected + st.ignored
                 assert end.feed(bytes(bad), 0.0) == []
-                assert end.stats.corrupted + end.stats.rejected > c0 + r0
+                assert st.corrupted + st.rejected + st.ignored > c0 + r0
                 assert end.stats.corrupted <= c0 + 1  # one per corrupted datagram
         # the parser is not left in a bad state
         assert len(end.feed(buf, 0.0)) == 1

@@ -187,7 +187,7 @@ def test_corrupted_frames_are_counted_and_never_delivered():
             st = end.stats
             # every corrupted copy is caught: detected as corrupted or refused, never delivered
             assert ch.stats.corrupted > 0.25 * ch.stats.sent
-            assert st.corrupted <= ch.stats.corrupted <= st.corrupted + st.rejected
+            assert st.corrupted <= ch.stats.corrupted <= st.corrupted + st.rejected + st.ignored
             assert st.delivered == ch.stats.sent - ch.stats.corrupted == len(got)
         for c in got_cmd:  # what arrives is exactly what was sent
             assert c.omega_flu == pytest.approx(sent_cmd[c.time_boot_ms], abs=1e-6)
@@ -202,6 +202,7 @@ def test_corrupted_frames_are_counted_and_never_delivered():
             "corrupted",
             "duplicated",
             "rejected",
+            "ignored",
             "mean_latency_s",
             "max_latency_s",
         }

@@ -78,12 +78,25 @@ def test_wall_clock_channel_applies_the_same_model():
         assert ch.stats.mean_latency_s >= 0.02
 
 
-def test_wall_clock_channel_refuses_sends_after_close():
+def test_wall_clock_channel_refuses_sends_before_start_and_after_close():
     with UdpTransport.open() as tr:
-        ch = WallClockChannel(tr, RadioConfig.ideal(), seed=1, name="x").start()
+        ch = WallClockChannel(tr, RadioConfig.ideal(), seed=1, name="x")
+        with pytest.raises(RuntimeError, match="not started"):
+            ch.send(b"x")
+        ch.start()
         ch.close()
         with pytest.raises(RuntimeError, match="closed"):
             ch.send(b"x")
+
+
+def test_wall_clock_outage_is_relative_to_start():
+    cfg = RadioConfig.ideal(outages=((0.0, 30.0),))
+    with UdpTransport.open() as rx, UdpTransport.open(remote=rx.local_address) as tx:
+        with WallClockChannel(tx, cfg, seed=1, name="x") as ch:
+            for _ in range(5):
+                ch.send(b"frame")
+            assert ch.flush(1.0)
+        assert ch.stats.lost_outage == 5 and rx.recv(0.05) == b""
 
 
 def test_mavutil_connection_strings_on_loopback():
