@@ -35,7 +35,7 @@ from .messages import (
     MarkerSample,
     MocapPose,
 )
-from .radio import ChannelStats, RadioConfig, RadioModel, VirtualChannel, channel_record
+from .radio import Channel, ChannelStats, RadioConfig, RadioModel, VirtualChannel, channel_record
 from .signing import SigningConfig, key_from_passphrase, load_key, timestamp_from_unix
 
 __all__ = [
@@ -54,6 +54,7 @@ __all__ = [
     "CommandAck",
     "Attitude",
     "LocalPosition",
+    "Channel",
     "RadioConfig",
     "RadioModel",
     "VirtualChannel",

@@ -124,7 +124,13 @@ def load(xml: Path = DIALECT_XML) -> ModuleType:
     """
     target = cache_dir() / f"{xml.stem}_v20_{dialect_hash(xml)}.py"
     if not target.is_file():
-        _generate(xml, target)
+        try:
+            _generate(xml, target)
+        except OSError as e:
+            raise OSError(
+                f"cannot write the generated MAVLink dialect to {target.parent} ({e}); "
+                "set FLYPEND_CACHE to a writable directory"
+            ) from e
     name = f"flypend_mavlink_{target.stem}"
     if name in sys.modules:
         return sys.modules[name]

@@ -42,11 +42,12 @@ import math
 import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 __all__ = [
+    "Channel",
     "RadioConfig",
     "ChannelStats",
     "RadioModel",
@@ -414,6 +415,23 @@ class RadioModel:
                 frame = self._corrupt(data)
                 st.corrupted += 1
             emit(arr, t, frame)
+
+
+@runtime_checkable
+class Channel(Protocol):
+    """One direction of a link on the master's clock (what the co-simulation master drives)."""
+
+    def send(self, t: float, data: bytes) -> None:
+        """Offer a frame at time ``t`` [s]."""
+
+    def next_arrival(self) -> float:
+        """Earliest pending arrival [s], ``math.inf`` if none."""
+
+    def pop_due(self, t: float) -> list[tuple[float, bytes]]:
+        """Every ``(arrival, frame)`` with arrival <= ``t``, in arrival order."""
+
+    def reset(self, seed: int | None = None) -> None:
+        """Empty the channel and restart its random streams."""
 
 
 class VirtualChannel:

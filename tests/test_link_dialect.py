@@ -6,6 +6,7 @@ import re
 from pathlib import Path
 
 import pymavlink
+import pytest
 
 from flypend.link import dialect
 
@@ -48,3 +49,11 @@ def test_hash_changes_with_the_xml(tmp_path):
     xml.write_bytes(dialect.DIALECT_XML.read_bytes().replace(b"48100", b"48101"))
     assert dialect.dialect_hash(xml) != h1
     assert dialect.dialect_hash(dialect.DIALECT_XML) == dialect.dialect_hash()
+
+
+def test_unwritable_cache_is_a_clear_error(tmp_path, monkeypatch):
+    blocker = tmp_path / "not_a_dir"
+    blocker.write_text("x")
+    monkeypatch.setenv("FLYPEND_CACHE", str(blocker))
+    with pytest.raises(OSError, match="set FLYPEND_CACHE"):
+        dialect.load()

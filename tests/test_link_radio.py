@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from flypend.link.codec import LinkEnd, ThrustScale
-from flypend.link.radio import RadioConfig, VirtualChannel, channel_record
+from flypend.link.radio import Channel, RadioConfig, VirtualChannel, channel_record
 
 SCALE = ThrustScale(20.0)
 
@@ -26,6 +26,10 @@ def run(cfg, n, seed=1, period=0.005, size=40, name="uplink"):
     for arr, fr in ch.pop_due(math.inf):
         got.append((arr, int.from_bytes(fr[:4], "little"), fr))
     return ch, got
+
+
+def test_virtual_channel_is_a_channel():
+    assert isinstance(VirtualChannel(RadioConfig(), 0, "x"), Channel)
 
 
 def test_seeded_determinism_and_reset():

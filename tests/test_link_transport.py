@@ -99,6 +99,22 @@ def test_wall_clock_outage_is_relative_to_start():
         assert ch.stats.lost_outage == 5 and rx.recv(0.05) == b""
 
 
+def test_transport_contract():
+    """Every transport: framing declared, empty bytes on timeout, send never raises."""
+    with UdpTransport.open() as probe:
+        port = probe.local_address[1]
+    made = [UdpTransport.open(), MavutilTransport.open(f"udpin:127.0.0.1:{port}")]
+    try:
+        for tr in made:
+            assert isinstance(tr, Transport)
+            assert tr.framing in ("datagram", "stream")
+            assert tr.recv(0.01) == b""
+            tr.send(b"nobody listens")  # no peer yet: dropped, no exception
+    finally:
+        for tr in made:
+            tr.close()
+
+
 def test_mavutil_connection_strings_on_loopback():
     with UdpTransport.open() as probe:
         port = probe.local_address[1]
