@@ -1,0 +1,177 @@
+"""``flypend sweep``: Monte Carlo robustness sweeps over loss, bursts, latency and outages."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+__all__ = ["parse_list", "register"]
+
+
+def parse_list(option: str, text: str | None, *, integer: bool = False) -> tuple | None:
+    """Parse a comma-separated list of numbers, e.g. ``"0,0.001,0.01"``.
+
+    Raises
+    ------
+    ValueError
+        Naming the option and the bad item.
+    """
+    if text is None:
+        return None
+    items = [t.strip() for t in text.split(",")]
+    if not text.strip() or any(not t for t in items):
+        raise ValueError(f"{option}: {text!r} is not a comma-separated list of numbers")
+    out = []
+    for t in items:
+        try:
+            v = int(t) if integer else float(t)
+        except ValueError:
+            raise ValueError(f"{option}: {t!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ValueError(f"{option}: {t!r} is not a finite number")
+        out.append(v)
+    return tuple(out)
+
+
+def _int(option: str, text: str | None) -> int | None:
+    if text is None:
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"{option}: {text!r} is not an integer") from None
+
+
+def _float(option: str, text: str | None) -> float | None:
+    if text is None:
+        return None
+    values = parse_list(option, text)
+    if len(values) != 1:
+        raise ValueError(f"{option} takes one number, got {text!r}")
+    return values[0]
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    import sys
+
+    from flypend.harness.cmd_run import scenario_overrides
+    from flypend.harness.sweep import DEFAULT_LOSS, build_config, run_sweep
+
+    extra = scenario_overrides(
+        argparse.Namespace(
+            duration=None,
+            radius=args.radius,
+            loss=None,
+            latency=None,
+            seed=None,
+            biases=args.biases,
+            set=args.set,
+        )
+    )
+    config = build_config(
+        args.scenario,
+        loss=parse_list("--loss", args.loss) or DEFAULT_LOSS,
+        burst=parse_list("--burst", args.burst),
+        latency=parse_list("--latency", args.latency),
+        outage=parse_list("--outage", args.outage),
+        seeds=_int("--seeds", args.seeds),
+        base_seed=_int("--seed", args.seed),
+        duration_s=_float("--duration", args.duration),
+        outage_at_s=_float("--outage-at", args.outage_at),
+        overrides=extra,
+    )
+    out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.scenario).stem}"
+    workers = _int("--workers", args.workers)
+    where = f"Dask {args.dask}" if args.dask else f"{workers or 'all'} worker(s)"
+    print(
+        f"sweep: {len(config.grid.cells())} cells x {config.seeds} seeds = {config.n_runs} runs"
+        f" of {config.scenario} ({config.duration_s:g} s) on {where} -> {out}",
+        flush=True,
+    )
+    try:
+        res = run_sweep(
+            config,
+            out,
+            workers=workers,
+            dask=args.dask,
+            progress=None if not args.quiet else False,
+            figures=not args.no_figures,
+        )
+    except KeyboardInterrupt:
+        print(
+            f"sweep interrupted; finished runs are in {out / 'runs.csv'}: rerun the same "
+            "command to resume",
+            file=sys.stderr,
+        )
+        return 130
+    axes = config.grid.varying() or ("loss",)
+    head = "  ".join(f"{a:>8}" for a in axes)
+    print(f"{head}  runs  success  [Wilson 95 %]")
+    for c in res.cells:
+        vals = "  ".join(f"{c[a]:>8g}" for a in axes)
+        print(
+            f"{vals}  {c['runs']:>4}  {c['success_rate']:>7.3f}  "
+            f"[{c['success_lo']:.3f}, {c['success_hi']:.3f}]"
+        )
+    print(
+        f"{res.ran} runs done now, {res.resumed} resumed, in {res.wall_s:.1f} s;"
+        f" results: {out.resolve()}"
+    )
+    for fig in res.figures:
+        print(f"figure: {fig.resolve()}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="Monte Carlo robustness sweep over radio loss, bursts, latency and outages",
+        description="Run every cell of the grid loss x burst x latency x outage --seeds times "
+        "(seeds derived from one base seed), in parallel, resumably. Writes runs.csv (a row per "
+        "run as it ends), cells.csv (success rate with Wilson 95%% interval, error statistics), "
+        "sweep.json and figures/success.png (+ heatmap.png). Rerun the same command to resume.",
+    )
+    p.add_argument("--scenario", default="circle", help="hover, circle or a .toml (default circle)")
+    p.add_argument(
+        "--loss",
+        metavar="LIST",
+        help="radio loss rates, both directions (default 0,0.001,0.01,0.05,0.1,0.2)",
+    )
+    p.add_argument("--burst", metavar="LIST", help="mean loss-burst lengths [frames], e.g. 1,3,10")
+    p.add_argument(
+        "--latency",
+        metavar="LIST",
+        help="one-way radio latency [s], both directions; closed loop = this + mocap 10 ms "
+        "(default: the scenario's 0.02)",
+    )
+    p.add_argument(
+        "--outage",
+        metavar="DUR",
+        help="uplink (command) outage duration(s) [s], e.g. 1.5 or 0,0.5,1,1.5 (0 = none)",
+    )
+    p.add_argument("--outage-at", metavar="S", help="outage start [s] (default: half the duration)")
+    p.add_argument("--duration", metavar="S", help="simulated seconds per run")
+    p.add_argument("--radius", type=float, metavar="R", help="circle radius [m]")
+    p.add_argument("--seeds", default="20", metavar="N", help="runs per cell (default 20)")
+    p.add_argument("--seed", default="0", metavar="BASE", help="base seed (default 0)")
+    p.add_argument("--out", metavar="DIR", help="sweep directory (default runs/sweep-<scenario>)")
+    p.add_argument(
+        "--workers", metavar="N", help="worker processes (default: all cores; 1 = in-process)"
+    )
+    p.add_argument(
+        "--dask",
+        metavar="ADDRESS|local",
+        help="run on a Dask cluster (tcp://host:8786) or a local one; needs flypend[dask]",
+    )
+    p.add_argument("--biases", action="store_true", help="turn on paper-like sensor biases")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override another scenario key (repeatable)",
+    )
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_sweep)

@@ -1,0 +1,172 @@
+"""Figures of a robustness sweep: success rate against loss, and a heat map.
+
+``success.png`` puts the success rate (with its Wilson 95 % interval as error bars)
+against the loss rate on a symmetric-log x axis (linear near 0, so a loss of 0
+has its place), one curve per value of the other varying axes. If the loss axis
+has a single value, the first other varying axis takes the x axis.
+``heatmap.png`` (when two or more axes vary) shows the success rate over the first
+two varying axes, one panel per combination of the rest.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flypend.harness.results import atomic_write_bytes
+
+__all__ = ["draw_sweep_figures"]
+
+_LABELS = {
+    "loss": "radio loss rate (both directions)",
+    "burst": "mean loss burst [frames]",
+    "latency": "one-way radio latency [s]",
+    "outage": "uplink outage [s]",
+}
+
+
+def _save(fig, path: Path) -> Path:
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def _title(manifest: Mapping[str, Any], fixed: Mapping[str, float]) -> str:
+    cfg = manifest.get("scenario_config", {})
+    parts = [f"{manifest.get('scenario')} {cfg.get('duration_s', '?')} s"]
+    parts.append(f"{manifest.get('seeds')} seeds/cell")
+    parts += [f"{a}={v:g}" for a, v in fixed.items()]
+    return ", ".join(parts)
+
+
+def draw_sweep_figures(
+    cells: Sequence[Mapping[str, Any]], grid, fig_dir: Path, manifest: Mapping[str, Any]
+) -> list[Path]:
+    """Draw ``success.png`` and, if two or more axes vary, ``heatmap.png``.
+
+    Parameters
+    ----------
+    cells : sequence of mapping
+        Rows of ``cells.csv`` (:func:`flypend.harness.sweep_stats.cell_table`).
+    grid : flypend.harness.sweep.SweepGrid
+        The sweep's grid.
+    fig_dir : Path
+        Output folder.
+    manifest : mapping
+        The sweep manifest (for the titles).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.transforms import ScaledTranslation
+
+    from flypend.harness.sweep import AXES
+
+    varying = list(grid.varying())
+    fixed = {a: getattr(grid, a)[0] for a in AXES if a not in varying}
+    xaxis = "loss" if "loss" in varying or not varying else varying[0]
+    others = [a for a in varying if a != xaxis]
+    by_key = {tuple(c[a] for a in AXES): c for c in cells}
+    out: list[Path] = []
+
+    fig, ax = plt.subplots(figsize=(7.0, 4.5), layout="constrained")
+    xs = np.array(getattr(grid, xaxis))
+    combos = list(itertools.product(*(getattr(grid, a) for a in others)))
+    markers = "osD^vP*Xh<>"
+    for i, combo in enumerate(combos):
+        # curves side by side by a few points, so equal rates stay visible
+        shift = ScaledTranslation(4.0 * (i - (len(combos) - 1) / 2) / 72, 0, fig.dpi_scale_trans)
+        setting = dict(zip(others, combo, strict=True)) | fixed
+        rate, lo, hi = [], [], []
+        for x in xs:
+            key = tuple(x if a == xaxis else setting[a] for a in AXES)
+            c = by_key[key]
+            rate.append(c["success_rate"])
+            lo.append(c["success_lo"])
+            hi.append(c["success_hi"])
+        rate, lo, hi = np.array(rate), np.array(lo), np.array(hi)
+        label = ", ".join(f"{a}={v:g}" for a, v in zip(others, combo, strict=True))
+        ax.errorbar(
+            xs,
+            rate,
+            yerr=[np.nan_to_num(rate - lo), np.nan_to_num(hi - rate)],
+            marker=markers[i % len(markers)],
+            capsize=3,
+            transform=ax.transData + shift,
+            label=label or None,
+        )
+    # the side-by-side shift hides the data from autoscaling: set the limits here
+    positive = xs[xs > 0]
+    lo_x, hi_x = float(xs.min()), float(xs.max())
+    if positive.size and lo_x == 0 and positive.min() / positive.max() < 0.2:
+        thresh = float(positive.min())
+        ax.set_xscale("symlog", linthresh=thresh, linscale=0.5)
+        ax.set_xlim(-0.5 * thresh, hi_x * 1.3)
+    elif positive.size == xs.size and xs.size > 1 and lo_x / hi_x < 0.1:
+        ax.set_xscale("log")
+        ax.set_xlim(lo_x / 1.3, hi_x * 1.3)
+    else:
+        pad = 0.06 * (hi_x - lo_x) if hi_x > lo_x else max(abs(hi_x), 1e-3) * 0.1
+        ax.set_xlim(lo_x - pad, hi_x + pad)
+    ax.set_xticks(xs, [f"{x:g}" for x in xs])
+    ax.set_xlabel(_LABELS[xaxis])
+    ax.set_ylabel("success rate (balanced to the end)")
+    ax.set_ylim(-0.03, 1.03)
+    ax.grid(True, alpha=0.3)
+    ax.set_title(_title(manifest, fixed) + "; bars: Wilson 95 %", fontsize=9)
+    if others:
+        ax.legend(fontsize=8)
+    out.append(_save(fig, fig_dir / "success.png"))
+    plt.close(fig)
+
+    if len(varying) >= 2:
+        xa, ya = varying[0], varying[1]
+        rest = varying[2:]
+        combos = list(itertools.product(*(getattr(grid, a) for a in rest)))
+        ncol = min(3, len(combos))
+        nrow = math.ceil(len(combos) / ncol)
+        fig, axes = plt.subplots(
+            nrow, ncol, figsize=(4.2 * ncol + 1, 3.6 * nrow), layout="constrained", squeeze=False
+        )
+        yv, xv = getattr(grid, ya), getattr(grid, xa)
+        im = None
+        for i, combo in enumerate(combos):
+            ax = axes[i // ncol][i % ncol]
+            setting = dict(zip(rest, combo, strict=True)) | fixed
+            z = np.full((len(yv), len(xv)), np.nan)
+            for iy, y in enumerate(yv):
+                for ix, x in enumerate(xv):
+                    key = tuple({ya: y, xa: x}.get(a, setting.get(a)) for a in AXES)
+                    z[iy, ix] = by_key[key]["success_rate"]
+            im = ax.imshow(z, origin="lower", aspect="auto", vmin=0, vmax=1, cmap="RdYlGn")
+            for iy, ix in itertools.product(range(len(yv)), range(len(xv))):
+                if math.isfinite(z[iy, ix]):
+                    ax.text(ix, iy, f"{z[iy, ix]:.2f}", ha="center", va="center", fontsize=8)
+            ax.set_xticks(range(len(xv)), [f"{v:g}" for v in xv])
+            ax.set_yticks(range(len(yv)), [f"{v:g}" for v in yv])
+            ax.set_xlabel(_LABELS[xa])
+            ax.set_ylabel(_LABELS[ya])
+            sub = ", ".join(f"{a}={v:g}" for a, v in zip(rest, combo, strict=True))
+            if sub:
+                ax.set_title(sub, fontsize=9)
+        for j in range(len(combos), nrow * ncol):
+            axes[j // ncol][j % ncol].set_visible(False)
+        fig.colorbar(im, ax=axes, label="success rate", shrink=0.9)
+        fig.suptitle(_title(manifest, fixed), fontsize=9)
+        out.append(_save(fig, fig_dir / "heatmap.png"))
+        plt.close(fig)
+    return out

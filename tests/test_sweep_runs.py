@@ -1,0 +1,199 @@
+"""Sweeps that run: determinism over worker counts and Dask, resume after a kill, physics."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from flypend.harness.sweep import (
+    AXES,
+    RUN_COLUMNS,
+    SweepError,
+    build_config,
+    read_runs,
+    run_seed,
+    run_sweep,
+)
+from flypend.harness.sweep_stats import wilson_interval
+
+# 2 x 2 cells x 3 seeds of a 4 s circle (the circle starts at 2 s): 12 short runs
+OPTIONS = {
+    "loss": (0.001, 0.2),
+    "burst": (1.0, 10.0),
+    "seeds": 3,
+    "base_seed": 11,
+    "duration_s": 4.0,
+}
+CLI_OPTIONS = [
+    "--scenario", "circle", "--loss", "0.001,0.2", "--burst", "1,10", "--seeds", "3",
+    "--seed", "11", "--duration", "4",
+]  # fmt: skip
+
+
+def _config():
+    return build_config("circle", **OPTIONS)
+
+
+def _comparable(rows):
+    """Rows without the wall time, sorted by cell and replicate."""
+    out = [tuple(r[c] for c in RUN_COLUMNS if c != "wall_time_s") for r in rows]
+    return sorted(out, key=lambda t: tuple(-1.0 if v is None else v for v in t[:5]))
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The sweep run in-process (workers=1), uninterrupted."""
+    out = tmp_path_factory.mktemp("ref")
+    res = run_sweep(_config(), out, workers=1, progress=False)
+    return out, res
+
+
+def test_reference_sweep_writes_its_files(reference):
+    out, res = reference
+    cfg = _config()
+    assert (res.total, res.ran, res.resumed) == (12, 12, 0)
+    rows = read_runs(out / "runs.csv")
+    assert len(rows) == 12
+    assert {(r["loss"], r["burst"], r["replicate"]) for r in rows} == {
+        (loss, burst, rep) for loss in (0.001, 0.2) for burst in (1.0, 10.0) for rep in range(3)
+    }
+    for r in rows:
+        cell = tuple(r[a] for a in AXES)
+        assert r["seed"] == run_seed(11, cell, r["replicate"])
+        assert r["latency"] == 0.02 and r["outage"] == 0.0
+        assert r["sim_time_s"] == pytest.approx(4.0) or not r["balanced"]
+        assert r["uplink_sent"] > 0 and r["mocap_sent"] > 0
+    with (out / "cells.csv").open() as fh:
+        cells = list(csv.DictReader(fh))
+    assert len(cells) == len(cfg.grid.cells())
+    for c in cells:
+        mine = [r for r in rows if all(r[a] == float(c[a]) for a in AXES)]
+        k = sum(r["balanced"] for r in mine)
+        assert int(c["runs"]) == len(mine) == 3
+        assert float(c["success_rate"]) == pytest.approx(k / 3)
+        lo, hi = wilson_interval(k, 3)
+        assert (float(c["success_lo"]), float(c["success_hi"])) == pytest.approx((lo, hi))
+    assert (out / "figures" / "success.png").stat().st_size > 10_000
+    assert (out / "figures" / "heatmap.png").stat().st_size > 10_000  # loss and burst vary
+    assert (out / "sweep.json").exists()
+
+
+def test_rerun_of_a_finished_sweep_runs_nothing(reference):
+    out, res = reference
+    again = run_sweep(_config(), out, workers=1, progress=False, figures=False)
+    assert (again.ran, again.resumed) == (0, 12)
+    assert repr(again.cells) == repr(res.cells)  # repr: NaN == NaN
+
+
+def test_resume_with_other_options_is_refused(reference):
+    out, _ = reference
+    other = build_config("circle", **(OPTIONS | {"seeds": 4}))
+    with pytest.raises(SweepError, match=r"other options \(seeds 3 -> 4\)"):
+        run_sweep(other, out, workers=1, progress=False)
+    other = build_config("circle", **(OPTIONS | {"loss": (0.001, 0.3)}))
+    with pytest.raises(SweepError, match=r"--loss \[0.001, 0.2\] -> \[0.001, 0.3\]"):
+        run_sweep(other, out, workers=1, progress=False)
+
+
+def test_two_workers_give_the_same_runs(reference, tmp_path):
+    out, _ = reference
+    res = run_sweep(_config(), tmp_path, workers=2, progress=False, figures=False)
+    assert res.ran == 12
+    assert _comparable(read_runs(tmp_path / "runs.csv")) == _comparable(read_runs(out / "runs.csv"))
+
+
+def test_dask_local_cluster_gives_the_same_runs(reference, tmp_path):
+    pytest.importorskip("distributed")
+    out, _ = reference
+    res = run_sweep(_config(), tmp_path, workers=2, dask="local", progress=False, figures=False)
+    assert res.ran == 12
+    assert _comparable(read_runs(tmp_path / "runs.csv")) == _comparable(read_runs(out / "runs.csv"))
+
+
+def test_resume_after_a_kill_loses_and_repeats_nothing(reference, tmp_path):
+    ref_out, _ = reference
+    runs = tmp_path / "runs.csv"
+    cmd = [sys.executable, "-m", "flypend.harness", "sweep", *CLI_OPTIONS]
+    cmd += ["--out", str(tmp_path), "--workers", "2", "--quiet", "--no-figures"]
+    proc = subprocess.Popen(
+        cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if runs.exists() and runs.read_bytes().count(b"\n") >= 1 + 3:
+                break
+            time.sleep(0.01)
+        assert proc.poll() is None, proc.stderr.read().decode()
+        os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its workers, no clean-up
+    finally:
+        proc.wait()
+        proc.stderr.close()
+    before = read_runs(runs)
+    assert 3 <= len(before) < 12, "the kill came too late to test a resume"
+    with runs.open("a") as fh:  # a row torn by the kill, mid-write
+        fh.write("0.2,10.0,0.02,0.0,2,1234,tr")
+    res = run_sweep(_config(), tmp_path, workers=2, progress=False, figures=False)
+    assert (res.resumed, res.ran) == (len(before), 12 - len(before))
+    after = read_runs(runs)
+    keys = [(*(r[a] for a in AXES), r["replicate"]) for r in after]
+    assert len(keys) == len(set(keys)) == 12
+    assert after[: len(before)] == before  # finished runs kept as they were
+    assert _comparable(after) == _comparable(read_runs(ref_out / "runs.csv"))
+    assert (tmp_path / "cells.csv").exists()
+
+
+def test_a_directory_in_use_is_refused(tmp_path):
+    from flypend.harness.sweep import _Lock
+
+    lock = _Lock(tmp_path)
+    try:
+        with pytest.raises(SweepError, match="another sweep is writing"):
+            run_sweep(_config(), tmp_path, workers=1, progress=False)
+    finally:
+        lock.close()
+
+
+def test_torn_last_line_is_dropped_and_bad_files_refused(tmp_path):
+    path = tmp_path / "runs.csv"
+    path.write_text(",".join(RUN_COLUMNS) + "\n0.1,1.0,0.0")
+    assert read_runs(path) == []
+    assert path.read_text() == ",".join(RUN_COLUMNS) + "\n"
+    path.write_text("a,b\n")
+    with pytest.raises(SweepError, match="columns"):
+        read_runs(path)
+    path.write_text(",".join(RUN_COLUMNS) + "\n1,2,3\n")
+    with pytest.raises(SweepError, match=r"runs.csv:2: 3 fields"):
+        read_runs(path)
+
+
+def test_success_is_one_at_the_papers_loss_and_an_outage_drops_the_pendulum(tmp_path):
+    # 0.1 % loss, and 1.5 s with no commands from t = 3 s (engaged at ~0.5 s): the
+    # vehicle holds its last command, levels after the 0.5 s failsafe timeout, and a
+    # 1.15 m pendulum (time constant sqrt(L/g) ~ 0.3 s) falls well within the outage.
+    cfg = build_config("circle", loss=(0.001,), outage=(0.0, 1.5), seeds=4, duration_s=6.0)
+    res = run_sweep(cfg, tmp_path, workers=1, progress=False, figures=True)
+    by_outage = {c["outage"]: c for c in res.cells}
+    assert by_outage[0.0]["success_rate"] == 1.0
+    assert by_outage[1.5]["success_rate"] == 0.0
+    for r in read_runs(tmp_path / "runs.csv"):
+        if r["outage"] == 1.5:
+            assert 3.0 < r["dropped_at_s"] < 3.0 + 1.5 + 0.5
+            # the run ends at the drop; every 50 Hz command until then was lost
+            assert r["uplink_lost"] >= 0.9 * 50 * (r["dropped_at_s"] - 3.0)
+        else:
+            assert r["balanced"] and r["dropped_at_s"] is None
+
+
+def test_long_loss_bursts_at_high_loss_drop_the_pendulum(tmp_path):
+    # half the frames lost in bursts of 10 (200 ms of 50 Hz commands): longer than the
+    # pendulum's time constant, so balancing fails
+    cfg = build_config("circle", loss=(0.5,), burst=(10.0,), seeds=4, duration_s=6.0)
+    res = run_sweep(cfg, tmp_path, workers=1, progress=False, figures=False)
+    assert res.cells[0]["success_rate"] <= 0.25
