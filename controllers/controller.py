@@ -318,12 +318,10 @@ class PendulumController:
         if tau > 0.0:
             # lead for the on-board rate lag: the nominal rates turn at Omega, so a
             # first-order loop would trail them; add tau * d/dt of the nominal rates
-            h = 1e-3
-            ap, am = nom.body_rates(tau_c + h), nom.body_rates(tau_c - h)
-            k = tau / (2.0 * h)
-            wx += k * (ap[0] - am[0])
-            wy += k * (ap[1] - am[1])
-            wz += k * (ap[2] - am[2])
+            dwx, dwy, dwz = nom.body_rate_derivatives(tau_c)
+            wx += tau * dwx
+            wy += tau * dwy
+            wz += tau * dwz
         c, s = math.cos(theta), math.sin(theta)
         cx, cy, cz = self._center
         nx, ny = cx + nom.radius * c, cy + nom.radius * s

@@ -206,6 +206,26 @@ class CircleNominal:
         ad, bd, gd = self.euler_rates(t)
         return body_rates_from_euler_rates(beta0, gamma0, ad, bd, gd)
 
+    def body_rate_derivatives(self, t: float) -> tuple[float, float, float]:
+        """Time derivative of :meth:`body_rates` [rad/s^2], analytic.
+
+        With alpha0 = 0, (6) gives ``omega0 = (gamma0', cos(gamma0) beta0',
+        -sin(gamma0) beta0')``; the thrust direction turns at Omega, so
+        ``d'' = -Omega^2 (dx, dy, 0)`` fixes gamma0'' and beta0''.
+        """
+        W = self.omega
+        dx, dy, dz = self.thrust_direction(t)
+        ddx, ddy = -W * dy, W * dx
+        dddx, dddy = -W * W * dx, -W * W * dy
+        cg = math.sqrt(max(0.0, 1.0 - dy * dy))  # cos(gamma0), gamma0 = -asin(dy)
+        sg = -dy
+        gd = -ddy / cg
+        gdd = (gd * gd * sg - dddy) / cg
+        n = dx * dx + dz * dz
+        bd = ddx * dz / n
+        bdd = (dddx * dz * n - ddx * dz * 2.0 * dx * ddx) / (n * n)
+        return gdd, cg * bdd - sg * gd * bd, -sg * bdd - cg * gd * bd
+
     def state(self, t: float, center: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
         """Nominal 13-state vector in O at circle time ``t`` [s] about ``center`` [m]."""
         c, s = math.cos(self.omega * t), math.sin(self.omega * t)

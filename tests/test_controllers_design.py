@@ -122,6 +122,16 @@ def test_nominal_rates_match_27_28(R):
 
 
 @pytest.mark.parametrize("R", RADII)
+def test_nominal_body_rate_derivatives(R):
+    n = circle_nominal(R)
+    h = 1e-5
+    for t in np.linspace(0.0, 1.5, 7):
+        fd = (np.array(n.body_rates(t + h)) - np.array(n.body_rates(t - h))) / (2 * h)
+        assert np.allclose(n.body_rate_derivatives(t), fd, atol=1e-6)
+        assert np.max(np.abs(fd)) > 0.1 * R  # not trivially zero
+
+
+@pytest.mark.parametrize("R", RADII)
 def test_rotating_frame_equilibrium(R):
     n = circle_nominal(R)
     f = rotating_dynamics_array(n.rotating_state(1.0), n.rotating_inputs(), n.omega, P.g, P.L)
@@ -273,3 +283,44 @@ def test_lqr_bad_tuning_errors():
         lqr_design(m, np.zeros((5, 5)), np.eye(1))
     with pytest.raises(ValueError, match="thrust_weight"):
         CircleTuning(thrust_weight=0.0)
+
+
+def _sampled_delay_radius(design, delay=0.03, period=0.02):
+    """Spectral radius of the LQR loop run at 50 Hz (ZOH) with an uncompensated delay.
+
+    Command u_k, computed at k T from x_k, acts on [k T + delay, (k+1) T + delay). With
+    T < delay < 2 T the period splits at ``2 T - delay`` and the loop is exact in
+    z_k = (x_k, u_{k-1}, u_{k-2}).
+    """
+    import scipy.linalg
+
+    A, B, K = design.model.A, design.model.B, design.K
+    n, m = B.shape
+
+    def zoh(h):
+        M = scipy.linalg.expm(np.block([[A, B], [np.zeros((m, n + m))]]) * h)
+        return M[:n, :n], M[:n, n:]
+
+    h1 = 2 * period - delay
+    A1, B1 = zoh(h1)
+    A2, B2 = zoh(period - h1)
+    F = np.zeros((n + 2 * m, n + 2 * m))
+    F[:n, :n] = A2 @ A1
+    F[:n, n + m :] = A2 @ B1  # u_{k-2} acts first
+    F[:n, n : n + m] = B2  # then u_{k-1}
+    F[n : n + m, :n] = -K
+    F[n + m :, n : n + m] = np.eye(m)
+    return float(np.max(np.abs(np.linalg.eigvals(F))))
+
+
+def test_default_designs_tolerate_30ms_at_50hz_uncompensated():
+    """The default tuning stays stable run at 50 Hz with the paper's 30 ms total latency
+    even without the observer's projection (the projection only adds margin)."""
+    h = hover_design()
+    for d in (h.x, h.y, h.z, h.hold_x, h.hold_y):
+        assert _sampled_delay_radius(d) < 0.999
+    for R in RADII:
+        assert _sampled_delay_radius(circle_design(circle_nominal(R))) < 0.999
+    # and the check can fail: a far more aggressive circle design does not tolerate it
+    hot = circle_design(circle_nominal(0.1), CircleTuning(horizontal_ratio=4e5))
+    assert _sampled_delay_radius(hot) > 1.0
