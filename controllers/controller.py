@@ -147,7 +147,7 @@ _CIRCLE_KEYS = ("u_err", "v_err", "w_err", "p_err", "q_err")
 _NOMINAL_KEYS = ("nom_x", "nom_y", "nom_z", "nom_r", "nom_s")
 _CMD_KEYS = ("cmd_omega_x", "cmd_omega_y", "cmd_omega_z", "cmd_a")
 DIAGNOSTIC_KEYS: tuple[str, ...] = (
-    ("mode", "pendulum_seen")
+    ("mode", "pendulum_seen", "rejected_samples")
     + tuple(f"est_{n}" for n in layout.STATE_NAMES)
     + _ERROR_KEYS
     + _CIRCLE_KEYS
@@ -219,9 +219,25 @@ class PendulumController:
         self._diag = dict.fromkeys(DIAGNOSTIC_KEYS, math.nan)
         self._diag["mode"] = float(Mode.WAITING)
         self._diag["pendulum_seen"] = 0.0
+        self._diag["rejected_samples"] = 0.0
 
     def observe(self, sample: MocapSample) -> None:
-        """Take one motion-capture sample (frame O, quaternion body to O, w first)."""
+        """Take one motion-capture sample (frame O, quaternion body to O, w first).
+
+        A sample with a non-finite time, position or quaternion, or a zero quaternion,
+        is dropped and counted in the ``rejected_samples`` diagnostic; a missing marker
+        (NaN) is normal and only means no pendulum is seen.
+        """
+        p, q = sample.position, sample.quaternion
+        qn = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+        if not (
+            math.isfinite(sample.t)
+            and math.isfinite(p[0] + p[1] + p[2])
+            and math.isfinite(qn)
+            and qn > 1e-12
+        ):
+            self._diag["rejected_samples"] += 1.0
+            return
         meas, seen = measure(
             sample.position,
             sample.quaternion,
@@ -339,9 +355,11 @@ class PendulumController:
     def diagnostics(self) -> Mapping[str, float]:
         """Named floats of the latest step: see :data:`DIAGNOSTIC_KEYS`.
 
-        ``mode`` is ``int(Mode)`` as a float; ``est_<name>`` the projected estimate used by
-        the law (at t + latency); ``*_err`` the errors from the nominal (the paper's r~,
-        s~, x~, y~; on the circle also p~, q~, u~, v~, w~); ``nom_*`` the nominal vehicle
-        position and pendulum offset in O; ``cmd_*`` the command sent.
+        ``mode`` is ``int(Mode)`` as a float; ``pendulum_seen`` 1.0 if the latest sample
+        had a valid marker; ``rejected_samples`` the count of malformed samples dropped;
+        ``est_<name>`` the projected estimate used by the law (at t + latency); ``*_err``
+        the errors from the nominal (the paper's r~, s~, x~, y~; on the circle also p~,
+        q~, u~, v~, w~); ``nom_*`` the nominal vehicle position and pendulum offset in O;
+        ``cmd_*`` the command sent.
         """
         return dict(self._diag)

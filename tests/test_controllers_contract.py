@@ -91,3 +91,23 @@ def test_diagnostics_is_a_copy(ctrl):
     d = ctrl.diagnostics()
     d["mode"] = -1.0
     assert ctrl.diagnostics()["mode"] != -1.0
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        MocapSample(0.1, (math.nan, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 2.15)),
+        MocapSample(0.1, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 2.15)),
+        MocapSample(0.1, (0.0, 0.0, 1.0), (math.inf, 0.0, 0.0, 0.0), (0.0, 0.0, 2.15)),
+        MocapSample(math.nan, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 2.15)),
+    ],
+)
+def test_malformed_samples_are_dropped_not_fatal(ctrl, bad):
+    for s in _samples(10):
+        ctrl.observe(s)
+    before = ctrl.step(0.06)
+    ctrl.observe(bad)
+    after = ctrl.step(0.06)
+    assert all(math.isfinite(v) for v in (after.omega_x, after.omega_y, after.omega_z, after.a))
+    assert math.isclose(before.a, after.a, rel_tol=1e-9)  # the estimate was not touched
+    assert ctrl.diagnostics().get("rejected_samples", 1.0) >= 1.0
