@@ -80,6 +80,7 @@ __all__ = [
     "SweepResult",
     "bench_sweep",
     "build_config",
+    "iter_runs",
     "read_runs",
     "run_seed",
     "run_sweep",
@@ -445,49 +446,85 @@ def _parse(column: str, text: str) -> Any:
     return float(text)
 
 
-class _RunStore:
-    """``runs.csv``: read what is there, repair a torn last line, append whole rows."""
+def _repair(path: Path) -> None:
+    """Cut a torn last line (a kill mid-write) off ``runs.csv``; that run reruns."""
+    with path.open("r+b") as fh:
+        size = fh.seek(0, os.SEEK_END)
+        pos, tail = size, b""
+        while pos > 0 and b"\n" not in tail:
+            step = min(4096, pos)
+            pos -= step
+            fh.seek(pos)
+            tail = fh.read(step) + tail
+        end = pos + tail.rfind(b"\n") + 1
+        if end < size:
+            fh.truncate(end)
+            fh.flush()
+            os.fsync(fh.fileno())
 
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.rows: list[dict[str, Any]] = []
-        if not path.exists():
-            atomic_write_text(path, ",".join(RUN_COLUMNS) + "\n")
-        data = path.read_bytes()
-        end = data.rfind(b"\n") + 1
-        if end < len(data):  # a torn last line from a kill: drop it, the run reruns
-            with path.open("r+b") as fh:
-                fh.truncate(end)
-                fh.flush()
-                os.fsync(fh.fileno())
-            data = data[:end]
-        lines = data.decode("utf-8").splitlines()
-        if not lines or lines[0] != ",".join(RUN_COLUMNS):
+
+def iter_runs(path: Path) -> Iterator[dict[str, Any]]:
+    """Stream the typed rows of a ``runs.csv`` (bool, int, float; None for never).
+
+    A torn last line (no newline) is skipped. Raises :class:`SweepError` for a file
+    with other columns or a malformed row.
+    """
+    path = Path(path)
+    with path.open(encoding="utf-8", newline="") as fh:
+        header = fh.readline()
+        if header.rstrip("\n") != ",".join(RUN_COLUMNS):
             raise SweepError(
                 f"{path} does not have the runs.csv columns of this version; use another --out"
             )
-        for lineno, fields in enumerate(csv.reader(lines[1:]), start=2):
+        for lineno, line in enumerate(fh, start=2):
+            if not line.endswith("\n"):
+                return
+            fields = next(csv.reader([line]))
             if len(fields) != len(RUN_COLUMNS):
                 raise SweepError(
                     f"{path}:{lineno}: {len(fields)} fields, expected {len(RUN_COLUMNS)}"
                 )
             try:
-                self.rows.append(
-                    {c: _parse(c, t) for c, t in zip(RUN_COLUMNS, fields, strict=True)}
-                )
+                yield {c: _parse(c, t) for c, t in zip(RUN_COLUMNS, fields, strict=True)}
             except ValueError as exc:
                 raise SweepError(f"{path}:{lineno}: {exc}") from None
+
+
+def read_runs(path: Path) -> list[dict[str, Any]]:
+    """All typed rows of a ``runs.csv`` (:func:`iter_runs`) as a list."""
+    return list(iter_runs(path))
+
+
+class _RunStore:
+    """``runs.csv``: repair a torn last line, index the runs there, append whole rows.
+
+    Only the run keys are kept in memory, never the rows.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        if not path.exists():
+            atomic_write_text(path, ",".join(RUN_COLUMNS) + "\n")
+        _repair(path)
+        self.keys: set[tuple] = set()
+        self.failed = 0
+        for row in iter_runs(path):
+            key = _row_key(row)
+            if key in self.keys:
+                raise SweepError(f"{path} holds the run {key} twice; it was not written by flypend")
+            self.keys.add(key)
+            self.failed += not row["balanced"]
         self._fh = path.open("a", encoding="utf-8", newline="")
 
-    def keys(self) -> set[tuple]:
-        return {_row_key(r) for r in self.rows}
-
     def append(self, row: Mapping[str, Any]) -> None:
+        """Append one row as one whole line, flushed and fsynced."""
         buf = io.StringIO()
         csv.writer(buf, lineterminator="\n").writerow([_fmt(row[c]) for c in RUN_COLUMNS])
         self._fh.write(buf.getvalue())
         self._fh.flush()
         os.fsync(self._fh.fileno())
+        self.keys.add(_row_key(row))
+        self.failed += not row["balanced"]
 
     def close(self) -> None:
         self._fh.close()
@@ -495,13 +532,6 @@ class _RunStore:
 
 def _row_key(row: Mapping[str, Any]) -> tuple:
     return (*(row[a] for a in AXES), row["replicate"])
-
-
-def read_runs(path: Path) -> list[dict[str, Any]]:
-    """Read a ``runs.csv`` into typed rows (bool, int, float, None for never)."""
-    store = _RunStore(Path(path))
-    store.close()
-    return store.rows
 
 
 @dataclass
@@ -736,13 +766,11 @@ def run_sweep(
         store = _RunStore(out_dir / "runs.csv")
         try:
             grid_keys = {(*c, r) for c in config.grid.cells() for r in range(config.seeds)}
-            done = store.keys()
-            stray = done - grid_keys
+            stray = store.keys - grid_keys
             if stray:
-                raise SweepError(f"{store.path} has runs outside the grid, e.g. {sorted(stray)[0]}")
-            if len(done) != len(store.rows):
-                raise SweepError(f"{store.path} holds a run twice; it was not written by this tool")
-            todo = _plan(config, done)
+                raise SweepError(f"{store.path} has runs outside the grid, e.g. {min(stray)}")
+            resumed = len(store.keys)
+            todo = _plan(config, store.keys)
             if progress is None:
                 progress = sys.stderr.isatty()
             bar = None
@@ -752,7 +780,6 @@ def run_sweep(
                 bar = tqdm(
                     total=len(todo), unit="run", desc="sweep", file=sys.stderr, smoothing=0.05
                 )
-            failed = sum(not r["balanced"] for r in store.rows)
             startup = math.nan
             ran = 0
             try:
@@ -763,21 +790,18 @@ def run_sweep(
                     row |= {"replicate": rep, "seed": run_seed(config.base_seed, cell, rep)}
                     row |= result
                     store.append(row)
-                    store.rows.append(row)
                     ran += 1
-                    failed += not row["balanced"]
                     if on_row is not None:
                         on_row(row)
                     if bar is not None:
-                        bar.set_postfix_str(f"not balanced {failed}", refresh=False)
+                        bar.set_postfix_str(f"not balanced {store.failed}", refresh=False)
                         bar.update()
             finally:
                 if bar is not None:
                     bar.close()
-            rows = store.rows
         finally:
             store.close()
-        cells = cell_table(rows, AXES, config.grid.cells())
+        cells = cell_table(iter_runs(store.path), AXES, config.grid.cells())
         _write_cells(out_dir / "cells.csv", cells)
         figs: list[Path] = []
         if figures:
@@ -789,7 +813,7 @@ def run_sweep(
     return SweepResult(
         out_dir=out_dir,
         total=config.n_runs,
-        resumed=len(rows) - ran,
+        resumed=resumed,
         ran=ran,
         wall_s=time.perf_counter() - wall0,
         startup_s=startup,

@@ -100,14 +100,18 @@ def cell_table(
         the runs that dropped, and ``<figure>_mean/_median/_max`` over the
         balanced runs.
     """
-    groups: dict[tuple[float, ...], list[Mapping[str, Any]]] = {c: [] for c in cells}
+    groups: dict[tuple[float, ...], list[dict[str, Any]]] = {c: [] for c in cells}
     for row in rows:
         key = tuple(row[a] for a in axes)
         if key not in groups:
             raise ValueError(
                 f"run row {dict(zip(axes, key, strict=True))} is not a cell of the grid"
             )
-        groups[key].append(row)
+        # keep only what the statistics need: memory stays small over many runs
+        groups[key].append(
+            {"balanced": row["balanced"], "dropped_at_s": row["dropped_at_s"]}
+            | {f: row[f] for f in ERROR_FIGURES}
+        )
     table = []
     for cell in cells:
         runs = groups[cell]

@@ -160,15 +160,20 @@ def test_a_directory_in_use_is_refused(tmp_path):
         lock.close()
 
 
-def test_torn_last_line_is_dropped_and_bad_files_refused(tmp_path):
+def test_torn_last_line_is_skipped_then_cut_and_bad_files_refused(tmp_path):
+    from flypend.harness.sweep import _RunStore
+
+    header = ",".join(RUN_COLUMNS) + "\n"
     path = tmp_path / "runs.csv"
-    path.write_text(",".join(RUN_COLUMNS) + "\n0.1,1.0,0.0")
-    assert read_runs(path) == []
-    assert path.read_text() == ",".join(RUN_COLUMNS) + "\n"
+    path.write_text(header + "0.1,1.0,0.0")
+    assert read_runs(path) == []  # reading never writes
+    assert path.read_text() == header + "0.1,1.0,0.0"
+    _RunStore(path).close()  # the writer cuts the torn line before appending
+    assert path.read_text() == header
     path.write_text("a,b\n")
     with pytest.raises(SweepError, match="columns"):
         read_runs(path)
-    path.write_text(",".join(RUN_COLUMNS) + "\n1,2,3\n")
+    path.write_text(header + "1,2,3\n")
     with pytest.raises(SweepError, match=r"runs.csv:2: 3 fields"):
         read_runs(path)
 
