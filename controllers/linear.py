@@ -40,6 +40,7 @@ class LinearModel:
     Attributes
     ----------
     A : ndarray, shape (n, n)
+        Made read-only on construction (models are shared by cached designs).
     B : ndarray, shape (n, m)
     states : tuple of str
         Names of the n states, in order.
@@ -53,6 +54,8 @@ class LinearModel:
     inputs: tuple[str, ...]
 
     def __post_init__(self) -> None:
+        self.A.setflags(write=False)
+        self.B.setflags(write=False)
         n, m = len(self.states), len(self.inputs)
         if self.A.shape != (n, n) or self.B.shape != (n, m):
             raise ValueError(

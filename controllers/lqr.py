@@ -9,6 +9,7 @@ The control law of every design is ``u~ = -K x~``.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,8 +74,8 @@ def lqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray) -> LqrDesign:
     import control
 
     n, m = len(model.states), len(model.inputs)
-    Q = np.atleast_2d(np.asarray(Q, dtype=float))
-    R = np.atleast_2d(np.asarray(R, dtype=float))
+    Q = np.atleast_2d(np.array(Q, dtype=float))  # copies: made read-only below
+    R = np.atleast_2d(np.array(R, dtype=float))
     if Q.shape != (n, n) or R.shape != (m, m):
         raise ValueError(f"weights must be Q {(n, n)} and R {(m, m)}, got {Q.shape}, {R.shape}")
     if not (np.all(np.isfinite(Q)) and np.all(np.isfinite(R))):
@@ -96,6 +97,8 @@ def lqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray) -> LqrDesign:
     if not (np.all(np.isfinite(K)) and np.all(np.isfinite(S))):
         raise ValueError(f"LQR for states {model.states} gave a non-finite gain")
     poles = np.linalg.eigvals(model.A - model.B @ K)
+    for arr in (Q, R, K, S, poles):
+        arr.setflags(write=False)
     design = LqrDesign(model=model, Q=Q, R=R, K=K, S=S, poles=poles)
     if not design.stable:
         raise ValueError(
@@ -135,9 +138,15 @@ class HoverDesign:
 
 
 def hover_design(plant: PlantModel | None = None, tuning: HoverTuning | None = None) -> HoverDesign:
-    """Return the hover designs for ``plant`` with the ratios in ``tuning``."""
-    plant = plant or PlantModel()
-    tuning = tuning or HoverTuning()
+    """Return the hover designs for ``plant`` with the ratios in ``tuning``.
+
+    Designs are cached per (plant, tuning), both frozen; their arrays are read-only.
+    """
+    return _hover_design(plant or PlantModel(), tuning or HoverTuning())
+
+
+@functools.lru_cache(maxsize=64)
+def _hover_design(plant: PlantModel, tuning: HoverTuning) -> HoverDesign:
     one = np.eye(1)
     mx, my = hover_lateral_x(plant), hover_lateral_y(plant)
     mz = hover_vertical(plant)
@@ -155,9 +164,14 @@ def circle_design(nominal: CircleNominal, tuning: CircleTuning | None = None) ->
     """Return the coupled circle design (V-B) about ``nominal``.
 
     ``Q`` weights u~ and v~ with ``horizontal_ratio`` and w~ with ``vertical_ratio``;
-    ``R = diag(1, 1, thrust_weight)`` on (mu', nu', a~).
+    ``R = diag(1, 1, thrust_weight)`` on (mu', nu', a~). Cached per (nominal, tuning);
+    the arrays are read-only.
     """
-    tuning = tuning or CircleTuning()
+    return _circle_design(nominal, tuning or CircleTuning())
+
+
+@functools.lru_cache(maxsize=64)
+def _circle_design(nominal: CircleNominal, tuning: CircleTuning) -> LqrDesign:
     model = circle_model(nominal)
     Q = _position_weight(
         model,

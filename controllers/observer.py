@@ -22,6 +22,7 @@ already sent: that is the latency compensation.
 
 from __future__ import annotations
 
+import functools
 import math
 from bisect import bisect_right
 
@@ -33,7 +34,7 @@ from .dynamics import full_dynamics, quat_to_euler
 from .linear import hover_full
 from .params import ObserverTuning, PlantModel, Timing
 
-__all__ = ["Observer", "measure", "kalman_gain"]
+__all__ = ["Observer", "measure", "kalman_gain", "observer_gains"]
 
 _MEAS = layout.index(layout.MEASURED_NAMES)
 _VEHICLE = layout.index(("x", "y", "z", "vx", "vy", "vz", "alpha", "beta", "gamma"))
@@ -123,6 +124,44 @@ def kalman_gain(Ad: np.ndarray, C: np.ndarray, Qd: np.ndarray, Rd: np.ndarray) -
     return M
 
 
+@functools.lru_cache(maxsize=64)
+def observer_gains(
+    plant: PlantModel, timing: Timing, tuning: ObserverTuning
+) -> tuple[np.ndarray, np.ndarray]:
+    """The steady-state Kalman update gains (cached, read-only).
+
+    Returns
+    -------
+    gain : ndarray, shape (13, 8)
+        All states from all measurements (``MEASURED_NAMES``), for the hover
+        linearisation discretised at the mocap period.
+    gain_vehicle : ndarray, shape (9, 6)
+        The vehicle states (x y z vx vy vz alpha beta gamma) from the vehicle
+        measurements alone, used while no pendulum is seen.
+    """
+    dt = 1.0 / timing.mocap_rate
+    lin = hover_full(plant)
+    n = layout.N_STATES
+    Ad = scipy.linalg.expm(lin.A * dt)
+    q = np.zeros(n)
+    q[[layout.I_VX, layout.I_VY, layout.I_VZ]] = (tuning.accel_noise * dt) ** 2
+    q[[layout.I_ALPHA, layout.I_BETA, layout.I_GAMMA]] = (tuning.rate_noise * dt) ** 2
+    q[[layout.I_RD, layout.I_SD]] = (tuning.pendulum_accel_noise * dt) ** 2
+    Qd = np.diag(q)
+    rv = np.array(
+        [tuning.position_noise] * 3 + [tuning.angle_noise] * 3 + [tuning.pendulum_noise] * 2
+    )
+    C = np.zeros((len(_MEAS), n))
+    C[np.arange(len(_MEAS)), _MEAS] = 1.0
+    gain = kalman_gain(Ad, C, Qd, np.diag(rv**2))
+    iv = list(_VEHICLE)
+    Cv = C[: len(_VEHICLE_MEAS)][:, iv]  # prefix rows, see above
+    gain_vehicle = kalman_gain(Ad[np.ix_(iv, iv)], Cv, Qd[np.ix_(iv, iv)], np.diag(rv[:6] ** 2))
+    gain.setflags(write=False)
+    gain_vehicle.setflags(write=False)
+    return gain, gain_vehicle
+
+
 class Observer:
     """Luenberger observer of the 13-state model with latency projection.
 
@@ -148,26 +187,7 @@ class Observer:
         self.timing = timing
         self.tuning = tuning
         self.max_substep = float(max_substep)
-        dt = 1.0 / timing.mocap_rate
-        lin = hover_full(plant)
-        n = layout.N_STATES
-        Ad = scipy.linalg.expm(lin.A * dt)
-        q = np.zeros(n)
-        q[[layout.I_VX, layout.I_VY, layout.I_VZ]] = (tuning.accel_noise * dt) ** 2
-        q[[layout.I_ALPHA, layout.I_BETA, layout.I_GAMMA]] = (tuning.rate_noise * dt) ** 2
-        q[[layout.I_RD, layout.I_SD]] = (tuning.pendulum_accel_noise * dt) ** 2
-        Qd = np.diag(q)
-        rv = np.array(
-            [tuning.position_noise] * 3 + [tuning.angle_noise] * 3 + [tuning.pendulum_noise] * 2
-        )
-        C = np.zeros((len(_MEAS), n))
-        C[np.arange(len(_MEAS)), _MEAS] = 1.0
-        self.gain = kalman_gain(Ad, C, Qd, np.diag(rv**2))
-        iv = list(_VEHICLE)
-        Cv = C[: len(_VEHICLE_MEAS)][:, iv]  # prefix rows, see above
-        self.gain_vehicle = kalman_gain(
-            Ad[np.ix_(iv, iv)], Cv, Qd[np.ix_(iv, iv)], np.diag(rv[:6] ** 2)
-        )
+        self.gain, self.gain_vehicle = observer_gains(plant, timing, tuning)
         self._pend_limit2 = 0.9 * plant.L**2
         self._hover_inputs = (0.0, 0.0, 0.0, plant.g)
         # command history: apply times (sorted) and inputs, trimmed to the recent past

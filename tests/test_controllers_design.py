@@ -324,3 +324,18 @@ def test_default_designs_tolerate_30ms_at_50hz_uncompensated():
     # and the check can fail: a far more aggressive circle design does not tolerate it
     hot = circle_design(circle_nominal(0.1), CircleTuning(horizontal_ratio=4e5))
     assert _sampled_delay_radius(hot) > 1.0
+
+
+def test_designs_are_cached_and_read_only():
+    assert hover_design() is hover_design(PlantModel(), HoverTuning())
+    n = circle_nominal(0.1)
+    d = circle_design(n)
+    assert d is circle_design(circle_nominal(0.1))
+    with pytest.raises(ValueError, match="read-only"):
+        d.K[0, 0] = 0.0
+    with pytest.raises(ValueError, match="read-only"):
+        d.model.A[0, 0] = 1.0
+    # the caller's weight arrays are copied, not frozen
+    Q = np.diag([1.0, 0.0])
+    lqr_design(hover_vertical(), Q, np.eye(1))
+    Q[0, 0] = 2.0
