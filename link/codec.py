@@ -542,10 +542,23 @@ class LinkEnd:
         position_o: tuple[float, float, float],
         quat_o_flu: tuple[float, float, float, float],
     ) -> bytes:
-        """ATT_POS_MOCAP frame for a vehicle pose in O (ENU) [m], body FLU -> O."""
+        """ATT_POS_MOCAP frame for a vehicle pose.
+
+        Parameters
+        ----------
+        time_usec : int
+            Capture time stamp [us].
+        position_o : tuple of 3 float
+            Vehicle position in O (ENU) [m]; sent as NED.
+        quat_o_flu : tuple of 4 float
+            Unit quaternion body FLU -> O, scalar first; sent as body FRD -> NED.
+
+        Non-finite values are sent as given (a tracking loss); a receiving LinkEnd
+        rejects them, and quaternions off the unit sphere, as ``bad_value``.
+        """
         x, y, z = position_o
         w, qx, qy, qz = quat_o_flu
-        s = _S2
+        s = _S2  # frames.quat_o_flu_to_ned_frd, inlined on the hot path
         qn = (s * (w + qz), s * (qx + qy), s * (qx - qy), s * (w - qz))
         return self._hot(
             _MOCAP,
@@ -841,7 +854,7 @@ class LinkEnd:
         if not (abs(nn - 1.0) < 1e-3 and _isfinite(px) and _isfinite(py) and _isfinite(pz)):
             self._reject("bad_value")
             return None
-        s = _S2
+        s = _S2  # frames.quat_ned_frd_to_o_flu, inlined on the hot path
         self._age(t - tu * 1e-6)
         return MocapPose(tu, (py, px, -pz), (s * (w + z), s * (x + y), s * (x - y), s * (w - z)))
 
