@@ -5,6 +5,9 @@ telemetry, drives a :class:`flypend.controllers.interface.Controller`, and sends
 its commands (SET_ATTITUDE_TARGET) with heartbeats and the PX4 offboard handshake:
 the setpoint stream flows first, then DO_SET_MODE(OFFBOARD) is requested and
 re-requested while the vehicle's heartbeat or ACK says it is not in offboard.
+With ``request_arm`` (a vehicle that starts disarmed, as in SITL or on a real
+vehicle) it also requests arming (COMMAND_LONG 400) until the vehicle's heartbeat
+or ACK says it is armed, and asks for offboard only once it is.
 
 Like the vehicle node it is clock-agnostic: each call carries the time [s] of the
 clock that runs it. Frames: O (z up), body FLU.
@@ -17,6 +20,7 @@ import math
 from flypend.controllers.interface import Controller, MocapSample
 from flypend.link.codec import LinkEnd
 from flypend.link.messages import (
+    MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_SET_MODE,
     MAV_RESULT_ACCEPTED,
     PX4_CUSTOM_MAIN_MODE_OFFBOARD,
@@ -50,6 +54,9 @@ class GroundNode:
         Setpoint streaming time before the first mode request [s].
     retry_s : float
         Period of mode requests while the vehicle is not in offboard [s].
+    request_arm : bool
+        Request arming until the vehicle reports armed; offboard is requested only
+        once it is (False: the vehicle starts armed, as in co-simulation).
     """
 
     def __init__(
@@ -61,6 +68,7 @@ class GroundNode:
         request_offboard: bool = True,
         stream_before_request_s: float = 0.1,
         retry_s: float = 0.5,
+        request_arm: bool = False,
     ) -> None:
         self.controller = controller
         self.radio = radio
@@ -68,6 +76,7 @@ class GroundNode:
         self.request_offboard = request_offboard
         self.stream_before_request_s = stream_before_request_s
         self.retry_s = retry_s
+        self.request_arm = request_arm
         self.reset()
 
     def reset(self) -> None:
@@ -78,6 +87,8 @@ class GroundNode:
         self._pose: MocapPose | None = None
         self.vehicle_offboard = not self.request_offboard
         self.vehicle_heartbeat: Heartbeat | None = None
+        self.vehicle_armed = not self.request_arm
+        self._last_arm_request = -math.inf
         self._first_tick = math.nan
         self._last_request = -math.inf
         self.last_command = (math.nan, math.nan, math.nan, math.nan)
@@ -112,6 +123,13 @@ class GroundNode:
                 if offboard != self.vehicle_offboard:
                     self.events.append((t, f"vehicle offboard: {offboard}"))
                 self.vehicle_offboard = offboard
+                if self.request_arm and msg.armed != self.vehicle_armed:
+                    self.events.append((t, f"vehicle armed: {msg.armed}"))
+                    self.vehicle_armed = msg.armed
+            elif kind is CommandAck and msg.command == MAV_CMD_COMPONENT_ARM_DISARM:
+                self.events.append((t, f"arm/disarm ack: result {msg.result}"))
+                if msg.result == MAV_RESULT_ACCEPTED and self.request_arm:
+                    self.vehicle_armed = True
             elif kind is CommandAck and msg.command == MAV_CMD_DO_SET_MODE:
                 if msg.result == MAV_RESULT_ACCEPTED and not self.vehicle_offboard:
                     self.vehicle_offboard = True
@@ -130,7 +148,15 @@ class GroundNode:
         if self._first_tick != self._first_tick:
             self._first_tick = t
         if (
+            self.request_arm
+            and not self.vehicle_armed
+            and t - self._last_arm_request >= self.retry_s
+        ):
+            self._last_arm_request = t
+            frames.append(self.radio.pack_arm(True))
+        if (
             self.request_offboard
+            and self.vehicle_armed
             and not self.vehicle_offboard
             and t - self._first_tick >= self.stream_before_request_s
             and t - self._last_request >= self.retry_s

@@ -152,6 +152,11 @@ class VehicleNode:
             self.events.append((t, f"{self.mode.name} -> {mode.name}: {why}"))
             self.mode = mode
 
+    def disarm(self, t: float, why: str) -> None:
+        """Disarm on the vehicle's own decision at ``t`` [s] (e.g. landed or crashed)."""
+        self.command = None
+        self._set_mode(t, VehicleMode.DISARMED, why)
+
     def receive(self, t: float, data: bytes) -> bool:
         """Handle received bytes at time ``t`` [s]; True if a new command applies now."""
         applied = False
@@ -243,9 +248,17 @@ class VehicleNode:
         tilt = max(math.cos(roll) * math.cos(pitch), 0.5)
         return (-k * roll, -k * pitch * math.cos(roll), 0.0, thrust / tilt)
 
-    def heartbeat(self) -> bytes:
-        """A HEARTBEAT frame: quadrotor, PX4, armed flag and PX4 custom mode."""
-        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+    def heartbeat(self, extra_flags: int = 0) -> bytes:
+        """A HEARTBEAT frame: quadrotor, PX4, armed flag and PX4 custom mode.
+
+        ``extra_flags`` are MAV_MODE_FLAG bits OR-ed into ``base_mode`` (the SITL
+        sets MAV_MODE_FLAG_HIL_ENABLED to announce lockstep).
+        """
+        base = (
+            MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+            | int(extra_flags)
+        )
         status = (
             MAV_STATE_CRITICAL
             if self.mode in (VehicleMode.FAILSAFE, VehicleMode.LAND)

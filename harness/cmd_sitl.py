@@ -1,0 +1,108 @@
+"""``flypend sitl``: the FMU plant as a MAVLink vehicle on UDP (see :mod:`flypend.harness.sitl`)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from flypend.harness.cmd_run import _nonneg, _positive, add_scenario_options
+
+__all__ = ["register"]
+
+
+def _port(text: str) -> int:
+    value = int(text)
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a UDP port 0..65535, got {text}")
+    return value
+
+
+def _sitl(args: argparse.Namespace) -> int:
+    from flypend.harness.cmd_run import scenario_overrides
+    from flypend.harness.plant import FmuPlant
+    from flypend.harness.scenario import load_scenario
+    from flypend.harness.sitl import SitlOptions, SitlServer, SitlVehicle
+    from flypend.link.signing import load_key
+
+    scenario = load_scenario(args.scenario, scenario_overrides(args))
+    options = SitlOptions(
+        lockstep=args.lockstep,
+        lockstep_timeout_s=args.lockstep_timeout,
+        hand_hold_s=args.hand_hold,
+        land_after_s=args.land_after,
+        signing_key=load_key(args.signing_key) if args.signing_key else None,
+    )
+    stop = []
+
+    def _on_signal(signum: int, frame: object) -> None:
+        stop.append(signum)
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    plant = FmuPlant()
+    server = None
+    try:
+        vehicle = SitlVehicle(plant, scenario, options)
+        server = SitlServer(vehicle, args.host, args.port, args.mocap_port)
+        server.serve(lambda: bool(stop), args.duration if args.duration else float("inf"))
+        why = f"signal {signal.Signals(stop[0]).name}" if stop else "duration reached"
+        print(f"[sitl {vehicle.t:10.3f}] stopping ({why})", flush=True)
+        print(server.stats_line(), flush=True)
+    finally:
+        if server is not None:
+            server.close()
+        plant.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    sys.stdout.flush()
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "sitl",
+        help="run the FMU plant as a MAVLink vehicle on UDP (wall clock or lockstep)",
+        description="Run the plant on the wall clock as a PX4-like MAVLink vehicle. It listens "
+        "on HOST:PORT and answers whoever sent the last MAVLink datagram (as mavutil's udpin); "
+        "connect with udpout:HOST:PORT and send a heartbeat first. It sends HEARTBEAT, "
+        "ATTITUDE, LOCAL_POSITION_NED and the motion capture (ATT_POS_MOCAP + PENDULUM_MARKER "
+        "from component 197), accepts arm (400) and set mode (176, PX4 OFFBOARD) and "
+        "SET_ATTITUDE_TARGET body rates + thrust in offboard. Ctrl-C or SIGTERM stops it and "
+        "prints one stats line.",
+    )
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=_port, default=14540, help="UDP port (default 14540; 0: any)")
+    p.add_argument(
+        "--mocap-port", type=_port, metavar="N", help="send motion capture on its own UDP port"
+    )
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (32 bytes)")
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="advance the plant one command period per received SET_ATTITUDE_TARGET",
+    )
+    p.add_argument(
+        "--lockstep-timeout",
+        type=_positive,
+        default=1.0,
+        metavar="S",
+        help="wall seconds without a command before the lockstep clock runs free (default 1)",
+    )
+    p.add_argument(
+        "--scenario", default="hover", help="hover, circle or a scenario .toml (default hover)"
+    )
+    p.add_argument(
+        "--hand-hold",
+        type=_nonneg,
+        metavar="S",
+        help="how long the hand holds the placed pendulum (default engage_hold_time + 0.1 s)",
+    )
+    p.add_argument(
+        "--land-after",
+        type=_nonneg,
+        default=2.0,
+        metavar="S",
+        help="seconds of failsafe before LAND (default 2)",
+    )
+    add_scenario_options(p)
+    p.set_defaults(func=_sitl)

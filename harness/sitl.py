@@ -1,0 +1,753 @@
+"""SITL: the FMU plant as a MAVLink vehicle on UDP, on the wall clock or in lockstep.
+
+Two layers, like the co-simulation:
+
+- :class:`SitlVehicle` is clock-agnostic. It owns the FMU, the SAME
+  :class:`flypend.harness.vehicle.VehicleNode` the co-simulation runs, the motion
+  capture (:class:`flypend.harness.sensors.MocapSampler`, sent from its own
+  component id 197, pose and marker of one capture in one datagram) and the emulated radio and mocap links
+  (:class:`flypend.link.radio.VirtualChannel`, the same seeded model as
+  co-simulation and :class:`flypend.link.transport.WallClockChannel`). Given a time
+  it runs every event up to it, each at its exact time ``k / rate``, and queues the
+  datagrams to send. It never reads a clock.
+- :class:`SitlServer` owns the sockets and the clock. On the wall clock the
+  vehicle time is ``time.monotonic() - t0`` (event k at ``t0 + k/rate``, never
+  accumulated, so it cannot drift); in lockstep it advances one command period per
+  received SET_ATTITUDE_TARGET.
+
+Vehicle-side rules (the SITL cannot see the controller)
+------------------------------------------------------
+- **Stand.** Disarmed, the vehicle sits clamped on a stand at the scenario's start
+  pose: the plant does not move, motion capture still streams. Arming releases it
+  in the air at that pose, with the vehicle node's hold (level, hover thrust).
+  Disarming, or touching the ground plane z = 0 of O (e.g. after the failsafe
+  LAND), ends the flight: the vehicle is disarmed and put back on the stand.
+- **Hand.** ``hand.place_at_s`` after the vehicle first enters OFFBOARD in a flight,
+  if it is still in OFFBOARD, a hand places the pendulum at ``(hand.r0_m,
+  hand.s0_m)`` (motion capture sees the marker from then on) and holds it for
+  ``hand_hold_s``, then lets go. The default hold is the controller's
+  ``engage_hold_time`` + ``hand.release_delay_s`` + 0.1 s: long enough for the
+  controller to engage balancing (which needs the pendulum upright for
+  ``engage_hold_time``), short enough that it does not fight a held pendulum.
+- **Drop.** The plant keeps flying after the pendulum falls (``terminate_on_drop``
+  is forced off); the drop is reported once.
+
+Lockstep protocol
+-----------------
+With ``lockstep`` the vehicle clock T moves only in whole command periods
+``P = 1 / controller.timing.command_rate`` of the scenario:
+
+1. The SITL announces lockstep with ``MAV_MODE_FLAG_HIL_ENABLED`` (32) in its
+   HEARTBEAT ``base_mode``. Before the first command it sends, once a wall second,
+   a HEARTBEAT and a *barrier*.
+2. A barrier is TIMESYNC with ``tc1 = 0`` and ``ts1 = T`` in ns, from the vehicle
+   (1/1), sent on every connection after every frame due by T: "my clock is at T
+   and you have everything up to T".
+3. The controller ticks once per new barrier at ground time T and sends its step's
+   frames, the SET_ATTITUDE_TARGET last: it closes the step.
+4. Each received SET_ATTITUDE_TARGET enters the emulated uplink at T; the SITL then
+   runs every event in (T, T + P] (plant, 200 Hz mocap, telemetry, heartbeats,
+   link arrivals at their virtual times, so latency and loss apply in virtual
+   time), sends what is due and the barrier for T + P. Other datagrams (COMMAND_LONG,
+   heartbeats) enter the uplink at T without advancing it.
+5. If no command comes for ``lockstep_timeout_s`` of wall time (the controller
+   died), the clock runs free on the wall clock, so the offboard-loss failsafe
+   fires as on a real vehicle; the next command snaps T up to a multiple of P and
+   lockstep resumes.
+
+A lockstep run from a fresh SITL is deterministic: the same scenario, seed and
+controller give the same trajectory, at whatever speed the two processes manage.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import select
+import socket
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TextIO
+
+import numpy as np
+
+from flypend.fmu import spec
+from flypend.harness.plant import FmuPlant
+from flypend.harness.scenario import Scenario
+from flypend.harness.sensors import MocapSampler
+from flypend.harness.vehicle import VehicleMode, VehicleNode
+from flypend.link import dialect as _dialect
+from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.radio import VirtualChannel, channel_record
+from flypend.link.signing import SigningConfig, timestamp_from_unix
+
+__all__ = [
+    "MAV_MODE_FLAG_HIL_ENABLED",
+    "MOCAP_COMPONENT",
+    "SitlOptions",
+    "SitlServer",
+    "SitlVehicle",
+    "frame_is_plausible",
+    "frame_msgid",
+]
+
+MAV_MODE_FLAG_HIL_ENABLED = 32
+MOCAP_SYSTEM, MOCAP_COMPONENT = 1, 197
+GROUND_SYSTEM = 255
+MSGID_SET_ATTITUDE_TARGET = 82
+MSGID_TIMESYNC = 111
+_mod = _dialect.mavlink()
+_crc = _mod.x25crc
+
+
+def frame_msgid(data: bytes) -> int:
+    """Message id of the MAVLink frame starting ``data`` (-1 if it is not one)."""
+    if len(data) >= 10 and data[0] == 0xFD:
+        return data[7] | (data[8] << 8) | (data[9] << 16)
+    if len(data) >= 6 and data[0] == 0xFE:
+        return data[5]
+    return -1
+
+
+def frame_is_plausible(data: bytes) -> bool:
+    """True if ``data`` starts with one whole MAVLink 2 frame of a known id and good CRC.
+
+    Only the CRC is checked, not a signature: this decides whom a UDP port answers,
+    never what the vehicle does.
+    """
+    n = len(data)
+    if n < 12 or data[0] != 0xFD:
+        return False
+    total = 12 + data[1] + (13 if data[2] & 1 else 0)
+    if n < total:
+        return False
+    cls = _mod.mavlink_map.get(frame_msgid(data))
+    if cls is None:
+        return False
+    end = 10 + data[1]
+    x = _crc(data[1:end])
+    x.accumulate(bytes((cls.crc_extra,)))
+    return x.crc == data[end] | (data[end + 1] << 8)
+
+
+@dataclass(frozen=True)
+class SitlOptions:
+    """How the SITL vehicle behaves beyond the scenario.
+
+    Attributes
+    ----------
+    lockstep : bool
+        Advance the clock one command period per received command (module doc).
+    lockstep_timeout_s : float
+        Wall time without a command after which the lockstep clock runs free [s].
+    hand_hold_s : float or None
+        How long the hand holds the placed pendulum [s]; None: the controller's
+        ``engage_hold_time`` + ``hand.release_delay_s`` + 0.1 s (assumed).
+    land_after_s : float
+        Time in FAILSAFE before LAND [s]. Assumed (PX4 lands on offboard loss).
+    signing_key : bytes or None
+        MAVLink 2 signing key: everything sent is signed, commands must be.
+    mocap_capacity : int
+        Samples per pre-drawn noise block (a new block follows from the next seed).
+    """
+
+    lockstep: bool = False
+    lockstep_timeout_s: float = 1.0
+    hand_hold_s: float | None = None
+    land_after_s: float = 2.0
+    signing_key: bytes | None = field(default=None, repr=False)
+    mocap_capacity: int = 12_000
+
+    def __post_init__(self) -> None:
+        if not self.lockstep_timeout_s > 0:
+            raise ValueError(f"lockstep_timeout_s must be > 0, got {self.lockstep_timeout_s}")
+        if self.hand_hold_s is not None and not self.hand_hold_s >= 0:
+            raise ValueError(f"hand_hold_s must be >= 0, got {self.hand_hold_s}")
+        if not self.land_after_s >= 0:
+            raise ValueError(f"land_after_s must be >= 0, got {self.land_after_s}")
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError("signing_key must be 32 bytes")
+
+
+def _signing(key: bytes | None, link_id: int) -> SigningConfig | None:
+    if key is None:
+        return None
+    return SigningConfig(key, link_id, timestamp_from_unix(time.time()))
+
+
+class SitlVehicle:
+    """The simulated vehicle, clock-agnostic: plant, vehicle node, mocap and links.
+
+    Call :meth:`advance_to` with non-decreasing times and :meth:`receive` with the
+    bytes that arrived at the current time; read :attr:`radio_out`,
+    :attr:`mocap_out` and :attr:`events` (and clear them) after each call.
+
+    Parameters
+    ----------
+    plant : FmuPlant
+        An FMU instance (reset here).
+    scenario : Scenario
+        Radio, mocap, vehicle, hand, biases and plant settings; its controller
+        table gives the lockstep period and the default hand hold.
+    options : SitlOptions
+        SITL behaviour (signing, hand hold, lockstep).
+    """
+
+    def __init__(self, plant: FmuPlant, scenario: Scenario, options: SitlOptions) -> None:
+        sc = scenario
+        self.plant = plant
+        self.sc = sc
+        self.options = options
+        params = {
+            k: v for k, v in sc.plant_values().items() if spec.BY_NAME[k].causality == "parameter"
+        }
+        starts = {k: v for k, v in sc.plant_values().items() if k not in params}
+        params["terminate_on_drop"] = False
+        self._params = params
+        self._starts = {"r": sc.hand.r0_m, "s": sc.hand.s0_m} | starts
+        self.g = float(params.get("g", spec.default("g")))
+        a_max = float(params.get("a_max", spec.default("a_max")))
+        self.thrust_scale = ThrustScale(a_max)
+        seeds = np.random.SeedSequence(sc.seed).generate_state(4)
+        self.uplink = VirtualChannel(sc.uplink, int(seeds[0]), "uplink")
+        self.downlink = VirtualChannel(sc.downlink, int(seeds[1]), "downlink")
+        self.mocap_ch = VirtualChannel(sc.mocap.link, int(seeds[2]), "mocap")
+        key = options.signing_key
+        self.vehicle = VehicleNode(
+            LinkEnd.vehicle(thrust_scale=self.thrust_scale, signing=_signing(key, 0)),
+            hover_thrust=self.g,
+            failsafe_timeout_s=sc.vehicle.failsafe_timeout_s,
+            level_gain_per_s=sc.vehicle.level_gain_per_s,
+            land_after_s=options.land_after_s,
+            armed=False,
+            offboard=False,
+        )
+        self.mocap_end = LinkEnd.mocap(
+            system_id=MOCAP_SYSTEM,
+            component_id=MOCAP_COMPONENT,
+            peer_system=GROUND_SYSTEM,
+            signing=_signing(key, 1),
+        )
+        self.idx = {name: i for i, name in enumerate(plant.output_names)}
+        self._noise_seeds = np.random.SeedSequence(int(seeds[3]))
+        self.sampler = MocapSampler(
+            self.idx,
+            position_noise_m=sc.mocap.position_noise_m,
+            attitude_noise_rad=sc.mocap.attitude_noise_rad,
+            marker_noise_m=sc.mocap.marker_noise_m,
+            attitude_bias_rad=sc.biases.attitude_bias_rad if sc.biases.enabled else (0, 0, 0),
+            seed=self._noise_seeds.spawn(1)[0],
+            capacity=options.mocap_capacity,
+        )
+        self._samples_left = options.mocap_capacity
+        self.period = 1.0 / sc.controller.timing.command_rate
+        hold = options.hand_hold_s
+        if hold is None:
+            hold = sc.controller.modes.engage_hold_time + sc.hand.release_delay_s + 0.1
+        self.hand_hold_s = float(hold)
+        self.hb_flags = MAV_MODE_FLAG_HIL_ENABLED if options.lockstep else 0
+        self._rates = (sc.mocap.rate_hz, sc.vehicle.telemetry_rate_hz, sc.vehicle.heartbeat_rate_hz)
+        self._k = [0, 0, 0]
+        self._t_ev = [0.0, 0.0, 0.0]
+        self.t = 0.0
+        self.radio_out: list[bytes] = []
+        self.mocap_out: list[bytes] = []
+        self.events: list[tuple[float, str]] = []
+        self.flights = 0
+        self.max_angle_after_release_rad = 0.0
+        self.dropped = False
+        self.released = False
+        self._mode = self.vehicle.mode
+        self._inputs = (0.0, 0.0, 0.0, 0.0)
+        self._to_stand()
+
+    # --- the stand, the hand and the pendulum ----------------------------------------
+
+    def _to_stand(self) -> None:
+        self.plant.reset(self._params, self._starts)
+        self.plant.set_held(True)
+        self.flying = False
+        self._plant_t0 = self.t
+        self._hand = "off"
+        self._t_place = self._t_release = math.inf
+        self.on_vehicle = False
+        self._inputs = (math.nan,) * 4
+
+    def _event(self, t: float, text: str) -> None:
+        self.events.append((t, text))
+
+    def _watch_mode(self, t: float) -> None:
+        node_events = self.vehicle.events
+        if node_events:
+            self.events += [(te, f"vehicle: {text}") for te, text in node_events]
+            node_events.clear()
+        mode = self.vehicle.mode
+        if mode is self._mode:
+            return
+        prev, self._mode = self._mode, mode
+        if prev is VehicleMode.DISARMED:
+            self.flights += 1
+            self.flying = True
+            self._plant_t0 = t
+            self.dropped = False
+            self.released = False
+            self.max_angle_after_release_rad = 0.0
+            self._event(t, f"flight {self.flights}: released from the stand")
+        elif mode is VehicleMode.DISARMED:
+            self._to_stand()
+            self._event(t, "back on the stand")
+        if mode is VehicleMode.OFFBOARD and self._hand == "off":
+            self._hand = "waiting"
+            self._t_place = t + self.sc.hand.place_at_s
+
+    def _hand_step(self, t: float) -> None:
+        if self._hand == "waiting" and t >= self._t_place:
+            if self.vehicle.mode is VehicleMode.OFFBOARD:
+                self._hand = "holding"
+                self.on_vehicle = True
+                self._t_release = t + self.hand_hold_s
+                self._event(t, "hand: placed the pendulum")
+        elif self._hand == "holding" and t >= self._t_release:
+            self._hand = "released"
+            self.plant.set_held(False)
+            self.released = True
+            self._event(t, "hand: released the pendulum")
+
+    # --- the event loop --------------------------------------------------------------
+
+    def next_event_time(self) -> float:
+        """Time [s] of the next periodic event or link arrival."""
+        return min(
+            min(self._t_ev),
+            self.uplink.next_arrival(),
+            self.downlink.next_arrival(),
+            self.mocap_ch.next_arrival(),
+        )
+
+    def receive(self, data: bytes) -> None:
+        """Bytes from the ground arrived at the current time: into the emulated uplink."""
+        self.uplink.send(self.t, data)
+
+    def advance_to(self, t_until: float) -> None:
+        """Run every event with time <= ``t_until`` [s], in time order."""
+        while True:
+            t = self.next_event_time()
+            if t > t_until:
+                break
+            self._step_plant(t)
+            self.t = t
+            self._events_at(t)
+        if t_until > self.t:
+            self.t = t_until  # the plant catches up at the next event
+
+    def _step_plant(self, t: float) -> None:
+        if self.flying:
+            tp = t - self._plant_t0
+            if tp > self.plant.time:
+                self.plant.step_to(tp)
+
+    def _actuate(self, t: float, out: np.ndarray) -> None:
+        idx = self.idx
+        quat = (out[idx["qw"]], out[idx["qx"]], out[idx["qy"]], out[idx["qz"]])
+        inputs = self.vehicle.control(t, quat)
+        self._watch_mode(t)
+        if inputs != self._inputs:
+            self._inputs = inputs
+            self.plant.set_command(*inputs)
+
+    def _events_at(self, t: float) -> None:
+        vehicle, up = self.vehicle, self.uplink
+        if up.next_arrival() <= t:
+            for ta, data in up.pop_due(t):
+                vehicle.receive(ta, data)
+            if vehicle.outbox:
+                for frame in vehicle.outbox:
+                    self.downlink.send(t, frame)
+                vehicle.outbox.clear()
+            self._watch_mode(t)
+            self._actuate(t, self.plant.read())
+        if self.downlink.next_arrival() <= t:
+            self.radio_out += [d for _, d in self.downlink.pop_due(t)]
+        if self.mocap_ch.next_arrival() <= t:
+            self.mocap_out += [d for _, d in self.mocap_ch.pop_due(t)]
+        ev, k, rates = self._t_ev, self._k, self._rates
+        if t == ev[0]:
+            self._mocap_sample(t)
+            k[0] += 1
+            ev[0] = k[0] / rates[0]
+        if t == ev[1]:
+            out = self.plant.read()
+            i = self.idx
+            quat = (out[i["qw"]], out[i["qx"]], out[i["qy"]], out[i["qz"]])
+            omega = (out[i["omega_x"]], out[i["omega_y"]], out[i["omega_z"]])
+            pos = (out[i["x"]], out[i["y"]], out[i["z"]])
+            vel = (out[i["vx"]], out[i["vy"]], out[i["vz"]])
+            for frame in vehicle.telemetry(t, quat, omega, pos, vel):
+                self.downlink.send(t, frame)
+            k[1] += 1
+            ev[1] = k[1] / rates[1]
+        if t == ev[2]:
+            self.downlink.send(t, vehicle.heartbeat(self.hb_flags))
+            k[2] += 1
+            ev[2] = k[2] / rates[2]
+
+    def _mocap_sample(self, t: float) -> None:
+        self._hand_step(t)
+        out = self.plant.read()
+        i = self.idx
+        if self.flying:
+            if out[i["z"]] <= 0.0:
+                self.vehicle.disarm(t, "touched the ground")
+                self._watch_mode(t)
+                out = self.plant.read()
+            elif self.on_vehicle and not self.dropped:
+                if self.plant.dropped:
+                    self.dropped = True
+                    self._event(t, "pendulum dropped")
+                elif self.released:
+                    r, s = out[i["r"]], out[i["s"]]
+                    L = float(self._params.get("L", spec.default("L")))
+                    ang = math.asin(min(1.0, math.hypot(r, s) / L))
+                    if ang > self.max_angle_after_release_rad:
+                        self.max_angle_after_release_rad = ang
+        if self._samples_left == 0:
+            self.sampler.reset(self._noise_seeds.spawn(1)[0])
+            self._samples_left = self.options.mocap_capacity
+        self._samples_left -= 1
+        pos, quat, marker = self.sampler.sample(out)
+        usec = int(round(t * 1e6))
+        m = self.mocap_end
+        visible = self.on_vehicle and not self.dropped
+        # one datagram per capture, as a mocap system sends a frame: the controller
+        # never sees the pose without its marker
+        self.mocap_ch.send(
+            t, m.pack_mocap(usec, pos, quat) + m.pack_marker(usec, marker, 255 if visible else 0)
+        )
+        self._actuate(t, out)
+
+    # --- lockstep and signing ------------------------------------------------------------
+
+    def barrier(self) -> bytes:
+        """The lockstep barrier: TIMESYNC(tc1 = 0, ts1 = T [ns]) from the vehicle."""
+        mav = self.vehicle.link.mavlink
+        buf = _mod.MAVLink_timesync_message(0, int(round(self.t * 1e9))).pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        return bytes(buf)
+
+    def heartbeat_now(self) -> bytes:
+        """A HEARTBEAT outside the emulated radio (lockstep discovery)."""
+        return self.vehicle.heartbeat(self.hb_flags)
+
+    def update_signing_clock(self, unix_s: float) -> None:
+        """Keep outgoing signing time stamps at least at the wall clock."""
+        if self.options.signing_key is not None:
+            self.vehicle.link.update_signing_clock(unix_s)
+            self.mocap_end.update_signing_clock(unix_s)
+
+    def state(self) -> dict[str, float]:
+        """Plant truth for status lines: position [m] in O, pendulum angle [rad]."""
+        out = self.plant.read()
+        i = self.idx
+        L = float(self._params.get("L", spec.default("L")))
+        r, s = out[i["r"]], out[i["s"]]
+        return {
+            "x": float(out[i["x"]]),
+            "y": float(out[i["y"]]),
+            "z": float(out[i["z"]]),
+            "pendulum_angle_rad": math.asin(min(1.0, math.hypot(r, s) / L)),
+        }
+
+    def stats(self) -> dict[str, object]:
+        """Counters of the links and the flight (plain data)."""
+        return {
+            "vehicle_time_s": self.t,
+            "mode": self.vehicle.mode.name,
+            "flights": self.flights,
+            "pendulum_released": self.released,
+            "pendulum_dropped": self.dropped,
+            "max_angle_after_release_rad": self.max_angle_after_release_rad,
+            "state": self.state(),
+            "vehicle_rx": self.vehicle.link.stats.as_dict(),
+            "links": {
+                name: channel_record(ch.stats)
+                for name, ch in (
+                    ("uplink", self.uplink),
+                    ("downlink", self.downlink),
+                    ("mocap", self.mocap_ch),
+                )
+            },
+        }
+
+
+class _Port:
+    """A UDP socket that answers whoever sent the last plausible MAVLink datagram."""
+
+    def __init__(self, host: str, port: int, name: str) -> None:
+        self.name = name
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, port))
+        except OSError:
+            self.sock.close()
+            raise
+        self.sock.setblocking(False)
+        self.peer: tuple[str, int] | None = None
+        self.received = 0
+        self.implausible = 0
+        self.sent = 0
+        self.unsent = 0
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def drain(self) -> list[tuple[bytes, bool]]:
+        """All waiting datagrams, each with "the reply address changed"."""
+        out = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:  # e.g. ICMP port unreachable reported on a later call
+                continue
+            self.received += 1
+            changed = False
+            if frame_is_plausible(data):
+                changed = addr != self.peer
+                self.peer = addr
+            else:
+                self.implausible += 1
+            out.append((data, changed))
+
+    def send(self, data: bytes) -> None:
+        if self.peer is None:
+            self.unsent += 1
+            return
+        try:
+            self.sock.sendto(data, self.peer)
+            self.sent += 1
+        except OSError:
+            self.unsent += 1
+
+    def stats(self) -> dict[str, int]:
+        return {
+            "datagrams_in": self.received,
+            "not_mavlink": self.implausible,
+            "datagrams_out": self.sent,
+            "unsent": self.unsent,
+        }
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class SitlServer:
+    """Sockets and clock around a :class:`SitlVehicle`.
+
+    Parameters
+    ----------
+    vehicle : SitlVehicle
+        The simulated vehicle.
+    host, port : str, int
+        UDP address to listen on (port 0: any free port).
+    mocap_port : int or None
+        Separate UDP port for the motion-capture stream; None: the radio port.
+    out : text stream
+        Where event lines go (one per event, flushed).
+    """
+
+    def __init__(
+        self,
+        vehicle: SitlVehicle,
+        host: str = "127.0.0.1",
+        port: int = 14540,
+        mocap_port: int | None = None,
+        out: TextIO = sys.stdout,
+    ) -> None:
+        self.v = vehicle
+        self.out = out
+        self.radio = _Port(host, port, "radio")
+        try:
+            self.mocap = _Port(host, mocap_port, "mocap") if mocap_port is not None else None
+        except OSError:
+            self.radio.close()
+            raise
+        self.lockstep = vehicle.options.lockstep
+        self.steps = 0
+        self.max_late_s = 0.0
+        self._wall0 = time.monotonic()
+        self._rejected = (0, 0)
+        self._last_report = -math.inf
+
+    def _say(self, text: str) -> None:
+        print(f"[sitl {self.v.t:10.3f}] {text}", file=self.out, flush=True)
+
+    def _ports(self) -> list[_Port]:
+        return [self.radio] + ([self.mocap] if self.mocap is not None else [])
+
+    def _flush(self) -> None:
+        v = self.v
+        for frame in v.radio_out:
+            self.radio.send(frame)
+        v.radio_out.clear()
+        mocap = self.mocap or self.radio
+        for frame in v.mocap_out:
+            mocap.send(frame)
+        v.mocap_out.clear()
+        for t, text in v.events:
+            print(f"[sitl {t:10.3f}] {text}", file=self.out, flush=True)
+        v.events.clear()
+        self._report_rejections()
+
+    def _report_rejections(self) -> None:
+        st = self.v.vehicle.link.stats
+        now = time.monotonic()
+        if (st.rejected, st.corrupted) != self._rejected and now - self._last_report >= 1.0:
+            self._rejected = (st.rejected, st.corrupted)
+            self._last_report = now
+            reasons = ", ".join(f"{k} {n}" for k, n in sorted(st.rejected_reasons.items()))
+            self._say(
+                f"refused so far: {st.rejected} rejected ({reasons or 'none'}), "
+                f"{st.corrupted} corrupted"
+            )
+
+    def _barrier(self) -> None:
+        frame = self.v.barrier()
+        for p in self._ports():
+            p.send(frame)
+
+    def listening_line(self) -> str:
+        host, port = self.radio.address
+        mocap = f"udp {self.mocap.address[1]}" if self.mocap else "same port, component 197"
+        signing = "on" if self.v.options.signing_key is not None else "off"
+        return (
+            f"listening on udp {host}:{port}; mocap: {mocap}; "
+            f"lockstep {'on' if self.lockstep else 'off'}; signing {signing}; "
+            f"scenario {self.v.sc.name}"
+        )
+
+    def serve(self, should_stop: Callable[[], bool], duration_s: float = math.inf) -> None:
+        """Run until ``should_stop()`` or the vehicle clock reaches ``duration_s`` [s]."""
+        self._say(self.listening_line())
+        self._wall0 = time.monotonic()
+        if self.lockstep:
+            self._serve_lockstep(should_stop, duration_s)
+        else:
+            self._serve_realtime(should_stop, duration_s)
+
+    def _receive_all(self, t_of: Callable[[], float]) -> tuple[int, bool]:
+        """Drain the sockets into the vehicle at ``t_of()``; (setpoints, any data)."""
+        n_cmd = 0
+        got = False
+        for p in self._ports():
+            for data, changed in p.drain():
+                got = True
+                if changed:
+                    self._say(f"{p.name} peer {p.peer[0]}:{p.peer[1]}")
+                if p is not self.radio:
+                    continue  # the mocap port only learns its peer
+                if self.lockstep and frame_msgid(data) == MSGID_SET_ATTITUDE_TARGET:
+                    n_cmd += 1
+                    self._command_step(data)
+                else:
+                    self.v.advance_to(max(self.v.t, t_of()))
+                    self.v.receive(data)
+        return n_cmd, got
+
+    def _serve_realtime(self, should_stop: Callable[[], bool], duration_s: float) -> None:
+        v = self.v
+        wall0 = self._wall0
+        socks = [p.sock for p in self._ports()]
+        next_sign = 0.0
+        while not should_stop() and v.t < duration_s:
+            now = time.monotonic() - wall0
+            t_next = v.next_event_time()
+            if t_next <= now:
+                late = now - t_next
+                if late > self.max_late_s:
+                    self.max_late_s = late
+            v.advance_to(min(now, duration_s))
+            self._flush()
+            if now >= next_sign:
+                v.update_signing_clock(time.time())
+                next_sign = now + 1.0
+            wait = min(v.next_event_time() - (time.monotonic() - wall0), 0.2)
+            r, _, _ = select.select(socks, [], [], max(wait, 0.0))
+            if r:
+                self._receive_all(lambda: time.monotonic() - wall0)
+
+    def _command_step(self, data: bytes) -> None:
+        """Lockstep: a setpoint at T, then every event in (T, T + P], then the barrier."""
+        v = self.v
+        P = v.period
+        if self._free_since is not None:
+            k = math.ceil(v.t / P - 1e-9)
+            v.advance_to(k * P)
+            self._free_since = None
+            self._say("lockstep: commands again, stepping")
+        v.receive(data)
+        self.steps += 1
+        v.advance_to(round(v.t / P + 1.0) * P)
+        self._flush()
+        self._barrier()
+        self._last_cmd_wall = time.monotonic()
+
+    def _lockstep_now(self) -> float:
+        free = self._free_since
+        return free[1] + time.monotonic() - free[0] if free is not None else self.v.t
+
+    def _serve_lockstep(self, should_stop: Callable[[], bool], duration_s: float) -> None:
+        v = self.v
+        socks = [p.sock for p in self._ports()]
+        timeout = v.options.lockstep_timeout_s
+        self._free_since: tuple[float, float] | None = None
+        self._last_cmd_wall = -math.inf
+        stepping = False
+        next_discovery = 0.0
+        next_sign = 0.0
+        while not should_stop() and v.t < duration_s:
+            wall = time.monotonic()
+            if wall >= next_sign:
+                v.update_signing_clock(time.time())
+                next_sign = wall + 1.0
+            if stepping and self._free_since is None and wall - self._last_cmd_wall > timeout:
+                self._free_since = (wall, v.t)
+                self._say(f"lockstep: no command for {timeout:g} s, the clock runs free")
+            if self._free_since is not None:
+                w0, t0 = self._free_since
+                v.advance_to(min(t0 + wall - w0, duration_s))
+                self._flush()
+            if (not stepping or self._free_since is not None) and wall >= next_discovery:
+                if not stepping:
+                    self.radio.send(v.heartbeat_now())
+                self._barrier()
+                next_discovery = wall + 1.0
+            if self._free_since is not None:
+                wait = min(v.next_event_time() - (v.t), 0.2)
+            else:
+                wait = 0.2
+            r, _, _ = select.select(socks, [], [], max(wait, 0.0))
+            if r:
+                n_cmd, _ = self._receive_all(self._lockstep_now)
+                if n_cmd:
+                    stepping = True
+
+    def stats(self) -> dict[str, object]:
+        """Vehicle and socket counters, plus lockstep steps and wall-clock lateness."""
+        d = self.v.stats()
+        d["wall_s"] = time.monotonic() - self._wall0
+        d["lockstep_steps"] = self.steps
+        d["max_late_s"] = self.max_late_s
+        d["udp"] = {p.name: p.stats() for p in self._ports()}
+        return d
+
+    def stats_line(self) -> str:
+        """One line: ``stats {json}``."""
+        return "stats " + json.dumps(self.stats(), sort_keys=True, default=float)
+
+    def close(self) -> None:
+        for p in self._ports():
+            p.close()
