@@ -166,6 +166,11 @@ _C_NU = layout.CIRCLE_STATES.index("nu")
 _N_ERR = layout.CIRCLE_STATES.index("q") + 1  # u, v, w, p, q
 
 
+def _row(design) -> list[float]:
+    """The single gain row of a one-input design, as floats."""
+    return [float(v) for v in design.K[0]]
+
+
 def _dot(k: list[float], x: list[float]) -> float:
     return sum(a * b for a, b in zip(k, x, strict=False))
 
@@ -188,9 +193,9 @@ class PendulumController:
         self.circle = (
             None if self.nominal is None else circle_design(self.nominal, config.circle_tuning)
         )
-        row = lambda d: [float(v) for v in d.K[0]]  # noqa: E731
-        self._kx, self._ky, self._kz = row(self.hover.x), row(self.hover.y), row(self.hover.z)
-        self._khx, self._khy = row(self.hover.hold_x), row(self.hover.hold_y)
+        h = self.hover
+        self._kx, self._ky, self._kz = _row(h.x), _row(h.y), _row(h.z)
+        self._khx, self._khy = _row(h.hold_x), _row(h.hold_y)
         self._idx_x = layout.index(layout.HOVER_X_STATES)
         self._idx_y = layout.index(layout.HOVER_Y_STATES)
         self._idx_hx = layout.index(layout.HOLD_X_STATES)
