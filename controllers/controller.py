@@ -265,9 +265,10 @@ class PendulumController:
         g = self._g
         obs = self.observer
         d = self._diag
-        if not obs.initialised:
+        if not obs.initialised:  # nothing measured yet: level, hover thrust
             cmd = (0.0, 0.0, 0.0, g)
             obs.record_command(t + self._latency, cmd)
+            d["cmd_omega_x"], d["cmd_omega_y"], d["cmd_omega_z"], d["cmd_a"] = cmd
             return Command(*cmd)
         t_act = t + self._latency
         xs = obs.project(t_act)
