@@ -14,8 +14,8 @@ controller; BALANCING runs the hover design, CIRCLING the circle design.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from enum import IntEnum
+from typing import NamedTuple
 
 from .params import ModeTuning
 
@@ -42,8 +42,7 @@ class Mode(IntEnum):
         return self in (Mode.BALANCING, Mode.CIRCLING)
 
 
-@dataclass(frozen=True, slots=True)
-class ModeInputs:
+class ModeInputs(NamedTuple):
     """What the mode logic looks at, at one command time.
 
     Attributes
