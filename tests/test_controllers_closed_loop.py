@@ -85,3 +85,16 @@ def test_diagnostic_keys_documented():
     assert math.isnan(d["p_err"])  # not on the circle
     # the estimate used by the law is the state 20 ms ahead: close to the truth
     assert abs(d["est_r"] - res.states[-1][layout.I_R]) < 5e-3
+
+
+def test_latency_projection_is_what_keeps_it_up():
+    """With an 80 ms uplink the projection (VI-A) balances; without it the pendulum falls."""
+    from flypend.controllers.params import Timing
+
+    results = {}
+    for assumed in (0.08, 0.0):
+        cfg = ControllerConfig(modes=NOW, timing=Timing(command_latency=assumed))
+        res = simulate(PendulumController(cfg), _x0(r=0.01), 6.0, uplink_delay=0.08, tau_rate=TAU)
+        fell = res.fell_at is not None or res.diagnostics[-1]["mode"] == float(Mode.DROPPED)
+        results[assumed] = fell
+    assert results == {0.08: False, 0.0: True}
