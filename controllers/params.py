@@ -144,8 +144,9 @@ class CircleTuning:
     vertical_ratio : float
         w penalty over the mu' penalty [(rad/s)^2 / m^2]. Source: assumed.
     thrust_weight : float
-        a~ penalty over the mu' penalty [(rad/s)^2 / (m/s^2)^2]; with the standstill
-        vertical design this is ``lateral / vertical`` ratio scaling. Source: assumed.
+        a~ penalty over the mu' penalty [(rad/s)^2 / (m/s^2)^2]. The default keeps the
+        w-to-thrust ratio ``vertical_ratio / thrust_weight = 25`` of the standstill
+        vertical design (``HoverTuning.vertical_ratio``). Source: assumed.
     """
 
     horizontal_ratio: float = 4.0
@@ -165,13 +166,14 @@ class ObserverTuning:
     Attributes
     ----------
     accel_noise : float
-        Process noise on the vehicle accelerations [m/s^2 per sqrt(Hz)... as a per-step
-        standard deviation in m/s^2]. Source: assumed.
-    rate_noise : float
-        Process noise on the Euler-angle rates (body-rate tracking error) [rad/s].
+        Process noise on the vehicle accelerations [m/s^2]: the velocity states get a
+        random increment of standard deviation ``accel_noise * dt`` per sample period.
         Source: assumed.
+    rate_noise : float
+        Process noise on the Euler-angle rates (body-rate tracking error) [rad/s], the
+        same way on the angles. Source: assumed.
     pendulum_accel_noise : float
-        Process noise on r'' and s'' [m/s^2]. Source: assumed.
+        Process noise on r'' and s'' [m/s^2], the same way on r', s'. Source: assumed.
     position_noise : float
         Motion-capture position noise, standard deviation [m]. Source: assumed.
     angle_noise : float
