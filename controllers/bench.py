@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -32,20 +33,24 @@ class _Timed:
         self.step_s: list[float] = []
 
     def reset(self) -> None:
+        """Reset the wrapped controller."""
         self.inner.reset()
 
     def observe(self, sample: MocapSample) -> None:
+        """Time one observe call."""
         t0 = time.perf_counter()
         self.inner.observe(sample)
         self.observe_s.append(time.perf_counter() - t0)
 
     def step(self, t: float) -> Command:
+        """Time one step call."""
         t0 = time.perf_counter()
         c = self.inner.step(t)
         self.step_s.append(time.perf_counter() - t0)
         return c
 
-    def diagnostics(self):
+    def diagnostics(self) -> Mapping[str, float]:
+        """The wrapped controller's diagnostics."""
         return self.inner.diagnostics()
 
 
