@@ -2,8 +2,10 @@
 
 A Luenberger observer on the nonlinear model: between samples the estimate is propagated
 with :func:`~flypend.controllers.dynamics.full_dynamics` (RK2 substeps) driven by the
-commands the vehicle was actually executing (each command acts from its send time plus
-the command latency); at each sample it is corrected with a constant gain. The gain is
+commands the vehicle was actually executing: each command acts from its send time plus
+the command latency, reached through the first-order lags ``PlantModel.tau_rate`` (body
+rates) and ``tau_thrust`` (thrust) of the on-board loops (zero for the paper's ideal
+tracking, II-A). At each sample it is corrected with a constant gain. The gain is
 the steady-state Kalman gain of the hover linearisation (13 states) discretised at the
 motion-capture period, so the observer is the steady-state Kalman filter as a special
 case of a Luenberger observer.
@@ -40,9 +42,7 @@ _MEAS = layout.index(layout.MEASURED_NAMES)
 _VEHICLE = layout.index(("x", "y", "z", "vx", "vy", "vz", "alpha", "beta", "gamma"))
 _VEHICLE_MEAS = layout.index(("x", "y", "z", "alpha", "beta", "gamma"))
 _PEND = (layout.I_R, layout.I_S, layout.I_RD, layout.I_SD)
-_PEND_LIST = list(_PEND)
 _I_R, _I_S, _I_RD, _I_SD = _PEND
-_VEHICLE_LIST = list(_VEHICLE)
 _J_ALPHA = layout.MEASURED_NAMES.index("alpha")
 _J_R = layout.MEASURED_NAMES.index("r")
 _J_S = layout.MEASURED_NAMES.index("s")
