@@ -35,7 +35,7 @@ from flypend.harness import results
 from flypend.harness.ground import GroundNode
 from flypend.harness.plant import FmuPlant
 from flypend.harness.scenario import Scenario
-from flypend.harness.sensors import MocapSampler
+from flypend.harness.sensors import MocapSampler, adjacent
 from flypend.harness.vehicle import VehicleMode, VehicleNode
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.radio import VirtualChannel, channel_record
@@ -222,9 +222,13 @@ class _Simulation:
             seed=int(seeds[3]),
             capacity=n_mocap,
         )
-        circle = sc.controller.circle()
-        self.circle_omega = circle.omega if circle is not None else 0.0
-        self.circle_start = sc.controller.circle_start
+        self.circle = sc.controller.circle()
+        self._circle_t0: float | None = None
+        self._ipos = adjacent(idx, ("x", "y", "z"))
+        self._ivel = adjacent(idx, ("vx", "vy", "vz"))
+        self._iq = adjacent(idx, ("qw", "qx", "qy", "qz"))
+        self._iomega = adjacent(idx, ("omega_x", "omega_y", "omega_z"))
+        self._ir = adjacent(idx, ("r", "s"))
         n_rows = int(math.ceil(sc.duration_s * self.ctrl_rate)) + 3
         self.ts = results.TimeSeries.empty(TIMESERIES_COLUMNS, n_rows)
         self.col = {c: i for i, c in enumerate(TIMESERIES_COLUMNS)}
@@ -239,7 +243,7 @@ class _Simulation:
     def run(self, progress: bool) -> results.TimeSeries:
         plant, sc = self.plant, self.sc
         up, down, mo = self.uplink, self.downlink, self.mocap_ch
-        vehicle, ground = self.vehicle, self.ground
+        vehicle, ground, mend = self.vehicle, self.ground, self.mocap_end
         t_end = sc.duration_s
         r_mocap, r_ctrl = self.mocap_rate, self.ctrl_rate
         r_tel, r_hb = sc.vehicle.telemetry_rate_hz, sc.vehicle.heartbeat_rate_hz
@@ -247,32 +251,32 @@ class _Simulation:
         t_mocap = t_ctrl = t_tel = t_hb = 0.0
         t_place = sc.hand.place_at_s
         release_delay = sc.hand.release_delay_s
-        inf = math.inf
+        iq = self._iq
         plant.set_command(*self.inputs)
         bar = _progress(progress, t_end, sc.name)
         next_bar = 1.0
-        t = 0.0
         steps = 0
+        out = plant.read()
         while True:
-            t_next = min(t_mocap, t_ctrl, t_tel, t_hb, t_end)
+            t = min(t_mocap, t_ctrl, t_tel, t_hb, t_end)
             a = up.next_arrival()
-            if a < t_next:
-                t_next = a
+            if a < t:
+                t = a
             a = down.next_arrival()
-            if a < t_next:
-                t_next = a
+            if a < t:
+                t = a
             a = mo.next_arrival()
-            if a < t_next:
-                t_next = a
-            if t_next > plant.time:
+            if a < t:
+                t = a
+            if t > plant.time:
                 steps += 1
-                if not plant.step_to(t_next):
+                if not plant.step_to(t):
                     self.dropped_at = plant.time
-                    self._log(plant.time)
+                    self._log(plant.time, plant.read())
                     break
-            t = t_next
+                out = plant.read()
             if t >= t_end:
-                self._log(t)
+                self._log(t, out)
                 break
             if bar is not None and t >= next_bar:
                 bar.update(int(t) - bar.n)
@@ -285,7 +289,7 @@ class _Simulation:
                     for frame in vehicle.outbox:
                         down.send(t, frame)
                     vehicle.outbox.clear()
-                self._actuate(t, plant.read())
+                self._actuate(t, out[iq : iq + 4].tolist())
             if down.next_arrival() <= t:
                 for ta, data in down.pop_due(t):
                     ground.receive_radio(ta, data)
@@ -294,39 +298,38 @@ class _Simulation:
                     ground.receive_mocap(ta, data)
 
             if t == t_mocap:
-                out = plant.read()
                 if not self.on_vehicle and t >= t_place:
                     self.on_vehicle = True
                 pos, quat, marker = self.sampler.sample(out)
                 usec = int(round(t * 1e6))
-                mend = self.mocap_end
                 mo.send(t, mend.pack_mocap(usec, pos, quat))
                 mo.send(t, mend.pack_marker(usec, marker, 255 if self.on_vehicle else 0))
-                self._actuate(t, out)
+                self._actuate(t, out[iq : iq + 4].tolist())
                 k_mocap += 1
                 t_mocap = k_mocap / r_mocap
             if t == t_ctrl:
                 for frame in ground.tick(t):
                     up.send(t, frame)
-                if self.held and self.on_vehicle:
-                    if self.controller.mode.balancing:
-                        if self._engaged_at is None:
-                            self._engaged_at = t
-                        if t - self._engaged_at >= release_delay:
-                            plant.set_held(False)
-                            self.held = False
-                            self.released_at = t
-                self._log(t)
+                if self.held and self.on_vehicle and self.controller.mode.balancing:
+                    if self._engaged_at is None:
+                        self._engaged_at = t
+                    if t - self._engaged_at >= release_delay:
+                        plant.set_held(False)
+                        self.held = False
+                        self.released_at = t
+                self._log(t, out)
                 k_ctrl += 1
                 t_ctrl = k_ctrl / r_ctrl
             if t == t_tel:
-                out = plant.read()
-                idx = self.idx
-                quat = (out[idx["qw"]], out[idx["qx"]], out[idx["qy"]], out[idx["qz"]])
-                omega = (out[idx["omega_x"]], out[idx["omega_y"]], out[idx["omega_z"]])
-                pos = (out[idx["x"]], out[idx["y"]], out[idx["z"]])
-                vel = (out[idx["vx"]], out[idx["vy"]], out[idx["vz"]])
-                for frame in vehicle.telemetry(t, quat, omega, pos, vel):
+                v = out.tolist()
+                ip, iv, iw = self._ipos, self._ivel, self._iomega
+                for frame in vehicle.telemetry(
+                    t,
+                    tuple(v[iq : iq + 4]),
+                    tuple(v[iw : iw + 3]),
+                    tuple(v[ip : ip + 3]),
+                    tuple(v[iv : iv + 3]),
+                ):
                     down.send(t, frame)
                 k_tel += 1
                 t_tel = k_tel / r_tel
@@ -335,17 +338,13 @@ class _Simulation:
                 up.send(t, ground.heartbeat())
                 k_hb += 1
                 t_hb = k_hb / r_hb
-            if t_mocap == inf:  # pragma: no cover - guards a zero rate
-                break
         if bar is not None:
             bar.update(bar.total - bar.n)
             bar.close()
         self.plant_steps = steps
         return self.ts
 
-    def _actuate(self, t: float, out: np.ndarray) -> None:
-        idx = self.idx
-        quat = (out[idx["qw"]], out[idx["qx"]], out[idx["qy"]], out[idx["qz"]])
+    def _actuate(self, t: float, quat: list[float]) -> None:
         inputs = self.vehicle.control(t, quat)
         if inputs != self.inputs:
             self.inputs = inputs
@@ -353,50 +352,57 @@ class _Simulation:
 
     # --- logging -----------------------------------------------------------------------
 
-    def _log(self, t: float) -> None:
+    def _log(self, t: float, out: np.ndarray) -> None:
+        """Append one time-series row at time ``t`` from the plant outputs ``out``."""
         if self.ts.n >= self.ts.data.shape[0]:
             return
-        out = self.plant.read()
-        row = self.ts.row()
-        c = self.col
-        n_plant = len(_PLANT_COLUMNS)
-        row[0] = t
-        row[1 : 1 + n_plant] = out
-        r, s = out[self.idx["r"]], out[self.idx["s"]]
-        dropped = self.dropped_at is not None or self.plant.dropped
-        row[c["pendulum_dropped"]] = dropped
-        row[c["zeta"]] = math.sqrt(max(self.L * self.L - r * r - s * s, 0.0))
-        row[c["on_vehicle"]] = self.on_vehicle
-        row[c["held"]] = self.held
+        v = out.tolist()
+        ip, iq = self._ipos, self._ir
+        x, y, z = v[ip : ip + 3]
+        r, s = v[iq : iq + 2]
         d = self.controller.diagnostics()
-        mode = Mode(int(d.get("mode", 0)))
-        row[c["mode"]] = int(mode)
-        row[c["balancing"]] = mode.balancing
-        row[c["circling"]] = mode is Mode.CIRCLING
-        row[c["vehicle_mode"]] = int(self.vehicle.mode)
-        row[c["failsafe"]] = self.vehicle.mode in (VehicleMode.FAILSAFE, VehicleMode.LAND)
-        eta = self.circle_omega * (t - self.circle_start) if mode is Mode.CIRCLING else 0.0
-        row[c["eta"]] = eta
-        nom = [d.get(k, math.nan) for k in ("nom_x", "nom_y", "nom_z", "nom_r", "nom_s")]
-        i = c["nom_x"]
-        row[i : i + 5] = nom
-        ex = out[self.idx["x"]] - nom[0]
-        ey = out[self.idx["y"]] - nom[1]
-        ez = out[self.idx["z"]] - nom[2]
-        er, es = (r - nom[3], s - nom[4]) if self.on_vehicle else (math.nan, math.nan)
+        mode = self.controller.mode
+        circling = mode is Mode.CIRCLING
+        if circling and self._circle_t0 is None:
+            self._circle_t0 = t
+        nx, ny, nz, nr, ns, eta = self._nominal(t, circling)
+        ex, ey, ez = x - nx, y - ny, z - nz
+        er, es = (r - nr, s - ns) if self.on_vehicle else (math.nan, math.nan)
         ce, se = math.cos(eta), math.sin(eta)
-        i = c["x_err"]
-        row[i : i + 10] = (
+        vmode = self.vehicle.mode
+        nan = math.nan
+        v.insert(0, t)
+        v += (
+            self.dropped_at is not None or self.plant.dropped,
+            math.sqrt(max(self.L * self.L - r * r - s * s, 0.0)),
+            self.on_vehicle,
+            self.held,
+            int(mode),
+            mode.balancing,
+            circling,
+            int(vmode),
+            vmode is VehicleMode.FAILSAFE or vmode is VehicleMode.LAND,
+            eta,
+            nx, ny, nz, nr, ns,
             ex, ey, ez, er, es,
             ce * ex + se * ey, -se * ex + ce * ey, ez,
             ce * er + se * es, -se * er + ce * es,
         )  # fmt: skip
-        i = c["est_x"]
-        row[i : i + len(_EST_COLUMNS)] = [d.get(k, math.nan) for k in _EST_COLUMNS]
-        i = c["cmd_omega_x"]
-        row[i : i + 4] = self.ground.last_command
-        i = c["in_omega_x"]
-        row[i : i + 4] = self.inputs
+        v += [d.get(k, nan) for k in _EST_COLUMNS]
+        v += self.ground.last_command
+        v += self.inputs
+        self.ts.row()[:] = v
+
+    def _nominal(self, t: float, circling: bool) -> tuple[float, ...]:
+        """Nominal (x, y, z, r, s) in O [m] and the circle phase eta [rad] at time ``t``."""
+        sx, sy, sz = self.sc.controller.setpoint
+        if not circling:
+            return sx, sy, sz, 0.0, 0.0, 0.0
+        nom = self.circle
+        eta = nom.omega * (t - self._circle_t0)
+        c, s = math.cos(eta), math.sin(eta)
+        cx = sx - nom.radius
+        return cx + nom.radius * c, sy + nom.radius * s, sz, nom.p0 * c, nom.p0 * s, eta
 
     # --- results -----------------------------------------------------------------------
 

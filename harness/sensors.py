@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-__all__ = ["MocapSampler", "quat_multiply", "rotvec_to_quat"]
+__all__ = ["MocapSampler", "adjacent", "quat_multiply", "rotvec_to_quat"]
 
 
 def quat_multiply(
@@ -53,6 +53,20 @@ def _euler_zyx_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, fl
     )
 
 
+def adjacent(index: dict[str, int], names: tuple[str, ...]) -> int:
+    """Position of ``names[0]`` in an output array where ``names`` lie side by side.
+
+    Raises
+    ------
+    ValueError
+        If the names are not adjacent and in order.
+    """
+    first = index[names[0]]
+    if [index[n] for n in names] != list(range(first, first + len(names))):
+        raise ValueError(f"outputs {names} must be adjacent in the output array")
+    return first
+
+
 class MocapSampler:
     """Turns FMU outputs into noisy motion-capture measurements.
 
@@ -81,18 +95,38 @@ class MocapSampler:
         seed: np.random.SeedSequence | int,
         capacity: int,
     ) -> None:
-        self._ip = [index[n] for n in ("x", "y", "z")]
-        self._iq = [index[n] for n in ("qw", "qx", "qy", "qz")]
-        self._im = [index[n] for n in ("tip_x", "tip_y", "tip_z")]
+        self._ip = adjacent(index, ("x", "y", "z"))
+        self._iq = adjacent(index, ("qw", "qx", "qy", "qz"))
+        self._im = adjacent(index, ("tip_x", "tip_y", "tip_z"))
         self._sigma = np.repeat([position_noise_m, attitude_noise_rad, marker_noise_m], 3)
         self._bias = _euler_zyx_to_quat(*attitude_bias_rad)
         self._capacity = int(capacity)
         self.reset(seed)
 
     def reset(self, seed: np.random.SeedSequence | int) -> None:
-        """Draw a new noise block from ``seed`` and restart at its first sample."""
+        """Draw a new noise block from ``seed`` and restart at its first sample.
+
+        The attitude error of each sample, ``bias * noise`` as one quaternion, is
+        computed here for the whole block, so :meth:`sample` does one product.
+        """
         rng = np.random.default_rng(seed)
-        self._noise = (rng.standard_normal((self._capacity, 9)) * self._sigma).tolist()
+        noise = rng.standard_normal((self._capacity, 9)) * self._sigma
+        rv = noise[:, 3:6]
+        angle = np.linalg.norm(rv, axis=1)
+        half = 0.5 * angle
+        k = np.where(angle > 1e-12, np.sin(half) / np.where(angle > 0, angle, 1.0), 0.5)
+        nw, nx, ny, nz = np.cos(half), k * rv[:, 0], k * rv[:, 1], k * rv[:, 2]
+        bw, bx, by, bz = self._bias
+        err = np.stack(
+            [
+                bw * nw - bx * nx - by * ny - bz * nz,
+                bw * nx + bx * nw + by * nz - bz * ny,
+                bw * ny - bx * nz + by * nw + bz * nx,
+                bw * nz + bx * ny - by * nx + bz * nw,
+            ],
+            axis=1,
+        )
+        self._noise = np.concatenate([noise[:, 0:3], err, noise[:, 6:9]], axis=1).tolist()
         self._k = 0
 
     def sample(self, outputs: np.ndarray) -> tuple[tuple, tuple, tuple]:
@@ -100,13 +134,19 @@ class MocapSampler:
 
         Units: position and marker [m] in O; quaternion body to O, scalar first.
         """
-        if self._k >= self._capacity:
+        k = self._k
+        if k >= self._capacity:
             raise ValueError(f"mocap noise block exhausted after {self._capacity} samples")
-        n = self._noise[self._k]
-        self._k += 1
-        o = outputs
-        pos = (o[self._ip[0]] + n[0], o[self._ip[1]] + n[1], o[self._ip[2]] + n[2])
-        q = (o[self._iq[0]], o[self._iq[1]], o[self._iq[2]], o[self._iq[3]])
-        q = quat_multiply(quat_multiply(q, self._bias), rotvec_to_quat(n[3], n[4], n[5]))
-        marker = (o[self._im[0]] + n[6], o[self._im[1]] + n[7], o[self._im[2]] + n[8])
-        return pos, q, marker
+        self._k = k + 1
+        px, py, pz, ew, ex, ey, ez, mx, my, mz = self._noise[k]
+        ip, iq, im = self._ip, self._iq, self._im
+        x, y, z = outputs[ip : ip + 3].tolist()
+        w, a, b, c = outputs[iq : iq + 4].tolist()
+        tx, ty, tz = outputs[im : im + 3].tolist()
+        q = (
+            w * ew - a * ex - b * ey - c * ez,
+            w * ex + a * ew + b * ez - c * ey,
+            w * ey - a * ez + b * ew + c * ex,
+            w * ez + a * ey - b * ex + c * ew,
+        )
+        return (x + px, y + py, z + pz), q, (tx + mx, ty + my, tz + mz)
