@@ -167,7 +167,9 @@ def summary_metrics(ts: TimeSeries, *, steady_window_s: float = 3.0) -> dict[str
         vertical, while on the vehicle), ``rms_position_error_m`` (3-D, while
         balancing), ``steady_position_error_m`` (norm of the mean 3-D error over
         the final window, while balancing), ``rms_pendulum_error_m`` (norm of
-        (r~, s~), while balancing).
+        (r~, s~), while balancing), ``steady_rotating_error_m`` (on the circle: the
+        mean u~, v~, w~, p~, q~ over the final window, in C; None otherwise). A
+        positive u~ means the realised circle is larger than R.
     """
     t = ts["t"]
     balancing = ts["balancing"] > 0.5
@@ -186,6 +188,15 @@ def summary_metrics(ts: TimeSeries, *, steady_window_s: float = 3.0) -> dict[str
         tb = t[bal]
         window = tb >= tb[-1] - steady_window_s
         steady = float(np.linalg.norm(np.mean(err[window], axis=0)))
+    rotating = None
+    if "circling" in ts:
+        circ = (ts["circling"] > 0.5) & ~dropped
+        if circ.any():
+            tc = t[circ]
+            window = tc >= tc[-1] - steady_window_s
+            rotating = {
+                k: float(np.mean(ts[f"{k}_err"][circ][window])) for k in ("u", "v", "w", "p", "q")
+            }
     return {
         "balanced": engaged_at is not None and dropped_at is None,
         "engaged_at_s": engaged_at,
@@ -194,4 +205,5 @@ def summary_metrics(ts: TimeSeries, *, steady_window_s: float = 3.0) -> dict[str
         "rms_position_error_m": rms_pos,
         "steady_position_error_m": steady,
         "rms_pendulum_error_m": _rms(pend),
+        "steady_rotating_error_m": rotating,
     }
