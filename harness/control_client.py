@@ -309,6 +309,7 @@ class ControlClient:
         self._lockstep_base: float | None = None
         self._arrival = 0.0
         self.ticks = 0
+        self.first_tick_g = math.nan
         self.max_tick_late_s = 0.0
         self.g = 0.0
         self._last_tick_g = -math.inf
@@ -387,6 +388,8 @@ class ControlClient:
         for f in rest:
             radio.send(f)
         radio.send(cmd)  # the setpoint closes the step (lockstep)
+        if not self.ticks:
+            self.first_tick_g = g
         self.ticks += 1
         self._last_tick_g = g
         self._report(g)
@@ -558,6 +561,7 @@ class ControlClient:
             "lockstep": self.lockstep,
             "ticks": self.ticks,
             "ground_time_s": self.g,
+            "first_tick_s": self.first_tick_g,
             "offboard_at_s": self.offboard_at,
             "flight_s": None if self.offboard_at is None else self.g - self.offboard_at,
             "modes": modes,
@@ -568,4 +572,8 @@ class ControlClient:
             "radio_rx": self.ground.radio.stats.as_dict(),
             "mocap_rx": self.ground.mocap.stats.as_dict(),
             "garbage_bytes": sum(s.garbage_bytes for s in self._splitters),
+            "last_command": list(self.ground.last_command),
+            "estimate": {
+                k: v for k, v in self.controller.diagnostics().items() if k.startswith("est_")
+            },
         }

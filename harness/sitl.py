@@ -5,8 +5,8 @@ Two layers, like the co-simulation:
 - :class:`SitlVehicle` is clock-agnostic. It owns the FMU, the SAME
   :class:`flypend.harness.vehicle.VehicleNode` the co-simulation runs, the motion
   capture (:class:`flypend.harness.sensors.MocapSampler`, sent from its own
-  component id 197, pose and marker of one capture in one datagram) and the emulated radio and mocap links
-  (:class:`flypend.link.radio.VirtualChannel`, the same seeded model as
+  component id 197, pose and marker of one capture in one datagram) and the
+  emulated radio and mocap links (:class:`flypend.link.radio.VirtualChannel`, the same seeded model as
   co-simulation and :class:`flypend.link.transport.WallClockChannel`). Given a time
   it runs every event up to it, each at its exact time ``k / rate``, and queues the
   datagrams to send. It never reads a clock.

@@ -1,0 +1,461 @@
+"""SITL across processes: ``flypend sitl`` and ``flypend control`` on loopback UDP.
+
+Each test starts its children as separate processes (``python -m flypend.harness``)
+on ports chosen by the OS (``--port 0``; the SITL prints the port it bound) and
+kills them in a fixture whatever happens. The user-side clients are plain
+pymavlink scripts run with ``MAVLINK20=1``, as a user would write them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+_ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+class Child:
+    """A child process whose stdout+stderr lines are collected as they come."""
+
+    def __init__(self, argv: list[str], env: dict[str, str] | None = None, cwd=None) -> None:
+        self.argv = argv
+        self.proc = subprocess.Popen(
+            argv,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            bufsize=1,
+            env=env or _ENV,
+            cwd=cwd,
+        )
+        self.lines: list[str] = []
+        self._q: queue.Queue[str | None] = queue.Queue()
+        self._t = threading.Thread(target=self._read, daemon=True)
+        self._t.start()
+        self._seen = 0
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self._q.put(line.rstrip("\n"))
+        self._q.put(None)
+
+    def _pump(self, timeout: float) -> bool:
+        try:
+            line = self._q.get(timeout=timeout)
+        except queue.Empty:
+            return True
+        if line is None:
+            self._q.put(None)
+            return False
+        self.lines.append(line)
+        return True
+
+    def wait_for(self, pattern: str, timeout: float) -> re.Match:
+        """Wait for a line matching ``pattern`` (searched from the last match on)."""
+        rx = re.compile(pattern)
+        end = time.monotonic() + timeout
+        while True:
+            for i in range(self._seen, len(self.lines)):
+                m = rx.search(self.lines[i])
+                if m:
+                    self._seen = i + 1
+                    return m
+            self._seen = len(self.lines)
+            left = end - time.monotonic()
+            if left <= 0 or not self._pump(min(left, 0.2)):
+                # one last look at lines that came with the end of the output
+                for i in range(self._seen, len(self.lines)):
+                    m = rx.search(self.lines[i])
+                    if m:
+                        self._seen = i + 1
+                        return m
+                raise AssertionError(
+                    f"no line matching {pattern!r} within {timeout} s from {self.argv[3:]}; "
+                    f"output:\n" + "\n".join(self.lines[-40:])
+                )
+
+    def finish(self, timeout: float, sig: int | None = signal.SIGTERM) -> int:
+        """Send ``sig`` (None: none), wait for the exit, collect all output; the exit code."""
+        if sig is not None and self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            rc = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise AssertionError(f"{self.argv[3:]} did not exit within {timeout} s") from None
+        self._t.join(timeout=2.0)
+        while self._pump(0.0) and not self._q.empty():
+            pass
+        return rc
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(timeout=5.0)
+
+
+def start_flypend(*args: str, env: dict[str, str] | None = None) -> Child:
+    """``python -m flypend.harness ARGS`` as a child process."""
+    return Child([sys.executable, "-m", "flypend.harness", *args], env=env)
+
+
+def run_script(source: str, *args: str, timeout: float) -> dict:
+    """Run a user script (python -c) with MAVLINK20=1; return the JSON of its last line."""
+    env = {**_ENV, "MAVLINK20": "1"}
+    res = subprocess.run(
+        [sys.executable, "-c", source, *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+    if res.returncode != 0:
+        raise AssertionError(f"user script failed ({res.returncode}):\n{res.stderr[-3000:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def stats_of(child: Child, prefix: str = "stats ") -> dict:
+    """The JSON of the child's last ``prefix{...}`` line."""
+    for line in reversed(child.lines):
+        if line.startswith(prefix):
+            return json.loads(line[len(prefix) :])
+    raise AssertionError(f"no {prefix!r} line in:\n" + "\n".join(child.lines[-40:]))
+
+
+# --- fixtures ---------------------------------------------------------------------------
+
+
+@pytest.fixture
+def procs():
+    """Start children with ``procs.sitl(...)``/``procs.control(...)``; all killed at the end."""
+
+    class Procs:
+        def __init__(self) -> None:
+            self.children: list[Child] = []
+
+        def sitl(self, *args: str) -> tuple[Child, int]:
+            child = start_flypend("sitl", "--port", "0", *args)
+            self.children.append(child)
+            m = child.wait_for(r"listening on udp 127\.0\.0\.1:(\d+)", timeout=30)
+            return child, int(m.group(1))
+
+        def control(self, port: int, *args: str) -> Child:
+            child = start_flypend("control", "--connect", f"udpout:127.0.0.1:{port}", *args)
+            self.children.append(child)
+            return child
+
+    p = Procs()
+    yield p
+    for child in p.children:
+        child.kill()
+
+
+HAND = ("--set", "hand.place_at_s=1.0")
+
+
+def _event_time(child: Child, text: str) -> float:
+    """Vehicle time [s] of the SITL's first event line containing ``text``."""
+    for line in child.lines:
+        m = re.match(r"\[sitl +([\d.]+)\] (.*)", line)
+        if m and text in m.group(2):
+            return float(m.group(1))
+    raise AssertionError(f"no SITL event {text!r}")
+
+
+def _flight_ok(sitl_stats: dict, control_stats: dict) -> None:
+    assert control_stats["result"] == "flight complete"
+    assert control_stats["balanced"], control_stats["modes"]
+    assert control_stats["modes"][-3:] == ["WAITING", "SETTLING", "BALANCING"]
+    assert sitl_stats["pendulum_released"] and not sitl_stats["pendulum_dropped"]
+    # held at 0.0255 rad; balanced, it never leans further than twice that
+    assert sitl_stats["max_angle_after_release_rad"] < 0.05
+
+
+# --- the hover scenario across the process boundary -------------------------------------
+
+
+def test_hover_balances_in_lockstep_across_processes(procs):
+    sitl, port = procs.sitl("--lockstep")
+    ctl = procs.control(port, "--duration", "6")
+    assert ctl.finish(timeout=60, sig=None) == 0
+    cstats = stats_of(ctl, "control stats ")
+    sitl.wait_for(r"hand: released the pendulum", timeout=5)
+    assert sitl.finish(timeout=10) == 0
+    sstats = stats_of(sitl)
+    _flight_ok(sstats, cstats)
+    assert cstats["lockstep"] is True
+    # one plant step of one command period per command received, nothing else
+    assert sstats["lockstep_steps"] == cstats["ticks"]
+    assert sstats["vehicle_rx"]["rejected"] == 0 and sstats["vehicle_rx"]["corrupted"] == 0
+    # the pendulum was placed place_at_s = 4.25 s after OFFBOARD and held 0.6 s
+    times = {
+        name: _event_time(sitl, name)
+        for name in ("OFFBOARD: requested", "hand: placed", "hand: released")
+    }
+    assert times["hand: placed"] - times["OFFBOARD: requested"] == pytest.approx(4.25, abs=0.006)
+    assert times["hand: released"] - times["hand: placed"] == pytest.approx(0.6, abs=0.006)
+
+
+def test_lockstep_runs_are_deterministic(procs):
+    results = []
+    for _ in range(2):
+        sitl, port = procs.sitl("--lockstep", *HAND)
+        ctl = procs.control(port, "--duration", "2.5", *HAND)
+        assert ctl.finish(timeout=60, sig=None) == 0
+        sitl.finish(timeout=10)
+        results.append(stats_of(ctl, "control stats "))
+    a, b = results
+    assert a["balanced"] and b["balanced"]
+    for key in ("ticks", "ground_time_s", "offboard_at_s", "last_command", "estimate"):
+        assert a[key] == b[key], key
+
+
+def test_hover_balances_on_the_wall_clock(procs):
+    sitl, port = procs.sitl(*HAND)
+    ctl = procs.control(port, "--duration", "3", "--disarm-on-exit", *HAND)
+    assert ctl.finish(timeout=60, sig=None) == 0
+    cstats = stats_of(ctl, "control stats ")
+    sitl.wait_for(r"OFFBOARD -> DISARMED: disarmed", timeout=5)
+    assert sitl.finish(timeout=10) == 0
+    sstats = stats_of(sitl)
+    _flight_ok(sstats, cstats)
+    assert cstats["lockstep"] is False
+    assert sstats["mode"] == "DISARMED" and sstats["flights"] == 1
+    # ticks on the mocap clock: 50 Hz for the whole flight, none lost to scheduling
+    span = cstats["ground_time_s"] - cstats["first_tick_s"]
+    assert cstats["ticks"] == pytest.approx(span * 50 + 1, abs=1)
+
+
+# --- a plain pymavlink client -------------------------------------------------------------
+
+USER_CLIENT = r"""
+import json, math, os, sys, time
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil
+
+port, mode = int(sys.argv[1]), sys.argv[2]
+m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
+                               source_component=190)
+if mode == "signed":
+    m.setup_signing(bytes.fromhex(sys.argv[3]), sign_outgoing=True)
+out = {}
+m.mav.heartbeat_send(6, 8, 0, 0, 4)           # udpout: say hello first
+hb = m.wait_heartbeat(timeout=10)
+out["heartbeat"] = [hb.type, hb.autopilot, hb.base_mode, hb.custom_mode]
+if mode == "wrong-key":  # after the heartbeat: with this key nothing it sends verifies
+    m.setup_signing(bytes(range(32)), sign_outgoing=True)
+
+def ack(command, timeout=2.0):
+    end = time.time() + timeout
+    while time.time() < end:
+        a = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+        if a is not None and a.command == command:
+            return a.result
+    return None
+
+m.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)       # arm
+out["arm_ack"] = ack(400)
+if mode != "fly":
+    print(json.dumps(out)); sys.exit(0)
+m.mav.command_long_send(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)       # OFFBOARD, no stream yet
+out["early_offboard_ack"] = ack(176)
+
+HOVER = 9.80665 / 20.0     # thrust fraction of the SITL's a_max = 20 m/s^2
+def stream(seconds, p=0.0, q=0.0, r=0.0):
+    # body rates FRD [rad/s] at 50 Hz; returns the last ATTITUDE seen meanwhile
+    end = time.time() + seconds
+    last = None
+    while time.time() < end:
+        m.mav.set_attitude_target_send(int(time.time() * 1e3) & 0xFFFFFFFF, 1, 1, 0x80,
+                                       [1, 0, 0, 0], p, q, r, HOVER)
+        t_next = time.time() + 0.02
+        while time.time() < t_next:
+            a = m.recv_match(type="ATTITUDE", blocking=True, timeout=t_next - time.time())
+            if a is not None:
+                last = (a.roll, a.pitch, a.yaw)
+    return last
+
+stream(0.3)
+m.mav.command_long_send(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
+out["offboard_ack"] = ack(176, 0.2)
+stream(0.3)
+hb = m.recv_match(type="HEARTBEAT", blocking=True, timeout=2)
+out["custom_mode_main"] = (hb.custom_mode >> 16) & 0xFF
+
+out["before"] = stream(0.3)
+out["after_pitch"] = stream(0.5, q=0.4)          # FRD pitch rate > 0: nose up
+out["after_roll"] = stream(0.5, p=0.4, q=-0.4)   # roll right, pitch back to level
+print(json.dumps(out))
+"""
+
+
+def test_plain_pymavlink_client_arms_flies_offboard_and_sees_frd_attitude(procs):
+    sitl, port = procs.sitl("--loss", "0")
+    out = run_script(USER_CLIENT, str(port), "fly", timeout=30)
+    mav_type, autopilot, base_mode, custom = out["heartbeat"]
+    assert (mav_type, autopilot) == (2, 12)  # quadrotor, PX4
+    assert not base_mode & 128 and base_mode & 1  # disarmed, custom mode
+    assert out["arm_ack"] == 0  # MAV_RESULT_ACCEPTED
+    assert out["early_offboard_ack"] == 1  # TEMPORARILY_REJECTED: no stream yet
+    assert out["offboard_ack"] == 0
+    assert out["custom_mode_main"] == 6  # PX4 OFFBOARD
+    roll0, pitch0, _ = out["before"]
+    roll1, pitch1, _ = out["after_pitch"]
+    roll2, pitch2, _ = out["after_roll"]
+    # 0.4 rad/s for 0.5 s is 0.2 rad; the rate loop lag and sampling take a little
+    assert 0.1 < pitch1 - pitch0 < 0.25
+    assert abs(roll1 - roll0) < 0.02
+    assert 0.1 < roll2 - roll1 < 0.25
+    assert abs(pitch2 - pitch0) < 0.06
+    sitl.finish(timeout=10)
+    assert stats_of(sitl)["vehicle_rx"]["rejected"] == 0
+
+
+# --- signing ------------------------------------------------------------------------------
+
+
+def test_signing_refuses_unsigned_and_wrongly_signed_commands(procs, tmp_path):
+    key = os.urandom(32)
+    keyfile = tmp_path / "key"
+    keyfile.write_text(key.hex())
+    sitl, port = procs.sitl("--signing-key", str(keyfile), "--loss", "0")
+    unsigned = run_script(USER_CLIENT, str(port), "unsigned", timeout=30)
+    assert unsigned["heartbeat"][0] == 2  # the vehicle is visible (its frames are signed)
+    assert unsigned["arm_ack"] is None  # but the command went nowhere
+    sitl.wait_for(r"refused so far: .*unsigned", timeout=5)
+    wrong = run_script(USER_CLIENT, str(port), "wrong-key", timeout=30)
+    assert wrong["arm_ack"] is None
+    sitl.wait_for(r"refused so far: .*bad_signature", timeout=5)
+    assert not any("armed" in line for line in sitl.lines)
+    signed = run_script(USER_CLIENT, str(port), "signed", key.hex(), timeout=30)
+    assert signed["arm_ack"] == 0
+    sitl.wait_for(r"DISARMED -> HOLD: armed", timeout=5)
+    sitl.finish(timeout=10)
+    reasons = stats_of(sitl)["vehicle_rx"]["rejected_reasons"]
+    assert reasons.get("unsigned", 0) + reasons.get("unsigned_command", 0) >= 1
+    assert reasons.get("bad_signature", 0) >= 1
+
+
+def test_replayed_signed_command_is_refused(procs, tmp_path):
+    key = os.urandom(32)
+    keyfile = tmp_path / "key"
+    keyfile.write_bytes(key)
+    sitl, port = procs.sitl("--signing-key", str(keyfile), "--loss", "0")
+    script = r"""
+import json, os, sys, time
+from pymavlink import mavutil
+m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{sys.argv[1]}", source_system=255,
+                               source_component=190)
+m.setup_signing(bytes.fromhex(sys.argv[2]), sign_outgoing=True)
+m.mav.heartbeat_send(6, 8, 0, 0, 4)
+m.wait_heartbeat(timeout=10)
+frame = m.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(m.mav)
+m.write(frame)
+time.sleep(0.3)
+m.write(frame)      # the same signed bytes again
+time.sleep(0.3)
+print(json.dumps({"sent": 2}))
+"""
+    run_script(script, str(port), key.hex(), timeout=30)
+    sitl.wait_for(r"DISARMED -> HOLD: armed", timeout=5)
+    sitl.finish(timeout=10)
+    st = stats_of(sitl)["vehicle_rx"]
+    assert st["rejected_reasons"].get("replay") == 1
+
+
+# --- robustness ---------------------------------------------------------------------------
+
+
+def test_garbage_and_truncated_frames_are_counted_and_do_not_stop_it(procs):
+    sitl, port = procs.sitl("--loss", "0")
+    from flypend.link.codec import LinkEnd, ThrustScale
+
+    ground = LinkEnd.ground(thrust_scale=ThrustScale(20.0))
+    good = ground.pack_command(0, (0.0, 0.0, 0.0), 9.8)
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    rng = __import__("random").Random(7)
+    junk = [bytes(rng.choice([b for b in range(256) if b not in (0xFD, 0xFE)]) for _ in range(n))
+            for n in (1, 5, 40, 300)]  # fmt: skip
+    bad = junk + [good[:10], good[:-3], bytes(bad_crc), b"\xfd", b"\xfe\x09"]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for data in bad:
+            s.sendto(data, ("127.0.0.1", port))
+    sitl.wait_for(r"refused so far: .*9 corrupted", timeout=5)
+    # still alive, still answering (garbage did not steal the reply address)
+    out = run_script(USER_CLIENT, str(port), "unsigned", timeout=30)
+    assert out["arm_ack"] == 0
+    sitl.finish(timeout=10)
+    st = stats_of(sitl)
+    assert st["vehicle_rx"]["corrupted"] == len(bad)
+    assert st["udp"]["radio"]["not_mavlink"] == len(bad)
+
+
+# --- failsafe -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("lockstep", [False, True], ids=["wall-clock", "lockstep"])
+def test_killed_controller_triggers_failsafe_then_land(procs, lockstep):
+    extra = ("--lockstep",) if lockstep else ()
+    sitl, port = procs.sitl(*extra, "--land-after", "0.5", *HAND)
+    ctl = procs.control(port, "--duration", "60", *HAND)
+    sitl.wait_for(r"HOLD -> OFFBOARD", timeout=30)
+    ctl.finish(timeout=10, sig=signal.SIGKILL)  # no goodbye: the stream just stops
+    # the vehicle's failsafe timeout is 0.5 s (scenario [vehicle]); in lockstep the
+    # clock first runs free after 1 s of wall time without commands
+    m = sitl.wait_for(r"\[sitl +([\d.]+)\] vehicle: OFFBOARD -> FAILSAFE", timeout=10)
+    t_fs = float(m.group(1))
+    m = sitl.wait_for(r"\[sitl +([\d.]+)\] vehicle: FAILSAFE -> LAND", timeout=10)
+    assert float(m.group(1)) - t_fs == pytest.approx(0.5, abs=0.02)
+    if lockstep:
+        assert any("the clock runs free" in line for line in sitl.lines)
+    sitl.finish(timeout=10)
+
+
+# --- the control client's own errors ---------------------------------------------------------
+
+
+def test_control_reports_a_silent_vehicle():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # bound and silent
+        child = start_flypend("control", "--connect", f"udpout:127.0.0.1:{port}", "--wait", "1")
+        try:
+            assert child.finish(timeout=30, sig=None) == 1
+        finally:
+            child.kill()
+    assert any("no HEARTBEAT from the vehicle within 1 s" in line for line in child.lines)
+
+
+# --- MAVProxy (optional: MAVPROXY=/path/to/mavproxy.py or mavproxy.py on PATH) ---------------
+
+
+def _mavproxy() -> str | None:
+    return os.environ.get("MAVPROXY") or shutil.which("mavproxy.py")
+
+
+@pytest.mark.skipif(_mavproxy() is None, reason="MAVProxy not installed (pip install MAVProxy)")
+def test_mavproxy_connects_and_sees_the_vehicle(procs, tmp_path):
+    sitl, port = procs.sitl()
+    env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
+    gcs = Child(
+        [_mavproxy(), f"--master=udpout:127.0.0.1:{port}", "--non-interactive", "--daemon",
+         "--default-modules=", "--state-basedir", str(tmp_path)],
+        env=env, cwd=tmp_path,
+    )  # fmt: skip
+    procs.children.append(gcs)
+    gcs.wait_for(r"Detected vehicle 1:1 on link 0", timeout=30)
+    gcs.wait_for(r"Mode LOITER", timeout=10)  # PX4 AUTO.LOITER, the SITL's disarmed mode
+    sitl.wait_for(r"radio peer 127\.0\.0\.1:\d+", timeout=1)
