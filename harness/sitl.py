@@ -6,10 +6,13 @@ Two layers, like the co-simulation:
   :class:`flypend.harness.vehicle.VehicleNode` the co-simulation runs, the motion
   capture (:class:`flypend.harness.sensors.MocapSampler`, sent from its own
   component id 197, pose and marker of one capture in one datagram) and the
-  emulated radio and mocap links (:class:`flypend.link.radio.VirtualChannel`, the same seeded model as
-  co-simulation and :class:`flypend.link.transport.WallClockChannel`). Given a time
-  it runs every event up to it, each at its exact time ``k / rate``, and queues the
-  datagrams to send. It never reads a clock.
+  emulated links: one :class:`flypend.link.radio.VirtualChannel` per direction, the
+  seeded radio model that co-simulation and
+  :class:`flypend.link.transport.WallClockChannel` also run. Here it is driven by
+  the server's clock inside the one event loop (no delivery thread), so the wall
+  clock and lockstep share one code path and lockstep stays deterministic. Given a
+  time it runs every event up to it, each at its exact time ``k / rate``, and
+  queues the datagrams to send. It never reads a clock.
 - :class:`SitlServer` owns the sockets and the clock. On the wall clock the
   vehicle time is ``time.monotonic() - t0`` (event k at ``t0 + k/rate``, never
   accumulated, so it cannot drift); in lockstep it advances one command period per

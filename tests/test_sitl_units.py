@@ -1,0 +1,193 @@
+"""SITL and control-client parts in one process, on virtual time (no sockets, no clock)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from flypend.harness.control_client import ClientOptions, FrameSplitter, GroundClock
+from flypend.harness.plant import FmuPlant
+from flypend.harness.scenario import load_scenario
+from flypend.harness.sitl import (
+    MAV_MODE_FLAG_HIL_ENABLED,
+    SitlOptions,
+    SitlVehicle,
+    frame_is_plausible,
+    frame_msgid,
+)
+from flypend.harness.vehicle import VehicleMode
+from flypend.link import dialect
+from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.messages import Heartbeat, MarkerSample, MocapPose
+
+_mod = dialect.mavlink()
+
+
+@pytest.fixture(scope="module")
+def plant():
+    p = FmuPlant()
+    yield p
+    p.close()
+
+
+def _ground() -> LinkEnd:
+    return LinkEnd.ground(thrust_scale=ThrustScale(20.0))
+
+
+# --- frames -------------------------------------------------------------------------------
+
+
+def test_frame_checks_accept_whole_frames_only():
+    frame = _ground().pack_command(0, (0.1, 0.0, 0.0), 9.8)
+    assert frame_msgid(frame) == 82 and frame_is_plausible(frame)
+    assert frame_is_plausible(frame + b"trailing")  # the first frame decides
+    bad = bytearray(frame)
+    bad[12] ^= 0x01
+    assert not frame_is_plausible(bytes(bad))  # CRC
+    assert not frame_is_plausible(frame[:-1])  # truncated
+    assert not frame_is_plausible(b"\x00" + frame)  # no magic first
+    v1 = _mod.MAVLink(None, 255, 190)
+    v1.WIRE_PROTOCOL_VERSION = "1.0"
+    hb1 = _mod.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(v1, force_mavlink1=True)
+    assert frame_msgid(hb1) == 0 and not frame_is_plausible(hb1)  # MAVLink 1
+    unknown = bytearray(frame)
+    unknown[7:10] = (12345).to_bytes(3, "little")
+    assert not frame_is_plausible(bytes(unknown))
+    assert frame_msgid(b"xy") == -1
+
+
+def test_splitter_cuts_streams_at_frame_boundaries_and_skips_garbage():
+    g = _ground()
+    a = g.pack_command(0, (0.0, 0.0, 0.0), 9.8)
+    b = g.pack_heartbeat(6, 8, 0, 0, 4)
+    stream = b"junk" + a + b"\x00\x01" + b
+    sp = FrameSplitter()
+    out = []
+    for i in range(0, len(stream), 7):  # a serial port delivers any chunk
+        out += sp.feed(stream[i : i + 7])
+    assert out == [a, b]
+    assert sp.garbage_bytes == 6
+    assert sp.feed(a[:20]) == [] and sp.flush() == 20 and sp.feed(a) == [a]
+
+
+def test_ground_clock_maps_stamps_with_the_least_delayed_sample():
+    c = GroundClock(nominal_latency_s=0.010)
+    assert not c.ready
+    c.observe(100.000, 5.013)  # taken as nominal: 10 ms old on arrival
+    assert c.base == 100.000
+    assert c.ground(5.013) == pytest.approx(0.010)
+    c.observe(100.005, 5.015)  # 3 ms faster than the first: the offset rises by 3 ms
+    assert c.ground(5.015) == pytest.approx(0.005 + 0.010)
+    c.observe(100.010, 5.030)  # a late sample: the offset is kept
+    assert c.ground(5.030) == pytest.approx(0.030)
+    assert c.local(c.ground(7.25)) == pytest.approx(7.25)
+
+
+def test_client_options_reject_bad_values():
+    with pytest.raises(ValueError, match="lockstep must be auto, on or off"):
+        ClientOptions(lockstep="yes")
+    with pytest.raises(ValueError, match="wait_s must be > 0"):
+        ClientOptions(wait_s=0)
+    with pytest.raises(ValueError, match="lockstep_timeout_s must be > 0"):
+        SitlOptions(lockstep_timeout_s=0)
+    with pytest.raises(ValueError, match="signing_key must be 32 bytes"):
+        SitlOptions(signing_key=b"short")
+
+
+# --- the simulated vehicle on virtual time ---------------------------------------------------
+
+
+def _vehicle(plant, *overrides, **options) -> SitlVehicle:
+    sc = load_scenario(
+        "hover", [("uplink.loss_rate", 0.0), ("downlink.loss_rate", 0.0), *overrides]
+    )
+    return SitlVehicle(plant, sc, SitlOptions(**options))
+
+
+def _mocap(v: SitlVehicle) -> list:
+    rx = LinkEnd.mocap(system_id=255, component_id=190, peer_system=1)
+    msgs = []
+    for d in v.mocap_out:
+        msgs += rx.feed(d, v.t)
+    v.mocap_out.clear()
+    return msgs
+
+
+def test_disarmed_vehicle_sits_on_the_stand_and_mocap_streams(plant):
+    v = _vehicle(plant)
+    v.advance_to(1.0)
+    assert v.vehicle.mode is VehicleMode.DISARMED and not v.flying
+    assert plant.time == 0.0  # the plant did not move
+    msgs = _mocap(v)
+    poses = [m for m in msgs if type(m) is MocapPose]
+    markers = [m for m in msgs if type(m) is MarkerSample]
+    assert len(poses) == len(markers) == 199  # 200 Hz, 10 ms latency: 0 .. 0.99 s arrived
+    assert all(m.quality == 0 for m in markers)  # no pendulum on the vehicle yet
+    assert poses[0].position_o[2] == pytest.approx(1.0, abs=1e-3)
+    hbs = [m for d in v.radio_out for m in _ground().feed(d, v.t) if type(m) is Heartbeat]
+    assert len(hbs) == 1 and not hbs[0].armed
+
+
+def test_lockstep_announced_in_heartbeat_and_barrier_carries_vehicle_time(plant):
+    v = _vehicle(plant, lockstep=True)
+    v.advance_to(0.34)
+    hb = _mod.MAVLink(None, 255, 190).decode(bytearray(v.heartbeat_now()))
+    assert hb.base_mode & MAV_MODE_FLAG_HIL_ENABLED
+    ts = _mod.MAVLink(None, 255, 190).decode(bytearray(v.barrier()))
+    assert (ts.tc1, ts.ts1) == (0, 340_000_000)
+    assert ts.get_srcSystem() == 1 and ts.get_srcComponent() == 1
+
+
+def _fly(v: SitlVehicle, g: LinkEnd, t_end: float, stream: bool) -> None:
+    """Arm, stream hover commands at 50 Hz until ``t_end`` if ``stream``, offboard at 0.2 s."""
+    v.receive(g.pack_arm(True))
+    k = 0
+    while k * 0.02 < t_end:
+        t = k * 0.02
+        v.advance_to(t)
+        if stream:
+            v.receive(g.pack_command(int(t * 1e3), (0.0, 0.0, 0.0), v.g))
+        if k == 10:
+            v.receive(g.pack_set_offboard())
+        k += 1
+    v.radio_out.clear()
+    v.mocap_out.clear()
+
+
+def test_failsafe_levels_then_lands_and_touchdown_returns_to_the_stand(plant):
+    v = _vehicle(plant, ("plant.z", 0.3), land_after_s=0.2)
+    g = _ground()
+    _fly(v, g, 1.0, stream=True)
+    assert v.vehicle.mode is VehicleMode.OFFBOARD and v.flying
+    assert v.state()["z"] == pytest.approx(0.3, abs=0.01)
+    v.advance_to(3.0)  # the stream stopped at 1.0 s
+    text = [e for _, e in v.events]
+    fs = next(t for t, e in v.events if "OFFBOARD -> FAILSAFE" in e)
+    land = next(t for t, e in v.events if "FAILSAFE -> LAND" in e)
+    down = next(t for t, e in v.events if "touched the ground" in e)
+    assert fs == pytest.approx(1.0 - 0.02 + 0.02 + 0.5, abs=0.006)  # last cmd + latency + 0.5 s
+    assert land - fs == pytest.approx(0.2, abs=0.006)
+    # LAND descends at 1 m/s^2 below hover: 0.3 m takes about sqrt(2 * 0.3 / 1) = 0.77 s
+    assert down - land == pytest.approx(math.sqrt(0.6), abs=0.1)
+    assert "back on the stand" in text[-1]
+    assert v.vehicle.mode is VehicleMode.DISARMED and not v.flying
+    assert v.state()["z"] == pytest.approx(0.3)  # back at the start pose
+
+
+def test_hand_places_after_offboard_and_releases_after_the_hold(plant):
+    v = _vehicle(plant, ("hand.place_at_s", 0.5), hand_hold_s=0.3)
+    g = _ground()
+    _fly(v, g, 1.5, stream=True)
+    t_off = next(t for t, e in v.events if "HOLD -> OFFBOARD" in e)
+    placed = next(t for t, e in v.events if "placed" in e)
+    released = next(t for t, e in v.events if "hand: released" in e)
+    assert placed - t_off == pytest.approx(0.5, abs=0.005)  # at the next mocap sample
+    assert released - placed == pytest.approx(0.3, abs=0.005)
+    assert v.released and v.on_vehicle
+
+
+def test_default_hand_hold_covers_the_controller_engage_time(plant):
+    v = _vehicle(plant)
+    modes = v.sc.controller.modes
+    assert v.hand_hold_s == pytest.approx(modes.engage_hold_time + v.sc.hand.release_delay_s + 0.1)
