@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import functools
 import math
+import operator
 from bisect import bisect_right
 
 import numpy as np
@@ -48,6 +49,12 @@ _J_R = layout.MEASURED_NAMES.index("r")
 _J_S = layout.MEASURED_NAMES.index("s")
 # the vehicle measurements come first, so a prefix of MEASURED_NAMES is the vehicle set
 assert _VEHICLE_MEAS == _MEAS[: len(_VEHICLE_MEAS)]
+# update() spells these layouts out: the measured states, the vehicle states first
+assert _MEAS == (
+    layout.I_X, layout.I_Y, layout.I_Z, layout.I_ALPHA, layout.I_BETA, layout.I_GAMMA, _I_R, _I_S
+)  # fmt: skip
+assert _VEHICLE == tuple(range(len(_VEHICLE)))
+_N_VEHICLE = len(_VEHICLE)
 _TWO_PI = 2.0 * math.pi
 
 
@@ -188,7 +195,10 @@ class Observer:
         self.tuning = tuning
         self.max_substep = float(max_substep)
         self.gain, self.gain_vehicle = observer_gains(plant, timing, tuning)
+        self._gain_dot, self._gain_vehicle_dot = self.gain.dot, self.gain_vehicle.dot
         self._pend_limit2 = 0.9 * plant.L**2
+        self._g, self._L = plant.g, plant.L
+        self._tau_rate, self._tau_thrust = plant.tau_rate, plant.tau_thrust
         self._hover_inputs = (0.0, 0.0, 0.0, plant.g)
         # command history: apply times (sorted) and inputs, trimmed to the recent past
         self._hist_t: list[float] = []
@@ -237,7 +247,47 @@ class Observer:
         self, xs: list[float], ua: list[float], t0: float, t1: float, pend: bool
     ) -> tuple[list[float], list[float]]:
         """Integrate from t0 to t1; ``ua`` is the input actually acting at t0 (it follows
-        the commands through the first-order lags ``tau_rate``, ``tau_thrust``)."""
+        the commands through the first-order lags ``tau_rate``, ``tau_thrust``).
+
+        The estimate is integrated piecewise between command apply times with midpoint
+        RK2 substeps of at most ``max_substep``; the substeps run in :func:`_rk2_pend`
+        or :func:`_rk2_vehicle` (see there). Same results as
+        :meth:`_propagate_reference`.
+        """
+        g, L = self._g, self._L
+        tr, tt = self._tau_rate, self._tau_thrust
+        ht, hu = self._hist_t, self._hist_u
+        n_hist = len(ht)
+        run = _rk2_pend if pend else _rk2_vehicle
+        max_sub = self.max_substep
+        i = bisect_right(ht, t0)
+        uc = hu[i - 1] if i else self._hover_inputs
+        a = t0
+        while a < t1:
+            # the segment ends where the next command starts acting, or at t1
+            b = ht[i] if i < n_hist and ht[i] < t1 else t1
+            span = b - a
+            if span <= 0.0:  # a command acting at the same instant as the previous one
+                uc = hu[i]
+                i += 1
+                continue
+            nsub = max(1, math.ceil(span / max_sub - 1e-9))
+            h = span / nsub
+            er = math.exp(-h / tr) if tr > 0.0 else 0.0
+            et = math.exp(-h / tt) if tt > 0.0 else 0.0
+            xs, ua = run(xs, ua, uc, h, nsub, er, et, math.sqrt(er), math.sqrt(et), g, L)
+            if b < t1 or (i < n_hist and ht[i] == t1):
+                uc = hu[i]
+                i += 1
+            a = b
+        return xs, ua
+
+    def _propagate_reference(
+        self, xs: list[float], ua: list[float], t0: float, t1: float, pend: bool
+    ) -> tuple[list[float], list[float]]:
+        """The plain form of :meth:`_propagate` (same arguments and results): lists and
+        :func:`~flypend.controllers.dynamics.full_dynamics`. Kept as the reference the
+        fast path is tested against (tests/test_controllers_fastpath.py)."""
         g, L = self.plant.g, self.plant.L
         tr, tt = self.plant.tau_rate, self.plant.tau_thrust
         ht, hu = self._hist_t, self._hist_u
@@ -310,18 +360,24 @@ class Observer:
         pend = self.pendulum_valid and self._pendulum_ok(xs)
         xs, self._ua = self._propagate(xs, self._ua, self.t, float(t), pend)
         full = pendulum_seen and pend
-        nmeas = len(_MEAS) if full else len(_VEHICLE_MEAS)
-        innov = [meas[j] - xs[_MEAS[j]] for j in range(nmeas)]
-        ia = innov[_J_ALPHA]
+        # innovation of (x, y, z, alpha, beta, gamma[, r, s]); alpha wrapped to [-pi, pi]
+        ia = meas[_J_ALPHA] - xs[layout.I_ALPHA]
         if ia > math.pi or ia < -math.pi:
-            innov[_J_ALPHA] = ia - _TWO_PI * round(ia / _TWO_PI)
+            ia = ia - _TWO_PI * round(ia / _TWO_PI)
+        innov = [
+            meas[0] - xs[layout.I_X],
+            meas[1] - xs[layout.I_Y],
+            meas[2] - xs[layout.I_Z],
+            ia,
+            meas[4] - xs[layout.I_BETA],
+            meas[5] - xs[layout.I_GAMMA],
+        ]
         if full:
-            corr = (self.gain @ np.array(innov)).tolist()
-            xs = [xi + ci for xi, ci in zip(xs, corr, strict=True)]
+            innov.append(meas[_J_R] - xs[_I_R])
+            innov.append(meas[_J_S] - xs[_I_S])
+            xs = list(map(operator.add, xs, self._gain_dot(innov).tolist()))
         else:
-            corr = (self.gain_vehicle @ np.array(innov)).tolist()
-            for i, ci in zip(_VEHICLE, corr, strict=True):
-                xs[i] += ci
+            xs[:_N_VEHICLE] = map(operator.add, xs, self._gain_vehicle_dot(innov).tolist())
             if pendulum_seen:  # (re)start the pendulum estimate from the marker
                 xs[_I_R], xs[_I_S] = meas[_J_R], meas[_J_S]
                 xs[_I_RD] = xs[_I_SD] = 0.0
@@ -347,3 +403,160 @@ class Observer:
             return list(xs)
         pend = self.pendulum_valid and self._pendulum_ok(xs)
         return self._propagate(xs, self._ua, self.t, float(t), pend)[0]
+
+
+# -- fast propagation kernels ---------------------------------------------------------
+# These are full_dynamics + pendulum_accel inlined into the midpoint-RK2 loop, with the
+# 13 states in local variables: no per-evaluation tuples, lists or calls besides the
+# trig functions. Every expression keeps the operand order of full_dynamics and
+# pendulum_accel, so the results are the same floats as Observer._propagate_reference
+# (tests/test_controllers_fastpath.py checks it). Read full_dynamics for the model.
+
+
+def _rk2_pend(
+    xs: list[float],
+    ua: list[float],
+    uc: tuple[float, float, float, float],
+    h: float,
+    nsub: int,
+    er: float,
+    et: float,
+    lr: float,
+    lt: float,
+    g: float,
+    L: float,
+) -> tuple[list[float], list[float]]:
+    """``nsub`` midpoint RK2 substeps of length ``h`` [s] of the full 13-state model.
+
+    ``ua`` is the input acting at the start; it relaxes towards the command ``uc`` as
+    ``uc + (ua - uc) e`` with ``e = exp(-t / tau)``: ``er``, ``et`` over a substep and
+    ``lr``, ``lt`` (their square roots) over half of one, exact for the first-order
+    lags. Returns the new state and the input acting at the end.
+    """
+    x, y, z, vx, vy, vz, al, be, ga, r, s, rd, sd = xs
+    u0, u1, u2, u3 = ua
+    c0, c1, c2, c3 = uc
+    hh = 0.5 * h
+    LL = L * L
+    cos, sin, sqrt = math.cos, math.sin, math.sqrt
+    for _ in range(nsub):
+        m0 = c0 + (u0 - c0) * lr
+        m1 = c1 + (u1 - c1) * lr
+        m2 = c2 + (u2 - c2) * lr
+        m3 = c3 + (u3 - c3) * lt
+        # k1 at (x, u)
+        ca, sa = cos(al), sin(al)
+        cb, sb = cos(be), sin(be)
+        cg, sg = cos(ga), sin(ga)
+        ax = u3 * (ca * sb * cg + sa * sg)
+        ay = u3 * (sa * sb * cg - ca * sg)
+        az = u3 * cb * cg - g
+        ad = (sg * u1 + cg * u2) / cb
+        bd = cg * u1 - sg * u2
+        gd = u0 + sb * ad
+        zeta2 = LL - r * r - s * s
+        zeta = sqrt(zeta2)
+        jr, js = -r / zeta, -s / zeta
+        rs_dot = r * rd + s * sd
+        c = az + g + (-(rd * rd + sd * sd) / zeta - rs_dot * rs_dot / (zeta2 * zeta))
+        b1 = -ax - jr * c
+        b2 = -ay - js * c
+        m11 = 1.0 + jr * jr
+        m12 = jr * js
+        m22 = 1.0 + js * js
+        det = m11 * m22 - m12 * m12
+        rdd = (m22 * b1 - m12 * b2) / det
+        sdd = (m11 * b2 - m12 * b1) / det
+        # midpoint
+        vxm, vym, vzm = vx + hh * ax, vy + hh * ay, vz + hh * az
+        alm, bem, gam = al + hh * ad, be + hh * bd, ga + hh * gd
+        rm, sm, rdm, sdm = r + hh * rd, s + hh * sd, rd + hh * rdd, sd + hh * sdd
+        # k2 at (midpoint, lagged input at the midpoint)
+        ca, sa = cos(alm), sin(alm)
+        cb, sb = cos(bem), sin(bem)
+        cg, sg = cos(gam), sin(gam)
+        ax = m3 * (ca * sb * cg + sa * sg)
+        ay = m3 * (sa * sb * cg - ca * sg)
+        az = m3 * cb * cg - g
+        ad = (sg * m1 + cg * m2) / cb
+        bd = cg * m1 - sg * m2
+        gd = m0 + sb * ad
+        zeta2 = LL - rm * rm - sm * sm
+        zeta = sqrt(zeta2)
+        jr, js = -rm / zeta, -sm / zeta
+        rs_dot = rm * rdm + sm * sdm
+        c = az + g + (-(rdm * rdm + sdm * sdm) / zeta - rs_dot * rs_dot / (zeta2 * zeta))
+        b1 = -ax - jr * c
+        b2 = -ay - js * c
+        m11 = 1.0 + jr * jr
+        m12 = jr * js
+        m22 = 1.0 + js * js
+        det = m11 * m22 - m12 * m12
+        rdd = (m22 * b1 - m12 * b2) / det
+        sdd = (m11 * b2 - m12 * b1) / det
+        x, y, z = x + h * vxm, y + h * vym, z + h * vzm
+        vx, vy, vz = vx + h * ax, vy + h * ay, vz + h * az
+        al, be, ga = al + h * ad, be + h * bd, ga + h * gd
+        r, s, rd, sd = r + h * rdm, s + h * sdm, rd + h * rdd, sd + h * sdd
+        u0 = c0 + (u0 - c0) * er
+        u1 = c1 + (u1 - c1) * er
+        u2 = c2 + (u2 - c2) * er
+        u3 = c3 + (u3 - c3) * et
+    return [x, y, z, vx, vy, vz, al, be, ga, r, s, rd, sd], [u0, u1, u2, u3]
+
+
+def _rk2_vehicle(
+    xs: list[float],
+    ua: list[float],
+    uc: tuple[float, float, float, float],
+    h: float,
+    nsub: int,
+    er: float,
+    et: float,
+    lr: float,
+    lt: float,
+    g: float,
+    L: float,
+) -> tuple[list[float], list[float]]:
+    """:func:`_rk2_pend` with the pendulum states held at zero (no pendulum estimated).
+
+    The vehicle's derivatives do not depend on the pendulum, whose states the plain
+    loop zeroes after every stage, so its accelerations are not evaluated at all.
+    """
+    x, y, z, vx, vy, vz, al, be, ga = xs[:9]
+    u0, u1, u2, u3 = ua
+    c0, c1, c2, c3 = uc
+    hh = 0.5 * h
+    cos, sin = math.cos, math.sin
+    for _ in range(nsub):
+        m0 = c0 + (u0 - c0) * lr
+        m1 = c1 + (u1 - c1) * lr
+        m2 = c2 + (u2 - c2) * lr
+        m3 = c3 + (u3 - c3) * lt
+        ca, sa = cos(al), sin(al)
+        cb, sb = cos(be), sin(be)
+        cg, sg = cos(ga), sin(ga)
+        ax = u3 * (ca * sb * cg + sa * sg)
+        ay = u3 * (sa * sb * cg - ca * sg)
+        az = u3 * cb * cg - g
+        ad = (sg * u1 + cg * u2) / cb
+        bd = cg * u1 - sg * u2
+        gd = u0 + sb * ad
+        vxm, vym, vzm = vx + hh * ax, vy + hh * ay, vz + hh * az
+        alm, bem, gam = al + hh * ad, be + hh * bd, ga + hh * gd
+        ca, sa = cos(alm), sin(alm)
+        cb, sb = cos(bem), sin(bem)
+        cg, sg = cos(gam), sin(gam)
+        x, y, z = x + h * vxm, y + h * vym, z + h * vzm
+        vx = vx + h * (m3 * (ca * sb * cg + sa * sg))
+        vy = vy + h * (m3 * (sa * sb * cg - ca * sg))
+        vz = vz + h * (m3 * cb * cg - g)
+        ad = (sg * m1 + cg * m2) / cb
+        al = al + h * ad
+        be = be + h * (cg * m1 - sg * m2)
+        ga = ga + h * (m0 + sb * ad)
+        u0 = c0 + (u0 - c0) * er
+        u1 = c1 + (u1 - c1) * er
+        u2 = c2 + (u2 - c2) * er
+        u3 = c3 + (u3 - c3) * et
+    return [x, y, z, vx, vy, vz, al, be, ga, 0.0, 0.0, 0.0, 0.0], [u0, u1, u2, u3]
