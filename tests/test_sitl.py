@@ -174,8 +174,8 @@ def _event_time(child: Child, text: str) -> float:
     raise AssertionError(f"no SITL event {text!r}")
 
 
-def _flight_ok(sitl_stats: dict, control_stats: dict) -> None:
-    assert control_stats["result"] == "flight complete"
+def _flight_ok(sitl_stats: dict, control_stats: dict, result: str = "flight complete") -> None:
+    assert control_stats["result"] == result
     assert control_stats["balanced"], control_stats["modes"]
     assert control_stats["modes"][-3:] == ["WAITING", "SETTLING", "BALANCING"]
     assert sitl_stats["pendulum_released"] and not sitl_stats["pendulum_dropped"]
@@ -208,6 +208,19 @@ def test_hover_balances_in_lockstep_across_processes(procs):
     assert times["hand: released"] - times["hand: placed"] == pytest.approx(0.6, abs=0.006)
 
 
+def test_circle_balances_in_lockstep(procs):
+    sitl, port = procs.sitl("--lockstep", "--scenario", "circle")
+    ctl = procs.control(port, "--scenario", "circle", "--duration", "5")
+    assert ctl.finish(timeout=60, sig=None) == 0
+    cstats = stats_of(ctl, "control stats ")
+    sitl.finish(timeout=10)
+    sstats = stats_of(sitl)
+    assert cstats["modes"][-2:] == ["BALANCING", "CIRCLING"] and cstats["balanced"]
+    assert sstats["pendulum_released"] and not sstats["pendulum_dropped"]
+    # on the R = 0.1 m circle the pendulum leans inwards, but stays far from falling
+    assert 0.02 < sstats["state"]["pendulum_angle_rad"] < 0.2
+
+
 def test_lockstep_runs_are_deterministic(procs):
     results = []
     for _ in range(2):
@@ -222,17 +235,27 @@ def test_lockstep_runs_are_deterministic(procs):
         assert a[key] == b[key], key
 
 
-def test_hover_balances_on_the_wall_clock(procs):
-    sitl, port = procs.sitl(*HAND)
-    ctl = procs.control(port, "--duration", "3", "--disarm-on-exit", *HAND)
-    assert ctl.finish(timeout=60, sig=None) == 0
+def test_hover_balances_on_the_wall_clock_and_ctrl_c_disarms(procs):
+    sitl, port = procs.sitl("--mocap-port", "0", *HAND)
+    mport = int(re.search(r"mocap: udp (\d+)", sitl.lines[0]).group(1))
+    ctl = procs.control(
+        port, "--mocap", f"udpout:127.0.0.1:{mport}", "--duration", "60", "--disarm-on-exit", *HAND
+    )
+    ctl.wait_for(r"controller: BALANCING", timeout=30)
+    sitl.wait_for(r"hand: released the pendulum", timeout=5)
+    time.sleep(1.5)  # balancing on its own
+    assert ctl.finish(timeout=20, sig=signal.SIGINT) == 0
     cstats = stats_of(ctl, "control stats ")
+    assert any("setpoint stream (interrupted)" in line for line in ctl.lines)
+    assert any(line.endswith("] disarmed") for line in ctl.lines)
     sitl.wait_for(r"OFFBOARD -> DISARMED: disarmed", timeout=5)
     assert sitl.finish(timeout=10) == 0
     sstats = stats_of(sitl)
-    _flight_ok(sstats, cstats)
+    _flight_ok(sstats, cstats, "interrupted")
+    assert not any("FAILSAFE" in line for line in sitl.lines)  # disarmed before the timeout
     assert cstats["lockstep"] is False
     assert sstats["mode"] == "DISARMED" and sstats["flights"] == 1
+    assert sstats["udp"]["mocap"]["datagrams_out"] > 0 and cstats["mocap_rx"]["delivered"] > 0
     # ticks on the mocap clock: 50 Hz for the whole flight, none lost to scheduling
     span = cstats["ground_time_s"] - cstats["first_tick_s"]
     assert cstats["ticks"] == pytest.approx(span * 50 + 1, abs=1)
@@ -302,7 +325,7 @@ print(json.dumps(out))
 
 
 def test_plain_pymavlink_client_arms_flies_offboard_and_sees_frd_attitude(procs):
-    sitl, port = procs.sitl("--loss", "0")
+    sitl, port = procs.sitl("--loss", "0", "--set", "vehicle.telemetry_rate_hz=50")
     out = run_script(USER_CLIENT, str(port), "fly", timeout=30)
     mav_type, autopilot, base_mode, custom = out["heartbeat"]
     assert (mav_type, autopilot) == (2, 12)  # quadrotor, PX4
@@ -314,11 +337,12 @@ def test_plain_pymavlink_client_arms_flies_offboard_and_sees_frd_attitude(procs)
     roll0, pitch0, _ = out["before"]
     roll1, pitch1, _ = out["after_pitch"]
     roll2, pitch2, _ = out["after_roll"]
-    # 0.4 rad/s for 0.5 s is 0.2 rad; the rate loop lag and sampling take a little
-    assert 0.1 < pitch1 - pitch0 < 0.25
-    assert abs(roll1 - roll0) < 0.02
-    assert 0.1 < roll2 - roll1 < 0.25
-    assert abs(pitch2 - pitch0) < 0.06
+    # 0.4 rad/s for 0.5 s is 0.2 rad; the 20 ms uplink, the rate loop lag and the
+    # 50 Hz telemetry sampling take a little of it
+    assert 0.14 < pitch1 - pitch0 < 0.22
+    assert abs(roll1 - roll0) < 0.01
+    assert 0.14 < roll2 - roll1 < 0.22
+    assert abs(pitch2 - pitch0) < 0.04
     sitl.finish(timeout=10)
     assert stats_of(sitl)["vehicle_rx"]["rejected"] == 0
 
