@@ -14,6 +14,7 @@ the command is recorded for later projections.
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
@@ -158,21 +159,35 @@ DIAGNOSTIC_KEYS: tuple[str, ...] = (
 value does not apply, e.g. the circle errors while hovering)."""
 
 
-_EST_KEYS = tuple(f"est_{n}" for n in layout.STATE_NAMES)
 _M_R = layout.MEASURED_NAMES.index("r")
 _M_S = layout.MEASURED_NAMES.index("s")
 _C_MU = layout.CIRCLE_STATES.index("mu")
 _C_NU = layout.CIRCLE_STATES.index("nu")
 _N_ERR = layout.CIRCLE_STATES.index("q") + 1  # u, v, w, p, q
+# positions in DIAGNOSTIC_KEYS: step() stores the values in a list, diagnostics() names them
+_D_MODE = DIAGNOSTIC_KEYS.index("mode")
+_D_SEEN = DIAGNOSTIC_KEYS.index("pendulum_seen")
+_D_REJ = DIAGNOSTIC_KEYS.index("rejected_samples")
+_D_EST = slice(DIAGNOSTIC_KEYS.index("est_x"), DIAGNOSTIC_KEYS.index("est_x") + layout.N_STATES)
+_D_ERR = slice(DIAGNOSTIC_KEYS.index("x_err"), DIAGNOSTIC_KEYS.index("x_err") + 5)
+_D_CIRC = slice(DIAGNOSTIC_KEYS.index("u_err"), DIAGNOSTIC_KEYS.index("u_err") + 5)
+_D_NOM = slice(DIAGNOSTIC_KEYS.index("nom_x"), DIAGNOSTIC_KEYS.index("nom_x") + 5)
+_D_CMD = slice(DIAGNOSTIC_KEYS.index("cmd_omega_x"), DIAGNOSTIC_KEYS.index("cmd_omega_x") + 4)
+assert DIAGNOSTIC_KEYS[_D_EST] == tuple(f"est_{n}" for n in layout.STATE_NAMES)
+assert DIAGNOSTIC_KEYS[_D_ERR] == _ERROR_KEYS and DIAGNOSTIC_KEYS[_D_CIRC] == _CIRCLE_KEYS
+assert DIAGNOSTIC_KEYS[_D_NOM] == _NOMINAL_KEYS and DIAGNOSTIC_KEYS[_D_CMD] == _CMD_KEYS
+_NAN5 = (math.nan,) * 5
+_BALANCING, _CIRCLING = Mode.BALANCING, Mode.CIRCLING
 
 
-def _row(design) -> list[float]:
+def _row(design) -> tuple[float, ...]:
     """The single gain row of a one-input design, as floats."""
-    return [float(v) for v in design.K[0]]
+    return tuple(float(v) for v in design.K[0])
 
 
-def _dot(k: list[float], x: list[float]) -> float:
-    return sum(a * b for a, b in zip(k, x, strict=False))
+def _dot(k: tuple[float, ...], x) -> float:
+    """``sum(k_i x_i)``, summed left to right (the order matters to the last bit)."""
+    return sum(map(operator.mul, k, x))
 
 
 class PendulumController:
@@ -196,16 +211,24 @@ class PendulumController:
         h = self.hover
         self._kx, self._ky, self._kz = _row(h.x), _row(h.y), _row(h.z)
         self._khx, self._khy = _row(h.hold_x), _row(h.hold_y)
-        self._idx_x = layout.index(layout.HOVER_X_STATES)
-        self._idx_y = layout.index(layout.HOVER_Y_STATES)
-        self._idx_hx = layout.index(layout.HOLD_X_STATES)
-        self._idx_hy = layout.index(layout.HOLD_Y_STATES)
+        self._get_x = operator.itemgetter(*layout.index(layout.HOVER_X_STATES))
+        self._get_y = operator.itemgetter(*layout.index(layout.HOVER_Y_STATES))
+        self._get_hx = operator.itemgetter(*layout.index(layout.HOLD_X_STATES))
+        self._get_hy = operator.itemgetter(*layout.index(layout.HOLD_Y_STATES))
         if self.circle is not None:
             nom = self.nominal
-            self._kc = [[float(v) for v in r] for r in self.circle.K]
-            self._xc0 = [float(v) for v in nom.rotating_state(0.0)]
+            self._kc = tuple(tuple(float(v) for v in r) for r in self.circle.K)
+            self._xc0 = tuple(float(v) for v in nom.rotating_state(0.0))
             sp = config.setpoint
             self._center = (sp[0] - nom.radius, sp[1], sp[2])
+        # per-config constants of the hot path, bound once
+        self._L = plant.L
+        self._tau_rate = plant.tau_rate
+        self._yaw_gain = config.hover_tuning.yaw_gain
+        self._marker_tolerance = config.modes.marker_tolerance
+        self._setpoint = config.setpoint
+        lim = config.limits
+        self._limits = (lim.max_rate_xy, lim.max_rate_z, lim.a_min, lim.a_max)
         self.observer = Observer(plant, config.timing, config.observer)
         self.machine = ModeMachine(
             config.modes, config.circle_start if config.scenario == "circle" else None
@@ -221,10 +244,11 @@ class PendulumController:
         self._seen = False
         self._last_seen = -math.inf
         self._circle_t0 = math.nan
-        self._diag = dict.fromkeys(DIAGNOSTIC_KEYS, math.nan)
-        self._diag["mode"] = float(Mode.WAITING)
-        self._diag["pendulum_seen"] = 0.0
-        self._diag["rejected_samples"] = 0.0
+        # the diagnostics' values in DIAGNOSTIC_KEYS order (see diagnostics())
+        self._dv = [math.nan] * len(DIAGNOSTIC_KEYS)
+        self._dv[_D_MODE] = float(Mode.WAITING)
+        self._dv[_D_SEEN] = 0.0
+        self._dv[_D_REJ] = 0.0
 
     def observe(self, sample: MocapSample) -> None:
         """Take one motion-capture sample (frame O, quaternion body to O, w first).
@@ -233,27 +257,21 @@ class PendulumController:
         is dropped and counted in the ``rejected_samples`` diagnostic; a missing marker
         (NaN) is normal and only means no pendulum is seen.
         """
-        p, q = sample.position, sample.quaternion
+        t, p, q = sample.t, sample.position, sample.quaternion
         qn = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
         if not (
-            math.isfinite(sample.t)
+            math.isfinite(t)
             and math.isfinite(p[0] + p[1] + p[2])
             and math.isfinite(qn)
             and qn > 1e-12
         ):
-            self._diag["rejected_samples"] += 1.0
+            self._dv[_D_REJ] += 1.0
             return
-        meas, seen = measure(
-            sample.position,
-            sample.quaternion,
-            sample.marker,
-            self.config.plant,
-            self.config.modes.marker_tolerance,
-        )
-        self.observer.update(sample.t, meas, seen)
+        meas, seen = measure(p, q, sample.marker, self.config.plant, self._marker_tolerance)
+        self.observer.update(t, meas, seen)
         self._meas, self._seen = meas, seen
         if seen:
-            self._last_seen = sample.t
+            self._last_seen = t
 
     @property
     def mode(self) -> Mode:
@@ -264,79 +282,79 @@ class PendulumController:
         """Return the command to send at ground time ``t`` [s] (acting at t + latency)."""
         g = self._g
         obs = self.observer
-        d = self._diag
-        if not obs.initialised:  # nothing measured yet: level, hover thrust
+        dv = self._dv
+        if obs.t is None:  # nothing measured yet: level, hover thrust
             cmd = (0.0, 0.0, 0.0, g)
             obs.record_command(t + self._latency, cmd)
-            d["cmd_omega_x"], d["cmd_omega_y"], d["cmd_omega_z"], d["cmd_a"] = cmd
+            dv[_D_CMD] = cmd
             return Command(*cmd)
         t_act = t + self._latency
         xs = obs.project(t_act)
-        sp = self.config.setpoint
+        sp = self._setpoint
         meas = self._meas
+        seen = self._seen
         r_m, s_m = meas[_M_R], meas[_M_S]
         angle = math.nan
-        if self._seen:
-            L = self.config.plant.L
+        if seen:
+            L = self._L
             angle = math.acos(max(-1.0, min(1.0, math.sqrt(max(0.0, L * L - r_m**2 - s_m**2)) / L)))
-        prev = self.machine.mode
-        mode = self.machine.update(ModeInputs(t, self._seen, self._last_seen, r_m, s_m, angle))
-        if mode is Mode.CIRCLING and prev is not Mode.CIRCLING:
+        machine = self.machine
+        prev = machine.mode
+        mode = machine.update(ModeInputs(t, seen, self._last_seen, r_m, s_m, angle))
+        if mode is _CIRCLING and prev is not _CIRCLING:
             self._circle_t0 = t
-        for k in _CIRCLE_KEYS:
-            d[k] = math.nan
         ex, ey, ez = xs[layout.I_X] - sp[0], xs[layout.I_Y] - sp[1], xs[layout.I_Z] - sp[2]
         beta, gamma, alpha = xs[layout.I_BETA], xs[layout.I_GAMMA], xs[layout.I_ALPHA]
-        alpha_dot = -self.config.hover_tuning.yaw_gain * alpha
-        if mode is Mode.CIRCLING:
-            wx, wy, wz, a = self._circle_law(xs, t_act, alpha_dot, d)
+        alpha_dot = -self._yaw_gain * alpha
+        if mode is _CIRCLING:
+            wx, wy, wz, a = self._circle_law(xs, t_act, alpha_dot, dv)
         else:
             err = list(xs)
             err[layout.I_X], err[layout.I_Y], err[layout.I_Z] = ex, ey, ez
-            if mode is Mode.BALANCING:
-                bd = -_dot(self._kx, [err[i] for i in self._idx_x])
-                gd = -_dot(self._ky, [err[i] for i in self._idx_y])
+            if mode is _BALANCING:
+                bd = -_dot(self._kx, self._get_x(err))
+                gd = -_dot(self._ky, self._get_y(err))
             else:
-                bd = -_dot(self._khx, [err[i] for i in self._idx_hx])
-                gd = -_dot(self._khy, [err[i] for i in self._idx_hy])
-            a = g - (self._kz[0] * ez + self._kz[1] * xs[layout.I_VZ])
+                bd = -_dot(self._khx, self._get_hx(err))
+                gd = -_dot(self._khy, self._get_hy(err))
+            kz = self._kz
+            a = g - (kz[0] * ez + kz[1] * xs[layout.I_VZ])
             wx, wy, wz = body_rates_from_euler_rates(beta, gamma, alpha_dot, bd, gd)
-            d["nom_x"], d["nom_y"], d["nom_z"], d["nom_r"], d["nom_s"] = (*sp, 0.0, 0.0)
-            d["x_err"], d["y_err"], d["z_err"] = ex, ey, ez
-            d["r_err"], d["s_err"] = xs[layout.I_R], xs[layout.I_S]
-        lim = self.config.limits
-        mx, mz = lim.max_rate_xy, lim.max_rate_z
+            dv[_D_NOM] = (*sp, 0.0, 0.0)
+            dv[_D_ERR] = (ex, ey, ez, xs[layout.I_R], xs[layout.I_S])
+            dv[_D_CIRC] = _NAN5
+        mx, mz, a_min, a_max = self._limits
         wx = mx if wx > mx else (-mx if wx < -mx else wx)
         wy = mx if wy > mx else (-mx if wy < -mx else wy)
         wz = mz if wz > mz else (-mz if wz < -mz else wz)
-        a = lim.a_max if a > lim.a_max else (lim.a_min if a < lim.a_min else a)
+        a = a_max if a > a_max else (a_min if a < a_min else a)
         cmd = (wx, wy, wz, a)
         obs.record_command(t_act, cmd)
-        d["mode"] = float(int(mode))
-        d["pendulum_seen"] = 1.0 if self._seen else 0.0
-        for key, v in zip(_EST_KEYS, xs, strict=True):
-            d[key] = v
-        d["cmd_omega_x"], d["cmd_omega_y"], d["cmd_omega_z"], d["cmd_a"] = cmd
+        dv[_D_MODE] = float(int(mode))
+        dv[_D_SEEN] = 1.0 if seen else 0.0
+        dv[_D_EST] = xs
+        dv[_D_CMD] = cmd
         return Command(wx, wy, wz, a)
 
     def _circle_law(
-        self, xs: list[float], t_act: float, alpha_dot: float, d: dict[str, float]
+        self, xs: list[float], t_act: float, alpha_dot: float, dv: list[float]
     ) -> tuple[float, float, float, float]:
         nom = self.nominal
         assert nom is not None
         tau_c = t_act - self._circle_t0  # time on the circle
-        theta = nom.omega * tau_c
-        xc = to_rotating(xs, theta, nom.omega, self._center)
-        err = [a - b for a, b in zip(xc, self._xc0, strict=False)]
-        k = self._kc
-        mu_dot, nu_dot = -_dot(k[0], err), -_dot(k[1], err)
-        a = nom.a0 - _dot(k[2], err)
+        omega = nom.omega
+        theta = omega * tau_c
+        xc = to_rotating(xs, theta, omega, self._center)
+        err = list(map(operator.sub, xc, self._xc0))
+        k0, k1, k2 = self._kc
+        mu_dot, nu_dot = -_dot(k0, err), -_dot(k1, err)
+        a = nom.a0 - _dot(k2, err)
         alpha, beta, gamma = xs[layout.I_ALPHA], xs[layout.I_BETA], xs[layout.I_GAMMA]
         wx, wy = body_rates_from_w_rates(
-            alpha, beta, gamma, xc[_C_MU], xc[_C_NU], mu_dot, nu_dot, theta, nom.omega
+            alpha, beta, gamma, xc[_C_MU], xc[_C_NU], mu_dot, nu_dot, theta, omega
         )
         wz = yaw_rate_hold(beta, gamma, wy, alpha_dot)
-        tau = self.config.plant.tau_rate
+        tau = self._tau_rate
         if tau > 0.0:
             # lead for the on-board rate lag: the nominal rates turn at Omega, so a
             # first-order loop would trail them; add tau * d/dt of the nominal rates
@@ -348,14 +366,15 @@ class PendulumController:
         cx, cy, cz = self._center
         nx, ny = cx + nom.radius * c, cy + nom.radius * s
         nr, ns = nom.p0 * c, nom.p0 * s
-        d["nom_x"], d["nom_y"], d["nom_z"], d["nom_r"], d["nom_s"] = nx, ny, cz, nr, ns
-        d["x_err"], d["y_err"], d["z_err"] = (
+        dv[_D_NOM] = (nx, ny, cz, nr, ns)
+        dv[_D_ERR] = (
             xs[layout.I_X] - nx,
             xs[layout.I_Y] - ny,
             xs[layout.I_Z] - cz,
+            xs[layout.I_R] - nr,
+            xs[layout.I_S] - ns,
         )
-        d["r_err"], d["s_err"] = xs[layout.I_R] - nr, xs[layout.I_S] - ns
-        d["u_err"], d["v_err"], d["w_err"], d["p_err"], d["q_err"] = err[:_N_ERR]
+        dv[_D_CIRC] = err[:_N_ERR]
         return wx, wy, wz, a
 
     def diagnostics(self) -> Mapping[str, float]:
@@ -366,6 +385,7 @@ class PendulumController:
         ``est_<name>`` the projected estimate used by the law (at t + latency); ``*_err``
         the errors from the nominal (the paper's r~, s~, x~, y~; on the circle also p~,
         q~, u~, v~, w~); ``nom_*`` the nominal vehicle position and pendulum offset in O;
-        ``cmd_*`` the command sent.
+        ``cmd_*`` the command sent. A new dict on every call (the values are kept in a
+        list in key order, so :meth:`step` does not build one).
         """
-        return dict(self._diag)
+        return dict(zip(DIAGNOSTIC_KEYS, self._dv, strict=True))
