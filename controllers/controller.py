@@ -23,6 +23,7 @@ from . import layout
 from .conversion import body_rates_from_w_rates, to_rotating, yaw_rate_hold
 from .dynamics import body_rates_from_euler_rates
 from .interface import Command, MocapSample
+from .layout import I_ALPHA, I_BETA, I_GAMMA, I_R, I_S, I_VZ, I_X, I_Y, I_Z
 from .lqr import circle_design, hover_design
 from .modes import Mode, ModeInputs, ModeMachine
 from .nominal import CircleNominal, circle_nominal
@@ -303,14 +304,14 @@ class PendulumController:
         mode = machine.update(ModeInputs(t, seen, self._last_seen, r_m, s_m, angle))
         if mode is _CIRCLING and prev is not _CIRCLING:
             self._circle_t0 = t
-        ex, ey, ez = xs[layout.I_X] - sp[0], xs[layout.I_Y] - sp[1], xs[layout.I_Z] - sp[2]
-        beta, gamma, alpha = xs[layout.I_BETA], xs[layout.I_GAMMA], xs[layout.I_ALPHA]
+        ex, ey, ez = xs[I_X] - sp[0], xs[I_Y] - sp[1], xs[I_Z] - sp[2]
+        beta, gamma, alpha = xs[I_BETA], xs[I_GAMMA], xs[I_ALPHA]
         alpha_dot = -self._yaw_gain * alpha
         if mode is _CIRCLING:
             wx, wy, wz, a = self._circle_law(xs, t_act, alpha_dot, dv)
         else:
             err = list(xs)
-            err[layout.I_X], err[layout.I_Y], err[layout.I_Z] = ex, ey, ez
+            err[I_X], err[I_Y], err[I_Z] = ex, ey, ez
             if mode is _BALANCING:
                 bd = -_dot(self._kx, self._get_x(err))
                 gd = -_dot(self._ky, self._get_y(err))
@@ -318,10 +319,10 @@ class PendulumController:
                 bd = -_dot(self._khx, self._get_hx(err))
                 gd = -_dot(self._khy, self._get_hy(err))
             kz = self._kz
-            a = g - (kz[0] * ez + kz[1] * xs[layout.I_VZ])
+            a = g - (kz[0] * ez + kz[1] * xs[I_VZ])
             wx, wy, wz = body_rates_from_euler_rates(beta, gamma, alpha_dot, bd, gd)
             dv[_D_NOM] = (*sp, 0.0, 0.0)
-            dv[_D_ERR] = (ex, ey, ez, xs[layout.I_R], xs[layout.I_S])
+            dv[_D_ERR] = (ex, ey, ez, xs[I_R], xs[I_S])
             dv[_D_CIRC] = _NAN5
         mx, mz, a_min, a_max = self._limits
         wx = mx if wx > mx else (-mx if wx < -mx else wx)
@@ -349,7 +350,7 @@ class PendulumController:
         k0, k1, k2 = self._kc
         mu_dot, nu_dot = -_dot(k0, err), -_dot(k1, err)
         a = nom.a0 - _dot(k2, err)
-        alpha, beta, gamma = xs[layout.I_ALPHA], xs[layout.I_BETA], xs[layout.I_GAMMA]
+        alpha, beta, gamma = xs[I_ALPHA], xs[I_BETA], xs[I_GAMMA]
         wx, wy = body_rates_from_w_rates(
             alpha, beta, gamma, xc[_C_MU], xc[_C_NU], mu_dot, nu_dot, theta, omega
         )
@@ -368,11 +369,11 @@ class PendulumController:
         nr, ns = nom.p0 * c, nom.p0 * s
         dv[_D_NOM] = (nx, ny, cz, nr, ns)
         dv[_D_ERR] = (
-            xs[layout.I_X] - nx,
-            xs[layout.I_Y] - ny,
-            xs[layout.I_Z] - cz,
-            xs[layout.I_R] - nr,
-            xs[layout.I_S] - ns,
+            xs[I_X] - nx,
+            xs[I_Y] - ny,
+            xs[I_Z] - cz,
+            xs[I_R] - nr,
+            xs[I_S] - ns,
         )
         dv[_D_CIRC] = err[:_N_ERR]
         return wx, wy, wz, a

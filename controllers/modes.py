@@ -96,32 +96,32 @@ class ModeMachine:
 
     def update(self, m: ModeInputs) -> Mode:
         """Advance the machine with the inputs at time ``m.t``; return the mode."""
+        t, seen, last_seen, r_err, s_err, angle = m  # unpacking beats field access
         tu = self.tuning
         mode = self.mode
-        upright = (
-            m.pendulum_seen
-            and abs(m.r_err) < tu.engage_threshold
-            and abs(m.s_err) < tu.engage_threshold
-        )
-        if mode is Mode.WAITING:
+        if mode is _DROPPED:  # latched
+            return mode
+        thr = tu.engage_threshold
+        upright = seen and abs(r_err) < thr and abs(s_err) < thr
+        if mode is _WAITING:
             if upright:
-                mode = self._enter(Mode.SETTLING, m.t)
-        if mode is Mode.SETTLING:
+                mode = self._enter(_SETTLING, t)
+        if mode is _SETTLING:
             if not upright:
-                return self._enter(Mode.WAITING, m.t)
-            if m.t - self.since >= tu.engage_hold_time:
-                mode = self._enter(Mode.BALANCING, m.t)
+                return self._enter(_WAITING, t)
+            if t - self.since >= tu.engage_hold_time:
+                mode = self._enter(_BALANCING, t)
             else:
                 return mode
-        if mode.balancing:
-            lost = m.t - m.last_seen > tu.marker_timeout
-            fallen = m.pendulum_seen and m.angle > tu.drop_angle
+        if mode is _BALANCING or mode is _CIRCLING:
+            lost = t - last_seen > tu.marker_timeout
+            fallen = seen and angle > tu.drop_angle
             if lost or fallen:
-                return self._enter(Mode.DROPPED, m.t)
-            if (
-                mode is Mode.BALANCING
-                and self.circle_start is not None
-                and m.t >= self.circle_start
-            ):
-                return self._enter(Mode.CIRCLING, m.t)
+                return self._enter(_DROPPED, t)
+            if mode is _BALANCING and self.circle_start is not None and t >= self.circle_start:
+                return self._enter(_CIRCLING, t)
         return mode
+
+
+_WAITING, _SETTLING, _BALANCING = Mode.WAITING, Mode.SETTLING, Mode.BALANCING
+_CIRCLING, _DROPPED = Mode.CIRCLING, Mode.DROPPED

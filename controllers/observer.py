@@ -44,6 +44,8 @@ _VEHICLE = layout.index(("x", "y", "z", "vx", "vy", "vz", "alpha", "beta", "gamm
 _VEHICLE_MEAS = layout.index(("x", "y", "z", "alpha", "beta", "gamma"))
 _PEND = (layout.I_R, layout.I_S, layout.I_RD, layout.I_SD)
 _I_R, _I_S, _I_RD, _I_SD = _PEND
+_I_X, _I_Y, _I_Z = layout.I_X, layout.I_Y, layout.I_Z
+_I_ALPHA, _I_BETA, _I_GAMMA = layout.I_ALPHA, layout.I_BETA, layout.I_GAMMA
 _J_ALPHA = layout.MEASURED_NAMES.index("alpha")
 _J_R = layout.MEASURED_NAMES.index("r")
 _J_S = layout.MEASURED_NAMES.index("s")
@@ -357,20 +359,21 @@ class Observer:
         if t < self.t:
             return  # out-of-order sample: older than the estimate, drop it
         xs = self._x
+        t = float(t)
         pend = self.pendulum_valid and self._pendulum_ok(xs)
-        xs, self._ua = self._propagate(xs, self._ua, self.t, float(t), pend)
+        xs, self._ua = self._propagate(xs, self._ua, self.t, t, pend)
         full = pendulum_seen and pend
         # innovation of (x, y, z, alpha, beta, gamma[, r, s]); alpha wrapped to [-pi, pi]
-        ia = meas[_J_ALPHA] - xs[layout.I_ALPHA]
+        ia = meas[_J_ALPHA] - xs[_I_ALPHA]
         if ia > math.pi or ia < -math.pi:
             ia = ia - _TWO_PI * round(ia / _TWO_PI)
         innov = [
-            meas[0] - xs[layout.I_X],
-            meas[1] - xs[layout.I_Y],
-            meas[2] - xs[layout.I_Z],
+            meas[0] - xs[_I_X],
+            meas[1] - xs[_I_Y],
+            meas[2] - xs[_I_Z],
             ia,
-            meas[4] - xs[layout.I_BETA],
-            meas[5] - xs[layout.I_GAMMA],
+            meas[4] - xs[_I_BETA],
+            meas[5] - xs[_I_GAMMA],
         ]
         if full:
             innov.append(meas[_J_R] - xs[_I_R])
@@ -385,11 +388,11 @@ class Observer:
                 xs[_I_R] = xs[_I_S] = xs[_I_RD] = xs[_I_SD] = 0.0
             # else: marker missed once, keep the propagated pendulum estimate
         self.pendulum_valid = pendulum_seen or pend
-        a = xs[layout.I_ALPHA]
+        a = xs[_I_ALPHA]
         if a > math.pi or a < -math.pi:
-            xs[layout.I_ALPHA] = a - _TWO_PI * round(a / _TWO_PI)
+            xs[_I_ALPHA] = a - _TWO_PI * round(a / _TWO_PI)
         self._x = xs
-        self.t = float(t)
+        self.t = t
 
     def project(self, t: float) -> list[float]:
         """The estimate projected to time ``t`` [s] with the recorded inputs (VI-A).
