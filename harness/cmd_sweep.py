@@ -53,6 +53,7 @@ def _float(option: str, text: str | None) -> float | None:
 
 
 def _sweep(args: argparse.Namespace) -> int:
+    import signal
     import sys
 
     from flypend.harness.cmd_run import scenario_overrides
@@ -89,6 +90,11 @@ def _sweep(args: argparse.Namespace) -> int:
         f" of {config.scenario} ({config.duration_s:g} s) on {where} -> {out}",
         flush=True,
     )
+
+    def _terminate(signum, frame):  # SIGTERM: stop as cleanly as on Ctrl-C
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         res = run_sweep(
             config,
@@ -105,6 +111,8 @@ def _sweep(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     axes = config.grid.varying() or ("loss",)
     head = "  ".join(f"{a:>8}" for a in axes)
     print(f"{head}  runs  success  [Wilson 95 %]")

@@ -405,8 +405,15 @@ def _worker_runner():
     return runner
 
 
-def _init_worker() -> None:
-    """ProcessPoolExecutor initializer: build the FMU instance before the first run."""
+def _watch_parent(parent: int, period_s: float = 0.5) -> None:
+    while os.getppid() == parent:
+        time.sleep(period_s)
+    os._exit(1)  # the sweep died (e.g. SIGKILL): do not linger as an orphan
+
+
+def _init_worker(parent: int) -> None:
+    """ProcessPoolExecutor initializer: watch the parent, build the FMU instance."""
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
     _worker_runner().plant  # noqa: B018  (instantiates the FMU)
 
 
@@ -643,7 +650,8 @@ def _dask_executor(address: str, workers: int):
             client = Client(address, timeout="10s")
         except (OSError, TimeoutError) as exc:
             raise SweepError(f"--dask {address}: cannot reach the scheduler ({exc})") from None
-    slots = max(1, sum(client.nthreads().values()))
+    # worker threads now, or --workers for a cluster that is still scaling up
+    slots = max(workers, sum(client.nthreads().values()))
 
     def close() -> None:
         client.close()
@@ -679,9 +687,10 @@ def _execute(
             max_workers=workers,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init_worker,
+            initargs=(os.getpid(),),
         )
-        slots, close = workers, executor.shutdown
-    window = 2 * slots  # bounded in flight: flat memory, prompt stop on a kill
+        slots = workers
+    window = 2 * max(slots, 1)  # bounded in flight: flat memory, prompt stop on a kill
     pending: dict[cf.Future, tuple[Cell, int]] = {}
     queue = iter(todo)
     try:

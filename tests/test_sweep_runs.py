@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -44,6 +45,18 @@ def _comparable(rows):
     """Rows without the wall time, sorted by cell and replicate."""
     out = [tuple(r[c] for c in RUN_COLUMNS if c != "wall_time_s") for r in rows]
     return sorted(out, key=lambda t: tuple(-1.0 if v is None else v for v in t[:5]))
+
+
+def _group_alive(pgid: int) -> bool:
+    """Any live (non-zombie) process in process group ``pgid`` (Linux /proc)."""
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == pgid and fields[0] != "Z":
+            return True
+    return False
 
 
 @pytest.fixture(scope="module")
@@ -108,12 +121,31 @@ def test_two_workers_give_the_same_runs(reference, tmp_path):
     assert _comparable(read_runs(tmp_path / "runs.csv")) == _comparable(read_runs(out / "runs.csv"))
 
 
-def test_dask_local_cluster_gives_the_same_runs(reference, tmp_path):
-    pytest.importorskip("distributed")
+@pytest.mark.parametrize("where", ["local", "address"])
+def test_dask_gives_the_same_runs(reference, tmp_path, where):
+    distributed = pytest.importorskip("distributed")
     out, _ = reference
-    res = run_sweep(_config(), tmp_path, workers=2, dask="local", progress=False, figures=False)
+    if where == "local":  # run_sweep makes its own loopback LocalCluster
+        res = run_sweep(_config(), tmp_path, workers=2, dask="local", progress=False)
+    else:  # an existing cluster, reached by its scheduler address
+        with distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            host="127.0.0.1",
+        ) as cluster:
+            res = run_sweep(
+                _config(), tmp_path, dask=cluster.scheduler_address, progress=False, figures=False
+            )
     assert res.ran == 12
     assert _comparable(read_runs(tmp_path / "runs.csv")) == _comparable(read_runs(out / "runs.csv"))
+
+
+def test_dask_missing_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import fails
+    with pytest.raises(SweepError, match=r"pip install 'flypend\[dask\]'"):
+        run_sweep(_config(), tmp_path, workers=2, dask="local", progress=False)
 
 
 def test_resume_after_a_kill_loses_and_repeats_nothing(reference, tmp_path):
@@ -131,8 +163,16 @@ def test_resume_after_a_kill_loses_and_repeats_nothing(reference, tmp_path):
                 break
             time.sleep(0.01)
         assert proc.poll() is None, proc.stderr.read().decode()
-        os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its workers, no clean-up
+        os.kill(proc.pid, signal.SIGKILL)  # kill -9 the sweep: no clean-up at all
+        proc.wait()
+        # its worker processes notice and exit instead of lingering as orphans
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and _group_alive(proc.pid):
+            time.sleep(0.1)
+        assert not _group_alive(proc.pid), "worker processes outlived the killed sweep"
     finally:
+        if _group_alive(proc.pid):
+            os.killpg(proc.pid, signal.SIGKILL)  # only what this test started
         proc.wait()
         proc.stderr.close()
     before = read_runs(runs)
