@@ -377,17 +377,15 @@ class ControlClient:
 
     def _tick(self, g: float, with_heartbeat: bool) -> None:
         self.g = g
+        # one datagram per step, frames in the order they were packed (and signed):
+        # the SET_ATTITUDE_TARGET first, then mode/arm requests and the heartbeat
         frames = self.ground.tick(g)
-        cmd, rest = frames[0], frames[1:]
         if with_heartbeat:
             hb = self.ground.heartbeat()
-            rest.insert(0, hb)
+            frames.append(hb)
             for tx in self.transports[1:]:
                 tx.send(hb)
-        radio = self.transports[0]
-        for f in rest:
-            radio.send(f)
-        radio.send(cmd)  # the setpoint closes the step (lockstep)
+        self.transports[0].send(b"".join(frames))
         if not self.ticks:
             self.first_tick_g = g
         self.ticks += 1

@@ -46,13 +46,14 @@ With ``lockstep`` the vehicle clock T moves only in whole command periods
 2. A barrier is TIMESYNC with ``tc1 = 0`` and ``ts1 = T`` in ns, from the vehicle
    (1/1), sent on every connection after every frame due by T: "my clock is at T
    and you have everything up to T".
-3. The controller ticks once per new barrier at ground time T and sends its step's
-   frames, the SET_ATTITUDE_TARGET last: it closes the step.
-4. Each received SET_ATTITUDE_TARGET enters the emulated uplink at T; the SITL then
-   runs every event in (T, T + P] (plant, 200 Hz mocap, telemetry, heartbeats,
-   link arrivals at their virtual times, so latency and loss apply in virtual
-   time), sends what is due and the barrier for T + P. Other datagrams (COMMAND_LONG,
-   heartbeats) enter the uplink at T without advancing it.
+3. The controller ticks once per new barrier at ground time T and sends its step as
+   one datagram: SET_ATTITUDE_TARGET first, then any COMMAND_LONG and HEARTBEAT, in
+   the order they were packed (so signing time stamps stay increasing).
+4. Each received datagram whose first frame is a SET_ATTITUDE_TARGET enters the
+   emulated uplink at T; the SITL then runs every event in (T, T + P] (plant,
+   200 Hz mocap, telemetry, heartbeats, link arrivals at their virtual times, so
+   latency and loss apply in virtual time), sends what is due and the barrier for
+   T + P. Other datagrams enter the uplink at T without advancing it.
 5. If no command comes for ``lockstep_timeout_s`` of wall time (the controller
    died), the clock runs free on the wall clock, so the offboard-loss failsafe
    fires as on a real vehicle; the next command snaps T up to a multiple of P and
@@ -579,6 +580,7 @@ class SitlServer:
             self.radio.close()
             raise
         self.lockstep = vehicle.options.lockstep
+        self._free_since: tuple[float, float] | None = None
         self.steps = 0
         self.max_late_s = 0.0
         self._wall0 = time.monotonic()
@@ -656,7 +658,9 @@ class SitlServer:
                     n_cmd += 1
                     self._command_step(data)
                 else:
-                    self.v.advance_to(max(self.v.t, t_of()))
+                    if not self.lockstep or self._free_since is not None:
+                        self.v.advance_to(max(self.v.t, t_of()))
+                    # (stepping: it enters at T; the events at T run with the next step)
                     self.v.receive(data)
         return n_cmd, got
 
@@ -706,7 +710,7 @@ class SitlServer:
         v = self.v
         socks = [p.sock for p in self._ports()]
         timeout = v.options.lockstep_timeout_s
-        self._free_since: tuple[float, float] | None = None
+        self._free_since = None
         self._last_cmd_wall = -math.inf
         stepping = False
         next_discovery = 0.0

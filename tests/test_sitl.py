@@ -186,9 +186,11 @@ def _flight_ok(sitl_stats: dict, control_stats: dict, result: str = "flight comp
 # --- the hover scenario across the process boundary -------------------------------------
 
 
-def test_hover_balances_in_lockstep_across_processes(procs):
-    sitl, port = procs.sitl("--lockstep")
-    ctl = procs.control(port, "--duration", "6")
+def test_hover_balances_in_lockstep_across_processes_signed(procs, tmp_path):
+    keyfile = tmp_path / "key"
+    keyfile.write_text(os.urandom(32).hex())
+    sitl, port = procs.sitl("--lockstep", "--signing-key", str(keyfile))
+    ctl = procs.control(port, "--duration", "6", "--signing-key", str(keyfile))
     assert ctl.finish(timeout=60, sig=None) == 0
     cstats = stats_of(ctl, "control stats ")
     sitl.wait_for(r"hand: released the pendulum", timeout=5)
@@ -198,7 +200,9 @@ def test_hover_balances_in_lockstep_across_processes(procs):
     assert cstats["lockstep"] is True
     # one plant step of one command period per command received, nothing else
     assert sstats["lockstep_steps"] == cstats["ticks"]
+    # every signed frame verified, both ways
     assert sstats["vehicle_rx"]["rejected"] == 0 and sstats["vehicle_rx"]["corrupted"] == 0
+    assert cstats["radio_rx"]["rejected"] == 0 and cstats["mocap_rx"]["rejected"] == 0
     # the pendulum was placed place_at_s = 4.25 s after OFFBOARD and held 0.6 s
     times = {
         name: _event_time(sitl, name)
