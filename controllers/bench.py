@@ -2,9 +2,11 @@
 
 Drives :class:`~flypend.controllers.controller.PendulumController` through the closed
 loop of :mod:`flypend.controllers.sim` (200 Hz observe, 50 Hz step) while timing each
-call, and prints the mean and 99th percentile per call in microseconds (median, robust to a
-loaded machine; and the 99th percentile) and the real-time factor the controller alone
-would allow at 200 Hz observe + 50 Hz step.
+call. The run is repeated ``--repeat`` times; for each scenario it prints, per call in
+microseconds, the median (the best of the repeats: on a busy machine the least disturbed
+run is the closest to the unloaded figure) and the 99th percentile of that run, then the
+controller's wall time per simulated second (sum of all its calls, best repeat) and the
+real-time factor the controller alone would allow.
 """
 
 from __future__ import annotations
@@ -54,29 +56,37 @@ class _Timed:
         return self.inner.diagnostics()
 
 
+def _run_once(cfg: ControllerConfig, seconds: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-call wall times [us] of observe and step over one simulated run."""
+    timed = _Timed(PendulumController(cfg))
+    x0 = np.zeros(layout.N_STATES)
+    x0[layout.I_Z], x0[layout.I_R] = 1.0, 0.005
+    simulate(timed, x0, seconds, tau_rate=cfg.plant.tau_rate, noise=1e-3)
+    return np.array(timed.observe_s) * 1e6, np.array(timed.step_s) * 1e6
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark for both scenarios and print the figures."""
     ap = argparse.ArgumentParser(prog="python -m flypend.controllers.bench")
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated time per scenario")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per scenario (best reported)")
     args = ap.parse_args(argv)
+    if not args.seconds > 0.0 or args.repeat < 1:
+        raise ValueError("--seconds must be > 0 and --repeat >= 1")
     modes = ModeTuning(engage_hold_time=0.0)
     configs = {
         "hover": ControllerConfig(modes=modes),
         "circle": ControllerConfig(scenario="circle", radius=0.1, circle_start=1.0, modes=modes),
     }
     for name, cfg in configs.items():
-        timed = _Timed(PendulumController(cfg))
-        x0 = np.zeros(layout.N_STATES)
-        x0[layout.I_Z], x0[layout.I_R] = 1.0, 0.005
-        simulate(timed, x0, args.seconds, tau_rate=cfg.plant.tau_rate, noise=1e-3)
-        ob = np.array(timed.observe_s) * 1e6
-        st = np.array(timed.step_s) * 1e6
+        runs = [_run_once(cfg, args.seconds) for _ in range(args.repeat)]
+        ob, st = min(runs, key=lambda r: np.median(r[0]) + np.median(r[1]))
         om, sm = np.median(ob), np.median(st)
-        per_s = (om * cfg.timing.mocap_rate + sm * cfg.timing.command_rate) * 1e-6
+        per_s = min((o.sum() + s.sum()) * 1e-3 / args.seconds for o, s in runs)  # ms
         print(
             f"{name:7s} observe median {om:5.1f} us (p99 {np.percentile(ob, 99):6.1f})  "
             f"step median {sm:5.1f} us (p99 {np.percentile(st, 99):6.1f})  "
-            f"controller alone: {1.0 / per_s:5.0f}x real time"
+            f"controller {per_s:4.2f} ms per simulated s: {1e3 / per_s:5.0f}x real time"
         )
     return 0
 
