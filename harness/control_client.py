@@ -476,7 +476,8 @@ class ControlClient:
                     if hb is None
                     else "lockstep barrier (TIMESYNC)"
                     if self.lockstep
-                    else "motion capture (ATT_POS_MOCAP)"
+                    else "motion capture (ATT_POS_MOCAP from system "
+                    f"{self.options.mocap_system}; a real vehicle needs --mocap URL)"
                 )
                 raise ClientError(f"no {missing} from the vehicle within {self.options.wait_s:g} s")
             self._drain(q, 0.05)
