@@ -225,6 +225,24 @@ def test_circle_balances_in_lockstep(procs):
     assert 0.02 < sstats["state"]["pendulum_angle_rad"] < 0.2
 
 
+def test_lockstep_sitl_serves_a_second_flight_after_a_pause(procs):
+    sitl, port = procs.sitl("--lockstep", *HAND)
+    first = procs.control(port, "--duration", "2.5", "--disarm-on-exit", *HAND)
+    assert first.finish(timeout=60, sig=None) == 0
+    # the controller went quiet: the clock ran free, so the disarm was handled
+    sitl.wait_for(r"the clock runs free", timeout=5)
+    sitl.wait_for(r"OFFBOARD -> DISARMED: disarmed", timeout=5)
+    assert any(line.endswith("] disarmed") for line in first.lines)
+    second = procs.control(port, "--duration", "2.5", *HAND)
+    assert second.finish(timeout=60, sig=None) == 0
+    sitl.wait_for(r"lockstep: commands again, stepping", timeout=1)
+    sitl.wait_for(r"flight 2: released from the stand", timeout=1)
+    assert sitl.finish(timeout=10) == 0
+    cstats = stats_of(second, "control stats ")
+    _flight_ok(stats_of(sitl), cstats)
+    assert cstats["lockstep"] and cstats["first_tick_s"] == 0.0
+
+
 def test_lockstep_runs_are_deterministic(procs):
     results = []
     for _ in range(2):
