@@ -524,7 +524,9 @@ def _rk2_vehicle(
     """:func:`_rk2_pend` with the pendulum states held at zero (no pendulum estimated).
 
     The vehicle's derivatives do not depend on the pendulum, whose states the plain
-    loop zeroes after every stage, so its accelerations are not evaluated at all.
+    loop zeroes after every stage, so its accelerations are not evaluated at all. (The
+    one difference: the plain loop evaluates them once from the incoming state and so
+    raises a math domain error if that holds ``r^2 + s^2 > L^2``; this one does not.)
     """
     x, y, z, vx, vy, vz, al, be, ga = xs[:9]
     u0, u1, u2, u3 = ua
