@@ -81,10 +81,14 @@ def _sweep(args: argparse.Namespace) -> int:
         duration_s=_float("--duration", args.duration),
         outage_at_s=_float("--outage-at", args.outage_at),
         overrides=extra,
+        compensate_latency=args.compensate_latency,
     )
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.scenario).stem}"
     workers = _int("--workers", args.workers)
-    where = f"Dask {args.dask}" if args.dask else f"{workers or 'all'} worker(s)"
+    import os
+
+    n = workers or os.cpu_count() or 1
+    where = f"Dask {args.dask}" if args.dask else f"{n} worker{'s' if n > 1 else ''}"
     print(
         f"sweep: {len(config.grid.cells())} cells x {config.seeds} seeds = {config.n_runs} runs"
         f" of {config.scenario} ({config.duration_s:g} s) on {where} -> {out}",
@@ -137,7 +141,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="Monte Carlo robustness sweep over radio loss, bursts, latency and outages",
         description="Run every cell of the grid loss x burst x latency x outage --seeds times "
         "(seeds derived from one base seed), in parallel, resumably. Writes runs.csv (a row per "
-        "run as it ends), cells.csv (success rate with Wilson 95%% interval, error statistics), "
+        "run as it ends), cells.csv (success rate with Wilson 95 % interval, error statistics), "
         "sweep.json and figures/success.png (+ heatmap.png). Rerun the same command to resume.",
     )
     p.add_argument("--scenario", default="circle", help="hover, circle or a .toml (default circle)")
@@ -152,6 +156,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="LIST",
         help="one-way radio latency [s], both directions; closed loop = this + mocap 10 ms "
         "(default: the scenario's 0.02)",
+    )
+    p.add_argument(
+        "--compensate-latency",
+        action="store_true",
+        help="the controller's assumed command latency follows --latency (default: it keeps "
+        "the scenario's 20 ms, so --latency tests unmodelled latency)",
     )
     p.add_argument(
         "--outage",

@@ -80,6 +80,7 @@ __all__ = [
     "SweepResult",
     "bench_sweep",
     "build_config",
+    "format_bench",
     "iter_runs",
     "read_runs",
     "run_seed",
@@ -120,6 +121,7 @@ _SWEPT_KEYS = frozenset(
         for k in ("loss_rate", "burst_length", "latency_s")
     }
 )
+_COMPENSATED_KEY = "controller.timing.command_latency"
 _MANIFEST_FORMAT = "flypend-sweep/1"
 
 Cell = tuple[float, float, float, float]
@@ -208,6 +210,11 @@ class SweepConfig:
         Start of the uplink outage [s, simulation time].
     overrides : tuple of (str, value)
         Extra dotted scenario overrides (``duration_s`` among them, if given).
+    compensate_latency : bool
+        True: the controller's assumed command latency
+        (``controller.timing.command_latency``) follows each cell's ``latency``.
+        False (default): it keeps the scenario's assumption (20 ms), so a latency
+        axis measures robustness to latency the controller does not know about.
     """
 
     scenario: str
@@ -216,6 +223,7 @@ class SweepConfig:
     base_seed: int
     outage_at_s: float
     overrides: tuple[tuple[str, Any], ...] = ()
+    compensate_latency: bool = False
     _base: Any = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -229,8 +237,12 @@ class SweepConfig:
             or self.base_seed < 0
         ):
             raise SweepError(f"--seed must be an integer >= 0, got {self.base_seed!r}")
+        if not isinstance(self.compensate_latency, bool):
+            raise SweepError(
+                f"compensate_latency must be True or False, got {self.compensate_latency!r}"
+            )
         for key, _ in self.overrides:
-            if key in _SWEPT_KEYS:
+            if key in _SWEPT_KEYS or (self.compensate_latency and key == _COMPENSATED_KEY):
                 raise SweepError(
                     f"override {key} is set by the sweep itself; use --loss, --burst, "
                     "--latency, --outage or --seed"
@@ -280,6 +292,8 @@ class SweepConfig:
             out.append((f"{d}.latency_s", latency))
         window = ((self.outage_at_s, self.outage_at_s + outage),) if outage > 0 else ()
         out.append(("uplink.outages", window))
+        if self.compensate_latency:
+            out.append((_COMPENSATED_KEY, latency))
         return out
 
     def scenario_for(self, cell: Cell, replicate: int):
@@ -303,6 +317,7 @@ class SweepConfig:
             "seeds": self.seeds,
             "base_seed": self.base_seed,
             "outage_at_s": self.outage_at_s,
+            "compensate_latency": self.compensate_latency,
             "overrides": [[k, v] for k, v in self.overrides],
             "columns": list(RUN_COLUMNS),
             "scenario_config": self._base.to_dict() | {"seed": None},
@@ -322,6 +337,7 @@ def build_config(
     duration_s: float | None = None,
     outage_at_s: float | None = None,
     overrides: Sequence[tuple[str, Any]] = (),
+    compensate_latency: bool = False,
 ) -> SweepConfig:
     """Make a :class:`SweepConfig`; an axis given as None takes the scenario's value.
 
@@ -342,6 +358,9 @@ def build_config(
         Start of the outage [s]; default half the duration.
     overrides : sequence of (str, value)
         Extra dotted scenario overrides (``--set``).
+    compensate_latency : bool
+        Let the controller's assumed command latency follow the cell's latency
+        (see :class:`SweepConfig`).
     """
     from flypend.harness.scenario import load_scenario
 
@@ -366,7 +385,7 @@ def build_config(
         outage=(0.0,) if outage is None else tuple(outage),
     )
     start = base.duration_s / 2 if outage_at_s is None else float(outage_at_s)
-    return SweepConfig(str(scenario), grid, seeds, base_seed, start, tuple(ov))
+    return SweepConfig(str(scenario), grid, seeds, base_seed, start, tuple(ov), compensate_latency)
 
 
 def _cell_text(cell: Cell) -> str:
@@ -903,7 +922,8 @@ def bench_sweep(
     }
 
 
-def _format_bench(b: Mapping[str, Any]) -> str:
+def format_bench(b: Mapping[str, Any]) -> str:
+    """One line of :func:`bench_sweep` figures, for a terminal."""
     return (
         f"sweep bench: {b['runs']} runs of the {b['duration_s']:g} s {b['scenario']} on "
         f"{b['workers']} workers in {b['wall_s']:.1f} s: {b['runs_per_min']:.0f} runs/min, "
@@ -931,7 +951,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         duration_s=args.duration,
         dask=args.dask,
     )
-    print(json.dumps(b, indent=2) if args.json else _format_bench(b))
+    print(json.dumps(b, indent=2) if args.json else format_bench(b))
     return 0
 
 

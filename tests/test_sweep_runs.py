@@ -242,3 +242,22 @@ def test_long_loss_bursts_at_high_loss_drop_the_pendulum(tmp_path):
     cfg = build_config("circle", loss=(0.5,), burst=(10.0,), seeds=4, duration_s=6.0)
     res = run_sweep(cfg, tmp_path, workers=1, progress=False, figures=False)
     assert res.cells[0]["success_rate"] <= 0.25
+
+
+def test_unmodelled_latency_drops_the_pendulum_and_compensation_restores_it(tmp_path):
+    # 100 ms one-way radio latency (110 ms closed loop with the 10 ms mocap feed): the
+    # controller predicts its state 20 ms ahead by default, so 80 ms go unmodelled;
+    # told the true latency (--compensate-latency) its predictor covers it
+    rates = {}
+    for compensate in (False, True):
+        cfg = build_config(
+            "circle",
+            loss=(0.001,),
+            latency=(0.1,),
+            seeds=3,
+            duration_s=6.0,
+            compensate_latency=compensate,
+        )
+        res = run_sweep(cfg, tmp_path / str(compensate), workers=1, progress=False, figures=False)
+        rates[compensate] = res.cells[0]["success_rate"]
+    assert rates == {False: 0.0, True: 1.0}

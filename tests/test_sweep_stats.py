@@ -123,6 +123,17 @@ def test_cell_scenario_sets_both_directions_and_the_uplink_outage():
     assert sc.downlink.outages == ()
     assert sc.mocap.link.latency_s == 0.010  # closed loop = 0.010 + latency
     assert sc.duration_s == 8.0
+    assert sc.controller.timing.command_latency == 0.02  # the controller's own assumption
+    matched = build_config("circle", latency=(0.06,), compensate_latency=True)
+    sc = matched.scenario_for(matched.grid.cells()[0], 0)
+    assert sc.controller.timing.command_latency == 0.06
+    assert matched.manifest()["compensate_latency"] is True
+    with pytest.raises(SweepError, match="set by the sweep itself"):
+        build_config(
+            "circle",
+            compensate_latency=True,
+            overrides=(("controller.timing.command_latency", 0.03),),
+        )
 
 
 def test_axes_left_open_take_the_scenario_values():
