@@ -37,6 +37,7 @@ def _control(args: argparse.Namespace) -> int:
         vehicle_system=args.vehicle_system,
         mocap_system=args.mocap_system,
         wait_s=args.wait,
+        log_path=args.log,
     )
     radio = _open(args.connect, args.baud)
     mocap = None
@@ -107,5 +108,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--wait", type=_positive, default=30.0, metavar="S", help="wait for the vehicle (s)"
     )
+    p.add_argument("--log", metavar="CSV", help="write one row per controller tick to CSV")
     add_scenario_options(p)
     p.set_defaults(func=_control)

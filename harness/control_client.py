@@ -30,6 +30,7 @@ barrier time and the client ticks once per barrier.
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import queue
@@ -40,7 +41,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Literal, TextIO
 
-from flypend.controllers.controller import PendulumController
+from flypend.controllers.controller import DIAGNOSTIC_KEYS, PendulumController
 from flypend.controllers.interface import Command, Controller, MocapSample
 from flypend.controllers.modes import Mode
 from flypend.harness.ground import GroundNode
@@ -56,6 +57,7 @@ __all__ = [
     "FrameSplitter",
     "GroundClock",
     "ClientError",
+    "LOG_COLUMNS",
 ]
 
 MSGID_ATT_POS_MOCAP = 138
@@ -63,6 +65,11 @@ MSGID_PENDULUM_MARKER = 48100
 MSGID_TIMESYNC = 111
 MAV_MODE_FLAG_HIL_ENABLED = 32
 _mod = _dialect.mavlink()
+
+#: Columns of the ``--log`` CSV, one row per tick: ground time [s], whether the
+#: vehicle reports armed and offboard, then the controller's diagnostics (mode,
+#: estimates, errors, nominal, command; SI units, frame O, body FLU).
+LOG_COLUMNS: tuple[str, ...] = ("t", "vehicle_armed", "vehicle_offboard", *DIAGNOSTIC_KEYS)
 
 
 class ClientError(RuntimeError):
@@ -198,6 +205,8 @@ class ClientOptions:
         Longest wait for the vehicle's heartbeat (and first mocap sample) [s, wall].
     handshake_s : float
         Longest time to get armed and into offboard [s, ground time].
+    log_path : str or None
+        Write one CSV row per tick (:data:`LOG_COLUMNS`) to this file.
     """
 
     lockstep: Literal["auto", "on", "off"] = "auto"
@@ -209,6 +218,7 @@ class ClientOptions:
     mocap_system: int = 1
     wait_s: float = 30.0
     handshake_s: float = 10.0
+    log_path: str | None = None
 
     def __post_init__(self) -> None:
         if self.lockstep not in ("auto", "on", "off"):
@@ -317,6 +327,7 @@ class ControlClient:
         self._printed_ground = 0
         self.offboard_at: float | None = None
         self.left_offboard = False
+        self._log = None
 
     # --- receiving --------------------------------------------------------------------
 
@@ -386,6 +397,13 @@ class ControlClient:
             for tx in self.transports[1:]:
                 tx.send(hb)
         self.transports[0].send(b"".join(frames))
+        if self._log is not None:
+            gn = self.ground
+            d = self.controller.diagnostics()
+            self._log.writerow(
+                [g, int(gn.vehicle_armed), int(gn.vehicle_offboard)]
+                + [d.get(k, math.nan) for k in DIAGNOSTIC_KEYS]
+            )
         if not self.ticks:
             self.first_tick_g = g
         self.ticks += 1
@@ -430,6 +448,11 @@ class ControlClient:
         for r in readers:
             r.start()
         why = "stopped"
+        log_file = None
+        if self.options.log_path is not None:
+            log_file = open(self.options.log_path, "w", newline="")  # noqa: SIM115
+            self._log = csv.writer(log_file)
+            self._log.writerow(LOG_COLUMNS)
         try:
             self._wait_for_vehicle(q, should_stop)
             if self.lockstep:
@@ -444,6 +467,9 @@ class ControlClient:
             finally:
                 for r in readers:
                     r.stopped.set()
+                if log_file is not None:
+                    log_file.close()
+                    self._log = None
         summary = self.summary(why)
         print("control stats " + json.dumps(summary, sort_keys=True, default=float), file=self.out)
         self.out.flush()

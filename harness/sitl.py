@@ -53,7 +53,8 @@ With ``lockstep`` the vehicle clock T moves only in whole command periods
    emulated uplink at T; the SITL then runs every event in (T, T + P] (plant,
    200 Hz mocap, telemetry, heartbeats, link arrivals at their virtual times, so
    latency and loss apply in virtual time), sends what is due and the barrier for
-   T + P. Other datagrams enter the uplink at T without advancing it.
+   T + P. Other datagrams go to the vehicle node at T, past the emulated uplink
+   (so their number, which depends on wall-clock timing, cannot change the run).
 5. If no command comes for ``lockstep_timeout_s`` of wall time (the controller
    died), the clock runs free on the wall clock, so the offboard-loss failsafe
    fires as on a real vehicle; the next command snaps T up to a multiple of P and
@@ -334,6 +335,21 @@ class SitlVehicle:
         """Bytes from the ground arrived at the current time: into the emulated uplink."""
         self.uplink.send(self.t, data)
 
+    def receive_direct(self, data: bytes) -> None:
+        """Bytes handed to the vehicle node now, past the emulated uplink (lockstep)."""
+        self._deliver(self.t, [(self.t, data)])
+
+    def _deliver(self, t: float, arrivals: list[tuple[float, bytes]]) -> None:
+        vehicle = self.vehicle
+        for ta, data in arrivals:
+            vehicle.receive(ta, data)
+        if vehicle.outbox:
+            for frame in vehicle.outbox:
+                self.downlink.send(t, frame)
+            vehicle.outbox.clear()
+        self._watch_mode(t)
+        self._actuate(t, self.plant.read())
+
     def advance_to(self, t_until: float) -> None:
         """Run every event with time <= ``t_until`` [s], in time order."""
         while True:
@@ -364,14 +380,7 @@ class SitlVehicle:
     def _events_at(self, t: float) -> None:
         vehicle, up = self.vehicle, self.uplink
         if up.next_arrival() <= t:
-            for ta, data in up.pop_due(t):
-                vehicle.receive(ta, data)
-            if vehicle.outbox:
-                for frame in vehicle.outbox:
-                    self.downlink.send(t, frame)
-                vehicle.outbox.clear()
-            self._watch_mode(t)
-            self._actuate(t, self.plant.read())
+            self._deliver(t, up.pop_due(t))
         if self.downlink.next_arrival() <= t:
             self.radio_out += [d for _, d in self.downlink.pop_due(t)]
         if self.mocap_ch.next_arrival() <= t:
@@ -657,10 +666,13 @@ class SitlServer:
                 if self.lockstep and frame_msgid(data) == MSGID_SET_ATTITUDE_TARGET:
                     n_cmd += 1
                     self._command_step(data)
+                elif self.lockstep and self._free_since is None:
+                    # not a step: handed over at T, outside the emulated uplink, so
+                    # stray datagrams (e.g. heartbeats before the first step) neither
+                    # move the clock nor shift the radio's random draws
+                    self.v.receive_direct(data)
                 else:
-                    if not self.lockstep or self._free_since is not None:
-                        self.v.advance_to(max(self.v.t, t_of()))
-                    # (stepping: it enters at T; the events at T run with the next step)
+                    self.v.advance_to(max(self.v.t, t_of()))
                     self.v.receive(data)
         return n_cmd, got
 

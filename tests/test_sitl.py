@@ -190,9 +190,24 @@ def test_hover_balances_in_lockstep_across_processes_signed(procs, tmp_path):
     keyfile = tmp_path / "key"
     keyfile.write_text(os.urandom(32).hex())
     sitl, port = procs.sitl("--lockstep", "--signing-key", str(keyfile))
-    ctl = procs.control(port, "--duration", "6", "--signing-key", str(keyfile))
+    log = tmp_path / "control.csv"
+    ctl = procs.control(port, "--duration", "6", "--signing-key", str(keyfile), "--log", str(log))
     assert ctl.finish(timeout=60, sig=None) == 0
     cstats = stats_of(ctl, "control stats ")
+    import csv
+
+    from flypend.harness.control_client import LOG_COLUMNS
+
+    with open(log) as f:
+        rows = list(csv.reader(f))
+    assert tuple(rows[0]) == LOG_COLUMNS and len(rows) - 1 == cstats["ticks"]
+    col = {c: i for i, c in enumerate(LOG_COLUMNS)}
+    t = [float(r[col["t"]]) for r in rows[1:]]
+    assert t == pytest.approx([0.02 * k for k in range(len(t))], abs=1e-9)  # lockstep grid
+    last = rows[-1]
+    assert float(last[col["est_z"]]) == pytest.approx(1.0, abs=0.02)  # hover at the setpoint
+    assert float(last[col["cmd_a"]]) == pytest.approx(9.81, abs=0.3)
+    assert last[col["vehicle_offboard"]] == "1"
     sitl.wait_for(r"hand: released the pendulum", timeout=5)
     assert sitl.finish(timeout=10) == 0
     sstats = stats_of(sitl)
