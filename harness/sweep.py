@@ -42,15 +42,16 @@ holds one :class:`~flypend.harness.master.Runner`, i.e. one FMU instance reset
 between runs), run in-process with ``workers=1``, or go to a Dask cluster through
 its ``concurrent.futures`` executor. Workers return summaries only; no time series
 is kept, so memory stays flat over any number of runs.
+
+The files are handled in :mod:`flypend.harness.sweep_store`, the statistics in
+:mod:`flypend.harness.sweep_stats`, the figures in :mod:`flypend.harness.sweep_plots`.
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
-import csv
 import hashlib
-import io
 import itertools
 import json
 import math
@@ -67,8 +68,20 @@ from typing import Any
 
 import numpy as np
 
-from flypend.harness.results import atomic_write_text, write_json
 from flypend.harness.sweep_stats import ERROR_FIGURES, cell_table
+from flypend.harness.sweep_store import (
+    AXES,
+    LINK_CHANNELS,
+    LINK_FIELDS,
+    RUN_COLUMNS,
+    DirLock,
+    RunStore,
+    SweepError,
+    check_manifest,
+    iter_runs,
+    read_runs,
+    write_cells,
+)
 
 __all__ = [
     "AXES",
@@ -87,31 +100,10 @@ __all__ = [
     "run_sweep",
 ]
 
-#: Grid axes, in cell-key order.
-AXES: tuple[str, ...] = ("loss", "burst", "latency", "outage")
 #: Default loss grid [fraction], both radio directions.
 DEFAULT_LOSS: tuple[float, ...] = (0.0, 0.001, 0.01, 0.05, 0.1, 0.2)
 #: Balancing engages about 0.5 s after the pendulum is placed; an outage must start later.
 ENGAGE_MARGIN_S = 1.0
-_LINK_CHANNELS = ("uplink", "downlink", "mocap")
-_LINK_FIELDS = (
-    "sent", "delivered", "lost", "corrupted", "duplicated", "rejected",
-    "mean_latency_s", "max_latency_s",
-)  # fmt: skip
-_SUMMARY_COLUMNS = (
-    ("balanced", "engaged_at_s", "dropped_at_s", "failsafe")
-    + ERROR_FIGURES
-    + ("sim_time_s",)
-    + tuple(f"{ch}_{f}" for ch in _LINK_CHANNELS for f in _LINK_FIELDS)
-)
-#: Columns of ``runs.csv``, in order. Units as in the names; link counts are frames.
-RUN_COLUMNS: tuple[str, ...] = AXES + ("replicate", "seed") + _SUMMARY_COLUMNS + ("wall_time_s",)
-_BOOL_COLUMNS = frozenset({"balanced", "failsafe"})
-_INT_COLUMNS = frozenset(
-    {"replicate", "seed"}
-    | {f"{ch}_{f}" for ch in _LINK_CHANNELS for f in _LINK_FIELDS if not f.endswith("_s")}
-)
-_OPTIONAL_COLUMNS = frozenset({"engaged_at_s", "dropped_at_s"})
 #: Scenario keys the sweep sets itself; ``overrides`` may not touch them.
 _SWEPT_KEYS = frozenset(
     {"seed", "uplink.outages"}
@@ -125,10 +117,6 @@ _COMPENSATED_KEY = "controller.timing.command_latency"
 _MANIFEST_FORMAT = "flypend-sweep/1"
 
 Cell = tuple[float, float, float, float]
-
-
-class SweepError(ValueError):
-    """A sweep's options or its output directory are invalid; the message says why."""
 
 
 # --- configuration ------------------------------------------------------------------------
@@ -443,121 +431,11 @@ def _run_one(scenario, runner=None) -> dict[str, Any]:
     out = {k: s[k] for k in ("balanced", "engaged_at_s", "dropped_at_s", "failsafe")}
     out |= {k: s[k] for k in ERROR_FIGURES}
     out["sim_time_s"] = s["sim_time_s"]
-    for ch in _LINK_CHANNELS:
+    for ch in LINK_CHANNELS:
         rec = s["link"][ch]
-        out |= {f"{ch}_{f}": rec[f] for f in _LINK_FIELDS}
+        out |= {f"{ch}_{f}": rec[f] for f in LINK_FIELDS}
     out["wall_time_s"] = s["wall_time_s"]
     return out
-
-
-def _fmt(value: Any) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, (bool, np.bool_)):
-        return "true" if value else "false"
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    return repr(float(value))
-
-
-def _parse(column: str, text: str) -> Any:
-    if column in _BOOL_COLUMNS:
-        if text not in ("true", "false"):
-            raise ValueError(f"{column}: {text!r} is not true/false")
-        return text == "true"
-    if column in _INT_COLUMNS:
-        return int(text)
-    if text == "" and column in _OPTIONAL_COLUMNS:
-        return None
-    return float(text)
-
-
-def _repair(path: Path) -> None:
-    """Cut a torn last line (a kill mid-write) off ``runs.csv``; that run reruns."""
-    with path.open("r+b") as fh:
-        size = fh.seek(0, os.SEEK_END)
-        pos, tail = size, b""
-        while pos > 0 and b"\n" not in tail:
-            step = min(4096, pos)
-            pos -= step
-            fh.seek(pos)
-            tail = fh.read(step) + tail
-        end = pos + tail.rfind(b"\n") + 1
-        if end < size:
-            fh.truncate(end)
-            fh.flush()
-            os.fsync(fh.fileno())
-
-
-def iter_runs(path: Path) -> Iterator[dict[str, Any]]:
-    """Stream the typed rows of a ``runs.csv`` (bool, int, float; None for never).
-
-    A torn last line (no newline) is skipped. Raises :class:`SweepError` for a file
-    with other columns or a malformed row.
-    """
-    path = Path(path)
-    with path.open(encoding="utf-8", newline="") as fh:
-        header = fh.readline()
-        if header.rstrip("\n") != ",".join(RUN_COLUMNS):
-            raise SweepError(
-                f"{path} does not have the runs.csv columns of this version; use another --out"
-            )
-        for lineno, line in enumerate(fh, start=2):
-            if not line.endswith("\n"):
-                return
-            fields = next(csv.reader([line]))
-            if len(fields) != len(RUN_COLUMNS):
-                raise SweepError(
-                    f"{path}:{lineno}: {len(fields)} fields, expected {len(RUN_COLUMNS)}"
-                )
-            try:
-                yield {c: _parse(c, t) for c, t in zip(RUN_COLUMNS, fields, strict=True)}
-            except ValueError as exc:
-                raise SweepError(f"{path}:{lineno}: {exc}") from None
-
-
-def read_runs(path: Path) -> list[dict[str, Any]]:
-    """All typed rows of a ``runs.csv`` (:func:`iter_runs`) as a list."""
-    return list(iter_runs(path))
-
-
-class _RunStore:
-    """``runs.csv``: repair a torn last line, index the runs there, append whole rows.
-
-    Only the run keys are kept in memory, never the rows.
-    """
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        if not path.exists():
-            atomic_write_text(path, ",".join(RUN_COLUMNS) + "\n")
-        _repair(path)
-        self.keys: set[tuple] = set()
-        self.failed = 0
-        for row in iter_runs(path):
-            key = _row_key(row)
-            if key in self.keys:
-                raise SweepError(f"{path} holds the run {key} twice; it was not written by flypend")
-            self.keys.add(key)
-            self.failed += not row["balanced"]
-        self._fh = path.open("a", encoding="utf-8", newline="")
-
-    def append(self, row: Mapping[str, Any]) -> None:
-        """Append one row as one whole line, flushed and fsynced."""
-        buf = io.StringIO()
-        csv.writer(buf, lineterminator="\n").writerow([_fmt(row[c]) for c in RUN_COLUMNS])
-        self._fh.write(buf.getvalue())
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
-        self.keys.add(_row_key(row))
-        self.failed += not row["balanced"]
-
-    def close(self) -> None:
-        self._fh.close()
-
-
-def _row_key(row: Mapping[str, Any]) -> tuple:
-    return (*(row[a] for a in AXES), row["replicate"])
 
 
 @dataclass
@@ -593,52 +471,6 @@ class SweepResult:
     startup_s: float
     cells: list[dict[str, Any]]
     figures: list[Path] = field(default_factory=list)
-
-
-def _check_manifest(out_dir: Path, config: SweepConfig) -> None:
-    path = out_dir / "sweep.json"
-    mine = config.manifest()
-    if not path.exists():
-        if (out_dir / "runs.csv").exists():
-            raise SweepError(f"{out_dir} has a runs.csv but no sweep.json; use another --out")
-        write_json(path, mine)
-        return
-    try:
-        theirs = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise SweepError(f"{path} is unreadable ({exc}); use another --out") from None
-    if theirs != mine:
-        keys = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
-        detail = []
-        for k in keys:
-            if k == "grid":
-                g0, g1 = theirs.get(k, {}), mine[k]
-                detail += [f"--{a} {g0.get(a)} -> {g1[a]}" for a in AXES if g0.get(a) != g1[a]]
-            elif k == "scenario_config":
-                detail.append("the scenario's configuration")
-            else:
-                detail.append(f"{k} {theirs.get(k)!r} -> {mine.get(k)!r}")
-        raise SweepError(
-            f"{out_dir} holds a sweep with other options ({'; '.join(detail)}); rerun with the "
-            "same options to resume it, or use another --out"
-        )
-
-
-class _Lock:
-    """An exclusive lock on the sweep directory: two sweeps never append to one file."""
-
-    def __init__(self, out_dir: Path) -> None:
-        import fcntl
-
-        self._fh = (out_dir / ".sweep.lock").open("a")
-        try:
-            fcntl.flock(self._fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            self._fh.close()
-            raise SweepError(f"another sweep is writing to {out_dir}") from None
-
-    def close(self) -> None:
-        self._fh.close()
 
 
 def _plan(config: SweepConfig, done: set[tuple]) -> list[tuple[Cell, int]]:
@@ -788,10 +620,10 @@ def run_sweep(
     wall0 = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    lock = _Lock(out_dir)
+    lock = DirLock(out_dir)
     try:
-        _check_manifest(out_dir, config)
-        store = _RunStore(out_dir / "runs.csv")
+        check_manifest(out_dir, config.manifest())
+        store = RunStore(out_dir / "runs.csv")
         try:
             grid_keys = {(*c, r) for c in config.grid.cells() for r in range(config.seeds)}
             stray = store.keys - grid_keys
@@ -830,7 +662,7 @@ def run_sweep(
         finally:
             store.close()
         cells = cell_table(iter_runs(store.path), AXES, config.grid.cells())
-        _write_cells(out_dir / "cells.csv", cells)
+        write_cells(out_dir / "cells.csv", cells)
         figs: list[Path] = []
         if figures:
             from flypend.harness.sweep_plots import draw_sweep_figures
@@ -848,16 +680,6 @@ def run_sweep(
         cells=cells,
         figures=figs,
     )
-
-
-def _write_cells(path: Path, cells: Sequence[Mapping[str, Any]]) -> None:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    cols = list(cells[0])
-    w.writerow(cols)
-    for c in cells:
-        w.writerow([_fmt(c[k]) for k in cols])
-    atomic_write_text(path, buf.getvalue())
 
 
 # --- benchmark ----------------------------------------------------------------------------

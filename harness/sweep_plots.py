@@ -44,6 +44,12 @@ def _title(manifest: Mapping[str, Any], fixed: Mapping[str, float]) -> str:
     parts = [f"{manifest.get('scenario')} {cfg.get('duration_s', '?')} s"]
     parts.append(f"{manifest.get('seeds')} seeds/cell")
     parts += [f"{a}={v:g}" for a, v in fixed.items()]
+    if manifest.get("compensate_latency"):
+        parts.append("controller compensates the latency")
+    else:
+        assumed = cfg.get("controller", {}).get("timing", {}).get("command_latency")
+        if assumed is not None:
+            parts.append(f"controller assumes {1000 * assumed:g} ms")
     return ", ".join(parts)
 
 

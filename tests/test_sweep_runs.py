@@ -190,9 +190,9 @@ def test_resume_after_a_kill_loses_and_repeats_nothing(reference, tmp_path):
 
 
 def test_a_directory_in_use_is_refused(tmp_path):
-    from flypend.harness.sweep import _Lock
+    from flypend.harness.sweep_store import DirLock
 
-    lock = _Lock(tmp_path)
+    lock = DirLock(tmp_path)
     try:
         with pytest.raises(SweepError, match="another sweep is writing"):
             run_sweep(_config(), tmp_path, workers=1, progress=False)
@@ -201,14 +201,14 @@ def test_a_directory_in_use_is_refused(tmp_path):
 
 
 def test_torn_last_line_is_skipped_then_cut_and_bad_files_refused(tmp_path):
-    from flypend.harness.sweep import _RunStore
+    from flypend.harness.sweep_store import RunStore
 
     header = ",".join(RUN_COLUMNS) + "\n"
     path = tmp_path / "runs.csv"
     path.write_text(header + "0.1,1.0,0.0")
     assert read_runs(path) == []  # reading never writes
     assert path.read_text() == header + "0.1,1.0,0.0"
-    _RunStore(path).close()  # the writer cuts the torn line before appending
+    RunStore(path).close()  # the writer cuts the torn line before appending
     assert path.read_text() == header
     path.write_text("a,b\n")
     with pytest.raises(SweepError, match="columns"):
