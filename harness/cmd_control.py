@@ -30,6 +30,7 @@ def _control(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, overrides)
     options = ClientOptions(
         lockstep=args.lockstep,
+        autopilot=args.autopilot,
         full_thrust_mps2=args.full_thrust,
         duration_s=args.duration,
         disarm_on_exit=args.disarm_on_exit,
@@ -95,6 +96,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="auto",
         help="tick on the vehicle's lockstep barriers; auto: if its heartbeat sets "
         "MAV_MODE_FLAG_HIL_ENABLED (use off for PX4 HITL)",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=("auto", "px4", "ardupilot"),
+        default="auto",
+        help="offboard mode to request: PX4 OFFBOARD or ArduCopter GUIDED_NOGPS (set "
+        "GUID_OPTIONS bit 3 for real thrust); auto: from the vehicle's heartbeat",
     )
     p.add_argument("--disarm-on-exit", action="store_true", help="disarm when the flight ends")
     p.add_argument(

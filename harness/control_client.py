@@ -11,7 +11,7 @@ ArduPilot or a serial radio. The sequence is PX4's offboard recipe:
 2. stream SET_ATTITUDE_TARGET at the controller's rate (50 Hz) from the first tick,
    and request arming (COMMAND_LONG 400) until the vehicle reports armed;
 3. once armed and with the stream flowing, request OFFBOARD (COMMAND_LONG 176,
-   p1 = 1, p2 = 6) until the vehicle reports it;
+   p1 = 1, p2 = 6; on ArduPilot GUIDED_NOGPS, p2 = 20) until the vehicle reports it;
 4. fly the scenario for ``duration_s`` in offboard, then stop sending (the vehicle
    enters its offboard-loss failsafe) and disarm if asked.
 
@@ -44,7 +44,7 @@ from typing import Literal, TextIO
 from flypend.controllers.controller import DIAGNOSTIC_KEYS, PendulumController
 from flypend.controllers.interface import Command, Controller, MocapSample
 from flypend.controllers.modes import Mode
-from flypend.harness.ground import GroundNode
+from flypend.harness.ground import ARDUPILOT_GUIDED_NOGPS, PX4_OFFBOARD, GroundNode, OffboardMode
 from flypend.harness.scenario import Scenario
 from flypend.link import dialect as _dialect
 from flypend.link.codec import LinkEnd, ThrustScale
@@ -64,6 +64,8 @@ MSGID_ATT_POS_MOCAP = 138
 MSGID_PENDULUM_MARKER = 48100
 MSGID_TIMESYNC = 111
 MAV_MODE_FLAG_HIL_ENABLED = 32
+MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4 = 3, 12
+_OFFBOARD_MODES = {"px4": PX4_OFFBOARD, "ardupilot": ARDUPILOT_GUIDED_NOGPS}
 _mod = _dialect.mavlink()
 
 #: Columns of the ``--log`` CSV, one row per tick: ground time [s], whether the
@@ -190,6 +192,10 @@ class ClientOptions:
     lockstep : {"auto", "on", "off"}
         "auto": lockstep iff the vehicle's HEARTBEAT sets MAV_MODE_FLAG_HIL_ENABLED
         (the flypend SITL with ``--lockstep``; pass "off" for PX4 HITL).
+    autopilot : {"auto", "px4", "ardupilot"}
+        Which offboard mode to request: PX4 OFFBOARD or ArduCopter GUIDED_NOGPS
+        (which needs GUID_OPTIONS bit 3 for thrust to mean thrust). "auto": from the
+        HEARTBEAT's autopilot field; any other autopilot is refused.
     full_thrust_mps2 : float or None
         Mass-normalised thrust at wire thrust 1.0 [m/s^2]; None: the scenario's
         plant ``a_max``. On PX4 this is the vehicle's maximum thrust over its mass.
@@ -210,6 +216,7 @@ class ClientOptions:
     """
 
     lockstep: Literal["auto", "on", "off"] = "auto"
+    autopilot: Literal["auto", "px4", "ardupilot"] = "auto"
     full_thrust_mps2: float | None = None
     duration_s: float | None = None
     disarm_on_exit: bool = False
@@ -223,6 +230,8 @@ class ClientOptions:
     def __post_init__(self) -> None:
         if self.lockstep not in ("auto", "on", "off"):
             raise ValueError(f"lockstep must be auto, on or off, got {self.lockstep!r}")
+        if self.autopilot not in ("auto", "px4", "ardupilot"):
+            raise ValueError(f"autopilot must be auto, px4 or ardupilot, got {self.autopilot!r}")
         for name in ("wait_s", "handshake_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -509,11 +518,26 @@ class ControlClient:
             self._drain(q, 0.05)
         hb = self.ground.vehicle_heartbeat
         if hb is not None:
+            self.ground.offboard_mode = mode = self._offboard_mode(hb.autopilot)
             self._say(
                 f"vehicle {hb.system_id}/{hb.component_id}: type {hb.mav_type}, autopilot "
                 f"{hb.autopilot}, armed {hb.armed}, custom mode 0x{hb.custom_mode:08x}; "
-                f"lockstep {'on' if self.lockstep else 'off'}"
+                f"lockstep {'on' if self.lockstep else 'off'}; will request {mode.name}"
             )
+
+    def _offboard_mode(self, autopilot: int) -> OffboardMode:
+        choice = self.options.autopilot
+        if choice == "auto":
+            if autopilot == MAV_AUTOPILOT_PX4:
+                choice = "px4"
+            elif autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+                choice = "ardupilot"
+            else:
+                raise ClientError(
+                    f"the vehicle's autopilot is {autopilot}, neither PX4 (12) nor ArduPilot "
+                    "(3); pass --autopilot px4 or --autopilot ardupilot"
+                )
+        return _OFFBOARD_MODES[choice]
 
     def _fly_realtime(self, q: queue.Queue, should_stop: Callable[[], bool]) -> str:
         clock, P = self.clock, self.period

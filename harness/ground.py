@@ -16,6 +16,7 @@ clock that runs it. Frames: O (z up), body FLU.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from flypend.controllers.interface import Controller, MocapSample
 from flypend.link.codec import LinkEnd
@@ -30,11 +31,44 @@ from flypend.link.messages import (
     MocapPose,
 )
 
-__all__ = ["GroundNode"]
+__all__ = ["ARDUPILOT_GUIDED_NOGPS", "GroundNode", "OffboardMode", "PX4_OFFBOARD"]
 
 _NAN3 = (math.nan, math.nan, math.nan)
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
+
+
+@dataclass(frozen=True, slots=True)
+class OffboardMode:
+    """The autopilot mode in which the vehicle flies the ground's commands.
+
+    Attributes
+    ----------
+    name : str
+        For messages.
+    custom_main, custom_sub : int
+        DO_SET_MODE (176) param2 and param3, with param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.
+    px4_encoding : bool
+        How HEARTBEAT.custom_mode reports it: PX4 puts the main mode in bits 16-23
+        (True); ArduPilot sends the mode number itself (False).
+    """
+
+    name: str
+    custom_main: int
+    custom_sub: int = 0
+    px4_encoding: bool = True
+
+    def matches(self, custom_mode: int) -> bool:
+        """True if a HEARTBEAT ``custom_mode`` says the vehicle is in this mode."""
+        if self.px4_encoding:
+            return (custom_mode >> 16) & 0xFF == self.custom_main
+        return custom_mode == self.custom_main
+
+
+#: PX4 OFFBOARD (main mode 6): body rates + thrust from SET_ATTITUDE_TARGET.
+PX4_OFFBOARD = OffboardMode("PX4 OFFBOARD", PX4_CUSTOM_MAIN_MODE_OFFBOARD)
+#: ArduCopter GUIDED_NOGPS (mode 20); thrust is real thrust only with GUID_OPTIONS bit 3.
+ARDUPILOT_GUIDED_NOGPS = OffboardMode("ArduPilot GUIDED_NOGPS", 20, px4_encoding=False)
 
 
 class GroundNode:
@@ -57,6 +91,9 @@ class GroundNode:
     request_arm : bool
         Request arming until the vehicle reports armed; offboard is requested only
         once it is (False: the vehicle starts armed, as in co-simulation).
+    offboard_mode : OffboardMode
+        The mode to request and recognise (attribute of the same name; may be set
+        before the first tick, e.g. once the vehicle's autopilot is known).
     """
 
     def __init__(
@@ -69,6 +106,7 @@ class GroundNode:
         stream_before_request_s: float = 0.1,
         retry_s: float = 0.5,
         request_arm: bool = False,
+        offboard_mode: OffboardMode = PX4_OFFBOARD,
     ) -> None:
         self.controller = controller
         self.radio = radio
@@ -77,6 +115,7 @@ class GroundNode:
         self.stream_before_request_s = stream_before_request_s
         self.retry_s = retry_s
         self.request_arm = request_arm
+        self.offboard_mode = offboard_mode
         self.reset()
 
     def reset(self) -> None:
@@ -119,7 +158,7 @@ class GroundNode:
             kind = type(msg)
             if kind is Heartbeat:
                 self.vehicle_heartbeat = msg
-                offboard = (msg.custom_mode >> 16) & 0xFF == PX4_CUSTOM_MAIN_MODE_OFFBOARD
+                offboard = self.offboard_mode.matches(msg.custom_mode)
                 if offboard != self.vehicle_offboard:
                     self.events.append((t, f"vehicle offboard: {offboard}"))
                 self.vehicle_offboard = offboard
@@ -162,7 +201,8 @@ class GroundNode:
             and t - self._last_request >= self.retry_s
         ):
             self._last_request = t
-            frames.append(self.radio.pack_set_offboard())
+            m = self.offboard_mode
+            frames.append(self.radio.pack_set_mode(m.custom_main, m.custom_sub))
         return frames
 
     def heartbeat(self) -> bytes:

@@ -191,3 +191,64 @@ def test_default_hand_hold_covers_the_controller_engage_time(plant):
     v = _vehicle(plant)
     modes = v.sc.controller.modes
     assert v.hand_hold_s == pytest.approx(modes.engage_hold_time + v.sc.hand.release_delay_s + 0.1)
+
+
+# --- the client's choice of offboard mode ------------------------------------------------------
+
+
+class _NullTransport:
+    framing = "datagram"
+
+    def __init__(self) -> None:
+        self.sent: list[bytes] = []
+
+    def send(self, data: bytes) -> None:
+        self.sent.append(data)
+
+    def recv(self, timeout_s: float) -> bytes:
+        return b""
+
+    def close(self) -> None:
+        pass
+
+
+def test_client_picks_the_offboard_mode_from_the_autopilot_and_refuses_others():
+    from flypend.harness.control_client import ClientError, ControlClient
+    from flypend.harness.ground import ARDUPILOT_GUIDED_NOGPS, PX4_OFFBOARD
+
+    sc = load_scenario("hover")
+    client = ControlClient(sc, _NullTransport())
+    assert client._offboard_mode(12) is PX4_OFFBOARD
+    assert client._offboard_mode(3) is ARDUPILOT_GUIDED_NOGPS
+    with pytest.raises(ClientError, match="autopilot is 8, neither PX4"):
+        client._offboard_mode(8)
+    forced = ControlClient(sc, _NullTransport(), options=ClientOptions(autopilot="px4"))
+    assert forced._offboard_mode(8) is PX4_OFFBOARD
+
+
+def test_ground_node_requests_and_recognises_ardupilot_guided_nogps():
+    from flypend.controllers.controller import PendulumController
+    from flypend.harness.ground import ARDUPILOT_GUIDED_NOGPS, GroundNode
+
+    scale = ThrustScale(20.0)
+    ground = GroundNode(
+        PendulumController(),
+        LinkEnd.ground(thrust_scale=scale),
+        LinkEnd.mocap(system_id=255, component_id=190, peer_system=1),
+        request_arm=True,
+        offboard_mode=ARDUPILOT_GUIDED_NOGPS,
+    )
+    copter = LinkEnd.vehicle(thrust_scale=scale)  # parses what the ground sends
+    # ArduCopter heartbeat: autopilot 3, armed, custom_mode = mode number (0 = STABILIZE)
+    ground.receive_radio(0.0, copter.pack_heartbeat(2, 3, 1 | 128, 0, 4))
+    assert ground.vehicle_armed and not ground.vehicle_offboard
+    requests = []
+    for k in range(10):
+        for frame in ground.tick(0.02 * k):
+            requests += [m for m in copter.feed(frame, 0.02 * k) if hasattr(m, "params")]
+    (req,) = requests  # one DO_SET_MODE after 0.1 s of streaming
+    assert req.command == 176 and req.params[:2] == (1.0, 20.0)
+    ground.receive_radio(0.2, copter.pack_heartbeat(2, 3, 1 | 128, 20, 4))
+    assert ground.vehicle_offboard
+    ground.receive_radio(0.3, copter.pack_heartbeat(2, 3, 1 | 128, 6 << 16, 4))
+    assert not ground.vehicle_offboard  # PX4's OFFBOARD encoding means nothing here
