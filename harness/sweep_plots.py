@@ -118,11 +118,12 @@ def draw_sweep_figures(
     # the side-by-side shift hides the data from autoscaling: set the limits here
     positive = xs[xs > 0]
     lo_x, hi_x = float(xs.min()), float(xs.max())
-    if positive.size and lo_x == 0 and positive.min() / positive.max() < 0.2:
+    decades = xaxis in ("loss", "burst")  # rates and lengths span decades; times do not
+    if decades and positive.size and lo_x == 0 and positive.min() / positive.max() < 0.2:
         thresh = float(positive.min())
         ax.set_xscale("symlog", linthresh=thresh, linscale=0.5)
         ax.set_xlim(-0.5 * thresh, hi_x * 1.3)
-    elif positive.size == xs.size and xs.size > 1 and lo_x / hi_x < 0.1:
+    elif decades and positive.size == xs.size and xs.size > 1 and lo_x / hi_x < 0.1:
         ax.set_xscale("log")
         ax.set_xlim(lo_x / 1.3, hi_x * 1.3)
     else:
@@ -133,7 +134,7 @@ def draw_sweep_figures(
     ax.set_ylabel("success rate (balanced to the end)")
     ax.set_ylim(-0.03, 1.03)
     ax.grid(True, alpha=0.3)
-    ax.set_title(_title(manifest, fixed) + "; bars: Wilson 95 %", fontsize=9)
+    ax.set_title(_title(manifest, fixed) + "\nerror bars: Wilson 95 % interval", fontsize=9)
     if others:
         ax.legend(fontsize=8)
     out.append(_save(fig, fig_dir / "success.png"))
