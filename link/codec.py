@@ -223,6 +223,22 @@ class LinkStats:
         }
 
 
+def _frame_bounds(data: bytes) -> list[tuple[int, int]] | None:
+    """(start, end) of each frame if ``data`` is whole MAVLink 2 frames back to back."""
+    n = len(data)
+    off = 0
+    bounds = []
+    while off < n:
+        if n - off < 12 or data[off] != 0xFD:
+            return None
+        end = off + data[off + 1] + (25 if data[off + 2] & 1 else 12)
+        if end > n:
+            return None
+        bounds.append((off, end))
+        off = end
+    return bounds or None
+
+
 class _SafeMAVLink(_mod.MAVLink):
     """pymavlink's MAVLink with a signature check that verifies before it trusts.
 
@@ -697,32 +713,18 @@ class LinkEnd:
         """
         mav = self._mav
         out: list[Decoded] = []
-        n = len(data)
         self._nbad = 0
-        # fast path: one whole MAVLink 2 frame, as the radio and UDP deliver it
-        if self._datagram and n >= 12 and data[0] == 0xFD and mav.buf_index == len(mav.buf):
-            flags = data[2]
-            if data[1] + (25 if flags & 1 else 12) == n:
-                if flags & 0xFE:
-                    self.stats.corrupted += 1
-                    return out
-                fast = self._fast.get(data[7] | (data[8] << 8) | (data[9] << 16))
-                if fast is not None:
-                    try:
-                        self._feed_fast(data, flags, fast, t_arrival, out)
-                    except Exception:  # never raise on input bytes
-                        self.stats.corrupted += 1
-                    return out
-                try:
-                    m = mav.decode(bytearray(data))
-                except _MAVError as e:
-                    self._bad(e.message, data)
-                    self.stats.corrupted += self._nbad
-                    return out
-                except Exception:
-                    self.stats.corrupted += 1
-                    return out
-                self._dispatch(m, t_arrival, out)
+        # fast path: whole MAVLink 2 frames, as the radio and UDP deliver them
+        if self._datagram and mav.buf_index == len(mav.buf):
+            bounds = _frame_bounds(data)
+            if bounds is not None:
+                before = self.stats.corrupted
+                for start, end in bounds:
+                    self._feed_frame(
+                        data if end - start == len(data) else data[start:end], t_arrival, out
+                    )
+                if self.stats.corrupted > before + 1:
+                    self.stats.corrupted = before + 1  # one per corrupted datagram
                 return out
         try:
             m = mav.parse_char(data)
@@ -743,6 +745,31 @@ class LinkEnd:
         else:
             self.stats.corrupted += self._nbad
         return out
+
+    def _feed_frame(self, data: bytes, t_arrival: float, out: list) -> None:
+        """Parse one whole MAVLink 2 frame (``data`` holds exactly that frame)."""
+        flags = data[2]
+        if flags & 0xFE:
+            self.stats.corrupted += 1
+            return
+        fast = self._fast.get(data[7] | (data[8] << 8) | (data[9] << 16))
+        if fast is not None:
+            try:
+                self._feed_fast(data, flags, fast, t_arrival, out)
+            except Exception:  # never raise on input bytes
+                self.stats.corrupted += 1
+            return
+        try:
+            m = self._mav.decode(bytearray(data))
+        except _MAVError as e:
+            self._nbad = 0
+            self._bad(e.message, data)
+            self.stats.corrupted += self._nbad
+            return
+        except Exception:
+            self.stats.corrupted += 1
+            return
+        self._dispatch(m, t_arrival, out)
 
     def _flush(self) -> None:
         mav = self._mav
