@@ -24,6 +24,7 @@ from .conversion import body_rates_from_w_rates, to_rotating, yaw_rate_hold
 from .dynamics import body_rates_from_euler_rates
 from .interface import Command, MocapSample
 from .layout import I_ALPHA, I_BETA, I_GAMMA, I_R, I_S, I_VZ, I_X, I_Y, I_Z
+from .learning import LapLearner
 from .lqr import circle_design, hover_design
 from .modes import Mode, ModeInputs, ModeMachine
 from .nominal import CircleNominal, circle_nominal
@@ -31,6 +32,8 @@ from .observer import Observer, measure
 from .params import (
     CircleTuning,
     HoverTuning,
+    IntegralTuning,
+    LearningTuning,
     Limits,
     ModeTuning,
     ObserverTuning,
@@ -41,6 +44,7 @@ from .params import (
 __all__ = ["ControllerConfig", "PendulumController", "DIAGNOSTIC_KEYS"]
 
 Scenario = Literal["hover", "circle"]
+Design = Literal["continuous", "discrete"]
 
 _NESTED = {
     "plant": PlantModel,
@@ -50,6 +54,8 @@ _NESTED = {
     "timing": Timing,
     "limits": Limits,
     "modes": ModeTuning,
+    "integral_tuning": IntegralTuning,
+    "learning_tuning": LearningTuning,
 }
 
 
@@ -75,6 +81,24 @@ class ControllerConfig:
         VI-C (t = 2 s).
     plant, hover_tuning, circle_tuning, observer, timing, limits, modes
         The parameter groups of :mod:`flypend.controllers.params`.
+    integral : bool
+        Beyond the paper: add integrated position-error states to the balancing and
+        circle LQRs (weights ``integral_tuning``). At hover the integrals of x~, y~, z~;
+        on the circle the integrals of the error in O, fed through the rotation into C,
+        so a constant inertial offset is removed.
+    design : {"continuous", "discrete"}
+        ``"continuous"`` is the paper's LQR (V). ``"discrete"``: the same cost minimised
+        over zero-order-hold inputs at ``timing.command_rate`` (sampled-data LQR), applied
+        to the state predicted over ``timing.command_latency`` (as VI-A), so the design
+        knows the hold and the latency.
+    learning : bool
+        Beyond the paper (VII): learn a feed-forward correction of the circle's nominal
+        inputs lap by lap from the measured errors (``learning_tuning``; circle only).
+    mount_model : bool
+        Beyond the paper: the circle's nominal equilibrium accounts for the pendulum base
+        ``plant.mount_offset`` above the centre of mass (the measurement always does).
+    integral_tuning, learning_tuning
+        The option groups of :mod:`flypend.controllers.params`.
     """
 
     scenario: Scenario = "hover"
@@ -90,8 +114,19 @@ class ControllerConfig:
     timing: Timing = field(default_factory=Timing)
     limits: Limits = field(default_factory=Limits)
     modes: ModeTuning = field(default_factory=ModeTuning)
+    integral: bool = False
+    design: Design = "continuous"
+    learning: bool = False
+    mount_model: bool = False
+    integral_tuning: IntegralTuning = field(default_factory=IntegralTuning)
+    learning_tuning: LearningTuning = field(default_factory=LearningTuning)
 
     def __post_init__(self) -> None:
+        for name in ("integral", "learning", "mount_model"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if self.design not in ("continuous", "discrete"):
+            raise ValueError(f"design must be 'continuous' or 'discrete', got {self.design!r}")
         if self.scenario not in ("hover", "circle"):
             raise ValueError(f"scenario must be 'hover' or 'circle', got {self.scenario!r}")
         sp = tuple(self.setpoint)
@@ -103,9 +138,11 @@ class ControllerConfig:
         if self.scenario == "circle":
             if self.radius is None:
                 raise ValueError("the circle scenario needs a radius [m]")
-            circle_nominal(self.radius, self.p0, self.omega, self.plant)  # validates
+            self.circle()  # validates
         elif any(v is not None for v in (self.radius, self.p0, self.omega)):
             raise ValueError("radius, p0 and omega apply to the circle scenario only")
+        elif self.learning:
+            raise ValueError("learning applies to the circle scenario only")
         for name, cls in _NESTED.items():
             if not isinstance(getattr(self, name), cls):
                 raise ValueError(f"{name} must be a {cls.__name__}")
@@ -141,7 +178,13 @@ class ControllerConfig:
         """The circle nominal of this config, or None for hover."""
         if self.scenario != "circle":
             return None
-        return circle_nominal(self.radius, self.p0, self.omega, self.plant)  # type: ignore[arg-type]
+        d = self.plant.mount_offset if self.mount_model else 0.0
+        return circle_nominal(self.radius, self.p0, self.omega, self.plant, mount_offset=d)  # type: ignore[arg-type]
+
+    @property
+    def design_period(self) -> float | None:
+        """The sample period of the LQR designs [s]; None for the continuous design."""
+        return 1.0 / self.timing.command_rate if self.design == "discrete" else None
 
 
 _ERROR_KEYS = ("x_err", "y_err", "z_err", "r_err", "s_err")
@@ -204,13 +247,25 @@ class PendulumController:
         plant = config.plant
         self._g = plant.g
         self._latency = config.timing.command_latency
-        self.hover = hover_design(plant, config.hover_tuning)
+        dt = config.design_period
+        itune = config.integral_tuning if config.integral else None
+        self.hover = hover_design(plant, config.hover_tuning, integral=itune, dt=dt)
         self.nominal = config.circle()
         self.circle = (
-            None if self.nominal is None else circle_design(self.nominal, config.circle_tuning)
+            None
+            if self.nominal is None
+            else circle_design(self.nominal, config.circle_tuning, integral=itune, dt=dt)
         )
         h = self.hover
         self._kx, self._ky, self._kz = _row(h.x), _row(h.y), _row(h.z)
+        self._integral = config.integral
+        if self._integral:  # the integral gains are the last columns; split them off
+            (*kx, self._kix), (*ky, self._kiy) = self._kx, self._ky
+            self._kx, self._ky = tuple(kx), tuple(ky)
+            self._kiz = self._kz[2]
+            self._kz = self._kz[:2]
+            self._ilimit = config.integral_tuning.limit
+            self._imax_dt = 2.0 / config.timing.command_rate
         self._khx, self._khy = _row(h.hold_x), _row(h.hold_y)
         self._get_x = operator.itemgetter(*layout.index(layout.HOVER_X_STATES))
         self._get_y = operator.itemgetter(*layout.index(layout.HOVER_Y_STATES))
@@ -218,7 +273,8 @@ class PendulumController:
         self._get_hy = operator.itemgetter(*layout.index(layout.HOLD_Y_STATES))
         if self.circle is not None:
             nom = self.nominal
-            self._kc = tuple(tuple(float(v) for v in r) for r in self.circle.K)
+            self._kc = tuple(tuple(float(v) for v in r[:12]) for r in self.circle.K)
+            self._kci = tuple(tuple(float(v) for v in r[12:]) for r in self.circle.K)
             self._xc0 = tuple(float(v) for v in nom.rotating_state(0.0))
             sp = config.setpoint
             self._center = (sp[0] - nom.radius, sp[1], sp[2])
@@ -234,6 +290,11 @@ class PendulumController:
         self.machine = ModeMachine(
             config.modes, config.circle_start if config.scenario == "circle" else None
         )
+        self.learner = (
+            LapLearner(self.circle, self.nominal.omega, config.learning_tuning)
+            if config.learning and self.circle is not None
+            else None
+        )
         self.reset()
 
     # -- Controller protocol -----------------------------------------------------------
@@ -245,6 +306,12 @@ class PendulumController:
         self._seen = False
         self._last_seen = -math.inf
         self._circle_t0 = math.nan
+        self._integ = [0.0, 0.0, 0.0]  # integrals of the position error in O [m s]
+        self._cinteg = [0.0, 0.0]  # integrals of u~, v~ in C [m s] (circle)
+        self._t_integ = math.nan
+        self._integ_h = 0.0
+        if self.learner is not None:
+            self.learner.reset()
         # the diagnostics' values in DIAGNOSTIC_KEYS order (see diagnostics())
         self._dv = [math.nan] * len(DIAGNOSTIC_KEYS)
         self._dv[_D_MODE] = float(Mode.WAITING)
@@ -320,6 +387,15 @@ class PendulumController:
                 gd = -_dot(self._khy, self._get_hy(err))
             kz = self._kz
             a = g - (kz[0] * ez + kz[1] * xs[I_VZ])
+            if self._integral:
+                if mode is _BALANCING:
+                    ix, iy, iz = self._integrate(t, ex, ey, ez)
+                    bd -= self._kix * ix
+                    gd -= self._kiy * iy
+                    a -= self._kiz * iz
+                else:  # position hold or dropped: no integral action, start afresh
+                    self._integ = [0.0, 0.0, 0.0]
+                    self._t_integ = math.nan
             wx, wy, wz = body_rates_from_euler_rates(beta, gamma, alpha_dot, bd, gd)
             dv[_D_NOM] = (*sp, 0.0, 0.0)
             dv[_D_ERR] = (ex, ey, ez, xs[I_R], xs[I_S])
@@ -350,6 +426,31 @@ class PendulumController:
         k0, k1, k2 = self._kc
         mu_dot, nu_dot = -_dot(k0, err), -_dot(k1, err)
         a = nom.a0 - _dot(k2, err)
+        if self._integral:
+            c, s = math.cos(theta), math.sin(theta)
+            cx, cy, cz = self._center
+            ex = xs[I_X] - cx - nom.radius * c
+            ey = xs[I_Y] - cy - nom.radius * s
+            ix, iy, iz = self._integrate(t_act - self._latency, ex, ey, xs[I_Z] - cz)
+            ci = self._cinteg  # the integrals of u~, v~ in C
+            h = self._integ_h
+            lim = self._ilimit
+            for i in (0, 1):
+                v = ci[i] + h * err[i]
+                ci[i] = lim if v > lim else (-lim if v < -lim else v)
+            # the O integrals seen in C, then the C integrals
+            ic = (c * ix + s * iy, -s * ix + c * iy, iz, ci[0], ci[1])
+            j0, j1, j2 = self._kci
+            mu_dot -= _dot(j0, ic)
+            nu_dot -= _dot(j1, ic)
+            a -= _dot(j2, ic)
+        learner = self.learner
+        if learner is not None and tau_c >= 0.0:
+            learner.record(theta, err[0], err[1], err[2])
+            fm, fn, fa = learner.correction(theta)
+            mu_dot += fm
+            nu_dot += fn
+            a += fa
         alpha, beta, gamma = xs[I_ALPHA], xs[I_BETA], xs[I_GAMMA]
         wx, wy = body_rates_from_w_rates(
             alpha, beta, gamma, xc[_C_MU], xc[_C_NU], mu_dot, nu_dot, theta, omega
@@ -377,6 +478,24 @@ class PendulumController:
         )
         dv[_D_CIRC] = err[:_N_ERR]
         return wx, wy, wz, a
+
+    def _integrate(self, t: float, ex: float, ey: float, ez: float) -> list[float]:
+        """Advance the O-frame error integrals to step time ``t`` [s] and return them.
+
+        Forward Euler over the time since the last step (at most two command periods,
+        so a gap does not wind up), each integral clipped to +-limit [m s].
+        """
+        integ = self._integ
+        last = self._t_integ
+        self._t_integ = t
+        self._integ_h = 0.0
+        if last == last:  # not NaN
+            self._integ_h = h = min(t - last, self._imax_dt)
+            lim = self._ilimit
+            for i, e in enumerate((ex, ey, ez)):
+                v = integ[i] + h * e
+                integ[i] = lim if v > lim else (-lim if v < -lim else v)
+        return integ
 
     def diagnostics(self) -> Mapping[str, float]:
         """Named floats of the latest step: see :data:`DIAGNOSTIC_KEYS`.

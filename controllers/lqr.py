@@ -5,6 +5,15 @@ carry no weight (V-A). The unpenalised pendulum mode +sqrt(g/L) is unobservable 
 cost, so the Riccati solution mirrors it to -sqrt(g/L) (the least-effort stabilisation).
 
 The control law of every design is ``u~ = -K x~``.
+
+Beyond the paper (options of :class:`~flypend.controllers.controller.ControllerConfig`):
+
+- ``integral``: each position-penalised model is augmented with the integral of its
+  position error (:func:`with_integrals`); on the circle the integrals are of the error
+  in O, expressed in C, so they rotate at -Omega there (:func:`circle_integral_model`).
+- ``dt``: the same continuous cost minimised over zero-order-hold inputs held for ``dt``
+  (the command period): the exact sampled-data LQR (:func:`dlqr_design`, Van Loan's
+  discretisation of the cost, then ``control.dlqr``).
 """
 
 from __future__ import annotations
@@ -13,6 +22,7 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from .linear import (
     LinearModel,
@@ -24,9 +34,19 @@ from .linear import (
     hover_vertical,
 )
 from .nominal import CircleNominal
-from .params import CircleTuning, HoverTuning, PlantModel
+from .params import CircleTuning, HoverTuning, IntegralTuning, PlantModel
 
-__all__ = ["LqrDesign", "HoverDesign", "lqr_design", "hover_design", "circle_design"]
+__all__ = [
+    "LqrDesign",
+    "HoverDesign",
+    "lqr_design",
+    "dlqr_design",
+    "discretize",
+    "with_integrals",
+    "circle_integral_model",
+    "hover_design",
+    "circle_design",
+]
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,7 +64,10 @@ class LqrDesign:
     S : ndarray, shape (n, n)
         Riccati solution.
     poles : ndarray, shape (n,)
-        Closed-loop poles, eigenvalues of ``A - B K`` [1/s].
+        Closed-loop poles: eigenvalues of ``A - B K`` [1/s] (continuous), or of
+        ``Phi - Gamma K`` (discrete, dimensionless).
+    dt : float or None
+        Sample period of a discrete (zero-order-hold) design [s]; None if continuous.
     """
 
     model: LinearModel
@@ -53,11 +76,22 @@ class LqrDesign:
     K: np.ndarray
     S: np.ndarray
     poles: np.ndarray
+    dt: float | None = None
 
     @property
     def stable(self) -> bool:
-        """True if every closed-loop pole has a strictly negative real part."""
-        return bool(np.all(self.poles.real < 0.0))
+        """True if every closed-loop pole is strictly stable (left half plane, or inside
+        the unit circle for a discrete design)."""
+        if self.dt is None:
+            return bool(np.all(self.poles.real < 0.0))
+        return bool(np.all(np.abs(self.poles) < 1.0))
+
+    @property
+    def continuous_poles(self) -> np.ndarray:
+        """The poles as continuous-time equivalents [1/s] (``log(z) / dt`` if discrete)."""
+        if self.dt is None:
+            return self.poles
+        return np.log(self.poles.astype(complex)) / self.dt
 
 
 def lqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray) -> LqrDesign:
@@ -73,6 +107,17 @@ def lqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray) -> LqrDesign:
     """
     import control
 
+    Q, R = _check_weights(model, Q, R)
+    try:
+        K, S, _ = control.lqr(model.A, model.B, Q, R)
+    except Exception as exc:  # python-control/slycot raise several types
+        raise ValueError(
+            f"LQR for states {model.states} has no stabilising solution: {exc}"
+        ) from None
+    return _finish(model, Q, R, K, S, model.A, model.B, None)
+
+
+def _check_weights(model: LinearModel, Q, R) -> tuple[np.ndarray, np.ndarray]:
     n, m = len(model.states), len(model.inputs)
     Q = np.atleast_2d(np.array(Q, dtype=float))  # copies: made read-only below
     R = np.atleast_2d(np.array(R, dtype=float))
@@ -86,26 +131,120 @@ def lqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray) -> LqrDesign:
         raise ValueError("LQR weight Q must be positive semidefinite")
     if np.min(np.linalg.eigvalsh(R)) <= 0.0:
         raise ValueError("LQR weight R must be positive definite (singular effort penalty)")
-    try:
-        K, S, _ = control.lqr(model.A, model.B, Q, R)
-    except Exception as exc:  # python-control/slycot raise several types
-        raise ValueError(
-            f"LQR for states {model.states} has no stabilising solution: {exc}"
-        ) from None
+    return Q, R
+
+
+def _finish(model, Q, R, K, S, A, B, dt) -> LqrDesign:
     K = np.asarray(K, dtype=float)
     S = np.asarray(S, dtype=float)
     if not (np.all(np.isfinite(K)) and np.all(np.isfinite(S))):
         raise ValueError(f"LQR for states {model.states} gave a non-finite gain")
-    poles = np.linalg.eigvals(model.A - model.B @ K)
+    poles = np.linalg.eigvals(A - B @ K)
     for arr in (Q, R, K, S, poles):
         arr.setflags(write=False)
-    design = LqrDesign(model=model, Q=Q, R=R, K=K, S=S, poles=poles)
+    design = LqrDesign(model=model, Q=Q, R=R, K=K, S=S, poles=poles, dt=dt)
     if not design.stable:
         raise ValueError(
             f"LQR for states {model.states} is not strictly stable: poles {poles}; "
             "the tuning leaves a marginal mode"
         )
     return design
+
+
+def discretize(
+    model: LinearModel, Q: np.ndarray, R: np.ndarray, dt: float
+) -> tuple[np.ndarray, ...]:
+    """Zero-order-hold discretisation of ``model`` and of the cost ``int(x'Qx + u'Ru)``.
+
+    Van Loan's method on the augmented generator ``[[A, B], [0, 0]]``: the inputs are
+    held constant over each period ``dt`` [s], and the cost over one period is
+    ``x_k' Qd x_k + 2 x_k' N u_k + u_k' Rd u_k`` exactly.
+
+    Returns
+    -------
+    Phi, Gamma, Qd, Rd, N : ndarray
+    """
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"sample period must be > 0 s, got {dt!r}")
+    n, m = model.B.shape
+    Ab = np.zeros((n + m, n + m))
+    Ab[:n, :n] = model.A
+    Ab[:n, n:] = model.B
+    Qb = scipy.linalg.block_diag(Q, R)
+    big = np.zeros((2 * (n + m), 2 * (n + m)))
+    big[: n + m, : n + m] = -Ab.T
+    big[: n + m, n + m :] = Qb
+    big[n + m :, n + m :] = Ab
+    F = scipy.linalg.expm(big * dt)
+    F22 = F[n + m :, n + m :]
+    W = F22.T @ F[: n + m, n + m :]
+    W = 0.5 * (W + W.T)
+    return F22[:n, :n], F22[:n, n:], W[:n, :n], W[n:, n:], W[:n, n:]
+
+
+def dlqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray, dt: float) -> LqrDesign:
+    """Sampled-data LQR: the continuous cost ``(Q, R)`` minimised over inputs held for
+    ``dt`` [s] (zero-order hold), via :func:`discretize` and ``control.dlqr``.
+
+    The law is ``u~_k = -K x~_k`` with ``x~_k`` the state when the input starts to act
+    (the controller predicts it over the known latency). As ``dt -> 0`` the gain tends
+    to :func:`lqr_design`'s. ``poles`` are the eigenvalues of ``Phi - Gamma K``.
+
+    Raises
+    ------
+    ValueError
+        As :func:`lqr_design`.
+    """
+    import control
+
+    Q, R = _check_weights(model, Q, R)
+    Phi, Gamma, Qd, Rd, N = discretize(model, Q, R, dt)
+    try:
+        K, S, _ = control.dlqr(Phi, Gamma, Qd, Rd, N)
+    except Exception as exc:
+        raise ValueError(
+            f"discrete LQR for states {model.states} has no stabilising solution: {exc}"
+        ) from None
+    return _finish(model, Q, R, K, S, Phi, Gamma, float(dt))
+
+
+def _design(model: LinearModel, Q, R, dt: float | None) -> LqrDesign:
+    return lqr_design(model, Q, R) if dt is None else dlqr_design(model, Q, R, dt)
+
+
+def with_integrals(model: LinearModel, states: tuple[str, ...]) -> LinearModel:
+    """``model`` augmented with one integrator per name in ``states``: a new state
+    ``<name>_int`` with ``<name>_int' = <name>`` [m s], appended after the others."""
+    n, m = model.B.shape
+    k = len(states)
+    A = np.zeros((n + k, n + k))
+    A[:n, :n] = model.A
+    B = np.zeros((n + k, m))
+    B[:n] = model.B
+    for j, name in enumerate(states):
+        A[n + j, model.states.index(name)] = 1.0
+    names = model.states + tuple(f"{s}_int" for s in states)
+    return LinearModel(A, B, names, model.inputs)
+
+
+def circle_integral_model(model: LinearModel, omega: float) -> LinearModel:
+    """The circle model with integrals of the position error in O and in C.
+
+    States appended: ``u_int, v_int, w_int``, the integral of the error in O seen in C,
+    and ``u_cint, v_cint``, the integrals of u~ and v~ in C. With ``i_O' = e_O`` and
+    ``i_C = Rz(-Omega t) i_O`` (so ``e_C = Rz(-Omega t) e_O``): ``iu' = u~ + Omega iv``,
+    ``iv' = v~ - Omega iu``, ``iw' = w~``. A constant inertial offset (which C sees as a
+    rotation at Omega) drives the ``(iu, iv)`` pair at its own frequency, so their poles
+    at ``+-j Omega`` in C remove it; the C integrals (poles at 0) remove the constant
+    errors in C, e.g. the radius error u~.
+    """
+    aug = with_integrals(model, ("u", "v", "w", "u", "v"))
+    A = np.array(aug.A)
+    n = len(model.states)
+    A[n, n + 1] = omega
+    A[n + 1, n] = -omega
+    names = model.states + ("u_int", "v_int", "w_int", "u_cint", "v_cint")
+    return LinearModel(A, np.array(aug.B), names, aug.inputs)
 
 
 def _position_weight(model: LinearModel, weights: dict[str, float]) -> np.ndarray:
@@ -137,45 +276,89 @@ class HoverDesign:
     hold_y: LqrDesign
 
 
-def hover_design(plant: PlantModel | None = None, tuning: HoverTuning | None = None) -> HoverDesign:
+def hover_design(
+    plant: PlantModel | None = None,
+    tuning: HoverTuning | None = None,
+    *,
+    integral: IntegralTuning | None = None,
+    dt: float | None = None,
+) -> HoverDesign:
     """Return the hover designs for ``plant`` with the ratios in ``tuning``.
 
-    Designs are cached per (plant, tuning), both frozen; their arrays are read-only.
+    With ``integral``, the balancing designs x, y, z get the states ``x_int``, ``y_int``,
+    ``z_int`` (last), weighted with ``integral.hover_ratio`` / ``vertical_ratio``; the
+    position hold stays without. With ``dt`` [s], every design is the sampled-data LQR
+    at that period (:func:`dlqr_design`). Designs are cached per argument set, all
+    frozen; their arrays are read-only.
     """
-    return _hover_design(plant or PlantModel(), tuning or HoverTuning())
+    return _hover_design(
+        plant or PlantModel(), tuning or HoverTuning(), integral, None if dt is None else float(dt)
+    )
 
 
 @functools.lru_cache(maxsize=64)
-def _hover_design(plant: PlantModel, tuning: HoverTuning) -> HoverDesign:
+def _hover_design(
+    plant: PlantModel, tuning: HoverTuning, integral: IntegralTuning | None, dt: float | None
+) -> HoverDesign:
     one = np.eye(1)
     mx, my = hover_lateral_x(plant), hover_lateral_y(plant)
     mz = hover_vertical(plant)
     hx, hy = hold_lateral_x(plant), hold_lateral_y(plant)
+    wx, wy = {"x": tuning.lateral_ratio}, {"y": tuning.lateral_ratio}
+    wz = {"z": tuning.vertical_ratio}
+    if integral is not None:
+        mx, my, mz = (with_integrals(m, (n,)) for m, n in ((mx, "x"), (my, "y"), (mz, "z")))
+        wx["x_int"] = wy["y_int"] = integral.hover_ratio
+        wz["z_int"] = integral.vertical_ratio
     return HoverDesign(
-        x=lqr_design(mx, _position_weight(mx, {"x": tuning.lateral_ratio}), one),
-        y=lqr_design(my, _position_weight(my, {"y": tuning.lateral_ratio}), one),
-        z=lqr_design(mz, _position_weight(mz, {"z": tuning.vertical_ratio}), one),
-        hold_x=lqr_design(hx, _position_weight(hx, {"x": tuning.hold_ratio}), one),
-        hold_y=lqr_design(hy, _position_weight(hy, {"y": tuning.hold_ratio}), one),
+        x=_design(mx, _position_weight(mx, wx), one, dt),
+        y=_design(my, _position_weight(my, wy), one, dt),
+        z=_design(mz, _position_weight(mz, wz), one, dt),
+        hold_x=_design(hx, _position_weight(hx, {"x": tuning.hold_ratio}), one, dt),
+        hold_y=_design(hy, _position_weight(hy, {"y": tuning.hold_ratio}), one, dt),
     )
 
 
-def circle_design(nominal: CircleNominal, tuning: CircleTuning | None = None) -> LqrDesign:
+def circle_design(
+    nominal: CircleNominal,
+    tuning: CircleTuning | None = None,
+    *,
+    integral: IntegralTuning | None = None,
+    dt: float | None = None,
+) -> LqrDesign:
     """Return the coupled circle design (V-B) about ``nominal``.
 
     ``Q`` weights u~ and v~ with ``horizontal_ratio`` and w~ with ``vertical_ratio``;
-    ``R = diag(1, 1, thrust_weight)`` on (mu', nu', a~). Cached per (nominal, tuning);
+    ``R = diag(1, 1, thrust_weight)`` on (mu', nu', a~). With ``integral`` the model is
+    :func:`circle_integral_model` (states ``u_int v_int w_int u_cint v_cint`` last: the
+    O-frame error integrals seen in C, then the C-frame integrals of u~, v~) with weights
+    ``integral.circle_ratio`` (horizontal) and ``integral.vertical_ratio`` (w). With
+    ``dt`` the design is sampled-data (:func:`dlqr_design`). Cached per argument set;
     the arrays are read-only.
     """
-    return _circle_design(nominal, tuning or CircleTuning())
+    return _circle_design(
+        nominal, tuning or CircleTuning(), integral, None if dt is None else float(dt)
+    )
 
 
 @functools.lru_cache(maxsize=64)
-def _circle_design(nominal: CircleNominal, tuning: CircleTuning) -> LqrDesign:
+def _circle_design(
+    nominal: CircleNominal,
+    tuning: CircleTuning,
+    integral: IntegralTuning | None,
+    dt: float | None,
+) -> LqrDesign:
     model = circle_model(nominal)
-    Q = _position_weight(
-        model,
-        {"u": tuning.horizontal_ratio, "v": tuning.horizontal_ratio, "w": tuning.vertical_ratio},
-    )
+    w = {"u": tuning.horizontal_ratio, "v": tuning.horizontal_ratio, "w": tuning.vertical_ratio}
+    if integral is not None:
+        model = circle_integral_model(model, nominal.omega)
+        w |= {
+            "u_int": integral.circle_ratio,
+            "v_int": integral.circle_ratio,
+            "w_int": integral.vertical_ratio,
+            "u_cint": integral.circle_ratio,
+            "v_cint": integral.circle_ratio,
+        }
+    Q = _position_weight(model, w)
     R = np.diag([1.0, 1.0, tuning.thrust_weight])
-    return lqr_design(model, Q, R)
+    return _design(model, Q, R, dt)

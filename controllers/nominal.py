@@ -148,6 +148,11 @@ class CircleNominal:
         Nominal thrust [m/s^2], (25).
     g, L : float
         The plant numbers it was computed with [m/s^2], [m].
+    mount_offset : float
+        Pendulum base above the vehicle centre of mass along the thrust axis [m] that
+        the equilibrium accounts for (0: the paper's model, base at the centre of mass).
+        With ``d != 0`` the base flies the circle of radius :attr:`base_radius`, and p0
+        is the pendulum's offset from the base.
     """
 
     radius: float
@@ -159,6 +164,13 @@ class CircleNominal:
     a0: float
     g: float
     L: float
+    mount_offset: float = 0.0
+
+    @property
+    def base_radius(self) -> float:
+        """Radius of the pendulum base's circle [m]: ``R + d sin(mu0)`` (the base sits
+        ``d`` along the tilted thrust axis, which leans towards the centre)."""
+        return self.radius + self.mount_offset * math.sin(self.mu0)
 
     def rotating_state(self, w0: float = 0.0) -> np.ndarray:
         """Nominal 12-state vector in C/W (order ``CIRCLE_STATES``), height ``w0`` [m]."""
@@ -253,16 +265,55 @@ class CircleNominal:
         return np.array([*self.body_rates(t), self.a0])
 
 
+def _base_radius(radius: float, omega: float, d: float, g: float) -> float:
+    w2r = omega * omega * radius
+    return radius - d * w2r / math.sqrt(g * g + w2r * w2r)  # R + d sin(mu0)
+
+
+def _mounted_omega(radius: float, p0: float, d: float, plant: PlantModel) -> float:
+    """Omega with the base at ``d`` along the thrust axis: (33) about the base's circle,
+    ``Omega^2 (R_b(Omega) + p0) + g p0 / zeta0 = 0``, ``R_b = R + d sin(mu0(Omega))``."""
+    w_paper = omega_from_p0(radius, p0, plant)  # validates p0
+    zeta0 = math.sqrt(plant.L**2 - p0 * p0)
+    g = plant.g
+
+    def f(w: float) -> float:
+        return w * w * (_base_radius(radius, w, d, g) + p0) + g * p0 / zeta0
+
+    hi = w_paper
+    while f(hi) <= 0.0:
+        hi *= 1.5
+        if hi > 1e3 * w_paper:
+            raise ValueError(
+                f"no circular equilibrium for R = {radius} m, p0 = {p0} m with the pendulum "
+                f"base {d} m above the centre of mass"
+            )
+    lo = hi
+    while f(lo) >= 0.0:
+        lo *= 0.5
+        if lo < 1e-6:
+            raise ValueError(f"no circular equilibrium for R = {radius} m, p0 = {p0} m, d = {d} m")
+    return float(brentq(f, lo, hi, xtol=1e-14, rtol=4 * np.finfo(float).eps))
+
+
 def circle_nominal(
     radius: float,
     p0: float | None = None,
     omega: float | None = None,
     plant: PlantModel | None = None,
+    *,
+    mount_offset: float = 0.0,
 ) -> CircleNominal:
     """Return the circular equilibrium of radius ``radius`` [m].
 
     Give at most one of ``p0`` [m] and ``omega`` [rad/s]; with neither, p0 = -R/2 as in
     the paper's experiment (VI-C).
+
+    ``mount_offset`` d [m] (beyond the paper, option ``mount_model``): the pendulum base
+    sits d along the thrust axis above the centre of mass, so it flies a circle of
+    radius ``R + d sin(mu0)`` and (33) holds about that circle (p0 is then the offset
+    from the base). The centre of mass still flies radius R, so mu0 and a0 are unchanged
+    in form; Omega (given p0) or p0 (given Omega) follow from the base's circle.
 
     Raises
     ------
@@ -274,11 +325,20 @@ def circle_nominal(
     radius = _check_radius(radius)
     if p0 is not None and omega is not None:
         raise ValueError("give p0 or omega, not both: each fixes the other through (33)")
+    d = float(mount_offset)
+    if not math.isfinite(d):
+        raise ValueError(f"mount_offset must be finite, got {mount_offset!r}")
     if omega is None:
         p0 = -radius / 2.0 if p0 is None else float(p0)
-        omega = omega_from_p0(radius, p0, plant)
-    else:
+        if d == 0.0:
+            omega = omega_from_p0(radius, p0, plant)
+        else:
+            omega = _mounted_omega(radius, p0, d, plant)
+    elif d == 0.0:
         p0 = p0_from_omega(radius, omega, plant)
+    else:
+        p0_from_omega(radius, omega, plant)  # validates omega
+        p0 = p0_from_omega(_base_radius(radius, float(omega), d, plant.g), omega, plant)
     g = plant.g
     return CircleNominal(
         radius=radius,
@@ -290,4 +350,5 @@ def circle_nominal(
         a0=math.sqrt(g * g + (omega**2 * radius) ** 2),
         g=g,
         L=plant.L,
+        mount_offset=d,
     )

@@ -23,6 +23,8 @@ __all__ = [
     "Timing",
     "Limits",
     "ModeTuning",
+    "IntegralTuning",
+    "LearningTuning",
 ]
 
 
@@ -292,3 +294,91 @@ class ModeTuning:
             raise ValueError(f"drop_angle must be below pi/2 rad, got {self.drop_angle}")
         _positive("marker_tolerance", self.marker_tolerance)
         _positive("marker_timeout", self.marker_timeout)
+
+
+@dataclass(frozen=True, slots=True)
+class IntegralTuning:
+    """Weights of the integrated position-error states (option ``integral``; beyond the
+    paper, which names the missing integral action as the cause of its offsets, VI-B).
+
+    Each field is the LQR penalty on an integral state over the effort penalty, as in
+    :class:`HoverTuning`, so its unit is the effort unit squared over [m s]^2.
+
+    Attributes
+    ----------
+    hover_ratio : float
+        Penalty on the integrals of x~ and y~ at hover [(rad/s)^2 / (m s)^2].
+        Source: assumed (tuned in the FMU loop: about 4 s to remove a 5 cm offset).
+    vertical_ratio : float
+        Penalty on the integral of z~ (hover, over the thrust penalty
+        [(m/s^2)^2 / (m s)^2]) and of w~ on the circle (over the mu' penalty
+        [(rad/s)^2 / (m s)^2]). Source: assumed.
+    circle_ratio : float
+        Penalty on the integrals of the circle's horizontal error in O (seen in C as
+        u_int, v_int) [(rad/s)^2 / (m s)^2]. Source: assumed.
+    limit : float
+        Anti-windup: each integral is clipped to +-limit [m s]. Source: assumed.
+    """
+
+    hover_ratio: float = 4.0
+    vertical_ratio: float = 4.0
+    circle_ratio: float = 4.0
+    limit: float = 0.5
+
+    def __post_init__(self) -> None:
+        _positive("hover_ratio", self.hover_ratio)
+        _positive("vertical_ratio", self.vertical_ratio)
+        _positive("circle_ratio", self.circle_ratio)
+        _positive("limit", self.limit)
+
+
+@dataclass(frozen=True, slots=True)
+class LearningTuning:
+    """Iterative learning of the circle's feed-forward (option ``learning``; the paper
+    proposes it in VII).
+
+    The correction of the nominal inputs (mu', nu', a) is a Fourier series in the circle
+    phase with ``harmonics`` + 1 terms (the Q-filter: everything above is never learned).
+    After each lap every term is updated from the lap's measured position error with the
+    inverse of the closed loop's frequency response at that harmonic, times ``gain``.
+
+    Attributes
+    ----------
+    gain : float
+        Learning gain in (0, 2) [-]; 1 removes a repeating error in one lap if the model
+        were exact. Source: assumed.
+    harmonics : int
+        Highest harmonic of the lap learned (0 is the constant term). Source: assumed.
+    forgetting : float
+        Each update keeps ``1 - forgetting`` of the previous correction (robustness
+        against non-repeating errors) [-]. Source: assumed.
+    max_correction : float
+        Clip of each learned rate term [rad/s] (the thrust term is clipped to 10 times
+        this in m/s^2). Source: assumed.
+    skip_laps : int
+        Laps after the switch to the circle not learned from (the switch transient does
+        not repeat). Source: assumed.
+    """
+
+    gain: float = 0.5
+    harmonics: int = 2
+    forgetting: float = 0.0
+    max_correction: float = 0.5
+    skip_laps: int = 1
+
+    def __post_init__(self) -> None:
+        _finite("gain", self.gain)
+        if not 0.0 < self.gain < 2.0:
+            raise ValueError(f"gain must be in (0, 2), got {self.gain!r}")
+        if not isinstance(self.harmonics, int) or isinstance(self.harmonics, bool):
+            raise ValueError(f"harmonics must be an int, got {self.harmonics!r}")
+        if not 0 <= self.harmonics <= 10:
+            raise ValueError(f"harmonics must be in [0, 10], got {self.harmonics!r}")
+        _finite("forgetting", self.forgetting)
+        if not 0.0 <= self.forgetting < 1.0:
+            raise ValueError(f"forgetting must be in [0, 1), got {self.forgetting!r}")
+        _positive("max_correction", self.max_correction)
+        if not isinstance(self.skip_laps, int) or isinstance(self.skip_laps, bool):
+            raise ValueError(f"skip_laps must be an int, got {self.skip_laps!r}")
+        if self.skip_laps < 0:
+            raise ValueError(f"skip_laps must be >= 0, got {self.skip_laps!r}")

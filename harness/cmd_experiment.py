@@ -1,0 +1,44 @@
+"""``flypend experiment``: the beyond-the-paper comparisons (issue 8) as Markdown tables."""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["register"]
+
+_NAMES = ("integral", "discrete", "learning", "mount", "fast")
+
+
+def _run(args: argparse.Namespace) -> int:
+    import json
+
+    from flypend.harness.experiments import run_experiment
+
+    names = list(_NAMES) if args.name == "all" else [args.name]
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    tables = run_experiment(names, workers=args.workers, quick=args.quick)
+    for t in tables:
+        print(t.markdown())
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({t.title: {"columns": t.columns, "rows": t.rows, "data": t.data}
+                       for t in tables}, fh, indent=1, default=str)  # fmt: skip
+        print(f"json: {args.json}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "experiment",
+        help="compare the paper's baseline with the controller options (integral, discrete, ...)",
+        description="Run the closed-loop comparisons of issue 8 and print each as a table: "
+        "integral (biased hover/circle offsets), discrete (lowest command rate and largest "
+        "latency by bisection), learning (error per lap), mount (5 cm mounting offset), "
+        "fast (largest radius and speed).",
+    )
+    p.add_argument("name", choices=(*_NAMES, "all"), help="which experiment")
+    p.add_argument("--workers", type=int, metavar="N", help="worker processes (default: cores)")
+    p.add_argument("--quick", action="store_true", help="shorter runs, fewer bisection steps")
+    p.add_argument("--json", metavar="PATH", help="also write the tables and raw metrics")
+    p.set_defaults(func=_run)

@@ -1,0 +1,514 @@
+"""Beyond the paper: closed-loop comparisons of the controller options (issue 8).
+
+Each experiment runs the FMU co-simulation (:class:`flypend.harness.master.Runner`) for
+the paper's baseline and for a controller option on the same seed and returns a
+:class:`Table` (rows of named values, rendered as Markdown by :meth:`Table.markdown`):
+
+- ``integral``: the biased hover and circle, baseline against ``controller.integral``.
+- ``discrete``: the lowest command rate and the largest latency at which the
+  continuous (paper) and the discrete delay-aware design still balance, by bisection.
+- ``learning``: the error per lap on the biased circle, baseline against
+  ``controller.learning``.
+- ``mount``: the R = 0.1 m circle with the pendulum base 5 cm above the centre of
+  mass in the FMU, with and without ``controller.mount_model``.
+- ``fast``: the largest radius (p0 = -R/2) and the largest speed at R = 0.5 m that
+  each design flies, and what ends it.
+
+Runs go to a pool of worker processes (one FMU instance each). The success criterion of
+the bisections is :func:`balanced_ok` / :func:`circle_ok`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "Case",
+    "Table",
+    "EXPERIMENTS",
+    "OPTIONS",
+    "run_case",
+    "run_cases",
+    "lap_errors",
+    "balanced_ok",
+    "circle_ok",
+    "bisect",
+    "integral_experiment",
+    "discrete_experiment",
+    "learning_experiment",
+    "mount_experiment",
+    "fast_experiment",
+    "run_experiment",
+]
+
+#: The controller options compared, as scenario overrides (the same keys work as
+#: ``flypend run ... --set KEY=VALUE`` and in a scenario's ``[controller]`` table).
+OPTIONS: dict[str, tuple[tuple[str, Any], ...]] = {
+    "baseline": (),
+    "integral": (("controller.integral", True),),
+    "discrete": (("controller.design", "discrete"),),
+    "learning": (("controller.learning", True),),
+    "mount_model": (("controller.mount_model", True),),
+}
+BIASES = (("biases.enabled", True),)
+MOUNT = (("plant.mount_offset", 0.05),)
+MOUNT_MEASURED = (("controller.plant.mount_offset", 0.05),)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One closed-loop run: a scenario name and dotted overrides."""
+
+    scenario: str
+    overrides: tuple[tuple[str, Any], ...] = ()
+    label: str = ""
+
+
+@dataclass
+class Table:
+    """A result table: ``columns`` names, ``rows`` of values, and notes under it."""
+
+    title: str
+    columns: list[str]
+    rows: list[list[Any]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    data: dict[str, Any] = field(default_factory=dict)
+
+    def markdown(self) -> str:
+        """The table as GitHub Markdown (floats with 4 significant digits)."""
+        out = [f"### {self.title}", "", "| " + " | ".join(self.columns) + " |"]
+        out.append("|" + "---|" * len(self.columns))
+        for row in self.rows:
+            out.append("| " + " | ".join(_fmt(v) for v in row) + " |")
+        if self.notes:
+            out.append("")
+            out += self.notes
+        return "\n".join(out) + "\n"
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool) or v is None:
+        return {True: "yes", False: "no", None: "–"}[v]
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "–"
+        return f"{v:.4g}"
+    return str(v)
+
+
+# -- running ------------------------------------------------------------------------
+
+_RUNNER = None
+
+
+def lap_errors(ts, *, min_fraction: float = 0.95) -> list[float]:
+    """RMS of the 3-D position error (x~, y~, z~ in O, truth) per complete circle lap [m].
+
+    Laps are counted from the switch to the circle by the phase ``eta``; the last lap
+    counts only if it covers ``min_fraction`` of 2 pi.
+    """
+    circ = (ts["circling"] > 0.5) & (ts["pendulum_dropped"] < 0.5)
+    if not circ.any():
+        return []
+    eta = ts["eta"][circ]
+    err = np.stack([ts["x_err"], ts["y_err"], ts["z_err"]], axis=1)[circ]
+    lap = np.floor(eta / (2.0 * math.pi)).astype(int)
+    out = []
+    for k in range(int(lap.max()) + 1):
+        sel = lap == k
+        if not sel.any():
+            continue
+        span = eta[sel].max() - eta[sel].min()
+        if span < min_fraction * 2.0 * math.pi * (1.0 - 1.0 / max(sel.sum(), 2)):
+            continue
+        out.append(float(np.sqrt(np.mean(np.sum(err[sel] ** 2, axis=1)))))
+    return out
+
+
+def run_case(case: Case) -> dict[str, Any]:
+    """Run one case in this process (one FMU per process, reused) and return its metrics.
+
+    The summary's metrics plus ``lap_rms_m`` (:func:`lap_errors`), ``thrust_saturation``
+    and ``rate_saturation`` (fraction of ticks while balancing with the commanded thrust
+    at ``a_max`` or a commanded body rate at its limit) and the circle's nominal
+    (``omega``, ``radius``, ``speed_m_s``, ``a0``).
+    """
+    global _RUNNER
+    from flypend.harness.master import Runner
+    from flypend.harness.scenario import load_scenario
+
+    if _RUNNER is None:
+        _RUNNER = Runner()
+    sc = load_scenario(case.scenario, case.overrides)
+    res = _RUNNER.run(sc, figures=False)
+    s = res.summary
+    ts = res.timeseries
+    keys = (
+        "balanced", "dropped_at_s", "engaged_at_s", "steady_position_error_m",
+        "rms_position_error_m", "rms_pendulum_error_m", "steady_rotating_error_m",
+        "max_pendulum_angle_deg", "real_time_factor",
+    )  # fmt: skip
+    out: dict[str, Any] = {k: s[k] for k in keys}
+    out["label"] = case.label
+    lim = sc.controller.limits
+    bal = ts["balancing"] > 0.5
+    n = max(int(bal.sum()), 1)
+    out["thrust_saturation"] = float(np.sum(bal & (ts["cmd_a"] >= lim.a_max - 1e-9)) / n)
+    rate_hit = (
+        (np.abs(ts["cmd_omega_x"]) >= lim.max_rate_xy - 1e-9)
+        | (np.abs(ts["cmd_omega_y"]) >= lim.max_rate_xy - 1e-9)
+        | (np.abs(ts["cmd_omega_z"]) >= lim.max_rate_z - 1e-9)
+    )
+    out["rate_saturation"] = float(np.sum(bal & rate_hit) / n)
+    out["lap_rms_m"] = lap_errors(ts)
+    nom = sc.controller.circle()
+    if nom is not None:
+        out |= {"omega": nom.omega, "radius": nom.radius, "speed_m_s": nom.omega * nom.radius}
+        out["a0"] = nom.a0
+    return out
+
+
+def _pool(workers: int | None) -> Executor:
+    n = workers or min(os.cpu_count() or 1, 4)
+    if n <= 1:
+        return ThreadPoolExecutor(1)  # in-process, one at a time
+    return ProcessPoolExecutor(n)
+
+
+def run_cases(cases: Sequence[Case], pool: Executor) -> list[dict[str, Any]]:
+    """Run ``cases`` on ``pool``, results in order."""
+    return list(pool.map(run_case, cases))
+
+
+# -- success criteria and bisection -------------------------------------------------
+
+MAX_ANGLE_OK_DEG = 20.0
+"""Largest pendulum angle from the vertical a run may reach and still count [deg]."""
+
+
+def balanced_ok(m: dict[str, Any]) -> bool:
+    """The bisections' success criterion: the balance controller engaged, the pendulum
+    never dropped (FMU: 50 deg; controller: 40 deg or marker lost) for the whole run,
+    and it never leaned beyond :data:`MAX_ANGLE_OK_DEG`."""
+    return bool(m["balanced"]) and m["max_pendulum_angle_deg"] < MAX_ANGLE_OK_DEG
+
+
+def circle_ok(m: dict[str, Any]) -> bool:
+    """Success on a circle: never dropped (the 50 deg of the FMU, the controller's 40
+    deg or a lost marker) from placement to the end of the run."""
+    return bool(m["balanced"])
+
+
+def bisect(
+    ok: Callable[[float], bool], good: float, bad: float, steps: int, *, log: bool = False
+) -> tuple[float, float, list[tuple[float, bool]]]:
+    """Narrow the boundary between a ``good`` value (``ok`` true) and a ``bad`` one.
+
+    ``ok`` is evaluated at the ends first: if ``good`` fails the boundary is below the
+    range (returns ``(nan, good, ...)``); if ``bad`` succeeds it is beyond (returns
+    ``(bad, nan, ...)``). Otherwise ``steps`` midpoints (geometric if ``log``).
+
+    Returns
+    -------
+    good, bad : float
+        The last passing and the first failing value.
+    trials : list of (value, passed)
+    """
+    trials: list[tuple[float, bool]] = []
+
+    def test(v: float) -> bool:
+        r = ok(v)
+        trials.append((v, r))
+        return r
+
+    if not test(good):
+        return math.nan, good, trials
+    if test(bad):
+        return bad, math.nan, trials
+    for _ in range(steps):
+        mid = math.sqrt(good * bad) if log else 0.5 * (good + bad)
+        if test(mid):
+            good = mid
+        else:
+            bad = mid
+    return good, bad, trials
+
+
+# -- the experiments ----------------------------------------------------------------
+
+
+def integral_experiment(pool: Executor, *, quick: bool = False) -> Table:
+    """Option 1: hover and circle with the paper-like biases, baseline vs integral."""
+    hover_d = 10.0 if quick else 12.0
+    circle_d = 14.0 if quick else 20.0
+    cases = []
+    for opt in ("baseline", "integral"):
+        cases.append(Case("hover", BIASES + OPTIONS[opt] + (("duration_s", hover_d),), opt))
+        cases.append(Case("circle", BIASES + OPTIONS[opt] + (("duration_s", circle_d),), opt))
+    hb, cb, hi, ci = run_cases(cases, pool)
+    t = Table(
+        "Integral action (biases on: attitude 3 mrad, gyro 5 mrad/s)",
+        ["quantity", "paper", "baseline", "integral", "gain"],
+    )
+    rows = [
+        ("hover steady offset [m]", "≈0.05", hb, hi, "steady_position_error_m"),
+        ("circle R=0.1 inertial offset [m]", "≈0.1", cb, ci, "steady_position_error_m"),
+    ]
+    for name, paper, b, i, key in rows:
+        t.rows.append([name, paper, b[key], i[key], f"{b[key] / max(i[key], 1e-12):.0f}x"])
+    t.rows.append(
+        [
+            "circle radius error u~ [m]",
+            "> 0 (larger)",
+            cb["steady_rotating_error_m"]["u"],
+            ci["steady_rotating_error_m"]["u"],
+            "",
+        ]
+    )
+    t.rows.append(
+        [
+            "circle rms position error [m]",
+            "–",
+            cb["rms_position_error_m"],
+            ci["rms_position_error_m"],
+            "",
+        ]
+    )
+    t.notes.append(
+        "Steady offset: norm of the mean 3-D error over the last 3 s (circle: in O, "
+        f"the inertial offset). Hover {hover_d:g} s, circle {circle_d:g} s (switch at 2 s), "
+        "seed 1."
+    )
+    t.data = {"hover": [hb, hi], "circle": [cb, ci]}
+    return t
+
+
+def _hover_trial(overrides, duration: float = 9.0) -> Case:
+    base = (("duration_s", duration), ("hand.place_at_s", 1.0))
+    return Case("hover", base + tuple(overrides))
+
+
+def discrete_experiment(pool: Executor, *, quick: bool = False) -> Table:
+    """Option 2: lowest command rate and largest latency, continuous vs discrete."""
+    steps = 4 if quick else 6
+
+    def rate_ok(opt: str) -> Callable[[float], bool]:
+        def ok(rate: float) -> bool:
+            c = _hover_trial(OPTIONS[opt] + (("controller.timing.command_rate", rate),))
+            return balanced_ok(pool.submit(run_case, c).result())
+
+        return ok
+
+    def latency_ok(opt: str, rate: float) -> Callable[[float], bool]:
+        def ok(lat: float) -> bool:
+            c = _hover_trial(
+                OPTIONS[opt]
+                + (
+                    ("uplink.latency_s", lat),
+                    ("controller.timing.command_latency", lat),
+                    ("controller.timing.command_rate", rate),
+                )
+            )
+            return balanced_ok(pool.submit(run_case, c).result())
+
+        return ok
+
+    jobs = {}
+    with ThreadPoolExecutor(6) as threads:
+        for opt in ("baseline", "discrete"):
+            jobs[(opt, "rate")] = threads.submit(bisect, rate_ok(opt), 50.0, 2.0, steps, log=True)
+            for rate in (50.0, 10.0):
+                jobs[(opt, "lat", rate)] = threads.submit(
+                    bisect, latency_ok(opt, rate), 0.02, 0.5, steps
+                )
+        res = {k: f.result() for k, f in jobs.items()}
+    t = Table(
+        "Discrete-time delay-aware design: margins (hover, FMU loop, bisection)",
+        ["quantity", "paper", "baseline (continuous)", "discrete", "gain"],
+    )
+    rb, rd = res[("baseline", "rate")], res[("discrete", "rate")]
+    t.rows.append(
+        ["lowest command rate [Hz]", "50 (flown)", rb[0], rd[0], f"{rb[0] / rd[0]:.2f}x lower"]
+    )
+    for rate in (50.0, 10.0):
+        lb, ld = res[("baseline", "lat", rate)], res[("discrete", "lat", rate)]
+        t.rows.append(
+            [
+                f"largest uplink latency at {rate:g} Hz [s]",
+                "0.03 (flown)" if rate == 50.0 else "–",
+                lb[0],
+                ld[0],
+                f"{ld[0] - lb[0]:+.3f} s",
+            ]
+        )
+    t.notes += [
+        "Success criterion (`balanced_ok`): hover, pendulum placed at 1 s, 9 s run, seed 1; "
+        "the balance controller engages, the pendulum never drops and never leans beyond "
+        f"{MAX_ANGLE_OK_DEG:g} deg. Bisection with {steps} steps between a passing and a "
+        "failing value (rate: geometric between 50 and 2 Hz; latency: 20 ms to 0.5 s, "
+        "the controller told the latency, as both designs predict over it).",
+        "Values are the last passing point; the first failing point is within the "
+        "bisection's resolution above (latency) or below (rate).",
+    ]
+    t.data = {str(k): {"good": v[0], "bad": v[1], "trials": v[2]} for k, v in res.items()}
+    return t
+
+
+def learning_experiment(pool: Executor, *, quick: bool = False) -> Table:
+    """Option 3: error per lap on the biased R = 0.1 m circle, baseline vs learning."""
+    duration = 20.0 if quick else 26.0
+    cases = [
+        Case("circle", BIASES + OPTIONS[opt] + (("duration_s", duration),), opt)
+        for opt in ("baseline", "learning")
+    ]
+    b, lrn = run_cases(cases, pool)
+    t = Table(
+        "Iterative learning on the circle (R = 0.1 m, biases on): RMS position error per lap",
+        ["lap", "baseline [m]", "learning [m]"],
+    )
+    for k, (eb, el) in enumerate(zip(b["lap_rms_m"], lrn["lap_rms_m"], strict=False)):
+        t.rows.append([k, eb, el])
+    t.notes.append(
+        "3-D error of the true vehicle position from the nominal in O, RMS over each "
+        "complete lap after the switch at 2 s (lap 0 holds the switch transient; learning "
+        "starts after lap 1). Paper: no learning flown (VII proposes it)."
+    )
+    t.data = {"baseline": b, "learning": lrn}
+    return t
+
+
+def mount_experiment(pool: Executor, *, quick: bool = False) -> Table:
+    """Option 4: the mounting offset in the FMU, with and without the controller's model."""
+    d = (("duration_s", 14.0 if quick else 20.0),)
+    rows = [
+        ("FMU d = 0, baseline", (), ()),
+        ("FMU d = 0.05, baseline (d unknown)", MOUNT, ()),
+        ("FMU d = 0.05, d in the measurement only", MOUNT + MOUNT_MEASURED, ()),
+        ("FMU d = 0.05, mount_model", MOUNT + MOUNT_MEASURED, OPTIONS["mount_model"]),
+        ("FMU d = 0.05, mount_model + learning", MOUNT + MOUNT_MEASURED,
+         OPTIONS["mount_model"] + OPTIONS["learning"]),
+    ]  # fmt: skip
+    cases = [Case("circle", d + p + o, n) for n, p, o in rows]
+    res = run_cases(cases, pool)
+    t = Table(
+        "The real mounting point (R = 0.1 m circle, no biases): steady errors in C",
+        ["case", "u~ (radius) [m]", "v~ [m]", "w~ [m]", "inertial offset [m]", "rms pos [m]"],
+    )
+    for (name, *_), m in zip(rows, res, strict=True):
+        e = m["steady_rotating_error_m"] or {}
+        t.rows.append(
+            [name, e.get("u"), e.get("v"), e.get("w"), m["steady_position_error_m"],
+             m["rms_position_error_m"]]
+        )  # fmt: skip
+    t.notes.append(
+        "Paper VI-C/D: the realised radius is 'significantly larger than R', attributed to "
+        "the unmodelled off-centre mounting (rig about 5 cm). u~ > 0: larger circle."
+    )
+    t.data = {name: m for (name, *_), m in zip(rows, res, strict=True)}
+    return t
+
+
+def _circle_trial(overrides, laps_s: float = 8.0) -> Case:
+    return Case("circle", (("duration_s", 2.0 + laps_s),) + tuple(overrides))
+
+
+def _why(m: dict[str, Any]) -> str:
+    if not m["balanced"]:
+        why = f"drop at {m['dropped_at_s']:.1f} s ({m['max_pendulum_angle_deg']:.0f} deg)"
+    else:
+        why = "ok"
+    sat = []
+    if m["thrust_saturation"] > 0.01:
+        sat.append(f"thrust limit {100 * m['thrust_saturation']:.0f}%")
+    if m["rate_saturation"] > 0.01:
+        sat.append(f"rate limit {100 * m['rate_saturation']:.0f}%")
+    return why + (", " + ", ".join(sat) if sat else "")
+
+
+def fast_experiment(pool: Executor, *, quick: bool = False) -> Table:
+    """Option 5: the largest radius (p0 = -R/2) and speed (R = 0.5 m) of each design."""
+    steps = 4 if quick else 5
+    designs = ("baseline", "integral", "discrete")
+
+    def run(opt: str, extra) -> dict[str, Any]:
+        return pool.submit(run_case, _circle_trial(OPTIONS[opt] + tuple(extra))).result()
+
+    def radius_ok(opt: str) -> Callable[[float], bool]:
+        return lambda r: circle_ok(run(opt, (("controller.radius", r),)))
+
+    def omega_ok(opt: str) -> Callable[[float], bool]:
+        return lambda w: circle_ok(run(opt, (("controller.radius", 0.5), ("controller.omega", w))))
+
+    with ThreadPoolExecutor(2 * len(designs)) as threads:
+        jr = {o: threads.submit(bisect, radius_ok(o), 0.1, 1.1, steps) for o in designs}
+        jw = {o: threads.submit(bisect, omega_ok(o), 4.5, 12.0, steps) for o in designs}
+        rr = {o: f.result() for o, f in jr.items()}
+        rw = {o: f.result() for o, f in jw.items()}
+        # what ends it: the run at the first failing point
+        fails = {}
+        for o in designs:
+            fr, fw = rr[o][1], rw[o][1]
+            fails[o] = (
+                threads.submit(run, o, (("controller.radius", fr),)) if fr == fr else None,
+                threads.submit(run, o, (("controller.radius", 0.5), ("controller.omega", fw)))
+                if fw == fw
+                else None,
+            )
+        fails = {o: tuple(f.result() if f else None for f in fs) for o, fs in fails.items()}
+    from flypend.controllers.nominal import circle_nominal
+
+    t = Table(
+        "Faster circles: how far each design goes (10 s runs, switch at 2 s)",
+        ["design", "largest R (p0=-R/2) [m]", "speed there [m/s]", "ends by",
+         "largest Omega at R=0.5 [rad/s]", "speed there [m/s]", "ends by"],
+    )  # fmt: skip
+    for o in designs:
+        r_ok, w_ok = rr[o][0], rw[o][0]
+        v_r = circle_nominal(r_ok).omega * r_ok if r_ok == r_ok else math.nan
+        fr, fw = fails[o]
+        t.rows.append(
+            [o, r_ok, v_r, _why(fr) if fr else "–", w_ok, w_ok * 0.5, _why(fw) if fw else "–"]
+        )
+    t.rows.insert(0, ["paper", "0.5 (flown)", circle_nominal(0.5).omega * 0.5, "–", "–", "–", "–"])
+    t.notes.append(
+        "Success criterion (`circle_ok`): never dropped in 8 s on the circle. 'ends by' "
+        "describes the first failing run of the bisection: the drop, and the share of "
+        "ticks with the thrust command at a_max = 20 m/s^2 or a body rate at its limit "
+        "(6 rad/s roll/pitch, 4 rad/s yaw)."
+    )
+    t.data = {"radius": rr, "omega": rw}
+    return t
+
+
+EXPERIMENTS: dict[str, Callable[..., Table]] = {
+    "integral": integral_experiment,
+    "discrete": discrete_experiment,
+    "learning": learning_experiment,
+    "mount": mount_experiment,
+    "fast": fast_experiment,
+}
+
+
+def run_experiment(
+    names: Iterable[str], *, workers: int | None = None, quick: bool = False
+) -> list[Table]:
+    """Run the named experiments (keys of :data:`EXPERIMENTS`) and return their tables.
+
+    Raises
+    ------
+    ValueError
+        For an unknown name.
+    """
+    names = list(names)
+    bad = [n for n in names if n not in EXPERIMENTS]
+    if bad:
+        raise ValueError(f"unknown experiment(s) {bad}; known: {sorted(EXPERIMENTS)}")
+    with _pool(workers) as pool:
+        return [EXPERIMENTS[n](pool, quick=quick) for n in names]
