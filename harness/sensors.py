@@ -15,21 +15,9 @@ import math
 
 import numpy as np
 
-__all__ = ["MocapSampler", "adjacent", "quat_multiply", "rotvec_to_quat"]
+from flypend.link.frames import euler_zyx_to_quat
 
-
-def quat_multiply(
-    a: tuple[float, float, float, float], b: tuple[float, float, float, float]
-) -> tuple[float, float, float, float]:
-    """Hamilton product ``a * b`` of scalar-first quaternions."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
+__all__ = ["MocapSampler", "adjacent", "rotvec_to_quat"]
 
 
 def rotvec_to_quat(vx: float, vy: float, vz: float) -> tuple[float, float, float, float]:
@@ -39,18 +27,6 @@ def rotvec_to_quat(vx: float, vy: float, vz: float) -> tuple[float, float, float
         return (1.0, 0.5 * vx, 0.5 * vy, 0.5 * vz)
     k = math.sin(0.5 * angle) / angle
     return (math.cos(0.5 * angle), k * vx, k * vy, k * vz)
-
-
-def _euler_zyx_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (
-        cy * cp * cr + sy * sp * sr,
-        cy * cp * sr - sy * sp * cr,
-        cy * sp * cr + sy * cp * sr,
-        sy * cp * cr - cy * sp * sr,
-    )
 
 
 def adjacent(index: dict[str, int], names: tuple[str, ...]) -> int:
@@ -99,7 +75,7 @@ class MocapSampler:
         self._iq = adjacent(index, ("qw", "qx", "qy", "qz"))
         self._im = adjacent(index, ("tip_x", "tip_y", "tip_z"))
         self._sigma = np.repeat([position_noise_m, attitude_noise_rad, marker_noise_m], 3)
-        self._bias = _euler_zyx_to_quat(*attitude_bias_rad)
+        self._bias = euler_zyx_to_quat(*attitude_bias_rad)
         self._capacity = int(capacity)
         self.reset(seed)
 

@@ -7,9 +7,10 @@ import pytest
 
 from flypend.controllers.interface import Command, MocapSample
 from flypend.harness.ground import GroundNode
-from flypend.harness.sensors import MocapSampler, quat_multiply, rotvec_to_quat
+from flypend.harness.sensors import MocapSampler, rotvec_to_quat
 from flypend.harness.vehicle import VehicleMode, VehicleNode, px4_custom_mode
 from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.frames import quat_multiply
 from flypend.link.messages import (
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_TEMPORARILY_REJECTED,
