@@ -20,7 +20,7 @@ import numpy as np
 from . import layout
 from .controller import ControllerConfig, PendulumController
 from .interface import Command, MocapSample
-from .params import ModeTuning
+from .params import ModeTuning, PlantModel
 from .sim import simulate
 
 __all__ = ["main"]
@@ -70,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m flypend.controllers.bench")
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated time per scenario")
     ap.add_argument("--repeat", type=int, default=3, help="runs per scenario (best reported)")
+    ap.add_argument("--options", action="store_true", help="also time the beyond-the-paper options")
     args = ap.parse_args(argv)
     if not args.seconds > 0.0 or args.repeat < 1:
         raise ValueError("--seconds must be > 0 and --repeat >= 1")
@@ -78,13 +79,24 @@ def main(argv: list[str] | None = None) -> int:
         "hover": ControllerConfig(modes=modes),
         "circle": ControllerConfig(scenario="circle", radius=0.1, circle_start=1.0, modes=modes),
     }
+    if args.options:
+        circ = {"scenario": "circle", "radius": 0.1, "circle_start": 1.0, "modes": modes}
+        configs |= {
+            "hover+integral": ControllerConfig(modes=modes, integral=True),
+            "hover+discrete": ControllerConfig(modes=modes, design="discrete"),
+            "circle+integral": ControllerConfig(**circ, integral=True),
+            "circle+learning": ControllerConfig(**circ, learning=True),
+            "circle+mount": ControllerConfig(
+                **circ, mount_model=True, plant=PlantModel(mount_offset=0.05)
+            ),
+        }
     for name, cfg in configs.items():
         runs = [_run_once(cfg, args.seconds) for _ in range(args.repeat)]
         ob, st = min(runs, key=lambda r: np.median(r[0]) + np.median(r[1]))
         om, sm = np.median(ob), np.median(st)
         per_s = min((o.sum() + s.sum()) * 1e-3 / args.seconds for o, s in runs)  # ms
         print(
-            f"{name:7s} observe median {om:5.1f} us (p99 {np.percentile(ob, 99):6.1f})  "
+            f"{name:15s} observe median {om:5.1f} us (p99 {np.percentile(ob, 99):6.1f})  "
             f"step median {sm:5.1f} us (p99 {np.percentile(st, 99):6.1f})  "
             f"controller {per_s:4.2f} ms per simulated s: {1e3 / per_s:5.0f}x real time"
         )

@@ -23,7 +23,7 @@ from . import layout
 from .conversion import body_rates_from_w_rates, to_rotating, yaw_rate_hold
 from .dynamics import body_rates_from_euler_rates
 from .interface import Command, MocapSample
-from .layout import I_ALPHA, I_BETA, I_GAMMA, I_R, I_S, I_VZ, I_X, I_Y, I_Z
+from .layout import I_ALPHA, I_BETA, I_GAMMA, I_R, I_RD, I_S, I_SD, I_VZ, I_X, I_Y, I_Z
 from .learning import LapLearner
 from .lqr import circle_design, hover_design
 from .modes import Mode, ModeInputs, ModeMachine
@@ -247,6 +247,7 @@ class PendulumController:
         plant = config.plant
         self._g = plant.g
         self._latency = config.timing.command_latency
+        self._mount_d = plant.mount_offset if config.mount_model else 0.0
         dt = config.design_period
         itune = config.integral_tuning if config.integral else None
         self.hover = hover_design(plant, config.hover_tuning, integral=itune, dt=dt)
@@ -275,7 +276,11 @@ class PendulumController:
             nom = self.nominal
             self._kc = tuple(tuple(float(v) for v in r[:12]) for r in self.circle.K)
             self._kci = tuple(tuple(float(v) for v in r[12:]) for r in self.circle.K)
-            self._xc0 = tuple(float(v) for v in nom.rotating_state(0.0))
+            xc0 = nom.rotating_state(0.0)
+            # mount_model: the law sees the pendulum from the centre of mass (_to_com)
+            if self._mount_d:
+                xc0[layout.CIRCLE_STATES.index("p")] += self._mount_d * math.sin(nom.mu0)
+            self._xc0 = tuple(float(v) for v in xc0)
             sp = config.setpoint
             self._center = (sp[0] - nom.radius, sp[1], sp[2])
         # per-config constants of the hot path, bound once
@@ -283,10 +288,13 @@ class PendulumController:
         self._tau_rate = plant.tau_rate
         self._yaw_gain = config.hover_tuning.yaw_gain
         self._marker_tolerance = config.modes.marker_tolerance
+        self._meas_plant = plant
         self._setpoint = config.setpoint
         lim = config.limits
         self._limits = (lim.max_rate_xy, lim.max_rate_z, lim.a_min, lim.a_max)
-        self.observer = Observer(plant, config.timing, config.observer)
+        self.observer = Observer(
+            plant, config.timing, config.observer, mount_dynamics=config.mount_model
+        )
         self.machine = ModeMachine(
             config.modes, config.circle_start if config.scenario == "circle" else None
         )
@@ -335,7 +343,7 @@ class PendulumController:
         ):
             self._dv[_D_REJ] += 1.0
             return
-        meas, seen = measure(p, q, sample.marker, self.config.plant, self._marker_tolerance)
+        meas, seen = measure(p, q, sample.marker, self._meas_plant, self._marker_tolerance)
         self.observer.update(t, meas, seen)
         self._meas, self._seen = meas, seen
         if seen:
@@ -357,7 +365,10 @@ class PendulumController:
             dv[_D_CMD] = cmd
             return Command(*cmd)
         t_act = t + self._latency
-        xs = obs.project(t_act)
+        if self._mount_d:
+            xs = self._to_com(*obs.project_with_input(t_act))
+        else:
+            xs = obs.project(t_act)
         sp = self._setpoint
         meas = self._meas
         seen = self._seen
@@ -478,6 +489,28 @@ class PendulumController:
         )
         dv[_D_CIRC] = err[:_N_ERR]
         return wx, wy, wz, a
+
+    def _to_com(self, xs: list[float], ua: list[float]) -> list[float]:
+        """The pendulum states seen from the centre of mass (option ``mount_model``).
+
+        The observer estimates (r, s) from the base, which sits ``d`` along the thrust
+        axis ``n = R e_z``; the law takes ``(r, s) + d (n_x, n_y)`` and their rates with
+        ``n' = R (omega_y, -omega_x, 0)``, omega the acting body rates. In these
+        coordinates the paper's model (12) holds to first order without the base's
+        angular-acceleration terms (``r'' = g/L r - g (1 + d/L) beta`` at hover).
+        """
+        d = self._mount_d
+        ca, sa = math.cos(xs[I_ALPHA]), math.sin(xs[I_ALPHA])
+        cb, sb = math.cos(xs[I_BETA]), math.sin(xs[I_BETA])
+        cg, sg = math.cos(xs[I_GAMMA]), math.sin(xs[I_GAMMA])
+        wx, wy = ua[0], ua[1]
+        r00, r01 = ca * cb, ca * sb * sg - sa * cg
+        r10, r11 = sa * cb, sa * sb * sg + ca * cg
+        xs[I_R] += d * (ca * sb * cg + sa * sg)
+        xs[I_S] += d * (sa * sb * cg - ca * sg)
+        xs[I_RD] += d * (r00 * wy - r01 * wx)
+        xs[I_SD] += d * (r10 * wy - r11 * wx)
+        return xs
 
     def _integrate(self, t: float, ex: float, ey: float, ez: float) -> list[float]:
         """Advance the O-frame error integrals to step time ``t`` [s] and return them.

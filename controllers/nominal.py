@@ -36,6 +36,7 @@ __all__ = [
     "omega_from_p0",
     "p0_from_omega",
     "circle_nominal",
+    "com_referenced_p0",
 ]
 
 
@@ -263,6 +264,22 @@ class CircleNominal:
     def inputs(self, t: float) -> np.ndarray:
         """Nominal inputs (omega_x0, omega_y0, omega_z0, a0) in O at circle time ``t``."""
         return np.array([*self.body_rates(t), self.a0])
+
+
+def com_referenced_p0(nominal: CircleNominal, pendulum_length: float) -> float:
+    """The pendulum offset p0 as measured from the vehicle's centre of mass [m].
+
+    At the equilibrium the base sits ``d`` along the thrust axis ``(sin mu0, 0, cos mu0)``
+    (in C) above the centre of mass and the marker ``pendulum_length / L (p0, 0, zeta0)``
+    beyond the base; :func:`~flypend.controllers.observer.measure` with a zero offset
+    returns ``L D_u / |D|`` for the centre-of-mass-to-marker vector D. Equal to p0 when
+    d = 0.
+    """
+    d, L = nominal.mount_offset, nominal.L
+    k = pendulum_length / L
+    du = k * nominal.p0 + d * math.sin(nominal.mu0)
+    dw = k * nominal.zeta0 + d * math.cos(nominal.mu0)
+    return L * du / math.hypot(du, dw)
 
 
 def _base_radius(radius: float, omega: float, d: float, g: float) -> float:

@@ -183,6 +183,12 @@ class Observer:
         Noise model of the Kalman gain.
     max_substep : float
         Largest RK2 substep of the propagation [s].
+    mount_dynamics : bool
+        Beyond the paper: drive the pendulum with the acceleration of its base at
+        ``plant.mount_offset`` along body +z, ``R (omega' x d + omega x (omega x d))``
+        added to the centre of mass's, with omega the lagged body rate and omega' its
+        first-order rate (:func:`_rk2_pend_mount`). False: the paper's model (base at
+        the centre of mass), whatever ``mount_offset``.
     """
 
     def __init__(
@@ -191,8 +197,19 @@ class Observer:
         timing: Timing,
         tuning: ObserverTuning,
         max_substep: float = 0.02,
+        *,
+        mount_dynamics: bool = False,
     ) -> None:
         self.plant = plant
+        self.mount_dynamics = bool(mount_dynamics) and plant.mount_offset != 0.0
+        if self.mount_dynamics:
+            self._kernel_pend = functools.partial(
+                _rk2_pend_mount,
+                d=plant.mount_offset,
+                itau=1.0 / plant.tau_rate if plant.tau_rate > 0.0 else 0.0,
+            )
+        else:
+            self._kernel_pend = _rk2_pend
         self.timing = timing
         self.tuning = tuning
         self.max_substep = float(max_substep)
@@ -260,7 +277,7 @@ class Observer:
         tr, tt = self._tau_rate, self._tau_thrust
         ht, hu = self._hist_t, self._hist_u
         n_hist = len(ht)
-        run = _rk2_pend if pend else _rk2_vehicle
+        run = self._kernel_pend if pend else _rk2_vehicle
         max_sub = self.max_substep
         i = bisect_right(ht, t0)
         uc = hu[i - 1] if i else self._hover_inputs
@@ -361,7 +378,11 @@ class Observer:
         xs = self._x
         t = float(t)
         pend = self.pendulum_valid and self._pendulum_ok(xs)
-        xs, self._ua = self._propagate(xs, self._ua, self.t, t, pend)
+        try:
+            xs, self._ua = self._propagate(xs, self._ua, self.t, t, pend)
+        except ValueError:  # the pendulum estimate left r^2 + s^2 < L^2: it has fallen
+            pend = False
+            xs, self._ua = self._propagate(xs, self._ua, self.t, t, False)
         full = pendulum_seen and pend
         # innovation of (x, y, z, alpha, beta, gamma[, r, s]); alpha wrapped to [-pi, pi]
         ia = meas[_J_ALPHA] - xs[_I_ALPHA]
@@ -405,7 +426,24 @@ class Observer:
         if t <= self.t:
             return list(xs)
         pend = self.pendulum_valid and self._pendulum_ok(xs)
-        return self._propagate(xs, self._ua, self.t, float(t), pend)[0]
+        try:
+            return self._propagate(xs, self._ua, self.t, float(t), pend)[0]
+        except ValueError:  # r^2 + s^2 reached L^2 on the way: predict the vehicle only
+            return self._propagate(xs, self._ua, self.t, float(t), False)[0]
+
+    def project_with_input(self, t: float) -> tuple[list[float], list[float]]:
+        """:meth:`project` and the (lagged) input acting at ``t``: (omega_x, omega_y,
+        omega_z, a) as the on-board loops have followed the commands."""
+        if self.t is None:
+            raise ValueError("observer has no sample yet")
+        xs = self._x
+        if t <= self.t:
+            return list(xs), list(self._ua)
+        pend = self.pendulum_valid and self._pendulum_ok(xs)
+        try:
+            return self._propagate(xs, self._ua, self.t, float(t), pend)
+        except ValueError:  # as in project()
+            return self._propagate(xs, self._ua, self.t, float(t), False)
 
 
 # -- fast propagation kernels ---------------------------------------------------------
@@ -491,6 +529,116 @@ def _rk2_pend(
         c = az + g + (-(rdm * rdm + sdm * sdm) / zeta - rs_dot * rs_dot / (zeta2 * zeta))
         b1 = -ax - jr * c
         b2 = -ay - js * c
+        m11 = 1.0 + jr * jr
+        m12 = jr * js
+        m22 = 1.0 + js * js
+        det = m11 * m22 - m12 * m12
+        rdd = (m22 * b1 - m12 * b2) / det
+        sdd = (m11 * b2 - m12 * b1) / det
+        x, y, z = x + h * vxm, y + h * vym, z + h * vzm
+        vx, vy, vz = vx + h * ax, vy + h * ay, vz + h * az
+        al, be, ga = al + h * ad, be + h * bd, ga + h * gd
+        r, s, rd, sd = r + h * rdm, s + h * sdm, rd + h * rdd, sd + h * sdd
+        u0 = c0 + (u0 - c0) * er
+        u1 = c1 + (u1 - c1) * er
+        u2 = c2 + (u2 - c2) * er
+        u3 = c3 + (u3 - c3) * et
+    return [x, y, z, vx, vy, vz, al, be, ga, r, s, rd, sd], [u0, u1, u2, u3]
+
+
+def _rk2_pend_mount(
+    xs: list[float],
+    ua: list[float],
+    uc: tuple[float, float, float, float],
+    h: float,
+    nsub: int,
+    er: float,
+    et: float,
+    lr: float,
+    lt: float,
+    g: float,
+    L: float,
+    *,
+    d: float,
+    itau: float,
+) -> tuple[list[float], list[float]]:
+    """:func:`_rk2_pend` with the pendulum base ``d`` [m] along body +z.
+
+    The pendulum is driven by the base's acceleration, the centre of mass's plus
+    ``R (omega' x d + omega x (omega x d))`` (as the FMU): omega is the lagged body rate
+    of the stage, omega' = (command - omega) * itau its first-order rate (itau =
+    1 / tau_rate [1/s]; 0 drops the omega' term). The vehicle states are as in
+    :func:`_rk2_pend`.
+    """
+    x, y, z, vx, vy, vz, al, be, ga, r, s, rd, sd = xs
+    u0, u1, u2, u3 = ua
+    c0, c1, c2, c3 = uc
+    hh = 0.5 * h
+    LL = L * L
+    cos, sin, sqrt = math.cos, math.sin, math.sqrt
+    for _ in range(nsub):
+        m0 = c0 + (u0 - c0) * lr
+        m1 = c1 + (u1 - c1) * lr
+        m2 = c2 + (u2 - c2) * lr
+        m3 = c3 + (u3 - c3) * lt
+        # k1 at (x, u)
+        ca, sa = cos(al), sin(al)
+        cb, sb = cos(be), sin(be)
+        cg, sg = cos(ga), sin(ga)
+        ax = u3 * (ca * sb * cg + sa * sg)
+        ay = u3 * (sa * sb * cg - ca * sg)
+        az = u3 * cb * cg - g
+        ad = (sg * u1 + cg * u2) / cb
+        bd = cg * u1 - sg * u2
+        gd = u0 + sb * ad
+        # base acceleration in the body: omega' x d + omega x (omega x d)
+        bx = ((c1 - u1) * itau + u2 * u0) * d
+        by = (-(c0 - u0) * itau + u2 * u1) * d
+        bz = -(u0 * u0 + u1 * u1) * d
+        pax = ax + ca * cb * bx + (ca * sb * sg - sa * cg) * by + (ca * sb * cg + sa * sg) * bz
+        pay = ay + sa * cb * bx + (sa * sb * sg + ca * cg) * by + (sa * sb * cg - ca * sg) * bz
+        paz = az - sb * bx + cb * sg * by + cb * cg * bz
+        zeta2 = LL - r * r - s * s
+        zeta = sqrt(zeta2)
+        jr, js = -r / zeta, -s / zeta
+        rs_dot = r * rd + s * sd
+        c = paz + g + (-(rd * rd + sd * sd) / zeta - rs_dot * rs_dot / (zeta2 * zeta))
+        b1 = -pax - jr * c
+        b2 = -pay - js * c
+        m11 = 1.0 + jr * jr
+        m12 = jr * js
+        m22 = 1.0 + js * js
+        det = m11 * m22 - m12 * m12
+        rdd = (m22 * b1 - m12 * b2) / det
+        sdd = (m11 * b2 - m12 * b1) / det
+        # midpoint
+        vxm, vym, vzm = vx + hh * ax, vy + hh * ay, vz + hh * az
+        alm, bem, gam = al + hh * ad, be + hh * bd, ga + hh * gd
+        rm, sm, rdm, sdm = r + hh * rd, s + hh * sd, rd + hh * rdd, sd + hh * sdd
+        # k2 at (midpoint, lagged input at the midpoint)
+        ca, sa = cos(alm), sin(alm)
+        cb, sb = cos(bem), sin(bem)
+        cg, sg = cos(gam), sin(gam)
+        ax = m3 * (ca * sb * cg + sa * sg)
+        ay = m3 * (sa * sb * cg - ca * sg)
+        az = m3 * cb * cg - g
+        ad = (sg * m1 + cg * m2) / cb
+        bd = cg * m1 - sg * m2
+        gd = m0 + sb * ad
+        # base acceleration in the body: omega' x d + omega x (omega x d)
+        bx = ((c1 - m1) * itau + m2 * m0) * d
+        by = (-(c0 - m0) * itau + m2 * m1) * d
+        bz = -(m0 * m0 + m1 * m1) * d
+        pax = ax + ca * cb * bx + (ca * sb * sg - sa * cg) * by + (ca * sb * cg + sa * sg) * bz
+        pay = ay + sa * cb * bx + (sa * sb * sg + ca * cg) * by + (sa * sb * cg - ca * sg) * bz
+        paz = az - sb * bx + cb * sg * by + cb * cg * bz
+        zeta2 = LL - rm * rm - sm * sm
+        zeta = sqrt(zeta2)
+        jr, js = -rm / zeta, -sm / zeta
+        rs_dot = rm * rdm + sm * sdm
+        c = paz + g + (-(rdm * rdm + sdm * sdm) / zeta - rs_dot * rs_dot / (zeta2 * zeta))
+        b1 = -pax - jr * c
+        b2 = -pay - js * c
         m11 = 1.0 + jr * jr
         m12 = jr * js
         m22 = 1.0 + js * js

@@ -345,8 +345,11 @@ class LearningTuning:
     Attributes
     ----------
     gain : float
-        Learning gain in (0, 2) [-]; 1 removes a repeating error in one lap if the model
-        were exact. Source: assumed.
+        Learning gain in (0, 2) [-]; 1 would remove a repeating error in one lap if the
+        loop were in steady state after each update. The circle's slowest closed-loop
+        poles (about -0.5 1/s) outlast a lap (1.5 s at R = 0.1 m), so the lap after an
+        update still carries its transient; above about 0.5 the learning overshoots.
+        Source: assumed (0.3: linear-loop test and FMU runs).
     harmonics : int
         Highest harmonic of the lap learned (0 is the constant term). Source: assumed.
     forgetting : float
@@ -360,7 +363,7 @@ class LearningTuning:
         not repeat). Source: assumed.
     """
 
-    gain: float = 0.5
+    gain: float = 0.3
     harmonics: int = 2
     forgetting: float = 0.0
     max_correction: float = 0.5

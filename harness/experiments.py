@@ -306,27 +306,24 @@ def discrete_experiment(pool: Executor, *, quick: bool = False) -> Table:
 
         return ok
 
-    def latency_ok(opt: str, rate: float) -> Callable[[float], bool]:
+    def latency_ok(opt: str, rate: float, told: bool) -> Callable[[float], bool]:
         def ok(lat: float) -> bool:
-            c = _hover_trial(
-                OPTIONS[opt]
-                + (
-                    ("uplink.latency_s", lat),
-                    ("controller.timing.command_latency", lat),
-                    ("controller.timing.command_rate", rate),
-                )
-            )
+            over = [("uplink.latency_s", lat), ("controller.timing.command_rate", rate)]
+            if told:
+                over.append(("controller.timing.command_latency", lat))
+            c = _hover_trial(OPTIONS[opt] + tuple(over))
             return balanced_ok(pool.submit(run_case, c).result())
 
         return ok
 
+    lat_rows = ((50.0, True), (10.0, True), (50.0, False))
     jobs = {}
-    with ThreadPoolExecutor(6) as threads:
+    with ThreadPoolExecutor(8) as threads:
         for opt in ("baseline", "discrete"):
             jobs[(opt, "rate")] = threads.submit(bisect, rate_ok(opt), 50.0, 2.0, steps, log=True)
-            for rate in (50.0, 10.0):
-                jobs[(opt, "lat", rate)] = threads.submit(
-                    bisect, latency_ok(opt, rate), 0.02, 0.5, steps
+            for rate, told in lat_rows:
+                jobs[(opt, "lat", rate, told)] = threads.submit(
+                    bisect, latency_ok(opt, rate, told), 0.02, 0.5, steps
                 )
         res = {k: f.result() for k, f in jobs.items()}
     t = Table(
@@ -335,16 +332,23 @@ def discrete_experiment(pool: Executor, *, quick: bool = False) -> Table:
     )
     rb, rd = res[("baseline", "rate")], res[("discrete", "rate")]
     t.rows.append(
-        ["lowest command rate [Hz]", "50 (flown)", rb[0], rd[0], f"{rb[0] / rd[0]:.2f}x lower"]
+        [
+            "lowest command rate [Hz]",
+            "50 (flown)",
+            _edge(rb, "<="),
+            _edge(rd, "<="),
+            f"{rb[0] / rd[0]:.2f}x lower",
+        ]
     )
-    for rate in (50.0, 10.0):
-        lb, ld = res[("baseline", "lat", rate)], res[("discrete", "lat", rate)]
+    for rate, told in lat_rows:
+        lb, ld = res[("baseline", "lat", rate, told)], res[("discrete", "lat", rate, told)]
+        what = "known to the controller" if told else "controller assumes 0.02 s"
         t.rows.append(
             [
-                f"largest uplink latency at {rate:g} Hz [s]",
-                "0.03 (flown)" if rate == 50.0 else "–",
-                lb[0],
-                ld[0],
+                f"largest uplink latency at {rate:g} Hz, {what} [s]",
+                "0.03 total (flown)" if rate == 50.0 and told else "–",
+                _edge(lb, ">="),
+                _edge(ld, ">="),
                 f"{ld[0] - lb[0]:+.3f} s",
             ]
         )
@@ -352,10 +356,13 @@ def discrete_experiment(pool: Executor, *, quick: bool = False) -> Table:
         "Success criterion (`balanced_ok`): hover, pendulum placed at 1 s, 9 s run, seed 1; "
         "the balance controller engages, the pendulum never drops and never leans beyond "
         f"{MAX_ANGLE_OK_DEG:g} deg. Bisection with {steps} steps between a passing and a "
-        "failing value (rate: geometric between 50 and 2 Hz; latency: 20 ms to 0.5 s, "
-        "the controller told the latency, as both designs predict over it).",
+        "failing value (rate: geometric between 50 and 2 Hz; latency: 20 ms to 0.5 s of "
+        "uplink, plus the 10 ms mocap feed). 'Known': `timing.command_latency` is set to "
+        "the uplink latency, and both designs predict the state over it (paper VI-A); "
+        "'assumes 0.02 s': the extra latency is unmodelled.",
         "Values are the last passing point; the first failing point is within the "
-        "bisection's resolution above (latency) or below (rate).",
+        "bisection's resolution above (latency) or below (rate). 0.5 s is the largest "
+        "latency `Timing` accepts.",
     ]
     t.data = {str(k): {"good": v[0], "bad": v[1], "trials": v[2]} for k, v in res.items()}
     return t
@@ -386,26 +393,28 @@ def learning_experiment(pool: Executor, *, quick: bool = False) -> Table:
 
 def mount_experiment(pool: Executor, *, quick: bool = False) -> Table:
     """Option 4: the mounting offset in the FMU, with and without the controller's model."""
-    d = (("duration_s", 14.0 if quick else 20.0),)
+    d = (("duration_s", 14.0 if quick else 26.0),)
     rows = [
         ("FMU d = 0, baseline", (), ()),
         ("FMU d = 0.05, baseline (d unknown)", MOUNT, ()),
         ("FMU d = 0.05, d in the measurement only", MOUNT + MOUNT_MEASURED, ()),
         ("FMU d = 0.05, mount_model", MOUNT + MOUNT_MEASURED, OPTIONS["mount_model"]),
-        ("FMU d = 0.05, mount_model + learning", MOUNT + MOUNT_MEASURED,
-         OPTIONS["mount_model"] + OPTIONS["learning"]),
+        ("FMU d = 0.05, integral (d unknown)", MOUNT, OPTIONS["integral"]),
+        ("FMU d = 0.05, learning (d unknown)", MOUNT, OPTIONS["learning"]),
     ]  # fmt: skip
     cases = [Case("circle", d + p + o, n) for n, p, o in rows]
     res = run_cases(cases, pool)
     t = Table(
         "The real mounting point (R = 0.1 m circle, no biases): steady errors in C",
-        ["case", "u~ (radius) [m]", "v~ [m]", "w~ [m]", "inertial offset [m]", "rms pos [m]"],
-    )
+        ["case", "u~ (radius) [m]", "v~ [m]", "w~ [m]", "inertial offset [m]",
+         "last lap rms [m]"],
+    )  # fmt: skip
     for (name, *_), m in zip(rows, res, strict=True):
         e = m["steady_rotating_error_m"] or {}
+        laps = m["lap_rms_m"]
         t.rows.append(
             [name, e.get("u"), e.get("v"), e.get("w"), m["steady_position_error_m"],
-             m["rms_position_error_m"]]
+             laps[-1] if laps else None]
         )  # fmt: skip
     t.notes.append(
         "Paper VI-C/D: the realised radius is 'significantly larger than R', attributed to "
@@ -413,6 +422,17 @@ def mount_experiment(pool: Executor, *, quick: bool = False) -> Table:
     )
     t.data = {name: m for (name, *_), m in zip(rows, res, strict=True)}
     return t
+
+
+def _edge(result: tuple[float, float, list], beyond: str) -> str:
+    """A bisection's boundary as text: the last passing value, or ``>= end`` /
+    ``<= end`` if even the range's end passed, or ``fails`` if its start failed."""
+    good, bad, _ = result
+    if good != good:
+        return "fails at the start"
+    if bad != bad:
+        return f"{beyond} {good:.4g} (range end)"
+    return f"{good:.4g}"
 
 
 def _circle_trial(overrides, laps_s: float = 8.0) -> Case:
@@ -434,7 +454,7 @@ def _why(m: dict[str, Any]) -> str:
 
 def fast_experiment(pool: Executor, *, quick: bool = False) -> Table:
     """Option 5: the largest radius (p0 = -R/2) and speed (R = 0.5 m) of each design."""
-    steps = 4 if quick else 5
+    steps = 4 if quick else 6
     designs = ("baseline", "integral", "discrete")
 
     def run(opt: str, extra) -> dict[str, Any]:
