@@ -21,7 +21,7 @@ from typing import Any, Literal
 
 from . import layout
 from .conversion import body_rates_from_w_rates, to_rotating, yaw_rate_hold
-from .dynamics import body_rates_from_euler_rates
+from .dynamics import body_rates_from_euler_rates, euler_rates_from_body_rates
 from .interface import Command, MocapSample
 from .layout import I_ALPHA, I_BETA, I_GAMMA, I_R, I_RD, I_S, I_SD, I_VZ, I_X, I_Y, I_Z
 from .learning import LapLearner
@@ -93,7 +93,8 @@ class ControllerConfig:
         knows the hold and the latency.
     learning : bool
         Beyond the paper (VII): learn a feed-forward correction of the circle's nominal
-        inputs lap by lap from the measured errors (``learning_tuning``; circle only).
+        inputs lap by lap from the measured errors (``learning_tuning``; circle only;
+        not with ``integral``).
     mount_model : bool
         Beyond the paper: the circle's nominal equilibrium accounts for the pendulum base
         ``plant.mount_offset`` above the centre of mass (the measurement always does).
@@ -143,6 +144,13 @@ class ControllerConfig:
             raise ValueError("radius, p0 and omega apply to the circle scenario only")
         elif self.learning:
             raise ValueError("learning applies to the circle scenario only")
+        if self.learning and self.integral:
+            # the integrals null the closed loop's response at 0 and Omega in C, exactly
+            # the harmonics the learner inverts: together they diverge (0.7 m laps)
+            raise ValueError(
+                "learning and integral cannot be combined: the integrators remove the "
+                "loop's response at the harmonics the learner inverts; choose one"
+            )
         for name, cls in _NESTED.items():
             if not isinstance(getattr(self, name), cls):
                 raise ValueError(f"{name} must be a {cls.__name__}")
@@ -229,6 +237,18 @@ def _row(design) -> tuple[float, ...]:
     return tuple(float(v) for v in design.K[0])
 
 
+def _split(design) -> tuple[tuple[float, ...], float, float]:
+    """A one-input design's gains: on the paper's states, on the acting-input lag state
+    (``*_act``, 0 if none) and on the integral state (``*_int``, 0 if none)."""
+    row = _row(design)
+    names = design.model.states
+    extra = [i for i, n in enumerate(names) if n.endswith(("_act", "_int"))]
+    n = extra[0] if extra else len(names)
+    lag = next((row[i] for i, s in enumerate(names) if s.endswith("_act")), 0.0)
+    integ = next((row[i] for i, s in enumerate(names) if s.endswith("_int")), 0.0)
+    return row[:n], lag, integ
+
+
 def _dot(k: tuple[float, ...], x) -> float:
     """``sum(k_i x_i)``, summed left to right (the order matters to the last bit)."""
     return sum(map(operator.mul, k, x))
@@ -258,16 +278,18 @@ class PendulumController:
             else circle_design(self.nominal, config.circle_tuning, integral=itune, dt=dt)
         )
         h = self.hover
-        self._kx, self._ky, self._kz = _row(h.x), _row(h.y), _row(h.z)
+        # gains on the paper's states, then on the lag (discrete) and integral states
+        self._kx, self._klx, self._kix = _split(h.x)
+        self._ky, self._kly, self._kiy = _split(h.y)
+        self._kz, self._klz, self._kiz = _split(h.z)
+        self._khx, self._klhx, _ = _split(h.hold_x)
+        self._khy, self._klhy, _ = _split(h.hold_y)
+        self._lag = any(n.endswith("_act") for n in h.x.model.states + h.z.model.states)
+        self._need_input = self._lag or self._mount_d != 0.0
         self._integral = config.integral
-        if self._integral:  # the integral gains are the last columns; split them off
-            (*kx, self._kix), (*ky, self._kiy) = self._kx, self._ky
-            self._kx, self._ky = tuple(kx), tuple(ky)
-            self._kiz = self._kz[2]
-            self._kz = self._kz[:2]
+        if self._integral:
             self._ilimit = config.integral_tuning.limit
             self._imax_dt = 2.0 / config.timing.command_rate
-        self._khx, self._khy = _row(h.hold_x), _row(h.hold_y)
         self._get_x = operator.itemgetter(*layout.index(layout.HOVER_X_STATES))
         self._get_y = operator.itemgetter(*layout.index(layout.HOVER_Y_STATES))
         self._get_hx = operator.itemgetter(*layout.index(layout.HOLD_X_STATES))
@@ -365,8 +387,10 @@ class PendulumController:
             dv[_D_CMD] = cmd
             return Command(*cmd)
         t_act = t + self._latency
-        if self._mount_d:
-            xs = self._to_com(*obs.project_with_input(t_act))
+        if self._need_input:  # the acting (lagged) inputs too
+            xs, ua = obs.project_with_input(t_act)
+            if self._mount_d:
+                xs = self._to_com(xs, ua)
         else:
             xs = obs.project(t_act)
         sp = self._setpoint
@@ -398,6 +422,15 @@ class PendulumController:
                 gd = -_dot(self._khy, self._get_hy(err))
             kz = self._kz
             a = g - (kz[0] * ez + kz[1] * xs[I_VZ])
+            if self._lag:  # feedback of the acting Euler rates and thrust (discrete)
+                _, bda, gda = euler_rates_from_body_rates(beta, gamma, ua[0], ua[1], ua[2])
+                if mode is _BALANCING:
+                    bd -= self._klx * bda
+                    gd -= self._kly * gda
+                else:
+                    bd -= self._klhx * bda
+                    gd -= self._klhy * gda
+                a -= self._klz * (ua[3] - g)
             if self._integral:
                 if mode is _BALANCING:
                     ix, iy, iz = self._integrate(t, ex, ey, ez)

@@ -43,6 +43,7 @@ __all__ = [
     "dlqr_design",
     "discretize",
     "with_integrals",
+    "with_input_lag",
     "circle_integral_model",
     "hover_design",
     "circle_design",
@@ -212,6 +213,29 @@ def _design(model: LinearModel, Q, R, dt: float | None) -> LqrDesign:
     return lqr_design(model, Q, R) if dt is None else dlqr_design(model, Q, R, dt)
 
 
+def with_input_lag(model: LinearModel, tau: float) -> LinearModel:
+    """A one-input ``model`` whose input acts through a first-order lag ``tau`` [s].
+
+    The acting input becomes a state ``<input>_act`` (appended last), ``x' = A x + B
+    u_act``, ``u_act' = (u - u_act) / tau``: the on-board rate (or thrust) loop of the
+    vehicle (paper II-A). ``tau = 0`` returns ``model`` itself.
+    """
+    if tau == 0.0:
+        return model
+    if not (tau > 0.0 and np.isfinite(tau)):
+        raise ValueError(f"lag time constant must be >= 0 s, got {tau!r}")
+    n, m = model.B.shape
+    if m != 1:
+        raise ValueError(f"with_input_lag takes a one-input model, got inputs {model.inputs}")
+    A = np.zeros((n + 1, n + 1))
+    A[:n, :n] = model.A
+    A[:n, n] = model.B[:, 0]
+    A[n, n] = -1.0 / tau
+    B = np.zeros((n + 1, 1))
+    B[n, 0] = 1.0 / tau
+    return LinearModel(A, B, model.states + (f"{model.inputs[0]}_act",), model.inputs)
+
+
 def with_integrals(model: LinearModel, states: tuple[str, ...]) -> LinearModel:
     """``model`` augmented with one integrator per name in ``states``: a new state
     ``<name>_int`` with ``<name>_int' = <name>`` [m s], appended after the others."""
@@ -288,8 +312,10 @@ def hover_design(
     With ``integral``, the balancing designs x, y, z get the states ``x_int``, ``y_int``,
     ``z_int`` (last), weighted with ``integral.hover_ratio`` / ``vertical_ratio``; the
     position hold stays without. With ``dt`` [s], every design is the sampled-data LQR
-    at that period (:func:`dlqr_design`). Designs are cached per argument set, all
-    frozen; their arrays are read-only.
+    at that period (:func:`dlqr_design`) of the model with the on-board lags
+    ``plant.tau_rate`` (lateral, hold) and ``plant.tau_thrust`` (vertical) as states
+    ``<input>_act`` (:func:`with_input_lag`), placed before the integrals. Designs are
+    cached per argument set, all frozen; their arrays are read-only.
     """
     return _hover_design(
         plant or PlantModel(), tuning or HoverTuning(), integral, None if dt is None else float(dt)
@@ -304,6 +330,9 @@ def _hover_design(
     mx, my = hover_lateral_x(plant), hover_lateral_y(plant)
     mz = hover_vertical(plant)
     hx, hy = hold_lateral_x(plant), hold_lateral_y(plant)
+    if dt is not None:  # the sampled-data designs know the on-board lags too
+        mx, my, hx, hy = (with_input_lag(m, plant.tau_rate) for m in (mx, my, hx, hy))
+        mz = with_input_lag(mz, plant.tau_thrust)
     wx, wy = {"x": tuning.lateral_ratio}, {"y": tuning.lateral_ratio}
     wz = {"z": tuning.vertical_ratio}
     if integral is not None:

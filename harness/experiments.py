@@ -147,7 +147,14 @@ def run_case(case: Case) -> dict[str, Any]:
     if _RUNNER is None:
         _RUNNER = Runner()
     sc = load_scenario(case.scenario, case.overrides)
-    res = _RUNNER.run(sc, figures=False)
+    try:
+        res = _RUNNER.run(sc, figures=False)
+    except ValueError as exc:
+        if "LQR" not in str(exc):
+            raise
+        # no design exists for this set-up (e.g. the Riccati equation at 0.5 Hz): the
+        # run fails before it starts; bisections count it as a failure
+        return _no_design(case, str(exc))
     s = res.summary
     ts = res.timeseries
     keys = (
@@ -175,6 +182,17 @@ def run_case(case: Case) -> dict[str, Any]:
     return out
 
 
+def _no_design(case: Case, error: str) -> dict[str, Any]:
+    nan = math.nan
+    return {
+        "label": case.label, "error": error, "balanced": False, "dropped_at_s": None,
+        "engaged_at_s": None, "steady_position_error_m": nan, "rms_position_error_m": nan,
+        "rms_pendulum_error_m": nan, "steady_rotating_error_m": None,
+        "max_pendulum_angle_deg": nan, "real_time_factor": nan, "thrust_saturation": 0.0,
+        "rate_saturation": 0.0, "lap_rms_m": [],
+    }  # fmt: skip
+
+
 def _pool(workers: int | None) -> Executor:
     n = workers or min(os.cpu_count() or 1, 4)
     if n <= 1:
@@ -196,7 +214,8 @@ MAX_ANGLE_OK_DEG = 20.0
 def balanced_ok(m: dict[str, Any]) -> bool:
     """The bisections' success criterion: the balance controller engaged, the pendulum
     never dropped (FMU: 50 deg; controller: 40 deg or marker lost) for the whole run,
-    and it never leaned beyond :data:`MAX_ANGLE_OK_DEG`."""
+    and it never leaned beyond :data:`MAX_ANGLE_OK_DEG`. A set-up without a design (no
+    Riccati solution) fails."""
     return bool(m["balanced"]) and m["max_pendulum_angle_deg"] < MAX_ANGLE_OK_DEG
 
 
@@ -291,13 +310,14 @@ def integral_experiment(pool: Executor, *, quick: bool = False) -> Table:
 
 
 def _hover_trial(overrides, duration: float = 9.0) -> Case:
-    base = (("duration_s", duration), ("hand.place_at_s", 1.0))
+    # the vehicle's command-loss failsafe (0.5 s) would end runs below 2 Hz by itself
+    base = (("duration_s", duration), ("hand.place_at_s", 1.0), ("vehicle.failsafe_timeout_s", 3.0))
     return Case("hover", base + tuple(overrides))
 
 
 def discrete_experiment(pool: Executor, *, quick: bool = False) -> Table:
     """Option 2: lowest command rate and largest latency, continuous vs discrete."""
-    steps = 4 if quick else 6
+    steps = 4 if quick else 7
 
     def rate_ok(opt: str) -> Callable[[float], bool]:
         def ok(rate: float) -> bool:
@@ -320,7 +340,7 @@ def discrete_experiment(pool: Executor, *, quick: bool = False) -> Table:
     jobs = {}
     with ThreadPoolExecutor(8) as threads:
         for opt in ("baseline", "discrete"):
-            jobs[(opt, "rate")] = threads.submit(bisect, rate_ok(opt), 50.0, 2.0, steps, log=True)
+            jobs[(opt, "rate")] = threads.submit(bisect, rate_ok(opt), 50.0, 0.5, steps, log=True)
             for rate, told in lat_rows:
                 jobs[(opt, "lat", rate, told)] = threads.submit(
                     bisect, latency_ok(opt, rate, told), 0.02, 0.5, steps
@@ -353,10 +373,11 @@ def discrete_experiment(pool: Executor, *, quick: bool = False) -> Table:
             ]
         )
     t.notes += [
-        "Success criterion (`balanced_ok`): hover, pendulum placed at 1 s, 9 s run, seed 1; "
+        "Success criterion (`balanced_ok`): hover, pendulum placed at 1 s, 9 s run, seed 1, "
+        "vehicle command-loss failsafe at 3 s (not 0.5 s, which alone ends runs below 2 Hz); "
         "the balance controller engages, the pendulum never drops and never leans beyond "
         f"{MAX_ANGLE_OK_DEG:g} deg. Bisection with {steps} steps between a passing and a "
-        "failing value (rate: geometric between 50 and 2 Hz; latency: 20 ms to 0.5 s of "
+        "failing value (rate: geometric between 50 and 0.5 Hz; latency: 20 ms to 0.5 s of "
         "uplink, plus the 10 ms mocap feed). 'Known': `timing.command_latency` is set to "
         "the uplink latency, and both designs predict the state over it (paper VI-A); "
         "'assumes 0.02 s': the extra latency is unmodelled.",

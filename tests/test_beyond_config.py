@@ -27,7 +27,6 @@ def test_from_mapping_builds_every_option():
         {
             "scenario": "circle",
             "radius": 0.2,
-            "integral": True,
             "design": "discrete",
             "learning": True,
             "mount_model": True,
@@ -37,11 +36,13 @@ def test_from_mapping_builds_every_option():
             "plant": {"mount_offset": 0.05},
         }
     )
-    assert cfg.integral_tuning == IntegralTuning(circle_ratio=2.0)
+    assert cfg.integral_tuning == IntegralTuning(circle_ratio=2.0) and not cfg.integral
     assert cfg.learning_tuning == LearningTuning(gain=0.2, harmonics=1)
     assert cfg.design_period == pytest.approx(0.04)
     c = PendulumController(cfg)
-    assert c.circle.dt == pytest.approx(0.04) and c.circle.K.shape == (3, 17)
+    assert c.circle.dt == pytest.approx(0.04) and c.circle.K.shape == (3, 12)
+    integ = PendulumController(ControllerConfig(scenario="circle", radius=0.2, integral=True))
+    assert integ.circle.K.shape == (3, 17) and integ.hover.x.K.shape == (1, 6)
     assert c.learner is not None and c.learner.harmonics == 1
     assert c.observer.mount_dynamics
     # the mount-aware nominal is faster than the paper's for the same R and p0
@@ -54,6 +55,10 @@ def test_from_mapping_builds_every_option():
         ({"design": "fast"}, "design must be 'continuous' or 'discrete'"),
         ({"integral": "yes"}, "integral must be true or false"),
         ({"learning": True}, "learning applies to the circle scenario only"),
+        (
+            {"scenario": "circle", "radius": 0.1, "learning": True, "integral": True},
+            "learning and integral cannot be combined",
+        ),
         ({"integral_tuning": {"gain": 1.0}}, r"unknown keys \['gain'\] in integral_tuning"),
         ({"learning_tuning": {"gain": 2.0}}, r"gain must be in \(0, 2\)"),
         ({"learning_tuning": {"harmonics": 1.5}}, "harmonics must be an int"),

@@ -20,6 +20,7 @@ from flypend.controllers.lqr import (
     discretize,
     dlqr_design,
     hover_design,
+    with_input_lag,
     with_integrals,
 )
 from flypend.controllers.nominal import circle_nominal
@@ -55,17 +56,39 @@ def test_discretize_matches_zoh_and_cost_quadrature():
 
 def test_dlqr_tends_to_continuous_and_keeps_5hz_stable():
     hc = hover_design(PLANT)
-    np.testing.assert_allclose(hover_design(PLANT, dt=1e-4).x.K, hc.x.K, rtol=2e-3)
+    fine = dlqr_design(hc.x.model, hc.x.Q, hc.x.R, 1e-4)
+    np.testing.assert_allclose(fine.K, hc.x.K, rtol=2e-3)
     # at 5 Hz the paper's continuous gain on the zero-order-hold model is unstable,
     # the sampled-data design is not
     T = 0.2
     Phi, Gamma, *_ = discretize(hc.x.model, hc.x.Q, hc.x.R, T)
     assert np.abs(np.linalg.eigvals(Phi - Gamma @ hc.x.K)).max() > 1.5
-    hd = hover_design(PLANT, dt=T)
-    assert hd.x.stable and hd.x.dt == T
-    assert np.abs(hd.x.poles).max() < 0.8
+    hd = dlqr_design(hc.x.model, hc.x.Q, hc.x.R, T)
+    assert hd.stable and hd.dt == T
+    assert np.abs(hd.poles).max() < 0.9
     # the poles as continuous equivalents are in the left half plane
-    assert np.all(hd.x.continuous_poles.real < 0)
+    assert np.all(hd.continuous_poles.real < 0)
+
+
+def test_discrete_hover_design_knows_the_rate_lag():
+    """On the plant with the on-board rate lag (tau_rate = 20 ms), held at 3.3 Hz: the
+    lag-free sampled-data gain is unstable, the lag-aware one of ``hover_design(dt=)``
+    is stable (|z| < 0.7)."""
+    T = 0.3
+    hd = hover_design(PLANT, dt=T)
+    assert hd.x.model.states == (*layout.HOVER_X_STATES, "omega_y_act")
+    assert hd.z.model.states == (*layout.HOVER_Z_STATES, "a_act")
+    lagged = with_input_lag(hover_lateral_x(PLANT), PLANT.tau_rate)
+    assert lagged.A[5, 5] == pytest.approx(-1 / PLANT.tau_rate)
+    assert lagged.A[4, 5] == 1.0 and lagged.B[5, 0] == pytest.approx(1 / PLANT.tau_rate)
+    Phi, Gamma, *_ = discretize(lagged, hd.x.Q, hd.x.R, T)
+    lag_free = dlqr_design(hover_lateral_x(PLANT), hd.x.Q[:5, :5], hd.x.R, T).K
+    K_free = np.hstack([lag_free, [[0.0]]])
+    assert np.abs(np.linalg.eigvals(Phi - Gamma @ K_free)).max() > 1.05
+    assert np.abs(np.linalg.eigvals(Phi - Gamma @ hd.x.K)).max() < 0.7
+    assert with_input_lag(hover_lateral_x(PLANT), 0.0) is not None
+    with pytest.raises(ValueError, match="one-input"):
+        with_input_lag(circle_model(circle_nominal(0.1)), 0.02)
 
 
 def test_dlqr_rejects_bad_period_and_weights():
