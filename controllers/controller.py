@@ -128,6 +128,9 @@ class ControllerConfig:
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.design not in ("continuous", "discrete"):
             raise ValueError(f"design must be 'continuous' or 'discrete', got {self.design!r}")
+        for name, cls in _NESTED.items():  # first: the checks below read the groups
+            if not isinstance(getattr(self, name), cls):
+                raise ValueError(f"{name} must be a {cls.__name__}")
         if self.scenario not in ("hover", "circle"):
             raise ValueError(f"scenario must be 'hover' or 'circle', got {self.scenario!r}")
         sp = tuple(self.setpoint)
@@ -151,9 +154,6 @@ class ControllerConfig:
                 "learning and integral cannot be combined: the integrators remove the "
                 "loop's response at the harmonics the learner inverts; choose one"
             )
-        for name, cls in _NESTED.items():
-            if not isinstance(getattr(self, name), cls):
-                raise ValueError(f"{name} must be a {cls.__name__}")
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> ControllerConfig:
