@@ -81,7 +81,10 @@ class RunResult:
     Attributes
     ----------
     summary : dict
-        The ``summary.json`` content.
+        The ``summary.json`` content. ``wall_time_s`` is the wall time of the
+        co-simulation loop and ``real_time_factor = sim_time_s / wall_time_s``;
+        ``setup_time_s`` is the time spent before it (FMU reset, controller design,
+        nodes and channels).
     timeseries : results.TimeSeries
         The logged rows (``TIMESERIES_COLUMNS``).
     events : list of (float, str)
@@ -145,9 +148,10 @@ class Runner:
         """
         wall0 = time.perf_counter()
         sim = _Simulation(self.plant, scenario)
+        wall1 = time.perf_counter()
         ts = sim.run(progress)
-        wall = time.perf_counter() - wall0
-        summary = sim.summary(ts, wall)
+        wall2 = time.perf_counter()
+        summary = sim.summary(ts, wall2 - wall1, wall1 - wall0)
         res = RunResult(summary, ts, sim.events())
         if out_dir is not None:
             out_dir = Path(out_dir)
@@ -415,7 +419,7 @@ class _Simulation:
             ev.append((self.dropped_at, "plant: pendulum dropped"))
         return sorted(ev)
 
-    def summary(self, ts: results.TimeSeries, wall_s: float) -> dict[str, Any]:
+    def summary(self, ts: results.TimeSeries, wall_s: float, setup_s: float) -> dict[str, Any]:
         sc = self.sc
         sim_time = float(ts["t"][-1]) if ts.n else 0.0
         metrics = results.summary_metrics(ts)
@@ -428,6 +432,7 @@ class _Simulation:
             "seed": sc.seed,
             "sim_time_s": sim_time,
             "wall_time_s": wall_s,
+            "setup_time_s": setup_s,
             "real_time_factor": sim_time / wall_s if wall_s > 0 else math.inf,
             "plant_steps": self.plant_steps,
             **metrics,
