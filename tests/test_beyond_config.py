@@ -102,3 +102,13 @@ def test_experiment_cli_rejects_unknown_names():
 
     with pytest.raises(ValueError, match="unknown experiment"):
         run_experiment(["nope"])
+
+
+def test_experiment_command_is_registered(capsys):
+    from flypend.harness.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["experiment", "nope"])
+    assert "invalid choice: 'nope'" in capsys.readouterr().err
+    assert main(["experiment", "integral", "--workers", "0"]) == 2
+    assert "--workers must be >= 1" in capsys.readouterr().err
