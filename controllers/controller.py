@@ -563,6 +563,25 @@ class PendulumController:
                 integ[i] = lim if v > lim else (-lim if v < -lim else v)
         return integ
 
+    def nominal_at(self, t: float) -> tuple[float, float, float, float, float, float]:
+        """The nominal trajectory of the current mode at ground time ``t`` [s].
+
+        Returns
+        -------
+        tuple of 6 float
+            Vehicle position (x, y, z) in O [m], pendulum offset (r, s) in O [m] and
+            the circle phase eta [rad] (0 off the circle): the same nominal the
+            diagnostics' ``nom_*`` give at the command's acting time.
+        """
+        sx, sy, sz = self._setpoint
+        nom = self.nominal
+        if nom is None or self.machine.mode is not Mode.CIRCLING:
+            return sx, sy, sz, 0.0, 0.0, 0.0
+        eta = nom.omega * (t - self._circle_t0)
+        c, s = math.cos(eta), math.sin(eta)
+        cx, cy, cz = self._center
+        return cx + nom.radius * c, cy + nom.radius * s, cz, nom.p0 * c, nom.p0 * s, eta
+
     def diagnostics(self) -> Mapping[str, float]:
         """Named floats of the latest step: see :data:`DIAGNOSTIC_KEYS`.
 

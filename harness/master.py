@@ -226,8 +226,6 @@ class _Simulation:
             seed=int(seeds[3]),
             capacity=n_mocap,
         )
-        self.circle = sc.controller.circle()
-        self._circle_t0: float | None = None
         self._ipos = adjacent(idx, ("x", "y", "z"))
         self._ivel = adjacent(idx, ("vx", "vy", "vz"))
         self._iq = adjacent(idx, ("qw", "qx", "qy", "qz"))
@@ -367,9 +365,7 @@ class _Simulation:
         d = self.controller.diagnostics()
         mode = self.controller.mode
         circling = mode is Mode.CIRCLING
-        if circling and self._circle_t0 is None:
-            self._circle_t0 = t
-        nx, ny, nz, nr, ns, eta = self._nominal(t, circling)
+        nx, ny, nz, nr, ns, eta = self.controller.nominal_at(t)
         ex, ey, ez = x - nx, y - ny, z - nz
         er, es = (r - nr, s - ns) if self.on_vehicle else (math.nan, math.nan)
         ce, se = math.cos(eta), math.sin(eta)
@@ -396,17 +392,6 @@ class _Simulation:
         v += self.ground.last_command
         v += self.inputs
         self.ts.row()[:] = v
-
-    def _nominal(self, t: float, circling: bool) -> tuple[float, ...]:
-        """Nominal (x, y, z, r, s) in O [m] and the circle phase eta [rad] at time ``t``."""
-        sx, sy, sz = self.sc.controller.setpoint
-        if not circling:
-            return sx, sy, sz, 0.0, 0.0, 0.0
-        nom = self.circle
-        eta = nom.omega * (t - self._circle_t0)
-        c, s = math.cos(eta), math.sin(eta)
-        cx = sx - nom.radius
-        return cx + nom.radius * c, sy + nom.radius * s, sz, nom.p0 * c, nom.p0 * s, eta
 
     # --- results -----------------------------------------------------------------------
 
