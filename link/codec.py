@@ -716,6 +716,10 @@ class LinkEnd:
         self._nbad = 0
         # fast path: whole MAVLink 2 frames, as the radio and UDP deliver them
         if self._datagram and mav.buf_index == len(mav.buf):
+            n = len(data)
+            if n >= 12 and data[0] == 0xFD and data[1] + (25 if data[2] & 1 else 12) == n:
+                self._feed_frame(data, t_arrival, out)  # the usual case: one frame
+                return out
             bounds = _frame_bounds(data)
             if bounds is not None:
                 before = self.stats.corrupted
