@@ -2,6 +2,8 @@
 
 import json
 import math
+import os
+import stat
 
 import numpy as np
 import pytest
@@ -89,6 +91,10 @@ def test_summary_is_computed_from_the_timeseries(hover_run):
     rms = math.sqrt(np.mean(ts["r_err"][bal] ** 2 + ts["s_err"][bal] ** 2))
     assert summary["rms_pendulum_error_m"] == pytest.approx(rms, rel=1e-6)
     assert not list(out.rglob("*.tmp"))
+    umask = os.umask(0)
+    os.umask(umask)
+    for name in ("summary.json", "timeseries.csv", "figures/fig4.png"):
+        assert stat.S_IMODE((out / name).stat().st_mode) == 0o666 & ~umask
     assert (out / "figures" / "fig4.png").stat().st_size > 10_000
 
 
