@@ -187,7 +187,7 @@ class Observer:
         Beyond the paper: drive the pendulum with the acceleration of its base at
         ``plant.mount_offset`` along body +z, ``R (omega' x d + omega x (omega x d))``
         added to the centre of mass's, with omega the lagged body rate and omega' its
-        first-order rate (:func:`_rk2_pend_mount`). False: the paper's model (base at
+        first-order rate (:func:`_rk2_pend`, ``mount=``). False: the paper's model (base at
         the centre of mass), whatever ``mount_offset``.
     """
 
@@ -203,11 +203,8 @@ class Observer:
         self.plant = plant
         self.mount_dynamics = bool(mount_dynamics) and plant.mount_offset != 0.0
         if self.mount_dynamics:
-            self._kernel_pend = functools.partial(
-                _rk2_pend_mount,
-                d=plant.mount_offset,
-                itau=1.0 / plant.tau_rate if plant.tau_rate > 0.0 else 0.0,
-            )
+            itau = 1.0 / plant.tau_rate if plant.tau_rate > 0.0 else 0.0
+            self._kernel_pend = functools.partial(_rk2_pend, mount=(plant.mount_offset, itau))
         else:
             self._kernel_pend = _rk2_pend
         self.timing = timing
@@ -466,6 +463,7 @@ def _rk2_pend(
     lt: float,
     g: float,
     L: float,
+    mount: tuple[float, float] | None = None,
 ) -> tuple[list[float], list[float]]:
     """``nsub`` midpoint RK2 substeps of length ``h`` [s] of the full 13-state model.
 
@@ -473,6 +471,13 @@ def _rk2_pend(
     ``uc + (ua - uc) e`` with ``e = exp(-t / tau)``: ``er``, ``et`` over a substep and
     ``lr``, ``lt`` (their square roots) over half of one, exact for the first-order
     lags. Returns the new state and the input acting at the end.
+
+    ``mount = (d, itau)`` (beyond the paper) puts the pendulum base ``d`` [m] along body
+    +z: the pendulum is then driven by the base's acceleration, the centre of mass's plus
+    ``R (omega' x d + omega x (omega x d))`` (as the FMU), with omega the lagged body rate
+    of the stage and omega' = (command - omega) * itau its first-order rate (itau =
+    1 / tau_rate [1/s]; 0 drops the omega' term). ``None``: the paper's model, base at
+    the centre of mass. The vehicle states do not depend on it.
     """
     x, y, z, vx, vy, vz, al, be, ga, r, s, rd, sd = xs
     u0, u1, u2, u3 = ua
@@ -480,6 +485,8 @@ def _rk2_pend(
     hh = 0.5 * h
     LL = L * L
     cos, sin, sqrt = math.cos, math.sin, math.sqrt
+    based = mount is not None
+    d, itau = mount if based else (0.0, 0.0)
     for _ in range(nsub):
         m0 = c0 + (u0 - c0) * lr
         m1 = c1 + (u1 - c1) * lr
@@ -495,109 +502,15 @@ def _rk2_pend(
         ad = (sg * u1 + cg * u2) / cb
         bd = cg * u1 - sg * u2
         gd = u0 + sb * ad
-        zeta2 = LL - r * r - s * s
-        zeta = sqrt(zeta2)
-        jr, js = -r / zeta, -s / zeta
-        rs_dot = r * rd + s * sd
-        c = az + g + (-(rd * rd + sd * sd) / zeta - rs_dot * rs_dot / (zeta2 * zeta))
-        b1 = -ax - jr * c
-        b2 = -ay - js * c
-        m11 = 1.0 + jr * jr
-        m12 = jr * js
-        m22 = 1.0 + js * js
-        det = m11 * m22 - m12 * m12
-        rdd = (m22 * b1 - m12 * b2) / det
-        sdd = (m11 * b2 - m12 * b1) / det
-        # midpoint
-        vxm, vym, vzm = vx + hh * ax, vy + hh * ay, vz + hh * az
-        alm, bem, gam = al + hh * ad, be + hh * bd, ga + hh * gd
-        rm, sm, rdm, sdm = r + hh * rd, s + hh * sd, rd + hh * rdd, sd + hh * sdd
-        # k2 at (midpoint, lagged input at the midpoint)
-        ca, sa = cos(alm), sin(alm)
-        cb, sb = cos(bem), sin(bem)
-        cg, sg = cos(gam), sin(gam)
-        ax = m3 * (ca * sb * cg + sa * sg)
-        ay = m3 * (sa * sb * cg - ca * sg)
-        az = m3 * cb * cg - g
-        ad = (sg * m1 + cg * m2) / cb
-        bd = cg * m1 - sg * m2
-        gd = m0 + sb * ad
-        zeta2 = LL - rm * rm - sm * sm
-        zeta = sqrt(zeta2)
-        jr, js = -rm / zeta, -sm / zeta
-        rs_dot = rm * rdm + sm * sdm
-        c = az + g + (-(rdm * rdm + sdm * sdm) / zeta - rs_dot * rs_dot / (zeta2 * zeta))
-        b1 = -ax - jr * c
-        b2 = -ay - js * c
-        m11 = 1.0 + jr * jr
-        m12 = jr * js
-        m22 = 1.0 + js * js
-        det = m11 * m22 - m12 * m12
-        rdd = (m22 * b1 - m12 * b2) / det
-        sdd = (m11 * b2 - m12 * b1) / det
-        x, y, z = x + h * vxm, y + h * vym, z + h * vzm
-        vx, vy, vz = vx + h * ax, vy + h * ay, vz + h * az
-        al, be, ga = al + h * ad, be + h * bd, ga + h * gd
-        r, s, rd, sd = r + h * rdm, s + h * sdm, rd + h * rdd, sd + h * sdd
-        u0 = c0 + (u0 - c0) * er
-        u1 = c1 + (u1 - c1) * er
-        u2 = c2 + (u2 - c2) * er
-        u3 = c3 + (u3 - c3) * et
-    return [x, y, z, vx, vy, vz, al, be, ga, r, s, rd, sd], [u0, u1, u2, u3]
-
-
-def _rk2_pend_mount(
-    xs: list[float],
-    ua: list[float],
-    uc: tuple[float, float, float, float],
-    h: float,
-    nsub: int,
-    er: float,
-    et: float,
-    lr: float,
-    lt: float,
-    g: float,
-    L: float,
-    *,
-    d: float,
-    itau: float,
-) -> tuple[list[float], list[float]]:
-    """:func:`_rk2_pend` with the pendulum base ``d`` [m] along body +z.
-
-    The pendulum is driven by the base's acceleration, the centre of mass's plus
-    ``R (omega' x d + omega x (omega x d))`` (as the FMU): omega is the lagged body rate
-    of the stage, omega' = (command - omega) * itau its first-order rate (itau =
-    1 / tau_rate [1/s]; 0 drops the omega' term). The vehicle states are as in
-    :func:`_rk2_pend`.
-    """
-    x, y, z, vx, vy, vz, al, be, ga, r, s, rd, sd = xs
-    u0, u1, u2, u3 = ua
-    c0, c1, c2, c3 = uc
-    hh = 0.5 * h
-    LL = L * L
-    cos, sin, sqrt = math.cos, math.sin, math.sqrt
-    for _ in range(nsub):
-        m0 = c0 + (u0 - c0) * lr
-        m1 = c1 + (u1 - c1) * lr
-        m2 = c2 + (u2 - c2) * lr
-        m3 = c3 + (u3 - c3) * lt
-        # k1 at (x, u)
-        ca, sa = cos(al), sin(al)
-        cb, sb = cos(be), sin(be)
-        cg, sg = cos(ga), sin(ga)
-        ax = u3 * (ca * sb * cg + sa * sg)
-        ay = u3 * (sa * sb * cg - ca * sg)
-        az = u3 * cb * cg - g
-        ad = (sg * u1 + cg * u2) / cb
-        bd = cg * u1 - sg * u2
-        gd = u0 + sb * ad
-        # base acceleration in the body: omega' x d + omega x (omega x d)
-        bx = ((c1 - u1) * itau + u2 * u0) * d
-        by = (-(c0 - u0) * itau + u2 * u1) * d
-        bz = -(u0 * u0 + u1 * u1) * d
-        pax = ax + ca * cb * bx + (ca * sb * sg - sa * cg) * by + (ca * sb * cg + sa * sg) * bz
-        pay = ay + sa * cb * bx + (sa * sb * sg + ca * cg) * by + (sa * sb * cg - ca * sg) * bz
-        paz = az - sb * bx + cb * sg * by + cb * cg * bz
+        if based:  # base acceleration in the body: omega' x d + omega x (omega x d)
+            bx = ((c1 - u1) * itau + u2 * u0) * d
+            by = (-(c0 - u0) * itau + u2 * u1) * d
+            bz = -(u0 * u0 + u1 * u1) * d
+            pax = ax + ca * cb * bx + (ca * sb * sg - sa * cg) * by + (ca * sb * cg + sa * sg) * bz
+            pay = ay + sa * cb * bx + (sa * sb * sg + ca * cg) * by + (sa * sb * cg - ca * sg) * bz
+            paz = az - sb * bx + cb * sg * by + cb * cg * bz
+        else:
+            pax, pay, paz = ax, ay, az
         zeta2 = LL - r * r - s * s
         zeta = sqrt(zeta2)
         jr, js = -r / zeta, -s / zeta
@@ -625,13 +538,15 @@ def _rk2_pend_mount(
         ad = (sg * m1 + cg * m2) / cb
         bd = cg * m1 - sg * m2
         gd = m0 + sb * ad
-        # base acceleration in the body: omega' x d + omega x (omega x d)
-        bx = ((c1 - m1) * itau + m2 * m0) * d
-        by = (-(c0 - m0) * itau + m2 * m1) * d
-        bz = -(m0 * m0 + m1 * m1) * d
-        pax = ax + ca * cb * bx + (ca * sb * sg - sa * cg) * by + (ca * sb * cg + sa * sg) * bz
-        pay = ay + sa * cb * bx + (sa * sb * sg + ca * cg) * by + (sa * sb * cg - ca * sg) * bz
-        paz = az - sb * bx + cb * sg * by + cb * cg * bz
+        if based:
+            bx = ((c1 - m1) * itau + m2 * m0) * d
+            by = (-(c0 - m0) * itau + m2 * m1) * d
+            bz = -(m0 * m0 + m1 * m1) * d
+            pax = ax + ca * cb * bx + (ca * sb * sg - sa * cg) * by + (ca * sb * cg + sa * sg) * bz
+            pay = ay + sa * cb * bx + (sa * sb * sg + ca * cg) * by + (sa * sb * cg - ca * sg) * bz
+            paz = az - sb * bx + cb * sg * by + cb * cg * bz
+        else:
+            pax, pay, paz = ax, ay, az
         zeta2 = LL - rm * rm - sm * sm
         zeta = sqrt(zeta2)
         jr, js = -rm / zeta, -sm / zeta

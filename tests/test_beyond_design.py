@@ -24,7 +24,7 @@ from flypend.controllers.lqr import (
     with_integrals,
 )
 from flypend.controllers.nominal import circle_nominal
-from flypend.controllers.observer import _rk2_pend, _rk2_pend_mount
+from flypend.controllers.observer import _rk2_pend
 from flypend.controllers.params import IntegralTuning, LearningTuning, PlantModel
 
 PLANT = PlantModel()
@@ -196,10 +196,10 @@ def test_mount_kernel_against_plain_model_and_zero_offset():
     er, et = math.exp(-h / tau), math.exp(-h / 0.0225)
     args = (xs, ua, uc, h, nsub, er, et, math.sqrt(er), math.sqrt(et), g, L)
     # zero offset: bit for bit the paper's kernel
-    assert _rk2_pend_mount(*args, d=0.0, itau=1 / tau) == _rk2_pend(*args)
+    assert _rk2_pend(*args, mount=(0.0, 1 / tau)) == _rk2_pend(*args)
     et_rate = math.exp(-h / tau)  # the plain model lags the thrust like the rates
     args2 = (xs, ua, uc, h, nsub, et_rate, et_rate, math.sqrt(et_rate), math.sqrt(et_rate), g, L)
-    got, _ = _rk2_pend_mount(*args2, d=0.05, itau=1 / tau)
+    got, _ = _rk2_pend(*args2, mount=(0.05, 1 / tau))
     want = _plain_mount_rk2(xs, ua, uc, h, nsub, tau, g, L, 0.05)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     # the offset matters: it moves the pendulum
