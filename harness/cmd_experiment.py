@@ -10,9 +10,10 @@ _NAMES = ("integral", "discrete", "learning", "mount", "fast")
 
 
 def _run(args: argparse.Namespace) -> int:
-    import json
+    from pathlib import Path
 
     from flypend.harness.experiments import run_experiment
+    from flypend.harness.results import write_json
 
     names = list(_NAMES) if args.name == "all" else [args.name]
     if args.workers is not None and args.workers < 1:
@@ -21,9 +22,10 @@ def _run(args: argparse.Namespace) -> int:
     for t in tables:
         print(t.markdown())
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({t.title: {"columns": t.columns, "rows": t.rows, "data": t.data}
-                       for t in tables}, fh, indent=1, default=str)  # fmt: skip
+        write_json(
+            Path(args.json),
+            {t.title: {"columns": t.columns, "rows": t.rows, "data": t.data} for t in tables},
+        )
         print(f"json: {args.json}")
     return 0
 
