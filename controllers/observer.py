@@ -417,16 +417,7 @@ class Observer:
 
         Does not change the estimate. Returns a list of 13 floats in ``STATE_NAMES`` order.
         """
-        if self.t is None:
-            raise ValueError("observer has no sample yet")
-        xs = self._x
-        if t <= self.t:
-            return list(xs)
-        pend = self.pendulum_valid and self._pendulum_ok(xs)
-        try:
-            return self._propagate(xs, self._ua, self.t, float(t), pend)[0]
-        except ValueError:  # r^2 + s^2 reached L^2 on the way: predict the vehicle only
-            return self._propagate(xs, self._ua, self.t, float(t), False)[0]
+        return self.project_with_input(t)[0]
 
     def project_with_input(self, t: float) -> tuple[list[float], list[float]]:
         """:meth:`project` and the (lagged) input acting at ``t``: (omega_x, omega_y,
@@ -439,7 +430,7 @@ class Observer:
         pend = self.pendulum_valid and self._pendulum_ok(xs)
         try:
             return self._propagate(xs, self._ua, self.t, float(t), pend)
-        except ValueError:  # as in project()
+        except ValueError:  # r^2 + s^2 reached L^2 on the way: predict the vehicle only
             return self._propagate(xs, self._ua, self.t, float(t), False)
 
 
