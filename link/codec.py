@@ -345,11 +345,14 @@ class LinkEnd:
         self._inv_full = 1.0 / self._full if thrust_scale else math.nan
         self._datagram = framing == "datagram"
         self._nbad = 0
-        self._handlers = {_ID[n]: getattr(self, "_on_" + n.lower()) for n in accept}
+        # plain functions, called with self: bound methods here would make each end a
+        # reference cycle that only the cyclic GC frees
+        cls = type(self)
+        self._handlers = {_ID[n]: getattr(cls, "_on_" + n.lower()) for n in accept}
         self.fast_path = bool(fast_path)
         self._fast = (
             {
-                h.id: (h, getattr(self, "_fast_" + n.lower()))
+                h.id: (h, getattr(cls, "_fast_" + n.lower()))
                 for n, h in (
                     ("SET_ATTITUDE_TARGET", _SAT),
                     ("ATT_POS_MOCAP", _MOCAP),
@@ -814,7 +817,7 @@ class LinkEnd:
         if m.id in _COMMAND_IDS and self.signing is not None and not m._signed:
             self._reject("unsigned_command")  # e.g. through an allow_unsigned whitelist
             return
-        r = handler(m, t_arrival)
+        r = handler(self, m, t_arrival)
         if r is not None:
             self.stats.delivered += 1
             out.append(r)
@@ -851,7 +854,7 @@ class LinkEnd:
             payload += bytes(size - mlen)
         elif mlen > size:
             payload = payload[:size]
-        r = fn(h.unpack(payload), t, signed)
+        r = fn(self, h.unpack(payload), t, signed)
         if r is not None:
             self.stats.delivered += 1
             out.append(r)
