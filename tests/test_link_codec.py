@@ -319,3 +319,23 @@ def test_fuzz_garbage_around_a_frame_never_turns_into_a_command(junk, seed):
     out = v.feed(b"\xfd" + junk, 0.0) + v.feed(frame * 3, 0.0)
     assert all(c == out[0] for c in out)
     assert all(c.time_boot_ms == seed & 0xFFFF for c in out)
+
+
+@pytest.mark.parametrize("fast_path", [True, False])
+def test_a_used_link_end_is_freed_by_reference_counting(fast_path):
+    import gc
+    import weakref
+
+    g = LinkEnd.ground(thrust_scale=SCALE, fast_path=fast_path)
+    v = LinkEnd.vehicle(thrust_scale=SCALE, fast_path=fast_path)
+    assert len(v.feed(g.pack_command(1, (0.1, 0.2, 0.3), 9.81), 0.0)) == 1
+    assert len(g.feed(v.pack_attitude(1, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), 0.0)) == 1
+    refs = [weakref.ref(g), weakref.ref(v)]
+    was_enabled = gc.isenabled()
+    gc.disable()  # no cyclic collection: only reference counting may free them
+    try:
+        del g, v
+        assert [r() for r in refs] == [None, None]
+    finally:
+        if was_enabled:
+            gc.enable()
