@@ -80,12 +80,15 @@ def simulate(
     position and marker) reach the controller ``mocap_delay`` after capture; commands
     act ``uplink_delay`` after ``step``. With ``tau_rate`` > 0 [s] the body rates and
     thrust follow the command through a first-order lag (the on-board loops, paper II-A),
-    which the controller does not model: a robustness check. Time is ``k * dt``, never
+    (the controller assumes ``PlantModel.tau_rate``, ``tau_thrust``; a mismatch is a
+    robustness check). The marker sits ``plant.pendulum_length`` from the pendulum base,
+    which is ``plant.mount_offset`` along body +z from the centre of mass; the dynamics
+    neglect that offset, as the paper's model does. Time is ``k * dt``, never
     accumulated. The run stops when the pendulum leans past ``fall_angle`` [rad] from
     the vertical (paper VI-A: about 50 degrees).
     """
     plant = plant or PlantModel()
-    g, L, ell = plant.g, plant.L, plant.pendulum_length
+    g, L, ell, d = plant.g, plant.L, plant.pendulum_length, plant.mount_offset
     rng = np.random.default_rng(seed)
     base = 1.0 / mocap_rate
     per_cmd = round(mocap_rate / command_rate)
@@ -110,10 +113,17 @@ def simulate(
         zeta = math.sqrt(max(0.0, L * L - r * r - s * s))
         kk = ell / L
         pos = tuple(x[i] + noise * rng.standard_normal() for i in range(3))
+        bx, by, bz = x[0], x[1], x[2]
+        if d != 0.0:  # base = p + R (0, 0, d): the third column of R (paper (1))
+            cb, cg, sg = math.cos(b_), math.cos(c_), math.sin(c_)
+            ca, sa, sb = math.cos(a_), math.sin(a_), math.sin(b_)
+            bx += d * (ca * sb * cg + sa * sg)
+            by += d * (sa * sb * cg - ca * sg)
+            bz += d * cb * cg
         marker = (
-            x[0] + kk * r + noise * rng.standard_normal(),
-            x[1] + kk * s + noise * rng.standard_normal(),
-            x[2] + kk * zeta + noise * rng.standard_normal(),
+            bx + kk * r + noise * rng.standard_normal(),
+            by + kk * s + noise * rng.standard_normal(),
+            bz + kk * zeta + noise * rng.standard_normal(),
         )
         samples.append(MocapSample(t, pos, q, marker))  # type: ignore[arg-type]
         while samples and samples[0].t + mocap_delay <= t + 1e-12:
