@@ -56,13 +56,15 @@ class _Timed:
         return self.inner.diagnostics()
 
 
-def _run_once(cfg: ControllerConfig, seconds: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per-call wall times [us] of observe and step over one simulated run."""
+def _run_once(cfg: ControllerConfig, seconds: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Per-call wall times [us] of observe and step over one simulated run, and the
+    simulated time run [s] (shorter than ``seconds`` if the pendulum fell)."""
     timed = _Timed(PendulumController(cfg))
     x0 = np.zeros(layout.N_STATES)
     x0[layout.I_Z], x0[layout.I_R] = 1.0, 0.005
-    simulate(timed, x0, seconds, tau_rate=cfg.plant.tau_rate, noise=1e-3)
-    return np.array(timed.observe_s) * 1e6, np.array(timed.step_s) * 1e6
+    res = simulate(timed, x0, seconds, plant=cfg.plant, tau_rate=cfg.plant.tau_rate, noise=1e-3)
+    span = seconds if res.fell_at is None else res.fell_at
+    return np.array(timed.observe_s) * 1e6, np.array(timed.step_s) * 1e6, span
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -92,13 +94,15 @@ def main(argv: list[str] | None = None) -> int:
         }
     for name, cfg in configs.items():
         runs = [_run_once(cfg, args.seconds) for _ in range(args.repeat)]
-        ob, st = min(runs, key=lambda r: np.median(r[0]) + np.median(r[1]))
+        ob, st, _ = min(runs, key=lambda r: np.median(r[0]) + np.median(r[1]))
         om, sm = np.median(ob), np.median(st)
-        per_s = min((o.sum() + s.sum()) * 1e-3 / args.seconds for o, s in runs)  # ms
+        per_s = min((o.sum() + s.sum()) * 1e-3 / span for o, s, span in runs)  # ms
+        fell = min(span for *_, span in runs)
+        note = f"  (fell at {fell:.2f} s; timed until then)" if fell < args.seconds else ""
         print(
             f"{name:15s} observe median {om:5.1f} us (p99 {np.percentile(ob, 99):6.1f})  "
             f"step median {sm:5.1f} us (p99 {np.percentile(st, 99):6.1f})  "
-            f"controller {per_s:4.2f} ms per simulated s: {1e3 / per_s:5.0f}x real time"
+            f"controller {per_s:4.2f} ms per simulated s: {1e3 / per_s:5.0f}x real time{note}"
         )
     return 0
 
