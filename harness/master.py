@@ -35,16 +35,21 @@ from flypend.harness import results
 from flypend.harness.ground import GroundNode
 from flypend.harness.plant import FmuPlant
 from flypend.harness.scenario import Scenario
-from flypend.harness.sensors import MocapSampler, adjacent
+from flypend.harness.sensors import adjacent
 from flypend.harness.vehicle import VehicleMode, VehicleNode
+from flypend.harness.wiring import (
+    GROUND_COMPONENT,
+    GROUND_SYSTEM,
+    MOCAP_COMPONENT,
+    MOCAP_SYSTEM,
+    mocap_sampler,
+    plant_values,
+    scenario_channels,
+)
 from flypend.link.codec import LinkEnd, ThrustScale
-from flypend.link.radio import VirtualChannel, channel_record
+from flypend.link.radio import channel_record
 
 __all__ = ["RunResult", "Runner", "TIMESERIES_COLUMNS"]
-
-MOCAP_SYSTEM, MOCAP_COMPONENT = 1, 197
-VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
-GROUND_SYSTEM, GROUND_COMPONENT = 255, 190
 
 _PLANT_COLUMNS = tuple(v.name for v in spec.OUTPUTS if v.type == "Real")
 _ERROR_COLUMNS = (
@@ -165,33 +170,23 @@ class Runner:
         return res
 
 
-def _split_plant_values(values: dict[str, float | bool]) -> tuple[dict, dict]:
-    params = {k: v for k, v in values.items() if spec.BY_NAME[k].causality == "parameter"}
-    starts = {k: v for k, v in values.items() if k not in params}
-    return params, starts
-
-
 class _Simulation:
     """One run: builds the nodes and channels for a scenario and steps the events."""
 
     def __init__(self, plant: FmuPlant, sc: Scenario) -> None:
         self.plant = plant
         self.sc = sc
-        params, starts = _split_plant_values(sc.plant_values())
+        params, starts = plant_values(sc)
         self.g = float(params.get("g", spec.default("g")))
         self.L = float(params.get("L", spec.default("L")))
         a_max = float(params.get("a_max", spec.default("a_max")))
         hand = sc.hand
-        starts = {"r": hand.r0_m, "s": hand.s0_m} | starts
         plant.reset(params, starts)
         plant.set_held(True)
         self.held = True
 
-        seeds = np.random.SeedSequence(sc.seed).generate_state(4)
         scale = ThrustScale(a_max)
-        self.uplink = VirtualChannel(sc.uplink, int(seeds[0]), "uplink")
-        self.downlink = VirtualChannel(sc.downlink, int(seeds[1]), "downlink")
-        self.mocap_ch = VirtualChannel(sc.mocap.link, int(seeds[2]), "mocap")
+        self.uplink, self.downlink, self.mocap_ch, noise_seed = scenario_channels(sc)
         self.vehicle = VehicleNode(
             LinkEnd.vehicle(thrust_scale=scale),
             hover_thrust=self.g,
@@ -217,15 +212,7 @@ class _Simulation:
         n_mocap = int(math.ceil(sc.duration_s * self.mocap_rate)) + 2
         idx = {name: i for i, name in enumerate(plant.output_names)}
         self.idx = idx
-        self.sampler = MocapSampler(
-            idx,
-            position_noise_m=sc.mocap.position_noise_m,
-            attitude_noise_rad=sc.mocap.attitude_noise_rad,
-            marker_noise_m=sc.mocap.marker_noise_m,
-            attitude_bias_rad=sc.biases.attitude_bias_rad if sc.biases.enabled else (0, 0, 0),
-            seed=int(seeds[3]),
-            capacity=n_mocap,
-        )
+        self.sampler = mocap_sampler(sc, idx, noise_seed, n_mocap)
         self._ipos = adjacent(idx, ("x", "y", "z"))
         self._ivel = adjacent(idx, ("vx", "vy", "vz"))
         self._iq = adjacent(idx, ("qw", "qx", "qy", "qz"))

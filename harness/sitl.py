@@ -81,11 +81,18 @@ import numpy as np
 from flypend.fmu import spec
 from flypend.harness.plant import FmuPlant
 from flypend.harness.scenario import Scenario
-from flypend.harness.sensors import MocapSampler
 from flypend.harness.vehicle import VehicleMode, VehicleNode
+from flypend.harness.wiring import (
+    GROUND_SYSTEM,
+    MOCAP_COMPONENT,
+    MOCAP_SYSTEM,
+    mocap_sampler,
+    plant_values,
+    scenario_channels,
+)
 from flypend.link import dialect as _dialect
 from flypend.link.codec import LinkEnd, ThrustScale
-from flypend.link.radio import VirtualChannel, channel_record
+from flypend.link.radio import channel_record
 from flypend.link.signing import SigningConfig, timestamp_from_unix
 
 __all__ = [
@@ -99,8 +106,6 @@ __all__ = [
 ]
 
 MAV_MODE_FLAG_HIL_ENABLED = 32
-MOCAP_SYSTEM, MOCAP_COMPONENT = 1, 197
-GROUND_SYSTEM = 255
 MSGID_SET_ATTITUDE_TARGET = 82
 MSGID_TIMESYNC = 111
 _mod = _dialect.mavlink()
@@ -205,20 +210,13 @@ class SitlVehicle:
         self.plant = plant
         self.sc = sc
         self.options = options
-        params = {
-            k: v for k, v in sc.plant_values().items() if spec.BY_NAME[k].causality == "parameter"
-        }
-        starts = {k: v for k, v in sc.plant_values().items() if k not in params}
+        params, self._starts = plant_values(sc)
         params["terminate_on_drop"] = False
         self._params = params
-        self._starts = {"r": sc.hand.r0_m, "s": sc.hand.s0_m} | starts
         self.g = float(params.get("g", spec.default("g")))
         a_max = float(params.get("a_max", spec.default("a_max")))
         self.thrust_scale = ThrustScale(a_max)
-        seeds = np.random.SeedSequence(sc.seed).generate_state(4)
-        self.uplink = VirtualChannel(sc.uplink, int(seeds[0]), "uplink")
-        self.downlink = VirtualChannel(sc.downlink, int(seeds[1]), "downlink")
-        self.mocap_ch = VirtualChannel(sc.mocap.link, int(seeds[2]), "mocap")
+        self.uplink, self.downlink, self.mocap_ch, noise_seed = scenario_channels(sc)
         key = options.signing_key
         self.vehicle = VehicleNode(
             LinkEnd.vehicle(thrust_scale=self.thrust_scale, signing=_signing(key, 0)),
@@ -236,15 +234,9 @@ class SitlVehicle:
             signing=_signing(key, 1),
         )
         self.idx = {name: i for i, name in enumerate(plant.output_names)}
-        self._noise_seeds = np.random.SeedSequence(int(seeds[3]))
-        self.sampler = MocapSampler(
-            self.idx,
-            position_noise_m=sc.mocap.position_noise_m,
-            attitude_noise_rad=sc.mocap.attitude_noise_rad,
-            marker_noise_m=sc.mocap.marker_noise_m,
-            attitude_bias_rad=sc.biases.attitude_bias_rad if sc.biases.enabled else (0, 0, 0),
-            seed=self._noise_seeds.spawn(1)[0],
-            capacity=options.mocap_capacity,
+        self._noise_seeds = np.random.SeedSequence(noise_seed)
+        self.sampler = mocap_sampler(
+            sc, self.idx, self._noise_seeds.spawn(1)[0], options.mocap_capacity
         )
         self._samples_left = options.mocap_capacity
         self.period = 1.0 / sc.controller.timing.command_rate

@@ -1,0 +1,84 @@
+"""What the co-simulation (:mod:`~flypend.harness.master`) and the SITL
+(:mod:`~flypend.harness.sitl`) wire the same way from a scenario.
+
+The MAVLink identities of the vehicle, the ground and the motion-capture source,
+the split of the scenario's plant values into FMU parameters and start values, the
+three seeded emulated channels, and the motion-capture sampler. One scenario and
+seed give the same channels' draws and the same noise stream in both.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from flypend.fmu import spec
+from flypend.harness.scenario import Scenario
+from flypend.harness.sensors import MocapSampler
+from flypend.link.radio import VirtualChannel
+
+__all__ = [
+    "GROUND_COMPONENT",
+    "GROUND_SYSTEM",
+    "MOCAP_COMPONENT",
+    "MOCAP_SYSTEM",
+    "VEHICLE_COMPONENT",
+    "VEHICLE_SYSTEM",
+    "Channels",
+    "mocap_sampler",
+    "plant_values",
+    "scenario_channels",
+]
+
+MOCAP_SYSTEM, MOCAP_COMPONENT = 1, 197
+VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
+GROUND_SYSTEM, GROUND_COMPONENT = 255, 190
+
+
+def plant_values(sc: Scenario) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The scenario's FMU values split into ``(parameters, start values)``.
+
+    The start values default the pendulum to the hand's ``(r0, s0)`` [m]; a
+    scenario's own ``plant.r`` / ``plant.s`` win.
+    """
+    values = sc.plant_values()
+    params = {k: v for k, v in values.items() if spec.BY_NAME[k].causality == "parameter"}
+    starts = {k: v for k, v in values.items() if k not in params}
+    return params, {"r": sc.hand.r0_m, "s": sc.hand.s0_m} | starts
+
+
+class Channels(NamedTuple):
+    """The emulated channels of one run and the seed left for the mocap noise."""
+
+    uplink: VirtualChannel
+    downlink: VirtualChannel
+    mocap: VirtualChannel
+    noise_seed: int
+
+
+def scenario_channels(sc: Scenario) -> Channels:
+    """Radio uplink, downlink and mocap channels seeded from ``sc.seed``."""
+    seeds = np.random.SeedSequence(sc.seed).generate_state(4)
+    return Channels(
+        VirtualChannel(sc.uplink, int(seeds[0]), "uplink"),
+        VirtualChannel(sc.downlink, int(seeds[1]), "downlink"),
+        VirtualChannel(sc.mocap.link, int(seeds[2]), "mocap"),
+        int(seeds[3]),
+    )
+
+
+def mocap_sampler(
+    sc: Scenario, index: dict[str, int], seed: np.random.SeedSequence | int, capacity: int
+) -> MocapSampler:
+    """The scenario's motion-capture sampler (noise; attitude bias if biases are on)."""
+    m = sc.mocap
+    return MocapSampler(
+        index,
+        position_noise_m=m.position_noise_m,
+        attitude_noise_rad=m.attitude_noise_rad,
+        marker_noise_m=m.marker_noise_m,
+        attitude_bias_rad=sc.biases.attitude_bias_rad if sc.biases.enabled else (0, 0, 0),
+        seed=seed,
+        capacity=capacity,
+    )
