@@ -786,10 +786,11 @@ class LinkEnd:
 
     def _bad(self, reason: str, frame) -> None:
         if reason.startswith(_SIG_PREFIX):
-            if len(frame) > 2 and not frame[2] & 1:
-                self._reject("unsigned")
-            else:
+            # byte 2 is the incompat flags only in MAVLink 2 (in MAVLink 1 it is the seq)
+            if len(frame) > 2 and frame[0] == 0xFD and frame[2] & 1:
                 self._reject(self._mav.sig_failure or "bad_signature")
+            else:
+                self._reject("unsigned")
             self._mav.sig_failure = ""
         else:
             self._nbad += 1

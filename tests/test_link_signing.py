@@ -120,3 +120,13 @@ def test_key_files(tmp_path):
         SigningConfig(KEY, 256, T0)
     assert timestamp_from_unix(1420070400.0) == 0
     assert timestamp_from_unix(1420070401.0) == 100_000
+
+
+def test_mavlink1_frames_on_a_signed_link_are_unsigned_whatever_their_sequence():
+    from pymavlink.dialects.v10 import common as v1
+
+    _, v = pair()
+    mav = v1.MAVLink(None, 255, 190)
+    for _ in range(4):  # sequence numbers 0..3: byte 2 of a MAVLink 1 frame
+        assert v.feed(mav.heartbeat_encode(6, 8, 0, 0, 4).pack(mav), 0.0) == []
+    assert v.stats.rejected_reasons == {"unsigned": 4}
