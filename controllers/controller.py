@@ -96,8 +96,10 @@ class ControllerConfig:
         inputs lap by lap from the measured errors (``learning_tuning``; circle only;
         not with ``integral``).
     mount_model : bool
-        Beyond the paper: the circle's nominal equilibrium accounts for the pendulum base
-        ``plant.mount_offset`` above the centre of mass (the measurement always does).
+        Beyond the paper: the model knows the pendulum base ``plant.mount_offset`` above
+        the centre of mass (the measurement always does): the circle's nominal solves (33)
+        about the base's circle, the observer drives the pendulum with the base's
+        acceleration, and the law sees the pendulum from the centre of mass.
     integral_tuning, learning_tuning
         The option groups of :mod:`flypend.controllers.params`.
     """

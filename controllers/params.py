@@ -62,9 +62,10 @@ class PlantModel:
     pendulum_length : float
         Pendulum base to top marker [m]. Source: paper, VI-A (1.15 m).
     mount_offset : float
-        Pendulum base above the vehicle centre of mass along body +z [m]. Used by the
-        observer's marker geometry only; the dynamics neglect it as the paper does
-        (II-B). Source: fmu/spec.py.
+        Pendulum base above the vehicle centre of mass along body +z [m]. The marker
+        geometry (:func:`~flypend.controllers.observer.measure`) always uses it; the
+        dynamics neglect it as the paper does (II-B) unless ``ControllerConfig.mount_model``
+        is set. Source: fmu/spec.py.
     tau_rate : float
         Time constant of the on-board body-rate loop [s] the observer assumes when it
         propagates and projects the state; 0 is the paper's ideal rate tracking (II-A).
