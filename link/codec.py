@@ -726,10 +726,8 @@ class LinkEnd:
             bounds = _frame_bounds(data)
             if bounds is not None:
                 before = self.stats.corrupted
-                for start, end in bounds:
-                    self._feed_frame(
-                        data if end - start == len(data) else data[start:end], t_arrival, out
-                    )
+                for start, end in bounds:  # two or more: one frame was taken above
+                    self._feed_frame(data[start:end], t_arrival, out)
                 if self.stats.corrupted > before + 1:
                     self.stats.corrupted = before + 1  # one per corrupted datagram
                 return out
