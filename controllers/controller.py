@@ -472,8 +472,8 @@ class PendulumController:
         k0, k1, k2 = self._kc
         mu_dot, nu_dot = -_dot(k0, err), -_dot(k1, err)
         a = nom.a0 - _dot(k2, err)
+        c, s = math.cos(theta), math.sin(theta)
         if self._integral:
-            c, s = math.cos(theta), math.sin(theta)
             cx, cy, cz = self._center
             ex = xs[I_X] - cx - nom.radius * c
             ey = xs[I_Y] - cy - nom.radius * s
@@ -510,11 +510,7 @@ class PendulumController:
             wx += tau * dwx
             wy += tau * dwy
             wz += tau * dwz
-        c, s = math.cos(theta), math.sin(theta)
-        cx, cy, cz = self._center
-        nx, ny = cx + nom.radius * c, cy + nom.radius * s
-        nr, ns = nom.p0 * c, nom.p0 * s
-        dv[_D_NOM] = (nx, ny, cz, nr, ns)
+        dv[_D_NOM] = nx, ny, cz, nr, ns = self._circle_point(c, s)
         dv[_D_ERR] = (
             xs[I_X] - nx,
             xs[I_Y] - ny,
@@ -580,9 +576,14 @@ class PendulumController:
         if nom is None or self.machine.mode is not Mode.CIRCLING:
             return sx, sy, sz, 0.0, 0.0, 0.0
         eta = nom.omega * (t - self._circle_t0)
-        c, s = math.cos(eta), math.sin(eta)
+        return (*self._circle_point(math.cos(eta), math.sin(eta)), eta)
+
+    def _circle_point(self, c: float, s: float) -> tuple[float, float, float, float, float]:
+        """The circle's nominal (x, y, z, r, s) in O [m] at the phase with cosine ``c``
+        and sine ``s``."""
+        nom = self.nominal
         cx, cy, cz = self._center
-        return cx + nom.radius * c, cy + nom.radius * s, cz, nom.p0 * c, nom.p0 * s, eta
+        return cx + nom.radius * c, cy + nom.radius * s, cz, nom.p0 * c, nom.p0 * s  # type: ignore[union-attr]
 
     def diagnostics(self) -> Mapping[str, float]:
         """Named floats of the latest step: see :data:`DIAGNOSTIC_KEYS`.
