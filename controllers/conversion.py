@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 from . import layout
+from .dynamics import thrust_direction_w
 
 __all__ = ["to_rotating", "from_rotating", "body_rates_from_w_rates", "yaw_rate_hold"]
 
@@ -74,7 +75,7 @@ def from_rotating(
     vu, vv = ud - omega * v, vd + omega * u
     pu, pv = pd - omega * q, qd + omega * p
     # thrust direction in O, then solve Rz(alpha)(sb cg, -sg, cb cg) for beta, gamma
-    dwx, dwy, dwz = math.sin(mu) * math.cos(nu), -math.sin(nu), math.cos(mu) * math.cos(nu)
+    dwx, dwy, dwz = thrust_direction_w(mu, nu)
     dx, dy = c * dwx - s * dwy, s * dwx + c * dwy
     ca, sa = math.cos(alpha), math.sin(alpha)
     bx, by = ca * dx + sa * dy, -sa * dx + ca * dy
