@@ -379,7 +379,15 @@ class PendulumController:
         return self.machine.mode
 
     def step(self, t: float) -> Command:
-        """Return the command to send at ground time ``t`` [s] (acting at t + latency)."""
+        """Return the command to send at ground time ``t`` [s] (acting at t + latency).
+
+        Raises
+        ------
+        ValueError
+            If ``t`` is not finite, or earlier than the previous step's ``t``.
+        """
+        if not math.isfinite(t):  # a NaN would pass the history's time-order check
+            raise ValueError(f"step time must be finite [s], got {t!r}")
         g = self._g
         obs = self.observer
         dv = self._dv

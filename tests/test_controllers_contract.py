@@ -111,3 +111,13 @@ def test_malformed_samples_are_dropped_not_fatal(ctrl, bad):
     assert all(math.isfinite(v) for v in (after.omega_x, after.omega_y, after.omega_z, after.a))
     assert math.isclose(before.a, after.a, rel_tol=1e-9)  # the estimate was not touched
     assert ctrl.diagnostics().get("rejected_samples", 1.0) >= 1.0
+
+
+@pytest.mark.parametrize("t", [math.nan, math.inf])
+def test_step_rejects_a_non_finite_time(ctrl, t):
+    for s in _samples(10):
+        ctrl.observe(s)
+    with pytest.raises(ValueError, match="step time must be finite"):
+        ctrl.step(t)
+    before = ctrl.step(0.06)  # the controller is still usable, nothing was recorded
+    assert all(math.isfinite(v) for v in (before.omega_x, before.omega_y, before.omega_z))
