@@ -210,6 +210,8 @@ class Observer:
         self.timing = timing
         self.tuning = tuning
         self.max_substep = float(max_substep)
+        if not (math.isfinite(self.max_substep) and self.max_substep > 0.0):
+            raise ValueError(f"max_substep must be > 0 s, got {max_substep!r}")
         self.gain, self.gain_vehicle = observer_gains(plant, timing, tuning)
         self._gain_dot, self._gain_vehicle_dot = self.gain.dot, self.gain_vehicle.dot
         self._pend_limit2 = 0.9 * plant.L**2

@@ -182,6 +182,12 @@ def test_projection_is_pure_and_needs_a_sample():
         obs.record_command(0.5, (0, 0, 0, 9.81))
 
 
+@pytest.mark.parametrize("bad", [0.0, -0.01, math.nan])
+def test_observer_rejects_a_bad_substep(bad):
+    with pytest.raises(ValueError, match="max_substep must be > 0 s"):
+        Observer(P, Timing(), ObserverTuning(), max_substep=bad)
+
+
 def test_pendulum_states_held_until_seen():
     obs = Observer(P, Timing(), ObserverTuning())
     absent = (math.nan, math.nan, math.nan)
