@@ -23,11 +23,13 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Executor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from flypend.harness.workers import process_pool, worker_runner
 
 __all__ = [
     "Case",
@@ -105,8 +107,6 @@ def _fmt(v: Any) -> str:
 
 # -- running ------------------------------------------------------------------------
 
-_RUNNER = None
-
 
 def lap_errors(ts, *, min_fraction: float = 0.95) -> list[float]:
     """RMS of the 3-D position error (x~, y~, z~ in O, truth) per complete circle lap [m].
@@ -140,15 +140,11 @@ def run_case(case: Case) -> dict[str, Any]:
     at ``a_max`` or a commanded body rate at its limit) and the circle's nominal
     (``omega``, ``radius``, ``speed_m_s``, ``a0``).
     """
-    global _RUNNER
-    from flypend.harness.master import Runner
     from flypend.harness.scenario import load_scenario
 
-    if _RUNNER is None:
-        _RUNNER = Runner()
     sc = load_scenario(case.scenario, case.overrides)
     try:
-        res = _RUNNER.run(sc, figures=False)
+        res = worker_runner().run(sc, figures=False)
     except ValueError as exc:
         if "LQR" not in str(exc):
             raise
@@ -197,7 +193,7 @@ def _pool(workers: int | None) -> Executor:
     n = workers or min(os.cpu_count() or 1, 4)
     if n <= 1:
         return ThreadPoolExecutor(1)  # in-process, one at a time
-    return ProcessPoolExecutor(n)
+    return process_pool(n)
 
 
 def run_cases(cases: Sequence[Case], pool: Executor) -> list[dict[str, Any]]:

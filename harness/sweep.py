@@ -59,7 +59,6 @@ import os
 import struct
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -82,6 +81,7 @@ from flypend.harness.sweep_store import (
     read_runs,
     write_cells,
 )
+from flypend.harness.workers import process_pool, worker_runner
 
 __all__ = [
     "AXES",
@@ -399,34 +399,10 @@ def run_seed(base_seed: int, cell: Sequence[float], replicate: int) -> int:
 
 # --- the runs -----------------------------------------------------------------------------
 
-_LOCAL = threading.local()
-
-
-def _worker_runner():
-    """This thread's Runner (one FMU instance), made on first use and reused."""
-    runner = getattr(_LOCAL, "runner", None)
-    if runner is None:
-        from flypend.harness.master import Runner
-
-        runner = _LOCAL.runner = Runner()
-    return runner
-
-
-def _watch_parent(parent: int, period_s: float = 0.5) -> None:
-    while os.getppid() == parent:
-        time.sleep(period_s)
-    os._exit(1)  # the sweep died (e.g. SIGKILL): do not linger as an orphan
-
-
-def _init_worker(parent: int) -> None:
-    """ProcessPoolExecutor initializer: watch the parent, build the FMU instance."""
-    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
-    _worker_runner().plant  # noqa: B018  (instantiates the FMU)
-
 
 def _run_one(scenario, runner=None) -> dict[str, Any]:
     """Run one scenario; return its summary flattened to ``runs.csv`` fields."""
-    runner = runner if runner is not None else _worker_runner()
+    runner = runner if runner is not None else worker_runner()
     s = runner.run(scenario, None, progress=False, figures=False).summary
     out = {k: s[k] for k in ("balanced", "engaged_at_s", "dropped_at_s", "failsafe")}
     out |= {k: s[k] for k in ERROR_FIGURES}
@@ -532,14 +508,7 @@ def _execute(
     if dask is not None:
         executor, slots, close = _dask_executor(dask, workers)
     else:
-        import multiprocessing
-
-        executor = cf.ProcessPoolExecutor(
-            max_workers=workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_worker,
-            initargs=(os.getpid(),),
-        )
+        executor = process_pool(workers)
         slots = workers
     window = 2 * max(slots, 1)  # bounded in flight: flat memory, prompt stop on a kill
     pending: dict[cf.Future, tuple[Cell, int]] = {}

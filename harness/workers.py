@@ -1,0 +1,53 @@
+"""Worker processes for many co-simulation runs (sweeps, experiments).
+
+Each worker process (or thread, in-process) holds one
+:class:`~flypend.harness.master.Runner`: one FMU instance, reset between runs.
+Process pools start their workers with ``spawn`` (no fork of a parent that has
+threads or a loaded FMU), build the FMU as they start, and end themselves when
+the parent dies (a killed sweep leaves no orphans).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import os
+import threading
+import time
+
+__all__ = ["process_pool", "worker_runner"]
+
+_LOCAL = threading.local()
+
+
+def worker_runner():
+    """This thread's Runner (one FMU instance), made on first use and reused."""
+    runner = getattr(_LOCAL, "runner", None)
+    if runner is None:
+        from flypend.harness.master import Runner
+
+        runner = _LOCAL.runner = Runner()
+    return runner
+
+
+def _watch_parent(parent: int, period_s: float = 0.5) -> None:
+    while os.getppid() == parent:
+        time.sleep(period_s)
+    os._exit(1)  # the parent died (e.g. SIGKILL): do not linger as an orphan
+
+
+def _init_worker(parent: int) -> None:
+    """ProcessPoolExecutor initializer: watch the parent, build the FMU instance."""
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
+    worker_runner().plant  # noqa: B018  (instantiates the FMU)
+
+
+def process_pool(workers: int) -> cf.ProcessPoolExecutor:
+    """A pool of ``workers`` processes, each with its own FMU instance (see module doc)."""
+    import multiprocessing
+
+    return cf.ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_init_worker,
+        initargs=(os.getpid(),),
+    )
