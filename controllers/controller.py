@@ -139,8 +139,11 @@ class ControllerConfig:
         if len(sp) != 3 or not all(isinstance(c, (int, float)) and math.isfinite(c) for c in sp):
             raise ValueError(f"setpoint must be 3 finite numbers [m], got {self.setpoint!r}")
         object.__setattr__(self, "setpoint", tuple(float(c) for c in sp))
-        if not math.isfinite(self.circle_start):
-            raise ValueError(f"circle_start must be finite, got {self.circle_start!r}")
+        for name in ("circle_start", "radius", "p0", "omega"):
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not (ok or (v is None and name != "circle_start")):
+                raise ValueError(f"{name} must be a finite number, got {v!r}")
         if self.scenario == "circle":
             if self.radius is None:
                 raise ValueError("the circle scenario needs a radius [m]")
