@@ -107,6 +107,8 @@ def test_config_from_mapping():
         ({"setpoint": [0.0, 1.0]}, "3 finite"),
         ({"setpoint": [0.0, 1.0, math.inf]}, "3 finite"),
         ({"plant": {"L": -1.0}}, "L must be > 0"),
+        ({"plant": {"L": True}}, "L must be a finite number"),
+        ({"timing": {"command_latency": "0.02"}}, "command_latency must be a finite number"),
         ({"circle_start": "2"}, "circle_start must be a finite number"),
         ({"circle_start": math.nan}, "circle_start must be a finite number"),
         ({"scenario": "circle", "radius": [0.1]}, "radius must be a finite number"),
