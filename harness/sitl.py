@@ -494,9 +494,10 @@ class _Port:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((host, port))
-        except OSError:
+        except OSError as exc:
             self.sock.close()
-            raise
+            why = exc.strerror or str(exc)
+            raise OSError(exc.errno, f"cannot listen on udp {host}:{port} ({name}): {why}") from exc
         self.sock.setblocking(False)
         self.peer: tuple[str, int] | None = None
         self.received = 0

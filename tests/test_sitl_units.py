@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import socket
 
 import pytest
 
@@ -12,6 +13,7 @@ from flypend.harness.scenario import load_scenario
 from flypend.harness.sitl import (
     MAV_MODE_FLAG_HIL_ENABLED,
     SitlOptions,
+    SitlServer,
     SitlVehicle,
     frame_is_plausible,
     frame_msgid,
@@ -252,3 +254,14 @@ def test_ground_node_requests_and_recognises_ardupilot_guided_nogps():
     assert ground.vehicle_offboard
     ground.receive_radio(0.3, copter.pack_heartbeat(2, 3, 1 | 128, 6 << 16, 4))
     assert not ground.vehicle_offboard  # PX4's OFFBOARD encoding means nothing here
+
+
+def test_server_names_the_address_it_cannot_listen_on(plant):
+    vehicle = SitlVehicle(plant, load_scenario("hover"), SitlOptions())
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        with pytest.raises(OSError, match=rf"cannot listen on udp 127\.0\.0\.1:{port} \(radio\)"):
+            SitlServer(vehicle, "127.0.0.1", port)
+        with pytest.raises(OSError, match=rf"cannot listen on udp 127\.0\.0\.1:{port} \(mocap\)"):
+            SitlServer(vehicle, "127.0.0.1", 0, mocap_port=port)
