@@ -411,7 +411,7 @@ class RadioModel:
                     arr = self._last_arrival
                 self._last_arrival = arr
             frame = data
-            if self._cp and self._u_cor() < self._cp:
+            if self._cp and n and self._u_cor() < self._cp:  # nothing to flip in b""
                 frame = self._corrupt(data)
                 st.corrupted += 1
             emit(arr, t, frame)

@@ -276,3 +276,10 @@ def test_config_validation_and_presets():
         VirtualChannel(RadioConfig(), -1, "x")
     cfg = RadioConfig.from_mapping({"latency_s": 0.03, "outages": [[1, 2]]})
     assert cfg.outages == ((1.0, 2.0),)
+
+
+def test_an_empty_frame_on_a_corrupting_channel_arrives_empty_and_uncounted():
+    ch = VirtualChannel(RadioConfig.ideal(corrupt_prob=1.0), 1, "empty")
+    ch.send(0.0, b"")
+    assert ch.pop_due(0.0) == [(0.0, b"")]
+    assert ch.stats.corrupted == 0
