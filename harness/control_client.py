@@ -44,11 +44,13 @@ from typing import Literal, TextIO
 from flypend.controllers.controller import DIAGNOSTIC_KEYS, PendulumController
 from flypend.controllers.interface import Command, Controller, MocapSample
 from flypend.controllers.modes import Mode
+from flypend.fmu import spec
 from flypend.harness.ground import ARDUPILOT_GUIDED_NOGPS, PX4_OFFBOARD, GroundNode, OffboardMode
 from flypend.harness.scenario import Scenario
+from flypend.harness.wiring import GROUND_COMPONENT, GROUND_SYSTEM, signing_config
 from flypend.link import dialect as _dialect
 from flypend.link.codec import LinkEnd, ThrustScale
-from flypend.link.signing import SigningConfig, timestamp_from_unix
+from flypend.link.signing import timestamp_from_unix
 from flypend.link.transport import Transport
 
 __all__ = [
@@ -239,12 +241,6 @@ class ClientOptions:
             raise ValueError(f"duration_s must be > 0, got {self.duration_s}")
 
 
-def _signing(key: bytes | None, link_id: int) -> SigningConfig | None:
-    if key is None:
-        return None
-    return SigningConfig(key, link_id, timestamp_from_unix(time.time()))
-
-
 class _Reader(threading.Thread):
     def __init__(self, transport: Transport, idx: int, q: queue.Queue) -> None:
         super().__init__(name=f"mavlink-reader-{idx}", daemon=True)
@@ -295,7 +291,7 @@ class ControlClient:
         self.out = out
         self.transports = [radio] + ([mocap] if mocap is not None else [])
         a_max = scenario.plant.get("a_max")
-        full = opt.full_thrust_mps2 or float(a_max if a_max is not None else 20.0)
+        full = opt.full_thrust_mps2 or float(a_max if a_max is not None else spec.default("a_max"))
         scale = ThrustScale(full)
         key = opt.signing_key
         self.controller = PendulumController(scenario.controller)
@@ -303,18 +299,20 @@ class ControlClient:
         self.ground = GroundNode(
             _ShiftedController(self.controller, self._on_stamp),
             LinkEnd.ground(
-                thrust_scale=scale, signing=_signing(key, 2), vehicle_system=opt.vehicle_system
+                thrust_scale=scale,
+                signing=signing_config(key, 2),
+                vehicle_system=opt.vehicle_system,
             ),
             LinkEnd.mocap(
-                system_id=255,
-                component_id=190,
+                system_id=GROUND_SYSTEM,
+                component_id=GROUND_COMPONENT,
                 peer_system=opt.mocap_system,
-                signing=_signing(key, 3),
+                signing=signing_config(key, 3),
             ),
             request_offboard=True,
             request_arm=True,
         )
-        self._barrier_mav = _mod.MAVLink(None, 255, 190)
+        self._barrier_mav = _mod.MAVLink(None, GROUND_SYSTEM, GROUND_COMPONENT)
         self._barrier_mav.robust_parsing = True
         if key is not None:
             self._barrier_mav.signing.secret_key = key

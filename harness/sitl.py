@@ -89,11 +89,11 @@ from flypend.harness.wiring import (
     mocap_sampler,
     plant_values,
     scenario_channels,
+    signing_config,
 )
 from flypend.link import dialect as _dialect
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.radio import channel_record
-from flypend.link.signing import SigningConfig, timestamp_from_unix
 
 __all__ = [
     "MAV_MODE_FLAG_HIL_ENABLED",
@@ -181,12 +181,6 @@ class SitlOptions:
             raise ValueError("signing_key must be 32 bytes")
 
 
-def _signing(key: bytes | None, link_id: int) -> SigningConfig | None:
-    if key is None:
-        return None
-    return SigningConfig(key, link_id, timestamp_from_unix(time.time()))
-
-
 class SitlVehicle:
     """The simulated vehicle, clock-agnostic: plant, vehicle node, mocap and links.
 
@@ -219,7 +213,7 @@ class SitlVehicle:
         self.uplink, self.downlink, self.mocap_ch, noise_seed = scenario_channels(sc)
         key = options.signing_key
         self.vehicle = VehicleNode(
-            LinkEnd.vehicle(thrust_scale=self.thrust_scale, signing=_signing(key, 0)),
+            LinkEnd.vehicle(thrust_scale=self.thrust_scale, signing=signing_config(key, 0)),
             hover_thrust=self.g,
             failsafe_timeout_s=sc.vehicle.failsafe_timeout_s,
             level_gain_per_s=sc.vehicle.level_gain_per_s,
@@ -231,7 +225,7 @@ class SitlVehicle:
             system_id=MOCAP_SYSTEM,
             component_id=MOCAP_COMPONENT,
             peer_system=GROUND_SYSTEM,
-            signing=_signing(key, 1),
+            signing=signing_config(key, 1),
         )
         self.idx = {name: i for i, name in enumerate(plant.output_names)}
         self._noise_seeds = np.random.SeedSequence(noise_seed)

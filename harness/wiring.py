@@ -1,14 +1,16 @@
-"""What the co-simulation (:mod:`~flypend.harness.master`) and the SITL
-(:mod:`~flypend.harness.sitl`) wire the same way from a scenario.
+"""What the co-simulation (:mod:`~flypend.harness.master`), the SITL
+(:mod:`~flypend.harness.sitl`) and the control client wire the same way.
 
 The MAVLink identities of the vehicle, the ground and the motion-capture source,
-the split of the scenario's plant values into FMU parameters and start values, the
-three seeded emulated channels, and the motion-capture sampler. One scenario and
-seed give the same channels' draws and the same noise stream in both.
+wall-clock signing of a link end, the split of the scenario's plant values into
+FMU parameters and start values, the three seeded emulated channels, and the
+motion-capture sampler. One scenario and seed give the same channels' draws and
+the same noise stream in the co-simulation and the SITL.
 """
 
 from __future__ import annotations
 
+import time
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -17,6 +19,7 @@ from flypend.fmu import spec
 from flypend.harness.scenario import Scenario
 from flypend.harness.sensors import MocapSampler
 from flypend.link.radio import VirtualChannel
+from flypend.link.signing import SigningConfig, timestamp_from_unix
 
 __all__ = [
     "GROUND_COMPONENT",
@@ -29,11 +32,20 @@ __all__ = [
     "mocap_sampler",
     "plant_values",
     "scenario_channels",
+    "signing_config",
 ]
 
 MOCAP_SYSTEM, MOCAP_COMPONENT = 1, 197
 VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
 GROUND_SYSTEM, GROUND_COMPONENT = 255, 190
+
+
+def signing_config(key: bytes | None, link_id: int) -> SigningConfig | None:
+    """MAVLink 2 signing with ``key`` on ``link_id``, stamped from the wall clock; None
+    without a key (the SITL's and the control client's link ends)."""
+    if key is None:
+        return None
+    return SigningConfig(key, link_id, timestamp_from_unix(time.time()))
 
 
 def plant_values(sc: Scenario) -> tuple[dict[str, Any], dict[str, Any]]:
