@@ -286,6 +286,33 @@ def test_get_set_and_serialise_fmu_state(unzipped):
     s.freeInstance()
 
 
+def test_a_state_of_the_other_interface_is_refused(unzipped):
+    md = read_model_description(str(unzipped))
+    m = FMU2Model(
+        guid=md.guid,
+        unzipDirectory=str(unzipped),
+        modelIdentifier=md.modelExchange.modelIdentifier,
+        instanceName="me_state",
+    )
+    m.instantiate(callbacks=CALLBACKS)
+    s = _slave(unzipped, "cs_state")
+    for fmu in (m, s):
+        _init(fmu)
+    me_state, cs_state = m.getFMUstate(), s.getFMUstate()
+    with pytest.raises(FMICallException):
+        s.setFMUstate(me_state)
+    assert "a Model Exchange state cannot be set in a Co-Simulation instance" in last_log()
+    with pytest.raises(FMICallException):
+        m.setFMUstate(cs_state)
+    assert "a Co-Simulation state cannot be set in a Model Exchange instance" in last_log()
+    s.doStep(0.0, 0.01)  # both still healthy
+    m.enterContinuousTimeMode()
+    for fmu, state in ((m, me_state), (s, cs_state)):
+        fmu.freeFMUstate(state)
+        fmu.terminate()
+        fmu.freeInstance()
+
+
 def test_terminal_drop_is_discard_with_terminated_and_last_successful_time(unzipped):
     s = _slave(unzipped, "drop")
     _init(s, {"r": 0.05, "max_pendulum_angle": 0.2})

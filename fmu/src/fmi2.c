@@ -37,6 +37,7 @@ typedef struct {
     ModelData m;
     int mode;
     int terminated; /* CS: doStep stopped at a drop */
+    int type;       /* fmi2Type of the instance it was taken from */
 } Snapshot;
 
 typedef struct {
@@ -381,6 +382,7 @@ static void snapshot_take(const Instance *c, Snapshot *s)
     s->m = c->m;
     s->mode = c->mode;
     s->terminated = c->terminated;
+    s->type = (int)c->type;
 }
 
 fmi2Status fmi2GetFMUstate(fmi2Component component, fmi2FMUstate *state)
@@ -400,6 +402,10 @@ fmi2Status fmi2SetFMUstate(fmi2Component component, fmi2FMUstate state)
     const Snapshot *s = (const Snapshot *)state;
     if (!s || s->magic != SNAPSHOT_MAGIC || s->size != sizeof *s)
         return fail(c, "fmi2SetFMUstate: not a state of this FMU");
+    if (s->type != (int)c->type) /* its mode belongs to the other interface */
+        return fail(c, "fmi2SetFMUstate: a %s state cannot be set in a %s instance",
+                    s->type == fmi2ModelExchange ? "Model Exchange" : "Co-Simulation",
+                    c->type == fmi2ModelExchange ? "Model Exchange" : "Co-Simulation");
     c->m = s->m;
     c->mode = s->mode;
     c->terminated = s->terminated;
