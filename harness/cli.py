@@ -41,8 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the process exit code.
 
-    Bad input (``ValueError``, ``OSError``) ends with a one-line message and exit
-    code 2 instead of a traceback, unless ``--traceback`` is given.
+    Bad input (``ValueError``, ``OSError``, and ``MemoryError``, e.g. a duration
+    whose preallocated time series cannot fit) ends with a one-line message and
+    exit code 2 instead of a traceback, unless ``--traceback`` is given.
     """
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -51,10 +52,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("flypend: interrupted", file=sys.stderr)
         return 130
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, MemoryError) as exc:
         if args.traceback:
             raise
-        print(f"flypend {args.command}: error: {exc}", file=sys.stderr)
+        why = f"out of memory ({exc})" if isinstance(exc, MemoryError) else exc
+        print(f"flypend {args.command}: error: {why}", file=sys.stderr)
         return 2
 
 

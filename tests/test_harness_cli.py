@@ -61,6 +61,7 @@ def test_loss_and_latency_options_reach_both_radio_directions(tmp_path):
         (["run", "hover", "--set", "controller.nope=1"], "nope"),
         (["run", "hover", "--set", "plant.L=-1", "--duration", "1"], "L"),
         (["run", "nowhere"], "no scenario 'nowhere'"),
+        (["run", "hover", "--duration", "1e9", "--quiet"], "out of memory"),
         (["plot", "/nonexistent/run"], "not a complete run directory"),
     ],
 )
