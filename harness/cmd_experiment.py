@@ -40,7 +40,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "fast (largest radius and speed).",
     )
     p.add_argument("name", choices=(*_NAMES, "all"), help="which experiment")
-    p.add_argument("--workers", type=int, metavar="N", help="worker processes (default: cores)")
+    p.add_argument(
+        "--workers", type=int, metavar="N", help="worker processes (default: cores, at most 4)"
+    )
     p.add_argument("--quick", action="store_true", help="shorter runs, fewer bisection steps")
     p.add_argument("--json", metavar="PATH", help="also write the tables and raw metrics")
     p.set_defaults(func=_run)
