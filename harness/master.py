@@ -211,7 +211,6 @@ class _Simulation:
         self.ctrl_rate = sc.controller.timing.command_rate
         n_mocap = int(math.ceil(sc.duration_s * self.mocap_rate)) + 2
         idx = {name: i for i, name in enumerate(plant.output_names)}
-        self.idx = idx
         self.sampler = mocap_sampler(sc, idx, noise_seed, n_mocap)
         self._ipos = adjacent(idx, ("x", "y", "z"))
         self._ivel = adjacent(idx, ("vx", "vy", "vz"))
@@ -220,7 +219,6 @@ class _Simulation:
         self._ir = adjacent(idx, ("r", "s"))
         n_rows = int(math.ceil(sc.duration_s * self.ctrl_rate)) + 3
         self.ts = results.TimeSeries.empty(TIMESERIES_COLUMNS, n_rows)
-        self.col = {c: i for i, c in enumerate(TIMESERIES_COLUMNS)}
         self.inputs = (0.0, 0.0, 0.0, self.g)
         self.dropped_at: float | None = None
         self.on_vehicle = hand.place_at_s <= 0.0
