@@ -59,6 +59,9 @@ class PlantError(ValueError):
         self.status = status
         self.log = log
 
+    def __reduce__(self):  # picklable: a worker process sends it back to the sweep
+        return (type(self), (self.function, self.status, self.log))
+
 
 class FmuPlant:
     """One instance of the plant FMU, instantiated once, reset between runs.
