@@ -488,6 +488,16 @@ def _dask_executor(address: str, workers: int):
     return client.get_executor(pure=False), slots, close
 
 
+def _run_failed(cell: Cell, rep: int, exc: BaseException) -> Exception:
+    """The error to raise for a run that failed: a :class:`SweepError` (one line at the
+    CLI) when the run's set-up was bad (e.g. a plant value the FMU refuses, a run too
+    long to preallocate), a RuntimeError otherwise. Either names the run."""
+    what = f"run {_cell_text(cell)}, replicate {rep} failed: {exc}"
+    if isinstance(exc, (ValueError, MemoryError)):
+        return SweepError(what)
+    return RuntimeError(what)
+
+
 def _execute(
     config: SweepConfig,
     todo: Sequence[tuple[Cell, int]],
@@ -501,7 +511,11 @@ def _execute(
         runner = Runner()
         try:
             for cell, rep in todo:
-                yield cell, rep, _run_one(config.scenario_for(cell, rep), runner)
+                try:
+                    result = _run_one(config.scenario_for(cell, rep), runner)
+                except (ValueError, MemoryError) as exc:
+                    raise _run_failed(cell, rep, exc) from exc
+                yield cell, rep, result
         finally:
             runner.close()
         return
@@ -528,9 +542,7 @@ def _execute(
                 try:
                     result = fut.result()
                 except Exception as exc:
-                    raise RuntimeError(
-                        f"run {_cell_text(cell)}, replicate {rep} failed: {exc}"
-                    ) from exc
+                    raise _run_failed(cell, rep, exc) from exc
                 yield cell, rep, result
     finally:
         for fut in pending:

@@ -142,6 +142,13 @@ def test_dask_gives_the_same_runs(reference, tmp_path, where):
     assert _comparable(read_runs(tmp_path / "runs.csv")) == _comparable(read_runs(out / "runs.csv"))
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_run_the_fmu_refuses_is_a_clear_error_naming_the_run(tmp_path, workers):
+    cfg = build_config("hover", loss=(0.0,), seeds=1, duration_s=1.0, overrides=[("plant.L", -1.0)])
+    with pytest.raises(SweepError, match=r"run loss=0.*replicate 0 failed: .*L = -1"):
+        run_sweep(cfg, tmp_path, workers=workers, progress=False, figures=False)
+
+
 def test_dask_missing_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # import fails
     with pytest.raises(SweepError, match=r"pip install 'flypend\[dask\]'"):
