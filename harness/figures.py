@@ -158,9 +158,16 @@ def animate(ts: TimeSeries, path: Path, *, fps: int = 20, arm_m: float = 0.17) -
         Frames per second of simulated time.
     arm_m : float
         Drawn arm length [m] (a Hummingbird-sized vehicle, assumed).
+
+    Raises
+    ------
+    ValueError
+        If ``fps`` is not a positive integer.
     """
     from matplotlib.animation import FuncAnimation, PillowWriter
 
+    if isinstance(fps, bool) or not isinstance(fps, int) or fps < 1:
+        raise ValueError(f"fps must be an integer >= 1, got {fps!r}")
     t = ts["t"]
     frames = np.searchsorted(t, np.arange(t[0], t[-1], 1.0 / fps))
     pos = np.stack([ts["x"], ts["y"], ts["z"]], axis=1)

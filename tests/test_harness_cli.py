@@ -76,6 +76,16 @@ def test_bad_input_is_one_clear_line(args, match, capsys, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_animation_needs_a_positive_frame_rate(capsys, tmp_path):
+    run = str(tmp_path / "run")
+    assert main(["run", "hover", "--duration", "0.5", "--no-figures", "--quiet", "--out", run]) == 0
+    capsys.readouterr()
+    assert main(["plot", run, "--animate", "--fps", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["flypend plot: error: fps must be an integer >= 1, got 0"]
+    assert not (tmp_path / "run" / "figures" / "animation.gif").exists()
+
+
 def test_bad_option_values_are_refused(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["run", "hover", "--loss", "1.5"])
