@@ -208,6 +208,7 @@ class SitlVehicle:
         params["terminate_on_drop"] = False
         self._params = params
         self.g = float(params.get("g", spec.default("g")))
+        self.L = float(params.get("L", spec.default("L")))
         a_max = float(params.get("a_max", spec.default("a_max")))
         self.thrust_scale = ThrustScale(a_max)
         self.uplink, self.downlink, self.mocap_ch, noise_seed = scenario_channels(sc)
@@ -407,8 +408,7 @@ class SitlVehicle:
                     self._event(t, "pendulum dropped")
                 elif self.released:
                     r, s = out[i["r"]], out[i["s"]]
-                    L = float(self._params.get("L", spec.default("L")))
-                    ang = math.asin(min(1.0, math.hypot(r, s) / L))
+                    ang = math.asin(min(1.0, math.hypot(r, s) / self.L))
                     if ang > self.max_angle_after_release_rad:
                         self.max_angle_after_release_rad = ang
         if self._samples_left == 0:
@@ -449,13 +449,12 @@ class SitlVehicle:
         """Plant truth for status lines: position [m] in O, pendulum angle [rad]."""
         out = self.plant.read()
         i = self.idx
-        L = float(self._params.get("L", spec.default("L")))
         r, s = out[i["r"]], out[i["s"]]
         return {
             "x": float(out[i["x"]]),
             "y": float(out[i["y"]]),
             "z": float(out[i["z"]]),
-            "pendulum_angle_rad": math.asin(min(1.0, math.hypot(r, s) / L)),
+            "pendulum_angle_rad": math.asin(min(1.0, math.hypot(r, s) / self.L)),
         }
 
     def stats(self) -> dict[str, object]:
