@@ -133,7 +133,7 @@ def lap_errors(ts, *, min_fraction: float = 0.95) -> list[float]:
 
 
 def run_case(case: Case) -> dict[str, Any]:
-    """Run one case in this process (one FMU per process, reused) and return its metrics.
+    """Run one case here (on this worker's FMU instance, reused) and return its metrics.
 
     The summary's metrics plus ``lap_rms_m`` (:func:`lap_errors`), ``thrust_saturation``
     and ``rate_saturation`` (fraction of ticks while balancing with the commanded thrust
