@@ -146,6 +146,7 @@ class Runner:
             The validated set-up (``load_scenario``).
         out_dir : Path, optional
             Run directory: ``timeseries.csv``, ``summary.json``, ``figures/*.png``.
+            The figures of an earlier run there are removed first.
         progress : bool
             Show a progress bar (for interactive terminals).
         figures : bool
@@ -160,6 +161,10 @@ class Runner:
         res = RunResult(summary, ts, sim.events())
         if out_dir is not None:
             out_dir = Path(out_dir)
+            old = out_dir / "figures"
+            if old.is_dir():  # an earlier run's figure here would pass for this run's
+                for path in (*old.glob("fig[0-9]*.png"), old / "animation.gif"):
+                    path.unlink(missing_ok=True)
             ts.write(out_dir / "timeseries.csv")
             if figures:
                 from flypend.harness.figures import draw_figures

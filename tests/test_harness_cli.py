@@ -76,6 +76,16 @@ def test_bad_input_is_one_clear_line(args, match, capsys, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_a_rerun_into_the_same_directory_leaves_no_stale_figure(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["run", "circle", "--duration", "0.5", "--quiet", "--out", str(run)]) == 0
+    assert {p.name for p in (run / "figures").iterdir()} == {"fig5.png", "fig6.png"}
+    assert main(["run", "hover", "--duration", "0.5", "--quiet", "--out", str(run)]) == 0
+    assert {p.name for p in (run / "figures").iterdir()} == {"fig4.png"}
+    assert main(["run", "hover", "--duration", "0.5", "--no-figures", "--out", str(run)]) == 0
+    assert list((run / "figures").iterdir()) == []
+
+
 def test_animation_needs_a_positive_frame_rate(capsys, tmp_path):
     run = str(tmp_path / "run")
     assert main(["run", "hover", "--duration", "0.5", "--no-figures", "--quiet", "--out", run]) == 0
