@@ -146,7 +146,7 @@ class Runner:
             The validated set-up (``load_scenario``).
         out_dir : Path, optional
             Run directory: ``timeseries.csv``, ``summary.json``, ``figures/*.png``.
-            The figures of an earlier run there are removed first.
+            The summary and figures of an earlier run there are removed first.
         progress : bool
             Show a progress bar (for interactive terminals).
         figures : bool
@@ -161,6 +161,9 @@ class Runner:
         res = RunResult(summary, ts, sim.events())
         if out_dir is not None:
             out_dir = Path(out_dir)
+            # summary.json, written last, marks a complete run: an earlier run's must
+            # not vouch for this one if it stops half way
+            (out_dir / "summary.json").unlink(missing_ok=True)
             old = out_dir / "figures"
             if old.is_dir():  # an earlier run's figure here would pass for this run's
                 for path in (*old.glob("fig[0-9]*.png"), old / "animation.gif"):

@@ -86,6 +86,21 @@ def test_a_rerun_into_the_same_directory_leaves_no_stale_figure(tmp_path, capsys
     assert list((run / "figures").iterdir()) == []
 
 
+def test_a_rerun_stopped_half_way_leaves_no_summary_to_vouch_for_it(tmp_path, monkeypatch):
+    from flypend.harness import figures
+
+    run = tmp_path / "run"
+    assert main(["run", "hover", "--duration", "0.5", "--no-figures", "--out", str(run)]) == 0
+    assert (run / "summary.json").is_file()
+
+    def stop(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(figures, "draw_figures", stop)
+    assert main(["run", "hover", "--duration", "0.5", "--out", str(run)]) == 130
+    assert (run / "timeseries.csv").is_file() and not (run / "summary.json").exists()
+
+
 def test_animation_needs_a_positive_frame_rate(capsys, tmp_path):
     run = str(tmp_path / "run")
     assert main(["run", "hover", "--duration", "0.5", "--no-figures", "--quiet", "--out", run]) == 0
