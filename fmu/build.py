@@ -68,8 +68,12 @@ _BASE_UNITS: dict[str, dict[str, int]] = {
 }
 
 
-class FmuBuildError(RuntimeError):
-    """The FMU could not be built (no C compiler, a compile error, a bad spec)."""
+class FmuBuildError(OSError):
+    """The FMU could not be built (no C compiler, a compile error, a bad spec).
+
+    An ``OSError``: like a missing file, it is a problem of the machine or the
+    sources, and the CLI reports it as one line for every command that builds.
+    """
 
 
 def cache_dir() -> Path:

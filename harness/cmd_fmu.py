@@ -24,11 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _build(args: argparse.Namespace) -> int:
-    from flypend.fmu.build import FmuBuildError, build_fmu
+    from flypend.fmu.build import build_fmu
 
-    try:
-        path = build_fmu(args.out)
-    except FmuBuildError as exc:
-        raise OSError(str(exc)) from exc
-    print(path)
+    print(build_fmu(args.out))
     return 0

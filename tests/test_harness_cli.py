@@ -1,6 +1,7 @@
 """The flypend CLI: run, plot, errors."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -116,3 +117,18 @@ def test_bad_option_values_are_refused(capsys):
         main(["run", "hover", "--loss", "1.5"])
     assert exc.value.code == 2
     assert "must be in [0, 1)" in capsys.readouterr().err
+
+
+def test_no_c_compiler_is_one_clear_line(tmp_path):
+    env = dict(os.environ, CC=str(tmp_path / "no-cc"), FLYPEND_CACHE=str(tmp_path / "cache"))
+    for args in (
+        ["run", "hover", "--duration", "1", "--out", str(tmp_path / "o")],
+        ["fmu", "build"],
+    ):
+        p = subprocess.run(
+            [sys.executable, "-m", "flypend.harness", *args],
+            capture_output=True, text=True, env=env, timeout=120,
+        )  # fmt: skip
+        assert p.returncode == 2, p.stderr
+        err = p.stderr.strip().splitlines()
+        assert len(err) == 1 and "no C compiler" in err[0]
