@@ -37,6 +37,11 @@ from .dynamics import full_dynamics, quat_to_euler
 from .linear import hover_full
 from .params import ObserverTuning, PlantModel, Timing
 
+try:  # the propagation in C, built with the package where a compiler was found
+    from ._kernels import propagate as _c_propagate
+except ImportError:  # pragma: no cover - installs without a C compiler
+    _c_propagate = None
+
 __all__ = ["Observer", "measure", "kalman_gain", "observer_gains"]
 
 _MEAS = layout.index(layout.MEASURED_NAMES)
@@ -189,6 +194,15 @@ class Observer:
         added to the centre of mass's, with omega the lagged body rate and omega' its
         first-order rate (:func:`_rk2_pend`, ``mount=``). False: the paper's model (base at
         the centre of mass), whatever ``mount_offset``.
+    compiled : bool or None
+        Propagate with the C kernel (``flypend.controllers._kernels``, built at install
+        where a compiler is found; the same floats as the Python kernels, about 5x
+        faster). None: use it if it is there. True without it raises ValueError.
+
+    Attributes
+    ----------
+    compiled : bool
+        Whether the C kernel propagates.
     """
 
     def __init__(
@@ -199,14 +213,20 @@ class Observer:
         max_substep: float = 0.02,
         *,
         mount_dynamics: bool = False,
+        compiled: bool | None = None,
     ) -> None:
         self.plant = plant
         self.mount_dynamics = bool(mount_dynamics) and plant.mount_offset != 0.0
+        itau = 1.0 / plant.tau_rate if plant.tau_rate > 0.0 else 0.0
+        self._mount = (plant.mount_offset, itau) if self.mount_dynamics else (0.0, 0.0)
         if self.mount_dynamics:
-            itau = 1.0 / plant.tau_rate if plant.tau_rate > 0.0 else 0.0
-            self._kernel_pend = functools.partial(_rk2_pend, mount=(plant.mount_offset, itau))
+            self._kernel_pend = functools.partial(_rk2_pend, mount=self._mount)
         else:
             self._kernel_pend = _rk2_pend
+        if compiled and _c_propagate is None:
+            raise ValueError("the compiled observer kernel is not built in this install")
+        self.compiled = _c_propagate is not None if compiled is None else bool(compiled)
+        self._propagate = self._propagate_c if self.compiled else self._propagate_python
         self.timing = timing
         self.tuning = tuning
         self.max_substep = float(max_substep)
@@ -261,7 +281,18 @@ class Observer:
         return self._hist_u[i - 1] if i else self._hover_inputs
 
     # -- propagation ------------------------------------------------------------
-    def _propagate(
+    def _propagate_c(
+        self, xs: list[float], ua: list[float], t0: float, t1: float, pend: bool
+    ) -> tuple[list[float], list[float]]:
+        """:meth:`_propagate_python` in C (``_kernels.propagate``): the same floats."""
+        d, itau = self._mount
+        return _c_propagate(  # type: ignore[misc]
+            xs, ua, t0, t1, self._hist_t, self._hist_u, self._hover_inputs, pend,
+            self.max_substep, self._g, self._L, self._tau_rate, self._tau_thrust,
+            d, itau, self.mount_dynamics,
+        )  # fmt: skip
+
+    def _propagate_python(
         self, xs: list[float], ua: list[float], t0: float, t1: float, pend: bool
     ) -> tuple[list[float], list[float]]:
         """Integrate from t0 to t1; ``ua`` is the input actually acting at t0 (it follows
@@ -270,7 +301,7 @@ class Observer:
         The estimate is integrated piecewise between command apply times with midpoint
         RK2 substeps of at most ``max_substep``; the substeps run in :func:`_rk2_pend`
         or :func:`_rk2_vehicle` (see there). Same results as
-        :meth:`_propagate_reference`.
+        :meth:`_propagate_reference` and :meth:`_propagate_c`.
         """
         g, L = self._g, self._L
         tr, tt = self._tau_rate, self._tau_thrust

@@ -3,8 +3,8 @@
 Events, each at its exact time (no arrival is rounded onto a grid):
 
 - motion-capture samples at ``mocap.rate_hz`` (200 Hz): the plant is sampled, the
-  sample is framed (ATT_POS_MOCAP + PENDULUM_MARKER) and sent over the mocap
-  channel; the vehicle's on-board loop runs (failsafe levelling);
+  sample is framed (ATT_POS_MOCAP + PENDULUM_MARKER, one datagram) and sent over
+  the mocap channel; the vehicle's on-board loop runs (failsafe levelling);
 - controller ticks at the controller's command rate (50 Hz): the ground node's
   controller computes a command that is framed (SET_ATTITUDE_TARGET) and sent over
   the radio uplink; a time-series row is logged;
@@ -297,8 +297,12 @@ class _Simulation:
                     self.on_vehicle = True
                 pos, quat, marker = self.sampler.sample(out)
                 usec = int(round(t * 1e6))
-                mo.send(t, mend.pack_mocap(usec, pos, quat))
-                mo.send(t, mend.pack_marker(usec, marker, 255 if self.on_vehicle else 0))
+                mo.send(  # one datagram per capture, as the SITL's mocap feed
+                    t,
+                    mend.pack_mocap(usec, pos, quat)
+                    + mend.pack_marker(usec, marker, 255 if self.on_vehicle else 0),
+                    2,
+                )
                 self._actuate(t, out[iq : iq + 4].tolist())
                 k_mocap += 1
                 t_mocap = k_mocap / r_mocap

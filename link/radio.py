@@ -10,7 +10,7 @@ copy arrives and whether it arrives corrupted. Two channels wrap it:
 - :class:`flypend.link.transport.WallClockChannel`, which applies the same model on
   the wall clock in front of a real transport (UDP, serial).
 
-Per frame, in this order:
+Per datagram (usually one MAVLink frame), in this order:
 
 1. **Outage**: a frame whose send time falls in one of ``outages`` is lost.
 2. **Bandwidth**: with ``bandwidth_bps`` the frame waits for the transmitter
@@ -71,7 +71,7 @@ class RadioConfig:
         Mean fraction of frames lost, in [0, 0.5]. Default 0.001 (paper, Sec. VI:
         "about 0.1 % command loss").
     burst_length : float
-        Mean length of a loss burst [frames], >= 1. 1 selects independent loss.
+        Mean length of a loss burst [datagrams], >= 1. 1 selects independent loss.
         Default 1 (assumed).
     duplicate_prob : float
         Probability that a frame is delivered twice. Default 0 (assumed).
@@ -186,14 +186,18 @@ class RadioConfig:
 class ChannelStats:
     """Counters of one channel direction (mutable; read them, don't write them).
 
-    ``sent`` frames were offered; ``lost`` never left (``lost_random`` by the loss
-    process in ``loss_bursts`` bursts, ``lost_outage``, ``lost_queue``);
-    ``duplicated`` extra copies were made; ``corrupted`` copies had bytes flipped;
-    ``delivered`` copies arrived (popped), with latency ``latency_sum_s`` /
-    ``latency_max_s`` measured on arrival (arrival time minus send time) [s].
+    The channel carries datagrams (``datagrams`` of them were offered); a datagram
+    holds one MAVLink frame or several (the mocap feed's pose + marker pair), and the
+    other counters count frames: ``sent`` were offered; ``lost`` never left
+    (``lost_random`` by the loss process in ``loss_bursts`` bursts, ``lost_outage``,
+    ``lost_queue``); ``duplicated`` extra copies were made; ``corrupted`` copies had
+    bytes flipped; ``delivered`` copies arrived (popped), with latency
+    ``latency_sum_s`` / ``latency_max_s`` measured on arrival (arrival time minus send
+    time) [s], per datagram. Every random decision is made per datagram.
     """
 
     sent: int = 0
+    datagrams: int = 0
     bytes_sent: int = 0
     delivered: int = 0
     lost: int = 0
@@ -213,7 +217,8 @@ class ChannelStats:
 
     @property
     def mean_burst_length(self) -> float:
-        """Mean length of the random-loss bursts [frames] (NaN without losses)."""
+        """Mean length of the random-loss bursts [frames; datagrams when each holds one
+        frame] (NaN without losses)."""
         return self.lost_random / self.loss_bursts if self.loss_bursts else math.nan
 
     def as_dict(self) -> dict[str, float | int]:
@@ -367,28 +372,30 @@ class RadioModel:
             b[int(i)] ^= 1 + int(self._u_cor() * 255)
         return bytes(b)
 
-    def transmit(self, t: float, data: bytes, emit: Emit) -> None:
-        """Offer ``data`` at time ``t`` [s]; call ``emit(arrival, t, frame)`` per copy."""
+    def transmit(self, t: float, data: bytes, emit: Emit, frames: int = 1) -> None:
+        """Offer the datagram ``data`` of ``frames`` frames at time ``t`` [s]; call
+        ``emit(arrival, t, datagram)`` per copy."""
         st = self.stats
-        st.sent += 1
+        st.sent += frames
+        st.datagrams += 1
         n = len(data)
         st.bytes_sent += n
         if self._outages and self._in_outage(t):
-            st.lost += 1
-            st.lost_outage += 1
+            st.lost += frames
+            st.lost_outage += frames
             return
         t_out = t
         bw = self._bw_byte
         if bw:
             start = self._free if self._free > t else t
             if self._qlim is not None and (start - t) / bw + n > self._qlim:
-                st.lost += 1
-                st.lost_queue += 1
+                st.lost += frames
+                st.lost_queue += frames
                 return
             t_out = self._free = start + (n + self._ovh) * bw
         if self._lost():
-            st.lost += 1
-            st.lost_random += 1
+            st.lost += frames
+            st.lost_random += frames
             if not self._prev_lost:
                 st.loss_bursts += 1
             self._prev_lost = True
@@ -397,7 +404,7 @@ class RadioModel:
         copies = 1
         if self._dup and self._u_dup() < self._dup:
             copies = 2
-            st.duplicated += 1
+            st.duplicated += frames
         for k in range(copies):
             if k and bw:
                 t_out = self._free = self._free + (n + self._ovh) * bw
@@ -413,7 +420,7 @@ class RadioModel:
             frame = data
             if self._cp and n and self._u_cor() < self._cp:  # nothing to flip in b""
                 frame = self._corrupt(data)
-                st.corrupted += 1
+                st.corrupted += frames
             emit(arr, t, frame)
 
 
@@ -456,13 +463,14 @@ class VirtualChannel:
     [(0.01, b'frame')]
     """
 
-    __slots__ = ("_model", "_heap", "_seq", "name")
+    __slots__ = ("_model", "_heap", "_seq", "_frames", "name")
 
     def __init__(self, config: RadioConfig, seed: int, name: str) -> None:
         self._model = RadioModel(config, seed, name)
         self.name = name
-        self._heap: list[tuple[float, int, float, bytes]] = []
+        self._heap: list[tuple[float, int, float, bytes, int]] = []
         self._seq = 0
+        self._frames = 1
 
     @property
     def config(self) -> RadioConfig:
@@ -474,18 +482,21 @@ class VirtualChannel:
 
     def _emit(self, arrival: float, t_send: float, frame: bytes) -> None:
         self._seq += 1
-        heapq.heappush(self._heap, (arrival, self._seq, t_send, frame))
+        heapq.heappush(self._heap, (arrival, self._seq, t_send, frame, self._frames))
 
-    def send(self, t: float, data: bytes) -> None:
-        """Send ``data`` at virtual time ``t`` [s] (non-decreasing across calls)."""
-        self._model.transmit(t, data, self._emit)
+    def send(self, t: float, data: bytes, frames: int = 1) -> None:
+        """Send the datagram ``data`` holding ``frames`` MAVLink frames at virtual time
+        ``t`` [s] (non-decreasing across calls)."""
+        self._frames = frames
+        self._model.transmit(t, data, self._emit, frames)
 
     def next_arrival(self) -> float:
         """Time [s] of the earliest pending arrival, ``math.inf`` if none."""
         return self._heap[0][0] if self._heap else math.inf
 
     def pop_due(self, t: float) -> list[tuple[float, bytes]]:
-        """Remove and return every ``(arrival, frame)`` with arrival <= ``t``, in arrival order."""
+        """Remove and return every ``(arrival, datagram)`` with arrival <= ``t``, in
+        arrival order."""
         heap = self._heap
         out: list[tuple[float, bytes]] = []
         if not heap or heap[0][0] > t:
@@ -493,10 +504,10 @@ class VirtualChannel:
         st = self._model.stats
         pop = heapq.heappop
         while heap and heap[0][0] <= t:
-            arr, _, ts, frame = pop(heap)
+            arr, _, ts, frame, nf = pop(heap)
             lat = arr - ts
-            st.delivered += 1
-            st.latency_sum_s += lat
+            st.delivered += nf
+            st.latency_sum_s += lat * nf
             if lat > st.latency_max_s:
                 st.latency_max_s = lat
             out.append((arr, frame))

@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import math
 import random
+import shutil
 
 import pytest
 
 from flypend.controllers import DIAGNOSTIC_KEYS, layout
+from flypend.controllers import observer as observer_mod
 from flypend.controllers.controller import ControllerConfig, PendulumController
 from flypend.controllers.dynamics import euler_to_quat, rot_zyx
 from flypend.controllers.interface import MocapSample
@@ -120,11 +122,13 @@ def test_fast_path_matches_reference_implementation(name):
     assert ref[-1][1]["rejected_samples"] == 1.0
 
 
-def test_fast_propagation_matches_reference_across_command_boundaries():
-    """Segments, coinciding command times, lags, pendulum on and off, long spans."""
+@pytest.mark.parametrize("compiled", [False, None])
+def test_fast_propagation_matches_reference_across_command_boundaries(compiled):
+    """Segments, coinciding command times, lags, pendulum on and off, long spans; the
+    Python kernels and (where built) the C one."""
     plant = PlantModel()
     cfg = ControllerConfig()
-    obs = Observer(plant, cfg.timing, cfg.observer)
+    obs = Observer(plant, cfg.timing, cfg.observer, compiled=compiled)
     rng = random.Random(7)
     t = 0.0
     for _ in range(40):
@@ -180,3 +184,91 @@ def test_commands_pinned_from_straightforward_implementation(name):
     assert len(pinned) == 10
     for a, b in zip(got[::15], pinned, strict=True):
         assert all(_close(x, y) for x, y in zip(a, b, strict=True)), (a, b)
+
+
+# -- the compiled kernel (controllers/_kernels.c) -------------------------------------------
+
+
+def test_compiled_kernel_is_built_where_a_compiler_is():
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("no C compiler: the install runs the Python kernels")
+    assert observer_mod._c_propagate is not None, "pip install did not build _kernels.c"
+    cfg = ControllerConfig()
+    assert Observer(cfg.plant, cfg.timing, cfg.observer).compiled
+
+
+def _observer_pair(plant: PlantModel, mount: bool, rng: random.Random):
+    cfg = ControllerConfig()
+    pair = [
+        Observer(plant, cfg.timing, cfg.observer, mount_dynamics=mount, compiled=c)
+        for c in (True, False)
+    ]
+    t = 0.0
+    for _ in range(30):
+        t += rng.choice((0.0, 0.0031, 0.02, 0.02, 0.05))
+        u = (rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-1, 1), rng.uniform(5, 15))
+        for obs in pair:
+            obs.record_command(t, u)
+    return pair
+
+
+_needs_c = pytest.mark.skipif(observer_mod._c_propagate is None, reason="no compiled kernel")
+
+
+@_needs_c
+@pytest.mark.parametrize("mount", [False, True])
+@pytest.mark.parametrize("taus", [(0.0, 0.0), (0.02, 0.03)])
+def test_compiled_kernel_gives_the_same_floats_as_python(mount, taus):
+    """Bit for bit: random states, inputs, spans and command histories."""
+    rng = random.Random(hash((mount, taus)) & 0xFFFF)
+    plant = PlantModel(tau_rate=taus[0], tau_thrust=taus[1])
+    c, py = _observer_pair(plant, mount, rng)
+    for _ in range(300):
+        x0 = [rng.uniform(-1, 1) for _ in range(6)]
+        x0 += [rng.uniform(-3, 3), rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6)]
+        x0 += [rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3)]
+        x0 += [rng.uniform(-1, 1), rng.uniform(-1, 1)]
+        ua = [rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(5, 15)]
+        t0 = rng.choice((0.0, 0.02, rng.uniform(-0.05, 0.8)))
+        t1 = t0 + rng.choice((0.005, 0.0371, 0.02, rng.uniform(0.0, 0.3)))
+        for pend in (True, False):
+            got = c._propagate(list(x0), list(ua), t0, t1, pend)
+            want = py._propagate(list(x0), list(ua), t0, t1, pend)
+            assert got == want, (x0, ua, t0, t1, pend)
+
+
+@_needs_c
+@pytest.mark.parametrize(
+    "xs, error",
+    [
+        ([0.0] * 9 + [0.5, 0.5, 0.0, 0.0], ValueError),  # r^2 + s^2 > L^2: sqrt < 0
+        ([0.0] * 9 + [0.5, 0.0, 0.0, 0.0], ZeroDivisionError),  # exactly horizontal
+        ([0.0] * 6 + [math.inf, 0.0, 0.0] + [0.0] * 4, ValueError),  # cos(inf)
+    ],
+)
+def test_compiled_kernel_raises_what_python_raises(xs, error):
+    plant = PlantModel(L=0.5)
+    c, py = _observer_pair(plant, False, random.Random(3))
+    for obs in (c, py):
+        with pytest.raises(error):
+            obs._propagate(list(xs), [0.0, 0.0, 0.0, 9.81], 0.0, 0.01, True)
+
+
+@_needs_c
+def test_compiled_kernel_refuses_malformed_arguments():
+    cfg = ControllerConfig()
+    obs = Observer(cfg.plant, cfg.timing, cfg.observer, compiled=True)
+    with pytest.raises(ValueError, match="13 values"):
+        obs._propagate([0.0] * 12, [0.0] * 4, 0.0, 0.01, True)
+    with pytest.raises(TypeError):
+        obs._propagate(["x"] * 13, [0.0] * 4, 0.0, 0.01, True)
+    with pytest.raises(TypeError, match="16 arguments"):
+        observer_mod._c_propagate([0.0] * 13)
+
+
+def test_compiled_true_without_the_kernel_is_a_clear_error(monkeypatch):
+    monkeypatch.setattr(observer_mod, "_c_propagate", None)
+    cfg = ControllerConfig()
+    with pytest.raises(ValueError, match="not built"):
+        Observer(cfg.plant, cfg.timing, cfg.observer, compiled=True)
+    assert not Observer(cfg.plant, cfg.timing, cfg.observer).compiled

@@ -1,0 +1,309 @@
+/*
+ * flypend.controllers._kernels: the observer's propagation in C (optional speed-up).
+ *
+ * propagate() is Observer._propagate_python (controllers/observer.py) with the midpoint
+ * RK2 substeps of _rk2_pend / _rk2_vehicle, statement for statement: the same operand
+ * order, IEEE double arithmetic (built with -ffp-contract=off, no fast-math) and the
+ * C library's sin, cos, exp and sqrt that CPython's math module calls. The results are
+ * the same floats (tests/test_controllers_fastpath.py checks it), and the same
+ * exceptions: ValueError where math.sqrt or math.cos/sin would raise (a negative
+ * square root, an infinite angle), ZeroDivisionError where a float division would.
+ *
+ * Units and frames as in the Python: frame O z up, states STATE_NAMES order
+ * (x y z vx vy vz alpha beta gamma r s r_dot s_dot) [m, m/s, rad], inputs
+ * (omega_x, omega_y, omega_z [rad/s], a [m/s^2]), times [s].
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+
+#define NX 13
+#define NU 4
+
+typedef struct {
+    double g, L, d, itau;
+    int pend, based;
+} Model;
+
+static int domain_error(void) {
+    PyErr_SetString(PyExc_ValueError, "math domain error");
+    return -1;
+}
+
+static int zero_division(void) {
+    PyErr_SetString(PyExc_ZeroDivisionError, "float division by zero");
+    return -1;
+}
+
+/* cos and sin of a, as math.cos / math.sin (which refuse an infinite angle) */
+static int trig(double a, double *c, double *s) {
+    if (isinf(a))
+        return domain_error();
+    *c = cos(a);
+    *s = sin(a);
+    return 0;
+}
+
+/* one evaluation of the pendulum accelerations (rdd, sdd), as in _rk2_pend */
+static int pendulum(const Model *m, double pax, double pay, double paz, double r, double s,
+                    double rd, double sd, double *rdd, double *sdd) {
+    double LL = m->L * m->L;
+    double zeta2 = LL - r * r - s * s;
+    if (zeta2 < 0.0)
+        return domain_error();
+    double zeta = sqrt(zeta2);
+    if (zeta == 0.0)
+        return zero_division();
+    double jr = -r / zeta, js = -s / zeta;
+    double rs_dot = r * rd + s * sd;
+    double c = paz + m->g + (-(rd * rd + sd * sd) / zeta - rs_dot * rs_dot / (zeta2 * zeta));
+    double b1 = -pax - jr * c;
+    double b2 = -pay - js * c;
+    double m11 = 1.0 + jr * jr;
+    double m12 = jr * js;
+    double m22 = 1.0 + js * js;
+    double det = m11 * m22 - m12 * m12;
+    *rdd = (m22 * b1 - m12 * b2) / det;
+    *sdd = (m11 * b2 - m12 * b1) / det;
+    return 0;
+}
+
+/* the vehicle derivatives at attitude (al, be, ga) with inputs u; the pendulum's base
+   acceleration (pax, pay, paz) too when the model is based (mount offset) */
+static int vehicle(const Model *m, double al, double be, double ga, const double u[NU],
+                   const double c[NU], double *ax, double *ay, double *az, double *ad,
+                   double *bd, double *gd, double *pax, double *pay, double *paz) {
+    double ca, sa, cb, sb, cg, sg;
+    if (trig(al, &ca, &sa) || trig(be, &cb, &sb) || trig(ga, &cg, &sg))
+        return -1;
+    *ax = u[3] * (ca * sb * cg + sa * sg);
+    *ay = u[3] * (sa * sb * cg - ca * sg);
+    *az = u[3] * cb * cg - m->g;
+    if (cb == 0.0)
+        return zero_division();
+    *ad = (sg * u[1] + cg * u[2]) / cb;
+    *bd = cg * u[1] - sg * u[2];
+    *gd = u[0] + sb * *ad;
+    if (m->based) {
+        double d = m->d, itau = m->itau;
+        double bx = ((c[1] - u[1]) * itau + u[2] * u[0]) * d;
+        double by = (-(c[0] - u[0]) * itau + u[2] * u[1]) * d;
+        double bz = -(u[0] * u[0] + u[1] * u[1]) * d;
+        *pax = *ax + ca * cb * bx + (ca * sb * sg - sa * cg) * by + (ca * sb * cg + sa * sg) * bz;
+        *pay = *ay + sa * cb * bx + (sa * sb * sg + ca * cg) * by + (sa * sb * cg - ca * sg) * bz;
+        *paz = *az - sb * bx + cb * sg * by + cb * cg * bz;
+    } else {
+        *pax = *ax;
+        *pay = *ay;
+        *paz = *az;
+    }
+    return 0;
+}
+
+/* nsub midpoint RK2 substeps of length h; x, u updated in place (_rk2_pend, _rk2_vehicle) */
+static int rk2(const Model *m, double x[NX], double u[NU], const double c[NU], double h,
+               long nsub, double er, double et, double lr, double lt) {
+    double hh = 0.5 * h;
+    for (long k = 0; k < nsub; k++) {
+        double um[NU] = {c[0] + (u[0] - c[0]) * lr, c[1] + (u[1] - c[1]) * lr,
+                         c[2] + (u[2] - c[2]) * lr, c[3] + (u[3] - c[3]) * lt};
+        double ax, ay, az, ad, bd, gd, pax, pay, paz, rdd = 0.0, sdd = 0.0;
+        if (vehicle(m, x[6], x[7], x[8], u, c, &ax, &ay, &az, &ad, &bd, &gd, &pax, &pay, &paz))
+            return -1;
+        if (m->pend && pendulum(m, pax, pay, paz, x[9], x[10], x[11], x[12], &rdd, &sdd))
+            return -1;
+        double vxm = x[3] + hh * ax, vym = x[4] + hh * ay, vzm = x[5] + hh * az;
+        double alm = x[6] + hh * ad, bem = x[7] + hh * bd, gam = x[8] + hh * gd;
+        double rm = x[9] + hh * x[11], sm = x[10] + hh * x[12];
+        double rdm = x[11] + hh * rdd, sdm = x[12] + hh * sdd;
+        if (vehicle(m, alm, bem, gam, um, c, &ax, &ay, &az, &ad, &bd, &gd, &pax, &pay, &paz))
+            return -1;
+        x[0] = x[0] + h * vxm;
+        x[1] = x[1] + h * vym;
+        x[2] = x[2] + h * vzm;
+        x[3] = x[3] + h * ax;
+        x[4] = x[4] + h * ay;
+        x[5] = x[5] + h * az;
+        x[6] = x[6] + h * ad;
+        x[7] = x[7] + h * bd;
+        x[8] = x[8] + h * gd;
+        if (m->pend) {
+            if (pendulum(m, pax, pay, paz, rm, sm, rdm, sdm, &rdd, &sdd))
+                return -1;
+            x[9] = x[9] + h * rdm;
+            x[10] = x[10] + h * sdm;
+            x[11] = x[11] + h * rdd;
+            x[12] = x[12] + h * sdd;
+        }
+        u[0] = c[0] + (u[0] - c[0]) * er;
+        u[1] = c[1] + (u[1] - c[1]) * er;
+        u[2] = c[2] + (u[2] - c[2]) * er;
+        u[3] = c[3] + (u[3] - c[3]) * et;
+    }
+    if (!m->pend)
+        x[9] = x[10] = x[11] = x[12] = 0.0;
+    return 0;
+}
+
+/* n floats from a list or tuple; -1 with an exception set otherwise */
+static int read_floats(PyObject *obj, double *out, Py_ssize_t n, const char *what) {
+    PyObject *seq = PySequence_Fast(obj, what);
+    if (seq == NULL)
+        return -1;
+    if (PySequence_Fast_GET_SIZE(seq) != n) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd values, got %zd", what, n,
+                     PySequence_Fast_GET_SIZE(seq));
+        Py_DECREF(seq);
+        return -1;
+    }
+    PyObject **items = PySequence_Fast_ITEMS(seq);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        out[i] = PyFloat_AsDouble(items[i]);
+        if (out[i] == -1.0 && PyErr_Occurred()) {
+            Py_DECREF(seq);
+            return -1;
+        }
+    }
+    Py_DECREF(seq);
+    return 0;
+}
+
+static PyObject *float_list(const double *v, Py_ssize_t n) {
+    PyObject *list = PyList_New(n);
+    if (list == NULL)
+        return NULL;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *f = PyFloat_FromDouble(v[i]);
+        if (f == NULL) {
+            Py_DECREF(list);
+            return NULL;
+        }
+        PyList_SET_ITEM(list, i, f);
+    }
+    return list;
+}
+
+/* ht[i] as a double (the history is a list of floats) */
+static int hist_time(PyObject *ht, Py_ssize_t i, double *t) {
+    *t = PyFloat_AsDouble(PyList_GET_ITEM(ht, i));
+    return (*t == -1.0 && PyErr_Occurred()) ? -1 : 0;
+}
+
+/* first index with ht[i] > t, as bisect.bisect_right */
+static Py_ssize_t bisect_right(PyObject *ht, double t) {
+    Py_ssize_t lo = 0, hi = PyList_GET_SIZE(ht);
+    while (lo < hi) {
+        Py_ssize_t mid = (lo + hi) / 2;
+        double v;
+        if (hist_time(ht, mid, &v))
+            return -1;
+        if (t < v)
+            hi = mid;
+        else
+            lo = mid + 1;
+    }
+    return lo;
+}
+
+PyDoc_STRVAR(propagate_doc,
+             "propagate(xs, ua, t0, t1, hist_t, hist_u, hover, pend, max_substep, g, L,\n"
+             "          tau_rate, tau_thrust, mount_d, mount_itau, based) -> (xs, ua)\n\n"
+             "Observer._propagate_python in C: the same arguments (the observer's state\n"
+             "and command history spelled out) and the same floats.");
+
+static PyObject *propagate(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 16) {
+        PyErr_Format(PyExc_TypeError, "propagate takes 16 arguments, got %zd", nargs);
+        return NULL;
+    }
+    double x[NX], u[NU], hover[NU], c[NU];
+    if (read_floats(args[0], x, NX, "xs") || read_floats(args[1], u, NU, "ua") ||
+        read_floats(args[6], hover, NU, "hover"))
+        return NULL;
+    PyObject *ht = args[4], *hu = args[5];
+    if (!PyList_Check(ht) || !PyList_Check(hu) || PyList_GET_SIZE(ht) != PyList_GET_SIZE(hu)) {
+        PyErr_SetString(PyExc_TypeError, "hist_t and hist_u must be lists of one length");
+        return NULL;
+    }
+    double t0 = PyFloat_AsDouble(args[2]), t1 = PyFloat_AsDouble(args[3]);
+    int pend = PyObject_IsTrue(args[7]), based = PyObject_IsTrue(args[15]);
+    double max_sub = PyFloat_AsDouble(args[8]);
+    Model m = {PyFloat_AsDouble(args[9]), PyFloat_AsDouble(args[10]), PyFloat_AsDouble(args[13]),
+               PyFloat_AsDouble(args[14]), pend, based && pend};
+    double tr = PyFloat_AsDouble(args[11]), tt = PyFloat_AsDouble(args[12]);
+    if (PyErr_Occurred() || pend < 0 || based < 0)
+        return NULL;
+    Py_ssize_t n = PyList_GET_SIZE(ht);
+    Py_ssize_t i = bisect_right(ht, t0);
+    if (i < 0)
+        return NULL;
+    if (i) {
+        if (read_floats(PyList_GET_ITEM(hu, i - 1), c, NU, "hist_u"))
+            return NULL;
+    } else {
+        memcpy(c, hover, sizeof c);
+    }
+    double a = t0;
+    while (a < t1) {
+        double hi = 0.0, b = t1;
+        if (i < n) {
+            if (hist_time(ht, i, &hi))
+                return NULL;
+            if (hi < t1)
+                b = hi;
+        }
+        double span = b - a;
+        if (span <= 0.0) { /* a command acting at the same instant as the previous one */
+            if (read_floats(PyList_GET_ITEM(hu, i), c, NU, "hist_u"))
+                return NULL;
+            i++;
+            continue;
+        }
+        double q = ceil(span / max_sub - 1e-9);
+        if (isnan(q)) { /* as math.ceil */
+            PyErr_SetString(PyExc_ValueError, "cannot convert float NaN to integer");
+            return NULL;
+        }
+        if (isinf(q) || q > 1e15) {
+            PyErr_SetString(PyExc_OverflowError, "too many substeps");
+            return NULL;
+        }
+        long nsub = q < 1.0 ? 1 : (long)q;
+        double h = span / (double)nsub;
+        double er = tr > 0.0 ? exp(-h / tr) : 0.0;
+        double et = tt > 0.0 ? exp(-h / tt) : 0.0;
+        if (rk2(&m, x, u, c, h, nsub, er, et, sqrt(er), sqrt(et)))
+            return NULL;
+        if (b < t1 || (i < n && hi == t1)) {
+            if (read_floats(PyList_GET_ITEM(hu, i), c, NU, "hist_u"))
+                return NULL;
+            i++;
+        }
+        a = b;
+    }
+    PyObject *xs = float_list(x, NX);
+    if (xs == NULL)
+        return NULL;
+    PyObject *us = float_list(u, NU);
+    if (us == NULL) {
+        Py_DECREF(xs);
+        return NULL;
+    }
+    PyObject *res = PyTuple_Pack(2, xs, us);
+    Py_DECREF(xs);
+    Py_DECREF(us);
+    return res;
+}
+
+static PyMethodDef methods[] = {
+    {"propagate", (PyCFunction)(void (*)(void))propagate, METH_FASTCALL, propagate_doc},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_kernels",
+    "The observer's RK2 propagation in C (see controllers/observer.py).", -1, methods,
+};
+
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }
