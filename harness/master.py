@@ -254,15 +254,13 @@ class _Simulation:
         out = plant.read()
         while True:
             t = min(t_mocap, t_ctrl, t_tel, t_hb, t_end)
-            a = up.next_arrival()
-            if a < t:
-                t = a
-            a = down.next_arrival()
-            if a < t:
-                t = a
-            a = mo.next_arrival()
-            if a < t:
-                t = a
+            a_up, a_down, a_mo = up.next_arrival(), down.next_arrival(), mo.next_arrival()
+            if a_up < t:
+                t = a_up
+            if a_down < t:
+                t = a_down
+            if a_mo < t:
+                t = a_mo
             if t > plant.time:
                 steps += 1
                 if not plant.step_to(t):
@@ -277,18 +275,19 @@ class _Simulation:
                 bar.update(int(t) - bar.n)
                 next_bar = math.floor(t) + 1.0
 
-            if up.next_arrival() <= t:
+            if a_up <= t:
                 for ta, data in up.pop_due(t):
                     vehicle.receive(ta, data)
                 if vehicle.outbox:
                     for frame in vehicle.outbox:
                         down.send(t, frame)
                     vehicle.outbox.clear()
+                    a_down = down.next_arrival()
                 self._actuate(t, out[iq : iq + 4].tolist())
-            if down.next_arrival() <= t:
+            if a_down <= t:  # (re-read above if the vehicle sent)
                 for ta, data in down.pop_due(t):
                     ground.receive_radio(ta, data)
-            if mo.next_arrival() <= t:
+            if a_mo <= t:
                 for ta, data in mo.pop_due(t):
                     ground.receive_mocap(ta, data)
 

@@ -137,6 +137,11 @@ _MARK = _Hot("PENDULUM_MARKER")
 _ATT = _Hot("ATTITUDE")
 _LPOS = _Hot("LOCAL_POSITION_NED")
 _pack_frame = _wire.pack_frame
+# ATT_POS_MOCAP up to the covariance, and the covariance (NaN, 0, ...) packed once
+_MOCAP_HEAD = struct.Struct("<Q7f")
+_NAN_COV_BYTES = struct.pack("<21f", *_NAN_COV)
+if _MOCAP_HEAD.size + len(_NAN_COV_BYTES) != _MOCAP.size:  # pragma: no cover
+    raise ImportError("unexpected ATT_POS_MOCAP layout")
 _crc_ok = _wire.crc_ok
 _S2 = 0.7071067811865476
 
@@ -578,6 +583,15 @@ class LinkEnd:
         x, y, z = position_o
         w, qx, qy, qz = quat_o_flu
         s = _S2  # frames.quat_o_flu_to_ned_frd, inlined on the hot path
+        if self.fast_path:  # the covariance (NaN, 0, ...) is fixed: its bytes are too
+            try:
+                head = _MOCAP_HEAD.pack(
+                    time_usec, s * (w + qz), s * (qx + qy), s * (qx - qy), s * (w - qz), y, x, -z
+                )
+            except struct.error as e:
+                raise ValueError(f"ATT_POS_MOCAP: field out of range: {e}") from None
+            self.stats.sent += 1
+            return _pack_frame(self._mav, _MOCAP.id, _MOCAP.extra, head + _NAN_COV_BYTES)
         qn = (s * (w + qz), s * (qx + qy), s * (qx - qy), s * (w - qz))
         return self._hot(
             _MOCAP,
@@ -596,6 +610,13 @@ class LinkEnd:
     ) -> bytes:
         """PENDULUM_MARKER frame for the marker position in O (ENU) [m]; quality 0 = lost."""
         x, y, z = marker_o
+        if self.fast_path:
+            try:
+                payload = _MARK.pack(time_usec, y, x, -z, quality)
+            except struct.error as e:
+                raise ValueError(f"PENDULUM_MARKER: field out of range: {e}") from None
+            self.stats.sent += 1
+            return _pack_frame(self._mav, _MARK.id, _MARK.extra, payload)
         return self._hot(
             _MARK, "PENDULUM_MARKER", (time_usec, y, x, -z, quality), time_usec, y, x, -z, quality
         )
