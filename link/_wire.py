@@ -17,7 +17,7 @@ import struct
 
 from . import dialect as _dialect
 
-__all__ = ["HOT", "pack_frame", "crc_ok", "flat_index"]
+__all__ = ["HOT", "pack_frame", "crc16", "crc_ok", "flat_index"]
 
 _mod = _dialect.mavlink()
 _HDR = struct.Struct("<BBBBBBBHB")
@@ -37,6 +37,8 @@ else:  # pragma: no cover - pymavlink without fastcrc
         x.accumulate(extra)
         return x.crc
 
+
+crc16 = _crc16  # the MAVLink CRC of ``buf`` followed by ``extra`` (crc_extra)
 
 HOT = {
     name: getattr(_mod, f"MAVLink_{name.lower()}_message")

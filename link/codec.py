@@ -142,7 +142,7 @@ _MOCAP_HEAD = struct.Struct("<Q7f")
 _NAN_COV_BYTES = struct.pack("<21f", *_NAN_COV)
 if _MOCAP_HEAD.size + len(_NAN_COV_BYTES) != _MOCAP.size:  # pragma: no cover
     raise ImportError("unexpected ATT_POS_MOCAP layout")
-_crc_ok = _wire.crc_ok
+_crc16 = _wire.crc16
 _S2 = 0.7071067811865476
 
 
@@ -846,7 +846,8 @@ class LinkEnd:
         """Unframe one hot message; the same checks, in the same order, as the slow path."""
         h, fn = fast
         mlen = data[1]
-        if not _crc_ok(data, mlen, h.extra):
+        crc = _crc16(data[1 : 10 + mlen], h.extra)  # _wire.crc_ok, inlined
+        if data[10 + mlen] != (crc & 0xFF) or data[11 + mlen] != (crc >> 8):
             self.stats.corrupted += 1
             return
         mav = self._mav
@@ -904,20 +905,10 @@ class LinkEnd:
         return AttitudeTargetCmd(tb, (p, -q, -r), th * self._full, signed)
 
     def _pose(self, tu, w, x, y, z, px, py, pz, t):
-        nn = w * w + x * x + y * y + z * z
-        if not (abs(nn - 1.0) < 1e-3 and _isfinite(px) and _isfinite(py) and _isfinite(pz)):
-            self._reject("bad_value")
-            return None
-        s = _S2  # frames.quat_ned_frd_to_o_flu, inlined on the hot path
-        self._age(t - tu * 1e-6)
-        return MocapPose(tu, (py, px, -pz), (s * (w + z), s * (x + y), s * (x - y), s * (w - z)))
+        return self._fast_att_pos_mocap((tu, w, x, y, z, px, py, pz), t, False)
 
     def _marker(self, tu, x, y, z, quality, t):
-        if quality and not (_isfinite(x) and _isfinite(y) and _isfinite(z)):
-            self._reject("bad_value")
-            return None
-        self._age(t - tu * 1e-6)
-        return MarkerSample(tu, (y, x, -z), quality)
+        return self._fast_pendulum_marker((tu, x, y, z, quality), t, False)
 
     def _att(self, tb, roll, pitch, yaw, rs, ps, ys, t):
         if not (
@@ -954,10 +945,32 @@ class LinkEnd:
         return self._cmd(v[0], v[9], v[10], v[11], v[5], v[6], v[7], v[8], signed, t)
 
     def _fast_att_pos_mocap(self, v, t, signed):
-        return self._pose(v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7], t)
+        tu, w, x, y, z, px, py, pz = v[:8]
+        nn = w * w + x * x + y * y + z * z
+        if not (abs(nn - 1.0) < 1e-3 and _isfinite(px) and _isfinite(py) and _isfinite(pz)):
+            self._reject("bad_value")
+            return None
+        st = self.stats  # _age, inlined on the hot path
+        age = t - tu * 1e-6
+        st.stamp_age_sum_s += age
+        st.stamp_age_count += 1
+        if age > st.stamp_age_max_s:
+            st.stamp_age_max_s = age
+        s = _S2  # frames.quat_ned_frd_to_o_flu, inlined on the hot path
+        return MocapPose(tu, (py, px, -pz), (s * (w + z), s * (x + y), s * (x - y), s * (w - z)))
 
     def _fast_pendulum_marker(self, v, t, signed):
-        return self._marker(v[0], v[1], v[2], v[3], v[4], t)
+        tu, x, y, z, quality = v
+        if quality and not (_isfinite(x) and _isfinite(y) and _isfinite(z)):
+            self._reject("bad_value")
+            return None
+        st = self.stats
+        age = t - tu * 1e-6
+        st.stamp_age_sum_s += age
+        st.stamp_age_count += 1
+        if age > st.stamp_age_max_s:
+            st.stamp_age_max_s = age
+        return MarkerSample(tu, (y, x, -z), quality)
 
     def _fast_attitude(self, v, t, signed):
         return self._att(v[0], v[1], v[2], v[3], v[4], v[5], v[6], t)
