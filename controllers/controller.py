@@ -608,3 +608,8 @@ class PendulumController:
         list in key order, so :meth:`step` does not build one).
         """
         return dict(zip(DIAGNOSTIC_KEYS, self._dv, strict=True))
+
+    def diagnostic_values(self) -> list[float]:
+        """The values of :meth:`diagnostics` as a list in :data:`DIAGNOSTIC_KEYS` order
+        (a new list; cheaper than the dict for a logger that reads them every step)."""
+        return self._dv[:]

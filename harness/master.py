@@ -21,6 +21,7 @@ controller sees only what the link delivers; the vehicle node sets the FMU input
 from __future__ import annotations
 
 import math
+import operator
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from flypend.controllers.controller import PendulumController
+from flypend.controllers.controller import DIAGNOSTIC_KEYS, PendulumController
 from flypend.controllers.modes import Mode
 from flypend.fmu import spec
 from flypend.harness import results
@@ -62,6 +63,7 @@ _EST_COLUMNS = tuple(
         "x", "y", "z", "vx", "vy", "vz", "alpha", "beta", "gamma", "r", "s", "r_dot", "s_dot",
     )
 )  # fmt: skip
+_est_values = operator.itemgetter(*(DIAGNOSTIC_KEYS.index(k) for k in _EST_COLUMNS))
 #: Columns of ``timeseries.csv``, in order. Units: SI, frame O; ``*_err`` are the
 #: true errors (plant outputs minus the controller's nominal), in O for x..s and in
 #: the rotating frame C for u..q; ``est_*`` the controller's estimates; ``cmd_*``
@@ -358,7 +360,7 @@ class _Simulation:
         ip, iq = self._ipos, self._ir
         x, y, z = v[ip : ip + 3]
         r, s = v[iq : iq + 2]
-        d = self.controller.diagnostics()
+        est = _est_values(self.controller.diagnostic_values())
         mode = self.controller.mode
         circling = mode is Mode.CIRCLING
         nx, ny, nz, nr, ns, eta = self.controller.nominal_at(t)
@@ -366,7 +368,6 @@ class _Simulation:
         er, es = (r - nr, s - ns) if self.on_vehicle else (math.nan, math.nan)
         ce, se = math.cos(eta), math.sin(eta)
         vmode = self.vehicle.mode
-        nan = math.nan
         v.insert(0, t)
         v += (
             self.dropped_at is not None or self.plant.dropped,
@@ -384,7 +385,7 @@ class _Simulation:
             ce * ex + se * ey, -se * ex + ce * ey, ez,
             ce * er + se * es, -se * er + ce * es,
         )  # fmt: skip
-        v += [d.get(k, nan) for k in _EST_COLUMNS]
+        v += est
         v += self.ground.last_command
         v += self.inputs
         self.ts.row()[:] = v

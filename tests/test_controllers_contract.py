@@ -93,6 +93,21 @@ def test_diagnostics_is_a_copy(ctrl):
     assert ctrl.diagnostics()["mode"] != -1.0
 
 
+def test_diagnostic_values_are_the_diagnostics_in_key_order(ctrl):
+    from flypend.controllers import DIAGNOSTIC_KEYS, PendulumController
+
+    if not isinstance(ctrl, PendulumController):
+        pytest.skip("diagnostic_values is PendulumController's")
+    _run(ctrl, 2.5)
+    values = ctrl.diagnostic_values()
+    d = ctrl.diagnostics()
+    assert len(values) == len(DIAGNOSTIC_KEYS)
+    for k, v in zip(DIAGNOSTIC_KEYS, values, strict=True):
+        assert v == d[k] or (math.isnan(v) and math.isnan(d[k])), k
+    values[0] = -7.0  # a copy
+    assert ctrl.diagnostic_values()[0] != -7.0
+
+
 @pytest.mark.parametrize(
     "bad",
     [
