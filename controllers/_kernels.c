@@ -1,5 +1,6 @@
 /*
- * flypend.controllers._kernels: the observer's propagation in C (optional speed-up).
+ * flypend.controllers._kernels: the observer's propagation and correction in C
+ * (an optional speed-up).
  *
  * propagate() is Observer._propagate_python (controllers/observer.py) with the midpoint
  * RK2 substeps of _rk2_pend / _rk2_vehicle, statement for statement: the same operand
@@ -16,6 +17,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <string.h>
 
 #define NX 13
 #define NU 4
@@ -296,8 +298,51 @@ static PyObject *propagate(PyObject *self, PyObject *const *args, Py_ssize_t nar
     return res;
 }
 
+PyDoc_STRVAR(correct_doc,
+             "correct(xs, innov, gain) -> list\n\n"
+             "Observer._correct_python in C: xs[i] + sum_j gain[i, j] innov[j] for the\n"
+             "rows of gain (a C-contiguous float64 array), the sum left to right from 0.0;\n"
+             "the other entries of xs copied. The same floats.");
+
+static PyObject *correct(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 3) {
+        PyErr_Format(PyExc_TypeError, "correct takes 3 arguments, got %zd", nargs);
+        return NULL;
+    }
+    double x[NX], e[NX];
+    if (read_floats(args[0], x, NX, "xs"))
+        return NULL;
+    Py_buffer buf;
+    if (PyObject_GetBuffer(args[2], &buf, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+        return NULL;
+    PyObject *res = NULL;
+    Py_ssize_t nc = PySequence_Size(args[1]);
+    if (nc < 0)
+        goto done;
+    if (buf.ndim != 2 || strcmp(buf.format, "d") != 0 || buf.shape[1] != nc || nc > NX ||
+        buf.shape[0] > NX) {
+        PyErr_SetString(PyExc_ValueError, "gain must be a float64 (<= 13, len(innov)) array");
+        goto done;
+    }
+    if (read_floats(args[1], e, nc, "innov"))
+        goto done;
+    const double *g = (const double *)buf.buf;
+    for (Py_ssize_t i = 0; i < buf.shape[0]; i++) {
+        double acc = 0.0;
+        for (Py_ssize_t j = 0; j < nc; j++)
+            acc += g[i * nc + j] * e[j];
+        x[i] = x[i] + acc;
+    }
+    res = float_list(x, NX);
+done:
+    PyBuffer_Release(&buf);
+    return res;
+}
+
 static PyMethodDef methods[] = {
     {"propagate", (PyCFunction)(void (*)(void))propagate, METH_FASTCALL, propagate_doc},
+    {"correct", (PyCFunction)(void (*)(void))correct, METH_FASTCALL, correct_doc},
     {NULL, NULL, 0, NULL},
 };
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import functools
 import math
-import operator
 from bisect import bisect_right
 
 import numpy as np
@@ -37,10 +36,11 @@ from .dynamics import full_dynamics, quat_to_euler
 from .linear import hover_full
 from .params import ObserverTuning, PlantModel, Timing
 
-try:  # the propagation in C, built with the package where a compiler was found
+try:  # the propagation and correction in C, built where a compiler was found
+    from ._kernels import correct as _c_correct
     from ._kernels import propagate as _c_propagate
 except ImportError:  # pragma: no cover - installs without a C compiler
-    _c_propagate = None
+    _c_correct = _c_propagate = None
 
 __all__ = ["Observer", "measure", "kalman_gain", "observer_gains"]
 
@@ -233,7 +233,13 @@ class Observer:
         if not (math.isfinite(self.max_substep) and self.max_substep > 0.0):
             raise ValueError(f"max_substep must be > 0 s, got {max_substep!r}")
         self.gain, self.gain_vehicle = observer_gains(plant, timing, tuning)
-        self._gain_dot, self._gain_vehicle_dot = self.gain.dot, self.gain_vehicle.dot
+        if self.compiled:
+            self._correct = _c_correct
+            self._k_full, self._k_vehicle = self.gain, self.gain_vehicle
+        else:
+            self._correct = _correct_python
+            self._k_full = tuple(map(tuple, self.gain.tolist()))
+            self._k_vehicle = tuple(map(tuple, self.gain_vehicle.tolist()))
         self._pend_limit2 = 0.9 * plant.L**2
         self._g, self._L = plant.g, plant.L
         self._tau_rate, self._tau_thrust = plant.tau_rate, plant.tau_thrust
@@ -429,9 +435,9 @@ class Observer:
         if full:
             innov.append(meas[_J_R] - xs[_I_R])
             innov.append(meas[_J_S] - xs[_I_S])
-            xs = list(map(operator.add, xs, self._gain_dot(innov).tolist()))
+            xs = self._correct(xs, innov, self._k_full)
         else:
-            xs[:_N_VEHICLE] = map(operator.add, xs, self._gain_vehicle_dot(innov).tolist())
+            xs = self._correct(xs, innov, self._k_vehicle)
             if pendulum_seen:  # (re)start the pendulum estimate from the marker
                 xs[_I_R], xs[_I_S] = meas[_J_R], meas[_J_S]
                 xs[_I_RD] = xs[_I_SD] = 0.0
@@ -465,6 +471,21 @@ class Observer:
             return self._propagate(xs, self._ua, self.t, float(t), pend)
         except ValueError:  # r^2 + s^2 reached L^2 on the way: predict the vehicle only
             return self._propagate(xs, self._ua, self.t, float(t), False)
+
+
+def _correct_python(
+    xs: list[float], innov: list[float], gain: tuple[tuple[float, ...], ...]
+) -> list[float]:
+    """``xs[i] + sum_j gain[i][j] innov[j]`` for the rows of ``gain``, the other entries
+    copied; each sum left to right from 0.0, as the C ``_kernels.correct`` (numpy's dot
+    may sum in another order, so it would not give the same floats)."""
+    out = list(xs)
+    for i, row in enumerate(gain):
+        acc = 0.0
+        for g, e in zip(row, innov, strict=True):
+            acc += g * e
+        out[i] = xs[i] + acc
+    return out
 
 
 # -- fast propagation kernels ---------------------------------------------------------

@@ -272,3 +272,54 @@ def test_compiled_true_without_the_kernel_is_a_clear_error(monkeypatch):
     with pytest.raises(ValueError, match="not built"):
         Observer(cfg.plant, cfg.timing, cfg.observer, compiled=True)
     assert not Observer(cfg.plant, cfg.timing, cfg.observer).compiled
+
+
+@_needs_c
+def test_compiled_correction_gives_the_same_floats_as_python():
+    rng = random.Random(11)
+    cfg = ControllerConfig()
+    obs = Observer(cfg.plant, cfg.timing, cfg.observer)
+    for gain in (obs.gain, obs.gain_vehicle):
+        rows = tuple(map(tuple, gain.tolist()))
+        for _ in range(200):
+            xs = [rng.uniform(-2, 2) for _ in range(13)]
+            innov = [rng.gauss(0, 0.01) for _ in range(gain.shape[1])]
+            got = observer_mod._c_correct(xs, innov, gain)
+            assert got == observer_mod._correct_python(xs, innov, rows)
+            assert got[gain.shape[0] :] == xs[gain.shape[0] :]
+    with pytest.raises(ValueError, match="float64"):
+        observer_mod._c_correct([0.0] * 13, [0.0] * 7, obs.gain)
+    with pytest.raises(ValueError, match="float64"):
+        observer_mod._c_correct([0.0] * 13, [0.0] * 8, obs.gain.astype("float32"))
+
+
+@_needs_c
+def test_compiled_and_python_observers_agree_bit_for_bit():
+    """A noisy sample sequence with commands, marker gaps and projections."""
+    cfg = ControllerConfig()
+    pair = [Observer(cfg.plant, cfg.timing, cfg.observer, compiled=c) for c in (True, False)]
+    rng = random.Random(5)
+    for k in range(600):
+        t = 0.005 * k
+        meas = (
+            0.01 * math.sin(t) + rng.gauss(0, 1e-3),
+            rng.gauss(0, 1e-3),
+            1.0 + rng.gauss(0, 1e-3),
+            0.02 * math.sin(0.5 * t),
+            rng.gauss(0, 2e-3),
+            rng.gauss(0, 2e-3),
+            0.01 * math.sin(1.1 * t) + rng.gauss(0, 1e-3),
+            rng.gauss(0, 1e-3),
+        )
+        seen = not (100 <= k < 130)
+        u = (rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 0.0, 9.81 + rng.gauss(0, 0.1))
+        projections = []
+        for obs in pair:
+            obs.update(t, meas, seen)
+            if k % 4 == 0:
+                projections.append(obs.project_with_input(t + 0.03))
+                obs.record_command(t + 0.02, u)
+        assert pair[0].x.tolist() == pair[1].x.tolist()
+        assert pair[0].pendulum_valid == pair[1].pendulum_valid
+        if projections:
+            assert projections[0] == projections[1]
