@@ -514,8 +514,8 @@ class VirtualChannel:
         return out
 
     def in_flight(self) -> int:
-        """Number of copies sent but not yet popped."""
-        return len(self._heap)
+        """Number of frames in the copies sent but not yet popped."""
+        return sum(entry[4] for entry in self._heap)
 
     def reset(self, seed: int | None = None) -> None:
         """Drop everything in flight, zero the statistics, reseed (same seed if None)."""

@@ -283,3 +283,24 @@ def test_an_empty_frame_on_a_corrupting_channel_arrives_empty_and_uncounted():
     ch.send(0.0, b"")
     assert ch.pop_due(0.0) == [(0.0, b"")]
     assert ch.stats.corrupted == 0
+
+
+def test_multi_frame_datagrams_are_counted_in_frames():
+    """A datagram of two frames (the mocap pose + marker): one loss decision, two frames."""
+    cfg = RadioConfig(latency_s=0.01, loss_rate=0.2, duplicate_prob=0.1)
+    ch = VirtualChannel(cfg, 4, "mocap")
+    copies = 0
+    for i in range(2000):
+        ch.send(i * 0.005, bytes(60), 2)
+        if i == 1000:
+            assert ch.in_flight() == 2 * len(ch._heap) > 0
+        copies += len(ch.pop_due(i * 0.005))
+    st = ch.stats
+    assert st.datagrams == 2000 and st.sent == 4000
+    assert st.lost % 2 == 0 and st.duplicated % 2 == 0 and st.lost_random == st.lost
+    assert 0.15 < st.lost / st.sent < 0.25
+    assert st.delivered + ch.in_flight() == st.sent - st.lost + st.duplicated
+    assert st.delivered == 2 * copies
+    assert st.mean_latency_s == pytest.approx(0.01)
+    rec = channel_record(st)
+    assert rec["sent"] == 4000 and rec["delivered"] == st.delivered
