@@ -116,9 +116,10 @@ class MocapSampler:
         self._k = k + 1
         px, py, pz, ew, ex, ey, ez, mx, my, mz = self._noise[k]
         ip, iq, im = self._ip, self._iq, self._im
-        x, y, z = outputs[ip : ip + 3].tolist()
-        w, a, b, c = outputs[iq : iq + 4].tolist()
-        tx, ty, tz = outputs[im : im + 3].tolist()
+        v = outputs.tolist()
+        x, y, z = v[ip : ip + 3]
+        w, a, b, c = v[iq : iq + 4]
+        tx, ty, tz = v[im : im + 3]
         q = (
             w * ew - a * ex - b * ey - c * ez,
             w * ex + a * ew + b * ez - c * ey,
