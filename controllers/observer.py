@@ -41,8 +41,10 @@ try:  # the propagation and correction in C, built where a compiler was found
     from ._kernels import propagate as _c_propagate
 except ImportError:  # pragma: no cover - installs without a C compiler
     _c_correct = _c_propagate = None
+#: True if the C kernels are built in this install (observers then use them by default).
+COMPILED: bool = _c_propagate is not None
 
-__all__ = ["Observer", "measure", "kalman_gain", "observer_gains"]
+__all__ = ["COMPILED", "Observer", "measure", "kalman_gain", "observer_gains"]
 
 _MEAS = layout.index(layout.MEASURED_NAMES)
 _VEHICLE = layout.index(("x", "y", "z", "vx", "vy", "vz", "alpha", "beta", "gamma"))
@@ -226,7 +228,6 @@ class Observer:
         if compiled and _c_propagate is None:
             raise ValueError("the compiled observer kernel is not built in this install")
         self.compiled = _c_propagate is not None if compiled is None else bool(compiled)
-        self._propagate = self._propagate_c if self.compiled else self._propagate_python
         self.timing = timing
         self.tuning = tuning
         self.max_substep = float(max_substep)
@@ -287,10 +288,13 @@ class Observer:
         return self._hist_u[i - 1] if i else self._hover_inputs
 
     # -- propagation ------------------------------------------------------------
-    def _propagate_c(
+    def _propagate(
         self, xs: list[float], ua: list[float], t0: float, t1: float, pend: bool
     ) -> tuple[list[float], list[float]]:
-        """:meth:`_propagate_python` in C (``_kernels.propagate``): the same floats."""
+        """Integrate from t0 to t1: :meth:`_propagate_python`, in C (``_kernels.propagate``,
+        the same floats) when :attr:`compiled`."""
+        if not self.compiled:
+            return self._propagate_python(xs, ua, t0, t1, pend)
         d, itau = self._mount
         return _c_propagate(  # type: ignore[misc]
             xs, ua, t0, t1, self._hist_t, self._hist_u, self._hover_inputs, pend,
@@ -307,7 +311,7 @@ class Observer:
         The estimate is integrated piecewise between command apply times with midpoint
         RK2 substeps of at most ``max_substep``; the substeps run in :func:`_rk2_pend`
         or :func:`_rk2_vehicle` (see there). Same results as
-        :meth:`_propagate_reference` and :meth:`_propagate_c`.
+        :meth:`_propagate_reference` and the C ``_kernels.propagate``.
         """
         g, L = self._g, self._L
         tr, tt = self._tau_rate, self._tau_thrust

@@ -14,6 +14,7 @@ import statistics
 import time
 from typing import Any
 
+from flypend.controllers.observer import COMPILED
 from flypend.harness.master import Runner
 from flypend.harness.scenario import load_scenario
 
@@ -54,7 +55,8 @@ def bench_closed_loop(
     dict
         ``real_time_factor`` (median closed loop), ``bare_fmu_real_time_factor``,
         ``overhead_ratio`` (bare / closed), ``events_per_sim_s``, per-run
-        ``wall_time_s`` list, ``balanced`` (every timed run).
+        ``wall_time_s`` list, ``balanced`` (every timed run), ``observer_compiled``
+        (whether the observer ran its C kernels, ``flypend.controllers._kernels``).
     """
     if runs < 1:
         raise ValueError(f"runs must be >= 1, got {runs}")
@@ -85,4 +87,5 @@ def bench_closed_loop(
         "balanced": all(balanced),
         "uplink_loss_rate": sc.uplink.loss_rate,
         "closed_loop_latency_s": sc.uplink.latency_s + sc.mocap.link.latency_s,
+        "observer_compiled": COMPILED,
     }

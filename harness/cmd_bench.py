@@ -35,6 +35,7 @@ def _bench(args: argparse.Namespace) -> int:
             f"closed loop ({out['scenario']}, {out['duration_s']:g} s, MAVLink, "
             f"{out['uplink_loss_rate']:.1%} loss, {out['closed_loop_latency_s'] * 1e3:.0f} ms):"
             f" {out['real_time_factor']:.0f}x real time"
+            + ("" if out["observer_compiled"] else " (observer in pure Python: no C kernels)")
         )
         print(
             f"bare FMU loop, {out['events_per_sim_s']:.0f} events/s:"

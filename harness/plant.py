@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import collections
 import ctypes
+import functools
 import shutil
 import tempfile
 from collections.abc import Mapping
@@ -61,6 +62,12 @@ class PlantError(ValueError):
 
     def __reduce__(self):  # picklable: a worker process sends it back to the sweep
         return (type(self), (self.function, self.status, self.log))
+
+
+@functools.cache
+def _array(ctype: type, n: int) -> type:
+    """The ctypes array type ``ctype * n``, made once."""
+    return ctype * n
 
 
 class FmuPlant:
@@ -297,21 +304,23 @@ class FmuPlant:
 
         self._call("fmi2Reset")
         self._terminated = False
+        # one set call per type; the ctypes array types are made once per length (a new
+        # type per call would be cyclic garbage that only a full collection frees)
         if reals:
             n = len(reals)
             self._call(
                 "fmi2SetReal",
-                (ctypes.c_uint * n)(*(v for v, _ in reals)),
+                _array(ctypes.c_uint, n)(*(v for v, _ in reals)),
                 n,
-                (ctypes.c_double * n)(*(x for _, x in reals)),
+                _array(ctypes.c_double, n)(*(x for _, x in reals)),
             )
         if bools:
             n = len(bools)
             self._call(
                 "fmi2SetBoolean",
-                (ctypes.c_uint * n)(*(v for v, _ in bools)),
+                _array(ctypes.c_uint, n)(*(v for v, _ in bools)),
                 n,
-                (ctypes.c_int * n)(*(int(x) for _, x in bools)),
+                _array(ctypes.c_int, n)(*(int(x) for _, x in bools)),
             )
         self._call("fmi2SetupExperiment", 0, 0.0, float(t0), 0, 0.0)
         self._call("fmi2EnterInitializationMode")

@@ -129,3 +129,20 @@ def test_no_commands_no_offboard(runner):
     ts = res.timeseries
     assert np.all(ts["vehicle_mode"] == VehicleMode.HOLD)
     assert res.summary["link"]["uplink"]["delivered"] == 0
+
+
+def test_a_run_leaves_no_cyclic_garbage(runner):
+    """Everything a run allocates is freed by reference counting: no reference cycles
+    (a bound method stored on its own instance, a ctypes type per call) that would pile
+    up for the slow full collections of a long sweep."""
+    import gc
+
+    sc = load_scenario("circle", [("duration_s", 1.0)])
+    runner.run(sc, figures=False)
+    gc.collect()
+    gc.disable()
+    try:
+        runner.run(sc, figures=False)
+        assert gc.collect() == 0
+    finally:
+        gc.enable()
