@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from bisect import bisect_right
 
 import numpy as np
@@ -41,8 +42,9 @@ try:  # the propagation and correction in C, built where a compiler was found
     from ._kernels import propagate as _c_propagate
 except ImportError:  # pragma: no cover - installs without a C compiler
     _c_correct = _c_propagate = None
-#: True if the C kernels are built in this install (observers then use them by default).
-COMPILED: bool = _c_propagate is not None
+#: True if observers use the C kernels by default: they are built in this install and
+#: the environment variable ``FLYPEND_NO_C_KERNELS`` is unset or empty.
+COMPILED: bool = _c_propagate is not None and not os.environ.get("FLYPEND_NO_C_KERNELS")
 
 __all__ = ["COMPILED", "Observer", "measure", "kalman_gain", "observer_gains"]
 
@@ -199,7 +201,8 @@ class Observer:
     compiled : bool or None
         Propagate with the C kernel (``flypend.controllers._kernels``, built at install
         where a compiler is found; the same floats as the Python kernels, about 5x
-        faster). None: use it if it is there. True without it raises ValueError.
+        faster). None: :data:`COMPILED` (use it if it is built, unless the environment
+        sets ``FLYPEND_NO_C_KERNELS``). True without it raises ValueError.
 
     Attributes
     ----------
@@ -227,7 +230,7 @@ class Observer:
             self._kernel_pend = _rk2_pend
         if compiled and _c_propagate is None:
             raise ValueError("the compiled observer kernel is not built in this install")
-        self.compiled = _c_propagate is not None if compiled is None else bool(compiled)
+        self.compiled = COMPILED if compiled is None else bool(compiled)
         self.timing = timing
         self.tuning = tuning
         self.max_substep = float(max_substep)

@@ -13,8 +13,11 @@ commands, so nothing is amplified by feedback):
 from __future__ import annotations
 
 import math
+import os
 import random
 import shutil
+import subprocess
+import sys
 
 import pytest
 
@@ -268,6 +271,7 @@ def test_compiled_kernel_refuses_malformed_arguments():
 
 def test_compiled_true_without_the_kernel_is_a_clear_error(monkeypatch):
     monkeypatch.setattr(observer_mod, "_c_propagate", None)
+    monkeypatch.setattr(observer_mod, "COMPILED", False)
     cfg = ControllerConfig()
     with pytest.raises(ValueError, match="not built"):
         Observer(cfg.plant, cfg.timing, cfg.observer, compiled=True)
@@ -323,3 +327,10 @@ def test_compiled_and_python_observers_agree_bit_for_bit():
         assert pair[0].pendulum_valid == pair[1].pendulum_valid
         if projections:
             assert projections[0] == projections[1]
+
+
+def test_the_environment_can_turn_the_c_kernels_off():
+    code = "from flypend.controllers import observer as o; print(o.COMPILED)"
+    env = dict(os.environ, FLYPEND_NO_C_KERNELS="1")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == "False", out.stderr
