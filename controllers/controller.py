@@ -234,7 +234,7 @@ assert DIAGNOSTIC_KEYS[_D_EST] == tuple(f"est_{n}" for n in layout.STATE_NAMES)
 assert DIAGNOSTIC_KEYS[_D_ERR] == _ERROR_KEYS and DIAGNOSTIC_KEYS[_D_CIRC] == _CIRCLE_KEYS
 assert DIAGNOSTIC_KEYS[_D_NOM] == _NOMINAL_KEYS and DIAGNOSTIC_KEYS[_D_CMD] == _CMD_KEYS
 _NAN5 = (math.nan,) * 5
-_BALANCING, _CIRCLING = Mode.BALANCING, Mode.CIRCLING
+_BALANCING, _CIRCLING, _NO_MOCAP = Mode.BALANCING, Mode.CIRCLING, Mode.NO_MOCAP
 
 
 def _row(design) -> tuple[float, ...]:
@@ -315,6 +315,7 @@ class PendulumController:
         self._tau_rate = plant.tau_rate
         self._yaw_gain = config.hover_tuning.yaw_gain
         self._marker_tolerance = config.modes.marker_tolerance
+        self._mocap_timeout = config.modes.mocap_timeout
         self._meas_plant = plant
         self._setpoint = config.setpoint
         lim = config.limits
@@ -340,6 +341,7 @@ class PendulumController:
         self._meas = (math.nan,) * len(layout.MEASURED_NAMES)
         self._seen = False
         self._last_seen = -math.inf
+        self._last_sample = -math.inf
         self._circle_t0 = math.nan
         self._integ = [0.0, 0.0, 0.0]  # integrals of the position error in O [m s]
         self._cinteg = [0.0, 0.0]  # integrals of u~, v~ in C [m s] (circle)
@@ -371,8 +373,12 @@ class PendulumController:
             self._dv[_D_REJ] += 1.0
             return
         meas, seen = measure(p, q, sample.marker, self._meas_plant, self._marker_tolerance)
-        self.observer.update(t, meas, seen)
+        obs = self.observer
+        if obs.t is not None and t < obs.t:
+            return  # older than the estimate (out of order): the observer drops it
+        obs.update(t, meas, seen)
         self._meas, self._seen = meas, seen
+        self._last_sample = t
         if seen:
             self._last_seen = t
 
@@ -400,6 +406,8 @@ class PendulumController:
             dv[_D_CMD] = cmd
             return Command(*cmd)
         t_act = t + self._latency
+        if t - obs.t > self._mocap_timeout:  # no samples: dead-reckon, boundedly
+            obs.predict(t - self._mocap_timeout)
         if self._need_input:  # the acting (lagged) inputs too
             xs, ua = obs.project_with_input(t_act)
             if self._mount_d:
@@ -416,14 +424,18 @@ class PendulumController:
             angle = math.acos(max(-1.0, min(1.0, math.sqrt(max(0.0, L * L - r_m**2 - s_m**2)) / L)))
         machine = self.machine
         prev = machine.mode
-        mode = machine.update(ModeInputs(t, seen, self._last_seen, r_m, s_m, angle))
-        if mode is _CIRCLING and prev is not _CIRCLING:
-            self._circle_t0 = t
+        mode = machine.update(
+            ModeInputs(t, seen, self._last_seen, r_m, s_m, angle, self._last_sample)
+        )
+        if mode is _CIRCLING and prev is not _CIRCLING and prev is not _NO_MOCAP:
+            self._circle_t0 = t  # (back from NO_MOCAP the circle's clock runs on)
         ex, ey, ez = xs[I_X] - sp[0], xs[I_Y] - sp[1], xs[I_Z] - sp[2]
         beta, gamma, alpha = xs[I_BETA], xs[I_GAMMA], xs[I_ALPHA]
         alpha_dot = -self._yaw_gain * alpha
         if mode is _CIRCLING:
             wx, wy, wz, a = self._circle_law(xs, t_act, alpha_dot, dv)
+        elif mode is _NO_MOCAP:
+            wx, wy, wz, a = self._level_law(xs, alpha_dot, dv)
         else:
             err = list(xs)
             err[I_X], err[I_Y], err[I_Z] = ex, ey, ez
@@ -469,6 +481,26 @@ class PendulumController:
         dv[_D_EST] = xs
         dv[_D_CMD] = cmd
         return Command(wx, wy, wz, a)
+
+    def _level_law(
+        self, xs: list[float], alpha_dot: float, dv: list[float]
+    ) -> tuple[float, float, float, float]:
+        """NO_MOCAP: the position-hold law on the attitude alone (position, velocity and
+        pendulum unknown, their errors taken as zero) at hover thrust: the vehicle levels
+        on its dead-reckoned attitude."""
+        err = [0.0] * layout.N_STATES
+        beta, gamma = xs[I_BETA], xs[I_GAMMA]
+        err[I_ALPHA], err[I_BETA], err[I_GAMMA] = xs[I_ALPHA], beta, gamma
+        bd = -_dot(self._khx, self._get_hx(err))
+        gd = -_dot(self._khy, self._get_hy(err))
+        if self._integral:
+            self._integ = [0.0, 0.0, 0.0]
+            self._t_integ = math.nan
+        wx, wy, wz = body_rates_from_euler_rates(beta, gamma, alpha_dot, bd, gd)
+        dv[_D_NOM] = (*self._setpoint, 0.0, 0.0)
+        dv[_D_ERR] = _NAN5
+        dv[_D_CIRC] = _NAN5
+        return wx, wy, wz, self._g
 
     def _circle_law(
         self, xs: list[float], t_act: float, alpha_dot: float, dv: list[float]

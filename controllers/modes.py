@@ -7,9 +7,14 @@
     SETTLING --held for engage_hold_time--> BALANCING
     BALANCING --t >= circle_start (circle scenario)--> CIRCLING
     BALANCING, CIRCLING --angle > drop_angle or marker gone--> DROPPED (latched)
+    any --no motion-capture sample for mocap_timeout--> NO_MOCAP
+    NO_MOCAP --samples again--> the mode before if it was balancing and the pendulum
+        is seen within drop_angle; DROPPED if it was balancing or dropped; else WAITING
 
 WAITING, SETTLING and DROPPED hold the vehicle's position with the vehicle-only
-controller; BALANCING runs the hover design, CIRCLING the circle design.
+controller; BALANCING runs the hover design, CIRCLING the circle design. NO_MOCAP
+(beyond the paper) levels the vehicle at hover thrust on the dead-reckoned attitude:
+without motion capture neither position nor pendulum is known.
 """
 
 from __future__ import annotations
@@ -35,6 +40,9 @@ class Mode(IntEnum):
     """Balancing on the circle (V-B)."""
     DROPPED = 4
     """The pendulum fell: position hold, latched until reset."""
+    NO_MOCAP = 5
+    """No motion-capture sample for ``mocap_timeout``: level at hover thrust (beyond the
+    paper)."""
 
     @property
     def balancing(self) -> bool:
@@ -57,6 +65,8 @@ class ModeInputs(NamedTuple):
         Pendulum position error from the hover nominal [m] (NaN if not seen).
     angle : float
         Pendulum angle from the vertical of O [rad] (NaN if not seen).
+    last_sample : float
+        Capture time of the latest accepted motion-capture sample [s].
     """
 
     t: float
@@ -65,6 +75,7 @@ class ModeInputs(NamedTuple):
     r_err: float
     s_err: float
     angle: float
+    last_sample: float
 
 
 class ModeMachine:
@@ -88,6 +99,7 @@ class ModeMachine:
         self.mode = Mode.WAITING
         self.since = float("-inf")
         """Time the current mode was entered [s]."""
+        self._before_loss = Mode.WAITING
 
     def _enter(self, mode: Mode, t: float) -> Mode:
         self.mode = mode
@@ -96,9 +108,19 @@ class ModeMachine:
 
     def update(self, m: ModeInputs) -> Mode:
         """Advance the machine with the inputs at time ``m.t``; return the mode."""
-        t, seen, last_seen, r_err, s_err, angle = m  # unpacking beats field access
+        t, seen, last_seen, r_err, s_err, angle, last_sample = m  # beats field access
         tu = self.tuning
         mode = self.mode
+        if t - last_sample > tu.mocap_timeout:
+            if mode is not _NO_MOCAP:
+                self._before_loss = mode
+                mode = self._enter(_NO_MOCAP, t)
+            return mode
+        if mode is _NO_MOCAP:  # samples again
+            was = self._before_loss
+            if was.balancing and seen and angle <= tu.drop_angle:
+                return self._enter(was, t)  # still up: balance on
+            return self._enter(_DROPPED if was.balancing or was is _DROPPED else _WAITING, t)
         if mode is _DROPPED:  # latched
             return mode
         thr = tu.engage_threshold
@@ -124,4 +146,4 @@ class ModeMachine:
 
 
 _WAITING, _SETTLING, _BALANCING = Mode.WAITING, Mode.SETTLING, Mode.BALANCING
-_CIRCLING, _DROPPED = Mode.CIRCLING, Mode.DROPPED
+_CIRCLING, _DROPPED, _NO_MOCAP = Mode.CIRCLING, Mode.DROPPED, Mode.NO_MOCAP

@@ -458,6 +458,31 @@ class Observer:
         self._x = xs
         self.t = t
 
+    def predict(self, t: float) -> None:
+        """Advance the estimate to time ``t`` [s] with the recorded inputs and no
+        measurement (dead reckoning while the motion capture is away).
+
+        Later projections then start from ``t``, so their cost and the command history
+        stay bounded however long the samples are missing. Samples older than ``t``
+        are dropped as out of order. Does nothing before the first sample or if ``t``
+        is not after :attr:`t`.
+        """
+        if self.t is None or not t > self.t:
+            return
+        xs = self._x
+        pend = self.pendulum_valid and self._pendulum_ok(xs)
+        try:
+            xs, self._ua = self._propagate(xs, self._ua, self.t, float(t), pend)
+        except ValueError:  # the pendulum estimate fell over on the way
+            pend = False
+            xs, self._ua = self._propagate(xs, self._ua, self.t, float(t), False)
+        self.pendulum_valid = pend
+        a = xs[_I_ALPHA]
+        if a > math.pi or a < -math.pi:
+            xs[_I_ALPHA] = a - _TWO_PI * round(a / _TWO_PI)
+        self._x = xs
+        self.t = float(t)
+
     def project(self, t: float) -> list[float]:
         """The estimate projected to time ``t`` [s] with the recorded inputs (VI-A).
 

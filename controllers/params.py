@@ -279,6 +279,10 @@ class ModeTuning:
         ``pendulum_length`` for the marker to count as the pendulum [-]. Source: assumed.
     marker_timeout : float
         While balancing, a marker missing this long counts as a drop [s]. Source: assumed.
+    mocap_timeout : float
+        No motion-capture sample (pose) for this long: the estimate is dead-reckoned no
+        further and the controller levels the vehicle (mode NO_MOCAP) [s]. Source:
+        assumed (20 samples at 200 Hz; beyond the paper).
     """
 
     engage_threshold: float = 0.02
@@ -286,6 +290,7 @@ class ModeTuning:
     drop_angle: float = math.radians(40.0)
     marker_tolerance: float = 0.1
     marker_timeout: float = 0.1
+    mocap_timeout: float = 0.1
 
     def __post_init__(self) -> None:
         _positive("engage_threshold", self.engage_threshold)
@@ -295,6 +300,7 @@ class ModeTuning:
             raise ValueError(f"drop_angle must be below pi/2 rad, got {self.drop_angle}")
         _positive("marker_tolerance", self.marker_tolerance)
         _positive("marker_timeout", self.marker_timeout)
+        _positive("mocap_timeout", self.mocap_timeout)
 
 
 @dataclass(frozen=True, slots=True)

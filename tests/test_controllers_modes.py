@@ -81,6 +81,66 @@ def test_marker_loss_while_balancing_is_a_drop():
     assert 1.1 <= t_drop < 1.15  # marker_timeout = 0.1 s
 
 
+def _tilted(k, roll=0.1):
+    """A hovering vehicle rolled by ``roll`` [rad] at sample k (quaternion w, x, y, z)."""
+    return MocapSample(
+        k * 0.005, (0.0, 0.0, 1.0), (math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0), _marker()
+    )
+
+
+def test_motion_capture_loss_levels_the_vehicle_with_bounded_cost():
+    """No samples for mocap_timeout: NO_MOCAP, level rates at hover thrust, and the
+    estimate is dead-reckoned so projections and the command history stay bounded."""
+    ctrl = PendulumController(ControllerConfig())
+    _drive(ctrl, 1.0, lambda t: _marker())
+    assert ctrl.mode is Mode.BALANCING
+    for k in range(200, 240):  # the vehicle rolls by 0.1 rad, then the feed stops
+        ctrl.observe(_tilted(k))
+    obs = ctrl.observer
+    cmds = []
+    for j in range(500):  # 10 s without a sample
+        t = 1.2 + 0.02 * j
+        c = ctrl.step(t)
+        cmds.append((t, ctrl.mode, c, ctrl.diagnostics()["est_gamma"]))
+        assert t - obs.t <= ctrl.config.modes.mocap_timeout + 1e-9 or t < 1.3
+        assert len(obs._hist_t) <= 260
+    lost = [(t, c, roll) for t, m, c, roll in cmds if m is Mode.NO_MOCAP]
+    assert len(lost) == 495 and lost[0][0] <= 1.2 + 0.1 + 0.02 + 1e-9
+    assert all(math.isfinite(v) for _, c, _ in lost for v in (c.omega_x, c.omega_y, c.a))
+    assert all(c.a == ctrl.config.plant.g for _, c, _ in lost)
+    # the rate opposes the dead-reckoned roll, which decays to level
+    assert all(c.omega_x * roll < 0.0 for _, c, roll in lost[:50])
+    assert abs(lost[0][2]) > 0.03 and abs(lost[-1][2]) < 1e-6
+    d = ctrl.diagnostics()
+    assert d["mode"] == float(Mode.NO_MOCAP) and math.isnan(d["x_err"])
+    # the feed returns with the pendulum up: balancing goes on from fresh estimates
+    t0 = 1.2 + 0.02 * 500
+    for k in range(round(t0 / 0.005), round(t0 / 0.005) + 40):
+        ctrl.observe(MocapSample(k * 0.005, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), _marker()))
+    ctrl.step(t0 + 0.2)
+    assert ctrl.mode is Mode.BALANCING
+    assert obs.t == pytest.approx(t0 + 39 * 0.005)
+
+
+def test_motion_capture_back_with_the_pendulum_down_is_a_drop():
+    ctrl = PendulumController(ControllerConfig())
+    _drive(ctrl, 1.0, lambda t: _marker())
+    assert ctrl.mode is Mode.BALANCING
+    ctrl.step(1.5)
+    assert ctrl.mode is Mode.NO_MOCAP
+    _drive(ctrl, 1.7, lambda t: _marker(math.radians(60)), t0=1.6)
+    assert ctrl.mode is Mode.DROPPED
+
+
+def test_motion_capture_loss_before_the_pendulum_returns_to_waiting():
+    ctrl = PendulumController(ControllerConfig())
+    _drive(ctrl, 1.0, lambda t: ABSENT)
+    ctrl.step(1.5)
+    assert ctrl.mode is Mode.NO_MOCAP
+    _drive(ctrl, 2.0, lambda t: ABSENT, t0=1.6)
+    assert ctrl.mode is Mode.WAITING
+
+
 def test_circle_switch_at_given_time():
     cfg = ControllerConfig(scenario="circle", radius=0.1, circle_start=2.0)
     ctrl = PendulumController(cfg)
@@ -93,10 +153,30 @@ def test_circle_switch_at_given_time():
 
 def test_machine_direct():
     m = ModeMachine(ModeTuning(engage_hold_time=0.0), circle_start=None)
-    assert m.update(ModeInputs(0.0, True, 0.0, 0.0, 0.0, 0.0)) is Mode.BALANCING
-    assert m.update(ModeInputs(100.0, True, 100.0, 0.0, 0.0, 0.0)) is Mode.BALANCING  # no circle
-    assert m.update(ModeInputs(100.1, True, 100.1, 0.3, 0.0, 0.8)) is Mode.DROPPED
-    assert [int(x) for x in Mode] == [0, 1, 2, 3, 4]
+    assert m.update(ModeInputs(0.0, True, 0.0, 0.0, 0.0, 0.0, 0.0)) is Mode.BALANCING
+    assert m.update(ModeInputs(100.0, True, 100.0, 0.0, 0.0, 0.0, 100.0)) is Mode.BALANCING
+    assert m.update(ModeInputs(100.1, True, 100.1, 0.3, 0.0, 0.8, 100.1)) is Mode.DROPPED
+    assert [int(x) for x in Mode] == [0, 1, 2, 3, 4, 5]
+
+
+@pytest.mark.parametrize(
+    "before, angle, after",
+    [
+        (Mode.BALANCING, 0.1, Mode.BALANCING),  # still up: balance on
+        (Mode.BALANCING, 0.8, Mode.DROPPED),  # fell while the feed was away
+        (Mode.WAITING, 0.1, Mode.WAITING),
+    ],
+)
+def test_machine_no_mocap_and_back(before, angle, after):
+    m = ModeMachine(ModeTuning(engage_hold_time=0.0, mocap_timeout=0.1))
+    upright = before is Mode.BALANCING
+    assert m.update(ModeInputs(1.0, upright, 1.0, 0.0 if upright else 0.5, 0.0, 0.0, 1.0)) is before
+    assert m.update(ModeInputs(1.09, upright, 1.0, 0.0, 0.0, 0.0, 1.0)) is before  # not yet
+    assert m.update(ModeInputs(1.12, upright, 1.0, 0.0, 0.0, 0.0, 1.0)) is Mode.NO_MOCAP
+    assert m.update(ModeInputs(5.0, upright, 1.0, 0.0, 0.0, 0.0, 1.0)) is Mode.NO_MOCAP
+    assert m.since == 1.12
+    back = m.update(ModeInputs(5.02, True, 5.01, 0.0, 0.0, angle, 5.01))
+    assert back is after and m.since == 5.02
 
 
 # ---------------------------------------------------------------- conversions

@@ -146,3 +146,20 @@ def test_a_run_leaves_no_cyclic_garbage(runner):
         assert gc.collect() == 0
     finally:
         gc.enable()
+
+
+def test_a_motion_capture_outage_is_bridged(runner):
+    """0.3 s without motion capture while balancing (the radio alive): the controller
+    levels on its dead-reckoned estimate (NO_MOCAP), balances on when the samples return,
+    and the vehicle never needs its failsafe."""
+    from flypend.controllers.modes import Mode
+
+    sc = load_scenario("hover", [("mocap.link.outages", [[7.0, 7.3]]), ("duration_s", 10.0)])
+    res = runner.run(sc, figures=False)
+    ts = res.timeseries
+    lost = ts["t"][ts["mode"] == int(Mode.NO_MOCAP)]
+    assert len(lost) and 7.1 <= lost[0] <= 7.15 and lost[-1] <= 7.35
+    assert res.summary["balanced"] and not res.summary["failsafe"]
+    after = ts["t"] > 8.0
+    assert np.all(ts["mode"][after] == int(Mode.BALANCING))
+    assert res.summary["link"]["mocap"]["lost"] > 100
