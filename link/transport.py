@@ -16,6 +16,7 @@ is needed. Sockets bind to 127.0.0.1 by default.
 
 from __future__ import annotations
 
+import errno
 import heapq
 import math
 import select
@@ -28,6 +29,14 @@ from typing import Literal, Protocol, runtime_checkable
 from .radio import ChannelStats, RadioConfig, RadioModel
 
 __all__ = ["Transport", "UdpTransport", "MavutilTransport", "WallClockChannel"]
+
+# send errors of a link that comes and goes (Wi-Fi, a telemetry radio's IP bridge): the
+# datagram is lost, as on the air, and the link goes on
+_TRANSIENT_SEND_ERRORS = frozenset(
+    getattr(errno, name)
+    for name in ("ENETUNREACH", "EHOSTUNREACH", "ENETDOWN", "EHOSTDOWN", "ENOBUFS", "EAGAIN")
+    if hasattr(errno, name)
+)
 
 
 @runtime_checkable
@@ -66,6 +75,7 @@ class UdpTransport:
         self.remote = remote
         self._fixed = remote is not None
         self.unsent = 0
+        self.send_errors: dict[str, int] = {}
 
     @classmethod
     def open(
@@ -87,6 +97,9 @@ class UdpTransport:
         return self._sock.getsockname()
 
     def send(self, data: bytes) -> None:
+        """Send one datagram, best effort: a full buffer, a refused port or a network
+        that is down or unreachable for a moment drops it (counted in ``unsent``, the
+        errno names in ``send_errors``); any other OSError (a bad address) raises."""
         if self.remote is None:
             self.unsent += 1
             return
@@ -94,6 +107,12 @@ class UdpTransport:
             self._sock.sendto(data, self.remote)
         except (BlockingIOError, ConnectionRefusedError):
             self.unsent += 1
+        except OSError as e:
+            if e.errno not in _TRANSIENT_SEND_ERRORS:
+                raise
+            self.unsent += 1
+            name = errno.errorcode.get(e.errno, str(e.errno))
+            self.send_errors[name] = self.send_errors.get(name, 0) + 1
 
     def recv(self, timeout_s: float) -> bytes:
         try:
@@ -203,6 +222,8 @@ class WallClockChannel:
         self._closed = False
         self._t0 = math.nan
         self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        """What stopped the delivery thread (the transport's send raised), else None."""
 
     @property
     def stats(self) -> ChannelStats:
@@ -226,6 +247,11 @@ class WallClockChannel:
     def send(self, data: bytes) -> None:
         """Send ``data`` now, through the emulated radio."""
         with self._cv:
+            if self.error is not None:
+                raise RuntimeError(
+                    f"radio {self._model.name}: delivery stopped, the transport's send "
+                    f"raised {self.error!r}"
+                ) from self.error
             if self._closed:
                 raise RuntimeError("channel is closed")
             if self._thread is None:
@@ -246,7 +272,15 @@ class WallClockChannel:
                 if self._closed:
                     return
                 _, _, ts, frame = heapq.heappop(self._heap)
-            self._tx.send(frame)
+            try:
+                self._tx.send(frame)
+            except Exception as e:  # surfaced by the next send(); in flight is dropped
+                with self._cv:
+                    self.error = e
+                    self._closed = True
+                    self._pending = 0
+                    self._heap.clear()
+                return
             lat = clock() - t0 - ts
             with self._cv:
                 self._pending -= 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import os
 import time
 
 import pytest
@@ -134,3 +136,62 @@ def test_mavutil_connection_strings_on_loopback():
     finally:
         server.close()
         client.close()
+
+
+class _FailingSocket:
+    """A UDP socket stand-in whose sendto fails with one errno (no traffic anywhere)."""
+
+    def __init__(self, code):
+        self.code = code
+        self.closed = False
+
+    def sendto(self, data, addr):
+        raise OSError(self.code, os.strerror(self.code))
+
+    def close(self):
+        self.closed = True
+
+
+@pytest.mark.parametrize("code", [errno.ENETUNREACH, errno.EHOSTUNREACH, errno.ENOBUFS])
+def test_udp_send_rides_out_a_network_that_comes_and_goes(code):
+    tr = UdpTransport(_FailingSocket(code), ("127.0.0.1", 9))
+    tr.send(b"a")
+    tr.send(b"b")
+    assert tr.unsent == 2 and tr.send_errors == {errno.errorcode[code]: 2}
+
+
+def test_udp_send_raises_other_os_errors():
+    tr = UdpTransport(_FailingSocket(errno.EINVAL), ("127.0.0.1", 9))
+    with pytest.raises(OSError):
+        tr.send(b"a")
+
+
+class _BrokenTransport:
+    framing = "datagram"
+
+    def __init__(self):
+        self.sent = 0
+
+    def send(self, data):
+        self.sent += 1
+        raise OSError(errno.EINVAL, "broken")
+
+    def recv(self, timeout_s):
+        return b""
+
+    def close(self):
+        pass
+
+
+def test_wall_clock_channel_reports_a_dead_delivery_thread():
+    tx = _BrokenTransport()
+    with WallClockChannel(tx, RadioConfig.ideal(), seed=1, name="up") as ch:
+        ch.send(b"x")
+        end = time.monotonic() + 2.0
+        while ch.error is None and time.monotonic() < end:
+            time.sleep(0.005)
+        assert isinstance(ch.error, OSError) and tx.sent == 1
+        with pytest.raises(RuntimeError, match="delivery stopped") as info:
+            ch.send(b"y")
+        assert info.value.__cause__ is ch.error
+        assert ch.flush(0.1)  # nothing is left in flight
