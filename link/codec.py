@@ -881,6 +881,8 @@ class LinkEnd:
             out.append(r)
 
     def _for_us(self, m) -> bool:
+        # as PX4's receiver: a command must name this system (target_system 0, broadcast,
+        # is not taken for arming or mode changes); component 0 means any component
         if m.target_system != self.system_id or m.target_component not in (
             self.component_id,
             0,
