@@ -37,6 +37,7 @@ from .nominal import CircleNominal
 from .params import CircleTuning, HoverTuning, IntegralTuning, PlantModel
 
 __all__ = [
+    "NoDesignError",
     "LqrDesign",
     "HoverDesign",
     "lqr_design",
@@ -48,6 +49,12 @@ __all__ = [
     "hover_design",
     "circle_design",
 ]
+
+
+class NoDesignError(ValueError):
+    """No stabilising design exists for this set-up: the Riccati equation has no
+    stabilising solution, or its result is not finite or not strictly stable. Bad
+    weights or arguments raise a plain ValueError instead."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,9 +109,11 @@ def lqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray) -> LqrDesign:
     ------
     ValueError
         If the weights have the wrong shape, are not symmetric, Q is not positive
-        semidefinite, R is not positive definite, the problem has no stabilising solution
-        (e.g. an uncontrollable unstable mode or an unobservable mode on the imaginary
-        axis), or the result is not strictly stable.
+        semidefinite or R is not positive definite.
+    NoDesignError
+        If the problem has no stabilising solution (e.g. an uncontrollable unstable mode
+        or an unobservable mode on the imaginary axis), or the result is not strictly
+        stable.
     """
     import control
 
@@ -112,7 +121,7 @@ def lqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray) -> LqrDesign:
     try:
         K, S, _ = control.lqr(model.A, model.B, Q, R)
     except Exception as exc:  # python-control/slycot raise several types
-        raise ValueError(
+        raise NoDesignError(
             f"LQR for states {model.states} has no stabilising solution: {exc}"
         ) from None
     return _finish(model, Q, R, K, S, model.A, model.B, None)
@@ -139,13 +148,13 @@ def _finish(model, Q, R, K, S, A, B, dt) -> LqrDesign:
     K = np.asarray(K, dtype=float)
     S = np.asarray(S, dtype=float)
     if not (np.all(np.isfinite(K)) and np.all(np.isfinite(S))):
-        raise ValueError(f"LQR for states {model.states} gave a non-finite gain")
+        raise NoDesignError(f"LQR for states {model.states} gave a non-finite gain")
     poles = np.linalg.eigvals(A - B @ K)
     for arr in (Q, R, K, S, poles):
         arr.setflags(write=False)
     design = LqrDesign(model=model, Q=Q, R=R, K=K, S=S, poles=poles, dt=dt)
     if not design.stable:
-        raise ValueError(
+        raise NoDesignError(
             f"LQR for states {model.states} is not strictly stable: poles {poles}; "
             "the tuning leaves a marginal mode"
         )
@@ -203,7 +212,7 @@ def dlqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray, dt: float) -> 
     try:
         K, S, _ = control.dlqr(Phi, Gamma, Qd, Rd, N)
     except Exception as exc:
-        raise ValueError(
+        raise NoDesignError(
             f"discrete LQR for states {model.states} has no stabilising solution: {exc}"
         ) from None
     return _finish(model, Q, R, K, S, Phi, Gamma, float(dt))

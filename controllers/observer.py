@@ -35,6 +35,7 @@ import scipy.linalg
 from . import layout
 from .dynamics import full_dynamics, quat_to_euler
 from .linear import hover_full
+from .lqr import NoDesignError
 from .params import ObserverTuning, PlantModel, Timing
 
 try:  # the propagation and correction in C, built where a compiler was found
@@ -128,17 +129,18 @@ def kalman_gain(Ad: np.ndarray, C: np.ndarray, Qd: np.ndarray, Rd: np.ndarray) -
 
     Raises
     ------
-    ValueError
-        If the DARE has no stabilising solution for these matrices.
+    NoDesignError
+        If the DARE has no stabilising solution for these matrices, or the error
+        dynamics it gives are not stable (a ValueError).
     """
     try:
         P = scipy.linalg.solve_discrete_are(Ad.T, C.T, Qd, Rd)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        raise ValueError(f"observer gain: no stabilising Riccati solution ({exc})") from None
+        raise NoDesignError(f"observer gain: no stabilising Riccati solution ({exc})") from None
     M = P @ C.T @ np.linalg.inv(C @ P @ C.T + Rd)
     err = np.linalg.eigvals((np.eye(Ad.shape[0]) - M @ C) @ Ad)
     if not np.all(np.abs(err) < 1.0):
-        raise ValueError(f"observer error dynamics not stable: |eig| max {np.abs(err).max()}")
+        raise NoDesignError(f"observer error dynamics not stable: |eig| max {np.abs(err).max()}")
     return M
 
 

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from flypend.controllers.lqr import NoDesignError
 from flypend.harness.workers import process_pool, worker_runner
 
 __all__ = [
@@ -145,9 +146,7 @@ def run_case(case: Case) -> dict[str, Any]:
     sc = load_scenario(case.scenario, case.overrides)
     try:
         res = worker_runner().run(sc, figures=False)
-    except ValueError as exc:
-        if "LQR" not in str(exc):
-            raise
+    except NoDesignError as exc:
         # no design exists for this set-up (e.g. the Riccati equation at 0.5 Hz): the
         # run fails before it starts; bisections count it as a failure
         return _no_design(case, str(exc))

@@ -103,3 +103,23 @@ def test_large_circle_ends_in_a_drop(option):
     for the paper's design and the integral one; R = 0.3 m holds it."""
     big = _run("circle", ("duration_s", 6.0), ("controller.radius", 1.0), *OPTIONS[option])
     assert not big["balanced"] and big["dropped_at_s"] is not None
+
+
+def test_a_set_up_without_a_design_is_a_failed_case_and_bad_config_still_raises():
+    """The sampled-data design has no Riccati solution at 0.5 Hz: the case fails (for
+    the bisections) with the reason; a bad value is the user's error and raises."""
+    from flypend.controllers.lqr import NoDesignError
+    from flypend.harness.scenario import ScenarioError
+
+    m = run_case(
+        Case(
+            "hover",
+            (("controller.design", "discrete"), ("controller.timing.command_rate", 0.5)),
+            "0.5 Hz",
+        )
+    )
+    assert m["balanced"] is False and "no stabilising solution" in m["error"]
+    assert not balanced_ok(m) and m["label"] == "0.5 Hz"
+    with pytest.raises(ScenarioError):
+        run_case(Case("hover", (("controller.timing.command_rate", -1.0),)))
+    assert issubclass(NoDesignError, ValueError)

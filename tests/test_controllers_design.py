@@ -18,7 +18,7 @@ from flypend.controllers.linear import (
     hover_lateral_y,
     hover_vertical,
 )
-from flypend.controllers.lqr import circle_design, hover_design, lqr_design
+from flypend.controllers.lqr import NoDesignError, circle_design, hover_design, lqr_design
 from flypend.controllers.nominal import (
     circle_nominal,
     hover_nominal,
@@ -278,8 +278,13 @@ def test_lqr_bad_tuning_errors():
         lqr_design(m, -np.eye(5), np.eye(1))
     with pytest.raises(ValueError, match="finite"):
         lqr_design(m, np.full((5, 5), np.nan), np.eye(1))
+    # bad weights are plain ValueErrors, not "no design exists"
+    for Q, R in ((np.eye(5), np.zeros((1, 1))), (-np.eye(5), np.eye(1))):
+        with pytest.raises(ValueError) as info:
+            lqr_design(m, Q, R)
+        assert not isinstance(info.value, NoDesignError)
     # no position weight: the vehicle's integrators are unobservable on the imaginary axis
-    with pytest.raises(ValueError, match="stabilising|stable"):
+    with pytest.raises(NoDesignError, match="stabilising|stable"):
         lqr_design(m, np.zeros((5, 5)), np.eye(1))
     with pytest.raises(ValueError, match="thrust_weight"):
         CircleTuning(thrust_weight=0.0)
