@@ -360,7 +360,9 @@ class PendulumController:
 
         A sample with a non-finite time, position or quaternion, or a zero quaternion,
         is dropped and counted in the ``rejected_samples`` diagnostic; a missing marker
-        (NaN) is normal and only means no pendulum is seen.
+        (NaN) is normal and only means no pendulum is seen. A sample no newer than the
+        latest one taken (a duplicated datagram, or one overtaken by a later sample) is
+        dropped without a count.
         """
         t, p, q = sample.t, sample.position, sample.quaternion
         qn = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
@@ -374,8 +376,8 @@ class PendulumController:
             return
         meas, seen = measure(p, q, sample.marker, self._meas_plant, self._marker_tolerance)
         obs = self.observer
-        if obs.t is not None and t < obs.t:
-            return  # older than the estimate (out of order): the observer drops it
+        if obs.t is not None and t <= obs.t:
+            return  # a duplicate, or older than the estimate (out of order): dropped
         obs.update(t, meas, seen)
         self._meas, self._seen = meas, seen
         self._last_sample = t

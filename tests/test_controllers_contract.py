@@ -136,3 +136,18 @@ def test_step_rejects_a_non_finite_time(ctrl, t):
         ctrl.step(t)
     before = ctrl.step(0.06)  # the controller is still usable, nothing was recorded
     assert all(math.isfinite(v) for v in (before.omega_x, before.omega_y, before.omega_z))
+
+
+def test_a_duplicated_sample_is_taken_once():
+    from flypend.controllers import ControllerConfig, PendulumController
+
+    once, twice = PendulumController(ControllerConfig()), PendulumController(ControllerConfig())
+    for k in range(100):
+        s = MocapSample(
+            0.005 * k, (0.01 * k / 100, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 2.15)
+        )
+        once.observe(s)
+        twice.observe(s)
+        twice.observe(s)  # the same datagram delivered twice
+    assert once.observer.x.tolist() == twice.observer.x.tolist()
+    assert once.step(0.5) == twice.step(0.5)
