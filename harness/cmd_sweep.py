@@ -82,6 +82,7 @@ def _sweep(args: argparse.Namespace) -> int:
         outage_at_s=_float("--outage-at", args.outage_at),
         overrides=extra,
         compensate_latency=args.compensate_latency,
+        outage_link=args.outage_link,
     )
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.scenario).stem}"
     workers = _int("--workers", args.workers)
@@ -166,9 +167,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--outage",
         metavar="DUR",
-        help="uplink (command) outage duration(s) [s], e.g. 1.5 or 0,0.5,1,1.5 (0 = none)",
+        help="outage duration(s) [s], e.g. 1.5 or 0,0.5,1,1.5 (0 = none), of the uplink "
+        "unless --outage-link says otherwise",
     )
     p.add_argument("--outage-at", metavar="S", help="outage start [s] (default: half the duration)")
+    p.add_argument(
+        "--outage-link",
+        choices=("uplink", "mocap", "radio", "all"),
+        default="uplink",
+        help="what --outage cuts: the commands (default), the motion-capture feed, both "
+        "radio directions, or everything",
+    )
     p.add_argument("--duration", metavar="S", help="simulated seconds per run")
     p.add_argument("--radius", type=float, metavar="R", help="circle radius [m]")
     p.add_argument("--seeds", default="20", metavar="N", help="runs per cell (default 20)")

@@ -29,7 +29,8 @@ The grid axes (names as in the CLI and the CSV columns):
     ``mocap latency (10 ms by default) + latency``; the paper's ~30 ms is
     ``latency = 0.02``.
 ``outage``
-    Duration of one uplink (command) outage [s], 0 = none. It starts at
+    Duration of one outage [s], 0 = none, of the uplink (commands) or, with
+    ``outage_link``, of the motion-capture feed, the radio or everything. It starts at
     ``outage_at_s``, by default half the run duration, after balancing has engaged.
 
 An axis not given is fixed at the base scenario's uplink value (applied to both
@@ -104,9 +105,17 @@ __all__ = [
 DEFAULT_LOSS: tuple[float, ...] = (0.0, 0.001, 0.01, 0.05, 0.1, 0.2)
 #: Balancing engages about 0.5 s after the pendulum is placed; an outage must start later.
 ENGAGE_MARGIN_S = 1.0
-#: Scenario keys the sweep sets itself; ``overrides`` may not touch them.
+#: Which links an ``--outage`` cuts: the scenario keys of their outage windows.
+OUTAGE_LINKS: dict[str, tuple[str, ...]] = {
+    "uplink": ("uplink.outages",),
+    "mocap": ("mocap.link.outages",),
+    "radio": ("uplink.outages", "downlink.outages"),
+    "all": ("uplink.outages", "downlink.outages", "mocap.link.outages"),
+}
+#: Scenario keys the sweep sets itself (and the outage keys of its ``outage_link``);
+#: ``overrides`` may not touch them.
 _SWEPT_KEYS = frozenset(
-    {"seed", "uplink.outages"}
+    {"seed"}
     | {
         f"{d}.{k}"
         for d in ("uplink", "downlink")
@@ -203,6 +212,10 @@ class SweepConfig:
         (``controller.timing.command_latency``) follows each cell's ``latency``.
         False (default): it keeps the scenario's assumption (20 ms), so a latency
         axis measures robustness to latency the controller does not know about.
+    outage_link : str
+        What an outage cuts (:data:`OUTAGE_LINKS`): ``"uplink"`` (the commands,
+        default), ``"mocap"`` (the motion-capture feed), ``"radio"`` (both radio
+        directions) or ``"all"``.
     """
 
     scenario: str
@@ -212,6 +225,7 @@ class SweepConfig:
     outage_at_s: float
     overrides: tuple[tuple[str, Any], ...] = ()
     compensate_latency: bool = False
+    outage_link: str = "uplink"
     _base: Any = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -229,8 +243,16 @@ class SweepConfig:
             raise SweepError(
                 f"compensate_latency must be True or False, got {self.compensate_latency!r}"
             )
+        if self.outage_link not in OUTAGE_LINKS:
+            raise SweepError(
+                f"--outage-link must be one of {', '.join(OUTAGE_LINKS)}, got {self.outage_link!r}"
+            )
         for key, _ in self.overrides:
-            if key in _SWEPT_KEYS or (self.compensate_latency and key == _COMPENSATED_KEY):
+            if (
+                key in _SWEPT_KEYS
+                or key in OUTAGE_LINKS[self.outage_link]
+                or (self.compensate_latency and key == _COMPENSATED_KEY)
+            ):
                 raise SweepError(
                     f"override {key} is set by the sweep itself; use --loss, --burst, "
                     "--latency, --outage or --seed"
@@ -272,14 +294,15 @@ class SweepConfig:
         return len(self.grid.cells()) * self.seeds
 
     def cell_overrides(self, cell: Cell) -> list[tuple[str, Any]]:
-        """Scenario overrides of one cell (both radio directions; uplink outage)."""
+        """Scenario overrides of one cell (both radio directions; the outage on the
+        links of :attr:`outage_link`)."""
         loss, burst, latency, outage = cell
         out: list[tuple[str, Any]] = []
         for d in ("uplink", "downlink"):
             out += [(f"{d}.loss_rate", loss), (f"{d}.burst_length", burst)]
             out.append((f"{d}.latency_s", latency))
         window = ((self.outage_at_s, self.outage_at_s + outage),) if outage > 0 else ()
-        out.append(("uplink.outages", window))
+        out += [(key, window) for key in OUTAGE_LINKS[self.outage_link]]
         if self.compensate_latency:
             out.append((_COMPENSATED_KEY, latency))
         return out
@@ -306,6 +329,7 @@ class SweepConfig:
             "base_seed": self.base_seed,
             "outage_at_s": self.outage_at_s,
             "compensate_latency": self.compensate_latency,
+            **({} if self.outage_link == "uplink" else {"outage_link": self.outage_link}),
             "overrides": [[k, v] for k, v in self.overrides],
             "columns": list(RUN_COLUMNS),
             "scenario_config": self._base.to_dict() | {"seed": None},
@@ -326,6 +350,7 @@ def build_config(
     outage_at_s: float | None = None,
     overrides: Sequence[tuple[str, Any]] = (),
     compensate_latency: bool = False,
+    outage_link: str = "uplink",
 ) -> SweepConfig:
     """Make a :class:`SweepConfig`; an axis given as None takes the scenario's value.
 
@@ -349,6 +374,8 @@ def build_config(
     compensate_latency : bool
         Let the controller's assumed command latency follow the cell's latency
         (see :class:`SweepConfig`).
+    outage_link : str
+        What an outage cuts (see :class:`SweepConfig`).
     """
     from flypend.harness.scenario import load_scenario
 
@@ -360,7 +387,7 @@ def build_config(
             raise SweepError(f"--duration must be > 0 s, got {duration_s!r}")
         ov.append(("duration_s", float(duration_s)))
     for key, _ in ov:
-        if key in _SWEPT_KEYS:
+        if key in _SWEPT_KEYS or key in OUTAGE_LINKS.get(outage_link, ()):
             raise SweepError(
                 f"override {key} is set by the sweep itself; use --loss, --burst, "
                 "--latency, --outage or --seed"
@@ -373,7 +400,9 @@ def build_config(
         outage=(0.0,) if outage is None else tuple(outage),
     )
     start = base.duration_s / 2 if outage_at_s is None else float(outage_at_s)
-    return SweepConfig(str(scenario), grid, seeds, base_seed, start, tuple(ov), compensate_latency)
+    return SweepConfig(
+        str(scenario), grid, seeds, base_seed, start, tuple(ov), compensate_latency, outage_link
+    )
 
 
 def _cell_text(cell: Cell) -> str:

@@ -26,8 +26,21 @@ _LABELS = {
     "loss": "radio loss rate (both directions)",
     "burst": "mean loss burst [frames]",
     "latency": "one-way radio latency [s]",
-    "outage": "uplink outage [s]",
 }
+
+
+_OUTAGE_LABELS = {
+    "uplink": "uplink outage [s]",
+    "mocap": "motion-capture outage [s]",
+    "radio": "radio outage, both directions [s]",
+    "all": "outage of every link [s]",
+}
+
+
+def _label(axis: str, manifest: Mapping[str, Any]) -> str:
+    if axis == "outage":
+        return _OUTAGE_LABELS[manifest.get("outage_link", "uplink")]
+    return _LABELS[axis]
 
 
 def _save(fig, path: Path) -> Path:
@@ -130,7 +143,7 @@ def draw_sweep_figures(
         pad = 0.06 * (hi_x - lo_x) if hi_x > lo_x else max(abs(hi_x), 1e-3) * 0.1
         ax.set_xlim(lo_x - pad, hi_x + pad)
     ax.set_xticks(xs, [f"{x:g}" for x in xs])
-    ax.set_xlabel(_LABELS[xaxis])
+    ax.set_xlabel(_label(xaxis, manifest))
     ax.set_ylabel("success rate (balanced to the end)")
     ax.set_ylim(-0.03, 1.03)
     ax.grid(True, alpha=0.3)
@@ -165,8 +178,8 @@ def draw_sweep_figures(
                     ax.text(ix, iy, f"{z[iy, ix]:.2f}", ha="center", va="center", fontsize=8)
             ax.set_xticks(range(len(xv)), [f"{v:g}" for v in xv])
             ax.set_yticks(range(len(yv)), [f"{v:g}" for v in yv])
-            ax.set_xlabel(_LABELS[xa])
-            ax.set_ylabel(_LABELS[ya])
+            ax.set_xlabel(_label(xa, manifest))
+            ax.set_ylabel(_label(ya, manifest))
             sub = ", ".join(f"{a}={v:g}" for a, v in zip(rest, combo, strict=True))
             if sub:
                 ax.set_title(sub, fontsize=9)

@@ -268,3 +268,27 @@ def test_unmodelled_latency_drops_the_pendulum_and_compensation_restores_it(tmp_
         res = run_sweep(cfg, tmp_path / str(compensate), workers=1, progress=False, figures=False)
         rates[compensate] = res.cells[0]["success_rate"]
     assert rates == {False: 0.0, True: 1.0}
+
+
+def test_a_motion_capture_outage_sweep_cuts_the_mocap_feed_only(tmp_path):
+    # hover, 0.3 s without motion capture from t = 7 s: the controller levels on its
+    # dead-reckoned estimate (NO_MOCAP) and balances on; the commands keep flowing
+    cfg = build_config(
+        "hover", loss=(0.0,), outage=(0.0, 0.3), outage_link="mocap", seeds=2,
+        duration_s=9.0, outage_at_s=7.0,
+    )  # fmt: skip
+    cut = dict(cfg.cell_overrides((0.0, 1.0, 0.02, 0.3)))
+    assert cut["mocap.link.outages"] == ((7.0, 7.3),) and "uplink.outages" not in cut
+    assert cfg.manifest()["outage_link"] == "mocap"
+    res = run_sweep(cfg, tmp_path, workers=1, progress=False, figures=False)
+    assert all(c["success_rate"] == 1.0 for c in res.cells)
+    for r in read_runs(tmp_path / "runs.csv"):
+        assert r["uplink_lost"] == 0
+        assert r["mocap_lost"] == (120 if r["outage"] == 0.3 else 0)
+    with pytest.raises(SweepError, match="outage-link"):
+        build_config("hover", outage=(0.3,), outage_link="wifi", duration_s=9.0)
+    with pytest.raises(SweepError, match="set by the sweep"):
+        build_config("hover", overrides=[("mocap.link.outages", [[1, 2]])], outage_link="mocap")
+    # the links the sweep does not cut keep what --set gives them
+    cfg = build_config("hover", overrides=[("mocap.link.outages", [[1, 2]])], duration_s=9.0)
+    assert cfg.scenario_for(cfg.grid.cells()[0], 0).mocap.link.outages == ((1.0, 2.0),)
