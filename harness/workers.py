@@ -3,13 +3,15 @@
 Each worker process (or thread, in-process) holds one
 :class:`~flypend.harness.master.Runner`: one FMU instance, reset between runs.
 Process pools start their workers with ``spawn`` (no fork of a parent that has
-threads or a loaded FMU), build the FMU as they start, and end themselves when
-the parent dies (a killed sweep leaves no orphans).
+threads or a loaded FMU), build the FMU as they start, freeze the loaded modules'
+objects out of the cyclic collector's scans (``gc.freeze``), and end themselves
+when the parent dies (a killed sweep leaves no orphans).
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import gc
 import os
 import threading
 import time
@@ -36,9 +38,16 @@ def _watch_parent(parent: int, period_s: float = 0.5) -> None:
 
 
 def _init_worker(parent: int) -> None:
-    """ProcessPoolExecutor initializer: watch the parent, build the FMU instance."""
+    """ProcessPoolExecutor initializer: watch the parent, build the FMU instance, and
+    freeze what is loaded out of the cyclic collector's scans."""
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
     worker_runner().plant  # noqa: B018  (instantiates the FMU)
+    import control  # noqa: F401  (imported by the first design otherwise)
+
+    # A run leaves no cyclic garbage, but a full collection still walks every object
+    # of numpy, scipy, python-control and fmpy (about 55 ms, every ten runs or so);
+    # frozen, they are not walked.
+    gc.freeze()
 
 
 def process_pool(workers: int) -> cf.ProcessPoolExecutor:
