@@ -209,7 +209,7 @@ class Observer:
     Attributes
     ----------
     compiled : bool
-        Whether the C kernel propagates.
+        Whether the C kernels propagate and correct.
     """
 
     def __init__(

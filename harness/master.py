@@ -95,7 +95,8 @@ class RunResult:
     timeseries : results.TimeSeries
         The logged rows (``TIMESERIES_COLUMNS``).
     events : list of (float, str)
-        Mode changes and failsafe events of the vehicle and the ground, in time order.
+        Mode changes and failsafe events of the vehicle, the ground station and the
+        controller (at its command ticks), the hand's release and a drop, in time order.
     out_dir : Path or None
         Where the files went, if anywhere.
     figures : list of Path
@@ -234,6 +235,8 @@ class _Simulation:
         self.on_vehicle = hand.place_at_s <= 0.0
         self.released_at: float | None = None
         self._engaged_at: float | None = None
+        self._mode = self.controller.mode
+        self._mode_events: list[tuple[float, str]] = []
 
     # --- the event loop --------------------------------------------------------------
 
@@ -310,6 +313,10 @@ class _Simulation:
             if t == t_ctrl:
                 for frame in ground.tick(t):
                     up.send(t, frame)
+                mode = self.controller.mode
+                if mode is not self._mode:
+                    self._mode_events.append((t, f"controller: {self._mode.name} -> {mode.name}"))
+                    self._mode = mode
                 if self.held and self.on_vehicle and self.controller.mode.balancing:
                     if self._engaged_at is None:
                         self._engaged_at = t
@@ -395,6 +402,7 @@ class _Simulation:
     def events(self) -> list[tuple[float, str]]:
         ev = [(t, f"vehicle: {m}") for t, m in self.vehicle.events]
         ev += [(t, f"ground: {m}") for t, m in self.ground.events]
+        ev += self._mode_events
         if self.released_at is not None:
             ev.append((self.released_at, "hand: released the pendulum"))
         if self.dropped_at is not None:

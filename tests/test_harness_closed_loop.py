@@ -163,3 +163,7 @@ def test_a_motion_capture_outage_is_bridged(runner):
     after = ts["t"] > 8.0
     assert np.all(ts["mode"][after] == int(Mode.BALANCING))
     assert res.summary["link"]["mocap"]["lost"] > 100
+    events = [m for _, m in res.events]
+    i = events.index("controller: BALANCING -> NO_MOCAP")
+    assert events[i + 1] == "controller: NO_MOCAP -> BALANCING"
+    assert {"t": lost[0], "event": events[i]} in res.summary["events"]
