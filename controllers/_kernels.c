@@ -9,6 +9,8 @@
  * the same floats (tests/test_controllers_fastpath.py checks it), and the same
  * exceptions: ValueError where math.sqrt or math.cos/sin would raise (a negative
  * square root, an infinite angle), ZeroDivisionError where a float division would.
+ * One difference: a span of more than 1e15 substeps raises OverflowError here, where
+ * the Python would run for ever.
  *
  * Units and frames as in the Python: frame O z up, states STATE_NAMES order
  * (x y z vx vy vz alpha beta gamma r s r_dot s_dot) [m, m/s, rad], inputs
@@ -58,6 +60,8 @@ static int pendulum(const Model *m, double pax, double pay, double paz, double r
         return zero_division();
     double jr = -r / zeta, js = -s / zeta;
     double rs_dot = r * rd + s * sd;
+    if (zeta2 * zeta == 0.0) /* underflow next to the horizontal */
+        return zero_division();
     double c = paz + m->g + (-(rd * rd + sd * sd) / zeta - rs_dot * rs_dot / (zeta2 * zeta));
     double b1 = -pax - jr * c;
     double b2 = -pay - js * c;
@@ -65,6 +69,8 @@ static int pendulum(const Model *m, double pax, double pay, double paz, double r
     double m12 = jr * js;
     double m22 = 1.0 + js * js;
     double det = m11 * m22 - m12 * m12;
+    if (det == 0.0) /* cancels to zero within 1e-16 of r^2 + s^2 = L^2 */
+        return zero_division();
     *rdd = (m22 * b1 - m12 * b2) / det;
     *sdd = (m11 * b2 - m12 * b1) / det;
     return 0;
@@ -104,9 +110,9 @@ static int vehicle(const Model *m, double al, double be, double ga, const double
 
 /* nsub midpoint RK2 substeps of length h; x, u updated in place (_rk2_pend, _rk2_vehicle) */
 static int rk2(const Model *m, double x[NX], double u[NU], const double c[NU], double h,
-               long nsub, double er, double et, double lr, double lt) {
+               long long nsub, double er, double et, double lr, double lt) {
     double hh = 0.5 * h;
-    for (long k = 0; k < nsub; k++) {
+    for (long long k = 0; k < nsub; k++) {
         double um[NU] = {c[0] + (u[0] - c[0]) * lr, c[1] + (u[1] - c[1]) * lr,
                          c[2] + (u[2] - c[2]) * lr, c[3] + (u[3] - c[3]) * lt};
         double ax, ay, az, ad, bd, gd, pax, pay, paz, rdd = 0.0, sdd = 0.0;
@@ -271,7 +277,7 @@ static PyObject *propagate(PyObject *self, PyObject *const *args, Py_ssize_t nar
             PyErr_SetString(PyExc_OverflowError, "too many substeps");
             return NULL;
         }
-        long nsub = q < 1.0 ? 1 : (long)q;
+        long long nsub = q < 1.0 ? 1 : (long long)q;
         double h = span / (double)nsub;
         double er = tr > 0.0 ? exp(-h / tr) : 0.0;
         double et = tt > 0.0 ? exp(-h / tt) : 0.0;

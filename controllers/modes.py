@@ -9,7 +9,8 @@
     BALANCING, CIRCLING --angle > drop_angle or marker gone--> DROPPED (latched)
     any --no motion-capture sample for mocap_timeout--> NO_MOCAP
     NO_MOCAP --samples again--> the mode before if it was balancing and the pendulum
-        is seen within drop_angle; DROPPED if it was balancing or dropped; else WAITING
+        is seen within drop_angle (waiting up to marker_timeout for the marker), else
+        DROPPED; DROPPED if it was dropped; else WAITING
 
 WAITING, SETTLING and DROPPED hold the vehicle's position with the vehicle-only
 controller; BALANCING runs the hover design, CIRCLING the circle design. NO_MOCAP
@@ -100,6 +101,7 @@ class ModeMachine:
         self.since = float("-inf")
         """Time the current mode was entered [s]."""
         self._before_loss = Mode.WAITING
+        self._back_at: float | None = None  # first command time with samples again
 
     def _enter(self, mode: Mode, t: float) -> Mode:
         self.mode = mode
@@ -115,12 +117,19 @@ class ModeMachine:
             if mode is not _NO_MOCAP:
                 self._before_loss = mode
                 mode = self._enter(_NO_MOCAP, t)
+            self._back_at = None
             return mode
         if mode is _NO_MOCAP:  # samples again
             was = self._before_loss
-            if was.balancing and seen and angle <= tu.drop_angle:
-                return self._enter(was, t)  # still up: balance on
-            return self._enter(_DROPPED if was.balancing or was is _DROPPED else _WAITING, t)
+            if not was.balancing:
+                return self._enter(_DROPPED if was is _DROPPED else _WAITING, t)
+            if seen:  # still up: balance on; else it fell
+                return self._enter(was if angle <= tu.drop_angle else _DROPPED, t)
+            if self._back_at is None:
+                self._back_at = t
+            if t - self._back_at > tu.marker_timeout:  # no marker since the return
+                return self._enter(_DROPPED, t)
+            return mode  # a marker frame may be missing: wait as while balancing
         if mode is _DROPPED:  # latched
             return mode
         thr = tu.engage_threshold

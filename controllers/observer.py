@@ -67,6 +67,9 @@ assert _MEAS == (
 )  # fmt: skip
 assert _VEHICLE == tuple(range(len(_VEHICLE)))
 _N_VEHICLE = len(_VEHICLE)
+# what the pendulum model raises once r^2 + s^2 reaches L^2 (sqrt < 0, or a division by
+# zero at the horizontal), in the Python and the C kernels alike
+_FALLEN = (ValueError, ZeroDivisionError)
 _TWO_PI = 2.0 * math.pi
 
 
@@ -425,7 +428,7 @@ class Observer:
         pend = self.pendulum_valid and self._pendulum_ok(xs)
         try:
             xs, self._ua = self._propagate(xs, self._ua, self.t, t, pend)
-        except ValueError:  # the pendulum estimate left r^2 + s^2 < L^2: it has fallen
+        except _FALLEN:  # the pendulum estimate left r^2 + s^2 < L^2: it has fallen
             pend = False
             xs, self._ua = self._propagate(xs, self._ua, self.t, t, False)
         full = pendulum_seen and pend
@@ -475,7 +478,7 @@ class Observer:
         pend = self.pendulum_valid and self._pendulum_ok(xs)
         try:
             xs, self._ua = self._propagate(xs, self._ua, self.t, float(t), pend)
-        except ValueError:  # the pendulum estimate fell over on the way
+        except _FALLEN:  # the pendulum estimate fell over on the way
             pend = False
             xs, self._ua = self._propagate(xs, self._ua, self.t, float(t), False)
         self.pendulum_valid = pend
@@ -503,7 +506,7 @@ class Observer:
         pend = self.pendulum_valid and self._pendulum_ok(xs)
         try:
             return self._propagate(xs, self._ua, self.t, float(t), pend)
-        except ValueError:  # r^2 + s^2 reached L^2 on the way: predict the vehicle only
+        except _FALLEN:  # r^2 + s^2 reached L^2 on the way: predict the vehicle only
             return self._propagate(xs, self._ua, self.t, float(t), False)
 
 

@@ -422,7 +422,9 @@ class SitlVehicle:
         # one datagram per capture, as a mocap system sends a frame: the controller
         # never sees the pose without its marker
         self.mocap_ch.send(
-            t, m.pack_mocap(usec, pos, quat) + m.pack_marker(usec, marker, 255 if visible else 0)
+            t,
+            m.pack_mocap(usec, pos, quat) + m.pack_marker(usec, marker, 255 if visible else 0),
+            2,  # frames, for the channel's counters
         )
         self._actuate(t, out)
 

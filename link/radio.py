@@ -190,10 +190,12 @@ class ChannelStats:
     holds one MAVLink frame or several (the mocap feed's pose + marker pair), and the
     other counters count frames: ``sent`` were offered; ``lost`` never left
     (``lost_random`` by the loss process in ``loss_bursts`` bursts, ``lost_outage``,
-    ``lost_queue``); ``duplicated`` extra copies were made; ``corrupted`` copies had
-    bytes flipped; ``delivered`` copies arrived (popped), with latency
+    ``lost_queue``); ``duplicated`` extra copies were made; ``delivered`` copies
+    arrived (popped), with latency
     ``latency_sum_s`` / ``latency_max_s`` measured on arrival (arrival time minus send
-    time) [s], per datagram. Every random decision is made per datagram.
+    time) [s], per datagram. ``corrupted`` counts the copies (datagrams) that had bytes
+    flipped, as a receiver counts them (a flip hits one frame of a datagram, or its
+    framing). Every random decision is made per datagram.
     """
 
     sent: int = 0
@@ -420,7 +422,7 @@ class RadioModel:
             frame = data
             if self._cp and n and self._u_cor() < self._cp:  # nothing to flip in b""
                 frame = self._corrupt(data)
-                st.corrupted += frames
+                st.corrupted += 1
             emit(arr, t, frame)
 
 

@@ -274,10 +274,11 @@ class WallClockChannel:
                 _, _, ts, frame = heapq.heappop(self._heap)
             try:
                 self._tx.send(frame)
-            except Exception as e:  # surfaced by the next send(); in flight is dropped
+            except Exception as e:  # surfaced by send() and flush(); in flight is lost
                 with self._cv:
                     self.error = e
                     self._closed = True
+                    st.lost += 1 + len(self._heap)
                     self._pending = 0
                     self._heap.clear()
                 return
@@ -290,10 +291,14 @@ class WallClockChannel:
                     st.latency_max_s = lat
 
     def flush(self, timeout_s: float) -> bool:
-        """Wait until nothing is in flight or ``timeout_s`` passed; True if empty."""
+        """Wait until nothing is in flight or ``timeout_s`` passed; True if everything
+        sent was handed to the transport (False on a timeout, or if the delivery thread
+        stopped: see :attr:`error`)."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             with self._cv:
+                if self.error is not None:
+                    return False
                 if not self._pending:
                     return True
             time.sleep(0.001)

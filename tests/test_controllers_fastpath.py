@@ -242,19 +242,28 @@ def test_compiled_kernel_gives_the_same_floats_as_python(mount, taus):
 
 @_needs_c
 @pytest.mark.parametrize(
-    "xs, error",
+    "L, xs, error",
     [
-        ([0.0] * 9 + [0.5, 0.5, 0.0, 0.0], ValueError),  # r^2 + s^2 > L^2: sqrt < 0
-        ([0.0] * 9 + [0.5, 0.0, 0.0, 0.0], ZeroDivisionError),  # exactly horizontal
-        ([0.0] * 6 + [math.inf, 0.0, 0.0] + [0.0] * 4, ValueError),  # cos(inf)
+        (0.5, [0.0] * 9 + [0.5, 0.5, 0.0, 0.0], ValueError),  # r^2 + s^2 > L^2: sqrt < 0
+        (0.5, [0.0] * 9 + [0.5, 0.0, 0.0, 0.0], ZeroDivisionError),  # exactly horizontal
+        (0.5, [0.0] * 6 + [math.inf, 0.0, 0.0] + [0.0] * 4, ValueError),  # cos(inf)
+        # within 1e-16 of r^2 + s^2 = L^2 the 2x2 determinant cancels to zero
+        (0.565, [0.0] * 9 + [0.5471161540835147, 0.14102806082785008, 0.0, 0.0], ZeroDivisionError),
     ],
 )
-def test_compiled_kernel_raises_what_python_raises(xs, error):
-    plant = PlantModel(L=0.5)
+def test_compiled_kernel_raises_what_python_raises(L, xs, error):
+    plant = PlantModel(L=L)
     c, py = _observer_pair(plant, False, random.Random(3))
     for obs in (c, py):
         with pytest.raises(error):
             obs._propagate(list(xs), [0.0, 0.0, 0.0, 9.81], 0.0, 0.01, True)
+        if not math.isfinite(sum(xs[:9])):
+            continue
+        # the observer treats both as the pendulum estimate having fallen over
+        obs.update(0.0, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0), True)
+        obs._x = list(xs)
+        obs.predict(0.01)
+        assert not obs.pendulum_valid and obs.t == 0.01
 
 
 @_needs_c

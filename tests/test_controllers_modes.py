@@ -132,6 +132,19 @@ def test_motion_capture_back_with_the_pendulum_down_is_a_drop():
     assert ctrl.mode is Mode.DROPPED
 
 
+def test_motion_capture_back_without_the_marker_waits_for_it():
+    """A missing marker frame right after the return is tolerated as while balancing;
+    no marker for marker_timeout after the return is a drop."""
+    for gap, want in ((0.02, Mode.BALANCING), (0.3, Mode.DROPPED)):
+        ctrl = PendulumController(ControllerConfig())
+        _drive(ctrl, 1.0, lambda t: _marker())
+        ctrl.step(1.5)
+        assert ctrl.mode is Mode.NO_MOCAP
+        modes = _drive(ctrl, 2.0, lambda t, g=gap: ABSENT if t < 1.6 + g else _marker(), t0=1.6)
+        assert modes[0][1] is Mode.NO_MOCAP  # the first step back, no marker yet
+        assert ctrl.mode is want, gap
+
+
 def test_motion_capture_loss_before_the_pendulum_returns_to_waiting():
     ctrl = PendulumController(ControllerConfig())
     _drive(ctrl, 1.0, lambda t: ABSENT)

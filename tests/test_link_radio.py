@@ -304,3 +304,12 @@ def test_multi_frame_datagrams_are_counted_in_frames():
     assert st.mean_latency_s == pytest.approx(0.01)
     rec = channel_record(st)
     assert rec["sent"] == 4000 and rec["delivered"] == st.delivered
+
+
+def test_a_corrupted_multi_frame_datagram_counts_once():
+    ch = VirtualChannel(RadioConfig(latency_s=0.0, loss_rate=0.0, corrupt_prob=1.0), 2, "mocap")
+    for i in range(100):
+        ch.send(i * 0.005, bytes(range(60)), 2)
+    copies = ch.pop_due(math.inf)
+    assert ch.stats.sent == ch.stats.delivered == 200
+    assert ch.stats.corrupted == len(copies) == 100  # copies, as a receiver counts them

@@ -194,4 +194,5 @@ def test_wall_clock_channel_reports_a_dead_delivery_thread():
         with pytest.raises(RuntimeError, match="delivery stopped") as info:
             ch.send(b"y")
         assert info.value.__cause__ is ch.error
-        assert ch.flush(0.1)  # nothing is left in flight
+        assert not ch.flush(0.1)  # the frame never reached the transport...
+        assert ch.stats.lost == 1 and ch.stats.delivered == 0  # ...and counts as lost
