@@ -209,6 +209,16 @@ class Scenario:
                     raise ValueError(f"plant.{key} must be true or false, got {value!r}")
             else:
                 _finite(f"plant.{key}", value)
+        feed = self.mocap.link
+        age = feed.latency_s + feed.jitter_s + 1.0 / self.mocap.rate_hz
+        timeout = self.controller.modes.mocap_timeout
+        if age >= timeout:  # every sample would arrive stale: the controller never sees one
+            raise ValueError(
+                f"the mocap feed's samples are up to {age:g} s old when they arrive (latency "
+                f"{feed.latency_s:g} s + jitter {feed.jitter_s:g} s + one period), not below "
+                f"controller.modes.mocap_timeout = {timeout:g} s: lower the latency or raise "
+                "the timeout"
+            )
 
     def plant_values(self) -> dict[str, float | bool]:
         """FMU parameter and start values for this run, biases included [FMU units]."""

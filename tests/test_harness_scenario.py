@@ -84,3 +84,12 @@ def test_parse_override():
         parse_override("loss")
     with pytest.raises(ScenarioError, match="KEY=VALUE"):
         parse_override("a..b=1")
+
+
+def test_a_mocap_feed_slower_than_the_controllers_timeout_is_refused():
+    with pytest.raises(ScenarioError, match="mocap_timeout"):
+        load_scenario("hover", [("mocap.link.latency_s", 0.1)])
+    sc = load_scenario(
+        "hover", [("mocap.link.latency_s", 0.1), ("controller.modes.mocap_timeout", 0.3)]
+    )
+    assert sc.controller.modes.mocap_timeout == 0.3
