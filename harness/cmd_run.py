@@ -77,12 +77,19 @@ def _run(args: argparse.Namespace) -> int:
     progress = sys.stderr.isatty() and not args.quiet
     result = Runner().run(scenario, out_dir=out, progress=progress, figures=not args.no_figures)
     s = result.summary
-    verdict = "balanced" if s["balanced"] else f"NOT balanced (dropped at {s['dropped_at_s']} s)"
-    print(
-        f"{scenario.name}: {verdict}; steady position error {s['steady_position_error_m']:.4f} m,"
-        f" rms pendulum error {s['rms_pendulum_error_m']:.4f} m,"
-        f" {s['real_time_factor']:.0f}x real time"
-    )
+    if s["balanced"]:
+        verdict = "balanced"
+    elif s["dropped_at_s"] is not None:
+        verdict = f"NOT balanced (dropped at {s['dropped_at_s']:.2f} s)"
+    else:
+        verdict = "NOT balanced (balancing never engaged)"
+    errors = ""
+    if s["engaged_at_s"] is not None:
+        errors = (
+            f"; steady position error {s['steady_position_error_m']:.4f} m,"
+            f" rms pendulum error {s['rms_pendulum_error_m']:.4f} m"
+        )
+    print(f"{scenario.name}: {verdict}{errors}, {s['real_time_factor']:.0f}x real time")
     print(f"results: {out.resolve()}")
     for fig in result.figures:
         print(f"figure: {fig.resolve()}")

@@ -132,3 +132,12 @@ def test_no_c_compiler_is_one_clear_line(tmp_path):
         assert p.returncode == 2, p.stderr
         err = p.stderr.strip().splitlines()
         assert len(err) == 1 and "no C compiler" in err[0]
+
+
+def test_run_verdict_says_why_a_run_is_not_balanced(tmp_path, capsys):
+    # 3 s of hover: the pendulum is placed at 4.25 s, so balancing never engages
+    assert main(["run", "hover", "--duration", "3", "--out", str(tmp_path / "a"),
+                 "--no-figures", "--quiet"]) == 0  # fmt: skip
+    line = capsys.readouterr().out.splitlines()[0]
+    assert line.startswith("hover: NOT balanced (balancing never engaged), ")
+    assert "None" not in line and "nan" not in line
