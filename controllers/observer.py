@@ -409,6 +409,19 @@ class Observer:
         r, s = xs[_I_R], xs[_I_S]
         return r * r + s * s < self._pend_limit2
 
+    def _advance(self, t: float) -> tuple[list[float], list[float], bool]:
+        """The estimate and acting input propagated from :attr:`t` to ``t`` [s], and
+        whether the pendulum was propagated (the vehicle alone once it falls on the way,
+        r^2 + s^2 reaching L^2). Changes nothing."""
+        xs = self._x
+        pend = self.pendulum_valid and self._pendulum_ok(xs)
+        try:
+            xs, ua = self._propagate(xs, self._ua, self.t, t, pend)
+        except _FALLEN:
+            pend = False
+            xs, ua = self._propagate(xs, self._ua, self.t, t, False)
+        return xs, ua, pend
+
     def update(self, t: float, meas: tuple[float, ...], pendulum_seen: bool) -> None:
         """Predict to sample time ``t`` [s] and correct with ``meas`` (see :func:`measure`)."""
         if self.t is None:
@@ -423,14 +436,8 @@ class Observer:
             return
         if t < self.t:
             return  # out-of-order sample: older than the estimate, drop it
-        xs = self._x
         t = float(t)
-        pend = self.pendulum_valid and self._pendulum_ok(xs)
-        try:
-            xs, self._ua = self._propagate(xs, self._ua, self.t, t, pend)
-        except _FALLEN:  # the pendulum estimate left r^2 + s^2 < L^2: it has fallen
-            pend = False
-            xs, self._ua = self._propagate(xs, self._ua, self.t, t, False)
+        xs, self._ua, pend = self._advance(t)
         full = pendulum_seen and pend
         # innovation of (x, y, z, alpha, beta, gamma[, r, s]); alpha wrapped to [-pi, pi]
         ia = meas[_J_ALPHA] - xs[_I_ALPHA]
@@ -457,10 +464,7 @@ class Observer:
                 xs[_I_R] = xs[_I_S] = xs[_I_RD] = xs[_I_SD] = 0.0
             # else: marker missed once, keep the propagated pendulum estimate
         self.pendulum_valid = pendulum_seen or pend
-        a = xs[_I_ALPHA]
-        if a > math.pi or a < -math.pi:
-            xs[_I_ALPHA] = a - _TWO_PI * round(a / _TWO_PI)
-        self._x = xs
+        self._x = _wrap_alpha(xs)
         self.t = t
 
     def predict(self, t: float) -> None:
@@ -474,19 +478,10 @@ class Observer:
         """
         if self.t is None or not t > self.t:
             return
-        xs = self._x
-        pend = self.pendulum_valid and self._pendulum_ok(xs)
-        try:
-            xs, self._ua = self._propagate(xs, self._ua, self.t, float(t), pend)
-        except _FALLEN:  # the pendulum estimate fell over on the way
-            pend = False
-            xs, self._ua = self._propagate(xs, self._ua, self.t, float(t), False)
-        self.pendulum_valid = pend
-        a = xs[_I_ALPHA]
-        if a > math.pi or a < -math.pi:
-            xs[_I_ALPHA] = a - _TWO_PI * round(a / _TWO_PI)
-        self._x = xs
-        self.t = float(t)
+        t = float(t)
+        xs, self._ua, self.pendulum_valid = self._advance(t)
+        self._x = _wrap_alpha(xs)
+        self.t = t
 
     def project(self, t: float) -> list[float]:
         """The estimate projected to time ``t`` [s] with the recorded inputs (VI-A).
@@ -500,14 +495,18 @@ class Observer:
         omega_z, a) as the on-board loops have followed the commands."""
         if self.t is None:
             raise ValueError("observer has no sample yet")
-        xs = self._x
         if t <= self.t:
-            return list(xs), list(self._ua)
-        pend = self.pendulum_valid and self._pendulum_ok(xs)
-        try:
-            return self._propagate(xs, self._ua, self.t, float(t), pend)
-        except _FALLEN:  # r^2 + s^2 reached L^2 on the way: predict the vehicle only
-            return self._propagate(xs, self._ua, self.t, float(t), False)
+            return list(self._x), list(self._ua)
+        xs, ua, _ = self._advance(float(t))
+        return xs, ua
+
+
+def _wrap_alpha(xs: list[float]) -> list[float]:
+    """``xs`` with the yaw angle alpha wrapped to [-pi, pi] (in place)."""
+    a = xs[_I_ALPHA]
+    if a > math.pi or a < -math.pi:
+        xs[_I_ALPHA] = a - _TWO_PI * round(a / _TWO_PI)
+    return xs
 
 
 def _correct_python(

@@ -952,12 +952,7 @@ class LinkEnd:
         if not (abs(nn - 1.0) < 1e-3 and _isfinite(px) and _isfinite(py) and _isfinite(pz)):
             self._reject("bad_value")
             return None
-        st = self.stats  # _age, inlined on the hot path
-        age = t - tu * 1e-6
-        st.stamp_age_sum_s += age
-        st.stamp_age_count += 1
-        if age > st.stamp_age_max_s:
-            st.stamp_age_max_s = age
+        self._age(t - tu * 1e-6)
         s = _S2  # frames.quat_ned_frd_to_o_flu, inlined on the hot path
         return MocapPose(tu, (py, px, -pz), (s * (w + z), s * (x + y), s * (x - y), s * (w - z)))
 
@@ -966,12 +961,7 @@ class LinkEnd:
         if quality and not (_isfinite(x) and _isfinite(y) and _isfinite(z)):
             self._reject("bad_value")
             return None
-        st = self.stats
-        age = t - tu * 1e-6
-        st.stamp_age_sum_s += age
-        st.stamp_age_count += 1
-        if age > st.stamp_age_max_s:
-            st.stamp_age_max_s = age
+        self._age(t - tu * 1e-6)
         return MarkerSample(tu, (y, x, -z), quality)
 
     def _fast_attitude(self, v, t, signed):
