@@ -4,11 +4,12 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 
 from flypend.harness.cmd_run import _positive
 
-__all__ = ["register"]
+__all__ = ["register", "exit_code_table"]
 
 
 def _open(url: str, baud: int):
@@ -20,20 +21,41 @@ def _open(url: str, baud: int):
         raise ValueError(f"cannot open {url!r}: {exc}") from None
 
 
+def exit_code_table() -> str:
+    """The exit codes of ``flypend control``, one per line (for --help)."""
+    from flypend.harness.control_client import EXIT_CODES, EXIT_MEANINGS
+
+    lines = [
+        f"  {code:3d}  {result}: {EXIT_MEANINGS[result]}" for result, code in EXIT_CODES.items()
+    ]
+    lines.append("    2  usage error (argparse)")
+    lines.append("  128+N  a second SIGINT/SIGTERM (signal N) during the exit steps: ended at once")
+    return "\n".join(lines)
+
+
 def _control(args: argparse.Namespace) -> int:
     from flypend.harness.cmd_run import scenario_overrides
-    from flypend.harness.control_client import ClientError, ClientOptions, ControlClient
+    from flypend.harness.control_client import EXIT_CODES, ClientError, ClientOptions, ControlClient
     from flypend.harness.scenario import load_scenario
     from flypend.link.signing import load_key
 
     overrides = scenario_overrides(args)
     scenario = load_scenario(args.scenario, overrides)
+    events = args.px4_events or os.environ.get("FLYPEND_PX4_EVENTS") or None
+    if args.pose_source == "vehicle" and args.lockstep == "on":
+        raise ValueError("--pose-source vehicle runs on the wall clock, not with --lockstep on")
     options = ClientOptions(
         lockstep=args.lockstep,
         autopilot=args.autopilot,
         full_thrust_mps2=args.full_thrust,
         duration_s=args.duration,
         disarm_on_exit=args.disarm_on_exit,
+        land_on_exit=args.land_on_exit,
+        force_disarm=args.force_disarm,
+        pose_source=args.pose_source,
+        yaw_deg=args.yaw,
+        heartbeat_timeout_s=args.heartbeat_timeout,
+        px4_events=events,
         signing_key=load_key(args.signing_key) if args.signing_key else None,
         vehicle_system=args.vehicle_system,
         mocap_system=args.mocap_system,
@@ -44,18 +66,21 @@ def _control(args: argparse.Namespace) -> int:
     mocap = None
     try:
         mocap = _open(args.mocap, args.baud) if args.mocap else None
-        stop = []
-        old = {
-            s: signal.signal(s, lambda signum, frame: stop.append(signum))
-            for s in (signal.SIGINT, signal.SIGTERM)
-        }
+        stop: list[int] = []
+
+        def on_signal(signum, frame):
+            if stop:  # a second signal: end now, whatever the exit steps are doing
+                raise SystemExit(128 + signum)
+            stop.append(signum)
+
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             client = ControlClient(scenario, radio, mocap, options)
             try:
                 summary = client.run(lambda: bool(stop))
             except ClientError as exc:
                 print(f"flypend control: {exc}", flush=True)
-                return 1
+                return EXIT_CODES.get(exc.result, 1)
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
@@ -63,7 +88,7 @@ def _control(args: argparse.Namespace) -> int:
         radio.close()
         if mocap is not None:
             mocap.close()
-    return 0 if summary["result"] in ("flight complete", "interrupted") else 1
+    return EXIT_CODES.get(str(summary["result"]), 1)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -73,9 +98,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "control",
         help="fly a scenario with the controller against a MAVLink vehicle (SITL, PX4, radio)",
         description="Wait for the vehicle's heartbeat, arm, stream SET_ATTITUDE_TARGET at the "
-        "controller's rate, request PX4 OFFBOARD with the stream flowing, and fly the scenario "
-        "with the unchanged controller. Ctrl-C stops the stream (the vehicle's offboard-loss "
-        "failsafe takes over); --disarm-on-exit also disarms.",
+        "controller's rate, request PX4 OFFBOARD (ArduCopter GUIDED_NOGPS) with the stream "
+        "flowing, and fly the scenario with the unchanged controller. The heading the vehicle "
+        "has when the stream starts (or --yaw) is held; the controller's frame O has its x "
+        "axis along it. Refusals are retried while the autopilot says they are temporary, up "
+        "to --wait. Ctrl-C or SIGTERM stops the stream within 0.5 s and runs the exit steps "
+        "(--land-on-exit, --disarm-on-exit); a second one ends at once.",
+        epilog="exit codes:\n" + exit_code_table(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
         "--connect",
@@ -104,17 +134,63 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="offboard mode to request: PX4 OFFBOARD or ArduCopter GUIDED_NOGPS (set "
         "GUID_OPTIONS bit 3 for real thrust); auto: from the vehicle's heartbeat",
     )
-    p.add_argument("--disarm-on-exit", action="store_true", help="disarm when the flight ends")
+    p.add_argument(
+        "--pose-source",
+        choices=("mocap", "vehicle"),
+        default="mocap",
+        help="vehicle pose from motion capture (ATT_POS_MOCAP) or from the autopilot's own "
+        "estimate (LOCAL_POSITION_NED + ATTITUDE_QUATERNION, asked for at 50 Hz); a pendulum "
+        "marker still needs --mocap",
+    )
+    p.add_argument(
+        "--yaw",
+        type=float,
+        metavar="DEG",
+        help="heading to hold [deg, compass, clockwise from north] (default: the heading when "
+        "the stream starts)",
+    )
+    p.add_argument(
+        "--land-on-exit",
+        action="store_true",
+        help="at the end: command LAND, wait for landed, then disarm",
+    )
+    p.add_argument(
+        "--disarm-on-exit",
+        action="store_true",
+        help="disarm when the flight ends, once the vehicle reports landed",
+    )
+    p.add_argument(
+        "--force-disarm",
+        action="store_true",
+        help="allow a disarm while the vehicle is not known to be on the ground (param2 21196)",
+    )
     p.add_argument(
         "--full-thrust",
         type=_positive,
         metavar="MPS2",
         help="thrust/mass at wire thrust 1.0 [m/s^2] (default: the scenario's plant a_max)",
     )
+    p.add_argument(
+        "--px4-events",
+        metavar="FILE",
+        help="PX4 event metadata (all_events.json[.xz] of the PX4 build) to show EVENT texts "
+        "(default: $FLYPEND_PX4_EVENTS)",
+    )
     p.add_argument("--vehicle-system", type=int, default=1, help="vehicle MAVLink system id")
     p.add_argument("--mocap-system", type=int, default=1, help="mocap sender MAVLink system id")
     p.add_argument(
-        "--wait", type=_positive, default=30.0, metavar="S", help="wait for the vehicle (s)"
+        "--wait",
+        type=_positive,
+        default=30.0,
+        metavar="S",
+        help="wait for the vehicle, and for arming and offboard while refused (s, default 30)",
+    )
+    p.add_argument(
+        "--heartbeat-timeout",
+        type=_positive,
+        default=3.0,
+        metavar="S",
+        help="a vehicle silent this long ends the flight as vehicle_lost (s, default 3)",
     )
     p.add_argument("--log", metavar="CSV", help="write one row per controller tick to CSV")
     add_scenario_options(p)

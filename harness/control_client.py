@@ -38,7 +38,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Literal, TextIO
 
 from flypend.controllers.controller import DIAGNOSTIC_KEYS, PendulumController
@@ -49,7 +49,16 @@ from flypend.harness.ground import ARDUPILOT_GUIDED_NOGPS, PX4_OFFBOARD, GroundN
 from flypend.harness.scenario import Scenario
 from flypend.harness.wiring import GROUND_COMPONENT, GROUND_SYSTEM, signing_config
 from flypend.link import dialect as _dialect
+from flypend.link import frames as _f
 from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.events import EventMetadata
+from flypend.link.messages import (
+    ARM_DISARM_FORCE,
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_NAV_LAND,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    MAV_LANDED_STATE_ON_GROUND,
+)
 from flypend.link.signing import timestamp_from_unix
 from flypend.link.transport import Transport
 
@@ -60,6 +69,9 @@ __all__ = [
     "GroundClock",
     "ClientError",
     "LOG_COLUMNS",
+    "EXIT_CODES",
+    "EXIT_MEANINGS",
+    "HOVER_PARAMS",
 ]
 
 MSGID_ATT_POS_MOCAP = 138
@@ -67,6 +79,36 @@ MSGID_PENDULUM_MARKER = 48100
 MSGID_TIMESYNC = 111
 MAV_MODE_FLAG_HIL_ENABLED = 32
 MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4 = 3, 12
+MSGID_ATTITUDE_QUATERNION, MSGID_LOCAL_POSITION_NED, MSGID_EXTENDED_SYS_STATE = 31, 32, 245
+#: Hover throttle parameter per autopilot, read with PARAM_REQUEST_READ.
+HOVER_PARAMS = {"ardupilot": "MOT_THST_HOVER", "px4": "MPC_THR_HOVER"}
+#: Largest step of a lockstep barrier over the last one [s] (assumed); larger ones
+#: (e.g. ts1 = 2**63-1) are refused and counted.
+MAX_BARRIER_STEP_S = 1.0
+
+#: Flight results and the exit code of ``flypend control`` for each.
+EXIT_CODES: dict[str, int] = {
+    "flight complete": 0,
+    "interrupted": 0,
+    "error": 1,
+    "vehicle_lost": 3,
+    "refused": 4,
+    "no_mocap": 5,
+    "dropped": 6,
+    "left_offboard": 7,
+    "not_landed": 8,
+}
+EXIT_MEANINGS: dict[str, str] = {
+    "flight complete": "flew --duration in offboard (landed and disarmed if asked)",
+    "interrupted": "Ctrl-C or SIGTERM; the stream stopped, the exit steps ran",
+    "error": "bad arguments or files, no heartbeat or pose within --wait",
+    "vehicle_lost": "no HEARTBEAT for --heartbeat-timeout",
+    "refused": "arm or mode change refused (DENIED, or not accepted within --wait)",
+    "no_mocap": "the controller ended the flight without pose samples (NO_MOCAP)",
+    "dropped": "the pendulum dropped after balancing",
+    "left_offboard": "the vehicle left offboard during the flight",
+    "not_landed": "--land-on-exit: the vehicle did not report landed; not disarmed",
+}
 _OFFBOARD_MODES = {"px4": PX4_OFFBOARD, "ardupilot": ARDUPILOT_GUIDED_NOGPS}
 _mod = _dialect.mavlink()
 
@@ -77,7 +119,14 @@ LOG_COLUMNS: tuple[str, ...] = ("t", "vehicle_armed", "vehicle_offboard", *DIAGN
 
 
 class ClientError(RuntimeError):
-    """The vehicle did not do what the flight needs (no heartbeat, no arming, ...)."""
+    """The vehicle did not do what the flight needs (no heartbeat, no arming, ...).
+
+    ``result`` is the key of :data:`EXIT_CODES` the flight ends with.
+    """
+
+    def __init__(self, message: str, result: str = "error") -> None:
+        super().__init__(message)
+        self.result = result
 
 
 class FrameSplitter:
@@ -128,31 +177,96 @@ class FrameSplitter:
 
 
 class GroundClock:
-    """Ground time from motion-capture stamps on the local monotonic clock.
+    """Ground time from a sender's time stamps on the local monotonic clock.
+
+    The offset ``stamp - local`` is the largest ``stamp - arrival`` seen (the least
+    delayed sample) plus ``nominal_latency_s``; ground time never runs back.
+
+    Plausibility gate: once the clock runs, a stamp is refused (counted in
+    ``refused`` by reason, not used) if it is not finite (``bad_stamp``), more than
+    ``max_ahead_s`` ahead of the stamp expected at its arrival (``ahead``; a +10 s
+    stamp does not move ground time), or older than the last accepted stamp
+    (``back``). Re-sync rule: if the refused stamps keep one offset (within
+    ``resync_tolerance_s``) for ``resync_s`` of local time, the sender's clock has
+    really jumped (a restart): the clock takes the new offset and shifts its base by
+    the same amount, so ground time continues without a jump (``resyncs`` counts it).
 
     Parameters
     ----------
     nominal_latency_s : float
-        Assumed age of the least delayed mocap sample on arrival [s].
+        Assumed age of the least delayed sample on arrival [s].
+    max_ahead_s, resync_s, resync_tolerance_s : float
+        Gate and re-sync limits [s] (assumed).
     """
 
-    def __init__(self, nominal_latency_s: float) -> None:
+    def __init__(
+        self,
+        nominal_latency_s: float,
+        max_ahead_s: float = 0.5,
+        resync_s: float = 1.0,
+        resync_tolerance_s: float = 0.05,
+    ) -> None:
         self.nominal_latency_s = float(nominal_latency_s)
+        self.max_ahead_s = max_ahead_s
+        self.resync_s = resync_s
+        self.resync_tolerance_s = resync_tolerance_s
         self.base: float | None = None
         self.offset = -math.inf
         """Stamp clock minus local clock [s]: max(stamp - arrival) + nominal latency."""
+        self.last_stamp = -math.inf
+        self.refused: dict[str, int] = {}
+        self.resyncs = 0
+        self._candidate: tuple[float, float] | None = None  # (offset, first local time)
 
-    def observe(self, stamp_s: float, arrival_local_s: float) -> None:
-        """One sample stamped ``stamp_s`` [s, mocap clock] arrived at ``arrival_local_s``."""
+    def _refuse(self, reason: str, off: float, arrival: float) -> bool:
+        self.refused[reason] = self.refused.get(reason, 0) + 1
+        if reason == "bad_stamp":
+            return False
+        c = self._candidate
+        if c is None or abs(off - c[0]) > self.resync_tolerance_s:
+            self._candidate = (off, arrival)
+        elif arrival - c[1] >= self.resync_s:
+            shift = off - self.offset
+            self.offset = off
+            self.base += shift
+            self.last_stamp = -math.inf
+            self._candidate = None
+            self.resyncs += 1
+        return False
+
+    def observe(self, stamp_s: float, arrival_local_s: float) -> bool:
+        """One sample stamped ``stamp_s`` [s, sender clock] arrived at ``arrival_local_s``.
+
+        Returns
+        -------
+        bool
+            False if the stamp was refused (see the class docstring).
+        """
+        if not (math.isfinite(stamp_s) and math.isfinite(arrival_local_s)):
+            return self._refuse("bad_stamp", 0.0, arrival_local_s)
+        off = stamp_s - arrival_local_s + self.nominal_latency_s
         if self.base is None:
             self.base = stamp_s
-        off = stamp_s - arrival_local_s + self.nominal_latency_s
+            self.offset = off
+            self.last_stamp = stamp_s
+            return True
+        if off > self.offset + self.max_ahead_s:
+            return self._refuse("ahead", off, arrival_local_s)
+        if stamp_s < self.last_stamp:
+            return self._refuse("back", off, arrival_local_s)
+        self._candidate = None
+        self.last_stamp = stamp_s
         if off > self.offset:
             self.offset = off
+        return True
 
     @property
     def ready(self) -> bool:
         return self.base is not None
+
+    def stamp_clock(self, local_s: float) -> float:
+        """The sender's clock [s] at local time ``local_s`` (arrival times for age stats)."""
+        return local_s + self.offset
 
     def ground(self, local_s: float) -> float:
         """Ground time [s] (zero at the first stamp) at local monotonic time ``local_s``."""
@@ -163,20 +277,48 @@ class GroundClock:
         return ground_s - self.offset + self.base
 
 
-class _ShiftedController:
-    """The controller behind a time origin: samples reach it at ``stamp - base``."""
+class _Reframe:
+    """The controller behind a time origin and a heading.
 
-    def __init__(self, inner: Controller, on_sample: Callable[[float], float | None]) -> None:
+    A sample reaches the controller at ``stamp - base`` (``on_sample`` returns the
+    base, or None to drop the sample), with its pose and marker turned by
+    ``-heading`` about O's z axis: the controller's frame O has its x axis along
+    ``heading`` (ENU yaw [rad]), the heading held for the flight. Commands are body
+    rates and thrust, which a turn of O leaves unchanged.
+    """
+
+    def __init__(
+        self,
+        inner: Controller,
+        on_sample: Callable[[float], float | None],
+        heading: float | None,
+    ) -> None:
         self.inner = inner
         self._on_sample = on_sample
+        self.heading = heading
+        self.fixed_heading = heading is not None
 
     def reset(self) -> None:
         self.inner.reset()
+        if not self.fixed_heading:
+            self.heading = None
 
     def observe(self, sample: MocapSample) -> None:
         base = self._on_sample(sample.t)
-        if base is not None:
-            self.inner.observe(replace(sample, t=sample.t - base))
+        if base is None:
+            return
+        if self.heading is None:
+            self.heading = _f.yaw_of(sample.quaternion)
+        a = -self.heading
+        m = sample.marker
+        self.inner.observe(
+            MocapSample(
+                sample.t - base,
+                _f.rotate_z(sample.position, a),
+                _f.quat_rotate_z(sample.quaternion, a),
+                m if m[0] != m[0] else _f.rotate_z(m, a),
+            )
+        )
 
     def step(self, t: float) -> Command:
         return self.inner.step(t)
@@ -204,15 +346,36 @@ class ClientOptions:
     duration_s : float or None
         Flight time in offboard [s]; None: the scenario's ``duration_s``.
     disarm_on_exit : bool
-        Send disarm (COMMAND_LONG 400, p1 = 0) after the stream stops.
+        Disarm (COMMAND_LONG 400, p1 = 0) after the stream stops, only once the vehicle
+        reports landed (or with ``force_disarm``).
+    land_on_exit : bool
+        Command LAND (MAV_CMD_NAV_LAND) when the flight ends, wait for landed
+        (EXTENDED_SYS_STATE, or the autopilot's own disarm), then disarm.
+    force_disarm : bool
+        Allow a disarm while the vehicle is not known to be on the ground (param2 21196).
+    pose_source : {"mocap", "vehicle"}
+        Where the vehicle pose comes from: ATT_POS_MOCAP, or the autopilot's own
+        estimate (LOCAL_POSITION_NED + ATTITUDE_QUATERNION, requested at
+        ``telemetry_rate_hz``). A pendulum marker still needs a mocap source.
+    yaw_deg : float or None
+        Heading to hold [deg, compass: clockwise from north]; None: the heading of the
+        first pose sample.
+    telemetry_rate_hz : float
+        Rate asked for LOCAL_POSITION_NED and ATTITUDE_QUATERNION [Hz] (assumed).
+    telemetry_latency_s : float or None
+        Nominal age of the least delayed vehicle pose on arrival [s]; None: the
+        scenario's downlink latency.
+    heartbeat_timeout_s : float
+        A vehicle silent this long [s, wall] ends the flight as ``vehicle_lost``.
+    px4_events : str or None
+        PX4 event metadata (all_events.json[.xz]) to show EVENT texts.
     signing_key : bytes or None
         MAVLink 2 signing key for every connection.
     vehicle_system, mocap_system : int
         MAVLink system ids of the vehicle and of the motion-capture sender.
     wait_s : float
-        Longest wait for the vehicle's heartbeat (and first mocap sample) [s, wall].
-    handshake_s : float
-        Longest time to get armed and into offboard [s, ground time].
+        Longest wait for the vehicle's heartbeat and first pose, and for arming and
+        offboard while the vehicle refuses them as not yet possible [s, wall].
     log_path : str or None
         Write one CSV row per tick (:data:`LOG_COLUMNS`) to this file.
     """
@@ -222,11 +385,18 @@ class ClientOptions:
     full_thrust_mps2: float | None = None
     duration_s: float | None = None
     disarm_on_exit: bool = False
+    land_on_exit: bool = False
+    force_disarm: bool = False
+    pose_source: Literal["mocap", "vehicle"] = "mocap"
+    yaw_deg: float | None = None
+    telemetry_rate_hz: float = 50.0
+    telemetry_latency_s: float | None = None
+    heartbeat_timeout_s: float = 3.0
+    px4_events: str | None = None
     signing_key: bytes | None = field(default=None, repr=False)
     vehicle_system: int = 1
     mocap_system: int = 1
     wait_s: float = 30.0
-    handshake_s: float = 10.0
     log_path: str | None = None
 
     def __post_init__(self) -> None:
@@ -234,11 +404,15 @@ class ClientOptions:
             raise ValueError(f"lockstep must be auto, on or off, got {self.lockstep!r}")
         if self.autopilot not in ("auto", "px4", "ardupilot"):
             raise ValueError(f"autopilot must be auto, px4 or ardupilot, got {self.autopilot!r}")
-        for name in ("wait_s", "handshake_s"):
+        if self.pose_source not in ("mocap", "vehicle"):
+            raise ValueError(f"pose_source must be mocap or vehicle, got {self.pose_source!r}")
+        for name in ("wait_s", "heartbeat_timeout_s", "telemetry_rate_hz"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.duration_s is not None and not self.duration_s > 0:
             raise ValueError(f"duration_s must be > 0, got {self.duration_s}")
+        if self.yaw_deg is not None and not math.isfinite(self.yaw_deg):
+            raise ValueError(f"yaw_deg must be finite, got {self.yaw_deg}")
 
 
 class _Reader(threading.Thread):
@@ -292,16 +466,26 @@ class ControlClient:
         self.transports = [radio] + ([mocap] if mocap is not None else [])
         a_max = scenario.plant.get("a_max")
         full = opt.full_thrust_mps2 or float(a_max if a_max is not None else spec.default("a_max"))
+        self.full_thrust_mps2 = full
         scale = ThrustScale(full)
         key = opt.signing_key
+        self.vehicle_pose = opt.pose_source == "vehicle"
         self.controller = PendulumController(scenario.controller)
-        self.clock = GroundClock(scenario.mocap.link.latency_s)
+        self.mocap_clock = GroundClock(scenario.mocap.link.latency_s)
+        lat = opt.telemetry_latency_s
+        self.vehicle_clock = GroundClock(scenario.downlink.latency_s if lat is None else lat)
+        # the clock of the pose samples is the ground clock
+        self.clock = self.vehicle_clock if self.vehicle_pose else self.mocap_clock
+        metadata = EventMetadata.load(opt.px4_events) if opt.px4_events else None
+        heading = None if opt.yaw_deg is None else math.radians(90.0 - opt.yaw_deg)
+        self.frame = _Reframe(self.controller, self._on_stamp, heading)
         self.ground = GroundNode(
-            _ShiftedController(self.controller, self._on_stamp),
+            self.frame,
             LinkEnd.ground(
                 thrust_scale=scale,
                 signing=signing_config(key, 2),
                 vehicle_system=opt.vehicle_system,
+                framing=radio.framing,
             ),
             LinkEnd.mocap(
                 system_id=GROUND_SYSTEM,
@@ -311,6 +495,8 @@ class ControlClient:
             ),
             request_offboard=True,
             request_arm=True,
+            pose_source=opt.pose_source,
+            event_metadata=metadata,
         )
         self._barrier_mav = _mod.MAVLink(None, GROUND_SYSTEM, GROUND_COMPONENT)
         self._barrier_mav.robust_parsing = True
@@ -323,8 +509,12 @@ class ControlClient:
         self._splitters = [FrameSplitter() for _ in self.transports]
         self._framing = [t.framing for t in self.transports]
         self._barriers = [-math.inf for _ in self.transports]
+        self.barriers_refused = 0
         self._lockstep_base: float | None = None
         self._arrival = 0.0
+        self._last_hb_local = -math.inf
+        self._last_hb_seen = -math.inf
+        self._handshake_end = math.inf
         self.ticks = 0
         self.first_tick_g = math.nan
         self.max_tick_late_s = 0.0
@@ -334,6 +524,9 @@ class ControlClient:
         self._printed_ground = 0
         self.offboard_at: float | None = None
         self.left_offboard = False
+        self.autopilot: str | None = None
+        self.hover_thrust: float | None = None
+        self.exit_steps: list[str] = []
         self._log = None
 
     # --- receiving --------------------------------------------------------------------
@@ -341,11 +534,21 @@ class ControlClient:
     def _on_stamp(self, stamp_s: float) -> float | None:
         if self.lockstep:
             return self._lockstep_base
-        self.clock.observe(stamp_s, self._arrival)
+        if not self.clock.observe(stamp_s, self._arrival):
+            return None
         return self.clock.base
 
     def _say(self, text: str) -> None:
         print(f"[control {self.g:9.3f}] {text}", file=self.out, flush=True)
+
+    def _sender_time(self, clock: GroundClock, local: float, frame: bytes) -> float:
+        """Arrival time on the sender's clock (for the link's stamp-age statistics)."""
+        if self.lockstep:
+            b = max(self._barriers)
+            return b if b > -math.inf else 0.0
+        if clock.ready:
+            return clock.stamp_clock(local)
+        return math.nan
 
     def _route(self, arrival: float, idx: int, data: bytes) -> None:
         sp = self._splitters[idx]
@@ -353,18 +556,27 @@ class ControlClient:
         if self._framing[idx] == "datagram":
             sp.flush()
         self._arrival = arrival
-        g = self.g
+        gn = self.ground
         for f in frames:
             if f[0] == 0xFD:
                 msgid = f[7] | (f[8] << 8) | (f[9] << 16)
             else:
                 msgid = f[5]
             if msgid == MSGID_ATT_POS_MOCAP or msgid == MSGID_PENDULUM_MARKER:
-                self.ground.receive_mocap(g, f)
+                t = self._sender_time(self.mocap_clock, arrival, f)
+                if t != t:  # the first sample: its age is the nominal latency
+                    t = _stamp_of(f) + self.mocap_clock.nominal_latency_s
+                gn.receive_mocap(t, f, local_s=arrival)
             elif msgid == MSGID_TIMESYNC and f[0] == 0xFD:
                 self._on_timesync(idx, f)
             else:
-                self.ground.receive_radio(g, f)
+                t = self._sender_time(self.vehicle_clock, arrival, f)
+                if t != t:
+                    t = _boot_time_of(f, msgid) + self.vehicle_clock.nominal_latency_s
+                gn.receive_radio(t, f, local_s=arrival)
+                if gn.last_heartbeat_t != self._last_hb_seen:
+                    self._last_hb_seen = gn.last_heartbeat_t
+                    self._last_hb_local = arrival
 
     def _on_timesync(self, idx: int, frame: bytes) -> None:
         try:
@@ -375,21 +587,27 @@ class ControlClient:
         if h.srcSystem != self.options.vehicle_system or m.tc1 != 0:
             return
         t = m.ts1 * 1e-9
-        if t > self._barriers[idx]:
+        last = self._barriers[idx]
+        if last > -math.inf and not (t <= last + MAX_BARRIER_STEP_S):
+            self.barriers_refused += 1  # e.g. ts1 = 2**63-1: refused, counted
+            return
+        if t > last:
             self._barriers[idx] = t
 
     def _drain(self, q: queue.Queue, timeout: float) -> bool:
         try:
-            item = q.get(timeout=max(timeout, 0.0))
+            item = q.get(timeout=max(min(timeout, 0.1), 0.0))
         except queue.Empty:
             return False
         self._route(*item)
-        while True:
+        deadline = time.monotonic() + 0.05  # back to the caller's stop check soon
+        while time.monotonic() < deadline:
             try:
                 item = q.get_nowait()
             except queue.Empty:
                 return True
             self._route(*item)
+        return True
 
     # --- ticking ----------------------------------------------------------------------
 
@@ -418,6 +636,8 @@ class ControlClient:
         self._report(g)
 
     def _report(self, g: float) -> None:
+        if self.hover_thrust is None and self.offboard_at is None:
+            self._seed_hover()
         ev = self.ground.events
         for _t, text in ev[self._printed_ground :]:
             self._say(f"vehicle link: {text}")
@@ -435,56 +655,117 @@ class ControlClient:
             self.left_offboard = True
             self._say("the vehicle left offboard; stopping")
 
+    def _check_vehicle(self) -> None:
+        """Raise ClientError(vehicle_lost) if the vehicle's heartbeat went silent."""
+        silent = time.monotonic() - self._last_hb_local
+        if silent > self.options.heartbeat_timeout_s:
+            raise ClientError(
+                f"no HEARTBEAT from the vehicle for {silent:.1f} s "
+                f"(--heartbeat-timeout {self.options.heartbeat_timeout_s:g} s)",
+                "vehicle_lost",
+            )
+
     def _done(self, g: float) -> str | None:
+        self._check_vehicle()
         if self.left_offboard:
-            return "the vehicle left offboard"
+            return "left_offboard"
         if self.offboard_at is not None and g - self.offboard_at >= self.duration_s:
+            mode = self.controller.mode
+            if mode is Mode.NO_MOCAP:
+                return "no_mocap"
+            if Mode.DROPPED.name in self._modes_seen:
+                return "dropped"
             return "flight complete"
-        if self.offboard_at is None and self.ticks and g >= self.options.handshake_s:
+        if self.offboard_at is None and self.ticks:
             gn = self.ground
             what = "arm" if not gn.vehicle_armed else "enter offboard"
-            raise ClientError(f"the vehicle did not {what} within {self.options.handshake_s:g} s")
+            r = gn.refusal
+            if r is not None and r.permanent:
+                raise ClientError(f"the vehicle did not {what}: {r}", "refused")
+            if time.monotonic() > self._handshake_end:
+                why = f": {r}" if r is not None else ""
+                if not why and gn.last_reason:
+                    why = f" (last text: {gn.last_reason})"
+                raise ClientError(
+                    f"the vehicle did not {what} within --wait {self.options.wait_s:g} s{why}",
+                    "refused",
+                )
         return None
 
     # --- the flight -------------------------------------------------------------------
 
     def run(self, should_stop: Callable[[], bool]) -> dict[str, object]:
-        """Fly; return the summary (also printed as one ``control stats`` line)."""
+        """Fly; return the summary (also printed as one ``control stats`` line).
+
+        Raises
+        ------
+        ClientError
+            The flight could not start or ended abnormally; ``result`` says how (the
+            summary is printed first, with that result).
+        """
         q: queue.Queue = queue.Queue()
         readers = [_Reader(tx, i, q) for i, tx in enumerate(self.transports)]
         for r in readers:
             r.start()
-        why = "stopped"
+        why = "error"
+        error: ClientError | None = None
         log_file = None
         if self.options.log_path is not None:
             log_file = open(self.options.log_path, "w", newline="")  # noqa: SIM115
             self._log = csv.writer(log_file)
             self._log.writerow(LOG_COLUMNS)
         try:
-            self._wait_for_vehicle(q, should_stop)
-            if self.lockstep:
-                why = self._fly_lockstep(q, should_stop)
-            else:
-                why = self._fly_realtime(q, should_stop)
-        finally:
-            self._say(f"stopping the setpoint stream ({why})")
             try:
-                if self.options.disarm_on_exit:
-                    self._disarm(q)
-            finally:
-                for r in readers:
-                    r.stopped.set()
-                if log_file is not None:
-                    log_file.close()
-                    self._log = None
+                self._wait_for_vehicle(q, should_stop)
+                if self.lockstep:
+                    why = self._fly_lockstep(q, should_stop)
+                else:
+                    why = self._fly_realtime(q, should_stop)
+            except ClientError as exc:
+                error, why = exc, exc.result
+                self._say(f"error: {exc}")
+            self._say(f"stopping the setpoint stream ({why})")
+            if self.ticks and why != "vehicle_lost":
+                try:
+                    ok = self._exit_steps(q, should_stop, why)
+                except ClientError as exc:
+                    ok = True
+                    self._say(f"error: {exc}")
+                    if error is None:
+                        error, why = exc, exc.result
+                if not ok and why in ("flight complete", "interrupted"):
+                    why = "not_landed"
+                    error = ClientError("the vehicle did not report landed; not disarmed", why)
+        finally:
+            for r in readers:
+                r.stopped.set()
+            if log_file is not None:
+                log_file.close()
+                self._log = None
         summary = self.summary(why)
         print("control stats " + json.dumps(summary, sort_keys=True, default=float), file=self.out)
         self.out.flush()
+        if error is not None:
+            raise error
         return summary
+
+    def _send_command(self, frame: bytes) -> None:
+        self.transports[0].send(frame)
+
+    def _request_streams(self) -> None:
+        """Ask for the pose (and landed-state) telemetry with MAV_CMD_SET_MESSAGE_INTERVAL."""
+        r = self.ground.radio
+        us = 1e6 / self.options.telemetry_rate_hz
+        msgs = [(MSGID_EXTENDED_SYS_STATE, 2e5)]
+        if self.vehicle_pose:
+            msgs += [(MSGID_LOCAL_POSITION_NED, us), (MSGID_ATTITUDE_QUATERNION, us)]
+        for msgid, interval in msgs:
+            self._send_command(r.pack_command_long(MAV_CMD_SET_MESSAGE_INTERVAL, (msgid, interval)))
 
     def _wait_for_vehicle(self, q: queue.Queue, should_stop: Callable[[], bool]) -> None:
         end = time.monotonic() + self.options.wait_s
         next_hb = 0.0
+        next_req = math.inf
         hb_frame = None
         while not should_stop():
             now = time.monotonic()
@@ -495,6 +776,16 @@ class ControlClient:
                 next_hb = now + 1.0
             hb = self.ground.vehicle_heartbeat
             if hb is not None:
+                if self.autopilot is None:
+                    self.ground.offboard_mode = self._offboard_mode(hb.autopilot)
+                    next_req = now
+                if now >= next_req:  # until the answers come
+                    self._request_streams()
+                    name = HOVER_PARAMS[self.autopilot]
+                    if name not in self.ground.params:
+                        self._send_command(self.ground.radio.pack_param_request_read(name))
+                    next_req = now + 1.0
+                self._report(self.g)
                 mode = self.options.lockstep
                 self.lockstep = mode == "on" or (
                     mode == "auto" and bool(hb.base_mode & MAV_MODE_FLAG_HIL_ENABLED)
@@ -504,24 +795,53 @@ class ControlClient:
                 if not self.lockstep and self.clock.ready:
                     break
             if now > end:
-                missing = (
-                    "HEARTBEAT"
-                    if hb is None
-                    else "lockstep barrier (TIMESYNC)"
-                    if self.lockstep
-                    else "motion capture (ATT_POS_MOCAP from system "
-                    f"{self.options.mocap_system}; a real vehicle needs --mocap URL)"
-                )
+                if hb is None:
+                    missing = "HEARTBEAT"
+                elif self.lockstep:
+                    missing = "lockstep barrier (TIMESYNC)"
+                elif self.vehicle_pose:
+                    missing = (
+                        "pose (LOCAL_POSITION_NED + ATTITUDE_QUATERNION; the autopilot "
+                        "has no position estimate yet?)"
+                    )
+                else:
+                    missing = (
+                        "motion capture (ATT_POS_MOCAP from system "
+                        f"{self.options.mocap_system}; a real vehicle needs --mocap URL "
+                        "or --pose-source vehicle)"
+                    )
                 raise ClientError(f"no {missing} from the vehicle within {self.options.wait_s:g} s")
             self._drain(q, 0.05)
+        self._handshake_end = time.monotonic() + self.options.wait_s
         hb = self.ground.vehicle_heartbeat
         if hb is not None:
-            self.ground.offboard_mode = mode = self._offboard_mode(hb.autopilot)
+            self._last_hb_local = time.monotonic()
+            mode = self.ground.offboard_mode
             self._say(
                 f"vehicle {hb.system_id}/{hb.component_id}: type {hb.mav_type}, autopilot "
                 f"{hb.autopilot}, armed {hb.armed}, custom mode 0x{hb.custom_mode:08x}; "
                 f"lockstep {'on' if self.lockstep else 'off'}; will request {mode.name}"
             )
+            if self.frame.heading is not None:
+                self._say(
+                    f"heading held: {90.0 - math.degrees(self.frame.heading):.1f} deg "
+                    "(compass); frame O's x axis points there"
+                )
+
+    def _seed_hover(self) -> None:
+        """Seed the controller's hover thrust from the autopilot's hover throttle."""
+        name = HOVER_PARAMS.get(self.autopilot or "")
+        value = self.ground.params.get(name) if name else None
+        if value is None or not 0.0 < value < 1.0:
+            return
+        if self.ticks and self.controller.diagnostics().get("est_z", 0.0) > 0.05:
+            return  # already flying: too late for a first guess
+        self.hover_thrust = value
+        a = value * self.full_thrust_mps2
+        seed = getattr(self.controller, "seed_hover_thrust", None)
+        if seed is not None:
+            seed(a)
+        self._say(f"{name} = {value:.3f}: hover thrust {a:.2f} m/s^2 at --full-thrust")
 
     def _offboard_mode(self, autopilot: int) -> OffboardMode:
         choice = self.options.autopilot
@@ -535,6 +855,7 @@ class ControlClient:
                     f"the vehicle's autopilot is {autopilot}, neither PX4 (12) nor ArduPilot "
                     "(3); pass --autopilot px4 or --autopilot ardupilot"
                 )
+        self.autopilot = choice
         return _OFFBOARD_MODES[choice]
 
     def _fly_realtime(self, q: queue.Queue, should_stop: Callable[[], bool]) -> str:
@@ -575,29 +896,86 @@ class ControlClient:
                     return why
                 continue
             if time.monotonic() - last_progress > 5.0:
-                raise ClientError("lockstep: no barrier from the vehicle for 5 s")
+                raise ClientError("lockstep: no barrier from the vehicle for 5 s", "vehicle_lost")
             self._drain(q, 0.1)
         return "interrupted"
 
-    def _disarm(self, q: queue.Queue) -> None:
-        gn = self.ground
-        gn.request_arm = False
-        radio = self.transports[0]
-        wait = 3.0 if self.lockstep else 1.5
-        end = time.monotonic() + wait
+    # --- ending the flight ------------------------------------------------------------
+
+    def _wait(self, q, should_stop, seconds: float, done: Callable[[], bool], every, send) -> bool:
+        """Drain telemetry until ``done()``, calling ``send()`` every ``every`` s."""
+        end = time.monotonic() + seconds
         next_send = 0.0
         while time.monotonic() < end:
+            if done():
+                return True
             if time.monotonic() >= next_send:
-                radio.send(gn.radio.pack_arm(False))
-                next_send = time.monotonic() + 0.3
+                send()
+                next_send = time.monotonic() + every
             self._drain(q, 0.05)
-            hb = gn.vehicle_heartbeat
-            acks = [e for _, e in gn.events if e.startswith("arm/disarm ack")]
-            if (hb is not None and not hb.armed) or (acks and acks[-1].endswith("result 0")):
-                self._report(self.g)
-                self._say("disarmed")
-                return
-        self._say("disarm sent; no confirmation from the vehicle")
+            self._report(self.g)
+        return done()
+
+    def _landed(self) -> bool:
+        gn = self.ground
+        hb = gn.vehicle_heartbeat
+        return gn.landed_state == MAV_LANDED_STATE_ON_GROUND or (hb is not None and not hb.armed)
+
+    def _exit_steps(self, q, should_stop, why: str) -> bool:
+        """LAND, wait for landed, disarm, as the options ask; False if not landed."""
+        opt, gn = self.options, self.ground
+        gn.request_arm = False
+        gn.request_offboard = False
+        radio = gn.radio
+        if opt.land_on_exit and not self._landed():
+            self._say("commanding LAND (MAV_CMD_NAV_LAND)")
+            self.exit_steps.append("land")
+            gn.refusal = None
+            ok = self._wait(
+                q,
+                should_stop,
+                max(opt.wait_s, 30.0),
+                self._landed,
+                1.0,
+                lambda: self._send_command(radio.pack_command_long(MAV_CMD_NAV_LAND, ())),
+            )
+            if not ok:
+                self._say("the vehicle did not report landed")
+                return False
+            self._say("landed")
+            self.exit_steps.append("landed")
+        if not (opt.disarm_on_exit or opt.land_on_exit or opt.force_disarm):
+            return True
+        hb = gn.vehicle_heartbeat
+        if hb is not None and not hb.armed:
+            self._say("disarmed")
+            self.exit_steps.append("disarmed")
+            return True
+        force = False
+        if gn.landed_state != MAV_LANDED_STATE_ON_GROUND:
+            if not opt.force_disarm:
+                self._say(
+                    "not disarming: the vehicle does not report landed "
+                    "(--land-on-exit lands first; --force-disarm disarms in the air)"
+                )
+                return not opt.land_on_exit
+            force = True
+        self.exit_steps.append("force disarm" if force else "disarm")
+        p = (0.0, ARM_DISARM_FORCE) if force else (0.0,)
+        disarmed = self._wait(
+            q,
+            should_stop,
+            3.0 if self.lockstep else 2.0,
+            lambda: gn.vehicle_heartbeat is not None and not gn.vehicle_heartbeat.armed,
+            0.3,
+            lambda: self._send_command(radio.pack_command_long(MAV_CMD_COMPONENT_ARM_DISARM, p)),
+        )
+        if disarmed:
+            self._say("disarmed")
+            self.exit_steps.append("disarmed")
+        else:
+            self._say("disarm sent; no confirmation from the vehicle")
+        return True
 
     def summary(self, why: str) -> dict[str, object]:
         """Plain-data summary of the flight."""
@@ -605,7 +983,9 @@ class ControlClient:
         final = self.controller.mode
         return {
             "result": why,
+            "exit_code": EXIT_CODES.get(why, 1),
             "lockstep": self.lockstep,
+            "pose_source": self.options.pose_source,
             "ticks": self.ticks,
             "ground_time_s": self.g,
             "first_tick_s": self.first_tick_g,
@@ -616,6 +996,15 @@ class ControlClient:
             "balanced": final.balancing and Mode.DROPPED.name not in modes,
             "max_tick_late_s": self.max_tick_late_s,
             "clock_offset_s": self.clock.offset if self.clock.ready else None,
+            "clock_refused": dict(self.clock.refused),
+            "clock_resyncs": self.clock.resyncs,
+            "barriers_refused": self.barriers_refused,
+            "heading_deg": None
+            if self.frame.heading is None
+            else 90.0 - math.degrees(self.frame.heading),
+            "hover_throttle": self.hover_thrust,
+            "landed_state": self.ground.landed_state,
+            "exit_steps": list(self.exit_steps),
             "radio_rx": self.ground.radio.stats.as_dict(),
             "mocap_rx": self.ground.mocap.stats.as_dict(),
             "garbage_bytes": sum(s.garbage_bytes for s in self._splitters),
@@ -624,3 +1013,17 @@ class ControlClient:
                 k: v for k, v in self.controller.diagnostics().items() if k.startswith("est_")
             },
         }
+
+
+def _stamp_of(frame: bytes) -> float:
+    """time_usec [s] of an ATT_POS_MOCAP / PENDULUM_MARKER frame (first payload field)."""
+    off = 10 if frame[0] == 0xFD else 6
+    return int.from_bytes(frame[off : off + 8].ljust(8, b"\0"), "little") * 1e-6
+
+
+def _boot_time_of(frame: bytes, msgid: int) -> float:
+    """time_boot_ms [s] of a pose telemetry frame (its first payload field), else 0."""
+    if msgid not in (MSGID_LOCAL_POSITION_NED, MSGID_ATTITUDE_QUATERNION, 30):
+        return 0.0
+    off = 10 if frame[0] == 0xFD else 6
+    return int.from_bytes(frame[off : off + 4].ljust(4, b"\0"), "little") * 1e-3

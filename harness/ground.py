@@ -20,18 +20,86 @@ from dataclasses import dataclass
 
 from flypend.controllers.interface import Controller, MocapSample
 from flypend.link.codec import LinkEnd
+from flypend.link.events import EventMetadata
 from flypend.link.messages import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_SET_MODE,
+    MAV_CMD_NAV_LAND,
+    MAV_LANDED_STATE_UNDEFINED,
     MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_UNSUPPORTED,
     PX4_CUSTOM_MAIN_MODE_OFFBOARD,
+    AttitudeQuaternion,
     CommandAck,
+    Event,
+    ExtendedSysState,
     Heartbeat,
+    LocalPosition,
     MarkerSample,
     MocapPose,
+    ParamValue,
+    StatusText,
+    result_name,
 )
+from flypend.link.status import StatusJoiner, severity_name
 
-__all__ = ["ARDUPILOT_GUIDED_NOGPS", "GroundNode", "OffboardMode", "PX4_OFFBOARD"]
+__all__ = [
+    "ARDUPILOT_GUIDED_NOGPS",
+    "GroundNode",
+    "OffboardMode",
+    "PX4_OFFBOARD",
+    "Refusal",
+    "PERMANENT_RESULTS",
+]
+
+#: ACK results that end the handshake at once; any other refusal is retried.
+PERMANENT_RESULTS = frozenset({MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED})
+#: A reason text counts for an ACK if it arrived at most this long before it [s].
+REASON_WINDOW_S = 2.0
+#: A vehicle pose pairs LOCAL_POSITION_NED and ATTITUDE_QUATERNION this close in time [s].
+PAIR_WINDOW_S = 0.030
+#: A marker from the mocap link joins a vehicle pose if it arrived this recently [s].
+MARKER_WINDOW_S = 0.050
+_SEV_WARNING = 4
+_COMMAND_NAMES = {
+    MAV_CMD_COMPONENT_ARM_DISARM: "arm/disarm",
+    MAV_CMD_DO_SET_MODE: "set mode",
+    MAV_CMD_NAV_LAND: "land",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Refusal:
+    """A COMMAND_ACK that was not ACCEPTED.
+
+    Attributes
+    ----------
+    command : int
+        MAV_CMD id.
+    result : int
+        MAV_RESULT.
+    reason : str
+        The autopilot's latest warning (or worse) text before the ACK, "" if none.
+    t : float
+        Arrival time [s].
+    """
+
+    command: int
+    result: int
+    reason: str
+    t: float
+
+    @property
+    def permanent(self) -> bool:
+        """True if retrying makes no sense (DENIED, UNSUPPORTED)."""
+        return self.result in PERMANENT_RESULTS
+
+    def __str__(self) -> str:
+        what = _COMMAND_NAMES.get(self.command, f"command {self.command}")
+        tail = f": {self.reason}" if self.reason else ""
+        return f"{what} {result_name(self.result)}{tail}"
+
 
 _NAN3 = (math.nan, math.nan, math.nan)
 MAV_TYPE_GCS = 6
@@ -107,7 +175,13 @@ class GroundNode:
         retry_s: float = 0.5,
         request_arm: bool = False,
         offboard_mode: OffboardMode = PX4_OFFBOARD,
+        pose_source: str = "mocap",
+        event_metadata: EventMetadata | None = None,
     ) -> None:
+        if pose_source not in ("mocap", "vehicle"):
+            raise ValueError(f"pose_source must be mocap or vehicle, got {pose_source!r}")
+        self.pose_source = pose_source
+        self.event_metadata = event_metadata
         self.controller = controller
         self.radio = radio
         self.mocap = mocap
@@ -132,6 +206,15 @@ class GroundNode:
         self._last_request = -math.inf
         self.last_command = (math.nan, math.nan, math.nan, math.nan)
         self.events: list[tuple[float, str]] = []
+        self.landed_state = MAV_LANDED_STATE_UNDEFINED
+        self.params: dict[str, float] = {}
+        self.refusal: Refusal | None = None
+        self.last_heartbeat_t = -math.inf
+        self._statustext = StatusJoiner()
+        self._reason = ("", -math.inf)
+        self._vpos: LocalPosition | None = None
+        self._vatt: AttitudeQuaternion | None = None
+        self._marker: tuple[float, tuple[float, float, float]] | None = None
 
     def _flush_pose(self, marker: tuple[float, float, float]) -> None:
         pose = self._pose
@@ -141,10 +224,19 @@ class GroundNode:
                 MocapSample(pose.time_usec * 1e-6, pose.position_o, pose.quat_o_flu, marker)
             )
 
-    def receive_mocap(self, t: float, data: bytes) -> None:
-        """Handle mocap bytes arriving at ``t`` [s]: pose and marker make one sample."""
+    def receive_mocap(self, t: float, data: bytes, *, local_s: float | None = None) -> None:
+        """Handle mocap bytes arriving at ``t`` [s]: pose and marker make one sample.
+
+        With ``pose_source="vehicle"`` only the marker is taken from here (the pose
+        comes from the vehicle's telemetry) and paired by arrival time ``local_s``
+        [s, the receiver's clock; default ``t``].
+        """
+        local = t if local_s is None else local_s
         for msg in self.mocap.feed(data, t):
-            if type(msg) is MocapPose:
+            if self.pose_source == "vehicle":
+                if type(msg) is MarkerSample:
+                    self._marker = (local, msg.marker_o if msg.quality else _NAN3)
+            elif type(msg) is MocapPose:
                 self._flush_pose(_NAN3)
                 self._pose = msg
             elif type(msg) is MarkerSample:
@@ -152,11 +244,87 @@ class GroundNode:
                 if pose is not None and pose.time_usec == msg.time_usec:
                     self._flush_pose(msg.marker_o if msg.quality else _NAN3)
 
-    def receive_radio(self, t: float, data: bytes) -> None:
-        """Handle telemetry bytes arriving at ``t`` [s]: heartbeats and ACKs."""
+    def _text(self, t: float, severity: int, source: str, text: str) -> None:
+        self.events.append((t, f"{source} {severity_name(severity)}: {text}"))
+        if severity <= _SEV_WARNING:
+            self._reason = (text, t)
+
+    def _ack(self, t: float, msg: CommandAck) -> None:
+        text, t_text = self._reason
+        reason = text if t - t_text <= REASON_WINDOW_S else ""
+        what = _COMMAND_NAMES.get(msg.command, f"command {msg.command}")
+        line = f"{what} ack: {result_name(msg.result)}"
+        if msg.result != MAV_RESULT_ACCEPTED:
+            self.refusal = Refusal(msg.command, msg.result, reason, t)
+            if reason:
+                line += f" ({reason})"
+        self.events.append((t, line))
+
+    @property
+    def last_reason(self) -> str:
+        """The autopilot's latest warning (or worse) text, "" if none yet."""
+        return self._reason[0]
+
+    def _vehicle_pose(self, t: float) -> None:
+        pos, att = self._vpos, self._vatt
+        if pos is None or att is None:
+            return
+        dt = (pos.time_boot_ms - att.time_boot_ms) * 1e-3
+        if abs(dt) > PAIR_WINDOW_S:
+            return
+        self._vpos = self._vatt = None
+        marker = _NAN3
+        mk = self._marker
+        if mk is not None and t - mk[0] <= MARKER_WINDOW_S:
+            marker = mk[1]
+        stamp = max(pos.time_boot_ms, att.time_boot_ms) * 1e-3
+        self.controller.observe(MocapSample(stamp, pos.position_o, att.quat_o_flu, marker))
+
+    def receive_radio(self, t: float, data: bytes, *, local_s: float | None = None) -> None:
+        """Handle telemetry bytes arriving at ``t`` [s]: heartbeats, ACKs, texts, state.
+
+        With ``pose_source="vehicle"``, LOCAL_POSITION_NED and ATTITUDE_QUATERNION
+        pairs (time stamps within :data:`PAIR_WINDOW_S`) become the controller's
+        samples, stamped with the later ``time_boot_ms`` [s, vehicle clock]. ``t`` is
+        the arrival time on the vehicle's clock (the link's age statistics); ``local_s``
+        the arrival on the receiver's clock (pairing with markers; default ``t``).
+        Heartbeats of components that are no autopilot (MAV_AUTOPILOT_INVALID) are
+        not the vehicle's state.
+        """
+        local = t if local_s is None else local_s
         for msg in self.radio.feed(data, t):
             kind = type(msg)
+            if kind is StatusText:
+                for sev, text in self._statustext.add(msg):
+                    self._text(t, sev, "STATUSTEXT", text)
+                continue
+            if kind is Event:
+                md = self.event_metadata
+                text = md.text(msg) if md is not None else f"event id {msg.event_id}"
+                sev = msg.log_levels & 0x0F
+                self._text(t, sev, "EVENT", text)
+                continue
+            if kind is ExtendedSysState:
+                if msg.landed_state != self.landed_state:
+                    self.landed_state = msg.landed_state
+                continue
+            if kind is ParamValue:
+                self.params[msg.name] = msg.value
+                continue
+            if kind is LocalPosition or kind is AttitudeQuaternion:
+                if self.pose_source == "vehicle":
+                    if kind is LocalPosition:
+                        self._vpos = msg
+                    else:
+                        self._vatt = msg
+                    self._vehicle_pose(local)
+                continue
+            if kind is CommandAck:
+                self._ack(t, msg)
+            if kind is Heartbeat and msg.autopilot == MAV_AUTOPILOT_INVALID:
+                continue
             if kind is Heartbeat:
+                self.last_heartbeat_t = local
                 self.vehicle_heartbeat = msg
                 offboard = self.offboard_mode.matches(msg.custom_mode)
                 if offboard != self.vehicle_offboard:
@@ -166,7 +334,6 @@ class GroundNode:
                     self.events.append((t, f"vehicle armed: {msg.armed}"))
                     self.vehicle_armed = msg.armed
             elif kind is CommandAck and msg.command == MAV_CMD_COMPONENT_ARM_DISARM:
-                self.events.append((t, f"arm/disarm ack: result {msg.result}"))
                 if msg.result == MAV_RESULT_ACCEPTED and self.request_arm:
                     self.vehicle_armed = True
             elif kind is CommandAck and msg.command == MAV_CMD_DO_SET_MODE:

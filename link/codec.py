@@ -51,6 +51,7 @@ from typing import Literal
 
 from . import _wire
 from . import dialect as _dialect
+from . import events as _events
 from . import frames as _f
 from .messages import (
     ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
@@ -59,14 +60,18 @@ from .messages import (
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     PX4_CUSTOM_MAIN_MODE_OFFBOARD,
     Attitude,
+    AttitudeQuaternion,
     AttitudeTargetCmd,
     CommandAck,
     CommandLong,
     Decoded,
+    ExtendedSysState,
     Heartbeat,
     LocalPosition,
     MarkerSample,
     MocapPose,
+    ParamValue,
+    StatusText,
 )
 from .signing import SigningConfig, timestamp_from_unix
 
@@ -93,6 +98,11 @@ GROUND_ACCEPTS = frozenset(
         "LOCAL_POSITION_NED",
         "ATT_POS_MOCAP",
         "PENDULUM_MARKER",
+        "ATTITUDE_QUATERNION",
+        "STATUSTEXT",
+        "EXTENDED_SYS_STATE",
+        "PARAM_VALUE",
+        "EVENT",
     }
 )
 MOCAP_ACCEPTS = frozenset({"ATT_POS_MOCAP", "PENDULUM_MARKER"})
@@ -107,6 +117,11 @@ _ID = {
     "LOCAL_POSITION_NED": _mod.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     "ATT_POS_MOCAP": _mod.MAVLINK_MSG_ID_ATT_POS_MOCAP,
     "PENDULUM_MARKER": _mod.MAVLINK_MSG_ID_PENDULUM_MARKER,
+    "ATTITUDE_QUATERNION": _mod.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    "STATUSTEXT": _mod.MAVLINK_MSG_ID_STATUSTEXT,
+    "EXTENDED_SYS_STATE": _mod.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    "PARAM_VALUE": _mod.MAVLINK_MSG_ID_PARAM_VALUE,
+    "EVENT": _events.EVENT_MSGID,  # not in pymavlink 2.4.50: decoded by link/events.py
 }
 _COMMAND_IDS = frozenset(_ID[n] for n in COMMAND_MESSAGES)
 _IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
@@ -353,7 +368,7 @@ class LinkEnd:
         # plain functions, called with self: bound methods here would make each end a
         # reference cycle that only the cyclic GC frees
         cls = type(self)
-        self._handlers = {_ID[n]: getattr(cls, "_on_" + n.lower()) for n in accept}
+        self._handlers = {_ID[n]: getattr(cls, "_on_" + n.lower()) for n in accept if n != "EVENT"}
         self.fast_path = bool(fast_path)
         self._fast = (
             {
@@ -644,6 +659,15 @@ class LinkEnd:
             )
         )
 
+    def pack_param_request_read(self, name: str) -> bytes:
+        """PARAM_REQUEST_READ of parameter ``name`` (up to 16 ASCII characters) from the peer."""
+        raw = name.encode("ascii")
+        if not 0 < len(raw) <= 16:
+            raise ValueError(f"parameter name must be 1..16 ASCII characters, got {name!r}")
+        return self._finish(
+            _mod.MAVLink_param_request_read_message(self.peer_system, self.peer_component, raw, -1)
+        )
+
     def pack_arm(self, arm: bool, confirmation: int = 0) -> bytes:
         """MAV_CMD_COMPONENT_ARM_DISARM (400): param1 = 1 arm, 0 disarm."""
         return self.pack_command_long(
@@ -795,7 +819,9 @@ class LinkEnd:
         except Exception:
             self.stats.corrupted += 1
             return
+        self._nbad = 0
         self._dispatch(m, t_arrival, out)
+        self.stats.corrupted += self._nbad
 
     def _flush(self) -> None:
         mav = self._mav
@@ -819,14 +845,20 @@ class LinkEnd:
         if cls is _BadData:
             self._bad(m.reason, m._msgbuf)
             return
+        # the id from the header: never m.id, which a field named "id" shadows
+        # (STATUSTEXT, BATTERY_STATUS, RAW_IMU, HIGHRES_IMU, DISTANCE_SENSOR, ...)
+        msg_id = m.get_msgId()
         if cls is _Unknown:
-            self._ignore("unknown_msgid")
+            if msg_id == _events.EVENT_MSGID and "EVENT" in self.accept:
+                self._on_event_frame(m._msgbuf, out)
+            else:
+                self._ignore("unknown_msgid")
             return
         buf = m._msgbuf
         if buf[0] != 0xFD:
             self._reject("mavlink1")
             return
-        handler = self._handlers.get(m.id)
+        handler = self._handlers.get(msg_id)
         if handler is None:
             self._ignore("unexpected")
             return
@@ -834,7 +866,7 @@ class LinkEnd:
         if self.peer_system and hdr.srcSystem != self.peer_system:
             self._reject("foreign_system")
             return
-        if m.id in _COMMAND_IDS and self.signing is not None and not m._signed:
+        if msg_id in _COMMAND_IDS and self.signing is not None and not m._signed:
             self._reject("unsigned_command")  # e.g. through an allow_unsigned whitelist
             return
         r = handler(self, m, t_arrival)
@@ -1036,3 +1068,54 @@ class LinkEnd:
 
     def _on_local_position_ned(self, m, t):
         return self._lpos(m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz, t)
+
+    def _on_attitude_quaternion(self, m, t):
+        q = (m.q1, m.q2, m.q3, m.q4)
+        rates = (m.rollspeed, m.pitchspeed, m.yawspeed)
+        if not all(_isfinite(v) for v in q + rates) or abs(sum(v * v for v in q) - 1.0) > 1e-3:
+            self._reject("bad_value")
+            return None
+        self._age(t - m.time_boot_ms * 1e-3)
+        wx, wy, wz = rates
+        return AttitudeQuaternion(m.time_boot_ms, _f.quat_ned_frd_to_o_flu(q), (wx, -wy, -wz))
+
+    def _on_statustext(self, m, t):
+        text = m.text
+        if isinstance(text, bytes):
+            text = text.decode("utf-8", "replace")
+        h = m._header
+        return StatusText(
+            m.severity, text.rstrip("\0"), m.id, m.chunk_seq, h.srcSystem, h.srcComponent
+        )
+
+    def _on_extended_sys_state(self, m, t):
+        return ExtendedSysState(m.vtol_state, m.landed_state)
+
+    def _on_param_value(self, m, t):
+        name = m.param_id
+        if isinstance(name, bytes):
+            name = name.decode("ascii", "replace")
+        return ParamValue(name.rstrip("\0"), float(m.param_value), m.param_type)
+
+    def _on_event_frame(self, buf, out: list) -> None:
+        """EVENT (410), unknown to pymavlink: CRC, signature and peer checked here."""
+        r = _events.decode_event_frame(buf)
+        if r is None:
+            self._nbad += 1
+            return
+        ev, dest = r
+        if self.signing is not None:
+            if not (buf[2] & 1 and self._mav.check_signature(buf, buf[5], buf[6])):
+                self._reject(
+                    (self._mav.sig_failure or "bad_signature") if buf[2] & 1 else "unsigned"
+                )
+                self._mav.sig_failure = ""
+                return
+        if self.peer_system and ev.source_system != self.peer_system:
+            self._reject("foreign_system")
+            return
+        if dest and dest != self.system_id:
+            self._reject("not_for_us")
+            return
+        self.stats.delivered += 1
+        out.append(ev)

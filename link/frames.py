@@ -42,6 +42,9 @@ __all__ = [
     "quat_to_matrix",
     "quat_to_euler_zyx",
     "euler_zyx_to_quat",
+    "yaw_of",
+    "rotate_z",
+    "quat_rotate_z",
 ]
 
 Vec3 = tuple[float, float, float]
@@ -143,3 +146,21 @@ def euler_zyx_to_quat(roll: float, pitch: float, yaw: float) -> Quat:
         cr * sp * cy + sr * cp * sy,
         cr * cp * sy - sr * sp * cy,
     )
+
+
+def yaw_of(quat_o_flu: Quat) -> float:
+    """Heading of body x in O [rad]: ``atan2`` of its O-y and O-x parts (0 = east, CCW)."""
+    w, x, y, z = quat_o_flu
+    return math.atan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z))
+
+
+def rotate_z(v: Vec3, angle: float) -> Vec3:
+    """Vector ``v`` turned by ``angle`` [rad] about O's z axis (counter-clockwise)."""
+    c, s = math.cos(angle), math.sin(angle)
+    return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+
+
+def quat_rotate_z(q: Quat, angle: float) -> Quat:
+    """Attitude ``q`` (body -> O) turned by ``angle`` [rad] about O's z axis."""
+    h = 0.5 * angle
+    return quat_multiply((math.cos(h), 0.0, 0.0, math.sin(h)), q)

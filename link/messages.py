@@ -20,7 +20,20 @@ __all__ = [
     "CommandAck",
     "Attitude",
     "LocalPosition",
+    "AttitudeQuaternion",
+    "StatusText",
+    "ExtendedSysState",
+    "ParamValue",
+    "Event",
     "Decoded",
+    "MAV_RESULT_NAMES",
+    "MAV_SEVERITY_NAMES",
+    "MAV_CMD_NAV_LAND",
+    "MAV_CMD_SET_MESSAGE_INTERVAL",
+    "MAV_LANDED_STATE_ON_GROUND",
+    "MAV_LANDED_STATE_IN_AIR",
+    "ARM_DISARM_FORCE",
+    "result_name",
     "MAV_CMD_COMPONENT_ARM_DISARM",
     "MAV_CMD_DO_SET_MODE",
     "MAV_MODE_FLAG_CUSTOM_MODE_ENABLED",
@@ -46,6 +59,43 @@ MAV_RESULT_TEMPORARILY_REJECTED = 1
 MAV_RESULT_DENIED = 2
 MAV_RESULT_UNSUPPORTED = 3
 MAV_RESULT_FAILED = 4
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_LANDED_STATE_UNDEFINED = 0
+MAV_LANDED_STATE_ON_GROUND = 1
+MAV_LANDED_STATE_IN_AIR = 2
+#: COMMAND_LONG 400 param2 that forces an arm or disarm (PX4 and ArduPilot).
+ARM_DISARM_FORCE = 21196.0
+
+#: MAV_RESULT names (common.xml).
+MAV_RESULT_NAMES = {
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
+    7: "COMMAND_LONG_ONLY",
+    8: "COMMAND_INT_ONLY",
+    9: "COMMAND_UNSUPPORTED_MAV_FRAME",
+}
+#: MAV_SEVERITY names (common.xml), 0 = most severe.
+MAV_SEVERITY_NAMES = (
+    "EMERGENCY",
+    "ALERT",
+    "CRITICAL",
+    "ERROR",
+    "WARNING",
+    "NOTICE",
+    "INFO",
+    "DEBUG",
+)
+
+
+def result_name(result: int) -> str:
+    """MAV_RESULT ``result`` by name (``"RESULT_<n>"`` for an unknown value)."""
+    return MAV_RESULT_NAMES.get(result, f"RESULT_{result}")
 
 
 class AttitudeTargetCmd(NamedTuple):
@@ -188,6 +238,93 @@ class LocalPosition(NamedTuple):
     velocity_o: tuple[float, float, float]
 
 
+class AttitudeQuaternion(NamedTuple):
+    """Vehicle attitude from ATTITUDE_QUATERNION, in the project's frames.
+
+    Attributes
+    ----------
+    time_boot_ms : int
+        Vehicle time stamp [ms].
+    quat_o_flu : tuple of 4 float
+        Attitude, body FLU -> O, scalar first.
+    omega_flu : tuple of 3 float
+        Body rates about FLU axes [rad/s].
+    """
+
+    time_boot_ms: int
+    quat_o_flu: tuple[float, float, float, float]
+    omega_flu: tuple[float, float, float]
+
+
+class StatusText(NamedTuple):
+    """One STATUSTEXT frame (a chunk; :class:`flypend.link.status.StatusJoiner` joins them).
+
+    Attributes
+    ----------
+    severity : int
+        MAV_SEVERITY, 0 (EMERGENCY) .. 7 (DEBUG).
+    text : str
+        This chunk's text (up to 50 characters, NUL padding removed).
+    msg_id : int
+        STATUSTEXT ``id``: 0 = a single-chunk text; otherwise all chunks of one text
+        share it.
+    chunk_seq : int
+        Position of this chunk in its text, from 0.
+    source_system, source_component : int
+        Sender.
+    """
+
+    severity: int
+    text: str
+    msg_id: int
+    chunk_seq: int
+    source_system: int
+    source_component: int
+
+
+class ExtendedSysState(NamedTuple):
+    """EXTENDED_SYS_STATE: ``landed_state`` is MAV_LANDED_STATE (1 on ground, 2 in air, ...)."""
+
+    vtol_state: int
+    landed_state: int
+
+
+class ParamValue(NamedTuple):
+    """PARAM_VALUE: one parameter by name (``value`` as the float the wire carries)."""
+
+    name: str
+    value: float
+    param_type: int
+
+
+class Event(NamedTuple):
+    """An EVENT (id 410, decoded by :mod:`flypend.link.events`; not in pymavlink 2.4.50).
+
+    Attributes
+    ----------
+    event_id : int
+        Event id: component namespace in bits 24-31, the event in bits 0-23.
+    event_time_boot_ms : int
+        Sender's time stamp [ms].
+    sequence : int
+        Event sequence number (wraps at 2^16).
+    log_levels : int
+        External log level in bits 0-3, internal in bits 4-7 (0 = EMERGENCY .. 7 = DEBUG).
+    arguments : bytes
+        The 40 argument bytes, decoded with the event's metadata.
+    source_system, source_component : int
+        Sender.
+    """
+
+    event_id: int
+    event_time_boot_ms: int
+    sequence: int
+    log_levels: int
+    arguments: bytes
+    source_system: int
+    source_component: int
+
+
 Decoded = (
     AttitudeTargetCmd
     | MocapPose
@@ -197,4 +334,9 @@ Decoded = (
     | CommandAck
     | Attitude
     | LocalPosition
+    | AttitudeQuaternion
+    | StatusText
+    | ExtendedSysState
+    | ParamValue
+    | Event
 )
