@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import operator
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
@@ -28,20 +29,23 @@ from .learning import LapLearner
 from .lqr import circle_design, hover_design
 from .modes import Mode, ModeInputs, ModeMachine
 from .nominal import CircleNominal, circle_nominal
-from .observer import Observer, measure
+from .observer import REFUSED_ATTITUDE, REFUSED_POSITION, REINITIALISED, Observer, measure
 from .params import (
     CircleTuning,
+    GateTuning,
     HoverTuning,
     IntegralTuning,
     LearningTuning,
+    LiftoffTuning,
     Limits,
     ModeTuning,
     ObserverTuning,
     PlantModel,
+    ThrustEstimatorTuning,
     Timing,
 )
 
-__all__ = ["ControllerConfig", "PendulumController", "DIAGNOSTIC_KEYS"]
+__all__ = ["ControllerConfig", "PendulumController", "DIAGNOSTIC_KEYS", "REFUSAL_REASONS"]
 
 Scenario = Literal["hover", "circle"]
 Design = Literal["continuous", "discrete"]
@@ -56,6 +60,9 @@ _NESTED = {
     "modes": ModeTuning,
     "integral_tuning": IntegralTuning,
     "learning_tuning": LearningTuning,
+    "thrust_tuning": ThrustEstimatorTuning,
+    "liftoff": LiftoffTuning,
+    "gate": GateTuning,
 }
 
 
@@ -102,6 +109,24 @@ class ControllerConfig:
         acceleration, and the law sees the pendulum from the centre of mass.
     integral_tuning, learning_tuning
         The option groups of :mod:`flypend.controllers.params`.
+    thrust_estimator : bool
+        Beyond the paper (issue 12): estimate the thrust gain k (actual specific thrust
+        over commanded) with a scalar Kalman filter (``thrust_tuning``) in every mode,
+        and command ``a / k_est``; the observer is driven by ``k_est`` times the command,
+        so its latency projection uses the estimate too. Frozen on the ground.
+    hover_thrust : float or None
+        First guess of the commanded specific thrust that hovers the vehicle [m/s^2]
+        (wire hover fraction times full thrust, e.g. from MOT_THST_HOVER or
+        MPC_THR_HOVER): k_est starts at ``g / hover_thrust``. None: k = 1. Used with or
+        without the estimator. Source: assumed.
+    start_on_ground : bool
+        Beyond the paper: the vehicle starts on the ground (a real autopilot): the
+        observer's translation is pinned to the measurement and the estimator frozen
+        until lift-off (``liftoff``). False: in the air, as the co-simulation starts.
+    thrust_tuning, liftoff, gate
+        :class:`~flypend.controllers.params.ThrustEstimatorTuning`,
+        :class:`~flypend.controllers.params.LiftoffTuning` and the motion-capture
+        plausibility gate :class:`~flypend.controllers.params.GateTuning` (always on).
     """
 
     scenario: Scenario = "hover"
@@ -123,9 +148,15 @@ class ControllerConfig:
     mount_model: bool = False
     integral_tuning: IntegralTuning = field(default_factory=IntegralTuning)
     learning_tuning: LearningTuning = field(default_factory=LearningTuning)
+    thrust_estimator: bool = False
+    hover_thrust: float | None = None
+    start_on_ground: bool = False
+    thrust_tuning: ThrustEstimatorTuning = field(default_factory=ThrustEstimatorTuning)
+    liftoff: LiftoffTuning = field(default_factory=LiftoffTuning)
+    gate: GateTuning = field(default_factory=GateTuning)
 
     def __post_init__(self) -> None:
-        for name in ("integral", "learning", "mount_model"):
+        for name in ("integral", "learning", "mount_model", "thrust_estimator", "start_on_ground"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.design not in ("continuous", "discrete"):
@@ -135,6 +166,14 @@ class ControllerConfig:
                 raise ValueError(f"{name} must be a {cls.__name__}")
         if self.scenario not in ("hover", "circle"):
             raise ValueError(f"scenario must be 'hover' or 'circle', got {self.scenario!r}")
+        if self.hover_thrust is not None:
+            _hover_gain(self.hover_thrust, self.plant.g, self.thrust_tuning)  # validates
+        span = self.modes.mocap_timeout + self.timing.command_latency + 2 / self.timing.command_rate
+        if self.observer.max_horizon <= span:
+            raise ValueError(
+                f"observer.max_horizon ({self.observer.max_horizon} s) must exceed "
+                f"modes.mocap_timeout + timing.command_latency + two command periods ({span:g} s)"
+            )
         sp = tuple(self.setpoint)
         if len(sp) != 3 or not all(isinstance(c, (int, float)) and math.isfinite(c) for c in sp):
             raise ValueError(f"setpoint must be 3 finite numbers [m], got {self.setpoint!r}")
@@ -204,6 +243,17 @@ _ERROR_KEYS = ("x_err", "y_err", "z_err", "r_err", "s_err")
 _CIRCLE_KEYS = ("u_err", "v_err", "w_err", "p_err", "q_err")
 _NOMINAL_KEYS = ("nom_x", "nom_y", "nom_z", "nom_r", "nom_s")
 _CMD_KEYS = ("cmd_omega_x", "cmd_omega_y", "cmd_omega_z", "cmd_a")
+REFUSAL_REASONS: tuple[str, ...] = (
+    "stamp_back",
+    "stamp_ahead",
+    "implausible",
+    "position",
+    "attitude",
+)
+"""Why the motion-capture gate refuses a sample (see
+:class:`~flypend.controllers.params.GateTuning`); the diagnostics count each as
+``refused_<reason>``."""
+_GATE_KEYS = tuple(f"refused_{r}" for r in REFUSAL_REASONS)
 DIAGNOSTIC_KEYS: tuple[str, ...] = (
     ("mode", "pendulum_seen", "rejected_samples")
     + tuple(f"est_{n}" for n in layout.STATE_NAMES)
@@ -211,6 +261,8 @@ DIAGNOSTIC_KEYS: tuple[str, ...] = (
     + _CIRCLE_KEYS
     + _NOMINAL_KEYS
     + _CMD_KEYS
+    + ("est_thrust_gain", "est_hover_thrust", "on_ground", "mocap_refused", "gate_reinits")
+    + _GATE_KEYS
 )
 """The keys of :meth:`PendulumController.diagnostics`, always all present (NaN where a
 value does not apply, e.g. the circle errors while hovering)."""
@@ -230,11 +282,32 @@ _D_ERR = slice(DIAGNOSTIC_KEYS.index("x_err"), DIAGNOSTIC_KEYS.index("x_err") + 
 _D_CIRC = slice(DIAGNOSTIC_KEYS.index("u_err"), DIAGNOSTIC_KEYS.index("u_err") + 5)
 _D_NOM = slice(DIAGNOSTIC_KEYS.index("nom_x"), DIAGNOSTIC_KEYS.index("nom_x") + 5)
 _D_CMD = slice(DIAGNOSTIC_KEYS.index("cmd_omega_x"), DIAGNOSTIC_KEYS.index("cmd_omega_x") + 4)
+_D_GAIN = DIAGNOSTIC_KEYS.index("est_thrust_gain")
+_D_HOVER = DIAGNOSTIC_KEYS.index("est_hover_thrust")
+_D_GROUND = DIAGNOSTIC_KEYS.index("on_ground")
+_D_REFUSED = DIAGNOSTIC_KEYS.index("mocap_refused")
+_D_REINITS = DIAGNOSTIC_KEYS.index("gate_reinits")
+_D_REASON = {r: DIAGNOSTIC_KEYS.index(f"refused_{r}") for r in REFUSAL_REASONS}
 assert DIAGNOSTIC_KEYS[_D_EST] == tuple(f"est_{n}" for n in layout.STATE_NAMES)
 assert DIAGNOSTIC_KEYS[_D_ERR] == _ERROR_KEYS and DIAGNOSTIC_KEYS[_D_CIRC] == _CIRCLE_KEYS
 assert DIAGNOSTIC_KEYS[_D_NOM] == _NOMINAL_KEYS and DIAGNOSTIC_KEYS[_D_CMD] == _CMD_KEYS
 _NAN5 = (math.nan,) * 5
+_TWO_PI = 2.0 * math.pi
 _BALANCING, _CIRCLING, _NO_MOCAP = Mode.BALANCING, Mode.CIRCLING, Mode.NO_MOCAP
+
+
+def _hover_gain(hover_thrust: float, g: float, tuning: ThrustEstimatorTuning) -> float:
+    """The thrust gain ``g / hover_thrust`` [-], checked against the estimator's clip."""
+    ok = isinstance(hover_thrust, (int, float)) and not isinstance(hover_thrust, bool)
+    if not (ok and math.isfinite(hover_thrust) and hover_thrust > 0.0):
+        raise ValueError(f"hover_thrust must be a finite number > 0 [m/s^2], got {hover_thrust!r}")
+    k = g / float(hover_thrust)
+    if not tuning.gain_min <= k <= tuning.gain_max:
+        raise ValueError(
+            f"hover_thrust {hover_thrust!r} m/s^2 means a thrust gain g/hover_thrust = {k:.3g}, "
+            f"outside thrust_tuning [gain_min, gain_max] = [{tuning.gain_min}, {tuning.gain_max}]"
+        )
+    return k
 
 
 def _row(design) -> tuple[float, ...]:
@@ -265,6 +338,13 @@ class PendulumController:
     Parameters
     ----------
     config : ControllerConfig
+
+    Attributes
+    ----------
+    events : deque of (float, str)
+        What the controller wants a log to show, oldest first (the latest 256): runs of
+        refused motion-capture samples, re-initialisations, lift-off, a forgotten
+        estimate. Each is (controller time [s], text). A consumer may clear it.
     """
 
     def __init__(self, config: ControllerConfig | None = None) -> None:
@@ -331,6 +411,21 @@ class PendulumController:
             if config.learning and self.circle is not None
             else None
         )
+        tt = config.thrust_tuning
+        self._estimate = config.thrust_estimator
+        self._k_seed = (
+            1.0 if config.hover_thrust is None else _hover_gain(config.hover_thrust, plant.g, tt)
+        )
+        self._p0, self._q, self._r = tt.gain_std**2, tt.gain_noise**2, tt.accel_noise**2
+        self._kmin, self._kmax, self._kgate2 = tt.gain_min, tt.gain_max, tt.gate**2
+        self._settle = config.liftoff.settle_time
+        self._climb = config.liftoff.climb
+        gate = config.gate
+        self._g_lead, self._g_maxp = gate.max_lead, gate.max_position
+        self._g_pj, self._g_v = gate.position_jump, gate.max_speed
+        self._g_aj, self._g_w = gate.attitude_jump, gate.max_rate
+        self._g_n, self._g_report = gate.recover_samples, gate.report_after
+        self.events: deque[tuple[float, str]] = deque(maxlen=256)
         self.reset()
 
     # -- Controller protocol -----------------------------------------------------------
@@ -354,6 +449,86 @@ class PendulumController:
         self._dv[_D_MODE] = float(Mode.WAITING)
         self._dv[_D_SEEN] = 0.0
         self._dv[_D_REJ] = 0.0
+        # thrust gain, motion-capture gate, ground
+        self._k = self._k_seed
+        self._kp = self._p0
+        self._learn_from = -math.inf
+        self._t_step = -math.inf
+        self._stamp_offset = 0.0
+        self._cands: list[tuple[float, tuple[float, ...], bool]] = []
+        self._run = 0
+        self._reinits = 0
+        self._on_ground = False
+        self.set_on_ground(self.config.start_on_ground)
+        self.events.clear()
+        dv = self._dv
+        dv[_D_GAIN] = self._k
+        dv[_D_HOVER] = self._g / self._k
+        dv[_D_REFUSED] = dv[_D_REINITS] = 0.0
+        for i in _D_REASON.values():
+            dv[i] = 0.0
+
+    # -- thrust gain, ground, gate: the API beyond the paper ------------------------------
+    def set_hover_thrust(self, hover_thrust: float) -> None:
+        """Seed the thrust estimate: ``hover_thrust`` is the commanded specific thrust
+        [m/s^2] that hovers the vehicle (the autopilot's hover throttle, MOT_THST_HOVER or
+        MPC_THR_HOVER, times the full thrust the commands are scaled with).
+
+        The thrust gain becomes ``g / hover_thrust`` with the initial uncertainty
+        ``thrust_tuning.gain_std``; kept across :meth:`reset`. Without the estimator
+        (``thrust_estimator = False``) the gain stays there.
+
+        Raises
+        ------
+        ValueError
+            If not finite and > 0, or if the gain leaves [gain_min, gain_max].
+        """
+        self._k_seed = self._k = _hover_gain(hover_thrust, self._g, self.config.thrust_tuning)
+        self._kp = self._p0
+        self._dv[_D_GAIN] = self._k
+        self._dv[_D_HOVER] = self._g / self._k
+
+    @property
+    def thrust_gain(self) -> float:
+        """The estimated thrust gain k [-]: actual specific thrust over commanded."""
+        return self._k
+
+    @property
+    def hover_thrust(self) -> float:
+        """The commanded specific thrust that hovers the vehicle, ``g / k`` [m/s^2]."""
+        return self._g / self._k
+
+    @property
+    def on_ground(self) -> bool:
+        """True until lift-off is detected (see :meth:`set_on_ground`)."""
+        return self._on_ground
+
+    def set_on_ground(self, on_ground: bool = True) -> None:
+        """Declare the vehicle on the ground (True) or flying (False).
+
+        On the ground the observer's translation is pinned to the measured position
+        with zero velocity and the thrust estimator is frozen. Lift-off is detected by
+        itself (``liftoff``): a command above hover thrust sent on the ground, and a
+        measured climb of ``liftoff.climb`` above the lowest height measured there (or
+        a fall of as much below the first). :meth:`reset` calls it with
+        ``config.start_on_ground``.
+        """
+        self._on_ground = bool(on_ground)
+        self.observer.hold = self._on_ground
+        self._z_first = self._z_rest = math.nan
+        self._pushed = False
+        self._dv[_D_GROUND] = 1.0 if self._on_ground else 0.0
+
+    def refusals(self) -> dict[str, int]:
+        """Motion-capture samples refused so far, by reason (:data:`REFUSAL_REASONS`)."""
+        return {r: int(self._dv[i]) for r, i in _D_REASON.items()}
+
+    def _now(self) -> float:
+        ts = self._t_step
+        return ts if ts > -math.inf else self._last_sample
+
+    def _event(self, t: float, text: str) -> None:
+        self.events.append((t, text))
 
     def observe(self, sample: MocapSample) -> None:
         """Take one motion-capture sample (frame O, quaternion body to O, w first).
@@ -374,15 +549,159 @@ class PendulumController:
         ):
             self._dv[_D_REJ] += 1.0
             return
+        t += self._stamp_offset
+        mp = self._g_maxp
+        if not (abs(p[0]) <= mp and abs(p[1]) <= mp and abs(p[2]) <= mp):
+            self._refuse("implausible", t, None, False)
+            return
         meas, seen = measure(p, q, sample.marker, self._meas_plant, self._marker_tolerance)
         obs = self.observer
-        if obs.t is not None and t <= obs.t:
-            return  # a duplicate, or older than the estimate (out of order): dropped
-        obs.update(t, meas, seen)
+        t_obs = obs.t
+        if t_obs is not None and t <= t_obs:
+            if t != self._last_sample:  # (a duplicate is dropped silently)
+                self._refuse("stamp_back", t, meas, seen)
+            return
+        ts = self._t_step
+        clock = ts if t_obs is None or ts > t_obs else t_obs
+        if clock > -math.inf and t - clock > self._g_lead:
+            self._refuse("stamp_ahead", t, meas, seen)
+            return
+        if t < ts - self._mocap_timeout:
+            self._refuse("stamp_back", t, meas, seen)
+            return
+        if t_obs is None:
+            res = obs.update(t, meas, seen)
+        else:
+            gap = t - self._last_sample
+            res = obs.update(
+                t, meas, seen, (self._g_pj + self._g_v * gap, self._g_aj + self._g_w * gap)
+            )
+            if res == REFUSED_POSITION or res == REFUSED_ATTITUDE:
+                self._refuse("position" if res == REFUSED_POSITION else "attitude", t, meas, seen)
+                return
+        if self._run:
+            self._accept_again(t)
         self._meas, self._seen = meas, seen
         self._last_sample = t
         if seen:
             self._last_seen = t
+        if res == REINITIALISED:
+            self._event(t, "observer: re-initialised from a sample beyond its horizon")
+            self._learn_from = t + self._settle
+        if self._on_ground:
+            self._ground_check(t, meas[2])
+        elif self._estimate and t >= self._learn_from:
+            self._learn_thrust()
+
+    def _learn_thrust(self) -> None:
+        """One scalar Kalman update of the thrust gain from the latest observer update:
+        the vertical-velocity correction per second is the vertical acceleration the
+        model missed, ``H (k - k_est)`` with ``H`` the acting commanded thrust times
+        ``cos(beta) cos(gamma)``."""
+        obs = self.observer
+        dt = obs.dt_update
+        if not 0.0 < dt <= self._mocap_timeout:
+            return
+        x = obs._x
+        k = self._k
+        h = obs._ua[3] / k * math.cos(x[I_BETA]) * math.cos(x[I_GAMMA])
+        p = self._kp + self._q * dt
+        y = obs.dvz / dt
+        s = h * h * p + self._r
+        if y * y > self._kgate2 * s:  # an outlier (or a transient): not learned from
+            self._kp = p
+            return
+        kg = p * h / s
+        k += kg * y
+        self._k = self._kmax if k > self._kmax else (self._kmin if k < self._kmin else k)
+        self._kp = (1.0 - kg * h) * p
+
+    def _ground_check(self, t: float, z: float) -> None:
+        """Lift-off detection on an accepted sample at height ``z`` [m]."""
+        if self._z_first != self._z_first:  # the first sample on the ground
+            self._z_first = self._z_rest = z
+            return
+        if z < self._z_rest:
+            self._z_rest = z
+        climbed = self._pushed and z - self._z_rest > self._climb
+        if climbed or z < self._z_first - self._climb:
+            self.set_on_ground(False)
+            self._learn_from = t + self._settle
+            how = "climbed" if climbed else "fell"
+            self._event(t, f"lift-off: {how} to z = {z:.3f} m (rest {self._z_rest:.3f} m)")
+
+    def _refuse(self, reason: str, t: float, meas: tuple[float, ...] | None, seen: bool) -> None:
+        """Count a refused sample (stamp ``t`` [s] on the controller's clock); a run of
+        ``recover_samples`` consistent ones re-initialises the estimate from them."""
+        dv = self._dv
+        dv[_D_REASON[reason]] += 1.0
+        dv[_D_REFUSED] += 1.0
+        self._run += 1
+        if self._run == self._g_report:
+            self._event(
+                self._now(),
+                f"mocap gate: refusing samples ({reason}; stamp {t:.6g} s on the "
+                f"controller's clock, {self._now():.6g} s)",
+            )
+        if meas is None:  # implausible: never the start of a new feed
+            return
+        cands = self._cands
+        if cands:
+            tc, mc, _ = cands[-1]
+            dt = t - tc
+            lp = self._g_pj + self._g_v * dt
+            la = self._g_aj + self._g_w * dt
+            da = meas[3] - mc[3]
+            da = abs(da - _TWO_PI * round(da / _TWO_PI))
+            if not (
+                0.0 < dt <= self._g_lead
+                and abs(meas[0] - mc[0]) <= lp
+                and abs(meas[1] - mc[1]) <= lp
+                and abs(meas[2] - mc[2]) <= lp
+                and da <= la
+                and abs(meas[4] - mc[4]) <= la
+                and abs(meas[5] - mc[5]) <= la
+            ):
+                cands.clear()
+        cands.append((t, meas, seen))
+        if len(cands) >= self._g_n:
+            self._reinit()
+
+    def _reinit(self) -> None:
+        """The feed really jumped: restart the estimate from the consistent refused
+        samples (velocity from the first and the last), and if their stamps left the
+        controller's clock, shift this and every later stamp onto it."""
+        cands = self._cands
+        t_last, m_last, seen = cands[-1]
+        t_first, m_first, _ = cands[0]
+        ts = self._t_step
+        shift = 0.0
+        if ts > -math.inf and not (ts - self._mocap_timeout <= t_last <= ts + self._g_lead):
+            shift = ts - t_last
+            self._stamp_offset += shift
+        span = t_last - t_first
+        vel = tuple((m_last[i] - m_first[i]) / span for i in range(3))
+        t = t_last + shift
+        self.observer.initialise(t, m_last, seen, vel)  # type: ignore[arg-type]
+        self._meas, self._seen = m_last, seen
+        self._last_sample = t
+        if seen:
+            self._last_seen = t
+        self._learn_from = t + self._settle
+        self._reinits += 1
+        self._dv[_D_REINITS] = float(self._reinits)
+        n, self._run = self._run, 0
+        cands.clear()
+        text = f"mocap gate: estimate re-initialised from {self._g_n} consistent samples"
+        if shift:
+            text += f", their stamps shifted by {shift:+.6g} s onto the controller's clock"
+        self._event(t, f"{text} ({n} refused)")
+
+    def _accept_again(self, t: float) -> None:
+        if self._run >= self._g_report:
+            self._event(t, f"mocap gate: accepting samples again after {self._run} refused")
+        self._run = 0
+        self._cands.clear()
 
     @property
     def mode(self) -> Mode:
@@ -402,14 +721,22 @@ class PendulumController:
         g = self._g
         obs = self.observer
         dv = self._dv
-        if obs.t is None:  # nothing measured yet: level, hover thrust
-            cmd = (0.0, 0.0, 0.0, g)
-            obs.record_command(t + self._latency, cmd)
+        kk = self._k
+        if obs.t is not None and t - obs.t > self._mocap_timeout:
+            jump = t - obs.t  # no samples: dead-reckon, boundedly
+            obs.predict(t - self._mocap_timeout)
+            if obs.t is None:  # beyond the observer's horizon: it forgot the estimate
+                self._event(t, f"observer: estimate forgotten, {jump:.6g} s without a sample")
+        if obs.t is None:  # nothing measured yet: zero rates, hover thrust
+            a = g if kk == 1.0 else g / kk
+            obs.record_command(t + self._latency, (0.0, 0.0, 0.0, a * kk))
+            cmd = (0.0, 0.0, 0.0, a)
             dv[_D_CMD] = cmd
+            dv[_D_GAIN] = kk
+            dv[_D_HOVER] = g / kk
+            self._t_step = t
             return Command(*cmd)
         t_act = t + self._latency
-        if t - obs.t > self._mocap_timeout:  # no samples: dead-reckon, boundedly
-            obs.predict(t - self._mocap_timeout)
         if self._need_input:  # the acting (lagged) inputs too
             xs, ua = obs.project_with_input(t_act)
             if self._mount_d:
@@ -475,9 +802,17 @@ class PendulumController:
         wx = mx if wx > mx else (-mx if wx < -mx else wx)
         wy = mx if wy > mx else (-mx if wy < -mx else wy)
         wz = mz if wz > mz else (-mz if wz < -mz else wz)
+        if self._on_ground and a >= g:
+            self._pushed = True
+        if kk != 1.0:  # the law's specific thrust, in the vehicle's command units
+            a = a / kk
         a = a_max if a > a_max else (a_min if a < a_min else a)
         cmd = (wx, wy, wz, a)
-        obs.record_command(t_act, cmd)
+        # the observer is driven by the thrust the estimate says acts
+        obs.record_command(t_act, cmd if kk == 1.0 else (wx, wy, wz, a * kk))
+        self._t_step = t
+        dv[_D_GAIN] = kk
+        dv[_D_HOVER] = g / kk
         dv[_D_MODE] = float(int(mode))
         dv[_D_SEEN] = 1.0 if seen else 0.0
         dv[_D_EST] = xs
@@ -638,8 +973,13 @@ class PendulumController:
         ``est_<name>`` the projected estimate used by the law (at t + latency); ``*_err``
         the errors from the nominal (the paper's r~, s~, x~, y~; on the circle also p~,
         q~, u~, v~, w~); ``nom_*`` the nominal vehicle position and pendulum offset in O;
-        ``cmd_*`` the command sent. A new dict on every call (the values are kept in a
-        list in key order, so :meth:`step` does not build one).
+        ``cmd_*`` the command sent. Beyond the paper: ``est_thrust_gain`` the thrust
+        gain k (actual over commanded specific thrust) and ``est_hover_thrust`` = g / k
+        [m/s^2], the commanded thrust that hovers; ``on_ground`` 1.0 until lift-off;
+        ``mocap_refused`` the samples the plausibility gate refused and
+        ``refused_<reason>`` per reason (:data:`REFUSAL_REASONS`); ``gate_reinits`` the
+        re-initialisations from a feed that jumped. A new dict on every call (the values
+        are kept in a list in key order, so :meth:`step` does not build one).
         """
         return dict(zip(DIAGNOSTIC_KEYS, self._dv, strict=True))
 

@@ -20,6 +20,12 @@ first valid marker with zero rates.
 
 :meth:`Observer.project` returns the estimate projected to a later time with the inputs
 already sent: that is the latency compensation.
+
+Bounded work (beyond the paper): no call propagates over more than
+``ObserverTuning.max_horizon``. A sample further after the estimate re-initialises it,
+a prediction further ahead forgets it, a projection further ahead raises
+:class:`HorizonError`. With :attr:`Observer.hold` (a vehicle on the ground) the
+translation is pinned to the measured position with zero velocity.
 """
 
 from __future__ import annotations
@@ -47,7 +53,16 @@ except ImportError:  # pragma: no cover - installs without a C compiler
 #: the environment variable ``FLYPEND_NO_C_KERNELS`` is unset or empty.
 COMPILED: bool = _c_propagate is not None and not os.environ.get("FLYPEND_NO_C_KERNELS")
 
-__all__ = ["COMPILED", "Observer", "measure", "kalman_gain", "observer_gains"]
+__all__ = ["COMPILED", "HorizonError", "Observer", "measure", "kalman_gain", "observer_gains"]
+
+#: ``Observer.update`` results: corrected, refused for a position or an attitude jump,
+#: re-initialised from the sample (it came more than ``max_horizon`` after the estimate).
+ACCEPTED, REFUSED_POSITION, REFUSED_ATTITUDE, REINITIALISED = 0, 1, 2, 3
+
+
+class HorizonError(ValueError):
+    """A propagation or projection was asked to span more than ``max_horizon``."""
+
 
 _MEAS = layout.index(layout.MEASURED_NAMES)
 _VEHICLE = layout.index(("x", "y", "z", "vx", "vy", "vz", "alpha", "beta", "gamma"))
@@ -55,6 +70,7 @@ _VEHICLE_MEAS = layout.index(("x", "y", "z", "alpha", "beta", "gamma"))
 _PEND = (layout.I_R, layout.I_S, layout.I_RD, layout.I_SD)
 _I_R, _I_S, _I_RD, _I_SD = _PEND
 _I_X, _I_Y, _I_Z = layout.I_X, layout.I_Y, layout.I_Z
+_I_VX, _I_VY, _I_VZ = layout.I_VX, layout.I_VY, layout.I_VZ
 _I_ALPHA, _I_BETA, _I_GAMMA = layout.I_ALPHA, layout.I_BETA, layout.I_GAMMA
 _J_ALPHA = layout.MEASURED_NAMES.index("alpha")
 _J_R = layout.MEASURED_NAMES.index("r")
@@ -213,6 +229,17 @@ class Observer:
     ----------
     compiled : bool
         Whether the C kernels propagate and correct.
+    max_horizon : float
+        ``tuning.max_horizon`` [s]: the largest span of one propagation.
+    hold : bool
+        True while the vehicle sits on the ground: position pinned to the last
+        measurement, velocity zero (set by the controller; False by default).
+    dvz : float
+        The vertical-velocity correction of the latest :meth:`update` [m/s] (0 after an
+        initialisation).
+    dt_update : float
+        Time from the previous estimate to the latest update [s] (0 after an
+        initialisation).
     """
 
     def __init__(
@@ -241,6 +268,8 @@ class Observer:
         self.max_substep = float(max_substep)
         if not (math.isfinite(self.max_substep) and self.max_substep > 0.0):
             raise ValueError(f"max_substep must be > 0 s, got {max_substep!r}")
+        self.max_horizon = float(tuning.max_horizon)
+        self.hold = False
         self.gain, self.gain_vehicle = observer_gains(plant, timing, tuning)
         if self.compiled:
             self._correct = _c_correct
@@ -267,6 +296,16 @@ class Observer:
         self._hist_t.clear()
         self._hist_u.clear()
         self._ua = list(self._hover_inputs)  # input acting at self.t
+        self.dvz = 0.0
+        self.dt_update = 0.0
+
+    def forget(self) -> None:
+        """Forget the estimate (as before the first sample) but keep the command history."""
+        self._x = [0.0] * layout.N_STATES
+        self.t = None
+        self.pendulum_valid = False
+        self.dvz = 0.0
+        self.dt_update = 0.0
 
     @property
     def x(self) -> np.ndarray:
@@ -286,7 +325,8 @@ class Observer:
         ht.append(float(t_apply))
         self._hist_u.append(tuple(map(float, inputs)))  # type: ignore[arg-type]
         if len(ht) > 256:  # keep what the estimate time can still need
-            keep = max(0, bisect_right(ht, self.t if self.t is not None else -math.inf) - 2)
+            # (no estimate yet: the first sample can only need the latest commands)
+            keep = len(ht) - 2 if self.t is None else max(0, bisect_right(ht, self.t) - 2)
             del ht[:keep]
             del self._hist_u[:keep]
 
@@ -300,7 +340,17 @@ class Observer:
         self, xs: list[float], ua: list[float], t0: float, t1: float, pend: bool
     ) -> tuple[list[float], list[float]]:
         """Integrate from t0 to t1: :meth:`_propagate_python`, in C (``_kernels.propagate``,
-        the same floats) when :attr:`compiled`."""
+        the same floats) when :attr:`compiled`.
+
+        Raises
+        ------
+        HorizonError
+            If ``t1 - t0`` exceeds :attr:`max_horizon` (no substep is run).
+        """
+        if t1 - t0 > self.max_horizon:
+            raise HorizonError(
+                f"propagation over {t1 - t0:g} s exceeds max_horizon = {self.max_horizon:g} s"
+            )
         if not self.compiled:
             return self._propagate_python(xs, ua, t0, t1, pend)
         d, itau = self._mount
@@ -420,24 +470,72 @@ class Observer:
         except _FALLEN:
             pend = False
             xs, ua = self._propagate(xs, self._ua, self.t, t, False)
+        if self.hold:  # on the ground: the vehicle does not move
+            x0 = self._x
+            xs[_I_X], xs[_I_Y], xs[_I_Z] = x0[_I_X], x0[_I_Y], x0[_I_Z]
+            xs[_I_VX] = xs[_I_VY] = xs[_I_VZ] = 0.0
         return xs, ua, pend
 
-    def update(self, t: float, meas: tuple[float, ...], pendulum_seen: bool) -> None:
-        """Predict to sample time ``t`` [s] and correct with ``meas`` (see :func:`measure`)."""
+    def initialise(
+        self,
+        t: float,
+        meas: tuple[float, ...],
+        pendulum_seen: bool,
+        velocity: tuple[float, float, float] | None = None,
+    ) -> None:
+        """Start the estimate at time ``t`` [s] from ``meas`` (see :func:`measure`).
+
+        Rates zero, the vehicle's velocity ``velocity`` in O [m/s] (zero if None); the
+        command history is kept. The first :meth:`update` does this.
+        """
+        x = [0.0] * layout.N_STATES
+        for j in range(len(_VEHICLE_MEAS)):
+            x[_MEAS[j]] = meas[j]
+        if pendulum_seen:
+            x[_I_R], x[_I_S] = meas[_J_R], meas[_J_S]
+        if velocity is not None and not self.hold:
+            x[_I_VX], x[_I_VY], x[_I_VZ] = (float(v) for v in velocity)
+        self._x = _wrap_alpha(x)
+        self.pendulum_valid = pendulum_seen
+        self.t = float(t)
+        self._ua = list(self.input_at(self.t)) if self._hist_t else list(self._hover_inputs)
+        self.dvz = 0.0
+        self.dt_update = 0.0
+
+    def update(
+        self,
+        t: float,
+        meas: tuple[float, ...],
+        pendulum_seen: bool,
+        limits: tuple[float, float] | None = None,
+    ) -> int:
+        """Predict to sample time ``t`` [s] and correct with ``meas`` (see :func:`measure`).
+
+        Parameters
+        ----------
+        limits : (float, float) or None
+            Largest innovation accepted in each position coordinate [m] and in each
+            Euler angle [rad]; beyond it the sample is refused and nothing changes.
+            None: no limit.
+
+        Returns
+        -------
+        int
+            :data:`ACCEPTED` (also for the first sample, and for an out-of-order one,
+            which is dropped), :data:`REFUSED_POSITION`, :data:`REFUSED_ATTITUDE`, or
+            :data:`REINITIALISED` when ``t`` is more than :attr:`max_horizon` after the
+            estimate (the estimate restarts from ``meas``).
+        """
         if self.t is None:
-            x = [0.0] * layout.N_STATES
-            for j in range(len(_VEHICLE_MEAS)):
-                x[_MEAS[j]] = meas[j]
-            if pendulum_seen:
-                x[_I_R], x[_I_S] = meas[_J_R], meas[_J_S]
-            self._x = x
-            self.pendulum_valid = pendulum_seen
-            self.t = float(t)
-            return
+            self.initialise(t, meas, pendulum_seen)
+            return ACCEPTED
         if t < self.t:
-            return  # out-of-order sample: older than the estimate, drop it
+            return ACCEPTED  # out-of-order sample: older than the estimate, drop it
         t = float(t)
-        xs, self._ua, pend = self._advance(t)
+        if t - self.t > self.max_horizon:
+            self.initialise(t, meas, pendulum_seen)
+            return REINITIALISED
+        xs, ua, pend = self._advance(t)
         full = pendulum_seen and pend
         # innovation of (x, y, z, alpha, beta, gamma[, r, s]); alpha wrapped to [-pi, pi]
         ia = meas[_J_ALPHA] - xs[_I_ALPHA]
@@ -451,6 +549,14 @@ class Observer:
             meas[4] - xs[_I_BETA],
             meas[5] - xs[_I_GAMMA],
         ]
+        if limits is not None:
+            lp, la = limits
+            if not (abs(innov[0]) <= lp and abs(innov[1]) <= lp and abs(innov[2]) <= lp):
+                return REFUSED_POSITION
+            if not (abs(ia) <= la and abs(innov[4]) <= la and abs(innov[5]) <= la):
+                return REFUSED_ATTITUDE
+        self._ua = ua
+        vz_pred = xs[_I_VZ]
         if full:
             innov.append(meas[_J_R] - xs[_I_R])
             innov.append(meas[_J_S] - xs[_I_S])
@@ -463,9 +569,15 @@ class Observer:
             elif not pend:
                 xs[_I_R] = xs[_I_S] = xs[_I_RD] = xs[_I_SD] = 0.0
             # else: marker missed once, keep the propagated pendulum estimate
+        self.dvz = xs[_I_VZ] - vz_pred
+        self.dt_update = t - self.t
+        if self.hold:  # on the ground: translation pinned to the measurement
+            xs[_I_X], xs[_I_Y], xs[_I_Z] = meas[0], meas[1], meas[2]
+            xs[_I_VX] = xs[_I_VY] = xs[_I_VZ] = 0.0
         self.pendulum_valid = pendulum_seen or pend
         self._x = _wrap_alpha(xs)
         self.t = t
+        return ACCEPTED
 
     def predict(self, t: float) -> None:
         """Advance the estimate to time ``t`` [s] with the recorded inputs and no
@@ -474,11 +586,15 @@ class Observer:
         Later projections then start from ``t``, so their cost and the command history
         stay bounded however long the samples are missing. Samples older than ``t``
         are dropped as out of order. Does nothing before the first sample or if ``t``
-        is not after :attr:`t`.
+        is not after :attr:`t`. More than :attr:`max_horizon` ahead it forgets the
+        estimate instead (:meth:`forget`: dead reckoning that long means nothing).
         """
         if self.t is None or not t > self.t:
             return
         t = float(t)
+        if t - self.t > self.max_horizon:
+            self.forget()
+            return
         xs, self._ua, self.pendulum_valid = self._advance(t)
         self._x = _wrap_alpha(xs)
         self.t = t
@@ -492,7 +608,14 @@ class Observer:
 
     def project_with_input(self, t: float) -> tuple[list[float], list[float]]:
         """:meth:`project` and the (lagged) input acting at ``t``: (omega_x, omega_y,
-        omega_z, a) as the on-board loops have followed the commands."""
+        omega_z, a) as the on-board loops have followed the commands.
+
+        Raises
+        ------
+        ValueError
+            Before the first sample; :class:`HorizonError` if ``t`` is more than
+            :attr:`max_horizon` after the estimate.
+        """
         if self.t is None:
             raise ValueError("observer has no sample yet")
         if t <= self.t:

@@ -25,6 +25,9 @@ __all__ = [
     "ModeTuning",
     "IntegralTuning",
     "LearningTuning",
+    "ThrustEstimatorTuning",
+    "LiftoffTuning",
+    "GateTuning",
 ]
 
 
@@ -183,6 +186,12 @@ class ObserverTuning:
         Motion-capture attitude noise, standard deviation [rad]. Source: assumed.
     pendulum_noise : float
         Noise of r and s derived from the marker, standard deviation [m]. Source: assumed.
+    max_horizon : float
+        Largest span one propagation may cover [s] (bounded work per call): a sample
+        further than this after the estimate re-initialises it, a prediction further
+        ahead forgets the estimate, a projection further ahead is an error. Must exceed
+        ``ModeTuning.mocap_timeout + Timing.command_latency`` plus two command periods.
+        Source: assumed (normal spans are below 0.15 s).
     """
 
     accel_noise: float = 1.0
@@ -191,9 +200,11 @@ class ObserverTuning:
     position_noise: float = 1e-3
     angle_noise: float = 5e-3
     pendulum_noise: float = 2e-3
+    max_horizon: float = 1.0
 
     def __post_init__(self) -> None:
         for name in (
+            "max_horizon",
             "accel_noise",
             "rate_noise",
             "pendulum_accel_noise",
@@ -392,3 +403,139 @@ class LearningTuning:
             raise ValueError(f"skip_laps must be an int, got {self.skip_laps!r}")
         if self.skip_laps < 0:
             raise ValueError(f"skip_laps must be >= 0, got {self.skip_laps!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class ThrustEstimatorTuning:
+    """The hover-thrust estimator (option ``thrust_estimator``; beyond the paper, in the
+    spirit of PX4's mc_hover_thrust_estimator): a scalar Kalman filter on the thrust
+    gain k = actual specific thrust / commanded specific thrust.
+
+    Its measurement is the observer's vertical-velocity correction per unit time (the
+    vertical acceleration the model missed), ``H (k - k_est)`` with ``H`` the acting
+    commanded thrust times ``cos(beta) cos(gamma)``.
+
+    Attributes
+    ----------
+    gain_std : float
+        Initial standard deviation of k [-], also after :meth:`set_hover_thrust`.
+        Source: assumed (issue 12: a --full-thrust guess within 0.7x..1.3x).
+    gain_noise : float
+        Random walk of k [1/sqrt(s)] (battery sag, air density): keeps the filter
+        learning. Source: assumed.
+    accel_noise : float
+        Standard deviation of one measurement at the mocap rate [m/s^2]. Source: assumed
+        (about the observer's own innovation noise: 4.5 (1/s) x 1 mm / 5 ms).
+    gain_min, gain_max : float
+        The estimate is clipped to [gain_min, gain_max] [-] (anti-windup). Source: assumed.
+    gate : float
+        Measurements beyond ``gate`` standard deviations of the predicted innovation
+        are ignored [-]. Source: assumed (PX4 HTE_ACC_GATE is 3).
+    """
+
+    gain_std: float = 0.3
+    gain_noise: float = 0.005
+    accel_noise: float = 1.0
+    gain_min: float = 0.5
+    gain_max: float = 2.0
+    gate: float = 3.0
+
+    def __post_init__(self) -> None:
+        _positive("gain_std", self.gain_std)
+        _nonnegative("gain_noise", self.gain_noise)
+        _positive("accel_noise", self.accel_noise)
+        _positive("gain_min", self.gain_min)
+        _positive("gain_max", self.gain_max)
+        _positive("gate", self.gate)
+        if not self.gain_min < 1.0 < self.gain_max:
+            raise ValueError(
+                f"gain_min < 1 < gain_max required, got {self.gain_min}, {self.gain_max}"
+            )
+
+
+@dataclass(frozen=True, slots=True)
+class LiftoffTuning:
+    """Lift-off detection for a vehicle that starts on the ground
+    (``ControllerConfig.start_on_ground``; beyond the paper).
+
+    On the ground the observer's translation is pinned to the measurement (velocity 0)
+    and the thrust estimator is frozen. Lift-off: a command above hover thrust has been
+    sent on the ground and the measured height rose ``climb`` above the lowest height
+    measured there (or fell ``climb`` below it: only a flying vehicle can).
+
+    Attributes
+    ----------
+    climb : float
+        Height change that proves flight [m]. Source: assumed.
+    settle_time : float
+        The thrust estimator waits this long after lift-off or a re-initialisation of
+        the estimate before it learns [s]. Source: assumed.
+    """
+
+    climb: float = 0.03
+    settle_time: float = 0.3
+
+    def __post_init__(self) -> None:
+        _positive("climb", self.climb)
+        _nonnegative("settle_time", self.settle_time)
+
+
+@dataclass(frozen=True, slots=True)
+class GateTuning:
+    """Plausibility gate on motion-capture samples (beyond the paper; issue 15).
+
+    A sample is refused when its stamp is not newer than the estimate or older than
+    the latest step time minus ``ModeTuning.mocap_timeout`` (``stamp_back``), more than
+    ``max_lead`` after the controller's clock (``stamp_ahead``), its position is beyond
+    ``max_position`` (``implausible``), or it jumps from the predicted estimate by more
+    than ``position_jump + max_speed * gap`` (``position``) or ``attitude_jump +
+    max_rate * gap`` in an Euler angle (``attitude``), with ``gap`` the time since the
+    last accepted sample. ``recover_samples`` refused samples in a row that agree with
+    each other by the same bounds (a feed that really jumped) re-initialise the estimate
+    from them, shifting later stamps onto the controller's clock if theirs left it.
+
+    Attributes
+    ----------
+    max_lead : float
+        Largest stamp ahead of the controller's clock (latest step or sample) [s].
+        Source: assumed (five command periods).
+    max_position : float
+        Largest plausible |x|, |y|, |z| in O [m]. Source: assumed.
+    position_jump : float
+        Position innovation allowed at zero gap [m]. Source: assumed.
+    max_speed : float
+        Growth of the position bound with the gap [m/s]. Source: assumed.
+    attitude_jump : float
+        Euler-angle innovation allowed at zero gap [rad]. Source: assumed.
+    max_rate : float
+        Growth of the attitude bound with the gap [rad/s]. Source: assumed.
+    recover_samples : int
+        Consistent refused samples in a row that re-initialise the estimate [-].
+        Source: assumed (50 ms at 200 Hz, below the 0.1 s mocap timeout).
+    report_after : int
+        Refusals in a row that make an event [-]. Source: assumed.
+    """
+
+    max_lead: float = 0.1
+    max_position: float = 1.0e4
+    position_jump: float = 0.3
+    max_speed: float = 10.0
+    attitude_jump: float = 0.5
+    max_rate: float = 20.0
+    recover_samples: int = 10
+    report_after: int = 3
+
+    def __post_init__(self) -> None:
+        for name in (
+            "max_lead",
+            "max_position",
+            "position_jump",
+            "max_speed",
+            "attitude_jump",
+            "max_rate",
+        ):
+            _positive(name, getattr(self, name))
+        for name in ("recover_samples", "report_after"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
