@@ -38,7 +38,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal, TextIO
 
 from flypend.controllers.controller import DIAGNOSTIC_KEYS, PendulumController
@@ -85,6 +85,8 @@ HOVER_PARAMS = {"ardupilot": "MOT_THST_HOVER", "px4": "MPC_THR_HOVER"}
 #: Largest step of a lockstep barrier over the last one [s] (assumed); larger ones
 #: (e.g. ts1 = 2**63-1) are refused and counted.
 MAX_BARRIER_STEP_S = 1.0
+#: How long to wait for the hover-throttle parameter after the first heartbeat [s].
+PARAM_WAIT_S = 2.0
 
 #: Flight results and the exit code of ``flypend control`` for each.
 EXIT_CODES: dict[str, int] = {
@@ -515,6 +517,7 @@ class ControlClient:
         self._last_hb_local = -math.inf
         self._last_hb_seen = -math.inf
         self._handshake_end = math.inf
+        self._first_hb_local = math.inf
         self.ticks = 0
         self.first_tick_g = math.nan
         self.max_tick_late_s = 0.0
@@ -586,6 +589,8 @@ class ControlClient:
         h = m.get_header()
         if h.srcSystem != self.options.vehicle_system or m.tc1 != 0:
             return
+        if self.ground.vehicle_heartbeat is not None and not self.lockstep:
+            return  # a time-sync request of an autopilot (ArduPilot sends them), no barrier
         t = m.ts1 * 1e-9
         last = self._barriers[idx]
         if last > -math.inf and not (t <= last + MAX_BARRIER_STEP_S):
@@ -636,12 +641,14 @@ class ControlClient:
         self._report(g)
 
     def _report(self, g: float) -> None:
-        if self.hover_thrust is None and self.offboard_at is None:
-            self._seed_hover()
         ev = self.ground.events
         for _t, text in ev[self._printed_ground :]:
             self._say(f"vehicle link: {text}")
         self._printed_ground = len(ev)
+        cev = getattr(self.controller, "events", None)
+        while cev:
+            _t, text = cev.popleft()
+            self._say(f"controller: {text}")
         mode = self.controller.mode.name
         if not self._modes_seen or self._modes_seen[-1] != mode:
             self._modes_seen.append(mode)
@@ -651,7 +658,7 @@ class ControlClient:
             if self.offboard_at is None:
                 self.offboard_at = g
                 self._say(f"in offboard; flying {self.sc.name} for {self.duration_s:g} s")
-        elif self.offboard_at is not None and not self.left_offboard:
+        elif self.offboard_at is not None and not self.left_offboard and not self.exit_steps:
             self.left_offboard = True
             self._say("the vehicle left offboard; stopping")
 
@@ -778,6 +785,7 @@ class ControlClient:
             if hb is not None:
                 if self.autopilot is None:
                     self.ground.offboard_mode = self._offboard_mode(hb.autopilot)
+                    self._first_hb_local = now
                     next_req = now
                 if now >= next_req:  # until the answers come
                     self._request_streams()
@@ -790,9 +798,13 @@ class ControlClient:
                 self.lockstep = mode == "on" or (
                     mode == "auto" and bool(hb.base_mode & MAV_MODE_FLAG_HIL_ENABLED)
                 )
+                params_done = (
+                    HOVER_PARAMS[self.autopilot] in self.ground.params
+                    or now - self._first_hb_local > PARAM_WAIT_S
+                )
                 if self.lockstep and max(self._barriers) > -math.inf:
                     break
-                if not self.lockstep and self.clock.ready:
+                if not self.lockstep and self.clock.ready and params_done:
                     break
             if now > end:
                 if hb is None:
@@ -813,6 +825,7 @@ class ControlClient:
                 raise ClientError(f"no {missing} from the vehicle within {self.options.wait_s:g} s")
             self._drain(q, 0.05)
         self._handshake_end = time.monotonic() + self.options.wait_s
+        self._configure_controller()
         hb = self.ground.vehicle_heartbeat
         if hb is not None:
             self._last_hb_local = time.monotonic()
@@ -828,20 +841,41 @@ class ControlClient:
                     "(compass); frame O's x axis points there"
                 )
 
-    def _seed_hover(self) -> None:
-        """Seed the controller's hover thrust from the autopilot's hover throttle."""
+    def _configure_controller(self) -> None:
+        """Before the first tick: the thrust estimator and the ground state, if they apply.
+
+        A vehicle that answers the hover-throttle parameter is a real autopilot: the
+        controller then estimates its thrust gain (seeded from that parameter), and
+        starts on the ground if the vehicle reports landed (EXTENDED_SYS_STATE).
+        """
         name = HOVER_PARAMS.get(self.autopilot or "")
         value = self.ground.params.get(name) if name else None
-        if value is None or not 0.0 < value < 1.0:
+        on_ground = self.ground.landed_state == MAV_LANDED_STATE_ON_GROUND
+        cfg = self.sc.controller
+        estimate = cfg.thrust_estimator or value is not None
+        if estimate != cfg.thrust_estimator or on_ground != cfg.start_on_ground:
+            self.controller = PendulumController(
+                replace(cfg, thrust_estimator=estimate, start_on_ground=on_ground)
+            )
+            self.frame.inner = self.controller
+        self._say(
+            f"thrust estimator {'on' if estimate else 'off'}; "
+            f"{'on the ground' if on_ground else 'in the air'} at the start"
+        )
+        if value is None:
             return
-        if self.ticks and self.controller.diagnostics().get("est_z", 0.0) > 0.05:
-            return  # already flying: too late for a first guess
-        self.hover_thrust = value
+        if not 0.0 < value < 1.0:
+            self._say(f"{name} = {value:g} is no hover throttle; not used")
+            return
         a = value * self.full_thrust_mps2
-        seed = getattr(self.controller, "seed_hover_thrust", None)
-        if seed is not None:
-            seed(a)
-        self._say(f"{name} = {value:.3f}: hover thrust {a:.2f} m/s^2 at --full-thrust")
+        try:
+            self.controller.set_hover_thrust(a)
+        except ValueError as exc:
+            raise ClientError(
+                f"{name} = {value:.3f} at --full-thrust {self.full_thrust_mps2:g} m/s^2: {exc}"
+            ) from None
+        self.hover_thrust = value
+        self._say(f"{name} = {value:.3f}: hover thrust seeded at {a:.2f} m/s^2 of command")
 
     def _offboard_mode(self, autopilot: int) -> OffboardMode:
         choice = self.options.autopilot
@@ -913,8 +947,13 @@ class ControlClient:
                 send()
                 next_send = time.monotonic() + every
             self._drain(q, 0.05)
+            if not self.lockstep and self.clock.ready:
+                self.g = self.clock.ground(time.monotonic())
             self._report(self.g)
         return done()
+
+    def _land_accepted(self) -> bool:
+        return any(text == "land ack: ACCEPTED" for _t, text in self.ground.events)
 
     def _landed(self) -> bool:
         gn = self.ground
@@ -937,7 +976,11 @@ class ControlClient:
                 max(opt.wait_s, 30.0),
                 self._landed,
                 1.0,
-                lambda: self._send_command(radio.pack_command_long(MAV_CMD_NAV_LAND, ())),
+                lambda: (
+                    None
+                    if self._land_accepted()
+                    else self._send_command(radio.pack_command_long(MAV_CMD_NAV_LAND, ()))
+                ),
             )
             if not ok:
                 self._say("the vehicle did not report landed")

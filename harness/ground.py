@@ -258,6 +258,8 @@ class GroundNode:
             self.refusal = Refusal(msg.command, msg.result, reason, t)
             if reason:
                 line += f" ({reason})"
+        elif msg.command not in _COMMAND_NAMES:
+            return  # e.g. SET_MESSAGE_INTERVAL accepted: nothing to report
         self.events.append((t, line))
 
     @property

@@ -848,8 +848,14 @@ class LinkEnd:
         # the id from the header: never m.id, which a field named "id" shadows
         # (STATUSTEXT, BATTERY_STATUS, RAW_IMU, HIGHRES_IMU, DISTANCE_SENSOR, ...)
         msg_id = m.get_msgId()
-        if cls is _Unknown:
-            if msg_id == _events.EVENT_MSGID and "EVENT" in self.accept:
+        if cls is _Unknown:  # its header says MAVLINK_MSG_ID_UNKNOWN: the id is in the bytes
+            b = m._msgbuf
+            if (
+                len(b) > 9
+                and b[0] == 0xFD
+                and b[7] | (b[8] << 8) | (b[9] << 16) == _events.EVENT_MSGID
+                and "EVENT" in self.accept
+            ):
                 self._on_event_frame(m._msgbuf, out)
             else:
                 self._ignore("unknown_msgid")

@@ -1,0 +1,101 @@
+"""Real autopilot SITL binaries for end-to-end tests, run in a private network namespace.
+
+The binaries are found through ``FLYPEND_ARDUCOPTER`` (the arducopter SITL binary) and
+``FLYPEND_PX4`` (PX4's run-px4.sh, or its bin directory), or on PATH (``arducopter``,
+``run-px4.sh``); a test skips with the reason when one is absent. They listen on all
+interfaces, so each runs only inside ``unshare -n`` with loopback up, together with
+the ``flypend control`` that talks to it; the script reports through files.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+ARDUCOPTER_PARM = REPO / "docs" / "autopilots" / "arducopter-flypend.parm"
+
+
+def _netns_ok() -> str | None:
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return "needs unshare and ip for a private network namespace"
+    r = subprocess.run(
+        ["unshare", "-n", "sh", "-c", "ip link set lo up"], capture_output=True, timeout=10
+    )
+    if r.returncode != 0:
+        return f"cannot create a network namespace: {r.stderr.decode(errors='replace').strip()}"
+    return None
+
+
+def arducopter() -> Path:
+    """The ArduCopter SITL binary, or skip."""
+    p = os.environ.get("FLYPEND_ARDUCOPTER") or shutil.which("arducopter")
+    if not p or not Path(p).is_file():
+        pytest.skip("no ArduCopter SITL: set FLYPEND_ARDUCOPTER or put arducopter on PATH")
+    why = _netns_ok()
+    if why:
+        pytest.skip(why)
+    return Path(p).resolve()
+
+
+def copter_parm(binary: Path) -> Path:
+    """ArduPilot's copter.parm beside the binary (FLYPEND_ARDUCOPTER_PARM overrides), or skip."""
+    p = Path(os.environ.get("FLYPEND_ARDUCOPTER_PARM") or binary.with_name("copter.parm"))
+    if not p.is_file():
+        pytest.skip(f"no copter.parm beside {binary} (set FLYPEND_ARDUCOPTER_PARM)")
+    return p
+
+
+def px4() -> Path:
+    """PX4's run-px4.sh, or skip."""
+    p = os.environ.get("FLYPEND_PX4") or shutil.which("run-px4.sh")
+    if p and Path(p).is_dir():
+        cand = [Path(p) / "run-px4.sh", Path(p).parent / "run-px4.sh"]
+        p = next((str(c) for c in cand if c.is_file()), None)
+    if not p or not Path(p).is_file():
+        pytest.skip("no PX4 SITL: set FLYPEND_PX4 to run-px4.sh (or its bin dir)")
+    why = _netns_ok()
+    if why:
+        pytest.skip(why)
+    return Path(p).resolve()
+
+
+def flypend_argv(*args: str) -> str:
+    """``python -m flypend.harness ARGS`` as one shell-quoted command line."""
+    import shlex
+
+    return " ".join(shlex.quote(a) for a in (sys.executable, "-m", "flypend.harness", *args))
+
+
+def run_in_netns(script: str, cwd: Path, timeout: float) -> subprocess.CompletedProcess:
+    """Run a bash ``script`` in a new network namespace (loopback up), in ``cwd``.
+
+    The whole process group is killed on a timeout, so nothing is left behind.
+    """
+    full = "set -u\nip link set lo up\n" + script
+    proc = subprocess.Popen(
+        ["unshare", "-n", "bash", "-c", full],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        raise AssertionError(
+            f"autopilot run did not end within {timeout} s:\n{out[-3000:]}"
+        ) from None
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, "")

@@ -1,0 +1,118 @@
+"""flypend control against the real ArduCopter and PX4 SITL binaries (see tests/autopilots.py).
+
+Each test starts the autopilot and ``flypend control`` in one private network namespace,
+connected straight to each other, and reads back the client's exit code, its output and
+its per-tick CSV log.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import pytest
+from autopilots import ARDUCOPTER_PARM, arducopter, copter_parm, flypend_argv, px4, run_in_netns
+
+SETPOINT = (0.0, 0.0, 1.0)  # the hover scenario's
+HOLD_S = 20.0
+TOL_M = 0.02
+
+
+def _log(path: Path) -> list[dict[str, float]]:
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return [{k: float(v) for k, v in r.items()} for r in rows]
+
+
+def _stats(out: str) -> dict:
+    lines = [ln for ln in out.splitlines() if ln.startswith("control stats ")]
+    assert lines, out[-3000:]
+    return json.loads(lines[-1][len("control stats ") :])
+
+
+def _hold_error(rows: list[dict[str, float]], t_from: float, t_to: float) -> float:
+    """Largest distance [m] of the estimated position from the set point in [t_from, t_to]."""
+    errs = [
+        math.dist((r["est_x"], r["est_y"], r["est_z"]), SETPOINT)
+        for r in rows
+        if t_from <= r["t"] <= t_to
+    ]
+    assert len(errs) > 0.9 * (t_to - t_from) * 50, len(errs)
+    return max(errs)
+
+
+def _fly(script_head: str, control_args: list[str], tmp_path: Path, timeout: float):
+    log = tmp_path / "control.csv"
+    script = (
+        script_head
+        + flypend_argv("control", *control_args, "--log", str(log))
+        + " > control.out 2>&1\necho $? > control.rc\n"
+        + "kill -INT $AP 2>/dev/null; sleep 1; kill -KILL $AP 2>/dev/null; wait $AP 2>/dev/null\n"
+        + "exit 0\n"
+    )
+    r = run_in_netns(script, tmp_path, timeout)
+    out = (tmp_path / "control.out").read_text() if (tmp_path / "control.out").exists() else ""
+    assert (tmp_path / "control.rc").exists(), r.stdout[-3000:] + out[-3000:]
+    rc = int((tmp_path / "control.rc").read_text())
+    return rc, out, _stats(out), _log(log)
+
+
+def test_arducopter_sitl_takes_off_holds_lands_and_disarms(tmp_path):
+    binary = arducopter()
+    parm = copter_parm(binary)
+    head = (
+        f"{binary} --model quad --speedup 1 --defaults {parm},{ARDUCOPTER_PARM} -I0 "
+        "> arducopter.log 2>&1 &\nAP=$!\nsleep 1\n"
+    )
+    args = [
+        "--autopilot", "ardupilot",
+        "--connect", "tcp:127.0.0.1:5760",
+        "--pose-source", "vehicle",
+        "--duration", str(HOLD_S + 12.0),
+        "--land-on-exit",
+        "--wait", "90",
+    ]  # fmt: skip
+    rc, out, stats, rows = _fly(head, args, tmp_path, timeout=240)
+    assert rc == 0, out[-4000:]
+    assert stats["result"] == "flight complete"
+    assert stats["exit_steps"][-1] == "disarmed" and "landed" in stats["exit_steps"]
+    assert "STATUSTEXT" in out  # ArduCopter's texts are shown
+    t_end = stats["ground_time_s"]
+    t0 = stats["offboard_at_s"] + 10.0  # lift-off and settling
+    err = _hold_error(rows, t0, t0 + HOLD_S)
+    print(f"ArduCopter hold: max error {err * 100:.2f} cm over {HOLD_S:g} s")
+    assert t_end >= t0 + HOLD_S
+    assert err < TOL_M
+
+
+def test_px4_sih_offboard_holds_lands_and_disarms(tmp_path):
+    script = px4()
+    head = (
+        f"rm -f /tmp/px4-sock-0\nPX4_WD={tmp_path / 'px4wd'} {script} -i 0 > px4.log 2>&1 &\n"
+        "AP=$!\nsleep 1\n"
+    )
+    events = script.parent / "share" / "all_events.json.xz"
+    args = [
+        "--autopilot", "px4",
+        "--connect", "udpin:127.0.0.1:14540",
+        "--pose-source", "vehicle",
+        "--duration", str(HOLD_S + 12.0),
+        "--land-on-exit",
+        "--wait", "90",
+    ]  # fmt: skip
+    if events.exists():
+        args += ["--px4-events", str(events)]
+    rc, out, stats, rows = _fly(head, args, tmp_path, timeout=240)
+    assert rc == 0, out[-4000:]
+    assert stats["result"] == "flight complete"
+    assert stats["exit_steps"][-1] == "disarmed" and "landed" in stats["exit_steps"]
+    t0 = stats["offboard_at_s"] + 10.0
+    err = _hold_error(rows, t0, t0 + HOLD_S)
+    print(f"PX4 SIH hold: max error {err * 100:.2f} cm over {HOLD_S:g} s")
+    assert err < TOL_M
+
+
+if __name__ == "__main__":  # pragma: no cover
+    pytest.main([__file__, "-s"])
