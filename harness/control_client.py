@@ -37,6 +37,7 @@ import queue
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Literal, TextIO
@@ -181,8 +182,11 @@ class FrameSplitter:
 class GroundClock:
     """Ground time from a sender's time stamps on the local monotonic clock.
 
-    The offset ``stamp - local`` is the largest ``stamp - arrival`` seen (the least
-    delayed sample) plus ``nominal_latency_s``; ground time never runs back.
+    The offset ``stamp - local`` is the largest ``stamp - arrival`` over the last
+    ``window_s`` (the least delayed recent sample) plus ``nominal_latency_s``. It rises
+    at once and falls at most ``max_slew`` seconds per second, so it follows a sender
+    clock that runs slower than the local one (PX4 SIH on a loaded machine) while
+    ground time never runs back.
 
     Plausibility gate: once the clock runs, a stamp is refused (counted in
     ``refused`` by reason, not used) if it is not finite (``bad_stamp``), more than
@@ -199,6 +203,10 @@ class GroundClock:
         Assumed age of the least delayed sample on arrival [s].
     max_ahead_s, resync_s, resync_tolerance_s : float
         Gate and re-sync limits [s] (assumed).
+    window_s : float
+        Span of the running maximum [s] (assumed).
+    max_slew : float
+        Largest fall of the offset per second of local time [-] (assumed; < 1).
     """
 
     def __init__(
@@ -207,7 +215,13 @@ class GroundClock:
         max_ahead_s: float = 0.5,
         resync_s: float = 1.0,
         resync_tolerance_s: float = 0.05,
+        window_s: float = 2.0,
+        max_slew: float = 0.05,
     ) -> None:
+        self.window_s = window_s
+        self.max_slew = max_slew
+        self._recent: deque[tuple[float, float]] = deque()  # (arrival, offset), falling
+        self._last_arrival = -math.inf
         self.nominal_latency_s = float(nominal_latency_s)
         self.max_ahead_s = max_ahead_s
         self.resync_s = resync_s
@@ -231,6 +245,7 @@ class GroundClock:
             shift = off - self.offset
             self.offset = off
             self.base += shift
+            self._recent.clear()
             self.last_stamp = -math.inf
             self._candidate = None
             self.resyncs += 1
@@ -251,6 +266,7 @@ class GroundClock:
             self.base = stamp_s
             self.offset = off
             self.last_stamp = stamp_s
+            self._track(off, arrival_local_s)
             return True
         if off > self.offset + self.max_ahead_s:
             return self._refuse("ahead", off, arrival_local_s)
@@ -258,9 +274,23 @@ class GroundClock:
             return self._refuse("back", off, arrival_local_s)
         self._candidate = None
         self.last_stamp = stamp_s
-        if off > self.offset:
-            self.offset = off
+        self._track(off, arrival_local_s)
         return True
+
+    def _track(self, off: float, arrival: float) -> None:
+        r = self._recent
+        while r and r[-1][1] <= off:
+            r.pop()
+        r.append((arrival, off))
+        while r[0][0] < arrival - self.window_s:
+            r.popleft()
+        peak = r[0][1]
+        dt = max(arrival - self._last_arrival, 0.0)
+        self._last_arrival = arrival
+        if peak >= self.offset:
+            self.offset = peak
+        else:
+            self.offset = max(peak, self.offset - self.max_slew * dt)
 
     @property
     def ready(self) -> bool:

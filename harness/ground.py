@@ -62,6 +62,7 @@ PAIR_WINDOW_S = 0.030
 #: A marker from the mocap link joins a vehicle pose if it arrived this recently [s].
 MARKER_WINDOW_S = 0.050
 _SEV_WARNING = 4
+_SEV_DEBUG = 7
 _COMMAND_NAMES = {
     MAV_CMD_COMPONENT_ARM_DISARM: "arm/disarm",
     MAV_CMD_DO_SET_MODE: "set mode",
@@ -304,7 +305,8 @@ class GroundNode:
                 md = self.event_metadata
                 text = md.text(msg) if md is not None else f"event id {msg.event_id}"
                 sev = msg.log_levels & 0x0F
-                self._text(t, sev, "EVENT", text)
+                if sev <= _SEV_DEBUG:  # 8 and above: protocol events, not for the user
+                    self._text(t, sev, "EVENT", text)
                 continue
             if kind is ExtendedSysState:
                 if msg.landed_state != self.landed_state:

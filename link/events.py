@@ -177,6 +177,7 @@ class EventMetadata:
         out: list[object] = []
         off = 0
         for t in types:
+            t = t.rpartition("::")[2]  # "px4::arm_disarm_reason_t": enums by plain name
             base = self._enum_base.get(t, t)
             code = _ARG_TYPES.get(base)
             if code is None:

@@ -99,3 +99,18 @@ def run_in_netns(script: str, cwd: Path, timeout: float) -> subprocess.Completed
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, "")
+
+
+def px4_command_links(run_px4: Path, where: Path) -> Path:
+    """A directory of ``px4-<module>`` links to ``bin/px4``, to put first on PATH.
+
+    PX4's startup script runs its modules as ``px4-<module>`` commands, links to the
+    one ``px4`` binary; a copy of the build that kept them as plain files (as in
+    ../shared/autopilots/px4/bin) cannot run them.
+    """
+    bindir = run_px4.parent / "bin"
+    where.mkdir(parents=True, exist_ok=True)
+    for f in bindir.glob("px4-*"):
+        if f.suffix != ".sh":
+            (where / f.name).symlink_to(bindir / "px4")
+    return where

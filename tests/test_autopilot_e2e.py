@@ -10,10 +10,19 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 from pathlib import Path
 
 import pytest
-from autopilots import ARDUCOPTER_PARM, arducopter, copter_parm, flypend_argv, px4, run_in_netns
+from autopilots import (
+    ARDUCOPTER_PARM,
+    arducopter,
+    copter_parm,
+    flypend_argv,
+    px4,
+    px4_command_links,
+    run_in_netns,
+)
 
 SETPOINT = (0.0, 0.0, 1.0)  # the hover scenario's
 HOLD_S = 20.0
@@ -89,14 +98,20 @@ def test_arducopter_sitl_takes_off_holds_lands_and_disarms(tmp_path):
 
 def test_px4_sih_offboard_holds_lands_and_disarms(tmp_path):
     script = px4()
+    links = px4_command_links(script, tmp_path / "px4bin")
+    # PX4 makes /tmp/px4-sock-N outside the namespace: take an instance nobody uses
+    free = [n for n in range(1, 10) if not Path(f"/tmp/px4-sock-{n}").exists()]
+    if not free:
+        pytest.skip("every PX4 instance socket /tmp/px4-sock-1..9 is in use")
+    n = free[os.getpid() % len(free)]
     head = (
-        f"rm -f /tmp/px4-sock-0\nPX4_WD={tmp_path / 'px4wd'} {script} -i 0 > px4.log 2>&1 &\n"
-        "AP=$!\nsleep 1\n"
+        f"export PATH={links}:$PATH\n"
+        f"PX4_WD={tmp_path / 'px4wd'} {script} -i {n} > px4.log 2>&1 &\nAP=$!\nsleep 1\n"
     )
     events = script.parent / "share" / "all_events.json.xz"
     args = [
         "--autopilot", "px4",
-        "--connect", "udpin:127.0.0.1:14540",
+        "--connect", f"udpin:127.0.0.1:{14540 + n}",
         "--pose-source", "vehicle",
         "--duration", str(HOLD_S + 12.0),
         "--land-on-exit",
