@@ -458,7 +458,7 @@ class _Reader(threading.Thread):
         while not self.stopped.is_set():
             try:
                 data = tx.recv(0.1)
-            except OSError:
+            except (OSError, ValueError):  # ValueError: closed under us
                 if self.stopped.is_set():
                     return
                 time.sleep(0.05)
@@ -776,6 +776,8 @@ class ControlClient:
         finally:
             for r in readers:
                 r.stopped.set()
+            for r in readers:
+                r.join(timeout=1.0)
             if log_file is not None:
                 log_file.close()
                 self._log = None
@@ -831,6 +833,7 @@ class ControlClient:
                 params_done = (
                     HOVER_PARAMS[self.autopilot] in self.ground.params
                     or now - self._first_hb_local > PARAM_WAIT_S
+                    or now > end - 0.2
                 )
                 if self.lockstep and max(self._barriers) > -math.inf:
                     break
@@ -838,7 +841,12 @@ class ControlClient:
                     break
             if now > end:
                 if hb is None:
-                    missing = "HEARTBEAT"
+                    foreign = self.ground.radio.stats.rejected_reasons.get("foreign_system", 0)
+                    missing = f"HEARTBEAT (system {self.options.vehicle_system})"
+                    if foreign:
+                        missing += (
+                            f"; {foreign} frames from other systems refused: --vehicle-system?"
+                        )
                 elif self.lockstep:
                     missing = "lockstep barrier (TIMESYNC)"
                 elif self.vehicle_pose:

@@ -1,0 +1,280 @@
+"""flypend control against a misbehaving vehicle: refusals, stamps, barriers, silence, signals.
+
+The vehicle here is a thread (or a process) on a loopback UDP socket that packs real
+frames with pymavlink's ardupilotmega dialect, with the values ArduCopter and PX4 send.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as apm
+
+from flypend.harness.control_client import (
+    EXIT_CODES,
+    ClientError,
+    ClientOptions,
+    ControlClient,
+    GroundClock,
+)
+from flypend.harness.scenario import load_scenario
+from flypend.link.codec import LinkEnd
+from flypend.link.transport import UdpTransport
+
+MAV_MODE_FLAG_HIL_ENABLED = 32
+
+
+class FakeVehicle(threading.Thread):
+    """A PX4-like vehicle: heartbeats, 100 Hz mocap, scripted answers to commands.
+
+    Parameters
+    ----------
+    answers : dict
+        MAV_CMD -> (MAV_RESULT, STATUSTEXT or None) sent before the ACK.
+    heartbeat_for_s : float
+        Stop sending heartbeats (but not mocap) after this long.
+    """
+
+    def __init__(self, answers=None, heartbeat_for_s=1e9, base_mode=0, mocap_stamps=None):
+        super().__init__(daemon=True)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.01)
+        self.port = self.sock.getsockname()[1]
+        self.mav = apm.MAVLink(None, 1, 1)
+        self.mav.robust_parsing = True
+        self.mocap = LinkEnd.mocap(system_id=1, component_id=1, peer_system=255)
+        self.answers = answers or {}
+        self.heartbeat_for_s = heartbeat_for_s
+        self.base_mode = base_mode
+        self.mocap_stamps = mocap_stamps or (lambda t: t)
+        self.peer = None
+        self.stop = threading.Event()
+        self.commands: list[int] = []
+
+    def _send(self, frame: bytes) -> None:
+        if self.peer is not None:
+            self.sock.sendto(frame, self.peer)
+
+    def run(self) -> None:
+        t0 = time.monotonic()
+        next_hb = next_mocap = 0.0
+        while not self.stop.is_set():
+            try:
+                data, self.peer = self.sock.recvfrom(65535)
+                for m in self.mav.parse_buffer(data) or []:
+                    if m.get_type() == "COMMAND_LONG":
+                        self.commands.append(m.command)
+                        result, text = self.answers.get(m.command, (0, None))
+                        if text:
+                            self._send(bytes(self.mav.statustext_encode(2, text).pack(self.mav)))
+                        ack = self.mav.command_ack_encode(m.command, result, 0, 0, 255, 190)
+                        self._send(bytes(ack.pack(self.mav)))
+            except (TimeoutError, BlockingIOError):
+                pass
+            t = time.monotonic() - t0
+            if t >= next_hb and t < self.heartbeat_for_s:
+                hb = self.mav.heartbeat_encode(2, 12, self.base_mode, 0x03040000, 3, 3)
+                self._send(bytes(hb.pack(self.mav)))
+                next_hb = t + 0.1
+            if t >= next_mocap:
+                stamp = self.mocap_stamps(t)
+                self._send(self.mocap.pack_mocap(int(stamp * 1e6), (0.0, 0.0, 1.0), (1, 0, 0, 0)))
+                next_mocap = t + 0.01
+
+    def close(self) -> None:
+        self.stop.set()
+        self.join(timeout=5)
+        self.sock.close()
+
+
+@pytest.fixture
+def vehicle_factory():
+    made = []
+
+    def make(**kw):
+        v = FakeVehicle(**kw)
+        v.start()
+        made.append(v)
+        return v
+
+    yield make
+    for v in made:
+        v.close()
+
+
+def _client(vehicle: FakeVehicle, **opt) -> tuple[ControlClient, UdpTransport]:
+    import io
+
+    tx = UdpTransport.open(remote=("127.0.0.1", vehicle.port))
+    sc = load_scenario("hover", {})
+    opts = ClientOptions(lockstep="off", autopilot="px4", **opt)
+    return ControlClient(sc, tx, options=opts, out=io.StringIO()), tx
+
+
+def test_a_temporarily_rejected_arm_is_retried_then_fails_with_the_reason(vehicle_factory):
+    v = vehicle_factory(answers={400: (1, b"Arming denied: throttle too high")})
+    c, tx = _client(v, wait_s=1.5)
+    try:
+        with pytest.raises(ClientError, match="TEMPORARILY_REJECTED: Arming denied") as e:
+            c.run(lambda: False)
+    finally:
+        tx.close()
+    assert e.value.result == "refused" and EXIT_CODES["refused"] == 4
+    assert "\n" not in str(e.value)
+    assert v.commands.count(400) >= 2  # retried while temporarily rejected
+
+
+def test_a_denied_mode_change_fails_at_once(vehicle_factory):
+    v = vehicle_factory(answers={176: (2, b"Mode not available")})
+    c, tx = _client(v, wait_s=20.0)
+    try:
+        with pytest.raises(ClientError, match="set mode DENIED: Mode not available"):
+            c.run(lambda: False)
+    finally:
+        tx.close()
+
+
+def test_a_silent_vehicle_ends_the_flight_as_vehicle_lost(vehicle_factory):
+    v = vehicle_factory(heartbeat_for_s=1.0, answers={400: (1, b"not yet")})
+    c, tx = _client(v, wait_s=60.0, heartbeat_timeout_s=0.5)
+    try:
+        with pytest.raises(ClientError, match="no HEARTBEAT") as e:
+            c.run(lambda: False)
+    finally:
+        tx.close()
+    assert e.value.result == "vehicle_lost" and EXIT_CODES["vehicle_lost"] != 0
+
+
+def test_ground_clock_refuses_a_jump_ahead_and_resyncs_after_a_jump_back():
+    c = GroundClock(0.0)
+    for k in range(100):  # 100 Hz, stamps = arrival + 50 s
+        assert c.observe(50.0 + 0.01 * k, 0.01 * k)
+    g = c.ground(1.0)
+    assert not c.observe(60.0 + 1.0, 1.0)  # one sample stamped +10 s
+    assert c.refused == {"ahead": 1} and c.ground(1.0) == pytest.approx(g)
+    # the sender's clock jumps 5 s back and stays there
+    grounds = []
+    for k in range(100, 300):
+        c.observe(45.0 + 0.01 * k, 0.01 * k)
+        grounds.append(c.ground(0.01 * k))
+    assert c.refused["back"] >= 90 and c.resyncs == 1
+    assert all(b >= a for a, b in zip(grounds, grounds[1:], strict=False))  # never back
+    assert c.observe(45.0 + 3.0, 3.0)  # accepted again: not latched
+    assert c.ground(3.0) == pytest.approx(3.0 - 0.01, abs=0.02)
+
+
+def test_ground_clock_follows_a_slow_sender_clock():
+    c = GroundClock(0.0)
+    for k in range(1000):  # the sender's clock runs 2 % slow
+        assert c.observe(0.98 * 0.01 * k, 0.01 * k)
+    # ground time stays within the slew of the newest stamps, not 0.2 s ahead of them
+    assert c.ground(10.0) - 0.98 * 10.0 < 0.06
+
+
+def test_an_implausible_barrier_is_refused_and_counted():
+    import io
+
+    class _Null:
+        framing = "datagram"
+
+        def send(self, data):
+            pass
+
+        def recv(self, timeout_s):
+            return b""
+
+        def close(self):
+            pass
+
+    c = ControlClient(
+        load_scenario("hover", {}), _Null(), options=ClientOptions(), out=io.StringIO()
+    )
+    mav = apm.MAVLink(None, 1, 1)
+    c._on_timesync(0, bytes(mav.timesync_encode(0, 2_000_000_000).pack(mav)))
+    c._on_timesync(0, bytes(mav.timesync_encode(0, 2**63 - 1).pack(mav)))
+    c._on_timesync(0, bytes(mav.timesync_encode(0, 2_020_000_000).pack(mav)))
+    assert c.barriers_refused == 1 and c._barriers[0] == pytest.approx(2.02)
+
+
+HOSTILE = r"""
+import socket, sys, time
+from pymavlink.dialects.v20 import ardupilotmega as apm
+from flypend.link.codec import LinkEnd
+sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+sock.bind(("127.0.0.1", 0))
+print(sock.getsockname()[1], flush=True)
+mav = apm.MAVLink(None, 1, 1)
+mocap = LinkEnd.mocap(system_id=1, component_id=1, peer_system=255)
+sock.settimeout(0.005)
+peer = None
+t0 = time.monotonic()
+k = 0
+while time.monotonic() - t0 < 60:
+    try:
+        _, peer = sock.recvfrom(65535)
+    except (TimeoutError, BlockingIOError):
+        pass
+    if peer is None:
+        continue
+    k += 1
+    mode = sys.argv[1]
+    if mode == "lockstep":
+        sock.sendto(bytes(mav.heartbeat_encode(2, 12, 32, 0, 3, 3).pack(mav)), peer)
+        ts = 2**63 - 1 if k > 20 else k * 20_000_000
+        sock.sendto(bytes(mav.timesync_encode(0, ts).pack(mav)), peer)
+    else:
+        sock.sendto(bytes(mav.heartbeat_encode(2, 12, 0, 0, 3, 3).pack(mav)), peer)
+        stamp = time.monotonic() - t0 + (1e9 if k > 20 else 0.0)
+        sock.sendto(mocap.pack_mocap(int(stamp * 1e6), (0, 0, 1), (1, 0, 0, 0)), peer)
+    time.sleep(0.005)
+"""
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "wallclock"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_control_stops_on_a_signal_whatever_the_vehicle_sends(mode, sig):
+    env = {**os.environ, "MAVLINK20": "1"}
+    veh = subprocess.Popen(
+        [sys.executable, "-c", HOSTILE, mode], stdout=subprocess.PIPE, text=True, env=env
+    )
+    ctl = None
+    try:
+        port = int(veh.stdout.readline())
+        ctl = subprocess.Popen(
+            [sys.executable, "-m", "flypend.harness", "control", "--connect",
+             f"udpout:127.0.0.1:{port}", "--duration", "60", "--wait", "60"],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+        )  # fmt: skip
+        seen = []
+        for line in ctl.stdout:  # until the hostile stamps or barriers flow
+            seen.append(line)
+            if "will request" in line:
+                break
+        time.sleep(1.0)
+        assert ctl.poll() is None, "".join(seen)
+        ctl.send_signal(sig)
+        out, _ = ctl.communicate(timeout=30)  # generous: not a timing assert
+        assert ctl.returncode == EXIT_CODES["interrupted"], out[-2000:]
+        stats = json.loads(
+            next(ln for ln in out.splitlines() if ln.startswith("control stats"))[14:]
+        )
+        assert stats["result"] == "interrupted"
+        if mode == "lockstep":
+            assert stats["barriers_refused"] > 0
+        else:
+            assert stats["clock_refused"].get("ahead", 0) > 0
+    finally:
+        for p in (ctl, veh):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+        veh.stdout.close()
