@@ -985,8 +985,6 @@ class ControlClient:
                 send()
                 next_send = time.monotonic() + every
             self._drain(q, 0.05)
-            if not self.lockstep and self.clock.ready:
-                self.g = self.clock.ground(time.monotonic())
             self._report(self.g)
         return done()
 

@@ -28,6 +28,7 @@ from flypend.link.codec import LinkEnd
 from flypend.link.messages import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_SET_MODE,
+    MAV_CMD_NAV_LAND,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     MAV_MODE_FLAG_SAFETY_ARMED,
     MAV_RESULT_ACCEPTED,
@@ -170,9 +171,21 @@ class VehicleNode:
                     wx, wy, wz = msg.omega_flu
                     self.command = (wx, wy, wz, msg.a_mps2)
                     applied = True
+            elif type(msg) is CommandLong and msg.command == MAV_CMD_NAV_LAND:
+                self._on_land(t, msg)
             elif type(msg) is CommandLong:
                 self._on_command(t, msg)
         return applied
+
+    def _on_land(self, t: float, msg: CommandLong) -> None:
+        """MAV_CMD_NAV_LAND: descend where it is (LAND) until it touches the ground and
+        disarms, as PX4's AUTO.LAND and ArduCopter's LAND do; DENIED when disarmed."""
+        if not self.armed:
+            self._ack(msg, MAV_RESULT_DENIED)
+            return
+        self.command = None
+        self._set_mode(t, VehicleMode.LAND, "land requested by the ground")
+        self._ack(msg, MAV_RESULT_ACCEPTED)
 
     def _ack(self, msg: CommandLong, result: int) -> None:
         self.outbox.append(

@@ -242,7 +242,7 @@ def test_circle_balances_in_lockstep(procs):
 
 def test_lockstep_sitl_serves_a_second_flight_after_a_pause(procs):
     sitl, port = procs.sitl("--lockstep", *HAND)
-    first = procs.control(port, "--duration", "2.5", "--disarm-on-exit", *HAND)
+    first = procs.control(port, "--duration", "2.5", "--disarm-on-exit", "--force-disarm", *HAND)
     assert first.finish(timeout=60, sig=None) == 0
     # the controller went quiet: the clock ran free, so the disarm was handled
     sitl.wait_for(r"the clock runs free", timeout=5)
@@ -276,7 +276,14 @@ def test_hover_balances_on_the_wall_clock_and_ctrl_c_disarms(procs):
     sitl, port = procs.sitl("--mocap-port", "0", *HAND)
     mport = int(re.search(r"mocap: udp (\d+)", sitl.lines[0]).group(1))
     ctl = procs.control(
-        port, "--mocap", f"udpout:127.0.0.1:{mport}", "--duration", "60", "--disarm-on-exit", *HAND
+        port,
+        "--mocap",
+        f"udpout:127.0.0.1:{mport}",
+        "--duration",
+        "60",
+        "--disarm-on-exit",
+        "--force-disarm",  # in the air: disarming there needs the force
+        *HAND,
     )
     ctl.wait_for(r"controller: BALANCING", timeout=30)
     sitl.wait_for(r"hand: released the pendulum", timeout=5)
@@ -520,3 +527,18 @@ def test_mavproxy_connects_and_sees_the_vehicle(procs, tmp_path):
     gcs.wait_for(r"Detected vehicle 1:1 on link 0", timeout=30)
     gcs.wait_for(r"Mode LOITER", timeout=10)  # PX4 AUTO.LOITER, the SITL's disarmed mode
     sitl.wait_for(r"radio peer 127\.0\.0\.1:\d+", timeout=1)
+
+
+def test_land_on_exit_lands_the_sitl_and_a_disarm_in_the_air_is_refused(procs):
+    sitl, port = procs.sitl("--lockstep", *HAND)
+    first = procs.control(port, "--duration", "2", "--disarm-on-exit", *HAND)
+    assert first.finish(timeout=60, sig=None) == 0
+    assert any("not disarming: the vehicle does not report landed" in ln for ln in first.lines)
+    assert not any(ln.endswith("] disarmed") for ln in first.lines)
+    second = procs.control(port, "--duration", "2", "--land-on-exit", *HAND)
+    assert second.finish(timeout=60, sig=None) == 0
+    cstats = stats_of(second, "control stats ")
+    assert cstats["exit_steps"][:2] == ["land", "landed"]
+    sitl.wait_for(r"-> LAND: land requested by the ground", timeout=5)
+    sitl.wait_for(r"LAND -> DISARMED: touched the ground", timeout=5)
+    assert sitl.finish(timeout=10) == 0
