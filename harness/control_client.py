@@ -232,10 +232,16 @@ class GroundClock:
         self.last_stamp = -math.inf
         self.refused: dict[str, int] = {}
         self.resyncs = 0
+        self.events: list[str] = []
+        """Refusal runs and re-syncs, as text (the client prints and clears them)."""
+        self._refusing = False
         self._candidate: tuple[float, float] | None = None  # (offset, first local time)
 
     def _refuse(self, reason: str, off: float, arrival: float) -> bool:
         self.refused[reason] = self.refused.get(reason, 0) + 1
+        if not self._refusing:
+            self._refusing = True
+            self.events.append(f"refusing stamps ({reason}, {off - self.offset:+.3f} s)")
         if reason == "bad_stamp":
             return False
         c = self._candidate
@@ -249,6 +255,7 @@ class GroundClock:
             self.last_stamp = -math.inf
             self._candidate = None
             self.resyncs += 1
+            self.events.append(f"re-synced to the sender's clock: it jumped {shift:+.3f} s")
         return False
 
     def observe(self, stamp_s: float, arrival_local_s: float) -> bool:
@@ -273,6 +280,9 @@ class GroundClock:
         if stamp_s < self.last_stamp:
             return self._refuse("back", off, arrival_local_s)
         self._candidate = None
+        if self._refusing:
+            self._refusing = False
+            self.events.append("accepting stamps again")
         self.last_stamp = stamp_s
         self._track(off, arrival_local_s)
         return True
@@ -675,6 +685,9 @@ class ControlClient:
         for _t, text in ev[self._printed_ground :]:
             self._say(f"vehicle link: {text}")
         self._printed_ground = len(ev)
+        for text in self.clock.events:
+            self._say(f"clock: {text}")
+        self.clock.events.clear()
         cev = getattr(self.controller, "events", None)
         while cev:
             _t, text = cev.popleft()

@@ -57,8 +57,10 @@ __all__ = [
 PERMANENT_RESULTS = frozenset({MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED})
 #: A reason text counts for an ACK if it arrived at most this long before it [s].
 REASON_WINDOW_S = 2.0
-#: A vehicle pose pairs LOCAL_POSITION_NED and ATTITUDE_QUATERNION this close in time [s].
-PAIR_WINDOW_S = 0.030
+#: A vehicle pose pairs each ATTITUDE_QUATERNION with the latest LOCAL_POSITION_NED if
+#: that is at most this far from it in time [s] (assumed); the position is moved to the
+#: attitude's time with its velocity.
+PAIR_WINDOW_S = 0.1
 #: A marker from the mocap link joins a vehicle pose if it arrived this recently [s].
 MARKER_WINDOW_S = 0.050
 _SEV_WARNING = 4
@@ -272,23 +274,25 @@ class GroundNode:
         pos, att = self._vpos, self._vatt
         if pos is None or att is None:
             return
-        dt = (pos.time_boot_ms - att.time_boot_ms) * 1e-3
+        dt = (att.time_boot_ms - pos.time_boot_ms) * 1e-3
         if abs(dt) > PAIR_WINDOW_S:
             return
-        self._vpos = self._vatt = None
+        self._vatt = None  # one sample per attitude; a position serves until the next
         marker = _NAN3
         mk = self._marker
         if mk is not None and t - mk[0] <= MARKER_WINDOW_S:
             marker = mk[1]
-        stamp = max(pos.time_boot_ms, att.time_boot_ms) * 1e-3
-        self.controller.observe(MocapSample(stamp, pos.position_o, att.quat_o_flu, marker))
+        (x, y, z), (vx, vy, vz) = pos.position_o, pos.velocity_o
+        p = (x + vx * dt, y + vy * dt, z + vz * dt)  # the position at the attitude's time
+        self.controller.observe(MocapSample(att.time_boot_ms * 1e-3, p, att.quat_o_flu, marker))
 
     def receive_radio(self, t: float, data: bytes, *, local_s: float | None = None) -> None:
         """Handle telemetry bytes arriving at ``t`` [s]: heartbeats, ACKs, texts, state.
 
-        With ``pose_source="vehicle"``, LOCAL_POSITION_NED and ATTITUDE_QUATERNION
-        pairs (time stamps within :data:`PAIR_WINDOW_S`) become the controller's
-        samples, stamped with the later ``time_boot_ms`` [s, vehicle clock]. ``t`` is
+        With ``pose_source="vehicle"``, each ATTITUDE_QUATERNION with the latest
+        LOCAL_POSITION_NED (within :data:`PAIR_WINDOW_S`, moved to the attitude's time
+        with its velocity) becomes a controller sample stamped with the attitude's
+        ``time_boot_ms`` [s, vehicle clock]. ``t`` is
         the arrival time on the vehicle's clock (the link's age statistics); ``local_s``
         the arrival on the receiver's clock (pairing with markers; default ``t``).
         Heartbeats of components that are no autopilot (MAV_AUTOPILOT_INVALID) are

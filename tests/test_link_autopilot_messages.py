@@ -265,3 +265,89 @@ class _NullController:
 
 def _mocap_end():
     return LinkEnd.mocap(system_id=255, component_id=190, peer_system=1)
+
+
+def test_vehicle_pose_source_pairs_position_and_attitude_at_the_attitude_time():
+    mav = _mav(ardupilotmega)
+    ctl = _NullController()
+    node = GroundNode(ctl, LinkEnd.ground(thrust_scale=SCALE), _mocap_end(), pose_source="vehicle")
+    # ArduCopter, 1 m up, climbing at 0.5 m/s (NED z = -1, vz = -0.5), nose north
+    node.receive_radio(
+        10.0, bytes(mav.local_position_ned_encode(41624, 0.2, 0.1, -1.0, 0, 0, -0.5).pack(mav))
+    )
+    assert not hasattr(ctl, "last")  # no attitude yet
+    node.receive_radio(
+        10.02, bytes(mav.attitude_quaternion_encode(41644, 1, 0, 0, 0, 0, 0, 0).pack(mav))
+    )
+    s = ctl.last
+    assert s.t == pytest.approx(41.644)
+    assert s.position == pytest.approx((0.1, 0.2, 1.0 + 0.5 * 0.020))  # ENU, at 41.644 s
+    assert s.quaternion == pytest.approx((0.7071068, 0, 0, 0.7071068), abs=1e-6)
+    assert all(m != m for m in s.marker)  # no marker source: NaN
+
+
+def test_heading_frame_turns_poses_so_the_controller_sees_alpha_zero():
+    import math
+
+    from flypend.harness.control_client import _Reframe
+    from flypend.link import frames as f
+
+    ctl = _NullController()
+    heading = math.radians(30.0)  # ENU yaw of the vehicle when the stream starts
+    fr = _Reframe(ctl, lambda t: 0.0, None)
+    q = f.quat_rotate_z((1.0, 0.0, 0.0, 0.0), heading)
+    fr.observe(_sample(q, (math.cos(heading), math.sin(heading), 1.0)))
+    assert fr.heading == pytest.approx(heading)
+    assert f.yaw_of(ctl.last.quaternion) == pytest.approx(0.0, abs=1e-12)
+    assert ctl.last.position == pytest.approx((1.0, 0.0, 1.0))  # straight ahead = +x of O
+    fixed = _Reframe(ctl, lambda t: 0.0, math.radians(90.0 - 45.0))  # --yaw 45 (north-east)
+    fixed.observe(_sample((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0)))
+    assert f.yaw_of(ctl.last.quaternion) == pytest.approx(-math.radians(45.0))
+
+
+def test_client_asks_for_the_pose_at_50_hz_and_the_hover_throttle():
+    import io
+
+    from flypend.harness.control_client import ClientOptions, ControlClient
+    from flypend.harness.scenario import load_scenario
+
+    class _Rec:
+        framing = "stream"
+
+        def __init__(self):
+            self.sent = []
+
+        def send(self, data):
+            self.sent.append(data)
+
+        def recv(self, timeout_s):
+            return b""
+
+        def close(self):
+            pass
+
+    tx = _Rec()
+    c = ControlClient(
+        load_scenario("hover", {}),
+        tx,
+        options=ClientOptions(pose_source="vehicle", autopilot="ardupilot"),
+        out=io.StringIO(),
+    )
+    c.autopilot = "ardupilot"
+    c._request_streams()
+    c._send_command(c.ground.radio.pack_param_request_read("MOT_THST_HOVER"))
+    rx = _mav(ardupilotmega, 255, 190)
+    msgs = [m for b in tx.sent for m in rx.parse_buffer(b)]
+    intervals = {
+        int(m.param1): m.param2 for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 511
+    }
+    assert intervals[31] <= 20000 and intervals[32] <= 20000  # >= 50 Hz
+    assert intervals[245] > 0
+    (p,) = [m for m in msgs if m.get_type() == "PARAM_REQUEST_READ"]
+    assert p.param_id == "MOT_THST_HOVER" and p.param_index == -1 and p.target_system == 1
+
+
+def _sample(q, p):
+    from flypend.controllers.interface import MocapSample
+
+    return MocapSample(0.0, p, q, (float("nan"),) * 3)
