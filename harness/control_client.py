@@ -86,6 +86,8 @@ HOVER_PARAMS = {"ardupilot": "MOT_THST_HOVER", "px4": "MPC_THR_HOVER"}
 #: Largest step of a lockstep barrier over the last one [s] (assumed); larger ones
 #: (e.g. ts1 = 2**63-1) are refused and counted.
 MAX_BARRIER_STEP_S = 1.0
+#: Pose stamps accepted in a row before the flight starts (a stale first one re-syncs).
+STEADY_SAMPLES = 10
 #: How long to wait for the hover-throttle parameter after the first heartbeat [s].
 PARAM_WAIT_S = 2.0
 
@@ -234,10 +236,13 @@ class GroundClock:
         self.resyncs = 0
         self.events: list[str] = []
         """Refusal runs and re-syncs, as text (the client prints and clears them)."""
+        self.accepted_run = 0
+        """Stamps accepted in a row (the client starts flying after a few)."""
         self._refusing = False
         self._candidate: tuple[float, float] | None = None  # (offset, first local time)
 
     def _refuse(self, reason: str, off: float, arrival: float) -> bool:
+        self.accepted_run = 0
         self.refused[reason] = self.refused.get(reason, 0) + 1
         if not self._refusing:
             self._refusing = True
@@ -273,6 +278,7 @@ class GroundClock:
             self.base = stamp_s
             self.offset = off
             self.last_stamp = stamp_s
+            self.accepted_run = 1
             self._track(off, arrival_local_s)
             return True
         if off > self.offset + self.max_ahead_s:
@@ -284,6 +290,7 @@ class GroundClock:
             self._refusing = False
             self.events.append("accepting stamps again")
         self.last_stamp = stamp_s
+        self.accepted_run += 1
         self._track(off, arrival_local_s)
         return True
 
@@ -850,7 +857,8 @@ class ControlClient:
                 )
                 if self.lockstep and max(self._barriers) > -math.inf:
                     break
-                if not self.lockstep and self.clock.ready and params_done:
+                steady = self.clock.ready and self.clock.accepted_run >= STEADY_SAMPLES
+                if not self.lockstep and steady and params_done:
                     break
             if now > end:
                 if hb is None:
