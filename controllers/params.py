@@ -425,7 +425,9 @@ class ThrustEstimatorTuning:
         learning. Source: assumed.
     accel_noise : float
         Standard deviation of one measurement at the mocap rate [m/s^2]. Source: assumed
-        (about the observer's own innovation noise: 4.5 (1/s) x 1 mm / 5 ms).
+        (three times the observer's own innovation noise, 4.5 (1/s) x 1 mm / 5 ms, as
+        successive measurements are correlated through the observer; with
+        ``gain_noise`` it sets a steady time constant of about 0.7 s).
     gain_min, gain_max : float
         The estimate is clipped to [gain_min, gain_max] [-] (anti-windup). Source: assumed.
     gate : float
@@ -434,8 +436,8 @@ class ThrustEstimatorTuning:
     """
 
     gain_std: float = 0.3
-    gain_noise: float = 0.005
-    accel_noise: float = 1.0
+    gain_noise: float = 0.03
+    accel_noise: float = 3.0
     gain_min: float = 0.5
     gain_max: float = 2.0
     gate: float = 3.0

@@ -73,6 +73,10 @@ def simulate(
     seed: int = 0,
     tau_rate: float = 0.0,
     fall_angle: float = math.radians(50.0),
+    thrust_gain: float = 1.0,
+    ground_z: float | None = None,
+    clamped_until: float = 0.0,
+    marker: bool = True,
 ) -> SimResult:
     """Run ``controller`` against the model from ``x0`` for ``duration`` [s].
 
@@ -86,6 +90,13 @@ def simulate(
     neglect that offset, as the paper's model does. Time is ``k * dt``, never
     accumulated. The run stops when the pendulum leans past ``fall_angle`` [rad] from
     the vertical (paper VI-A: about 50 degrees).
+
+    Beyond the paper: the vehicle's specific thrust is ``thrust_gain`` times the
+    commanded one (a mis-set full thrust). With ``ground_z`` [m] the vehicle rests on a
+    ground at that height (position, velocity and attitude held) until the thrust
+    lifts it, and is held there whatever the thrust until ``clamped_until`` [s] (an
+    autopilot spooling up). ``marker=False``: no pendulum on the vehicle (its states
+    held at zero, the marker NaN).
     """
     plant = plant or PlantModel()
     g, L, ell, d = plant.g, plant.L, plant.pendulum_length, plant.mount_offset
@@ -120,18 +131,20 @@ def simulate(
             bx += d * (ca * sb * cg + sa * sg)
             by += d * (sa * sb * cg - ca * sg)
             bz += d * cb * cg
-        marker = (
+        mk = (
             bx + kk * r + noise * rng.standard_normal(),
             by + kk * s + noise * rng.standard_normal(),
             bz + kk * zeta + noise * rng.standard_normal(),
         )
-        samples.append(MocapSample(t, pos, q, marker))  # type: ignore[arg-type]
+        if not marker:
+            mk = (math.nan, math.nan, math.nan)
+        samples.append(MocapSample(t, pos, q, mk))  # type: ignore[arg-type]
         while samples and samples[0].t + mocap_delay <= t + 1e-12:
             controller.observe(samples.popleft())
         if k % per_cmd == 0:
             cmd: Command = controller.step(t)
             cu = (cmd.omega_x, cmd.omega_y, cmd.omega_z, cmd.a)
-            pending.append((t + uplink_delay, cu))
+            pending.append((t + uplink_delay, (*cu[:3], cu[3] * thrust_gain)))
             ts.append(t)
             xs_log.append(list(x))
             us_log.append(cu)
@@ -145,7 +158,18 @@ def simulate(
                 u = tuple(c + (a - c) * lag for a, c in zip(u, u_cmd, strict=True))
             else:
                 u = u_cmd
+            x0_ = x
             x = _rk4(x, u, h, g, L)
+            if ground_z is not None and (
+                tj < clamped_until
+                or (x0_[layout.I_Z] <= ground_z and u[3] <= g)
+                or x[layout.I_Z] < ground_z
+            ):  # on the ground (or clamped): the vehicle does not move
+                x = list(x0_[:9]) + x[9:]
+                x[layout.I_Z] = ground_z
+                x[layout.I_VX] = x[layout.I_VY] = x[layout.I_VZ] = 0.0
+            if not marker:  # no pendulum on the vehicle
+                x[layout.I_R] = x[layout.I_S] = x[layout.I_RD] = x[layout.I_SD] = 0.0
             if x[layout.I_R] ** 2 + x[layout.I_S] ** 2 > fall2:
                 fell_at = tj + h
                 break

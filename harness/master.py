@@ -199,7 +199,7 @@ class _Simulation:
         scale = ThrustScale(a_max)
         self.uplink, self.downlink, self.mocap_ch, noise_seed = scenario_channels(sc)
         self.vehicle = VehicleNode(
-            LinkEnd.vehicle(thrust_scale=scale),
+            LinkEnd.vehicle(thrust_scale=ThrustScale(a_max * sc.vehicle.thrust_gain)),
             hover_thrust=self.g,
             failsafe_timeout_s=sc.vehicle.failsafe_timeout_s,
             level_gain_per_s=sc.vehicle.level_gain_per_s,
@@ -403,6 +403,7 @@ class _Simulation:
         ev = [(t, f"vehicle: {m}") for t, m in self.vehicle.events]
         ev += [(t, f"ground: {m}") for t, m in self.ground.events]
         ev += self._mode_events
+        ev += [(t, f"controller: {m}") for t, m in self.controller.events]
         if self.released_at is not None:
             ev.append((self.released_at, "hand: released the pendulum"))
         if self.dropped_at is not None:

@@ -158,6 +158,10 @@ class VehicleConfig:
         True: the vehicle is already armed and in offboard at t = 0 (the
         co-simulation starts in the air). False: it starts armed in hold and the
         ground must request offboard, as on PX4.
+    thrust_gain : float
+        The vehicle's specific thrust over the ground's command (co-simulation): the
+        vehicle's full thrust is ``thrust_gain`` times the ground's (a mis-set
+        ``--full-thrust``, issue 12) [-].
     """
 
     failsafe_timeout_s: float = 0.5  # s, assumed (PX4 COM_OF_LOSS_T is 1 s)
@@ -165,8 +169,10 @@ class VehicleConfig:
     telemetry_rate_hz: float = 10.0  # Hz, assumed
     heartbeat_rate_hz: float = 1.0  # Hz, MAVLink convention
     start_offboard: bool = False
+    thrust_gain: float = 1.0  # -, assumed (the ground knows the vehicle's full thrust)
 
     def __post_init__(self) -> None:
+        _finite("vehicle.thrust_gain", self.thrust_gain, positive=True)
         _finite("vehicle.failsafe_timeout_s", self.failsafe_timeout_s, positive=True)
         _finite("vehicle.level_gain_per_s", self.level_gain_per_s, positive=True)
         _finite("vehicle.telemetry_rate_hz", self.telemetry_rate_hz, positive=True)
