@@ -625,10 +625,10 @@ class PendulumController:
             self._z_rest = z
         climbed = self._pushed and z - self._z_rest > self._climb
         if climbed or z < self._z_first - self._climb:
-            self.set_on_ground(False)
-            self._learn_from = t + self._settle
             how = "climbed" if climbed else "fell"
             self._event(t, f"lift-off: {how} to z = {z:.3f} m (rest {self._z_rest:.3f} m)")
+            self.set_on_ground(False)
+            self._learn_from = t + self._settle
 
     def _refuse(self, reason: str, t: float, meas: tuple[float, ...] | None, seen: bool) -> None:
         """Count a refused sample (stamp ``t`` [s] on the controller's clock); a run of
