@@ -20,9 +20,9 @@ def runner():
     r.close()
 
 
-def _hover(runner, k: float, estimator: bool):
+def _hover(runner, k: float, estimator: bool, scenario: str = "hover"):
     sc = load_scenario(
-        "hover",
+        scenario,
         [
             ("vehicle.thrust_gain", k),
             ("controller.thrust_estimator", estimator),
@@ -31,7 +31,7 @@ def _hover(runner, k: float, estimator: bool):
     )
     res = runner.run(sc)
     ts = res.timeseries
-    return res, ts["t"], ts["z"] - sc.controller.setpoint[2]
+    return res, ts["t"], ts["z"] - sc.controller.setpoint[2]  # (the circle is level)
 
 
 @pytest.mark.parametrize("k", [0.7, 1.3])
@@ -40,9 +40,10 @@ def test_a_wrong_thrust_scale_is_a_height_offset_without_the_estimator(runner, k
     assert np.abs(ez[t > 3.0]).min() > 0.1
 
 
-@pytest.mark.parametrize("k", [0.7, 1.3])
-def test_the_estimator_holds_the_height_within_a_centimetre_after_five_seconds(runner, k):
-    res, t, ez = _hover(runner, k, True)
+@pytest.mark.parametrize(("k", "scenario"), [(0.7, "hover"), (1.3, "hover"), (1.3, "circle")])
+def test_the_estimator_holds_the_height_within_a_centimetre_after_five_seconds(runner, k, scenario):
+    """In every mode: position hold, balancing, and on the circle (from 2 s)."""
+    res, t, ez = _hover(runner, k, True, scenario)
     assert res.summary["balanced"], res.summary["events"]
     assert np.abs(ez[t >= 5.0]).max() < 0.01
     assert np.abs(ez[t < 2.0]).max() > 0.05  # it did start off
