@@ -168,12 +168,7 @@ class ControllerConfig:
             raise ValueError(f"scenario must be 'hover' or 'circle', got {self.scenario!r}")
         if self.hover_thrust is not None:
             _hover_gain(self.hover_thrust, self.plant.g, self.thrust_tuning)  # validates
-        span = self.modes.mocap_timeout + self.timing.command_latency + 2 / self.timing.command_rate
-        if self.observer.max_horizon <= span:
-            raise ValueError(
-                f"observer.max_horizon ({self.observer.max_horizon} s) must exceed "
-                f"modes.mocap_timeout + timing.command_latency + two command periods ({span:g} s)"
-            )
+
         sp = tuple(self.setpoint)
         if len(sp) != 3 or not all(isinstance(c, (int, float)) and math.isfinite(c) for c in sp):
             raise ValueError(f"setpoint must be 3 finite numbers [m], got {self.setpoint!r}")
@@ -400,8 +395,15 @@ class PendulumController:
         self._setpoint = config.setpoint
         lim = config.limits
         self._limits = (lim.max_rate_xy, lim.max_rate_z, lim.a_min, lim.a_max)
+        tm = config.timing
         self.observer = Observer(
-            plant, config.timing, config.observer, mount_dynamics=config.mount_model
+            plant,
+            tm,
+            config.observer,
+            mount_dynamics=config.mount_model,
+            # at least the longest span a step projects over (low command rates)
+            min_horizon=2.0 * (config.modes.mocap_timeout + tm.command_latency)
+            + 4.0 / tm.command_rate,
         )
         self.machine = ModeMachine(
             config.modes, config.circle_start if config.scenario == "circle" else None

@@ -224,13 +224,17 @@ class Observer:
         where a compiler is found; the same floats as the Python kernels, about 5x
         faster). None: :data:`COMPILED` (use it if it is built, unless the environment
         sets ``FLYPEND_NO_C_KERNELS``). True without it raises ValueError.
+    min_horizon : float
+        Lower bound on :attr:`max_horizon` [s]: the controller passes the longest span
+        its steps need (twice mocap timeout + latency, plus four command periods), so
+        low command rates still work.
 
     Attributes
     ----------
     compiled : bool
         Whether the C kernels propagate and correct.
     max_horizon : float
-        ``tuning.max_horizon`` [s]: the largest span of one propagation.
+        ``max(tuning.max_horizon, min_horizon)`` [s]: the largest span of one propagation.
     hold : bool
         True while the vehicle sits on the ground: position pinned to the last
         measurement, velocity zero (set by the controller; False by default).
@@ -251,6 +255,7 @@ class Observer:
         *,
         mount_dynamics: bool = False,
         compiled: bool | None = None,
+        min_horizon: float = 0.0,
     ) -> None:
         self.plant = plant
         self.mount_dynamics = bool(mount_dynamics) and plant.mount_offset != 0.0
@@ -268,7 +273,7 @@ class Observer:
         self.max_substep = float(max_substep)
         if not (math.isfinite(self.max_substep) and self.max_substep > 0.0):
             raise ValueError(f"max_substep must be > 0 s, got {max_substep!r}")
-        self.max_horizon = float(tuning.max_horizon)
+        self.max_horizon = max(float(tuning.max_horizon), float(min_horizon))
         self.hold = False
         self.gain, self.gain_vehicle = observer_gains(plant, timing, tuning)
         if self.compiled:

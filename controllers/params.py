@@ -189,9 +189,10 @@ class ObserverTuning:
     max_horizon : float
         Largest span one propagation may cover [s] (bounded work per call): a sample
         further than this after the estimate re-initialises it, a prediction further
-        ahead forgets the estimate, a projection further ahead is an error. Must exceed
-        ``ModeTuning.mocap_timeout + Timing.command_latency`` plus two command periods.
-        Source: assumed (normal spans are below 0.15 s).
+        ahead forgets the estimate, a projection further ahead is an error. The
+        controller raises it to twice ``ModeTuning.mocap_timeout +
+        Timing.command_latency`` plus four command periods if that is longer (low command
+        rates). Source: assumed (normal spans are below 0.15 s).
     """
 
     accel_noise: float = 1.0

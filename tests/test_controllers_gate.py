@@ -253,8 +253,11 @@ def test_a_billion_second_jump_is_bounded_work_in_the_controller(monkeypatch):
     assert ctrl.mode is not Mode.NO_MOCAP
 
 
-def test_the_horizon_must_cover_normal_spans():
-    from flypend.controllers.params import ObserverTuning
+def test_the_horizon_covers_the_spans_a_slow_controller_needs():
+    from flypend.controllers.params import ObserverTuning, Timing
 
-    with pytest.raises(ValueError, match="max_horizon"):
-        ControllerConfig(observer=ObserverTuning(max_horizon=0.1))
+    fast = PendulumController(ControllerConfig(observer=ObserverTuning(max_horizon=0.1)))
+    assert fast.observer.max_horizon == pytest.approx(2 * (0.1 + 0.02) + 4 / 50)
+    slow = PendulumController(ControllerConfig(timing=Timing(command_rate=2.0)))
+    assert slow.observer.max_horizon == pytest.approx(2 * (0.1 + 0.02) + 2.0)
+    assert PendulumController(ControllerConfig()).observer.max_horizon == 1.0
