@@ -682,7 +682,7 @@ class PendulumController:
             shift = ts - t_last
             self._stamp_offset += shift
         span = t_last - t_first
-        vel = tuple((m_last[i] - m_first[i]) / span for i in range(3))
+        vel = tuple((m_last[i] - m_first[i]) / span for i in range(3)) if span > 0.0 else None
         t = t_last + shift
         self.observer.initialise(t, m_last, seen, vel)  # type: ignore[arg-type]
         self._meas, self._seen = m_last, seen
