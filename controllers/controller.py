@@ -29,7 +29,7 @@ from .learning import LapLearner
 from .lqr import circle_design, hover_design
 from .modes import Mode, ModeInputs, ModeMachine
 from .nominal import CircleNominal, circle_nominal
-from .observer import REFUSED_ATTITUDE, REFUSED_POSITION, REINITIALISED, Observer, measure
+from .observer import REFUSED_POSITION, REINITIALISED, Observer, measure
 from .params import (
     CircleTuning,
     GateTuning,
@@ -288,6 +288,7 @@ assert DIAGNOSTIC_KEYS[_D_ERR] == _ERROR_KEYS and DIAGNOSTIC_KEYS[_D_CIRC] == _C
 assert DIAGNOSTIC_KEYS[_D_NOM] == _NOMINAL_KEYS and DIAGNOSTIC_KEYS[_D_CMD] == _CMD_KEYS
 _NAN5 = (math.nan,) * 5
 _TWO_PI = 2.0 * math.pi
+_NEG_INF = -math.inf
 _BALANCING, _CIRCLING, _NO_MOCAP = Mode.BALANCING, Mode.CIRCLING, Mode.NO_MOCAP
 
 
@@ -565,7 +566,7 @@ class PendulumController:
             return
         ts = self._t_step
         clock = ts if t_obs is None or ts > t_obs else t_obs
-        if clock > -math.inf and t - clock > self._g_lead:
+        if t - clock > self._g_lead and clock > _NEG_INF:
             self._refuse("stamp_ahead", t, meas, seen)
             return
         if t < ts - self._mocap_timeout:
@@ -578,7 +579,7 @@ class PendulumController:
             res = obs.update(
                 t, meas, seen, (self._g_pj + self._g_v * gap, self._g_aj + self._g_w * gap)
             )
-            if res == REFUSED_POSITION or res == REFUSED_ATTITUDE:
+            if res and res != REINITIALISED:
                 self._refuse("position" if res == REFUSED_POSITION else "attitude", t, meas, seen)
                 return
         if self._run:
@@ -587,7 +588,7 @@ class PendulumController:
         self._last_sample = t
         if seen:
             self._last_seen = t
-        if res == REINITIALISED:
+        if res:  # REINITIALISED
             self._event(t, "observer: re-initialised from a sample beyond its horizon")
             self._learn_from = t + self._settle
         if self._on_ground:
