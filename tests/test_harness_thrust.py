@@ -52,3 +52,23 @@ def test_the_estimator_holds_the_height_within_a_centimetre_after_five_seconds(r
 def test_the_thrust_gain_knob_is_checked():
     with pytest.raises(ScenarioError, match="thrust_gain"):
         load_scenario("hover", [("vehicle.thrust_gain", 0.0)])
+
+
+def test_the_controllers_events_are_the_runs_events(runner):
+    """Declared on the ground while flying at 0.7x thrust: it sinks, which only a flying
+    vehicle can; the controller's lift-off event is in the run's events, and the height
+    still converges."""
+    sc = load_scenario(
+        "hover",
+        [
+            ("vehicle.thrust_gain", 0.7),
+            ("controller.thrust_estimator", True),
+            ("controller.start_on_ground", True),
+            ("duration_s", 8.0),
+        ],
+    )
+    res = runner.run(sc)
+    events = [e["event"] for e in res.summary["events"]]
+    assert any(e.startswith("controller: lift-off: fell") for e in events), events
+    ts = res.timeseries
+    assert np.abs(ts["z"][ts["t"] >= 5.0] - 1.0).max() < 0.01
