@@ -29,7 +29,7 @@ from .learning import LapLearner
 from .lqr import circle_design, hover_design
 from .modes import Mode, ModeInputs, ModeMachine
 from .nominal import CircleNominal, circle_nominal
-from .observer import REFUSED_ATTITUDE, REFUSED_POSITION, REINITIALISED, Observer, measure
+from .observer import REFUSED_POSITION, REINITIALISED, Observer, measure
 from .params import (
     CircleTuning,
     GateTuning,
@@ -168,12 +168,7 @@ class ControllerConfig:
             raise ValueError(f"scenario must be 'hover' or 'circle', got {self.scenario!r}")
         if self.hover_thrust is not None:
             _hover_gain(self.hover_thrust, self.plant.g, self.thrust_tuning)  # validates
-        span = self.modes.mocap_timeout + self.timing.command_latency + 2 / self.timing.command_rate
-        if self.observer.max_horizon <= span:
-            raise ValueError(
-                f"observer.max_horizon ({self.observer.max_horizon} s) must exceed "
-                f"modes.mocap_timeout + timing.command_latency + two command periods ({span:g} s)"
-            )
+
         sp = tuple(self.setpoint)
         if len(sp) != 3 or not all(isinstance(c, (int, float)) and math.isfinite(c) for c in sp):
             raise ValueError(f"setpoint must be 3 finite numbers [m], got {self.setpoint!r}")
@@ -293,6 +288,7 @@ assert DIAGNOSTIC_KEYS[_D_ERR] == _ERROR_KEYS and DIAGNOSTIC_KEYS[_D_CIRC] == _C
 assert DIAGNOSTIC_KEYS[_D_NOM] == _NOMINAL_KEYS and DIAGNOSTIC_KEYS[_D_CMD] == _CMD_KEYS
 _NAN5 = (math.nan,) * 5
 _TWO_PI = 2.0 * math.pi
+_NEG_INF = -math.inf
 _BALANCING, _CIRCLING, _NO_MOCAP = Mode.BALANCING, Mode.CIRCLING, Mode.NO_MOCAP
 
 
@@ -400,8 +396,15 @@ class PendulumController:
         self._setpoint = config.setpoint
         lim = config.limits
         self._limits = (lim.max_rate_xy, lim.max_rate_z, lim.a_min, lim.a_max)
+        tm = config.timing
         self.observer = Observer(
-            plant, config.timing, config.observer, mount_dynamics=config.mount_model
+            plant,
+            tm,
+            config.observer,
+            mount_dynamics=config.mount_model,
+            # at least the longest span a step projects over (low command rates)
+            min_horizon=2.0 * (config.modes.mocap_timeout + tm.command_latency)
+            + 4.0 / tm.command_rate,
         )
         self.machine = ModeMachine(
             config.modes, config.circle_start if config.scenario == "circle" else None
@@ -563,7 +566,7 @@ class PendulumController:
             return
         ts = self._t_step
         clock = ts if t_obs is None or ts > t_obs else t_obs
-        if clock > -math.inf and t - clock > self._g_lead:
+        if t - clock > self._g_lead and clock > _NEG_INF:
             self._refuse("stamp_ahead", t, meas, seen)
             return
         if t < ts - self._mocap_timeout:
@@ -576,7 +579,7 @@ class PendulumController:
             res = obs.update(
                 t, meas, seen, (self._g_pj + self._g_v * gap, self._g_aj + self._g_w * gap)
             )
-            if res == REFUSED_POSITION or res == REFUSED_ATTITUDE:
+            if res and res != REINITIALISED:
                 self._refuse("position" if res == REFUSED_POSITION else "attitude", t, meas, seen)
                 return
         if self._run:
@@ -585,7 +588,7 @@ class PendulumController:
         self._last_sample = t
         if seen:
             self._last_seen = t
-        if res == REINITIALISED:
+        if res:  # REINITIALISED
             self._event(t, "observer: re-initialised from a sample beyond its horizon")
             self._learn_from = t + self._settle
         if self._on_ground:
@@ -625,10 +628,10 @@ class PendulumController:
             self._z_rest = z
         climbed = self._pushed and z - self._z_rest > self._climb
         if climbed or z < self._z_first - self._climb:
-            self.set_on_ground(False)
-            self._learn_from = t + self._settle
             how = "climbed" if climbed else "fell"
             self._event(t, f"lift-off: {how} to z = {z:.3f} m (rest {self._z_rest:.3f} m)")
+            self.set_on_ground(False)
+            self._learn_from = t + self._settle
 
     def _refuse(self, reason: str, t: float, meas: tuple[float, ...] | None, seen: bool) -> None:
         """Count a refused sample (stamp ``t`` [s] on the controller's clock); a run of
@@ -680,7 +683,7 @@ class PendulumController:
             shift = ts - t_last
             self._stamp_offset += shift
         span = t_last - t_first
-        vel = tuple((m_last[i] - m_first[i]) / span for i in range(3))
+        vel = tuple((m_last[i] - m_first[i]) / span for i in range(3)) if span > 0.0 else None
         t = t_last + shift
         self.observer.initialise(t, m_last, seen, vel)  # type: ignore[arg-type]
         self._meas, self._seen = m_last, seen
