@@ -707,6 +707,8 @@ class ControlClient:
         if g_vehicle.vehicle_offboard and g_vehicle.vehicle_armed:
             if self.offboard_at is None:
                 self.offboard_at = g
+                if self.controller.on_ground:  # rest height from here: EKF drift before
+                    self.controller.set_on_ground(True)  # arming is no climb
                 self._say(f"in offboard; flying {self.sc.name} for {self.duration_s:g} s")
         elif self.offboard_at is not None and not self.left_offboard and not self.exit_steps:
             self.left_offboard = True
@@ -1044,6 +1046,7 @@ class ControlClient:
                 return False
             self._say("landed")
             self.exit_steps.append("landed")
+            self.controller.set_on_ground(True)
         if not (opt.disarm_on_exit or opt.land_on_exit or opt.force_disarm):
             return True
         hb = gn.vehicle_heartbeat
