@@ -20,13 +20,15 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 ARDUCOPTER_PARM = REPO / "docs" / "autopilots" / "arducopter-flypend.parm"
+# a user without root maps itself to root in a new user namespace to get a network one
+_UNSHARE = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
 
 
 def _netns_ok() -> str | None:
     if shutil.which("unshare") is None or shutil.which("ip") is None:
         return "needs unshare and ip for a private network namespace"
     r = subprocess.run(
-        ["unshare", "-n", "sh", "-c", "ip link set lo up"], capture_output=True, timeout=10
+        [*_UNSHARE, "sh", "-c", "ip link set lo up"], capture_output=True, timeout=10
     )
     if r.returncode != 0:
         return f"cannot create a network namespace: {r.stderr.decode(errors='replace').strip()}"
@@ -80,7 +82,7 @@ def run_in_netns(script: str, cwd: Path, timeout: float) -> subprocess.Completed
     """
     full = "set -u\nip link set lo up\n" + script
     proc = subprocess.Popen(
-        ["unshare", "-n", "bash", "-c", full],
+        [*_UNSHARE, "bash", "-c", full],
         cwd=cwd,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,

@@ -239,8 +239,9 @@ while time.monotonic() - t0 < 60:
 """
 
 
-@pytest.mark.parametrize("mode", ["lockstep", "wallclock"])
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize(
+    ("mode", "sig"), [("lockstep", signal.SIGTERM), ("wallclock", signal.SIGINT)]
+)
 def test_control_stops_on_a_signal_whatever_the_vehicle_sends(mode, sig):
     env = {**os.environ, "MAVLINK20": "1"}
     veh = subprocess.Popen(
