@@ -86,6 +86,9 @@ HOVER_PARAMS = {"ardupilot": "MOT_THST_HOVER", "px4": "MPC_THR_HOVER"}
 #: Largest step of a lockstep barrier over the last one [s] (assumed); larger ones
 #: (e.g. ts1 = 2**63-1) are refused and counted.
 MAX_BARRIER_STEP_S = 1.0
+#: The flight ends as ``no_mocap`` if the controller is in NO_MOCAP this long [s] when
+#: ``--duration`` is over (a shorter gap there is waited out).
+NO_MOCAP_END_S = 1.0
 #: Pose stamps accepted in a row before the flight starts (a stale first one re-syncs).
 STEADY_SAMPLES = 10
 #: How long to wait for the hover-throttle parameter after the first heartbeat [s].
@@ -565,6 +568,7 @@ class ControlClient:
         self._last_hb_seen = -math.inf
         self._handshake_end = math.inf
         self._first_hb_local = math.inf
+        self._mode_since = 0.0
         self.ticks = 0
         self.first_tick_g = math.nan
         self.max_tick_late_s = 0.0
@@ -702,6 +706,7 @@ class ControlClient:
         mode = self.controller.mode.name
         if not self._modes_seen or self._modes_seen[-1] != mode:
             self._modes_seen.append(mode)
+            self._mode_since = g
             self._say(f"controller: {mode}")
         g_vehicle = self.ground
         if g_vehicle.vehicle_offboard and g_vehicle.vehicle_armed:
@@ -731,6 +736,8 @@ class ControlClient:
         if self.offboard_at is not None and g - self.offboard_at >= self.duration_s:
             mode = self.controller.mode
             if mode is Mode.NO_MOCAP:
+                if g - self._mode_since < NO_MOCAP_END_S:
+                    return None  # a gap at the very end: give the samples a chance
                 return "no_mocap"
             if Mode.DROPPED.name in self._modes_seen:
                 return "dropped"
