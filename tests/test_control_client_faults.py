@@ -43,7 +43,15 @@ class FakeVehicle(threading.Thread):
         Stop sending heartbeats (but not mocap) after this long.
     """
 
-    def __init__(self, answers=None, heartbeat_for_s=1e9, base_mode=0, mocap_stamps=None):
+    def __init__(
+        self,
+        answers=None,
+        heartbeat_for_s=1e9,
+        base_mode=0,
+        mocap_stamps=None,
+        mocap_for_s=1e9,
+        offboard_for_s=1e9,
+    ):
         super().__init__(daemon=True)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
@@ -56,6 +64,10 @@ class FakeVehicle(threading.Thread):
         self.heartbeat_for_s = heartbeat_for_s
         self.base_mode = base_mode
         self.mocap_stamps = mocap_stamps or (lambda t: t)
+        self.mocap_for_s = mocap_for_s
+        self.offboard_for_s = offboard_for_s
+        self.custom_mode = 0x03040000  # AUTO.LOITER
+        self.offboard_at = None
         self.peer = None
         self.stop = threading.Event()
         self.commands: list[int] = []
@@ -76,16 +88,24 @@ class FakeVehicle(threading.Thread):
                         result, text = self.answers.get(m.command, (0, None))
                         if text:
                             self._send(bytes(self.mav.statustext_encode(2, text).pack(self.mav)))
+                        if result == 0 and m.command == 400:
+                            self.base_mode = 128 if m.param1 == 1 else 0
+                        if result == 0 and m.command == 176 and m.param2 == 6:
+                            self.custom_mode = 6 << 16  # PX4 OFFBOARD
+                            self.offboard_at = time.monotonic()
                         ack = self.mav.command_ack_encode(m.command, result, 0, 0, 255, 190)
                         self._send(bytes(ack.pack(self.mav)))
             except (TimeoutError, BlockingIOError):
                 pass
             t = time.monotonic() - t0
+            if self.offboard_at and time.monotonic() - self.offboard_at > self.offboard_for_s:
+                self.custom_mode = 0x03040000  # the pilot took over: AUTO.LOITER
             if t >= next_hb and t < self.heartbeat_for_s:
-                hb = self.mav.heartbeat_encode(2, 12, self.base_mode, 0x03040000, 3, 3)
+                hb = self.mav.heartbeat_encode(2, 12, self.base_mode, self.custom_mode, 3, 3)
                 self._send(bytes(hb.pack(self.mav)))
                 next_hb = t + 0.1
-            if t >= next_mocap:
+            since = time.monotonic() - self.offboard_at if self.offboard_at else 0.0
+            if t >= next_mocap and since < self.mocap_for_s:
                 stamp = self.mocap_stamps(t)
                 self._send(self.mocap.pack_mocap(int(stamp * 1e6), (0.0, 0.0, 1.0), (1, 0, 0, 0)))
                 next_mocap = t + 0.01
@@ -152,6 +172,38 @@ def test_a_silent_vehicle_ends_the_flight_as_vehicle_lost(vehicle_factory):
     finally:
         tx.close()
     assert e.value.result == "vehicle_lost" and EXIT_CODES["vehicle_lost"] != 0
+
+
+def test_mocap_lost_to_the_end_is_no_mocap(vehicle_factory):
+    v = vehicle_factory(mocap_for_s=0.5)  # after OFFBOARD
+    c, tx = _client(v, duration_s=2.0)
+    try:
+        summary = c.run(lambda: False)
+    finally:
+        tx.close()
+    assert summary["result"] == "no_mocap" and summary["exit_code"] == EXIT_CODES["no_mocap"]
+    assert summary["final_mode"] == "NO_MOCAP"
+
+
+def test_leaving_offboard_is_left_offboard(vehicle_factory):
+    v = vehicle_factory(offboard_for_s=0.5)
+    c, tx = _client(v, duration_s=5.0)
+    try:
+        summary = c.run(lambda: False)
+    finally:
+        tx.close()
+    assert summary["result"] == "left_offboard" and summary["exit_code"] == 7
+
+
+def test_a_flight_against_a_well_behaved_vehicle_is_complete(vehicle_factory):
+    v = vehicle_factory()
+    c, tx = _client(v, duration_s=1.0)
+    try:
+        summary = c.run(lambda: False)
+    finally:
+        tx.close()
+    assert summary["result"] == "flight complete" and summary["exit_code"] == 0
+    assert summary["mocap_rx"]["mean_stamp_age_s"] == pytest.approx(0.010, abs=0.01)
 
 
 def test_ground_clock_refuses_a_jump_ahead_and_resyncs_after_a_jump_back():
