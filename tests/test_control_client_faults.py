@@ -331,3 +331,14 @@ def test_control_stops_on_a_signal_whatever_the_vehicle_sends(mode, sig):
                 p.kill()
                 p.wait()
         veh.stdout.close()
+
+
+def test_help_lists_every_exit_code():
+    out = subprocess.run(
+        [sys.executable, "-m", "flypend.harness", "control", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    ).stdout
+    for result, code in EXIT_CODES.items():
+        assert f"{code:3d}  {result}:" in out, result

@@ -201,7 +201,7 @@ def test_malformed_or_unexpected_messages_never_become_commands():
     tx, _ = mocap_ends()
     assert _reason(v, g.pack_local_position(0, (0, 0, 0), (0, 0, 0))) == ["unexpected"]
     # unsupported commands and bad arm parameters
-    assert _reason(v, g.pack_command_long(21, ())) == ["unsupported_command"]  # LAND
+    assert _reason(v, g.pack_command_long(22, ())) == ["unsupported_command"]  # TAKEOFF
     assert _reason(v, g.pack_command_long(400, (0.5,))) == ["bad_value"]
     # MAVLink 1 framing is refused
     m1 = common_v1.MAVLink(None, 255, 190)
