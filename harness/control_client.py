@@ -872,10 +872,12 @@ class ControlClient:
             if now > end:
                 if hb is None:
                     foreign = self.ground.radio.stats.rejected_reasons.get("foreign_system", 0)
-                    missing = f"HEARTBEAT (system {self.options.vehicle_system})"
+                    missing = "HEARTBEAT"
                     if foreign:
-                        missing += (
-                            f"; {foreign} frames from other systems refused: --vehicle-system?"
+                        raise ClientError(
+                            f"no HEARTBEAT from the vehicle within {self.options.wait_s:g} s "
+                            f"(system {self.options.vehicle_system}; {foreign} frames from "
+                            "other systems refused: --vehicle-system?)"
                         )
                 elif self.lockstep:
                     missing = "lockstep barrier (TIMESYNC)"

@@ -64,6 +64,7 @@ PAIR_WINDOW_S = 0.1
 #: A marker from the mocap link joins a vehicle pose if it arrived this recently [s].
 MARKER_WINDOW_S = 0.050
 _SEV_WARNING = 4
+_LANDED_NAMES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
 _SEV_DEBUG = 7
 _COMMAND_NAMES = {
     MAV_CMD_COMPONENT_ARM_DISARM: "arm/disarm",
@@ -314,6 +315,8 @@ class GroundNode:
                 continue
             if kind is ExtendedSysState:
                 if msg.landed_state != self.landed_state:
+                    name = _LANDED_NAMES.get(msg.landed_state, str(msg.landed_state))
+                    self.events.append((t, f"vehicle landed state: {name}"))
                     self.landed_state = msg.landed_state
                 continue
             if kind is ParamValue:
