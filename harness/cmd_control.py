@@ -42,8 +42,6 @@ def _control(args: argparse.Namespace) -> int:
     overrides = scenario_overrides(args)
     scenario = load_scenario(args.scenario, overrides)
     events = args.px4_events or os.environ.get("FLYPEND_PX4_EVENTS") or None
-    if args.pose_source == "vehicle" and args.lockstep == "on":
-        raise ValueError("--pose-source vehicle runs on the wall clock, not with --lockstep on")
     options = ClientOptions(
         lockstep=args.lockstep,
         autopilot=args.autopilot,

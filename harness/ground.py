@@ -30,6 +30,7 @@ from flypend.link.messages import (
     MAV_RESULT_DENIED,
     MAV_RESULT_UNSUPPORTED,
     PX4_CUSTOM_MAIN_MODE_OFFBOARD,
+    Attitude,
     AttitudeQuaternion,
     CommandAck,
     Event,
@@ -217,7 +218,8 @@ class GroundNode:
         self._statustext = StatusJoiner()
         self._reason = ("", -math.inf)
         self._vpos: LocalPosition | None = None
-        self._vatt: AttitudeQuaternion | None = None
+        self._vatt: AttitudeQuaternion | Attitude | None = None
+        self._attq_seen = False
         self._marker: tuple[float, tuple[float, float, float]] | None = None
 
     def _flush_pose(self, marker: tuple[float, float, float]) -> None:
@@ -259,7 +261,8 @@ class GroundNode:
         what = _COMMAND_NAMES.get(msg.command, f"command {msg.command}")
         line = f"{what} ack: {result_name(msg.result)}"
         if msg.result != MAV_RESULT_ACCEPTED:
-            self.refusal = Refusal(msg.command, msg.result, reason, t)
+            if msg.command in _COMMAND_NAMES:  # the handshake's and exit's commands
+                self.refusal = Refusal(msg.command, msg.result, reason, t)
             if reason:
                 line += f" ({reason})"
         elif msg.command not in _COMMAND_NAMES:
@@ -290,7 +293,8 @@ class GroundNode:
     def receive_radio(self, t: float, data: bytes, *, local_s: float | None = None) -> None:
         """Handle telemetry bytes arriving at ``t`` [s]: heartbeats, ACKs, texts, state.
 
-        With ``pose_source="vehicle"``, each ATTITUDE_QUATERNION with the latest
+        With ``pose_source="vehicle"``, each ATTITUDE_QUATERNION (ATTITUDE from a
+        vehicle that sends no ATTITUDE_QUATERNION) with the latest
         LOCAL_POSITION_NED (within :data:`PAIR_WINDOW_S`, moved to the attitude's time
         with its velocity) becomes a controller sample stamped with the attitude's
         ``time_boot_ms`` [s, vehicle clock]. ``t`` is
@@ -322,12 +326,15 @@ class GroundNode:
             if kind is ParamValue:
                 self.params[msg.name] = msg.value
                 continue
-            if kind is LocalPosition or kind is AttitudeQuaternion:
+            if kind is LocalPosition or kind is AttitudeQuaternion or kind is Attitude:
                 if self.pose_source == "vehicle":
                     if kind is LocalPosition:
                         self._vpos = msg
-                    else:
+                    elif kind is AttitudeQuaternion:
+                        self._attq_seen = True
                         self._vatt = msg
+                    elif not self._attq_seen:  # ATTITUDE only from a vehicle without
+                        self._vatt = msg  # ATTITUDE_QUATERNION (the flypend SITL)
                     self._vehicle_pose(local)
                 continue
             if kind is CommandAck:

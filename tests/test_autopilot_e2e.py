@@ -114,6 +114,8 @@ def test_px4_sih_offboard_holds_lands_and_disarms(tmp_path):
         "--autopilot", "px4",
         "--connect", f"udpin:127.0.0.1:{14540 + n}",
         "--vehicle-system", str(n + 1),  # PX4's MAV_SYS_ID is its instance + 1
+        # PX4 SIH delivers its estimate with up to 0.15 s of jitter on a loaded machine
+        "--set", "controller.modes.mocap_timeout=0.3",
         "--pose-source", "vehicle",
         "--duration", str(HOLD_S + 12.0),
         "--land-on-exit",

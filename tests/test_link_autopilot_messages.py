@@ -136,6 +136,10 @@ def test_ground_node_shows_texts_ack_names_and_the_reason():
     assert result_name(MAV_RESULT_TEMPORARILY_REJECTED) == "TEMPORARILY_REJECTED"
     node.receive_radio(2.0, bytes(mav.command_ack_encode(176, 2, 0, 0, 255, 190).pack(mav)))
     assert node.refusal.permanent and str(node.refusal).startswith("set mode DENIED")
+    # a refused message interval is shown, but is no refusal of the flight
+    node.receive_radio(3.0, bytes(mav.command_ack_encode(511, 3, 0, 0, 255, 190).pack(mav)))
+    assert node.events[-1][1] == "command 511 ack: UNSUPPORTED"
+    assert node.refusal.command == 176
 
 
 def test_event_crc_extra_follows_the_mavlink_definition():
