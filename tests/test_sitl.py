@@ -542,3 +542,16 @@ def test_land_on_exit_lands_the_sitl_and_a_disarm_in_the_air_is_refused(procs):
     sitl.wait_for(r"-> LAND: land requested by the ground", timeout=5)
     sitl.wait_for(r"LAND -> DISARMED: touched the ground", timeout=5)
     assert sitl.finish(timeout=10) == 0
+
+
+def test_pose_source_vehicle_flies_the_sitl_from_its_own_telemetry(procs):
+    rate = ("--set", "vehicle.telemetry_rate_hz=50")
+    sitl, port = procs.sitl("--lockstep", *rate)
+    ctl = procs.control(port, "--duration", "3", "--pose-source", "vehicle", "--land-on-exit")
+    assert ctl.finish(timeout=60, sig=None) == 0
+    cstats = stats_of(ctl, "control stats ")
+    assert cstats["result"] == "flight complete" and cstats["pose_source"] == "vehicle"
+    assert "NO_MOCAP" not in cstats["modes"]
+    assert cstats["estimate"]["est_z"] == pytest.approx(1.0, abs=0.05)
+    assert cstats["exit_steps"][:2] == ["land", "landed"]
+    assert sitl.finish(timeout=10) == 0
