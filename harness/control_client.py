@@ -6,26 +6,27 @@ behind pymavlink connection strings (``udpout:127.0.0.1:14540``, ``udpin:0.0.0.0
 ``tcp:127.0.0.1:5760``, ``/dev/ttyUSB0`` with a baud rate): the flypend SITL, PX4,
 ArduPilot or a serial radio. The sequence is PX4's offboard recipe:
 
-1. send a ground-station HEARTBEAT once a second until the vehicle's HEARTBEAT (and,
-   on the wall clock, the first motion-capture sample) arrives;
+1. send a ground-station HEARTBEAT once a second until the vehicle's HEARTBEAT, its
+   hover throttle (PARAM_REQUEST_READ) and a steady pose stream arrive (mocap, or the
+   autopilot's estimate, asked for with MAV_CMD_SET_MESSAGE_INTERVAL);
 2. stream SET_ATTITUDE_TARGET at the controller's rate (50 Hz) from the first tick,
    and request arming (COMMAND_LONG 400) until the vehicle reports armed;
 3. once armed and with the stream flowing, request OFFBOARD (COMMAND_LONG 176,
    p1 = 1, p2 = 6; on ArduPilot GUIDED_NOGPS, p2 = 20) until the vehicle reports it;
-4. fly the scenario for ``duration_s`` in offboard, then stop sending (the vehicle
-   enters its offboard-loss failsafe) and disarm if asked.
+   refusals are retried while they may pass, up to ``wait_s``;
+4. fly the scenario for ``duration_s`` in offboard, then stop sending and run the exit
+   steps: LAND, wait for landed, disarm (as the options ask).
 
-Clocks
-------
-The controller's ground time is the clock of the motion-capture time stamps: the
-assumption of the paper's set-up, where the motion-capture system and the ground
-station share a clock. The first stamp the client sees is its time zero (so a
-circle starts ``circle_start`` after the client did). On the wall clock the offset
-between the stamps and the local monotonic clock is estimated as the largest
-``stamp - arrival`` seen so far (the least delayed sample) plus the nominal mocap
-latency of the scenario (``mocap.link.latency_s``); ground time never runs back.
-In lockstep (module :mod:`flypend.harness.sitl`) the ground time is the vehicle's
-barrier time and the client ticks once per barrier.
+The flight ends with a result of :data:`EXIT_CODES` (``vehicle_lost`` when the
+heartbeat goes silent, ``refused``, ``no_mocap``, ``dropped``, ...).
+
+Frames and clocks
+-----------------
+The controller's frame O is turned about z to the heading held (the vehicle's at the
+first pose sample, or ``yaw_deg``): :class:`_Reframe` rotates poses and markers into
+it. Ground time is the clock of the pose stamps (see :class:`GroundClock`, which also
+refuses implausible stamps); in lockstep (module :mod:`flypend.harness.sitl`) it is
+the vehicle's barrier time and the client ticks once per barrier.
 """
 
 from __future__ import annotations
