@@ -113,7 +113,8 @@ class ControllerConfig:
         Beyond the paper (issue 12): estimate the thrust gain k (actual specific thrust
         over commanded) with a scalar Kalman filter (``thrust_tuning``) in every mode,
         and command ``a / k_est``; the observer is driven by ``k_est`` times the command,
-        so its latency projection uses the estimate too. Frozen on the ground.
+        so its latency projection uses the estimate too. Frozen on the ground. With
+        ``integral`` it replaces the integral of z~ (and w~ on the circle).
     hover_thrust : float or None
         First guess of the commanded specific thrust that hovers the vehicle [m/s^2]
         (wire hover fraction times full thrust, e.g. from MOT_THST_HOVER or
@@ -416,6 +417,9 @@ class PendulumController:
         )
         tt = config.thrust_tuning
         self._estimate = config.thrust_estimator
+        # with the estimator, it is the vertical channel's integral action: `integral`
+        # keeps only the horizontal integrals (two integrators on z would fight)
+        self._zi = 0.0 if config.thrust_estimator else 1.0
         self._k_seed = (
             1.0 if config.hover_thrust is None else _hover_gain(config.hover_thrust, plant.g, tt)
         )
@@ -790,7 +794,7 @@ class PendulumController:
                 a -= self._klz * (ua[3] - g)
             if self._integral:
                 if mode is _BALANCING:
-                    ix, iy, iz = self._integrate(t, ex, ey, ez)
+                    ix, iy, iz = self._integrate(t, ex, ey, self._zi * ez)
                     bd -= self._kix * ix
                     gd -= self._kiy * iy
                     a -= self._kiz * iz
@@ -860,7 +864,7 @@ class PendulumController:
             cx, cy, cz = self._center
             ex = xs[I_X] - cx - nom.radius * c
             ey = xs[I_Y] - cy - nom.radius * s
-            ix, iy, iz = self._integrate(t_act - self._latency, ex, ey, xs[I_Z] - cz)
+            ix, iy, iz = self._integrate(t_act - self._latency, ex, ey, self._zi * (xs[I_Z] - cz))
             ci = self._cinteg  # the integrals of u~, v~ in C
             h = self._integ_h
             lim = self._ilimit

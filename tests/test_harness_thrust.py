@@ -40,9 +40,13 @@ def test_a_wrong_thrust_scale_is_a_height_offset_without_the_estimator(runner, k
     assert np.abs(ez[t > 3.0]).min() > 0.1
 
 
-@pytest.mark.parametrize(("k", "scenario"), [(0.7, "hover"), (1.3, "hover"), (1.3, "circle")])
+@pytest.mark.parametrize(
+    ("k", "scenario"),
+    [(0.7, "hover"), (1.3, "hover"), (1.3, "circle"), (0.7, "circle_integral")],
+)
 def test_the_estimator_holds_the_height_within_a_centimetre_after_five_seconds(runner, k, scenario):
-    """In every mode: position hold, balancing, and on the circle (from 2 s)."""
+    """In every mode: position hold, balancing, and on the circle (from 2 s); with the
+    integral option the estimator is the vertical integral action."""
     res, t, ez = _hover(runner, k, True, scenario)
     assert res.summary["balanced"], res.summary["events"]
     assert np.abs(ez[t >= 5.0]).max() < 0.01
