@@ -116,3 +116,28 @@ def px4_command_links(run_px4: Path, where: Path) -> Path:
         if f.suffix != ".sh":
             (where / f.name).symlink_to(bindir / "px4")
     return where
+
+
+def px4_free_instance() -> int | None:
+    """A PX4 instance 1..9 whose socket /tmp/px4-sock-N (outside the namespace) is free.
+
+    A socket file nobody listens on is a leftover of a killed PX4: it is removed and
+    the instance taken. None if every instance is in use.
+    """
+    import socket
+
+    for n in range(1, 10):
+        path = Path(f"/tmp/px4-sock-{n}")
+        if not path.exists():
+            return n
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            s.connect(str(path))
+        except ConnectionRefusedError:
+            path.unlink(missing_ok=True)
+            return n
+        except OSError:
+            continue
+        finally:
+            s.close()
+    return None

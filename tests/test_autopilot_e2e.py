@@ -10,7 +10,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 from pathlib import Path
 
 import pytest
@@ -21,6 +20,7 @@ from autopilots import (
     flypend_argv,
     px4,
     px4_command_links,
+    px4_free_instance,
     run_in_netns,
 )
 
@@ -100,13 +100,13 @@ def test_arducopter_sitl_takes_off_holds_lands_and_disarms(tmp_path):
 def test_px4_sih_offboard_holds_lands_and_disarms(tmp_path):
     script = px4()
     links = px4_command_links(script, tmp_path / "px4bin")
-    # PX4 makes /tmp/px4-sock-N outside the namespace: take an instance nobody uses
-    free = [n for n in range(1, 10) if not Path(f"/tmp/px4-sock-{n}").exists()]
-    if not free:
+    # PX4 makes /tmp/px4-sock-N outside the namespace: take an instance nobody uses,
+    # and remove its socket when PX4 is gone
+    n = px4_free_instance()
+    if n is None:
         pytest.skip("every PX4 instance socket /tmp/px4-sock-1..9 is in use")
-    n = free[os.getpid() % len(free)]
     head = (
-        f"export PATH={links}:$PATH\n"
+        f"export PATH={links}:$PATH\ntrap 'rm -f /tmp/px4-sock-{n}' EXIT\n"
         f"PX4_WD={tmp_path / 'px4wd'} {script} -i {n} > px4.log 2>&1 &\nAP=$!\nsleep 1\n"
     )
     events = script.parent / "share" / "all_events.json.xz"
