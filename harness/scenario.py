@@ -20,8 +20,11 @@ known ones.
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import math
 import tomllib
+import types
+import typing
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,8 +49,28 @@ __all__ = [
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 
 
+#: Deepest nesting of tables and arrays a scenario may have (the real ones have 3).
+MAX_DEPTH = 16
+
+
 class ScenarioError(ValueError):
     """A scenario file or override is invalid; the message says where and why."""
+
+
+def check_name(name: Any) -> str:
+    """Return ``name`` if it is a valid scenario name, else raise ValueError.
+
+    A name becomes a directory (``runs/<name>``), so it must be one plain path
+    component: not empty, no ``/`` or ``\\``, no ``..``, no NUL.
+    """
+    if not isinstance(name, str):
+        raise ValueError(f"name must be a string, got {name!r}")
+    if not name.strip() or any(c in name for c in "/\\\0") or ".." in name:
+        raise ValueError(
+            f"name {name!r} must be one plain file name (not empty, no '/', '\\', '..'): "
+            "it names the run directory"
+        )
+    return name
 
 
 def _finite(name: str, value: float, *, positive: bool = False, nonneg: bool = False) -> None:
@@ -194,6 +217,7 @@ class Scenario:
     plant: Mapping[str, float | bool] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        check_name(self.name)
         _finite("duration_s", self.duration_s, positive=True)
         if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
@@ -219,6 +243,12 @@ class Scenario:
                 f"controller.modes.mocap_timeout = {timeout:g} s: lower the latency or raise "
                 "the timeout"
             )
+
+    @property
+    def earliest_engage_s(self) -> float:
+        """The earliest time balancing can engage [s]: the hand places the pendulum at
+        ``hand.place_at_s`` and the controller needs ``engage_hold_time`` more."""
+        return self.hand.place_at_s + self.controller.modes.engage_hold_time
 
     def plant_values(self) -> dict[str, float | bool]:
         """FMU parameter and start values for this run, biases included [FMU units]."""
@@ -256,7 +286,103 @@ def parse_override(text: str) -> tuple[str, Any]:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()
+    except RecursionError:
+        raise ScenarioError(f"override {key}: nested deeper than {MAX_DEPTH} levels") from None
+    if _depth(value) > MAX_DEPTH:
+        raise ScenarioError(f"override {key}: nested deeper than {MAX_DEPTH} levels")
     return key, value
+
+
+def _depth(value: Any) -> int:
+    """Nesting depth of tables and arrays (0 for a scalar), without recursion."""
+    deepest, stack = 0, [(value, 0)]
+    while stack:
+        node, d = stack.pop()
+        if isinstance(node, dict):
+            node = list(node.values())
+        if isinstance(node, (list, tuple)):
+            deepest = max(deepest, d + 1)
+            if d + 1 <= MAX_DEPTH:
+                stack += [(v, d + 1) for v in node]
+    return deepest
+
+
+_KINDS = (
+    (bool, "a boolean"),
+    (int, "an integer"),
+    (float, "a float"),
+    (str, "a string"),
+    (datetime.datetime, "a date-time"),
+    (datetime.date, "a date"),
+    (datetime.time, "a time"),
+    ((list, tuple), "an array"),
+    (dict, "a table"),
+)
+
+
+def _kind(value: Any) -> str:
+    what = next((name for t, name in _KINDS if isinstance(value, t)), type(value).__name__)
+    if isinstance(value, (dict, list, tuple)):
+        return what
+    shown = value.isoformat() if isinstance(value, (datetime.date, datetime.time)) else repr(value)
+    return f"{what} ({shown})"
+
+
+def _type_error(hint: Any, value: Any) -> str | None:
+    """What is wrong with ``value`` for a field annotated ``hint``; None if it fits."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        fits = [a for a in args if a is not type(None)]
+        if value is None or any(_type_error(a, value) is None for a in fits):
+            return None
+        return (
+            _type_error(fits[0], value) if len(fits) == 1 else f"has the wrong type: {_kind(value)}"
+        )
+    if origin is typing.Literal:
+        if value in args and type(value) in {type(a) for a in args}:
+            return None
+        return f"must be one of {', '.join(map(repr, args))}, got {_kind(value)}"
+    if hint is bool:
+        ok, want = isinstance(value, bool), "true or false"
+    elif hint is int:
+        ok, want = isinstance(value, int) and not isinstance(value, bool), "an integer"
+    elif hint is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        want = "a number"
+    elif hint is str:
+        ok, want = isinstance(value, str), "a string"
+    elif origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            return f"must be an array, got {_kind(value)}"
+        elems = args[:1] * len(value) if len(args) == 2 and args[1] is Ellipsis else args
+        for i, (a, v) in enumerate(zip(elems, value, strict=False)):
+            why = _type_error(a, v)
+            if why is not None:
+                return f"[{i}]{'' if why.startswith('[') else ' '}{why}"
+        return None
+    elif dataclasses.is_dataclass(hint) or origin in (dict, Mapping) or hint in (dict, Mapping):
+        ok, want = isinstance(value, dict), "a table"
+    else:
+        return None
+    return None if ok else f"must be {want}, got {_kind(value)}"
+
+
+def _check_types(cls: type, table: Mapping[str, Any], where: str) -> None:
+    """Check every known key of ``table`` against the type hints of dataclass ``cls``
+    (recursing into nested dataclass tables); raise a ScenarioError naming the key."""
+    try:
+        hints = typing.get_type_hints(cls)
+    except (NameError, TypeError):  # a hint that cannot be resolved: leave it to cls
+        return
+    for key, value in table.items():
+        if key not in hints:
+            continue  # unknown keys are reported with the list of known ones later
+        hint, name = hints[key], f"{where}{key}"
+        why = _type_error(hint, value)
+        if why is not None:
+            raise ScenarioError(f"{name}{'' if why.startswith('[') else ' '}{why}")
+        if dataclasses.is_dataclass(hint) and isinstance(value, dict):
+            _check_types(hint, value, f"{name}.")
 
 
 def _apply(data: dict[str, Any], key: str, value: Any) -> None:
@@ -345,13 +471,24 @@ def load_scenario(name_or_path: str | Path, overrides: Iterable[tuple[str, Any]]
             )
         path = SCENARIO_DIR / f"{name_or_path}.toml"
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ScenarioError(f"scenario file {path} does not exist") from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            f"scenario file {path} is not UTF-8 text (byte {exc.start}: {exc.reason})"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"scenario file {path}: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(
+            f"scenario file {path}: nested deeper than {MAX_DEPTH} levels"
+        ) from None
+    if _depth(data) > MAX_DEPTH:
+        raise ScenarioError(f"scenario file {path}: nested deeper than {MAX_DEPTH} levels")
     for key, value in overrides:
         _apply(data, key, value)
+    _check_types(Scenario, data, "")
 
     top = {"name", "duration_s", "seed", "plant", *_TABLES}
     unknown = sorted(set(data) - top)
@@ -366,7 +503,7 @@ def load_scenario(name_or_path: str | Path, overrides: Iterable[tuple[str, Any]]
         "name": data["name"],
         "duration_s": data["duration_s"],
         "seed": data.get("seed", 0),
-        "plant": dict(data.get("plant", {})),
+        "plant": dict(data.get("plant", {})),  # a table: _check_types
     }
     for key, (cls, nested) in _TABLES.items():
         if key == "controller":

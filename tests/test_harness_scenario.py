@@ -3,6 +3,7 @@
 import pytest
 
 from flypend.harness.scenario import (
+    SCENARIO_DIR,
     ScenarioError,
     builtin_scenarios,
     load_scenario,
@@ -93,3 +94,64 @@ def test_a_mocap_feed_slower_than_the_controllers_timeout_is_refused():
         "hover", [("mocap.link.latency_s", 0.1), ("controller.modes.mocap_timeout", 0.3)]
     )
     assert sc.controller.modes.mocap_timeout == 0.3
+
+
+def test_nesting_too_deep_is_a_clear_error_not_a_recursion_error(tmp_path):
+    deep = tmp_path / "deep.toml"
+    deep.write_text("name = 'x'\nduration_s = 1.0\nv = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(ScenarioError, match=r"deep.toml: nested deeper than 16 levels"):
+        load_scenario(deep)
+    with pytest.raises(ScenarioError, match=r"override uplink.loss_rate: nested deeper"):
+        parse_override("uplink.loss_rate=" + "[" * 100_000)
+    with pytest.raises(ScenarioError, match=r"override uplink.outages: nested deeper"):
+        parse_override("uplink.outages=" + "[" * 20 + "]" * 20)
+
+
+def test_a_binary_scenario_file_is_named(tmp_path):
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"\xff\xfe\x00\x01name = 'x'")
+    with pytest.raises(ScenarioError, match=r"binary.toml is not UTF-8 text"):
+        load_scenario(binary)
+
+
+@pytest.mark.parametrize(
+    ("override", "match"),
+    [
+        ('uplink.loss_rate="abc"', r"^uplink.loss_rate must be a number, got a string \('abc'\)"),
+        ("uplink.loss_rate=1979-05-27", r"^uplink.loss_rate must be a number, got a date"),
+        ("downlink.latency_s=07:32:00", r"^downlink.latency_s must be a number, got a time"),
+        ('uplink.bandwidth_bps="fast"', r"^uplink.bandwidth_bps must be a number"),
+        ("mocap.link.reorder=1", r"^mocap.link.reorder must be true or false"),
+        ("uplink.outages=[[1, 'a']]", r"^uplink.outages\[0\]\[1\] must be a number"),
+        ("controller.setpoint=[0, 'a', 1]", r"^controller.setpoint\[1\] must be a number"),
+        ("controller.modes.engage_hold_time=[1]", r"^controller.modes.engage_hold_time must be"),
+        ("controller.learning_tuning.harmonics=2.5", r"harmonics must be an integer, got a float"),
+        ("controller.scenario='square'", r"^controller.scenario must be one of 'hover', 'circle'"),
+        ("hand.place_at_s={a = 1}", r"^hand.place_at_s must be a number, got a table"),
+        ("duration_s='long'", r"^duration_s must be a number"),
+        ("seed=1.5", r"^seed must be an integer"),
+        ("plant.L='x'", r"plant.L must be a finite number"),
+    ],
+)
+def test_a_value_of_the_wrong_type_names_its_key(override, match):
+    with pytest.raises(ScenarioError, match=match):
+        load_scenario("circle", [parse_override(override)])
+
+
+@pytest.mark.parametrize("name", ["/abs/path", "../../x", "..", "a/b", "a\\b", "", "  ", "a\0b"])
+def test_a_scenario_name_that_is_not_one_plain_file_name_is_refused(tmp_path, name):
+    with pytest.raises(ScenarioError, match=r"name .* must be one plain file name"):
+        load_scenario("hover", [("name", name)])
+    toml = tmp_path / "s.toml"
+    text = (SCENARIO_DIR / "hover.toml").read_text().replace('name = "hover"', "name = 'N'")
+    toml.write_text(
+        text.replace("'N'", '"' + name.replace("\\", "\\\\").replace("\0", "\\u0000") + '"')
+    )
+    with pytest.raises(ScenarioError, match=r"s.toml: name .* must be one plain file name"):
+        load_scenario(toml)
+    assert load_scenario("hover", [("name", "my run 2")]).name == "my run 2"
+
+
+def test_earliest_engage_is_placement_plus_the_engage_hold():
+    sc = load_scenario("hover", [("controller.modes.engage_hold_time", 0.3)])
+    assert sc.earliest_engage_s == pytest.approx(4.25 + 0.3)
