@@ -9,16 +9,37 @@ from pathlib import Path
 __all__ = ["register"]
 
 
+def _read_summary(path: Path) -> dict:
+    """The run's summary.json as a dict; ValueError naming the file otherwise."""
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        why = "nested too deeply" if isinstance(exc, RecursionError) else exc
+        raise ValueError(f"{path} is not valid JSON ({why})") from None
+    if not isinstance(summary, dict):
+        raise ValueError(f"{path} holds a JSON {type(summary).__name__}, not a run's summary")
+    if summary.get("kind") not in ("hover", "circle"):
+        raise ValueError(
+            f'{path}: \'kind\' must be "hover" or "circle", got {summary.get("kind")!r}'
+        )
+    return summary
+
+
 def _plot(args: argparse.Namespace) -> int:
-    from flypend.harness.figures import animate, draw_figures
+    from flypend.harness.figures import animate, check_plottable, draw_figures
     from flypend.harness.results import read_timeseries
 
     run = Path(args.run_dir)
     summary_path = run / "summary.json"
     if not summary_path.is_file():
         raise FileNotFoundError(f"{run} is not a complete run directory (no summary.json)")
-    summary = json.loads(summary_path.read_text())
-    ts = read_timeseries(run / "timeseries.csv")
+    summary = _read_summary(summary_path)
+    ts_path = run / "timeseries.csv"
+    ts = read_timeseries(ts_path)
+    try:
+        check_plottable(ts, summary["kind"], animation=args.animate)
+    except ValueError as exc:
+        raise ValueError(f"{ts_path}: {exc}") from None
     for path in draw_figures(ts, summary["kind"], run):
         print(f"figure: {path.resolve()}")
     if args.animate:

@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 
 from flypend.harness.results import TimeSeries, atomic_write_bytes  # noqa: E402
 
-__all__ = ["animate", "draw_figures", "figure_names"]
+__all__ = ["animate", "check_plottable", "draw_figures", "figure_names"]
 
 _DPI = 120
 
@@ -112,6 +112,35 @@ def fig6(ts: TimeSeries) -> plt.Figure:
 _FIGURES = {"hover": {"fig4": fig4}, "circle": {"fig5": fig5, "fig6": fig6}}
 
 
+#: The columns each figure plots (besides ``t``); a figure with all of them NaN is empty.
+_PLOTTED: dict[str, tuple[str, ...]] = {
+    "fig4": ("r_err", "s_err", "x_err", "y_err"),
+    "fig5": ("p_err", "q_err", "u_err", "v_err"),
+    "fig6": ("circling", "x", "y", "r", "s", "nom_x", "nom_y", "nom_r", "nom_s"),
+    "animation": ("x", "y", "z", "qw", "qx", "qy", "qz", "tip_x", "tip_y", "tip_z"),
+}
+
+
+def check_plottable(ts: TimeSeries, scenario_kind: str, *, animation: bool = False) -> None:
+    """Raise ValueError unless ``ts`` has something to draw in every figure of
+    ``scenario_kind`` (and in the animation): the columns, two rows or more with a
+    finite time, and not every plotted value NaN."""
+    names = figure_names(scenario_kind) + (["animation"] if animation else [])
+    need = ["t", *dict.fromkeys(c for n in names for c in _PLOTTED[n])]
+    missing = [c for c in need if c not in ts]
+    if missing:
+        raise ValueError(f"no column(s) {', '.join(missing)}: not a flypend time series")
+    if ts.n < 2:
+        rows = "no rows of data (a header only)" if ts.n == 0 else "one row of data"
+        raise ValueError(f"{rows}: a figure needs 2 or more")
+    if not np.isfinite(ts["t"]).all():
+        raise ValueError("the time column t has NaN or infinite values")
+    for name in names:
+        cols = [c for c in _PLOTTED[name] if c != "circling"]
+        if not any(np.isfinite(ts[c]).any() for c in cols):
+            raise ValueError(f"nothing to draw in {name}: {', '.join(cols)} are all NaN")
+
+
 def figure_names(scenario_kind: str) -> list[str]:
     """Names (without ``.png``) of the figures drawn for a scenario kind."""
     return list(_FIGURES.get(scenario_kind, {"fig4": fig4}))
@@ -168,6 +197,8 @@ def animate(ts: TimeSeries, path: Path, *, fps: int = 20, arm_m: float = 0.17) -
 
     if isinstance(fps, bool) or not isinstance(fps, int) or fps < 1:
         raise ValueError(f"fps must be an integer >= 1, got {fps!r}")
+    if ts.n < 2:
+        raise ValueError(f"{ts.n} row(s) of data: an animation needs 2 or more")
     t = ts["t"]
     frames = np.searchsorted(t, np.arange(t[0], t[-1], 1.0 / fps))
     pos = np.stack([ts["x"], ts["y"], ts["z"]], axis=1)

@@ -15,6 +15,7 @@ import json
 import math
 import os
 import tempfile
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -134,11 +135,30 @@ class TimeSeries:
 
 
 def read_timeseries(path: Path) -> TimeSeries:
-    """Read a ``timeseries.csv`` written by :meth:`TimeSeries.write`."""
+    """Read a ``timeseries.csv`` written by :meth:`TimeSeries.write`.
+
+    Raises
+    ------
+    ValueError
+        Naming the file, for one that is not UTF-8 text, has no header, or has a
+        malformed row (e.g. the torn last line of a half-written file).
+    """
     path = Path(path)
-    with path.open() as fh:
-        header = next(csv.reader(fh))
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path} is not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+    first = text.split("\n", 1)[0]
+    header = next(csv.reader([first]), [])
+    if not first.strip() or not all(h.strip() for h in header):
+        raise ValueError(f"{path} has no header line of column names")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # header only: no rows
+            data = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
+    except ValueError as exc:
+        why = str(exc).split("; use `usecols`")[0]  # numpy's advice does not apply
+        raise ValueError(f"{path}: {why} (a half-written or damaged file?)") from None
     if data.size and data.shape[1] != len(header):
         raise ValueError(f"{path}: {data.shape[1]} values per row for {len(header)} columns")
     data = data.reshape(-1, len(header))
