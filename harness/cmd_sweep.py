@@ -91,7 +91,7 @@ def _sweep(args: argparse.Namespace) -> int:
     n = workers or os.cpu_count() or 1
     where = f"Dask {args.dask}" if args.dask else f"{n} worker{'s' if n > 1 else ''}"
     print(
-        f"sweep: {len(config.grid.cells())} cells x {config.seeds} seeds = {config.n_runs} runs"
+        f"sweep: {config.grid.n_cells} cells x {config.seeds} seeds = {config.n_runs} runs"
         f" of {config.scenario} ({config.duration_s:g} s) on {where} -> {out}",
         flush=True,
     )

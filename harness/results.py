@@ -16,7 +16,7 @@ import math
 import os
 import tempfile
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +27,7 @@ __all__ = [
     "TimeSeries",
     "atomic_write_bytes",
     "atomic_write_text",
+    "json_text",
     "read_timeseries",
     "summary_metrics",
     "write_json",
@@ -67,6 +68,8 @@ def _jsonable(value: Any) -> Any:
         return None
     if isinstance(value, (np.floating, np.integer, np.bool_)):
         return _jsonable(value.item())
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
     if isinstance(value, Mapping):
         return {str(k): _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -76,9 +79,27 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def json_text(data: Any, *, default: Callable[[Any], Any] = float, **kwargs: Any) -> str:
+    """``data`` as strict JSON text: NaN and inf become null, numpy values plain ones.
+
+    Parameters
+    ----------
+    data : any
+        Plain data, numpy scalars and arrays allowed.
+    default : callable
+        Turns any other object into plain data (by default ``float``); a non-finite
+        result becomes null too.
+    **kwargs
+        Passed to :func:`json.dumps` (``indent``, ``sort_keys``).
+    """
+    return json.dumps(
+        _jsonable(data), allow_nan=False, default=lambda o: _jsonable(default(o)), **kwargs
+    )
+
+
 def write_json(path: Path, data: Mapping[str, Any]) -> None:
     """Write ``data`` as indented JSON atomically; NaN and inf become null."""
-    atomic_write_text(path, json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n")
+    atomic_write_text(path, json_text(data, indent=2) + "\n")
 
 
 @dataclass

@@ -51,12 +51,14 @@ The files are handled in :mod:`flypend.harness.sweep_store`, the statistics in
 from __future__ import annotations
 
 import argparse
+import collections
 import concurrent.futures as cf
 import hashlib
 import itertools
 import json
 import math
 import os
+import signal
 import struct
 import sys
 import tempfile
@@ -68,6 +70,7 @@ from typing import Any
 
 import numpy as np
 
+from flypend.harness.results import json_text
 from flypend.harness.sweep_stats import ERROR_FIGURES, cell_table
 from flypend.harness.sweep_store import (
     AXES,
@@ -105,6 +108,16 @@ __all__ = [
 DEFAULT_LOSS: tuple[float, ...] = (0.0, 0.001, 0.01, 0.05, 0.1, 0.2)
 #: Balancing engages about 0.5 s after the pendulum is placed; an outage must start later.
 ENGAGE_MARGIN_S = 1.0
+#: Most runs per cell: beyond this the Wilson interval is narrower than 0.3 %.
+MAX_SEEDS = 100_000
+#: Most runs in one sweep (a sweep directory keeps one key per run in memory).
+MAX_RUNS = 1_000_000
+#: How often one run may kill its worker process while it runs alone before the sweep
+#: stops with an error naming it (a worker killed from outside costs no attempt).
+MAX_WORKER_DEATHS = 2
+#: Test hook: ``SEED`` or ``SEED:MARKER``. A pool worker given the run of that seed
+#: kills itself with SIGKILL (with MARKER: only if it can create that file first).
+KILL_HOOK_ENV = "FLYPEND_TEST_KILL_WORKER"
 #: Which links an ``--outage`` cuts: the scenario keys of their outage windows.
 OUTAGE_LINKS: dict[str, tuple[str, ...]] = {
     "uplink": ("uplink.outages",),
@@ -180,7 +193,22 @@ class SweepGrid:
 
     def cells(self) -> list[Cell]:
         """Every cell, values in :data:`AXES` order, the last axis fastest."""
-        return list(itertools.product(self.loss, self.burst, self.latency, self.outage))
+        return list(self.iter_cells())
+
+    def iter_cells(self) -> Iterator[Cell]:
+        """The cells of :meth:`cells`, one at a time."""
+        return itertools.product(self.loss, self.burst, self.latency, self.outage)
+
+    @property
+    def n_cells(self) -> int:
+        return math.prod(len(getattr(self, a)) for a in AXES)
+
+    def __contains__(self, cell: object) -> bool:
+        return (
+            isinstance(cell, tuple)
+            and len(cell) == len(AXES)
+            and all(v in getattr(self, a) for a, v in zip(AXES, cell, strict=True))
+        )
 
     def varying(self) -> tuple[str, ...]:
         """Names of the axes with more than one value, in :data:`AXES` order."""
@@ -233,6 +261,13 @@ class SweepConfig:
 
         if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
             raise SweepError(f"--seeds must be an integer >= 1, got {self.seeds!r}")
+        if self.seeds > MAX_SEEDS:
+            raise SweepError(f"--seeds must be at most {MAX_SEEDS:,}, got {self.seeds:,}")
+        if self.n_runs > MAX_RUNS:
+            raise SweepError(
+                f"{self.grid.n_cells:,} cells x {self.seeds:,} seeds = {self.n_runs:,} runs; a "
+                f"sweep does at most {MAX_RUNS:,}: split it or give fewer seeds"
+            )
         if (
             isinstance(self.base_seed, bool)
             or not isinstance(self.base_seed, int)
@@ -260,6 +295,13 @@ class SweepConfig:
         base = load_scenario(self.scenario, self.overrides)
         object.__setattr__(self, "_base", base)
         duration = base.duration_s
+        if duration <= base.earliest_engage_s:
+            raise SweepError(
+                f"every run ends at {duration:g} s, before balancing can engage (the pendulum "
+                f"is placed at {base.hand.place_at_s:g} s, and the controller engages "
+                f"{base.controller.modes.engage_hold_time:g} s later at the earliest): "
+                f"lengthen --duration beyond {base.earliest_engage_s:g} s"
+            )
         if self.grid.outage != (0.0,):
             start = self.outage_at_s
             if not math.isfinite(start):
@@ -277,7 +319,8 @@ class SweepConfig:
                     f"an outage of {max(self.grid.outage):g} s from {start:g} s ends after "
                     f"the run ({duration:g} s); shorten --outage or lengthen --duration"
                 )
-        for cell in (min(self.grid.cells()), max(self.grid.cells())):
+        for pick in (min, max):
+            cell = tuple(pick(getattr(self.grid, a)) for a in AXES)
             self.scenario_for(cell, 0)  # the scenario validates the radio values
 
     @property
@@ -291,7 +334,7 @@ class SweepConfig:
 
     @property
     def n_runs(self) -> int:
-        return len(self.grid.cells()) * self.seeds
+        return self.grid.n_cells * self.seeds
 
     def cell_overrides(self, cell: Cell) -> list[tuple[str, Any]]:
         """Scenario overrides of one cell (both radio directions; the outage on the
@@ -334,7 +377,7 @@ class SweepConfig:
             "columns": list(RUN_COLUMNS),
             "scenario_config": self._base.to_dict() | {"seed": None},
         }
-        return json.loads(json.dumps(data, default=str))
+        return json.loads(json_text(data, default=str))
 
 
 def build_config(
@@ -478,12 +521,32 @@ class SweepResult:
     figures: list[Path] = field(default_factory=list)
 
 
-def _plan(config: SweepConfig, done: set[tuple]) -> list[tuple[Cell, int]]:
-    """The runs still to do, replicate-major so a partial sweep covers every cell."""
-    cells = config.grid.cells()
-    return [
-        (cell, rep) for rep in range(config.seeds) for cell in cells if (*cell, rep) not in done
-    ]
+def _plan(config: SweepConfig, done: set[tuple]) -> Iterator[tuple[Cell, int]]:
+    """The runs still to do, replicate-major so a partial sweep covers every cell; made
+    one at a time, so the plan takes no memory however many runs there are."""
+    for rep in range(config.seeds):
+        for cell in config.grid.iter_cells():
+            if (*cell, rep) not in done:
+                yield cell, rep
+
+
+def _kill_hook(scenario) -> None:
+    """:data:`KILL_HOOK_ENV`: for tests, a worker that dies on a chosen run."""
+    seed, _, marker = os.environ.get(KILL_HOOK_ENV, "").partition(":")
+    if not seed or int(seed) != scenario.seed:
+        return
+    if marker:
+        try:
+            os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+        except FileExistsError:
+            return
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _pool_run(scenario) -> dict[str, Any]:
+    """:func:`_run_one` in a pool worker."""
+    _kill_hook(scenario)
+    return _run_one(scenario)
 
 
 def _dask_executor(address: str, workers: int):
@@ -529,7 +592,7 @@ def _run_failed(cell: Cell, rep: int, exc: BaseException) -> Exception:
 
 def _execute(
     config: SweepConfig,
-    todo: Sequence[tuple[Cell, int]],
+    todo: Iterable[tuple[Cell, int]],
     workers: int,
     dask: str | None,
 ) -> Iterator[tuple[Cell, int, dict[str, Any]]]:
@@ -556,23 +619,56 @@ def _execute(
     window = 2 * max(slots, 1)  # bounded in flight: flat memory, prompt stop on a kill
     pending: dict[cf.Future, tuple[Cell, int]] = {}
     queue = iter(todo)
+    # Runs in flight when a worker process died: redone on a new pool, one at a time,
+    # so a run that kills its worker is known and given up after MAX_WORKER_DEATHS.
+    suspects: collections.deque[tuple[Cell, int]] = collections.deque()
+    deaths: dict[tuple[Cell, int], int] = {}
     try:
         while True:
-            while len(pending) < window:
-                nxt = next(queue, None)
-                if nxt is None:
-                    break
-                pending[executor.submit(_run_one, config.scenario_for(*nxt))] = nxt
+            alone = bool(suspects)
+            if alone:
+                if not pending:
+                    nxt = suspects.popleft()
+                    pending[executor.submit(_pool_run, config.scenario_for(*nxt))] = nxt
+            else:
+                while len(pending) < window:
+                    nxt = next(queue, None)
+                    if nxt is None:
+                        break
+                    pending[executor.submit(_pool_run, config.scenario_for(*nxt))] = nxt
             if not pending:
                 break
             finished, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
-            for fut in finished:
-                cell, rep = pending.pop(fut)
-                try:
-                    result = fut.result()
-                except Exception as exc:
-                    raise _run_failed(cell, rep, exc) from exc
-                yield cell, rep, result
+            lost: list[tuple[Cell, int]] = []
+            while finished:
+                for fut in sorted(finished, key=lambda f: _order(pending[f])):
+                    cell, rep = pending.pop(fut)
+                    try:
+                        result = fut.result()
+                    except cf.process.BrokenProcessPool:
+                        lost.append((cell, rep))
+                        continue
+                    except Exception as exc:
+                        raise _run_failed(cell, rep, exc) from exc
+                    yield cell, rep, result
+                # a dead worker breaks the whole pool: collect every run still in flight
+                finished = cf.wait(pending)[0] if lost else set()
+            if not lost:
+                continue
+            if alone:
+                run = lost[0]
+                deaths[run] = deaths.get(run, 0) + 1
+                if deaths[run] >= MAX_WORKER_DEATHS:
+                    raise SweepError(
+                        f"run {_cell_text(run[0])}, replicate {run[1]} failed: its worker "
+                        f"process died {deaths[run]} times while running it alone (killed, "
+                        "a crash in the plant, or out of memory)"
+                    )
+                suspects.appendleft(run)
+            else:
+                suspects.extend(lost)
+            executor.shutdown(wait=True, cancel_futures=True)
+            executor = process_pool(workers)
     finally:
         for fut in pending:
             fut.cancel()
@@ -580,6 +676,11 @@ def _execute(
             executor.shutdown(wait=True, cancel_futures=True)
         else:
             close()
+
+
+def _order(run: tuple[Cell, int]) -> tuple:
+    cell, rep = run
+    return (rep, *cell)
 
 
 def run_sweep(
@@ -635,8 +736,9 @@ def run_sweep(
         check_manifest(out_dir, config.manifest())
         store = RunStore(out_dir / "runs.csv")
         try:
-            grid_keys = {(*c, r) for c in config.grid.cells() for r in range(config.seeds)}
-            stray = store.keys - grid_keys
+            stray = [
+                k for k in store.keys if k[:-1] not in config.grid or not 0 <= k[-1] < config.seeds
+            ]
             if stray:
                 raise SweepError(f"{store.path} has runs outside the grid, e.g. {min(stray)}")
             resumed = len(store.keys)
@@ -644,11 +746,15 @@ def run_sweep(
             if progress is None:
                 progress = sys.stderr.isatty()
             bar = None
-            if progress and todo:
+            if progress and config.n_runs > resumed:
                 from tqdm import tqdm
 
                 bar = tqdm(
-                    total=len(todo), unit="run", desc="sweep", file=sys.stderr, smoothing=0.05
+                    total=config.n_runs - resumed,
+                    unit="run",
+                    desc="sweep",
+                    file=sys.stderr,
+                    smoothing=0.05,
                 )
             startup = math.nan
             ran = 0
@@ -783,7 +889,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         duration_s=args.duration,
         dask=args.dask,
     )
-    print(json.dumps(b, indent=2) if args.json else format_bench(b))
+    print(json_text(b, indent=2) if args.json else format_bench(b))
     return 0
 
 

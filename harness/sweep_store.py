@@ -114,23 +114,31 @@ def iter_runs(path: Path) -> Iterator[dict[str, Any]]:
     """
     path = Path(path)
     with path.open(encoding="utf-8", newline="") as fh:
-        header = fh.readline()
-        if header.rstrip("\n") != ",".join(RUN_COLUMNS):
-            raise SweepError(
-                f"{path} does not have the runs.csv columns of this version; use another --out"
-            )
-        for lineno, line in enumerate(fh, start=2):
-            if not line.endswith("\n"):
-                return
-            fields = next(csv.reader([line]))
-            if len(fields) != len(RUN_COLUMNS):
+        lineno = 1
+        try:
+            header = fh.readline()
+            if header.rstrip("\n") != ",".join(RUN_COLUMNS):
                 raise SweepError(
-                    f"{path}:{lineno}: {len(fields)} fields, expected {len(RUN_COLUMNS)}"
+                    f"{path} does not have the runs.csv columns of this version; use another --out"
                 )
-            try:
-                yield {c: _parse(c, t) for c, t in zip(RUN_COLUMNS, fields, strict=True)}
-            except ValueError as exc:
-                raise SweepError(f"{path}:{lineno}: {exc}") from None
+            for lineno, line in enumerate(fh, start=2):
+                if not line.endswith("\n"):
+                    return
+                fields = next(csv.reader([line]))
+                if len(fields) != len(RUN_COLUMNS):
+                    raise SweepError(
+                        f"{path}:{lineno}: {len(fields)} fields, expected {len(RUN_COLUMNS)}"
+                    )
+                try:
+                    yield {c: _parse(c, t) for c, t in zip(RUN_COLUMNS, fields, strict=True)}
+                except ValueError as exc:
+                    raise SweepError(f"{path}:{lineno}: {exc}") from None
+        except UnicodeDecodeError as exc:
+            raise SweepError(
+                f"{path} is not UTF-8 text ({exc.reason}); use another --out"
+            ) from None
+        except csv.Error as exc:
+            raise SweepError(f"{path}:{lineno}: {exc}") from None
 
 
 def read_runs(path: Path) -> list[dict[str, Any]]:
@@ -192,9 +200,12 @@ def check_manifest(out_dir: Path, mine: Mapping[str, Any]) -> None:
         write_json(path, mine)
         return
     try:
-        theirs = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise SweepError(f"{path} is unreadable ({exc}); use another --out") from None
+        theirs = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError) as exc:  # UnicodeDecodeError, JSONDecodeError
+        why = "nested too deeply" if isinstance(exc, RecursionError) else exc
+        raise SweepError(f"{path} is unreadable ({why}); use another --out") from None
+    if not isinstance(theirs, dict) or not isinstance(theirs.get("grid", {}), dict):
+        raise SweepError(f"{path} is not a sweep manifest; use another --out")
     if theirs != mine:
         keys = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
         detail = []
