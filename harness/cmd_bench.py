@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 __all__ = ["register"]
 
@@ -28,7 +27,9 @@ def _bench(args: argparse.Namespace) -> int:
     if parts:
         out = out | parts if out else parts
     if args.json:
-        print(json.dumps(out, indent=2))
+        from flypend.harness.results import json_text
+
+        print(json_text(out, indent=2))
         return 0
     if "real_time_factor" in out:
         print(

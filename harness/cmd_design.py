@@ -6,7 +6,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 
 __all__ = ["register", "design_dict", "run"]
@@ -136,5 +135,7 @@ def run(args: argparse.Namespace) -> int:
         if v is not None and not math.isfinite(v):
             raise ValueError(f"--{name} must be finite, got {v}")
     d = design_dict(args.trajectory, args.radius, args.p0, args.omega)
-    print(json.dumps(d, indent=2) if args.json else _table(d))
+    from flypend.harness.results import json_text
+
+    print(json_text(d, indent=2) if args.json else _table(d))
     return 0

@@ -478,7 +478,10 @@ class ControlClient:
                     log_file.close()
                     self._log = None
         summary = self.summary(why)
-        print("control stats " + json.dumps(summary, sort_keys=True, default=float), file=self.out)
+        from flypend.harness.results import jsonable  # strict JSON: NaN and inf as null
+
+        strict = json.dumps(jsonable(summary), sort_keys=True, allow_nan=False, default=float)
+        print("control stats " + strict, file=self.out)
         self.out.flush()
         return summary
 

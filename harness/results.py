@@ -28,6 +28,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "json_text",
+    "jsonable",
     "read_timeseries",
     "summary_metrics",
     "write_json",
@@ -63,17 +64,19 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
+    """``value`` as plain JSON data: NaN and inf as None, numpy values as Python ones,
+    mappings with string keys, tuples and arrays as lists, paths as strings."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return _jsonable(value.item())
+        return jsonable(value.item())
     if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
+        return jsonable(value.tolist())
     if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if isinstance(value, Path):
         return str(value)
     return value
@@ -93,7 +96,7 @@ def json_text(data: Any, *, default: Callable[[Any], Any] = float, **kwargs: Any
         Passed to :func:`json.dumps` (``indent``, ``sort_keys``).
     """
     return json.dumps(
-        _jsonable(data), allow_nan=False, default=lambda o: _jsonable(default(o)), **kwargs
+        jsonable(data), allow_nan=False, default=lambda o: jsonable(default(o)), **kwargs
     )
 
 

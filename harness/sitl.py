@@ -753,7 +753,10 @@ class SitlServer:
 
     def stats_line(self) -> str:
         """One line: ``stats {json}``."""
-        return "stats " + json.dumps(self.stats(), sort_keys=True, default=float)
+        from flypend.harness.results import jsonable  # strict JSON: NaN and inf as null
+
+        strict = json.dumps(jsonable(self.stats()), sort_keys=True, allow_nan=False, default=float)
+        return "stats " + strict
 
     def close(self) -> None:
         for p in self._ports():
