@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
+import select
 import sys
 from collections.abc import Sequence
 
@@ -38,20 +40,53 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Exit code after stdout was closed under us: 128 + SIGPIPE, as a shell reports for a
+#: command a pipe ended (``flypend run hover | head -1``).
+EXIT_BROKEN_PIPE = 128 + 13
+
+
+def _stdout_closed() -> bool:
+    """True if stdout is a pipe whose reader is gone (then stdout is pointed at
+    /dev/null, so the interpreter's last flush at exit cannot fail again)."""
+    try:
+        fd = sys.stdout.fileno()
+        poller = select.poll()
+        poller.register(fd, select.POLLOUT)
+        closed = any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poller.poll(0))
+    except (OSError, ValueError):  # no file descriptor: not a pipe we can check
+        return False
+    if closed:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, fd)
+        os.close(devnull)
+    return closed
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the process exit code.
 
     Bad input (``ValueError``, ``OSError``, and ``MemoryError``, e.g. a duration
     whose preallocated time series cannot fit) ends with a one-line message and
-    exit code 2 instead of a traceback, unless ``--traceback`` is given.
+    exit code 2 instead of a traceback, unless ``--traceback`` is given. A closed
+    stdout (a pipe whose reader ended) ends the output quietly with exit code
+    :data:`EXIT_BROKEN_PIPE`.
     """
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
+        return code
     except KeyboardInterrupt:
         print("flypend: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        if _stdout_closed():
+            return EXIT_BROKEN_PIPE
+        if args.traceback:
+            raise
+        print(f"flypend {args.command}: error: broken pipe", file=sys.stderr)
+        return 2
     except (ValueError, OSError, MemoryError) as exc:
         if args.traceback:
             raise

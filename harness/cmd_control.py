@@ -11,9 +11,31 @@ from flypend.harness.cmd_run import _positive
 __all__ = ["register"]
 
 
+#: mavutil connection prefixes followed by HOST:PORT; True where HOST:PORT is a peer.
+_HOST_PORT = {
+    "udpin:": False, "udp:": False, "tcpin:": False,
+    "udpout:": True, "udpbcast:": True, "tcp:": True,
+}  # fmt: skip
+
+
+def check_url(url: str) -> None:
+    """Raise ValueError unless a ``udp*:``/``tcp*:`` connection string has a HOST and a
+    PORT in range (1..65535 for a peer, 0..65535 to listen on); others pass."""
+    prefix = next((p for p in _HOST_PORT if url.startswith(p)), None)
+    if prefix is None:
+        return
+    host, sep, port = url[len(prefix) :].rpartition(":")
+    low = 1 if _HOST_PORT[prefix] else 0
+    if not sep or not port.isdigit() or not low <= int(port) <= 65535:
+        raise ValueError(f"cannot open {url!r}: give {prefix}HOST:PORT with a port {low}..65535")
+    if _HOST_PORT[prefix] and not host:
+        raise ValueError(f"cannot open {url!r}: give {prefix}HOST:PORT with a host")
+
+
 def _open(url: str, baud: int):
     from flypend.link.transport import MavutilTransport
 
+    check_url(url)
     try:
         return MavutilTransport.open(url, baud=baud)
     except Exception as exc:  # mavutil raises many kinds for a bad string or device

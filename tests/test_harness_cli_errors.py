@@ -1,8 +1,11 @@
 """The flypend CLI on bad input and closed pipes: one clear line naming the file or
 key, a non-zero exit, nothing half-written; no traceback."""
 
+import os
 import re
 import shutil
+import subprocess
+import sys
 
 import pytest
 
@@ -116,3 +119,63 @@ def test_plot_and_animation_still_draw_a_good_run(run_dir, tmp_path, capsys):
     assert main(["plot", str(run), "--animate", "--fps", "5"]) == 0
     assert (run / "figures" / "fig4.png").is_file()
     assert (run / "figures" / "animation.gif").is_file()
+
+
+def _with_closed_stdout(*args, tmp_path):
+    """Run ``python -m flypend.harness ARGS`` with stdout a pipe whose reader is gone."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # as `| head -1` after its line: every write now fails (EPIPE)
+    try:
+        return subprocess.run(
+            [sys.executable, "-m", "flypend.harness", *args],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=tmp_path,
+            timeout=300,
+        )
+    finally:
+        os.close(write_end)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["run", "hover", "--duration", "0.5", "--no-figures", "--quiet", "--out", "r"],
+        ["design", "hover"],
+    ],
+)
+def test_a_closed_stdout_ends_the_output_quietly(tmp_path, args):
+    p = _with_closed_stdout(*args, tmp_path=tmp_path)
+    assert p.returncode == 141  # 128 + SIGPIPE, as a shell reports it
+    assert "pipe" not in p.stderr.lower() and "Traceback" not in p.stderr, p.stderr
+
+
+def test_a_broken_pipe_elsewhere_is_still_an_error(monkeypatch, capsys):
+    from flypend.harness import cmd_design
+
+    def broken(args):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(cmd_design, "run", broken)
+    assert main(["design", "hover"]) == 2
+    assert "flypend design: error: broken pipe" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("url", "match"),
+    [
+        ("udpout:127.0.0.1:99999", r"udpout:HOST:PORT with a port 1\.\.65535"),
+        ("udpout:127.0.0.1:0", r"udpout:HOST:PORT with a port 1\.\.65535"),
+        ("tcp:127.0.0.1:65536", r"tcp:HOST:PORT with a port 1\.\.65535"),
+        ("udpin:127.0.0.1:http", r"udpin:HOST:PORT with a port 0\.\.65535"),
+        ("udpout:127.0.0.1", r"udpout:HOST:PORT with a port"),
+        ("udpout::14540", r"udpout:HOST:PORT with a host"),
+    ],
+)
+def test_a_connection_string_with_a_bad_port_is_one_line(capsys, url, match):
+    assert main(["control", "--connect", url, "--wait", "1"]) == 2
+    line = _one_error_line(capsys, "control")
+    assert f"cannot open {url!r}" in line and re.search(match, line), line
+    assert main(["control", "--connect", "udpout:127.0.0.1:14540", "--mocap", url]) == 2
+    assert f"cannot open {url!r}" in _one_error_line(capsys, "control")
