@@ -1,4 +1,4 @@
-"""``flypend experiment``: the beyond-the-paper comparisons (issue 8) as Markdown tables."""
+"""``flypend experiment``: the beyond-the-paper comparisons as Markdown tables."""
 
 from __future__ import annotations
 
@@ -34,7 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "experiment",
         help="compare the paper's baseline with the controller options (integral, discrete, ...)",
-        description="Run the closed-loop comparisons of issue 8 and print each as a table: "
+        description="Fly the paper's baseline controller and each controller option on the "
+        "same seeds in the FMU co-simulation, and print each comparison as a Markdown table: "
         "integral (biased hover/circle offsets), discrete (lowest command rate and largest "
         "latency by bisection), learning (error per lap), mount (5 cm mounting offset), "
         "fast (largest radius and speed).",

@@ -1,4 +1,4 @@
-"""Beyond the paper: closed-loop comparisons of the controller options (issue 8).
+"""Beyond the paper: closed-loop comparisons of the controller options against the baseline.
 
 Each experiment runs the FMU co-simulation (:class:`flypend.harness.master.Runner`) for
 the paper's baseline and for a controller option on the same seed and returns a

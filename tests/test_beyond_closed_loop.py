@@ -1,5 +1,5 @@
 """Beyond the paper, in the FMU co-simulation: each option against the paper's baseline
-on the same seed (issue 8). Short runs; each run is shared between tests."""
+on the same seed. Short runs; each run is shared between tests."""
 
 from __future__ import annotations
 

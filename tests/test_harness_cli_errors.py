@@ -179,3 +179,43 @@ def test_a_connection_string_with_a_bad_port_is_one_line(capsys, url, match):
     assert f"cannot open {url!r}" in line and re.search(match, line), line
     assert main(["control", "--connect", "udpout:127.0.0.1:14540", "--mocap", url]) == 2
     assert f"cannot open {url!r}" in _one_error_line(capsys, "control")
+
+
+def test_a_run_that_ends_before_balancing_can_engage_is_warned_about(tmp_path, capsys):
+    out = ["--no-figures", "--quiet", "--out", str(tmp_path / "r")]
+    assert main(["run", "hover", "--duration", "4.5", *out]) == 0
+    err = capsys.readouterr().err
+    assert "warning: the run ends at 4.5 s, before balancing can engage" in err
+    assert "the pendulum is placed at 4.25 s" in err and "beyond 4.75 s" in err
+    assert main(["run", "circle", "--duration", "1", *out]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
+_TRACKER = re.compile(r"\bissues?\s*#?\d+", re.IGNORECASE)
+
+
+def test_help_and_docstrings_say_what_things_do_not_which_issue_asked_for_them():
+    import argparse
+    import ast
+    from pathlib import Path
+
+    from flypend.harness.cli import build_parser
+
+    parser = build_parser()
+    texts = {"flypend --help": parser.format_help()}
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                texts[f"flypend {name} --help"] = sub.format_help()
+    root = Path(__file__).resolve().parents[1]
+    for path in sorted(root.glob("[!.]*/**/*.py")):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in [tree, *ast.walk(tree)]:
+            if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef):
+                texts[f"{path.relative_to(root)}: {getattr(node, 'name', 'module')}"] = (
+                    ast.get_docstring(node) or ""
+                )
+    for path in sorted((root / "harness" / "scenarios").glob("*.toml")):
+        texts[str(path.relative_to(root))] = path.read_text(encoding="utf-8")
+    named = sorted(where for where, text in texts.items() if _TRACKER.search(text))
+    assert named == []
