@@ -73,15 +73,6 @@ def _run(args: argparse.Namespace) -> int:
     from flypend.harness.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, scenario_overrides(args))
-    if scenario.duration_s <= scenario.earliest_engage_s:
-        print(
-            f"flypend run: warning: the run ends at {scenario.duration_s:g} s, before balancing "
-            f"can engage (the pendulum is placed at {scenario.hand.place_at_s:g} s, balancing "
-            f"engages {scenario.controller.modes.engage_hold_time:g} s later at the earliest): "
-            f"it cannot balance; give --duration beyond {scenario.earliest_engage_s:g} s",
-            file=sys.stderr,
-            flush=True,
-        )
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     progress = sys.stderr.isatty() and not args.quiet
     result = Runner().run(scenario, out_dir=out, progress=progress, figures=not args.no_figures)
@@ -102,6 +93,15 @@ def _run(args: argparse.Namespace) -> int:
     print(f"results: {out.resolve()}")
     for fig in result.figures:
         print(f"figure: {fig.resolve()}")
+    if scenario.duration_s <= scenario.earliest_engage_s:
+        print(
+            f"flypend run: warning: the run ends at {scenario.duration_s:g} s, before balancing "
+            f"can engage (the pendulum is placed at {scenario.hand.place_at_s:g} s, balancing "
+            f"engages {scenario.controller.modes.engage_hold_time:g} s later at the earliest): "
+            f"it cannot balance; give --duration beyond {scenario.earliest_engage_s:g} s",
+            file=sys.stderr,
+            flush=True,
+        )
     return 0
 
 
