@@ -667,6 +667,12 @@ def _execute(
                 suspects.appendleft(run)
             else:
                 suspects.extend(lost)
+            print(
+                f"sweep: a worker process died (killed, or crashed); redoing the {len(lost)} "
+                f"run{'s' if len(lost) > 1 else ''} in flight on a new pool, one at a time",
+                file=sys.stderr,
+                flush=True,
+            )
             executor.shutdown(wait=True, cancel_futures=True)
             executor = process_pool(workers)
     finally:

@@ -39,7 +39,9 @@ def reference(tmp_path_factory):
     return read_runs(out / "runs.csv")
 
 
-def test_a_worker_killed_mid_run_is_replaced_and_its_run_redone(reference, tmp_path, monkeypatch):
+def test_a_worker_killed_mid_run_is_replaced_and_its_run_redone(
+    reference, tmp_path, monkeypatch, capsys
+):
     cfg = _config()
     cell = cfg.grid.cells()[0]
     marker = tmp_path / "killed-once"
@@ -47,6 +49,7 @@ def test_a_worker_killed_mid_run_is_replaced_and_its_run_redone(reference, tmp_p
     out = tmp_path / "sweep"
     res = run_sweep(cfg, out, workers=2, progress=False, figures=False)
     assert marker.exists(), "the hook did not kill a worker"
+    assert "sweep: a worker process died (killed, or crashed); redoing" in capsys.readouterr().err
     assert (res.resumed, res.ran) == (0, 4)
     rows = read_runs(out / "runs.csv")
     assert _comparable(rows) == _comparable(reference)
