@@ -27,15 +27,22 @@ def check_url(url: str) -> None:
     host, sep, port = url[len(prefix) :].rpartition(":")
     low = 1 if _HOST_PORT[prefix] else 0
     if not sep or not port.isdigit() or not low <= int(port) <= 65535:
-        raise ValueError(f"cannot open {url!r}: give {prefix}HOST:PORT with a port {low}..65535")
+        raise ValueError(f"give {prefix}HOST:PORT with a port {low}..65535, got {url!r}")
     if _HOST_PORT[prefix] and not host:
-        raise ValueError(f"cannot open {url!r}: give {prefix}HOST:PORT with a host")
+        raise ValueError(f"give {prefix}HOST:PORT with a host, got {url!r}")
+
+
+def _url(text: str) -> str:
+    try:
+        check_url(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
 
 
 def _open(url: str, baud: int):
     from flypend.link.transport import MavutilTransport
 
-    check_url(url)
     try:
         return MavutilTransport.open(url, baud=baud)
     except Exception as exc:  # mavutil raises many kinds for a bad string or device
@@ -102,11 +109,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--connect",
         required=True,
+        type=_url,
         metavar="URL",
         help="pymavlink connection: udpout:127.0.0.1:14540, udpin:0.0.0.0:14550, "
         "tcp:127.0.0.1:5760, /dev/ttyUSB0",
     )
-    p.add_argument("--mocap", metavar="URL", help="separate motion-capture connection")
+    p.add_argument("--mocap", type=_url, metavar="URL", help="separate motion-capture connection")
     p.add_argument("--baud", type=int, default=57600, help="serial baud rate (default 57600)")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (32 bytes)")
     p.add_argument(

@@ -57,7 +57,7 @@ def _sweep(args: argparse.Namespace) -> int:
     import sys
 
     from flypend.harness.cmd_run import scenario_overrides
-    from flypend.harness.sweep import DEFAULT_LOSS, build_config, run_sweep
+    from flypend.harness.sweep import DEFAULT_LOSS, build_config, check_can_engage, run_sweep
 
     extra = scenario_overrides(
         argparse.Namespace(
@@ -84,6 +84,7 @@ def _sweep(args: argparse.Namespace) -> int:
         compensate_latency=args.compensate_latency,
         outage_link=args.outage_link,
     )
+    check_can_engage(config)
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{Path(args.scenario).stem}"
     workers = _int("--workers", args.workers)
     import os

@@ -97,6 +97,7 @@ __all__ = [
     "SweepResult",
     "bench_sweep",
     "build_config",
+    "check_can_engage",
     "format_bench",
     "iter_runs",
     "read_runs",
@@ -295,13 +296,6 @@ class SweepConfig:
         base = load_scenario(self.scenario, self.overrides)
         object.__setattr__(self, "_base", base)
         duration = base.duration_s
-        if duration <= base.earliest_engage_s:
-            raise SweepError(
-                f"every run ends at {duration:g} s, before balancing can engage (the pendulum "
-                f"is placed at {base.hand.place_at_s:g} s, and the controller engages "
-                f"{base.controller.modes.engage_hold_time:g} s later at the earliest): "
-                f"lengthen --duration beyond {base.earliest_engage_s:g} s"
-            )
         if self.grid.outage != (0.0,):
             start = self.outage_at_s
             if not math.isfinite(start):
@@ -446,6 +440,19 @@ def build_config(
     return SweepConfig(
         str(scenario), grid, seeds, base_seed, start, tuple(ov), compensate_latency, outage_link
     )
+
+
+def check_can_engage(config: SweepConfig) -> None:
+    """Raise :class:`SweepError` if every run of ``config`` ends before balancing can
+    engage (a sweep of such runs can only report 0 % success)."""
+    base = config.base
+    if base.duration_s <= base.earliest_engage_s:
+        raise SweepError(
+            f"every run ends at {base.duration_s:g} s, before balancing can engage (the "
+            f"pendulum is placed at {base.hand.place_at_s:g} s, and the controller engages "
+            f"{base.controller.modes.engage_hold_time:g} s later at the earliest): "
+            f"lengthen --duration beyond {base.earliest_engage_s:g} s"
+        )
 
 
 def _cell_text(cell: Cell) -> str:

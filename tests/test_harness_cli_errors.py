@@ -173,12 +173,15 @@ def test_a_broken_pipe_elsewhere_is_still_an_error(monkeypatch, capsys):
         ("udpout::14540", r"udpout:HOST:PORT with a host"),
     ],
 )
-def test_a_connection_string_with_a_bad_port_is_one_line(capsys, url, match):
-    assert main(["control", "--connect", url, "--wait", "1"]) == 2
-    line = _one_error_line(capsys, "control")
-    assert f"cannot open {url!r}" in line and re.search(match, line), line
-    assert main(["control", "--connect", "udpout:127.0.0.1:14540", "--mocap", url]) == 2
-    assert f"cannot open {url!r}" in _one_error_line(capsys, "control")
+def test_a_connection_string_with_a_bad_port_is_a_usage_error(capsys, url, match):
+    for option in ("--connect", "--mocap"):
+        args = ["control", "--connect", "udpout:127.0.0.1:14540", option, url, "--wait", "1"]
+        with pytest.raises(SystemExit) as stop:
+            main(args)
+        assert stop.value.code == 2
+        last = capsys.readouterr().err.strip().splitlines()[-1]
+        assert last.startswith(f"flypend control: error: argument {option}: give ")
+        assert re.search(match, last) and last.endswith(f"got {url!r}"), last
 
 
 def test_a_run_that_ends_before_balancing_can_engage_is_warned_about(tmp_path, capsys):

@@ -15,6 +15,7 @@ from flypend.harness.sweep import (
     RUN_COLUMNS,
     SweepError,
     build_config,
+    check_can_engage,
     read_runs,
     run_seed,
     run_sweep,
@@ -135,10 +136,10 @@ def test_the_plan_is_made_lazily():
 
 def test_a_sweep_whose_runs_end_before_balancing_can_engage_is_refused(capsys):
     with pytest.raises(SweepError, match=r"every run ends at 4 s, before balancing can engage"):
-        build_config("hover", duration_s=4.0)
+        check_can_engage(build_config("hover", duration_s=4.0))
     with pytest.raises(SweepError, match=r"lengthen --duration beyond 4.75 s"):
-        build_config("hover", duration_s=4.75)
-    assert build_config("hover", duration_s=6.0).duration_s == 6.0
+        check_can_engage(build_config("hover", duration_s=4.75))
+    check_can_engage(build_config("hover", duration_s=6.0))
     assert main(["sweep", "--scenario", "hover", "--duration", "4"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "before balancing can engage" in err[0]
