@@ -11,35 +11,6 @@ from flypend.harness.cmd_run import _positive
 __all__ = ["register"]
 
 
-#: mavutil connection prefixes followed by HOST:PORT; True where HOST:PORT is a peer.
-_HOST_PORT = {
-    "udpin:": False, "udp:": False, "tcpin:": False,
-    "udpout:": True, "udpbcast:": True, "tcp:": True,
-}  # fmt: skip
-
-
-def check_url(url: str) -> None:
-    """Raise ValueError unless a ``udp*:``/``tcp*:`` connection string has a HOST and a
-    PORT in range (1..65535 for a peer, 0..65535 to listen on); others pass."""
-    prefix = next((p for p in _HOST_PORT if url.startswith(p)), None)
-    if prefix is None:
-        return
-    host, sep, port = url[len(prefix) :].rpartition(":")
-    low = 1 if _HOST_PORT[prefix] else 0
-    if not sep or not port.isdigit() or not low <= int(port) <= 65535:
-        raise ValueError(f"give {prefix}HOST:PORT with a port {low}..65535, got {url!r}")
-    if _HOST_PORT[prefix] and not host:
-        raise ValueError(f"give {prefix}HOST:PORT with a host, got {url!r}")
-
-
-def _url(text: str) -> str:
-    try:
-        check_url(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return text
-
-
 def _open(url: str, baud: int):
     from flypend.link.transport import MavutilTransport
 
@@ -149,3 +120,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log", metavar="CSV", help="write one row per controller tick to CSV")
     add_scenario_options(p)
     p.set_defaults(func=_control)
+
+
+#: mavutil connection prefixes followed by HOST:PORT; True where HOST:PORT is a peer.
+_HOST_PORT = {
+    "udpin:": False, "udp:": False, "tcpin:": False,
+    "udpout:": True, "udpbcast:": True, "tcp:": True,
+}  # fmt: skip
+
+
+def check_url(url: str) -> None:
+    """Raise ValueError unless a ``udp*:``/``tcp*:`` connection string has a HOST and a
+    PORT in range (1..65535 for a peer, 0..65535 to listen on); others pass."""
+    prefix = next((p for p in _HOST_PORT if url.startswith(p)), None)
+    if prefix is None:
+        return
+    host, sep, port = url[len(prefix) :].rpartition(":")
+    low = 1 if _HOST_PORT[prefix] else 0
+    if not sep or not port.isdigit() or not low <= int(port) <= 65535:
+        raise ValueError(f"give {prefix}HOST:PORT with a port {low}..65535, got {url!r}")
+    if _HOST_PORT[prefix] and not host:
+        raise ValueError(f"give {prefix}HOST:PORT with a host, got {url!r}")
+
+
+def _url(text: str) -> str:
+    try:
+        check_url(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
