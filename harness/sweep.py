@@ -64,6 +64,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -626,43 +627,58 @@ def _execute(
     window = 2 * max(slots, 1)  # bounded in flight: flat memory, prompt stop on a kill
     pending: dict[cf.Future, tuple[Cell, int]] = {}
     queue = iter(todo)
+    unsent: list[tuple[Cell, int]] = []  # refused by a pool that had just broken
     # Runs in flight when a worker process died: redone on a new pool, one at a time,
     # so a run that kills its worker is known and given up after MAX_WORKER_DEATHS.
     suspects: collections.deque[tuple[Cell, int]] = collections.deque()
     deaths: dict[tuple[Cell, int], int] = {}
+    idle_rebuilds = 0  # pools rebuilt in a row with no run in flight
+
+    def submit(run: tuple[Cell, int]) -> None:
+        pending[executor.submit(_pool_run, config.scenario_for(*run))] = run
+
     try:
         while True:
             alone = bool(suspects)
-            if alone:
-                if not pending:
-                    nxt = suspects.popleft()
-                    pending[executor.submit(_pool_run, config.scenario_for(*nxt))] = nxt
-            else:
-                while len(pending) < window:
-                    nxt = next(queue, None)
-                    if nxt is None:
-                        break
-                    pending[executor.submit(_pool_run, config.scenario_for(*nxt))] = nxt
-            if not pending:
+            broke = False  # the pool refused a submit: a worker died since the last wait
+            try:
+                if alone:
+                    if not pending:
+                        submit(suspects[0])
+                        suspects.popleft()
+                else:
+                    while len(pending) < window:
+                        nxt = unsent.pop() if unsent else next(queue, None)
+                        if nxt is None:
+                            break
+                        try:
+                            submit(nxt)
+                        except BrokenProcessPool:
+                            unsent.append(nxt)
+                            raise
+            except BrokenProcessPool:
+                broke = True
+            if not pending and not broke:
                 break
-            finished, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
             lost: list[tuple[Cell, int]] = []
+            finished = cf.wait(pending, return_when=cf.FIRST_COMPLETED)[0] if pending else set()
             while finished:
                 for fut in sorted(finished, key=lambda f: _order(pending[f])):
                     cell, rep = pending.pop(fut)
                     try:
                         result = fut.result()
-                    except cf.process.BrokenProcessPool:
+                    except BrokenProcessPool:
                         lost.append((cell, rep))
                         continue
                     except Exception as exc:
                         raise _run_failed(cell, rep, exc) from exc
+                    idle_rebuilds = 0
                     yield cell, rep, result
                 # a dead worker breaks the whole pool: collect every run still in flight
-                finished = cf.wait(pending)[0] if lost else set()
-            if not lost:
+                finished = cf.wait(pending)[0] if lost or broke else set()
+            if not lost and not broke:
                 continue
-            if alone:
+            if alone and lost:
                 run = lost[0]
                 deaths[run] = deaths.get(run, 0) + 1
                 if deaths[run] >= MAX_WORKER_DEATHS:
@@ -674,9 +690,18 @@ def _execute(
                 suspects.appendleft(run)
             else:
                 suspects.extend(lost)
+            idle_rebuilds = 0 if lost else idle_rebuilds + 1
+            if idle_rebuilds > MAX_WORKER_DEATHS:
+                raise SweepError("the sweep's worker processes keep dying before they run anything")
+            n = len(lost)
             print(
-                f"sweep: a worker process died (killed, or crashed); redoing the {len(lost)} "
-                f"run{'s' if len(lost) > 1 else ''} in flight on a new pool, one at a time",
+                "sweep: a worker process died (killed, or crashed); "
+                + (
+                    f"redoing the {n} run{'s' if n > 1 else ''} in flight on a new pool, one at "
+                    "a time"
+                    if lost
+                    else "starting a new pool"
+                ),
                 file=sys.stderr,
                 flush=True,
             )

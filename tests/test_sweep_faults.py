@@ -3,7 +3,9 @@ absurd sizes and runs too short to balance. Clear errors, no traceback, no lost 
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import types
+from concurrent.futures.process import BrokenProcessPool
 
 import pytest
 
@@ -143,3 +145,43 @@ def test_a_sweep_whose_runs_end_before_balancing_can_engage_is_refused(capsys):
     assert main(["sweep", "--scenario", "hover", "--duration", "4"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "before balancing can engage" in err[0]
+
+
+class _Pool:
+    """A stand-in process pool: runs are done at submit; the ``refuse``-th submit of
+    the pool raises BrokenProcessPool (as a pool whose worker just died does)."""
+
+    made: list[_Pool] = []
+
+    def __init__(self, refuse: int | None) -> None:
+        self.refuse, self.submits = refuse, 0
+        _Pool.made.append(self)
+
+    def submit(self, fn, scenario):
+        self.submits += 1
+        if self.submits == self.refuse:
+            raise BrokenProcessPool("a child process terminated abruptly")
+        fut = cf.Future()
+        fut.set_result({"seed": scenario.seed})
+        return fut
+
+    def shutdown(self, wait=True, cancel_futures=False):
+        pass
+
+
+def test_a_pool_that_breaks_between_runs_is_rebuilt_and_no_run_lost(monkeypatch, capsys):
+    cfg = _config()
+    refusals = iter([3])  # the first pool refuses its third run; the next ones none
+    _Pool.made.clear()
+    monkeypatch.setattr(sweep, "process_pool", lambda workers: _Pool(next(refusals, None)))
+    done = [(cell, rep) for cell, rep, _ in sweep._execute(cfg, sweep._plan(cfg, set()), 2, None)]
+    assert sorted(done, key=lambda r: r[1]) == [(cfg.grid.cells()[0], r) for r in range(4)]
+    assert len(_Pool.made) == 2
+    assert "starting a new pool" in capsys.readouterr().err
+
+
+def test_a_pool_that_keeps_breaking_with_nothing_in_flight_is_a_clear_error(monkeypatch):
+    monkeypatch.setattr(sweep, "process_pool", lambda workers: _Pool(1))
+    cfg = _config()
+    with pytest.raises(SweepError, match="worker processes keep dying before they run anything"):
+        list(sweep._execute(cfg, sweep._plan(cfg, set()), 2, None))
