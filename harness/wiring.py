@@ -41,11 +41,12 @@ GROUND_SYSTEM, GROUND_COMPONENT = 255, 190
 
 
 def signing_config(key: bytes | None, link_id: int) -> SigningConfig | None:
-    """MAVLink 2 signing with ``key`` on ``link_id``, stamped from the wall clock; None
-    without a key (the SITL's and the control client's link ends)."""
+    """MAVLink 2 signing with ``key`` on ``link_id`` on the wall clock (time stamps and
+    the receive rules follow ``time.time``); None without a key (the SITL's and the
+    control client's link ends)."""
     if key is None:
         return None
-    return SigningConfig(key, link_id, timestamp_from_unix(time.time()))
+    return SigningConfig(key, link_id, timestamp_from_unix(time.time()), clock=time.time)
 
 
 def plant_values(sc: Scenario) -> tuple[dict[str, Any], dict[str, Any]]:

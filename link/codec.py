@@ -32,17 +32,17 @@ Receiving
   message of a type this end does not take, e.g. the many telemetry streams a real
   autopilot sends) or ``unknown_msgid`` (an id outside the dialect);
 - *rejected*, with a reason in ``stats.rejected_reasons``: ``unsigned``,
-  ``bad_signature``, ``replay`` (signing), ``mavlink1``, ``foreign_system`` (not
-  from the peer), ``not_for_us`` (addressed elsewhere), ``bad_value`` (NaN,
-  out-of-range thrust, non-unit quaternion), ``bad_type_mask``,
-  ``unsupported_command``, ``unsigned_command``.
+  ``bad_signature``, ``future_timestamp``, ``replay`` (signing, see
+  :mod:`flypend.link.signing`), ``mavlink1``, ``foreign_system`` (not from the
+  peer), ``not_for_us`` (addressed elsewhere), ``bad_value`` (NaN, out-of-range
+  thrust, non-unit quaternion), ``bad_type_mask``, ``unsupported_command``,
+  ``unsigned_command``.
 
 Malformed or unexpected bytes never become a command.
 """
 
 from __future__ import annotations
 
-import hashlib
 import math
 import struct
 from collections.abc import Iterable
@@ -68,7 +68,8 @@ from .messages import (
     MarkerSample,
     MocapPose,
 )
-from .signing import SigningConfig, timestamp_from_unix
+from .peer import frame_bounds as _frame_bounds
+from .signing import SignatureVerifier, SigningConfig, timestamp_from_unix
 
 __all__ = [
     "ThrustScale",
@@ -228,53 +229,48 @@ class LinkStats:
         }
 
 
-def _frame_bounds(data: bytes) -> list[tuple[int, int]] | None:
-    """(start, end) of each frame if ``data`` is whole MAVLink 2 frames back to back."""
-    n = len(data)
-    off = 0
-    bounds = []
-    while off < n:
-        if n - off < 12 or data[off] != 0xFD:
-            return None
-        end = off + data[off + 1] + (25 if data[off + 2] & 1 else 12)
-        if end > n:
-            return None
-        bounds.append((off, end))
-        off = end
-    return bounds or None
+class _ClockedSigning(_mod.MAVLinkSigning):
+    """pymavlink's signing state whose outgoing time stamp never falls behind a clock.
+
+    Reading ``timestamp`` gives ``max(stored, config.now())``; pymavlink's and
+    :func:`flypend.link._wire.pack_frame`'s ``timestamp += 1`` store the next one.
+    """
+
+    def __init__(self, config: SigningConfig) -> None:
+        super().__init__()
+        self._now = config.now
+        self._ts = int(config.initial_timestamp)
+
+    @property
+    def timestamp(self) -> int:
+        now = self._now()
+        return now if now > self._ts else self._ts
+
+    @timestamp.setter
+    def timestamp(self, value: int) -> None:
+        self._ts = int(value)
 
 
 class _SafeMAVLink(_mod.MAVLink):
-    """pymavlink's MAVLink with a signature check that verifies before it trusts.
+    """pymavlink's MAVLink with the signature check of :class:`SignatureVerifier`.
 
-    pymavlink 2.4.50 stores a stream's time stamp *before* checking the HMAC, so one
-    forged frame with a far-future time stamp locks out the genuine sender. Here the
-    HMAC is checked first and only an authentic frame advances the stream.
+    pymavlink 2.4.50 stores a stream's time stamp *before* checking the HMAC (one
+    forged frame with a far-future time stamp locks out the genuine sender), takes
+    any time stamp ahead of its own clock, raises its clock to it (one signed frame
+    stamped a year ahead makes every new stream a "replay") and accepts new streams
+    up to a minute older than its clock (a frame captured before a restart). Here
+    the HMAC comes first, the future is bounded, incoming time stamps never move
+    the clock, and new streams older than start-up are refused.
     """
 
     sig_failure = ""
+    verifier: SignatureVerifier | None = None
 
     def check_signature(self, msgbuf, srcSystem, srcComponent):  # noqa: N803 - pymavlink API
-        signing = self.signing
-        h = hashlib.sha256(signing.secret_key)
-        h.update(msgbuf[:-6])
-        if h.digest()[:6] != msgbuf[-6:]:
-            self.sig_failure = "bad_signature"
+        why = self.verifier.check(msgbuf, self.signing.timestamp)
+        if why:
+            self.sig_failure = why
             return False
-        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
-        timestamp = tlow + (thigh << 32)
-        stream_key = (msgbuf[-13], srcSystem, srcComponent)
-        last = signing.stream_timestamps.get(stream_key)
-        if last is not None:
-            if timestamp <= last:
-                self.sig_failure = "replay"
-                return False
-        elif timestamp + 6_000_000 < signing.timestamp:  # new stream over 1 min old
-            self.sig_failure = "replay"
-            return False
-        signing.stream_timestamps[stream_key] = timestamp
-        if timestamp > signing.timestamp:
-            signing.timestamp = timestamp
         return True
 
 
@@ -377,6 +373,9 @@ class LinkEnd:
         mav.robust_parsing = True
         s = self.signing
         if s is not None:
+            if s.clock is not None:
+                mav.signing = _ClockedSigning(s)
+            mav.verifier = SignatureVerifier(s)
             mav.signing.secret_key = s.key
             mav.signing.link_id = s.link_id
             mav.signing.timestamp = s.initial_timestamp

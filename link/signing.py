@@ -15,10 +15,21 @@ same, so a key set up with ``signing setup <passphrase>`` interoperates.
 Time stamps
 -----------
 MAVLink signing time stamps count 10 us since 2015-01-01 00:00:00 UTC (48 bits).
-Each signed frame carries one; a receiver accepts a (link_id, system, component)
-stream only with strictly increasing time stamps, which is what stops replay.
-For co-simulation pass a fixed ``initial_timestamp`` (deterministic bytes); for a
-real vehicle use :func:`timestamp_from_unix` of the wall clock.
+Each signed frame carries one. :class:`SignatureVerifier` applies the MAVLink
+signing rules to what arrives, with a bounded future:
+
+- the HMAC is checked first: a forged frame changes no state;
+- a time stamp more than ``max_future_s`` ahead of the local clock is refused
+  (``future_timestamp``): one frame stamped a year ahead can lock nobody out;
+- each (link_id, system, component) stream must have strictly increasing time
+  stamps (``replay``);
+- a new stream must start no earlier than the verifier's start-up time stamp and
+  no more than ``new_stream_window_s`` behind the local clock (``replay``): a frame
+  captured before a restart is refused after it.
+
+The local clock is the config's ``clock`` (Unix seconds, e.g. ``time.time``), or,
+without one, the fixed ``initial_timestamp`` (co-simulation: deterministic bytes).
+Incoming time stamps never move the local clock.
 """
 
 from __future__ import annotations
@@ -27,10 +38,12 @@ import base64
 import binascii
 import hashlib
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 __all__ = [
     "SigningConfig",
+    "SignatureVerifier",
     "load_key",
     "key_from_passphrase",
     "timestamp_from_unix",
@@ -117,16 +130,30 @@ class SigningConfig:
     link_id : int
         Signing link id 0..255 of this end's outgoing frames.
     initial_timestamp : int
-        First outgoing time stamp [10 us since 2015-01-01 UTC]; also the
-        reference for "new stream not older than 1 minute" on receipt.
+        First outgoing time stamp [10 us since 2015-01-01 UTC]; without a
+        ``clock`` also the local clock of the receive rules (module doc).
     allow_unsigned : frozenset of str
         Message names accepted without a valid signature. Default: none.
+    clock : callable or None
+        Local wall clock [Unix s], e.g. ``time.time``: outgoing time stamps are at
+        least its time stamp, and the receive rules measure against it. None: the
+        fixed ``initial_timestamp`` (deterministic bytes in co-simulation).
+    max_future_s : float
+        Largest lead of an incoming time stamp over the local clock [s]. Assumed
+        (60 s: the spec's one-minute window for new streams, mirrored forward;
+        the spec itself sets no bound).
+    new_stream_window_s : float
+        Largest lag of a new stream's first time stamp behind the local clock [s].
+        Source: MAVLink signing spec and pymavlink (one minute).
     """
 
     key: bytes = field(repr=False)
     link_id: int
     initial_timestamp: int
     allow_unsigned: frozenset[str] = frozenset()
+    clock: Callable[[], float] | None = field(default=None, compare=False)
+    max_future_s: float = 60.0
+    new_stream_window_s: float = 60.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.key, bytes | bytearray) or len(self.key) != 32:
@@ -141,6 +168,12 @@ class SigningConfig:
                 f"allow_unsigned may not contain {sorted(bad)}: only non-command messages "
                 f"{sorted(UNSIGNED_ALLOWABLE)} can be accepted unsigned"
             )
+        for name in ("max_future_s", "new_stream_window_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0.0 <= v < 1e7):
+                raise ValueError(f"signing {name} must be in [0, 1e7) s, got {v!r}")
+        if self.clock is not None and not callable(self.clock):
+            raise TypeError("signing clock must be callable (Unix seconds) or None")
         object.__setattr__(self, "key", bytes(self.key))
         object.__setattr__(self, "allow_unsigned", frozenset(self.allow_unsigned))
 
@@ -152,6 +185,83 @@ class SigningConfig:
         link_id: int,
         initial_timestamp: int,
         allow_unsigned: frozenset[str] = frozenset(),
+        clock: Callable[[], float] | None = None,
     ) -> SigningConfig:
         """Config with the key from ``path`` (see :func:`load_key`)."""
-        return cls(load_key(path), link_id, initial_timestamp, frozenset(allow_unsigned))
+        return cls(
+            load_key(path), link_id, initial_timestamp, frozenset(allow_unsigned), clock=clock
+        )
+
+    def now(self) -> int:
+        """The local clock's time stamp [10 us since 2015-01-01 UTC] (module doc)."""
+        c = self.clock
+        return timestamp_from_unix(c()) if c is not None else int(self.initial_timestamp)
+
+
+_sha256 = hashlib.sha256
+
+
+class SignatureVerifier:
+    """The receive rules of MAVLink 2 signing (module doc), state per stream.
+
+    Parameters
+    ----------
+    config : SigningConfig
+        Key, clock and bounds. The start-up time stamp is ``config.now()`` at
+        construction (and at :meth:`reset`).
+
+    Attributes
+    ----------
+    streams : dict
+        Last accepted time stamp per ``(link_id, system, component)``.
+    start : int
+        Start-up time stamp: new streams older than this are replays.
+    """
+
+    __slots__ = ("config", "streams", "start", "_future", "_window", "_key")
+
+    def __init__(self, config: SigningConfig) -> None:
+        self.config = config
+        self._key = config.key
+        self._future = int(config.max_future_s * 100_000)
+        self._window = int(config.new_stream_window_s * 100_000)
+        self.streams: dict[tuple[int, int, int], int] = {}
+        self.start = config.now()
+
+    def reset(self) -> None:
+        """Forget every stream; start again from the local clock now."""
+        self.streams.clear()
+        self.start = self.config.now()
+
+    def check(self, frame: bytes | bytearray, now: int | None = None) -> str:
+        """Verify one whole signed MAVLink 2 frame; ``""`` if it passes, else the reason.
+
+        Parameters
+        ----------
+        frame : bytes
+            The frame, signature included (the caller checked length and CRC).
+        now : int or None
+            Local time stamp [10 us since 2015-01-01 UTC]; None: ``config.now()``.
+
+        Returns
+        -------
+        str
+            ``""``, ``"bad_signature"``, ``"future_timestamp"`` or ``"replay"``. Only
+            a frame that passes updates its stream.
+        """
+        if _sha256(self._key + bytes(frame[:-6])).digest()[:6] != frame[-6:]:
+            return "bad_signature"
+        ts = int.from_bytes(frame[-12:-6], "little")
+        if now is None:
+            now = self.config.now()
+        if ts > now + self._future:
+            return "future_timestamp"
+        stream = (frame[-13], frame[5], frame[6])
+        last = self.streams.get(stream)
+        if last is not None:
+            if ts <= last:
+                return "replay"
+        elif ts < self.start or ts + self._window < now:
+            return "replay"
+        self.streams[stream] = ts
+        return ""

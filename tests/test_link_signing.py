@@ -130,3 +130,110 @@ def test_mavlink1_frames_on_a_signed_link_are_unsigned_whatever_their_sequence()
     for _ in range(4):  # sequence numbers 0..3: byte 2 of a MAVLink 1 frame
         assert v.feed(mav.heartbeat_encode(6, 8, 0, 0, 4).pack(mav), 0.0) == []
     assert v.stats.rejected_reasons == {"unsigned": 4}
+
+
+# --- time stamps: bounded future, start-up floor, per-stream state (issue 15, item 4) ------
+
+
+class WallClock:
+    """A settable wall clock [Unix s]."""
+
+    def __init__(self, t: float) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+UNIX0 = 1_800_000_000.0
+
+
+def _clocked_ground(wall, link_id, ts=None, **ids):
+    cfg = SigningConfig(KEY, link_id, timestamp_from_unix(wall()) if ts is None else ts, clock=wall)
+    return LinkEnd.ground(thrust_scale=SCALE, signing=cfg, **ids)
+
+
+def _clocked_vehicle(wall):
+    cfg = SigningConfig(KEY, 1, timestamp_from_unix(wall()), clock=wall)
+    return LinkEnd.vehicle(thrust_scale=SCALE, signing=cfg)
+
+
+def test_a_signed_frame_stamped_a_year_ahead_locks_nobody_out():
+    wall = WallClock(UNIX0)
+    v = _clocked_vehicle(wall)
+    year = timestamp_from_unix(UNIX0 + 365 * 86400)
+    ahead = _clocked_ground(wall, 7, ts=year)
+    assert v.feed(ahead.pack_arm(True), 0.0) == []  # correctly signed, but from the future
+    assert v.stats.rejected_reasons == {"future_timestamp": 1}
+    # within the bound it is taken, and still moves only its own stream
+    near = _clocked_ground(wall, 8, ts=timestamp_from_unix(UNIX0 + 50.0))
+    assert len(v.feed(near.pack_arm(True), 0.0)) == 1
+    wall.t += 1.0
+    # every later legitimate stream: a new link id, a new component, the old one
+    for end in (
+        _clocked_ground(wall, 9),
+        _clocked_ground(wall, 7, component_id=191),
+        _clocked_ground(wall, 2),
+    ):
+        (arm,) = v.feed(end.pack_arm(False), 0.0)
+        assert arm.signed and arm.params[0] == 0.0
+    assert v.mavlink.signing.timestamp < timestamp_from_unix(wall() + 1.0)  # clock not moved
+    assert v.stats.rejected_reasons == {"future_timestamp": 1}
+
+
+def test_a_frame_captured_before_a_restart_is_refused_after_it():
+    wall = WallClock(UNIX0)
+    before = _clocked_vehicle(wall)
+    g = _clocked_ground(wall, 2)
+    wall.t += 0.5
+    captured = g.pack_arm(True)
+    assert len(before.feed(captured, 0.0)) == 1
+    wall.t += 5.0  # the vehicle restarts 5 s later: well inside pymavlink's one minute
+    after = _clocked_vehicle(wall)
+    assert after.feed(captured, 0.0) == []
+    assert after.stats.rejected_reasons == {"replay": 1}
+    # pymavlink's own rule would have taken it
+    from pymavlink.dialects.v20 import common as stock
+
+    mav = stock.MAVLink(None, 1, 1)
+    mav.signing.secret_key = KEY
+    mav.signing.timestamp = timestamp_from_unix(wall())
+    assert mav.check_signature(bytearray(captured), 255, 190)
+    # the genuine ground carries on after the restart: its clock is past start-up
+    wall.t += 0.1
+    assert len(after.feed(g.pack_arm(True), 0.0)) == 1
+    # LinkEnd.reset() is a restart too
+    after.reset()
+    assert after.feed(captured, 0.0) == []
+
+
+def test_replay_state_is_kept_per_link_system_and_component():
+    wall = WallClock(UNIX0)
+    v = _clocked_vehicle(wall)
+    a = _clocked_ground(wall, 3)
+    b = _clocked_ground(wall, 3, component_id=191)
+    c = _clocked_ground(wall, 4)
+    wall.t += 1.0
+    late_b = b.pack_arm(True)  # stamped after a's and c's next frames
+    wall.t -= 0.5
+    for end in (a, c):
+        assert len(v.feed(end.pack_arm(True), 0.0)) == 1
+    assert len(v.feed(late_b, 0.0)) == 1
+    assert v.feed(late_b, 0.0) == []  # the same stream again: a replay
+    assert len(v.feed(a.pack_arm(True), 0.0)) == 1  # a's stream is its own
+    assert set(v.mavlink.verifier.streams) == {(3, 255, 190), (3, 255, 191), (4, 255, 190)}
+
+
+def test_outgoing_time_stamps_follow_the_clock():
+    wall = WallClock(UNIX0)
+    g = _clocked_ground(wall, 2)
+    first = g.pack_arm(True)
+    wall.t += 10.0
+    second = g.pack_arm(True)
+    ts = [int.from_bytes(f[-12:-6], "little") for f in (first, second)]
+    assert ts[0] == timestamp_from_unix(UNIX0)
+    assert ts[1] == timestamp_from_unix(UNIX0 + 10.0)
+    third = g.pack_arm(True)  # the clock did not move: one tick later
+    assert int.from_bytes(third[-12:-6], "little") == ts[1] + 1
+    with pytest.raises(ValueError, match="max_future_s"):
+        SigningConfig(KEY, 1, T0, max_future_s=-1.0)

@@ -1,0 +1,250 @@
+"""Whom a UDP server answers: datagram checks and the peer gate.
+
+Every UDP server of the project (the SITL's radio and mocap ports, a
+:class:`flypend.link.transport.UdpTransport` without a fixed remote, mavutil
+``udpin:`` strings opened through :class:`flypend.link.transport.MavutilTransport`)
+answers one peer address, chosen by one rule, :class:`PeerGate`:
+
+- The reply address moves only on a datagram that passes every check of
+  :class:`FrameCheck`: nothing but whole MAVLink 2 frames back to back, each of a
+  known message id with a good CRC, all from one system, and, when a signing key
+  is set, each validly signed with a fresh time stamp
+  (:class:`flypend.link.signing.SignatureVerifier`, its own replay state).
+- The first such datagram sets the peer (address and system id). While the peer
+  is alive (a passing datagram from its system within ``peer_timeout_s``), a
+  passing datagram from another system does not move the address
+  (``other_system``). The peer's own system may move it (a restarted client on a
+  new port). After the timeout any passing datagram may take it.
+- Every datagram that does not move the address, or cannot, is counted with its
+  reason in :attr:`PeerGate.refused`.
+
+Unsigned, nothing is authenticated: a sender that copies the peer's system id
+can take the address. Signing closes that.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from . import _wire
+from . import dialect as _dialect
+from .signing import SignatureVerifier, SigningConfig, timestamp_from_unix
+
+__all__ = [
+    "DEFAULT_PEER_TIMEOUT_S",
+    "FrameCheck",
+    "Offer",
+    "PeerGate",
+    "Verdict",
+    "frame_bounds",
+    "frame_msgid",
+]
+
+#: Silence after which another system may take a server's reply address [s].
+#: Assumed: three missed 1 Hz heartbeats.
+DEFAULT_PEER_TIMEOUT_S = 3.0
+
+_mod = _dialect.mavlink()
+_extras = {mid: bytes((cls.crc_extra,)) for mid, cls in _mod.mavlink_map.items()}
+_crc16 = _wire.crc16
+
+
+def frame_msgid(data: bytes) -> int:
+    """Message id in the header of the MAVLink frame starting ``data`` (-1: none).
+
+    Header bytes only: nothing is checked.
+    """
+    if len(data) >= 10 and data[0] == 0xFD:
+        return data[7] | (data[8] << 8) | (data[9] << 16)
+    if len(data) >= 6 and data[0] == 0xFE:
+        return data[5]
+    return -1
+
+
+def frame_bounds(data: bytes) -> list[tuple[int, int]] | None:
+    """``(start, end)`` of each frame if ``data`` is whole MAVLink 2 frames back to
+    back (by their length fields; CRCs not checked), else None."""
+    n = len(data)
+    off = 0
+    bounds = []
+    while off < n:
+        if n - off < 12 or data[off] != 0xFD:
+            return None
+        end = off + data[off + 1] + (25 if data[off + 2] & 1 else 12)
+        if end > n:
+            return None
+        bounds.append((off, end))
+        off = end
+    return bounds or None
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    """What :meth:`FrameCheck.check` found.
+
+    Attributes
+    ----------
+    reason : str
+        ``""`` if the datagram passed, else ``not_mavlink``, ``unknown_msgid``,
+        ``bad_crc``, ``mixed_systems``, ``unsigned``, ``bad_signature``,
+        ``future_timestamp`` or ``replay``.
+    system_id : int
+        Source system of the frames (-1 if the datagram did not pass).
+    msgids : tuple of int
+        Message ids of the frames, in order (empty if it did not pass).
+    """
+
+    reason: str
+    system_id: int = -1
+    msgids: tuple[int, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        return not self.reason
+
+
+class FrameCheck:
+    """Checks a datagram before it may change whom a server answers (module doc).
+
+    Parameters
+    ----------
+    signing : SigningConfig or None
+        With a config every frame must be validly signed with a fresh time stamp
+        (own replay state, apart from the link ends').
+    """
+
+    def __init__(self, signing: SigningConfig | None = None) -> None:
+        self.signing = signing
+        self.verifier = SignatureVerifier(signing) if signing is not None else None
+
+    @classmethod
+    def for_key(cls, key: bytes | None) -> FrameCheck:
+        """Checks for a server with signing ``key`` (None: unsigned), on the wall clock."""
+        if key is None:
+            return cls(None)
+        return cls(SigningConfig(key, 0, timestamp_from_unix(time.time()), clock=time.time))
+
+    def check(self, data: bytes) -> Verdict:
+        """Check one datagram; see :class:`Verdict`."""
+        bounds = frame_bounds(data)
+        if bounds is None:
+            return Verdict("not_mavlink")
+        verifier = self.verifier
+        now = self.signing.now() if self.signing is not None else 0
+        system = data[5]
+        ids = []
+        for start, _end in bounds:
+            flags = data[start + 2]
+            if flags & 0xFE:
+                return Verdict("not_mavlink")
+            mid = data[start + 7] | (data[start + 8] << 8) | (data[start + 9] << 16)
+            extra = _extras.get(mid)
+            if extra is None:
+                return Verdict("unknown_msgid")
+            mlen = data[start + 1]
+            crc = _crc16(data[start + 1 : start + 10 + mlen], extra)
+            if data[start + 10 + mlen] != (crc & 0xFF) or data[start + 11 + mlen] != (crc >> 8):
+                return Verdict("bad_crc")
+            if data[start + 5] != system:
+                return Verdict("mixed_systems")
+            ids.append(mid)
+        if verifier is not None:  # after every CRC: junk never touches the replay state
+            for start, end in bounds:
+                if not data[start + 2] & 1:
+                    return Verdict("unsigned")
+                why = verifier.check(data[start:end], now)
+                if why:
+                    return Verdict(why)
+        return Verdict("", system, tuple(ids))
+
+
+@dataclass(frozen=True, slots=True)
+class Offer:
+    """What :meth:`PeerGate.offer` decided about one datagram.
+
+    Attributes
+    ----------
+    verdict : Verdict
+        The frame checks.
+    from_peer : bool
+        It passed and comes from the peer (now the reply address).
+    changed : bool
+        The reply address moved to its sender.
+    """
+
+    verdict: Verdict
+    from_peer: bool
+    changed: bool
+
+
+class PeerGate:
+    """The reply address of one UDP server (module doc).
+
+    Parameters
+    ----------
+    check : FrameCheck
+        Datagram checks (signing or not).
+    peer_timeout_s : float
+        Silence of the peer after which another system may take the address [s].
+    clock : callable
+        Monotonic clock [s] (default ``time.monotonic``).
+
+    Attributes
+    ----------
+    peer : (str, int) or None
+        Where replies go.
+    peer_system : int or None
+        The peer's MAVLink system id.
+    refused : dict of str to int
+        Datagrams that did not move the address, by reason (:class:`Verdict`
+        reasons and ``other_system``).
+    changes : int
+        Times the reply address moved.
+    """
+
+    def __init__(
+        self,
+        check: FrameCheck,
+        peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not peer_timeout_s > 0:
+            raise ValueError(f"peer_timeout_s must be > 0, got {peer_timeout_s}")
+        self.check = check
+        self.peer_timeout_s = float(peer_timeout_s)
+        self._clock = clock
+        self.peer: tuple[str, int] | None = None
+        self.peer_system: int | None = None
+        self._heard = -float("inf")
+        self.refused: dict[str, int] = {}
+        self.changes = 0
+
+    def _refuse(self, reason: str) -> None:
+        self.refused[reason] = self.refused.get(reason, 0) + 1
+
+    def offer(self, data: bytes, addr: tuple[str, int]) -> Offer:
+        """A datagram ``data`` arrived from ``addr``: does it come from the peer, and
+        does the reply address move to ``addr``?"""
+        v = self.check.check(data)
+        if not v.ok:
+            self._refuse(v.reason)
+            return Offer(v, False, False)
+        now = self._clock()
+        if (
+            self.peer_system is not None
+            and v.system_id != self.peer_system
+            and now - self._heard <= self.peer_timeout_s
+        ):
+            self._refuse("other_system")
+            return Offer(v, False, False)
+        changed = addr != self.peer
+        if changed:
+            self.changes += 1
+        self.peer, self.peer_system, self._heard = addr, v.system_id, now
+        return Offer(v, True, changed)
+
+    def stats(self) -> dict[str, object]:
+        """Plain-data counters: ``peer_changes``, ``refused`` (by reason)."""
+        return {"peer_changes": self.changes, "refused": dict(self.refused)}
