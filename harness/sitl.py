@@ -49,7 +49,9 @@ With ``lockstep`` the vehicle clock T moves only in whole command periods
 3. The controller ticks once per new barrier at ground time T and sends its step as
    one datagram: SET_ATTITUDE_TARGET first, then any COMMAND_LONG and HEARTBEAT, in
    the order they were packed (so signing time stamps stay increasing).
-4. Each received datagram whose first frame is a SET_ATTITUDE_TARGET enters the
+4. Each received datagram from the peer that passes every check of
+   :class:`flypend.link.peer.PeerGate` (whole frames, CRCs, signatures when a key
+   is set) and whose first frame is a SET_ATTITUDE_TARGET enters the
    emulated uplink at T; the SITL then runs every event in (T, T + P] (plant,
    200 Hz mocap, telemetry, heartbeats, link arrivals at their virtual times, so
    latency and loss apply in virtual time), sends what is due and the barrier for
@@ -69,7 +71,6 @@ from __future__ import annotations
 import json
 import math
 import select
-import socket
 import sys
 import time
 from collections.abc import Callable
@@ -93,7 +94,9 @@ from flypend.harness.wiring import (
 )
 from flypend.link import dialect as _dialect
 from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, Offer, PeerGate
 from flypend.link.radio import channel_record
+from flypend.link.transport import UdpTransport
 
 __all__ = [
     "MAV_MODE_FLAG_HIL_ENABLED",
@@ -101,45 +104,11 @@ __all__ = [
     "SitlOptions",
     "SitlServer",
     "SitlVehicle",
-    "frame_is_plausible",
-    "frame_msgid",
 ]
 
 MAV_MODE_FLAG_HIL_ENABLED = 32
 MSGID_SET_ATTITUDE_TARGET = 82
-MSGID_TIMESYNC = 111
 _mod = _dialect.mavlink()
-_crc = _mod.x25crc
-
-
-def frame_msgid(data: bytes) -> int:
-    """Message id of the MAVLink frame starting ``data`` (-1 if it is not one)."""
-    if len(data) >= 10 and data[0] == 0xFD:
-        return data[7] | (data[8] << 8) | (data[9] << 16)
-    if len(data) >= 6 and data[0] == 0xFE:
-        return data[5]
-    return -1
-
-
-def frame_is_plausible(data: bytes) -> bool:
-    """True if ``data`` starts with one whole MAVLink 2 frame of a known id and good CRC.
-
-    Only the CRC is checked, not a signature: this decides whom a UDP port answers,
-    never what the vehicle does.
-    """
-    n = len(data)
-    if n < 12 or data[0] != 0xFD:
-        return False
-    total = 12 + data[1] + (13 if data[2] & 1 else 0)
-    if n < total:
-        return False
-    cls = _mod.mavlink_map.get(frame_msgid(data))
-    if cls is None:
-        return False
-    end = 10 + data[1]
-    x = _crc(data[1:end])
-    x.accumulate(bytes((cls.crc_extra,)))
-    return x.crc == data[end] | (data[end + 1] << 8)
 
 
 @dataclass(frozen=True)
@@ -161,6 +130,9 @@ class SitlOptions:
         MAVLink 2 signing key: everything sent is signed, commands must be.
     mocap_capacity : int
         Samples per pre-drawn noise block (a new block follows from the next seed).
+    peer_timeout_s : float
+        Wall time after the peer's last verified datagram from which another
+        system may take a port's reply address [s] (:mod:`flypend.link.peer`).
     """
 
     lockstep: bool = False
@@ -169,8 +141,11 @@ class SitlOptions:
     land_after_s: float = 2.0
     signing_key: bytes | None = field(default=None, repr=False)
     mocap_capacity: int = 12_000
+    peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S
 
     def __post_init__(self) -> None:
+        if not self.peer_timeout_s > 0:
+            raise ValueError(f"peer_timeout_s must be > 0, got {self.peer_timeout_s}")
         if not self.lockstep_timeout_s > 0:
             raise ValueError(f"lockstep_timeout_s must be > 0, got {self.lockstep_timeout_s}")
         if self.hand_hold_s is not None and not self.hand_hold_s >= 0:
@@ -470,6 +445,8 @@ class SitlVehicle:
             "max_angle_after_release_rad": self.max_angle_after_release_rad,
             "state": self.state(),
             "vehicle_rx": self.vehicle.link.stats.as_dict(),
+            "commands_clamped": self.vehicle.clamped_commands,
+            "unsupported_commands": self.vehicle.unsupported_commands,
             "links": {
                 name: channel_record(ch.stats)
                 for name, ch in (
@@ -482,67 +459,48 @@ class SitlVehicle:
 
 
 class _Port:
-    """A UDP socket that answers whoever sent the last plausible MAVLink datagram."""
+    """A server UDP port: answers the peer its gate chose (:mod:`flypend.link.peer`)."""
 
-    def __init__(self, host: str, port: int, name: str) -> None:
+    def __init__(self, host: str, port: int, name: str, gate: PeerGate) -> None:
         self.name = name
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self.sock.bind((host, port))
+            self.udp = UdpTransport.open((host, port), None, gate)
         except OSError as exc:
-            self.sock.close()
             why = exc.strerror or str(exc)
             raise OSError(exc.errno, f"cannot listen on udp {host}:{port} ({name}): {why}") from exc
-        self.sock.setblocking(False)
-        self.peer: tuple[str, int] | None = None
-        self.received = 0
-        self.implausible = 0
-        self.sent = 0
-        self.unsent = 0
+        self.gate = gate
+        self.sock = self.udp._sock
 
     @property
     def address(self) -> tuple[str, int]:
-        return self.sock.getsockname()
+        return self.udp.local_address
 
-    def drain(self) -> list[tuple[bytes, bool]]:
-        """All waiting datagrams, each with "the reply address changed"."""
+    @property
+    def peer(self) -> tuple[str, int] | None:
+        return self.gate.peer
+
+    def drain(self) -> list[tuple[bytes, Offer]]:
+        """All waiting datagrams, each with its gate's decision."""
         out = []
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return out
-            except OSError:  # e.g. ICMP port unreachable reported on a later call
-                continue
-            self.received += 1
-            changed = False
-            if frame_is_plausible(data):
-                changed = addr != self.peer
-                self.peer = addr
-            else:
-                self.implausible += 1
-            out.append((data, changed))
+        recv = self.udp.recv_datagram
+        while (got := recv(0.0)) is not None:
+            out.append(got)
+        return out
 
     def send(self, data: bytes) -> None:
-        if self.peer is None:
-            self.unsent += 1
-            return
-        try:
-            self.sock.sendto(data, self.peer)
-            self.sent += 1
-        except OSError:
-            self.unsent += 1
+        self.udp.send(data)
 
-    def stats(self) -> dict[str, int]:
+    def stats(self) -> dict[str, object]:
+        udp = self.udp
         return {
-            "datagrams_in": self.received,
-            "not_mavlink": self.implausible,
-            "datagrams_out": self.sent,
-            "unsent": self.unsent,
+            "datagrams_in": udp.received,
+            "datagrams_out": udp.sent,
+            "unsent": udp.unsent,
+            **self.gate.stats(),
         }
 
     def close(self) -> None:
-        self.sock.close()
+        self.udp.close()
 
 
 class SitlServer:
@@ -570,9 +528,16 @@ class SitlServer:
     ) -> None:
         self.v = vehicle
         self.out = out
-        self.radio = _Port(host, port, "radio")
+        opt = vehicle.options
+
+        def gate() -> PeerGate:
+            return PeerGate(FrameCheck.for_key(opt.signing_key), opt.peer_timeout_s)
+
+        self.radio = _Port(host, port, "radio", gate())
         try:
-            self.mocap = _Port(host, mocap_port, "mocap") if mocap_port is not None else None
+            self.mocap = (
+                _Port(host, mocap_port, "mocap", gate()) if mocap_port is not None else None
+            )
         except OSError:
             self.radio.close()
             raise
@@ -581,7 +546,7 @@ class SitlServer:
         self.steps = 0
         self.max_late_s = 0.0
         self._wall0 = time.monotonic()
-        self._rejected = (0, 0)
+        self._rejected: tuple = (0, 0, 0, 0)[: 3 if mocap_port is None else 4]
         self._last_report = -math.inf
 
     def _say(self, text: str) -> None:
@@ -606,14 +571,22 @@ class SitlServer:
 
     def _report_rejections(self) -> None:
         st = self.v.vehicle.link.stats
+        ports = self._ports()
         now = time.monotonic()
-        if (st.rejected, st.corrupted) != self._rejected and now - self._last_report >= 1.0:
-            self._rejected = (st.rejected, st.corrupted)
+        key = (st.rejected, st.corrupted, *(sum(p.gate.refused.values()) for p in ports))
+        if key != self._rejected and now - self._last_report >= 1.0:
+            self._rejected = key
             self._last_report = now
             reasons = ", ".join(f"{k} {n}" for k, n in sorted(st.rejected_reasons.items()))
+            kept = "; ".join(
+                f"{p.name} port kept its peer against "
+                + ", ".join(f"{k} {n}" for k, n in sorted(p.gate.refused.items()))
+                for p in ports
+                if p.gate.refused
+            )
             self._say(
                 f"refused so far: {st.rejected} rejected ({reasons or 'none'}), "
-                f"{st.corrupted} corrupted"
+                f"{st.corrupted} corrupted" + (f"; {kept}" if kept else "")
             )
 
     def _barrier(self) -> None:
@@ -645,13 +618,19 @@ class SitlServer:
         n_cmd = 0
         got = False
         for p in self._ports():
-            for data, changed in p.drain():
+            for data, offer in p.drain():
                 got = True
-                if changed:
+                if offer.changed:
                     self._say(f"{p.name} peer {p.peer[0]}:{p.peer[1]}")
                 if p is not self.radio:
                     continue  # the mocap port only learns its peer
-                if self.lockstep and frame_msgid(data) == MSGID_SET_ATTITUDE_TARGET:
+                # a step: whole frames from the peer, CRC (and signature) good, a
+                # setpoint first; anything else never moves the clock
+                if (
+                    self.lockstep
+                    and offer.from_peer
+                    and offer.verdict.msgids[0] == MSGID_SET_ATTITUDE_TARGET
+                ):
                     n_cmd += 1
                     self._command_step(data)
                 elif self.lockstep and self._free_since is None:

@@ -5,10 +5,15 @@ Nothing here opens a socket in a constructor: :meth:`UdpTransport.open` and
 is needed. Sockets bind to 127.0.0.1 by default.
 
 - :class:`UdpTransport`: one UDP socket, datagram framing (one frame per datagram).
+  Without a fixed remote it is a server: it answers the peer its
+  :class:`flypend.link.peer.PeerGate` chose (the project's one rule for whom a UDP
+  server answers).
 - :class:`MavutilTransport`: any pymavlink ``mavutil`` connection string
   (``udpin:0.0.0.0:14550``, ``udpout:127.0.0.1:14540``, ``tcp:127.0.0.1:5760``,
   ``/dev/ttyUSB0`` with ``baud``) for real vehicles and SITL; raw bytes only, the
-  parsing stays in :class:`flypend.link.codec.LinkEnd`.
+  parsing stays in :class:`flypend.link.codec.LinkEnd`. UDP server strings
+  (``udpin:``, ``udp:``, bare ``HOST:PORT``) open a server :class:`UdpTransport`
+  instead of mavutil's own, which answers every address that ever sent it anything.
 - :class:`WallClockChannel`: puts the emulated radio (:class:`RadioModel`) in front
   of any transport's send side: a scheduler thread hands each copy to the
   transport at its emulated wall-clock arrival time.
@@ -19,6 +24,7 @@ from __future__ import annotations
 import errno
 import heapq
 import math
+import re
 import select
 import socket
 import threading
@@ -26,9 +32,13 @@ import time
 from collections.abc import Callable
 from typing import Literal, Protocol, runtime_checkable
 
+from .peer import FrameCheck, Offer, PeerGate
 from .radio import ChannelStats, RadioConfig, RadioModel
 
 __all__ = ["Transport", "UdpTransport", "MavutilTransport", "WallClockChannel"]
+
+# what mavutil opens as a UDP server: udpin:, udp: and a bare HOST:PORT
+_UDP_SERVER = re.compile(r"^(?:udpin:|udp:)?([A-Za-z0-9_.\-]+):(\d+)$")
 
 # send errors of a link that comes and goes (Wi-Fi, a telemetry radio's IP bridge): the
 # datagram is lost, as on the air, and the link goes on
@@ -63,23 +73,43 @@ class UdpTransport:
     sock : socket.socket
         A bound UDP socket (see :meth:`open`).
     remote : (str, int) or None
-        Where :meth:`send` goes. None: reply to the last sender seen by
-        :meth:`recv` (like mavutil's ``udpin``); sends before that are dropped and
-        counted in ``unsent``.
+        Where :meth:`send` goes. None: a server, replying to the peer that ``gate``
+        chose from what :meth:`recv` received (see :mod:`flypend.link.peer`); sends
+        before that are dropped and counted in ``unsent``.
+    gate : PeerGate or None
+        The server's peer rule; None: unsigned checks
+        (``PeerGate(FrameCheck(None))``). Ignored with a fixed ``remote``.
+
+    Attributes
+    ----------
+    gate : PeerGate or None
+        The peer rule of a server (None with a fixed remote).
+    received, sent, unsent : int
+        Datagrams received, sent, and dropped on send.
     """
 
     framing: Literal["datagram", "stream"] = "datagram"
 
-    def __init__(self, sock: socket.socket, remote: tuple[str, int] | None) -> None:
+    def __init__(
+        self,
+        sock: socket.socket,
+        remote: tuple[str, int] | None,
+        gate: PeerGate | None = None,
+    ) -> None:
         self._sock = sock
         self.remote = remote
-        self._fixed = remote is not None
+        self.gate = None if remote is not None else gate or PeerGate(FrameCheck(None))
+        self.received = 0
+        self.sent = 0
         self.unsent = 0
         self.send_errors: dict[str, int] = {}
 
     @classmethod
     def open(
-        cls, local: tuple[str, int] = ("127.0.0.1", 0), remote: tuple[str, int] | None = None
+        cls,
+        local: tuple[str, int] = ("127.0.0.1", 0),
+        remote: tuple[str, int] | None = None,
+        gate: PeerGate | None = None,
     ) -> UdpTransport:
         """Bind a UDP socket to ``local`` (port 0: any free port) and wrap it."""
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -89,7 +119,7 @@ class UdpTransport:
         except OSError:
             sock.close()
             raise
-        return cls(sock, remote)
+        return cls(sock, remote, gate)
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -105,6 +135,7 @@ class UdpTransport:
             return
         try:
             self._sock.sendto(data, self.remote)
+            self.sent += 1
         except (BlockingIOError, ConnectionRefusedError):
             self.unsent += 1
         except OSError as e:
@@ -115,19 +146,37 @@ class UdpTransport:
             self.send_errors[name] = self.send_errors.get(name, 0) + 1
 
     def recv(self, timeout_s: float) -> bytes:
-        try:
-            data, addr = self._sock.recvfrom(65535)
-        except (BlockingIOError, ConnectionRefusedError):
-            r, _, _ = select.select([self._sock], [], [], max(timeout_s, 0.0))
-            if not r:
-                return b""
+        got = self.recv_datagram(timeout_s)
+        return got[0] if got is not None else b""
+
+    def recv_datagram(self, timeout_s: float) -> tuple[bytes, Offer | None] | None:
+        """Wait up to ``timeout_s`` [s] for one datagram; ``(data, offer)`` or None.
+
+        ``offer`` is the server gate's decision on it (None with a fixed remote).
+        """
+        sock = self._sock
+        data = None
+        for attempt in range(3):  # an ICMP error of an earlier send surfaces here once
             try:
-                data, addr = self._sock.recvfrom(65535)
-            except (BlockingIOError, ConnectionRefusedError):
-                return b""
-        if not self._fixed:
-            self.remote = addr
-        return data
+                data, addr = sock.recvfrom(65535)
+                break
+            except ConnectionRefusedError:
+                continue
+            except BlockingIOError:
+                if attempt or timeout_s <= 0:
+                    return None
+                r, _, _ = select.select([sock], [], [], timeout_s)
+                if not r:
+                    return None
+        if data is None:
+            return None
+        self.received += 1
+        gate = self.gate
+        if gate is None:
+            return data, None
+        offer = gate.offer(data, addr)
+        self.remote = gate.peer
+        return data, offer
 
     def close(self) -> None:
         self._sock.close()
@@ -155,8 +204,21 @@ class MavutilTransport:
         self.framing = framing
 
     @classmethod
-    def open(cls, device: str, *, baud: int = 57600) -> MavutilTransport:
-        """Open a mavutil connection string, e.g. ``udpin:0.0.0.0:14550`` or ``/dev/ttyUSB0``."""
+    def open(
+        cls, device: str, *, baud: int = 57600, signing_key: bytes | None = None
+    ) -> MavutilTransport | UdpTransport:
+        """Open a mavutil connection string, e.g. ``udpout:127.0.0.1:14540`` or ``/dev/ttyUSB0``.
+
+        ``udpin:HOST:PORT``, ``udp:HOST:PORT`` and a bare ``HOST:PORT`` (mavutil's UDP
+        servers) give a server :class:`UdpTransport` bound there, whose peer gate
+        checks signatures with ``signing_key`` (None: unsigned checks).
+        """
+        server = _UDP_SERVER.match(device)
+        if server is not None:
+            host, port = server.group(1), int(server.group(2))
+            if not 0 <= port <= 65535:
+                raise ValueError(f"UDP port must be 0..65535, got {device!r}")
+            return UdpTransport.open((host, port), None, PeerGate(FrameCheck.for_key(signing_key)))
         from pymavlink import mavutil
 
         conn = mavutil.mavlink_connection(device, baud=baud, autoreconnect=True)

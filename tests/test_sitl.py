@@ -311,11 +311,12 @@ m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
 if mode == "signed":
     m.setup_signing(bytes.fromhex(sys.argv[3]), sign_outgoing=True)
 out = {}
-m.mav.heartbeat_send(6, 8, 0, 0, 4)           # udpout: say hello first
-hb = m.wait_heartbeat(timeout=10)
-out["heartbeat"] = [hb.type, hb.autopilot, hb.base_mode, hb.custom_mode]
-if mode == "wrong-key":  # after the heartbeat: with this key nothing it sends verifies
+if mode == "wrong-key":  # with this key nothing it sends verifies
     m.setup_signing(bytes(range(32)), sign_outgoing=True)
+m.mav.heartbeat_send(6, 8, 0, 0, 4)           # udpout: say hello first
+# a signed vehicle answers no unverified sender: expect nothing there
+hb = m.wait_heartbeat(timeout=2 if mode in ("stranger", "wrong-key") else 10)
+out["heartbeat"] = None if hb is None else [hb.type, hb.autopilot, hb.base_mode, hb.custom_mode]
 
 def ack(command, timeout=2.0):
     end = time.time() + timeout
@@ -392,12 +393,13 @@ def test_signing_refuses_unsigned_and_wrongly_signed_commands(procs, tmp_path):
     keyfile = tmp_path / "key"
     keyfile.write_text(key.hex())
     sitl, port = procs.sitl("--signing-key", str(keyfile), "--loss", "0")
-    unsigned = run_script(USER_CLIENT, str(port), "unsigned", timeout=30)
-    assert unsigned["heartbeat"][0] == 2  # the vehicle is visible (its frames are signed)
-    assert unsigned["arm_ack"] is None  # but the command went nowhere
+    unsigned = run_script(USER_CLIENT, str(port), "stranger", timeout=30)
+    # an unverified sender gets no reply address: the vehicle does not answer it
+    assert unsigned["heartbeat"] is None
+    assert unsigned["arm_ack"] is None  # and the command went nowhere
     sitl.wait_for(r"refused so far: .*unsigned", timeout=5)
     wrong = run_script(USER_CLIENT, str(port), "wrong-key", timeout=30)
-    assert wrong["arm_ack"] is None
+    assert wrong["heartbeat"] is None and wrong["arm_ack"] is None
     sitl.wait_for(r"refused so far: .*bad_signature", timeout=5)
     assert not any("armed" in line for line in sitl.lines)
     signed = run_script(USER_CLIENT, str(port), "signed", key.hex(), timeout=30)
@@ -461,7 +463,8 @@ def test_garbage_and_truncated_frames_are_counted_and_do_not_stop_it(procs):
     sitl.finish(timeout=10)
     st = stats_of(sitl)
     assert st["vehicle_rx"]["corrupted"] == len(bad)
-    assert st["udp"]["radio"]["not_mavlink"] == len(bad)
+    assert sum(st["udp"]["radio"]["refused"].values()) == len(bad)
+    assert st["udp"]["radio"]["refused"]["bad_crc"] == 1
 
 
 # --- failsafe -----------------------------------------------------------------------------

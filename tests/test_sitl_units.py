@@ -15,13 +15,12 @@ from flypend.harness.sitl import (
     SitlOptions,
     SitlServer,
     SitlVehicle,
-    frame_is_plausible,
-    frame_msgid,
 )
 from flypend.harness.vehicle import VehicleMode
 from flypend.link import dialect
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.messages import Heartbeat, MarkerSample, MocapPose
+from flypend.link.peer import FrameCheck, frame_msgid
 
 _mod = dialect.mavlink()
 
@@ -41,21 +40,31 @@ def _ground() -> LinkEnd:
 
 
 def test_frame_checks_accept_whole_frames_only():
-    frame = _ground().pack_command(0, (0.1, 0.0, 0.0), 9.8)
-    assert frame_msgid(frame) == 82 and frame_is_plausible(frame)
-    assert frame_is_plausible(frame + b"trailing")  # the first frame decides
+    check = FrameCheck(None).check
+    g = _ground()
+    frame = g.pack_command(0, (0.1, 0.0, 0.0), 9.8)
+    assert frame_msgid(frame) == 82 and check(frame).msgids == (82,)
+    hb = g.pack_heartbeat(6, 8, 0, 0, 4)
+    assert check(frame + hb).msgids == (82, 0)  # a lockstep step: frames back to back
+    assert check(frame + b"trailing").reason == "not_mavlink"  # every byte must be frames
     bad = bytearray(frame)
     bad[12] ^= 0x01
-    assert not frame_is_plausible(bytes(bad))  # CRC
-    assert not frame_is_plausible(frame[:-1])  # truncated
-    assert not frame_is_plausible(b"\x00" + frame)  # no magic first
+    assert check(bytes(bad)).reason == "bad_crc"
+    assert check(frame + bytes(bad)).reason == "bad_crc"  # every frame decides
+    assert check(frame[:-1]).reason == "not_mavlink"  # truncated
+    assert check(b"\x00" + frame).reason == "not_mavlink"  # no magic first
     v1 = _mod.MAVLink(None, 255, 190)
     v1.WIRE_PROTOCOL_VERSION = "1.0"
     hb1 = _mod.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(v1, force_mavlink1=True)
-    assert frame_msgid(hb1) == 0 and not frame_is_plausible(hb1)  # MAVLink 1
+    assert frame_msgid(hb1) == 0 and check(hb1).reason == "not_mavlink"  # MAVLink 1
     unknown = bytearray(frame)
     unknown[7:10] = (12345).to_bytes(3, "little")
-    assert not frame_is_plausible(bytes(unknown))
+    assert check(bytes(unknown)).reason == "unknown_msgid"
+    other = LinkEnd.ground(thrust_scale=ThrustScale(20.0), system_id=42)
+    assert check(frame + other.pack_heartbeat(6, 8, 0, 0, 4)).reason == "mixed_systems"
+    # the 12 bytes: a header that names SET_ATTITUDE_TARGET, and a bad CRC
+    junk = bytes.fromhex("fd 00 00 00 00 00 00 52 00 00 00 00")
+    assert frame_msgid(junk) == 82 and check(junk).reason == "bad_crc"
     assert frame_msgid(b"xy") == -1
 
 

@@ -1,0 +1,150 @@
+"""Whom a UDP server answers: the peer gate, the server transports, on loopback."""
+
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.peer import FrameCheck, PeerGate
+from flypend.link.signing import SigningConfig, timestamp_from_unix
+from flypend.link.transport import MavutilTransport, UdpTransport
+
+SCALE = ThrustScale(20.0)
+KEY = bytes(range(32))
+UNIX0 = 1_800_000_000.0
+
+
+class Clock:
+    """A settable clock [s]."""
+
+    def __init__(self, t: float = 0.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _signed(key: bytes, link_id: int, wall: Clock, **ids) -> LinkEnd:
+    cfg = SigningConfig(key, link_id, timestamp_from_unix(wall()), clock=wall)
+    return LinkEnd.ground(thrust_scale=SCALE, signing=cfg, **ids)
+
+
+A, B, C = ("127.0.0.1", 40001), ("127.0.0.1", 40002), ("127.0.0.1", 40003)
+
+
+def test_signed_gate_moves_only_on_verified_frames():
+    wall, mono = Clock(UNIX0), Clock()
+    gate = PeerGate(
+        FrameCheck(SigningConfig(KEY, 0, timestamp_from_unix(UNIX0), clock=wall)), 3.0, mono
+    )
+    ground = _signed(KEY, 2, wall)
+    stranger = LinkEnd.ground(thrust_scale=SCALE, system_id=42)
+    forger = _signed(bytes(32), 2, wall)
+    assert not gate.offer(stranger.pack_heartbeat(6, 8, 0, 0, 4), C).changed
+    assert gate.peer is None  # an unsigned stranger first gets nothing either
+    first = ground.pack_command(0, (0.0, 0.0, 0.0), 9.8)
+    o = gate.offer(first, A)
+    assert o.from_peer and o.changed and gate.peer == A
+    for _ in range(400):  # the issue's flood: unsigned heartbeats from system 42
+        o = gate.offer(stranger.pack_heartbeat(6, 8, 0, 0, 4), C)
+        assert not o.from_peer and not o.changed
+    assert not gate.offer(forger.pack_arm(True), C).changed  # wrong key
+    assert not gate.offer(first, C).changed  # the peer's own frame replayed elsewhere
+    junk = bytes.fromhex("fd 00 00 00 00 00 00 52 00 00 00 00")
+    assert not gate.offer(junk, C).changed
+    assert gate.peer == A and gate.changes == 1
+    assert gate.refused == {"unsigned": 401, "bad_signature": 1, "replay": 1, "bad_crc": 1}
+    assert gate.offer(ground.pack_heartbeat(6, 8, 0, 0, 4), B).changed  # the peer moved
+    assert gate.peer == B
+
+
+def test_unsigned_gate_stays_with_the_first_system_while_it_is_alive():
+    mono = Clock()
+    gate = PeerGate(FrameCheck(None), peer_timeout_s=3.0, clock=mono)
+    ground = LinkEnd.ground(thrust_scale=SCALE)
+    other = LinkEnd.ground(thrust_scale=SCALE, system_id=42)
+    assert gate.offer(ground.pack_heartbeat(6, 8, 0, 0, 4), A).changed
+    mono.t = 2.9
+    o = gate.offer(other.pack_heartbeat(6, 8, 0, 0, 4), C)
+    assert not o.from_peer and not o.changed and gate.peer == A
+    assert gate.offer(ground.pack_command(0, (0, 0, 0), 9.8), A).from_peer  # alive again
+    mono.t = 5.8
+    assert not gate.offer(other.pack_heartbeat(6, 8, 0, 0, 4), C).changed
+    assert gate.refused == {"other_system": 2}
+    mono.t = 5.9 + 3.0  # the peer fell silent for more than the timeout
+    assert gate.offer(other.pack_heartbeat(6, 8, 0, 0, 4), C).changed and gate.peer == C
+    assert gate.peer_system == 42
+    # now the first system is the stranger, until 42 falls silent
+    assert not gate.offer(ground.pack_heartbeat(6, 8, 0, 0, 4), A).changed
+
+
+def test_unsigned_gate_lets_the_peer_system_move_to_a_new_port():
+    gate = PeerGate(FrameCheck(None), clock=Clock())
+    ground = LinkEnd.ground(thrust_scale=SCALE)
+    assert gate.offer(ground.pack_heartbeat(6, 8, 0, 0, 4), A).changed
+    assert gate.offer(ground.pack_heartbeat(6, 8, 0, 0, 4), B).changed  # a restarted client
+    assert gate.peer == B and gate.changes == 2
+
+
+def _send(sock: socket.socket, data: bytes, to: tuple[str, int]) -> None:
+    sock.sendto(data, to)
+
+
+def _recv_all(tr: UdpTransport, n: int) -> list[bytes]:
+    out = []
+    for _ in range(50):
+        data = tr.recv(0.1)
+        if data:
+            out.append(data)
+        if len(out) >= n:
+            break
+    return out
+
+
+def test_udp_server_transport_answers_only_its_peer_on_loopback():
+    server = UdpTransport.open()  # no remote: a server
+    addr = server.local_address
+    ground = LinkEnd.ground(thrust_scale=SCALE)
+    other = LinkEnd.ground(thrust_scale=SCALE, system_id=42)
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger,
+        server,
+    ):
+        peer.bind(("127.0.0.1", 0))
+        stranger.bind(("127.0.0.1", 0))
+        stranger.settimeout(0.2)
+        _send(stranger, b"\xfd\x00" + bytes(10), addr)  # junk first: no peer
+        _send(peer, ground.pack_heartbeat(6, 8, 0, 0, 4), addr)
+        for _ in range(5):
+            _send(stranger, other.pack_heartbeat(6, 8, 0, 0, 4), addr)
+        got = _recv_all(server, 7)
+        assert len(got) == 7  # everything is received and handed on...
+        assert server.remote == peer.getsockname()  # ...but the peer keeps the address
+        server.send(b"reply")
+        peer.settimeout(5.0)
+        assert peer.recvfrom(100)[0] == b"reply"
+        with pytest.raises(TimeoutError):
+            stranger.recvfrom(100)
+        assert server.gate.refused == {"bad_crc": 1, "other_system": 5}
+
+
+def test_mavutil_udpin_strings_open_a_gated_server_that_checks_signatures():
+    with UdpTransport.open() as probe:
+        port = probe.local_address[1]
+    server = MavutilTransport.open(f"udpin:127.0.0.1:{port}", signing_key=KEY)
+    try:
+        assert isinstance(server, UdpTransport) and server.local_address[1] == port
+        assert server.gate.check.verifier is not None
+        unsigned = LinkEnd.ground(thrust_scale=SCALE)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(unsigned.pack_heartbeat(6, 8, 0, 0, 4), ("127.0.0.1", port))
+            assert _recv_all(server, 1)
+        assert server.remote is None and server.gate.refused == {"unsigned": 1}
+    finally:
+        server.close()
+    for bad in ("udpin:127.0.0.1:99999", "udp:127.0.0.1:70000"):
+        with pytest.raises(ValueError, match="UDP port must be 0..65535"):
+            MavutilTransport.open(bad)
