@@ -3,7 +3,12 @@
 It speaks MAVLink through a :class:`flypend.link.codec.LinkEnd` and behaves like a
 PX4 vehicle in offboard mode:
 
-- answers COMMAND_LONG arm/disarm (400) and set mode (176) with COMMAND_ACK;
+- answers COMMAND_LONG arm/disarm (400) and set mode (176) with COMMAND_ACK, and
+  every other command with MAV_RESULT_UNSUPPORTED; set mode is a custom mode only
+  with the MAV_MODE_FLAG_CUSTOM_MODE_ENABLED bit in a valid base mode (param1 an
+  integer 0..255; anything else is DENIED);
+- clamps commanded body rates to :class:`VehicleLimits`, as PX4 and ArduPilot
+  limit their rate setpoints, and counts the clamped commands;
 - enters OFFBOARD only while armed and with the setpoint stream already flowing;
 - in OFFBOARD applies each SET_ATTITUDE_TARGET (body rates + thrust) at once and
   holds it (zero-order hold) until the next one;
@@ -22,6 +27,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 from enum import IntEnum
 
 from flypend.link.codec import LinkEnd
@@ -39,7 +45,7 @@ from flypend.link.messages import (
     CommandLong,
 )
 
-__all__ = ["VehicleMode", "VehicleNode", "px4_custom_mode"]
+__all__ = ["VehicleLimits", "VehicleMode", "VehicleNode", "px4_custom_mode"]
 
 MAV_TYPE_QUADROTOR = 2
 MAV_AUTOPILOT_PX4 = 12
@@ -60,6 +66,33 @@ class VehicleMode(IntEnum):
     """Commands stopped: levelling at hover thrust."""
     LAND = 4
     """Commands stopped for long: levelling and descending."""
+
+
+@dataclass(frozen=True)
+class VehicleLimits:
+    """Largest body rates the vehicle's rate loop accepts; commands beyond are clamped.
+
+    Attributes
+    ----------
+    max_roll_rate_rad_s, max_pitch_rate_rad_s : float
+        About body x and y [rad/s]. Source: PX4 defaults MC_ACRO_R_MAX and
+        MC_ACRO_P_MAX, 720 deg/s.
+    max_yaw_rate_rad_s : float
+        About body z [rad/s]. Source: PX4 default MC_ACRO_Y_MAX, 540 deg/s.
+
+    The paper's controller commands at most 6 rad/s (x, y) and 4 rad/s (z)
+    (``controllers.params`` limits), well inside these.
+    """
+
+    max_roll_rate_rad_s: float = math.radians(720.0)
+    max_pitch_rate_rad_s: float = math.radians(720.0)
+    max_yaw_rate_rad_s: float = math.radians(540.0)
+
+    def __post_init__(self) -> None:
+        for name in ("max_roll_rate_rad_s", "max_pitch_rate_rad_s", "max_yaw_rate_rad_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"vehicle limit {name} must be finite and > 0, got {v}")
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
@@ -98,6 +131,15 @@ class VehicleNode:
     min_setpoints : int
         Commands needed within the last second before OFFBOARD is accepted (PX4
         wants a stream of more than 2 Hz).
+    limits : VehicleLimits
+        Body-rate limits of commands.
+
+    Attributes
+    ----------
+    clamped_commands : int
+        Commands with at least one body rate clamped to ``limits``.
+    unsupported_commands : int
+        COMMAND_LONGs answered MAV_RESULT_UNSUPPORTED.
     """
 
     def __init__(
@@ -112,6 +154,7 @@ class VehicleNode:
         armed: bool = True,
         offboard: bool = False,
         min_setpoints: int = 3,
+        limits: VehicleLimits | None = None,
     ) -> None:
         if not hover_thrust > 0:
             raise ValueError(f"hover_thrust must be > 0, got {hover_thrust}")
@@ -122,6 +165,12 @@ class VehicleNode:
         self.land_after_s = float(land_after_s)
         self.land_descent = float(land_descent_mps2)
         self.min_setpoints = int(min_setpoints)
+        self.limits = lim = limits if limits is not None else VehicleLimits()
+        self._max_rates = (
+            lim.max_roll_rate_rad_s,
+            lim.max_pitch_rate_rad_s,
+            lim.max_yaw_rate_rad_s,
+        )
         self._start = (armed, offboard)
         self.reset()
 
@@ -141,6 +190,8 @@ class VehicleNode:
         self._failsafe_since = math.nan
         self.events: list[tuple[float, str]] = []
         self.outbox: list[bytes] = []
+        self.clamped_commands = 0
+        self.unsupported_commands = 0
         self.link.reset()
 
     @property
@@ -167,12 +218,24 @@ class VehicleNode:
                 if self.mode is VehicleMode.FAILSAFE or self.mode is VehicleMode.LAND:
                     self.command = None
                 elif self.mode is VehicleMode.OFFBOARD:
-                    wx, wy, wz = msg.omega_flu
-                    self.command = (wx, wy, wz, msg.a_mps2)
+                    self.command = self._clamp(msg.omega_flu, msg.a_mps2)
                     applied = True
             elif type(msg) is CommandLong:
                 self._on_command(t, msg)
         return applied
+
+    def _clamp(self, omega: tuple[float, float, float], a: float) -> tuple:
+        mx, my, mz = self._max_rates
+        wx, wy, wz = omega
+        if -mx <= wx <= mx and -my <= wy <= my and -mz <= wz <= mz:
+            return (wx, wy, wz, a)
+        self.clamped_commands += 1
+        return (
+            min(max(wx, -mx), mx),
+            min(max(wy, -my), my),
+            min(max(wz, -mz), mz),
+            a,
+        )
 
     def _ack(self, msg: CommandLong, result: int) -> None:
         self.outbox.append(
@@ -190,7 +253,9 @@ class VehicleNode:
             self._ack(msg, MAV_RESULT_ACCEPTED)
         elif msg.command == MAV_CMD_DO_SET_MODE:
             p1, main = msg.params[0], msg.params[1]
-            if not int(p1) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or main != (
+            if not (p1 == int(p1) and 0 <= p1 <= 255):  # param1 is a MAV_MODE bit field
+                self._ack(msg, MAV_RESULT_DENIED)
+            elif not int(p1) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or main != (
                 PX4_CUSTOM_MAIN_MODE_OFFBOARD
             ):
                 self._ack(msg, MAV_RESULT_UNSUPPORTED)
@@ -202,6 +267,9 @@ class VehicleNode:
                 self.command = None
                 self._set_mode(t, VehicleMode.OFFBOARD, "requested by the ground")
                 self._ack(msg, MAV_RESULT_ACCEPTED)
+        else:
+            self.unsupported_commands += 1
+            self._ack(msg, MAV_RESULT_UNSUPPORTED)
 
     def _stream_flowing(self, t: float) -> bool:
         recent = sum(1 for tc in self._recent if t - tc <= 1.0)

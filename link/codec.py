@@ -35,8 +35,11 @@ Receiving
   ``bad_signature``, ``future_timestamp``, ``replay`` (signing, see
   :mod:`flypend.link.signing`), ``mavlink1``, ``foreign_system`` (not from the
   peer), ``not_for_us`` (addressed elsewhere), ``bad_value`` (NaN, out-of-range
-  thrust, non-unit quaternion), ``bad_type_mask``, ``unsupported_command``,
-  ``unsigned_command``.
+  thrust, non-unit quaternion), ``bad_type_mask``, ``unsigned_command``.
+
+A COMMAND_LONG for this end is delivered whatever its command id, so that the
+application answers the ones it does not support (MAV_RESULT_UNSUPPORTED), as
+autopilots do; only arm/disarm and set mode have their parameters checked here.
 
 Malformed or unexpected bytes never become a command.
 """
@@ -97,6 +100,8 @@ GROUND_ACCEPTS = frozenset(
     }
 )
 MOCAP_ACCEPTS = frozenset({"ATT_POS_MOCAP", "PENDULUM_MARKER"})
+# the commands whose parameters the link checks; the vehicle answers every other one
+# MAV_RESULT_UNSUPPORTED
 SUPPORTED_COMMANDS = frozenset({MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE})
 
 _ID = {
@@ -1008,9 +1013,6 @@ class LinkEnd:
         if not self._for_us(m):
             return None
         cmd = m.command
-        if cmd not in SUPPORTED_COMMANDS:
-            self._reject("unsupported_command")
-            return None
         params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
         if cmd == MAV_CMD_COMPONENT_ARM_DISARM and params[0] not in (0.0, 1.0):
             self._reject("bad_value")

@@ -200,8 +200,10 @@ def test_malformed_or_unexpected_messages_never_become_commands():
     # a message type the vehicle does not take
     tx, _ = mocap_ends()
     assert _reason(v, g.pack_local_position(0, (0, 0, 0), (0, 0, 0))) == ["unexpected"]
-    # unsupported commands and bad arm parameters
-    assert _reason(v, g.pack_command_long(21, ())) == ["unsupported_command"]  # LAND
+    # an unsupported command is delivered, for the vehicle to answer UNSUPPORTED
+    (land,) = v.feed(g.pack_command_long(21, ()), 0.0)  # LAND
+    assert land.command == 21
+    # bad arm parameters
     assert _reason(v, g.pack_command_long(400, (0.5,))) == ["bad_value"]
     # MAVLink 1 framing is refused
     m1 = common_v1.MAVLink(None, 255, 190)
