@@ -11,11 +11,11 @@ from flypend.harness.cmd_run import _positive
 __all__ = ["register"]
 
 
-def _open(url: str, baud: int):
+def _open(url: str, baud: int, key: bytes | None = None):
     from flypend.link.transport import MavutilTransport
 
     try:
-        return MavutilTransport.open(url, baud=baud)
+        return MavutilTransport.open(url, baud=baud, signing_key=key)
     except Exception as exc:  # mavutil raises many kinds for a bad string or device
         raise ValueError(f"cannot open {url!r}: {exc}") from None
 
@@ -40,10 +40,10 @@ def _control(args: argparse.Namespace) -> int:
         wait_s=args.wait,
         log_path=args.log,
     )
-    radio = _open(args.connect, args.baud)
+    radio = _open(args.connect, args.baud, options.signing_key)
     mocap = None
     try:
-        mocap = _open(args.mocap, args.baud) if args.mocap else None
+        mocap = _open(args.mocap, args.baud, options.signing_key) if args.mocap else None
         stop = []
         old = {
             s: signal.signal(s, lambda signum, frame: stop.append(signum))

@@ -189,7 +189,8 @@ def _flight_ok(sitl_stats: dict, control_stats: dict, result: str = "flight comp
 def test_hover_balances_in_lockstep_across_processes_signed(procs, tmp_path):
     keyfile = tmp_path / "key"
     keyfile.write_text(os.urandom(32).hex())
-    sitl, port = procs.sitl("--lockstep", "--signing-key", str(keyfile))
+    # a long lockstep timeout: the clock never runs free between the flight and SIGTERM
+    sitl, port = procs.sitl("--lockstep", "--lockstep-timeout", "30", "--signing-key", str(keyfile))
     log = tmp_path / "control.csv"
     ctl = procs.control(port, "--duration", "6", "--signing-key", str(keyfile), "--log", str(log))
     assert ctl.finish(timeout=60, sig=None) == 0
