@@ -63,8 +63,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "sitl",
         help="run the FMU plant as a MAVLink vehicle on UDP (wall clock or lockstep)",
         description="Run the plant on the wall clock as a PX4-like MAVLink vehicle. It listens "
-        "on HOST:PORT and answers whoever sent the last MAVLink datagram (as mavutil's udpin); "
-        "connect with udpout:HOST:PORT and send a heartbeat first. It sends HEARTBEAT, "
+        "on HOST:PORT and answers one peer: the first sender of a verified MAVLink 2 datagram "
+        "(good CRC; valid signature with a key), kept while it is heard; connect with "
+        "udpout:HOST:PORT and send a heartbeat first. It sends HEARTBEAT, "
         "ATTITUDE, LOCAL_POSITION_NED and the motion capture (ATT_POS_MOCAP + PENDULUM_MARKER "
         "from component 197), accepts arm (400) and set mode (176, PX4 OFFBOARD) and "
         "SET_ATTITUDE_TARGET body rates + thrust in offboard. Ctrl-C or SIGTERM stops it and "
