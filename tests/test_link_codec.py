@@ -214,7 +214,7 @@ def test_malformed_or_unexpected_messages_never_become_commands():
     unknown = bytearray(sat())
     unknown[7] = 0x99
     assert _reason(v, bytes(unknown)) == ["unknown_msgid"]
-    assert v.stats.delivered == 1
+    assert v.stats.delivered == 2  # the good setpoint and the LAND command
     assert v.stats.rejected == sum(v.stats.rejected_reasons.values())
     assert v.stats.ignored == 2 == sum(v.stats.ignored_reasons.values())
 
