@@ -100,8 +100,6 @@ GROUND_ACCEPTS = frozenset(
     }
 )
 MOCAP_ACCEPTS = frozenset({"ATT_POS_MOCAP", "PENDULUM_MARKER"})
-# the commands whose parameters the link checks; the vehicle answers every other one
-# MAV_RESULT_UNSUPPORTED
 SUPPORTED_COMMANDS = frozenset({MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE})
 
 _ID = {
