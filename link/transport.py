@@ -12,8 +12,9 @@ is needed. Sockets bind to 127.0.0.1 by default.
   (``udpin:0.0.0.0:14550``, ``udpout:127.0.0.1:14540``, ``tcp:127.0.0.1:5760``,
   ``/dev/ttyUSB0`` with ``baud``) for real vehicles and SITL; raw bytes only, the
   parsing stays in :class:`flypend.link.codec.LinkEnd`. UDP server strings
-  (``udpin:``, ``udp:``, bare ``HOST:PORT``) open a server :class:`UdpTransport`
-  instead of mavutil's own, which answers every address that ever sent it anything.
+  (``udpin:``, ``udp:``, bare ``HOST:PORT``, ``udpbcast:``) open a gated
+  :class:`UdpTransport` instead of mavutil's own, which answers every address that
+  ever sent it anything (``udpbcast:``: the first).
 - :class:`WallClockChannel`: puts the emulated radio (:class:`RadioModel`) in front
   of any transport's send side: a scheduler thread hands each copy to the
   transport at its emulated wall-clock arrival time.
@@ -37,8 +38,9 @@ from .radio import ChannelStats, RadioConfig, RadioModel
 
 __all__ = ["Transport", "UdpTransport", "MavutilTransport", "WallClockChannel"]
 
-# what mavutil opens as a UDP server: udpin:, udp: and a bare HOST:PORT
-_UDP_SERVER = re.compile(r"^(?:udpin:|udp:)?([A-Za-z0-9_.\-]+):(\d+)$")
+# what mavutil opens as a UDP server (udpin:, udp:, a bare HOST:PORT) or lets the first
+# sender of anything take (udpbcast:)
+_UDP_SERVER = re.compile(r"^(udpin:|udp:|udpbcast:)?([A-Za-z0-9_.\-]+):(\d+)$")
 
 # send errors of a link that comes and goes (Wi-Fi, a telemetry radio's IP bridge): the
 # datagram is lost, as on the air, and the link goes on
@@ -79,6 +81,9 @@ class UdpTransport:
     gate : PeerGate or None
         The server's peer rule; None: unsigned checks
         (``PeerGate(FrameCheck(None))``). Ignored with a fixed ``remote``.
+    until_peer : (str, int) or None
+        A server's sends before its gate has a peer go here (``udpbcast:``: the
+        broadcast address), instead of being dropped.
 
     Attributes
     ----------
@@ -95,9 +100,10 @@ class UdpTransport:
         sock: socket.socket,
         remote: tuple[str, int] | None,
         gate: PeerGate | None = None,
+        until_peer: tuple[str, int] | None = None,
     ) -> None:
         self._sock = sock
-        self.remote = remote
+        self.remote = remote if remote is not None else until_peer
         self.gate = None if remote is not None else gate or PeerGate(FrameCheck(None))
         self.received = 0
         self.sent = 0
@@ -175,7 +181,8 @@ class UdpTransport:
         if gate is None:
             return data, None
         offer = gate.offer(data, addr)
-        self.remote = gate.peer
+        if gate.peer is not None:
+            self.remote = gate.peer
         return data, offer
 
     def close(self) -> None:
@@ -212,13 +219,26 @@ class MavutilTransport:
         ``udpin:HOST:PORT``, ``udp:HOST:PORT`` and a bare ``HOST:PORT`` (mavutil's UDP
         servers) give a server :class:`UdpTransport` bound there, whose peer gate
         checks signatures with ``signing_key`` (None: unsigned checks).
+        ``udpbcast:HOST:PORT`` gives one that sends to that broadcast address until
+        its gate has a peer (mavutil's locks onto the first sender of anything).
         """
         server = _UDP_SERVER.match(device)
         if server is not None:
-            host, port = server.group(1), int(server.group(2))
+            host, port = server.group(2), int(server.group(3))
             if not 0 <= port <= 65535:
                 raise ValueError(f"UDP port must be 0..65535, got {device!r}")
-            return UdpTransport.open((host, port), None, PeerGate(FrameCheck.for_key(signing_key)))
+            gate = PeerGate(FrameCheck.for_key(signing_key))
+            if server.group(1) != "udpbcast:":
+                return UdpTransport.open((host, port), None, gate)
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+                sock.bind(("0.0.0.0", 0))
+                sock.setblocking(False)
+            except OSError:
+                sock.close()
+                raise
+            return UdpTransport(sock, None, gate, until_peer=(host, port))
         from pymavlink import mavutil
 
         conn = mavutil.mavlink_connection(device, baud=baud, autoreconnect=True)

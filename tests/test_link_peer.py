@@ -148,3 +148,32 @@ def test_mavutil_udpin_strings_open_a_gated_server_that_checks_signatures():
     for bad in ("udpin:127.0.0.1:99999", "udp:127.0.0.1:70000"):
         with pytest.raises(ValueError, match="UDP port must be 0..65535"):
             MavutilTransport.open(bad)
+
+
+def test_a_broadcast_client_locks_onto_the_first_verified_sender_only():
+    ground = LinkEnd.ground(thrust_scale=SCALE)
+    vehicle = LinkEnd.vehicle(thrust_scale=SCALE)
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as announced,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as real,
+    ):
+        for s in (announced, stranger, real):
+            s.bind(("127.0.0.1", 0))
+            s.settimeout(5.0)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        sock.setblocking(False)
+        # udpbcast's transport, with a loopback address standing in for the broadcast one
+        tr = UdpTransport(
+            sock, None, PeerGate(FrameCheck(None)), until_peer=announced.getsockname()
+        )
+        with tr:
+            tr.send(ground.pack_heartbeat(6, 8, 0, 0, 4))
+            assert announced.recvfrom(100)[0][0] == 0xFD  # before a peer: to the address
+            stranger.sendto(b"hello", tr.local_address)  # mavutil would lock onto this
+            assert _recv_all(tr, 1) and tr.remote == announced.getsockname()
+            real.sendto(vehicle.pack_heartbeat(2, 12, 0, 0, 3), tr.local_address)
+            assert _recv_all(tr, 1) and tr.remote == real.getsockname()
+            tr.send(b"reply")
+            assert real.recvfrom(100)[0] == b"reply"
