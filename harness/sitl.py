@@ -18,6 +18,11 @@ Two layers, like the co-simulation:
   accumulated, so it cannot drift); in lockstep it advances one command period per
   received SET_ATTITUDE_TARGET.
 
+Each UDP port answers one peer, chosen by :class:`flypend.link.peer.PeerGate` (the
+project's rule for every UDP server): only a datagram of whole frames with good CRCs
+(and valid signatures with a key) moves the reply address, and another system may
+not take it while the peer is heard. Refusals are counted per port in the stats.
+
 Vehicle-side rules (the SITL cannot see the controller)
 ------------------------------------------------------
 - **Stand.** Disarmed, the vehicle sits clamped on a stand at the scenario's start
@@ -469,7 +474,6 @@ class _Port:
             why = exc.strerror or str(exc)
             raise OSError(exc.errno, f"cannot listen on udp {host}:{port} ({name}): {why}") from exc
         self.gate = gate
-        self.sock = self.udp._sock
 
     @property
     def address(self) -> tuple[str, int]:
@@ -646,7 +650,7 @@ class SitlServer:
     def _serve_realtime(self, should_stop: Callable[[], bool], duration_s: float) -> None:
         v = self.v
         wall0 = self._wall0
-        socks = [p.sock for p in self._ports()]
+        socks = [p.udp for p in self._ports()]
         next_sign = 0.0
         while not should_stop() and v.t < duration_s:
             now = time.monotonic() - wall0
@@ -687,7 +691,7 @@ class SitlServer:
 
     def _serve_lockstep(self, should_stop: Callable[[], bool], duration_s: float) -> None:
         v = self.v
-        socks = [p.sock for p in self._ports()]
+        socks = [p.udp for p in self._ports()]
         timeout = v.options.lockstep_timeout_s
         self._free_since = None
         self._last_cmd_wall = -math.inf

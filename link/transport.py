@@ -132,6 +132,10 @@ class UdpTransport:
         """The bound ``(host, port)``."""
         return self._sock.getsockname()
 
+    def fileno(self) -> int:
+        """The socket's file descriptor (for ``select``)."""
+        return self._sock.fileno()
+
     def send(self, data: bytes) -> None:
         """Send one datagram, best effort: a full buffer, a refused port or a network
         that is down or unreachable for a moment drops it (counted in ``unsent``, the
