@@ -110,7 +110,7 @@ class ControllerConfig:
     integral_tuning, learning_tuning
         The option groups of :mod:`flypend.controllers.params`.
     thrust_estimator : bool
-        Beyond the paper (issue 12): estimate the thrust gain k (actual specific thrust
+        Beyond the paper: estimate the thrust gain k (actual specific thrust
         over commanded) with a scalar Kalman filter (``thrust_tuning``) in every mode,
         and command ``a / k_est``; the observer is driven by ``k_est`` times the command,
         so its latency projection uses the estimate too. Frozen on the ground. With

@@ -420,7 +420,7 @@ class ThrustEstimatorTuning:
     ----------
     gain_std : float
         Initial standard deviation of k [-], also after :meth:`set_hover_thrust`.
-        Source: assumed (issue 12: a --full-thrust guess within 0.7x..1.3x).
+        Source: assumed (a --full-thrust guess within 0.7x..1.3x of the truth).
     gain_noise : float
         Random walk of k [1/sqrt(s)] (battery sag, air density): keeps the filter
         learning. Source: assumed.
@@ -485,7 +485,7 @@ class LiftoffTuning:
 
 @dataclass(frozen=True, slots=True)
 class GateTuning:
-    """Plausibility gate on motion-capture samples (beyond the paper; issue 15).
+    """Plausibility gate on motion-capture samples (beyond the paper).
 
     A sample is refused when its stamp is not newer than the estimate or older than
     the latest step time minus ``ModeTuning.mocap_timeout`` (``stamp_back``), more than

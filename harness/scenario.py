@@ -184,7 +184,7 @@ class VehicleConfig:
     thrust_gain : float
         The vehicle's specific thrust over the ground's command (co-simulation): the
         vehicle's full thrust is ``thrust_gain`` times the ground's (a mis-set
-        ``--full-thrust``, issue 12) [-].
+        ``--full-thrust``) [-].
     """
 
     failsafe_timeout_s: float = 0.5  # s, assumed (PX4 COM_OF_LOSS_T is 1 s)

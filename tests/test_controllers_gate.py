@@ -1,4 +1,4 @@
-"""Implausible motion capture and bounded work (issue 15 items 3 and 5, controller part).
+"""Implausible motion capture and bounded work.
 
 Closed loops on the controller's own model (:mod:`flypend.controllers.sim`), balancing
 the pendulum at hover, with one kind of fault injected into the sample stream. Each
@@ -182,7 +182,7 @@ def test_duplicates_stay_silent_and_an_overtaken_sample_is_counted():
     assert ctrl.diagnostics()["mocap_refused"] == 1.0 and not ctrl.events
 
 
-# -- bounded work (issue 15 item 3) -------------------------------------------------------
+# -- bounded work -------------------------------------------------------
 
 
 def _spy(monkeypatch):

@@ -1,4 +1,4 @@
-"""Thrust that finds itself, and a vehicle that starts on the ground (issue 12).
+"""Thrust that finds itself, and a vehicle that starts on the ground.
 
 Closed loops on the controller's own model (:mod:`flypend.controllers.sim`) whose
 vehicle makes ``thrust_gain`` times the commanded specific thrust (a mis-set full
@@ -20,7 +20,7 @@ from flypend.controllers.sim import simulate
 
 G = PlantModel().g
 TAU = PlantModel().tau_rate
-Z_GROUND = 0.011  # m: where ArduCopter's pose sat on the ground (issue 12)
+Z_GROUND = 0.011  # m: where ArduCopter's pose sat on the ground
 
 
 def _hover(k: float, seconds: float = 10.0, **cfg):

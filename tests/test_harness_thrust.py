@@ -1,4 +1,4 @@
-"""Thrust that finds itself in the FMU co-simulation (issue 12).
+"""Thrust that finds itself in the FMU co-simulation.
 
 The vehicle's full thrust is ``vehicle.thrust_gain`` times the ground's (a mis-set
 ``--full-thrust``): the paper's controller then hovers off the set point, the

@@ -1,4 +1,4 @@
-"""The vehicle node's answers to commands and its body-rate limits (issue 15, items 7, 9)."""
+"""The vehicle node's answers to commands and its body-rate limits."""
 
 from __future__ import annotations
 

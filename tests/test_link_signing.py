@@ -132,7 +132,7 @@ def test_mavlink1_frames_on_a_signed_link_are_unsigned_whatever_their_sequence()
     assert v.stats.rejected_reasons == {"unsigned": 4}
 
 
-# --- time stamps: bounded future, start-up floor, per-stream state (issue 15, item 4) ------
+# --- time stamps: bounded future, start-up floor, per-stream state ------
 
 
 class WallClock:

@@ -1,4 +1,4 @@
-"""Hostile senders against ``flypend sitl`` across processes (issue 15, items 1, 2, 4).
+"""Hostile senders against ``flypend sitl`` across processes.
 
 A real ``flypend sitl`` and ``flypend control`` run as child processes on loopback
 ports chosen by the OS, in lockstep (so the flight is the same however the
