@@ -60,7 +60,7 @@ int main(int argc, char **argv)
         clock_gettime(CLOCK_MONOTONIC, &a);
         for (long k = 0; k < n; k++) {
             m.time = (double)k * h;
-            model_do_step(&m, h);
+            if (model_do_step(&m, h, msg, sizeof msg)) { fprintf(stderr, "%s\n", msg); return 1; }
         }
         clock_gettime(CLOCK_MONOTONIC, &b);
         const double us = ((b.tv_sec - a.tv_sec) * 1e9 + (b.tv_nsec - a.tv_nsec)) / 1e3 / n;

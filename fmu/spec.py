@@ -32,6 +32,8 @@ __all__ = [
     "BY_NAME",
     "MODEL_NAME",
     "MODEL_IDENTIFIER",
+    "MAX_SUBSTEPS",
+    "check_range",
     "default",
 ]
 
@@ -69,6 +71,10 @@ class Variable:
         derivative in Model Exchange and a settable start value).
     derivative_of : str or None
         For the Model Exchange derivative variables ``der(<state>)``: the state's name.
+    min, max : float or None
+        For Real parameters: the physical range, inclusive, in ``unit``. The FMU
+        refuses a value outside it (``fmi2ExitInitializationMode``); it is the
+        variable's ``min``/``max`` in ``modelDescription.xml`` and the C checks'.
     """
 
     name: str
@@ -81,51 +87,80 @@ class Variable:
     source: str
     state: bool = False
     derivative_of: str | None = None
+    min: float | None = None
+    max: float | None = None
+
+    def range_error(self, value: float) -> str | None:
+        """Return why ``value`` is outside this variable's range, or None if it is inside.
+
+        The text names the variable, its unit and the range, as the FMU's own log line:
+        ``"L = 0 m is outside [0.01, 10] m"``.
+        """
+        if self.min is None or self.max is None or self.min <= value <= self.max:
+            return None
+        u = f" {self.unit}" if self.unit else ""
+        return f"{self.name} = {value:g}{u} is outside [{self.min:g}, {self.max:g}]{u}"
 
 
 _G = 9.81
+
+#: At most this many RK4 substeps in one Co-Simulation doStep: a longer step, or one
+#: needing finer substeps, is refused with fmi2Error (about 0.2 s of CPU in the worst case).
+MAX_SUBSTEPS = 1_000_000
+
+# The ranges (min, max) of the parameters are physical, not the paper's: wide enough for
+# any quadrotor of this kind (g from weightless to 3 g, time constants from 1 ms, a rate
+# loop below 1e4 rad/s2, gyro biases below 1 rad/s, a drop angle below the horizontal),
+# narrow enough that RK4 with max_solver_step <= 0.01 s stays meaningful. Assumed.
 
 # fmt: off
 VARIABLES: tuple[Variable, ...] = (
     # --- parameters: geometry and gravity
     Variable("g", 0, "parameter", "Real", _G, "m/s2",
-             "gravitational acceleration, along -z of O", "assumed (standard gravity)"),
+             "gravitational acceleration, along -z of O", "assumed (standard gravity)",
+             min=0.0, max=30.0),
     Variable("L", 1, "parameter", "Real", 0.565, "m",
-             "pendulum base to centre of mass", "paper, VI-A"),
+             "pendulum base to centre of mass", "paper, VI-A", min=0.01, max=10.0),
     Variable("pendulum_length", 2, "parameter", "Real", 1.15, "m",
-             "pendulum tube length, base to top marker", "paper, VI-A"),
+             "pendulum tube length, base to top marker (>= L)", "paper, VI-A",
+             min=0.01, max=20.0),
     Variable("mount_offset", 3, "parameter", "Real", 0.0, "m",
              "pendulum base above the vehicle centre of mass along body +z "
-             "(the rig had about 0.05)", "paper, II-B (model neglects it)"),
+             "(the rig had about 0.05)", "paper, II-B (model neglects it)", min=-1.0, max=1.0),
     # --- parameters: on-board loops
     Variable("tau_rate", 4, "parameter", "Real", 0.02, "s",
-             "time constant of the on-board body-rate loop", "paper, II-A"),
+             "time constant of the on-board body-rate loop", "paper, II-A", min=1e-3, max=10.0),
     Variable("max_angular_accel", 5, "parameter", "Real", 200.0, "rad/s2",
-             "saturation of the body angular acceleration", "paper, II-A"),
+             "saturation of the body angular acceleration", "paper, II-A", min=0.1, max=1e4),
     Variable("tau_thrust_up", 6, "parameter", "Real", 0.015, "s",
-             "thrust time constant while spinning up", "assumed (paper II-A: faster than down)"),
+             "thrust time constant while spinning up", "assumed (paper II-A: faster than down)",
+             min=1e-3, max=10.0),
     Variable("tau_thrust_down", 7, "parameter", "Real", 0.03, "s",
              "thrust time constant while spinning down", "assumed (paper II-A: about as fast "
-             "as the rate loop)"),
+             "as the rate loop)", min=1e-3, max=10.0),
     Variable("a_min", 8, "parameter", "Real", 1.0, "m/s2",
-             "lowest mass-normalised collective thrust", "assumed"),
+             "lowest mass-normalised collective thrust", "assumed", min=0.0, max=100.0),
     Variable("a_max", 9, "parameter", "Real", 20.0, "m/s2",
-             "highest mass-normalised collective thrust (about 2 g)", "assumed"),
+             "highest mass-normalised collective thrust (about 2 g; > a_min)", "assumed",
+             min=0.1, max=200.0),
     # --- parameters: disturbances
     Variable("gyro_bias_x", 10, "parameter", "Real", 0.0, "rad/s",
              "gyro bias about body x: the rate loop tracks omega_x_cmd - bias",
-             "assumed (paper VI-B names gyro bias, no value)"),
+             "assumed (paper VI-B names gyro bias, no value)", min=-1.0, max=1.0),
     Variable("gyro_bias_y", 11, "parameter", "Real", 0.0, "rad/s",
-             "gyro bias about body y", "assumed"),
+             "gyro bias about body y", "assumed", min=-1.0, max=1.0),
     Variable("gyro_bias_z", 12, "parameter", "Real", 0.0, "rad/s",
-             "gyro bias about body z", "assumed"),
+             "gyro bias about body z", "assumed", min=-1.0, max=1.0),
     Variable("drag", 13, "parameter", "Real", 0.0, "1/s",
-             "linear drag per unit mass on the vehicle velocity in O", "assumed (paper VII)"),
+             "linear drag per unit mass on the vehicle velocity in O", "assumed (paper VII)",
+             min=0.0, max=100.0),
     # --- parameters: drop and solver
     Variable("max_pendulum_angle", 14, "parameter", "Real", math.radians(50.0), "rad",
-             "pendulum angle from the body z axis beyond which it falls off", "paper, VI-A"),
+             "pendulum angle from the body z axis beyond which it falls off", "paper, VI-A",
+             min=0.01, max=1.55),
     Variable("max_solver_step", 15, "parameter", "Real", 1e-3, "s",
-             "largest RK4 substep inside one Co-Simulation doStep", "assumed"),
+             "largest RK4 substep inside one Co-Simulation doStep (<= every tau)", "assumed",
+             min=1e-6, max=0.01),
     Variable("terminate_on_drop", 0, "parameter", "Boolean", True, "",
              "doStep returns fmi2Discard and sets fmi2Terminated at a drop", "assumed"),
     # --- inputs: what the vehicle's on-board loops are told
@@ -232,3 +267,25 @@ def default(name: str) -> float | bool:
         return BY_NAME[name].start
     except KeyError:
         raise KeyError(f"no FMU variable {name!r}; known: {', '.join(BY_NAME)}") from None
+
+
+def check_range(name: str, value: float) -> None:
+    """Raise ``ValueError`` if ``value`` is outside the range of the FMU parameter ``name``.
+
+    Only the per-parameter ranges (``min``/``max`` in the spec); the FMU also checks
+    the relations between parameters (``pendulum_length >= L``, ``a_max > a_min``,
+    ``max_solver_step`` no longer than the fastest time constant).
+
+    Raises
+    ------
+    KeyError
+        If no variable has that name.
+    ValueError
+        If the value is outside the range; the message names the variable, the
+        value, the range and the unit, e.g. ``"L = 0 m is outside [0.01, 10] m"``.
+    """
+    if name not in BY_NAME:
+        raise KeyError(f"no FMU variable {name!r}; known: {', '.join(BY_NAME)}")
+    why = BY_NAME[name].range_error(value)
+    if why:
+        raise ValueError(why)

@@ -357,7 +357,7 @@ def test_error_paths_log_and_never_crash(unzipped):
     s.enterInitializationMode()
     with pytest.raises(FMICallException):
         s.exitInitializationMode()
-    assert "L = -1 must be > 0" in last_log()
+    assert "L = -1 m is outside [0.01, 10] m" in last_log()
     s.reset()
     _init(s)
     with pytest.raises(FMICallException):

@@ -28,6 +28,8 @@ enum {
 #define S_ANY (S_INSTANTIATED | S_INIT | S_EVENT | S_CONT | S_STEP | S_TERMINATED | S_ERROR)
 #define S_LIVE (S_INSTANTIATED | S_INIT | S_EVENT | S_CONT | S_STEP | S_TERMINATED)
 #define S_RUNNING (S_INIT | S_EVENT | S_CONT | S_STEP)
+/* getters stay allowed in the error state, to look at the last good state (FMI 2.0) */
+#define S_READ (S_LIVE | S_ERROR)
 
 #define SNAPSHOT_MAGIC 0x464c5950u /* "FLYP" */
 
@@ -241,7 +243,7 @@ fmi2Status fmi2Reset(fmi2Component component)
 fmi2Status fmi2GetReal(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
                        fmi2Real value[])
 {
-    CHECK("fmi2GetReal", S_LIVE);
+    CHECK("fmi2GetReal", S_READ);
     CHECK_PTR("fmi2GetReal", vr, nvr);
     CHECK_PTR("fmi2GetReal", value, nvr);
     int calc = 0, der = 0;
@@ -269,7 +271,7 @@ fmi2Status fmi2GetInteger(fmi2Component component, const fmi2ValueReference vr[]
 fmi2Status fmi2GetBoolean(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
                           fmi2Boolean value[])
 {
-    CHECK("fmi2GetBoolean", S_LIVE);
+    CHECK("fmi2GetBoolean", S_READ);
     CHECK_PTR("fmi2GetBoolean", vr, nvr);
     CHECK_PTR("fmi2GetBoolean", value, nvr);
     for (size_t i = 0; i < nvr; i++) {
@@ -385,6 +387,36 @@ static void snapshot_take(const Instance *c, Snapshot *s)
     s->type = (int)c->type;
 }
 
+/* Is s a state of this FMU that may be set: the right layout, a mode of its interface,
+ * and a model state that passes the same checks as a parameter set? */
+static int snapshot_ok(Instance *c, const char *fn, const Snapshot *s)
+{
+    if (!s || s->magic != SNAPSHOT_MAGIC || s->size != sizeof *s) {
+        fail(c, "%s: not a state of this FMU", fn);
+        return 0;
+    }
+    int modes;
+    if (s->type == fmi2ModelExchange) modes = S_INSTANTIATED | S_INIT | S_EVENT | S_CONT | S_TERMINATED;
+    else if (s->type == fmi2CoSimulation) modes = S_INSTANTIATED | S_INIT | S_STEP | S_TERMINATED;
+    else {
+        fail(c, "%s: the state's fmuType %d is neither Model Exchange nor Co-Simulation", fn,
+             s->type);
+        return 0;
+    }
+    if (!(s->mode & modes) || (s->mode & (s->mode - 1)) ||
+        (s->terminated != 0 && s->terminated != 1)) {
+        fail(c, "%s: the state's mode %d (terminated %d) is not one it can be taken in", fn,
+             s->mode, s->terminated);
+        return 0;
+    }
+    char msg[400];
+    if (model_validate_state(&s->m, !(s->mode & (S_INSTANTIATED | S_INIT)), msg, sizeof msg)) {
+        fail(c, "%s: refused: %s", fn, msg);
+        return 0;
+    }
+    return 1;
+}
+
 fmi2Status fmi2GetFMUstate(fmi2Component component, fmi2FMUstate *state)
 {
     CHECK("fmi2GetFMUstate", S_LIVE);
@@ -398,15 +430,15 @@ fmi2Status fmi2GetFMUstate(fmi2Component component, fmi2FMUstate *state)
 
 fmi2Status fmi2SetFMUstate(fmi2Component component, fmi2FMUstate state)
 {
-    CHECK("fmi2SetFMUstate", S_LIVE);
+    CHECK("fmi2SetFMUstate", S_READ); /* also the way out of the error state */
     const Snapshot *s = (const Snapshot *)state;
-    if (!s || s->magic != SNAPSHOT_MAGIC || s->size != sizeof *s)
-        return fail(c, "fmi2SetFMUstate: not a state of this FMU");
+    if (!snapshot_ok(c, "fmi2SetFMUstate", s)) return fmi2Error;
     if (s->type != (int)c->type) /* its mode belongs to the other interface */
         return fail(c, "fmi2SetFMUstate: a %s state cannot be set in a %s instance",
                     s->type == fmi2ModelExchange ? "Model Exchange" : "Co-Simulation",
                     c->type == fmi2ModelExchange ? "Model Exchange" : "Co-Simulation");
     c->m = s->m;
+    c->m.cos_max_angle = cos(c->m.real[VR_max_pendulum_angle]);
     c->mode = s->mode;
     c->terminated = s->terminated;
     return fmi2OK;
@@ -456,6 +488,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component component, const fmi2Byte seria
     memcpy(&tmp, serializedState, sizeof tmp);
     if (tmp.magic != SNAPSHOT_MAGIC || tmp.size != sizeof tmp)
         return fail(c, "fmi2DeSerializeFMUstate: not a serialised state of this FMU");
+    if (!snapshot_ok(c, "fmi2DeSerializeFMUstate", &tmp)) return fmi2Error;
     Snapshot *s = *state ? (Snapshot *)*state : mem_alloc(c, sizeof *s);
     if (!s) return fail(c, "fmi2DeSerializeFMUstate: out of memory");
     *s = tmp;
@@ -561,6 +594,13 @@ fmi2Status fmi2GetDerivatives(fmi2Component component, fmi2Real derivatives[], s
     if (nx != FP_N_STATES)
         return fail(c, "fmi2GetDerivatives: nx = %zu, the model has %d states", nx, FP_N_STATES);
     model_derivatives(&c->m, model_states_c(&c->m), derivatives);
+    for (size_t i = 0; i < nx; i++)
+        if (!isfinite(derivatives[i])) {
+            c->mode = S_ERROR;
+            return fail(c, "fmi2GetDerivatives: der(%s) = %g is not finite at t = %.9g s (the "
+                        "state is out of any physical range); the instance is in the error "
+                        "state", FP_REAL_NAME[FP_STATE_VR0 + i], derivatives[i], c->m.time);
+        }
     return fmi2OK;
 }
 
@@ -574,12 +614,17 @@ fmi2Status fmi2GetEventIndicators(fmi2Component component, fmi2Real eventIndicat
     eventIndicators[0] = c->m.boolean[VRB_pendulum_dropped]
                              ? 1.0
                              : model_event_indicator(&c->m, model_states_c(&c->m));
+    if (!isfinite(eventIndicators[0])) {
+        c->mode = S_ERROR;
+        return fail(c, "fmi2GetEventIndicators: the drop indicator is %g at t = %.9g s; the "
+                    "instance is in the error state", eventIndicators[0], c->m.time);
+    }
     return fmi2OK;
 }
 
 fmi2Status fmi2GetContinuousStates(fmi2Component component, fmi2Real x[], size_t nx)
 {
-    CHECK("fmi2GetContinuousStates", S_LIVE);
+    CHECK("fmi2GetContinuousStates", S_READ);
     CHECK_PTR("fmi2GetContinuousStates", x, nx);
     if (nx != FP_N_STATES)
         return fail(c, "fmi2GetContinuousStates: nx = %zu, the model has %d states", nx,
@@ -638,12 +683,21 @@ fmi2Status fmi2DoStep(fmi2Component component, fmi2Real currentCommunicationPoin
                     currentCommunicationPoint, t);
     c->m.time = currentCommunicationPoint;
     const int was_dropped = c->m.boolean[VRB_pendulum_dropped];
-    if (model_do_step(&c->m, communicationStepSize)) {
+    char msg[300];
+    switch (model_do_step(&c->m, communicationStepSize, msg, sizeof msg)) {
+    case FP_STEP_OK: break;
+    case FP_STEP_DROPPED:
         c->terminated = 1;
         logmsg(c, fmi2Discard, "logEvents",
                "fmi2DoStep: pendulum dropped at t = %.9g s (terminate_on_drop)",
                c->m.drop_time);
         return fmi2Discard;
+    case FP_STEP_TOO_LONG:
+        return fail(c, "fmi2DoStep: %s: take shorter communication steps", msg);
+    default: /* FP_STEP_NONFINITE: the physics broke down, the state is kept at the last good */
+        c->mode = S_ERROR;
+        return fail(c, "fmi2DoStep: %s; the instance is in the error state, with the last "
+                    "finite state at t = %.9g s (fmi2Reset or fmi2SetFMUstate)", msg, c->m.time);
     }
     if (!was_dropped && c->m.boolean[VRB_pendulum_dropped])
         logmsg(c, fmi2OK, "logEvents", "pendulum dropped at t = %.9g s", c->m.drop_time);
@@ -665,7 +719,7 @@ fmi2Status fmi2GetStatus(fmi2Component component, const fmi2StatusKind s, fmi2St
 
 fmi2Status fmi2GetRealStatus(fmi2Component component, const fmi2StatusKind s, fmi2Real *value)
 {
-    CHECK("fmi2GetRealStatus", S_LIVE);
+    CHECK("fmi2GetRealStatus", S_READ);
     CHECK_PTR("fmi2GetRealStatus", value, 1);
     if (s != fmi2LastSuccessfulTime)
         return fail(c, "fmi2GetRealStatus: status kind %d not provided", (int)s);
@@ -684,7 +738,7 @@ fmi2Status fmi2GetIntegerStatus(fmi2Component component, const fmi2StatusKind s,
 fmi2Status fmi2GetBooleanStatus(fmi2Component component, const fmi2StatusKind s,
                                 fmi2Boolean *value)
 {
-    CHECK("fmi2GetBooleanStatus", S_LIVE);
+    CHECK("fmi2GetBooleanStatus", S_READ);
     CHECK_PTR("fmi2GetBooleanStatus", value, 1);
     if (s != fmi2Terminated)
         return fail(c, "fmi2GetBooleanStatus: status kind %d not provided", (int)s);

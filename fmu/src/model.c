@@ -8,7 +8,6 @@
 #include "pendulum_eom.h"
 
 #define P(name) (m->real[VR_##name])
-#define FP_PI 3.14159265358979323846
 
 void model_defaults(ModelData *m)
 {
@@ -162,37 +161,90 @@ static int bad(char *msg, size_t n, const char *fmt, const char *name, double v)
     return 1;
 }
 
-int model_validate(const ModelData *m, char *msg, size_t n)
+/* Every Real but the calculated outputs and derivatives finite. */
+static int check_finite(const ModelData *m, int all, char *msg, size_t n)
 {
     for (int i = 0; i < FP_N_REAL; i++) {
-        if (FP_REAL_KIND[i] == 'c' || FP_REAL_KIND[i] == 'd') continue;
+        if (!all && (FP_REAL_KIND[i] == 'c' || FP_REAL_KIND[i] == 'd')) continue;
         if (!isfinite(m->real[i]))
             return bad(msg, n, "%s = %g is not a finite number", FP_REAL_NAME[i], m->real[i]);
     }
+    return 0;
+}
+
+/* Each parameter in its range (generated from the spec), then the relations. */
+static int check_parameters(const ModelData *m, char *msg, size_t n)
+{
+    for (int j = 0; j < FP_N_RANGES; j++) {
+        const int vr = FP_RANGE_VR[j];
+        const double v = m->real[vr];
+        if (!(v >= FP_RANGE_MIN[j] && v <= FP_RANGE_MAX[j])) {
+            const char *u = FP_REAL_UNIT[vr], *sp = u[0] ? " " : "";
+            snprintf(msg, n, "%s = %g%s%s is outside [%g, %g]%s%s", FP_REAL_NAME[vr], v, sp, u,
+                     FP_RANGE_MIN[j], FP_RANGE_MAX[j], sp, u);
+            return 1;
+        }
+    }
 #define REQUIRE(cond, name, what)                                                        \
     if (!(cond)) return bad(msg, n, "%s = %g " what, #name, P(name))
-    REQUIRE(P(g) >= 0.0, g, "must be >= 0");
-    REQUIRE(P(L) > 0.0, L, "must be > 0");
-    REQUIRE(P(pendulum_length) >= P(L), pendulum_length, "must be >= L (base to centre of mass)");
-    REQUIRE(P(tau_rate) > 0.0, tau_rate, "must be > 0");
-    REQUIRE(P(max_angular_accel) > 0.0, max_angular_accel, "must be > 0");
-    REQUIRE(P(tau_thrust_up) > 0.0, tau_thrust_up, "must be > 0");
-    REQUIRE(P(tau_thrust_down) > 0.0, tau_thrust_down, "must be > 0");
-    REQUIRE(P(a_min) >= 0.0, a_min, "must be >= 0 (rotors do not push down)");
-    REQUIRE(P(a_max) > P(a_min), a_max, "must be > a_min");
-    REQUIRE(P(drag) >= 0.0, drag, "must be >= 0");
-    REQUIRE(P(max_pendulum_angle) > 0.0 && P(max_pendulum_angle) < 0.5 * FP_PI,
-            max_pendulum_angle, "must be in (0, pi/2)");
-    REQUIRE(P(max_solver_step) > 0.0, max_solver_step, "must be > 0");
-    const double n2 = P(qw) * P(qw) + P(qx) * P(qx) + P(qy) * P(qy) + P(qz) * P(qz);
-    REQUIRE(n2 > 1e-12, qw, "with qx, qy, qz: the start quaternion has zero norm");
+    REQUIRE(P(pendulum_length) >= P(L), pendulum_length, "m must be >= L (base to centre of mass)");
+    REQUIRE(P(a_max) > P(a_min), a_max, "m/s2 must be > a_min");
+    /* RK4 is stable and accurate only for substeps below the fastest time constant */
+    REQUIRE(P(max_solver_step) <= P(tau_rate), max_solver_step, "s must be <= tau_rate");
+    REQUIRE(P(max_solver_step) <= P(tau_thrust_up), max_solver_step, "s must be <= tau_thrust_up");
+    REQUIRE(P(max_solver_step) <= P(tau_thrust_down), max_solver_step,
+            "s must be <= tau_thrust_down");
+#undef REQUIRE
+    return 0;
+}
+
+static double quat_norm2(const double *x)
+{
+    return x[SX_qw] * x[SX_qw] + x[SX_qx] * x[SX_qx] + x[SX_qy] * x[SX_qy] + x[SX_qz] * x[SX_qz];
+}
+
+int model_validate(const ModelData *m, char *msg, size_t n)
+{
+    if (check_finite(m, 0, msg, n) || check_parameters(m, msg, n)) return 1;
+    if (!(quat_norm2(model_states_c(m)) > 1e-12))
+        return bad(msg, n, "%s = %g with qx, qy, qz: the start quaternion has zero norm", "qw",
+                   P(qw));
     const double L = P(L);
     if (P(r) * P(r) + P(s) * P(s) >= L * L * (1.0 - FP_MIN_ZETA_RATIO * FP_MIN_ZETA_RATIO)) {
         snprintf(msg, n, "r = %g, s = %g: the start pendulum is (nearly) horizontal, need "
                  "r^2 + s^2 < L^2 = %g", P(r), P(s), L * L);
         return 1;
     }
-#undef REQUIRE
+    return 0;
+}
+
+int model_validate_state(const ModelData *m, int initialized, char *msg, size_t n)
+{
+    if (check_finite(m, 1, msg, n)) return 1;
+    if (!isfinite(m->time) || !isfinite(m->drop_time)) {
+        snprintf(msg, n, "time = %g, drop_time = %g: not finite", m->time, m->drop_time);
+        return 1;
+    }
+    for (int i = 0; i < FP_N_BOOL; i++)
+        if (m->boolean[i] != 0 && m->boolean[i] != 1) {
+            snprintf(msg, n, "%s = %d is not a Boolean", FP_BOOL_NAME[i], m->boolean[i]);
+            return 1;
+        }
+    if (m->states_changed != 0 && m->states_changed != 1) {
+        snprintf(msg, n, "states_changed = %d is not 0 or 1", m->states_changed);
+        return 1;
+    }
+    if (!initialized) return 0; /* its parameters are checked on leaving initialisation */
+    if (check_parameters(m, msg, n)) return 1;
+    const double n2 = quat_norm2(model_states_c(m));
+    if (!(n2 > 1e-12 && n2 < 1e12))
+        return bad(msg, n, "%s = %g with qx, qy, qz: the quaternion is degenerate", "qw", P(qw));
+    const double L = P(L);
+    if (P(r) * P(r) + P(s) * P(s) > L * L) {
+        snprintf(msg, n, "r = %g, s = %g: the pendulum's centre of mass is farther than L = %g "
+                 "from its base", P(r), P(s), L);
+        return 1;
+    }
     return 0;
 }
 
@@ -232,14 +284,39 @@ void model_calculate(ModelData *m, int with_derivatives)
     if (with_derivatives) model_derivatives(m, x, &m->real[FP_DER_VR0]);
 }
 
+/* Unit quaternion in place (the same floats as unit_quat); a zero or non-finite one is
+ * left as it is, for state_ok to catch. */
 static void normalise(double *x)
 {
-    double q[4];
-    unit_quat(x, q);
-    x[SX_qw] = q[0];
-    x[SX_qx] = q[1];
-    x[SX_qy] = q[2];
-    x[SX_qz] = q[3];
+    const double n2 = quat_norm2(x);
+    if (!(n2 > 0.0 && n2 < HUGE_VAL)) return;
+    const double k = 1.0 / sqrt(n2);
+    x[SX_qw] *= k;
+    x[SX_qx] *= k;
+    x[SX_qy] *= k;
+    x[SX_qz] *= k;
+}
+
+/* After a substep: every state finite and the quaternion (just normalised) unit. */
+static int state_ok(const double *x)
+{
+    double acc = 0.0;
+    for (int i = 0; i < FP_N_STATES; i++) acc += x[i] * 0.0; /* NaN for an inf or a NaN */
+    const double n2 = quat_norm2(x);
+    return acc == 0.0 && n2 > 0.5 && n2 < 2.0;
+}
+
+static int step_failed(const double *x, double t, char *msg, size_t n)
+{
+    for (int i = 0; i < FP_N_STATES; i++)
+        if (!isfinite(x[i])) {
+            snprintf(msg, n, "the state %s became %g in the RK4 substep from t = %.9g s",
+                     FP_REAL_NAME[FP_STATE_VR0 + i], x[i], t);
+            return FP_STEP_NONFINITE;
+        }
+    snprintf(msg, n, "the attitude quaternion became degenerate (|q|^2 = %g) in the RK4 "
+             "substep from t = %.9g s", quat_norm2(x), t);
+    return FP_STEP_NONFINITE;
 }
 
 /* One classical RK4 step of length h from x into out (may not alias x). */
@@ -292,12 +369,22 @@ static double find_crossing(const ModelData *m, const double *x, double e0, doub
     return b; /* the first time with indicator <= 0, to within tolerance */
 }
 
-int model_do_step(ModelData *m, double h)
+double model_substeps(const ModelData *m, double h)
+{
+    const double nd = ceil(h / P(max_solver_step) * (1.0 - 1e-12));
+    return nd < 1.0 ? 1.0 : nd;
+}
+
+int model_do_step(ModelData *m, double h, char *msg, size_t n)
 {
     const double t0 = m->time;
-    const double hmax = P(max_solver_step);
-    double nd = ceil(h / hmax * (1.0 - 1e-12));
-    long nsub = nd < 1.0 ? 1 : (long)nd;
+    const double nd = model_substeps(m, h);
+    if (!(nd <= FP_MAX_SUBSTEPS)) { /* (long)nd would overflow first */
+        snprintf(msg, n, "a step of %g s needs %g RK4 substeps of max_solver_step = %g s, "
+                 "more than %g", h, nd, P(max_solver_step), FP_MAX_SUBSTEPS);
+        return FP_STEP_TOO_LONG;
+    }
+    const long nsub = (long)nd;
     const double sub = h / (double)nsub;
     const int terminate = m->boolean[VRB_terminate_on_drop];
     double *x = model_states(m);
@@ -306,21 +393,23 @@ int model_do_step(ModelData *m, double h)
         const double ts = t0 + (double)k * sub;
         const double te = (k + 1 == nsub) ? t0 + h : t0 + (double)(k + 1) * sub;
         double hk = te - ts;
+        m->time = ts;
         if (pendulum_free(m)) {
             const double e0 = model_event_indicator(m, x);
             if (e0 <= 0.0) { /* e.g. released beyond the limit */
-                m->time = ts;
                 model_latch_drop(m);
-                if (terminate) return 1;
+                if (terminate) return FP_STEP_DROPPED;
             } else {
                 rk4(m, x, hk, xn);
+                if (!state_ok(xn)) return step_failed(xn, ts, msg, n);
                 const double e1 = model_event_indicator(m, xn);
                 if (e1 <= 0.0) {
                     const double tau = find_crossing(m, x, e0, hk, e1, xn);
+                    if (!state_ok(xn)) return step_failed(xn, ts, msg, n);
                     memcpy(x, xn, sizeof xn);
                     m->time = ts + tau;
                     model_latch_drop(m);
-                    if (terminate) return 1;
+                    if (terminate) return FP_STEP_DROPPED;
                     hk = te - (ts + tau);
                     if (hk <= 0.0) {
                         m->time = te;
@@ -334,9 +423,10 @@ int model_do_step(ModelData *m, double h)
             }
         }
         rk4(m, x, hk, xn);
+        if (!state_ok(xn)) return step_failed(xn, m->time, msg, n);
         memcpy(x, xn, sizeof xn);
         m->time = te;
     }
     m->time = t0 + h;
-    return 0;
+    return FP_STEP_OK;
 }

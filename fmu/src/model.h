@@ -33,9 +33,18 @@ typedef struct {
 /* Start values from the spec. */
 void model_defaults(ModelData *m);
 
-/* Check every parameter, start value and input. On error write a message that names
- * the variable into msg and return nonzero. */
+/* Check every parameter, start value and input before initialisation: all finite,
+ * each parameter in its range from the spec, the relations between them, a usable
+ * start quaternion and pendulum. On error write a message that names the variable
+ * into msg and return nonzero. */
 int model_validate(const ModelData *m, char *msg, size_t n);
+
+/* Check a state restored from outside (fmi2SetFMUstate, fmi2DeSerializeFMUstate) the
+ * same way, for a state at any time: parameters as in model_validate, every
+ * parameter, input, state and time finite, a non-zero quaternion, r^2 + s^2 <= L^2,
+ * flags 0 or 1. initialized: 0 for a state from before fmi2ExitInitializationMode
+ * (then only finiteness: the parameters are checked on exit). */
+int model_validate_state(const ModelData *m, int initialized, char *msg, size_t n);
 
 /* After a successful validation: normalise the quaternion, cache derived constants. */
 void model_initialize(ModelData *m);
@@ -58,10 +67,22 @@ void model_set_held(ModelData *m, int held);
  * variables from the current state. */
 void model_calculate(ModelData *m, int with_derivatives);
 
+/* The number of RK4 substeps model_do_step takes for a step h > 0 (a double: it may
+ * be far beyond FP_MAX_SUBSTEPS, or inf). */
+double model_substeps(const ModelData *m, double h);
+
+enum {
+    FP_STEP_OK = 0,
+    FP_STEP_DROPPED = 1,   /* stopped at a drop with terminate_on_drop */
+    FP_STEP_TOO_LONG = 2,  /* more than FP_MAX_SUBSTEPS substeps: nothing done */
+    FP_STEP_NONFINITE = 3, /* a state became non-finite (or the quaternion degenerate) */
+};
+
 /* Advance from m->time by h > 0 with RK4 substeps of at most max_solver_step.
- * Returns 0, or 1 if the step stopped early at a drop with terminate_on_drop (m->time
- * is then the drop time). */
-int model_do_step(ModelData *m, double h);
+ * Returns FP_STEP_OK; FP_STEP_DROPPED (m->time is then the drop time); or, with a
+ * reason in msg, FP_STEP_TOO_LONG (nothing changed) or FP_STEP_NONFINITE (the state
+ * and m->time are those at the start of the substep that failed). */
+int model_do_step(ModelData *m, double h, char *msg, size_t n);
 
 /* Pointer to the state vector inside m->real. */
 static inline double *model_states(ModelData *m) { return &m->real[FP_STATE_VR0]; }
