@@ -33,7 +33,6 @@ __all__ = [
     "MODEL_NAME",
     "MODEL_IDENTIFIER",
     "MAX_SUBSTEPS",
-    "check_range",
     "default",
 ]
 
@@ -267,25 +266,3 @@ def default(name: str) -> float | bool:
         return BY_NAME[name].start
     except KeyError:
         raise KeyError(f"no FMU variable {name!r}; known: {', '.join(BY_NAME)}") from None
-
-
-def check_range(name: str, value: float) -> None:
-    """Raise ``ValueError`` if ``value`` is outside the range of the FMU parameter ``name``.
-
-    Only the per-parameter ranges (``min``/``max`` in the spec); the FMU also checks
-    the relations between parameters (``pendulum_length >= L``, ``a_max > a_min``,
-    ``max_solver_step`` no longer than the fastest time constant).
-
-    Raises
-    ------
-    KeyError
-        If no variable has that name.
-    ValueError
-        If the value is outside the range; the message names the variable, the
-        value, the range and the unit, e.g. ``"L = 0 m is outside [0.01, 10] m"``.
-    """
-    if name not in BY_NAME:
-        raise KeyError(f"no FMU variable {name!r}; known: {', '.join(BY_NAME)}")
-    why = BY_NAME[name].range_error(value)
-    if why:
-        raise ValueError(why)

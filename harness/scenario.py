@@ -209,6 +209,9 @@ class Scenario:
                     raise ValueError(f"plant.{key} must be true or false, got {value!r}")
             else:
                 _finite(f"plant.{key}", value)
+                why = var.range_error(value)  # the FMU's own ranges, checked before it runs
+                if why:
+                    raise ValueError(f"plant.{why}")
         feed = self.mocap.link
         age = feed.latency_s + feed.jitter_s + 1.0 / self.mocap.rate_hz
         timeout = self.controller.modes.mocap_timeout

@@ -61,6 +61,13 @@ def test_loss_and_latency_options_reach_both_radio_directions(tmp_path):
     [
         (["run", "hover", "--set", "controller.nope=1"], "nope"),
         (["run", "hover", "--set", "plant.L=-1", "--duration", "1"], "L"),
+        (
+            ["run", "hover", "--set", "plant.max_solver_step=1e-300"],
+            "plant.max_solver_step = 1e-300 s is outside [1e-06, 0.01] s",
+        ),
+        (["run", "hover", "--set", "plant.g=1e308"], "plant.g = 1e+308 m/s2 is outside [0, 30]"),
+        # in the FMU, mid-run: the first substep overflows
+        (["run", "hover", "--set", "plant.a=1e308", "--duration", "1"], "the state"),
         (["run", "nowhere"], "no scenario 'nowhere'"),
         (["run", "hover", "--duration", "1e9", "--quiet"], "out of memory"),
         (["plot", "/nonexistent/run"], "not a complete run directory"),

@@ -144,8 +144,9 @@ def test_dask_gives_the_same_runs(reference, tmp_path, where):
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_a_run_the_fmu_refuses_is_a_clear_error_naming_the_run(tmp_path, workers):
-    cfg = build_config("hover", loss=(0.0,), seeds=1, duration_s=1.0, overrides=[("plant.L", -1.0)])
-    with pytest.raises(SweepError, match=r"run loss=0.*replicate 0 failed: .*L = -1"):
+    # in its range, so only the FMU's relation pendulum_length >= L refuses it
+    cfg = build_config("hover", loss=(0.0,), seeds=1, duration_s=1.0, overrides=[("plant.L", 2.0)])
+    with pytest.raises(SweepError, match=r"run loss=0.*replicate 0 failed: .*must be >= L"):
         run_sweep(cfg, tmp_path, workers=workers, progress=False, figures=False)
 
 

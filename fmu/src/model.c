@@ -308,14 +308,18 @@ static int state_ok(const double *x)
 
 static int step_failed(const double *x, double t, char *msg, size_t n)
 {
-    for (int i = 0; i < FP_N_STATES; i++)
-        if (!isfinite(x[i])) {
-            snprintf(msg, n, "the state %s became %g in the RK4 substep from t = %.9g s",
-                     FP_REAL_NAME[FP_STATE_VR0 + i], x[i], t);
-            return FP_STEP_NONFINITE;
-        }
-    snprintf(msg, n, "the attitude quaternion became degenerate (|q|^2 = %g) in the RK4 "
-             "substep from t = %.9g s", quat_norm2(x), t);
+    char names[200] = "";
+    size_t k = 0;
+    for (int i = 0; i < FP_N_STATES && k < sizeof names; i++)
+        if (!isfinite(x[i]))
+            k += (size_t)snprintf(names + k, sizeof names - k, "%s%s", k ? ", " : "",
+                                  FP_REAL_NAME[FP_STATE_VR0 + i]);
+    if (k)
+        snprintf(msg, n, "the state became non-finite (%s) in the RK4 substep from t = %.9g s",
+                 names, t);
+    else
+        snprintf(msg, n, "the attitude quaternion became degenerate (|q|^2 = %g) in the RK4 "
+                 "substep from t = %.9g s", quat_norm2(x), t);
     return FP_STEP_NONFINITE;
 }
 
