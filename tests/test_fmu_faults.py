@@ -4,6 +4,7 @@ crafted FMU states. Through fmpy's FMU2Slave / FMU2Model, simulate_fmu and FmuPl
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import math
 import struct
 
@@ -465,3 +466,17 @@ def test_a_state_from_before_initialisation_round_trips(unzipped):
     s.freeFMUstate(st)
     s.freeFMUstate(st2)
     s.freeInstance()
+
+
+def test_the_build_refuses_a_spec_whose_default_is_outside_its_range(monkeypatch):
+    good = spec.VARIABLES
+    bad = tuple(dataclasses.replace(v, max=0.5) if v.name == "L" else v for v in good)
+    monkeypatch.setattr(spec, "VARIABLES", bad)
+    with pytest.raises(build.FmuBuildError, match=r"L: the default L = 0\.565 m is outside"):
+        build.vars_header("{x}")
+    no_range = tuple(
+        dataclasses.replace(v, min=None, max=None) if v.name == "drag" else v for v in good
+    )
+    monkeypatch.setattr(spec, "VARIABLES", no_range)
+    with pytest.raises(build.FmuBuildError, match=r"drag: every Real parameter"):
+        build.model_description_xml("{x}")
