@@ -273,6 +273,16 @@ def test_the_error_state_can_be_left_by_setting_an_earlier_fmu_state(unzipped):
         fmu.freeInstance()
 
 
+def test_a_start_quaternion_of_overflowing_norm_is_refused(plant):
+    with pytest.raises(PlantError, match=r"qw = 1e\+200 .*overflowing norm"):
+        plant.reset(start_values={"qw": 1e200})  # it would normalise to (0, 0, 0, 0)
+    plant.reset(start_values={"omega_x": 1e20})  # finite, but q overflows in one substep
+    with pytest.raises(PlantError, match=r"non-finite \(qw, qx\)"):
+        plant.step_to(0.005)
+    plant.reset()
+    assert plant.step_to(0.005)
+
+
 def test_simulate_fmu_co_simulation_stops_at_a_non_finite_state(fmu_path):
     LOG.clear()
     with pytest.raises(FMICallException, match="fmi2DoStep"):

@@ -331,7 +331,7 @@ def test_marker_is_at_the_top_of_the_tube(plant):
         ({"mount_offset": math.inf}, {}, r"mount_offset = inf is not a finite number"),
         ({}, {"r": math.nan}, r"r = nan is not a finite number"),
         ({}, {"r": 0.6}, r"r = 0\.6, s = 0"),
-        ({}, {"qw": 0.0}, r"qw = 0 .*zero norm"),
+        ({}, {"qw": 0.0}, r"qw = 0 .*zero or overflowing norm"),
     ],
 )
 def test_bad_values_are_refused_naming_the_variable(plant, params, starts, match):

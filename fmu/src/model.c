@@ -206,9 +206,10 @@ static double quat_norm2(const double *x)
 int model_validate(const ModelData *m, char *msg, size_t n)
 {
     if (check_finite(m, 0, msg, n) || check_parameters(m, msg, n)) return 1;
-    if (!(quat_norm2(model_states_c(m)) > 1e-12))
-        return bad(msg, n, "%s = %g with qx, qy, qz: the start quaternion has zero norm", "qw",
-                   P(qw));
+    const double n2 = quat_norm2(model_states_c(m));
+    if (!(n2 > 1e-12 && n2 < HUGE_VAL))
+        return bad(msg, n, "%s = %g with qx, qy, qz: the start quaternion has zero or "
+                   "overflowing norm", "qw", P(qw));
     const double L = P(L);
     if (P(r) * P(r) + P(s) * P(s) >= L * L * (1.0 - FP_MIN_ZETA_RATIO * FP_MIN_ZETA_RATIO)) {
         snprintf(msg, n, "r = %g, s = %g: the start pendulum is (nearly) horizontal, need "
@@ -284,26 +285,34 @@ void model_calculate(ModelData *m, int with_derivatives)
     if (with_derivatives) model_derivatives(m, x, &m->real[FP_DER_VR0]);
 }
 
-/* Unit quaternion in place (the same floats as unit_quat); a zero or non-finite one is
- * left as it is, for state_ok to catch. */
-static void normalise(double *x)
+/* Unit quaternion in place (the same floats as unit_quat). Returns 0, leaving it as it
+ * is, if it is zero or not finite. */
+static int normalise(double *x)
 {
     const double n2 = quat_norm2(x);
-    if (!(n2 > 0.0 && n2 < HUGE_VAL)) return;
+    if (!(n2 > 0.0 && n2 < HUGE_VAL)) return 0;
     const double k = 1.0 / sqrt(n2);
     x[SX_qw] *= k;
     x[SX_qx] *= k;
     x[SX_qy] *= k;
     x[SX_qz] *= k;
+    return 1;
 }
 
-/* After a substep: every state finite and the quaternion (just normalised) unit. */
-static int state_ok(const double *x)
+/* Every state finite: a sum of them is (inf and NaN propagate; finite states near 1e308
+ * that overflow it are as wrong). */
+static int states_finite(const double *x)
 {
     double acc = 0.0;
-    for (int i = 0; i < FP_N_STATES; i++) acc += x[i] * 0.0; /* NaN for an inf or a NaN */
+    for (int i = 0; i < FP_N_STATES; i++) acc += x[i];
+    return acc - acc == 0.0;
+}
+
+/* A state after a substep (its quaternion normalised): finite, with a unit quaternion. */
+static int state_ok(const double *x)
+{
     const double n2 = quat_norm2(x);
-    return acc == 0.0 && n2 > 0.5 && n2 < 2.0;
+    return states_finite(x) && n2 > 0.5 && n2 < 2.0;
 }
 
 static int step_failed(const double *x, double t, char *msg, size_t n)
@@ -314,17 +323,22 @@ static int step_failed(const double *x, double t, char *msg, size_t n)
         if (!isfinite(x[i]))
             k += (size_t)snprintf(names + k, sizeof names - k, "%s%s", k ? ", " : "",
                                   FP_REAL_NAME[FP_STATE_VR0 + i]);
+    const double n2 = quat_norm2(x);
     if (k)
         snprintf(msg, n, "the state became non-finite (%s) in the RK4 substep from t = %.9g s",
                  names, t);
-    else
+    else if (!(n2 > 0.5 && n2 < 2.0))
         snprintf(msg, n, "the attitude quaternion became degenerate (|q|^2 = %g) in the RK4 "
-                 "substep from t = %.9g s", quat_norm2(x), t);
+                 "substep from t = %.9g s", n2, t);
+    else
+        snprintf(msg, n, "the state overflowed (states near 1e308) in the RK4 substep from "
+                 "t = %.9g s", t);
     return FP_STEP_NONFINITE;
 }
 
-/* One classical RK4 step of length h from x into out (may not alias x). */
-static void rk4(const ModelData *m, const double *x, double h, double *out)
+/* One classical RK4 step of length h from x into out (may not alias x). Returns 0 if the
+ * quaternion could not be normalised. */
+static int rk4(const ModelData *m, const double *x, double h, double *out)
 {
     double k1[FP_N_STATES], k2[FP_N_STATES], k3[FP_N_STATES], k4[FP_N_STATES];
     double y[FP_N_STATES];
@@ -337,7 +351,7 @@ static void rk4(const ModelData *m, const double *x, double h, double *out)
     model_derivatives(m, y, k4);
     for (int i = 0; i < FP_N_STATES; i++)
         out[i] = x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    normalise(out);
+    return normalise(out);
 }
 
 /* The indicator crossed zero inside (0, h]: find the crossing tau by the Illinois
@@ -396,16 +410,15 @@ int model_do_step(ModelData *m, double h, char *msg, size_t n)
     for (long k = 0; k < nsub; k++) {
         const double ts = t0 + (double)k * sub;
         const double te = (k + 1 == nsub) ? t0 + h : t0 + (double)(k + 1) * sub;
-        double hk = te - ts;
-        m->time = ts;
+        double hk = te - ts; /* m->time is ts here */
         if (pendulum_free(m)) {
             const double e0 = model_event_indicator(m, x);
             if (e0 <= 0.0) { /* e.g. released beyond the limit */
+                m->time = ts;
                 model_latch_drop(m);
                 if (terminate) return FP_STEP_DROPPED;
             } else {
-                rk4(m, x, hk, xn);
-                if (!state_ok(xn)) return step_failed(xn, ts, msg, n);
+                if (!rk4(m, x, hk, xn) || !states_finite(xn)) return step_failed(xn, ts, msg, n);
                 const double e1 = model_event_indicator(m, xn);
                 if (e1 <= 0.0) {
                     const double tau = find_crossing(m, x, e0, hk, e1, xn);
@@ -426,8 +439,7 @@ int model_do_step(ModelData *m, double h, char *msg, size_t n)
                 }
             }
         }
-        rk4(m, x, hk, xn);
-        if (!state_ok(xn)) return step_failed(xn, m->time, msg, n);
+        if (!rk4(m, x, hk, xn) || !states_finite(xn)) return step_failed(xn, m->time, msg, n);
         memcpy(x, xn, sizeof xn);
         m->time = te;
     }
