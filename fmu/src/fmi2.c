@@ -395,9 +395,9 @@ static int snapshot_ok(Instance *c, const char *fn, const Snapshot *s)
         fail(c, "%s: not a state of this FMU", fn);
         return 0;
     }
-    int modes;
-    if (s->type == fmi2ModelExchange) modes = S_INSTANTIATED | S_INIT | S_EVENT | S_CONT | S_TERMINATED;
-    else if (s->type == fmi2CoSimulation) modes = S_INSTANTIATED | S_INIT | S_STEP | S_TERMINATED;
+    int modes = S_INSTANTIATED | S_INIT | S_TERMINATED;
+    if (s->type == fmi2ModelExchange) modes |= S_EVENT | S_CONT;
+    else if (s->type == fmi2CoSimulation) modes |= S_STEP;
     else {
         fail(c, "%s: the state's fmuType %d is neither Model Exchange nor Co-Simulation", fn,
              s->type);
