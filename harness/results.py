@@ -15,7 +15,8 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Mapping, Sequence
+import warnings
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,8 @@ __all__ = [
     "TimeSeries",
     "atomic_write_bytes",
     "atomic_write_text",
+    "json_text",
+    "jsonable",
     "read_timeseries",
     "summary_metrics",
     "write_json",
@@ -61,23 +64,45 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
+    """``value`` as plain JSON data: NaN and inf as None, numpy values as Python ones,
+    mappings with string keys, tuples and arrays as lists, paths as strings."""
     if isinstance(value, float) and not math.isfinite(value):
         return None
     if isinstance(value, (np.floating, np.integer, np.bool_)):
-        return _jsonable(value.item())
+        return jsonable(value.item())
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
     if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     if isinstance(value, Path):
         return str(value)
     return value
 
 
+def json_text(data: Any, *, default: Callable[[Any], Any] = float, **kwargs: Any) -> str:
+    """``data`` as strict JSON text: NaN and inf become null, numpy values plain ones.
+
+    Parameters
+    ----------
+    data : any
+        Plain data, numpy scalars and arrays allowed.
+    default : callable
+        Turns any other object into plain data (by default ``float``); a non-finite
+        result becomes null too.
+    **kwargs
+        Passed to :func:`json.dumps` (``indent``, ``sort_keys``).
+    """
+    return json.dumps(
+        jsonable(data), allow_nan=False, default=lambda o: jsonable(default(o)), **kwargs
+    )
+
+
 def write_json(path: Path, data: Mapping[str, Any]) -> None:
     """Write ``data`` as indented JSON atomically; NaN and inf become null."""
-    atomic_write_text(path, json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n")
+    atomic_write_text(path, json_text(data, indent=2) + "\n")
 
 
 @dataclass
@@ -134,11 +159,30 @@ class TimeSeries:
 
 
 def read_timeseries(path: Path) -> TimeSeries:
-    """Read a ``timeseries.csv`` written by :meth:`TimeSeries.write`."""
+    """Read a ``timeseries.csv`` written by :meth:`TimeSeries.write`.
+
+    Raises
+    ------
+    ValueError
+        Naming the file, for one that is not UTF-8 text, has no header, or has a
+        malformed row (e.g. the torn last line of a half-written file).
+    """
     path = Path(path)
-    with path.open() as fh:
-        header = next(csv.reader(fh))
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path} is not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+    first = text.split("\n", 1)[0]
+    header = next(csv.reader([first]), [])
+    if not first.strip() or not all(h.strip() for h in header):
+        raise ValueError(f"{path} has no header line of column names")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # header only: no rows
+            data = np.loadtxt(io.StringIO(text), delimiter=",", skiprows=1, ndmin=2)
+    except ValueError as exc:
+        why = str(exc).split("; use `usecols`")[0]  # numpy's advice does not apply
+        raise ValueError(f"{path}: {why} (a half-written or damaged file?)") from None
     if data.size and data.shape[1] != len(header):
         raise ValueError(f"{path}: {data.shape[1]} values per row for {len(header)} columns")
     data = data.reshape(-1, len(header))
