@@ -1,4 +1,4 @@
-"""What real autopilots send, fed to the project's link ends (issue 12).
+"""What real autopilots send, fed to the project's link ends.
 
 Every frame here is packed by pymavlink (or, for EVENT, which pymavlink 2.4.50 lacks, by
 the MAVLink definition) with the values ArduCopter 4.7 and PX4 1.17 send.
@@ -355,3 +355,11 @@ def _sample(q, p):
     from flypend.controllers.interface import MocapSample
 
     return MocapSample(0.0, p, q, (float("nan"),) * 3)
+
+
+def test_an_unsigned_event_is_refused_on_a_signed_link():
+    from flypend.harness.wiring import signing_config
+
+    end = LinkEnd.ground(thrust_scale=SCALE, signing=signing_config(bytes(range(32)), 2))
+    assert end.feed(_px4_no_offboard_event(), 0.0) == []
+    assert end.stats.rejected_reasons == {"unsigned": 1}
