@@ -48,11 +48,20 @@ def _offboard(vehicle, ground):
 
 def test_unsupported_commands_are_answered_unsupported():
     vehicle, ground = _pair()
-    for cmd in (21, 22, 511, 0xFFFF):  # LAND, TAKEOFF, SET_MESSAGE_INTERVAL, nothing
+    for cmd in (22, 511, 0xFFFF):  # TAKEOFF, SET_MESSAGE_INTERVAL, nothing
         ack = _ack(vehicle, ground, 0.0, ground.pack_command_long(cmd, (1.0,)))
         assert (ack.command, ack.result) == (cmd, MAV_RESULT_UNSUPPORTED)
-    assert vehicle.unsupported_commands == 4
+    assert vehicle.unsupported_commands == 3
     assert vehicle.mode is VehicleMode.HOLD
+
+
+def test_land_descends_an_armed_vehicle_and_is_denied_a_disarmed_one():
+    vehicle, ground = _pair()
+    ack = _ack(vehicle, ground, 0.0, ground.pack_command_long(21, ()))  # MAV_CMD_NAV_LAND
+    assert (ack.command, ack.result) == (21, 0) and vehicle.mode is VehicleMode.LAND
+    vehicle.disarm(1.0, "touched the ground")
+    ack = _ack(vehicle, ground, 1.0, ground.pack_command_long(21, ()))
+    assert (ack.command, ack.result) == (21, MAV_RESULT_DENIED)
 
 
 @pytest.mark.parametrize(
