@@ -243,7 +243,7 @@ def test_circle_balances_in_lockstep(procs):
 
 def test_lockstep_sitl_serves_a_second_flight_after_a_pause(procs):
     sitl, port = procs.sitl("--lockstep", *HAND)
-    first = procs.control(port, "--duration", "2.5", "--disarm-on-exit", *HAND)
+    first = procs.control(port, "--duration", "2.5", "--disarm-on-exit", "--force-disarm", *HAND)
     assert first.finish(timeout=60, sig=None) == 0
     # the controller went quiet: the clock ran free, so the disarm was handled
     sitl.wait_for(r"the clock runs free", timeout=5)
@@ -277,7 +277,14 @@ def test_hover_balances_on_the_wall_clock_and_ctrl_c_disarms(procs):
     sitl, port = procs.sitl("--mocap-port", "0", *HAND)
     mport = int(re.search(r"mocap: udp (\d+)", sitl.lines[0]).group(1))
     ctl = procs.control(
-        port, "--mocap", f"udpout:127.0.0.1:{mport}", "--duration", "60", "--disarm-on-exit", *HAND
+        port,
+        "--mocap",
+        f"udpout:127.0.0.1:{mport}",
+        "--duration",
+        "60",
+        "--disarm-on-exit",
+        "--force-disarm",  # in the air: disarming there needs the force
+        *HAND,
     )
     ctl.wait_for(r"controller: BALANCING", timeout=30)
     sitl.wait_for(r"hand: released the pendulum", timeout=5)
@@ -524,3 +531,31 @@ def test_mavproxy_connects_and_sees_the_vehicle(procs, tmp_path):
     gcs.wait_for(r"Detected vehicle 1:1 on link 0", timeout=30)
     gcs.wait_for(r"Mode LOITER", timeout=10)  # PX4 AUTO.LOITER, the SITL's disarmed mode
     sitl.wait_for(r"radio peer 127\.0\.0\.1:\d+", timeout=1)
+
+
+def test_land_on_exit_lands_the_sitl_and_a_disarm_in_the_air_is_refused(procs):
+    sitl, port = procs.sitl("--lockstep", *HAND)
+    first = procs.control(port, "--duration", "2", "--disarm-on-exit", *HAND)
+    assert first.finish(timeout=60, sig=None) == 0
+    assert any("not disarming: the vehicle does not report landed" in ln for ln in first.lines)
+    assert not any(ln.endswith("] disarmed") for ln in first.lines)
+    second = procs.control(port, "--duration", "2", "--land-on-exit", *HAND)
+    assert second.finish(timeout=60, sig=None) == 0
+    cstats = stats_of(second, "control stats ")
+    assert cstats["exit_steps"][:2] == ["land", "landed"]
+    sitl.wait_for(r"-> LAND: land requested by the ground", timeout=5)
+    sitl.wait_for(r"LAND -> DISARMED: touched the ground", timeout=5)
+    assert sitl.finish(timeout=10) == 0
+
+
+def test_pose_source_vehicle_flies_the_sitl_from_its_own_telemetry(procs):
+    rate = ("--set", "vehicle.telemetry_rate_hz=50")
+    sitl, port = procs.sitl("--lockstep", *rate)
+    ctl = procs.control(port, "--duration", "3", "--pose-source", "vehicle", "--land-on-exit")
+    assert ctl.finish(timeout=60, sig=None) == 0
+    cstats = stats_of(ctl, "control stats ")
+    assert cstats["result"] == "flight complete" and cstats["pose_source"] == "vehicle"
+    assert "NO_MOCAP" not in cstats["modes"]
+    assert cstats["estimate"]["est_z"] == pytest.approx(1.0, abs=0.05)
+    assert cstats["exit_steps"][:2] == ["land", "landed"]
+    assert sitl.finish(timeout=10) == 0

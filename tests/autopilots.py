@@ -1,0 +1,143 @@
+"""Real autopilot SITL binaries for end-to-end tests, run in a private network namespace.
+
+The binaries are found through ``FLYPEND_ARDUCOPTER`` (the arducopter SITL binary) and
+``FLYPEND_PX4`` (PX4's run-px4.sh, or its bin directory), or on PATH (``arducopter``,
+``run-px4.sh``); a test skips with the reason when one is absent. They listen on all
+interfaces, so each runs only inside ``unshare -n`` with loopback up, together with
+the ``flypend control`` that talks to it; the script reports through files.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+ARDUCOPTER_PARM = REPO / "docs" / "autopilots" / "arducopter-flypend.parm"
+# a user without root maps itself to root in a new user namespace to get a network one
+_UNSHARE = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
+
+
+def _netns_ok() -> str | None:
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return "needs unshare and ip for a private network namespace"
+    r = subprocess.run(
+        [*_UNSHARE, "sh", "-c", "ip link set lo up"], capture_output=True, timeout=10
+    )
+    if r.returncode != 0:
+        return f"cannot create a network namespace: {r.stderr.decode(errors='replace').strip()}"
+    return None
+
+
+def arducopter() -> Path:
+    """The ArduCopter SITL binary, or skip."""
+    p = os.environ.get("FLYPEND_ARDUCOPTER") or shutil.which("arducopter")
+    if not p or not Path(p).is_file():
+        pytest.skip("no ArduCopter SITL: set FLYPEND_ARDUCOPTER or put arducopter on PATH")
+    why = _netns_ok()
+    if why:
+        pytest.skip(why)
+    return Path(p).resolve()
+
+
+def copter_parm(binary: Path) -> Path:
+    """ArduPilot's copter.parm beside the binary (FLYPEND_ARDUCOPTER_PARM overrides), or skip."""
+    p = Path(os.environ.get("FLYPEND_ARDUCOPTER_PARM") or binary.with_name("copter.parm"))
+    if not p.is_file():
+        pytest.skip(f"no copter.parm beside {binary} (set FLYPEND_ARDUCOPTER_PARM)")
+    return p
+
+
+def px4() -> Path:
+    """PX4's run-px4.sh, or skip."""
+    p = os.environ.get("FLYPEND_PX4") or shutil.which("run-px4.sh")
+    if p and Path(p).is_dir():
+        cand = [Path(p) / "run-px4.sh", Path(p).parent / "run-px4.sh"]
+        p = next((str(c) for c in cand if c.is_file()), None)
+    if not p or not Path(p).is_file():
+        pytest.skip("no PX4 SITL: set FLYPEND_PX4 to run-px4.sh (or its bin dir)")
+    why = _netns_ok()
+    if why:
+        pytest.skip(why)
+    return Path(p).resolve()
+
+
+def flypend_argv(*args: str) -> str:
+    """``python -m flypend.harness ARGS`` as one shell-quoted command line."""
+    import shlex
+
+    return " ".join(shlex.quote(a) for a in (sys.executable, "-m", "flypend.harness", *args))
+
+
+def run_in_netns(script: str, cwd: Path, timeout: float) -> subprocess.CompletedProcess:
+    """Run a bash ``script`` in a new network namespace (loopback up), in ``cwd``.
+
+    The whole process group is killed on a timeout, so nothing is left behind.
+    """
+    full = "set -u\nip link set lo up\n" + script
+    proc = subprocess.Popen(
+        [*_UNSHARE, "bash", "-c", full],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        raise AssertionError(
+            f"autopilot run did not end within {timeout} s:\n{out[-3000:]}"
+        ) from None
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, "")
+
+
+def px4_command_links(run_px4: Path, where: Path) -> Path:
+    """A directory of ``px4-<module>`` links to ``bin/px4``, to put first on PATH.
+
+    PX4's startup script runs its modules as ``px4-<module>`` commands, links to the
+    one ``px4`` binary; a copy of the build that kept them as plain files (as in
+    ../shared/autopilots/px4/bin) cannot run them.
+    """
+    bindir = run_px4.parent / "bin"
+    where.mkdir(parents=True, exist_ok=True)
+    for f in bindir.glob("px4-*"):
+        if f.suffix != ".sh":
+            (where / f.name).symlink_to(bindir / "px4")
+    return where
+
+
+def px4_free_instance() -> int | None:
+    """A PX4 instance 1..9 whose socket /tmp/px4-sock-N (outside the namespace) is free.
+
+    A socket file nobody listens on is a leftover of a killed PX4: it is removed and
+    the instance taken. None if every instance is in use.
+    """
+    import socket
+
+    for n in range(1, 10):
+        path = Path(f"/tmp/px4-sock-{n}")
+        if not path.exists():
+            return n
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            s.connect(str(path))
+        except ConnectionRefusedError:
+            path.unlink(missing_ok=True)
+            return n
+        except OSError:
+            continue
+        finally:
+            s.close()
+    return None
