@@ -110,7 +110,8 @@ class TrajectoryConfig:
             for p in pts
         ):
             raise ValueError(
-                f"trajectory.waypoints must be a list of [x, y, z] offsets [m], got {self.waypoints!r}"
+                "trajectory.waypoints must be a list of [x, y, z] offsets [m], "
+                f"got {self.waypoints!r}"
             )
         object.__setattr__(self, "waypoints", tuple(tuple(float(c) for c in p) for p in pts))
 
@@ -209,11 +210,11 @@ def tvlqr(
 def _ramp(t: np.ndarray, T: float) -> np.ndarray:
     """Jet of ``int_0^t S(tau/T) dtau`` (S the smoothstep), orders 0..ORDER."""
     poly = step_polynomial(ORDER)
-    I = poly.integ()
+    integral = poly.integ()
     u = t / T
     uc = np.clip(u, 0.0, 1.0)
     out = np.zeros((ORDER + 1, len(t)))
-    out[0] = T * I(uc) + T * np.maximum(u - 1.0, 0.0)
+    out[0] = T * integral(uc) + T * np.maximum(u - 1.0, 0.0)
     st = smoothstep(u, ORDER - 1)
     for k in range(1, ORDER + 1):
         out[k] = st[k - 1] / T ** (k - 1)
@@ -351,7 +352,7 @@ class TrajectoryPlan:
             out[0] += out[1] * (tau - self.duration)
             return out
         w = x - i
-        return [a + w * (b - a) for a, b in zip(rows[i], rows[i + 1])]
+        return [a + w * (b - a) for a, b in zip(rows[i], rows[i + 1], strict=True)]
 
 
 def build_plan(
