@@ -30,6 +30,7 @@ from .lqr import circle_design, hover_design
 from .modes import Mode, ModeInputs, ModeMachine
 from .nominal import CircleNominal, circle_nominal
 from .observer import REFUSED_POSITION, REINITIALISED, Observer, measure
+from .trajectories import TrajectoryConfig, TrajectoryPlan, build_plan
 from .params import (
     CircleTuning,
     GateTuning,
@@ -47,7 +48,7 @@ from .params import (
 
 __all__ = ["ControllerConfig", "PendulumController", "DIAGNOSTIC_KEYS", "REFUSAL_REASONS"]
 
-Scenario = Literal["hover", "circle"]
+Scenario = Literal["hover", "circle", "trajectory"]
 Design = Literal["continuous", "discrete"]
 
 _NESTED = {
@@ -63,6 +64,7 @@ _NESTED = {
     "thrust_tuning": ThrustEstimatorTuning,
     "liftoff": LiftoffTuning,
     "gate": GateTuning,
+    "trajectory": TrajectoryConfig,
 }
 
 
@@ -72,8 +74,11 @@ class ControllerConfig:
 
     Attributes
     ----------
-    scenario : {"hover", "circle"}
-        Balance at the setpoint only, or switch to the circle at ``circle_start``.
+    scenario : {"hover", "circle", "trajectory"}
+        Balance at the setpoint only, or switch to the circle at ``circle_start``;
+        beyond the paper, "trajectory": fly the path ``trajectory`` from
+        ``circle_start`` with a time-varying LQR (:mod:`~flypend.controllers.trajectories`;
+        ``radius``, ``p0``, ``omega`` set its circle_smooth).
     setpoint : 3 floats
         Hover position in O [m]. The circle starts there: its centre is
         ``setpoint - (radius, 0, 0)`` and its phase is zero at the switch.
@@ -128,6 +133,8 @@ class ControllerConfig:
         :class:`~flypend.controllers.params.ThrustEstimatorTuning`,
         :class:`~flypend.controllers.params.LiftoffTuning` and the motion-capture
         plausibility gate :class:`~flypend.controllers.params.GateTuning` (always on).
+    trajectory : TrajectoryConfig
+        The path of the "trajectory" scenario (beyond the paper).
     """
 
     scenario: Scenario = "hover"
@@ -155,6 +162,7 @@ class ControllerConfig:
     thrust_tuning: ThrustEstimatorTuning = field(default_factory=ThrustEstimatorTuning)
     liftoff: LiftoffTuning = field(default_factory=LiftoffTuning)
     gate: GateTuning = field(default_factory=GateTuning)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
 
     def __post_init__(self) -> None:
         for name in ("integral", "learning", "mount_model", "thrust_estimator", "start_on_ground"):
@@ -165,8 +173,10 @@ class ControllerConfig:
         for name, cls in _NESTED.items():  # first: the checks below read the groups
             if not isinstance(getattr(self, name), cls):
                 raise ValueError(f"{name} must be a {cls.__name__}")
-        if self.scenario not in ("hover", "circle"):
-            raise ValueError(f"scenario must be 'hover' or 'circle', got {self.scenario!r}")
+        if self.scenario not in ("hover", "circle", "trajectory"):
+            raise ValueError(
+                f"scenario must be 'hover', 'circle' or 'trajectory', got {self.scenario!r}"
+            )
         if self.hover_thrust is not None:
             _hover_gain(self.hover_thrust, self.plant.g, self.thrust_tuning)  # validates
 
@@ -183,6 +193,15 @@ class ControllerConfig:
             if self.radius is None:
                 raise ValueError("the circle scenario needs a radius [m]")
             self.circle()  # validates
+        elif self.scenario == "trajectory":
+            if self.learning or self.integral or self.mount_model:
+                raise ValueError(
+                    "the trajectory scenario takes neither learning, integral nor mount_model"
+                )
+            if self.trajectory.kind != "circle_smooth" and any(
+                v is not None for v in (self.radius, self.p0, self.omega)
+            ):
+                raise ValueError("radius, p0 and omega apply to trajectory.kind = circle_smooth")
         elif any(v is not None for v in (self.radius, self.p0, self.omega)):
             raise ValueError("radius, p0 and omega apply to the circle scenario only")
         elif self.learning:
@@ -387,6 +406,18 @@ class PendulumController:
             self._xc0 = tuple(float(v) for v in xc0)
             sp = config.setpoint
             self._center = (sp[0] - nom.radius, sp[1], sp[2])
+        self.plan: TrajectoryPlan | None = None
+        if config.scenario == "trajectory":
+            self.plan = build_plan(
+                config.trajectory,
+                config.setpoint,
+                plant,
+                config.circle_tuning,
+                config.radius,
+                config.p0,
+                config.omega,
+            )
+            self._path_center = self.plan.nominal.center
         # per-config constants of the hot path, bound once
         self._L = plant.L
         self._tau_rate = plant.tau_rate
@@ -408,7 +439,8 @@ class PendulumController:
             + 4.0 / tm.command_rate,
         )
         self.machine = ModeMachine(
-            config.modes, config.circle_start if config.scenario == "circle" else None
+            config.modes,
+            config.circle_start if config.scenario in ("circle", "trajectory") else None,
         )
         self.learner = (
             LapLearner(self.circle, self.nominal.omega, config.learning_tuning)
@@ -769,7 +801,10 @@ class PendulumController:
         beta, gamma, alpha = xs[I_BETA], xs[I_GAMMA], xs[I_ALPHA]
         alpha_dot = -self._yaw_gain * alpha
         if mode is _CIRCLING:
-            wx, wy, wz, a = self._circle_law(xs, t_act, alpha_dot, dv)
+            if self.plan is not None:
+                wx, wy, wz, a = self._path_law(xs, t_act, alpha_dot, dv)
+            else:
+                wx, wy, wz, a = self._circle_law(xs, t_act, alpha_dot, dv)
         elif mode is _NO_MOCAP:
             wx, wy, wz, a = self._level_law(xs, alpha_dot, dv)
         else:
@@ -908,6 +943,41 @@ class PendulumController:
         dv[_D_CIRC] = err[:_N_ERR]
         return wx, wy, wz, a
 
+    def _path_law(
+        self, xs: list[float], t_act: float, alpha_dot: float, dv: list[float]
+    ) -> tuple[float, float, float, float]:
+        """The time-varying LQR along ``self.plan``: the circle law with the nominal,
+        the frame's phase and rate and the gain interpolated at the time on the path."""
+        row = self.plan.row(t_act - self._circle_t0)  # type: ignore[union-attr]
+        theta, omega = row[0], row[1]
+        xc = to_rotating(xs, theta, omega, self._path_center)
+        err = list(map(operator.sub, xc, row[2:14]))
+        k = row[17:53]
+        mu_dot = row[14] - _dot(k[0:12], err)
+        nu_dot = row[15] - _dot(k[12:24], err)
+        a = row[16] - _dot(k[24:36], err)
+        alpha, beta, gamma = xs[I_ALPHA], xs[I_BETA], xs[I_GAMMA]
+        wx, wy = body_rates_from_w_rates(
+            alpha, beta, gamma, xc[_C_MU], xc[_C_NU], mu_dot, nu_dot, theta, omega
+        )
+        wz = yaw_rate_hold(beta, gamma, wy, alpha_dot)
+        tau = self._tau_rate
+        if tau > 0.0:
+            wx += tau * row[53]
+            wy += tau * row[54]
+            wz += tau * row[55]
+        nom = row[56:61]
+        dv[_D_NOM] = nom
+        dv[_D_ERR] = (
+            xs[I_X] - nom[0],
+            xs[I_Y] - nom[1],
+            xs[I_Z] - nom[2],
+            xs[I_R] - nom[3],
+            xs[I_S] - nom[4],
+        )
+        dv[_D_CIRC] = err[:_N_ERR]
+        return wx, wy, wz, a
+
     def _to_com(self, xs: list[float], ua: list[float]) -> list[float]:
         """The pendulum states seen from the centre of mass (option ``mount_model``).
 
@@ -960,6 +1030,9 @@ class PendulumController:
         """
         sx, sy, sz = self._setpoint
         nom = self.nominal
+        if self.plan is not None and self.machine.mode is Mode.CIRCLING:
+            row = self.plan.row(t - self._circle_t0)
+            return (*row[56:61], row[0])
         if nom is None or self.machine.mode is not Mode.CIRCLING:
             return sx, sy, sz, 0.0, 0.0, 0.0
         eta = nom.omega * (t - self._circle_t0)

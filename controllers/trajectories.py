@@ -349,7 +349,14 @@ class TrajectoryPlan:
         last = len(rows) - 1
         if i >= last:
             out = list(rows[last])
-            out[0] += out[1] * (tau - self.duration)
+            turn = out[1] * (tau - self.duration)
+            if turn:  # C holds still; O sees it turn on at the last rate
+                out[0] += turn
+                c, s = math.cos(turn), math.sin(turn)
+                cx, cy, _ = self.nominal.center
+                x, y, r, s_ = out[56] - cx, out[57] - cy, out[59], out[60]
+                out[56], out[57] = cx + c * x - s * y, cy + s * x + c * y
+                out[59], out[60] = c * r - s * s_, s * r + c * s_
             return out
         w = x - i
         return [a + w * (b - a) for a, b in zip(rows[i], rows[i + 1], strict=True)]
