@@ -30,7 +30,6 @@ from .lqr import circle_design, hover_design
 from .modes import Mode, ModeInputs, ModeMachine
 from .nominal import CircleNominal, circle_nominal
 from .observer import REFUSED_POSITION, REINITIALISED, Observer, measure
-from .trajectories import TrajectoryConfig, TrajectoryPlan, build_plan
 from .params import (
     CircleTuning,
     GateTuning,
@@ -45,6 +44,7 @@ from .params import (
     ThrustEstimatorTuning,
     Timing,
 )
+from .trajectories import TrajectoryConfig, TrajectoryPlan, build_plan
 
 __all__ = ["ControllerConfig", "PendulumController", "DIAGNOSTIC_KEYS", "REFUSAL_REASONS"]
 
