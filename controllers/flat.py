@@ -106,7 +106,7 @@ def jatan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 def jasin(a: np.ndarray) -> np.ndarray:
     """asin(a) of a jet, |a| < 1."""
-    rate = jdiv(a[1:], jsqrt(1.0 - jmul(a, a) if a.shape[0] else a))
+    rate = jdiv(a[1:], jsqrt(_const(1.0, a) - jmul(a, a)))
     return _integrate(np.arcsin(a[0]), rate)
 
 

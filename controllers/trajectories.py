@@ -215,7 +215,7 @@ def _ramp(t: np.ndarray, T: float) -> np.ndarray:
     uc = np.clip(u, 0.0, 1.0)
     out = np.zeros((ORDER + 1, len(t)))
     out[0] = T * integral(uc) + T * np.maximum(u - 1.0, 0.0)
-    st = smoothstep(u, ORDER - 1)
+    st = smoothstep(u)
     for k in range(1, ORDER + 1):
         out[k] = st[k - 1] / T ** (k - 1)
     return out
