@@ -6,7 +6,7 @@ import argparse
 
 __all__ = ["register"]
 
-_NAMES = ("integral", "discrete", "learning", "mount", "fast")
+_NAMES = ("integral", "discrete", "learning", "mount", "fast", "trajectories")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -38,7 +38,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "same seeds in the FMU co-simulation, and print each comparison as a Markdown table: "
         "integral (biased hover/circle offsets), discrete (lowest command rate and largest "
         "latency by bisection), learning (error per lap), mount (5 cm mounting offset), "
-        "fast (largest radius and speed).",
+        "fast (largest radius and speed), trajectories (smooth circle entries, figure-eights, "
+        "waypoints: errors, the fastest figure-eight, the largest circles, the step cost).",
     )
     p.add_argument("name", choices=(*_NAMES, "all"), help="which experiment")
     p.add_argument(

@@ -529,7 +529,14 @@ EXPERIMENTS: dict[str, Callable[..., Table]] = {
     "learning": learning_experiment,
     "mount": mount_experiment,
     "fast": fast_experiment,
+    "trajectories": lambda pool, *, quick=False: _trajectories(pool, quick=quick),
 }
+
+
+def _trajectories(pool: Executor, *, quick: bool = False) -> Table:
+    from flypend.harness.experiments_trajectories import trajectories_experiment
+
+    return trajectories_experiment(pool, quick=quick)
 
 
 def run_experiment(
