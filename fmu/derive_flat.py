@@ -24,6 +24,7 @@ simplifies to zero).
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 
 import sympy as sp
@@ -43,6 +44,7 @@ def _setup():
     return t, S, r, s, (x, y, z), zeta, P
 
 
+@functools.cache
 def lagrange_as_cross_product() -> tuple[sp.Expr, sp.Expr]:
     """Return ``(E_r - (rho x f)_y / zeta, E_s + (rho x f)_x / zeta)``, simplified.
 
@@ -60,6 +62,7 @@ def lagrange_as_cross_product() -> tuple[sp.Expr, sp.Expr]:
     return sp.simplify(E[0] - cy / zeta), sp.simplify(E[1] + cx / zeta)
 
 
+@functools.cache
 def flat_residual() -> tuple[sp.Expr, sp.Expr, sp.Expr]:
     """``rho x (P'' + g e_z)`` with the derived (12) substituted for (r'', s''), simplified.
 

@@ -219,3 +219,54 @@ def test_config_errors_name_the_key():
         {"scenario": "trajectory", "trajectory": {"kind": "waypoints", "waypoints": [[1, 0, 0]]}}
     )
     assert cfg.trajectory.waypoints == ((1.0, 0.0, 0.0),)
+
+
+@pytest.fixture(scope="module")
+def runner():
+    from flypend.harness.master import Runner
+
+    r = Runner()
+    yield r
+    r.close()
+
+
+def test_figure8_balances_in_the_fmu_with_loss_and_latency(runner):
+    """The lemniscate (A = 0.5 m, 5 s laps) through the link with 0.1 % loss both ways
+    and 30 ms from command to action, in the FMU co-simulation."""
+    from flypend.harness.scenario import load_scenario
+
+    sc = load_scenario(
+        "figure8",
+        [
+            ("duration_s", 11.0),
+            ("controller.trajectory.laps", 1),
+            ("controller.trajectory.period_s", 5.0),
+            ("uplink.loss_rate", 0.001),
+            ("downlink.loss_rate", 0.001),
+            ("uplink.latency_s", 0.03),
+            ("controller.timing.command_latency", 0.03),
+        ],
+    )
+    res = runner.run(sc, figures=False)
+    s = res.summary
+    assert s["balanced"], s.get("events")
+    ts = res.timeseries
+    on = ts["circling"] > 0.5
+    assert ts["nom_x"][on].max() > 0.3 and ts["nom_y"][on].min() < -0.15  # it flew the eight
+    assert ts["x"][on].max() > 0.3
+    assert s["rms_pendulum_error_m"] < 0.01
+    assert s["rms_position_error_m"] < 0.02
+
+
+def test_smooth_entry_flies_a_circle_of_1_5_m(runner):
+    from flypend.harness.scenario import load_scenario
+
+    sc = load_scenario("circle_smooth", [("controller.radius", 1.5), ("duration_s", 12.0)])
+    res = runner.run(sc, figures=False)
+    assert res.summary["balanced"], res.summary.get("events")
+    ts = res.timeseries
+    late = ts["t"] > 8.0
+    cx = -1.5
+    rad = np.hypot(ts["x"][late] - cx, ts["y"][late])
+    assert np.all(np.abs(rad - 1.5) < 0.1)
+    assert res.summary["max_pendulum_angle_deg"] < 35.0
