@@ -109,7 +109,11 @@ def fig6(ts: TimeSeries) -> plt.Figure:
     return fig
 
 
-_FIGURES = {"hover": {"fig4": fig4}, "circle": {"fig5": fig5, "fig6": fig6}}
+_FIGURES = {
+    "hover": {"fig4": fig4},
+    "circle": {"fig5": fig5, "fig6": fig6},
+    "trajectory": {"fig4": fig4, "fig6": fig6},  # errors in O over time, paths in O
+}
 
 
 #: The columns each figure plots (besides ``t``); a figure with all of them NaN is empty.
