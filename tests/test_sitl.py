@@ -241,6 +241,19 @@ def test_circle_balances_in_lockstep(procs):
     assert 0.02 < sstats["state"]["pendulum_angle_rad"] < 0.2
 
 
+def test_figure8_balances_in_lockstep_across_processes(procs):
+    sitl, port = procs.sitl("--lockstep", "--scenario", "figure8")
+    ctl = procs.control(port, "--scenario", "figure8", "--duration", "7")
+    assert ctl.finish(timeout=90, sig=None) == 0
+    cstats = stats_of(ctl, "control stats ")
+    sitl.finish(timeout=10)
+    sstats = stats_of(sitl)
+    assert cstats["modes"][-2:] == ["BALANCING", "CIRCLING"] and cstats["balanced"]
+    assert sstats["pendulum_released"] and not sstats["pendulum_dropped"]
+    st = sstats["state"]  # 5 s on the figure-eight: away from the setpoint, still upright
+    assert (st["x"] ** 2 + st["y"] ** 2) ** 0.5 > 0.2 and st["pendulum_angle_rad"] < 0.3
+
+
 def test_lockstep_sitl_serves_a_second_flight_after_a_pause(procs):
     sitl, port = procs.sitl("--lockstep", *HAND)
     first = procs.control(port, "--duration", "2.5", "--disarm-on-exit", *HAND)
