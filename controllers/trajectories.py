@@ -376,7 +376,10 @@ def build_plan(
     plant = plant or PlantModel()
     tuning = tuning or CircleTuning()
     t, jets, eta, center = pendulum_path(cfg, setpoint, plant, radius, p0, omega, duration)
-    nom = flat_map(t, jets, eta, center, plant)
+    try:
+        nom = flat_map(t, jets, eta, center, plant)
+    except ValueError as exc:
+        raise ValueError(f"trajectory {cfg.kind}: {exc}") from None
     n = len(t)
     A = np.empty((n, 12, 12))
     B = np.empty((n, 12, 3))

@@ -107,9 +107,17 @@ def trajectories_experiment(pool: Executor, *, quick: bool = False) -> Table:
             return circle_ok(run(_smooth(1.5, (("controller.trajectory.max_lean_deg", deg),))))
 
         j_lean = threads.submit(bisect, lean_ok, 30.0, 60.0, steps)
+        wide = (("controller.modes.drop_angle", math.radians(48.0)),)
+
+        def lean48_ok(deg: float) -> bool:
+            extra = (("controller.trajectory.max_lean_deg", deg),) + wide
+            return circle_ok(run(_smooth(1.5, extra)))
+
+        j_lean48 = threads.submit(bisect, lean48_ok, 30.0, 60.0, steps)
         big = {r: threads.submit(run, _smooth(r)) for r in (1.0, 2.0, 3.0)}
         res = {k: f.result() for k, f in jobs.items()}
         f8, rs, rp, lean = j_f8.result(), j_rs.result(), j_rp.result(), j_lean.result()
+        lean48 = j_lean48.result()
         big = {r: f.result() for r, f in big.items()}
     cost = step_cost_us()
 
@@ -143,7 +151,8 @@ def trajectories_experiment(pool: Executor, *, quick: bool = False) -> Table:
         "",
         f"- Fastest figure-eight that balances (A = 0.5 m, 2 laps, bisection over the lap "
         f"period): {p_ok:.3g} s per lap, peak speed {speed(p_ok):.3g} m/s"
-        + (f" (the next, {f8[1]:.3g} s, drops)." if f8[1] == f8[1] else "."),
+        + (f" (the next, {f8[1]:.3g} s, drops)." if f8[1] == f8[1] else ".")
+        + _peaks(p_ok, f8[1], plant),
         f"- Largest circle with p0 = -R/2: step switch (the paper's) {_txt(rp)} m, smooth "
         f"entry {_txt(rs)} m. At p0 = -R/2 the lean asin(R / 2L) reaches the controller's "
         f"40 deg drop limit at R = {2 * plant.L * math.sin(math.radians(40)):.3g} m: the "
@@ -167,6 +176,14 @@ def trajectories_experiment(pool: Executor, *, quick: bool = False) -> Table:
             "the pendulum's lean (drop at 40 deg, the FMU's cup at 50 deg), long before "
             "a_max or the 6 rad/s rate limit."
         )
+    lw = lean48[0]
+    if lw == lw:
+        p0, w = circle_p0(1.5, None, None, TrajectoryConfig(max_lean_deg=lw), plant)
+        a0 = circle_nominal(1.5, p0, None, plant).a0
+        t.notes.append(
+            f"- The same with the controller's drop limit at 48 deg (the cup holds to 50): "
+            f"{lw:.3g} deg, {w * 1.5:.3g} m/s, thrust {a0:.3g} m/s^2."
+        )
     t.notes.append(
         f"- Cost per control step (median `step`, own closed loop): paper circle "
         f"{cost['circle']:.3g} us, figure-eight time-varying LQR {cost['figure8']:.3g} us "
@@ -174,7 +191,30 @@ def trajectories_experiment(pool: Executor, *, quick: bool = False) -> Table:
     )
     t.data = {"runs": {f"{k} biases={b}": v for (k, b), v in res.items()}, "cost_us": cost}
     t.data |= {"figure8_period": f8[:2], "smooth_R": rs[:2], "step_R": rp[:2], "lean": lean[:2]}
+    t.data["lean_drop48"] = lean48[:2]
     return t
+
+
+def _peaks(ok: float, bad: float, plant) -> str:
+    """The nominal's peaks at the fastest figure-eight and the first that failed."""
+    from flypend.controllers.trajectories import TrajectoryConfig, build_plan
+
+    out = []
+    for label, period in (("there", ok), ("at the failing", bad)):
+        if period != period:
+            continue
+        try:
+            nom = build_plan(TrajectoryConfig(period_s=period), (0.0, 0.0, 1.0), plant).nominal
+        except ValueError:
+            out.append(f"{label}: no flat nominal")
+            continue
+        st, u = nom.state, nom.inputs
+        lean = np.degrees(np.arcsin(np.hypot(st[:, 9], st[:, 10]) / plant.L)).max()
+        out.append(
+            f"{label} {period:.3g} s: lean {lean:.0f} deg, thrust {u[:, 3].max():.3g} m/s^2, "
+            f"roll rate {np.abs(u[:, 0]).max():.3g} rad/s"
+        )
+    return " Nominal peaks " + "; ".join(out) + " (limits 40 deg, 20 m/s^2, 6 rad/s)."
 
 
 def _txt(result) -> str:

@@ -230,7 +230,7 @@ def runner():
     r.close()
 
 
-def test_figure8_balances_in_the_fmu_with_loss_and_latency(runner):
+def test_figure8_balances_in_the_fmu_with_loss_and_latency(runner, tmp_path):
     """The lemniscate (A = 0.5 m, 5 s laps) through the link with 0.1 % loss both ways
     and 30 ms from command to action, in the FMU co-simulation."""
     from flypend.harness.scenario import load_scenario
@@ -256,6 +256,13 @@ def test_figure8_balances_in_the_fmu_with_loss_and_latency(runner):
     assert ts["x"][on].max() > 0.3
     assert s["rms_pendulum_error_m"] < 0.01
     assert s["rms_position_error_m"] < 0.02
+    from flypend.harness.figures import draw_figures
+    from flypend.harness.figures_trajectories import trajectory_figure
+
+    drawn = draw_figures(ts, "trajectory", tmp_path)
+    assert sorted(p.name for p in drawn) == ["fig4.png", "fig6.png"]
+    png = trajectory_figure(ts, ts, tmp_path / "paths.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_smooth_entry_flies_a_circle_of_1_5_m(runner):
