@@ -8,6 +8,7 @@ setpoint:
   the start) entered smoothly: the rate Omega(t) ramps from 0 with :func:`smoothstep`
   over ``ramp_s`` and the pendulum's lean inward ramps to the equilibrium p0 of (33)
   with it (the lean as ``p0 (Omega/Omega_f)^2``, the family (32)-(33) to first order);
+  with ``exit_after_s`` it slows down the same way to rest on the circle;
 - ``figure8``: a lemniscate of Gerono ``(A sin phi, A/2 sin 2 phi)`` about the setpoint,
   the phase speeding up over ``ramp_s``, ``laps`` laps of ``period_s``, slowing down;
 - ``waypoints``: rest-to-rest segments of ``segment_s`` through the points.
@@ -75,6 +76,9 @@ class TrajectoryConfig:
         waypoints: time per segment [s]. Source: assumed.
     sample_s : float
         Grid of the precomputed nominal and gains [s]. Source: assumed.
+    exit_after_s : float or None
+        circle_smooth: time on the path when it slows down again, the entry in reverse,
+        to rest on the circle [s] (at least ``ramp_s``); None: circle on. Source: assumed.
     """
 
     kind: Kind = "figure8"
@@ -90,6 +94,7 @@ class TrajectoryConfig:
     )
     segment_s: float = 2.5
     sample_s: float = 0.01
+    exit_after_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in ("circle_smooth", "figure8", "waypoints"):
@@ -100,6 +105,11 @@ class TrajectoryConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0 or v == math.inf:
                 raise ValueError(f"trajectory.{name} must be a positive finite number, got {v!r}")
+        e = self.exit_after_s
+        if e is not None and (
+            isinstance(e, bool) or not isinstance(e, (int, float)) or not 0 < e < math.inf
+        ):
+            raise ValueError(f"trajectory.exit_after_s must be a positive number, got {e!r}")
         if self.max_lean_deg >= 90.0:
             raise ValueError(f"trajectory.max_lean_deg must be below 90, got {self.max_lean_deg}")
         if isinstance(self.laps, bool) or not isinstance(self.laps, int) or self.laps < 1:
@@ -267,11 +277,21 @@ def pendulum_path(
         if abs(p0) >= L:
             raise ValueError(f"p0 = {p0:g} m is beyond the pendulum (L = {L:g} m)")
         T = cfg.ramp_s
-        end = max(T + 2.0 * math.pi / w, duration or 0.0)
+        out = cfg.exit_after_s
+        if out is None:
+            end = max(T + 2.0 * math.pi / w, duration or 0.0)
+        elif out < T:
+            raise ValueError(f"trajectory.exit_after_s ({out:g} s) must be at least ramp_s")
+        else:
+            end = out + T
         t = np.arange(0.0, end + 0.5 * h, h)
-        eta = w * _ramp(t, T)
         n = len(t)
-        sig = _scaled_step(t, T)  # Omega / Omega_f
+        if out is None:
+            eta = w * _ramp(t, T)
+            sig = _scaled_step(t, T)  # Omega / Omega_f
+        else:  # and back: slow down along the same family from exit_after_s
+            eta = w * (_ramp(t, T) - _ramp(t - out, T))
+            sig = _scaled_step(t, T) - _scaled_step(t - out, T)
         lean = p0 * jmul(sig, sig)
         rad = _const(radius, n) + lean
         s_, c_ = jsincos(eta)

@@ -123,11 +123,14 @@ def test_tvlqr_at_constant_omega_and_radius_is_the_papers_design():
     assert np.abs(K1[-1] - paper).max() > 1.0
 
 
-@pytest.mark.parametrize("kind", ["circle_smooth", "figure8", "waypoints"])
-def test_nominal_obeys_the_model(kind):
+@pytest.mark.parametrize(
+    "kind, exit_s", [("circle_smooth", None), ("circle_smooth", 4.0), ("figure8", None),
+                     ("waypoints", None)]
+)  # fmt: skip
+def test_nominal_obeys_the_model(kind, exit_s):
     """The flat map's C/W nominal satisfies the varying-rate model (central differences
     of the samples against the right-hand side), ramps included."""
-    cfg = TrajectoryConfig(kind=kind, sample_s=0.002, laps=1, period_s=4.0)
+    cfg = TrajectoryConfig(kind=kind, sample_s=0.002, laps=1, period_s=4.0, exit_after_s=exit_s)
     t, jets, eta, center = pendulum_path(cfg, (0.0, 0.0, 1.0), PLANT, radius=0.5)
     fl = flat_map(t, jets, eta, center, PLANT)
     x = fl.rotating
@@ -143,6 +146,10 @@ def test_nominal_obeys_the_model(kind):
     assert np.abs(dx - f).max() < 2e-4
     # starts at rest, upright above the setpoint
     np.testing.assert_allclose(fl.state[0, [0, 1, 2, 9, 10]], [0.0, 0.0, 1.0, 0.0, 0.0], atol=1e-12)
+    if kind != "circle_smooth" or exit_s is not None:  # ends at rest, upright
+        np.testing.assert_allclose(fl.state[-1, 3:6], 0.0, atol=1e-9)
+        np.testing.assert_allclose(fl.state[-1, 7:13], 0.0, atol=1e-9)
+        assert fl.inputs[-1, 3] == pytest.approx(PLANT.g)
 
 
 def test_flat_map_open_loop_in_the_fmu_reproduces_the_pendulum_path():
