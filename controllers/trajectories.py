@@ -8,7 +8,8 @@ setpoint:
   the start) entered smoothly: the rate Omega(t) ramps from 0 with :func:`smoothstep`
   over ``ramp_s`` and the pendulum's lean inward ramps to the equilibrium p0 of (33)
   with it (the lean as ``p0 (Omega/Omega_f)^2``, the family (32)-(33) to first order);
-  with ``exit_after_s`` it slows down the same way to rest on the circle;
+  with ``exit_after_s`` it slows down the same way to rest on the circle, with
+  ``radius_to`` it moves to a second radius about the same centre;
 - ``figure8``: a lemniscate of Gerono ``(A sin phi, A/2 sin 2 phi)`` about the setpoint,
   the phase speeding up over ``ramp_s``, ``laps`` laps of ``period_s``, slowing down;
 - ``waypoints``: rest-to-rest segments of ``segment_s`` through the points.
@@ -33,8 +34,18 @@ import numpy as np
 import scipy.linalg
 
 from .dynamics import rotating_dynamics
-from .flat import ORDER, FlatNominal, flat_map, jmul, jsincos, jsqrt, smoothstep, step_polynomial
-from .nominal import omega_from_p0, p0_from_omega
+from .flat import (
+    ORDER,
+    FlatNominal,
+    flat_map,
+    jdiv,
+    jmul,
+    jsincos,
+    jsqrt,
+    smoothstep,
+    step_polynomial,
+)
+from .nominal import CircleNominal, circle_nominal, omega_from_p0, p0_from_omega
 from .params import CircleTuning, PlantModel
 
 __all__ = [
@@ -79,6 +90,11 @@ class TrajectoryConfig:
     exit_after_s : float or None
         circle_smooth: time on the path when it slows down again, the entry in reverse,
         to rest on the circle [s] (at least ``ramp_s``); None: circle on. Source: assumed.
+    radius_to : float or None
+        circle_smooth: a second radius [m]; from ``change_after_s`` [s] on the path, R,
+        p0 and Omega move together over ``ramp_s`` to its equilibrium (its p0 by the
+        ``max_lean_deg`` rule), about the same centre, Omega on the family (33) of the
+        current R and p0. Source: assumed.
     """
 
     kind: Kind = "figure8"
@@ -95,6 +111,8 @@ class TrajectoryConfig:
     segment_s: float = 2.5
     sample_s: float = 0.01
     exit_after_s: float | None = None
+    radius_to: float | None = None
+    change_after_s: float = 10.0
 
     def __post_init__(self) -> None:
         if self.kind not in ("circle_smooth", "figure8", "waypoints"):
@@ -110,6 +128,12 @@ class TrajectoryConfig:
             isinstance(e, bool) or not isinstance(e, (int, float)) or not 0 < e < math.inf
         ):
             raise ValueError(f"trajectory.exit_after_s must be a positive number, got {e!r}")
+        for name in ("radius_to", "change_after_s"):
+            v = getattr(self, name)
+            if (v is not None or name == "change_after_s") and (
+                isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < math.inf
+            ):
+                raise ValueError(f"trajectory.{name} must be a positive number [m or s], got {v!r}")
         if self.max_lean_deg >= 90.0:
             raise ValueError(f"trajectory.max_lean_deg must be below 90, got {self.max_lean_deg}")
         if isinstance(self.laps, bool) or not isinstance(self.laps, int) or self.laps < 1:
@@ -284,6 +308,15 @@ def pendulum_path(
             raise ValueError(f"trajectory.exit_after_s ({out:g} s) must be at least ramp_s")
         else:
             end = out + T
+        change = cfg.radius_to is not None
+        if change:
+            if out is not None:
+                raise ValueError("trajectory: radius_to and exit_after_s cannot be combined")
+            tc = cfg.change_after_s
+            if tc < T:
+                raise ValueError(f"trajectory.change_after_s ({tc:g} s) must be at least ramp_s")
+            p2, w2 = circle_p0(cfg.radius_to, None, None, cfg, plant)
+            end = max(tc + T + 2.0 * math.pi / w2, duration or 0.0)
         t = np.arange(0.0, end + 0.5 * h, h)
         n = len(t)
         if out is None:
@@ -293,7 +326,21 @@ def pendulum_path(
             eta = w * (_ramp(t, T) - _ramp(t - out, T))
             sig = _scaled_step(t, T) - _scaled_step(t - out, T)
         lean = p0 * jmul(sig, sig)
-        rad = _const(radius, n) + lean
+        rad = _const(radius, n)
+        if change:  # R and p0 move together, Omega stays on the family (33)
+            sc = _scaled_step(t - tc, T)
+            lean = lean + (p2 - p0) * sc
+            rad = rad + (cfg.radius_to - radius) * sc
+            zeta = jsqrt(_const(L * L, n) - jmul(lean, lean))
+            with np.errstate(divide="ignore", invalid="ignore"):  # Omega = 0 at rest
+                w_eq = jsqrt(jdiv(-plant.g * lean, jmul(zeta, rad + lean)))
+            dw = w_eq - _const(w, n)  # zero with its derivatives before the change
+            dw[:, t <= tc] = 0.0
+            # its integral: trapezoid with the end correction (Euler-Maclaurin, O(h^4))
+            step = np.diff(t)
+            inc = 0.5 * step * (dw[0, 1:] + dw[0, :-1]) - step**2 / 12.0 * np.diff(dw[1])
+            eta = eta + np.vstack([np.concatenate([[0.0], np.cumsum(inc)]), dw[:-1]])
+        rad = rad + lean
         s_, c_ = jsincos(eta)
         cx = sx - radius
         px = _const(cx, n) + jmul(rad, c_)
@@ -347,12 +394,16 @@ class TrajectoryPlan:
     rows : list of tuples
         Per sample: eta, Omega, the 12 C/W nominal states, (mu', nu', a), the 36 gains,
         the body-rate derivatives (3) and the nominal (x, y, z, r, s) in O.
+    final_circle : CircleNominal or None
+        The circle the path ends on (circle_smooth): beyond the samples its body-rate
+        derivatives, which turn with the phase, give the rate lead.
     """
 
     nominal: FlatNominal
     K: np.ndarray
     dt: float
     rows: list[tuple[float, ...]] = field(repr=False)
+    final_circle: CircleNominal | None = None
 
     @property
     def duration(self) -> float:
@@ -377,6 +428,9 @@ class TrajectoryPlan:
                 x, y, r, s_ = out[56] - cx, out[57] - cy, out[59], out[60]
                 out[56], out[57] = cx + c * x - s * y, cy + s * x + c * y
                 out[59], out[60] = c * r - s * s_, s * r + c * s_
+                fc = self.final_circle
+                if fc is not None:
+                    out[53:56] = fc.body_rate_derivatives(out[0] / out[1])
             return out
         w = x - i
         return [a + w * (b - a) for a, b in zip(rows[i], rows[i + 1], strict=True)]
@@ -426,4 +480,8 @@ def build_plan(
         )
         for i in range(n)
     ]
-    return TrajectoryPlan(nominal=nom, K=K, dt=float(t[1] - t[0]), rows=rows)
+    final = None
+    if cfg.kind == "circle_smooth" and cfg.exit_after_s is None:
+        end = nom.rotating[-1]
+        final = circle_nominal(float(end[0]), float(end[3]), None, plant)
+    return TrajectoryPlan(nominal=nom, K=K, dt=float(t[1] - t[0]), rows=rows, final_circle=final)

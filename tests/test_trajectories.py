@@ -18,6 +18,7 @@ from flypend.controllers.params import CircleTuning, PlantModel
 from flypend.controllers.trajectories import (
     TrajectoryConfig,
     build_plan,
+    circle_p0,
     linearise,
     pendulum_path,
     rotating_dynamics_tv,
@@ -124,13 +125,14 @@ def test_tvlqr_at_constant_omega_and_radius_is_the_papers_design():
 
 
 @pytest.mark.parametrize(
-    "kind, exit_s", [("circle_smooth", None), ("circle_smooth", 4.0), ("figure8", None),
-                     ("waypoints", None)]
+    "kind, extra", [("circle_smooth", {}), ("circle_smooth", {"exit_after_s": 4.0}),
+                    ("circle_smooth", {"radius_to": 1.0, "change_after_s": 4.0}),
+                    ("figure8", {}), ("waypoints", {})]
 )  # fmt: skip
-def test_nominal_obeys_the_model(kind, exit_s):
+def test_nominal_obeys_the_model(kind, extra):
     """The flat map's C/W nominal satisfies the varying-rate model (central differences
     of the samples against the right-hand side), ramps included."""
-    cfg = TrajectoryConfig(kind=kind, sample_s=0.002, laps=1, period_s=4.0, exit_after_s=exit_s)
+    cfg = TrajectoryConfig(kind=kind, sample_s=0.002, laps=1, period_s=4.0, **extra)
     t, jets, eta, center = pendulum_path(cfg, (0.0, 0.0, 1.0), PLANT, radius=0.5)
     fl = flat_map(t, jets, eta, center, PLANT)
     x = fl.rotating
@@ -146,7 +148,10 @@ def test_nominal_obeys_the_model(kind, exit_s):
     assert np.abs(dx - f).max() < 2e-4
     # starts at rest, upright above the setpoint
     np.testing.assert_allclose(fl.state[0, [0, 1, 2, 9, 10]], [0.0, 0.0, 1.0, 0.0, 0.0], atol=1e-12)
-    if kind != "circle_smooth" or exit_s is not None:  # ends at rest, upright
+    if "radius_to" in extra:  # ends on the new circle's equilibrium (32)-(33)
+        new = circle_nominal(1.0, circle_p0(1.0, None, None, cfg, PLANT)[0], None, PLANT)
+        np.testing.assert_allclose(fl.rotating[-1], new.rotating_state(0.0), atol=1e-9)
+    if kind != "circle_smooth" or "exit_after_s" in extra:  # ends at rest, upright
         np.testing.assert_allclose(fl.state[-1, 3:6], 0.0, atol=1e-9)
         np.testing.assert_allclose(fl.state[-1, 7:13], 0.0, atol=1e-9)
         assert fl.inputs[-1, 3] == pytest.approx(PLANT.g)
@@ -208,6 +213,10 @@ def test_plan_holds_the_circle_beyond_its_samples():
     assert b[0] - a[0] == pytest.approx(plan.nominal.omega[-1] * 0.4)
     np.testing.assert_allclose(b[2:53], a[2:53])  # constant in C
     np.testing.assert_allclose(np.array(b[17:53]).reshape(3, 12), paper, atol=1e-5)
+    # the rate lead turns with the phase: the final circle's, not the last sample's
+    fc = circle_nominal(0.3, -0.15, None, PLANT)
+    np.testing.assert_allclose(b[53:56], fc.body_rate_derivatives(b[0] / b[1]), atol=1e-12)
+    np.testing.assert_allclose(a[53:56], fc.body_rate_derivatives(a[0] / a[1]), atol=1e-6)
     # the nominal in O turns on: (x, y) stays on the circle about the centre
     cx = plan.nominal.center[0]
     assert math.hypot(b[56] - cx, b[57]) == pytest.approx(0.3, abs=1e-9)
