@@ -85,6 +85,17 @@ def trajectories_experiment(pool: Executor, *, quick: bool = False) -> Table:
         "waypoints": Case("waypoints"),
         "circle_smooth (R = 0.1 m)": _smooth(0.1),
         "circle_smooth (R = 1.5 m, lean 30 deg)": _smooth(1.5),
+        "circle_smooth R = 0.5 -> 1.5 m (change at 8 s)": _smooth(
+            0.5,
+            (
+                ("controller.trajectory.radius_to", 1.5),
+                ("controller.trajectory.change_after_s", 8.0),
+            ),
+            laps_s=14.0,
+        ),
+        "circle_smooth R = 1 m and back to rest (exit at 8 s)": _smooth(
+            1.0, (("controller.trajectory.exit_after_s", 8.0),)
+        ),
     }
     with ThreadPoolExecutor(8) as threads:
         jobs = {
