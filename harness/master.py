@@ -36,16 +36,12 @@ from flypend.harness import results
 from flypend.harness.ground import GroundNode
 from flypend.harness.plant import FmuPlant
 from flypend.harness.scenario import Scenario
-from flypend.harness.sensors import adjacent
-from flypend.harness.vehicle import VehicleMode, VehicleNode
+from flypend.harness.vehicle import VehicleMode
+from flypend.harness.vehicle_side import VehicleSide
 from flypend.harness.wiring import (
     GROUND_COMPONENT,
     GROUND_SYSTEM,
-    MOCAP_COMPONENT,
     MOCAP_SYSTEM,
-    mocap_sampler,
-    plant_values,
-    scenario_channels,
 )
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.radio import channel_record
@@ -182,180 +178,82 @@ class Runner:
 
 
 class _Simulation:
-    """One run: builds the nodes and channels for a scenario and steps the events."""
+    """One run: the vehicle side (:class:`VehicleSide`) and the ground node on one
+    virtual clock; the ground is the vehicle side's peer and ticks at the
+    controller's command rate."""
 
     def __init__(self, plant: FmuPlant, sc: Scenario) -> None:
         self.plant = plant
         self.sc = sc
-        params, starts = plant_values(sc)
-        self.g = float(params.get("g", spec.default("g")))
-        self.L = float(params.get("L", spec.default("L")))
-        a_max = float(params.get("a_max", spec.default("a_max")))
-        hand = sc.hand
-        plant.reset(params, starts)
-        plant.set_held(True)
-        self.held = True
-
-        scale = ThrustScale(a_max)
-        self.uplink, self.downlink, self.mocap_ch, noise_seed = scenario_channels(sc)
-        self.vehicle = VehicleNode(
-            LinkEnd.vehicle(thrust_scale=ThrustScale(a_max * sc.vehicle.thrust_gain)),
-            hover_thrust=self.g,
-            failsafe_timeout_s=sc.vehicle.failsafe_timeout_s,
-            level_gain_per_s=sc.vehicle.level_gain_per_s,
-            armed=True,
-            offboard=sc.vehicle.start_offboard,
-        )
         self.controller = PendulumController(sc.controller)
+        self.tick_rate = sc.controller.timing.command_rate
+        side = VehicleSide(plant, sc, tick_rate=self.tick_rate)
+        self.side = side
+        self.L = side.constants.L
+        self.vehicle = side.vehicle
         self.ground = GroundNode(
             self.controller,
-            LinkEnd.ground(thrust_scale=scale),
+            LinkEnd.ground(thrust_scale=ThrustScale(side.constants.a_max)),
             LinkEnd.mocap(
                 system_id=GROUND_SYSTEM, component_id=GROUND_COMPONENT, peer_system=MOCAP_SYSTEM
             ),
             request_offboard=not sc.vehicle.start_offboard,
         )
-        self.mocap_end = LinkEnd.mocap(
-            system_id=MOCAP_SYSTEM, component_id=MOCAP_COMPONENT, peer_system=GROUND_SYSTEM
-        )
-        self.mocap_rate = sc.mocap.rate_hz
-        self.ctrl_rate = sc.controller.timing.command_rate
-        n_mocap = int(math.ceil(sc.duration_s * self.mocap_rate)) + 2
-        idx = {name: i for i, name in enumerate(plant.output_names)}
-        self.sampler = mocap_sampler(sc, idx, noise_seed, n_mocap)
-        self._ipos = adjacent(idx, ("x", "y", "z"))
-        self._ivel = adjacent(idx, ("vx", "vy", "vz"))
-        self._iq = adjacent(idx, ("qw", "qx", "qy", "qz"))
-        self._iomega = adjacent(idx, ("omega_x", "omega_y", "omega_z"))
-        self._ir = adjacent(idx, ("r", "s"))
-        n_rows = int(math.ceil(sc.duration_s * self.ctrl_rate)) + 3
+        self._ipos, self._ir = side._ipos, side._ir
+        n_rows = int(math.ceil(sc.duration_s * self.tick_rate)) + 3
         self.ts = results.TimeSeries.empty(TIMESERIES_COLUMNS, n_rows)
-        self.inputs = (0.0, 0.0, 0.0, self.g)
-        self.dropped_at: float | None = None
-        self.on_vehicle = hand.place_at_s <= 0.0
-        self.released_at: float | None = None
-        self._engaged_at: float | None = None
         self._mode = self.controller.mode
         self._mode_events: list[tuple[float, str]] = []
+
+    # --- the peer of the vehicle side: the ground node -------------------------------
+
+    def radio(self, t: float, data: bytes) -> None:
+        self.ground.receive_radio(t, data)
+
+    def mocap(self, t: float, data: bytes) -> None:
+        self.ground.receive_mocap(t, data)
+
+    def tick(self, t: float) -> None:
+        side = self.side
+        for frame in self.ground.tick(t):
+            side.send_uplink(t, frame)
+        mode = self.controller.mode
+        if mode is not self._mode:
+            self._mode_events.append((t, f"controller: {self._mode.name} -> {mode.name}"))
+            self._mode = mode
+        side.at_command(t, mode.balancing)
+        self._log(t, side.out)
+
+    def heartbeat(self, t: float) -> None:
+        self.side.send_uplink(t, self.ground.heartbeat())
 
     # --- the event loop --------------------------------------------------------------
 
     def run(self, progress: bool) -> results.TimeSeries:
-        plant, sc = self.plant, self.sc
-        up, down, mo = self.uplink, self.downlink, self.mocap_ch
-        vehicle, ground, mend = self.vehicle, self.ground, self.mocap_end
-        t_end = sc.duration_s
-        r_mocap, r_ctrl = self.mocap_rate, self.ctrl_rate
-        r_tel, r_hb = sc.vehicle.telemetry_rate_hz, sc.vehicle.heartbeat_rate_hz
-        k_mocap = k_ctrl = k_tel = k_hb = 0
-        t_mocap = t_ctrl = t_tel = t_hb = 0.0
-        t_place = sc.hand.place_at_s
-        release_delay = sc.hand.release_delay_s
-        iq = self._iq
-        plant.set_command(*self.inputs)
-        bar = _progress(progress, t_end, sc.name)
+        side, t_end = self.side, self.sc.duration_s
+        bar = _progress(progress, t_end, self.sc.name)
         next_bar = 1.0
         steps = 0
-        out = plant.read()
+        plant = self.plant
         while True:
-            t = min(t_mocap, t_ctrl, t_tel, t_hb, t_end)
-            a_up, a_down, a_mo = up.next_arrival(), down.next_arrival(), mo.next_arrival()
-            if a_up < t:
-                t = a_up
-            if a_down < t:
-                t = a_down
-            if a_mo < t:
-                t = a_mo
+            t = min(side.next_time(), t_end)
             if t > plant.time:
                 steps += 1
-                if not plant.step_to(t):
-                    self.dropped_at = plant.time
-                    self._log(plant.time, plant.read())
+                if not side.step_plant(t):
+                    self._log(plant.time, side.out)
                     break
-                out = plant.read()
             if t >= t_end:
-                self._log(t, out)
+                self._log(t, side.out)
                 break
             if bar is not None and t >= next_bar:
                 bar.update(int(t) - bar.n)
                 next_bar = math.floor(t) + 1.0
-
-            if a_up <= t:
-                for ta, data in up.pop_due(t):
-                    vehicle.receive(ta, data)
-                if vehicle.outbox:
-                    for frame in vehicle.outbox:
-                        down.send(t, frame)
-                    vehicle.outbox.clear()
-                    a_down = down.next_arrival()
-                self._actuate(t, out[iq : iq + 4].tolist())
-            if a_down <= t:  # (re-read above if the vehicle sent)
-                for ta, data in down.pop_due(t):
-                    ground.receive_radio(ta, data)
-            if a_mo <= t:
-                for ta, data in mo.pop_due(t):
-                    ground.receive_mocap(ta, data)
-
-            if t == t_mocap:
-                if not self.on_vehicle and t >= t_place:
-                    self.on_vehicle = True
-                pos, quat, marker = self.sampler.sample(out)
-                usec = int(round(t * 1e6))
-                mo.send(  # one datagram per capture, as the SITL's mocap feed
-                    t,
-                    mend.pack_mocap(usec, pos, quat)
-                    + mend.pack_marker(usec, marker, 255 if self.on_vehicle else 0),
-                    2,
-                )
-                self._actuate(t, out[iq : iq + 4].tolist())
-                k_mocap += 1
-                t_mocap = k_mocap / r_mocap
-            if t == t_ctrl:
-                for frame in ground.tick(t):
-                    up.send(t, frame)
-                mode = self.controller.mode
-                if mode is not self._mode:
-                    self._mode_events.append((t, f"controller: {self._mode.name} -> {mode.name}"))
-                    self._mode = mode
-                if self.held and self.on_vehicle and self.controller.mode.balancing:
-                    if self._engaged_at is None:
-                        self._engaged_at = t
-                    if t - self._engaged_at >= release_delay:
-                        plant.set_held(False)
-                        self.held = False
-                        self.released_at = t
-                self._log(t, out)
-                k_ctrl += 1
-                t_ctrl = k_ctrl / r_ctrl
-            if t == t_tel:
-                v = out.tolist()
-                ip, iv, iw = self._ipos, self._ivel, self._iomega
-                for frame in vehicle.telemetry(
-                    t,
-                    tuple(v[iq : iq + 4]),
-                    tuple(v[iw : iw + 3]),
-                    tuple(v[ip : ip + 3]),
-                    tuple(v[iv : iv + 3]),
-                ):
-                    down.send(t, frame)
-                k_tel += 1
-                t_tel = k_tel / r_tel
-            if t == t_hb:
-                down.send(t, vehicle.heartbeat())
-                up.send(t, ground.heartbeat())
-                k_hb += 1
-                t_hb = k_hb / r_hb
+            side.events_at(t, self)
         if bar is not None:
             bar.update(bar.total - bar.n)
             bar.close()
         self.plant_steps = steps
         return self.ts
-
-    def _actuate(self, t: float, quat: list[float]) -> None:
-        inputs = self.vehicle.control(t, quat)
-        if inputs != self.inputs:
-            self.inputs = inputs
-            self.plant.set_command(*inputs)
 
     # --- logging -----------------------------------------------------------------------
 
@@ -372,15 +270,16 @@ class _Simulation:
         circling = mode is Mode.CIRCLING
         nx, ny, nz, nr, ns, eta = self.controller.nominal_at(t)
         ex, ey, ez = x - nx, y - ny, z - nz
-        er, es = (r - nr, s - ns) if self.on_vehicle else (math.nan, math.nan)
+        side = self.side
+        er, es = (r - nr, s - ns) if side.on_vehicle else (math.nan, math.nan)
         ce, se = math.cos(eta), math.sin(eta)
         vmode = self.vehicle.mode
         v.insert(0, t)
         v += (
-            self.dropped_at is not None or self.plant.dropped,
+            side.dropped_at is not None or self.plant.dropped,
             math.sqrt(max(self.L * self.L - r * r - s * s, 0.0)),
-            self.on_vehicle,
-            self.held,
+            side.on_vehicle,
+            side.held,
             int(mode),
             mode.balancing,
             circling,
@@ -394,24 +293,19 @@ class _Simulation:
         )  # fmt: skip
         v += est
         v += self.ground.last_command
-        v += self.inputs
+        v += side.inputs
         self.ts.row()[:] = v
 
     # --- results -----------------------------------------------------------------------
 
     def events(self) -> list[tuple[float, str]]:
-        ev = [(t, f"vehicle: {m}") for t, m in self.vehicle.events]
-        ev += [(t, f"ground: {m}") for t, m in self.ground.events]
+        ev = self.side.events + [(t, f"ground: {m}") for t, m in self.ground.events]
         ev += self._mode_events
         ev += [(t, f"controller: {m}") for t, m in self.controller.events]
-        if self.released_at is not None:
-            ev.append((self.released_at, "hand: released the pendulum"))
-        if self.dropped_at is not None:
-            ev.append((self.dropped_at, "plant: pendulum dropped"))
         return sorted(ev)
 
     def summary(self, ts: results.TimeSeries, wall_s: float, setup_s: float) -> dict[str, Any]:
-        sc = self.sc
+        sc, side = self.sc, self.side
         sim_time = float(ts["t"][-1]) if ts.n else 0.0
         metrics = results.summary_metrics(ts)
         vehicle_rx = self.vehicle.link.stats
@@ -427,14 +321,14 @@ class _Simulation:
             "real_time_factor": sim_time / wall_s if wall_s > 0 else math.inf,
             "plant_steps": self.plant_steps,
             **metrics,
-            "released_at_s": self.released_at,
-            "failsafe": any("FAILSAFE" in m for _, m in self.vehicle.events),
+            "released_at_s": side.released_at,
+            "failsafe": any(m.startswith("vehicle:") and "FAILSAFE" in m for _, m in side.events),
             "link": {
                 name: channel_record(ch.stats, rx) | {"in_flight": ch.in_flight()}
                 for name, ch, rx in (
-                    ("uplink", self.uplink, vehicle_rx),
-                    ("downlink", self.downlink, ground_rx),
-                    ("mocap", self.mocap_ch, mocap_rx),
+                    ("uplink", side.uplink, vehicle_rx),
+                    ("downlink", side.downlink, ground_rx),
+                    ("mocap", side.mocap_ch, mocap_rx),
                 )
             },
             "events": [{"t": t, "event": m} for t, m in self.events()],

@@ -2,8 +2,8 @@
 
 Two layers, like the co-simulation:
 
-- :class:`SitlVehicle` is clock-agnostic. It owns the FMU, the SAME
-  :class:`flypend.harness.vehicle.VehicleNode` the co-simulation runs, the motion
+- :class:`SitlVehicle` is clock-agnostic: the SAME vehicle side the co-simulation
+  runs (:class:`flypend.harness.vehicle_side.VehicleSide`: plant, vehicle node, motion
   capture (:class:`flypend.harness.sensors.MocapSampler`, sent from its own
   component id 197, pose and marker of one capture in one datagram) and the
   emulated links: one :class:`flypend.link.radio.VirtualChannel` per direction, the
@@ -82,23 +82,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TextIO
 
-import numpy as np
-
-from flypend.fmu import spec
 from flypend.harness.plant import FmuPlant
 from flypend.harness.scenario import Scenario
-from flypend.harness.vehicle import VehicleMode, VehicleNode
+from flypend.harness.vehicle_side import VehicleSide
 from flypend.harness.wiring import (
-    GROUND_SYSTEM,
     MOCAP_COMPONENT,
-    MOCAP_SYSTEM,
-    mocap_sampler,
-    plant_values,
-    scenario_channels,
     signing_config,
 )
 from flypend.link import dialect as _dialect
-from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.codec import ThrustScale
 from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, Offer, PeerGate
 from flypend.link.radio import channel_record
 from flypend.link.transport import UdpTransport
@@ -162,7 +154,8 @@ class SitlOptions:
 
 
 class SitlVehicle:
-    """The simulated vehicle, clock-agnostic: plant, vehicle node, mocap and links.
+    """The simulated vehicle, clock-agnostic: a :class:`VehicleSide` on a stand,
+    whose downlink and mocap arrivals queue for the sockets.
 
     Call :meth:`advance_to` with non-decreasing times and :meth:`receive` with the
     bytes that arrived at the current time; read :attr:`radio_out`,
@@ -184,229 +177,107 @@ class SitlVehicle:
         self.plant = plant
         self.sc = sc
         self.options = options
-        params, self._starts = plant_values(sc)
-        params["terminate_on_drop"] = False
-        self._params = params
-        self.g = float(params.get("g", spec.default("g")))
-        self.L = float(params.get("L", spec.default("L")))
-        a_max = float(params.get("a_max", spec.default("a_max")))
-        self.thrust_scale = ThrustScale(a_max)
-        self.uplink, self.downlink, self.mocap_ch, noise_seed = scenario_channels(sc)
         key = options.signing_key
-        self.vehicle = VehicleNode(
-            LinkEnd.vehicle(thrust_scale=self.thrust_scale, signing=signing_config(key, 0)),
-            hover_thrust=self.g,
-            failsafe_timeout_s=sc.vehicle.failsafe_timeout_s,
-            level_gain_per_s=sc.vehicle.level_gain_per_s,
-            land_after_s=options.land_after_s,
-            armed=False,
-            offboard=False,
-        )
-        self.mocap_end = LinkEnd.mocap(
-            system_id=MOCAP_SYSTEM,
-            component_id=MOCAP_COMPONENT,
-            peer_system=GROUND_SYSTEM,
-            signing=signing_config(key, 1),
-        )
-        self.idx = {name: i for i, name in enumerate(plant.output_names)}
-        self._noise_seeds = np.random.SeedSequence(noise_seed)
-        self.sampler = mocap_sampler(
-            sc, self.idx, self._noise_seeds.spawn(1)[0], options.mocap_capacity
-        )
-        self._samples_left = options.mocap_capacity
-        self.period = 1.0 / sc.controller.timing.command_rate
         hold = options.hand_hold_s
         if hold is None:
             hold = sc.controller.modes.engage_hold_time + sc.hand.release_delay_s + 0.1
         self.hand_hold_s = float(hold)
         self.hb_flags = MAV_MODE_FLAG_HIL_ENABLED if options.lockstep else 0
-        self._rates = (sc.mocap.rate_hz, sc.vehicle.telemetry_rate_hz, sc.vehicle.heartbeat_rate_hz)
-        self._k = [0, 0, 0]
-        self._t_ev = [0.0, 0.0, 0.0]
-        self.t = 0.0
         self.radio_out: list[bytes] = []
         self.mocap_out: list[bytes] = []
-        self.events: list[tuple[float, str]] = []
-        self.flights = 0
-        self.max_angle_after_release_rad = 0.0
-        self.dropped = False
-        self.released = False
-        self._mode = self.vehicle.mode
-        self._inputs = (0.0, 0.0, 0.0, 0.0)
-        self._to_stand()
+        self.side = side = VehicleSide(
+            plant,
+            sc,
+            stand=True,
+            hand_hold_s=self.hand_hold_s,
+            land_after_s=options.land_after_s,
+            terminate_on_drop=False,
+            mocap_capacity=options.mocap_capacity,
+            hb_flags=self.hb_flags,
+            signing=(signing_config(key, 0), signing_config(key, 1)),
+        )
+        self.vehicle, self.mocap_end, self.idx = side.vehicle, side.mocap_end, side.idx
+        self.uplink, self.downlink, self.mocap_ch = side.uplink, side.downlink, side.mocap_ch
+        self.g, self.L = side.constants.g, side.constants.L
+        self.thrust_scale = ThrustScale(side.constants.a_max)
+        self.period = 1.0 / sc.controller.timing.command_rate
+        self.t = 0.0
 
-    # --- the stand, the hand and the pendulum ----------------------------------------
+    # --- the peer of the vehicle side: queues for the sockets ------------------------
 
-    def _to_stand(self) -> None:
-        self.plant.reset(self._params, self._starts)
-        self.plant.set_held(True)
-        self.flying = False
-        self._plant_t0 = self.t
-        self._hand = "off"
-        self._t_place = self._t_release = math.inf
-        self.on_vehicle = False
-        self._inputs = (math.nan,) * 4
+    def radio(self, t: float, data: bytes) -> None:
+        self.radio_out.append(data)
 
-    def _event(self, t: float, text: str) -> None:
-        self.events.append((t, text))
+    def mocap(self, t: float, data: bytes) -> None:
+        self.mocap_out.append(data)
 
-    def _watch_mode(self, t: float) -> None:
-        node_events = self.vehicle.events
-        if node_events:
-            self.events += [(te, f"vehicle: {text}") for te, text in node_events]
-            node_events.clear()
-        mode = self.vehicle.mode
-        if mode is self._mode:
-            return
-        prev, self._mode = self._mode, mode
-        if prev is VehicleMode.DISARMED:
-            self.flights += 1
-            self.flying = True
-            self._plant_t0 = t
-            self.dropped = False
-            self.released = False
-            self.max_angle_after_release_rad = 0.0
-            self._event(t, f"flight {self.flights}: released from the stand")
-        elif mode is VehicleMode.DISARMED:
-            self._to_stand()
-            self._event(t, "back on the stand")
-        if mode is VehicleMode.OFFBOARD and self._hand == "off":
-            self._hand = "waiting"
-            self._t_place = t + self.sc.hand.place_at_s
+    def tick(self, t: float) -> None:
+        pass  # the ground ticks in its own process
 
-    def _hand_step(self, t: float) -> None:
-        if self._hand == "waiting" and t >= self._t_place:
-            if self.vehicle.mode is VehicleMode.OFFBOARD:
-                self._hand = "holding"
-                self.on_vehicle = True
-                self._t_release = t + self.hand_hold_s
-                self._event(t, "hand: placed the pendulum")
-        elif self._hand == "holding" and t >= self._t_release:
-            self._hand = "released"
-            self.plant.set_held(False)
-            self.released = True
-            self._event(t, "hand: released the pendulum")
+    def heartbeat(self, t: float) -> None:
+        pass
+
+    # --- the vehicle side's state ------------------------------------------------------
+
+    @property
+    def events(self) -> list[tuple[float, str]]:
+        """Events since the server last cleared this list: ``(t [s], text)``."""
+        return self.side.events
+
+    @property
+    def flying(self) -> bool:
+        return self.side.flying
+
+    @property
+    def flights(self) -> int:
+        return self.side.flights
+
+    @property
+    def on_vehicle(self) -> bool:
+        return self.side.on_vehicle
+
+    @property
+    def dropped(self) -> bool:
+        return self.side.dropped
+
+    @property
+    def released(self) -> bool:
+        return self.side.released_at is not None
+
+    @property
+    def max_angle_after_release_rad(self) -> float:
+        return self.side.max_angle_after_release_rad
+
+    @property
+    def sampler(self):  # noqa: ANN201
+        return self.side.sampler
 
     # --- the event loop --------------------------------------------------------------
 
     def next_event_time(self) -> float:
         """Time [s] of the next periodic event or link arrival."""
-        return min(
-            min(self._t_ev),
-            self.uplink.next_arrival(),
-            self.downlink.next_arrival(),
-            self.mocap_ch.next_arrival(),
-        )
+        return self.side.next_time()
 
     def receive(self, data: bytes) -> None:
         """Bytes from the ground arrived at the current time: into the emulated uplink."""
-        self.uplink.send(self.t, data)
+        self.side.send_uplink(self.t, data)
 
     def receive_direct(self, data: bytes) -> None:
         """Bytes handed to the vehicle node now, past the emulated uplink (lockstep)."""
-        self._deliver(self.t, [(self.t, data)])
-
-    def _deliver(self, t: float, arrivals: list[tuple[float, bytes]]) -> None:
-        vehicle = self.vehicle
-        for ta, data in arrivals:
-            vehicle.receive(ta, data)
-        if vehicle.outbox:
-            for frame in vehicle.outbox:
-                self.downlink.send(t, frame)
-            vehicle.outbox.clear()
-        self._watch_mode(t)
-        self._actuate(t, self.plant.read())
+        self.side.deliver(self.t, [(self.t, data)])
 
     def advance_to(self, t_until: float) -> None:
         """Run every event with time <= ``t_until`` [s], in time order."""
+        side = self.side
         while True:
-            t = self.next_event_time()
+            t = side.next_time()
             if t > t_until:
                 break
-            self._step_plant(t)
+            side.step_plant(t)
             self.t = t
-            self._events_at(t)
+            side.events_at(t, self)
         if t_until > self.t:
             self.t = t_until  # the plant catches up at the next event
-
-    def _step_plant(self, t: float) -> None:
-        if self.flying:
-            tp = t - self._plant_t0
-            if tp > self.plant.time:
-                self.plant.step_to(tp)
-
-    def _actuate(self, t: float, out: np.ndarray) -> None:
-        idx = self.idx
-        quat = (out[idx["qw"]], out[idx["qx"]], out[idx["qy"]], out[idx["qz"]])
-        inputs = self.vehicle.control(t, quat)
-        self._watch_mode(t)
-        if inputs != self._inputs:
-            self._inputs = inputs
-            self.plant.set_command(*inputs)
-
-    def _events_at(self, t: float) -> None:
-        vehicle, up = self.vehicle, self.uplink
-        if up.next_arrival() <= t:
-            self._deliver(t, up.pop_due(t))
-        if self.downlink.next_arrival() <= t:
-            self.radio_out += [d for _, d in self.downlink.pop_due(t)]
-        if self.mocap_ch.next_arrival() <= t:
-            self.mocap_out += [d for _, d in self.mocap_ch.pop_due(t)]
-        ev, k, rates = self._t_ev, self._k, self._rates
-        if t == ev[0]:
-            self._mocap_sample(t)
-            k[0] += 1
-            ev[0] = k[0] / rates[0]
-        if t == ev[1]:
-            out = self.plant.read()
-            i = self.idx
-            quat = (out[i["qw"]], out[i["qx"]], out[i["qy"]], out[i["qz"]])
-            omega = (out[i["omega_x"]], out[i["omega_y"]], out[i["omega_z"]])
-            pos = (out[i["x"]], out[i["y"]], out[i["z"]])
-            vel = (out[i["vx"]], out[i["vy"]], out[i["vz"]])
-            for frame in vehicle.telemetry(t, quat, omega, pos, vel):
-                self.downlink.send(t, frame)
-            k[1] += 1
-            ev[1] = k[1] / rates[1]
-        if t == ev[2]:
-            self.downlink.send(t, vehicle.heartbeat(self.hb_flags))
-            k[2] += 1
-            ev[2] = k[2] / rates[2]
-
-    def _mocap_sample(self, t: float) -> None:
-        self._hand_step(t)
-        out = self.plant.read()
-        i = self.idx
-        if self.flying:
-            if out[i["z"]] <= 0.0:
-                self.vehicle.disarm(t, "touched the ground")
-                self._watch_mode(t)
-                out = self.plant.read()
-            elif self.on_vehicle and not self.dropped:
-                if self.plant.dropped:
-                    self.dropped = True
-                    self._event(t, "pendulum dropped")
-                elif self.released:
-                    r, s = out[i["r"]], out[i["s"]]
-                    ang = math.asin(min(1.0, math.hypot(r, s) / self.L))
-                    if ang > self.max_angle_after_release_rad:
-                        self.max_angle_after_release_rad = ang
-        if self._samples_left == 0:
-            self.sampler.reset(self._noise_seeds.spawn(1)[0])
-            self._samples_left = self.options.mocap_capacity
-        self._samples_left -= 1
-        pos, quat, marker = self.sampler.sample(out)
-        usec = int(round(t * 1e6))
-        m = self.mocap_end
-        visible = self.on_vehicle and not self.dropped
-        # one datagram per capture, as a mocap system sends a frame: the controller
-        # never sees the pose without its marker
-        self.mocap_ch.send(
-            t,
-            m.pack_mocap(usec, pos, quat) + m.pack_marker(usec, marker, 255 if visible else 0),
-            2,  # frames, for the channel's counters
-        )
-        self._actuate(t, out)
 
     # --- lockstep and signing ------------------------------------------------------------
 

@@ -1,0 +1,441 @@
+"""The vehicle side of a flight, once, for every clock: plant, vehicle node, motion
+capture, hand, telemetry, drop and failsafe, and their event order.
+
+:class:`VehicleSide` owns the FMU plant, the :class:`~flypend.harness.vehicle.VehicleNode`,
+the motion-capture sampler and its link end, the three seeded emulated channels
+(:func:`~flypend.harness.wiring.scenario_channels`) and the hand. It never reads a
+clock: a driver asks for :meth:`VehicleSide.next_time`, advances the plant with
+:meth:`VehicleSide.step_plant` and runs :meth:`VehicleSide.events_at`. What leaves
+the vehicle side (downlink and mocap arrivals) goes to the driver's :class:`Peer`:
+
+- co-simulation (:mod:`~flypend.harness.master`): the peer is the ground node on the
+  same virtual clock, and it also ticks (the controller's command rate);
+- SITL (:mod:`~flypend.harness.sitl`): the peer queues the bytes for the UDP sockets;
+  the clock is the wall clock or the lockstep barrier.
+
+Event order at one time ``t`` (each periodic event at ``k / rate``, never
+accumulated): uplink arrivals into the vehicle node (its answers onto the
+downlink, then the actuator update); downlink arrivals to the peer; mocap arrivals
+to the peer; a motion capture (hand, ground contact, drop, sample, actuator
+update); the peer's tick; telemetry; heartbeats.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from flypend.fmu import spec
+from flypend.harness.plant import FmuPlant
+from flypend.harness.scenario import Scenario
+from flypend.harness.sensors import adjacent
+from flypend.harness.vehicle import VehicleMode, VehicleNode
+from flypend.harness.wiring import (
+    GROUND_SYSTEM,
+    MOCAP_COMPONENT,
+    MOCAP_SYSTEM,
+    mocap_sampler,
+    plant_values,
+    scenario_channels,
+)
+from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.signing import SigningConfig
+
+__all__ = ["Hand", "Peer", "PlantConstants", "VehicleSide"]
+
+
+@dataclass(frozen=True)
+class PlantConstants:
+    """The plant values the vehicle and ground sides need, read once from the
+    scenario's FMU parameters (defaults: the FMU's, :mod:`flypend.fmu.spec`).
+
+    Attributes
+    ----------
+    g : float
+        Gravity [m/s^2] (the hover thrust per unit mass).
+    L : float
+        Pendulum length to the marker's centre of mass [m].
+    a_max : float
+        The largest mass-normalised collective thrust [m/s^2].
+    """
+
+    g: float
+    L: float
+    a_max: float
+
+    @classmethod
+    def of(cls, params: dict[str, Any]) -> PlantConstants:
+        return cls(*(float(params.get(k, spec.default(k))) for k in ("g", "L", "a_max")))
+
+
+class Peer(Protocol):
+    """What is on the other side of the emulated channels, on the same clock."""
+
+    def radio(self, t: float, data: bytes) -> None:
+        """A downlink datagram arrived at ``t`` [s]."""
+
+    def mocap(self, t: float, data: bytes) -> None:
+        """A motion-capture datagram arrived at ``t`` [s]."""
+
+    def tick(self, t: float) -> None:
+        """The peer's periodic step at ``t`` [s] (after the capture at ``t``), at the
+        vehicle side's ``tick_rate``."""
+
+    def heartbeat(self, t: float) -> None:
+        """The vehicle's heartbeat went out at ``t`` [s]."""
+
+
+class Hand:
+    """The hand that places the pendulum on the vehicle, holds it and lets go.
+
+    ``place_at_s`` counts from when the hand is armed (:meth:`arm`). It lets go
+    ``hold_s`` after placing it, or, with ``hold_s`` None, ``release_delay_s``
+    after the ground's controller first reports balancing (:meth:`at_command`;
+    only a driver that shares the ground's clock can tell, the co-simulation).
+
+    Parameters
+    ----------
+    place_at_s : float
+        Delay from :meth:`arm` to placing [s].
+    release_delay_s : float
+        Hold after the controller engages [s] (``hold_s`` None).
+    hold_s : float or None
+        Fixed hold after placing [s].
+    """
+
+    def __init__(self, place_at_s: float, release_delay_s: float, hold_s: float | None) -> None:
+        self.place_at_s = place_at_s
+        self.release_delay_s = release_delay_s
+        self.hold_s = hold_s
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = "off"
+        self.t_place = self.t_release = math.inf
+        self.engaged_at: float | None = None
+
+    def arm(self, t: float) -> None:
+        """Start waiting to place the pendulum at ``t + place_at_s``."""
+        self.state = "waiting"
+        self.t_place = t + self.place_at_s
+
+    @property
+    def placed(self) -> bool:
+        return self.state in ("holding", "released")
+
+
+class VehicleSide:
+    """One vehicle's plant, node, motion capture and channels on a driver's clock.
+
+    Parameters
+    ----------
+    plant : FmuPlant
+        An FMU instance (reset here).
+    scenario : Scenario
+        Radio, mocap, vehicle, hand, biases and plant settings.
+    tick_rate : float
+        Rate [Hz] of the peer's :meth:`Peer.tick` (0: none).
+    stand : bool
+        SITL: start disarmed on a stand at the start pose (the plant does not move);
+        arming releases it, disarming or touching z = 0 puts it back. Without a
+        stand the vehicle starts armed (offboard as the scenario says) and flies
+        from time 0.
+    hand_hold_s : float or None
+        See :class:`Hand`; with a stand the hand is armed on entering OFFBOARD,
+        without one at time 0.
+    land_after_s : float or None
+        Time in FAILSAFE before LAND [s]; None: the vehicle node's default.
+    terminate_on_drop : bool or None
+        Force the FMU's ``terminate_on_drop``; None: the scenario's.
+    mocap_capacity : int or None
+        Samples per pre-drawn noise block (a new block follows from the next seed);
+        None: one block for ``scenario.duration_s``.
+    hb_flags : int
+        Extra HEARTBEAT ``base_mode`` flags (lockstep announces HIL).
+    signing : (SigningConfig or None, SigningConfig or None)
+        Signing of the vehicle's and the mocap source's link ends.
+    """
+
+    def __init__(
+        self,
+        plant: FmuPlant,
+        scenario: Scenario,
+        *,
+        tick_rate: float = 0.0,
+        stand: bool = False,
+        hand_hold_s: float | None = None,
+        land_after_s: float | None = None,
+        terminate_on_drop: bool | None = None,
+        mocap_capacity: int | None = None,
+        hb_flags: int = 0,
+        signing: tuple[SigningConfig | None, SigningConfig | None] = (None, None),
+    ) -> None:
+        sc = scenario
+        self.plant, self.sc = plant, sc
+        params, self._starts = plant_values(sc)
+        if terminate_on_drop is not None:
+            params["terminate_on_drop"] = terminate_on_drop
+        self._params = params
+        self.constants = k = PlantConstants.of(params)
+        self.uplink, self.downlink, self.mocap_ch, noise_seed = scenario_channels(sc)
+        node_opts = {} if land_after_s is None else {"land_after_s": land_after_s}
+        self.vehicle = VehicleNode(
+            LinkEnd.vehicle(
+                thrust_scale=ThrustScale(k.a_max * sc.vehicle.thrust_gain), signing=signing[0]
+            ),
+            hover_thrust=k.g,
+            failsafe_timeout_s=sc.vehicle.failsafe_timeout_s,
+            level_gain_per_s=sc.vehicle.level_gain_per_s,
+            armed=not stand,
+            offboard=not stand and sc.vehicle.start_offboard,
+            **node_opts,
+        )
+        self.mocap_end = LinkEnd.mocap(
+            system_id=MOCAP_SYSTEM,
+            component_id=MOCAP_COMPONENT,
+            peer_system=GROUND_SYSTEM,
+            signing=signing[1],
+        )
+        idx = {name: i for i, name in enumerate(plant.output_names)}
+        self.idx = idx
+        if mocap_capacity is None:
+            mocap_capacity = int(math.ceil(sc.duration_s * sc.mocap.rate_hz)) + 2
+        self._capacity = self._samples_left = mocap_capacity
+        self._noise_seeds = np.random.SeedSequence(noise_seed)
+        self.sampler = mocap_sampler(sc, idx, noise_seed, mocap_capacity)
+        self._ipos = adjacent(idx, ("x", "y", "z"))
+        self._ivel = adjacent(idx, ("vx", "vy", "vz"))
+        self._iq = adjacent(idx, ("qw", "qx", "qy", "qz"))
+        self._iomega = adjacent(idx, ("omega_x", "omega_y", "omega_z"))
+        self._ir = adjacent(idx, ("r", "s"))
+        self.hb_flags = hb_flags
+        self.stand = stand
+        self.hand = Hand(sc.hand.place_at_s, sc.hand.release_delay_s, hand_hold_s)
+        rates = [sc.mocap.rate_hz, tick_rate, sc.vehicle.telemetry_rate_hz]
+        self._rates = rates + [sc.vehicle.heartbeat_rate_hz]
+        self._k = [0, 0, 0, 0]
+        self._t_ev = [0.0, 0.0 if tick_rate > 0 else math.inf, 0.0, 0.0]
+        self.events: list[tuple[float, str]] = []
+        self.flights = 0
+        self.max_angle_after_release_rad = 0.0
+        self._mode = self.vehicle.mode
+        self._reset_plant(0.0)
+        if not stand:
+            self.flying = True
+            self.inputs = (0.0, 0.0, 0.0, k.g)
+            plant.set_command(*self.inputs)
+            self.hand.arm(0.0)
+            if sc.hand.place_at_s <= 0.0:
+                self.hand.state = "holding"
+
+    # --- state -----------------------------------------------------------------------
+
+    def _reset_plant(self, t: float) -> None:
+        self.plant.reset(self._params, self._starts)
+        self.plant.set_held(True)
+        self.out = self.plant.read()
+        self.flying = False
+        self.held = True
+        self._plant_t0 = t
+        self.hand.reset()
+        self.inputs = (math.nan,) * 4
+        self.dropped_at: float | None = None
+        self.released_at: float | None = None
+
+    @property
+    def on_vehicle(self) -> bool:
+        """The pendulum is on the vehicle (placed by the hand)."""
+        return self.hand.placed
+
+    @property
+    def dropped(self) -> bool:
+        return self.dropped_at is not None
+
+    def _event(self, t: float, text: str) -> None:
+        self.events.append((t, text))
+
+    def _watch_mode(self, t: float) -> None:
+        node_events = self.vehicle.events
+        if node_events:
+            self.events += [(te, f"vehicle: {text}") for te, text in node_events]
+            node_events.clear()
+        mode = self.vehicle.mode
+        if mode is self._mode:
+            return
+        prev, self._mode = self._mode, mode
+        if not self.stand:
+            return
+        if prev is VehicleMode.DISARMED:
+            self.flights += 1
+            self.flying = True
+            self._plant_t0 = t
+            self.max_angle_after_release_rad = 0.0
+            self._event(t, f"flight {self.flights}: released from the stand")
+        elif mode is VehicleMode.DISARMED:
+            self._reset_plant(t)
+            self._event(t, "back on the stand")
+        if mode is VehicleMode.OFFBOARD and self.hand.state == "off":
+            self.hand.arm(t)
+
+    def _release(self, t: float) -> None:
+        self.hand.state = "released"
+        self.plant.set_held(False)
+        self.held = False
+        self.released_at = t
+        self._event(t, "hand: released the pendulum")
+
+    def _hand_at_capture(self, t: float) -> None:
+        hand = self.hand
+        if hand.state == "waiting" and t >= hand.t_place:
+            if self.stand and self.vehicle.mode is not VehicleMode.OFFBOARD:
+                return
+            hand.state = "holding"
+            if hand.hold_s is not None:
+                hand.t_release = t + hand.hold_s
+                self._event(t, "hand: placed the pendulum")
+        elif hand.state == "holding" and t >= hand.t_release:
+            self._release(t)
+
+    def at_command(self, t: float, balancing: bool) -> None:
+        """The ground's controller state at its tick ``t`` (a hand without a fixed hold
+        lets go ``release_delay_s`` after it first balances)."""
+        hand = self.hand
+        if hand.hold_s is None and hand.state == "holding" and balancing:
+            if hand.engaged_at is None:
+                hand.engaged_at = t
+            if t - hand.engaged_at >= hand.release_delay_s:
+                self._release(t)
+
+    # --- the event loop --------------------------------------------------------------
+
+    def next_time(self) -> float:
+        """Time [s] of the next periodic event or link arrival."""
+        return min(
+            min(self._t_ev),
+            self.uplink.next_arrival(),
+            self.downlink.next_arrival(),
+            self.mocap_ch.next_arrival(),
+        )
+
+    def step_plant(self, t: float) -> bool:
+        """Advance the plant to ``t`` [s]; False if it terminated (pendulum dropped
+        with ``terminate_on_drop``), with :attr:`dropped_at` set."""
+        if not self.flying:
+            return True
+        plant = self.plant
+        tp = t - self._plant_t0
+        if tp > plant.time:
+            ok = plant.step_to(tp)
+            self.out = plant.read()
+            if not ok:
+                self._drop(plant.time + self._plant_t0)
+                return False
+        return True
+
+    def _drop(self, t: float) -> None:
+        if self.dropped_at is None:
+            self.dropped_at = t
+            self._event(t, "plant: pendulum dropped")
+
+    def send_uplink(self, t: float, data: bytes) -> None:
+        """Bytes from the ground enter the emulated uplink at ``t`` [s]."""
+        self.uplink.send(t, data)
+
+    def deliver(self, t: float, arrivals: Iterable[tuple[float, bytes]]) -> None:
+        """Hand arrivals to the vehicle node now (past the emulated uplink for direct
+        deliveries), send its answers and update the actuators."""
+        vehicle = self.vehicle
+        for ta, data in arrivals:
+            vehicle.receive(ta, data)
+        if vehicle.outbox:
+            for frame in vehicle.outbox:
+                self.downlink.send(t, frame)
+            vehicle.outbox.clear()
+        self._watch_mode(t)
+        self._actuate(t)
+
+    def _actuate(self, t: float) -> None:
+        iq = self._iq
+        inputs = self.vehicle.control(t, self.out[iq : iq + 4].tolist())
+        self._watch_mode(t)
+        if inputs != self.inputs:
+            self.inputs = inputs
+            self.plant.set_command(*inputs)
+
+    def events_at(self, t: float, peer: Peer) -> None:
+        """Run every event due at ``t`` [s] (the plant is at ``t``), in the order of
+        the module doc; arrivals for the ground side go to ``peer``."""
+        if self.uplink.next_arrival() <= t:
+            self.deliver(t, self.uplink.pop_due(t))
+        if self.downlink.next_arrival() <= t:
+            for ta, data in self.downlink.pop_due(t):
+                peer.radio(ta, data)
+        if self.mocap_ch.next_arrival() <= t:
+            for ta, data in self.mocap_ch.pop_due(t):
+                peer.mocap(ta, data)
+        ev, k, rates = self._t_ev, self._k, self._rates
+        if t == ev[0]:
+            self._capture(t)
+            k[0] += 1
+            ev[0] = k[0] / rates[0]
+        if t == ev[1]:
+            peer.tick(t)
+            k[1] += 1
+            ev[1] = k[1] / rates[1]
+        if t == ev[2]:
+            v = self.out.tolist()
+            ip, iv, iw, iq = self._ipos, self._ivel, self._iomega, self._iq
+            for frame in self.vehicle.telemetry(
+                t,
+                tuple(v[iq : iq + 4]),
+                tuple(v[iw : iw + 3]),
+                tuple(v[ip : ip + 3]),
+                tuple(v[iv : iv + 3]),
+            ):
+                self.downlink.send(t, frame)
+            k[2] += 1
+            ev[2] = k[2] / rates[2]
+        if t == ev[3]:
+            self.downlink.send(t, self.vehicle.heartbeat(self.hb_flags))
+            peer.heartbeat(t)
+            k[3] += 1
+            ev[3] = k[3] / rates[3]
+
+    def _capture(self, t: float) -> None:
+        self._hand_at_capture(t)
+        out = self.out
+        i = self.idx
+        if self.flying:
+            if self.stand and out[i["z"]] <= 0.0:
+                self.vehicle.disarm(t, "touched the ground")
+                self._watch_mode(t)
+                out = self.out
+            elif self.on_vehicle and not self.dropped:
+                if self.plant.dropped:
+                    self._drop(t)
+                elif self.released_at is not None and self.stand:
+                    ir = self._ir
+                    r, s = out[ir], out[ir + 1]
+                    ang = math.asin(min(1.0, math.hypot(r, s) / self.constants.L))
+                    if ang > self.max_angle_after_release_rad:
+                        self.max_angle_after_release_rad = ang
+        if self._samples_left == 0:
+            self.sampler.reset(self._noise_seeds.spawn(1)[0])
+            self._samples_left = self._capacity
+        self._samples_left -= 1
+        pos, quat, marker = self.sampler.sample(out)
+        usec = int(round(t * 1e6))
+        m = self.mocap_end
+        visible = self.on_vehicle and not self.dropped
+        # one datagram per capture, as a mocap system sends a frame: the controller
+        # never sees the pose without its marker
+        self.mocap_ch.send(
+            t,
+            m.pack_mocap(usec, pos, quat) + m.pack_marker(usec, marker, 255 if visible else 0),
+            2,  # frames, for the channel's counters
+        )
+        self._actuate(t)
