@@ -223,6 +223,8 @@ class VehicleSide:
         self.flights = 0
         self.max_angle_after_release_rad = 0.0
         self._mode = self.vehicle.mode
+        self.dropped_at: float | None = None
+        self.released_at: float | None = None
         self._reset_plant(0.0)
         if not stand:
             self.flying = True
@@ -243,8 +245,6 @@ class VehicleSide:
         self._plant_t0 = t
         self.hand.reset()
         self.inputs = (math.nan,) * 4
-        self.dropped_at: float | None = None
-        self.released_at: float | None = None
 
     @property
     def on_vehicle(self) -> bool:
@@ -273,6 +273,7 @@ class VehicleSide:
             self.flights += 1
             self.flying = True
             self._plant_t0 = t
+            self.dropped_at = self.released_at = None
             self.max_angle_after_release_rad = 0.0
             self._event(t, f"flight {self.flights}: released from the stand")
         elif mode is VehicleMode.DISARMED:
