@@ -299,7 +299,8 @@ class SitlVehicle:
             self.mocap_end.update_signing_clock(unix_s)
 
     def state(self) -> dict[str, float]:
-        """Plant truth for status lines: position [m] in O, pendulum angle [rad]."""
+        """Plant truth for status lines: position [m] in O, pendulum angle [rad] and
+        pendulum position ``r``, ``s`` [m] relative to the vehicle in O."""
         out = self.plant.read()
         i = self.idx
         r, s = out[i["r"]], out[i["s"]]
@@ -308,6 +309,8 @@ class SitlVehicle:
             "y": float(out[i["y"]]),
             "z": float(out[i["z"]]),
             "pendulum_angle_rad": math.asin(min(1.0, math.hypot(r, s) / self.L)),
+            "r": float(r),
+            "s": float(s),
         }
 
     def stats(self) -> dict[str, object]:

@@ -559,3 +559,67 @@ def test_pose_source_vehicle_flies_the_sitl_from_its_own_telemetry(procs):
     assert cstats["estimate"]["est_z"] == pytest.approx(1.0, abs=0.05)
     assert cstats["exit_steps"][:2] == ["land", "landed"]
     assert sitl.finish(timeout=10) == 0
+
+
+# --- one vehicle side for both clocks ---------------------------------------------------
+
+_NOISE_FREE = (
+    ("mocap.position_noise_m", 0.0),
+    ("mocap.attitude_noise_rad", 0.0),
+    ("mocap.marker_noise_m", 0.0),
+    ("uplink.loss_rate", 0.0),
+    ("downlink.loss_rate", 0.0),
+)
+
+
+def test_cosimulation_and_lockstep_sitl_fly_the_same_flight(procs):
+    """The same scenario and seed, co-simulated in this process and flown in lockstep
+    SITL across two processes (both drive :class:`VehicleSide`): both balance, the
+    controller passes the same modes in the same order, and after 20 s the pendulum
+    tip is at the same place within 1 mm.
+
+    Where the two must differ: the SITL vehicle starts disarmed on a stand and the
+    client arms it and asks for OFFBOARD over the radio, so its clock origin and the
+    hand's placing are shifted by that handshake; its hand holds for a fixed time
+    (it cannot see the controller); and on UDP a lockstep step is one datagram that
+    waits for the barrier, whereas co-simulation delivers every frame at its own
+    arrival time. So the tip is compared where both have settled, not sample by
+    sample, and noise and loss are off so that the different draws of the two time
+    lines cannot separate them (with the default noise they end about 1.3 mm apart).
+    """
+    import math
+
+    from flypend.fmu import spec
+    from flypend.harness.master import Runner
+    from flypend.harness.scenario import load_scenario
+
+    overrides = [("duration_s", 20.0), *_NOISE_FREE]
+    sets = [a for k, v in _NOISE_FREE for a in ("--set", f"{k}={v}")]
+    runner = Runner()
+    try:
+        res = runner.run(load_scenario("hover", overrides), figures=False)
+    finally:
+        runner.close()
+    ts = res.timeseries
+    cosim_modes = ["WAITING"] + [
+        m.split(" -> ")[1] for _, m in res.events if m.startswith("controller: ") and "->" in m
+    ]
+    assert res.summary["balanced"] and ts["balancing"][-1]
+
+    sitl, port = procs.sitl("--lockstep", "--lockstep-timeout", "30", *sets)
+    ctl = procs.control(port, "--duration", "20", *sets)
+    assert ctl.finish(timeout=120, sig=None) == 0
+    assert sitl.finish(timeout=10) == 0
+    cstats, sstats = stats_of(ctl, "control stats "), stats_of(sitl)
+    _flight_ok(sstats, cstats)
+    assert cstats["modes"] == cosim_modes == ["WAITING", "SETTLING", "BALANCING"]
+
+    L = spec.default("L")  # the scenario leaves the FMU default
+
+    def tip(x, y, z, r, s):
+        return (x + r, y + s, z + math.sqrt(L * L - r * r - s * s))
+
+    a = tip(*(float(ts[c][-1]) for c in ("x", "y", "z", "r", "s")))
+    st = sstats["state"]
+    b = tip(st["x"], st["y"], st["z"], st["r"], st["s"])
+    assert math.dist(a, b) < 1e-3, (a, b)
