@@ -61,6 +61,7 @@ from flypend.link.messages import (
     MAV_CMD_SET_MESSAGE_INTERVAL,
     MAV_LANDED_STATE_ON_GROUND,
 )
+from flypend.link.peer import frame_msgid
 from flypend.link.signing import timestamp_from_unix
 from flypend.link.transport import Transport
 
@@ -613,10 +614,7 @@ class ControlClient:
         self._arrival = arrival
         gn = self.ground
         for f in frames:
-            if f[0] == 0xFD:
-                msgid = f[7] | (f[8] << 8) | (f[9] << 16)
-            else:
-                msgid = f[5]
+            msgid = frame_msgid(f)
             if msgid == MSGID_ATT_POS_MOCAP or msgid == MSGID_PENDULUM_MARKER:
                 t = self._sender_time(self.mocap_clock, arrival, f)
                 if t != t:  # the first sample: its age is the nominal latency

@@ -89,7 +89,6 @@ from flypend.harness.wiring import (
     MOCAP_COMPONENT,
     signing_config,
 )
-from flypend.link import dialect as _dialect
 from flypend.link.codec import ThrustScale
 from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, Offer, PeerGate
 from flypend.link.radio import channel_record
@@ -105,7 +104,6 @@ __all__ = [
 
 MAV_MODE_FLAG_HIL_ENABLED = 32
 MSGID_SET_ATTITUDE_TARGET = 82
-_mod = _dialect.mavlink()
 
 
 @dataclass(frozen=True)
@@ -283,10 +281,7 @@ class SitlVehicle:
 
     def barrier(self) -> bytes:
         """The lockstep barrier: TIMESYNC(tc1 = 0, ts1 = T [ns]) from the vehicle."""
-        mav = self.vehicle.link.mavlink
-        buf = _mod.MAVLink_timesync_message(0, int(round(self.t * 1e9))).pack(mav)
-        mav.seq = (mav.seq + 1) & 0xFF
-        return bytes(buf)
+        return self.vehicle.link.pack_barrier(self.t)
 
     def heartbeat_now(self) -> bytes:
         """A HEARTBEAT outside the emulated radio (lockstep discovery)."""

@@ -651,6 +651,15 @@ class LinkEnd:
             )
         )
 
+    def pack_barrier(self, t_s: float) -> bytes:
+        """A lockstep barrier: TIMESYNC(tc1 = 0, ts1 = ``t_s`` in ns), "my clock is at
+        ``t_s`` [s] and you have everything up to it". Sent outside the emulated link,
+        so not counted in :attr:`stats`."""
+        mav = self._mav
+        buf = _mod.MAVLink_timesync_message(0, int(round(t_s * 1e9))).pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        return bytes(buf)
+
     def pack_command_long(
         self, command: int, params: tuple[float, ...], confirmation: int = 0
     ) -> bytes:
