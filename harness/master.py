@@ -12,6 +12,10 @@ Events, each at its exact time (no arrival is rounded onto a grid):
   heartbeats over the uplink;
 - every arrival of a frame on any channel, at its emulated arrival time.
 
+The vehicle side (plant, vehicle node, mocap, hand, telemetry, event order) is
+:class:`flypend.harness.vehicle_side.VehicleSide`, the same one the SITL drives;
+here the ground node is its peer on the same virtual clock.
+
 The FMU (through :class:`flypend.harness.plant.FmuPlant`, fmpy's FMU2Slave with
 variable communication steps) is advanced exactly to each event time. The
 controller sees only what the link delivers; the vehicle node sets the FMU inputs
