@@ -486,13 +486,11 @@ class SitlServer:
         else:
             self._serve_realtime(should_stop, duration_s)
 
-    def _receive_all(self, t_of: Callable[[], float]) -> tuple[int, bool]:
-        """Drain the sockets into the vehicle at ``t_of()``; (setpoints, any data)."""
+    def _receive_all(self, t_of: Callable[[], float]) -> int:
+        """Drain the sockets into the vehicle at ``t_of()``; the setpoint steps taken."""
         n_cmd = 0
-        got = False
         for p in self._ports():
             for data, offer in p.drain():
-                got = True
                 if offer.changed:
                     self._say(f"{p.name} peer {p.peer[0]}:{p.peer[1]}")
                 if p is not self.radio:
@@ -514,7 +512,7 @@ class SitlServer:
                 else:
                     self.v.advance_to(max(self.v.t, t_of()))
                     self.v.receive(data)
-        return n_cmd, got
+        return n_cmd
 
     def _serve_realtime(self, should_stop: Callable[[], bool], duration_s: float) -> None:
         v = self.v
@@ -590,8 +588,7 @@ class SitlServer:
                 wait = 0.2
             r, _, _ = select.select(socks, [], [], max(wait, 0.0))
             if r:
-                n_cmd, _ = self._receive_all(self._lockstep_now)
-                if n_cmd:
+                if self._receive_all(self._lockstep_now):
                     stepping = True
 
     def stats(self) -> dict[str, object]:
