@@ -218,9 +218,7 @@ def test_hover_balances_in_lockstep_across_processes_signed(procs, tmp_path):
     assert sstats["lockstep_steps"] == cstats["ticks"]
     # every signed frame verified, both ways
     assert sstats["vehicle_rx"]["rejected"] == 0 and sstats["vehicle_rx"]["corrupted"] == 0
-    assert cstats["radio_rx"]["rejected"] == 0 and cstats["mocap_rx"]["rejected"] == 0, json.dumps(
-        cstats["radio_rx"]
-    )
+    assert cstats["radio_rx"]["rejected"] == 0 and cstats["mocap_rx"]["rejected"] == 0
     # the pendulum was placed place_at_s = 4.25 s after OFFBOARD and held 0.6 s
     times = {
         name: _event_time(sitl, name)
