@@ -919,19 +919,8 @@ class PendulumController:
             mu_dot += fm
             nu_dot += fn
             a += fa
-        alpha, beta, gamma = xs[I_ALPHA], xs[I_BETA], xs[I_GAMMA]
-        wx, wy = body_rates_from_w_rates(
-            alpha, beta, gamma, xc[_C_MU], xc[_C_NU], mu_dot, nu_dot, theta, omega
-        )
-        wz = yaw_rate_hold(beta, gamma, wy, alpha_dot)
-        tau = self._tau_rate
-        if tau > 0.0:
-            # lead for the on-board rate lag: the nominal rates turn at Omega, so a
-            # first-order loop would trail them; add tau * d/dt of the nominal rates
-            dwx, dwy, dwz = nom.body_rate_derivatives(tau_c)
-            wx += tau * dwx
-            wy += tau * dwy
-            wz += tau * dwz
+        lead = nom.body_rate_derivatives(tau_c) if self._tau_rate > 0.0 else None
+        wx, wy, wz = self._body_rates(xs, xc, mu_dot, nu_dot, theta, omega, alpha_dot, lead)
         dv[_D_NOM] = nx, ny, cz, nr, ns = self._circle_point(c, s)
         dv[_D_ERR] = (
             xs[I_X] - nx,
@@ -942,6 +931,32 @@ class PendulumController:
         )
         dv[_D_CIRC] = err[:_N_ERR]
         return wx, wy, wz, a
+
+    def _body_rates(
+        self,
+        xs: list[float],
+        xc: list[float],
+        mu_dot: float,
+        nu_dot: float,
+        theta: float,
+        omega: float,
+        alpha_dot: float,
+        lead: tuple[float, float, float] | None,
+    ) -> tuple[float, float, float]:
+        """Body rates [rad/s] from the W-frame rates ``mu_dot, nu_dot`` of the circle and
+        path laws, yaw held, plus ``tau_rate`` times ``lead`` (d/dt of the nominal body
+        rates [rad/s^2]): the nominal rates turn, so a first-order loop would trail them."""
+        alpha, beta, gamma = xs[I_ALPHA], xs[I_BETA], xs[I_GAMMA]
+        wx, wy = body_rates_from_w_rates(
+            alpha, beta, gamma, xc[_C_MU], xc[_C_NU], mu_dot, nu_dot, theta, omega
+        )
+        wz = yaw_rate_hold(beta, gamma, wy, alpha_dot)
+        tau = self._tau_rate
+        if tau > 0.0:
+            wx += tau * lead[0]
+            wy += tau * lead[1]
+            wz += tau * lead[2]
+        return wx, wy, wz
 
     def _path_law(
         self, xs: list[float], t_act: float, alpha_dot: float, dv: list[float]
@@ -956,16 +971,7 @@ class PendulumController:
         mu_dot = row[14] - _dot(k[0:12], err)
         nu_dot = row[15] - _dot(k[12:24], err)
         a = row[16] - _dot(k[24:36], err)
-        alpha, beta, gamma = xs[I_ALPHA], xs[I_BETA], xs[I_GAMMA]
-        wx, wy = body_rates_from_w_rates(
-            alpha, beta, gamma, xc[_C_MU], xc[_C_NU], mu_dot, nu_dot, theta, omega
-        )
-        wz = yaw_rate_hold(beta, gamma, wy, alpha_dot)
-        tau = self._tau_rate
-        if tau > 0.0:
-            wx += tau * row[53]
-            wy += tau * row[54]
-            wz += tau * row[55]
+        wx, wy, wz = self._body_rates(xs, xc, mu_dot, nu_dot, theta, omega, alpha_dot, row[53:56])
         nom = row[56:61]
         dv[_D_NOM] = nom
         dv[_D_ERR] = (

@@ -238,22 +238,11 @@ class LocalPosition(NamedTuple):
     velocity_o: tuple[float, float, float]
 
 
-class AttitudeQuaternion(NamedTuple):
-    """Vehicle attitude from ATTITUDE_QUATERNION, in the project's frames.
+class AttitudeQuaternion(Attitude):
+    """Vehicle attitude from ATTITUDE_QUATERNION: the fields of :class:`Attitude`; its
+    own type, so that a receiver can prefer it to ATTITUDE."""
 
-    Attributes
-    ----------
-    time_boot_ms : int
-        Vehicle time stamp [ms].
-    quat_o_flu : tuple of 4 float
-        Attitude, body FLU -> O, scalar first.
-    omega_flu : tuple of 3 float
-        Body rates about FLU axes [rad/s].
-    """
-
-    time_boot_ms: int
-    quat_o_flu: tuple[float, float, float, float]
-    omega_flu: tuple[float, float, float]
+    __slots__ = ()
 
 
 class StatusText(NamedTuple):
