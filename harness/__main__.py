@@ -2,6 +2,6 @@
 
 import sys
 
-from flypend.harness.cli import main
+from flypend.harness.cli.main import main
 
 sys.exit(main())

@@ -8,7 +8,7 @@ import math
 
 import pytest
 
-from flypend.harness.experiments import (
+from flypend.harness.experiments.beyond import (
     BIASES,
     MOUNT,
     MOUNT_MEASURED,

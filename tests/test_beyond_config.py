@@ -98,14 +98,14 @@ def test_scenario_files_and_overrides_name_the_options():
 
 
 def test_experiment_cli_rejects_unknown_names():
-    from flypend.harness.experiments import run_experiment
+    from flypend.harness.experiments.beyond import run_experiment
 
     with pytest.raises(ValueError, match="unknown experiment"):
         run_experiment(["nope"])
 
 
 def test_experiment_command_is_registered(capsys):
-    from flypend.harness.cli import main
+    from flypend.harness.cli.main import main
 
     with pytest.raises(SystemExit):
         main(["experiment", "nope"])

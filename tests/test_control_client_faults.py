@@ -18,7 +18,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
-from flypend.harness.control_client import (
+from flypend.harness.live.control_client import (
     EXIT_CODES,
     ClientError,
     ClientOptions,

@@ -11,8 +11,8 @@ import pytest
 from flypend.controllers.controller import DIAGNOSTIC_KEYS, ControllerConfig, PendulumController
 from flypend.controllers.nominal import circle_nominal
 from flypend.controllers.params import HoverTuning
-from flypend.harness.cli import main
-from flypend.harness.cmd_design import design_dict
+from flypend.harness.cli.design import design_dict
+from flypend.harness.cli.main import main
 
 
 def _json(capsys, *argv):

@@ -24,7 +24,7 @@ from fmpy.fmi2 import (
 )
 
 from flypend.fmu import build, spec
-from flypend.harness.plant import FmuPlant, PlantError
+from flypend.harness.core.plant import FmuPlant, PlantError
 
 LOG: list[str] = []
 

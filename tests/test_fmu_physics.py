@@ -9,7 +9,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from flypend.fmu import spec
-from flypend.harness.plant import FmuPlant, PlantError
+from flypend.harness.core.plant import FmuPlant, PlantError
 
 G = spec.default("g")
 L = spec.default("L")

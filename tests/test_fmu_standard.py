@@ -27,7 +27,7 @@ from fmpy.fmi2 import (
 )
 
 from flypend.fmu import build, spec
-from flypend.harness.plant import FmuPlant
+from flypend.harness.core.plant import FmuPlant
 
 G = spec.default("g")
 

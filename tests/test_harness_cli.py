@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from flypend.harness.cli import main
+from flypend.harness.cli.main import main
 
 
 def _flypend(*args, cwd=None):
@@ -95,7 +95,7 @@ def test_a_rerun_into_the_same_directory_leaves_no_stale_figure(tmp_path, capsys
 
 
 def test_a_rerun_stopped_half_way_leaves_no_summary_to_vouch_for_it(tmp_path, monkeypatch):
-    from flypend.harness import figures
+    from flypend.harness.figures import paper as figures
 
     run = tmp_path / "run"
     assert main(["run", "hover", "--duration", "0.5", "--no-figures", "--out", str(run)]) == 0

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from flypend.harness.cli import main
+from flypend.harness.cli.main import main
 
 
 @pytest.fixture(scope="module")
@@ -152,7 +152,7 @@ def test_a_closed_stdout_ends_the_output_quietly(tmp_path, args):
 
 
 def test_a_broken_pipe_elsewhere_is_still_an_error(monkeypatch, capsys):
-    from flypend.harness import cmd_design
+    from flypend.harness.cli import design as cmd_design
 
     def broken(args):
         raise BrokenPipeError(32, "Broken pipe")
@@ -202,7 +202,7 @@ def test_help_and_docstrings_say_what_things_do_not_which_issue_asked_for_them()
     import ast
     from pathlib import Path
 
-    from flypend.harness.cli import build_parser
+    from flypend.harness.cli.main import build_parser
 
     parser = build_parser()
     texts = {"flypend --help": parser.format_help()}

@@ -8,10 +8,10 @@ import stat
 import numpy as np
 import pytest
 
-from flypend.harness.master import TIMESERIES_COLUMNS, Runner
+from flypend.harness.cosim.master import TIMESERIES_COLUMNS, Runner
+from flypend.harness.nodes.vehicle import VehicleMode
 from flypend.harness.results import read_timeseries, summary_metrics
 from flypend.harness.scenario import load_scenario
-from flypend.harness.vehicle import VehicleMode
 
 
 @pytest.fixture(scope="module")

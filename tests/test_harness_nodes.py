@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from flypend.controllers.interface import Command, MocapSample
-from flypend.harness.ground import GroundNode
-from flypend.harness.sensors import MocapSampler, rotvec_to_quat
-from flypend.harness.vehicle import VehicleMode, VehicleNode, px4_custom_mode
+from flypend.harness.nodes.ground import GroundNode
+from flypend.harness.nodes.sensors import MocapSampler, rotvec_to_quat
+from flypend.harness.nodes.vehicle import VehicleMode, VehicleNode, px4_custom_mode
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.frames import quat_multiply
 from flypend.link.messages import (

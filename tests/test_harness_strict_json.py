@@ -91,7 +91,7 @@ def test_sitl_and_control_stats_lines_are_strict_json():
 
 @pytest.mark.parametrize("argv", [["design", "hover", "--json"]])
 def test_printed_json_is_strict(argv, capsys):
-    from flypend.harness.cli import main
+    from flypend.harness.cli.main import main
 
     assert main(argv) == 0
     strict_loads(capsys.readouterr().out)

@@ -9,7 +9,7 @@ hover-thrust estimator (``controller.thrust_estimator``) brings the height error
 import numpy as np
 import pytest
 
-from flypend.harness.master import Runner
+from flypend.harness.cosim.master import Runner
 from flypend.harness.scenario import ScenarioError, load_scenario
 
 

@@ -6,10 +6,10 @@ import math
 
 import pytest
 
-from flypend.harness.plant import FmuPlant
+from flypend.harness.core.plant import FmuPlant
+from flypend.harness.live.sitl import SitlOptions, SitlVehicle
+from flypend.harness.nodes.vehicle import VehicleLimits, VehicleMode, VehicleNode
 from flypend.harness.scenario import load_scenario
-from flypend.harness.sitl import SitlOptions, SitlVehicle
-from flypend.harness.vehicle import VehicleLimits, VehicleMode, VehicleNode
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.messages import (
     MAV_RESULT_ACCEPTED,

@@ -14,7 +14,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega, common
 from pymavlink.generator import mavcrc
 
-from flypend.harness.ground import GroundNode
+from flypend.harness.nodes.ground import GroundNode
 from flypend.link import events as ev
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.messages import (
@@ -242,7 +242,7 @@ def test_px4_and_ardupilot_state_messages():
 
 def test_stamp_age_uses_the_arrival_clock_not_ground_time():
     """A sample stamped 1970 s on the sender's clock, arriving 10 ms later on that clock."""
-    from flypend.harness.control_client import GroundClock
+    from flypend.harness.live.control_client import GroundClock
 
     clock = GroundClock(0.010)
     tx = LinkEnd.mocap(system_id=1, component_id=1, peer_system=255)
@@ -293,7 +293,7 @@ def test_vehicle_pose_source_pairs_position_and_attitude_at_the_attitude_time():
 def test_heading_frame_turns_poses_so_the_controller_sees_alpha_zero():
     import math
 
-    from flypend.harness.control_client import _Reframe
+    from flypend.harness.live.control_client import _Reframe
     from flypend.link import frames as f
 
     ctl = _NullController()
@@ -312,7 +312,7 @@ def test_heading_frame_turns_poses_so_the_controller_sees_alpha_zero():
 def test_client_asks_for_the_pose_at_50_hz_and_the_hover_throttle():
     import io
 
-    from flypend.harness.control_client import ClientOptions, ControlClient
+    from flypend.harness.live.control_client import ClientOptions, ControlClient
     from flypend.harness.scenario import load_scenario
 
     class _Rec:
@@ -358,7 +358,7 @@ def _sample(q, p):
 
 
 def test_an_unsigned_event_is_refused_on_a_signed_link():
-    from flypend.harness.wiring import signing_config
+    from flypend.harness.core.wiring import signing_config
 
     end = LinkEnd.ground(thrust_scale=SCALE, signing=signing_config(bytes(range(32)), 2))
     assert end.feed(_px4_no_offboard_event(), 0.0) == []

@@ -197,7 +197,7 @@ def test_hover_balances_in_lockstep_across_processes_signed(procs, tmp_path):
     cstats = stats_of(ctl, "control stats ")
     import csv
 
-    from flypend.harness.control_client import LOG_COLUMNS
+    from flypend.harness.live.control_client import LOG_COLUMNS
 
     with open(log) as f:
         rows = list(csv.reader(f))
@@ -607,7 +607,7 @@ def test_cosimulation_and_lockstep_sitl_fly_the_same_flight(procs):
     import math
 
     from flypend.fmu import spec
-    from flypend.harness.master import Runner
+    from flypend.harness.cosim.master import Runner
     from flypend.harness.scenario import load_scenario
 
     overrides = [("duration_s", 20.0), *_NOISE_FREE]

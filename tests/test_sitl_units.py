@@ -7,16 +7,16 @@ import socket
 
 import pytest
 
-from flypend.harness.control_client import ClientOptions, FrameSplitter, GroundClock
-from flypend.harness.plant import FmuPlant
-from flypend.harness.scenario import load_scenario
-from flypend.harness.sitl import (
+from flypend.harness.core.plant import FmuPlant
+from flypend.harness.live.control_client import ClientOptions, FrameSplitter, GroundClock
+from flypend.harness.live.sitl import (
     MAV_MODE_FLAG_HIL_ENABLED,
     SitlOptions,
     SitlServer,
     SitlVehicle,
 )
-from flypend.harness.vehicle import VehicleMode
+from flypend.harness.nodes.vehicle import VehicleMode
+from flypend.harness.scenario import load_scenario
 from flypend.link import dialect
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.messages import Heartbeat, MarkerSample, MocapPose
@@ -224,8 +224,8 @@ class _NullTransport:
 
 
 def test_client_picks_the_offboard_mode_from_the_autopilot_and_refuses_others():
-    from flypend.harness.control_client import ClientError, ControlClient
-    from flypend.harness.ground import ARDUPILOT_GUIDED_NOGPS, PX4_OFFBOARD
+    from flypend.harness.live.control_client import ClientError, ControlClient
+    from flypend.harness.nodes.ground import ARDUPILOT_GUIDED_NOGPS, PX4_OFFBOARD
 
     sc = load_scenario("hover")
     client = ControlClient(sc, _NullTransport())
@@ -239,7 +239,7 @@ def test_client_picks_the_offboard_mode_from_the_autopilot_and_refuses_others():
 
 def test_ground_node_requests_and_recognises_ardupilot_guided_nogps():
     from flypend.controllers.controller import PendulumController
-    from flypend.harness.ground import ARDUPILOT_GUIDED_NOGPS, GroundNode
+    from flypend.harness.nodes.ground import ARDUPILOT_GUIDED_NOGPS, GroundNode
 
     scale = ThrustScale(20.0)
     ground = GroundNode(

@@ -9,9 +9,9 @@ from concurrent.futures.process import BrokenProcessPool
 
 import pytest
 
-from flypend.harness import sweep
-from flypend.harness.cli import main
-from flypend.harness.sweep import (
+from flypend.harness.cli.main import main
+from flypend.harness.sweeps import sweep
+from flypend.harness.sweeps.sweep import (
     KILL_HOOK_ENV,
     MAX_SEEDS,
     RUN_COLUMNS,

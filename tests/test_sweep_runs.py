@@ -12,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from flypend.harness.sweep import (
+from flypend.harness.sweeps.stats import wilson_interval
+from flypend.harness.sweeps.sweep import (
     AXES,
     RUN_COLUMNS,
     SweepError,
@@ -21,7 +22,6 @@ from flypend.harness.sweep import (
     run_seed,
     run_sweep,
 )
-from flypend.harness.sweep_stats import wilson_interval
 
 # 2 x 2 cells x 3 seeds of a 4 s circle (the circle starts at 2 s): 12 short runs
 OPTIONS = {
@@ -198,7 +198,7 @@ def test_resume_after_a_kill_loses_and_repeats_nothing(reference, tmp_path):
 
 
 def test_a_directory_in_use_is_refused(tmp_path):
-    from flypend.harness.sweep_store import DirLock
+    from flypend.harness.sweeps.store import DirLock
 
     lock = DirLock(tmp_path)
     try:
@@ -209,7 +209,7 @@ def test_a_directory_in_use_is_refused(tmp_path):
 
 
 def test_torn_last_line_is_skipped_then_cut_and_bad_files_refused(tmp_path):
-    from flypend.harness.sweep_store import RunStore
+    from flypend.harness.sweeps.store import RunStore
 
     header = ",".join(RUN_COLUMNS) + "\n"
     path = tmp_path / "runs.csv"

@@ -7,14 +7,14 @@ import math
 import pytest
 from scipy.stats import binomtest
 
-from flypend.harness.sweep import (
+from flypend.harness.sweeps.stats import cell_table, wilson_interval
+from flypend.harness.sweeps.sweep import (
     AXES,
     SweepError,
     SweepGrid,
     build_config,
     run_seed,
 )
-from flypend.harness.sweep_stats import cell_table, wilson_interval
 
 
 @pytest.mark.parametrize(
@@ -186,7 +186,7 @@ def test_grid_rejects_non_numbers():
     ],
 )
 def test_cli_prints_bad_options_on_one_line(argv, message, capsys, tmp_path):
-    from flypend.harness.cli import main
+    from flypend.harness.cli.main import main
 
     code = main(["sweep", "--out", str(tmp_path / "s"), "--duration", "4", "--seeds", "1", *argv])
     err = capsys.readouterr().err.strip()

@@ -162,7 +162,7 @@ def test_flat_map_open_loop_in_the_fmu_reproduces_the_pendulum_path():
     nominal state, mid figure-eight: the pendulum's centre of mass follows the path for
     1 s within 1 mm (the upright pendulum doubles an error every 0.17 s). The FMU's
     loops are at their fastest (1 ms) and the command leads them by tau d/dt."""
-    from flypend.harness.plant import FmuPlant
+    from flypend.harness.core.plant import FmuPlant
 
     cfg = TrajectoryConfig(kind="figure8", sample_s=0.001, period_s=4.0, laps=2, size_m=0.6)
     t, jets, eta, center = pendulum_path(cfg, (0.0, 0.0, 1.0), PLANT)
@@ -239,7 +239,7 @@ def test_config_errors_name_the_key():
 
 @pytest.fixture(scope="module")
 def runner():
-    from flypend.harness.master import Runner
+    from flypend.harness.cosim.master import Runner
 
     r = Runner()
     yield r
@@ -272,8 +272,8 @@ def test_figure8_balances_in_the_fmu_with_loss_and_latency(runner, tmp_path):
     assert ts["x"][on].max() > 0.3
     assert s["rms_pendulum_error_m"] < 0.01
     assert s["rms_position_error_m"] < 0.02
-    from flypend.harness.figures import draw_figures
-    from flypend.harness.figures_trajectories import trajectory_figure
+    from flypend.harness.figures.paper import draw_figures
+    from flypend.harness.figures.trajectories import trajectory_figure
 
     drawn = draw_figures(ts, "trajectory", tmp_path)
     assert sorted(p.name for p in drawn) == ["fig4.png", "fig6.png"]

@@ -1,6 +1,6 @@
 """``flypend control``: the controller, unchanged, against any MAVLink vehicle.
 
-The client runs the SAME :class:`flypend.harness.ground.GroundNode` and
+The client runs the SAME :class:`flypend.harness.nodes.ground.GroundNode` and
 :class:`flypend.controllers.controller.PendulumController` as the co-simulation,
 behind pymavlink connection strings (``udpout:127.0.0.1:14540``, ``udpin:0.0.0.0:14550``,
 ``tcp:127.0.0.1:5760``, ``/dev/ttyUSB0`` with a baud rate): the flypend SITL, PX4,
@@ -25,7 +25,7 @@ Frames and clocks
 The controller's frame O is turned about z to the heading held (the vehicle's at the
 first pose sample, or ``yaw_deg``): :class:`_Reframe` rotates poses and markers into
 it. Ground time is the clock of the pose stamps (see :class:`GroundClock`, which also
-refuses implausible stamps); in lockstep (module :mod:`flypend.harness.sitl`) it is
+refuses implausible stamps); in lockstep (module :mod:`flypend.harness.live.sitl`) it is
 the vehicle's barrier time and the client ticks once per barrier.
 """
 
@@ -47,9 +47,14 @@ from flypend.controllers.controller import DIAGNOSTIC_KEYS, PendulumController
 from flypend.controllers.interface import Command, Controller, MocapSample
 from flypend.controllers.modes import Mode
 from flypend.fmu import spec
-from flypend.harness.ground import ARDUPILOT_GUIDED_NOGPS, PX4_OFFBOARD, GroundNode, OffboardMode
+from flypend.harness.core.wiring import GROUND_COMPONENT, GROUND_SYSTEM, signing_config
+from flypend.harness.nodes.ground import (
+    ARDUPILOT_GUIDED_NOGPS,
+    PX4_OFFBOARD,
+    GroundNode,
+    OffboardMode,
+)
 from flypend.harness.scenario import Scenario
-from flypend.harness.wiring import GROUND_COMPONENT, GROUND_SYSTEM, signing_config
 from flypend.link import dialect as _dialect
 from flypend.link import frames as _f
 from flypend.link.codec import LinkEnd, ThrustScale

@@ -1,7 +1,7 @@
 """Worker processes for many co-simulation runs (sweeps, experiments).
 
 Each worker process (or thread, in-process) holds one
-:class:`~flypend.harness.master.Runner`: one FMU instance, reset between runs.
+:class:`~flypend.harness.cosim.master.Runner`: one FMU instance, reset between runs.
 Process pools start their workers with ``spawn`` (no fork of a parent that has
 threads or a loaded FMU), build the FMU as they start, freeze the loaded modules'
 objects out of the cyclic collector's scans (``gc.freeze``), and end themselves
@@ -25,7 +25,7 @@ def worker_runner():
     """This thread's Runner (one FMU instance), made on first use and reused."""
     runner = getattr(_LOCAL, "runner", None)
     if runner is None:
-        from flypend.harness.master import Runner
+        from flypend.harness.cosim.master import Runner
 
         runner = _LOCAL.runner = Runner()
     return runner

@@ -1,16 +1,16 @@
 """The vehicle side of a flight, once, for every clock: plant, vehicle node, motion
 capture, hand, telemetry, drop and failsafe, and their event order.
 
-:class:`VehicleSide` owns the FMU plant, the :class:`~flypend.harness.vehicle.VehicleNode`,
+:class:`VehicleSide` owns the FMU plant, the :class:`~flypend.harness.nodes.vehicle.VehicleNode`,
 the motion-capture sampler and its link end, the three seeded emulated channels
-(:func:`~flypend.harness.wiring.scenario_channels`) and the hand. It never reads a
+(:func:`~flypend.harness.core.wiring.scenario_channels`) and the hand. It never reads a
 clock: a driver asks for :meth:`VehicleSide.next_time`, advances the plant with
 :meth:`VehicleSide.step_plant` and runs :meth:`VehicleSide.events_at`. What leaves
 the vehicle side (downlink and mocap arrivals) goes to the driver's :class:`Peer`:
 
-- co-simulation (:mod:`~flypend.harness.master`): the peer is the ground node on the
+- co-simulation (:mod:`~flypend.harness.cosim.master`): the peer is the ground node on the
   same virtual clock, and it also ticks (the controller's command rate);
-- SITL (:mod:`~flypend.harness.sitl`): the peer queues the bytes for the UDP sockets;
+- SITL (:mod:`~flypend.harness.live.sitl`): the peer queues the bytes for the UDP sockets;
   the clock is the wall clock or the lockstep barrier.
 
 Event order at one time ``t`` (each periodic event at ``k / rate``, never
@@ -30,11 +30,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from flypend.fmu import spec
-from flypend.harness.plant import FmuPlant
-from flypend.harness.scenario import Scenario
-from flypend.harness.sensors import adjacent
-from flypend.harness.vehicle import VehicleMode, VehicleNode
-from flypend.harness.wiring import (
+from flypend.harness.core.plant import FmuPlant
+from flypend.harness.core.wiring import (
     GROUND_SYSTEM,
     MOCAP_COMPONENT,
     MOCAP_SYSTEM,
@@ -42,6 +39,9 @@ from flypend.harness.wiring import (
     plant_values,
     scenario_channels,
 )
+from flypend.harness.nodes.sensors import adjacent
+from flypend.harness.nodes.vehicle import VehicleMode, VehicleNode
+from flypend.harness.scenario import Scenario
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.signing import SigningConfig
 

@@ -1,7 +1,7 @@
 """The ``flypend`` command line.
 
-Each subcommand lives in its own module ``flypend.harness.cmd_<name>`` with a
-``register(subparsers)`` function that adds its parser and sets ``func``.
+Each subcommand lives in its own module of this package, listed in :data:`COMMANDS`,
+with a ``register(subparsers)`` function that adds its parser and sets ``func``.
 Modules keep their heavy imports inside the command function, so ``flypend
 --help`` stays fast.
 """
@@ -9,20 +9,27 @@ Modules keep their heavy imports inside the command function, so ``flypend
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
-import pkgutil
 import select
 import sys
 from collections.abc import Sequence
 
-import flypend.harness as _pkg
+from flypend.harness.cli import (
+    bench,
+    control,
+    design,
+    experiment,
+    fmu,
+    plot,
+    run,
+    sitl,
+    sweep,
+)
 
-__all__ = ["build_parser", "main"]
+__all__ = ["COMMANDS", "build_parser", "main"]
 
-
-def _command_modules() -> list[str]:
-    return sorted(m.name for m in pkgutil.iter_modules(_pkg.__path__) if m.name.startswith("cmd_"))
+#: The subcommands, in the order ``flypend --help`` lists them.
+COMMANDS = (bench, control, design, experiment, fmu, plot, run, sitl, sweep)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,8 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--traceback", action="store_true", help="show the full traceback on errors"
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in _command_modules():
-        importlib.import_module(f"{_pkg.__name__}.{name}").register(sub)
+    for command in COMMANDS:
+        command.register(sub)
     return parser
 
 

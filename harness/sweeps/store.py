@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from flypend.harness.results import atomic_write_text, write_json
-from flypend.harness.sweep_stats import ERROR_FIGURES
+from flypend.harness.sweeps.stats import ERROR_FIGURES
 
 __all__ = [
     "AXES",

@@ -12,7 +12,7 @@ times and writes, into its output directory:
     resumes, loses no finished run and repeats none.
 ``cells.csv``
     Per cell: success rate with its Wilson 95 % interval and error statistics
-    (:func:`flypend.harness.sweep_stats.cell_table`), written atomically.
+    (:func:`flypend.harness.sweeps.stats.cell_table`), written atomically.
 ``figures/success.png``, ``figures/heatmap.png``
     Success rate against loss; a heat map when two or more axes vary.
 
@@ -39,13 +39,13 @@ directions). Each run's seed comes from one base seed through
 does not depend on worker count, order or which runs were resumed.
 
 Runs go to a :class:`concurrent.futures.ProcessPoolExecutor` (each worker process
-holds one :class:`~flypend.harness.master.Runner`, i.e. one FMU instance reset
+holds one :class:`~flypend.harness.cosim.master.Runner`, i.e. one FMU instance reset
 between runs), run in-process with ``workers=1``, or go to a Dask cluster through
 its ``concurrent.futures`` executor. Workers return summaries only; no time series
 is kept, so memory stays flat over any number of runs.
 
-The files are handled in :mod:`flypend.harness.sweep_store`, the statistics in
-:mod:`flypend.harness.sweep_stats`, the figures in :mod:`flypend.harness.sweep_plots`.
+The files are handled in :mod:`flypend.harness.sweeps.store`, the statistics in
+:mod:`flypend.harness.sweeps.stats`, the figures in :mod:`flypend.harness.sweeps.plots`.
 """
 
 from __future__ import annotations
@@ -71,9 +71,10 @@ from typing import Any
 
 import numpy as np
 
+from flypend.harness.cosim.workers import process_pool, worker_runner
 from flypend.harness.results import json_text
-from flypend.harness.sweep_stats import ERROR_FIGURES, cell_table
-from flypend.harness.sweep_store import (
+from flypend.harness.sweeps.stats import ERROR_FIGURES, cell_table
+from flypend.harness.sweeps.store import (
     AXES,
     LINK_CHANNELS,
     LINK_FIELDS,
@@ -86,7 +87,6 @@ from flypend.harness.sweep_store import (
     read_runs,
     write_cells,
 )
-from flypend.harness.workers import process_pool, worker_runner
 
 __all__ = [
     "AXES",
@@ -606,7 +606,7 @@ def _execute(
 ) -> Iterator[tuple[Cell, int, dict[str, Any]]]:
     """Yield ``(cell, replicate, result)`` as runs finish."""
     if dask is None and workers == 1:
-        from flypend.harness.master import Runner
+        from flypend.harness.cosim.master import Runner
 
         runner = Runner()
         try:
@@ -819,7 +819,7 @@ def run_sweep(
         write_cells(out_dir / "cells.csv", cells)
         figs: list[Path] = []
         if figures:
-            from flypend.harness.sweep_plots import draw_sweep_figures
+            from flypend.harness.sweeps.plots import draw_sweep_figures
 
             figs = draw_sweep_figures(cells, config.grid, out_dir / "figures", config.manifest())
     finally:
@@ -910,8 +910,10 @@ def format_bench(b: Mapping[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m flypend.harness.sweep --bench [--runs N] [--workers N]``."""
-    p = argparse.ArgumentParser(prog="python -m flypend.harness.sweep", description=main.__doc__)
+    """``python -m flypend.harness.sweeps.sweep --bench [--runs N] [--workers N]``."""
+    p = argparse.ArgumentParser(
+        prog="python -m flypend.harness.sweeps.sweep", description=main.__doc__
+    )
     p.add_argument("--bench", action="store_true", required=True, help="run the benchmark")
     p.add_argument("--runs", type=int, default=100, help="runs (default 100)")
     p.add_argument("--workers", type=int, default=None, help="workers (default: all cores)")

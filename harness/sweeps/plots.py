@@ -74,8 +74,8 @@ def draw_sweep_figures(
     Parameters
     ----------
     cells : sequence of mapping
-        Rows of ``cells.csv`` (:func:`flypend.harness.sweep_stats.cell_table`).
-    grid : flypend.harness.sweep.SweepGrid
+        Rows of ``cells.csv`` (:func:`flypend.harness.sweeps.stats.cell_table`).
+    grid : flypend.harness.sweeps.sweep.SweepGrid
         The sweep's grid.
     fig_dir : Path
         Output folder.
@@ -93,7 +93,7 @@ def draw_sweep_figures(
     import matplotlib.pyplot as plt
     from matplotlib.transforms import ScaledTranslation
 
-    from flypend.harness.sweep import AXES
+    from flypend.harness.sweeps.sweep import AXES
 
     varying = list(grid.varying())
     fixed = {a: getattr(grid, a)[0] for a in AXES if a not in varying}

@@ -12,7 +12,7 @@ _TARGETS = ("closed-loop", "fmu", "link")
 def _bench(args: argparse.Namespace) -> int:
     out: dict[str, object] = {}
     if args.target in ("closed-loop", "all"):
-        from flypend.harness.bench import bench_closed_loop
+        from flypend.harness.cosim.bench import bench_closed_loop
 
         out = bench_closed_loop(args.scenario, duration_s=args.duration, runs=args.runs)
     parts = {}

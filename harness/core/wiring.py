@@ -1,5 +1,5 @@
-"""What the co-simulation (:mod:`~flypend.harness.master`), the SITL
-(:mod:`~flypend.harness.sitl`) and the control client wire the same way.
+"""What the co-simulation (:mod:`~flypend.harness.cosim.master`), the SITL
+(:mod:`~flypend.harness.live.sitl`) and the control client wire the same way.
 
 The MAVLink identities of the vehicle, the ground and the motion-capture source,
 wall-clock signing of a link end, the split of the scenario's plant values into
@@ -16,8 +16,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from flypend.fmu import spec
+from flypend.harness.nodes.sensors import MocapSampler
 from flypend.harness.scenario import Scenario
-from flypend.harness.sensors import MocapSampler
 from flypend.link.radio import VirtualChannel
 from flypend.link.signing import SigningConfig, timestamp_from_unix
 

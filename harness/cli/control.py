@@ -1,5 +1,5 @@
 """``flypend control``: the controller against a MAVLink vehicle (see
-:mod:`flypend.harness.control_client`)."""
+:mod:`flypend.harness.live.control_client`)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import argparse
 import os
 import signal
 
-from flypend.harness.cmd_run import _positive
+from flypend.harness.cli.run import _positive
 
 __all__ = ["register", "exit_code_table"]
 
@@ -23,7 +23,7 @@ def _open(url: str, baud: int, key: bytes | None = None):
 
 def exit_code_table() -> str:
     """The exit codes of ``flypend control``, one per line (for --help)."""
-    from flypend.harness.control_client import EXIT_CODES, EXIT_MEANINGS
+    from flypend.harness.live.control_client import EXIT_CODES, EXIT_MEANINGS
 
     lines = [
         f"  {code:3d}  {result}: {EXIT_MEANINGS[result]}" for result, code in EXIT_CODES.items()
@@ -34,8 +34,13 @@ def exit_code_table() -> str:
 
 
 def _control(args: argparse.Namespace) -> int:
-    from flypend.harness.cmd_run import scenario_overrides
-    from flypend.harness.control_client import EXIT_CODES, ClientError, ClientOptions, ControlClient
+    from flypend.harness.cli.run import scenario_overrides
+    from flypend.harness.live.control_client import (
+        EXIT_CODES,
+        ClientError,
+        ClientOptions,
+        ControlClient,
+    )
     from flypend.harness.scenario import load_scenario
     from flypend.link.signing import load_key
 
@@ -90,7 +95,7 @@ def _control(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from flypend.harness.cmd_run import add_scenario_options
+    from flypend.harness.cli.run import add_scenario_options
 
     p = sub.add_parser(
         "control",

@@ -3,8 +3,8 @@
 Two layers, like the co-simulation:
 
 - :class:`SitlVehicle` is clock-agnostic: the SAME vehicle side the co-simulation
-  runs (:class:`flypend.harness.vehicle_side.VehicleSide`: plant, vehicle node, motion
-  capture (:class:`flypend.harness.sensors.MocapSampler`, sent from its own
+  runs (:class:`flypend.harness.core.vehicle_side.VehicleSide`: plant, vehicle node, motion
+  capture (:class:`flypend.harness.nodes.sensors.MocapSampler`, sent from its own
   component id 197, pose and marker of one capture in one datagram) and the
   emulated links: one :class:`flypend.link.radio.VirtualChannel` per direction, the
   seeded radio model that co-simulation and
@@ -82,13 +82,13 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TextIO
 
-from flypend.harness.plant import FmuPlant
-from flypend.harness.scenario import Scenario
-from flypend.harness.vehicle_side import VehicleSide
-from flypend.harness.wiring import (
+from flypend.harness.core.plant import FmuPlant
+from flypend.harness.core.vehicle_side import VehicleSide
+from flypend.harness.core.wiring import (
     MOCAP_COMPONENT,
     signing_config,
 )
+from flypend.harness.scenario import Scenario
 from flypend.link.codec import ThrustScale
 from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, Offer, PeerGate
 from flypend.link.radio import channel_record

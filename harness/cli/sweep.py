@@ -56,8 +56,8 @@ def _sweep(args: argparse.Namespace) -> int:
     import signal
     import sys
 
-    from flypend.harness.cmd_run import scenario_overrides
-    from flypend.harness.sweep import DEFAULT_LOSS, build_config, check_can_engage, run_sweep
+    from flypend.harness.cli.run import scenario_overrides
+    from flypend.harness.sweeps.sweep import DEFAULT_LOSS, build_config, check_can_engage, run_sweep
 
     extra = scenario_overrides(
         argparse.Namespace(

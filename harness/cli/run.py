@@ -69,7 +69,7 @@ def scenario_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from flypend.harness.master import Runner
+    from flypend.harness.cosim.master import Runner
     from flypend.harness.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, scenario_overrides(args))

@@ -26,7 +26,7 @@ def _read_summary(path: Path) -> dict:
 
 
 def _plot(args: argparse.Namespace) -> int:
-    from flypend.harness.figures import animate, check_plottable, draw_figures
+    from flypend.harness.figures.paper import animate, check_plottable, draw_figures
     from flypend.harness.results import read_timeseries
 
     run = Path(args.run_dir)

@@ -12,7 +12,7 @@ _NAMES = ("integral", "discrete", "learning", "mount", "fast", "trajectories")
 def _run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from flypend.harness.experiments import run_experiment
+    from flypend.harness.experiments.beyond import run_experiment
     from flypend.harness.results import write_json
 
     names = list(_NAMES) if args.name == "all" else [args.name]

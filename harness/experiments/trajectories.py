@@ -1,7 +1,7 @@
 """``flypend experiment trajectories``: smooth entries, figure-eights and waypoints.
 
 Every number is a closed-loop run of the FMU co-simulation through the link (seed 1,
-the scenario's 0.1 % loss), like the other experiments (:mod:`flypend.harness.experiments`).
+the scenario's 0.1 % loss), like the other experiments (:mod:`flypend.harness.experiments.beyond`).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from flypend.harness.experiments import (
+from flypend.harness.experiments.beyond import (
     BIASES,
     Case,
     Table,

@@ -13,10 +13,10 @@ Events, each at its exact time (no arrival is rounded onto a grid):
 - every arrival of a frame on any channel, at its emulated arrival time.
 
 The vehicle side (plant, vehicle node, mocap, hand, telemetry, event order) is
-:class:`flypend.harness.vehicle_side.VehicleSide`, the same one the SITL drives;
+:class:`flypend.harness.core.vehicle_side.VehicleSide`, the same one the SITL drives;
 here the ground node is its peer on the same virtual clock.
 
-The FMU (through :class:`flypend.harness.plant.FmuPlant`, fmpy's FMU2Slave with
+The FMU (through :class:`flypend.harness.core.plant.FmuPlant`, fmpy's FMU2Slave with
 variable communication steps) is advanced exactly to each event time. The
 controller sees only what the link delivers; the vehicle node sets the FMU inputs
 (zero-order hold). Periodic event times are ``k / rate``, never accumulated.
@@ -37,16 +37,16 @@ from flypend.controllers.controller import DIAGNOSTIC_KEYS, PendulumController
 from flypend.controllers.modes import Mode
 from flypend.fmu import spec
 from flypend.harness import results
-from flypend.harness.ground import GroundNode
-from flypend.harness.plant import FmuPlant
-from flypend.harness.scenario import Scenario
-from flypend.harness.vehicle import VehicleMode
-from flypend.harness.vehicle_side import VehicleSide
-from flypend.harness.wiring import (
+from flypend.harness.core.plant import FmuPlant
+from flypend.harness.core.vehicle_side import VehicleSide
+from flypend.harness.core.wiring import (
     GROUND_COMPONENT,
     GROUND_SYSTEM,
     MOCAP_SYSTEM,
 )
+from flypend.harness.nodes.ground import GroundNode
+from flypend.harness.nodes.vehicle import VehicleMode
+from flypend.harness.scenario import Scenario
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.radio import channel_record
 
@@ -173,7 +173,7 @@ class Runner:
                     path.unlink(missing_ok=True)
             ts.write(out_dir / "timeseries.csv")
             if figures:
-                from flypend.harness.figures import draw_figures
+                from flypend.harness.figures.paper import draw_figures
 
                 res.figures = draw_figures(ts, summary["kind"], out_dir)
             results.write_json(out_dir / "summary.json", summary)

@@ -1,6 +1,6 @@
 """Beyond the paper: closed-loop comparisons of the controller options against the baseline.
 
-Each experiment runs the FMU co-simulation (:class:`flypend.harness.master.Runner`) for
+Each experiment runs the FMU co-simulation (:class:`flypend.harness.cosim.master.Runner`) for
 the paper's baseline and for a controller option on the same seed and returns a
 :class:`Table` (rows of named values, rendered as Markdown by :meth:`Table.markdown`):
 
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from flypend.controllers.lqr import NoDesignError
-from flypend.harness.workers import process_pool, worker_runner
+from flypend.harness.cosim.workers import process_pool, worker_runner
 
 __all__ = [
     "Case",
@@ -534,7 +534,7 @@ EXPERIMENTS: dict[str, Callable[..., Table]] = {
 
 
 def _trajectories(pool: Executor, *, quick: bool = False) -> Table:
-    from flypend.harness.experiments_trajectories import trajectories_experiment
+    from flypend.harness.experiments.trajectories import trajectories_experiment
 
     return trajectories_experiment(pool, quick=quick)
 

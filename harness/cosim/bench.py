@@ -15,7 +15,7 @@ import time
 from typing import Any
 
 from flypend.controllers.observer import COMPILED
-from flypend.harness.master import Runner
+from flypend.harness.cosim.master import Runner
 from flypend.harness.scenario import load_scenario
 
 __all__ = ["bench_closed_loop"]

@@ -156,7 +156,7 @@ def draw_figures(ts: TimeSeries, scenario_kind: str, out_dir: Path) -> list[Path
     Parameters
     ----------
     ts : TimeSeries
-        The run's time series (see ``flypend.harness.master`` for its columns).
+        The run's time series (see ``flypend.harness.cosim.master`` for its columns).
     scenario_kind : {"hover", "circle"}
         Which of the paper's experiments the run replays.
     out_dir : Path

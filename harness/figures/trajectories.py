@@ -1,6 +1,6 @@
 """The README's figure of the beyond-the-circle paths, from two runs' time series.
 
-``python -m flypend.harness.figures_trajectories FIGURE8_RUN CIRCLE_RUN OUT.png``: the
+``python -m flypend.harness.figures.trajectories FIGURE8_RUN CIRCLE_RUN OUT.png``: the
 figure-eight and the smooth circle entry in O (the paper's Fig. 6 style: vehicle and
 pendulum centre of mass against their nominal, top view) and the figure-eight's errors
 (x~, y~, r~, s~ in O) over time. Lengths in metres, frame O (z up).
@@ -19,7 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from flypend.harness.figures import _save  # noqa: E402
+from flypend.harness.figures.paper import _save  # noqa: E402
 from flypend.harness.results import TimeSeries, read_timeseries  # noqa: E402
 
 __all__ = ["trajectory_figure", "main"]
@@ -61,7 +61,7 @@ def trajectory_figure(f8: TimeSeries, circ: TimeSeries, path: Path) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     """Read the two runs and write the figure."""
-    p = argparse.ArgumentParser(prog="python -m flypend.harness.figures_trajectories")
+    p = argparse.ArgumentParser(prog="python -m flypend.harness.figures.trajectories")
     p.add_argument("figure8_run", type=Path)
     p.add_argument("circle_run", type=Path)
     p.add_argument("out", type=Path)

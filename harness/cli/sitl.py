@@ -1,4 +1,4 @@
-"""``flypend sitl``: the FMU plant as a MAVLink vehicle on UDP (see :mod:`flypend.harness.sitl`)."""
+"""``flypend sitl``: the plant as a MAVLink vehicle on UDP (:mod:`flypend.harness.live.sitl`)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 import signal
 import sys
 
-from flypend.harness.cmd_run import _nonneg, _positive, add_scenario_options
+from flypend.harness.cli.run import _nonneg, _positive, add_scenario_options
 
 __all__ = ["register"]
 
@@ -19,10 +19,10 @@ def _port(text: str) -> int:
 
 
 def _sitl(args: argparse.Namespace) -> int:
-    from flypend.harness.cmd_run import scenario_overrides
-    from flypend.harness.plant import FmuPlant
+    from flypend.harness.cli.run import scenario_overrides
+    from flypend.harness.core.plant import FmuPlant
+    from flypend.harness.live.sitl import SitlOptions, SitlServer, SitlVehicle
     from flypend.harness.scenario import load_scenario
-    from flypend.harness.sitl import SitlOptions, SitlServer, SitlVehicle
     from flypend.link.signing import load_key
 
     scenario = load_scenario(args.scenario, scenario_overrides(args))

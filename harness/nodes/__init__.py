@@ -1,0 +1,1 @@
+"""flypend.harness.nodes."""
