@@ -26,7 +26,7 @@ from .dynamics import body_rates_from_euler_rates, euler_rates_from_body_rates
 from .interface import Command, MocapSample
 from .layout import I_ALPHA, I_BETA, I_GAMMA, I_R, I_RD, I_S, I_SD, I_VZ, I_X, I_Y, I_Z
 from .learning import LapLearner
-from .lqr import circle_design, hover_design
+from .lqr import SolutionCache, circle_design, hover_design
 from .modes import Mode, ModeInputs, ModeMachine
 from .nominal import CircleNominal, circle_nominal
 from .observer import REFUSED_POSITION, REINITIALISED, Observer, measure
@@ -354,6 +354,9 @@ class PendulumController:
     Parameters
     ----------
     config : ControllerConfig
+    design_cache : SolutionCache, optional
+        Keeps the LQR designs' Riccati solutions between processes (the harness passes
+        one on disk); without it every process solves them again.
 
     Attributes
     ----------
@@ -363,7 +366,9 @@ class PendulumController:
         estimate. Each is (controller time [s], text). A consumer may clear it.
     """
 
-    def __init__(self, config: ControllerConfig | None = None) -> None:
+    def __init__(
+        self, config: ControllerConfig | None = None, *, design_cache: SolutionCache | None = None
+    ) -> None:
         self.config = config = config or ControllerConfig()
         plant = config.plant
         self._g = plant.g
@@ -371,12 +376,15 @@ class PendulumController:
         self._mount_d = plant.mount_offset if config.mount_model else 0.0
         dt = config.design_period
         itune = config.integral_tuning if config.integral else None
-        self.hover = hover_design(plant, config.hover_tuning, integral=itune, dt=dt)
+        cache = design_cache
+        self.hover = hover_design(plant, config.hover_tuning, integral=itune, dt=dt, cache=cache)
         self.nominal = config.circle()
         self.circle = (
             None
             if self.nominal is None
-            else circle_design(self.nominal, config.circle_tuning, integral=itune, dt=dt)
+            else circle_design(
+                self.nominal, config.circle_tuning, integral=itune, dt=dt, cache=cache
+            )
         )
         h = self.hover
         # gains on the paper's states, then on the lag (discrete) and integral states

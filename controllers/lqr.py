@@ -14,12 +14,20 @@ Beyond the paper (options of :class:`~flypend.controllers.controller.ControllerC
 - ``dt``: the same continuous cost minimised over zero-order-hold inputs held for ``dt``
   (the command period): the exact sampled-data LQR (:func:`dlqr_design`, Van Loan's
   discretisation of the cost, then ``control.dlqr``).
+
+python-control is imported only when a Riccati equation is solved. A
+:class:`SolutionCache` (the harness passes one on disk) keeps the solutions between
+processes, keyed by :func:`solution_key`: every input of the solve and the versions of
+the libraries that compute it. This module opens no file itself.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import scipy.linalg
@@ -40,6 +48,8 @@ __all__ = [
     "NoDesignError",
     "LqrDesign",
     "HoverDesign",
+    "SolutionCache",
+    "solution_key",
     "lqr_design",
     "dlqr_design",
     "discretize",
@@ -102,8 +112,83 @@ class LqrDesign:
         return np.log(self.poles.astype(complex)) / self.dt
 
 
-def lqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray) -> LqrDesign:
+class SolutionCache(Protocol):
+    """Riccati solutions kept between calls, by :func:`solution_key`.
+
+    ``load`` returns the arrays saved under ``key``, or None when there are none (or
+    they cannot be read); ``save`` keeps them and may fail silently.
+    """
+
+    def load(self, key: str) -> Mapping[str, np.ndarray] | None: ...
+
+    def save(self, key: str, arrays: Mapping[str, np.ndarray]) -> None: ...
+
+
+def _library_versions() -> str:
+    from importlib import metadata
+
+    out = []
+    for dist in ("control", "slycot", "scipy", "numpy"):
+        try:
+            out.append(f"{dist}={metadata.version(dist)}")
+        except metadata.PackageNotFoundError:
+            out.append(f"{dist}=none")
+    return ";".join(out)
+
+
+_VERSIONS: list[str] = []  # filled once per process by solution_key
+
+
+def solution_key(kind: str, arrays: Mapping[str, np.ndarray]) -> str:
+    """SHA-256 hex digest of a Riccati solve: ``kind`` (``"lqr"`` or ``"dlqr"``), each
+    input array (name, dtype, shape, bytes) and the versions of python-control, slycot,
+    scipy and numpy.
+
+    >>> z = {"A": np.zeros((1, 1))}
+    >>> k = solution_key("lqr", z)
+    >>> k == solution_key("lqr", z), k == solution_key("dlqr", z)
+    (True, False)
+    """
+    if not _VERSIONS:
+        _VERSIONS.append(_library_versions())
+    h = hashlib.sha256(f"flypend-riccati-1;{kind};{_VERSIONS[0]}".encode())
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name], dtype=float)
+        h.update(f";{name};{a.dtype.str};{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _solve(
+    kind: str,
+    inputs: Mapping[str, np.ndarray],
+    solve: Callable[[], tuple[np.ndarray, np.ndarray]],
+    cache: SolutionCache | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(K, S)`` from ``cache`` when it holds a well-formed entry, else from ``solve``
+    (then saved)."""
+    if cache is None:
+        return solve()
+    key = solution_key(kind, inputs)
+    hit = cache.load(key)
+    if hit is not None:
+        try:
+            K, S = (np.asarray(hit[n], dtype=float) for n in ("K", "S"))
+        except (KeyError, TypeError, ValueError):
+            K = S = None
+        if K is not None and K.ndim == 2 and S.ndim == 2:
+            return K, S
+    K, S = solve()
+    cache.save(key, {"K": np.asarray(K, dtype=float), "S": np.asarray(S, dtype=float)})
+    return K, S
+
+
+def lqr_design(
+    model: LinearModel, Q: np.ndarray, R: np.ndarray, *, cache: SolutionCache | None = None
+) -> LqrDesign:
     """Infinite-horizon continuous LQR for ``model`` with weights ``Q`` and ``R``.
+
+    ``cache`` keeps the Riccati solution between processes (see :class:`SolutionCache`).
 
     Raises
     ------
@@ -115,11 +200,16 @@ def lqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray) -> LqrDesign:
         or an unobservable mode on the imaginary axis), or the result is not strictly
         stable.
     """
-    import control
-
     Q, R = _check_weights(model, Q, R)
-    try:
+
+    def solve():
+        import control
+
         K, S, _ = control.lqr(model.A, model.B, Q, R)
+        return K, S
+
+    try:
+        K, S = _solve("lqr", {"A": model.A, "B": model.B, "Q": Q, "R": R}, solve, cache)
     except Exception as exc:  # python-control/slycot raise several types
         raise NoDesignError(
             f"LQR for states {model.states} has no stabilising solution: {exc}"
@@ -192,7 +282,14 @@ def discretize(
     return F22[:n, :n], F22[:n, n:], W[:n, :n], W[n:, n:], W[:n, n:]
 
 
-def dlqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray, dt: float) -> LqrDesign:
+def dlqr_design(
+    model: LinearModel,
+    Q: np.ndarray,
+    R: np.ndarray,
+    dt: float,
+    *,
+    cache: SolutionCache | None = None,
+) -> LqrDesign:
     """Sampled-data LQR: the continuous cost ``(Q, R)`` minimised over inputs held for
     ``dt`` [s] (zero-order hold), via :func:`discretize` and ``control.dlqr``.
 
@@ -205,12 +302,18 @@ def dlqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray, dt: float) -> 
     ValueError
         As :func:`lqr_design`.
     """
-    import control
-
     Q, R = _check_weights(model, Q, R)
     Phi, Gamma, Qd, Rd, N = discretize(model, Q, R, dt)
-    try:
+
+    def solve():
+        import control
+
         K, S, _ = control.dlqr(Phi, Gamma, Qd, Rd, N)
+        return K, S
+
+    inputs = {"Phi": Phi, "Gamma": Gamma, "Qd": Qd, "Rd": Rd, "N": N}
+    try:
+        K, S = _solve("dlqr", inputs, solve, cache)
     except Exception as exc:
         raise NoDesignError(
             f"discrete LQR for states {model.states} has no stabilising solution: {exc}"
@@ -218,8 +321,10 @@ def dlqr_design(model: LinearModel, Q: np.ndarray, R: np.ndarray, dt: float) -> 
     return _finish(model, Q, R, K, S, Phi, Gamma, float(dt))
 
 
-def _design(model: LinearModel, Q, R, dt: float | None) -> LqrDesign:
-    return lqr_design(model, Q, R) if dt is None else dlqr_design(model, Q, R, dt)
+def _design(model: LinearModel, Q, R, dt: float | None, cache: SolutionCache | None) -> LqrDesign:
+    if dt is None:
+        return lqr_design(model, Q, R, cache=cache)
+    return dlqr_design(model, Q, R, dt, cache=cache)
 
 
 def with_input_lag(model: LinearModel, tau: float) -> LinearModel:
@@ -315,6 +420,7 @@ def hover_design(
     *,
     integral: IntegralTuning | None = None,
     dt: float | None = None,
+    cache: SolutionCache | None = None,
 ) -> HoverDesign:
     """Return the hover designs for ``plant`` with the ratios in ``tuning``.
 
@@ -324,16 +430,25 @@ def hover_design(
     at that period (:func:`dlqr_design`) of the model with the on-board lags
     ``plant.tau_rate`` (lateral, hold) and ``plant.tau_thrust`` (vertical) as states
     ``<input>_act`` (:func:`with_input_lag`), placed before the integrals. Designs are
-    cached per argument set, all frozen; their arrays are read-only.
+    cached per argument set, all frozen; their arrays are read-only. ``cache`` keeps the
+    Riccati solutions between processes (:class:`SolutionCache`).
     """
     return _hover_design(
-        plant or PlantModel(), tuning or HoverTuning(), integral, None if dt is None else float(dt)
+        plant or PlantModel(),
+        tuning or HoverTuning(),
+        integral,
+        None if dt is None else float(dt),
+        cache,
     )
 
 
 @functools.lru_cache(maxsize=64)
 def _hover_design(
-    plant: PlantModel, tuning: HoverTuning, integral: IntegralTuning | None, dt: float | None
+    plant: PlantModel,
+    tuning: HoverTuning,
+    integral: IntegralTuning | None,
+    dt: float | None,
+    cache: SolutionCache | None,
 ) -> HoverDesign:
     one = np.eye(1)
     mx, my = hover_lateral_x(plant), hover_lateral_y(plant)
@@ -349,11 +464,11 @@ def _hover_design(
         wx["x_int"] = wy["y_int"] = integral.hover_ratio
         wz["z_int"] = integral.vertical_ratio
     return HoverDesign(
-        x=_design(mx, _position_weight(mx, wx), one, dt),
-        y=_design(my, _position_weight(my, wy), one, dt),
-        z=_design(mz, _position_weight(mz, wz), one, dt),
-        hold_x=_design(hx, _position_weight(hx, {"x": tuning.hold_ratio}), one, dt),
-        hold_y=_design(hy, _position_weight(hy, {"y": tuning.hold_ratio}), one, dt),
+        x=_design(mx, _position_weight(mx, wx), one, dt, cache),
+        y=_design(my, _position_weight(my, wy), one, dt, cache),
+        z=_design(mz, _position_weight(mz, wz), one, dt, cache),
+        hold_x=_design(hx, _position_weight(hx, {"x": tuning.hold_ratio}), one, dt, cache),
+        hold_y=_design(hy, _position_weight(hy, {"y": tuning.hold_ratio}), one, dt, cache),
     )
 
 
@@ -363,6 +478,7 @@ def circle_design(
     *,
     integral: IntegralTuning | None = None,
     dt: float | None = None,
+    cache: SolutionCache | None = None,
 ) -> LqrDesign:
     """Return the coupled circle design (V-B) about ``nominal``.
 
@@ -372,10 +488,10 @@ def circle_design(
     O-frame error integrals seen in C, then the C-frame integrals of u~, v~) with weights
     ``integral.circle_ratio`` (horizontal) and ``integral.vertical_ratio`` (w). With
     ``dt`` the design is sampled-data (:func:`dlqr_design`). Cached per argument set;
-    the arrays are read-only.
+    the arrays are read-only. ``cache`` as in :func:`hover_design`.
     """
     return _circle_design(
-        nominal, tuning or CircleTuning(), integral, None if dt is None else float(dt)
+        nominal, tuning or CircleTuning(), integral, None if dt is None else float(dt), cache
     )
 
 
@@ -385,6 +501,7 @@ def _circle_design(
     tuning: CircleTuning,
     integral: IntegralTuning | None,
     dt: float | None,
+    cache: SolutionCache | None,
 ) -> LqrDesign:
     model = circle_model(nominal)
     w = {"u": tuning.horizontal_ratio, "v": tuning.horizontal_ratio, "w": tuning.vertical_ratio}
@@ -399,4 +516,4 @@ def _circle_design(
         }
     Q = _position_weight(model, w)
     R = np.diag([1.0, 1.0, tuning.thrust_weight])
-    return _design(model, Q, R, dt)
+    return _design(model, Q, R, dt, cache)

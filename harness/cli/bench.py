@@ -6,7 +6,7 @@ import argparse
 
 __all__ = ["register"]
 
-_TARGETS = ("closed-loop", "fmu", "link")
+_TARGETS = ("closed-loop", "fmu", "link", "startup")
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -24,6 +24,10 @@ def _bench(args: argparse.Namespace) -> int:
         from flypend.link import bench as link_bench
 
         parts["link"] = link_bench.run()
+    if args.target in ("startup", "all"):
+        from flypend.harness.cosim.startup import bench_startup
+
+        parts["startup"] = bench_startup(args.scenario, runs=args.runs)
     if parts:
         out = out | parts if out else parts
     if args.json:
@@ -46,6 +50,8 @@ def _bench(args: argparse.Namespace) -> int:
     for name, figures in parts.items():
         print(f"{name}:")
         for key, value in figures.items():
+            if isinstance(value, dict):  # startup: warm / empty_design_cache
+                value = ", ".join(f"{k} {v:.3f}" for k, v in value.items())
             print(f"  {key}: {value:.3g}" if isinstance(value, float) else f"  {key}: {value}")
     return 0
 
@@ -55,7 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "bench",
         help="benchmark the closed loop (default), the FMU or the link",
         description="Real-time factor of the closed-loop circle run against the bare FMU "
-        "stepping loop; --target fmu|link|all for the parts.",
+        "stepping loop; --target fmu|link|all for the parts; --target startup for the time "
+        "from launching a process to its first step.",
     )
     p.add_argument("--target", choices=(*_TARGETS, "all"), default="closed-loop")
     p.add_argument("--scenario", default="circle", help="scenario for the closed loop")

@@ -37,6 +37,7 @@ from flypend.controllers.controller import DIAGNOSTIC_KEYS, PendulumController
 from flypend.controllers.modes import Mode
 from flypend.fmu import spec
 from flypend.harness import results
+from flypend.harness.core.design_cache import DiskDesignCache
 from flypend.harness.core.plant import FmuPlant
 from flypend.harness.core.vehicle_side import VehicleSide
 from flypend.harness.core.wiring import (
@@ -189,7 +190,7 @@ class _Simulation:
     def __init__(self, plant: FmuPlant, sc: Scenario) -> None:
         self.plant = plant
         self.sc = sc
-        self.controller = PendulumController(sc.controller)
+        self.controller = PendulumController(sc.controller, design_cache=DiskDesignCache())
         self.tick_rate = sc.controller.timing.command_rate
         side = VehicleSide(plant, sc, tick_rate=self.tick_rate)
         self.side = side

@@ -47,6 +47,7 @@ from flypend.controllers.controller import DIAGNOSTIC_KEYS, PendulumController
 from flypend.controllers.interface import Command, Controller, MocapSample
 from flypend.controllers.modes import Mode
 from flypend.fmu import spec
+from flypend.harness.core.design_cache import DiskDesignCache
 from flypend.harness.core.wiring import GROUND_COMPONENT, GROUND_SYSTEM, signing_config
 from flypend.harness.nodes.ground import (
     ARDUPILOT_GUIDED_NOGPS,
@@ -529,7 +530,7 @@ class ControlClient:
         scale = ThrustScale(full)
         key = opt.signing_key
         self.vehicle_pose = opt.pose_source == "vehicle"
-        self.controller = PendulumController(scenario.controller)
+        self.controller = PendulumController(scenario.controller, design_cache=DiskDesignCache())
         self.mocap_clock = GroundClock(scenario.mocap.link.latency_s)
         lat = opt.telemetry_latency_s
         self.vehicle_clock = GroundClock(scenario.downlink.latency_s if lat is None else lat)
@@ -932,7 +933,8 @@ class ControlClient:
         estimate = cfg.thrust_estimator or value is not None
         if estimate != cfg.thrust_estimator or on_ground != cfg.start_on_ground:
             self.controller = PendulumController(
-                replace(cfg, thrust_estimator=estimate, start_on_ground=on_ground)
+                replace(cfg, thrust_estimator=estimate, start_on_ground=on_ground),
+                design_cache=DiskDesignCache(),
             )
             self.frame.inner = self.controller
         self._say(
