@@ -415,7 +415,11 @@ def _tuples(value: Any) -> Any:
     return value
 
 
-def _build(cls: type, table: Any, where: str, nested: Mapping[str, type] = {}) -> Any:
+#: No nested tables (a read-only empty mapping, not a shared mutable default).
+_NO_NESTED: Mapping[str, type] = types.MappingProxyType({})
+
+
+def _build(cls: type, table: Any, where: str, nested: Mapping[str, type] = _NO_NESTED) -> Any:
     if not isinstance(table, dict):
         raise ScenarioError(f"[{where}] must be a table, got {table!r}")
     names = {f.name for f in dataclasses.fields(cls)}

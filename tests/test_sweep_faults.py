@@ -11,17 +11,9 @@ import pytest
 
 from flypend.harness.cli.main import main
 from flypend.harness.sweeps import sweep
-from flypend.harness.sweeps.sweep import (
-    KILL_HOOK_ENV,
-    MAX_SEEDS,
-    RUN_COLUMNS,
-    SweepError,
-    build_config,
-    check_can_engage,
-    read_runs,
-    run_seed,
-    run_sweep,
-)
+from flypend.harness.sweeps.config import MAX_SEEDS, build_config, check_can_engage, run_seed
+from flypend.harness.sweeps.store import RUN_COLUMNS, SweepError, read_runs
+from flypend.harness.sweeps.sweep import KILL_HOOK_ENV, run_sweep
 
 # one cell, 4 replicates of a 1 s circle (the pendulum is placed at 0 s, engaged at 0.5 s)
 OPTIONS = {"loss": (0.001,), "seeds": 4, "base_seed": 3, "duration_s": 1.0}

@@ -12,16 +12,10 @@ from pathlib import Path
 
 import pytest
 
+from flypend.harness.sweeps.config import build_config, run_seed
 from flypend.harness.sweeps.stats import wilson_interval
-from flypend.harness.sweeps.sweep import (
-    AXES,
-    RUN_COLUMNS,
-    SweepError,
-    build_config,
-    read_runs,
-    run_seed,
-    run_sweep,
-)
+from flypend.harness.sweeps.store import AXES, RUN_COLUMNS, SweepError, read_runs
+from flypend.harness.sweeps.sweep import run_sweep
 
 # 2 x 2 cells x 3 seeds of a 4 s circle (the circle starts at 2 s): 12 short runs
 OPTIONS = {

@@ -7,14 +7,9 @@ import math
 import pytest
 from scipy.stats import binomtest
 
+from flypend.harness.sweeps.config import SweepGrid, build_config, run_seed
 from flypend.harness.sweeps.stats import cell_table, wilson_interval
-from flypend.harness.sweeps.sweep import (
-    AXES,
-    SweepError,
-    SweepGrid,
-    build_config,
-    run_seed,
-)
+from flypend.harness.sweeps.store import AXES, SweepError
 
 
 @pytest.mark.parametrize(

@@ -6,7 +6,7 @@ import argparse
 
 __all__ = ["register"]
 
-_TARGETS = ("closed-loop", "fmu", "link", "startup")
+_TARGETS = ("closed-loop", "fmu", "link", "startup", "sweep")
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -14,7 +14,7 @@ def _bench(args: argparse.Namespace) -> int:
     if args.target in ("closed-loop", "all"):
         from flypend.harness.cosim.bench import bench_closed_loop
 
-        out = bench_closed_loop(args.scenario, duration_s=args.duration, runs=args.runs)
+        out = bench_closed_loop(args.scenario, duration_s=args.duration, runs=args.runs or 5)
     parts = {}
     if args.target in ("fmu", "all"):
         from flypend.fmu import bench as fmu_bench
@@ -27,7 +27,17 @@ def _bench(args: argparse.Namespace) -> int:
     if args.target in ("startup", "all"):
         from flypend.harness.cosim.startup import bench_startup
 
-        parts["startup"] = bench_startup(args.scenario, runs=args.runs)
+        parts["startup"] = bench_startup(args.scenario, runs=args.runs or 5)
+    if args.target == "sweep":  # not in "all": it takes minutes
+        from flypend.harness.sweeps.bench import bench_sweep, format_bench
+
+        b = bench_sweep(
+            args.runs or 100, workers=args.workers, scenario=args.scenario, duration_s=args.duration
+        )
+        if not args.json:
+            print(format_bench(b))
+            return 0
+        parts["sweep"] = b
     if parts:
         out = out | parts if out else parts
     if args.json:
@@ -62,11 +72,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="benchmark the closed loop (default), the FMU or the link",
         description="Real-time factor of the closed-loop circle run against the bare FMU "
         "stepping loop; --target fmu|link|all for the parts; --target startup for the time "
-        "from launching a process to its first step.",
+        "from launching a process to its first step; --target sweep for sweep throughput.",
     )
     p.add_argument("--target", choices=(*_TARGETS, "all"), default="closed-loop")
     p.add_argument("--scenario", default="circle", help="scenario for the closed loop")
     p.add_argument("--duration", type=float, default=20.0, metavar="S", help="simulated s")
-    p.add_argument("--runs", type=int, default=5, help="timed runs (median reported)")
+    p.add_argument(
+        "--runs",
+        type=int,
+        default=None,
+        help="timed runs, median reported (default 5); with --target sweep: the sweep's runs "
+        "(default 100)",
+    )
+    p.add_argument("--workers", type=int, default=None, help="sweep workers (default: all cores)")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_bench)

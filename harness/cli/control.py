@@ -7,7 +7,7 @@ import argparse
 import os
 import signal
 
-from flypend.harness.cli.run import _positive
+from flypend.harness.cli.options import add_scenario_options, positive, scenario_overrides
 
 __all__ = ["register", "exit_code_table"]
 
@@ -34,7 +34,6 @@ def exit_code_table() -> str:
 
 
 def _control(args: argparse.Namespace) -> int:
-    from flypend.harness.cli.run import scenario_overrides
     from flypend.harness.live.control_client import (
         EXIT_CODES,
         ClientError,
@@ -95,7 +94,6 @@ def _control(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from flypend.harness.cli.run import add_scenario_options
 
     p = sub.add_parser(
         "control",
@@ -170,7 +168,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--full-thrust",
-        type=_positive,
+        type=positive,
         metavar="MPS2",
         help="thrust/mass at wire thrust 1.0 [m/s^2] (default: the scenario's plant a_max)",
     )
@@ -184,14 +182,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mocap-system", type=int, default=1, help="mocap sender MAVLink system id")
     p.add_argument(
         "--wait",
-        type=_positive,
+        type=positive,
         default=30.0,
         metavar="S",
         help="wait for the vehicle, and for arming and offboard while refused (s, default 30)",
     )
     p.add_argument(
         "--heartbeat-timeout",
-        type=_positive,
+        type=positive,
         default=3.0,
         metavar="S",
         help="a vehicle silent this long ends the flight as vehicle_lost (s, default 3)",

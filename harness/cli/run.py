@@ -6,66 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
-__all__ = ["register", "scenario_overrides"]
+from flypend.harness.cli.options import add_scenario_options, scenario_overrides
 
-
-def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
-def _probability(text: str) -> float:
-    value = float(text)
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
-    return value
-
-
-def _nonneg(text: str) -> float:
-    value = float(text)
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-    return value
-
-
-def add_scenario_options(p: argparse.ArgumentParser) -> None:
-    """Options shared by every command that builds a scenario."""
-    p.add_argument("--duration", type=_positive, metavar="S", help="simulated seconds")
-    p.add_argument("--radius", type=_positive, metavar="R", help="circle radius [m]")
-    p.add_argument("--loss", type=_probability, metavar="P", help="radio loss, both directions")
-    p.add_argument("--latency", type=_nonneg, metavar="S", help="radio latency [s], both ways")
-    p.add_argument("--seed", type=int, metavar="N", help="base seed of all noise and loss")
-    p.add_argument("--biases", action="store_true", help="turn on paper-like sensor biases")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override any scenario key, e.g. --set uplink.jitter_s=0.005 (repeatable)",
-    )
-
-
-def scenario_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:
-    """Turn the shared options into dotted scenario overrides, ``--set`` last."""
-    from flypend.harness.scenario import parse_override
-
-    out: list[tuple[str, object]] = []
-    if args.duration is not None:
-        out.append(("duration_s", args.duration))
-    if args.radius is not None:
-        out.append(("controller.radius", args.radius))
-    if args.loss is not None:
-        out += [("uplink.loss_rate", args.loss), ("downlink.loss_rate", args.loss)]
-    if args.latency is not None:
-        out += [("uplink.latency_s", args.latency), ("downlink.latency_s", args.latency)]
-    if args.seed is not None:
-        out.append(("seed", args.seed))
-    if args.biases:
-        out.append(("biases.enabled", True))
-    out += [parse_override(text) for text in args.set]
-    return out
+__all__ = ["register"]
 
 
 def _run(args: argparse.Namespace) -> int:

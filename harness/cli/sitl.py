@@ -6,20 +6,13 @@ import argparse
 import signal
 import sys
 
-from flypend.harness.cli.run import _nonneg, _positive, add_scenario_options
+from flypend.harness.cli.options import add_scenario_options, nonneg, port, positive
 
 __all__ = ["register"]
 
 
-def _port(text: str) -> int:
-    value = int(text)
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"must be a UDP port 0..65535, got {text}")
-    return value
-
-
 def _sitl(args: argparse.Namespace) -> int:
-    from flypend.harness.cli.run import scenario_overrides
+    from flypend.harness.cli.options import scenario_overrides
     from flypend.harness.core.plant import FmuPlant
     from flypend.harness.live.sitl import SitlOptions, SitlServer, SitlVehicle
     from flypend.harness.scenario import load_scenario
@@ -72,9 +65,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "prints one stats line.",
     )
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
-    p.add_argument("--port", type=_port, default=14540, help="UDP port (default 14540; 0: any)")
+    p.add_argument("--port", type=port, default=14540, help="UDP port (default 14540; 0: any)")
     p.add_argument(
-        "--mocap-port", type=_port, metavar="N", help="send motion capture on its own UDP port"
+        "--mocap-port", type=port, metavar="N", help="send motion capture on its own UDP port"
     )
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (32 bytes)")
     p.add_argument(
@@ -84,7 +77,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--lockstep-timeout",
-        type=_positive,
+        type=positive,
         default=1.0,
         metavar="S",
         help="wall seconds without a command before the lockstep clock runs free (default 1)",
@@ -94,13 +87,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--hand-hold",
-        type=_nonneg,
+        type=nonneg,
         metavar="S",
         help="how long the hand holds the placed pendulum (default engage_hold_time + 0.1 s)",
     )
     p.add_argument(
         "--land-after",
-        type=_nonneg,
+        type=nonneg,
         default=2.0,
         metavar="S",
         help="seconds of failsafe before LAND (default 2)",

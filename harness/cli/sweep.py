@@ -56,8 +56,9 @@ def _sweep(args: argparse.Namespace) -> int:
     import signal
     import sys
 
-    from flypend.harness.cli.run import scenario_overrides
-    from flypend.harness.sweeps.sweep import DEFAULT_LOSS, build_config, check_can_engage, run_sweep
+    from flypend.harness.cli.options import scenario_overrides
+    from flypend.harness.sweeps.config import DEFAULT_LOSS, build_config, check_can_engage
+    from flypend.harness.sweeps.sweep import run_sweep
 
     extra = scenario_overrides(
         argparse.Namespace(

@@ -22,6 +22,7 @@ update); the peer's tick; telemetry; heartbeats.
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -45,7 +46,7 @@ from flypend.harness.scenario import Scenario
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.signing import SigningConfig
 
-__all__ = ["Hand", "Peer", "PlantConstants", "VehicleSide"]
+__all__ = ["Hand", "HandState", "Peer", "PlantConstants", "VehicleSide"]
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,16 @@ class Peer(Protocol):
         """The vehicle's heartbeat went out at ``t`` [s]."""
 
 
+class HandState(enum.Enum):
+    """Where the hand is with the pendulum: not armed yet, waiting to place it, holding
+    it on the vehicle, or let go."""
+
+    OFF = "off"
+    WAITING = "waiting"
+    HOLDING = "holding"
+    RELEASED = "released"
+
+
 class Hand:
     """The hand that places the pendulum on the vehicle, holds it and lets go.
 
@@ -114,18 +125,18 @@ class Hand:
         self.reset()
 
     def reset(self) -> None:
-        self.state = "off"
+        self.state = HandState.OFF
         self.t_place = self.t_release = math.inf
         self.engaged_at: float | None = None
 
     def arm(self, t: float) -> None:
         """Start waiting to place the pendulum at ``t + place_at_s``."""
-        self.state = "waiting"
+        self.state = HandState.WAITING
         self.t_place = t + self.place_at_s
 
     @property
     def placed(self) -> bool:
-        return self.state in ("holding", "released")
+        return self.state is HandState.HOLDING or self.state is HandState.RELEASED
 
 
 class VehicleSide:
@@ -232,7 +243,7 @@ class VehicleSide:
             plant.set_command(*self.inputs)
             self.hand.arm(0.0)
             if sc.hand.place_at_s <= 0.0:
-                self.hand.state = "holding"
+                self.hand.state = HandState.HOLDING
 
     # --- state -----------------------------------------------------------------------
 
@@ -279,11 +290,11 @@ class VehicleSide:
         elif mode is VehicleMode.DISARMED:
             self._reset_plant(t)
             self._event(t, "back on the stand")
-        if mode is VehicleMode.OFFBOARD and self.hand.state == "off":
+        if mode is VehicleMode.OFFBOARD and self.hand.state is HandState.OFF:
             self.hand.arm(t)
 
     def _release(self, t: float) -> None:
-        self.hand.state = "released"
+        self.hand.state = HandState.RELEASED
         self.plant.set_held(False)
         self.held = False
         self.released_at = t
@@ -291,21 +302,21 @@ class VehicleSide:
 
     def _hand_at_capture(self, t: float) -> None:
         hand = self.hand
-        if hand.state == "waiting" and t >= hand.t_place:
+        if hand.state is HandState.WAITING and t >= hand.t_place:
             if self.stand and self.vehicle.mode is not VehicleMode.OFFBOARD:
                 return
-            hand.state = "holding"
+            hand.state = HandState.HOLDING
             if hand.hold_s is not None:
                 hand.t_release = t + hand.hold_s
                 self._event(t, "hand: placed the pendulum")
-        elif hand.state == "holding" and t >= hand.t_release:
+        elif hand.state is HandState.HOLDING and t >= hand.t_release:
             self._release(t)
 
     def at_command(self, t: float, balancing: bool) -> None:
         """The ground's controller state at its tick ``t`` (a hand without a fixed hold
         lets go ``release_delay_s`` after it first balances)."""
         hand = self.hand
-        if hand.hold_s is None and hand.state == "holding" and balancing:
+        if hand.hold_s is None and hand.state is HandState.HOLDING and balancing:
             if hand.engaged_at is None:
                 hand.engaged_at = t
             if t - hand.engaged_at >= hand.release_delay_s:

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from flypend.controllers.controller import DIAGNOSTIC_KEYS, PendulumController
+from flypend.controllers.layout import STATE_NAMES
 from flypend.controllers.modes import Mode
 from flypend.fmu import spec
 from flypend.harness import results
@@ -58,12 +59,7 @@ _ERROR_COLUMNS = (
     "x_err", "y_err", "z_err", "r_err", "s_err",
     "u_err", "v_err", "w_err", "p_err", "q_err",
 )  # fmt: skip
-_EST_COLUMNS = tuple(
-    f"est_{n}"
-    for n in (
-        "x", "y", "z", "vx", "vy", "vz", "alpha", "beta", "gamma", "r", "s", "r_dot", "s_dot",
-    )
-)  # fmt: skip
+_EST_COLUMNS = tuple(f"est_{n}" for n in STATE_NAMES)
 _est_values = operator.itemgetter(*(DIAGNOSTIC_KEYS.index(k) for k in _EST_COLUMNS))
 #: Columns of ``timeseries.csv``, in order. Units: SI, frame O; ``*_err`` are the
 #: true errors (plant outputs minus the controller's nominal), in O for x..s and in
@@ -327,7 +323,7 @@ class _Simulation:
             "plant_steps": self.plant_steps,
             **metrics,
             "released_at_s": side.released_at,
-            "failsafe": any(m.startswith("vehicle:") and "FAILSAFE" in m for _, m in side.events),
+            "failsafe": self.vehicle.failsafe_at is not None,
             "link": {
                 name: channel_record(ch.stats, rx) | {"in_flight": ch.in_flight()}
                 for name, ch, rx in (

@@ -418,7 +418,7 @@ class SitlServer:
         self._free_since: tuple[float, float] | None = None
         self.steps = 0
         self.max_late_s = 0.0
-        self._wall0 = time.monotonic()
+        self._wall0: float | None = None  # when serve() started
         self._rejected: tuple = (0, 0, 0, 0)[: 3 if mocap_port is None else 4]
         self._last_report = -math.inf
 
@@ -594,7 +594,7 @@ class SitlServer:
     def stats(self) -> dict[str, object]:
         """Vehicle and socket counters, plus lockstep steps and wall-clock lateness."""
         d = self.v.stats()
-        d["wall_s"] = time.monotonic() - self._wall0
+        d["wall_s"] = 0.0 if self._wall0 is None else time.monotonic() - self._wall0
         d["lockstep_steps"] = self.steps
         d["max_late_s"] = self.max_late_s
         d["udp"] = {p.name: p.stats() for p in self._ports()}

@@ -187,6 +187,8 @@ class VehicleNode:
         )
         self.command: tuple[float, float, float, float] | None = None
         self.last_command_t = -math.inf
+        #: When the vehicle first entered FAILSAFE [s], None if it never did.
+        self.failsafe_at: float | None = None
         self._recent: deque[float] = deque(maxlen=64)
         self._failsafe_since = math.nan
         self.events: list[tuple[float, str]] = []
@@ -203,6 +205,8 @@ class VehicleNode:
         if mode is not self.mode:
             self.events.append((t, f"{self.mode.name} -> {mode.name}: {why}"))
             self.mode = mode
+            if mode is VehicleMode.FAILSAFE and self.failsafe_at is None:
+                self.failsafe_at = t
 
     def disarm(self, t: float, why: str) -> None:
         """Disarm on the vehicle's own decision at ``t`` [s] (e.g. landed or crashed)."""

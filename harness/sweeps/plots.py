@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from flypend.harness.results import atomic_write_bytes
+from flypend.harness.sweeps.store import AXES
 
 __all__ = ["draw_sweep_figures"]
 
@@ -75,7 +76,7 @@ def draw_sweep_figures(
     ----------
     cells : sequence of mapping
         Rows of ``cells.csv`` (:func:`flypend.harness.sweeps.stats.cell_table`).
-    grid : flypend.harness.sweeps.sweep.SweepGrid
+    grid : flypend.harness.sweeps.config.SweepGrid
         The sweep's grid.
     fig_dir : Path
         Output folder.
@@ -92,8 +93,6 @@ def draw_sweep_figures(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.transforms import ScaledTranslation
-
-    from flypend.harness.sweeps.sweep import AXES
 
     varying = list(grid.varying())
     fixed = {a: getattr(grid, a)[0] for a in AXES if a not in varying}

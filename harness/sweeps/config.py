@@ -1,0 +1,398 @@
+"""A sweep's configuration: the grid (:class:`SweepGrid`), the options and base scenario
+(:class:`SweepConfig`, :func:`build_config`), their checks, and each run's seed
+(:func:`run_seed`). The axes and their units are described in
+:mod:`flypend.harness.sweeps.sweep`."""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import struct
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from flypend.harness.results import json_text
+from flypend.harness.sweeps.store import AXES, RUN_COLUMNS, SweepError
+
+__all__ = [
+    "DEFAULT_LOSS",
+    "ENGAGE_MARGIN_S",
+    "MAX_RUNS",
+    "MAX_SEEDS",
+    "OUTAGE_LINKS",
+    "Cell",
+    "SweepConfig",
+    "SweepGrid",
+    "build_config",
+    "check_can_engage",
+    "run_seed",
+]
+
+#: Default loss grid [fraction], both radio directions.
+DEFAULT_LOSS: tuple[float, ...] = (0.0, 0.001, 0.01, 0.05, 0.1, 0.2)
+#: Balancing engages about 0.5 s after the pendulum is placed; an outage must start later.
+ENGAGE_MARGIN_S = 1.0
+#: Most runs per cell: beyond this the Wilson interval is narrower than 0.3 %.
+MAX_SEEDS = 100_000
+#: Most runs in one sweep (a sweep directory keeps one key per run in memory).
+MAX_RUNS = 1_000_000
+#: Which links an ``--outage`` cuts: the scenario keys of their outage windows.
+OUTAGE_LINKS: dict[str, tuple[str, ...]] = {
+    "uplink": ("uplink.outages",),
+    "mocap": ("mocap.link.outages",),
+    "radio": ("uplink.outages", "downlink.outages"),
+    "all": ("uplink.outages", "downlink.outages", "mocap.link.outages"),
+}
+#: Scenario keys the sweep sets itself (and the outage keys of its ``outage_link``);
+#: ``overrides`` may not touch them.
+_SWEPT_KEYS = frozenset(
+    {"seed"}
+    | {
+        f"{d}.{k}"
+        for d in ("uplink", "downlink")
+        for k in ("loss_rate", "burst_length", "latency_s")
+    }
+)
+_COMPENSATED_KEY = "controller.timing.command_latency"
+_MANIFEST_FORMAT = "flypend-sweep/1"
+
+Cell = tuple[float, float, float, float]
+
+
+# --- configuration ------------------------------------------------------------------------
+
+
+def _axis(name: str, values: Iterable[float], low: float, high: float, what: str) -> tuple:
+    vals = tuple(values)
+    if not vals:
+        raise SweepError(f"--{name}: give at least one value")
+    out = []
+    for v in vals:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise SweepError(f"--{name}: {v!r} is not a finite number")
+        if not low <= v <= high:
+            raise SweepError(f"--{name}: {v!r} is out of range; {what}")
+        out.append(float(v))
+    dup = sorted({v for v in out if out.count(v) > 1})
+    if dup:
+        raise SweepError(f"--{name}: repeated value(s) {', '.join(map(repr, dup))}")
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class SweepGrid:
+    """The grid of a sweep; every combination of the four axes is one cell.
+
+    Attributes
+    ----------
+    loss : tuple of float
+        Radio frame-loss rate, uplink and downlink [fraction, 0..0.5].
+    burst : tuple of float
+        Mean loss-burst length, uplink and downlink [frames, >= 1].
+    latency : tuple of float
+        One-way radio latency, uplink and downlink [s, 0..1].
+    outage : tuple of float
+        Uplink outage duration [s, >= 0; 0 = no outage].
+    """
+
+    loss: tuple[float, ...]
+    burst: tuple[float, ...]
+    latency: tuple[float, ...]
+    outage: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        for name, low, high, what in (
+            ("loss", 0.0, 0.5, "a loss rate is in [0, 0.5]"),
+            ("burst", 1.0, 1e6, "a mean burst length is >= 1 frame"),
+            ("latency", 0.0, 1.0, "a one-way latency is in [0, 1] s"),
+            ("outage", 0.0, 1e6, "an outage duration is >= 0 s"),
+        ):
+            object.__setattr__(self, name, _axis(name, getattr(self, name), low, high, what))
+
+    def cells(self) -> list[Cell]:
+        """Every cell, values in :data:`AXES` order, the last axis fastest."""
+        return list(self.iter_cells())
+
+    def iter_cells(self) -> Iterator[Cell]:
+        """The cells of :meth:`cells`, one at a time."""
+        return itertools.product(self.loss, self.burst, self.latency, self.outage)
+
+    @property
+    def n_cells(self) -> int:
+        return math.prod(len(getattr(self, a)) for a in AXES)
+
+    def __contains__(self, cell: object) -> bool:
+        return (
+            isinstance(cell, tuple)
+            and len(cell) == len(AXES)
+            and all(v in getattr(self, a) for a, v in zip(AXES, cell, strict=True))
+        )
+
+    def varying(self) -> tuple[str, ...]:
+        """Names of the axes with more than one value, in :data:`AXES` order."""
+        return tuple(a for a in AXES if len(getattr(self, a)) > 1)
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """Everything that determines a sweep's results (the ``sweep.json`` manifest).
+
+    Build it with :func:`build_config`, which fills axes left open from the scenario.
+
+    Attributes
+    ----------
+    scenario : str
+        Built-in scenario name or a scenario ``.toml`` path.
+    grid : SweepGrid
+        The grid.
+    seeds : int
+        Runs per cell (replicates), >= 1.
+    base_seed : int
+        The one seed every run's seed is derived from, >= 0.
+    outage_at_s : float
+        Start of the uplink outage [s, simulation time].
+    overrides : tuple of (str, value)
+        Extra dotted scenario overrides (``duration_s`` among them, if given).
+    compensate_latency : bool
+        True: the controller's assumed command latency
+        (``controller.timing.command_latency``) follows each cell's ``latency``.
+        False (default): it keeps the scenario's assumption (20 ms), so a latency
+        axis measures robustness to latency the controller does not know about.
+    outage_link : str
+        What an outage cuts (:data:`OUTAGE_LINKS`): ``"uplink"`` (the commands,
+        default), ``"mocap"`` (the motion-capture feed), ``"radio"`` (both radio
+        directions) or ``"all"``.
+    """
+
+    scenario: str
+    grid: SweepGrid
+    seeds: int
+    base_seed: int
+    outage_at_s: float
+    overrides: tuple[tuple[str, Any], ...] = ()
+    compensate_latency: bool = False
+    outage_link: str = "uplink"
+    _base: Any = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        from flypend.harness.scenario import load_scenario
+
+        if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
+            raise SweepError(f"--seeds must be an integer >= 1, got {self.seeds!r}")
+        if self.seeds > MAX_SEEDS:
+            raise SweepError(f"--seeds must be at most {MAX_SEEDS:,}, got {self.seeds:,}")
+        if self.n_runs > MAX_RUNS:
+            raise SweepError(
+                f"{self.grid.n_cells:,} cells x {self.seeds:,} seeds = {self.n_runs:,} runs; a "
+                f"sweep does at most {MAX_RUNS:,}: split it or give fewer seeds"
+            )
+        if (
+            isinstance(self.base_seed, bool)
+            or not isinstance(self.base_seed, int)
+            or self.base_seed < 0
+        ):
+            raise SweepError(f"--seed must be an integer >= 0, got {self.base_seed!r}")
+        if not isinstance(self.compensate_latency, bool):
+            raise SweepError(
+                f"compensate_latency must be True or False, got {self.compensate_latency!r}"
+            )
+        if self.outage_link not in OUTAGE_LINKS:
+            raise SweepError(
+                f"--outage-link must be one of {', '.join(OUTAGE_LINKS)}, got {self.outage_link!r}"
+            )
+        for key, _ in self.overrides:
+            if (
+                key in _SWEPT_KEYS
+                or key in OUTAGE_LINKS[self.outage_link]
+                or (self.compensate_latency and key == _COMPENSATED_KEY)
+            ):
+                raise SweepError(
+                    f"override {key} is set by the sweep itself; use --loss, --burst, "
+                    "--latency, --outage or --seed"
+                )
+        base = load_scenario(self.scenario, self.overrides)
+        object.__setattr__(self, "_base", base)
+        duration = base.duration_s
+        if self.grid.outage != (0.0,):
+            start = self.outage_at_s
+            if not math.isfinite(start):
+                raise SweepError(f"--outage-at must be a finite time, got {start!r}")
+            earliest = base.hand.place_at_s + ENGAGE_MARGIN_S
+            if start < earliest:
+                raise SweepError(
+                    f"the outage starts at {start:g} s, before balancing has engaged (the "
+                    f"pendulum is placed at {base.hand.place_at_s:g} s); it must start at "
+                    f">= {earliest:g} s: lengthen --duration or set --outage-at"
+                )
+            end = start + max(self.grid.outage)
+            if end > duration:
+                raise SweepError(
+                    f"an outage of {max(self.grid.outage):g} s from {start:g} s ends after "
+                    f"the run ({duration:g} s); shorten --outage or lengthen --duration"
+                )
+        for pick in (min, max):
+            cell = tuple(pick(getattr(self.grid, a)) for a in AXES)
+            self.scenario_for(cell, 0)  # the scenario validates the radio values
+
+    @property
+    def base(self):
+        """The base scenario (overrides applied, grid not) [flypend.harness.scenario.Scenario]."""
+        return self._base
+
+    @property
+    def duration_s(self) -> float:
+        return self._base.duration_s
+
+    @property
+    def n_runs(self) -> int:
+        return self.grid.n_cells * self.seeds
+
+    def cell_overrides(self, cell: Cell) -> list[tuple[str, Any]]:
+        """Scenario overrides of one cell (both radio directions; the outage on the
+        links of :attr:`outage_link`)."""
+        loss, burst, latency, outage = cell
+        out: list[tuple[str, Any]] = []
+        for d in ("uplink", "downlink"):
+            out += [(f"{d}.loss_rate", loss), (f"{d}.burst_length", burst)]
+            out.append((f"{d}.latency_s", latency))
+        window = ((self.outage_at_s, self.outage_at_s + outage),) if outage > 0 else ()
+        out += [(key, window) for key in OUTAGE_LINKS[self.outage_link]]
+        if self.compensate_latency:
+            out.append((_COMPENSATED_KEY, latency))
+        return out
+
+    def scenario_for(self, cell: Cell, replicate: int):
+        """The scenario of one run (validated), with its derived seed."""
+        from flypend.harness.scenario import load_scenario
+
+        seed = run_seed(self.base_seed, cell, replicate)
+        try:
+            return load_scenario(
+                self.scenario, [*self.overrides, *self.cell_overrides(cell), ("seed", seed)]
+            )
+        except ValueError as exc:
+            raise SweepError(f"cell {_cell_text(cell)}: {exc}") from None
+
+    def manifest(self) -> dict[str, Any]:
+        """Plain-data description; two sweeps with equal manifests give equal tables."""
+        data = {
+            "format": _MANIFEST_FORMAT,
+            "scenario": self.scenario,
+            "grid": {a: list(getattr(self.grid, a)) for a in AXES},
+            "seeds": self.seeds,
+            "base_seed": self.base_seed,
+            "outage_at_s": self.outage_at_s,
+            "compensate_latency": self.compensate_latency,
+            **({} if self.outage_link == "uplink" else {"outage_link": self.outage_link}),
+            "overrides": [[k, v] for k, v in self.overrides],
+            "columns": list(RUN_COLUMNS),
+            "scenario_config": self._base.to_dict() | {"seed": None},
+        }
+        return json.loads(json_text(data, default=str))
+
+
+def build_config(
+    scenario: str = "circle",
+    *,
+    loss: Sequence[float] | None = DEFAULT_LOSS,
+    burst: Sequence[float] | None = None,
+    latency: Sequence[float] | None = None,
+    outage: Sequence[float] | None = None,
+    seeds: int = 20,
+    base_seed: int = 0,
+    duration_s: float | None = None,
+    outage_at_s: float | None = None,
+    overrides: Sequence[tuple[str, Any]] = (),
+    compensate_latency: bool = False,
+    outage_link: str = "uplink",
+) -> SweepConfig:
+    """Make a :class:`SweepConfig`; an axis given as None takes the scenario's value.
+
+    Parameters
+    ----------
+    scenario : str
+        ``"hover"``, ``"circle"`` or a scenario ``.toml`` path.
+    loss, burst, latency, outage : sequence of float or None
+        Axis values (see :class:`SweepGrid`); None fixes the axis at the base
+        scenario's uplink value (outage: 0, none).
+    seeds : int
+        Runs per cell.
+    base_seed : int
+        Base of every run's seed.
+    duration_s : float, optional
+        Simulated time per run [s]; default the scenario's.
+    outage_at_s : float, optional
+        Start of the outage [s]; default half the duration.
+    overrides : sequence of (str, value)
+        Extra dotted scenario overrides (``--set``).
+    compensate_latency : bool
+        Let the controller's assumed command latency follow the cell's latency
+        (see :class:`SweepConfig`).
+    outage_link : str
+        What an outage cuts (see :class:`SweepConfig`).
+    """
+    from flypend.harness.scenario import load_scenario
+
+    ov = list(overrides)
+    if duration_s is not None:
+        if isinstance(duration_s, bool) or not (
+            isinstance(duration_s, (int, float)) and math.isfinite(duration_s) and duration_s > 0
+        ):
+            raise SweepError(f"--duration must be > 0 s, got {duration_s!r}")
+        ov.append(("duration_s", float(duration_s)))
+    for key, _ in ov:
+        if key in _SWEPT_KEYS or key in OUTAGE_LINKS.get(outage_link, ()):
+            raise SweepError(
+                f"override {key} is set by the sweep itself; use --loss, --burst, "
+                "--latency, --outage or --seed"
+            )
+    base = load_scenario(scenario, ov)
+    grid = SweepGrid(
+        loss=(base.uplink.loss_rate,) if loss is None else tuple(loss),
+        burst=(base.uplink.burst_length,) if burst is None else tuple(burst),
+        latency=(base.uplink.latency_s,) if latency is None else tuple(latency),
+        outage=(0.0,) if outage is None else tuple(outage),
+    )
+    start = base.duration_s / 2 if outage_at_s is None else float(outage_at_s)
+    return SweepConfig(
+        str(scenario), grid, seeds, base_seed, start, tuple(ov), compensate_latency, outage_link
+    )
+
+
+def check_can_engage(config: SweepConfig) -> None:
+    """Raise :class:`SweepError` if every run of ``config`` ends before balancing can
+    engage (a sweep of such runs can only report 0 % success)."""
+    base = config.base
+    if base.duration_s <= base.earliest_engage_s:
+        raise SweepError(
+            f"every run ends at {base.duration_s:g} s, before balancing can engage (the "
+            f"pendulum is placed at {base.hand.place_at_s:g} s, and the controller engages "
+            f"{base.controller.modes.engage_hold_time:g} s later at the earliest): "
+            f"lengthen --duration beyond {base.earliest_engage_s:g} s"
+        )
+
+
+def _cell_text(cell: Cell) -> str:
+    return ", ".join(f"{a}={v:g}" for a, v in zip(AXES, cell, strict=True))
+
+
+def run_seed(base_seed: int, cell: Sequence[float], replicate: int) -> int:
+    """Seed of one run, from the base seed, the cell's values and the replicate index.
+
+    The cell enters through the SHA-256 of its values' IEEE-754 bytes, so the seed
+    depends on what the cell is, not on where it sits in a grid.
+
+    Returns
+    -------
+    int
+        A seed in [0, 2**63).
+    """
+    digest = hashlib.sha256(struct.pack(f"<{len(cell)}d", *map(float, cell))).digest()
+    words = struct.unpack("<4I", digest[:16])
+    ss = np.random.SeedSequence([int(base_seed), *words, int(replicate)])
+    return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))

@@ -1,0 +1,98 @@
+"""Each area imports only what its README allows: controllers/, fmu/, harness/nodes/,
+and the CLI's command modules and the sweep modules among themselves."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import flypend.controllers
+import flypend.fmu
+import flypend.harness
+
+CONTROLLERS = Path(flypend.controllers.__file__).parent
+FMU = Path(flypend.fmu.__file__).parent
+HARNESS = Path(flypend.harness.__file__).parent
+
+
+def _imports(path: Path) -> set[str]:
+    """Absolute module names ``path`` imports (relative imports resolved in its package)."""
+    package = "flypend." + ".".join(path.parent.relative_to(HARNESS.parent).parts)
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level == 0 and node.module:
+                names.add(node.module)
+            elif node.level:
+                names.add(f"{package}.{node.module}" if node.module else package)
+    return names
+
+
+def _loaded_after(imports: list[str]) -> set[str]:
+    """The modules a fresh interpreter has loaded after ``imports``."""
+    code = ";".join(f"import {m}" for m in imports) + ";import sys;print(*sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return set(out.stdout.split())
+
+
+def test_controllers_import_no_fmpy_socket_link_or_harness():
+    files = sorted(CONTROLLERS.glob("*.py"))
+    assert len(files) >= 15
+    forbidden = ("fmpy", "socket", "select", "flypend.harness", "flypend.link")
+    for f in files:
+        bad = {n for n in _imports(f) if n.split(".")[0] in forbidden or n.startswith(forbidden)}
+        assert not bad, f"controllers/{f.name} imports {bad}"
+    mods = [f"flypend.controllers.{f.stem}" for f in files if f.stem != "__init__"]
+    loaded = _loaded_after(mods)
+    assert not {m for m in loaded if m.startswith(("fmpy", "flypend.harness", "flypend.link"))}
+
+
+def test_fmu_imports_the_standard_library_and_each_tool_only_where_its_readme_says():
+    allowed = {"build.py": {"fmpy"}, "bench.py": {"fmpy"}, "derive.py": {"sympy"}}
+    allowed["derive_flat.py"] = {"sympy"}
+    files = sorted(FMU.glob("*.py"))
+    assert {"spec.py", "build.py"} <= {f.name for f in files}
+    for f in files:
+        for name in _imports(f):
+            top = name.split(".")[0]
+            if name.startswith("flypend."):
+                assert name.startswith("flypend.fmu"), f"fmu/{f.name} imports {name}"
+            elif top not in sys.stdlib_module_names:
+                assert top in allowed.get(f.name, set()), f"fmu/{f.name} imports {name}"
+
+
+def test_harness_nodes_are_clock_free_and_know_no_fmu_or_socket():
+    files = sorted((HARNESS / "nodes").glob("*.py"))
+    assert {f.name for f in files} >= {"vehicle.py", "ground.py", "sensors.py"}
+    forbidden = ("fmpy", "socket", "select", "time", "threading", "asyncio")
+    for f in files:
+        for name in _imports(f):
+            assert name.split(".")[0] not in forbidden, f"nodes/{f.name} imports {name}"
+            if name.startswith("flypend.harness"):
+                assert name.startswith("flypend.harness.nodes"), f"nodes/{f.name}: {name}"
+    loaded = _loaded_after([f"flypend.harness.nodes.{f.stem}" for f in files])
+    assert not {m for m in loaded if m.startswith(("fmpy", "flypend.harness.core"))}
+
+
+def test_the_cli_lists_every_command_and_commands_share_only_the_options_module():
+    from flypend.harness.cli import main
+
+    cli = HARNESS / "cli"
+    commands = {f.stem for f in cli.glob("*.py")} - {"__init__", "main", "options"}
+    assert {m.__name__.rsplit(".", 1)[1] for m in main.COMMANDS} == commands
+    for name in commands:
+        for imp in _imports(cli / f"{name}.py"):
+            if imp.startswith("flypend.harness.cli"):
+                assert imp == "flypend.harness.cli.options", f"cli/{name}.py imports {imp}"
+
+
+def test_the_sweep_modules_import_no_cycle():
+    sweeps = HARNESS / "sweeps"
+    for name in ("config", "store", "stats", "plots"):
+        imps = _imports(sweeps / f"{name}.py")
+        for later in ("flypend.harness.sweeps.sweep", "flypend.harness.sweeps.bench"):
+            assert later not in imps, f"sweeps/{name}.py imports {later}"
