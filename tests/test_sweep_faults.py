@@ -108,7 +108,7 @@ def test_runs_outside_the_grid_are_still_found(tmp_path):
 
 
 def test_an_absurd_seed_count_is_refused_at_once(capsys):
-    with pytest.raises(SweepError, match=rf"--seeds must be at most {MAX_SEEDS:,}"):
+    with pytest.raises(SweepError, match=rf"`seeds` must be at most {MAX_SEEDS:,}"):
         build_config("circle", seeds=100_000_000_000)
     with pytest.raises(SweepError, match=r"= 1,200,000 runs; a sweep does at most 1,000,000"):
         build_config("circle", loss=tuple(i / 100 for i in range(12)), seeds=MAX_SEEDS)
@@ -131,12 +131,13 @@ def test_the_plan_is_made_lazily():
 def test_a_sweep_whose_runs_end_before_balancing_can_engage_is_refused(capsys):
     with pytest.raises(SweepError, match=r"every run ends at 4 s, before balancing can engage"):
         check_can_engage(build_config("hover", duration_s=4.0))
-    with pytest.raises(SweepError, match=r"lengthen --duration beyond 4.75 s"):
+    with pytest.raises(SweepError, match=r"lengthen `duration_s` beyond 4.75 s"):
         check_can_engage(build_config("hover", duration_s=4.75))
     check_can_engage(build_config("hover", duration_s=6.0))
     assert main(["sweep", "--scenario", "hover", "--duration", "4"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "before balancing can engage" in err[0]
+    assert "lengthen --duration beyond 4.75 s" in err[0]  # the CLI names its own option
 
 
 class _Pool:

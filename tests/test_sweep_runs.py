@@ -104,7 +104,7 @@ def test_resume_with_other_options_is_refused(reference):
     with pytest.raises(SweepError, match=r"other options \(seeds 3 -> 4\)"):
         run_sweep(other, out, workers=1, progress=False)
     other = build_config("circle", **(OPTIONS | {"loss": (0.001, 0.3)}))
-    with pytest.raises(SweepError, match=r"--loss \[0.001, 0.2\] -> \[0.001, 0.3\]"):
+    with pytest.raises(SweepError, match=r"`loss` \[0.001, 0.2\] -> \[0.001, 0.3\]"):
         run_sweep(other, out, workers=1, progress=False)
 
 
@@ -280,7 +280,7 @@ def test_a_motion_capture_outage_sweep_cuts_the_mocap_feed_only(tmp_path):
     for r in read_runs(tmp_path / "runs.csv"):
         assert r["uplink_lost"] == 0
         assert r["mocap_lost"] == (120 if r["outage"] == 0.3 else 0)
-    with pytest.raises(SweepError, match="outage-link"):
+    with pytest.raises(SweepError, match="`outage_link`"):
         build_config("hover", outage=(0.3,), outage_link="wifi", duration_s=9.0)
     with pytest.raises(SweepError, match="set by the sweep"):
         build_config("hover", overrides=[("mocap.link.outages", [[1, 2]])], outage_link="mocap")

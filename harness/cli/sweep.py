@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from pathlib import Path
 
 __all__ = ["parse_list", "register"]
@@ -52,7 +53,39 @@ def _float(option: str, text: str | None) -> float | None:
     return values[0]
 
 
+#: The sweep library's parameter names (quoted `like_this` in its errors) and the options
+#: that set them.
+FLAGS = {
+    "loss": "--loss",
+    "burst": "--burst",
+    "latency": "--latency",
+    "outage": "--outage",
+    "seeds": "--seeds",
+    "base_seed": "--seed",
+    "duration_s": "--duration",
+    "outage_at_s": "--outage-at",
+    "outage_link": "--outage-link",
+    "workers": "--workers",
+    "dask": "--dask",
+    "out_dir": "--out",
+}
+
+
+def in_flags(message: str) -> str:
+    """``message`` with each quoted parameter name (```seeds```) as its option (``--seeds``)."""
+    return re.sub(r"`(\w+)`", lambda m: FLAGS.get(m.group(1), m.group(1)), message)
+
+
 def _sweep(args: argparse.Namespace) -> int:
+    from flypend.harness.sweeps.store import SweepError
+
+    try:
+        return _sweep_run(args)
+    except SweepError as exc:
+        raise SweepError(in_flags(str(exc))) from None
+
+
+def _sweep_run(args: argparse.Namespace) -> int:
     import signal
     import sys
 

@@ -70,17 +70,17 @@ Cell = tuple[float, float, float, float]
 def _axis(name: str, values: Iterable[float], low: float, high: float, what: str) -> tuple:
     vals = tuple(values)
     if not vals:
-        raise SweepError(f"--{name}: give at least one value")
+        raise SweepError(f"`{name}`: give at least one value")
     out = []
     for v in vals:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise SweepError(f"--{name}: {v!r} is not a finite number")
+            raise SweepError(f"`{name}`: {v!r} is not a finite number")
         if not low <= v <= high:
-            raise SweepError(f"--{name}: {v!r} is out of range; {what}")
+            raise SweepError(f"`{name}`: {v!r} is out of range; {what}")
         out.append(float(v))
     dup = sorted({v for v in out if out.count(v) > 1})
     if dup:
-        raise SweepError(f"--{name}: repeated value(s) {', '.join(map(repr, dup))}")
+        raise SweepError(f"`{name}`: repeated value(s) {', '.join(map(repr, dup))}")
     return tuple(out)
 
 
@@ -183,9 +183,9 @@ class SweepConfig:
         from flypend.harness.scenario import load_scenario
 
         if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
-            raise SweepError(f"--seeds must be an integer >= 1, got {self.seeds!r}")
+            raise SweepError(f"`seeds` must be an integer >= 1, got {self.seeds!r}")
         if self.seeds > MAX_SEEDS:
-            raise SweepError(f"--seeds must be at most {MAX_SEEDS:,}, got {self.seeds:,}")
+            raise SweepError(f"`seeds` must be at most {MAX_SEEDS:,}, got {self.seeds:,}")
         if self.n_runs > MAX_RUNS:
             raise SweepError(
                 f"{self.grid.n_cells:,} cells x {self.seeds:,} seeds = {self.n_runs:,} runs; a "
@@ -196,14 +196,14 @@ class SweepConfig:
             or not isinstance(self.base_seed, int)
             or self.base_seed < 0
         ):
-            raise SweepError(f"--seed must be an integer >= 0, got {self.base_seed!r}")
+            raise SweepError(f"`base_seed` must be an integer >= 0, got {self.base_seed!r}")
         if not isinstance(self.compensate_latency, bool):
             raise SweepError(
                 f"compensate_latency must be True or False, got {self.compensate_latency!r}"
             )
         if self.outage_link not in OUTAGE_LINKS:
             raise SweepError(
-                f"--outage-link must be one of {', '.join(OUTAGE_LINKS)}, got {self.outage_link!r}"
+                f"`outage_link` must be one of {', '.join(OUTAGE_LINKS)}, got {self.outage_link!r}"
             )
         for key, _ in self.overrides:
             if (
@@ -212,8 +212,8 @@ class SweepConfig:
                 or (self.compensate_latency and key == _COMPENSATED_KEY)
             ):
                 raise SweepError(
-                    f"override {key} is set by the sweep itself; use --loss, --burst, "
-                    "--latency, --outage or --seed"
+                    f"override {key} is set by the sweep itself; use `loss`, `burst`, "
+                    "`latency`, `outage` or `base_seed`"
                 )
         base = load_scenario(self.scenario, self.overrides)
         object.__setattr__(self, "_base", base)
@@ -221,19 +221,19 @@ class SweepConfig:
         if self.grid.outage != (0.0,):
             start = self.outage_at_s
             if not math.isfinite(start):
-                raise SweepError(f"--outage-at must be a finite time, got {start!r}")
+                raise SweepError(f"`outage_at_s` must be a finite time, got {start!r}")
             earliest = base.hand.place_at_s + ENGAGE_MARGIN_S
             if start < earliest:
                 raise SweepError(
                     f"the outage starts at {start:g} s, before balancing has engaged (the "
                     f"pendulum is placed at {base.hand.place_at_s:g} s); it must start at "
-                    f">= {earliest:g} s: lengthen --duration or set --outage-at"
+                    f">= {earliest:g} s: lengthen `duration_s` or set `outage_at_s`"
                 )
             end = start + max(self.grid.outage)
             if end > duration:
                 raise SweepError(
                     f"an outage of {max(self.grid.outage):g} s from {start:g} s ends after "
-                    f"the run ({duration:g} s); shorten --outage or lengthen --duration"
+                    f"the run ({duration:g} s); shorten `outage` or lengthen `duration_s`"
                 )
         for pick in (min, max):
             cell = tuple(pick(getattr(self.grid, a)) for a in AXES)
@@ -343,13 +343,13 @@ def build_config(
         if isinstance(duration_s, bool) or not (
             isinstance(duration_s, (int, float)) and math.isfinite(duration_s) and duration_s > 0
         ):
-            raise SweepError(f"--duration must be > 0 s, got {duration_s!r}")
+            raise SweepError(f"`duration_s` must be > 0 s, got {duration_s!r}")
         ov.append(("duration_s", float(duration_s)))
     for key, _ in ov:
         if key in _SWEPT_KEYS or key in OUTAGE_LINKS.get(outage_link, ()):
             raise SweepError(
-                f"override {key} is set by the sweep itself; use --loss, --burst, "
-                "--latency, --outage or --seed"
+                f"override {key} is set by the sweep itself; use `loss`, `burst`, "
+                "`latency`, `outage` or `base_seed`"
             )
     base = load_scenario(scenario, ov)
     grid = SweepGrid(
@@ -373,7 +373,7 @@ def check_can_engage(config: SweepConfig) -> None:
             f"every run ends at {base.duration_s:g} s, before balancing can engage (the "
             f"pendulum is placed at {base.hand.place_at_s:g} s, and the controller engages "
             f"{base.controller.modes.engage_hold_time:g} s later at the earliest): "
-            f"lengthen --duration beyond {base.earliest_engage_s:g} s"
+            f"lengthen `duration_s` beyond {base.earliest_engage_s:g} s"
         )
 
 

@@ -119,7 +119,8 @@ def iter_runs(path: Path) -> Iterator[dict[str, Any]]:
             header = fh.readline()
             if header.rstrip("\n") != ",".join(RUN_COLUMNS):
                 raise SweepError(
-                    f"{path} does not have the runs.csv columns of this version; use another --out"
+                    f"{path} does not have the runs.csv columns of this version; "
+                    "use another `out_dir`"
                 )
             for lineno, line in enumerate(fh, start=2):
                 if not line.endswith("\n"):
@@ -135,7 +136,7 @@ def iter_runs(path: Path) -> Iterator[dict[str, Any]]:
                     raise SweepError(f"{path}:{lineno}: {exc}") from None
         except UnicodeDecodeError as exc:
             raise SweepError(
-                f"{path} is not UTF-8 text ({exc.reason}); use another --out"
+                f"{path} is not UTF-8 text ({exc.reason}); use another `out_dir`"
             ) from None
         except csv.Error as exc:
             raise SweepError(f"{path}:{lineno}: {exc}") from None
@@ -196,30 +197,30 @@ def check_manifest(out_dir: Path, mine: Mapping[str, Any]) -> None:
     path = out_dir / "sweep.json"
     if not path.exists():
         if (out_dir / "runs.csv").exists():
-            raise SweepError(f"{out_dir} has a runs.csv but no sweep.json; use another --out")
+            raise SweepError(f"{out_dir} has a runs.csv but no sweep.json; use another `out_dir`")
         write_json(path, mine)
         return
     try:
         theirs = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError, RecursionError) as exc:  # UnicodeDecodeError, JSONDecodeError
         why = "nested too deeply" if isinstance(exc, RecursionError) else exc
-        raise SweepError(f"{path} is unreadable ({why}); use another --out") from None
+        raise SweepError(f"{path} is unreadable ({why}); use another `out_dir`") from None
     if not isinstance(theirs, dict) or not isinstance(theirs.get("grid", {}), dict):
-        raise SweepError(f"{path} is not a sweep manifest; use another --out")
+        raise SweepError(f"{path} is not a sweep manifest; use another `out_dir`")
     if theirs != mine:
         keys = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
         detail = []
         for k in keys:
             if k == "grid":
                 g0, g1 = theirs.get(k, {}), mine[k]
-                detail += [f"--{a} {g0.get(a)} -> {g1[a]}" for a in AXES if g0.get(a) != g1[a]]
+                detail += [f"`{a}` {g0.get(a)} -> {g1[a]}" for a in AXES if g0.get(a) != g1[a]]
             elif k == "scenario_config":
                 detail.append("the scenario's configuration")
             else:
                 detail.append(f"{k} {theirs.get(k)!r} -> {mine.get(k)!r}")
         raise SweepError(
             f"{out_dir} holds a sweep with other options ({'; '.join(detail)}); rerun with the "
-            "same options to resume it, or use another --out"
+            "same options to resume it, or use another `out_dir`"
         )
 
 

@@ -177,7 +177,7 @@ def _dask_executor(address: str, workers: int):
     try:
         from distributed import Client, LocalCluster
     except ImportError:
-        raise SweepError("--dask needs dask.distributed: pip install 'flypend[dask]'") from None
+        raise SweepError("`dask` needs dask.distributed: pip install 'flypend[dask]'") from None
     if address == "local":
         cluster = LocalCluster(
             n_workers=workers,
@@ -192,7 +192,7 @@ def _dask_executor(address: str, workers: int):
         try:
             client = Client(address, timeout="10s")
         except (OSError, TimeoutError) as exc:
-            raise SweepError(f"--dask {address}: cannot reach the scheduler ({exc})") from None
+            raise SweepError(f"`dask` {address}: cannot reach the scheduler ({exc})") from None
     # worker threads now, or --workers for a cluster that is still scaling up
     slots = max(workers, sum(client.nthreads().values()))
 
@@ -377,10 +377,10 @@ def run_sweep(
     if workers is None:
         workers = os.cpu_count() or 1
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise SweepError(f"--workers must be an integer >= 1, got {workers!r}")
+        raise SweepError(f"`workers` must be an integer >= 1, got {workers!r}")
     if dask is not None and not (dask == "local" or "://" in dask):
         raise SweepError(
-            f"--dask takes 'local' or a scheduler address like tcp://host:8786, got {dask!r}"
+            f"`dask` takes 'local' or a scheduler address like tcp://host:8786, got {dask!r}"
         )
     wall0 = time.perf_counter()
     out_dir = Path(out_dir)
