@@ -96,3 +96,28 @@ def test_the_sweep_modules_import_no_cycle():
         imps = _imports(sweeps / f"{name}.py")
         for later in ("flypend.harness.sweeps.sweep", "flypend.harness.sweeps.bench"):
             assert later not in imps, f"sweeps/{name}.py imports {later}"
+
+
+#: Which harness sub-packages each may import (besides itself, ``scenario`` and ``results``),
+#: as their READMEs say.
+HARNESS_LAYERS = {
+    "nodes": set(),
+    "core": {"nodes"},
+    "figures": set(),
+    "cosim": {"core", "nodes", "figures"},
+    "live": {"core", "nodes"},
+    "sweeps": {"cosim"},
+    "experiments": {"cosim"},
+}
+
+
+def test_harness_sub_packages_import_only_the_layers_below():
+    for pkg, allowed in HARNESS_LAYERS.items():
+        for f in sorted((HARNESS / pkg).glob("*.py")):
+            for name in _imports(f):
+                parts = name.split(".")
+                if parts[:2] != ["flypend", "harness"] or len(parts) < 3:
+                    continue
+                sub = parts[2]
+                ok = sub in allowed | {pkg, "scenario", "results"}
+                assert ok, f"harness/{pkg}/{f.name} imports {name}"

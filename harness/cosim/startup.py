@@ -1,8 +1,9 @@
 """Start-up benchmark: wall time from launching ``python`` to the first plant step.
 
 Each timed run is a fresh interpreter (``python -m flypend.harness.cosim.startup``)
-that imports what ``flypend run`` imports, loads the scenario, instantiates the FMU and
-builds the run (controller designs included), then prints the Unix time; the parent
+that imports what ``flypend run`` imports to fly (not the light argparse front end),
+loads the scenario, instantiates the FMU and builds the run (controller designs
+included), then prints the Unix time; the parent
 subtracts the time it launched the child, and also reports the child's whole CPU time
 (user + system, which a busy machine inflates less than wall time). The median of
 ``runs`` is reported, with the
@@ -26,7 +27,6 @@ __all__ = ["bench_startup"]
 
 def _child(scenario: str, design_dir: str | None) -> None:
     t_start = time.time()
-    import flypend.harness.cli.main  # noqa: F401  (what the `flypend` command imports)
     from flypend.harness.core import design_cache
     from flypend.harness.cosim.master import Runner, _Simulation
     from flypend.harness.scenario import load_scenario
