@@ -23,7 +23,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from .dynamics import body_rates_from_euler_rates
 from .layout import CIRCLE_STATES, N_STATES, STATE_NAMES
@@ -126,6 +125,8 @@ def p0_from_omega(radius: float, omega: float, plant: PlantModel | None = None) 
     lo = -min(radius, L * (1.0 - 1e-12))
     if f(lo) >= 0.0:  # pragma: no cover - excluded by the argument above
         raise ValueError(f"no equilibrium p0 for R = {radius} m, Omega = {omega} rad/s")
+    from scipy.optimize import brentq  # only here: scipy.optimize costs start-up time
+
     return float(brentq(f, lo, 0.0, xtol=1e-15, rtol=4 * np.finfo(float).eps))
 
 
@@ -310,6 +311,8 @@ def _mounted_omega(radius: float, p0: float, d: float, plant: PlantModel) -> flo
         lo *= 0.5
         if lo < 1e-6:
             raise ValueError(f"no circular equilibrium for R = {radius} m, p0 = {p0} m, d = {d} m")
+    from scipy.optimize import brentq
+
     return float(brentq(f, lo, hi, xtol=1e-14, rtol=4 * np.finfo(float).eps))
 
 

@@ -1,5 +1,6 @@
 """The LQR designs' disk cache: same gains as a fresh solve, keyed by every input,
-corrupt entries ignored and rewritten, and a warm cache spares python-control's import."""
+corrupt entries ignored and rewritten, and a warm cache spares python-control's import
+(start-up time; measured by ``flypend bench --target startup``, not here)."""
 
 from __future__ import annotations
 
@@ -104,11 +105,13 @@ def test_a_warm_cache_spares_the_python_control_import(tmp_path):
         for cfg in (ControllerConfig(scenario="circle", radius=0.1),
                     ControllerConfig(scenario="circle", radius=0.1, design="discrete")):
             PendulumController(cfg, design_cache=cache)
-        print("control" in sys.modules)
+        print("control" in sys.modules, "scipy.optimize" in sys.modules)
         """
     )
     runs = [
         subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
         for _ in range(2)
     ]
-    assert [r.stdout.strip() for r in runs] == ["True", "False"]
+    # the first solves (python-control pulls in scipy.optimize itself); the second finds
+    # both designs on disk and needs neither (the circle is given by its p0)
+    assert [r.stdout.split() for r in runs] == [["True", "True"], ["False", "False"]]

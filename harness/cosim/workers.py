@@ -42,11 +42,12 @@ def _init_worker(parent: int) -> None:
     freeze what is loaded out of the cyclic collector's scans."""
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
     worker_runner().plant  # noqa: B018  (instantiates the FMU)
-    import control  # noqa: F401  (imported by the first design otherwise)
+    # python-control is not imported here: with the designs' disk cache warm
+    # (flypend.harness.core.design_cache) a worker never needs it.
 
     # A run leaves no cyclic garbage, but a full collection still walks every object
-    # of numpy, scipy, python-control and fmpy (about 55 ms, every ten runs or so);
-    # frozen, they are not walked.
+    # of numpy, scipy and fmpy (about 55 ms, every ten runs or so); frozen, they are
+    # not walked.
     gc.freeze()
 
 
