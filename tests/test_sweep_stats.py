@@ -7,14 +7,9 @@ import math
 import pytest
 from scipy.stats import binomtest
 
-from flypend.harness.sweep import (
-    AXES,
-    SweepError,
-    SweepGrid,
-    build_config,
-    run_seed,
-)
-from flypend.harness.sweep_stats import cell_table, wilson_interval
+from flypend.harness.sweeps.config import SweepGrid, build_config, run_seed
+from flypend.harness.sweeps.stats import cell_table, wilson_interval
+from flypend.harness.sweeps.store import AXES, SweepError
 
 
 @pytest.mark.parametrize(
@@ -146,16 +141,16 @@ def test_axes_left_open_take_the_scenario_values():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"loss": (0.7,)}, r"--loss: 0.7 is out of range"),
+        ({"loss": (0.7,)}, r"`loss`: 0.7 is out of range"),
         ({"loss": ()}, "at least one value"),
         ({"loss": (0.1, 0.1)}, "repeated"),
         ({"loss": (math.nan,)}, "finite"),
         ({"burst": (0.5,)}, "burst length is >= 1"),
-        ({"latency": (-0.01,)}, "--latency"),
-        ({"outage": (-1.0,)}, "--outage"),
-        ({"seeds": 0}, "--seeds must be"),
-        ({"base_seed": -3}, "--seed must be"),
-        ({"duration_s": 0.0}, "--duration must be"),
+        ({"latency": (-0.01,)}, "`latency`"),
+        ({"outage": (-1.0,)}, "`outage`"),
+        ({"seeds": 0}, "`seeds` must be"),
+        ({"base_seed": -3}, "`base_seed` must be"),
+        ({"duration_s": 0.0}, "`duration_s` must be"),
         ({"outage": (1.0,), "duration_s": 10.0, "scenario": "hover"}, "before balancing"),
         ({"outage": (4.5,), "duration_s": 8.0}, "ends after the run"),
         ({"overrides": (("uplink.loss_rate", 0.1),)}, "set by the sweep itself"),
@@ -186,7 +181,7 @@ def test_grid_rejects_non_numbers():
     ],
 )
 def test_cli_prints_bad_options_on_one_line(argv, message, capsys, tmp_path):
-    from flypend.harness.cli import main
+    from flypend.harness.cli.main import main
 
     code = main(["sweep", "--out", str(tmp_path / "s"), "--duration", "4", "--seeds", "1", *argv])
     err = capsys.readouterr().err.strip()

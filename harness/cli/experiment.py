@@ -1,0 +1,50 @@
+"""``flypend experiment``: the beyond-the-paper comparisons as Markdown tables."""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["register"]
+
+_NAMES = ("integral", "discrete", "learning", "mount", "fast", "trajectories")
+
+
+def _run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from flypend.harness.experiments.beyond import run_experiment
+    from flypend.harness.results import write_json
+
+    names = list(_NAMES) if args.name == "all" else [args.name]
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    tables = run_experiment(names, workers=args.workers, quick=args.quick)
+    for t in tables:
+        print(t.markdown())
+    if args.json:
+        write_json(
+            Path(args.json),
+            {t.title: {"columns": t.columns, "rows": t.rows, "data": t.data} for t in tables},
+        )
+        print(f"json: {args.json}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "experiment",
+        help="compare the paper's baseline with the controller options (integral, discrete, ...)",
+        description="Fly the paper's baseline controller and each controller option on the "
+        "same seeds in the FMU co-simulation, and print each comparison as a Markdown table: "
+        "integral (biased hover/circle offsets), discrete (lowest command rate and largest "
+        "latency by bisection), learning (error per lap), mount (5 cm mounting offset), "
+        "fast (largest radius and speed), trajectories (smooth circle entries, figure-eights, "
+        "waypoints: errors, the fastest figure-eight, the largest circles, the step cost).",
+    )
+    p.add_argument("name", choices=(*_NAMES, "all"), help="which experiment")
+    p.add_argument(
+        "--workers", type=int, metavar="N", help="worker processes (default: cores, at most 4)"
+    )
+    p.add_argument("--quick", action="store_true", help="shorter runs, fewer bisection steps")
+    p.add_argument("--json", metavar="PATH", help="also write the tables and raw metrics")
+    p.set_defaults(func=_run)

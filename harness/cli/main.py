@@ -1,0 +1,106 @@
+"""The ``flypend`` command line.
+
+Each subcommand lives in its own module of this package, listed in :data:`COMMANDS`,
+with a ``register(subparsers)`` function that adds its parser and sets ``func``.
+Modules keep their heavy imports inside the command function, so ``flypend
+--help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import select
+import sys
+from collections.abc import Sequence
+
+from flypend.harness.cli import (
+    bench,
+    control,
+    design,
+    experiment,
+    fmu,
+    plot,
+    run,
+    sitl,
+    sweep,
+)
+
+__all__ = ["COMMANDS", "build_parser", "main"]
+
+#: The subcommands, in the order ``flypend --help`` lists them.
+COMMANDS = (bench, control, design, experiment, fmu, plot, run, sitl, sweep)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the top-level parser with every subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog="flypend",
+        description="Co-simulate, test and fly the flying inverted pendulum.",
+    )
+    parser.add_argument(
+        "--traceback", action="store_true", help="show the full traceback on errors"
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for command in COMMANDS:
+        command.register(sub)
+    return parser
+
+
+#: Exit code after stdout was closed under us: 128 + SIGPIPE, as a shell reports for a
+#: command a pipe ended (``flypend run hover | head -1``).
+EXIT_BROKEN_PIPE = 128 + 13
+
+
+def _stdout_closed() -> bool:
+    """True if stdout is a pipe whose reader is gone (then stdout is pointed at
+    /dev/null, so the interpreter's last flush at exit cannot fail again)."""
+    try:
+        fd = sys.stdout.fileno()
+        poller = select.poll()
+        poller.register(fd, select.POLLOUT)
+        closed = any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poller.poll(0))
+    except (OSError, ValueError):  # no file descriptor: not a pipe we can check
+        return False
+    if closed:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, fd)
+        os.close(devnull)
+    return closed
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; return the process exit code.
+
+    Bad input (``ValueError``, ``OSError``, and ``MemoryError``, e.g. a duration
+    whose preallocated time series cannot fit) ends with a one-line message and
+    exit code 2 instead of a traceback, unless ``--traceback`` is given. A closed
+    stdout (a pipe whose reader ended) ends the output quietly with exit code
+    :data:`EXIT_BROKEN_PIPE`.
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
+        return code
+    except KeyboardInterrupt:
+        print("flypend: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        if _stdout_closed():
+            return EXIT_BROKEN_PIPE
+        if args.traceback:
+            raise
+        print(f"flypend {args.command}: error: broken pipe", file=sys.stderr)
+        return 2
+    except (ValueError, OSError, MemoryError) as exc:
+        if args.traceback:
+            raise
+        why = f"out of memory ({exc})" if isinstance(exc, MemoryError) else exc
+        print(f"flypend {args.command}: error: {why}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
