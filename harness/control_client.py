@@ -50,10 +50,20 @@ from flypend.fmu import spec
 from flypend.harness.ground import ARDUPILOT_GUIDED_NOGPS, PX4_OFFBOARD, GroundNode, OffboardMode
 from flypend.harness.scenario import Scenario
 from flypend.harness.wiring import GROUND_COMPONENT, GROUND_SYSTEM, signing_config
-from flypend.link import dialect as _dialect
 from flypend.link import frames as _f
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.events import EventMetadata
+from flypend.link.framing import (
+    MSGID_ATT_POS_MOCAP,
+    MSGID_ATTITUDE_QUATERNION,
+    MSGID_EXTENDED_SYS_STATE,
+    MSGID_LOCAL_POSITION_NED,
+    MSGID_PENDULUM_MARKER,
+    MSGID_TIMESYNC,
+    FrameSplitter,
+    frame_msgid,
+    frame_stamp_s,
+)
 from flypend.link.messages import (
     ARM_DISARM_FORCE,
     MAV_CMD_COMPONENT_ARM_DISARM,
@@ -61,14 +71,11 @@ from flypend.link.messages import (
     MAV_CMD_SET_MESSAGE_INTERVAL,
     MAV_LANDED_STATE_ON_GROUND,
 )
-from flypend.link.peer import frame_msgid
-from flypend.link.signing import timestamp_from_unix
 from flypend.link.transport import Transport
 
 __all__ = [
     "ClientOptions",
     "ControlClient",
-    "FrameSplitter",
     "GroundClock",
     "ClientError",
     "LOG_COLUMNS",
@@ -77,12 +84,8 @@ __all__ = [
     "HOVER_PARAMS",
 ]
 
-MSGID_ATT_POS_MOCAP = 138
-MSGID_PENDULUM_MARKER = 48100
-MSGID_TIMESYNC = 111
 MAV_MODE_FLAG_HIL_ENABLED = 32
 MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4 = 3, 12
-MSGID_ATTITUDE_QUATERNION, MSGID_LOCAL_POSITION_NED, MSGID_EXTENDED_SYS_STATE = 31, 32, 245
 #: Hover throttle parameter per autopilot, read with PARAM_REQUEST_READ.
 HOVER_PARAMS = {"ardupilot": "MOT_THST_HOVER", "px4": "MPC_THR_HOVER"}
 #: Largest step of a lockstep barrier over the last one [s] (assumed); larger ones
@@ -120,7 +123,6 @@ EXIT_MEANINGS: dict[str, str] = {
     "not_landed": "--land-on-exit: the vehicle did not report landed; not disarmed",
 }
 _OFFBOARD_MODES = {"px4": PX4_OFFBOARD, "ardupilot": ARDUPILOT_GUIDED_NOGPS}
-_mod = _dialect.mavlink()
 
 #: Columns of the ``--log`` CSV, one row per tick: ground time [s], whether the
 #: vehicle reports armed and offboard, then the controller's diagnostics (mode,
@@ -137,53 +139,6 @@ class ClientError(RuntimeError):
     def __init__(self, message: str, result: str = "error") -> None:
         super().__init__(message)
         self.result = result
-
-
-class FrameSplitter:
-    """Cuts a byte stream (or datagrams) into MAVLink 1/2 frames, skipping garbage.
-
-    Attributes
-    ----------
-    garbage_bytes : int
-        Bytes skipped while looking for a frame start.
-    """
-
-    def __init__(self) -> None:
-        self._buf = bytearray()
-        self.garbage_bytes = 0
-
-    def feed(self, data: bytes) -> list[bytes]:
-        """Append ``data``; return the whole frames now available, in order."""
-        buf = self._buf
-        buf += data
-        out = []
-        while buf:
-            i = 0
-            n = len(buf)
-            while i < n and buf[i] not in (0xFD, 0xFE):
-                i += 1
-            if i:
-                self.garbage_bytes += i
-                del buf[:i]
-                n -= i
-            if n < 3:
-                break
-            if buf[0] == 0xFD:
-                total = 12 + buf[1] + (13 if buf[2] & 1 else 0)
-            else:
-                total = 8 + buf[1]
-            if n < total:
-                break
-            out.append(bytes(buf[:total]))
-            del buf[:total]
-        return out
-
-    def flush(self) -> int:
-        """Drop a partial frame (end of a datagram); return the bytes dropped."""
-        n = len(self._buf)
-        self.garbage_bytes += n
-        self._buf.clear()
-        return n
 
 
 class GroundClock:
@@ -552,11 +507,6 @@ class ControlClient:
             pose_source=opt.pose_source,
             event_metadata=metadata,
         )
-        self._barrier_mav = _mod.MAVLink(None, GROUND_SYSTEM, GROUND_COMPONENT)
-        self._barrier_mav.robust_parsing = True
-        if key is not None:
-            self._barrier_mav.signing.secret_key = key
-            self._barrier_mav.signing.timestamp = timestamp_from_unix(time.time())
         self.period = 1.0 / scenario.controller.timing.command_rate
         self.duration_s = opt.duration_s if opt.duration_s is not None else scenario.duration_s
         self.lockstep = False
@@ -618,30 +568,27 @@ class ControlClient:
             if msgid == MSGID_ATT_POS_MOCAP or msgid == MSGID_PENDULUM_MARKER:
                 t = self._sender_time(self.mocap_clock, arrival, f)
                 if t != t:  # the first sample: its age is the nominal latency
-                    t = _stamp_of(f) + self.mocap_clock.nominal_latency_s
+                    t = frame_stamp_s(f) + self.mocap_clock.nominal_latency_s
                 gn.receive_mocap(t, f, local_s=arrival)
-            elif msgid == MSGID_TIMESYNC and f[0] == 0xFD:
+            elif msgid == MSGID_TIMESYNC:
                 self._on_timesync(idx, f)
             else:
                 t = self._sender_time(self.vehicle_clock, arrival, f)
                 if t != t:
-                    t = _boot_time_of(f, msgid) + self.vehicle_clock.nominal_latency_s
+                    t = (frame_stamp_s(f) or 0.0) + self.vehicle_clock.nominal_latency_s
                 gn.receive_radio(t, f, local_s=arrival)
                 if gn.last_heartbeat_t != self._last_hb_seen:
                     self._last_hb_seen = gn.last_heartbeat_t
                     self._last_hb_local = arrival
 
     def _on_timesync(self, idx: int, frame: bytes) -> None:
-        try:
-            m = self._barrier_mav.decode(bytearray(frame))
-        except Exception:
-            return
-        h = m.get_header()
-        if h.srcSystem != self.options.vehicle_system or m.tc1 != 0:
+        # each connection's barriers through the link end that reads its signing streams
+        end = self.ground.radio if idx == 0 else self.ground.mocap
+        t = end.read_barrier(frame, self.options.vehicle_system)
+        if t is None:
             return
         if self.ground.vehicle_heartbeat is not None and not self.lockstep:
             return  # a time-sync request of an autopilot (ArduPilot sends them), no barrier
-        t = m.ts1 * 1e-9
         last = self._barriers[idx]
         if last > -math.inf and not (t <= last + MAX_BARRIER_STEP_S):
             self.barriers_refused += 1  # e.g. ts1 = 2**63-1: refused, counted
@@ -1127,17 +1074,3 @@ class ControlClient:
                 k: v for k, v in self.controller.diagnostics().items() if k.startswith("est_")
             },
         }
-
-
-def _stamp_of(frame: bytes) -> float:
-    """time_usec [s] of an ATT_POS_MOCAP / PENDULUM_MARKER frame (first payload field)."""
-    off = 10 if frame[0] == 0xFD else 6
-    return int.from_bytes(frame[off : off + 8].ljust(8, b"\0"), "little") * 1e-6
-
-
-def _boot_time_of(frame: bytes, msgid: int) -> float:
-    """time_boot_ms [s] of a pose telemetry frame (its first payload field), else 0."""
-    if msgid not in (MSGID_LOCAL_POSITION_NED, MSGID_ATTITUDE_QUATERNION, 30):
-        return 0.0
-    off = 10 if frame[0] == 0xFD else 6
-    return int.from_bytes(frame[off : off + 4].ljust(4, b"\0"), "little") * 1e-3

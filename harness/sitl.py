@@ -90,6 +90,7 @@ from flypend.harness.wiring import (
     signing_config,
 )
 from flypend.link.codec import ThrustScale
+from flypend.link.framing import MSGID_SET_ATTITUDE_TARGET
 from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, Offer, PeerGate
 from flypend.link.radio import channel_record
 from flypend.link.transport import UdpTransport
@@ -103,7 +104,6 @@ __all__ = [
 ]
 
 MAV_MODE_FLAG_HIL_ENABLED = 32
-MSGID_SET_ATTITUDE_TARGET = 82
 
 
 @dataclass(frozen=True)
@@ -284,8 +284,10 @@ class SitlVehicle:
         return self.vehicle.link.pack_barrier(self.t)
 
     def heartbeat_now(self) -> bytes:
-        """A HEARTBEAT outside the emulated radio (lockstep discovery)."""
-        return self.vehicle.heartbeat(self.hb_flags)
+        """A HEARTBEAT outside the emulated radio (lockstep discovery), signed on the
+        direct link id like the barrier: its time stamps never interleave with those
+        of frames still in the emulated downlink."""
+        return self.vehicle.heartbeat(self.hb_flags, direct=True)
 
     def update_signing_clock(self, unix_s: float) -> None:
         """Keep outgoing signing time stamps at least at the wall clock."""

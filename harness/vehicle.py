@@ -329,11 +329,12 @@ class VehicleNode:
         tilt = max(math.cos(roll) * math.cos(pitch), 0.5)
         return (-k * roll, -k * pitch * math.cos(roll), 0.0, thrust / tilt)
 
-    def heartbeat(self, extra_flags: int = 0) -> bytes:
+    def heartbeat(self, extra_flags: int = 0, *, direct: bool = False) -> bytes:
         """A HEARTBEAT frame: quadrotor, PX4, armed flag and PX4 custom mode.
 
         ``extra_flags`` are MAV_MODE_FLAG bits OR-ed into ``base_mode`` (the SITL
-        sets MAV_MODE_FLAG_HIL_ENABLED to announce lockstep).
+        sets MAV_MODE_FLAG_HIL_ENABLED to announce lockstep). ``direct``: sent past
+        the emulated radio (:meth:`flypend.link.codec.LinkEnd.pack_heartbeat`).
         """
         base = (
             MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -348,7 +349,7 @@ class VehicleNode:
             else MAV_STATE_STANDBY
         )
         return self.link.pack_heartbeat(
-            MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base, _CUSTOM[self.mode], status
+            MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base, _CUSTOM[self.mode], status, direct=direct
         )
 
     def telemetry(

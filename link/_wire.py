@@ -17,7 +17,7 @@ import struct
 
 from . import dialect as _dialect
 
-__all__ = ["HOT", "pack_frame", "crc16", "crc_ok", "flat_index"]
+__all__ = ["HOT", "HOT_BY_ID", "Layout", "pack_frame", "crc16", "crc_ok", "flat_index"]
 
 _mod = _dialect.mavlink()
 _HDR = struct.Struct("<BBBBBBBHB")
@@ -79,6 +79,39 @@ def flat_index(cls: type) -> dict[str, int]:
         out[name] = k
         k += n
     return out
+
+
+class Layout:
+    """Wire layout of one high-rate message: id, CRC extra and payload struct.
+
+    Attributes
+    ----------
+    name : str
+        MAVLink message name.
+    id : int
+        Message id.
+    extra : bytes
+        The one CRC-extra byte.
+    pack, unpack : callable
+        The generated class's payload ``struct`` (flat values in wire order).
+    size : int
+        Full payload length [bytes] (before trailing-zero truncation).
+    """
+
+    __slots__ = ("name", "id", "extra", "pack", "unpack", "size")
+
+    def __init__(self, name: str) -> None:
+        cls = HOT[name]
+        self.name = name
+        self.id = cls.id
+        self.extra = bytes((cls.crc_extra,))
+        self.pack = cls.unpacker.pack
+        self.unpack = cls.unpacker.unpack
+        self.size = cls.unpacker.size
+
+
+#: Layout of each high-rate message, by message id.
+HOT_BY_ID = {layout.id: layout for layout in map(Layout, HOT)}
 
 
 def pack_frame(mav: object, msg_id: int, extra: bytes, payload: bytes) -> bytes:

@@ -37,25 +37,25 @@ def _best(fn: Callable[[], None], n: int, repeat: int) -> float:
     return best / n * 1e6
 
 
-def _ends(signed: bool, fast: bool) -> tuple[LinkEnd, LinkEnd]:
+def _ends(signed: bool) -> tuple[LinkEnd, LinkEnd]:
     sg = SigningConfig(_KEY, 1, 10**9) if signed else None
     sv = SigningConfig(_KEY, 2, 10**9) if signed else None
-    return LinkEnd.ground(thrust_scale=_SCALE, signing=sg, fast_path=fast), LinkEnd.vehicle(
-        thrust_scale=_SCALE, signing=sv, fast_path=fast
+    return LinkEnd.ground(thrust_scale=_SCALE, signing=sg), LinkEnd.vehicle(
+        thrust_scale=_SCALE, signing=sv
     )
 
 
-def _mocap_ends(fast: bool) -> tuple[LinkEnd, LinkEnd]:
-    tx = LinkEnd.mocap(system_id=100, component_id=0, peer_system=255, fast_path=fast)
-    rx = LinkEnd.mocap(system_id=255, component_id=190, peer_system=100, fast_path=fast)
+def _mocap_ends() -> tuple[LinkEnd, LinkEnd]:
+    tx = LinkEnd.mocap(system_id=100, component_id=0, peer_system=255)
+    rx = LinkEnd.mocap(system_id=255, component_id=190, peer_system=100)
     return tx, rx
 
 
-def _loop_ms(repeat: int, fast: bool) -> float:
+def _loop_ms(repeat: int) -> float:
     best = math.inf
     for _ in range(repeat):
-        g, v = _ends(True, fast)
-        mtx, mrx = _mocap_ends(fast)
+        g, v = _ends(True)
+        mtx, mrx = _mocap_ends()
         up = VirtualChannel(RadioConfig.paper_uplink(), 1, "uplink")
         down = VirtualChannel(RadioConfig.paper_downlink(), 1, "downlink")
         mocap = VirtualChannel(RadioConfig.paper_mocap(), 1, "mocap")
@@ -79,7 +79,7 @@ def _loop_ms(repeat: int, fast: bool) -> float:
     return best * 1e3
 
 
-def run(n: int = 20000, repeat: int = 3, fast_path: bool = True) -> dict[str, float]:
+def run(n: int = 20000, repeat: int = 3) -> dict[str, float]:
     """Measure the link's per-message costs.
 
     Parameters
@@ -88,8 +88,6 @@ def run(n: int = 20000, repeat: int = 3, fast_path: bool = True) -> dict[str, fl
         Messages per timing run.
     repeat : int
         Timing runs; the best is kept.
-    fast_path : bool
-        Measure the default fast framing (True) or pymavlink's own pack and decode.
 
     Returns
     -------
@@ -105,13 +103,13 @@ def run(n: int = 20000, repeat: int = 3, fast_path: bool = True) -> dict[str, fl
     omega = (0.1, -0.2, 0.3)
     for signed in (False, True):
         sfx = "_signed" if signed else ""
-        g, v = _ends(signed, fast_path)
+        g, v = _ends(signed)
         out["pack_command_us" + sfx] = _best(
             lambda g=g: [g.pack_command(i, omega, 9.81) for i in range(n)], n, repeat
         )
         best = math.inf
         for _ in range(repeat):  # fresh frames each run: signed re-feeds would be replays
-            g, v = _ends(signed, fast_path)
+            g, v = _ends(signed)
             frames = [g.pack_command(i, omega, 9.81) for i in range(n)]
             feed = v.feed
             t0 = time.perf_counter()
@@ -121,7 +119,7 @@ def run(n: int = 20000, repeat: int = 3, fast_path: bool = True) -> dict[str, fl
             if v.stats.delivered != n:
                 raise RuntimeError(f"benchmark frames not delivered: {v.stats.as_dict()}")
         out["parse_command_us" + sfx] = best / n * 1e6
-    tx, rx = _mocap_ends(fast_path)
+    tx, rx = _mocap_ends()
     q = (0.9, 0.1, 0.2, math.sqrt(1 - 0.81 - 0.01 - 0.04))
     out["pack_mocap_us"] = _best(
         lambda: [tx.pack_mocap(i, (1.0, 2.0, 3.0), q) for i in range(n)], n, repeat
@@ -144,7 +142,7 @@ def run(n: int = 20000, repeat: int = 3, fast_path: bool = True) -> dict[str, fl
         ch.pop_due(math.inf)
 
     out["channel_us"] = _best(channel, n, repeat)
-    out["loop_ms_per_sim_s"] = _loop_ms(repeat, fast_path)
+    out["loop_ms_per_sim_s"] = _loop_ms(repeat)
     return out
 
 
@@ -154,11 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n", type=int, default=20000, help="messages per timing run")
     p.add_argument("--repeat", type=int, default=3, help="timing runs (best kept)")
     p.add_argument("--json", action="store_true", help="print JSON")
-    p.add_argument(
-        "--reference", action="store_true", help="pymavlink's own pack/decode (fast_path=False)"
-    )
     a = p.parse_args(argv)
-    res = run(a.n, a.repeat, fast_path=not a.reference)
+    res = run(a.n, a.repeat)
     if a.json:
         print(json.dumps(res, indent=2))
     else:

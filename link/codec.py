@@ -3,8 +3,13 @@
 A link end owns one pymavlink ``MAVLink`` instance (flypend dialect, no file)
 that frames and signs what it sends and parses what it receives. Its API takes
 and returns the project's frames (O = ENU, body FLU, scalar-first quaternions,
-SI units); the conversion to MAVLink's NED/FRD happens here, through
-:mod:`flypend.link.frames`, and nowhere else.
+SI units); the conversion to MAVLink's NED/FRD is :mod:`flypend.link.frames`'.
+
+The five high-rate messages are framed and unframed by the fast wire path
+(:mod:`flypend.link._wire`, byte-identical to pymavlink: tests/test_link_wire.py
+compares them); everything else goes through pymavlink. What is accepted is
+:mod:`flypend.link.validate`'s; the counters are :class:`flypend.link.stats.LinkStats`;
+the signing state is :mod:`flypend.link.signing`'s.
 
 Wire formats
 ------------
@@ -49,13 +54,14 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from typing import Literal
 
 from . import _wire
 from . import dialect as _dialect
 from . import events as _events
 from . import frames as _f
+from .framing import MSGID_TIMESYNC, frame_bounds, is_one_frame_v2
 from .messages import (
     ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
     MAV_CMD_COMPONENT_ARM_DISARM,
@@ -63,22 +69,18 @@ from .messages import (
     MAV_CMD_NAV_LAND,
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     PX4_CUSTOM_MAIN_MODE_OFFBOARD,
-    Attitude,
-    AttitudeQuaternion,
-    AttitudeTargetCmd,
-    CommandAck,
-    CommandLong,
     Decoded,
-    ExtendedSysState,
-    Heartbeat,
-    LocalPosition,
-    MarkerSample,
-    MocapPose,
-    ParamValue,
-    StatusText,
 )
-from .peer import frame_bounds as _frame_bounds
-from .signing import SignatureVerifier, SigningConfig, timestamp_from_unix
+from .signing import (
+    SafeMAVLink,
+    SignatureVerifier,
+    SigningConfig,
+    direct_link_id,
+    signed_mavlink,
+    timestamp_from_unix,
+)
+from .stats import LinkStats
+from .validate import HOT_VALIDATORS, Validators
 
 __all__ = [
     "ThrustScale",
@@ -116,56 +118,31 @@ SUPPORTED_COMMANDS = frozenset(
 )
 
 _ID = {
-    "SET_ATTITUDE_TARGET": _mod.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
-    "COMMAND_LONG": _mod.MAVLINK_MSG_ID_COMMAND_LONG,
-    "COMMAND_ACK": _mod.MAVLINK_MSG_ID_COMMAND_ACK,
-    "HEARTBEAT": _mod.MAVLINK_MSG_ID_HEARTBEAT,
-    "ATTITUDE": _mod.MAVLINK_MSG_ID_ATTITUDE,
-    "LOCAL_POSITION_NED": _mod.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    "ATT_POS_MOCAP": _mod.MAVLINK_MSG_ID_ATT_POS_MOCAP,
-    "PENDULUM_MARKER": _mod.MAVLINK_MSG_ID_PENDULUM_MARKER,
-    "ATTITUDE_QUATERNION": _mod.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-    "STATUSTEXT": _mod.MAVLINK_MSG_ID_STATUSTEXT,
-    "EXTENDED_SYS_STATE": _mod.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-    "PARAM_VALUE": _mod.MAVLINK_MSG_ID_PARAM_VALUE,
-    "EVENT": _events.EVENT_MSGID,  # not in pymavlink 2.4.50: decoded by link/events.py
-}
+    n: (_events.EVENT_MSGID if n == "EVENT" else getattr(_mod, "MAVLINK_MSG_ID_" + n))
+    for n in GROUND_ACCEPTS | VEHICLE_ACCEPTS
+}  # EVENT is not in pymavlink 2.4.50: decoded by link/events.py
 _COMMAND_IDS = frozenset(_ID[n] for n in COMMAND_MESSAGES)
-_IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
-_NAN_COV = (math.nan,) + (0.0,) * 20
+HOT_BY_ID = _wire.HOT_BY_ID
+_SAT = HOT_BY_ID[_ID["SET_ATTITUDE_TARGET"]]
+_MOCAP = HOT_BY_ID[_ID["ATT_POS_MOCAP"]]
+_MARK = HOT_BY_ID[_ID["PENDULUM_MARKER"]]
+_ATT = HOT_BY_ID[_ID["ATTITUDE"]]
+_LPOS = HOT_BY_ID[_ID["LOCAL_POSITION_NED"]]
+_pack_frame = _wire.pack_frame
+_crc16 = _wire.crc16
 _isfinite = math.isfinite
 _MAVError = _mod.MAVError
 _BadData = _mod.MAVLink_bad_data
 _Unknown = _mod.MAVLink_unknown
 _SIG_PREFIX = "Invalid signature"
-
-
-class _Hot:
-    """Wire layout of one high-rate message (see :mod:`flypend.link._wire`)."""
-
-    def __init__(self, name: str) -> None:
-        cls = _wire.HOT[name]
-        self.id = cls.id
-        self.extra = bytes((cls.crc_extra,))
-        self.pack = cls.unpacker.pack
-        self.unpack = cls.unpacker.unpack
-        self.size = cls.unpacker.size
-        self.idx = _wire.flat_index(cls)
-
-
-_SAT = _Hot("SET_ATTITUDE_TARGET")
-_MOCAP = _Hot("ATT_POS_MOCAP")
-_MARK = _Hot("PENDULUM_MARKER")
-_ATT = _Hot("ATTITUDE")
-_LPOS = _Hot("LOCAL_POSITION_NED")
-_pack_frame = _wire.pack_frame
-# ATT_POS_MOCAP up to the covariance, and the covariance (NaN, 0, ...) packed once
+# ATT_POS_MOCAP up to the covariance, and the covariance (NaN = unknown, 0, ...) packed once
 _MOCAP_HEAD = struct.Struct("<Q7f")
-_NAN_COV_BYTES = struct.pack("<21f", *_NAN_COV)
+_NAN_COV_BYTES = struct.pack("<21f", math.nan, *(0.0,) * 20)
 if _MOCAP_HEAD.size + len(_NAN_COV_BYTES) != _MOCAP.size:  # pragma: no cover
     raise ImportError("unexpected ATT_POS_MOCAP layout")
-_crc16 = _wire.crc16
-_S2 = 0.7071067811865476
+_rates_flu_to_frd = _f.rates_flu_to_frd
+_enu_to_ned = _f.enu_to_ned
+_quat_o_flu_to_ned_frd = _f.quat_o_flu_to_ned_frd
 
 
 @dataclass(frozen=True, slots=True)
@@ -187,120 +164,12 @@ class ThrustScale:
             raise ValueError(f"full_scale_mps2 must be finite and > 0, got {self.full_scale_mps2}")
 
 
-@dataclass(slots=True)
-class LinkStats:
-    """Counters of one link end (mutable; read them, don't write them).
-
-    Attributes
-    ----------
-    sent : int
-        Frames packed by this end.
-    delivered : int
-        Messages handed to the application by :meth:`LinkEnd.feed`.
-    corrupted : int
-        Frames dropped for bad CRC, framing or length.
-    rejected : int
-        Well-formed frames refused; reasons in ``rejected_reasons``.
-    rejected_reasons : dict of str to int
-        Rejections by reason (see the module docstring).
-    ignored : int
-        Valid frames of types this end does not take; reasons in ``ignored_reasons``.
-    ignored_reasons : dict of str to int
-        ``unexpected`` or ``unknown_msgid``.
-    thrust_clipped : int
-        Commands whose thrust was clipped into [0, 1] when packed.
-    stamp_age_sum_s, stamp_age_max_s : float
-        Sum and maximum of ``t_arrival - message time stamp`` [s] over delivered
-        messages that carry one (commands, mocap, marker, telemetry). Meaningful
-        when sender and receiver share a clock, as in co-simulation.
-    stamp_age_count : int
-        Number of messages in the age statistics.
-    """
-
-    sent: int = 0
-    delivered: int = 0
-    corrupted: int = 0
-    rejected: int = 0
-    rejected_reasons: dict[str, int] = field(default_factory=dict)
-    ignored: int = 0
-    ignored_reasons: dict[str, int] = field(default_factory=dict)
-    thrust_clipped: int = 0
-    stamp_age_sum_s: float = 0.0
-    stamp_age_max_s: float = 0.0
-    stamp_age_count: int = 0
-
-    @property
-    def mean_stamp_age_s(self) -> float:
-        """Mean age on arrival [s] (NaN before the first stamped message)."""
-        return self.stamp_age_sum_s / self.stamp_age_count if self.stamp_age_count else math.nan
-
-    def as_dict(self) -> dict[str, object]:
-        """Plain-dict copy, for logs and JSON."""
-        return {
-            "sent": self.sent,
-            "delivered": self.delivered,
-            "corrupted": self.corrupted,
-            "rejected": self.rejected,
-            "rejected_reasons": dict(self.rejected_reasons),
-            "ignored": self.ignored,
-            "ignored_reasons": dict(self.ignored_reasons),
-            "thrust_clipped": self.thrust_clipped,
-            "mean_stamp_age_s": self.mean_stamp_age_s,
-            "max_stamp_age_s": self.stamp_age_max_s,
-        }
-
-
-class _ClockedSigning(_mod.MAVLinkSigning):
-    """pymavlink's signing state whose outgoing time stamp never falls behind a clock.
-
-    Reading ``timestamp`` gives ``max(stored, config.now())``; pymavlink's and
-    :func:`flypend.link._wire.pack_frame`'s ``timestamp += 1`` store the next one.
-    """
-
-    def __init__(self, config: SigningConfig) -> None:
-        super().__init__()
-        self._now = config.now
-        self._ts = int(config.initial_timestamp)
-
-    @property
-    def timestamp(self) -> int:
-        now = self._now()
-        return now if now > self._ts else self._ts
-
-    @timestamp.setter
-    def timestamp(self, value: int) -> None:
-        self._ts = int(value)
-
-
-class _SafeMAVLink(_mod.MAVLink):
-    """pymavlink's MAVLink with the signature check of :class:`SignatureVerifier`.
-
-    pymavlink 2.4.50 stores a stream's time stamp *before* checking the HMAC (one
-    forged frame with a far-future time stamp locks out the genuine sender), takes
-    any time stamp ahead of its own clock, raises its clock to it (one signed frame
-    stamped a year ahead makes every new stream a "replay") and accepts new streams
-    up to a minute older than its clock (a frame captured before a restart). Here
-    the HMAC comes first, the future is bounded, incoming time stamps never move
-    the clock, and new streams older than start-up are refused.
-    """
-
-    sig_failure = ""
-    verifier: SignatureVerifier | None = None
-
-    def check_signature(self, msgbuf, srcSystem, srcComponent):  # noqa: N803 - pymavlink API
-        why = self.verifier.check(msgbuf, self.signing.timestamp)
-        if why:
-            self.sig_failure = why
-            return False
-        return True
-
-
 def _check_ids(system_id: int, component_id: int) -> None:
     if not (1 <= system_id <= 255 and 0 <= component_id <= 255):
         raise ValueError(f"bad MAVLink ids system={system_id} component={component_id}")
 
 
-class LinkEnd:
+class LinkEnd(Validators):
     """One end of a MAVLink 2 link: packs outgoing frames, parses incoming bytes.
 
     Parameters
@@ -322,10 +191,6 @@ class LinkEnd:
         ``"datagram"``: each :meth:`feed` call holds whole frames (UDP, the emulated
         radio); a partial frame left at its end is dropped as corrupted.
         ``"stream"``: bytes may split frames anywhere (serial).
-    fast_path : bool
-        Frame and unframe the five high-rate messages directly with the generated
-        classes' layouts (byte-identical to pymavlink, about 3x faster). False sends
-        everything through pymavlink's own pack and decode (the reference path).
     """
 
     def __init__(
@@ -339,7 +204,6 @@ class LinkEnd:
         thrust_scale: ThrustScale | None,
         signing: SigningConfig | None = None,
         framing: Literal["datagram", "stream"] = "datagram",
-        fast_path: bool = True,
     ) -> None:
         _check_ids(system_id, component_id)
         if not (0 <= peer_system <= 255 and 0 <= peer_component <= 255):
@@ -367,45 +231,35 @@ class LinkEnd:
         self._inv_full = 1.0 / self._full if thrust_scale else math.nan
         self._datagram = framing == "datagram"
         self._nbad = 0
+        cls_v = Validators
         # plain functions, called with self: bound methods here would make each end a
         # reference cycle that only the cyclic GC frees
-        cls = type(self)
-        self._handlers = {_ID[n]: getattr(cls, "_on_" + n.lower()) for n in accept if n != "EVENT"}
-        self.fast_path = bool(fast_path)
-        self._fast = (
-            {
-                h.id: (h, getattr(cls, "_fast_" + n.lower()))
-                for n, h in (
-                    ("SET_ATTITUDE_TARGET", _SAT),
-                    ("ATT_POS_MOCAP", _MOCAP),
-                    ("PENDULUM_MARKER", _MARK),
-                    ("ATTITUDE", _ATT),
-                    ("LOCAL_POSITION_NED", _LPOS),
-                )
-                if n in accept
-            }
-            if fast_path
-            else {}
-        )
-        self._mav = self._new_mav()
+        self._handlers = {
+            _ID[n]: Validators.on_hot if _ID[n] in HOT_BY_ID else getattr(cls_v, "on_" + n.lower())
+            for n in accept
+            if n != "EVENT"
+        }
+        self._fast = {
+            _ID[n]: (HOT_BY_ID[_ID[n]], HOT_VALIDATORS[_ID[n]])
+            for n in accept
+            if _ID[n] in HOT_BY_ID
+        }
+        self._mav, self._direct = self._new_mavs()
 
-    def _new_mav(self) -> _SafeMAVLink:
-        mav = _SafeMAVLink(None, self.system_id, self.component_id)
-        mav.robust_parsing = True
+    def _new_mavs(self) -> tuple[SafeMAVLink, SafeMAVLink]:
+        """The link's pymavlink instance, and the one that signs frames sent past the
+        emulated link on their own link id (:func:`flypend.link.signing.direct_link_id`);
+        one verifier checks what both receive."""
         s = self.signing
+        ok = frozenset()
+        verifier = None
         if s is not None:
-            if s.clock is not None:
-                mav.signing = _ClockedSigning(s)
-            mav.verifier = SignatureVerifier(s)
-            mav.signing.secret_key = s.key
-            mav.signing.link_id = s.link_id
-            mav.signing.timestamp = s.initial_timestamp
-            mav.signing.sign_outgoing = True
-            if s.allow_unsigned:
-                ok = frozenset(getattr(_mod, "MAVLINK_MSG_ID_" + n) for n in s.allow_unsigned)
-                ok = ok - _COMMAND_IDS
-                mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in ok
-        return mav
+            verifier = SignatureVerifier(s)
+            ok = frozenset(getattr(_mod, "MAVLINK_MSG_ID_" + n) for n in s.allow_unsigned)
+            ok -= _COMMAND_IDS
+        mav = signed_mavlink(s, self.system_id, self.component_id, verifier, ok)
+        direct = None if s is None else replace(s, link_id=direct_link_id(s.link_id))
+        return mav, signed_mavlink(direct, self.system_id, self.component_id, verifier, ok)
 
     # --- factories -------------------------------------------------------------------
 
@@ -420,7 +274,6 @@ class LinkEnd:
         ground_system: int = 255,
         ground_component: int = 190,
         framing: Literal["datagram", "stream"] = "datagram",
-        fast_path: bool = True,
     ) -> LinkEnd:
         """The vehicle's radio end: accepts commands and heartbeats from the ground."""
         return cls(
@@ -432,7 +285,6 @@ class LinkEnd:
             thrust_scale=thrust_scale,
             signing=signing,
             framing=framing,
-            fast_path=fast_path,
         )
 
     @classmethod
@@ -446,7 +298,6 @@ class LinkEnd:
         vehicle_system: int = 1,
         vehicle_component: int = 1,
         framing: Literal["datagram", "stream"] = "datagram",
-        fast_path: bool = True,
     ) -> LinkEnd:
         """The ground station's radio end: sends commands, accepts telemetry and acks."""
         return cls(
@@ -458,7 +309,6 @@ class LinkEnd:
             thrust_scale=thrust_scale,
             signing=signing,
             framing=framing,
-            fast_path=fast_path,
         )
 
     @classmethod
@@ -470,7 +320,6 @@ class LinkEnd:
         peer_system: int,
         signing: SigningConfig | None = None,
         framing: Literal["datagram", "stream"] = "datagram",
-        fast_path: bool = True,
     ) -> LinkEnd:
         """A motion-capture end: the sender (mocap system) or the ground's receiver."""
         return cls(
@@ -482,7 +331,6 @@ class LinkEnd:
             thrust_scale=None,
             signing=signing,
             framing=framing,
-            fast_path=fast_path,
         )
 
     # --- housekeeping ----------------------------------------------------------------
@@ -490,15 +338,16 @@ class LinkEnd:
     def reset(self) -> None:
         """Forget parser state, sequence numbers, signing streams and statistics."""
         self.stats = LinkStats()
-        self._mav = self._new_mav()
+        self._mav, self._direct = self._new_mavs()
 
     def update_signing_clock(self, unix_time_s: float) -> None:
         """Raise the outgoing signing time stamp to the wall clock (real links only)."""
         if self.signing is None:
             raise ValueError("this link end has no signing configured")
         ts = timestamp_from_unix(unix_time_s)
-        if ts > self._mav.signing.timestamp:
-            self._mav.signing.timestamp = ts
+        for mav in (self._mav, self._direct):
+            if ts > mav.signing.timestamp:
+                mav.signing.timestamp = ts
 
     @property
     def mavlink(self) -> _mod.MAVLink:
@@ -507,23 +356,25 @@ class LinkEnd:
 
     # --- packing -----------------------------------------------------------------------
 
-    def _finish(self, msg) -> bytes:
-        mav = self._mav
+    def _finish(self, msg, mav: SafeMAVLink | None = None) -> bytes:
+        """A message through pymavlink: on the link, counted, or past it (``mav``)."""
+        counted = mav is None
+        if counted:
+            mav = self._mav
         try:
             buf = msg.pack(mav)
         except struct.error as e:
             raise ValueError(f"{msg.msgname}: field out of range: {e}") from None
         mav.seq = (mav.seq + 1) & 0xFF
-        self.stats.sent += 1
-        return buf
+        if counted:
+            self.stats.sent += 1
+        return bytes(buf)
 
-    def _hot(self, h: _Hot, name: str, msg_cls_args: tuple, *wire: object) -> bytes:
+    def _hot(self, h: _wire.Layout, *wire: object) -> bytes:
         try:
             payload = h.pack(*wire)
         except struct.error as e:
-            raise ValueError(f"{name}: field out of range: {e}") from None
-        if not self.fast_path:
-            return self._finish(getattr(_mod, f"MAVLink_{name.lower()}_message")(*msg_cls_args))
+            raise ValueError(f"{h.name}: field out of range: {e}") from None
         self.stats.sent += 1
         return _pack_frame(self._mav, h.id, h.extra, payload)
 
@@ -537,7 +388,7 @@ class LinkEnd:
         time_boot_ms : int
             Sender's time stamp [ms], 0..2^32-1.
         omega_flu : tuple of 3 float
-            Body rates about body FLU x, y, z [rad/s]; must be finite.
+            Body rates about body FLU x, y, z [rad/s]; must be finite. Sent as FRD.
         a_mps2 : float
             Mass-normalised collective thrust [m/s^2]; must be finite. Sent as
             ``clip(a_mps2 / full_scale, 0, 1)`` (clips are counted).
@@ -560,24 +411,21 @@ class LinkEnd:
         elif th > 1.0:
             th = 1.0
             self.stats.thrust_clipped += 1
-        ps, pc, mask = (
+        p, q, r = _rates_flu_to_frd(omega_flu)
+        return self._hot(
+            _SAT,
+            time_boot_ms,
+            1.0,  # q = identity: attitude ignored
+            0.0,
+            0.0,
+            0.0,
+            p,
+            q,
+            r,
+            th,
             self.peer_system,
             self.peer_component,
             ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
-        )
-        if self.fast_path:
-            try:
-                payload = _SAT.pack(
-                    time_boot_ms, 1.0, 0.0, 0.0, 0.0, wx, -wy, -wz, th, ps, pc, mask
-                )
-            except struct.error as e:
-                raise ValueError(f"SET_ATTITUDE_TARGET: field out of range: {e}") from None
-            self.stats.sent += 1
-            return _pack_frame(self._mav, _SAT.id, _SAT.extra, payload)
-        return self._finish(
-            _mod.MAVLink_set_attitude_target_message(
-                time_boot_ms, ps, pc, mask, _IDENTITY_Q, wx, -wy, -wz, th
-            )
         )
 
     def pack_mocap(
@@ -597,68 +445,80 @@ class LinkEnd:
         quat_o_flu : tuple of 4 float
             Unit quaternion body FLU -> O, scalar first; sent as body FRD -> NED.
 
+        The covariance is sent as unknown (``covariance[0] = NaN``, the rest 0).
         Non-finite values are sent as given (a tracking loss); a receiving LinkEnd
         rejects them, and quaternions off the unit sphere, as ``bad_value``.
         """
-        x, y, z = position_o
-        w, qx, qy, qz = quat_o_flu
-        s = _S2  # frames.quat_o_flu_to_ned_frd, inlined on the hot path
-        if self.fast_path:  # the covariance (NaN, 0, ...) is fixed: its bytes are too
-            try:
-                head = _MOCAP_HEAD.pack(
-                    time_usec, s * (w + qz), s * (qx + qy), s * (qx - qy), s * (w - qz), y, x, -z
-                )
-            except struct.error as e:
-                raise ValueError(f"ATT_POS_MOCAP: field out of range: {e}") from None
-            self.stats.sent += 1
-            return _pack_frame(self._mav, _MOCAP.id, _MOCAP.extra, head + _NAN_COV_BYTES)
-        qn = (s * (w + qz), s * (qx + qy), s * (qx - qy), s * (w - qz))
-        return self._hot(
-            _MOCAP,
-            "ATT_POS_MOCAP",
-            (time_usec, qn, y, x, -z, _NAN_COV),
-            time_usec,
-            *qn,
-            y,
-            x,
-            -z,
-            *_NAN_COV,
-        )
+        try:  # the covariance is fixed: its bytes are too
+            head = _MOCAP_HEAD.pack(
+                time_usec, *_quat_o_flu_to_ned_frd(quat_o_flu), *_enu_to_ned(position_o)
+            )
+        except struct.error as e:
+            raise ValueError(f"ATT_POS_MOCAP: field out of range: {e}") from None
+        self.stats.sent += 1
+        return _pack_frame(self._mav, _MOCAP.id, _MOCAP.extra, head + _NAN_COV_BYTES)
 
     def pack_marker(
         self, time_usec: int, marker_o: tuple[float, float, float], quality: int = 255
     ) -> bytes:
-        """PENDULUM_MARKER frame for the marker position in O (ENU) [m]; quality 0 = lost."""
-        x, y, z = marker_o
-        if self.fast_path:
-            try:
-                payload = _MARK.pack(time_usec, y, x, -z, quality)
-            except struct.error as e:
-                raise ValueError(f"PENDULUM_MARKER: field out of range: {e}") from None
-            self.stats.sent += 1
-            return _pack_frame(self._mav, _MARK.id, _MARK.extra, payload)
-        return self._hot(
-            _MARK, "PENDULUM_MARKER", (time_usec, y, x, -z, quality), time_usec, y, x, -z, quality
-        )
+        """PENDULUM_MARKER frame for the marker position in O (ENU) [m], sent as NED;
+        quality 0 = lost."""
+        return self._hot(_MARK, time_usec, *_enu_to_ned(marker_o), quality)
 
     def pack_heartbeat(
-        self, mav_type: int, autopilot: int, base_mode: int, custom_mode: int, system_status: int
+        self,
+        mav_type: int,
+        autopilot: int,
+        base_mode: int,
+        custom_mode: int,
+        system_status: int,
+        *,
+        direct: bool = False,
     ) -> bytes:
-        """HEARTBEAT frame (MAV_TYPE, MAV_AUTOPILOT, MAV_MODE_FLAG, custom mode, MAV_STATE)."""
-        return self._finish(
-            _mod.MAVLink_heartbeat_message(
-                mav_type, autopilot, base_mode, custom_mode, system_status, 3
-            )
+        """HEARTBEAT frame (MAV_TYPE, MAV_AUTOPILOT, MAV_MODE_FLAG, custom mode, MAV_STATE).
+
+        ``direct``: the frame goes past the emulated link (lockstep discovery), signed
+        on the direct link id like :meth:`pack_barrier`, and is not counted.
+        """
+        msg = _mod.MAVLink_heartbeat_message(
+            mav_type, autopilot, base_mode, custom_mode, system_status, 3
         )
+        return self._finish(msg, self._direct if direct else None)
 
     def pack_barrier(self, t_s: float) -> bytes:
         """A lockstep barrier: TIMESYNC(tc1 = 0, ts1 = ``t_s`` in ns), "my clock is at
-        ``t_s`` [s] and you have everything up to it". Sent outside the emulated link,
-        so not counted in :attr:`stats`."""
-        mav = self._mav
-        buf = _mod.MAVLink_timesync_message(0, int(round(t_s * 1e9))).pack(mav)
-        mav.seq = (mav.seq + 1) & 0xFF
-        return bytes(buf)
+        ``t_s`` [s] and you have everything up to it".
+
+        Sent past the emulated link, so not counted in :attr:`stats`, and signed on
+        the direct link id (:func:`flypend.link.signing.direct_link_id`): its time
+        stamps never interleave with those of frames still in the emulated link.
+        """
+        return self._finish(_mod.MAVLink_timesync_message(0, int(round(t_s * 1e9))), self._direct)
+
+    def read_barrier(self, frame: bytes, system_id: int | None = None) -> float | None:
+        """The time [s] of a lockstep barrier frame (:meth:`pack_barrier`), or None.
+
+        None for anything else: another message, a TIMESYNC request of an autopilot
+        (``tc1 != 0``), a bad CRC, a frame not from ``system_id`` (default: the peer),
+        or, with signing, one not validly signed with a fresh time stamp. Not counted
+        in :attr:`stats`; never raises on input bytes.
+        """
+        if (
+            len(frame) < 12
+            or frame[0] != 0xFD
+            or frame[7] != MSGID_TIMESYNC
+            or frame[8:10] != b"\0\0"
+        ):
+            return None
+        try:
+            m = self._direct.decode(bytearray(frame))
+        except Exception:
+            self._direct.sig_failure = ""
+            return None
+        want = self.peer_system if system_id is None else system_id
+        if m.tc1 != 0 or (want and m.get_srcSystem() != want):
+            return None
+        return m.ts1 * 1e-9
 
     def pack_command_long(
         self, command: int, params: tuple[float, ...], confirmation: int = 0
@@ -720,11 +580,10 @@ class LinkEnd:
         quat_o_flu: tuple[float, float, float, float],
         omega_flu: tuple[float, float, float],
     ) -> bytes:
-        """ATTITUDE telemetry: attitude body FLU -> O and body rates FLU [rad/s]."""
-        roll, pitch, yaw = _f.quat_to_euler_zyx(_f.quat_o_flu_to_ned_frd(quat_o_flu))
-        wx, wy, wz = omega_flu
-        v = (time_boot_ms, roll, pitch, yaw, wx, -wy, -wz)
-        return self._hot(_ATT, "ATTITUDE", v, *v)
+        """ATTITUDE telemetry: attitude body FLU -> O and body rates FLU [rad/s], sent as
+        ZYX Euler angles of body FRD -> NED [rad] and FRD rates."""
+        roll, pitch, yaw = _f.quat_to_euler_zyx(_quat_o_flu_to_ned_frd(quat_o_flu))
+        return self._hot(_ATT, time_boot_ms, roll, pitch, yaw, *_rates_flu_to_frd(omega_flu))
 
     def pack_local_position(
         self,
@@ -733,29 +592,9 @@ class LinkEnd:
         velocity_o: tuple[float, float, float],
     ) -> bytes:
         """LOCAL_POSITION_NED telemetry from position [m] and velocity [m/s] in O (ENU)."""
-        x, y, z = position_o
-        vx, vy, vz = velocity_o
-        v = (time_boot_ms, y, x, -z, vy, vx, -vz)
-        return self._hot(_LPOS, "LOCAL_POSITION_NED", v, *v)
+        return self._hot(_LPOS, time_boot_ms, *_enu_to_ned(position_o), *_enu_to_ned(velocity_o))
 
     # --- receiving ---------------------------------------------------------------------
-
-    def _reject(self, reason: str) -> None:
-        st = self.stats
-        st.rejected += 1
-        st.rejected_reasons[reason] = st.rejected_reasons.get(reason, 0) + 1
-
-    def _ignore(self, reason: str) -> None:
-        st = self.stats
-        st.ignored += 1
-        st.ignored_reasons[reason] = st.ignored_reasons.get(reason, 0) + 1
-
-    def _age(self, age: float) -> None:
-        st = self.stats
-        st.stamp_age_sum_s += age
-        st.stamp_age_count += 1
-        if age > st.stamp_age_max_s:
-            st.stamp_age_max_s = age
 
     def feed(self, data: bytes, t_arrival: float) -> list[Decoded]:
         """Parse received bytes; return the messages delivered, in order.
@@ -776,16 +615,15 @@ class LinkEnd:
         mav = self._mav
         out: list[Decoded] = []
         self._nbad = 0
-        # fast path: whole MAVLink 2 frames, as the radio and UDP deliver them
+        # whole MAVLink 2 frames, as the radio and UDP deliver them
         if self._datagram and mav.buf_index == len(mav.buf):
-            n = len(data)
-            if n >= 12 and data[0] == 0xFD and data[1] + (25 if data[2] & 1 else 12) == n:
+            if is_one_frame_v2(data):
                 self._feed_frame(data, t_arrival, out)  # the usual case: one frame
                 return out
-            bounds = _frame_bounds(data)
+            bounds = frame_bounds(data)
             if bounds is not None:
                 before = self.stats.corrupted
-                for start, end in bounds:  # two or more: one frame was taken above
+                for start, end in bounds:
                     self._feed_frame(data[start:end], t_arrival, out)
                 if self.stats.corrupted > before + 1:
                     self.stats.corrupted = before + 1  # one per corrupted datagram
@@ -895,10 +733,11 @@ class LinkEnd:
             out.append(r)
 
     def _feed_fast(self, data: bytes, flags: int, fast: tuple, t: float, out: list) -> None:
-        """Unframe one hot message; the same checks, in the same order, as the slow path."""
+        """Unframe one hot message; the same checks, in the same order, as pymavlink's
+        decode and :meth:`_dispatch`."""
         h, fn = fast
         mlen = data[1]
-        crc = _crc16(data[1 : 10 + mlen], h.extra)  # _wire.crc_ok, inlined
+        crc = _crc16(data[1 : 10 + mlen], h.extra)
         if data[10 + mlen] != (crc & 0xFF) or data[11 + mlen] != (crc >> 8):
             self.stats.corrupted += 1
             return
@@ -931,188 +770,6 @@ class LinkEnd:
         if r is not None:
             self.stats.delivered += 1
             out.append(r)
-
-    def _for_us(self, m) -> bool:
-        # as PX4's receiver: a command must name this system (target_system 0, broadcast,
-        # is not taken for arming or mode changes); component 0 means any component
-        if m.target_system != self.system_id or m.target_component not in (
-            self.component_id,
-            0,
-        ):
-            self._reject("not_for_us")
-            return False
-        return True
-
-    # validators shared by the fast and the pymavlink path (NED/FRD in, O/FLU out)
-
-    def _cmd(self, tb, ts, tc, mask, p, q, r, th, signed, t):
-        if ts != self.system_id or (tc != self.component_id and tc != 0):
-            self._reject("not_for_us")
-            return None
-        if mask != ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
-            self._reject("bad_type_mask")
-            return None
-        if not (_isfinite(p) and _isfinite(q) and _isfinite(r) and 0.0 <= th <= 1.0):
-            self._reject("bad_value")
-            return None
-        self._age(t - tb * 1e-3)
-        return AttitudeTargetCmd(tb, (p, -q, -r), th * self._full, signed)
-
-    def _pose(self, tu, w, x, y, z, px, py, pz, t):
-        return self._fast_att_pos_mocap((tu, w, x, y, z, px, py, pz), t, False)
-
-    def _marker(self, tu, x, y, z, quality, t):
-        return self._fast_pendulum_marker((tu, x, y, z, quality), t, False)
-
-    def _att(self, tb, roll, pitch, yaw, rs, ps, ys, t):
-        if not (
-            _isfinite(roll)
-            and _isfinite(pitch)
-            and _isfinite(yaw)
-            and _isfinite(rs)
-            and _isfinite(ps)
-            and _isfinite(ys)
-        ):
-            self._reject("bad_value")
-            return None
-        q = _f.quat_ned_frd_to_o_flu(_f.euler_zyx_to_quat(roll, pitch, yaw))
-        self._age(t - tb * 1e-3)
-        return Attitude(tb, q, (rs, -ps, -ys))
-
-    def _lpos(self, tb, x, y, z, vx, vy, vz, t):
-        if not (
-            _isfinite(x)
-            and _isfinite(y)
-            and _isfinite(z)
-            and _isfinite(vx)
-            and _isfinite(vy)
-            and _isfinite(vz)
-        ):
-            self._reject("bad_value")
-            return None
-        self._age(t - tb * 1e-3)
-        return LocalPosition(tb, (y, x, -z), (vy, vx, -vz))
-
-    # fast path: v is the flat struct tuple in wire order (see _wire._EXPECTED_ORDER)
-
-    def _fast_set_attitude_target(self, v, t, signed):
-        return self._cmd(v[0], v[9], v[10], v[11], v[5], v[6], v[7], v[8], signed, t)
-
-    def _fast_att_pos_mocap(self, v, t, signed):
-        tu, w, x, y, z, px, py, pz = v[:8]
-        nn = w * w + x * x + y * y + z * z
-        if not (abs(nn - 1.0) < 1e-3 and _isfinite(px) and _isfinite(py) and _isfinite(pz)):
-            self._reject("bad_value")
-            return None
-        self._age(t - tu * 1e-6)
-        s = _S2  # frames.quat_ned_frd_to_o_flu, inlined on the hot path
-        return MocapPose(tu, (py, px, -pz), (s * (w + z), s * (x + y), s * (x - y), s * (w - z)))
-
-    def _fast_pendulum_marker(self, v, t, signed):
-        tu, x, y, z, quality = v
-        if quality and not (_isfinite(x) and _isfinite(y) and _isfinite(z)):
-            self._reject("bad_value")
-            return None
-        self._age(t - tu * 1e-6)
-        return MarkerSample(tu, (y, x, -z), quality)
-
-    def _fast_attitude(self, v, t, signed):
-        return self._att(v[0], v[1], v[2], v[3], v[4], v[5], v[6], t)
-
-    def _fast_local_position_ned(self, v, t, signed):
-        return self._lpos(v[0], v[1], v[2], v[3], v[4], v[5], v[6], t)
-
-    # pymavlink path: m is a decoded pymavlink message
-
-    def _on_set_attitude_target(self, m, t):
-        return self._cmd(
-            m.time_boot_ms,
-            m.target_system,
-            m.target_component,
-            m.type_mask,
-            m.body_roll_rate,
-            m.body_pitch_rate,
-            m.body_yaw_rate,
-            m.thrust,
-            m._signed,
-            t,
-        )
-
-    def _on_att_pos_mocap(self, m, t):
-        w, x, y, z = m.q
-        return self._pose(m.time_usec, w, x, y, z, m.x, m.y, m.z, t)
-
-    def _on_pendulum_marker(self, m, t):
-        return self._marker(m.time_usec, m.x, m.y, m.z, m.quality, t)
-
-    def _on_heartbeat(self, m, t):
-        h = m._header
-        return Heartbeat(
-            h.srcSystem,
-            h.srcComponent,
-            m.type,
-            m.autopilot,
-            m.base_mode,
-            m.custom_mode,
-            m.system_status,
-        )
-
-    def _on_command_long(self, m, t):
-        if not self._for_us(m):
-            return None
-        cmd = m.command
-        params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
-        if cmd == MAV_CMD_COMPONENT_ARM_DISARM and params[0] not in (0.0, 1.0):
-            self._reject("bad_value")
-            return None
-        if cmd == MAV_CMD_DO_SET_MODE and not (_isfinite(params[0]) and _isfinite(params[1])):
-            self._reject("bad_value")
-            return None
-        h = m._header
-        return CommandLong(cmd, params, m.confirmation, h.srcSystem, h.srcComponent, m._signed)
-
-    def _on_command_ack(self, m, t):
-        if m.target_system and m.target_system != self.system_id:
-            self._reject("not_for_us")
-            return None
-        h = m._header
-        return CommandAck(m.command, m.result, h.srcSystem, h.srcComponent)
-
-    def _on_attitude(self, m, t):
-        return self._att(
-            m.time_boot_ms, m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed, t
-        )
-
-    def _on_local_position_ned(self, m, t):
-        return self._lpos(m.time_boot_ms, m.x, m.y, m.z, m.vx, m.vy, m.vz, t)
-
-    def _on_attitude_quaternion(self, m, t):
-        q = (m.q1, m.q2, m.q3, m.q4)
-        rates = (m.rollspeed, m.pitchspeed, m.yawspeed)
-        if not all(_isfinite(v) for v in q + rates) or abs(sum(v * v for v in q) - 1.0) > 1e-3:
-            self._reject("bad_value")
-            return None
-        self._age(t - m.time_boot_ms * 1e-3)
-        wx, wy, wz = rates
-        return AttitudeQuaternion(m.time_boot_ms, _f.quat_ned_frd_to_o_flu(q), (wx, -wy, -wz))
-
-    def _on_statustext(self, m, t):
-        text = m.text
-        if isinstance(text, bytes):
-            text = text.decode("utf-8", "replace")
-        h = m._header
-        return StatusText(
-            m.severity, text.rstrip("\0"), m.id, m.chunk_seq, h.srcSystem, h.srcComponent
-        )
-
-    def _on_extended_sys_state(self, m, t):
-        return ExtendedSysState(m.vtol_state, m.landed_state)
-
-    def _on_param_value(self, m, t):
-        name = m.param_id
-        if isinstance(name, bytes):
-            name = name.decode("ascii", "replace")
-        return ParamValue(name.rstrip("\0"), float(m.param_value), m.param_type)
 
     def _on_event_frame(self, buf, out: list) -> None:
         """EVENT (410), unknown to pymavlink: CRC, signature and peer checked here."""

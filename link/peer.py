@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 from . import _wire
 from . import dialect as _dialect
+from .framing import frame_bounds
 from .signing import SignatureVerifier, SigningConfig, timestamp_from_unix
 
 __all__ = [
@@ -38,8 +39,6 @@ __all__ = [
     "Offer",
     "PeerGate",
     "Verdict",
-    "frame_bounds",
-    "frame_msgid",
 ]
 
 #: Silence after which another system may take a server's reply address [s].
@@ -49,35 +48,6 @@ DEFAULT_PEER_TIMEOUT_S = 3.0
 _mod = _dialect.mavlink()
 _extras = {mid: bytes((cls.crc_extra,)) for mid, cls in _mod.mavlink_map.items()}
 _crc16 = _wire.crc16
-
-
-def frame_msgid(data: bytes) -> int:
-    """Message id in the header of the MAVLink frame starting ``data`` (-1: none).
-
-    Header bytes only: nothing is checked.
-    """
-    if len(data) >= 10 and data[0] == 0xFD:
-        return data[7] | (data[8] << 8) | (data[9] << 16)
-    if len(data) >= 6 and data[0] == 0xFE:
-        return data[5]
-    return -1
-
-
-def frame_bounds(data: bytes) -> list[tuple[int, int]] | None:
-    """``(start, end)`` of each frame if ``data`` is whole MAVLink 2 frames back to
-    back (by their length fields; CRCs not checked), else None."""
-    n = len(data)
-    off = 0
-    bounds = []
-    while off < n:
-        if n - off < 12 or data[off] != 0xFD:
-            return None
-        end = off + data[off + 1] + (25 if data[off + 2] & 1 else 12)
-        if end > n:
-            return None
-        bounds.append((off, end))
-        off = end
-    return bounds or None
 
 
 @dataclass(frozen=True, slots=True)

@@ -41,6 +41,8 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from . import dialect as _dialect
+
 __all__ = [
     "SigningConfig",
     "SignatureVerifier",
@@ -49,6 +51,11 @@ __all__ = [
     "timestamp_from_unix",
     "UNSIGNED_ALLOWABLE",
     "SIGNING_EPOCH_UNIX_S",
+    "DIRECT_LINK_OFFSET",
+    "direct_link_id",
+    "ClockedSigning",
+    "SafeMAVLink",
+    "signed_mavlink",
 ]
 
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z
@@ -265,3 +272,93 @@ class SignatureVerifier:
             return "replay"
         self.streams[stream] = ts
         return ""
+
+
+# --- pymavlink's signing state, fixed (used by LinkEnd) ---------------------------------
+
+#: A link end signs what it sends outside its emulated link (lockstep barriers,
+#: discovery heartbeats) on link id ``(link_id + DIRECT_LINK_OFFSET) % 256``: a stream
+#: of its own, so that frames signed earlier and delayed in the emulated link are not
+#: taken for replays of the direct ones (MAVLink 2 keeps replay state per link id).
+DIRECT_LINK_OFFSET = 128
+
+
+def direct_link_id(link_id: int) -> int:
+    """The signing link id of the frames an end sends past its emulated link."""
+    return (int(link_id) + DIRECT_LINK_OFFSET) % 256
+
+
+_mod = _dialect.mavlink()
+
+
+class ClockedSigning(_mod.MAVLinkSigning):
+    """pymavlink's signing state whose outgoing time stamp never falls behind a clock.
+
+    Reading ``timestamp`` gives ``max(stored, config.now())``; pymavlink's and
+    :func:`flypend.link._wire.pack_frame`'s ``timestamp += 1`` store the next one.
+    """
+
+    def __init__(self, config: SigningConfig) -> None:
+        super().__init__()
+        self._now = config.now
+        self._ts = int(config.initial_timestamp)
+
+    @property
+    def timestamp(self) -> int:
+        now = self._now()
+        return now if now > self._ts else self._ts
+
+    @timestamp.setter
+    def timestamp(self, value: int) -> None:
+        self._ts = int(value)
+
+
+class SafeMAVLink(_mod.MAVLink):
+    """pymavlink's MAVLink with the signature check of :class:`SignatureVerifier`.
+
+    pymavlink 2.4.50 stores a stream's time stamp *before* checking the HMAC (one
+    forged frame with a far-future time stamp locks out the genuine sender), takes
+    any time stamp ahead of its own clock, raises its clock to it (one signed frame
+    stamped a year ahead makes every new stream a "replay") and accepts new streams
+    up to a minute older than its clock (a frame captured before a restart). Here
+    the HMAC comes first, the future is bounded, incoming time stamps never move
+    the clock, and new streams older than start-up are refused.
+    """
+
+    sig_failure = ""
+    verifier: SignatureVerifier | None = None
+
+    def check_signature(self, msgbuf, srcSystem, srcComponent):  # noqa: N803 - pymavlink API
+        why = self.verifier.check(msgbuf, self.signing.timestamp)
+        if why:
+            self.sig_failure = why
+            return False
+        return True
+
+
+def signed_mavlink(
+    signing: SigningConfig | None,
+    system_id: int,
+    component_id: int,
+    verifier: SignatureVerifier | None = None,
+    allow_unsigned_ids: frozenset[int] = frozenset(),
+) -> SafeMAVLink:
+    """A :class:`SafeMAVLink` (no file, robust parsing) signing with ``signing``.
+
+    ``verifier`` (default: a new one) checks what it decodes; ``allow_unsigned_ids``
+    are the message ids it accepts unsigned.
+    """
+    mav = SafeMAVLink(None, system_id, component_id)
+    mav.robust_parsing = True
+    if signing is not None:
+        if signing.clock is not None:
+            mav.signing = ClockedSigning(signing)
+        mav.verifier = verifier if verifier is not None else SignatureVerifier(signing)
+        mav.signing.secret_key = signing.key
+        mav.signing.link_id = signing.link_id
+        mav.signing.timestamp = signing.initial_timestamp
+        mav.signing.sign_outgoing = True
+        if allow_unsigned_ids:
+            ok = frozenset(allow_unsigned_ids)
+            mav.signing.allow_unsigned_callback = lambda _mav, msg_id: msg_id in ok
+    return mav

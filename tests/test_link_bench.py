@@ -1,4 +1,4 @@
-"""The benchmark runs on both paths and returns every figure (no timing is asserted)."""
+"""The benchmark returns every figure (no timing is asserted)."""
 
 from __future__ import annotations
 
@@ -22,9 +22,8 @@ KEYS = {
 }
 
 
-@pytest.mark.parametrize("fast", [True, False])
-def test_bench_returns_all_figures(fast):
-    res = bench.run(n=50, repeat=1, fast_path=fast)
+def test_bench_returns_all_figures():
+    res = bench.run(n=50, repeat=1)
     assert set(res) == KEYS
     assert all(math.isfinite(v) and v > 0 for v in res.values())
 

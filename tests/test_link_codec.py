@@ -323,13 +323,13 @@ def test_fuzz_garbage_around_a_frame_never_turns_into_a_command(junk, seed):
     assert all(c.time_boot_ms == seed & 0xFFFF for c in out)
 
 
-@pytest.mark.parametrize("fast_path", [True, False])
-def test_a_used_link_end_is_freed_by_reference_counting(fast_path):
+@pytest.mark.parametrize("framing", ["datagram", "stream"])
+def test_a_used_link_end_is_freed_by_reference_counting(framing):
     import gc
     import weakref
 
-    g = LinkEnd.ground(thrust_scale=SCALE, fast_path=fast_path)
-    v = LinkEnd.vehicle(thrust_scale=SCALE, fast_path=fast_path)
+    g = LinkEnd.ground(thrust_scale=SCALE, framing=framing)
+    v = LinkEnd.vehicle(thrust_scale=SCALE, framing=framing)
     assert len(v.feed(g.pack_command(1, (0.1, 0.2, 0.3), 9.81), 0.0)) == 1
     assert len(g.feed(v.pack_attitude(1, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), 0.0)) == 1
     refs = [weakref.ref(g), weakref.ref(v)]

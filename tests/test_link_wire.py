@@ -1,4 +1,13 @@
-"""The fast framing path is byte-identical to pymavlink and decodes exactly like it."""
+"""The fast wire path against pymavlink's own packing and decoding.
+
+The product code frames the five high-rate messages once, on the fast path
+(:mod:`flypend.link._wire`). Here pymavlink is the reference: every pack method's
+bytes must equal pymavlink's own ``MAVLink_<msg>_message(...).pack(mav)`` from the
+same state (sequence number, signing time stamp), over random and edge values,
+signed and unsigned; and what a link end delivers must equal pymavlink's decode of
+the same bytes, turned into the project's frames, on good, damaged and fuzzed frames,
+in datagram framing (the fast unframing) and stream framing (pymavlink's parser).
+"""
 
 from __future__ import annotations
 
@@ -9,19 +18,32 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from flypend.link import _wire, dialect, frames
 from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.messages import (
+    Attitude,
+    AttitudeTargetCmd,
+    LocalPosition,
+    MarkerSample,
+    MocapPose,
+)
 from flypend.link.signing import SigningConfig
 
 SCALE = ThrustScale(20.0)
 KEY = bytes(range(32))
+TS0 = 10**9
+mod = dialect.mavlink()
+F32_MAX = 3.4028234663852886e38
+F32_TINY = 1.401298464324817e-45  # the smallest subnormal
+EDGE_FLOATS = (0.0, -0.0, 1.0, -1.0, F32_TINY, -F32_TINY, 1e-30, 3e38, -3e38, 123456.789)
 
 
-def make(kind, fast, signed=False, allow=frozenset()):
-    sg = SigningConfig(KEY, 3, 10**9, allow_unsigned=allow) if signed else None
+def make(kind, signed=False, allow=frozenset(), framing="datagram"):
+    sg = SigningConfig(KEY, 3, TS0, allow_unsigned=allow) if signed else None
     if kind == "ground":
-        return LinkEnd.ground(thrust_scale=SCALE, signing=sg, fast_path=fast)
+        return LinkEnd.ground(thrust_scale=SCALE, signing=sg, framing=framing)
     if kind == "vehicle":
-        return LinkEnd.vehicle(thrust_scale=SCALE, signing=sg, fast_path=fast)
+        return LinkEnd.vehicle(thrust_scale=SCALE, signing=sg, framing=framing)
     return LinkEnd(
         system_id=255 if kind == "mocap_rx" else 100,
         component_id=0,
@@ -30,88 +52,248 @@ def make(kind, fast, signed=False, allow=frozenset()):
         accept={"ATT_POS_MOCAP", "PENDULUM_MARKER"},
         thrust_scale=None,
         signing=sg,
-        fast_path=fast,
+        framing=framing,
     )
 
 
-def traffic(end, rng, n):
-    """n random hot frames from end (a ground, vehicle or mocap sender)."""
+def reference_mav(end, signed):
+    """A stock pymavlink MAVLink in the state of ``end``'s (ids, seq, signing)."""
+    mav = mod.MAVLink(None, end.system_id, end.component_id)
+    if signed:
+        mav.signing.secret_key = KEY
+        mav.signing.link_id = 3
+        mav.signing.timestamp = TS0
+        mav.signing.sign_outgoing = True
+    return mav
+
+
+def reference_pack(mav, name, args):
+    """pymavlink's own bytes for message ``name`` with wire values ``args``; the
+    sequence number advances as ``MAVLink.send`` advances it."""
+    buf = getattr(mod, f"MAVLink_{name.lower()}_message")(*args).pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    return bytes(buf)
+
+
+def unit_quat(rng):
+    q = rng.normal(size=4)
+    return tuple(float(c) for c in q / np.linalg.norm(q))
+
+
+def vec(rng, scale=3.0):
+    return tuple(float(c) for c in rng.normal(scale=scale, size=3))
+
+
+def edge_vec(rng):
+    return tuple(float(rng.choice(EDGE_FLOATS)) for _ in range(3))
+
+
+def cases(kind, rng, n):
+    """``(pack method, its arguments, message name, pymavlink's wire arguments)``."""
     out = []
     for k in range(n):
-        q = rng.normal(size=4)
-        q = tuple(float(c) for c in q / np.linalg.norm(q))
-        v3 = tuple(float(c) for c in rng.normal(scale=3, size=3))
-        w3 = tuple(float(c) for c in rng.normal(scale=5, size=3))
-        if end.accept & {"ATTITUDE"}:  # ground: sends commands
-            a = float(rng.uniform(-5, 30))
-            out.append(end.pack_command(k * 20, w3, a))
-        elif end.accept & {"SET_ATTITUDE_TARGET"}:  # vehicle: sends telemetry
-            out.append(end.pack_attitude(k, q, w3))
-            out.append(end.pack_local_position(k, v3, w3))
+        edge = k % 3 == 0
+        if kind == "ground":
+            w = edge_vec(rng) if edge else vec(rng, 5.0)
+            a = float(rng.choice((-5.0, 0.0, 10.0, 20.0, 25.0))) if edge else rng.uniform(-5, 30)
+            tb = (0, 1, 2**32 - 1)[int(rng.integers(0, 3))] if edge else int(rng.integers(0, 2**32))
+            th = min(max(a / SCALE.full_scale_mps2, 0.0), 1.0)  # to the vehicle, 1/1
+            wire = (tb, 1, 1, 0x80, (1.0, 0.0, 0.0, 0.0), *frames.rates_flu_to_frd(w), th)
+            out.append(("pack_command", (tb, w, a), "SET_ATTITUDE_TARGET", wire))
+        elif kind == "vehicle":
+            q = unit_quat(rng) if not edge else (1.0, 0.0, 0.0, 0.0)
+            w = edge_vec(rng) if edge else vec(rng, 5.0)
+            p = edge_vec(rng) if edge else vec(rng)
+            tb = (0, 2**32 - 1)[int(rng.integers(0, 2))] if edge else int(rng.integers(0, 2**32))
+            rpy = frames.quat_to_euler_zyx(frames.quat_o_flu_to_ned_frd(q))
+            out.append(
+                (
+                    "pack_attitude",
+                    (tb, q, w),
+                    "ATTITUDE",
+                    (tb, *rpy, *frames.rates_flu_to_frd(w)),
+                )
+            )
+            out.append(
+                (
+                    "pack_local_position",
+                    (tb, p, w),
+                    "LOCAL_POSITION_NED",
+                    (tb, *frames.enu_to_ned(p), *frames.enu_to_ned(w)),
+                )
+            )
         else:
-            out.append(end.pack_mocap(k * 5000, v3, q))
-            out.append(end.pack_marker(k * 5000, v3, int(rng.integers(0, 256))))
+            q = unit_quat(rng)
+            p = edge_vec(rng) if edge else vec(rng)
+            tu = (0, 2**64 - 1)[int(rng.integers(0, 2))] if edge else int(rng.integers(0, 2**63))
+            quality = int(rng.choice((0, 1, 255))) if edge else int(rng.integers(0, 256))
+            cov = (math.nan,) + (0.0,) * 20
+            qn = frames.quat_o_flu_to_ned_frd(q)
+            out.append(
+                ("pack_mocap", (tu, p, q), "ATT_POS_MOCAP", (tu, qn, *frames.enu_to_ned(p), cov))
+            )
+            out.append(
+                (
+                    "pack_marker",
+                    (tu, p, quality),
+                    "PENDULUM_MARKER",
+                    (tu, *frames.enu_to_ned(p), quality),
+                )
+            )
     return out
 
 
 @pytest.mark.parametrize("signed", [False, True])
 @pytest.mark.parametrize("kind", ["ground", "vehicle", "mocap_tx"])
-def test_fast_pack_is_byte_identical_to_pymavlink(kind, signed):
-    a, b = make(kind, True, signed), make(kind, False, signed)
-    fa = traffic(a, np.random.default_rng(1), 300)
-    fb = traffic(b, np.random.default_rng(1), 300)
-    assert fa == fb
-    assert a.stats.as_dict() == b.stats.as_dict()
-    # zero payloads are cut the same way (MAVLink 2 trailing-zero truncation)
-    assert a.pack_marker(0, (0.0, 0.0, 0.0), 0) == b.pack_marker(0, (0.0, 0.0, 0.0), 0)
+def test_every_fast_pack_is_byte_identical_to_pymavlinks_own(kind, signed):
+    end = make(kind, signed)
+    ref = reference_mav(end, signed)
+    for method, args, name, wire in cases(kind, np.random.default_rng(1), 300):
+        got = getattr(end, method)(*args)
+        want = reference_pack(ref, name, wire)
+        assert got == want, (method, args)
+    assert end.stats.sent % 256 == ref.seq
 
 
-def _both(rx_kind, signed, allow=frozenset()):
-    return make(rx_kind, True, signed, allow), make(rx_kind, False, signed, allow)
+def test_zero_payloads_are_cut_as_pymavlink_cuts_them():
+    end = make("mocap_tx")
+    ref = reference_mav(end, False)
+    got = end.pack_marker(0, (0.0, 0.0, -0.0), 0)  # NED (0, 0, 0)
+    assert got == reference_pack(ref, "PENDULUM_MARKER", (0, 0.0, 0.0, 0.0, 0))
+    assert got[1] == 1  # MAVLink 2 trailing-zero truncation keeps one byte
 
 
-def _same(fast, slow, data):
-    a = fast.feed(data, 1.0)
-    b = slow.feed(data, 1.0)
-    assert a == b
-    assert fast.stats.as_dict() == slow.stats.as_dict()
-    return a
+# --- decoding ---------------------------------------------------------------------------
+
+
+def expected(m, full=SCALE.full_scale_mps2):
+    """What a link end must deliver for pymavlink's decoded message ``m``, or None."""
+    name = m.get_type()
+    fin = math.isfinite
+    if name == "SET_ATTITUDE_TARGET":
+        rates = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)
+        if (m.target_system, m.type_mask) != (1, 0x80) or m.target_component not in (0, 1):
+            return None
+        if not (all(map(fin, rates)) and 0.0 <= m.thrust <= 1.0):
+            return None
+        return AttitudeTargetCmd(
+            m.time_boot_ms, frames.rates_frd_to_flu(rates), m.thrust * full, m._signed
+        )
+    if name == "ATT_POS_MOCAP":
+        pos = (m.x, m.y, m.z)
+        if not (abs(sum(c * c for c in m.q) - 1.0) < 1e-3 and all(map(fin, pos))):
+            return None
+        return MocapPose(
+            m.time_usec, frames.ned_to_enu(pos), frames.quat_ned_frd_to_o_flu(tuple(m.q))
+        )
+    if name == "PENDULUM_MARKER":
+        pos = (m.x, m.y, m.z)
+        if m.quality and not all(map(fin, pos)):
+            return None
+        return MarkerSample(m.time_usec, frames.ned_to_enu(pos), m.quality)
+    if name == "ATTITUDE":
+        v = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
+        if not all(map(fin, v)):
+            return None
+        q = frames.quat_ned_frd_to_o_flu(frames.euler_zyx_to_quat(*v[:3]))
+        return Attitude(m.time_boot_ms, q, frames.rates_frd_to_flu(v[3:]))
+    if name == "LOCAL_POSITION_NED":
+        v = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
+        if not all(map(fin, v)):
+            return None
+        return LocalPosition(m.time_boot_ms, frames.ned_to_enu(v[:3]), frames.ned_to_enu(v[3:]))
+    raise AssertionError(name)
+
+
+def reference_decode(frame, rx_kind, signed):
+    """pymavlink's stock decoder on one frame: the expected delivery list."""
+    mav = mod.MAVLink(None, 0, 0)
+    if signed:
+        mav.signing.secret_key = KEY
+    try:
+        m = mav.decode(bytearray(frame))
+    except Exception:
+        return []
+    peer = {"vehicle": 255, "ground": 1, "mocap_rx": 100}[rx_kind]
+    if m.get_srcSystem() != peer:
+        return []
+    e = expected(m)
+    return [] if e is None else [e]
+
+
+def same_everywhere(rx, stream_rx, frame, rx_kind, signed, check_reference=True):
+    got = rx.feed(frame, 1.0)
+    if stream_rx is not None:  # pymavlink's parser, the same validators
+        assert stream_rx.feed(frame, 1.0) == got
+    if check_reference:
+        assert got == reference_decode(frame, rx_kind, signed)
+    return got
 
 
 @pytest.mark.parametrize("signed", [False, True])
 @pytest.mark.parametrize(
     ("tx_kind", "rx_kind"), [("ground", "vehicle"), ("vehicle", "ground"), ("mocap_tx", "mocap_rx")]
 )
-def test_fast_decode_agrees_with_pymavlink_on_good_and_damaged_frames(tx_kind, rx_kind, signed):
+def test_decode_agrees_with_pymavlink_on_good_and_damaged_frames(tx_kind, rx_kind, signed):
     rng = np.random.default_rng(2)
-    tx = make(tx_kind, True, signed)
-    fast, slow = _both(rx_kind, signed)
-    frames = traffic(tx, rng, 60)
+    tx = make(tx_kind, signed)
+    rx, srx = make(rx_kind, signed), make(rx_kind, signed, framing="stream")
+    sent = [getattr(tx, m)(*a) for m, a, _, _ in cases(tx_kind, rng, 60)]
     delivered = 0
-    for fr in frames:
+    for fr in sent:
         for _ in range(6):
             bad = bytearray(fr)
             for i in rng.choice(len(bad), size=int(rng.integers(1, 4)), replace=False):
                 bad[int(i)] ^= int(rng.integers(1, 256))
-            assert _same(fast, slow, bytes(bad)) == []
-        delivered += len(_same(fast, slow, fr))
-        assert _same(fast, slow, fr) == [] or not signed  # a replay when signed
-    assert delivered == len(frames)
-    # frames from a stranger, unsigned, or wrongly signed
-    other = make(tx_kind, False, signed=False)
-    for fr in traffic(other, rng, 5):
-        _same(fast, slow, fr)
+            # a damaged frame is never delivered (its CRC or HMAC fails); not in
+            # stream framing, where a damaged length may hold back the next frame
+            assert same_everywhere(rx, None, bytes(bad), rx_kind, signed, False) == []
+        got = same_everywhere(rx, srx, fr, rx_kind, signed)
+        delivered += len(got)
+        if signed:  # the same bytes again: a replay
+            assert same_everywhere(rx, srx, fr, rx_kind, signed, False) == []
+    # edge values that the validators refuse (non-finite after f32, thrust) are fine too;
+    # everything a stock decoder takes as valid is delivered
+    assert delivered == sum(len(reference_decode(fr, rx_kind, signed)) for fr in sent)
+    assert delivered > len(sent) // 2
+    other = make(tx_kind, signed=False)  # unsigned frames to a signed end
+    for m, a, _, _ in cases(tx_kind, rng, 5):
+        fr = getattr(other, m)(*a)
+        same_everywhere(rx, srx, fr, rx_kind, signed, not signed)
     if signed:
-        assert fast.stats.rejected_reasons.get("unsigned", 0) >= 5
+        assert rx.stats.rejected_reasons.get("unsigned", 0) >= 5
 
 
-def test_fast_decode_agrees_on_whitelist_and_bad_values():
-    fast, slow = _both("ground", True, allow=frozenset({"ATTITUDE"}))
-    v_plain = make("vehicle", True)
-    assert len(_same(fast, slow, v_plain.pack_attitude(1, (1, 0, 0, 0), (0, 0, 0)))) == 1
-    assert _same(fast, slow, v_plain.pack_local_position(1, (0, 0, 0), (0, 0, 0))) == []
-    assert _same(fast, slow, v_plain.pack_attitude(2, (1, 0, 0, 0), (math.nan, 0, 0))) == []
-    assert fast.stats.rejected_reasons == {"unsigned": 1, "bad_value": 1}
+def test_decode_agrees_on_whitelist_and_bad_values():
+    rx = make("ground", True, allow=frozenset({"ATTITUDE"}))
+    srx = make("ground", True, allow=frozenset({"ATTITUDE"}), framing="stream")
+    v_plain = make("vehicle")
+    assert (
+        len(
+            same_everywhere(
+                rx, srx, v_plain.pack_attitude(1, (1, 0, 0, 0), (0, 0, 0)), "ground", False
+            )
+        )
+        == 1
+    )
+    assert (
+        same_everywhere(
+            rx, srx, v_plain.pack_local_position(1, (0, 0, 0), (0, 0, 0)), "ground", False, False
+        )
+        == []
+    )
+    assert (
+        same_everywhere(
+            rx,
+            srx,
+            v_plain.pack_attitude(2, (1, 0, 0, 0), (math.nan, 0, 0)),
+            "ground",
+            False,
+            False,
+        )
+        == []
+    )
+    assert rx.stats.rejected_reasons == {"unsigned": 1, "bad_value": 1}
 
 
 @settings(max_examples=200, deadline=None)
@@ -120,19 +302,18 @@ def test_fast_decode_agrees_on_whitelist_and_bad_values():
     st.tuples(*[st.floats(allow_nan=True, allow_infinity=True, width=32)] * 3),
     st.floats(allow_nan=False, allow_infinity=False, min_value=-1e6, max_value=1e6, width=32),
 )
-def test_fast_and_reference_paths_agree_for_any_command(tb, omega, a):
-    g_fast, g_slow = make("ground", True), make("ground", False)
-    v_fast, v_slow = make("vehicle", True), make("vehicle", False)
+def test_any_command_packs_as_pymavlink_and_decodes_as_it(tb, omega, a):
+    g, v = make("ground"), make("vehicle")
     if not all(map(math.isfinite, omega)):
         with pytest.raises(ValueError):
-            g_fast.pack_command(tb, omega, a)
-        with pytest.raises(ValueError):
-            g_slow.pack_command(tb, omega, a)
+            g.pack_command(tb, omega, a)
         return
-    fa, fb = g_fast.pack_command(tb, omega, a), g_slow.pack_command(tb, omega, a)
-    assert fa == fb
-    ra, rb = v_fast.feed(fa, 0.0), v_slow.feed(fa, 0.0)
-    assert ra == rb and len(ra) == 1
+    fr = g.pack_command(tb, omega, a)
+    th = min(max(a / SCALE.full_scale_mps2, 0.0), 1.0)
+    wire = (tb, 1, 1, 0x80, (1.0, 0.0, 0.0, 0.0), *frames.rates_flu_to_frd(omega), th)
+    assert fr == reference_pack(reference_mav(g, False), "SET_ATTITUDE_TARGET", wire)
+    got = v.feed(fr, 0.0)
+    assert got == reference_decode(fr, "vehicle", False) and len(got) == 1
 
 
 HOT_IDS = {
@@ -152,10 +333,7 @@ HOT_IDS = {
     st.booleans(),
 )
 def test_structured_fuzz_any_payload_with_a_valid_crc(name, payload, src, good_crc):
-    """Well-framed hot frames with arbitrary payloads: both paths agree and never raise."""
-    from flypend.link import _wire, dialect
-
-    mod = dialect.mavlink()
+    """Well-framed hot frames with arbitrary payloads: as pymavlink decodes them, never raise."""
     cls = _wire.HOT[name]
     msg_id = HOT_IDS[name]
     assert cls.id == msg_id
@@ -167,7 +345,11 @@ def test_structured_fuzz_any_payload_with_a_valid_crc(name, payload, src, good_c
     c = crc.crc if good_crc else crc.crc ^ 0x5A5A
     frame = head + payload + bytes([c & 0xFF, c >> 8])
     for rx_kind in ("vehicle", "ground", "mocap_rx"):
-        fast, slow = _both(rx_kind, False)
-        _same(fast, slow, frame)
+        rx, srx = make(rx_kind), make(rx_kind, framing="stream")
+        same_everywhere(rx, srx, frame, rx_kind, False, name in _accepts(rx))
         if not good_crc:
-            assert fast.stats.delivered == 0 and fast.stats.corrupted == 1
+            assert rx.stats.delivered == 0 and rx.stats.corrupted == 1
+
+
+def _accepts(end):
+    return end.accept

@@ -218,11 +218,11 @@ def test_hover_balances_in_lockstep_across_processes_signed(procs, tmp_path):
     assert sstats["lockstep_steps"] == cstats["ticks"]
     # every signed frame verified, both ways
     assert sstats["vehicle_rx"]["rejected"] == 0 and sstats["vehicle_rx"]["corrupted"] == 0
-    # (a frame the SITL signed before the client started, still in flight, is refused as
-    # `replay` by the start-up rule; a loaded machine delays a few. Nothing else may be.)
+    # (barriers and discovery heartbeats bypass the emulated downlink on their own signing
+    # link id, so no frame delayed in it is ever taken for a replay)
     for end in ("radio_rx", "mocap_rx"):
-        reasons = cstats[end]["rejected_reasons"]
-        assert set(reasons) <= {"replay"} and sum(reasons.values()) <= 5, reasons
+        assert cstats[end]["rejected"] == 0 and cstats[end]["corrupted"] == 0, cstats[end]
+    assert cstats["barriers_refused"] == 0
     # the pendulum was placed place_at_s = 4.25 s after OFFBOARD and held 0.6 s
     times = {
         name: _event_time(sitl, name)

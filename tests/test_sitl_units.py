@@ -7,7 +7,7 @@ import socket
 
 import pytest
 
-from flypend.harness.control_client import ClientOptions, FrameSplitter, GroundClock
+from flypend.harness.control_client import ClientOptions, GroundClock
 from flypend.harness.plant import FmuPlant
 from flypend.harness.scenario import load_scenario
 from flypend.harness.sitl import (
@@ -19,8 +19,9 @@ from flypend.harness.sitl import (
 from flypend.harness.vehicle import VehicleMode
 from flypend.link import dialect
 from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.framing import FrameSplitter, frame_msgid
 from flypend.link.messages import Heartbeat, MarkerSample, MocapPose
-from flypend.link.peer import FrameCheck, frame_msgid
+from flypend.link.peer import FrameCheck
 
 _mod = dialect.mavlink()
 

@@ -1,0 +1,40 @@
+"""harness/ holds no MAVLink byte knowledge: it imports no pymavlink, and reaches the
+generated dialect and the fast wire layouts only through link/'s API."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import flypend.harness
+
+HARNESS = Path(flypend.harness.__file__).parent
+FORBIDDEN = ("pymavlink", "flypend.link.dialect", "flypend.link._wire")
+
+
+def _imports(path: Path) -> set[str]:
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module)
+            names |= {f"{node.module}.{a.name}" for a in node.names}
+    return names
+
+
+def test_the_harness_imports_no_pymavlink_anywhere():
+    files = sorted(HARNESS.rglob("*.py"))  # sub-packages too
+    assert len(files) >= 20
+    for f in files:
+        bad = {n for n in _imports(f) if n.startswith(FORBIDDEN)}
+        assert not bad, f"{f.relative_to(HARNESS)} imports {sorted(bad)}"
+
+
+def test_the_check_sees_each_import_form(tmp_path):
+    src = tmp_path / "x.py"
+    src.write_text(
+        "import pymavlink.mavutil\nfrom pymavlink import mavutil\nfrom flypend.link import dialect\n"
+    )
+    got = {n for n in _imports(src) if n.startswith(FORBIDDEN)}
+    assert got == {"pymavlink.mavutil", "pymavlink", "flypend.link.dialect"}
