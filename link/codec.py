@@ -61,7 +61,7 @@ from . import _wire
 from . import dialect as _dialect
 from . import events as _events
 from . import frames as _f
-from .framing import MSGID_TIMESYNC, frame_bounds, is_one_frame_v2
+from .framing import MSGID_TIMESYNC, STX_V2, frame_bounds, frame_msgid, is_one_frame_v2
 from .messages import (
     ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
     MAV_CMD_COMPONENT_ARM_DISARM,
@@ -503,22 +503,17 @@ class LinkEnd(Validators):
         or, with signing, one not validly signed with a fresh time stamp. Not counted
         in :attr:`stats`; never raises on input bytes.
         """
-        if (
-            len(frame) < 12
-            or frame[0] != 0xFD
-            or frame[7] != MSGID_TIMESYNC
-            or frame[8:10] != b"\0\0"
-        ):
+        want = self.peer_system if system_id is None else system_id
+        if frame_msgid(frame) != MSGID_TIMESYNC or frame[0] != STX_V2:
+            return None
+        if want and frame[5] != want:  # before the signature: no replay state for it
             return None
         try:
             m = self._direct.decode(bytearray(frame))
         except Exception:
             self._direct.sig_failure = ""
             return None
-        want = self.peer_system if system_id is None else system_id
-        if m.tc1 != 0 or (want and m.get_srcSystem() != want):
-            return None
-        return m.ts1 * 1e-9
+        return m.ts1 * 1e-9 if m.tc1 == 0 else None
 
     def pack_command_long(
         self, command: int, params: tuple[float, ...], confirmation: int = 0

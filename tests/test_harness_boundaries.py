@@ -34,7 +34,9 @@ def test_the_harness_imports_no_pymavlink_anywhere():
 def test_the_check_sees_each_import_form(tmp_path):
     src = tmp_path / "x.py"
     src.write_text(
-        "import pymavlink.mavutil\nfrom pymavlink import mavutil\nfrom flypend.link import dialect\n"
+        "import pymavlink.mavutil\n"
+        "from pymavlink import mavutil\n"
+        "from flypend.link import dialect\n"
     )
     got = {n for n in _imports(src) if n.startswith(FORBIDDEN)}
     assert got == {"pymavlink.mavutil", "pymavlink", "flypend.link.dialect"}

@@ -237,3 +237,42 @@ def test_outgoing_time_stamps_follow_the_clock():
     assert int.from_bytes(third[-12:-6], "little") == ts[1] + 1
     with pytest.raises(ValueError, match="max_future_s"):
         SigningConfig(KEY, 1, T0, max_future_s=-1.0)
+
+
+def test_frames_sent_past_the_emulated_link_are_no_replays_of_delayed_ones():
+    """Lockstep: telemetry signed first waits in the emulated downlink while a barrier
+    and a discovery heartbeat, signed later, go out at once. On their own signing link
+    id the delayed telemetry is still fresh when it arrives."""
+    g, v = pair()
+    delayed = [
+        v.pack_attitude(1, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+        v.pack_heartbeat(2, 12, 1, 0, 3),
+    ]
+    direct = [v.pack_barrier(0.02), v.pack_heartbeat(2, 12, 33, 0, 3, direct=True)]
+    assert direct[0][-13] == direct[1][-13] == (1 + 128) and delayed[0][-13] == 1
+    assert g.read_barrier(direct[0]) == pytest.approx(0.02)
+    assert len(g.feed(direct[1], 0.0)) == 1
+    for fr in delayed:
+        assert len(g.feed(fr, 0.0)) == 1
+    assert g.stats.rejected == 0
+    # the direct stream has its own replay state: a barrier replayed is refused
+    assert g.read_barrier(direct[0]) is None
+    assert v.stats.sent == 2  # frames past the link are not counted as the link's
+
+
+def test_read_barrier_refuses_what_is_not_a_fresh_barrier_from_the_peer():
+    g, v = pair()
+    stranger = LinkEnd.vehicle(thrust_scale=SCALE, signing=SigningConfig(OTHER, 1, T0))
+    assert g.read_barrier(stranger.pack_barrier(1.0)) is None  # wrong key
+    assert g.read_barrier(v.pack_heartbeat(2, 12, 1, 0, 3)) is None  # not a TIMESYNC
+    other_sys = LinkEnd.vehicle(thrust_scale=SCALE, signing=SigningConfig(KEY, 1, T0), system_id=9)
+    b = other_sys.pack_barrier(1.0)
+    assert g.read_barrier(b) is None and g.read_barrier(b, system_id=9) == pytest.approx(1.0)
+    bad = bytearray(v.pack_barrier(2.0))
+    bad[12] ^= 0xFF
+    assert g.read_barrier(bytes(bad)) is None and g.read_barrier(b"\xfd\x00") is None
+    plain = LinkEnd.ground(thrust_scale=SCALE)
+    assert plain.read_barrier(
+        LinkEnd.vehicle(thrust_scale=SCALE).pack_barrier(3.5)
+    ) == pytest.approx(3.5)
+    assert g.stats.rejected == 0 and g.stats.corrupted == 0  # not the link's traffic
