@@ -39,7 +39,7 @@ import numpy as np
 import scipy.linalg
 
 from . import layout
-from .dynamics import full_dynamics, quat_to_euler
+from .dynamics import quat_to_euler
 from .linear import hover_full
 from .lqr import NoDesignError
 from .params import ObserverTuning, PlantModel, Timing
@@ -374,7 +374,9 @@ class Observer:
         The estimate is integrated piecewise between command apply times with midpoint
         RK2 substeps of at most ``max_substep``; the substeps run in :func:`_rk2_pend`
         or :func:`_rk2_vehicle` (see there). Same results as
-        :meth:`_propagate_reference` and the C ``_kernels.propagate``.
+        the C ``_kernels.propagate``, and as the plain list form over
+        :func:`~flypend.controllers.dynamics.full_dynamics` in
+        tests/test_controllers_fastpath.py.
         """
         g, L = self._g, self._L
         tr, tt = self._tau_rate, self._tau_thrust
@@ -399,62 +401,6 @@ class Observer:
             et = math.exp(-h / tt) if tt > 0.0 else 0.0
             xs, ua = run(xs, ua, uc, h, nsub, er, et, math.sqrt(er), math.sqrt(et), g, L)
             if b < t1 or (i < n_hist and ht[i] == t1):
-                uc = hu[i]
-                i += 1
-            a = b
-        return xs, ua
-
-    def _propagate_reference(
-        self, xs: list[float], ua: list[float], t0: float, t1: float, pend: bool
-    ) -> tuple[list[float], list[float]]:
-        """The plain form of :meth:`_propagate` (same arguments and results): lists and
-        :func:`~flypend.controllers.dynamics.full_dynamics`. Kept as the reference the
-        fast path is tested against (tests/test_controllers_fastpath.py)."""
-        g, L = self.plant.g, self.plant.L
-        tr, tt = self.plant.tau_rate, self.plant.tau_thrust
-        ht, hu = self._hist_t, self._hist_u
-        i = bisect_right(ht, t0)
-        uc = hu[i - 1] if i else self._hover_inputs
-        a = t0
-        while a < t1:
-            # the segment ends where the next command starts acting, or at t1
-            b = ht[i] if i < len(ht) and ht[i] < t1 else t1
-            span = b - a
-            if span <= 0.0:  # a command acting at the same instant as the previous one
-                uc = hu[i]
-                i += 1
-                continue
-            nsub = max(1, math.ceil(span / self.max_substep - 1e-9))
-            h = span / nsub
-            er = math.exp(-h / tr) if tr > 0.0 else 0.0
-            et = math.exp(-h / tt) if tt > 0.0 else 0.0
-            lr, lt = math.sqrt(er), math.sqrt(et)
-            c0, c1, c2, c3 = uc
-            for _ in range(nsub):
-                # midpoint RK2; the lagged inputs are exact at the start and midpoint
-                u0 = ua
-                um = (
-                    c0 + (ua[0] - c0) * lr,
-                    c1 + (ua[1] - c1) * lr,
-                    c2 + (ua[2] - c2) * lr,
-                    c3 + (ua[3] - c3) * lt,
-                )
-                ua = [
-                    c0 + (ua[0] - c0) * er,
-                    c1 + (ua[1] - c1) * er,
-                    c2 + (ua[2] - c2) * er,
-                    c3 + (ua[3] - c3) * et,
-                ]
-                k1 = full_dynamics(xs, u0, g, L)
-                hh = 0.5 * h
-                mid = [xi + hh * ki for xi, ki in zip(xs, k1, strict=True)]
-                if not pend:
-                    mid[_I_R] = mid[_I_S] = mid[_I_RD] = mid[_I_SD] = 0.0
-                k2 = full_dynamics(mid, um, g, L)
-                xs = [xi + h * ki for xi, ki in zip(xs, k2, strict=True)]
-                if not pend:
-                    xs[_I_R] = xs[_I_S] = xs[_I_RD] = xs[_I_SD] = 0.0
-            if b < t1 or (i < len(ht) and ht[i] == t1):
                 uc = hu[i]
                 i += 1
             a = b
@@ -656,7 +602,7 @@ def _correct_python(
 # These are full_dynamics + pendulum_accel inlined into the midpoint-RK2 loop, with the
 # 13 states in local variables: no per-evaluation tuples, lists or calls besides the
 # trig functions. Every expression keeps the operand order of full_dynamics and
-# pendulum_accel, so the results are the same floats as Observer._propagate_reference
+# pendulum_accel, so the results are the same floats as the plain reference propagation
 # (tests/test_controllers_fastpath.py checks it). Read full_dynamics for the model.
 
 

@@ -3,9 +3,9 @@
 Two checks on fixed synthetic input sequences (open loop: the inputs do not depend on the
 commands, so nothing is amplified by feedback):
 
-- against ``Observer._propagate_reference``, the straightforward list implementation
-  of the propagation kept in the package for this purpose,
-  over every call (all diagnostics and commands, to 1e-12);
+- against :func:`reference_propagate` below, the straightforward list implementation
+  of the propagation over ``full_dynamics``, over every call (all diagnostics and
+  commands, to 1e-12);
 - against commands pinned from the straightforward controller before the fast path
   existed (commit d1adfa9), so a change to the law itself is caught too.
 """
@@ -18,13 +18,14 @@ import random
 import shutil
 import subprocess
 import sys
+from bisect import bisect_right
 
 import pytest
 
 from flypend.controllers import DIAGNOSTIC_KEYS, layout
 from flypend.controllers import observer as observer_mod
 from flypend.controllers.controller import ControllerConfig, PendulumController
-from flypend.controllers.dynamics import euler_to_quat, rot_zyx
+from flypend.controllers.dynamics import euler_to_quat, full_dynamics, rot_zyx
 from flypend.controllers.interface import MocapSample
 from flypend.controllers.observer import Observer
 from flypend.controllers.params import ModeTuning, PlantModel
@@ -97,9 +98,66 @@ def _run(ctrl: PendulumController, events) -> list[tuple[tuple[float, ...], dict
     return out
 
 
+def reference_propagate(
+    self: Observer, xs: list[float], ua: list[float], t0: float, t1: float, pend: bool
+) -> tuple[list[float], list[float]]:
+    """The plain form of ``Observer._propagate`` (same arguments and results, ``self``
+    the observer): lists and :func:`~flypend.controllers.dynamics.full_dynamics`, the
+    readable reference the Python and C kernels are tested against."""
+    g, L = self.plant.g, self.plant.L
+    tr, tt = self.plant.tau_rate, self.plant.tau_thrust
+    ht, hu = self._hist_t, self._hist_u
+    i = bisect_right(ht, t0)
+    uc = hu[i - 1] if i else self._hover_inputs
+    a = t0
+    while a < t1:
+        # the segment ends where the next command starts acting, or at t1
+        b = ht[i] if i < len(ht) and ht[i] < t1 else t1
+        span = b - a
+        if span <= 0.0:  # a command acting at the same instant as the previous one
+            uc = hu[i]
+            i += 1
+            continue
+        nsub = max(1, math.ceil(span / self.max_substep - 1e-9))
+        h = span / nsub
+        er = math.exp(-h / tr) if tr > 0.0 else 0.0
+        et = math.exp(-h / tt) if tt > 0.0 else 0.0
+        lr, lt = math.sqrt(er), math.sqrt(et)
+        c0, c1, c2, c3 = uc
+        for _ in range(nsub):
+            # midpoint RK2; the lagged inputs are exact at the start and midpoint
+            u0 = ua
+            um = (
+                c0 + (ua[0] - c0) * lr,
+                c1 + (ua[1] - c1) * lr,
+                c2 + (ua[2] - c2) * lr,
+                c3 + (ua[3] - c3) * lt,
+            )
+            ua = [
+                c0 + (ua[0] - c0) * er,
+                c1 + (ua[1] - c1) * er,
+                c2 + (ua[2] - c2) * er,
+                c3 + (ua[3] - c3) * et,
+            ]
+            k1 = full_dynamics(xs, u0, g, L)
+            hh = 0.5 * h
+            mid = [xi + hh * ki for xi, ki in zip(xs, k1, strict=True)]
+            if not pend:
+                mid[layout.I_R] = mid[layout.I_S] = mid[layout.I_RD] = mid[layout.I_SD] = 0.0
+            k2 = full_dynamics(mid, um, g, L)
+            xs = [xi + h * ki for xi, ki in zip(xs, k2, strict=True)]
+            if not pend:
+                xs[layout.I_R] = xs[layout.I_S] = xs[layout.I_RD] = xs[layout.I_SD] = 0.0
+        if b < t1 or (i < len(ht) and ht[i] == t1):
+            uc = hu[i]
+            i += 1
+        a = b
+    return xs, ua
+
+
 def _reference(ctrl: PendulumController) -> PendulumController:
     obs = ctrl.observer
-    obs._propagate = obs._propagate_reference
+    obs._propagate = lambda *a: reference_propagate(obs, *a)
     return ctrl
 
 
@@ -144,7 +202,7 @@ def test_fast_propagation_matches_reference_across_command_boundaries(compiled):
     for t0, t1 in ((0.0, 0.005), (0.001, 0.0371), (0.0031, 0.2), (0.02, 0.06), (0.0, 0.5)):
         for pend in (True, False):
             xf, uf = obs._propagate(list(x0), list(ua), t0, t1, pend)
-            xr, ur = obs._propagate_reference(list(x0), list(ua), t0, t1, pend)
+            xr, ur = reference_propagate(obs, list(x0), list(ua), t0, t1, pend)
             assert all(_close(a, b, 1e-13) for a, b in zip(xf, xr, strict=True)), (xf, xr)
             assert all(_close(a, b, 1e-13) for a, b in zip(uf, ur, strict=True))
             assert len(xf) == layout.N_STATES and len(uf) == 4
