@@ -254,8 +254,9 @@ class ControllerConfig:
         return 1.0 / self.timing.command_rate if self.design == "discrete" else None
 
 
-_ERROR_KEYS = ("x_err", "y_err", "z_err", "r_err", "s_err")
-_CIRCLE_KEYS = ("u_err", "v_err", "w_err", "p_err", "q_err")
+# estimated errors (estimate minus nominal); the true ones are timeseries.csv's *_err
+_ERROR_KEYS = ("x_est_err", "y_est_err", "z_est_err", "r_est_err", "s_est_err")
+_CIRCLE_KEYS = ("u_est_err", "v_est_err", "w_est_err", "p_est_err", "q_est_err")
 _NOMINAL_KEYS = ("nom_x", "nom_y", "nom_z", "nom_r", "nom_s")
 _CMD_KEYS = ("cmd_omega_x", "cmd_omega_y", "cmd_omega_z", "cmd_a")
 REFUSAL_REASONS: tuple[str, ...] = (
@@ -293,8 +294,8 @@ _D_MODE = DIAGNOSTIC_KEYS.index("mode")
 _D_SEEN = DIAGNOSTIC_KEYS.index("pendulum_seen")
 _D_REJ = DIAGNOSTIC_KEYS.index("rejected_samples")
 _D_EST = slice(DIAGNOSTIC_KEYS.index("est_x"), DIAGNOSTIC_KEYS.index("est_x") + layout.N_STATES)
-_D_ERR = slice(DIAGNOSTIC_KEYS.index("x_err"), DIAGNOSTIC_KEYS.index("x_err") + 5)
-_D_CIRC = slice(DIAGNOSTIC_KEYS.index("u_err"), DIAGNOSTIC_KEYS.index("u_err") + 5)
+_D_ERR = slice(DIAGNOSTIC_KEYS.index(_ERROR_KEYS[0]), DIAGNOSTIC_KEYS.index(_ERROR_KEYS[0]) + 5)
+_D_CIRC = slice(DIAGNOSTIC_KEYS.index(_CIRCLE_KEYS[0]), DIAGNOSTIC_KEYS.index(_CIRCLE_KEYS[0]) + 5)
 _D_NOM = slice(DIAGNOSTIC_KEYS.index("nom_x"), DIAGNOSTIC_KEYS.index("nom_x") + 5)
 _D_CMD = slice(DIAGNOSTIC_KEYS.index("cmd_omega_x"), DIAGNOSTIC_KEYS.index("cmd_omega_x") + 4)
 _D_GAIN = DIAGNOSTIC_KEYS.index("est_thrust_gain")
@@ -1056,9 +1057,11 @@ class PendulumController:
 
         ``mode`` is ``int(Mode)`` as a float; ``pendulum_seen`` 1.0 if the latest sample
         had a valid marker; ``rejected_samples`` the count of malformed samples dropped;
-        ``est_<name>`` the projected estimate used by the law (at t + latency); ``*_err``
-        the errors from the nominal (the paper's r~, s~, x~, y~; on the circle also p~,
-        q~, u~, v~, w~); ``nom_*`` the nominal vehicle position and pendulum offset in O;
+        ``est_<name>`` the projected estimate used by the law (at t + latency); ``*_est_err``
+        the estimated errors, estimate minus nominal (the paper's r~, s~, x~, y~, z~ in O
+        [m]; on the circle also p~, q~, u~, v~, w~ in the rotating frame C), which the law
+        feeds back (``timeseries.csv``'s ``*_err`` are the true ones, from the plant);
+        ``nom_*`` the nominal vehicle position and pendulum offset in O;
         ``cmd_*`` the command sent. Beyond the paper: ``est_thrust_gain`` the thrust
         gain k (actual over commanded specific thrust) and ``est_hover_thrust`` = g / k
         [m/s^2], the commanded thrust that hovers; ``on_ground`` 1.0 until lift-off;

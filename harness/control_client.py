@@ -126,7 +126,8 @@ _OFFBOARD_MODES = {"px4": PX4_OFFBOARD, "ardupilot": ARDUPILOT_GUIDED_NOGPS}
 
 #: Columns of the ``--log`` CSV, one row per tick: ground time [s], whether the
 #: vehicle reports armed and offboard, then the controller's diagnostics (mode,
-#: estimates, errors, nominal, command; SI units, frame O, body FLU).
+#: estimates ``est_*``, estimated errors ``*_est_err`` (estimate minus nominal; the
+#: client never sees the truth), nominal, command; SI units, frame O, body FLU).
 LOG_COLUMNS: tuple[str, ...] = ("t", "vehicle_armed", "vehicle_offboard", *DIAGNOSTIC_KEYS)
 
 

@@ -66,7 +66,8 @@ _EST_COLUMNS = tuple(
 _est_values = operator.itemgetter(*(DIAGNOSTIC_KEYS.index(k) for k in _EST_COLUMNS))
 #: Columns of ``timeseries.csv``, in order. Units: SI, frame O; ``*_err`` are the
 #: true errors (plant outputs minus the controller's nominal), in O for x..s and in
-#: the rotating frame C for u..q; ``est_*`` the controller's estimates; ``cmd_*``
+#: the rotating frame C for u..q (the controller's estimated ones are ``*_est_err``,
+#: in the ``flypend control --log`` CSV); ``est_*`` the controller's estimates; ``cmd_*``
 #: the command the ground sent at that tick; ``in_*`` what the vehicle applied.
 TIMESERIES_COLUMNS: tuple[str, ...] = (
     ("t",)

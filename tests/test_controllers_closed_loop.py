@@ -61,8 +61,8 @@ def test_circle_balances(radius, tau):
     d = res.diagnostics
     assert d[-1]["mode"] == float(Mode.CIRCLING)
     late = [k for k, t in enumerate(res.t) if t > 5.0]
-    for key, bound in (("u_err", 0.03), ("v_err", 0.03), ("w_err", 0.02),
-                       ("p_err", 0.02), ("q_err", 0.02)):  # fmt: skip
+    for key, bound in (("u_est_err", 0.03), ("v_est_err", 0.03), ("w_est_err", 0.02),
+                       ("p_est_err", 0.02), ("q_est_err", 0.02)):  # fmt: skip
         assert max(abs(d[k][key]) for k in late) < bound * max(1.0, radius / 0.1), key
     # the vehicle really flies the circle in O
     cx = 0.0 - radius
@@ -80,9 +80,9 @@ def test_diagnostic_keys_documented():
     assert tuple(d) == DIAGNOSTIC_KEYS
     for name in layout.STATE_NAMES:
         assert math.isfinite(d[f"est_{name}"])
-    for k in ("r_err", "s_err", "x_err", "y_err"):
+    for k in ("r_est_err", "s_est_err", "x_est_err", "y_est_err"):
         assert math.isfinite(d[k])
-    assert math.isnan(d["p_err"])  # not on the circle
+    assert math.isnan(d["p_est_err"])  # not on the circle
     # the estimate used by the law is the state 20 ms ahead: close to the truth
     assert abs(d["est_r"] - res.states[-1][layout.I_R]) < 5e-3
 

@@ -112,7 +112,7 @@ def test_motion_capture_loss_levels_the_vehicle_with_bounded_cost():
     assert all(c.omega_x * roll < 0.0 for _, c, roll in lost[:50])
     assert abs(lost[0][2]) > 0.03 and abs(lost[-1][2]) < 1e-6
     d = ctrl.diagnostics()
-    assert d["mode"] == float(Mode.NO_MOCAP) and math.isnan(d["x_err"])
+    assert d["mode"] == float(Mode.NO_MOCAP) and math.isnan(d["x_est_err"])
     # the feed returns with the pendulum up: balancing goes on from fresh estimates
     t0 = 1.2 + 0.02 * 500
     for k in range(round(t0 / 0.005), round(t0 / 0.005) + 40):
@@ -161,7 +161,7 @@ def test_circle_switch_at_given_time():
     assert _first(modes, Mode.BALANCING) < 2.0
     assert 2.0 <= _first(modes, Mode.CIRCLING) < 2.03
     d = ctrl.diagnostics()
-    assert math.isfinite(d["u_err"]) and math.isfinite(d["p_err"])
+    assert math.isfinite(d["u_est_err"]) and math.isfinite(d["p_est_err"])
 
 
 def test_machine_direct():

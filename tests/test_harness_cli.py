@@ -148,3 +148,13 @@ def test_run_verdict_says_why_a_run_is_not_balanced(tmp_path, capsys):
     line = capsys.readouterr().out.splitlines()[0]
     assert line.startswith("hover: NOT balanced (balancing never engaged), ")
     assert "None" not in line and "nan" not in line
+
+
+def test_true_and_estimated_errors_have_different_names_in_the_two_csvs():
+    from flypend.harness.control_client import LOG_COLUMNS
+    from flypend.harness.master import TIMESERIES_COLUMNS
+
+    errs = ("x", "y", "z", "r", "s", "u", "v", "w", "p", "q")
+    assert all(f"{k}_err" in TIMESERIES_COLUMNS for k in errs)  # true: plant - nominal
+    assert all(f"{k}_est_err" in LOG_COLUMNS for k in errs)  # estimate - nominal
+    assert not any(c.endswith("_err") and not c.endswith("_est_err") for c in LOG_COLUMNS)
