@@ -523,6 +523,7 @@ class ControlClient:
         self._first_hb_local = math.inf
         self._mode_since = 0.0
         self.ticks = 0
+        self.ticks_skipped = 0  # wall clock: grid ticks skipped after a stall
         self.first_tick_g = math.nan
         self.max_tick_late_s = 0.0
         self.g = 0.0
@@ -926,7 +927,9 @@ class ControlClient:
             if late > self.max_tick_late_s:
                 self.max_tick_late_s = late
             if late > 5 * P:  # the process stalled: skip the missed ticks, keep the grid
-                k = math.ceil(clock.ground(now) / P)
+                k_now = math.ceil(clock.ground(now) / P)
+                self.ticks_skipped += max(0, k_now - k)
+                k = max(k, k_now)
             self._tick(k * P, k % hb_every == 0)
             k += 1
             why = self._done(self.g)
@@ -1049,6 +1052,7 @@ class ControlClient:
             "lockstep": self.lockstep,
             "pose_source": self.options.pose_source,
             "ticks": self.ticks,
+            "ticks_skipped": self.ticks_skipped,
             "ground_time_s": self.g,
             "first_tick_s": self.first_tick_g,
             "offboard_at_s": self.offboard_at,

@@ -13,12 +13,19 @@ from flypend.link.radio import RadioConfig, VirtualChannel
 from flypend.link.transport import MavutilTransport, Transport, UdpTransport, WallClockChannel
 
 SCALE = ThrustScale(20.0)
+#: Only keeps a broken run from hanging: no assertion here is a time budget. Every wait
+#: ends on what must happen (n datagrams, nothing in flight, the thread's error), so a
+#: slow machine only makes the test slower.
+HANG_S = 120.0
 
 
-def recv_all(tr, n, timeout_s=3.0):
+def recv_all(tr, n):
+    """The next ``n`` datagrams of ``tr`` with their arrival times (all of them,
+    however long they take)."""
     out = []
-    end = time.monotonic() + timeout_s
-    while len(out) < n and time.monotonic() < end:
+    end = time.monotonic() + HANG_S
+    while len(out) < n:
+        assert time.monotonic() < end, f"{len(out)} of {n} datagrams arrived"
         data = tr.recv(0.05)
         if data:
             out.append((time.monotonic(), data))
@@ -64,9 +71,9 @@ def test_wall_clock_channel_applies_the_same_model():
             for i, fr in enumerate(frames):
                 sent_at[i] = time.monotonic()
                 ch.send(fr)
-            assert ch.flush(3.0)
+            assert ch.flush(HANG_S)  # returns as soon as nothing is in flight
             got = []
-            for t, data in recv_all(rx, 60 - ch.stats.lost, timeout_s=3.0):
+            for t, data in recv_all(rx, 60 - ch.stats.lost):
                 got += [(t, m) for m in v.feed(data, t)]
         # the same seed on virtual time loses exactly the same frames
         vc = VirtualChannel(cfg, 9, "uplink")
@@ -97,7 +104,7 @@ def test_wall_clock_outage_is_relative_to_start():
         with WallClockChannel(tx, cfg, seed=1, name="x") as ch:
             for _ in range(5):
                 ch.send(b"frame")
-            assert ch.flush(1.0)
+            assert ch.flush(HANG_S)
         assert ch.stats.lost_outage == 5 and rx.recv(0.05) == b""
 
 
@@ -187,8 +194,9 @@ def test_wall_clock_channel_reports_a_dead_delivery_thread():
     tx = _BrokenTransport()
     with WallClockChannel(tx, RadioConfig.ideal(), seed=1, name="up") as ch:
         ch.send(b"x")
-        end = time.monotonic() + 2.0
-        while ch.error is None and time.monotonic() < end:
+        end = time.monotonic() + HANG_S
+        while ch.error is None:
+            assert time.monotonic() < end, "the delivery thread never reported its error"
             time.sleep(0.005)
         assert isinstance(ch.error, OSError) and tx.sent == 1
         with pytest.raises(RuntimeError, match="delivery stopped") as info:

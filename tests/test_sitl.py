@@ -268,9 +268,9 @@ def test_lockstep_sitl_serves_a_second_flight_after_a_pause(procs):
     assert any(line.endswith("] disarmed") for line in first.lines)
     second = procs.control(port, "--duration", "2.5", *HAND)
     assert second.finish(timeout=60, sig=None) == 0
-    sitl.wait_for(r"lockstep: commands again, stepping", timeout=1)
-    sitl.wait_for(r"flight 2: released from the stand", timeout=1)
-    assert sitl.finish(timeout=10) == 0
+    assert sitl.finish(timeout=10) == 0  # all its output is in now: no timed wait
+    assert any("lockstep: commands again, stepping" in line for line in sitl.lines)
+    assert any("flight 2: released from the stand" in line for line in sitl.lines)
     cstats = stats_of(second, "control stats ")
     _flight_ok(stats_of(sitl), cstats)
     assert cstats["lockstep"] and cstats["first_tick_s"] == 0.0
@@ -318,9 +318,10 @@ def test_hover_balances_on_the_wall_clock_and_ctrl_c_disarms(procs):
     assert cstats["lockstep"] is False
     assert sstats["mode"] == "DISARMED" and sstats["flights"] == 1
     assert sstats["udp"]["mocap"]["datagrams_out"] > 0 and cstats["mocap_rx"]["delivered"] > 0
-    # ticks on the mocap clock: 50 Hz for the whole flight, none lost to scheduling
+    # ticks on the 50 Hz grid of the mocap clock for the whole flight: each grid point
+    # ticked, or skipped by design after a stall (however slow the machine is)
     span = cstats["ground_time_s"] - cstats["first_tick_s"]
-    assert cstats["ticks"] == pytest.approx(span * 50 + 1, abs=1)
+    assert cstats["ticks"] + cstats["ticks_skipped"] == round(span * 50) + 1
 
 
 # --- a plain pymavlink client -------------------------------------------------------------

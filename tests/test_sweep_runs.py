@@ -31,10 +31,6 @@ OPTIONS = {
     "base_seed": 11,
     "duration_s": 4.0,
 }
-CLI_OPTIONS = [
-    "--scenario", "circle", "--loss", "0.001,0.2", "--burst", "1,10", "--seeds", "3",
-    "--seed", "11", "--duration", "4",
-]  # fmt: skip
 
 
 def _config():
@@ -156,35 +152,44 @@ def test_dask_missing_is_a_clear_error(tmp_path, monkeypatch):
         run_sweep(_config(), tmp_path, workers=2, dask="local", progress=False)
 
 
+_KILLED_SWEEP = """
+import os, signal, sys
+from pathlib import Path
+from flypend.harness.sweep import build_config, run_sweep
+rows = 0
+def on_row(row):  # kill -9 itself once the 3rd row is on disk: no clean-up at all
+    global rows
+    rows += 1
+    if rows == 3:
+        os.kill(os.getpid(), signal.SIGKILL)
+run_sweep(build_config("circle", **eval(sys.argv[2])), Path(sys.argv[1]), workers=2,
+          progress=False, figures=False, on_row=on_row)
+"""
+
+
 def test_resume_after_a_kill_loses_and_repeats_nothing(reference, tmp_path):
     ref_out, _ = reference
     runs = tmp_path / "runs.csv"
-    cmd = [sys.executable, "-m", "flypend.harness", "sweep", *CLI_OPTIONS]
-    cmd += ["--out", str(tmp_path), "--workers", "2", "--quiet", "--no-figures"]
+    # the sweep kills itself at a fixed point (after its 3rd row), not after a wait: the
+    # same test on any machine, with runs still in flight in the two workers
+    cmd = [sys.executable, "-c", _KILLED_SWEEP, str(tmp_path), repr(OPTIONS)]
     proc = subprocess.Popen(
         cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
     )
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None:
-            if runs.exists() and runs.read_bytes().count(b"\n") >= 1 + 3:
-                break
-            time.sleep(0.01)
-        assert proc.poll() is None, proc.stderr.read().decode()
-        os.kill(proc.pid, signal.SIGKILL)  # kill -9 the sweep: no clean-up at all
-        proc.wait()
+        assert proc.wait() == -signal.SIGKILL, proc.stderr.read().decode()
         # its worker processes notice and exit instead of lingering as orphans
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline and _group_alive(proc.pid):
+        deadline = time.monotonic() + 60  # only against a hang: workers poll their parent
+        while _group_alive(proc.pid):
+            assert time.monotonic() < deadline, "worker processes outlived the killed sweep"
             time.sleep(0.1)
-        assert not _group_alive(proc.pid), "worker processes outlived the killed sweep"
     finally:
         if _group_alive(proc.pid):
             os.killpg(proc.pid, signal.SIGKILL)  # only what this test started
         proc.wait()
         proc.stderr.close()
     before = read_runs(runs)
-    assert 3 <= len(before) < 12, "the kill came too late to test a resume"
+    assert len(before) == 3
     with runs.open("a") as fh:  # a row torn by the kill, mid-write
         fh.write("0.2,10.0,0.02,0.0,2,1234,tr")
     res = run_sweep(_config(), tmp_path, workers=2, progress=False, figures=False)
