@@ -1,4 +1,8 @@
-"""Contract test over every Controller implementation (flypend.controllers.FACTORIES)."""
+"""Contract test over every Controller implementation (flypend.controllers.FACTORIES):
+the paper's PendulumController (hover and circle configurations) and the plain
+PositionHold. Each must take the same calls in the same order and give commands that
+are finite and within the limits, be reproducible after reset, drop malformed samples,
+refuse a non-finite time, and do its job in the closed loop of controllers/sim.py."""
 
 from __future__ import annotations
 
@@ -55,8 +59,35 @@ def ctrl(request):
     return FACTORIES[request.param]()
 
 
-def test_is_a_controller(ctrl):
-    assert isinstance(ctrl, Controller)
+def test_every_implementation_flies_its_job_in_the_closed_loop(ctrl):
+    """Behaviour, not the Protocol's shape: the hold brings the vehicle alone back from
+    10 cm off its setpoint; the pendulum controller, its pendulum placed balanced
+    (engaged at once), keeps it up for 6 s (at the setpoint when hovering)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from flypend.controllers import PendulumController, layout
+    from flypend.controllers.params import ModeTuning
+    from flypend.controllers.sim import simulate
+
+    assert isinstance(ctrl, Controller)  # the interface every driver calls
+    pendulum = isinstance(ctrl, PendulumController)
+    sp = np.array(ctrl.config.setpoint)
+    x0 = np.zeros(layout.N_STATES)
+    x0[[layout.I_X, layout.I_Y, layout.I_Z]] = sp
+    if pendulum:
+        ctrl = PendulumController(replace(ctrl.config, modes=ModeTuning(engage_hold_time=0.0)))
+        x0[layout.I_R] = 0.01
+    else:
+        x0[[layout.I_X, layout.I_Y]] += (0.1, -0.05)
+    res = simulate(ctrl, x0, 6.0, noise=1e-4, marker=pendulum)
+    assert res.fell_at is None
+    end = res.states[-1]
+    err = np.array([end[layout.I_X], end[layout.I_Y], end[layout.I_Z]]) - sp
+    if not pendulum or ctrl.config.scenario == "hover":  # the circle tilts, off the setpoint
+        assert np.linalg.norm(err) < 0.02, err
+        assert abs(end[layout.I_ALPHA]) < 0.05 and abs(end[layout.I_BETA]) < 0.05
 
 
 def test_step_before_any_sample_is_safe(ctrl):

@@ -28,8 +28,38 @@ def run(cfg, n, seed=1, period=0.005, size=40, name="uplink"):
     return ch, got
 
 
-def test_virtual_channel_is_a_channel():
-    assert isinstance(VirtualChannel(RadioConfig(), 0, "x"), Channel)
+def test_virtual_channel_keeps_the_channel_contract():
+    """What the master relies on: next_arrival is the earliest pending arrival (inf when
+    empty), pop_due hands out exactly the arrivals up to t in arrival order, reset
+    empties the channel and restarts its random streams."""
+    ch = VirtualChannel(RadioConfig(latency_s=0.02, jitter_s=0.01, loss_rate=0.2), 3, "x")
+    assert isinstance(ch, Channel)
+    assert ch.next_arrival() == math.inf and ch.pop_due(1e9) == []
+
+    def run():
+        got = []
+        for k in range(200):
+            t = 0.005 * k
+            ch.send(t, k.to_bytes(4, "little"))
+            nxt = ch.next_arrival()
+            due = ch.pop_due(t)
+            assert all(a <= t for a, _ in due)
+            if due:
+                assert due[0][0] == nxt  # the earliest pending one came first
+            assert ch.next_arrival() > t  # nothing due is left behind
+            got += due
+        got += ch.pop_due(math.inf)
+        assert ch.next_arrival() == math.inf
+        return got
+
+    first = run()
+    arrivals = [a for a, _ in first]
+    assert arrivals == sorted(arrivals) and 0 < len(first) < 200  # some lost
+    assert all(a >= 0.02 + 0.005 * int.from_bytes(f, "little") for a, f in first)
+    ch.send(5.0, b"pending")
+    ch.reset()
+    assert ch.next_arrival() == math.inf  # emptied ...
+    assert run() == first  # ... and the same random draws again
 
 
 def test_seeded_determinism_and_reset():
