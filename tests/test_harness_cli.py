@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from flypend.harness.cli import main
@@ -42,8 +43,16 @@ def test_run_writes_results_and_plot_redraws_them(tmp_path):
     (out / "figures" / "fig5.png").unlink()
     p = _flypend("plot", str(out), "--animate", "--fps", "5")
     assert p.returncode == 0, p.stderr
-    assert (out / "figures" / "fig5.png").is_file()
-    assert (out / "figures" / "animation.gif").stat().st_size > 1000
+    from PIL import Image
+    from pngcheck import assert_drawn, distinct_colours
+
+    assert_drawn(out / "figures" / "fig5.png", line_colours=("C0", "C1"))
+    with Image.open(out / "figures" / "animation.gif") as gif:
+        assert gif.n_frames > 5
+        first = np.asarray(gif.convert("RGB"), dtype=float) / 255.0
+        gif.seek(gif.n_frames - 1)
+        last = np.asarray(gif.convert("RGB"), dtype=float) / 255.0
+    assert distinct_colours(first) > 3 and not np.array_equal(first, last)  # it moves
 
 
 def test_loss_and_latency_options_reach_both_radio_directions(tmp_path):

@@ -95,7 +95,22 @@ def test_summary_is_computed_from_the_timeseries(hover_run):
     os.umask(umask)
     for name in ("summary.json", "timeseries.csv", "figures/fig4.png"):
         assert stat.S_IMODE((out / name).stat().st_mode) == 0o666 & ~umask
-    assert (out / "figures" / "fig4.png").stat().st_size > 10_000
+    # Fig. 4 by content: the figure draws these columns, and the PNG shows its lines
+    from pngcheck import assert_drawn
+
+    from flypend.harness.figures import fig4
+
+    fig = fig4(ts)
+    top, bottom = fig.axes
+    for ax, cols in ((top, ("r_err", "s_err")), (bottom, ("x_err", "y_err"))):
+        lines = [ln for ln in ax.get_lines() if len(ln.get_xdata()) == len(ts["t"])]
+        assert len(lines) == 2
+        for ln, col in zip(lines, cols, strict=True):
+            np.testing.assert_array_equal(ln.get_ydata(), ts[col])
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    assert_drawn(out / "figures" / "fig4.png", line_colours=("C0", "C1"))
 
 
 def test_link_statistics_are_reported(hover_run):

@@ -88,8 +88,11 @@ def test_reference_sweep_writes_its_files(reference):
         assert float(c["success_rate"]) == pytest.approx(k / 3)
         lo, hi = wilson_interval(k, 3)
         assert (float(c["success_lo"]), float(c["success_hi"])) == pytest.approx((lo, hi))
-    assert (out / "figures" / "success.png").stat().st_size > 10_000
-    assert (out / "figures" / "heatmap.png").stat().st_size > 10_000  # loss and burst vary
+    from pngcheck import assert_drawn, distinct_colours
+
+    assert_drawn(out / "figures" / "success.png", line_colours=("C0", "C1"))  # two bursts
+    heat = assert_drawn(out / "figures" / "heatmap.png", line_colours=(), min_ink=0.1)
+    assert distinct_colours(heat) > 20  # loss and burst vary: a colour map, not one fill
     assert (out / "sweep.json").exists()
 
 
