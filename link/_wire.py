@@ -16,12 +16,14 @@ import hashlib
 import struct
 
 from . import dialect as _dialect
+from .framing import STAMPS
 
 __all__ = ["HOT", "HOT_BY_ID", "Layout", "pack_frame", "crc16", "crc_ok", "flat_index"]
 
 _mod = _dialect.mavlink()
 _HDR = struct.Struct("<BBBBBBBHB")
 _SIG = struct.Struct("<BIH")  # link_id, timestamp low 32 bits, high 16 bits
+_U16 = struct.Struct("<H").pack
 _sha256 = hashlib.sha256
 
 if _mod.mcrf4xx is not None:
@@ -96,9 +98,11 @@ class Layout:
         The generated class's payload ``struct`` (flat values in wire order).
     size : int
         Full payload length [bytes] (before trailing-zero truncation).
+    stamp_unit : float
+        Unit [s] of the first field, the sender's time stamp.
     """
 
-    __slots__ = ("name", "id", "extra", "pack", "unpack", "size")
+    __slots__ = ("name", "id", "extra", "pack", "unpack", "size", "stamp_unit")
 
     def __init__(self, name: str) -> None:
         cls = HOT[name]
@@ -108,6 +112,7 @@ class Layout:
         self.pack = cls.unpacker.pack
         self.unpack = cls.unpacker.unpack
         self.size = cls.unpacker.size
+        self.stamp_unit = STAMPS[cls.id][1]
 
 
 #: Layout of each high-rate message, by message id.
@@ -138,8 +143,7 @@ def pack_frame(mav: object, msg_id: int, extra: bytes, payload: bytes) -> bytes:
         )
         + p
     )
-    crc = _crc16(body[1:], extra)
-    buf = body + bytes((crc & 0xFF, crc >> 8))
+    buf = body + _U16(_crc16(body[1:], extra))
     if sign:
         ts = signing.timestamp
         buf += _SIG.pack(signing.link_id, ts & 0xFFFFFFFF, (ts >> 32) & 0xFFFF)

@@ -61,7 +61,14 @@ from . import _wire
 from . import dialect as _dialect
 from . import events as _events
 from . import frames as _f
-from .framing import MSGID_TIMESYNC, STX_V2, frame_bounds, frame_msgid, is_one_frame_v2
+from .framing import (
+    MIN_FRAME_V2,
+    MSGID_TIMESYNC,
+    SIGNATURE_LEN,
+    STX_V2,
+    frame_bounds,
+    frame_msgid,
+)
 from .messages import (
     ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
     MAV_CMD_COMPONENT_ARM_DISARM,
@@ -140,6 +147,8 @@ _MOCAP_HEAD = struct.Struct("<Q7f")
 _NAN_COV_BYTES = struct.pack("<21f", math.nan, *(0.0,) * 20)
 if _MOCAP_HEAD.size + len(_NAN_COV_BYTES) != _MOCAP.size:  # pragma: no cover
     raise ImportError("unexpected ATT_POS_MOCAP layout")
+# total frame length over payload length, unsigned and signed (framing.frame_length)
+_OVERHEAD = (MIN_FRAME_V2, MIN_FRAME_V2 + SIGNATURE_LEN)
 _rates_flu_to_frd = _f.rates_flu_to_frd
 _enu_to_ned = _f.enu_to_ned
 _quat_o_flu_to_ned_frd = _f.quat_o_flu_to_ned_frd
@@ -245,6 +254,7 @@ class LinkEnd(Validators):
             if _ID[n] in HOT_BY_ID
         }
         self._mav, self._direct = self._new_mavs()
+        self._signs = signing is not None
 
     def _new_mavs(self) -> tuple[SafeMAVLink, SafeMAVLink]:
         """The link's pymavlink instance, and the one that signs frames sent past the
@@ -412,21 +422,15 @@ class LinkEnd(Validators):
             th = 1.0
             self.stats.thrust_clipped += 1
         p, q, r = _rates_flu_to_frd(omega_flu)
-        return self._hot(
-            _SAT,
-            time_boot_ms,
-            1.0,  # q = identity: attitude ignored
-            0.0,
-            0.0,
-            0.0,
-            p,
-            q,
-            r,
-            th,
-            self.peer_system,
-            self.peer_component,
-            ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
-        )
+        try:  # q = identity: attitude ignored
+            payload = _SAT.pack(
+                time_boot_ms, 1.0, 0.0, 0.0, 0.0, p, q, r, th,
+                self.peer_system, self.peer_component, ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
+            )  # fmt: skip
+        except struct.error as e:
+            raise ValueError(f"SET_ATTITUDE_TARGET: field out of range: {e}") from None
+        self.stats.sent += 1
+        return _pack_frame(self._mav, _SAT.id, _SAT.extra, payload)
 
     def pack_mocap(
         self,
@@ -449,10 +453,10 @@ class LinkEnd(Validators):
         Non-finite values are sent as given (a tracking loss); a receiving LinkEnd
         rejects them, and quaternions off the unit sphere, as ``bad_value``.
         """
+        w, x, y, z = _quat_o_flu_to_ned_frd(quat_o_flu)
+        n, e, d = _enu_to_ned(position_o)
         try:  # the covariance is fixed: its bytes are too
-            head = _MOCAP_HEAD.pack(
-                time_usec, *_quat_o_flu_to_ned_frd(quat_o_flu), *_enu_to_ned(position_o)
-            )
+            head = _MOCAP_HEAD.pack(time_usec, w, x, y, z, n, e, d)
         except struct.error as e:
             raise ValueError(f"ATT_POS_MOCAP: field out of range: {e}") from None
         self.stats.sent += 1
@@ -463,7 +467,13 @@ class LinkEnd(Validators):
     ) -> bytes:
         """PENDULUM_MARKER frame for the marker position in O (ENU) [m], sent as NED;
         quality 0 = lost."""
-        return self._hot(_MARK, time_usec, *_enu_to_ned(marker_o), quality)
+        x, y, z = _enu_to_ned(marker_o)
+        try:
+            payload = _MARK.pack(time_usec, x, y, z, quality)
+        except struct.error as e:
+            raise ValueError(f"PENDULUM_MARKER: field out of range: {e}") from None
+        self.stats.sent += 1
+        return _pack_frame(self._mav, _MARK.id, _MARK.extra, payload)
 
     def pack_heartbeat(
         self,
@@ -612,7 +622,8 @@ class LinkEnd(Validators):
         self._nbad = 0
         # whole MAVLink 2 frames, as the radio and UDP deliver them
         if self._datagram and mav.buf_index == len(mav.buf):
-            if is_one_frame_v2(data):
+            n = len(data)
+            if n >= MIN_FRAME_V2 and data[0] == 0xFD and data[1] + _OVERHEAD[data[2] & 1] == n:
                 self._feed_frame(data, t_arrival, out)  # the usual case: one frame
                 return out
             bounds = frame_bounds(data)
@@ -650,12 +661,58 @@ class LinkEnd(Validators):
             self.stats.corrupted += 1
             return
         fast = self._fast.get(data[7] | (data[8] << 8) | (data[9] << 16))
-        if fast is not None:
-            try:
-                self._feed_fast(data, flags, fast, t_arrival, out)
-            except Exception:  # never raise on input bytes
-                self.stats.corrupted += 1
+        if fast is None:
+            self._feed_pymavlink(data, t_arrival, out)
             return
+        # a high-rate message: the checks of pymavlink's decode and _dispatch, in order
+        try:  # never raise on input bytes
+            h, fn = fast
+            mlen = data[1]
+            crc = _crc16(data[1 : 10 + mlen], h.extra)
+            if data[10 + mlen] != (crc & 0xFF) or data[11 + mlen] != (crc >> 8):
+                self.stats.corrupted += 1
+                return
+            signed = False
+            if self._signs:
+                mav = self._mav
+                if flags & 1:
+                    signed = mav.check_signature(data, data[5], data[6])
+                if not signed:
+                    cb = mav.signing.allow_unsigned_callback
+                    if cb is None or not cb(mav, h.id):
+                        why = (mav.sig_failure or "bad_signature") if flags & 1 else "unsigned"
+                        self._reject(why)
+                        mav.sig_failure = ""
+                        return
+                    mav.sig_failure = ""
+            if self.peer_system and data[5] != self.peer_system:
+                self._reject("foreign_system")
+                return
+            if not signed and self._signs and h.id in _COMMAND_IDS:
+                self._reject("unsigned_command")
+                return
+            payload = data[10 : 10 + mlen]
+            size = h.size
+            if mlen < size:
+                payload += bytes(size - mlen)
+            elif mlen > size:
+                payload = payload[:size]
+            v = h.unpack(payload)
+            r = fn(self, v, t_arrival, signed)
+        except Exception:
+            self.stats.corrupted += 1
+            return
+        if r is not None:
+            st = self.stats
+            st.delivered += 1
+            age = t_arrival - v[0] * h.stamp_unit  # the first field is the time stamp
+            st.stamp_age_sum_s += age
+            st.stamp_age_count += 1
+            if age > st.stamp_age_max_s:
+                st.stamp_age_max_s = age
+            out.append(r)
+
+    def _feed_pymavlink(self, data: bytes, t_arrival: float, out: list) -> None:
         try:
             m = self._mav.decode(bytearray(data))
         except _MAVError as e:
@@ -723,45 +780,6 @@ class LinkEnd(Validators):
             self._reject("unsigned_command")  # e.g. through an allow_unsigned whitelist
             return
         r = handler(self, m, t_arrival)
-        if r is not None:
-            self.stats.delivered += 1
-            out.append(r)
-
-    def _feed_fast(self, data: bytes, flags: int, fast: tuple, t: float, out: list) -> None:
-        """Unframe one hot message; the same checks, in the same order, as pymavlink's
-        decode and :meth:`_dispatch`."""
-        h, fn = fast
-        mlen = data[1]
-        crc = _crc16(data[1 : 10 + mlen], h.extra)
-        if data[10 + mlen] != (crc & 0xFF) or data[11 + mlen] != (crc >> 8):
-            self.stats.corrupted += 1
-            return
-        mav = self._mav
-        signing = mav.signing
-        signed = False
-        if signing.secret_key is not None:
-            if flags & 1:
-                signed = mav.check_signature(data, data[5], data[6])
-            if not signed:
-                cb = signing.allow_unsigned_callback
-                if cb is None or not cb(mav, h.id):
-                    self._reject((mav.sig_failure or "bad_signature") if flags & 1 else "unsigned")
-                    mav.sig_failure = ""
-                    return
-                mav.sig_failure = ""
-        if self.peer_system and data[5] != self.peer_system:
-            self._reject("foreign_system")
-            return
-        if h.id in _COMMAND_IDS and self.signing is not None and not signed:
-            self._reject("unsigned_command")
-            return
-        payload = data[10 : 10 + mlen]
-        size = h.size
-        if mlen < size:
-            payload += bytes(size - mlen)
-        elif mlen > size:
-            payload = payload[:size]
-        r = fn(self, h.unpack(payload), t, signed)
         if r is not None:
             self.stats.delivered += 1
             out.append(r)

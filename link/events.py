@@ -36,6 +36,7 @@ import struct
 from pathlib import Path
 
 from . import _wire
+from .framing import MSGID_EVENT, is_one_frame_v2
 from .messages import MAV_SEVERITY_NAMES, Event
 
 __all__ = [
@@ -47,7 +48,7 @@ __all__ = [
     "severity_of",
 ]
 
-EVENT_MSGID = 410
+EVENT_MSGID = MSGID_EVENT
 EVENT_CRC_EXTRA = 160
 _EVENT = struct.Struct("<IIHBBB40s")
 _ARG_TYPES = {
@@ -74,12 +75,9 @@ def decode_event_frame(frame: bytes | bytearray) -> tuple[Event, int] | None:
         None if ``frame`` is not an EVENT frame of consistent length with a good CRC
         (the signature, if any, is the caller's to check).
     """
-    n = len(frame)
-    if n < 12 or frame[0] != 0xFD:
+    if not is_one_frame_v2(frame):
         return None
     mlen = frame[1]
-    if n != mlen + (25 if frame[2] & 1 else 12):
-        return None
     if frame[7] | (frame[8] << 8) | (frame[9] << 16) != EVENT_MSGID:
         return None
     if not _wire.crc_ok(bytes(frame), mlen, bytes((EVENT_CRC_EXTRA,))):

@@ -15,7 +15,6 @@ Nothing here checks a CRC or a signature (``flypend.link.codec`` and
 from __future__ import annotations
 
 from . import dialect as _dialect
-from . import events as _events
 
 __all__ = [
     "STX_V1",
@@ -23,6 +22,7 @@ __all__ = [
     "HEADER_LEN_V2",
     "MIN_FRAME_V2",
     "SIGNATURE_LEN",
+    "STAMPS",
     "MSGID_HEARTBEAT",
     "MSGID_ATTITUDE",
     "MSGID_ATTITUDE_QUATERNION",
@@ -59,11 +59,13 @@ MSGID_SET_ATTITUDE_TARGET = _mod.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET  # 82
 MSGID_TIMESYNC = _mod.MAVLINK_MSG_ID_TIMESYNC  # 111
 MSGID_ATT_POS_MOCAP = _mod.MAVLINK_MSG_ID_ATT_POS_MOCAP  # 138
 MSGID_EXTENDED_SYS_STATE = _mod.MAVLINK_MSG_ID_EXTENDED_SYS_STATE  # 245
-MSGID_EVENT = _events.EVENT_MSGID  # 410, not in pymavlink 2.4.50
+MSGID_EVENT = 410  # not in pymavlink 2.4.50: events.py decodes it
 MSGID_PENDULUM_MARKER = _mod.MAVLINK_MSG_ID_PENDULUM_MARKER  # 48100
 
-# messages whose first payload field is a time stamp: the field's size and unit [s]
-_STAMPS = {
+#: Messages whose first payload field is the sender's time stamp: its size [bytes] and
+#: unit [s].
+STAMPS = {
+    MSGID_SET_ATTITUDE_TARGET: (4, 1e-3),  # time_boot_ms
     MSGID_ATT_POS_MOCAP: (8, 1e-6),  # time_usec
     MSGID_PENDULUM_MARKER: (8, 1e-6),
     MSGID_ATTITUDE: (4, 1e-3),  # time_boot_ms
@@ -126,13 +128,14 @@ def frame_msgid(data: bytes) -> int:
 
 
 def frame_stamp_s(data: bytes) -> float | None:
-    """The sender's time stamp [s] of a pose, marker or attitude frame (its first
-    payload field: ``time_usec`` or ``time_boot_ms``); None for other messages.
+    """The sender's time stamp [s] of a frame of :data:`STAMPS` (a command, pose,
+    marker or attitude: its first payload field, ``time_usec`` or ``time_boot_ms``);
+    None for other messages.
 
     Header and payload bytes only: nothing is checked. Trailing zeros cut by
     MAVLink 2 read as zeros.
     """
-    spec = _STAMPS.get(frame_msgid(data))
+    spec = STAMPS.get(frame_msgid(data))
     if spec is None:
         return None
     size, unit = spec

@@ -7,7 +7,8 @@ frame conversions are :mod:`flypend.link.frames`'.
 
 - ``hot_<name>(v, t, signed)`` takes the flat payload tuple of a high-rate message in
   wire order (:data:`flypend.link._wire.HOT`), however it was unframed: by the fast
-  wire path or by pymavlink's parser (:meth:`Validators.on_hot`).
+  wire path or by pymavlink's parser (:meth:`Validators.on_hot`). Its stamp age comes
+  from its first field, the time stamp, where it is unframed.
 - ``on_<name>(m, t)`` takes a message decoded by pymavlink.
 
 Each returns the typed message, or None after counting the refusal.
@@ -102,7 +103,6 @@ class Validators:
         if not (_isfinite(p) and _isfinite(q) and _isfinite(r) and 0.0 <= th <= 1.0):
             self._reject("bad_value")
             return None
-        self._age(t - tb * 1e-3)
         return AttitudeTargetCmd(tb, _rates_frd_to_flu((p, q, r)), th * self._full, signed)
 
     def hot_att_pos_mocap(self, v, t, signed):
@@ -111,7 +111,6 @@ class Validators:
         if not (abs(nn - 1.0) < 1e-3 and _isfinite(px) and _isfinite(py) and _isfinite(pz)):
             self._reject("bad_value")
             return None
-        self._age(t - tu * 1e-6)
         return MocapPose(tu, _ned_to_enu((px, py, pz)), _quat_ned_frd_to_o_flu((w, x, y, z)))
 
     def hot_pendulum_marker(self, v, t, signed):
@@ -119,7 +118,6 @@ class Validators:
         if quality and not (_isfinite(x) and _isfinite(y) and _isfinite(z)):
             self._reject("bad_value")
             return None
-        self._age(t - tu * 1e-6)
         return MarkerSample(tu, _ned_to_enu((x, y, z)), quality)
 
     def hot_attitude(self, v, t, signed):
@@ -135,7 +133,6 @@ class Validators:
             self._reject("bad_value")
             return None
         q = _quat_ned_frd_to_o_flu(_f.euler_zyx_to_quat(roll, pitch, yaw))
-        self._age(t - tb * 1e-3)
         return Attitude(tb, q, _rates_frd_to_flu((rs, ps, ys)))
 
     def hot_local_position_ned(self, v, t, signed):
@@ -150,7 +147,6 @@ class Validators:
         ):
             self._reject("bad_value")
             return None
-        self._age(t - tb * 1e-3)
         return LocalPosition(tb, _ned_to_enu((x, y, z)), _ned_to_enu((vx, vy, vz)))
 
     def on_hot(self, m, t):
@@ -164,7 +160,11 @@ class Validators:
         size = layout.size
         if mlen < size:
             payload += bytes(size - mlen)
-        return HOT_VALIDATORS[msg_id](self, layout.unpack(payload[:size]), t, m._signed)
+        v = layout.unpack(payload[:size])
+        r = HOT_VALIDATORS[msg_id](self, v, t, m._signed)
+        if r is not None:
+            self._age(t - v[0] * layout.stamp_unit)
+        return r
 
     # --- everything else: m is a message decoded by pymavlink -------------------------
 
