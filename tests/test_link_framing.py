@@ -1,0 +1,51 @@
+"""link/framing.py: frame lengths, bounds, ids and time stamps from header bytes."""
+
+from __future__ import annotations
+
+import pytest
+from pymavlink.dialects.v10 import common as v1
+
+from flypend.link import framing
+from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.signing import SigningConfig
+
+SCALE = ThrustScale(20.0)
+
+
+def test_lengths_ids_and_bounds_of_real_frames():
+    g = LinkEnd.ground(thrust_scale=SCALE)
+    gs = LinkEnd.ground(thrust_scale=SCALE, signing=SigningConfig(bytes(32), 1, 10**9))
+    plain, signed = g.pack_command(5, (0.1, 0.0, 0.0), 9.0), gs.pack_command(5, (0, 0, 0), 9.0)
+    assert framing.frame_length(plain) == len(plain) and framing.is_one_frame_v2(plain)
+    assert framing.frame_length(signed) == len(signed) == len(plain) + framing.SIGNATURE_LEN
+    assert framing.frame_msgid(plain) == framing.MSGID_SET_ATTITUDE_TARGET == 82
+    mav1 = v1.MAVLink(None, 1, 1)
+    hb1 = bytes(v1.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(mav1))
+    assert framing.frame_length(hb1) == len(hb1) and framing.frame_msgid(hb1) == 0
+    assert not framing.is_one_frame_v2(hb1)
+    two = plain + signed
+    assert framing.frame_bounds(two) == [(0, len(plain)), (len(plain), len(two))]
+    assert framing.frame_bounds(two[:-1]) is None and framing.frame_bounds(b"") is None
+    assert framing.frame_length(b"\xfd") == -1 and framing.frame_length(b"xyz") == -1
+
+
+def test_stamps_of_the_stamped_messages():
+    tx = LinkEnd.mocap(system_id=1, component_id=197, peer_system=255)
+    v = LinkEnd.vehicle(thrust_scale=SCALE)
+    q = (1.0, 0.0, 0.0, 0.0)
+    assert framing.frame_stamp_s(tx.pack_mocap(2_500_000, (0, 0, 1), q)) == pytest.approx(2.5)
+    assert framing.frame_stamp_s(tx.pack_marker(0, (0.0, 0.0, -0.0), 0)) == 0.0  # cut payload
+    assert framing.frame_stamp_s(v.pack_attitude(1234, q, (0, 0, 0))) == pytest.approx(1.234)
+    assert framing.frame_stamp_s(v.pack_heartbeat(2, 12, 0, 0, 3)) is None
+
+
+def test_the_splitter_cuts_a_stream_anywhere_and_skips_garbage():
+    g = LinkEnd.ground(thrust_scale=SCALE)
+    frames = [g.pack_command(k, (0.0, 0.0, 0.0), 9.0) for k in range(5)]
+    stream = b"junk" + b"".join(frames)
+    sp = framing.FrameSplitter()
+    got = []
+    for i in range(0, len(stream), 7):
+        got += sp.feed(stream[i : i + 7])
+    assert got == frames and sp.garbage_bytes == 4
+    assert sp.feed(frames[0][:10]) == [] and sp.flush() == 10
