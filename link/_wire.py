@@ -18,7 +18,7 @@ import struct
 from . import dialect as _dialect
 from .framing import STAMPS
 
-__all__ = ["HOT", "HOT_BY_ID", "Layout", "pack_frame", "crc16", "crc_ok", "flat_index"]
+__all__ = ["HOT", "HOT_BY_ID", "Layout", "pack_frame", "crc16", "crc_ok"]
 
 _mod = _dialect.mavlink()
 _HDR = struct.Struct("<BBBBBBBHB")
@@ -72,15 +72,6 @@ _EXPECTED_ORDER = {
 for _n, _cls in HOT.items():  # the hand-written wire orders in codec.py rely on these
     if list(_cls.ordered_fieldnames) != _EXPECTED_ORDER[_n]:
         raise ImportError(f"unexpected wire order of {_n}: {_cls.ordered_fieldnames}")
-
-
-def flat_index(cls: type) -> dict[str, int]:
-    """Index of each field's first value in ``cls.unpacker.unpack(payload)``."""
-    out, k = {}, 0
-    for name, n in zip(cls.ordered_fieldnames, cls.lengths, strict=True):
-        out[name] = k
-        k += n
-    return out
 
 
 class Layout:
