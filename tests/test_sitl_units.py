@@ -8,7 +8,7 @@ import socket
 import pytest
 
 from flypend.harness.core.plant import FmuPlant
-from flypend.harness.live.control_client import ClientOptions, FrameSplitter, GroundClock
+from flypend.harness.live.control_client import ClientOptions, GroundClock
 from flypend.harness.live.sitl import (
     MAV_MODE_FLAG_HIL_ENABLED,
     SitlOptions,
@@ -19,8 +19,9 @@ from flypend.harness.nodes.vehicle import VehicleMode
 from flypend.harness.scenario import load_scenario
 from flypend.link import dialect
 from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.framing import FrameSplitter, frame_msgid
 from flypend.link.messages import Heartbeat, MarkerSample, MocapPose
-from flypend.link.peer import FrameCheck, frame_msgid
+from flypend.link.peer import FrameCheck
 
 _mod = dialect.mavlink()
 
