@@ -191,9 +191,13 @@ class GroundClock:
 
     The offset ``stamp - local`` is the largest ``stamp - arrival`` over the last
     ``window_s`` (the least delayed recent sample) plus ``nominal_latency_s``. It rises
-    at once and falls at most ``max_slew`` seconds per second, so it follows a sender
-    clock that runs slower than the local one (PX4 SIH on a loaded machine) while
-    ground time never runs back.
+    at once and falls at most ``max_slew`` seconds per second, so ground time never
+    runs back, yet follows a sender clock that runs slower than the local one. A
+    simulator's clock does that in spells: PX4 SIH advances its clock by its own
+    physics steps, and on a loaded machine it ran at 0.6-0.7x for a second at a time
+    and lost 5 % on average (measured here). The window is therefore short and the
+    slew large: with a 2 s window and a 5 %/s slew, ground time ran up to 0.6 s ahead
+    of PX4's pose stamps and the controller lost its pose (stale samples).
 
     Plausibility gate: once the clock runs, a stamp is refused (counted in
     ``refused`` by reason, not used) if it is not finite (``bad_stamp``), more than
@@ -211,9 +215,11 @@ class GroundClock:
     max_ahead_s, resync_s, resync_tolerance_s : float
         Gate and re-sync limits [s] (assumed).
     window_s : float
-        Span of the running maximum [s] (assumed).
+        Span of the running maximum [s] (assumed: about 12 samples of a 50 Hz
+        estimate, 50 of 200 Hz mocap, against delivery jitter).
     max_slew : float
-        Largest fall of the offset per second of local time [-] (assumed; < 1).
+        Largest fall of the offset per second of local time [-] (assumed: follows a
+        sender clock down to half speed; < 1).
     """
 
     def __init__(
@@ -222,8 +228,8 @@ class GroundClock:
         max_ahead_s: float = 0.5,
         resync_s: float = 1.0,
         resync_tolerance_s: float = 0.05,
-        window_s: float = 2.0,
-        max_slew: float = 0.05,
+        window_s: float = 0.25,
+        max_slew: float = 0.5,
     ) -> None:
         self.window_s = window_s
         self.max_slew = max_slew
