@@ -138,7 +138,7 @@ def test_px4_sih_offboard_holds_lands_and_disarms(tmp_path):
     assert hold[0]["gate_reinits"] == hold[-1]["gate_reinits"]
     # PX4 SIH's own estimate (GPS and baro, no motion capture) is off the simulated
     # truth by up to 40 cm and 2.5 deg of roll, and that error moves at up to 0.6 m/s;
-    # holding it, the estimate strays 18-22 cm: it can't be as tight as ArduCopter's
+    # holding it, the estimate strays 18-24 cm: it can't be as tight as ArduCopter's
     assert err < PX4_TOL_M
 
 
