@@ -974,6 +974,7 @@ class ControlClient:
         clock, P = self.clock, self.period
         k = math.ceil(clock.ground(time.monotonic()) / P)
         hb_every = max(1, round(1.0 / P))
+        caught_up = False
         while not should_stop():
             t_tick = clock.local(k * P)
             now = time.monotonic()
@@ -981,9 +982,16 @@ class ControlClient:
                 self._drain(q, t_tick - now)
                 continue
             late = now - t_tick
+            if late > 5 * P and not caught_up:
+                # the process stalled: first what arrived meanwhile (the newest pose is
+                # in the backlog), once, then the tick
+                caught_up = True
+                self._drain(q, P)
+                continue
+            caught_up = False
             if late > self.max_tick_late_s:
                 self.max_tick_late_s = late
-            if late > 5 * P:  # the process stalled: skip the missed ticks, keep the grid
+            if late > 5 * P:  # skip the missed ticks, keep the grid
                 k = math.ceil(clock.ground(now) / P)
             self._tick(k * P, k % hb_every == 0)
             k += 1

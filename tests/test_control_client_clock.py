@@ -150,3 +150,62 @@ def test_vehicle_pose_from_a_slow_sender_never_leaves_the_controller_without_pos
     assert Mode.NO_MOCAP not in modes
     assert d["gate_reinits"] == 0 and d["mocap_refused"] == 0
     assert c.clock.refused == {}
+
+
+def test_after_a_stall_of_the_client_the_backlog_comes_before_the_tick():
+    """The client's process stalls 0.5 s (a loaded machine) while the vehicle streams on:
+    the late tick must see the newest pose, which waits in the backlog, not the one from
+    before the stall (0.5 s old: NO_MOCAP, and the backlog then refused as stale)."""
+    import queue
+    import time
+
+    sc = load_scenario("hover", [("controller.modes.mocap_timeout", MOCAP_TIMEOUT_S)])
+    c = ControlClient(sc, _Null(), options=ClientOptions(pose_source="vehicle"), out=io.StringIO())
+    mav = apm.MAVLink(None, 1, 1)
+    q: queue.Queue = queue.Queue()
+    t0 = time.monotonic()
+
+    def frames(stamp):
+        ms = int(round(stamp * 1000))
+        return bytes(mav.local_position_ned_encode(ms, 0, 0, -1.0, 0, 0, 0).pack(mav)) + bytes(
+            mav.attitude_quaternion_encode(ms, 1, 0, 0, 0, 0, 0, 0).pack(mav)
+        )
+
+    sent = 0  # samples due every 20 ms of local time, stamped 100 s + that
+
+    def stream(arrival=None):
+        nonlocal sent
+        now = time.monotonic()
+        while t0 + 0.02 * sent <= now:
+            due = t0 + 0.02 * sent
+            q.put((due if arrival is None else arrival, 0, frames(100.0 + 0.02 * sent)))
+            sent += 1
+
+    stream()
+    c._route(*q.get())  # the clock runs
+    stalled = False
+
+    def should_stop():
+        nonlocal stalled
+        now = time.monotonic()
+        if not stalled and now - t0 > 0.5:
+            stalled = True
+            time.sleep(0.5)  # the whole process, reader thread included, stalls
+            stream(arrival=time.monotonic())  # the reader then gets the backlog at once
+        else:
+            stream()
+        return now - t0 > 1.5
+
+    modes = []
+    tick = c._tick
+
+    def recording_tick(g, with_heartbeat):
+        tick(g, with_heartbeat)
+        modes.append(c.controller.mode)
+
+    c._tick = recording_tick
+    c._last_hb_local = t0 + 10.0  # (heartbeats are not the point here)
+    c._fly_realtime(q, should_stop)
+    assert stalled and len(modes) > 20
+    assert Mode.NO_MOCAP not in modes
+    assert c.controller.diagnostics()["mocap_refused"] == 0
