@@ -138,7 +138,7 @@ def test_px4_sih_offboard_holds_lands_and_disarms(tmp_path):
     assert sum(r["mode"] == 5.0 for r in hold) < 0.02 * len(hold)  # NO_MOCAP ticks
     # PX4 SIH's own estimate (GPS and baro, no motion capture) is off the simulated
     # truth by up to 40 cm and 2.5 deg of roll, and that error moves at up to 0.6 m/s;
-    # holding it, the estimate strayed 13-24 cm: it can't be as tight as ArduCopter's
+    # holding it, the estimate strayed 11-24 cm: it can't be as tight as ArduCopter's
     assert err < PX4_TOL_M
 
 
