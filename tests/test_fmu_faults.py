@@ -127,6 +127,13 @@ _PARTNERS = {
     ("pendulum_length", "min"): {"L": 0.01},
     ("a_max", "min"): {"a_min": 0.0},
     ("a_min", "max"): {"a_max": 200.0},
+    ("spin_max", "min"): {"spin_min": 0.0},
+    ("spin_min", "max"): {"spin_max": 1.0},
+    **{
+        (f"inertia_{p}", bound): {"inertia_xx": 1e4, "inertia_yy": 1e4, "inertia_zz": 1e4}
+        for p in ("xy", "xz", "yz")
+        for bound in ("min", "max")
+    },
 }
 
 

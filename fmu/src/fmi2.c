@@ -285,10 +285,14 @@ fmi2Status fmi2GetBoolean(fmi2Component component, const fmi2ValueReference vr[]
 fmi2Status fmi2GetString(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
                          fmi2String value[])
 {
-    CHECK("fmi2GetString", S_LIVE);
-    (void)vr;
-    (void)value;
-    if (nvr > 0) return fail(c, "fmi2GetString: the model has no String variables");
+    CHECK("fmi2GetString", S_READ);
+    CHECK_PTR("fmi2GetString", vr, nvr);
+    CHECK_PTR("fmi2GetString", value, nvr);
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= FP_N_STRING)
+            return fail(c, "fmi2GetString: no String variable with value reference %u", vr[i]);
+        value[i] = FP_STRING_CHOICES[vr[i]][c->m.string[vr[i]]];
+    }
     return fmi2OK;
 }
 
@@ -357,10 +361,36 @@ fmi2Status fmi2SetBoolean(fmi2Component component, const fmi2ValueReference vr[]
 fmi2Status fmi2SetString(fmi2Component component, const fmi2ValueReference vr[], size_t nvr,
                          const fmi2String value[])
 {
-    CHECK("fmi2SetString", S_LIVE);
-    (void)vr;
-    (void)value;
-    if (nvr > 0) return fail(c, "fmi2SetString: the model has no String variables");
+    CHECK("fmi2SetString", S_INSTANTIATED | S_INIT | S_EVENT | S_CONT | S_STEP);
+    CHECK_PTR("fmi2SetString", vr, nvr);
+    CHECK_PTR("fmi2SetString", value, nvr);
+    int choice[64];
+    if (nvr > sizeof choice / sizeof choice[0])
+        return fail(c, "fmi2SetString: %zu values, at most %zu at once", nvr,
+                    sizeof choice / sizeof choice[0]);
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= FP_N_STRING)
+            return fail(c, "fmi2SetString: no String variable with value reference %u", vr[i]);
+        const char *name = FP_STRING_NAME[vr[i]];
+        if (!settable('p', c->mode))
+            return fail(c, "fmi2SetString: %s cannot be set in state %s", name,
+                        mode_name(c->mode));
+        if (!value[i]) return fail(c, "fmi2SetString: %s = NULL", name);
+        const char *const *choices = FP_STRING_CHOICES[vr[i]];
+        choice[i] = -1;
+        char known[200] = "";
+        size_t k = 0;
+        for (int j = 0; j < 8 && choices[j]; j++) {
+            if (strcmp(value[i], choices[j]) == 0) choice[i] = j;
+            if (k < sizeof known)
+                k += (size_t)snprintf(known + k, sizeof known - k, "%s%s", j ? ", " : "",
+                                      choices[j]);
+        }
+        if (choice[i] < 0)
+            return fail(c, "fmi2SetString: %s = \"%.60s\" is not one of: %s", name, value[i],
+                        known);
+    }
+    for (size_t i = 0; i < nvr; i++) c->m.string[vr[i]] = choice[i];
     return fmi2OK;
 }
 

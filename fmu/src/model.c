@@ -14,6 +14,7 @@ void model_defaults(ModelData *m)
     memset(m, 0, sizeof *m);
     for (int i = 0; i < FP_N_REAL; i++) m->real[i] = FP_REAL_START[i];
     for (int i = 0; i < FP_N_BOOL; i++) m->boolean[i] = FP_BOOL_START[i];
+    for (int i = 0; i < FP_N_STRING; i++) m->string[i] = FP_STRING_START[i];
     m->boolean[VRB_pendulum_dropped] = 0;
     m->cos_max_angle = cos(P(max_pendulum_angle));
 }
@@ -56,28 +57,10 @@ static int pendulum_free(const ModelData *m)
     return !m->boolean[VRB_pendulum_held] && !m->boolean[VRB_pendulum_dropped];
 }
 
-void model_derivatives(const ModelData *m, const double *x, double *dx)
+/* Attitude: q' = q (x) (0, omega) / 2, plus a pull back to unit norm. */
+static void attitude_derivatives(const double *x, double *dx)
 {
-    double q[4], R[3][3];
-    unit_quat(x, q);
-    quat_to_rot(q, R);
-
-    /* on-board rate loop: first order towards omega_cmd - gyro bias, saturated */
     const double wx = x[SX_omega_x], wy = x[SX_omega_y], wz = x[SX_omega_z];
-    const double amax = P(max_angular_accel), itau = 1.0 / P(tau_rate);
-    const double wdx = clamp((P(omega_x_cmd) - P(gyro_bias_x) - wx) * itau, -amax, amax);
-    const double wdy = clamp((P(omega_y_cmd) - P(gyro_bias_y) - wy) * itau, -amax, amax);
-    const double wdz = clamp((P(omega_z_cmd) - P(gyro_bias_z) - wz) * itau, -amax, amax);
-    dx[SX_omega_x] = wdx;
-    dx[SX_omega_y] = wdy;
-    dx[SX_omega_z] = wdz;
-
-    /* thrust: first order, faster up than down, command clipped to [a_min, a_max] */
-    const double a = x[SX_a];
-    const double ac = clamp(P(a_cmd), P(a_min), P(a_max));
-    dx[SX_a] = (ac - a) / (ac > a ? P(tau_thrust_up) : P(tau_thrust_down));
-
-    /* attitude: q' = q (x) (0, omega) / 2, plus a pull back to unit norm */
     const double n2 = x[SX_qw] * x[SX_qw] + x[SX_qx] * x[SX_qx] + x[SX_qy] * x[SX_qy] +
                       x[SX_qz] * x[SX_qz];
     const double ks = FP_QUAT_STAB * (1.0 - n2);
@@ -86,26 +69,21 @@ void model_derivatives(const ModelData *m, const double *x, double *dx)
     dx[SX_qx] = 0.5 * (qw * wx + qy * wz - qz * wy) + ks * qx;
     dx[SX_qy] = 0.5 * (qw * wy - qx * wz + qz * wx) + ks * qy;
     dx[SX_qz] = 0.5 * (qw * wz + qx * wy - qy * wx) + ks * qz;
+}
 
-    /* translation (5) plus linear drag */
-    const double g = P(g), drag = P(drag);
-    const double ax = R[0][2] * a - drag * x[SX_vx];
-    const double ay = R[1][2] * a - drag * x[SX_vy];
-    const double az = R[2][2] * a - g - drag * x[SX_vz];
-    dx[SX_x] = x[SX_vx];
-    dx[SX_y] = x[SX_vy];
-    dx[SX_z] = x[SX_vz];
-    dx[SX_vx] = ax;
-    dx[SX_vy] = ay;
-    dx[SX_vz] = az;
-
-    /* pendulum (12), driven by the acceleration of its base at d = (0, 0, mount_offset)
-     * in the body: omega_dot x d + omega x (omega x d), rotated into O */
+/* Pendulum (12), driven by the acceleration of its base at d = (0, 0, mount_offset) in
+ * the body: the vehicle's (ax, ay, az) in O plus omega_dot x d + omega x (omega x d),
+ * rotated into O. dx[SX_omega_*] must hold omega_dot. */
+static void pendulum_derivatives(const ModelData *m, const double *x, double *dx,
+                                 double R[3][3], double ax, double ay, double az)
+{
     if (!pendulum_free(m)) {
         dx[SX_r] = dx[SX_s] = dx[SX_r_dot] = dx[SX_s_dot] = 0.0;
         return;
     }
-    const double d = P(mount_offset);
+    const double wx = x[SX_omega_x], wy = x[SX_omega_y], wz = x[SX_omega_z];
+    const double wdx = dx[SX_omega_x], wdy = dx[SX_omega_y];
+    const double g = P(g), d = P(mount_offset);
     const double bx = (wdy + wz * wx) * d, by = (-wdx + wz * wy) * d;
     const double bz = -(wx * wx + wy * wy) * d;
     const double xdd = ax + R[0][0] * bx + R[0][1] * by + R[0][2] * bz;
@@ -120,6 +98,176 @@ void model_derivatives(const ModelData *m, const double *x, double *dx)
     dx[SX_s] = sd;
     dx[SX_r_dot] = rdd;
     dx[SX_s_dot] = sdd;
+}
+
+/* The paper's model: on-board rate and thrust loops. */
+static void rates_derivatives(const ModelData *m, const double *x, double *dx)
+{
+    double q[4], R[3][3];
+    unit_quat(x, q);
+    quat_to_rot(q, R);
+
+    /* on-board rate loop: first order towards omega_cmd - gyro bias, saturated */
+    const double wx = x[SX_omega_x], wy = x[SX_omega_y], wz = x[SX_omega_z];
+    const double amax = P(max_angular_accel), itau = 1.0 / P(tau_rate);
+    dx[SX_omega_x] = clamp((P(omega_x_cmd) - P(gyro_bias_x) - wx) * itau, -amax, amax);
+    dx[SX_omega_y] = clamp((P(omega_y_cmd) - P(gyro_bias_y) - wy) * itau, -amax, amax);
+    dx[SX_omega_z] = clamp((P(omega_z_cmd) - P(gyro_bias_z) - wz) * itau, -amax, amax);
+
+    /* thrust: first order, faster up than down, command clipped to [a_min, a_max] */
+    const double a = x[SX_a];
+    const double ac = clamp(P(a_cmd), P(a_min), P(a_max));
+    dx[SX_a] = (ac - a) / (ac > a ? P(tau_thrust_up) : P(tau_thrust_down));
+
+    attitude_derivatives(x, dx);
+
+    /* translation (5) plus linear drag */
+    const double g = P(g), drag = P(drag);
+    const double ax = R[0][2] * a - drag * x[SX_vx];
+    const double ay = R[1][2] * a - drag * x[SX_vy];
+    const double az = R[2][2] * a - g - drag * x[SX_vz];
+    dx[SX_x] = x[SX_vx];
+    dx[SX_y] = x[SX_vy];
+    dx[SX_z] = x[SX_vz];
+    dx[SX_vx] = ax;
+    dx[SX_vy] = ay;
+    dx[SX_vz] = az;
+    for (int i = 0; i < 4; i++) dx[SX_rotor_speed_1 + i] = 0.0; /* no rotors here */
+
+    pendulum_derivatives(m, x, dx, R, ax, ay, az);
+}
+
+/* The quad X of the motors mode, as spec.MOTOR_LAYOUT: body x and y signs of each
+ * rotor, and its spin seen from above (+1 CCW, -1 CW). */
+static const double ROTOR_SX[4] = {+1.0, -1.0, +1.0, -1.0};
+static const double ROTOR_SY[4] = {-1.0, +1.0, +1.0, -1.0};
+static const double ROTOR_CCW[4] = {+1.0, +1.0, -1.0, -1.0};
+
+/* The rotor speed [rad/s] that motor command u settles at: u clipped to [0, 1], scaled
+ * between spin_min and spin_max to c in [0, 1]; thrust fraction (1 - e) c + e c^2. */
+static double rotor_target(const ModelData *m, double u)
+{
+    const double c =
+        clamp((clamp(u, 0.0, 1.0) - P(spin_min)) / (P(spin_max) - P(spin_min)), 0.0, 1.0);
+    const double e = P(thrust_expo);
+    return P(motor_speed_max) * sqrt((1.0 - e) * c + e * c * c);
+}
+
+/* Thrust of one rotor [N]: k w |w|, k = motor_thrust_max / motor_speed_max^2. */
+static double rotor_thrust(const ModelData *m, double w)
+{
+    const double wm = P(motor_speed_max);
+    return P(motor_thrust_max) / (wm * wm) * w * fabs(w);
+}
+
+/* Mass-normalised collective thrust [m/s2] of the rotors at speeds w[0..3]. */
+static double rotors_specific_thrust(const ModelData *m, const double *w)
+{
+    double t = 0.0;
+    for (int i = 0; i < 4; i++) t += rotor_thrust(m, w[i]);
+    return t / P(mass);
+}
+
+/* y = I^-1 b for the symmetric inertia tensor (positive definite, checked). */
+static void inertia_solve(const ModelData *m, const double b[3], double y[3])
+{
+    const double a = P(inertia_xx), d = P(inertia_yy), f = P(inertia_zz);
+    const double bb = P(inertia_xy), c = P(inertia_xz), e = P(inertia_yz);
+    const double c00 = d * f - e * e, c01 = c * e - bb * f, c02 = bb * e - c * d;
+    const double c11 = a * f - c * c, c12 = bb * c - a * e, c22 = a * d - bb * bb;
+    const double det = a * c00 + bb * c01 + c * c02;
+    y[0] = (c00 * b[0] + c01 * b[1] + c02 * b[2]) / det;
+    y[1] = (c01 * b[0] + c11 * b[1] + c12 * b[2]) / det;
+    y[2] = (c02 * b[0] + c12 * b[1] + c22 * b[2]) / det;
+}
+
+/* Four rotors on a rigid body, a ground plane at ground_z. */
+static void motors_derivatives(const ModelData *m, const double *x, double *dx)
+{
+    double q[4], R[3][3];
+    unit_quat(x, q);
+    quat_to_rot(q, R);
+
+    /* rotors: first-order speed lags, faster up than down */
+    const double *w = &x[SX_rotor_speed_1];
+    double thrust[4];
+    for (int i = 0; i < 4; i++) {
+        const double target = rotor_target(m, m->real[VR_motor_1 + i]);
+        dx[SX_rotor_speed_1 + i] =
+            (target - w[i]) / (target > w[i] ? P(tau_thrust_up) : P(tau_thrust_down));
+        thrust[i] = rotor_thrust(m, w[i]);
+    }
+
+    /* body torques [N m], FLU: a rotor's thrust at (x, y) in the body gives
+     * (y T, -x T, 0); its drag torque is -moment_constant T for CCW, + for CW */
+    double tau[3] = {0.0, 0.0, 0.0}, t_sum = 0.0, t_dot = 0.0;
+    const double wm = P(motor_speed_max), kt = P(motor_thrust_max) / (wm * wm);
+    for (int i = 0; i < 4; i++) {
+        tau[0] += ROTOR_SY[i] * P(rotor_y) * thrust[i];
+        tau[1] -= ROTOR_SX[i] * P(rotor_x) * thrust[i];
+        tau[2] -= ROTOR_CCW[i] * P(moment_constant) * thrust[i];
+        t_sum += thrust[i];
+        t_dot += 2.0 * kt * fabs(w[i]) * dx[SX_rotor_speed_1 + i];
+    }
+    const double a = t_sum / P(mass);
+    dx[SX_a] = t_dot / P(mass); /* the state a follows the rotors' thrust */
+
+    /* rigid body: I omega' = tau - omega x I omega, minus rotational air resistance */
+    const double wx = x[SX_omega_x], wy = x[SX_omega_y], wz = x[SX_omega_z];
+    const double hx = P(inertia_xx) * wx + P(inertia_xy) * wy + P(inertia_xz) * wz;
+    const double hy = P(inertia_xy) * wx + P(inertia_yy) * wy + P(inertia_yz) * wz;
+    const double hz = P(inertia_xz) * wx + P(inertia_yz) * wy + P(inertia_zz) * wz;
+    const double rhs[3] = {tau[0] - (wy * hz - wz * hy), tau[1] - (wz * hx - wx * hz),
+                           tau[2] - (wx * hy - wy * hx)};
+    double wd[3];
+    inertia_solve(m, rhs, wd);
+    const double cd = P(angular_drag);
+    dx[SX_omega_x] = wd[0] - cd * wx;
+    dx[SX_omega_y] = wd[1] - cd * wy;
+    dx[SX_omega_z] = wd[2] - cd * wz;
+
+    attitude_derivatives(x, dx);
+
+    /* translation plus linear drag, as with rates */
+    const double g = P(g), drag = P(drag);
+    double ax = R[0][2] * a - drag * x[SX_vx];
+    double ay = R[1][2] * a - drag * x[SX_vy];
+    double az = R[2][2] * a - g - drag * x[SX_vz];
+    dx[SX_x] = x[SX_vx];
+    dx[SX_y] = x[SX_vy];
+    dx[SX_z] = x[SX_vz];
+    if (x[SX_z] <= P(ground_z) && az <= 0.0) {
+        /* pressed into the ground: it stops the vehicle (and holds it level as it is) */
+        ax = -x[SX_vx] / FP_GROUND_TAU;
+        ay = -x[SX_vy] / FP_GROUND_TAU;
+        az = -x[SX_vz] / FP_GROUND_TAU;
+        dx[SX_omega_x] = -wx / FP_GROUND_TAU;
+        dx[SX_omega_y] = -wy / FP_GROUND_TAU;
+        dx[SX_omega_z] = -wz / FP_GROUND_TAU;
+    }
+    dx[SX_vx] = ax;
+    dx[SX_vy] = ay;
+    dx[SX_vz] = az;
+
+    pendulum_derivatives(m, x, dx, R, ax, ay, az);
+}
+
+void model_derivatives(const ModelData *m, const double *x, double *dx)
+{
+    if (model_motors(m)) motors_derivatives(m, x, dx);
+    else rates_derivatives(m, x, dx);
+}
+
+/* Motors, after a Co-Simulation substep: the ground stops a vehicle that went through
+ * it; the state a is the rotors' thrust again (not its integral). */
+static void motors_after_substep(const ModelData *m, double *x)
+{
+    if (x[SX_z] < P(ground_z)) {
+        x[SX_z] = P(ground_z);
+        x[SX_vx] = x[SX_vy] = x[SX_vz] = 0.0;
+        x[SX_omega_x] = x[SX_omega_y] = x[SX_omega_z] = 0.0;
+    }
+    x[SX_a] = rotors_specific_thrust(m, &x[SX_rotor_speed_1]);
 }
 
 double model_event_indicator(const ModelData *m, const double *x)
@@ -194,7 +342,17 @@ static int check_parameters(const ModelData *m, char *msg, size_t n)
     REQUIRE(P(max_solver_step) <= P(tau_thrust_up), max_solver_step, "s must be <= tau_thrust_up");
     REQUIRE(P(max_solver_step) <= P(tau_thrust_down), max_solver_step,
             "s must be <= tau_thrust_down");
+    REQUIRE(P(spin_max) > P(spin_min), spin_max, "must be > spin_min");
 #undef REQUIRE
+    /* Sylvester: the inertia tensor is positive definite */
+    const double a = P(inertia_xx), d = P(inertia_yy), f = P(inertia_zz);
+    const double b = P(inertia_xy), c = P(inertia_xz), e = P(inertia_yz);
+    const double det = a * (d * f - e * e) - b * (b * f - c * e) + c * (b * e - c * d);
+    if (!(a * d - b * b > 0.0 && det > 0.0)) {
+        snprintf(msg, n, "inertia_xx..inertia_yz = (%g, %g, %g; %g, %g, %g) kg.m2: the inertia "
+                 "tensor is not positive definite", a, d, f, b, c, e);
+        return 1;
+    }
     return 0;
 }
 
@@ -203,9 +361,45 @@ static double quat_norm2(const double *x)
     return x[SX_qw] * x[SX_qw] + x[SX_qx] * x[SX_qx] + x[SX_qy] * x[SX_qy] + x[SX_qz] * x[SX_qz];
 }
 
+/* Each String holds one of its choices. */
+static int check_strings(const ModelData *m, char *msg, size_t n)
+{
+    for (int i = 0; i < FP_N_STRING; i++) {
+        int k = 0;
+        while (k < 8 && FP_STRING_CHOICES[i][k]) k++;
+        if (m->string[i] < 0 || m->string[i] >= k) {
+            snprintf(msg, n, "%s: choice %d is not one of its %d", FP_STRING_NAME[i],
+                     m->string[i], k);
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* Motors: rotor speeds in [0, motor_speed_max], the vehicle not below the ground. */
+static int check_motors_state(const ModelData *m, char *msg, size_t n)
+{
+    if (!model_motors(m)) return 0;
+    for (int i = 0; i < 4; i++) {
+        const double w = m->real[VR_rotor_speed_1 + i];
+        if (!(w >= 0.0 && w <= P(motor_speed_max))) {
+            snprintf(msg, n, "%s = %g rad/s is outside [0, motor_speed_max = %g] rad/s",
+                     FP_REAL_NAME[VR_rotor_speed_1 + i], w, P(motor_speed_max));
+            return 1;
+        }
+    }
+    if (!(P(z) >= P(ground_z))) {
+        snprintf(msg, n, "z = %g m is below ground_z = %g m", P(z), P(ground_z));
+        return 1;
+    }
+    return 0;
+}
+
 int model_validate(const ModelData *m, char *msg, size_t n)
 {
-    if (check_finite(m, 0, msg, n) || check_parameters(m, msg, n)) return 1;
+    if (check_finite(m, 0, msg, n) || check_strings(m, msg, n) || check_parameters(m, msg, n) ||
+        check_motors_state(m, msg, n))
+        return 1;
     const double n2 = quat_norm2(model_states_c(m));
     if (!(n2 > 1e-12 && n2 < HUGE_VAL))
         return bad(msg, n, "%s = %g with qx, qy, qz: the start quaternion has zero or "
@@ -235,8 +429,9 @@ int model_validate_state(const ModelData *m, int initialized, char *msg, size_t 
         snprintf(msg, n, "states_changed = %d is not 0 or 1", m->states_changed);
         return 1;
     }
+    if (check_strings(m, msg, n)) return 1;
     if (!initialized) return 0; /* its parameters are checked on leaving initialisation */
-    if (check_parameters(m, msg, n)) return 1;
+    if (check_parameters(m, msg, n) || check_motors_state(m, msg, n)) return 1;
     const double n2 = quat_norm2(model_states_c(m));
     if (!(n2 > 1e-12 && n2 < 1e12))
         return bad(msg, n, "%s = %g with qx, qy, qz: the quaternion is degenerate", "qw", P(qw));
@@ -259,6 +454,7 @@ void model_initialize(ModelData *m)
     x[SX_qy] = q[2];
     x[SX_qz] = q[3];
     m->cos_max_angle = cos(P(max_pendulum_angle));
+    if (model_motors(m)) x[SX_a] = rotors_specific_thrust(m, &x[SX_rotor_speed_1]);
     if (m->boolean[VRB_pendulum_held]) model_set_held(m, 1);
     m->boolean[VRB_pendulum_dropped] = 0;
     m->drop_time = 0.0;
@@ -282,7 +478,17 @@ void model_calculate(ModelData *m, int with_derivatives)
     P(tip_x) = x[SX_x] + R[0][2] * d + k * r;
     P(tip_y) = x[SX_y] + R[1][2] * d + k * s;
     P(tip_z) = x[SX_z] + R[2][2] * d + k * zeta;
-    if (with_derivatives) model_derivatives(m, x, &m->real[FP_DER_VR0]);
+    /* accelerometer: R^T (v' + g e_z), the specific force in the body; gyro: omega + bias */
+    double dxl[FP_N_STATES];
+    double *dx = with_derivatives ? &m->real[FP_DER_VR0] : dxl;
+    model_derivatives(m, x, dx);
+    const double fx = dx[SX_vx], fy = dx[SX_vy], fz = dx[SX_vz] + P(g);
+    P(accel_x) = R[0][0] * fx + R[1][0] * fy + R[2][0] * fz;
+    P(accel_y) = R[0][1] * fx + R[1][1] * fy + R[2][1] * fz;
+    P(accel_z) = R[0][2] * fx + R[1][2] * fy + R[2][2] * fz;
+    P(gyro_x) = x[SX_omega_x] + P(gyro_bias_x);
+    P(gyro_y) = x[SX_omega_y] + P(gyro_bias_y);
+    P(gyro_z) = x[SX_omega_z] + P(gyro_bias_z);
 }
 
 /* Unit quaternion in place (the same floats as unit_quat). Returns 0, leaving it as it
@@ -354,6 +560,14 @@ static int rk4(const ModelData *m, const double *x, double h, double *out)
     return normalise(out);
 }
 
+/* One Co-Simulation substep: RK4, then (motors) the ground and the thrust state. */
+static int substep(const ModelData *m, const double *x, double h, double *out)
+{
+    const int ok = rk4(m, x, h, out);
+    if (ok && model_motors(m)) motors_after_substep(m, out);
+    return ok;
+}
+
 /* The indicator crossed zero inside (0, h]: find the crossing tau by the Illinois
  * variant of regula falsi on tau -> indicator(rk4(x, tau)), write the state there. */
 static double find_crossing(const ModelData *m, const double *x, double e0, double h,
@@ -418,10 +632,11 @@ int model_do_step(ModelData *m, double h, char *msg, size_t n)
                 model_latch_drop(m);
                 if (terminate) return FP_STEP_DROPPED;
             } else {
-                if (!rk4(m, x, hk, xn) || !states_finite(xn)) return step_failed(xn, ts, msg, n);
+                if (!substep(m, x, hk, xn) || !states_finite(xn)) return step_failed(xn, ts, msg, n);
                 const double e1 = model_event_indicator(m, xn);
                 if (e1 <= 0.0) {
                     const double tau = find_crossing(m, x, e0, hk, e1, xn);
+                    if (model_motors(m)) motors_after_substep(m, xn);
                     if (!state_ok(xn)) return step_failed(xn, ts, msg, n);
                     memcpy(x, xn, sizeof xn);
                     m->time = ts + tau;
@@ -439,7 +654,8 @@ int model_do_step(ModelData *m, double h, char *msg, size_t n)
                 }
             }
         }
-        if (!rk4(m, x, hk, xn) || !states_finite(xn)) return step_failed(xn, m->time, msg, n);
+        if (!substep(m, x, hk, xn) || !states_finite(xn))
+            return step_failed(xn, m->time, msg, n);
         memcpy(x, xn, sizeof xn);
         m->time = te;
     }

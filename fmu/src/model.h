@@ -7,6 +7,10 @@
  *
  * Frames: O inertial, z up, gravity -g along z; body x forward, y left, z up; thrust
  * along body +z; quaternion (qw, qx, qy, qz) rotates body vectors into O.
+ *
+ * Actuation (String parameter actuation): "rates", the paper's body-rate and thrust
+ * loops; or "motors", four rotors on a rigid body, quad X in ArduPilot's and PX4's order:
+ * 1 front-right CCW, 2 back-left CCW, 3 front-left CW, 4 back-right CW.
  */
 #ifndef FLYPEND_MODEL_H
 #define FLYPEND_MODEL_H
@@ -20,10 +24,14 @@
 #define FP_MIN_ZETA_RATIO 0.05
 /* Gain [1/s] pulling the quaternion back to unit norm in Model Exchange. */
 #define FP_QUAT_STAB 1.0
+/* Motors, Model Exchange: time constant [s] with which the ground stops a vehicle pressed
+ * into it (Co-Simulation stops it at once, after each substep). */
+#define FP_GROUND_TAU 0.01
 
 typedef struct {
     double real[FP_N_REAL];   /* every Real variable, indexed by value reference */
     int boolean[FP_N_BOOL];   /* every Boolean variable, indexed by value reference */
+    int string[FP_N_STRING];  /* every String variable: the index of its choice */
     double time;              /* [s] */
     double drop_time;         /* [s], valid once boolean[VRB_pendulum_dropped] */
     double cos_max_angle;     /* cos(max_pendulum_angle), set by model_initialize */
@@ -63,8 +71,8 @@ void model_latch_drop(ModelData *m);
  * if that changed a state. */
 void model_set_held(ModelData *m, int held);
 
-/* Fill the calculated outputs (Euler angles, tip) and optionally the derivative
- * variables from the current state. */
+/* Fill the calculated outputs (Euler angles, tip, accelerometer, gyro) and optionally
+ * the derivative variables from the current state. */
 void model_calculate(ModelData *m, int with_derivatives);
 
 /* The number of RK4 substeps model_do_step takes for a step h > 0 (a double: it may
@@ -83,6 +91,12 @@ enum {
  * reason in msg, FP_STEP_TOO_LONG (nothing changed) or FP_STEP_NONFINITE (the state
  * and m->time are those at the start of the substep that failed). */
 int model_do_step(ModelData *m, double h, char *msg, size_t n);
+
+/* actuation = "motors": four motor commands on a rigid body (else the paper's rates). */
+static inline int model_motors(const ModelData *m)
+{
+    return m->string[VRS_actuation] == FPS_actuation_motors;
+}
 
 /* Pointer to the state vector inside m->real. */
 static inline double *model_states(ModelData *m) { return &m->real[FP_STATE_VR0]; }
