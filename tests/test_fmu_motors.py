@@ -588,3 +588,33 @@ def test_fmpy_simulate_on_the_command_line_selects_motors(fmu_path, tmp_path):
     assert res.returncode == 0, res.stdout + res.stderr
     data = np.genfromtxt(out, delimiter=",", names=True)
     assert data["z"][-1] == 0.0 and data["accel_z"][-1] == G  # fell, and rests
+
+
+def test_motors_states_round_trip_on_the_ground_in_both_interfaces(unzipped):
+    s = Sim(unzipped, {"actuation": "motors", "z": 0.3, "pendulum_held": True})
+    s.run(0.5)  # fallen and stopped
+    st = s.f.getFMUstate()
+    s.set(dict.fromkeys(MOTORS, 0.75))
+    s.run(0.5)
+    ref = s.get("z", "vz", *ROTORS)
+    s.f.setFMUstate(st)  # the inputs too: set them again
+    s.set(dict.fromkeys(MOTORS, 0.75))
+    s.t = 0.5
+    s.run(0.5)
+    np.testing.assert_array_equal(s.get("z", "vz", *ROTORS), ref)
+    assert ref[0] > 0.0  # it took off
+    s.f.freeFMUstate(st)
+    s.close()
+    # ME sinks into the ground by a little before it stops: its states still round-trip
+    m = Sim(unzipped, {"actuation": "motors", "z": 0.0}, "me_ground", model_exchange=True)
+    m.f.enterContinuousTimeMode()
+    x = (ctypes.c_double * len(spec.STATES))()
+    m.f.fmi2GetContinuousStates(m.f.component, x, len(spec.STATES))
+    x[[v.name for v in spec.STATES].index("z")] = -0.004
+    assert m.f.fmi2SetContinuousStates(m.f.component, x, len(spec.STATES)) == 0
+    st = m.f.getFMUstate()
+    m.f.setFMUstate(st)
+    assert m.get("z")[0] == -0.004
+    m.f.freeFMUstate(st)
+    m.f.terminate()
+    m.f.freeInstance()

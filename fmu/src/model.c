@@ -376,7 +376,8 @@ static int check_strings(const ModelData *m, char *msg, size_t n)
     return 0;
 }
 
-/* Motors: rotor speeds in [0, motor_speed_max], the vehicle not below the ground. */
+/* Motors, the start values: rotor speeds in [0, motor_speed_max], the vehicle not below
+ * the ground. */
 static int check_motors_state(const ModelData *m, char *msg, size_t n)
 {
     if (!model_motors(m)) return 0;
@@ -431,7 +432,8 @@ int model_validate_state(const ModelData *m, int initialized, char *msg, size_t 
     }
     if (check_strings(m, msg, n)) return 1;
     if (!initialized) return 0; /* its parameters are checked on leaving initialisation */
-    if (check_parameters(m, msg, n) || check_motors_state(m, msg, n)) return 1;
+    /* not check_motors_state: ME lets the vehicle sink into the ground by a little */
+    if (check_parameters(m, msg, n)) return 1;
     const double n2 = quat_norm2(model_states_c(m));
     if (!(n2 > 1e-12 && n2 < 1e12))
         return bad(msg, n, "%s = %g with qx, qy, qz: the quaternion is degenerate", "qw", P(qw));
