@@ -237,7 +237,7 @@ static void motors_derivatives(const ModelData *m, const double *x, double *dx)
     dx[SX_y] = x[SX_vy];
     dx[SX_z] = x[SX_vz];
     if (x[SX_z] <= P(ground_z) && az <= 0.0) {
-        /* pressed into the ground: it stops the vehicle (and holds it level as it is) */
+        /* pressed into the ground: it stops the vehicle and holds its attitude as it is */
         ax = -x[SX_vx] / FP_GROUND_TAU;
         ay = -x[SX_vy] / FP_GROUND_TAU;
         az = -x[SX_vz] / FP_GROUND_TAU;
