@@ -160,8 +160,8 @@ def test_run_verdict_says_why_a_run_is_not_balanced(tmp_path, capsys):
 
 
 def test_true_and_estimated_errors_have_different_names_in_the_two_csvs():
-    from flypend.harness.live.control_client import LOG_COLUMNS
     from flypend.harness.cosim.master import TIMESERIES_COLUMNS
+    from flypend.harness.live.control_client import LOG_COLUMNS
 
     errs = ("x", "y", "z", "r", "s", "u", "v", "w", "p", "q")
     assert all(f"{k}_err" in TIMESERIES_COLUMNS for k in errs)  # true: plant - nominal
