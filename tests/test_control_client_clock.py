@@ -19,7 +19,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from flypend.controllers.modes import Mode
-from flypend.harness.control_client import ClientOptions, ControlClient, GroundClock
+from flypend.harness.live.control_client import ClientOptions, ControlClient, GroundClock
 from flypend.harness.scenario import load_scenario
 
 MOCAP_TIMEOUT_S = 0.3  # what the PX4 e2e test gives the controller

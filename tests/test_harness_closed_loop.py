@@ -98,7 +98,7 @@ def test_summary_is_computed_from_the_timeseries(hover_run):
     # Fig. 4 by content: the figure draws these columns, and the PNG shows its lines
     from pngcheck import assert_drawn
 
-    from flypend.harness.figures import fig4
+    from flypend.harness.figures.paper import fig4
 
     fig = fig4(ts)
     top, bottom = fig.axes
