@@ -170,6 +170,7 @@ class FmuPlant:
         self._status_real = ctypes.c_double()
         self._time = 0.0
         self._terminated = False
+        self._bind_hot(dll)
         self.reset()
 
     # ------------------------------------------------------------------ plumbing
@@ -207,11 +208,25 @@ class FmuPlant:
             f.argtypes = argtypes
             f.restype = ctypes.c_int
             self._f[name] = f
-        self._set_real = self._f["fmi2SetReal"]
-        self._get_real = self._f["fmi2GetReal"]
         self._set_bool = self._f["fmi2SetBoolean"]
-        self._get_bool = self._f["fmi2GetBoolean"]
         self._do_step = self._f["fmi2DoStep"]
+
+    def _bind_hot(self, dll: ctypes.CDLL) -> None:
+        # The per-step calls get their arguments built once, as ready ctypes objects
+        # and without argtypes: converting an array against a POINTER argtype costs
+        # about 0.5 us per argument and call. dll[name] is a new function object.
+        vp, addr, size = ctypes.c_void_p, ctypes.addressof, ctypes.c_size_t
+        c = vp(self._c)
+        hot = {}
+        for name in ("fmi2GetReal", "fmi2SetReal", "fmi2GetBoolean"):
+            hot[name] = f = dll[name]
+            f.restype = ctypes.c_int
+        self._get_real_hot = hot["fmi2GetReal"]
+        self._set_real_hot = hot["fmi2SetReal"]
+        self._get_bool_hot = hot["fmi2GetBoolean"]
+        self._read_args = (c, vp(addr(self._out_vr)), size(self._n_out), vp(addr(self._out_buf)))
+        self._cmd_args = (c, vp(addr(self._cmd_vr)), size(4), vp(addr(self._cmd_buf)))
+        self._drop_args = (c, vp(addr(self._drop_vr)), size(1), vp(addr(self._bool_buf)))
 
     def _on_log(self, env, instance, status, category, message) -> None:  # noqa: ANN001
         text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
@@ -337,7 +352,7 @@ class FmuPlant:
         b[1] = omega_y
         b[2] = omega_z
         b[3] = a
-        if self._set_real(self._c, self._cmd_vr, 4, b) > _WARNING:
+        if self._set_real_hot(*self._cmd_args) > _WARNING:
             raise self._error("fmi2SetReal", _ERROR)
 
     def set_held(self, held: bool) -> None:
@@ -384,7 +399,7 @@ class FmuPlant:
         The returned array is the SAME array on every call, overwritten in place:
         copy it (``plant.read().copy()``) to keep a value.
         """
-        if self._get_real(self._c, self._out_vr, self._n_out, self._out_buf) > _WARNING:
+        if self._get_real_hot(*self._read_args) > _WARNING:
             raise self._error("fmi2GetReal", _ERROR)
         return self._out
 
@@ -410,7 +425,7 @@ class FmuPlant:
     @property
     def dropped(self) -> bool:
         """True once the pendulum has fallen off (latched until :meth:`reset`)."""
-        self._get_bool(self._c, self._drop_vr, 1, self._bool_buf)
+        self._get_bool_hot(*self._drop_args)
         return bool(self._bool_buf[0])
 
     @property

@@ -356,13 +356,16 @@ class VehicleSide:
             for frame in vehicle.outbox:
                 self.downlink.send(t, frame)
             vehicle.outbox.clear()
-        self._watch_mode(t)
+        if vehicle.events or vehicle.mode is not self._mode:
+            self._watch_mode(t)
         self._actuate(t)
 
     def _actuate(self, t: float) -> None:
         iq = self._iq
-        inputs = self.vehicle.control(t, self.out[iq : iq + 4].tolist())
-        self._watch_mode(t)
+        vehicle = self.vehicle
+        inputs = vehicle.control(t, self.out[iq : iq + 4].tolist())
+        if vehicle.events or vehicle.mode is not self._mode:
+            self._watch_mode(t)
         if inputs != self.inputs:
             self.inputs = inputs
             self.plant.set_command(*inputs)
@@ -407,15 +410,16 @@ class VehicleSide:
             ev[3] = k[3] / rates[3]
 
     def _capture(self, t: float) -> None:
-        self._hand_at_capture(t)
+        hand = self.hand
+        if hand.state == "waiting" or hand.state == "holding":
+            self._hand_at_capture(t)
         out = self.out
-        i = self.idx
         if self.flying:
-            if self.stand and out[i["z"]] <= 0.0:
+            if self.stand and out[self.idx["z"]] <= 0.0:
                 self.vehicle.disarm(t, "touched the ground")
                 self._watch_mode(t)
                 out = self.out
-            elif self.on_vehicle and not self.dropped:
+            elif self.dropped_at is None and hand.placed:
                 if self.plant.dropped:
                     self._drop(t)
                 elif self.released_at is not None and self.stand:
@@ -431,7 +435,7 @@ class VehicleSide:
         pos, quat, marker = self.sampler.sample(out)
         usec = int(round(t * 1e6))
         m = self.mocap_end
-        visible = self.on_vehicle and not self.dropped
+        visible = self.dropped_at is None and self.hand.placed
         # one datagram per capture, as a mocap system sends a frame: the controller
         # never sees the pose without its marker
         self.mocap_ch.send(
