@@ -204,18 +204,15 @@ class _Simulation:
             request_offboard=not sc.vehicle.start_offboard,
         )
         self._ipos, self._ir = side._ipos, side._ir
+        # the peer's arrivals go straight to the ground node (no call in between)
+        self.radio = self.ground.receive_radio
+        self.mocap = self.ground.receive_mocap
         n_rows = int(math.ceil(sc.duration_s * self.tick_rate)) + 3
         self.ts = results.TimeSeries.empty(TIMESERIES_COLUMNS, n_rows)
         self._mode = self.controller.mode
         self._mode_events: list[tuple[float, str]] = []
 
-    # --- the peer of the vehicle side: the ground node -------------------------------
-
-    def radio(self, t: float, data: bytes) -> None:
-        self.ground.receive_radio(t, data)
-
-    def mocap(self, t: float, data: bytes) -> None:
-        self.ground.receive_mocap(t, data)
+    # --- the peer of the vehicle side: the ground node (radio and mocap: __init__) ---
 
     def tick(self, t: float) -> None:
         side = self.side

@@ -315,8 +315,12 @@ class VehicleSide:
 
     def next_time(self) -> float:
         """Time [s] of the next periodic event or link arrival."""
+        ev = self._t_ev
         return min(
-            min(self._t_ev),
+            ev[0],
+            ev[1],
+            ev[2],
+            ev[3],
             self.uplink.next_arrival(),
             self.downlink.next_arrival(),
             self.mocap_ch.next_arrival(),
