@@ -212,6 +212,7 @@ class VehicleSide:
         self._iq = adjacent(idx, ("qw", "qx", "qy", "qz"))
         self._iomega = adjacent(idx, ("omega_x", "omega_y", "omega_z"))
         self._ir = adjacent(idx, ("r", "s"))
+        self._ird = adjacent(idx, ("r_dot", "s_dot"))
         self.hb_flags = hb_flags
         self.stand = stand
         self.hand = Hand(sc.hand.place_at_s, sc.hand.release_delay_s, hand_hold_s)
@@ -424,7 +425,10 @@ class VehicleSide:
                 self._watch_mode(t)
                 out = self.out
             elif self.dropped_at is None and hand.placed:
-                if self.plant.dropped:
+                ird = self._ird
+                # the FMU drops only a free pendulum and freezes it (r_dot = s_dot = 0):
+                # a held or a moving one has not dropped, and the FMU need not be asked
+                if not self.held and out[ird] == 0.0 and out[ird + 1] == 0.0 and self.plant.dropped:
                     self._drop(t)
                 elif self.released_at is not None and self.stand:
                     ir = self._ir

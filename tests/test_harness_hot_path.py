@@ -1,0 +1,60 @@
+"""The co-simulation's hot path: what it asks the FMU for, counted (no timing)."""
+
+import numpy as np
+import pytest
+
+from flypend.harness.master import Runner
+from flypend.harness.plant import FmuPlant
+from flypend.harness.scenario import load_scenario
+
+CAPTURE_S = 1.0 / 200.0  # the scenario's mocap rate
+
+
+@pytest.fixture
+def counted_drop_queries(monkeypatch):
+    """Count the reads of ``FmuPlant.dropped`` (one fmi2GetBoolean each)."""
+    calls = []
+    plain = FmuPlant.dropped.fget
+
+    def counted(self):
+        calls.append(self.time)
+        return plain(self)
+
+    monkeypatch.setattr(FmuPlant, "dropped", property(counted))
+    return calls
+
+
+def test_a_drop_is_found_at_its_first_capture_without_asking_the_fmu_every_capture(
+    counted_drop_queries,
+):
+    # the uplink goes silent at 6 s: failsafe levelling, the pendulum falls and the
+    # plant flies on (terminate_on_drop off)
+    sc = load_scenario(
+        "hover",
+        [
+            ("uplink.outages", [[6.0, 8.0]]),
+            ("duration_s", 8.0),
+            ("plant.terminate_on_drop", False),
+        ],
+    )
+    runner = Runner()
+    try:
+        res = runner.run(sc, figures=False)
+    finally:
+        runner.close()
+    drops = [t for t, m in res.events if m == "plant: pendulum dropped"]
+    assert len(drops) == 1
+    t_drop = drops[0]
+    assert t_drop > 6.0 and round(t_drop / CAPTURE_S) * CAPTURE_S == pytest.approx(t_drop)
+    ts = res.timeseries
+    t, flag = ts["t"], ts["pendulum_dropped"].astype(bool)
+    # the logged flag agrees with the capture that found the drop
+    assert not flag[t < t_drop - CAPTURE_S].any() and flag[t >= t_drop].all()
+    # the FMU is asked by the 50 Hz log until the drop is known, and by a capture only
+    # when the released pendulum stands still (as the FMU freezes a dropped one): not
+    # at each of the 200 Hz captures
+    released = [t for t, m in res.events if m == "hand: released the pendulum"][0]
+    assert t_drop - released > 1.0  # it balanced for a while
+    still = (ts["r_dot"] == 0.0) & (ts["s_dot"] == 0.0) & (t > released)
+    assert np.count_nonzero(still & (t < t_drop)) == 0
+    assert len(counted_drop_queries) <= np.count_nonzero(t <= t_drop) + 2
