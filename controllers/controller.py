@@ -590,7 +590,7 @@ class PendulumController:
             return
         t += self._stamp_offset
         mp = self._g_maxp
-        if not (-mp <= p[0] <= mp and -mp <= p[1] <= mp and -mp <= p[2] <= mp):
+        if not (abs(p[0]) <= mp and abs(p[1]) <= mp and abs(p[2]) <= mp):
             self._refuse("implausible", t, None, False)
             return
         meas, seen = measure(p, q, sample.marker, self._meas_plant, self._marker_tolerance)

@@ -556,9 +556,9 @@ class Observer:
         ]
         if limits is not None:
             lp, la = limits
-            if not (-lp <= innov[0] <= lp and -lp <= innov[1] <= lp and -lp <= innov[2] <= lp):
+            if not (abs(innov[0]) <= lp and abs(innov[1]) <= lp and abs(innov[2]) <= lp):
                 return REFUSED_POSITION
-            if not (-la <= ia <= la and -la <= innov[4] <= la and -la <= innov[5] <= la):
+            if not (abs(ia) <= la and abs(innov[4]) <= la and abs(innov[5]) <= la):
                 return REFUSED_ATTITUDE
         self._ua = ua
         vz_pred = xs[_I_VZ]
