@@ -277,7 +277,7 @@ class _Simulation:
         vmode = self.vehicle.mode
         v.insert(0, t)
         v += (
-            side.dropped_at is not None or self.plant.dropped,
+            side.dropped_at is not None or side.plant_dropped(),
             math.sqrt(max(self.L * self.L - r * r - s * s, 0.0)),
             side.on_vehicle,
             side.held,

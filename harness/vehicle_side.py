@@ -342,6 +342,15 @@ class VehicleSide:
                 return False
         return True
 
+    def plant_dropped(self) -> bool:
+        """The FMU's latched drop flag, read only when it can be set: the FMU drops only
+        a free pendulum (not held) and then freezes it (r_dot = s_dot = 0), so a held or
+        a moving one has not dropped, and the FMU need not be asked."""
+        if self.held:
+            return False
+        out, ird = self.out, self._ird
+        return out[ird] == 0.0 and out[ird + 1] == 0.0 and self.plant.dropped
+
     def _drop(self, t: float) -> None:
         if self.dropped_at is None:
             self.dropped_at = t
@@ -425,10 +434,7 @@ class VehicleSide:
                 self._watch_mode(t)
                 out = self.out
             elif self.dropped_at is None and hand.placed:
-                ird = self._ird
-                # the FMU drops only a free pendulum and freezes it (r_dot = s_dot = 0):
-                # a held or a moving one has not dropped, and the FMU need not be asked
-                if not self.held and out[ird] == 0.0 and out[ird + 1] == 0.0 and self.plant.dropped:
+                if self.plant_dropped():
                     self._drop(t)
                 elif self.released_at is not None and self.stand:
                     ir = self._ir

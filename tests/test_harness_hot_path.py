@@ -50,11 +50,10 @@ def test_a_drop_is_found_at_its_first_capture_without_asking_the_fmu_every_captu
     t, flag = ts["t"], ts["pendulum_dropped"].astype(bool)
     # the logged flag agrees with the capture that found the drop
     assert not flag[t < t_drop - CAPTURE_S].any() and flag[t >= t_drop].all()
-    # the FMU is asked by the 50 Hz log until the drop is known, and by a capture only
-    # when the released pendulum stands still (as the FMU freezes a dropped one): not
-    # at each of the 200 Hz captures
+    # the FMU is asked (by a capture or the 50 Hz log) only when the released pendulum
+    # stands still, as the FMU freezes a dropped one: not at each capture or log row
     released = [t for t, m in res.events if m == "hand: released the pendulum"][0]
     assert t_drop - released > 1.0  # it balanced for a while
     still = (ts["r_dot"] == 0.0) & (ts["s_dot"] == 0.0) & (t > released)
     assert np.count_nonzero(still & (t < t_drop)) == 0
-    assert len(counted_drop_queries) <= np.count_nonzero(t <= t_drop) + 2
+    assert 1 <= len(counted_drop_queries) <= 3
