@@ -223,6 +223,7 @@ class VehicleSide:
         self._iq = adjacent(idx, ("qw", "qx", "qy", "qz"))
         self._iomega = adjacent(idx, ("omega_x", "omega_y", "omega_z"))
         self._ir = adjacent(idx, ("r", "s"))
+        self._ird = adjacent(idx, ("r_dot", "s_dot"))
         self.hb_flags = hb_flags
         self.stand = stand
         self.hand = Hand(sc.hand.place_at_s, sc.hand.release_delay_s, hand_hold_s)
@@ -326,8 +327,12 @@ class VehicleSide:
 
     def next_time(self) -> float:
         """Time [s] of the next periodic event or link arrival."""
+        ev = self._t_ev
         return min(
-            min(self._t_ev),
+            ev[0],
+            ev[1],
+            ev[2],
+            ev[3],
             self.uplink.next_arrival(),
             self.downlink.next_arrival(),
             self.mocap_ch.next_arrival(),
@@ -348,6 +353,15 @@ class VehicleSide:
                 return False
         return True
 
+    def plant_dropped(self) -> bool:
+        """The FMU's latched drop flag, read only when it can be set: the FMU drops only
+        a free pendulum (not held) and then freezes it (r_dot = s_dot = 0), so a held or
+        a moving one has not dropped, and the FMU need not be asked."""
+        if self.held:
+            return False
+        out, ird = self.out, self._ird
+        return out[ird] == 0.0 and out[ird + 1] == 0.0 and self.plant.dropped
+
     def _drop(self, t: float) -> None:
         if self.dropped_at is None:
             self.dropped_at = t
@@ -367,13 +381,16 @@ class VehicleSide:
             for frame in vehicle.outbox:
                 self.downlink.send(t, frame)
             vehicle.outbox.clear()
-        self._watch_mode(t)
+        if vehicle.events or vehicle.mode is not self._mode:
+            self._watch_mode(t)
         self._actuate(t)
 
     def _actuate(self, t: float) -> None:
         iq = self._iq
-        inputs = self.vehicle.control(t, self.out[iq : iq + 4].tolist())
-        self._watch_mode(t)
+        vehicle = self.vehicle
+        inputs = vehicle.control(t, self.out[iq : iq + 4].tolist())
+        if vehicle.events or vehicle.mode is not self._mode:
+            self._watch_mode(t)
         if inputs != self.inputs:
             self.inputs = inputs
             self.plant.set_command(*inputs)
@@ -418,16 +435,17 @@ class VehicleSide:
             ev[3] = k[3] / rates[3]
 
     def _capture(self, t: float) -> None:
-        self._hand_at_capture(t)
+        hand = self.hand
+        if hand.state == "waiting" or hand.state == "holding":
+            self._hand_at_capture(t)
         out = self.out
-        i = self.idx
         if self.flying:
-            if self.stand and out[i["z"]] <= 0.0:
+            if self.stand and out[self.idx["z"]] <= 0.0:
                 self.vehicle.disarm(t, "touched the ground")
                 self._watch_mode(t)
                 out = self.out
-            elif self.on_vehicle and not self.dropped:
-                if self.plant.dropped:
+            elif self.dropped_at is None and hand.placed:
+                if self.plant_dropped():
                     self._drop(t)
                 elif self.released_at is not None and self.stand:
                     ir = self._ir
@@ -442,7 +460,7 @@ class VehicleSide:
         pos, quat, marker = self.sampler.sample(out)
         usec = int(round(t * 1e6))
         m = self.mocap_end
-        visible = self.on_vehicle and not self.dropped
+        visible = self.dropped_at is None and self.hand.placed
         # one datagram per capture, as a mocap system sends a frame: the controller
         # never sees the pose without its marker
         self.mocap_ch.send(
