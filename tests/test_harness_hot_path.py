@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from flypend.harness.master import Runner
-from flypend.harness.plant import FmuPlant
+from flypend.harness.core.plant import FmuPlant
+from flypend.harness.cosim.master import Runner
 from flypend.harness.scenario import load_scenario
 
 CAPTURE_S = 1.0 / 200.0  # the scenario's mocap rate
