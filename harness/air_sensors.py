@@ -1,0 +1,98 @@
+"""Sensor models an autopilot needs beyond the IMU: barometer, magnetometer, GPS.
+
+All in the project's frames (O = ENU, z up; body FLU), SI units; the autopilot
+protocols in :mod:`flypend.link` turn them into their wire frames and units. No FMU
+here: each model maps the plant's state to a reading.
+
+- :func:`isa` - the International Standard Atmosphere's troposphere (ISO 2533):
+  ``T = T0 - L h``, ``p = p0 (T / T0)^(g0 M / (R L))``.
+- :class:`MagneticField` - a fixed Earth field in O, seen in the body frame.
+- :class:`GeoOrigin` - latitude, longitude and altitude of O's origin; a position in
+  O becomes WGS-84 coordinates on the local tangent plane (adequate for the metres
+  the vehicle flies).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from flypend.link.frames import quat_to_matrix
+
+__all__ = ["GeoOrigin", "MagneticField", "isa", "pressure_altitude"]
+
+# ISO 2533 sea-level constants
+_P0 = 101_325.0  # Pa
+_T0 = 288.15  # K
+_LAPSE = 0.0065  # K/m
+_G0 = 9.80665  # m/s^2
+_R = 8.314_462_618  # J/(mol K)
+_M = 0.028_964_4  # kg/mol, dry air
+_EXP = _G0 * _M / (_R * _LAPSE)  # 5.2559
+# WGS-84
+_A = 6_378_137.0  # m, equatorial radius
+_E2 = 6.694_379_990_14e-3  # first eccentricity squared
+
+
+def isa(alt_m: float) -> tuple[float, float]:
+    """ISA troposphere at ``alt_m`` [m] AMSL (below 11 km): ``(pressure [Pa],
+    temperature [K])``."""
+    t = _T0 - _LAPSE * alt_m
+    return _P0 * (t / _T0) ** _EXP, t
+
+
+def pressure_altitude(p_pa: float) -> float:
+    """The ISA altitude [m] of a static pressure [Pa] (inverse of :func:`isa`)."""
+    return _T0 / _LAPSE * (1.0 - (p_pa / _P0) ** (1.0 / _EXP))
+
+
+@dataclass(frozen=True)
+class MagneticField:
+    """A fixed Earth magnetic field.
+
+    Attributes
+    ----------
+    east_g, north_g, up_g : float
+        Field components in O (ENU) [gauss]. Default: about Zurich, where PX4's
+        simulators start (assumed: 0.21 G horizontal to the north, 0.43 G down,
+        declination 2 deg east).
+    """
+
+    east_g: float = 0.0075
+    north_g: float = 0.2149
+    up_g: float = -0.4296
+
+    def body(self, quat_o_flu: tuple[float, float, float, float]) -> tuple[float, float, float]:
+        """The field [gauss] in body FLU for attitude ``quat_o_flu`` (body -> O)."""
+        r = quat_to_matrix(quat_o_flu)
+        b = (self.east_g, self.north_g, self.up_g)
+        return tuple(sum(r[i][j] * b[i] for i in range(3)) for j in range(3))  # R^T b
+
+
+@dataclass(frozen=True)
+class GeoOrigin:
+    """Where O's origin is on Earth.
+
+    Attributes
+    ----------
+    lat_deg, lon_deg : float
+        WGS-84 latitude and longitude [deg]. Default: PX4's simulator home in
+        Zurich (assumed).
+    alt_m : float
+        Altitude AMSL [m] of O's z = 0 (assumed, PX4's default home).
+    """
+
+    lat_deg: float = 47.397742
+    lon_deg: float = 8.545594
+    alt_m: float = 488.0
+
+    def geodetic(self, pos_o: tuple[float, float, float]) -> tuple[float, float, float]:
+        """``(lat [deg], lon [deg], alt [m] AMSL)`` of a position [m] in O (ENU), on
+        the tangent plane at the origin (WGS-84 meridian and prime-vertical radii)."""
+        phi = math.radians(self.lat_deg)
+        s2 = 1.0 - _E2 * math.sin(phi) ** 2
+        r_n = _A * (1.0 - _E2) / s2**1.5  # meridian radius of curvature
+        r_e = _A / math.sqrt(s2)  # prime vertical radius of curvature
+        lat = self.lat_deg + math.degrees(pos_o[1] / r_n)
+        lon = self.lon_deg + math.degrees(pos_o[0] / (r_e * math.cos(phi)))
+        return lat, lon, self.alt_m + pos_o[2]

@@ -1,0 +1,299 @@
+"""PX4's simulator MAVLink API: the messages between PX4 SITL and its physics.
+
+PX4's ``simulator_mavlink`` (PX4 docs, "Simulation") connects as a TCP client to the
+simulator on port 4560 (+ instance) and speaks MAVLink over the stream:
+
+- simulator -> PX4: ``HIL_SENSOR`` (107: accelerometer [m/s^2] and gyro [rad/s] in
+  body FRD, magnetometer [gauss] in FRD, absolute pressure [hPa], pressure altitude
+  [m], temperature [degC]; ``fields_updated`` says which groups are new: bits 0-2
+  accel, 3-5 gyro, 6-8 mag, 9 abs pressure, 10 diff pressure, 11 pressure altitude,
+  12 temperature, 31 reset). Its ``time_usec`` is PX4's clock (lockstep).
+  ``HIL_GPS`` (113: lat/lon [degE7], alt [mm] AMSL, eph/epv [cm], ground speed,
+  vn/ve/vd [cm/s], cog [cdeg]) and ``HIL_STATE_QUATERNION`` (115: ground truth,
+  quaternion body FRD -> NED, rates [rad/s], velocity [cm/s], acceleration [mG]).
+- PX4 -> simulator: ``HIL_ACTUATOR_CONTROLS`` (93: ``controls[16]``, motors in
+  [0, 1] for a multicopter, ``mode``, ``flags``; one per HIL_SENSOR step once armed
+  or not), ``HEARTBEAT``, and ``COMMAND_LONG`` 511 (MAV_CMD_SET_MESSAGE_INTERVAL:
+  param1 message id, param2 interval [us]) asking for HIL_STATE_QUATERNION.
+
+The API takes the project's frames (O = ENU, body FLU) and converts through
+:mod:`flypend.link.frames`. :meth:`Px4SimEnd.feed` never raises on received bytes:
+what it cannot use is counted with a reason.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Sequence
+from typing import NamedTuple
+
+from . import dialect as _dialect
+from .frames import Quat, Vec3, enu_to_ned, flu_to_frd, quat_o_flu_to_ned_frd, rates_flu_to_frd
+
+__all__ = [
+    "DEFAULT_PORT",
+    "HIL_SENSOR_ACCEL",
+    "HIL_SENSOR_GYRO",
+    "HIL_SENSOR_MAG",
+    "HIL_SENSOR_BARO",
+    "HIL_SENSOR_RESET",
+    "MSGID_HIL_STATE_QUATERNION",
+    "ActuatorControls",
+    "MessageIntervalRequest",
+    "Px4SimEnd",
+]
+
+_mod = _dialect.mavlink()
+
+DEFAULT_PORT = 4560
+HIL_SENSOR_ACCEL = 0b111
+HIL_SENSOR_GYRO = 0b111 << 3
+HIL_SENSOR_MAG = 0b111 << 6
+#: abs pressure, pressure altitude, temperature (no differential pressure)
+HIL_SENSOR_BARO = (1 << 9) | (1 << 11) | (1 << 12)
+HIL_SENSOR_RESET = 1 << 31
+MSGID_HIL_STATE_QUATERNION = 115
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+
+
+class ActuatorControls(NamedTuple):
+    """HIL_ACTUATOR_CONTROLS: ``controls`` (16 floats, motors in [0, 1]), ``mode``
+    (MAV_MODE flags), ``flags`` (bit 0: lockstep), ``time_usec`` (PX4's clock)."""
+
+    time_usec: int
+    controls: tuple[float, ...]
+    mode: int
+    flags: int
+
+
+class MessageIntervalRequest(NamedTuple):
+    """COMMAND_LONG 511: send ``message_id`` every ``interval_us`` [us] (0: default,
+    -1: stop)."""
+
+    message_id: int
+    interval_us: float
+
+
+def _sat(v: float, lo: int, hi: int) -> int:
+    if not math.isfinite(v):
+        return 0
+    r = round(v)
+    return lo if r < lo else hi if r > hi else r
+
+
+def _i16(v: float) -> int:
+    return _sat(v, -32768, 32767)
+
+
+def _u16(v: float) -> int:
+    return _sat(v, 0, 65535)
+
+
+class Px4SimEnd:
+    """The simulator's end of PX4's simulator link: packs its sensor messages and
+    parses PX4's stream.
+
+    Parameters
+    ----------
+    system_id, component_id : int
+        Ids of the simulator's frames (PX4 does not filter them; assumed 1/51).
+    """
+
+    def __init__(self, system_id: int = 1, component_id: int = 51) -> None:
+        self.mav = _mod.MAVLink(None, system_id, component_id)
+        self.mav.robust_parsing = True
+        self.counts: Counter = Counter()
+        self.ignored: Counter = Counter()
+        self.refused: Counter = Counter()
+
+    def _pack(self, msg) -> bytes:
+        return msg.pack(self.mav)
+
+    # --- simulator -> PX4 -------------------------------------------------------------
+
+    def pack_hil_sensor(
+        self,
+        time_usec: int,
+        accel_flu: Vec3,
+        gyro_flu: Vec3,
+        mag_flu_gauss: Vec3 | None = None,
+        baro: tuple[float, float, float] | None = None,
+        reset: bool = False,
+    ) -> bytes:
+        """HIL_SENSOR; ``fields_updated`` has accel and gyro, and mag or baro when given.
+
+        Parameters
+        ----------
+        time_usec : int
+            Simulation time [us].
+        accel_flu : (3,) float
+            Specific force [m/s^2] in body FLU (at rest ``(0, 0, +g)``).
+        gyro_flu : (3,) float
+            Body rates [rad/s] about FLU axes.
+        mag_flu_gauss : (3,) float or None
+            Magnetic field [gauss] in body FLU.
+        baro : (abs_pressure_hpa, pressure_alt_m, temperature_degc) or None
+        reset : bool
+            Set the reset bit (31).
+        """
+        fields = HIL_SENSOR_ACCEL | HIL_SENSOR_GYRO
+        a = flu_to_frd(accel_flu)
+        w = rates_flu_to_frd(gyro_flu)
+        m = (0.0, 0.0, 0.0)
+        if mag_flu_gauss is not None:
+            m = flu_to_frd(mag_flu_gauss)
+            fields |= HIL_SENSOR_MAG
+        p_hpa = alt = temp = 0.0
+        if baro is not None:
+            p_hpa, alt, temp = baro
+            fields |= HIL_SENSOR_BARO
+        if reset:
+            fields |= HIL_SENSOR_RESET
+        return self._pack(
+            _mod.MAVLink_hil_sensor_message(
+                int(time_usec), *a, *w, *m, p_hpa, 0.0, alt, temp, fields, 0
+            )
+        )
+
+    def pack_hil_gps(
+        self,
+        time_usec: int,
+        lat_deg: float,
+        lon_deg: float,
+        alt_m: float,
+        velocity_o: Vec3,
+        eph_m: float = 0.3,
+        epv_m: float = 0.4,
+        satellites: int = 10,
+    ) -> bytes:
+        """HIL_GPS, a 3D fix.
+
+        Parameters
+        ----------
+        time_usec : int
+            Simulation time [us].
+        lat_deg, lon_deg : float
+            WGS-84 latitude and longitude [deg].
+        alt_m : float
+            Altitude AMSL [m].
+        velocity_o : (3,) float
+            Velocity [m/s] in O (ENU); sent NED [cm/s].
+        eph_m, epv_m : float
+            Horizontal and vertical dilution, sent as [cm] (assumed good fix).
+        satellites : int
+        """
+        vn, ve, vd = enu_to_ned(velocity_o)
+        ground = math.hypot(vn, ve)
+        cog = math.degrees(math.atan2(ve, vn)) % 360.0 if ground > 0.01 else None
+        return self._pack(
+            _mod.MAVLink_hil_gps_message(
+                int(time_usec),
+                3,
+                _sat(lat_deg * 1e7, -(2**31), 2**31 - 1),
+                _sat(lon_deg * 1e7, -(2**31), 2**31 - 1),
+                _sat(alt_m * 1e3, -(2**31), 2**31 - 1),
+                _u16(eph_m * 100),
+                _u16(epv_m * 100),
+                _u16(ground * 100),
+                _i16(vn * 100),
+                _i16(ve * 100),
+                _i16(vd * 100),
+                65535 if cog is None else _sat(cog * 100, 0, 35999),
+                satellites,
+                0,
+                0,
+            )
+        )
+
+    def pack_hil_state_quaternion(
+        self,
+        time_usec: int,
+        quat_o_flu: Quat,
+        omega_flu: Vec3,
+        lat_deg: float,
+        lon_deg: float,
+        alt_m: float,
+        velocity_o: Vec3,
+        accel_flu: Vec3,
+    ) -> bytes:
+        """HIL_STATE_QUATERNION, the ground truth (speeds zero: no airspeed sensor).
+
+        Quaternion body FRD -> NED, rates FRD [rad/s], lat/lon [degE7], alt [mm],
+        velocity NED [cm/s], specific force FRD [mG] with g0 = 9.80665 m/s^2.
+        """
+        q = quat_o_flu_to_ned_frd(quat_o_flu)
+        w = rates_flu_to_frd(omega_flu)
+        v = enu_to_ned(velocity_o)
+        a = flu_to_frd(accel_flu)
+        mg = 1000.0 / 9.80665
+        return self._pack(
+            _mod.MAVLink_hil_state_quaternion_message(
+                int(time_usec),
+                list(q),
+                *w,
+                _sat(lat_deg * 1e7, -(2**31), 2**31 - 1),
+                _sat(lon_deg * 1e7, -(2**31), 2**31 - 1),
+                _sat(alt_m * 1e3, -(2**31), 2**31 - 1),
+                *(_i16(c * 100) for c in v),
+                0,
+                0,
+                *(_i16(c * mg) for c in a),
+            )
+        )
+
+    def pack_heartbeat(self) -> bytes:
+        """HEARTBEAT of a simulator (type generic, autopilot invalid)."""
+        return self._pack(_mod.MAVLink_heartbeat_message(0, 8, 0, 0, 0, 3))
+
+    def pack_command_long(self, command: int, params: Sequence[float]) -> bytes:
+        """COMMAND_LONG to 1/1 (tests play PX4 with it)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        return self._pack(_mod.MAVLink_command_long_message(1, 1, command, 0, *p))
+
+    def pack_actuator_controls(
+        self, time_usec: int, controls: Sequence[float], mode: int = 0, flags: int = 1
+    ) -> bytes:
+        """HIL_ACTUATOR_CONTROLS as PX4 sends it (tests play PX4 with it)."""
+        c = list(controls) + [0.0] * (16 - len(controls))
+        return self._pack(_mod.MAVLink_hil_actuator_controls_message(time_usec, c, mode, flags))
+
+    # --- PX4 -> simulator -------------------------------------------------------------
+
+    def feed(self, data: bytes) -> list[ActuatorControls | MessageIntervalRequest]:
+        """Parse stream bytes (a frame may span calls); never raises.
+
+        Counts ``frames`` and, per reason, ``ignored`` (a valid message this end does
+        not use, by type name) and ``refused`` (``corrupted``: bad CRC or framing;
+        ``bad_value``: a control not finite).
+        """
+        out: list[ActuatorControls | MessageIntervalRequest] = []
+        try:
+            msgs = self.mav.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - pymavlink raises many types on garbage
+            self.refused["corrupted"] += 1
+            return out
+        for m in msgs:
+            mid = m.get_msgId()
+            if mid < 0:
+                self.refused["corrupted"] += 1
+                continue
+            self.counts["frames"] += 1
+            if mid == 93:
+                controls = tuple(float(c) for c in m.controls)
+                if not all(math.isfinite(c) for c in controls):
+                    self.refused["bad_value"] += 1
+                    continue
+                out.append(ActuatorControls(int(m.time_usec), controls, int(m.mode), int(m.flags)))
+            elif mid == 76 and m.command == MAV_CMD_SET_MESSAGE_INTERVAL:
+                out.append(MessageIntervalRequest(int(m.param1), float(m.param2)))
+            else:
+                self.ignored[m.get_type()] += 1
+        return out
+
+    def stats(self) -> dict[str, object]:
+        return {
+            "frames": int(self.counts["frames"]),
+            "ignored": dict(self.ignored),
+            "refused": dict(self.refused),
+        }

@@ -1,0 +1,125 @@
+"""ArduPilot's JSON SITL protocol (flypend.link.ardupilot_json), as its readme and
+SIM_JSON.cpp give it: servo packet layouts, frame_count rules, the JSON reply."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+
+import pytest
+
+from flypend.link import ardupilot_json as aj
+from flypend.link.frames import euler_zyx_to_quat
+
+
+def _servo(magic: int, rate: int, count: int, n: int) -> bytes:
+    # written out from the readme: uint16 magic, uint16 frame_rate, uint32 frame_count,
+    # uint16 pwm[n], little-endian, no padding
+    pwm = [1000 + 10 * i for i in range(n)]
+    return (
+        magic.to_bytes(2, "little")
+        + rate.to_bytes(2, "little")
+        + count.to_bytes(4, "little")
+        + b"".join(p.to_bytes(2, "little") for p in pwm)
+    )
+
+
+def test_servo_layouts_are_the_documented_sizes_and_magics():
+    assert aj.MAGIC_16 == 18458 and aj.MAGIC_32 == 29569
+    assert aj.SERVO_16.size == 40 and aj.SERVO_32.size == 72
+    for magic, n in ((18458, 16), (29569, 32)):
+        raw = _servo(magic, 1200, 7, n)
+        assert aj.pack_servo(1200, 7, [1000 + 10 * i for i in range(n)]) == raw
+        f = aj.ServoReceiver().feed(raw)
+        assert f is not None and f.kind is aj.FrameKind.FIRST
+        assert (f.frame_rate, f.frame_count, len(f.pwm)) == (1200, 7, n)
+        assert f.pwm[:3] == (1000, 1010, 1020) and f.dt == pytest.approx(1 / 1200)
+
+
+def test_frame_count_new_duplicate_lost_reset_and_wrap():
+    rx = aj.ServoReceiver()
+    pwm = [1500] * 16
+    kinds = []
+    for count in (5, 6, 6, 9, 10, 0, 1):
+        f = rx.feed(aj.pack_servo(400, count, pwm))
+        kinds.append((f.kind, f.lost))
+    K = aj.FrameKind
+    assert kinds == [
+        (K.FIRST, 0),
+        (K.NEW, 0),
+        (K.DUPLICATE, 0),
+        (K.NEW, 2),
+        (K.NEW, 0),
+        (K.RESET, 0),
+        (K.NEW, 0),
+    ]
+    assert rx.counts["lost"] == 2 and rx.counts["reset"] == 1 and rx.counts["duplicate"] == 1
+    wrap = aj.ServoReceiver()
+    wrap.feed(aj.pack_servo(400, 2**32 - 1, pwm))
+    assert wrap.feed(aj.pack_servo(400, 0, pwm)).kind is K.NEW
+
+
+@pytest.mark.parametrize(
+    ("data", "reason"),
+    [
+        (b"", "length"),
+        (b"\x1a", "length"),
+        (_servo(18458, 1200, 1, 16)[:-1], "length"),
+        (_servo(18458, 1200, 1, 16) + b"\0", "length"),
+        (_servo(18458, 1200, 1, 32), "length"),  # 16-channel magic, 32 channels
+        (_servo(29569, 1200, 1, 16), "length"),
+        (_servo(12345, 1200, 1, 16), "magic"),
+        (_servo(18458, 0, 1, 16), "frame_rate"),
+        (b'\n{"timestamp":1}\n', "magic"),
+    ],
+)
+def test_malformed_servo_packets_are_refused_with_a_reason(data, reason):
+    rx = aj.ServoReceiver()
+    assert rx.feed(data) is None
+    assert rx.refused == {reason: 1} and rx.counts["refused"] == 1
+    assert rx.last_count is None  # a refused packet moves no frame counter
+
+
+def test_pack_servo_rejects_other_channel_counts():
+    with pytest.raises(ValueError, match="16 or 32"):
+        aj.pack_servo(400, 0, [1000] * 8)
+
+
+def test_pwm_to_unit():
+    assert [aj.pwm_to_unit(p) for p in (900, 1000, 1500, 2000, 2100)] == [0, 0, 0.5, 1, 1]
+
+
+def test_json_reply_framing_keys_and_ned_frd_values():
+    q = euler_zyx_to_quat(0.1, -0.2, 0.3)  # body FLU -> ENU
+    raw = aj.pack_state(
+        12.5, (0.1, 0.2, 0.3), (0.5, -0.25, 9.8), (1.0, 2.0, 3.0), (0.1, 0.2, -0.3), q
+    )
+    # ArduPilot reads the text between two newlines, with "key":value and no spaces
+    assert raw.startswith(b"\n{") and raw.endswith(b"}\n") and raw.count(b"\n") == 2
+    assert b" " not in raw
+    d = json.loads(raw)
+    assert d["timestamp"] == 12.5
+    assert d["imu"]["gyro"] == [0.1, -0.2, -0.3]
+    assert d["imu"]["accel_body"] == [0.5, 0.25, -9.8]  # at rest FRD z is -g
+    assert d["position"] == [2.0, 1.0, -3.0]
+    assert d["velocity"] == [0.2, 0.1, 0.3]
+    # level, nose east in ENU -> yaw +90 deg in NED
+    d0 = json.loads(aj.pack_state(0.0, (0, 0, 0), (0, 0, 9.8), (0, 0, 0), (0, 0, 0), (1, 0, 0, 0)))
+    s = math.sqrt(0.5)
+    assert d0["quaternion"] == pytest.approx([s, 0, 0, s])
+    assert sum(c * c for c in d["quaternion"]) == pytest.approx(1.0)
+    # the keys ArduPilot's SIM_JSON requires
+    assert {"timestamp", "imu", "position", "velocity", "quaternion"} <= d.keys()
+    assert {"gyro", "accel_body"} == d["imu"].keys()
+
+
+def test_json_reply_refuses_non_finite_values():
+    with pytest.raises(ValueError, match="position"):
+        aj.pack_state(0.0, (0, 0, 0), (0, 0, 0), (math.nan, 0, 0), (0, 0, 0), (1, 0, 0, 0))
+
+
+def test_servo_struct_is_packed_little_endian():
+    raw = aj.pack_servo(1200, 0x01020304, [0x0A0B] * 16)
+    assert raw[:8] == struct.pack("<HHI", 18458, 1200, 0x01020304)
+    assert raw[8:10] == b"\x0b\x0a"

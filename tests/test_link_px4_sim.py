@@ -1,0 +1,108 @@
+"""PX4's simulator MAVLink API (flypend.link.px4_sim): HIL_SENSOR, HIL_GPS and
+HIL_STATE_QUATERNION packed as common.xml defines them, PX4's stream parsed."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+
+from flypend.link import px4_sim as ps
+
+
+def _payload(frame: bytes) -> tuple[int, bytes]:
+    """(message id, payload) of one MAVLink 2 frame (header 10 bytes, CRC 2)."""
+    assert frame[0] == 0xFD
+    n = frame[1]
+    msgid = int.from_bytes(frame[7:10], "little")
+    return msgid, frame[10 : 10 + n] + b"\0" * 255  # MAVLink 2 trims trailing zeros
+
+
+def test_hil_sensor_layout_units_frames_and_fields_updated():
+    end = ps.Px4SimEnd()
+    f = end.pack_hil_sensor(
+        123_456, (0.5, 0.25, 9.8), (0.1, 0.2, 0.3), (0.21, 0.01, -0.43), (954.6, 488.0, 12.0)
+    )
+    msgid, p = _payload(f)
+    assert msgid == 107
+    # common.xml order on the wire: uint64 time_usec, 13 floats, uint32 fields_updated, uint8 id
+    v = struct.unpack_from("<Q13fIB", p)
+    assert v[0] == 123_456
+    assert v[1:4] == pytest.approx((0.5, -0.25, -9.8))  # accel FRD
+    assert v[4:7] == pytest.approx((0.1, -0.2, -0.3))  # gyro FRD
+    assert v[7:10] == pytest.approx((0.21, -0.01, 0.43))  # mag FRD
+    assert v[10:14] == pytest.approx((954.6, 0.0, 488.0, 12.0))
+    # bits 0-8 accel, gyro, mag; 9 abs pressure, 11 pressure altitude, 12 temperature
+    assert v[14] == 0x1FF | (1 << 9) | (1 << 11) | (1 << 12)
+    only_imu = struct.unpack_from(
+        "<Q13fI", _payload(end.pack_hil_sensor(1, (0, 0, 9.8), (0, 0, 0)))[1]
+    )
+    assert only_imu[14] == 0x3F
+    reset = _payload(end.pack_hil_sensor(1, (0, 0, 9.8), (0, 0, 0), reset=True))[1]
+    assert struct.unpack_from("<Q13fI", reset)[14] == 0x3F | (1 << 31)
+
+
+def test_hil_gps_layout_and_units():
+    end = ps.Px4SimEnd()
+    msgid, p = _payload(end.pack_hil_gps(9, 47.5, 8.25, 490.5, (1.0, 2.0, 0.5)))
+    assert msgid == 113
+    # wire order (sorted by size): uint64, int32 lat lon alt, uint16 eph epv vel,
+    # int16 vn ve vd, uint16 cog, uint8 fix_type satellites id, uint16 yaw
+    t, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix, sats, gid, yaw = struct.unpack_from(
+        "<Q3i3H3hH3BH", p
+    )
+    assert (t, lat, lon, alt) == (9, 475_000_000, 82_500_000, 490_500)
+    assert (vn, ve, vd) == (200, 100, -50)  # NED cm/s
+    assert vel == round(math.hypot(1, 2) * 100) and fix == 3 and sats == 10
+    assert cog == round(math.degrees(math.atan2(1.0, 2.0)) * 100)
+    assert (eph, epv) == (30, 40)
+
+
+def test_hil_state_quaternion_layout_and_saturation():
+    end = ps.Px4SimEnd()
+    s = math.sqrt(0.5)
+    raw = end.pack_hil_state_quaternion(
+        5, (1, 0, 0, 0), (0.1, 0.2, 0.3), 47.0, 8.0, 500.0, (0.0, 400.0, 0.0), (0, 0, 9.80665)
+    )
+    msgid, p = _payload(raw)
+    assert msgid == 115
+    v = struct.unpack_from("<Q4f3f3i3h2H3h", p)
+    assert v[0] == 5
+    assert v[1:5] == pytest.approx((s, 0, 0, s))  # nose east = NED yaw 90 deg
+    assert v[5:8] == pytest.approx((0.1, -0.2, -0.3))
+    assert v[8:11] == (470_000_000, 80_000_000, 500_000)
+    assert v[11:14] == (32767, 0, 0)  # 400 m/s north saturates int16 cm/s
+    assert v[16:19] == (0, 0, -1000)  # mG, FRD
+
+
+def test_feed_parses_actuator_controls_and_interval_requests_across_chunks():
+    px4 = ps.Px4SimEnd(system_id=1, component_id=1)
+    sim = ps.Px4SimEnd()
+    stream = (
+        px4.pack_heartbeat()
+        + px4.pack_actuator_controls(4000, [0.5, 0.6, 0.7, 0.8], mode=129, flags=1)
+        + px4.pack_command_long(511, [115, 5000])
+    )
+    got = []
+    for i in range(0, len(stream), 7):  # TCP may cut frames anywhere
+        got += sim.feed(stream[i : i + 7])
+    ac, req = got
+    assert (ac.time_usec, ac.mode, ac.flags) == (4000, 129, 1)
+    assert ac.controls == pytest.approx((0.5, 0.6, 0.7, 0.8) + (0.0,) * 12)  # float32
+    assert req == ps.MessageIntervalRequest(115, 5000.0)
+    assert sim.stats() == {"frames": 3, "ignored": {"HEARTBEAT": 1}, "refused": {}}
+
+
+def test_feed_refuses_corrupt_and_non_finite_never_raises():
+    px4 = ps.Px4SimEnd(1, 1)
+    sim = ps.Px4SimEnd()
+    good = px4.pack_actuator_controls(1, [0.5] * 4)
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    assert sim.feed(bytes(bad_crc)) == []
+    assert sim.feed(b"\x00garbage") == []
+    assert sim.feed(px4.pack_actuator_controls(2, [math.nan, 0.5])) == []
+    assert sim.feed(good)[0].time_usec == 1  # still in step after the garbage
+    r = sim.stats()["refused"]
+    assert r.get("bad_value") == 1 and r.get("corrupted", 0) >= 1
