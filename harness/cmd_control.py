@@ -59,6 +59,7 @@ def _control(args: argparse.Namespace) -> int:
         mocap_system=args.mocap_system,
         wait_s=args.wait,
         log_path=args.log,
+        tick_clock=args.tick_clock,
     )
     radio = _open(args.connect, args.baud, options.signing_key)
     mocap = None
@@ -192,6 +193,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="a vehicle silent this long ends the flight as vehicle_lost (s, default 3)",
     )
     p.add_argument("--log", metavar="CSV", help="write one row per controller tick to CSV")
+    p.add_argument(
+        "--tick-clock",
+        choices=("wall", "stamps"),
+        default="wall",
+        help="tick on the local clock (wall) or once per command period of the motion-capture "
+        "stamps (stamps: the simulated time of a physics back-end at any speed-up; "
+        "needs --pose-source mocap)",
+    )
     add_scenario_options(p)
     p.set_defaults(func=_control)
 

@@ -432,6 +432,14 @@ class ClientOptions:
         offboard while the vehicle refuses them as not yet possible [s, wall].
     log_path : str or None
         Write one CSV row per tick (:data:`LOG_COLUMNS`) to this file.
+    tick_clock : {"wall", "stamps"}
+        "wall": tick every command period of ground time on the local clock (through
+        :class:`GroundClock`). "stamps": tick once per command period of the
+        motion-capture stamps, the sender's simulated time, so that a physics that
+        runs faster (or slower) than real time gets the same controller; the tick at
+        ``k P`` runs after the first sample stamped at or past ``k P`` and before the
+        next one.
+        Needs ``pose_source="mocap"``; not with lockstep.
     """
 
     lockstep: Literal["auto", "on", "off"] = "auto"
@@ -452,8 +460,13 @@ class ClientOptions:
     mocap_system: int = 1
     wait_s: float = 30.0
     log_path: str | None = None
+    tick_clock: Literal["wall", "stamps"] = "wall"
 
     def __post_init__(self) -> None:
+        if self.tick_clock not in ("wall", "stamps"):
+            raise ValueError(f"tick_clock must be wall or stamps, got {self.tick_clock!r}")
+        if self.tick_clock == "stamps" and (self.pose_source != "mocap" or self.lockstep == "on"):
+            raise ValueError("tick_clock stamps needs pose_source mocap and no lockstep")
         if self.lockstep not in ("auto", "on", "off"):
             raise ValueError(f"lockstep must be auto, on or off, got {self.lockstep!r}")
         if self.autopilot not in ("auto", "px4", "ardupilot"):
@@ -784,6 +797,8 @@ class ControlClient:
                 self._wait_for_vehicle(q, should_stop)
                 if self.lockstep:
                     why = self._fly_lockstep(q, should_stop)
+                elif self.options.tick_clock == "stamps":
+                    why = self._fly_stamps(q, should_stop)
                 else:
                     why = self._fly_realtime(q, should_stop)
             except ClientError as exc:
@@ -984,6 +999,43 @@ class ControlClient:
             why = self._done(self.g)
             if why:
                 return why
+        return "interrupted"
+
+    def _stamp_ground(self) -> float:
+        clock = self.clock
+        return clock.last_stamp - clock.base if clock.ready else -math.inf
+
+    def _fly_stamps(self, q: queue.Queue, should_stop: Callable[[], bool]) -> str:
+        """Tick at every ``k P`` of ground time the accepted pose stamps reach.
+
+        Items are routed one at a time and the due ticks run before the next one, so
+        the controller sees the same samples before each tick whatever the wall-clock
+        pacing (a burst of queued samples is not read ahead of its ticks).
+        """
+        P = self.period
+        k = max(0, math.floor(self._stamp_ground() / P + 1e-9))
+        hb_every = max(1, round(1.0 / P))
+        last_tick = time.monotonic()
+        while not should_stop():
+            while k * P <= self._stamp_ground() + 1e-9:
+                self._tick(k * P, k % hb_every == 0)
+                k += 1
+                last_tick = time.monotonic()
+                why = self._done(self.g)
+                if why:
+                    return why
+            try:
+                item = q.get(timeout=0.1)
+            except queue.Empty:
+                self._check_vehicle()
+                silent = time.monotonic() - last_tick
+                if silent > self.options.heartbeat_timeout_s:
+                    raise ClientError(
+                        f"no motion-capture stamp for {silent:.1f} s (--tick-clock stamps)",
+                        "no_mocap",
+                    ) from None
+                continue
+            self._route(*item)
         return "interrupted"
 
     def _fly_lockstep(self, q: queue.Queue, should_stop: Callable[[], bool]) -> str:

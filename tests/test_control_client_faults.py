@@ -7,6 +7,7 @@ frames with pymavlink's ardupilotmega dialect, with the values ArduCopter and PX
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -51,6 +52,7 @@ class FakeVehicle(threading.Thread):
         mocap_stamps=None,
         mocap_for_s=1e9,
         offboard_for_s=1e9,
+        with_marker=False,
     ):
         super().__init__(daemon=True)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -66,6 +68,7 @@ class FakeVehicle(threading.Thread):
         self.mocap_stamps = mocap_stamps or (lambda t: t)
         self.mocap_for_s = mocap_for_s
         self.offboard_for_s = offboard_for_s
+        self.with_marker = with_marker
         self.custom_mode = 0x03040000  # AUTO.LOITER
         self.offboard_at = None
         self.peer = None
@@ -107,7 +110,11 @@ class FakeVehicle(threading.Thread):
             since = time.monotonic() - self.offboard_at if self.offboard_at else 0.0
             if t >= next_mocap and since < self.mocap_for_s:
                 stamp = self.mocap_stamps(t)
-                self._send(self.mocap.pack_mocap(int(stamp * 1e6), (0.0, 0.0, 1.0), (1, 0, 0, 0)))
+                us = int(stamp * 1e6)
+                frame = self.mocap.pack_mocap(us, (0.0, 0.0, 1.0), (1, 0, 0, 0))
+                if self.with_marker:  # one capture, one datagram (as flypend's mocap sends)
+                    frame += self.mocap.pack_marker(us, (0.0, 0.0, 0.0), 0)
+                self._send(frame)
                 next_mocap = t + 0.01
 
     def close(self) -> None:
@@ -342,3 +349,43 @@ def test_help_lists_every_exit_code():
     ).stdout
     for result, code in EXIT_CODES.items():
         assert f"{code:3d}  {result}:" in out, result
+
+
+@pytest.mark.parametrize("speed", [0.5, 4.0])
+def test_stamp_ticks_follow_simulated_time_at_any_speed(vehicle_factory, speed):
+    """--tick-clock stamps: the tick at k P runs after the first pose stamped at or past
+    k P and before the next one, every period once, whether the sender's time runs
+    slower or faster than the wall."""
+    v = vehicle_factory(mocap_stamps=lambda t: speed * t, with_marker=True)
+    c, tx = _client(v, duration_s=1.0, tick_clock="stamps")
+    seen: list[float] = []  # accepted pose stamps, ground time, in order of routing
+    ticks: list[tuple[float, int]] = []  # (tick time, stamps seen before it)
+    route, tick = c._route, c._tick
+
+    def spy_route(arrival, idx, data):
+        route(arrival, idx, data)
+        g = c._stamp_ground()
+        if g > -math.inf and (not seen or g != seen[-1]):
+            seen.append(g)
+
+    def spy_tick(g, hb):
+        ticks.append((g, len(seen)))
+        tick(g, hb)
+
+    c._route, c._tick = spy_route, spy_tick
+    try:
+        summary = c.run(lambda: False)
+    finally:
+        tx.close()
+    assert summary["result"] == "flight complete"
+    k0 = round(ticks[0][0] / 0.02)
+    assert [round(g / 0.02) for g, _ in ticks] == list(range(k0, k0 + len(ticks)))
+    for g, n in ticks[1:]:  # the first tick follows the handshake's samples
+        first_past = next(i for i, s in enumerate(seen) if s >= g - 1e-9)
+        assert n == first_past + 1, (g, seen[max(0, n - 3) : n + 1])
+    assert ticks[-1][0] - summary["offboard_at_s"] >= 1.0
+
+
+def test_stamp_ticks_need_mocap_poses():
+    with pytest.raises(ValueError, match="tick_clock stamps"):
+        ClientOptions(tick_clock="stamps", pose_source="vehicle")
