@@ -158,6 +158,15 @@ class VehicleSide:
         Extra HEARTBEAT ``base_mode`` flags (lockstep announces HIL).
     signing : (SigningConfig or None, SigningConfig or None)
         Signing of the vehicle's and the mocap source's link ends.
+    actuation : {"node", "external"}
+        "node": the vehicle node turns the uplink's commands into the plant's inputs.
+        "external": a real autopilot flies the plant (the FMU in ``motors``
+        actuation, see :meth:`set_motors`); no vehicle node traffic (no telemetry,
+        no heartbeats), the plant flies from time 0 (its ground plane holds it), and
+        the hand waits for :meth:`arm_hand`.
+    plant_extra : mapping or None
+        FMU parameter and start values on top of the scenario's (by FMU name; e.g.
+        the actuation and a start on the ground).
     """
 
     def __init__(
@@ -173,10 +182,18 @@ class VehicleSide:
         mocap_capacity: int | None = None,
         hb_flags: int = 0,
         signing: tuple[SigningConfig | None, SigningConfig | None] = (None, None),
+        actuation: str = "node",
+        plant_extra: dict[str, Any] | None = None,
     ) -> None:
+        if actuation not in ("node", "external"):
+            raise ValueError(f"actuation must be node or external, got {actuation!r}")
+        self.external = actuation == "external"
         sc = scenario
         self.plant, self.sc = plant, sc
         params, self._starts = plant_values(sc)
+        for name, value in (plant_extra or {}).items():
+            is_param = spec.BY_NAME[name].causality == "parameter"
+            (params if is_param else self._starts)[name] = value
         if terminate_on_drop is not None:
             params["terminate_on_drop"] = terminate_on_drop
         self._params = params
@@ -219,6 +236,8 @@ class VehicleSide:
         self._rates = rates + [sc.vehicle.heartbeat_rate_hz]
         self._k = [0, 0, 0, 0]
         self._t_ev = [0.0, 0.0 if tick_rate > 0 else math.inf, 0.0, 0.0]
+        if self.external:
+            self._t_ev[2] = self._t_ev[3] = math.inf  # the autopilot has its own
         self.events: list[tuple[float, str]] = []
         self.flights = 0
         self.max_angle_after_release_rad = 0.0
@@ -226,7 +245,11 @@ class VehicleSide:
         self.dropped_at: float | None = None
         self.released_at: float | None = None
         self._reset_plant(0.0)
-        if not stand:
+        if self.external:
+            self.flying = True
+            self.inputs = (0.0, 0.0, 0.0, 0.0)
+            plant.set_motors(*self.inputs)
+        elif not stand:
             self.flying = True
             self.inputs = (0.0, 0.0, 0.0, k.g)
             plant.set_command(*self.inputs)
@@ -281,6 +304,20 @@ class VehicleSide:
             self._event(t, "back on the stand")
         if mode is VehicleMode.OFFBOARD and self.hand.state == "off":
             self.hand.arm(t)
+
+    def arm_hand(self, t: float) -> None:
+        """Start the hand's wait to place the pendulum (``place_at_s`` from ``t``),
+        once; an external autopilot's driver calls it (steady hover, or asked)."""
+        if self.hand.state == "off":
+            self.hand.arm(t)
+            self._event(t, "hand: ready to place the pendulum")
+
+    def set_motors(self, motors: tuple[float, float, float, float]) -> None:
+        """External actuation: the four motor commands in [0, 1] (the FMU's motor
+        order), held until the next call."""
+        if motors != self.inputs:
+            self.inputs = motors
+            self.plant.set_motors(*motors)
 
     def _release(self, t: float) -> None:
         self.hand.state = "released"
@@ -360,6 +397,8 @@ class VehicleSide:
         self._actuate(t)
 
     def _actuate(self, t: float) -> None:
+        if self.external:
+            return
         iq = self._iq
         inputs = self.vehicle.control(t, self.out[iq : iq + 4].tolist())
         self._watch_mode(t)
@@ -418,7 +457,7 @@ class VehicleSide:
             elif self.on_vehicle and not self.dropped:
                 if self.plant.dropped:
                     self._drop(t)
-                elif self.released_at is not None and self.stand:
+                elif self.released_at is not None and (self.stand or self.external):
                     ir = self._ir
                     r, s = out[ir], out[ir + 1]
                     ang = math.asin(min(1.0, math.hypot(r, s) / self.constants.L))

@@ -1,0 +1,103 @@
+"""``flypend physics ardupilot``: the FMU as a real autopilot SITL's physics
+(see :mod:`flypend.harness.physics`)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from pathlib import Path
+
+from flypend.harness.cmd_run import add_scenario_options
+from flypend.harness.cmd_sitl import _port
+
+__all__ = ["register"]
+
+
+def _physics(args: argparse.Namespace) -> int:
+    from flypend.harness.cmd_run import scenario_overrides
+    from flypend.harness.physics import ArduPilotServer, PhysicsOptions, PhysicsVehicle
+    from flypend.harness.plant import FmuPlant
+    from flypend.harness.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, scenario_overrides(args))
+    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{args.autopilot}"
+    options = PhysicsOptions(steady_s=args.steady, hand_hold_s=args.hand_hold)
+    stop: list[int] = []
+
+    def _on_signal(signum: int, frame: object) -> None:
+        stop.append(signum)
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    plant = FmuPlant()
+    server = None
+    try:
+        vehicle = PhysicsVehicle(plant, scenario, options)
+        server = ArduPilotServer(vehicle, args.host, args.port, args.mocap_port)
+        duration = args.duration if args.duration else float("inf")
+        try:
+            server.serve(lambda: bool(stop), duration)
+        finally:
+            why = f"signal {signal.Signals(stop[0]).name}" if stop else "duration reached"
+            print(f"[physics {vehicle.t:10.3f}] stopping ({why})", flush=True)
+            summary = vehicle.summary(server.wall_s, server.stats())
+            vehicle.write_results(out, summary, figures=not args.no_figures)
+            print(
+                f"balanced: {summary.get('balanced')}; max pendulum angle after release "
+                f"{summary['max_angle_after_release_deg']:.2f} deg; results: {out.resolve()}",
+                flush=True,
+            )
+    finally:
+        if server is not None:
+            server.close()
+        plant.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    sys.stdout.flush()
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "physics",
+        help="run the FMU (motors actuation) as the physics of a real autopilot's SITL",
+        description="Serve the FMU in motors actuation as the external physics of "
+        "ArduPilot SITL (arducopter --model JSON:127.0.0.1): one physics step of "
+        "1/frame_rate per servo packet, each answered with the JSON state (lockstep). The "
+        "motion capture (ATT_POS_MOCAP + PENDULUM_MARKER, 200 Hz of simulated time, through "
+        "the radio model) goes to whoever sends to --mocap-port (flypend control --mocap "
+        "udpout:127.0.0.1:N). The hand places the pendulum after a steady hover at the "
+        "scenario's height. Results go to --out when it ends (also on Ctrl-C or SIGTERM).",
+    )
+    p.add_argument("autopilot", choices=("ardupilot",), help="which autopilot's protocol")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument(
+        "--port", type=_port, default=9002, help="UDP port of the servo packets (default 9002)"
+    )
+    p.add_argument(
+        "--mocap-port",
+        type=_port,
+        default=14660,
+        metavar="N",
+        help="mocap UDP port (14660)",
+    )
+    p.add_argument(
+        "--scenario", default="hover", help="hover, circle or a scenario .toml (default hover)"
+    )
+    p.add_argument("--out", metavar="DIR", help="run directory (runs/SCENARIO-AUTOPILOT)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument(
+        "--steady",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="steady hover at the set-point height before the hand places the pendulum (s)",
+    )
+    p.add_argument(
+        "--hand-hold",
+        type=float,
+        metavar="S",
+        help="how long the hand holds the placed pendulum (default engage_hold_time + 0.1 s)",
+    )
+    add_scenario_options(p)
+    p.set_defaults(func=_physics)

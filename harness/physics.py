@@ -1,0 +1,448 @@
+"""The FMU as the physics of a real autopilot's SITL: ArduPilot's JSON back-end.
+
+A real ArduCopter (``arducopter --model JSON:127.0.0.1``) runs its own estimator,
+rate controllers and mixer; the FMU in ``motors`` actuation is its vehicle. The
+vehicle side is the project's one core, :class:`~flypend.harness.vehicle_side.VehicleSide`
+with ``actuation="external"`` (plant driver, motion capture through the seeded
+radio model, hand, drop); this module adds what the autopilot needs:
+
+- :class:`PhysicsVehicle` (no sockets, no clock): one physics step per servo frame
+  (``1 / frame_rate`` s; lockstep by construction, ArduPilot waits for each reply),
+  the IMU and pose for the reply, the hand's steady-hover trigger, and a 50 Hz
+  time series with the columns of ``flypend run``.
+- :class:`ArduPilotServer`: UDP 127.0.0.1:9002 (servo packets in, JSON out, to the
+  sender of each packet; :mod:`flypend.link.ardupilot_json`) and the motion-capture
+  port, served like ``flypend sitl`` serves its ports (it answers whoever sends to
+  it, :class:`flypend.link.peer.PeerGate`).
+
+Hand: once the vehicle has held the scenario's set-point height within
+``steady_tol_m`` at a speed below ``steady_speed_mps`` for ``steady_s``, or when the
+ground asks for it (a COMMAND_LONG ``MAV_CMD_USER_1`` = 31010 to the mocap port), the
+hand places the pendulum and holds it for ``hand_hold_s``, then lets go.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+from flypend.harness import results
+from flypend.harness.master import TIMESERIES_COLUMNS
+from flypend.harness.plant import FmuPlant
+from flypend.harness.scenario import Scenario
+from flypend.harness.vehicle_side import VehicleSide
+from flypend.link import ardupilot_json as aj
+from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, PeerGate
+from flypend.link.radio import channel_record
+
+__all__ = [
+    "ArduPilotServer",
+    "PhysicsOptions",
+    "PhysicsVehicle",
+    "MAV_CMD_PLACE_PENDULUM",
+]
+
+#: COMMAND_LONG command a ground sends to the mocap port to have the pendulum placed.
+MAV_CMD_PLACE_PENDULUM = 31010  # MAV_CMD_USER_1
+_MSGID_COMMAND_LONG = 76
+
+
+@dataclass(frozen=True)
+class PhysicsOptions:
+    """How the physics back-end behaves beyond the scenario.
+
+    Attributes
+    ----------
+    steady_s : float
+        Time at the set-point height before the hand places the pendulum [s] (assumed).
+    steady_tol_m : float
+        Largest height error from the set point counted as steady [m] (assumed).
+    steady_speed_mps : float
+        Largest speed counted as steady [m/s] (assumed).
+    hand_hold_s : float or None
+        How long the hand holds the placed pendulum [s]; None: the controller's
+        ``engage_hold_time`` + ``hand.release_delay_s`` + 0.1 s (as ``flypend sitl``).
+    log_rate_hz : float
+        Rate of the time-series rows [Hz] of simulated time (the controller's rate).
+    max_duration_s : float
+        Time-series capacity when the run has no ``duration_s`` [s].
+    """
+
+    steady_s: float = 2.0
+    steady_tol_m: float = 0.1
+    steady_speed_mps: float = 0.2
+    hand_hold_s: float | None = None
+    log_rate_hz: float = 50.0
+    max_duration_s: float = 3600.0
+
+    def __post_init__(self) -> None:
+        for name in ("steady_s", "steady_tol_m", "steady_speed_mps", "log_rate_hz"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.hand_hold_s is not None and not self.hand_hold_s >= 0:
+            raise ValueError(f"hand_hold_s must be >= 0, got {self.hand_hold_s}")
+
+
+def physics_scenario_values(sc: Scenario) -> dict[str, Any]:
+    """FMU values an external autopilot's plant needs on top of the scenario: motor
+    actuation, starting at rest on the ground plane below the set point."""
+    x, y, _ = sc.controller.setpoint
+    ground = float(sc.plant.get("ground_z", 0.0))
+    return {"actuation": "motors", "x": float(x), "y": float(y), "z": ground}
+
+
+class PhysicsVehicle:
+    """The plant flown by an external autopilot, on the autopilot's clock.
+
+    Parameters
+    ----------
+    plant : FmuPlant
+        An FMU instance (reset here), ``motors`` actuation.
+    scenario : Scenario
+        Mocap, radio, hand and plant settings (its ``plant`` table may choose the
+        airframe's parameters).
+    options : PhysicsOptions
+    """
+
+    def __init__(self, plant: FmuPlant, scenario: Scenario, options: PhysicsOptions) -> None:
+        self.plant, self.sc, self.options = plant, scenario, options
+        hold = options.hand_hold_s
+        if hold is None:
+            hold = scenario.controller.modes.engage_hold_time + scenario.hand.release_delay_s + 0.1
+        self.hand_hold_s = float(hold)
+        dur = scenario.duration_s if math.isfinite(scenario.duration_s) else options.max_duration_s
+        self._rows = int(math.ceil(dur * options.log_rate_hz)) + 3
+        self.mocap_out: list[bytes] = []
+        self.restarts = 0
+        self._new_side()
+
+    def _new_side(self) -> None:
+        sc = self.sc
+        self.side = side = VehicleSide(
+            self.plant,
+            sc,
+            hand_hold_s=self.hand_hold_s,
+            terminate_on_drop=False,
+            mocap_capacity=12_000,
+            actuation="external",
+            plant_extra=physics_scenario_values(sc),
+        )
+        side.hand.place_at_s = 0.0
+        self.t = 0.0
+        self.idx = side.idx
+        self._steady_since: float | None = None
+        self._k_log = 0
+        self.ts = results.TimeSeries.empty(TIMESERIES_COLUMNS, self._rows)
+        self._col = {c: i for i, c in enumerate(TIMESERIES_COLUMNS)}
+        self._plant_cols = [self._col[n] for n in self.plant.output_names]
+        self.z_set = float(sc.controller.setpoint[2])
+        self.steps = 0
+
+    def restart(self) -> None:
+        """The autopilot restarted: a new flight from the ground (the series restarts)."""
+        self.restarts += 1
+        self._new_side()
+
+    # --- the peer of the vehicle side ------------------------------------------------
+
+    def radio(self, t: float, data: bytes) -> None:
+        pass  # no vehicle node traffic with an external autopilot
+
+    def mocap(self, t: float, data: bytes) -> None:
+        self.mocap_out.append(data)
+
+    def tick(self, t: float) -> None:
+        pass
+
+    def heartbeat(self, t: float) -> None:
+        pass
+
+    # --- stepping ----------------------------------------------------------------------
+
+    def step(self, t_next: float, motors: tuple[float, float, float, float]) -> None:
+        """Apply ``motors`` (FMU order, [0, 1]) and run the plant and every event to
+        ``t_next`` [s]."""
+        side = self.side
+        side.set_motors(motors)
+        while True:
+            te = side.next_time()
+            tl = self._k_log / self.options.log_rate_hz
+            if min(te, tl) > t_next:
+                break
+            if tl <= te:
+                side.step_plant(tl)
+                self._log(tl)
+                self._k_log += 1
+                continue
+            side.step_plant(te)
+            side.events_at(te, self)
+            self._hand_trigger(te)
+        side.step_plant(t_next)
+        self.t = t_next
+        self.steps += 1
+
+    def _hand_trigger(self, t: float) -> None:
+        side = self.side
+        if side.hand.state != "off":
+            return
+        out, i, o = side.out, self.idx, self.options
+        speed = math.sqrt(out[i["vx"]] ** 2 + out[i["vy"]] ** 2 + out[i["vz"]] ** 2)
+        if abs(out[i["z"]] - self.z_set) < o.steady_tol_m and speed < o.steady_speed_mps:
+            if self._steady_since is None:
+                self._steady_since = t
+            elif t - self._steady_since >= o.steady_s:
+                side.arm_hand(t)
+                side._event(t, f"hand: steady hover for {o.steady_s:g} s")
+        else:
+            self._steady_since = None
+
+    def place_now(self) -> None:
+        """The ground asked for the pendulum."""
+        if self.side.hand.state == "off":
+            self.side.arm_hand(self.t)
+            self.side._event(self.t, "hand: the ground asked for the pendulum")
+
+    def imu_and_pose(self) -> tuple[tuple, tuple, tuple, tuple, tuple]:
+        """``(gyro_flu, accel_flu, pos_o, vel_o, quat_o_flu)`` now (SI, O and FLU)."""
+        v = self.side.out.tolist()
+        i = self.idx
+        return (
+            (v[i["omega_x"]], v[i["omega_y"]], v[i["omega_z"]]),
+            (v[i["accel_x"]], v[i["accel_y"]], v[i["accel_z"]]),
+            (v[i["x"]], v[i["y"]], v[i["z"]]),
+            (v[i["vx"]], v[i["vy"]], v[i["vz"]]),
+            (v[i["qw"]], v[i["qx"]], v[i["qy"]], v[i["qz"]]),
+        )
+
+    # --- results -----------------------------------------------------------------------
+
+    def _log(self, t: float) -> None:
+        ts = self.ts
+        if ts.n >= ts.data.shape[0]:
+            return
+        side = self.side
+        row = ts.row()
+        out = side.out
+        c = self._col
+        row[c["t"]] = t
+        row[self._plant_cols] = out
+        i = self.idx
+        r, s = out[i["r"]], out[i["s"]]
+        L = side.constants.L
+        row[c["pendulum_dropped"]] = side.dropped
+        row[c["zeta"]] = math.sqrt(max(L * L - r * r - s * s, 0.0))
+        row[c["on_vehicle"]] = side.on_vehicle
+        row[c["held"]] = side.held
+        # what the vehicle side can tell: balancing once the hand let go, until a drop
+        row[c["balancing"]] = side.released_at is not None and not side.dropped
+        sx, sy, sz = self.sc.controller.setpoint
+        row[c["x_err"]] = out[i["x"]] - sx
+        row[c["y_err"]] = out[i["y"]] - sy
+        row[c["z_err"]] = out[i["z"]] - sz
+        row[c["r_err"]] = r if side.on_vehicle else math.nan
+        row[c["s_err"]] = s if side.on_vehicle else math.nan
+        row[c["in_omega_x"] : c["in_omega_x"] + 4] = side.inputs
+
+    def summary(self, wall_s: float, extra: dict[str, Any]) -> dict[str, Any]:
+        ts, side, sc = self.ts, self.side, self.sc
+        metrics = results.summary_metrics(ts) if ts.n else {}
+        sim = float(ts["t"][-1]) if ts.n else 0.0
+        return {
+            "scenario": sc.name,
+            "kind": sc.controller.scenario,
+            "seed": sc.seed,
+            "sim_time_s": sim,
+            "wall_time_s": wall_s,
+            "real_time_factor": sim / wall_s if wall_s > 0 else math.inf,
+            "plant_steps": self.steps,
+            **metrics,
+            "released_at_s": side.released_at,
+            "max_angle_after_release_deg": math.degrees(side.max_angle_after_release_rad),
+            "restarts": self.restarts,
+            **extra,
+            "link": {"mocap": channel_record(side.mocap_ch.stats)},
+            "events": [{"t": t, "event": m} for t, m in side.events],
+            "config": sc.to_dict(),
+        }
+
+    def write_results(self, out_dir: Path, summary: dict[str, Any], figures: bool) -> None:
+        """timeseries.csv, figures, then summary.json (last: it marks a complete run)."""
+        out_dir = Path(out_dir)
+        (out_dir / "summary.json").unlink(missing_ok=True)
+        self.ts.write(out_dir / "timeseries.csv")
+        if figures and self.ts.n > 1:
+            from flypend.harness.figures import draw_figures
+
+            try:
+                draw_figures(self.ts, summary["kind"], out_dir)
+            except (KeyError, ValueError) as exc:  # columns only a co-simulation has
+                summary["figures_error"] = str(exc)
+        results.write_json(out_dir / "summary.json", summary)
+
+
+class ArduPilotServer:
+    """ArduPilot's JSON physics back-end on UDP, with the mocap port.
+
+    Parameters
+    ----------
+    vehicle : PhysicsVehicle
+    host, port : str, int
+        Where servo packets arrive (ArduPilot's default 9002).
+    mocap_port : int
+        UDP port of the motion capture (0: any free port).
+    motor_channels : tuple of int
+        Servo channel (0-based) of FMU motors 1..4; ArduCopter's quad X outputs
+        motors 1..4 on channels 1..4, in the FMU's order.
+    out : text stream
+        Event lines.
+    """
+
+    def __init__(
+        self,
+        vehicle: PhysicsVehicle,
+        host: str = "127.0.0.1",
+        port: int = aj.DEFAULT_PORT,
+        mocap_port: int = 14660,
+        motor_channels: tuple[int, int, int, int] = (0, 1, 2, 3),
+        out: TextIO = sys.stdout,
+    ) -> None:
+        from flypend.harness.sitl import _Port
+
+        self.v = vehicle
+        self.out = out
+        self.motor_channels = motor_channels
+        self.rx = aj.ServoReceiver()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, port))
+        except OSError as exc:
+            self.sock.close()
+            raise OSError(exc.errno, f"cannot listen on udp {host}:{port} (json): {exc}") from exc
+        self.sock.setblocking(False)
+        try:
+            gate = PeerGate(FrameCheck.for_key(None), DEFAULT_PEER_TIMEOUT_S)
+            self.mocap = _Port(host, mocap_port, "mocap", gate)
+        except OSError:
+            self.sock.close()
+            raise
+        self.autopilot: tuple[str, int] | None = None
+        self._last_reply: bytes | None = None
+        self._n = 0  # physics steps at the current frame rate
+        self._t_base = 0.0
+        self._rate = 0
+        self.replies = 0
+        self.wall_s = 0.0
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def _say(self, text: str) -> None:
+        print(f"[physics {self.v.t:10.3f}] {text}", file=self.out, flush=True)
+
+    def listening_line(self) -> str:
+        h, p = self.address
+        return (
+            f"ardupilot json on udp {h}:{p}; mocap: udp {self.mocap.address[1]}; "
+            f"scenario {self.v.sc.name}"
+        )
+
+    def serve(self, should_stop: Callable[[], bool], duration_s: float = math.inf) -> None:
+        """Answer servo packets until ``should_stop()`` or the simulated ``duration_s``."""
+        self._say(self.listening_line())
+        wall0 = time.monotonic()
+        socks = [self.sock, self.mocap.udp]
+        try:
+            while not should_stop() and self.v.t < duration_s:
+                r, _, _ = select.select(socks, [], [], 0.2)
+                if self.mocap.udp in r:
+                    self._mocap_in()
+                if self.sock in r:
+                    self._servo_in()
+        finally:
+            self.wall_s = time.monotonic() - wall0
+
+    def _mocap_in(self) -> None:
+        for data, offer in self.mocap.drain():
+            if offer.changed and self.mocap.peer is not None:
+                self._say(f"mocap peer {self.mocap.peer[0]}:{self.mocap.peer[1]}")
+            if offer.from_peer and _MSGID_COMMAND_LONG in offer.verdict.msgids:
+                if _asks_for_pendulum(data):
+                    self.v.place_now()
+                    self._flush()
+
+    def _servo_in(self) -> None:
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(2048)
+            except (BlockingIOError, InterruptedError):
+                return
+            frame = self.rx.feed(data)
+            if frame is None:
+                continue
+            if addr != self.autopilot:
+                self.autopilot = addr
+                self._say(f"autopilot at {addr[0]}:{addr[1]} ({frame.frame_rate} Hz frames)")
+            kind = frame.kind
+            if kind is aj.FrameKind.DUPLICATE:
+                if self._last_reply is not None:
+                    self.sock.sendto(self._last_reply, addr)
+                continue
+            if kind is aj.FrameKind.RESET:
+                self._say("frame_count went back: the autopilot restarted, a new flight")
+                self.v.restart()
+                self._n, self._t_base, self._rate = 0, 0.0, 0
+            if frame.frame_rate != self._rate:
+                self._t_base = self.v.t
+                self._n = 0
+                self._rate = frame.frame_rate
+            self._n += 1
+            pwm = frame.pwm
+            motors = tuple(aj.pwm_to_unit(pwm[c]) for c in self.motor_channels)
+            self.v.step(self._t_base + self._n / self._rate, motors)
+            gyro, acc, pos, vel, quat = self.v.imu_and_pose()
+            reply = aj.pack_state(self.v.t, gyro, acc, pos, vel, quat)  # ValueError: NaN
+            self.sock.sendto(reply, addr)
+            self._last_reply = reply
+            self.replies += 1
+            self._flush()
+
+    def _flush(self) -> None:
+        v = self.v
+        for d in v.mocap_out:
+            self.mocap.send(d)
+        v.mocap_out.clear()
+        ev = v.side.events
+        for t, text in ev[getattr(self, "_printed", 0) :]:
+            print(f"[physics {t:10.3f}] {text}", file=self.out, flush=True)
+        self._printed = len(ev)
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "autopilot": "ardupilot",
+            "json": {"replies": self.replies, **self.rx.stats()},
+            "udp": {"mocap": self.mocap.stats()},
+        }
+
+    def close(self) -> None:
+        self.sock.close()
+        self.mocap.close()
+
+
+def _asks_for_pendulum(data: bytes) -> bool:
+    from flypend.link.peer import frame_bounds
+
+    for start, end in frame_bounds(data) or []:
+        f = data[start:end]
+        if f[0] == 0xFD and int.from_bytes(f[7:10], "little") == _MSGID_COMMAND_LONG:
+            payload = f[10 : 10 + f[1]].ljust(33, b"\0")
+            if int.from_bytes(payload[28:30], "little") == MAV_CMD_PLACE_PENDULUM:
+                return True
+    return False
