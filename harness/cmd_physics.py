@@ -15,8 +15,9 @@ __all__ = ["register"]
 
 
 def _physics(args: argparse.Namespace) -> int:
+    from flypend.fmu import spec
     from flypend.harness.cmd_run import scenario_overrides
-    from flypend.harness.physics import ArduPilotServer, PhysicsOptions, PhysicsVehicle
+    from flypend.harness.physics import ArduPilotServer, PhysicsOptions, PhysicsVehicle, Px4Server
     from flypend.harness.plant import FmuPlant
     from flypend.harness.scenario import load_scenario
 
@@ -32,8 +33,15 @@ def _physics(args: argparse.Namespace) -> int:
     plant = FmuPlant()
     server = None
     try:
-        vehicle = PhysicsVehicle(plant, scenario, options)
-        server = ArduPilotServer(vehicle, args.host, args.port, args.mocap_port)
+        px4 = args.autopilot == "px4"
+        airframe = spec.AIRFRAMES["px4_iris"] if px4 else None
+        vehicle = PhysicsVehicle(plant, scenario, options, airframe)
+        if px4:
+            port = 4560 if args.port is None else args.port
+            server = Px4Server(vehicle, args.host, port, args.mocap_port)
+        else:
+            port = 9002 if args.port is None else args.port
+            server = ArduPilotServer(vehicle, args.host, port, args.mocap_port)
         duration = args.duration if args.duration else float("inf")
         try:
             server.serve(lambda: bool(stop), duration)
@@ -63,16 +71,26 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run the FMU (motors actuation) as the physics of a real autopilot's SITL",
         description="Serve the FMU in motors actuation as the external physics of "
         "ArduPilot SITL (arducopter --model JSON:127.0.0.1): one physics step of "
-        "1/frame_rate per servo packet, each answered with the JSON state (lockstep). The "
+        "1/frame_rate per servo packet, each answered with the JSON state (lockstep); or of "
+        "PX4 SITL (PX4_SYS_AUTOSTART=10016): HIL_SENSOR and HIL_GPS out, one step per "
+        "HIL_ACTUATOR_CONTROLS (lockstep on HIL_SENSOR time). The "
         "motion capture (ATT_POS_MOCAP + PENDULUM_MARKER, 200 Hz of simulated time, through "
         "the radio model) goes to whoever sends to --mocap-port (flypend control --mocap "
         "udpout:127.0.0.1:N). The hand places the pendulum after a steady hover at the "
         "scenario's height. Results go to --out when it ends (also on Ctrl-C or SIGTERM).",
     )
-    p.add_argument("autopilot", choices=("ardupilot",), help="which autopilot's protocol")
+    p.add_argument(
+        "autopilot",
+        choices=("ardupilot", "px4"),
+        help="ardupilot: the JSON back-end on UDP; px4: the simulator MAVLink API on TCP "
+        "(airframe px4_iris)",
+    )
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument(
-        "--port", type=_port, default=9002, help="UDP port of the servo packets (default 9002)"
+        "--port",
+        type=_port,
+        help="UDP port of the servo packets (ardupilot, default 9002) or TCP port PX4 "
+        "connects to (px4, default 4560)",
     )
     p.add_argument(
         "--mocap-port",

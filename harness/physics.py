@@ -44,6 +44,7 @@ from flypend.link.radio import channel_record
 
 __all__ = [
     "ArduPilotServer",
+    "Px4Server",
     "PhysicsOptions",
     "PhysicsVehicle",
     "MAV_CMD_PLACE_PENDULUM",
@@ -109,10 +110,20 @@ class PhysicsVehicle:
         Mocap, radio, hand and plant settings (its ``plant`` table may choose the
         airframe's parameters).
     options : PhysicsOptions
+    airframe : mapping or None
+        FMU parameters of the airframe under the scenario's (e.g.
+        ``flypend.fmu.spec.AIRFRAMES["px4_iris"]``); None: the FMU's defaults.
     """
 
-    def __init__(self, plant: FmuPlant, scenario: Scenario, options: PhysicsOptions) -> None:
+    def __init__(
+        self,
+        plant: FmuPlant,
+        scenario: Scenario,
+        options: PhysicsOptions,
+        airframe: dict[str, Any] | None = None,
+    ) -> None:
         self.plant, self.sc, self.options = plant, scenario, options
+        self.airframe = dict(airframe or {})
         hold = options.hand_hold_s
         if hold is None:
             hold = scenario.controller.modes.engage_hold_time + scenario.hand.release_delay_s + 0.1
@@ -132,7 +143,7 @@ class PhysicsVehicle:
             terminate_on_drop=False,
             mocap_capacity=12_000,
             actuation="external",
-            plant_extra=physics_scenario_values(sc),
+            plant_extra={**self.airframe, **physics_scenario_values(sc)},
         )
         side.hand.place_at_s = 0.0
         self.t = 0.0
@@ -210,11 +221,12 @@ class PhysicsVehicle:
             self.side._event(self.t, "hand: the ground asked for the pendulum")
 
     def imu_and_pose(self) -> tuple[tuple, tuple, tuple, tuple, tuple]:
-        """``(gyro_flu, accel_flu, pos_o, vel_o, quat_o_flu)`` now (SI, O and FLU)."""
+        """``(gyro_flu, accel_flu, pos_o, vel_o, quat_o_flu)`` now (SI, O and FLU): the
+        FMU's gyro (rate plus bias) and accelerometer (specific force) outputs."""
         v = self.side.out.tolist()
         i = self.idx
         return (
-            (v[i["omega_x"]], v[i["omega_y"]], v[i["omega_z"]]),
+            (v[i["gyro_x"]], v[i["gyro_y"]], v[i["gyro_z"]]),
             (v[i["accel_x"]], v[i["accel_y"]], v[i["accel_z"]]),
             (v[i["x"]], v[i["y"]], v[i["z"]]),
             (v[i["vx"]], v[i["vy"]], v[i["vz"]]),
@@ -446,3 +458,194 @@ def _asks_for_pendulum(data: bytes) -> bool:
             if int.from_bytes(payload[28:30], "little") == MAV_CMD_PLACE_PENDULUM:
                 return True
     return False
+
+
+class Px4Server:
+    """PX4 SITL's simulator: a TCP server PX4's ``simulator_mavlink`` connects to.
+
+    Lockstep on HIL_SENSOR time: the server sends HIL_SENSOR for time ``k h``
+    (``h = 1 / sensor_rate_hz``; accelerometer, gyro and magnetometer every step,
+    barometer at ``baro_rate_hz``), HIL_GPS at ``gps_rate_hz`` and, once PX4 asks
+    (COMMAND_LONG 511), HIL_STATE_QUATERNION; then waits for PX4's
+    HIL_ACTUATOR_CONTROLS (motors 1..4 in ``controls[0:4]``) and steps the plant to
+    ``(k + 1) h`` with them. Without an answer within ``answer_timeout_s`` of wall
+    time (PX4 still booting) it steps with the last controls (counted).
+
+    Parameters
+    ----------
+    vehicle : PhysicsVehicle
+    host, port : str, int
+        TCP address to listen on (PX4's default 4560 + instance).
+    mocap_port : int
+        UDP port of the motion capture.
+    origin : GeoOrigin, field : MagneticField
+        Where O is on Earth, and the Earth's field there (assumed: PX4's home).
+    """
+
+    def __init__(
+        self,
+        vehicle: PhysicsVehicle,
+        host: str = "127.0.0.1",
+        port: int = 4560,
+        mocap_port: int = 14660,
+        sensor_rate_hz: float = 250.0,
+        baro_rate_hz: float = 50.0,
+        gps_rate_hz: float = 10.0,
+        answer_timeout_s: float = 0.5,
+        origin: Any = None,
+        field: Any = None,
+        out: TextIO = sys.stdout,
+    ) -> None:
+        from flypend.harness.air_sensors import GeoOrigin, MagneticField
+        from flypend.harness.sitl import _Port
+        from flypend.link.px4_sim import Px4SimEnd
+
+        self.v = vehicle
+        self.out = out
+        self.end = Px4SimEnd()
+        self.origin = origin or GeoOrigin()
+        self.field = field or MagneticField()
+        self.h = 1.0 / sensor_rate_hz
+        self._baro_every = max(1, round(sensor_rate_hz / baro_rate_hz))
+        self._gps_every = max(1, round(sensor_rate_hz / gps_rate_hz))
+        self.answer_timeout_s = answer_timeout_s
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.listener.bind((host, port))
+            self.listener.listen(1)
+        except OSError as exc:
+            self.listener.close()
+            raise OSError(exc.errno, f"cannot listen on tcp {host}:{port} (px4): {exc}") from exc
+        try:
+            gate = PeerGate(FrameCheck.for_key(None), DEFAULT_PEER_TIMEOUT_S)
+            self.mocap = _Port(host, mocap_port, "mocap", gate)
+        except OSError:
+            self.listener.close()
+            raise
+        self.conn: socket.socket | None = None
+        self.k = 0
+        self.controls = (0.0, 0.0, 0.0, 0.0)
+        self.state_every: int | None = None
+        self.answered = 0
+        self.unanswered = 0
+        self.wall_s = 0.0
+        self._printed = 0
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.listener.getsockname()
+
+    def _say(self, text: str) -> None:
+        print(f"[physics {self.v.t:10.3f}] {text}", file=self.out, flush=True)
+
+    def listening_line(self) -> str:
+        h, p = self.address
+        return f"px4 simulator on tcp {h}:{p}; mocap: udp {self.mocap.address[1]}"
+
+    def serve(self, should_stop: Callable[[], bool], duration_s: float = math.inf) -> None:
+        """Accept PX4 and run lockstep steps until ``should_stop()`` or ``duration_s``."""
+        self._say(self.listening_line())
+        wall0 = time.monotonic()
+        try:
+            while self.conn is None and not should_stop():
+                r, _, _ = select.select([self.listener, self.mocap.udp], [], [], 0.2)
+                if self.mocap.udp in r:
+                    self._mocap_in()
+                if self.listener in r:
+                    self.conn, addr = self.listener.accept()
+                    self.conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                    self._say(f"PX4 connected from {addr[0]}:{addr[1]}")
+            while self.conn is not None and not should_stop() and self.v.t < duration_s:
+                self._send_sensors()
+                if not self._await_controls(should_stop):
+                    break
+                motors = tuple(min(max(c, 0.0), 1.0) for c in self.controls)
+                self.k += 1
+                self.v.step(self.k * self.h, motors)
+                self._flush()
+        finally:
+            self.wall_s = time.monotonic() - wall0
+
+    def _send_sensors(self) -> None:
+        v, k, end = self.v, self.k, self.end
+        gyro, acc, pos, vel, quat = v.imu_and_pose()
+        usec = int(round((k + 1) * self.h * 1e6))  # PX4's clock must not start at 0
+        lat, lon, alt = self.origin.geodetic(pos)
+        baro = None
+        if k % self._baro_every == 0:
+            from flypend.harness.air_sensors import isa, pressure_altitude
+
+            p_pa, temp_k = isa(alt)
+            baro = (p_pa / 100.0, pressure_altitude(p_pa), temp_k - 273.15)
+        frames = [end.pack_hil_sensor(usec, acc, gyro, self.field.body(quat), baro, k == 0)]
+        if k % self._gps_every == 0:
+            frames.append(end.pack_hil_gps(usec, lat, lon, alt, vel))
+        if self.state_every and k % self.state_every == 0:
+            frames.append(end.pack_hil_state_quaternion(usec, quat, gyro, lat, lon, alt, vel, acc))
+        if k % round(1.0 / self.h) == 0:
+            frames.append(end.pack_heartbeat())
+        self.conn.sendall(b"".join(frames))
+
+    def _await_controls(self, should_stop: Callable[[], bool]) -> bool:
+        from flypend.link.px4_sim import MSGID_HIL_STATE_QUATERNION, ActuatorControls
+
+        deadline = time.monotonic() + self.answer_timeout_s
+        while not should_stop():
+            wait = deadline - time.monotonic()
+            if wait <= 0:
+                self.unanswered += 1
+                return True
+            r, _, _ = select.select([self.conn, self.mocap.udp], [], [], min(wait, 0.2))
+            if self.mocap.udp in r:
+                self._mocap_in()
+            if self.conn not in r:
+                continue
+            data = self.conn.recv(65536)
+            if not data:
+                self._say("PX4 closed the connection")
+                self.conn.close()
+                self.conn = None
+                return False
+            got = False
+            for m in self.end.feed(data):
+                if type(m) is ActuatorControls:
+                    self.controls = m.controls[:4]
+                    got = True
+                elif m.message_id == MSGID_HIL_STATE_QUATERNION and m.interval_us > 0:
+                    self.state_every = max(1, round(m.interval_us * 1e-6 / self.h))
+            if got:
+                self.answered += 1
+                return True
+        return False
+
+    def _mocap_in(self) -> None:
+        for data, offer in self.mocap.drain():
+            if offer.changed and self.mocap.peer is not None:
+                self._say(f"mocap peer {self.mocap.peer[0]}:{self.mocap.peer[1]}")
+            if offer.from_peer and _asks_for_pendulum(data):
+                self.v.place_now()
+
+    def _flush(self) -> None:
+        v = self.v
+        for d in v.mocap_out:
+            self.mocap.send(d)
+        v.mocap_out.clear()
+        ev = v.side.events
+        for t, text in ev[self._printed :]:
+            print(f"[physics {t:10.3f}] {text}", file=self.out, flush=True)
+        self._printed = len(ev)
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "autopilot": "px4",
+            "steps": {"answered": self.answered, "unanswered": self.unanswered},
+            "px4_rx": self.end.stats(),
+            "udp": {"mocap": self.mocap.stats()},
+        }
+
+    def close(self) -> None:
+        if self.conn is not None:
+            self.conn.close()
+        self.listener.close()
+        self.mocap.close()
