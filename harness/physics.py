@@ -351,6 +351,8 @@ class ArduPilotServer:
         self._rate = 0
         self.replies = 0
         self.wall_s = 0.0
+        """Wall time [s] from the first servo packet to the end (the real-time factor's)."""
+        self._wall_first: float | None = None
 
     @property
     def address(self) -> tuple[str, int]:
@@ -369,7 +371,6 @@ class ArduPilotServer:
     def serve(self, should_stop: Callable[[], bool], duration_s: float = math.inf) -> None:
         """Answer servo packets until ``should_stop()`` or the simulated ``duration_s``."""
         self._say(self.listening_line())
-        wall0 = time.monotonic()
         socks = [self.sock, self.mocap.udp]
         try:
             while not should_stop() and self.v.t < duration_s:
@@ -377,9 +378,10 @@ class ArduPilotServer:
                 if self.mocap.udp in r:
                     self._mocap_in()
                 if self.sock in r:
-                    self._servo_in()
+                    self._servo_in(duration_s)
         finally:
-            self.wall_s = time.monotonic() - wall0
+            if self._wall_first is not None:
+                self.wall_s = time.monotonic() - self._wall_first
 
     def _mocap_in(self) -> None:
         for data, offer in self.mocap.drain():
@@ -390,8 +392,8 @@ class ArduPilotServer:
                     self.v.place_now()
                     self._flush()
 
-    def _servo_in(self) -> None:
-        while True:
+    def _servo_in(self, duration_s: float) -> None:
+        while self.v.t < duration_s:
             try:
                 data, addr = self.sock.recvfrom(2048)
             except (BlockingIOError, InterruptedError):
@@ -399,6 +401,8 @@ class ArduPilotServer:
             frame = self.rx.feed(data)
             if frame is None:
                 continue
+            if self._wall_first is None:
+                self._wall_first = time.monotonic()
             if addr != self.autopilot:
                 self.autopilot = addr
                 self._say(f"autopilot at {addr[0]}:{addr[1]} ({frame.frame_rate} Hz frames)")
@@ -546,7 +550,7 @@ class Px4Server:
     def serve(self, should_stop: Callable[[], bool], duration_s: float = math.inf) -> None:
         """Accept PX4 and run lockstep steps until ``should_stop()`` or ``duration_s``."""
         self._say(self.listening_line())
-        wall0 = time.monotonic()
+        wall0 = None
         try:
             while self.conn is None and not should_stop():
                 r, _, _ = select.select([self.listener, self.mocap.udp], [], [], 0.2)
@@ -556,6 +560,7 @@ class Px4Server:
                     self.conn, addr = self.listener.accept()
                     self.conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                     self._say(f"PX4 connected from {addr[0]}:{addr[1]}")
+                    wall0 = time.monotonic()
             while self.conn is not None and not should_stop() and self.v.t < duration_s:
                 self._send_sensors()
                 if not self._await_controls(should_stop):
@@ -565,7 +570,8 @@ class Px4Server:
                 self.v.step(self.k * self.h, motors)
                 self._flush()
         finally:
-            self.wall_s = time.monotonic() - wall0
+            if wall0 is not None:
+                self.wall_s = time.monotonic() - wall0
 
     def _send_sensors(self) -> None:
         v, k, end = self.v, self.k, self.end

@@ -160,6 +160,8 @@ class FmuPlant:
             *(vr[n].vr for n in ("omega_x_cmd", "omega_y_cmd", "omega_z_cmd", "a_cmd"))
         )
         self._cmd_buf = (ctypes.c_double * 4)()
+        self._motor_vr = (ctypes.c_uint * 4)(*(vr[f"motor_{k}"].vr for k in range(1, 5)))
+        self._motor_buf = (ctypes.c_double * 4)()
         self._held_vr = (ctypes.c_uint * 1)(vr["pendulum_held"].vr)
         self._drop_vr = (ctypes.c_uint * 1)(vr["pendulum_dropped"].vr)
         self._bool_buf = (ctypes.c_int * 1)()
@@ -185,6 +187,7 @@ class FmuPlant:
             "fmi2SetReal": [vp, ctypes.POINTER(u), sz, ctypes.POINTER(d)],
             "fmi2GetReal": [vp, ctypes.POINTER(u), sz, ctypes.POINTER(d)],
             "fmi2SetBoolean": [vp, ctypes.POINTER(u), sz, ctypes.POINTER(i)],
+            "fmi2SetString": [vp, ctypes.POINTER(u), sz, ctypes.POINTER(ctypes.c_char_p)],
             "fmi2GetBoolean": [vp, ctypes.POINTER(u), sz, ctypes.POINTER(i)],
             "fmi2DoStep": [vp, d, d, i],
             "fmi2GetBooleanStatus": [vp, i, ctypes.POINTER(i)],
@@ -261,7 +264,8 @@ class FmuPlant:
         ----------
         parameters : mapping, optional
             Parameter name -> value (Real parameters as float, ``terminate_on_drop``
-            as bool), in the units of :mod:`flypend.fmu.spec`.
+            as bool, ``actuation`` as one of its choices), in the units of
+            :mod:`flypend.fmu.spec`.
         start_values : mapping, optional
             State name -> start value (``x ... s_dot``, e.g. ``{"r": 0.01}``).
         t0 : float
@@ -279,13 +283,19 @@ class FmuPlant:
         start_values = dict(start_values or {})
         reals: list[tuple[int, float]] = []
         bools: list[tuple[int, bool]] = []
+        strings: list[tuple[int, str]] = []
         for name, value in parameters.items():
             if name not in _PARAMETER_NAMES:
                 raise ValueError(
                     f"unknown plant parameter {name!r}; parameters: {', '.join(_PARAMETER_NAMES)}"
                 )
             var = spec.BY_NAME[name]
-            if var.type == "Boolean":
+            if var.type == "String":
+                if value not in (var.choices or ()):
+                    choices = ", ".join(var.choices or ())
+                    raise ValueError(f"parameter {name} is one of {choices}, got {value!r}")
+                strings.append((var.vr, str(value)))
+            elif var.type == "Boolean":
                 if not isinstance(value, bool | np.bool_):
                     raise ValueError(f"parameter {name} is Boolean, got {value!r}")
                 bools.append((var.vr, bool(value)))
@@ -322,6 +332,14 @@ class FmuPlant:
                 n,
                 _array(ctypes.c_int, n)(*(int(x) for _, x in bools)),
             )
+        if strings:
+            n = len(strings)
+            self._call(
+                "fmi2SetString",
+                _array(ctypes.c_uint, n)(*(v for v, _ in strings)),
+                n,
+                _array(ctypes.c_char_p, n)(*(x.encode() for _, x in strings)),
+            )
         self._call("fmi2SetupExperiment", 0, 0.0, float(t0), 0, 0.0)
         self._call("fmi2EnterInitializationMode")
         self._call("fmi2ExitInitializationMode")
@@ -338,6 +356,17 @@ class FmuPlant:
         b[2] = omega_z
         b[3] = a
         if self._set_real(self._c, self._cmd_vr, 4, b) > _WARNING:
+            raise self._error("fmi2SetReal", _ERROR)
+
+    def set_motors(self, m1: float, m2: float, m3: float, m4: float) -> None:
+        """Set the four motor commands in [0, 1] (``motors`` actuation; the FMU's motor
+        order, :mod:`flypend.fmu.spec`). Held constant until the next call."""
+        b = self._motor_buf
+        b[0] = m1
+        b[1] = m2
+        b[2] = m3
+        b[3] = m4
+        if self._set_real(self._c, self._motor_vr, 4, b) > _WARNING:
             raise self._error("fmi2SetReal", _ERROR)
 
     def set_held(self, held: bool) -> None:
