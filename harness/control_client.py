@@ -590,6 +590,7 @@ class ControlClient:
         self.g = 0.0
         self._last_tick_g = -math.inf
         self._modes_seen: list[str] = []
+        self._vehicle_modes: list[dict[str, object]] = []
         self._printed_ground = 0
         self.offboard_at: float | None = None
         self.left_offboard = False
@@ -697,6 +698,11 @@ class ControlClient:
                 [g, int(gn.vehicle_armed), int(gn.vehicle_offboard)]
                 + [d.get(k, math.nan) for k in DIAGNOSTIC_KEYS]
             )
+        hb = self.ground.vehicle_heartbeat
+        if hb is not None:
+            vm = self._vehicle_modes
+            if not vm or (vm[-1]["custom_mode"], vm[-1]["armed"]) != (hb.custom_mode, hb.armed):
+                vm.append({"t": g, "custom_mode": hb.custom_mode, "armed": bool(hb.armed)})
         if not self.ticks:
             self.first_tick_g = g
         self.ticks += 1
@@ -1162,6 +1168,8 @@ class ControlClient:
             "balanced": final.balancing and Mode.DROPPED.name not in modes,
             "max_tick_late_s": self.max_tick_late_s,
             "clock_offset_s": self.clock.offset if self.clock.ready else None,
+            "clock_base_s": self.clock.base,
+            "vehicle_modes": list(self._vehicle_modes),
             "clock_refused": dict(self.clock.refused),
             "clock_resyncs": self.clock.resyncs,
             "barriers_refused": self.barriers_refused,

@@ -33,6 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
+import numpy as np
+
 from flypend.harness import results
 from flypend.harness.master import TIMESERIES_COLUMNS
 from flypend.harness.plant import FmuPlant
@@ -72,8 +74,8 @@ class PhysicsOptions:
         ``engage_hold_time`` + ``hand.release_delay_s`` + 0.1 s (as ``flypend sitl``).
     log_rate_hz : float
         Rate of the time-series rows [Hz] of simulated time (the controller's rate).
-    max_duration_s : float
-        Time-series capacity when the run has no ``duration_s`` [s].
+    block_s : float
+        The time series grows by this much simulated time when full [s].
     """
 
     steady_s: float = 2.0
@@ -81,7 +83,7 @@ class PhysicsOptions:
     steady_speed_mps: float = 0.2
     hand_hold_s: float | None = None
     log_rate_hz: float = 50.0
-    max_duration_s: float = 3600.0
+    block_s: float = 60.0
 
     def __post_init__(self) -> None:
         for name in ("steady_s", "steady_tol_m", "steady_speed_mps", "log_rate_hz"):
@@ -128,8 +130,7 @@ class PhysicsVehicle:
         if hold is None:
             hold = scenario.controller.modes.engage_hold_time + scenario.hand.release_delay_s + 0.1
         self.hand_hold_s = float(hold)
-        dur = scenario.duration_s if math.isfinite(scenario.duration_s) else options.max_duration_s
-        self._rows = int(math.ceil(dur * options.log_rate_hz)) + 3
+        self._rows = int(math.ceil(options.block_s * options.log_rate_hz))
         self.mocap_out: list[bytes] = []
         self.restarts = 0
         self._new_side()
@@ -238,7 +239,9 @@ class PhysicsVehicle:
     def _log(self, t: float) -> None:
         ts = self.ts
         if ts.n >= ts.data.shape[0]:
-            return
+            grown = np.full((ts.data.shape[0] + self._rows, len(ts.columns)), np.nan)
+            grown[: ts.n] = ts.data[: ts.n]
+            ts.data = grown
         side = self.side
         row = ts.row()
         out = side.out

@@ -242,3 +242,12 @@ def test_cli_writes_results_on_sigterm(tmp_path):
         assert key in s
     assert s["sim_time_s"] == pytest.approx(0.5, abs=0.03) and s["json"]["new"] == 599
     assert (out / "timeseries.csv").read_text().startswith("t,")
+
+
+def test_the_time_series_grows_past_the_scenarios_duration(plant):
+    sc = load_scenario("hover", [("duration_s", 0.1)])
+    v = PhysicsVehicle(plant, sc, PhysicsOptions(block_s=0.2))
+    for k in range(1, 1200 // 2 + 1):
+        v.step(k / 1200, (0.0, 0.0, 0.0, 0.0))
+    t = v.ts["t"]
+    assert len(t) == 26 and t[-1] == pytest.approx(0.5)  # 50 Hz rows from 0 to 0.5 s
