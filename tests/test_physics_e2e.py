@@ -90,7 +90,8 @@ def test_arducopter_flies_the_fmu_balances_and_circles(tmp_path, speedup):
     circ = (t >= t_circle + 1.0) & (t <= t_end)
     x, y = ts["x"][circ], ts["y"][circ]
     cx, cy = x.mean(), y.mean()
-    laps = abs(np.diff(np.unwrap(np.arctan2(y - cy, x - cx)))).sum() / (2 * math.pi)
+    ang = np.unwrap(np.arctan2(y - cy, x - cx))
+    laps = abs(ang[-1] - ang[0]) / (2 * math.pi)
     radius = np.hypot(x - cx, y - cy).mean()
     print(
         f"ArduCopter --speedup {speedup}: balanced {t_circle - released:.1f} s, max angle "
