@@ -1,4 +1,4 @@
-"""Barometer, magnetometer and GPS models (flypend.harness.air_sensors) against
+"""Barometer, magnetometer and GPS models (flypend.harness.nodes.air_sensors) against
 known values."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from flypend.harness.air_sensors import GeoOrigin, MagneticField, isa, pressure_altitude
+from flypend.harness.nodes.air_sensors import GeoOrigin, MagneticField, isa, pressure_altitude
 from flypend.link.frames import euler_zyx_to_quat
 
 

@@ -18,15 +18,15 @@ import time
 import pytest
 
 from flypend.fmu import spec
-from flypend.harness.physics import (
+from flypend.harness.core.plant import FmuPlant
+from flypend.harness.core.wiring import GROUND_COMPONENT, GROUND_SYSTEM, MOCAP_SYSTEM
+from flypend.harness.live.physics import (
     MAV_CMD_PLACE_PENDULUM,
     ArduPilotServer,
     PhysicsOptions,
     PhysicsVehicle,
 )
-from flypend.harness.plant import FmuPlant
 from flypend.harness.scenario import load_scenario
-from flypend.harness.wiring import GROUND_COMPONENT, GROUND_SYSTEM, MOCAP_SYSTEM
 from flypend.link import ardupilot_json as aj
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.messages import MarkerSample, MocapPose

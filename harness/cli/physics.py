@@ -1,5 +1,5 @@
 """``flypend physics ardupilot``: the FMU as a real autopilot SITL's physics
-(see :mod:`flypend.harness.physics`)."""
+(see :mod:`flypend.harness.live.physics`)."""
 
 from __future__ import annotations
 
@@ -8,17 +8,22 @@ import signal
 import sys
 from pathlib import Path
 
-from flypend.harness.cmd_run import add_scenario_options
-from flypend.harness.cmd_sitl import _port
+from flypend.harness.cli.run import add_scenario_options
+from flypend.harness.cli.sitl import _port
 
 __all__ = ["register"]
 
 
 def _physics(args: argparse.Namespace) -> int:
     from flypend.fmu import spec
-    from flypend.harness.cmd_run import scenario_overrides
-    from flypend.harness.physics import ArduPilotServer, PhysicsOptions, PhysicsVehicle, Px4Server
-    from flypend.harness.plant import FmuPlant
+    from flypend.harness.cli.run import scenario_overrides
+    from flypend.harness.core.plant import FmuPlant
+    from flypend.harness.live.physics import (
+        ArduPilotServer,
+        PhysicsOptions,
+        PhysicsVehicle,
+        Px4Server,
+    )
     from flypend.harness.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, scenario_overrides(args))

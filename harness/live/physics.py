@@ -2,7 +2,7 @@
 
 A real ArduCopter (``arducopter --model JSON:127.0.0.1``) runs its own estimator,
 rate controllers and mixer; the FMU in ``motors`` actuation is its vehicle. The
-vehicle side is the project's one core, :class:`~flypend.harness.vehicle_side.VehicleSide`
+vehicle side is the project's one core, :class:`~flypend.harness.core.vehicle_side.VehicleSide`
 with ``actuation="external"`` (plant driver, motion capture through the seeded
 radio model, hand, drop); this module adds what the autopilot needs:
 
@@ -36,10 +36,10 @@ from typing import Any, TextIO
 import numpy as np
 
 from flypend.harness import results
-from flypend.harness.master import TIMESERIES_COLUMNS
-from flypend.harness.plant import FmuPlant
+from flypend.harness.core.plant import FmuPlant
+from flypend.harness.core.vehicle_side import VehicleSide
+from flypend.harness.cosim.master import TIMESERIES_COLUMNS
 from flypend.harness.scenario import Scenario
-from flypend.harness.vehicle_side import VehicleSide
 from flypend.link import ardupilot_json as aj
 from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, PeerGate
 from flypend.link.radio import channel_record
@@ -293,7 +293,7 @@ class PhysicsVehicle:
         (out_dir / "summary.json").unlink(missing_ok=True)
         self.ts.write(out_dir / "timeseries.csv")
         if figures and self.ts.n > 1:
-            from flypend.harness.figures import draw_figures
+            from flypend.harness.figures.paper import draw_figures
 
             try:
                 draw_figures(self.ts, summary["kind"], out_dir)
@@ -328,7 +328,7 @@ class ArduPilotServer:
         motor_channels: tuple[int, int, int, int] = (0, 1, 2, 3),
         out: TextIO = sys.stdout,
     ) -> None:
-        from flypend.harness.sitl import _Port
+        from flypend.harness.live.sitl import _Port
 
         self.v = vehicle
         self.out = out
@@ -503,8 +503,8 @@ class Px4Server:
         field: Any = None,
         out: TextIO = sys.stdout,
     ) -> None:
-        from flypend.harness.air_sensors import GeoOrigin, MagneticField
-        from flypend.harness.sitl import _Port
+        from flypend.harness.live.sitl import _Port
+        from flypend.harness.nodes.air_sensors import GeoOrigin, MagneticField
         from flypend.link.px4_sim import Px4SimEnd
 
         self.v = vehicle
@@ -583,7 +583,7 @@ class Px4Server:
         lat, lon, alt = self.origin.geodetic(pos)
         baro = None
         if k % self._baro_every == 0:
-            from flypend.harness.air_sensors import isa, pressure_altitude
+            from flypend.harness.nodes.air_sensors import isa, pressure_altitude
 
             p_pa, temp_k = isa(alt)
             baro = (p_pa / 100.0, pressure_altitude(p_pa), temp_k - 273.15)
