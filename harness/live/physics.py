@@ -487,6 +487,9 @@ class Px4Server:
         UDP port of the motion capture.
     origin : GeoOrigin, field : MagneticField
         Where O is on Earth, and the Earth's field there (assumed: PX4's home).
+    noise : SensorNoise
+        White noise on accelerometer, gyro, magnetometer and barometer (seeded from
+        the scenario's seed).
     """
 
     def __init__(
@@ -501,10 +504,11 @@ class Px4Server:
         answer_timeout_s: float = 0.5,
         origin: Any = None,
         field: Any = None,
+        noise: Any = None,
         out: TextIO = sys.stdout,
     ) -> None:
         from flypend.harness.live.sitl import _Port
-        from flypend.harness.nodes.air_sensors import GeoOrigin, MagneticField
+        from flypend.harness.nodes.air_sensors import GeoOrigin, MagneticField, SensorNoise
         from flypend.link.px4_sim import Px4SimEnd
 
         self.v = vehicle
@@ -512,6 +516,9 @@ class Px4Server:
         self.end = Px4SimEnd()
         self.origin = origin or GeoOrigin()
         self.field = field or MagneticField()
+        self.noise = noise or SensorNoise()
+        seed = np.random.SeedSequence(vehicle.sc.seed).spawn(2)[1]  # not the mocap's
+        self._rng = np.random.default_rng(seed)
         self.h = 1.0 / sensor_rate_hz
         self._baro_every = max(1, round(sensor_rate_hz / baro_rate_hz))
         self._gps_every = max(1, round(sensor_rate_hz / gps_rate_hz))
@@ -577,17 +584,23 @@ class Px4Server:
                 self.wall_s = time.monotonic() - wall0
 
     def _send_sensors(self) -> None:
-        v, k, end = self.v, self.k, self.end
+        v, k, end, nz = self.v, self.k, self.end, self.noise
         gyro, acc, pos, vel, quat = v.imu_and_pose()
         usec = int(round((k + 1) * self.h * 1e6))  # PX4's clock must not start at 0
         lat, lon, alt = self.origin.geodetic(pos)
+        w = self._rng.standard_normal(10)
+        acc_n = tuple(a + nz.accel_mps2 * e for a, e in zip(acc, w[0:3], strict=True))
+        gyro_n = tuple(a + nz.gyro_rad_s * e for a, e in zip(gyro, w[3:6], strict=True))
+        mag = self.field.body(quat)
+        mag_n = tuple(a + nz.mag_gauss * e for a, e in zip(mag, w[6:9], strict=True))
         baro = None
         if k % self._baro_every == 0:
             from flypend.harness.nodes.air_sensors import isa, pressure_altitude
 
             p_pa, temp_k = isa(alt)
+            p_pa += nz.baro_pa * w[9]
             baro = (p_pa / 100.0, pressure_altitude(p_pa), temp_k - 273.15)
-        frames = [end.pack_hil_sensor(usec, acc, gyro, self.field.body(quat), baro, k == 0)]
+        frames = [end.pack_hil_sensor(usec, acc_n, gyro_n, mag_n, baro, k == 0)]
         if k % self._gps_every == 0:
             frames.append(end.pack_hil_gps(usec, lat, lon, alt, vel))
         if self.state_every and k % self.state_every == 0:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 from flypend.link.frames import quat_to_matrix
 
-__all__ = ["GeoOrigin", "MagneticField", "isa", "pressure_altitude"]
+__all__ = ["GeoOrigin", "MagneticField", "SensorNoise", "isa", "pressure_altitude"]
 
 # ISO 2533 sea-level constants
 _P0 = 101_325.0  # Pa
@@ -96,3 +96,23 @@ class GeoOrigin:
         lat = self.lat_deg + math.degrees(pos_o[1] / r_n)
         lon = self.lon_deg + math.degrees(pos_o[0] / (r_e * math.cos(phi)))
         return lat, lon, self.alt_m + pos_o[2]
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """White noise on the autopilot's sensors (standard deviations per sample).
+
+    An autopilot takes a sensor whose value never changes for a stuck one (PX4's
+    data validator after a run of equal samples), so a simulated vehicle at rest
+    needs some noise. Values: assumed, of the order of Gazebo's default IMU, mag and
+    baro models.
+
+    Attributes
+    ----------
+    accel_mps2, gyro_rad_s, mag_gauss, baro_pa : float
+    """
+
+    accel_mps2: float = 0.02
+    gyro_rad_s: float = 0.002
+    mag_gauss: float = 0.001
+    baro_pa: float = 1.0
