@@ -6,7 +6,11 @@ control --autopilot ardupilot --mocap udpout:127.0.0.1:N --tick-clock stamps``, 
 one private network namespace: it arms, enters GUIDED_NOGPS and takes off, the hand
 places the pendulum after a steady hover, balancing engages and holds for 20 s or more
 under 10 degrees, then the paper's R = 0.1 m circle for two laps or more without a
-drop; at ArduPilot --speedup 1 and at a higher speed-up.
+drop; at ArduPilot --speedup 1 and at a higher speed-up. PX4 SITL
+(``PX4_SYS_AUTOSTART=10016``, ``flypend physics px4``, PX4 advancing on HIL_SENSOR time)
+arms, enters OFFBOARD, takes off and balances for 20 s or more; on the circle it does not
+hold yet (the attitude oscillates and grows within 2 s of the circle's start, at real
+time too), so its test flies the hover scenario.
 """
 
 from __future__ import annotations
@@ -17,7 +21,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from autopilots import ARDUCOPTER_PARM, REPO, arducopter, copter_parm, flypend_argv, run_in_netns
+from autopilots import (
+    ARDUCOPTER_PARM,
+    REPO,
+    arducopter,
+    copter_parm,
+    flypend_argv,
+    px4,
+    px4_command_links,
+    px4_free_instance,
+    run_in_netns,
+)
 
 from flypend.harness.results import read_timeseries
 
@@ -25,30 +39,13 @@ JSON_PARM = REPO / "docs" / "autopilots" / "arducopter-json.parm"
 CIRCLE_START = 34.0  # ground time [s]: take-off and 20 s of balancing come first
 FLIGHT_S = 40.0  # in GUIDED_NOGPS: the circle runs for the last ~7 s (4 laps)
 GUIDED_NOGPS = 20
+HOVER_S = 30.0  # PX4, in OFFBOARD
 
 
-def _fly(tmp_path: Path, speedup: int) -> tuple[int, dict, dict, object]:
-    binary = arducopter()
-    parm = copter_parm(binary)
-    sc = ["--scenario", "circle", "--set", f"controller.circle_start={CIRCLE_START}"]
-    physics = flypend_argv(
-        "physics", "ardupilot", *sc, "--mocap-port", "14660", "--out", "run", "--no-figures"
-    )
-    control = flypend_argv(
-        "control", "--autopilot", "ardupilot", "--connect", "tcp:127.0.0.1:5760",
-        "--mocap", "udpout:127.0.0.1:14660", "--tick-clock", "stamps", *sc,
-        "--duration", str(FLIGHT_S), "--wait", "90",
-    )  # fmt: skip
-    script = (
-        f"{physics} > physics.out 2>&1 &\nPH=$!\nsleep 2\n"
-        f"{binary} --model JSON:127.0.0.1 --speedup {speedup} "
-        f"--defaults {parm},{ARDUCOPTER_PARM},{JSON_PARM} -I0 > arducopter.log 2>&1 &\n"
-        "AP=$!\nsleep 1\n"
-        f"{control} > control.out 2>&1\necho $? > control.rc\n"
-        "kill -INT $PH; wait $PH\n"
-        "kill -KILL $AP 2>/dev/null; wait $AP 2>/dev/null\nexit 0\n"
-    )
-    r = run_in_netns(script, tmp_path, timeout=150 + 120 / speedup)
+SC = ["--scenario", "circle", "--set", f"controller.circle_start={CIRCLE_START}"]
+
+
+def _results(tmp_path: Path, r) -> tuple[int, dict, dict, object]:
     out = (tmp_path / "control.out").read_text() if (tmp_path / "control.out").exists() else ""
     assert (tmp_path / "control.rc").exists(), r.stdout[-3000:] + out[-3000:]
     lines = [ln for ln in out.splitlines() if ln.startswith("control stats ")]
@@ -63,13 +60,37 @@ def _fly(tmp_path: Path, speedup: int) -> tuple[int, dict, dict, object]:
     )
 
 
-@pytest.mark.parametrize("speedup", [1, 4])
-def test_arducopter_flies_the_fmu_balances_and_circles(tmp_path, speedup):
-    rc, control, physics, ts = _fly(tmp_path, speedup)
-    assert rc == 0 and control["result"] == "flight complete", control
-    # ArduCopter armed and entered GUIDED_NOGPS (its heartbeats)
-    modes = control["vehicle_modes"]
-    assert any(m["armed"] and m["custom_mode"] == GUIDED_NOGPS for m in modes), modes
+def _script(physics: str, autopilot: str, control: str) -> str:
+    return (
+        f"{physics} > physics.out 2>&1 &\nPH=$!\nsleep 2\n{autopilot} &\nAP=$!\nsleep 1\n"
+        f"{control} > control.out 2>&1\necho $? > control.rc\n"
+        "kill -INT $PH; wait $PH\n"
+        "kill -KILL $AP 2>/dev/null; wait $AP 2>/dev/null\nexit 0\n"
+    )
+
+
+def _fly(tmp_path: Path, speedup: int) -> tuple[int, dict, dict, object]:
+    binary = arducopter()
+    parm = copter_parm(binary)
+    physics = flypend_argv(
+        "physics", "ardupilot", *SC, "--mocap-port", "14660", "--out", "run", "--no-figures"
+    )
+    autopilot = (
+        f"{binary} --model JSON:127.0.0.1 --speedup {speedup} "
+        f"--defaults {parm},{ARDUCOPTER_PARM},{JSON_PARM} -I0 > arducopter.log 2>&1"
+    )
+    control = flypend_argv(
+        "control", "--autopilot", "ardupilot", "--connect", "tcp:127.0.0.1:5760",
+        "--mocap", "udpout:127.0.0.1:14660", "--tick-clock", "stamps", *SC,
+        "--duration", str(FLIGHT_S), "--wait", "90",
+    )  # fmt: skip
+    r = run_in_netns(_script(physics, autopilot, control), tmp_path, timeout=150 + 120 / speedup)
+    return _results(tmp_path, r)
+
+
+def _check_flight(name: str, control: dict, physics: dict, ts) -> None:
+    """Balancing engaged, 20 s of it at the scenario's height under 10 degrees, then two
+    laps or more of the R = 0.1 m circle, no drop while the controller flew."""
     assert ["WAITING", "SETTLING", "BALANCING", "CIRCLING"] == [
         m for m in control["modes"] if m in ("WAITING", "SETTLING", "BALANCING", "CIRCLING")
     ]
@@ -94,10 +115,64 @@ def test_arducopter_flies_the_fmu_balances_and_circles(tmp_path, speedup):
     laps = abs(ang[-1] - ang[0]) / (2 * math.pi)
     radius = np.hypot(x - cx, y - cy).mean()
     print(
-        f"ArduCopter --speedup {speedup}: balanced {t_circle - released:.1f} s, max angle "
-        f"{angle.max():.2f} deg, {laps:.1f} laps of R = {radius:.3f} m, real-time factor "
+        f"{name}: balanced {t_circle - released:.1f} s, max angle {angle.max():.2f} deg, "
+        f"{laps:.1f} laps of R = {radius:.3f} m, real-time factor "
         f"{physics['real_time_factor']:.2f}"
     )
     assert laps >= 2.0
     assert radius == pytest.approx(0.1, abs=0.02)
+
+
+@pytest.mark.parametrize("speedup", [1, 4])
+def test_arducopter_flies_the_fmu_balances_and_circles(tmp_path, speedup):
+    rc, control, physics, ts = _fly(tmp_path, speedup)
+    assert rc == 0 and control["result"] == "flight complete", control
+    # ArduCopter armed and entered GUIDED_NOGPS (its heartbeats)
+    modes = control["vehicle_modes"]
+    assert any(m["armed"] and m["custom_mode"] == GUIDED_NOGPS for m in modes), modes
+    _check_flight(f"ArduCopter --speedup {speedup}", control, physics, ts)
     assert physics["json"]["refused_by"] == {} and physics["json"]["lost"] == 0
+
+
+def test_px4_flies_the_fmu_and_balances(tmp_path):
+    script = px4()
+    links = px4_command_links(script, tmp_path / "px4bin")
+    n = px4_free_instance()
+    if n is None:
+        pytest.skip("every PX4 instance socket /tmp/px4-sock-1..9 is in use")
+    hover = ["--scenario", "hover"]
+    physics = flypend_argv(
+        "physics", "px4", *hover, "--port", str(4560 + n), "--mocap-port", "14660",
+        "--out", "run", "--no-figures",
+    )  # fmt: skip
+    autopilot = (
+        f"export PATH={links}:$PATH\ntrap 'rm -f /tmp/px4-sock-{n}' EXIT\n"
+        f"PX4_SYS_AUTOSTART=10016 PX4_SIMULATOR= PX4_WD={tmp_path / 'px4wd'} {script} -i {n} "
+        "> px4.log 2>&1"
+    )
+    control = flypend_argv(
+        "control", "--autopilot", "px4", "--connect", f"udpin:127.0.0.1:{14540 + n}",
+        "--vehicle-system", str(n + 1), "--mocap", "udpout:127.0.0.1:14660",
+        "--tick-clock", "stamps", *hover, "--duration", str(HOVER_S), "--wait", "90",
+    )  # fmt: skip
+    r = run_in_netns(_script(physics, autopilot, control), tmp_path, timeout=240)
+    rc, control, physics, ts = _results(tmp_path, r)
+    assert rc == 0 and control["result"] == "flight complete", control
+    modes = control["vehicle_modes"]
+    assert any(m["armed"] and (m["custom_mode"] >> 16) & 0xFF == 6 for m in modes), modes
+    assert control["modes"][-1] == "BALANCING" and "DROPPED" not in control["modes"]
+    base = control["clock_base_s"]
+    t_end = control["ground_time_s"] + base
+    released = physics["released_at_s"]
+    assert released is not None and t_end - released >= 20.0, (released, t_end)
+    assert physics["dropped_at_s"] is None or physics["dropped_at_s"] > t_end
+    t = ts["t"]
+    flight = (t >= released) & (t <= t_end)
+    angle = np.degrees(np.arctan2(np.hypot(ts["r"], ts["s"]), ts["zeta"]))[flight]
+    assert angle.max() < 10.0
+    assert np.abs(ts["z"][flight] - 1.0).max() < 0.1
+    print(
+        f"PX4: balanced {t_end - released:.1f} s, max angle {angle.max():.2f} deg, "
+        f"real-time factor {physics['real_time_factor']:.2f}"
+    )
+    assert physics["steps"]["answered"] > 0.99 * sum(physics["steps"].values())

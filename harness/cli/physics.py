@@ -8,7 +8,7 @@ import signal
 import sys
 from pathlib import Path
 
-from flypend.harness.cli.run import add_scenario_options
+from flypend.harness.cli.run import _positive, add_scenario_options
 from flypend.harness.cli.sitl import _port
 
 __all__ = ["register"]
@@ -43,7 +43,8 @@ def _physics(args: argparse.Namespace) -> int:
         vehicle = PhysicsVehicle(plant, scenario, options, airframe)
         if px4:
             port = 4560 if args.port is None else args.port
-            server = Px4Server(vehicle, args.host, port, args.mocap_port)
+            speed = args.max_speed if args.max_speed else float("inf")
+            server = Px4Server(vehicle, args.host, port, args.mocap_port, max_speed=speed)
         else:
             port = 9002 if args.port is None else args.port
             server = ArduPilotServer(vehicle, args.host, port, args.mocap_port)
@@ -121,6 +122,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=float,
         metavar="S",
         help="how long the hand holds the placed pendulum (default engage_hold_time + 0.1 s)",
+    )
+    p.add_argument(
+        "--max-speed",
+        type=_positive,
+        metavar="X",
+        help="px4: simulated seconds per wall second at most (default: as fast as PX4 goes)",
     )
     add_scenario_options(p)
     p.set_defaults(func=_physics)

@@ -490,6 +490,9 @@ class Px4Server:
     noise : SensorNoise
         White noise on accelerometer, gyro, magnetometer and barometer (seeded from
         the scenario's seed).
+    max_speed : float
+        Largest ratio of simulated to wall time (PX4's lockstep otherwise runs as
+        fast as the processes go); inf: no limit.
     """
 
     def __init__(
@@ -505,6 +508,7 @@ class Px4Server:
         origin: Any = None,
         field: Any = None,
         noise: Any = None,
+        max_speed: float = math.inf,
         out: TextIO = sys.stdout,
     ) -> None:
         from flypend.harness.live.sitl import _Port
@@ -523,6 +527,9 @@ class Px4Server:
         self._baro_every = max(1, round(sensor_rate_hz / baro_rate_hz))
         self._gps_every = max(1, round(sensor_rate_hz / gps_rate_hz))
         self.answer_timeout_s = answer_timeout_s
+        if not max_speed > 0:
+            raise ValueError(f"max_speed must be > 0, got {max_speed}")
+        self.max_speed = max_speed
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -572,6 +579,10 @@ class Px4Server:
                     self._say(f"PX4 connected from {addr[0]}:{addr[1]}")
                     wall0 = time.monotonic()
             while self.conn is not None and not should_stop() and self.v.t < duration_s:
+                if self.max_speed < math.inf:
+                    ahead = self.v.t / self.max_speed - (time.monotonic() - wall0)
+                    if ahead > 0:
+                        time.sleep(ahead)
                 self._send_sensors()
                 if not self._await_controls(should_stop):
                     break
