@@ -26,7 +26,15 @@ def _physics(args: argparse.Namespace) -> int:
     )
     from flypend.harness.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario, scenario_overrides(args))
+    # the one emulated channel here is the motion capture's: --loss and --latency go to it
+    loss, latency = args.loss, args.latency
+    args.loss = args.latency = None
+    overrides = scenario_overrides(args)
+    if loss is not None:
+        overrides.insert(0, ("mocap.link.loss_rate", loss))
+    if latency is not None:
+        overrides.insert(0, ("mocap.link.latency_s", latency))
+    scenario = load_scenario(args.scenario, overrides)
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{args.autopilot}"
     options = PhysicsOptions(steady_s=args.steady, hand_hold_s=args.hand_hold)
     stop: list[int] = []
@@ -82,7 +90,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "HIL_ACTUATOR_CONTROLS (lockstep on HIL_SENSOR time). The "
         "motion capture (ATT_POS_MOCAP + PENDULUM_MARKER, 200 Hz of simulated time, through "
         "the radio model) goes to whoever sends to --mocap-port (flypend control --mocap "
-        "udpout:127.0.0.1:N). The hand places the pendulum after a steady hover at the "
+        "udpout:127.0.0.1:N); --loss and --latency apply to it. The hand places the pendulum "
+        "after a steady hover at the "
         "scenario's height. Results go to --out when it ends (also on Ctrl-C or SIGTERM).",
     )
     p.add_argument(

@@ -1,0 +1,154 @@
+"""What balances on flypend's own SITL, ArduCopter and PX4 (the README's table).
+
+Not a test (pytest does not collect it): a measurement, run with
+``FLYPEND_ARDUCOPTER=... FLYPEND_PX4=... python tests/measure_autopilots.py [SPEEDUP]``.
+Each flight runs in its own network namespace. Four conditions per vehicle: hover,
+circle, circle with 0.1 % loss and circle with 30 ms latency on the link the
+controller's samples cross (flypend sitl: the radio both ways; the physics back-ends:
+the motion capture). A row says whether the pendulum was released, never dropped
+while the controller flew, stayed under 10 degrees, and (circle) went round twice;
+and the real-time factor (simulated over wall time).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402  (autopilots.py skips through pytest)
+from autopilots import (  # noqa: E402
+    ARDUCOPTER_PARM,
+    arducopter,
+    copter_parm,
+    flypend_argv,
+    px4,
+    px4_command_links,
+    px4_free_instance,
+    run_in_netns,
+)
+from test_physics_e2e import CIRCLE_START, FLIGHT_S, JSON_PARM, _results, _script  # noqa: E402
+
+CONDITIONS = {
+    "hover": ["--scenario", "hover"],
+    "circle": ["--scenario", "circle", "--set", f"controller.circle_start={CIRCLE_START}"],
+}
+LINK = {"": [], "loss 0.1 %": ["--loss", "0.001"], "30 ms": ["--latency", "0.03"]}
+
+
+def _verdict(control: dict, physics: dict, ts, circle: bool) -> str:
+    base = control.get("clock_base_s") or 0.0
+    t_end = control["ground_time_s"] + base
+    rel = physics.get("released_at_s")
+    if rel is None:
+        return "not released"
+    drop = physics.get("dropped_at_s")
+    if drop is not None and drop <= t_end:
+        return f"dropped at {drop - base:.1f} s"
+    t = ts["t"]
+    m = (t >= rel) & (t <= t_end)
+    ang = np.degrees(np.arctan2(np.hypot(ts["r"], ts["s"]), ts["zeta"]))[m].max()
+    text = f"balanced {t_end - rel:.0f} s, max {ang:.1f} deg"
+    if circle:
+        c = (t >= CIRCLE_START + base + 1.0) & (t <= t_end)
+        x, y = ts["x"][c], ts["y"][c]
+        a = np.unwrap(np.arctan2(y - y.mean(), x - x.mean()))
+        text += f", {abs(a[-1] - a[0]) / (2 * np.pi):.1f} laps"
+    return text
+
+
+def ardupilot(cond: list[str], link: list[str], speedup: int, where: Path) -> str:
+    binary = arducopter()
+    parm = copter_parm(binary)
+    physics = flypend_argv(
+        "physics", "ardupilot", *cond, *link, "--mocap-port", "14660", "--out", "run",
+        "--no-figures",
+    )  # fmt: skip
+    ap = (
+        f"{binary} --model JSON:127.0.0.1 --speedup {speedup} "
+        f"--defaults {parm},{ARDUCOPTER_PARM},{JSON_PARM} -I0 > arducopter.log 2>&1"
+    )
+    lat = ["--set", "mocap.link.latency_s=0.03"] if "--latency" in link else []
+    control = flypend_argv(
+        "control", "--autopilot", "ardupilot", "--connect", "tcp:127.0.0.1:5760",
+        "--mocap", "udpout:127.0.0.1:14660", "--tick-clock", "stamps", *cond, *lat,
+        "--duration", str(FLIGHT_S), "--wait", "90",
+    )  # fmt: skip
+    r = run_in_netns(_script(physics, ap, control), where, timeout=150 + 120 / speedup)
+    _, c, p, ts = _results(where, r)
+    return f"{_verdict(c, p, ts, 'circle' in cond)}; RTF {p['real_time_factor']:.1f}"
+
+
+def px4_run(cond: list[str], link: list[str], where: Path) -> str:
+    script = px4()
+    links = px4_command_links(script, where / "px4bin")
+    n = px4_free_instance()
+    physics = flypend_argv(
+        "physics", "px4", *cond, *link, "--port", str(4560 + n), "--mocap-port", "14660",
+        "--out", "run", "--no-figures",
+    )  # fmt: skip
+    ap = (
+        f"export PATH={links}:$PATH\ntrap 'rm -f /tmp/px4-sock-{n}' EXIT\n"
+        f"PX4_SYS_AUTOSTART=10016 PX4_SIMULATOR= PX4_WD={where / 'px4wd'} {script} -i {n} "
+        "> px4.log 2>&1"
+    )
+    lat = ["--set", "mocap.link.latency_s=0.03"] if "--latency" in link else []
+    control = flypend_argv(
+        "control", "--autopilot", "px4", "--connect", f"udpin:127.0.0.1:{14540 + n}",
+        "--vehicle-system", str(n + 1), "--mocap", "udpout:127.0.0.1:14660",
+        "--tick-clock", "stamps", *cond, *lat, "--duration", str(FLIGHT_S), "--wait", "90",
+    )  # fmt: skip
+    r = run_in_netns(_script(physics, ap, control), where, timeout=300)
+    _, c, p, ts = _results(where, r)
+    return f"{_verdict(c, p, ts, 'circle' in cond)}; RTF {p['real_time_factor']:.1f}"
+
+
+def sitl(cond: list[str], link: list[str], where: Path) -> str:
+    s = flypend_argv("sitl", "--lockstep", "--port", "14540", *cond, *link)
+    control = flypend_argv(
+        "control", "--connect", "udpout:127.0.0.1:14540", *cond, *link, "--duration", "40"
+    )
+    script = (
+        f"{s} > sitl.out 2>&1 &\nS=$!\nsleep 2\n{control} > control.out 2>&1\n"
+        "kill -TERM $S; wait $S\nexit 0\n"
+    )
+    run_in_netns(script, where, timeout=300)
+    st = json.loads(
+        [ln for ln in (where / "sitl.out").read_text().splitlines() if ln.startswith("stats ")][-1][
+            6:
+        ]
+    )
+    ok = st["pendulum_released"] and not st["pendulum_dropped"]
+    ang = np.degrees(st["max_angle_after_release_rad"])
+    return (
+        f"{'balanced' if ok else 'dropped'}, max {ang:.1f} deg; "
+        f"RTF {st['vehicle_time_s'] / st['wall_s']:.1f}"
+    )
+
+
+def main() -> None:
+    speedup = int(sys.argv[1]) if len(sys.argv) > 1 else 1
+    for name in ("sitl", "ardupilot", "px4"):
+        for cname, cond in CONDITIONS.items():
+            for lname, link in LINK.items():
+                if lname and cname == "hover":
+                    continue
+                with tempfile.TemporaryDirectory() as d:
+                    try:
+                        if name == "sitl":
+                            v = sitl(cond, link, Path(d))
+                        elif name == "ardupilot":
+                            v = ardupilot(cond, link, speedup, Path(d))
+                        else:
+                            v = px4_run(cond, link, Path(d))
+                    except (AssertionError, pytest.skip.Exception) as exc:
+                        v = f"failed: {str(exc).splitlines()[0][:80]}"
+                print(f"| {name} | {cname} {lname} | {v} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

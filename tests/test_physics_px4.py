@@ -1,0 +1,104 @@
+"""``flypend physics px4`` against a scripted PX4 over TCP: lockstep on HIL_SENSOR time
+(one step per HIL_ACTUATOR_CONTROLS), the sensor rates, HIL_STATE_QUATERNION once asked
+for, a vehicle at rest in PX4's frames, motors that climb."""
+
+from __future__ import annotations
+
+import io
+import socket
+import threading
+
+import pytest
+
+from flypend.fmu import spec
+from flypend.harness.core.plant import FmuPlant
+from flypend.harness.live.physics import PhysicsOptions, PhysicsVehicle, Px4Server
+from flypend.harness.scenario import load_scenario
+from flypend.link import dialect
+from flypend.link.px4_sim import Px4SimEnd
+
+G = spec.default("g")
+
+
+@pytest.fixture
+def px4_link():
+    plant = FmuPlant()
+    v = PhysicsVehicle(
+        plant, load_scenario("hover", []), PhysicsOptions(), spec.AIRFRAMES["px4_iris"]
+    )
+    server = Px4Server(v, "127.0.0.1", 0, 0, answer_timeout_s=30.0, out=io.StringIO())
+    stop = threading.Event()
+    th = threading.Thread(target=server.serve, args=(stop.is_set,))
+    th.start()
+    c = socket.create_connection(server.address, timeout=10)
+    mav = dialect.mavlink().MAVLink(None)
+    mav.robust_parsing = True
+    me = Px4SimEnd(1, 1)  # plays PX4
+
+    def read_step():
+        """Messages up to and including the next HIL_SENSOR."""
+        got = []
+        while True:
+            for m in mav.parse_buffer(c.recv(65536)) or []:
+                got.append(m)
+            if any(m.get_type() == "HIL_SENSOR" for m in got):
+                return got
+
+    yield server, v, c, me, read_step
+    stop.set()
+    c.close()
+    th.join(timeout=10)
+    server.close()
+    plant.close()
+
+
+def test_lockstep_rates_and_the_state_on_request(px4_link):
+    server, v, c, me, read_step = px4_link
+    msgs = read_step()
+    sensor = [m for m in msgs if m.get_type() == "HIL_SENSOR"][0]
+    assert sensor.time_usec == 4000 and sensor.fields_updated >> 31 == 1  # first: reset
+    # no second HIL_SENSOR until PX4 answers: the plant waits at t = 0
+    c.settimeout(0.3)
+    with pytest.raises(TimeoutError):
+        c.recv(65536)
+    c.settimeout(10)
+    assert v.t == 0.0
+    kinds = {"HIL_SENSOR": 0, "HIL_GPS": 0, "HIL_STATE_QUATERNION": 0}
+    baro = 0
+    for k in range(1, 101):
+        if k == 50:
+            c.sendall(me.pack_command_long(511, [115, 20_000]))  # the state at 50 Hz
+        c.sendall(me.pack_actuator_controls(k * 4000, [0.0] * 4))
+        for m in read_step():
+            if m.get_type() in kinds:
+                kinds[m.get_type()] += 1
+            if m.get_type() == "HIL_SENSOR":
+                assert m.time_usec == (k + 1) * 4000
+                baro += bool(m.fields_updated & (1 << 9))
+    assert v.t == pytest.approx(100 * 0.004)
+    assert kinds["HIL_SENSOR"] == 100 and baro == 20  # 250 Hz, baro 50 Hz
+    assert kinds["HIL_GPS"] == 4  # 10 Hz (k = 25, 50, 75, 100)
+    assert 9 <= kinds["HIL_STATE_QUATERNION"] <= 11  # from k = 50 on, every 5th step
+    # at rest on the ground, nose east: specific force up is -z in FRD, the field's
+    # north component along body -y
+    m = sensor
+    assert (m.xacc, m.yacc, m.zacc) == pytest.approx((0, 0, -G), abs=0.1)
+    assert m.ymag == pytest.approx(-0.2149, abs=0.01) and m.zmag == pytest.approx(0.4296, abs=0.01)
+    assert server.answered == 100 and server.unanswered == 0
+
+
+def test_full_motors_climb(px4_link):
+    server, v, c, me, read_step = px4_link
+    read_step()
+    for k in range(1, 251):
+        c.sendall(me.pack_actuator_controls(k * 4000, [0.9] * 4))
+        msgs = read_step()
+    z = v.imu_and_pose()[2][2]
+    assert z > 0.5  # 1 s at 90 % thrust on a 1.5 kg iris
+    gps = None
+    for k in range(251, 276):
+        c.sendall(me.pack_actuator_controls(k * 4000, [0.9] * 4))
+        msgs = read_step()
+        gps = next((m for m in msgs if m.get_type() == "HIL_GPS"), gps)
+    assert gps is not None and gps.vd < 0  # climbing: NED down speed negative
+    assert gps.alt > 488_000 + 500  # mm AMSL above PX4's home altitude
