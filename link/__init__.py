@@ -14,6 +14,8 @@ signing    MAVLink 2 signing: key files, SigningConfig, SignatureVerifier
 peer       whom a UDP server answers: FrameCheck, PeerGate
 radio      RadioConfig, RadioModel, VirtualChannel, channel statistics
 transport  UdpTransport, MavutilTransport, WallClockChannel
+ardupilot_json  ArduPilot's JSON SITL physics protocol (servo packets, JSON state)
+px4_sim    PX4's simulator MAVLink API (HIL_SENSOR, HIL_GPS, actuator controls)
 bench      micro-benchmarks (``python -m flypend.link.bench``)
 """
 
