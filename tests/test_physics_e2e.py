@@ -73,8 +73,9 @@ def _fly(tmp_path: Path, speedup: int) -> tuple[int, dict, dict, object]:
     binary = arducopter()
     parm = copter_parm(binary)
     physics = flypend_argv(
-        "physics", "ardupilot", *SC, "--mocap-port", "14660", "--out", "run", "--no-figures"
-    )
+        "physics", "ardupilot", *SC, "--mocap-port", "14660", "--out", "run", "--no-figures",
+        "--autopilot-link", "tcp:127.0.0.1:5762",
+    )  # fmt: skip
     autopilot = (
         f"{binary} --model JSON:127.0.0.1 --speedup {speedup} "
         f"--defaults {parm},{ARDUCOPTER_PARM},{JSON_PARM} -I0 > arducopter.log 2>&1"
@@ -130,6 +131,9 @@ def test_arducopter_flies_the_fmu_balances_and_circles(tmp_path, speedup):
     # ArduCopter armed and entered GUIDED_NOGPS (its heartbeats)
     modes = control["vehicle_modes"]
     assert any(m["armed"] and m["custom_mode"] == GUIDED_NOGPS for m in modes), modes
+    # ... and the physics' results record ArduCopter's modes on its own link
+    seen = physics["autopilot_modes"]
+    assert any(m["armed"] and m["mode"] == "GUIDED_NOGPS" for m in seen), seen
     _check_flight(f"ArduCopter --speedup {speedup}", control, physics, ts)
     assert physics["json"]["refused_by"] == {} and physics["json"]["lost"] == 0
 

@@ -16,10 +16,12 @@ __all__ = ["register"]
 
 def _physics(args: argparse.Namespace) -> int:
     from flypend.fmu import spec
+    from flypend.harness.cli.control import _open
     from flypend.harness.cli.run import scenario_overrides
     from flypend.harness.core.plant import FmuPlant
     from flypend.harness.live.physics import (
         ArduPilotServer,
+        AutopilotModes,
         PhysicsOptions,
         PhysicsVehicle,
         Px4Server,
@@ -44,7 +46,7 @@ def _physics(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     plant = FmuPlant()
-    server = None
+    server = modes = None
     try:
         px4 = args.autopilot == "px4"
         airframe = spec.AIRFRAMES["px4_iris"] if px4 else None
@@ -57,12 +59,20 @@ def _physics(args: argparse.Namespace) -> int:
             port = 9002 if args.port is None else args.port
             server = ArduPilotServer(vehicle, args.host, port, args.mocap_port)
         duration = args.duration if args.duration else float("inf")
+        if args.autopilot_link:
+            url = args.autopilot_link
+            modes = AutopilotModes(lambda: _open(url, 57600), lambda: vehicle.t, args.system)
+            modes.start()
         try:
             server.serve(lambda: bool(stop), duration)
         finally:
             why = f"signal {signal.Signals(stop[0]).name}" if stop else "duration reached"
             print(f"[physics {vehicle.t:10.3f}] stopping ({why})", flush=True)
-            summary = vehicle.summary(server.wall_s, server.stats())
+            extra = server.stats()
+            if modes is not None:
+                modes.close()
+                extra["autopilot_modes"] = modes.changes
+            summary = vehicle.summary(server.wall_s, extra)
             vehicle.write_results(out, summary, figures=not args.no_figures)
             print(
                 f"balanced: {summary.get('balanced')}; max pendulum angle after release "
@@ -131,6 +141,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=float,
         metavar="S",
         help="how long the hand holds the placed pendulum (default engage_hold_time + 0.1 s)",
+    )
+    p.add_argument(
+        "--autopilot-link",
+        metavar="URL",
+        help="a MAVLink connection of the autopilot's own to record its modes in the results "
+        "(ArduPilot SITL: tcp:127.0.0.1:5762, its SERIAL1)",
+    )
+    p.add_argument(
+        "--system", type=int, default=1, help="the autopilot's MAVLink system id (default 1)"
     )
     p.add_argument(
         "--max-speed",

@@ -27,6 +27,7 @@ import math
 import select
 import socket
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -45,6 +46,7 @@ from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, PeerGate
 from flypend.link.radio import channel_record
 
 __all__ = [
+    "AutopilotModes",
     "ArduPilotServer",
     "Px4Server",
     "PhysicsOptions",
@@ -453,6 +455,84 @@ class ArduPilotServer:
     def close(self) -> None:
         self.sock.close()
         self.mocap.close()
+
+
+_ARDUCOPTER_MODES = {
+    0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND",
+    16: "POSHOLD", 20: "GUIDED_NOGPS",
+}  # fmt: skip
+_PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD"}
+
+
+def mode_name(autopilot: int, custom_mode: int) -> str:
+    """ArduCopter's or PX4's name of a HEARTBEAT ``custom_mode`` (MAV_AUTOPILOT 3, 12)."""
+    if autopilot == 3:
+        return _ARDUCOPTER_MODES.get(custom_mode, str(custom_mode))
+    if autopilot == 12:
+        main = (custom_mode >> 16) & 0xFF
+        return _PX4_MAIN_MODES.get(main, f"0x{custom_mode:08x}")
+    return str(custom_mode)
+
+
+class AutopilotModes(threading.Thread):
+    """The autopilot's modes, read from its HEARTBEATs on a MAVLink connection of its
+    own (ArduPilot SITL's SERIAL1, ``tcp:127.0.0.1:5762``; PX4's ground-station
+    port), stamped with the physics' simulated time when they change.
+
+    Parameters
+    ----------
+    connect : callable
+        Opens the connection (a :class:`flypend.link.transport.Transport`); retried
+        every second until it succeeds (the autopilot may not listen yet).
+    clock : callable
+        The simulated time [s] now.
+    system_id : int
+        The autopilot's MAVLink system id.
+    """
+
+    def __init__(
+        self, connect: Callable[[], Any], clock: Callable[[], float], system_id: int = 1
+    ) -> None:
+        from flypend.link.codec import LinkEnd, ThrustScale
+
+        super().__init__(name="autopilot-modes", daemon=True)
+        self.connect, self.clock = connect, clock
+        self.tx: Any = None
+        self.end = LinkEnd.ground(thrust_scale=ThrustScale(1.0), vehicle_system=system_id)
+        self.changes: list[dict[str, Any]] = []
+        self._halt = threading.Event()
+
+    def run(self) -> None:
+        from flypend.link.messages import Heartbeat
+
+        while self.tx is None and not self._halt.is_set():
+            try:
+                self.tx = self.connect()
+            except (OSError, ValueError):
+                self._halt.wait(1.0)
+        while not self._halt.is_set():
+            try:
+                data = self.tx.recv(0.1)
+            except (OSError, ValueError):
+                if self._halt.is_set():
+                    return
+                time.sleep(0.05)
+                continue
+            if not data:
+                continue
+            for m in self.end.feed(data, 0.0):
+                if type(m) is not Heartbeat:
+                    continue
+                key = (mode_name(m.autopilot, m.custom_mode), m.armed)
+                last = self.changes[-1] if self.changes else None
+                if last is None or (last["mode"], last["armed"]) != key:
+                    self.changes.append({"t": self.clock(), "mode": key[0], "armed": key[1]})
+
+    def close(self) -> None:
+        self._halt.set()
+        self.join(timeout=2.0)
+        if self.tx is not None:
+            self.tx.close()
 
 
 def _asks_for_pendulum(data: bytes) -> bool:
