@@ -1,7 +1,9 @@
 """What balances on flypend's own SITL, ArduCopter and PX4 (the README's table).
 
 Not a test (pytest does not collect it): a measurement, run with
-``FLYPEND_ARDUCOPTER=... FLYPEND_PX4=... python tests/measure_autopilots.py [SPEEDUP]``.
+``FLYPEND_ARDUCOPTER=... FLYPEND_PX4=... python tests/measure_autopilots.py [SPEEDUP [WHICH]]``
+(WHICH: a comma-separated subset of sitl, ardupilot, px4). PX4 runs at real time
+(``--max-speed 1``) with its simulated battery kept full.
 Each flight runs in its own network namespace. Four conditions per vehicle: hover,
 circle, circle with 0.1 % loss and circle with 30 ms latency on the link the
 controller's samples cross (flypend sitl: the radio both ways; the physics back-ends:
@@ -49,10 +51,13 @@ def _verdict(control: dict, physics: dict, ts, circle: bool) -> str:
     drop = physics.get("dropped_at_s")
     if drop is not None and drop <= t_end:
         return f"dropped at {drop - base:.1f} s"
+    if "DROPPED" in control["modes"]:
+        return "dropped (the controller saw it)"
     t = ts["t"]
     m = (t >= rel) & (t <= t_end)
-    ang = np.degrees(np.arctan2(np.hypot(ts["r"], ts["s"]), ts["zeta"]))[m].max()
-    text = f"balanced {t_end - rel:.0f} s, max {ang:.1f} deg"
+    a = np.degrees(np.arctan2(np.hypot(ts["r"], ts["s"]), ts["zeta"]))[m]
+    ang, t_max = a.max(), t[m][np.argmax(a)] - base
+    text = f"balanced {t_end - rel:.0f} s, max {ang:.1f} deg (at {t_max:.1f} s)"
     if circle:
         c = (t >= CIRCLE_START + base + 1.0) & (t <= t_end)
         x, y = ts["x"][c], ts["y"][c]
@@ -89,20 +94,21 @@ def px4_run(cond: list[str], link: list[str], where: Path) -> str:
     n = px4_free_instance()
     physics = flypend_argv(
         "physics", "px4", *cond, *link, "--port", str(4560 + n), "--mocap-port", "14660",
-        "--out", "run", "--no-figures",
+        "--out", "run", "--no-figures", "--max-speed", "1",
     )  # fmt: skip
+    wd = where / "px4wd"
     ap = (
         f"export PATH={links}:$PATH\ntrap 'rm -f /tmp/px4-sock-{n}' EXIT\n"
-        f"PX4_SYS_AUTOSTART=10016 PX4_SIMULATOR= PX4_WD={where / 'px4wd'} {script} -i {n} "
-        "> px4.log 2>&1"
+        f"PX4_SYS_AUTOSTART=10016 PX4_SIMULATOR= PX4_WD={wd} {script} -i {n} > px4.log 2>&1"
     )
+    full = f"sleep 2\n(cd {wd} && px4-param --instance {n} set SIM_BAT_MIN_PCT 100) > p.log\n"
     lat = ["--set", "mocap.link.latency_s=0.03"] if "--latency" in link else []
     control = flypend_argv(
         "control", "--autopilot", "px4", "--connect", f"udpin:127.0.0.1:{14540 + n}",
         "--vehicle-system", str(n + 1), "--mocap", "udpout:127.0.0.1:14660",
         "--tick-clock", "stamps", *cond, *lat, "--duration", str(FLIGHT_S), "--wait", "90",
     )  # fmt: skip
-    r = run_in_netns(_script(physics, ap, control), where, timeout=300)
+    r = run_in_netns(_script(physics, ap, control, full), where, timeout=300)
     _, c, p, ts = _results(where, r)
     return f"{_verdict(c, p, ts, 'circle' in cond)}; RTF {p['real_time_factor']:.1f}"
 
@@ -132,7 +138,8 @@ def sitl(cond: list[str], link: list[str], where: Path) -> str:
 
 def main() -> None:
     speedup = int(sys.argv[1]) if len(sys.argv) > 1 else 1
-    for name in ("sitl", "ardupilot", "px4"):
+    only = sys.argv[2].split(",") if len(sys.argv) > 2 else ("sitl", "ardupilot", "px4")
+    for name in only:
         for cname, cond in CONDITIONS.items():
             for lname, link in LINK.items():
                 if lname and cname == "hover":

@@ -60,9 +60,12 @@ def _results(tmp_path: Path, r) -> tuple[int, dict, dict, object]:
     )
 
 
-def _script(physics: str, autopilot: str, control: str) -> str:
+def _script(physics: str, autopilot: str, control: str, setup: str = "") -> str:
+    """Physics first, then the autopilot (its last command in the background), ``setup``,
+    then the controller; the physics stops (SIGINT, results written) when it is done."""
     return (
-        f"{physics} > physics.out 2>&1 &\nPH=$!\nsleep 2\n{autopilot} &\nAP=$!\nsleep 1\n"
+        f"{physics} > physics.out 2>&1 &\nPH=$!\nsleep 2\n{autopilot} &\nAP=$!\n{setup}"
+        "sleep 1\n"
         f"{control} > control.out 2>&1\necho $? > control.rc\n"
         "kill -INT $PH; wait $PH\n"
         "kill -KILL $AP 2>/dev/null; wait $AP 2>/dev/null\nexit 0\n"
@@ -147,19 +150,23 @@ def test_px4_flies_the_fmu_and_balances(tmp_path):
     hover = ["--scenario", "hover"]
     physics = flypend_argv(
         "physics", "px4", *hover, "--port", str(4560 + n), "--mocap-port", "14660",
-        "--out", "run", "--no-figures",
+        "--out", "run", "--no-figures", "--max-speed", "1",  # real time: see the README
     )  # fmt: skip
+    wd = tmp_path / "px4wd"
     autopilot = (
         f"export PATH={links}:$PATH\ntrap 'rm -f /tmp/px4-sock-{n}' EXIT\n"
-        f"PX4_SYS_AUTOSTART=10016 PX4_SIMULATOR= PX4_WD={tmp_path / 'px4wd'} {script} -i {n} "
-        "> px4.log 2>&1"
+        f"PX4_SYS_AUTOSTART=10016 PX4_SIMULATOR= PX4_WD={wd} {script} -i {n} > px4.log 2>&1"
     )
+    # PX4's simulated battery drains to SIM_BAT_MIN_PCT within a minute and its warning
+    # comes with a failsafe: keep it full
+    keep_full = f"sleep 2\n(cd {wd} && px4-param --instance {n} set SIM_BAT_MIN_PCT 100)"
     control = flypend_argv(
         "control", "--autopilot", "px4", "--connect", f"udpin:127.0.0.1:{14540 + n}",
         "--vehicle-system", str(n + 1), "--mocap", "udpout:127.0.0.1:14660",
         "--tick-clock", "stamps", *hover, "--duration", str(HOVER_S), "--wait", "90",
     )  # fmt: skip
-    r = run_in_netns(_script(physics, autopilot, control), tmp_path, timeout=240)
+    script = _script(physics, autopilot, control, keep_full + " > param.log 2>&1\n")
+    r = run_in_netns(script, tmp_path, timeout=240)
     rc, control, physics, ts = _results(tmp_path, r)
     assert rc == 0 and control["result"] == "flight complete", control
     modes = control["vehicle_modes"]
