@@ -8,17 +8,16 @@ import signal
 import sys
 from pathlib import Path
 
-from flypend.harness.cli.run import _positive, add_scenario_options
-from flypend.harness.cli.sitl import _port
+from flypend.harness.cli.options import add_scenario_options, port, positive
 
 __all__ = ["register"]
 
 
 def _physics(args: argparse.Namespace) -> int:
     from flypend.fmu import spec
-    from flypend.harness.cli.control import _open
-    from flypend.harness.cli.run import scenario_overrides
+    from flypend.harness.cli.options import scenario_overrides
     from flypend.harness.core.plant import FmuPlant
+    from flypend.harness.cosim.master import TIMESERIES_COLUMNS
     from flypend.harness.live.physics import (
         ArduPilotServer,
         AutopilotModes,
@@ -27,6 +26,7 @@ def _physics(args: argparse.Namespace) -> int:
         Px4Server,
     )
     from flypend.harness.scenario import load_scenario
+    from flypend.link.transport import MavutilTransport
 
     # the one emulated channel here is the motion capture's: --loss and --latency go to it
     loss, latency = args.loss, args.latency
@@ -50,7 +50,7 @@ def _physics(args: argparse.Namespace) -> int:
     try:
         px4 = args.autopilot == "px4"
         airframe = spec.AIRFRAMES["px4_iris"] if px4 else None
-        vehicle = PhysicsVehicle(plant, scenario, options, airframe)
+        vehicle = PhysicsVehicle(plant, scenario, options, airframe, TIMESERIES_COLUMNS)
         if px4:
             port = 4560 if args.port is None else args.port
             speed = args.max_speed if args.max_speed else float("inf")
@@ -61,7 +61,9 @@ def _physics(args: argparse.Namespace) -> int:
         duration = args.duration if args.duration else float("inf")
         if args.autopilot_link:
             url = args.autopilot_link
-            modes = AutopilotModes(lambda: _open(url, 57600), lambda: vehicle.t, args.system)
+            modes = AutopilotModes(
+                lambda: MavutilTransport.open(url), lambda: vehicle.t, args.system
+            )
             modes.start()
         try:
             server.serve(lambda: bool(stop), duration)
@@ -73,7 +75,7 @@ def _physics(args: argparse.Namespace) -> int:
                 modes.close()
                 extra["autopilot_modes"] = modes.changes
             summary = vehicle.summary(server.wall_s, extra)
-            vehicle.write_results(out, summary, figures=not args.no_figures)
+            vehicle.write_results(out, summary, _figures if not args.no_figures else None)
             print(
                 f"balanced: {summary.get('balanced')}; max pendulum angle after release "
                 f"{summary['max_angle_after_release_deg']:.2f} deg; results: {out.resolve()}",
@@ -87,6 +89,12 @@ def _physics(args: argparse.Namespace) -> int:
             signal.signal(s, h)
     sys.stdout.flush()
     return 0
+
+
+def _figures(ts, kind: str, out: Path) -> None:
+    from flypend.harness.figures.paper import draw_figures
+
+    draw_figures(ts, kind, out)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -113,13 +121,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument(
         "--port",
-        type=_port,
+        type=port,
         help="UDP port of the servo packets (ardupilot, default 9002) or TCP port PX4 "
         "connects to (px4, default 4560)",
     )
     p.add_argument(
         "--mocap-port",
-        type=_port,
+        type=port,
         default=14660,
         metavar="N",
         help="mocap UDP port (14660)",
@@ -153,7 +161,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--max-speed",
-        type=_positive,
+        type=positive,
         metavar="X",
         help="px4: simulated seconds per wall second at most (default: as fast as PX4 goes)",
     )

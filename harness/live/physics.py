@@ -29,7 +29,7 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -39,7 +39,6 @@ import numpy as np
 from flypend.harness import results
 from flypend.harness.core.plant import FmuPlant
 from flypend.harness.core.vehicle_side import VehicleSide
-from flypend.harness.cosim.master import TIMESERIES_COLUMNS
 from flypend.harness.scenario import Scenario
 from flypend.link import ardupilot_json as aj
 from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, PeerGate
@@ -57,6 +56,26 @@ __all__ = [
 #: COMMAND_LONG command a ground sends to the mocap port to have the pendulum placed.
 MAV_CMD_PLACE_PENDULUM = 31010  # MAV_CMD_USER_1
 _MSGID_COMMAND_LONG = 76
+
+
+def _columns() -> tuple[str, ...]:
+    """The time-series columns filled here (SI units, frame O). ``balancing`` is 1 from
+    the hand's release to a drop (the vehicle side cannot see the controller), the
+    ``*_err`` are against the scenario's set point, and ``in_omega_x .. in_a`` hold the
+    four motor commands (the columns of ``flypend run``'s applied inputs)."""
+    from flypend.fmu import spec
+
+    plant = tuple(v.name for v in spec.OUTPUTS if v.type == "Real")
+    return (
+        ("t",)
+        + plant
+        + ("pendulum_dropped", "zeta", "on_vehicle", "held", "balancing")
+        + ("x_err", "y_err", "z_err", "r_err", "s_err")
+        + ("in_omega_x", "in_omega_y", "in_omega_z", "in_a")
+    )
+
+
+_COLUMNS = _columns()
 
 
 @dataclass(frozen=True)
@@ -117,6 +136,9 @@ class PhysicsVehicle:
     airframe : mapping or None
         FMU parameters of the airframe under the scenario's (e.g.
         ``flypend.fmu.spec.AIRFRAMES["px4_iris"]``); None: the FMU's defaults.
+    columns : sequence of str or None
+        Time-series columns, a superset of the ones filled here (those of ``flypend
+        run``, for its figures; the others stay NaN); None: only those filled.
     """
 
     def __init__(
@@ -125,8 +147,14 @@ class PhysicsVehicle:
         scenario: Scenario,
         options: PhysicsOptions,
         airframe: dict[str, Any] | None = None,
+        columns: Sequence[str] | None = None,
     ) -> None:
         self.plant, self.sc, self.options = plant, scenario, options
+        cols = tuple(columns) if columns is not None else _COLUMNS
+        missing = [c for c in _COLUMNS if c not in cols]
+        if missing:
+            raise ValueError(f"the time series needs the columns {missing}")
+        self.columns = cols
         self.airframe = dict(airframe or {})
         hold = options.hand_hold_s
         if hold is None:
@@ -153,8 +181,8 @@ class PhysicsVehicle:
         self.idx = side.idx
         self._steady_since: float | None = None
         self._k_log = 0
-        self.ts = results.TimeSeries.empty(TIMESERIES_COLUMNS, self._rows)
-        self._col = {c: i for i, c in enumerate(TIMESERIES_COLUMNS)}
+        self.ts = results.TimeSeries.empty(self.columns, self._rows)
+        self._col = {c: i for i, c in enumerate(self.columns)}
         self._plant_cols = [self._col[n] for n in self.plant.output_names]
         self.z_set = float(sc.controller.setpoint[2])
         self.steps = 0
@@ -289,16 +317,20 @@ class PhysicsVehicle:
             "config": sc.to_dict(),
         }
 
-    def write_results(self, out_dir: Path, summary: dict[str, Any], figures: bool) -> None:
-        """timeseries.csv, figures, then summary.json (last: it marks a complete run)."""
+    def write_results(
+        self,
+        out_dir: Path,
+        summary: dict[str, Any],
+        figures: Callable[[results.TimeSeries, str, Path], object] | None = None,
+    ) -> None:
+        """timeseries.csv, ``figures(ts, kind, out_dir)``, then summary.json (last: it
+        marks a complete run)."""
         out_dir = Path(out_dir)
         (out_dir / "summary.json").unlink(missing_ok=True)
         self.ts.write(out_dir / "timeseries.csv")
-        if figures and self.ts.n > 1:
-            from flypend.harness.figures.paper import draw_figures
-
+        if figures is not None and self.ts.n > 1:
             try:
-                draw_figures(self.ts, summary["kind"], out_dir)
+                figures(self.ts, summary["kind"], out_dir)
             except (KeyError, ValueError) as exc:  # columns only a co-simulation has
                 summary["figures_error"] = str(exc)
         results.write_json(out_dir / "summary.json", summary)
