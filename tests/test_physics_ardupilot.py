@@ -19,6 +19,7 @@ import pytest
 
 from flypend.fmu import spec
 from flypend.harness.core.plant import FmuPlant
+from flypend.harness.core.vehicle_side import HandState
 from flypend.harness.core.wiring import GROUND_COMPONENT, GROUND_SYSTEM, MOCAP_SYSTEM
 from flypend.harness.live.physics import (
     MAV_CMD_PLACE_PENDULUM,
@@ -160,7 +161,7 @@ def test_mocap_is_served_to_whoever_sends_and_the_ground_can_ask_for_the_pendulu
         assert len(poses) == len(markers) == len(got)
         assert all(m.quality == 0 for m in markers)  # no pendulum on the vehicle yet
         assert poses[-1].position_o == pytest.approx((0, 0, 0), abs=0.01)
-        assert s.vehicle.side.hand.state == "off"
+        assert s.vehicle.side.hand.state is HandState.OFF
         g.sendto(ground.pack_command_long(MAV_CMD_PLACE_PENDULUM, ()), s.server.mocap.address)
         deadline = time.monotonic() + 5
         k = n
@@ -208,7 +209,7 @@ def test_steady_hover_has_the_hand_place_the_pendulum(plant):
     w = PhysicsVehicle(plant, far, PhysicsOptions(steady_s=0.5))
     for k in range(1, 1200 * 2):
         w.step(k / 1200, (0.0, 0.0, 0.0, 0.0))
-    assert w.side.hand.state == "off"
+    assert w.side.hand.state is HandState.OFF
 
 
 def test_cli_writes_results_on_sigterm(tmp_path):

@@ -319,7 +319,7 @@ class VehicleSide:
     def arm_hand(self, t: float) -> None:
         """Start the hand's wait to place the pendulum (``place_at_s`` from ``t``),
         once; an external autopilot's driver calls it (steady hover, or asked)."""
-        if self.hand.state == "off":
+        if self.hand.state is HandState.OFF:
             self.hand.arm(t)
             self._event(t, "hand: ready to place the pendulum")
 

@@ -38,7 +38,7 @@ import numpy as np
 
 from flypend.harness import results
 from flypend.harness.core.plant import FmuPlant
-from flypend.harness.core.vehicle_side import VehicleSide
+from flypend.harness.core.vehicle_side import HandState, VehicleSide
 from flypend.harness.scenario import Scenario
 from flypend.link import ardupilot_json as aj
 from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, PeerGate
@@ -232,7 +232,7 @@ class PhysicsVehicle:
 
     def _hand_trigger(self, t: float) -> None:
         side = self.side
-        if side.hand.state != "off":
+        if side.hand.state is not HandState.OFF:
             return
         out, i, o = side.out, self.idx, self.options
         speed = math.sqrt(out[i["vx"]] ** 2 + out[i["vy"]] ** 2 + out[i["vz"]] ** 2)
@@ -247,7 +247,7 @@ class PhysicsVehicle:
 
     def place_now(self) -> None:
         """The ground asked for the pendulum."""
-        if self.side.hand.state == "off":
+        if self.side.hand.state is HandState.OFF:
             self.side.arm_hand(self.t)
             self.side._event(self.t, "hand: the ground asked for the pendulum")
 
