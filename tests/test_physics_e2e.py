@@ -36,8 +36,8 @@ from autopilots import (
 from flypend.harness.results import read_timeseries
 
 JSON_PARM = REPO / "docs" / "autopilots" / "arducopter-json.parm"
-CIRCLE_START = 34.0  # ground time [s]: take-off and 20 s of balancing come first
-FLIGHT_S = 40.0  # in GUIDED_NOGPS: the circle runs for the last ~7 s (4 laps)
+CIRCLE_START = 38.0  # ground time [s]: take-off and 20 s of balancing come first
+FLIGHT_S = 44.0  # in GUIDED_NOGPS: the circle runs for the last ~7 s (4 laps)
 GUIDED_NOGPS = 20
 HOVER_S = 30.0  # PX4, in OFFBOARD
 
