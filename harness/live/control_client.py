@@ -400,6 +400,14 @@ class ClientOptions:
         offboard while the vehicle refuses them as not yet possible [s, wall].
     log_path : str or None
         Write one CSV row per tick (:data:`LOG_COLUMNS`) to this file.
+    tick_clock : {"wall", "stamps"}
+        "wall": tick every command period of ground time on the local clock (through
+        :class:`GroundClock`). "stamps": tick once per command period of the
+        motion-capture stamps, the sender's simulated time, so that a physics that
+        runs faster (or slower) than real time gets the same controller; the tick at
+        ``k P`` runs after the first sample stamped at or past ``k P`` and before the
+        next one.
+        Needs ``pose_source="mocap"``; not with lockstep.
     """
 
     lockstep: Literal["auto", "on", "off"] = "auto"
@@ -420,8 +428,13 @@ class ClientOptions:
     mocap_system: int = 1
     wait_s: float = 30.0
     log_path: str | None = None
+    tick_clock: Literal["wall", "stamps"] = "wall"
 
     def __post_init__(self) -> None:
+        if self.tick_clock not in ("wall", "stamps"):
+            raise ValueError(f"tick_clock must be wall or stamps, got {self.tick_clock!r}")
+        if self.tick_clock == "stamps" and (self.pose_source != "mocap" or self.lockstep == "on"):
+            raise ValueError("tick_clock stamps needs pose_source mocap and no lockstep")
         if self.lockstep not in ("auto", "on", "off"):
             raise ValueError(f"lockstep must be auto, on or off, got {self.lockstep!r}")
         if self.autopilot not in ("auto", "px4", "ardupilot"):
@@ -541,6 +554,7 @@ class ControlClient:
         self.g = 0.0
         self._last_tick_g = -math.inf
         self._modes_seen: list[str] = []
+        self._vehicle_modes: list[dict[str, object]] = []
         self._printed_ground = 0
         self.offboard_at: float | None = None
         self.left_offboard = False
@@ -645,6 +659,11 @@ class ControlClient:
                 [g, int(gn.vehicle_armed), int(gn.vehicle_offboard)]
                 + [d.get(k, math.nan) for k in DIAGNOSTIC_KEYS]
             )
+        hb = self.ground.vehicle_heartbeat
+        if hb is not None:
+            vm = self._vehicle_modes
+            if not vm or (vm[-1]["custom_mode"], vm[-1]["armed"]) != (hb.custom_mode, hb.armed):
+                vm.append({"t": g, "custom_mode": hb.custom_mode, "armed": bool(hb.armed)})
         if not self.ticks:
             self.first_tick_g = g
         self.ticks += 1
@@ -745,6 +764,8 @@ class ControlClient:
                 self._wait_for_vehicle(q, should_stop)
                 if self.lockstep:
                     why = self._fly_lockstep(q, should_stop)
+                elif self.options.tick_clock == "stamps":
+                    why = self._fly_stamps(q, should_stop)
                 else:
                     why = self._fly_realtime(q, should_stop)
             except ClientError as exc:
@@ -958,6 +979,43 @@ class ControlClient:
                 return why
         return "interrupted"
 
+    def _stamp_ground(self) -> float:
+        clock = self.clock
+        return clock.last_stamp - clock.base if clock.ready else -math.inf
+
+    def _fly_stamps(self, q: queue.Queue, should_stop: Callable[[], bool]) -> str:
+        """Tick at every ``k P`` of ground time the accepted pose stamps reach.
+
+        Items are routed one at a time and the due ticks run before the next one, so
+        the controller sees the same samples before each tick whatever the wall-clock
+        pacing (a burst of queued samples is not read ahead of its ticks).
+        """
+        P = self.period
+        k = max(0, math.floor(self._stamp_ground() / P + 1e-9))
+        hb_every = max(1, round(1.0 / P))
+        last_tick = time.monotonic()
+        while not should_stop():
+            while k * P <= self._stamp_ground() + 1e-9:
+                self._tick(k * P, k % hb_every == 0)
+                k += 1
+                last_tick = time.monotonic()
+                why = self._done(self.g)
+                if why:
+                    return why
+            try:
+                item = q.get(timeout=0.1)
+            except queue.Empty:
+                self._check_vehicle()
+                silent = time.monotonic() - last_tick
+                if silent > self.options.heartbeat_timeout_s:
+                    raise ClientError(
+                        f"no motion-capture stamp for {silent:.1f} s (--tick-clock stamps)",
+                        "no_mocap",
+                    ) from None
+                continue
+            self._route(*item)
+        return "interrupted"
+
     def _fly_lockstep(self, q: queue.Queue, should_stop: Callable[[], bool]) -> str:
         hb_every = max(1, round(1.0 / self.period))
         last_progress = time.monotonic()
@@ -1083,6 +1141,8 @@ class ControlClient:
             "balanced": final.balancing and Mode.DROPPED.name not in modes,
             "max_tick_late_s": self.max_tick_late_s,
             "clock_offset_s": self.clock.offset if self.clock.ready else None,
+            "clock_base_s": self.clock.base,
+            "vehicle_modes": list(self._vehicle_modes),
             "clock_refused": dict(self.clock.refused),
             "clock_resyncs": self.clock.resyncs,
             "barriers_refused": self.barriers_refused,
