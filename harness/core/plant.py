@@ -230,6 +230,7 @@ class FmuPlant:
         self._read_args = (c, vp(addr(self._out_vr)), size(self._n_out), vp(addr(self._out_buf)))
         self._cmd_args = (c, vp(addr(self._cmd_vr)), size(4), vp(addr(self._cmd_buf)))
         self._drop_args = (c, vp(addr(self._drop_vr)), size(1), vp(addr(self._bool_buf)))
+        self._motor_args = (c, vp(addr(self._motor_vr)), size(4), vp(addr(self._motor_buf)))
 
     def _on_log(self, env, instance, status, category, message) -> None:  # noqa: ANN001
         text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
@@ -381,7 +382,7 @@ class FmuPlant:
         b[1] = m2
         b[2] = m3
         b[3] = m4
-        if self._set_real(self._c, self._motor_vr, 4, b) > _WARNING:
+        if self._set_real_hot(*self._motor_args) > _WARNING:
             raise self._error("fmi2SetReal", _ERROR)
 
     def set_held(self, held: bool) -> None:
