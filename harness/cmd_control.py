@@ -36,6 +36,7 @@ def exit_code_table() -> str:
 def _control(args: argparse.Namespace) -> int:
     from flypend.harness.cmd_run import scenario_overrides
     from flypend.harness.control_client import EXIT_CODES, ClientError, ClientOptions, ControlClient
+    from flypend.harness.recorder import close_recorder, open_recorder
     from flypend.harness.scenario import load_scenario
     from flypend.link.signing import load_key
 
@@ -62,6 +63,7 @@ def _control(args: argparse.Namespace) -> int:
     )
     radio = _open(args.connect, args.baud, options.signing_key)
     mocap = None
+    recorder = None
     try:
         mocap = _open(args.mocap, args.baud, options.signing_key) if args.mocap else None
         stop: list[int] = []
@@ -73,7 +75,8 @@ def _control(args: argparse.Namespace) -> int:
 
         old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
-            client = ControlClient(scenario, radio, mocap, options)
+            recorder = open_recorder(args.rerun, scenario, say=lambda t: print(t, flush=True))
+            client = ControlClient(scenario, radio, mocap, options, recorder=recorder)
             try:
                 summary = client.run(lambda: bool(stop))
             except ClientError as exc:
@@ -86,6 +89,8 @@ def _control(args: argparse.Namespace) -> int:
         radio.close()
         if mocap is not None:
             mocap.close()
+        if recorder is not None:
+            close_recorder(recorder, lambda text: print(text, flush=True))
     return EXIT_CODES.get(str(summary["result"]), 1)
 
 
@@ -193,6 +198,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--log", metavar="CSV", help="write one row per controller tick to CSV")
     add_scenario_options(p)
+    from flypend.harness.recorder import add_rerun_option
+
+    add_rerun_option(p)
     p.set_defaults(func=_control)
 
 

@@ -70,12 +70,19 @@ def scenario_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:
 
 def _run(args: argparse.Namespace) -> int:
     from flypend.harness.master import Runner
+    from flypend.harness.recorder import close_recorder, open_recorder
     from flypend.harness.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, scenario_overrides(args))
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     progress = sys.stderr.isatty() and not args.quiet
-    result = Runner().run(scenario, out_dir=out, progress=progress, figures=not args.no_figures)
+    recorder = open_recorder(args.rerun, scenario)
+    try:
+        result = Runner().run(
+            scenario, out_dir=out, progress=progress, figures=not args.no_figures, recorder=recorder
+        )
+    finally:
+        close_recorder(recorder)
     s = result.summary
     if s["balanced"]:
         verdict = "balanced"
@@ -117,4 +124,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_scenario_options(p)
     p.add_argument("--no-figures", action="store_true", help="skip drawing figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    from flypend.harness.recorder import add_rerun_option
+
+    add_rerun_option(p)
     p.set_defaults(func=_run)

@@ -21,6 +21,7 @@ def _port(text: str) -> int:
 def _sitl(args: argparse.Namespace) -> int:
     from flypend.harness.cmd_run import scenario_overrides
     from flypend.harness.plant import FmuPlant
+    from flypend.harness.recorder import close_recorder, open_recorder
     from flypend.harness.scenario import load_scenario
     from flypend.harness.sitl import SitlOptions, SitlServer, SitlVehicle
     from flypend.link.signing import load_key
@@ -41,8 +42,12 @@ def _sitl(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     plant = FmuPlant()
     server = None
+    recorder = None
     try:
         vehicle = SitlVehicle(plant, scenario, options)
+        recorder = vehicle.side.recorder = open_recorder(
+            args.rerun, scenario, say=lambda text: print(text, flush=True)
+        )
         server = SitlServer(vehicle, args.host, args.port, args.mocap_port)
         server.serve(lambda: bool(stop), args.duration if args.duration else float("inf"))
         why = f"signal {signal.Signals(stop[0]).name}" if stop else "duration reached"
@@ -54,6 +59,8 @@ def _sitl(args: argparse.Namespace) -> int:
         plant.close()
         for s, h in old.items():
             signal.signal(s, h)
+        if recorder is not None:
+            close_recorder(recorder, lambda text: print(text, flush=True))
     sys.stdout.flush()
     return 0
 
@@ -106,4 +113,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="seconds of failsafe before LAND (default 2)",
     )
     add_scenario_options(p)
+    from flypend.harness.recorder import add_rerun_option
+
+    add_rerun_option(p)
     p.set_defaults(func=_sitl)

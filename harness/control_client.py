@@ -48,6 +48,7 @@ from flypend.controllers.interface import Command, Controller, MocapSample
 from flypend.controllers.modes import Mode
 from flypend.fmu import spec
 from flypend.harness.ground import ARDUPILOT_GUIDED_NOGPS, PX4_OFFBOARD, GroundNode, OffboardMode
+from flypend.harness.recorder import GROUND_FIELDS, NULL_RECORDER, Recorder, fields_getter
 from flypend.harness.scenario import Scenario
 from flypend.harness.wiring import GROUND_COMPONENT, GROUND_SYSTEM, signing_config
 from flypend.link import dialect as _dialect
@@ -126,6 +127,9 @@ _mod = _dialect.mavlink()
 #: vehicle reports armed and offboard, then the controller's diagnostics (mode,
 #: estimates, errors, nominal, command; SI units, frame O, body FLU).
 LOG_COLUMNS: tuple[str, ...] = ("t", "vehicle_armed", "vehicle_offboard", *DIAGNOSTIC_KEYS)
+_ground_fields = fields_getter(DIAGNOSTIC_KEYS, GROUND_FIELDS)
+_D_STAMP_BACK = DIAGNOSTIC_KEYS.index("refused_stamp_back")
+_D_STAMP_AHEAD = DIAGNOSTIC_KEYS.index("refused_stamp_ahead")
 
 
 class ClientError(RuntimeError):
@@ -513,8 +517,11 @@ class ControlClient:
         mocap: Transport | None = None,
         options: ClientOptions | None = None,
         out: TextIO = sys.stdout,
+        *,
+        recorder: Recorder = NULL_RECORDER,
     ) -> None:
         self.sc = scenario
+        self.recorder = recorder
         self.options = opt = options or ClientOptions()
         self.out = out
         self.transports = [radio] + ([mocap] if mocap is not None else [])
@@ -552,6 +559,7 @@ class ControlClient:
             pose_source=opt.pose_source,
             event_metadata=metadata,
         )
+        self.ground.recorder = recorder
         self._barrier_mav = _mod.MAVLink(None, GROUND_SYSTEM, GROUND_COMPONENT)
         self._barrier_mav.robust_parsing = True
         if key is not None:
@@ -596,6 +604,7 @@ class ControlClient:
 
     def _say(self, text: str) -> None:
         print(f"[control {self.g:9.3f}] {text}", file=self.out, flush=True)
+        self.recorder.event(self.g, text)
 
     def _sender_time(self, clock: GroundClock, local: float, frame: bytes) -> float:
         """Arrival time on the sender's clock (for the link's stamp-age statistics)."""
@@ -677,6 +686,8 @@ class ControlClient:
             for tx in self.transports[1:]:
                 tx.send(hb)
         self.transports[0].send(b"".join(frames))
+        if g >= self.recorder.next_ground_t:
+            self._record(g)
         if self._log is not None:
             gn = self.ground
             d = self.controller.diagnostics()
@@ -689,6 +700,18 @@ class ControlClient:
         self.ticks += 1
         self._last_tick_g = g
         self._report(g)
+
+    def _record(self, g: float) -> None:
+        """The tick (the controller's own errors: the truth is not known here) and the
+        ground-side link counters."""
+        rec, gn = self.recorder, self.ground
+        d = self.controller.diagnostic_values()
+        rec.ground(g, _ground_fields(d))
+        rx = gn.radio.stats
+        rec.link(g, "downlink", {"rejected": rx.rejected + rx.corrupted})
+        mx = gn.mocap.stats
+        late = d[_D_STAMP_BACK] + d[_D_STAMP_AHEAD]
+        rec.link(g, "mocap", {"rejected": mx.rejected + mx.corrupted, "late": late})
 
     def _report(self, g: float) -> None:
         ev = self.ground.events

@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 
 from flypend.controllers.interface import Controller, MocapSample
+from flypend.harness.recorder import NULL_RECORDER, Recorder
 from flypend.link.codec import LinkEnd
 from flypend.link.events import EventMetadata
 from flypend.link.messages import (
@@ -195,6 +196,10 @@ class GroundNode:
         self.retry_s = retry_s
         self.request_arm = request_arm
         self.offboard_mode = offboard_mode
+        #: Where the samples the ground receives are recorded, at their arrival time
+        #: on the sender's clock (:mod:`flypend.harness.recorder`).
+        self.recorder: Recorder = NULL_RECORDER
+        self._pose_t = 0.0
         self.reset()
 
     def reset(self) -> None:
@@ -229,6 +234,9 @@ class GroundNode:
             self.controller.observe(
                 MocapSample(pose.time_usec * 1e-6, pose.position_o, pose.quat_o_flu, marker)
             )
+            t = self._pose_t
+            if t >= self.recorder.next_mocap_t:
+                self.recorder.mocap(t, (*pose.position_o, *pose.quat_o_flu, *marker))
 
     def receive_mocap(self, t: float, data: bytes, *, local_s: float | None = None) -> None:
         """Handle mocap bytes arriving at ``t`` [s]: pose and marker make one sample.
@@ -245,6 +253,7 @@ class GroundNode:
             elif type(msg) is MocapPose:
                 self._flush_pose(_NAN3)
                 self._pose = msg
+                self._pose_t = t
             elif type(msg) is MarkerSample:
                 pose = self._pose
                 if pose is not None and pose.time_usec == msg.time_usec:
@@ -289,6 +298,9 @@ class GroundNode:
         (x, y, z), (vx, vy, vz) = pos.position_o, pos.velocity_o
         p = (x + vx * dt, y + vy * dt, z + vz * dt)  # the position at the attitude's time
         self.controller.observe(MocapSample(att.time_boot_ms * 1e-3, p, att.quat_o_flu, marker))
+        ta = att.time_boot_ms * 1e-3  # the recording's clock is the vehicle's
+        if ta >= self.recorder.next_mocap_t:
+            self.recorder.mocap(ta, (*p, *att.quat_o_flu, *marker))
 
     def receive_radio(self, t: float, data: bytes, *, local_s: float | None = None) -> None:
         """Handle telemetry bytes arriving at ``t`` [s]: heartbeats, ACKs, texts, state.

@@ -39,6 +39,13 @@ from flypend.fmu import spec
 from flypend.harness import results
 from flypend.harness.ground import GroundNode
 from flypend.harness.plant import FmuPlant
+from flypend.harness.recorder import (
+    GROUND_FIELDS,
+    NULL_RECORDER,
+    EventFeed,
+    Recorder,
+    fields_getter,
+)
 from flypend.harness.scenario import Scenario
 from flypend.harness.vehicle import VehicleMode
 from flypend.harness.vehicle_side import VehicleSide
@@ -79,6 +86,11 @@ TIMESERIES_COLUMNS: tuple[str, ...] = (
     + ("cmd_omega_x", "cmd_omega_y", "cmd_omega_z", "cmd_a")
     + ("in_omega_x", "in_omega_y", "in_omega_z", "in_a")
 )
+
+
+_ground_fields = fields_getter(TIMESERIES_COLUMNS, GROUND_FIELDS)
+_D_STAMP_BACK = DIAGNOSTIC_KEYS.index("refused_stamp_back")
+_D_STAMP_AHEAD = DIAGNOSTIC_KEYS.index("refused_stamp_ahead")
 
 
 @dataclass
@@ -140,6 +152,7 @@ class Runner:
         *,
         progress: bool = False,
         figures: bool = True,
+        recorder: Recorder = NULL_RECORDER,
     ) -> RunResult:
         """Co-simulate ``scenario``; write results into ``out_dir`` if given.
 
@@ -154,11 +167,15 @@ class Runner:
             Show a progress bar (for interactive terminals).
         figures : bool
             Draw the paper's figures into ``out_dir/figures``.
+        recorder : Recorder
+            Where the run is recorded as it runs (:mod:`flypend.harness.recorder`; the
+            caller closes it).
         """
         wall0 = time.perf_counter()
-        sim = _Simulation(self.plant, scenario)
+        sim = _Simulation(self.plant, scenario, recorder)
         wall1 = time.perf_counter()
         ts = sim.run(progress)
+        sim.feed.poll()
         wall2 = time.perf_counter()
         summary = sim.summary(ts, wall2 - wall1, wall1 - wall0)
         res = RunResult(summary, ts, sim.events())
@@ -186,7 +203,7 @@ class _Simulation:
     virtual clock; the ground is the vehicle side's peer and ticks at the
     controller's command rate."""
 
-    def __init__(self, plant: FmuPlant, sc: Scenario) -> None:
+    def __init__(self, plant: FmuPlant, sc: Scenario, recorder: Recorder = NULL_RECORDER) -> None:
         self.plant = plant
         self.sc = sc
         self.controller = PendulumController(sc.controller)
@@ -208,6 +225,15 @@ class _Simulation:
         self.ts = results.TimeSeries.empty(TIMESERIES_COLUMNS, n_rows)
         self._mode = self.controller.mode
         self._mode_events: list[tuple[float, str]] = []
+        self.recorder = side.recorder = self.ground.recorder = recorder
+        self.feed = EventFeed(
+            recorder,
+            [
+                ("ground: ", self.ground.events),
+                ("", self._mode_events),
+                ("controller: ", self.controller.events),
+            ],
+        )
 
     # --- the peer of the vehicle side: the ground node -------------------------------
 
@@ -227,6 +253,25 @@ class _Simulation:
             self._mode = mode
         side.at_command(t, mode.balancing)
         self._log(t, side.out)
+        if t >= self.recorder.next_ground_t:
+            self._record(t)
+
+    def _record(self, t: float) -> None:
+        """The tick's row (true errors), events and ground-side link counters."""
+        rec = self.recorder
+        rec.ground(t, _ground_fields(self.ts.data[self.ts.n - 1].tolist()))
+        self.feed.poll()
+        g = self.ground
+        d = self.controller.diagnostic_values()
+        rec.link(t, "downlink", {"rejected": g.radio.stats.rejected + g.radio.stats.corrupted})
+        rec.link(
+            t,
+            "mocap",
+            {
+                "rejected": g.mocap.stats.rejected + g.mocap.stats.corrupted,
+                "late": d[_D_STAMP_BACK] + d[_D_STAMP_AHEAD],
+            },
+        )
 
     def heartbeat(self, t: float) -> None:
         self.side.send_uplink(t, self.ground.heartbeat())

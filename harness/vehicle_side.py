@@ -31,6 +31,7 @@ import numpy as np
 
 from flypend.fmu import spec
 from flypend.harness.plant import FmuPlant
+from flypend.harness.recorder import NULL_RECORDER, Recorder
 from flypend.harness.scenario import Scenario
 from flypend.harness.sensors import adjacent
 from flypend.harness.vehicle import VehicleMode, VehicleNode
@@ -212,6 +213,10 @@ class VehicleSide:
         self._iq = adjacent(idx, ("qw", "qx", "qy", "qz"))
         self._iomega = adjacent(idx, ("omega_x", "omega_y", "omega_z"))
         self._ir = adjacent(idx, ("r", "s"))
+        self._itip = adjacent(idx, ("tip_x", "tip_y", "tip_z"))
+        #: Where the vehicle side's truth, events and link counters are recorded
+        #: (:mod:`flypend.harness.recorder`); set it before the first event.
+        self.recorder: Recorder = NULL_RECORDER
         self.hb_flags = hb_flags
         self.stand = stand
         self.hand = Hand(sc.hand.place_at_s, sc.hand.release_delay_s, hand_hold_s)
@@ -257,11 +262,13 @@ class VehicleSide:
 
     def _event(self, t: float, text: str) -> None:
         self.events.append((t, text))
+        self.recorder.event(t, text)
 
     def _watch_mode(self, t: float) -> None:
         node_events = self.vehicle.events
         if node_events:
-            self.events += [(te, f"vehicle: {text}") for te, text in node_events]
+            for te, text in node_events:
+                self._event(te, f"vehicle: {text}")
             node_events.clear()
         mode = self.vehicle.mode
         if mode is self._mode:
@@ -440,3 +447,21 @@ class VehicleSide:
             2,  # frames, for the channel's counters
         )
         self._actuate(t)
+        if t >= self.recorder.next_vehicle_t:
+            self._record(t)
+
+    def _record(self, t: float) -> None:
+        """The plant's truth, the applied inputs and the link counters to the recorder."""
+        v = self.out.tolist()
+        ip, iq, ir, it = self._ipos, self._iq, self._ir, self._itip
+        r, s = v[ir], v[ir + 1]
+        L = self.constants.L
+        zeta = math.sqrt(max(L * L - r * r - s * s, 0.0))
+        rec = self.recorder
+        pose = (*v[ip : ip + 3], *v[iq : iq + 4])
+        rec.vehicle(t, (*pose, r, s, zeta, *v[it : it + 3], *self.inputs))
+        rx = self.vehicle.link.stats
+        lost = self.uplink.stats.lost
+        rec.link(t, "uplink", {"lost": lost, "rejected": rx.rejected + rx.corrupted})
+        rec.link(t, "downlink", {"lost": self.downlink.stats.lost})
+        rec.link(t, "mocap", {"lost": self.mocap_ch.stats.lost})

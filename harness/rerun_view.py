@@ -1,0 +1,451 @@
+"""The Rerun side of a recording: the only module that imports ``rerun``.
+
+:func:`start` (in the flight's process, no ``rerun`` import) starts a viewer process
+(``multiprocessing`` spawn) and returns a :class:`ViewerProcess` whose
+:meth:`~ViewerProcess.put` never blocks. The viewer process imports ``rerun``, opens
+the sink of the :class:`~flypend.harness.recorder.RerunMode` and turns each batch of
+:class:`~flypend.harness.recorder.FlightRecorder` rows into Rerun data. The flight's
+process never waits for it.
+
+Timelines: ``sim_time`` (the run's clock: virtual time in co-simulation, the
+vehicle's or the ground's clock in SITL) and ``wall_time`` (Unix time). Entities
+(frame O, z up, SI units; body FLU):
+
+- ``world/vehicle``: the vehicle body frame (Transform3D) with ``frame`` (body axes),
+  ``arms`` and ``rotors`` drawn in it;
+- ``world/pendulum`` (base to marker), ``world/marker``; ``world/trail/vehicle``,
+  ``world/trail/marker``: the last ``trail_s``;
+- ``world/nominal/vehicle``, ``world/nominal/pendulum`` (now) and
+  ``world/nominal/vehicle_path``, ``world/nominal/marker_path`` (so far);
+- ``world/mocap/vehicle``, ``world/mocap/marker``: the samples as the ground got them;
+- ``plots/errors/O`` (x~, y~, r~, s~), ``plots/errors/C`` (u~, v~, p~, q~);
+- ``plots/command/rates`` and ``plots/command/thrust`` with their limits;
+- ``plots/state/<x|y|z|r|s>/estimate`` and ``/truth``; ``plots/pendulum/angle``
+  (the pendulum's angle from upright [rad], truth);
+- ``plots/link/<link>/<lost|late|rejected>``;
+- ``log/events`` (TextLog).
+
+``flypend`` runs Rerun with its usage analytics off (Rerun does not collect them
+when the ``CI`` environment variable is set); servers bind 127.0.0.1 on free ports.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import queue
+import signal
+import socket
+import subprocess
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+from flypend.harness.recorder import (
+    GROUND_FIELDS,
+    VEHICLE_FIELDS,
+    RerunMode,
+    ViewOptions,
+)
+
+__all__ = ["ViewerProcess", "close_viewer", "convert_run", "start", "web_url"]
+
+_CLOSE_WAIT_S = 120.0  # a recording of a long run may take this long to write out
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def web_url(web_port: int, grpc_port: int) -> str:
+    """The web viewer's address showing the recording served on ``grpc_port``."""
+    proxy = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+    return f"http://127.0.0.1:{web_port}/?url={quote(proxy, safe='')}"
+
+
+class ViewerProcess:
+    """The viewer process, seen from the flight: :meth:`put` batches, :meth:`close`."""
+
+    def __init__(self, mode: RerunMode, name: str, options: ViewOptions, info: dict) -> None:
+        self.mode = mode
+        ctx = mp.get_context("spawn")
+        self._q = ctx.Queue(maxsize=options.queue_batches)
+        self._done = ctx.Event()
+        ports = (_free_port(), _free_port()) if mode.kind == "serve" else (0, 0)
+        self.ports = ports
+        self.url = web_url(ports[1], ports[0]) if mode.kind == "serve" else ""
+        self._proc = ctx.Process(
+            target=_viewer_main,
+            args=(mode, name, asdict(options), info, self._q, self._done, ports),
+            name="flypend-rerun",
+            daemon=True,
+        )
+        self._proc.start()
+
+    def put(self, batch: dict[str, list]) -> bool:
+        """Queue a batch; False (nothing queued) if the viewer process is behind."""
+        try:
+            self._q.put_nowait(batch)
+        except queue.Full:
+            return False
+        return True
+
+    def close(self, wait_for_user: Callable[[], None] | None = None) -> dict[str, Any]:
+        """Send the end, wait for the viewer process to write out what it has; with
+        ``serve``, ``wait_for_user`` first (the web viewer stays up until it returns)."""
+        try:
+            self._q.put(None, timeout=_CLOSE_WAIT_S)
+        except queue.Full:
+            pass
+        out: dict[str, Any] = {"mode": self.mode.kind}
+        if self.mode.kind == "serve":
+            self._done.wait(_CLOSE_WAIT_S)
+            if wait_for_user is not None:
+                wait_for_user()
+            self._proc.terminate()
+        self._proc.join(_CLOSE_WAIT_S)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join()
+            out["viewer_exit"] = "killed"
+        else:
+            out["viewer_exit"] = self._proc.exitcode
+        self._q.close()
+        self._q.join_thread()
+        if self.mode.kind == "save":
+            out["file"] = self.mode.target
+        if self.url:
+            out["url"] = self.url
+        return out
+
+
+def _wait_for_signal() -> None:
+    """Block until SIGINT or SIGTERM (the previous handlers are restored)."""
+    got = threading.Event()
+
+    def handler(signum: int, frame: object) -> None:
+        got.set()
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not got.wait(0.2):
+            pass
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def start(
+    mode: RerunMode,
+    *,
+    name: str,
+    options: ViewOptions,
+    info: dict | None = None,
+    say: Callable[[str], None] = print,
+) -> ViewerProcess:
+    """Start the viewer process for ``mode``; ``say`` gets the lines for the user.
+
+    ``info`` holds what the scene needs beyond the rows: ``L`` [m] (pendulum length),
+    ``rate_limits`` (xy, z) [rad/s], ``thrust_limits`` (min, max) [m/s^2].
+    """
+    if mode.kind == "save":
+        path = Path(mode.target)
+        if not path.parent.is_dir():
+            raise FileNotFoundError(f"--rerun save: no directory {path.parent} for {path}")
+    proc = ViewerProcess(mode, name, options, info or {})
+    if mode.kind == "serve":
+        say(f"rerun: web viewer at {proc.url}")
+    elif mode.kind == "save":
+        say(f"rerun: recording to {Path(mode.target).resolve()}")
+    return proc
+
+
+def close_viewer(proc: ViewerProcess, say: Callable[[str], None] = print) -> dict[str, Any]:
+    """End ``proc``; with ``serve`` keep the web viewer up until Ctrl-C or SIGTERM."""
+
+    def wait() -> None:
+        say(f"rerun: the web viewer stays at {proc.url}; Ctrl-C ends it")
+        _wait_for_signal()
+
+    return proc.close(wait)
+
+
+# --- the viewer process -------------------------------------------------------------
+
+
+def _rerun_cli() -> str:
+    import importlib.util
+
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is None or spec.origin is None:
+        raise RuntimeError("the rerun viewer binary (package rerun_cli) is missing")
+    return str(Path(spec.origin).parent / "rerun")
+
+
+def _viewer_main(mode, name, options, info, q, done, ports) -> None:  # noqa: ANN001
+    os.environ["CI"] = "1"  # Rerun collects no usage analytics under CI
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the flight's process decides when to end
+    server = None
+    term = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: term.set())
+    import rerun as rr
+
+    rec = rr.RecordingStream("flypend", recording_id=f"{name}-{os.getpid()}-{time.time():.0f}")
+    tmp = None
+    if mode.kind == "save":
+        tmp = Path(mode.target).with_name(f".{Path(mode.target).name}.part")
+        rec.save(str(tmp))
+    elif mode.kind == "spawn":
+        rec.spawn(port=_free_port())
+    elif mode.kind == "connect":
+        rec.connect_grpc(mode.target or None)
+    else:
+        grpc_port, web_port = ports
+        server = subprocess.Popen(
+            [_rerun_cli(), "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port)]
+            + ["--web-viewer-port", str(web_port), "--server-memory-limit", "512MiB"],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        _wait_port(grpc_port, server)
+        rec.connect_grpc(f"rerun+http://127.0.0.1:{grpc_port}/proxy")
+    scene = _Scene(rr, rec, ViewOptions(**options), info)
+    try:
+        while True:
+            batch = q.get()
+            if batch is None:
+                break
+            scene.log(batch)
+        rec.flush(timeout_sec=60.0)
+        done.set()
+        if server is not None:
+            while not term.wait(0.2) and server.poll() is None:
+                pass
+        rec.disconnect()
+        if tmp is not None:
+            os.replace(tmp, mode.target)
+    finally:
+        if server is not None:
+            server.terminate()
+            try:
+                server.wait(5.0)
+            except subprocess.TimeoutExpired:
+                server.kill()
+                server.wait()
+        if tmp is not None and tmp.exists():
+            tmp.unlink()
+
+
+def _wait_port(port: int, server: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and server.poll() is None:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise RuntimeError(f"the rerun server did not listen on 127.0.0.1:{port}")
+
+
+_RED, _GREEN, _BLUE = (220, 50, 47), (60, 170, 60), (38, 110, 220)
+_ORANGE, _GREY, _PURPLE = (240, 140, 20), (140, 140, 140), (150, 80, 200)
+
+
+class _Scene:
+    """Batches of rows into Rerun entities (the module doc's list)."""
+
+    def __init__(self, rr: Any, rec: Any, opt: ViewOptions, info: dict) -> None:
+        import numpy as np
+
+        self.rr, self.rec, self.np, self.opt = rr, rec, np, opt
+        self.L = float(info.get("L", math.nan))
+        n = max(2, int(opt.trail_s * opt.scene_rate_hz))
+        self._trail_v: deque = deque(maxlen=n)
+        self._trail_m: deque = deque(maxlen=n)
+        self._nom_v: list = []
+        self._nom_m: list = []
+        self._n_nom = 0
+        self._next_path_t = 0.0
+        self._static(info)
+
+    def _static(self, info: dict) -> None:
+        rr, rec, opt, np = self.rr, self.rec, self.opt, self.np
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec.log(
+            "world/vehicle/frame",
+            rr.Arrows3D(vectors=np.eye(3) * 0.15, colors=[_RED, _GREEN, _BLUE]),
+            static=True,
+        )
+        a = opt.arm_m / math.sqrt(2.0)
+        ends = [(a, a), (-a, -a), (a, -a), (-a, a)]
+        rec.log(
+            "world/vehicle/arms",
+            rr.LineStrips3D([[(x, y, 0.0), (0.0, 0.0, 0.0)] for x, y in ends], colors=_GREY),
+            static=True,
+        )
+        phi = np.linspace(0.0, 2.0 * np.pi, 17)
+        circles = [
+            np.stack([x + opt.rotor_m * np.cos(phi), y + opt.rotor_m * np.sin(phi), 0 * phi], 1)
+            for x, y in ends
+        ]
+        rec.log("world/vehicle/rotors", rr.LineStrips3D(circles, colors=_GREY), static=True)
+        styles = {
+            "world/pendulum": rr.LineStrips3D.from_fields(colors=_ORANGE, radii=0.008),
+            "world/marker": rr.Points3D.from_fields(colors=_ORANGE, radii=0.025),
+            "world/trail/vehicle": rr.LineStrips3D.from_fields(colors=_BLUE),
+            "world/trail/marker": rr.LineStrips3D.from_fields(colors=_ORANGE),
+            "world/mocap/vehicle": rr.Points3D.from_fields(colors=_PURPLE, radii=0.02),
+            "world/mocap/marker": rr.Points3D.from_fields(colors=_PURPLE, radii=0.015),
+            "world/nominal/vehicle": rr.Points3D.from_fields(colors=_GREEN, radii=0.02),
+        }
+        for path in ("vehicle_path", "marker_path", "pendulum"):
+            styles[f"world/nominal/{path}"] = rr.LineStrips3D.from_fields(colors=_GREEN)
+        for path, style in styles.items():  # styles only: static data would hide the rows
+            rec.log(path, style, static=True)
+        names = {
+            "plots/errors/O": ["x~", "y~", "r~", "s~"],
+            "plots/errors/C": ["u~", "v~", "p~", "q~"],
+            "plots/command/rates": [
+                "omega_x", "omega_y", "omega_z", "+max xy", "-max xy", "+max z", "-max z",
+            ],
+            "plots/command/thrust": ["a", "a_min", "a_max"],
+        }  # fmt: skip
+        for path, labels in names.items():
+            rec.log(path, rr.SeriesLines(names=labels), static=True)
+        rl = info.get("rate_limits", (math.nan, math.nan))
+        tl = info.get("thrust_limits", (math.nan, math.nan))
+        self._limits = (rl[0], -rl[0], rl[1], -rl[1]), tuple(tl)
+
+    def _times(self, rows: list) -> list:
+        np, rr = self.np, self.rr
+        t = np.array([r[0] for r in rows], dtype=float)
+        w = np.array([r[1] for r in rows], dtype=float)
+        return [rr.TimeColumn("sim_time", duration=t), rr.TimeColumn("wall_time", timestamp=w)]
+
+    def _scalars(self, path: str, idx: list, values: Any) -> None:
+        self.rec.send_columns(path, indexes=idx, columns=self.rr.Scalars.columns(scalars=values))
+
+    def log(self, batch: dict[str, list]) -> None:
+        if batch["vehicle"]:
+            self._vehicle(batch["vehicle"])
+        if batch["mocap"]:
+            self._mocap(batch["mocap"])
+        if batch["ground"]:
+            self._ground(batch["ground"])
+        for t, w, what, value in batch["link"]:
+            self._at(t, w)
+            self.rec.log(f"plots/link/{what}", self.rr.Scalars([value]))
+        for t, w, text in batch["event"]:
+            self._at(t, w)
+            self.rec.log("log/events", self.rr.TextLog(text, level=_level(text)))
+
+    def _at(self, t: float, w: float) -> None:
+        self.rec.set_time("sim_time", duration=t)
+        self.rec.set_time("wall_time", timestamp=w)
+
+    def _vehicle(self, rows: list) -> None:
+        np, rr, rec = self.np, self.rr, self.rec
+        a = np.array([r[2:] for r in rows], dtype=float)
+        f = {n: a[:, i] for i, n in enumerate(VEHICLE_FIELDS)}
+        idx = self._times(rows)
+        pos = np.stack([f["x"], f["y"], f["z"]], 1)
+        quat = np.stack([f["qx"], f["qy"], f["qz"], f["qw"]], 1)
+        tip = np.stack([f["tip_x"], f["tip_y"], f["tip_z"]], 1)
+        rec.send_columns(
+            "world/vehicle",
+            indexes=idx,
+            columns=rr.Transform3D.columns(translation=pos, quaternion=quat),
+        )
+        rec.send_columns("world/marker", indexes=idx, columns=rr.Points3D.columns(positions=tip))
+        angle = np.arctan2(np.hypot(f["r"], f["s"]), f["zeta"])
+        self._scalars("plots/pendulum/angle", idx, angle)
+        for n in ("x", "y", "z", "r", "s"):
+            self._scalars(f"plots/state/{n}/truth", idx, f[n])
+        for k, row in enumerate(rows):
+            self._at(row[0], row[1])
+            self._trail_v.append(pos[k])
+            self._trail_m.append(tip[k])
+            rec.log("world/pendulum", rr.LineStrips3D([[pos[k], tip[k]]]))
+            rec.log("world/trail/vehicle", rr.LineStrips3D([list(self._trail_v)]))
+            rec.log("world/trail/marker", rr.LineStrips3D([list(self._trail_m)]))
+
+    def _mocap(self, rows: list) -> None:
+        np, rr = self.np, self.rr
+        a = np.array([r[2:] for r in rows], dtype=float)
+        idx = self._times(rows)
+        self.rec.send_columns(
+            "world/mocap/vehicle", indexes=idx, columns=rr.Points3D.columns(positions=a[:, :3])
+        )
+        seen = np.isfinite(a[:, 7:10]).all(axis=1)
+        if seen.any():
+            sel = [r for r, s in zip(rows, seen, strict=True) if s]
+            self.rec.send_columns(
+                "world/mocap/marker",
+                indexes=self._times(sel),
+                columns=rr.Points3D.columns(positions=a[seen, 7:10]),
+            )
+
+    def _ground(self, rows: list) -> None:
+        np, rr, rec = self.np, self.rr, self.rec
+        a = np.array([r[2:] for r in rows], dtype=float)
+        f = {n: a[:, i] for i, n in enumerate(GROUND_FIELDS)}
+        idx = self._times(rows)
+        col = np.stack
+        for path, keys in (("O", "xyrs"), ("C", "uvpq")):
+            self._scalars(f"plots/errors/{path}", idx, col([f[f"{k}_err"] for k in keys], 1))
+        n = len(rows)
+        rate_lim, thrust_lim = self._limits
+        rates = [f["cmd_omega_x"], f["cmd_omega_y"], f["cmd_omega_z"]]
+        rates += [np.full(n, v) for v in rate_lim]
+        self._scalars("plots/command/rates", idx, col(rates, 1))
+        thrust = [f["cmd_a"]] + [np.full(n, v) for v in thrust_lim]
+        self._scalars("plots/command/thrust", idx, col(thrust, 1))
+        for k in ("x", "y", "z", "r", "s"):
+            self._scalars(f"plots/state/{k}/estimate", idx, f[f"est_{k}"])
+        nom = col([f["nom_x"], f["nom_y"], f["nom_z"]], 1)
+        rec.send_columns(
+            "world/nominal/vehicle", indexes=idx, columns=rr.Points3D.columns(positions=nom)
+        )
+        L = self.L
+        zeta = np.sqrt(np.maximum(L * L - f["nom_r"] ** 2 - f["nom_s"] ** 2, 0.0))
+        mk = nom + col([f["nom_r"], f["nom_s"], zeta], 1)
+        step = max(1, round(self.opt.plot_rate_hz / self.opt.scene_rate_hz))
+        for k, row in enumerate(rows):
+            if not np.isfinite(nom[k]).all():
+                continue
+            self._at(row[0], row[1])
+            if np.isfinite(mk[k]).all():
+                rec.log("world/nominal/pendulum", rr.LineStrips3D([[nom[k], mk[k]]]))
+            self._n_nom += 1
+            if self._n_nom % step:
+                continue
+            self._nom_v.append(nom[k])
+            if np.isfinite(mk[k]).all():
+                self._nom_m.append(mk[k])
+            if row[0] >= self._next_path_t:  # the paths so far, once a simulated second
+                self._next_path_t = math.floor(row[0]) + 1.0
+                rec.log("world/nominal/vehicle_path", rr.LineStrips3D([self._nom_v]))
+                if self._nom_m:
+                    rec.log("world/nominal/marker_path", rr.LineStrips3D([self._nom_m]))
+
+
+def _level(text: str) -> str:
+    low = text.lower()
+    if any(w in low for w in ("dropped", "failsafe", "error", "lost", "refused", "denied")):
+        return "WARN"
+    return "INFO"
+
+
+def convert_run(run_dir: Path, rrd: Path) -> dict[str, Any]:
+    """Record an existing run directory (``timeseries.csv``, ``summary.json``) to
+    ``rrd``, in this process; the counts. The motion-capture samples are not in a
+    run directory and so not in its recording."""
+    raise NotImplementedError
