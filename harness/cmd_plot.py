@@ -45,7 +45,25 @@ def _plot(args: argparse.Namespace) -> int:
     if args.animate:
         path = animate(ts, run / "figures" / "animation.gif", fps=args.fps)
         print(f"animation: {path.resolve()}")
+    if args.rerun is not None:
+        from flypend.harness.rerun_view import convert_run
+
+        summary["summary_mtime"] = summary_path.stat().st_mtime
+        rows = convert_run(ts, summary, Path(args.rerun))
+        print(f"rerun: {rows} rows recorded in {Path(args.rerun).resolve()}")
     return 0
+
+
+def _rrd_path(text: str) -> str:
+    from flypend.harness.recorder import parse_rerun_mode
+
+    try:
+        parse_rerun_mode(f"save:{text}")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).replace("save:", "")) from None
+    if not Path(text).parent.is_dir():
+        raise argparse.ArgumentTypeError(f"no directory {Path(text).parent} for {text}")
+    return text
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -53,4 +71,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("run_dir", metavar="DIR", help="a directory written by flypend run")
     p.add_argument("--animate", action="store_true", help="also write a 3-D animation GIF")
     p.add_argument("--fps", type=int, default=20, help="animation frames per second")
+    p.add_argument(
+        "--rerun",
+        type=_rrd_path,
+        metavar="PATH.rrd",
+        help="also turn the run into a Rerun recording (needs pip install 'flypend[viz]')",
+    )
     p.set_defaults(func=_plot)

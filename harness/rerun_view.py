@@ -444,8 +444,73 @@ def _level(text: str) -> str:
     return "INFO"
 
 
-def convert_run(run_dir: Path, rrd: Path) -> dict[str, Any]:
-    """Record an existing run directory (``timeseries.csv``, ``summary.json``) to
-    ``rrd``, in this process; the counts. The motion-capture samples are not in a
-    run directory and so not in its recording."""
-    raise NotImplementedError
+def convert_run(ts: Any, summary: dict, rrd: Path, options: ViewOptions | None = None) -> int:
+    """Record a finished run (its ``timeseries.csv`` as ``ts``, its ``summary.json``)
+    to ``rrd`` in this process, with the live recording's entities and rates; the
+    number of rows. Not in a run directory, so not in its recording: the
+    motion-capture samples and the wall time of each row (spread evenly over the run's
+    ``wall_time_s``, ending when the summary was written, ``summary_mtime``).
+
+    The file appears whole or not at all.
+    """
+    os.environ["CI"] = "1"  # Rerun collects no usage analytics under CI
+    import rerun as rr
+
+    from flypend.harness.recorder import FlightRecorder, fields_getter
+
+    opt = options or ViewOptions()
+    rrd = Path(rrd)
+    tmp = rrd.with_name(f".{rrd.name}.part")
+    cols = ts.columns
+    data = ts.data[: ts.n]
+    t = data[:, cols.index("t")]
+    r, s_, zeta = (data[0, cols.index(k)] for k in ("r", "s", "zeta"))
+    lim = summary.get("config", {}).get("controller", {}).get("limits", {})
+    nan = math.nan
+    info = {
+        "L": math.sqrt(r * r + s_ * s_ + zeta * zeta),
+        "rate_limits": (lim.get("max_rate_xy", nan), lim.get("max_rate_z", nan)),
+        "thrust_limits": (lim.get("a_min", nan), lim.get("a_max", nan)),
+    }
+    sim_s = float(summary.get("sim_time_s") or (t[-1] if len(t) else 0.0)) or 1.0
+    end = float(summary.get("summary_mtime", time.time()))
+    wall_s = float(summary.get("wall_time_s") or 0.0)
+    rec = rr.RecordingStream("flypend", recording_id=f"{summary.get('scenario', 'run')}-{end:.0f}")
+    rec.save(str(tmp))
+    try:
+        scene = _Scene(rr, rec, opt, info)
+        now = [0.0]  # the simulated time of the row being recorded [s]
+
+        def clock() -> float:
+            return end - wall_s + now[0] * wall_s / sim_s
+
+        def sink(batch: dict[str, list]) -> bool:
+            scene.log(batch)
+            return True
+
+        fr = FlightRecorder(sink, opt, clock=clock)
+        vehicle = fields_getter(cols, VEHICLE_FIELDS)
+        ground = fields_getter(cols, GROUND_FIELDS)
+        for row in data.tolist():
+            tk = row[0]
+            if tk >= fr.next_vehicle_t:
+                now[0] = tk
+                fr.vehicle(tk, vehicle(row))
+            if tk >= fr.next_ground_t:
+                now[0] = tk
+                fr.ground(tk, ground(row))
+        for ev in summary.get("events", []):
+            now[0] = float(ev["t"])
+            fr.event(float(ev["t"]), str(ev["event"]))
+        t_end = float(t[-1]) if len(t) else 0.0
+        for name, counts in summary.get("link", {}).items():
+            now[0] = t_end
+            fr.link(t_end, name, {k: counts[k] for k in ("lost", "rejected") if k in counts})
+        fr.flush()
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, rrd)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return fr.rows
