@@ -197,7 +197,7 @@ def animate(ts: TimeSeries, path: Path, *, fps: int = 20, arm_m: float = 0.17) -
     ValueError
         If ``fps`` is not a positive integer.
     """
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    from PIL import Image
 
     if isinstance(fps, bool) or not isinstance(fps, int) or fps < 1:
         raise ValueError(f"fps must be an integer >= 1, got {fps!r}")
@@ -211,12 +211,12 @@ def animate(ts: TimeSeries, path: Path, *, fps: int = 20, arm_m: float = 0.17) -
     centre = np.nanmean(pos, axis=0)
     span = max(0.8, float(np.nanmax(np.abs(pos[:, :2] - centre[:2]))) + 0.6)
 
-    fig = plt.figure(figsize=(5.5, 5.5))
+    fig = plt.figure(figsize=(5.0, 5.0), dpi=80)
     ax = fig.add_subplot(projection="3d")
-    arms = [ax.plot([], [], [], "k-", lw=2)[0] for _ in range(2)]
-    (pole,) = ax.plot([], [], [], "-", color="tab:orange", lw=2.5)
-    (trail,) = ax.plot([], [], [], "-", color="tab:blue", lw=0.8, alpha=0.6)
-    label = ax.text2D(0.02, 0.95, "", transform=ax.transAxes)
+    arms = [ax.plot([], [], [], "k-", lw=2, animated=True)[0] for _ in range(2)]
+    (pole,) = ax.plot([], [], [], "-", color="tab:orange", lw=2.5, animated=True)
+    (trail,) = ax.plot([], [], [], "-", color="tab:blue", lw=0.8, alpha=0.6, animated=True)
+    label = ax.text2D(0.02, 0.95, "", transform=ax.transAxes, animated=True)
     ax.set_xlim(centre[0] - span, centre[0] + span)
     ax.set_ylim(centre[1] - span, centre[1] + span)
     ax.set_zlim(centre[2] - 0.5, centre[2] + 1.5)
@@ -224,26 +224,36 @@ def animate(ts: TimeSeries, path: Path, *, fps: int = 20, arm_m: float = 0.17) -
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
     ends = arm_m * np.array([[1, 1, 0], [-1, -1, 0], [1, -1, 0], [-1, 1, 0]]) / np.sqrt(2)
-
-    def draw(i: int):
-        k = frames[i]
-        rot = _rotation(quat[k])
-        world = pos[k] + ends @ rot.T
-        for j, arm in enumerate(arms):
-            a, b = world[2 * j], world[2 * j + 1]
-            arm.set_data_3d([a[0], b[0]], [a[1], b[1]], [a[2], b[2]])
-        pole.set_data_3d([pos[k, 0], tip[k, 0]], [pos[k, 1], tip[k, 1]], [pos[k, 2], tip[k, 2]])
-        lo = max(0, k - 4 * fps * 5)
-        trail.set_data_3d(pos[lo:k, 0], pos[lo:k, 1], pos[lo:k, 2])
-        label.set_text(f"t = {t[k]:5.2f} s")
-        return (*arms, pole, trail, label)
-
-    anim = FuncAnimation(fig, draw, frames=len(frames), blit=False)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.gif")
     try:
-        anim.save(tmp, writer=PillowWriter(fps=fps))
+        # the view never moves: draw the axes once, then only the moving artists on it
+        canvas = fig.canvas
+        canvas.draw()
+        background = canvas.copy_from_bbox(fig.bbox)
+        images = []
+        palette = None
+        for k in frames:
+            rot = _rotation(quat[k])
+            world = pos[k] + ends @ rot.T
+            for j, arm in enumerate(arms):
+                a, b = world[2 * j], world[2 * j + 1]
+                arm.set_data_3d([a[0], b[0]], [a[1], b[1]], [a[2], b[2]])
+            pole.set_data_3d([pos[k, 0], tip[k, 0]], [pos[k, 1], tip[k, 1]], [pos[k, 2], tip[k, 2]])
+            lo = max(0, k - 4 * fps * 5)
+            trail.set_data_3d(pos[lo:k, 0], pos[lo:k, 1], pos[lo:k, 2])
+            label.set_text(f"t = {t[k]:5.2f} s")
+            canvas.restore_region(background)
+            for artist in (trail, *arms, pole, label):
+                ax.draw_artist(artist)
+            frame = Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3])
+            if palette is None:  # one palette for all frames: quantizing against it is cheap
+                palette = frame.quantize(colors=64)
+            images.append(frame.quantize(palette=palette, dither=Image.Dither.NONE))
+        images[0].save(
+            tmp, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0
+        )
         tmp.replace(path)
     finally:
         plt.close(fig)
