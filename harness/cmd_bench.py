@@ -6,7 +6,7 @@ import argparse
 
 __all__ = ["register"]
 
-_TARGETS = ("closed-loop", "fmu", "link")
+_TARGETS = ("closed-loop", "fmu", "link", "rerun")
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -15,6 +15,19 @@ def _bench(args: argparse.Namespace) -> int:
         from flypend.harness.bench import bench_closed_loop
 
         out = bench_closed_loop(args.scenario, duration_s=args.duration, runs=args.runs)
+    if args.target == "rerun":
+        from flypend.harness.bench_rerun import bench_recording
+
+        out = bench_recording(args.scenario, duration_s=args.duration, runs=args.runs)
+        if not args.json:
+            print(
+                f"closed loop ({out['scenario']}, {out['duration_s']:g} s) recording to .rrd "
+                f"({out['scene_rate_hz']:g} Hz scene, {out['plot_rate_hz']:g} Hz plots): "
+                f"{out['real_time_factor_on']:.0f}x against {out['real_time_factor_off']:.0f}x "
+                f"real time without, {out['slowdown']:+.1%} (medians of {out['runs']} "
+                f"interleaved runs); {max(out['dropped_rows'])} rows dropped"
+            )
+            return 0
     parts = {}
     if args.target in ("fmu", "all"):
         from flypend.fmu import bench as fmu_bench
@@ -55,7 +68,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "bench",
         help="benchmark the closed loop (default), the FMU or the link",
         description="Real-time factor of the closed-loop circle run against the bare FMU "
-        "stepping loop; --target fmu|link|all for the parts.",
+        "stepping loop; --target fmu|link|all for the parts; --target rerun: the cost of "
+        "recording to Rerun (interleaved runs with and without).",
     )
     p.add_argument("--target", choices=(*_TARGETS, "all"), default="closed-loop")
     p.add_argument("--scenario", default="circle", help="scenario for the closed loop")

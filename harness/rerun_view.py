@@ -79,16 +79,26 @@ class ViewerProcess:
         ctx = mp.get_context("spawn")
         self._q = ctx.Queue(maxsize=options.queue_batches)
         self._done = ctx.Event()
+        self._ready = ctx.Event()
         ports = (_free_port(), _free_port()) if mode.kind == "serve" else (0, 0)
         self.ports = ports
         self.url = web_url(ports[1], ports[0]) if mode.kind == "serve" else ""
         self._proc = ctx.Process(
             target=_viewer_main,
-            args=(mode, name, asdict(options), info, self._q, self._done, ports),
+            args=(mode, name, asdict(options), info, self._q, self._ready, self._done, ports),
             name="flypend-rerun",
             daemon=True,
         )
         self._proc.start()
+
+    def wait_ready(self, timeout_s: float = _CLOSE_WAIT_S) -> bool:
+        """Wait until the viewer process has its sink open (with ``serve``: the server
+        listens); False if it did not in ``timeout_s`` [s] or ended."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end and self._proc.is_alive():
+            if self._ready.wait(0.1):
+                return True
+        return self._ready.is_set()
 
     def put(self, batch: dict[str, list]) -> bool:
         """Queue a batch; False (nothing queued) if the viewer process is behind."""
@@ -107,8 +117,9 @@ class ViewerProcess:
             pass
         out: dict[str, Any] = {"mode": self.mode.kind}
         if self.mode.kind == "serve":
-            self._done.wait(_CLOSE_WAIT_S)
-            if wait_for_user is not None:
+            while self._proc.is_alive() and not self._done.wait(0.2):
+                pass
+            if wait_for_user is not None and self._proc.is_alive():
                 wait_for_user()
             self._proc.terminate()
         self._proc.join(_CLOSE_WAIT_S)
@@ -162,6 +173,9 @@ def start(
             raise FileNotFoundError(f"--rerun save: no directory {path.parent} for {path}")
     proc = ViewerProcess(mode, name, options, info or {})
     if mode.kind == "serve":
+        if not proc.wait_ready():
+            proc.close()
+            raise OSError("rerun: the web viewer's server did not start")
         say(f"rerun: web viewer at {proc.url}")
     elif mode.kind == "save":
         say(f"rerun: recording to {Path(mode.target).resolve()}")
@@ -190,7 +204,42 @@ def _rerun_cli() -> str:
     return str(Path(spec.origin).parent / "rerun")
 
 
-def _viewer_main(mode, name, options, info, q, done, ports) -> None:  # noqa: ANN001
+def _blueprint():  # noqa: ANN202
+    import rerun.blueprint as rrb
+
+    def plots(*origins: str):  # noqa: ANN202
+        return [rrb.TimeSeriesView(origin=o, name=o.removeprefix("plots/")) for o in origins]
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="world", name="scene in O"),
+                rrb.TextLogView(origin="log", name="modes and events"),
+                row_shares=[3, 1],
+            ),
+            rrb.Vertical(
+                rrb.Grid(
+                    *plots(
+                        "plots/errors/O",
+                        "plots/errors/C",
+                        "plots/pendulum",
+                        "plots/command/rates",
+                        "plots/command/thrust",
+                        "plots/link",
+                        "plots/state/x",
+                        "plots/state/y",
+                        "plots/state/r",
+                    ),  # fmt: skip
+                ),
+            ),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(timeline="sim_time"),
+        collapse_panels=True,
+    )
+
+
+def _viewer_main(mode, name, options, info, q, ready, done, ports) -> None:  # noqa: ANN001
     os.environ["CI"] = "1"  # Rerun collects no usage analytics under CI
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the flight's process decides when to end
     server = None
@@ -218,17 +267,25 @@ def _viewer_main(mode, name, options, info, q, done, ports) -> None:  # noqa: AN
         )
         _wait_port(grpc_port, server)
         rec.connect_grpc(f"rerun+http://127.0.0.1:{grpc_port}/proxy")
+    rec.send_blueprint(_blueprint())
     scene = _Scene(rr, rec, ViewOptions(**options), info)
+    ready.set()
     try:
+        parent = os.getppid()
         while True:
-            batch = q.get()
+            try:
+                batch = q.get(timeout=1.0)
+            except queue.Empty:
+                if os.getppid() != parent:  # the flight's process is gone
+                    break
+                continue
             if batch is None:
                 break
             scene.log(batch)
         rec.flush(timeout_sec=60.0)
         done.set()
         if server is not None:
-            while not term.wait(0.2) and server.poll() is None:
+            while not term.wait(0.2) and server.poll() is None and os.getppid() == parent:
                 pass
         rec.disconnect()
         if tmp is not None:
