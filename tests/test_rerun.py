@@ -216,3 +216,38 @@ def test_rerun_is_importable_only_in_its_module():
         if "import rerun" in p.read_text() or "from rerun" in p.read_text()
     )
     assert importers == ["rerun_view.py"]
+
+
+@needs_rerun
+def test_sitl_and_control_each_record_their_side(tmp_path):
+    """The vehicle side (flypend sitl) records the truth, the ground (flypend control)
+    what it received and computed, each on its own clock."""
+    from test_sitl import start_flypend, stats_of
+
+    vehicle, ground = tmp_path / "vehicle.rrd", tmp_path / "ground.rrd"
+    sitl = start_flypend(
+        "sitl", "--port", "0", "--lockstep", "--scenario", "circle", "--rerun", f"save:{vehicle}"
+    )
+    ctl = None
+    try:
+        port = int(sitl.wait_for(r"listening on udp 127\.0\.0\.1:(\d+)", timeout=60).group(1))
+        ctl = start_flypend(
+            "control", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "circle",
+            "--duration", "4", "--rerun", f"save:{ground}",
+        )  # fmt: skip
+        assert ctl.finish(timeout=120, sig=None) == 0
+        assert stats_of(ctl, "control stats ")["balanced"]
+        sitl.finish(timeout=60)
+    finally:
+        for child in (sitl, ctl):
+            if child is not None:
+                child.kill()
+    v, g = _read(vehicle), _read(ground)
+    assert {"/world/vehicle", "/plots/pendulum/angle", "/plots/link/uplink/lost"} <= set(v)
+    assert not {"/plots/errors/O", "/world/mocap/vehicle"} & set(v)
+    assert {"/plots/errors/C", "/world/mocap/marker", "/plots/command/rates"} <= set(g)
+    assert "/world/vehicle" not in g
+    t = v["/world/vehicle"][0]
+    assert np.allclose(np.diff(t), 1.0 / ViewOptions().scene_rate_hz, atol=1e-6)  # lockstep
+    texts = [x[0] for x in g["/log/events"][1]]
+    assert any("CIRCLING" in x for x in texts), texts

@@ -68,9 +68,8 @@ def test_headless_chromium_shows_the_live_view_of_a_running_sitl(tmp_path):
         proc.send_signal(signal.SIGTERM)
         _line(proc, r"the web viewer stays at")
         proc.send_signal(signal.SIGTERM)
-        assert (
-            "none dropped" in _line(proc, r"rerun: \d+ rows recorded").group(0) + proc.stdout.read()
-        )
+        last = _line(proc, r"rerun: \d+ rows recorded.*").group(0)
+        assert "none dropped" in last, last
         assert proc.wait(60) == 0
     finally:
         if proc.poll() is None:
