@@ -1,9 +1,13 @@
 """What a Rerun recording costs the closed loop: interleaved runs with and without.
 
-Each pair runs the same scenario on one FMU instance, first without a recorder, then
-recording to an .rrd file through the viewer process (started and ready before the
-run, so its start-up is not counted; the time it then takes to write out is reported
-apart, as ``close_s``). The figure is the ratio of the medians.
+Each round runs the same scenario on one FMU instance three times: without a recorder;
+with the recorder's hooks and batching only (a sink that takes every batch and
+discards it: what the flight's own process pays); and recording to an .rrd file
+through the viewer process (started and ready before the run, so its start-up is not
+counted; the time it then takes to write out is reported apart, as ``close_s``). On a
+machine with a core to spare the viewer process costs the flight nothing more than
+the hooks; on a loaded one it competes for the cores. The figures are ratios of
+medians.
 """
 
 from __future__ import annotations
@@ -29,9 +33,10 @@ def bench_recording(
     Returns
     -------
     dict
-        ``wall_off_s``, ``wall_on_s`` (per run), ``slowdown`` (median on / median off
-        - 1), ``rows`` and ``dropped_rows`` per recorded run, ``close_s`` (writing
-        out after the run), the view options' rates.
+        ``wall_off_s``, ``wall_hooks_s``, ``wall_on_s`` (per run), ``slowdown``
+        (median on / median off - 1), ``slowdown_hooks`` (the same for the hooks
+        only), ``rows`` and ``dropped_rows`` per recorded run, ``close_s`` (writing out
+        after the run), the view options' rates.
     """
     from flypend.harness.rerun_view import start
 
@@ -41,12 +46,16 @@ def bench_recording(
     opt = ViewOptions()
     runner = Runner()
     runner.run(sc, figures=False)  # warm-up
-    off, on, close, rows, dropped = [], [], [], [], []
+    off, on, hooks, close, rows, dropped = [], [], [], [], [], []
     with tempfile.TemporaryDirectory(prefix="flypend-bench-") as d:
         for i in range(runs):
             t0 = time.perf_counter()
             runner.run(sc, figures=False)
             off.append(time.perf_counter() - t0)
+            rec = FlightRecorder(lambda batch: True, opt)
+            t0 = time.perf_counter()
+            runner.run(sc, figures=False, recorder=rec)
+            hooks.append(time.perf_counter() - t0)
             proc = start(
                 RerunMode("save", str(Path(d) / f"run{i}.rrd")),
                 name=sc.name,
@@ -73,7 +82,9 @@ def bench_recording(
         "wall_on_s": on,
         "real_time_factor_off": duration_s / statistics.median(off),
         "real_time_factor_on": duration_s / statistics.median(on),
+        "wall_hooks_s": hooks,
         "slowdown": statistics.median(on) / statistics.median(off) - 1.0,
+        "slowdown_hooks": statistics.median(hooks) / statistics.median(off) - 1.0,
         "close_s": close,
         "rows": rows,
         "dropped_rows": dropped,

@@ -69,7 +69,6 @@ def scenario_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from flypend.harness.master import Runner
     from flypend.harness.recorder import close_recorder, open_recorder
     from flypend.harness.scenario import load_scenario
 
@@ -78,11 +77,19 @@ def _run(args: argparse.Namespace) -> int:
     progress = sys.stderr.isatty() and not args.quiet
     recorder = open_recorder(args.rerun, scenario)
     try:
-        result = Runner().run(
-            scenario, out_dir=out, progress=progress, figures=not args.no_figures, recorder=recorder
-        )
+        _fly(args, scenario, out, progress, recorder)
     finally:
         close_recorder(recorder)
+    return 0
+
+
+def _fly(args, scenario, out, progress, recorder) -> None:  # noqa: ANN001
+    """Run, then the verdict lines (before the recorder's last line)."""
+    from flypend.harness.master import Runner
+
+    result = Runner().run(
+        scenario, out_dir=out, progress=progress, figures=not args.no_figures, recorder=recorder
+    )
     s = result.summary
     if s["balanced"]:
         verdict = "balanced"
@@ -109,7 +116,6 @@ def _run(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
-    return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
