@@ -6,8 +6,9 @@ discards it: what the flight's own process pays); and recording to an .rrd file
 through the viewer process (started and ready before the run, so its start-up is not
 counted; the time it then takes to write out is reported apart, as ``close_s``). On a
 machine with a core to spare the viewer process costs the flight nothing more than
-the hooks; on a loaded one it competes for the cores. The figures are ratios of
-medians.
+the hooks; on a loaded one it competes for the cores. Each run is timed in wall time
+and in this process's CPU time (all its threads; the viewer process is not in it), which
+a loaded machine disturbs far less. The figures are ratios of medians.
 """
 
 from __future__ import annotations
@@ -35,8 +36,9 @@ def bench_recording(
     dict
         ``wall_off_s``, ``wall_hooks_s``, ``wall_on_s`` (per run), ``slowdown``
         (median on / median off - 1), ``slowdown_hooks`` (the same for the hooks
-        only), ``rows`` and ``dropped_rows`` per recorded run, ``close_s`` (writing out
-        after the run), the view options' rates.
+        only), ``cpu_s``, ``cpu_slowdown`` and ``cpu_slowdown_hooks`` (the same in this
+        process's CPU time), ``rows`` and ``dropped_rows`` per recorded run,
+        ``close_s`` (writing out after the run), the view options' rates.
     """
     from flypend.harness.rerun_view import start
 
@@ -47,15 +49,22 @@ def bench_recording(
     runner = Runner()
     runner.run(sc, figures=False)  # warm-up
     off, on, hooks, close, rows, dropped = [], [], [], [], [], []
+    cpu: dict[str, list[float]] = {"off": [], "hooks": [], "on": []}
+
+    def timed(key: str, recorder: Any = None) -> float:
+        c0, t0 = time.process_time(), time.perf_counter()
+        if recorder is None:
+            runner.run(sc, figures=False)
+        else:
+            runner.run(sc, figures=False, recorder=recorder)
+        wall = time.perf_counter() - t0
+        cpu[key].append(time.process_time() - c0)
+        return wall
+
     with tempfile.TemporaryDirectory(prefix="flypend-bench-") as d:
         for i in range(runs):
-            t0 = time.perf_counter()
-            runner.run(sc, figures=False)
-            off.append(time.perf_counter() - t0)
-            rec = FlightRecorder(lambda batch: True, opt)
-            t0 = time.perf_counter()
-            runner.run(sc, figures=False, recorder=rec)
-            hooks.append(time.perf_counter() - t0)
+            off.append(timed("off"))
+            hooks.append(timed("hooks", FlightRecorder(lambda batch: True, opt)))
             proc = start(
                 RerunMode("save", str(Path(d) / f"run{i}.rrd")),
                 name=sc.name,
@@ -65,12 +74,10 @@ def bench_recording(
             )
             proc.wait_ready()
             rec = FlightRecorder(proc.put, opt, on_close=proc.close)
-            t0 = time.perf_counter()
-            runner.run(sc, figures=False, recorder=rec)
+            on.append(timed("on", rec))
             t1 = time.perf_counter()
             counts = rec.close()
             close.append(time.perf_counter() - t1)
-            on.append(t1 - t0)
             rows.append(counts["rows"])
             dropped.append(counts["dropped_rows"])
     runner.close()
@@ -85,6 +92,9 @@ def bench_recording(
         "wall_hooks_s": hooks,
         "slowdown": statistics.median(on) / statistics.median(off) - 1.0,
         "slowdown_hooks": statistics.median(hooks) / statistics.median(off) - 1.0,
+        "cpu_s": cpu,
+        "cpu_slowdown": statistics.median(cpu["on"]) / statistics.median(cpu["off"]) - 1.0,
+        "cpu_slowdown_hooks": statistics.median(cpu["hooks"]) / statistics.median(cpu["off"]) - 1.0,
         "close_s": close,
         "rows": rows,
         "dropped_rows": dropped,

@@ -24,9 +24,10 @@ def _bench(args: argparse.Namespace) -> int:
                 f"closed loop ({out['scenario']}, {out['duration_s']:g} s) recording to .rrd "
                 f"({out['scene_rate_hz']:g} Hz scene, {out['plot_rate_hz']:g} Hz plots): "
                 f"{out['real_time_factor_on']:.0f}x against {out['real_time_factor_off']:.0f}x "
-                f"real time without, {out['slowdown']:+.1%}; the hooks alone "
-                f"{out['slowdown_hooks']:+.1%} (medians of {out['runs']} interleaved runs); "
-                f"{max(out['dropped_rows'])} rows dropped"
+                f"real time without, {out['slowdown']:+.1%} (the hooks alone "
+                f"{out['slowdown_hooks']:+.1%}); in this process's CPU time "
+                f"{out['cpu_slowdown']:+.1%} (hooks {out['cpu_slowdown_hooks']:+.1%}); medians "
+                f"of {out['runs']} interleaved runs; {max(out['dropped_rows'])} rows dropped"
             )
             return 0
     parts = {}
