@@ -522,6 +522,7 @@ class ControlClient:
     ) -> None:
         self.sc = scenario
         self.recorder = recorder
+        self._records = 0
         self.options = opt = options or ClientOptions()
         self.out = out
         self.transports = [radio] + ([mocap] if mocap is not None else [])
@@ -707,6 +708,9 @@ class ControlClient:
         rec, gn = self.recorder, self.ground
         d = self.controller.diagnostic_values()
         rec.ground(g, _ground_fields(d))
+        self._records += 1
+        if self._records % rec.link_every:
+            return
         rx = gn.radio.stats
         rec.link(g, "downlink", {"rejected": rx.rejected + rx.corrupted})
         mx = gn.mocap.stats

@@ -226,6 +226,7 @@ class _Simulation:
         self._mode = self.controller.mode
         self._mode_events: list[tuple[float, str]] = []
         self.recorder = side.recorder = self.ground.recorder = recorder
+        self._records = 0
         self.feed = EventFeed(
             recorder,
             [
@@ -261,6 +262,9 @@ class _Simulation:
         rec = self.recorder
         rec.ground(t, _ground_fields(self.ts.data[self.ts.n - 1].tolist()))
         self.feed.poll()
+        self._records += 1
+        if self._records % rec.link_every:
+            return
         g = self.ground
         d = self.controller.diagnostic_values()
         rec.link(t, "downlink", {"rejected": g.radio.stats.rejected + g.radio.stats.corrupted})

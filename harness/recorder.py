@@ -98,9 +98,12 @@ class ViewOptions:
     ----------
     scene_rate_hz : float
         Vehicle truth and motion-capture samples recorded per second [Hz]. Assumed:
-        25 Hz moves smoothly and keeps the cost within 10 % of the closed loop.
+        25 Hz moves smoothly and keeps the cost low (``flypend bench --target rerun``).
     plot_rate_hz : float
         Controller ticks recorded per second [Hz] (at most the command rate). Assumed.
+    link_every : int
+        The link counters are looked at with every ``link_every``-th vehicle or
+        ground row (5 Hz at the default rates); a row only when one changed. Assumed.
     trail_s : float
         Length of the drawn trails [s]. Assumed.
     flush_s : float
@@ -113,7 +116,8 @@ class ViewOptions:
     """
 
     scene_rate_hz: float = 25.0
-    plot_rate_hz: float = 50.0
+    plot_rate_hz: float = 25.0
+    link_every: int = 5
     trail_s: float = 3.0
     flush_s: float = 0.1
     queue_batches: int = 1024
@@ -125,6 +129,8 @@ class ViewOptions:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"view option {name} must be finite and > 0, got {v}")
+        if self.link_every < 1:
+            raise ValueError(f"view option link_every must be >= 1, got {self.link_every}")
         if self.queue_batches < 1:
             raise ValueError(f"view option queue_batches must be >= 1, got {self.queue_batches}")
 
@@ -190,6 +196,8 @@ class Recorder(Protocol):
     next_vehicle_t: float
     next_mocap_t: float
     next_ground_t: float
+    #: Callers report link counters with every ``link_every``-th row they record.
+    link_every: int
 
     def vehicle(self, t: float, row: Sequence[float]) -> None:
         """Plant truth at ``t`` [s], laid out as :data:`VEHICLE_FIELDS`."""
@@ -217,6 +225,7 @@ class NullRecorder:
     """The recorder without ``--rerun``: takes nothing."""
 
     next_vehicle_t = next_mocap_t = next_ground_t = math.inf
+    link_every = 1
 
     def vehicle(self, t: float, row: Sequence[float]) -> None:
         pass
@@ -284,6 +293,7 @@ class FlightRecorder:
         self._sink, self._clock, self._on_close = sink, clock, on_close
         self._scene = [_Clock(opt.scene_rate_hz), _Clock(opt.scene_rate_hz)]
         self._plot = _Clock(opt.plot_rate_hz)
+        self.link_every = opt.link_every
         self.next_vehicle_t = self.next_mocap_t = self.next_ground_t = 0.0
         self._batch: dict[str, list] = self._empty()
         self._n = 0

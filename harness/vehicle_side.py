@@ -217,6 +217,7 @@ class VehicleSide:
         #: Where the vehicle side's truth, events and link counters are recorded
         #: (:mod:`flypend.harness.recorder`); set it before the first event.
         self.recorder: Recorder = NULL_RECORDER
+        self._records = 0
         self.hb_flags = hb_flags
         self.stand = stand
         self.hand = Hand(sc.hand.place_at_s, sc.hand.release_delay_s, hand_hold_s)
@@ -460,6 +461,9 @@ class VehicleSide:
         rec = self.recorder
         pose = (*v[ip : ip + 3], *v[iq : iq + 4])
         rec.vehicle(t, (*pose, r, s, zeta, *v[it : it + 3], *self.inputs))
+        self._records += 1
+        if self._records % rec.link_every:
+            return
         rx = self.vehicle.link.stats
         lost = self.uplink.stats.lost
         rec.link(t, "uplink", {"lost": lost, "rejected": rx.rejected + rx.corrupted})

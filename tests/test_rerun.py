@@ -96,8 +96,9 @@ def test_a_hover_recording_reads_back_with_rerun(hover):
     assert ticks == round(DURATION_S * 50)
     # the vehicle's truth at the scene rate, the ground's ticks at the plot rate
     assert len(rows["/world/vehicle"][0]) == math.ceil(DURATION_S * opt.scene_rate_hz)
-    assert len(rows["/plots/errors/O"][0]) == ticks
-    assert len(rows["/plots/command/thrust"][0]) == ticks
+    every = round(50 / opt.plot_rate_hz)  # the controller ticks at 50 Hz
+    assert len(rows["/plots/errors/O"][0]) == len(range(0, ticks, every))
+    assert len(rows["/plots/command/thrust"][0]) == len(range(0, ticks, every))
     n_mocap = len(rows["/world/mocap/vehicle"][0])  # by arrival time, 20 ms late
     assert abs(n_mocap - DURATION_S * opt.scene_rate_hz) <= 1
     # the pendulum angle equals the time series' at the same simulated times
@@ -180,7 +181,7 @@ def test_a_sink_that_cannot_take_a_batch_costs_rows_not_time():
         taken.append(sum(len(v) for v in batch.values()))
         return len(taken) % 2 == 0  # every other batch refused
 
-    rec = FlightRecorder(sink, ViewOptions(flush_s=0.1), clock=lambda: wall[0])
+    rec = FlightRecorder(sink, ViewOptions(plot_rate_hz=50.0, flush_s=0.1), clock=lambda: wall[0])
     for k in range(200):
         wall[0] = k * 0.01  # 10 ms of wall time per row: a batch every 10 rows
         if k * 0.02 >= rec.next_ground_t:
