@@ -241,6 +241,7 @@ def _blueprint():  # noqa: ANN202
 
 def _viewer_main(mode, name, options, info, q, ready, done, ports) -> None:  # noqa: ANN001
     os.environ["CI"] = "1"  # Rerun collects no usage analytics under CI
+    os.nice(10)  # on a busy machine the flight goes first
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the flight's process decides when to end
     server = None
     term = threading.Event()
