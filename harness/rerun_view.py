@@ -254,7 +254,7 @@ def _viewer_main(mode, name, options, info, q, ready, done, ports) -> None:  # n
         tmp = Path(mode.target).with_name(f".{Path(mode.target).name}.part")
         rec.save(str(tmp))
     elif mode.kind == "spawn":
-        rec.spawn(port=_free_port())
+        rec.spawn(port=_free_port(), executable_path=_rerun_cli())  # the SDK's own viewer
     elif mode.kind == "connect":
         rec.connect_grpc(mode.target or None)
     else:
