@@ -138,8 +138,9 @@ class ViewerProcess:
         return out
 
 
-def _wait_for_signal() -> None:
-    """Block until SIGINT or SIGTERM (the previous handlers are restored)."""
+def _wait_for_signal(then: Callable[[], None]) -> None:
+    """Catch SIGINT and SIGTERM, call ``then``, block until one comes (the previous
+    handlers are restored): a signal right after ``then`` is not missed."""
     got = threading.Event()
 
     def handler(signum: int, frame: object) -> None:
@@ -147,6 +148,7 @@ def _wait_for_signal() -> None:
 
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        then()
         while not got.wait(0.2):
             pass
     finally:
@@ -186,8 +188,7 @@ def close_viewer(proc: ViewerProcess, say: Callable[[str], None] = print) -> dic
     """End ``proc``; with ``serve`` keep the web viewer up until Ctrl-C or SIGTERM."""
 
     def wait() -> None:
-        say(f"rerun: the web viewer stays at {proc.url}; Ctrl-C ends it")
-        _wait_for_signal()
+        _wait_for_signal(lambda: say(f"rerun: the web viewer stays at {proc.url}; Ctrl-C ends it"))
 
     return proc.close(wait)
 
