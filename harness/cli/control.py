@@ -8,6 +8,7 @@ import os
 import signal
 
 from flypend.harness.cli.options import add_scenario_options, positive, scenario_overrides
+from flypend.harness.viz.recorder import add_rerun_option
 
 __all__ = ["register", "exit_code_table"]
 
@@ -41,6 +42,7 @@ def _control(args: argparse.Namespace) -> int:
         ControlClient,
     )
     from flypend.harness.scenario import load_scenario
+    from flypend.harness.viz.recorder import close_recorder, open_recorder
     from flypend.link.signing import load_key
 
     overrides = scenario_overrides(args)
@@ -66,6 +68,7 @@ def _control(args: argparse.Namespace) -> int:
     )
     radio = _open(args.connect, args.baud, options.signing_key)
     mocap = None
+    recorder = None
     try:
         mocap = _open(args.mocap, args.baud, options.signing_key) if args.mocap else None
         stop: list[int] = []
@@ -77,7 +80,8 @@ def _control(args: argparse.Namespace) -> int:
 
         old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
-            client = ControlClient(scenario, radio, mocap, options)
+            recorder = open_recorder(args.rerun, scenario, say=lambda t: print(t, flush=True))
+            client = ControlClient(scenario, radio, mocap, options, recorder=recorder)
             try:
                 summary = client.run(lambda: bool(stop))
             except ClientError as exc:
@@ -90,6 +94,8 @@ def _control(args: argparse.Namespace) -> int:
         radio.close()
         if mocap is not None:
             mocap.close()
+        if recorder is not None:
+            close_recorder(recorder, lambda text: print(text, flush=True))
     return EXIT_CODES.get(str(summary["result"]), 1)
 
 
@@ -196,6 +202,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--log", metavar="CSV", help="write one row per controller tick to CSV")
     add_scenario_options(p)
+    add_rerun_option(p)
     p.set_defaults(func=_control)
 
 
