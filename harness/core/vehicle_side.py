@@ -444,7 +444,7 @@ class VehicleSide:
 
     def _capture(self, t: float) -> None:
         hand = self.hand
-        if hand.state == "waiting" or hand.state == "holding":
+        if hand.state is HandState.WAITING or hand.state is HandState.HOLDING:
             self._hand_at_capture(t)
         out = self.out
         if self.flying:
