@@ -144,7 +144,7 @@ def test_without_rerun_nothing_imports_it_and_the_flag_says_how_to_install(tmp_p
         "import importlib.util, sys\n"
         "real = importlib.util.find_spec\n"
         "importlib.util.find_spec = lambda n, *a: None if n == 'rerun' else real(n, *a)\n"
-        "from flypend.harness.cli import main\n"
+        "from flypend.harness.cli.main import main\n"
         f"rc = main(['run', 'hover', '--duration', '1', '--out', {str(tmp_path / 'r')!r},"
         " '--no-figures'])\n"
         "assert rc == 0 and 'rerun' not in sys.modules, sorted(sys.modules)\n"
