@@ -67,7 +67,7 @@ def test_fmu_imports_the_standard_library_and_each_tool_only_where_its_readme_sa
 
 def test_harness_nodes_are_clock_free_and_know_no_fmu_or_socket():
     files = sorted((HARNESS / "nodes").glob("*.py"))
-    assert {f.name for f in files} >= {"vehicle.py", "ground.py", "sensors.py"}
+    assert {f.name for f in files} >= {"vehicle.py", "ground.py", "sensors.py", "recording.py"}
     forbidden = ("fmpy", "socket", "select", "time", "threading", "asyncio")
     for f in files:
         for name in _imports(f):
@@ -108,6 +108,7 @@ HARNESS_LAYERS = {
     "live": {"core", "nodes"},
     "sweeps": {"cosim"},
     "experiments": {"cosim"},
+    "viz": {"cosim", "core", "nodes"},
 }
 
 

@@ -7,18 +7,33 @@ import sys
 from pathlib import Path
 
 from flypend.harness.cli.options import add_scenario_options, scenario_overrides
+from flypend.harness.viz.recorder import add_rerun_option
 
 __all__ = ["register"]
 
 
 def _run(args: argparse.Namespace) -> int:
-    from flypend.harness.cosim.master import Runner
     from flypend.harness.scenario import load_scenario
+    from flypend.harness.viz.recorder import close_recorder, open_recorder
 
     scenario = load_scenario(args.scenario, scenario_overrides(args))
     out = Path(args.out) if args.out else Path("runs") / scenario.name
     progress = sys.stderr.isatty() and not args.quiet
-    result = Runner().run(scenario, out_dir=out, progress=progress, figures=not args.no_figures)
+    recorder = open_recorder(args.rerun, scenario)
+    try:
+        _fly(args, scenario, out, progress, recorder)
+    finally:
+        close_recorder(recorder)
+    return 0
+
+
+def _fly(args, scenario, out, progress, recorder) -> None:  # noqa: ANN001
+    """Run, then the verdict lines (before the recorder's last line)."""
+    from flypend.harness.cosim.master import Runner
+
+    result = Runner().run(
+        scenario, out_dir=out, progress=progress, figures=not args.no_figures, recorder=recorder
+    )
     s = result.summary
     if s["balanced"]:
         verdict = "balanced"
@@ -45,7 +60,6 @@ def _run(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
-    return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -60,4 +74,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_scenario_options(p)
     p.add_argument("--no-figures", action="store_true", help="skip drawing figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_rerun_option(p)
     p.set_defaults(func=_run)

@@ -7,6 +7,7 @@ import signal
 import sys
 
 from flypend.harness.cli.options import add_scenario_options, nonneg, port, positive
+from flypend.harness.viz.recorder import add_rerun_option
 
 __all__ = ["register"]
 
@@ -16,6 +17,7 @@ def _sitl(args: argparse.Namespace) -> int:
     from flypend.harness.core.plant import FmuPlant
     from flypend.harness.live.sitl import SitlOptions, SitlServer, SitlVehicle
     from flypend.harness.scenario import load_scenario
+    from flypend.harness.viz.recorder import close_recorder, open_recorder
     from flypend.link.signing import load_key
 
     scenario = load_scenario(args.scenario, scenario_overrides(args))
@@ -34,8 +36,12 @@ def _sitl(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     plant = FmuPlant()
     server = None
+    recorder = None
     try:
         vehicle = SitlVehicle(plant, scenario, options)
+        recorder = vehicle.side.recorder = open_recorder(
+            args.rerun, scenario, say=lambda text: print(text, flush=True)
+        )
         server = SitlServer(vehicle, args.host, args.port, args.mocap_port)
         server.serve(lambda: bool(stop), args.duration if args.duration else float("inf"))
         why = f"signal {signal.Signals(stop[0]).name}" if stop else "duration reached"
@@ -47,6 +53,8 @@ def _sitl(args: argparse.Namespace) -> int:
         plant.close()
         for s, h in old.items():
             signal.signal(s, h)
+        if recorder is not None:
+            close_recorder(recorder, lambda text: print(text, flush=True))
     sys.stdout.flush()
     return 0
 
@@ -99,4 +107,5 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="seconds of failsafe before LAND (default 2)",
     )
     add_scenario_options(p)
+    add_rerun_option(p)
     p.set_defaults(func=_sitl)

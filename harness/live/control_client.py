@@ -55,6 +55,7 @@ from flypend.harness.nodes.ground import (
     GroundNode,
     OffboardMode,
 )
+from flypend.harness.nodes.recording import GROUND_FIELDS, NULL_RECORDER, Recorder, fields_getter
 from flypend.harness.scenario import Scenario
 from flypend.link import frames as _f
 from flypend.link.codec import LinkEnd, ThrustScale
@@ -135,6 +136,12 @@ _OFFBOARD_MODES = {"px4": PX4_OFFBOARD, "ardupilot": ARDUPILOT_GUIDED_NOGPS}
 #: estimates ``est_*``, estimated errors ``*_est_err`` (estimate minus nominal; the
 #: client never sees the truth), nominal, command; SI units, frame O, body FLU).
 LOG_COLUMNS: tuple[str, ...] = ("t", "vehicle_armed", "vehicle_offboard", *DIAGNOSTIC_KEYS)
+# the recording's ``*_err`` are the controller's estimated errors here (``*_est_err``)
+_ground_fields = fields_getter(
+    DIAGNOSTIC_KEYS, [f.replace("_err", "_est_err") for f in GROUND_FIELDS]
+)
+_D_STAMP_BACK = DIAGNOSTIC_KEYS.index("refused_stamp_back")
+_D_STAMP_AHEAD = DIAGNOSTIC_KEYS.index("refused_stamp_ahead")
 
 
 class ClientError(RuntimeError):
@@ -494,8 +501,12 @@ class ControlClient:
         mocap: Transport | None = None,
         options: ClientOptions | None = None,
         out: TextIO = sys.stdout,
+        *,
+        recorder: Recorder = NULL_RECORDER,
     ) -> None:
         self.sc = scenario
+        self.recorder = recorder
+        self._records = 0
         self.options = opt = options or ClientOptions()
         self.out = out
         self.transports = [radio] + ([mocap] if mocap is not None else [])
@@ -533,6 +544,7 @@ class ControlClient:
             pose_source=opt.pose_source,
             event_metadata=metadata,
         )
+        self.ground.recorder = recorder
         self.period = 1.0 / scenario.controller.timing.command_rate
         self.duration_s = opt.duration_s if opt.duration_s is not None else scenario.duration_s
         self.lockstep = False
@@ -574,6 +586,7 @@ class ControlClient:
 
     def _say(self, text: str) -> None:
         print(f"[control {self.g:9.3f}] {text}", file=self.out, flush=True)
+        self.recorder.event(self.g, text)
 
     def _sender_time(self, clock: GroundClock, local: float, frame: bytes) -> float:
         """Arrival time on the sender's clock (for the link's stamp-age statistics)."""
@@ -652,6 +665,8 @@ class ControlClient:
             for tx in self.transports[1:]:
                 tx.send(hb)
         self.transports[0].send(b"".join(frames))
+        if g >= self.recorder.next_ground_t:
+            self._record(g)
         if self._log is not None:
             gn = self.ground
             d = self.controller.diagnostics()
@@ -669,6 +684,21 @@ class ControlClient:
         self.ticks += 1
         self._last_tick_g = g
         self._report(g)
+
+    def _record(self, g: float) -> None:
+        """The tick (the controller's own errors: the truth is not known here) and the
+        ground-side link counters."""
+        rec, gn = self.recorder, self.ground
+        d = self.controller.diagnostic_values()
+        rec.ground(g, _ground_fields(d))
+        self._records += 1
+        if self._records % rec.link_every:
+            return
+        rx = gn.radio.stats
+        rec.link(g, "downlink", {"rejected": rx.rejected + rx.corrupted})
+        mx = gn.mocap.stats
+        late = d[_D_STAMP_BACK] + d[_D_STAMP_AHEAD]
+        rec.link(g, "mocap", {"rejected": mx.rejected + mx.corrupted, "late": late})
 
     def _report(self, g: float) -> None:
         ev = self.ground.events
