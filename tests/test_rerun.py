@@ -3,6 +3,7 @@ directory converted, the flag without Rerun installed, a recorder that never wai
 
 import importlib.util
 import math
+import signal
 import subprocess
 import sys
 
@@ -252,3 +253,43 @@ def test_sitl_and_control_each_record_their_side(tmp_path):
     assert np.allclose(np.diff(t), 1.0 / ViewOptions().scene_rate_hz, atol=1e-6)  # lockstep
     texts = [x[0] for x in g["/log/events"][1]]
     assert any("CIRCLING" in x for x in texts), texts
+
+
+def test_physics_records_the_vehicle_side(tmp_path):
+    """flypend physics ardupilot records the truth of the FMU it serves (the same
+    vehicle-side hook as flypend sitl), one scene row per scene period of simulated time."""
+    import socket
+
+    from flypend.link import ardupilot_json as aj
+
+    rrd, out = tmp_path / "physics.rrd", tmp_path / "run"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "flypend.harness", "physics", "ardupilot", "--port", "0",
+         "--mocap-port", "0", "--out", str(out), "--no-figures", "--rerun", f"save:{rrd}"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        line = ""
+        while "udp 127.0.0.1:" not in line:  # the recorder says where it records first
+            line = p.stdout.readline()
+            assert line, "flypend physics ended before it listened"
+        port = int(line.split("udp 127.0.0.1:")[1].split(";")[0])
+        ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        ap.settimeout(30)
+        idle = [1000] * 16
+        for k in range(1200):  # 1 s of simulated time at 1200 Hz
+            ap.sendto(aj.pack_servo(1200, k, idle), ("127.0.0.1", port))
+            ap.recv(4096)
+        ap.close()
+        p.send_signal(signal.SIGTERM)
+        rest, _ = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 0, rest
+    v = _read(rrd)
+    assert {"/world/vehicle", "/plots/pendulum/angle"} <= set(v)
+    t = v["/world/vehicle"][0]
+    assert len(t) >= 0.9 * ViewOptions().scene_rate_hz
+    assert np.allclose(np.diff(t), 1.0 / ViewOptions().scene_rate_hz, atol=1e-6)

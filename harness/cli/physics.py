@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from flypend.harness.cli.options import add_scenario_options, port, positive
+from flypend.harness.viz.recorder import add_rerun_option
 
 __all__ = ["register"]
 
@@ -26,6 +27,7 @@ def _physics(args: argparse.Namespace) -> int:
         Px4Server,
     )
     from flypend.harness.scenario import load_scenario
+    from flypend.harness.viz.recorder import close_recorder, open_recorder
     from flypend.link.transport import MavutilTransport
 
     # the one emulated channel here is the motion capture's: --loss and --latency go to it
@@ -46,11 +48,14 @@ def _physics(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     plant = FmuPlant()
-    server = modes = None
+    server = modes = recorder = None
     try:
         px4 = args.autopilot == "px4"
         airframe = spec.AIRFRAMES["px4_iris"] if px4 else None
         vehicle = PhysicsVehicle(plant, scenario, options, airframe, TIMESERIES_COLUMNS)
+        recorder = vehicle.side.recorder = open_recorder(
+            args.rerun, scenario, say=lambda text: print(text, flush=True)
+        )
         if px4:
             port = 4560 if args.port is None else args.port
             speed = args.max_speed if args.max_speed else float("inf")
@@ -87,6 +92,8 @@ def _physics(args: argparse.Namespace) -> int:
         plant.close()
         for s, h in old.items():
             signal.signal(s, h)
+        if recorder is not None:
+            close_recorder(recorder, lambda text: print(text, flush=True))
     sys.stdout.flush()
     return 0
 
@@ -166,4 +173,5 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="px4: simulated seconds per wall second at most (default: as fast as PX4 goes)",
     )
     add_scenario_options(p)
+    add_rerun_option(p)
     p.set_defaults(func=_physics)
