@@ -104,6 +104,9 @@ class Child:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(timeout=5.0)
+        self._t.join(timeout=2.0)
+        while self._pump(0.0) and not self._q.empty():
+            pass
 
 
 def start_flypend(*args: str, env: dict[str, str] | None = None) -> Child:
@@ -160,6 +163,8 @@ def procs():
     yield p
     for child in p.children:
         child.kill()
+        # shown by pytest only when the test failed
+        print(f"--- output of {child.argv[3:]}:", *child.lines[-60:], sep="\n")
 
 
 HAND = ("--set", "hand.place_at_s=1.0")
@@ -174,13 +179,15 @@ def _event_time(child: Child, text: str) -> float:
     raise AssertionError(f"no SITL event {text!r}")
 
 
-def _flight_ok(sitl_stats: dict, control_stats: dict, result: str = "flight complete") -> None:
+def _flight_ok(flight: dict, control_stats: dict, result: str = "flight complete") -> None:
+    """Check a balanced flight: ``flight`` is the SITL's flight record (in lockstep
+    ``stats["at_last_step"]``, the flight when the controller stopped)."""
     assert control_stats["result"] == result
     assert control_stats["balanced"], control_stats["modes"]
     assert control_stats["modes"][-3:] == ["WAITING", "SETTLING", "BALANCING"]
-    assert sitl_stats["pendulum_released"] and not sitl_stats["pendulum_dropped"]
+    assert flight["pendulum_released"] and not flight["pendulum_dropped"]
     # held at 0.0255 rad; balanced, it never leans further than twice that
-    assert sitl_stats["max_angle_after_release_rad"] < 0.05
+    assert flight["max_angle_after_release_rad"] < 0.05
 
 
 # --- the hover scenario across the process boundary -------------------------------------
@@ -212,7 +219,7 @@ def test_hover_balances_in_lockstep_across_processes_signed(procs, tmp_path):
     sitl.wait_for(r"hand: released the pendulum", timeout=5)
     assert sitl.finish(timeout=10) == 0
     sstats = stats_of(sitl)
-    _flight_ok(sstats, cstats)
+    _flight_ok(sstats["at_last_step"], cstats)
     assert cstats["lockstep"] is True
     # one plant step of one command period per command received, nothing else
     assert sstats["lockstep_steps"] == cstats["ticks"]
@@ -237,12 +244,19 @@ def test_circle_balances_in_lockstep(procs):
     ctl = procs.control(port, "--scenario", "circle", "--duration", "5")
     assert ctl.finish(timeout=60, sig=None) == 0
     cstats = stats_of(ctl, "control stats ")
-    sitl.finish(timeout=10)
+    # without commands the clock runs free, the failsafe levels the vehicle and the
+    # pendulum falls: the flight is judged as it was when the controller stopped
+    sitl.wait_for(r"plant: pendulum dropped", timeout=30)
+    assert sitl.finish(timeout=10) == 0
     sstats = stats_of(sitl)
+    assert sstats["pendulum_dropped"] and sstats["mode"] != "OFFBOARD"
+    flight = sstats["at_last_step"]
+    assert flight["mode"] == "OFFBOARD"
+    assert flight["vehicle_time_s"] == pytest.approx(sstats["lockstep_steps"] * 0.02, abs=1e-9)
     assert cstats["modes"][-2:] == ["BALANCING", "CIRCLING"] and cstats["balanced"]
-    assert sstats["pendulum_released"] and not sstats["pendulum_dropped"]
+    assert flight["pendulum_released"] and not flight["pendulum_dropped"]
     # on the R = 0.1 m circle the pendulum leans inwards, but stays far from falling
-    assert 0.02 < sstats["state"]["pendulum_angle_rad"] < 0.2
+    assert 0.02 < flight["state"]["pendulum_angle_rad"] < 0.2
 
 
 def test_figure8_balances_in_lockstep_across_processes(procs):
@@ -250,11 +264,11 @@ def test_figure8_balances_in_lockstep_across_processes(procs):
     ctl = procs.control(port, "--scenario", "figure8", "--duration", "7")
     assert ctl.finish(timeout=90, sig=None) == 0
     cstats = stats_of(ctl, "control stats ")
-    sitl.finish(timeout=10)
-    sstats = stats_of(sitl)
+    assert sitl.finish(timeout=10) == 0
+    flight = stats_of(sitl)["at_last_step"]  # however late the SIGTERM came
     assert cstats["modes"][-2:] == ["BALANCING", "CIRCLING"] and cstats["balanced"]
-    assert sstats["pendulum_released"] and not sstats["pendulum_dropped"]
-    st = sstats["state"]  # 5 s on the figure-eight: away from the setpoint, still upright
+    assert flight["pendulum_released"] and not flight["pendulum_dropped"]
+    st = flight["state"]  # 5 s on the figure-eight: away from the setpoint, still upright
     assert (st["x"] ** 2 + st["y"] ** 2) ** 0.5 > 0.2 and st["pendulum_angle_rad"] < 0.3
 
 
@@ -272,7 +286,7 @@ def test_lockstep_sitl_serves_a_second_flight_after_a_pause(procs):
     assert any("lockstep: commands again, stepping" in line for line in sitl.lines)
     assert any("flight 2: released from the stand" in line for line in sitl.lines)
     cstats = stats_of(second, "control stats ")
-    _flight_ok(stats_of(sitl), cstats)
+    _flight_ok(stats_of(sitl)["at_last_step"], cstats)
     assert cstats["lockstep"] and cstats["first_tick_s"] == 0.0
 
 
@@ -313,7 +327,7 @@ def test_hover_balances_on_the_wall_clock_and_ctrl_c_disarms(procs):
     sitl.wait_for(r"OFFBOARD -> DISARMED: disarmed", timeout=5)
     assert sitl.finish(timeout=10) == 0
     sstats = stats_of(sitl)
-    _flight_ok(sstats, cstats, "interrupted")
+    _flight_ok(sstats, cstats, "interrupted")  # on the wall clock: the flight at SIGTERM
     assert not any("FAILSAFE" in line for line in sitl.lines)  # disarmed before the timeout
     assert cstats["lockstep"] is False
     assert sstats["mode"] == "DISARMED" and sstats["flights"] == 1
@@ -629,7 +643,7 @@ def test_cosimulation_and_lockstep_sitl_fly_the_same_flight(procs):
     assert ctl.finish(timeout=120, sig=None) == 0
     assert sitl.finish(timeout=10) == 0
     cstats, sstats = stats_of(ctl, "control stats "), stats_of(sitl)
-    _flight_ok(sstats, cstats)
+    _flight_ok(sstats["at_last_step"], cstats)
     assert cstats["modes"] == cosim_modes == ["WAITING", "SETTLING", "BALANCING"]
 
     L = spec.default("L")  # the scenario leaves the FMU default
@@ -638,6 +652,6 @@ def test_cosimulation_and_lockstep_sitl_fly_the_same_flight(procs):
         return (x + r, y + s, z + math.sqrt(L * L - r * r - s * s))
 
     a = tip(*(float(ts[c][-1]) for c in ("x", "y", "z", "r", "s")))
-    st = sstats["state"]
+    st = sstats["at_last_step"]["state"]
     b = tip(st["x"], st["y"], st["z"], st["r"], st["s"])
     assert math.dist(a, b) < 1e-3, (a, b)

@@ -65,7 +65,9 @@ With ``lockstep`` the vehicle clock T moves only in whole command periods
 5. If no command comes for ``lockstep_timeout_s`` of wall time (the controller
    died), the clock runs free on the wall clock, so the offboard-loss failsafe
    fires as on a real vehicle; the next command snaps T up to a multiple of P and
-   lockstep resumes.
+   lockstep resumes. The stats keep the flight as it was after the last step
+   (``at_last_step``): the end of the controller's flight, however late the SITL
+   is stopped.
 
 A lockstep run from a fresh SITL is deterministic: the same scenario, seed and
 controller give the same trajectory, at whatever speed the two processes manage.
@@ -310,8 +312,10 @@ class SitlVehicle:
             "s": float(s),
         }
 
-    def stats(self) -> dict[str, object]:
-        """Counters of the links and the flight (plain data)."""
+    def flight_record(self) -> dict[str, object]:
+        """The flight now (plain data): vehicle time [s], mode, flights, pendulum
+        released and dropped, the largest pendulum angle since the release [rad] and
+        :meth:`state`."""
         return {
             "vehicle_time_s": self.t,
             "mode": self.vehicle.mode.name,
@@ -320,6 +324,12 @@ class SitlVehicle:
             "pendulum_dropped": self.dropped,
             "max_angle_after_release_rad": self.max_angle_after_release_rad,
             "state": self.state(),
+        }
+
+    def stats(self) -> dict[str, object]:
+        """:meth:`flight_record` and the counters of the links (plain data)."""
+        return {
+            **self.flight_record(),
             "vehicle_rx": self.vehicle.link.stats.as_dict(),
             "commands_clamped": self.vehicle.clamped_commands,
             "unsupported_commands": self.vehicle.unsupported_commands,
@@ -418,6 +428,7 @@ class SitlServer:
             raise
         self.lockstep = vehicle.options.lockstep
         self._free_since: tuple[float, float] | None = None
+        self._at_last_step: dict[str, object] | None = None
         self.steps = 0
         self.max_late_s = 0.0
         self._wall0: float | None = None  # when serve() started
@@ -573,6 +584,7 @@ class SitlServer:
                 v.update_signing_clock(time.time())
                 next_sign = wall + 1.0
             if stepping and self._free_since is None and wall - self._last_cmd_wall > timeout:
+                self._at_last_step = v.flight_record()  # the clock has not moved since
                 self._free_since = (wall, v.t)
                 self._say(f"lockstep: no command for {timeout:g} s, the clock runs free")
             if self._free_since is not None:
@@ -594,10 +606,18 @@ class SitlServer:
                     stepping = True
 
     def stats(self) -> dict[str, object]:
-        """Vehicle and socket counters, plus lockstep steps and wall-clock lateness."""
+        """Vehicle and socket counters, lockstep steps, wall-clock lateness, and
+        ``at_last_step``: :meth:`SitlVehicle.flight_record` after the latest lockstep
+        step (None before the first, and on the wall clock)."""
         d = self.v.stats()
         d["wall_s"] = 0.0 if self._wall0 is None else time.monotonic() - self._wall0
         d["lockstep_steps"] = self.steps
+        if not self.lockstep or not self.steps:
+            d["at_last_step"] = None
+        elif self._free_since is not None:
+            d["at_last_step"] = self._at_last_step
+        else:
+            d["at_last_step"] = self.v.flight_record()
         d["max_late_s"] = self.max_late_s
         d["udp"] = {p.name: p.stats() for p in self._ports()}
         return d
