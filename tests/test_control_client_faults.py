@@ -38,7 +38,8 @@ class FakeVehicle(threading.Thread):
     Parameters
     ----------
     answers : dict
-        MAV_CMD -> (MAV_RESULT, STATUSTEXT or None) sent before the ACK.
+        MAV_CMD -> (MAV_RESULT, STATUSTEXT or None) sent before the ACK, or a
+        function of the COMMAND_LONG that returns that pair.
     heartbeat_for_s : float
         Stop sending heartbeats (but not mocap) after this long.
     """
@@ -85,7 +86,8 @@ class FakeVehicle(threading.Thread):
                 for m in self.mav.parse_buffer(data) or []:
                     if m.get_type() == "COMMAND_LONG":
                         self.commands.append(m.command)
-                        result, text = self.answers.get(m.command, (0, None))
+                        answer = self.answers.get(m.command, (0, None))
+                        result, text = answer(m) if callable(answer) else answer
                         if text:
                             self._send(bytes(self.mav.statustext_encode(2, text).pack(self.mav)))
                         if result == 0 and m.command == 400:
@@ -161,6 +163,41 @@ def test_a_denied_mode_change_fails_at_once(vehicle_factory):
             c.run(lambda: False)
     finally:
         tx.close()
+
+
+def test_a_mode_change_denied_by_a_vehicle_that_just_disarmed_arms_it_again(vehicle_factory):
+    # armed in the air (landing after an earlier flight), it touches down and disarms
+    # between its last armed HEARTBEAT and the OFFBOARD request, which it DENIES as
+    # disarmed (the flypend SITL does, as PX4 wants an armed vehicle for OFFBOARD)
+    v = vehicle_factory(base_mode=128)
+
+    def set_mode(m):
+        if v.commands.count(176) == 1:
+            v.base_mode = 0
+            return (2, None)  # MAV_RESULT_DENIED
+        return (0, None) if v.base_mode & 128 else (2, None)
+
+    v.answers = {176: set_mode}
+    c, tx = _client(v, duration_s=1.0, wait_s=20.0)
+    try:
+        summary = c.run(lambda: False)
+    finally:
+        tx.close()
+    assert summary["result"] == "flight complete"
+    assert v.commands.index(400) > v.commands.index(176)  # armed again after the denial
+    texts = [text for _t, text in c.ground.events]
+    assert "set mode DENIED while disarmed; arming again" in texts
+
+
+def test_a_mode_change_denied_while_armed_fails_within_a_heartbeat(vehicle_factory):
+    v = vehicle_factory(base_mode=128, answers={176: (2, b"Mode not available")})
+    c, tx = _client(v, wait_s=20.0)
+    try:
+        with pytest.raises(ClientError, match="set mode DENIED: Mode not available") as e:
+            c.run(lambda: False)
+    finally:
+        tx.close()
+    assert e.value.result == "refused" and v.commands.count(400) == 0
 
 
 def test_a_silent_vehicle_ends_the_flight_as_vehicle_lost(vehicle_factory):

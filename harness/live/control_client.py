@@ -705,9 +705,10 @@ class ControlClient:
         if self.offboard_at is None and self.ticks:
             gn = self.ground
             what = "arm" if not gn.vehicle_armed else "enter offboard"
-            r = gn.refusal
-            if r is not None and r.permanent:
+            r = gn.final_refusal
+            if r is not None:
                 raise ClientError(f"the vehicle did not {what}: {r}", "refused")
+            r = gn.refusal
             if time.monotonic() > self._handshake_end:
                 why = f": {r}" if r is not None else ""
                 if not why and gn.last_reason:

@@ -214,6 +214,7 @@ class GroundNode:
         self.landed_state = MAV_LANDED_STATE_UNDEFINED
         self.params: dict[str, float] = {}
         self.refusal: Refusal | None = None
+        self._mode_denied_unconfirmed = False
         self.last_heartbeat_t = -math.inf
         self._statustext = StatusJoiner()
         self._reason = ("", -math.inf)
@@ -263,11 +264,32 @@ class GroundNode:
         if msg.result != MAV_RESULT_ACCEPTED:
             if msg.command in _COMMAND_NAMES:  # the handshake's and exit's commands
                 self.refusal = Refusal(msg.command, msg.result, reason, t)
+                # OFFBOARD needs an armed vehicle: DENIED may only mean that it disarmed
+                # (e.g. touched down) after the heartbeat the request went on
+                self._mode_denied_unconfirmed = (
+                    self.request_arm
+                    and msg.command == MAV_CMD_DO_SET_MODE
+                    and msg.result == MAV_RESULT_DENIED
+                )
             if reason:
                 line += f" ({reason})"
         elif msg.command not in _COMMAND_NAMES:
             return  # e.g. SET_MESSAGE_INTERVAL accepted: nothing to report
         self.events.append((t, line))
+
+    @property
+    def final_refusal(self) -> Refusal | None:
+        """The refusal that ends the handshake, None if none (yet).
+
+        A permanent :attr:`refusal` (DENIED, UNSUPPORTED); a set mode DENIED while
+        the ground requests arming only once a later HEARTBEAT shows the vehicle
+        armed. If that HEARTBEAT shows it disarmed, the vehicle had disarmed before
+        it got the request: the refusal is dropped and arming is requested again.
+        """
+        r = self.refusal
+        if r is None or not r.permanent or self._mode_denied_unconfirmed:
+            return None
+        return r
 
     @property
     def last_reason(self) -> str:
@@ -351,6 +373,11 @@ class GroundNode:
                 if self.request_arm and msg.armed != self.vehicle_armed:
                     self.events.append((t, f"vehicle armed: {msg.armed}"))
                     self.vehicle_armed = msg.armed
+                if self._mode_denied_unconfirmed:
+                    self._mode_denied_unconfirmed = False
+                    if not msg.armed:
+                        self.events.append((t, f"{self.refusal} while disarmed; arming again"))
+                        self.refusal = None
             elif kind is CommandAck and msg.command == MAV_CMD_COMPONENT_ARM_DISARM:
                 if msg.result == MAV_RESULT_ACCEPTED and self.request_arm:
                     self.vehicle_armed = True
