@@ -179,12 +179,22 @@ def _event_time(child: Child, text: str) -> float:
     raise AssertionError(f"no SITL event {text!r}")
 
 
-def _flight_ok(flight: dict, control_stats: dict, result: str = "flight complete") -> None:
+def _flight_ok(
+    flight: dict, control_stats: dict, result: str = "flight complete", wall_clock: bool = False
+) -> None:
     """Check a balanced flight: ``flight`` is the SITL's flight record (in lockstep
-    ``stats["at_last_step"]``, the flight when the controller stopped)."""
+    ``stats["at_last_step"]``, the flight when the controller stopped). On the wall
+    clock a client starved of CPU may miss the mocap timeout and pass NO_MOCAP on
+    its way back to BALANCING (the designed reaction to a gap), so those spells are
+    left out of the modes compared."""
     assert control_stats["result"] == result
     assert control_stats["balanced"], control_stats["modes"]
-    assert control_stats["modes"][-3:] == ["WAITING", "SETTLING", "BALANCING"]
+    modes = control_stats["modes"]
+    if wall_clock:
+        kept = [m for m in modes if m != "NO_MOCAP"]
+        modes = [m for i, m in enumerate(kept) if i == 0 or kept[i - 1] != m]
+        assert control_stats["modes"][-1] == "BALANCING", control_stats["modes"]
+    assert modes[-3:] == ["WAITING", "SETTLING", "BALANCING"], control_stats["modes"]
     assert flight["pendulum_released"] and not flight["pendulum_dropped"]
     # held at 0.0255 rad; balanced, it never leans further than twice that
     assert flight["max_angle_after_release_rad"] < 0.05
@@ -327,7 +337,7 @@ def test_hover_balances_on_the_wall_clock_and_ctrl_c_disarms(procs):
     sitl.wait_for(r"OFFBOARD -> DISARMED: disarmed", timeout=5)
     assert sitl.finish(timeout=10) == 0
     sstats = stats_of(sitl)
-    _flight_ok(sstats, cstats, "interrupted")  # on the wall clock: the flight at SIGTERM
+    _flight_ok(sstats, cstats, "interrupted", wall_clock=True)  # the flight at SIGTERM
     assert not any("FAILSAFE" in line for line in sitl.lines)  # disarmed before the timeout
     assert cstats["lockstep"] is False
     assert sstats["mode"] == "DISARMED" and sstats["flights"] == 1
