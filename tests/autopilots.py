@@ -20,6 +20,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 ARDUCOPTER_PARM = REPO / "docs" / "autopilots" / "arducopter-flypend.parm"
+PX4_IRIS_PARAMS = REPO / "docs" / "autopilots" / "px4-iris.params"
 # a user without root maps itself to root in a new user namespace to get a network one
 _UNSHARE = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
 
@@ -141,3 +142,37 @@ def px4_free_instance() -> int | None:
         finally:
             s.close()
     return None
+
+
+def px4_params(path: Path) -> dict[str, float]:
+    """The ``NAME VALUE`` lines of a PX4 parameter file (``#`` comments), in order.
+
+    Raises
+    ------
+    ValueError
+        On a line that is not an upper-case name and one finite number, naming the file
+        and line.
+    """
+    import math
+    import re
+
+    out: dict[str, float] = {}
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        parts = text.split()
+        try:
+            value = float(parts[1]) if len(parts) == 2 else math.nan
+        except ValueError:
+            value = math.nan
+        if not re.fullmatch(r"[A-Z][A-Z0-9_]{0,15}", parts[0]) or not math.isfinite(value):
+            raise ValueError(f"{path}:{n}: not 'NAME VALUE': {line!r}")
+        out[parts[0]] = value
+    return out
+
+
+def px4_param_env(path: Path) -> str:
+    """``PX4_PARAM_NAME=VALUE ...`` for a shell command line: PX4's rcS sets each of them
+    after the airframe's defaults."""
+    return " ".join(f"PX4_PARAM_{k}={v:g}" for k, v in px4_params(path).items())

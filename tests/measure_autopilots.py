@@ -3,7 +3,8 @@
 Not a test (pytest does not collect it): a measurement, run with
 ``FLYPEND_ARDUCOPTER=... FLYPEND_PX4=... python tests/measure_autopilots.py [SPEEDUP [WHICH]]``
 (WHICH: a comma-separated subset of sitl, ardupilot, px4). PX4 runs at real time
-(``--max-speed 1``) with its simulated battery kept full.
+(``--max-speed 1``) with its simulated battery kept full and the rate gains of
+docs/autopilots/px4-iris.params.
 Each flight runs in its own network namespace. Four conditions per vehicle: hover,
 circle, circle with 0.1 % loss and circle with 30 ms latency on the link the
 controller's samples cross (flypend sitl: the radio both ways; the physics back-ends:
@@ -25,12 +26,14 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402  (autopilots.py skips through pytest)
 from autopilots import (  # noqa: E402
     ARDUCOPTER_PARM,
+    PX4_IRIS_PARAMS,
     arducopter,
     copter_parm,
     flypend_argv,
     px4,
     px4_command_links,
     px4_free_instance,
+    px4_param_env,
     run_in_netns,
 )
 from test_physics_e2e import CIRCLE_START, FLIGHT_S, JSON_PARM, _results, _script  # noqa: E402
@@ -99,6 +102,7 @@ def px4_run(cond: list[str], link: list[str], where: Path) -> str:
     wd = where / "px4wd"
     ap = (
         f"export PATH={links}:$PATH\ntrap 'rm -f /tmp/px4-sock-{n}' EXIT\n"
+        f"{px4_param_env(PX4_IRIS_PARAMS)} "
         f"PX4_SYS_AUTOSTART=10016 PX4_SIMULATOR= PX4_WD={wd} {script} -i {n} > px4.log 2>&1"
     )
     full = f"sleep 2\n(cd {wd} && px4-param --instance {n} set SIM_BAT_MIN_PCT 100) > p.log\n"

@@ -7,10 +7,9 @@ one private network namespace: it arms, enters GUIDED_NOGPS and takes off, the h
 places the pendulum after a steady hover, balancing engages and holds for 20 s or more
 under 10 degrees, then the paper's R = 0.1 m circle for two laps or more without a
 drop; at ArduPilot --speedup 1 and at a higher speed-up. PX4 SITL
-(``PX4_SYS_AUTOSTART=10016``, ``flypend physics px4``, PX4 advancing on HIL_SENSOR time)
-arms, enters OFFBOARD, takes off and balances for 20 s or more; on the circle it does not
-hold yet (the attitude oscillates and grows within 2 s of the circle's start, at real
-time too), so its test flies the hover scenario.
+(``PX4_SYS_AUTOSTART=10016``, ``flypend physics px4``, PX4 advancing on HIL_SENSOR time,
+rate gains from docs/autopilots/px4-iris.params) arms, enters OFFBOARD, takes off,
+balances for 20 s or more and flies the same circle.
 """
 
 from __future__ import annotations
@@ -23,6 +22,7 @@ import numpy as np
 import pytest
 from autopilots import (
     ARDUCOPTER_PARM,
+    PX4_IRIS_PARAMS,
     REPO,
     arducopter,
     copter_parm,
@@ -30,6 +30,8 @@ from autopilots import (
     px4,
     px4_command_links,
     px4_free_instance,
+    px4_param_env,
+    px4_params,
     run_in_netns,
 )
 
@@ -37,9 +39,8 @@ from flypend.harness.results import read_timeseries
 
 JSON_PARM = REPO / "docs" / "autopilots" / "arducopter-json.parm"
 CIRCLE_START = 38.0  # ground time [s]: take-off and 20 s of balancing come first
-FLIGHT_S = 44.0  # in GUIDED_NOGPS: the circle runs for the last ~7 s (4 laps)
+FLIGHT_S = 44.0  # in GUIDED_NOGPS (PX4: OFFBOARD): the circle runs for the last ~7 s
 GUIDED_NOGPS = 20
-HOVER_S = 30.0  # PX4, in OFFBOARD
 
 
 SC = ["--scenario", "circle", "--set", f"controller.circle_start={CIRCLE_START}"]
@@ -141,20 +142,44 @@ def test_arducopter_flies_the_fmu_balances_and_circles(tmp_path, speedup):
     assert physics["json"]["refused_by"] == {} and physics["json"]["lost"] == 0
 
 
-def test_px4_flies_the_fmu_and_balances(tmp_path):
+def test_px4_iris_params_are_px4_parameters():
+    """Every line of the shipped file names a parameter of this PX4 build (its metadata,
+    share/parameters.json.xz) with a value in the parameter's range."""
+    import lzma
+
+    meta = px4().parent / "share" / "parameters.json.xz"
+    if not meta.is_file():
+        pytest.skip(f"no PX4 parameter metadata at {meta}")
+    known = {p["name"]: p for p in json.loads(lzma.open(meta).read())["parameters"]}
+    params = px4_params(PX4_IRIS_PARAMS)
+    assert params
+    for name, value in params.items():
+        assert name in known, name
+        lo, hi = known[name].get("min", -math.inf), known[name].get("max", math.inf)
+        assert lo <= value <= hi, (name, value, lo, hi)
+
+
+def test_px4_params_refuses_a_bad_line(tmp_path):
+    f = tmp_path / "bad.params"
+    f.write_text("# fine\nMC_ROLLRATE_P 0.4\nMC_ROLLRATE_I\n")
+    with pytest.raises(ValueError, match=r"bad.params:3"):
+        px4_params(f)
+
+
+def test_px4_flies_the_fmu_balances_and_circles(tmp_path):
     script = px4()
     links = px4_command_links(script, tmp_path / "px4bin")
     n = px4_free_instance()
     if n is None:
         pytest.skip("every PX4 instance socket /tmp/px4-sock-1..9 is in use")
-    hover = ["--scenario", "hover"]
     physics = flypend_argv(
-        "physics", "px4", *hover, "--port", str(4560 + n), "--mocap-port", "14660",
+        "physics", "px4", *SC, "--port", str(4560 + n), "--mocap-port", "14660",
         "--out", "run", "--no-figures", "--max-speed", "1",  # real time: see the README
     )  # fmt: skip
     wd = tmp_path / "px4wd"
     autopilot = (
         f"export PATH={links}:$PATH\ntrap 'rm -f /tmp/px4-sock-{n}' EXIT\n"
+        f"{px4_param_env(PX4_IRIS_PARAMS)} "
         f"PX4_SYS_AUTOSTART=10016 PX4_SIMULATOR= PX4_WD={wd} {script} -i {n} > px4.log 2>&1"
     )
     # PX4's simulated battery drains to SIM_BAT_MIN_PCT within a minute and its warning
@@ -163,7 +188,7 @@ def test_px4_flies_the_fmu_and_balances(tmp_path):
     control = flypend_argv(
         "control", "--autopilot", "px4", "--connect", f"udpin:127.0.0.1:{14540 + n}",
         "--vehicle-system", str(n + 1), "--mocap", "udpout:127.0.0.1:14660",
-        "--tick-clock", "stamps", *hover, "--duration", str(HOVER_S), "--wait", "90",
+        "--tick-clock", "stamps", *SC, "--duration", str(FLIGHT_S), "--wait", "90",
     )  # fmt: skip
     script = _script(physics, autopilot, control, keep_full + " > param.log 2>&1\n")
     r = run_in_netns(script, tmp_path, timeout=240)
@@ -171,19 +196,5 @@ def test_px4_flies_the_fmu_and_balances(tmp_path):
     assert rc == 0 and control["result"] == "flight complete", control
     modes = control["vehicle_modes"]
     assert any(m["armed"] and (m["custom_mode"] >> 16) & 0xFF == 6 for m in modes), modes
-    assert control["modes"][-1] == "BALANCING" and "DROPPED" not in control["modes"]
-    base = control["clock_base_s"]
-    t_end = control["ground_time_s"] + base
-    released = physics["released_at_s"]
-    assert released is not None and t_end - released >= 20.0, (released, t_end)
-    assert physics["dropped_at_s"] is None or physics["dropped_at_s"] > t_end
-    t = ts["t"]
-    flight = (t >= released) & (t <= t_end)
-    angle = np.degrees(np.arctan2(np.hypot(ts["r"], ts["s"]), ts["zeta"]))[flight]
-    assert angle.max() < 10.0
-    assert np.abs(ts["z"][flight] - 1.0).max() < 0.1
-    print(
-        f"PX4: balanced {t_end - released:.1f} s, max angle {angle.max():.2f} deg, "
-        f"real-time factor {physics['real_time_factor']:.2f}"
-    )
+    _check_flight("PX4", control, physics, ts)
     assert physics["steps"]["answered"] > 0.99 * sum(physics["steps"].values())
