@@ -8,7 +8,10 @@ and moves the result atomically into a cache directory:
     ``$FLYPEND_CACHE/mavlink/flypend_v20_<hash>.py`` (default ``~/.cache/flypend``)
 
 ``<hash>`` covers the bytes of every XML involved and the pymavlink version, so a
-changed dialect or pymavlink regenerates and a stale file is never used. The
+changed dialect or pymavlink regenerates and a stale file is never used. Its
+bytecode is written beside it (``__pycache__``, by :mod:`py_compile`) even where
+``PYTHONDONTWRITEBYTECODE`` is set: compiling the 1.8 MB source costs about 0.25 s
+of every process's start-up, executing the compiled code about 0.02 s. The
 package directory is never written (it may be read-only). The generated code is
 never edited by hand and never committed.
 
@@ -25,6 +28,7 @@ import hashlib
 import importlib.util
 import io
 import os
+import py_compile
 import re
 import shutil
 import sys
@@ -114,6 +118,21 @@ def _generate(xml: Path, target: Path) -> None:
         os.replace(out, target)  # atomic on one filesystem: readers never see a partial file
 
 
+def _write_bytecode(target: Path, *, force: bool = False) -> None:
+    """Write the bytecode of ``target`` where the import system reads it, if missing
+    (or ``force``: a newly generated source).
+
+    The import system reads bytecode whatever ``sys.dont_write_bytecode`` says, and
+    checks it against the source's time stamp and size. A folder that cannot be
+    written only costs the compile.
+    """
+    cfile = importlib.util.cache_from_source(str(target))
+    if not force and os.path.isfile(cfile):
+        return
+    with contextlib.suppress(OSError, py_compile.PyCompileError):
+        py_compile.compile(str(target), cfile=cfile, doraise=True)  # atomic write
+
+
 def load(xml: Path = DIALECT_XML) -> ModuleType:
     """Generate (if needed) and import the dialect module for ``xml``.
 
@@ -123,7 +142,8 @@ def load(xml: Path = DIALECT_XML) -> ModuleType:
         The mavgen output: ``MAVLink``, the ``MAVLink_*_message`` classes, enums.
     """
     target = cache_dir() / f"{xml.stem}_v20_{dialect_hash(xml)}.py"
-    if not target.is_file():
+    generated = not target.is_file()
+    if generated:
         try:
             _generate(xml, target)
         except OSError as e:
@@ -134,6 +154,7 @@ def load(xml: Path = DIALECT_XML) -> ModuleType:
     name = f"flypend_mavlink_{target.stem}"
     if name in sys.modules:
         return sys.modules[name]
+    _write_bytecode(target, force=generated)
     spec = importlib.util.spec_from_file_location(name, target)
     if spec is None or spec.loader is None:
         raise ImportError(f"cannot import generated dialect {target}")

@@ -57,3 +57,28 @@ def test_unwritable_cache_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv("FLYPEND_CACHE", str(blocker))
     with pytest.raises(OSError, match="set FLYPEND_CACHE"):
         dialect.load()
+
+
+def test_bytecode_is_cached_even_with_dont_write_bytecode(tmp_path):
+    """Compiling the generated source is most of its import cost: its bytecode is
+    written beside it even where PYTHONDONTWRITEBYTECODE is set."""
+    import importlib.util
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    src = dialect.cache_dir() / f"flypend_v20_{dialect.dialect_hash()}.py"
+    dialect.mavlink()  # makes sure the source exists
+    (tmp_path / "mavlink").mkdir()
+    target = tmp_path / "mavlink" / src.name
+    shutil.copyfile(src, target)
+    cfile = Path(importlib.util.cache_from_source(str(target)))
+    env = {**os.environ, "FLYPEND_CACHE": str(tmp_path), "PYTHONDONTWRITEBYTECODE": "1"}
+    code = "from flypend.link import dialect; print(dialect.load().__spec__.cached)"
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert Path(out.stdout.strip()) == cfile
+    assert cfile.read_bytes()[:4] == importlib.util.MAGIC_NUMBER
+    assert [p.name for p in (tmp_path / "mavlink").glob("*.py")] == [src.name]  # not regenerated
