@@ -446,6 +446,7 @@ class PendulumController:
             # at least the longest span a step projects over (low command rates)
             min_horizon=2.0 * (config.modes.mocap_timeout + tm.command_latency)
             + 4.0 / tm.command_rate,
+            design_cache=cache,
         )
         self.machine = ModeMachine(
             config.modes,

@@ -15,7 +15,8 @@ Beyond the paper (options of :class:`~flypend.controllers.controller.ControllerC
   (the command period): the exact sampled-data LQR (:func:`dlqr_design`, Van Loan's
   discretisation of the cost, then ``control.dlqr``).
 
-python-control is imported only when a Riccati equation is solved. A
+python-control and scipy.linalg (together about 0.5 s of start-up) are imported only
+when a design is computed. A
 :class:`SolutionCache` (the harness passes one on disk) keeps the solutions between
 processes, keyed by :func:`solution_key`: every input of the solve and the versions of
 the libraries that compute it. This module opens no file itself.
@@ -30,7 +31,6 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-import scipy.linalg
 
 from .linear import (
     LinearModel,
@@ -140,7 +140,8 @@ _VERSIONS: list[str] = []  # filled once per process by solution_key
 
 
 def solution_key(kind: str, arrays: Mapping[str, np.ndarray]) -> str:
-    """SHA-256 hex digest of a Riccati solve: ``kind`` (``"lqr"`` or ``"dlqr"``), each
+    """SHA-256 hex digest of a Riccati solve: ``kind`` (``"lqr"``, ``"dlqr"``, or the
+    observer's ``"kalman"``), each
     input array (name, dtype, shape, bytes) and the versions of python-control, slycot,
     scipy and numpy.
 
@@ -266,6 +267,8 @@ def discretize(
     """
     if not (np.isfinite(dt) and dt > 0.0):
         raise ValueError(f"sample period must be > 0 s, got {dt!r}")
+    import scipy.linalg
+
     n, m = model.B.shape
     Ab = np.zeros((n + m, n + m))
     Ab[:n, :n] = model.A

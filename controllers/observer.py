@@ -36,12 +36,11 @@ import os
 from bisect import bisect_right
 
 import numpy as np
-import scipy.linalg
 
 from . import layout
 from .dynamics import quat_to_euler
 from .linear import hover_full
-from .lqr import NoDesignError
+from .lqr import NoDesignError, SolutionCache, solution_key
 from .params import ObserverTuning, PlantModel, Timing
 
 try:  # the propagation and correction in C, built where a compiler was found
@@ -152,6 +151,8 @@ def kalman_gain(Ad: np.ndarray, C: np.ndarray, Qd: np.ndarray, Rd: np.ndarray) -
         If the DARE has no stabilising solution for these matrices, or the error
         dynamics it gives are not stable (a ValueError).
     """
+    import scipy.linalg  # only here: it costs start-up time
+
     try:
         P = scipy.linalg.solve_discrete_are(Ad.T, C.T, Qd, Rd)
     except (np.linalg.LinAlgError, ValueError) as exc:
@@ -165,9 +166,18 @@ def kalman_gain(Ad: np.ndarray, C: np.ndarray, Qd: np.ndarray, Rd: np.ndarray) -
 
 @functools.lru_cache(maxsize=64)
 def observer_gains(
-    plant: PlantModel, timing: Timing, tuning: ObserverTuning
+    plant: PlantModel,
+    timing: Timing,
+    tuning: ObserverTuning,
+    cache: SolutionCache | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The steady-state Kalman update gains (cached, read-only).
+
+    ``cache`` keeps them between processes (see
+    :class:`~flypend.controllers.lqr.SolutionCache`), keyed by
+    :func:`~flypend.controllers.lqr.solution_key` of every input: the continuous hover
+    model, the period, the noise covariances and the measurement matrices. A hit
+    computes nothing (and imports no scipy.linalg).
 
     Returns
     -------
@@ -181,7 +191,6 @@ def observer_gains(
     dt = 1.0 / timing.mocap_rate
     lin = hover_full(plant)
     n = layout.N_STATES
-    Ad = scipy.linalg.expm(lin.A * dt)
     q = np.zeros(n)
     q[[layout.I_VX, layout.I_VY, layout.I_VZ]] = (tuning.accel_noise * dt) ** 2
     q[[layout.I_ALPHA, layout.I_BETA, layout.I_GAMMA]] = (tuning.rate_noise * dt) ** 2
@@ -192,13 +201,58 @@ def observer_gains(
     )
     C = np.zeros((len(_MEAS), n))
     C[np.arange(len(_MEAS)), _MEAS] = 1.0
-    gain = kalman_gain(Ad, C, Qd, np.diag(rv**2))
     iv = list(_VEHICLE)
     Cv = C[: len(_VEHICLE_MEAS)][:, iv]  # prefix rows, see above
-    gain_vehicle = kalman_gain(Ad[np.ix_(iv, iv)], Cv, Qd[np.ix_(iv, iv)], np.diag(rv[:6] ** 2))
+    inputs = {
+        "A": lin.A,
+        "dt": np.array([dt]),
+        "Qd": Qd,
+        "Rd": np.diag(rv**2),
+        "C": C,
+        "vehicle": np.array(iv, dtype=float),
+        "Cv": Cv,
+        "Rdv": np.diag(rv[:6] ** 2),
+    }
+    gains = _cached_gains(inputs, cache)
+    if gains is None:
+        gains = _solve_gains(inputs)
+        if cache is not None:
+            cache.save(solution_key("kalman", inputs), {"M": gains[0], "Mv": gains[1]})
+    gain, gain_vehicle = gains
     gain.setflags(write=False)
     gain_vehicle.setflags(write=False)
     return gain, gain_vehicle
+
+
+def _solve_gains(inputs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    import scipy.linalg  # only here: it costs start-up time
+
+    Ad = scipy.linalg.expm(inputs["A"] * inputs["dt"][0])
+    Qd = inputs["Qd"]
+    iv = inputs["vehicle"].astype(int)
+    gain = kalman_gain(Ad, inputs["C"], Qd, inputs["Rd"])
+    sub = np.ix_(iv, iv)
+    gain_vehicle = kalman_gain(Ad[sub], inputs["Cv"], Qd[sub], inputs["Rdv"])
+    return gain, gain_vehicle
+
+
+def _cached_gains(
+    inputs: dict[str, np.ndarray], cache: SolutionCache | None
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The gains in ``cache`` when it holds a well-formed entry for ``inputs``."""
+    if cache is None:
+        return None
+    hit = cache.load(solution_key("kalman", inputs))
+    if hit is None:
+        return None
+    shapes = (inputs["C"].T.shape, inputs["Cv"].T.shape)
+    try:
+        gains = tuple(np.array(hit[k], dtype=float) for k in ("M", "Mv"))
+    except (KeyError, TypeError, ValueError):
+        return None
+    if tuple(g.shape for g in gains) != shapes or not all(np.all(np.isfinite(g)) for g in gains):
+        return None
+    return gains
 
 
 class Observer:
@@ -228,6 +282,8 @@ class Observer:
         Lower bound on :attr:`max_horizon` [s]: the controller passes the longest span
         its steps need (twice mocap timeout + latency, plus four command periods), so
         low command rates still work.
+    design_cache : SolutionCache, optional
+        Keeps the Kalman gains between processes (:func:`observer_gains`).
 
     Attributes
     ----------
@@ -256,6 +312,7 @@ class Observer:
         mount_dynamics: bool = False,
         compiled: bool | None = None,
         min_horizon: float = 0.0,
+        design_cache: SolutionCache | None = None,
     ) -> None:
         self.plant = plant
         self.mount_dynamics = bool(mount_dynamics) and plant.mount_offset != 0.0
@@ -275,7 +332,7 @@ class Observer:
             raise ValueError(f"max_substep must be > 0 s, got {max_substep!r}")
         self.max_horizon = max(float(tuning.max_horizon), float(min_horizon))
         self.hold = False
-        self.gain, self.gain_vehicle = observer_gains(plant, timing, tuning)
+        self.gain, self.gain_vehicle = observer_gains(plant, timing, tuning, design_cache)
         if self.compiled:
             self._correct = _c_correct
             self._k_full, self._k_vehicle = self.gain, self.gain_vehicle

@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-import scipy.linalg
 
 from .dynamics import rotating_dynamics
 from .flat import (
@@ -218,6 +217,8 @@ def tvlqr(
     n = len(t)
     Ri = np.linalg.inv(R)
     if terminal is None:
+        import scipy.linalg  # only here: it costs start-up time
+
         terminal = scipy.linalg.solve_continuous_are(A[-1], B[-1], Q, R)
     S = np.empty((n, *Q.shape))
     S[-1] = terminal

@@ -115,3 +115,92 @@ def test_a_warm_cache_spares_the_python_control_import(tmp_path):
     # the first solves (python-control pulls in scipy.optimize itself); the second finds
     # both designs on disk and needs neither (the circle is given by its p0)
     assert [r.stdout.split() for r in runs] == [["True", "True"], ["False", "False"]]
+
+
+def test_a_cached_observer_gain_is_the_fresh_gain_bit_for_bit(tmp_path, monkeypatch):
+    from flypend.controllers import observer
+    from flypend.controllers.params import ObserverTuning, PlantModel, Timing
+
+    args = (PlantModel(), Timing(), ObserverTuning())
+    observer.observer_gains.cache_clear()
+    fresh = observer.observer_gains(*args)
+    observer.observer_gains.cache_clear()
+    first = observer.observer_gains(*args, DiskDesignCache(tmp_path))
+    assert len(list(tmp_path.glob("*.npz"))) == 1
+    observer.observer_gains.cache_clear()
+
+    def refuse(inputs):
+        raise AssertionError("the observer's Riccati equation was solved again")
+
+    monkeypatch.setattr(observer, "_solve_gains", refuse)
+    again = observer.observer_gains(*args, DiskDesignCache(tmp_path))
+    observer.observer_gains.cache_clear()
+    for gains in (first, again):
+        for g, f in zip(gains, fresh, strict=True):
+            assert g.shape == f.shape and g.tobytes() == f.tobytes()
+            assert not g.flags.writeable
+
+
+def test_every_observer_input_is_part_of_the_key(tmp_path):
+    import dataclasses
+
+    from flypend.controllers import observer
+    from flypend.controllers.params import ObserverTuning, PlantModel, Timing
+
+    base = (PlantModel(), Timing(), ObserverTuning())
+    variants = [base, (dataclasses.replace(base[0], L=0.7), *base[1:])]
+    variants.append((base[0], dataclasses.replace(base[1], mocap_rate=100.0), base[2]))
+    for name in (
+        "accel_noise",
+        "rate_noise",
+        "pendulum_accel_noise",
+        "position_noise",
+        "angle_noise",
+        "pendulum_noise",
+    ):
+        tuned = dataclasses.replace(base[2], **{name: 2.0 * getattr(base[2], name)})
+        variants.append((*base[:2], tuned))
+    cache = DiskDesignCache(tmp_path)
+    observer.observer_gains.cache_clear()
+    gains = [observer.observer_gains(*v, cache) for v in variants]
+    observer.observer_gains.cache_clear()
+    assert len(list(tmp_path.glob("*.npz"))) == len(variants)
+    assert len({g.tobytes() for g, _ in gains}) == len(variants)
+
+
+def test_a_malformed_observer_entry_is_ignored(tmp_path):
+    from flypend.controllers import observer
+    from flypend.controllers.params import ObserverTuning, PlantModel, Timing
+
+    args = (PlantModel(), Timing(), ObserverTuning())
+    cache = DiskDesignCache(tmp_path)
+    observer.observer_gains.cache_clear()
+    fresh = observer.observer_gains(*args, cache)
+    (entry,) = tmp_path.glob("*.npz")
+    np.savez(entry.with_suffix(""), M=np.zeros((8, 13)), Mv=np.zeros(3))  # wrong shapes
+    observer.observer_gains.cache_clear()
+    again = observer.observer_gains(*args, cache)
+    observer.observer_gains.cache_clear()
+    assert again[0].tobytes() == fresh[0].tobytes()
+
+
+def test_a_warm_cache_spares_scipy_linalg_on_the_cosimulation_path(tmp_path):
+    """Building a co-simulation (what happens before its first plant step) with the
+    designs on disk imports neither python-control nor scipy.linalg."""
+    code = textwrap.dedent(
+        f"""
+        import sys
+        from flypend.harness.core import design_cache
+        from flypend.harness.cosim.master import Runner, _Simulation
+        from flypend.harness.scenario import load_scenario
+        assert "scipy.linalg" not in sys.modules, "imported at module level"
+        design_cache.default_dir = lambda: design_cache.Path({str(tmp_path)!r})
+        _Simulation(Runner().plant, load_scenario("circle"))
+        print("control" in sys.modules, "scipy.linalg" in sys.modules)
+        """
+    )
+    runs = [
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        for _ in range(2)
+    ]
+    assert [r.stdout.split() for r in runs] == [["True", "True"], ["False", "False"]]
