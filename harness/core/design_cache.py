@@ -1,10 +1,10 @@
-"""The LQR designs' Riccati solutions on disk, between processes.
+"""The LQR designs' Riccati solutions and the observer's Kalman gains on disk, between processes.
 
 :class:`DiskDesignCache` implements :class:`flypend.controllers.lqr.SolutionCache`:
 one ``<key>.npz`` per solution under ``$FLYPEND_CACHE/designs`` (default
 ``~/.cache/flypend/designs``), the key being :func:`flypend.controllers.lqr.solution_key`
 (every input of the solve and the library versions). A process that finds its designs
-there does not import python-control at all. An entry that cannot be read is ignored
+there imports neither python-control nor scipy.linalg. An entry that cannot be read is ignored
 (the solve runs again and rewrites it); writes are atomic (a temporary file in the same
 folder, then a rename); a folder that cannot be written only costs the next process
 the solve.
