@@ -24,6 +24,7 @@ __all__ = [
     "SIGNATURE_LEN",
     "STAMPS",
     "MSGID_HEARTBEAT",
+    "MSGID_COMMAND_LONG",
     "MSGID_ATTITUDE",
     "MSGID_ATTITUDE_QUATERNION",
     "MSGID_LOCAL_POSITION_NED",
@@ -38,6 +39,7 @@ __all__ = [
     "frame_bounds",
     "frame_msgid",
     "frame_stamp_s",
+    "command_long_commands",
     "is_one_frame_v2",
 ]
 
@@ -53,6 +55,7 @@ MIN_FRAME_V2 = HEADER_LEN_V2 + 2
 
 MSGID_HEARTBEAT = _mod.MAVLINK_MSG_ID_HEARTBEAT  # 0
 MSGID_ATTITUDE = _mod.MAVLINK_MSG_ID_ATTITUDE  # 30
+MSGID_COMMAND_LONG = _mod.MAVLINK_MSG_ID_COMMAND_LONG  # 76
 MSGID_ATTITUDE_QUATERNION = _mod.MAVLINK_MSG_ID_ATTITUDE_QUATERNION  # 31
 MSGID_LOCAL_POSITION_NED = _mod.MAVLINK_MSG_ID_LOCAL_POSITION_NED  # 32
 MSGID_SET_ATTITUDE_TARGET = _mod.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET  # 82
@@ -186,3 +189,19 @@ class FrameSplitter:
         self.garbage_bytes += n
         self._buf.clear()
         return n
+
+
+def command_long_commands(data: bytes) -> list[int]:
+    """The ``command`` field (MAV_CMD) of every MAVLink 2 COMMAND_LONG frame in the
+    datagram ``data``, in order; [] if it is not a sequence of whole frames.
+
+    Header and payload bytes only: CRC and signature are the caller's (the peer gate
+    checks them first). Trailing zeros cut by MAVLink 2 read as zeros.
+    """
+    out: list[int] = []
+    for start, end in frame_bounds(data) or []:
+        f = data[start:end]
+        if f[0] == STX_V2 and frame_msgid(f) == MSGID_COMMAND_LONG:
+            payload = bytes(f[HEADER_LEN_V2 : HEADER_LEN_V2 + f[1]]).ljust(33, b"\0")
+            out.append(int.from_bytes(payload[28:30], "little"))  # after param1..7
+    return out

@@ -8,7 +8,6 @@ import dataclasses
 import math
 import struct
 
-import fmpy
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
@@ -16,27 +15,12 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Model,
     FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
     fmi2LastSuccessfulTime,
 )
+from fmucallbacks import CALLBACKS, LOG
 
 from flypend.fmu import build, spec
 from flypend.harness.core.plant import FmuPlant, PlantError
-
-LOG: list[str] = []
-
-
-def _logger(env, instance, status, category, message):
-    LOG.append(message.decode().replace("%%", "%"))
-
-
-CALLBACKS = fmi2CallbackFunctions()
-CALLBACKS.logger = fmi2CallbackLoggerTYPE(_logger)
-CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
-CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
 
 VR = {v.name: v.vr for v in spec.VARIABLES}
 RANGED = [v for v in spec.PARAMETERS if v.min is not None]

@@ -13,7 +13,6 @@ import math
 import shutil
 import subprocess
 
-import fmpy
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
@@ -21,11 +20,8 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Model,
     FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
 )
+from fmucallbacks import CALLBACKS, LOG
 from rates_golden import read_golden, trajectory
 
 from flypend.fmu import build, spec
@@ -34,17 +30,6 @@ G = spec.default("g")
 VR = {v.name: v.vr for v in spec.VARIABLES}
 MOTORS = [f"motor_{i}" for i in range(1, 5)]
 ROTORS = [f"rotor_speed_{i}" for i in range(1, 5)]
-LOG: list[str] = []
-
-
-def _logger(env, instance, status, category, message):
-    LOG.append(message.decode().replace("%%", "%"))
-
-
-CALLBACKS = fmi2CallbackFunctions()
-CALLBACKS.logger = fmi2CallbackLoggerTYPE(_logger)
-CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
-CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
 
 
 @pytest.fixture(scope="module")

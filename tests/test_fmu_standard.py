@@ -10,7 +10,6 @@ import sys
 import zipfile
 from pathlib import Path
 
-import fmpy
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description, simulate_fmu
@@ -18,32 +17,15 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Model,
     FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
     fmi2LastSuccessfulTime,
     fmi2Terminated,
 )
+from fmucallbacks import CALLBACKS, LOG
 
 from flypend.fmu import build, spec
 from flypend.harness.core.plant import FmuPlant
 
 G = spec.default("g")
-
-# Our own callbacks, alive for the whole module and without fmpy's process-wide logger
-# proxy (which other fmpy users in the same process re-point): the FMU logs finished text.
-LOG: list[str] = []
-
-
-def _logger(env, instance, status, category, message):
-    LOG.append(message.decode().replace("%%", "%"))
-
-
-CALLBACKS = fmi2CallbackFunctions()
-CALLBACKS.logger = fmi2CallbackLoggerTYPE(_logger)
-CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
-CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
 
 
 @pytest.fixture(scope="module")

@@ -49,3 +49,17 @@ def test_the_splitter_cuts_a_stream_anywhere_and_skips_garbage():
         got += sp.feed(stream[i : i + 7])
     assert got == frames and sp.garbage_bytes == 4
     assert sp.feed(frames[0][:10]) == [] and sp.flush() == 10
+
+
+def test_command_long_commands_reads_every_command_of_a_datagram():
+    from flypend.link import dialect
+    from flypend.link.framing import command_long_commands
+
+    mav = dialect.mavlink().MAVLink(None, 255, 190)
+    long1 = mav.command_long_encode(1, 1, 31010, 0, 0, 0, 0, 0, 0, 0, 0).pack(mav)
+    long2 = mav.command_long_encode(1, 1, 400, 0, 1.0, 0, 0, 0, 0, 0, 0).pack(mav)
+    hb = mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav)
+    assert command_long_commands(bytes(long1 + hb + long2)) == [31010, 400]
+    assert command_long_commands(bytes(hb)) == []
+    assert command_long_commands(bytes(long1[:-3])) == []  # not whole frames
+    assert command_long_commands(b"") == []

@@ -39,8 +39,10 @@ import numpy as np
 from flypend.harness import results
 from flypend.harness.core.plant import FmuPlant
 from flypend.harness.core.vehicle_side import HandState, VehicleSide
+from flypend.harness.live.sitl import UdpPort
 from flypend.harness.scenario import Scenario
 from flypend.link import ardupilot_json as aj
+from flypend.link.framing import MSGID_COMMAND_LONG, command_long_commands
 from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, PeerGate
 from flypend.link.radio import channel_record
 
@@ -55,7 +57,6 @@ __all__ = [
 
 #: COMMAND_LONG command a ground sends to the mocap port to have the pendulum placed.
 MAV_CMD_PLACE_PENDULUM = 31010  # MAV_CMD_USER_1
-_MSGID_COMMAND_LONG = 76
 
 
 def _columns() -> tuple[str, ...]:
@@ -336,7 +337,41 @@ class PhysicsVehicle:
         results.write_json(out_dir / "summary.json", summary)
 
 
-class ArduPilotServer:
+class _MocapServer:
+    """What both back-ends share: the vehicle, the event lines and the motion-capture
+    port (served like ``flypend sitl`` serves its own: it answers whoever sends to it)."""
+
+    def __init__(self, vehicle: PhysicsVehicle, host: str, mocap_port: int, out: TextIO) -> None:
+        self.v = vehicle
+        self.out = out
+        self._printed = 0
+        gate = PeerGate(FrameCheck.for_key(None), DEFAULT_PEER_TIMEOUT_S)
+        self.mocap = UdpPort(host, mocap_port, "mocap", gate)
+
+    def _say(self, text: str) -> None:
+        print(f"[physics {self.v.t:10.3f}] {text}", file=self.out, flush=True)
+
+    def _mocap_in(self) -> None:
+        for data, offer in self.mocap.drain():
+            if offer.changed and self.mocap.peer is not None:
+                self._say(f"mocap peer {self.mocap.peer[0]}:{self.mocap.peer[1]}")
+            if offer.from_peer and MSGID_COMMAND_LONG in offer.verdict.msgids:
+                if _asks_for_pendulum(data):
+                    self.v.place_now()
+                    self._flush()
+
+    def _flush(self) -> None:
+        v = self.v
+        for d in v.mocap_out:
+            self.mocap.send(d)
+        v.mocap_out.clear()
+        ev = v.side.events
+        for t, text in ev[self._printed :]:
+            print(f"[physics {t:10.3f}] {text}", file=self.out, flush=True)
+        self._printed = len(ev)
+
+
+class ArduPilotServer(_MocapServer):
     """ArduPilot's JSON physics back-end on UDP, with the mocap port.
 
     Parameters
@@ -362,10 +397,6 @@ class ArduPilotServer:
         motor_channels: tuple[int, int, int, int] = (0, 1, 2, 3),
         out: TextIO = sys.stdout,
     ) -> None:
-        from flypend.harness.live.sitl import _Port
-
-        self.v = vehicle
-        self.out = out
         self.motor_channels = motor_channels
         self.rx = aj.ServoReceiver()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -376,8 +407,7 @@ class ArduPilotServer:
             raise OSError(exc.errno, f"cannot listen on udp {host}:{port} (json): {exc}") from exc
         self.sock.setblocking(False)
         try:
-            gate = PeerGate(FrameCheck.for_key(None), DEFAULT_PEER_TIMEOUT_S)
-            self.mocap = _Port(host, mocap_port, "mocap", gate)
+            super().__init__(vehicle, host, mocap_port, out)
         except OSError:
             self.sock.close()
             raise
@@ -394,9 +424,6 @@ class ArduPilotServer:
     @property
     def address(self) -> tuple[str, int]:
         return self.sock.getsockname()
-
-    def _say(self, text: str) -> None:
-        print(f"[physics {self.v.t:10.3f}] {text}", file=self.out, flush=True)
 
     def listening_line(self) -> str:
         h, p = self.address
@@ -419,15 +446,6 @@ class ArduPilotServer:
         finally:
             if self._wall_first is not None:
                 self.wall_s = time.monotonic() - self._wall_first
-
-    def _mocap_in(self) -> None:
-        for data, offer in self.mocap.drain():
-            if offer.changed and self.mocap.peer is not None:
-                self._say(f"mocap peer {self.mocap.peer[0]}:{self.mocap.peer[1]}")
-            if offer.from_peer and _MSGID_COMMAND_LONG in offer.verdict.msgids:
-                if _asks_for_pendulum(data):
-                    self.v.place_now()
-                    self._flush()
 
     def _servo_in(self, duration_s: float) -> None:
         while self.v.t < duration_s:
@@ -466,16 +484,6 @@ class ArduPilotServer:
             self._last_reply = reply
             self.replies += 1
             self._flush()
-
-    def _flush(self) -> None:
-        v = self.v
-        for d in v.mocap_out:
-            self.mocap.send(d)
-        v.mocap_out.clear()
-        ev = v.side.events
-        for t, text in ev[getattr(self, "_printed", 0) :]:
-            print(f"[physics {t:10.3f}] {text}", file=self.out, flush=True)
-        self._printed = len(ev)
 
     def stats(self) -> dict[str, Any]:
         return {
@@ -568,18 +576,10 @@ class AutopilotModes(threading.Thread):
 
 
 def _asks_for_pendulum(data: bytes) -> bool:
-    from flypend.link.peer import frame_bounds
-
-    for start, end in frame_bounds(data) or []:
-        f = data[start:end]
-        if f[0] == 0xFD and int.from_bytes(f[7:10], "little") == _MSGID_COMMAND_LONG:
-            payload = f[10 : 10 + f[1]].ljust(33, b"\0")
-            if int.from_bytes(payload[28:30], "little") == MAV_CMD_PLACE_PENDULUM:
-                return True
-    return False
+    return MAV_CMD_PLACE_PENDULUM in command_long_commands(data)
 
 
-class Px4Server:
+class Px4Server(_MocapServer):
     """PX4 SITL's simulator: a TCP server PX4's ``simulator_mavlink`` connects to.
 
     Lockstep on HIL_SENSOR time: the server sends HIL_SENSOR for time ``k h``
@@ -623,12 +623,9 @@ class Px4Server:
         max_speed: float = math.inf,
         out: TextIO = sys.stdout,
     ) -> None:
-        from flypend.harness.live.sitl import _Port
         from flypend.harness.nodes.air_sensors import GeoOrigin, MagneticField, SensorNoise
         from flypend.link.px4_sim import Px4SimEnd
 
-        self.v = vehicle
-        self.out = out
         self.end = Px4SimEnd()
         self.origin = origin or GeoOrigin()
         self.field = field or MagneticField()
@@ -651,8 +648,7 @@ class Px4Server:
             self.listener.close()
             raise OSError(exc.errno, f"cannot listen on tcp {host}:{port} (px4): {exc}") from exc
         try:
-            gate = PeerGate(FrameCheck.for_key(None), DEFAULT_PEER_TIMEOUT_S)
-            self.mocap = _Port(host, mocap_port, "mocap", gate)
+            super().__init__(vehicle, host, mocap_port, out)
         except OSError:
             self.listener.close()
             raise
@@ -663,14 +659,10 @@ class Px4Server:
         self.answered = 0
         self.unanswered = 0
         self.wall_s = 0.0
-        self._printed = 0
 
     @property
     def address(self) -> tuple[str, int]:
         return self.listener.getsockname()
-
-    def _say(self, text: str) -> None:
-        print(f"[physics {self.v.t:10.3f}] {text}", file=self.out, flush=True)
 
     def listening_line(self) -> str:
         h, p = self.address
@@ -763,23 +755,6 @@ class Px4Server:
                 self.answered += 1
                 return True
         return False
-
-    def _mocap_in(self) -> None:
-        for data, offer in self.mocap.drain():
-            if offer.changed and self.mocap.peer is not None:
-                self._say(f"mocap peer {self.mocap.peer[0]}:{self.mocap.peer[1]}")
-            if offer.from_peer and _asks_for_pendulum(data):
-                self.v.place_now()
-
-    def _flush(self) -> None:
-        v = self.v
-        for d in v.mocap_out:
-            self.mocap.send(d)
-        v.mocap_out.clear()
-        ev = v.side.events
-        for t, text in ev[self._printed :]:
-            print(f"[physics {t:10.3f}] {text}", file=self.out, flush=True)
-        self._printed = len(ev)
 
     def stats(self) -> dict[str, Any]:
         return {

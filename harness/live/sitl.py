@@ -344,7 +344,7 @@ class SitlVehicle:
         }
 
 
-class _Port:
+class UdpPort:
     """A server UDP port: answers the peer its gate chose (:mod:`flypend.link.peer`)."""
 
     def __init__(self, host: str, port: int, name: str, gate: PeerGate) -> None:
@@ -418,10 +418,10 @@ class SitlServer:
         def gate() -> PeerGate:
             return PeerGate(FrameCheck.for_key(opt.signing_key), opt.peer_timeout_s)
 
-        self.radio = _Port(host, port, "radio", gate())
+        self.radio = UdpPort(host, port, "radio", gate())
         try:
             self.mocap = (
-                _Port(host, mocap_port, "mocap", gate()) if mocap_port is not None else None
+                UdpPort(host, mocap_port, "mocap", gate()) if mocap_port is not None else None
             )
         except OSError:
             self.radio.close()
@@ -438,7 +438,7 @@ class SitlServer:
     def _say(self, text: str) -> None:
         print(f"[sitl {self.v.t:10.3f}] {text}", file=self.out, flush=True)
 
-    def _ports(self) -> list[_Port]:
+    def _ports(self) -> list[UdpPort]:
         return [self.radio] + ([self.mocap] if self.mocap is not None else [])
 
     def _flush(self) -> None:
