@@ -5,6 +5,9 @@ options (``--duration``, ``--radius``, ``--loss``, ``--latency``, ``--seed``,
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
+from collections.abc import Iterator
 
 __all__ = [
     "add_scenario_options",
@@ -13,6 +16,8 @@ __all__ = [
     "positive",
     "probability",
     "scenario_overrides",
+    "stop_on_signals",
+    "stop_reason",
 ]
 
 
@@ -84,3 +89,27 @@ def port(text: str) -> int:
     if not 0 <= value <= 65535:
         raise argparse.ArgumentTypeError(f"must be a UDP port 0..65535, got {text}")
     return value
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[list[int]]:
+    """SIGINT and SIGTERM append their number to the yielded list instead of ending the
+    process (a server's loop polls it and ends cleanly, writing its results); the old
+    handlers are back on exit."""
+    stop: list[int] = []
+
+    def _on_signal(signum: int, frame: object) -> None:
+        stop.append(signum)
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def stop_reason(stop: list[int]) -> str:
+    """Why a server loop ended: the first signal of :func:`stop_on_signals`, or its
+    duration."""
+    return f"signal {signal.Signals(stop[0]).name}" if stop else "duration reached"

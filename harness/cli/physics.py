@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from pathlib import Path
 
@@ -16,7 +15,7 @@ __all__ = ["register"]
 
 def _physics(args: argparse.Namespace) -> int:
     from flypend.fmu import spec
-    from flypend.harness.cli.options import scenario_overrides
+    from flypend.harness.cli.options import scenario_overrides, stop_on_signals, stop_reason
     from flypend.harness.core.plant import FmuPlant
     from flypend.harness.cosim.master import TIMESERIES_COLUMNS
     from flypend.harness.live.physics import (
@@ -41,59 +40,52 @@ def _physics(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, overrides)
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{args.autopilot}"
     options = PhysicsOptions(steady_s=args.steady, hand_hold_s=args.hand_hold)
-    stop: list[int] = []
-
-    def _on_signal(signum: int, frame: object) -> None:
-        stop.append(signum)
-
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    plant = FmuPlant()
-    server = modes = recorder = None
-    try:
-        px4 = args.autopilot == "px4"
-        airframe = spec.AIRFRAMES["px4_iris"] if px4 else None
-        vehicle = PhysicsVehicle(plant, scenario, options, airframe, TIMESERIES_COLUMNS)
-        recorder = vehicle.side.recorder = open_recorder(
-            args.rerun, scenario, say=lambda text: print(text, flush=True)
-        )
-        if px4:
-            port = 4560 if args.port is None else args.port
-            speed = args.max_speed if args.max_speed else float("inf")
-            server = Px4Server(vehicle, args.host, port, args.mocap_port, max_speed=speed)
-        else:
-            port = 9002 if args.port is None else args.port
-            server = ArduPilotServer(vehicle, args.host, port, args.mocap_port)
-        duration = args.duration if args.duration else float("inf")
-        if args.autopilot_link:
-            url = args.autopilot_link
-            modes = AutopilotModes(
-                lambda: MavutilTransport.open(url), lambda: vehicle.t, args.system
-            )
-            modes.start()
+    with stop_on_signals() as stop:
+        plant = FmuPlant()
+        server = modes = recorder = None
         try:
-            server.serve(lambda: bool(stop), duration)
-        finally:
-            why = f"signal {signal.Signals(stop[0]).name}" if stop else "duration reached"
-            print(f"[physics {vehicle.t:10.3f}] stopping ({why})", flush=True)
-            extra = server.stats()
-            if modes is not None:
-                modes.close()
-                extra["autopilot_modes"] = modes.changes
-            summary = vehicle.summary(server.wall_s, extra)
-            vehicle.write_results(out, summary, _figures if not args.no_figures else None)
-            print(
-                f"balanced: {summary.get('balanced')}; max pendulum angle after release "
-                f"{summary['max_angle_after_release_deg']:.2f} deg; results: {out.resolve()}",
-                flush=True,
+            px4 = args.autopilot == "px4"
+            airframe = spec.AIRFRAMES["px4_iris"] if px4 else None
+            vehicle = PhysicsVehicle(plant, scenario, options, airframe, TIMESERIES_COLUMNS)
+            recorder = vehicle.side.recorder = open_recorder(
+                args.rerun, scenario, say=lambda text: print(text, flush=True)
             )
-    finally:
-        if server is not None:
-            server.close()
-        plant.close()
-        for s, h in old.items():
-            signal.signal(s, h)
-        if recorder is not None:
-            close_recorder(recorder, lambda text: print(text, flush=True))
+            if px4:
+                port = 4560 if args.port is None else args.port
+                speed = args.max_speed if args.max_speed else float("inf")
+                server = Px4Server(vehicle, args.host, port, args.mocap_port, max_speed=speed)
+            else:
+                port = 9002 if args.port is None else args.port
+                server = ArduPilotServer(vehicle, args.host, port, args.mocap_port)
+            duration = args.duration if args.duration else float("inf")
+            if args.autopilot_link:
+                url = args.autopilot_link
+                modes = AutopilotModes(
+                    lambda: MavutilTransport.open(url), lambda: vehicle.t, args.system
+                )
+                modes.start()
+            try:
+                server.serve(lambda: bool(stop), duration)
+            finally:
+                why = stop_reason(stop)
+                print(f"[physics {vehicle.t:10.3f}] stopping ({why})", flush=True)
+                extra = server.stats()
+                if modes is not None:
+                    modes.close()
+                    extra["autopilot_modes"] = modes.changes
+                summary = vehicle.summary(server.wall_s, extra)
+                vehicle.write_results(out, summary, _figures if not args.no_figures else None)
+                print(
+                    f"balanced: {summary.get('balanced')}; max pendulum angle after release "
+                    f"{summary['max_angle_after_release_deg']:.2f} deg; results: {out.resolve()}",
+                    flush=True,
+                )
+        finally:
+            if server is not None:
+                server.close()
+            plant.close()
+            if recorder is not None:
+                close_recorder(recorder, lambda text: print(text, flush=True))
     sys.stdout.flush()
     return 0
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 
 from flypend.harness.cli.options import add_scenario_options, nonneg, port, positive
@@ -13,7 +12,7 @@ __all__ = ["register"]
 
 
 def _sitl(args: argparse.Namespace) -> int:
-    from flypend.harness.cli.options import scenario_overrides
+    from flypend.harness.cli.options import scenario_overrides, stop_on_signals, stop_reason
     from flypend.harness.core.plant import FmuPlant
     from flypend.harness.live.sitl import SitlOptions, SitlServer, SitlVehicle
     from flypend.harness.scenario import load_scenario
@@ -28,33 +27,26 @@ def _sitl(args: argparse.Namespace) -> int:
         land_after_s=args.land_after,
         signing_key=load_key(args.signing_key) if args.signing_key else None,
     )
-    stop = []
-
-    def _on_signal(signum: int, frame: object) -> None:
-        stop.append(signum)
-
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    plant = FmuPlant()
-    server = None
-    recorder = None
-    try:
-        vehicle = SitlVehicle(plant, scenario, options)
-        recorder = vehicle.side.recorder = open_recorder(
-            args.rerun, scenario, say=lambda text: print(text, flush=True)
-        )
-        server = SitlServer(vehicle, args.host, args.port, args.mocap_port)
-        server.serve(lambda: bool(stop), args.duration if args.duration else float("inf"))
-        why = f"signal {signal.Signals(stop[0]).name}" if stop else "duration reached"
-        print(f"[sitl {vehicle.t:10.3f}] stopping ({why})", flush=True)
-        print(server.stats_line(), flush=True)
-    finally:
-        if server is not None:
-            server.close()
-        plant.close()
-        for s, h in old.items():
-            signal.signal(s, h)
-        if recorder is not None:
-            close_recorder(recorder, lambda text: print(text, flush=True))
+    with stop_on_signals() as stop:
+        plant = FmuPlant()
+        server = None
+        recorder = None
+        try:
+            vehicle = SitlVehicle(plant, scenario, options)
+            recorder = vehicle.side.recorder = open_recorder(
+                args.rerun, scenario, say=lambda text: print(text, flush=True)
+            )
+            server = SitlServer(vehicle, args.host, args.port, args.mocap_port)
+            server.serve(lambda: bool(stop), args.duration if args.duration else float("inf"))
+            why = stop_reason(stop)
+            print(f"[sitl {vehicle.t:10.3f}] stopping ({why})", flush=True)
+            print(server.stats_line(), flush=True)
+        finally:
+            if server is not None:
+                server.close()
+            plant.close()
+            if recorder is not None:
+                close_recorder(recorder, lambda text: print(text, flush=True))
     sys.stdout.flush()
     return 0
 
