@@ -10,7 +10,7 @@ import struct
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description, simulate_fmu
+from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Model,
@@ -34,18 +34,6 @@ def logged() -> str:
     text = " | ".join(LOG)
     LOG.clear()
     return text
-
-
-@pytest.fixture(scope="module")
-def fmu_path():
-    return build.build_fmu()
-
-
-@pytest.fixture(scope="module")
-def unzipped(fmu_path, tmp_path_factory):
-    d = tmp_path_factory.mktemp("fmu")
-    extract(str(fmu_path), str(d))
-    return d
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description, simulate_fmu
+from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Model,
@@ -24,24 +24,12 @@ from fmpy.fmi2 import (
 from fmucallbacks import CALLBACKS, LOG
 from rates_golden import read_golden, trajectory
 
-from flypend.fmu import build, spec
+from flypend.fmu import spec
 
 G = spec.default("g")
 VR = {v.name: v.vr for v in spec.VARIABLES}
 MOTORS = [f"motor_{i}" for i in range(1, 5)]
 ROTORS = [f"rotor_speed_{i}" for i in range(1, 5)]
-
-
-@pytest.fixture(scope="module")
-def fmu_path():
-    return build.build_fmu()
-
-
-@pytest.fixture(scope="module")
-def unzipped(fmu_path, tmp_path_factory):
-    d = tmp_path_factory.mktemp("fmu")
-    extract(str(fmu_path), str(d))
-    return d
 
 
 class Sim:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description, simulate_fmu
+from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Model,
@@ -26,18 +26,6 @@ from flypend.fmu import build, spec
 from flypend.harness.core.plant import FmuPlant
 
 G = spec.default("g")
-
-
-@pytest.fixture(scope="module")
-def fmu_path() -> Path:
-    return build.build_fmu()
-
-
-@pytest.fixture(scope="module")
-def unzipped(fmu_path, tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("fmu")
-    extract(str(fmu_path), str(d))
-    return d
 
 
 def test_fmpy_validate_finds_no_problems(fmu_path):
