@@ -117,7 +117,7 @@ class ForwardOptions:
         if self.autopilot == "px4" and self.message == "mocap":
             raise ValueError("PX4's EKF2 does not fuse ATT_POS_MOCAP: use odometry or vision")
         if self.autopilot == "ardupilot" and self.frame == "ned":
-            raise ValueError("ArduPilot takes ODOMETRY only in frame LOCAL_FRD (--frame frd)")
+            raise ValueError("ArduPilot takes ODOMETRY only in frame LOCAL_FRD: frame frd, not ned")
         for name in (
             "rate_hz",
             "max_age_s",
