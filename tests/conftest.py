@@ -1,9 +1,11 @@
-"""Fixtures shared by the FMU tests: the built FMU and its extracted files."""
+"""Fixtures shared by the tests: the built FMU and its extracted files, and ``procs``
+(flypend's commands as child processes, tests/support/processes.py)."""
 
 from pathlib import Path
 
 import pytest
 from fmpy import extract
+from processes import procs  # noqa: F401 - the fixture, to every test (tests/support/)
 
 from flypend.fmu import build
 

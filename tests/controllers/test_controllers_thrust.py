@@ -3,7 +3,7 @@
 Closed loops on the controller's own model (:mod:`flypend.controllers.sim`) whose
 vehicle makes ``thrust_gain`` times the commanded specific thrust (a mis-set full
 thrust), and sits on a ground, clamped there for 2.5 s after the mode change as
-ArduCopter spooling up. The FMU co-simulation test is in tests/test_harness_thrust.py.
+ArduCopter spooling up. The FMU co-simulation test is in tests/harness/test_harness_thrust.py.
 """
 
 from __future__ import annotations

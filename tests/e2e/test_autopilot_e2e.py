@@ -1,8 +1,9 @@
-"""flypend control against the real ArduCopter and PX4 SITL binaries (see tests/autopilots.py).
+"""flypend control against the real ArduCopter and PX4 SITL binaries (see
+tests/support/autopilots.py).
 
 Each test starts the autopilot and ``flypend control`` in one private network namespace,
 connected straight to each other, and reads back the client's exit code, its output and
-its per-tick CSV log. A stranger (``tests/strangers.py``) attacks each flight as
+its per-tick CSV log. A stranger (``tests/support/strangers.py``) attacks each flight as
 hostile testing did: a HEARTBEAT of another component into ArduCopter's open TCP
 port, and spoofed frames, a flood and false poses into the client's port for PX4; the
 flights must go on. ArduCopter then takes a signing key (``--setup-signing``) and flies signed.
@@ -10,7 +11,6 @@ flights must go on. ArduCopter then takes a signing key (``--setup-signing``) an
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from pathlib import Path
@@ -19,6 +19,7 @@ import pytest
 from autopilots import (
     ARDUCOPTER_PARM,
     arducopter,
+    control_log,
     copter_parm,
     flypend_argv,
     px4,
@@ -26,18 +27,13 @@ from autopilots import (
     px4_free_instance,
     run_in_netns,
 )
+from locations import SUPPORT
 
 SETPOINT = (0.0, 0.0, 1.0)  # the hover scenario's
 KEY = bytes(range(100, 132))  # the signing key the ArduCopter test installs
 HOLD_S = 20.0
 TOL_M = 0.02
 PX4_TOL_M = 0.30
-
-
-def _log(path: Path) -> list[dict[str, float]]:
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
-    return [{k: float(v) for k, v in r.items()} for r in rows]
 
 
 def _stats(out: str) -> dict:
@@ -57,11 +53,11 @@ def _hold_error(rows: list[dict[str, float]], t_from: float, t_to: float) -> flo
     return max(errs)
 
 
-STRANGERS = Path(__file__).with_name("strangers.py")
+STRANGERS = SUPPORT / "strangers.py"
 
 
 def _stranger(*args: str) -> str:
-    """A shell line that starts tests/strangers.py in the background."""
+    """A shell line that starts tests/support/strangers.py in the background."""
     import shlex
     import sys
 
@@ -98,7 +94,7 @@ def _result(tmp_path: Path, name: str, r):
     out = (tmp_path / f"{name}.out").read_text() if (tmp_path / f"{name}.out").exists() else ""
     assert (tmp_path / f"{name}.rc").exists(), r.stdout[-3000:] + out[-3000:]
     rc = int((tmp_path / f"{name}.rc").read_text())
-    return rc, out, _stats(out), _log(tmp_path / f"{name}.csv")
+    return rc, out, _stats(out), control_log(tmp_path / f"{name}.csv")
 
 
 def _fly(script_head: str, control_args: list[str], tmp_path: Path, timeout: float, *,

@@ -1,10 +1,10 @@
 """The motion-capture room with the real autopilots on the FMU, no GPS (skipped without
-the binaries; each in a private network namespace, tests/autopilots.py).
+the binaries; each in a private network namespace, tests/support/autopilots.py).
 
 Each test is one flight of ``flypend physics`` (the FMU, no GPS, no pendulum placed:
 ``--steady`` longer than the flight), the autopilot with its docs/autopilots/ mocap
 parameters, ``flypend forward-pose`` as a process of its own (the physics' motion
-capture into the autopilot's estimator), ``tests/lpos_recorder.py`` on a link of its own
+capture into the autopilot's estimator), ``tests/support/lpos_recorder.py`` on a link of its own
 (LOCAL_POSITION_NED, modes, texts, estimator flags), and ``flypend control
 --pose-source vehicle`` (the autopilot's own estimate of the fused pose); the truth is
 the physics' time series:
@@ -30,18 +30,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 from autopilots import (
-    ARDUCOPTER_PARM,
+    DOCS,
     PX4_IRIS_PARAMS,
-    REPO,
-    arducopter,
-    copter_parm,
+    arducopter_on_fmu,
     flypend_argv,
-    px4,
-    px4_command_links,
-    px4_free_instance,
+    px4_on_fmu,
     px4_param_env,
     run_in_netns,
 )
+from locations import SUPPORT
 
 from flypend.harness.results import read_timeseries
 from flypend.link.vehicle_status import ESTIMATOR_FLAG_NAMES
@@ -51,12 +48,11 @@ POS_HORIZ_ABS, POS_HORIZ_REL, CONST_POS = (
     _FLAG[n] for n in ("pos_horiz_abs", "pos_horiz_rel", "const_pos_mode")
 )
 
-DOCS = REPO / "docs" / "autopilots"
-RECORDER = Path(__file__).with_name("lpos_recorder.py")
+RECORDER = SUPPORT / "lpos_recorder.py"
 SETPOINT = np.array([0.0, 0.0, 1.0])  # the hover scenario's [m, O]
 TOL_M = 0.02  # the issue's: estimate against truth, and the hover hold
 LAND_TOL_M = 0.3  # the issue's: touchdown from where the landing began, horizontally
-SETTLE_S = 10.0  # after offboard: lift-off and settling, as tests/test_autopilot_e2e.py
+SETTLE_S = 10.0  # after offboard: lift-off and settling, as tests/e2e/test_autopilot_e2e.py
 HOLD_S = 8.0
 NO_PENDULUM = ("--steady", "1000")  # the hand never places it: the quad alone hovers
 # real time: --pose-source vehicle ticks on the wall clock (--tick-clock stamps needs
@@ -65,7 +61,7 @@ NO_PENDULUM = ("--steady", "1000")  # the hand never places it: the quad alone h
 AP_SPEEDUP = 1
 PX4_AUTO_LAND = (4 << 16) | (6 << 24)  # HEARTBEAT custom_mode
 #: flypend control's options in both flights: the vehicle's estimate, and the margin
-#: tests/test_autopilot_e2e.py gives PX4 SIH for its late stamps (ArduCopter on the FMU
+#: tests/e2e/test_autopilot_e2e.py gives PX4 SIH for its late stamps (ArduCopter on the FMU
 #: too runs behind real time in spells on a loaded machine: 0.8x seen, and without it
 #: one flight of three ended as pose_jumps)
 CONTROL = (
@@ -212,24 +208,18 @@ def test_px4_arms_in_offboard_without_gps_fuses_the_pose_holds_and_lands(tmp_pat
 
     The client's own ``--forward-pose`` starts forwarding only when its flight starts,
     with EKF2's height still settling at the arming: one such flight here held 25 cm
-    off, so it is not flown here (unit tests: tests/test_control_lab.py)."""
+    off, so it is not flown here (unit tests: tests/harness/live/test_control_lab.py)."""
     land_on_exit = ending == "land_on_exit"
-    script = px4()
-    links = px4_command_links(script, tmp_path / "px4bin")
-    n = px4_free_instance()
-    if n is None:
-        pytest.skip("every PX4 instance socket /tmp/px4-sock-1..9 is in use")
+    px = px4_on_fmu(tmp_path)
+    n, wd = px.instance, px.wd
     sysid = n + 1
     physics = flypend_argv(
         "physics", "px4", "--no-gps", "--scenario", "hover", *NO_PENDULUM,
         "--port", str(4560 + n), "--mocap-port", "14660", "--autopilot-port", "none",
         "--max-speed", "1", "--out", "run", "--no-figures",
     )  # fmt: skip
-    wd = tmp_path / "px4wd"
     env = px4_param_env(PX4_IRIS_PARAMS) + " " + px4_param_env(DOCS / "px4-mocap.params")
-    autopilot = (
-        f"{env} PX4_SYS_AUTOSTART=10016 PX4_SIMULATOR= PX4_WD={wd} {script} -i {n} > px4.log 2>&1"
-    )
+    autopilot = px.start(env)
     forward = flypend_argv(
         "forward-pose", "--autopilot", "px4", "--system", str(sysid),
         # PX4's onboard payload link (it sends to 14030 + instance; 4 kB/s out)
@@ -240,7 +230,7 @@ def test_px4_arms_in_offboard_without_gps_fuses_the_pose_holds_and_lands(tmp_pat
     )  # fmt: skip
     # PX4's ground-station link (from 18570 + instance to 14550)
     recorder = f"{sys.executable} {RECORDER} udpin:127.0.0.1:14550 rec.jsonl 300 {sysid}"
-    events = script.parent / "share" / "all_events.json.xz"
+    events = px.script.parent / "share" / "all_events.json.xz"
     control = flypend_argv(
         "control", "--autopilot", "px4", "--connect", f"udpin:127.0.0.1:{14540 + n}",
         "--vehicle-system", str(sysid), *CONTROL,
@@ -248,10 +238,8 @@ def test_px4_arms_in_offboard_without_gps_fuses_the_pose_holds_and_lands(tmp_pat
         *(("--land-on-exit",) if land_on_exit else ()),
     )  # fmt: skip
     run = (
-        f"export PATH={links}:$PATH\ntrap 'rm -f /tmp/px4-sock-{n}' EXIT\n"
         f"{physics} > physics.out 2>&1 &\nPH=$!\nsleep 2\n{autopilot} &\nAP=$!\nsleep 2\n"
-        # PX4's simulated battery drains within a minute, with a failsafe: keep it full
-        f"(cd {wd} && px4-param --instance {n} set SIM_BAT_MIN_PCT 100) > param.log 2>&1\n"
+        f"{px.keep_battery_full()} > param.log 2>&1\n"
         f"{recorder} > rec.out 2>&1 &\nRE=$!\n{forward} > forward.out 2>&1 &\nFW=$!\n"
         # EKF2's height settles after boot (2-4 cm off at 1 s, then about 0.6 cm/s
         # closer; the arming check passes at once): the flight starts with it settled
@@ -315,8 +303,6 @@ def test_px4_arms_in_offboard_without_gps_fuses_the_pose_holds_and_lands(tmp_pat
 
 
 def test_arducopter_holds_on_the_fused_pose_and_its_failsafe_lands_where_it_was(tmp_path):
-    binary = arducopter()
-    parm = copter_parm(binary)
     physics = flypend_argv(
         "physics", "ardupilot", "--scenario", "hover", *NO_PENDULUM, "--mocap-port", "14660",
         "--out", "run", "--no-figures",
@@ -324,11 +310,8 @@ def test_arducopter_holds_on_the_fused_pose_and_its_failsafe_lands_where_it_was(
     # arducopter-sweep.parm: physics at 800 Hz, no dataflash log; at SITL's 1200 Hz a
     # machine at load 10-13 ran the flight at 0.5x real time in spells, and the pose
     # stamps' stalls ended two flights as pose_jumps
-    names = ("arducopter-json.parm", "arducopter-sweep.parm", "arducopter-mocap.parm")
-    parms = ",".join([str(parm), str(ARDUCOPTER_PARM)] + [str(DOCS / p) for p in names])
-    autopilot = (
-        f"{binary} --model JSON:127.0.0.1 --speedup {AP_SPEEDUP} -I0 --defaults {parms} "
-        "> arducopter.log 2>&1"
+    autopilot = arducopter_on_fmu(
+        AP_SPEEDUP, DOCS / "arducopter-sweep.parm", DOCS / "arducopter-mocap.parm"
     )
     forward = flypend_argv(
         "forward-pose", "--connect", "tcp:127.0.0.1:5762", "--autopilot", "ardupilot",

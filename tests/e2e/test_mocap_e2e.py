@@ -1,10 +1,10 @@
 """ArduCopter on the FMU without GPS, its position from the motion capture (skipped
-without the binary; in a private network namespace, tests/autopilots.py).
+without the binary; in a private network namespace, tests/support/autopilots.py).
 
 ``flypend physics ardupilot`` (the FMU, its 200 Hz motion capture on UDP 14660),
 ``arducopter --model JSON`` with docs/autopilots/arducopter-mocap.parm (ExternalNav,
 GPS1_TYPE 0), ``flypend forward-pose`` from the physics' mocap port to ArduCopter's
-serial 1, and a small ground station (tests/ap_mocap_pilot.py) on serial 0 that takes
+serial 1, and a small ground station (tests/support/ap_mocap_pilot.py) on serial 0 that takes
 off to 1 m in GUIDED, a mode that needs a position. ArduCopter reports that its EKF
 uses external navigation, and its LOCAL_POSITION_NED follows the FMU's truth within
 2 cm at rest and in hover. The two clocks are aligned by the motor ramp after arming
@@ -15,16 +15,16 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 from autopilots import REPO, arducopter, copter_parm, flypend_argv, run_in_netns
+from locations import SUPPORT
 
 from flypend.harness.results import read_timeseries
 
 DOCS = REPO / "docs" / "autopilots"
 PARMS = ("arducopter-flypend.parm", "arducopter-json.parm", "arducopter-mocap.parm")
-PILOT = Path(__file__).with_name("ap_mocap_pilot.py")
+PILOT = SUPPORT / "ap_mocap_pilot.py"
 TOL_M = 0.02
 RECORD_S = 10.0
 

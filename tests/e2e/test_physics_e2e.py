@@ -1,5 +1,5 @@
 """The FMU (motors actuation) as the physics of the real ArduCopter SITL, flown by
-``flypend control`` (see tests/autopilots.py for the binaries and the namespace).
+``flypend control`` (see tests/support/autopilots.py for the binaries and the namespace).
 
 ``arducopter --model JSON:127.0.0.1`` + ``flypend physics ardupilot`` (its radio on
 UDP 14550, carried to ArduCopter's SERIAL0 through the seeded radio model on simulated
@@ -28,25 +28,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 from autopilots import (
-    ARDUCOPTER_PARM,
+    CIRCLE_START,
+    FLIGHT_S,
     PX4_IRIS_PARAMS,
-    REPO,
-    arducopter,
-    copter_parm,
+    arducopter_on_fmu,
+    flight_results,
+    flight_script,
     flypend_argv,
     px4,
-    px4_command_links,
-    px4_free_instance,
+    px4_on_fmu,
     px4_param_env,
     px4_params,
     run_in_netns,
 )
 
-from flypend.harness.results import read_timeseries
-
-JSON_PARM = REPO / "docs" / "autopilots" / "arducopter-json.parm"
-CIRCLE_START = 38.0  # ground time [s]: take-off and 20 s of balancing come first
-FLIGHT_S = 44.0  # in GUIDED_NOGPS (PX4: OFFBOARD): the circle runs for the last ~7 s
 GUIDED_NOGPS = 20
 
 
@@ -56,33 +51,6 @@ SC = ["--scenario", "circle", "--set", f"controller.circle_start={CIRCLE_START}"
 # frame still crosses the physics' radio. With the paper's 20 ms more the circle shrinks
 # (README, "The command link through the radio").
 PERFECT_LINK = ("--latency", "0", "--loss", "0")
-
-
-def _results(tmp_path: Path, r) -> tuple[int, dict, dict, object]:
-    out = (tmp_path / "control.out").read_text() if (tmp_path / "control.out").exists() else ""
-    assert (tmp_path / "control.rc").exists(), r.stdout[-3000:] + out[-3000:]
-    lines = [ln for ln in out.splitlines() if ln.startswith("control stats ")]
-    assert lines, out[-3000:]
-    phys = tmp_path / "run" / "summary.json"
-    assert phys.exists(), (tmp_path / "physics.out").read_text()[-3000:]
-    return (
-        int((tmp_path / "control.rc").read_text()),
-        json.loads(lines[-1][len("control stats ") :]),
-        json.loads(phys.read_text()),
-        read_timeseries(tmp_path / "run" / "timeseries.csv"),
-    )
-
-
-def _script(physics: str, autopilot: str, control: str, setup: str = "") -> str:
-    """Physics first, then the autopilot (its last command in the background), ``setup``,
-    then the controller; the physics stops (SIGINT, results written) when it is done."""
-    return (
-        f"{physics} > physics.out 2>&1 &\nPH=$!\nsleep 2\n{autopilot} &\nAP=$!\n{setup}"
-        "sleep 1\n"
-        f"{control} > control.out 2>&1\necho $? > control.rc\n"
-        "kill -INT $PH; wait $PH\n"
-        "kill -KILL $AP 2>/dev/null; wait $AP 2>/dev/null\nexit 0\n"
-    )
 
 
 def _fly(
@@ -95,23 +63,18 @@ def _fly(
 ) -> tuple[int, dict, dict, object]:
     """ArduCopter on the FMU, ``flypend control`` through the physics' radio (``radio``:
     its options on ``flypend physics``)."""
-    binary = arducopter()
-    parm = copter_parm(binary)
     physics = flypend_argv(
         "physics", "ardupilot", *sc, *radio, "--mocap-port", "14660", "--out", "run",
         "--no-figures",
     )  # fmt: skip
-    autopilot = (
-        f"{binary} --model JSON:127.0.0.1 --speedup {speedup} "
-        f"--defaults {parm},{ARDUCOPTER_PARM},{JSON_PARM} -I0 > arducopter.log 2>&1"
-    )
+    autopilot = arducopter_on_fmu(speedup)
     control = flypend_argv(
         "control", "--autopilot", "ardupilot", "--connect", "udpout:127.0.0.1:14550",
         "--mocap", "udpout:127.0.0.1:14660", "--tick-clock", "stamps", *sc,
         "--duration", str(flight_s), "--wait", "90", *control_extra,
     )  # fmt: skip
-    r = run_in_netns(_script(physics, autopilot, control), tmp_path, timeout=150 + 120 / speedup)
-    return _results(tmp_path, r)
+    script = flight_script(physics, autopilot, control)
+    return flight_results(tmp_path, run_in_netns(script, tmp_path, timeout=150 + 120 / speedup))
 
 
 def _check_flight(name: str, control: dict, physics: dict, ts) -> None:
@@ -246,8 +209,6 @@ def _through_flypend_radio(tmp_path: Path, ground: str, seed: int) -> dict:
     """ArduCopter on the FMU (``flypend physics --autopilot-port none``) and ``flypend
     radio`` (5 %, 40 ms each way, wall clock) from UDP 14550 to its SERIAL0; the shell
     command ``ground`` runs against 14550; the radio's counters (radio.json) after it."""
-    binary = arducopter()
-    parm = copter_parm(binary)
     physics = flypend_argv(
         "physics", "ardupilot", "--autopilot-port", "none", "--mocap-port", "14660",
         "--out", "run", "--no-figures",
@@ -256,10 +217,7 @@ def _through_flypend_radio(tmp_path: Path, ground: str, seed: int) -> dict:
         "radio", "udpin:127.0.0.1:14550", "tcp:127.0.0.1:5760", "--loss", "0.05",
         "--latency", "0.04", "--seed", str(seed), "--json", "radio.json",
     )  # fmt: skip
-    autopilot = (
-        f"{binary} --model JSON:127.0.0.1 --speedup 1 "
-        f"--defaults {parm},{ARDUCOPTER_PARM},{JSON_PARM} -I0 > arducopter.log 2>&1"
-    )
+    autopilot = arducopter_on_fmu(1)
     script = (
         f"{physics} > physics.out 2>&1 &\nPH=$!\n{radio} > radio.out 2>&1 &\nRA=$!\nsleep 2\n"
         f"{autopilot} &\nAP=$!\nsleep 3\n{ground}\n"
@@ -321,34 +279,24 @@ def test_px4_params_refuses_a_bad_line(tmp_path):
 
 
 def test_px4_flies_the_fmu_balances_and_circles(tmp_path):
-    script = px4()
-    links = px4_command_links(script, tmp_path / "px4bin")
-    n = px4_free_instance()
-    if n is None:
-        pytest.skip("every PX4 instance socket /tmp/px4-sock-1..9 is in use")
+    px = px4_on_fmu(tmp_path)
+    n = px.instance
     physics = flypend_argv(
         "physics", "px4", *SC, *PERFECT_LINK, "--port", str(4560 + n), "--mocap-port", "14660",
         "--out", "run", "--no-figures", "--max-speed", "1",  # real time: see the README
         # PX4's offboard link (it sends from 14580 + n to 14540 + n) through the radio
         "--autopilot-port", f"udpin:127.0.0.1:{14540 + n}", "--system", str(n + 1),
     )  # fmt: skip
-    wd = tmp_path / "px4wd"
-    autopilot = (
-        f"export PATH={links}:$PATH\ntrap 'rm -f /tmp/px4-sock-{n}' EXIT\n"
-        f"{px4_param_env(PX4_IRIS_PARAMS)} "
-        f"PX4_SYS_AUTOSTART=10016 PX4_SIMULATOR= PX4_WD={wd} {script} -i {n} > px4.log 2>&1"
-    )
-    # PX4's simulated battery drains to SIM_BAT_MIN_PCT within a minute and its warning
-    # comes with a failsafe: keep it full
-    keep_full = f"sleep 2\n(cd {wd} && px4-param --instance {n} set SIM_BAT_MIN_PCT 100)"
+    autopilot = px.start(px4_param_env(PX4_IRIS_PARAMS))
+    keep_full = f"sleep 2\n{px.keep_battery_full()}"
     control = flypend_argv(
         "control", "--autopilot", "px4", "--connect", "udpout:127.0.0.1:14550",
         "--vehicle-system", str(n + 1), "--mocap", "udpout:127.0.0.1:14660",
         "--tick-clock", "stamps", *SC, "--duration", str(FLIGHT_S), "--wait", "90",
     )  # fmt: skip
-    script = _script(physics, autopilot, control, keep_full + " > param.log 2>&1\n")
+    script = flight_script(physics, autopilot, control, keep_full + " > param.log 2>&1\n")
     r = run_in_netns(script, tmp_path, timeout=240)
-    rc, control, physics, ts = _results(tmp_path, r)
+    rc, control, physics, ts = flight_results(tmp_path, r)
     assert rc == 0 and control["result"] == "flight complete", control
     modes = control["vehicle_modes"]
     assert any(m["armed"] and (m["custom_mode"] >> 16) & 0xFF == 6 for m in modes), modes

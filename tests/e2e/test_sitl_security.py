@@ -14,7 +14,7 @@ import threading
 import time
 
 import pytest
-from test_sitl import HAND, procs, stats_of  # noqa: F401 - procs is a fixture
+from test_sitl import HAND, stats_of
 
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.signing import SigningConfig, timestamp_from_unix

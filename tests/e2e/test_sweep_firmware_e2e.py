@@ -1,6 +1,6 @@
 """A real-firmware sweep in CI: 2 loss values x 2 seeds with the real ArduCopter SITL on the
 FMU (``flypend sweep --vehicle ardupilot``; skipped without the binary, see
-tests/autopilots.py), each run a whole flight in a network namespace of its own.
+tests/support/autopilots.py), each run a whole flight in a network namespace of its own.
 
 The flight is as short as a meaningful one allows: take-off, the hand places the
 pendulum after a steady hover, balancing engages, 1.5 s later the R = 0.1 m circle

@@ -116,7 +116,7 @@ def lean_closed_form(U, mass=M_P, length=LT, com=L):
 
 
 def test_with_the_air_off_both_actuations_are_bit_for_bit_the_fmu_before_it(fmu_path):
-    """The trajectories recorded with the FMU from before the air (tests/air_off_golden.py),
+    """The trajectories recorded with the FMU from before the air (tests/support/air_off_golden.py),
     rates and motors, every output: the same floats. Bits can only be asked of a machine
     whose libm rounds as the recording host's did, which this one shows by reproducing
     the older rates golden exactly; elsewhere test_fmu_motors.py's tolerance check holds."""

@@ -24,7 +24,7 @@ K_TUBE = (
 
 def lean(U: float) -> float:
     """The closed-form upwind lean [rad] of the tube in a steady wind U on a base at rest
-    (drag moment = gravity moment, as tests/test_fmu_air.py)."""
+    (drag moment = gravity moment, as tests/fmu/test_fmu_air.py)."""
     lt, m, g = spec.default("pendulum_length"), spec.default("pendulum_mass"), spec.default("g")
     k = K_TUBE * U**2 * lt**2 / (2.0 * m * g * L)
     return math.asin((-1.0 / k + math.sqrt(1.0 / k**2 + 4.0)) / 2.0)

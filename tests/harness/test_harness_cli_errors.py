@@ -200,7 +200,8 @@ _TRACKER = re.compile(r"\bissues?\s*#?\d+", re.IGNORECASE)
 def test_help_and_docstrings_say_what_things_do_not_which_issue_asked_for_them():
     import argparse
     import ast
-    from pathlib import Path
+
+    from locations import REPO
 
     from flypend.harness.cli.main import build_parser
 
@@ -210,7 +211,7 @@ def test_help_and_docstrings_say_what_things_do_not_which_issue_asked_for_them()
         if isinstance(action, argparse._SubParsersAction):
             for name, sub in action.choices.items():
                 texts[f"flypend {name} --help"] = sub.format_help()
-    root = Path(__file__).resolve().parents[1]
+    root = REPO
     for path in sorted(root.glob("[!.]*/**/*.py")):
         tree = ast.parse(path.read_text(encoding="utf-8"))
         for node in [tree, *ast.walk(tree)]:

@@ -14,14 +14,14 @@ import re
 import socket
 import subprocess
 import threading
-from pathlib import Path
 
 import pytest
+from locations import REPO
 
 from flypend.harness.cli.main import COMMANDS, build_parser
 
 PARSER = build_parser()
-README = Path(__file__).resolve().parents[1] / "README.md"
+README = REPO / "README.md"
 
 
 def _leaves(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):

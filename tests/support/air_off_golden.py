@@ -1,4 +1,4 @@
-"""Trajectories with the air off: what ``tests/data/fmu_air_off_golden.csv`` holds.
+"""Trajectories with the air off: what ``tests/support/data/fmu_air_off_golden.csv`` holds.
 
 The CSV was written (:func:`write_golden`) by the FMU built from the sources before the
 air existed (commit 879e2a3): the rates-mode schedule of :mod:`rates_golden` and a

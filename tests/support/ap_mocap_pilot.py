@@ -1,10 +1,10 @@
-"""Not a test: the ground station of tests/test_mocap_e2e.py on ArduCopter SITL's serial 0
+"""Not a test: the ground station of tests/e2e/test_mocap_e2e.py on ArduCopter SITL's serial 0
 (tcp:127.0.0.1:5760). It waits until the EKF uses external navigation, then asks for
 GUIDED, arms, takes off to 1 m, and records LOCAL_POSITION_NED and SERVO_OUTPUT_RAW
 (``lpos.jsonl``) and the STATUSTEXTs (stdout) until RECORD_S seconds after the take-off
 was accepted; ``RESULT done`` (exit 0) or ``RESULT timeout in STATE`` (exit 1).
 
-    python tests/ap_mocap_pilot.py RECORD_S
+    python tests/support/ap_mocap_pilot.py RECORD_S
 """
 
 from __future__ import annotations

@@ -9,18 +9,29 @@ the ``flypend control`` that talks to it; the script reports through files.
 
 from __future__ import annotations
 
+import csv
+import json
 import os
 import shutil
 import signal
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from locations import REPO
 
-REPO = Path(__file__).resolve().parents[1]
-ARDUCOPTER_PARM = REPO / "docs" / "autopilots" / "arducopter-flypend.parm"
-PX4_IRIS_PARAMS = REPO / "docs" / "autopilots" / "px4-iris.params"
+#: the autopilots' parameter files (docs/autopilots/README.md)
+DOCS = REPO / "docs" / "autopilots"
+ARDUCOPTER_PARM = DOCS / "arducopter-flypend.parm"
+#: ArduCopter with the FMU as its JSON physics (``flypend physics ardupilot``)
+JSON_PARM = DOCS / "arducopter-json.parm"
+PX4_IRIS_PARAMS = DOCS / "px4-iris.params"
+#: the circle flights on the FMU: take-off and 20 s of balancing come first [s, ground time]
+CIRCLE_START = 38.0
+#: a flight's length in GUIDED_NOGPS (PX4: OFFBOARD); the circle runs for the last ~7 s [s]
+FLIGHT_S = 44.0
 # a user without root maps itself to root in a new user namespace to get a network one
 _UNSHARE = ["unshare", "-n"] if os.geteuid() == 0 else ["unshare", "-rn"]
 
@@ -176,3 +187,99 @@ def px4_param_env(path: Path) -> str:
     """``PX4_PARAM_NAME=VALUE ...`` for a shell command line: PX4's rcS sets each of them
     after the airframe's defaults."""
     return " ".join(f"PX4_PARAM_{k}={v:g}" for k, v in px4_params(path).items())
+
+
+# --- flights on the FMU: the autopilot, ``flypend physics`` and ``flypend control`` ------
+
+
+def arducopter_on_fmu(speedup: float, *parms: Path) -> str:
+    """The shell command of ArduCopter SITL on ``flypend physics ardupilot`` (JSON physics
+    on 127.0.0.1) at ``speedup``, its log in arducopter.log, or skip without the binary.
+
+    Its defaults are copter.parm, arducopter-flypend.parm, arducopter-json.parm, then
+    ``parms`` (later files override earlier ones).
+    """
+    binary = arducopter()
+    files = (copter_parm(binary), ARDUCOPTER_PARM, JSON_PARM, *parms)
+    return (
+        f"{binary} --model JSON:127.0.0.1 --speedup {speedup:g} "
+        f"--defaults {','.join(str(f) for f in files)} -I0 > arducopter.log 2>&1"
+    )
+
+
+@dataclass(frozen=True)
+class Px4OnFmu:
+    """One PX4 SITL instance on ``flypend physics px4`` (SIH airframe 10016 with its own
+    simulator off): the instance number N (physics on TCP 4560 + N, offboard link from
+    14580 + N to 14540 + N, system N + 1), its ``px4-*`` command links and working folder.
+    """
+
+    script: Path  # run-px4.sh
+    instance: int
+    links: Path
+    wd: Path
+
+    def start(self, env: str = "") -> str:
+        """Shell lines: the command links first on PATH, the instance's socket removed at
+        the script's exit, then PX4 with ``env`` (``PX4_PARAM_NAME=VALUE ...``), its log in
+        px4.log; the last line is PX4 alone, to be put in the background."""
+        n = self.instance
+        return (
+            f"export PATH={self.links}:$PATH\ntrap 'rm -f /tmp/px4-sock-{n}' EXIT\n"
+            f"{env} PX4_SYS_AUTOSTART=10016 PX4_SIMULATOR= PX4_WD={self.wd} "
+            f"{self.script} -i {n} > px4.log 2>&1"
+        )
+
+    def keep_battery_full(self) -> str:
+        """A shell command: PX4's simulated battery drains within a minute, with a
+        failsafe; this keeps it full (run once PX4 is up)."""
+        return f"(cd {self.wd} && px4-param --instance {self.instance} set SIM_BAT_MIN_PCT 100)"
+
+
+def px4_on_fmu(where: Path) -> Px4OnFmu:
+    """A free PX4 instance with its command links and working folder in ``where``, or skip
+    without PX4 or when every instance socket /tmp/px4-sock-1..9 is in use."""
+    script = px4()
+    links = px4_command_links(script, where / "px4bin")
+    n = px4_free_instance()
+    if n is None:
+        pytest.skip("every PX4 instance socket /tmp/px4-sock-1..9 is in use")
+    return Px4OnFmu(script, n, links, where / "px4wd")
+
+
+def flight_script(physics: str, autopilot: str, control: str, setup: str = "") -> str:
+    """Physics first, then the autopilot (its last command in the background), ``setup``,
+    then the controller; the physics stops (SIGINT, results written) when it is done."""
+    return (
+        f"{physics} > physics.out 2>&1 &\nPH=$!\nsleep 2\n{autopilot} &\nAP=$!\n{setup}"
+        "sleep 1\n"
+        f"{control} > control.out 2>&1\necho $? > control.rc\n"
+        "kill -INT $PH; wait $PH\n"
+        "kill -KILL $AP 2>/dev/null; wait $AP 2>/dev/null\nexit 0\n"
+    )
+
+
+def flight_results(where: Path, r: subprocess.CompletedProcess) -> tuple[int, dict, dict, object]:
+    """What a :func:`flight_script` run left in ``where``: the controller's exit code, its
+    last ``control stats`` line, the physics' summary.json and its time series."""
+    from flypend.harness.results import read_timeseries
+
+    out = (where / "control.out").read_text() if (where / "control.out").exists() else ""
+    assert (where / "control.rc").exists(), r.stdout[-3000:] + out[-3000:]
+    lines = [ln for ln in out.splitlines() if ln.startswith("control stats ")]
+    assert lines, out[-3000:]
+    phys = where / "run" / "summary.json"
+    assert phys.exists(), (where / "physics.out").read_text()[-3000:]
+    return (
+        int((where / "control.rc").read_text()),
+        json.loads(lines[-1][len("control stats ") :]),
+        json.loads(phys.read_text()),
+        read_timeseries(where / "run" / "timeseries.csv"),
+    )
+
+
+def control_log(path: Path) -> list[dict[str, float]]:
+    """The rows of ``flypend control --log`` (its per-tick CSV), as floats."""
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    return [{k: float(v) for k, v in r.items()} for r in rows]

@@ -2,7 +2,7 @@
 replies (found: about 100k datagrams in 3 s made the kernel drop ArduPilot's
 frames and lockstep stall for 1 s, ArduPilot's resend).
 
-``python tests/flood.py PORT [N] [SECONDS]`` sends N datagrams (default 100000) to
+``python tests/support/flood.py PORT [N] [SECONDS]`` sends N datagrams (default 100000) to
 127.0.0.1:PORT, evenly over SECONDS (default 3), from one socket, and prints how many
 went out. The junk mixes what costs a server most to refuse: servo packets of the right
 layout from a stranger, and frames of the wrong magic, length or rate.

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+from locations import REPO
+
 #: The installed packages and their folders (pyproject.toml's ``package-dir``).
 AREAS = ("fmu", "controllers", "link", "harness")
 

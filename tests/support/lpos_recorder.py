@@ -1,12 +1,12 @@
 """Not a test: records what an autopilot says on a MAVLink link of its own, for
-tests/test_lab_e2e.py: LOCAL_POSITION_NED (asked for at 50 Hz), HEARTBEAT (mode,
+tests/e2e/test_lab_e2e.py: LOCAL_POSITION_NED (asked for at 50 Hz), HEARTBEAT (mode,
 armed), STATUSTEXT, the estimator's flags (ESTIMATOR_STATUS, asked for at 2 Hz: PX4
 sends it only when asked; EKF_STATUS_REPORT) and SERVO_OUTPUT_RAW (motor 1, if the
 autopilot streams it), one JSON object a line in OUT, stamped with the
 local monotonic clock. It speaks as system 254 (not the ground station's 255: the
 autopilot's GCS failsafe must still see the ground go silent).
 
-    python tests/lpos_recorder.py URL OUT SECONDS [SYSTEM]
+    python tests/support/lpos_recorder.py URL OUT SECONDS [SYSTEM]
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Hover error of ``flypend control`` on ArduCopter SITL against ``--full-thrust``.
 
 Not a test (pytest does not collect it): a measurement for the README, run with
-``FLYPEND_ARDUCOPTER=... python tests/measure_arducopter_hover.py [factor ...]``.
+``FLYPEND_ARDUCOPTER=... python tests/support/measure_arducopter_hover.py [factor ...]``.
 Each flight runs in its own network namespace; the true full thrust of ArduCopter's
 built-in quad is about g / 0.369 = 26.6 m/s^2 (wire hover thrust 0.369 measured).
 For every factor it prints the height error 5 s after lift-off and the largest
@@ -19,8 +19,14 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 
 import pytest  # noqa: E402  (autopilots.py skips through pytest)
-from autopilots import ARDUCOPTER_PARM, arducopter, copter_parm, flypend_argv, run_in_netns  # noqa: E402
-from test_autopilot_e2e import _log  # noqa: E402
+from autopilots import (  # noqa: E402
+    ARDUCOPTER_PARM,
+    arducopter,
+    control_log,
+    copter_parm,
+    flypend_argv,
+    run_in_netns,
+)
 
 TRUE_FULL = 9.80665 / 0.369
 
@@ -56,7 +62,7 @@ def fly(factor: float) -> str:
         )
         run_in_netns(script, wd, timeout=240)
         rc = (wd / "rc").read_text().strip()
-        rows = _log(log)
+        rows = control_log(log)
         lift = next(r["t"] for r in rows if r["on_ground"] == 0.0)
         at5 = min(rows, key=lambda r: abs(r["t"] - (lift + 5.0)))
         hold = [r for r in rows if lift + 5.0 <= r["t"] <= lift + 25.0]

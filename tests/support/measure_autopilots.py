@@ -1,7 +1,8 @@
 """What balances on flypend's own SITL, ArduCopter and PX4 (the README's table).
 
 Not a test (pytest does not collect it): a measurement, run with
-``FLYPEND_ARDUCOPTER=... FLYPEND_PX4=... python tests/measure_autopilots.py [SPEEDUP [WHICH]]``
+``FLYPEND_ARDUCOPTER=... FLYPEND_PX4=... python tests/support/measure_autopilots.py
+[SPEEDUP [WHICH]]``
 (WHICH: a comma-separated subset of sitl, ardupilot, px4). PX4 runs at real time
 (``--max-speed 1``) with its simulated battery kept full and the rate gains of
 docs/autopilots/px4-iris.params.
@@ -27,18 +28,17 @@ sys.path.insert(0, str(Path(__file__).parent))
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402  (autopilots.py skips through pytest)
 from autopilots import (  # noqa: E402
-    ARDUCOPTER_PARM,
+    CIRCLE_START,
+    FLIGHT_S,
     PX4_IRIS_PARAMS,
-    arducopter,
-    copter_parm,
+    arducopter_on_fmu,
+    flight_results,
+    flight_script,
     flypend_argv,
-    px4,
-    px4_command_links,
-    px4_free_instance,
+    px4_on_fmu,
     px4_param_env,
     run_in_netns,
 )
-from test_physics_e2e import CIRCLE_START, FLIGHT_S, JSON_PARM, _results, _script  # noqa: E402
 
 CONDITIONS = {
     "hover": ["--scenario", "hover"],
@@ -78,51 +78,40 @@ def _verdict(control: dict, physics: dict, ts, circle: bool) -> str:
 
 
 def ardupilot(cond: list[str], link: list[str], speedup: int, where: Path) -> str:
-    binary = arducopter()
-    parm = copter_parm(binary)
     physics = flypend_argv(
         "physics", "ardupilot", *cond, *link, "--mocap-port", "14660", "--out", "run",
         "--no-figures",
     )  # fmt: skip
-    ap = (
-        f"{binary} --model JSON:127.0.0.1 --speedup {speedup} "
-        f"--defaults {parm},{ARDUCOPTER_PARM},{JSON_PARM} -I0 > arducopter.log 2>&1"
-    )
+    ap = arducopter_on_fmu(speedup)
     lat = ["--set", "mocap.link.latency_s=0.03"] if "mocap.link.latency_s=0.03" in link else []
     control = flypend_argv(
         "control", "--autopilot", "ardupilot", "--connect", "udpout:127.0.0.1:14550",
         "--mocap", "udpout:127.0.0.1:14660", "--tick-clock", "stamps", *cond, *lat,
         "--duration", str(FLIGHT_S), "--wait", "90",
     )  # fmt: skip
-    r = run_in_netns(_script(physics, ap, control), where, timeout=150 + 120 / speedup)
-    _, c, p, ts = _results(where, r)
+    r = run_in_netns(flight_script(physics, ap, control), where, timeout=150 + 120 / speedup)
+    _, c, p, ts = flight_results(where, r)
     return f"{_verdict(c, p, ts, 'circle' in cond)}; RTF {p['real_time_factor']:.1f}"
 
 
 def px4_run(cond: list[str], link: list[str], where: Path) -> str:
-    script = px4()
-    links = px4_command_links(script, where / "px4bin")
-    n = px4_free_instance()
+    px = px4_on_fmu(where)
+    n = px.instance
     physics = flypend_argv(
         "physics", "px4", *cond, *link, "--port", str(4560 + n), "--mocap-port", "14660",
         "--out", "run", "--no-figures", "--max-speed", "1",
         "--autopilot-port", f"udpin:127.0.0.1:{14540 + n}", "--system", str(n + 1),
     )  # fmt: skip
-    wd = where / "px4wd"
-    ap = (
-        f"export PATH={links}:$PATH\ntrap 'rm -f /tmp/px4-sock-{n}' EXIT\n"
-        f"{px4_param_env(PX4_IRIS_PARAMS)} "
-        f"PX4_SYS_AUTOSTART=10016 PX4_SIMULATOR= PX4_WD={wd} {script} -i {n} > px4.log 2>&1"
-    )
-    full = f"sleep 2\n(cd {wd} && px4-param --instance {n} set SIM_BAT_MIN_PCT 100) > p.log\n"
+    ap = px.start(px4_param_env(PX4_IRIS_PARAMS))
+    full = f"sleep 2\n{px.keep_battery_full()} > p.log\n"
     lat = ["--set", "mocap.link.latency_s=0.03"] if "mocap.link.latency_s=0.03" in link else []
     control = flypend_argv(
         "control", "--autopilot", "px4", "--connect", "udpout:127.0.0.1:14550",
         "--vehicle-system", str(n + 1), "--mocap", "udpout:127.0.0.1:14660",
         "--tick-clock", "stamps", *cond, *lat, "--duration", str(FLIGHT_S), "--wait", "90",
     )  # fmt: skip
-    r = run_in_netns(_script(physics, ap, control, full), where, timeout=300)
-    _, c, p, ts = _results(where, r)
+    r = run_in_netns(flight_script(physics, ap, control, full), where, timeout=300)
+    _, c, p, ts = flight_results(where, r)
     return f"{_verdict(c, p, ts, 'circle' in cond)}; RTF {p['real_time_factor']:.1f}"
 
 

@@ -1,10 +1,10 @@
 """Not a test: the README's figures of a junk flood on the JSON port.
 
-``python tests/measure_flood.py [N] [SECONDS]`` runs ``flypend physics ardupilot`` three
+``python tests/support/measure_flood.py [N] [SECONDS]`` runs ``flypend physics ardupilot`` three
 times: without a flood, flooded with the peer's lane, and flooded without it (the lane
 switched off in that process only, to show what it buys). A scripted ArduPilot steps it
 (one frame in flight, resent after 1 s without a reply, as ``SIM_JSON`` does), and
-another process (``tests/flood.py``) sends N junk datagrams over SECONDS (default 100000
+another process (``tests/support/flood.py``) sends N junk datagrams over SECONDS (default 100000
 over 3 s, the flood that was found to stall it). Per run it prints: the frames stepped
 during the flood, ArduPilot's resends (each a 1 s stall), the reply wait (median, 99th
 percentile, largest), the junk the physics refused, and the datagrams the kernel dropped

@@ -1,9 +1,9 @@
 """PX4's rate loop on the FMU (airframe px4_iris): body-rate command to body rate.
 
 Not a test (pytest does not collect it): a measurement, run with
-``FLYPEND_PX4=... python tests/measure_px4_rates.py [default|shipped]`` (needs pyulog,
+``FLYPEND_PX4=... python tests/support/measure_px4_rates.py [default|shipped]`` (needs pyulog,
 ``pip install pyulog``, not a dependency of flypend). One circle flight of
-tests/test_physics_e2e.py at real time, with PX4's default rate gains (``default``) or
+tests/e2e/test_physics_e2e.py at real time, with PX4's default rate gains (``default``) or
 with docs/autopilots/px4-iris.params (``shipped``, the default), PX4 logging from boot
 with the high-rate and system-identification profiles. From PX4's log, per axis (FRD),
 in the hover (20-38 s of PX4 time) and the circle (41-46 s): the first-order lag
@@ -23,16 +23,16 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 import numpy as np  # noqa: E402
 from autopilots import (  # noqa: E402
+    FLIGHT_S,
     PX4_IRIS_PARAMS,
+    flight_results,
+    flight_script,
     flypend_argv,
-    px4,
-    px4_command_links,
-    px4_free_instance,
+    px4_on_fmu,
     px4_param_env,
     run_in_netns,
 )
 from measure_autopilots import CONDITIONS, _verdict  # noqa: E402
-from test_physics_e2e import FLIGHT_S, _results, _script  # noqa: E402
 
 WINDOWS = {"hover": (20.0, 38.0), "circle": (41.0, 46.0)}  # PX4 time [s]
 TAUS = np.arange(0.0, 0.15, 0.005)  # [s]
@@ -83,35 +83,29 @@ def main() -> None:
     which = sys.argv[1] if len(sys.argv) > 1 else "shipped"
     if which not in ("default", "shipped"):
         raise SystemExit(f"measure_px4_rates.py: default or shipped, got {which!r}")
-    script = px4()
     cond = CONDITIONS["circle"]
     with tempfile.TemporaryDirectory() as d:
         where = Path(d)
-        links = px4_command_links(script, where / "px4bin")
-        n = px4_free_instance()
+        px = px4_on_fmu(where)
+        n, wd = px.instance, px.wd
         physics = flypend_argv(
             "physics", "px4", *cond, "--port", str(4560 + n), "--mocap-port", "14660",
             "--out", "run", "--no-figures", "--max-speed", "1",
         )  # fmt: skip
-        wd = where / "px4wd"
         gains = px4_param_env(PX4_IRIS_PARAMS) if which == "shipped" else ""
-        ap = (
-            f"export PATH={links}:$PATH\ntrap 'rm -f /tmp/px4-sock-{n}' EXIT\n"
-            f"{gains} PX4_PARAM_SDLOG_MODE=2 PX4_PARAM_SDLOG_PROFILE=25 "
-            f"PX4_SYS_AUTOSTART=10016 PX4_SIMULATOR= PX4_WD={wd} {script} -i {n} > px4.log 2>&1"
-        )
-        full = f"sleep 2\n(cd {wd} && px4-param --instance {n} set SIM_BAT_MIN_PCT 100) > p.log\n"
+        ap = px.start(f"{gains} PX4_PARAM_SDLOG_MODE=2 PX4_PARAM_SDLOG_PROFILE=25")
+        full = f"sleep 2\n{px.keep_battery_full()} > p.log\n"
         control = flypend_argv(
             "control", "--autopilot", "px4", "--connect", f"udpin:127.0.0.1:{14540 + n}",
             "--vehicle-system", str(n + 1), "--mocap", "udpout:127.0.0.1:14660",
             "--tick-clock", "stamps", *cond, "--duration", str(FLIGHT_S), "--wait", "90",
         )  # fmt: skip
         # SIGINT first, so that PX4 closes its log
-        s = _script(physics, ap, control, full).replace(
+        s = flight_script(physics, ap, control, full).replace(
             "kill -KILL $AP", "kill -INT $AP; sleep 2; kill -KILL $AP"
         )
         r = run_in_netns(s, where, timeout=300)
-        _, c, p, ts = _results(where, r)
+        _, c, p, ts = flight_results(where, r)
         logs = sorted(wd.glob("log/*/*.ulg"))
         if not logs:
             raise SystemExit("measure_px4_rates.py: PX4 wrote no log")

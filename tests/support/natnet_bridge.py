@@ -1,9 +1,9 @@
 """Not a test: flypend's motion capture (the FMU's pose and pendulum marker, from ``flypend
 sitl --mocap-port`` or ``flypend physics``) re-sent as an OptiTrack Motive stream, for
-tests/test_control_lab.py: a process of its own (libmotioncapture's OptiTrack client
+tests/harness/live/test_control_lab.py: a process of its own (libmotioncapture's OptiTrack client
 holds the GIL while it connects, so the server cannot share its process).
 
-    python tests/natnet_bridge.py MOCAP_PORT [VERSION]
+    python tests/support/natnet_bridge.py MOCAP_PORT [VERSION]
 
 Each ATT_POS_MOCAP + PENDULUM_MARKER datagram becomes one NatNet frame (VERSION, default
 4.1) with two rigid bodies in Motive's Y-up axes: ``quad`` (the vehicle's pose) and

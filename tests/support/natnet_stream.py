@@ -2,7 +2,7 @@
 libmotioncapture's OptiTrack backend (whose ``connect`` holds the GIL while it waits for
 the server, so the server cannot share its process).
 
-    python tests/natnet_stream.py VERSION NAME=x,y,z,qw,qx,qy,qz [NAME=hidden ...]
+    python tests/support/natnet_stream.py VERSION NAME=x,y,z,qw,qx,qy,qz [NAME=hidden ...]
 
 Each body's pose is given in frame O (z up, quaternion body FLU -> O) and streamed in
 Motive's Y-up axes at 200 Hz to every client that connected, with NatNet VERSION

@@ -1,4 +1,4 @@
-"""The rates-mode reference trajectory: what ``tests/data/fmu_rates_golden.csv`` holds.
+"""The rates-mode reference trajectory: what ``tests/support/data/fmu_rates_golden.csv`` holds.
 
 The CSV was written (:func:`write_golden`) by the FMU built from the sources before the
 ``motors`` actuation existed. ``test_fmu_motors.py`` runs the same trajectory on today's

@@ -15,11 +15,11 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
+from locations import SUPPORT
+from processes import Child, procs, stats_of  # noqa: F401
 from test_control_client_faults import FakeVehicle, vehicle_factory  # noqa: F401
-from test_sitl import Child, procs, stats_of  # noqa: F401
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -33,7 +33,7 @@ from flypend.harness.scenario import load_scenario  # noqa: E402
 from flypend.link.transport import UdpTransport  # noqa: E402
 
 HAND = ("--set", "hand.place_at_s=1.0")
-BRIDGE = Path(__file__).with_name("natnet_bridge.py")
+BRIDGE = SUPPORT / "natnet_bridge.py"
 
 
 def _control_stats(child: Child) -> dict:
@@ -308,7 +308,7 @@ def test_lab_options_that_cannot_work_are_one_line(args, says, capsys):
 
 def test_a_natnet_stream_of_the_truth_in_yup_flies_a_balance(procs):  # noqa: F811
     """flypend's SITL (the FMU on the wall clock, noise-free motion capture on its own
-    port) -> tests/natnet_bridge.py (its poses and the pendulum marker as two NatNet
+    port) -> tests/support/natnet_bridge.py (its poses and the pendulum marker as two NatNet
     rigid bodies in Motive's Y-up frame) -> libmotioncapture's OptiTrack backend in
     flypend control (--mocap-source optitrack, --body quad, --marker-body pole):
     balancing engages and holds, no drop."""

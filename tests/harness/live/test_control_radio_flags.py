@@ -10,8 +10,8 @@ import json
 import signal
 
 import pytest
+from processes import procs, start_flypend, stats_of  # noqa: F401 - procs is a fixture
 from scipy.stats import binom
-from test_sitl import procs, start_flypend, stats_of  # noqa: F401 - procs is a fixture
 
 from flypend.harness.cli.control import client_radio_on, client_scenarios, telemetry_nominal_s
 from flypend.harness.cli.main import build_parser, main

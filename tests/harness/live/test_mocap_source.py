@@ -1,6 +1,6 @@
 """Real motion-capture systems through libmotioncapture's own parsers: its ``mock``
 backend, and its OptiTrack backend reading a NatNet stream sent on loopback in Motive's
-Y-up frame (tests/natnet_stream.py). The poses the source yields, in frame O, equal the
+Y-up frame (tests/support/natnet_stream.py). The poses the source yields, in frame O, equal the
 truth that was sent; missing and unreachable systems are one-line errors."""
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ import builtins
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
+from locations import SUPPORT
 
 from flypend.harness.live import mocap_source as ms
 from flypend.link import frames as f
@@ -21,7 +21,7 @@ from flypend.link.mocap import MarkerChoice, MocapSource, MocapSourceError, pars
 
 pytest.importorskip("motioncapture", reason="needs the [mocap] extra (libmotioncapture)")
 
-STREAM = Path(__file__).with_name("natnet_stream.py")
+STREAM = SUPPORT / "natnet_stream.py"
 # libmotioncapture hands positions and quaternions over as float32
 F32 = 1e-6
 

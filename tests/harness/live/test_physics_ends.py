@@ -229,7 +229,7 @@ def test_radio_options_without_a_radio_say_where_the_radio_is(capsys):
 def test_keys_a_real_autopilot_cannot_honour_are_refused(key, why, capsys, tmp_path):
     """flypend's vehicle node and the hand's placement time have no effect under a real
     autopilot: refused before anything starts (a firmware sweep likewise:
-    tests/test_sweep_firmware.py)."""
+    tests/harness/sweeps/test_sweep_firmware.py)."""
     code = main(["physics", "ardupilot", "--set", key, "--out", str(tmp_path / "r")])
     (err,) = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and "no effect with a real autopilot" in err and why in err, err

@@ -26,15 +26,14 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
 import test_physics_ardupilot
-from autopilots import ARDUCOPTER_PARM, arducopter, copter_parm, flypend_argv, run_in_netns
+from autopilots import arducopter_on_fmu, flight_script, flypend_argv, run_in_netns
 from flood import Autopilot
-from test_physics_e2e import JSON_PARM, _script
+from locations import SUPPORT
+from processes import start_flypend, stats_of
 from test_physics_px4 import px4_hello
-from test_sitl import start_flypend, stats_of
 
 from flypend.fmu import spec
 from flypend.harness.core.vehicle_side import HandState
@@ -442,7 +441,7 @@ def test_a_junk_flood_neither_drops_nor_stalls_the_autopilots_frames(tmp_path):
         ap = Autopilot(port)
         for _ in range(600):
             ap.step()
-        flood_py = Path(__file__).with_name("flood.py")
+        flood_py = SUPPORT / "flood.py"
         flooder = subprocess.Popen(
             [sys.executable, str(flood_py), str(port), "100000", "3"],
             stdout=subprocess.PIPE, text=True,
@@ -606,24 +605,19 @@ def test_a_real_arducopter_flight_survives_the_attacks(tmp_path):
     time at ``--speedup 4``), and, once the pendulum is released, floods 9002 with 100k
     junk datagrams in 3 s. The hover balances as without it; the physics refused and
     counted it all."""
-    binary = arducopter()
-    parm = copter_parm(binary)
+    autopilot = arducopter_on_fmu(4)
     attacker = tmp_path / "attacker.py"
-    attacker.write_text(_ATTACKER.format(tests=str(Path(__file__).parent), seconds=40))
+    attacker.write_text(_ATTACKER.format(tests=str(SUPPORT), seconds=40))
     physics = flypend_argv(
         "physics", "ardupilot", "--mocap-port", "14660", "--out", "run", "--no-figures",
     )  # fmt: skip
-    autopilot = (
-        f"{binary} --model JSON:127.0.0.1 --speedup 4 "
-        f"--defaults {parm},{ARDUCOPTER_PARM},{JSON_PARM} -I0 > arducopter.log 2>&1"
-    )
     control = flypend_argv(
         "control", "--autopilot", "ardupilot", "--connect", "udpout:127.0.0.1:14550",
         "--mocap", "udpout:127.0.0.1:14660", "--tick-clock", "stamps",
         "--duration", "24", "--wait", "90",
     )  # fmt: skip
     setup = f"{sys.executable} {attacker} > attacker.out 2>&1 &\nATT=$!\n"
-    script = _script(physics, autopilot, control, setup).replace(
+    script = flight_script(physics, autopilot, control, setup).replace(
         "exit 0\n", "kill -KILL $ATT 2>/dev/null; wait $ATT 2>/dev/null\nexit 0\n"
     )
     r = run_in_netns(script, tmp_path, timeout=240)

@@ -11,8 +11,8 @@ import signal
 import time
 
 import pytest
+from processes import Child, start_flypend, stats_of
 from scipy.stats import binom
-from test_sitl import Child, start_flypend, stats_of
 
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.framing import FrameSplitter, frame_msgid

@@ -1,7 +1,7 @@
 """Real-firmware sweeps without the real binaries: what a run is given
 (:mod:`flypend.harness.sweeps.firmware`), what its files mean (``verdict``), the
 launcher's isolation and slots, and flights of the real ``flypend physics`` and
-``flypend control`` against a stand-in autopilot (tests/fake_autopilot.py) that never
+``flypend control`` against a stand-in autopilot (tests/support/fake_autopilot.py) that never
 arms, never enters offboard, exits, or hangs and ignores SIGTERM: each is recorded with
 its reason, and nothing of a run is left behind, also when its worker is killed."""
 
@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from locations import SUPPORT
 
 from flypend.harness.cli.main import build_parser
 from flypend.harness.scenario import load_scenario, parse_override
@@ -45,13 +46,13 @@ from flypend.harness.sweeps.store import (
     read_runs,
 )
 
-FAKE = Path(__file__).with_name("fake_autopilot.py")
+FAKE = SUPPORT / "fake_autopilot.py"
 PARSER = build_parser()
 
 
 @pytest.fixture
 def fake_binary(tmp_path):
-    """An 'arducopter' that runs tests/fake_autopilot.py, with a copter.parm beside it."""
+    """An 'arducopter' that runs tests/support/fake_autopilot.py, with a copter.parm beside it."""
     d = tmp_path / "bin"
     d.mkdir()
     exe = d / "arducopter"

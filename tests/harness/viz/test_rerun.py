@@ -226,7 +226,7 @@ def test_rerun_is_importable_only_in_its_module():
 def test_sitl_and_control_each_record_their_side(tmp_path):
     """The vehicle side (flypend sitl) records the truth, the ground (flypend control)
     what it received and computed, each on its own clock."""
-    from test_sitl import start_flypend, stats_of
+    from processes import start_flypend, stats_of
 
     vehicle, ground = tmp_path / "vehicle.rrd", tmp_path / "ground.rrd"
     sitl = start_flypend(
