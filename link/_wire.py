@@ -5,7 +5,7 @@ objects, per-field loops). For the five high-rate messages of this link the
 frame layout is fixed, so this module frames and unframes them directly with the
 generated class's own ``struct`` layout (``cls.unpacker``), ``crc_extra`` and id,
 the same CRC function pymavlink uses, and pymavlink's signing state. The bytes are
-identical to pymavlink's (tests/test_link_wire.py checks that, byte for byte, and
+identical to pymavlink's (tests/link/test_link_wire.py checks that, byte for byte, and
 that decoding agrees with pymavlink's decoder on valid and corrupted frames).
 Everything else goes through pymavlink unchanged.
 """

@@ -6,7 +6,7 @@ and returns the project's frames (O = ENU, body FLU, scalar-first quaternions,
 SI units); the conversion to MAVLink's NED/FRD is :mod:`flypend.link.frames`'.
 
 The five high-rate messages are framed and unframed by the fast wire path
-(:mod:`flypend.link._wire`, byte-identical to pymavlink: tests/test_link_wire.py
+(:mod:`flypend.link._wire`, byte-identical to pymavlink: tests/link/test_link_wire.py
 compares them); everything else goes through pymavlink. What is accepted is
 :mod:`flypend.link.validate`'s; the counters are :class:`flypend.link.stats.LinkStats`;
 the signing state is :mod:`flypend.link.signing`'s.

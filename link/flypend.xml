@@ -6,7 +6,7 @@
   pymavlink 2.4.50's all.xml (common 0-299/300-10000, ASLUAV 8000-8999,
   uAvionix 10001-10999, ardupilotmega 11000-11999, icarous 42000-42999,
   cubepilot 50000-50099, csAirLink 52000-52099, storm32 60000-60049,
-  AVSSUAS 60050-60099) and is used by no shipped XML (tests/test_link_dialect.py
+  AVSSUAS 60050-60099) and is used by no shipped XML (tests/link/test_link_dialect.py
   checks this). It needs MAVLink 2 framing (ids above 255).
 
   The Python module is generated from this file by pymavlink's mavgen on first

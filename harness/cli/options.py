@@ -5,7 +5,7 @@ options (``--duration``, ``--radius``, ``--loss``, ``--latency``, ``--seed``,
 Every option that takes a value has a ``type`` from here (or ``choices``): it refuses a
 bad value while the command line is parsed, before any process, socket, FMU or flight
 starts, with one line and exit code 2. Each type carries ``bad_values``, inputs it
-refuses, and ``example``, one it takes: ``tests/test_harness_cli_values.py`` walks the
+refuses, and ``example``, one it takes: ``tests/harness/test_harness_cli_values.py`` walks the
 argparse tree and tries every option with each of its type's bad values.
 """
 

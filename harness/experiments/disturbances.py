@@ -15,7 +15,7 @@ Hover: the pendulum placed at 1 s, 12 s runs; circle: R = 0.1 m from 2 s, 10 s r
 Success (``circle_ok``): balanced to the end, never dropped (the FMU's 50 deg, the
 controller's 40 deg). Not ``balanced_ok``'s 20 deg: in a steady wind the tube must lean
 upwind until gravity's moment holds the drag's (a 40 g tube leans 20 deg at 4.4 m/s
-whatever the controller does, ``tests/test_fmu_air.py``).
+whatever the controller does, ``tests/fmu/test_fmu_air.py``).
 """
 
 from __future__ import annotations
