@@ -2,8 +2,10 @@
  * flypend.controllers._kernels: the observer's propagation and correction in C
  * (an optional speed-up).
  *
- * propagate() is Observer._propagate_python (controllers/observer.py) with the midpoint
- * RK2 substeps of _rk2_pend / _rk2_vehicle, statement for statement: the same operand
+ * propagate(), correct() and measure() are those of controllers/_kernels_py.py (the
+ * same signatures), written there over the model in controllers/dynamics.py
+ * (vehicle_dynamics, mount_accel, pendulum_accel, quat_to_euler, mount_point). Here they
+ * are spelled out statement for statement: the same operand
  * order, IEEE double arithmetic (built with -ffp-contract=off, no fast-math) and the
  * C library's sin, cos, exp and sqrt that CPython's math module calls. The results are
  * the same floats (tests/test_controllers_fastpath.py checks it), and the same
@@ -12,8 +14,8 @@
  * One difference: a span of more than 1e15 substeps raises OverflowError here, where
  * the Python would run for ever.
  *
- * measure() is observer._measure_python (a motion-capture sample to the measured
- * states, with dynamics.quat_to_euler), the same way: the same floats, atan2 and asin.
+ * measure() (a motion-capture sample to the measured states) the same way: the same
+ * floats, atan2 and asin.
  *
  * Units and frames as in the Python: frame O z up, states STATE_NAMES order
  * (x y z vx vy vz alpha beta gamma r s r_dot s_dot) [m, m/s, rad], inputs
@@ -51,7 +53,7 @@ static int trig(double a, double *c, double *s) {
     return 0;
 }
 
-/* one evaluation of the pendulum accelerations (rdd, sdd), as in _rk2_pend */
+/* one evaluation of the pendulum accelerations (rdd, sdd): dynamics.pendulum_accel */
 static int pendulum(const Model *m, double pax, double pay, double paz, double r, double s,
                     double rd, double sd, double *rdd, double *sdd) {
     double LL = m->L * m->L;
@@ -79,8 +81,9 @@ static int pendulum(const Model *m, double pax, double pay, double paz, double r
     return 0;
 }
 
-/* the vehicle derivatives at attitude (al, be, ga) with inputs u; the pendulum's base
-   acceleration (pax, pay, paz) too when the model is based (mount offset) */
+/* the vehicle derivatives at attitude (al, be, ga) with inputs u (dynamics.vehicle_dynamics);
+   the pendulum's base acceleration (pax, pay, paz) too when the model is based
+   (dynamics.mount_accel with omega' = (c - u) itau) */
 static int vehicle(const Model *m, double al, double be, double ga, const double u[NU],
                    const double c[NU], double *ax, double *ay, double *az, double *ad,
                    double *bd, double *gd, double *pax, double *pay, double *paz) {
@@ -111,7 +114,7 @@ static int vehicle(const Model *m, double al, double be, double ga, const double
     return 0;
 }
 
-/* nsub midpoint RK2 substeps of length h; x, u updated in place (_rk2_pend, _rk2_vehicle) */
+/* nsub midpoint RK2 substeps of length h; x, u updated in place (_kernels_py._rk2) */
 static int rk2(const Model *m, double x[NX], double u[NU], const double c[NU], double h,
                long long nsub, double er, double et, double lr, double lt) {
     double hh = 0.5 * h;
@@ -219,7 +222,7 @@ static Py_ssize_t bisect_right(PyObject *ht, double t) {
 PyDoc_STRVAR(propagate_doc,
              "propagate(xs, ua, t0, t1, hist_t, hist_u, hover, pend, max_substep, g, L,\n"
              "          tau_rate, tau_thrust, mount_d, mount_itau, based) -> (xs, ua)\n\n"
-             "Observer._propagate_python in C: the same arguments (the observer's state\n"
+             "_kernels_py.propagate in C: the same arguments (the observer's state\n"
              "and command history spelled out) and the same floats.");
 
 static PyObject *propagate(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -309,7 +312,7 @@ static PyObject *propagate(PyObject *self, PyObject *const *args, Py_ssize_t nar
 
 PyDoc_STRVAR(correct_doc,
              "correct(xs, innov, gain) -> list\n\n"
-             "Observer._correct_python in C: xs[i] + sum_j gain[i, j] innov[j] for the\n"
+             "_kernels_py.correct in C: xs[i] + sum_j gain[i, j] innov[j] for the\n"
              "rows of gain (a C-contiguous float64 array), the sum left to right from 0.0;\n"
              "the other entries of xs copied. The same floats.");
 
@@ -365,7 +368,7 @@ static int exact_tuple(PyObject *obj, Py_ssize_t n, double *v) {
 PyDoc_STRVAR(measure_doc,
              "measure(position, quaternion, marker, mount_offset, pendulum_length, L,\n"
              "        tolerance) -> (values, seen) or None\n\n"
-             "observer._measure_python in C (with dynamics.quat_to_euler and _base),\n"
+             "_kernels_py.measure in C (with dynamics.quat_to_euler and mount_point),\n"
              "statement for statement: the same floats. None unless position, quaternion\n"
              "and marker are tuples of 3, 4 and 3 exact floats (the Python takes those).");
 
@@ -396,7 +399,7 @@ static PyObject *measure(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     double sb = 2.0 * (nw * ny - nz * nx);
     v[4] = asin(sb > 1.0 ? 1.0 : (sb < -1.0 ? -1.0 : sb));
     v[5] = atan2(2.0 * (nw * nx + ny * nz), 1.0 - 2.0 * (nx * nx + ny * ny));
-    /* _base, on the quaternion as given */
+    /* dynamics.mount_point, on the quaternion as given */
     double x = p[0], y = p[1], z = p[2], bx = x, by = y, bz = z;
     if (d != 0.0) {
         double f = 2.0 * d / (qw * qw + qx * qx + qy * qy + qz * qz);

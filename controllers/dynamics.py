@@ -35,6 +35,9 @@ __all__ = [
     "body_rates_from_euler_rates",
     "pendulum_accel",
     "pendulum_accel_newton",
+    "vehicle_dynamics",
+    "mount_accel",
+    "mount_point",
     "full_dynamics",
     "full_dynamics_array",
     "rotating_dynamics",
@@ -153,17 +156,10 @@ def pendulum_accel(
 
 
 def pendulum_accel_newton(
-    r: float,
-    s: float,
-    rd: float,
-    sd: float,
-    ax: float,
-    ay: float,
-    az: float,
-    g: float,
-    L: float,
+    r: float, s: float, rd: float, sd: float, ax: float, ay: float, az: float, g: float, L: float
 ) -> tuple[float, float]:
-    """(r'', s'') from Newton's law with a constraint force: an independent check.
+    """(r'', s'') from Newton's law with a constraint force: an independent check of
+    :func:`pendulum_accel` (the same arguments and units).
 
     The centre of mass ``rho = (r, s, zeta)`` relative to the base obeys
     ``rho'' = -(a_base + g e_z) + lam * rho`` with ``lam`` fixed by ``|rho| = L``.
@@ -172,6 +168,96 @@ def pendulum_accel_newton(
     zd = -(r * rd + s * sd) / zeta
     lam = (r * ax + s * ay + zeta * (az + g) - (rd * rd + sd * sd + zd * zd)) / (L * L)
     return -ax + lam * r, -ay + lam * s
+
+
+def vehicle_dynamics(
+    alpha: float, beta: float, gamma: float, wx: float, wy: float, wz: float, a: float, g: float
+) -> tuple[float, float, float, float, float, float]:
+    """The vehicle's accelerations and Euler rates, paper (5) and (6).
+
+    Parameters
+    ----------
+    alpha, beta, gamma : float
+        ZYX Euler angles [rad], body to O.
+    wx, wy, wz : float
+        Body rates [rad/s].
+    a : float
+        Mass-normalised thrust along body +z [m/s^2].
+    g : float
+        Gravity [m/s^2], along -z of O.
+
+    Returns
+    -------
+    (ax, ay, az, alpha_dot, beta_dot, gamma_dot)
+        Acceleration of the centre of mass in O [m/s^2] and the Euler rates [rad/s].
+    """
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    cb, sb = math.cos(beta), math.sin(beta)
+    cg, sg = math.cos(gamma), math.sin(gamma)
+    ax = a * (ca * sb * cg + sa * sg)
+    ay = a * (sa * sb * cg - ca * sg)
+    az = a * cb * cg - g
+    alpha_dot = (sg * wy + cg * wz) / cb
+    beta_dot = cg * wy - sg * wz
+    gamma_dot = wx + sb * alpha_dot
+    return ax, ay, az, alpha_dot, beta_dot, gamma_dot
+
+
+def mount_accel(
+    ax: float,
+    ay: float,
+    az: float,
+    alpha: float,
+    beta: float,
+    gamma: float,
+    wx: float,
+    wy: float,
+    wz: float,
+    wx_dot: float,
+    wy_dot: float,
+    d: float,
+) -> tuple[float, float, float]:
+    """Acceleration in O [m/s^2] of the point ``d`` [m] along body +z (beyond the paper:
+    the pendulum's base on its mount, as the FMU models it): the centre of mass's
+    ``(ax, ay, az)`` plus ``R (omega' x d + omega x (omega x d))``.
+
+    Parameters
+    ----------
+    ax, ay, az : float
+        Acceleration of the centre of mass in O [m/s^2].
+    alpha, beta, gamma : float
+        ZYX Euler angles [rad], body to O.
+    wx, wy, wz : float
+        Body rates omega [rad/s].
+    wx_dot, wy_dot : float
+        Their rates [rad/s^2] (omega_z' does not enter).
+    d : float
+        The point's offset along body +z [m].
+    """
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    cb, sb = math.cos(beta), math.sin(beta)
+    cg, sg = math.cos(gamma), math.sin(gamma)
+    bx = (wy_dot + wz * wx) * d
+    by = (-wx_dot + wz * wy) * d
+    bz = -(wx * wx + wy * wy) * d
+    return (
+        ax + ca * cb * bx + (ca * sb * sg - sa * cg) * by + (ca * sb * cg + sa * sg) * bz,
+        ay + sa * cb * bx + (sa * sb * sg + ca * cg) * by + (sa * sb * cg - ca * sg) * bz,
+        az - sb * bx + cb * sg * by + cb * cg * bz,
+    )
+
+
+def mount_point(
+    x: float, y: float, z: float, quaternion: tuple[float, float, float, float], d: float
+) -> tuple[float, float, float]:
+    """The point ``d`` [m] along body +z from the centre of mass ``(x, y, z)`` [m, O]:
+    ``p + R (0, 0, d)``, the third column of R from the quaternion (body to O, scalar
+    first, need not be normalised). ``d = 0`` returns ``(x, y, z)`` as they are."""
+    if d == 0.0:
+        return x, y, z
+    qw, qx, qy, qz = quaternion
+    f = 2.0 * d / (qw * qw + qx * qx + qy * qy + qz * qz)
+    return x + f * (qx * qz + qw * qy), y + f * (qy * qz - qw * qx), z + d - f * (qx * qx + qy * qy)
 
 
 def full_dynamics(
@@ -198,15 +284,9 @@ def full_dynamics(
     """
     _, _, _, vx, vy, vz, alpha, beta, gamma, r, s, rd, sd = state
     wx, wy, wz, a = inputs
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    cb, sb = math.cos(beta), math.sin(beta)
-    cg, sg = math.cos(gamma), math.sin(gamma)
-    ax = a * (ca * sb * cg + sa * sg)
-    ay = a * (sa * sb * cg - ca * sg)
-    az = a * cb * cg - g
-    alpha_dot = (sg * wy + cg * wz) / cb
-    beta_dot = cg * wy - sg * wz
-    gamma_dot = wx + sb * alpha_dot
+    ax, ay, az, alpha_dot, beta_dot, gamma_dot = vehicle_dynamics(
+        alpha, beta, gamma, wx, wy, wz, a, g
+    )
     rdd, sdd = pendulum_accel(r, s, rd, sd, ax, ay, az, g, L)
     return (vx, vy, vz, ax, ay, az, alpha_dot, beta_dot, gamma_dot, rd, sd, rdd, sdd)
 

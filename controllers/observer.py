@@ -37,8 +37,8 @@ from bisect import bisect_right
 
 import numpy as np
 
-from . import layout
-from .dynamics import quat_to_euler
+from . import _kernels_py, layout
+from .dynamics import mount_point
 from .linear import hover_full
 from .lqr import (
     CHECK_TOL,
@@ -50,16 +50,13 @@ from .lqr import (
 )
 from .params import ObserverTuning, PlantModel, Timing
 
-try:  # the propagation and correction in C, built where a compiler was found
-    from ._kernels import correct as _c_correct
-    from ._kernels import measure as _c_measure
-    from ._kernels import propagate as _c_propagate
+try:  # the propagation, correction and measurement in C, built where a compiler was found
+    from . import _kernels as _kernels_c
 except ImportError:  # pragma: no cover - installs without a C compiler
-    _c_correct = _c_measure = _c_propagate = None
+    _kernels_c = None
 #: True if observers use the C kernels by default: they are built in this install and
 #: the environment variable ``FLYPEND_NO_C_KERNELS`` is unset or empty.
-COMPILED: bool = _c_propagate is not None and not os.environ.get("FLYPEND_NO_C_KERNELS")
-_MEASURE_C = _c_measure if COMPILED else None
+COMPILED: bool = _kernels_c is not None and not os.environ.get("FLYPEND_NO_C_KERNELS")
 
 __all__ = [
     "COMPILED",
@@ -105,16 +102,6 @@ _FALLEN = (ValueError, ZeroDivisionError)
 _TWO_PI = 2.0 * math.pi
 
 
-def _base(x: float, y: float, z: float, quaternion, d: float) -> tuple[float, float, float]:
-    """The pendulum's base [m, O]: ``p + R (0, 0, d)``, the third column of R from the
-    quaternion (body to O, scalar first)."""
-    if d == 0.0:
-        return x, y, z
-    qw, qx, qy, qz = quaternion
-    f = 2.0 * d / (qw * qw + qx * qx + qy * qy + qz * qz)
-    return x + f * (qx * qz + qw * qy), y + f * (qy * qz - qw * qx), z + d - f * (qx * qx + qy * qy)
-
-
 def measure(
     position: tuple[float, float, float],
     quaternion: tuple[float, float, float, float],
@@ -125,7 +112,7 @@ def measure(
     """Convert one motion-capture sample into the measured states.
 
     In C (``_kernels.measure``, the same floats) for tuples of floats where the
-    kernels are built and :data:`COMPILED`; else :func:`_measure_python`.
+    kernels are built and :data:`COMPILED`; else ``_kernels_py.measure``.
 
     Parameters
     ----------
@@ -149,37 +136,12 @@ def measure(
     pendulum_seen : bool
         True if the marker is finite, above the base and at the expected distance.
     """
-    if _MEASURE_C is not None:
-        res = _MEASURE_C(
-            position, quaternion, marker, plant.mount_offset, plant.pendulum_length, plant.L,
-            tolerance,
-        )  # fmt: skip
+    args = (plant.mount_offset, plant.pendulum_length, plant.L, tolerance)
+    if COMPILED:
+        res = _kernels_c.measure(position, quaternion, marker, *args)
         if res is not None:
             return res
-    return _measure_python(position, quaternion, marker, plant, tolerance)
-
-
-def _measure_python(
-    position: tuple[float, float, float],
-    quaternion: tuple[float, float, float, float],
-    marker: tuple[float, float, float],
-    plant: PlantModel,
-    tolerance: float = 0.1,
-) -> tuple[tuple[float, ...], bool]:
-    """:func:`measure` in Python (the reference of ``_kernels.measure``)."""
-    qw, qx, qy, qz = quaternion
-    alpha, beta, gamma = quat_to_euler(qw, qx, qy, qz)
-    x, y, z = float(position[0]), float(position[1]), float(position[2])
-    bx, by, bz = _base(x, y, z, quaternion, plant.mount_offset)
-    mx, my, mz = float(marker[0]), float(marker[1]), float(marker[2])
-    dx, dy, dz = mx - bx, my - by, mz - bz
-    dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-    ell = plant.pendulum_length
-    seen = math.isfinite(dist) and dz > 0.0 and abs(dist - ell) <= tolerance * ell
-    if seen:
-        k = plant.L / dist  # normalise: the tube is rigid
-        return (x, y, z, alpha, beta, gamma, k * dx, k * dy), True
-    return (x, y, z, alpha, beta, gamma, math.nan, math.nan), False
+    return _kernels_py.measure(position, quaternion, marker, *args)
 
 
 def marker_position(
@@ -209,7 +171,7 @@ def marker_position(
         The marker in O [m] (NaN if ``(r, s)`` lies outside the pendulum's reach).
     """
     x, y, z = float(position[0]), float(position[1]), float(position[2])
-    x, y, z = _base(x, y, z, quaternion, plant.mount_offset)
+    x, y, z = mount_point(x, y, z, quaternion, plant.mount_offset)
     L = plant.L
     zeta2 = L * L - r * r - s * s
     if not zeta2 > 0.0:
@@ -427,7 +389,7 @@ class Observer:
         Beyond the paper: drive the pendulum with the acceleration of its base at
         ``plant.mount_offset`` along body +z, ``R (omega' x d + omega x (omega x d))``
         added to the centre of mass's, with omega the lagged body rate and omega' its
-        first-order rate (:func:`_rk2_pend`, ``mount=``). False: the paper's model (base at
+        first-order rate (``_kernels.propagate``'s ``based``). False: the paper's model (base at
         the centre of mass), whatever ``mount_offset``.
     compiled : bool or None
         Propagate with the C kernel (``flypend.controllers._kernels``, built at install
@@ -474,13 +436,12 @@ class Observer:
         self.mount_dynamics = bool(mount_dynamics) and plant.mount_offset != 0.0
         itau = 1.0 / plant.tau_rate if plant.tau_rate > 0.0 else 0.0
         self._mount = (plant.mount_offset, itau) if self.mount_dynamics else (0.0, 0.0)
-        if self.mount_dynamics:
-            self._kernel_pend = functools.partial(_rk2_pend, mount=self._mount)
-        else:
-            self._kernel_pend = _rk2_pend
-        if compiled and _c_propagate is None:
+        if compiled and _kernels_c is None:
             raise ValueError("the compiled observer kernel is not built in this install")
         self.compiled = COMPILED if compiled is None else bool(compiled)
+        kernels = _kernels_c if self.compiled else _kernels_py
+        self._kernel_propagate = kernels.propagate
+        self._correct = kernels.correct
         self.timing = timing
         self.tuning = tuning
         self.max_substep = float(max_substep)
@@ -490,10 +451,8 @@ class Observer:
         self.hold = False
         self.gain, self.gain_vehicle = observer_gains(plant, timing, tuning, design_cache)
         if self.compiled:
-            self._correct = _c_correct
             self._k_full, self._k_vehicle = self.gain, self.gain_vehicle
         else:
-            self._correct = _correct_python
             self._k_full = tuple(map(tuple, self.gain.tolist()))
             self._k_vehicle = tuple(map(tuple, self.gain_vehicle.tolist()))
         self._pend_limit2 = 0.9 * plant.L**2
@@ -569,8 +528,12 @@ class Observer:
     def _propagate(
         self, xs: list[float], ua: list[float], t0: float, t1: float, pend: bool
     ) -> tuple[list[float], list[float]]:
-        """Integrate from t0 to t1: :meth:`_propagate_python`, in C (``_kernels.propagate``,
-        the same floats) when :attr:`compiled`.
+        """Integrate from t0 to t1; ``ua`` is the input actually acting at t0 (it follows
+        the commands through the first-order lags ``tau_rate``, ``tau_thrust``).
+
+        ``_kernels.propagate`` when :attr:`compiled`, else ``_kernels_py.propagate`` (the
+        same floats): piecewise between command apply times, midpoint RK2 substeps of at
+        most :attr:`max_substep`. Returns new lists.
 
         Raises
         ------
@@ -581,55 +544,12 @@ class Observer:
             raise HorizonError(
                 f"propagation over {t1 - t0:g} s exceeds max_horizon = {self.max_horizon:g} s"
             )
-        if not self.compiled:
-            return self._propagate_python(xs, ua, t0, t1, pend)
         d, itau = self._mount
-        return _c_propagate(  # type: ignore[misc]
+        return self._kernel_propagate(
             xs, ua, t0, t1, self._hist_t, self._hist_u, self._hover_inputs, pend,
             self.max_substep, self._g, self._L, self._tau_rate, self._tau_thrust,
             d, itau, self.mount_dynamics,
         )  # fmt: skip
-
-    def _propagate_python(
-        self, xs: list[float], ua: list[float], t0: float, t1: float, pend: bool
-    ) -> tuple[list[float], list[float]]:
-        """Integrate from t0 to t1; ``ua`` is the input actually acting at t0 (it follows
-        the commands through the first-order lags ``tau_rate``, ``tau_thrust``).
-
-        The estimate is integrated piecewise between command apply times with midpoint
-        RK2 substeps of at most ``max_substep``; the substeps run in :func:`_rk2_pend`
-        or :func:`_rk2_vehicle` (see there). Same results as
-        the C ``_kernels.propagate``, and as the plain list form over
-        :func:`~flypend.controllers.dynamics.full_dynamics` in
-        tests/test_controllers_fastpath.py.
-        """
-        g, L = self._g, self._L
-        tr, tt = self._tau_rate, self._tau_thrust
-        ht, hu = self._hist_t, self._hist_u
-        n_hist = len(ht)
-        run = self._kernel_pend if pend else _rk2_vehicle
-        max_sub = self.max_substep
-        i = bisect_right(ht, t0)
-        uc = hu[i - 1] if i else self._hover_inputs
-        a = t0
-        while a < t1:
-            # the segment ends where the next command starts acting, or at t1
-            b = ht[i] if i < n_hist and ht[i] < t1 else t1
-            span = b - a
-            if span <= 0.0:  # a command acting at the same instant as the previous one
-                uc = hu[i]
-                i += 1
-                continue
-            nsub = max(1, math.ceil(span / max_sub - 1e-9))
-            h = span / nsub
-            er = math.exp(-h / tr) if tr > 0.0 else 0.0
-            et = math.exp(-h / tt) if tt > 0.0 else 0.0
-            xs, ua = run(xs, ua, uc, h, nsub, er, et, math.sqrt(er), math.sqrt(et), g, L)
-            if b < t1 or (i < n_hist and ht[i] == t1):
-                uc = hu[i]
-                i += 1
-            a = b
-        return xs, ua
 
     def _pendulum_ok(self, xs: list[float]) -> bool:
         r, s = xs[_I_R], xs[_I_S]
@@ -806,205 +726,3 @@ def _wrap_alpha(xs: list[float]) -> list[float]:
     if a > math.pi or a < -math.pi:
         xs[_I_ALPHA] = a - _TWO_PI * round(a / _TWO_PI)
     return xs
-
-
-def _correct_python(
-    xs: list[float], innov: list[float], gain: tuple[tuple[float, ...], ...]
-) -> list[float]:
-    """``xs[i] + sum_j gain[i][j] innov[j]`` for the rows of ``gain``, the other entries
-    copied; each sum left to right from 0.0, as the C ``_kernels.correct`` (numpy's dot
-    may sum in another order, so it would not give the same floats)."""
-    out = list(xs)
-    for i, row in enumerate(gain):
-        acc = 0.0
-        for g, e in zip(row, innov, strict=True):
-            acc += g * e
-        out[i] = xs[i] + acc
-    return out
-
-
-# -- fast propagation kernels ---------------------------------------------------------
-# These are full_dynamics + pendulum_accel inlined into the midpoint-RK2 loop, with the
-# 13 states in local variables: no per-evaluation tuples, lists or calls besides the
-# trig functions. Every expression keeps the operand order of full_dynamics and
-# pendulum_accel, so the results are the same floats as the plain reference propagation
-# (tests/test_controllers_fastpath.py checks it). Read full_dynamics for the model.
-
-
-def _rk2_pend(
-    xs: list[float],
-    ua: list[float],
-    uc: tuple[float, float, float, float],
-    h: float,
-    nsub: int,
-    er: float,
-    et: float,
-    lr: float,
-    lt: float,
-    g: float,
-    L: float,
-    mount: tuple[float, float] | None = None,
-) -> tuple[list[float], list[float]]:
-    """``nsub`` midpoint RK2 substeps of length ``h`` [s] of the full 13-state model.
-
-    ``ua`` is the input acting at the start; it relaxes towards the command ``uc`` as
-    ``uc + (ua - uc) e`` with ``e = exp(-t / tau)``: ``er``, ``et`` over a substep and
-    ``lr``, ``lt`` (their square roots) over half of one, exact for the first-order
-    lags. Returns the new state and the input acting at the end.
-
-    ``mount = (d, itau)`` (beyond the paper) puts the pendulum base ``d`` [m] along body
-    +z: the pendulum is then driven by the base's acceleration, the centre of mass's plus
-    ``R (omega' x d + omega x (omega x d))`` (as the FMU), with omega the lagged body rate
-    of the stage and omega' = (command - omega) * itau its first-order rate (itau =
-    1 / tau_rate [1/s]; 0 drops the omega' term). ``None``: the paper's model, base at
-    the centre of mass. The vehicle states do not depend on it.
-    """
-    x, y, z, vx, vy, vz, al, be, ga, r, s, rd, sd = xs
-    u0, u1, u2, u3 = ua
-    c0, c1, c2, c3 = uc
-    hh = 0.5 * h
-    LL = L * L
-    cos, sin, sqrt = math.cos, math.sin, math.sqrt
-    based = mount is not None
-    d, itau = mount if based else (0.0, 0.0)
-    for _ in range(nsub):
-        m0 = c0 + (u0 - c0) * lr
-        m1 = c1 + (u1 - c1) * lr
-        m2 = c2 + (u2 - c2) * lr
-        m3 = c3 + (u3 - c3) * lt
-        # k1 at (x, u)
-        ca, sa = cos(al), sin(al)
-        cb, sb = cos(be), sin(be)
-        cg, sg = cos(ga), sin(ga)
-        ax = u3 * (ca * sb * cg + sa * sg)
-        ay = u3 * (sa * sb * cg - ca * sg)
-        az = u3 * cb * cg - g
-        ad = (sg * u1 + cg * u2) / cb
-        bd = cg * u1 - sg * u2
-        gd = u0 + sb * ad
-        if based:  # base acceleration in the body: omega' x d + omega x (omega x d)
-            bx = ((c1 - u1) * itau + u2 * u0) * d
-            by = (-(c0 - u0) * itau + u2 * u1) * d
-            bz = -(u0 * u0 + u1 * u1) * d
-            pax = ax + ca * cb * bx + (ca * sb * sg - sa * cg) * by + (ca * sb * cg + sa * sg) * bz
-            pay = ay + sa * cb * bx + (sa * sb * sg + ca * cg) * by + (sa * sb * cg - ca * sg) * bz
-            paz = az - sb * bx + cb * sg * by + cb * cg * bz
-        else:
-            pax, pay, paz = ax, ay, az
-        zeta2 = LL - r * r - s * s
-        zeta = sqrt(zeta2)
-        jr, js = -r / zeta, -s / zeta
-        rs_dot = r * rd + s * sd
-        c = paz + g + (-(rd * rd + sd * sd) / zeta - rs_dot * rs_dot / (zeta2 * zeta))
-        b1 = -pax - jr * c
-        b2 = -pay - js * c
-        m11 = 1.0 + jr * jr
-        m12 = jr * js
-        m22 = 1.0 + js * js
-        det = m11 * m22 - m12 * m12
-        rdd = (m22 * b1 - m12 * b2) / det
-        sdd = (m11 * b2 - m12 * b1) / det
-        # midpoint
-        vxm, vym, vzm = vx + hh * ax, vy + hh * ay, vz + hh * az
-        alm, bem, gam = al + hh * ad, be + hh * bd, ga + hh * gd
-        rm, sm, rdm, sdm = r + hh * rd, s + hh * sd, rd + hh * rdd, sd + hh * sdd
-        # k2 at (midpoint, lagged input at the midpoint)
-        ca, sa = cos(alm), sin(alm)
-        cb, sb = cos(bem), sin(bem)
-        cg, sg = cos(gam), sin(gam)
-        ax = m3 * (ca * sb * cg + sa * sg)
-        ay = m3 * (sa * sb * cg - ca * sg)
-        az = m3 * cb * cg - g
-        ad = (sg * m1 + cg * m2) / cb
-        bd = cg * m1 - sg * m2
-        gd = m0 + sb * ad
-        if based:
-            bx = ((c1 - m1) * itau + m2 * m0) * d
-            by = (-(c0 - m0) * itau + m2 * m1) * d
-            bz = -(m0 * m0 + m1 * m1) * d
-            pax = ax + ca * cb * bx + (ca * sb * sg - sa * cg) * by + (ca * sb * cg + sa * sg) * bz
-            pay = ay + sa * cb * bx + (sa * sb * sg + ca * cg) * by + (sa * sb * cg - ca * sg) * bz
-            paz = az - sb * bx + cb * sg * by + cb * cg * bz
-        else:
-            pax, pay, paz = ax, ay, az
-        zeta2 = LL - rm * rm - sm * sm
-        zeta = sqrt(zeta2)
-        jr, js = -rm / zeta, -sm / zeta
-        rs_dot = rm * rdm + sm * sdm
-        c = paz + g + (-(rdm * rdm + sdm * sdm) / zeta - rs_dot * rs_dot / (zeta2 * zeta))
-        b1 = -pax - jr * c
-        b2 = -pay - js * c
-        m11 = 1.0 + jr * jr
-        m12 = jr * js
-        m22 = 1.0 + js * js
-        det = m11 * m22 - m12 * m12
-        rdd = (m22 * b1 - m12 * b2) / det
-        sdd = (m11 * b2 - m12 * b1) / det
-        x, y, z = x + h * vxm, y + h * vym, z + h * vzm
-        vx, vy, vz = vx + h * ax, vy + h * ay, vz + h * az
-        al, be, ga = al + h * ad, be + h * bd, ga + h * gd
-        r, s, rd, sd = r + h * rdm, s + h * sdm, rd + h * rdd, sd + h * sdd
-        u0 = c0 + (u0 - c0) * er
-        u1 = c1 + (u1 - c1) * er
-        u2 = c2 + (u2 - c2) * er
-        u3 = c3 + (u3 - c3) * et
-    return [x, y, z, vx, vy, vz, al, be, ga, r, s, rd, sd], [u0, u1, u2, u3]
-
-
-def _rk2_vehicle(
-    xs: list[float],
-    ua: list[float],
-    uc: tuple[float, float, float, float],
-    h: float,
-    nsub: int,
-    er: float,
-    et: float,
-    lr: float,
-    lt: float,
-    g: float,
-    L: float,
-) -> tuple[list[float], list[float]]:
-    """:func:`_rk2_pend` with the pendulum states held at zero (no pendulum estimated).
-
-    The vehicle's derivatives do not depend on the pendulum, whose states the plain
-    loop zeroes after every stage, so its accelerations are not evaluated at all. (The
-    one difference: the plain loop evaluates them once from the incoming state and so
-    raises a math domain error if that holds ``r^2 + s^2 > L^2``; this one does not.)
-    """
-    x, y, z, vx, vy, vz, al, be, ga = xs[:9]
-    u0, u1, u2, u3 = ua
-    c0, c1, c2, c3 = uc
-    hh = 0.5 * h
-    cos, sin = math.cos, math.sin
-    for _ in range(nsub):
-        m0 = c0 + (u0 - c0) * lr
-        m1 = c1 + (u1 - c1) * lr
-        m2 = c2 + (u2 - c2) * lr
-        m3 = c3 + (u3 - c3) * lt
-        ca, sa = cos(al), sin(al)
-        cb, sb = cos(be), sin(be)
-        cg, sg = cos(ga), sin(ga)
-        ax = u3 * (ca * sb * cg + sa * sg)
-        ay = u3 * (sa * sb * cg - ca * sg)
-        az = u3 * cb * cg - g
-        ad = (sg * u1 + cg * u2) / cb
-        bd = cg * u1 - sg * u2
-        gd = u0 + sb * ad
-        vxm, vym, vzm = vx + hh * ax, vy + hh * ay, vz + hh * az
-        alm, bem, gam = al + hh * ad, be + hh * bd, ga + hh * gd
-        ca, sa = cos(alm), sin(alm)
-        cb, sb = cos(bem), sin(bem)
-        cg, sg = cos(gam), sin(gam)
-        x, y, z = x + h * vxm, y + h * vym, z + h * vzm
-        vx = vx + h * (m3 * (ca * sb * cg + sa * sg))
-        vy = vy + h * (m3 * (sa * sb * cg - ca * sg))
-        vz = vz + h * (m3 * cb * cg - g)
-        ad = (sg * m1 + cg * m2) / cb
-        al = al + h * ad
-        be = be + h * (cg * m1 - sg * m2)
-        ga = ga + h * (m0 + sb * ad)
-        u0 = c0 + (u0 - c0) * er
-        u1 = c1 + (u1 - c1) * er
-        u2 = c2 + (u2 - c2) * er
-        u3 = c3 + (u3 - c3) * et
-    return [x, y, z, vx, vy, vz, al, be, ga, 0.0, 0.0, 0.0, 0.0], [u0, u1, u2, u3]

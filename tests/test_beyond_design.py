@@ -10,7 +10,7 @@ import pytest
 import scipy.integrate
 import scipy.linalg
 
-from flypend.controllers import layout
+from flypend.controllers import _kernels_py, layout
 from flypend.controllers.dynamics import pendulum_accel, rot_zyx
 from flypend.controllers.learning import LapLearner, closed_loop_response
 from flypend.controllers.linear import circle_model, hover_lateral_x
@@ -24,7 +24,7 @@ from flypend.controllers.lqr import (
     with_integrals,
 )
 from flypend.controllers.nominal import circle_nominal
-from flypend.controllers.observer import _rk2_pend
+from flypend.controllers.observer import _kernels_c
 from flypend.controllers.params import IntegralTuning, LearningTuning, PlantModel
 
 PLANT = PlantModel()
@@ -188,22 +188,30 @@ def _plain_mount_rk2(xs, ua, uc, h, nsub, tau, g, L, d):
     return x
 
 
-def test_mount_kernel_against_plain_model_and_zero_offset():
+@pytest.mark.parametrize("kernels", [_kernels_py, _kernels_c], ids=["python", "c"])
+def test_mount_kernel_against_plain_model_and_zero_offset(kernels):
+    if kernels is None:
+        pytest.skip("no compiled kernel")
     xs = [0.1, -0.2, 1.0, 0.3, -0.1, 0.05, 0.2, 0.1, -0.08, 0.03, -0.02, 0.1, -0.05]
     ua = [0.4, -0.3, 0.2, 10.5]
     uc = (1.0, 0.5, -0.3, 9.0)
     g, L, tau, h, nsub = PLANT.g, PLANT.L, 0.02, 0.005, 4
-    er, et = math.exp(-h / tau), math.exp(-h / 0.0225)
-    args = (xs, ua, uc, h, nsub, er, et, math.sqrt(er), math.sqrt(et), g, L)
+
+    def run(tau_thrust: float, d: float | None) -> list[float]:
+        """``nsub`` substeps of ``h`` towards the command ``uc`` (no history: it acts
+        throughout), the base at ``d`` along body +z (None: the paper's model)."""
+        return kernels.propagate(
+            xs, ua, 0.0, h * nsub, [], [], uc, True, h, g, L, tau, tau_thrust,
+            d or 0.0, 1 / tau, d is not None,
+        )[0]  # fmt: skip
+
     # zero offset: bit for bit the paper's kernel
-    assert _rk2_pend(*args, mount=(0.0, 1 / tau)) == _rk2_pend(*args)
-    et_rate = math.exp(-h / tau)  # the plain model lags the thrust like the rates
-    args2 = (xs, ua, uc, h, nsub, et_rate, et_rate, math.sqrt(et_rate), math.sqrt(et_rate), g, L)
-    got, _ = _rk2_pend(*args2, mount=(0.05, 1 / tau))
+    assert run(0.0225, 0.0) == run(0.0225, None)
+    got = run(tau, 0.05)  # the plain model lags the thrust like the rates
     want = _plain_mount_rk2(xs, ua, uc, h, nsub, tau, g, L, 0.05)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     # the offset matters: it moves the pendulum
-    base, _ = _rk2_pend(*args2)
+    base = run(tau, None)
     assert abs(got[layout.I_RD] - base[layout.I_RD]) > 1e-4
 
 

@@ -28,11 +28,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from flypend.controllers import DIAGNOSTIC_KEYS, layout
+from flypend.controllers import DIAGNOSTIC_KEYS, _kernels_py, layout
 from flypend.controllers import lqr as lqr_mod
 from flypend.controllers import observer as observer_mod
 from flypend.controllers.controller import ControllerConfig, PendulumController
-from flypend.controllers.dynamics import euler_to_quat, full_dynamics, rot_zyx
+from flypend.controllers.dynamics import euler_to_quat, full_dynamics, mount_point, rot_zyx
 from flypend.controllers.interface import MocapSample
 from flypend.controllers.observer import Observer
 from flypend.controllers.params import ModeTuning, PlantModel
@@ -317,7 +317,7 @@ def test_commands_pinned_from_straightforward_implementation(name, monkeypatch):
 def test_compiled_kernel_is_built_where_a_compiler_is():
     if shutil.which("cc") is None and shutil.which("gcc") is None:
         pytest.skip("no C compiler: the install runs the Python kernels")
-    assert observer_mod._c_propagate is not None, "pip install did not build _kernels.c"
+    assert observer_mod._kernels_c is not None, "pip install did not build _kernels.c"
     cfg = ControllerConfig()
     assert Observer(cfg.plant, cfg.timing, cfg.observer).compiled
 
@@ -337,7 +337,7 @@ def _observer_pair(plant: PlantModel, mount: bool, rng: random.Random):
     return pair
 
 
-_needs_c = pytest.mark.skipif(observer_mod._c_propagate is None, reason="no compiled kernel")
+_needs_c = pytest.mark.skipif(observer_mod._kernels_c is None, reason="no compiled kernel")
 
 
 @_needs_c
@@ -360,6 +360,87 @@ def test_compiled_kernel_gives_the_same_floats_as_python(mount, taus):
             got = c._propagate(list(x0), list(ua), t0, t1, pend)
             want = py._propagate(list(x0), list(ua), t0, t1, pend)
             assert got == want, (x0, ua, t0, t1, pend)
+
+
+def _outcome(f, *args):
+    """What ``f(*args)`` gives: its result, or the type and text of what it raises."""
+    try:
+        return f(*args)
+    except (ValueError, ZeroDivisionError, OverflowError, TypeError) as exc:
+        return type(exc), str(exc)
+
+
+def _random_propagate_args(rng: random.Random) -> tuple:
+    """The 16 arguments of ``propagate``: states near and beyond the pendulum's reach,
+    inf and NaN now and then, histories with coinciding and far times, every model."""
+    L = rng.choice((0.5, 0.565, 1.0))
+    x0 = [rng.uniform(-1, 1) for _ in range(6)]
+    x0 += [rng.uniform(-3.5, 3.5), rng.uniform(-1.6, 1.6), rng.uniform(-1.6, 1.6)]
+    x0 += [rng.uniform(-0.75, 0.75) * L, rng.uniform(-0.75, 0.75) * L]
+    x0 += [rng.uniform(-2, 2), rng.uniform(-2, 2)]
+    odd = rng.random()
+    if odd < 0.03:
+        x0[rng.randrange(13)] = rng.choice((math.inf, -math.inf, math.nan))
+    elif odd < 0.06:
+        x0[6 + rng.randrange(7)] = rng.choice((0, 1, -2))  # ints, as the C reads them
+    elif odd < 0.08:  # exactly horizontal: zeta = 0
+        x0[9], x0[10] = rng.choice(((L, 0.0), (0.0, -L)))
+    ua = [rng.uniform(-2, 2) for _ in range(3)] + [rng.uniform(0, 20)]
+    ht = sorted(rng.choice((0.0, 0.02, rng.uniform(-0.1, 0.4))) for _ in range(rng.randrange(8)))
+    hu = [(rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-1, 1), rng.uniform(5, 15))
+          for _ in ht]  # fmt: skip
+    t0 = rng.choice((0.0, 0.02, rng.uniform(-0.1, 0.4)))
+    t1 = t0 + rng.choice((0.0, 0.005, 0.02, rng.uniform(-0.01, 0.35)))
+    return (
+        x0, ua, t0, t1, ht, hu, (0.0, 0.0, 0.0, 9.81), rng.random() < 0.7,
+        rng.choice((0.02, 0.005, 0.0137)), 9.81, L, rng.choice((0.0, 0.02, 0.05)),
+        rng.choice((0.0, 0.0225)), rng.choice((0.0, 0.05, -0.03)), rng.choice((0.0, 50.0)),
+        rng.random() < 0.5,
+    )  # fmt: skip
+
+
+@_needs_c
+def test_c_and_python_kernels_are_one_function():
+    """``_kernels.propagate`` and ``_kernels_py.propagate`` on 4000 random argument
+    sets: the same floats, or the same exception with the same text."""
+    rng = random.Random(2022)
+    kinds = set()
+    for _ in range(4000):
+        args = _random_propagate_args(rng)
+        got = _outcome(observer_mod._kernels_c.propagate, *args)
+        want = _outcome(_kernels_py.propagate, *args)
+        assert _same(got, want), (args, got, want)
+        kinds.add(got[0] if isinstance(got[0], type) else "floats")
+    # every path was taken: results, a fallen pendulum, an infinite angle, 0 / 0
+    assert kinds == {"floats", ValueError, ZeroDivisionError}, kinds
+
+
+def test_python_kernel_follows_the_model_in_dynamics():
+    """``_kernels_py.propagate`` against a midpoint RK2 written directly over
+    ``full_dynamics`` (no lags, no history): to rounding, and to second order in h
+    against a much finer solution of the same model."""
+    g, L = 9.81, 0.5
+    x0 = [0.1, -0.2, 1.0, 0.3, -0.1, 0.05, 0.2, 0.1, -0.08, 0.03, -0.02, 0.1, -0.05]
+    u = (0.4, -0.3, 0.2, 10.5)
+
+    def rk2(h: float, n: int) -> list[float]:
+        x = list(x0)
+        for _ in range(n):
+            k1 = full_dynamics(x, u, g, L)
+            k2 = full_dynamics([a + 0.5 * h * b for a, b in zip(x, k1, strict=True)], u, g, L)
+            x = [a + h * b for a, b in zip(x, k2, strict=True)]
+        return x
+
+    def kernel(max_sub: float) -> list[float]:
+        return _kernels_py.propagate(
+            x0, u, 0.0, 0.1, [], [], u, True, max_sub, g, L, 0.0, 0.0, 0.0, 0.0, False
+        )[0]
+
+    assert np.allclose(kernel(0.005), rk2(0.005, 20), rtol=0, atol=1e-13)
+    fine = np.array(rk2(0.1 / 2000, 2000))
+    e1 = np.abs(np.array(kernel(0.01)) - fine).max()
+    e2 = np.abs(np.array(kernel(0.005)) - fine).max()
+    assert 3.0 < e1 / e2 < 5.0, (e1, e2)  # second order
 
 
 @_needs_c
@@ -397,11 +478,16 @@ def test_compiled_kernel_refuses_malformed_arguments():
     with pytest.raises(TypeError):
         obs._propagate(["x"] * 13, [0.0] * 4, 0.0, 0.01, True)
     with pytest.raises(TypeError, match="16 arguments"):
-        observer_mod._c_propagate([0.0] * 13)
+        observer_mod._kernels_c.propagate([0.0] * 13)
+    py = Observer(cfg.plant, cfg.timing, cfg.observer, compiled=False)
+    with pytest.raises(ValueError, match="13 values"):
+        py._propagate([0.0] * 12, [0.0] * 4, 0.0, 0.01, True)
+    with pytest.raises(TypeError):
+        py._propagate(["x"] * 13, [0.0] * 4, 0.0, 0.01, True)
 
 
 def test_compiled_true_without_the_kernel_is_a_clear_error(monkeypatch):
-    monkeypatch.setattr(observer_mod, "_c_propagate", None)
+    monkeypatch.setattr(observer_mod, "_kernels_c", None)
     monkeypatch.setattr(observer_mod, "COMPILED", False)
     cfg = ControllerConfig()
     with pytest.raises(ValueError, match="not built"):
@@ -419,13 +505,14 @@ def test_compiled_correction_gives_the_same_floats_as_python():
         for _ in range(200):
             xs = [rng.uniform(-2, 2) for _ in range(13)]
             innov = [rng.gauss(0, 0.01) for _ in range(gain.shape[1])]
-            got = observer_mod._c_correct(xs, innov, gain)
-            assert got == observer_mod._correct_python(xs, innov, rows)
+            got = observer_mod._kernels_c.correct(xs, innov, gain)
+            assert got == _kernels_py.correct(xs, innov, rows)
+            assert got == _kernels_py.correct(xs, innov, gain)
             assert got[gain.shape[0] :] == xs[gain.shape[0] :]
     with pytest.raises(ValueError, match="float64"):
-        observer_mod._c_correct([0.0] * 13, [0.0] * 7, obs.gain)
+        observer_mod._kernels_c.correct([0.0] * 13, [0.0] * 7, obs.gain)
     with pytest.raises(ValueError, match="float64"):
-        observer_mod._c_correct([0.0] * 13, [0.0] * 8, obs.gain.astype("float32"))
+        observer_mod._kernels_c.correct([0.0] * 13, [0.0] * 8, obs.gain.astype("float32"))
 
 
 @_needs_c
@@ -468,10 +555,13 @@ def test_the_environment_can_turn_the_c_kernels_off():
 
 
 def _same(a, b) -> bool:
-    """Equal, floats by their bits (NaN and the sign of zero included)."""
-    if isinstance(a, tuple):
-        return type(b) is tuple and len(a) == len(b) and all(map(_same, a, b))
+    """Equal, floats by their bits (the sign of zero included); any NaN is a NaN (the C
+    compiler may move a negation across a division, which flips only a NaN's sign)."""
+    if isinstance(a, (tuple, list)):
+        return type(b) is type(a) and len(a) == len(b) and all(map(_same, a, b))
     if isinstance(a, float):
+        if math.isnan(a):
+            return type(b) is float and math.isnan(b)
         return type(b) is float and np.float64(a).tobytes() == np.float64(b).tobytes()
     return type(a) is type(b) and a == b
 
@@ -495,17 +585,16 @@ def test_compiled_measure_gives_the_same_floats_as_python(mount_offset):
         p = tuple(rng.uniform(-3.0, 3.0) for _ in range(3))
         # the marker on the tube (seen), off it, below the base, or lost (NaN)
         r, s = rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3)
-        base = observer_mod._base(*p, q, plant.mount_offset)
+        base = mount_point(*p, q, plant.mount_offset)
         ell = plant.pendulum_length * rng.choice((1.0, 1.0, 1.05, 1.2, 0.5))
         zeta = math.sqrt(max(1.0 - r * r - s * s, 0.0)) * rng.choice((1.0, 1.0, -1.0))
         m = (base[0] + ell * r, base[1] + ell * s, base[2] + ell * zeta)
         if k % 5 == 0:
             m = (math.nan, math.nan, math.nan)
         tol = rng.choice((0.1, 0.02, 0.5))
-        want = observer_mod._measure_python(p, q, m, plant, tol)
-        got = observer_mod._c_measure(
-            p, q, m, plant.mount_offset, plant.pendulum_length, plant.L, tol
-        )
+        args = (plant.mount_offset, plant.pendulum_length, plant.L, tol)
+        want = _kernels_py.measure(p, q, m, *args)
+        got = observer_mod._kernels_c.measure(p, q, m, *args)
         assert _same(got, want), (p, q, m, got, want)
         assert _same(observer_mod.measure(p, q, m, plant, tol), want)
 
@@ -516,12 +605,11 @@ def test_compiled_measure_leaves_other_arguments_to_python():
     p, q, m = (0.1, 0.2, 1.0), (1.0, 0.0, 0.0, 0.0), (0.1, 0.2, 1.5)
     args = (plant.mount_offset, plant.pendulum_length, plant.L, 0.1)
     for odd in ([0.1, 0.2, 1.0], np.array(p), (0.1, 0.2, 1), (np.float32(0.1), 0.2, 1.0)):
-        assert observer_mod._c_measure(odd, q, m, *args) is None
-        assert observer_mod._c_measure(p, q, odd, *args) is None
-        assert _same(observer_mod.measure(odd, q, m, plant), observer_mod._measure_python(
-            odd, q, m, plant))  # fmt: skip
-    assert observer_mod._c_measure(p, (1.0, 0.0, 0.0), m, *args) is None
+        assert observer_mod._kernels_c.measure(odd, q, m, *args) is None
+        assert observer_mod._kernels_c.measure(p, q, odd, *args) is None
+        assert _same(observer_mod.measure(odd, q, m, plant), _kernels_py.measure(odd, q, m, *args))
+    assert observer_mod._kernels_c.measure(p, (1.0, 0.0, 0.0), m, *args) is None
     with pytest.raises(ValueError, match="zero norm"):
-        observer_mod._c_measure(p, (0.0, 0.0, 0.0, 0.0), m, *args)
+        observer_mod._kernels_c.measure(p, (0.0, 0.0, 0.0, 0.0), m, *args)
     with pytest.raises(ValueError, match="zero norm"):
-        observer_mod._measure_python(p, (0.0, 0.0, 0.0, 0.0), m, plant)
+        _kernels_py.measure(p, (0.0, 0.0, 0.0, 0.0), m, *args)

@@ -188,21 +188,15 @@ def test_duplicates_stay_silent_and_an_overtaken_sample_is_counted():
 def _spy(monkeypatch):
     """Record the span of every kernel call (C and Python)."""
     spans: list[float] = []
-    py = Observer._propagate_python
+    for kernels in (observer_mod._kernels_py, observer_mod._kernels_c):
+        if kernels is None:
+            continue
 
-    def py_spy(self, xs, ua, t0, t1, pend):
-        spans.append(t1 - t0)
-        return py(self, xs, ua, t0, t1, pend)
-
-    monkeypatch.setattr(Observer, "_propagate_python", py_spy)
-    if observer_mod._c_propagate is not None:
-        c = observer_mod._c_propagate
-
-        def c_spy(*args):
+        def spy(*args, _propagate=kernels.propagate):
             spans.append(args[3] - args[2])
-            return c(*args)
+            return _propagate(*args)
 
-        monkeypatch.setattr(observer_mod, "_c_propagate", c_spy)
+        monkeypatch.setattr(kernels, "propagate", spy)
     return spans
 
 

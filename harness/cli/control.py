@@ -9,6 +9,7 @@ import signal
 
 from flypend.harness.cli.options import (
     Number,
+    add_mocap_source_options,
     add_radio_option,
     add_scenario_options,
     baud,
@@ -17,8 +18,6 @@ from flypend.harness.cli.options import (
     fence_box,
     key_file,
     mavlink_url,
-    mocap_source,
-    option_pair,
     out_file,
     rate_hz,
     rigid_body,
@@ -367,9 +366,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="pymavlink connection: udpout:127.0.0.1:14540, udpin:0.0.0.0:14550, "
         "tcp:127.0.0.1:5760, /dev/ttyUSB0",
     )
-    p.add_argument(
-        "--mocap", type=mavlink_url, metavar="URL", help="separate motion-capture connection"
-    )
     p.add_argument("--baud", type=baud, default=57600, help="serial baud rate (default 57600)")
     p.add_argument(
         "--signing-key", type=key_file, metavar="FILE", help="MAVLink 2 signing key file (32 bytes)"
@@ -484,15 +480,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     lab = p.add_argument_group(
         "the lab: motion-capture systems, the pose in the autopilot's estimator, safety"
     )
-    lab.add_argument(
-        "--mocap-source",
-        type=mocap_source,
-        metavar="TYPE:HOST[:PORT]",
-        help="a motion-capture system through libmotioncapture (vicon, optitrack, qualisys, "
-        "vrpn, mock; pip install 'flypend[mocap]') instead of --mocap",
-    )
-    lab.add_argument(
-        "--body", type=rigid_body, metavar="NAME", help="the vehicle's rigid body (--mocap-source)"
+    add_mocap_source_options(
+        lab,
+        mocap_help="flypend's motion-capture stream on a connection of its own (ATT_POS_MOCAP)",
+        source_help="a motion-capture system through libmotioncapture (vicon, optitrack, "
+        "qualisys, vrpn, mock; pip install 'flypend[mocap]') instead of --mocap",
+        up_help="the system's up axis (default: its own; OptiTrack Motive streams y)",
     )
     lab.add_argument(
         "--marker-body",
@@ -500,19 +493,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="NAME",
         help="the pendulum's marker as a rigid body on the pole (default: the unlabelled marker "
         "nearest the tip the controller predicts, where the system reports markers)",
-    )
-    lab.add_argument(
-        "--mocap-option",
-        type=option_pair,
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="a libmotioncapture option, e.g. interface_ip=... (repeatable)",
-    )
-    lab.add_argument(
-        "--up",
-        choices=("z", "y"),
-        help="the system's up axis (default: its own; OptiTrack Motive streams y)",
     )
     lab.add_argument(
         "--forward-pose",

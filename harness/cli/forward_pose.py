@@ -7,14 +7,12 @@ import argparse
 import sys
 
 from flypend.harness.cli.options import (
+    add_mocap_source_options,
     baud,
     geo_origin,
     key_file,
     mavlink_url,
-    mocap_source,
-    option_pair,
     rate_hz,
-    rigid_body,
     seconds,
     system_id,
 )
@@ -114,27 +112,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--autopilot", required=True, choices=("ardupilot", "px4"))
     p.add_argument("--baud", type=baud, default=57600, help="serial baud rate (57600)")
-    p.add_argument(
-        "--mocap", type=mavlink_url, metavar="URL", help="flypend's mocap stream (ATT_POS_MOCAP)"
-    )
-    p.add_argument(
-        "--mocap-source",
-        type=mocap_source,
-        metavar="TYPE:HOST[:PORT]",
-        help="a libmotioncapture system",
-    )
-    p.add_argument(
-        "--body", type=rigid_body, metavar="NAME", help="the vehicle's rigid body (--mocap-source)"
-    )
-    p.add_argument(
-        "--mocap-option",
-        type=option_pair,
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="a libmotioncapture option, e.g. interface_ip=... (repeatable)",
-    )
-    p.add_argument("--up", choices=("z", "y"), help="the system's up axis (default: its own)")
+    add_mocap_source_options(p, mocap_help="flypend's mocap stream (ATT_POS_MOCAP)")
     p.add_argument("--rate", type=rate_hz, default=50.0, metavar="HZ", help="poses/s (50)")
     p.add_argument("--message", choices=("odometry", "vision", "mocap"), default="odometry")
     p.add_argument("--frame", choices=("frd", "ned"), default="frd", help="ODOMETRY frame id")

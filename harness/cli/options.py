@@ -526,6 +526,36 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_mocap_source_options(
+    p: argparse.ArgumentParser | argparse._ArgumentGroup,
+    *,
+    mocap_help: str,
+    source_help: str = "a libmotioncapture system",
+    up_help: str = "the system's up axis (default: its own)",
+) -> None:
+    """The motion-capture input: ``--mocap URL`` (flypend's stream), or ``--mocap-source
+    TYPE:HOST[:PORT]`` with ``--body NAME``, ``--mocap-option KEY=VALUE`` and ``--up``
+    (a real system through libmotioncapture); ``flypend control`` and ``flypend
+    forward-pose``; the help of ``--mocap``, ``--mocap-source`` and ``--up`` is the
+    command's."""
+    p.add_argument("--mocap", type=mavlink_url, metavar="URL", help=mocap_help)
+    p.add_argument(
+        "--mocap-source", type=mocap_source, metavar="TYPE:HOST[:PORT]", help=source_help
+    )
+    p.add_argument(
+        "--body", type=rigid_body, metavar="NAME", help="the vehicle's rigid body (--mocap-source)"
+    )
+    p.add_argument(
+        "--mocap-option",
+        type=option_pair,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a libmotioncapture option, e.g. interface_ip=... (repeatable)",
+    )
+    p.add_argument("--up", choices=("z", "y"), help=up_help)
+
+
 @_marked(("", "sik", "sik-999"), "sik-64")
 def radio_preset(text: str) -> str:
     """The name of a radio preset (:mod:`flypend.link.presets`)."""

@@ -1,0 +1,213 @@
+"""The pure-Python twin of ``flypend.controllers._kernels`` (``_kernels.c``).
+
+The same functions with the same signatures and the same floats, written over the one
+definition of the model in :mod:`~flypend.controllers.dynamics`
+(:func:`~flypend.controllers.dynamics.vehicle_dynamics`,
+:func:`~flypend.controllers.dynamics.mount_accel`,
+:func:`~flypend.controllers.dynamics.pendulum_accel`,
+:func:`~flypend.controllers.dynamics.quat_to_euler`,
+:func:`~flypend.controllers.dynamics.mount_point`). ``_kernels.c`` spells those out
+statement for statement in C; tests/test_controllers_fastpath.py checks both bit for
+bit on random input. The observer runs these where the C is not built, with
+``Observer(..., compiled=False)`` or with ``FLYPEND_NO_C_KERNELS=1``.
+
+Units and frames as in :mod:`~flypend.controllers.dynamics`: frame O z up, states in
+``STATE_NAMES`` order (x y z vx vy vz alpha beta gamma r s r_dot s_dot) [m, m/s, rad],
+inputs (omega_x, omega_y, omega_z [rad/s], a [m/s^2]), times [s].
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+
+from .dynamics import mount_accel, mount_point, pendulum_accel, quat_to_euler, vehicle_dynamics
+
+__all__ = ["propagate", "correct", "measure"]
+
+_NX, _NU = 13, 4
+
+
+def _floats(seq, n: int, what: str) -> list[float]:  # noqa: ANN001
+    """``n`` floats of a sequence, as the C's ``read_floats`` (numbers only: ``* 1.0``
+    refuses a string with TypeError and keeps the sign of a zero)."""
+    out = [float(v * 1.0) for v in seq]
+    if len(out) != n:
+        raise ValueError(f"{what}: expected {n} values, got {len(out)}")
+    return out
+
+
+def _rk2(
+    x: list[float],
+    u: list[float],
+    c: list[float],
+    h: float,
+    nsub: int,
+    er: float,
+    et: float,
+    lr: float,
+    lt: float,
+    g: float,
+    L: float,
+    pend: bool,
+    mount: tuple[float, float] | None,
+) -> None:
+    """``nsub`` midpoint RK2 substeps of length ``h`` [s]; ``x`` and ``u`` in place.
+
+    ``u`` (the input acting) relaxes towards the command ``c`` as ``c + (u - c) e`` with
+    ``e = exp(-t / tau)``: ``er``, ``et`` over a substep, ``lr``, ``lt`` (their square
+    roots) over half of one, exact for the first-order lags. ``pend`` False: the
+    pendulum is not evaluated and its states end at zero. ``mount = (d, itau)``: the
+    pendulum is driven by the acceleration of its base ``d`` [m] along body +z
+    (:func:`~flypend.controllers.dynamics.mount_accel`, omega' = (c - u) itau).
+    """
+    hh = 0.5 * h
+    c0, c1, c2, c3 = c
+    for _ in range(nsub):
+        um = (c0 + (u[0] - c0) * lr, c1 + (u[1] - c1) * lr, c2 + (u[2] - c2) * lr,
+              c3 + (u[3] - c3) * lt)  # fmt: skip
+        ax, ay, az, ad, bd, gd = vehicle_dynamics(x[6], x[7], x[8], u[0], u[1], u[2], u[3], g)
+        if pend:
+            pa = (ax, ay, az)
+            if mount is not None:
+                d, itau = mount
+                pa = mount_accel(ax, ay, az, x[6], x[7], x[8], u[0], u[1], u[2],
+                                 (c0 - u[0]) * itau, (c1 - u[1]) * itau, d)  # fmt: skip
+            rdd, sdd = pendulum_accel(x[9], x[10], x[11], x[12], *pa, g, L)
+        vm = (x[3] + hh * ax, x[4] + hh * ay, x[5] + hh * az)
+        em = (x[6] + hh * ad, x[7] + hh * bd, x[8] + hh * gd)
+        if pend:
+            pm = (x[9] + hh * x[11], x[10] + hh * x[12], x[11] + hh * rdd, x[12] + hh * sdd)
+        ax, ay, az, ad, bd, gd = vehicle_dynamics(*em, *um, g)
+        x[0:9] = (
+            x[0] + h * vm[0], x[1] + h * vm[1], x[2] + h * vm[2],
+            x[3] + h * ax, x[4] + h * ay, x[5] + h * az,
+            x[6] + h * ad, x[7] + h * bd, x[8] + h * gd,
+        )  # fmt: skip
+        if pend:
+            pa = (ax, ay, az)
+            if mount is not None:
+                pa = mount_accel(ax, ay, az, *em, *um[:3],
+                                 (c0 - um[0]) * itau, (c1 - um[1]) * itau, d)  # fmt: skip
+            rdd, sdd = pendulum_accel(*pm, *pa, g, L)
+            x[9:13] = (x[9] + h * pm[2], x[10] + h * pm[3], x[11] + h * rdd, x[12] + h * sdd)
+        u[:] = (c0 + (u[0] - c0) * er, c1 + (u[1] - c1) * er, c2 + (u[2] - c2) * er,
+                c3 + (u[3] - c3) * et)  # fmt: skip
+    if not pend:
+        x[9:13] = (0.0, 0.0, 0.0, 0.0)
+
+
+def propagate(
+    xs,  # noqa: ANN001
+    ua,  # noqa: ANN001
+    t0: float,
+    t1: float,
+    hist_t: list[float],
+    hist_u: list,
+    hover,  # noqa: ANN001
+    pend: bool,
+    max_substep: float,
+    g: float,
+    L: float,
+    tau_rate: float,
+    tau_thrust: float,
+    mount_d: float,
+    mount_itau: float,
+    based: bool,
+) -> tuple[list[float], list[float]]:
+    """Integrate the estimate ``xs`` (13 floats) from ``t0`` to ``t1`` [s]; ``ua`` is the
+    input actually acting at ``t0`` (it follows the commands through the first-order lags
+    ``tau_rate``, ``tau_thrust`` [s]; 0: none).
+
+    The commands ``hist_u[i]`` act from ``hist_t[i]`` (sorted lists of one length;
+    ``hover`` before the first). The span is integrated piecewise between command times
+    with midpoint RK2 substeps of at most ``max_substep`` [s]; ``pend`` False holds the
+    pendulum states at zero; ``based`` (with ``pend``) puts its base ``mount_d`` [m]
+    along body +z, with ``mount_itau = 1 / tau_rate`` [1/s] (0: no omega' term).
+
+    Returns new lists ``(xs, ua)`` at ``t1``. Raises ValueError where a square root of a
+    negative number or the cosine of an infinite angle comes up, ZeroDivisionError at
+    the horizontal, OverflowError for more than 1e15 substeps (as the C).
+    """
+    x = _floats(xs, _NX, "xs")
+    u = _floats(ua, _NU, "ua")
+    hover = _floats(hover, _NU, "hover")
+    if not (isinstance(hist_t, list) and isinstance(hist_u, list)) or len(hist_t) != len(hist_u):
+        raise TypeError("hist_t and hist_u must be lists of one length")
+    t0, t1, max_sub = float(t0), float(t1), float(max_substep)
+    tr, tt = float(tau_rate), float(tau_thrust)
+    pend = bool(pend)
+    mount = (float(mount_d), float(mount_itau)) if based and pend else None
+    n = len(hist_t)
+    i = bisect_right(hist_t, t0)
+    c = _floats(hist_u[i - 1], _NU, "hist_u") if i else hover
+    a = t0
+    while a < t1:
+        hi = hist_t[i] if i < n else 0.0
+        b = hi if i < n and hi < t1 else t1
+        span = b - a
+        if span <= 0.0:  # a command acting at the same instant as the previous one
+            c = _floats(hist_u[i], _NU, "hist_u")
+            i += 1
+            continue
+        ratio = span / max_sub - 1e-9 if max_sub != 0.0 else math.inf
+        if math.isnan(ratio):
+            raise ValueError("cannot convert float NaN to integer")
+        if not ratio <= 1e15:  # as the C: the Python would run for ever
+            raise OverflowError("too many substeps")
+        nsub = max(1, math.ceil(ratio))
+        h = span / nsub
+        er = math.exp(-h / tr) if tr > 0.0 else 0.0
+        et = math.exp(-h / tt) if tt > 0.0 else 0.0
+        _rk2(x, u, c, h, nsub, er, et, math.sqrt(er), math.sqrt(et), g, L, pend, mount)
+        if b < t1 or (i < n and hi == t1):
+            c = _floats(hist_u[i], _NU, "hist_u")
+            i += 1
+        a = b
+    return x, u
+
+
+def correct(xs, innov, gain) -> list[float]:  # noqa: ANN001
+    """``xs[i] + sum_j gain[i][j] innov[j]`` for the rows of ``gain`` (a 2-D array or
+    sequence of rows), the other entries of ``xs`` (13 floats) copied; each sum left to
+    right from 0.0 (numpy's dot may sum in another order, so it would not give the same
+    floats)."""
+    out = _floats(xs, _NX, "xs")
+    rows = gain.tolist() if hasattr(gain, "tolist") else gain
+    e = [float(v * 1.0) for v in innov]
+    for i, row in enumerate(rows):
+        acc = 0.0
+        for gij, ej in zip(row, e, strict=True):
+            acc += gij * ej
+        out[i] = out[i] + acc
+    return out
+
+
+def measure(
+    position,  # noqa: ANN001
+    quaternion,  # noqa: ANN001
+    marker,  # noqa: ANN001
+    mount_offset: float,
+    pendulum_length: float,
+    L: float,
+    tolerance: float,
+) -> tuple[tuple[float, ...], bool]:
+    """One motion-capture sample to the measured states ``((x, y, z, alpha, beta, gamma,
+    r, s), seen)`` [m, rad]; ``r, s`` NaN unless ``seen``: the marker (3 floats, O [m])
+    is finite, above the pendulum's base and within ``tolerance`` (relative) of
+    ``pendulum_length`` [m] from it; then ``(r, s)`` is the base-to-marker direction
+    scaled to ``L`` [m]. Position [m, O] and quaternion (body to O, scalar first) as
+    the motion capture gives them; the base is ``mount_offset`` [m] along body +z.
+    (The C takes only tuples of exact floats and returns None for anything else.)"""
+    qw, qx, qy, qz = quaternion
+    alpha, beta, gamma = quat_to_euler(qw, qx, qy, qz)
+    x, y, z = float(position[0]), float(position[1]), float(position[2])
+    bx, by, bz = mount_point(x, y, z, quaternion, mount_offset)
+    dx, dy, dz = float(marker[0]) - bx, float(marker[1]) - by, float(marker[2]) - bz
+    dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+    ell = pendulum_length
+    seen = math.isfinite(dist) and dz > 0.0 and abs(dist - ell) <= tolerance * ell
+    if seen:
+        k = L / dist  # normalise: the tube is rigid
+        return (x, y, z, alpha, beta, gamma, k * dx, k * dy), True
+    return (x, y, z, alpha, beta, gamma, math.nan, math.nan), False
