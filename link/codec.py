@@ -373,16 +373,10 @@ class LinkEnd(Validators):
     ) -> LinkEnd:
         """The vehicle's radio end: accepts commands and heartbeats from the ground."""
         return cls(
-            system_id=system_id,
-            component_id=component_id,
-            peer_system=ground_system,
-            peer_component=ground_component,
-            accept=VEHICLE_ACCEPTS,
-            thrust_scale=thrust_scale,
-            signing=signing,
-            framing=framing,
-            compiled=compiled,
-        )
+            system_id=system_id, component_id=component_id, peer_system=ground_system,
+            peer_component=ground_component, accept=VEHICLE_ACCEPTS, thrust_scale=thrust_scale,
+            signing=signing, framing=framing, compiled=compiled,
+        )  # fmt: skip
 
     @classmethod
     def ground(
@@ -399,16 +393,10 @@ class LinkEnd(Validators):
     ) -> LinkEnd:
         """The ground station's radio end: sends commands, accepts telemetry and acks."""
         return cls(
-            system_id=system_id,
-            component_id=component_id,
-            peer_system=vehicle_system,
-            peer_component=vehicle_component,
-            accept=GROUND_ACCEPTS - MOCAP_ACCEPTS,
-            thrust_scale=thrust_scale,
-            signing=signing,
-            framing=framing,
-            compiled=compiled,
-        )
+            system_id=system_id, component_id=component_id, peer_system=vehicle_system,
+            peer_component=vehicle_component, accept=GROUND_ACCEPTS - MOCAP_ACCEPTS,
+            thrust_scale=thrust_scale, signing=signing, framing=framing, compiled=compiled,
+        )  # fmt: skip
 
     @classmethod
     def mocap(
@@ -423,16 +411,10 @@ class LinkEnd(Validators):
     ) -> LinkEnd:
         """A motion-capture end: the sender (mocap system) or the ground's receiver."""
         return cls(
-            system_id=system_id,
-            component_id=component_id,
-            peer_system=peer_system,
-            peer_component=0,
-            accept=MOCAP_ACCEPTS,
-            thrust_scale=None,
-            signing=signing,
-            framing=framing,
-            compiled=compiled,
-        )
+            system_id=system_id, component_id=component_id, peer_system=peer_system,
+            peer_component=0, accept=MOCAP_ACCEPTS, thrust_scale=None,
+            signing=signing, framing=framing, compiled=compiled,
+        )  # fmt: skip
 
     # --- housekeeping ----------------------------------------------------------------
 

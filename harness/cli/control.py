@@ -11,6 +11,7 @@ from flypend.harness.cli.options import (
     Number,
     add_mocap_source_options,
     add_radio_option,
+    add_scenario_name_option,
     add_scenario_options,
     baud,
     check_url,
@@ -21,7 +22,6 @@ from flypend.harness.cli.options import (
     out_file,
     rate_hz,
     rigid_body,
-    scenario_name,
     scenario_overrides,
     seconds,
     system_id,
@@ -377,12 +377,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "over a link it trusts such as SERIAL0/USB: the key travels in the clear), then fly "
         "signed",
     )
-    p.add_argument(
-        "--scenario",
-        type=scenario_name,
-        default="hover",
-        help="hover, circle or a scenario .toml (default hover)",
-    )
+    add_scenario_name_option(p)
     p.add_argument(
         "--lockstep",
         choices=("auto", "on", "off"),

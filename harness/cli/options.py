@@ -516,13 +516,35 @@ def add_scenario_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--latency", type=latency, metavar="S", help="radio latency [s], both ways")
     p.add_argument("--seed", type=seed, metavar="N", help="base seed of all noise and loss")
     p.add_argument("--biases", action="store_true", help="turn on paper-like sensor biases")
+    add_set_option(p, "override any scenario key, e.g. --set uplink.jitter_s=0.005 (repeatable)")
+
+
+def add_scenario_name_option(p: argparse.ArgumentParser, default: str = "hover") -> None:
+    """``--scenario NAME``: hover, circle or a scenario .toml."""
     p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        type=key_value,
-        metavar="KEY=VALUE",
-        help="override any scenario key, e.g. --set uplink.jitter_s=0.005 (repeatable)",
+        "--scenario",
+        type=scenario_name,
+        default=default,
+        help=f"hover, circle or a scenario .toml (default {default})",
+    )
+
+
+def add_hand_hold_option(p: argparse.ArgumentParser) -> None:
+    """``--hand-hold S``: how long the emulated hand holds the placed pendulum
+    (``flypend sitl``, ``flypend physics``)."""
+    p.add_argument(
+        "--hand-hold",
+        type=duration,
+        metavar="S",
+        help="how long the hand holds the placed pendulum (default the controller's "
+        "engage_hold_time + the scenario's hand.release_delay_s + 0.1 s)",
+    )
+
+
+def add_set_option(p: argparse.ArgumentParser, help: str) -> None:  # noqa: A002
+    """``--set KEY=VALUE`` (repeatable): a scenario key's override."""
+    p.add_argument(
+        "--set", action="append", default=[], type=key_value, metavar="KEY=VALUE", help=help
     )
 
 

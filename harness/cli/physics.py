@@ -10,8 +10,10 @@ from pathlib import Path
 
 from flypend.harness.cli.options import (
     add_air_options,
+    add_hand_hold_option,
     add_link_options,
     add_radio_option,
+    add_scenario_name_option,
     add_scenario_options,
     autopilot_port,
     duration,
@@ -19,7 +21,6 @@ from flypend.harness.cli.options import (
     listen_host,
     out_dir,
     port,
-    scenario_name,
     speed_factor,
     system_id,
 )
@@ -223,12 +224,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="mocap UDP port (14660)",
     )
-    p.add_argument(
-        "--scenario",
-        type=scenario_name,
-        default="hover",
-        help="hover, circle or a scenario .toml (default hover)",
-    )
+    add_scenario_name_option(p)
     p.add_argument(
         "--out", type=out_dir, metavar="DIR", help="run directory (runs/SCENARIO-AUTOPILOT)"
     )
@@ -240,13 +236,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="steady hover at the set-point height before the hand places the pendulum (s)",
     )
-    p.add_argument(
-        "--hand-hold",
-        type=duration,
-        metavar="S",
-        help="how long the hand holds the placed pendulum (default the controller's "
-        "engage_hold_time + the scenario's hand.release_delay_s + 0.1 s)",
-    )
+    add_hand_hold_option(p)
     p.add_argument(
         "--signing-key",
         type=key_file,

@@ -7,14 +7,15 @@ import sys
 
 from flypend.harness.cli.options import (
     add_air_options,
+    add_hand_hold_option,
     add_link_options,
     add_radio_option,
+    add_scenario_name_option,
     add_scenario_options,
     duration,
     key_file,
     listen_host,
     port,
-    scenario_name,
     seconds,
 )
 from flypend.harness.viz.recorder import add_rerun_option
@@ -100,19 +101,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="wall seconds without a command before the lockstep clock runs free (default 1)",
     )
-    p.add_argument(
-        "--scenario",
-        type=scenario_name,
-        default="hover",
-        help="hover, circle or a scenario .toml (default hover)",
-    )
-    p.add_argument(
-        "--hand-hold",
-        type=duration,
-        metavar="S",
-        help="how long the hand holds the placed pendulum (default the controller's "
-        "engage_hold_time + the scenario's hand.release_delay_s + 0.1 s)",
-    )
+    add_scenario_name_option(p)
+    add_hand_hold_option(p)
     p.add_argument(
         "--land-after",
         type=duration,

@@ -11,11 +11,11 @@ from pathlib import Path
 from flypend.harness.cli.options import (
     Number,
     add_radio_option,
+    add_set_option,
     dask_address,
     existing_dir,
     existing_file,
     integer_text,
-    key_value,
     number_list,
     out_dir,
     radius,
@@ -394,14 +394,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run on a Dask cluster (tcp://host:8786) or a local one; needs flypend[dask]",
     )
     p.add_argument("--biases", action="store_true", help="turn on paper-like sensor biases")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        type=key_value,
-        metavar="KEY=VALUE",
-        help="override another scenario key (repeatable)",
-    )
+    add_set_option(p, "override another scenario key (repeatable)")
     add_radio_option(p)
     p.add_argument(
         "--vehicle",

@@ -120,10 +120,8 @@ def bench_firmware_sweep(
         Flights at once (default :func:`flypend.harness.sweeps.sweep.default_workers`).
     vehicle, binary, speedup
         The autopilot (:func:`flypend.harness.sweeps.firmware.find_firmware`).
-    scenario, duration_s, loss
-        The run: by default the 20 s circle at 0.1 % loss.
-    dask : str, optional
-        As in :func:`run_sweep`.
+    scenario, duration_s, loss, dask
+        As in :func:`bench_sweep`.
 
     Returns
     -------
