@@ -219,83 +219,94 @@ static Py_ssize_t bisect_right(PyObject *ht, double t) {
     return lo;
 }
 
-PyDoc_STRVAR(propagate_doc,
-             "propagate(xs, ua, t0, t1, hist_t, hist_u, hover, pend, max_substep, g, L,\n"
-             "          tau_rate, tau_thrust, mount_d, mount_itau, based) -> (xs, ua)\n\n"
-             "_kernels_py.propagate in C: the same arguments (the observer's state\n"
-             "and command history spelled out) and the same floats.");
+/* the propagation's arguments, read from the first 16 of propagate() and update() */
+typedef struct {
+    double t0, t1, max_sub, tr, tt, hover[NU];
+    PyObject *ht, *hu;
+    Model m;
+} Prop;
 
-static PyObject *propagate(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    (void)self;
-    if (nargs != 16) {
-        PyErr_Format(PyExc_TypeError, "propagate takes 16 arguments, got %zd", nargs);
-        return NULL;
-    }
-    double x[NX], u[NU], hover[NU], c[NU];
+static int read_prop(PyObject *const *args, double x[NX], double u[NU], Prop *p) {
     if (read_floats(args[0], x, NX, "xs") || read_floats(args[1], u, NU, "ua") ||
-        read_floats(args[6], hover, NU, "hover"))
-        return NULL;
-    PyObject *ht = args[4], *hu = args[5];
-    if (!PyList_Check(ht) || !PyList_Check(hu) || PyList_GET_SIZE(ht) != PyList_GET_SIZE(hu)) {
+        read_floats(args[6], p->hover, NU, "hover"))
+        return -1;
+    p->ht = args[4];
+    p->hu = args[5];
+    if (!PyList_Check(p->ht) || !PyList_Check(p->hu) ||
+        PyList_GET_SIZE(p->ht) != PyList_GET_SIZE(p->hu)) {
         PyErr_SetString(PyExc_TypeError, "hist_t and hist_u must be lists of one length");
-        return NULL;
+        return -1;
     }
-    double t0 = PyFloat_AsDouble(args[2]), t1 = PyFloat_AsDouble(args[3]);
+    p->t0 = PyFloat_AsDouble(args[2]);
+    p->t1 = PyFloat_AsDouble(args[3]);
     int pend = PyObject_IsTrue(args[7]), based = PyObject_IsTrue(args[15]);
-    double max_sub = PyFloat_AsDouble(args[8]);
+    p->max_sub = PyFloat_AsDouble(args[8]);
     Model m = {PyFloat_AsDouble(args[9]), PyFloat_AsDouble(args[10]), PyFloat_AsDouble(args[13]),
                PyFloat_AsDouble(args[14]), pend, based && pend};
-    double tr = PyFloat_AsDouble(args[11]), tt = PyFloat_AsDouble(args[12]);
+    p->m = m;
+    p->tr = PyFloat_AsDouble(args[11]);
+    p->tt = PyFloat_AsDouble(args[12]);
     if (PyErr_Occurred() || pend < 0 || based < 0)
-        return NULL;
+        return -1;
+    return 0;
+}
+
+/* x, u from p->t0 to p->t1 in place; -1 with an exception set */
+static int run_prop(const Prop *p, double x[NX], double u[NU]) {
+    PyObject *ht = p->ht, *hu = p->hu;
+    double t1 = p->t1, c[NU];
     Py_ssize_t n = PyList_GET_SIZE(ht);
-    Py_ssize_t i = bisect_right(ht, t0);
+    Py_ssize_t i = bisect_right(ht, p->t0);
     if (i < 0)
-        return NULL;
+        return -1;
     if (i) {
         if (read_floats(PyList_GET_ITEM(hu, i - 1), c, NU, "hist_u"))
-            return NULL;
+            return -1;
     } else {
-        memcpy(c, hover, sizeof c);
+        memcpy(c, p->hover, sizeof c);
     }
-    double a = t0;
+    double a = p->t0;
     while (a < t1) {
         double hi = 0.0, b = t1;
         if (i < n) {
             if (hist_time(ht, i, &hi))
-                return NULL;
+                return -1;
             if (hi < t1)
                 b = hi;
         }
         double span = b - a;
         if (span <= 0.0) { /* a command acting at the same instant as the previous one */
             if (read_floats(PyList_GET_ITEM(hu, i), c, NU, "hist_u"))
-                return NULL;
+                return -1;
             i++;
             continue;
         }
-        double q = ceil(span / max_sub - 1e-9);
+        double q = ceil(span / p->max_sub - 1e-9);
         if (isnan(q)) { /* as math.ceil */
             PyErr_SetString(PyExc_ValueError, "cannot convert float NaN to integer");
-            return NULL;
+            return -1;
         }
         if (isinf(q) || q > 1e15) {
             PyErr_SetString(PyExc_OverflowError, "too many substeps");
-            return NULL;
+            return -1;
         }
         long long nsub = q < 1.0 ? 1 : (long long)q;
         double h = span / (double)nsub;
-        double er = tr > 0.0 ? exp(-h / tr) : 0.0;
-        double et = tt > 0.0 ? exp(-h / tt) : 0.0;
-        if (rk2(&m, x, u, c, h, nsub, er, et, sqrt(er), sqrt(et)))
-            return NULL;
+        double er = p->tr > 0.0 ? exp(-h / p->tr) : 0.0;
+        double et = p->tt > 0.0 ? exp(-h / p->tt) : 0.0;
+        if (rk2(&p->m, x, u, c, h, nsub, er, et, sqrt(er), sqrt(et)))
+            return -1;
         if (b < t1 || (i < n && hi == t1)) {
             if (read_floats(PyList_GET_ITEM(hu, i), c, NU, "hist_u"))
-                return NULL;
+                return -1;
             i++;
         }
         a = b;
     }
+    return 0;
+}
+
+static PyObject *lists_pair(const double *x, const double *u) {
     PyObject *xs = float_list(x, NX);
     if (xs == NULL)
         return NULL;
@@ -310,11 +321,52 @@ static PyObject *propagate(PyObject *self, PyObject *const *args, Py_ssize_t nar
     return res;
 }
 
+PyDoc_STRVAR(propagate_doc,
+             "propagate(xs, ua, t0, t1, hist_t, hist_u, hover, pend, max_substep, g, L,\n"
+             "          tau_rate, tau_thrust, mount_d, mount_itau, based) -> (xs, ua)\n\n"
+             "_kernels_py.propagate in C: the same arguments (the observer's state\n"
+             "and command history spelled out) and the same floats.");
+
+static PyObject *propagate(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 16) {
+        PyErr_Format(PyExc_TypeError, "propagate takes 16 arguments, got %zd", nargs);
+        return NULL;
+    }
+    double x[NX], u[NU];
+    Prop p;
+    if (read_prop(args, x, u, &p) || run_prop(&p, x, u))
+        return NULL;
+    return lists_pair(x, u);
+}
+
 PyDoc_STRVAR(correct_doc,
              "correct(xs, innov, gain) -> list\n\n"
              "_kernels_py.correct in C: xs[i] + sum_j gain[i, j] innov[j] for the\n"
              "rows of gain (a C-contiguous float64 array), the sum left to right from 0.0;\n"
              "the other entries of xs copied. The same floats.");
+
+/* x[i] += sum_j gain[i, j] e[j] for the rows of gain (float64, C-contiguous, nc columns) */
+static int apply_gain(PyObject *gain, double x[NX], const double *e, Py_ssize_t nc) {
+    Py_buffer buf;
+    if (PyObject_GetBuffer(gain, &buf, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+        return -1;
+    if (buf.ndim != 2 || strcmp(buf.format, "d") != 0 || buf.shape[1] != nc || nc > NX ||
+        buf.shape[0] > NX) {
+        PyErr_SetString(PyExc_ValueError, "gain must be a float64 (<= 13, len(innov)) array");
+        PyBuffer_Release(&buf);
+        return -1;
+    }
+    const double *g = (const double *)buf.buf;
+    for (Py_ssize_t i = 0; i < buf.shape[0]; i++) {
+        double acc = 0.0;
+        for (Py_ssize_t j = 0; j < nc; j++)
+            acc += g[i * nc + j] * e[j];
+        x[i] = x[i] + acc;
+    }
+    PyBuffer_Release(&buf);
+    return 0;
+}
 
 static PyObject *correct(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
@@ -325,30 +377,125 @@ static PyObject *correct(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     double x[NX], e[NX];
     if (read_floats(args[0], x, NX, "xs"))
         return NULL;
-    Py_buffer buf;
-    if (PyObject_GetBuffer(args[2], &buf, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
-        return NULL;
-    PyObject *res = NULL;
     Py_ssize_t nc = PySequence_Size(args[1]);
     if (nc < 0)
-        goto done;
-    if (buf.ndim != 2 || strcmp(buf.format, "d") != 0 || buf.shape[1] != nc || nc > NX ||
-        buf.shape[0] > NX) {
+        return NULL;
+    if (nc > NX) {
         PyErr_SetString(PyExc_ValueError, "gain must be a float64 (<= 13, len(innov)) array");
-        goto done;
+        return NULL;
     }
-    if (read_floats(args[1], e, nc, "innov"))
-        goto done;
-    const double *g = (const double *)buf.buf;
-    for (Py_ssize_t i = 0; i < buf.shape[0]; i++) {
-        double acc = 0.0;
-        for (Py_ssize_t j = 0; j < nc; j++)
-            acc += g[i * nc + j] * e[j];
-        x[i] = x[i] + acc;
+    if (read_floats(args[1], e, nc, "innov") || apply_gain(args[2], x, e, nc))
+        return NULL;
+    return float_list(x, NX);
+}
+
+/* a - 2 pi round(a / 2 pi) outside [-pi, pi], as _kernels_py._wrap (round half to even) */
+static int wrap(double *a) {
+    if (*a > M_PI || *a < -M_PI) {
+        if (isinf(*a)) {
+            PyErr_SetString(PyExc_OverflowError, "cannot convert float infinity to integer");
+            return -1;
+        }
+        *a = *a - 2.0 * M_PI * nearbyint(*a / (2.0 * M_PI));
     }
-    res = float_list(x, NX);
-done:
-    PyBuffer_Release(&buf);
+    return 0;
+}
+
+PyDoc_STRVAR(update_doc,
+             "update(xs, ua, t0, t1, hist_t, hist_u, hover, pend, max_substep, g, L,\n"
+             "       tau_rate, tau_thrust, mount_d, mount_itau, based, meas, seen, gain,\n"
+             "       gain_vehicle, limits, hold) -> (code, xs, ua, pendulum_valid, dvz)\n\n"
+             "_kernels_py.update in C: the observer's prediction and correction with one\n"
+             "sample, the same floats and the same exceptions.");
+
+static PyObject *update(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 22) {
+        PyErr_Format(PyExc_TypeError, "update takes 22 arguments, got %zd", nargs);
+        return NULL;
+    }
+    double x0[NX], u0[NU], x[NX], u[NU], y[8], lim[2];
+    Prop p;
+    if (read_prop(args, x0, u0, &p) || read_floats(args[16], y, 8, "meas"))
+        return NULL;
+    int seen = PyObject_IsTrue(args[17]), hold = PyObject_IsTrue(args[21]);
+    int limited = args[20] != Py_None;
+    if (seen < 0 || hold < 0 || (limited && read_floats(args[20], lim, 2, "limits")))
+        return NULL;
+    int pend = p.m.pend;
+    memcpy(x, x0, sizeof x);
+    memcpy(u, u0, sizeof u);
+    if (run_prop(&p, x, u)) {
+        /* the pendulum estimate fell over on the way: the vehicle alone */
+        if (!PyErr_ExceptionMatches(PyExc_ValueError) &&
+            !PyErr_ExceptionMatches(PyExc_ZeroDivisionError))
+            return NULL;
+        PyErr_Clear();
+        pend = 0;
+        p.m.pend = p.m.based = 0;
+        memcpy(x, x0, sizeof x);
+        memcpy(u, u0, sizeof u);
+        if (run_prop(&p, x, u))
+            return NULL;
+    }
+    if (hold) { /* on the ground: the vehicle does not move */
+        x[3] = x[4] = x[5] = 0.0;
+        x[0] = x0[0];
+        x[1] = x0[1];
+        x[2] = x0[2];
+    }
+    double e[8];
+    double ia = y[3] - x[6];
+    if (wrap(&ia))
+        return NULL;
+    e[0] = y[0] - x[0];
+    e[1] = y[1] - x[1];
+    e[2] = y[2] - x[2];
+    e[3] = ia;
+    e[4] = y[4] - x[7];
+    e[5] = y[5] - x[8];
+    if (limited) {
+        double lp = lim[0], la = lim[1];
+        int code = 0;
+        if (!(fabs(e[0]) <= lp && fabs(e[1]) <= lp && fabs(e[2]) <= lp))
+            code = 1;
+        else if (!(fabs(ia) <= la && fabs(e[4]) <= la && fabs(e[5]) <= la))
+            code = 2;
+        if (code)
+            return Py_BuildValue("(iOOOd)", code, Py_None, Py_None, Py_False, 0.0);
+    }
+    double vz_pred = x[5];
+    if (seen && pend) {
+        e[6] = y[6] - x[9];
+        e[7] = y[7] - x[10];
+        if (apply_gain(args[18], x, e, 8))
+            return NULL;
+    } else {
+        if (apply_gain(args[19], x, e, 6))
+            return NULL;
+        if (seen) { /* (re)start the pendulum estimate from the marker */
+            x[9] = y[6];
+            x[10] = y[7];
+            x[11] = x[12] = 0.0;
+        } else if (!pend) {
+            x[9] = x[10] = x[11] = x[12] = 0.0;
+        }
+    }
+    double dvz = x[5] - vz_pred;
+    if (hold) { /* on the ground: translation pinned to the measurement */
+        x[0] = y[0];
+        x[1] = y[1];
+        x[2] = y[2];
+        x[3] = x[4] = x[5] = 0.0;
+    }
+    if (wrap(&x[6]))
+        return NULL;
+    PyObject *pair = lists_pair(x, u);
+    if (pair == NULL)
+        return NULL;
+    PyObject *res = Py_BuildValue("(iOOOd)", 0, PyTuple_GET_ITEM(pair, 0), PyTuple_GET_ITEM(pair, 1),
+                                  (seen || pend) ? Py_True : Py_False, dvz);
+    Py_DECREF(pair);
     return res;
 }
 
@@ -439,6 +586,7 @@ static PyObject *measure(PyObject *self, PyObject *const *args, Py_ssize_t nargs
 static PyMethodDef methods[] = {
     {"propagate", (PyCFunction)(void (*)(void))propagate, METH_FASTCALL, propagate_doc},
     {"correct", (PyCFunction)(void (*)(void))correct, METH_FASTCALL, correct_doc},
+    {"update", (PyCFunction)(void (*)(void))update, METH_FASTCALL, update_doc},
     {"measure", (PyCFunction)(void (*)(void))measure, METH_FASTCALL, measure_doc},
     {NULL, NULL, 0, NULL},
 };

@@ -23,9 +23,10 @@ from bisect import bisect_right
 
 from .dynamics import mount_accel, mount_point, pendulum_accel, quat_to_euler, vehicle_dynamics
 
-__all__ = ["propagate", "correct", "measure"]
+__all__ = ["propagate", "correct", "update", "measure", "wrap_angle"]
 
 _NX, _NU = 13, 4
+_TWO_PI = 2.0 * math.pi
 
 
 def _floats(seq, n: int, what: str) -> list[float]:  # noqa: ANN001
@@ -181,6 +182,79 @@ def correct(xs, innov, gain) -> list[float]:  # noqa: ANN001
             acc += gij * ej
         out[i] = out[i] + acc
     return out
+
+
+def wrap_angle(a: float) -> float:
+    """``a`` [rad] wrapped to [-pi, pi] (``round`` halves to even, as C's nearbyint)."""
+    if a > math.pi or a < -math.pi:
+        return a - _TWO_PI * round(a / _TWO_PI)
+    return a
+
+
+def update(
+    xs, ua, t0, t1, hist_t, hist_u, hover, pend, max_substep, g, L, tau_rate, tau_thrust,
+    mount_d, mount_itau, based, meas, seen, gain, gain_vehicle, limits, hold,
+) -> tuple[int, list[float] | None, list[float] | None, bool, float]:  # fmt: skip  # noqa: ANN001
+    """The observer's prediction to ``t1`` [s] and correction with one sample.
+
+    The first 16 arguments are :func:`propagate`'s, from the estimate ``xs`` at ``t0``;
+    if the pendulum falls over on the way (r^2 + s^2 reaching L^2: ValueError or
+    ZeroDivisionError) the vehicle alone is propagated. ``meas`` (8 floats,
+    ``MEASURED_NAMES``: x y z [m, O], alpha beta gamma [rad], r s [m]) and ``seen``
+    (the marker is valid) are the sample; the innovation (alpha wrapped to [-pi, pi])
+    is refused beyond ``limits = (position [m], angle [rad])`` (None: no limit). The
+    correction uses ``gain`` (13 x 8) with the pendulum seen and propagated, else
+    ``gain_vehicle`` (9 x 6), restarting the pendulum from the marker where it is seen
+    and zeroing it where it is neither seen nor propagated. ``hold`` (on the ground):
+    the translation is pinned to ``xs`` while predicting and to ``meas`` after.
+
+    Returns
+    -------
+    (code, xs, ua, pendulum_valid, dvz)
+        ``code`` 0 (corrected): the estimate (alpha wrapped) and acting input at
+        ``t1``, whether the pendulum estimate is valid, and the correction of vz
+        [m/s]. 1 (position) or 2 (attitude): refused, ``(code, None, None, False,
+        0.0)``.
+    """
+    x0 = _floats(xs, _NX, "xs")
+    model = (max_substep, g, L, tau_rate, tau_thrust, mount_d, mount_itau, based)
+    y = _floats(meas, 8, "meas")
+    seen, hold = bool(seen), bool(hold)
+    if limits is not None:
+        lp, la = _floats(limits, 2, "limits")
+    pend = bool(pend)
+    try:
+        x, u = propagate(x0, ua, t0, t1, hist_t, hist_u, hover, pend, *model)
+    except (ValueError, ZeroDivisionError):  # the pendulum fell over on the way
+        pend = False
+        x, u = propagate(x0, ua, t0, t1, hist_t, hist_u, hover, False, *model)
+    if hold:  # on the ground: the vehicle does not move
+        x[0], x[1], x[2] = x0[0], x0[1], x0[2]
+        x[3] = x[4] = x[5] = 0.0
+    ia = wrap_angle(y[3] - x[6])
+    innov = [y[0] - x[0], y[1] - x[1], y[2] - x[2], ia, y[4] - x[7], y[5] - x[8]]
+    if limits is not None:
+        if not (abs(innov[0]) <= lp and abs(innov[1]) <= lp and abs(innov[2]) <= lp):
+            return 1, None, None, False, 0.0
+        if not (abs(ia) <= la and abs(innov[4]) <= la and abs(innov[5]) <= la):
+            return 2, None, None, False, 0.0
+    vz_pred = x[5]
+    if seen and pend:
+        innov += [y[6] - x[9], y[7] - x[10]]
+        x = correct(x, innov, gain)
+    else:
+        x = correct(x, innov, gain_vehicle)
+        if seen:  # (re)start the pendulum estimate from the marker
+            x[9], x[10], x[11], x[12] = y[6], y[7], 0.0, 0.0
+        elif not pend:
+            x[9] = x[10] = x[11] = x[12] = 0.0
+        # else: marker missed once, keep the propagated pendulum estimate
+    dvz = x[5] - vz_pred
+    if hold:  # on the ground: translation pinned to the measurement
+        x[0], x[1], x[2] = y[0], y[1], y[2]
+        x[3] = x[4] = x[5] = 0.0
+    x[6] = wrap_angle(x[6])
+    return 0, x, u, seen or pend, dvz
 
 
 def measure(

@@ -85,7 +85,6 @@ _I_R, _I_S, _I_RD, _I_SD = _PEND
 _I_X, _I_Y, _I_Z = layout.I_X, layout.I_Y, layout.I_Z
 _I_VX, _I_VY, _I_VZ = layout.I_VX, layout.I_VY, layout.I_VZ
 _I_ALPHA, _I_BETA, _I_GAMMA = layout.I_ALPHA, layout.I_BETA, layout.I_GAMMA
-_J_ALPHA = layout.MEASURED_NAMES.index("alpha")
 _J_R = layout.MEASURED_NAMES.index("r")
 _J_S = layout.MEASURED_NAMES.index("s")
 # the vehicle measurements come first, so a prefix of MEASURED_NAMES is the vehicle set
@@ -95,11 +94,15 @@ assert _MEAS == (
     layout.I_X, layout.I_Y, layout.I_Z, layout.I_ALPHA, layout.I_BETA, layout.I_GAMMA, _I_R, _I_S
 )  # fmt: skip
 assert _VEHICLE == tuple(range(len(_VEHICLE)))
+# the kernels (_kernels_py.py, _kernels.c) spell both layouts out by position
+assert layout.STATE_NAMES == (
+    "x", "y", "z", "vx", "vy", "vz", "alpha", "beta", "gamma", "r", "s", "r_dot", "s_dot"
+)  # fmt: skip
+assert layout.MEASURED_NAMES == ("x", "y", "z", "alpha", "beta", "gamma", "r", "s")
 _N_VEHICLE = len(_VEHICLE)
 # what the pendulum model raises once r^2 + s^2 reaches L^2 (sqrt < 0, or a division by
 # zero at the horizontal), in the Python and the C kernels alike
 _FALLEN = (ValueError, ZeroDivisionError)
-_TWO_PI = 2.0 * math.pi
 
 
 def measure(
@@ -441,7 +444,7 @@ class Observer:
         self.compiled = COMPILED if compiled is None else bool(compiled)
         kernels = _kernels_c if self.compiled else _kernels_py
         self._kernel_propagate = kernels.propagate
-        self._correct = kernels.correct
+        self._kernel_update = kernels.update
         self.timing = timing
         self.tuning = tuning
         self.max_substep = float(max_substep)
@@ -631,47 +634,17 @@ class Observer:
         if t - self.t > self.max_horizon:
             self.initialise(t, meas, pendulum_seen)
             return REINITIALISED
-        xs, ua, pend = self._advance(t)
-        full = pendulum_seen and pend
-        # innovation of (x, y, z, alpha, beta, gamma[, r, s]); alpha wrapped to [-pi, pi]
-        ia = meas[_J_ALPHA] - xs[_I_ALPHA]
-        if ia > math.pi or ia < -math.pi:
-            ia = ia - _TWO_PI * round(ia / _TWO_PI)
-        innov = [
-            meas[0] - xs[_I_X],
-            meas[1] - xs[_I_Y],
-            meas[2] - xs[_I_Z],
-            ia,
-            meas[4] - xs[_I_BETA],
-            meas[5] - xs[_I_GAMMA],
-        ]
-        if limits is not None:
-            lp, la = limits
-            if not (abs(innov[0]) <= lp and abs(innov[1]) <= lp and abs(innov[2]) <= lp):
-                return REFUSED_POSITION
-            if not (abs(ia) <= la and abs(innov[4]) <= la and abs(innov[5]) <= la):
-                return REFUSED_ATTITUDE
-        self._ua = ua
-        vz_pred = xs[_I_VZ]
-        if full:
-            innov.append(meas[_J_R] - xs[_I_R])
-            innov.append(meas[_J_S] - xs[_I_S])
-            xs = self._correct(xs, innov, self._k_full)
-        else:
-            xs = self._correct(xs, innov, self._k_vehicle)
-            if pendulum_seen:  # (re)start the pendulum estimate from the marker
-                xs[_I_R], xs[_I_S] = meas[_J_R], meas[_J_S]
-                xs[_I_RD] = xs[_I_SD] = 0.0
-            elif not pend:
-                xs[_I_R] = xs[_I_S] = xs[_I_RD] = xs[_I_SD] = 0.0
-            # else: marker missed once, keep the propagated pendulum estimate
-        self.dvz = xs[_I_VZ] - vz_pred
+        d, itau = self._mount
+        code, xs, ua, valid, dvz = self._kernel_update(
+            self._x, self._ua, self.t, t, self._hist_t, self._hist_u, self._hover_inputs,
+            self.pendulum_valid and self._pendulum_ok(self._x), self.max_substep, self._g,
+            self._L, self._tau_rate, self._tau_thrust, d, itau, self.mount_dynamics, meas,
+            pendulum_seen, self._k_full, self._k_vehicle, limits, self.hold,
+        )  # fmt: skip
+        if code:
+            return code  # REFUSED_POSITION, REFUSED_ATTITUDE: nothing changes
+        self._x, self._ua, self.pendulum_valid, self.dvz = xs, ua, valid, dvz
         self.dt_update = t - self.t
-        if self.hold:  # on the ground: translation pinned to the measurement
-            xs[_I_X], xs[_I_Y], xs[_I_Z] = meas[0], meas[1], meas[2]
-            xs[_I_VX] = xs[_I_VY] = xs[_I_VZ] = 0.0
-        self.pendulum_valid = pendulum_seen or pend
-        self._x = _wrap_alpha(xs)
         self.t = t
         return ACCEPTED
 
@@ -722,7 +695,5 @@ class Observer:
 
 def _wrap_alpha(xs: list[float]) -> list[float]:
     """``xs`` with the yaw angle alpha wrapped to [-pi, pi] (in place)."""
-    a = xs[_I_ALPHA]
-    if a > math.pi or a < -math.pi:
-        xs[_I_ALPHA] = a - _TWO_PI * round(a / _TWO_PI)
+    xs[_I_ALPHA] = _kernels_py.wrap_angle(xs[_I_ALPHA])
     return xs

@@ -24,6 +24,7 @@ import subprocess
 import sys
 from bisect import bisect_right
 from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -162,9 +163,24 @@ def reference_propagate(
     return xs, ua
 
 
-def _reference(ctrl: PendulumController) -> PendulumController:
+def _reference_kernel(
+    xs, ua, t0, t1, ht, hu, hover, pend, max_substep, g, L, tau_rate, tau_thrust, d, itau, based
+):
+    """:func:`reference_propagate` with ``_kernels_py.propagate``'s arguments."""
+    assert not based, "the reference has no mount model"
+    plant = PlantModel(g=g, L=L, tau_rate=tau_rate, tau_thrust=tau_thrust)
+    obs = SimpleNamespace(plant=plant, _hist_t=ht, _hist_u=hu, _hover_inputs=hover)
+    obs.max_substep = max_substep
+    return reference_propagate(obs, list(xs), list(ua), t0, t1, pend)
+
+
+def _reference(ctrl: PendulumController, monkeypatch) -> PendulumController:
+    """``ctrl`` with its observer's propagations (in projections, predictions and the
+    updates of ``_kernels_py.update``) all done by :func:`reference_propagate`."""
+    monkeypatch.setattr(_kernels_py, "propagate", _reference_kernel)
     obs = ctrl.observer
     obs._propagate = lambda *a: reference_propagate(obs, *a)
+    obs._kernel_update = _kernels_py.update
     return ctrl
 
 
@@ -175,10 +191,12 @@ def _close(a: float, b: float, tol: float = 1e-12) -> bool:
 
 
 @pytest.mark.parametrize("name", ["hover", "circle"])
-def test_fast_path_matches_reference_implementation(name):
+def test_fast_path_matches_reference_implementation(name, monkeypatch):
     cfg = _configs()[name]
     fast = _run(PendulumController(cfg), _events(cfg, 3.0, drop=name == "hover"))
-    ref = _run(_reference(PendulumController(cfg)), _events(cfg, 3.0, drop=name == "hover"))
+    ref = _run(
+        _reference(PendulumController(cfg), monkeypatch), _events(cfg, 3.0, drop=name == "hover")
+    )
     assert len(fast) == len(ref) == 150
     modes = {d["mode"] for _, d in ref}
     assert modes == ({0.0, 1.0, 2.0, 4.0} if name == "hover" else {0.0, 1.0, 2.0, 3.0})
@@ -413,6 +431,39 @@ def test_c_and_python_kernels_are_one_function():
         kinds.add(got[0] if isinstance(got[0], type) else "floats")
     # every path was taken: results, a fallen pendulum, an infinite angle, 0 / 0
     assert kinds == {"floats", ValueError, ZeroDivisionError}, kinds
+
+
+@_needs_c
+@pytest.mark.parametrize("seed", range(4))
+def test_c_and_python_updates_are_one_function(seed):
+    """``_kernels.update`` and ``_kernels_py.update`` (prediction and correction with
+    one sample) on 1500 random argument sets each: samples with and without the
+    marker, near the estimate and far from it (refused by the limits), alpha across
+    +-pi, NaN and infinite measurements, on the ground, pendulums that fall over on
+    the way: the same floats, or the same exception with the same text."""
+    rng = random.Random(seed)
+    cfg = ControllerConfig()
+    obs = Observer(cfg.plant, cfg.timing, cfg.observer)
+    gains = (obs.gain, obs.gain_vehicle)
+    codes = set()
+    for _ in range(1500):
+        args = list(_random_propagate_args(rng))
+        xs = args[0]
+        meas = [xs[0], xs[1], xs[2], xs[6], xs[7], xs[8], xs[9], xs[10]]
+        spread = rng.choice((1e-3, 0.05, 0.5, 7.0))
+        meas = [m + rng.gauss(0.0, spread) if isinstance(m, float) else m for m in meas]
+        if rng.random() < 0.05:
+            meas[rng.randrange(8)] = rng.choice((math.nan, math.inf, -math.inf))
+        seen = rng.random() < 0.7
+        if not seen:
+            meas[6] = meas[7] = math.nan
+        limits = rng.choice((None, (0.25, 0.5), (0.01, 0.02)))
+        full = (*args, tuple(meas), seen, *gains, limits, rng.random() < 0.2)
+        got = _outcome(observer_mod._kernels_c.update, *full)
+        want = _outcome(_kernels_py.update, *full)
+        assert _same(got, want), (full, got, want)
+        codes.add(got[0] if isinstance(got[0], int) else got[0].__name__)
+    assert {0, 1, 2} <= codes, codes
 
 
 def test_python_kernel_follows_the_model_in_dynamics():
