@@ -530,6 +530,14 @@ def test_compiled_kernel_refuses_malformed_arguments():
         obs._propagate(["x"] * 13, [0.0] * 4, 0.0, 0.01, True)
     with pytest.raises(TypeError, match="16 arguments"):
         observer_mod._kernels_c.propagate([0.0] * 13)
+    with pytest.raises(TypeError, match="22 arguments"):
+        observer_mod._kernels_c.update([0.0] * 13)
+    obs.update(0.0, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0), True)
+    for kernels in (observer_mod._kernels_c, _kernels_py):  # a short measurement
+        obs._kernel_update = kernels.update
+        with pytest.raises(ValueError, match="8 values"):
+            obs.update(0.01, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), True)
+    assert obs.t == 0.0
     py = Observer(cfg.plant, cfg.timing, cfg.observer, compiled=False)
     with pytest.raises(ValueError, match="13 values"):
         py._propagate([0.0] * 12, [0.0] * 4, 0.0, 0.01, True)
