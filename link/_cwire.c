@@ -16,7 +16,7 @@
  * Anything outside what they handle exactly (not whole frames, an argument that is not
  * an exact float or int, a value out of a field's range, a signing end when packing)
  * returns None, and the caller runs the Python path, which gives the same result or
- * raises what it raises. tests/test_link_cwire.py compares both paths on random,
+ * raises what it raises. tests/link/test_link_cwire.py compares both paths on random,
  * damaged, signed and malformed input.
  */
 #define PY_SSIZE_T_CLEAN
