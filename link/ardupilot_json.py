@@ -68,6 +68,7 @@ __all__ = [
     "ServoReceiver",
     "pack_servo",
     "pack_state",
+    "pack_state_json",
     "pwm_to_unit",
 ]
 
@@ -232,6 +233,16 @@ def _vec(v: Sequence[float], name: str) -> list[float]:
     return out
 
 
+#: The reply's bytes with every value a ``%r`` (Python's shortest float repr, which is
+#: what ``json.dumps`` writes for a finite float): the JSON of :func:`pack_state_json`,
+#: byte for byte, without building and encoding a dict per physics step.
+_STATE_FORMAT = (
+    '\n{"timestamp":%r,"imu":{"gyro":[%r,%r,%r],"accel_body":[%r,%r,%r]},'
+    '"position":[%r,%r,%r],"velocity":[%r,%r,%r],"quaternion":[%r,%r,%r,%r]}\n'
+)
+_isfinite = math.isfinite
+
+
 def pack_state(
     timestamp_s: float,
     gyro_flu: Vec3,
@@ -259,7 +270,40 @@ def pack_state(
     ------
     ValueError
         A value is not finite (ArduPilot's parser would read garbage).
+
+    Notes
+    -----
+    The same bytes as :func:`pack_state_json` (tested): each value a Python float
+    formatted as ``json.dumps`` formats it, into a fixed template.
     """
+    values = tuple(
+        map(
+            float,
+            (
+                timestamp_s,
+                *rates_flu_to_frd(gyro_flu),
+                *flu_to_frd(accel_flu),
+                *enu_to_ned(position_o),
+                *enu_to_ned(velocity_o),
+                *quat_o_flu_to_ned_frd(quat_o_flu),
+            ),
+        )
+    )
+    if not _isfinite(sum(values)):  # one value not finite (or a sum past 1e308: see which)
+        return pack_state_json(timestamp_s, gyro_flu, accel_flu, position_o, velocity_o, quat_o_flu)
+    return (_STATE_FORMAT % values).encode()
+
+
+def pack_state_json(
+    timestamp_s: float,
+    gyro_flu: Vec3,
+    accel_flu: Vec3,
+    position_o: Vec3,
+    velocity_o: Vec3,
+    quat_o_flu: Quat,
+) -> bytes:
+    """:func:`pack_state` through a dict and ``json.dumps`` (its reference, and the
+    path that names a value that is not finite)."""
     obj = {
         "timestamp": _vec([timestamp_s], "timestamp")[0],
         "imu": {

@@ -119,6 +119,43 @@ def test_json_reply_refuses_non_finite_values():
         aj.pack_state(0.0, (0, 0, 0), (0, 0, 0), (math.nan, 0, 0), (0, 0, 0), (1, 0, 0, 0))
 
 
+def test_the_fast_reply_is_the_json_encoders_byte_for_byte():
+    """pack_state formats into a template; pack_state_json builds the dict and calls
+    json.dumps: the same bytes for any finite values (signed zeros, subnormals, huge,
+    ints and numpy floats included)."""
+    import numpy as np
+
+    rng = np.random.default_rng(7)
+    special = [0.0, -0.0, 5e-324, -1e-310, 1e300, -1e300, 1, -3, np.float64(0.1)]
+    for _ in range(3000):
+        vals = rng.standard_normal(17) * 10.0 ** rng.integers(-12, 12, 17)
+        vals = [special[i % len(special)] if rng.random() < 0.2 else float(v) for i, v in
+                enumerate(vals)]  # fmt: skip
+        args = (vals[0], vals[1:4], vals[4:7], vals[7:10], vals[10:13], vals[13:17])
+        assert aj.pack_state(*args) == aj.pack_state_json(*args)
+    big = (1e308, 1e308, 1e308)  # finite, though their sum is not
+    args = (1.0, big, big, big, big, (1.0, 0.0, 0.0, 0.0))
+    assert aj.pack_state(*args) == aj.pack_state_json(*args)
+    json.loads(aj.pack_state(*args))
+
+
+@pytest.mark.parametrize(
+    "field", ["timestamp", "gyro", "accel_body", "position", "velocity", "quaternion"]
+)
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_every_field_that_is_not_finite_is_named(field, bad):
+    args = [0.0, (0, 0, 0), (0, 0, 0), (0, 0, 0), (0, 0, 0), (1, 0, 0, 0)]
+    i = ["timestamp", "gyro", "accel_body", "position", "velocity", "quaternion"].index(field)
+    if i == 0:
+        args[0] = bad
+    else:
+        v = list(args[i])
+        v[-1] = bad
+        args[i] = tuple(v)
+    with pytest.raises(ValueError, match=field):
+        aj.pack_state(*args)
+
+
 def test_servo_struct_is_packed_little_endian():
     raw = aj.pack_servo(1200, 0x01020304, [0x0A0B] * 16)
     assert raw[:8] == struct.pack("<HHI", 18458, 1200, 0x01020304)

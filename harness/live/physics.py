@@ -118,6 +118,14 @@ MIN_MAX_SPEED = 0.01
 _BATCH = 64
 
 
+def _hit(fds: Sequence[int], ready: Sequence[int]) -> bool:
+    """One of ``fds`` is in ``ready`` (what ``select`` returned)."""
+    for fd in fds:
+        if fd in ready:
+            return True
+    return False
+
+
 @dataclass(frozen=True)
 class ServeEnd:
     """How a back-end's ``serve`` ended: ``reason`` (a key of :data:`EXIT_CODES`) and
@@ -587,6 +595,8 @@ class _MocapServer:
         print(f"[physics {self.v.t:10.3f}] {text}", file=self.out, flush=True)
 
     def _mocap_in(self, limit: int = _BATCH // 4) -> None:
+        """The ground's datagrams on the mocap port (call it when ``select`` found
+        one of :meth:`_mocap_fds` readable)."""
         for data, offer in self.mocap.drain(limit):
             if offer.changed:
                 peer = self.mocap.peer
@@ -601,10 +611,12 @@ class _MocapServer:
                 self.v.place_now()
                 self._flush()
 
-    def _relay_in(self) -> None:
+    def _relay_in(self, ready: Sequence[int] | None = None) -> None:
+        """What waits on the relay's ports (``ready``: the file descriptors ``select``
+        found readable; the relay reads only those, and redials a closed port)."""
         relay = self.relay
         if relay is not None:
-            relay.receive()
+            relay.receive(ready=ready)
             if relay.said:
                 for text in relay.said:
                     self._say(text)
@@ -733,23 +745,27 @@ class ArduPilotServer(_MocapServer):
             while not should_stop():
                 if self.v.t >= duration_s:
                     return ServeEnd("duration", "duration reached")
-                select.select(self.json.fds() + self.mocap.fds() + self._relay_fds(), [], [], 0.2)
+                json_fds, mocap_fds = self.json.fds(), self.mocap.fds()
+                r, _, _ = select.select(json_fds + mocap_fds + self._relay_fds(), [], [], 0.2)
                 try:
-                    self._relay_in()
-                    end = self._servo_in(duration_s)
+                    self._relay_in(r)
+                    end = self._servo_in() if _hit(json_fds, r) else None
                 except RelayFailed as exc:
                     self._flush_safely()
                     return ServeEnd("autopilot_port_failed", str(exc))
                 if end is not None:
                     return end
-                self._mocap_in()
+                if _hit(mocap_fds, r):
+                    self._mocap_in()
             return ServeEnd("stopped", "stopped")
         finally:
             if self._wall_first is not None:
                 self.wall_s = time.monotonic() - self._wall_first
 
-    def _servo_in(self, duration_s: float) -> ServeEnd | None:
-        fresh = True  # the serve loop has just read the radio
+    def _servo_in(self) -> ServeEnd | None:
+        """The autopilot's waiting servo packets up to the first new step, which is
+        stepped and answered (the autopilot sends its next one only after the reply:
+        the serve loop's ``select`` waits for it, and reads the radio before it)."""
         for data, offer in self.json.drain(_BATCH):
             if not offer.from_peer:
                 continue  # refused and counted by the gate: not stepped, not answered
@@ -771,11 +787,9 @@ class ArduPilotServer(_MocapServer):
                 self._n = 0
                 self._rate = frame.frame_rate
             self._n += 1
-            if not fresh:
-                self._relay_in()  # what came since the last step, at its time
-            fresh = False
-            pwm = frame.pwm
-            motors = tuple(aj.pwm_to_unit(pwm[c]) for c in self.motor_channels)
+            pwm, unit = frame.pwm, aj.pwm_to_unit
+            a, b, c, d = self.motor_channels
+            motors = (unit(pwm[a]), unit(pwm[b]), unit(pwm[c]), unit(pwm[d]))
             try:
                 self.v.step(self._t_base + self._n / self._rate, motors)
                 gyro, acc, pos, vel, quat = self.v.imu_and_pose()
@@ -787,8 +801,7 @@ class ArduPilotServer(_MocapServer):
             self.json.send(reply)
             self._last_reply = reply
             self.replies += 1
-            if self.v.t >= duration_s:
-                return None
+            return None
         return None
 
     def _frame(self, data: bytes, new_peer: bool) -> aj.ServoFrame | None:
@@ -962,9 +975,25 @@ class AutopilotRelay:
         fds = getattr(self.tx, "fds", None)
         return self.radio.fds() + (fds() if fds is not None else [])
 
-    def receive(self, limit: int = _BATCH) -> None:
+    def receive(self, limit: int = _BATCH, ready: Sequence[int] | None = None) -> None:
         """What waits on both ports, into the channels at the simulated time now: the
-        autopilot's first (sent before its next servo frame), then the ground's."""
+        autopilot's first (sent before its next servo frame), then the ground's.
+
+        ``ready``: the file descriptors a ``select`` on :meth:`fds` found readable; a
+        port with none of them is not read (the autopilot port without a connection
+        is, so that it redials). None: read both."""
+        tx_due = ground_due = True
+        if ready is not None:
+            fds = getattr(self.tx, "fds", None)
+            tx_fds = fds() if fds is not None else ()
+            tx_due = not tx_fds or _hit(tx_fds, ready)
+            ground_due = _hit(self.radio.fds(), ready)
+        if tx_due:
+            self._receive_autopilot(limit)
+        if ground_due:
+            self._receive_ground(limit)
+
+    def _receive_autopilot(self, limit: int) -> None:
         v, tx = self.v, self.tx
         try:
             for _ in range(limit):
@@ -979,7 +1008,9 @@ class AutopilotRelay:
                 v.from_autopilot(frames)
         except OSError as exc:
             raise RelayFailed(f"the autopilot port {self.url} failed: {exc}") from exc
-        radio, strict = self.radio, self.strict
+
+    def _receive_ground(self, limit: int) -> None:
+        v, radio, strict = self.v, self.radio, self.strict
         for data, offer in radio.drain(limit):
             if offer.changed:
                 self.said.append(f"radio peer {radio.peer[0]}:{radio.peer[1]}")
