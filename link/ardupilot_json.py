@@ -88,21 +88,34 @@ MIN_FRAME_RATE_HZ = 50
 MAX_FRAME_RATE_HZ = 10_000
 
 
-def _parse(data: bytes) -> tuple[str, tuple[int, ...]]:
-    """``("", (frame_rate, frame_count, *pwm))`` of a valid servo packet, or
-    ``(reason, ())``: ``length``, ``magic`` or ``frame_rate``."""
-    if len(data) < _MAGIC.size:
-        return "length", ()
-    (magic,) = _MAGIC.unpack_from(data)
-    layout = _BY_MAGIC.get(magic)
+def _refusal(data: bytes) -> str:
+    """Why a datagram is no valid servo packet (``length``, ``magic`` or
+    ``frame_rate``), or ``""``: read from the header, without unpacking the channels."""
+    n = len(data)
+    if n < 4:
+        return "length" if n < _MAGIC.size or data[:2] in _MAGIC_BYTES else "magic"
+    layout = _BY_MAGIC_BYTES.get(data[:2])
     if layout is None:
-        return "magic", ()
-    if len(data) != layout.size:
-        return "length", ()
-    _, rate, *rest = layout.unpack(data)
-    if not MIN_FRAME_RATE_HZ <= rate <= MAX_FRAME_RATE_HZ:
-        return "frame_rate", ()
-    return "", (rate, *rest)
+        return "magic"
+    if n != layout.size:
+        return "length"
+    if not MIN_FRAME_RATE_HZ <= data[2] | data[3] << 8 <= MAX_FRAME_RATE_HZ:
+        return "frame_rate"
+    return ""
+
+
+def _parse(data: bytes) -> tuple[str, tuple[int, ...]]:
+    """``("", (magic, frame_rate, frame_count, *pwm))`` of a valid servo packet, or
+    ``(reason, ())`` (:func:`_refusal`)."""
+    why = _refusal(data)
+    if why:
+        return why, ()
+    return "", _BY_MAGIC_BYTES[data[:2]].unpack(data)
+
+
+_MAGIC_BYTES = {_MAGIC.pack(m) for m in _BY_MAGIC}
+_BY_MAGIC_BYTES = {_MAGIC.pack(m): layout for m, layout in _BY_MAGIC.items()}
+_VERDICTS: dict[str, Verdict] = {}
 
 
 class ServoCheck:
@@ -113,7 +126,11 @@ class ServoCheck:
     authenticates = False
 
     def check(self, data: bytes) -> Verdict:
-        return Verdict(_parse(data)[0])
+        why = _refusal(data)
+        v = _VERDICTS.get(why)
+        if v is None:
+            v = _VERDICTS[why] = Verdict(why)  # frozen: one per reason serves all
+        return v
 
 
 class FrameKind(enum.Enum):
@@ -183,12 +200,13 @@ class ServoReceiver:
 
     def feed(self, data: bytes) -> ServoFrame | None:
         """Parse one datagram; None (and a counted reason) if it is refused."""
-        self.counts["received"] += 1
+        counts = self.counts
+        counts["received"] += 1
         why, fields = _parse(data)
         if why:
             self._refuse(why)
             return None
-        rate, count, *pwm = fields
+        rate, count = fields[1], fields[2]
         last, lost = self.last_count, 0
         if last is None:
             kind = FrameKind.FIRST
@@ -202,9 +220,9 @@ class ServoReceiver:
             kind = FrameKind.NEW
             lost = (count - last - 1) % _U32
         self.last_count = count
-        self.counts[kind.value] += 1
-        self.counts["lost"] += lost
-        return ServoFrame(kind, rate, count, tuple(pwm), lost)
+        counts[kind.value] += 1
+        counts["lost"] += lost
+        return ServoFrame(kind, rate, count, fields[3:], lost)
 
     def stats(self) -> dict[str, object]:
         """Counters as plain data."""
