@@ -1235,7 +1235,7 @@ class Px4Server(_MocapServer):
                 return end
             motors = tuple(min(max(c, 0.0), 1.0) for c in self.controls)
             self.k += 1
-            self._relay_in()  # what PX4 sent during the step, at its time
+            self._relay_now()  # what PX4 sent during the step, at its time
             try:
                 self.v.step(self.k * self.h, motors)
             except ValueError as exc:  # the FMU failed, or its state is not finite
@@ -1299,20 +1299,32 @@ class Px4Server(_MocapServer):
                 self.state_every = max(1, round(m.interval_us * 1e-6 / self.h))
         return got
 
+    def _relay_now(self) -> None:
+        """What waits on the relay's ports now (a ``select`` that does not wait)."""
+        if self.relay is not None:
+            fds = self._relay_fds()
+            self._relay_in(select.select(fds, [], [], 0.0)[0] if fds else ())
+
     def _await_controls(self, should_stop: Callable[[], bool]) -> ServeEnd | None:
+        """Wait for PX4's HIL_ACTUATOR_CONTROLS of this step, reading the other ports
+        that ``select`` finds readable meanwhile."""
         deadline = time.monotonic() + self.answer_timeout_s
-        conn = self.conn
+        conn, tcp = self.conn, self.tcp
+        cfd = conn.fileno()
         while not should_stop():
             wait = deadline - time.monotonic()
             if wait <= 0:
                 self.unanswered += 1
                 return None
-            fds = [conn.fileno(), *self.tcp.fds(), *self.mocap.fds(), *self._relay_fds()]
+            tcp_fds, mocap_fds = tcp.fds(), self.mocap.fds()
+            fds = [cfd, *tcp_fds, *mocap_fds, *self._relay_fds()]
             r, _, _ = select.select(fds, [], [], min(wait, 0.2))
-            self.tcp.service(r)  # a second client is refused
-            self._mocap_in()
-            self._relay_in()
-            if conn.fileno() not in r:
+            if tcp.waiting or _hit(tcp_fds, r):
+                tcp.service(r)  # a second client is refused, a silent one timed out
+            if _hit(mocap_fds, r):
+                self._mocap_in()
+            self._relay_in(r)
+            if cfd not in r:
                 continue
             try:
                 data = conn.recv()
