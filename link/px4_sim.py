@@ -37,6 +37,7 @@ from collections import Counter
 from collections.abc import Sequence
 from typing import NamedTuple
 
+from . import _wire
 from . import dialect as _dialect
 from .frames import Quat, Vec3, enu_to_ned, flu_to_frd, quat_o_flu_to_ned_frd, rates_flu_to_frd
 from .messages import MAV_AUTOPILOT_INVALID, MAV_CMD_SET_MESSAGE_INTERVAL
@@ -70,6 +71,24 @@ MSGID_HIL_ACTUATOR_CONTROLS = 93
 #: Longest message interval a simulator takes [us]: 100 s (assumed; PX4 asks for
 #: 5000). Longer, infinite or NaN intervals are refused.
 MAX_INTERVAL_US = 1e8
+
+# The per-step messages, framed with the generated classes' own payload structs, ids
+# and CRC extras (flypend.link._wire): pymavlink's bytes without its message objects.
+_SENSOR = _mod.MAVLink_hil_sensor_message
+_STATE = _mod.MAVLink_hil_state_quaternion_message
+_CONTROLS = _mod.MAVLink_hil_actuator_controls_message
+_SENSOR_PACK, _SENSOR_EXTRA = _SENSOR.unpacker.pack, bytes((_SENSOR.crc_extra,))
+_STATE_PACK, _STATE_EXTRA = _STATE.unpacker.pack, bytes((_STATE.crc_extra,))
+_CONTROLS_UNPACK, _CONTROLS_SIZE = _CONTROLS.unpacker.unpack, _CONTROLS.unpacker.size
+_CONTROLS_EXTRA = bytes((_CONTROLS.crc_extra,))
+if (
+    list(_SENSOR.ordered_fieldnames) != list(_SENSOR.fieldnames)
+    or list(_STATE.ordered_fieldnames) != list(_STATE.fieldnames)
+    or list(_CONTROLS.ordered_fieldnames) != ["time_usec", "flags", "controls", "mode"]
+):  # the packing below writes the fields in these orders
+    raise ImportError(
+        "unexpected wire order of HIL_SENSOR, HIL_STATE_QUATERNION or HIL_ACTUATOR_CONTROLS"
+    )
 
 
 class ActuatorControls(NamedTuple):
@@ -126,6 +145,15 @@ class Px4SimEnd:
     def _pack(self, msg) -> bytes:
         return msg.pack(self.mav)
 
+    def _frame(self, msg_id: int, extra: bytes, payload: bytes) -> bytes:
+        """``payload`` framed as :meth:`_pack` frames it (pymavlink's ``pack`` leaves
+        the sequence number alone: only ``MAVLink.send`` counts it)."""
+        mav = self.mav
+        seq = mav.seq
+        buf = _wire.pack_frame(mav, msg_id, extra, payload)
+        mav.seq = seq
+        return buf
+
     # --- simulator -> PX4 -------------------------------------------------------------
 
     def pack_hil_sensor(
@@ -166,11 +194,8 @@ class Px4SimEnd:
             fields |= HIL_SENSOR_BARO
         if reset:
             fields |= HIL_SENSOR_RESET
-        return self._pack(
-            _mod.MAVLink_hil_sensor_message(
-                int(time_usec), *a, *w, *m, p_hpa, 0.0, alt, temp, fields, 0
-            )
-        )
+        payload = _SENSOR_PACK(int(time_usec), *a, *w, *m, p_hpa, 0.0, alt, temp, fields, 0)
+        return self._frame(_SENSOR.id, _SENSOR_EXTRA, payload)
 
     def pack_hil_gps(
         self,
@@ -243,20 +268,19 @@ class Px4SimEnd:
         v = enu_to_ned(velocity_o)
         a = flu_to_frd(accel_flu)
         mg = 1000.0 / 9.80665
-        return self._pack(
-            _mod.MAVLink_hil_state_quaternion_message(
-                int(time_usec),
-                list(q),
-                *w,
-                _sat(lat_deg * 1e7, -(2**31), 2**31 - 1),
-                _sat(lon_deg * 1e7, -(2**31), 2**31 - 1),
-                _sat(alt_m * 1e3, -(2**31), 2**31 - 1),
-                *(_i16(c * 100) for c in v),
-                0,
-                0,
-                *(_i16(c * mg) for c in a),
-            )
+        payload = _STATE_PACK(
+            int(time_usec),
+            *q,
+            *w,
+            _sat(lat_deg * 1e7, -(2**31), 2**31 - 1),
+            _sat(lon_deg * 1e7, -(2**31), 2**31 - 1),
+            _sat(alt_m * 1e3, -(2**31), 2**31 - 1),
+            *(_i16(c * 100) for c in v),
+            0,
+            0,
+            *(_i16(c * mg) for c in a),
         )
+        return self._frame(_STATE.id, _STATE_EXTRA, payload)
 
     def pack_heartbeat(self) -> bytes:
         """HEARTBEAT of a simulator (type generic, autopilot invalid)."""
@@ -285,6 +309,10 @@ class Px4SimEnd:
         or interval is not one, e.g. ``inf``).
         """
         out: list[ActuatorControls | MessageIntervalRequest] = []
+        if self.mav.buf_len() == 0:  # nothing of an earlier call waits in the parser
+            data = self._controls_first(data, out)
+            if not data:
+                return out
         try:
             msgs = self.mav.parse_buffer(data) or []
         except Exception:  # noqa: BLE001 - pymavlink raises many types on garbage
@@ -311,6 +339,38 @@ class Px4SimEnd:
             else:
                 self.ignored[m.get_type()] += 1
         return out
+
+    def _controls_first(
+        self, data: bytes, out: list[ActuatorControls | MessageIntervalRequest]
+    ) -> bytes:
+        """The whole unsigned HIL_ACTUATOR_CONTROLS frames with good CRCs at the start
+        of ``data`` (PX4's one message per step), decoded as :meth:`feed` decodes them
+        through pymavlink; the bytes from the first other frame on, for pymavlink."""
+        i, n = 0, len(data)
+        while n - i >= 12 and data[i] == 0xFD and data[i + 2] == 0:
+            mlen = data[i + 1]
+            end = i + 12 + mlen
+            if (
+                end > n
+                or mlen > _CONTROLS_SIZE
+                or data[i + 7] != 93
+                or data[i + 8]
+                or data[i + 9]
+                or not _wire.crc_ok(data[i:end], mlen, _CONTROLS_EXTRA)
+            ):
+                break
+            payload = data[i + 10 : i + 10 + mlen]
+            if mlen < _CONTROLS_SIZE:
+                payload += bytes(_CONTROLS_SIZE - mlen)  # MAVLink 2 cuts trailing zeros
+            fields = _CONTROLS_UNPACK(payload[:_CONTROLS_SIZE])
+            self.counts["frames"] += 1
+            controls = fields[2:18]
+            if all(map(math.isfinite, controls)):
+                out.append(ActuatorControls(fields[0], controls, fields[18], fields[1]))
+            else:
+                self.refused["bad_value"] += 1
+            i = end
+        return data[i:] if i else data
 
     def stats(self) -> dict[str, object]:
         return {

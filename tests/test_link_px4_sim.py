@@ -144,3 +144,94 @@ def test_simulator_hello_is_a_valid_frame_of_px4s_protocol():
     ]
     for data in not_px4:
         assert not ps.SimulatorHello()(data), data
+
+
+def test_hil_sensor_and_state_frames_are_pymavlinks_byte_for_byte():
+    """The per-step frames are packed from the generated payload structs: the same
+    bytes as pymavlink's message objects (its pack leaves the sequence at 0)."""
+    import numpy as np
+
+    mod = ps._mod
+    rng = np.random.default_rng(5)
+    for k in range(400):
+        end, ref = ps.Px4SimEnd(), ps.Px4SimEnd()
+        v = [float(x) for x in rng.standard_normal(20) * 10.0 ** rng.integers(-3, 6, 20)]
+        t = int(rng.integers(0, 2**40))
+        mag = tuple(v[6:9]) if k % 3 else None
+        baro = (v[9], v[10], v[11]) if k % 2 else None
+        got = end.pack_hil_sensor(t, v[0:3], v[3:6], mag, baro, k % 5 == 0)
+        a, w = ps.flu_to_frd(v[0:3]), ps.rates_flu_to_frd(v[3:6])
+        m = ps.flu_to_frd(mag) if mag else (0.0, 0.0, 0.0)
+        p, alt, temp = baro or (0.0, 0.0, 0.0)
+        fields = ps.HIL_SENSOR_ACCEL | ps.HIL_SENSOR_GYRO
+        fields |= (ps.HIL_SENSOR_MAG if mag else 0) | (ps.HIL_SENSOR_BARO if baro else 0)
+        fields |= ps.HIL_SENSOR_RESET if k % 5 == 0 else 0
+        msg = mod.MAVLink_hil_sensor_message(t, *a, *w, *m, p, 0.0, alt, temp, fields, 0)
+        assert got == msg.pack(ref.mav)
+        q = tuple(rng.standard_normal(4))
+        args = (t, q, v[12:15], v[15] * 100, v[16] * 100, v[17] * 1e4, v[0:3], v[3:6])
+        got = end.pack_hil_state_quaternion(*args)
+        qn, wn = ps.quat_o_flu_to_ned_frd(q), ps.rates_flu_to_frd(v[12:15])
+        vel, acc = ps.enu_to_ned(v[0:3]), ps.flu_to_frd(v[3:6])
+        mg = 1000.0 / 9.80665
+        msg = mod.MAVLink_hil_state_quaternion_message(
+            t,
+            list(qn),
+            *wn,
+            ps._sat(args[3] * 1e7, -(2**31), 2**31 - 1),
+            ps._sat(args[4] * 1e7, -(2**31), 2**31 - 1),
+            ps._sat(args[5] * 1e3, -(2**31), 2**31 - 1),
+            *(ps._i16(c * 100) for c in vel),
+            0,
+            0,
+            *(ps._i16(c * mg) for c in acc),
+        )
+        assert got == msg.pack(ref.mav)
+        assert end.mav.seq == ref.mav.seq == 0
+
+
+class _PymavlinkOnly(ps.Px4SimEnd):
+    """Px4SimEnd with every byte through pymavlink's parser (no fast path)."""
+
+    def _controls_first(self, data, out):
+        return data
+
+
+def test_the_controls_fast_path_reads_what_pymavlink_reads():
+    """Random streams of PX4's messages, damaged frames and garbage, cut anywhere:
+    the same messages, counts and refusals as pymavlink's parser alone."""
+    import numpy as np
+
+    rng = np.random.default_rng(11)
+    px4 = ps.Px4SimEnd(1, 1)
+    for trial in range(60):
+        parts = []
+        for _ in range(int(rng.integers(1, 30))):
+            kind = rng.integers(0, 10)
+            if kind < 5:
+                c = [float(x) for x in rng.random(int(rng.integers(0, 17)))]
+                if rng.random() < 0.1:
+                    c[:1] = [math.nan]
+                f = px4.pack_actuator_controls(int(rng.integers(0, 2**50)), c, 129, 1)
+            elif kind == 5:
+                f = px4.pack_heartbeat()
+            elif kind == 6:
+                f = px4.pack_command_long(511, [115, float(rng.integers(-1, 9000))])
+            elif kind == 7:
+                f = bytearray(px4.pack_actuator_controls(7, [0.5] * 4))
+                f[int(rng.integers(0, len(f)))] ^= 1 << int(rng.integers(0, 8))
+                f = bytes(f)
+            elif kind == 8:
+                f = rng.bytes(int(rng.integers(1, 40)))
+            else:
+                f = px4.pack_actuator_controls(3, [0.25] * 4)[: int(rng.integers(1, 20))]
+            parts.append(f)
+        stream = b"".join(parts)
+        fast, ref = ps.Px4SimEnd(), _PymavlinkOnly()
+        chunk = int(rng.integers(1, 200)) if trial % 3 else len(stream)
+        got_fast, got_ref = [], []
+        for i in range(0, len(stream), chunk):
+            got_fast += fast.feed(stream[i : i + chunk])
+            got_ref += ref.feed(stream[i : i + chunk])
+        assert repr(got_fast) == repr(got_ref)  # NaN-safe, types included
+        assert fast.stats() == ref.stats()
