@@ -1257,11 +1257,12 @@ class Px4Server(_MocapServer):
             lat, lon, alt = self.origin.geodetic(pos)
         except ValueError as exc:
             return ServeEnd("plant_failed", f"the plant failed: {exc}")
-        w = self._rng.standard_normal(10)
-        acc_n = tuple(a + nz.accel_mps2 * e for a, e in zip(acc, w[0:3], strict=True))
-        gyro_n = tuple(a + nz.gyro_rad_s * e for a, e in zip(gyro, w[3:6], strict=True))
+        w = self._rng.standard_normal(10).tolist()  # the same doubles, as Python floats
+        sa, sg, sm = nz.accel_mps2, nz.gyro_rad_s, nz.mag_gauss
+        acc_n = (acc[0] + sa * w[0], acc[1] + sa * w[1], acc[2] + sa * w[2])
+        gyro_n = (gyro[0] + sg * w[3], gyro[1] + sg * w[4], gyro[2] + sg * w[5])
         mag = self.field.body(quat)
-        mag_n = tuple(a + nz.mag_gauss * e for a, e in zip(mag, w[6:9], strict=True))
+        mag_n = (mag[0] + sm * w[6], mag[1] + sm * w[7], mag[2] + sm * w[8])
         baro = None
         if k % self._baro_every == 0:
             from flypend.harness.nodes.air_sensors import isa, pressure_altitude
