@@ -629,18 +629,33 @@ class _MocapServer:
         return f"; {self.relay.line()}" if self.relay is not None else ""
 
     def _flush(self) -> None:
+        """What the step made: to the ground, then the uplink's arrivals to the
+        autopilot."""
+        self._flush_ground()
+        self._flush_autopilot()
+
+    def _flush_autopilot(self) -> None:
+        """The uplink's arrivals up to now, to the autopilot: before the step's reply
+        (ArduPilot's JSON state, PX4's next HIL_SENSOR), so that it reads them at this
+        step."""
+        if self.relay is not None:
+            self.relay.send_to_autopilot()
+
+    def _flush_ground(self) -> None:
+        """The motion capture, the event lines and the downlink's arrivals up to now:
+        the ground runs on the time stamps, not in lockstep, so in a step this goes
+        after the reply (the autopilot is woken first)."""
         v = self.v
         for d in v.mocap_out:
             self.mocap.send(d)
         v.mocap_out.clear()
         ev = v.side.events
-        for t, text in ev[self._printed :]:
-            print(f"[physics {t:10.3f}] {text}", file=self.out, flush=True)
-        self._printed = len(ev)
-        relay = self.relay
-        if relay is not None:
-            relay.send_to_ground()
-            relay.send_to_autopilot()  # before the step's reply: read at this step
+        if len(ev) > self._printed:
+            for t, text in ev[self._printed :]:
+                print(f"[physics {t:10.3f}] {text}", file=self.out, flush=True)
+            self._printed = len(ev)
+        if self.relay is not None:
+            self.relay.send_to_ground()
 
     def _flush_safely(self) -> None:
         """:meth:`_flush` at an end: a failing autopilot port loses only its frames."""
@@ -797,10 +812,11 @@ class ArduPilotServer(_MocapServer):
             except ValueError as exc:  # the FMU failed, or its state is not finite
                 self._flush_safely()
                 return ServeEnd("plant_failed", f"the plant failed: {exc}")
-            self._flush()  # the radio's arrivals first: ArduPilot reads them at this step
+            self._flush_autopilot()  # the radio's arrivals first: read at this step
             self.json.send(reply)
             self._last_reply = reply
             self.replies += 1
+            self._flush_ground()
             return None
         return None
 
@@ -1220,9 +1236,10 @@ class Px4Server(_MocapServer):
                 self._wall0 = time.monotonic()
         wall0 = self._wall0
         while True:
-            if should_stop():
-                return ServeEnd("stopped", "stopped")
-            if self.v.t >= duration_s:
+            if should_stop() or self.v.t >= duration_s:
+                self._flush_ground()  # the last step's
+                if should_stop():
+                    return ServeEnd("stopped", "stopped")
                 return ServeEnd("duration", "duration reached")
             if self.max_speed < math.inf:
                 while not should_stop():
@@ -1230,7 +1247,10 @@ class Px4Server(_MocapServer):
                     if ahead <= 0:
                         break
                     time.sleep(min(ahead, 0.2))
-            end = self._send_sensors() or self._await_controls(should_stop)
+            end = self._send_sensors()
+            if end is None:
+                self._flush_ground()  # the last step's, while PX4 computes this one
+                end = self._await_controls(should_stop)
             if end is not None:
                 return end
             motors = tuple(min(max(c, 0.0), 1.0) for c in self.controls)
@@ -1241,7 +1261,7 @@ class Px4Server(_MocapServer):
             except ValueError as exc:  # the FMU failed, or its state is not finite
                 self._flush_safely()
                 return ServeEnd("plant_failed", f"the plant failed: {exc}")
-            self._flush()  # the radio's arrivals go before the next HIL_SENSOR
+            self._flush_autopilot()  # the radio's arrivals go before the next HIL_SENSOR
 
     def _left(self, why: str) -> ServeEnd:
         self._say(why)
