@@ -68,6 +68,7 @@ __all__ = [
     "ServoReceiver",
     "pack_servo",
     "pack_state",
+    "pack_state_json",
     "pwm_to_unit",
 ]
 
@@ -87,21 +88,34 @@ MIN_FRAME_RATE_HZ = 50
 MAX_FRAME_RATE_HZ = 10_000
 
 
-def _parse(data: bytes) -> tuple[str, tuple[int, ...]]:
-    """``("", (frame_rate, frame_count, *pwm))`` of a valid servo packet, or
-    ``(reason, ())``: ``length``, ``magic`` or ``frame_rate``."""
-    if len(data) < _MAGIC.size:
-        return "length", ()
-    (magic,) = _MAGIC.unpack_from(data)
-    layout = _BY_MAGIC.get(magic)
+def _refusal(data: bytes) -> str:
+    """Why a datagram is no valid servo packet (``length``, ``magic`` or
+    ``frame_rate``), or ``""``: read from the header, without unpacking the channels."""
+    n = len(data)
+    if n < 4:
+        return "length" if n < _MAGIC.size or data[:2] in _MAGIC_BYTES else "magic"
+    layout = _BY_MAGIC_BYTES.get(data[:2])
     if layout is None:
-        return "magic", ()
-    if len(data) != layout.size:
-        return "length", ()
-    _, rate, *rest = layout.unpack(data)
-    if not MIN_FRAME_RATE_HZ <= rate <= MAX_FRAME_RATE_HZ:
-        return "frame_rate", ()
-    return "", (rate, *rest)
+        return "magic"
+    if n != layout.size:
+        return "length"
+    if not MIN_FRAME_RATE_HZ <= data[2] | data[3] << 8 <= MAX_FRAME_RATE_HZ:
+        return "frame_rate"
+    return ""
+
+
+def _parse(data: bytes) -> tuple[str, tuple[int, ...]]:
+    """``("", (magic, frame_rate, frame_count, *pwm))`` of a valid servo packet, or
+    ``(reason, ())`` (:func:`_refusal`)."""
+    why = _refusal(data)
+    if why:
+        return why, ()
+    return "", _BY_MAGIC_BYTES[data[:2]].unpack(data)
+
+
+_MAGIC_BYTES = {_MAGIC.pack(m) for m in _BY_MAGIC}
+_BY_MAGIC_BYTES = {_MAGIC.pack(m): layout for m, layout in _BY_MAGIC.items()}
+_VERDICTS: dict[str, Verdict] = {}
 
 
 class ServoCheck:
@@ -112,7 +126,11 @@ class ServoCheck:
     authenticates = False
 
     def check(self, data: bytes) -> Verdict:
-        return Verdict(_parse(data)[0])
+        why = _refusal(data)
+        v = _VERDICTS.get(why)
+        if v is None:
+            v = _VERDICTS[why] = Verdict(why)  # frozen: one per reason serves all
+        return v
 
 
 class FrameKind(enum.Enum):
@@ -182,12 +200,13 @@ class ServoReceiver:
 
     def feed(self, data: bytes) -> ServoFrame | None:
         """Parse one datagram; None (and a counted reason) if it is refused."""
-        self.counts["received"] += 1
+        counts = self.counts
+        counts["received"] += 1
         why, fields = _parse(data)
         if why:
             self._refuse(why)
             return None
-        rate, count, *pwm = fields
+        rate, count = fields[1], fields[2]
         last, lost = self.last_count, 0
         if last is None:
             kind = FrameKind.FIRST
@@ -201,9 +220,9 @@ class ServoReceiver:
             kind = FrameKind.NEW
             lost = (count - last - 1) % _U32
         self.last_count = count
-        self.counts[kind.value] += 1
-        self.counts["lost"] += lost
-        return ServoFrame(kind, rate, count, tuple(pwm), lost)
+        counts[kind.value] += 1
+        counts["lost"] += lost
+        return ServoFrame(kind, rate, count, fields[3:], lost)
 
     def stats(self) -> dict[str, object]:
         """Counters as plain data."""
@@ -230,6 +249,16 @@ def _vec(v: Sequence[float], name: str) -> list[float]:
     if not all(math.isfinite(c) for c in out):
         raise ValueError(f"JSON state: {name} is not finite: {out}")
     return out
+
+
+#: The reply's bytes with every value a ``%r`` (Python's shortest float repr, which is
+#: what ``json.dumps`` writes for a finite float): the JSON of :func:`pack_state_json`,
+#: byte for byte, without building and encoding a dict per physics step.
+_STATE_FORMAT = (
+    '\n{"timestamp":%r,"imu":{"gyro":[%r,%r,%r],"accel_body":[%r,%r,%r]},'
+    '"position":[%r,%r,%r],"velocity":[%r,%r,%r],"quaternion":[%r,%r,%r,%r]}\n'
+)
+_isfinite = math.isfinite
 
 
 def pack_state(
@@ -259,7 +288,40 @@ def pack_state(
     ------
     ValueError
         A value is not finite (ArduPilot's parser would read garbage).
+
+    Notes
+    -----
+    The same bytes as :func:`pack_state_json` (tested): each value a Python float
+    formatted as ``json.dumps`` formats it, into a fixed template.
     """
+    values = tuple(
+        map(
+            float,
+            (
+                timestamp_s,
+                *rates_flu_to_frd(gyro_flu),
+                *flu_to_frd(accel_flu),
+                *enu_to_ned(position_o),
+                *enu_to_ned(velocity_o),
+                *quat_o_flu_to_ned_frd(quat_o_flu),
+            ),
+        )
+    )
+    if not _isfinite(sum(values)):  # one value not finite (or a sum past 1e308: see which)
+        return pack_state_json(timestamp_s, gyro_flu, accel_flu, position_o, velocity_o, quat_o_flu)
+    return (_STATE_FORMAT % values).encode()
+
+
+def pack_state_json(
+    timestamp_s: float,
+    gyro_flu: Vec3,
+    accel_flu: Vec3,
+    position_o: Vec3,
+    velocity_o: Vec3,
+    quat_o_flu: Quat,
+) -> bytes:
+    """:func:`pack_state` through a dict and ``json.dumps`` (its reference, and the
+    path that names a value that is not finite)."""
     obj = {
         "timestamp": _vec([timestamp_s], "timestamp")[0],
         "imu": {

@@ -118,6 +118,14 @@ MIN_MAX_SPEED = 0.01
 _BATCH = 64
 
 
+def _hit(fds: Sequence[int], ready: Sequence[int]) -> bool:
+    """One of ``fds`` is in ``ready`` (what ``select`` returned)."""
+    for fd in fds:
+        if fd in ready:
+            return True
+    return False
+
+
 @dataclass(frozen=True)
 class ServeEnd:
     """How a back-end's ``serve`` ended: ``reason`` (a key of :data:`EXIT_CODES`) and
@@ -587,6 +595,8 @@ class _MocapServer:
         print(f"[physics {self.v.t:10.3f}] {text}", file=self.out, flush=True)
 
     def _mocap_in(self, limit: int = _BATCH // 4) -> None:
+        """The ground's datagrams on the mocap port (call it when ``select`` found
+        one of :meth:`_mocap_fds` readable)."""
         for data, offer in self.mocap.drain(limit):
             if offer.changed:
                 peer = self.mocap.peer
@@ -601,10 +611,12 @@ class _MocapServer:
                 self.v.place_now()
                 self._flush()
 
-    def _relay_in(self) -> None:
+    def _relay_in(self, ready: Sequence[int] | None = None) -> None:
+        """What waits on the relay's ports (``ready``: the file descriptors ``select``
+        found readable; the relay reads only those, and redials a closed port)."""
         relay = self.relay
         if relay is not None:
-            relay.receive()
+            relay.receive(ready=ready)
             if relay.said:
                 for text in relay.said:
                     self._say(text)
@@ -617,18 +629,33 @@ class _MocapServer:
         return f"; {self.relay.line()}" if self.relay is not None else ""
 
     def _flush(self) -> None:
+        """What the step made: to the ground, then the uplink's arrivals to the
+        autopilot."""
+        self._flush_ground()
+        self._flush_autopilot()
+
+    def _flush_autopilot(self) -> None:
+        """The uplink's arrivals up to now, to the autopilot: before the step's reply
+        (ArduPilot's JSON state, PX4's next HIL_SENSOR), so that it reads them at this
+        step."""
+        if self.relay is not None:
+            self.relay.send_to_autopilot()
+
+    def _flush_ground(self) -> None:
+        """The motion capture, the event lines and the downlink's arrivals up to now:
+        the ground runs on the time stamps, not in lockstep, so in a step this goes
+        after the reply (the autopilot is woken first)."""
         v = self.v
         for d in v.mocap_out:
             self.mocap.send(d)
         v.mocap_out.clear()
         ev = v.side.events
-        for t, text in ev[self._printed :]:
-            print(f"[physics {t:10.3f}] {text}", file=self.out, flush=True)
-        self._printed = len(ev)
-        relay = self.relay
-        if relay is not None:
-            relay.send_to_ground()
-            relay.send_to_autopilot()  # before the step's reply: read at this step
+        if len(ev) > self._printed:
+            for t, text in ev[self._printed :]:
+                print(f"[physics {t:10.3f}] {text}", file=self.out, flush=True)
+            self._printed = len(ev)
+        if self.relay is not None:
+            self.relay.send_to_ground()
 
     def _flush_safely(self) -> None:
         """:meth:`_flush` at an end: a failing autopilot port loses only its frames."""
@@ -733,23 +760,27 @@ class ArduPilotServer(_MocapServer):
             while not should_stop():
                 if self.v.t >= duration_s:
                     return ServeEnd("duration", "duration reached")
-                select.select(self.json.fds() + self.mocap.fds() + self._relay_fds(), [], [], 0.2)
+                json_fds, mocap_fds = self.json.fds(), self.mocap.fds()
+                r, _, _ = select.select(json_fds + mocap_fds + self._relay_fds(), [], [], 0.2)
                 try:
-                    self._relay_in()
-                    end = self._servo_in(duration_s)
+                    self._relay_in(r)
+                    end = self._servo_in() if _hit(json_fds, r) else None
                 except RelayFailed as exc:
                     self._flush_safely()
                     return ServeEnd("autopilot_port_failed", str(exc))
                 if end is not None:
                     return end
-                self._mocap_in()
+                if _hit(mocap_fds, r):
+                    self._mocap_in()
             return ServeEnd("stopped", "stopped")
         finally:
             if self._wall_first is not None:
                 self.wall_s = time.monotonic() - self._wall_first
 
-    def _servo_in(self, duration_s: float) -> ServeEnd | None:
-        fresh = True  # the serve loop has just read the radio
+    def _servo_in(self) -> ServeEnd | None:
+        """The autopilot's waiting servo packets up to the first new step, which is
+        stepped and answered (the autopilot sends its next one only after the reply:
+        the serve loop's ``select`` waits for it, and reads the radio before it)."""
         for data, offer in self.json.drain(_BATCH):
             if not offer.from_peer:
                 continue  # refused and counted by the gate: not stepped, not answered
@@ -771,11 +802,9 @@ class ArduPilotServer(_MocapServer):
                 self._n = 0
                 self._rate = frame.frame_rate
             self._n += 1
-            if not fresh:
-                self._relay_in()  # what came since the last step, at its time
-            fresh = False
-            pwm = frame.pwm
-            motors = tuple(aj.pwm_to_unit(pwm[c]) for c in self.motor_channels)
+            pwm, unit = frame.pwm, aj.pwm_to_unit
+            a, b, c, d = self.motor_channels
+            motors = (unit(pwm[a]), unit(pwm[b]), unit(pwm[c]), unit(pwm[d]))
             try:
                 self.v.step(self._t_base + self._n / self._rate, motors)
                 gyro, acc, pos, vel, quat = self.v.imu_and_pose()
@@ -783,12 +812,12 @@ class ArduPilotServer(_MocapServer):
             except ValueError as exc:  # the FMU failed, or its state is not finite
                 self._flush_safely()
                 return ServeEnd("plant_failed", f"the plant failed: {exc}")
-            self._flush()  # the radio's arrivals first: ArduPilot reads them at this step
+            self._flush_autopilot()  # the radio's arrivals first: read at this step
             self.json.send(reply)
             self._last_reply = reply
             self.replies += 1
-            if self.v.t >= duration_s:
-                return None
+            self._flush_ground()
+            return None
         return None
 
     def _frame(self, data: bytes, new_peer: bool) -> aj.ServoFrame | None:
@@ -962,9 +991,25 @@ class AutopilotRelay:
         fds = getattr(self.tx, "fds", None)
         return self.radio.fds() + (fds() if fds is not None else [])
 
-    def receive(self, limit: int = _BATCH) -> None:
+    def receive(self, limit: int = _BATCH, ready: Sequence[int] | None = None) -> None:
         """What waits on both ports, into the channels at the simulated time now: the
-        autopilot's first (sent before its next servo frame), then the ground's."""
+        autopilot's first (sent before its next servo frame), then the ground's.
+
+        ``ready``: the file descriptors a ``select`` on :meth:`fds` found readable; a
+        port with none of them is not read (the autopilot port without a connection
+        is, so that it redials). None: read both."""
+        tx_due = ground_due = True
+        if ready is not None:
+            fds = getattr(self.tx, "fds", None)
+            tx_fds = fds() if fds is not None else ()
+            tx_due = not tx_fds or _hit(tx_fds, ready)
+            ground_due = _hit(self.radio.fds(), ready)
+        if tx_due:
+            self._receive_autopilot(limit)
+        if ground_due:
+            self._receive_ground(limit)
+
+    def _receive_autopilot(self, limit: int) -> None:
         v, tx = self.v, self.tx
         try:
             for _ in range(limit):
@@ -979,7 +1024,9 @@ class AutopilotRelay:
                 v.from_autopilot(frames)
         except OSError as exc:
             raise RelayFailed(f"the autopilot port {self.url} failed: {exc}") from exc
-        radio, strict = self.radio, self.strict
+
+    def _receive_ground(self, limit: int) -> None:
+        v, radio, strict = self.v, self.radio, self.strict
         for data, offer in radio.drain(limit):
             if offer.changed:
                 self.said.append(f"radio peer {radio.peer[0]}:{radio.peer[1]}")
@@ -1189,9 +1236,10 @@ class Px4Server(_MocapServer):
                 self._wall0 = time.monotonic()
         wall0 = self._wall0
         while True:
-            if should_stop():
-                return ServeEnd("stopped", "stopped")
-            if self.v.t >= duration_s:
+            if should_stop() or self.v.t >= duration_s:
+                self._flush_ground()  # the last step's
+                if should_stop():
+                    return ServeEnd("stopped", "stopped")
                 return ServeEnd("duration", "duration reached")
             if self.max_speed < math.inf:
                 while not should_stop():
@@ -1199,18 +1247,21 @@ class Px4Server(_MocapServer):
                     if ahead <= 0:
                         break
                     time.sleep(min(ahead, 0.2))
-            end = self._send_sensors() or self._await_controls(should_stop)
+            end = self._send_sensors()
+            if end is None:
+                self._flush_ground()  # the last step's, while PX4 computes this one
+                end = self._await_controls(should_stop)
             if end is not None:
                 return end
             motors = tuple(min(max(c, 0.0), 1.0) for c in self.controls)
             self.k += 1
-            self._relay_in()  # what PX4 sent during the step, at its time
+            self._relay_now()  # what PX4 sent during the step, at its time
             try:
                 self.v.step(self.k * self.h, motors)
             except ValueError as exc:  # the FMU failed, or its state is not finite
                 self._flush_safely()
                 return ServeEnd("plant_failed", f"the plant failed: {exc}")
-            self._flush()  # the radio's arrivals go before the next HIL_SENSOR
+            self._flush_autopilot()  # the radio's arrivals go before the next HIL_SENSOR
 
     def _left(self, why: str) -> ServeEnd:
         self._say(why)
@@ -1226,11 +1277,12 @@ class Px4Server(_MocapServer):
             lat, lon, alt = self.origin.geodetic(pos)
         except ValueError as exc:
             return ServeEnd("plant_failed", f"the plant failed: {exc}")
-        w = self._rng.standard_normal(10)
-        acc_n = tuple(a + nz.accel_mps2 * e for a, e in zip(acc, w[0:3], strict=True))
-        gyro_n = tuple(a + nz.gyro_rad_s * e for a, e in zip(gyro, w[3:6], strict=True))
+        w = self._rng.standard_normal(10).tolist()  # the same doubles, as Python floats
+        sa, sg, sm = nz.accel_mps2, nz.gyro_rad_s, nz.mag_gauss
+        acc_n = (acc[0] + sa * w[0], acc[1] + sa * w[1], acc[2] + sa * w[2])
+        gyro_n = (gyro[0] + sg * w[3], gyro[1] + sg * w[4], gyro[2] + sg * w[5])
         mag = self.field.body(quat)
-        mag_n = tuple(a + nz.mag_gauss * e for a, e in zip(mag, w[6:9], strict=True))
+        mag_n = (mag[0] + sm * w[6], mag[1] + sm * w[7], mag[2] + sm * w[8])
         baro = None
         if k % self._baro_every == 0:
             from flypend.harness.nodes.air_sensors import isa, pressure_altitude
@@ -1268,20 +1320,32 @@ class Px4Server(_MocapServer):
                 self.state_every = max(1, round(m.interval_us * 1e-6 / self.h))
         return got
 
+    def _relay_now(self) -> None:
+        """What waits on the relay's ports now (a ``select`` that does not wait)."""
+        if self.relay is not None:
+            fds = self._relay_fds()
+            self._relay_in(select.select(fds, [], [], 0.0)[0] if fds else ())
+
     def _await_controls(self, should_stop: Callable[[], bool]) -> ServeEnd | None:
+        """Wait for PX4's HIL_ACTUATOR_CONTROLS of this step, reading the other ports
+        that ``select`` finds readable meanwhile."""
         deadline = time.monotonic() + self.answer_timeout_s
-        conn = self.conn
+        conn, tcp = self.conn, self.tcp
+        cfd = conn.fileno()
         while not should_stop():
             wait = deadline - time.monotonic()
             if wait <= 0:
                 self.unanswered += 1
                 return None
-            fds = [conn.fileno(), *self.tcp.fds(), *self.mocap.fds(), *self._relay_fds()]
+            tcp_fds, mocap_fds = tcp.fds(), self.mocap.fds()
+            fds = [cfd, *tcp_fds, *mocap_fds, *self._relay_fds()]
             r, _, _ = select.select(fds, [], [], min(wait, 0.2))
-            self.tcp.service(r)  # a second client is refused
-            self._mocap_in()
-            self._relay_in()
-            if conn.fileno() not in r:
+            if tcp.waiting or _hit(tcp_fds, r):
+                tcp.service(r)  # a second client is refused, a silent one timed out
+            if _hit(mocap_fds, r):
+                self._mocap_in()
+            self._relay_in(r)
+            if cfd not in r:
                 continue
             try:
                 data = conn.recv()
