@@ -81,12 +81,14 @@ def test_the_vehicle_side_holds_the_fmu_wind_on_the_schedules_samples():
     event time the FMU's wind inputs are the schedule's (zero-order hold); without air
     the vehicle side has no air events at all."""
     from flypend.harness.core.plant import FmuPlant
-    from flypend.harness.core.vehicle_side import VehicleSide
+    from flypend.harness.core.vehicle_side import NodeDriver, VehicleSide
 
     gust = {"time_s": 0.3, "amplitude_mps": [2, 0, 0]}
     sc = load_scenario("hover", [("wind.turbulence", "light"), ("wind.gusts", [gust])])
 
     class Peer:
+        tick_rate = 50.0
+
         def radio(self, t, data):
             pass
 
@@ -100,7 +102,7 @@ def test_the_vehicle_side_holds_the_fmu_wind_on_the_schedules_samples():
             pass
 
     with FmuPlant() as plant:
-        side = VehicleSide(plant, sc, tick_rate=50.0)
+        side = VehicleSide(plant, sc, NodeDriver(), Peer())
         assert plant.get("air") is True
         times, winds = [], []
         while True:
@@ -117,9 +119,10 @@ def test_the_vehicle_side_holds_the_fmu_wind_on_the_schedules_samples():
         changes = np.flatnonzero(np.any(np.diff(winds, axis=0) != 0, axis=1)) + 1
         assert np.all(on_grid[changes])  # the wind changes only on its 100 Hz grid
         assert tuple(winds[-1]) == side.air.wind
-        calm = VehicleSide(plant, load_scenario("hover", []), tick_rate=50.0)
+        calm = VehicleSide(plant, load_scenario("hover", []), NodeDriver(), Peer())
         assert calm.air is None and type(calm) is VehicleSide
-        steady = VehicleSide(plant, load_scenario("hover", [("wind.velocity_mps", [1, 0, 0])]))
+        windy = load_scenario("hover", [("wind.velocity_mps", [1, 0, 0])])
+        steady = VehicleSide(plant, windy, NodeDriver(), Peer())
         assert steady.air is not None and type(steady) is VehicleSide  # no events either
 
 

@@ -34,9 +34,9 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -57,8 +57,22 @@ from flypend.harness.nodes.wind import AIR_SPAWN_KEY, PUSH, WIND, AirSchedule
 from flypend.harness.scenario import Scenario
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.signing import SigningConfig
+from flypend.link.stats import LinkStats
 
-__all__ = ["ExternalPeer", "Hand", "HandState", "Peer", "PlantConstants", "VehicleSide"]
+__all__ = [
+    "AutopilotUplink",
+    "Hand",
+    "HandState",
+    "HearsHeartbeats",
+    "MotorDriver",
+    "NodeDriver",
+    "Peer",
+    "PlantConstants",
+    "PlantDriver",
+    "StandNodeDriver",
+    "Ticking",
+    "VehicleSide",
+]
 
 
 @dataclass(frozen=True)
@@ -86,7 +100,10 @@ class PlantConstants:
 
 
 class Peer(Protocol):
-    """What is on the other side of the emulated channels, on the same clock."""
+    """What is on the other side of the emulated channels, on the same clock: where the
+    downlink's and the motion capture's arrivals go. Every driver's peer is one; the
+    optional roles below are what a peer adds (:class:`VehicleSide` looks them up once,
+    at its construction, and calls only those)."""
 
     def radio(self, t: float, data: bytes) -> None:
         """A downlink datagram arrived at ``t`` [s]."""
@@ -94,16 +111,31 @@ class Peer(Protocol):
     def mocap(self, t: float, data: bytes) -> None:
         """A motion-capture datagram arrived at ``t`` [s]."""
 
+
+@runtime_checkable
+class Ticking(Protocol):
+    """A peer with a periodic step on the vehicle side's clock (the co-simulation's
+    ground node: the controller's command rate)."""
+
+    #: Rate of :meth:`tick` [Hz]; 0: none.
+    tick_rate: float
+
     def tick(self, t: float) -> None:
-        """The peer's periodic step at ``t`` [s] (after the capture at ``t``), at the
-        vehicle side's ``tick_rate``."""
+        """The peer's step at ``t = k / tick_rate`` [s] (after the capture at ``t``)."""
+
+
+@runtime_checkable
+class HearsHeartbeats(Protocol):
+    """A peer told when the vehicle's heartbeat went out (the co-simulation's ground
+    answers with its own)."""
 
     def heartbeat(self, t: float) -> None:
-        """The vehicle's heartbeat went out at ``t`` [s]."""
+        """The vehicle's heartbeat entered the downlink at ``t`` [s]."""
 
 
-class ExternalPeer(Peer, Protocol):
-    """The peer of an external autopilot's vehicle side (``actuation="external"``): the
+@runtime_checkable
+class AutopilotUplink(Protocol):
+    """The peer of an external autopilot's vehicle side (:class:`MotorDriver`): the
     ground's frames that crossed the uplink go to the autopilot."""
 
     def autopilot(self, t: float, data: bytes) -> None:
@@ -159,8 +191,222 @@ class Hand:
         return self.state is HandState.HOLDING or self.state is HandState.RELEASED
 
 
+class PlantDriver(Protocol):
+    """How the plant's inputs are set: one per actuation, chosen when a
+    :class:`VehicleSide` is built (:class:`NodeDriver`, :class:`StandNodeDriver`,
+    :class:`MotorDriver`). A driver holds no vehicle side (each call gets it), so one
+    driver may serve the sides of several flights."""
+
+    #: The vehicle node's telemetry and heartbeats go out on the downlink.
+    node_traffic: bool
+    #: Height z in O [m] at or below which a capture ends the flight
+    #: (:meth:`touched_down`); -inf: never.
+    touchdown_z: float
+
+    def vehicle_node(self, sc: Scenario, constants: PlantConstants) -> VehicleNode | None:
+        """The vehicle node this driver flies with (None: none)."""
+
+    def check_peer(self, peer: Peer) -> None:
+        """Refuse (ValueError) a peer that lacks a role this driver calls."""
+
+    def start(self, side: VehicleSide) -> None:
+        """The start state at time 0, after the first plant reset: flying or not, the
+        plant's first inputs, the hand."""
+
+    def uplink(self, side: VehicleSide, t: float, peer: Peer) -> None:
+        """Take the uplink's arrivals due at ``t`` [s]."""
+
+    def actuate(self, side: VehicleSide, t: float) -> None:
+        """Set the plant's inputs after a capture or a delivery at ``t`` [s]
+        (zero-order hold to the next call)."""
+
+    def mode_changed(self, side: VehicleSide, t: float, prev: VehicleMode) -> None:
+        """The vehicle node's mode left ``prev`` at ``t`` [s]."""
+
+    def may_place(self, side: VehicleSide) -> bool:
+        """The hand may place the pendulum now (its wait is over)."""
+
+    def touched_down(self, side: VehicleSide, t: float) -> None:
+        """A capture at ``t`` [s] found the vehicle at or below :attr:`touchdown_z`."""
+
+
+class NodeDriver:
+    """flypend's vehicle node flies the plant (body rates [rad/s] in the body frame and
+    the mass-normalised collective thrust [m/s^2], the FMU's ``rates`` actuation) from
+    the uplink's commands: the co-simulation's vehicle. It starts armed (OFFBOARD as
+    the scenario says), flies from time 0, and the hand is armed at time 0.
+
+    Parameters
+    ----------
+    land_after_s : float or None
+        Time in FAILSAFE before LAND [s]; None: the vehicle node's default.
+    hb_flags : int
+        Extra HEARTBEAT ``base_mode`` flags (lockstep announces HIL).
+    signing : SigningConfig or None
+        Signing of the vehicle's link end.
+    """
+
+    node_traffic = True
+    touchdown_z = -math.inf
+    _armed = True
+
+    def __init__(
+        self,
+        *,
+        land_after_s: float | None = None,
+        hb_flags: int = 0,
+        signing: SigningConfig | None = None,
+    ) -> None:
+        self.land_after_s, self.hb_flags, self.signing = land_after_s, hb_flags, signing
+
+    def vehicle_node(self, sc: Scenario, constants: PlantConstants) -> VehicleNode:
+        opts = {} if self.land_after_s is None else {"land_after_s": self.land_after_s}
+        return VehicleNode(
+            LinkEnd.vehicle(
+                thrust_scale=ThrustScale(constants.a_max * sc.vehicle.thrust_gain),
+                signing=self.signing,
+            ),
+            hover_thrust=constants.g,
+            failsafe_timeout_s=sc.vehicle.failsafe_timeout_s,
+            level_gain_per_s=sc.vehicle.level_gain_per_s,
+            armed=self._armed,
+            offboard=self._armed and sc.vehicle.start_offboard,
+            **opts,
+        )
+
+    def check_peer(self, peer: Peer) -> None:
+        pass  # the node answers on the downlink, which every peer takes
+
+    def start(self, side: VehicleSide) -> None:
+        side.flying = True
+        side.inputs = (0.0, 0.0, 0.0, side.constants.g)
+        side.plant.set_command(*side.inputs)
+        side.hand.arm(0.0)
+        if side.sc.hand.place_at_s <= 0.0:
+            side.hand.state = HandState.HOLDING
+
+    def uplink(self, side: VehicleSide, t: float, peer: Peer) -> None:
+        self.deliver(side, t, side.uplink.pop_due(t))
+
+    def deliver(self, side: VehicleSide, t: float, arrivals: Iterable[tuple[float, bytes]]) -> None:
+        """Hand arrivals ``(t [s], bytes)`` to the vehicle node at ``t`` [s] (past the
+        emulated uplink for direct deliveries), send its answers and actuate."""
+        vehicle = side.vehicle
+        for ta, data in arrivals:
+            vehicle.receive(ta, data)
+        if vehicle.outbox:
+            for frame in vehicle.outbox:
+                side.downlink.send(t, frame)
+            vehicle.outbox.clear()
+        if vehicle.events or vehicle.mode is not side._mode:
+            side._watch_mode(t)
+        self.actuate(side, t)
+
+    def actuate(self, side: VehicleSide, t: float) -> None:
+        iq = side._iq
+        vehicle = side.vehicle
+        inputs = vehicle.control(t, side.out[iq : iq + 4].tolist())
+        if vehicle.events or vehicle.mode is not side._mode:
+            side._watch_mode(t)
+        if inputs != side.inputs:
+            side.inputs = inputs
+            side.plant.set_command(*inputs)
+
+    def mode_changed(self, side: VehicleSide, t: float, prev: VehicleMode) -> None:
+        pass  # no stand: a flight never ends early
+
+    def may_place(self, side: VehicleSide) -> bool:
+        return True
+
+    def touched_down(self, side: VehicleSide, t: float) -> None:
+        raise AssertionError("no touchdown without a stand")  # touchdown_z is -inf
+
+
+class StandNodeDriver(NodeDriver):
+    """:class:`NodeDriver` on a stand (the SITL): the vehicle starts disarmed, clamped at
+    the start pose (the plant does not move); arming releases it (a new flight),
+    disarming or touching z = 0 of O puts it back (the plant reset). The hand is armed
+    on entering OFFBOARD and places the pendulum only in OFFBOARD. Parameters as
+    :class:`NodeDriver`'s."""
+
+    touchdown_z = 0.0
+    _armed = False
+
+    def start(self, side: VehicleSide) -> None:
+        pass  # on the stand until armed
+
+    def mode_changed(self, side: VehicleSide, t: float, prev: VehicleMode) -> None:
+        mode = side.vehicle.mode
+        if prev is VehicleMode.DISARMED:
+            side.flights += 1
+            side.flying = True
+            side._plant_t0 = t
+            side.dropped_at = side.released_at = None
+            side.max_angle_after_release_rad = 0.0
+            side.event(t, f"flight {side.flights}: released from the stand")
+        elif mode is VehicleMode.DISARMED:
+            side._reset_plant(t)
+            side.event(t, "back on the stand")
+        if mode is VehicleMode.OFFBOARD and side.hand.state is HandState.OFF:
+            side.hand.arm(t)
+
+    def may_place(self, side: VehicleSide) -> bool:
+        return side.vehicle.mode is VehicleMode.OFFBOARD
+
+    def touched_down(self, side: VehicleSide, t: float) -> None:
+        side.vehicle.disarm(t, "touched the ground")
+        side._watch_mode(t)
+
+
+class MotorDriver:
+    """An external autopilot flies the plant: four motor commands in [0, 1] (the FMU's
+    ``motors`` actuation and motor order) from :meth:`set_motors`, held until the next
+    call. No vehicle node (the autopilot has its own telemetry and heartbeats); the
+    ground's frames that cross the uplink go to the peer's
+    :meth:`AutopilotUplink.autopilot`. The plant flies from time 0 (its ground plane
+    holds it) and the hand waits for :meth:`VehicleSide.arm_hand`."""
+
+    node_traffic = False
+    touchdown_z = -math.inf
+
+    def vehicle_node(self, sc: Scenario, constants: PlantConstants) -> None:
+        return None
+
+    def check_peer(self, peer: Peer) -> None:
+        if not isinstance(peer, AutopilotUplink):
+            raise ValueError(f"{type(peer).__name__} takes no uplink frames for the autopilot")
+
+    def start(self, side: VehicleSide) -> None:
+        side.flying = True
+        side.inputs = (0.0, 0.0, 0.0, 0.0)
+        side.plant.set_motors(*side.inputs)
+
+    def uplink(self, side: VehicleSide, t: float, peer: AutopilotUplink) -> None:
+        for ta, data in side.uplink.pop_due(t):
+            peer.autopilot(ta, data)
+
+    def actuate(self, side: VehicleSide, t: float) -> None:
+        pass  # the autopilot's motors are set at its own steps (set_motors)
+
+    def set_motors(self, side: VehicleSide, motors: tuple[float, float, float, float]) -> None:
+        """The autopilot's four motor commands in [0, 1] (the FMU's motor order)."""
+        if motors != side.inputs:
+            side.inputs = motors
+            side.plant.set_motors(*motors)
+
+    def mode_changed(self, side: VehicleSide, t: float, prev: VehicleMode) -> None:
+        pass  # no vehicle node
+
+    def may_place(self, side: VehicleSide) -> bool:
+        return True
+
+    def touched_down(self, side: VehicleSide, t: float) -> None:
+        raise AssertionError("no touchdown without a stand")  # touchdown_z is -inf
+
+
 class VehicleSide:
-    """One vehicle's plant, node, motion capture and channels on a driver's clock.
+    """One vehicle's plant, motion capture, hand and channels on a driver's clock,
+    its plant flown by a :class:`PlantDriver`.
 
     Parameters
     ----------
@@ -168,33 +414,24 @@ class VehicleSide:
         An FMU instance (reset here).
     scenario : Scenario
         Radio, mocap, vehicle, hand, biases and plant settings.
-    tick_rate : float
-        Rate [Hz] of the peer's :meth:`Peer.tick` (0: none).
-    stand : bool
-        SITL: start disarmed on a stand at the start pose (the plant does not move);
-        arming releases it, disarming or touching z = 0 puts it back. Without a
-        stand the vehicle starts armed (offboard as the scenario says) and flies
-        from time 0.
+    driver : PlantDriver
+        How the plant's inputs are set and what that brings (vehicle node traffic,
+        stand, start state): :class:`NodeDriver` (co-simulation),
+        :class:`StandNodeDriver` (SITL), :class:`MotorDriver` (an external autopilot).
+    peer : Peer
+        The kind of peer the clock's driver will pass to :meth:`advance_to` (looked
+        at here, not kept): a :class:`Ticking` peer gets its ticks, a
+        :class:`HearsHeartbeats` one the vehicle's heartbeats; the driver may require
+        a role (:meth:`PlantDriver.check_peer`).
     hand_hold_s : float or None
-        See :class:`Hand`; with a stand the hand is armed on entering OFFBOARD,
-        without one at time 0.
-    land_after_s : float or None
-        Time in FAILSAFE before LAND [s]; None: the vehicle node's default.
+        See :class:`Hand`.
     terminate_on_drop : bool or None
         Force the FMU's ``terminate_on_drop``; None: the scenario's.
     mocap_capacity : int or None
         Samples per pre-drawn noise block (a new block follows from the next seed);
         None: one block for ``scenario.duration_s``.
-    hb_flags : int
-        Extra HEARTBEAT ``base_mode`` flags (lockstep announces HIL).
-    signing : (SigningConfig or None, SigningConfig or None)
-        Signing of the vehicle's and the mocap source's link ends.
-    actuation : {"node", "external"}
-        "node": the vehicle node turns the uplink's commands into the plant's inputs.
-        "external": a real autopilot flies the plant (the FMU in ``motors``
-        actuation, see :meth:`set_motors`); no vehicle node traffic (no telemetry,
-        no heartbeats), the plant flies from time 0 (its ground plane holds it), and
-        the hand waits for :meth:`arm_hand`.
+    mocap_signing : SigningConfig or None
+        Signing of the motion-capture source's link end.
     plant_extra : mapping or None
         FMU parameter and start values on top of the scenario's (by FMU name; e.g.
         the actuation and a start on the ground).
@@ -204,21 +441,17 @@ class VehicleSide:
         self,
         plant: FmuPlant,
         scenario: Scenario,
+        driver: PlantDriver,
+        peer: Peer,
         *,
-        tick_rate: float = 0.0,
-        stand: bool = False,
         hand_hold_s: float | None = None,
-        land_after_s: float | None = None,
         terminate_on_drop: bool | None = None,
         mocap_capacity: int | None = None,
-        hb_flags: int = 0,
-        signing: tuple[SigningConfig | None, SigningConfig | None] = (None, None),
-        actuation: str = "node",
+        mocap_signing: SigningConfig | None = None,
         plant_extra: dict[str, Any] | None = None,
     ) -> None:
-        if actuation not in ("node", "external"):
-            raise ValueError(f"actuation must be node or external, got {actuation!r}")
-        self.external = actuation == "external"
+        driver.check_peer(peer)
+        self.driver = driver
         sc = scenario
         self.plant, self.sc = plant, sc
         params, self._starts = plant_values(sc)
@@ -230,23 +463,14 @@ class VehicleSide:
         self._params = params
         self.constants = k = PlantConstants.of(params)
         self.uplink, self.downlink, self.mocap_ch, noise_seed = scenario_channels(sc)
-        node_opts = {} if land_after_s is None else {"land_after_s": land_after_s}
-        self.vehicle = VehicleNode(
-            LinkEnd.vehicle(
-                thrust_scale=ThrustScale(k.a_max * sc.vehicle.thrust_gain), signing=signing[0]
-            ),
-            hover_thrust=k.g,
-            failsafe_timeout_s=sc.vehicle.failsafe_timeout_s,
-            level_gain_per_s=sc.vehicle.level_gain_per_s,
-            armed=not stand,
-            offboard=not stand and sc.vehicle.start_offboard,
-            **node_opts,
-        )
+        #: The vehicle node (None with a :class:`MotorDriver`).
+        self.vehicle = driver.vehicle_node(sc, k)
+        self._uplink_rx = self.vehicle.link.stats if self.vehicle is not None else LinkStats()
         self.mocap_end = LinkEnd.mocap(
             system_id=MOCAP_SYSTEM,
             component_id=MOCAP_COMPONENT,
             peer_system=GROUND_SYSTEM,
-            signing=signing[1],
+            signing=mocap_signing,
         )
         idx = {name: i for i, name in enumerate(plant.output_names)}
         self.idx = idx
@@ -263,23 +487,25 @@ class VehicleSide:
         self.ir = adjacent(idx, ("r", "s"))
         self._ird = adjacent(idx, ("r_dot", "s_dot"))
         self._itip = adjacent(idx, ("tip_x", "tip_y", "tip_z"))
+        self._touchdown_z = driver.touchdown_z
         #: Where the vehicle side's truth, events and link counters are recorded
         #: (:mod:`flypend.harness.nodes.recording`); set it before the first event.
         self.recorder: Recorder = NULL_RECORDER
         self._records = 0
-        self.hb_flags = hb_flags
-        self.stand = stand
+        #: Plant steps taken (:meth:`step_plant` calls that moved the FMU).
+        self.plant_steps = 0
         self.hand = Hand(sc.hand.place_at_s, sc.hand.release_delay_s, hand_hold_s)
+        tick_rate = peer.tick_rate if isinstance(peer, Ticking) else 0.0
+        self._peer_hears_heartbeats = isinstance(peer, HearsHeartbeats)
         rates = [sc.mocap.rate_hz, tick_rate, sc.vehicle.telemetry_rate_hz]
         self._rates = rates + [sc.vehicle.heartbeat_rate_hz]
         self._k = [0, 0, 0, 0]
-        self._t_ev = [0.0, 0.0 if tick_rate > 0 else math.inf, 0.0, 0.0]
-        if self.external:
-            self._t_ev[2] = self._t_ev[3] = math.inf  # the autopilot has its own
+        node = 0.0 if driver.node_traffic else math.inf  # an autopilot has its own
+        self._t_ev = [0.0, 0.0 if tick_rate > 0 else math.inf, node, node]
         self.events: list[tuple[float, str]] = []
         self.flights = 0
         self.max_angle_after_release_rad = 0.0
-        self._mode = self.vehicle.mode
+        self._mode = self.vehicle.mode if self.vehicle is not None else None
         self.dropped_at: float | None = None
         self.released_at: float | None = None
         self.air = self._air_schedule(params)
@@ -288,17 +514,7 @@ class VehicleSide:
             # bound method stored on the instance, a reference cycle)
             self.__class__ = _AirVehicleSide
         self._reset_plant(0.0)
-        if self.external:
-            self.flying = True
-            self.inputs = (0.0, 0.0, 0.0, 0.0)
-            plant.set_motors(*self.inputs)
-        elif not stand:
-            self.flying = True
-            self.inputs = (0.0, 0.0, 0.0, k.g)
-            plant.set_command(*self.inputs)
-            self.hand.arm(0.0)
-            if sc.hand.place_at_s <= 0.0:
-                self.hand.state = HandState.HOLDING
+        driver.start(self)
 
     # --- state -----------------------------------------------------------------------
 
@@ -358,34 +574,15 @@ class VehicleSide:
         if mode is self._mode:
             return
         prev, self._mode = self._mode, mode
-        if not self.stand:
-            return
-        if prev is VehicleMode.DISARMED:
-            self.flights += 1
-            self.flying = True
-            self._plant_t0 = t
-            self.dropped_at = self.released_at = None
-            self.max_angle_after_release_rad = 0.0
-            self.event(t, f"flight {self.flights}: released from the stand")
-        elif mode is VehicleMode.DISARMED:
-            self._reset_plant(t)
-            self.event(t, "back on the stand")
-        if mode is VehicleMode.OFFBOARD and self.hand.state is HandState.OFF:
-            self.hand.arm(t)
+        self.driver.mode_changed(self, t, prev)
 
     def arm_hand(self, t: float) -> None:
         """Start the hand's wait to place the pendulum (``place_at_s`` from ``t``),
-        once; an external autopilot's driver calls it (steady hover, or asked)."""
+        once; an external autopilot's driver calls it (steady hover, or asked; the
+        node drivers arm the hand themselves)."""
         if self.hand.state is HandState.OFF:
             self.hand.arm(t)
             self.event(t, "hand: ready to place the pendulum")
-
-    def set_motors(self, motors: tuple[float, float, float, float]) -> None:
-        """External actuation: the four motor commands in [0, 1] (the FMU's motor
-        order), held until the next call."""
-        if motors != self.inputs:
-            self.inputs = motors
-            self.plant.set_motors(*motors)
 
     def _release(self, t: float) -> None:
         self.hand.state = HandState.RELEASED
@@ -397,7 +594,7 @@ class VehicleSide:
     def _hand_at_capture(self, t: float) -> None:
         hand = self.hand
         if hand.state is HandState.WAITING and t >= hand.t_place:
-            if self.stand and self.vehicle.mode is not VehicleMode.OFFBOARD:
+            if not self.driver.may_place(self):
                 return
             hand.state = HandState.HOLDING
             if hand.hold_s is not None:
@@ -439,6 +636,7 @@ class VehicleSide:
         plant = self.plant
         tp = t - self._plant_t0
         if tp > plant.time:
+            self.plant_steps += 1
             ok = plant.step_to(tp)
             self.out = plant.read()
             if not ok:
@@ -464,41 +662,34 @@ class VehicleSide:
         """Bytes from the ground enter the emulated uplink at ``t`` [s]."""
         self.uplink.send(t, data)
 
-    def deliver(self, t: float, arrivals: Iterable[tuple[float, bytes]]) -> None:
-        """Hand arrivals to the vehicle node now (past the emulated uplink for direct
-        deliveries), send its answers and update the actuators."""
-        vehicle = self.vehicle
-        for ta, data in arrivals:
-            vehicle.receive(ta, data)
-        if vehicle.outbox:
-            for frame in vehicle.outbox:
-                self.downlink.send(t, frame)
-            vehicle.outbox.clear()
-        if vehicle.events or vehicle.mode is not self._mode:
-            self._watch_mode(t)
-        self._actuate(t)
+    def advance_to(
+        self, t_until: float, peer: Peer, after: Callable[[float], None] | None = None
+    ) -> bool:
+        """Run every event with time <= ``t_until`` [s] in time order, the plant
+        advanced to each event's time first (:meth:`step_plant`, :meth:`events_at`);
+        ``after(t)`` after the events at each time ``t``. The one loop of every clock:
+        the co-simulation, the SITL and an autopilot's physics.
 
-    def _actuate(self, t: float) -> None:
-        if self.external:
-            return
-        iq = self._iq
-        vehicle = self.vehicle
-        inputs = vehicle.control(t, self.out[iq : iq + 4].tolist())
-        if vehicle.events or vehicle.mode is not self._mode:
-            self._watch_mode(t)
-        if inputs != self.inputs:
-            self.inputs = inputs
-            self.plant.set_command(*inputs)
+        The plant is left at the last event's time (the next call or
+        :meth:`step_plant` catches up). Returns False if the plant terminated (with
+        ``terminate_on_drop``; :attr:`dropped_at` set, the events at that time not
+        run), else True.
+        """
+        while True:
+            t = self.next_time()
+            if t > t_until:
+                return True
+            if not self.step_plant(t):
+                return False
+            self.events_at(t, peer)
+            if after is not None:
+                after(t)
 
     def events_at(self, t: float, peer: Peer) -> None:
         """Run every event due at ``t`` [s] (the plant is at ``t``), in the order of
         the module doc; arrivals for the ground side go to ``peer``."""
         if self.uplink.next_arrival() <= t:
-            if self.external:  # the ground's frames for the real autopilot
-                for ta, data in self.uplink.pop_due(t):
-                    peer.autopilot(ta, data)
-            else:
-                self.deliver(t, self.uplink.pop_due(t))
+            self.driver.uplink(self, t, peer)
         if self.downlink.next_arrival() <= t:
             for ta, data in self.downlink.pop_due(t):
                 peer.radio(ta, data)
@@ -511,10 +702,10 @@ class VehicleSide:
             k[0] += 1
             ev[0] = k[0] / rates[0]
         if t == ev[1]:
-            peer.tick(t)
+            peer.tick(t)  # a Ticking peer (else ev[1] is inf)
             k[1] += 1
             ev[1] = k[1] / rates[1]
-        if t == ev[2]:
+        if t == ev[2]:  # telemetry and heartbeats: only with a vehicle node
             v = self.out.tolist()
             ip, iv, iw, iq = self.ipos, self._ivel, self._iomega, self._iq
             for frame in self.vehicle.telemetry(
@@ -528,8 +719,9 @@ class VehicleSide:
             k[2] += 1
             ev[2] = k[2] / rates[2]
         if t == ev[3]:
-            self.downlink.send(t, self.vehicle.heartbeat(self.hb_flags))
-            peer.heartbeat(t)
+            self.downlink.send(t, self.vehicle.heartbeat(self.driver.hb_flags))
+            if self._peer_hears_heartbeats:
+                peer.heartbeat(t)
             k[3] += 1
             ev[3] = k[3] / rates[3]
 
@@ -539,14 +731,13 @@ class VehicleSide:
             self._hand_at_capture(t)
         out = self.out
         if self.flying:
-            if self.stand and out[self.idx["z"]] <= 0.0:
-                self.vehicle.disarm(t, "touched the ground")
-                self._watch_mode(t)
+            if out[self.ipos + 2] <= self._touchdown_z:
+                self.driver.touched_down(self, t)
                 out = self.out
             elif self.dropped_at is None and hand.placed:
                 if self.plant_dropped():
                     self._drop(t)
-                elif self.released_at is not None and (self.stand or self.external):
+                elif self.released_at is not None:
                     ir = self.ir
                     r, s = out[ir], out[ir + 1]
                     ang = math.asin(min(1.0, math.hypot(r, s) / self.constants.L))
@@ -567,7 +758,7 @@ class VehicleSide:
             m.pack_mocap(usec, pos, quat) + m.pack_marker(usec, marker, 255 if visible else 0),
             2,  # frames, for the channel's counters
         )
-        self._actuate(t)
+        self.driver.actuate(self, t)
         if t >= self.recorder.next_vehicle_t:
             self._record(t)
 
@@ -584,7 +775,7 @@ class VehicleSide:
         self._records += 1
         if self._records % rec.link_every:
             return
-        rx = self.vehicle.link.stats
+        rx = self._uplink_rx
         lost = self.uplink.stats.lost
         rec.link(t, "uplink", {"lost": lost, "rejected": rx.rejected + rx.corrupted})
         rec.link(t, "downlink", {"lost": self.downlink.stats.lost})

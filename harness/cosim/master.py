@@ -40,7 +40,7 @@ from flypend.fmu import spec
 from flypend.harness import results
 from flypend.harness.core.design_cache import DiskDesignCache
 from flypend.harness.core.plant import FmuPlant
-from flypend.harness.core.vehicle_side import VehicleSide
+from flypend.harness.core.vehicle_side import NodeDriver, VehicleSide
 from flypend.harness.core.wiring import (
     GROUND_COMPONENT,
     GROUND_SYSTEM,
@@ -223,8 +223,9 @@ class Simulation:
         side = VehicleSide(
             plant,
             sc,
-            tick_rate=self.tick_rate,
-            signing=(sig.vehicle, sig.mocap) if sig else (None, None),
+            NodeDriver(signing=sig and sig.vehicle),
+            self,
+            mocap_signing=sig and sig.mocap,
         )
         self.side = side
         self.L = side.constants.L
@@ -302,29 +303,28 @@ class Simulation:
     # --- the event loop --------------------------------------------------------------
 
     def run(self, progress: bool) -> results.TimeSeries:
+        """Every event before ``duration_s`` (:meth:`VehicleSide.advance_to`), then the
+        plant to ``duration_s`` and the last row (at the drop time if the plant
+        terminated); with ``progress``, in whole simulated seconds between bar updates."""
         side, t_end = self.side, self.sc.duration_s
+        before_end = math.nextafter(t_end, -math.inf)  # the events at t_end are not run
         bar = _progress(progress, t_end, self.sc.name)
-        next_bar = 1.0
-        steps = 0
-        plant = self.plant
-        while True:
-            t = min(side.next_time(), t_end)
-            if t > plant.time:
-                steps += 1
-                if not side.step_plant(t):
-                    self._log(plant.time, side.out)
-                    break
-            if t >= t_end:
-                self._log(t, side.out)
-                break
-            if bar is not None and t >= next_bar:
-                bar.update(int(t) - bar.n)
-                next_bar = math.floor(t) + 1.0
-            side.events_at(t, self)
-        if bar is not None:
+        if bar is None:
+            flying = side.advance_to(before_end, self)
+        else:
+            flying, k = True, 1
+            while flying and k < t_end:
+                flying = side.advance_to(float(k), self)
+                bar.update(k - bar.n)
+                k += 1
+            flying = flying and side.advance_to(before_end, self)
             bar.update(bar.total - bar.n)
             bar.close()
-        self.plant_steps = steps
+        if flying and side.step_plant(t_end):
+            self._log(t_end, side.out)
+        else:
+            self._log(self.plant.time, side.out)
+        self.plant_steps = side.plant_steps
         return self.ts
 
     # --- logging -----------------------------------------------------------------------

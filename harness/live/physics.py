@@ -4,9 +4,10 @@ PX4's simulator API.
 A real ArduCopter (``arducopter --model JSON:127.0.0.1``) or PX4 runs its own
 estimator, rate controllers and mixer; the FMU in ``motors`` actuation is its vehicle.
 The vehicle side is the project's one core,
-:class:`~flypend.harness.core.vehicle_side.VehicleSide` with ``actuation="external"``
-(plant driver, motion capture through the seeded radio model, hand, drop); this module
-adds what the autopilot needs:
+:class:`~flypend.harness.core.vehicle_side.VehicleSide` flown by a
+:class:`~flypend.harness.core.vehicle_side.MotorDriver` (the autopilot's four motor
+commands; motion capture through the seeded radio model, hand, drop); this module adds
+what the autopilot needs:
 
 - :class:`PhysicsVehicle` (no sockets, no clock): one physics step per step of the
   autopilot's clock (ArduPilot: per servo frame, ``1 / frame_rate`` s, lockstep by
@@ -69,7 +70,7 @@ import numpy as np
 
 from flypend.harness import results
 from flypend.harness.core.plant import FmuPlant
-from flypend.harness.core.vehicle_side import HandState, VehicleSide
+from flypend.harness.core.vehicle_side import HandState, MotorDriver, VehicleSide
 from flypend.harness.core.wiring import signing_config
 from flypend.harness.scenario import Scenario
 from flypend.link import ardupilot_json as aj
@@ -116,6 +117,9 @@ MIN_MAX_SPEED = 0.01
 
 #: Datagrams handled per port before the loop looks at the others (the peer's first).
 _BATCH = 64
+
+#: The plant driver of every flight here (it holds no state).
+_MOTORS = MotorDriver()
 
 
 @dataclass(frozen=True)
@@ -264,12 +268,13 @@ class PhysicsVehicle:
         self.side = side = VehicleSide(
             self.plant,
             sc,
+            _MOTORS,
+            self,
             hand_hold_s=self.hand_hold_s,
             terminate_on_drop=False,
             mocap_capacity=12_000,
-            actuation="external",
             plant_extra={**self.airframe, **physics_scenario_values(sc)},
-            signing=(None, signing_config(self.options.signing_key, 1)),
+            mocap_signing=signing_config(self.options.signing_key, 1),
         )
         side.hand.place_at_s = 0.0
         self.t = 0.0
@@ -340,32 +345,27 @@ class PhysicsVehicle:
         queue.clear()
         return out
 
-    def tick(self, t: float) -> None:
-        pass
-
-    def heartbeat(self, t: float) -> None:
-        pass
-
     # --- stepping ----------------------------------------------------------------------
 
     def step(self, t_next: float, motors: tuple[float, float, float, float]) -> None:
         """Apply ``motors`` (FMU order, [0, 1]) and run the plant and every event to
-        ``t_next`` [s]."""
+        ``t_next`` [s] (:meth:`VehicleSide.advance_to`): a time-series row at each
+        ``k / log_rate_hz`` before the events at that time, the hand's steady-hover
+        trigger after the events at each time."""
         side = self.side
-        side.set_motors(motors)
-        while True:
-            te = side.next_time()
-            tl = self._k_log / self.options.log_rate_hz
-            if min(te, tl) > t_next:
-                break
-            if tl <= te:
-                side.step_plant(tl)
-                self._log(tl)
-                self._k_log += 1
-                continue
-            side.step_plant(te)
-            side.events_at(te, self)
-            self._hand_trigger(te)
+        _MOTORS.set_motors(side, motors)
+        after = self._hand_trigger if side.hand.state is HandState.OFF else None
+        rate = self.options.log_rate_hz
+        tl = self._k_log / rate
+        while tl <= t_next:
+            side.advance_to(math.nextafter(tl, -math.inf), self, after)  # before the row
+            side.step_plant(tl)
+            self._log(tl)
+            self._k_log += 1
+            tl = self._k_log / rate
+            if after is not None and side.hand.state is not HandState.OFF:
+                after = None
+        side.advance_to(t_next, self, after)
         side.step_plant(t_next)
         self.t = t_next
         self.steps += 1

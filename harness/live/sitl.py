@@ -85,7 +85,7 @@ from dataclasses import dataclass, field
 from typing import TextIO
 
 from flypend.harness.core.plant import FmuPlant
-from flypend.harness.core.vehicle_side import VehicleSide
+from flypend.harness.core.vehicle_side import StandNodeDriver, VehicleSide
 from flypend.harness.core.wiring import (
     MOCAP_COMPONENT,
     signing_config,
@@ -183,16 +183,20 @@ class SitlVehicle:
         self.hb_flags = MAV_MODE_FLAG_HIL_ENABLED if options.lockstep else 0
         self.radio_out: list[bytes] = []
         self.mocap_out: list[bytes] = []
+        self.driver = StandNodeDriver(
+            land_after_s=options.land_after_s,
+            hb_flags=self.hb_flags,
+            signing=signing_config(key, 0),
+        )
         self.side = side = VehicleSide(
             plant,
             sc,
-            stand=True,
+            self.driver,
+            self,
             hand_hold_s=self.hand_hold_s,
-            land_after_s=options.land_after_s,
             terminate_on_drop=False,
             mocap_capacity=options.mocap_capacity,
-            hb_flags=self.hb_flags,
-            signing=(signing_config(key, 0), signing_config(key, 1)),
+            mocap_signing=signing_config(key, 1),
         )
         self.vehicle, self.mocap_end, self.idx = side.vehicle, side.mocap_end, side.idx
         self.uplink, self.downlink, self.mocap_ch = side.uplink, side.downlink, side.mocap_ch
@@ -208,12 +212,6 @@ class SitlVehicle:
 
     def mocap(self, t: float, data: bytes) -> None:
         self.mocap_out.append(data)
-
-    def tick(self, t: float) -> None:
-        pass  # the ground ticks in its own process
-
-    def heartbeat(self, t: float) -> None:
-        pass
 
     # --- the vehicle side's state ------------------------------------------------------
 
@@ -262,20 +260,14 @@ class SitlVehicle:
 
     def receive_direct(self, data: bytes) -> None:
         """Bytes handed to the vehicle node now, past the emulated uplink (lockstep)."""
-        self.side.deliver(self.t, [(self.t, data)])
+        self.driver.deliver(self.side, self.t, [(self.t, data)])
 
     def advance_to(self, t_until: float) -> None:
-        """Run every event with time <= ``t_until`` [s], in time order."""
-        side = self.side
-        while True:
-            t = side.next_time()
-            if t > t_until:
-                break
-            side.step_plant(t)
-            self.t = t
-            side.events_at(t, self)
+        """Run every event with time <= ``t_until`` [s], in time order
+        (:meth:`VehicleSide.advance_to`; the plant catches up at the next event)."""
+        self.side.advance_to(t_until, self)
         if t_until > self.t:
-            self.t = t_until  # the plant catches up at the next event
+            self.t = t_until
 
     # --- lockstep and signing ------------------------------------------------------------
 
