@@ -1,28 +1,47 @@
-"""The vehicle side of a flight, once, for every clock: plant, vehicle node, motion
+"""The vehicle side of a flight, once, for every clock: plant, plant driver, motion
 capture, hand, telemetry, drop and failsafe, and their event order.
 
-:class:`VehicleSide` owns the FMU plant, the :class:`~flypend.harness.nodes.vehicle.VehicleNode`,
-the motion-capture sampler and its link end, the three seeded emulated channels
-(:func:`~flypend.harness.core.wiring.scenario_channels`) and the hand. It never reads a
-clock: a driver asks for :meth:`VehicleSide.next_time`, advances the plant with
-:meth:`VehicleSide.step_plant` and runs :meth:`VehicleSide.events_at`. What leaves
-the vehicle side (downlink and mocap arrivals) goes to the driver's :class:`Peer`:
+:class:`VehicleSide` owns the FMU plant, the motion-capture sampler and its link end,
+the three seeded emulated channels (:func:`~flypend.harness.core.wiring.scenario_channels`)
+and the hand. It never reads a clock: a clock's driver calls
+:meth:`VehicleSide.advance_to` (every event up to a time, the plant advanced exactly to
+each one; the one loop of every clock), with extra event sources expressed through it
+(the co-simulation's end and progress bar, the physics' log rows and hand trigger).
+
+How the plant's inputs are set is a :class:`PlantDriver`, chosen at construction (no
+mode flags in the event loop):
+
+- :class:`NodeDriver`: flypend's :class:`~flypend.harness.nodes.vehicle.VehicleNode`
+  turns the uplink's commands into body rates and collective thrust (the FMU's
+  ``rates`` actuation) and sends telemetry and heartbeats; it flies from time 0 (the
+  co-simulation);
+- :class:`StandNodeDriver`: the same node on a stand, released by arming, put back by
+  a disarm or touching the ground (the SITL);
+- :class:`MotorDriver`: an external autopilot's four motor commands (the FMU's
+  ``motors`` actuation); no vehicle node, the ground's uplink frames go to the autopilot
+  (an autopilot's physics).
+
+What leaves the vehicle side (downlink and mocap arrivals) goes to the clock driver's
+:class:`Peer`; a peer may add roles, looked up once at construction, and only those are
+called: :class:`Ticking` (a periodic step), :class:`HearsHeartbeats`,
+:class:`AutopilotUplink` (required by :class:`MotorDriver`).
 
 - co-simulation (:mod:`~flypend.harness.cosim.master`): the peer is the ground node on the
-  same virtual clock, and it also ticks (the controller's command rate);
+  same virtual clock; it ticks (the controller's command rate) and answers heartbeats;
 - SITL (:mod:`~flypend.harness.live.sitl`): the peer queues the bytes for the UDP sockets;
   the clock is the wall clock or the lockstep barrier;
-- a real autopilot's physics (:mod:`~flypend.harness.live.physics`, ``actuation="external"``):
-  the uplink carries the ground's frames to the autopilot (:class:`ExternalPeer`, at
-  the uplink arrivals' place in the event order), the downlink the autopilot's to the
-  ground; the clock is the autopilot's.
+- a real autopilot's physics (:mod:`~flypend.harness.live.physics`): the uplink carries
+  the ground's frames to the autopilot (at the uplink arrivals' place in the event
+  order), the downlink the autopilot's to the ground; the clock is the autopilot's.
 
 Event order at one time ``t`` (each periodic event at ``k / rate``, never
 accumulated): the air (a new wind sample or a push edge, :mod:`~flypend.harness.nodes.wind`,
 into the FMU's inputs from ``t`` on); uplink arrivals into the vehicle node (its
 answers onto the downlink, then the actuator update); downlink arrivals to the peer;
 mocap arrivals to the peer; a motion capture (hand, ground contact, drop, sample,
-actuator update); the peer's tick; telemetry; heartbeats.
+actuator update); the peer's tick; telemetry; heartbeats. (With a
+:class:`MotorDriver`: uplink arrivals to the peer, no actuator updates, telemetry or
+heartbeats.)
 
 The air is the scenario's ``[wind]`` and ``[push]``
 (:class:`~flypend.harness.nodes.wind.AirSchedule`, on this side's clock, seeded from the
