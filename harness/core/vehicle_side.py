@@ -218,9 +218,6 @@ class PlantDriver(Protocol):
 
     #: The vehicle node's telemetry and heartbeats go out on the downlink.
     node_traffic: bool
-    #: Height z in O [m] at or below which a capture ends the flight
-    #: (:meth:`touched_down`); -inf: never.
-    touchdown_z: float
 
     def vehicle_node(self, sc: Scenario, constants: PlantConstants) -> VehicleNode | None:
         """The vehicle node this driver flies with (None: none)."""
@@ -245,8 +242,10 @@ class PlantDriver(Protocol):
     def may_place(self, side: VehicleSide) -> bool:
         """The hand may place the pendulum now (its wait is over)."""
 
-    def touched_down(self, side: VehicleSide, t: float) -> None:
-        """A capture at ``t`` [s] found the vehicle at or below :attr:`touchdown_z`."""
+    def in_flight(self, side: VehicleSide, t: float) -> None:
+        """At a capture at ``t`` [s] while flying, before the sample: the drop, and
+        what this driver's vehicle side follows itself (a touchdown, the largest
+        angle after the release: :meth:`VehicleSide.watch_pendulum`)."""
 
 
 class NodeDriver:
@@ -266,7 +265,6 @@ class NodeDriver:
     """
 
     node_traffic = True
-    touchdown_z = -math.inf
     _armed = True
 
     def __init__(
@@ -337,8 +335,10 @@ class NodeDriver:
     def may_place(self, side: VehicleSide) -> bool:
         return True
 
-    def touched_down(self, side: VehicleSide, t: float) -> None:
-        raise AssertionError("no touchdown without a stand")  # touchdown_z is -inf
+    def in_flight(self, side: VehicleSide, t: float) -> None:
+        # only the drop: the ground on the same clock follows the rest
+        if side.dropped_at is None and side.hand.placed and side.plant_dropped():
+            side._drop(t)
 
 
 class StandNodeDriver(NodeDriver):
@@ -348,7 +348,6 @@ class StandNodeDriver(NodeDriver):
     on entering OFFBOARD and places the pendulum only in OFFBOARD. Parameters as
     :class:`NodeDriver`'s."""
 
-    touchdown_z = 0.0
     _armed = False
 
     def start(self, side: VehicleSide) -> None:
@@ -372,9 +371,12 @@ class StandNodeDriver(NodeDriver):
     def may_place(self, side: VehicleSide) -> bool:
         return side.vehicle.mode is VehicleMode.OFFBOARD
 
-    def touched_down(self, side: VehicleSide, t: float) -> None:
-        side.vehicle.disarm(t, "touched the ground")
-        side._watch_mode(t)
+    def in_flight(self, side: VehicleSide, t: float) -> None:
+        if side.out[side.ipos + 2] <= 0.0:  # z in O [m]: the ground plane
+            side.vehicle.disarm(t, "touched the ground")
+            side._watch_mode(t)
+        else:
+            side.watch_pendulum(t)
 
 
 class MotorDriver:
@@ -386,7 +388,6 @@ class MotorDriver:
     holds it) and the hand waits for :meth:`VehicleSide.arm_hand`."""
 
     node_traffic = False
-    touchdown_z = -math.inf
 
     def vehicle_node(self, sc: Scenario, constants: PlantConstants) -> None:
         return None
@@ -419,8 +420,8 @@ class MotorDriver:
     def may_place(self, side: VehicleSide) -> bool:
         return True
 
-    def touched_down(self, side: VehicleSide, t: float) -> None:
-        raise AssertionError("no touchdown without a stand")  # touchdown_z is -inf
+    def in_flight(self, side: VehicleSide, t: float) -> None:
+        side.watch_pendulum(t)  # on the ground plane is no touchdown: it starts there
 
 
 class VehicleSide:
@@ -506,7 +507,6 @@ class VehicleSide:
         self.ir = adjacent(idx, ("r", "s"))
         self._ird = adjacent(idx, ("r_dot", "s_dot"))
         self._itip = adjacent(idx, ("tip_x", "tip_y", "tip_z"))
-        self._touchdown_z = driver.touchdown_z
         #: Where the vehicle side's truth, events and link counters are recorded
         #: (:mod:`flypend.harness.nodes.recording`); set it before the first event.
         self.recorder: Recorder = NULL_RECORDER
@@ -672,6 +672,20 @@ class VehicleSide:
         out, ird = self.out, self._ird
         return out[ird] == 0.0 and out[ird + 1] == 0.0 and self.plant.dropped
 
+    def watch_pendulum(self, t: float) -> None:
+        """At a capture at ``t`` [s] in flight: note a drop once, and without one the
+        largest pendulum angle since the release (:attr:`max_angle_after_release_rad`,
+        asin of the pendulum's offset (r, s) over L)."""
+        if self.dropped_at is None and self.hand.placed:
+            if self.plant_dropped():
+                self._drop(t)
+            elif self.released_at is not None:
+                out, ir = self.out, self.ir
+                r, s = out[ir], out[ir + 1]
+                ang = math.asin(min(1.0, math.hypot(r, s) / self.constants.L))
+                if ang > self.max_angle_after_release_rad:
+                    self.max_angle_after_release_rad = ang
+
     def _drop(self, t: float) -> None:
         if self.dropped_at is None:
             self.dropped_at = t
@@ -750,18 +764,8 @@ class VehicleSide:
             self._hand_at_capture(t)
         out = self.out
         if self.flying:
-            if out[self.ipos + 2] <= self._touchdown_z:
-                self.driver.touched_down(self, t)
-                out = self.out
-            elif self.dropped_at is None and hand.placed:
-                if self.plant_dropped():
-                    self._drop(t)
-                elif self.released_at is not None:
-                    ir = self.ir
-                    r, s = out[ir], out[ir + 1]
-                    ang = math.asin(min(1.0, math.hypot(r, s) / self.constants.L))
-                    if ang > self.max_angle_after_release_rad:
-                        self.max_angle_after_release_rad = ang
+            self.driver.in_flight(self, t)
+            out = self.out
         if self._samples_left == 0:
             self.sampler.reset(self._noise_seeds.spawn(1)[0])
             self._samples_left = self._capacity
