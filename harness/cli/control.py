@@ -144,6 +144,19 @@ def exit_code_table() -> str:
     return "\n".join(lines)
 
 
+_EXIT_CODES_EPILOG = "exit codes:"
+
+
+class _ExitCodesHelp(argparse.RawDescriptionHelpFormatter):
+    """The help ends with :func:`exit_code_table`, built only when the help is shown:
+    it imports the client, which every other command's start-up would pay for."""
+
+    def add_text(self, text: str | None) -> None:
+        if text is _EXIT_CODES_EPILOG:
+            text = f"{text}\n{exit_code_table()}"
+        super().add_text(text)
+
+
 #: Forwarded poses per second when ``--forward-pose`` gives no rate [Hz] (the
 #: forwarder's default: PX4 asks for 30-50 Hz, ArduPilot for at least 4 Hz).
 FORWARD_RATE_HZ = 50.0
@@ -356,8 +369,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "vehicle not known to be a simulator, asks to confirm (--yes skips it). The kill key "
         "(k or space, on a terminal) and SIGUSR1 terminate the flight (the motors stop). A "
         "pendulum drop: the vehicle holds its position, then lands.",
-        epilog="exit codes:\n" + exit_code_table(),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=_EXIT_CODES_EPILOG,
+        formatter_class=_ExitCodesHelp,
     )
     p.add_argument(
         "--connect",
