@@ -33,7 +33,6 @@ import tempfile
 import uuid
 import zipfile
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
 from flypend.fmu import spec
 
@@ -263,6 +262,8 @@ def _fmt(x: float | bool | str, typ: str) -> str:
 
 def model_description_xml(guid: str) -> str:
     """Return ``modelDescription.xml`` (FMI 2.0, ME and CS) generated from the spec."""
+    from xml.sax.saxutils import quoteattr  # pulls in urllib.request: only to build
+
     _check_spec()
     index = {v.name: i + 1 for i, v in enumerate(spec.VARIABLES)}
     sources = "".join(f'\n      <File name="{f}"/>' for f in C_SOURCES)

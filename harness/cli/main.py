@@ -31,7 +31,7 @@ from flypend.harness.cli import (
     sweep,
 )
 
-__all__ = ["COMMANDS", "build_parser", "main"]
+__all__ = ["COMMANDS", "build_parser", "limit_blas_threads", "main"]
 
 #: The subcommands, in the order ``flypend --help`` lists them.
 COMMANDS = (
@@ -86,6 +86,16 @@ def _stdout_closed() -> bool:
     return closed
 
 
+def limit_blas_threads() -> None:
+    """One OpenBLAS thread unless the user's environment says otherwise
+    (``OPENBLAS_NUM_THREADS``): flypend's linear algebra is on small matrices (the
+    states, the designs' Riccati equations), below OpenBLAS's threading thresholds, so
+    its threads only cost their start-up (about 0.05 s of CPU at numpy's import) and
+    contention on a busy machine (controllers/README.md); a sweep's workers inherit it.
+    Effective only before numpy is imported (no command's parser imports it)."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the process exit code.
 
@@ -95,6 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     stdout (a pipe whose reader ended) ends the output quietly with exit code
     :data:`EXIT_BROKEN_PIPE`.
     """
+    limit_blas_threads()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

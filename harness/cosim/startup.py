@@ -1,24 +1,24 @@
 """Start-up benchmark: wall time from launching ``python`` to the first plant step.
 
 Each timed run is a fresh interpreter (``python -m flypend.harness.cosim.startup``)
-that imports what ``flypend run`` imports to fly (not the light argparse front end),
-loads the scenario, instantiates the FMU and builds the run (controller designs
-included), then prints the Unix time; the parent
-subtracts the time it launched the child, and also reports the child's whole CPU time
-(user + system, which a busy machine inflates less than wall time). The median of
-``runs`` is reported, with the
-designs' disk cache (:mod:`flypend.harness.core.design_cache`) warm and, for
-comparison, empty (the designs solved again, python-control imported).
+that does what ``flypend run SCENARIO`` does before its first step: the command line
+(every command's parser, :func:`~flypend.harness.cli.main.limit_blas_threads`), the
+scenario, the FMU instance and the run (controller designs included), then prints the
+Unix time; the parent subtracts the time it launched the child, and also reports the
+child's whole CPU time (user + system, which a busy machine inflates less than wall
+time). The median of ``runs`` is reported: with the designs' disk cache
+(:mod:`flypend.harness.core.design_cache`) warm and the modules' bytecode there, as in
+an installed flypend (``warm``; the bytecode in a private folder of this benchmark's,
+``PYTHONPYCACHEPREFIX``); warm but every module compiled at import, as in a source tree
+with ``PYTHONDONTWRITEBYTECODE=1`` (``no_bytecode``); and with the design cache empty
+(``empty_design_cache``: the designs solved again, python-control imported).
 """
 
 from __future__ import annotations
 
 import json
-import resource
-import statistics
-import subprocess
+import os
 import sys
-import tempfile
 import time
 from typing import Any
 
@@ -26,7 +26,13 @@ __all__ = ["bench_startup"]
 
 
 def _child(scenario: str, design_dir: str | None) -> None:
+    # imports only what flypend run does (this module's own are the stdlib's lightest)
     t_start = time.time()
+    from flypend.harness.cli.main import build_parser, limit_blas_threads
+
+    limit_blas_threads()
+    args = build_parser().parse_args(["run", scenario, "--no-figures", "--quiet"])
+    from flypend.harness.cli.options import scenario_overrides
     from flypend.harness.core import design_cache
     from flypend.harness.cosim.master import Runner, Simulation
     from flypend.harness.scenario import load_scenario
@@ -34,19 +40,30 @@ def _child(scenario: str, design_dir: str | None) -> None:
     t_imported = time.time()
     if design_dir is not None:
         design_cache.default_dir = lambda: design_cache.Path(design_dir)
-    sc = load_scenario(scenario)
+    sc = load_scenario(args.scenario, scenario_overrides(args))
     Simulation(Runner().plant, sc)
     ready = time.time()
     print(json.dumps({"start": t_start, "imported": t_imported, "ready": ready}))
 
 
-def _once(scenario: str, design_dir: str | None) -> dict[str, float]:
+def _once(scenario: str, design_dir: str | None, pycache: str | None) -> dict[str, float]:
+    """One child: with its bytecode in ``pycache`` (written there if missing), or with
+    none (every module compiled at import) if None."""
+    import resource
+    import subprocess
+
     cmd = [sys.executable, "-m", "flypend.harness.cosim.startup", scenario]
     if design_dir is not None:
         cmd.append(design_dir)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPYCACHEPREFIX"}
+    if pycache is None:
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
+    else:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = pycache
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     launched = time.time()
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = json.loads(out.strip().splitlines()[-1])
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -60,29 +77,40 @@ def _once(scenario: str, design_dir: str | None) -> dict[str, float]:
 
 
 def _median(samples: list[dict[str, float]]) -> dict[str, float]:
+    import statistics
+
     return {k: statistics.median(s[k] for s in samples) for k in samples[0]}
 
 
 def bench_startup(scenario: str = "circle", runs: int = 5) -> dict[str, Any]:
-    """Median start-up times [s] of ``runs`` fresh processes each, warm and empty cache.
+    """Median start-up times [s] of ``runs`` fresh processes each: warm (designs and
+    bytecode), without bytecode, and with an empty design cache (with bytecode).
 
-    Returns ``{"scenario", "runs", "warm": {...}, "empty_design_cache": {...}}``, each
+    Returns ``{"scenario", "runs", "warm": {...}, "no_bytecode": {...},
+    "empty_design_cache": {...}}``, each
     with ``to_first_step_s`` (launch to first step), ``process_cpu_s`` (the child's CPU
     time, to its exit right after), ``interpreter_s``, ``imports_s`` and ``setup_s``
     (scenario, FMU instance, designs).
     """
     if runs < 1:
         raise ValueError(f"runs must be at least 1, got {runs}")
-    _once(scenario, None)  # warms the FMU build, the dialect and the designs
-    warm = [_once(scenario, None) for _ in range(runs)]
-    cold = []
-    for _ in range(runs):
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="flypend-bytecode-") as pycache:
+        _once(scenario, None, pycache)  # the FMU build, the dialect, designs, bytecode
         with tempfile.TemporaryDirectory(prefix="flypend-designs-") as empty:
-            cold.append(_once(scenario, empty))
+            _once(scenario, empty, pycache)  # the bytecode of python-control and scipy
+        warm, bare, cold = [], [], []
+        for _ in range(runs):  # interleaved, so that load drifts move all three alike
+            warm.append(_once(scenario, None, pycache))
+            bare.append(_once(scenario, None, None))
+            with tempfile.TemporaryDirectory(prefix="flypend-designs-") as empty:
+                cold.append(_once(scenario, empty, pycache))
     return {
         "scenario": scenario,
         "runs": runs,
         "warm": _median(warm),
+        "no_bytecode": _median(bare),
         "empty_design_cache": _median(cold),
     }
 

@@ -46,8 +46,8 @@ With ``lockstep`` the vehicle clock T moves only in whole command periods
 ``P = 1 / controller.timing.command_rate`` of the scenario:
 
 1. The SITL announces lockstep with ``MAV_MODE_FLAG_HIL_ENABLED`` (32) in its
-   HEARTBEAT ``base_mode``. Before the first command it sends, once a wall second,
-   a HEARTBEAT and a *barrier*.
+   HEARTBEAT ``base_mode``. Before the first command it sends, once a wall second
+   and at once when the radio port takes a peer, a HEARTBEAT and a *barrier*.
 2. A barrier is TIMESYNC with ``tc1 = 0`` and ``ts1 = T`` in ns, from the vehicle
    (1/1), sent on every connection after every frame due by T: "my clock is at T
    and you have everything up to T".
@@ -388,6 +388,7 @@ class SitlServer:
         self._wall0: float | None = None  # when serve() started
         self._rejected: tuple = (0, 0, 0, 0)[: 3 if mocap_port is None else 4]
         self._last_report = -math.inf
+        self._new_peer = False  # the radio port took a peer: discovery at once (lockstep)
 
     def _say(self, text: str) -> None:
         print(f"[sitl {self.v.t:10.3f}] {text}", file=self.out, flush=True)
@@ -460,6 +461,7 @@ class SitlServer:
             for data, offer in p.drain():
                 if offer.changed:
                     self._say(f"{p.name} peer {p.peer[0]}:{p.peer[1]}")
+                    self._new_peer = self._new_peer or p is self.radio
                 if p is not self.radio:
                     continue  # the mocap port only learns its peer
                 # a step: whole frames from the peer, CRC (and signature) good, a
@@ -545,11 +547,13 @@ class SitlServer:
                 w0, t0 = self._free_since
                 v.advance_to(min(t0 + wall - w0, duration_s))
                 self._flush()
-            if (not stepping or self._free_since is not None) and wall >= next_discovery:
+            discover = wall >= next_discovery or self._new_peer
+            if (not stepping or self._free_since is not None) and discover:
                 if not stepping:
                     self.radio.send(v.heartbeat_now())
                 self._barrier()
                 next_discovery = wall + 1.0
+            self._new_peer = False
             if self._free_since is not None:
                 wait = min(v.next_event_time() - (v.t), 0.2)
             else:

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import multiprocessing as mp
 import os
 import queue
 import signal
@@ -96,8 +95,10 @@ class ViewerProcess:
     user in :meth:`close`, which ends on Ctrl-C or SIGTERM)."""
 
     def __init__(self, mode: RerunMode, name: str, options: ViewOptions, info: dict) -> None:
+        import multiprocessing  # only with --rerun: a run without one does not pay for it
+
         self.mode = mode
-        ctx = mp.get_context("spawn")
+        ctx = multiprocessing.get_context("spawn")
         self._q = ctx.Queue(maxsize=options.queue_batches)
         self._done = ctx.Event()
         self._status, status = ctx.Pipe(duplex=False)
