@@ -147,6 +147,9 @@ PARAM_WAIT_S = 2.0
 UNSIGNED_WAIT_S = 3.0
 #: The ground's HEARTBEAT goes out at least this often [s, wall] (MAVLink: 1 Hz).
 HEARTBEAT_PERIOD_S = 1.0
+#: ... and this often until the vehicle is heard [s, wall] (assumed): a server that
+#: answers only a peer it heard (the SITL) and started after the first one lost it.
+DISCOVERY_HEARTBEAT_PERIOD_S = 0.2
 #: Re-initialisations of the estimate from a jumping pose feed during the flight that
 #: end it as ``pose_jumps`` ("more than once": one may be a real jump of the feed).
 MAX_POSE_REINITS = 1
@@ -923,10 +926,12 @@ class ControlClient:
 
     def _keepalive(self) -> None:
         """A ground HEARTBEAT on every connection if none went out for
-        :data:`HEARTBEAT_PERIOD_S` of wall time: the ground stays the peer of the ports
-        it talks to whether or not anything ticks (lockstep barriers, pose stamps)."""
+        :data:`HEARTBEAT_PERIOD_S` of wall time (:data:`DISCOVERY_HEARTBEAT_PERIOD_S`
+        until the vehicle is heard): the ground stays the peer of the ports it talks to
+        whether or not anything ticks (lockstep barriers, pose stamps)."""
         now = time.monotonic()
-        if now - self._hb_sent >= HEARTBEAT_PERIOD_S:
+        heard = self.ground.vehicle_heartbeat is not None
+        if now - self._hb_sent >= (HEARTBEAT_PERIOD_S if heard else DISCOVERY_HEARTBEAT_PERIOD_S):
             self._send_heartbeat()
         self._forward_send(now)
 

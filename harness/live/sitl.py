@@ -47,7 +47,7 @@ With ``lockstep`` the vehicle clock T moves only in whole command periods
 
 1. The SITL announces lockstep with ``MAV_MODE_FLAG_HIL_ENABLED`` (32) in its
    HEARTBEAT ``base_mode``. Before the first command it sends, once a wall second
-   and at once when the radio port takes a peer, a HEARTBEAT and a *barrier*.
+   and at once when the radio port takes a peer, a *barrier* and then a HEARTBEAT.
 2. A barrier is TIMESYNC with ``tc1 = 0`` and ``ts1 = T`` in ns, from the vehicle
    (1/1), sent on every connection after every frame due by T: "my clock is at T
    and you have everything up to T".
@@ -549,9 +549,9 @@ class SitlServer:
                 self._flush()
             discover = wall >= next_discovery or self._new_peer
             if (not stepping or self._free_since is not None) and discover:
-                if not stepping:
+                self._barrier()  # first: a client that learns lockstep from the
+                if not stepping:  # HEARTBEAT has its barrier by then
                     self.radio.send(v.heartbeat_now())
-                self._barrier()
                 next_discovery = wall + 1.0
             self._new_peer = False
             if self._free_since is not None:
