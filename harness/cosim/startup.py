@@ -1,6 +1,6 @@
 """Start-up benchmark: wall time from launching ``python`` to the first plant step.
 
-Each timed run is a fresh interpreter (``python -m flypend.harness.cosim.startup``)
+Each timed run is a fresh interpreter (``python -m flypend.harness.startup_child``)
 that does what ``flypend run SCENARIO`` does before its first step: the command line
 (every command's parser, :func:`~flypend.harness.cli.main.limit_blas_threads`), the
 scenario, the FMU instance and the run (controller designs included), then prints the
@@ -17,33 +17,13 @@ with ``PYTHONDONTWRITEBYTECODE=1`` (``no_bytecode``); and with the design cache 
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 from typing import Any
 
+from flypend.harness.core.processes import bytecode_env
+
 __all__ = ["bench_startup"]
-
-
-def _child(scenario: str, design_dir: str | None) -> None:
-    # imports only what flypend run does (this module's own are the stdlib's lightest)
-    t_start = time.time()
-    from flypend.harness.cli.main import build_parser, limit_blas_threads
-
-    limit_blas_threads()
-    args = build_parser().parse_args(["run", scenario, "--no-figures", "--quiet"])
-    from flypend.harness.cli.options import scenario_overrides
-    from flypend.harness.core import design_cache
-    from flypend.harness.cosim.master import Runner, Simulation
-    from flypend.harness.scenario import load_scenario
-
-    t_imported = time.time()
-    if design_dir is not None:
-        design_cache.default_dir = lambda: design_cache.Path(design_dir)
-    sc = load_scenario(args.scenario, scenario_overrides(args))
-    Simulation(Runner().plant, sc)
-    ready = time.time()
-    print(json.dumps({"start": t_start, "imported": t_imported, "ready": ready}))
 
 
 def _once(scenario: str, design_dir: str | None, pycache: str | None) -> dict[str, float]:
@@ -52,15 +32,10 @@ def _once(scenario: str, design_dir: str | None, pycache: str | None) -> dict[st
     import resource
     import subprocess
 
-    cmd = [sys.executable, "-m", "flypend.harness.cosim.startup", scenario]
+    cmd = [sys.executable, "-m", "flypend.harness.startup_child", scenario]
     if design_dir is not None:
         cmd.append(design_dir)
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPYCACHEPREFIX"}
-    if pycache is None:
-        env["PYTHONDONTWRITEBYTECODE"] = "1"
-    else:
-        env.pop("PYTHONDONTWRITEBYTECODE", None)
-        env["PYTHONPYCACHEPREFIX"] = pycache
+    env = bytecode_env(pycache)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     launched = time.time()
     out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
@@ -113,7 +88,3 @@ def bench_startup(scenario: str = "circle", runs: int = 5) -> dict[str, Any]:
         "no_bytecode": _median(bare),
         "empty_design_cache": _median(cold),
     }
-
-
-if __name__ == "__main__":
-    _child(sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else None)

@@ -8,13 +8,14 @@ saying the flight began (``in offboard; flying``) to the one saying it ended
 (``stopping the setpoint stream``) over the wall time between them; the start-up of
 both processes is the wall time from the launch to the first of those lines (the
 interpreters, the FMU, the designs, the link handshake, arming and the mode change).
-The SITL's own start-up (launch to its listening line) is measured too.
+The SITL's own start-up (launch to its listening line) is measured too. The processes
+have their modules' bytecode, as an installed flypend (in a private folder, written by
+a first, untimed flight: :func:`~flypend.harness.core.processes.bytecode_env`).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import re
 import statistics
 import subprocess
@@ -23,11 +24,10 @@ import threading
 import time
 from typing import Any
 
+from flypend.harness.core.processes import bytecode_env
 from flypend.link.transport import free_udp_port
 
 __all__ = ["bench_lockstep"]
-
-_ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 
 def _stats(text: str, prefix: str) -> dict[str, Any]:
@@ -55,7 +55,9 @@ def _lines(proc: subprocess.Popen, t0: float, into: list[tuple[float, str]]) -> 
     return t
 
 
-def _flight(scenario: str, duration_s: float, timeout_s: float) -> dict[str, Any]:
+def _flight(
+    scenario: str, duration_s: float, timeout_s: float, env: dict[str, str]
+) -> dict[str, Any]:
     """One sitl + control pair, launched together; its wall times [s] and outcome."""
     port = free_udp_port()
     flypend = [sys.executable, "-m", "flypend.harness"]
@@ -67,7 +69,7 @@ def _flight(scenario: str, duration_s: float, timeout_s: float) -> dict[str, Any
         [*flypend, "sitl", "--port", str(port), "--lockstep", "--lockstep-timeout", "30"]
         + ["--scenario", scenario],
         stdin=subprocess.DEVNULL,
-        env=_ENV,
+        env=env,
         **popen,
     )
     readers = [_lines(sitl, t0, sitl_out)]
@@ -76,7 +78,7 @@ def _flight(scenario: str, duration_s: float, timeout_s: float) -> dict[str, Any
             [*flypend, "control", "--connect", f"udpout:127.0.0.1:{port}"]
             + ["--scenario", scenario, "--duration", repr(duration_s)],
             stdin=subprocess.DEVNULL,
-            env=_ENV,
+            env=env,
             **popen,
         )
         readers.append(_lines(ctl, t0, ctl_out))
@@ -147,7 +149,13 @@ def bench_lockstep(
     """
     if runs < 1 or not duration_s > 0.0:
         raise ValueError(f"need runs >= 1 and duration_s > 0, got {runs!r}, {duration_s!r}")
-    flights = [_flight(scenario, duration_s, 60.0 + 2.0 * duration_s) for _ in range(runs)]
+    import tempfile
+
+    timeout_s = 60.0 + 2.0 * duration_s
+    with tempfile.TemporaryDirectory(prefix="flypend-bytecode-") as pycache:
+        env = bytecode_env(pycache) | {"PYTHONUNBUFFERED": "1"}
+        _flight(scenario, 1.0, timeout_s, env)  # writes the bytecode, warms the caches
+        flights = [_flight(scenario, duration_s, timeout_s, env) for _ in range(runs)]
 
     def med(key: str) -> float:
         return statistics.median(f[key] for f in flights)
