@@ -139,14 +139,15 @@ def write_json(path: Path, data: Mapping[str, Any]) -> None:
 
 @dataclass
 class TimeSeries:
-    """Named columns of equal length, preallocated for a known number of rows.
+    """Named columns of equal length, preallocated for the rows expected; a full one
+    doubles its rows (a flight that runs longer than expected loses none).
 
     Parameters
     ----------
     columns : sequence of str
         Column names, in file order.
     capacity : int
-        Maximum number of rows.
+        Rows preallocated.
     """
 
     columns: tuple[str, ...]
@@ -162,9 +163,11 @@ class TimeSeries:
         return cls(cols, np.full((capacity, len(cols)), np.nan))
 
     def row(self) -> np.ndarray:
-        """Return the next row to fill (a view); the row is committed at once."""
+        """Return the next row to fill (a view, NaN); the row is committed at once."""
         if self.n >= self.data.shape[0]:
-            raise ValueError(f"time series full at {self.n} rows")
+            data = self.data
+            self.data = np.full((max(2 * data.shape[0], 16), data.shape[1]), np.nan)
+            self.data[: self.n] = data[: self.n]
         out = self.data[self.n]
         self.n += 1
         return out

@@ -61,8 +61,8 @@ def _no_radio_refusals(args: argparse.Namespace) -> None:
 def _physics(args: argparse.Namespace) -> int:
     from flypend.fmu import spec
     from flypend.harness.cli.options import scenario_overrides, stop_on_signals, stop_reason
+    from flypend.harness.core.flight_log import TIMESERIES_COLUMNS
     from flypend.harness.core.plant import FmuPlant
-    from flypend.harness.cosim.master import TIMESERIES_COLUMNS
     from flypend.harness.live.physics import (
         ArduPilotServer,
         AutopilotRelay,

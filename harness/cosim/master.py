@@ -25,20 +25,14 @@ controller sees only what the link delivers; the vehicle node sets the FMU input
 from __future__ import annotations
 
 import math
-import operator
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from flypend.controllers.controller import DIAGNOSTIC_KEYS, PendulumController
-from flypend.controllers.layout import STATE_NAMES
-from flypend.controllers.modes import Mode
-from flypend.fmu import spec
 from flypend.harness import results
-from flypend.harness.core.design_cache import DiskDesignCache
+from flypend.harness.core.flight_log import TIMESERIES_COLUMNS, flight_summary, write_run_dir
+from flypend.harness.core.ground_side import GroundSide
 from flypend.harness.core.plant import FmuPlant
 from flypend.harness.core.vehicle_side import VehicleSide
 from flypend.harness.core.wiring import (
@@ -47,49 +41,12 @@ from flypend.harness.core.wiring import (
     MOCAP_SYSTEM,
     virtual_signing,
 )
-from flypend.harness.nodes.ground import GroundNode
-from flypend.harness.nodes.recording import (
-    GROUND_FIELDS,
-    NULL_RECORDER,
-    EventFeed,
-    Recorder,
-    fields_getter,
-)
-from flypend.harness.nodes.vehicle import VehicleMode
+from flypend.harness.nodes.recording import NULL_RECORDER, Recorder
 from flypend.harness.scenario import Scenario
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.radio import channel_record
 
 __all__ = ["RunResult", "Runner", "Simulation", "TIMESERIES_COLUMNS"]
-
-_PLANT_COLUMNS = tuple(v.name for v in spec.OUTPUTS if v.type == "Real")
-_ERROR_COLUMNS = (
-    "x_err", "y_err", "z_err", "r_err", "s_err",
-    "u_err", "v_err", "w_err", "p_err", "q_err",
-)  # fmt: skip
-_EST_COLUMNS = tuple(f"est_{n}" for n in STATE_NAMES)
-_est_values = operator.itemgetter(*(DIAGNOSTIC_KEYS.index(k) for k in _EST_COLUMNS))
-#: Columns of ``timeseries.csv``, in order. Units: SI, frame O; ``*_err`` are the
-#: true errors (plant outputs minus the controller's nominal), in O for x..s and in
-#: the rotating frame C for u..q (the controller's estimated ones are ``*_est_err``,
-#: in the ``flypend control --log`` CSV); ``est_*`` the controller's estimates; ``cmd_*``
-#: the command the ground sent at that tick; ``in_*`` what the vehicle applied.
-TIMESERIES_COLUMNS: tuple[str, ...] = (
-    ("t",)
-    + _PLANT_COLUMNS
-    + ("pendulum_dropped", "zeta", "on_vehicle", "held")
-    + ("mode", "balancing", "circling", "vehicle_mode", "failsafe", "eta")
-    + ("nom_x", "nom_y", "nom_z", "nom_r", "nom_s")
-    + _ERROR_COLUMNS
-    + _EST_COLUMNS
-    + ("cmd_omega_x", "cmd_omega_y", "cmd_omega_z", "cmd_a")
-    + ("in_omega_x", "in_omega_y", "in_omega_z", "in_a")
-)
-
-
-_ground_fields = fields_getter(TIMESERIES_COLUMNS, GROUND_FIELDS)
-_D_STAMP_BACK = DIAGNOSTIC_KEYS.index("refused_stamp_back")
-_D_STAMP_AHEAD = DIAGNOSTIC_KEYS.index("refused_stamp_ahead")
 
 
 @dataclass
@@ -185,27 +142,18 @@ class Runner:
         res = RunResult(summary, ts, sim.events())
         if out_dir is not None:
             out_dir = Path(out_dir)
-            # summary.json, written last, marks a complete run: an earlier run's must
-            # not vouch for this one if it stops half way
-            (out_dir / "summary.json").unlink(missing_ok=True)
-            old = out_dir / "figures"
-            if old.is_dir():  # an earlier run's figure here would pass for this run's
-                for path in (*old.glob("fig[0-9]*.png"), old / "animation.gif"):
-                    path.unlink(missing_ok=True)
-            ts.write(out_dir / "timeseries.csv")
+            draw = None
             if figures:
-                from flypend.harness.figures.paper import draw_figures
-
-                res.figures = draw_figures(ts, summary["kind"], out_dir)
-            results.write_json(out_dir / "summary.json", summary)
+                from flypend.harness.figures.paper import draw_figures as draw
+            res.figures = write_run_dir(out_dir, ts, summary, draw)
             res.out_dir = out_dir
         return res
 
 
 class Simulation:
-    """One run: the vehicle side (:class:`VehicleSide`) and the ground node on one
-    virtual clock; the ground is the vehicle side's peer and ticks at the
-    controller's command rate."""
+    """One run: the vehicle side (:class:`VehicleSide`) and the ground side
+    (:class:`GroundSide`) on one virtual clock; the ground is the vehicle side's peer
+    and ticks at the controller's command rate. Times are seconds of simulated time."""
 
     def __init__(
         self,
@@ -217,7 +165,6 @@ class Simulation:
         self.plant = plant
         self.sc = sc
         self.signing = signing
-        self.controller = PendulumController(sc.controller, design_cache=DiskDesignCache())
         self.tick_rate = sc.controller.timing.command_rate
         sig = virtual_signing(sc.seed) if signing else None
         side = VehicleSide(
@@ -227,10 +174,9 @@ class Simulation:
             signing=(sig.vehicle, sig.mocap) if sig else (None, None),
         )
         self.side = side
-        self.L = side.constants.L
         self.vehicle = side.vehicle
-        self.ground = GroundNode(
-            self.controller,
+        self.gs = gs = GroundSide(
+            sc.controller,
             LinkEnd.ground(
                 thrust_scale=ThrustScale(side.constants.a_max), signing=sig and sig.ground
             ),
@@ -240,61 +186,29 @@ class Simulation:
                 peer_system=MOCAP_SYSTEM,
                 signing=sig and sig.ground_mocap,
             ),
+            recorder=recorder,
             request_offboard=not sc.vehicle.start_offboard,
         )
-        self._ipos, self._ir = side.ipos, side.ir
+        self.controller, self.ground = gs.controller, gs.node
         # the peer's arrivals go straight to the ground node (no call in between)
         self.radio = self.ground.receive_radio
         self.mocap = self.ground.receive_mocap
         n_rows = int(math.ceil(sc.duration_s * self.tick_rate)) + 3
-        self.ts = results.TimeSeries.empty(TIMESERIES_COLUMNS, n_rows)
-        self._mode = self.controller.mode
-        self._mode_events: list[tuple[float, str]] = []
-        self.recorder = side.recorder = self.ground.recorder = recorder
-        self._records = 0
-        self.feed = EventFeed(
-            recorder,
-            [
-                ("ground: ", self.ground.events),
-                ("", self._mode_events),
-                ("controller: ", self.controller.events),
-            ],
-        )
+        self.ts = gs.log_truth(side, n_rows)
+        self._log = gs.log
+        self.recorder = side.recorder = recorder
+        self.feed = gs.feed
 
-    # --- the peer of the vehicle side: the ground node (radio and mocap: __init__) ---
+    # --- the peer of the vehicle side: the ground side (radio and mocap: __init__) ------
 
     def tick(self, t: float) -> None:
-        side = self.side
-        for frame in self.ground.tick(t):
+        side, gs = self.side, self.gs
+        for frame in gs.tick(t):
             side.send_uplink(t, frame)
-        mode = self.controller.mode
-        if mode is not self._mode:
-            self._mode_events.append((t, f"controller: {self._mode.name} -> {mode.name}"))
-            self._mode = mode
-        side.at_command(t, mode.balancing)
-        self._log(t, side.out)
+        side.at_command(t, gs.controller.mode.balancing)
+        gs.log(t, side.out)
         if t >= self.recorder.next_ground_t:
-            self._record(t)
-
-    def _record(self, t: float) -> None:
-        """The tick's row (true errors), events and ground-side link counters."""
-        rec = self.recorder
-        rec.ground(t, _ground_fields(self.ts.data[self.ts.n - 1].tolist()))
-        self.feed.poll()
-        self._records += 1
-        if self._records % rec.link_every:
-            return
-        g = self.ground
-        d = self.controller.diagnostic_values()
-        rec.link(t, "downlink", {"rejected": g.radio.stats.rejected + g.radio.stats.corrupted})
-        rec.link(
-            t,
-            "mocap",
-            {
-                "rejected": g.mocap.stats.rejected + g.mocap.stats.corrupted,
-                "late": d[_D_STAMP_BACK] + d[_D_STAMP_AHEAD],
-            },
-        )
+            gs.record(t)
 
     def heartbeat(self, t: float) -> None:
         self.side.send_uplink(t, self.ground.heartbeat())
@@ -327,76 +241,29 @@ class Simulation:
         self.plant_steps = steps
         return self.ts
 
-    # --- logging -----------------------------------------------------------------------
-
-    def _log(self, t: float, out: np.ndarray) -> None:
-        """Append one time-series row at time ``t`` from the plant outputs ``out``."""
-        if self.ts.n >= self.ts.data.shape[0]:
-            return
-        v = out.tolist()
-        ip, iq = self._ipos, self._ir
-        x, y, z = v[ip : ip + 3]
-        r, s = v[iq : iq + 2]
-        est = _est_values(self.controller.diagnostic_values())
-        mode = self.controller.mode
-        circling = mode is Mode.CIRCLING
-        nx, ny, nz, nr, ns, eta = self.controller.nominal_at(t)
-        ex, ey, ez = x - nx, y - ny, z - nz
-        side = self.side
-        er, es = (r - nr, s - ns) if side.on_vehicle else (math.nan, math.nan)
-        ce, se = math.cos(eta), math.sin(eta)
-        vmode = self.vehicle.mode
-        v.insert(0, t)
-        v += (
-            side.dropped_at is not None or side.plant_dropped(),
-            math.sqrt(max(self.L * self.L - r * r - s * s, 0.0)),
-            side.on_vehicle,
-            side.held,
-            int(mode),
-            mode.balancing,
-            circling,
-            int(vmode),
-            vmode is VehicleMode.FAILSAFE or vmode is VehicleMode.LAND,
-            eta,
-            nx, ny, nz, nr, ns,
-            ex, ey, ez, er, es,
-            ce * ex + se * ey, -se * ex + ce * ey, ez,
-            ce * er + se * es, -se * er + ce * es,
-        )  # fmt: skip
-        v += est
-        v += self.ground.last_command
-        v += side.inputs
-        self.ts.row()[:] = v
-
     # --- results -----------------------------------------------------------------------
 
     def events(self) -> list[tuple[float, str]]:
-        ev = self.side.events + [(t, f"ground: {m}") for t, m in self.ground.events]
-        ev += self._mode_events
-        ev += [(t, f"controller: {m}") for t, m in self.controller.events]
-        return sorted(ev)
+        return sorted(self.side.events + self.gs.events())
 
     def summary(self, ts: results.TimeSeries, wall_s: float, setup_s: float) -> dict[str, Any]:
+        """The run's ``summary.json`` (:func:`~flypend.harness.core.flight_log
+        .flight_summary`, ``failsafe``, the link per channel, the scenario); ``wall_s``
+        the loop's and ``setup_s`` the set-up's wall time [s]."""
         sc, side = self.sc, self.side
-        sim_time = float(ts["t"][-1]) if ts.n else 0.0
-        metrics = results.summary_metrics(ts)
         vehicle_rx = self.vehicle.link.stats
         ground_rx = self.ground.radio.stats
         mocap_rx = self.ground.mocap.stats
-        return {
-            "scenario": sc.name,
-            "kind": sc.controller.scenario,
-            "seed": sc.seed,
-            "sim_time_s": sim_time,
-            "wall_time_s": wall_s,
-            "setup_time_s": setup_s,
-            "real_time_factor": sim_time / wall_s if wall_s > 0 else math.inf,
-            "plant_steps": self.plant_steps,
-            **({"signing": True} if self.signing else {}),
-            **metrics,
-            "released_at_s": side.released_at,
-            "failsafe": self.vehicle.failsafe_at is not None,
-            "link": {
+        out = flight_summary(
+            sc,
+            ts,
+            wall_s=wall_s,
+            setup_s=setup_s,
+            plant_steps=self.plant_steps,
+            signing=self.signing,
+            released_at_s=side.released_at,
+            vehicle={"failsafe": self.vehicle.failsafe_at is not None},
+            link={
                 name: channel_record(ch.stats, rx) | {"in_flight": ch.in_flight()}
                 for name, ch, rx in (
                     ("uplink", side.uplink, vehicle_rx),
@@ -404,9 +271,10 @@ class Simulation:
                     ("mocap", side.mocap_ch, mocap_rx),
                 )
             },
-            "events": [{"t": t, "event": m} for t, m in self.events()],
-            "config": sc.to_dict(),
-        }
+            events=self.events(),
+        )
+        out["config"] = sc.to_dict()
+        return out
 
 
 def _progress(enabled: bool, total: float, name: str):

@@ -68,6 +68,12 @@ from typing import Any, TextIO
 import numpy as np
 
 from flypend.harness import results
+from flypend.harness.core.flight_log import (
+    VEHICLE_COLUMNS,
+    flight_summary,
+    pendulum_height,
+    write_run_dir,
+)
 from flypend.harness.core.plant import FmuPlant
 from flypend.harness.core.vehicle_side import HandState, VehicleSide
 from flypend.harness.core.wiring import signing_config
@@ -130,26 +136,6 @@ class ServeEnd:
     def code(self) -> int:
         """The exit code of ``flypend physics``."""
         return EXIT_CODES[self.reason]
-
-
-def _columns() -> tuple[str, ...]:
-    """The time-series columns filled here (SI units, frame O). ``balancing`` is 1 from
-    the hand's release to a drop (the vehicle side cannot see the controller), the
-    ``*_err`` are against the scenario's set point, and ``in_omega_x .. in_a`` hold the
-    four motor commands (the columns of ``flypend run``'s applied inputs)."""
-    from flypend.fmu import spec
-
-    plant = tuple(v.name for v in spec.OUTPUTS if v.type == "Real")
-    return (
-        ("t",)
-        + plant
-        + ("pendulum_dropped", "zeta", "on_vehicle", "held", "balancing")
-        + ("x_err", "y_err", "z_err", "r_err", "s_err")
-        + ("in_omega_x", "in_omega_y", "in_omega_z", "in_a")
-    )
-
-
-_COLUMNS = _columns()
 
 
 @dataclass(frozen=True)
@@ -240,8 +226,8 @@ class PhysicsVehicle:
         columns: Sequence[str] | None = None,
     ) -> None:
         self.plant, self.sc, self.options = plant, scenario, options
-        cols = tuple(columns) if columns is not None else _COLUMNS
-        missing = [c for c in _COLUMNS if c not in cols]
+        cols = tuple(columns) if columns is not None else VEHICLE_COLUMNS
+        missing = [c for c in VEHICLE_COLUMNS if c not in cols]
         if missing:
             raise ValueError(f"the time series needs the columns {missing}")
         self.columns = cols
@@ -407,22 +393,18 @@ class PhysicsVehicle:
     # --- results -----------------------------------------------------------------------
 
     def _log(self, t: float) -> None:
-        ts = self.ts
-        if ts.n >= ts.data.shape[0]:
-            grown = np.full((ts.data.shape[0] + self._rows, len(ts.columns)), np.nan)
-            grown[: ts.n] = ts.data[: ts.n]
-            ts.data = grown
+        """One row of :data:`~flypend.harness.core.flight_log.VEHICLE_COLUMNS` at ``t``
+        [s] (the others of :attr:`columns` stay NaN)."""
         side = self.side
-        row = ts.row()
+        row = self.ts.row()
         out = side.out
         c = self._col
         row[c["t"]] = t
         row[self._plant_cols] = out
         i = self.idx
         r, s = out[i["r"]], out[i["s"]]
-        L = side.constants.L
         row[c["pendulum_dropped"]] = side.dropped
-        row[c["zeta"]] = math.sqrt(max(L * L - r * r - s * s, 0.0))
+        row[c["zeta"]] = pendulum_height(side.constants.L, r, s)
         row[c["on_vehicle"]] = side.on_vehicle
         row[c["held"]] = side.held
         # what the vehicle side can tell: balancing once the hand let go, until a drop
@@ -458,8 +440,8 @@ class PhysicsVehicle:
             s = flight.summary(self.sc, math.nan)  # no wall time of its own
             s["ended_by"] = "the autopilot restarted"
             s["config"] = self.sc.to_dict()
-            _write_flight(out_dir / f"flight-{k}", flight.ts, s, figures)
-        _write_flight(out_dir, self.ts, summary, figures)
+            write_run_dir(out_dir / f"flight-{k}", flight.ts, s, _tolerant(figures, s))
+        write_run_dir(out_dir, self.ts, summary, _tolerant(figures, summary))
 
 
 @dataclass
@@ -512,43 +494,46 @@ class _Flight:
     handover: dict[str, Handover]
 
     def summary(self, sc: Scenario, wall_s: float) -> dict[str, Any]:
-        ts, side = self.ts, self.side
-        metrics = results.summary_metrics(ts) if ts.n else {}
-        sim = float(ts["t"][-1]) if ts.n else 0.0
-        return {
-            "scenario": sc.name,
-            "kind": sc.controller.scenario,
-            "seed": sc.seed,
-            "sim_time_s": sim,
-            "wall_time_s": wall_s,
-            "real_time_factor": sim / wall_s if wall_s > 0 else math.inf,
-            "plant_steps": self.steps,
-            **metrics,
-            "released_at_s": side.released_at,
-            "max_angle_after_release_deg": math.degrees(side.max_angle_after_release_rad),
-            "link": {
+        """The flight's summary (:func:`~flypend.harness.core.flight_log.flight_summary`,
+        the largest pendulum angle after the release, the radio's handover waits)."""
+        side = self.side
+        return flight_summary(
+            sc,
+            self.ts,
+            wall_s=wall_s,
+            plant_steps=self.steps,
+            released_at_s=side.released_at,
+            vehicle={
+                "max_angle_after_release_deg": math.degrees(side.max_angle_after_release_rad)
+            },
+            link={
                 "uplink": _direction_record(side.uplink, self.handover["uplink"]),
                 "downlink": _direction_record(side.downlink, self.handover["downlink"]),
                 "mocap": channel_record(side.mocap_ch.stats),
             },
-            "events": [{"t": t, "event": m} for t, m in side.events],
-        }
+            events=side.events,
+        )
 
 
-def _write_flight(
-    out_dir: Path,
-    ts: results.TimeSeries,
-    summary: dict[str, Any],
-    figures: Callable[[results.TimeSeries, str, Path], object] | None,
-) -> None:
-    (out_dir / "summary.json").unlink(missing_ok=True)
-    ts.write(out_dir / "timeseries.csv")
-    if figures is not None and ts.n > 1:
+def _tolerant(
+    figures: Callable[[results.TimeSeries, str, Path], object] | None, summary: dict[str, Any]
+) -> Callable[[results.TimeSeries, str, Path], object] | None:
+    """``figures`` for a physics flight: none for a flight of one row or none, and an
+    error from the columns only a co-simulation fills noted in ``summary`` as
+    ``figures_error``."""
+    if figures is None:
+        return None
+
+    def draw(ts: results.TimeSeries, kind: str, out_dir: Path) -> object:
+        if ts.n <= 1:
+            return None
         try:
-            figures(ts, summary["kind"], out_dir)
-        except (KeyError, ValueError) as exc:  # columns only a co-simulation has
+            return figures(ts, kind, out_dir)
+        except (KeyError, ValueError) as exc:
             summary["figures_error"] = str(exc)
-    results.write_json(out_dir / "summary.json", summary)
+            return None
+
+    return draw
 
 
 class _MocapServer:
