@@ -298,18 +298,18 @@ def test_vehicle_pose_source_pairs_position_and_attitude_at_the_attitude_time():
 def test_heading_frame_turns_poses_so_the_controller_sees_alpha_zero():
     import math
 
-    from flypend.harness.live.control_client import _Reframe
+    from flypend.harness.core.ground_side import Reframe
     from flypend.link import frames as f
 
     ctl = _NullController()
     heading = math.radians(30.0)  # ENU yaw of the vehicle when the stream starts
-    fr = _Reframe(ctl, lambda t: 0.0, None)
+    fr = Reframe(ctl, lambda t: 0.0, None)
     q = f.quat_rotate_z((1.0, 0.0, 0.0, 0.0), heading)
     fr.observe(_sample(q, (math.cos(heading), math.sin(heading), 1.0)))
     assert fr.heading == pytest.approx(heading)
     assert f.yaw_of(ctl.last.quaternion) == pytest.approx(0.0, abs=1e-12)
     assert ctl.last.position == pytest.approx((1.0, 0.0, 1.0))  # straight ahead = +x of O
-    fixed = _Reframe(ctl, lambda t: 0.0, math.radians(90.0 - 45.0))  # --yaw 45 (north-east)
+    fixed = Reframe(ctl, lambda t: 0.0, math.radians(90.0 - 45.0))  # --yaw 45 (north-east)
     fixed.observe(_sample((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0)))
     assert f.yaw_of(ctl.last.quaternion) == pytest.approx(-math.radians(45.0))
 

@@ -187,4 +187,3 @@ def write_run_dir(
     drawn = figures(ts, summary["kind"], out_dir) if figures is not None else None
     results.write_json(out_dir / "summary.json", summary)
     return list(drawn) if drawn else []
-

@@ -44,22 +44,22 @@ import queue
 import sys
 import threading
 import time
-from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Literal, Protocol, TextIO
 
 from flypend.controllers.controller import DIAGNOSTIC_KEYS, PendulumController
-from flypend.controllers.interface import Command, Controller, MocapSample
 from flypend.controllers.modes import Mode
 from flypend.controllers.observer import marker_position
 from flypend.fmu import spec
-from flypend.harness.core.design_cache import DiskDesignCache
+from flypend.harness.core.flight_log import CONTROL_LOG_COLUMNS
+from flypend.harness.core.ground_side import GroundSide, Reframe
 from flypend.harness.core.wiring import GROUND_COMPONENT, GROUND_SYSTEM, signing_config
+from flypend.harness.live.ground_clock import GroundClock
 from flypend.harness.nodes.ground import GroundNode
 from flypend.harness.nodes.pose_forward import ForwardOptions, Pose, PoseForward
 from flypend.harness.nodes.preflight import PreflightFacts, preflight_lines, preflight_problems
-from flypend.harness.nodes.recording import GROUND_FIELDS, NULL_RECORDER, Recorder, fields_getter
+from flypend.harness.nodes.recording import NULL_RECORDER, Recorder
 from flypend.harness.nodes.safety import Breach, SafetyLimits, SafetyMonitor
 from flypend.harness.scenario import Scenario
 from flypend.link import external_nav as _xn
@@ -192,17 +192,8 @@ EXIT_MEANINGS: dict[str, str] = {
     "not_confirmed": "the operator did not confirm the pre-flight summary; nothing armed",
 }
 
-#: Columns of the ``--log`` CSV, one row per tick: ground time [s], whether the
-#: vehicle reports armed and offboard, then the controller's diagnostics (mode,
-#: estimates ``est_*``, estimated errors ``*_est_err`` (estimate minus nominal; the
-#: client never sees the truth), nominal, command; SI units, frame O, body FLU).
-LOG_COLUMNS: tuple[str, ...] = ("t", "vehicle_armed", "vehicle_offboard", *DIAGNOSTIC_KEYS)
-# the recording's ``*_err`` are the controller's estimated errors here (``*_est_err``)
-_ground_fields = fields_getter(
-    DIAGNOSTIC_KEYS, [f.replace("_err", "_est_err") for f in GROUND_FIELDS]
-)
-_D_STAMP_BACK = DIAGNOSTIC_KEYS.index("refused_stamp_back")
-_D_STAMP_AHEAD = DIAGNOSTIC_KEYS.index("refused_stamp_ahead")
+#: Columns of the ``--log`` CSV (:data:`flypend.harness.core.flight_log.CONTROL_LOG_COLUMNS`).
+LOG_COLUMNS = CONTROL_LOG_COLUMNS
 _D_REINITS = DIAGNOSTIC_KEYS.index("gate_reinits")
 _D_POSE = [DIAGNOSTIC_KEYS.index(f"est_{n}") for n in ("x", "y", "z", "alpha", "beta", "gamma")]
 
@@ -216,248 +207,6 @@ class ClientError(RuntimeError):
     def __init__(self, message: str, result: str = "error") -> None:
         super().__init__(message)
         self.result = result
-
-
-class GroundClock:
-    """Ground time from a sender's time stamps on the local monotonic clock.
-
-    The offset ``stamp - local`` is the largest ``stamp - arrival`` over the last
-    ``window_s`` (the least delayed recent sample) plus ``nominal_latency_s``. It rises
-    at once and falls at most ``max_slew`` seconds per second, so ground time never
-    runs back, yet follows a sender clock that runs slower than the local one. A
-    simulator's clock does that in spells: PX4 SIH advances its clock by its own
-    physics steps, and on a loaded machine it ran at 0.6-0.7x for a second at a time
-    and lost 5 % on average (measured here). The window is therefore short and the
-    slew large: with a 2 s window and a 5 %/s slew, ground time ran up to 0.6 s ahead
-    of PX4's pose stamps and the controller lost its pose (stale samples).
-
-    Plausibility gate: once the clock runs, a stamp is refused (counted in
-    ``refused`` by reason, not used) if it is not finite (``bad_stamp``), more than
-    ``max_ahead_s`` ahead of the stamp expected at its arrival (``ahead``; a +10 s
-    stamp does not move ground time), or older than the last accepted stamp
-    (``back``). Re-sync rule: if the refused stamps keep one offset (within
-    ``resync_tolerance_s``) for ``resync_s`` of local time, the sender's clock has
-    really jumped (a restart): the clock takes the new offset and shifts its base by
-    the same amount, so ground time continues without a jump (``resyncs`` counts it).
-
-    Two feeds: a second in which ``interleave_min`` stamps or more were accepted and as
-    many refused (``ahead``, ``back``) is two pose senders interleaving, one of which is
-    not the vehicle's (``interleaved`` counts such seconds). A sender whose clock jumps
-    has its stamps refused, none accepted; a reordering link refuses a few.
-
-    Parameters
-    ----------
-    nominal_latency_s : float
-        Assumed age of the least delayed sample on arrival [s].
-    max_ahead_s, resync_s, resync_tolerance_s : float
-        Gate and re-sync limits [s] (assumed).
-    window_s : float
-        Span of the running maximum [s] (assumed: about 12 samples of a 50 Hz
-        estimate, 50 of 200 Hz mocap, against delivery jitter).
-    max_slew : float
-        Largest fall of the offset per second of local time [-] (assumed: follows a
-        sender clock down to half speed; < 1).
-    interleave_min : int
-        Accepted and refused stamps in one second that make two feeds (assumed: a
-        tenth of a 100 Hz feed, half of a 20 Hz one).
-    """
-
-    def __init__(
-        self,
-        nominal_latency_s: float,
-        max_ahead_s: float = 0.5,
-        resync_s: float = 1.0,
-        resync_tolerance_s: float = 0.05,
-        window_s: float = 0.25,
-        max_slew: float = 0.5,
-        interleave_min: int = 10,
-    ) -> None:
-        self.window_s = window_s
-        self.max_slew = max_slew
-        self._recent: deque[tuple[float, float]] = deque()  # (arrival, offset), falling
-        self._last_arrival = -math.inf
-        self.nominal_latency_s = float(nominal_latency_s)
-        self.max_ahead_s = max_ahead_s
-        self.resync_s = resync_s
-        self.resync_tolerance_s = resync_tolerance_s
-        self.base: float | None = None
-        self.offset = -math.inf
-        """Stamp clock minus local clock [s]: max(stamp - arrival) + nominal latency."""
-        self.last_stamp = -math.inf
-        self.refused: dict[str, int] = {}
-        self.resyncs = 0
-        self.events: list[str] = []
-        """Refusal runs and re-syncs, as text (the client prints and clears them)."""
-        self.accepted_run = 0
-        """Stamps accepted in a row (the client starts flying after a few)."""
-        self._refusing = False
-        self._candidate: tuple[float, float] | None = None  # (offset, first local time)
-        self.interleave_min = interleave_min
-        self.interleaved = 0
-        self._second = (-math.inf, 0, 0)  # (start [s, local], accepted, refused)
-
-    def _tally(self, arrival: float, accepted: bool) -> None:
-        start, ok, bad = self._second
-        if arrival - start >= 1.0:
-            if min(ok, bad) >= self.interleave_min:
-                self.interleaved += 1
-                self.events.append(f"two pose feeds? {ok} stamps accepted, {bad} refused in 1 s")
-            start, ok, bad = arrival, 0, 0
-        self._second = (start, ok + accepted, bad + (not accepted))
-
-    def _refuse(self, reason: str, off: float, arrival: float) -> bool:
-        self.accepted_run = 0
-        if reason != "bad_stamp":
-            self._tally(arrival, False)
-        self.refused[reason] = self.refused.get(reason, 0) + 1
-        if not self._refusing:
-            self._refusing = True
-            self.events.append(f"refusing stamps ({reason}, {off - self.offset:+.3f} s)")
-        if reason == "bad_stamp":
-            return False
-        c = self._candidate
-        if c is None or abs(off - c[0]) > self.resync_tolerance_s:
-            self._candidate = (off, arrival)
-        elif arrival - c[1] >= self.resync_s:
-            shift = off - self.offset
-            self.offset = off
-            self.base += shift
-            self._recent.clear()
-            self.last_stamp = -math.inf
-            self._candidate = None
-            self.resyncs += 1
-            self.events.append(f"re-synced to the sender's clock: it jumped {shift:+.3f} s")
-        return False
-
-    def observe(self, stamp_s: float, arrival_local_s: float, age_s: float | None = None) -> bool:
-        """One sample stamped ``stamp_s`` [s, sender clock] arrived at ``arrival_local_s``.
-
-        ``age_s`` is the sample's age on arrival where the sender reports it [s] (a
-        motion-capture system's latency from capture to sending); None: the nominal
-        latency. A sender that stamps on the receiver's clock (``stamp = arrival -
-        latency``, a motion-capture source read in this process) then gives ground time
-        exactly, each sample with its own age.
-
-        Returns
-        -------
-        bool
-            False if the stamp was refused (see the class docstring).
-        """
-        age = self.nominal_latency_s if age_s is None else age_s
-        if not (math.isfinite(stamp_s) and math.isfinite(arrival_local_s) and math.isfinite(age)):
-            return self._refuse("bad_stamp", 0.0, arrival_local_s)
-        off = stamp_s - arrival_local_s + age
-        if self.base is None:
-            self.base = stamp_s
-            self.offset = off
-            self.last_stamp = stamp_s
-            self.accepted_run = 1
-            self._track(off, arrival_local_s)
-            return True
-        if off > self.offset + self.max_ahead_s:
-            return self._refuse("ahead", off, arrival_local_s)
-        if stamp_s < self.last_stamp:
-            return self._refuse("back", off, arrival_local_s)
-        self._candidate = None
-        if self._refusing:
-            self._refusing = False
-            self.events.append("accepting stamps again")
-        self.last_stamp = stamp_s
-        self.accepted_run += 1
-        self._track(off, arrival_local_s)
-        self._tally(arrival_local_s, True)
-        return True
-
-    def _track(self, off: float, arrival: float) -> None:
-        r = self._recent
-        while r and r[-1][1] <= off:
-            r.pop()
-        r.append((arrival, off))
-        while r[0][0] < arrival - self.window_s:
-            r.popleft()
-        peak = r[0][1]
-        dt = max(arrival - self._last_arrival, 0.0)
-        self._last_arrival = arrival
-        if peak >= self.offset:
-            self.offset = peak
-        else:
-            self.offset = max(peak, self.offset - self.max_slew * dt)
-
-    @property
-    def ready(self) -> bool:
-        return self.base is not None
-
-    def stamp_clock(self, local_s: float) -> float:
-        """The sender's clock [s] at local time ``local_s`` (arrival times for age stats)."""
-        return local_s + self.offset
-
-    def ground(self, local_s: float) -> float:
-        """Ground time [s] (zero at the first stamp) at local monotonic time ``local_s``."""
-        return local_s + self.offset - self.base
-
-    def local(self, ground_s: float) -> float:
-        """Local monotonic time [s] at ground time ``ground_s``."""
-        return ground_s - self.offset + self.base
-
-
-class _Reframe:
-    """The controller behind a time origin and a heading.
-
-    A sample reaches the controller at ``stamp - base`` (``on_sample`` returns the
-    base, or None to drop the sample), with its pose and marker turned by
-    ``-heading`` about O's z axis: the controller's frame O has its x axis along
-    ``heading`` (ENU yaw [rad]), the heading held for the flight. Commands are body
-    rates and thrust, which a turn of O leaves unchanged.
-    """
-
-    def __init__(
-        self,
-        inner: Controller,
-        on_sample: Callable[[float], float | None],
-        heading: float | None,
-    ) -> None:
-        self.inner = inner
-        self._on_sample = on_sample
-        self.heading = heading
-        self.fixed_heading = heading is not None
-        self.last_sample: MocapSample | None = None
-        """The latest sample the clock accepted, in the pose source's O (not turned)."""
-        self.last_seen: MocapSample | None = None
-        """The latest sample, accepted or not (lockstep takes none before its first tick)."""
-
-    def to_source(self, v: tuple[float, float, float]) -> tuple[float, float, float]:
-        """A vector of the controller's O in the pose source's O [m] (turned back)."""
-        return v if self.heading is None else _f.rotate_z(v, self.heading)
-
-    def reset(self) -> None:
-        self.inner.reset()
-        if not self.fixed_heading:
-            self.heading = None
-
-    def observe(self, sample: MocapSample) -> None:
-        self.last_seen = sample
-        base = self._on_sample(sample.t)
-        if base is None:
-            return
-        self.last_sample = sample
-        if self.heading is None:
-            self.heading = _f.yaw_of(sample.quaternion)
-        a = -self.heading
-        m = sample.marker
-        self.inner.observe(
-            MocapSample(
-                sample.t - base,
-                _f.rotate_z(sample.position, a),
-                _f.quat_rotate_z(sample.quaternion, a),
-                m if m[0] != m[0] else _f.rotate_z(m, a),
-            )
-        )
-
-    def step(self, t: float) -> Command:
-        return self.inner.step(t)
-
-    def diagnostics(self) -> Mapping[str, float]:
-        return self.inner.diagnostics()
 
 
 @dataclass(frozen=True)
@@ -678,7 +427,6 @@ class ControlClient:
     ) -> None:
         self.sc = scenario
         self.recorder = recorder
-        self._records = 0
         self.options = opt = options or ClientOptions()
         self.out = out
         self.transports = [radio] + ([mocap] if mocap is not None else [])
@@ -688,7 +436,6 @@ class ControlClient:
         scale = ThrustScale(full)
         key = opt.signing_key
         self.vehicle_pose = opt.pose_source == "vehicle"
-        self.controller = PendulumController(scenario.controller, design_cache=DiskDesignCache())
         self.mocap_clock = GroundClock(scenario.mocap.link.latency_s)
         lat = opt.telemetry_latency_s
         self.vehicle_clock = GroundClock(scenario.downlink.latency_s if lat is None else lat)
@@ -696,9 +443,8 @@ class ControlClient:
         self.clock = self.vehicle_clock if self.vehicle_pose else self.mocap_clock
         metadata = EventMetadata.load(opt.px4_events) if opt.px4_events else None
         heading = None if opt.yaw_deg is None else math.radians(90.0 - opt.yaw_deg)
-        self.frame = _Reframe(self.controller, self._on_stamp, heading)
-        self.ground = GroundNode(
-            self.frame,
+        self.core = GroundSide(
+            scenario.controller,
             LinkEnd.ground(
                 thrust_scale=scale,
                 signing=signing_config(key, 2),
@@ -712,13 +458,18 @@ class ControlClient:
                 peer_system=opt.mocap_system,
                 signing=signing_config(key, 3),
             ),
+            recorder=recorder,
+            feed=False,  # the client records the events as it says them
+            reframe=self._on_stamp,
+            heading=heading,
             request_offboard=True,
             request_arm=True,
             pose_source=opt.pose_source,
             event_metadata=metadata,
             vehicle_component=opt.vehicle_component,
         )
-        self.ground.recorder = recorder
+        self.frame: Reframe = self.core.frame
+        self.ground = self.core.node
         self.period = 1.0 / scenario.controller.timing.command_rate
         self.duration_s = opt.duration_s if opt.duration_s is not None else scenario.duration_s
         self.lockstep = False
@@ -782,6 +533,12 @@ class ControlClient:
         self._tip_asked = False
         self._terminating = False
         self._heading_said = False
+
+    @property
+    def controller(self) -> PendulumController:
+        """The ground side's controller (:class:`GroundSide`; replaced before the first
+        tick when the vehicle calls for its thrust estimator or ground state)."""
+        return self.core.controller
 
     # --- receiving --------------------------------------------------------------------
 
@@ -973,7 +730,7 @@ class ControlClient:
             self._arm_order()
         # one datagram per step, frames in the order they were packed (and signed):
         # the SET_ATTITUDE_TARGET first, then mode/arm requests and the heartbeat
-        frames = self.ground.tick(g)
+        frames = self.core.tick(g)
         if with_heartbeat:
             hb = self.ground.heartbeat()
             frames.append(hb)
@@ -984,7 +741,7 @@ class ControlClient:
         if self._tip_asked:
             self._publish_tip()
         if g >= self.recorder.next_ground_t:
-            self._record(g)
+            self.core.record(g)
         if self._log is not None:
             gn = self.ground
             d = self.controller.diagnostics()
@@ -1002,21 +759,6 @@ class ControlClient:
         self.ticks += 1
         self._last_tick_g = g
         self._report(g)
-
-    def _record(self, g: float) -> None:
-        """The tick (the controller's own errors: the truth is not known here) and the
-        ground-side link counters."""
-        rec, gn = self.recorder, self.ground
-        d = self.controller.diagnostic_values()
-        rec.ground(g, _ground_fields(d))
-        self._records += 1
-        if self._records % rec.link_every:
-            return
-        rx = gn.radio.stats
-        rec.link(g, "downlink", {"rejected": rx.rejected + rx.corrupted})
-        mx = gn.mocap.stats
-        late = d[_D_STAMP_BACK] + d[_D_STAMP_AHEAD]
-        rec.link(g, "mocap", {"rejected": mx.rejected + mx.corrupted, "late": late})
 
     def _report(self, g: float) -> None:
         for r in self._readers:
@@ -1505,11 +1247,9 @@ class ControlClient:
         cfg = self.sc.controller
         estimate = cfg.thrust_estimator or value is not None
         if estimate != cfg.thrust_estimator or on_ground != cfg.start_on_ground:
-            self.controller = PendulumController(
-                replace(cfg, thrust_estimator=estimate, start_on_ground=on_ground),
-                design_cache=DiskDesignCache(),
+            self.core.set_controller(
+                replace(cfg, thrust_estimator=estimate, start_on_ground=on_ground)
             )
-            self.frame.inner = self.controller
         self._say(
             f"thrust estimator {'on' if estimate else 'off'}; "
             f"{'on the ground' if on_ground else 'in the air'} at the start"

@@ -503,9 +503,7 @@ class _Flight:
             wall_s=wall_s,
             plant_steps=self.steps,
             released_at_s=side.released_at,
-            vehicle={
-                "max_angle_after_release_deg": math.degrees(side.max_angle_after_release_rad)
-            },
+            vehicle={"max_angle_after_release_deg": math.degrees(side.max_angle_after_release_rad)},
             link={
                 "uplink": _direction_record(side.uplink, self.handover["uplink"]),
                 "downlink": _direction_record(side.downlink, self.handover["downlink"]),
