@@ -195,20 +195,21 @@ class Simulation:
         self.mocap = self.ground.receive_mocap
         n_rows = int(math.ceil(sc.duration_s * self.tick_rate)) + 3
         self.ts = gs.log_truth(side, n_rows)
-        self._log = gs.log
+        # the ground side's per-tick calls, bound once
+        self._ground_tick, self._log, self._record = gs.tick, gs.log, gs.record
         self.recorder = side.recorder = recorder
         self.feed = gs.feed
 
     # --- the peer of the vehicle side: the ground side (radio and mocap: __init__) ------
 
     def tick(self, t: float) -> None:
-        side, gs = self.side, self.gs
-        for frame in gs.tick(t):
+        side = self.side
+        for frame in self._ground_tick(t):
             side.send_uplink(t, frame)
-        side.at_command(t, gs.controller.mode.balancing)
-        gs.log(t, side.out)
+        side.at_command(t, self.controller.mode.balancing)
+        self._log(t, side.out)
         if t >= self.recorder.next_ground_t:
-            gs.record(t)
+            self._record(t)
 
     def heartbeat(self, t: float) -> None:
         self.side.send_uplink(t, self.ground.heartbeat())
