@@ -164,6 +164,7 @@ class GroundSide:
         self.controller = PendulumController(config, design_cache=DiskDesignCache())
         self.frame = None if reframe is None else Reframe(self.controller, reframe, heading)
         self.node = GroundNode(self.frame or self.controller, radio, mocap, **node_options)
+        self._node_tick = self.node.tick
         self.recorder = self.node.recorder = recorder
         self._records = 0
         self._mode = self.controller.mode
@@ -199,7 +200,7 @@ class GroundSide:
         """The controller's tick at ``t`` [s, ground time]: the frames to send on the
         radio (SET_ATTITUDE_TARGET first, then mode/arm requests), in order; a mode
         change of the controller is noted in :attr:`mode_events`."""
-        frames = self.node.tick(t)
+        frames = self._node_tick(t)
         mode = self.controller.mode
         if mode is not self._mode:
             self.mode_events.append((t, f"controller: {self._mode.name} -> {mode.name}"))
