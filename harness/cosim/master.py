@@ -14,7 +14,11 @@ Events, each at its exact time (no arrival is rounded onto a grid):
 
 The vehicle side (plant, vehicle node, mocap, hand, telemetry, event order) is
 :class:`flypend.harness.core.vehicle_side.VehicleSide`, the same one the SITL drives;
-here the ground node is its peer on the same virtual clock.
+the ground side (controller, ground node, recording, the time-series row) is
+:class:`flypend.harness.core.ground_side.GroundSide`, the same one ``flypend control``
+drives; here it is the vehicle side's peer on the same virtual clock, and this module
+is that clock and the wiring. The run directory is written by
+:func:`flypend.harness.core.flight_log.write_run_dir`.
 
 The FMU (through :class:`flypend.harness.core.plant.FmuPlant`, fmpy's FMU2Slave with
 variable communication steps) is advanced exactly to each event time. The
