@@ -86,6 +86,12 @@ class Handshake:
         got = HOVER_PARAMS[self.autopilot] in params and sim and "sys_status" in status
         return got or now - self._first_hb_local > PARAM_WAIT_S or now > end - 0.2
 
+    def lockstep_of(self, hb) -> bool:  # noqa: ANN001
+        """Whether the vehicle of HEARTBEAT ``hb`` is flown in lockstep: ``--lockstep on``,
+        or ``auto`` and the heartbeat announces HIL (flypend's lockstep SITL)."""
+        mode = self.options.lockstep
+        return mode == "on" or (mode == "auto" and bool(hb.base_mode & MAV_MODE_FLAG_HIL_ENABLED))
+
     def _wait_for_vehicle(self, q: queue.Queue, should_stop: Callable[[], bool]) -> None:
         end = time.monotonic() + self.options.wait_s
         self._say(
@@ -111,10 +117,7 @@ class Handshake:
                     self._request_streams()
                     next_req = now + 1.0
                 self._report(self.g)
-                mode = self.options.lockstep
-                self.lockstep = mode == "on" or (
-                    mode == "auto" and bool(hb.base_mode & MAV_MODE_FLAG_HIL_ENABLED)
-                )
+                self.lockstep = self.lockstep_of(hb)
                 params_done = self._answers_done(now, end)
                 if self.lockstep and max(self._barriers) > -math.inf:
                     break

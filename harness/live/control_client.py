@@ -435,7 +435,8 @@ class ControlClient(Handshake, ExitSteps):
         t = end.read_barrier(frame, self.options.vehicle_system)
         if t is None:
             return
-        if self.ground.vehicle_heartbeat is not None and not self.lockstep:
+        hb = self.ground.vehicle_heartbeat
+        if hb is not None and not self.lockstep_of(hb):
             return  # a time-sync request of an autopilot (ArduPilot sends them), no barrier
         last = self._barriers[idx]
         if last > -math.inf and not (t <= last + MAX_BARRIER_STEP_S):

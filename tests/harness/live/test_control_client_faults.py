@@ -306,20 +306,23 @@ def test_ground_clock_follows_a_slow_sender_clock():
     assert c.ground(10.0) - 0.98 * 10.0 < 0.06
 
 
+class _Null:
+    """A transport that sends nowhere and receives nothing."""
+
+    framing = "datagram"
+
+    def send(self, data):
+        pass
+
+    def recv(self, timeout_s):
+        return b""
+
+    def close(self):
+        pass
+
+
 def test_an_implausible_barrier_is_refused_and_counted():
     import io
-
-    class _Null:
-        framing = "datagram"
-
-        def send(self, data):
-            pass
-
-        def recv(self, timeout_s):
-            return b""
-
-        def close(self):
-            pass
 
     c = ControlClient(
         load_scenario("hover", {}), _Null(), options=ClientOptions(), out=io.StringIO()
@@ -329,6 +332,33 @@ def test_an_implausible_barrier_is_refused_and_counted():
     c._on_timesync(0, bytes(mav.timesync_encode(0, 2**63 - 1).pack(mav)))
     c._on_timesync(0, bytes(mav.timesync_encode(0, 2_020_000_000).pack(mav)))
     assert c.barriers_refused == 1 and c._barriers[0] == pytest.approx(2.02)
+
+
+class _Hb:
+    def __init__(self, base_mode: int) -> None:
+        self.base_mode = base_mode
+
+
+@pytest.mark.parametrize(
+    ("base_mode", "taken"), [(apm.MAV_MODE_FLAG_HIL_ENABLED, True), (0, False)]
+)
+def test_a_barrier_read_with_the_first_heartbeat_is_taken_only_from_a_lockstep_vehicle(
+    base_mode, taken
+):
+    """The heartbeat is in, the handshake has not yet decided lockstep (same batch): a
+    lockstep SITL's barrier (HIL announced) counts; an autopilot's time-sync request does
+    not."""
+    import io
+
+    c = ControlClient(
+        load_scenario("hover", {}), _Null(), options=ClientOptions(), out=io.StringIO()
+    )
+    c.ground.vehicle_heartbeat = _Hb(base_mode)
+    assert not c.lockstep
+    mav = apm.MAVLink(None, 1, 1)
+    c._on_timesync(0, bytes(mav.timesync_encode(0, 3_000_000_000).pack(mav)))
+    assert (c._barriers[0] == pytest.approx(3.0)) is taken
+    assert c.barriers_refused == 0
 
 
 HOSTILE = r"""
