@@ -126,19 +126,14 @@ def test_the_vehicle_side_holds_the_fmu_wind_on_the_schedules_samples():
         assert steady.air is not None and type(steady) is VehicleSide  # no events either
 
 
-def test_a_run_in_turbulence_leaves_no_cyclic_garbage(runner):
-    import gc
+def test_a_run_in_turbulence_leaves_no_cyclic_garbage():
+    from garbage import cyclic_garbage_of_a_run
 
     push = [("push.time_s", 0.5), ("push.impulse_Ns", [0.001, 0, 0])]
-    sc = load_scenario("hover", [("duration_s", 1.0), ("wind.turbulence", "light"), *push])
-    runner.run(sc, figures=False)
-    gc.collect()
-    gc.disable()
-    try:
-        runner.run(sc, figures=False)
-        assert gc.collect() == 0
-    finally:
-        gc.enable()
+    res = cyclic_garbage_of_a_run(
+        "hover", [("duration_s", 1.0), ("wind.turbulence", "light"), *push]
+    )
+    assert res["garbage"] == 0, res["kinds"]
 
 
 def test_physics_the_autopilots_accelerometer_feels_the_drag():

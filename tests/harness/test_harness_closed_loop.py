@@ -146,21 +146,14 @@ def test_no_commands_no_offboard(runner):
     assert res.summary["link"]["uplink"]["delivered"] == 0
 
 
-def test_a_run_leaves_no_cyclic_garbage(runner):
+def test_a_run_leaves_no_cyclic_garbage():
     """Everything a run allocates is freed by reference counting: no reference cycles
     (a bound method stored on its own instance, a ctypes type per call) that would pile
     up for the slow full collections of a long sweep."""
-    import gc
+    from garbage import cyclic_garbage_of_a_run
 
-    sc = load_scenario("circle", [("duration_s", 1.0)])
-    runner.run(sc, figures=False)
-    gc.collect()
-    gc.disable()
-    try:
-        runner.run(sc, figures=False)
-        assert gc.collect() == 0
-    finally:
-        gc.enable()
+    res = cyclic_garbage_of_a_run("circle", [("duration_s", 1.0)])
+    assert res["garbage"] == 0, res["kinds"]
 
 
 def test_a_motion_capture_outage_is_bridged(runner):
