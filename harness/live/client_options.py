@@ -41,8 +41,9 @@ STATUS_STREAMS = {
 #: How often flight termination is sent until the vehicle accepts it [s], and for how
 #: long at most [s] (assumed).
 TERMINATE_EVERY_S, TERMINATE_WAIT_S = 0.2, 3.0
-#: Largest step of a lockstep barrier over the last one [s] (assumed); larger ones
-#: (e.g. ts1 = 2**63-1) are refused and counted.
+#: Largest step of a lockstep barrier over the last one [s] (assumed), on top of the wall
+#: time since that one (a SITL without commands runs its clock free, at the wall clock's
+#: pace); larger ones (e.g. ts1 = 2**63-1) are refused and counted.
 MAX_BARRIER_STEP_S = 1.0
 #: The flight ends as ``no_mocap`` if the controller is in NO_MOCAP this long [s] when
 #: ``--duration`` is over (a shorter gap there is waited out).

@@ -248,6 +248,7 @@ class ControlClient(Handshake, ExitSteps):
         self._splitters = [FrameSplitter() for _ in self.transports]
         self._framing = [t.framing for t in self.transports]
         self._barriers = [-math.inf for _ in self.transports]
+        self._barrier_wall = [-math.inf for _ in self.transports]  # when each was taken
         self.barriers_refused = 0
         self._lockstep_base: float | None = None
         self._arrival = 0.0
@@ -438,12 +439,14 @@ class ControlClient(Handshake, ExitSteps):
         hb = self.ground.vehicle_heartbeat
         if hb is not None and not self.lockstep_of(hb):
             return  # a time-sync request of an autopilot (ArduPilot sends them), no barrier
-        last = self._barriers[idx]
-        if last > -math.inf and not (t <= last + MAX_BARRIER_STEP_S):
+        last, now = self._barriers[idx], time.monotonic()
+        if last > -math.inf and not (
+            t <= last + MAX_BARRIER_STEP_S + (now - self._barrier_wall[idx])
+        ):
             self.barriers_refused += 1  # e.g. ts1 = 2**63-1: refused, counted
             return
         if t > last:
-            self._barriers[idx] = t
+            self._barriers[idx], self._barrier_wall[idx] = t, now
 
     def _send_heartbeat(self) -> None:
         hb = self.ground.heartbeat()

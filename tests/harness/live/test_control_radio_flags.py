@@ -169,8 +169,11 @@ def _client_radio(child):
 
 def test_control_against_the_sitl_applies_loss_and_latency_on_its_side(procs):  # noqa: F811
     sitl, port = procs.sitl("--set", "uplink.loss_rate=0", "--set", "downlink.loss_rate=0")
+    # seed 4: its loss draws stay inside the interval for any number of frames from 50
+    # to 1500 (the count depends on the flight's timing); seed 7's path dips out of it at
+    # 250-300 uplink frames (38 lost of 284)
     ctl = procs.control(
-        port, "--loss", "0.2", "--latency", "0.03", "--seed", "7", "--duration", "3",
+        port, "--loss", "0.2", "--latency", "0.03", "--seed", "4", "--duration", "3",
         "--lockstep", "auto",
     )  # fmt: skip
     ctl.wait_for(r"client-side radio on udpout", timeout=30)
