@@ -334,6 +334,28 @@ def test_an_implausible_barrier_is_refused_and_counted():
     assert c.barriers_refused == 1 and c._barriers[0] == pytest.approx(2.02)
 
 
+def test_a_barrier_may_step_on_by_the_wall_time_since_the_last(monkeypatch):
+    """A SITL without commands runs its clock free at the wall clock's pace: its next
+    barrier steps by the wall time since the last one, which is plausible; the same step
+    at once is not."""
+    import io
+
+    from flypend.harness.live import control_client as cc
+
+    wall = [100.0]
+    monkeypatch.setattr(cc.time, "monotonic", lambda: wall[0])
+    c = ControlClient(
+        load_scenario("hover", {}), _Null(), options=ClientOptions(), out=io.StringIO()
+    )
+    mav = apm.MAVLink(None, 1, 1)
+    c._on_timesync(0, bytes(mav.timesync_encode(0, 2_000_000_000).pack(mav)))
+    c._on_timesync(0, bytes(mav.timesync_encode(0, 4_500_000_000).pack(mav)))
+    assert c.barriers_refused == 1 and c._barriers[0] == pytest.approx(2.0)
+    wall[0] += 1.6  # 1.6 s of wall time later, 2.5 s of vehicle time on: within 1 + 1.6 s
+    c._on_timesync(0, bytes(mav.timesync_encode(0, 4_500_000_000).pack(mav)))
+    assert c.barriers_refused == 1 and c._barriers[0] == pytest.approx(4.5)
+
+
 class _Hb:
     def __init__(self, base_mode: int) -> None:
         self.base_mode = base_mode
