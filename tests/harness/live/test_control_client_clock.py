@@ -16,6 +16,7 @@ import math
 import random
 
 import pytest
+from fakes import NullTransport
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from flypend.controllers.modes import Mode
@@ -104,26 +105,15 @@ def test_ground_clock_rejoins_a_sender_clock_that_lost_time():
     assert all(b >= a for a, b in zip(grid, grid[1:], strict=False))
 
 
-class _Null:
-    framing = "datagram"
-
-    def send(self, data):
-        pass
-
-    def recv(self, timeout_s):
-        return b""
-
-    def close(self):
-        pass
-
-
 @pytest.mark.parametrize("seed", [1, 2])
 def test_vehicle_pose_from_a_slow_sender_never_leaves_the_controller_without_pose(seed):
     """The client's whole receive path (framing, pose pairing, ground clock, heading,
     the controller's gate) on virtual time: no NO_MOCAP tick, no refused sample, no
     re-initialised estimate."""
     sc = load_scenario("hover", [("controller.modes.mocap_timeout", MOCAP_TIMEOUT_S)])
-    c = ControlClient(sc, _Null(), options=ClientOptions(pose_source="vehicle"), out=io.StringIO())
+    c = ControlClient(
+        sc, NullTransport(), options=ClientOptions(pose_source="vehicle"), out=io.StringIO()
+    )
     mav = apm.MAVLink(None, 1, 1)
     modes: list[Mode] = []
 
@@ -162,7 +152,9 @@ def test_after_a_stall_of_the_client_the_backlog_comes_before_the_tick():
     import time
 
     sc = load_scenario("hover", [("controller.modes.mocap_timeout", MOCAP_TIMEOUT_S)])
-    c = ControlClient(sc, _Null(), options=ClientOptions(pose_source="vehicle"), out=io.StringIO())
+    c = ControlClient(
+        sc, NullTransport(), options=ClientOptions(pose_source="vehicle"), out=io.StringIO()
+    )
     mav = apm.MAVLink(None, 1, 1)
     q: queue.Queue = queue.Queue()
     t0 = time.monotonic()

@@ -17,6 +17,7 @@ import threading
 import time
 
 import pytest
+from fakes import NullTransport
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from flypend.harness.live.control_client import (
@@ -306,26 +307,11 @@ def test_ground_clock_follows_a_slow_sender_clock():
     assert c.ground(10.0) - 0.98 * 10.0 < 0.06
 
 
-class _Null:
-    """A transport that sends nowhere and receives nothing."""
-
-    framing = "datagram"
-
-    def send(self, data):
-        pass
-
-    def recv(self, timeout_s):
-        return b""
-
-    def close(self):
-        pass
-
-
 def test_an_implausible_barrier_is_refused_and_counted():
     import io
 
     c = ControlClient(
-        load_scenario("hover", {}), _Null(), options=ClientOptions(), out=io.StringIO()
+        load_scenario("hover", {}), NullTransport(), options=ClientOptions(), out=io.StringIO()
     )
     mav = apm.MAVLink(None, 1, 1)
     c._on_timesync(0, bytes(mav.timesync_encode(0, 2_000_000_000).pack(mav)))
@@ -345,7 +331,7 @@ def test_a_barrier_may_step_on_by_the_wall_time_since_the_last(monkeypatch):
     wall = [100.0]
     monkeypatch.setattr(cc.time, "monotonic", lambda: wall[0])
     c = ControlClient(
-        load_scenario("hover", {}), _Null(), options=ClientOptions(), out=io.StringIO()
+        load_scenario("hover", {}), NullTransport(), options=ClientOptions(), out=io.StringIO()
     )
     mav = apm.MAVLink(None, 1, 1)
     c._on_timesync(0, bytes(mav.timesync_encode(0, 2_000_000_000).pack(mav)))
@@ -373,7 +359,7 @@ def test_a_barrier_read_with_the_first_heartbeat_is_taken_only_from_a_lockstep_v
     import io
 
     c = ControlClient(
-        load_scenario("hover", {}), _Null(), options=ClientOptions(), out=io.StringIO()
+        load_scenario("hover", {}), NullTransport(), options=ClientOptions(), out=io.StringIO()
     )
     c.ground.vehicle_heartbeat = _Hb(base_mode)
     assert not c.lockstep

@@ -6,6 +6,7 @@ import math
 import socket
 
 import pytest
+from fakes import NullTransport
 
 from flypend.harness.core.plant import FmuPlant
 from flypend.harness.live.control_client import ClientOptions, GroundClock
@@ -207,33 +208,17 @@ def test_default_hand_hold_covers_the_controller_engage_time(plant):
 # --- the client's choice of offboard mode ------------------------------------------------------
 
 
-class _NullTransport:
-    framing = "datagram"
-
-    def __init__(self) -> None:
-        self.sent: list[bytes] = []
-
-    def send(self, data: bytes) -> None:
-        self.sent.append(data)
-
-    def recv(self, timeout_s: float) -> bytes:
-        return b""
-
-    def close(self) -> None:
-        pass
-
-
 def test_client_picks_the_offboard_mode_from_the_autopilot_and_refuses_others():
     from flypend.harness.live.control_client import ClientError, ControlClient
     from flypend.link.vehicle_status import ARDUPILOT_GUIDED_NOGPS, PX4_OFFBOARD
 
     sc = load_scenario("hover")
-    client = ControlClient(sc, _NullTransport())
+    client = ControlClient(sc, NullTransport())
     assert client._offboard_mode(12) is PX4_OFFBOARD
     assert client._offboard_mode(3) is ARDUPILOT_GUIDED_NOGPS
     with pytest.raises(ClientError, match="autopilot is 8, neither PX4"):
         client._offboard_mode(8)
-    forced = ControlClient(sc, _NullTransport(), options=ClientOptions(autopilot="px4"))
+    forced = ControlClient(sc, NullTransport(), options=ClientOptions(autopilot="px4"))
     assert forced._offboard_mode(8) is PX4_OFFBOARD
 
 
