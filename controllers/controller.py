@@ -29,7 +29,7 @@ from .learning import LapLearner
 from .lqr import SolutionCache, circle_design, hover_design
 from .modes import Mode, ModeInputs, ModeMachine
 from .nominal import CircleNominal, circle_nominal
-from .observer import REFUSED_POSITION, REINITIALISED, Observer, measure
+from .observer import REFUSED_POSITION, REINITIALISED, Observer, measurer
 from .params import (
     CircleTuning,
     GateTuning,
@@ -446,6 +446,7 @@ class PendulumController:
         self._marker_tolerance = config.modes.marker_tolerance
         self._mocap_timeout = config.modes.mocap_timeout
         self._meas_plant = plant
+        self._measure = measurer(plant, self._marker_tolerance)
         self._setpoint = config.setpoint
         lim = config.limits
         self._limits = (lim.max_rate_xy, lim.max_rate_z, lim.a_min, lim.a_max)
@@ -619,7 +620,18 @@ class PendulumController:
         latest one taken (a duplicated datagram, or one overtaken by a later sample) is
         dropped without a count.
         """
-        t, p, q = sample.t, sample.position, sample.quaternion
+        self.observe_values(sample.t, sample.position, sample.quaternion, sample.marker)
+
+    def observe_values(
+        self,
+        t: float,
+        p: tuple[float, float, float],
+        q: tuple[float, float, float, float],
+        marker: tuple[float, float, float],
+    ) -> None:
+        """:meth:`observe` of the sample ``MocapSample(t, p, q, marker)``, without
+        building it (the ground node's hot path): capture time [s, ground clock],
+        position [m, O], quaternion body to O (w first), marker [m, O]."""
         qn = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
         if not (
             math.isfinite(t)
@@ -634,7 +646,7 @@ class PendulumController:
         if not (abs(p[0]) <= mp and abs(p[1]) <= mp and abs(p[2]) <= mp):
             self._refuse("implausible", t, None, False)
             return
-        meas, seen = measure(p, q, sample.marker, self._meas_plant, self._marker_tolerance)
+        meas, seen = self._measure(p, q, marker)
         obs = self.observer
         t_obs = obs.t
         if t_obs is not None and t <= t_obs:

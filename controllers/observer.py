@@ -34,6 +34,7 @@ import functools
 import math
 import os
 from bisect import bisect_right
+from collections.abc import Callable
 
 import numpy as np
 
@@ -63,6 +64,7 @@ __all__ = [
     "HorizonError",
     "Observer",
     "measure",
+    "measurer",
     "marker_position",
     "kalman_gain",
     "observer_gains",
@@ -145,6 +147,29 @@ def measure(
         if res is not None:
             return res
     return _kernels_py.measure(position, quaternion, marker, *args)
+
+
+def measurer(
+    plant: PlantModel, tolerance: float = 0.1
+) -> Callable[
+    [tuple[float, float, float], tuple[float, float, float, float], tuple[float, float, float]],
+    tuple[tuple[float, ...], bool],
+]:
+    """:func:`measure` with ``plant`` and ``tolerance`` bound once: a callable of
+    ``(position, quaternion, marker)`` with the same results (the hot path: one
+    controller, one geometry), the C kernel chosen by :data:`COMPILED` now."""
+    args = (plant.mount_offset, plant.pendulum_length, plant.L, tolerance)
+    py = _kernels_py.measure
+    if not COMPILED:
+        return lambda position, quaternion, marker: py(position, quaternion, marker, *args)
+    c = _kernels_c.measure
+    d, ell, L, tol = args
+
+    def measure_bound(position, quaternion, marker):  # noqa: ANN001, ANN202
+        res = c(position, quaternion, marker, d, ell, L, tol)
+        return py(position, quaternion, marker, *args) if res is None else res
+
+    return measure_bound
 
 
 def marker_position(
@@ -635,16 +660,21 @@ class Observer:
             self.initialise(t, meas, pendulum_seen)
             return REINITIALISED
         d, itau = self._mount
+        x0, t0 = self._x, self.t
+        pend = False
+        if self.pendulum_valid:  # (_pendulum_ok, spelled out: the hot path)
+            r, s = x0[_I_R], x0[_I_S]
+            pend = r * r + s * s < self._pend_limit2
         code, xs, ua, valid, dvz = self._kernel_update(
-            self._x, self._ua, self.t, t, self._hist_t, self._hist_u, self._hover_inputs,
-            self.pendulum_valid and self._pendulum_ok(self._x), self.max_substep, self._g,
-            self._L, self._tau_rate, self._tau_thrust, d, itau, self.mount_dynamics, meas,
-            pendulum_seen, self._k_full, self._k_vehicle, limits, self.hold,
+            x0, self._ua, t0, t, self._hist_t, self._hist_u, self._hover_inputs, pend,
+            self.max_substep, self._g, self._L, self._tau_rate, self._tau_thrust, d, itau,
+            self.mount_dynamics, meas, pendulum_seen, self._k_full, self._k_vehicle, limits,
+            self.hold,
         )  # fmt: skip
         if code:
             return code  # REFUSED_POSITION, REFUSED_ATTITUDE: nothing changes
         self._x, self._ua, self.pendulum_valid, self.dvz = xs, ua, valid, dvz
-        self.dt_update = t - self.t
+        self.dt_update = t - t0
         self.t = t
         return ACCEPTED
 

@@ -26,6 +26,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from flypend.controllers.controller import PendulumController
 from flypend.controllers.interface import Controller, MocapSample
 from flypend.harness.nodes.recording import NULL_RECORDER, Recorder
 from flypend.link.codec import LinkEnd
@@ -254,13 +255,33 @@ class GroundNode:
         self.status: dict[str, object] = {}
         self._acks_said: set[tuple[int, int]] = set()
 
+    @property
+    def controller(self) -> Controller:
+        """The controller the samples go to and the ticks step (may be replaced)."""
+        return self._controller
+
+    @controller.setter
+    def controller(self, controller: Controller) -> None:
+        self._controller = controller
+        # a PendulumController's observe without building the MocapSample (the same
+        # call), unless a subclass changed what observe does
+        self._observe_values = (
+            controller.observe_values
+            if getattr(type(controller), "observe", None) is PendulumController.observe
+            else None
+        )
+
     def _flush_pose(self, marker: tuple[float, float, float]) -> None:
         pose = self._pose
         if pose is not None:
             self._pose = None
-            self.controller.observe(
-                MocapSample(pose.time_usec * 1e-6, pose.position_o, pose.quat_o_flu, marker)
-            )
+            fast = self._observe_values
+            if fast is not None:
+                fast(pose.time_usec * 1e-6, pose.position_o, pose.quat_o_flu, marker)
+            else:
+                self._controller.observe(
+                    MocapSample(pose.time_usec * 1e-6, pose.position_o, pose.quat_o_flu, marker)
+                )
             t = self._pose_t
             if t >= self.recorder.next_mocap_t:
                 self.recorder.mocap(t, (*pose.position_o, *pose.quat_o_flu, *marker))
@@ -272,8 +293,21 @@ class GroundNode:
         comes from the vehicle's telemetry) and paired by arrival time ``local_s``
         [s, the receiver's clock; default ``t``].
         """
-        local = t if local_s is None else local_s
         listen = self.pose_listener
+        if listen is None and self.pose_source == "mocap":  # the usual case, spelled out
+            for msg in self.mocap.feed(data, t):
+                kind = type(msg)
+                if kind is MocapPose:
+                    if self._pose is not None:
+                        self._flush_pose(_NAN3)
+                    self._pose = msg
+                    self._pose_t = t
+                elif kind is MarkerSample:
+                    pose = self._pose
+                    if pose is not None and pose.time_usec == msg.time_usec:
+                        self._flush_pose(msg.marker_o if msg.quality else _NAN3)
+            return
+        local = t if local_s is None else local_s
         for msg in self.mocap.feed(data, t):
             if listen is not None and type(msg) is MocapPose:
                 listen(msg, local)
@@ -368,7 +402,7 @@ class GroundNode:
             marker = mk[1]
         (x, y, z), (vx, vy, vz) = pos.position_o, pos.velocity_o
         p = (x + vx * dt, y + vy * dt, z + vz * dt)  # the position at the attitude's time
-        self.controller.observe(MocapSample(att.time_boot_ms * 1e-3, p, att.quat_o_flu, marker))
+        self._controller.observe(MocapSample(att.time_boot_ms * 1e-3, p, att.quat_o_flu, marker))
         ta = att.time_boot_ms * 1e-3  # the recording's clock is the vehicle's
         if ta >= self.recorder.next_mocap_t:
             self.recorder.mocap(ta, (*p, *att.quat_o_flu, *marker))

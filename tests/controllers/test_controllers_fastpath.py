@@ -656,6 +656,7 @@ def test_compiled_measure_gives_the_same_floats_as_python(mount_offset):
         got = observer_mod._kernels_c.measure(p, q, m, *args)
         assert _same(got, want), (p, q, m, got, want)
         assert _same(observer_mod.measure(p, q, m, plant, tol), want)
+        assert _same(observer_mod.measurer(plant, tol)(p, q, m), want)
 
 
 @_needs_c
@@ -667,8 +668,29 @@ def test_compiled_measure_leaves_other_arguments_to_python():
         assert observer_mod._kernels_c.measure(odd, q, m, *args) is None
         assert observer_mod._kernels_c.measure(p, q, odd, *args) is None
         assert _same(observer_mod.measure(odd, q, m, plant), _kernels_py.measure(odd, q, m, *args))
+        assert _same(observer_mod.measurer(plant)(odd, q, m), _kernels_py.measure(odd, q, m, *args))
     assert observer_mod._kernels_c.measure(p, (1.0, 0.0, 0.0), m, *args) is None
     with pytest.raises(ValueError, match="zero norm"):
         observer_mod._kernels_c.measure(p, (0.0, 0.0, 0.0, 0.0), m, *args)
     with pytest.raises(ValueError, match="zero norm"):
         _kernels_py.measure(p, (0.0, 0.0, 0.0, 0.0), m, *args)
+
+
+def test_observe_values_is_observe_without_the_sample():
+    # the same stream, good, refused and bad samples, through both entry points
+    rng = random.Random(5)
+    pair = [PendulumController(ControllerConfig()) for _ in range(2)]
+    t = 0.0
+    for k in range(400):
+        t += 0.005 if k % 37 else -0.01  # now and then a stamp back
+        p = (rng.gauss(0.0, 0.01), rng.gauss(0.0, 0.01), 1.0 + rng.gauss(0.0, 0.01))
+        if k == 200:
+            p = (p[0] + 3.0, p[1], p[2])  # a jump the gate refuses
+        q = (1.0, 0.0, 0.0, 0.0) if k % 50 else (math.nan, 0.0, 0.0, 0.0)
+        m = (p[0] + rng.gauss(0.0, 0.005), p[1], p[2] + 0.9) if k % 3 else (math.nan,) * 3
+        pair[0].observe(MocapSample(t, p, q, m))
+        pair[1].observe_values(t, p, q, m)
+        if k % 4 == 3:
+            assert pair[0].step(t) == pair[1].step(t)
+        assert _same(list(pair[0].diagnostic_values()), list(pair[1].diagnostic_values()))
+    assert pair[0].refusals() == pair[1].refusals() and sum(pair[0].refusals().values())

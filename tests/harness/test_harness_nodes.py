@@ -124,6 +124,34 @@ def test_ground_pairs_pose_and_marker_and_handles_a_missing_marker():
     assert all(math.isnan(v) for v in marker[1]) and all(math.isnan(v) for v in marker[2])
 
 
+def test_ground_node_takes_a_pendulum_controller_sample_by_sample():
+    # PendulumController's observe_values (no MocapSample built) unless a subclass
+    # changed observe, and again after the controller is replaced
+    from flypend.controllers.controller import PendulumController
+
+    class Recording(PendulumController):
+        def __init__(self) -> None:
+            super().__init__()
+            self.samples: list[MocapSample] = []
+
+        def observe(self, sample: MocapSample) -> None:
+            self.samples.append(sample)
+            super().observe(sample)
+
+    sender = LinkEnd.mocap(system_id=1, component_id=197, peer_system=255)
+    rx = LinkEnd.mocap(system_id=255, component_id=190, peer_system=1)
+    plain, recording = PendulumController(), Recording()
+    node = GroundNode(plain, LinkEnd.ground(thrust_scale=SCALE), rx)
+    node.receive_mocap(0.01, sender.pack_mocap(10000, (1.0, 2.0, 3.0), LEVEL))
+    node.receive_mocap(0.01, sender.pack_marker(10000, (1.0, 2.0, 4.15)))
+    assert plain.observer.t == pytest.approx(0.01)
+    node.controller = recording
+    node.receive_mocap(0.015, sender.pack_mocap(15000, (1.0, 2.0, 3.0), LEVEL))
+    node.receive_mocap(0.015, sender.pack_marker(15000, (1.0, 2.0, 4.15)))
+    assert [s.t for s in recording.samples] == pytest.approx([0.015])
+    assert recording.observer.t == pytest.approx(0.015) and plain.observer.t == pytest.approx(0.01)
+
+
 def test_ground_requests_offboard_until_accepted():
     rec = _Recorder()
     radio = LinkEnd.ground(thrust_scale=SCALE)
