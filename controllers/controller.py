@@ -322,6 +322,7 @@ assert DIAGNOSTIC_KEYS[_D_NOM] == _NOMINAL_KEYS and DIAGNOSTIC_KEYS[_D_CMD] == _
 _NAN5 = (math.nan,) * 5
 _TWO_PI = 2.0 * math.pi
 _NEG_INF = -math.inf
+_isfinite = math.isfinite
 _BALANCING, _CIRCLING, _NO_MOCAP = Mode.BALANCING, Mode.CIRCLING, Mode.NO_MOCAP
 
 
@@ -632,25 +633,23 @@ class PendulumController:
         """:meth:`observe` of the sample ``MocapSample(t, p, q, marker)``, without
         building it (the ground node's hot path): capture time [s, ground clock],
         position [m, O], quaternion body to O (w first), marker [m, O]."""
-        qn = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
-        if not (
-            math.isfinite(t)
-            and math.isfinite(p[0] + p[1] + p[2])
-            and math.isfinite(qn)
-            and qn > 1e-12
-        ):
+        q0, q1, q2, q3 = q
+        qn = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
+        x, y, z = p
+        if not (_isfinite(t) and _isfinite(x + y + z) and _isfinite(qn) and qn > 1e-12):
             self._dv[_D_REJ] += 1.0
             return
         t += self._stamp_offset
         mp = self._g_maxp
-        if not (abs(p[0]) <= mp and abs(p[1]) <= mp and abs(p[2]) <= mp):
+        if not (abs(x) <= mp and abs(y) <= mp and abs(z) <= mp):
             self._refuse("implausible", t, None, False)
             return
         meas, seen = self._measure(p, q, marker)
         obs = self.observer
         t_obs = obs.t
+        last = self._last_sample
         if t_obs is not None and t <= t_obs:
-            if t != self._last_sample:  # (a duplicate is dropped silently)
+            if t != last:  # (a duplicate is dropped silently)
                 self._refuse("stamp_back", t, meas, seen)
             return
         ts = self._t_step
@@ -664,7 +663,7 @@ class PendulumController:
         if t_obs is None:
             res = obs.update(t, meas, seen)
         else:
-            gap = t - self._last_sample
+            gap = t - last
             res = obs.update(
                 t, meas, seen, (self._g_pj + self._g_v * gap, self._g_aj + self._g_w * gap)
             )
@@ -673,7 +672,8 @@ class PendulumController:
                 return
         if self._run:
             self._accept_again(t)
-        self._meas, self._seen = meas, seen
+        self._meas = meas
+        self._seen = seen
         self._last_sample = t
         if seen:
             self._last_seen = t

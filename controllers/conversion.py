@@ -11,6 +11,11 @@ import math
 from . import layout
 from .dynamics import thrust_direction_w
 
+# to_rotating unpacks the state by position
+assert layout.STATE_NAMES == (
+    "x", "y", "z", "vx", "vy", "vz", "alpha", "beta", "gamma", "r", "s", "r_dot", "s_dot"
+)  # fmt: skip
+
 __all__ = ["to_rotating", "from_rotating", "body_rates_from_w_rates", "yaw_rate_hold"]
 
 
@@ -34,10 +39,9 @@ def to_rotating(
         Circle centre in O [m]; ``w`` is the height above it.
     """
     c, s = math.cos(theta), math.sin(theta)
-    X = xs[layout.I_X] - center[0]
-    Y = xs[layout.I_Y] - center[1]
-    vx, vy = xs[layout.I_VX], xs[layout.I_VY]
-    r, s_, rd, sd = xs[layout.I_R], xs[layout.I_S], xs[layout.I_RD], xs[layout.I_SD]
+    x, y, z, vx, vy, vz, alpha, beta, gamma, r, s_, rd, sd = xs  # STATE_NAMES order
+    X = x - center[0]
+    Y = y - center[1]
     u = c * X + s * Y
     v = -s * X + c * Y
     p = c * r + s * s_
@@ -46,7 +50,6 @@ def to_rotating(
     vd = -s * vx + c * vy - omega * u
     pd = c * rd + s * sd + omega * q
     qd = -s * rd + c * sd - omega * p
-    alpha, beta, gamma = xs[layout.I_ALPHA], xs[layout.I_BETA], xs[layout.I_GAMMA]
     ca, sa = math.cos(alpha), math.sin(alpha)
     cb, sb = math.cos(beta), math.sin(beta)
     cg, sg = math.cos(gamma), math.sin(gamma)
@@ -57,7 +60,7 @@ def to_rotating(
     dwy = -s * dx + c * dy
     nu = -math.asin(max(-1.0, min(1.0, dwy)))
     mu = math.atan2(dwx, dz)
-    return [u, v, xs[layout.I_Z] - center[2], p, q, ud, vd, xs[layout.I_VZ], pd, qd, mu, nu]
+    return [u, v, z - center[2], p, q, ud, vd, vz, pd, qd, mu, nu]
 
 
 def from_rotating(
