@@ -583,11 +583,192 @@ static PyObject *measure(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     return res;
 }
 
+/* --- the circle law (controllers/_kernels_py.py circle_law), statement for statement --- */
+
+/* math.asin(max(-1.0, min(1.0, v))): min and max as Python's (a NaN becomes 1.0) */
+static double clip_unit(double v) {
+    double m = v < 1.0 ? v : 1.0;
+    return m > -1.0 ? m : -1.0;
+}
+
+/* a / b as a float division: ZeroDivisionError for b == 0 */
+static int divide(double a, double b, double *out) {
+    if (b == 0.0)
+        return zero_division();
+    *out = a / b;
+    return 0;
+}
+
+/* a float attribute of obj (as the Python reads nom.omega, ...) */
+static int attr_float(PyObject *obj, const char *name, double *out) {
+    PyObject *v = PyObject_GetAttrString(obj, name);
+    if (v == NULL)
+        return -1;
+    *out = PyFloat_AsDouble(v);
+    Py_DECREF(v);
+    return (*out == -1.0 && PyErr_Occurred()) ? -1 : 0;
+}
+
+/* sum(k_i x_i) of n terms from 0.0, as the Python's _dot */
+static double dot_n(const double *k, const double *x, int n) {
+    double acc = 0.0;
+    for (int i = 0; i < n; i++)
+        acc += k[i] * x[i];
+    return acc;
+}
+
+PyDoc_STRVAR(circle_law_doc,
+             "circle_law(xs, tau_c, nom, center, xc0, kc, tau_rate, alpha_dot) -> tuple\n\n"
+             "_kernels_py.circle_law in C (with conversion.to_rotating,\n"
+             "body_rates_from_w_rates, yaw_rate_hold and CircleNominal.body_rate_derivatives\n"
+             "spelled out): the same 19 floats and the same exceptions.");
+
+static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 8) {
+        PyErr_Format(PyExc_TypeError, "circle_law takes 8 arguments, got %zd", nargs);
+        return NULL;
+    }
+    double xs[NX], ctr[3], xc0[12], k[3][12];
+    if (read_floats(args[0], xs, NX, "xs") || read_floats(args[3], ctr, 3, "center") ||
+        read_floats(args[4], xc0, 12, "xc0"))
+        return NULL;
+    PyObject *kc = PySequence_Fast(args[5], "kc");
+    if (kc == NULL)
+        return NULL;
+    if (PySequence_Fast_GET_SIZE(kc) != 3) {
+        Py_DECREF(kc);
+        PyErr_SetString(PyExc_ValueError, "kc: expected 3 rows");
+        return NULL;
+    }
+    for (int i = 0; i < 3; i++) {
+        if (read_floats(PySequence_Fast_GET_ITEM(kc, i), k[i], 12, "kc row")) {
+            Py_DECREF(kc);
+            return NULL;
+        }
+    }
+    Py_DECREF(kc);
+    double tau_c = PyFloat_AsDouble(args[1]), tau_rate = PyFloat_AsDouble(args[6]);
+    double alpha_dot = PyFloat_AsDouble(args[7]);
+    if (PyErr_Occurred())
+        return NULL;
+    PyObject *nom = args[2];
+    double omega, a0, radius, p0, mu0, nu0;
+    if (attr_float(nom, "omega", &omega))
+        return NULL;
+    double theta = omega * tau_c;
+    /* conversion.to_rotating */
+    double c, s, ca, sa, cb, sb, cg, sg;
+    if (trig(theta, &c, &s))
+        return NULL;
+    double X = xs[0] - ctr[0];
+    double Y = xs[1] - ctr[1];
+    double vx = xs[3], vy = xs[4], r = xs[9], s_ = xs[10], rd = xs[11], sd = xs[12];
+    double u = c * X + s * Y;
+    double v = -s * X + c * Y;
+    double p = c * r + s * s_;
+    double q = -s * r + c * s_;
+    double ud = c * vx + s * vy + omega * v;
+    double vd = -s * vx + c * vy - omega * u;
+    double pd = c * rd + s * sd + omega * q;
+    double qd = -s * rd + c * sd - omega * p;
+    double alpha = xs[6], beta = xs[7], gamma = xs[8];
+    if (trig(alpha, &ca, &sa) || trig(beta, &cb, &sb) || trig(gamma, &cg, &sg))
+        return NULL;
+    double dx = ca * sb * cg + sa * sg;
+    double dy = sa * sb * cg - ca * sg;
+    double dz = cb * cg;
+    double dwx = c * dx + s * dy;
+    double dwy = -s * dx + c * dy;
+    double nu = -asin(clip_unit(dwy));
+    double mu = atan2(dwx, dz);
+    double xc[12] = {u, v, xs[2] - ctr[2], p, q, ud, vd, xs[5], pd, qd, mu, nu};
+    /* the law (the cos and sin of theta, alpha, beta, gamma are those above) */
+    double err[12];
+    for (int i = 0; i < 12; i++)
+        err[i] = xc[i] - xc0[i];
+    double mu_dot = -dot_n(k[0], err, 12), nu_dot = -dot_n(k[1], err, 12);
+    if (attr_float(nom, "a0", &a0))
+        return NULL;
+    double a = a0 - dot_n(k[2], err, 12);
+    double lead[3] = {0.0, 0.0, 0.0};
+    if (tau_rate > 0.0) { /* CircleNominal.body_rate_derivatives(tau_c) */
+        double W;
+        if (attr_float(nom, "omega", &W) || attr_float(nom, "mu0", &mu0) ||
+            attr_float(nom, "nu0", &nu0))
+            return NULL;
+        double tc, ts, sm0, cm0, sn0, cn0; /* thrust_direction(tau_c) */
+        if (trig(W * tau_c, &tc, &ts))
+            return NULL;
+        if (trig(mu0, &cm0, &sm0) || trig(nu0, &cn0, &sn0))
+            return NULL;
+        double tdx = tc * sm0 * cn0 + ts * sn0, tdy = ts * sm0 * cn0 - tc * sn0;
+        double tdz = cm0 * cn0;
+        double ddx = -W * tdy, ddy = W * tdx;
+        double dddx = -W * W * tdx, dddy = -W * W * tdy;
+        double m1 = 1.0 - tdy * tdy;
+        double cgn = sqrt(0.0 < m1 ? m1 : 0.0); /* max(0.0, m1) */
+        double sgn = -tdy;
+        double gd, gdd, bd, bdd;
+        if (divide(-ddy, cgn, &gd) || divide(gd * gd * sgn - dddy, cgn, &gdd))
+            return NULL;
+        double n = tdx * tdx + tdz * tdz;
+        if (divide(ddx * tdz, n, &bd) ||
+            divide(dddx * tdz * n - ddx * tdz * 2.0 * tdx * ddx, n * n, &bdd))
+            return NULL;
+        lead[0] = gdd;
+        lead[1] = cgn * bdd - sgn * gd * bd;
+        lead[2] = -sgn * bdd - cgn * gd * bd;
+    }
+    /* conversion.body_rates_from_w_rates(alpha, beta, gamma, mu, nu, mu', nu', theta, omega) */
+    double cm, sm, cn, sn;
+    if (trig(mu, &cm, &sm) || trig(nu, &cn, &sn))
+        return NULL;
+    double wdx = sm * cn, wdy = -sn;
+    double ddx = cm * cn * mu_dot - sm * sn * nu_dot - omega * wdy;
+    double ddy = -cn * nu_dot + omega * wdx;
+    double ddz = -sm * cn * mu_dot - cm * sn * nu_dot;
+    double ox = c * ddx - s * ddy, oy = s * ddx + c * ddy, oz = ddz;
+    double bx = ca * cb * ox + sa * cb * oy - sb * oz;
+    double by = (ca * sb * sg - sa * cg) * ox + (sa * sb * sg + ca * cg) * oy + cb * sg * oz;
+    double wx = -by, wy = bx;
+    /* conversion.yaw_rate_hold(beta, gamma, wy, alpha_dot) */
+    double wz;
+    if (divide(cos(beta) * alpha_dot - sin(gamma) * wy, cos(gamma), &wz))
+        return NULL;
+    if (tau_rate > 0.0) {
+        wx += tau_rate * lead[0];
+        wy += tau_rate * lead[1];
+        wz += tau_rate * lead[2];
+    }
+    if (attr_float(nom, "radius", &radius) || attr_float(nom, "p0", &p0))
+        return NULL;
+    double nx = ctr[0] + radius * c, ny = ctr[1] + radius * s, cz = ctr[2];
+    double nr = p0 * c, ns = p0 * s;
+    double out[19] = {wx,         wy,         wz,         a,           nx,
+                      ny,         cz,         nr,         ns,          xs[0] - nx,
+                      xs[1] - ny, xs[2] - cz, xs[9] - nr, xs[10] - ns, err[0],
+                      err[1],     err[2],     err[3],     err[4]};
+    PyObject *res = PyTuple_New(19);
+    if (res == NULL)
+        return NULL;
+    for (int i = 0; i < 19; i++) {
+        PyObject *f = PyFloat_FromDouble(out[i]);
+        if (f == NULL) {
+            Py_DECREF(res);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(res, i, f);
+    }
+    return res;
+}
+
 static PyMethodDef methods[] = {
     {"propagate", (PyCFunction)(void (*)(void))propagate, METH_FASTCALL, propagate_doc},
     {"correct", (PyCFunction)(void (*)(void))correct, METH_FASTCALL, correct_doc},
     {"update", (PyCFunction)(void (*)(void))update, METH_FASTCALL, update_doc},
     {"measure", (PyCFunction)(void (*)(void))measure, METH_FASTCALL, measure_doc},
+    {"circle_law", (PyCFunction)(void (*)(void))circle_law, METH_FASTCALL, circle_law_doc},
     {NULL, NULL, 0, NULL},
 };
 

@@ -21,9 +21,10 @@ from __future__ import annotations
 import math
 from bisect import bisect_right
 
+from .conversion import body_rates_from_w_rates, to_rotating, yaw_rate_hold
 from .dynamics import mount_accel, mount_point, pendulum_accel, quat_to_euler, vehicle_dynamics
 
-__all__ = ["propagate", "correct", "update", "measure", "wrap_angle"]
+__all__ = ["propagate", "correct", "update", "measure", "wrap_angle", "circle_law"]
 
 _NX, _NU = 13, 4
 _TWO_PI = 2.0 * math.pi
@@ -285,3 +286,49 @@ def measure(
         k = L / dist  # normalise: the tube is rigid
         return (x, y, z, alpha, beta, gamma, k * dx, k * dy), True
     return (x, y, z, alpha, beta, gamma, math.nan, math.nan), False
+
+
+def circle_law(xs, tau_c, nom, center, xc0, kc, tau_rate, alpha_dot) -> tuple[float, ...]:  # noqa: ANN001
+    """The circle law of ``PendulumController`` without integral action or lap learning
+    (Hehn & D'Andrea 2011, Sec. V): the projected estimate ``xs`` (13 floats,
+    ``STATE_NAMES``) at ``tau_c`` [s] on the circle ``nom`` (a
+    :class:`~flypend.controllers.nominal.CircleNominal`) about ``center`` [m, O], in the
+    rotating frame C (:func:`~flypend.controllers.conversion.to_rotating`), its error
+    from the nominal ``xc0`` (12 floats) fed back with the gain rows ``kc`` (3 rows of 12
+    floats: mu', nu', a), the W rates turned into body rates with the yaw rate
+    ``alpha_dot`` [rad/s] held, plus ``tau_rate`` [s] times the nominal body rates'
+    derivative (0: none).
+
+    Returns 19 floats: the command (omega_x, omega_y, omega_z [rad/s], a [m/s^2]), the
+    nominal (x, y, z, r, s) in O [m], the errors of ``xs`` from it (x..s) [m] and the
+    first five rotating-frame errors (u, v, w, p, q) [m].
+    """
+    omega = nom.omega
+    theta = omega * tau_c
+    xc = to_rotating(xs, theta, omega, center)
+    err = [a - b for a, b in zip(xc, xc0, strict=True)]
+    k0, k1, k2 = kc
+    mu_dot, nu_dot = -_dot(k0, err), -_dot(k1, err)
+    a = nom.a0 - _dot(k2, err)
+    c, s = math.cos(theta), math.sin(theta)
+    lead = nom.body_rate_derivatives(tau_c) if tau_rate > 0.0 else None
+    alpha, beta, gamma = xs[6], xs[7], xs[8]
+    mu, nu = xc[10], xc[11]
+    wx, wy = body_rates_from_w_rates(alpha, beta, gamma, mu, nu, mu_dot, nu_dot, theta, omega)
+    wz = yaw_rate_hold(beta, gamma, wy, alpha_dot)
+    if tau_rate > 0.0:
+        wx += tau_rate * lead[0]
+        wy += tau_rate * lead[1]
+        wz += tau_rate * lead[2]
+    cx, cy, cz = center
+    nx, ny, nr, ns = cx + nom.radius * c, cy + nom.radius * s, nom.p0 * c, nom.p0 * s
+    e = (xs[0] - nx, xs[1] - ny, xs[2] - cz, xs[9] - nr, xs[10] - ns)
+    return (wx, wy, wz, a, nx, ny, cz, nr, ns, *e, *err[:5])
+
+
+def _dot(k, x) -> float:  # noqa: ANN001
+    """``sum(k_i x_i)``, left to right from 0.0 (as ``sum`` of floats)."""
+    acc = 0.0
+    for a, b in zip(k, x, strict=True):
+        acc += a * b
+    return acc

@@ -20,7 +20,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
-from . import layout
+from . import _kernels_py, layout
 from .conversion import body_rates_from_w_rates, to_rotating, yaw_rate_hold
 from .dynamics import body_rates_from_euler_rates, euler_rates_from_body_rates
 from .interface import Command, MocapSample
@@ -29,7 +29,7 @@ from .learning import LapLearner
 from .lqr import SolutionCache, circle_design, hover_design
 from .modes import Mode, ModeInputs, ModeMachine
 from .nominal import CircleNominal, circle_nominal
-from .observer import REFUSED_POSITION, REINITIALISED, Observer, measurer
+from .observer import REFUSED_POSITION, REINITIALISED, Observer, _kernels_c, measurer
 from .params import (
     CircleTuning,
     GateTuning,
@@ -473,6 +473,13 @@ class PendulumController:
             if config.learning and self.circle is not None
             else None
         )
+        # the circle law without integral action or learning: _kernels.circle_law where
+        # the observer's kernels are compiled, else its Python twin (the same floats)
+        self._circle_kernel = None
+        if self.circle is not None and not self._integral and self.learner is None:
+            self._circle_kernel = (
+                _kernels_c.circle_law if self.observer.compiled else _kernels_py.circle_law
+            )
         tt = config.thrust_tuning
         self._estimate = config.thrust_estimator
         # with the estimator, it is the vertical channel's integral action: `integral`
@@ -940,6 +947,13 @@ class PendulumController:
         nom = self.nominal
         assert nom is not None
         tau_c = t_act - self._circle_t0  # time on the circle
+        law = self._circle_kernel
+        if law is not None:  # no integral action, no learning: the law in one call
+            r = law(xs, tau_c, nom, self._center, self._xc0, self._kc, self._tau_rate, alpha_dot)
+            dv[_D_NOM] = r[4:9]
+            dv[_D_ERR] = r[9:14]
+            dv[_D_CIRC] = r[14:19]
+            return r[0], r[1], r[2], r[3]
         omega = nom.omega
         theta = omega * tau_c
         xc = to_rotating(xs, theta, omega, self._center)

@@ -694,3 +694,55 @@ def test_observe_values_is_observe_without_the_sample():
             assert pair[0].step(t) == pair[1].step(t)
         assert _same(list(pair[0].diagnostic_values()), list(pair[1].diagnostic_values()))
     assert pair[0].refusals() == pair[1].refusals() and sum(pair[0].refusals().values())
+
+
+def _circle_controller() -> PendulumController:
+    return PendulumController(ControllerConfig(scenario="circle", radius=0.5, circle_start=1.0))
+
+
+def _circle_inputs(rng: random.Random) -> tuple[list[float], float, float]:
+    xs = [rng.gauss(0.0, 0.3) for _ in range(13)]
+    xs[2] += 1.0
+    for i in (6, 7, 8):  # alpha, beta, gamma [rad]
+        xs[i] = rng.uniform(-0.6, 0.6)
+    return xs, rng.uniform(-1.0, 30.0), rng.gauss(0.0, 0.5)
+
+
+def test_circle_law_twin_is_the_controllers_general_law():
+    # the kernel's Python twin against the law with integral action and learning off,
+    # as the controller runs it without the kernel
+    ctl = _circle_controller()
+    assert ctl._circle_kernel is not None
+    rng = random.Random(23)
+    for tau_rate in (0.0, 0.02):
+        ctl._tau_rate = tau_rate
+        for _ in range(300):
+            xs, tau_c, alpha_dot = _circle_inputs(rng)
+            ctl._circle_t0 = 0.0
+            dv = list(ctl._dv)
+            ctl._circle_kernel = _kernels_py.circle_law
+            got = ctl._circle_law(xs, tau_c, alpha_dot, dv)
+            ref_dv = list(ctl._dv)
+            ctl._circle_kernel = None
+            want = ctl._circle_law(xs, tau_c, alpha_dot, ref_dv)
+            assert _same(list(got), list(want)) and _same(dv, ref_dv)
+
+
+@_needs_c
+def test_compiled_circle_law_gives_the_same_floats_as_python():
+    ctl = _circle_controller()
+    nom = ctl.nominal
+    rng = random.Random(29)
+    for k in range(600):
+        xs, tau_c, alpha_dot = _circle_inputs(rng)
+        if k % 50 == 7:
+            xs[rng.choice((0, 6, 7, 10))] = rng.choice((math.nan, math.inf))
+        tau_rate = rng.choice((0.0, 0.02, 0.1))
+        args = (xs, tau_c, nom, ctl._center, ctl._xc0, ctl._kc, tau_rate, alpha_dot)
+        want = _outcome(_kernels_py.circle_law, *args)
+        got = _outcome(observer_mod._kernels_c.circle_law, *args)
+        assert _same(got, want), (k, got, want)
+    with pytest.raises(TypeError, match="8 arguments"):
+        observer_mod._kernels_c.circle_law([0.0] * 13)
+    with pytest.raises(ValueError, match="13 values"):
+        observer_mod._kernels_c.circle_law([0.0] * 12, *args[1:])
