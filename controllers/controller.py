@@ -20,7 +20,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
-from . import _kernels_py, layout
+from . import layout
 from .conversion import body_rates_from_w_rates, to_rotating, yaw_rate_hold
 from .dynamics import body_rates_from_euler_rates, euler_rates_from_body_rates
 from .interface import Command, MocapSample
@@ -29,7 +29,7 @@ from .learning import LapLearner
 from .lqr import SolutionCache, circle_design, hover_design
 from .modes import Mode, ModeInputs, ModeMachine
 from .nominal import CircleNominal, circle_nominal
-from .observer import REFUSED_POSITION, REINITIALISED, Observer, _kernels_c, measurer
+from .observer import REFUSED_POSITION, REINITIALISED, Observer, measurer
 from .params import (
     CircleTuning,
     GateTuning,
@@ -473,13 +473,11 @@ class PendulumController:
             if config.learning and self.circle is not None
             else None
         )
-        # the circle law without integral action or learning: _kernels.circle_law where
-        # the observer's kernels are compiled, else its Python twin (the same floats)
+        # the circle law without integral action or learning: circle_law of the
+        # observer's kernels (C, or its Python twin: the same floats)
         self._circle_kernel = None
         if self.circle is not None and not self._integral and self.learner is None:
-            self._circle_kernel = (
-                _kernels_c.circle_law if self.observer.compiled else _kernels_py.circle_law
-            )
+            self._circle_kernel = self.observer.kernels.circle_law
         tt = config.thrust_tuning
         self._estimate = config.thrust_estimator
         # with the estimator, it is the vertical channel's integral action: `integral`

@@ -435,6 +435,9 @@ class Observer:
     ----------
     compiled : bool
         Whether the C kernels propagate and correct.
+    kernels : module
+        The kernels it runs: ``flypend.controllers._kernels`` (C) if :attr:`compiled`,
+        else ``_kernels_py`` (the same floats); the controller's circle law too.
     max_horizon : float
         ``max(tuning.max_horizon, min_horizon)`` [s]: the largest span of one propagation.
     hold : bool
@@ -467,7 +470,7 @@ class Observer:
         if compiled and _kernels_c is None:
             raise ValueError("the compiled observer kernel is not built in this install")
         self.compiled = COMPILED if compiled is None else bool(compiled)
-        kernels = _kernels_c if self.compiled else _kernels_py
+        self.kernels = kernels = _kernels_c if self.compiled else _kernels_py
         self._kernel_propagate = kernels.propagate
         self._kernel_update = kernels.update
         self.timing = timing
