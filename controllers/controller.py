@@ -358,8 +358,12 @@ def _split(design) -> tuple[tuple[float, ...], float, float]:
 
 
 def _dot(k: tuple[float, ...], x) -> float:
-    """``sum(k_i x_i)``, summed left to right (the order matters to the last bit)."""
-    return sum(map(operator.mul, k, x))
+    """``sum(k_i x_i)``, summed left to right from 0.0 with plain additions, as the C
+    kernels sum (the builtin ``sum`` of floats is compensated from Python 3.12 on)."""
+    acc = 0.0
+    for a, b in zip(k, x, strict=True):
+        acc += a * b
+    return acc
 
 
 class PendulumController:
