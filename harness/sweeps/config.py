@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -53,6 +54,10 @@ ENGAGE_MARGIN_S = 1.0
 MAX_SEEDS = 100_000
 #: Most runs in one sweep (a sweep directory keeps one key per run in memory).
 MAX_RUNS = 1_000_000
+#: Cells whose scenario a :class:`SweepConfig` keeps after loading it once: a later run
+#: of such a cell is that scenario with its own seed (no file parsed, nothing checked
+#: twice). Beyond this many cells a run's scenario is loaded each time.
+SCENARIO_CACHE_CELLS = 4096
 #: Which links an ``--outage`` cuts: the scenario keys of their outage windows.
 OUTAGE_LINKS: dict[str, tuple[str, ...]] = {
     "uplink": ("uplink.outages",),
@@ -256,6 +261,7 @@ class SweepConfig:
     firmware: Firmware | None = None
     run_timeout_s: float | None = None
     signing: bool = False
+    _cell_scenarios: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         from flypend.harness.scenario import load_scenario
@@ -437,12 +443,19 @@ class SweepConfig:
         from flypend.harness.scenario import load_scenario
 
         seed = run_seed(self.base_seed, cell, replicate)
+        key = tuple(map(float, cell))
+        sc = self._cell_scenarios.get(key)
+        if sc is not None:  # the seed is a plain field: nothing in a scenario derives from it
+            return dataclasses.replace(sc, seed=seed)
         try:
-            return load_scenario(
+            sc = load_scenario(
                 self.scenario, [*self.overrides, *self.cell_overrides(cell), ("seed", seed)]
             )
         except ValueError as exc:
             raise SweepError(f"cell {cell_text(cell)}: {exc}") from None
+        if len(self._cell_scenarios) < SCENARIO_CACHE_CELLS:
+            self._cell_scenarios[key] = sc
+        return sc
 
     def manifest(self) -> dict[str, Any]:
         """Plain-data description; two sweeps with equal manifests give equal tables."""

@@ -108,6 +108,45 @@ def test_run_seed_depends_on_cell_replicate_and_base_only():
     )
 
 
+def test_a_cached_cell_scenario_equals_a_fresh_load(monkeypatch):
+    """A run of a cell seen before is that cell's scenario with the run's seed: equal,
+    field for field, to loading it from the file with every override; beyond
+    SCENARIO_CACHE_CELLS cells each run is loaded."""
+    import pickle
+
+    from flypend.harness.scenario import load_scenario
+    from flypend.harness.sweeps import config as sweep_config
+
+    cfg = build_config(
+        "hover",
+        loss=(0.0, 0.05),
+        burst=(1.0, 3.0),
+        outage=(0.0, 0.5),
+        wind=(0.0, 2.0),
+        push=(0.0, 0.05),
+        push_at_s=6.0,
+        outage_at_s=7.0,
+        seeds=3,
+        duration_s=10.0,
+        overrides=[("mocap.position_noise_m", 0.002)],
+    )
+    for rep in (0, 2, 1):
+        for cell in cfg.grid.iter_cells():
+            fresh = load_scenario(
+                "hover",
+                [*cfg.overrides, *cfg.cell_overrides(cell), ("seed", run_seed(0, cell, rep))],
+            )
+            got = cfg.scenario_for(cell, rep)
+            assert got == fresh and got.seed == run_seed(0, cell, rep)
+            assert pickle.dumps(got) == pickle.dumps(fresh)  # what a pool worker receives
+    assert len(cfg._cell_scenarios) == cfg.grid.n_cells
+    monkeypatch.setattr(sweep_config, "SCENARIO_CACHE_CELLS", 2)
+    small = build_config("circle", loss=(0.0, 0.05, 0.1), seeds=2, duration_s=8.0)
+    for cell in small.grid.iter_cells():
+        assert small.scenario_for(cell, 1).seed == run_seed(0, cell, 1)
+    assert len(small._cell_scenarios) == 2
+
+
 def test_cell_scenario_sets_both_directions_and_the_uplink_outage():
     cfg = build_config(
         "circle", loss=(0.05,), burst=(3.0,), latency=(0.06,), outage=(0.5,), duration_s=8.0
