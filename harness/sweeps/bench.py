@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import math
 import os
+import resource
 import tempfile
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -13,7 +15,6 @@ from typing import Any
 import numpy as np
 
 from flypend.harness.sweeps.config import build_config
-from flypend.harness.sweeps.store import read_runs
 from flypend.harness.sweeps.sweep import run_sweep
 
 __all__ = [
@@ -26,6 +27,11 @@ __all__ = [
 ]
 
 
+def _cpu_s(who: int) -> float:
+    use = resource.getrusage(who)
+    return use.ru_utime + use.ru_stime
+
+
 def bench_sweep(
     n_runs: int = 100,
     *,
@@ -36,6 +42,12 @@ def bench_sweep(
     dask: str | None = None,
 ) -> dict[str, Any]:
     """Measure sweep throughput: ``n_runs`` runs of one cell, over all workers.
+
+    Wall times depend on what else the machine runs; the CPU times less so. The
+    sweep's CPU time (this process's and, with a process pool, its workers') is set
+    against the same runs' own CPU time in the workers and against bare runs of that
+    cell in this process afterwards (:class:`~flypend.harness.cosim.master.Runner`, as
+    ``flypend bench`` runs them), so what a sweep costs beyond its runs shows under load.
 
     Parameters
     ----------
@@ -53,19 +65,56 @@ def bench_sweep(
     dict
         ``runs``, ``workers``, ``wall_s`` (whole sweep incl. start-up [s]),
         ``runs_per_min``, ``sim_s_per_wall_s`` (simulated seconds per wall second,
-        all workers together), ``run_wall_mean_s`` (one run's own wall time, mean),
-        ``startup_s``, ``efficiency`` (sum of run wall times / (workers x wall)),
-        ``projected_1000_runs_s`` (from the steady rate plus start-up).
+        all workers together), ``run_wall_mean_s`` (one run's loop wall time, mean),
+        ``startup_s``, ``efficiency`` (sum of run loop wall times / (workers x
+        wall)), ``projected_1000_runs_s`` (from the steady rate plus start-up),
+        ``load_before`` / ``load_after`` (1-minute load averages); CPU times [s]:
+        ``run_cpu_mean_s`` (one whole run in its worker: set-up, loop, summary),
+        ``bare_run_cpu_s`` (mean of 3 bare runs of the first 3 seeds, after a warm-up
+        run), ``master_cpu_s`` (this process during the sweep), ``workers_cpu_s``
+        (the pool's processes, start-up included; None on Dask, whose processes are
+        not this one's children), ``cpu_per_run_s`` ((master + workers) / runs) and
+        ``overhead_cpu_per_run_s`` (``cpu_per_run_s - bare_run_cpu_s``: start-up,
+        dispatch and writing per run).
     """
+    from flypend.harness.cosim.master import Runner
+
     workers = workers or os.cpu_count() or 1
     config = build_config(
         scenario, loss=(loss,), seeds=n_runs, duration_s=duration_s, base_seed=12345
     )
+    rows: list[dict[str, Any]] = []
+    load0 = os.getloadavg()[0]
+    master0, children0 = _cpu_s(resource.RUSAGE_SELF), _cpu_s(resource.RUSAGE_CHILDREN)
     with tempfile.TemporaryDirectory(prefix="flypend-bench-sweep-") as tmp:
         res = run_sweep(
-            config, Path(tmp), workers=workers, dask=dask, progress=False, figures=False
+            config,
+            Path(tmp),
+            workers=workers,
+            dask=dask,
+            progress=False,
+            figures=False,
+            on_row=lambda row: rows.append(dict(row)),
         )
-        rows = read_runs(Path(tmp) / "runs.csv")
+    master_cpu = _cpu_s(resource.RUSAGE_SELF) - master0
+    # workers=1 runs in this process; Dask's processes are not this one's children
+    in_process = dask is None and workers == 1
+    pool_cpu = _cpu_s(resource.RUSAGE_CHILDREN) - children0 if dask is None else None
+    sweep_cpu = master_cpu if in_process else None if dask else master_cpu + pool_cpu
+    load1 = os.getloadavg()[0]
+    cell = next(config.grid.iter_cells())
+    runner = Runner()
+    try:
+        runner.run(config.scenario_for(cell, 0), figures=False)  # warm-up
+        bare = []
+        for rep in range(min(3, n_runs)):
+            sc = config.scenario_for(cell, rep)
+            cpu0 = time.process_time()
+            runner.run(sc, figures=False)
+            bare.append(time.process_time() - cpu0)
+    finally:
+        runner.close()
+    bare_cpu = float(np.mean(bare))
     run_wall = [r["wall_time_s"] for r in rows]
     sim = sum(r["sim_time_s"] for r in rows)
     steady = (res.wall_s - res.startup_s) / n_runs
@@ -82,6 +131,14 @@ def bench_sweep(
         "efficiency": sum(run_wall) / (workers * res.wall_s),
         "projected_1000_runs_s": res.startup_s + 1000 * steady,
         "balanced": sum(r["balanced"] for r in rows),
+        "load_before": load0,
+        "load_after": load1,
+        "run_cpu_mean_s": float(np.mean([r["cpu_time_s"] for r in rows])),
+        "bare_run_cpu_s": bare_cpu,
+        "master_cpu_s": master_cpu,
+        "workers_cpu_s": None if in_process else pool_cpu,
+        "cpu_per_run_s": None if sweep_cpu is None else sweep_cpu / n_runs,
+        "overhead_cpu_per_run_s": None if sweep_cpu is None else sweep_cpu / n_runs - bare_cpu,
     }
 
 
@@ -93,6 +150,13 @@ def format_bench(b: Mapping[str, Any]) -> str:
         f"{b['sim_s_per_wall_s']:.0f} sim s per wall s; one run {b['run_wall_mean_s']:.3f} s "
         f"wall; start-up {b['startup_s']:.1f} s; efficiency {100 * b['efficiency']:.0f} %; "
         f"1000 runs projected {b['projected_1000_runs_s']:.0f} s"
+        + (
+            ""
+            if b.get("cpu_per_run_s") is None
+            else f"; CPU per run {b['cpu_per_run_s']:.3f} s against {b['bare_run_cpu_s']:.3f} s "
+            f"bare ({1e3 * b['overhead_cpu_per_run_s']:+.1f} ms)"
+        )
+        + f"; load {b['load_before']:.1f}-{b['load_after']:.1f}"
     )
 
 

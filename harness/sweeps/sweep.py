@@ -120,7 +120,10 @@ KILL_HOOK_ENV = "FLYPEND_TEST_KILL_WORKER"
 
 
 def _run_one(scenario, runner=None, *, signing: bool = False) -> dict[str, Any]:
-    """Run one scenario; return its summary flattened to ``runs.csv`` fields."""
+    """Run one scenario; return its summary flattened to ``runs.csv`` fields, and
+    ``cpu_time_s``: this process's CPU time for the whole run (set-up, loop, summary)
+    [s], for the benchmark (not a ``runs.csv`` column)."""
+    cpu0 = time.process_time()
     runner = runner if runner is not None else worker_runner()
     opts = {"signing": True} if signing else {}
     s = runner.run(scenario, None, progress=False, figures=False, **opts).summary
@@ -131,6 +134,7 @@ def _run_one(scenario, runner=None, *, signing: bool = False) -> dict[str, Any]:
         rec = s["link"][ch]
         out |= {f"{ch}_{f}": rec[f] for f in LINK_FIELDS}
     out["wall_time_s"] = s["wall_time_s"]
+    out["cpu_time_s"] = time.process_time() - cpu0
     return out
 
 
