@@ -297,3 +297,25 @@ def test_a_motion_capture_outage_sweep_cuts_the_mocap_feed_only(tmp_path):
     # the links the sweep does not cut keep what --set gives them
     cfg = build_config("hover", overrides=[("mocap.link.outages", [[1, 2]])], duration_s=9.0)
     assert cfg.scenario_for(cfg.grid.cells()[0], 0).mocap.link.outages == ((1.0, 2.0),)
+
+
+def test_the_sweep_bench_accounts_for_its_cpu_time():
+    """`flypend bench --target sweep`: the pool's CPU time holds every run's own, the
+    in-process sweep's CPU time holds its runs', and the overhead is the difference
+    from bare runs of the same cell."""
+    from flypend.harness.sweeps.bench import bench_sweep, format_bench
+
+    pool = bench_sweep(3, workers=2, duration_s=4.0)
+    alone = bench_sweep(2, workers=1, duration_s=4.0)
+    for b, n in ((pool, 3), (alone, 2)):
+        assert b["runs"] == n and b["balanced"] == n
+        assert 0 < b["run_cpu_mean_s"] and 0 < b["bare_run_cpu_s"] and 0 < b["master_cpu_s"]
+        assert b["overhead_cpu_per_run_s"] == pytest.approx(
+            b["cpu_per_run_s"] - b["bare_run_cpu_s"]
+        )
+        assert "CPU per run" in format_bench(b)
+    # the workers' CPU time includes each run's and their start-up (imports, the FMU)
+    assert pool["workers_cpu_s"] > 3 * pool["run_cpu_mean_s"]
+    assert pool["cpu_per_run_s"] > pool["run_cpu_mean_s"]
+    assert alone["workers_cpu_s"] is None
+    assert alone["cpu_per_run_s"] >= alone["run_cpu_mean_s"] - 0.01
