@@ -739,14 +739,17 @@ class ArduPilotServer(_MocapServer):
         """Answer servo packets until ``should_stop()``, the simulated ``duration_s``
         or a failure of the plant; how it ended."""
         self._say(self.listening_line())
+        relay = self.relay
         try:
             while not should_stop():
                 if self.v.t >= duration_s:
                     return ServeEnd("duration", "duration reached")
                 json_fds, mocap_fds = self.json.fds(), self.mocap.fds()
-                r, _, _ = select.select(json_fds + mocap_fds + self._relay_fds(), [], [], 0.2)
+                relay_fds = self._relay_fds()
+                r, _, _ = select.select(json_fds + mocap_fds + relay_fds, [], [], 0.2)
                 try:
-                    self._relay_in(r)
+                    if relay is not None and relay.due(r, relay_fds):
+                        self._relay_in(r)
                     end = self._servo_in() if _hit(json_fds, r) else None
                 except RelayFailed as exc:
                     self._flush_safely()
@@ -764,7 +767,12 @@ class ArduPilotServer(_MocapServer):
         """The autopilot's waiting servo packets up to the first new step, which is
         stepped and answered (the autopilot sends its next one only after the reply:
         the serve loop's ``select`` waits for it, and reads the radio before it)."""
-        for data, offer in self.json.drain(_BATCH):
+        recv = self.json.udp.recv_datagram  # UdpPort.drain, without its generator
+        for _ in range(_BATCH):
+            got = recv(0.0)
+            if got is None:
+                return None
+            data, offer = got
             if not offer.from_peer:
                 continue  # refused and counted by the gate: not stepped, not answered
             frame = self._frame(data, offer.changed)
@@ -973,6 +981,15 @@ class AutopilotRelay:
     def fds(self) -> list[int]:
         fds = getattr(self.tx, "fds", None)
         return self.radio.fds() + (fds() if fds is not None else [])
+
+    def due(self, ready: Sequence[int], fds: Sequence[int]) -> bool:
+        """:meth:`receive` would read a port: one of ``fds`` (:meth:`fds` as passed to
+        ``select``) is in ``ready``, or the autopilot port has no connection (it
+        redials)."""
+        if _hit(fds, ready):
+            return True
+        tx_fds = getattr(self.tx, "fds", None)
+        return tx_fds is None or not tx_fds()
 
     def receive(self, limit: int = _BATCH, ready: Sequence[int] | None = None) -> None:
         """What waits on both ports, into the channels at the simulated time now: the
