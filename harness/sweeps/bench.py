@@ -134,7 +134,8 @@ def bench_firmware_sweep(
         ``boot``: the autopilot's boot, estimator and arming, to the mode change;
         ``takeoff``: take-off, steady hover and hand, to the release; ``flight``: the
         balanced flight; ``stop``: stopping the programs and writing results;
-        ``other``: the rest), simulated phases scaled by each run's real-time factor.
+        ``other``: the rest), simulated phases scaled by each run's real-time factor;
+        ``cpu_ms_per_sim_s`` (:func:`_cpu_per_sim_s`).
     """
     from flypend.harness.sweeps.firmware import find_firmware
 
@@ -203,7 +204,24 @@ def bench_firmware_sweep(
         "load_before": load0,
         "load_after": load1,
         "profile": {k: float(np.mean(v)) if v else math.nan for k, v in phases.items()},
+        "cpu_ms_per_sim_s": _cpu_per_sim_s(rows),
     }
+
+
+def _cpu_per_sim_s(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """Each program's CPU time (user + system, start-up included) per simulated second
+    of its run's physics [ms/s], the mean over the flown runs: ``physics``,
+    ``autopilot``, ``control``. Load moves it less than the real-time factor."""
+    out: dict[str, list[float]] = {"physics": [], "autopilot": [], "control": []}
+    for r in rows:
+        sim, cpu = r.get("sim_time_s"), r.get("timings", {}).get("cpu_s", {})
+        if r["outcome"] != "flown" or not sim or not math.isfinite(sim):
+            continue
+        for name, s in cpu.items():
+            kind = name if name in out else "autopilot"
+            if s is not None:
+                out[kind].append(1e3 * s / sim)
+    return {k: float(np.mean(v)) if v else math.nan for k, v in out.items()}
 
 
 def format_firmware_bench(b: Mapping[str, Any]) -> str:
@@ -258,7 +276,8 @@ def bench_autopilot(
     dict
         ``vehicle``, ``speedup``, ``real_time_factor`` (the flight's simulated over
         wall time, from the autopilot's boot to the end), ``balanced``, ``flown``,
-        ``max_angle_deg``, ``run_wall_s`` (start-up included), ``load_before`` /
+        ``max_angle_deg``, ``run_wall_s`` (start-up included), ``cpu_ms_per_sim_s``
+        (each program's CPU per simulated second), ``load_before`` /
         ``load_after``; or ``vehicle`` and ``skipped`` (the reason).
     """
     from flypend.harness.sweeps.launch import unshare_prefix
@@ -292,6 +311,7 @@ def bench_autopilot(
         "flown": b["flown"] == 1,
         "max_angle_deg": b["max_angle_median_deg"],
         "run_wall_s": b["run_wall_mean_s"],
+        "cpu_ms_per_sim_s": b["cpu_ms_per_sim_s"],
         "load_before": b["load_before"],
         "load_after": b["load_after"],
     }

@@ -324,6 +324,7 @@ def run_flight(flight, *, keep_dir: Path | None = None) -> dict[str, Any]:  # no
             row["reason"] = "the supervisor failed: " + _last(_tail(tmp / "supervisor.log"))
         row["wall_time_s"] = time.monotonic() - wall0
         row["timings"] = report.get("timings", {}) | {"isolation": mode, "slot": slot}
+        row["timings"]["cpu_s"] = {n: p.get("cpu_s") for n, p in processes.items()}
         if row["outcome"] != "flown":
             row["logs"] = {p.name: _tail(tmp / p.log) for p in procs} | {
                 "supervisor": _tail(tmp / "supervisor.log")

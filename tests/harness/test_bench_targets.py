@@ -137,3 +137,17 @@ def test_an_autopilot_that_drops_the_pendulum_misses_its_goal(monkeypatch, capsy
 def test_speedup_without_an_autopilot_target_is_refused(capsys):
     assert main(["bench", "--target", "closed-loop", "--speedup", "4"]) == 2
     assert "--speedup is for" in capsys.readouterr().err
+
+
+def test_cpu_per_simulated_second_of_each_program_from_flown_runs():
+    from flypend.harness.sweeps.bench import _cpu_per_sim_s
+
+    flown = {"outcome": "flown", "sim_time_s": 10.0}
+    rows = [
+        flown | {"timings": {"cpu_s": {"physics": 2.0, "arducopter": 1.0, "control": 0.5}}},
+        flown | {"timings": {"cpu_s": {"physics": 4.0, "arducopter": 3.0, "control": None}}},
+        {"outcome": "timeout", "sim_time_s": 1.0, "timings": {"cpu_s": {"physics": 9.0}}},
+    ]
+    got = _cpu_per_sim_s(rows)
+    assert got == {"physics": 300.0, "autopilot": 200.0, "control": 50.0}
+    assert all(math.isnan(v) for v in _cpu_per_sim_s([]).values())
