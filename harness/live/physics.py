@@ -1112,15 +1112,7 @@ class Px4Server(_MocapServer):
     (COMMAND_LONG 511), HIL_STATE_QUATERNION; then waits for PX4's
     HIL_ACTUATOR_CONTROLS (motors 1..4 in ``controls[0:4]``) and steps the plant to
     ``(k + 1) h`` with them. Without an answer within ``answer_timeout_s`` of wall
-    time it steps with the last controls (counted). Until PX4's first
-    HIL_ACTUATOR_CONTROLS (PX4 still booting: its mixer is not up yet) a step waits
-    only ``boot_wait_s``: PX4 needs wall time for its start-up script and simulated
-    time for its modules, and a step that waited the whole ``answer_timeout_s`` gave
-    it 4 ms of the one for 0.5 s of the other (8 such steps, 4 s, were half of a
-    flight's wall time at 3.8x). As PX4's Gazebo bridge, which waits for
-    HIL_ACTUATOR_CONTROLS only once it received the first one
-    (PX4/PX4-SITL_gazebo-classic, src/mavlink_interface.cpp,
-    ``pollForMAVLinkMessages``) while its world runs at real time.
+    time (PX4 still booting) it steps with the last controls (counted).
 
     Parameters
     ----------
@@ -1139,10 +1131,6 @@ class Px4Server(_MocapServer):
         fast as the processes go), at least :data:`MIN_MAX_SPEED`; inf: no limit.
     idle_timeout_s : float
         How long a TCP client may stay connected without speaking PX4's protocol [s].
-    boot_wait_s : float or None
-        How long a step waits for PX4's answer before its first HIL_ACTUATOR_CONTROLS
-        [s of wall time]; None: one sensor step, ``1 / sensor_rate_hz`` (the steps
-        of PX4's boot at real time, as the Gazebo bridge's world).
     """
 
     def __init__(
@@ -1162,7 +1150,6 @@ class Px4Server(_MocapServer):
         out: TextIO = sys.stdout,
         idle_timeout_s: float = 10.0,
         relay: AutopilotRelay | None = None,
-        boot_wait_s: float | None = None,
     ) -> None:
         from flypend.harness.nodes.air_sensors import GeoOrigin, MagneticField, SensorNoise
         from flypend.link.px4_sim import Px4SimEnd, SimulatorHello
@@ -1185,9 +1172,6 @@ class Px4Server(_MocapServer):
         # 0: no HIL_GPS (a motion-capture room: the position comes from the pose forwarded)
         self._gps_every = max(1, round(sensor_rate_hz / gps_rate_hz)) if gps_rate_hz else 0
         self.answer_timeout_s = answer_timeout_s
-        self.boot_wait_s = self.h if boot_wait_s is None else float(boot_wait_s)
-        if not self.boot_wait_s > 0:
-            raise ValueError(f"boot_wait_s must be > 0, got {boot_wait_s}")
         self.max_speed = max_speed
         try:
             self.tcp = TcpServer.open((host, port), SimulatorHello, idle_timeout_s=idle_timeout_s)
@@ -1345,8 +1329,7 @@ class Px4Server(_MocapServer):
     def _await_controls(self, should_stop: Callable[[], bool]) -> ServeEnd | None:
         """Wait for PX4's HIL_ACTUATOR_CONTROLS of this step, reading the other ports
         that ``select`` finds readable meanwhile."""
-        wait_s = self.answer_timeout_s if self.answered else self.boot_wait_s
-        deadline = time.monotonic() + wait_s
+        deadline = time.monotonic() + self.answer_timeout_s
         conn, tcp = self.conn, self.tcp
         cfd = conn.fileno()
         while not should_stop():
