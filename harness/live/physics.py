@@ -1112,7 +1112,16 @@ class Px4Server(_MocapServer):
     (COMMAND_LONG 511), HIL_STATE_QUATERNION; then waits for PX4's
     HIL_ACTUATOR_CONTROLS (motors 1..4 in ``controls[0:4]``) and steps the plant to
     ``(k + 1) h`` with them. Without an answer within ``answer_timeout_s`` of wall
-    time (PX4 still booting) it steps with the last controls (counted).
+    time it steps with the last controls (counted). PX4 answers nothing until its
+    mixer is up, and its clock moves only with the steps: PX4's boot. Until the ground
+    has attached to the mocap port, a boot step waits the whole ``answer_timeout_s``
+    (the clock is held for the ground: a client that attached after 6-7 s of PX4's
+    lockstep dropped the pendulum in 4 of 7 flights); from then until PX4's first
+    HIL_ACTUATOR_CONTROLS a step waits only ``boot_wait_s`` (8 steps of 0.5 s, 4 s,
+    were half of a 3.8x flight's wall time), as PX4's Gazebo bridge waits for
+    HIL_ACTUATOR_CONTROLS only once it received the first
+    (PX4/PX4-SITL_gazebo-classic, src/mavlink_interface.cpp,
+    ``pollForMAVLinkMessages``) while its world runs at real time.
 
     Parameters
     ----------
@@ -1131,6 +1140,11 @@ class Px4Server(_MocapServer):
         fast as the processes go), at least :data:`MIN_MAX_SPEED`; inf: no limit.
     idle_timeout_s : float
         How long a TCP client may stay connected without speaking PX4's protocol [s].
+    boot_wait_s : float or None
+        How long a step waits for PX4's answer before its first HIL_ACTUATOR_CONTROLS
+        once the mocap port has a peer [s of wall time]; None: one sensor step,
+        ``1 / sensor_rate_hz`` (the steps of PX4's boot at real time, as the Gazebo
+        bridge's world).
     """
 
     def __init__(
@@ -1150,6 +1164,7 @@ class Px4Server(_MocapServer):
         out: TextIO = sys.stdout,
         idle_timeout_s: float = 10.0,
         relay: AutopilotRelay | None = None,
+        boot_wait_s: float | None = None,
     ) -> None:
         from flypend.harness.nodes.air_sensors import GeoOrigin, MagneticField, SensorNoise
         from flypend.link.px4_sim import Px4SimEnd, SimulatorHello
@@ -1172,6 +1187,9 @@ class Px4Server(_MocapServer):
         # 0: no HIL_GPS (a motion-capture room: the position comes from the pose forwarded)
         self._gps_every = max(1, round(sensor_rate_hz / gps_rate_hz)) if gps_rate_hz else 0
         self.answer_timeout_s = answer_timeout_s
+        self.boot_wait_s = self.h if boot_wait_s is None else float(boot_wait_s)
+        if not self.boot_wait_s > 0:
+            raise ValueError(f"boot_wait_s must be > 0, got {boot_wait_s}")
         self.max_speed = max_speed
         try:
             self.tcp = TcpServer.open((host, port), SimulatorHello, idle_timeout_s=idle_timeout_s)
@@ -1328,12 +1346,15 @@ class Px4Server(_MocapServer):
 
     def _await_controls(self, should_stop: Callable[[], bool]) -> ServeEnd | None:
         """Wait for PX4's HIL_ACTUATOR_CONTROLS of this step, reading the other ports
-        that ``select`` finds readable meanwhile."""
-        deadline = time.monotonic() + self.answer_timeout_s
+        that ``select`` finds readable meanwhile (a boot step's wait is shortened
+        as soon as the ground attaches)."""
+        start = time.monotonic()
         conn, tcp = self.conn, self.tcp
         cfd = conn.fileno()
         while not should_stop():
-            wait = deadline - time.monotonic()
+            booting = not self.answered and self.mocap.peer is not None
+            wait = start + (self.boot_wait_s if booting else self.answer_timeout_s)
+            wait -= time.monotonic()
             if wait <= 0:
                 self.unanswered += 1
                 return None

@@ -28,8 +28,9 @@ def test_px4_server_sends_hil_gps_only_with_a_rate(gps_rate_hz, expected):
         plant, load_scenario("hover", []), PhysicsOptions(), spec.AIRFRAMES["px4_iris"]
     )
     server = Px4Server(
-        v, "127.0.0.1", 0, 0, gps_rate_hz=gps_rate_hz, answer_timeout_s=30.0, out=io.StringIO()
-    )
+        v, "127.0.0.1", 0, 0, gps_rate_hz=gps_rate_hz, answer_timeout_s=30.0,
+        boot_wait_s=30.0, out=io.StringIO(),
+    )  # fmt: skip
     stop = threading.Event()
     th = threading.Thread(target=server.serve, args=(stop.is_set,))
     th.start()

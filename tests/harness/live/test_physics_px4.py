@@ -26,12 +26,16 @@ def px4_hello(end: Px4SimEnd) -> bytes:
 
 
 @pytest.fixture
-def px4_link():
+def px4_link(request):
     plant = FmuPlant()
     v = PhysicsVehicle(
         plant, load_scenario("hover", []), PhysicsOptions(), spec.AIRFRAMES["px4_iris"]
     )
-    server = Px4Server(v, "127.0.0.1", 0, 0, answer_timeout_s=30.0, out=io.StringIO())
+    # strict lockstep from the first step unless a test asks for the boot's wait
+    boot = getattr(request, "param", 30.0)
+    server = Px4Server(
+        v, "127.0.0.1", 0, 0, answer_timeout_s=30.0, boot_wait_s=boot, out=io.StringIO()
+    )
     stop = threading.Event()
     th = threading.Thread(target=server.serve, args=(stop.is_set,))
     th.start()
@@ -50,6 +54,7 @@ def px4_link():
             if any(m.get_type() == "HIL_SENSOR" for m in got):
                 return got
 
+    read_step.mav = mav  # its parser, for a test that reads by itself
     yield server, v, c, me, read_step
     stop.set()
     c.close()
@@ -108,3 +113,50 @@ def test_full_motors_climb(px4_link):
         gps = next((m for m in msgs if m.get_type() == "HIL_GPS"), gps)
     assert gps is not None and gps.vd < 0  # climbing: NED down speed negative
     assert gps.alt > 488_000 + 500  # mm AMSL above PX4's home altitude
+
+
+@pytest.mark.parametrize("px4_link", [0.01], indirect=True)
+def test_boot_steps_go_on_once_the_ground_attached_until_the_first_answer(px4_link):
+    """PX4's clock is held (answer_timeout_s a step) until the ground attaches to the
+    mocap port; then, until PX4's first HIL_ACTUATOR_CONTROLS, a step waits only
+    boot_wait_s (PX4 is still booting); from the first one on, each step waits for
+    its answer."""
+    server, v, c, me, read_step = px4_link
+    times = [m.time_usec for m in read_step() if m.get_type() == "HIL_SENSOR"]
+    c.settimeout(0.3)
+    with pytest.raises(TimeoutError):  # no ground yet: the clock waits for it
+        c.recv(65536)
+    assert server.unanswered == 0 and v.t == 0.0
+    ground = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ground.bind(("127.0.0.1", 0))
+    gcs = dialect.mavlink().MAVLink(None, srcSystem=255, srcComponent=190)
+    hb = dialect.mavlink().MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(gcs)
+    ground.sendto(hb, ("127.0.0.1", server.mocap.address[1]))  # the ground attaches
+    c.settimeout(10)
+    while len(times) < 5:  # no answer: HIL_SENSOR time goes on, a step per boot wait
+        times += [m.time_usec for m in read_step() if m.get_type() == "HIL_SENSOR"]
+    assert times[:5] == [4000 * (k + 1) for k in range(5)]
+    assert server.answered == 0 and server.unanswered >= 4
+    c.sendall(me.pack_actuator_controls(0, [0.0] * 4))  # PX4's mixer is up
+    c.settimeout(0.2)
+    last = times[-1]
+    mav = read_step.mav
+    try:  # the sensors already on their way, up to the answered step
+        while True:
+            for m in mav.parse_buffer(c.recv(65536)) or []:
+                if m.get_type() == "HIL_SENSOR":
+                    last = m.time_usec
+    except TimeoutError:
+        pass
+    # lockstep now: nothing more until PX4 answers this step
+    assert server.answered == 1
+    n = server.unanswered
+    with pytest.raises(TimeoutError):
+        c.recv(65536)
+    assert server.unanswered == n
+    c.settimeout(10)
+    c.sendall(me.pack_actuator_controls(last, [0.0] * 4))
+    nxt = [m.time_usec for m in read_step() if m.get_type() == "HIL_SENSOR"]
+    assert nxt[-1] == last + 4000 and server.answered == 2
+    assert server.mocap.peer == ground.getsockname()
+    ground.close()

@@ -311,7 +311,9 @@ def px4_server(plant):
             plant, load_scenario("hover", []), PhysicsOptions(), spec.AIRFRAMES["px4_iris"]
         )
         log = io.StringIO()
-        server = Px4Server(v, "127.0.0.1", 0, 0, answer_timeout_s=30.0, out=log, **kw)
+        server = Px4Server(
+            v, "127.0.0.1", 0, 0, answer_timeout_s=30.0, boot_wait_s=30.0, out=log, **kw
+        )
         stop = threading.Event()
         result = {}
         th = threading.Thread(target=lambda: result.update(end=server.serve(stop.is_set)))
