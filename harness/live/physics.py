@@ -739,14 +739,17 @@ class ArduPilotServer(_MocapServer):
         """Answer servo packets until ``should_stop()``, the simulated ``duration_s``
         or a failure of the plant; how it ended."""
         self._say(self.listening_line())
+        relay = self.relay
         try:
             while not should_stop():
                 if self.v.t >= duration_s:
                     return ServeEnd("duration", "duration reached")
                 json_fds, mocap_fds = self.json.fds(), self.mocap.fds()
-                r, _, _ = select.select(json_fds + mocap_fds + self._relay_fds(), [], [], 0.2)
+                relay_fds = self._relay_fds()
+                r, _, _ = select.select(json_fds + mocap_fds + relay_fds, [], [], 0.2)
                 try:
-                    self._relay_in(r)
+                    if relay is not None and relay.due(r, relay_fds):
+                        self._relay_in(r)
                     end = self._servo_in() if _hit(json_fds, r) else None
                 except RelayFailed as exc:
                     self._flush_safely()
@@ -764,7 +767,12 @@ class ArduPilotServer(_MocapServer):
         """The autopilot's waiting servo packets up to the first new step, which is
         stepped and answered (the autopilot sends its next one only after the reply:
         the serve loop's ``select`` waits for it, and reads the radio before it)."""
-        for data, offer in self.json.drain(_BATCH):
+        recv = self.json.udp.recv_datagram  # UdpPort.drain, without its generator
+        for _ in range(_BATCH):
+            got = recv(0.0)
+            if got is None:
+                return None
+            data, offer = got
             if not offer.from_peer:
                 continue  # refused and counted by the gate: not stepped, not answered
             frame = self._frame(data, offer.changed)
@@ -974,6 +982,15 @@ class AutopilotRelay:
         fds = getattr(self.tx, "fds", None)
         return self.radio.fds() + (fds() if fds is not None else [])
 
+    def due(self, ready: Sequence[int], fds: Sequence[int]) -> bool:
+        """:meth:`receive` would read a port: one of ``fds`` (:meth:`fds` as passed to
+        ``select``) is in ``ready``, or the autopilot port has no connection (it
+        redials)."""
+        if _hit(fds, ready):
+            return True
+        tx_fds = getattr(self.tx, "fds", None)
+        return tx_fds is None or not tx_fds()
+
     def receive(self, limit: int = _BATCH, ready: Sequence[int] | None = None) -> None:
         """What waits on both ports, into the channels at the simulated time now: the
         autopilot's first (sent before its next servo frame), then the ground's.
@@ -1095,7 +1112,16 @@ class Px4Server(_MocapServer):
     (COMMAND_LONG 511), HIL_STATE_QUATERNION; then waits for PX4's
     HIL_ACTUATOR_CONTROLS (motors 1..4 in ``controls[0:4]``) and steps the plant to
     ``(k + 1) h`` with them. Without an answer within ``answer_timeout_s`` of wall
-    time (PX4 still booting) it steps with the last controls (counted).
+    time it steps with the last controls (counted). PX4 answers nothing until its
+    mixer is up, and its clock moves only with the steps: PX4's boot. Until the ground
+    has attached to the mocap port, a boot step waits the whole ``answer_timeout_s``
+    (the clock is held for the ground: a client that attached after 6-7 s of PX4's
+    lockstep dropped the pendulum in 4 of 7 flights); from then until PX4's first
+    HIL_ACTUATOR_CONTROLS a step waits only ``boot_wait_s`` (8 steps of 0.5 s, 4 s,
+    were half of a 3.8x flight's wall time), as PX4's Gazebo bridge waits for
+    HIL_ACTUATOR_CONTROLS only once it received the first
+    (PX4/PX4-SITL_gazebo-classic, src/mavlink_interface.cpp,
+    ``pollForMAVLinkMessages``) while its world runs at real time.
 
     Parameters
     ----------
@@ -1114,6 +1140,11 @@ class Px4Server(_MocapServer):
         fast as the processes go), at least :data:`MIN_MAX_SPEED`; inf: no limit.
     idle_timeout_s : float
         How long a TCP client may stay connected without speaking PX4's protocol [s].
+    boot_wait_s : float or None
+        How long a step waits for PX4's answer before its first HIL_ACTUATOR_CONTROLS
+        once the mocap port has a peer [s of wall time]; None: one sensor step,
+        ``1 / sensor_rate_hz`` (the steps of PX4's boot at real time, as the Gazebo
+        bridge's world).
     """
 
     def __init__(
@@ -1133,6 +1164,7 @@ class Px4Server(_MocapServer):
         out: TextIO = sys.stdout,
         idle_timeout_s: float = 10.0,
         relay: AutopilotRelay | None = None,
+        boot_wait_s: float | None = None,
     ) -> None:
         from flypend.harness.nodes.air_sensors import GeoOrigin, MagneticField, SensorNoise
         from flypend.link.px4_sim import Px4SimEnd, SimulatorHello
@@ -1155,6 +1187,9 @@ class Px4Server(_MocapServer):
         # 0: no HIL_GPS (a motion-capture room: the position comes from the pose forwarded)
         self._gps_every = max(1, round(sensor_rate_hz / gps_rate_hz)) if gps_rate_hz else 0
         self.answer_timeout_s = answer_timeout_s
+        self.boot_wait_s = self.h if boot_wait_s is None else float(boot_wait_s)
+        if not self.boot_wait_s > 0:
+            raise ValueError(f"boot_wait_s must be > 0, got {boot_wait_s}")
         self.max_speed = max_speed
         try:
             self.tcp = TcpServer.open((host, port), SimulatorHello, idle_timeout_s=idle_timeout_s)
@@ -1311,12 +1346,15 @@ class Px4Server(_MocapServer):
 
     def _await_controls(self, should_stop: Callable[[], bool]) -> ServeEnd | None:
         """Wait for PX4's HIL_ACTUATOR_CONTROLS of this step, reading the other ports
-        that ``select`` finds readable meanwhile."""
-        deadline = time.monotonic() + self.answer_timeout_s
+        that ``select`` finds readable meanwhile (a boot step's wait is shortened
+        as soon as the ground attaches)."""
+        start = time.monotonic()
         conn, tcp = self.conn, self.tcp
         cfd = conn.fileno()
         while not should_stop():
-            wait = deadline - time.monotonic()
+            booting = not self.answered and self.mocap.peer is not None
+            wait = start + (self.boot_wait_s if booting else self.answer_timeout_s)
+            wait -= time.monotonic()
             if wait <= 0:
                 self.unanswered += 1
                 return None
