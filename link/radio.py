@@ -476,6 +476,18 @@ class RadioModel:
         self._yield = c.tdm_yield_s
         # the plain path (no serial line, no packets, no TDM, no queue limit) as before
         self._shaped = bool(self._ser_byte or self._pmax or self._gap or self._round or self._qlim)
+        #: Only latency, FIFO and independent loss: :meth:`VirtualChannel.send` takes
+        #: these frames without :meth:`transmit` (the same draws, arrivals and counters).
+        self.plain = not (
+            self._shaped
+            or self._bw_byte
+            or self._outages
+            or self._jit
+            or self._dup
+            or self._rp
+            or self._cp
+            or not self._bernoulli
+        )
         self.reset(seed)
 
     def reset(self, seed: int | None = None) -> None:
@@ -700,7 +712,7 @@ class VirtualChannel:
     [(0.01, b'frame')]
     """
 
-    __slots__ = ("_model", "_heap", "_seq", "_frames", "_kind", "name")
+    __slots__ = ("_model", "_heap", "_seq", "_frames", "_kind", "name", "next_t", "_plain")
 
     def __init__(self, config: RadioConfig, seed: int, name: str) -> None:
         self._model = RadioModel(config, seed, name)
@@ -709,6 +721,10 @@ class VirtualChannel:
         self._seq = 0
         self._frames = 1
         self._kind: str | None = None
+        #: Time [s] of the earliest pending arrival, ``math.inf`` if none (what
+        #: :meth:`next_arrival` returns, as an attribute for an event loop).
+        self.next_t = math.inf
+        self._plain = self._model.plain
 
     @property
     def config(self) -> RadioConfig:
@@ -725,17 +741,45 @@ class VirtualChannel:
     def _emit(self, arrival: float, t_send: float, frame: bytes) -> None:
         self._seq += 1
         heapq.heappush(self._heap, (arrival, self._seq, t_send, frame, self._frames, self._kind))
+        if arrival < self.next_t:
+            self.next_t = arrival
 
     def send(self, t: float, data: bytes, frames: int = 1, kind: str | None = None) -> None:
         """Send the datagram ``data`` holding ``frames`` MAVLink frames at virtual time
         ``t`` [s] (non-decreasing across calls); ``kind`` names it in ``stats.by_kind``."""
+        if kind is None and self._plain:
+            # RadioModel.transmit's steps for a plain model (RadioModel.plain), inline:
+            # latency, FIFO order, Bernoulli loss; tests/link test it against transmit
+            m = self._model
+            st = m.stats
+            st.sent += frames
+            st.datagrams += 1
+            st.bytes_sent += len(data)
+            if m._L > 0.0 and m._u_loss() < m._L:
+                st.lost += frames
+                st.lost_random += frames
+                if not m._prev_lost:
+                    st.loss_bursts += 1
+                m._prev_lost = True
+                return
+            m._prev_lost = False
+            arr = t + m._lat
+            if m._fifo:
+                if arr < m._last_arrival:
+                    arr = m._last_arrival
+                m._last_arrival = arr
+            self._seq += 1
+            heapq.heappush(self._heap, (arr, self._seq, t, data, frames, None))
+            if arr < self.next_t:
+                self.next_t = arr
+            return
         self._frames = frames
         self._kind = kind
         self._model.transmit(t, data, self._emit, frames, kind)
 
     def next_arrival(self) -> float:
         """Time [s] of the earliest pending arrival, ``math.inf`` if none."""
-        return self._heap[0][0] if self._heap else math.inf
+        return self.next_t
 
     def pop_due(self, t: float) -> list[tuple[float, bytes]]:
         """Remove and return every ``(arrival, datagram)`` with arrival <= ``t``, in
@@ -757,6 +801,7 @@ class VirtualChannel:
             else:
                 st.delivered_copy(lat, nf, kind)
             out.append((arr, frame))
+        self.next_t = heap[0][0] if heap else math.inf
         return out
 
     def in_flight(self) -> int:
@@ -766,5 +811,6 @@ class VirtualChannel:
     def reset(self, seed: int | None = None) -> None:
         """Drop everything in flight, zero the statistics, reseed (same seed if None)."""
         self._heap.clear()
+        self.next_t = math.inf
         self._seq = 0
         self._model.reset(seed)

@@ -459,6 +459,15 @@ class FmuPlant:
                 return False
         raise self._error("fmi2DoStep", status)
 
+    def step_read(self, t: float) -> bool:
+        """:meth:`step_to` ``t`` [s], then the outputs into the array :meth:`read` returns
+        (also after a terminating drop: the outputs at the drop time). Returns what
+        :meth:`step_to` returns."""
+        ok = self.step_to(t)
+        if self._get_real_hot(*self._read_args) > _WARNING:
+            raise self._error("fmi2GetReal", _ERROR)
+        return ok
+
     def read(self) -> np.ndarray:
         """Return all Real outputs, in :attr:`output_names` order, at the current time.
 

@@ -638,14 +638,9 @@ class VehicleSide:
         """Time [s] of the next periodic event or link arrival."""
         ev = self._t_ev
         return min(
-            ev[0],
-            ev[1],
-            ev[2],
-            ev[3],
-            self.uplink.next_arrival(),
-            self.downlink.next_arrival(),
-            self.mocap_ch.next_arrival(),
-        )
+            ev[0], ev[1], ev[2], ev[3],
+            self.uplink.next_t, self.downlink.next_t, self.mocap_ch.next_t,
+        )  # fmt: skip
 
     def step_plant(self, t: float) -> bool:
         """Advance the plant to ``t`` [s]; False if it terminated (pendulum dropped
@@ -654,11 +649,9 @@ class VehicleSide:
             return True
         plant = self.plant
         tp = t - self._plant_t0
-        if tp > plant.time:
+        if tp > plant._time:
             self.plant_steps += 1
-            ok = plant.step_to(tp)
-            self.out = plant.read()
-            if not ok:
+            if not plant.step_read(tp):  # self.out is the array it reads into
                 self._drop(plant.time + self._plant_t0)
                 return False
         return True
@@ -708,32 +701,42 @@ class VehicleSide:
         ``terminate_on_drop``; :attr:`dropped_at` set, the events at that time not
         run), else True.
         """
+        # next_time, step_plant and events_at inline (the same order, one frame a step):
+        # _AirVehicleSide, with one more event source, runs them as methods
+        ev, k, rates = self._t_ev, self._k, self._rates
+        up, down, mc = self.uplink, self.downlink, self.mocap_ch
+        plant, driver = self.plant, self.driver
         while True:
-            t = self.next_time()
+            t = min(ev[0], ev[1], ev[2], ev[3], up.next_t, down.next_t, mc.next_t)
             if t > t_until:
                 return True
-            if not self.step_plant(t):
-                return False
-            self.events_at(t, peer)
+            if self.flying:
+                tp = t - self._plant_t0
+                if tp > plant._time:
+                    self.plant_steps += 1
+                    if not plant.step_read(tp):
+                        self._drop(plant._time + self._plant_t0)
+                        return False
+            if up.next_t <= t:
+                driver.uplink(self, t, peer)
+            if down.next_t <= t:
+                for ta, data in down.pop_due(t):
+                    peer.radio(ta, data)
+            if mc.next_t <= t:
+                for ta, data in mc.pop_due(t):
+                    peer.mocap(ta, data)
+            if t == ev[0]:
+                self._capture(t)
+                k[0] += 1
+                ev[0] = k[0] / rates[0]
+            if t == ev[1] or t == ev[2] or t == ev[3]:
+                self._periodic(t, peer)
             if after is not None:
                 after(t)
 
-    def events_at(self, t: float, peer: Peer) -> None:
-        """Run every event due at ``t`` [s] (the plant is at ``t``), in the order of
-        the module doc; arrivals for the ground side go to ``peer``."""
-        if self.uplink.next_arrival() <= t:
-            self.driver.uplink(self, t, peer)
-        if self.downlink.next_arrival() <= t:
-            for ta, data in self.downlink.pop_due(t):
-                peer.radio(ta, data)
-        if self.mocap_ch.next_arrival() <= t:
-            for ta, data in self.mocap_ch.pop_due(t):
-                peer.mocap(ta, data)
+    def _periodic(self, t: float, peer: Peer) -> None:
+        """The events at ``t`` [s] after the capture: the tick, telemetry, heartbeats."""
         ev, k, rates = self._t_ev, self._k, self._rates
-        if t == ev[0]:
-            self._capture(t)
-            k[0] += 1
-            ev[0] = k[0] / rates[0]
         if t == ev[1]:
             peer.tick(t)  # a Ticking peer (else ev[1] is inf)
             k[1] += 1
@@ -757,6 +760,25 @@ class VehicleSide:
                 peer.heartbeat(t)
             k[3] += 1
             ev[3] = k[3] / rates[3]
+
+    def events_at(self, t: float, peer: Peer) -> None:
+        """Run every event due at ``t`` [s] (the plant is at ``t``), in the order of
+        the module doc; arrivals for the ground side go to ``peer``."""
+        if self.uplink.next_t <= t:
+            self.driver.uplink(self, t, peer)
+        if self.downlink.next_t <= t:
+            for ta, data in self.downlink.pop_due(t):
+                peer.radio(ta, data)
+        if self.mocap_ch.next_t <= t:
+            for ta, data in self.mocap_ch.pop_due(t):
+                peer.mocap(ta, data)
+        ev, k, rates = self._t_ev, self._k, self._rates
+        if t == ev[0]:
+            self._capture(t)
+            k[0] += 1
+            ev[0] = k[0] / rates[0]
+        if t == ev[1] or t == ev[2] or t == ev[3]:
+            self._periodic(t, peer)
 
     def _capture(self, t: float) -> None:
         hand = self.hand
@@ -813,6 +835,19 @@ class _AirVehicleSide(VehicleSide):
 
     def next_time(self) -> float:
         return min(VehicleSide.next_time(self), self.air.next_time())
+
+    def advance_to(
+        self, t_until: float, peer: Peer, after: Callable[[float], None] | None = None
+    ) -> bool:
+        while True:
+            t = self.next_time()
+            if t > t_until:
+                return True
+            if not self.step_plant(t):
+                return False
+            self.events_at(t, peer)
+            if after is not None:
+                after(t)
 
     def events_at(self, t: float, peer: Peer) -> None:
         if self.air.next_time() <= t:

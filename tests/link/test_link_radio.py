@@ -343,3 +343,50 @@ def test_a_corrupted_multi_frame_datagram_counts_once():
     copies = ch.pop_due(math.inf)
     assert ch.stats.sent == ch.stats.delivered == 200
     assert ch.stats.corrupted == len(copies) == 100  # copies, as a receiver counts them
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        RadioConfig.paper_uplink(),
+        RadioConfig(latency_s=0.01, loss_rate=0.3),
+        RadioConfig(latency_s=0.0, loss_rate=0.0),
+        RadioConfig(latency_s=0.02, loss_rate=0.1, reorder=True),
+    ],
+)
+def test_plain_send_is_transmit(cfg):
+    """A plain model's inline send (latency, FIFO, Bernoulli loss) gives what the
+    general RadioModel.transmit path gives: the same arrivals, bytes, next_arrival after
+    each step and every counter, with and without frames per datagram."""
+    fast = VirtualChannel(cfg, 7, "uplink")
+    slow = VirtualChannel(cfg, 7, "uplink")
+    assert fast._plain and slow._model.plain
+    slow._plain = False  # every send through transmit and _emit
+    got = {id(fast): [], id(slow): []}
+    rng = np.random.default_rng(0)
+    t = 0.0
+    for i in range(4000):
+        t += float(rng.choice([0.0, 0.001, 0.005, 0.0201]))  # equal times too
+        for ch in (fast, slow):
+            ch.send(t, i.to_bytes(4, "little"), 1 + i % 2)
+            got[id(ch)].append(ch.next_arrival())
+            got[id(ch)] += ch.pop_due(t - 0.003 * (i % 3))
+    assert got[id(fast)] == got[id(slow)]
+    assert fast.stats == slow.stats and fast.stats.lost_random == fast.stats.lost
+    assert fast.pop_due(math.inf) == slow.pop_due(math.inf)
+    assert fast.next_arrival() == slow.next_arrival() == math.inf
+
+
+def test_shaped_or_lossy_kinds_are_not_plain():
+    """Anything besides latency, FIFO order and Bernoulli loss takes transmit."""
+    for kw in (
+        {"jitter_s": 0.01},
+        {"burst_length": 2.0},
+        {"duplicate_prob": 0.1},
+        {"corrupt_prob": 0.1},
+        {"reorder_prob": 0.1, "reorder_delay_s": 0.01},
+        {"bandwidth_bps": 1e5},
+        {"serial_bps": 57600.0},
+        {"outages": ((1.0, 2.0),)},
+    ):
+        assert not VirtualChannel(RadioConfig(**kw), 1, "x")._plain, kw
