@@ -944,6 +944,93 @@ static PyObject *crc(PyObject *self, PyObject *args) {
     return PyLong_FromLong(c);
 }
 
+PyDoc_STRVAR(pack_capture_doc,
+             "pack_capture(mav, time_usec, outputs, ip, iq, im, noise, quality) -> bytes or None\n\n"
+             "One motion capture's datagram for a non-signing pymavlink instance: the\n"
+             "MocapSampler.sample of the float64 plant outputs (position at ip, quaternion at\n"
+             "iq, marker at im) with one noise row (10 floats: position, error quaternion,\n"
+             "marker), then LinkEnd.pack_mocap's and pack_marker's frames, mav.seq advanced\n"
+             "twice. None for anything the Python path must handle.");
+
+static PyObject *pack_capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 8) {
+        PyErr_Format(PyExc_TypeError, "pack_capture takes 8 arguments, got %zd", nargs);
+        return NULL;
+    }
+    if (!configured) {
+        PyErr_SetString(PyExc_RuntimeError, "_cwire.configure() was not called");
+        return NULL;
+    }
+    unsigned long long usec, quality, ip, iq, im;
+    double nz[10];
+    if (!exact_uint(args[1], UINT64_MAX, &usec) || !exact_uint(args[3], PY_SSIZE_T_MAX, &ip) ||
+        !exact_uint(args[4], PY_SSIZE_T_MAX, &iq) || !exact_uint(args[5], PY_SSIZE_T_MAX, &im) ||
+        !exact_floats(args[6], 10, nz) || !exact_uint(args[7], 255, &quality))
+        Py_RETURN_NONE;
+    Py_buffer view;
+    if (PyObject_GetBuffer(args[2], &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    Py_ssize_t n = view.len / 8;
+    const char *fmt = view.format;
+    if (view.itemsize != 8 || fmt == NULL || fmt[strlen(fmt) - 1] != 'd' ||
+        (fmt[0] != 'd' && fmt[0] != '<' && fmt[0] != '=' && fmt[0] != '@') || ip + 3 > n ||
+        iq + 4 > n || im + 3 > n) {
+        PyBuffer_Release(&view);
+        Py_RETURN_NONE;
+    }
+    const double *o = (const double *)view.buf;
+    /* MocapSampler.sample, operation for operation */
+    double px = o[ip] + nz[0], py = o[ip + 1] + nz[1], pz = o[ip + 2] + nz[2];
+    double w = o[iq], a = o[iq + 1], b = o[iq + 2], c = o[iq + 3];
+    double ew = nz[3], ex = nz[4], ey = nz[5], ez = nz[6];
+    double qw = w * ew - a * ex - b * ey - c * ez;
+    double qx = w * ex + a * ew + b * ez - c * ey;
+    double qy = w * ey - a * ez + b * ew + c * ex;
+    double qz = w * ez + a * ey - b * ex + c * ew;
+    double mx = o[im] + nz[7], my = o[im + 1] + nz[8], mz = o[im + 2] + nz[9];
+    PyBuffer_Release(&view);
+    /* pack_mocap's and pack_marker's payloads, both checked before either is framed */
+    uint8_t pose[120], mark[21];
+    memset(pose, 0, sizeof pose);
+    put_u64(pose, usec);
+    double v[7] = {S_HALF * (qw + qz), S_HALF * (qx + qy), S_HALF * (qx - qy),
+                   S_HALF * (qw - qz), py,  px, -pz};
+    for (int i = 0; i < 7; i++)
+        if (put_f32(pose + 8 + 4 * i, v[i]) < 0)
+            Py_RETURN_NONE;
+    put_f32(pose + 36, NAN);
+    put_u64(mark, usec);
+    double u[3] = {my, mx, -mz};
+    for (int i = 0; i < 3; i++)
+        if (put_f32(mark + 8 + 4 * i, u[i]) < 0)
+            Py_RETURN_NONE;
+    mark[20] = (uint8_t)quality;
+    PyObject *f1 = frame_payload(args[0], kinds[K_MOCAP].id, kinds[K_MOCAP].extra, pose, 120);
+    if (f1 == NULL || f1 == Py_None)
+        return f1;
+    PyObject *f2 = frame_payload(args[0], kinds[K_MARK].id, kinds[K_MARK].extra, mark, 21);
+    if (f2 == NULL || f2 == Py_None) { /* not after a framed pose: the same instance */
+        Py_DECREF(f1);
+        if (f2 == Py_None) {
+            Py_DECREF(f2);
+            PyErr_SetString(PyExc_RuntimeError, "pack_capture: the marker frame was refused");
+        }
+        return NULL;
+    }
+    Py_ssize_t n1 = PyBytes_GET_SIZE(f1), n2 = PyBytes_GET_SIZE(f2);
+    PyObject *out = PyBytes_FromStringAndSize(NULL, n1 + n2);
+    if (out != NULL) {
+        memcpy(PyBytes_AS_STRING(out), PyBytes_AS_STRING(f1), (size_t)n1);
+        memcpy(PyBytes_AS_STRING(out) + n1, PyBytes_AS_STRING(f2), (size_t)n2);
+    }
+    Py_DECREF(f1);
+    Py_DECREF(f2);
+    return out;
+}
+
 static PyMethodDef methods[] = {
     {"configure", configure, METH_VARARGS, configure_doc},
     {"feed", (PyCFunction)(void (*)(void))feed, METH_FASTCALL, feed_doc},
@@ -951,6 +1038,7 @@ static PyMethodDef methods[] = {
     {"pack_mocap", (PyCFunction)(void (*)(void))pack_mocap, METH_FASTCALL, pack_mocap_doc},
     {"pack_marker", (PyCFunction)(void (*)(void))pack_marker, METH_FASTCALL, pack_marker_doc},
     {"crc", crc, METH_VARARGS, crc_doc},
+    {"pack_capture", (PyCFunction)(void (*)(void))pack_capture, METH_FASTCALL, pack_capture_doc},
     {NULL, NULL, 0, NULL},
 };
 

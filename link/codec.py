@@ -567,6 +567,35 @@ class LinkEnd(Validators):
         self.stats.sent += 1
         return _pack_frame(self._mav, _MARK.id, _MARK.extra, payload)
 
+    def pack_capture(
+        self,
+        time_usec: int,
+        outputs: object,
+        ip: int,
+        iq: int,
+        im: int,
+        noise: list[float],
+        quality: int,
+    ) -> bytes | None:
+        """One motion capture's datagram in one C call, or None: the caller then
+        samples and packs it itself (:meth:`flypend.harness.nodes.sensors.MocapSampler
+        .capture`, the Python twin).
+
+        The C kernel measures the float64 buffer ``outputs`` (the plant's output
+        array) as ``MocapSampler.sample`` does
+        (position at ``ip`` plus ``noise[0:3]``, the quaternion at ``iq`` times the
+        error quaternion ``noise[3:7]``, the marker at ``im`` plus ``noise[7:10]``;
+        [m] in O, body FLU -> O) and packs :meth:`pack_mocap`'s then
+        :meth:`pack_marker`'s frame (``quality``): the same bytes and counters. None
+        without the kernel, for a signing end, and for whatever its Python twin must
+        handle (a value out of a field's range)."""
+        if self.compiled:
+            b = _cwire.pack_capture(self._mav, time_usec, outputs, ip, iq, im, noise, quality)
+            if b is not None:
+                self.stats.sent += 2
+                return b
+        return None
+
     def pack_message(self, msg) -> bytes:
         """Any message of the dialect (a pymavlink message object, built in link/ only),
         framed, numbered and signed by this end, and counted in :attr:`stats`."""

@@ -231,12 +231,16 @@ class FmuPlant:
         vp, addr, size = ctypes.c_void_p, ctypes.addressof, ctypes.c_size_t
         c = vp(self._c)
         hot = {}
-        for name in ("fmi2GetReal", "fmi2SetReal", "fmi2GetBoolean"):
+        for name in ("fmi2GetReal", "fmi2SetReal", "fmi2GetBoolean", "fmi2DoStep"):
             hot[name] = f = dll[name]
             f.restype = ctypes.c_int
         self._get_real_hot = hot["fmi2GetReal"]
         self._set_real_hot = hot["fmi2SetReal"]
         self._get_bool_hot = hot["fmi2GetBoolean"]
+        # fmi2DoStep's two doubles as ready c_doubles, their values set at each step
+        self._do_step_hot = hot["fmi2DoStep"]
+        self._step_t, self._step_h = ctypes.c_double(), ctypes.c_double()
+        self._step_args = (c, self._step_t, self._step_h, ctypes.c_int(1))
         self._read_args = (c, vp(addr(self._out_vr)), size(self._n_out), vp(addr(self._out_buf)))
         self._cmd_args = (c, vp(addr(self._cmd_vr)), size(4), vp(addr(self._cmd_buf)))
         self._drop_args = (c, vp(addr(self._drop_vr)), size(1), vp(addr(self._bool_buf)))
@@ -442,7 +446,9 @@ class FmuPlant:
         h = t - self._time
         if not h > 0.0:
             raise ValueError(f"step_to({t!r}): must be after the current time {self._time!r}")
-        status = self._do_step(self._c, self._time, h, 1)
+        self._step_t.value = self._time
+        self._step_h.value = h
+        status = self._do_step_hot(*self._step_args)
         if status == _OK:
             self._time = t
             return True

@@ -320,9 +320,11 @@ class NodeDriver:
         self.actuate(side, t)
 
     def actuate(self, side: VehicleSide, t: float) -> None:
-        iq = side._iq
         vehicle = side.vehicle
-        inputs = vehicle.control(t, side.out[iq : iq + 4].tolist())
+        inputs = vehicle.command_at(t)
+        if inputs is None:  # the node decides, from the attitude
+            iq = side._iq
+            inputs = vehicle.control(t, side.out[iq : iq + 4].tolist())
         if vehicle.events or vehicle.mode is not side._mode:
             side._watch_mode(t)
         if inputs != side.inputs:
@@ -792,15 +794,12 @@ class VehicleSide:
             self.sampler.reset(self._noise_seeds.spawn(1)[0])
             self._samples_left = self._capacity
         self._samples_left -= 1
-        pos, quat, marker = self.sampler.sample(out)
-        usec = int(round(t * 1e6))
-        m = self.mocap_end
         visible = self.dropped_at is None and self.hand.placed
         # one datagram per capture, as a mocap system sends a frame: the controller
         # never sees the pose without its marker
         self.mocap_ch.send(
             t,
-            m.pack_mocap(usec, pos, quat) + m.pack_marker(usec, marker, 255 if visible else 0),
+            self.sampler.capture(out, self.mocap_end, int(round(t * 1e6)), 255 if visible else 0),
             2,  # frames, for the channel's counters
         )
         self.driver.actuate(self, t)

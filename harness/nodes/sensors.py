@@ -12,10 +12,14 @@ Quaternions are scalar first ``(w, x, y, z)``, body (FLU) to O (z up).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from flypend.link.frames import euler_zyx_to_quat
+
+if TYPE_CHECKING:
+    from flypend.link.codec import LinkEnd
 
 __all__ = ["MocapSampler", "adjacent", "rotvec_to_quat"]
 
@@ -104,6 +108,23 @@ class MocapSampler:
         )
         self._noise = np.concatenate([noise[:, 0:3], err, noise[:, 6:9]], axis=1).tolist()
         self._k = 0
+
+    def capture(self, outputs: np.ndarray, end: LinkEnd, time_usec: int, quality: int) -> bytes:
+        """The motion-capture datagram of the next sample of ``outputs``: the
+        ATT_POS_MOCAP and PENDULUM_MARKER frames of :meth:`sample`, packed by ``end`` at
+        ``time_usec`` [us] with the marker's ``quality`` (0: lost). In one C call
+        (:meth:`~flypend.link.codec.LinkEnd.pack_capture`) when the link's kernel can
+        pack it; the same bytes either way."""
+        k = self._k
+        if k < self._capacity:
+            b = end.pack_capture(
+                time_usec, outputs, self._ip, self._iq, self._im, self._noise[k], quality
+            )
+            if b is not None:
+                self._k = k + 1
+                return b
+        pos, quat, marker = self.sample(outputs)
+        return end.pack_mocap(time_usec, pos, quat) + end.pack_marker(time_usec, marker, quality)
 
     def sample(self, outputs: np.ndarray) -> tuple[tuple, tuple, tuple]:
         """Return ``(position, quaternion, marker)`` measured from FMU ``outputs``.

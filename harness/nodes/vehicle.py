@@ -321,6 +321,18 @@ class VehicleNode:
         recent = sum(1 for tc in self._recent if t - tc <= 1.0)
         return recent >= self.min_setpoints and t - self.last_command_t <= 0.5
 
+    def command_at(self, t: float) -> tuple[float, float, float, float] | None:
+        """What :meth:`control` returns at ``t`` [s] without the attitude: the last
+        command in OFFBOARD while the stream flows (within ``failsafe_timeout_s``);
+        None where :meth:`control` must decide (it needs the attitude)."""
+        if (
+            self.mode is VehicleMode.OFFBOARD
+            and self.command is not None
+            and t - self.last_command_t <= self.failsafe_timeout_s
+        ):
+            return self.command
+        return None
+
     def control(self, t: float, quat: tuple[float, float, float, float]) -> tuple:
         """The plant inputs at time ``t``: ``(omega_x, omega_y, omega_z, a)``.
 
@@ -336,10 +348,11 @@ class VehicleNode:
         tuple of 4 float
             Body rates [rad/s] (FLU) and mass-normalised thrust [m/s^2].
         """
+        held = self.command_at(t)
+        if held is not None:
+            return held
         mode = self.mode
         if mode is VehicleMode.OFFBOARD:
-            if t - self.last_command_t <= self.failsafe_timeout_s and self.command is not None:
-                return self.command
             if t - self.last_command_t > self.failsafe_timeout_s:
                 self._failsafe_since = t
                 self._set_mode(

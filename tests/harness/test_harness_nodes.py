@@ -9,6 +9,7 @@ from flypend.controllers.interface import Command, MocapSample
 from flypend.harness.nodes.ground import GroundNode
 from flypend.harness.nodes.sensors import MocapSampler, rotvec_to_quat
 from flypend.harness.nodes.vehicle import VehicleMode, VehicleNode
+from flypend.link import codec
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.frames import quat_multiply
 from flypend.link.messages import (
@@ -159,6 +160,44 @@ def test_mocap_sampler_noise_free_and_biased():
     xs = np.array([noisy.sample(out)[0][0] for _ in range(4000)])
     assert np.std(xs) == pytest.approx(0.01, rel=0.05)
     assert np.mean(xs) == pytest.approx(1.0, abs=4 * 0.01 / math.sqrt(4000))
+
+
+@pytest.mark.skipif(not codec.COMPILED, reason="the link's C kernel is not built or is off")
+def test_mocap_capture_in_c_is_its_python_twin_bit_for_bit():
+    """MocapSampler.capture through the link's C kernel (LinkEnd.pack_capture) gives
+    the bytes, the end's counters and sequence numbers, and the sampler's position in
+    its noise block of the Python path (sample, pack_mocap, pack_marker) on random and
+    extreme outputs: NaN, a float32 overflow (the same error), seq wrapping at 255."""
+    names = ["vx", "x", "y", "z", "qw", "qx", "qy", "qz", "r", "tip_x", "tip_y", "tip_z"]
+    idx = {n: i for i, n in enumerate(names)}
+    kw = dict(position_noise_m=0.003, attitude_noise_rad=0.02, marker_noise_m=0.004,
+              attitude_bias_rad=(0.01, -0.02, 0.03), seed=11, capacity=700)  # fmt: skip
+    ends = [LinkEnd.mocap(system_id=100, component_id=0, peer_system=255, compiled=c)
+            for c in (True, False)]  # fmt: skip
+    samplers = [MocapSampler(idx, **kw) for _ in ends]
+    rng = np.random.default_rng(4)
+    c_path = 0
+    for k in range(700):
+        out = rng.normal(size=len(names)) * float(rng.choice((0.1, 1.0, 100.0)))
+        if k % 97 == 5:
+            out[int(rng.integers(0, len(names)))] = math.nan
+        if k % 131 == 7:
+            out[1] = 4e38  # x beyond float32: both paths refuse it
+        usec, quality = int(rng.integers(0, 2**63)), int(rng.choice((0, 255, 17)))
+        got = []
+        for end, sampler in zip(ends, samplers, strict=True):
+            try:
+                got.append(sampler.capture(out, end, usec, quality))
+            except (ValueError, OverflowError) as e:  # the same error from either path
+                got.append((type(e), str(e)))
+            got.append((end.stats.sent, end._mav.seq, sampler._k))
+        assert got[:2] == got[2:], k
+        c_path += isinstance(got[0], bytes)
+    assert c_path > 690 and ends[1].stats.sent == ends[0].stats.sent > 1300
+    assert codec._cwire.pack_capture(ends[0]._mav, 1, out, 1, 4, 9, [0.0] * 9, 0) is None
+    assert codec._cwire.pack_capture(ends[0]._mav, 1, out, 1, 4, 10, [0.0] * 10, 0) is None
+    assert codec._cwire.pack_capture(ends[0]._mav, 1, out.astype(np.float32), 1, 4, 9,
+                                     [0.0] * 10, 0) is None  # fmt: skip
 
 
 def test_quaternion_helpers():
