@@ -973,7 +973,7 @@ static PyObject *pack_capture(PyObject *self, PyObject *const *args, Py_ssize_t 
         PyErr_Clear();
         Py_RETURN_NONE;
     }
-    Py_ssize_t n = view.len / 8;
+    unsigned long long n = (unsigned long long)(view.len / 8);
     const char *fmt = view.format;
     if (view.itemsize != 8 || fmt == NULL || fmt[strlen(fmt) - 1] != 'd' ||
         (fmt[0] != 'd' && fmt[0] != '<' && fmt[0] != '=' && fmt[0] != '@') || ip + 3 > n ||

@@ -17,6 +17,7 @@ from __future__ import annotations
 import collections
 import ctypes
 import functools
+import os
 import shutil
 import tempfile
 from collections.abc import Mapping
@@ -26,7 +27,17 @@ import numpy as np
 
 from flypend.fmu import spec
 
-__all__ = ["FmuPlant", "PlantError", "OUTPUT_NAMES"]
+try:  # the step's C path (harness/core/_cplant.c); optional, the ctypes path is its twin
+    from . import _cplant
+except ImportError:  # pragma: no cover - a build without a compiler
+    _cplant = None
+
+__all__ = ["COMPILED", "FmuPlant", "PlantError", "OUTPUT_NAMES"]
+
+#: True if :meth:`FmuPlant.step_read` steps through the C helper by default
+#: (``flypend.harness.core._cplant``: the same FMI calls): it is built and the
+#: environment variable ``FLYPEND_NO_C_KERNELS`` is unset or empty.
+COMPILED: bool = _cplant is not None and not os.environ.get("FLYPEND_NO_C_KERNELS")
 
 #: The Real outputs in the order of :meth:`FmuPlant.read` (the spec's order).
 OUTPUT_NAMES: tuple[str, ...] = tuple(v.name for v in spec.OUTPUTS if v.type == "Real")
@@ -246,6 +257,19 @@ class FmuPlant:
         self._drop_args = (c, vp(addr(self._drop_vr)), size(1), vp(addr(self._bool_buf)))
         self._motor_args = (c, vp(addr(self._motor_vr)), size(4), vp(addr(self._motor_buf)))
         self._wind_args = (c, vp(addr(self._wind_vr)), size(3), vp(addr(self._wind_buf)))
+        #: step_read's C path: the FMI functions', the instance's and the output
+        #: buffers' addresses (None: the ctypes path)
+        self._cstep = None
+        if COMPILED:
+            fn = ctypes.cast
+            self._cstep = (
+                fn(hot["fmi2DoStep"], vp).value,
+                fn(hot["fmi2GetReal"], vp).value,
+                self._c if isinstance(self._c, int) else vp(self._c).value,
+                addr(self._out_vr),
+                self._n_out,
+                addr(self._out_buf),
+            )
 
     def _on_log(self, env, instance, status, category, message) -> None:  # noqa: ANN001
         text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
@@ -448,7 +472,11 @@ class FmuPlant:
             raise ValueError(f"step_to({t!r}): must be after the current time {self._time!r}")
         self._step_t.value = self._time
         self._step_h.value = h
-        status = self._do_step_hot(*self._step_args)
+        return self._stepped(self._do_step_hot(*self._step_args), t)
+
+    def _stepped(self, status: int, t: float) -> bool:
+        """What :meth:`step_to` returns after fmi2DoStep returned ``status`` on a step
+        to ``t`` [s]."""
         if status == _OK:
             self._time = t
             return True
@@ -469,6 +497,21 @@ class FmuPlant:
         """:meth:`step_to` ``t`` [s], then the outputs into the array :meth:`read` returns
         (also after a terminating drop: the outputs at the drop time). Returns what
         :meth:`step_to` returns."""
+        cs = self._cstep
+        if cs is not None and not self._terminated and type(t) is float:
+            h = t - self._time
+            if h > 0.0:
+                st = _cplant.step_read(*cs, self._time, h)
+                if st is None:  # both calls fine, as in the ctypes path
+                    self._time = t
+                    return True
+                if st[0] == _OK:
+                    self._time = t
+                    raise self._error("fmi2GetReal", _ERROR)
+                ok = self._stepped(st[0], t)  # a terminating drop, or it raises
+                if self._get_real_hot(*self._read_args) > _WARNING:
+                    raise self._error("fmi2GetReal", _ERROR)
+                return ok
         ok = self.step_to(t)
         if self._get_real_hot(*self._read_args) > _WARNING:
             raise self._error("fmi2GetReal", _ERROR)

@@ -1,0 +1,79 @@
+"""FmuPlant.step_read through its C helper (harness/core/_cplant.c) against the ctypes
+path, its twin: the same outputs bit for bit, the same time, termination and errors,
+on a flight with changing commands, a release and a terminating drop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flypend.harness.core import plant as plant_mod
+from flypend.harness.core.plant import FmuPlant, PlantError
+
+pytestmark = pytest.mark.skipif(
+    not plant_mod.COMPILED, reason="the plant's C helper is not built or is off"
+)
+
+
+@pytest.fixture(scope="module")
+def plant(fmu_path):
+    p = FmuPlant(fmu_path)
+    yield p
+    p.close()
+
+
+def fly(plant: FmuPlant, c_path: bool) -> tuple[list, list, list]:
+    """A seeded flight: random steps and commands, the pendulum released at 0.3 s, then
+    a drop that ends it (terminate_on_drop); every step's result, time and outputs."""
+    plant.reset({"max_pendulum_angle": 0.3}, {"r": 0.02})
+    cstep = plant._cstep
+    if not c_path:
+        plant._cstep = None
+    try:
+        rng = np.random.default_rng(8)
+        plant.set_held(True)
+        oks, times, outs = [], [], []
+        t = 0.0
+        for k in range(3000):
+            if k % 7 == 0:
+                w = rng.normal(size=3) * 0.5
+                plant.set_command(float(w[0]), float(w[1]), float(w[2]), 9.81 + rng.normal())
+            if k == 60:
+                plant.set_held(False)
+            t += float(rng.choice((0.005, 0.001, 0.0033, 1e-6)))
+            oks.append(plant.step_read(t))
+            times.append(plant.time)
+            outs.append(plant.read().copy())
+            if not oks[-1]:  # terminated: stays so
+                oks.append(plant.step_read(t + 1.0))
+                times.append(plant.time)
+                outs.append(plant.read().copy())
+                break
+        return oks, times, outs
+    finally:
+        plant._cstep = cstep
+
+
+def test_c_step_is_the_ctypes_step_bit_for_bit(plant):
+    assert plant._cstep is not None
+    c_oks, c_times, c_outs = fly(plant, True)
+    p_oks, p_times, p_outs = fly(plant, False)
+    assert c_oks == p_oks and c_times == p_times
+    assert np.array_equal(np.array(c_outs), np.array(p_outs), equal_nan=True)
+    assert not c_oks[-1] and plant.terminated and plant.dropped  # a drop ended it
+    assert c_oks[-2:] == [False, False] and c_oks.count(False) == 2 and len(c_oks) > 100
+    assert c_times[-1] == c_times[-2] and c_times[-3] < c_times[-1] <= c_times[-3] + 0.005
+
+
+def test_c_step_refuses_what_the_ctypes_step_refuses(plant):
+    plant.reset()
+    assert plant.step_read(0.01) is True and plant.time == 0.01
+    with pytest.raises(ValueError, match="must be after the current time"):
+        plant.step_read(0.01)
+    assert plant.step_read(np.float64(0.02)) is True  # not a float: the ctypes path
+    assert plant.time == 0.02
+    with pytest.raises(TypeError):
+        plant_mod._cplant.step_read(*plant._cstep, 1, 0.1)
+    with pytest.raises(ValueError, match="null address"):
+        plant_mod._cplant.step_read(0, *plant._cstep[1:], 0.0, 0.1)
+    assert isinstance(PlantError("fmi2DoStep", 3, ()), ValueError)
