@@ -703,11 +703,11 @@ class VehicleSide:
         ``terminate_on_drop``; :attr:`dropped_at` set, the events at that time not
         run), else True.
         """
-        # next_time, step_plant and events_at inline (the same order, one frame a step):
-        # _AirVehicleSide, with one more event source, runs them as methods
-        ev, k, rates = self._t_ev, self._k, self._rates
+        # next_time and step_plant inline: _AirVehicleSide, with one more event source,
+        # runs them as methods
+        ev = self._t_ev
         up, down, mc = self.uplink, self.downlink, self.mocap_ch
-        plant, driver = self.plant, self.driver
+        plant, events_at = self.plant, self.events_at
         while True:
             t = min(ev[0], ev[1], ev[2], ev[3], up.next_t, down.next_t, mc.next_t)
             if t > t_until:
@@ -719,20 +719,7 @@ class VehicleSide:
                     if not plant.step_read(tp):
                         self._drop(plant._time + self._plant_t0)
                         return False
-            if up.next_t <= t:
-                driver.uplink(self, t, peer)
-            if down.next_t <= t:
-                for ta, data in down.pop_due(t):
-                    peer.radio(ta, data)
-            if mc.next_t <= t:
-                for ta, data in mc.pop_due(t):
-                    peer.mocap(ta, data)
-            if t == ev[0]:
-                self._capture(t)
-                k[0] += 1
-                ev[0] = k[0] / rates[0]
-            if t == ev[1] or t == ev[2] or t == ev[3]:
-                self._periodic(t, peer)
+            events_at(t, peer)
             if after is not None:
                 after(t)
 
