@@ -651,7 +651,7 @@ class VehicleSide:
             return True
         plant = self.plant
         tp = t - self._plant_t0
-        if tp > plant._time:
+        if tp > plant.time:
             self.plant_steps += 1
             if not plant.step_read(tp):  # self.out is the array it reads into
                 self._drop(plant.time + self._plant_t0)
@@ -714,10 +714,10 @@ class VehicleSide:
                 return True
             if self.flying:
                 tp = t - self._plant_t0
-                if tp > plant._time:
+                if tp > plant.time:
                     self.plant_steps += 1
                     if not plant.step_read(tp):
-                        self._drop(plant._time + self._plant_t0)
+                        self._drop(plant.time + self._plant_t0)
                         return False
             events_at(t, peer)
             if after is not None:
