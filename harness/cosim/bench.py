@@ -32,8 +32,7 @@ def _bare_loop(runner: Runner, duration_s: float, steps: int, ctrl_rate: float) 
         t = duration_s * k / steps
         if k % every == 0:
             plant.set_command(0.0, 0.0, 0.0, 9.81 + 1e-6 * (k & 1))
-        plant.step_to(t)
-        plant.read()
+        plant.step_read(t)  # the closed loop's own step (one C call where compiled)
     return duration_s / (time.perf_counter() - wall0)
 
 
