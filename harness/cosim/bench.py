@@ -3,7 +3,7 @@
 The closed loop is the 20 s circle scenario with every message MAVLink-framed,
 0.1 % radio loss and 30 ms closed-loop latency (the scenario defaults). The bare
 FMU loop steps the same FMU instance through the same number of events per
-simulated second (``step_to`` + ``read``, with a command change at every
+simulated second (``step_read``, the closed loop's own step, with a command change at every
 controller tick) and does nothing else. ``overhead_ratio`` is how many times the
 bare loop's speed the closed loop costs.
 """
