@@ -84,6 +84,7 @@ __all__ = [
     "UdpTransport",
     "UdpPort",
     "UdpPorts",
+    "DATAGRAM_BATCH_BYTES",
     "MavutilTransport",
     "TcpClientTransport",
     "TcpServerTransport",
@@ -164,6 +165,10 @@ SERVER_RCVBUF = 4 << 20
 #: core; a restarted peer on a new port is still seen within milliseconds). Assumed.
 STRANGER_BATCH = 64
 STRANGER_EVERY_S = 0.005
+#: Largest datagram :meth:`UdpPort.send_frames` joins frames into [bytes]: an Ethernet
+#: MTU of 1500 bytes (RFC 894) less the IPv4 and UDP headers (20 + 8, RFC 791, RFC 768),
+#: so a batch is never fragmented on a LAN.
+DATAGRAM_BATCH_BYTES = 1472
 
 
 @runtime_checkable
@@ -568,6 +573,21 @@ class UdpPort:
 
     def send(self, data: bytes) -> None:
         self.udp.send(data)
+
+    def send_frames(self, frames: Sequence[bytes], limit: int = DATAGRAM_BATCH_BYTES) -> None:
+        """Send whole frames in order, in as few datagrams as fit: consecutive frames
+        joined up to ``limit`` bytes (a longer frame goes alone). A receiver that splits
+        a datagram into frames sees the same frames in the same order."""
+        batch: list[bytes] = []
+        size = 0
+        for f in frames:
+            if batch and size + len(f) > limit:
+                self.udp.send(b"".join(batch))
+                batch, size = [], 0
+            batch.append(f)
+            size += len(f)
+        if batch:
+            self.udp.send(b"".join(batch) if len(batch) > 1 else batch[0])
 
     def stats(self) -> dict[str, object]:
         udp = self.udp

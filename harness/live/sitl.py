@@ -60,8 +60,10 @@ With ``lockstep`` the vehicle clock T moves only in whole command periods
    emulated uplink at T; the SITL then runs every event in (T, T + P] (plant,
    200 Hz mocap, telemetry, heartbeats, link arrivals at their virtual times, so
    latency and loss apply in virtual time), sends what is due and the barrier for
-   T + P. Other datagrams go to the vehicle node at T, past the emulated uplink
-   (so their number, which depends on wall-clock timing, cannot change the run).
+   T + P, joined into as few datagrams as fit (one per port at 50 Hz; frames whole
+   and in order, the barrier last). Other datagrams go to the vehicle node at T,
+   past the emulated uplink (so their number, which depends on wall-clock timing,
+   cannot change the run).
 5. If no command comes for ``lockstep_timeout_s`` of wall time (the controller
    died), the clock runs free on the wall clock, so the offboard-loss failsafe
    fires as on a real vehicle; the next command snaps T up to a multiple of P and
@@ -402,6 +404,24 @@ class SitlServer:
         v.events.clear()
         self._report_rejections()
 
+    def _flush_step(self) -> None:
+        """Lockstep: a step's frames and its barrier, joined into as few datagrams as
+        fit (:meth:`UdpPort.send_frames`; one for a step at 50 Hz), the barrier last
+        on each port: the client splits them into the same frames in the same order."""
+        v = self.v
+        barrier = v.barrier()
+        if self.mocap is None:
+            self.radio.send_frames([*v.radio_out, *v.mocap_out, barrier])
+        else:
+            self.radio.send_frames([*v.radio_out, barrier])
+            self.mocap.send_frames([*v.mocap_out, barrier])
+        v.radio_out.clear()
+        v.mocap_out.clear()
+        for t, text in v.events:
+            print(f"[sitl {t:10.3f}] {text}", file=self.out, flush=True)
+        v.events.clear()
+        self._report_rejections()
+
     def _report_rejections(self) -> None:
         st = self.v.vehicle.link.stats
         ports = self._ports()
@@ -509,8 +529,7 @@ class SitlServer:
         v.receive(data)
         self.steps += 1
         v.advance_to(round(v.t / P + 1.0) * P)
-        self._flush()
-        self._barrier()
+        self._flush_step()
         self._last_cmd_wall = time.monotonic()
 
     def _lockstep_now(self) -> float:

@@ -9,10 +9,14 @@ import time
 import pytest
 
 from flypend.link.codec import LinkEnd, ThrustScale
+from flypend.link.framing import FrameSplitter
+from flypend.link.peer import FrameCheck, PeerGate
 from flypend.link.radio import RadioConfig, VirtualChannel
 from flypend.link.transport import (
+    DATAGRAM_BATCH_BYTES,
     MavutilTransport,
     Transport,
+    UdpPort,
     UdpTransport,
     WallClockChannel,
     check_connection,
@@ -62,6 +66,48 @@ def test_udp_loopback_round_trip_on_random_ports():
         (ack,) = g.feed(data, t)
         assert ack.command == 400 and ack.result == 0
         assert b.recv(0.01) == b""  # nothing more: a timeout gives empty bytes
+
+
+def test_udp_port_joins_frames_into_datagrams_that_split_into_the_same_frames():
+    """A lockstep step's frames in as few datagrams as fit the batch size: each
+    datagram whole frames, none over the limit unless one frame is, the order kept."""
+    g = LinkEnd.ground(thrust_scale=SCALE)
+    frames = [g.pack_command(k, (0.1 * k, 0.0, 0.0), 9.8) for k in range(40)]
+    frames.insert(7, g.pack_heartbeat(6, 8, 0, 0, 4))
+    n = len(frames[0])
+    with UdpTransport.open() as client:
+        port = UdpPort("127.0.0.1", 0, "radio", PeerGate(FrameCheck(None)))
+        try:
+            client.remote = port.address
+            client.send(g.pack_heartbeat(6, 8, 0, 0, 4))  # the port takes its peer
+            ((_, offer),) = list(_wait_drain(port))
+            assert offer.from_peer
+            limit = 3 * n + 1  # three commands fit, a fourth does not
+            port.send_frames(frames, limit=limit)
+            port.send_frames([frames[0]], limit=n - 1)  # a frame longer than the limit
+            port.send_frames([])  # nothing: no datagram
+            got = [data for _, data in recv_all(client, 15)]
+            assert client.recv(0.05) == b""
+        finally:
+            port.close()
+    batches = got[:-1]
+    assert all(len(d) <= limit for d in batches) and got[-1] == frames[0]
+    sp = FrameSplitter()
+    assert [f for d in batches for f in sp.feed(d)] == frames and sp.flush() == 0
+    # as few as fit: each datagram is full, the next one's first frame would not fit
+    firsts = [len(FrameSplitter().feed(d)[0]) for d in batches[1:]]
+    assert all(len(d) + f > limit for d, f in zip(batches, firsts, strict=False))
+    assert DATAGRAM_BATCH_BYTES == 1500 - 20 - 8
+
+
+def _wait_drain(port):
+    end = time.monotonic() + HANG_S
+    while time.monotonic() < end:
+        got = list(port.drain())
+        if got:
+            return got
+        time.sleep(0.005)
+    raise AssertionError("nothing arrived")
 
 
 def test_udp_without_remote_drops_and_counts():
