@@ -53,6 +53,7 @@ import csv
 import json
 import math
 import queue
+import select
 import sys
 import threading
 import time
@@ -105,7 +106,7 @@ from flypend.link.messages import (
     MAV_LANDED_STATE_ON_GROUND,
     MocapPose,
 )
-from flypend.link.transport import Transport
+from flypend.link.transport import Transport, UdpTransport
 from flypend.link.vehicle_status import has_local_position_only
 
 __all__ = [
@@ -128,6 +129,11 @@ _D_POSE = [DIAGNOSTIC_KEYS.index(f"est_{n}") for n in ("x", "y", "z", "alpha", "
 
 
 class _Reader(threading.Thread):
+    """A connection's reader: each datagram (or chunk of a stream) into the queue with
+    its arrival time. :meth:`pause` parks it (:attr:`parked` is set once everything
+    it read is in the queue), so that the flight loop can read the connection itself;
+    :meth:`resume` hands the connection back."""
+
     def __init__(self, transport: Transport, idx: int, q: queue.Queue) -> None:
         super().__init__(name=f"mavlink-reader-{idx}", daemon=True)
         self.transport, self.idx, self.q = transport, idx, q
@@ -135,6 +141,16 @@ class _Reader(threading.Thread):
         self.error: BaseException | None = None
         """The latest error of the transport (a motion-capture source that stopped)."""
         self.reported = ""
+        self._go = threading.Event()
+        self._go.set()
+        self.parked = threading.Event()
+
+    def pause(self) -> None:
+        self._go.clear()
+
+    def resume(self) -> None:
+        self.parked.clear()
+        self._go.set()
 
     def run(self) -> None:
         tx, q, idx = self.transport, self.q, self.idx
@@ -142,6 +158,10 @@ class _Reader(threading.Thread):
         # the latency the system reported (mocap_source.SourceTransport)
         stamped = getattr(tx, "recv_stamped", None)
         while not self.stopped.is_set():
+            if not self._go.is_set():
+                self.parked.set()
+                self._go.wait(0.1)
+                continue
             try:
                 if stamped is not None:
                     got = stamped(0.1)
@@ -824,24 +844,73 @@ class ControlClient(Handshake, ExitSteps):
         return "interrupted"
 
     def _fly_lockstep(self, q: queue.Queue, should_stop: Callable[[], bool]) -> str:
+        """Tick once per new barrier. On UDP the loop reads the sockets itself once the
+        readers have parked (what they read before is routed first, in order): a step's
+        round trip is then one select, one recvfrom and one sendto, with no hand-over
+        between threads. The readers take over again for the exit steps."""
         hb_every = max(1, round(1.0 / self.period))
         last_progress = time.monotonic()
-        while not should_stop():
-            b = min(self._barriers)
-            if self._lockstep_base is None and b > -math.inf:
-                self._lockstep_base = b
-            if b > -math.inf and b - self._lockstep_base > self._last_tick_g + 1e-9:
-                g = b - self._lockstep_base
-                self._tick(g, self.ticks % hb_every == 0)
-                last_progress = time.monotonic()
-                why = self._done(g)
-                if why:
-                    return why
-                continue
-            if time.monotonic() - last_progress > 5.0:
-                raise ClientError("lockstep: no barrier from the vehicle for 5 s", "vehicle_lost")
-            self._drain(q, 0.1)
+        readers = self._readers
+        own = False  # the readers parked: this loop reads the connections
+        direct = bool(readers) and all(type(tx) is UdpTransport for tx in self.transports)
+        if direct:
+            for r in readers:
+                r.pause()
+        try:
+            while not should_stop():
+                b = min(self._barriers)
+                if self._lockstep_base is None and b > -math.inf:
+                    self._lockstep_base = b
+                if b > -math.inf and b - self._lockstep_base > self._last_tick_g + 1e-9:
+                    g = b - self._lockstep_base
+                    self._tick(g, self.ticks % hb_every == 0)
+                    last_progress = time.monotonic()
+                    why = self._done(g)
+                    if why:
+                        return why
+                    continue
+                if time.monotonic() - last_progress > 5.0:
+                    raise ClientError(
+                        "lockstep: no barrier from the vehicle for 5 s", "vehicle_lost"
+                    )
+                if own:
+                    self._read_own(0.1)
+                    continue
+                self._drain(q, 0.1)
+                if direct and all(r.parked.is_set() for r in readers):
+                    while True:  # what the readers read before they parked, in order
+                        try:
+                            item = q.get_nowait()
+                        except queue.Empty:
+                            break
+                        self._route(*item)
+                    own = True
+        finally:
+            if direct:
+                for r in readers:
+                    r.resume()
         return "interrupted"
+
+    def _read_own(self, timeout: float) -> None:
+        """Lockstep, the readers parked: wait up to ``timeout`` [s] for a datagram on
+        the UDP connections and route one from each that has one."""
+        self._keepalive()
+        txs = self.transports
+        fds = [tx.fds() for tx in txs]
+        ready, _, _ = select.select([fd for f in fds for fd in f], [], [], timeout)
+        if not ready:
+            return
+        for idx, tx in enumerate(txs):
+            if len(txs) > 1 and not any(fd in ready for fd in fds[idx]):
+                continue
+            try:
+                data = tx.recv(0.0)
+            except (OSError, ValueError) as exc:  # as a reader would: kept, reported
+                self._readers[idx].error = exc
+                time.sleep(0.05)
+                continue
+            if data:
+                self._route(time.monotonic(), idx, data)
 
     def summary(self, why: str) -> dict[str, object]:
         """Plain-data summary of the flight."""

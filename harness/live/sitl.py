@@ -467,8 +467,8 @@ class SitlServer:
             self._serve_realtime(should_stop, duration_s)
 
     def _receive_all(self, t_of: Callable[[], float]) -> int:
-        """Drain the sockets into the vehicle at ``t_of()``; the setpoint steps taken."""
-        n_cmd = 0
+        """Drain the sockets into the vehicle at ``t_of()``, up to a setpoint step
+        (then 1: the drain stops there, the next select sees what else came), else 0."""
         for p in self._ports():
             for data, offer in p.drain():
                 if offer.changed:
@@ -483,8 +483,8 @@ class SitlServer:
                     and offer.from_peer
                     and offer.verdict.msgids[0] == MSGID_SET_ATTITUDE_TARGET
                 ):
-                    n_cmd += 1
                     self._command_step(data)
+                    return 1  # the client waits for this barrier: no empty read
                 elif self.lockstep and self._free_since is None:
                     # not a step: handed over at T, outside the emulated uplink, so
                     # stray datagrams (e.g. heartbeats before the first step) neither
@@ -493,7 +493,7 @@ class SitlServer:
                 else:
                     self.v.advance_to(max(self.v.t, t_of()))
                     self.v.receive(data)
-        return n_cmd
+        return 0
 
     def _serve_realtime(self, should_stop: Callable[[], bool], duration_s: float) -> None:
         v = self.v

@@ -342,6 +342,34 @@ def test_a_barrier_may_step_on_by_the_wall_time_since_the_last(monkeypatch):
     assert c.barriers_refused == 1 and c._barriers[0] == pytest.approx(4.5)
 
 
+def test_a_paused_reader_parks_after_queueing_what_it_read_and_leaves_the_socket():
+    """The lockstep loop reads the socket itself once the reader parks: by then all the
+    reader took is in the queue, and it takes nothing more until resumed."""
+    import queue
+
+    from flypend.harness.live.control_client import _Reader
+
+    with UdpTransport.open() as rx, UdpTransport.open() as tx:
+        tx.remote = rx.local_address
+        q: queue.Queue = queue.Queue()
+        r = _Reader(rx, 0, q)
+        r.start()
+        try:
+            tx.send(b"one")
+            assert q.get(timeout=60)[2] == b"one"
+            r.pause()
+            assert r.parked.wait(60)
+            tx.send(b"two")
+            assert rx.recv(60) == b"two" and q.empty()  # the socket's, not the reader's
+            r.resume()
+            assert not r.parked.is_set()
+            tx.send(b"three")
+            assert q.get(timeout=60)[2] == b"three"
+        finally:
+            r.stopped.set()
+            r.join(timeout=60)
+
+
 class _Hb:
     def __init__(self, base_mode: int) -> None:
         self.base_mode = base_mode
