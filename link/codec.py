@@ -186,6 +186,13 @@ _MOCAP_HEAD = struct.Struct("<Q7f")
 _NAN_COV_BYTES = struct.pack("<21f", math.nan, *(0.0,) * 20)
 if _MOCAP_HEAD.size + len(_NAN_COV_BYTES) != _MOCAP.size:  # pragma: no cover
     raise ImportError("unexpected ATT_POS_MOCAP layout")
+# the lockstep barrier, TIMESYNC(tc1, ts1), framed directly (pymavlink's bytes)
+_TIMESYNC = _mod.MAVLink_timesync_message
+if list(_TIMESYNC.ordered_fieldnames) != ["tc1", "ts1"]:  # pragma: no cover
+    raise ImportError(f"unexpected TIMESYNC layout: {_TIMESYNC.ordered_fieldnames}")
+_TS = _TIMESYNC.unpacker
+_TS_EXTRA = bytes((_TIMESYNC.crc_extra,))
+_TS_PAD = bytes(_TS.size)
 # total frame length over payload length, unsigned and signed (framing.frame_length)
 _OVERHEAD = (MIN_FRAME_V2, MIN_FRAME_V2 + SIGNATURE_LEN)
 _rates_flu_to_frd = _f.rates_flu_to_frd
@@ -600,7 +607,16 @@ class LinkEnd(Validators):
         the direct link id (:func:`flypend.link.signing.direct_link_id`): its time
         stamps never interleave with those of frames still in the emulated link.
         """
-        return self._finish(_mod.MAVLink_timesync_message(0, int(round(t_s * 1e9))), self._direct)
+        try:
+            payload = _TS.pack(0, int(round(t_s * 1e9)))
+        except struct.error as e:
+            raise ValueError(f"TIMESYNC: field out of range: {e}") from None
+        mav = self._direct
+        if self.compiled:
+            b = _cwire.frame(mav, _TIMESYNC.id, _TIMESYNC.crc_extra, payload)
+            if b is not None:
+                return b
+        return _pack_frame(mav, _TIMESYNC.id, _TS_EXTRA, payload)
 
     def read_barrier(self, frame: bytes, system_id: int | None = None) -> float | None:
         """The time [s] of a lockstep barrier frame (:meth:`pack_barrier`), or None.
@@ -615,6 +631,14 @@ class LinkEnd(Validators):
             return None
         if want and frame[5] != want:  # before the signature: no replay state for it
             return None
+        n = frame[1]
+        if not self._signs and frame[2] == 0 and len(frame) == n + 12 and n <= _TS.size:
+            # unsigned, whole and not longer than TIMESYNC: what pymavlink's decode
+            # checks here is the CRC (the payload was cut of its trailing zeros)
+            if not _wire.crc_ok(frame, n, _TS_EXTRA):
+                return None
+            tc1, ts1 = _TS.unpack(frame[10 : 10 + n] + _TS_PAD[n:])
+            return ts1 * 1e-9 if tc1 == 0 else None
         try:
             m = self._direct.decode(bytearray(frame))
         except Exception:

@@ -353,3 +353,69 @@ def test_structured_fuzz_any_payload_with_a_valid_crc(name, payload, src, good_c
 
 def _accepts(end):
     return end.accept
+
+
+# --- the lockstep barrier (TIMESYNC past the emulated link) -----------------------------
+
+
+def barrier_times(rng, n):
+    edge = [0.0, 1e-9, 0.02, 1.0, 1e6, 9.2e9, -0.02]
+    return edge + [float(rng.uniform(0.0, 1e5)) for _ in range(n)]
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+@pytest.mark.parametrize("signed", [False, True])
+def test_a_barrier_is_pymavlinks_timesync_byte_for_byte(signed, compiled):
+    from flypend.link.signing import direct_link_id
+
+    if compiled and not LinkEnd.vehicle(thrust_scale=SCALE).compiled:
+        pytest.skip("the C link kernel is not built")
+    end = make("vehicle", signed)
+    end.compiled = compiled
+    ref = reference_mav(end, signed)
+    ref.signing.link_id = direct_link_id(3)
+    for t in barrier_times(np.random.default_rng(5), 300):
+        assert end.pack_barrier(t) == reference_pack(ref, "TIMESYNC", (0, round(t * 1e9))), t
+    with pytest.raises(ValueError, match="TIMESYNC: field out of range"):
+        end.pack_barrier(1e10)  # 1e19 ns: past int64
+    assert end.stats.sent == 0  # past the link: not the link's
+
+
+def reference_barrier(frame, want, signed):
+    """pymavlink's stock decoder on one frame: the barrier time [s] or None."""
+    mav = mod.MAVLink(None, 0, 0)
+    if signed:
+        mav.signing.secret_key = KEY
+    try:
+        m = mav.decode(bytearray(frame))
+    except Exception:
+        return None
+    if m.get_type() != "TIMESYNC" or m.get_srcSystem() != want or m.tc1 != 0:
+        return None
+    return m.ts1 * 1e-9
+
+
+def test_an_unsigned_barrier_reads_as_pymavlink_decodes_it_good_damaged_or_not_one():
+    rng = np.random.default_rng(6)
+    v, other = make("vehicle"), LinkEnd.vehicle(thrust_scale=SCALE, system_id=9)
+    g = make("ground")
+    mav = mod.MAVLink(None, 1, 1)
+    frames_ = []
+    for t in barrier_times(rng, 100):
+        frames_ += [v.pack_barrier(t), other.pack_barrier(t)]
+    frames_ += [
+        bytes(mod.MAVLink_timesync_message(tc1, ts1).pack(mav))
+        for tc1, ts1 in ((5, 10**9), (-1, 0), (0, 0), (0, -(2**63)), (0, 2**63 - 1))
+    ]
+    frames_.append(v.pack_heartbeat(2, 12, 1, 0, 3))
+    damaged = []
+    for f in frames_:
+        for _ in range(3):
+            b = bytearray(f)
+            b[int(rng.integers(1, len(b)))] ^= 1 << int(rng.integers(0, 8))
+            damaged.append(bytes(b))
+        damaged += [f[:-1], f + b"\x00", f[:10]]
+    for f in frames_ + damaged:
+        for want in (1, 9):
+            assert g.read_barrier(f, want) == reference_barrier(f, want, False), f.hex()
+    assert g.stats.rejected == g.stats.corrupted == 0
