@@ -630,6 +630,9 @@ class ControlClient(Handshake, ExitSteps):
     def _safety_breach(self) -> Breach | None:
         """The safety rules on the tick's projected estimate, turned back into the pose
         source's O (fence, tilt), and the controller's mode (a drop: hold, then land)."""
+        lim = self.safety.limits
+        if lim.fence is None and lim.max_tilt_deg is None:  # no pose rule: nothing to check
+            return self.safety.check_drop(self.g, self.controller.mode is Mode.DROPPED)
         d = self.controller.diagnostic_values()
         est = [d[i] for i in _D_POSE]
         if all(map(math.isfinite, est)):
