@@ -205,14 +205,21 @@ def expected(m, full=SCALE.full_scale_mps2):
     raise AssertionError(name)
 
 
-def reference_decode(frame, rx_kind, signed):
-    """pymavlink's stock decoder on one frame: the expected delivery list."""
+def stock_decode(frame, signed):
+    """pymavlink's stock decoder on one frame: its message, or None if it refuses it."""
     mav = mod.MAVLink(None, 0, 0)
     if signed:
         mav.signing.secret_key = KEY
     try:
-        m = mav.decode(bytearray(frame))
+        return mav.decode(bytearray(frame))
     except Exception:
+        return None
+
+
+def reference_decode(frame, rx_kind, signed):
+    """pymavlink's stock decoder on one frame: the expected delivery list."""
+    m = stock_decode(frame, signed)
+    if m is None:
         return []
     peer = {"vehicle": 255, "ground": 1, "mocap_rx": 100}[rx_kind]
     if m.get_srcSystem() != peer:
@@ -383,14 +390,8 @@ def test_a_barrier_is_pymavlinks_timesync_byte_for_byte(signed, compiled):
 
 def reference_barrier(frame, want, signed):
     """pymavlink's stock decoder on one frame: the barrier time [s] or None."""
-    mav = mod.MAVLink(None, 0, 0)
-    if signed:
-        mav.signing.secret_key = KEY
-    try:
-        m = mav.decode(bytearray(frame))
-    except Exception:
-        return None
-    if m.get_type() != "TIMESYNC" or m.get_srcSystem() != want or m.tc1 != 0:
+    m = stock_decode(frame, signed)
+    if m is None or m.get_type() != "TIMESYNC" or m.get_srcSystem() != want or m.tc1 != 0:
         return None
     return m.ts1 * 1e-9
 
