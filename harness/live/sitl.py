@@ -60,8 +60,10 @@ With ``lockstep`` the vehicle clock T moves only in whole command periods
    emulated uplink at T; the SITL then runs every event in (T, T + P] (plant,
    200 Hz mocap, telemetry, heartbeats, link arrivals at their virtual times, so
    latency and loss apply in virtual time), sends what is due and the barrier for
-   T + P. Other datagrams go to the vehicle node at T, past the emulated uplink
-   (so their number, which depends on wall-clock timing, cannot change the run).
+   T + P, joined into as few datagrams as fit (one per port at 50 Hz; frames whole
+   and in order, the barrier last). Other datagrams go to the vehicle node at T,
+   past the emulated uplink (so their number, which depends on wall-clock timing,
+   cannot change the run).
 5. If no command comes for ``lockstep_timeout_s`` of wall time (the controller
    died), the clock runs free on the wall clock, so the offboard-loss failsafe
    fires as on a real vehicle; the next command snaps T up to a multiple of P and
@@ -402,6 +404,24 @@ class SitlServer:
         v.events.clear()
         self._report_rejections()
 
+    def _flush_step(self) -> None:
+        """Lockstep: a step's frames and its barrier, joined into as few datagrams as
+        fit (:meth:`UdpPort.send_frames`; one for a step at 50 Hz), the barrier last
+        on each port: the client splits them into the same frames in the same order."""
+        v = self.v
+        barrier = v.barrier()
+        if self.mocap is None:
+            self.radio.send_frames([*v.radio_out, *v.mocap_out, barrier])
+        else:
+            self.radio.send_frames([*v.radio_out, barrier])
+            self.mocap.send_frames([*v.mocap_out, barrier])
+        v.radio_out.clear()
+        v.mocap_out.clear()
+        for t, text in v.events:
+            print(f"[sitl {t:10.3f}] {text}", file=self.out, flush=True)
+        v.events.clear()
+        self._report_rejections()
+
     def _report_rejections(self) -> None:
         st = self.v.vehicle.link.stats
         ports = self._ports()
@@ -447,8 +467,8 @@ class SitlServer:
             self._serve_realtime(should_stop, duration_s)
 
     def _receive_all(self, t_of: Callable[[], float]) -> int:
-        """Drain the sockets into the vehicle at ``t_of()``; the setpoint steps taken."""
-        n_cmd = 0
+        """Drain the sockets into the vehicle at ``t_of()``, up to a setpoint step
+        (then 1: the drain stops there, the next select sees what else came), else 0."""
         for p in self._ports():
             for data, offer in p.drain():
                 if offer.changed:
@@ -463,8 +483,8 @@ class SitlServer:
                     and offer.from_peer
                     and offer.verdict.msgids[0] == MSGID_SET_ATTITUDE_TARGET
                 ):
-                    n_cmd += 1
                     self._command_step(data)
+                    return 1  # the client waits for this barrier: no empty read
                 elif self.lockstep and self._free_since is None:
                     # not a step: handed over at T, outside the emulated uplink, so
                     # stray datagrams (e.g. heartbeats before the first step) neither
@@ -473,7 +493,7 @@ class SitlServer:
                 else:
                     self.v.advance_to(max(self.v.t, t_of()))
                     self.v.receive(data)
-        return n_cmd
+        return 0
 
     def _serve_realtime(self, should_stop: Callable[[], bool], duration_s: float) -> None:
         v = self.v
@@ -509,8 +529,7 @@ class SitlServer:
         v.receive(data)
         self.steps += 1
         v.advance_to(round(v.t / P + 1.0) * P)
-        self._flush()
-        self._barrier()
+        self._flush_step()
         self._last_cmd_wall = time.monotonic()
 
     def _lockstep_now(self) -> float:
