@@ -31,6 +31,9 @@ from __future__ import annotations
 import functools
 import hashlib
 import math
+import os
+import re
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
@@ -136,11 +139,58 @@ class SolutionCache(Protocol):
     def reject(self, key: str, why: str) -> None: ...
 
 
+_NAME_RUN = re.compile(r"[-_.]+")
+
+
+def _installed_versions(dists: tuple[str, ...]) -> dict[str, str | None] | None:
+    """The versions of ``dists`` as ``importlib.metadata`` finds them (the first
+    ``NAME-VERSION.dist-info`` folder along ``sys.path``; None: not installed), read
+    from the folder names alone; None where that is not certain (a zip, file or egg
+    on ``sys.path``, an ``.egg-info``, a folder name without a version), so that the
+    caller asks ``importlib.metadata`` (whose import, email and zipfile included,
+    costs about 30 ms of start-up)."""
+
+    def norm(name: str) -> str:
+        return _NAME_RUN.sub("_", name).lower()
+
+    found: dict[str, str | None] = {}
+    wanted = {norm(d): d for d in dists}
+    for entry in sys.path:
+        if not isinstance(entry, str):
+            continue  # importlib.metadata looks only at strings too
+        if entry.lower().endswith(".egg"):
+            return None  # an egg's EGG-INFO: importlib.metadata reads inside
+        try:
+            names = os.listdir(entry or ".")
+        except NotADirectoryError:
+            return None  # a zip archive or egg: importlib.metadata reads inside
+        except OSError:
+            continue  # missing or unreadable: importlib.metadata skips it too
+        for name in names:
+            low = name.lower()
+            if not low.endswith((".dist-info", ".egg-info")):
+                continue
+            stem = name.rpartition(".")[0]
+            dist = wanted.get(norm(stem.partition("-")[0]))
+            if dist is None or dist in found:
+                continue
+            if not low.endswith(".dist-info") or "-" not in stem:
+                return None
+            found[dist] = stem.partition("-")[2]
+    return {d: found.get(d) for d in dists}
+
+
+_DISTS = ("control", "slycot", "scipy", "numpy")  # whose versions key the designs' cache
+
+
 def _library_versions() -> str:
+    fast = _installed_versions(_DISTS)
+    if fast is not None:
+        return ";".join(f"{d}={fast[d] or 'none'}" for d in _DISTS)
     from importlib import metadata
 
     out = []
-    for dist in ("control", "slycot", "scipy", "numpy"):
+    for dist in _DISTS:
         try:
             out.append(f"{dist}={metadata.version(dist)}")
         except metadata.PackageNotFoundError:
