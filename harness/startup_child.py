@@ -18,10 +18,9 @@ __all__ = ["main"]
 def main(scenario: str, design_dir: str | None) -> None:
     # imports only what flypend run does (this module's own are the stdlib's lightest)
     t_start = time.time()
-    from flypend.harness.cli.main import build_parser, limit_blas_threads
+    from flypend.harness.cli.main import parse_command_line
 
-    limit_blas_threads()
-    args = build_parser().parse_args(["run", scenario, "--no-figures", "--quiet"])
+    args = parse_command_line(["run", scenario, "--no-figures", "--quiet"])
     from flypend.harness.cli.options import scenario_overrides
     from flypend.harness.core import design_cache
     from flypend.harness.cosim.master import Runner, Simulation

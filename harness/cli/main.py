@@ -9,6 +9,7 @@ Modules keep their heavy imports inside the command function, so ``flypend
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import select
 import sys
@@ -31,7 +32,7 @@ from flypend.harness.cli import (
     sweep,
 )
 
-__all__ = ["COMMANDS", "build_parser", "limit_blas_threads", "main"]
+__all__ = ["COMMANDS", "build_parser", "limit_blas_threads", "main", "parse_command_line"]
 
 #: The subcommands, in the order ``flypend --help`` lists them.
 COMMANDS = (
@@ -96,6 +97,22 @@ def limit_blas_threads() -> None:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
+def parse_command_line(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """``argv`` parsed by :func:`build_parser` (after :func:`limit_blas_threads`), with
+    the cyclic garbage collector off meanwhile; what is loaded by then (a scenario's
+    name loads the scenarios, and with them numpy, the controllers and the link) is
+    then frozen out of its scans (``gc.freeze``): imports make few cycles but many
+    objects, and the collections that walk them again and again cost about 7 % of
+    ``flypend run``'s start-up. A command's own objects are collected as usual."""
+    limit_blas_threads()
+    gc.disable()
+    try:
+        return build_parser().parse_args(argv)
+    finally:
+        gc.freeze()
+        gc.enable()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; return the process exit code.
 
@@ -105,9 +122,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     stdout (a pipe whose reader ended) ends the output quietly with exit code
     :data:`EXIT_BROKEN_PIPE`.
     """
-    limit_blas_threads()
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_command_line(argv)
     try:
         code = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit

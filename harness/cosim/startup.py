@@ -2,7 +2,8 @@
 
 Each timed run is a fresh interpreter (``python -m flypend.harness.startup_child``)
 that does what ``flypend run SCENARIO`` does before its first step: the command line
-(every command's parser, :func:`~flypend.harness.cli.main.limit_blas_threads`), the
+(:func:`~flypend.harness.cli.main.parse_command_line`, as ``flypend`` parses: every
+command's parser, the BLAS thread limit, the collector frozen after it), the
 scenario, the FMU instance and the run (controller designs included), then prints the
 Unix time; the parent subtracts the time it launched the child, and also reports the
 child's whole CPU time (user + system, which a busy machine inflates less than wall

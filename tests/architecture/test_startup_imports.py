@@ -58,12 +58,12 @@ def test_the_blas_thread_limit_comes_before_numpy_and_yields_to_the_user():
 def test_a_warm_run_imports_no_extras_before_its_first_step(tmp_path):
     code = textwrap.dedent(
         f"""
-        from flypend.harness.cli.main import build_parser
+        from flypend.harness.cli.main import parse_command_line
         from flypend.harness.cli.options import scenario_overrides
         from flypend.harness.core import design_cache
         from flypend.harness.cosim.master import Runner, Simulation
         from flypend.harness.scenario import load_scenario
-        args = build_parser().parse_args(["run", "circle", "--no-figures", "--quiet"])
+        args = parse_command_line(["run", "circle", "--no-figures", "--quiet"])
         design_cache.default_dir = lambda: design_cache.Path({str(tmp_path)!r})
         Simulation(Runner().plant, load_scenario(args.scenario, scenario_overrides(args)))
         """
@@ -71,3 +71,24 @@ def test_a_warm_run_imports_no_extras_before_its_first_step(tmp_path):
     first = _imported(code, NOT_FOR_RUNNING)  # solves the designs: scipy, control
     assert "control" in first
     assert _imported(code, NOT_FOR_RUNNING) == []
+
+
+def test_the_command_line_is_parsed_with_the_collector_off_then_what_it_loaded_is_frozen():
+    code = textwrap.dedent(
+        """
+        import gc
+        from flypend.harness.cli import main
+        seen = []
+        build = main.build_parser
+        def probe():
+            seen.append(gc.isenabled())
+            return build()
+        main.build_parser = probe
+        assert gc.get_freeze_count() == 0
+        main.parse_command_line(["run", "circle", "--no-figures", "--quiet"])
+        assert seen == [False], seen
+        assert gc.isenabled()
+        assert gc.get_freeze_count() > 10000, gc.get_freeze_count()
+        """
+    )
+    assert _imported(code, ("numpy",)) == ["numpy"]  # the scenario's name loaded it
