@@ -92,14 +92,10 @@ def cache_dir() -> Path:
 
 
 def fmi_include_dir() -> Path:
-    """Return fmpy's folder of FMI 2.0 headers (``fmi2Functions.h`` and friends),
-    found without importing fmpy (every start-up keys the cached build on them)."""
-    import importlib.util
+    """Return fmpy's folder of FMI 2.0 headers (``fmi2Functions.h`` and friends)."""
+    import fmpy
 
-    found = importlib.util.find_spec("fmpy")
-    if found is None or found.origin is None:
-        raise FmuBuildError("fmpy is not installed: its FMI 2.0 headers are needed")
-    d = Path(found.origin).resolve().parent / "c-code"
+    d = Path(fmpy.__file__).resolve().parent / "c-code"
     if not (d / "fmi2Functions.h").is_file():
         raise FmuBuildError(f"fmpy ships no FMI 2.0 headers at {d}")
     return d

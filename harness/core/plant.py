@@ -1,15 +1,12 @@
 """The plant FMU as the co-simulation master drives it: fast, allocation-free stepping.
 
-:class:`FmuPlant` loads ``FlyingPendulum.fmu`` (FMI 2.0 Co-Simulation) once with
-:class:`flypend.fmu.fmi2.Fmi2Slave` (ctypes alone: fmpy's import would cost a seventh
-of ``flypend run``'s start-up) and then talks to the shared library with raw
-``fmi2SetReal`` / ``fmi2DoStep`` / ``fmi2GetReal`` calls on preallocated ctypes arrays:
-no per-step allocation, about 1-3 microseconds of Python overhead per call (see
-``python -m flypend.fmu.bench``).
+:class:`FmuPlant` loads ``FlyingPendulum.fmu`` (FMI 2.0 Co-Simulation) once through
+fmpy and then talks to the shared library with raw ``fmi2SetReal`` / ``fmi2DoStep`` /
+``fmi2GetReal`` calls on preallocated ctypes arrays: no per-step allocation, about
+1-3 microseconds of Python overhead per call (see ``python -m flypend.fmu.bench``).
 
 Between runs call :meth:`FmuPlant.reset`; the instance is never freed and
-re-instantiated, because freeing the instance unloads the library (as fmpy's
-``freeInstance`` does).
+re-instantiated, because fmpy's ``freeInstance`` unloads the library.
 
 All quantities are in the paper's frame O (z up) and body frame (x forward, y left,
 z up); names, units and defaults are those of :mod:`flypend.fmu.spec`.
@@ -22,6 +19,7 @@ import ctypes
 import functools
 import os
 import shutil
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -81,12 +79,6 @@ class PlantError(ValueError):
         return (type(self), (self.function, self.status, self.log))
 
 
-def _check_variables(fmu_path: Path, names: frozenset[str]) -> None:
-    missing = [n for n in spec.BY_NAME if n not in names]
-    if missing:
-        raise ValueError(f"{fmu_path} lacks variables {missing}: built from another spec?")
-
-
 @functools.cache
 def _array(ctype: type, n: int) -> type:
     """The ctypes array type ``ctype * n``, made once."""
@@ -120,7 +112,15 @@ class FmuPlant:
     output_names: tuple[str, ...] = OUTPUT_NAMES
 
     def __init__(self, fmu_path: Path | None = None, instance_name: str = "plant") -> None:
-        from flypend.fmu.fmi2 import CallbackLogger, Fmi2Slave
+        import fmpy
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
 
         if fmu_path is None:
             from flypend.fmu.build import build_fmu
@@ -130,18 +130,35 @@ class FmuPlant:
         if not fmu_path.is_file():
             raise FileNotFoundError(f"no FMU at {fmu_path}")
         self._closed = True
-        self._log: collections.deque[str] = collections.deque(maxlen=20)
-        # No fmpy.logging.addLoggerProxy: it keeps ONE process-wide slot, so a second
-        # plant or simulate_fmu would redirect (or dangle) this plant's log. The FMU
-        # passes finished text with '%' doubled, which _on_log undoes.
-        self._logger = CallbackLogger(self._on_log)  # alive as long as the instance
-        self._fmu = Fmi2Slave(
-            fmu_path,
-            instance_name,
-            self._logger,
-            check=lambda md: _check_variables(fmu_path, md.variable_names),
-        )
-        self._tmpdir = self._fmu.unpacked
+        self._tmpdir = tempfile.mkdtemp(prefix="flypend-plant-")
+        try:
+            extract(str(fmu_path), self._tmpdir)
+            md = read_model_description(self._tmpdir)
+            if md.coSimulation is None:
+                raise ValueError(f"{fmu_path} has no Co-Simulation interface")
+            names = {v.name for v in md.modelVariables}
+            missing = [n for n in spec.BY_NAME if n not in names]
+            if missing:
+                raise ValueError(f"{fmu_path} lacks variables {missing}: built from another spec?")
+            self._log: collections.deque[str] = collections.deque(maxlen=20)
+            cb = fmi2CallbackFunctions()
+            cb.logger = fmi2CallbackLoggerTYPE(self._on_log)
+            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+            # No fmpy.logging.addLoggerProxy: it keeps ONE process-wide slot, so a second
+            # plant or simulate_fmu would redirect (or dangle) this plant's log. The FMU
+            # passes finished text with '%' doubled, which _on_log undoes.
+            self._callbacks = cb  # keep the callbacks alive as long as the instance
+            self._fmu = FMU2Slave(
+                guid=md.guid,
+                unzipDirectory=self._tmpdir,
+                modelIdentifier=md.coSimulation.modelIdentifier,
+                instanceName=instance_name,
+            )
+            self._fmu.instantiate(callbacks=cb, loggingOn=False)
+        except BaseException:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            raise
         self._closed = False
         self._c = self._fmu.component
         dll = self._fmu.dll
@@ -574,7 +591,10 @@ class FmuPlant:
         if self._closed:
             return
         self._closed = True
-        self._fmu.free()
+        try:
+            self._fmu.freeInstance()
+        finally:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
 
     def __enter__(self) -> FmuPlant:
         return self

@@ -19,7 +19,7 @@ NOT_FOR_PARSING = (
 NOT_FOR_RUNNING = (
     "scipy", "control", "matplotlib", "tqdm", "dask", "rerun", "multiprocessing",
     "urllib.request", "flypend.harness.live", "flypend.harness.sweeps",
-    "importlib.metadata", "email", "fmpy", "lxml", "attrs",
+    "importlib.metadata", "email",
 )  # fmt: skip
 
 
