@@ -945,30 +945,43 @@ static PyObject *crc(PyObject *self, PyObject *args) {
 }
 
 PyDoc_STRVAR(pack_capture_doc,
-             "pack_capture(mav, time_usec, outputs, ip, iq, im, noise, quality) -> bytes or None\n\n"
+             "pack_capture(mav, time_usec, outputs, ip, iq, im, noise, row, quality) -> bytes or None\n\n"
              "One motion capture's datagram for a non-signing pymavlink instance: the\n"
              "MocapSampler.sample of the float64 plant outputs (position at ip, quaternion at\n"
-             "iq, marker at im) with one noise row (10 floats: position, error quaternion,\n"
-             "marker), then LinkEnd.pack_mocap's and pack_marker's frames, mav.seq advanced\n"
-             "twice. None for anything the Python path must handle.");
+             "iq, marker at im) with row `row` of the float64 noise block (rows of 10: position,\n"
+             "error quaternion, marker), then LinkEnd.pack_mocap's and pack_marker's frames,\n"
+             "mav.seq advanced twice. None for anything the Python path must handle.");
 
 static PyObject *pack_capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 8) {
-        PyErr_Format(PyExc_TypeError, "pack_capture takes 8 arguments, got %zd", nargs);
+    if (nargs != 9) {
+        PyErr_Format(PyExc_TypeError, "pack_capture takes 9 arguments, got %zd", nargs);
         return NULL;
     }
     if (!configured) {
         PyErr_SetString(PyExc_RuntimeError, "_cwire.configure() was not called");
         return NULL;
     }
-    unsigned long long usec, quality, ip, iq, im;
+    unsigned long long usec, quality, ip, iq, im, row;
     double nz[10];
     if (!exact_uint(args[1], UINT64_MAX, &usec) || !exact_uint(args[3], PY_SSIZE_T_MAX, &ip) ||
         !exact_uint(args[4], PY_SSIZE_T_MAX, &iq) || !exact_uint(args[5], PY_SSIZE_T_MAX, &im) ||
-        !exact_floats(args[6], 10, nz) || !exact_uint(args[7], 255, &quality))
+        !exact_uint(args[7], PY_SSIZE_T_MAX, &row) || !exact_uint(args[8], 255, &quality))
         Py_RETURN_NONE;
     Py_buffer view;
+    if (PyObject_GetBuffer(args[6], &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        PyErr_Clear();
+        Py_RETURN_NONE;
+    }
+    const char *nfmt = view.format;
+    if (view.itemsize != 8 || nfmt == NULL || nfmt[strlen(nfmt) - 1] != 'd' ||
+        (nfmt[0] != 'd' && nfmt[0] != '<' && nfmt[0] != '=' && nfmt[0] != '@') ||
+        (unsigned long long)(view.len / 8) / 10 <= row) {
+        PyBuffer_Release(&view);
+        Py_RETURN_NONE;
+    }
+    memcpy(nz, (const double *)view.buf + 10 * row, sizeof nz);
+    PyBuffer_Release(&view);
     if (PyObject_GetBuffer(args[2], &view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
         PyErr_Clear();
         Py_RETURN_NONE;

@@ -574,7 +574,8 @@ class LinkEnd(Validators):
         ip: int,
         iq: int,
         im: int,
-        noise: list[float],
+        noise: object,
+        row: int,
         quality: int,
     ) -> bytes | None:
         """One motion capture's datagram in one C call, or None: the caller then
@@ -583,14 +584,15 @@ class LinkEnd(Validators):
 
         The C kernel measures the float64 buffer ``outputs`` (the plant's output
         array) as ``MocapSampler.sample`` does
-        (position at ``ip`` plus ``noise[0:3]``, the quaternion at ``iq`` times the
-        error quaternion ``noise[3:7]``, the marker at ``im`` plus ``noise[7:10]``;
+        with row ``row`` of the float64 noise block ``noise`` (rows of 10: the position at
+        ``ip`` plus its first 3, the quaternion at ``iq`` times the error quaternion of
+        the next 4, the marker at ``im`` plus the last 3;
         [m] in O, body FLU -> O) and packs :meth:`pack_mocap`'s then
         :meth:`pack_marker`'s frame (``quality``): the same bytes and counters. None
         without the kernel, for a signing end, and for whatever its Python twin must
         handle (a value out of a field's range)."""
         if self.compiled:
-            b = _cwire.pack_capture(self._mav, time_usec, outputs, ip, iq, im, noise, quality)
+            b = _cwire.pack_capture(self._mav, time_usec, outputs, ip, iq, im, noise, row, quality)
             if b is not None:
                 self.stats.sent += 2
                 return b

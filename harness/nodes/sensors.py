@@ -106,7 +106,8 @@ class MocapSampler:
             ],
             axis=1,
         )
-        self._noise = np.concatenate([noise[:, 0:3], err, noise[:, 6:9]], axis=1).tolist()
+        # float64 rows of 10, read in place by the C kernel (no Python floats)
+        self._noise = np.concatenate([noise[:, 0:3], err, noise[:, 6:9]], axis=1)
         self._k = 0
 
     def capture(self, outputs: np.ndarray, end: LinkEnd, time_usec: int, quality: int) -> bytes:
@@ -118,7 +119,7 @@ class MocapSampler:
         k = self._k
         if k < self._capacity:
             b = end.pack_capture(
-                time_usec, outputs, self._ip, self._iq, self._im, self._noise[k], quality
+                time_usec, outputs, self._ip, self._iq, self._im, self._noise, k, quality
             )
             if b is not None:
                 self._k = k + 1
@@ -135,7 +136,7 @@ class MocapSampler:
         if k >= self._capacity:
             raise ValueError(f"mocap noise block exhausted after {self._capacity} samples")
         self._k = k + 1
-        px, py, pz, ew, ex, ey, ez, mx, my, mz = self._noise[k]
+        px, py, pz, ew, ex, ey, ez, mx, my, mz = self._noise[k].tolist()
         ip, iq, im = self._ip, self._iq, self._im
         v = outputs.tolist()
         x, y, z = v[ip : ip + 3]

@@ -222,10 +222,16 @@ def test_mocap_capture_in_c_is_its_python_twin_bit_for_bit():
         assert got[:2] == got[2:], k
         c_path += isinstance(got[0], bytes)
     assert c_path > 690 and ends[1].stats.sent == ends[0].stats.sent > 1300
-    assert codec._cwire.pack_capture(ends[0]._mav, 1, out, 1, 4, 9, [0.0] * 9, 0) is None
-    assert codec._cwire.pack_capture(ends[0]._mav, 1, out, 1, 4, 10, [0.0] * 10, 0) is None
-    assert codec._cwire.pack_capture(ends[0]._mav, 1, out.astype(np.float32), 1, 4, 9,
-                                     [0.0] * 10, 0) is None  # fmt: skip
+    block = np.zeros((3, 10))
+    pack = codec._cwire.pack_capture
+    assert isinstance(pack(ends[0]._mav, 1, out, 1, 4, 9, block, 2, 0), bytes)
+    assert pack(ends[0]._mav, 1, out, 1, 4, 9, block, 3, 0) is None  # past the block
+    assert pack(ends[0]._mav, 1, out, 1, 4, 9, np.zeros(29), 2, 0) is None  # a short row
+    assert pack(ends[0]._mav, 1, out, 1, 4, 9, block.astype(np.float32), 0, 0) is None
+    assert pack(ends[0]._mav, 1, out, 1, 4, 9, np.zeros((10, 3)).T, 0, 0) is None  # strided
+    assert pack(ends[0]._mav, 1, out, 1, 4, 9, [0.0] * 10, 0, 0) is None  # not a buffer
+    assert pack(ends[0]._mav, 1, out, 1, 4, 10, block, 0, 0) is None
+    assert pack(ends[0]._mav, 1, out.astype(np.float32), 1, 4, 9, block, 0, 0) is None
 
 
 def test_quaternion_helpers():
