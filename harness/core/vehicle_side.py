@@ -205,9 +205,15 @@ class Hand:
         self.state = HandState.WAITING
         self.t_place = t + self.place_at_s
 
-    @property
-    def placed(self) -> bool:
-        return self.state is HandState.HOLDING or self.state is HandState.RELEASED
+    #: The pendulum is on the vehicle (HOLDING or RELEASED): a plain attribute, kept by
+    #: every assignment to :attr:`state` (read at each capture).
+    placed: bool
+
+    def __setattr__(self, name: str, value: object) -> None:
+        object.__setattr__(self, name, value)
+        if name == "state":
+            placed = value is HandState.HOLDING or value is HandState.RELEASED
+            object.__setattr__(self, "placed", placed)
 
 
 class PlantDriver(Protocol):

@@ -26,7 +26,10 @@ def test_the_hand_moves_through_enum_states():
     hand.state = HandState.HOLDING
     assert hand.placed
     hand.reset()
-    assert hand.state is HandState.OFF
+    assert hand.state is HandState.OFF and not hand.placed
+    for state in (*HandState, HandState.WAITING, HandState.RELEASED, HandState.OFF):
+        hand.state = state  # placed (a plain attribute) follows every assignment
+        assert hand.placed is (state in (HandState.HOLDING, HandState.RELEASED))
 
 
 def test_the_vehicle_records_when_it_first_entered_failsafe():
