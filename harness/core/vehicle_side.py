@@ -171,6 +171,11 @@ class HandState(enum.Enum):
     RELEASED = "released"
 
 
+# the members the per-capture checks compare with, as module globals: CPython 3.11
+# reads an enum member through its class about 4 times slower than a global
+_WAITING, _HOLDING, _RELEASED = HandState.WAITING, HandState.HOLDING, HandState.RELEASED
+
+
 class Hand:
     """The hand that places the pendulum on the vehicle, holds it and lets go.
 
@@ -212,7 +217,7 @@ class Hand:
     def __setattr__(self, name: str, value: object) -> None:
         object.__setattr__(self, name, value)
         if name == "state":
-            placed = value is HandState.HOLDING or value is HandState.RELEASED
+            placed = value is _HOLDING or value is _RELEASED
             object.__setattr__(self, "placed", placed)
 
 
@@ -620,14 +625,14 @@ class VehicleSide:
 
     def _hand_at_capture(self, t: float) -> None:
         hand = self.hand
-        if hand.state is HandState.WAITING and t >= hand.t_place:
+        if hand.state is _WAITING and t >= hand.t_place:
             if not self.driver.may_place(self):
                 return
             hand.state = HandState.HOLDING
             if hand.hold_s is not None:
                 hand.t_release = t + hand.hold_s
                 self.event(t, "hand: placed the pendulum")
-        elif hand.state is HandState.HOLDING and t >= hand.t_release:
+        elif hand.state is _HOLDING and t >= hand.t_release:
             self._release(t)
 
     def at_command(self, t: float, balancing: bool) -> None:
@@ -777,7 +782,8 @@ class VehicleSide:
 
     def _capture(self, t: float) -> None:
         hand = self.hand
-        if hand.state is HandState.WAITING or hand.state is HandState.HOLDING:
+        state = hand.state
+        if state is _WAITING or state is _HOLDING:
             self._hand_at_capture(t)
         out = self.out
         if self.flying:
@@ -787,7 +793,7 @@ class VehicleSide:
             self.sampler.reset(self._noise_seeds.spawn(1)[0])
             self._samples_left = self._capacity
         self._samples_left -= 1
-        visible = self.dropped_at is None and self.hand.placed
+        visible = self.dropped_at is None and hand.placed
         # one datagram per capture, as a mocap system sends a frame: the controller
         # never sees the pose without its marker
         self.mocap_ch.send(

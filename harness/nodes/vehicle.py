@@ -82,6 +82,11 @@ class VehicleMode(IntEnum):
     """Commands stopped for long: levelling and descending."""
 
 
+# the members the per-command checks compare with, as module globals: CPython 3.11
+# reads an enum member through its class about 4 times slower than a global
+_OFFBOARD, _FAILSAFE, _LAND = VehicleMode.OFFBOARD, VehicleMode.FAILSAFE, VehicleMode.LAND
+
+
 @dataclass(frozen=True)
 class VehicleLimits:
     """Largest body rates the vehicle's rate loop accepts; commands beyond are clamped.
@@ -229,9 +234,10 @@ class VehicleNode:
             if type(msg) is AttitudeTargetCmd:
                 self.last_command_t = t
                 self._recent.append(t)
-                if self.mode is VehicleMode.FAILSAFE or self.mode is VehicleMode.LAND:
+                mode = self.mode
+                if mode is _FAILSAFE or mode is _LAND:
                     self.command = None
-                elif self.mode is VehicleMode.OFFBOARD:
+                elif mode is _OFFBOARD:
                     self.command = self._clamp(msg.omega_flu, msg.a_mps2)
                     applied = True
             elif type(msg) is CommandLong and msg.command == MAV_CMD_NAV_LAND:
@@ -326,7 +332,7 @@ class VehicleNode:
         command in OFFBOARD while the stream flows (within ``failsafe_timeout_s``);
         None where :meth:`control` must decide (it needs the attitude)."""
         if (
-            self.mode is VehicleMode.OFFBOARD
+            self.mode is _OFFBOARD
             and self.command is not None
             and t - self.last_command_t <= self.failsafe_timeout_s
         ):
