@@ -287,7 +287,9 @@ class GroundSide:
         v += est
         v += self.node.last_command
         v += side.inputs
-        self.ts.row()[:] = v
+        # np.fromiter: the same floats as assigning the list, without numpy's sequence
+        # discovery over ~100 Python values
+        self.ts.row()[:] = np.fromiter(v, float, len(v))
 
     # --- results -----------------------------------------------------------------------
 
