@@ -817,6 +817,12 @@ class PendulumController:
         ValueError
             If ``t`` is not finite, or earlier than the previous step's ``t``.
         """
+        return Command(*self.step_values(t))
+
+    def step_values(self, t: float) -> tuple[float, float, float, float]:
+        """:meth:`step` as the tuple ``(omega_x, omega_y, omega_z, a)`` [rad/s, body;
+        m/s^2], without building the :class:`Command` (the ground node's hot path);
+        the same floats and the same errors."""
         if not math.isfinite(t):  # a NaN would pass the history's time-order check
             raise ValueError(f"step time must be finite [s], got {t!r}")
         g = self._g
@@ -836,7 +842,7 @@ class PendulumController:
             dv[_D_GAIN] = kk
             dv[_D_HOVER] = g / kk
             self._t_step = t
-            return Command(*cmd)
+            return cmd
         t_act = t + self._latency
         if self._need_input:  # the acting (lagged) inputs too
             xs, ua = obs.project_with_input(t_act)
@@ -921,7 +927,7 @@ class PendulumController:
         dv[_D_SEEN] = 1.0 if seen else 0.0
         dv[_D_EST] = xs
         dv[_D_CMD] = cmd
-        return Command(wx, wy, wz, a)
+        return cmd
 
     def _level_law(
         self, xs: list[float], alpha_dot: float, dv: list[float]

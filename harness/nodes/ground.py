@@ -270,6 +270,13 @@ class GroundNode:
             if getattr(type(controller), "observe", None) is PendulumController.observe
             else None
         )
+        # and its step as a tuple, without building the Command, unless a subclass
+        # changed what step does
+        self._step_values = (
+            controller.step_values
+            if getattr(type(controller), "step", None) is PendulumController.step
+            else None
+        )
 
     def _flush_pose(self, marker: tuple[float, float, float]) -> None:
         pose = self._pose
@@ -522,13 +529,14 @@ class GroundNode:
     def tick(self, t: float) -> list[bytes]:
         """One command period at ground time ``t`` [s]: the frames to send now."""
         self._flush_pose(_NAN3)
-        cmd = self.controller.step(t)
-        self.last_command = (cmd.omega_x, cmd.omega_y, cmd.omega_z, cmd.a)
-        frames = [
-            self.radio.pack_command(
-                int(t * 1000.0) & 0xFFFFFFFF, (cmd.omega_x, cmd.omega_y, cmd.omega_z), cmd.a
-            )
-        ]
+        fast = self._step_values
+        if fast is not None:
+            wx, wy, wz, a = fast(t)
+        else:
+            cmd = self._controller.step(t)
+            wx, wy, wz, a = cmd.omega_x, cmd.omega_y, cmd.omega_z, cmd.a
+        self.last_command = (wx, wy, wz, a)
+        frames = [self.radio.pack_command(int(t * 1000.0) & 0xFFFFFFFF, (wx, wy, wz), a)]
         if self._first_tick != self._first_tick:
             self._first_tick = t
         first = self.offboard_first

@@ -34,7 +34,7 @@ from flypend.controllers import lqr as lqr_mod
 from flypend.controllers import observer as observer_mod
 from flypend.controllers.controller import ControllerConfig, PendulumController
 from flypend.controllers.dynamics import euler_to_quat, full_dynamics, mount_point, rot_zyx
-from flypend.controllers.interface import MocapSample
+from flypend.controllers.interface import Command, MocapSample
 from flypend.controllers.observer import Observer
 from flypend.controllers.params import ModeTuning, PlantModel
 
@@ -694,6 +694,32 @@ def test_observe_values_is_observe_without_the_sample():
             assert pair[0].step(t) == pair[1].step(t)
         assert _same(list(pair[0].diagnostic_values()), list(pair[1].diagnostic_values()))
     assert pair[0].refusals() == pair[1].refusals() and sum(pair[0].refusals().values())
+
+
+def test_step_values_is_step_without_the_command():
+    # the same stream through step and step_values: before the first sample, hovering,
+    # circling; the same floats, and the same error for a non-finite time
+    cfg = ControllerConfig(scenario="circle", radius=0.5, circle_start=0.3)
+    pair = [PendulumController(cfg) for _ in range(2)]
+    rng = random.Random(9)
+    t = 0.0
+    for k in range(300):
+        t += 0.005
+        if k % 4 == 0:
+            got = [pair[0].step(t), pair[1].step_values(t)]
+            assert isinstance(got[0], Command) and type(got[1]) is tuple
+            want = (got[0].omega_x, got[0].omega_y, got[0].omega_z, got[0].a)
+            assert _same(list(want), list(got[1]))
+        if k >= 8:  # the first steps before any sample
+            p = (rng.gauss(0.0, 0.01), rng.gauss(0.0, 0.01), 1.0 + rng.gauss(0.0, 0.01))
+            m = (p[0] + rng.gauss(0.0, 0.005), p[1], p[2] + 0.9)
+            for c in pair:
+                c.observe_values(t, p, (1.0, 0.0, 0.0, 0.0), m)
+        assert _same(list(pair[0].diagnostic_values()), list(pair[1].diagnostic_values()))
+    assert pair[0].mode is pair[1].mode
+    for f in (pair[0].step, pair[1].step_values):
+        with pytest.raises(ValueError, match="finite"):
+            f(math.nan)
 
 
 def _circle_controller() -> PendulumController:

@@ -153,6 +153,34 @@ def test_ground_node_takes_a_pendulum_controller_sample_by_sample():
     assert recording.observer.t == pytest.approx(0.015) and plain.observer.t == pytest.approx(0.01)
 
 
+def test_ground_node_steps_a_pendulum_controller_without_the_command():
+    # PendulumController's step_values unless a subclass changed step: the same frame
+    # either way, and a subclass's step is the one called
+    from flypend.controllers.controller import PendulumController
+
+    class Counting(PendulumController):
+        def __init__(self) -> None:
+            super().__init__()
+            self.steps = 0
+
+        def step(self, t: float) -> Command:
+            self.steps += 1
+            return super().step(t)
+
+    sender = LinkEnd.mocap(system_id=1, component_id=197, peer_system=255)
+    frames = []
+    for ctl in (PendulumController(), Counting()):
+        rx = LinkEnd.mocap(system_id=255, component_id=190, peer_system=1)
+        node = GroundNode(ctl, LinkEnd.ground(thrust_scale=SCALE), rx)
+        node.receive_mocap(0.01, sender.pack_mocap(10000, (0.01, -0.02, 1.0), LEVEL))
+        node.receive_mocap(0.01, sender.pack_marker(10000, (0.02, 0.0, 1.9)))
+        frames.append(node.tick(0.02)[0])
+        d = ctl.diagnostics()
+        cmd = tuple(d[k] for k in ("cmd_omega_x", "cmd_omega_y", "cmd_omega_z", "cmd_a"))
+        assert node.last_command == cmd and all(math.isfinite(v) for v in cmd)
+    assert frames[0] == frames[1] and ctl.steps == 1
+
+
 def test_ground_requests_offboard_until_accepted():
     rec = _Recorder()
     radio = LinkEnd.ground(thrust_scale=SCALE)
