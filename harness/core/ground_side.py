@@ -264,14 +264,15 @@ class GroundSide:
         nx, ny, nz, nr, ns, eta = controller.nominal_at(t)
         ex, ey, ez = x - nx, y - ny, z - nz
         side = self._side
-        er, es = (r - nr, s - ns) if side.on_vehicle else (math.nan, math.nan)
+        on_vehicle = side.on_vehicle
+        er, es = (r - nr, s - ns) if on_vehicle else (math.nan, math.nan)
         ce, se = math.cos(eta), math.sin(eta)
         vmode = side.vehicle.mode
         v.insert(0, t)
         v += (
             side.dropped_at is not None or side.plant_dropped(),
             pendulum_height(self._L, r, s),
-            side.on_vehicle,
+            on_vehicle,
             side.held,
             int(mode),
             mode.balancing,
