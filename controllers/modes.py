@@ -49,7 +49,7 @@ class Mode(IntEnum):
     @property
     def balancing(self) -> bool:
         """True in the modes that balance the pendulum."""
-        return self in (Mode.BALANCING, Mode.CIRCLING)
+        return self is _BALANCING or self is _CIRCLING  # (no enum lookups: hot path)
 
 
 class ModeInputs(NamedTuple):

@@ -52,6 +52,9 @@ _diag_fields = fields_getter(
     DIAGNOSTIC_KEYS, [f.replace("_err", "_est_err") for f in GROUND_FIELDS]
 )
 _D_STAMP_BACK = DIAGNOSTIC_KEYS.index("refused_stamp_back")
+# the members the time-series row compares with, looked up once (a lookup through the
+# enum class costs about 85 ns on Python 3.11)
+_CIRCLING, _FAILSAFE, _LAND = Mode.CIRCLING, VehicleMode.FAILSAFE, VehicleMode.LAND
 _D_STAMP_AHEAD = DIAGNOSTIC_KEYS.index("refused_stamp_ahead")
 
 
@@ -260,7 +263,7 @@ class GroundSide:
         controller = self.controller
         est = _est_values(controller.diagnostic_values())
         mode = controller.mode
-        circling = mode is Mode.CIRCLING
+        circling = mode is _CIRCLING
         nx, ny, nz, nr, ns, eta = controller.nominal_at(t)
         ex, ey, ez = x - nx, y - ny, z - nz
         side = self._side
@@ -278,7 +281,7 @@ class GroundSide:
             mode.balancing,
             circling,
             int(vmode),
-            vmode is VehicleMode.FAILSAFE or vmode is VehicleMode.LAND,
+            vmode is _FAILSAFE or vmode is _LAND,
             eta,
             nx, ny, nz, nr, ns,
             ex, ey, ez, er, es,
