@@ -1111,10 +1111,10 @@ class PendulumController:
         """
         sx, sy, sz = self._setpoint
         nom = self.nominal
-        if self.plan is not None and self.machine.mode is Mode.CIRCLING:
+        if self.plan is not None and self.machine.mode is _CIRCLING:
             row = self.plan.row(t - self._circle_t0)
             return (*row[56:61], row[0])
-        if nom is None or self.machine.mode is not Mode.CIRCLING:
+        if nom is None or self.machine.mode is not _CIRCLING:
             return sx, sy, sz, 0.0, 0.0, 0.0
         eta = nom.omega * (t - self._circle_t0)
         return (*self._circle_point(math.cos(eta), math.sin(eta)), eta)
