@@ -52,6 +52,9 @@ _diag_fields = fields_getter(
     DIAGNOSTIC_KEYS, [f.replace("_err", "_est_err") for f in GROUND_FIELDS]
 )
 _D_STAMP_BACK = DIAGNOSTIC_KEYS.index("refused_stamp_back")
+# the members the time-series row compares with, looked up once (a lookup through the
+# enum class costs about 85 ns on Python 3.11)
+_CIRCLING, _FAILSAFE, _LAND = Mode.CIRCLING, VehicleMode.FAILSAFE, VehicleMode.LAND
 _D_STAMP_AHEAD = DIAGNOSTIC_KEYS.index("refused_stamp_ahead")
 
 
@@ -260,24 +263,25 @@ class GroundSide:
         controller = self.controller
         est = _est_values(controller.diagnostic_values())
         mode = controller.mode
-        circling = mode is Mode.CIRCLING
+        circling = mode is _CIRCLING
         nx, ny, nz, nr, ns, eta = controller.nominal_at(t)
         ex, ey, ez = x - nx, y - ny, z - nz
         side = self._side
-        er, es = (r - nr, s - ns) if side.on_vehicle else (math.nan, math.nan)
+        on_vehicle = side.on_vehicle
+        er, es = (r - nr, s - ns) if on_vehicle else (math.nan, math.nan)
         ce, se = math.cos(eta), math.sin(eta)
         vmode = side.vehicle.mode
         v.insert(0, t)
         v += (
             side.dropped_at is not None or side.plant_dropped(),
             pendulum_height(self._L, r, s),
-            side.on_vehicle,
+            on_vehicle,
             side.held,
             int(mode),
             mode.balancing,
             circling,
             int(vmode),
-            vmode is VehicleMode.FAILSAFE or vmode is VehicleMode.LAND,
+            vmode is _FAILSAFE or vmode is _LAND,
             eta,
             nx, ny, nz, nr, ns,
             ex, ey, ez, er, es,
@@ -287,7 +291,9 @@ class GroundSide:
         v += est
         v += self.node.last_command
         v += side.inputs
-        self.ts.row()[:] = v
+        # np.fromiter: the same floats as assigning the list, without numpy's sequence
+        # discovery over ~100 Python values
+        self.ts.row()[:] = np.fromiter(v, float, len(v))
 
     # --- results -----------------------------------------------------------------------
 
