@@ -301,31 +301,20 @@ class GroundNode:
         [s, the receiver's clock; default ``t``].
         """
         listen = self.pose_listener
-        if listen is None and self.pose_source == "mocap":  # the usual case, spelled out
-            for msg in self.mocap.feed(data, t):
-                kind = type(msg)
-                if kind is MocapPose:
-                    if self._pose is not None:
-                        self._flush_pose(_NAN3)
-                    self._pose = msg
-                    self._pose_t = t
-                elif kind is MarkerSample:
-                    pose = self._pose
-                    if pose is not None and pose.time_usec == msg.time_usec:
-                        self._flush_pose(msg.marker_o if msg.quality else _NAN3)
-            return
         local = t if local_s is None else local_s
+        from_vehicle = self.pose_source == "vehicle"
         for msg in self.mocap.feed(data, t):
-            if listen is not None and type(msg) is MocapPose:
+            kind = type(msg)
+            if listen is not None and kind is MocapPose:
                 listen(msg, local)
-            if self.pose_source == "vehicle":
-                if type(msg) is MarkerSample:
+            if from_vehicle:
+                if kind is MarkerSample:
                     self._marker = (local, msg.marker_o if msg.quality else _NAN3)
-            elif type(msg) is MocapPose:
+            elif kind is MocapPose:
                 self._flush_pose(_NAN3)
                 self._pose = msg
                 self._pose_t = t
-            elif type(msg) is MarkerSample:
+            elif kind is MarkerSample:
                 pose = self._pose
                 if pose is not None and pose.time_usec == msg.time_usec:
                     self._flush_pose(msg.marker_o if msg.quality else _NAN3)
