@@ -709,7 +709,7 @@ static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t na
         double m1 = 1.0 - tdy * tdy;
         double cgn = sqrt(0.0 < m1 ? m1 : 0.0); /* max(0.0, m1) */
         double sgn = -tdy;
-        double gd, gdd, bd, bdd;
+        double gd = 0.0, gdd = 0.0, bd = 0.0, bdd = 0.0; /* set by divide() on success */
         if (divide(-ddy, cgn, &gd) || divide(gd * gd * sgn - dddy, cgn, &gdd))
             return NULL;
         double n = tdx * tdx + tdz * tdz;
@@ -733,7 +733,7 @@ static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t na
     double by = (ca * sb * sg - sa * cg) * ox + (sa * sb * sg + ca * cg) * oy + cb * sg * oz;
     double wx = -by, wy = bx;
     /* conversion.yaw_rate_hold(beta, gamma, wy, alpha_dot) */
-    double wz;
+    double wz = 0.0; /* set by divide() on success */
     if (divide(cos(beta) * alpha_dot - sin(gamma) * wy, cos(gamma), &wz))
         return NULL;
     if (tau_rate > 0.0) {
