@@ -58,18 +58,27 @@ class Browser:
         os.close(from_chrome_w)
         self._id = 0
         self._buf = b""
+        self._size = (width, height)
         target = self.call("Target.createTarget", url="about:blank")["targetId"]
+        self._attach(target)
+
+    def _attach(self, target: str) -> None:
         self._session = self.call("Target.attachToTarget", targetId=target, flatten=True)[
             "sessionId"
         ]
         self.call(
             "Emulation.setDeviceMetricsOverride",
             session=True,
-            width=width,
-            height=height,
+            width=self._size[0],
+            height=self._size[1],
             deviceScaleFactor=1,
             mobile=False,
         )
+
+    def reattach(self, url: str) -> None:
+        """A new page at ``url``, attached, after the old page's session was lost (its
+        renderer swapped or crashed: "Not attached to an active page")."""
+        self._attach(self.call("Target.createTarget", url=url)["targetId"])
 
     def call(self, method: str, *, session: bool = False, timeout_s: float = 60.0, **params):
         """Send one command; its result (RuntimeError for an error answer)."""

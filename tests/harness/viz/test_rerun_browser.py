@@ -51,7 +51,13 @@ def test_headless_chromium_shows_the_live_view_of_a_running_sitl(tmp_path):
             end = time.monotonic() + 240.0  # a software-rendered wasm viewer starts slowly
             while time.monotonic() < end:
                 time.sleep(2.0)
-                png = browser.screenshot()
+                try:
+                    png = browser.screenshot()
+                except RuntimeError as exc:  # the renderer went away under load: the page again
+                    if "attached" not in str(exc) and "crashed" not in str(exc):
+                        raise
+                    browser.reattach(url)
+                    continue
                 img = mpimg.imread(io.BytesIO(png), format="png")[..., :3] * 255.0
                 near = np.all(np.abs(img - PENDULUM_RGB) < 40, axis=-1)
                 if near.sum() > 20:
