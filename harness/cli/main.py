@@ -3,42 +3,46 @@
 Each subcommand lives in its own module of this package, listed in :data:`COMMANDS`,
 with a ``register(subparsers)`` function that adds its parser and sets ``func``.
 Modules keep their heavy imports inside the command function, so ``flypend
---help`` stays fast.
+--help`` stays fast. A command line that names its command imports and builds that
+command's parser alone (:func:`parse_command_line`); ``flypend --help``, a bad command
+and anything unusual build them all.
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+import importlib
 import os
 import select
 import sys
 from collections.abc import Sequence
+from types import ModuleType
 from typing import NoReturn
 
-from flypend.harness.cli import (
-    bench,
-    control,
-    design,
-    experiment,
-    fmu,
-    forward_pose,
-    link,
-    physics,
-    plot,
-    radio,
-    run,
-    sitl,
-    sweep,
-)
+__all__ = ["COMMANDS", "build_parser", "limit_blas_threads", "main", "parse_command_line"]  # noqa: F822
 
-__all__ = ["COMMANDS", "build_parser", "limit_blas_threads", "main", "parse_command_line"]
-
-#: The subcommands, in the order ``flypend --help`` lists them.
-COMMANDS = (
-    bench, control, design, experiment, fmu, forward_pose, link, physics, plot, radio, run, sitl,
-    sweep,
+#: The subcommands' modules in this package, in the order ``flypend --help`` lists them;
+#: a command's name is its module's with ``-`` for ``_`` (``forward-pose``).
+_COMMAND_MODULES = (
+    "bench", "control", "design", "experiment", "fmu", "forward_pose", "link", "physics",
+    "plot", "radio", "run", "sitl", "sweep",
 )  # fmt: skip
+_BY_NAME = {m.replace("_", "-"): m for m in _COMMAND_MODULES}
+#: The top-level options that take no value; any other before the command's name
+#: (``-h`` too) has every command's parser built.
+_PLAIN_OPTIONS = ("--traceback",)
+
+
+def _command_module(module: str) -> ModuleType:
+    return importlib.import_module(f"{__package__}.{module}")
+
+
+def __getattr__(name: str) -> tuple[ModuleType, ...]:
+    # COMMANDS, the subcommands' modules in help order, imported when first asked for
+    if name == "COMMANDS":
+        return tuple(_command_module(m) for m in _COMMAND_MODULES)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -50,8 +54,10 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Return the top-level parser with every subcommand registered."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Return the top-level parser with every subcommand registered, or only the one
+    named ``command`` (e.g. ``"forward-pose"``): the same parser for a command line
+    that names it, without importing and building the others."""
     parser = _Parser(
         prog="flypend",
         description="Co-simulate, test and fly the flying inverted pendulum.",
@@ -60,9 +66,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--traceback", action="store_true", help="show the full traceback on errors"
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for command in COMMANDS:
-        command.register(sub)
+    modules = _COMMAND_MODULES if command is None else (_BY_NAME[command],)
+    for module in modules:
+        _command_module(module).register(sub)
     return parser
+
+
+def _named_command(argv: Sequence[str]) -> str | None:
+    """The command ``argv`` names, if its parser alone parses it as every command's
+    parser would: only :data:`_PLAIN_OPTIONS` before a known command's name; else
+    None (``--help``, no command, a bad one)."""
+    for arg in argv:
+        if arg in _PLAIN_OPTIONS:
+            continue
+        return arg if arg in _BY_NAME else None
+    return None
 
 
 #: Exit code after stdout was closed under us: 128 + SIGPIPE, as a shell reports for a
@@ -103,11 +121,14 @@ def parse_command_line(argv: Sequence[str] | None = None) -> argparse.Namespace:
     name loads the scenarios, and with them numpy, the controllers and the link) is
     then frozen out of its scans (``gc.freeze``): imports make few cycles but many
     objects, and the collections that walk them again and again cost about 7 % of
-    ``flypend run``'s start-up. A command's own objects are collected as usual."""
+    ``flypend run``'s start-up. A command's own objects are collected as usual.
+    A command line that names its command builds that command's parser alone
+    (``build_parser(command)``)."""
     limit_blas_threads()
     gc.disable()
     try:
-        return build_parser().parse_args(argv)
+        command = _named_command(sys.argv[1:] if argv is None else argv)
+        return build_parser(command).parse_args(argv)
     finally:
         gc.freeze()
         gc.enable()

@@ -21,6 +21,14 @@ NOT_FOR_RUNNING = (
     "urllib.request", "flypend.harness.live", "flypend.harness.sweeps",
     "importlib.metadata", "email",
 )  # fmt: skip
+#: The other commands' modules, which ``flypend run``'s command line does not build.
+OTHER_COMMANDS = tuple(
+    f"flypend.harness.cli.{m}"
+    for m in (
+        "bench", "control", "design", "experiment", "fmu", "forward_pose", "link", "physics",
+        "plot", "radio", "sitl", "sweep",
+    )
+)  # fmt: skip
 
 
 def _imported(code: str, names: tuple[str, ...]) -> list[str]:
@@ -70,7 +78,21 @@ def test_a_warm_run_imports_no_extras_before_its_first_step(tmp_path):
     )
     first = _imported(code, NOT_FOR_RUNNING)  # solves the designs: scipy, control
     assert "control" in first
-    assert _imported(code, NOT_FOR_RUNNING) == []
+    assert _imported(code, NOT_FOR_RUNNING + OTHER_COMMANDS) == []
+
+
+def test_a_command_line_naming_its_command_builds_that_commands_parser_alone():
+    code = textwrap.dedent(
+        """
+        from flypend.harness.cli.main import parse_command_line
+        parse_command_line(["--traceback", "run", "circle", "--no-figures", "--quiet"])
+        """
+    )
+    assert _imported(code, OTHER_COMMANDS + ("flypend.harness.cli.run",)) == [
+        "flypend.harness.cli.run"
+    ]
+    every = "from flypend.harness.cli.main import build_parser\nbuild_parser()"
+    assert _imported(every, OTHER_COMMANDS) == list(OTHER_COMMANDS)
 
 
 def test_the_command_line_is_parsed_with_the_collector_off_then_what_it_loaded_is_frozen():
@@ -80,9 +102,9 @@ def test_the_command_line_is_parsed_with_the_collector_off_then_what_it_loaded_i
         from flypend.harness.cli import main
         seen = []
         build = main.build_parser
-        def probe():
+        def probe(*args):
             seen.append(gc.isenabled())
-            return build()
+            return build(*args)
         main.build_parser = probe
         assert gc.get_freeze_count() == 0
         main.parse_command_line(["run", "circle", "--no-figures", "--quiet"])
