@@ -20,6 +20,8 @@ from collections.abc import Sequence
 from types import ModuleType
 from typing import NoReturn
 
+from flypend.harness.core import dataclass_cache
+
 __all__ = ["COMMANDS", "build_parser", "limit_blas_threads", "main", "parse_command_line"]  # noqa: F822
 
 #: The subcommands' modules in this package, in the order ``flypend --help`` lists them;
@@ -123,8 +125,10 @@ def parse_command_line(argv: Sequence[str] | None = None) -> argparse.Namespace:
     objects, and the collections that walk them again and again cost about 7 % of
     ``flypend run``'s start-up. A command's own objects are collected as usual.
     A command line that names its command builds that command's parser alone
-    (``build_parser(command)``)."""
+    (``build_parser(command)``). The methods of flypend's dataclasses are compiled
+    through :mod:`flypend.harness.core.dataclass_cache` from then on."""
     limit_blas_threads()
+    dataclass_cache.install()
     gc.disable()
     try:
         command = _named_command(sys.argv[1:] if argv is None else argv)
