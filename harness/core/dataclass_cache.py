@@ -92,12 +92,14 @@ def _table(globals_: dict) -> _Table | None:
     return table
 
 
-def _exec(source, globals=None, locals=None, /):
+def _exec(source, globals=None, locals=None, /, **kwargs):
     """``exec`` for :mod:`dataclasses`: a ``flypend.*`` module's method text runs its
-    cached code; anything else goes to ``exec`` unchanged."""
-    table = _table(globals) if type(source) is str and type(globals) is dict else None
+    cached code; anything else (a keyword such as ``closure=`` too) goes to ``exec``
+    unchanged."""
+    plain = type(source) is not str or type(globals) is not dict or kwargs
+    table = None if plain else _table(globals)
     if table is None:
-        return builtins.exec(source, globals, locals)
+        return builtins.exec(source, globals, locals, **kwargs)
     code = table.used.get(source) or table.known.get(source)
     if code is None:
         # what exec(source) compiles from dataclasses (no __future__ flags of ours)
