@@ -114,6 +114,7 @@ class Runner:
         figures: bool = True,
         recorder: Recorder = NULL_RECORDER,
         signing: bool = False,
+        summary_config: bool = True,
     ) -> RunResult:
         """Co-simulate ``scenario``; write results into ``out_dir`` if given.
 
@@ -135,6 +136,9 @@ class Runner:
             MAVLink 2 signing on every link end (radio both ways, motion capture), with
             a key drawn from the scenario's seed
             (:func:`~flypend.harness.core.wiring.virtual_signing`).
+        summary_config : bool
+            The scenario as plain data in the summary's ``config`` (False: no such key,
+            for a caller that keeps only the figures, e.g. a sweep's worker).
         """
         wall0 = time.perf_counter()
         sim = Simulation(self.plant, scenario, recorder, signing)
@@ -142,7 +146,7 @@ class Runner:
         ts = sim.run(progress)
         sim.feed.poll()
         wall2 = time.perf_counter()
-        summary = sim.summary(ts, wall2 - wall1, wall1 - wall0)
+        summary = sim.summary(ts, wall2 - wall1, wall1 - wall0, config=summary_config)
         res = RunResult(summary, ts, sim.events())
         if out_dir is not None:
             out_dir = Path(out_dir)
@@ -251,10 +255,13 @@ class Simulation:
     def events(self) -> list[tuple[float, str]]:
         return sorted(self.side.events + self.gs.events())
 
-    def summary(self, ts: results.TimeSeries, wall_s: float, setup_s: float) -> dict[str, Any]:
+    def summary(
+        self, ts: results.TimeSeries, wall_s: float, setup_s: float, *, config: bool = True
+    ) -> dict[str, Any]:
         """The run's ``summary.json`` (:func:`~flypend.harness.core.flight_log
-        .flight_summary`, ``failsafe``, the link per channel, the scenario); ``wall_s``
-        the loop's and ``setup_s`` the set-up's wall time [s]."""
+        .flight_summary`, ``failsafe``, the link per channel, the scenario in ``config``
+        unless ``config`` is False); ``wall_s`` the loop's and ``setup_s`` the set-up's
+        wall time [s]."""
         sc, side = self.sc, self.side
         vehicle_rx = self.vehicle.link.stats
         ground_rx = self.ground.radio.stats
@@ -278,7 +285,8 @@ class Simulation:
             },
             events=self.events(),
         )
-        out["config"] = sc.to_dict()
+        if config:
+            out["config"] = sc.to_dict()
         return out
 
 

@@ -126,7 +126,8 @@ def _run_one(scenario, runner=None, *, signing: bool = False) -> dict[str, Any]:
     cpu0 = time.process_time()
     runner = runner if runner is not None else worker_runner()
     opts = {"signing": True} if signing else {}
-    s = runner.run(scenario, None, progress=False, figures=False, **opts).summary
+    res = runner.run(scenario, None, progress=False, figures=False, summary_config=False, **opts)
+    s = res.summary
     out = {k: s[k] for k in ("balanced", "engaged_at_s", "dropped_at_s", "failsafe")}
     out |= {k: s[k] for k in ERROR_FIGURES}
     out["sim_time_s"] = s["sim_time_s"]
