@@ -408,13 +408,20 @@ def channel_record(channel: ChannelStats, receiver: Any | None = None) -> dict[s
     return rec
 
 
+def _generator(seed: np.random.SeedSequence) -> np.random.Generator:
+    return np.random.Generator(np.random.PCG64(seed))
+
+
 class _Uniforms:
-    """Buffered U[0, 1) draws from one numpy Generator (cheap scalar access)."""
+    """Buffered U[0, 1) draws from one numpy Generator (cheap scalar access), the
+    generator made from its seed at the first draw: a stream a run never draws from
+    (no jitter, no duplicates, ...) costs nothing, and one drawn from is the same."""
 
-    __slots__ = ("_rng", "_buf", "_i")
+    __slots__ = ("_seed", "_rng", "_buf", "_i")
 
-    def __init__(self, rng: np.random.Generator) -> None:
-        self._rng = rng
+    def __init__(self, seed: np.random.SeedSequence) -> None:
+        self._seed = seed
+        self._rng: np.random.Generator | None = None
         self._buf: list[float] = []
         self._i = 0
 
@@ -422,6 +429,8 @@ class _Uniforms:
         i = self._i
         buf = self._buf
         if i >= len(buf):
+            if self._rng is None:
+                self._rng = _generator(self._seed)
             buf = self._buf = self._rng.random(1024).tolist()
             i = 0
         self._i = i + 1
@@ -497,11 +506,11 @@ class RadioModel:
                 raise ValueError(f"seed must be a non-negative int, got {seed!r}")
             self.seed = int(seed)
         ss = np.random.SeedSequence(self.seed, spawn_key=(zlib.crc32(self.name.encode()),))
-        gens = [np.random.Generator(np.random.PCG64(s)) for s in ss.spawn(6)]
+        seeds = ss.spawn(6)
         self._u_loss, self._u_jit, self._u_dup, self._u_reo, self._u_cor = (
-            _Uniforms(g) for g in gens[:5]
+            _Uniforms(s) for s in seeds[:5]
         )
-        self._rng_cor = gens[5]
+        self._cor_seed, self._rng_cor = seeds[5], None  # made at the first use
         self.stats = ChannelStats()
         self._free = -math.inf  # transmitter busy until (after the packet gap)
         self._last_arrival = -math.inf
@@ -535,7 +544,12 @@ class RadioModel:
         b = bytearray(data)
         n = len(b)
         k = min(self._cb, n)
-        pos = self._rng_cor.choice(n, size=k, replace=False) if k > 1 else (int(self._u_cor() * n),)
+        if k > 1:
+            if self._rng_cor is None:
+                self._rng_cor = _generator(self._cor_seed)
+            pos = self._rng_cor.choice(n, size=k, replace=False)
+        else:
+            pos = (int(self._u_cor() * n),)
         for i in pos:
             b[int(i)] ^= 1 + int(self._u_cor() * 255)
         return bytes(b)

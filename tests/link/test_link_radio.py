@@ -390,3 +390,36 @@ def test_shaped_or_lossy_kinds_are_not_plain():
         {"outages": ((1.0, 2.0),)},
     ):
         assert not VirtualChannel(RadioConfig(**kw), 1, "x")._plain, kw
+
+
+def test_streams_made_at_first_draw_are_the_eager_ones():
+    """A channel's generators are made from their seeds at the first draw (none before):
+    each stream (loss, jitter, duplicates, reordering, corruption, the corrupted bytes'
+    positions) is the one an eager Generator of the same child seed gives, after a reset
+    too."""
+    import zlib
+
+    from flypend.link.radio import RadioModel
+
+    cfg = RadioConfig(latency_s=0.01, jitter_s=0.003, loss_rate=0.1, duplicate_prob=0.05,
+                      reorder=True, reorder_prob=0.05, reorder_delay_s=0.004,
+                      corrupt_prob=0.2, corrupt_bytes=3)  # fmt: skip
+
+    def eager(seed):
+        ss = np.random.SeedSequence(seed, spawn_key=(zlib.crc32(b"uplink"),))
+        return [np.random.Generator(np.random.PCG64(s)) for s in ss.spawn(6)]
+
+    m = RadioModel(cfg, 7, "uplink")
+    streams = (m._u_loss, m._u_jit, m._u_dup, m._u_reo, m._u_cor)
+    assert all(u._rng is None for u in streams) and m._rng_cor is None
+    for u, g in zip(streams, eager(7)[:5], strict=True):
+        assert [u() for _ in range(1500)] == g.random(1500).tolist()  # past one buffer
+    for seed in (7, 8):
+        m.reset(seed)
+        gens = eager(seed)
+        pos = gens[5].choice(64, size=3, replace=False)
+        flips = iter(gens[4].random(1024).tolist())
+        want = bytearray(64)
+        for i in pos:
+            want[int(i)] ^= 1 + int(next(flips) * 255)
+        assert m._corrupt(bytes(64)) == bytes(want)
