@@ -97,17 +97,16 @@ class MocapSampler:
         k = np.where(angle > 1e-12, np.sin(half) / np.where(angle > 0, angle, 1.0), 0.5)
         nw, nx, ny, nz = np.cos(half), k * rv[:, 0], k * rv[:, 1], k * rv[:, 2]
         bw, bx, by, bz = self._bias
-        err = np.stack(
-            [
-                bw * nw - bx * nx - by * ny - bz * nz,
-                bw * nx + bx * nw + by * nz - bz * ny,
-                bw * ny - bx * nz + by * nw + bz * nx,
-                bw * nz + bx * ny - by * nx + bz * nw,
-            ],
-            axis=1,
-        )
-        # float64 rows of 10, read in place by the C kernel (no Python floats)
-        self._noise = np.concatenate([noise[:, 0:3], err, noise[:, 6:9]], axis=1)
+        # float64 rows of 10 (position, attitude error, marker), read in place by the C
+        # kernel (no Python floats); filled column by column, no stacked temporaries
+        out = np.empty((self._capacity, 10))
+        out[:, 0:3] = noise[:, 0:3]
+        out[:, 3] = bw * nw - bx * nx - by * ny - bz * nz
+        out[:, 4] = bw * nx + bx * nw + by * nz - bz * ny
+        out[:, 5] = bw * ny - bx * nz + by * nw + bz * nx
+        out[:, 6] = bw * nz + bx * ny - by * nx + bz * nw
+        out[:, 7:10] = noise[:, 6:9]
+        self._noise = out
         self._k = 0
 
     def capture(self, outputs: np.ndarray, end: LinkEnd, time_usec: int, quality: int) -> bytes:

@@ -266,3 +266,40 @@ def test_quaternion_helpers():
     a = rotvec_to_quat(0.3, 0.0, 0.0)
     assert quat_multiply(a, a) == pytest.approx(rotvec_to_quat(0.6, 0.0, 0.0))
     assert rotvec_to_quat(0.0, 0.0, 0.0) == (1.0, 0.0, 0.0, 0.0)
+
+
+def test_mocap_noise_block_is_the_stacked_formula():
+    """The noise block filled column by column holds the bytes of the formula it replaced
+    (the noise drawn, the attitude error stacked, the three parts concatenated), with and
+    without noise, bias or both: signed zeros included."""
+    from flypend.link.frames import euler_zyx_to_quat
+
+    names = ["x", "y", "z", "qw", "qx", "qy", "qz", "tip_x", "tip_y", "tip_z"]
+    idx = {n: i for i, n in enumerate(names)}
+    for sig, bias, cap in (
+        ((0.003, 0.02, 0.004), (0.01, -0.02, 0.03), 700),
+        ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 5),
+        ((0.001, 0.0, 0.0), (0.0, 0.2, 0.0), 64),
+        ((0.0, 1.5, 0.0), (0.0, 0.0, 0.0), 300),
+    ):
+        kw = dict(position_noise_m=sig[0], attitude_noise_rad=sig[1], marker_noise_m=sig[2])
+        m = MocapSampler(idx, **kw, attitude_bias_rad=bias, seed=11, capacity=cap)
+        noise = np.random.default_rng(11).standard_normal((cap, 9)) * np.repeat(sig, 3)
+        rv = noise[:, 3:6]
+        angle = np.linalg.norm(rv, axis=1)
+        half = 0.5 * angle
+        k = np.where(angle > 1e-12, np.sin(half) / np.where(angle > 0, angle, 1.0), 0.5)
+        nw, nx, ny, nz = np.cos(half), k * rv[:, 0], k * rv[:, 1], k * rv[:, 2]
+        bw, bx, by, bz = euler_zyx_to_quat(*bias)
+        err = np.stack(
+            [
+                bw * nw - bx * nx - by * ny - bz * nz,
+                bw * nx + bx * nw + by * nz - bz * ny,
+                bw * ny - bx * nz + by * nw + bz * nx,
+                bw * nz + bx * ny - by * nx + bz * nw,
+            ],
+            axis=1,
+        )
+        want = np.concatenate([noise[:, 0:3], err, noise[:, 6:9]], axis=1)
+        assert m._noise.dtype == np.float64 and m._noise.flags.c_contiguous
+        assert m._noise.tobytes() == want.tobytes()
