@@ -49,7 +49,15 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from .frames import Quat, Vec3, enu_to_ned, flu_to_frd, quat_o_flu_to_ned_frd, rates_flu_to_frd
+from .frames import (
+    _S,
+    Quat,
+    Vec3,
+    enu_to_ned,
+    flu_to_frd,
+    quat_o_flu_to_ned_frd,
+    rates_flu_to_frd,
+)
 from .peer import Verdict
 
 __all__ = [
@@ -68,6 +76,7 @@ __all__ = [
     "ServoReceiver",
     "pack_servo",
     "pack_state",
+    "pack_state_at",
     "pack_state_json",
     "pwm_to_unit",
 ]
@@ -170,6 +179,10 @@ class ServoFrame:
         return 1.0 / self.frame_rate
 
 
+_FIRST, _NEW = FrameKind.FIRST, FrameKind.NEW
+_DUPLICATE, _RESET = FrameKind.DUPLICATE, FrameKind.RESET
+
+
 @dataclass
 class ServoReceiver:
     """Parses servo packets and tracks ``frame_count``; never raises on input.
@@ -200,29 +213,47 @@ class ServoReceiver:
 
     def feed(self, data: bytes) -> ServoFrame | None:
         """Parse one datagram; None (and a counted reason) if it is refused."""
+        got = self.classify(data)
+        if got is None:
+            return None
+        kind, fields, lost = got
+        return ServoFrame(kind, fields[1], fields[2], fields[3:], lost)
+
+    def classify(
+        self, data: bytes, checked: bool = False
+    ) -> tuple[FrameKind, tuple[int, ...], int] | None:
+        """:meth:`feed` without the :class:`ServoFrame`: ``(kind, fields, lost)`` with
+        ``fields = (magic, frame_rate, frame_count, *pwm)``, or None (refused, counted).
+
+        ``checked``: ``data`` already passed :class:`ServoCheck` (a gate's verdict on
+        these bytes), so its header is not checked again.
+        """
         counts = self.counts
         counts["received"] += 1
-        why, fields = _parse(data)
-        if why:
-            self._refuse(why)
-            return None
-        rate, count = fields[1], fields[2]
+        if checked:
+            fields = _BY_MAGIC_BYTES[data[:2]].unpack(data)
+        else:
+            why, fields = _parse(data)
+            if why:
+                self._refuse(why)
+                return None
+        count = fields[2]
         last, lost = self.last_count, 0
         if last is None:
-            kind = FrameKind.FIRST
+            kind = _FIRST
         elif count == last:
-            kind = FrameKind.DUPLICATE
+            kind = _DUPLICATE
         elif count == (last + 1) % _U32:
-            kind = FrameKind.NEW
+            kind = _NEW
         elif count < last and last - count < _U32 // 2:
-            kind = FrameKind.RESET
+            kind = _RESET
         else:
-            kind = FrameKind.NEW
+            kind = _NEW
             lost = (count - last - 1) % _U32
         self.last_count = count
-        counts[kind.value] += 1
+        counts[kind._value_] += 1
         counts["lost"] += lost
-        return ServoFrame(kind, rate, count, fields[3:], lost)
+        return kind, fields, lost
 
     def stats(self) -> dict[str, object]:
         """Counters as plain data."""
@@ -309,6 +340,46 @@ def pack_state(
     )
     if not _isfinite(sum(values)):  # one value not finite (or a sum past 1e308: see which)
         return pack_state_json(timestamp_s, gyro_flu, accel_flu, position_o, velocity_o, quat_o_flu)
+    return (_STATE_FORMAT % values).encode()
+
+
+def pack_state_at(
+    timestamp_s: float,
+    v: Sequence[float],
+    gyro: int,
+    accel: int,
+    position: int,
+    velocity: int,
+    quat: int,
+) -> bytes:
+    """:func:`pack_state` of values read from one flat list: ``v[gyro : gyro + 3]``
+    are ``gyro_flu``, ``v[accel : accel + 3]`` ``accel_flu``, ``v[position : position
+    + 3]`` ``position_o``, ``v[velocity : velocity + 3]`` ``velocity_o`` and ``v[quat :
+    quat + 4]`` ``quat_o_flu`` (units and frames as there).
+
+    ``v`` holds Python floats (e.g. ``ndarray.tolist()``, a physics step's plant
+    outputs). The same bytes as :func:`pack_state` of those tuples (tested), and the
+    same ``ValueError`` for a value that is not finite, without the tuples and the
+    frame functions' calls of a physics step.
+    """
+    w, x, y, z = v[quat], v[quat + 1], v[quat + 2], v[quat + 3]
+    values = (
+        float(timestamp_s),
+        v[gyro], -v[gyro + 1], -v[gyro + 2],
+        v[accel], -v[accel + 1], -v[accel + 2],
+        v[position + 1], v[position], -v[position + 2],
+        v[velocity + 1], v[velocity], -v[velocity + 2],
+        _S * (w + z), _S * (x + y), _S * (x - y), _S * (w - z),
+    )  # fmt: skip
+    if not _isfinite(sum(values)):
+        return pack_state_json(
+            timestamp_s,
+            tuple(v[gyro : gyro + 3]),
+            tuple(v[accel : accel + 3]),
+            tuple(v[position : position + 3]),
+            tuple(v[velocity : velocity + 3]),
+            tuple(v[quat : quat + 4]),
+        )
     return (_STATE_FORMAT % values).encode()
 
 

@@ -183,3 +183,55 @@ def test_forget_makes_the_next_packet_first_whatever_its_count():
     rx.forget()
     assert rx.feed(aj.pack_servo(400, 3, pwm)).kind is aj.FrameKind.FIRST  # not a reset
     assert rx.counts["reset"] == 0 and rx.counts["first"] == 2
+
+
+def test_the_flat_reply_is_pack_states_byte_for_byte():
+    """pack_state_at reads the five vectors from one list of Python floats (a physics
+    step's plant outputs) at any places: the same bytes as pack_state of the tuples, for
+    signed zeros, subnormals and huge values too, and a sum past 1e308."""
+    import numpy as np
+
+    rng = np.random.default_rng(11)
+    special = [0.0, -0.0, 5e-324, -1e-310, 1e300, -1e300, 1e308]
+    for _ in range(3000):
+        v = rng.standard_normal(30) * 10.0 ** rng.integers(-12, 12, 30)
+        v = [special[i % len(special)] if rng.random() < 0.2 else float(x) for i, x in
+             enumerate(v)]  # fmt: skip
+        g, a, p, u, q = (int(k) for k in rng.permutation(26)[:5])
+        t = v[29]
+        ref = aj.pack_state(t, v[g : g + 3], v[a : a + 3], v[p : p + 3], v[u : u + 3], v[q : q + 4])
+        assert aj.pack_state_at(t, v, g, a, p, u, q) == ref
+
+
+@pytest.mark.parametrize("place", range(17))
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_the_flat_reply_names_a_value_that_is_not_finite(place, bad):
+    v = [0.0] * 3 + [9.8] + [1.0, 2.0, 3.0] * 3 + [1.0, 0.0, 0.0, 0.0]  # gyro, acc, p, v, q
+    t = 1.0
+    names = ["timestamp"] + ["gyro"] * 3 + ["accel_body"] * 3 + ["position"] * 3
+    names += ["velocity"] * 3 + ["quaternion"] * 4
+    if place == 0:
+        t = bad
+    else:
+        v[place - 1] = bad
+    with pytest.raises(ValueError, match=names[place]):
+        aj.pack_state_at(t, v, 0, 3, 6, 9, 12)
+
+
+def test_classify_is_feed_without_the_frame_object():
+    """classify gives feed's kind, fields and lost frames with the same counters; with
+    checked=True (bytes that passed ServoCheck) the same again."""
+    pwm = [1000 + i for i in range(16)]
+    counts = [0, 0, 1, 1, 5, 3, 2**32 - 1, 0, 0, 7]
+    rxs = [aj.ServoReceiver() for _ in range(3)]
+    for c in counts:
+        raw = aj.pack_servo(800, c, pwm)
+        f = rxs[0].feed(raw)
+        for rx, checked in ((rxs[1], False), (rxs[2], True)):
+            kind, fields, lost = rx.classify(raw, checked=checked)
+            assert (kind, fields[1], fields[2], fields[3:], lost) == (
+                f.kind, f.frame_rate, f.frame_count, f.pwm, f.lost
+            )  # fmt: skip
+    assert rxs[0].stats() == rxs[1].stats() == rxs[2].stats()
+    assert rxs[1].classify(b"\x00" * 40) is None
+    assert rxs[1].refused == {"magic": 1}
