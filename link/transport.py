@@ -306,7 +306,8 @@ class UdpTransport:
         lane = self._lane
         if lane is None:
             return [self._sock.fileno()]
-        if self._strangers_open(time.monotonic()):
+        # a batch left is open whether or not the peer is alive: no clock read then
+        if self._strangers_left > 0 or self._strangers_open(time.monotonic()):
             return [lane.fileno(), self._sock.fileno()]
         return [lane.fileno()]
 
