@@ -275,10 +275,14 @@ class Px4SimEnd:
             _sat(lat_deg * 1e7, -(2**31), 2**31 - 1),
             _sat(lon_deg * 1e7, -(2**31), 2**31 - 1),
             _sat(alt_m * 1e3, -(2**31), 2**31 - 1),
-            *(_i16(c * 100) for c in v),
+            _i16(v[0] * 100),
+            _i16(v[1] * 100),
+            _i16(v[2] * 100),
             0,
             0,
-            *(_i16(c * mg) for c in a),
+            _i16(a[0] * mg),
+            _i16(a[1] * mg),
+            _i16(a[2] * mg),
         )
         return self._frame(_STATE.id, _STATE_EXTRA, payload)
 

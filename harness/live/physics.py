@@ -78,6 +78,7 @@ from flypend.harness.core.flight_log import (
 from flypend.harness.core.plant import FmuPlant
 from flypend.harness.core.vehicle_side import HandState, MotorDriver, VehicleSide
 from flypend.harness.core.wiring import signing_config
+from flypend.harness.nodes.sensors import adjacent
 from flypend.harness.scenario import Scenario
 from flypend.link import ardupilot_json as aj
 from flypend.link.framing import MSGID_COMMAND_LONG, command_long_commands
@@ -126,6 +127,10 @@ _BATCH = 64
 
 #: The plant driver of every flight here (it holds no state).
 _MOTORS = MotorDriver()
+_DUPLICATE, _RESET = aj.FrameKind.DUPLICATE, aj.FrameKind.RESET
+_OFF = HandState.OFF
+#: :func:`flypend.link.ardupilot_json.pwm_to_unit`'s range, as the servo path uses it.
+_PWM_LO, _PWM_SPAN = aj.PWM_MIN_US, aj.PWM_MAX_US - aj.PWM_MIN_US
 
 
 def _hit(fds: Sequence[int], ready: Sequence[int]) -> bool:
@@ -272,9 +277,20 @@ class PhysicsVehicle:
         )
         side.hand.place_at_s = 0.0
         self.t = 0.0
-        self.idx = side.idx
+        self.idx = idx = side.idx
+        #: Where :meth:`imu_and_pose`'s vectors start in the plant outputs (gyro,
+        #: accelerometer, position, velocity, attitude), for
+        #: :func:`flypend.link.ardupilot_json.pack_state_at`.
+        self.pose_at = (
+            adjacent(idx, ("gyro_x", "gyro_y", "gyro_z")),
+            adjacent(idx, ("accel_x", "accel_y", "accel_z")),
+            adjacent(idx, ("x", "y", "z")),
+            adjacent(idx, ("vx", "vy", "vz")),
+            adjacent(idx, ("qw", "qx", "qy", "qz")),
+        )
         self._steady_since: float | None = None
         self._k_log = 0
+        self._t_log = 0.0  # the next row's time, _k_log / log_rate_hz [s]
         self.ts = results.TimeSeries.empty(self.columns, self._rows)
         self._col = {c: i for i, c in enumerate(self.columns)}
         self._plant_cols = [self._col[n] for n in self.plant.output_names]
@@ -333,9 +349,16 @@ class PhysicsVehicle:
             return []
         t = self.t
         out = []
+        # Handover.note of each wait, inline (the same sum in the same order)
+        frames, sum_s, max_s = handover.frames, handover.sum_s, handover.max_s
         for ta, data in queue:
-            handover.note(t - ta)
+            wait_s = t - ta
+            frames += 1
+            sum_s += wait_s
+            if wait_s > max_s:
+                max_s = wait_s
             out.append(data)
+        handover.frames, handover.sum_s, handover.max_s = frames, sum_s, max_s
         queue.clear()
         return out
 
@@ -347,18 +370,20 @@ class PhysicsVehicle:
         ``k / log_rate_hz`` before the events at that time, the hand's steady-hover
         trigger after the events at each time."""
         side = self.side
-        _MOTORS.set_motors(side, motors)
-        after = self._hand_trigger if side.hand.state is HandState.OFF else None
-        rate = self.options.log_rate_hz
-        tl = self._k_log / rate
-        while tl <= t_next:
-            side.advance_to(math.nextafter(tl, -math.inf), self, after)  # before the row
-            side.step_plant(tl)
-            self._log(tl)
-            self._k_log += 1
-            tl = self._k_log / rate
-            if after is not None and side.hand.state is not HandState.OFF:
-                after = None
+        if motors != side.inputs:  # MotorDriver.set_motors, without its call when unchanged
+            _MOTORS.set_motors(side, motors)
+        after = self._hand_trigger if side.hand.state is _OFF else None
+        tl = self._t_log
+        if tl <= t_next:
+            rate = self.options.log_rate_hz
+            while tl <= t_next:
+                side.advance_to(math.nextafter(tl, -math.inf), self, after)  # before the row
+                side.step_plant(tl)
+                self._log(tl)
+                self._k_log += 1
+                tl = self._t_log = self._k_log / rate
+                if after is not None and side.hand.state is not _OFF:
+                    after = None
         side.advance_to(t_next, self, after)
         side.step_plant(t_next)
         self.t = t_next
@@ -621,24 +646,28 @@ class _MocapServer:
         """The uplink's arrivals up to now, to the autopilot: before the step's reply
         (ArduPilot's JSON state, PX4's next HIL_SENSOR), so that it reads them at this
         step."""
-        if self.relay is not None:
-            self.relay.send_to_autopilot()
+        relay = self.relay
+        if relay is not None and relay.v._for_autopilot:  # else it would send nothing
+            relay.send_to_autopilot()
 
     def _flush_ground(self) -> None:
         """The motion capture, the event lines and the downlink's arrivals up to now:
         the ground runs on the time stamps, not in lockstep, so in a step this goes
         after the reply (the autopilot is woken first)."""
         v = self.v
-        for d in v.mocap_out:
-            self.mocap.send(d)
-        v.mocap_out.clear()
+        out = v.mocap_out
+        if out:
+            for d in out:
+                self.mocap.send(d)
+            out.clear()
         ev = v.side.events
         if len(ev) > self._printed:
             for t, text in ev[self._printed :]:
                 print(f"[physics {t:10.3f}] {text}", file=self.out, flush=True)
             self._printed = len(ev)
-        if self.relay is not None:
-            self.relay.send_to_ground()
+        relay = self.relay
+        if relay is not None and relay.v._for_ground:  # else it would send nothing
+            relay.send_to_ground()
 
     def _flush_safely(self) -> None:
         """:meth:`_flush` at an end: a failing autopilot port loses only its frames."""
@@ -701,6 +730,8 @@ class ArduPilotServer(_MocapServer):
         relay: AutopilotRelay | None = None,
     ) -> None:
         self.motor_channels = motor_channels
+        # the channels' places in the unpacked packet (magic, frame_rate, frame_count, *pwm)
+        self._motor_fields = tuple(3 + ch for ch in motor_channels)
         self.rx = aj.ServoReceiver()
         gate = PeerGate(aj.ServoCheck(), vehicle.options.peer_timeout_s)
         self.json = UdpPort(host, port, "json", gate, lane=True, rcvbuf=SERVER_RCVBUF)
@@ -740,13 +771,15 @@ class ArduPilotServer(_MocapServer):
         or a failure of the plant; how it ended."""
         self._say(self.listening_line())
         relay = self.relay
+        v, sel = self.v, select.select
+        json_fds_of, mocap_fds_of = self.json.udp.fds, self.mocap.fds
+        relay_fds_of = relay.fds if relay is not None else list
         try:
             while not should_stop():
-                if self.v.t >= duration_s:
+                if v.t >= duration_s:
                     return ServeEnd("duration", "duration reached")
-                json_fds, mocap_fds = self.json.fds(), self.mocap.fds()
-                relay_fds = self._relay_fds()
-                r, _, _ = select.select(json_fds + mocap_fds + relay_fds, [], [], 0.2)
+                json_fds, mocap_fds, relay_fds = json_fds_of(), mocap_fds_of(), relay_fds_of()
+                r = sel(json_fds + mocap_fds + relay_fds, [], [], 0.2)[0]
                 try:
                     if relay is not None and relay.due(r, relay_fds):
                         self._relay_in(r)
@@ -775,35 +808,45 @@ class ArduPilotServer(_MocapServer):
             data, offer = got
             if not offer.from_peer:
                 continue  # refused and counted by the gate: not stepped, not answered
-            frame = self._frame(data, offer.changed)
-            if frame is None:
-                continue
-            if frame.kind is aj.FrameKind.DUPLICATE:
+            # from the peer: the gate's ServoCheck passed these bytes
+            kind, fields, _ = self._frame(data, offer.changed)
+            if kind is _DUPLICATE:
                 if self._last_reply is not None:
                     self.json.send(self._last_reply)
                 continue
-            if frame.kind is aj.FrameKind.RESET:
+            if kind is _RESET:
                 self._say(
-                    f"frame_count went back ({frame.frame_count}): the autopilot restarted, "
+                    f"frame_count went back ({fields[2]}): the autopilot restarted, "
                     f"a new flight (flight {self.v.restarts + 1} kept)"
                 )
                 self._restart()
-            if frame.frame_rate != self._rate:
+            rate = fields[1]
+            if rate != self._rate:
                 self._t_base = self.v.t
                 self._n = 0
-                self._rate = frame.frame_rate
+                self._rate = rate
             self._n += 1
-            pwm, unit = frame.pwm, aj.pwm_to_unit
-            a, b, c, d = self.motor_channels
-            motors = (unit(pwm[a]), unit(pwm[b]), unit(pwm[c]), unit(pwm[d]))
+            a, b, c, d = self._motor_fields
+            # aj.pwm_to_unit of each motor's channel (PWM_MIN_US..PWM_MAX_US, clipped)
+            u1 = (fields[a] - _PWM_LO) / _PWM_SPAN
+            u2 = (fields[b] - _PWM_LO) / _PWM_SPAN
+            u3 = (fields[c] - _PWM_LO) / _PWM_SPAN
+            u4 = (fields[d] - _PWM_LO) / _PWM_SPAN
+            motors = (
+                0.0 if u1 < 0.0 else 1.0 if u1 > 1.0 else u1,
+                0.0 if u2 < 0.0 else 1.0 if u2 > 1.0 else u2,
+                0.0 if u3 < 0.0 else 1.0 if u3 > 1.0 else u3,
+                0.0 if u4 < 0.0 else 1.0 if u4 > 1.0 else u4,
+            )
+            v = self.v
             try:
-                self.v.step(self._t_base + self._n / self._rate, motors)
-                gyro, acc, pos, vel, quat = self.v.imu_and_pose()
-                reply = aj.pack_state(self.v.t, gyro, acc, pos, vel, quat)
+                v.step(self._t_base + self._n / rate, motors)
+                reply = aj.pack_state_at(v.t, v.side.out.tolist(), *v.pose_at)
             except ValueError as exc:  # the FMU failed, or its state is not finite
                 self._flush_safely()
                 return ServeEnd("plant_failed", f"the plant failed: {exc}")
-            self._flush_autopilot()  # the radio's arrivals first: read at this step
+            if self.relay is not None:
+                self._flush_autopilot()  # the radio's arrivals first: read at this step
             self.json.send(reply)
             self._last_reply = reply
             self.replies += 1
@@ -811,25 +854,26 @@ class ArduPilotServer(_MocapServer):
             return None
         return None
 
-    def _frame(self, data: bytes, new_peer: bool) -> aj.ServoFrame | None:
-        """A packet of the autopilot, classified; a new autopilot's first starts a new
-        flight when there was one before."""
+    def _frame(self, data: bytes, new_peer: bool) -> tuple[aj.FrameKind, tuple[int, ...], int]:
+        """A packet of the autopilot (it passed the gate's check), classified
+        (:meth:`flypend.link.ardupilot_json.ServoReceiver.classify`); a new autopilot's
+        first starts a new flight when there was one before."""
         if new_peer:
             addr = self.json.peer
             first = self._wall_first is None
             self.rx.forget()
-            frame = self.rx.feed(data)
+            got = self.rx.classify(data, checked=True)
             if first:
                 self._wall_first = time.monotonic()
-                self._say(f"autopilot at {addr[0]}:{addr[1]} ({frame.frame_rate} Hz frames)")
+                self._say(f"autopilot at {addr[0]}:{addr[1]} ({got[1][1]} Hz frames)")
             else:
                 self._say(
                     f"autopilot at {addr[0]}:{addr[1]}, after {self.v.options.peer_timeout_s:g} s "
                     f"of silence of the last: a new flight (flight {self.v.restarts + 1} kept)"
                 )
                 self._restart()
-            return frame
-        return self.rx.feed(data)
+            return got
+        return self.rx.classify(data, checked=True)
 
     def _restart(self) -> None:
         self._new_flight()
@@ -1011,9 +1055,10 @@ class AutopilotRelay:
 
     def _receive_autopilot(self, limit: int) -> None:
         v, tx = self.v, self.tx
+        recv = tx.recv_from_peer if hasattr(tx, "recv_from_peer") else tx.recv
         try:
             for _ in range(limit):
-                data = tx.recv_from_peer(0.0) if hasattr(tx, "recv_from_peer") else tx.recv(0.0)
+                data = recv(0.0)
                 self._watch_autopilot()  # a new connection starts a new stream
                 if not data:
                     break
@@ -1271,7 +1316,13 @@ class Px4Server(_MocapServer):
                 end = self._await_controls(should_stop)
             if end is not None:
                 return end
-            motors = tuple(min(max(c, 0.0), 1.0) for c in self.controls)
+            c1, c2, c3, c4 = self.controls  # each min(max(c, 0.0), 1.0), NaN kept
+            motors = (
+                0.0 if c1 < 0.0 else 1.0 if c1 > 1.0 else c1,
+                0.0 if c2 < 0.0 else 1.0 if c2 > 1.0 else c2,
+                0.0 if c3 < 0.0 else 1.0 if c3 > 1.0 else c3,
+                0.0 if c4 < 0.0 else 1.0 if c4 > 1.0 else c4,
+            )
             self.k += 1
             self._relay_now()  # what PX4 sent during the step, at its time
             try:
@@ -1340,16 +1391,19 @@ class Px4Server(_MocapServer):
 
     def _relay_now(self) -> None:
         """What waits on the relay's ports now (a ``select`` that does not wait)."""
-        if self.relay is not None:
-            fds = self._relay_fds()
-            self._relay_in(select.select(fds, [], [], 0.0)[0] if fds else ())
+        relay = self.relay
+        if relay is not None:
+            fds = relay.fds()
+            r = select.select(fds, [], [], 0.0)[0] if fds else []
+            if relay.due(r, fds):  # else its receive would read nothing
+                self._relay_in(r)
 
     def _await_controls(self, should_stop: Callable[[], bool]) -> ServeEnd | None:
         """Wait for PX4's HIL_ACTUATOR_CONTROLS of this step, reading the other ports
         that ``select`` finds readable meanwhile (a boot step's wait is shortened
         as soon as the ground attaches)."""
         start = time.monotonic()
-        conn, tcp = self.conn, self.tcp
+        conn, tcp, relay = self.conn, self.tcp, self.relay
         cfd = conn.fileno()
         while not should_stop():
             booting = not self.answered and self.mocap.peer is not None
@@ -1359,13 +1413,14 @@ class Px4Server(_MocapServer):
                 self.unanswered += 1
                 return None
             tcp_fds, mocap_fds = tcp.fds(), self.mocap.fds()
-            fds = [cfd, *tcp_fds, *mocap_fds, *self._relay_fds()]
-            r, _, _ = select.select(fds, [], [], min(wait, 0.2))
+            relay_fds = relay.fds() if relay is not None else []
+            r, _, _ = select.select([cfd, *tcp_fds, *mocap_fds, *relay_fds], [], [], min(wait, 0.2))
             if tcp.waiting or _hit(tcp_fds, r):
                 tcp.service(r)  # a second client is refused, a silent one timed out
             if _hit(mocap_fds, r):
                 self._mocap_in()
-            self._relay_in(r)
+            if relay is not None and relay.due(r, relay_fds):  # else it would read nothing
+                self._relay_in(r)
             if cfd not in r:
                 continue
             try:
