@@ -1044,6 +1044,90 @@ static PyObject *pack_capture(PyObject *self, PyObject *const *args, Py_ssize_t 
     return out;
 }
 
+/* --- ArduPilot's JSON state reply (flypend.link.ardupilot_json.pack_state_at) ---------- */
+
+/* The reply's template around its 17 values (ardupilot_json._STATE_FORMAT). */
+static const char *const json_state_sep[18] = {
+    "\n{\"timestamp\":", ",\"imu\":{\"gyro\":[", ",", ",", "],\"accel_body\":[", ",", ",",
+    "]},\"position\":[", ",", ",", "],\"velocity\":[", ",", ",", "],\"quaternion\":[", ",", ",", ",",
+    "]}\n",
+};
+
+static const char pack_json_state_doc[] =
+    "pack_json_state(t, v, gyro, accel, position, velocity, quat) -> bytes or None\n\n"
+    "flypend.link.ardupilot_json.pack_state_at in C, byte for byte (each value as repr\n"
+    "writes a float). None, for the Python twin to answer, unless v is a list, the\n"
+    "vectors' places are inside it, and t and the 16 values are finite floats.";
+
+static PyObject *pack_json_state(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "pack_json_state takes 7 arguments");
+        return NULL;
+    }
+    PyObject *lst = args[1];
+    if (!PyFloat_CheckExact(args[0]) || !PyList_CheckExact(lst))
+        Py_RETURN_NONE;
+    static const Py_ssize_t width[5] = {3, 3, 3, 3, 4};
+    Py_ssize_t at[5], len = PyList_GET_SIZE(lst);
+    for (int k = 0; k < 5; k++) {
+        if (!PyLong_CheckExact(args[2 + k]))
+            Py_RETURN_NONE;
+        at[k] = PyLong_AsSsize_t(args[2 + k]);
+        if (at[k] == -1 && PyErr_Occurred()) {
+            PyErr_Clear();
+            Py_RETURN_NONE;
+        }
+        if (at[k] < 0 || at[k] > len - width[k])
+            Py_RETURN_NONE;
+    }
+    double in[16];
+    int n = 0;
+    for (int k = 0; k < 5; k++) {
+        for (Py_ssize_t j = 0; j < width[k]; j++) {
+            PyObject *item = PyList_GET_ITEM(lst, at[k] + j);
+            if (!PyFloat_CheckExact(item))
+                Py_RETURN_NONE;
+            in[n++] = PyFloat_AS_DOUBLE(item);
+        }
+    }
+    const double *g = in, *a = in + 3, *p = in + 6, *u = in + 9, *q = in + 12;
+    double w = q[0], x = q[1], y = q[2], z = q[3];
+    /* the frames of ardupilot_json.pack_state_at: FRD rates and force, NED, q_ned_frd */
+    double val[17] = {
+        PyFloat_AS_DOUBLE(args[0]),
+        g[0], -g[1], -g[2],
+        a[0], -a[1], -a[2],
+        p[1], p[0], -p[2],
+        u[1], u[0], -u[2],
+        S_HALF * (w + z), S_HALF * (x + y), S_HALF * (x - y), S_HALF * (w - z),
+    };
+    for (int k = 0; k < 17; k++)
+        if (!isfinite(val[k]))
+            Py_RETURN_NONE;
+    char buf[1024];
+    size_t used = 0;
+    for (int k = 0; k < 18; k++) {
+        size_t m = strlen(json_state_sep[k]);
+        memcpy(buf + used, json_state_sep[k], m);
+        used += m;
+        if (k == 17)
+            break;
+        char *r = PyOS_double_to_string(val[k], 'r', 0, Py_DTSF_ADD_DOT_0, NULL);
+        if (r == NULL)
+            return NULL;
+        m = strlen(r);
+        if (used + m + 32 > sizeof buf) { /* a float's repr is at most 24 characters */
+            PyMem_Free(r);
+            PyErr_SetString(PyExc_RuntimeError, "pack_json_state: reply too long");
+            return NULL;
+        }
+        memcpy(buf + used, r, m);
+        used += m;
+        PyMem_Free(r);
+    }
+    return PyBytes_FromStringAndSize(buf, (Py_ssize_t)used);
+}
+
 static PyMethodDef methods[] = {
     {"configure", configure, METH_VARARGS, configure_doc},
     {"feed", (PyCFunction)(void (*)(void))feed, METH_FASTCALL, feed_doc},
@@ -1052,6 +1136,8 @@ static PyMethodDef methods[] = {
     {"pack_marker", (PyCFunction)(void (*)(void))pack_marker, METH_FASTCALL, pack_marker_doc},
     {"crc", crc, METH_VARARGS, crc_doc},
     {"pack_capture", (PyCFunction)(void (*)(void))pack_capture, METH_FASTCALL, pack_capture_doc},
+    {"pack_json_state", (PyCFunction)(void (*)(void))pack_json_state, METH_FASTCALL,
+     pack_json_state_doc},
     {NULL, NULL, 0, NULL},
 };
 

@@ -44,6 +44,7 @@ from __future__ import annotations
 import enum
 import json
 import math
+import os
 import struct
 from collections import Counter
 from collections.abc import Sequence
@@ -59,6 +60,11 @@ from .frames import (
     rates_flu_to_frd,
 )
 from .peer import Verdict
+
+try:  # the reply in C where a compiler was found (link/_cwire.c)
+    from . import _cwire
+except ImportError:  # pragma: no cover - installs without a C compiler
+    _cwire = None
 
 __all__ = [
     "DEFAULT_PORT",
@@ -77,6 +83,7 @@ __all__ = [
     "pack_servo",
     "pack_state",
     "pack_state_at",
+    "pack_state_at_c",
     "pack_state_json",
     "pwm_to_unit",
 ]
@@ -381,6 +388,15 @@ def pack_state_at(
             tuple(v[quat : quat + 4]),
         )
     return (_STATE_FORMAT % values).encode()
+
+
+#: :func:`pack_state_at` in C (``flypend.link._cwire.pack_json_state``), the same bytes
+#: (tested), or None where it is not built or ``FLYPEND_NO_C_KERNELS`` is set. It returns
+#: None for what it leaves to the Python twin (a value that is not a finite float, a
+#: place outside ``v``): call :func:`pack_state_at` then.
+pack_state_at_c = (
+    getattr(_cwire, "pack_json_state", None) if not os.environ.get("FLYPEND_NO_C_KERNELS") else None
+)
 
 
 def pack_state_json(

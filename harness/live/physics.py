@@ -129,6 +129,7 @@ _BATCH = 64
 _MOTORS = MotorDriver()
 _DUPLICATE, _RESET = aj.FrameKind.DUPLICATE, aj.FrameKind.RESET
 _OFF = HandState.OFF
+_PACK_C = aj.pack_state_at_c
 #: :func:`flypend.link.ardupilot_json.pwm_to_unit`'s range, as the servo path uses it.
 _PWM_LO, _PWM_SPAN = aj.PWM_MIN_US, aj.PWM_MAX_US - aj.PWM_MIN_US
 
@@ -841,7 +842,10 @@ class ArduPilotServer(_MocapServer):
             v = self.v
             try:
                 v.step(self._t_base + self._n / rate, motors)
-                reply = aj.pack_state_at(v.t, v.side.out.tolist(), *v.pose_at)
+                out = v.side.out.tolist()
+                reply = _PACK_C(v.t, out, *v.pose_at) if _PACK_C is not None else None
+                if reply is None:  # no C, or a value it leaves to the Python twin
+                    reply = aj.pack_state_at(v.t, out, *v.pose_at)
             except ValueError as exc:  # the FMU failed, or its state is not finite
                 self._flush_safely()
                 return ServeEnd("plant_failed", f"the plant failed: {exc}")

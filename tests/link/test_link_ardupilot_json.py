@@ -235,3 +235,40 @@ def test_classify_is_feed_without_the_frame_object():
     assert rxs[0].stats() == rxs[1].stats() == rxs[2].stats()
     assert rxs[1].classify(b"\x00" * 40) is None
     assert rxs[1].refused == {"magic": 1}
+
+
+_C = getattr(aj._cwire, "pack_json_state", None)
+
+
+@pytest.mark.skipif(_C is None, reason="the link's C kernel is not built")
+def test_the_c_reply_is_the_python_twins_byte_for_byte():
+    """_cwire.pack_json_state against pack_state_at: the same bytes for finite floats
+    (signed zeros, subnormals, huge, a sum past 1e308), and None, the twin's case, for a
+    value that is not finite, not a float, or a place outside the list."""
+    import numpy as np
+
+    rng = np.random.default_rng(13)
+    special = [0.0, -0.0, 5e-324, -1e-310, 1e300, -1e300, 1e308, 1e16, 1e-5, 0.1]
+    for _ in range(5000):
+        v = rng.standard_normal(34) * 10.0 ** rng.integers(-15, 17, 34)
+        v = [special[i % len(special)] if rng.random() < 0.2 else float(x) for i, x in
+             enumerate(v)]  # fmt: skip
+        g, a, p, u, q = (int(k) for k in rng.permutation(30)[:5])
+        t = v[33]
+        assert _C(t, v, g, a, p, u, q) == aj.pack_state_at(t, v, g, a, p, u, q)
+    v = [0.5] * 16
+    assert _C(1.0, v, 0, 3, 6, 9, 12) == aj.pack_state_at(1.0, v, 0, 3, 6, 9, 12)
+    for bad in (math.nan, math.inf, -math.inf, 1, np.float64(0.5), True):
+        for k in range(17):
+            w = list(v)
+            t = 1.0
+            if k == 0:
+                t = bad
+            else:
+                w[k - 1] = bad
+            assert _C(t, w, 0, 3, 6, 9, 12) is None
+    for places in ((0, 3, 6, 9, 13), (-1, 3, 6, 9, 12), (0, 3, 6, 9, 2**70), (0.0, 3, 6, 9, 12)):
+        assert _C(1.0, v, *places) is None
+    assert _C(1.0, tuple(v), 0, 3, 6, 9, 12) is None  # a list only
+    with pytest.raises(TypeError):
+        _C(1.0, v, 0, 3, 6, 9)
