@@ -415,13 +415,13 @@ class PhysicsVehicle:
         """``(gyro_flu, accel_flu, pos_o, vel_o, quat_o_flu)`` now (SI, O and FLU): the
         FMU's gyro (rate plus bias) and accelerometer (specific force) outputs."""
         v = self.side.out.tolist()
-        i = self.idx
+        g, a, p, u, q = self.pose_at
         return (
-            (v[i["gyro_x"]], v[i["gyro_y"]], v[i["gyro_z"]]),
-            (v[i["accel_x"]], v[i["accel_y"]], v[i["accel_z"]]),
-            (v[i["x"]], v[i["y"]], v[i["z"]]),
-            (v[i["vx"]], v[i["vy"]], v[i["vz"]]),
-            (v[i["qw"]], v[i["qx"]], v[i["qy"]], v[i["qz"]]),
+            (v[g], v[g + 1], v[g + 2]),
+            (v[a], v[a + 1], v[a + 2]),
+            (v[p], v[p + 1], v[p + 2]),
+            (v[u], v[u + 1], v[u + 2]),
+            (v[q], v[q + 1], v[q + 2], v[q + 3]),
         )
 
     # --- results -----------------------------------------------------------------------

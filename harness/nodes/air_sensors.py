@@ -64,9 +64,14 @@ class MagneticField:
 
     def body(self, quat_o_flu: tuple[float, float, float, float]) -> tuple[float, float, float]:
         """The field [gauss] in body FLU for attitude ``quat_o_flu`` (body -> O)."""
-        r = quat_to_matrix(quat_o_flu)
-        b = (self.east_g, self.north_g, self.up_g)
-        return tuple(sum(r[i][j] * b[i] for i in range(3)) for j in range(3))  # R^T b
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = quat_to_matrix(quat_o_flu)
+        b0, b1, b2 = self.east_g, self.north_g, self.up_g
+        # R^T b, each component the sum of the same three products in the same order
+        return (
+            sum((r00 * b0, r10 * b1, r20 * b2)),
+            sum((r01 * b0, r11 * b1, r21 * b2)),
+            sum((r02 * b0, r12 * b1, r22 * b2)),
+        )
 
 
 @dataclass(frozen=True)
