@@ -50,15 +50,7 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from .frames import (
-    _S,
-    Quat,
-    Vec3,
-    enu_to_ned,
-    flu_to_frd,
-    quat_o_flu_to_ned_frd,
-    rates_flu_to_frd,
-)
+from .frames import Quat, Vec3, enu_to_ned, flu_to_frd, quat_o_flu_to_ned_frd, rates_flu_to_frd
 from .peer import Verdict
 
 try:  # the reply in C where a compiler was found (link/_cwire.c)
@@ -297,6 +289,7 @@ _STATE_FORMAT = (
     '"position":[%r,%r,%r],"velocity":[%r,%r,%r],"quaternion":[%r,%r,%r,%r]}\n'
 )
 _isfinite = math.isfinite
+_S = math.sqrt(0.5)  # as quat_o_flu_to_ned_frd's (the same double)
 
 
 def pack_state(
