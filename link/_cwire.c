@@ -10,6 +10,9 @@
  * LinkEnd._signature and every refusal to LinkEnd._reject: one implementation of
  * each, in Python. The counters are the end's LinkStats, updated as the Python does.
  *
+ * feed_capture() is feed() that hands one motion capture (a pose and its marker) back
+ * as plain values (LinkEnd.feed_capture).
+ *
  * frame(), pack_mocap() and pack_marker() are link/_wire.pack_frame and
  * LinkEnd.pack_mocap / pack_marker for an end that does not sign: the same bytes.
  *
@@ -731,6 +734,39 @@ not_frames:
     Py_RETURN_NONE;
 }
 
+PyDoc_STRVAR(feed_capture_doc,
+             "feed_capture(end, data, t_arrival) -> tuple, list or None\n\n"
+             "feed(), and where the datagram delivered exactly one motion capture, an\n"
+             "ATT_POS_MOCAP then a PENDULUM_MARKER of the same time_usec, that capture as\n"
+             "(time_usec, position_o, quat_o_flu, marker_o, quality) instead of the two\n"
+             "messages (LinkEnd.feed_capture's Python twin, codec._capture, does the same\n"
+             "on feed's list); else feed's list, or None where feed gives None.");
+
+static PyObject *feed_capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    PyObject *out = feed(self, args, nargs);
+    if (out == NULL || out == Py_None || PyList_GET_SIZE(out) != 2)
+        return out;
+    PyObject *pose = PyList_GET_ITEM(out, 0), *mark = PyList_GET_ITEM(out, 1);
+    if ((PyObject *)Py_TYPE(pose) != kinds[K_MOCAP].cls ||
+        (PyObject *)Py_TYPE(mark) != kinds[K_MARK].cls || PyTuple_GET_SIZE(pose) != 3 ||
+        PyTuple_GET_SIZE(mark) != 3)
+        return out;
+    /* the stamps: ints this module built, compared as Python's == does */
+    int same = PyObject_RichCompareBool(PyTuple_GET_ITEM(pose, 0), PyTuple_GET_ITEM(mark, 0), Py_EQ);
+    if (same <= 0) {
+        if (same < 0) {
+            Py_DECREF(out);
+            return NULL;
+        }
+        return out;
+    }
+    PyObject *cap = PyTuple_Pack(5, PyTuple_GET_ITEM(pose, 0), PyTuple_GET_ITEM(pose, 1),
+                                 PyTuple_GET_ITEM(pose, 2), PyTuple_GET_ITEM(mark, 1),
+                                 PyTuple_GET_ITEM(mark, 2));
+    Py_DECREF(out);
+    return cap;
+}
+
 /* --- packing --------------------------------------------------------------------------- */
 
 /* _wire.pack_frame for a pymavlink instance that does not sign: header, payload with its
@@ -1047,6 +1083,8 @@ static PyObject *pack_capture(PyObject *self, PyObject *const *args, Py_ssize_t 
 static PyMethodDef methods[] = {
     {"configure", configure, METH_VARARGS, configure_doc},
     {"feed", (PyCFunction)(void (*)(void))feed, METH_FASTCALL, feed_doc},
+    {"feed_capture", (PyCFunction)(void (*)(void))feed_capture, METH_FASTCALL,
+     feed_capture_doc},
     {"frame", (PyCFunction)(void (*)(void))frame, METH_FASTCALL, frame_doc},
     {"pack_mocap", (PyCFunction)(void (*)(void))pack_mocap, METH_FASTCALL, pack_mocap_doc},
     {"pack_marker", (PyCFunction)(void (*)(void))pack_marker, METH_FASTCALL, pack_marker_doc},

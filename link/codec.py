@@ -107,6 +107,7 @@ except ImportError:  # pragma: no cover - installs without a C compiler
 
 __all__ = [
     "COMPILED",
+    "Capture",
     "ThrustScale",
     "LinkStats",
     "LinkEnd",
@@ -207,6 +208,15 @@ _HOT_CLASSES = {
     "LOCAL_POSITION_NED": LocalPosition,
 }
 _HOT_ORDER = tuple(HOT_BY_ID.values())  # the C kernel's order (_wire.HOT's)
+#: One motion capture from :meth:`LinkEnd.feed_capture`: ``(time_usec, position_o,
+#: quat_o_flu, marker_o, quality)``.
+Capture = tuple[
+    int,
+    tuple[float, float, float],
+    tuple[float, float, float, float],
+    tuple[float, float, float],
+    int,
+]
 #: True if link ends use the C kernel (``flypend.link._cwire``) by default: it is built
 #: in this install and the environment variable ``FLYPEND_NO_C_KERNELS`` is unset or empty.
 COMPILED: bool = _cwire is not None and not os.environ.get("FLYPEND_NO_C_KERNELS")
@@ -839,6 +849,26 @@ class LinkEnd(Validators):
             self.stats.corrupted += self._nbad
         return out
 
+    def feed_capture(self, data: bytes, t_arrival: float) -> Capture | list[Decoded]:
+        """:meth:`feed`, with one motion capture handed back as plain values.
+
+        Where the datagram delivered exactly an ATT_POS_MOCAP and then a
+        PENDULUM_MARKER of the same ``time_usec`` (one capture, as a mocap system
+        sends it), returns ``(time_usec, position_o, quat_o_flu, marker_o, quality)``
+        (the two messages' fields: [us], O [m], body FLU -> O, O [m], 0..255) instead
+        of the two messages; else :meth:`feed`'s list. The counters, refusals and
+        signing state are :meth:`feed`'s in every case (in C where :attr:`compiled`:
+        ``_cwire.feed_capture``, the same result).
+        """
+        if self._cfeed is not None and self._datagram:
+            mav = self._mav
+            if mav.buf_index == len(mav.buf):
+                self._nbad = 0
+                out = _cwire.feed_capture(self, data, t_arrival)
+                if out is not None:
+                    return out
+        return _capture(self.feed(data, t_arrival))
+
     def _feed_frame(self, data: bytes, t_arrival: float, out: list) -> None:
         """Parse one whole MAVLink 2 frame (``data`` holds exactly that frame)."""
         flags = data[2]
@@ -1030,6 +1060,20 @@ class LinkEnd(Validators):
             return
         self.stats.delivered += 1
         out.append(ev)
+
+
+def _capture(out: list[Decoded]) -> Capture | list[Decoded]:
+    """:meth:`LinkEnd.feed_capture` of :meth:`LinkEnd.feed`'s list ``out`` (the Python
+    twin of ``_cwire.feed_capture``'s last step)."""
+    if len(out) == 2:
+        pose, mark = out
+        if (
+            type(pose) is MocapPose
+            and type(mark) is MarkerSample
+            and pose.time_usec == mark.time_usec
+        ):
+            return (pose.time_usec, pose.position_o, pose.quat_o_flu, mark.marker_o, mark.quality)
+    return out
 
 
 if _cwire is not None:

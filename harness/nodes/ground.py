@@ -301,9 +301,29 @@ class GroundNode:
         [s, the receiver's clock; default ``t``].
         """
         listen = self.pose_listener
-        local = t if local_s is None else local_s
         from_vehicle = self.pose_source == "vehicle"
-        for msg in self.mocap.feed(data, t):
+        if listen is None and not from_vehicle:
+            # the usual datagram, one capture, as plain values: what the loop below
+            # does with its pose and marker (a pose left unpaired goes first)
+            out = self.mocap.feed_capture(data, t)
+            if type(out) is tuple:
+                if self._pose is not None:
+                    self._flush_pose(_NAN3)
+                usec, p, q, marker, quality = out
+                if not quality:
+                    marker = _NAN3
+                fast = self._observe_values
+                if fast is not None:
+                    fast(usec * 1e-6, p, q, marker)
+                else:
+                    self._controller.observe(MocapSample(usec * 1e-6, p, q, marker))
+                if t >= self.recorder.next_mocap_t:
+                    self.recorder.mocap(t, (*p, *q, *marker))
+                return
+        else:
+            out = self.mocap.feed(data, t)
+        local = t if local_s is None else local_s
+        for msg in out:
             kind = type(msg)
             if listen is not None and kind is MocapPose:
                 listen(msg, local)

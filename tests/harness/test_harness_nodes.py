@@ -125,6 +125,67 @@ def test_ground_pairs_pose_and_marker_and_handles_a_missing_marker():
     assert all(math.isnan(v) for v in marker[1]) and all(math.isnan(v) for v in marker[2])
 
 
+@pytest.mark.parametrize("compiled", [True, False])
+def test_ground_takes_a_capture_in_one_datagram_as_the_message_loop_does(compiled):
+    """One datagram of pose and marker (LinkEnd.feed_capture's plain values) gives the
+    samples, times and recordings the message loop gives (which a pose listener takes),
+    around unpaired poses, mismatched stamps, lost markers and bad frames."""
+    if compiled and codec._cwire is None:
+        pytest.skip("the link's C kernel is not built")
+    rng = np.random.default_rng(5)
+    sender = LinkEnd.mocap(system_id=1, component_id=197, peer_system=255)
+    nodes, recs = [], []
+    for listen in (False, True):
+        rec = _Recorder()
+        rx = LinkEnd.mocap(system_id=255, component_id=190, peer_system=1, compiled=compiled)
+        node = GroundNode(rec, LinkEnd.ground(thrust_scale=SCALE), rx)
+        rows = []
+
+        class _Rec:
+            next_mocap_t = 0.0
+
+            def mocap(self, t, values, rows=rows):
+                rows.append((t, values))
+
+        node.recorder = _Rec()
+        if listen:
+            node.pose_listener = lambda pose, t: None
+        nodes.append(node)
+        recs.append((rec, rows))
+    for k in range(300):
+        usec = 5000 * k
+        pose = sender.pack_mocap(usec, tuple(rng.normal(size=3)), LEVEL)
+        stamp = usec if rng.random() < 0.8 else usec + 1
+        quality = 0 if rng.random() < 0.1 else 255
+        marker = sender.pack_marker(stamp, tuple(rng.normal(size=3)), quality=quality)
+        how = rng.random()
+        if how < 0.6:
+            data = [pose + marker]
+        elif how < 0.7:
+            data = [pose, marker]
+        elif how < 0.8:
+            data = [pose]
+        elif how < 0.9:
+            data = [marker + pose]
+        else:
+            data = [pose + marker[:-3] + b"xyz"]
+        t = 0.005 * k + 0.01
+        for node in nodes:
+            for d in data:
+                node.receive_mocap(t, d)
+            if k % 4 == 0:
+                node.tick(t)
+    (fast, fast_rows), (loop, loop_rows) = recs
+    assert len(fast.samples) > 200 and len(fast_rows) == len(fast.samples)
+
+    def key(s):
+        return (s.t, s.position, s.quaternion, tuple(map(repr, s.marker)))
+
+    assert list(map(key, fast.samples)) == list(map(key, loop.samples))
+    assert repr(fast_rows) == repr(loop_rows)
+    assert nodes[0].mocap.stats.as_dict() == nodes[1].mocap.stats.as_dict()
+
+
 def test_ground_node_takes_a_pendulum_controller_sample_by_sample():
     # PendulumController's observe_values (no MocapSample built) unless a subclass
     # changed observe, and again after the controller is replaced

@@ -351,3 +351,84 @@ def test_compiled_true_without_the_kernel_is_a_clear_error(monkeypatch):
     monkeypatch.setattr(codec, "_cwire", None)
     with pytest.raises(ValueError, match="not built"):
         LinkEnd.mocap(system_id=1, component_id=0, peer_system=2, compiled=True)
+
+
+def _capture_datagram(rng, tx: LinkEnd, k: int) -> bytes:
+    """A motion-capture datagram, mostly one good capture (pose then marker, one stamp),
+    else the cases feed_capture must leave as messages or refuse as feed does."""
+    stamp = 10_000 + 5_000 * k
+    pose = _frame(tx._mav, "ATT_POS_MOCAP", _payload(rng, "ATT_POS_MOCAP", rng.random() < 0.2))
+    h = HOT[IDS["ATT_POS_MOCAP"]]
+    pose_v = list(h.unpack(pose[10:-2] + bytes(h.size - (len(pose) - 12))))
+    pose_v[0] = stamp
+    pose = _frame(tx._mav, "ATT_POS_MOCAP", h.pack(*pose_v))
+    quality = int(rng.choice((255, 255, 0, 1)))
+    mstamp = stamp if rng.random() < 0.85 else stamp + int(rng.choice((1, -1, 5_000)))
+    mx = float(rng.choice((0.5, math.nan))) if rng.random() < 0.1 else float(rng.normal())
+    marker = _frame(
+        tx._mav, "PENDULUM_MARKER", HOT[IDS["PENDULUM_MARKER"]].pack(mstamp, mx, 0.2, 1.1, quality)
+    )
+    how = rng.random()
+    if how < 0.6:
+        frames = [pose, marker]
+    elif how < 0.68:
+        frames = [marker, pose]
+    elif how < 0.74:
+        frames = [pose]
+    elif how < 0.8:
+        frames = [pose, marker, marker]
+    elif how < 0.86:
+        frames = [pose, _damage(rng, marker)]
+    elif how < 0.92:
+        frames = [_damage(rng, pose), marker]
+    else:
+        frames = [pose, tx.pack_heartbeat(2, 12, 0, 0, 4), marker]
+    return b"".join(frames)
+
+
+@pytest.mark.parametrize("signing", [False, True])
+def test_feed_capture_gives_the_same_capture_or_messages_and_counters_as_python(signing):
+    """feed_capture in C and in Python: one capture as plain values, anything else as
+    feed's messages, bad frames (CRC, lengths, NaN, signatures) refused and counted
+    as feed does; and both as feed itself, whose list the capture stands for."""
+    rng = np.random.default_rng(23 + signing)
+    c, p = pair("mocap_rx", signing)
+    ref, _ = pair("mocap_rx", signing)  # feed itself, for the messages
+    sg = SigningConfig(KEY, 9, 10**9) if signing else None
+    txs = [
+        LinkEnd.mocap(system_id=100, component_id=0, peer_system=255, signing=sg),
+        LinkEnd.mocap(system_id=101, component_id=0, peer_system=255, signing=sg),
+    ]
+    if signing:
+        txs.append(
+            LinkEnd.mocap(
+                system_id=100, component_id=0, peer_system=255,
+                signing=SigningConfig(bytes(32), 9, 10**9),
+            )
+        )  # fmt: skip
+    captures = 0
+    sent: list[bytes] = []
+    for k in range(1500):
+        tx = txs[0] if rng.random() < 0.85 else txs[int(rng.integers(1, len(txs)))]
+        data = _capture_datagram(rng, tx, k)
+        if rng.random() < 0.03 and sent:
+            data = sent[int(rng.integers(0, len(sent)))]  # a replay
+        elif rng.random() < 0.02:
+            data = data[:-1]  # not whole frames: the parser's path
+        sent.append(data)
+        t = 1000.0 + 0.005 * k
+        got, want, msgs = c.feed_capture(data, t), p.feed_capture(data, t), ref.feed(data, t)
+        assert same(got, want), (data, got, want)
+        assert same(state(c), state(p)) and same(state(c), state(ref))
+        if type(got) is tuple:
+            captures += 1
+            pose, mark = msgs
+            assert same(got, (pose.time_usec, pose.position_o, pose.quat_o_flu)
+                        + (mark.marker_o, mark.quality))  # fmt: skip
+        else:
+            assert same(got, msgs)
+    st = p.stats
+    assert captures > 400 and st.corrupted > 50 and st.rejected > 20
+    assert "foreign_system" in st.rejected_reasons and "bad_value" in st.rejected_reasons
+    if signing:
+        assert {"bad_signature", "replay"} <= set(st.rejected_reasons)
