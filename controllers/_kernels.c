@@ -17,6 +17,11 @@
  * measure() (a motion-capture sample to the measured states) the same way: the same
  * floats, atan2 and asin.
  *
+ * observe() is PendulumController.observe_values for a sample it accepts: its gates,
+ * measure() and Observer.update's update() in one call, on the attributes the Python
+ * passes; anything else (a refusal, the first sample, ...) it hands back untouched, and
+ * the Python, its twin, takes the sample.
+ *
  * Units and frames as in the Python: frame O z up, states STATE_NAMES order
  * (x y z vx vy vz alpha beta gamma r s r_dot s_dot) [m, m/s, rad], inputs
  * (omega_x, omega_y, omega_z [rad/s], a [m/s^2]), times [s].
@@ -493,8 +498,13 @@ static PyObject *update(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     PyObject *pair = lists_pair(x, u);
     if (pair == NULL)
         return NULL;
-    PyObject *res = Py_BuildValue("(iOOOd)", 0, PyTuple_GET_ITEM(pair, 0), PyTuple_GET_ITEM(pair, 1),
-                                  (seen || pend) ? Py_True : Py_False, dvz);
+    /* (0, xs, ua, seen or pend, dvz), built directly (Py_BuildValue parses its format) */
+    PyObject *dv = PyFloat_FromDouble(dvz), *zero = PyLong_FromLong(0), *res = NULL;
+    if (dv != NULL && zero != NULL)
+        res = PyTuple_Pack(5, zero, PyTuple_GET_ITEM(pair, 0), PyTuple_GET_ITEM(pair, 1),
+                           (seen || pend) ? Py_True : Py_False, dv);
+    Py_XDECREF(dv);
+    Py_XDECREF(zero);
     Py_DECREF(pair);
     return res;
 }
@@ -600,8 +610,12 @@ static int divide(double a, double b, double *out) {
 }
 
 /* a float attribute of obj (as the Python reads nom.omega, ...) */
-static int attr_float(PyObject *obj, const char *name, double *out) {
-    PyObject *v = PyObject_GetAttrString(obj, name);
+/* the nominal's attribute names, interned once (PyObject_GetAttrString builds the
+   string at every call) */
+static PyObject *n_omega, *n_a0, *n_mu0, *n_nu0, *n_radius, *n_p0;
+
+static int attr_float(PyObject *obj, PyObject *name, double *out) {
+    PyObject *v = PyObject_GetAttr(obj, name);
     if (v == NULL)
         return -1;
     *out = PyFloat_AsDouble(v);
@@ -654,7 +668,7 @@ static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t na
         return NULL;
     PyObject *nom = args[2];
     double omega, a0, radius, p0, mu0, nu0;
-    if (attr_float(nom, "omega", &omega))
+    if (attr_float(nom, n_omega, &omega))
         return NULL;
     double theta = omega * tau_c;
     /* conversion.to_rotating */
@@ -688,14 +702,14 @@ static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t na
     for (int i = 0; i < 12; i++)
         err[i] = xc[i] - xc0[i];
     double mu_dot = -dot_n(k[0], err, 12), nu_dot = -dot_n(k[1], err, 12);
-    if (attr_float(nom, "a0", &a0))
+    if (attr_float(nom, n_a0, &a0))
         return NULL;
     double a = a0 - dot_n(k[2], err, 12);
     double lead[3] = {0.0, 0.0, 0.0};
     if (tau_rate > 0.0) { /* CircleNominal.body_rate_derivatives(tau_c) */
         double W;
-        if (attr_float(nom, "omega", &W) || attr_float(nom, "mu0", &mu0) ||
-            attr_float(nom, "nu0", &nu0))
+        if (attr_float(nom, n_omega, &W) || attr_float(nom, n_mu0, &mu0) ||
+            attr_float(nom, n_nu0, &nu0))
             return NULL;
         double tc, ts, sm0, cm0, sn0, cn0; /* thrust_direction(tau_c) */
         if (trig(W * tau_c, &tc, &ts))
@@ -741,7 +755,7 @@ static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t na
         wy += tau_rate * lead[1];
         wz += tau_rate * lead[2];
     }
-    if (attr_float(nom, "radius", &radius) || attr_float(nom, "p0", &p0))
+    if (attr_float(nom, n_radius, &radius) || attr_float(nom, n_p0, &p0))
         return NULL;
     double nx = ctr[0] + radius * c, ny = ctr[1] + radius * s, cz = ctr[2];
     double nr = p0 * c, ns = p0 * s;
@@ -763,12 +777,154 @@ static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t na
     return res;
 }
 
+/* a tuple of n new floats (what Py_BuildValue("(dd...)") builds) */
+static PyObject *float_tuple(const double *v, Py_ssize_t n) {
+    PyObject *t = PyTuple_New(n);
+    if (t == NULL)
+        return NULL;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *f = PyFloat_FromDouble(v[i]);
+        if (f == NULL) {
+            Py_DECREF(t);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(t, i, f);
+    }
+    return t;
+}
+
+/* --- an accepted sample: PendulumController.observe_values with Observer.update ------- */
+
+/* an exact float argument, else the Python decides */
+#define FLOAT_ARG(var, i)                                                                     \
+    if (!PyFloat_CheckExact(args[i]))                                                          \
+        Py_RETURN_NONE;                                                                        \
+    double var = PyFloat_AS_DOUBLE(args[i])
+
+PyDoc_STRVAR(observe_doc,
+             "observe(t, position, quaternion, marker, run, stamp_offset, max_position,\n"
+             "        t_obs, last_sample, t_step, max_lead, mocap_timeout, max_horizon,\n"
+             "        measure_args, position_jump, max_speed, attitude_jump, max_rate,\n"
+             "        xs, ua, pendulum_valid, pend_limit2, hist_t, hist_u, hover,\n"
+             "        max_substep, g, L, tau_rate, tau_thrust, mount, mount_dynamics, gain,\n"
+             "        gain_vehicle, hold)\n"
+             "-> (t, xs, ua, pendulum_valid, dvz, dt_update, meas, seen) or None\n\n"
+             "PendulumController.observe_values' steps for a sample it accepts, with\n"
+             "measure() and Observer.update's update(): the same floats. The arguments are\n"
+             "the controller's and its observer's attributes of those names; the result\n"
+             "the observer's new state, the sample's time on the controller's clock and\n"
+             "its measurement, which the caller stores as the Python does. None, nothing\n"
+             "computed for keeps, for anything else (a refusal, the first sample, a\n"
+             "re-initialisation, the end of a refused run, arguments that are not exact\n"
+             "floats): the Python takes the sample then.");
+
+static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 35) {
+        PyErr_Format(PyExc_TypeError, "observe takes 35 arguments, got %zd", nargs);
+        return NULL;
+    }
+    double p[3], q[4], mk[3];
+    if (!PyFloat_CheckExact(args[0]) || !exact_tuple(args[1], 3, p) ||
+        !exact_tuple(args[2], 4, q) || !exact_tuple(args[3], 3, mk))
+        Py_RETURN_NONE;
+    double t = PyFloat_AS_DOUBLE(args[0]);
+    double qn = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+    if (!(isfinite(t) && isfinite(p[0] + p[1] + p[2]) && isfinite(qn) && qn > 1e-12))
+        Py_RETURN_NONE; /* rejected: counted by the Python */
+    PyObject *run = args[4];
+    if (!(PyLong_CheckExact(run) && PyLong_AsLong(run) == 0)) {
+        PyErr_Clear();
+        Py_RETURN_NONE; /* a refused run ends: the Python notes it */
+    }
+    FLOAT_ARG(off, 5);
+    t += off;
+    FLOAT_ARG(mp, 6);
+    if (!(fabs(p[0]) <= mp && fabs(p[1]) <= mp && fabs(p[2]) <= mp))
+        Py_RETURN_NONE;
+    FLOAT_ARG(t_obs, 7); /* None: the first sample initialises */
+    FLOAT_ARG(last, 8);
+    if (t <= t_obs)
+        Py_RETURN_NONE;
+    FLOAT_ARG(ts, 9);
+    double clock = ts > t_obs ? ts : t_obs;
+    FLOAT_ARG(lead, 10);
+    if (t - clock > lead && clock > -INFINITY)
+        Py_RETURN_NONE;
+    FLOAT_ARG(timeout, 11);
+    if (t < ts - timeout)
+        Py_RETURN_NONE;
+    FLOAT_ARG(horizon, 12);
+    if (t - t_obs > horizon)
+        Py_RETURN_NONE; /* re-initialised */
+    PyObject *margs = args[13];
+    if (!PyTuple_CheckExact(margs) || PyTuple_GET_SIZE(margs) != 4)
+        Py_RETURN_NONE;
+    FLOAT_ARG(pj, 14);
+    FLOAT_ARG(v, 15);
+    FLOAT_ARG(aj, 16);
+    FLOAT_ARG(w, 17);
+    PyObject *x0 = args[18], *mount = args[30], *valid = args[20];
+    if (!PyList_CheckExact(x0) || PyList_GET_SIZE(x0) != NX || !PyTuple_CheckExact(mount) ||
+        PyTuple_GET_SIZE(mount) != 2 || (valid != Py_True && valid != Py_False))
+        Py_RETURN_NONE;
+    int pend = 0;
+    if (valid == Py_True) { /* Observer.update's pendulum check */
+        PyObject *ro = PyList_GET_ITEM(x0, 9), *so = PyList_GET_ITEM(x0, 10);
+        if (!PyFloat_CheckExact(ro) || !PyFloat_CheckExact(so))
+            Py_RETURN_NONE;
+        FLOAT_ARG(lim2, 21);
+        double r = PyFloat_AS_DOUBLE(ro), sv = PyFloat_AS_DOUBLE(so);
+        pend = r * r + sv * sv < lim2;
+    }
+    /* the measurement (PendulumController._measure: measurer's arguments) */
+    PyObject *mv[7] = {args[1], args[2], args[3], PyTuple_GET_ITEM(margs, 0),
+                       PyTuple_GET_ITEM(margs, 1), PyTuple_GET_ITEM(margs, 2),
+                       PyTuple_GET_ITEM(margs, 3)};
+    PyObject *m = measure(NULL, mv, 7);
+    if (m == NULL || m == Py_None)
+        return m;
+    PyObject *meas = PyTuple_GET_ITEM(m, 0), *seen = PyTuple_GET_ITEM(m, 1);
+    double gap = t - last;
+    double lims[2] = {pj + v * gap, aj + w * gap};
+    PyObject *limits = float_tuple(lims, 2);
+    PyObject *t1 = PyFloat_FromDouble(t);
+    if (limits == NULL || t1 == NULL) {
+        Py_XDECREF(limits);
+        Py_XDECREF(t1);
+        Py_DECREF(m);
+        return NULL;
+    }
+    PyObject *ua_args[22] = {x0, args[19], args[7], t1, args[22], args[23], args[24],
+                             pend ? Py_True : Py_False, args[25], args[26], args[27], args[28],
+                             args[29], PyTuple_GET_ITEM(mount, 0), PyTuple_GET_ITEM(mount, 1),
+                             args[31], meas, seen, args[32], args[33], limits, args[34]};
+    PyObject *u = update(NULL, ua_args, 22);
+    Py_DECREF(limits);
+    PyObject *res = NULL;
+    if (u != NULL && PyLong_AsLong(PyTuple_GET_ITEM(u, 0)) != 0)
+        res = Py_NewRef(Py_None); /* refused: the Python counts it */
+    else if (u != NULL) {
+        PyObject *dt = PyFloat_FromDouble(t - t_obs);
+        res = dt == NULL ? NULL
+                         : PyTuple_Pack(8, t1, PyTuple_GET_ITEM(u, 1), PyTuple_GET_ITEM(u, 2),
+                                        PyTuple_GET_ITEM(u, 3), PyTuple_GET_ITEM(u, 4), dt, meas,
+                                        seen);
+        Py_XDECREF(dt);
+    }
+    Py_XDECREF(u);
+    Py_DECREF(t1);
+    Py_DECREF(m);
+    return res;
+}
+
 static PyMethodDef methods[] = {
     {"propagate", (PyCFunction)(void (*)(void))propagate, METH_FASTCALL, propagate_doc},
     {"correct", (PyCFunction)(void (*)(void))correct, METH_FASTCALL, correct_doc},
     {"update", (PyCFunction)(void (*)(void))update, METH_FASTCALL, update_doc},
     {"measure", (PyCFunction)(void (*)(void))measure, METH_FASTCALL, measure_doc},
     {"circle_law", (PyCFunction)(void (*)(void))circle_law, METH_FASTCALL, circle_law_doc},
+    {"observe", (PyCFunction)(void (*)(void))observe, METH_FASTCALL, observe_doc},
     {NULL, NULL, 0, NULL},
 };
 
@@ -777,4 +933,11 @@ static struct PyModuleDef module = {
     "The observer's RK2 propagation in C (see controllers/observer.py).", -1, methods,
 };
 
-PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__kernels(void) {
+    PyObject **names[] = {&n_omega, &n_a0, &n_mu0, &n_nu0, &n_radius, &n_p0};
+    const char *texts[] = {"omega", "a0", "mu0", "nu0", "radius", "p0"};
+    for (size_t i = 0; i < sizeof names / sizeof names[0]; i++)
+        if ((*names[i] = PyUnicode_InternFromString(texts[i])) == NULL)
+            return NULL;
+    return PyModule_Create(&module);
+}

@@ -452,6 +452,10 @@ class PendulumController:
         self._mocap_timeout = config.modes.mocap_timeout
         self._meas_plant = plant
         self._measure = measurer(plant, self._marker_tolerance)
+        # measurer's arguments, for the C kernel's whole accepted sample (observe_values)
+        self._measure_args = (
+            plant.mount_offset, plant.pendulum_length, plant.L, self._marker_tolerance
+        )  # fmt: skip
         self._setpoint = config.setpoint
         lim = config.limits
         self._limits = (lim.max_rate_xy, lim.max_rate_z, lim.a_min, lim.a_max)
@@ -466,6 +470,9 @@ class PendulumController:
             + 4.0 / tm.command_rate,
             design_cache=cache,
         )
+        # an accepted sample in one C call (_kernels.observe, observe_values' own steps)
+        # where the observer runs its C kernels; the Python below is its twin
+        self._c_observe = self.observer.kernels.observe if self.observer.compiled else None
         moving = config.scenario in ("circle", "trajectory")
         self.machine = ModeMachine(
             config.modes,
@@ -642,6 +649,31 @@ class PendulumController:
         """:meth:`observe` of the sample ``MocapSample(t, p, q, marker)``, without
         building it (the ground node's hot path): capture time [s, ground clock],
         position [m, O], quaternion body to O (w first), marker [m, O]."""
+        fast = self._c_observe
+        if fast is not None:  # an accepted sample in one C call; None: the Python below
+            obs = self.observer
+            r = fast(
+                t, p, q, marker, self._run, self._stamp_offset, self._g_maxp, obs.t,
+                self._last_sample, self._t_step, self._g_lead, self._mocap_timeout,
+                obs.max_horizon, self._measure_args, self._g_pj, self._g_v, self._g_aj,
+                self._g_w, obs._x, obs._ua, obs.pendulum_valid, obs._pend_limit2,
+                obs._hist_t, obs._hist_u, obs._hover_inputs, obs.max_substep, obs._g, obs._L,
+                obs._tau_rate, obs._tau_thrust, obs._mount, obs.mount_dynamics, obs._k_full,
+                obs._k_vehicle, obs.hold,
+            )  # fmt: skip
+            if r is not None:  # what Observer.update and the lines below store
+                t, obs._x, obs._ua, obs.pendulum_valid, obs.dvz, obs.dt_update, meas, seen = r
+                obs.t = t
+                self._meas = meas
+                self._seen = seen
+                self._last_sample = t
+                if seen:
+                    self._last_seen = t
+                if self._on_ground:
+                    self._ground_check(t, meas[2])
+                elif self._estimate and t >= self._learn_from:
+                    self._learn_thrust()
+                return
         q0, q1, q2, q3 = q
         qn = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
         x, y, z = p

@@ -772,3 +772,54 @@ def test_compiled_circle_law_gives_the_same_floats_as_python():
         observer_mod._kernels_c.circle_law([0.0] * 13)
     with pytest.raises(ValueError, match="13 values"):
         observer_mod._kernels_c.circle_law([0.0] * 12, *args[1:])
+
+
+@_needs_c
+@pytest.mark.parametrize(
+    "options",
+    [{}, {"thrust_estimator": True}, {"start_on_ground": True, "thrust_estimator": True}],
+)
+def test_compiled_observe_takes_samples_as_the_python_does(options, monkeypatch):
+    """PendulumController.observe_values with the C kernel's accepted sample
+    (_kernels.observe) against the controller in pure Python, bit for bit: good samples,
+    stamps back and ahead, duplicates, jumps the gate refuses and the run that
+    re-initialises, NaN and zero quaternions, lost markers, on the ground and flying."""
+    cfg = ControllerConfig(**options)
+    c = PendulumController(cfg)
+    monkeypatch.setattr(observer_mod, "COMPILED", False)
+    py = PendulumController(cfg)
+    assert c._c_observe is not None and py._c_observe is None and not py.observer.compiled
+    taken = [0, 0]
+    fast = c._c_observe
+
+    def counted(*args):
+        r = fast(*args)
+        taken[r is None] += 1
+        return r
+
+    c._c_observe = counted
+    rng = random.Random(23)
+    t, z = 0.0, 1.0
+    for k in range(900):
+        t += 0.005 if k % 37 else -0.01  # now and then a stamp back
+        if k % 61 == 0:
+            t += 0.5  # a gap ahead
+        if k > 300:
+            z = min(z + 0.002, 1.5)  # a climb: lift-off on the ground
+        p = (rng.gauss(0.0, 0.01), rng.gauss(0.0, 0.01), z + rng.gauss(0.0, 0.01))
+        if 500 <= k < 520:
+            p = (p[0] + 3.0, p[1], p[2])  # a jump the gate refuses, then re-initialises
+        q = (1.0, 0.0, 0.0, 0.0) if k % 50 else (math.nan, 0.0, 0.0, 0.0)
+        if k % 83 == 0:
+            q = (0.0, 0.0, 0.0, 0.0)
+        m = (p[0] + rng.gauss(0.0, 0.005), p[1], p[2] + 0.9) if k % 3 else (math.nan,) * 3
+        for ctl in (c, py):
+            ctl.observe_values(t, p, q, m)
+            if k % 13 == 5:
+                ctl.observe_values(t, p, q, m)  # a duplicate
+        if k % 4 == 3:
+            assert c.step_values(t) == py.step_values(t)
+        assert _same(list(c.diagnostic_values()), list(py.diagnostic_values()))
+        assert _same(c.observer.estimate, py.observer.estimate)
+        assert (c.thrust_gain, c.on_ground, c.events) == (py.thrust_gain, py.on_ground, py.events)
+    assert sum(c.refusals().values()) > 20 and taken[0] > 500 and taken[1] > 50
