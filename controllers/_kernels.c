@@ -19,7 +19,7 @@
  *
  * observe() is PendulumController.observe_values for a sample it accepts: its gates,
  * measure() and Observer.update's update() in one call, on the attributes the Python
- * passes; anything else (a refusal, the first sample, ...) it hands back untouched, and
+ * passes (Observer.accept_sample); anything else (a refusal, the first sample, ...) it hands back untouched, and
  * the Python, its twin, takes the sample.
  *
  * Units and frames as in the Python: frame O z up, states STATE_NAMES order

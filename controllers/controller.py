@@ -470,9 +470,9 @@ class PendulumController:
             + 4.0 / tm.command_rate,
             design_cache=cache,
         )
-        # an accepted sample in one C call (_kernels.observe, observe_values' own steps)
-        # where the observer runs its C kernels; the Python below is its twin
-        self._c_observe = self.observer.kernels.observe if self.observer.compiled else None
+        # an accepted sample in one C call (Observer.accept_sample: observe_values' own
+        # steps) where the observer runs its C kernels; observe_values' Python is its twin
+        self._c_observe = self.observer.accept_sample if self.observer.compiled else None
         moving = config.scenario in ("circle", "trajectory")
         self.machine = ModeMachine(
             config.modes,
@@ -651,19 +651,13 @@ class PendulumController:
         position [m, O], quaternion body to O (w first), marker [m, O]."""
         fast = self._c_observe
         if fast is not None:  # an accepted sample in one C call; None: the Python below
-            obs = self.observer
             r = fast(
-                t, p, q, marker, self._run, self._stamp_offset, self._g_maxp, obs.t,
+                t, p, q, marker, self._run, self._stamp_offset, self._g_maxp,
                 self._last_sample, self._t_step, self._g_lead, self._mocap_timeout,
-                obs.max_horizon, self._measure_args, self._g_pj, self._g_v, self._g_aj,
-                self._g_w, obs._x, obs._ua, obs.pendulum_valid, obs._pend_limit2,
-                obs._hist_t, obs._hist_u, obs._hover_inputs, obs.max_substep, obs._g, obs._L,
-                obs._tau_rate, obs._tau_thrust, obs._mount, obs.mount_dynamics, obs._k_full,
-                obs._k_vehicle, obs.hold,
+                self._measure_args, self._g_pj, self._g_v, self._g_aj, self._g_w,
             )  # fmt: skip
-            if r is not None:  # what Observer.update and the lines below store
-                t, obs._x, obs._ua, obs.pendulum_valid, obs.dvz, obs.dt_update, meas, seen = r
-                obs.t = t
+            if r is not None:  # what the lines below store
+                t, meas, seen = r
                 self._meas = meas
                 self._seen = seen
                 self._last_sample = t
