@@ -187,6 +187,22 @@ static int read_floats(PyObject *obj, double *out, Py_ssize_t n, const char *wha
     return 0;
 }
 
+/* a tuple of n new floats (what Py_BuildValue("(dd...)") builds) */
+static PyObject *float_tuple(const double *v, Py_ssize_t n) {
+    PyObject *t = PyTuple_New(n);
+    if (t == NULL)
+        return NULL;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *f = PyFloat_FromDouble(v[i]);
+        if (f == NULL) {
+            Py_DECREF(t);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(t, i, f);
+    }
+    return t;
+}
+
 static PyObject *float_list(const double *v, Py_ssize_t n) {
     PyObject *list = PyList_New(n);
     if (list == NULL)
@@ -763,34 +779,7 @@ static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t na
                       ny,         cz,         nr,         ns,          xs[0] - nx,
                       xs[1] - ny, xs[2] - cz, xs[9] - nr, xs[10] - ns, err[0],
                       err[1],     err[2],     err[3],     err[4]};
-    PyObject *res = PyTuple_New(19);
-    if (res == NULL)
-        return NULL;
-    for (int i = 0; i < 19; i++) {
-        PyObject *f = PyFloat_FromDouble(out[i]);
-        if (f == NULL) {
-            Py_DECREF(res);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(res, i, f);
-    }
-    return res;
-}
-
-/* a tuple of n new floats (what Py_BuildValue("(dd...)") builds) */
-static PyObject *float_tuple(const double *v, Py_ssize_t n) {
-    PyObject *t = PyTuple_New(n);
-    if (t == NULL)
-        return NULL;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        PyObject *f = PyFloat_FromDouble(v[i]);
-        if (f == NULL) {
-            Py_DECREF(t);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(t, i, f);
-    }
-    return t;
+    return float_tuple(out, 19);
 }
 
 /* --- an accepted sample: PendulumController.observe_values with Observer.update ------- */
