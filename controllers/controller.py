@@ -656,17 +656,8 @@ class PendulumController:
                 self._last_sample, self._t_step, self._g_lead, self._mocap_timeout,
                 self._measure_args, self._g_pj, self._g_v, self._g_aj, self._g_w,
             )  # fmt: skip
-            if r is not None:  # what the lines below store
-                t, meas, seen = r
-                self._meas = meas
-                self._seen = seen
-                self._last_sample = t
-                if seen:
-                    self._last_seen = t
-                if self._on_ground:
-                    self._ground_check(t, meas[2])
-                elif self._estimate and t >= self._learn_from:
-                    self._learn_thrust()
+            if r is not None:  # accepted and updated: what the lines below end with
+                self._taken(*r)
                 return
         q0, q1, q2, q3 = q
         qn = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
@@ -707,14 +698,19 @@ class PendulumController:
                 return
         if self._run:
             self._accept_again(t)
+        if res:  # REINITIALISED
+            self._event(t, "observer: re-initialised from a sample beyond its horizon")
+            self._learn_from = t + self._settle
+        self._taken(t, meas, seen)
+
+    def _taken(self, t: float, meas: tuple[float, ...], seen: bool) -> None:
+        """An accepted sample's bookkeeping: the sample at ``t`` [s, controller clock]
+        and its measurement kept, then the ground check or the thrust estimate."""
         self._meas = meas
         self._seen = seen
         self._last_sample = t
         if seen:
             self._last_seen = t
-        if res:  # REINITIALISED
-            self._event(t, "observer: re-initialised from a sample beyond its horizon")
-            self._learn_from = t + self._settle
         if self._on_ground:
             self._ground_check(t, meas[2])
         elif self._estimate and t >= self._learn_from:

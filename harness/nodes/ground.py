@@ -282,16 +282,25 @@ class GroundNode:
         pose = self._pose
         if pose is not None:
             self._pose = None
-            fast = self._observe_values
-            if fast is not None:
-                fast(pose.time_usec * 1e-6, pose.position_o, pose.quat_o_flu, marker)
-            else:
-                self._controller.observe(
-                    MocapSample(pose.time_usec * 1e-6, pose.position_o, pose.quat_o_flu, marker)
-                )
-            t = self._pose_t
-            if t >= self.recorder.next_mocap_t:
-                self.recorder.mocap(t, (*pose.position_o, *pose.quat_o_flu, *marker))
+            self._take(self._pose_t, pose.time_usec, pose.position_o, pose.quat_o_flu, marker)
+
+    def _take(
+        self,
+        t: float,
+        usec: int,
+        p: tuple[float, float, float],
+        q: tuple[float, float, float, float],
+        marker: tuple[float, float, float],
+    ) -> None:
+        """One capture, received at ``t`` [s], to the controller and the recorder:
+        capture time ``usec`` [us], position [m, O], quaternion body to O, marker [m, O]."""
+        fast = self._observe_values
+        if fast is not None:
+            fast(usec * 1e-6, p, q, marker)
+        else:
+            self._controller.observe(MocapSample(usec * 1e-6, p, q, marker))
+        if t >= self.recorder.next_mocap_t:
+            self.recorder.mocap(t, (*p, *q, *marker))
 
     def receive_mocap(self, t: float, data: bytes, *, local_s: float | None = None) -> None:
         """Handle mocap bytes arriving at ``t`` [s]: pose and marker make one sample.
@@ -310,15 +319,7 @@ class GroundNode:
                 if self._pose is not None:
                     self._flush_pose(_NAN3)
                 usec, p, q, marker, quality = out
-                if not quality:
-                    marker = _NAN3
-                fast = self._observe_values
-                if fast is not None:
-                    fast(usec * 1e-6, p, q, marker)
-                else:
-                    self._controller.observe(MocapSample(usec * 1e-6, p, q, marker))
-                if t >= self.recorder.next_mocap_t:
-                    self.recorder.mocap(t, (*p, *q, *marker))
+                self._take(t, usec, p, q, marker if quality else _NAN3)
                 return
         else:
             out = self.mocap.feed(data, t)

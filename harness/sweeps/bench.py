@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from flypend.harness.sweeps.config import build_config
-from flypend.harness.sweeps.sweep import run_sweep
+from flypend.harness.sweeps.config import SweepConfig, build_config
+from flypend.harness.sweeps.sweep import SweepResult, run_sweep
 
 __all__ = [
     "BENCH_SPEEDUP",
@@ -30,6 +30,23 @@ __all__ = [
 def _cpu_s(who: int) -> float:
     use = resource.getrusage(who)
     return use.ru_utime + use.ru_stime
+
+
+def _sweep(
+    config: SweepConfig, prefix: str, workers: int, dask: str | None, rows: list[dict[str, Any]]
+) -> SweepResult:
+    """``run_sweep`` of ``config`` into a temporary folder named from ``prefix``, without
+    progress or figures, each result row appended to ``rows``; its result."""
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        return run_sweep(
+            config,
+            Path(tmp),
+            workers=workers,
+            dask=dask,
+            progress=False,
+            figures=False,
+            on_row=lambda row: rows.append(dict(row)),
+        )
 
 
 def bench_sweep(
@@ -86,16 +103,7 @@ def bench_sweep(
     rows: list[dict[str, Any]] = []
     load0 = os.getloadavg()[0]
     master0, children0 = _cpu_s(resource.RUSAGE_SELF), _cpu_s(resource.RUSAGE_CHILDREN)
-    with tempfile.TemporaryDirectory(prefix="flypend-bench-sweep-") as tmp:
-        res = run_sweep(
-            config,
-            Path(tmp),
-            workers=workers,
-            dask=dask,
-            progress=False,
-            figures=False,
-            on_row=lambda row: rows.append(dict(row)),
-        )
+    res = _sweep(config, "flypend-bench-sweep-", workers, dask, rows)
     master_cpu = _cpu_s(resource.RUSAGE_SELF) - master0
     # workers=1 runs in this process; Dask's processes are not this one's children
     in_process = dask is None and workers == 1
@@ -217,16 +225,7 @@ def bench_firmware_sweep(
     workers = workers or default_workers(config)
     rows: list[dict[str, Any]] = []
     load0 = os.getloadavg()[0]
-    with tempfile.TemporaryDirectory(prefix="flypend-bench-firmware-") as tmp:
-        res = run_sweep(
-            config,
-            Path(tmp),
-            workers=workers,
-            dask=dask,
-            progress=False,
-            figures=False,
-            on_row=lambda row: rows.append(dict(row)),
-        )
+    res = _sweep(config, "flypend-bench-firmware-", workers, dask, rows)
     load1 = os.getloadavg()[0]
     phases: dict[str, list[float]] = {
         k: [] for k in ("startup", "boot", "takeoff", "flight", "stop", "other")
