@@ -337,7 +337,9 @@ def test_compiled_kernel_is_built_where_a_compiler_is():
         pytest.skip("no C compiler: the install runs the Python kernels")
     assert observer_mod._kernels_c is not None, "pip install did not build _kernels.c"
     cfg = ControllerConfig()
-    assert Observer(cfg.plant, cfg.timing, cfg.observer).compiled
+    # FLYPEND_NO_C_KERNELS chooses the Python kernels over the built ones
+    wanted = not os.environ.get("FLYPEND_NO_C_KERNELS")
+    assert Observer(cfg.plant, cfg.timing, cfg.observer).compiled is wanted
 
 
 def _observer_pair(plant: PlantModel, mount: bool, rng: random.Random):
