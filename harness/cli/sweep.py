@@ -90,6 +90,7 @@ FLAGS = {
     "turbulence": "--turbulence",
     "push": "--push",
     "push_at_s": "--push-at",
+    "air_heading_deg": "--air-heading",
     "air_axes": "--wind/--turbulence/--push",
     "workers": "--workers",
     "dask": "--dask",
@@ -193,6 +194,7 @@ def _sweep_run(args: argparse.Namespace) -> int:
         turbulence=_levels(args.turbulence),
         push=parse_list("--push", args.push),
         push_at_s=_float("--push-at", args.push_at),
+        air_heading_deg=0.0 if args.air_heading is None else args.air_heading,
         seeds=_int("--seeds", args.seeds),
         base_seed=_int("--seed", args.seed),
         duration_s=_float("--duration", args.duration),
@@ -343,8 +345,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--wind",
         type=number_list(),
         metavar="LIST",
-        help="steady wind speeds along +x of O [m/s], e.g. 0,2,4 (swept: the FMU's air on in "
-        "every run; 0 = still air with drag)",
+        help="steady wind speeds along --air-heading (+x of O by default) [m/s], e.g. 0,2,4 "
+        "(swept: the FMU's air on in every run; 0 = still air with drag)",
     )
     p.add_argument(
         "--turbulence",
@@ -356,7 +358,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--push",
         type=number_list(),
         metavar="LIST",
-        help="impulses [N s] of a 20 ms push along +x at the top of the tube, e.g. 0,0.02,0.05",
+        help="impulses [N s] of a 20 ms push along --air-heading at the top of the tube, e.g. "
+        "0,0.02,0.05",
+    )
+    p.add_argument(
+        "--air-heading",
+        type=Number(-180.0, 180.0, "deg"),
+        metavar="DEG",
+        help="direction of the swept --wind and --push in O [deg, from +x toward +y; default 0, "
+        "along +x]; refused without --wind or --push",
     )
     p.add_argument(
         "--push-at",

@@ -141,12 +141,14 @@ class SweepGrid:
     outage : tuple of float
         Uplink outage duration [s, >= 0; 0 = no outage].
     wind : tuple of float
-        Steady wind speed along +x of O [m/s, 0..50] (swept: the FMU's air on).
+        Steady wind speed [m/s, 0..50] along the sweep's air heading
+        (:attr:`SweepConfig.air_heading_deg`, +x of O by default; swept: the FMU's air on).
     turbulence : tuple of float
         Dryden turbulence level, the index into :data:`TURBULENCE_LEVELS` (0 off,
         1 light, 2 moderate, 3 severe).
     push : tuple of float
-        Impulse of a push along +x at the top of the tube [N s, 0..10; 0 = none].
+        Impulse of a push at the top of the tube along the sweep's air heading [N s,
+        0..10; 0 = none].
     """
 
     loss: tuple[float, ...]
@@ -245,6 +247,10 @@ class SweepConfig:
     push_at_s : float
         When a push starts [s, simulation time] (``push`` swept); it lasts the
         ``[push]`` table's default ``duration_s`` (20 ms).
+    air_heading_deg : float
+        Horizontal direction of the swept wind and push in frame O [deg, -180..180,
+        from +x toward +y; default 0, along +x]. Refused unless ``wind`` or ``push`` is
+        swept.
     """
 
     scenario: str
@@ -261,6 +267,7 @@ class SweepConfig:
     firmware: Firmware | None = None
     run_timeout_s: float | None = None
     signing: bool = False
+    air_heading_deg: float = 0.0
     _cell_scenarios: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -295,6 +302,13 @@ class SweepConfig:
         for a in AIR_AXES:
             if a not in self.air_axes and getattr(self.grid, a) != (0.0,):
                 raise SweepError(f"`{a}` has values but is not in `air_axes`")
+        h = self.air_heading_deg
+        if isinstance(h, bool) or not isinstance(h, (int, float)) or not -180 <= h <= 180:
+            raise SweepError(f"`air_heading_deg` must be in [-180, 180] deg, got {h!r}")
+        if h != 0 and not {"wind", "push"} & set(self.air_axes):
+            raise SweepError(
+                "`air_heading_deg` turns the swept `wind` or `push`: sweep one of them"
+            )
         air_keys = {k for a in self.air_axes for k in AIR_KEYS[a]}
         if self.air_axes:
             air_keys.add("plant.air")
@@ -414,6 +428,14 @@ class SweepConfig:
     def n_runs(self) -> int:
         return self.grid.n_cells * self.seeds
 
+    @property
+    def _heading(self) -> tuple[float, float]:
+        """cos and sin of :attr:`air_heading_deg` (exactly 1 and 0 at the default)."""
+        if self.air_heading_deg == 0:
+            return 1.0, 0.0
+        h = math.radians(self.air_heading_deg)
+        return math.cos(h), math.sin(h)
+
     def cell_overrides(self, cell: Cell) -> list[tuple[str, Any]]:
         """Scenario overrides of one cell (both radio directions; the outage on the
         links of :attr:`outage_link`)."""
@@ -430,12 +452,16 @@ class SweepConfig:
         air = self.air_axes
         if air:  # the FMU's air in every cell (a wind of 0 or no push: still air, drag on)
             out.append(("plant.air", True))
+        ch, sh = self._heading
         if "wind" in air:
-            out.append(("wind.velocity_mps", [wind, 0.0, 0.0]))
+            out.append(("wind.velocity_mps", [wind * ch, wind * sh, 0.0]))
         if "turbulence" in air:
             out.append(("wind.turbulence", TURBULENCE_LEVELS[int(turbulence)]))
         if "push" in air and push > 0:
-            out += [("push.time_s", self.push_at_s), ("push.impulse_Ns", [push, 0.0, 0.0])]
+            out += [
+                ("push.time_s", self.push_at_s),
+                ("push.impulse_Ns", [push * ch, push * sh, 0.0]),
+            ]
         return out
 
     def scenario_for(self, cell: Cell, replicate: int):
@@ -470,6 +496,7 @@ class SweepConfig:
             **({} if self.outage_link == "uplink" else {"outage_link": self.outage_link}),
             **({"air_axes": list(self.air_axes)} if self.air_axes else {}),
             **({"push_at_s": self.push_at_s} if "push" in self.air_axes else {}),
+            **({"air_heading_deg": self.air_heading_deg} if self.air_heading_deg else {}),
             "overrides": [[k, v] for k, v in self.overrides],
             "columns": list(self.columns),
             "scenario_config": self._base.to_dict() | {"seed": None},
@@ -492,6 +519,7 @@ def build_config(
     turbulence: Sequence[str | float] | None = None,
     push: Sequence[float] | None = None,
     push_at_s: float | None = None,
+    air_heading_deg: float = 0.0,
     seeds: int = 20,
     base_seed: int = 0,
     duration_s: float | None = None,
@@ -517,6 +545,8 @@ def build_config(
         None: not swept, the base scenario's air.
     push_at_s : float, optional
         When the swept push comes [s]; default half the duration.
+    air_heading_deg : float
+        Direction of the swept wind and push (see :class:`SweepConfig`) [deg, O].
     seeds : int
         Runs per cell.
     base_seed : int
@@ -593,6 +623,7 @@ def build_config(
         firmware=firmware,
         run_timeout_s=run_timeout_s,
         signing=signing,
+        air_heading_deg=air_heading_deg,
     )
 
 

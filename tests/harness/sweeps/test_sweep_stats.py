@@ -171,6 +171,37 @@ def test_cell_scenario_sets_both_directions_and_the_uplink_outage():
         )
 
 
+def test_air_heading_turns_the_swept_wind_and_push_in_o():
+    """The wind and the push lie along the heading in O (from +x toward +y), with
+    the magnitudes of the grid; the default is +x exactly, and the manifest of a
+    default sweep is the one before the option existed."""
+    base = build_config("hover", wind=(3.0,), push=(0.05,), push_at_s=6.0, duration_s=10.0)
+    sc0 = base.scenario_for(base.grid.cells()[0], 0)
+    assert sc0.wind.velocity_mps == (3.0, 0.0, 0.0)
+    assert sc0.push.impulse_Ns == (0.05, 0.0, 0.0)
+    assert "air_heading_deg" not in base.manifest()
+    for heading in (90.0, -135.0, 180.0):
+        cfg = build_config(
+            "hover", wind=(3.0,), push=(0.05,), push_at_s=6.0, duration_s=10.0,
+            air_heading_deg=heading,
+        )  # fmt: skip
+        sc = cfg.scenario_for(cfg.grid.cells()[0], 0)
+        h = math.radians(heading)
+        for vec, mag in ((sc.wind.velocity_mps, 3.0), (sc.push.impulse_Ns, 0.05)):
+            assert vec[2] == 0.0
+            assert math.hypot(vec[0], vec[1]) == pytest.approx(mag, rel=1e-12)
+            assert math.atan2(vec[1], vec[0]) == pytest.approx(math.atan2(math.sin(h), math.cos(h)))
+        assert cfg.manifest()["air_heading_deg"] == heading
+        assert cfg.manifest() != base.manifest()  # a resumed sweep cannot mix headings
+    with pytest.raises(SweepError, match="sweep one of them"):
+        build_config("hover", loss=(0.0,), air_heading_deg=45.0)
+    with pytest.raises(SweepError, match="sweep one of them"):
+        build_config("hover", turbulence=("light",), air_heading_deg=45.0)
+    for bad in (181.0, math.nan, True, "45"):
+        with pytest.raises(SweepError, match=r"air_heading_deg"):
+            build_config("hover", wind=(1.0,), air_heading_deg=bad)
+
+
 def test_axes_left_open_take_the_scenario_values():
     cfg = build_config("hover", loss=(0.0, 0.01))
     assert cfg.grid.burst == (1.0,) and cfg.grid.latency == (0.02,) and cfg.grid.outage == (0.0,)
