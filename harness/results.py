@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "PendingFile",
     "TimeSeries",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -71,24 +72,81 @@ def check_writable(path: Path, *, folder: bool | None) -> None:
         raise ValueError(why) from None
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and an atomic rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600; results are for sharing
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
+class PendingFile:
+    """A file written under a hidden temporary name beside ``path``
+    (``.<name>.<random>.tmp``) and renamed to ``path`` by :meth:`commit`, so that
+    ``path`` only ever holds a whole file: an end that never commits (a crash, a kill)
+    leaves at most the hidden file, never a half-written ``path``.
+
+    Parameters
+    ----------
+    path : path-like
+        The final file; its folder is created.
+    binary : bool
+        Bytes (True) or UTF-8 text with ``newline=""``, as :mod:`csv` wants (False).
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> out = pathlib.Path(tempfile.mkdtemp()) / "log.csv"
+    >>> with PendingFile(out) as f:
+    ...     _ = f.file.write("t,x\\n")
+    ...     out.exists()
+    False
+    >>> out.read_text()
+    't,x\\n'
+    """
+
+    def __init__(self, path: Path | str, *, binary: bool = False) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, self._tmp = tempfile.mkstemp(
+            prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent
+        )
         try:
-            os.unlink(tmp)
+            os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600; results are for sharing
+            if binary:
+                self.file = os.fdopen(fd, "wb")
+            else:
+                self.file = os.fdopen(fd, "w", newline="", encoding="utf-8")
+        except BaseException:
+            os.close(fd)
+            os.unlink(self._tmp)
+            raise
+
+    def commit(self) -> None:
+        """Flush and sync the file, then rename it to :attr:`path` (atomic)."""
+        try:
+            self.file.flush()
+            os.fsync(self.file.fileno())
+            self.file.close()
+            os.replace(self._tmp, self.path)
+        except BaseException:
+            self.discard()
+            raise
+
+    def discard(self) -> None:
+        """Close and remove the temporary file; :attr:`path` is left as it was."""
+        self.file.close()
+        try:
+            os.unlink(self._tmp)
         except FileNotFoundError:
             pass
-        raise
+
+    def __enter__(self) -> PendingFile:
+        return self
+
+    def __exit__(self, exc_type: object, *_: object) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.discard()
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and an atomic rename."""
+    with PendingFile(path, binary=True) as f:
+        f.file.write(data)
 
 
 def atomic_write_text(path: Path, text: str) -> None:

@@ -475,7 +475,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="a vehicle silent this long ends the flight as vehicle_lost (s, default 3)",
     )
     p.add_argument(
-        "--log", type=out_file, metavar="CSV", help="write one row per controller tick to CSV"
+        "--log",
+        type=out_file,
+        metavar="CSV",
+        help="write one row per controller tick to CSV (whole at its name once the client "
+        "ends; until then a hidden .CSV.*.tmp beside it)",
     )
     p.add_argument(
         "--tick-clock",

@@ -174,7 +174,9 @@ class ClientOptions:
         offboard while the vehicle refuses them as not yet possible [s, wall].
     log_path : str or None
         Write one CSV row per tick to this file
-        (:data:`flypend.harness.core.flight_log.CONTROL_LOG_COLUMNS`).
+        (:data:`flypend.harness.core.flight_log.CONTROL_LOG_COLUMNS`), through a hidden
+        temporary file beside it renamed when the client ends
+        (:class:`flypend.harness.results.PendingFile`).
     tick_clock : {"wall", "stamps"}
         "wall": tick every command period of ground time on the local clock (through
         :class:`GroundClock`). "stamps": tick once per command period of the

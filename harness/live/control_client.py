@@ -713,9 +713,11 @@ class ControlClient(Handshake, ExitSteps):
         why = "error"
         error: ClientError | None = None
         log_file = None
-        if self.options.log_path is not None:
-            log_file = open(self.options.log_path, "w", newline="")  # noqa: SIM115
-            self._log = csv.writer(log_file)
+        if self.options.log_path is not None:  # whole at its name once the client ends
+            from flypend.harness.results import PendingFile
+
+            log_file = PendingFile(self.options.log_path)
+            self._log = csv.writer(log_file.file)
             self._log.writerow(LOG_COLUMNS)
         try:
             try:
@@ -761,8 +763,8 @@ class ControlClient(Handshake, ExitSteps):
             for r in readers:
                 r.join(timeout=1.0)
             if log_file is not None:
-                log_file.close()
                 self._log = None
+                log_file.commit()
         summary = self.summary(why)
         from flypend.harness.results import jsonable  # strict JSON: NaN and inf as null
 

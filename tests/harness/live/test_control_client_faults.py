@@ -281,6 +281,68 @@ def test_a_flight_against_a_well_behaved_vehicle_is_complete(vehicle_factory):
     assert summary["mocap_rx"]["mean_stamp_age_s"] == pytest.approx(0.010, abs=0.01)
 
 
+@pytest.mark.parametrize("lost", [False, True])
+def test_the_tick_log_appears_whole_when_the_client_ends(vehicle_factory, tmp_path, lost):
+    """During the flight only a hidden temporary file exists beside ``--log``; at the
+    end, a normal one or vehicle_lost, the log holds the header and a row per tick."""
+    from flypend.harness.core.flight_log import CONTROL_LOG_COLUMNS
+
+    log = tmp_path / "control.csv"
+    kw = {"heartbeat_for_s": 1.5} if lost else {}
+    v = vehicle_factory(**kw)
+    c, tx = _client(
+        v, duration_s=1.0 if not lost else 30.0, log_path=str(log), heartbeat_timeout_s=0.5
+    )
+    seen = []
+
+    def should_stop() -> bool:
+        if c.ticks:
+            seen.append((log.exists(), [p.name for p in tmp_path.iterdir()]))
+        return False
+
+    try:
+        if lost:
+            with pytest.raises(ClientError, match="no HEARTBEAT"):
+                c.run(should_stop)
+        else:
+            assert c.run(should_stop)["result"] == "flight complete"
+    finally:
+        tx.close()
+    assert seen and all(not exists for exists, _ in seen)
+    assert all(
+        len(names) == 1 and names[0].startswith(".control.csv.") and names[0].endswith(".tmp")
+        for _, names in seen
+    )
+    assert [p.name for p in tmp_path.iterdir()] == ["control.csv"]
+    rows = log.read_text().splitlines()
+    assert rows[0].split(",") == list(CONTROL_LOG_COLUMNS)
+    assert len(rows) == 1 + c.ticks and c.ticks > 0
+
+
+def test_a_pending_file_never_leaves_a_partial_file_at_its_name(tmp_path):
+    from flypend.harness.results import PendingFile
+
+    out = tmp_path / "sub" / "a.csv"
+    out.parent.mkdir()
+    out.write_text("old")
+    with pytest.raises(RuntimeError), PendingFile(out) as f:
+        f.file.write("new, half")
+        raise RuntimeError("crash")
+    assert out.read_text() == "old" and os.listdir(out.parent) == ["a.csv"]
+    f = PendingFile(out, binary=True)
+    f.file.write(b"x" * 10)
+    assert out.read_text() == "old"
+    f.commit()
+    assert out.read_bytes() == b"x" * 10 and os.listdir(out.parent) == ["a.csv"]
+    assert (out.stat().st_mode & 0o777) == (0o666 & ~_umask())
+
+
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
 def test_ground_clock_refuses_a_jump_ahead_and_resyncs_after_a_jump_back():
     c = GroundClock(0.0)
     for k in range(100):  # 100 Hz, stamps = arrival + 50 s
