@@ -769,13 +769,13 @@ static PyObject *feed_capture(PyObject *self, PyObject *const *args, Py_ssize_t 
 
 /* --- packing --------------------------------------------------------------------------- */
 
-/* _wire.pack_frame for a pymavlink instance that does not sign: header, payload with its
-   trailing zeros cut, CRC; mav.seq advanced. None if it signs. */
-static PyObject *frame_payload(PyObject *mav, uint32_t id, uint8_t extra, const uint8_t *payload,
-                               Py_ssize_t size) {
+/* The header fields of a pymavlink instance's next frame: 1 with mav.seq, srcSystem and
+   srcComponent in *seq, *sys, *comp if it does not sign and each is in 0..255; 0 if the
+   Python path must frame it (signing, a value struct refuses); -1 with an exception. */
+static int mav_header(PyObject *mav, long *seq, long *sys, long *comp) {
     PyObject *dict = inst_dict(mav);
     if (dict == NULL && PyErr_Occurred())
-        return NULL;
+        return -1;
     PyObject *signing = attr(mav, dict, s_signing);
     if (signing == NULL)
         goto fail;
@@ -790,19 +790,26 @@ static PyObject *frame_payload(PyObject *mav, uint32_t id, uint8_t extra, const 
     Py_DECREF(so);
     if (sign < 0)
         goto fail;
-    long seq = -1, sys = -1, comp = -1;
-    if (!sign && (((seq = attr_long(mav, dict, s_seq)) == -1 && PyErr_Occurred()) ||
-                  ((sys = attr_long(mav, dict, s_src_system)) == -1 && PyErr_Occurred()) ||
-                  ((comp = attr_long(mav, dict, s_src_component)) == -1 && PyErr_Occurred())))
+    *seq = *sys = *comp = -1;
+    if (!sign && (((*seq = attr_long(mav, dict, s_seq)) == -1 && PyErr_Occurred()) ||
+                  ((*sys = attr_long(mav, dict, s_src_system)) == -1 && PyErr_Occurred()) ||
+                  ((*comp = attr_long(mav, dict, s_src_component)) == -1 && PyErr_Occurred())))
         goto fail;
-    if (sign || seq < 0 || seq > 255 || sys < 0 || sys > 255 || comp < 0 || comp > 255) {
-        Py_XDECREF(dict); /* signing, or values struct refuses: the Python path says how */
-        Py_RETURN_NONE;
-    }
+    Py_XDECREF(dict);
+    return !(sign || *seq < 0 || *seq > 255 || *sys < 0 || *sys > 255 || *comp < 0 ||
+             *comp > 255);
+fail:
+    Py_XDECREF(dict);
+    return -1;
+}
+
+/* One unsigned MAVLink 2 frame into buf (12 + 255 bytes): header, payload with its
+   trailing zeros cut, CRC. Returns its length. */
+static Py_ssize_t put_frame(uint8_t *buf, uint32_t id, uint8_t extra, const uint8_t *payload,
+                            Py_ssize_t size, long seq, long sys, long comp) {
     Py_ssize_t len = size;
     while (len > 1 && payload[len - 1] == 0)
         len--;
-    uint8_t buf[12 + 255];
     buf[0] = 0xFD;
     buf[1] = (uint8_t)len;
     buf[2] = 0;
@@ -818,18 +825,32 @@ static PyObject *frame_payload(PyObject *mav, uint32_t id, uint8_t extra, const 
     crc = crc_acc(&extra, 1, crc);
     buf[10 + len] = (uint8_t)(crc & 0xFF);
     buf[11 + len] = (uint8_t)(crc >> 8);
-    PyObject *nseq = PyLong_FromLong((seq + 1) & 0xFF);
+    return 12 + len;
+}
+
+/* mav.seq = seq (0..255); -1 with an exception */
+static int set_seq(PyObject *mav, long seq) {
+    PyObject *nseq = PyLong_FromLong(seq);
     if (nseq == NULL)
-        goto fail;
+        return -1;
     int r = PyObject_SetAttr(mav, s_seq, nseq);
     Py_DECREF(nseq);
-    if (r < 0)
-        goto fail;
-    Py_XDECREF(dict);
-    return PyBytes_FromStringAndSize((const char *)buf, 12 + len);
-fail:
-    Py_XDECREF(dict);
-    return NULL;
+    return r;
+}
+
+/* _wire.pack_frame for a pymavlink instance that does not sign: header, payload with its
+   trailing zeros cut, CRC; mav.seq advanced. None if it signs. */
+static PyObject *frame_payload(PyObject *mav, uint32_t id, uint8_t extra, const uint8_t *payload,
+                               Py_ssize_t size) {
+    long seq, sys, comp;
+    int ok = mav_header(mav, &seq, &sys, &comp);
+    if (ok <= 0) /* signing, or values struct refuses: the Python path says how */
+        return ok < 0 ? NULL : Py_NewRef(Py_None);
+    uint8_t buf[12 + 255];
+    Py_ssize_t n = put_frame(buf, id, extra, payload, size, seq, sys, comp);
+    if (set_seq(mav, (seq + 1) & 0xFF) < 0)
+        return NULL;
+    return PyBytes_FromStringAndSize((const char *)buf, n);
 }
 
 PyDoc_STRVAR(frame_doc,
@@ -1057,27 +1078,20 @@ static PyObject *pack_capture(PyObject *self, PyObject *const *args, Py_ssize_t 
         if (put_f32(mark + 8 + 4 * i, u[i]) < 0)
             Py_RETURN_NONE;
     mark[20] = (uint8_t)quality;
-    PyObject *f1 = frame_payload(args[0], kinds[K_MOCAP].id, kinds[K_MOCAP].extra, pose, 120);
-    if (f1 == NULL || f1 == Py_None)
-        return f1;
-    PyObject *f2 = frame_payload(args[0], kinds[K_MARK].id, kinds[K_MARK].extra, mark, 21);
-    if (f2 == NULL || f2 == Py_None) { /* not after a framed pose: the same instance */
-        Py_DECREF(f1);
-        if (f2 == Py_None) {
-            Py_DECREF(f2);
-            PyErr_SetString(PyExc_RuntimeError, "pack_capture: the marker frame was refused");
-        }
+    /* both frames from one read of the header fields: frame_payload twice, the pose
+       numbered seq and the marker seq + 1, mav.seq left at seq + 2 */
+    long seq, sys, comp;
+    int ok = mav_header(args[0], &seq, &sys, &comp);
+    if (ok <= 0)
+        return ok < 0 ? NULL : Py_NewRef(Py_None);
+    uint8_t buf[2 * (12 + 255)];
+    Py_ssize_t n1 = put_frame(buf, kinds[K_MOCAP].id, kinds[K_MOCAP].extra, pose, 120, seq, sys,
+                              comp);
+    Py_ssize_t n2 = put_frame(buf + n1, kinds[K_MARK].id, kinds[K_MARK].extra, mark, 21,
+                              (seq + 1) & 0xFF, sys, comp);
+    if (set_seq(args[0], (seq + 2) & 0xFF) < 0)
         return NULL;
-    }
-    Py_ssize_t n1 = PyBytes_GET_SIZE(f1), n2 = PyBytes_GET_SIZE(f2);
-    PyObject *out = PyBytes_FromStringAndSize(NULL, n1 + n2);
-    if (out != NULL) {
-        memcpy(PyBytes_AS_STRING(out), PyBytes_AS_STRING(f1), (size_t)n1);
-        memcpy(PyBytes_AS_STRING(out) + n1, PyBytes_AS_STRING(f2), (size_t)n2);
-    }
-    Py_DECREF(f1);
-    Py_DECREF(f2);
-    return out;
+    return PyBytes_FromStringAndSize((const char *)buf, n1 + n2);
 }
 
 /* --- ArduPilot's JSON state reply (flypend.link.ardupilot_json.pack_state_at) ---------- */

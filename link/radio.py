@@ -726,19 +726,24 @@ class VirtualChannel:
     [(0.01, b'frame')]
     """
 
-    __slots__ = ("_model", "_heap", "_seq", "_frames", "_kind", "name", "next_t", "_plain")
+    __slots__ = ("_model", "_heap", "_seq", "_frames", "_kind", "name", "next_t", "_plain", "_fifo")
 
     def __init__(self, config: RadioConfig, seed: int, name: str) -> None:
         self._model = RadioModel(config, seed, name)
         self.name = name
-        self._heap: list[tuple[float, int, float, bytes, int, str | None]] = []
+        self._plain = self._model.plain
+        # a plain FIFO model's arrivals never decrease (constant latency, each arrival
+        # at or after the one before): a queue in send order, ``(arrival, t_send, frame,
+        # frames, kind)``; else a heap ordered by ``(arrival, seq)``, ``(arrival, seq,
+        # t_send, frame, frames, kind)``
+        self._fifo = self._plain and not config.reorder
+        self._heap: Any = deque() if self._fifo else []
         self._seq = 0
         self._frames = 1
         self._kind: str | None = None
         #: Time [s] of the earliest pending arrival, ``math.inf`` if none (what
         #: :meth:`next_arrival` returns, as an attribute for an event loop).
         self.next_t = math.inf
-        self._plain = self._model.plain
 
     @property
     def config(self) -> RadioConfig:
@@ -753,8 +758,12 @@ class VirtualChannel:
         return self._model.seed
 
     def _emit(self, arrival: float, t_send: float, frame: bytes) -> None:
-        self._seq += 1
-        heapq.heappush(self._heap, (arrival, self._seq, t_send, frame, self._frames, self._kind))
+        if self._fifo:  # arrival is at or after every one queued
+            self._heap.append((arrival, t_send, frame, self._frames, self._kind))
+        else:
+            self._seq += 1
+            entry = (arrival, self._seq, t_send, frame, self._frames, self._kind)
+            heapq.heappush(self._heap, entry)
         if arrival < self.next_t:
             self.next_t = arrival
 
@@ -782,8 +791,11 @@ class VirtualChannel:
                 if arr < m._last_arrival:
                     arr = m._last_arrival
                 m._last_arrival = arr
-            self._seq += 1
-            heapq.heappush(self._heap, (arr, self._seq, t, data, frames, None))
+            if self._fifo:
+                self._heap.append((arr, t, data, frames, None))
+            else:
+                self._seq += 1
+                heapq.heappush(self._heap, (arr, self._seq, t, data, frames, None))
             if arr < self.next_t:
                 self.next_t = arr
             return
@@ -803,6 +815,25 @@ class VirtualChannel:
         if not heap or heap[0][0] > t:
             return out
         st = self._model.stats
+        if self._fifo:
+            popleft = heap.popleft
+            while True:
+                arr, ts, frame, nf, kind = popleft()
+                lat = arr - ts
+                if kind is None:
+                    st.delivered += nf
+                    st.latency_sum_s += lat * nf
+                    if lat > st.latency_max_s:
+                        st.latency_max_s = lat
+                else:
+                    st.delivered_copy(lat, nf, kind)
+                out.append((arr, frame))
+                if not heap:
+                    self.next_t = math.inf
+                    return out
+                if heap[0][0] > t:
+                    self.next_t = heap[0][0]
+                    return out
         pop = heapq.heappop
         while heap and heap[0][0] <= t:
             arr, _, ts, frame, nf, kind = pop(heap)
@@ -820,7 +851,8 @@ class VirtualChannel:
 
     def in_flight(self) -> int:
         """Number of frames in the copies sent but not yet popped."""
-        return sum(entry[4] for entry in self._heap)
+        i = 3 if self._fifo else 4
+        return sum(entry[i] for entry in self._heap)
 
     def reset(self, seed: int | None = None) -> None:
         """Drop everything in flight, zero the statistics, reseed (same seed if None)."""

@@ -576,6 +576,7 @@ class VehicleSide:
             self._apply_air()
         self.plant.set_held(True)
         self.out = self.plant.read()
+        self._outv = memoryview(self.out)  # the same buffer, cheap to index and to pass to C
         self.flying = False
         self.held = True
         self._plant_t0 = t
@@ -675,7 +676,9 @@ class VehicleSide:
         a moving one has not dropped, and the FMU need not be asked."""
         if self.held:
             return False
-        out, ird = self.out, self._ird
+        out, ird = self._outv, self._ird
+        if out.obj is not self.out:
+            out = self._outv = memoryview(self.out)
         return out[ird] == 0.0 and out[ird + 1] == 0.0 and self.plant.dropped
 
     def watch_pendulum(self, t: float) -> None:
@@ -785,10 +788,11 @@ class VehicleSide:
         state = hand.state
         if state is _WAITING or state is _HOLDING:
             self._hand_at_capture(t)
-        out = self.out
         if self.flying:
             self.driver.in_flight(self, t)
-            out = self.out
+        out = self._outv  # self.out's buffer (the C kernel reads a memoryview fastest)
+        if out.obj is not self.out:
+            out = self._outv = memoryview(self.out)
         if self._samples_left == 0:
             self.sampler.reset(self._noise_seeds.spawn(1)[0])
             self._samples_left = self._capacity
@@ -798,7 +802,7 @@ class VehicleSide:
         # never sees the pose without its marker
         self.mocap_ch.send(
             t,
-            self.sampler.capture(out, self.mocap_end, int(round(t * 1e6)), 255 if visible else 0),
+            self.sampler.capture(out, self.mocap_end, round(t * 1e6), 255 if visible else 0),
             2,  # frames, for the channel's counters
         )
         self.driver.actuate(self, t)

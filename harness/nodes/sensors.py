@@ -107,10 +107,14 @@ class MocapSampler:
         out[:, 6] = bw * nz + bx * ny - by * nx + bz * nw
         out[:, 7:10] = noise[:, 6:9]
         self._noise = out
+        self._noise_mv = memoryview(out)  # what the C kernel reads (no numpy buffer export)
         self._k = 0
 
-    def capture(self, outputs: np.ndarray, end: LinkEnd, time_usec: int, quality: int) -> bytes:
-        """The motion-capture datagram of the next sample of ``outputs``: the
+    def capture(
+        self, outputs: np.ndarray | memoryview, end: LinkEnd, time_usec: int, quality: int
+    ) -> bytes:
+        """The motion-capture datagram of the next sample of ``outputs`` (the float64
+        plant outputs, or a memoryview of them: the C kernel reads that faster): the
         ATT_POS_MOCAP and PENDULUM_MARKER frames of :meth:`sample`, packed by ``end`` at
         ``time_usec`` [us] with the marker's ``quality`` (0: lost). In one C call
         (:meth:`~flypend.link.codec.LinkEnd.pack_capture`) when the link's kernel can
@@ -118,7 +122,7 @@ class MocapSampler:
         k = self._k
         if k < self._capacity:
             b = end.pack_capture(
-                time_usec, outputs, self._ip, self._iq, self._im, self._noise, k, quality
+                time_usec, outputs, self._ip, self._iq, self._im, self._noise_mv, k, quality
             )
             if b is not None:
                 self._k = k + 1
@@ -126,8 +130,9 @@ class MocapSampler:
         pos, quat, marker = self.sample(outputs)
         return end.pack_mocap(time_usec, pos, quat) + end.pack_marker(time_usec, marker, quality)
 
-    def sample(self, outputs: np.ndarray) -> tuple[tuple, tuple, tuple]:
-        """Return ``(position, quaternion, marker)`` measured from FMU ``outputs``.
+    def sample(self, outputs: np.ndarray | memoryview) -> tuple[tuple, tuple, tuple]:
+        """Return ``(position, quaternion, marker)`` measured from FMU ``outputs`` (a
+        float64 array or a memoryview of one).
 
         Units: position and marker [m] in O; quaternion body to O, scalar first.
         """

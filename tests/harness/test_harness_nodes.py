@@ -284,7 +284,8 @@ def test_mocap_capture_in_c_is_its_python_twin_bit_for_bit():
     """MocapSampler.capture through the link's C kernel (LinkEnd.pack_capture) gives
     the bytes, the end's counters and sequence numbers, and the sampler's position in
     its noise block of the Python path (sample, pack_mocap, pack_marker) on random and
-    extreme outputs: NaN, a float32 overflow (the same error), seq wrapping at 255."""
+    extreme outputs: NaN, a float32 overflow (the same error), seq wrapping at 255 (also
+    between a capture's two frames); the outputs as an array or a memoryview of one."""
     names = ["vx", "x", "y", "z", "qw", "qx", "qy", "qz", "r", "tip_x", "tip_y", "tip_z"]
     idx = {n: i for i, n in enumerate(names)}
     kw = dict(position_noise_m=0.003, attitude_noise_rad=0.02, marker_noise_m=0.004,
@@ -304,13 +305,17 @@ def test_mocap_capture_in_c_is_its_python_twin_bit_for_bit():
         got = []
         for end, sampler in zip(ends, samplers, strict=True):
             try:
-                got.append(sampler.capture(out, end, usec, quality))
+                got.append(sampler.capture(memoryview(out) if k % 2 else out, end, usec, quality))
             except (ValueError, OverflowError) as e:  # the same error from either path
                 got.append((type(e), str(e)))
             got.append((end.stats.sent, end._mav.seq, sampler._k))
         assert got[:2] == got[2:], k
         c_path += isinstance(got[0], bytes)
     assert c_path > 690 and ends[1].stats.sent == ends[0].stats.sent > 1300
+    ends[0]._mav.seq = 255
+    samplers[0].reset(12)
+    pair = samplers[0].capture(out * 0.0, ends[0], 1, 255)
+    assert (pair[4], pair[12 + pair[1] + 4], ends[0]._mav.seq) == (255, 0, 1)
     block = np.zeros((3, 10))
     pack = codec._cwire.pack_capture
     assert isinstance(pack(ends[0]._mav, 1, out, 1, 4, 9, block, 2, 0), bytes)

@@ -356,25 +356,32 @@ def test_a_corrupted_multi_frame_datagram_counts_once():
 )
 def test_plain_send_is_transmit(cfg):
     """A plain model's inline send (latency, FIFO, Bernoulli loss) gives what the
-    general RadioModel.transmit path gives: the same arrivals, bytes, next_arrival after
-    each step and every counter, with and without frames per datagram."""
+    general RadioModel.transmit path gives, and its FIFO queue what the heap gives: the
+    same arrivals, bytes, next_arrival and frames in flight after each step and every
+    counter, with and without frames per datagram."""
     fast = VirtualChannel(cfg, 7, "uplink")
     slow = VirtualChannel(cfg, 7, "uplink")
-    assert fast._plain and slow._model.plain
+    heap = VirtualChannel(cfg, 7, "uplink")
+    assert fast._plain and slow._model.plain and fast._fifo == (not cfg.reorder)
     slow._plain = False  # every send through transmit and _emit
-    got = {id(fast): [], id(slow): []}
+    heap._plain = heap._fifo = False  # and into the heap, not the FIFO queue
+    heap._heap = []
+    chans = (fast, slow, heap)
+    got = {id(ch): [] for ch in chans}
     rng = np.random.default_rng(0)
     t = 0.0
     for i in range(4000):
         t += float(rng.choice([0.0, 0.001, 0.005, 0.0201]))  # equal times too
-        for ch in (fast, slow):
+        for ch in chans:
             ch.send(t, i.to_bytes(4, "little"), 1 + i % 2)
             got[id(ch)].append(ch.next_arrival())
+            got[id(ch)].append(ch.in_flight())
             got[id(ch)] += ch.pop_due(t - 0.003 * (i % 3))
-    assert got[id(fast)] == got[id(slow)]
-    assert fast.stats == slow.stats and fast.stats.lost_random == fast.stats.lost
-    assert fast.pop_due(math.inf) == slow.pop_due(math.inf)
-    assert fast.next_arrival() == slow.next_arrival() == math.inf
+    assert got[id(fast)] == got[id(slow)] == got[id(heap)]
+    assert fast.stats == slow.stats == heap.stats
+    assert fast.stats.lost_random == fast.stats.lost
+    assert fast.pop_due(math.inf) == slow.pop_due(math.inf) == heap.pop_due(math.inf)
+    assert fast.next_arrival() == slow.next_arrival() == heap.next_arrival() == math.inf
 
 
 def test_shaped_or_lossy_kinds_are_not_plain():
