@@ -6,8 +6,9 @@
  * plant's own buffer, through the FMU's own function pointers: the same two FMI calls
  * with the same arguments as the ctypes path, without ctypes' set-up of each call.
  * Every other status goes back to the Python path, which handles it (a terminating
- * drop, an error with the FMU's log). tests/harness/test_harness_plant_step.py
- * compares both paths.
+ * drop, an error with the FMU's log). set_real() is FmuPlant.set_command's: the
+ * values into the plant's buffer, then one fmi2SetReal. tests/harness/
+ * test_harness_plant_step.py compares both paths.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -16,6 +17,7 @@
 
 typedef int (*do_step_t)(void *, double, double, int);
 typedef int (*get_real_t)(void *, const unsigned int *, size_t, double *);
+typedef int (*set_real_t)(void *, const unsigned int *, size_t, const double *);
 
 /* a non-null address given as an int; NULL with an exception otherwise */
 static void *address(PyObject *obj) {
@@ -64,7 +66,38 @@ static PyObject *step_read(PyObject *self, PyObject *const *args, Py_ssize_t nar
     return Py_BuildValue("(ii)", s1, s2);
 }
 
+PyDoc_STRVAR(set_real_doc,
+             "set_real(set_real, component, vr, buf, *values) -> int\n\n"
+             "The values (floats, as ctypes converts them) into the double buffer at buf,\n"
+             "then fmi2SetReal(component, vr, len(values), buf), the addresses given as\n"
+             "ints; its status.");
+
+static PyObject *set_real(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs < 4 || nargs > 4 + 16) {
+        PyErr_Format(PyExc_TypeError, "set_real takes 4 arguments and 0 to 16 values, got %zd",
+                     nargs);
+        return NULL;
+    }
+    void *fs = address(args[0]), *c = fs ? address(args[1]) : NULL;
+    void *vr = c ? address(args[2]) : NULL, *buf = vr ? address(args[3]) : NULL;
+    if (buf == NULL)
+        return NULL;
+    size_t n = (size_t)(nargs - 4);
+    double *b = (double *)buf;
+    for (size_t i = 0; i < n; i++) { /* stored one by one, as the ctypes path does */
+        double v = PyFloat_AsDouble(args[4 + i]);
+        if (v == -1.0 && PyErr_Occurred())
+            return NULL;
+        b[i] = v;
+    }
+    set_real_t set;
+    memcpy(&set, &fs, sizeof set);
+    return PyLong_FromLong(set(c, (const unsigned int *)vr, n, (const double *)buf));
+}
+
 static PyMethodDef methods[] = {
+    {"set_real", (PyCFunction)(void (*)(void))set_real, METH_FASTCALL, set_real_doc},
     {"step_read", (PyCFunction)(void (*)(void))step_read, METH_FASTCALL, step_read_doc},
     {NULL, NULL, 0, NULL},
 };

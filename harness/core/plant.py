@@ -260,6 +260,9 @@ class FmuPlant:
         #: step_read's C path: the FMI functions', the instance's and the output
         #: buffers' addresses (None: the ctypes path)
         self._cstep = None
+        #: set_command's C path: fmi2SetReal's, the instance's and the command
+        #: buffers' addresses (None: the ctypes path)
+        self._cset = None
         if COMPILED:
             fn = ctypes.cast
             self._cstep = (
@@ -269,6 +272,12 @@ class FmuPlant:
                 addr(self._out_vr),
                 self._n_out,
                 addr(self._out_buf),
+            )
+            self._cset = (
+                fn(hot["fmi2SetReal"], vp).value,
+                self._cstep[2],
+                addr(self._cmd_vr),
+                addr(self._cmd_buf),
             )
 
     def _on_log(self, env, instance, status, category, message) -> None:  # noqa: ANN001
@@ -405,6 +414,11 @@ class FmuPlant:
 
         Held constant (zero-order hold) until the next call.
         """
+        cs = self._cset
+        if cs is not None:  # the same buffer and fmi2SetReal call in C
+            if _cplant.set_real(*cs, omega_x, omega_y, omega_z, a) > _WARNING:
+                raise self._error("fmi2SetReal", _ERROR)
+            return
         b = self._cmd_buf
         b[0] = omega_x
         b[1] = omega_y

@@ -26,9 +26,9 @@ def fly(plant: FmuPlant, c_path: bool) -> tuple[list, list, list]:
     """A seeded flight: random steps and commands, the pendulum released at 0.3 s, then
     a drop that ends it (terminate_on_drop); every step's result, time and outputs."""
     plant.reset({"max_pendulum_angle": 0.3}, {"r": 0.02})
-    cstep = plant._cstep
+    cstep, cset = plant._cstep, plant._cset
     if not c_path:
-        plant._cstep = None
+        plant._cstep = plant._cset = None
     try:
         rng = np.random.default_rng(8)
         plant.set_held(True)
@@ -51,11 +51,12 @@ def fly(plant: FmuPlant, c_path: bool) -> tuple[list, list, list]:
                 break
         return oks, times, outs
     finally:
-        plant._cstep = cstep
+        plant._cstep, plant._cset = cstep, cset
 
 
 def test_c_step_is_the_ctypes_step_bit_for_bit(plant):
-    assert plant._cstep is not None
+    """Steps and commands (set_command's C path too)."""
+    assert plant._cstep is not None and plant._cset is not None
     c_oks, c_times, c_outs = fly(plant, True)
     p_oks, p_times, p_outs = fly(plant, False)
     assert c_oks == p_oks and c_times == p_times
@@ -77,3 +78,26 @@ def test_c_step_refuses_what_the_ctypes_step_refuses(plant):
     with pytest.raises(ValueError, match="null address"):
         plant_mod._cplant.step_read(0, *plant._cstep[1:], 0.0, 0.1)
     assert isinstance(PlantError("fmi2DoStep", 3, ()), ValueError)
+
+
+def test_c_command_is_the_ctypes_command(plant):
+    """set_command in C stores what ctypes stores (ints and floats alike) and refuses
+    what it refuses, with the same buffer left behind."""
+    plant.reset()
+    cset = plant._cset
+    try:
+        got = []
+        for c_path in (True, False):
+            plant._cset = cset if c_path else None
+            plant.set_command(0.25, -1, np.float64(0.5), 9)
+            got.append(list(plant._cmd_buf))
+            with pytest.raises(TypeError):
+                plant.set_command(1.0, 2.0, "x", 4.0)
+            got.append(list(plant._cmd_buf))
+        assert got[0] == got[2] == [0.25, -1.0, 0.5, 9.0] and got[1] == got[3]
+    finally:
+        plant._cset = cset
+    with pytest.raises(TypeError):
+        plant_mod._cplant.set_real(*cset[:3])
+    with pytest.raises(ValueError, match="null address"):
+        plant_mod._cplant.set_real(0, *cset[1:], 1.0)
