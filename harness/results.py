@@ -185,7 +185,11 @@ class TimeSeries:
         """The table as CSV text, with a header line; NaN is written as ``nan``."""
         buf = io.StringIO()
         buf.write(",".join(self.columns) + "\n")
-        np.savetxt(buf, self.data[: self.n], delimiter=",", fmt="%.9g")
+        # np.savetxt's text (``%.9g`` per value, comma-separated), formatted from Python
+        # floats: savetxt iterates each row's numpy scalars, which costs more than the
+        # formatting itself
+        line = ",".join(["%.9g"] * self.data.shape[1]) + "\n"
+        buf.write("".join([line % tuple(row) for row in self.data[: self.n].tolist()]))
         return buf.getvalue()
 
     def write(self, path: Path) -> None:

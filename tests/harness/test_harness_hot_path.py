@@ -57,3 +57,21 @@ def test_a_drop_is_found_at_its_first_capture_without_asking_the_fmu_every_captu
     still = (ts["r_dot"] == 0.0) & (ts["s_dot"] == 0.0) & (t > released)
     assert np.count_nonzero(still & (t < t_drop)) == 0
     assert 1 <= len(counted_drop_queries) <= 3
+
+
+def test_the_csv_text_is_numpy_savetxts():
+    """TimeSeries.to_csv formats Python floats; the text is np.savetxt's, byte for byte."""
+    import io
+
+    from flypend.harness.results import TimeSeries
+
+    rng = np.random.default_rng(7)
+    data = rng.standard_normal((40, 9)) * 10.0 ** rng.integers(-40, 40, (40, 9))
+    data[0] = [np.nan, np.inf, -np.inf, -0.0, 0.0, 5e-324, 1e308, 1.0, 123456789.5]
+    ts = TimeSeries.empty([f"c{i}" for i in range(9)], 50)
+    for row in data:
+        ts.row()[:] = row
+    buf = io.StringIO()
+    np.savetxt(buf, data, delimiter=",", fmt="%.9g")
+    assert ts.to_csv() == ",".join(ts.columns) + "\n" + buf.getvalue()
+    assert TimeSeries.empty(["a"], 3).to_csv() == "a\n"
