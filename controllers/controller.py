@@ -1168,6 +1168,11 @@ class PendulumController:
         """
         return dict(zip(DIAGNOSTIC_KEYS, self._dv, strict=True))
 
+    def estimate_values(self) -> list[float]:
+        """The ``est_<state>`` values of :meth:`diagnostics` (:data:`layout.STATE_NAMES`
+        order): the projected estimate the latest step's law used (a new list)."""
+        return self._dv[_D_EST]
+
     def diagnostic_values(self) -> list[float]:
         """The values of :meth:`diagnostics` as a list in :data:`DIAGNOSTIC_KEYS` order
         (a new list; cheaper than the dict for a logger that reads them every step)."""

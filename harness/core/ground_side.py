@@ -18,7 +18,6 @@ drivers: frame O of the pose source turned about z to the heading held).
 from __future__ import annotations
 
 import math
-import operator
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -29,7 +28,11 @@ from flypend.controllers.interface import Command, Controller, MocapSample
 from flypend.controllers.modes import Mode
 from flypend.harness import results
 from flypend.harness.core.design_cache import DiskDesignCache
-from flypend.harness.core.flight_log import EST_COLUMNS, TIMESERIES_COLUMNS, pendulum_height
+from flypend.harness.core.flight_log import (
+    PLANT_COLUMNS,
+    TIMESERIES_COLUMNS,
+    pendulum_height,
+)
 from flypend.harness.nodes.ground import GroundNode
 from flypend.harness.nodes.recording import (
     GROUND_FIELDS,
@@ -44,7 +47,8 @@ from flypend.link.codec import LinkEnd
 
 __all__ = ["GroundSide", "Reframe"]
 
-_est_values = operator.itemgetter(*(DIAGNOSTIC_KEYS.index(k) for k in EST_COLUMNS))
+# the row's columns up to the plant outputs' end (t, then the outputs)
+_N_TRUTH = 1 + TIMESERIES_COLUMNS.index(PLANT_COLUMNS[-1])
 # the ``ground`` stream from the time series' row (true errors) or from the controller's
 # diagnostics (its estimated errors, ``*_est_err``, in their place)
 _row_fields = fields_getter(TIMESERIES_COLUMNS, GROUND_FIELDS)
@@ -256,14 +260,16 @@ class GroundSide:
         mode, nominal, true errors (x..s in O, u..q in the rotating frame C) and
         estimates, the command sent at the last tick and the inputs the vehicle
         applies."""
-        v = out.tolist()
+        row = self.ts.row()
+        # the truth straight from the outputs' array (the same floats), the rest from
+        # Python values through np.fromiter (no sequence discovery)
+        row[0] = t
+        row[1:_N_TRUTH] = out
         ip, iq = self._ipos, self._ir
-        x, y, z = v[ip : ip + 3]
-        r, s = v[iq : iq + 2]
+        x, y, z = out[ip : ip + 3].tolist()
+        r, s = out[iq : iq + 2].tolist()
         controller = self.controller
-        est = _est_values(controller.diagnostic_values())
         mode = controller.mode
-        circling = mode is _CIRCLING
         nx, ny, nz, nr, ns, eta = controller.nominal_at(t)
         ex, ey, ez = x - nx, y - ny, z - nz
         side = self._side
@@ -271,15 +277,14 @@ class GroundSide:
         er, es = (r - nr, s - ns) if on_vehicle else (math.nan, math.nan)
         ce, se = math.cos(eta), math.sin(eta)
         vmode = side.vehicle.mode
-        v.insert(0, t)
-        v += (
+        v = [
             side.dropped_at is not None or side.plant_dropped(),
             pendulum_height(self._L, r, s),
             on_vehicle,
             side.held,
             int(mode),
             mode.balancing,
-            circling,
+            mode is _CIRCLING,
             int(vmode),
             vmode is _FAILSAFE or vmode is _LAND,
             eta,
@@ -287,13 +292,11 @@ class GroundSide:
             ex, ey, ez, er, es,
             ce * ex + se * ey, -se * ex + ce * ey, ez,
             ce * er + se * es, -se * er + ce * es,
-        )  # fmt: skip
-        v += est
+        ]  # fmt: skip
+        v += controller.estimate_values()
         v += self.node.last_command
         v += side.inputs
-        # np.fromiter: the same floats as assigning the list, without numpy's sequence
-        # discovery over ~100 Python values
-        self.ts.row()[:] = np.fromiter(v, float, len(v))
+        row[_N_TRUTH:] = np.fromiter(v, float, len(v))
 
     # --- results -----------------------------------------------------------------------
 
