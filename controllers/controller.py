@@ -879,7 +879,11 @@ class PendulumController:
         angle = math.nan
         if seen:
             L = self._L
-            angle = math.acos(max(-1.0, min(1.0, math.sqrt(max(0.0, L * L - r_m**2 - s_m**2)) / L)))
+            # max(-1, min(1, sqrt(max(0, .)) / L)) spelled out (the same floats, NaN too)
+            h2 = L * L - r_m**2 - s_m**2
+            c = math.sqrt(h2 if h2 > 0.0 else 0.0) / L
+            c = c if c < 1.0 else 1.0
+            angle = math.acos(c if c > -1.0 else -1.0)
         machine = self.machine
         prev = machine.mode
         mode = machine.update(

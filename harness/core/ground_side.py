@@ -18,6 +18,7 @@ drivers: frame O of the pose source turned about z to the heading held).
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -49,6 +50,9 @@ __all__ = ["GroundSide", "Reframe"]
 
 # the row's columns up to the plant outputs' end (t, then the outputs)
 _N_TRUTH = 1 + TIMESERIES_COLUMNS.index(PLANT_COLUMNS[-1])
+# the row's other columns from Python values, as doubles in native byte order (numpy's)
+_pack_rest = struct.Struct(f"{len(TIMESERIES_COLUMNS) - _N_TRUTH}d").pack
+_frombuffer = np.frombuffer
 # the ``ground`` stream from the time series' row (true errors) or from the controller's
 # diagnostics (its estimated errors, ``*_est_err``, in their place)
 _row_fields = fields_getter(TIMESERIES_COLUMNS, GROUND_FIELDS)
@@ -261,8 +265,7 @@ class GroundSide:
         estimates, the command sent at the last tick and the inputs the vehicle
         applies."""
         row = self.ts.row()
-        # the truth straight from the outputs' array (the same floats), the rest from
-        # Python values through np.fromiter (no sequence discovery)
+        # the plant outputs straight from their array (the same floats)
         row[0] = t
         row[1:_N_TRUTH] = out
         ip, iq = self._ipos, self._ir
@@ -277,7 +280,9 @@ class GroundSide:
         er, es = (r - nr, s - ns) if on_vehicle else (math.nan, math.nan)
         ce, se = math.cos(eta), math.sin(eta)
         vmode = side.vehicle.mode
-        v = [
+        # the other columns as C doubles in one call (the same floats as np.fromiter,
+        # without its per-value cost)
+        rest = _pack_rest(
             side.dropped_at is not None or side.plant_dropped(),
             pendulum_height(self._L, r, s),
             on_vehicle,
@@ -292,11 +297,11 @@ class GroundSide:
             ex, ey, ez, er, es,
             ce * ex + se * ey, -se * ex + ce * ey, ez,
             ce * er + se * es, -se * er + ce * es,
-        ]  # fmt: skip
-        v += controller.estimate_values()
-        v += self.node.last_command
-        v += side.inputs
-        row[_N_TRUTH:] = np.fromiter(v, float, len(v))
+            *controller.estimate_values(),
+            *self.node.last_command,
+            *side.inputs,
+        )  # fmt: skip
+        row[_N_TRUTH:] = _frombuffer(rest)
 
     # --- results -----------------------------------------------------------------------
 

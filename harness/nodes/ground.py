@@ -319,7 +319,15 @@ class GroundNode:
                 if self._pose is not None:
                     self._flush_pose(_NAN3)
                 usec, p, q, marker, quality = out
-                self._take(t, usec, p, q, marker if quality else _NAN3)
+                if not quality:
+                    marker = _NAN3
+                fast = self._observe_values
+                if fast is None:  # _take, spelled out (the hot path)
+                    self._take(t, usec, p, q, marker)
+                    return
+                fast(usec * 1e-6, p, q, marker)
+                if t >= self.recorder.next_mocap_t:
+                    self.recorder.mocap(t, (*p, *q, *marker))
                 return
         else:
             out = self.mocap.feed(data, t)
@@ -538,7 +546,8 @@ class GroundNode:
 
     def tick(self, t: float) -> list[bytes]:
         """One command period at ground time ``t`` [s]: the frames to send now."""
-        self._flush_pose(_NAN3)
+        if self._pose is not None:
+            self._flush_pose(_NAN3)
         fast = self._step_values
         if fast is not None:
             wx, wy, wz, a = fast(t)
