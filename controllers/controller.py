@@ -27,7 +27,7 @@ from .interface import Command, MocapSample
 from .layout import I_ALPHA, I_BETA, I_GAMMA, I_R, I_RD, I_S, I_SD, I_VZ, I_X, I_Y, I_Z
 from .learning import LapLearner
 from .lqr import SolutionCache, circle_design, hover_design
-from .modes import Mode, ModeInputs, ModeMachine
+from .modes import Mode, ModeMachine
 from .nominal import CircleNominal, circle_nominal
 from .observer import REFUSED_POSITION, REINITIALISED, Observer, measurer
 from .params import (
@@ -886,9 +886,7 @@ class PendulumController:
             angle = math.acos(c if c > -1.0 else -1.0)
         machine = self.machine
         prev = machine.mode
-        mode = machine.update(
-            ModeInputs(t, seen, self._last_seen, r_m, s_m, angle, self._last_sample)
-        )
+        mode = machine.update_values(t, seen, self._last_seen, r_m, s_m, angle, self._last_sample)
         if mode is _CIRCLING and prev is not _CIRCLING and prev is not _NO_MOCAP:
             self._circle_t0 = t  # (back from NO_MOCAP the circle's clock runs on)
         ex, ey, ez = xs[I_X] - sp[0], xs[I_Y] - sp[1], xs[I_Z] - sp[2]

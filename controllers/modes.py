@@ -125,7 +125,20 @@ class ModeMachine:
 
     def update(self, m: ModeInputs) -> Mode:
         """Advance the machine with the inputs at time ``m.t``; return the mode."""
-        t, seen, last_seen, r_err, s_err, angle, last_sample = m  # beats field access
+        return self.update_values(*m)
+
+    def update_values(
+        self,
+        t: float,
+        seen: bool,
+        last_seen: float,
+        r_err: float,
+        s_err: float,
+        angle: float,
+        last_sample: float,
+    ) -> Mode:
+        """:meth:`update` with the fields of :class:`ModeInputs` as arguments, in its
+        order (the controller's hot path: no tuple built)."""
         tu = self.tuning
         mode = self.mode
         if t - last_sample > tu.mocap_timeout:

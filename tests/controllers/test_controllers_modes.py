@@ -280,3 +280,24 @@ def test_w_rates_turn_the_thrust_direction():
     d_rate = (d_next - dO) / h
     assert np.allclose(d_rate, R @ np.array([wy, -wx, 0.0]), atol=1e-5)
     assert layout.CIRCLE_STATES[-2:] == ("mu", "nu")
+
+
+def test_update_values_is_update_of_the_mode_inputs():
+    """The controller's hot path (update_values) walks the machine as update does."""
+    tu = ModeTuning(engage_hold_time=0.1)
+    a, b = ModeMachine(tu, 1.0), ModeMachine(tu, 1.0)
+    modes = set()
+    rng = np.random.default_rng(3)
+    last = -math.inf
+    for k in range(400):
+        t = 0.02 * k
+        seen = bool(rng.random() < 0.97)
+        last = t if seen else last
+        sample_t = t if rng.random() < 0.98 else t - 1.0
+        r, s = rng.normal(0.0, 0.008, 2) if seen else (math.nan, math.nan)
+        angle = abs(float(rng.normal(0.0, 0.25))) if seen else math.nan
+        m = ModeInputs(t, seen, last, float(r), float(s), angle, sample_t)
+        assert a.update(m) is b.update_values(*m)
+        assert (a.mode, a.since, a.engaged_at) == (b.mode, b.since, b.engaged_at)
+        modes.add(a.mode)
+    assert len(modes) >= 4, modes
