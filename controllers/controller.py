@@ -27,7 +27,7 @@ from .interface import Command, MocapSample
 from .layout import I_ALPHA, I_BETA, I_GAMMA, I_R, I_RD, I_S, I_SD, I_VZ, I_X, I_Y, I_Z
 from .learning import LapLearner
 from .lqr import SolutionCache, circle_design, hover_design
-from .modes import Mode, ModeInputs, ModeMachine
+from .modes import Mode, ModeMachine
 from .nominal import CircleNominal, circle_nominal
 from .observer import REFUSED_POSITION, REINITIALISED, Observer, measurer
 from .params import (
@@ -879,12 +879,14 @@ class PendulumController:
         angle = math.nan
         if seen:
             L = self._L
-            angle = math.acos(max(-1.0, min(1.0, math.sqrt(max(0.0, L * L - r_m**2 - s_m**2)) / L)))
+            # max(-1, min(1, sqrt(max(0, .)) / L)) spelled out (the same floats, NaN too)
+            h2 = L * L - r_m**2 - s_m**2
+            c = math.sqrt(h2 if h2 > 0.0 else 0.0) / L
+            c = c if c < 1.0 else 1.0
+            angle = math.acos(c if c > -1.0 else -1.0)
         machine = self.machine
         prev = machine.mode
-        mode = machine.update(
-            ModeInputs(t, seen, self._last_seen, r_m, s_m, angle, self._last_sample)
-        )
+        mode = machine.update_values(t, seen, self._last_seen, r_m, s_m, angle, self._last_sample)
         if mode is _CIRCLING and prev is not _CIRCLING and prev is not _NO_MOCAP:
             self._circle_t0 = t  # (back from NO_MOCAP the circle's clock runs on)
         ex, ey, ez = xs[I_X] - sp[0], xs[I_Y] - sp[1], xs[I_Z] - sp[2]
@@ -1167,6 +1169,11 @@ class PendulumController:
         are kept in a list in key order, so :meth:`step` does not build one).
         """
         return dict(zip(DIAGNOSTIC_KEYS, self._dv, strict=True))
+
+    def estimate_values(self) -> list[float]:
+        """The ``est_<state>`` values of :meth:`diagnostics` (:data:`layout.STATE_NAMES`
+        order): the projected estimate the latest step's law used (a new list)."""
+        return self._dv[_D_EST]
 
     def diagnostic_values(self) -> list[float]:
         """The values of :meth:`diagnostics` as a list in :data:`DIAGNOSTIC_KEYS` order

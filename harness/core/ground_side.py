@@ -18,7 +18,7 @@ drivers: frame O of the pose source turned about z to the heading held).
 from __future__ import annotations
 
 import math
-import operator
+import struct
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -29,7 +29,11 @@ from flypend.controllers.interface import Command, Controller, MocapSample
 from flypend.controllers.modes import Mode
 from flypend.harness import results
 from flypend.harness.core.design_cache import DiskDesignCache
-from flypend.harness.core.flight_log import EST_COLUMNS, TIMESERIES_COLUMNS, pendulum_height
+from flypend.harness.core.flight_log import (
+    PLANT_COLUMNS,
+    TIMESERIES_COLUMNS,
+    pendulum_height,
+)
 from flypend.harness.nodes.ground import GroundNode
 from flypend.harness.nodes.recording import (
     GROUND_FIELDS,
@@ -44,7 +48,11 @@ from flypend.link.codec import LinkEnd
 
 __all__ = ["GroundSide", "Reframe"]
 
-_est_values = operator.itemgetter(*(DIAGNOSTIC_KEYS.index(k) for k in EST_COLUMNS))
+# the row's columns up to the plant outputs' end (t, then the outputs)
+_N_TRUTH = 1 + TIMESERIES_COLUMNS.index(PLANT_COLUMNS[-1])
+# the row's other columns from Python values, as doubles in native byte order (numpy's)
+_pack_rest = struct.Struct(f"{len(TIMESERIES_COLUMNS) - _N_TRUTH}d").pack
+_frombuffer = np.frombuffer
 # the ``ground`` stream from the time series' row (true errors) or from the controller's
 # diagnostics (its estimated errors, ``*_est_err``, in their place)
 _row_fields = fields_getter(TIMESERIES_COLUMNS, GROUND_FIELDS)
@@ -256,14 +264,15 @@ class GroundSide:
         mode, nominal, true errors (x..s in O, u..q in the rotating frame C) and
         estimates, the command sent at the last tick and the inputs the vehicle
         applies."""
-        v = out.tolist()
+        row = self.ts.row()
+        # the plant outputs straight from their array (the same floats)
+        row[0] = t
+        row[1:_N_TRUTH] = out
         ip, iq = self._ipos, self._ir
-        x, y, z = v[ip : ip + 3]
-        r, s = v[iq : iq + 2]
+        x, y, z = out[ip : ip + 3].tolist()
+        r, s = out[iq : iq + 2].tolist()
         controller = self.controller
-        est = _est_values(controller.diagnostic_values())
         mode = controller.mode
-        circling = mode is _CIRCLING
         nx, ny, nz, nr, ns, eta = controller.nominal_at(t)
         ex, ey, ez = x - nx, y - ny, z - nz
         side = self._side
@@ -271,15 +280,16 @@ class GroundSide:
         er, es = (r - nr, s - ns) if on_vehicle else (math.nan, math.nan)
         ce, se = math.cos(eta), math.sin(eta)
         vmode = side.vehicle.mode
-        v.insert(0, t)
-        v += (
+        # the other columns as C doubles in one call (the same floats as np.fromiter,
+        # without its per-value cost)
+        rest = _pack_rest(
             side.dropped_at is not None or side.plant_dropped(),
             pendulum_height(self._L, r, s),
             on_vehicle,
             side.held,
             int(mode),
             mode.balancing,
-            circling,
+            mode is _CIRCLING,
             int(vmode),
             vmode is _FAILSAFE or vmode is _LAND,
             eta,
@@ -287,13 +297,11 @@ class GroundSide:
             ex, ey, ez, er, es,
             ce * ex + se * ey, -se * ex + ce * ey, ez,
             ce * er + se * es, -se * er + ce * es,
+            *controller.estimate_values(),
+            *self.node.last_command,
+            *side.inputs,
         )  # fmt: skip
-        v += est
-        v += self.node.last_command
-        v += side.inputs
-        # np.fromiter: the same floats as assigning the list, without numpy's sequence
-        # discovery over ~100 Python values
-        self.ts.row()[:] = np.fromiter(v, float, len(v))
+        row[_N_TRUTH:] = _frombuffer(rest)
 
     # --- results -----------------------------------------------------------------------
 
