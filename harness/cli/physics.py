@@ -91,6 +91,10 @@ def _physics(args: argparse.Namespace) -> int:
     px4 = args.autopilot == "px4"
     if args.max_speed is not None and not px4:
         raise ValueError("--max-speed is for px4 (ArduPilot paces itself: --speedup)")
+    if args.hold_for_ground and not px4:
+        raise ValueError("--hold-for-ground is for px4 (ArduPilot waits for each reply)")
+    if args.hold_for_ground and url == "none":
+        raise ValueError("--hold-for-ground needs the radio relay (--autopilot-port)")
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-{args.autopilot}"
     from flypend.harness.results import check_writable
 
@@ -129,6 +133,7 @@ def _physics(args: argparse.Namespace) -> int:
                     gps_rate_hz=0.0 if args.no_gps else 10.0,
                     max_speed=speed,
                     relay=relay,
+                    hold_for_ground=args.hold_for_ground,
                 )
             else:
                 port = 9002 if args.port is None else args.port
@@ -272,6 +277,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="X",
         help="px4: simulated seconds per wall second at most, 0.01 or more (default: as fast "
         "as PX4 goes)",
+    )
+    p.add_argument(
+        "--hold-for-ground",
+        action="store_true",
+        help="px4: hold the simulated clock for each command of a ground that ticks on the "
+        "motion-capture stamps (flypend control --tick-clock stamps), so that its wall-clock "
+        "processing takes no simulated time at any pace (waits up to 0.5 s a command)",
     )
     p.add_argument(
         "--no-gps",

@@ -61,6 +61,7 @@ import math
 import select
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -81,7 +82,13 @@ from flypend.harness.core.wiring import signing_config
 from flypend.harness.nodes.sensors import adjacent
 from flypend.harness.scenario import Scenario
 from flypend.link import ardupilot_json as aj
-from flypend.link.framing import MSGID_COMMAND_LONG, command_long_commands
+from flypend.link.framing import (
+    MSGID_ATT_POS_MOCAP,
+    MSGID_COMMAND_LONG,
+    command_long_commands,
+    frame_msgid,
+    frame_stamp_s,
+)
 from flypend.link.messages import MAV_CMD_PLACE_PENDULUM
 from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, PeerGate
 from flypend.link.radio import VirtualChannel, channel_record
@@ -102,6 +109,7 @@ __all__ = [
     "ArduPilotServer",
     "RelayFailed",
     "EXIT_CODES",
+    "GroundTicks",
     "MIN_MAX_SPEED",
     "Px4Server",
     "PhysicsOptions",
@@ -995,6 +1003,11 @@ class AutopilotRelay:
         self.said: list[str] = []  # what the server should print
         self._connects = self._disconnects = 0
         self._ap_peer: tuple[str, int] | None = None
+        self.on_command: Callable[[float], None] | None = None
+        """Called with the stamp [s] of each SET_ATTITUDE_TARGET the ground's datagrams
+        bring (PX4's :class:`GroundTicks`); None: not watched."""
+        self.join_ground = False
+        """Send the frames of one flush to the ground in as few datagrams as fit."""
 
     @classmethod
     def open(
@@ -1084,7 +1097,13 @@ class AutopilotRelay:
                     if radio.udp.last_addr == radio.peer:
                         self.unverified += 1
                     continue
-            v.from_ground(self._from_ground.feed(data))
+            frames = self._from_ground.feed(data)
+            on_command = self.on_command
+            if on_command is not None:
+                for kind, frame in frames:
+                    if kind == "SET_ATTITUDE_TARGET":
+                        on_command(frame_stamp_s(frame))
+            v.from_ground(frames)
 
     def _watch_autopilot(self) -> None:
         tx = self.tx
@@ -1114,7 +1133,13 @@ class AutopilotRelay:
                 raise RelayFailed(f"the autopilot port {self.url} failed: {exc}") from exc
 
     def send_to_ground(self) -> None:
-        """The downlink's arrivals up to now, to the ground (one frame a datagram)."""
+        """The downlink's arrivals up to now, to the ground: one frame a datagram, or
+        with :attr:`join_ground` in as few datagrams as fit (frames whole, in order)."""
+        if self.join_ground:
+            frames = self.v.for_ground()
+            if frames:
+                self.radio.send_frames(frames)
+            return
         for frame in self.v.for_ground():
             self.radio.send(frame)
 
@@ -1145,6 +1170,92 @@ class AutopilotRelay:
 
 def _asks_for_pendulum(data: bytes) -> bool:
     return MAV_CMD_PLACE_PENDULUM in command_long_commands(data)
+
+
+class GroundTicks:
+    """When the ground's next command is due, on the physics' clock (no sockets, no clock).
+
+    ``flypend control --tick-clock stamps`` ticks at every ``k P`` of ground time that its
+    motion-capture stamps reach (ground time: a stamp minus the ground's first one) and
+    stamps its SET_ATTITUDE_TARGET with that time (``time_boot_ms``, whole ms, cut). From
+    the stamps of the captures sent to it and of its commands, this learns the ground's
+    grid: its period (the most frequent step between two commands, in whole ms: the cut
+    makes single steps 1 ms short or long) and its base (the smallest ``latest capture
+    stamp sent - command time`` at a command's arrival). Once the capture
+    that brings the next tick (stamp at least ``base + last command + period -
+    tolerance_s``) went out, :attr:`pending` is set until a newer command arrives: the
+    physics then holds its clock for it, so that the ground's processing, however
+    long in wall time, takes no simulated time (a 20x flight sees the ground of a 1x
+    one). The base comes from above, so a late estimate only makes the hold come a
+    capture later; one capture early would wait for a command that does not come.
+    :meth:`timed_out` drops the hold until the next command
+    (a ground that stopped ticking is not waited for again); a command stamped before
+    the last one (a new client) starts the grid again.
+
+    Parameters
+    ----------
+    tolerance_s : float
+        Margin for ``time_boot_ms``'s cut to whole ms [s]: the next tick's stamp is
+        known within +-1 ms, and the captures 5 ms apart at 200 Hz (assumed: midway).
+    """
+
+    def __init__(self, tolerance_s: float = 0.0015) -> None:
+        self.tolerance_s = tolerance_s
+        self.base = math.inf
+        self.period = math.inf
+        self._steps: Counter[int] = Counter()  # steps between commands [ms]
+        self.last_g = -math.inf
+        self.latest_stamp = -math.inf
+        self.next_stamp = math.inf
+        """The capture stamp that brings the ground's next tick [s] (inf: not known)."""
+        self.pending = False
+        """A capture that brings a tick went out, and its command has not arrived."""
+        self.holds = 0
+        self.timeouts = 0
+        self.restarts = 0
+
+    def sent(self, stamp_s: float) -> None:
+        """A capture stamped ``stamp_s`` [s, physics clock] went to the ground."""
+        if stamp_s > self.latest_stamp:
+            self.latest_stamp = stamp_s
+            if stamp_s >= self.next_stamp and not self.pending:
+                self.pending = True
+                self.holds += 1
+
+    def command(self, g_s: float) -> None:
+        """A command of the ground stamped ``g_s`` [s, ground time] arrived."""
+        if not math.isfinite(g_s):
+            return
+        last = self.last_g
+        if g_s < last - self.tolerance_s:  # the ground started again
+            self.base = self.period = math.inf
+            self._steps.clear()
+            last = self.last_g = -math.inf
+            self.restarts += 1
+        if g_s <= last:
+            return
+        if last > -math.inf:
+            steps = self._steps
+            steps[round((g_s - last) * 1e3)] += 1
+            self.period = steps.most_common(1)[0][0] * 1e-3
+        self.base = min(self.base, self.latest_stamp - g_s)
+        self.last_g = g_s
+        self.pending = False
+        self.next_stamp = self.base + g_s + self.period - self.tolerance_s
+
+    def timed_out(self) -> None:
+        """The held command did not come: no hold until the next command."""
+        self.pending = False
+        self.timeouts += 1
+        self.next_stamp = math.inf
+
+    def stats(self) -> dict[str, Any]:
+        return {
+            "holds": self.holds,
+            "timeouts": self.timeouts,
+            "restarts": self.restarts,
+            "period_s": self.period if math.isfinite(self.period) else None,
+        }
 
 
 class Px4Server(_MocapServer):
@@ -1194,6 +1305,18 @@ class Px4Server(_MocapServer):
         once the mocap port has a peer [s of wall time]; None: one sensor step,
         ``1 / sensor_rate_hz`` (the steps of PX4's boot at real time, as the Gazebo
         bridge's world).
+    hold_for_ground : bool
+        Hold the clock for the ground's commands (:class:`GroundTicks`; needs the relay
+        and a ground that ticks on the motion-capture stamps, ``flypend control
+        --tick-clock stamps``): the step whose capture brings the ground's next tick
+        waits, besides PX4's answer, for that tick's command, so that the command enters
+        the uplink at the capture's time whatever the wall-clock pace.
+    ground_wait_s : float
+        How long such a step waits for the ground's command [s of wall time] before it
+        goes on without (and holds no more until the next command).
+
+    The relay's frames to the ground go in as few datagrams as fit per step (they are
+    due at the same simulated time), not one a frame.
     """
 
     def __init__(
@@ -1214,6 +1337,8 @@ class Px4Server(_MocapServer):
         idle_timeout_s: float = 10.0,
         relay: AutopilotRelay | None = None,
         boot_wait_s: float | None = None,
+        hold_for_ground: bool = False,
+        ground_wait_s: float = 0.5,
     ) -> None:
         from flypend.harness.nodes.air_sensors import GeoOrigin, MagneticField, SensorNoise
         from flypend.link.px4_sim import Px4SimEnd, SimulatorHello
@@ -1240,6 +1365,15 @@ class Px4Server(_MocapServer):
         if not self.boot_wait_s > 0:
             raise ValueError(f"boot_wait_s must be > 0, got {boot_wait_s}")
         self.max_speed = max_speed
+        if not ground_wait_s > 0:
+            raise ValueError(f"ground_wait_s must be > 0, got {ground_wait_s}")
+        self.ground_wait_s = float(ground_wait_s)
+        self.ground_ticks: GroundTicks | None = None
+        if hold_for_ground and relay is not None:
+            self.ground_ticks = GroundTicks()
+            relay.on_command = self.ground_ticks.command
+        if relay is not None:
+            relay.join_ground = True
         try:
             self.tcp = TcpServer.open((host, port), SimulatorHello, idle_timeout_s=idle_timeout_s)
         except OSError as exc:
@@ -1336,6 +1470,15 @@ class Px4Server(_MocapServer):
                 return ServeEnd("plant_failed", f"the plant failed: {exc}")
             self._flush_autopilot()  # the radio's arrivals go before the next HIL_SENSOR
 
+    def _flush_ground(self) -> None:
+        """:meth:`_MocapServer._flush_ground`; the captures' stamps to :attr:`ground_ticks`."""
+        ticks = self.ground_ticks
+        if ticks is not None:
+            for d in self.v.mocap_out:
+                if frame_msgid(d) == MSGID_ATT_POS_MOCAP:
+                    ticks.sent(frame_stamp_s(d))
+        super()._flush_ground()
+
     def _left(self, why: str) -> ServeEnd:
         self._say(why)
         self.conn.close()
@@ -1407,25 +1550,37 @@ class Px4Server(_MocapServer):
         that ``select`` finds readable meanwhile (a boot step's wait is shortened
         as soon as the ground attaches)."""
         start = time.monotonic()
-        conn, tcp, relay = self.conn, self.tcp, self.relay
+        conn, tcp, relay, ticks = self.conn, self.tcp, self.relay, self.ground_ticks
         cfd = conn.fileno()
+        answered = False  # PX4's controls came; waiting for the ground's command
         while not should_stop():
-            booting = not self.answered and self.mocap.peer is not None
-            wait = start + (self.boot_wait_s if booting else self.answer_timeout_s)
-            wait -= time.monotonic()
-            if wait <= 0:
-                self.unanswered += 1
-                return None
+            if answered:
+                if not ticks.pending:
+                    return None
+                wait = start + self.ground_wait_s - time.monotonic()
+                if wait <= 0:
+                    ticks.timed_out()
+                    return None
+            else:
+                booting = not self.answered and self.mocap.peer is not None
+                wait = start + (self.boot_wait_s if booting else self.answer_timeout_s)
+                wait -= time.monotonic()
+                if wait <= 0:
+                    self.unanswered += 1
+                    return None
             tcp_fds, mocap_fds = tcp.fds(), self.mocap.fds()
             relay_fds = relay.fds() if relay is not None else []
-            r, _, _ = select.select([cfd, *tcp_fds, *mocap_fds, *relay_fds], [], [], min(wait, 0.2))
+            fds = [*tcp_fds, *mocap_fds, *relay_fds]
+            if not answered:  # once PX4 answered, its next bytes wait for the next step
+                fds.append(cfd)
+            r, _, _ = select.select(fds, [], [], min(wait, 0.2))
             if tcp.waiting or _hit(tcp_fds, r):
                 tcp.service(r)  # a second client is refused, a silent one timed out
             if _hit(mocap_fds, r):
                 self._mocap_in()
             if relay is not None and relay.due(r, relay_fds):  # else it would read nothing
                 self._relay_in(r)
-            if cfd not in r:
+            if answered or cfd not in r:
                 continue
             try:
                 data = conn.recv()
@@ -1435,7 +1590,9 @@ class Px4Server(_MocapServer):
                 return self._left("PX4 closed the connection")
             if self._handle(self.end.feed(data)):
                 self.answered += 1
-                return None
+                if ticks is None or not ticks.pending:
+                    return None
+                answered = True  # the ground's command of this capture is still to come
         return ServeEnd("stopped", "stopped")
 
     def stats(self) -> dict[str, Any]:
@@ -1444,6 +1601,7 @@ class Px4Server(_MocapServer):
                 "autopilot": "px4",
                 "steps": {"answered": self.answered, "unanswered": self.unanswered},
                 "px4_rx": {**self.end.stats(), "intervals_ignored": self.intervals_ignored},
+                "ground_ticks": None if self.ground_ticks is None else self.ground_ticks.stats(),
                 "tcp": self.tcp.stats(),
                 "udp": {"mocap": self._mocap_stats()},
             }

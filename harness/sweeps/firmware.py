@@ -559,7 +559,7 @@ def flight_commands(flight: Flight, ports: Ports, run_dir: Path) -> list[Proc]:
         physics += [
             "--port", str(ports.px4_sim), "--max-speed", repr(float(fw.speedup)),
             "--autopilot-port", f"udpin:127.0.0.1:{ports.px4_offboard}",
-            "--system", str(ports.instance + 1),
+            "--system", str(ports.instance + 1), "--hold-for-ground",
         ]  # fmt: skip
         control += ["--vehicle-system", str(ports.instance + 1)]
         events = fw.binary.parent / "share" / "all_events.json.xz"
