@@ -1255,6 +1255,7 @@ class GroundTicks:
             "timeouts": self.timeouts,
             "restarts": self.restarts,
             "period_s": self.period if math.isfinite(self.period) else None,
+            "base_s": self.base if math.isfinite(self.base) else None,
         }
 
 

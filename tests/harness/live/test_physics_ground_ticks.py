@@ -81,4 +81,107 @@ def test_a_time_out_holds_no_more_until_a_command_and_a_new_ground_starts_again(
     assert t.restarts == 1 and not t.pending and t.period == math.inf
     t.command(math.nan)  # not a stamp: ignored
     assert t.last_g == 0.0
-    assert t.stats() == {"holds": 3, "timeouts": 1, "restarts": 1, "period_s": None}
+    assert t.stats() == {
+        "holds": 3,
+        "timeouts": 1,
+        "restarts": 1,
+        "period_s": None,
+        "base_s": pytest.approx(3 * P + 20 * CAPTURE),  # the new client's first, from above
+    }
+
+
+def test_px4_steps_wait_for_the_command_of_the_capture_that_brings_a_tick():
+    """Against a scripted PX4 that answers at once and a ground that ticks on the
+    capture stamps but answers late (0.2 s of wall time): the physics holds at the
+    capture of each tick (or a later one: the grid's base is learned from above, and
+    this ground is never quicker than a physics step) until its command arrives, so the
+    ground's wall time costs PX4's clock nothing."""
+    import io
+    import socket
+    import threading
+    import time
+
+    from flypend.fmu import spec
+    from flypend.harness.core.plant import FmuPlant
+    from flypend.harness.live.physics import (
+        AutopilotRelay,
+        PhysicsOptions,
+        PhysicsVehicle,
+        Px4Server,
+    )
+    from flypend.harness.scenario import load_scenario
+    from flypend.link import dialect
+    from flypend.link.codec import LinkEnd, ThrustScale
+    from flypend.link.framing import frame_stamp_s
+    from flypend.link.px4_sim import Px4SimEnd
+
+    plant = FmuPlant()
+    sc = load_scenario("hover", [("uplink.loss_rate", 0.0), ("mocap.link.loss_rate", 0.0)])
+    v = PhysicsVehicle(plant, sc, PhysicsOptions(), spec.AIRFRAMES["px4_iris"])
+    relay = AutopilotRelay.open(v, "udpin:127.0.0.1:0", "127.0.0.1", 0, 1)
+    server = Px4Server(
+        v, "127.0.0.1", 0, 0, answer_timeout_s=30.0, boot_wait_s=30.0, out=io.StringIO(),
+        relay=relay, hold_for_ground=True, ground_wait_s=5.0,
+    )  # fmt: skip
+    stop = threading.Event()
+    th = threading.Thread(target=server.serve, args=(stop.is_set,))
+    th.start()
+    me = Px4SimEnd(1, 1)
+    mav = dialect.mavlink().MAVLink(None)
+    mav.robust_parsing = True
+    px4 = socket.create_connection(server.address, timeout=10)
+    px4.sendall(dialect.mavlink().MAVLink_heartbeat_message(0, 12, 0, 0, 0, 3).pack(me.mav))
+    sensor_t: list[float] = []
+
+    def play_px4():  # answers every HIL_SENSOR at once
+        try:
+            while not stop.is_set():
+                for m in mav.parse_buffer(px4.recv(65536)) or []:
+                    if m.get_type() == "HIL_SENSOR":
+                        sensor_t.append(m.time_usec * 1e-6)
+                        px4.sendall(me.pack_actuator_controls(m.time_usec, [0.0] * 4))
+        except OSError:
+            pass
+
+    pth = threading.Thread(target=play_px4)
+    pth.start()
+    mocap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mocap.bind(("127.0.0.1", 0))
+    mocap.settimeout(10)
+    radio = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    radio.bind(("127.0.0.1", 0))
+    ground = LinkEnd.ground(thrust_scale=ThrustScale(20.0))
+    gcs = dialect.mavlink().MAVLink(None, srcSystem=255, srcComponent=190)
+    hb = dialect.mavlink().MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(gcs)
+    try:
+        mocap.sendto(hb, ("127.0.0.1", server.mocap.address[1]))  # the ground attaches
+        base = None
+        k = 0
+        held = []
+        while k < 10:
+            s = frame_stamp_s(mocap.recv(4096))
+            base = s if base is None else base
+            if s < base + k * P - 1e-9:
+                continue
+            if k >= 6:  # the grid is known: the physics waits for this command
+                time.sleep(0.1)
+                t1 = sensor_t[-1]
+                time.sleep(0.1)
+                held.append((s, t1, sensor_t[-1]))
+            cmd = ground.pack_command(int(k * P * 1000.0 + 1e-6), (0.0, 0.0, 0.0), 9.8)
+            radio.sendto(cmd, ("127.0.0.1", relay.radio.address[1]))
+            k += 1
+        # while the ground took 0.2 s, PX4's clock stood still, a few captures on at most
+        for s, t1, t2 in held:
+            assert t1 == t2 and t1 - s < 4 * CAPTURE, held
+        assert server.ground_ticks.holds >= 4 and server.ground_ticks.timeouts == 0
+        assert server.ground_ticks.period == pytest.approx(P)
+    finally:
+        stop.set()
+        px4.close()
+        th.join(timeout=10)
+        pth.join(timeout=10)
+        server.close()
+        plant.close()
+        mocap.close()
+        radio.close()
