@@ -479,6 +479,13 @@ class Ports:
         return 14550 if self.netns else 24661 + 10 * self.slot
 
     @property
+    def px4_radio(self) -> int:
+        """The radio port of a PX4 run: in a network namespace not 14550, where PX4's
+        ground-station link sends its whole stream by itself (about 360 datagrams a
+        simulated second, each refused by the port: the autopilot's own system)."""
+        return 14650 if self.netns else self.radio
+
+    @property
     def px4_sim(self) -> int:
         return 4560 + self.slot
 
@@ -498,7 +505,7 @@ class Ports:
         """The ports of PX4 instance :attr:`slot` and of the run's flypend programs."""
         n = self.slot
         udp = [("udp", p + n) for p in (14540, 14580, 18570, 14280, 13030)]
-        return (("tcp", 4560 + n), *udp, ("udp", self.mocap), ("udp", self.radio))
+        return (("tcp", 4560 + n), *udp, ("udp", self.mocap), ("udp", self.px4_radio))
 
 
 @dataclass(frozen=True)
@@ -542,14 +549,15 @@ def flight_commands(flight: Flight, ports: Ports, run_dir: Path) -> list[Proc]:
     run_dir = Path(run_dir)
     px4 = fw.vehicle == "px4"
     key = ["--signing-key", str(run_dir / "signing.key")] if flight.signing else []
+    radio = ports.px4_radio if px4 else ports.radio
     physics = [
         "physics", fw.vehicle, "--scenario", flight.scenario, *_sets(flight.physics_overrides),
-        "--mocap-port", str(ports.mocap), "--radio-port", str(ports.radio),
+        "--mocap-port", str(ports.mocap), "--radio-port", str(radio),
         "--out", str(run_dir / "physics"), "--no-figures", *key,
     ]  # fmt: skip
     control = [
         "control", "--autopilot", fw.vehicle, "--scenario", flight.scenario,
-        *_sets(flight.control_overrides), "--connect", f"udpout:127.0.0.1:{ports.radio}",
+        *_sets(flight.control_overrides), "--connect", f"udpout:127.0.0.1:{radio}",
         "--mocap", f"udpout:127.0.0.1:{ports.mocap}",
         "--tick-clock", "stamps", "--duration", repr(float(flight.flight_s)),
         "--wait", repr(float(flight.wait_s)),

@@ -205,7 +205,10 @@ def test_px4_commands(tmp_path):
     p, c = _parses(physics.argv), _parses(control.argv)
     assert p.autopilot == "px4" and p.port == 4564 and p.max_speed == 1.0
     assert p.autopilot_port == "udpin:127.0.0.1:14544" and p.system == 5
-    assert c.connect == "udpout:127.0.0.1:14550" and c.vehicle_system == 5
+    # not 14550, where PX4's ground-station link sends by itself
+    assert c.connect == "udpout:127.0.0.1:14650" and p.radio_port == 14650
+    assert c.vehicle_system == 5 and ("udp", 14650) in Ports(4, True).px4_block()
+    assert "--hold-for-ground" in physics.argv
     assert px4.argv[-2:] == ("-i", "4") and px4.after is None and control.after == "physics"
     assert px4.env["PX4_SYS_AUTOSTART"] == "10016" and px4.env["PX4_SIMULATOR"] == ""
     assert px4.env["PX4_PARAM_MC_ROLLRATE_P"] == "0.4"
