@@ -817,34 +817,84 @@ class ControlClient(Handshake, ExitSteps):
 
         Items are routed one at a time and the due ticks run before the next one, so
         the controller sees the same samples before each tick whatever the wall-clock
-        pacing (a burst of queued samples is not read ahead of its ticks).
+        pacing (a burst of queued samples is not read ahead of its ticks). On UDP the
+        loop reads the sockets itself once the readers have parked, as in lockstep
+        (what they read before is routed first, in order): no hand-over between threads
+        for each of the 200 captures and the telemetry datagrams a second.
         """
         P = self.period
         k = max(0, math.floor(self._stamp_ground() / P + 1e-9))
         hb_every = max(1, round(1.0 / P))
         last_tick = time.monotonic()
-        while not should_stop():
-            while k * P <= self._stamp_ground() + 1e-9:
-                self._tick(k * P, k % hb_every == 0)
-                k += 1
-                last_tick = time.monotonic()
-                why = self._done(self.g)
-                if why:
-                    return why
-            self._keepalive()  # no stamp, no tick: the heartbeat goes on
-            try:
-                item = q.get(timeout=0.1)
-            except queue.Empty:
-                self._check_vehicle()
-                silent = time.monotonic() - last_tick
-                if silent > self.options.heartbeat_timeout_s:
-                    raise ClientError(
-                        f"no motion-capture stamp for {silent:.1f} s (--tick-clock stamps)",
-                        "no_mocap",
-                    ) from None
-                continue
-            self._route(*item)
+        readers = self._readers
+        own = False  # the readers parked: this loop reads the connections
+        direct = bool(readers) and all(type(tx) is UdpTransport for tx in self.transports)
+        if direct:
+            for r in readers:
+                r.pause()
+        try:
+            while not should_stop():
+                while k * P <= self._stamp_ground() + 1e-9:
+                    self._tick(k * P, k % hb_every == 0)
+                    k += 1
+                    last_tick = time.monotonic()
+                    why = self._done(self.g)
+                    if why:
+                        return why
+                self._keepalive()  # no stamp, no tick: the heartbeat goes on
+                if not own and direct and all(r.parked.is_set() for r in readers):
+                    try:  # what the readers read before they parked, one at a time
+                        item = q.get_nowait()
+                    except queue.Empty:
+                        own = True
+                    else:
+                        self._route(*item)
+                        continue
+                if own:
+                    got = self._read_one(0.1)
+                else:
+                    try:
+                        item = q.get(timeout=0.1)
+                        got = True
+                    except queue.Empty:
+                        got = False
+                    if got:
+                        self._route(*item)
+                if not got:
+                    self._check_vehicle()
+                    silent = time.monotonic() - last_tick
+                    if silent > self.options.heartbeat_timeout_s:
+                        raise ClientError(
+                            f"no motion-capture stamp for {silent:.1f} s (--tick-clock stamps)",
+                            "no_mocap",
+                        ) from None
+        finally:
+            if direct:
+                for r in readers:
+                    r.resume()
         return "interrupted"
+
+    def _read_one(self, timeout: float) -> bool:
+        """The readers parked: wait up to ``timeout`` [s] for a datagram on the UDP
+        connections and route one (the first ready connection's); False if none came."""
+        txs = self.transports
+        fds = [tx.fds() for tx in txs]
+        ready, _, _ = select.select([fd for f in fds for fd in f], [], [], timeout)
+        if not ready:
+            return False
+        for idx, tx in enumerate(txs):
+            if len(txs) > 1 and not any(fd in ready for fd in fds[idx]):
+                continue
+            try:
+                data = tx.recv(0.0)
+            except (OSError, ValueError) as exc:  # as a reader would: kept, reported
+                self._readers[idx].error = exc
+                time.sleep(0.05)
+                continue
+            if data:
+                self._route(time.monotonic(), idx, data)
+                return True
+        return False
 
     def _fly_lockstep(self, q: queue.Queue, should_stop: Callable[[], bool]) -> str:
         """Tick once per new barrier. On UDP the loop reads the sockets itself once the
