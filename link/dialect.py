@@ -7,20 +7,32 @@ and moves the result atomically into a cache directory:
 
     ``$FLYPEND_CACHE/mavlink/flypend_v20_<hash>.py`` (default ``~/.cache/flypend``)
 
-``<hash>`` covers the bytes of every XML involved and the pymavlink version, so a
-changed dialect or pymavlink regenerates and a stale file is never used. Its
-bytecode is written beside it (``__pycache__``, a checked-hash pyc, PEP 552) even
-where ``PYTHONDONTWRITEBYTECODE`` is set: compiling the 1.8 MB source costs about
-0.25 s of every process's start-up, executing the compiled code about 0.02 s.
+``<hash>`` covers the bytes of every XML involved, pymavlink's version and the
+cache's layout (:data:`_LAYOUT`), so a changed dialect or pymavlink regenerates and a
+stale file is never used. Hashing the XMLs (0.7 MB) costs more than the rest of a
+warm load's checks, so ``flypend_v20.inputs`` keeps the hash with the size and
+modification time (ns) of each XML it covers and pymavlink's version: while all of
+them are as recorded the hash is taken from there, as Python's own time-stamp pyc
+invalidation does for a module's source; any difference (or a damaged memo) hashes
+the XMLs again. The bytecode is written beside the source (``__pycache__``, a
+checked-hash pyc, PEP 552) even where ``PYTHONDONTWRITEBYTECODE`` is set: compiling
+the 1.8 MB source costs about 0.25 s of every process's start-up, executing the
+compiled code about 0.02 s.
 
-Nothing from the cache runs unchecked. ``flypend_v20_<hash>.sha256`` (``sha256sum``
-format) records the SHA-256 of the source as generated and of the bytecode as
-compiled; :func:`load` reads each file once, compares it with its record (and the
-bytecode's header with the source) and executes only the code it checked, through
-neither the import system's time stamps nor a second read. A file that does not match
-is generated or compiled again, and the log says so once. The folders are the user's
-alone (:mod:`flypend.link.cache`). The package directory is never written (it may be
-read-only). The generated code is never edited by hand and never committed.
+Nothing from the cache runs unchecked. ``flypend_v20_<hash>.record`` records the size
+and CRC-32 of the source as generated and of the bytecode as compiled, and the
+source's SHA-256; :func:`load` reads each file once, compares its size and CRC-32 with
+the record and executes only the bytecode it checked (through neither the import
+system's time stamps nor a second read); the source is compiled only if its SHA-256
+is the recorded one too. A file that does not match is generated or compiled again,
+and the log says so once. The record is no signature (whoever may write the cache may
+rewrite the record too; :mod:`flypend.link.cache` keeps other users out): it catches
+files that were damaged, truncated, replaced or edited, and a CRC-32 does so as well
+as a SHA-256 at a tenth of its cost (about 7 M instructions for both files, against
+105 M for their SHA-256 where the CPU has no SHA instructions, as under valgrind).
+The folders are the user's alone (:mod:`flypend.link.cache`). The package directory
+is never written (it may be read-only). The generated code is never edited by hand
+and never committed.
 
 Message ids
 -----------
@@ -43,8 +55,10 @@ import re
 import shutil
 import sys
 import tempfile
+import zlib
 from pathlib import Path
 from types import CodeType, ModuleType
+from typing import NamedTuple
 
 from .cache import UntrustedCacheError, cache_root, private_folder, read_trusted, write_atomic
 
@@ -61,7 +75,11 @@ PENDULUM_MARKER_ID = 48100
 DIALECT_XML = Path(__file__).with_name("flypend.xml")
 
 _INCLUDE = re.compile(rb"<include>\s*([^<\s]+)\s*</include>")
-_DIGEST = re.compile(r"[0-9a-f]{64}")
+_RECORD = re.compile(r"([0-9a-f]{8}) ([0-9]+) ([0-9a-f]{64}|-)  (.+)")
+_KEY = re.compile(r"[0-9a-f]{16}")
+#: The cache's layout, hashed into its file names: a flypend that checks its files
+#: another way (the SHA-256 of each in ``<name>.sha256``, before) keeps to its own.
+_LAYOUT = "record-2"
 _module: ModuleType | None = None
 _tmp_folder: Path | None = None
 _log = logging.getLogger(__name__)
@@ -100,15 +118,60 @@ def cache_dir() -> Path:
     return cache_root() / "mavlink"
 
 
-def dialect_hash(xml: Path = DIALECT_XML) -> str:
-    """SHA-256 (first 16 hex digits) of the dialect XML, its includes and pymavlink's version."""
+def _inputs(xml: Path) -> list[Path]:
+    return [xml, *_collect_includes(xml, _pymavlink_xml_dir())]
+
+
+def _pymavlink_version() -> str:
     import pymavlink
 
+    return getattr(pymavlink, "__version__", "unknown")
+
+
+def _hash_of(files: list[Path]) -> str:
     h = hashlib.sha256()
-    h.update(getattr(pymavlink, "__version__", "unknown").encode())
-    for f in [xml, *_collect_includes(xml, _pymavlink_xml_dir())]:
+    h.update(_LAYOUT.encode() + b"\0" + _pymavlink_version().encode())
+    for f in files:
         h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
     return h.hexdigest()[:16]
+
+
+def dialect_hash(xml: Path = DIALECT_XML) -> str:
+    """SHA-256 (first 16 hex digits) of the dialect XML, its includes, pymavlink's
+    version and the cache's layout."""
+    return _hash_of(_inputs(xml))
+
+
+def _stamp(path: Path) -> str:
+    st = os.stat(path)
+    return f"{st.st_size} {st.st_mtime_ns} {path}"
+
+
+def _key(xml: Path, folder: Path) -> str:
+    """:func:`dialect_hash` of ``xml``: from the memo in ``folder`` while the XMLs it
+    covers have the size and modification time it records and pymavlink the version,
+    else hashed (and the memo written)."""
+    xml = xml.absolute()
+    memo = folder / f"{xml.stem}_v20.inputs"
+    version = _pymavlink_version()
+    try:
+        lines = (read_trusted(memo) or b"").decode("utf-8").splitlines()
+        if (
+            len(lines) > 2
+            and _KEY.fullmatch(lines[0])
+            and lines[1] == version
+            and lines[2].split(" ", 2)[2] == str(xml)
+            and all(_stamp(Path(line.split(" ", 2)[2])) == line for line in lines[2:])
+        ):
+            return lines[0]
+    except (OSError, ValueError, IndexError):  # damaged, gone or not the user's: hashed
+        pass
+    files = _inputs(xml)
+    stamps = [_stamp(f) for f in files]  # before the hash's reads: a later edit shows
+    key = _hash_of(files)
+    with contextlib.suppress(OSError):  # an unwritable folder only costs the hash
+        write_atomic(memo, "".join(f"{line}\n" for line in [key, version, *stamps]).encode())
+    return key
 
 
 def _generate(xml: Path, target: Path) -> None:
@@ -134,19 +197,38 @@ def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def _read_manifest(path: Path) -> dict[str, str]:
-    """``sha256sum`` lines (``<hex>  <name>``) as {name: hex}; {} if there is none."""
+class _Entry(NamedTuple):
+    """A file's line in the record."""
+
+    crc32: int
+    size: int  #: [bytes]
+    sha256: str  #: hex; "" if not recorded
+
+    @classmethod
+    def of(cls, data: bytes, *, sha256: bool) -> _Entry:
+        return cls(zlib.crc32(data), len(data), _sha256(data) if sha256 else "")
+
+    def matches(self, data: bytes) -> bool:
+        """Whether ``data`` has the recorded size and CRC-32."""
+        return self.size == len(data) and self.crc32 == zlib.crc32(data)
+
+
+def _read_record(path: Path) -> dict[str, _Entry]:
+    """The record's lines (``<crc32> <size> <sha256 or ->  <name>``) as {name: entry};
+    {} if there is none; lines of another form are left out."""
     data = read_trusted(path)
     out = {}
     for line in (data or b"").decode("ascii", "replace").splitlines():
-        digest, sep, name = line.partition("  ")
-        if sep and _DIGEST.fullmatch(digest):
-            out[name] = digest
+        m = _RECORD.fullmatch(line)
+        if m:
+            sha = m[3] if m[3] != "-" else ""
+            out[m[4]] = _Entry(int(m[1], 16), int(m[2]), sha)
     return out
 
 
-def _write_manifest(path: Path, entries: dict[str, str]) -> None:
-    write_atomic(path, "".join(f"{d}  {n}\n" for n, d in sorted(entries.items())).encode())
+def _write_record(path: Path, entries: dict[str, _Entry]) -> None:
+    lines = (f"{c:08x} {n} {d or '-'}  {name}\n" for name, (c, n, d) in sorted(entries.items()))
+    write_atomic(path, "".join(lines).encode())
 
 
 def _folder() -> Path:
@@ -173,22 +255,25 @@ def _folder() -> Path:
         ) from exc
 
 
-def _source(xml: Path, target: Path) -> tuple[bytes, dict[str, str]]:
-    """The generated source that matches its SHA-256 in the manifest (generated now if
-    it does not, or is not the user's), and the manifest."""
-    manifest_path = target.with_suffix(".sha256")
+def _source(xml: Path, target: Path, *, full: bool = False) -> tuple[bytes, dict[str, _Entry]]:
+    """The generated source that matches its size and CRC-32 in the record (with
+    ``full``, its SHA-256 too), generated now if it does not, or is not the user's;
+    and the record."""
+    record_path = target.with_suffix(".record")
     try:
-        manifest, source = _read_manifest(manifest_path), read_trusted(target)
+        record, source = _read_record(record_path), read_trusted(target)
     except UntrustedCacheError as exc:
         _log.warning("flypend: %s: not used; the MAVLink dialect is generated again", exc)
-        manifest, source = {}, None
+        record, source = {}, None
     if source is not None:
-        if manifest.get(target.name) == _sha256(source):
-            return source, manifest
+        entry = record.get(target.name)
+        if entry is not None and entry.matches(source):
+            if not full or entry.sha256 == _sha256(source):
+                return source, record
         _log.warning(
-            "flypend: %s does not match its SHA-256 in %s: not used; generated again",
+            "flypend: %s does not match its record in %s: not used; generated again",
             target,
-            manifest_path.name,
+            record_path.name,
         )
     try:
         _generate(xml, target)
@@ -200,70 +285,89 @@ def _source(xml: Path, target: Path) -> tuple[bytes, dict[str, str]]:
     source = read_trusted(target)
     if source is None:
         raise OSError(f"the generated MAVLink dialect {target} vanished")
-    manifest = {target.name: _sha256(source)}  # the old bytecode is not trusted either
-    _write_manifest(manifest_path, manifest)
-    return source, manifest
+    record = {target.name: _Entry.of(source, sha256=True)}  # the old bytecode is not trusted
+    _write_record(record_path, record)
+    return source, record
 
 
 def _pyc_header(source: bytes) -> bytes:
     """The header of a checked-hash pyc of ``source`` (PEP 552), as ``py_compile``
     writes it with ``PycInvalidationMode.CHECKED_HASH``: magic, flags (hash-based,
     check source), the source's hash."""
-    flags = (0b11).to_bytes(4, "little")
-    return importlib.util.MAGIC_NUMBER + flags + importlib.util.source_hash(source)
+    return importlib.util.MAGIC_NUMBER + _PYC_FLAGS + importlib.util.source_hash(source)
 
 
-def _code(target: Path, source: bytes, manifest: dict[str, str]) -> tuple[CodeType, str]:
-    """The code of ``source``: from its bytecode if the manifest has the bytecode's
-    SHA-256 and its header the source's hash, else compiled (and the bytecode written,
-    even where ``PYTHONDONTWRITEBYTECODE`` is set: compiling costs about 0.25 s)."""
+_PYC_FLAGS = (0b11).to_bytes(4, "little")
+
+
+def _cfile(target: Path) -> tuple[Path, str]:
     cfile = Path(importlib.util.cache_from_source(str(target)))
-    rel = f"{cfile.parent.name}/{cfile.name}"
+    return cfile, f"{cfile.parent.name}/{cfile.name}"
+
+
+def _bytecode(target: Path, record: dict[str, _Entry]) -> CodeType | None:
+    """The code in ``target``'s bytecode if its size and CRC-32 are the recorded ones
+    (recorded when it was compiled from the source the record holds) and it is a pyc
+    of this Python's; else None."""
+    cfile, rel = _cfile(target)
     try:
         pyc = read_trusted(cfile)
     except UntrustedCacheError as exc:
         _log.warning("flypend: %s: not used; compiled again", exc)
-        pyc = None
-    if pyc is not None:
-        if manifest.get(rel) == _sha256(pyc) and pyc[:16] == _pyc_header(source):
-            return marshal.loads(memoryview(pyc)[16:]), str(cfile)
-        _log.warning(
-            "flypend: %s does not match its SHA-256 or its source: not used; compiled again",
-            cfile,
-        )
+        return None
+    if pyc is None:
+        return None
+    entry = record.get(rel)
+    ours = pyc[:8] == importlib.util.MAGIC_NUMBER + _PYC_FLAGS
+    if entry is not None and ours and entry.matches(pyc):
+        return marshal.loads(memoryview(pyc)[16:])
+    _log.warning("flypend: %s does not match its record: not used; compiled again", cfile)
+    return None
+
+
+def _compile(target: Path, source: bytes, record: dict[str, _Entry]) -> CodeType:
+    """The code of ``source``, compiled, and its bytecode written and recorded (even
+    where ``PYTHONDONTWRITEBYTECODE`` is set: compiling costs about 0.25 s)."""
+    cfile, rel = _cfile(target)
     code = compile(source, str(target), "exec", dont_inherit=True)
     data = _pyc_header(source) + marshal.dumps(code)
     with contextlib.suppress(OSError):  # an unwritable folder only costs the compile
         private_folder(cfile.parent)
         write_atomic(cfile, data)
-        _write_manifest(target.with_suffix(".sha256"), {**manifest, rel: _sha256(data)})
-    return code, str(cfile)
+        entries = {**record, rel: _Entry.of(data, sha256=False)}
+        _write_record(target.with_suffix(".record"), entries)
+    return code
 
 
 def load(xml: Path = DIALECT_XML) -> ModuleType:
     """Generate (if needed) and import the dialect module for ``xml``.
 
-    The source is used only if its SHA-256 is the one recorded when it was generated
-    (``<name>.sha256``, ``sha256sum`` format), and its bytecode only if that file
-    records the bytecode's SHA-256 too and the bytecode's header holds the source's
-    hash (a checked-hash pyc, PEP 552); both must be the user's (:mod:`.cache`).
-    Anything else is generated or compiled again, and said so on the log.
+    The source is used only if its size and CRC-32 are the ones recorded when it was
+    generated (``<name>.record``), and its bytecode only if the record has the
+    bytecode's size and CRC-32 too (written when it was compiled from that source); a
+    source is compiled only if its SHA-256 is the recorded one. All must be the user's
+    (:mod:`.cache`). Anything else is generated or compiled again, and said so on the
+    log.
 
     Returns
     -------
     module
         The mavgen output: ``MAVLink``, the ``MAVLink_*_message`` classes, enums.
     """
-    stem = f"{xml.stem}_v20_{dialect_hash(xml)}"
+    folder = _folder()
+    stem = f"{xml.stem}_v20_{_key(xml, folder)}"
     name = f"flypend_mavlink_{stem}"
-    target = _folder() / f"{stem}.py"
-    source, manifest = _source(xml, target)
+    target = folder / f"{stem}.py"
+    source, record = _source(xml, target)
     if name in sys.modules:
         return sys.modules[name]
-    code, cached = _code(target, source, manifest)
+    code = _bytecode(target, record)
+    if code is None:  # compiled only from a source whose SHA-256 is the recorded one
+        source, record = _source(xml, target, full=True)
+        code = _compile(target, source, record)
     spec = importlib.machinery.ModuleSpec(name, None, origin=str(target))
     spec.has_location = True
-    spec.cached = cached
+    spec.cached = str(_cfile(target)[0])
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod
     try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import re
+import zlib
 from pathlib import Path
 
 import pymavlink
@@ -73,7 +74,7 @@ def test_bytecode_is_cached_even_with_dont_write_bytecode(tmp_path):
     (tmp_path / "mavlink").mkdir()
     target = tmp_path / "mavlink" / src.name
     shutil.copyfile(src, target)
-    shutil.copyfile(src.with_suffix(".sha256"), target.with_suffix(".sha256"))
+    shutil.copyfile(src.with_suffix(".record"), target.with_suffix(".record"))
     cfile = Path(importlib.util.cache_from_source(str(target)))
     env = {**os.environ, "FLYPEND_CACHE": str(tmp_path), "PYTHONDONTWRITEBYTECODE": "1"}
     code = "from flypend.link import dialect; print(dialect.load().__spec__.cached)"
@@ -126,15 +127,23 @@ def test_the_cache_is_created_private_and_records_what_it_holds(warm_cache):
     cache, src, cfile = warm_cache
     for folder in (cache, cache / "mavlink", cfile.parent):
         assert stat.S_IMODE(folder.stat().st_mode) == 0o700, folder
-    for f in (src, cfile, src.with_suffix(".sha256")):
+    memo = cache / "mavlink" / "flypend_v20.inputs"
+    for f in (src, cfile, src.with_suffix(".record"), memo):
         assert stat.S_IMODE(f.stat().st_mode) == 0o600, f
-    record = src.with_suffix(".sha256").read_text().splitlines()
+    record = src.with_suffix(".record").read_text().splitlines()
+    s, c = src.read_bytes(), cfile.read_bytes()
     assert sorted(record) == sorted(
         [
-            f"{hashlib.sha256(src.read_bytes()).hexdigest()}  {src.name}",
-            f"{hashlib.sha256(cfile.read_bytes()).hexdigest()}  __pycache__/{cfile.name}",
+            f"{zlib.crc32(s):08x} {len(s)} {hashlib.sha256(s).hexdigest()}  {src.name}",
+            f"{zlib.crc32(c):08x} {len(c)} -  __pycache__/{cfile.name}",
         ]
     )
+    # the memo of the key: the hash, pymavlink's version, each XML's size, mtime, path
+    lines = memo.read_text().splitlines()
+    assert lines[:2] == [dialect.dialect_hash(), pymavlink.__version__]
+    xml = dialect.DIALECT_XML.absolute()
+    assert lines[2] == f"{xml.stat().st_size} {xml.stat().st_mtime_ns} {xml}"
+    assert len(lines) >= 4 and any(line.endswith("/common.xml") for line in lines)
     # the bytecode is a checked-hash pyc (PEP 552) of this source
     data = cfile.read_bytes()
     assert data[4:8] == (0b11).to_bytes(4, "little")
@@ -150,7 +159,7 @@ def test_a_line_appended_to_the_source_does_not_run(warm_cache, tmp_path):
     p = _load_in_child(cache)
     assert p.returncode == 0, p.stderr
     assert not marker.exists()
-    assert f"{src} does not match its SHA-256" in p.stderr and "generated again" in p.stderr
+    assert f"{src} does not match its record" in p.stderr and "generated again" in p.stderr
     assert p.stdout.split()[1] == str(dialect.PENDULUM_MARKER_ID)
     assert src.read_bytes() == genuine
     assert _load_in_child(cache).stderr == ""  # said once: the cache is whole again
@@ -179,7 +188,7 @@ def test_a_forged_bytecode_does_not_run(warm_cache, tmp_path, kind):
     p = _load_in_child(cache)
     assert p.returncode == 0, p.stderr
     assert not marker.exists()
-    assert f"{cfile} does not match its SHA-256 or its source" in p.stderr
+    assert f"{cfile} does not match its record" in p.stderr
     assert p.stdout.split()[1] == str(dialect.PENDULUM_MARKER_ID)
     assert _load_in_child(cache).stderr == ""  # compiled again and recorded
 
@@ -190,7 +199,7 @@ def test_a_record_writable_by_others_is_not_trusted(warm_cache):
     import hashlib
 
     cache, src, cfile = warm_cache
-    record = src.with_suffix(".sha256")
+    record = src.with_suffix(".record")
     assert "  " in record.read_text()
     os.chmod(record, 0o666)
     p = _load_in_child(cache)
