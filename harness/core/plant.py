@@ -15,8 +15,10 @@ z up); names, units and defaults are those of :mod:`flypend.fmu.spec`.
 from __future__ import annotations
 
 import collections
+import contextlib
 import ctypes
 import functools
+import gc
 import os
 import shutil
 import tempfile
@@ -32,7 +34,7 @@ try:  # the step's C path (harness/core/_cplant.c); optional, the ctypes path is
 except ImportError:  # pragma: no cover - a build without a compiler
     _cplant = None
 
-__all__ = ["COMPILED", "FmuPlant", "PlantError", "OUTPUT_NAMES"]
+__all__ = ["COMPILED", "FmuPlant", "PlantError", "OUTPUT_NAMES", "describe"]
 
 #: True if :meth:`FmuPlant.step_read` steps through the C helper by default
 #: (``flypend.harness.core._cplant``: the same FMI calls): it is built and the
@@ -52,6 +54,50 @@ _PUSH_INPUTS = (
     "vehicle_push_x", "vehicle_push_y", "vehicle_push_z",
 )  # fmt: skip
 _STATE_NAMES = tuple(v.name for v in spec.STATES)
+
+
+def describe(unzipped: str | Path) -> tuple[str, str | None, frozenset[str]]:
+    """The GUID, Co-Simulation model identifier (None if there is no Co-Simulation
+    interface) and variable names of the extracted FMU in ``unzipped``, as fmpy's
+    ``read_model_description`` reads them from its ``modelDescription.xml``.
+
+    fmpy's reader (lxml, the description's classes: about 47 M instructions) runs once
+    per description: what it gave is kept in
+    ``$FLYPEND_CACHE/fmu-descriptions/<SHA-256 of modelDescription.xml>`` (lines: that
+    key, the number of names, the GUID, ``=`` and the model identifier or ``-``, the
+    names), the user's alone (:mod:`flypend.link.cache`), and taken from there for the
+    same bytes. An entry that cannot be read, is not the user's, or whose key or
+    number of lines is not its own is no entry: the description is read again and the
+    entry rewritten. A folder that cannot be written only costs the next process the
+    read. A description fmpy rejects is never cached, so it raises fmpy's error every
+    time.
+    """
+    import hashlib
+
+    from flypend.link.cache import cache_root, private_folder, read_trusted, write_atomic
+
+    key = hashlib.sha256(Path(unzipped, "modelDescription.xml").read_bytes()).hexdigest()
+    top = cache_root()
+    entry = top / "fmu-descriptions" / key
+    try:
+        lines = (read_trusted(entry) or b"").decode("utf-8").split("\n")
+        if len(lines) >= 5 and lines[0] == key and lines[1] == str(len(lines) - 5):
+            cosim = lines[3][1:] if lines[3].startswith("=") else None
+            return lines[2], cosim, frozenset(lines[4:-1])
+    except (OSError, UnicodeDecodeError):  # not the user's, or unreadable: read again
+        pass
+    from fmpy import read_model_description
+
+    md = read_model_description(str(unzipped))
+    cosim = md.coSimulation.modelIdentifier if md.coSimulation is not None else None
+    names = frozenset(v.name for v in md.modelVariables)
+    cosim_field = "-" if cosim is None else f"={cosim}"
+    fields = [key, str(len(names)), md.guid, cosim_field, *sorted(names)]
+    if isinstance(md.guid, str) and not any("\n" in f for f in fields[1:]):
+        with contextlib.suppress(OSError):  # an unwritable cache only costs the read
+            private_folder(entry.parent, top=top)
+            write_atomic(entry, "".join(f"{f}\n" for f in fields).encode())
+    return md.guid, cosim, names
 
 
 class PlantError(ValueError):
@@ -112,53 +158,15 @@ class FmuPlant:
     output_names: tuple[str, ...] = OUTPUT_NAMES
 
     def __init__(self, fmu_path: Path | None = None, instance_name: str = "plant") -> None:
-        import fmpy
-        from fmpy import extract, read_model_description
-        from fmpy.fmi2 import (
-            FMU2Slave,
-            fmi2CallbackAllocateMemoryTYPE,
-            fmi2CallbackFreeMemoryTYPE,
-            fmi2CallbackFunctions,
-            fmi2CallbackLoggerTYPE,
-        )
-
-        if fmu_path is None:
-            from flypend.fmu.build import build_fmu
-
-            fmu_path = build_fmu()
-        fmu_path = Path(fmu_path)
-        if not fmu_path.is_file():
-            raise FileNotFoundError(f"no FMU at {fmu_path}")
-        self._closed = True
-        self._tmpdir = tempfile.mkdtemp(prefix="flypend-plant-")
+        # The collector is off while fmpy is imported and the FMU loaded: they make many
+        # objects and few cycles, which its collections would only walk again and again.
+        collecting = gc.isenabled()
+        gc.disable()
         try:
-            extract(str(fmu_path), self._tmpdir)
-            md = read_model_description(self._tmpdir)
-            if md.coSimulation is None:
-                raise ValueError(f"{fmu_path} has no Co-Simulation interface")
-            names = {v.name for v in md.modelVariables}
-            missing = [n for n in spec.BY_NAME if n not in names]
-            if missing:
-                raise ValueError(f"{fmu_path} lacks variables {missing}: built from another spec?")
-            self._log: collections.deque[str] = collections.deque(maxlen=20)
-            cb = fmi2CallbackFunctions()
-            cb.logger = fmi2CallbackLoggerTYPE(self._on_log)
-            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
-            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
-            # No fmpy.logging.addLoggerProxy: it keeps ONE process-wide slot, so a second
-            # plant or simulate_fmu would redirect (or dangle) this plant's log. The FMU
-            # passes finished text with '%' doubled, which _on_log undoes.
-            self._callbacks = cb  # keep the callbacks alive as long as the instance
-            self._fmu = FMU2Slave(
-                guid=md.guid,
-                unzipDirectory=self._tmpdir,
-                modelIdentifier=md.coSimulation.modelIdentifier,
-                instanceName=instance_name,
-            )
-            self._fmu.instantiate(callbacks=cb, loggingOn=False)
-        except BaseException:
-            shutil.rmtree(self._tmpdir, ignore_errors=True)
-            raise
+            self._load(fmu_path, instance_name)
+        finally:
+            if collecting:
+                gc.enable()
         self._closed = False
         self._c = self._fmu.component
         dll = self._fmu.dll
@@ -195,6 +203,55 @@ class FmuPlant:
         self._terminated = False
         self._bind_hot(dll)
         self.reset()
+
+    def _load(self, fmu_path: Path | None, instance_name: str) -> None:
+        """Extract and instantiate the FMU through fmpy (its description checked)."""
+        import fmpy
+        from fmpy import extract
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+
+        if fmu_path is None:
+            from flypend.fmu.build import build_fmu
+
+            fmu_path = build_fmu()
+        fmu_path = Path(fmu_path)
+        if not fmu_path.is_file():
+            raise FileNotFoundError(f"no FMU at {fmu_path}")
+        self._closed = True
+        self._tmpdir = tempfile.mkdtemp(prefix="flypend-plant-")
+        try:
+            extract(str(fmu_path), self._tmpdir)
+            guid, model_identifier, names = describe(self._tmpdir)
+            if model_identifier is None:
+                raise ValueError(f"{fmu_path} has no Co-Simulation interface")
+            missing = [n for n in spec.BY_NAME if n not in names]
+            if missing:
+                raise ValueError(f"{fmu_path} lacks variables {missing}: built from another spec?")
+            self._log: collections.deque[str] = collections.deque(maxlen=20)
+            cb = fmi2CallbackFunctions()
+            cb.logger = fmi2CallbackLoggerTYPE(self._on_log)
+            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+            # No fmpy.logging.addLoggerProxy: it keeps ONE process-wide slot, so a second
+            # plant or simulate_fmu would redirect (or dangle) this plant's log. The FMU
+            # passes finished text with '%' doubled, which _on_log undoes.
+            self._callbacks = cb  # keep the callbacks alive as long as the instance
+            self._fmu = FMU2Slave(
+                guid=guid,
+                unzipDirectory=self._tmpdir,
+                modelIdentifier=model_identifier,
+                instanceName=instance_name,
+            )
+            self._fmu.instantiate(callbacks=cb, loggingOn=False)
+        except BaseException:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            raise
 
     # ------------------------------------------------------------------ plumbing
     def _bind(self, dll: ctypes.CDLL) -> None:
