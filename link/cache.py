@@ -29,7 +29,14 @@ import stat
 import tempfile
 from pathlib import Path
 
-__all__ = ["UntrustedCacheError", "cache_root", "private_folder", "read_trusted", "write_atomic"]
+__all__ = [
+    "UntrustedCacheError",
+    "cache_root",
+    "private_folder",
+    "read_trusted",
+    "stat_trusted",
+    "write_atomic",
+]
 
 _OTHERS_WRITE = stat.S_IWGRP | stat.S_IWOTH
 
@@ -104,15 +111,38 @@ def read_trusted(path: Path) -> bytes | None:
             raise UntrustedCacheError(f"{path} is a symbolic link") from None
         raise
     with os.fdopen(fd, "rb") as f:
-        st = os.fstat(f.fileno())
-        if not stat.S_ISREG(st.st_mode):
-            raise UntrustedCacheError(f"{path} is not a regular file")
-        _whose(st, path)
-        if st.st_mode & _OTHERS_WRITE:
-            raise UntrustedCacheError(
-                f"{path} is writable by others (mode {stat.S_IMODE(st.st_mode):04o})"
-            )
+        _entry_checks(os.fstat(f.fileno()), path)
         return f.read()
+
+
+def _entry_checks(st: os.stat_result, path: Path) -> None:
+    if not stat.S_ISREG(st.st_mode):
+        raise UntrustedCacheError(f"{path} is not a regular file")
+    _whose(st, path)
+    if st.st_mode & _OTHERS_WRITE:
+        raise UntrustedCacheError(
+            f"{path} is writable by others (mode {stat.S_IMODE(st.st_mode):04o})"
+        )
+
+
+def stat_trusted(path: Path) -> os.stat_result | None:
+    """The status of ``path`` (not followed if a symbolic link), checked as
+    :func:`read_trusted` checks it, for an entry that is not read; None if it does not
+    exist.
+
+    Raises
+    ------
+    UntrustedCacheError
+        As :func:`read_trusted`.
+    """
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return None
+    if stat.S_ISLNK(st.st_mode):
+        raise UntrustedCacheError(f"{path} is a symbolic link")
+    _entry_checks(st, path)
+    return st
 
 
 def write_atomic(path: Path, data: bytes) -> None:

@@ -21,15 +21,17 @@ compiled code about 0.02 s.
 
 Nothing from the cache runs unchecked. ``flypend_v20_<hash>.record`` records the size
 and CRC-32 of the source as generated and of the bytecode as compiled, and the
-source's SHA-256; :func:`load` reads each file once, compares its size and CRC-32 with
-the record and executes only the bytecode it checked (through neither the import
-system's time stamps nor a second read); the source is compiled only if its SHA-256
-is the recorded one too. A file that does not match is generated or compiled again,
-and the log says so once. The record is no signature (whoever may write the cache may
-rewrite the record too; :mod:`flypend.link.cache` keeps other users out): it catches
-files that were damaged, truncated, replaced or edited, and a CRC-32 does so as well
-as a SHA-256 at a tenth of its cost (about 7 M instructions for both files, against
-105 M for their SHA-256 where the CPU has no SHA instructions, as under valgrind).
+source's SHA-256. :func:`load` reads the bytecode once, compares its size and CRC-32
+with the record and executes only the code it checked (through neither the import
+system's time stamps nor a second read). The source runs only through a compile: it
+is compiled only if its size, CRC-32 and SHA-256 are the recorded ones, and a warm
+load, which does not read it, checks that it is there, the user's, and of the
+recorded size. A file that does not match is generated or compiled again, and the log
+says so once. The record is no signature (whoever may write the cache may rewrite the
+record too; :mod:`flypend.link.cache` keeps other users out): it catches files that
+were damaged, truncated, replaced or edited, and a CRC-32 does so as well as a SHA-256
+at a tenth of its cost (about 7 M instructions for the bytecode against 52 M for its
+SHA-256 where the CPU has no SHA instructions, as under valgrind).
 The folders are the user's alone (:mod:`flypend.link.cache`). The package directory
 is never written (it may be read-only). The generated code is never edited by hand
 and never committed.
@@ -60,7 +62,14 @@ from pathlib import Path
 from types import CodeType, ModuleType
 from typing import NamedTuple
 
-from .cache import UntrustedCacheError, cache_root, private_folder, read_trusted, write_atomic
+from .cache import (
+    UntrustedCacheError,
+    cache_root,
+    private_folder,
+    read_trusted,
+    stat_trusted,
+    write_atomic,
+)
 
 __all__ = [
     "PENDULUM_MARKER_ID",
@@ -255,20 +264,31 @@ def _folder() -> Path:
         ) from exc
 
 
-def _source(xml: Path, target: Path, *, full: bool = False) -> tuple[bytes, dict[str, _Entry]]:
-    """The generated source that matches its size and CRC-32 in the record (with
-    ``full``, its SHA-256 too), generated now if it does not, or is not the user's;
-    and the record."""
+def _source(
+    xml: Path, target: Path, *, full: bool = False
+) -> tuple[bytes | None, dict[str, _Entry]]:
+    """The record, and the generated source if it has the recorded size (with
+    ``full``: read, and its size, CRC-32 and SHA-256 the recorded ones), else generated
+    now (also if it is not the user's). Without ``full`` the source is not read (None):
+    it runs only through a compile, which asks for ``full``."""
     record_path = target.with_suffix(".record")
     try:
-        record, source = _read_record(record_path), read_trusted(target)
+        record = _read_record(record_path)
+        if full:
+            source = read_trusted(target)
+            found = source is not None
+        else:
+            st, source = stat_trusted(target), None
+            found = st is not None
     except UntrustedCacheError as exc:
         _log.warning("flypend: %s: not used; the MAVLink dialect is generated again", exc)
-        record, source = {}, None
-    if source is not None:
+        record, found = {}, False
+    if found:
         entry = record.get(target.name)
-        if entry is not None and entry.matches(source):
-            if not full or entry.sha256 == _sha256(source):
+        if entry is not None:
+            if not full and entry.size == st.st_size:
+                return None, record
+            if full and entry.matches(source) and entry.sha256 == _sha256(source):
                 return source, record
         _log.warning(
             "flypend: %s does not match its record in %s: not used; generated again",
@@ -342,12 +362,11 @@ def _compile(target: Path, source: bytes, record: dict[str, _Entry]) -> CodeType
 def load(xml: Path = DIALECT_XML) -> ModuleType:
     """Generate (if needed) and import the dialect module for ``xml``.
 
-    The source is used only if its size and CRC-32 are the ones recorded when it was
-    generated (``<name>.record``), and its bytecode only if the record has the
-    bytecode's size and CRC-32 too (written when it was compiled from that source); a
-    source is compiled only if its SHA-256 is the recorded one. All must be the user's
-    (:mod:`.cache`). Anything else is generated or compiled again, and said so on the
-    log.
+    The bytecode runs only if its size and CRC-32 are the ones the record
+    (``<name>.record``) got when it was compiled from the source recorded there; the
+    source must have its recorded size, and is compiled only if its size, CRC-32 and
+    SHA-256 are the recorded ones. All must be the user's (:mod:`.cache`). Anything
+    else is generated or compiled again, and said so on the log.
 
     Returns
     -------
@@ -358,12 +377,13 @@ def load(xml: Path = DIALECT_XML) -> ModuleType:
     stem = f"{xml.stem}_v20_{_key(xml, folder)}"
     name = f"flypend_mavlink_{stem}"
     target = folder / f"{stem}.py"
-    source, record = _source(xml, target)
+    _, record = _source(xml, target)
     if name in sys.modules:
         return sys.modules[name]
     code = _bytecode(target, record)
     if code is None:  # compiled only from a source whose SHA-256 is the recorded one
         source, record = _source(xml, target, full=True)
+        assert source is not None
         code = _compile(target, source, record)
     spec = importlib.machinery.ModuleSpec(name, None, origin=str(target))
     spec.has_location = True

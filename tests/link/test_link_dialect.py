@@ -290,3 +290,41 @@ def test_link_constants_are_the_standard_values():
     assert set(range(6)) <= result.keys()
     assert {k: messages.MAV_RESULT_NAMES[k] for k in result} == result
     assert dict(enumerate(messages.MAV_SEVERITY_NAMES)) == names("MAV_SEVERITY")
+
+
+def test_a_source_edited_in_place_is_not_compiled(warm_cache, tmp_path):
+    """A warm load checks the source by its size only (it runs only through a
+    compile); a compile checks its size, CRC-32 and SHA-256."""
+    cache, src, cfile = warm_cache
+    genuine = src.read_bytes()
+    marker = tmp_path / "ran"
+    payload = _payload(marker).encode()
+    edited = payload + genuine[len(payload) :]  # the same size
+    src.write_bytes(edited)
+    assert _load_in_child(cache).stderr == ""  # the checked bytecode runs
+    assert not marker.exists()
+    cfile.unlink()  # now the source would be compiled
+    p = _load_in_child(cache)
+    assert p.returncode == 0 and not marker.exists(), p.stderr
+    assert f"{src} does not match its record" in p.stderr and "generated again" in p.stderr
+    assert src.read_bytes() == genuine and cfile.is_file()
+    assert _load_in_child(cache).stderr == ""
+
+
+def test_a_damaged_key_memo_is_hashed_again(tmp_path, monkeypatch):
+    monkeypatch.setenv("FLYPEND_CACHE", str(tmp_path))
+    folder = tmp_path / "mavlink"
+    folder.mkdir(mode=0o700)
+    xml = tmp_path / "flypend.xml"
+    xml.write_bytes(dialect.DIALECT_XML.read_bytes())
+    key = dialect._key(xml, folder)
+    assert key == dialect.dialect_hash(xml)
+    memo = folder / "flypend_v20.inputs"
+    for damage in (b"\xff\xfe", b"0123456789abcdef\n", memo.read_bytes()[:-9]):
+        memo.write_bytes(damage)
+        assert dialect._key(xml, folder) == key
+    # an edited XML (its size and mtime differ) is hashed again
+    st = xml.stat()
+    xml.write_bytes(dialect.DIALECT_XML.read_bytes().replace(b"48100", b"48101"))
+    os.utime(xml, ns=(st.st_atime_ns, st.st_mtime_ns + 10**6))  # a later tick, surely
+    assert dialect._key(xml, folder) == dialect.dialect_hash(xml) != key
