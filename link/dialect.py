@@ -11,13 +11,13 @@ and moves the result atomically into a cache directory:
 cache's layout (:data:`_LAYOUT`), so a changed dialect or pymavlink regenerates and a
 stale file is never used. Hashing the XMLs (0.7 MB) costs more than the rest of a
 warm load's checks, so ``flypend_v20.inputs`` keeps the hash with the size and
-modification time (ns) of each XML it covers and pymavlink's version: while all of
-them are as recorded the hash is taken from there, as Python's own time-stamp pyc
-invalidation does for a module's source; any difference (or a damaged memo) hashes
-the XMLs again. The bytecode is written beside the source (``__pycache__``, a
-checked-hash pyc, PEP 552) even where ``PYTHONDONTWRITEBYTECODE`` is set: compiling
-the 1.8 MB source costs about 0.25 s of every process's start-up, executing the
-compiled code about 0.02 s.
+modification time (ns) of each XML it covers, pymavlink's version and the layout:
+while all of them are as recorded the hash is taken from there, as Python's own
+time-stamp pyc invalidation does for a module's source; any difference (or a damaged
+memo) hashes the XMLs again. The bytecode is written beside the source
+(``__pycache__``, a checked-hash pyc, PEP 552) even where ``PYTHONDONTWRITEBYTECODE``
+is set: compiling the 1.8 MB source costs about 0.25 s of every process's start-up,
+executing the compiled code about 0.02 s.
 
 Nothing from the cache runs unchecked. ``flypend_v20_<hash>.record`` records the size
 and CRC-32 of the source as generated and of the bytecode as compiled, and the
@@ -158,11 +158,11 @@ def _stamp(path: Path) -> str:
 
 def _key(xml: Path, folder: Path) -> str:
     """:func:`dialect_hash` of ``xml``: from the memo in ``folder`` while the XMLs it
-    covers have the size and modification time it records and pymavlink the version,
-    else hashed (and the memo written)."""
+    covers have the size and modification time it records (and pymavlink and the
+    layout the version), else hashed (and the memo written)."""
     xml = xml.absolute()
     memo = folder / f"{xml.stem}_v20.inputs"
-    version = _pymavlink_version()
+    version = f"{_pymavlink_version()} {_LAYOUT}"  # a memo of another layout is not used
     try:
         lines = (read_trusted(memo) or b"").decode("utf-8").splitlines()
         if (

@@ -138,9 +138,10 @@ def test_the_cache_is_created_private_and_records_what_it_holds(warm_cache):
             f"{zlib.crc32(c):08x} {len(c)} -  __pycache__/{cfile.name}",
         ]
     )
-    # the memo of the key: the hash, pymavlink's version, each XML's size, mtime, path
+    # the memo of the key: the hash, pymavlink's version and the layout, each XML's
+    # size, mtime and path
     lines = memo.read_text().splitlines()
-    assert lines[:2] == [dialect.dialect_hash(), pymavlink.__version__]
+    assert lines[:2] == [dialect.dialect_hash(), f"{pymavlink.__version__} {dialect._LAYOUT}"]
     xml = dialect.DIALECT_XML.absolute()
     assert lines[2] == f"{xml.stat().st_size} {xml.stat().st_mtime_ns} {xml}"
     assert len(lines) >= 4 and any(line.endswith("/common.xml") for line in lines)
@@ -320,7 +321,8 @@ def test_a_damaged_key_memo_is_hashed_again(tmp_path, monkeypatch):
     key = dialect._key(xml, folder)
     assert key == dialect.dialect_hash(xml)
     memo = folder / "flypend_v20.inputs"
-    for damage in (b"\xff\xfe", b"0123456789abcdef\n", memo.read_bytes()[:-9]):
+    other_layout = memo.read_bytes().replace(dialect._LAYOUT.encode(), b"record-1")
+    for damage in (b"\xff\xfe", b"0123456789abcdef\n", memo.read_bytes()[:-9], other_layout):
         memo.write_bytes(damage)
         assert dialect._key(xml, folder) == key
     # an edited XML (its size and mtime differ) is hashed again
