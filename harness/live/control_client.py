@@ -830,10 +830,7 @@ class ControlClient(Handshake, ExitSteps):
         last_tick = time.monotonic()
         readers = self._readers
         own = False  # the readers parked: this loop reads the connections
-        direct = bool(readers) and all(type(tx) is UdpTransport for tx in self.transports)
-        if direct:
-            for r in readers:
-                r.pause()
+        direct = self._park_readers()
         try:
             while not should_stop():
                 while k * P <= self._stamp_ground() + 1e-9:
@@ -853,7 +850,7 @@ class ControlClient(Handshake, ExitSteps):
                         self._route(*item)
                         continue
                 if own:
-                    got = self._read_one(0.1)
+                    got = self._read_ready(0.1, each=False)
                 else:
                     try:
                         item = q.get(timeout=0.1)
@@ -876,14 +873,27 @@ class ControlClient(Handshake, ExitSteps):
                     r.resume()
         return "interrupted"
 
-    def _read_one(self, timeout: float) -> bool:
+    def _park_readers(self) -> bool:
+        """Ask the reader threads to park once they have queued what they read, where
+        every connection is UDP (the flight loop then reads the sockets itself,
+        :meth:`_read_ready`); whether it asked. The loop resumes them at its end."""
+        direct = bool(self._readers) and all(type(tx) is UdpTransport for tx in self.transports)
+        if direct:
+            for r in self._readers:
+                r.pause()
+        return direct
+
+    def _read_ready(self, timeout: float, *, each: bool) -> bool:
         """The readers parked: wait up to ``timeout`` [s] for a datagram on the UDP
-        connections and route one (the first ready connection's); False if none came."""
+        connections and route one from the first ready connection (``each`` False,
+        the stamp clock) or one from each ready connection (``each`` True, lockstep);
+        False if none came."""
         txs = self.transports
         fds = [tx.fds() for tx in txs]
         ready, _, _ = select.select([fd for f in fds for fd in f], [], [], timeout)
         if not ready:
             return False
+        got = False
         for idx, tx in enumerate(txs):
             if len(txs) > 1 and not any(fd in ready for fd in fds[idx]):
                 continue
@@ -895,8 +905,10 @@ class ControlClient(Handshake, ExitSteps):
                 continue
             if data:
                 self._route(time.monotonic(), idx, data)
-                return True
-        return False
+                if not each:
+                    return True
+                got = True
+        return got
 
     def _fly_lockstep(self, q: queue.Queue, should_stop: Callable[[], bool]) -> str:
         """Tick once per new barrier. On UDP the loop reads the sockets itself once the
@@ -907,10 +919,7 @@ class ControlClient(Handshake, ExitSteps):
         last_progress = time.monotonic()
         readers = self._readers
         own = False  # the readers parked: this loop reads the connections
-        direct = bool(readers) and all(type(tx) is UdpTransport for tx in self.transports)
-        if direct:
-            for r in readers:
-                r.pause()
+        direct = self._park_readers()
         try:
             while not should_stop():
                 b = min(self._barriers)
@@ -929,7 +938,8 @@ class ControlClient(Handshake, ExitSteps):
                         "lockstep: no barrier from the vehicle for 5 s", "vehicle_lost"
                     )
                 if own:
-                    self._read_own(0.1)
+                    self._keepalive()
+                    self._read_ready(0.1, each=True)
                     continue
                 self._drain(q, 0.1)
                 if direct and all(r.parked.is_set() for r in readers):
@@ -945,27 +955,6 @@ class ControlClient(Handshake, ExitSteps):
                 for r in readers:
                     r.resume()
         return "interrupted"
-
-    def _read_own(self, timeout: float) -> None:
-        """Lockstep, the readers parked: wait up to ``timeout`` [s] for a datagram on
-        the UDP connections and route one from each that has one."""
-        self._keepalive()
-        txs = self.transports
-        fds = [tx.fds() for tx in txs]
-        ready, _, _ = select.select([fd for f in fds for fd in f], [], [], timeout)
-        if not ready:
-            return
-        for idx, tx in enumerate(txs):
-            if len(txs) > 1 and not any(fd in ready for fd in fds[idx]):
-                continue
-            try:
-                data = tx.recv(0.0)
-            except (OSError, ValueError) as exc:  # as a reader would: kept, reported
-                self._readers[idx].error = exc
-                time.sleep(0.05)
-                continue
-            if data:
-                self._route(time.monotonic(), idx, data)
 
     def summary(self, why: str) -> dict[str, object]:
         """Plain-data summary of the flight."""
