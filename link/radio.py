@@ -59,6 +59,7 @@ import zlib
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
+from functools import partial
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -732,10 +733,9 @@ class VirtualChannel:
         self._model = RadioModel(config, seed, name)
         self.name = name
         self._plain = self._model.plain
-        # a plain FIFO model's arrivals never decrease (constant latency, each arrival
-        # at or after the one before): a queue in send order, ``(arrival, t_send, frame,
-        # frames, kind)``; else a heap ordered by ``(arrival, seq)``, ``(arrival, seq,
-        # t_send, frame, frames, kind)``
+        # entries ``(arrival, seq, t_send, frame, frames, kind)``: a plain FIFO model's
+        # arrivals never decrease (constant latency, each arrival at or after the one
+        # before), so a queue in send order; else a heap ordered by ``(arrival, seq)``
         self._fifo = self._plain and not config.reorder
         self._heap: Any = deque() if self._fifo else []
         self._seq = 0
@@ -758,11 +758,11 @@ class VirtualChannel:
         return self._model.seed
 
     def _emit(self, arrival: float, t_send: float, frame: bytes) -> None:
+        self._seq += 1
+        entry = (arrival, self._seq, t_send, frame, self._frames, self._kind)
         if self._fifo:  # arrival is at or after every one queued
-            self._heap.append((arrival, t_send, frame, self._frames, self._kind))
+            self._heap.append(entry)
         else:
-            self._seq += 1
-            entry = (arrival, self._seq, t_send, frame, self._frames, self._kind)
             heapq.heappush(self._heap, entry)
         if arrival < self.next_t:
             self.next_t = arrival
@@ -791,10 +791,10 @@ class VirtualChannel:
                 if arr < m._last_arrival:
                     arr = m._last_arrival
                 m._last_arrival = arr
+            self._seq += 1
             if self._fifo:
-                self._heap.append((arr, t, data, frames, None))
+                self._heap.append((arr, self._seq, t, data, frames, None))
             else:
-                self._seq += 1
                 heapq.heappush(self._heap, (arr, self._seq, t, data, frames, None))
             if arr < self.next_t:
                 self.next_t = arr
@@ -815,28 +815,9 @@ class VirtualChannel:
         if not heap or heap[0][0] > t:
             return out
         st = self._model.stats
-        if self._fifo:
-            popleft = heap.popleft
-            while True:
-                arr, ts, frame, nf, kind = popleft()
-                lat = arr - ts
-                if kind is None:
-                    st.delivered += nf
-                    st.latency_sum_s += lat * nf
-                    if lat > st.latency_max_s:
-                        st.latency_max_s = lat
-                else:
-                    st.delivered_copy(lat, nf, kind)
-                out.append((arr, frame))
-                if not heap:
-                    self.next_t = math.inf
-                    return out
-                if heap[0][0] > t:
-                    self.next_t = heap[0][0]
-                    return out
-        pop = heapq.heappop
+        pop = heap.popleft if self._fifo else partial(heapq.heappop, heap)
         while heap and heap[0][0] <= t:
-            arr, _, ts, frame, nf, kind = pop(heap)
+            arr, _, ts, frame, nf, kind = pop()
             lat = arr - ts
             if kind is None:
                 st.delivered += nf
@@ -851,8 +832,7 @@ class VirtualChannel:
 
     def in_flight(self) -> int:
         """Number of frames in the copies sent but not yet popped."""
-        i = 3 if self._fifo else 4
-        return sum(entry[i] for entry in self._heap)
+        return sum(entry[4] for entry in self._heap)
 
     def reset(self, seed: int | None = None) -> None:
         """Drop everything in flight, zero the statistics, reseed (same seed if None)."""

@@ -576,7 +576,9 @@ class VehicleSide:
             self._apply_air()
         self.plant.set_held(True)
         self.out = self.plant.read()
-        self._outv = memoryview(self.out)  # the same buffer, cheap to index and to pass to C
+        # the plant's one output array (read() returns it on every call, step_read fills
+        # it in place): a view of it once, cheap to index and to pass to C
+        self._outv = memoryview(self.out)
         self.flying = False
         self.held = True
         self._plant_t0 = t
@@ -677,8 +679,6 @@ class VehicleSide:
         if self.held:
             return False
         out, ird = self._outv, self._ird
-        if out.obj is not self.out:
-            out = self._outv = memoryview(self.out)
         return out[ird] == 0.0 and out[ird + 1] == 0.0 and self.plant.dropped
 
     def watch_pendulum(self, t: float) -> None:
@@ -791,8 +791,6 @@ class VehicleSide:
         if self.flying:
             self.driver.in_flight(self, t)
         out = self._outv  # self.out's buffer (the C kernel reads a memoryview fastest)
-        if out.obj is not self.out:
-            out = self._outv = memoryview(self.out)
         if self._samples_left == 0:
             self.sampler.reset(self._noise_seeds.spawn(1)[0])
             self._samples_left = self._capacity

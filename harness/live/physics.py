@@ -1370,7 +1370,11 @@ class Px4Server(_MocapServer):
             raise ValueError(f"ground_wait_s must be > 0, got {ground_wait_s}")
         self.ground_wait_s = float(ground_wait_s)
         self.ground_ticks: GroundTicks | None = None
-        if hold_for_ground and relay is not None:
+        if hold_for_ground and relay is None:
+            raise ValueError(
+                "hold_for_ground needs the relay: the ground's commands come through it"
+            )
+        if hold_for_ground:
             self.ground_ticks = GroundTicks()
             relay.on_command = self.ground_ticks.command
         if relay is not None:

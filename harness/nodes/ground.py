@@ -319,15 +319,7 @@ class GroundNode:
                 if self._pose is not None:
                     self._flush_pose(_NAN3)
                 usec, p, q, marker, quality = out
-                if not quality:
-                    marker = _NAN3
-                fast = self._observe_values
-                if fast is None:  # _take, spelled out (the hot path)
-                    self._take(t, usec, p, q, marker)
-                    return
-                fast(usec * 1e-6, p, q, marker)
-                if t >= self.recorder.next_mocap_t:
-                    self.recorder.mocap(t, (*p, *q, *marker))
+                self._take(t, usec, p, q, marker if quality else _NAN3)
                 return
         else:
             out = self.mocap.feed(data, t)

@@ -185,3 +185,24 @@ def test_px4_steps_wait_for_the_command_of_the_capture_that_brings_a_tick():
         plant.close()
         mocap.close()
         radio.close()
+
+
+def test_the_hold_without_the_relay_is_refused():
+    """The ground's commands reach the physics only through the relay: asking for the
+    hold without one is an error, not a hold that never happens."""
+    import io
+
+    from flypend.fmu import spec
+    from flypend.harness.core.plant import FmuPlant
+    from flypend.harness.live.physics import PhysicsOptions, PhysicsVehicle, Px4Server
+    from flypend.harness.scenario import load_scenario
+
+    plant = FmuPlant()
+    try:
+        v = PhysicsVehicle(
+            plant, load_scenario("hover", {}), PhysicsOptions(), spec.AIRFRAMES["px4_iris"]
+        )
+        with pytest.raises(ValueError, match="hold_for_ground needs the relay"):
+            Px4Server(v, "127.0.0.1", 0, 0, out=io.StringIO(), hold_for_ground=True)
+    finally:
+        plant.close()
