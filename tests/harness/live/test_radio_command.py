@@ -184,9 +184,13 @@ def test_pty_endpoint_outage_and_bursts(radios):
     g = LinkEnd.ground(thrust_scale=SCALE)
     v = LinkEnd.vehicle(thrust_scale=SCALE)
     got, back = [], []
+    # the shares below need enough frames past the outage (0.6 s from the relay's
+    # start, before t0): counted, not timed, so a loaded machine sends as many
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 2.5:
+    after = 0
+    while after < 800 and time.monotonic() - t0 < 30.0:
         os.write(fd, g.pack_command(1, (0.1, 0.2, 0.3), 9.8))
+        after += time.monotonic() - t0 > 0.7
         time.sleep(0.002)
         while (d := vehicle.recv_datagram(0.0)) is not None:
             got.append(d[0])
