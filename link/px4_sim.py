@@ -143,16 +143,16 @@ class Px4SimEnd:
         self.refused: Counter = Counter()
 
     def _pack(self, msg) -> bytes:
-        return msg.pack(self.mav)
+        """``msg`` framed with the next sequence number (pymavlink's ``pack`` leaves it
+        alone, only ``MAVLink.send`` counts it; PX4 counts gaps in it as lost frames)."""
+        mav = self.mav
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        return buf
 
     def _frame(self, msg_id: int, extra: bytes, payload: bytes) -> bytes:
-        """``payload`` framed as :meth:`_pack` frames it (pymavlink's ``pack`` leaves
-        the sequence number alone: only ``MAVLink.send`` counts it)."""
-        mav = self.mav
-        seq = mav.seq
-        buf = _wire.pack_frame(mav, msg_id, extra, payload)
-        mav.seq = seq
-        return buf
+        """``payload`` framed as :meth:`_pack` frames it (the next sequence number)."""
+        return _wire.pack_frame(self.mav, msg_id, extra, payload)
 
     # --- simulator -> PX4 -------------------------------------------------------------
 

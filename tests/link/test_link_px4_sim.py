@@ -148,7 +148,7 @@ def test_simulator_hello_is_a_valid_frame_of_px4s_protocol():
 
 def test_hil_sensor_and_state_frames_are_pymavlinks_byte_for_byte():
     """The per-step frames are packed from the generated payload structs: the same
-    bytes as pymavlink's message objects (its pack leaves the sequence at 0)."""
+    bytes as pymavlink's message objects, each frame with the next sequence number."""
     import numpy as np
 
     mod = ps._mod
@@ -168,6 +168,7 @@ def test_hil_sensor_and_state_frames_are_pymavlinks_byte_for_byte():
         fields |= ps.HIL_SENSOR_RESET if k % 5 == 0 else 0
         msg = mod.MAVLink_hil_sensor_message(t, *a, *w, *m, p, 0.0, alt, temp, fields, 0)
         assert got == msg.pack(ref.mav)
+        ref.mav.seq = 1
         q = tuple(rng.standard_normal(4))
         args = (t, q, v[12:15], v[15] * 100, v[16] * 100, v[17] * 1e4, v[0:3], v[3:6])
         got = end.pack_hil_state_quaternion(*args)
@@ -187,7 +188,7 @@ def test_hil_sensor_and_state_frames_are_pymavlinks_byte_for_byte():
             *(ps._i16(c * mg) for c in acc),
         )
         assert got == msg.pack(ref.mav)
-        assert end.mav.seq == ref.mav.seq == 0
+        assert end.mav.seq == 2
 
 
 class _PymavlinkOnly(ps.Px4SimEnd):
@@ -235,3 +236,14 @@ def test_the_controls_fast_path_reads_what_pymavlink_reads():
             got_ref += ref.feed(stream[i : i + chunk])
         assert repr(got_fast) == repr(got_ref)  # NaN-safe, types included
         assert fast.stats() == ref.stats()
+
+
+def test_the_simulator_numbers_its_frames_as_mavlink_send_does():
+    """Every frame to PX4 carries the next sequence number, wrapping at 256: PX4 counts
+    a gap as lost frames."""
+    end = ps.Px4SimEnd()
+    frames = []
+    for k in range(300):
+        frames.append(end.pack_hil_sensor(k, (0.0, 0.0, 9.8), (0.0, 0.0, 0.0)))
+        frames.append(end.pack_heartbeat())
+    assert [f[4] for f in frames] == [k % 256 for k in range(600)]
