@@ -432,7 +432,8 @@ VARIABLES: tuple[Variable, ...] = (
     Variable("accel_y", 70, "output", "Real", 0.0, "m/s2", "accelerometer, body y (FLU)",
              "assumed (ideal sensor)"),
     Variable("accel_z", 71, "output", "Real", 0.0, "m/s2",
-             "accelerometer, body z (FLU): +g at rest on the ground", "assumed (ideal sensor)"),
+             "accelerometer, body z (FLU): +g at rest on the ground; after a Co-Simulation "
+             "step on the ground (motors), that step's mean", "assumed (ideal sensor)"),
     Variable("gyro_x", 72, "output", "Real", 0.0, "rad/s",
              "gyro: body rate about body x plus gyro_bias_x", "assumed (ideal sensor plus bias)"),
     Variable("gyro_y", 73, "output", "Real", 0.0, "rad/s", "gyro about body y plus gyro_bias_y",

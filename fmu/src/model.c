@@ -436,14 +436,21 @@ void model_derivatives(const ModelData *m, const double *x, double *dx)
     else rates_derivatives(m, x, dx);
 }
 
-/* Motors, after a Co-Simulation substep: the ground stops a vehicle that went through
- * it; the state a is the rotors' thrust again (not its integral). */
-static void motors_after_substep(const ModelData *m, double *x)
+/* Motors, after a Co-Simulation substep: a vehicle that went through the ground is put
+ * back on it (then *hit = 1 if hit is given), its speed left to the derivatives' damper
+ * (FP_GROUND_TAU, as in ME) and set to rest below FP_GROUND_REST; the state a is the
+ * rotors' thrust again (not its integral). */
+static void motors_after_substep(const ModelData *m, double *x, int *hit)
 {
     if (x[SX_z] < P(ground_z)) {
+        if (hit) *hit = 1;
         x[SX_z] = P(ground_z);
-        x[SX_vx] = x[SX_vy] = x[SX_vz] = 0.0;
-        x[SX_omega_x] = x[SX_omega_y] = x[SX_omega_z] = 0.0;
+    }
+    if (x[SX_z] == P(ground_z)) {
+        double *v = &x[SX_vx], *w = &x[SX_omega_x];
+        if (fabs(v[0]) + fabs(v[1]) + fabs(v[2]) + fabs(w[0]) + fabs(w[1]) + fabs(w[2]) <
+            FP_GROUND_REST)
+            v[0] = v[1] = v[2] = w[0] = w[1] = w[2] = 0.0;
     }
     x[SX_a] = rotors_specific_thrust(m, &x[SX_rotor_speed_1]);
 }
@@ -599,6 +606,16 @@ int model_validate_state(const ModelData *m, int initialized, char *msg, size_t 
         snprintf(msg, n, "time = %g, drop_time = %g: not finite", m->time, m->drop_time);
         return 1;
     }
+    if (m->ground_step != 0 && m->ground_step != 1) {
+        snprintf(msg, n, "ground_step = %d is not 0 or 1", m->ground_step);
+        return 1;
+    }
+    if (m->ground_step && !(isfinite(m->step_dv[0] + m->step_dv[1] + m->step_dv[2]) &&
+                            m->step_h > 0.0 && isfinite(m->step_h))) {
+        snprintf(msg, n, "the last ground step's velocity change (%g, %g, %g) m/s over %g s "
+                 "is not finite", m->step_dv[0], m->step_dv[1], m->step_dv[2], m->step_h);
+        return 1;
+    }
     for (int i = 0; i < FP_N_BOOL; i++)
         if (m->boolean[i] != 0 && m->boolean[i] != 1) {
             snprintf(msg, n, "%s = %d is not a Boolean", FP_BOOL_NAME[i], m->boolean[i]);
@@ -662,7 +679,15 @@ void model_calculate(ModelData *m, int with_derivatives)
     double dxl[FP_N_STATES];
     double *dx = with_derivatives ? &m->real[FP_DER_VR0] : dxl;
     model_derivatives(m, x, dx);
-    const double fx = dx[SX_vx], fy = dx[SX_vy], fz = dx[SX_vz] + P(g);
+    /* after a CS step on or into the ground (motors), the step's mean instead: the
+     * ground's impact within the step is in no derivative, and an IMU integrating the
+     * specific force over that step measures it */
+    double fx = dx[SX_vx], fy = dx[SX_vy], fz = dx[SX_vz] + P(g);
+    if (m->ground_step) {
+        fx = m->step_dv[0] / m->step_h;
+        fy = m->step_dv[1] / m->step_h;
+        fz = m->step_dv[2] / m->step_h + P(g);
+    }
     P(accel_x) = R[0][0] * fx + R[1][0] * fy + R[2][0] * fz;
     P(accel_y) = R[0][1] * fx + R[1][1] * fy + R[2][1] * fz;
     P(accel_z) = R[0][2] * fx + R[1][2] * fy + R[2][2] * fz;
@@ -740,11 +765,12 @@ static int rk4(const ModelData *m, const double *x, double h, double *out)
     return normalise(out);
 }
 
-/* One Co-Simulation substep: RK4, then (motors) the ground and the thrust state. */
-static int substep(const ModelData *m, const double *x, double h, double *out)
+/* One Co-Simulation substep: RK4, then (motors) the ground (*hit = 1 if it stopped the
+ * vehicle) and the thrust state. */
+static int substep(const ModelData *m, const double *x, double h, double *out, int *hit)
 {
     const int ok = rk4(m, x, h, out);
-    if (ok && model_motors(m)) motors_after_substep(m, out);
+    if (ok && model_motors(m)) motors_after_substep(m, out, hit);
     return ok;
 }
 
@@ -801,6 +827,11 @@ int model_do_step(ModelData *m, double h, char *msg, size_t n)
     const int terminate = m->boolean[VRB_terminate_on_drop];
     double *x = model_states(m);
     double xn[FP_N_STATES];
+    /* motors: a step on or into the ground keeps its velocity change for the
+     * accelerometer (model_calculate) */
+    int hit = model_motors(m) && x[SX_z] <= P(ground_z);
+    const double v0[3] = {x[SX_vx], x[SX_vy], x[SX_vz]};
+    m->ground_step = 0;
     for (long k = 0; k < nsub; k++) {
         const double ts = t0 + (double)k * sub;
         const double te = (k + 1 == nsub) ? t0 + h : t0 + (double)(k + 1) * sub;
@@ -812,11 +843,12 @@ int model_do_step(ModelData *m, double h, char *msg, size_t n)
                 model_latch_drop(m);
                 if (terminate) return FP_STEP_DROPPED;
             } else {
-                if (!substep(m, x, hk, xn) || !states_finite(xn)) return step_failed(xn, ts, msg, n);
+                if (!substep(m, x, hk, xn, &hit) || !states_finite(xn))
+                    return step_failed(xn, ts, msg, n);
                 const double e1 = model_event_indicator(m, xn);
                 if (e1 <= 0.0) {
                     const double tau = find_crossing(m, x, e0, hk, e1, xn);
-                    if (model_motors(m)) motors_after_substep(m, xn);
+                    if (model_motors(m)) motors_after_substep(m, xn, &hit);
                     if (!state_ok(xn)) return step_failed(xn, ts, msg, n);
                     memcpy(x, xn, sizeof xn);
                     m->time = ts + tau;
@@ -834,11 +866,18 @@ int model_do_step(ModelData *m, double h, char *msg, size_t n)
                 }
             }
         }
-        if (!substep(m, x, hk, xn) || !states_finite(xn))
+        if (!substep(m, x, hk, xn, &hit) || !states_finite(xn))
             return step_failed(xn, m->time, msg, n);
         memcpy(x, xn, sizeof xn);
         m->time = te;
     }
     m->time = t0 + h;
+    if (hit) {
+        m->ground_step = 1;
+        m->step_dv[0] = x[SX_vx] - v0[0];
+        m->step_dv[1] = x[SX_vy] - v0[1];
+        m->step_dv[2] = x[SX_vz] - v0[2];
+        m->step_h = h;
+    }
     return FP_STEP_OK;
 }

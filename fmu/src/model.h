@@ -24,9 +24,12 @@
 #define FP_MIN_ZETA_RATIO 0.05
 /* Gain [1/s] pulling the quaternion back to unit norm in Model Exchange. */
 #define FP_QUAT_STAB 1.0
-/* Motors, Model Exchange: time constant [s] with which the ground stops a vehicle pressed
- * into it (Co-Simulation stops it at once, after each substep). */
+/* Motors: time constant [s] of the damper with which the ground stops a vehicle pressed
+ * into it (its velocity and body rates), as a landing gear does. */
 #define FP_GROUND_TAU 0.01
+/* Motors, Co-Simulation: on the ground, speeds whose sum |v| + |omega| is below this
+ * [m/s + rad/s] are set to rest. */
+#define FP_GROUND_REST 1e-6
 
 typedef struct {
     double real[FP_N_REAL];   /* every Real variable, indexed by value reference */
@@ -36,6 +39,9 @@ typedef struct {
     double drop_time;         /* [s], valid once boolean[VRB_pendulum_dropped] */
     double cos_max_angle;     /* cos(max_pendulum_angle), set by model_initialize */
     int states_changed;       /* an input changed continuous states (ME: report at event) */
+    int ground_step;          /* the last CS step touched the ground (motors) */
+    double step_dv[3];        /* [m/s, O] that step's velocity change */
+    double step_h;            /* [s] that step's length */
 } ModelData;
 
 /* Start values from the spec. */

@@ -52,6 +52,7 @@ RECORDER = SUPPORT / "lpos_recorder.py"
 SETPOINT = np.array([0.0, 0.0, 1.0])  # the hover scenario's [m, O]
 TOL_M = 0.02  # the issue's: estimate against truth, and the hover hold
 LAND_TOL_M = 0.3  # the issue's: touchdown from where the landing began, horizontally
+LANDED_TOL_M = 0.05  # the estimate on the ground after the touchdown (0.6-2.6 cm seen)
 SETTLE_S = 10.0  # after offboard: lift-off and settling, as tests/e2e/test_autopilot_e2e.py
 HOLD_S = 8.0
 NO_PENDULUM = ("--steady", "1000")  # the hand never places it: the quad alone hovers
@@ -181,21 +182,22 @@ def _landing(t, truth, t_from: float) -> tuple[float, float, float, float]:
 
 def _lpos_error(rows: list[dict], t, truth, offset_s: float, since: float, hold):
     """LOCAL_POSITION_NED (NED -> O) against the truth at its time (autopilot time +
-    ``offset_s`` [s]) from ``since`` [s, physics time] until the first touchdown (after
-    it the FMU's ground contact is no IMU's: see the README): errors [m]
-    on the ground before the lift-off, in the ``hold`` window (t0, t1) [s], and
-    otherwise in the air (the climb, settling, the landing)."""
+    ``offset_s`` [s]) from ``since`` [s, physics time]: errors [m] on the ground before
+    the lift-off, in the ``hold`` window (t0, t1) [s], otherwise in the air until the
+    first touchdown (the climb, settling, the landing), and on the ground after it
+    (within the truth's time)."""
     lpos = [r for r in rows if r["kind"] == "LOCAL_POSITION_NED"]
     tl = np.array([r["t_ms"] * 1e-3 for r in lpos]) + offset_s
     ned = np.array([r["ned"] for r in lpos])
     est = np.c_[ned[:, 1], ned[:, 0], -ned[:, 2]]
     lift, down = _flight(t, truth)
-    keep = (tl >= since) & (tl < down)  # at the touchdown the glitch begins (README)
+    keep = (tl >= since) & (tl <= t[-1])
     tl, est = tl[keep], est[keep]
     err = np.linalg.norm(est - _at(t, truth, tl), axis=1)
     at_rest = tl < lift
     hover = (tl >= hold[0]) & (tl <= hold[1])
-    return err[at_rest], err[hover], err[~at_rest & ~hover]
+    landed = tl >= down
+    return err[at_rest], err[hover], err[~at_rest & ~hover & ~landed], err[landed]
 
 
 @pytest.mark.parametrize("ending", ["land_on_exit", "stream_stops"])
@@ -278,7 +280,7 @@ def test_px4_arms_in_offboard_without_gps_fuses_the_pose_holds_and_lands(tmp_pat
     # it describes (flypend.harness.live.physics.Px4Server)
     # on the ground from the arming (the motors turn) on
     t, truth, armed = _truth(tmp_path)
-    rest, hover, moving = _lpos_error(rows, t, truth, -0.004, armed, _hold_window(control))
+    rest, hover, moving, landed = _lpos_error(rows, t, truth, -0.004, armed, _hold_window(control))
     hold = _hold(t, truth, control)
     land_at = control["ground_time_s"] + control["clock_base_s"]
     dist, rest_dist, z_end, hop = _landing(t, truth, land_at)
@@ -287,14 +289,18 @@ def test_px4_arms_in_offboard_without_gps_fuses_the_pose_holds_and_lands(tmp_pat
         f"({rest.size}), in hover max {hover.max() * 100:.2f} cm ({hover.size}), climbing "
         f"and landing max {moving.max() * 100:.2f} cm; hold {hold * 100:.2f} cm; "
         f"touchdown {dist * 100:.1f} cm from where the stream stopped ({ending}), at rest "
-        f"{rest_dist * 100:.1f} cm; highest after the touchdown {hop * 100:.1f} cm"
+        f"{rest_dist * 100:.1f} cm; highest after the touchdown {hop * 100:.1f} cm; "
+        f"on the ground after it max {landed.max() * 100:.2f} cm ({landed.size})"
     )
     assert rest.size >= 3 and hover.size >= 50  # arming to lift-off: 0.1-0.2 s
     assert hover.max() < TOL_M
     assert rest.max() < TOL_M and moving.max() < TOL_M
     assert hold < TOL_M
-    # the final rest too: PX4 at times took off again after the first touchdown (to 1.1
-    # m for 3 s; the touchdown its accelerometer never sees, README), and landed again
+    # after the touchdown the estimate stays on the ground and PX4 there: before the
+    # FMU's ground was a damper (README) its estimate sank by 0.6-2.4 m, and PX4 at
+    # times took off again (to 0.8-2.6 m)
+    assert landed.size >= 50 and landed.max() < LANDED_TOL_M
+    assert hop < 0.01
     assert z_end < 0.01 and dist < LAND_TOL_M and rest_dist < LAND_TOL_M
     # PX4 landed (AUTO.LAND: main mode 4, sub mode 6), then was disarmed (by the
     # client's exit step, or by itself: COM_DISARM_LAND)

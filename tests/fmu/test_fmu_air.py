@@ -117,19 +117,33 @@ def lean_closed_form(U, mass=M_P, length=LT, com=L):
 
 def test_with_the_air_off_both_actuations_are_bit_for_bit_the_fmu_before_it(fmu_path):
     """The trajectories recorded with the FMU from before the air (tests/support/air_off_golden.py),
-    rates and motors, every output: the same floats. Bits can only be asked of a machine
-    whose libm rounds as the recording host's did, which this one shows by reproducing
-    the older rates golden exactly; elsewhere test_fmu_motors.py's tolerance check holds."""
+    rates and motors (up to its landing), every output: the same floats. Bits can only be
+    asked of a machine whose libm rounds as the recording host's did, which this one shows
+    by reproducing the older rates golden exactly; elsewhere test_fmu_motors.py's
+    tolerance check holds."""
     import air_off_golden
     import rates_golden
 
     if rates_golden.trajectory(fmu_path)[0] != rates_golden.read_golden()[0]:
         pytest.skip("this host's libm rounds differently from the recording host's")
     golden = air_off_golden.read_golden()
+    cols = ["time", *air_off_golden.OUTPUTS]
+    accel = [cols.index(f"accel_{c}") for c in "xyz"]
     for name in air_off_golden.cases():
-        got = air_off_golden.trajectory(fmu_path, name)
-        assert got.shape == golden[name].shape
-        assert np.array_equal(got, golden[name]), name
+        got, want = air_off_golden.trajectory(fmu_path, name), golden[name]
+        assert got.shape == want.shape
+        if name == "motors":
+            # since then the ground is a damper and a step on it reads its mean specific
+            # force (test_fmu_motors.py): the same floats up to the landing (at 1.15 s),
+            # but the accelerometer of the lift-off
+            on = want[:, cols.index("z")] <= 0.0  # ground_z = 0
+            landing = int(np.argmax(on & (np.cumsum(~on) > 0)))
+            assert want[landing, 0] == pytest.approx(1.15)
+            got, want, on = got[:landing], want[:landing], on[:landing]
+            lift = on | np.concatenate([[True], on[:-1]])
+            assert np.array_equal(got[~lift], want[~lift]), name
+            got, want = np.delete(got, accel, axis=1), np.delete(want, accel, axis=1)
+        assert np.array_equal(got, want), name
 
 
 def test_without_air_the_wind_inputs_change_nothing(plant):

@@ -428,6 +428,40 @@ def test_a_falling_vehicle_stops_on_the_ground(unzipped):
     assert abs(res["vz"][-1]) < 1e-3
 
 
+@pytest.mark.parametrize("h", [0.004, 1.0 / 800, 0.01])
+def test_a_landing_is_damped_and_the_accelerometer_integrates_to_it(unzipped, h):
+    """The ground stops a falling vehicle with a damper's time constant (10 ms, as in
+    Model Exchange), not at once, as a landing gear does; an inertial navigator
+    integrating the accelerometer (rotated into O, gravity removed) gets the velocity
+    change from the drop to rest: a step on or into the ground reads the step's mean
+    specific force, the impact included."""
+    s = Sim(unzipped, {"actuation": "motors", "z": 1.0, "ground_z": 0.2, "pendulum_held": True})
+    dv, v_hit, peak, stopped = 0.0, None, 0.0, None
+    for k in range(round(1.0 / h)):
+        vz0 = s.get("vz")[0]
+        s.f.doStep(k * h, h)
+        az, vz, z = s.get("accel_z", "vz", "z")  # level: body z is O's z
+        dv += (az - G) * h
+        if z == 0.2 and v_hit is None:
+            v_hit = vz0
+        if v_hit is not None:
+            assert az == pytest.approx((vz - vz0) / h + G, rel=1e-12, abs=1e-12)
+            peak = max(peak, az)
+            if vz == 0.0 and stopped is None:
+                stopped = (k + 1) * h
+    assert v_hit == pytest.approx(-math.sqrt(2.0 * G * 0.8), rel=0.02)  # the drag takes a little
+    # the first step on the ground reads the damper's mean over it, (1 - e^(-h/tau)) tau/h
+    # of its force at the impact speed (0.63-0.94 here), less the part still in the air
+    damper = -v_hit / 0.01
+    assert 0.4 * damper < peak - G < damper
+    assert stopped is not None and stopped < 0.6  # at rest below 1e-6 m/s: e^-10 ... e^-13
+    # the free fall reads the drag at step ends, a rectangle rule: off by well under 1 %
+    assert abs(dv) < 0.002 * abs(v_hit)
+    assert s.get("z", "vz").tolist() == [0.2, 0.0]
+    assert s.get("accel_z")[0] == G  # at rest the steps read +g again
+    s.close()
+
+
 # ------------------------------------------------------------------ bad values
 
 
