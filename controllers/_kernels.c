@@ -18,9 +18,10 @@
  * floats, atan2 and asin.
  *
  * observe() is PendulumController.observe_values for a sample it accepts: its gates,
- * measure() and Observer.update's update() in one call, on the attributes the Python
- * passes (Observer.accept_sample); anything else (a refusal, the first sample, ...) it hands back untouched, and
- * the Python, its twin, takes the sample.
+ * measure(), Observer.update's update() and _taken's bookkeeping in one call, on the
+ * controller's and its observer's attributes (their constants bound once in tuples);
+ * anything else (a refusal, the first sample, ...) it hands back untouched, and the
+ * Python, its twin, takes the sample.
  *
  * Units and frames as in the Python: frame O z up, states STATE_NAMES order
  * (x y z vx vy vz alpha beta gamma r s r_dot s_dot) [m, m/s, rad], inputs
@@ -429,35 +430,28 @@ PyDoc_STRVAR(update_doc,
              "_kernels_py.update in C: the observer's prediction and correction with one\n"
              "sample, the same floats and the same exceptions.");
 
-static PyObject *update(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    (void)self;
-    if (nargs != 22) {
-        PyErr_Format(PyExc_TypeError, "update takes 22 arguments, got %zd", nargs);
-        return NULL;
-    }
-    double x0[NX], u0[NU], x[NX], u[NU], y[8], lim[2];
-    Prop p;
-    if (read_prop(args, x0, u0, &p) || read_floats(args[16], y, 8, "meas"))
-        return NULL;
-    int seen = PyObject_IsTrue(args[17]), hold = PyObject_IsTrue(args[21]);
-    int limited = args[20] != Py_None;
-    if (seen < 0 || hold < 0 || (limited && read_floats(args[20], lim, 2, "limits")))
-        return NULL;
-    int pend = p.m.pend;
-    memcpy(x, x0, sizeof x);
-    memcpy(u, u0, sizeof u);
-    if (run_prop(&p, x, u)) {
+/* update()'s prediction and correction from x0, u0 (the estimate at p->t0) with the
+   sample y (8 floats, MEASURED_NAMES), seen; limits lim (position, angle) or NULL; the
+   corrected estimate and acting input at p->t1 in x, u, with *valid (pendulum_valid)
+   and *dvz. 0 corrected, 1 or 2 refused (position, attitude), -1 with an exception. */
+static int correct_sample(Prop *p, const double x0[NX], const double u0[NU], const double y[8],
+                          int seen, PyObject *gain, PyObject *gain_vehicle, const double *lim,
+                          int hold, double x[NX], double u[NU], int *valid, double *dvz) {
+    int pend = p->m.pend;
+    memcpy(x, x0, NX * sizeof(double));
+    memcpy(u, u0, NU * sizeof(double));
+    if (run_prop(p, x, u)) {
         /* the pendulum estimate fell over on the way: the vehicle alone */
         if (!PyErr_ExceptionMatches(PyExc_ValueError) &&
             !PyErr_ExceptionMatches(PyExc_ZeroDivisionError))
-            return NULL;
+            return -1;
         PyErr_Clear();
         pend = 0;
-        p.m.pend = p.m.based = 0;
-        memcpy(x, x0, sizeof x);
-        memcpy(u, u0, sizeof u);
-        if (run_prop(&p, x, u))
-            return NULL;
+        p->m.pend = p->m.based = 0;
+        memcpy(x, x0, NX * sizeof(double));
+        memcpy(u, u0, NU * sizeof(double));
+        if (run_prop(p, x, u))
+            return -1;
     }
     if (hold) { /* on the ground: the vehicle does not move */
         x[3] = x[4] = x[5] = 0.0;
@@ -468,32 +462,29 @@ static PyObject *update(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     double e[8];
     double ia = y[3] - x[6];
     if (wrap(&ia))
-        return NULL;
+        return -1;
     e[0] = y[0] - x[0];
     e[1] = y[1] - x[1];
     e[2] = y[2] - x[2];
     e[3] = ia;
     e[4] = y[4] - x[7];
     e[5] = y[5] - x[8];
-    if (limited) {
+    if (lim != NULL) {
         double lp = lim[0], la = lim[1];
-        int code = 0;
         if (!(fabs(e[0]) <= lp && fabs(e[1]) <= lp && fabs(e[2]) <= lp))
-            code = 1;
-        else if (!(fabs(ia) <= la && fabs(e[4]) <= la && fabs(e[5]) <= la))
-            code = 2;
-        if (code)
-            return Py_BuildValue("(iOOOd)", code, Py_None, Py_None, Py_False, 0.0);
+            return 1;
+        if (!(fabs(ia) <= la && fabs(e[4]) <= la && fabs(e[5]) <= la))
+            return 2;
     }
     double vz_pred = x[5];
     if (seen && pend) {
         e[6] = y[6] - x[9];
         e[7] = y[7] - x[10];
-        if (apply_gain(args[18], x, e, 8))
-            return NULL;
+        if (apply_gain(gain, x, e, 8))
+            return -1;
     } else {
-        if (apply_gain(args[19], x, e, 6))
-            return NULL;
+        if (apply_gain(gain_vehicle, x, e, 6))
+            return -1;
         if (seen) { /* (re)start the pendulum estimate from the marker */
             x[9] = y[6];
             x[10] = y[7];
@@ -502,7 +493,7 @@ static PyObject *update(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
             x[9] = x[10] = x[11] = x[12] = 0.0;
         }
     }
-    double dvz = x[5] - vz_pred;
+    *dvz = x[5] - vz_pred;
     if (hold) { /* on the ground: translation pinned to the measurement */
         x[0] = y[0];
         x[1] = y[1];
@@ -510,7 +501,31 @@ static PyObject *update(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         x[3] = x[4] = x[5] = 0.0;
     }
     if (wrap(&x[6]))
+        return -1;
+    *valid = seen || pend;
+    return 0;
+}
+
+static PyObject *update(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 22) {
+        PyErr_Format(PyExc_TypeError, "update takes 22 arguments, got %zd", nargs);
         return NULL;
+    }
+    double x0[NX], u0[NU], x[NX], u[NU], y[8], lim[2], dvz;
+    Prop p;
+    if (read_prop(args, x0, u0, &p) || read_floats(args[16], y, 8, "meas"))
+        return NULL;
+    int seen = PyObject_IsTrue(args[17]), hold = PyObject_IsTrue(args[21]);
+    int limited = args[20] != Py_None, valid;
+    if (seen < 0 || hold < 0 || (limited && read_floats(args[20], lim, 2, "limits")))
+        return NULL;
+    int code = correct_sample(&p, x0, u0, y, seen, args[18], args[19], limited ? lim : NULL,
+                              hold, x, u, &valid, &dvz);
+    if (code < 0)
+        return NULL;
+    if (code)
+        return Py_BuildValue("(iOOOd)", code, Py_None, Py_None, Py_False, 0.0);
     PyObject *pair = lists_pair(x, u);
     if (pair == NULL)
         return NULL;
@@ -518,7 +533,7 @@ static PyObject *update(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     PyObject *dv = PyFloat_FromDouble(dvz), *zero = PyLong_FromLong(0), *res = NULL;
     if (dv != NULL && zero != NULL)
         res = PyTuple_Pack(5, zero, PyTuple_GET_ITEM(pair, 0), PyTuple_GET_ITEM(pair, 1),
-                           (seen || pend) ? Py_True : Py_False, dv);
+                           valid ? Py_True : Py_False, dv);
     Py_XDECREF(dv);
     Py_XDECREF(zero);
     Py_DECREF(pair);
@@ -545,29 +560,18 @@ PyDoc_STRVAR(measure_doc,
              "statement for statement: the same floats. None unless position, quaternion\n"
              "and marker are tuples of 3, 4 and 3 exact floats (the Python takes those).");
 
-static PyObject *measure(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    (void)self;
-    if (nargs != 7) {
-        PyErr_Format(PyExc_TypeError, "measure takes 7 arguments, got %zd", nargs);
-        return NULL;
-    }
-    double p[3], q[4], mk[3];
-    if (!exact_tuple(args[0], 3, p) || !exact_tuple(args[1], 4, q) ||
-        !exact_tuple(args[2], 3, mk))
-        Py_RETURN_NONE;
-    double d = PyFloat_AsDouble(args[3]), ell = PyFloat_AsDouble(args[4]);
-    double L = PyFloat_AsDouble(args[5]), tol = PyFloat_AsDouble(args[6]);
-    if (PyErr_Occurred())
-        return NULL;
+/* measure()'s values v (8) and *seen of the position p, quaternion q and marker mk;
+   -1 with an exception (a zero quaternion) */
+static int measure_core(const double p[3], const double q[4], const double mk[3], double d,
+                        double ell, double L, double tol, double v[8], int *seen) {
     /* dynamics.quat_to_euler */
     double qw = q[0], qx = q[1], qy = q[2], qz = q[3];
     double n = sqrt(qw * qw + qx * qx + qy * qy + qz * qz);
     if (!(n > 0.0)) {
         PyErr_SetString(PyExc_ValueError, "quaternion has zero norm");
-        return NULL;
+        return -1;
     }
     double nw = qw / n, nx = qx / n, ny = qy / n, nz = qz / n;
-    double v[8];
     v[3] = atan2(2.0 * (nw * nz + nx * ny), 1.0 - 2.0 * (ny * ny + nz * nz));
     double sb = 2.0 * (nw * ny - nz * nx);
     v[4] = asin(sb > 1.0 ? 1.0 : (sb < -1.0 ? -1.0 : sb));
@@ -582,28 +586,38 @@ static PyObject *measure(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     }
     double dx = mk[0] - bx, dy = mk[1] - by, dz = mk[2] - bz;
     double dist = sqrt(dx * dx + dy * dy + dz * dz);
-    int seen = isfinite(dist) && dz > 0.0 && fabs(dist - ell) <= tol * ell;
+    *seen = isfinite(dist) && dz > 0.0 && fabs(dist - ell) <= tol * ell;
     v[0] = x;
     v[1] = y;
     v[2] = z;
-    if (seen) { /* dist >= dz > 0 */
+    if (*seen) { /* dist >= dz > 0 */
         double k = L / dist;
         v[6] = k * dx;
         v[7] = k * dy;
     } else {
         v[6] = v[7] = Py_NAN;
     }
-    PyObject *t = PyTuple_New(8);
+    return 0;
+}
+
+static PyObject *measure(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 7) {
+        PyErr_Format(PyExc_TypeError, "measure takes 7 arguments, got %zd", nargs);
+        return NULL;
+    }
+    double p[3], q[4], mk[3], v[8];
+    int seen;
+    if (!exact_tuple(args[0], 3, p) || !exact_tuple(args[1], 4, q) ||
+        !exact_tuple(args[2], 3, mk))
+        Py_RETURN_NONE;
+    double d = PyFloat_AsDouble(args[3]), ell = PyFloat_AsDouble(args[4]);
+    double L = PyFloat_AsDouble(args[5]), tol = PyFloat_AsDouble(args[6]);
+    if (PyErr_Occurred() || measure_core(p, q, mk, d, ell, L, tol, v, &seen))
+        return NULL;
+    PyObject *t = float_tuple(v, 8);
     if (t == NULL)
         return NULL;
-    for (int i = 0; i < 8; i++) {
-        PyObject *f = PyFloat_FromDouble(v[i]);
-        if (f == NULL) {
-            Py_DECREF(t);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(t, i, f);
-    }
     PyObject *res = PyTuple_Pack(2, t, seen ? Py_True : Py_False);
     Py_DECREF(t);
     return res;
@@ -784,126 +798,252 @@ static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t na
 
 /* --- an accepted sample: PendulumController.observe_values with Observer.update ------- */
 
-/* an exact float argument, else the Python decides */
-#define FLOAT_ARG(var, i)                                                                     \
-    if (!PyFloat_CheckExact(args[i]))                                                          \
-        Py_RETURN_NONE;                                                                        \
-    double var = PyFloat_AS_DOUBLE(args[i])
+/* the attribute names observe() reads and writes (interned at import) */
+static PyObject *n_run, *n_stamp_offset, *n_c_gate, *n_observer, *n_t, *n_last_sample,
+    *n_t_step, *n_max_horizon, *n_x, *n_ua, *n_pendulum_valid, *n_c_model, *n_hist_t, *n_hist_u,
+    *n_max_substep, *n_hold, *n_dvz, *n_dt_update, *n_meas, *n_seen, *n_last_seen, *n_on_ground,
+    *n_estimate, *n_learn_from, *n_ground_check, *n_learn_thrust;
+
+/* the controller's gate constants (PendulumController._c_gate) and the observer's model
+   constants (Observer._c_model), in these orders */
+enum { G_MAXP, G_LEAD, G_TIMEOUT, G_PJ, G_V, G_AJ, G_W, G_D, G_ELL, G_L, G_TOL, N_GATE };
+enum {
+    M_LIM2, M_HOVER, M_G, M_L, M_TR, M_TT, M_D, M_ITAU, M_BASED, M_GAIN, M_GAINV, N_MODEL
+};
+
+/* obj.name as a double: 1 if it is an exact float, 0 if not (the Python decides), -1 with
+   an exception */
+static int float_attr(PyObject *obj, PyObject *name, double *out) {
+    PyObject *v = PyObject_GetAttr(obj, name);
+    if (v == NULL)
+        return -1;
+    int ok = PyFloat_CheckExact(v);
+    if (ok)
+        *out = PyFloat_AS_DOUBLE(v);
+    Py_DECREF(v);
+    return ok;
+}
+
+/* obj.name = v (a new reference, stolen); -1 with an exception */
+static int set_new(PyObject *obj, PyObject *name, PyObject *v) {
+    if (v == NULL)
+        return -1;
+    int r = PyObject_SetAttr(obj, name, v);
+    Py_DECREF(v);
+    return r;
+}
 
 PyDoc_STRVAR(observe_doc,
-             "observe(t, position, quaternion, marker, run, stamp_offset, max_position,\n"
-             "        t_obs, last_sample, t_step, max_lead, mocap_timeout, max_horizon,\n"
-             "        measure_args, position_jump, max_speed, attitude_jump, max_rate,\n"
-             "        xs, ua, pendulum_valid, pend_limit2, hist_t, hist_u, hover,\n"
-             "        max_substep, g, L, tau_rate, tau_thrust, mount, mount_dynamics, gain,\n"
-             "        gain_vehicle, hold)\n"
-             "-> (t, xs, ua, pendulum_valid, dvz, dt_update, meas, seen) or None\n\n"
-             "PendulumController.observe_values' steps for a sample it accepts, with\n"
-             "measure() and Observer.update's update(): the same floats. The arguments are\n"
-             "the controller's and its observer's attributes of those names; the result\n"
-             "the observer's new state, the sample's time on the controller's clock and\n"
-             "its measurement, which the caller stores as the Python does. None, nothing\n"
-             "computed for keeps, for anything else (a refusal, the first sample, a\n"
-             "re-initialisation, the end of a refused run, arguments that are not exact\n"
-             "floats): the Python takes the sample then.");
+             "observe(controller, t, position, quaternion, marker) -> True or None\n\n"
+             "PendulumController.observe_values for a sample it accepts, in C: its gates,\n"
+             "measure(), Observer.update's update() and the bookkeeping of _taken (which\n"
+             "it calls the controller's _ground_check or _learn_thrust for, as _taken does),\n"
+             "on the controller's and its observer's attributes of those names (their\n"
+             "constants from _c_gate and _c_model); the same floats. True: the sample is\n"
+             "taken. None, nothing changed, for anything else (a refusal, the first sample,\n"
+             "a re-initialisation, the end of a refused run, values that are not exact\n"
+             "floats): observe_values' Python, the twin, takes the sample then.");
 
 static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 35) {
-        PyErr_Format(PyExc_TypeError, "observe takes 35 arguments, got %zd", nargs);
+    if (nargs != 5) {
+        PyErr_Format(PyExc_TypeError, "observe takes 5 arguments, got %zd", nargs);
         return NULL;
     }
+    PyObject *ctl = args[0];
     double p[3], q[4], mk[3];
-    if (!PyFloat_CheckExact(args[0]) || !exact_tuple(args[1], 3, p) ||
-        !exact_tuple(args[2], 4, q) || !exact_tuple(args[3], 3, mk))
+    if (!PyFloat_CheckExact(args[1]) || !exact_tuple(args[2], 3, p) ||
+        !exact_tuple(args[3], 4, q) || !exact_tuple(args[4], 3, mk))
         Py_RETURN_NONE;
-    double t = PyFloat_AS_DOUBLE(args[0]);
+    double t = PyFloat_AS_DOUBLE(args[1]);
     double qn = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
     if (!(isfinite(t) && isfinite(p[0] + p[1] + p[2]) && isfinite(qn) && qn > 1e-12))
         Py_RETURN_NONE; /* rejected: counted by the Python */
-    PyObject *run = args[4];
-    if (!(PyLong_CheckExact(run) && PyLong_AsLong(run) == 0)) {
+    /* owned references, released at the end */
+    PyObject *obs = NULL, *gate = NULL, *model = NULL, *x0 = NULL, *valid = NULL, *ht = NULL,
+             *hu = NULL, *res = NULL, *meas = NULL, *tobj = NULL;
+    double gv[N_GATE], off, t_obs, last, ts, horizon, lim2 = 0.0;
+    int k;
+    PyObject *run = PyObject_GetAttr(ctl, n_run);
+    if (run == NULL)
+        return NULL;
+    int quiet = PyLong_CheckExact(run) && PyLong_AsLong(run) == 0;
+    Py_DECREF(run);
+    if (!quiet) {
         PyErr_Clear();
         Py_RETURN_NONE; /* a refused run ends: the Python notes it */
     }
-    FLOAT_ARG(off, 5);
+    gate = PyObject_GetAttr(ctl, n_c_gate);
+    if (gate == NULL)
+        return NULL;
+    if (!exact_tuple(gate, N_GATE, gv))
+        goto python;
+    if ((k = float_attr(ctl, n_stamp_offset, &off)) <= 0)
+        goto fail_or_python;
     t += off;
-    FLOAT_ARG(mp, 6);
+    double mp = gv[G_MAXP];
     if (!(fabs(p[0]) <= mp && fabs(p[1]) <= mp && fabs(p[2]) <= mp))
-        Py_RETURN_NONE;
-    FLOAT_ARG(t_obs, 7); /* None: the first sample initialises */
-    FLOAT_ARG(last, 8);
+        goto python;
+    obs = PyObject_GetAttr(ctl, n_observer);
+    if (obs == NULL)
+        goto done;
+    if ((k = float_attr(obs, n_t, &t_obs)) <= 0) /* None: the first sample initialises */
+        goto fail_or_python;
+    if ((k = float_attr(ctl, n_last_sample, &last)) <= 0)
+        goto fail_or_python;
     if (t <= t_obs)
-        Py_RETURN_NONE;
-    FLOAT_ARG(ts, 9);
+        goto python;
+    if ((k = float_attr(ctl, n_t_step, &ts)) <= 0)
+        goto fail_or_python;
     double clock = ts > t_obs ? ts : t_obs;
-    FLOAT_ARG(lead, 10);
-    if (t - clock > lead && clock > -INFINITY)
-        Py_RETURN_NONE;
-    FLOAT_ARG(timeout, 11);
-    if (t < ts - timeout)
-        Py_RETURN_NONE;
-    FLOAT_ARG(horizon, 12);
+    if (t - clock > gv[G_LEAD] && clock > -INFINITY)
+        goto python;
+    if (t < ts - gv[G_TIMEOUT])
+        goto python;
+    if ((k = float_attr(obs, n_max_horizon, &horizon)) <= 0)
+        goto fail_or_python;
     if (t - t_obs > horizon)
-        Py_RETURN_NONE; /* re-initialised */
-    PyObject *margs = args[13];
-    if (!PyTuple_CheckExact(margs) || PyTuple_GET_SIZE(margs) != 4)
-        Py_RETURN_NONE;
-    FLOAT_ARG(pj, 14);
-    FLOAT_ARG(v, 15);
-    FLOAT_ARG(aj, 16);
-    FLOAT_ARG(w, 17);
-    PyObject *x0 = args[18], *mount = args[30], *valid = args[20];
-    if (!PyList_CheckExact(x0) || PyList_GET_SIZE(x0) != NX || !PyTuple_CheckExact(mount) ||
-        PyTuple_GET_SIZE(mount) != 2 || (valid != Py_True && valid != Py_False))
-        Py_RETURN_NONE;
+        goto python; /* re-initialised */
+    /* the observer's state and model */
+    Prop pr;
+    double xv[NX], uv[NU], x[NX], u[NU], v[8], dvz;
+    int seen, pvalid;
+    if ((model = PyObject_GetAttr(obs, n_c_model)) == NULL ||
+        (x0 = PyObject_GetAttr(obs, n_x)) == NULL ||
+        (valid = PyObject_GetAttr(obs, n_pendulum_valid)) == NULL)
+        goto done;
+    if (!PyTuple_CheckExact(model) || PyTuple_GET_SIZE(model) != N_MODEL ||
+        !PyList_CheckExact(x0) || PyList_GET_SIZE(x0) != NX ||
+        (valid != Py_True && valid != Py_False))
+        goto python;
+    PyObject **mv = PySequence_Fast_ITEMS(model);
+    for (int i = 0; i < N_MODEL; i++)
+        if (i != M_HOVER && i != M_BASED && i != M_GAIN && i != M_GAINV &&
+            !PyFloat_CheckExact(mv[i]))
+            goto python;
+    if (mv[M_BASED] != Py_True && mv[M_BASED] != Py_False)
+        goto python;
     int pend = 0;
     if (valid == Py_True) { /* Observer.update's pendulum check */
         PyObject *ro = PyList_GET_ITEM(x0, 9), *so = PyList_GET_ITEM(x0, 10);
         if (!PyFloat_CheckExact(ro) || !PyFloat_CheckExact(so))
-            Py_RETURN_NONE;
-        FLOAT_ARG(lim2, 21);
+            goto python;
         double r = PyFloat_AS_DOUBLE(ro), sv = PyFloat_AS_DOUBLE(so);
+        lim2 = PyFloat_AS_DOUBLE(mv[M_LIM2]);
         pend = r * r + sv * sv < lim2;
     }
-    /* the measurement (PendulumController._measure: measurer's arguments) */
-    PyObject *mv[7] = {args[1], args[2], args[3], PyTuple_GET_ITEM(margs, 0),
-                       PyTuple_GET_ITEM(margs, 1), PyTuple_GET_ITEM(margs, 2),
-                       PyTuple_GET_ITEM(margs, 3)};
-    PyObject *m = measure(NULL, mv, 7);
-    if (m == NULL || m == Py_None)
-        return m;
-    PyObject *meas = PyTuple_GET_ITEM(m, 0), *seen = PyTuple_GET_ITEM(m, 1);
+    /* the measurement (PendulumController._measure) */
+    if (measure_core(p, q, mk, gv[G_D], gv[G_ELL], gv[G_L], gv[G_TOL], v, &seen))
+        goto done;
     double gap = t - last;
-    double lims[2] = {pj + v * gap, aj + w * gap};
-    PyObject *limits = float_tuple(lims, 2);
-    PyObject *t1 = PyFloat_FromDouble(t);
-    if (limits == NULL || t1 == NULL) {
-        Py_XDECREF(limits);
-        Py_XDECREF(t1);
-        Py_DECREF(m);
-        return NULL;
+    double lims[2] = {gv[G_PJ] + gv[G_V] * gap, gv[G_AJ] + gv[G_W] * gap};
+    /* Observer.update: the propagation's arguments (read_prop's) */
+    if ((ht = PyObject_GetAttr(obs, n_hist_t)) == NULL ||
+        (hu = PyObject_GetAttr(obs, n_hist_u)) == NULL)
+        goto done;
+    if (!PyList_Check(ht) || !PyList_Check(hu) || PyList_GET_SIZE(ht) != PyList_GET_SIZE(hu)) {
+        PyErr_SetString(PyExc_TypeError, "hist_t and hist_u must be lists of one length");
+        goto done;
     }
-    PyObject *ua_args[22] = {x0, args[19], args[7], t1, args[22], args[23], args[24],
-                             pend ? Py_True : Py_False, args[25], args[26], args[27], args[28],
-                             args[29], PyTuple_GET_ITEM(mount, 0), PyTuple_GET_ITEM(mount, 1),
-                             args[31], meas, seen, args[32], args[33], limits, args[34]};
-    PyObject *u = update(NULL, ua_args, 22);
-    Py_DECREF(limits);
-    PyObject *res = NULL;
-    if (u != NULL && PyLong_AsLong(PyTuple_GET_ITEM(u, 0)) != 0)
-        res = Py_NewRef(Py_None); /* refused: the Python counts it */
-    else if (u != NULL) {
-        PyObject *dt = PyFloat_FromDouble(t - t_obs);
-        res = dt == NULL ? NULL
-                         : PyTuple_Pack(8, t1, PyTuple_GET_ITEM(u, 1), PyTuple_GET_ITEM(u, 2),
-                                        PyTuple_GET_ITEM(u, 3), PyTuple_GET_ITEM(u, 4), dt, meas,
-                                        seen);
-        Py_XDECREF(dt);
+    if (read_floats(x0, xv, NX, "xs") || read_floats(mv[M_HOVER], pr.hover, NU, "hover"))
+        goto done;
+    PyObject *ua = PyObject_GetAttr(obs, n_ua);
+    if (ua == NULL)
+        goto done;
+    k = read_floats(ua, uv, NU, "ua");
+    Py_DECREF(ua);
+    if (k)
+        goto done;
+    if ((k = float_attr(obs, n_max_substep, &pr.max_sub)) <= 0)
+        goto fail_or_python;
+    PyObject *hold_o = PyObject_GetAttr(obs, n_hold);
+    if (hold_o == NULL)
+        goto done;
+    int hold = PyObject_IsTrue(hold_o);
+    Py_DECREF(hold_o);
+    if (hold < 0)
+        goto done;
+    pr.ht = ht;
+    pr.hu = hu;
+    pr.t0 = t_obs;
+    pr.t1 = t;
+    pr.tr = PyFloat_AS_DOUBLE(mv[M_TR]);
+    pr.tt = PyFloat_AS_DOUBLE(mv[M_TT]);
+    Model m = {PyFloat_AS_DOUBLE(mv[M_G]), PyFloat_AS_DOUBLE(mv[M_L]),
+               PyFloat_AS_DOUBLE(mv[M_D]), PyFloat_AS_DOUBLE(mv[M_ITAU]), pend,
+               mv[M_BASED] == Py_True && pend};
+    pr.m = m;
+    k = correct_sample(&pr, xv, uv, v, seen, mv[M_GAIN], mv[M_GAINV], lims, hold, x, u,
+                       &pvalid, &dvz);
+    if (k < 0)
+        goto done;
+    if (k)
+        goto python; /* refused: the Python counts it */
+    /* accepted: the observer's new state (Observer.update), then _taken's bookkeeping */
+    tobj = PyFloat_FromDouble(t);
+    meas = float_tuple(v, 8);
+    if (tobj == NULL || meas == NULL)
+        goto done;
+    PyObject *sobj = seen ? Py_True : Py_False;
+    if (set_new(obs, n_x, float_list(x, NX)) || set_new(obs, n_ua, float_list(u, NU)) ||
+        PyObject_SetAttr(obs, n_pendulum_valid, pvalid ? Py_True : Py_False) ||
+        set_new(obs, n_dvz, PyFloat_FromDouble(dvz)) ||
+        set_new(obs, n_dt_update, PyFloat_FromDouble(t - t_obs)) ||
+        PyObject_SetAttr(obs, n_t, tobj) || PyObject_SetAttr(ctl, n_meas, meas) ||
+        PyObject_SetAttr(ctl, n_seen, sobj) || PyObject_SetAttr(ctl, n_last_sample, tobj) ||
+        (seen && PyObject_SetAttr(ctl, n_last_seen, tobj)))
+        goto done;
+    PyObject *flag = PyObject_GetAttr(ctl, n_on_ground);
+    if (flag == NULL)
+        goto done;
+    k = PyObject_IsTrue(flag);
+    Py_DECREF(flag);
+    if (k < 0)
+        goto done;
+    PyObject *r = NULL;
+    if (k) { /* self._ground_check(t, meas[2]) */
+        PyObject *cargs[3] = {ctl, tobj, PyTuple_GET_ITEM(meas, 2)};
+        r = PyObject_VectorcallMethod(n_ground_check, cargs,
+                                      3 | PY_VECTORCALL_ARGUMENTS_OFFSET, NULL);
+    } else {
+        flag = PyObject_GetAttr(ctl, n_estimate);
+        if (flag == NULL)
+            goto done;
+        k = PyObject_IsTrue(flag);
+        Py_DECREF(flag);
+        if (k > 0) { /* and t >= self._learn_from: self._learn_thrust() */
+            PyObject *from = PyObject_GetAttr(ctl, n_learn_from);
+            k = from == NULL ? -1 : PyObject_RichCompareBool(tobj, from, Py_GE);
+            Py_XDECREF(from);
+        }
+        if (k < 0)
+            goto done;
+        if (k)
+            r = PyObject_VectorcallMethod(n_learn_thrust, &ctl,
+                                          1 | PY_VECTORCALL_ARGUMENTS_OFFSET, NULL);
+        else
+            r = Py_NewRef(Py_None);
     }
-    Py_XDECREF(u);
-    Py_DECREF(t1);
-    Py_DECREF(m);
+    if (r == NULL)
+        goto done;
+    Py_DECREF(r);
+    res = Py_NewRef(Py_True);
+    goto done;
+fail_or_python:
+    if (k < 0)
+        goto done;
+python:
+    res = Py_NewRef(Py_None);
+done:
+    Py_XDECREF(obs);
+    Py_XDECREF(gate);
+    Py_XDECREF(model);
+    Py_XDECREF(x0);
+    Py_XDECREF(valid);
+    Py_XDECREF(ht);
+    Py_XDECREF(hu);
+    Py_XDECREF(meas);
+    Py_XDECREF(tobj);
     return res;
 }
 
@@ -923,8 +1063,18 @@ static struct PyModuleDef module = {
 };
 
 PyMODINIT_FUNC PyInit__kernels(void) {
-    PyObject **names[] = {&n_omega, &n_a0, &n_mu0, &n_nu0, &n_radius, &n_p0};
-    const char *texts[] = {"omega", "a0", "mu0", "nu0", "radius", "p0"};
+    PyObject **names[] = {&n_omega, &n_a0, &n_mu0, &n_nu0, &n_radius, &n_p0, &n_run,
+                          &n_stamp_offset, &n_c_gate, &n_observer, &n_t, &n_last_sample,
+                          &n_t_step, &n_max_horizon, &n_x, &n_ua, &n_pendulum_valid,
+                          &n_c_model, &n_hist_t, &n_hist_u, &n_max_substep, &n_hold, &n_dvz,
+                          &n_dt_update, &n_meas, &n_seen, &n_last_seen, &n_on_ground,
+                          &n_estimate, &n_learn_from, &n_ground_check, &n_learn_thrust};
+    const char *texts[] = {"omega", "a0", "mu0", "nu0", "radius", "p0", "_run",
+                           "_stamp_offset", "_c_gate", "observer", "t", "_last_sample",
+                           "_t_step", "max_horizon", "_x", "_ua", "pendulum_valid",
+                           "_c_model", "_hist_t", "_hist_u", "max_substep", "hold", "dvz",
+                           "dt_update", "_meas", "_seen", "_last_seen", "_on_ground",
+                           "_estimate", "_learn_from", "_ground_check", "_learn_thrust"};
     for (size_t i = 0; i < sizeof names / sizeof names[0]; i++)
         if ((*names[i] = PyUnicode_InternFromString(texts[i])) == NULL)
             return NULL;

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import operator
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
@@ -470,9 +470,12 @@ class PendulumController:
             + 4.0 / tm.command_rate,
             design_cache=cache,
         )
-        # an accepted sample in one C call (Observer.accept_sample: observe_values' own
-        # steps) where the observer runs its C kernels; observe_values' Python is its twin
-        self._c_observe = self.observer.accept_sample if self.observer.compiled else None
+        # an accepted sample in one C call (_kernels.observe: observe_values' steps and
+        # _taken's bookkeeping) where the observer runs its C kernels, unless a subclass
+        # changed _taken; observe_values' Python (_observe_python) is its twin
+        plain = getattr(type(self), "_taken", None) is PendulumController._taken
+        compiled = self.observer.compiled and plain
+        self._c_observe = self.observer.kernels.observe if compiled else None
         moving = config.scenario in ("circle", "trajectory")
         self.machine = ModeMachine(
             config.modes,
@@ -506,6 +509,12 @@ class PendulumController:
         self._g_pj, self._g_v = gate.position_jump, gate.max_speed
         self._g_aj, self._g_w = gate.attitude_jump, gate.max_rate
         self._g_n, self._g_report = gate.recover_samples, gate.report_after
+        # the gate's and the measurement's constants for _kernels.observe (G_* in
+        # _kernels.c), bound once
+        self._c_gate = (
+            self._g_maxp, self._g_lead, self._mocap_timeout, self._g_pj, self._g_v, self._g_aj,
+            self._g_w, *self._measure_args,
+        )  # fmt: skip
         self.events: deque[tuple[float, str]] = deque(maxlen=256)
         self.reset()
 
@@ -650,15 +659,29 @@ class PendulumController:
         building it (the ground node's hot path): capture time [s, ground clock],
         position [m, O], quaternion body to O (w first), marker [m, O]."""
         fast = self._c_observe
-        if fast is not None:  # an accepted sample in one C call; None: the Python below
-            r = fast(
-                t, p, q, marker, self._run, self._stamp_offset, self._g_maxp,
-                self._last_sample, self._t_step, self._g_lead, self._mocap_timeout,
-                self._measure_args, self._g_pj, self._g_v, self._g_aj, self._g_w,
-            )  # fmt: skip
-            if r is not None:  # accepted and updated: what the lines below end with
-                self._taken(*r)
-                return
+        if fast is None or not fast(self, t, p, q, marker):
+            self._observe_python(t, p, q, marker)
+
+    def observe_parts(self) -> tuple[Callable[..., bool | None] | None, Callable[..., None]]:
+        """What :meth:`observe_values` runs, for a caller that binds it once: the compiled
+        kernel or None, and the Python.
+
+        ``kernel(controller, t, p, q, marker)`` (``_kernels.observe``) takes a sample
+        that the gates accept and returns True, or returns None, nothing changed; then
+        ``python(t, p, q, marker)`` takes the sample (any sample: it is the kernel's
+        twin, and the only path where the kernels are not compiled).
+        """
+        return self._c_observe, self._observe_python
+
+    def _observe_python(
+        self,
+        t: float,
+        p: tuple[float, float, float],
+        q: tuple[float, float, float, float],
+        marker: tuple[float, float, float],
+    ) -> None:
+        """:meth:`observe_values` in Python: the twin of ``_kernels.observe``, which
+        takes the accepted samples where the kernels are compiled."""
         q0, q1, q2, q3 = q
         qn = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
         x, y, z = p

@@ -490,6 +490,12 @@ class Observer:
         self._g, self._L = plant.g, plant.L
         self._tau_rate, self._tau_thrust = plant.tau_rate, plant.tau_thrust
         self._hover_inputs = (0.0, 0.0, 0.0, plant.g)
+        # the model constants of update() for the controller's compiled accepted sample
+        # (_kernels.observe; M_* in _kernels.c), bound once
+        self._c_model = (
+            self._pend_limit2, self._hover_inputs, self._g, self._L, self._tau_rate,
+            self._tau_thrust, *self._mount, self.mount_dynamics, self._k_full, self._k_vehicle,
+        )  # fmt: skip
         # command history: apply times (sorted) and inputs, trimmed to the recent past
         self._hist_t: list[float] = []
         self._hist_u: list[tuple[float, float, float, float]] = []
@@ -680,50 +686,6 @@ class Observer:
         self.dt_update = t - t0
         self.t = t
         return ACCEPTED
-
-    def accept_sample(
-        self,
-        t: float,
-        p: tuple[float, float, float],
-        q: tuple[float, float, float, float],
-        marker: tuple[float, float, float],
-        run: int,
-        stamp_offset: float,
-        max_position: float,
-        last_sample: float,
-        t_step: float,
-        max_lead: float,
-        mocap_timeout: float,
-        measure_args: tuple[float, float, float, float],
-        position_jump: float,
-        max_speed: float,
-        attitude_jump: float,
-        max_rate: float,
-    ) -> tuple[float, tuple[float, ...], bool] | None:
-        """A motion-capture sample that ``PendulumController.observe_values`` accepts,
-        its gates, :func:`measure` and :meth:`update` in one C call (``_kernels.observe``;
-        the compiled observer only).
-
-        The arguments after the sample (capture time [s], position [m, O], quaternion
-        body to O, marker [m, O]) are the controller's gate state and settings of those
-        names. Returns the sample's time on the controller's clock [s], its
-        measurement and whether the pendulum was seen, the estimate updated; or None,
-        nothing changed, for a sample the controller's Python must take (a refusal, the
-        first sample, a re-initialisation, the end of a refused run, ...).
-        """
-        r = self.kernels.observe(
-            t, p, q, marker, run, stamp_offset, max_position, self.t, last_sample, t_step,
-            max_lead, mocap_timeout, self.max_horizon, measure_args, position_jump,
-            max_speed, attitude_jump, max_rate, self._x, self._ua, self.pendulum_valid,
-            self._pend_limit2, self._hist_t, self._hist_u, self._hover_inputs,
-            self.max_substep, self._g, self._L, self._tau_rate, self._tau_thrust, self._mount,
-            self.mount_dynamics, self._k_full, self._k_vehicle, self.hold,
-        )  # fmt: skip
-        if r is None:
-            return None
-        t, self._x, self._ua, self.pendulum_valid, self.dvz, self.dt_update, meas, seen = r
-        self.t = t
-        return t, meas, seen
 
     def predict(self, t: float) -> None:
         """Advance the estimate to time ``t`` [s] with the recorded inputs and no

@@ -862,8 +862,7 @@ class LinkEnd(Validators):
         """
         if self._cfeed is not None and self._datagram:
             mav = self._mav
-            if mav.buf_index == len(mav.buf):
-                self._nbad = 0
+            if mav.buf_index == len(mav.buf):  # (feed's _nbad is not read on this path)
                 out = _cwire.feed_capture(self, data, t_arrival)
                 if out is not None:
                     return out

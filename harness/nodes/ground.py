@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 from flypend.controllers.controller import PendulumController
 from flypend.controllers.interface import Controller, MocapSample
@@ -134,6 +135,18 @@ class Refusal:
 
 
 _NAN3 = (math.nan, math.nan, math.nan)
+
+
+def _observe_sample(
+    controller: Controller,
+    t: float,
+    p: tuple[float, float, float],
+    q: tuple[float, float, float, float],
+    marker: tuple[float, float, float],
+) -> None:
+    """``controller.observe`` of the sample of these values (a controller whose observe
+    is not PendulumController's)."""
+    controller.observe(MocapSample(t, p, q, marker))
 
 
 class GroundNode:
@@ -264,12 +277,16 @@ class GroundNode:
     def controller(self, controller: Controller) -> None:
         self._controller = controller
         # a PendulumController's observe without building the MocapSample (the same
-        # call), unless a subclass changed what observe does
-        self._observe_values = (
-            controller.observe_values
-            if getattr(type(controller), "observe", None) is PendulumController.observe
-            else None
-        )
+        # call): its compiled kernel first (None: not compiled), then its Python for the
+        # samples the kernel leaves; unless a subclass changed what observe does
+        cls = type(controller)
+        self._observe_c: Callable[..., bool | None] | None = None
+        if getattr(cls, "observe", None) is not PendulumController.observe:
+            self._observe_values = partial(_observe_sample, controller)
+        elif getattr(cls, "observe_values", None) is PendulumController.observe_values:
+            self._observe_c, self._observe_values = controller.observe_parts()
+        else:
+            self._observe_values = controller.observe_values
         # and its step as a tuple, without building the Command, unless a subclass
         # changed what step does
         self._step_values = (
@@ -294,11 +311,10 @@ class GroundNode:
     ) -> None:
         """One capture, received at ``t`` [s], to the controller and the recorder:
         capture time ``usec`` [us], position [m, O], quaternion body to O, marker [m, O]."""
-        fast = self._observe_values
-        if fast is not None:
-            fast(usec * 1e-6, p, q, marker)
-        else:
-            self._controller.observe(MocapSample(usec * 1e-6, p, q, marker))
+        ts = usec * 1e-6
+        fast = self._observe_c
+        if fast is None or not fast(self._controller, ts, p, q, marker):
+            self._observe_values(ts, p, q, marker)
         if t >= self.recorder.next_mocap_t:
             self.recorder.mocap(t, (*p, *q, *marker))
 
@@ -309,20 +325,28 @@ class GroundNode:
         comes from the vehicle's telemetry) and paired by arrival time ``local_s``
         [s, the receiver's clock; default ``t``].
         """
-        listen = self.pose_listener
-        from_vehicle = self.pose_source == "vehicle"
-        if listen is None and not from_vehicle:
-            # the usual datagram, one capture, as plain values: what the loop below
-            # does with its pose and marker (a pose left unpaired goes first)
+        if self.pose_listener is None and self.pose_source == "mocap":
+            # the usual datagram, one capture, as plain values: _take inline (a pose
+            # left unpaired goes first)
             out = self.mocap.feed_capture(data, t)
             if type(out) is tuple:
                 if self._pose is not None:
                     self._flush_pose(_NAN3)
                 usec, p, q, marker, quality = out
-                self._take(t, usec, p, q, marker if quality else _NAN3)
+                if not quality:
+                    marker = _NAN3
+                ts = usec * 1e-6
+                fast = self._observe_c
+                if fast is None or not fast(self._controller, ts, p, q, marker):
+                    self._observe_values(ts, p, q, marker)
+                rec = self.recorder
+                if t >= rec.next_mocap_t:
+                    rec.mocap(t, (*p, *q, *marker))
                 return
         else:
             out = self.mocap.feed(data, t)
+        listen = self.pose_listener
+        from_vehicle = self.pose_source == "vehicle"
         local = t if local_s is None else local_s
         for msg in out:
             kind = type(msg)
