@@ -811,10 +811,79 @@ enum {
     M_LIM2, M_HOVER, M_G, M_L, M_TR, M_TT, M_D, M_ITAU, M_BASED, M_GAIN, M_GAINV, N_MODEL
 };
 
+/* The types whose instances observe() reads and writes through their __dict__ (as the
+   generic attribute access does, without its type lookups): the generic getattro and
+   setattro and no data descriptor of the names observe() stores, checked once per type
+   and version (a change to the class, or to a base, checks again). One per role. */
+typedef struct {
+    PyTypeObject *tp;
+    unsigned int version;
+    int plain;
+} Plain;
+
+static Plain plain_ctl, plain_obs;
+static PyObject **ctl_names[] = {&n_run, &n_stamp_offset, &n_c_gate, &n_observer,
+                                 &n_last_sample, &n_t_step, &n_meas, &n_seen, &n_last_seen,
+                                 &n_on_ground, &n_estimate, &n_learn_from};
+static PyObject **obs_names[] = {&n_t, &n_max_horizon, &n_c_model, &n_x, &n_pendulum_valid,
+                                 &n_hist_t, &n_hist_u, &n_ua, &n_max_substep, &n_hold, &n_dvz,
+                                 &n_dt_update};
+
+static int valid_version(PyTypeObject *tp) {
+#ifdef Py_TPFLAGS_VALID_VERSION_TAG
+    if (!PyType_HasFeature(tp, Py_TPFLAGS_VALID_VERSION_TAG))
+        return 0;
+#endif
+    return tp->tp_version_tag != 0;
+}
+
+/* obj's __dict__ (a new reference) if its type is plain for names, else NULL (no
+   exception): then observe() takes the generic attribute access */
+static PyObject *plain_dict(PyObject *obj, Plain *c, PyObject **names[], size_t n) {
+    PyTypeObject *tp = Py_TYPE(obj);
+    if (!(tp == c->tp && valid_version(tp) && tp->tp_version_tag == c->version)) {
+        int plain = tp->tp_getattro == PyObject_GenericGetAttr &&
+                    tp->tp_setattro == PyObject_GenericSetAttr;
+        for (size_t i = 0; plain && i < n; i++) {
+            PyObject *d = _PyType_Lookup(tp, *names[i]); /* borrowed; never raises */
+            plain = d == NULL || Py_TYPE(d)->tp_descr_set == NULL;
+        }
+        c->tp = NULL;
+        if (!valid_version(tp)) /* (a type without a version: checked each time) */
+            return NULL;
+        c->tp = tp;
+        c->version = tp->tp_version_tag;
+        c->plain = plain;
+    }
+    if (!c->plain)
+        return NULL;
+    PyObject *dict = PyObject_GenericGetDict(obj, NULL);
+    if (dict == NULL)
+        PyErr_Clear();
+    return dict;
+}
+
+/* obj.name (a new reference), from dict where it is obj's plain __dict__ */
+static PyObject *get(PyObject *obj, PyObject *dict, PyObject *name) {
+    if (dict != NULL) {
+        PyObject *v = PyDict_GetItemWithError(dict, name);
+        if (v != NULL)
+            return Py_NewRef(v);
+        if (PyErr_Occurred())
+            return NULL;
+    }
+    return PyObject_GetAttr(obj, name);
+}
+
+/* obj.name = v; -1 with an exception */
+static int put(PyObject *obj, PyObject *dict, PyObject *name, PyObject *v) {
+    return dict != NULL ? PyDict_SetItem(dict, name, v) : PyObject_SetAttr(obj, name, v);
+}
+
 /* obj.name as a double: 1 if it is an exact float, 0 if not (the Python decides), -1 with
    an exception */
-static int float_attr(PyObject *obj, PyObject *name, double *out) {
-    PyObject *v = PyObject_GetAttr(obj, name);
+static int float_attr(PyObject *obj, PyObject *dict, PyObject *name, double *out) {
+    PyObject *v = get(obj, dict, name);
     if (v == NULL)
         return -1;
     int ok = PyFloat_CheckExact(v);
@@ -825,10 +894,10 @@ static int float_attr(PyObject *obj, PyObject *name, double *out) {
 }
 
 /* obj.name = v (a new reference, stolen); -1 with an exception */
-static int set_new(PyObject *obj, PyObject *name, PyObject *v) {
+static int put_new(PyObject *obj, PyObject *dict, PyObject *name, PyObject *v) {
     if (v == NULL)
         return -1;
-    int r = PyObject_SetAttr(obj, name, v);
+    int r = put(obj, dict, name, v);
     Py_DECREF(v);
     return r;
 }
@@ -842,7 +911,10 @@ PyDoc_STRVAR(observe_doc,
              "constants from _c_gate and _c_model); the same floats. True: the sample is\n"
              "taken. None, nothing changed, for anything else (a refusal, the first sample,\n"
              "a re-initialisation, the end of a refused run, values that are not exact\n"
-             "floats): observe_values' Python, the twin, takes the sample then.");
+             "floats, a missing attribute): observe_values' Python, the twin, takes the\n"
+             "sample then. Where the classes of the controller and the observer have\n"
+             "the generic attribute access and no data descriptor of these names, their\n"
+             "instance dicts are read and written directly (the same values).");
 
 static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
@@ -860,47 +932,49 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     if (!(isfinite(t) && isfinite(p[0] + p[1] + p[2]) && isfinite(qn) && qn > 1e-12))
         Py_RETURN_NONE; /* rejected: counted by the Python */
     /* owned references, released at the end */
-    PyObject *obs = NULL, *gate = NULL, *model = NULL, *x0 = NULL, *valid = NULL, *ht = NULL,
-             *hu = NULL, *res = NULL, *meas = NULL, *tobj = NULL;
+    PyObject *cd = NULL, *od = NULL, *obs = NULL, *gate = NULL, *model = NULL, *x0 = NULL,
+             *valid = NULL, *ht = NULL, *hu = NULL, *res = NULL, *meas = NULL, *tobj = NULL;
     double gv[N_GATE], off, t_obs, last, ts, horizon, lim2 = 0.0;
-    int k;
-    PyObject *run = PyObject_GetAttr(ctl, n_run);
+    int k, committed = 0;
+    cd = plain_dict(ctl, &plain_ctl, ctl_names, sizeof ctl_names / sizeof ctl_names[0]);
+    PyObject *run = get(ctl, cd, n_run);
     if (run == NULL)
-        return NULL;
+        goto done;
     int quiet = PyLong_CheckExact(run) && PyLong_AsLong(run) == 0;
     Py_DECREF(run);
     if (!quiet) {
         PyErr_Clear();
-        Py_RETURN_NONE; /* a refused run ends: the Python notes it */
+        goto python; /* a refused run ends: the Python notes it */
     }
-    gate = PyObject_GetAttr(ctl, n_c_gate);
+    gate = get(ctl, cd, n_c_gate);
     if (gate == NULL)
-        return NULL;
+        goto done;
     if (!exact_tuple(gate, N_GATE, gv))
         goto python;
-    if ((k = float_attr(ctl, n_stamp_offset, &off)) <= 0)
+    if ((k = float_attr(ctl, cd, n_stamp_offset, &off)) <= 0)
         goto fail_or_python;
     t += off;
     double mp = gv[G_MAXP];
     if (!(fabs(p[0]) <= mp && fabs(p[1]) <= mp && fabs(p[2]) <= mp))
         goto python;
-    obs = PyObject_GetAttr(ctl, n_observer);
+    obs = get(ctl, cd, n_observer);
     if (obs == NULL)
         goto done;
-    if ((k = float_attr(obs, n_t, &t_obs)) <= 0) /* None: the first sample initialises */
+    od = plain_dict(obs, &plain_obs, obs_names, sizeof obs_names / sizeof obs_names[0]);
+    if ((k = float_attr(obs, od, n_t, &t_obs)) <= 0) /* None: the first sample initialises */
         goto fail_or_python;
-    if ((k = float_attr(ctl, n_last_sample, &last)) <= 0)
+    if ((k = float_attr(ctl, cd, n_last_sample, &last)) <= 0)
         goto fail_or_python;
     if (t <= t_obs)
         goto python;
-    if ((k = float_attr(ctl, n_t_step, &ts)) <= 0)
+    if ((k = float_attr(ctl, cd, n_t_step, &ts)) <= 0)
         goto fail_or_python;
     double clock = ts > t_obs ? ts : t_obs;
     if (t - clock > gv[G_LEAD] && clock > -INFINITY)
         goto python;
     if (t < ts - gv[G_TIMEOUT])
         goto python;
-    if ((k = float_attr(obs, n_max_horizon, &horizon)) <= 0)
+    if ((k = float_attr(obs, od, n_max_horizon, &horizon)) <= 0)
         goto fail_or_python;
     if (t - t_obs > horizon)
         goto python; /* re-initialised */
@@ -908,9 +982,9 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     Prop pr;
     double xv[NX], uv[NU], x[NX], u[NU], v[8], dvz;
     int seen, pvalid;
-    if ((model = PyObject_GetAttr(obs, n_c_model)) == NULL ||
-        (x0 = PyObject_GetAttr(obs, n_x)) == NULL ||
-        (valid = PyObject_GetAttr(obs, n_pendulum_valid)) == NULL)
+    if ((model = get(obs, od, n_c_model)) == NULL ||
+        (x0 = get(obs, od, n_x)) == NULL ||
+        (valid = get(obs, od, n_pendulum_valid)) == NULL)
         goto done;
     if (!PyTuple_CheckExact(model) || PyTuple_GET_SIZE(model) != N_MODEL ||
         !PyList_CheckExact(x0) || PyList_GET_SIZE(x0) != NX ||
@@ -938,8 +1012,8 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     double gap = t - last;
     double lims[2] = {gv[G_PJ] + gv[G_V] * gap, gv[G_AJ] + gv[G_W] * gap};
     /* Observer.update: the propagation's arguments (read_prop's) */
-    if ((ht = PyObject_GetAttr(obs, n_hist_t)) == NULL ||
-        (hu = PyObject_GetAttr(obs, n_hist_u)) == NULL)
+    if ((ht = get(obs, od, n_hist_t)) == NULL ||
+        (hu = get(obs, od, n_hist_u)) == NULL)
         goto done;
     if (!PyList_Check(ht) || !PyList_Check(hu) || PyList_GET_SIZE(ht) != PyList_GET_SIZE(hu)) {
         PyErr_SetString(PyExc_TypeError, "hist_t and hist_u must be lists of one length");
@@ -947,16 +1021,16 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     }
     if (read_floats(x0, xv, NX, "xs") || read_floats(mv[M_HOVER], pr.hover, NU, "hover"))
         goto done;
-    PyObject *ua = PyObject_GetAttr(obs, n_ua);
+    PyObject *ua = get(obs, od, n_ua);
     if (ua == NULL)
         goto done;
     k = read_floats(ua, uv, NU, "ua");
     Py_DECREF(ua);
     if (k)
         goto done;
-    if ((k = float_attr(obs, n_max_substep, &pr.max_sub)) <= 0)
+    if ((k = float_attr(obs, od, n_max_substep, &pr.max_sub)) <= 0)
         goto fail_or_python;
-    PyObject *hold_o = PyObject_GetAttr(obs, n_hold);
+    PyObject *hold_o = get(obs, od, n_hold);
     if (hold_o == NULL)
         goto done;
     int hold = PyObject_IsTrue(hold_o);
@@ -980,20 +1054,20 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     if (k)
         goto python; /* refused: the Python counts it */
     /* accepted: the observer's new state (Observer.update), then _taken's bookkeeping */
+    committed = 1;
     tobj = PyFloat_FromDouble(t);
     meas = float_tuple(v, 8);
     if (tobj == NULL || meas == NULL)
         goto done;
     PyObject *sobj = seen ? Py_True : Py_False;
-    if (set_new(obs, n_x, float_list(x, NX)) || set_new(obs, n_ua, float_list(u, NU)) ||
-        PyObject_SetAttr(obs, n_pendulum_valid, pvalid ? Py_True : Py_False) ||
-        set_new(obs, n_dvz, PyFloat_FromDouble(dvz)) ||
-        set_new(obs, n_dt_update, PyFloat_FromDouble(t - t_obs)) ||
-        PyObject_SetAttr(obs, n_t, tobj) || PyObject_SetAttr(ctl, n_meas, meas) ||
-        PyObject_SetAttr(ctl, n_seen, sobj) || PyObject_SetAttr(ctl, n_last_sample, tobj) ||
-        (seen && PyObject_SetAttr(ctl, n_last_seen, tobj)))
+    if (put_new(obs, od, n_x, float_list(x, NX)) || put_new(obs, od, n_ua, float_list(u, NU)) ||
+        put(obs, od, n_pendulum_valid, pvalid ? Py_True : Py_False) ||
+        put_new(obs, od, n_dvz, PyFloat_FromDouble(dvz)) ||
+        put_new(obs, od, n_dt_update, PyFloat_FromDouble(t - t_obs)) ||
+        put(obs, od, n_t, tobj) || put(ctl, cd, n_meas, meas) || put(ctl, cd, n_seen, sobj) ||
+        put(ctl, cd, n_last_sample, tobj) || (seen && put(ctl, cd, n_last_seen, tobj)))
         goto done;
-    PyObject *flag = PyObject_GetAttr(ctl, n_on_ground);
+    PyObject *flag = get(ctl, cd, n_on_ground);
     if (flag == NULL)
         goto done;
     k = PyObject_IsTrue(flag);
@@ -1006,13 +1080,13 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         r = PyObject_VectorcallMethod(n_ground_check, cargs,
                                       3 | PY_VECTORCALL_ARGUMENTS_OFFSET, NULL);
     } else {
-        flag = PyObject_GetAttr(ctl, n_estimate);
+        flag = get(ctl, cd, n_estimate);
         if (flag == NULL)
             goto done;
         k = PyObject_IsTrue(flag);
         Py_DECREF(flag);
         if (k > 0) { /* and t >= self._learn_from: self._learn_thrust() */
-            PyObject *from = PyObject_GetAttr(ctl, n_learn_from);
+            PyObject *from = get(ctl, cd, n_learn_from);
             k = from == NULL ? -1 : PyObject_RichCompareBool(tobj, from, Py_GE);
             Py_XDECREF(from);
         }
@@ -1035,6 +1109,12 @@ fail_or_python:
 python:
     res = Py_NewRef(Py_None);
 done:
+    if (res == NULL && !committed && PyErr_ExceptionMatches(PyExc_AttributeError)) {
+        PyErr_Clear(); /* not the attributes of a PendulumController and an Observer */
+        res = Py_NewRef(Py_None);
+    }
+    Py_XDECREF(cd);
+    Py_XDECREF(od);
     Py_XDECREF(obs);
     Py_XDECREF(gate);
     Py_XDECREF(model);

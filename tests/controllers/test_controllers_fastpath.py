@@ -800,9 +800,19 @@ def test_compiled_observe_takes_samples_as_the_python_does(options, monkeypatch)
         return r
 
     c._c_observe = counted
-    rng = random.Random(23)
-    t, z = 0.0, 1.0
-    for k in range(900):
+    _observe_stream(c, py, 900)
+    assert sum(c.refusals().values()) > 20 and taken[0] > 500 and taken[1] > 50
+
+
+def _observe_stream(
+    c: PendulumController, py: PendulumController, n: int, seed: int = 23, t0: float = 0.0
+) -> None:
+    """The same samples to ``c`` and ``py`` (good ones, stamps back and ahead, duplicates,
+    a jump the gate refuses and the run that re-initialises, NaN and zero quaternions,
+    lost markers, a climb; from ``t0`` [s]), the two compared bit for bit after each."""
+    rng = random.Random(seed)
+    t, z = t0, 1.0
+    for k in range(n):
         t += 0.005 if k % 37 else -0.01  # now and then a stamp back
         if k % 61 == 0:
             t += 0.5  # a gap ahead
@@ -823,5 +833,131 @@ def test_compiled_observe_takes_samples_as_the_python_does(options, monkeypatch)
             assert c.step_values(t) == py.step_values(t)
         assert _same(list(c.diagnostic_values()), list(py.diagnostic_values()))
         assert _same(c.observer.estimate, py.observer.estimate)
+        assert _same(c.observer.acting_input, py.observer.acting_input)
+        assert (c.observer.t, c.observer.dvz, c.observer.dt_update) == (
+            py.observer.t,
+            py.observer.dvz,
+            py.observer.dt_update,
+        )
         assert (c.thrust_gain, c.on_ground, c.events) == (py.thrust_gain, py.on_ground, py.events)
-    assert sum(c.refusals().values()) > 20 and taken[0] > 500 and taken[1] > 50
+
+
+def _pair(cls: type, monkeypatch, **options) -> tuple[PendulumController, PendulumController]:
+    """A controller of ``cls`` with the C kernels and one in pure Python."""
+    cfg = ControllerConfig(**options)
+    c = cls(cfg)
+    with monkeypatch.context() as m:
+        m.setattr(observer_mod, "COMPILED", False)
+        py = cls(cfg)
+    return c, py
+
+
+class _Noting(PendulumController):
+    """Counts the writes of _last_sample (a __setattr__: not the plain attribute access)."""
+
+    def __setattr__(self, name: str, value: object) -> None:
+        if name == "_last_sample":
+            self.__dict__["writes"] = self.__dict__.get("writes", 0) + 1
+        super().__setattr__(name, value)
+
+
+def _held_observer(obs: Observer) -> None:
+    """``obs`` with ``hold`` a property (a data descriptor the kernel must not bypass)."""
+
+    class Held(Observer):
+        reads = 0
+
+        @property
+        def hold(self) -> bool:
+            type(self).reads += 1
+            return self.__dict__["_held"]
+
+        @hold.setter
+        def hold(self, value: bool) -> None:
+            self.__dict__["_held"] = value
+
+    obs.__dict__["_held"] = obs.__dict__.pop("hold")
+    obs.__class__ = Held
+
+
+@_needs_c
+@pytest.mark.parametrize("options", [{}, {"start_on_ground": True, "thrust_estimator": True}])
+def test_compiled_observe_goes_through_the_attribute_access_of_other_classes(options, monkeypatch):
+    """_kernels.observe reads and writes the instance dicts only for classes with the
+    generic attribute access and no data descriptor of its names: a controller with a
+    __setattr__ and an observer whose hold is a property get the same floats as in pure
+    Python, the writes and reads going through them."""
+    c, py = _pair(_Noting, monkeypatch, **options)
+    for ctl in (c, py):
+        _held_observer(ctl.observer)
+    assert c._c_observe is not None and py._c_observe is None
+    reads = type(c.observer).reads
+    _observe_stream(c, py, 600)
+    assert c.writes == py.writes > 400
+    assert type(c.observer).reads > reads + 400
+
+
+@_needs_c
+def test_compiled_observe_checks_a_class_again_when_it_changes(monkeypatch):
+    # a plain class (its instance dict read directly), then a property put on the class
+    # after the kernel has seen it: the kernel takes the property from then on
+    class Later(PendulumController):
+        pass
+
+    c, py = _pair(Later, monkeypatch)
+    _observe_stream(c, py, 200)
+    seen_writes = []
+
+    def set_seen(self, value):
+        seen_writes.append(self is c)
+        self.__dict__["_seen_v"] = value
+
+    for ctl in (c, py):
+        ctl.__dict__["_seen_v"] = ctl.__dict__.pop("_seen")
+    Later._seen = property(lambda self: self.__dict__["_seen_v"], set_seen)
+    _observe_stream(c, py, 200, seed=3, t0=10.0)
+    assert seen_writes.count(True) == seen_writes.count(False) > 100
+
+
+@_needs_c
+def test_compiled_observe_leaves_a_subclass_taken_to_python(monkeypatch):
+    # a controller that changes _taken gets no kernel; one that changes _ground_check
+    # keeps it, and the kernel calls its own
+    class Taking(PendulumController):
+        def _taken(self, t, meas, seen):
+            super()._taken(t, meas, seen)
+
+    class Checking(PendulumController):
+        def _ground_check(self, t, z):
+            self.checks = getattr(self, "checks", 0) + 1
+            super()._ground_check(t, z)
+
+    assert Taking()._c_observe is None
+    c, py = _pair(Checking, monkeypatch, start_on_ground=True)
+    assert c._c_observe is not None
+    _observe_stream(c, py, 400)
+    assert c.checks == py.checks > 10 and not c.on_ground
+
+
+@_needs_c
+def test_compiled_observe_refuses_odd_arguments_to_python():
+    # not exact floats, a non-controller, a wrong count: None (the Python decides) or
+    # TypeError, and nothing changed
+    c = PendulumController()
+    p, q, m = (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.9)
+    c.observe_values(0.01, p, q, m)
+    kernel = observer_mod._kernels_c.observe
+    before = (list(c.observer.estimate), c.observer.t, c._last_sample)
+    for args in (
+        (c, 1, p, q, m),
+        (c, 0.015, [0.0, 0.0, 1.0], q, m),
+        (c, 0.015, p, (1.0, 0.0, 0.0), m),
+        (c, 0.015, p, q, (0, 0, 2)),
+        (SimpleNamespace(), 0.015, p, q, m),
+        (c, math.nan, p, q, m),
+    ):
+        assert kernel(*args) is None
+    assert (list(c.observer.estimate), c.observer.t, c._last_sample) == before
+    assert kernel(c, 0.015, p, q, m) is True and c.observer.t == 0.015
+    with pytest.raises(TypeError, match="5 arguments"):
+        kernel(c, 0.02, p, q)

@@ -214,6 +214,58 @@ def test_ground_node_takes_a_pendulum_controller_sample_by_sample():
     assert recording.observer.t == pytest.approx(0.015) and plain.observer.t == pytest.approx(0.01)
 
 
+def test_ground_node_gives_a_pendulum_controller_its_kernel_then_its_python(monkeypatch):
+    # the compiled kernel straight from the ground node, its Python for what the kernel
+    # leaves (the first sample, a refusal), the same estimate as a pure-Python controller;
+    # a subclass that changed observe_values gets each sample through it
+    from flypend.controllers import observer as observer_mod
+    from flypend.controllers.controller import PendulumController
+
+    class Values(PendulumController):
+        def observe_values(self, t, p, q, marker):
+            self.n = getattr(self, "n", 0) + 1
+            super().observe_values(t, p, q, marker)
+
+    sender = LinkEnd.mocap(system_id=1, component_id=197, peer_system=255)
+    compiled = PendulumController()
+    with monkeypatch.context() as m:
+        m.setattr(observer_mod, "COMPILED", False)
+        python = PendulumController()
+    ctls = [compiled, python, Values()]
+    nodes = []
+    for ctl in ctls:
+        rx = LinkEnd.mocap(system_id=255, component_id=190, peer_system=1)
+        nodes.append(GroundNode(ctl, LinkEnd.ground(thrust_scale=SCALE), rx))
+    kernel = nodes[0]._observe_c
+    if compiled.observer.compiled:
+        assert kernel is not None
+    assert nodes[1]._observe_c is None and nodes[2]._observe_c is None
+    taken = [0, 0]
+
+    def counted(*args):
+        r = kernel(*args)
+        taken[r is None] += 1
+        return r
+
+    if kernel is not None:
+        nodes[0]._observe_c = counted
+    rng = np.random.default_rng(11)
+    for k in range(200):
+        usec = 5000 * (k + 1)
+        p = (float(rng.normal(0.0, 0.01)), 0.0, 1.0)
+        if k == 150:
+            p = (5.0, 0.0, 1.0)  # a jump the gate refuses
+        data = sender.pack_mocap(usec, p, LEVEL) + sender.pack_marker(usec, (p[0], 0.0, 1.9))
+        for node in nodes:
+            node.receive_mocap(usec * 1e-6 + 0.002, data)
+    est = [list(c.observer.estimate) for c in ctls]
+    assert repr(est[0]) == repr(est[1]) == repr(est[2])
+    assert compiled.refusals() == python.refusals() and sum(python.refusals().values()) == 1
+    assert ctls[2].n == 200
+    if kernel is not None:
+        assert taken[0] > 190 and taken[1] >= 3
+
+
 def test_ground_node_steps_a_pendulum_controller_without_the_command():
     # PendulumController's step_values unless a subclass changed step: the same frame
     # either way, and a subclass's step is the one called
