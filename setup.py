@@ -2,8 +2,9 @@
 
 ``flypend.controllers._kernels`` (controllers/_kernels.c) is the observer's RK2
 propagation in C; ``flypend.link._cwire`` (link/_cwire.c) the link ends' datagram path
-and high-rate frames; ``flypend.harness.core._cplant`` (harness/core/_cplant.c) the
-plant's step and output read in one call. All are optional: without a compiler the
+and high-rate frames; ``flypend.link._cradio`` (link/_cradio.c) a plain FIFO radio
+channel's queue, send and pop; ``flypend.harness.core._cplant`` (harness/core/_cplant.c)
+the plant's step and output read in one call. All are optional: without a compiler the
 install goes on and the pure-Python twins run, which give the same floats and bytes.
 """
 
@@ -21,6 +22,12 @@ setup(
         Extension(
             "flypend.link._cwire",
             sources=["link/_cwire.c"],
+            extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math"],
+            optional=True,
+        ),
+        Extension(
+            "flypend.link._cradio",
+            sources=["link/_cradio.c"],
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math"],
             optional=True,
         ),

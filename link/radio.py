@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import heapq
 import math
+import os
 import zlib
 from collections import deque
 from collections.abc import Callable, Mapping
@@ -64,7 +65,13 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+try:  # optional C extension (setup.py): the plain FIFO channel's queue and send/pop
+    from . import _cradio
+except ImportError:  # pragma: no cover - exercised where the extension is not built
+    _cradio = None
+
 __all__ = [
+    "COMPILED",
     "Channel",
     "RadioConfig",
     "ChannelStats",
@@ -72,7 +79,13 @@ __all__ = [
     "RadioModel",
     "VirtualChannel",
     "channel_record",
+    "is_plain",
 ]
+
+#: True when the C channel (``flypend.link._cradio``) is built in this install and the
+#: environment variable ``FLYPEND_NO_C_KERNELS`` is unset or empty: a plain FIFO
+#: :class:`VirtualChannel` then keeps its queue and counters in C.
+COMPILED: bool = _cradio is not None and not os.environ.get("FLYPEND_NO_C_KERNELS")
 
 
 @dataclass(frozen=True, slots=True)
@@ -409,6 +422,27 @@ def channel_record(channel: ChannelStats, receiver: Any | None = None) -> dict[s
     return rec
 
 
+def is_plain(config: RadioConfig) -> bool:
+    """Whether ``config`` is a plain model (:attr:`RadioModel.plain`): latency and
+    Bernoulli loss only (no shaping, outage, jitter, duplication, forced reordering or
+    corruption; ``reorder`` either way)."""
+    c = config
+    return not (
+        c.serial_bps
+        or c.packet_bytes
+        or c.packet_gap_s
+        or c.tdm_round_s
+        or c.queue_limit_bytes
+        or c.bandwidth_bps
+        or c.outages
+        or c.jitter_s
+        or c.duplicate_prob
+        or c.reorder_prob
+        or c.corrupt_prob
+        or c.burst_length != 1.0
+    )
+
+
 def _generator(seed: np.random.SeedSequence) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(seed))
 
@@ -488,16 +522,7 @@ class RadioModel:
         self._shaped = bool(self._ser_byte or self._pmax or self._gap or self._round or self._qlim)
         #: Only latency, FIFO and independent loss: :meth:`VirtualChannel.send` takes
         #: these frames without :meth:`transmit` (the same draws, arrivals and counters).
-        self.plain = not (
-            self._shaped
-            or self._bw_byte
-            or self._outages
-            or self._jit
-            or self._dup
-            or self._rp
-            or self._cp
-            or not self._bernoulli
-        )
+        self.plain = is_plain(c)
         self.reset(seed)
 
     def reset(self, seed: int | None = None) -> None:
@@ -716,6 +741,11 @@ class VirtualChannel:
         Seed; the same seed and sends give the same arrivals and bytes.
     name : str
         Channel name (e.g. ``"uplink"``); part of the seed.
+    compiled : bool or None
+        Keep a plain FIFO channel (:func:`is_plain`, ``reorder=False``) in C
+        (``flypend.link._cradio``: the same arrivals, bytes and counters, faster);
+        other channels take the Python path either way. None: :data:`COMPILED`.
+        True without the extension raises ValueError.
 
     Examples
     --------
@@ -727,9 +757,27 @@ class VirtualChannel:
     [(0.01, b'frame')]
     """
 
-    __slots__ = ("_model", "_heap", "_seq", "_frames", "_kind", "name", "next_t", "_plain", "_fifo")
+    # no __slots__: the C channel (_FifoChannel) derives from this class and _cradio.Fifo
 
-    def __init__(self, config: RadioConfig, seed: int, name: str) -> None:
+    def __new__(
+        cls, config: RadioConfig, seed: int, name: str, compiled: bool | None = None
+    ) -> VirtualChannel:
+        if compiled and _cradio is None:
+            raise ValueError("compiled=True but flypend.link._cradio is not built")
+        use_c = COMPILED if compiled is None else bool(compiled)
+        if (
+            cls is VirtualChannel
+            and use_c
+            and isinstance(config, RadioConfig)
+            and not config.reorder
+            and is_plain(config)
+        ):
+            return _cradio.Fifo.__new__(_FifoChannel)
+        return object.__new__(cls)
+
+    def __init__(
+        self, config: RadioConfig, seed: int, name: str, compiled: bool | None = None
+    ) -> None:
         self._model = RadioModel(config, seed, name)
         self.name = name
         self._plain = self._model.plain
@@ -744,6 +792,11 @@ class VirtualChannel:
         #: Time [s] of the earliest pending arrival, ``math.inf`` if none (what
         #: :meth:`next_arrival` returns, as an attribute for an event loop).
         self.next_t = math.inf
+
+    @property
+    def compiled(self) -> bool:
+        """Whether this channel's queue and counters are in C."""
+        return False
 
     @property
     def config(self) -> RadioConfig:
@@ -773,11 +826,13 @@ class VirtualChannel:
         if kind is None and self._plain:
             # RadioModel.transmit's steps for a plain model (RadioModel.plain), inline:
             # latency, FIFO order, Bernoulli loss; tests/link test it against transmit
+            # (and _cradio.Fifo.send, its C twin, against it)
+            n = len(data)
             m = self._model
             st = m.stats
             st.sent += frames
             st.datagrams += 1
-            st.bytes_sent += len(data)
+            st.bytes_sent += n
             if m._L > 0.0 and m._u_loss() < m._L:
                 st.lost += frames
                 st.lost_random += frames
@@ -840,3 +895,36 @@ class VirtualChannel:
         self.next_t = math.inf
         self._seq = 0
         self._model.reset(seed)
+
+
+if _cradio is not None:
+
+    class _FifoChannel(_cradio.Fifo, VirtualChannel):
+        """A plain FIFO :class:`VirtualChannel` in C: ``send``, ``pop_due``,
+        ``next_arrival``, ``in_flight``, ``next_t`` and ``stats`` are
+        ``_cradio.Fifo``'s, which holds the queue, the last arrival, the loss run and
+        the counters (``stats`` writes them into the model's :class:`ChannelStats` and
+        returns it); the loss draws come from the model's stream. Made by
+        ``VirtualChannel(...)`` (see ``compiled``); its Python twin is
+        :meth:`VirtualChannel.send`'s plain path and :meth:`VirtualChannel.pop_due`."""
+
+        def __init__(
+            self, config: RadioConfig, seed: int, name: str, compiled: bool | None = None
+        ) -> None:
+            self._model = RadioModel(config, seed, name)
+            self.name = name
+            self._plain = self._fifo = True
+            self._take_model()
+
+        def _take_model(self) -> None:
+            m = self._model
+            self._setup(m._lat, m._L, m.stats, m._u_loss)
+
+        @property
+        def compiled(self) -> bool:
+            return True
+
+        def reset(self, seed: int | None = None) -> None:
+            """Drop everything in flight, zero the statistics, reseed (same seed if None)."""
+            self._model.reset(seed)
+            self._take_model()

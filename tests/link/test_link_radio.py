@@ -359,9 +359,9 @@ def test_plain_send_is_transmit(cfg):
     general RadioModel.transmit path gives, and its FIFO queue what the heap gives: the
     same arrivals, bytes, next_arrival and frames in flight after each step and every
     counter, with and without frames per datagram."""
-    fast = VirtualChannel(cfg, 7, "uplink")
-    slow = VirtualChannel(cfg, 7, "uplink")
-    heap = VirtualChannel(cfg, 7, "uplink")
+    fast = VirtualChannel(cfg, 7, "uplink")  # in C where it is built and cfg is FIFO
+    slow = VirtualChannel(cfg, 7, "uplink", compiled=False)
+    heap = VirtualChannel(cfg, 7, "uplink", compiled=False)
     assert fast._plain and slow._model.plain and fast._fifo == (not cfg.reorder)
     slow._plain = False  # every send through transmit and _emit
     heap._plain = heap._fifo = False  # and into the heap, not the FIFO queue
