@@ -6,8 +6,10 @@
  * send() is VirtualChannel.send's plain path (and RadioModel.transmit's steps for a
  * frame named with kind=), pop_due() VirtualChannel.pop_due on the FIFO queue,
  * statement for statement, IEEE doubles (built with -ffp-contract=off). The queue,
- * next_t, the last arrival, the loss run and the channel's counters live here; the
- * stats getter writes the counters into the ChannelStats it was given and returns it.
+ * next_t, the last arrival, the loss run and the channel's counters live here, and each
+ * counter that changes is written through into its slot of the channel's ChannelStats
+ * (a slots dataclass: the slot found once from the class's member descriptor, no
+ * attribute look-up), which so reads as the Python path's at any time, held or not.
  * The loss draws come from the channel's _Uniforms (link/radio.py): its buffered list is
  * read in place, and the object itself is called for each new block (it refills the
  * list), so the draws and their order are the Python path's.
@@ -18,6 +20,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <string.h>
 #include <structmember.h>
 
 typedef struct {
@@ -35,6 +38,7 @@ typedef struct {
     double next_t, lat, loss, last_arrival;
     int prev_lost;
     PyObject *stats; /* ChannelStats */
+    Py_ssize_t off[9]; /* its counters' slots (enum Field) */
     PyObject *u;     /* the loss stream (_Uniforms) */
     PyObject *ubuf;  /* its current block (a list of floats) */
     Py_ssize_t ui;   /* the next draw's index in it */
@@ -42,8 +46,48 @@ typedef struct {
     double latency_sum_s, latency_max_s;
 } Fifo;
 
-static PyObject *s_sent, *s_datagrams, *s_bytes_sent, *s_lost, *s_lost_random, *s_loss_bursts,
-    *s_delivered, *s_latency_sum_s, *s_latency_max_s, *s_kind, *s_buf, *s_i;
+enum Field { F_SENT, F_DATAGRAMS, F_BYTES, F_DELIVERED, F_LOST, F_RANDOM, F_BURSTS, F_SUM, F_MAX, NF };
+
+static const char *const FIELDS[NF] = {"sent",        "datagrams",   "bytes_sent",
+                                       "delivered",   "lost",        "lost_random",
+                                       "loss_bursts", "latency_sum_s", "latency_max_s"};
+static PyObject *s_field[NF], *s_kind, *s_buf, *s_i;
+
+/* --- the ChannelStats slots ---------------------------------------------------------- */
+
+/* The slot offsets of st's counters, from its class's member descriptors. */
+static int find_slots(PyObject *st, Py_ssize_t *off) {
+    for (int k = 0; k < NF; k++) {
+        PyObject *d = PyObject_GetAttr((PyObject *)Py_TYPE(st), s_field[k]);
+        if (!d) return -1;
+        int ok = Py_IS_TYPE(d, &PyMemberDescr_Type);
+        if (ok) {
+            PyMemberDef *m = ((PyMemberDescrObject *)d)->d_member;
+            ok = m->type == T_OBJECT_EX && !(m->flags & READONLY) &&
+                 PyObject_TypeCheck(st, PyDescr_TYPE(d));
+            off[k] = m->offset;
+        }
+        Py_DECREF(d);
+        if (!ok) {
+            PyErr_Format(PyExc_TypeError, "_cradio.Fifo: the stats' %s must be a slot",
+                         FIELDS[k]);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+/* Write the new value v (a new reference, NULL on error) into counter k's slot. */
+static int put(Fifo *s, int k, PyObject *v) {
+    if (!v) return -1;
+    PyObject **slot = (PyObject **)((char *)s->stats + s->off[k]);
+    Py_XSETREF(*slot, v);
+    return 0;
+}
+
+static int put_ll(Fifo *s, int k, long long v) { return put(s, k, PyLong_FromLongLong(v)); }
+
+static int put_d(Fifo *s, int k, double v) { return put(s, k, PyFloat_FromDouble(v)); }
 
 /* --- the queue ------------------------------------------------------------------------ */
 
@@ -213,6 +257,8 @@ static PyObject *fifo_setup(Fifo *s, PyObject *const *args, Py_ssize_t nargs) {
     if (lat == -1.0 && PyErr_Occurred()) return NULL;
     double loss = PyFloat_AsDouble(args[1]);
     if (loss == -1.0 && PyErr_Occurred()) return NULL;
+    Py_ssize_t off[NF];
+    if (find_slots(args[2], off) < 0) return NULL;
     PyObject *old = s->u;
     s->u = Py_NewRef(args[3]);
     if (load_block(s) < 0) {
@@ -221,6 +267,7 @@ static PyObject *fifo_setup(Fifo *s, PyObject *const *args, Py_ssize_t nargs) {
     }
     Py_XDECREF(old);
     Py_XSETREF(s->stats, Py_NewRef(args[2]));
+    memcpy(s->off, off, sizeof off);
     clear_queue(s);
     s->lat = lat;
     s->loss = loss;
@@ -284,14 +331,22 @@ static PyObject *fifo_send(Fifo *s, PyObject *const *args, Py_ssize_t nargs, PyO
     s->sent += frames;
     s->datagrams += 1;
     s->bytes_sent += n;
+    if (put_ll(s, F_SENT, s->sent) < 0 || put_ll(s, F_DATAGRAMS, s->datagrams) < 0 ||
+        put_ll(s, F_BYTES, s->bytes_sent) < 0)
+        goto fail;
     if (s->loss > 0.0) {
         double u;
         if (draw(s, &u) < 0) goto fail;
         if (u < s->loss) {
             s->lost += frames;
             s->lost_random += frames;
+            if (put_ll(s, F_LOST, s->lost) < 0 || put_ll(s, F_RANDOM, s->lost_random) < 0)
+                goto fail;
             if (ks && add_int(ks, "lost", 1) < 0) goto fail;
-            if (!s->prev_lost) s->loss_bursts += 1;
+            if (!s->prev_lost) {
+                s->loss_bursts += 1;
+                if (put_ll(s, F_BURSTS, s->loss_bursts) < 0) goto fail;
+            }
             s->prev_lost = 1;
             Py_XDECREF(ks);
             Py_RETURN_NONE;
@@ -338,8 +393,13 @@ static PyObject *fifo_pop_due(Fifo *s, PyObject *arg) {
         double lat = e.arr - e.ts;
         s->delivered += e.frames;
         s->latency_sum_s += lat * (double)e.frames;
-        if (lat > s->latency_max_s) s->latency_max_s = lat;
-        int rc = e.ks ? kind_delivered(e.ks, lat) : 0;
+        int rc = put_ll(s, F_DELIVERED, s->delivered);
+        if (rc == 0) rc = put_d(s, F_SUM, s->latency_sum_s);
+        if (rc == 0 && lat > s->latency_max_s) {
+            s->latency_max_s = lat;
+            rc = put_d(s, F_MAX, lat);
+        }
+        if (rc == 0 && e.ks) rc = kind_delivered(e.ks, lat);
         Py_XDECREF(e.ks);
         Py_DECREF(e.data);
         if (rc < 0) {
@@ -361,36 +421,12 @@ static PyObject *fifo_in_flight(Fifo *s, PyObject *Py_UNUSED(ignored)) {
     return PyLong_FromLongLong(n);
 }
 
-static int set_ll(PyObject *o, PyObject *name, long long v) {
-    PyObject *x = PyLong_FromLongLong(v);
-    if (!x) return -1;
-    int rc = PyObject_SetAttr(o, name, x);
-    Py_DECREF(x);
-    return rc;
-}
-
-static int set_d(PyObject *o, PyObject *name, double v) {
-    PyObject *x = PyFloat_FromDouble(v);
-    if (!x) return -1;
-    int rc = PyObject_SetAttr(o, name, x);
-    Py_DECREF(x);
-    return rc;
-}
-
 static PyObject *fifo_stats(Fifo *s, void *Py_UNUSED(closure)) {
-    PyObject *st = s->stats;
-    if (!st) {
+    if (!s->stats) {
         PyErr_SetString(PyExc_RuntimeError, "_cradio.Fifo: _setup() was not called");
         return NULL;
     }
-    if (set_ll(st, s_sent, s->sent) < 0 || set_ll(st, s_datagrams, s->datagrams) < 0 ||
-        set_ll(st, s_bytes_sent, s->bytes_sent) < 0 || set_ll(st, s_delivered, s->delivered) < 0 ||
-        set_ll(st, s_lost, s->lost) < 0 || set_ll(st, s_lost_random, s->lost_random) < 0 ||
-        set_ll(st, s_loss_bursts, s->loss_bursts) < 0 ||
-        set_d(st, s_latency_sum_s, s->latency_sum_s) < 0 ||
-        set_d(st, s_latency_max_s, s->latency_max_s) < 0)
-        return NULL;
-    return Py_NewRef(st);
+    return Py_NewRef(s->stats);
 }
 
 static PyMethodDef fifo_methods[] = {
@@ -416,7 +452,7 @@ static PyMemberDef fifo_members[] = {
 
 static PyGetSetDef fifo_getset[] = {
     {"stats", (getter)fifo_stats, NULL,
-     "The channel's ChannelStats, its counters brought up to date.", NULL},
+     "The channel's ChannelStats (its counters written through at each change).", NULL},
     {NULL, NULL, NULL, NULL, NULL},
 };
 
@@ -446,21 +482,14 @@ PyMODINIT_FUNC PyInit__cradio(void) {
         PyObject **p;
         const char *s;
     } names[] = {
-        {&s_sent, "sent"},
-        {&s_datagrams, "datagrams"},
-        {&s_bytes_sent, "bytes_sent"},
-        {&s_lost, "lost"},
-        {&s_lost_random, "lost_random"},
-        {&s_loss_bursts, "loss_bursts"},
-        {&s_delivered, "delivered"},
-        {&s_latency_sum_s, "latency_sum_s"},
-        {&s_latency_max_s, "latency_max_s"},
         {&s_kind, "kind"},
         {&s_buf, "_buf"},
         {&s_i, "_i"},
     };
     for (size_t k = 0; k < sizeof names / sizeof names[0]; k++)
         if (!(*names[k].p = PyUnicode_InternFromString(names[k].s))) return NULL;
+    for (int k = 0; k < NF; k++)
+        if (!(s_field[k] = PyUnicode_InternFromString(FIELDS[k]))) return NULL;
     if (PyType_Ready(&FifoType) < 0) return NULL;
     PyObject *m = PyModule_Create(&module);
     if (!m) return NULL;

@@ -903,8 +903,8 @@ if _cradio is not None:
         """A plain FIFO :class:`VirtualChannel` in C: ``send``, ``pop_due``,
         ``next_arrival``, ``in_flight``, ``next_t`` and ``stats`` are
         ``_cradio.Fifo``'s, which holds the queue, the last arrival, the loss run and
-        the counters (``stats`` writes them into the model's :class:`ChannelStats` and
-        returns it); the loss draws come from the model's stream. Made by
+        the counters (each written through into the model's :class:`ChannelStats` as it
+        changes); the loss draws come from the model's stream, read in place. Made by
         ``VirtualChannel(...)`` (see ``compiled``); its Python twin is
         :meth:`VirtualChannel.send`'s plain path and :meth:`VirtualChannel.pop_due`."""
 

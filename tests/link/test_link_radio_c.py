@@ -102,6 +102,22 @@ def test_the_c_channel_is_its_python_twin(cfg):
     if cfg.loss_rate >= 0.1:
         assert st.lost_random == st.lost > 0 and st.loss_bursts > 0
     assert c.stats is c._model.stats  # the counters are written into the model's
+    with pytest.raises(TypeError, match="slot"):
+        c._setup(0.0, 0.0, type("Loose", (), {f: 0 for f in ChannelStats.__slots__})(), None)
+
+
+def test_a_held_stats_object_reads_the_counters_as_they_change():
+    """The counters are written through: a caller may keep ``stats`` and poll it."""
+    c, p = twins(RadioConfig(latency_s=0.01, loss_rate=0.2))
+    cs, ps = c.stats, p.stats
+    for i in range(2000):
+        for ch in (c, p):
+            ch.send(i * 0.004, b"abcd", 1 + i % 2)
+            ch.pop_due(i * 0.004)
+        assert same_stats(cs, ps)
+    assert cs is c.stats and cs.sent == 3000 and cs.delivered > 0
+    c.reset()
+    assert c.stats is not cs and c.stats == ChannelStats() and cs.sent == 3000
 
 
 def test_int_times_numpy_floats_and_empty_datagrams_give_the_same():
