@@ -23,6 +23,14 @@
 #include <string.h>
 #include <structmember.h>
 
+/* the ChannelStats counters the channel keeps (their slots in Fifo.off) */
+enum Field { F_SENT, F_DATAGRAMS, F_BYTES, F_DELIVERED, F_LOST, F_RANDOM, F_BURSTS, F_SUM, F_MAX, NF };
+
+static const char *const FIELDS[NF] = {"sent",        "datagrams",    "bytes_sent",
+                                       "delivered",   "lost",         "lost_random",
+                                       "loss_bursts", "latency_sum_s", "latency_max_s"};
+static PyObject *s_field[NF], *s_kind, *s_buf, *s_i;
+
 typedef struct {
     double arr;     /* arrival [s] */
     double ts;      /* send time [s] */
@@ -38,20 +46,13 @@ typedef struct {
     double next_t, lat, loss, last_arrival;
     int prev_lost;
     PyObject *stats; /* ChannelStats */
-    Py_ssize_t off[9]; /* its counters' slots (enum Field) */
+    Py_ssize_t off[NF]; /* its counters' slot offsets */
     PyObject *u;     /* the loss stream (_Uniforms) */
     PyObject *ubuf;  /* its current block (a list of floats) */
     Py_ssize_t ui;   /* the next draw's index in it */
     long long sent, datagrams, bytes_sent, lost, lost_random, loss_bursts, delivered;
     double latency_sum_s, latency_max_s;
 } Fifo;
-
-enum Field { F_SENT, F_DATAGRAMS, F_BYTES, F_DELIVERED, F_LOST, F_RANDOM, F_BURSTS, F_SUM, F_MAX, NF };
-
-static const char *const FIELDS[NF] = {"sent",        "datagrams",   "bytes_sent",
-                                       "delivered",   "lost",        "lost_random",
-                                       "loss_bursts", "latency_sum_s", "latency_max_s"};
-static PyObject *s_field[NF], *s_kind, *s_buf, *s_i;
 
 /* --- the ChannelStats slots ---------------------------------------------------------- */
 
