@@ -378,6 +378,9 @@ class PendulumController:
 
     Attributes
     ----------
+    mode : Mode
+        The current mode (the mode machine's, kept by :meth:`reset` and :meth:`step`;
+        read it, don't set it).
     events : deque of (float, str)
         What the controller wants a log to show, oldest first (the latest 256): runs of
         refused motion-capture samples, re-initialisations, lift-off, a forgotten
@@ -412,7 +415,6 @@ class PendulumController:
         self._khx, self._klhx, _ = _split(h.hold_x)
         self._khy, self._klhy, _ = _split(h.hold_y)
         self._lag = any(n.endswith("_act") for n in h.x.model.states + h.z.model.states)
-        self._need_input = self._lag or self._mount_d != 0.0
         self._integral = config.integral
         if self._integral:
             self._ilimit = config.integral_tuning.limit
@@ -514,6 +516,7 @@ class PendulumController:
         """Back to WAITING; forget estimates and command history."""
         self.observer.reset()
         self.machine.reset()
+        self.mode = self.machine.mode
         self._meas = (math.nan,) * len(layout.MEASURED_NAMES)
         self._seen = False
         self._last_seen = -math.inf
@@ -826,11 +829,6 @@ class PendulumController:
         self._run = 0
         self._cands.clear()
 
-    @property
-    def mode(self) -> Mode:
-        """The current mode."""
-        return self.machine.mode
-
     def step(self, t: float) -> Command:
         """Return the command to send at ground time ``t`` [s] (acting at t + latency).
 
@@ -866,13 +864,9 @@ class PendulumController:
             self._t_step = t
             return cmd
         t_act = t + self._latency
-        if self._need_input:  # the acting (lagged) inputs too
-            xs, ua = obs.project_with_input(t_act)
-            if self._mount_d:
-                xs = self._to_com(xs, ua)
-        else:
-            xs = obs.project(t_act)
-        sp = self._setpoint
+        xs, ua = obs.project_with_input(t_act)  # with the acting (lagged) inputs
+        if self._mount_d:
+            xs = self._to_com(xs, ua)
         meas = self._meas
         seen = self._seen
         r_m, s_m = meas[_M_R], meas[_M_S]
@@ -884,22 +878,34 @@ class PendulumController:
             c = math.sqrt(h2 if h2 > 0.0 else 0.0) / L
             c = c if c < 1.0 else 1.0
             angle = math.acos(c if c > -1.0 else -1.0)
-        machine = self.machine
-        prev = machine.mode
-        mode = machine.update_values(t, seen, self._last_seen, r_m, s_m, angle, self._last_sample)
-        if mode is _CIRCLING and prev is not _CIRCLING and prev is not _NO_MOCAP:
-            self._circle_t0 = t  # (back from NO_MOCAP the circle's clock runs on)
-        ex, ey, ez = xs[I_X] - sp[0], xs[I_Y] - sp[1], xs[I_Z] - sp[2]
-        beta, gamma, alpha = xs[I_BETA], xs[I_GAMMA], xs[I_ALPHA]
-        alpha_dot = -self._yaw_gain * alpha
+        prev = self.mode
+        self.mode = mode = self.machine.update_values(
+            t, seen, self._last_seen, r_m, s_m, angle, self._last_sample
+        )
+        alpha_dot = -self._yaw_gain * xs[I_ALPHA]
         if mode is _CIRCLING:
-            if self.plan is not None:
+            if prev is not _CIRCLING and prev is not _NO_MOCAP:
+                self._circle_t0 = t  # (back from NO_MOCAP the circle's clock runs on)
+            law = self._circle_kernel
+            if law is not None:  # no integral action, no learning: the law in one call
+                r = law(
+                    xs, t_act - self._circle_t0, self.nominal, self._center, self._xc0,
+                    self._kc, self._tau_rate, alpha_dot,
+                )  # fmt: skip
+                wx, wy, wz, a = r[0], r[1], r[2], r[3]
+                dv[_D_NOM] = r[4:9]
+                dv[_D_ERR] = r[9:14]
+                dv[_D_CIRC] = r[14:19]
+            elif self.plan is not None:
                 wx, wy, wz, a = self._path_law(xs, t_act, alpha_dot, dv)
             else:
                 wx, wy, wz, a = self._circle_law(xs, t_act, alpha_dot, dv)
         elif mode is _NO_MOCAP:
             wx, wy, wz, a = self._level_law(xs, alpha_dot, dv)
         else:
+            sp = self._setpoint
+            ex, ey, ez = xs[I_X] - sp[0], xs[I_Y] - sp[1], xs[I_Z] - sp[2]
+            beta, gamma = xs[I_BETA], xs[I_GAMMA]
             err = list(xs)
             err[I_X], err[I_Y], err[I_Z] = ex, ey, ez
             if mode is _BALANCING:
@@ -947,7 +953,7 @@ class PendulumController:
         self._t_step = t
         dv[_D_GAIN] = kk
         dv[_D_HOVER] = g / kk
-        dv[_D_MODE] = float(int(mode))
+        dv[_D_MODE] = float(mode)
         dv[_D_SEEN] = 1.0 if seen else 0.0
         dv[_D_EST] = xs
         dv[_D_CMD] = cmd
@@ -1133,15 +1139,21 @@ class PendulumController:
             the circle phase eta [rad] (0 off the circle): the same nominal the
             diagnostics' ``nom_*`` give at the command's acting time.
         """
-        sx, sy, sz = self._setpoint
+        if self.mode is not _CIRCLING:
+            sx, sy, sz = self._setpoint
+            return sx, sy, sz, 0.0, 0.0, 0.0
         nom = self.nominal
-        if self.plan is not None and self.machine.mode is _CIRCLING:
+        if nom is None:
+            if self.plan is None:
+                sx, sy, sz = self._setpoint
+                return sx, sy, sz, 0.0, 0.0, 0.0
             row = self.plan.row(t - self._circle_t0)
             return (*row[56:61], row[0])
-        if nom is None or self.machine.mode is not _CIRCLING:
-            return sx, sy, sz, 0.0, 0.0, 0.0
         eta = nom.omega * (t - self._circle_t0)
-        return (*self._circle_point(math.cos(eta), math.sin(eta)), eta)
+        c, s = math.cos(eta), math.sin(eta)
+        cx, cy, cz = self._center  # (_circle_point, spelled out)
+        rad, p0 = nom.radius, nom.p0
+        return cx + rad * c, cy + rad * s, cz, p0 * c, p0 * s, eta
 
     def _circle_point(self, c: float, s: float) -> tuple[float, float, float, float, float]:
         """The circle's nominal (x, y, z, r, s) in O [m] at the phase with cosine ``c``

@@ -158,6 +158,14 @@ class ModeMachine:
             if t - self._back_at > tu.marker_timeout:  # no marker since the return
                 return self._enter(_DROPPED, t)
             return mode  # a marker frame may be missing: wait as while balancing
+        if mode is _BALANCING or mode is _CIRCLING:  # the usual case first: _balance_on
+            if t - last_seen > tu.marker_timeout or (seen and angle > tu.drop_angle):
+                return self._enter(_DROPPED, t)
+            if mode is _BALANCING:
+                switch = self._switch_at
+                if switch is not None and t >= switch:
+                    return self._enter(_CIRCLING, t)
+            return mode
         if mode is _DROPPED:  # latched
             return mode
         thr = tu.engage_threshold
@@ -174,15 +182,18 @@ class ModeMachine:
                     self.engaged_at = t
                     if self.circle_delay is not None:
                         self._switch_at = t + self.circle_delay
-            else:
-                return mode
-        if mode is _BALANCING or mode is _CIRCLING:
-            lost = t - last_seen > tu.marker_timeout
-            fallen = seen and angle > tu.drop_angle
-            if lost or fallen:
-                return self._enter(_DROPPED, t)
+                return self._balance_on(mode, t, seen, last_seen, angle)
+        return mode
+
+    def _balance_on(self, mode: Mode, t: float, seen: bool, last_seen: float, angle: float) -> Mode:
+        """BALANCING or CIRCLING at ``t`` [s]: dropped, on to the circle, or on (as
+        :meth:`update_values` spells it out for a mode it was in)."""
+        tu = self.tuning
+        if t - last_seen > tu.marker_timeout or (seen and angle > tu.drop_angle):
+            return self._enter(_DROPPED, t)
+        if mode is _BALANCING:
             switch = self._switch_at
-            if mode is _BALANCING and switch is not None and t >= switch:
+            if switch is not None and t >= switch:
                 return self._enter(_CIRCLING, t)
         return mode
 

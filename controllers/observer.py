@@ -762,11 +762,34 @@ class Observer:
             Before the first sample; :class:`HorizonError` if ``t`` is more than
             :attr:`max_horizon` after the estimate.
         """
-        if self.t is None:
+        t0 = self.t
+        if t0 is None:
             raise ValueError("observer has no sample yet")
-        if t <= self.t:
+        if t <= t0:
             return list(self._x), list(self._ua)
-        xs, ua, _ = self._advance(float(t))
+        # _advance(t) spelled out (the command's hot path: one frame, the same floats)
+        t = float(t)
+        if t - t0 > self.max_horizon:
+            raise HorizonError(
+                f"propagation over {t - t0:g} s exceeds max_horizon = {self.max_horizon:g} s"
+            )
+        x0 = self._x
+        pend = False
+        if self.pendulum_valid:  # (_pendulum_ok)
+            r, s = x0[_I_R], x0[_I_S]
+            pend = r * r + s * s < self._pend_limit2
+        d, itau = self._mount
+        try:
+            xs, ua = self._kernel_propagate(
+                x0, self._ua, t0, t, self._hist_t, self._hist_u, self._hover_inputs, pend,
+                self.max_substep, self._g, self._L, self._tau_rate, self._tau_thrust, d, itau,
+                self.mount_dynamics,
+            )  # fmt: skip
+        except _FALLEN:
+            xs, ua = self._propagate(x0, self._ua, t0, t, False)
+        if self.hold:  # on the ground: the vehicle does not move
+            xs[_I_X], xs[_I_Y], xs[_I_Z] = x0[_I_X], x0[_I_Y], x0[_I_Z]
+            xs[_I_VX] = xs[_I_VY] = xs[_I_VZ] = 0.0
         return xs, ua
 
 

@@ -520,16 +520,19 @@ class LinkEnd(Validators):
         elif th > 1.0:
             th = 1.0
             self.stats.thrust_clipped += 1
-        p, q, r = _rates_flu_to_frd(omega_flu)
-        try:  # q = identity: attitude ignored
+        try:  # q = identity: attitude ignored; the rates FLU -> FRD (rates_flu_to_frd)
             payload = _SAT.pack(
-                time_boot_ms, 1.0, 0.0, 0.0, 0.0, p, q, r, th,
+                time_boot_ms, 1.0, 0.0, 0.0, 0.0, wx, -wy, -wz, th,
                 self.peer_system, self.peer_component, ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE,
             )  # fmt: skip
         except struct.error as e:
             raise ValueError(f"SET_ATTITUDE_TARGET: field out of range: {e}") from None
         self.stats.sent += 1
-        return self._frame(_SAT, payload)
+        if self.compiled:  # (_frame, spelled out: the command's hot path)
+            b = _cwire.frame(self._mav, _SAT.id, _SAT.crc_extra, payload)
+            if b is not None:
+                return b
+        return _pack_frame(self._mav, _SAT.id, _SAT.extra, payload)
 
     def pack_mocap(
         self,

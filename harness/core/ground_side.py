@@ -29,11 +29,7 @@ from flypend.controllers.interface import Command, Controller, MocapSample
 from flypend.controllers.modes import Mode
 from flypend.harness import results
 from flypend.harness.core.design_cache import DiskDesignCache
-from flypend.harness.core.flight_log import (
-    PLANT_COLUMNS,
-    TIMESERIES_COLUMNS,
-    pendulum_height,
-)
+from flypend.harness.core.flight_log import PLANT_COLUMNS, TIMESERIES_COLUMNS
 from flypend.harness.nodes.ground import GroundNode
 from flypend.harness.nodes.recording import (
     GROUND_FIELDS,
@@ -63,6 +59,8 @@ _D_STAMP_BACK = DIAGNOSTIC_KEYS.index("refused_stamp_back")
 # the members the time-series row compares with, looked up once (a lookup through the
 # enum class costs about 85 ns on Python 3.11)
 _CIRCLING, _FAILSAFE, _LAND = Mode.CIRCLING, VehicleMode.FAILSAFE, VehicleMode.LAND
+_BALANCING = Mode.BALANCING
+_sqrt = math.sqrt
 _D_STAMP_AHEAD = DIAGNOSTIC_KEYS.index("refused_stamp_ahead")
 
 
@@ -264,7 +262,14 @@ class GroundSide:
         mode, nominal, true errors (x..s in O, u..q in the rotating frame C) and
         estimates, the command sent at the last tick and the inputs the vehicle
         applies."""
-        row = self.ts.row()
+        ts = self.ts
+        n = ts.n
+        data = ts.data
+        if n < len(data):  # (TimeSeries.row, spelled out: the tick's hot path)
+            row = data[n]
+            ts.n = n + 1
+        else:
+            row = ts.row()
         # the plant outputs straight from their array (the same floats)
         row[0] = t
         row[1:_N_TRUTH] = out
@@ -280,17 +285,20 @@ class GroundSide:
         er, es = (r - nr, s - ns) if on_vehicle else (math.nan, math.nan)
         ce, se = math.cos(eta), math.sin(eta)
         vmode = side.vehicle.mode
+        L = self._L
+        h2 = L * L - r * r - s * s  # pendulum_height(L, r, s), spelled out
+        circling = mode is _CIRCLING
         # the other columns as C doubles in one call (the same floats as np.fromiter,
         # without its per-value cost)
         rest = _pack_rest(
             side.dropped_at is not None or side.plant_dropped(),
-            pendulum_height(self._L, r, s),
+            _sqrt(0.0 if h2 < 0.0 else h2),
             on_vehicle,
             side.held,
-            int(mode),
-            mode.balancing,
-            mode is _CIRCLING,
-            int(vmode),
+            mode,
+            circling or mode is _BALANCING,
+            circling,
+            vmode,
             vmode is _FAILSAFE or vmode is _LAND,
             eta,
             nx, ny, nz, nr, ns,

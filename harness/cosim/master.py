@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from flypend.controllers.modes import Mode
 from flypend.harness import results
 from flypend.harness.core.flight_log import TIMESERIES_COLUMNS, flight_summary, write_run_dir
 from flypend.harness.core.ground_side import GroundSide
@@ -51,6 +52,8 @@ from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.radio import channel_record
 
 __all__ = ["RunResult", "Runner", "Simulation", "TIMESERIES_COLUMNS"]
+
+_BALANCING, _CIRCLING = Mode.BALANCING, Mode.CIRCLING
 
 
 @dataclass
@@ -215,7 +218,8 @@ class Simulation:
         side = self.side
         for frame in self._ground_tick(t):
             side.send_uplink(t, frame)
-        side.at_command(t, self.controller.mode.balancing)
+        mode = self.controller.mode
+        side.at_command(t, mode is _BALANCING or mode is _CIRCLING)  # (Mode.balancing)
         self._log(t, side.out)
         if t >= self.recorder.next_ground_t:
             self._record(t)

@@ -180,6 +180,7 @@ def _reference(ctrl: PendulumController, monkeypatch) -> PendulumController:
     monkeypatch.setattr(_kernels_py, "propagate", _reference_kernel)
     obs = ctrl.observer
     obs._propagate = lambda *a: reference_propagate(obs, *a)
+    obs._kernel_propagate = _reference_kernel  # (project_with_input calls it itself)
     obs._kernel_update = _kernels_py.update
     return ctrl
 
