@@ -653,44 +653,48 @@ PyDoc_STRVAR(circle_law_doc,
              "body_rates_from_w_rates, yaw_rate_hold and CircleNominal.body_rate_derivatives\n"
              "spelled out): the same 19 floats and the same exceptions.");
 
-static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    (void)self;
-    if (nargs != 8) {
-        PyErr_Format(PyExc_TypeError, "circle_law takes 8 arguments, got %zd", nargs);
-        return NULL;
-    }
-    double xs[NX], ctr[3], xc0[12], k[3][12];
-    if (read_floats(args[0], xs, NX, "xs") || read_floats(args[3], ctr, 3, "center") ||
-        read_floats(args[4], xc0, 12, "xc0"))
-        return NULL;
-    PyObject *kc = PySequence_Fast(args[5], "kc");
+/* the law's constant arguments (center, xc0, kc, tau_rate) read; -1 with an exception */
+typedef struct {
+    double ctr[3], xc0[12], k[3][12], tau_rate;
+} Law;
+
+static int read_law(PyObject *center, PyObject *xc0, PyObject *kc_obj, PyObject *tau_rate,
+                    Law *w) {
+    if (read_floats(center, w->ctr, 3, "center") || read_floats(xc0, w->xc0, 12, "xc0"))
+        return -1;
+    PyObject *kc = PySequence_Fast(kc_obj, "kc");
     if (kc == NULL)
-        return NULL;
+        return -1;
     if (PySequence_Fast_GET_SIZE(kc) != 3) {
         Py_DECREF(kc);
         PyErr_SetString(PyExc_ValueError, "kc: expected 3 rows");
-        return NULL;
+        return -1;
     }
     for (int i = 0; i < 3; i++) {
-        if (read_floats(PySequence_Fast_GET_ITEM(kc, i), k[i], 12, "kc row")) {
+        if (read_floats(PySequence_Fast_GET_ITEM(kc, i), w->k[i], 12, "kc row")) {
             Py_DECREF(kc);
-            return NULL;
+            return -1;
         }
     }
     Py_DECREF(kc);
-    double tau_c = PyFloat_AsDouble(args[1]), tau_rate = PyFloat_AsDouble(args[6]);
-    double alpha_dot = PyFloat_AsDouble(args[7]);
-    if (PyErr_Occurred())
-        return NULL;
-    PyObject *nom = args[2];
+    w->tau_rate = PyFloat_AsDouble(tau_rate);
+    return PyErr_Occurred() ? -1 : 0;
+}
+
+/* the circle law's 19 floats into out; -1 with an exception */
+static int law_core(const double xs[NX], double tau_c, PyObject *nom, const Law *w,
+                    double alpha_dot, double out[19]) {
+    const double *ctr = w->ctr, *xc0 = w->xc0;
+    const double(*k)[12] = w->k;
+    double tau_rate = w->tau_rate;
     double omega, a0, radius, p0, mu0, nu0;
     if (attr_float(nom, n_omega, &omega))
-        return NULL;
+        return -1;
     double theta = omega * tau_c;
     /* conversion.to_rotating */
     double c, s, ca, sa, cb, sb, cg, sg;
     if (trig(theta, &c, &s))
-        return NULL;
+        return -1;
     double X = xs[0] - ctr[0];
     double Y = xs[1] - ctr[1];
     double vx = xs[3], vy = xs[4], r = xs[9], s_ = xs[10], rd = xs[11], sd = xs[12];
@@ -704,7 +708,7 @@ static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t na
     double qd = -s * rd + c * sd - omega * p;
     double alpha = xs[6], beta = xs[7], gamma = xs[8];
     if (trig(alpha, &ca, &sa) || trig(beta, &cb, &sb) || trig(gamma, &cg, &sg))
-        return NULL;
+        return -1;
     double dx = ca * sb * cg + sa * sg;
     double dy = sa * sb * cg - ca * sg;
     double dz = cb * cg;
@@ -719,19 +723,19 @@ static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t na
         err[i] = xc[i] - xc0[i];
     double mu_dot = -dot_n(k[0], err, 12), nu_dot = -dot_n(k[1], err, 12);
     if (attr_float(nom, n_a0, &a0))
-        return NULL;
+        return -1;
     double a = a0 - dot_n(k[2], err, 12);
     double lead[3] = {0.0, 0.0, 0.0};
     if (tau_rate > 0.0) { /* CircleNominal.body_rate_derivatives(tau_c) */
         double W;
         if (attr_float(nom, n_omega, &W) || attr_float(nom, n_mu0, &mu0) ||
             attr_float(nom, n_nu0, &nu0))
-            return NULL;
+            return -1;
         double tc, ts, sm0, cm0, sn0, cn0; /* thrust_direction(tau_c) */
         if (trig(W * tau_c, &tc, &ts))
-            return NULL;
+            return -1;
         if (trig(mu0, &cm0, &sm0) || trig(nu0, &cn0, &sn0))
-            return NULL;
+            return -1;
         double tdx = tc * sm0 * cn0 + ts * sn0, tdy = ts * sm0 * cn0 - tc * sn0;
         double tdz = cm0 * cn0;
         double ddx = -W * tdy, ddy = W * tdx;
@@ -741,11 +745,11 @@ static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t na
         double sgn = -tdy;
         double gd = 0.0, gdd = 0.0, bd = 0.0, bdd = 0.0; /* set by divide() on success */
         if (divide(-ddy, cgn, &gd) || divide(gd * gd * sgn - dddy, cgn, &gdd))
-            return NULL;
+            return -1;
         double n = tdx * tdx + tdz * tdz;
         if (divide(ddx * tdz, n, &bd) ||
             divide(dddx * tdz * n - ddx * tdz * 2.0 * tdx * ddx, n * n, &bdd))
-            return NULL;
+            return -1;
         lead[0] = gdd;
         lead[1] = cgn * bdd - sgn * gd * bd;
         lead[2] = -sgn * bdd - cgn * gd * bd;
@@ -753,7 +757,7 @@ static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t na
     /* conversion.body_rates_from_w_rates(alpha, beta, gamma, mu, nu, mu', nu', theta, omega) */
     double cm, sm, cn, sn;
     if (trig(mu, &cm, &sm) || trig(nu, &cn, &sn))
-        return NULL;
+        return -1;
     double wdx = sm * cn, wdy = -sn;
     double ddx = cm * cn * mu_dot - sm * sn * nu_dot - omega * wdy;
     double ddy = -cn * nu_dot + omega * wdx;
@@ -765,21 +769,103 @@ static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t na
     /* conversion.yaw_rate_hold(beta, gamma, wy, alpha_dot) */
     double wz = 0.0; /* set by divide() on success */
     if (divide(cos(beta) * alpha_dot - sin(gamma) * wy, cos(gamma), &wz))
-        return NULL;
+        return -1;
     if (tau_rate > 0.0) {
         wx += tau_rate * lead[0];
         wy += tau_rate * lead[1];
         wz += tau_rate * lead[2];
     }
     if (attr_float(nom, n_radius, &radius) || attr_float(nom, n_p0, &p0))
-        return NULL;
+        return -1;
     double nx = ctr[0] + radius * c, ny = ctr[1] + radius * s, cz = ctr[2];
     double nr = p0 * c, ns = p0 * s;
-    double out[19] = {wx,         wy,         wz,         a,           nx,
+    double res[19] = {wx,         wy,         wz,         a,           nx,
                       ny,         cz,         nr,         ns,          xs[0] - nx,
                       xs[1] - ny, xs[2] - cz, xs[9] - nr, xs[10] - ns, err[0],
                       err[1],     err[2],     err[3],     err[4]};
+    memcpy(out, res, sizeof res);
+    return 0;
+}
+
+static PyObject *circle_law(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 8) {
+        PyErr_Format(PyExc_TypeError, "circle_law takes 8 arguments, got %zd", nargs);
+        return NULL;
+    }
+    double xs[NX], out[19];
+    Law w;
+    if (read_floats(args[0], xs, NX, "xs") || read_law(args[3], args[4], args[5], args[6], &w))
+        return NULL;
+    double tau_c = PyFloat_AsDouble(args[1]);
+    double alpha_dot = PyFloat_AsDouble(args[7]);
+    if (PyErr_Occurred())
+        return NULL;
+    if (law_core(xs, tau_c, args[2], &w, alpha_dot, out))
+        return NULL;
     return float_tuple(out, 19);
+}
+
+PyDoc_STRVAR(circle_step_doc,
+             "circle_step(xs, ua, t0, t1, hist_t, hist_u, hover, pend, max_substep, g, L,\n"
+             "            tau_rate, tau_thrust, mount_d, mount_itau, based, hold, tau_c, law)\n"
+             "-> tuple\n\n"
+             "_kernels_py.circle_step in C: propagate() (again without the pendulum if it\n"
+             "falls), the hold, then circle_law() with law = (nom, center, xc0, kc,\n"
+             "tau_rate, yaw_gain): the same 32 floats and the same exceptions.");
+
+static PyObject *circle_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 19) {
+        PyErr_Format(PyExc_TypeError, "circle_step takes 19 arguments, got %zd", nargs);
+        return NULL;
+    }
+    double x[NX], u[NU], x0[NX], u0[NU];
+    Prop p;
+    if (read_prop(args, x, u, &p))
+        return NULL;
+    int hold = PyObject_IsTrue(args[16]);
+    if (hold < 0)
+        return NULL;
+    PyObject *law = args[18];
+    if (!PyTuple_Check(law) || PyTuple_GET_SIZE(law) != 6) {
+        PyErr_SetString(PyExc_TypeError,
+                        "law must be a tuple (nom, center, xc0, kc, tau_rate, yaw_gain)");
+        return NULL;
+    }
+    Law w;
+    if (read_law(PyTuple_GET_ITEM(law, 1), PyTuple_GET_ITEM(law, 2), PyTuple_GET_ITEM(law, 3),
+                 PyTuple_GET_ITEM(law, 4), &w))
+        return NULL;
+    double tau_c = PyFloat_AsDouble(args[17]);
+    double yaw_gain = PyFloat_AsDouble(PyTuple_GET_ITEM(law, 5));
+    if (PyErr_Occurred())
+        return NULL;
+    memcpy(x0, x, sizeof x0);
+    memcpy(u0, u, sizeof u0);
+    if (run_prop(&p, x, u)) {
+        if (!PyErr_ExceptionMatches(PyExc_ValueError) &&
+            !PyErr_ExceptionMatches(PyExc_ZeroDivisionError))
+            return NULL;
+        PyErr_Clear(); /* the pendulum fell on the way: the vehicle alone */
+        memcpy(x, x0, sizeof x);
+        memcpy(u, u0, sizeof u);
+        p.m.pend = p.m.based = 0;
+        if (run_prop(&p, x, u))
+            return NULL;
+    }
+    if (hold) {
+        x[0] = x0[0], x[1] = x0[1], x[2] = x0[2];
+        x[3] = x[4] = x[5] = 0.0;
+    }
+    double r[19], out[32];
+    if (law_core(x, tau_c, PyTuple_GET_ITEM(law, 0), &w, -yaw_gain * x[6], r))
+        return NULL;
+    memcpy(out, r, 4 * sizeof(double));
+    memcpy(out + 4, x, NX * sizeof(double));
+    memcpy(out + 4 + NX, r + 9, 10 * sizeof(double));
+    memcpy(out + 4 + NX + 10, r + 4, 5 * sizeof(double));
+    return float_tuple(out, 32);
 }
 
 /* --- an accepted sample: PendulumController.observe_values with Observer.update ------- */
@@ -913,6 +999,7 @@ static PyMethodDef methods[] = {
     {"update", (PyCFunction)(void (*)(void))update, METH_FASTCALL, update_doc},
     {"measure", (PyCFunction)(void (*)(void))measure, METH_FASTCALL, measure_doc},
     {"circle_law", (PyCFunction)(void (*)(void))circle_law, METH_FASTCALL, circle_law_doc},
+    {"circle_step", (PyCFunction)(void (*)(void))circle_step, METH_FASTCALL, circle_step_doc},
     {"observe", (PyCFunction)(void (*)(void))observe, METH_FASTCALL, observe_doc},
     {NULL, NULL, 0, NULL},
 };

@@ -24,7 +24,15 @@ from bisect import bisect_right
 from .conversion import body_rates_from_w_rates, to_rotating, yaw_rate_hold
 from .dynamics import mount_accel, mount_point, pendulum_accel, quat_to_euler, vehicle_dynamics
 
-__all__ = ["propagate", "correct", "update", "measure", "wrap_angle", "circle_law"]
+__all__ = [
+    "propagate",
+    "correct",
+    "update",
+    "measure",
+    "wrap_angle",
+    "circle_law",
+    "circle_step",
+]
 
 _NX, _NU = 13, 4
 _TWO_PI = 2.0 * math.pi
@@ -324,6 +332,57 @@ def circle_law(xs, tau_c, nom, center, xc0, kc, tau_rate, alpha_dot) -> tuple[fl
     nx, ny, nr, ns = cx + nom.radius * c, cy + nom.radius * s, nom.p0 * c, nom.p0 * s
     e = (xs[0] - nx, xs[1] - ny, xs[2] - cz, xs[9] - nr, xs[10] - ns)
     return (wx, wy, wz, a, nx, ny, cz, nr, ns, *e, *err[:5])
+
+
+def circle_step(
+    xs,  # noqa: ANN001
+    ua,  # noqa: ANN001
+    t0: float,
+    t1: float,
+    hist_t: list[float],
+    hist_u: list,
+    hover,  # noqa: ANN001
+    pend: bool,
+    max_substep: float,
+    g: float,
+    L: float,
+    tau_rate: float,
+    tau_thrust: float,
+    mount_d: float,
+    mount_itau: float,
+    based: bool,
+    hold: bool,
+    tau_c: float,
+    law: tuple,
+) -> tuple[float, ...]:
+    """The command step on the circle: the estimate projected (:func:`propagate`, the
+    same first 16 arguments; once more without the pendulum if it falls on the way, as
+    ``Observer.project_with_input``; with ``hold`` the position kept from ``xs`` and the
+    velocity zero), then :func:`circle_law` at ``tau_c`` [s] on the circle with
+    ``law = (nom, center, xc0, kc, tau_rate, yaw_gain)`` and the yaw rate
+    ``-yaw_gain * alpha`` [rad/s] held.
+
+    Returns 32 floats: the command (omega_x, omega_y, omega_z [rad/s], a [m/s^2]), the
+    projected estimate (13, ``STATE_NAMES``), the errors (x..s) from the nominal [m], the
+    rotating-frame errors (u..q) [m] and the nominal (x, y, z, r, s) in O [m] (the
+    diagnostics' order: ``est_*``, ``*_est_err``, ``nom_*``).
+    """
+    try:
+        x, _ = propagate(
+            xs, ua, t0, t1, hist_t, hist_u, hover, pend, max_substep, g, L, tau_rate,
+            tau_thrust, mount_d, mount_itau, based,
+        )  # fmt: skip
+    except (ValueError, ZeroDivisionError):  # the pendulum fell on the way
+        x, _ = propagate(
+            xs, ua, t0, t1, hist_t, hist_u, hover, False, max_substep, g, L, tau_rate,
+            tau_thrust, mount_d, mount_itau, based,
+        )  # fmt: skip
+    if hold:  # on the ground: the vehicle does not move
+        x[0], x[1], x[2] = xs[0], xs[1], xs[2]
+        x[3] = x[4] = x[5] = 0.0
+    nom, center, xc0, kc, law_tau_rate, yaw_gain = law
+    r = circle_law(x, tau_c, nom, center, xc0, kc, law_tau_rate, -yaw_gain * x[6])
+    return (*r[:4], *x, *r[9:19], *r[4:9])
 
 
 def _dot(k, x) -> float:  # noqa: ANN001

@@ -310,6 +310,8 @@ _D_ERR = slice(DIAGNOSTIC_KEYS.index(_ERROR_KEYS[0]), DIAGNOSTIC_KEYS.index(_ERR
 _D_CIRC = slice(DIAGNOSTIC_KEYS.index(_CIRCLE_KEYS[0]), DIAGNOSTIC_KEYS.index(_CIRCLE_KEYS[0]) + 5)
 _D_NOM = slice(DIAGNOSTIC_KEYS.index("nom_x"), DIAGNOSTIC_KEYS.index("nom_x") + 5)
 _D_CMD = slice(DIAGNOSTIC_KEYS.index("cmd_omega_x"), DIAGNOSTIC_KEYS.index("cmd_omega_x") + 4)
+# est_*, *_est_err (x..s, then u..q) and nom_*, one after the other (Observer.project_circle)
+_D_STEP = slice(_D_EST.start, _D_NOM.stop)
 _D_GAIN = DIAGNOSTIC_KEYS.index("est_thrust_gain")
 _D_HOVER = DIAGNOSTIC_KEYS.index("est_hover_thrust")
 _D_GROUND = DIAGNOSTIC_KEYS.index("on_ground")
@@ -319,6 +321,7 @@ _D_REASON = {r: DIAGNOSTIC_KEYS.index(f"refused_{r}") for r in REFUSAL_REASONS}
 assert DIAGNOSTIC_KEYS[_D_EST] == tuple(f"est_{n}" for n in layout.STATE_NAMES)
 assert DIAGNOSTIC_KEYS[_D_ERR] == _ERROR_KEYS and DIAGNOSTIC_KEYS[_D_CIRC] == _CIRCLE_KEYS
 assert DIAGNOSTIC_KEYS[_D_NOM] == _NOMINAL_KEYS and DIAGNOSTIC_KEYS[_D_CMD] == _CMD_KEYS
+assert _D_EST.stop == _D_ERR.start and _D_ERR.stop == _D_CIRC.start == _D_NOM.start - 5
 _NAN5 = (math.nan,) * 5
 _TWO_PI = 2.0 * math.pi
 _NEG_INF = -math.inf
@@ -491,6 +494,13 @@ class PendulumController:
         self._circle_kernel = None
         if self.circle is not None and not self._integral and self.learner is None:
             self._circle_kernel = self.observer.kernels.circle_law
+        # and with the pendulum seen from its base (no mount_model): the projection and
+        # that law in one call (Observer.project_circle); the constants bound once
+        self._circle_step_law = None
+        if self._circle_kernel is not None and not self._mount_d:
+            self._circle_step_law = (
+                self.nominal, self._center, self._xc0, self._kc, self._tau_rate, self._yaw_gain
+            )  # fmt: skip
         tt = config.thrust_tuning
         self._estimate = config.thrust_estimator
         # with the estimator, it is the vertical channel's integral action: `integral`
@@ -864,9 +874,6 @@ class PendulumController:
             self._t_step = t
             return cmd
         t_act = t + self._latency
-        xs, ua = obs.project_with_input(t_act)  # with the acting (lagged) inputs
-        if self._mount_d:
-            xs = self._to_com(xs, ua)
         meas = self._meas
         seen = self._seen
         r_m, s_m = meas[_M_R], meas[_M_S]
@@ -878,66 +885,67 @@ class PendulumController:
             c = math.sqrt(h2 if h2 > 0.0 else 0.0) / L
             c = c if c < 1.0 else 1.0
             angle = math.acos(c if c > -1.0 else -1.0)
+        # (the mode does not depend on the projection, which changes nothing)
         prev = self.mode
         self.mode = mode = self.machine.update_values(
             t, seen, self._last_seen, r_m, s_m, angle, self._last_sample
         )
-        alpha_dot = -self._yaw_gain * xs[I_ALPHA]
-        if mode is _CIRCLING:
-            if prev is not _CIRCLING and prev is not _NO_MOCAP:
-                self._circle_t0 = t  # (back from NO_MOCAP the circle's clock runs on)
-            law = self._circle_kernel
-            if law is not None:  # no integral action, no learning: the law in one call
-                r = law(
-                    xs, t_act - self._circle_t0, self.nominal, self._center, self._xc0,
-                    self._kc, self._tau_rate, alpha_dot,
-                )  # fmt: skip
-                wx, wy, wz, a = r[0], r[1], r[2], r[3]
-                dv[_D_NOM] = r[4:9]
-                dv[_D_ERR] = r[9:14]
-                dv[_D_CIRC] = r[14:19]
-            elif self.plan is not None:
-                wx, wy, wz, a = self._path_law(xs, t_act, alpha_dot, dv)
-            else:
-                wx, wy, wz, a = self._circle_law(xs, t_act, alpha_dot, dv)
-        elif mode is _NO_MOCAP:
-            wx, wy, wz, a = self._level_law(xs, alpha_dot, dv)
+        if mode is _CIRCLING and prev is not _CIRCLING and prev is not _NO_MOCAP:
+            self._circle_t0 = t  # (back from NO_MOCAP the circle's clock runs on)
+        law = self._circle_step_law
+        if mode is _CIRCLING and law is not None:  # projection and law in one kernel call
+            r = obs.project_circle(t_act, t_act - self._circle_t0, law)
+            wx, wy, wz, a = r[0], r[1], r[2], r[3]
+            dv[_D_STEP] = r[4:]
         else:
-            sp = self._setpoint
-            ex, ey, ez = xs[I_X] - sp[0], xs[I_Y] - sp[1], xs[I_Z] - sp[2]
-            beta, gamma = xs[I_BETA], xs[I_GAMMA]
-            err = list(xs)
-            err[I_X], err[I_Y], err[I_Z] = ex, ey, ez
-            if mode is _BALANCING:
-                bd = -_dot(self._kx, self._get_x(err))
-                gd = -_dot(self._ky, self._get_y(err))
-            else:
-                bd = -_dot(self._khx, self._get_hx(err))
-                gd = -_dot(self._khy, self._get_hy(err))
-            kz = self._kz
-            a = g - (kz[0] * ez + kz[1] * xs[I_VZ])
-            if self._lag:  # feedback of the acting Euler rates and thrust (discrete)
-                _, bda, gda = euler_rates_from_body_rates(beta, gamma, ua[0], ua[1], ua[2])
-                if mode is _BALANCING:
-                    bd -= self._klx * bda
-                    gd -= self._kly * gda
+            xs, ua = obs.project_with_input(t_act)  # with the acting (lagged) inputs
+            if self._mount_d:
+                xs = self._to_com(xs, ua)
+            alpha_dot = -self._yaw_gain * xs[I_ALPHA]
+            if mode is _CIRCLING:
+                if self.plan is not None:
+                    wx, wy, wz, a = self._path_law(xs, t_act, alpha_dot, dv)
                 else:
-                    bd -= self._klhx * bda
-                    gd -= self._klhy * gda
-                a -= self._klz * (ua[3] - g)
-            if self._integral:
+                    wx, wy, wz, a = self._circle_law(xs, t_act, alpha_dot, dv)
+            elif mode is _NO_MOCAP:
+                wx, wy, wz, a = self._level_law(xs, alpha_dot, dv)
+            else:
+                sp = self._setpoint
+                ex, ey, ez = xs[I_X] - sp[0], xs[I_Y] - sp[1], xs[I_Z] - sp[2]
+                beta, gamma = xs[I_BETA], xs[I_GAMMA]
+                err = list(xs)
+                err[I_X], err[I_Y], err[I_Z] = ex, ey, ez
                 if mode is _BALANCING:
-                    ix, iy, iz = self._integrate(t, ex, ey, self._zi * ez)
-                    bd -= self._kix * ix
-                    gd -= self._kiy * iy
-                    a -= self._kiz * iz
-                else:  # position hold or dropped: no integral action, start afresh
-                    self._integ = [0.0, 0.0, 0.0]
-                    self._t_integ = math.nan
-            wx, wy, wz = body_rates_from_euler_rates(beta, gamma, alpha_dot, bd, gd)
-            dv[_D_NOM] = (*sp, 0.0, 0.0)
-            dv[_D_ERR] = (ex, ey, ez, xs[I_R], xs[I_S])
-            dv[_D_CIRC] = _NAN5
+                    bd = -_dot(self._kx, self._get_x(err))
+                    gd = -_dot(self._ky, self._get_y(err))
+                else:
+                    bd = -_dot(self._khx, self._get_hx(err))
+                    gd = -_dot(self._khy, self._get_hy(err))
+                kz = self._kz
+                a = g - (kz[0] * ez + kz[1] * xs[I_VZ])
+                if self._lag:  # feedback of the acting Euler rates and thrust (discrete)
+                    _, bda, gda = euler_rates_from_body_rates(beta, gamma, ua[0], ua[1], ua[2])
+                    if mode is _BALANCING:
+                        bd -= self._klx * bda
+                        gd -= self._kly * gda
+                    else:
+                        bd -= self._klhx * bda
+                        gd -= self._klhy * gda
+                    a -= self._klz * (ua[3] - g)
+                if self._integral:
+                    if mode is _BALANCING:
+                        ix, iy, iz = self._integrate(t, ex, ey, self._zi * ez)
+                        bd -= self._kix * ix
+                        gd -= self._kiy * iy
+                        a -= self._kiz * iz
+                    else:  # position hold or dropped: no integral action, start afresh
+                        self._integ = [0.0, 0.0, 0.0]
+                        self._t_integ = math.nan
+                wx, wy, wz = body_rates_from_euler_rates(beta, gamma, alpha_dot, bd, gd)
+                dv[_D_NOM] = (*sp, 0.0, 0.0)
+                dv[_D_ERR] = (ex, ey, ez, xs[I_R], xs[I_S])
+                dv[_D_CIRC] = _NAN5
+            dv[_D_EST] = xs
         mx, mz, a_min, a_max = self._limits
         wx = mx if wx > mx else (-mx if wx < -mx else wx)
         wy = mx if wy > mx else (-mx if wy < -mx else wy)
@@ -955,7 +963,6 @@ class PendulumController:
         dv[_D_HOVER] = g / kk
         dv[_D_MODE] = float(mode)
         dv[_D_SEEN] = 1.0 if seen else 0.0
-        dv[_D_EST] = xs
         dv[_D_CMD] = cmd
         return cmd
 

@@ -472,6 +472,7 @@ class Observer:
         self.compiled = COMPILED if compiled is None else bool(compiled)
         self.kernels = kernels = _kernels_c if self.compiled else _kernels_py
         self._kernel_propagate = kernels.propagate
+        self._kernel_circle_step = kernels.circle_step
         self._kernel_update = kernels.update
         self.timing = timing
         self.tuning = tuning
@@ -791,6 +792,45 @@ class Observer:
             xs[_I_X], xs[_I_Y], xs[_I_Z] = x0[_I_X], x0[_I_Y], x0[_I_Z]
             xs[_I_VX] = xs[_I_VY] = xs[_I_VZ] = 0.0
         return xs, ua
+
+    def project_circle(self, t: float, tau_c: float, law: tuple) -> tuple[float, ...]:
+        """The estimate projected to ``t`` [s] (:meth:`project`) and the circle law at
+        ``tau_c`` [s] on the circle applied to it, in one kernel call
+        (``kernels.circle_step``; the command step of ``PendulumController``).
+
+        ``law`` is ``(nom, center, xc0, kc, tau_rate, yaw_gain)``: the
+        ``CircleNominal``, its centre in O [m], the rotating-frame nominal (12 floats),
+        the gain rows (3 of 12), the rate lag [s] the law leads and the yaw gain [1/s]
+        (the yaw rate ``-yaw_gain * alpha`` held). Returns the 32 floats of
+        ``_kernels_py.circle_step``: the command, the projection (13), the errors
+        (x..s in O, then u..q in C) [m] and the nominal (x, y, z, r, s) in O [m].
+
+        Raises
+        ------
+        ValueError
+            Before the first sample; :class:`HorizonError` if ``t`` is more than
+            :attr:`max_horizon` after the estimate.
+        """
+        t0 = self.t
+        if t0 is not None and t0 < t and t - t0 <= self.max_horizon:
+            x0 = self._x
+            pend = False
+            if self.pendulum_valid:  # (_pendulum_ok)
+                r, s = x0[_I_R], x0[_I_S]
+                pend = r * r + s * s < self._pend_limit2
+            d, itau = self._mount
+            return self._kernel_circle_step(
+                x0, self._ua, t0, float(t), self._hist_t, self._hist_u, self._hover_inputs,
+                pend, self.max_substep, self._g, self._L, self._tau_rate, self._tau_thrust,
+                d, itau, self.mount_dynamics, self.hold, tau_c, law,
+            )  # fmt: skip
+        # no span to propagate over (or too long a one: project_with_input raises)
+        xs, _ = self.project_with_input(t)
+        nom, center, xc0, kc, tau_rate, yaw_gain = law
+        r = self.kernels.circle_law(
+            xs, tau_c, nom, center, xc0, kc, tau_rate, -yaw_gain * xs[_I_ALPHA]
+        )
+        return (*r[:4], *xs, *r[9:19], *r[4:9])
 
 
 def _wrap_alpha(xs: list[float]) -> list[float]:

@@ -181,6 +181,7 @@ def _reference(ctrl: PendulumController, monkeypatch) -> PendulumController:
     obs = ctrl.observer
     obs._propagate = lambda *a: reference_propagate(obs, *a)
     obs._kernel_propagate = _reference_kernel  # (project_with_input calls it itself)
+    ctrl._circle_step_law = None  # the circle's projection by project_with_input too
     obs._kernel_update = _kernels_py.update
     return ctrl
 
@@ -826,3 +827,104 @@ def test_compiled_observe_takes_samples_as_the_python_does(options, monkeypatch)
         assert _same(c.observer.estimate, py.observer.estimate)
         assert (c.thrust_gain, c.on_ground, c.events) == (py.thrust_gain, py.on_ground, py.events)
     assert sum(c.refusals().values()) > 20 and taken[0] > 500 and taken[1] > 50
+
+
+def _step_law(ctl: PendulumController, rng: random.Random) -> tuple:
+    """A ``law`` argument of ``circle_step``: the controller's circle, a random lag and
+    yaw gain."""
+    return (
+        ctl.nominal, ctl._center, ctl._xc0, ctl._kc, rng.choice((0.0, 0.02, 0.1)),
+        rng.choice((0.0, 2.0, 0.7)),
+    )  # fmt: skip
+
+
+@_needs_c
+def test_c_and_python_circle_steps_are_one_function():
+    """``_kernels.circle_step`` and ``_kernels_py.circle_step`` (projection, hold, circle
+    law) on 3000 random argument sets: the same 32 floats, or the same exception; the
+    pendulum falling on the way is projected again without it."""
+    ctl = _circle_controller()
+    rng = random.Random(2031)
+    kinds, refalls = set(), 0
+    for _ in range(3000):
+        prop = _random_propagate_args(rng)
+        args = (*prop, rng.random() < 0.3, rng.uniform(-1.0, 30.0), _step_law(ctl, rng))
+        got = _outcome(observer_mod._kernels_c.circle_step, *args)
+        want = _outcome(_kernels_py.circle_step, *args)
+        assert _same(got, want), (args, got, want)
+        kinds.add(got[0] if isinstance(got[0], type) else "floats")
+        if not isinstance(got[0], type):
+            assert len(got) == 32
+            refalls += isinstance(_outcome(_kernels_py.propagate, *prop)[0], type)
+    assert {"floats", ValueError} <= kinds, kinds  # (an infinite angle: ValueError)
+    assert refalls > 20  # the projection again without the pendulum
+    c = observer_mod._kernels_c
+    with pytest.raises(TypeError, match="19 arguments"):
+        c.circle_step(*args[:18])
+    with pytest.raises(TypeError, match="law must be a tuple"):
+        c.circle_step(*args[:18], list(args[18]))
+    with pytest.raises(ValueError, match="13 values"):
+        c.circle_step([0.0] * 12, *args[1:])
+
+
+def test_circle_step_is_projection_then_circle_law():
+    """The twin is ``propagate`` (again without the pendulum if it falls), the hold,
+    then ``circle_law`` with the yaw rate ``-yaw_gain * alpha``: spelled out here."""
+    ctl = _circle_controller()
+    rng = random.Random(2032)
+    for _ in range(1000):
+        prop = _random_propagate_args(rng)
+        hold, tau_c, law = rng.random() < 0.3, rng.uniform(-1.0, 30.0), _step_law(ctl, rng)
+        got = _outcome(_kernels_py.circle_step, *prop, hold, tau_c, law)
+        x = _outcome(_kernels_py.propagate, *prop)
+        if isinstance(x[0], type) and x[0] is not OverflowError:
+            x = _outcome(_kernels_py.propagate, *prop[:7], False, *prop[8:])
+        if isinstance(x[0], type):
+            assert got == x
+            continue
+        x = x[0]
+        if hold:
+            x[0:6] = [*prop[0][0:3], 0.0, 0.0, 0.0]
+        nom, center, xc0, kc, tau_rate, yaw_gain = law
+        r = _outcome(_kernels_py.circle_law, x, tau_c, nom, center, xc0, kc, tau_rate,
+                     -yaw_gain * x[6])  # fmt: skip
+        want = r if isinstance(r[0], type) else (*r[:4], *x, *r[9:19], *r[4:9])
+        assert _same(got, want), (got, want)
+
+
+@pytest.mark.parametrize("compiled", [False, None])
+@pytest.mark.parametrize("options", [{}, {"start_on_ground": True}, {"thrust_estimator": True}])
+def test_circle_step_path_is_the_general_path(compiled, options, monkeypatch):
+    """The controller on the circle with the projection and law in one kernel call
+    (``Observer.project_circle``) against the same controller projecting with
+    ``project_with_input`` and calling the circle law: the same commands and
+    diagnostics, bit for bit (C kernels and Python twins)."""
+    if compiled is None and observer_mod._kernels_c is None:
+        pytest.skip("no compiled kernel")
+    monkeypatch.setattr(observer_mod, "COMPILED", observer_mod.COMPILED and compiled is None)
+    cfg = replace(_configs()["circle"], **options)
+    fast, general = PendulumController(cfg), PendulumController(cfg)
+    assert fast._circle_step_law is not None
+    general._circle_step_law = None
+    got, want = _run(fast, _events(cfg, 3.0, False)), _run(general, _events(cfg, 3.0, False))
+    assert {d["mode"] for _, d in got} >= {2.0, 3.0}
+    for (cf, df), (cr, dr) in zip(got, want, strict=True):
+        assert _same(list(cf), list(cr))
+        assert _same(list(df.values()), list(dr.values()))
+
+
+def test_project_circle_without_a_span_is_project_and_circle_law():
+    """At or before the estimate's time there is nothing to propagate: the estimate
+    itself into the law (as ``project``), and before any sample the same error."""
+    ctl = _circle_controller()
+    obs = ctl.observer
+    law = (ctl.nominal, ctl._center, ctl._xc0, ctl._kc, 0.02, 2.0)
+    with pytest.raises(ValueError, match="no sample yet"):
+        obs.project_circle(1.0, 0.5, law)
+    obs.initialise(1.0, (0.01, 0.02, 1.0, 0.1, 0.05, -0.03, 0.02, 0.01), True)
+    for t in (1.0, 0.99):
+        xs = obs.project(t)
+        r = obs.kernels.circle_law(xs, 0.5, *law[:5], -2.0 * xs[layout.I_ALPHA])
+        assert _same(obs.project_circle(t, 0.5, law), (*r[:4], *xs, *r[9:19], *r[4:9]))
+    with pytest.raises(observer_mod.HorizonError):
+        obs.project_circle(1.0 + 2.0 * obs.max_horizon, 0.5, law)
