@@ -46,9 +46,9 @@ __all__ = ["GroundSide", "Reframe"]
 
 # the row's columns up to the plant outputs' end (t, then the outputs)
 _N_TRUTH = 1 + TIMESERIES_COLUMNS.index(PLANT_COLUMNS[-1])
-# the row's other columns from Python values, as doubles in native byte order (numpy's)
-_pack_rest = struct.Struct(f"{len(TIMESERIES_COLUMNS) - _N_TRUTH}d").pack
-_frombuffer = np.frombuffer
+# a whole row from Python values, as doubles in native byte order (numpy's)
+_pack_row = struct.Struct(f"{len(TIMESERIES_COLUMNS)}d").pack
+_ROW_BYTES = 8 * len(TIMESERIES_COLUMNS)
 # the ``ground`` stream from the time series' row (true errors) or from the controller's
 # diagnostics (its estimated errors, ``*_est_err``, in their place)
 _row_fields = fields_getter(TIMESERIES_COLUMNS, GROUND_FIELDS)
@@ -250,11 +250,23 @@ class GroundSide:
         """Log :data:`TIMESERIES_COLUMNS` rows (:meth:`log`) against ``side``, a
         :class:`~flypend.harness.core.vehicle_side.VehicleSide` on the same clock, in a
         time series preallocated for ``rows`` rows; returns it (:attr:`ts`)."""
+        n_out = len(side.out)
+        if n_out != _N_TRUTH - 1:
+            raise ValueError(f"the plant gives {n_out} outputs, the time series has {_N_TRUTH - 1}")
         self._side = side
         self._L = side.constants.L
         self._ipos, self._ir = side.ipos, side.ir
         self.ts = results.TimeSeries.empty(TIMESERIES_COLUMNS, rows)
+        self._bind_rows()
         return self.ts
+
+    def _bind_rows(self) -> None:
+        """Bind :attr:`ts`'s array as bytes for :meth:`log` (again after it grew)."""
+        data = self.ts.data
+        if data.dtype != np.float64 or not data.flags.c_contiguous:
+            raise ValueError("the time series must be a C-contiguous float64 array")
+        self._rows_data, self._rows_cap = data, data.shape[0]
+        self._rows_mv = memoryview(data).cast("B")
 
     def log(self, t: float, out: np.ndarray) -> None:
         """Append one time-series row at time ``t`` [s] from the plant outputs ``out``
@@ -264,18 +276,16 @@ class GroundSide:
         applies."""
         ts = self.ts
         n = ts.n
-        data = ts.data
-        if n < len(data):  # (TimeSeries.row, spelled out: the tick's hot path)
-            row = data[n]
-            ts.n = n + 1
-        else:
-            row = ts.row()
-        # the plant outputs straight from their array (the same floats)
-        row[0] = t
-        row[1:_N_TRUTH] = out
+        if n >= self._rows_cap or ts.data is not self._rows_data:
+            if n >= ts.data.shape[0]:  # full: TimeSeries.row doubles it
+                ts.row()
+                ts.n = n
+            self._bind_rows()
+        ts.n = n + 1  # (TimeSeries.row: the row committed at once)
+        # the plant outputs as Python floats (the same floats as the array's)
+        o = out.tolist()
         ip, iq = self._ipos, self._ir
-        x, y, z = out[ip : ip + 3].tolist()
-        r, s = out[iq : iq + 2].tolist()
+        x, y, z, r, s = o[ip], o[ip + 1], o[ip + 2], o[iq], o[iq + 1]
         controller = self.controller
         mode = controller.mode
         nx, ny, nz, nr, ns, eta = controller.nominal_at(t)
@@ -288,9 +298,12 @@ class GroundSide:
         L = self._L
         h2 = L * L - r * r - s * s  # pendulum_height(L, r, s), spelled out
         circling = mode is _CIRCLING
-        # the other columns as C doubles in one call (the same floats as np.fromiter,
-        # without its per-value cost)
-        rest = _pack_rest(
+        # the whole row as C doubles in one call, written into the array's bytes (the
+        # same floats as row assignments, without numpy's per-call cost)
+        k = n * _ROW_BYTES
+        self._rows_mv[k : k + _ROW_BYTES] = _pack_row(
+            t,
+            *o,
             side.dropped_at is not None or side.plant_dropped(),
             _sqrt(0.0 if h2 < 0.0 else h2),
             on_vehicle,
@@ -309,7 +322,6 @@ class GroundSide:
             *self.node.last_command,
             *side.inputs,
         )  # fmt: skip
-        row[_N_TRUTH:] = _frombuffer(rest)
 
     # --- results -----------------------------------------------------------------------
 

@@ -75,3 +75,23 @@ def test_the_csv_text_is_numpy_savetxts():
     np.savetxt(buf, data, delimiter=",", fmt="%.9g")
     assert ts.to_csv() == ",".join(ts.columns) + "\n" + buf.getvalue()
     assert TimeSeries.empty(["a"], 3).to_csv() == "a\n"
+
+
+def test_the_time_series_grows_past_its_preallocated_rows(monkeypatch):
+    """GroundSide.log writes each row into the array's bytes; a series preallocated
+    too short doubles (TimeSeries.row) and the log binds the new array: the same rows
+    as a run with room enough."""
+    from flypend.harness.core.ground_side import GroundSide
+
+    sc = load_scenario("circle", [("duration_s", 3.0)])
+    runner = Runner()
+    try:
+        want = runner.run(sc, figures=False).timeseries
+        plain = GroundSide.log_truth
+        monkeypatch.setattr(GroundSide, "log_truth", lambda self, side, rows: plain(self, side, 3))
+        got = runner.run(sc, figures=False).timeseries
+    finally:
+        runner.close()
+    assert got.n == want.n > 150 and got.data.shape[0] > want.n
+    assert got.data[: got.n].tobytes() == want.data[: want.n].tobytes()
+    assert np.isnan(got.data[got.n :]).all()
