@@ -13,8 +13,9 @@
  * feed_capture() is feed() that hands one motion capture (a pose and its marker) back
  * as plain values (LinkEnd.feed_capture).
  *
- * frame(), pack_mocap() and pack_marker() are link/_wire.pack_frame and
- * LinkEnd.pack_mocap / pack_marker for an end that does not sign: the same bytes.
+ * frame(), pack_mocap(), pack_marker() and pack_command() are link/_wire.pack_frame and
+ * LinkEnd.pack_mocap / pack_marker / pack_command for an end that does not sign: the
+ * same bytes.
  *
  * Anything outside what they handle exactly (not whole frames, an argument that is not
  * an exact float or int, a value out of a field's range, a signing end when packing)
@@ -986,6 +987,48 @@ static PyObject *pack_marker(PyObject *self, PyObject *const *args, Py_ssize_t n
     return frame_payload(args[0], kinds[K_MARK].id, kinds[K_MARK].extra, payload, 21);
 }
 
+PyDoc_STRVAR(pack_command_doc,
+             "pack_command(mav, time_boot_ms, omega_flu, a, inv_full, target_system,\n"
+             "             target_component) -> bytes or None\n\n"
+             "LinkEnd.pack_command's SET_ATTITUDE_TARGET frame for a non-signing pymavlink\n"
+             "instance (identity attitude, the configured type mask, rates FLU -> FRD,\n"
+             "thrust a * inv_full): the same bytes; None for anything else (not exact\n"
+             "floats and ints, non-finite, a thrust to clip, a field out of range).");
+
+static PyObject *pack_command(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 7) {
+        PyErr_Format(PyExc_TypeError, "pack_command takes 7 arguments, got %zd", nargs);
+        return NULL;
+    }
+    if (!configured) {
+        PyErr_SetString(PyExc_RuntimeError, "_cwire.configure() was not called");
+        return NULL;
+    }
+    unsigned long long ms, ts, tc;
+    double w[3];
+    if (!exact_uint(args[1], UINT32_MAX, &ms) || !exact_floats(args[2], 3, w) ||
+        !PyFloat_CheckExact(args[3]) || !PyFloat_CheckExact(args[4]) ||
+        !exact_uint(args[5], 255, &ts) || !exact_uint(args[6], 255, &tc))
+        Py_RETURN_NONE;
+    double a = PyFloat_AS_DOUBLE(args[3]), inv = PyFloat_AS_DOUBLE(args[4]);
+    if (!(isfinite(a) && isfinite(w[0]) && isfinite(w[1]) && isfinite(w[2]) && isfinite(inv)))
+        Py_RETURN_NONE;
+    double th = a * inv;
+    if (!(th >= 0.0 && th <= 1.0)) /* clipped and counted by the Python */
+        Py_RETURN_NONE;
+    uint8_t payload[39];
+    put_u32(payload, (uint32_t)ms);
+    double v[8] = {1.0, 0.0, 0.0, 0.0, w[0], -w[1], -w[2], th};
+    for (int i = 0; i < 8; i++)
+        if (put_f32(payload + 4 + 4 * i, v[i]) < 0)
+            Py_RETURN_NONE;
+    payload[36] = (uint8_t)ts;
+    payload[37] = (uint8_t)tc;
+    payload[38] = (uint8_t)type_mask_ok;
+    return frame_payload(args[0], kinds[K_SAT].id, kinds[K_SAT].extra, payload, 39);
+}
+
 PyDoc_STRVAR(crc_doc, "crc(data, extra) -> int\n\nThe MAVLink CRC of data, then the byte extra.");
 
 static PyObject *crc(PyObject *self, PyObject *args) {
@@ -1186,6 +1229,8 @@ static PyMethodDef methods[] = {
     {"frame", (PyCFunction)(void (*)(void))frame, METH_FASTCALL, frame_doc},
     {"pack_mocap", (PyCFunction)(void (*)(void))pack_mocap, METH_FASTCALL, pack_mocap_doc},
     {"pack_marker", (PyCFunction)(void (*)(void))pack_marker, METH_FASTCALL, pack_marker_doc},
+    {"pack_command", (PyCFunction)(void (*)(void))pack_command, METH_FASTCALL,
+     pack_command_doc},
     {"crc", crc, METH_VARARGS, crc_doc},
     {"pack_capture", (PyCFunction)(void (*)(void))pack_capture, METH_FASTCALL, pack_capture_doc},
     {"pack_json_state", (PyCFunction)(void (*)(void))pack_json_state, METH_FASTCALL,

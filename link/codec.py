@@ -508,6 +508,14 @@ class LinkEnd(Validators):
             Non-finite input, missing thrust scale, or a field out of range.
         """
         inv = self._inv_full
+        if self.compiled:  # exact floats, a thrust in [0, 1], an unsigned end: in C
+            b = _cwire.pack_command(
+                self._mav, time_boot_ms, omega_flu, a_mps2, inv, self.peer_system,
+                self.peer_component,
+            )  # fmt: skip
+            if b is not None:
+                self.stats.sent += 1
+                return b
         if inv != inv:
             raise ValueError("pack_command needs a thrust_scale")
         wx, wy, wz = omega_flu

@@ -432,3 +432,42 @@ def test_feed_capture_gives_the_same_capture_or_messages_and_counters_as_python(
     assert "foreign_system" in st.rejected_reasons and "bad_value" in st.rejected_reasons
     if signing:
         assert {"bad_signature", "replay"} <= set(st.rejected_reasons)
+
+
+@pytest.mark.parametrize("signing", [False, True])
+def test_pack_command_gives_the_same_bytes_counters_and_errors(signing):
+    """LinkEnd.pack_command in one C call (_cwire.pack_command) against the Python
+    path: rates and thrusts in range, thrusts clipped at 0 and 1 (counted), non-finite
+    values, ints and numpy floats, time stamps out of range, a signing end."""
+    c, p = pair("ground", signing)
+    rng = np.random.default_rng(11)
+    special = (math.nan, math.inf, -math.inf, -0.0, 3.5e38, 1e-46, 0.0, 20.0, 20.000001)
+    taken = 0
+    for k in range(2000):
+        tb = int(rng.integers(0, 2**32))
+        if k % 37 == 0:
+            tb = int(rng.choice((-1, 2**32, 0, 2**32 - 1)))
+        w = [float(x) for x in rng.normal(size=3)]
+        a = float(rng.uniform(-5.0, 30.0))
+        if k % 5 == 0:
+            w[int(rng.integers(3))] = float(rng.choice(special))
+        if k % 7 == 0:
+            a = float(rng.choice(special))
+        omega = tuple(w)
+        if k % 11 == 0:
+            omega = list(w)
+        elif k % 13 == 0:
+            omega = tuple(np.float64(v) for v in w)
+        elif k % 17 == 0:
+            a = int(rng.integers(0, 25))
+        direct = codec._cwire.pack_command(c._mav, tb, omega, a, c._inv_full, 1, 1)
+        if direct is not None:  # (a frame sent outside the end: keep both in step)
+            p._mav.seq = c._mav.seq
+        taken += direct is not None
+        got, want = _call(c, "pack_command", tb, omega, a), _call(p, "pack_command", tb, omega, a)
+        assert same(got, want), (tb, omega, a, got, want)
+        assert same(state(c), state(p))
+    assert (taken > 600) != signing
+    assert p.stats.thrust_clipped > 100 and p.stats.sent > 1500
+    with pytest.raises(TypeError, match="7 arguments"):
+        codec._cwire.pack_command(c._mav, 1)
