@@ -22,6 +22,10 @@
  * passes (Observer.accept_sample); anything else (a refusal, the first sample, ...) it hands back untouched, and
  * the Python, its twin, takes the sample.
  *
+ * circle_law() is the circle law without integral action or learning, and
+ * circle_step() the command step on the circle: propagate() (again without the pendulum
+ * if it falls on the way), the ground hold, then circle_law() (Observer.project_circle).
+ *
  * Units and frames as in the Python: frame O z up, states STATE_NAMES order
  * (x y z vx vy vz alpha beta gamma r s r_dot s_dot) [m, m/s, rad], inputs
  * (omega_x, omega_y, omega_z [rad/s], a [m/s^2]), times [s].

@@ -541,15 +541,18 @@ class GroundNode:
         if self._pose is not None:
             self._flush_pose(_NAN3)
         fast = self._step_values
-        if fast is not None:
-            wx, wy, wz, a = fast(t)
+        if fast is not None:  # (the tuple (wx, wy, wz, a) itself)
+            self.last_command = cmd = fast(t)
+            wx, wy, wz, a = cmd
         else:
             cmd = self._controller.step(t)
             wx, wy, wz, a = cmd.omega_x, cmd.omega_y, cmd.omega_z, cmd.a
-        self.last_command = (wx, wy, wz, a)
+            self.last_command = (wx, wy, wz, a)
         frames = [self.radio.pack_command(int(t * 1000.0) & 0xFFFFFFFF, (wx, wy, wz), a)]
         if self._first_tick != self._first_tick:
             self._first_tick = t
+        if not (self.request_arm or self.request_offboard):
+            return frames
         first = self.offboard_first
         if (
             self.request_arm
