@@ -551,8 +551,6 @@ class GroundNode:
         frames = [self.radio.pack_command(int(t * 1000.0) & 0xFFFFFFFF, (wx, wy, wz), a)]
         if self._first_tick != self._first_tick:
             self._first_tick = t
-        if not (self.request_arm or self.request_offboard):
-            return frames
         first = self.offboard_first
         if (
             self.request_arm
