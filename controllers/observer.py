@@ -543,8 +543,10 @@ class Observer:
         ht = self._hist_t
         if ht and t_apply < ht[-1]:
             raise ValueError("commands must be recorded in time order")
+        wx, wy, wz, a = inputs  # (four, or a clear error; cheaper than a map)
+        u = (float(wx), float(wy), float(wz), float(a))  # (both lists, or neither)
         ht.append(float(t_apply))
-        self._hist_u.append(tuple(map(float, inputs)))  # type: ignore[arg-type]
+        self._hist_u.append(u)
         if len(ht) > 256:  # keep what the estimate time can still need
             # (no estimate yet: the first sample can only need the latest commands)
             keep = len(ht) - 2 if self.t is None else max(0, bisect_right(ht, self.t) - 2)

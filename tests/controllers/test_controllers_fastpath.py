@@ -928,3 +928,19 @@ def test_project_circle_without_a_span_is_project_and_circle_law():
         assert _same(obs.project_circle(t, 0.5, law), (*r[:4], *xs, *r[9:19], *r[4:9]))
     with pytest.raises(observer_mod.HorizonError):
         obs.project_circle(1.0 + 2.0 * obs.max_horizon, 0.5, law)
+
+
+def test_record_command_takes_four_numbers_or_nothing():
+    """The history's two lists stay one length: a command that is not four numbers is
+    refused before either list changes; ints and numpy floats are kept as floats."""
+    cfg = ControllerConfig()
+    obs = Observer(cfg.plant, cfg.timing, cfg.observer)
+    obs.record_command(0.0, (0, 0.1, np.float64(0.2), 9))
+    assert obs._hist_u == [(0.0, 0.1, 0.2, 9.0)] and obs._hist_t == [0.0]
+    assert all(type(v) is float for v in obs._hist_u[0])
+    for bad in ((0.0, 0.0, 9.8), (0.0, 0.0, 0.0, 9.8, 1.0), (0.0, "x", 0.0, 9.8)):
+        with pytest.raises((ValueError, TypeError)):
+            obs.record_command(0.1, bad)
+    with pytest.raises(TypeError):
+        obs.record_command(None, (0.0, 0.0, 0.0, 9.8))
+    assert len(obs._hist_t) == len(obs._hist_u) == 1
