@@ -7,8 +7,10 @@
  * with the same arguments as the ctypes path, without ctypes' set-up of each call.
  * Every other status goes back to the Python path, which handles it (a terminating
  * drop, an error with the FMU's log). set_real() is FmuPlant.set_command's: the
- * values into the plant's buffer, then one fmi2SetReal. tests/harness/
- * test_harness_plant_step.py compares both paths.
+ * values into the plant's buffer, then one fmi2SetReal. step() is step_read's whole
+ * usual path on the FmuPlant itself (its _cstep addresses, _terminated and _time
+ * read, _time set), so that the vehicle side's loop steps the plant without a Python
+ * frame. tests/harness/test_harness_plant_step.py compares both paths.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -96,8 +98,84 @@ static PyObject *set_real(PyObject *self, PyObject *const *args, Py_ssize_t narg
     return PyLong_FromLong(set(c, (const unsigned int *)vr, n, (const double *)buf));
 }
 
+static PyObject *s_cstep, *s_terminated, *s_time;
+
+PyDoc_STRVAR(step_doc,
+             "step(plant, t) -> True, None or (int, int)\n\n"
+             "FmuPlant.step_read(t)'s C path on the plant itself: with plant._cstep a tuple\n"
+             "(do_step, get_real, component, vr, n, buf), plant._terminated false, t a float\n"
+             "and h = t - plant._time > 0: step_read(*plant._cstep, plant._time, h) and, if\n"
+             "both calls were fine, plant._time = t and True. Otherwise None if nothing was\n"
+             "called (FmuPlant.finish_step takes the ctypes path), or both statuses.");
+
+static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 2) {
+        PyErr_Format(PyExc_TypeError, "step takes 2 arguments, got %zd", nargs);
+        return NULL;
+    }
+    PyObject *plant = args[0], *tobj = args[1];
+    if (!PyFloat_CheckExact(tobj))
+        Py_RETURN_NONE;
+    PyObject *term = PyObject_GetAttr(plant, s_terminated);
+    if (term == NULL)
+        return NULL;
+    int terminated = PyObject_IsTrue(term);
+    Py_DECREF(term);
+    if (terminated < 0)
+        return NULL;
+    if (terminated)
+        Py_RETURN_NONE;
+    PyObject *tm = PyObject_GetAttr(plant, s_time);
+    if (tm == NULL)
+        return NULL;
+    if (!PyFloat_CheckExact(tm)) {
+        Py_DECREF(tm);
+        Py_RETURN_NONE;
+    }
+    double t0 = PyFloat_AS_DOUBLE(tm), h = PyFloat_AS_DOUBLE(tobj) - t0;
+    Py_DECREF(tm);
+    if (!(h > 0.0))
+        Py_RETURN_NONE;
+    PyObject *cs = PyObject_GetAttr(plant, s_cstep);
+    if (cs == NULL)
+        return NULL;
+    if (cs == Py_None) {
+        Py_DECREF(cs);
+        Py_RETURN_NONE;
+    }
+    if (!PyTuple_CheckExact(cs) || PyTuple_GET_SIZE(cs) != 6) {
+        Py_DECREF(cs);
+        PyErr_SetString(PyExc_TypeError, "step: plant._cstep must be None or a tuple of 6");
+        return NULL;
+    }
+    PyObject *const *a = &PyTuple_GET_ITEM(cs, 0);
+    void *fs = address(a[0]), *fg = fs ? address(a[1]) : NULL;
+    void *c = fg ? address(a[2]) : NULL, *vr = c ? address(a[3]) : NULL;
+    void *buf = vr ? address(a[5]) : NULL;
+    size_t n = buf ? PyLong_AsSize_t(a[4]) : (size_t)-1;
+    Py_DECREF(cs); /* the ints were read; the addresses stay the plant's */
+    if (buf == NULL || (n == (size_t)-1 && PyErr_Occurred()))
+        return NULL;
+    do_step_t do_step;
+    get_real_t get_real;
+    memcpy(&do_step, &fs, sizeof do_step);
+    memcpy(&get_real, &fg, sizeof get_real);
+    int s1 = do_step(c, t0, h, 1), s2 = -1;
+    if (s1 == 0) {
+        s2 = get_real(c, (const unsigned int *)vr, n, (double *)buf);
+        if (s2 == 0 || s2 == 1) {
+            if (PyObject_SetAttr(plant, s_time, tobj) < 0)
+                return NULL;
+            Py_RETURN_TRUE;
+        }
+    }
+    return Py_BuildValue("(ii)", s1, s2);
+}
+
 static PyMethodDef methods[] = {
     {"set_real", (PyCFunction)(void (*)(void))set_real, METH_FASTCALL, set_real_doc},
+    {"step", (PyCFunction)(void (*)(void))step, METH_FASTCALL, step_doc},
     {"step_read", (PyCFunction)(void (*)(void))step_read, METH_FASTCALL, step_read_doc},
     {NULL, NULL, 0, NULL},
 };
@@ -107,4 +185,10 @@ static struct PyModuleDef module = {
     methods,
 };
 
-PyMODINIT_FUNC PyInit__cplant(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__cplant(void) {
+    if ((s_cstep = PyUnicode_InternFromString("_cstep")) == NULL ||
+        (s_terminated = PyUnicode_InternFromString("_terminated")) == NULL ||
+        (s_time = PyUnicode_InternFromString("_time")) == NULL)
+        return NULL;
+    return PyModule_Create(&module);
+}

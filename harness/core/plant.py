@@ -320,6 +320,10 @@ class FmuPlant:
         #: set_command's C path: fmi2SetReal's, the instance's and the command
         #: buffers' addresses (None: the ctypes path)
         self._cset = None
+        #: step_read's C path as a function of (plant, t), for a caller's loop to step
+        #: without step_read's frame: True (stepped and read), else what to pass to
+        #: :meth:`finish_step`; None without the C helper (call :meth:`step_read`)
+        self.fast_step = None
         if COMPILED:
             fn = ctypes.cast
             self._cstep = (
@@ -336,6 +340,7 @@ class FmuPlant:
                 addr(self._cmd_vr),
                 addr(self._cmd_buf),
             )
+            self.fast_step = _cplant.step
 
     def _on_log(self, env, instance, status, category, message) -> None:  # noqa: ANN001
         text = message.decode("utf-8", "replace").replace("%%", "%") if message else ""
@@ -568,22 +573,23 @@ class FmuPlant:
         """:meth:`step_to` ``t`` [s], then the outputs into the array :meth:`read` returns
         (also after a terminating drop: the outputs at the drop time). Returns what
         :meth:`step_to` returns."""
-        cs = self._cstep
-        if cs is not None and not self._terminated and type(t) is float:
-            h = t - self._time
-            if h > 0.0:
-                st = _cplant.step_read(*cs, self._time, h)
-                if st is None:  # both calls fine, as in the ctypes path
-                    self._time = t
-                    return True
-                if st[0] == _OK:
-                    self._time = t
-                    raise self._error("fmi2GetReal", _ERROR)
-                ok = self._stepped(st[0], t)  # a terminating drop, or it raises
-                if self._get_real_hot(*self._read_args) > _WARNING:
-                    raise self._error("fmi2GetReal", _ERROR)
-                return ok
-        ok = self.step_to(t)
+        r = _cplant.step(self, t) if self._cstep is not None else None
+        if r is True:
+            return True
+        return self.finish_step(r, t)
+
+    def finish_step(self, r: tuple[int, int] | None, t: float) -> bool:
+        """:meth:`step_read` ``t`` [s] after its C path (:attr:`fast_step`) gave ``r``
+        (anything but True): None, it called nothing (the ctypes path steps, its twin);
+        else fmi2DoStep's and fmi2GetReal's statuses (a terminating drop, or an error
+        with the FMU's log)."""
+        if r is not None:
+            if r[0] == _OK:
+                self._time = t
+                raise self._error("fmi2GetReal", _ERROR)
+            ok = self._stepped(r[0], t)  # a terminating drop, or it raises
+        else:
+            ok = self.step_to(t)
         if self._get_real_hot(*self._read_args) > _WARNING:
             raise self._error("fmi2GetReal", _ERROR)
         return ok

@@ -174,6 +174,7 @@ class HandState(enum.Enum):
 # the members the per-capture checks compare with, as module globals: CPython 3.11
 # reads an enum member through its class about 4 times slower than a global
 _WAITING, _HOLDING, _RELEASED = HandState.WAITING, HandState.HOLDING, HandState.RELEASED
+_OFFBOARD = VehicleMode.OFFBOARD
 
 
 class Hand:
@@ -332,13 +333,18 @@ class NodeDriver:
 
     def actuate(self, side: VehicleSide, t: float) -> None:
         vehicle = side.vehicle
-        inputs = vehicle.command_at(t)
-        if inputs is None:  # the node decides, from the attitude
+        # VehicleNode.command_at inline: the held command while it is fresh
+        inputs = vehicle.command
+        if (
+            inputs is None
+            or vehicle.mode is not _OFFBOARD
+            or not t - vehicle.last_command_t <= vehicle.failsafe_timeout_s
+        ):  # the node decides, from the attitude
             iq = side._iq
             inputs = vehicle.control(t, side.out[iq : iq + 4].tolist())
         if vehicle.events or vehicle.mode is not side._mode:
             side._watch_mode(t)
-        if inputs != side.inputs:
+        if inputs is not side.inputs and inputs != side.inputs:
             side.inputs = inputs
             side.plant.set_command(*inputs)
 
@@ -349,9 +355,12 @@ class NodeDriver:
         return True
 
     def in_flight(self, side: VehicleSide, t: float) -> None:
-        # only the drop: the ground on the same clock follows the rest
-        if side.dropped_at is None and side.hand.placed and side.plant_dropped():
-            side._drop(t)
+        # only the drop: the ground on the same clock follows the rest (plant_dropped
+        # inline, its cheap checks first: a held pendulum has not dropped)
+        if not side.held and side.dropped_at is None and side.hand.placed:
+            out, ird = side._outv, side._ird
+            if out[ird] == 0.0 and out[ird + 1] == 0.0 and side.plant.dropped:
+                side._drop(t)
 
 
 class StandNodeDriver(NodeDriver):
@@ -665,9 +674,11 @@ class VehicleSide:
             return True
         plant = self.plant
         tp = t - self._plant_t0
-        if tp > plant.time:
+        if tp > plant._time:  # FmuPlant.time without the property's frame
             self.plant_steps += 1
-            if not plant.step_read(tp):  # self.out is the array it reads into
+            fast = plant.fast_step  # self.out is the array it reads into
+            r = fast(plant, tp) if fast is not None else None
+            if r is not True and not plant.finish_step(r, tp):
                 self._drop(plant.time + self._plant_t0)
                 return False
         return True
@@ -717,23 +728,45 @@ class VehicleSide:
         ``terminate_on_drop``; :attr:`dropped_at` set, the events at that time not
         run), else True.
         """
-        # next_time and step_plant inline: _AirVehicleSide, with one more event source,
-        # runs them as methods
-        ev = self._t_ev
+        # next_time, step_plant and events_at inline (the same order; state in locals,
+        # no frame per event time): _AirVehicleSide, with one more event source, runs
+        # them as methods
+        ev, k = self._t_ev, self._k
+        rate0 = self._rates[0]
         up, down, mc = self.uplink, self.downlink, self.mocap_ch
-        plant, events_at = self.plant, self.events_at
+        plant = self.plant
+        fast = plant.fast_step  # C: True when stepped and read, else for finish_step
+        uplink, radio, mocap = self.driver.uplink, peer.radio, peer.mocap
+        capture, periodic = self._capture, self._periodic
         while True:
-            t = min(ev[0], ev[1], ev[2], ev[3], up.next_t, down.next_t, mc.next_t)
+            e0, e1, e2, e3 = ev
+            tu = up.next_t
+            t = min(e0, e1, e2, e3, tu, down.next_t, mc.next_t)
             if t > t_until:
                 return True
             if self.flying:
                 tp = t - self._plant_t0
-                if tp > plant.time:
+                if tp > plant._time:  # FmuPlant.time without the property's frame
                     self.plant_steps += 1
-                    if not plant.step_read(tp):
+                    r = fast(plant, tp) if fast is not None else None
+                    if r is not True and not plant.finish_step(r, tp):
                         self._drop(plant.time + self._plant_t0)
                         return False
-            events_at(t, peer)
+            if tu <= t:
+                uplink(self, t, peer)
+            if down.next_t <= t:
+                for ta, data in down.pop_due(t):
+                    radio(ta, data)
+            if mc.next_t <= t:
+                for ta, data in mc.pop_due(t):
+                    mocap(ta, data)
+            if t == e0:
+                capture(t)
+                k0 = k[0] + 1
+                k[0] = k0
+                ev[0] = k0 / rate0
+            if t == e1 or t == e2 or t == e3:
+                periodic(t, peer)
             if after is not None:
                 after(t)
 
