@@ -1094,6 +1094,83 @@ static PyObject *pack_capture(PyObject *self, PyObject *const *args, Py_ssize_t 
     return PyBytes_FromStringAndSize((const char *)buf, n1 + n2);
 }
 
+static PyObject *s_mav, *s_k, *s_cidx, *s_noise_mv, *s_sent;
+
+PyDoc_STRVAR(capture_doc,
+             "capture(end, sampler, time_usec, outputs, quality) -> bytes or None\n\n"
+             "MocapSampler.capture(outputs, end, time_usec, quality) in one call: with k =\n"
+             "sampler._k below the capacity of sampler._cidx (ip, iq, im, capacity),\n"
+             "pack_capture(end._mav, time_usec, outputs, ip, iq, im, sampler._noise_mv, k,\n"
+             "quality); if it packed, sampler._k = k + 1 and end.stats.sent += 2. None\n"
+             "(nothing changed) wherever the sampler's own capture must say.");
+
+static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 5) {
+        PyErr_Format(PyExc_TypeError, "capture takes 5 arguments, got %zd", nargs);
+        return NULL;
+    }
+    PyObject *end = args[0], *sampler = args[1], *out = NULL;
+    PyObject *kobj = PyObject_GetAttr(sampler, s_k);
+    PyObject *cidx = kobj ? PyObject_GetAttr(sampler, s_cidx) : NULL;
+    if (cidx == NULL) {
+        Py_XDECREF(kobj);
+        return NULL;
+    }
+    PyObject *noise = NULL, *mav = NULL;
+    if (!PyLong_CheckExact(kobj) || !PyTuple_CheckExact(cidx) || PyTuple_GET_SIZE(cidx) != 4) {
+        PyErr_SetString(PyExc_TypeError, "capture: sampler._k an int, _cidx a tuple of 4");
+        goto done;
+    }
+    int below = PyObject_RichCompareBool(kobj, PyTuple_GET_ITEM(cidx, 3), Py_LT);
+    if (below <= 0) { /* the noise block is exhausted: the sampler's capture raises */
+        if (below == 0)
+            out = Py_NewRef(Py_None);
+        goto done;
+    }
+    long long kv = PyLong_AsLongLong(kobj);
+    if (kv == -1 && PyErr_Occurred()) { /* no row of any block: the Python path says */
+        PyErr_Clear();
+        out = Py_NewRef(Py_None);
+        goto done;
+    }
+    if ((noise = PyObject_GetAttr(sampler, s_noise_mv)) == NULL ||
+        (mav = PyObject_GetAttr(end, s_mav)) == NULL)
+        goto done;
+    PyObject *pargs[9] = {mav,
+                          args[2],
+                          args[3],
+                          PyTuple_GET_ITEM(cidx, 0),
+                          PyTuple_GET_ITEM(cidx, 1),
+                          PyTuple_GET_ITEM(cidx, 2),
+                          noise,
+                          kobj,
+                          args[4]};
+    out = pack_capture(self, pargs, 9);
+    if (out == NULL || out == Py_None)
+        goto done;
+    /* packed: the counters, as LinkEnd.pack_capture and MocapSampler.capture keep them */
+    PyObject *k1 = PyLong_FromLongLong(kv + 1);
+    int bad = k1 == NULL || PyObject_SetAttr(sampler, s_k, k1) < 0;
+    Py_XDECREF(k1);
+    PyObject *stats = bad ? NULL : PyObject_GetAttr(end, s_stats);
+    PyObject *sent = stats ? PyObject_GetAttr(stats, s_sent) : NULL;
+    PyObject *two = sent ? PyLong_FromLong(2) : NULL;
+    PyObject *sum = two ? PyNumber_Add(sent, two) : NULL;
+    bad = sum == NULL || PyObject_SetAttr(stats, s_sent, sum) < 0;
+    Py_XDECREF(stats);
+    Py_XDECREF(sent);
+    Py_XDECREF(two);
+    Py_XDECREF(sum);
+    if (bad)
+        Py_CLEAR(out);
+done:
+    Py_DECREF(kobj);
+    Py_DECREF(cidx);
+    Py_XDECREF(noise);
+    Py_XDECREF(mav);
+    return out;
+}
+
 /* --- ArduPilot's JSON state reply (flypend.link.ardupilot_json.pack_state_at) ---------- */
 
 /* The reply's template around its 17 values (ardupilot_json._STATE_FORMAT). */
@@ -1188,6 +1265,7 @@ static PyMethodDef methods[] = {
     {"pack_marker", (PyCFunction)(void (*)(void))pack_marker, METH_FASTCALL, pack_marker_doc},
     {"crc", crc, METH_VARARGS, crc_doc},
     {"pack_capture", (PyCFunction)(void (*)(void))pack_capture, METH_FASTCALL, pack_capture_doc},
+    {"capture", (PyCFunction)(void (*)(void))capture, METH_FASTCALL, capture_doc},
     {"pack_json_state", (PyCFunction)(void (*)(void))pack_json_state, METH_FASTCALL,
      pack_json_state_doc},
     {NULL, NULL, 0, NULL},
@@ -1225,6 +1303,11 @@ PyMODINIT_FUNC PyInit__cwire(void) {
     INTERN(field_names[F_AGE_COUNT], "stamp_age_count");
     INTERN(field_names[F_AGE_MAX], "stamp_age_max_s");
     INTERN(s_seq, "seq");
+    INTERN(s_mav, "_mav");
+    INTERN(s_k, "_k");
+    INTERN(s_cidx, "_cidx");
+    INTERN(s_noise_mv, "_noise_mv");
+    INTERN(s_sent, "sent");
     INTERN(s_src_system, "srcSystem");
     INTERN(s_src_component, "srcComponent");
     INTERN(s_signing, "signing");

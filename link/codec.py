@@ -615,6 +615,17 @@ class LinkEnd(Validators):
                 return b
         return None
 
+    @property
+    def capture_kernel(self):  # noqa: ANN201
+        """The C call that samples and packs one motion capture with this end,
+        ``capture(end, sampler, time_usec, outputs, quality) -> bytes or None``: what
+        ``sampler.capture(outputs, end, time_usec, quality)``
+        (:class:`~flypend.harness.nodes.sensors.MocapSampler`) returns through
+        :meth:`pack_capture`, its counters kept alike, or None with nothing done (the
+        caller then calls that capture, the Python twin). None without the kernel and
+        for a signing end."""
+        return _cwire.capture if self.compiled and not self._signs else None
+
     def pack_message(self, msg) -> bytes:
         """Any message of the dialect (a pymavlink message object, built in link/ only),
         framed, numbered and signed by this end, and counted in :attr:`stats`."""

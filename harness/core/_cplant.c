@@ -129,7 +129,7 @@ static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     PyObject *tm = PyObject_GetAttr(plant, s_time);
     if (tm == NULL)
         return NULL;
-    if (!PyFloat_CheckExact(tm)) {
+    if (!PyFloat_Check(tm)) {
         Py_DECREF(tm);
         Py_RETURN_NONE;
     }

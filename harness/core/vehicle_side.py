@@ -514,6 +514,8 @@ class VehicleSide:
             peer_system=GROUND_SYSTEM,
             signing=mocap_signing,
         )
+        #: The mocap end's one C call of sampler and pack (None: the sampler's capture)
+        self._ccapture = self.mocap_end.capture_kernel
         idx = {name: i for i, name in enumerate(plant.output_names)}
         self.idx = idx
         if mocap_capacity is None:
@@ -828,14 +830,15 @@ class VehicleSide:
             self.sampler.reset(self._noise_seeds.spawn(1)[0])
             self._samples_left = self._capacity
         self._samples_left -= 1
-        visible = self.dropped_at is None and hand.placed
+        quality = 255 if self.dropped_at is None and hand.placed else 0
+        usec = round(t * 1e6)
         # one datagram per capture, as a mocap system sends a frame: the controller
-        # never sees the pose without its marker
-        self.mocap_ch.send(
-            t,
-            self.sampler.capture(out, self.mocap_end, round(t * 1e6), 255 if visible else 0),
-            2,  # frames, for the channel's counters
-        )
+        # never sees the pose without its marker; in one C call where compiled
+        cap = self._ccapture
+        data = cap(self.mocap_end, self.sampler, usec, out, quality) if cap is not None else None
+        if data is None:
+            data = self.sampler.capture(out, self.mocap_end, usec, quality)
+        self.mocap_ch.send(t, data, 2)  # 2 frames, for the channel's counters
         self.driver.actuate(self, t)
         if t >= self.recorder.next_vehicle_t:
             self._record(t)

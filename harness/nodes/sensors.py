@@ -81,6 +81,9 @@ class MocapSampler:
         self._sigma = np.repeat([position_noise_m, attitude_noise_rad, marker_noise_m], 3)
         self._bias = euler_zyx_to_quat(*attitude_bias_rad)
         self._capacity = int(capacity)
+        #: What the link's one-call capture reads (LinkEnd.capture_kernel): the output
+        #: indices and the block's capacity
+        self._cidx = (self._ip, self._iq, self._im, self._capacity)
         self.reset(seed)
 
     def reset(self, seed: np.random.SeedSequence | int) -> None:

@@ -18,6 +18,7 @@ from flypend.link.messages import (
     CommandAck,
     Heartbeat,
 )
+from flypend.link.signing import SigningConfig
 from flypend.link.vehicle_status import px4_custom_mode
 
 SCALE = ThrustScale(20.0)
@@ -326,6 +327,57 @@ def test_mocap_capture_in_c_is_its_python_twin_bit_for_bit():
     assert pack(ends[0]._mav, 1, out, 1, 4, 9, [0.0] * 10, 0, 0) is None  # not a buffer
     assert pack(ends[0]._mav, 1, out, 1, 4, 10, block, 0, 0) is None
     assert pack(ends[0]._mav, 1, out.astype(np.float32), 1, 4, 9, block, 0, 0) is None
+
+
+@pytest.mark.skipif(not codec.COMPILED, reason="the link's C kernel is not built or is off")
+def test_mocap_capture_kernel_is_the_samplers_capture_bit_for_bit():
+    """The vehicle side's one C call per capture (LinkEnd.capture_kernel: sampler and
+    pack together) gives what MocapSampler.capture gives on the pure-Python path: the
+    bytes, the end's counters and sequence numbers, the sampler's position in its noise
+    block, the same errors (a NaN or float32 overflow: None, then the sampler's own
+    capture says), and None with nothing changed at an exhausted block."""
+    names = ["vx", "x", "y", "z", "qw", "qx", "qy", "qz", "r", "tip_x", "tip_y", "tip_z"]
+    idx = {n: i for i, n in enumerate(names)}
+    kw = dict(position_noise_m=0.003, attitude_noise_rad=0.02, marker_noise_m=0.004,
+              attitude_bias_rad=(0.01, -0.02, 0.03), seed=5, capacity=400)  # fmt: skip
+    ends = [LinkEnd.mocap(system_id=100, component_id=0, peer_system=255, compiled=c)
+            for c in (True, False)]  # fmt: skip
+    kern = ends[0].capture_kernel
+    assert kern is not None and ends[1].capture_kernel is None
+    samplers = [MocapSampler(idx, **kw) for _ in ends]
+    rng = np.random.default_rng(9)
+    c_path = 0
+    for k in range(402):
+        out = rng.normal(size=len(names)) * float(rng.choice((0.1, 1.0, 100.0)))
+        if k % 53 == 5:
+            out[int(rng.integers(0, len(names)))] = math.nan
+        if k % 71 == 7:
+            out[1] = -4e38
+        usec, quality = int(rng.integers(0, 2**63)), int(rng.choice((0, 255, 17)))
+        got = []
+        for end, sampler in zip(ends, samplers, strict=True):
+            try:
+                b = kern(end, sampler, usec, memoryview(out), quality) if end.compiled else None
+                c_path += b is not None
+                if b is None:
+                    b = sampler.capture(memoryview(out), end, usec, quality)
+                got.append(b)
+            except (ValueError, OverflowError) as e:
+                got.append((type(e), str(e)))
+            got.append((end.stats.sent, end._mav.seq, sampler._k))
+        assert got[:2] == got[2:], k
+    assert got[0][0] is ValueError and "exhausted" in got[0][1]  # past the block: both
+    assert c_path > 390
+    sent, seq = ends[0].stats.sent, ends[0]._mav.seq
+    assert kern(ends[0], samplers[0], 1, out, 255) is None  # exhausted: nothing changed
+    assert (ends[0].stats.sent, ends[0]._mav.seq, samplers[0]._k) == (sent, seq, 400)
+    with pytest.raises(TypeError, match="5 arguments"):
+        kern(ends[0], samplers[0], 1, out)
+    with pytest.raises(AttributeError):
+        kern(ends[0], object(), 1, out, 255)
+    signing = SigningConfig(key=bytes(range(32)), link_id=1, initial_timestamp=1)
+    signed = LinkEnd.mocap(system_id=100, component_id=0, peer_system=255, signing=signing)
+    assert signed.capture_kernel is None  # a signing end: the sampler's capture
 
 
 def test_quaternion_helpers():
