@@ -446,6 +446,16 @@ class MotorDriver:
         side.watch_pendulum(t)  # on the ground plane is no touchdown: it starts there
 
 
+def _no_fast_step(plant: FmuPlant, t: float) -> None:
+    """:attr:`FmuPlant.fast_step` without the C helper: nothing called (finish_step)."""
+    return None
+
+
+def _no_capture(end: LinkEnd, sampler: Any, usec: int, out: Any, quality: int) -> None:
+    """:attr:`LinkEnd.capture_kernel` without the kernel: the sampler's capture."""
+    return None
+
+
 class VehicleSide:
     """One vehicle's plant, motion capture, hand and channels on a driver's clock,
     its plant flown by a :class:`PlantDriver`.
@@ -735,22 +745,27 @@ class VehicleSide:
         # them as methods
         ev, k = self._t_ev, self._k
         rate0 = self._rates[0]
+        # the next capture, and the next of the tick, telemetry and heartbeat (_periodic)
+        e0, ep = ev[0], min(ev[1], ev[2], ev[3])
         up, down, mc = self.uplink, self.downlink, self.mocap_ch
         plant = self.plant
-        fast = plant.fast_step  # C: True when stepped and read, else for finish_step
-        uplink, radio, mocap = self.driver.uplink, peer.radio, peer.mocap
-        capture, periodic = self._capture, self._periodic
+        # C: True when stepped and read, else what finish_step takes
+        fast = plant.fast_step or _no_fast_step
+        driver = self.driver
+        uplink, radio, mocap = driver.uplink, peer.radio, peer.mocap
+        in_flight, actuate, periodic = driver.in_flight, driver.actuate, self._periodic
+        hand, sampler, end = self.hand, self.sampler, self.mocap_end
+        cap = self._ccapture or _no_capture
         while True:
-            e0, e1, e2, e3 = ev
             tu = up.next_t
-            t = min(e0, e1, e2, e3, tu, down.next_t, mc.next_t)
+            t = min(e0, ep, tu, down.next_t, mc.next_t)
             if t > t_until:
                 return True
             if self.flying:
                 tp = t - self._plant_t0
                 if tp > plant._time:  # FmuPlant.time without the property's frame
                     self.plant_steps += 1
-                    r = fast(plant, tp) if fast is not None else None
+                    r = fast(plant, tp)
                     if r is not True and not plant.finish_step(r, tp):
                         self._drop(plant.time + self._plant_t0)
                         return False
@@ -762,13 +777,32 @@ class VehicleSide:
             if mc.next_t <= t:
                 for ta, data in mc.pop_due(t):
                     mocap(ta, data)
-            if t == e0:
-                capture(t)
+            if t == e0:  # _capture inline
+                state = hand.state
+                if state is _WAITING or state is _HOLDING:
+                    self._hand_at_capture(t)
+                if self.flying:
+                    in_flight(self, t)
+                if self._samples_left == 0:
+                    sampler.reset(self._noise_seeds.spawn(1)[0])
+                    self._samples_left = self._capacity
+                self._samples_left -= 1
+                out = self._outv
+                quality = 255 if self.dropped_at is None and hand.placed else 0
+                usec = round(t * 1e6)
+                data = cap(end, sampler, usec, out, quality)
+                if data is None:
+                    data = sampler.capture(out, end, usec, quality)
+                mc.send(t, data, 2)
+                actuate(self, t)
+                if t >= self.recorder.next_vehicle_t:
+                    self._record(t)
                 k0 = k[0] + 1
                 k[0] = k0
-                ev[0] = k0 / rate0
-            if t == e1 or t == e2 or t == e3:
+                ev[0] = e0 = k0 / rate0
+            if t == ep:  # t is at most each of the three: equal to one of them
                 periodic(t, peer)
+                ep = min(ev[1], ev[2], ev[3])
             if after is not None:
                 after(t)
 
@@ -819,6 +853,8 @@ class VehicleSide:
             self._periodic(t, peer)
 
     def _capture(self, t: float) -> None:
+        """The motion capture at ``t`` [s] (hand, drop, sample, actuator update);
+        :meth:`advance_to` runs it inline (the same steps)."""
         hand = self.hand
         state = hand.state
         if state is _WAITING or state is _HOLDING:
