@@ -756,6 +756,12 @@ class VehicleSide:
         in_flight, actuate, periodic = driver.in_flight, driver.actuate, self._periodic
         hand, sampler, end = self.hand, self.sampler, self.mocap_end
         cap = self._ccapture or _no_capture
+        # NodeDriver's own in_flight and actuate run inline (the same steps), a
+        # driver's overrides as methods
+        drive = type(driver)
+        node_drop = drive.in_flight is NodeDriver.in_flight
+        node_actuate = drive.actuate is NodeDriver.actuate
+        vehicle = self.vehicle
         while True:
             tu = up.next_t
             t = min(e0, ep, tu, down.next_t, mc.next_t)
@@ -781,20 +787,41 @@ class VehicleSide:
                 state = hand.state
                 if state is _WAITING or state is _HOLDING:
                     self._hand_at_capture(t)
-                if self.flying:
+                if not self.flying:
+                    pass
+                elif not node_drop:
                     in_flight(self, t)
+                elif not self.held and self.dropped_at is None and hand.placed:
+                    out, ird = self._outv, self._ird
+                    if out[ird] == 0.0 and out[ird + 1] == 0.0 and plant.dropped:
+                        self._drop(t)
+                out = self._outv
                 if self._samples_left == 0:
                     sampler.reset(self._noise_seeds.spawn(1)[0])
                     self._samples_left = self._capacity
                 self._samples_left -= 1
-                out = self._outv
                 quality = 255 if self.dropped_at is None and hand.placed else 0
                 usec = round(t * 1e6)
                 data = cap(end, sampler, usec, out, quality)
                 if data is None:
                     data = sampler.capture(out, end, usec, quality)
                 mc.send(t, data, 2)
-                actuate(self, t)
+                if not node_actuate:
+                    actuate(self, t)
+                else:
+                    inputs = vehicle.command
+                    if (
+                        inputs is None
+                        or vehicle.mode is not _OFFBOARD
+                        or not t - vehicle.last_command_t <= vehicle.failsafe_timeout_s
+                    ):
+                        iq = self._iq
+                        inputs = vehicle.control(t, self.out[iq : iq + 4].tolist())
+                    if vehicle.events or vehicle.mode is not self._mode:
+                        self._watch_mode(t)
+                    if inputs is not self.inputs and inputs != self.inputs:
+                        self.inputs = inputs
+                        plant.set_command(*inputs)
                 if t >= self.recorder.next_vehicle_t:
                     self._record(t)
                 k0 = k[0] + 1

@@ -11,22 +11,35 @@ import pytest
 
 from flypend.harness.core import plant as plant_mod
 from flypend.harness.core.plant import FmuPlant
-from flypend.harness.core.vehicle_side import VehicleSide, _AirVehicleSide
+from flypend.harness.core.vehicle_side import NodeDriver, VehicleSide, _AirVehicleSide
 from flypend.harness.cosim.master import Runner
 from flypend.harness.scenario import load_scenario
 
 
 def _flight(monkeypatch, reference: bool, ctypes_step: bool, overrides: list) -> tuple:
+    captures, steps = [], []
     with monkeypatch.context() as m:
         if reference:  # the generic loop, on VehicleSide's own next_time and events_at
             m.setattr(VehicleSide, "advance_to", _AirVehicleSide.advance_to)
         if ctypes_step:
             m.setattr(FmuPlant, "_bind_hot", _without_c(FmuPlant._bind_hot))
+        capture, in_flight, finish = (
+            VehicleSide._capture,
+            NodeDriver.in_flight,
+            FmuPlant.finish_step,
+        )
+        m.setattr(VehicleSide, "_capture", lambda s, t: captures.append(t) or capture(s, t))
+        m.setattr(NodeDriver, "in_flight", lambda d, s, t: captures.append(t) or in_flight(d, s, t))
+        m.setattr(FmuPlant, "finish_step", lambda p, r, t: steps.append(t) or finish(p, r, t))
         runner = Runner()
         try:
             res = runner.run(load_scenario("circle", overrides), figures=False)
         finally:
             runner.close()
+    # the methods ran only in the reference loop; the ctypes step only without C (the
+    # C step leaves finish_step a terminating drop alone)
+    assert bool(captures) == reference
+    assert len(steps) > 100 if ctypes_step or not plant_mod.COMPILED else len(steps) <= 1
     ts = res.timeseries
     summary = {k: v for k, v in res.summary.items() if "wall" not in k and "real_time" not in k}
     summary.pop("setup_time_s", None)
