@@ -101,12 +101,13 @@ static PyObject *set_real(PyObject *self, PyObject *const *args, Py_ssize_t narg
 static PyObject *s_cstep, *s_terminated, *s_time;
 
 PyDoc_STRVAR(step_doc,
-             "step(plant, t) -> True, None or (int, int)\n\n"
+             "step(plant, t) -> True, False, None or (int, int)\n\n"
              "FmuPlant.step_read(t)'s C path on the plant itself: with plant._cstep a tuple\n"
              "(do_step, get_real, component, vr, n, buf), plant._terminated false, t a float\n"
              "and h = t - plant._time > 0: step_read(*plant._cstep, plant._time, h) and, if\n"
-             "both calls were fine, plant._time = t and True. Otherwise None if nothing was\n"
-             "called (FmuPlant.finish_step takes the ctypes path), or both statuses.");
+             "both calls were fine, plant._time = t and True. False (nothing called) if t is\n"
+             "not after plant._time, None (nothing called) for anything else the ctypes path\n"
+             "must do (FmuPlant.finish_step), else both statuses.");
 
 static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
@@ -135,8 +136,8 @@ static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     }
     double t0 = PyFloat_AS_DOUBLE(tm), h = PyFloat_AS_DOUBLE(tobj) - t0;
     Py_DECREF(tm);
-    if (!(h > 0.0))
-        Py_RETURN_NONE;
+    if (!(h > 0.0)) /* not after the plant's time: nothing to step to */
+        Py_RETURN_FALSE;
     PyObject *cs = PyObject_GetAttr(plant, s_cstep);
     if (cs == NULL)
         return NULL;

@@ -321,8 +321,9 @@ class FmuPlant:
         #: buffers' addresses (None: the ctypes path)
         self._cset = None
         #: step_read's C path as a function of (plant, t), for a caller's loop to step
-        #: without step_read's frame: True (stepped and read), else what to pass to
-        #: :meth:`finish_step`; None without the C helper (call :meth:`step_read`)
+        #: without step_read's frame: True (stepped and read), False (nothing called:
+        #: ``t`` is not after :attr:`time`), else what to pass to :meth:`finish_step`
+        #: (None: nothing called); None without the C helper (call :meth:`step_read`)
         self.fast_step = None
         if COMPILED:
             fn = ctypes.cast
@@ -578,12 +579,13 @@ class FmuPlant:
             return True
         return self.finish_step(r, t)
 
-    def finish_step(self, r: tuple[int, int] | None, t: float) -> bool:
+    def finish_step(self, r: tuple[int, int] | bool | None, t: float) -> bool:
         """:meth:`step_read` ``t`` [s] after its C path (:attr:`fast_step`) gave ``r``
-        (anything but True): None, it called nothing (the ctypes path steps, its twin);
-        else fmi2DoStep's and fmi2GetReal's statuses (a terminating drop, or an error
-        with the FMU's log)."""
-        if r is not None:
+        (anything but True): None or False, it called nothing (the ctypes path steps,
+        its twin; False: ``t`` is not after :attr:`time`, which it refuses); else
+        fmi2DoStep's and fmi2GetReal's statuses (a terminating drop, or an error with
+        the FMU's log)."""
+        if r:
             if r[0] == _OK:
                 self._time = t
                 raise self._error("fmi2GetReal", _ERROR)

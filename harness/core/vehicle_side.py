@@ -686,10 +686,10 @@ class VehicleSide:
             return True
         plant = self.plant
         tp = t - self._plant_t0
-        if tp > plant._time:  # FmuPlant.time without the property's frame
+        fast = plant.fast_step or _no_fast_step  # self.out is the array it reads into
+        r = fast(plant, tp)  # False: not after the plant's time; None: not called
+        if r is not False and (r is not None or tp > plant.time):
             self.plant_steps += 1
-            fast = plant.fast_step  # self.out is the array it reads into
-            r = fast(plant, tp) if fast is not None else None
             if r is not True and not plant.finish_step(r, tp):
                 self._drop(plant.time + self._plant_t0)
                 return False
@@ -749,7 +749,8 @@ class VehicleSide:
         e0, ep = ev[0], min(ev[1], ev[2], ev[3])
         up, down, mc = self.uplink, self.downlink, self.mocap_ch
         plant = self.plant
-        # C: True when stepped and read, else what finish_step takes
+        # C: True when stepped and read, False when not after the plant's time, else
+        # what finish_step takes
         fast = plant.fast_step or _no_fast_step
         driver = self.driver
         uplink, radio, mocap = driver.uplink, peer.radio, peer.mocap
@@ -769,9 +770,9 @@ class VehicleSide:
                 return True
             if self.flying:
                 tp = t - self._plant_t0
-                if tp > plant._time:  # FmuPlant.time without the property's frame
+                r = fast(plant, tp)  # False: not after the plant's time; None: not called
+                if r is not False and (r is not None or tp > plant.time):
                     self.plant_steps += 1
-                    r = fast(plant, tp)
                     if r is not True and not plant.finish_step(r, tp):
                         self._drop(plant.time + self._plant_t0)
                         return False

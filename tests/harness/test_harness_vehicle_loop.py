@@ -89,12 +89,13 @@ def test_the_plants_c_step_refuses_what_step_read_refuses(fmu_path):
     try:
         assert plant.fast_step is step
         assert step(plant, 0.01) is True and plant.time == 0.01
-        assert step(plant, 0.01) is None and plant.time == 0.01  # not after: nothing called
-        assert step(plant, 0.005) is None
+        assert step(plant, 0.01) is False and plant.time == 0.01  # not after: not called
+        assert step(plant, 0.005) is False and step(plant, float("nan")) is False
         assert step(plant, np.float64(0.02)) is None  # not a float: the ctypes path
         assert step(plant, 2) is None
-        with pytest.raises(ValueError, match="must be after the current time"):
-            plant.finish_step(None, 0.01)
+        for r in (None, False):
+            with pytest.raises(ValueError, match="must be after the current time"):
+                plant.finish_step(r, 0.01)
         assert plant.step_read(np.float64(0.02)) is True and plant.time == 0.02
         with pytest.raises(TypeError, match="2 arguments"):
             step(plant)
