@@ -174,6 +174,7 @@ class HandState(enum.Enum):
 # the members the per-capture checks compare with, as module globals: CPython 3.11
 # reads an enum member through its class about 4 times slower than a global
 _WAITING, _HOLDING, _RELEASED = HandState.WAITING, HandState.HOLDING, HandState.RELEASED
+_OFFBOARD = VehicleMode.OFFBOARD
 
 
 class Hand:
@@ -332,13 +333,18 @@ class NodeDriver:
 
     def actuate(self, side: VehicleSide, t: float) -> None:
         vehicle = side.vehicle
-        inputs = vehicle.command_at(t)
-        if inputs is None:  # the node decides, from the attitude
+        # VehicleNode.command_at inline: the held command while it is fresh
+        inputs = vehicle.command
+        if (
+            inputs is None
+            or vehicle.mode is not _OFFBOARD
+            or not t - vehicle.last_command_t <= vehicle.failsafe_timeout_s
+        ):  # the node decides, from the attitude
             iq = side._iq
             inputs = vehicle.control(t, side.out[iq : iq + 4].tolist())
         if vehicle.events or vehicle.mode is not side._mode:
             side._watch_mode(t)
-        if inputs != side.inputs:
+        if inputs is not side.inputs and inputs != side.inputs:
             side.inputs = inputs
             side.plant.set_command(*inputs)
 
@@ -349,9 +355,12 @@ class NodeDriver:
         return True
 
     def in_flight(self, side: VehicleSide, t: float) -> None:
-        # only the drop: the ground on the same clock follows the rest
-        if side.dropped_at is None and side.hand.placed and side.plant_dropped():
-            side._drop(t)
+        # only the drop: the ground on the same clock follows the rest (plant_dropped
+        # inline, its cheap checks first: a held pendulum has not dropped)
+        if not side.held and side.dropped_at is None and side.hand.placed:
+            out, ird = side._outv, side._ird
+            if out[ird] == 0.0 and out[ird + 1] == 0.0 and side.plant.dropped:
+                side._drop(t)
 
 
 class StandNodeDriver(NodeDriver):
@@ -437,6 +446,16 @@ class MotorDriver:
         side.watch_pendulum(t)  # on the ground plane is no touchdown: it starts there
 
 
+def _no_fast_step(plant: FmuPlant, t: float) -> None:
+    """:attr:`FmuPlant.fast_step` without the C helper: nothing called (finish_step)."""
+    return None
+
+
+def _no_capture(end: LinkEnd, sampler: Any, usec: int, out: Any, quality: int) -> None:
+    """:attr:`LinkEnd.capture_kernel` without the kernel: the sampler's capture."""
+    return None
+
+
 class VehicleSide:
     """One vehicle's plant, motion capture, hand and channels on a driver's clock,
     its plant flown by a :class:`PlantDriver`.
@@ -505,6 +524,8 @@ class VehicleSide:
             peer_system=GROUND_SYSTEM,
             signing=mocap_signing,
         )
+        #: The mocap end's one C call of sampler and pack (None: the sampler's capture)
+        self._ccapture = self.mocap_end.capture_kernel
         idx = {name: i for i, name in enumerate(plant.output_names)}
         self.idx = idx
         if mocap_capacity is None:
@@ -665,9 +686,11 @@ class VehicleSide:
             return True
         plant = self.plant
         tp = t - self._plant_t0
-        if tp > plant.time:
+        fast = plant.fast_step or _no_fast_step  # self.out is the array it reads into
+        r = fast(plant, tp)  # False: not after the plant's time; None: not called
+        if r is not False and (r is not None or tp > plant.time):
             self.plant_steps += 1
-            if not plant.step_read(tp):  # self.out is the array it reads into
+            if r is not True and not plant.finish_step(r, tp):
                 self._drop(plant.time + self._plant_t0)
                 return False
         return True
@@ -717,23 +740,97 @@ class VehicleSide:
         ``terminate_on_drop``; :attr:`dropped_at` set, the events at that time not
         run), else True.
         """
-        # next_time and step_plant inline: _AirVehicleSide, with one more event source,
-        # runs them as methods
-        ev = self._t_ev
+        # next_time, step_plant and events_at inline (the same order; state in locals,
+        # no frame per event time): _AirVehicleSide, with one more event source, runs
+        # them as methods
+        ev, k = self._t_ev, self._k
+        rate0 = self._rates[0]
+        # the next capture, and the next of the tick, telemetry and heartbeat (_periodic)
+        e0, ep = ev[0], min(ev[1], ev[2], ev[3])
         up, down, mc = self.uplink, self.downlink, self.mocap_ch
-        plant, events_at = self.plant, self.events_at
+        plant = self.plant
+        # C: True when stepped and read, False when not after the plant's time, else
+        # what finish_step takes
+        fast = plant.fast_step or _no_fast_step
+        driver = self.driver
+        uplink, radio, mocap = driver.uplink, peer.radio, peer.mocap
+        in_flight, actuate, periodic = driver.in_flight, driver.actuate, self._periodic
+        hand, sampler, end = self.hand, self.sampler, self.mocap_end
+        cap = self._ccapture or _no_capture
+        # NodeDriver's own in_flight and actuate run inline (the same steps), a
+        # driver's overrides as methods
+        drive = type(driver)
+        node_drop = drive.in_flight is NodeDriver.in_flight
+        node_actuate = drive.actuate is NodeDriver.actuate
+        vehicle = self.vehicle
         while True:
-            t = min(ev[0], ev[1], ev[2], ev[3], up.next_t, down.next_t, mc.next_t)
+            tu = up.next_t
+            t = min(e0, ep, tu, down.next_t, mc.next_t)
             if t > t_until:
                 return True
             if self.flying:
                 tp = t - self._plant_t0
-                if tp > plant.time:
+                r = fast(plant, tp)  # False: not after the plant's time; None: not called
+                if r is not False and (r is not None or tp > plant.time):
                     self.plant_steps += 1
-                    if not plant.step_read(tp):
+                    if r is not True and not plant.finish_step(r, tp):
                         self._drop(plant.time + self._plant_t0)
                         return False
-            events_at(t, peer)
+            if tu <= t:
+                uplink(self, t, peer)
+            if down.next_t <= t:
+                for ta, data in down.pop_due(t):
+                    radio(ta, data)
+            if mc.next_t <= t:
+                for ta, data in mc.pop_due(t):
+                    mocap(ta, data)
+            if t == e0:  # _capture inline
+                state = hand.state
+                if state is _WAITING or state is _HOLDING:
+                    self._hand_at_capture(t)
+                if not self.flying:
+                    pass
+                elif not node_drop:
+                    in_flight(self, t)
+                elif not self.held and self.dropped_at is None and hand.placed:
+                    out, ird = self._outv, self._ird
+                    if out[ird] == 0.0 and out[ird + 1] == 0.0 and plant.dropped:
+                        self._drop(t)
+                out = self._outv
+                if self._samples_left == 0:
+                    sampler.reset(self._noise_seeds.spawn(1)[0])
+                    self._samples_left = self._capacity
+                self._samples_left -= 1
+                quality = 255 if self.dropped_at is None and hand.placed else 0
+                usec = round(t * 1e6)
+                data = cap(end, sampler, usec, out, quality)
+                if data is None:
+                    data = sampler.capture(out, end, usec, quality)
+                mc.send(t, data, 2)
+                if not node_actuate:
+                    actuate(self, t)
+                else:
+                    inputs = vehicle.command
+                    if (
+                        inputs is None
+                        or vehicle.mode is not _OFFBOARD
+                        or not t - vehicle.last_command_t <= vehicle.failsafe_timeout_s
+                    ):
+                        iq = self._iq
+                        inputs = vehicle.control(t, self.out[iq : iq + 4].tolist())
+                    if vehicle.events or vehicle.mode is not self._mode:
+                        self._watch_mode(t)
+                    if inputs is not self.inputs and inputs != self.inputs:
+                        self.inputs = inputs
+                        plant.set_command(*inputs)
+                if t >= self.recorder.next_vehicle_t:
+                    self._record(t)
+                k0 = k[0] + 1
+                k[0] = k0
+                ev[0] = e0 = k0 / rate0
+            if t == ep:  # t is at most each of the three: equal to one of them
+                periodic(t, peer)
+                ep = min(ev[1], ev[2], ev[3])
             if after is not None:
                 after(t)
 
@@ -784,6 +881,8 @@ class VehicleSide:
             self._periodic(t, peer)
 
     def _capture(self, t: float) -> None:
+        """The motion capture at ``t`` [s] (hand, drop, sample, actuator update);
+        :meth:`advance_to` runs it inline (the same steps)."""
         hand = self.hand
         state = hand.state
         if state is _WAITING or state is _HOLDING:
@@ -795,14 +894,15 @@ class VehicleSide:
             self.sampler.reset(self._noise_seeds.spawn(1)[0])
             self._samples_left = self._capacity
         self._samples_left -= 1
-        visible = self.dropped_at is None and hand.placed
+        quality = 255 if self.dropped_at is None and hand.placed else 0
+        usec = round(t * 1e6)
         # one datagram per capture, as a mocap system sends a frame: the controller
-        # never sees the pose without its marker
-        self.mocap_ch.send(
-            t,
-            self.sampler.capture(out, self.mocap_end, round(t * 1e6), 255 if visible else 0),
-            2,  # frames, for the channel's counters
-        )
+        # never sees the pose without its marker; in one C call where compiled
+        cap = self._ccapture
+        data = cap(self.mocap_end, self.sampler, usec, out, quality) if cap is not None else None
+        if data is None:
+            data = self.sampler.capture(out, self.mocap_end, usec, quality)
+        self.mocap_ch.send(t, data, 2)  # 2 frames, for the channel's counters
         self.driver.actuate(self, t)
         if t >= self.recorder.next_vehicle_t:
             self._record(t)
