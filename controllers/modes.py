@@ -158,14 +158,8 @@ class ModeMachine:
             if t - self._back_at > tu.marker_timeout:  # no marker since the return
                 return self._enter(_DROPPED, t)
             return mode  # a marker frame may be missing: wait as while balancing
-        if mode is _BALANCING or mode is _CIRCLING:  # the usual case first: _balance_on
-            if t - last_seen > tu.marker_timeout or (seen and angle > tu.drop_angle):
-                return self._enter(_DROPPED, t)
-            if mode is _BALANCING:
-                switch = self._switch_at
-                if switch is not None and t >= switch:
-                    return self._enter(_CIRCLING, t)
-            return mode
+        if mode is _BALANCING or mode is _CIRCLING:  # the usual case first
+            return self._balance_on(mode, t, seen, last_seen, angle)
         if mode is _DROPPED:  # latched
             return mode
         thr = tu.engage_threshold
@@ -186,8 +180,7 @@ class ModeMachine:
         return mode
 
     def _balance_on(self, mode: Mode, t: float, seen: bool, last_seen: float, angle: float) -> Mode:
-        """BALANCING or CIRCLING at ``t`` [s]: dropped, on to the circle, or on (as
-        :meth:`update_values` spells it out for a mode it was in)."""
+        """BALANCING or CIRCLING at ``t`` [s]: dropped, on to the circle, or on."""
         tu = self.tuning
         if t - last_seen > tu.marker_timeout or (seen and angle > tu.drop_angle):
             return self._enter(_DROPPED, t)
