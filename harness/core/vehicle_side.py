@@ -333,13 +333,8 @@ class NodeDriver:
 
     def actuate(self, side: VehicleSide, t: float) -> None:
         vehicle = side.vehicle
-        # VehicleNode.command_at inline: the held command while it is fresh
-        inputs = vehicle.command
-        if (
-            inputs is None
-            or vehicle.mode is not _OFFBOARD
-            or not t - vehicle.last_command_t <= vehicle.failsafe_timeout_s
-        ):  # the node decides, from the attitude
+        inputs = vehicle.command_at(t)  # (VehicleSide.advance_to spells it out)
+        if inputs is None:  # the node decides, from the attitude
             iq = side._iq
             inputs = vehicle.control(t, side.out[iq : iq + 4].tolist())
         if vehicle.events or vehicle.mode is not side._mode:
@@ -355,12 +350,10 @@ class NodeDriver:
         return True
 
     def in_flight(self, side: VehicleSide, t: float) -> None:
-        # only the drop: the ground on the same clock follows the rest (plant_dropped
-        # inline, its cheap checks first: a held pendulum has not dropped)
-        if not side.held and side.dropped_at is None and side.hand.placed:
-            out, ird = side._outv, side._ird
-            if out[ird] == 0.0 and out[ird + 1] == 0.0 and side.plant.dropped:
-                side._drop(t)
+        # only the drop: the ground on the same clock follows the rest
+        # (VehicleSide.advance_to spells it out)
+        if side.dropped_at is None and side.hand.placed and side.plant_dropped():
+            side._drop(t)
 
 
 class StandNodeDriver(NodeDriver):
@@ -793,6 +786,7 @@ class VehicleSide:
                 elif not node_drop:
                     in_flight(self, t)
                 elif not self.held and self.dropped_at is None and hand.placed:
+                    # NodeDriver.in_flight spelled out (the test of this loop runs both)
                     out, ird = self._outv, self._ird
                     if out[ird] == 0.0 and out[ird + 1] == 0.0 and plant.dropped:
                         self._drop(t)
@@ -809,7 +803,7 @@ class VehicleSide:
                 mc.send(t, data, 2)
                 if not node_actuate:
                     actuate(self, t)
-                else:
+                else:  # NodeDriver.actuate spelled out (command_at's fresh command)
                     inputs = vehicle.command
                     if (
                         inputs is None
