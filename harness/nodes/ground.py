@@ -326,22 +326,14 @@ class GroundNode:
         [s, the receiver's clock; default ``t``].
         """
         if self.pose_listener is None and self.pose_source == "mocap":
-            # the usual datagram, one capture, as plain values: _take inline (a pose
-            # left unpaired goes first)
+            # the usual datagram, one capture, as plain values (a pose left unpaired
+            # goes first)
             out = self.mocap.feed_capture(data, t)
             if type(out) is tuple:
                 if self._pose is not None:
                     self._flush_pose(_NAN3)
                 usec, p, q, marker, quality = out
-                if not quality:
-                    marker = _NAN3
-                ts = usec * 1e-6
-                fast = self._observe_c
-                if fast is None or not fast(self._controller, ts, p, q, marker):
-                    self._observe_values(ts, p, q, marker)
-                rec = self.recorder
-                if t >= rec.next_mocap_t:
-                    rec.mocap(t, (*p, *q, *marker))
+                self._take(t, usec, p, q, marker if quality else _NAN3)
                 return
         else:
             out = self.mocap.feed(data, t)
