@@ -120,6 +120,17 @@ def _windows_of(pid: int, env: dict) -> list[str]:
     return out
 
 
+def _mapped_windows(pid: int, env: dict, within_s: float = 30.0) -> list[str]:
+    """:func:`_windows_of`, waiting up to ``within_s`` [s] for the first: the viewer
+    may map its window after the command has exited (seen under load)."""
+    end = time.monotonic() + within_s
+    while True:
+        wins = _windows_of(pid, env)
+        if wins or time.monotonic() > end or _gone(pid):
+            return wins
+        time.sleep(0.2)
+
+
 @needs_rerun
 @needs_x
 def test_spawn_opens_the_native_viewer_and_the_command_exits(xvfb, tmp_path):
@@ -143,7 +154,7 @@ def test_spawn_opens_the_native_viewer_and_the_command_exits(xvfb, tmp_path):
     try:
         assert (run / "summary.json").is_file()
         assert re.search(r"rerun: \d+ rows recorded, none dropped", p.stdout), p.stdout
-        assert len(_windows_of(pid, env)) == 1  # the viewer's window, mapped
+        assert len(_mapped_windows(pid, env)) == 1  # the viewer's window, mapped
         assert _listening(int(url.rsplit(":", 1)[1].split("/")[0])) == {"127.0.0.1"}
         viewer = rr.Viewer(url)
         state = viewer.get_state()
