@@ -57,21 +57,37 @@ static PyObject *s_stats, *s_hot_mask, *s_peer_system, *s_state_component, *s_st
 static PyObject *r_foreign_system, *r_foreign_component, *r_unsigned_command, *r_not_for_us,
     *r_bad_type_mask, *r_bad_value;
 
-/* --- CRC-16/MCRF4XX, MAVLink's crc_accumulate, a byte at a time from a table ------------ */
+/* --- CRC-16/MCRF4XX, MAVLink's crc_accumulate, from tables, 8 bytes at a time --------- */
 
-static uint16_t crc_table[256];
+/* crc_table[0][b]: crc_accumulate of byte b on a zero register (the byte-wise table);
+   crc_table[k][b]: that of byte b followed by k zero bytes (slicing by 8: the register
+   is linear in its bytes, so the CRC of 8 bytes is the XOR of the 8 bytes' terms) */
+static uint16_t crc_table[8][256];
 
 static void crc_init(void) {
     for (int b = 0; b < 256; b++) { /* crc_accumulate of byte b on a zero low byte */
         uint8_t tmp = (uint8_t)b;
         tmp ^= (uint8_t)(tmp << 4);
-        crc_table[b] = (uint16_t)(((uint16_t)tmp << 8) ^ ((uint16_t)tmp << 3) ^ (tmp >> 4));
+        crc_table[0][b] = (uint16_t)(((uint16_t)tmp << 8) ^ ((uint16_t)tmp << 3) ^ (tmp >> 4));
     }
+    for (int k = 1; k < 8; k++)
+        for (int b = 0; b < 256; b++) {
+            uint16_t c = crc_table[k - 1][b];
+            crc_table[k][b] = (uint16_t)((c >> 8) ^ crc_table[0][c & 0xFF]);
+        }
 }
 
 static uint16_t crc_acc(const uint8_t *p, Py_ssize_t n, uint16_t crc) {
+    while (n >= 8) {
+        unsigned lo = (p[0] ^ crc) & 0xFF, hi = (p[1] ^ (crc >> 8)) & 0xFF;
+        crc = (uint16_t)(crc_table[7][lo] ^ crc_table[6][hi] ^ crc_table[5][p[2]] ^
+                         crc_table[4][p[3]] ^ crc_table[3][p[4]] ^ crc_table[2][p[5]] ^
+                         crc_table[1][p[6]] ^ crc_table[0][p[7]]);
+        p += 8;
+        n -= 8;
+    }
     for (Py_ssize_t i = 0; i < n; i++)
-        crc = (uint16_t)((crc >> 8) ^ crc_table[(uint8_t)(p[i] ^ (crc & 0xFF))]);
+        crc = (uint16_t)((crc >> 8) ^ crc_table[0][(uint8_t)(p[i] ^ (crc & 0xFF))]);
     return crc;
 }
 
