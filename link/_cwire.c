@@ -757,9 +757,64 @@ PyDoc_STRVAR(feed_capture_doc,
              "ATT_POS_MOCAP then a PENDULUM_MARKER of the same time_usec, that capture as\n"
              "(time_usec, position_o, quat_o_flu, marker_o, quality) instead of the two\n"
              "messages (LinkEnd.feed_capture's Python twin, codec._capture, does the same\n"
-             "on feed's list); else feed's list, or None where feed gives None.");
+             "on feed's list); else feed's list, or None where feed gives None or where\n"
+             "LinkEnd.feed_capture would not take its C path (end._cfeed None, not\n"
+             "datagram framing, a partial frame in the parser).");
+
+/* LinkEnd.feed_capture's test for its C path: end._cfeed is not None, end._datagram,
+   and end._mav's parser holds no partial frame (buf_index == len(buf)); 1, 0, or -1 with
+   an exception */
+static PyObject *s_cfeed, *s_datagram, *s_buf, *s_buf_index, *s_mav_c;
+
+static int capture_path(PyObject *end) {
+    int ok = -1;
+    PyObject *mav = NULL, *mdict = NULL, *buf = NULL, *v;
+    PyObject *dict = inst_dict(end);
+    if (dict == NULL && PyErr_Occurred())
+        return -1;
+    if ((v = attr(end, dict, s_cfeed)) == NULL)
+        goto done;
+    ok = v != Py_None;
+    Py_DECREF(v);
+    if (ok) {
+        ok = -1;
+        if ((v = attr(end, dict, s_datagram)) == NULL)
+            goto done;
+        ok = PyObject_IsTrue(v);
+        Py_DECREF(v);
+    }
+    if (ok == 1) {
+        ok = -1;
+        if ((mav = attr(end, dict, s_mav_c)) == NULL)
+            goto done;
+        mdict = inst_dict(mav);
+        if (mdict == NULL && PyErr_Occurred())
+            goto done;
+        if ((v = attr(mav, mdict, s_buf_index)) == NULL)
+            goto done;
+        buf = attr(mav, mdict, s_buf);
+        Py_ssize_t n = buf != NULL ? PyObject_Size(buf) : -1;
+        PyObject *len = n >= 0 ? PyLong_FromSsize_t(n) : NULL;
+        ok = len != NULL ? PyObject_RichCompareBool(v, len, Py_EQ) : -1;
+        Py_XDECREF(len);
+        Py_DECREF(v);
+    }
+done:
+    Py_XDECREF(buf);
+    Py_XDECREF(mdict);
+    Py_XDECREF(mav);
+    Py_XDECREF(dict);
+    return ok;
+}
 
 static PyObject *feed_capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 3) {
+        PyErr_Format(PyExc_TypeError, "feed_capture takes 3 arguments, got %zd", nargs);
+        return NULL;
+    }
+    int path = capture_path(args[0]);
+    if (path <= 0)
+        return path < 0 ? NULL : Py_NewRef(Py_None);
     PyObject *out = feed(self, args, nargs);
     if (out == NULL || out == Py_None || PyList_GET_SIZE(out) != 2)
         return out;
@@ -1369,6 +1424,11 @@ PyMODINIT_FUNC PyInit__cwire(void) {
     INTERN(s_cidx, "_cidx");
     INTERN(s_noise_mv, "_noise_mv");
     INTERN(s_sent, "sent");
+    INTERN(s_cfeed, "_cfeed");
+    INTERN(s_mav_c, "_mav");
+    INTERN(s_datagram, "_datagram");
+    INTERN(s_buf, "buf");
+    INTERN(s_buf_index, "buf_index");
     INTERN(s_src_system, "srcSystem");
     INTERN(s_src_component, "srcComponent");
     INTERN(s_signing, "signing");

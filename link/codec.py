@@ -882,13 +882,18 @@ class LinkEnd(Validators):
         signing state are :meth:`feed`'s in every case (in C where :attr:`compiled`:
         ``_cwire.feed_capture``, the same result).
         """
-        if self._cfeed is not None and self._datagram:
-            mav = self._mav
-            if mav.buf_index == len(mav.buf):  # (feed's _nbad is not read on this path)
-                out = _cwire.feed_capture(self, data, t_arrival)
-                if out is not None:
-                    return out
+        if self._cfeed is not None:  # (feed's _nbad is not read on this path)
+            out = _cwire.feed_capture(self, data, t_arrival)  # None: the Python path
+            if out is not None:
+                return out
         return _capture(self.feed(data, t_arrival))
+
+    def feed_capture_kernel(self):  # noqa: ANN201
+        """The C call of :meth:`feed_capture`, for a caller that binds it once:
+        ``feed_capture(end, data, t_arrival)`` gives what ``end.feed_capture(data,
+        t_arrival)`` gives, or None with nothing done where that takes its Python path
+        (then call :meth:`feed_capture`, the Python twin). None without the kernel."""
+        return _cwire.feed_capture if _cwire is not None else None
 
     def _feed_frame(self, data: bytes, t_arrival: float, out: list) -> None:
         """Parse one whole MAVLink 2 frame (``data`` holds exactly that frame)."""

@@ -211,12 +211,10 @@ class GroundNode:
         vehicle_component: int = MAV_COMP_ID_AUTOPILOT1,
         offboard_first: bool = False,
     ) -> None:
-        if pose_source not in ("mocap", "vehicle"):
-            raise ValueError(f"pose_source must be mocap or vehicle, got {pose_source!r}")
         if not 1 <= vehicle_component <= 255:
             raise ValueError(f"vehicle_component must be 1..255, got {vehicle_component}")
         self.vehicle_component = vehicle_component
-        self.pose_source = pose_source
+        self.pose_source = pose_source  # (checked by its setter)
         self.event_metadata = event_metadata
         self.controller = controller
         self.radio = radio
@@ -234,7 +232,9 @@ class GroundNode:
         #: on the sender's clock (:mod:`flypend.harness.nodes.recording`).
         self.recorder: Recorder = NULL_RECORDER
         self._pose_t = 0.0
-        self.pose_listener: Callable[[MocapPose, float], None] | None = None
+        self.pose_listener = None
+        # the mocap end's feed_capture in one C call (None: not compiled)
+        self._feed_capture_c = mocap.feed_capture_kernel()
         self.reset()
 
     def reset(self) -> None:
@@ -267,6 +267,29 @@ class GroundNode:
         self.ignored: dict[str, int] = {}
         self.status: dict[str, object] = {}
         self._acks_said: set[tuple[int, int]] = set()
+
+    @property
+    def pose_listener(self) -> Callable[[MocapPose, float], None] | None:
+        """Called with each motion-capture pose and its arrival time (class doc)."""
+        return self._pose_listener
+
+    @pose_listener.setter
+    def pose_listener(self, listener: Callable[[MocapPose, float], None] | None) -> None:
+        self._pose_listener = listener
+        self._plain_mocap = listener is None and self.pose_source == "mocap"
+
+    @property
+    def pose_source(self) -> str:
+        """Where the controller's pose comes from: ``"mocap"`` or ``"vehicle"``."""
+        return self._pose_source
+
+    @pose_source.setter
+    def pose_source(self, source: str) -> None:
+        if source not in ("mocap", "vehicle"):
+            raise ValueError(f"pose_source must be mocap or vehicle, got {source!r}")
+        self._pose_source = source
+        # the usual datagram as one capture of plain values (receive_mocap)
+        self._plain_mocap = getattr(self, "_pose_listener", None) is None and source == "mocap"
 
     @property
     def controller(self) -> Controller:
@@ -325,10 +348,13 @@ class GroundNode:
         comes from the vehicle's telemetry) and paired by arrival time ``local_s``
         [s, the receiver's clock; default ``t``].
         """
-        if self.pose_listener is None and self.pose_source == "mocap":
+        if self._plain_mocap:
             # the usual datagram, one capture, as plain values (a pose left unpaired
-            # goes first)
-            out = self.mocap.feed_capture(data, t)
+            # goes first): in C where compiled (None: feed_capture's Python path)
+            fc = self._feed_capture_c
+            out = None if fc is None else fc(self.mocap, data, t)
+            if out is None:
+                out = self.mocap.feed_capture(data, t)
             if type(out) is tuple:
                 if self._pose is not None:
                     self._flush_pose(_NAN3)
@@ -337,8 +363,8 @@ class GroundNode:
                 return
         else:
             out = self.mocap.feed(data, t)
-        listen = self.pose_listener
-        from_vehicle = self.pose_source == "vehicle"
+        listen = self._pose_listener
+        from_vehicle = self._pose_source == "vehicle"
         local = t if local_s is None else local_s
         for msg in out:
             kind = type(msg)
@@ -488,7 +514,7 @@ class GroundNode:
                     self.status[key] = msg
                 continue
             if kind is LocalPosition or kind is AttitudeQuaternion or kind is Attitude:
-                if self.pose_source == "vehicle":
+                if self._pose_source == "vehicle":
                     if kind is LocalPosition:
                         self._vpos = msg
                     elif kind is AttitudeQuaternion:

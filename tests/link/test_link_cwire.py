@@ -394,6 +394,9 @@ def test_feed_capture_gives_the_same_capture_or_messages_and_counters_as_python(
     rng = np.random.default_rng(23 + signing)
     c, p = pair("mocap_rx", signing)
     ref, _ = pair("mocap_rx", signing)  # feed itself, for the messages
+    k_end, _ = pair("mocap_rx", signing)  # through feed_capture_kernel
+    kernel = k_end.feed_capture_kernel()
+    assert kernel is not None
     sg = SigningConfig(KEY, 9, 10**9) if signing else None
     txs = [
         LinkEnd.mocap(system_id=100, component_id=0, peer_system=255, signing=sg),
@@ -418,8 +421,13 @@ def test_feed_capture_gives_the_same_capture_or_messages_and_counters_as_python(
         sent.append(data)
         t = 1000.0 + 0.005 * k
         got, want, msgs = c.feed_capture(data, t), p.feed_capture(data, t), ref.feed(data, t)
+        # the kernel alone, as the ground node binds it (None: feed_capture's Python)
+        direct = kernel(k_end, data, t)
+        direct = k_end.feed_capture(data, t) if direct is None else direct
         assert same(got, want), (data, got, want)
+        assert same(direct, want), (data, direct, want)
         assert same(state(c), state(p)) and same(state(c), state(ref))
+        assert same(state(k_end), state(p))
         if type(got) is tuple:
             captures += 1
             pose, mark = msgs
@@ -432,6 +440,27 @@ def test_feed_capture_gives_the_same_capture_or_messages_and_counters_as_python(
     assert "foreign_system" in st.rejected_reasons and "bad_value" in st.rejected_reasons
     if signing:
         assert {"bad_signature", "replay"} <= set(st.rejected_reasons)
+
+
+def test_feed_capture_kernel_leaves_the_python_path_to_python():
+    """The bound kernel does nothing and gives None where feed_capture takes its Python
+    path: an end without the C feed, stream framing, a partial frame in the parser."""
+    tx = LinkEnd.mocap(system_id=100, component_id=0, peer_system=255)
+    rng = np.random.default_rng(5)
+    data = _capture_datagram(rng, tx, 0)
+    py = LinkEnd.mocap(system_id=255, component_id=0, peer_system=100, compiled=False)
+    stream = LinkEnd.mocap(
+        system_id=255, component_id=0, peer_system=100, compiled=True, framing="stream"
+    )
+    partial = LinkEnd.mocap(system_id=255, component_id=0, peer_system=100, compiled=True)
+    partial._mav.buf = bytearray(b"\xfd\x10")  # (pymavlink's parser mid-frame)
+    for end in (py, stream, partial):
+        kernel = end.feed_capture_kernel()
+        before = state(end)
+        assert kernel(end, data, 1.0) is None
+        assert same(state(end), before)
+    with pytest.raises(TypeError, match="3 arguments"):
+        kernel(end, data)
 
 
 @pytest.mark.parametrize("signing", [False, True])
