@@ -482,8 +482,8 @@ class Observer:
         self.max_horizon = max(float(tuning.max_horizon), float(min_horizon))
         self.hold = False
         self.gain, self.gain_vehicle = observer_gains(plant, timing, tuning, design_cache)
-        if self.compiled:
-            self._k_full, self._k_vehicle = self.gain, self.gain_vehicle
+        if self.compiled:  # as memoryviews: a kernel gets their buffer faster than numpy's
+            self._k_full, self._k_vehicle = memoryview(self.gain), memoryview(self.gain_vehicle)
         else:
             self._k_full = tuple(map(tuple, self.gain.tolist()))
             self._k_vehicle = tuple(map(tuple, self.gain_vehicle.tolist()))
