@@ -757,8 +757,17 @@ class VehicleSide:
         node_actuate = drive.actuate is NodeDriver.actuate
         vehicle = self.vehicle
         while True:
+            # min(e0, ep, tu, down.next_t, mc.next_t), as min compares (no call)
             tu = up.next_t
-            t = min(e0, ep, tu, down.next_t, mc.next_t)
+            t = ep if ep < e0 else e0
+            if tu < t:
+                t = tu
+            tn = down.next_t
+            if tn < t:
+                t = tn
+            tn = mc.next_t
+            if tn < t:
+                t = tn
             if t > t_until:
                 return True
             if self.flying:
@@ -824,7 +833,11 @@ class VehicleSide:
                 ev[0] = e0 = k0 / rate0
             if t == ep:  # t is at most each of the three: equal to one of them
                 periodic(t, peer)
-                ep = min(ev[1], ev[2], ev[3])
+                ep = ev[1]  # min(ev[1], ev[2], ev[3]), as min compares
+                if ev[2] < ep:
+                    ep = ev[2]
+                if ev[3] < ep:
+                    ep = ev[3]
             if after is not None:
                 after(t)
 
