@@ -1211,8 +1211,10 @@ static PyObject *pack_capture(PyObject *self, PyObject *const *args, Py_ssize_t 
 static PyObject *s_mav, *s_k, *s_cidx, *s_noise_mv, *s_sent;
 
 PyDoc_STRVAR(capture_doc,
-             "capture(end, sampler, time_usec, outputs, quality) -> bytes or None\n\n"
-             "MocapSampler.capture(outputs, end, time_usec, quality) in one call: with k =\n"
+             "capture(end, sampler, t, outputs, quality) -> bytes or None\n\n"
+             "MocapSampler.capture(outputs, end, round(t * 1e6), quality) in one call, t a\n"
+             "float [s] (time_usec = round(t * 1e6) as Python rounds a float: half to even;\n"
+             "t not a float, or a product that is not finite: None): with k =\n"
              "sampler._k below the capacity of sampler._cidx (ip, iq, im, capacity),\n"
              "pack_capture(end._mav, time_usec, outputs, ip, iq, im, sampler._noise_mv, k,\n"
              "quality); if it packed, sampler._k = k + 1 and end.stats.sent += 2. None\n"
@@ -1230,7 +1232,7 @@ static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         Py_XDECREF(kobj);
         return NULL;
     }
-    PyObject *noise = NULL, *mav = NULL;
+    PyObject *noise = NULL, *mav = NULL, *usec = NULL;
     if (!PyLong_CheckExact(kobj) || !PyTuple_CheckExact(cidx) || PyTuple_GET_SIZE(cidx) != 4) {
         PyErr_SetString(PyExc_TypeError, "capture: sampler._k an int, _cidx a tuple of 4");
         goto done;
@@ -1247,11 +1249,21 @@ static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         out = Py_NewRef(Py_None);
         goto done;
     }
-    if ((noise = PyObject_GetAttr(sampler, s_noise_mv)) == NULL ||
+    /* round(t * 1e6): float.__round__ without ndigits, step for step */
+    double x = PyFloat_CheckExact(args[2]) ? PyFloat_AS_DOUBLE(args[2]) * 1e6 : NAN;
+    if (!isfinite(x)) { /* (round raises for these: the Python path) */
+        out = Py_NewRef(Py_None);
+        goto done;
+    }
+    double rounded = round(x);
+    if (fabs(x - rounded) == 0.5)
+        rounded = 2.0 * round(x / 2.0);
+    if ((usec = PyLong_FromDouble(rounded)) == NULL ||
+        (noise = PyObject_GetAttr(sampler, s_noise_mv)) == NULL ||
         (mav = PyObject_GetAttr(end, s_mav)) == NULL)
         goto done;
     PyObject *pargs[9] = {mav,
-                          args[2],
+                          usec,
                           args[3],
                           PyTuple_GET_ITEM(cidx, 0),
                           PyTuple_GET_ITEM(cidx, 1),
@@ -1282,6 +1294,7 @@ done:
     Py_DECREF(cidx);
     Py_XDECREF(noise);
     Py_XDECREF(mav);
+    Py_XDECREF(usec);
     return out;
 }
 

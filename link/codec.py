@@ -629,8 +629,8 @@ class LinkEnd(Validators):
     @property
     def capture_kernel(self):  # noqa: ANN201
         """The C call that samples and packs one motion capture with this end,
-        ``capture(end, sampler, time_usec, outputs, quality) -> bytes or None``: what
-        ``sampler.capture(outputs, end, time_usec, quality)``
+        ``capture(end, sampler, t, outputs, quality) -> bytes or None``, ``t`` [s] a
+        float: what ``sampler.capture(outputs, end, round(t * 1e6), quality)``
         (:class:`~flypend.harness.nodes.sensors.MocapSampler`) returns through
         :meth:`pack_capture`, its counters kept alike, or None with nothing done (the
         caller then calls that capture, the Python twin). None without the kernel and

@@ -444,7 +444,7 @@ def _no_fast_step(plant: FmuPlant, t: float) -> None:
     return None
 
 
-def _no_capture(end: LinkEnd, sampler: Any, usec: int, out: Any, quality: int) -> None:
+def _no_capture(end: LinkEnd, sampler: Any, t: float, out: Any, quality: int) -> None:
     """:attr:`LinkEnd.capture_kernel` without the kernel: the sampler's capture."""
     return None
 
@@ -805,10 +805,9 @@ class VehicleSide:
                     self._samples_left = self._capacity
                 self._samples_left -= 1
                 quality = 255 if self.dropped_at is None and hand.placed else 0
-                usec = round(t * 1e6)
-                data = cap(end, sampler, usec, out, quality)
+                data = cap(end, sampler, t, out, quality)  # (time_usec round(t * 1e6))
                 if data is None:
-                    data = sampler.capture(out, end, usec, quality)
+                    data = sampler.capture(out, end, round(t * 1e6), quality)
                 mc.send(t, data, 2)
                 if not node_actuate:
                     actuate(self, t)
@@ -902,13 +901,13 @@ class VehicleSide:
             self._samples_left = self._capacity
         self._samples_left -= 1
         quality = 255 if self.dropped_at is None and hand.placed else 0
-        usec = round(t * 1e6)
         # one datagram per capture, as a mocap system sends a frame: the controller
-        # never sees the pose without its marker; in one C call where compiled
+        # never sees the pose without its marker; in one C call where compiled (its
+        # time_usec round(t * 1e6))
         cap = self._ccapture
-        data = cap(self.mocap_end, self.sampler, usec, out, quality) if cap is not None else None
+        data = cap(self.mocap_end, self.sampler, t, out, quality) if cap is not None else None
         if data is None:
-            data = self.sampler.capture(out, self.mocap_end, usec, quality)
+            data = self.sampler.capture(out, self.mocap_end, round(t * 1e6), quality)
         self.mocap_ch.send(t, data, 2)  # 2 frames, for the channel's counters
         self.driver.actuate(self, t)
         if t >= self.recorder.next_vehicle_t:

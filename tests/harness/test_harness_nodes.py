@@ -387,7 +387,9 @@ def test_mocap_capture_kernel_is_the_samplers_capture_bit_for_bit():
     pack together) gives what MocapSampler.capture gives on the pure-Python path: the
     bytes, the end's counters and sequence numbers, the sampler's position in its noise
     block, the same errors (a NaN or float32 overflow: None, then the sampler's own
-    capture says), and None with nothing changed at an exhausted block."""
+    capture says), and None with nothing changed at an exhausted block; its time_usec
+    Python's round(t * 1e6) of the capture time t [s] (halves to even), and None where
+    round refuses t or the payload cannot hold it."""
     names = ["vx", "x", "y", "z", "qw", "qx", "qy", "qz", "r", "tip_x", "tip_y", "tip_z"]
     idx = {n: i for i, n in enumerate(names)}
     kw = dict(position_noise_m=0.003, attitude_noise_rad=0.02, marker_noise_m=0.004,
@@ -405,14 +407,16 @@ def test_mocap_capture_kernel_is_the_samplers_capture_bit_for_bit():
             out[int(rng.integers(0, len(names)))] = math.nan
         if k % 71 == 7:
             out[1] = -4e38
-        usec, quality = int(rng.integers(0, 2**63)), int(rng.choice((0, 255, 17)))
+        # a capture time [s]: any, or a half microsecond (round's halves go to even)
+        t = float(rng.choice((rng.uniform(0.0, 1e4), 1e-6 * (rng.integers(0, 2**40) + 0.5))))
+        quality = int(rng.choice((0, 255, 17)))
         got = []
         for end, sampler in zip(ends, samplers, strict=True):
             try:
-                b = kern(end, sampler, usec, memoryview(out), quality) if end.compiled else None
+                b = kern(end, sampler, t, memoryview(out), quality) if end.compiled else None
                 c_path += b is not None
                 if b is None:
-                    b = sampler.capture(memoryview(out), end, usec, quality)
+                    b = sampler.capture(memoryview(out), end, round(t * 1e6), quality)
                 got.append(b)
             except (ValueError, OverflowError) as e:
                 got.append((type(e), str(e)))
@@ -421,12 +425,30 @@ def test_mocap_capture_kernel_is_the_samplers_capture_bit_for_bit():
     assert got[0][0] is ValueError and "exhausted" in got[0][1]  # past the block: both
     assert c_path > 390
     sent, seq = ends[0].stats.sent, ends[0]._mav.seq
-    assert kern(ends[0], samplers[0], 1, out, 255) is None  # exhausted: nothing changed
+    assert kern(ends[0], samplers[0], 1.0, out, 255) is None  # exhausted: nothing changed
     assert (ends[0].stats.sent, ends[0]._mav.seq, samplers[0]._k) == (sent, seq, 400)
     with pytest.raises(TypeError, match="5 arguments"):
         kern(ends[0], samplers[0], 1, out)
     with pytest.raises(AttributeError):
         kern(ends[0], object(), 1, out, 255)
+    # times round refuses or the payload cannot hold, and one that is not a float: the
+    # kernel gives None with nothing changed, and the sampler's capture says
+    out = np.ones(len(names))
+    for t in (2.0**64 * 1e-6, math.inf, math.nan, -1.5e-6, 2.5e-6, 1):
+        got = []
+        for end, sampler in zip(ends, samplers, strict=True):
+            sampler._k = 0
+            b = kern(end, sampler, t, memoryview(out), 255) if end.compiled else None
+            if end.compiled and t == 2.5e-6:
+                assert b is not None  # (2.5 us: 2, round's half to even)
+            try:
+                if b is None:
+                    b = sampler.capture(memoryview(out), end, round(t * 1e6), 255)
+                got.append(b)
+            except (ValueError, OverflowError) as e:
+                got.append((type(e), str(e)))
+            got.append((end.stats.sent, end._mav.seq, sampler._k))
+        assert got[:2] == got[2:], t
     signing = SigningConfig(key=bytes(range(32)), link_id=1, initial_timestamp=1)
     signed = LinkEnd.mocap(system_id=100, component_id=0, peer_system=255, signing=signing)
     assert signed.capture_kernel is None  # a signing end: the sampler's capture
