@@ -761,9 +761,9 @@ PyDoc_STRVAR(feed_capture_doc,
              "LinkEnd.feed_capture would not take its C path (end._cfeed None, not\n"
              "datagram framing, a partial frame in the parser).");
 
-/* LinkEnd.feed_capture's test for its C path: end._cfeed is not None, end._datagram,
-   and end._mav's parser holds no partial frame (buf_index == len(buf)); 1, 0, or -1 with
-   an exception */
+/* LinkEnd.feed's (and feed_capture's) test for its C path: end._cfeed is not None,
+   end._datagram, and end._mav's parser holds no partial frame (buf_index == len(buf));
+   1, 0, or -1 with an exception */
 static PyObject *s_cfeed, *s_datagram, *s_buf, *s_buf_index, *s_mav_c;
 
 static int capture_path(PyObject *end) {
@@ -837,6 +837,24 @@ static PyObject *feed_capture(PyObject *self, PyObject *const *args, Py_ssize_t 
                                  PyTuple_GET_ITEM(mark, 2));
     Py_DECREF(out);
     return cap;
+}
+
+PyDoc_STRVAR(feed_end_doc,
+             "feed_end(end, data, t_arrival) -> list or None\n\n"
+             "end.feed(data, t_arrival) where LinkEnd.feed takes its C path (end._cfeed\n"
+             "not None, datagram framing, no partial frame in the parser, and feed()\n"
+             "takes the data): the same list, counters and state; else None with nothing\n"
+             "done (then LinkEnd.feed, the twin, takes it).");
+
+static PyObject *feed_end(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 3) {
+        PyErr_Format(PyExc_TypeError, "feed_end takes 3 arguments, got %zd", nargs);
+        return NULL;
+    }
+    int path = capture_path(args[0]);
+    if (path <= 0)
+        return path < 0 ? NULL : Py_NewRef(Py_None);
+    return feed(self, args, nargs);
 }
 
 /* --- packing --------------------------------------------------------------------------- */
@@ -1387,6 +1405,7 @@ static PyMethodDef methods[] = {
     {"feed", (PyCFunction)(void (*)(void))feed, METH_FASTCALL, feed_doc},
     {"feed_capture", (PyCFunction)(void (*)(void))feed_capture, METH_FASTCALL,
      feed_capture_doc},
+    {"feed_end", (PyCFunction)(void (*)(void))feed_end, METH_FASTCALL, feed_end_doc},
     {"frame", (PyCFunction)(void (*)(void))frame, METH_FASTCALL, frame_doc},
     {"pack_mocap", (PyCFunction)(void (*)(void))pack_mocap, METH_FASTCALL, pack_mocap_doc},
     {"pack_marker", (PyCFunction)(void (*)(void))pack_marker, METH_FASTCALL, pack_marker_doc},

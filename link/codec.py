@@ -888,12 +888,24 @@ class LinkEnd(Validators):
                 return out
         return _capture(self.feed(data, t_arrival))
 
+    def feed_kernel(self):  # noqa: ANN201
+        """The C call of :meth:`feed`, for a caller that binds it once:
+        ``feed_end(end, data, t_arrival)`` gives what ``end.feed(data, t_arrival)``
+        gives, or None with nothing done where that takes its Python path (then call
+        :meth:`feed`, the Python twin). None without the kernel, and for a class that
+        overrides :meth:`feed`."""
+        plain = type(self).feed is LinkEnd.feed
+        return _cwire.feed_end if _cwire is not None and plain else None
+
     def feed_capture_kernel(self):  # noqa: ANN201
         """The C call of :meth:`feed_capture`, for a caller that binds it once:
         ``feed_capture(end, data, t_arrival)`` gives what ``end.feed_capture(data,
         t_arrival)`` gives, or None with nothing done where that takes its Python path
-        (then call :meth:`feed_capture`, the Python twin). None without the kernel."""
-        return _cwire.feed_capture if _cwire is not None else None
+        (then call :meth:`feed_capture`, the Python twin). None without the kernel, and
+        for a class that overrides :meth:`feed` or :meth:`feed_capture`."""
+        cls = type(self)
+        plain = cls.feed is LinkEnd.feed and cls.feed_capture is LinkEnd.feed_capture
+        return _cwire.feed_capture if _cwire is not None and plain else None
 
     def _feed_frame(self, data: bytes, t_arrival: float, out: list) -> None:
         """Parse one whole MAVLink 2 frame (``data`` holds exactly that frame)."""

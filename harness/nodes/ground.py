@@ -233,7 +233,9 @@ class GroundNode:
         self.recorder: Recorder = NULL_RECORDER
         self._pose_t = 0.0
         self.pose_listener = None
-        # the mocap end's feed_capture in one C call (None: not compiled)
+        # the radio end's feed and the mocap end's feed_capture in one C call (None:
+        # not compiled)
+        self._feed_c = radio.feed_kernel()
         self._feed_capture_c = mocap.feed_capture_kernel()
         self.reset()
 
@@ -483,7 +485,11 @@ class GroundNode:
         component only (:meth:`flypend.link.codec.LinkEnd.lock_component`).
         """
         local = t if local_s is None else local_s
-        for msg in self.radio.feed(data, t):
+        fk = self._feed_c  # LinkEnd.feed in one C call where compiled (None: its Python)
+        msgs = None if fk is None else fk(self.radio, data, t)
+        if msgs is None:
+            msgs = self.radio.feed(data, t)
+        for msg in msgs:
             kind = type(msg)
             if kind is StatusText:
                 for sev, text in self._statustext.add(msg):

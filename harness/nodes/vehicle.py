@@ -174,6 +174,7 @@ class VehicleNode:
         if not hover_thrust > 0:
             raise ValueError(f"hover_thrust must be > 0, got {hover_thrust}")
         self.link = link
+        self._feed_c = link.feed_kernel()
         self.hover_thrust = float(hover_thrust)
         self.failsafe_timeout_s = float(failsafe_timeout_s)
         self.level_gain = float(level_gain_per_s)
@@ -230,7 +231,11 @@ class VehicleNode:
     def receive(self, t: float, data: bytes) -> bool:
         """Handle received bytes at time ``t`` [s]; True if a new command applies now."""
         applied = False
-        for msg in self.link.feed(data, t):
+        fk = self._feed_c  # LinkEnd.feed in one C call where compiled (None: its Python)
+        out = None if fk is None else fk(self.link, data, t)
+        if out is None:
+            out = self.link.feed(data, t)
+        for msg in out:
             if type(msg) is AttitudeTargetCmd:
                 self.last_command_t = t
                 self._recent.append(t)

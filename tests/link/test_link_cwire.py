@@ -70,9 +70,11 @@ def state(end: LinkEnd):
 
 
 def check_feed(c: LinkEnd, p: LinkEnd, data, t):
+    """The C end's and the Python end's feed alike (returned)."""
     got, want = c.feed(data, t), p.feed(data, t)
     assert same(got, want), (data, got, want)
     assert same(state(c), state(p))
+    return want
 
 
 # --- frames to feed ----------------------------------------------------------------------
@@ -174,8 +176,12 @@ def test_feed_delivers_and_counts_the_same_as_python(kind, signing):
     rng = np.random.default_rng(hash((kind, str(signing))) & 0xFFFF)
     allow = frozenset({"ATT_POS_MOCAP", "PENDULUM_MARKER", "ATTITUDE"}) if signing else set()
     c, p = pair(kind, bool(signing), allow if signing == "allow" else frozenset())
+    # and through the bound kernel (LinkEnd.feed_kernel; None: feed, its Python twin)
+    kc, _ = pair(kind, bool(signing), allow if signing == "allow" else frozenset())
+    kernel = kc.feed_kernel()
+    assert kernel is not None
     if kind == "ground":
-        for e in (c, p):
+        for e in (c, p, kc):
             e.lock_component(1)
     senders = _senders(kind, bool(signing)) + _senders(kind, False)[:1]
     sent: list[bytes] = []
@@ -205,7 +211,12 @@ def test_feed_delivers_and_counts_the_same_as_python(kind, signing):
             arg = memoryview(data)
         else:
             arg = data
-        check_feed(c, p, arg, int(t) if k % 13 == 0 else t)
+        ta = int(t) if k % 13 == 0 else t
+        direct = kernel(kc, arg, ta)
+        direct = kc.feed(arg, ta) if direct is None else direct
+        want = check_feed(c, p, arg, ta)
+        assert same(direct, want), (data, direct, want)
+        assert same(state(kc), state(p))
     st = p.stats
     assert st.delivered > 300 and st.corrupted > 50 and st.rejected > 20
     if signing:
@@ -241,8 +252,28 @@ def test_a_stream_end_and_a_partial_frame_in_the_parser_go_through_python():
     frame = tx.pack_mocap(10, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0))
     for e in (c, p):
         e._mav.parse_char(frame[:5])  # a partial frame waits in pymavlink's buffer
+    # the bound kernels leave it to Python, nothing done
+    before = state(c)
+    assert c.feed_kernel()(c, frame[5:], 0.1) is None
+    assert c.feed_capture_kernel()(c, frame[5:], 0.1) is None
+    assert same(state(c), before) and c._mav.buf_index != len(c._mav.buf)
     check_feed(c, p, frame[5:], 0.1)
     check_feed(c, p, frame, 0.2)
+    stream = LinkEnd.mocap(
+        system_id=255, component_id=0, peer_system=100, compiled=True, framing="stream"
+    )
+    py = LinkEnd.mocap(system_id=255, component_id=0, peer_system=100, compiled=False)
+    for e in (stream, py):
+        assert e.feed_kernel()(e, frame, 0.3) is None and e.stats.delivered == 0
+    with pytest.raises(TypeError, match="3 arguments"):
+        c.feed_kernel()(c, frame)
+
+    class Logged(LinkEnd):  # an override of feed: no kernel bypasses it
+        def feed(self, data, t_arrival):
+            return super().feed(data, t_arrival)
+
+    logged = Logged.mocap(system_id=255, component_id=0, peer_system=100)
+    assert logged.feed_kernel() is None and logged.feed_capture_kernel() is None
 
 
 # --- packing -------------------------------------------------------------------------------
