@@ -46,9 +46,12 @@ __all__ = ["GroundSide", "Reframe"]
 
 # the row's columns up to the plant outputs' end (t, then the outputs)
 _N_TRUTH = 1 + TIMESERIES_COLUMNS.index(PLANT_COLUMNS[-1])
-# a whole row from Python values, as doubles in native byte order (numpy's)
-_pack_row = struct.Struct(f"{len(TIMESERIES_COLUMNS)}d").pack
+# a row as doubles in native byte order (numpy's): the time, then the plant outputs
+# (their bytes), then the rest from Python values
+_pack_t = struct.Struct("d").pack
+_pack_rest = struct.Struct(f"{len(TIMESERIES_COLUMNS) - _N_TRUTH}d").pack
 _ROW_BYTES = 8 * len(TIMESERIES_COLUMNS)
+_TRUTH_BYTES = 8 * _N_TRUTH
 # the ``ground`` stream from the time series' row (true errors) or from the controller's
 # diagnostics (its estimated errors, ``*_est_err``, in their place)
 _row_fields = fields_getter(TIMESERIES_COLUMNS, GROUND_FIELDS)
@@ -258,6 +261,7 @@ class GroundSide:
         self._ipos, self._ir = side.ipos, side.ir
         self.ts = results.TimeSeries.empty(TIMESERIES_COLUMNS, rows)
         self._bind_rows()
+        self._out_src: Any = None  # the outputs array last bound (_bind_out)
         return self.ts
 
     def _bind_rows(self) -> None:
@@ -267,6 +271,18 @@ class GroundSide:
             raise ValueError("the time series must be a C-contiguous float64 array")
         self._rows_data, self._rows_cap = data, data.shape[0]
         self._rows_mv = memoryview(data).cast("B")
+
+    def _bind_out(self, out: Any) -> None:
+        """Bind the plant outputs ``out`` as float64 items and bytes for :meth:`log`
+        (kept while :meth:`log` gets that very array; a converted copy only for this
+        row: its values as ``tolist`` gives them, packed as doubles)."""
+        a = np.ascontiguousarray(out, dtype=np.float64)
+        if a.shape != (_N_TRUTH - 1,):
+            n = _N_TRUTH - 1
+            raise ValueError(f"the plant gives {a.size} outputs, the time series has {n}")
+        self._out_src = out if a is out else None
+        d = memoryview(a)
+        self._out_d, self._out_b = d, d.cast("B")
 
     def log(self, t: float, out: np.ndarray) -> None:
         """Append one time-series row at time ``t`` [s] from the plant outputs ``out``
@@ -282,8 +298,10 @@ class GroundSide:
                 ts.n = n
             self._bind_rows()
         ts.n = n + 1  # (TimeSeries.row: the row committed at once)
+        if out is not self._out_src:
+            self._bind_out(out)
         # the plant outputs as Python floats (the same floats as the array's)
-        o = out.tolist()
+        o = self._out_d
         ip, iq = self._ipos, self._ir
         x, y, z, r, s = o[ip], o[ip + 1], o[ip + 2], o[iq], o[iq + 1]
         controller = self.controller
@@ -298,12 +316,14 @@ class GroundSide:
         L = self._L
         h2 = L * L - r * r - s * s  # pendulum_height(L, r, s), spelled out
         circling = mode is _CIRCLING
-        # the whole row as C doubles in one call, written into the array's bytes (the
-        # same floats as row assignments, without numpy's per-call cost)
+        # the row as C doubles written into the array's bytes (the same floats as row
+        # assignments, without numpy's per-call cost): the time, the outputs' own bytes,
+        # the rest in one call
         k = n * _ROW_BYTES
-        self._rows_mv[k : k + _ROW_BYTES] = _pack_row(
-            t,
-            *o,
+        rows = self._rows_mv
+        rows[k : k + 8] = _pack_t(t)
+        rows[k + 8 : k + _TRUTH_BYTES] = self._out_b
+        rows[k + _TRUTH_BYTES : k + _ROW_BYTES] = _pack_rest(
             side.dropped_at is not None or side.plant_dropped(),
             _sqrt(0.0 if h2 < 0.0 else h2),
             on_vehicle,

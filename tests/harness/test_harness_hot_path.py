@@ -95,3 +95,34 @@ def test_the_time_series_grows_past_its_preallocated_rows(monkeypatch):
     assert got.n == want.n > 150 and got.data.shape[0] > want.n
     assert got.data[: got.n].tobytes() == want.data[: want.n].tobytes()
     assert np.isnan(got.data[got.n :]).all()
+
+
+def test_the_log_row_takes_the_outputs_given_each_time():
+    """GroundSide.log copies the plant outputs' bytes into the row (the array bound
+    once): an array changed in place, another array, a list, a float32 array give the
+    rows of their float64 values, as the values themselves (tolist) would; a wrong
+    length is an error."""
+    from flypend.harness.core.flight_log import PLANT_COLUMNS
+    from flypend.harness.cosim.master import Simulation
+
+    sc = load_scenario("hover", [("duration_s", 1.0)])
+    runner = Runner()
+    try:
+        sim = Simulation(runner.plant, sc)
+        gs, ts = sim.gs, sim.ts
+        n_out = len(PLANT_COLUMNS)
+        out = sim.side.out
+        rng = np.random.default_rng(4)
+        cases = [out] * 4 + [rng.normal(size=n_out), rng.normal(size=n_out).tolist(), out]
+        cases += [rng.normal(size=n_out).astype(np.float32), np.arange(float(2 * n_out))[::2]]
+        for k, o in enumerate(cases):
+            if o is out:
+                out[:] = rng.normal(size=n_out)  # in place: the bound array's new values
+            want = np.asarray(o, dtype=np.float64).copy()
+            gs.log(0.01 * k, o)
+            assert ts.data[ts.n - 1, 0] == 0.01 * k
+            assert ts.data[ts.n - 1, 1 : 1 + n_out].tobytes() == want.tobytes(), k
+        with pytest.raises(ValueError, match="outputs"):
+            gs.log(1.0, np.zeros(n_out - 1))
+    finally:
+        runner.close()
