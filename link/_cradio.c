@@ -52,7 +52,20 @@ typedef struct {
     Py_ssize_t ui;   /* the next draw's index in it */
     long long sent, datagrams, bytes_sent, lost, lost_random, loss_bursts, delivered;
     double latency_sum_s, latency_max_s;
+    PyObject *next_obj; /* next_t as a float object (the attribute next_t: an object slot,
+                           which CPython reads at an attribute load without a call) */
 } Fifo;
+
+/* s->next_t = v, and its float object; -1 with an exception */
+static int set_next(Fifo *s, double v) {
+    if (s->next_obj && memcmp(&v, &s->next_t, sizeof v) == 0)
+        return 0; /* the same bits: the same float */
+    PyObject *f = PyFloat_FromDouble(v);
+    if (!f) return -1;
+    Py_XSETREF(s->next_obj, f);
+    s->next_t = v;
+    return 0;
+}
 
 /* --- the ChannelStats slots ---------------------------------------------------------- */
 
@@ -215,7 +228,10 @@ static int kind_delivered(PyObject *ks, double lat) {
 static PyObject *fifo_new(PyTypeObject *type, PyObject *args, PyObject *kw) {
     Fifo *s = (Fifo *)type->tp_alloc(type, 0);
     if (!s) return NULL;
-    s->next_t = INFINITY;
+    if (set_next(s, INFINITY) < 0) {
+        Py_DECREF(s);
+        return NULL;
+    }
     s->last_arrival = -INFINITY;
     return (PyObject *)s;
 }
@@ -243,6 +259,7 @@ static int fifo_clear(Fifo *s) {
 static void fifo_dealloc(Fifo *s) {
     PyObject_GC_UnTrack(s);
     fifo_clear(s);
+    Py_CLEAR(s->next_obj);
     PyMem_Free(s->q);
     s->q = NULL;
     Py_TYPE(s)->tp_free((PyObject *)s);
@@ -272,7 +289,7 @@ static PyObject *fifo_setup(Fifo *s, PyObject *const *args, Py_ssize_t nargs) {
     clear_queue(s);
     s->lat = lat;
     s->loss = loss;
-    s->next_t = INFINITY;
+    if (set_next(s, INFINITY) < 0) return NULL;
     s->last_arrival = -INFINITY;
     s->prev_lost = 0;
     s->sent = s->datagrams = s->bytes_sent = s->lost = s->lost_random = s->loss_bursts = 0;
@@ -358,6 +375,7 @@ static PyObject *fifo_send(Fifo *s, PyObject *const *args, Py_ssize_t nargs, PyO
     if (arr < s->last_arrival) arr = s->last_arrival;
     s->last_arrival = arr;
     if (s->len == s->cap && grow(s) < 0) goto fail;
+    if (arr < s->next_t && set_next(s, arr) < 0) goto fail; /* (before it is queued) */
     Entry *e = &s->q[(s->head + s->len) % s->cap];
     e->arr = arr;
     e->ts = t;
@@ -365,7 +383,6 @@ static PyObject *fifo_send(Fifo *s, PyObject *const *args, Py_ssize_t nargs, PyO
     e->ks = ks; /* the reference taken above */
     e->frames = frames;
     s->len++;
-    if (arr < s->next_t) s->next_t = arr;
     Py_RETURN_NONE;
 fail:
     Py_XDECREF(ks);
@@ -408,7 +425,10 @@ static PyObject *fifo_pop_due(Fifo *s, PyObject *arg) {
             return NULL;
         }
     }
-    s->next_t = s->len ? s->q[s->head].arr : INFINITY;
+    if (set_next(s, s->len ? s->q[s->head].arr : INFINITY) < 0) {
+        Py_DECREF(out);
+        return NULL;
+    }
     return out;
 }
 
@@ -446,7 +466,7 @@ static PyMethodDef fifo_methods[] = {
 };
 
 static PyMemberDef fifo_members[] = {
-    {"next_t", T_DOUBLE, offsetof(Fifo, next_t), READONLY,
+    {"next_t", T_OBJECT_EX, offsetof(Fifo, next_obj), READONLY,
      "Time [s] of the earliest pending arrival, inf if none."},
     {NULL, 0, 0, 0, NULL},
 };
