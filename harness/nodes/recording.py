@@ -109,6 +109,12 @@ class NullRecorder:
     next_vehicle_t = next_mocap_t = next_ground_t = math.inf
     link_every = 1
 
+    def __init__(self) -> None:
+        # the same values on the instance: CPython 3.11 reads an instance's own attribute
+        # at an attribute load without a call, a class attribute through one
+        self.next_vehicle_t = self.next_mocap_t = self.next_ground_t = math.inf
+        self.link_every = 1
+
     def vehicle(self, t: float, row: Sequence[float]) -> None:
         pass
 
