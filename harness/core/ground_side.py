@@ -174,6 +174,7 @@ class GroundSide:
         **node_options: Any,
     ) -> None:
         self.controller = PendulumController(config, design_cache=DiskDesignCache())
+        self._bind_controller()
         self.frame = None if reframe is None else Reframe(self.controller, reframe, heading)
         self.node = GroundNode(self.frame or self.controller, radio, mocap, **node_options)
         self._node_tick = self.node.tick
@@ -187,6 +188,12 @@ class GroundSide:
         self.ts: results.TimeSeries | None = None
         self._side: Any = None
 
+    def _bind_controller(self) -> None:
+        # the controller's calls of each time-series row, bound once (CPython 3.11 looks
+        # a method of an instance of more than 30 attributes up generically)
+        self._nominal_at = self.controller.nominal_at
+        self._estimate_values = self.controller.estimate_values
+
     def _feed_sources(self) -> list[tuple[str, Any]]:
         return [
             ("ground: ", self.node.events),
@@ -198,6 +205,7 @@ class GroundSide:
         """A new controller for ``config`` before the first tick (``flypend control``:
         the thrust estimator and the ground state the vehicle calls for)."""
         self.controller = PendulumController(config, design_cache=DiskDesignCache())
+        self._bind_controller()
         self._mode = self.controller.mode
         if self.frame is not None:
             self.frame.inner = self.controller
@@ -212,7 +220,8 @@ class GroundSide:
         """The controller's tick at ``t`` [s, ground time]: the frames to send on the
         radio (SET_ATTITUDE_TARGET first, then mode/arm requests), in order; a mode
         change of the controller is noted in :attr:`mode_events`."""
-        frames = self._node_tick(t)
+        node_tick = self._node_tick  # (an attribute: called from a local)
+        frames = node_tick(t)
         mode = self.controller.mode
         if mode is not self._mode:
             self.mode_events.append((t, f"controller: {self._mode.name} -> {mode.name}"))
@@ -257,6 +266,7 @@ class GroundSide:
         if n_out != _N_TRUTH - 1:
             raise ValueError(f"the plant gives {n_out} outputs, the time series has {_N_TRUTH - 1}")
         self._side = side
+        self._plant_dropped = side.plant_dropped  # (bound once, as _bind_controller's)
         self._L = side.constants.L
         self._ipos, self._ir = side.ipos, side.ir
         self.ts = results.TimeSeries.empty(TIMESERIES_COLUMNS, rows)
@@ -306,7 +316,12 @@ class GroundSide:
         x, y, z, r, s = o[ip], o[ip + 1], o[ip + 2], o[iq], o[iq + 1]
         controller = self.controller
         mode = controller.mode
-        nx, ny, nz, nr, ns, eta = controller.nominal_at(t)
+        nominal_at, estimate_values, plant_dropped = (
+            self._nominal_at,
+            self._estimate_values,
+            self._plant_dropped,
+        )
+        nx, ny, nz, nr, ns, eta = nominal_at(t)
         ex, ey, ez = x - nx, y - ny, z - nz
         side = self._side
         on_vehicle = side.on_vehicle
@@ -324,7 +339,7 @@ class GroundSide:
         rows[k : k + 8] = _pack_t(t)
         rows[k + 8 : k + _TRUTH_BYTES] = self._out_b
         rows[k + _TRUTH_BYTES : k + _ROW_BYTES] = _pack_rest(
-            side.dropped_at is not None or side.plant_dropped(),
+            side.dropped_at is not None or plant_dropped(),
             _sqrt(0.0 if h2 < 0.0 else h2),
             on_vehicle,
             side.held,
@@ -338,7 +353,7 @@ class GroundSide:
             ex, ey, ez, er, es,
             ce * ex + se * ey, -se * ex + ce * ey, ez,
             ce * er + se * es, -se * er + ce * es,
-            *controller.estimate_values(),
+            *estimate_values(),
             *self.node.last_command,
             *side.inputs,
         )  # fmt: skip

@@ -207,8 +207,11 @@ class Simulation:
         self.mocap = self.ground.receive_mocap
         n_rows = int(math.ceil(sc.duration_s * self.tick_rate)) + 3
         self.ts = gs.log_truth(side, n_rows)
-        # the ground side's per-tick calls, bound once
+        # the ground side's and the vehicle side's per-tick calls, bound once (and
+        # called from locals: CPython 3.11 looks a method up generically through an
+        # instance attribute, or on an instance of more than 30 attributes)
         self._ground_tick, self._log, self._record = gs.tick, gs.log, gs.record
+        self._send_uplink, self._at_command = side.send_uplink, side.at_command
         self.recorder = side.recorder = recorder
         self.feed = gs.feed
 
@@ -216,11 +219,17 @@ class Simulation:
 
     def tick(self, t: float) -> None:
         side = self.side
-        for frame in self._ground_tick(t):
-            side.send_uplink(t, frame)
+        ground_tick, send, at_command, log = (
+            self._ground_tick,
+            self._send_uplink,
+            self._at_command,
+            self._log,
+        )
+        for frame in ground_tick(t):
+            send(t, frame)
         mode = self.controller.mode
-        side.at_command(t, mode is _BALANCING or mode is _CIRCLING)  # (Mode.balancing)
-        self._log(t, side.out)
+        at_command(t, mode is _BALANCING or mode is _CIRCLING)  # (Mode.balancing)
+        log(t, side.out)
         if t >= self.recorder.next_ground_t:
             self._record(t)
 
