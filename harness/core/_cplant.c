@@ -100,6 +100,65 @@ static PyObject *set_real(PyObject *self, PyObject *const *args, Py_ssize_t narg
 
 static PyObject *s_cstep, *s_terminated, *s_time;
 
+/* The plant's attributes straight from its __dict__ where that is what attribute access
+   gives: a type with the generic getattr and setattr and no data descriptor of these
+   three names (checked once per type and version tag); else the generic access. */
+static PyTypeObject *plain_tp;
+static unsigned int plain_version;
+static int plain_ok;
+
+static int valid_version(PyTypeObject *tp) {
+#ifdef Py_TPFLAGS_VALID_VERSION_TAG
+    if (!PyType_HasFeature(tp, Py_TPFLAGS_VALID_VERSION_TAG))
+        return 0;
+#endif
+    return tp->tp_version_tag != 0;
+}
+
+/* plant's __dict__ (a new reference), or NULL (no exception): the generic access */
+static PyObject *plain_dict(PyObject *plant) {
+    PyTypeObject *tp = Py_TYPE(plant);
+    if (!(tp == plain_tp && valid_version(tp) && tp->tp_version_tag == plain_version)) {
+        PyObject *names[3] = {s_cstep, s_terminated, s_time};
+        int ok = tp->tp_getattro == PyObject_GenericGetAttr &&
+                 tp->tp_setattro == PyObject_GenericSetAttr;
+        for (int i = 0; ok && i < 3; i++) {
+            PyObject *d = _PyType_Lookup(tp, names[i]); /* borrowed; never raises */
+            ok = d == NULL || Py_TYPE(d)->tp_descr_set == NULL;
+        }
+        plain_tp = NULL;
+        if (!valid_version(tp)) /* (a type without a version: checked each time) */
+            return NULL;
+        plain_tp = tp;
+        plain_version = tp->tp_version_tag;
+        plain_ok = ok;
+    }
+    if (!plain_ok)
+        return NULL;
+    PyObject *dict = PyObject_GenericGetDict(plant, NULL);
+    if (dict == NULL)
+        PyErr_Clear();
+    return dict;
+}
+
+/* plant.name (a new reference), from dict where it holds it */
+static PyObject *get(PyObject *plant, PyObject *dict, PyObject *name) {
+    if (dict != NULL) {
+        PyObject *v = PyDict_GetItemWithError(dict, name);
+        if (v != NULL)
+            return Py_NewRef(v);
+        if (PyErr_Occurred())
+            return NULL;
+    }
+    return PyObject_GetAttr(plant, name);
+}
+
+/* the last _cstep tuple read (a strong reference: its identity stays its own) and the
+   addresses and count it gave */
+static PyObject *last_cs;
+static void *last_fs, *last_fg, *last_c, *last_vr, *last_buf;
+static size_t last_n;
+
 PyDoc_STRVAR(step_doc,
              "step(plant, t) -> True, False, None or (int, int)\n\n"
              "FmuPlant.step_read(t)'s C path on the plant itself: with plant._cstep a tuple\n"
@@ -115,49 +174,64 @@ static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
         PyErr_Format(PyExc_TypeError, "step takes 2 arguments, got %zd", nargs);
         return NULL;
     }
-    PyObject *plant = args[0], *tobj = args[1];
+    PyObject *plant = args[0], *tobj = args[1], *res = NULL;
     if (!PyFloat_CheckExact(tobj))
         Py_RETURN_NONE;
-    PyObject *term = PyObject_GetAttr(plant, s_terminated);
+    PyObject *dict = plain_dict(plant);
+    PyObject *term = get(plant, dict, s_terminated);
     if (term == NULL)
-        return NULL;
+        goto done;
     int terminated = PyObject_IsTrue(term);
     Py_DECREF(term);
     if (terminated < 0)
-        return NULL;
-    if (terminated)
-        Py_RETURN_NONE;
-    PyObject *tm = PyObject_GetAttr(plant, s_time);
+        goto done;
+    if (terminated) {
+        res = Py_NewRef(Py_None);
+        goto done;
+    }
+    PyObject *tm = get(plant, dict, s_time);
     if (tm == NULL)
-        return NULL;
+        goto done;
     if (!PyFloat_Check(tm)) {
         Py_DECREF(tm);
-        Py_RETURN_NONE;
+        res = Py_NewRef(Py_None);
+        goto done;
     }
     double t0 = PyFloat_AS_DOUBLE(tm), h = PyFloat_AS_DOUBLE(tobj) - t0;
     Py_DECREF(tm);
-    if (!(h > 0.0)) /* not after the plant's time: nothing to step to */
-        Py_RETURN_FALSE;
-    PyObject *cs = PyObject_GetAttr(plant, s_cstep);
+    if (!(h > 0.0)) { /* not after the plant's time: nothing to step to */
+        res = Py_NewRef(Py_False);
+        goto done;
+    }
+    PyObject *cs = get(plant, dict, s_cstep);
     if (cs == NULL)
-        return NULL;
+        goto done;
     if (cs == Py_None) {
         Py_DECREF(cs);
-        Py_RETURN_NONE;
+        res = Py_NewRef(Py_None);
+        goto done;
     }
     if (!PyTuple_CheckExact(cs) || PyTuple_GET_SIZE(cs) != 6) {
         Py_DECREF(cs);
         PyErr_SetString(PyExc_TypeError, "step: plant._cstep must be None or a tuple of 6");
-        return NULL;
+        goto done;
     }
-    PyObject *const *a = &PyTuple_GET_ITEM(cs, 0);
-    void *fs = address(a[0]), *fg = fs ? address(a[1]) : NULL;
-    void *c = fg ? address(a[2]) : NULL, *vr = c ? address(a[3]) : NULL;
-    void *buf = vr ? address(a[5]) : NULL;
-    size_t n = buf ? PyLong_AsSize_t(a[4]) : (size_t)-1;
-    Py_DECREF(cs); /* the ints were read; the addresses stay the plant's */
-    if (buf == NULL || (n == (size_t)-1 && PyErr_Occurred()))
-        return NULL;
+    if (cs != last_cs) { /* (a tuple's items never change: its addresses read once) */
+        PyObject *const *a = &PyTuple_GET_ITEM(cs, 0);
+        void *fs = address(a[0]), *fg = fs ? address(a[1]) : NULL;
+        void *c = fg ? address(a[2]) : NULL, *vr = c ? address(a[3]) : NULL;
+        void *buf = vr ? address(a[5]) : NULL;
+        size_t n = buf ? PyLong_AsSize_t(a[4]) : (size_t)-1;
+        if (buf == NULL || (n == (size_t)-1 && PyErr_Occurred())) {
+            Py_DECREF(cs);
+            goto done;
+        }
+        Py_XSETREF(last_cs, Py_NewRef(cs));
+        last_fs = fs, last_fg = fg, last_c = c, last_vr = vr, last_buf = buf, last_n = n;
+    }
+    Py_DECREF(cs); /* (last_cs holds it; the addresses stay the plant's) */
+    void *fs = last_fs, *fg = last_fg, *c = last_c, *vr = last_vr, *buf = last_buf;
+    size_t n = last_n;
     do_step_t do_step;
     get_real_t get_real;
     memcpy(&do_step, &fs, sizeof do_step);
@@ -166,12 +240,17 @@ static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (s1 == 0) {
         s2 = get_real(c, (const unsigned int *)vr, n, (double *)buf);
         if (s2 == 0 || s2 == 1) {
-            if (PyObject_SetAttr(plant, s_time, tobj) < 0)
-                return NULL;
-            Py_RETURN_TRUE;
+            if ((dict != NULL ? PyDict_SetItem(dict, s_time, tobj)
+                              : PyObject_SetAttr(plant, s_time, tobj)) < 0)
+                goto done;
+            res = Py_NewRef(Py_True);
+            goto done;
         }
     }
-    return Py_BuildValue("(ii)", s1, s2);
+    res = Py_BuildValue("(ii)", s1, s2);
+done:
+    Py_XDECREF(dict);
+    return res;
 }
 
 static PyMethodDef methods[] = {

@@ -101,3 +101,35 @@ def test_c_command_is_the_ctypes_command(plant):
         plant_mod._cplant.set_real(*cset[:3])
     with pytest.raises(ValueError, match="null address"):
         plant_mod._cplant.set_real(0, *cset[1:], 1.0)
+
+
+def test_c_step_reads_the_plants_attributes_as_attribute_access_does():
+    """step() reads _terminated, _time and _cstep from the instance dict only where that
+    is what attribute access gives: a class's data descriptor of one of them is obeyed."""
+    step = plant_mod._cplant.step
+
+    class Plain:
+        def __init__(self, time: float) -> None:
+            self._terminated, self._time, self._cstep = False, time, None
+
+    class Stopped(Plain):
+        @property
+        def _terminated(self) -> bool:  # a data descriptor: a dict entry is not read
+            return True
+
+        @_terminated.setter
+        def _terminated(self, v: bool) -> None:
+            pass
+
+    class Later(Plain):
+        _time = property(lambda self: 5.0, lambda self, v: None)
+
+    assert step(Plain(0.5), 1.0) is None  # no C step: the ctypes path
+    assert step(Plain(2.0), 1.0) is False  # not after the plant's time
+    assert step(Stopped(0.5), 1.0) is None  # terminated, through the property
+    assert step(Later(0.5), 1.0) is False  # the property's time, 5 s
+    p = Plain(0.5)
+    p.__dict__["_time"] = 3.0
+    assert step(p, 1.0) is False
+    with pytest.raises(AttributeError):
+        step(object(), 1.0)
