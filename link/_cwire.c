@@ -54,6 +54,7 @@ static double S_HALF;        /* sqrt(0.5), as frames._S */
 static PyObject *s_stats, *s_hot_mask, *s_peer_system, *s_state_component, *s_state_ids,
     *s_signs, *s_full, *s_system_id, *s_component_id, *s_reject, *s_signature,
     *s_feed_pymavlink, *s_seq, *s_src_system, *s_src_component, *s_signing, *s_sign_outgoing;
+static PyObject *s_cfeed, *s_datagram, *s_buf, *s_buf_index, *s_mav_c;
 static PyObject *r_foreign_system, *r_foreign_component, *r_unsigned_command, *r_not_for_us,
     *r_bad_type_mask, *r_bad_value;
 
@@ -136,7 +137,7 @@ static int put_f32(uint8_t *p, double x) {
 /* LinkStats is a slots dataclass: its fields are member descriptors, read and written
    here through their PyMemberDef as the descriptors themselves do (any other stats
    object through getattr/setattr) */
-enum { F_CORRUPTED, F_DELIVERED, F_AGE_SUM, F_AGE_COUNT, F_AGE_MAX, NF };
+enum { F_CORRUPTED, F_DELIVERED, F_AGE_SUM, F_AGE_COUNT, F_AGE_MAX, F_SENT, NF };
 static PyTypeObject *stats_type;
 static PyMemberDef *fields[NF];
 static PyObject *field_names[NF];
@@ -304,7 +305,8 @@ static PyObject *configure(PyObject *self, PyObject *args) {
     }
     PyObject *names[] = {s_stats, s_hot_mask, s_peer_system, s_state_component, s_state_ids,
                          s_signs, s_full, s_system_id, s_component_id, s_seq, s_src_system,
-                         s_src_component, s_signing, s_sign_outgoing};
+                         s_src_component, s_signing, s_sign_outgoing, s_cfeed, s_datagram,
+                         s_mav_c, s_buf, s_buf_index};
     for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(plain); i++) {
         PyObject *cls = PyTuple_GET_ITEM(plain, i);
         if (!PyType_Check(cls)) {
@@ -764,8 +766,6 @@ PyDoc_STRVAR(feed_capture_doc,
 /* LinkEnd.feed's (and feed_capture's) test for its C path: end._cfeed is not None,
    end._datagram, and end._mav's parser holds no partial frame (buf_index == len(buf));
    1, 0, or -1 with an exception */
-static PyObject *s_cfeed, *s_datagram, *s_buf, *s_buf_index, *s_mav_c;
-
 static int capture_path(PyObject *end) {
     int ok = -1;
     PyObject *mav = NULL, *mdict = NULL, *buf = NULL, *v;
@@ -1238,19 +1238,58 @@ PyDoc_STRVAR(capture_doc,
              "quality); if it packed, sampler._k = k + 1 and end.stats.sent += 2. None\n"
              "(nothing changed) wherever the sampler's own capture must say.");
 
+/* The sampler's attributes straight from its __dict__ where that is what attribute
+   access gives: a type with the generic getattr and setattr and no data descriptor of
+   _k, _cidx or _noise_mv (checked once per type and version tag); else getattr. */
+static PyTypeObject *sampler_tp;
+static unsigned int sampler_version;
+static int sampler_ok;
+
+static int valid_version(PyTypeObject *tp) {
+#ifdef Py_TPFLAGS_VALID_VERSION_TAG
+    if (!PyType_HasFeature(tp, Py_TPFLAGS_VALID_VERSION_TAG))
+        return 0;
+#endif
+    return tp->tp_version_tag != 0;
+}
+
+/* sampler's __dict__ (a new reference), or NULL (no exception): the generic access */
+static PyObject *sampler_dict(PyObject *sampler) {
+    PyTypeObject *tp = Py_TYPE(sampler);
+    if (!(tp == sampler_tp && valid_version(tp) && tp->tp_version_tag == sampler_version)) {
+        PyObject *names[3] = {s_k, s_cidx, s_noise_mv};
+        int ok = tp->tp_getattro == PyObject_GenericGetAttr &&
+                 tp->tp_setattro == PyObject_GenericSetAttr && tp->tp_dictoffset != 0;
+        for (int i = 0; ok && i < 3; i++) {
+            PyObject *d = _PyType_Lookup(tp, names[i]); /* borrowed; never raises */
+            ok = d == NULL || Py_TYPE(d)->tp_descr_set == NULL;
+        }
+        sampler_tp = NULL;
+        if (!valid_version(tp)) /* (a type without a version: checked each time) */
+            return NULL;
+        sampler_tp = tp;
+        sampler_version = tp->tp_version_tag;
+        sampler_ok = ok;
+    }
+    if (!sampler_ok)
+        return NULL;
+    PyObject *dict = PyObject_GenericGetDict(sampler, NULL);
+    if (dict == NULL)
+        PyErr_Clear();
+    return dict;
+}
+
 static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 5) {
         PyErr_Format(PyExc_TypeError, "capture takes 5 arguments, got %zd", nargs);
         return NULL;
     }
     PyObject *end = args[0], *sampler = args[1], *out = NULL;
-    PyObject *kobj = PyObject_GetAttr(sampler, s_k);
-    PyObject *cidx = kobj ? PyObject_GetAttr(sampler, s_cidx) : NULL;
-    if (cidx == NULL) {
-        Py_XDECREF(kobj);
-        return NULL;
-    }
+    PyObject *sdict = sampler_dict(sampler), *edict = NULL, *kobj = NULL, *cidx = NULL;
     PyObject *noise = NULL, *mav = NULL, *usec = NULL;
+    if ((kobj = attr(sampler, sdict, s_k)) == NULL ||
+        (cidx = attr(sampler, sdict, s_cidx)) == NULL)
+        goto done;
     if (!PyLong_CheckExact(kobj) || !PyTuple_CheckExact(cidx) || PyTuple_GET_SIZE(cidx) != 4) {
         PyErr_SetString(PyExc_TypeError, "capture: sampler._k an int, _cidx a tuple of 4");
         goto done;
@@ -1276,9 +1315,10 @@ static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     double rounded = round(x);
     if (fabs(x - rounded) == 0.5)
         rounded = 2.0 * round(x / 2.0);
-    if ((usec = PyLong_FromDouble(rounded)) == NULL ||
-        (noise = PyObject_GetAttr(sampler, s_noise_mv)) == NULL ||
-        (mav = PyObject_GetAttr(end, s_mav)) == NULL)
+    edict = inst_dict(end);
+    if ((edict == NULL && PyErr_Occurred()) || (usec = PyLong_FromDouble(rounded)) == NULL ||
+        (noise = attr(sampler, sdict, s_noise_mv)) == NULL ||
+        (mav = attr(end, edict, s_mav)) == NULL)
         goto done;
     PyObject *pargs[9] = {mav,
                           usec,
@@ -1294,13 +1334,14 @@ static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         goto done;
     /* packed: the counters, as LinkEnd.pack_capture and MocapSampler.capture keep them */
     PyObject *k1 = PyLong_FromLongLong(kv + 1);
-    int bad = k1 == NULL || PyObject_SetAttr(sampler, s_k, k1) < 0;
+    int bad = k1 == NULL || (sdict != NULL ? PyDict_SetItem(sdict, s_k, k1)
+                                           : PyObject_SetAttr(sampler, s_k, k1)) < 0;
     Py_XDECREF(k1);
-    PyObject *stats = bad ? NULL : PyObject_GetAttr(end, s_stats);
-    PyObject *sent = stats ? PyObject_GetAttr(stats, s_sent) : NULL;
+    PyObject *stats = bad ? NULL : attr(end, edict, s_stats);
+    PyObject *sent = stats ? get_field(stats, F_SENT) : NULL;
     PyObject *two = sent ? PyLong_FromLong(2) : NULL;
     PyObject *sum = two ? PyNumber_Add(sent, two) : NULL;
-    bad = sum == NULL || PyObject_SetAttr(stats, s_sent, sum) < 0;
+    bad = sum == NULL || set_field(stats, F_SENT, sum) < 0;
     Py_XDECREF(stats);
     Py_XDECREF(sent);
     Py_XDECREF(two);
@@ -1308,8 +1349,10 @@ static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     if (bad)
         Py_CLEAR(out);
 done:
-    Py_DECREF(kobj);
-    Py_DECREF(cidx);
+    Py_XDECREF(sdict);
+    Py_XDECREF(edict);
+    Py_XDECREF(kobj);
+    Py_XDECREF(cidx);
     Py_XDECREF(noise);
     Py_XDECREF(mav);
     Py_XDECREF(usec);
@@ -1450,6 +1493,7 @@ PyMODINIT_FUNC PyInit__cwire(void) {
     INTERN(field_names[F_AGE_SUM], "stamp_age_sum_s");
     INTERN(field_names[F_AGE_COUNT], "stamp_age_count");
     INTERN(field_names[F_AGE_MAX], "stamp_age_max_s");
+    INTERN(field_names[F_SENT], "sent");
     INTERN(s_seq, "seq");
     INTERN(s_mav, "_mav");
     INTERN(s_k, "_k");

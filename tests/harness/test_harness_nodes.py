@@ -449,6 +449,24 @@ def test_mocap_capture_kernel_is_the_samplers_capture_bit_for_bit():
                 got.append((type(e), str(e)))
             got.append((end.stats.sent, end._mav.seq, sampler._k))
         assert got[:2] == got[2:], t
+
+    # a sampler whose _k is a property: the kernel reads and sets it through it
+    class Counted(MocapSampler):
+        @property
+        def _k(self) -> int:
+            return self.__dict__["k_store"]
+
+        @_k.setter
+        def _k(self, v: int) -> None:
+            self.__dict__["k_store"] = v
+
+    got = []
+    for sampler in (Counted(idx, **kw), MocapSampler(idx, **kw)):
+        end = LinkEnd.mocap(system_id=100, component_id=0, peer_system=255)
+        got.append([kern(end, sampler, 0.001 * j, memoryview(out), 255) for j in range(3)])
+        assert sampler._k == 3 and end.stats.sent == 6
+        assert ("_k" in vars(sampler)) == (type(sampler) is MocapSampler)  # (the property's)
+    assert got[0] == got[1] and None not in got[0]
     signing = SigningConfig(key=bytes(range(32)), link_id=1, initial_timestamp=1)
     signed = LinkEnd.mocap(system_id=100, component_id=0, peer_system=255, signing=signing)
     assert signed.capture_kernel is None  # a signing end: the sampler's capture
