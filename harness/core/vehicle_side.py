@@ -656,7 +656,7 @@ class VehicleSide:
         """The ground's controller state at its tick ``t`` (a hand without a fixed hold
         lets go ``release_delay_s`` after it first balances)."""
         hand = self.hand
-        if hand.hold_s is None and hand.state is HandState.HOLDING and balancing:
+        if hand.hold_s is None and hand.state is _HOLDING and balancing:
             if hand.engaged_at is None:
                 hand.engaged_at = t
             if t - hand.engaged_at >= hand.release_delay_s:

@@ -137,6 +137,13 @@ class Refusal:
 _NAN3 = (math.nan, math.nan, math.nan)
 
 
+def _takes_plain(node: GroundNode, listener: object, source: str) -> bool:
+    """receive_mocap's usual datagram as one capture of plain values, to
+    :meth:`GroundNode._take` itself: no pose listener, the pose from the mocap, a class
+    that does not override ``_take``."""
+    return listener is None and source == "mocap" and type(node)._take is _take
+
+
 def _observe_sample(
     controller: Controller,
     t: float,
@@ -278,7 +285,7 @@ class GroundNode:
     @pose_listener.setter
     def pose_listener(self, listener: Callable[[MocapPose, float], None] | None) -> None:
         self._pose_listener = listener
-        self._plain_mocap = listener is None and self.pose_source == "mocap"
+        self._plain_mocap = _takes_plain(self, listener, self.pose_source)
 
     @property
     def pose_source(self) -> str:
@@ -290,8 +297,7 @@ class GroundNode:
         if source not in ("mocap", "vehicle"):
             raise ValueError(f"pose_source must be mocap or vehicle, got {source!r}")
         self._pose_source = source
-        # the usual datagram as one capture of plain values (receive_mocap)
-        self._plain_mocap = getattr(self, "_pose_listener", None) is None and source == "mocap"
+        self._plain_mocap = _takes_plain(self, getattr(self, "_pose_listener", None), source)
 
     @property
     def controller(self) -> Controller:
@@ -361,7 +367,9 @@ class GroundNode:
                 if self._pose is not None:
                     self._flush_pose(_NAN3)
                 usec, p, q, marker, quality = out
-                self._take(t, usec, p, q, marker if quality else _NAN3)
+                # GroundNode._take from a global (_takes_plain: not overridden): a method
+                # of an instance of more than 30 attributes is looked up generically
+                _take(self, t, usec, p, q, marker if quality else _NAN3)
                 return
         else:
             out = self.mocap.feed(data, t)
@@ -625,3 +633,7 @@ class GroundNode:
         return self.radio.pack_heartbeat(
             MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE
         )
+
+
+#: receive_mocap's call of it (see _takes_plain)
+_take = GroundNode._take

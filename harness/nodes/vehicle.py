@@ -243,7 +243,9 @@ class VehicleNode:
                 if mode is _FAILSAFE or mode is _LAND:
                     self.command = None
                 elif mode is _OFFBOARD:
-                    self.command = self._clamp(msg.omega_flu, msg.a_mps2)
+                    # (msg[1], msg[2]: omega_flu, a_mps2; a named tuple's field by name
+                    # is a generic attribute look-up in CPython 3.11)
+                    self.command = self._clamp(msg[1], msg[2])
                     applied = True
             elif type(msg) is CommandLong and msg.command == MAV_CMD_NAV_LAND:
                 self._on_land(t, msg)

@@ -135,11 +135,19 @@ def test_ground_takes_a_capture_in_one_datagram_as_the_message_loop_does(compile
         pytest.skip("the link's C kernel is not built")
     rng = np.random.default_rng(5)
     sender = LinkEnd.mocap(system_id=1, component_id=197, peer_system=255)
+    taken = []
+
+    class Watched(GroundNode):  # an override of _take: the plain path honours it
+        def _take(self, *args):
+            taken.append(args)
+            super()._take(*args)
+
     nodes, recs = [], []
-    for listen in (False, True):
+    for listen in (False, True, "override"):
         rec = _Recorder()
         rx = LinkEnd.mocap(system_id=255, component_id=190, peer_system=1, compiled=compiled)
-        node = GroundNode(rec, LinkEnd.ground(thrust_scale=SCALE), rx)
+        cls = Watched if listen == "override" else GroundNode
+        node = cls(rec, LinkEnd.ground(thrust_scale=SCALE), rx)
         rows = []
 
         class _Rec:
@@ -149,7 +157,7 @@ def test_ground_takes_a_capture_in_one_datagram_as_the_message_loop_does(compile
                 rows.append((t, values))
 
         node.recorder = _Rec()
-        if listen:
+        if listen is True:
             node.pose_listener = lambda pose, t: None
         nodes.append(node)
         recs.append((rec, rows))
@@ -176,8 +184,10 @@ def test_ground_takes_a_capture_in_one_datagram_as_the_message_loop_does(compile
                 node.receive_mocap(t, d)
             if k % 4 == 0:
                 node.tick(t)
-    (fast, fast_rows), (loop, loop_rows) = recs
+    (fast, fast_rows), (loop, loop_rows), (over, over_rows) = recs
     assert len(fast.samples) > 200 and len(fast_rows) == len(fast.samples)
+    assert len(taken) == len(over.samples) == len(fast.samples)
+    assert repr(over_rows) == repr(fast_rows)
 
     def key(s):
         return (s.t, s.position, s.quaternion, tuple(map(repr, s.marker)))
