@@ -783,7 +783,8 @@ class Observer:
                 r, s = x0[_I_R], x0[_I_S]
                 pend = r * r + s * s < self._pend_limit2
             d, itau = self._mount
-            return self._kernel_circle_step(
+            step = self._kernel_circle_step  # (an attribute: called from a local)
+            return step(
                 x0, self._ua, t0, float(t), self._hist_t, self._hist_u, self._hover_inputs,
                 pend, self.max_substep, self._g, self._L, self._tau_rate, self._tau_thrust,
                 d, itau, self.mount_dynamics, self.hold, tau_c, law,
