@@ -918,13 +918,17 @@ static Py_ssize_t put_frame(uint8_t *buf, uint32_t id, uint8_t extra, const uint
     return 12 + len;
 }
 
-/* mav.seq = seq (0..255); -1 with an exception */
+/* mav.seq = seq (0..255), into its safe dict where it has one; -1 with an exception */
 static int set_seq(PyObject *mav, long seq) {
-    PyObject *nseq = PyLong_FromLong(seq);
-    if (nseq == NULL)
+    PyObject *dict = inst_dict(mav);
+    if (dict == NULL && PyErr_Occurred())
         return -1;
-    int r = PyObject_SetAttr(mav, s_seq, nseq);
-    Py_DECREF(nseq);
+    PyObject *nseq = PyLong_FromLong(seq); /* (a small int: never fails) */
+    int r = nseq == NULL ? -1
+            : dict != NULL ? PyDict_SetItem(dict, s_seq, nseq)
+                           : PyObject_SetAttr(mav, s_seq, nseq);
+    Py_XDECREF(nseq);
+    Py_XDECREF(dict);
     return r;
 }
 
