@@ -482,8 +482,8 @@ class Observer:
         self.max_horizon = max(float(tuning.max_horizon), float(min_horizon))
         self.hold = False
         self.gain, self.gain_vehicle = observer_gains(plant, timing, tuning, design_cache)
-        if self.compiled:
-            self._k_full, self._k_vehicle = self.gain, self.gain_vehicle
+        if self.compiled:  # as memoryviews: a kernel gets their buffer faster than numpy's
+            self._k_full, self._k_vehicle = memoryview(self.gain), memoryview(self.gain_vehicle)
         else:
             self._k_full = tuple(map(tuple, self.gain.tolist()))
             self._k_vehicle = tuple(map(tuple, self.gain_vehicle.tolist()))
@@ -783,7 +783,8 @@ class Observer:
                 r, s = x0[_I_R], x0[_I_S]
                 pend = r * r + s * s < self._pend_limit2
             d, itau = self._mount
-            return self._kernel_circle_step(
+            step = self._kernel_circle_step  # (an attribute: called from a local)
+            return step(
                 x0, self._ua, t0, float(t), self._hist_t, self._hist_u, self._hover_inputs,
                 pend, self.max_substep, self._g, self._L, self._tau_rate, self._tau_thrust,
                 d, itau, self.mount_dynamics, self.hold, tau_c, law,

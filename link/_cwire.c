@@ -54,24 +54,41 @@ static double S_HALF;        /* sqrt(0.5), as frames._S */
 static PyObject *s_stats, *s_hot_mask, *s_peer_system, *s_state_component, *s_state_ids,
     *s_signs, *s_full, *s_system_id, *s_component_id, *s_reject, *s_signature,
     *s_feed_pymavlink, *s_seq, *s_src_system, *s_src_component, *s_signing, *s_sign_outgoing;
+static PyObject *s_cfeed, *s_datagram, *s_buf, *s_buf_index, *s_mav_c;
 static PyObject *r_foreign_system, *r_foreign_component, *r_unsigned_command, *r_not_for_us,
     *r_bad_type_mask, *r_bad_value;
 
-/* --- CRC-16/MCRF4XX, MAVLink's crc_accumulate, a byte at a time from a table ------------ */
+/* --- CRC-16/MCRF4XX, MAVLink's crc_accumulate, from tables, 8 bytes at a time --------- */
 
-static uint16_t crc_table[256];
+/* crc_table[0][b]: crc_accumulate of byte b on a zero register (the byte-wise table);
+   crc_table[k][b]: that of byte b followed by k zero bytes (slicing by 8: the register
+   is linear in its bytes, so the CRC of 8 bytes is the XOR of the 8 bytes' terms) */
+static uint16_t crc_table[8][256];
 
 static void crc_init(void) {
     for (int b = 0; b < 256; b++) { /* crc_accumulate of byte b on a zero low byte */
         uint8_t tmp = (uint8_t)b;
         tmp ^= (uint8_t)(tmp << 4);
-        crc_table[b] = (uint16_t)(((uint16_t)tmp << 8) ^ ((uint16_t)tmp << 3) ^ (tmp >> 4));
+        crc_table[0][b] = (uint16_t)(((uint16_t)tmp << 8) ^ ((uint16_t)tmp << 3) ^ (tmp >> 4));
     }
+    for (int k = 1; k < 8; k++)
+        for (int b = 0; b < 256; b++) {
+            uint16_t c = crc_table[k - 1][b];
+            crc_table[k][b] = (uint16_t)((c >> 8) ^ crc_table[0][c & 0xFF]);
+        }
 }
 
 static uint16_t crc_acc(const uint8_t *p, Py_ssize_t n, uint16_t crc) {
+    while (n >= 8) {
+        unsigned lo = (p[0] ^ crc) & 0xFF, hi = (p[1] ^ (crc >> 8)) & 0xFF;
+        crc = (uint16_t)(crc_table[7][lo] ^ crc_table[6][hi] ^ crc_table[5][p[2]] ^
+                         crc_table[4][p[3]] ^ crc_table[3][p[4]] ^ crc_table[2][p[5]] ^
+                         crc_table[1][p[6]] ^ crc_table[0][p[7]]);
+        p += 8;
+        n -= 8;
+    }
     for (Py_ssize_t i = 0; i < n; i++)
-        crc = (uint16_t)((crc >> 8) ^ crc_table[(uint8_t)(p[i] ^ (crc & 0xFF))]);
+        crc = (uint16_t)((crc >> 8) ^ crc_table[0][(uint8_t)(p[i] ^ (crc & 0xFF))]);
     return crc;
 }
 
@@ -120,7 +137,7 @@ static int put_f32(uint8_t *p, double x) {
 /* LinkStats is a slots dataclass: its fields are member descriptors, read and written
    here through their PyMemberDef as the descriptors themselves do (any other stats
    object through getattr/setattr) */
-enum { F_CORRUPTED, F_DELIVERED, F_AGE_SUM, F_AGE_COUNT, F_AGE_MAX, NF };
+enum { F_CORRUPTED, F_DELIVERED, F_AGE_SUM, F_AGE_COUNT, F_AGE_MAX, F_SENT, NF };
 static PyTypeObject *stats_type;
 static PyMemberDef *fields[NF];
 static PyObject *field_names[NF];
@@ -288,7 +305,8 @@ static PyObject *configure(PyObject *self, PyObject *args) {
     }
     PyObject *names[] = {s_stats, s_hot_mask, s_peer_system, s_state_component, s_state_ids,
                          s_signs, s_full, s_system_id, s_component_id, s_seq, s_src_system,
-                         s_src_component, s_signing, s_sign_outgoing};
+                         s_src_component, s_signing, s_sign_outgoing, s_cfeed, s_datagram,
+                         s_mav_c, s_buf, s_buf_index};
     for (Py_ssize_t i = 0; i < PyTuple_GET_SIZE(plain); i++) {
         PyObject *cls = PyTuple_GET_ITEM(plain, i);
         if (!PyType_Check(cls)) {
@@ -741,9 +759,62 @@ PyDoc_STRVAR(feed_capture_doc,
              "ATT_POS_MOCAP then a PENDULUM_MARKER of the same time_usec, that capture as\n"
              "(time_usec, position_o, quat_o_flu, marker_o, quality) instead of the two\n"
              "messages (LinkEnd.feed_capture's Python twin, codec._capture, does the same\n"
-             "on feed's list); else feed's list, or None where feed gives None.");
+             "on feed's list); else feed's list, or None where feed gives None or where\n"
+             "LinkEnd.feed_capture would not take its C path (end._cfeed None, not\n"
+             "datagram framing, a partial frame in the parser).");
+
+/* LinkEnd.feed's (and feed_capture's) test for its C path: end._cfeed is not None,
+   end._datagram, and end._mav's parser holds no partial frame (buf_index == len(buf));
+   1, 0, or -1 with an exception */
+static int capture_path(PyObject *end) {
+    int ok = -1;
+    PyObject *mav = NULL, *mdict = NULL, *buf = NULL, *v;
+    PyObject *dict = inst_dict(end);
+    if (dict == NULL && PyErr_Occurred())
+        return -1;
+    if ((v = attr(end, dict, s_cfeed)) == NULL)
+        goto done;
+    ok = v != Py_None;
+    Py_DECREF(v);
+    if (ok) {
+        ok = -1;
+        if ((v = attr(end, dict, s_datagram)) == NULL)
+            goto done;
+        ok = PyObject_IsTrue(v);
+        Py_DECREF(v);
+    }
+    if (ok == 1) {
+        ok = -1;
+        if ((mav = attr(end, dict, s_mav_c)) == NULL)
+            goto done;
+        mdict = inst_dict(mav);
+        if (mdict == NULL && PyErr_Occurred())
+            goto done;
+        if ((v = attr(mav, mdict, s_buf_index)) == NULL)
+            goto done;
+        buf = attr(mav, mdict, s_buf);
+        Py_ssize_t n = buf != NULL ? PyObject_Size(buf) : -1;
+        PyObject *len = n >= 0 ? PyLong_FromSsize_t(n) : NULL;
+        ok = len != NULL ? PyObject_RichCompareBool(v, len, Py_EQ) : -1;
+        Py_XDECREF(len);
+        Py_DECREF(v);
+    }
+done:
+    Py_XDECREF(buf);
+    Py_XDECREF(mdict);
+    Py_XDECREF(mav);
+    Py_XDECREF(dict);
+    return ok;
+}
 
 static PyObject *feed_capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 3) {
+        PyErr_Format(PyExc_TypeError, "feed_capture takes 3 arguments, got %zd", nargs);
+        return NULL;
+    }
+    int path = capture_path(args[0]);
+    if (path <= 0)
+        return path < 0 ? NULL : Py_NewRef(Py_None);
     PyObject *out = feed(self, args, nargs);
     if (out == NULL || out == Py_None || PyList_GET_SIZE(out) != 2)
         return out;
@@ -766,6 +837,24 @@ static PyObject *feed_capture(PyObject *self, PyObject *const *args, Py_ssize_t 
                                  PyTuple_GET_ITEM(mark, 2));
     Py_DECREF(out);
     return cap;
+}
+
+PyDoc_STRVAR(feed_end_doc,
+             "feed_end(end, data, t_arrival) -> list or None\n\n"
+             "end.feed(data, t_arrival) where LinkEnd.feed takes its C path (end._cfeed\n"
+             "not None, datagram framing, no partial frame in the parser, and feed()\n"
+             "takes the data): the same list, counters and state; else None with nothing\n"
+             "done (then LinkEnd.feed, the twin, takes it).");
+
+static PyObject *feed_end(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 3) {
+        PyErr_Format(PyExc_TypeError, "feed_end takes 3 arguments, got %zd", nargs);
+        return NULL;
+    }
+    int path = capture_path(args[0]);
+    if (path <= 0)
+        return path < 0 ? NULL : Py_NewRef(Py_None);
+    return feed(self, args, nargs);
 }
 
 /* --- packing --------------------------------------------------------------------------- */
@@ -829,13 +918,17 @@ static Py_ssize_t put_frame(uint8_t *buf, uint32_t id, uint8_t extra, const uint
     return 12 + len;
 }
 
-/* mav.seq = seq (0..255); -1 with an exception */
+/* mav.seq = seq (0..255), into its safe dict where it has one; -1 with an exception */
 static int set_seq(PyObject *mav, long seq) {
-    PyObject *nseq = PyLong_FromLong(seq);
-    if (nseq == NULL)
+    PyObject *dict = inst_dict(mav);
+    if (dict == NULL && PyErr_Occurred())
         return -1;
-    int r = PyObject_SetAttr(mav, s_seq, nseq);
-    Py_DECREF(nseq);
+    PyObject *nseq = PyLong_FromLong(seq); /* (a small int: never fails) */
+    int r = nseq == NULL ? -1
+            : dict != NULL ? PyDict_SetItem(dict, s_seq, nseq)
+                           : PyObject_SetAttr(mav, s_seq, nseq);
+    Py_XDECREF(nseq);
+    Py_XDECREF(dict);
     return r;
 }
 
@@ -1140,12 +1233,55 @@ static PyObject *pack_capture(PyObject *self, PyObject *const *args, Py_ssize_t 
 static PyObject *s_mav, *s_k, *s_cidx, *s_noise_mv, *s_sent;
 
 PyDoc_STRVAR(capture_doc,
-             "capture(end, sampler, time_usec, outputs, quality) -> bytes or None\n\n"
-             "MocapSampler.capture(outputs, end, time_usec, quality) in one call: with k =\n"
+             "capture(end, sampler, t, outputs, quality) -> bytes or None\n\n"
+             "MocapSampler.capture(outputs, end, round(t * 1e6), quality) in one call, t a\n"
+             "float [s] (time_usec = round(t * 1e6) as Python rounds a float: half to even;\n"
+             "t not a float, or a product that is not finite: None): with k =\n"
              "sampler._k below the capacity of sampler._cidx (ip, iq, im, capacity),\n"
              "pack_capture(end._mav, time_usec, outputs, ip, iq, im, sampler._noise_mv, k,\n"
              "quality); if it packed, sampler._k = k + 1 and end.stats.sent += 2. None\n"
              "(nothing changed) wherever the sampler's own capture must say.");
+
+/* The sampler's attributes straight from its __dict__ where that is what attribute
+   access gives: a type with the generic getattr and setattr and no data descriptor of
+   _k, _cidx or _noise_mv (checked once per type and version tag); else getattr. */
+static PyTypeObject *sampler_tp;
+static unsigned int sampler_version;
+static int sampler_ok;
+
+static int valid_version(PyTypeObject *tp) {
+#ifdef Py_TPFLAGS_VALID_VERSION_TAG
+    if (!PyType_HasFeature(tp, Py_TPFLAGS_VALID_VERSION_TAG))
+        return 0;
+#endif
+    return tp->tp_version_tag != 0;
+}
+
+/* sampler's __dict__ (a new reference), or NULL (no exception): the generic access */
+static PyObject *sampler_dict(PyObject *sampler) {
+    PyTypeObject *tp = Py_TYPE(sampler);
+    if (!(tp == sampler_tp && valid_version(tp) && tp->tp_version_tag == sampler_version)) {
+        PyObject *names[3] = {s_k, s_cidx, s_noise_mv};
+        int ok = tp->tp_getattro == PyObject_GenericGetAttr &&
+                 tp->tp_setattro == PyObject_GenericSetAttr && tp->tp_dictoffset != 0;
+        for (int i = 0; ok && i < 3; i++) {
+            PyObject *d = _PyType_Lookup(tp, names[i]); /* borrowed; never raises */
+            ok = d == NULL || Py_TYPE(d)->tp_descr_set == NULL;
+        }
+        sampler_tp = NULL;
+        if (!valid_version(tp)) /* (a type without a version: checked each time) */
+            return NULL;
+        sampler_tp = tp;
+        sampler_version = tp->tp_version_tag;
+        sampler_ok = ok;
+    }
+    if (!sampler_ok)
+        return NULL;
+    PyObject *dict = PyObject_GenericGetDict(sampler, NULL);
+    if (dict == NULL)
+        PyErr_Clear();
+    return dict;
+}
 
 static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 5) {
@@ -1153,13 +1289,11 @@ static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         return NULL;
     }
     PyObject *end = args[0], *sampler = args[1], *out = NULL;
-    PyObject *kobj = PyObject_GetAttr(sampler, s_k);
-    PyObject *cidx = kobj ? PyObject_GetAttr(sampler, s_cidx) : NULL;
-    if (cidx == NULL) {
-        Py_XDECREF(kobj);
-        return NULL;
-    }
-    PyObject *noise = NULL, *mav = NULL;
+    PyObject *sdict = sampler_dict(sampler), *edict = NULL, *kobj = NULL, *cidx = NULL;
+    PyObject *noise = NULL, *mav = NULL, *usec = NULL;
+    if ((kobj = attr(sampler, sdict, s_k)) == NULL ||
+        (cidx = attr(sampler, sdict, s_cidx)) == NULL)
+        goto done;
     if (!PyLong_CheckExact(kobj) || !PyTuple_CheckExact(cidx) || PyTuple_GET_SIZE(cidx) != 4) {
         PyErr_SetString(PyExc_TypeError, "capture: sampler._k an int, _cidx a tuple of 4");
         goto done;
@@ -1176,11 +1310,22 @@ static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         out = Py_NewRef(Py_None);
         goto done;
     }
-    if ((noise = PyObject_GetAttr(sampler, s_noise_mv)) == NULL ||
-        (mav = PyObject_GetAttr(end, s_mav)) == NULL)
+    /* round(t * 1e6): float.__round__ without ndigits, step for step */
+    double x = PyFloat_CheckExact(args[2]) ? PyFloat_AS_DOUBLE(args[2]) * 1e6 : NAN;
+    if (!isfinite(x)) { /* (round raises for these: the Python path) */
+        out = Py_NewRef(Py_None);
+        goto done;
+    }
+    double rounded = round(x);
+    if (fabs(x - rounded) == 0.5)
+        rounded = 2.0 * round(x / 2.0);
+    edict = inst_dict(end);
+    if ((edict == NULL && PyErr_Occurred()) || (usec = PyLong_FromDouble(rounded)) == NULL ||
+        (noise = attr(sampler, sdict, s_noise_mv)) == NULL ||
+        (mav = attr(end, edict, s_mav)) == NULL)
         goto done;
     PyObject *pargs[9] = {mav,
-                          args[2],
+                          usec,
                           args[3],
                           PyTuple_GET_ITEM(cidx, 0),
                           PyTuple_GET_ITEM(cidx, 1),
@@ -1193,13 +1338,14 @@ static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         goto done;
     /* packed: the counters, as LinkEnd.pack_capture and MocapSampler.capture keep them */
     PyObject *k1 = PyLong_FromLongLong(kv + 1);
-    int bad = k1 == NULL || PyObject_SetAttr(sampler, s_k, k1) < 0;
+    int bad = k1 == NULL || (sdict != NULL ? PyDict_SetItem(sdict, s_k, k1)
+                                           : PyObject_SetAttr(sampler, s_k, k1)) < 0;
     Py_XDECREF(k1);
-    PyObject *stats = bad ? NULL : PyObject_GetAttr(end, s_stats);
-    PyObject *sent = stats ? PyObject_GetAttr(stats, s_sent) : NULL;
+    PyObject *stats = bad ? NULL : attr(end, edict, s_stats);
+    PyObject *sent = stats ? get_field(stats, F_SENT) : NULL;
     PyObject *two = sent ? PyLong_FromLong(2) : NULL;
     PyObject *sum = two ? PyNumber_Add(sent, two) : NULL;
-    bad = sum == NULL || PyObject_SetAttr(stats, s_sent, sum) < 0;
+    bad = sum == NULL || set_field(stats, F_SENT, sum) < 0;
     Py_XDECREF(stats);
     Py_XDECREF(sent);
     Py_XDECREF(two);
@@ -1207,10 +1353,13 @@ static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     if (bad)
         Py_CLEAR(out);
 done:
-    Py_DECREF(kobj);
-    Py_DECREF(cidx);
+    Py_XDECREF(sdict);
+    Py_XDECREF(edict);
+    Py_XDECREF(kobj);
+    Py_XDECREF(cidx);
     Py_XDECREF(noise);
     Py_XDECREF(mav);
+    Py_XDECREF(usec);
     return out;
 }
 
@@ -1303,6 +1452,7 @@ static PyMethodDef methods[] = {
     {"feed", (PyCFunction)(void (*)(void))feed, METH_FASTCALL, feed_doc},
     {"feed_capture", (PyCFunction)(void (*)(void))feed_capture, METH_FASTCALL,
      feed_capture_doc},
+    {"feed_end", (PyCFunction)(void (*)(void))feed_end, METH_FASTCALL, feed_end_doc},
     {"frame", (PyCFunction)(void (*)(void))frame, METH_FASTCALL, frame_doc},
     {"pack_mocap", (PyCFunction)(void (*)(void))pack_mocap, METH_FASTCALL, pack_mocap_doc},
     {"pack_marker", (PyCFunction)(void (*)(void))pack_marker, METH_FASTCALL, pack_marker_doc},
@@ -1347,12 +1497,18 @@ PyMODINIT_FUNC PyInit__cwire(void) {
     INTERN(field_names[F_AGE_SUM], "stamp_age_sum_s");
     INTERN(field_names[F_AGE_COUNT], "stamp_age_count");
     INTERN(field_names[F_AGE_MAX], "stamp_age_max_s");
+    INTERN(field_names[F_SENT], "sent");
     INTERN(s_seq, "seq");
     INTERN(s_mav, "_mav");
     INTERN(s_k, "_k");
     INTERN(s_cidx, "_cidx");
     INTERN(s_noise_mv, "_noise_mv");
     INTERN(s_sent, "sent");
+    INTERN(s_cfeed, "_cfeed");
+    INTERN(s_mav_c, "_mav");
+    INTERN(s_datagram, "_datagram");
+    INTERN(s_buf, "buf");
+    INTERN(s_buf_index, "buf_index");
     INTERN(s_src_system, "srcSystem");
     INTERN(s_src_component, "srcComponent");
     INTERN(s_signing, "signing");

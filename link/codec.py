@@ -629,8 +629,8 @@ class LinkEnd(Validators):
     @property
     def capture_kernel(self):  # noqa: ANN201
         """The C call that samples and packs one motion capture with this end,
-        ``capture(end, sampler, time_usec, outputs, quality) -> bytes or None``: what
-        ``sampler.capture(outputs, end, time_usec, quality)``
+        ``capture(end, sampler, t, outputs, quality) -> bytes or None``, ``t`` [s] a
+        float: what ``sampler.capture(outputs, end, round(t * 1e6), quality)``
         (:class:`~flypend.harness.nodes.sensors.MocapSampler`) returns through
         :meth:`pack_capture`, its counters kept alike, or None with nothing done (the
         caller then calls that capture, the Python twin). None without the kernel and
@@ -882,13 +882,30 @@ class LinkEnd(Validators):
         signing state are :meth:`feed`'s in every case (in C where :attr:`compiled`:
         ``_cwire.feed_capture``, the same result).
         """
-        if self._cfeed is not None and self._datagram:
-            mav = self._mav
-            if mav.buf_index == len(mav.buf):  # (feed's _nbad is not read on this path)
-                out = _cwire.feed_capture(self, data, t_arrival)
-                if out is not None:
-                    return out
+        if self._cfeed is not None:  # (feed's _nbad is not read on this path)
+            out = _cwire.feed_capture(self, data, t_arrival)  # None: the Python path
+            if out is not None:
+                return out
         return _capture(self.feed(data, t_arrival))
+
+    def feed_kernel(self):  # noqa: ANN201
+        """The C call of :meth:`feed`, for a caller that binds it once:
+        ``feed_end(end, data, t_arrival)`` gives what ``end.feed(data, t_arrival)``
+        gives, or None with nothing done where that takes its Python path (then call
+        :meth:`feed`, the Python twin). None without the kernel, and for a class that
+        overrides :meth:`feed`."""
+        plain = type(self).feed is LinkEnd.feed
+        return _cwire.feed_end if _cwire is not None and plain else None
+
+    def feed_capture_kernel(self):  # noqa: ANN201
+        """The C call of :meth:`feed_capture`, for a caller that binds it once:
+        ``feed_capture(end, data, t_arrival)`` gives what ``end.feed_capture(data,
+        t_arrival)`` gives, or None with nothing done where that takes its Python path
+        (then call :meth:`feed_capture`, the Python twin). None without the kernel, and
+        for a class that overrides :meth:`feed` or :meth:`feed_capture`."""
+        cls = type(self)
+        plain = cls.feed is LinkEnd.feed and cls.feed_capture is LinkEnd.feed_capture
+        return _cwire.feed_capture if _cwire is not None and plain else None
 
     def _feed_frame(self, data: bytes, t_arrival: float, out: list) -> None:
         """Parse one whole MAVLink 2 frame (``data`` holds exactly that frame)."""

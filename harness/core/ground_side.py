@@ -46,9 +46,12 @@ __all__ = ["GroundSide", "Reframe"]
 
 # the row's columns up to the plant outputs' end (t, then the outputs)
 _N_TRUTH = 1 + TIMESERIES_COLUMNS.index(PLANT_COLUMNS[-1])
-# a whole row from Python values, as doubles in native byte order (numpy's)
-_pack_row = struct.Struct(f"{len(TIMESERIES_COLUMNS)}d").pack
+# a row as doubles in native byte order (numpy's): the time, then the plant outputs
+# (their bytes), then the rest from Python values
+_pack_t = struct.Struct("d").pack
+_pack_rest = struct.Struct(f"{len(TIMESERIES_COLUMNS) - _N_TRUTH}d").pack
 _ROW_BYTES = 8 * len(TIMESERIES_COLUMNS)
+_TRUTH_BYTES = 8 * _N_TRUTH
 # the ``ground`` stream from the time series' row (true errors) or from the controller's
 # diagnostics (its estimated errors, ``*_est_err``, in their place)
 _row_fields = fields_getter(TIMESERIES_COLUMNS, GROUND_FIELDS)
@@ -171,6 +174,7 @@ class GroundSide:
         **node_options: Any,
     ) -> None:
         self.controller = PendulumController(config, design_cache=DiskDesignCache())
+        self._bind_controller()
         self.frame = None if reframe is None else Reframe(self.controller, reframe, heading)
         self.node = GroundNode(self.frame or self.controller, radio, mocap, **node_options)
         self._node_tick = self.node.tick
@@ -184,6 +188,12 @@ class GroundSide:
         self.ts: results.TimeSeries | None = None
         self._side: Any = None
 
+    def _bind_controller(self) -> None:
+        # the controller's calls of each time-series row, bound once (CPython 3.11 looks
+        # a method of an instance of more than 30 attributes up generically)
+        self._nominal_at = self.controller.nominal_at
+        self._estimate_values = self.controller.estimate_values
+
     def _feed_sources(self) -> list[tuple[str, Any]]:
         return [
             ("ground: ", self.node.events),
@@ -195,6 +205,7 @@ class GroundSide:
         """A new controller for ``config`` before the first tick (``flypend control``:
         the thrust estimator and the ground state the vehicle calls for)."""
         self.controller = PendulumController(config, design_cache=DiskDesignCache())
+        self._bind_controller()
         self._mode = self.controller.mode
         if self.frame is not None:
             self.frame.inner = self.controller
@@ -209,7 +220,8 @@ class GroundSide:
         """The controller's tick at ``t`` [s, ground time]: the frames to send on the
         radio (SET_ATTITUDE_TARGET first, then mode/arm requests), in order; a mode
         change of the controller is noted in :attr:`mode_events`."""
-        frames = self._node_tick(t)
+        node_tick = self._node_tick  # (an attribute: called from a local)
+        frames = node_tick(t)
         mode = self.controller.mode
         if mode is not self._mode:
             self.mode_events.append((t, f"controller: {self._mode.name} -> {mode.name}"))
@@ -254,10 +266,12 @@ class GroundSide:
         if n_out != _N_TRUTH - 1:
             raise ValueError(f"the plant gives {n_out} outputs, the time series has {_N_TRUTH - 1}")
         self._side = side
+        self._plant_dropped = side.plant_dropped  # (bound once, as _bind_controller's)
         self._L = side.constants.L
         self._ipos, self._ir = side.ipos, side.ir
         self.ts = results.TimeSeries.empty(TIMESERIES_COLUMNS, rows)
         self._bind_rows()
+        self._out_src: Any = None  # the outputs array last bound (_bind_out)
         return self.ts
 
     def _bind_rows(self) -> None:
@@ -267,6 +281,18 @@ class GroundSide:
             raise ValueError("the time series must be a C-contiguous float64 array")
         self._rows_data, self._rows_cap = data, data.shape[0]
         self._rows_mv = memoryview(data).cast("B")
+
+    def _bind_out(self, out: Any) -> None:
+        """Bind the plant outputs ``out`` as float64 items and bytes for :meth:`log`
+        (kept while :meth:`log` gets that very array; a converted copy only for this
+        row: its values as ``tolist`` gives them, packed as doubles)."""
+        a = np.ascontiguousarray(out, dtype=np.float64)
+        if a.shape != (_N_TRUTH - 1,):
+            n = _N_TRUTH - 1
+            raise ValueError(f"the plant gives {a.size} outputs, the time series has {n}")
+        self._out_src = out if a is out else None
+        d = memoryview(a)
+        self._out_d, self._out_b = d, d.cast("B")
 
     def log(self, t: float, out: np.ndarray) -> None:
         """Append one time-series row at time ``t`` [s] from the plant outputs ``out``
@@ -282,13 +308,20 @@ class GroundSide:
                 ts.n = n
             self._bind_rows()
         ts.n = n + 1  # (TimeSeries.row: the row committed at once)
+        if out is not self._out_src:
+            self._bind_out(out)
         # the plant outputs as Python floats (the same floats as the array's)
-        o = out.tolist()
+        o = self._out_d
         ip, iq = self._ipos, self._ir
         x, y, z, r, s = o[ip], o[ip + 1], o[ip + 2], o[iq], o[iq + 1]
         controller = self.controller
         mode = controller.mode
-        nx, ny, nz, nr, ns, eta = controller.nominal_at(t)
+        nominal_at, estimate_values, plant_dropped = (
+            self._nominal_at,
+            self._estimate_values,
+            self._plant_dropped,
+        )
+        nx, ny, nz, nr, ns, eta = nominal_at(t)
         ex, ey, ez = x - nx, y - ny, z - nz
         side = self._side
         on_vehicle = side.on_vehicle
@@ -298,13 +331,15 @@ class GroundSide:
         L = self._L
         h2 = L * L - r * r - s * s  # pendulum_height(L, r, s), spelled out
         circling = mode is _CIRCLING
-        # the whole row as C doubles in one call, written into the array's bytes (the
-        # same floats as row assignments, without numpy's per-call cost)
+        # the row as C doubles written into the array's bytes (the same floats as row
+        # assignments, without numpy's per-call cost): the time, the outputs' own bytes,
+        # the rest in one call
         k = n * _ROW_BYTES
-        self._rows_mv[k : k + _ROW_BYTES] = _pack_row(
-            t,
-            *o,
-            side.dropped_at is not None or side.plant_dropped(),
+        rows = self._rows_mv
+        rows[k : k + 8] = _pack_t(t)
+        rows[k + 8 : k + _TRUTH_BYTES] = self._out_b
+        rows[k + _TRUTH_BYTES : k + _ROW_BYTES] = _pack_rest(
+            side.dropped_at is not None or plant_dropped(),
             _sqrt(0.0 if h2 < 0.0 else h2),
             on_vehicle,
             side.held,
@@ -318,7 +353,7 @@ class GroundSide:
             ex, ey, ez, er, es,
             ce * ex + se * ey, -se * ex + ce * ey, ez,
             ce * er + se * es, -se * er + ce * es,
-            *controller.estimate_values(),
+            *estimate_values(),
             *self.node.last_command,
             *side.inputs,
         )  # fmt: skip

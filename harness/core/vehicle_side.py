@@ -444,7 +444,7 @@ def _no_fast_step(plant: FmuPlant, t: float) -> None:
     return None
 
 
-def _no_capture(end: LinkEnd, sampler: Any, usec: int, out: Any, quality: int) -> None:
+def _no_capture(end: LinkEnd, sampler: Any, t: float, out: Any, quality: int) -> None:
     """:attr:`LinkEnd.capture_kernel` without the kernel: the sampler's capture."""
     return None
 
@@ -656,7 +656,7 @@ class VehicleSide:
         """The ground's controller state at its tick ``t`` (a hand without a fixed hold
         lets go ``release_delay_s`` after it first balances)."""
         hand = self.hand
-        if hand.hold_s is None and hand.state is HandState.HOLDING and balancing:
+        if hand.hold_s is None and hand.state is _HOLDING and balancing:
             if hand.engaged_at is None:
                 hand.engaged_at = t
             if t - hand.engaged_at >= hand.release_delay_s:
@@ -757,8 +757,17 @@ class VehicleSide:
         node_actuate = drive.actuate is NodeDriver.actuate
         vehicle = self.vehicle
         while True:
+            # min(e0, ep, tu, down.next_t, mc.next_t), as min compares (no call)
             tu = up.next_t
-            t = min(e0, ep, tu, down.next_t, mc.next_t)
+            t = ep if ep < e0 else e0
+            if tu < t:
+                t = tu
+            tn = down.next_t
+            if tn < t:
+                t = tn
+            tn = mc.next_t
+            if tn < t:
+                t = tn
             if t > t_until:
                 return True
             if self.flying:
@@ -796,10 +805,9 @@ class VehicleSide:
                     self._samples_left = self._capacity
                 self._samples_left -= 1
                 quality = 255 if self.dropped_at is None and hand.placed else 0
-                usec = round(t * 1e6)
-                data = cap(end, sampler, usec, out, quality)
+                data = cap(end, sampler, t, out, quality)  # (time_usec round(t * 1e6))
                 if data is None:
-                    data = sampler.capture(out, end, usec, quality)
+                    data = sampler.capture(out, end, round(t * 1e6), quality)
                 mc.send(t, data, 2)
                 if not node_actuate:
                     actuate(self, t)
@@ -824,7 +832,11 @@ class VehicleSide:
                 ev[0] = e0 = k0 / rate0
             if t == ep:  # t is at most each of the three: equal to one of them
                 periodic(t, peer)
-                ep = min(ev[1], ev[2], ev[3])
+                ep = ev[1]  # min(ev[1], ev[2], ev[3]), as min compares
+                if ev[2] < ep:
+                    ep = ev[2]
+                if ev[3] < ep:
+                    ep = ev[3]
             if after is not None:
                 after(t)
 
@@ -889,13 +901,13 @@ class VehicleSide:
             self._samples_left = self._capacity
         self._samples_left -= 1
         quality = 255 if self.dropped_at is None and hand.placed else 0
-        usec = round(t * 1e6)
         # one datagram per capture, as a mocap system sends a frame: the controller
-        # never sees the pose without its marker; in one C call where compiled
+        # never sees the pose without its marker; in one C call where compiled (its
+        # time_usec round(t * 1e6))
         cap = self._ccapture
-        data = cap(self.mocap_end, self.sampler, usec, out, quality) if cap is not None else None
+        data = cap(self.mocap_end, self.sampler, t, out, quality) if cap is not None else None
         if data is None:
-            data = self.sampler.capture(out, self.mocap_end, usec, quality)
+            data = self.sampler.capture(out, self.mocap_end, round(t * 1e6), quality)
         self.mocap_ch.send(t, data, 2)  # 2 frames, for the channel's counters
         self.driver.actuate(self, t)
         if t >= self.recorder.next_vehicle_t:
