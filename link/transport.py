@@ -255,6 +255,10 @@ class UdpTransport:
         self._strangers_left = 0
         self.lanes = 0
         self.lane_failures = 0
+        # what fds() returns, built when the sockets change, not per call
+        self._fds_sock: list[int] = []  # [server socket's fd], from the first fds()
+        self._fds_lane: list[int] = []
+        self._fds_both: list[int] = []
 
     @classmethod
     def open(
@@ -302,14 +306,17 @@ class UdpTransport:
 
     def fds(self) -> list[int]:
         """The file descriptors to select on now: the peer's lane, and the server
-        socket unless others' datagrams wait for their next batch (module doc)."""
-        lane = self._lane
-        if lane is None:
-            return [self._sock.fileno()]
+        socket unless others' datagrams wait for their next batch (module doc).
+
+        The same list object while they stay the same (do not modify it)."""
+        if self._lane is None:
+            if not self._fds_sock:
+                self._fds_sock = [self._sock.fileno()]
+            return self._fds_sock
         # a batch left is open whether or not the peer is alive: no clock read then
         if self._strangers_left > 0 or self._strangers_open(time.monotonic()):
-            return [lane.fileno(), self._sock.fileno()]
-        return [lane.fileno()]
+            return self._fds_both
+        return self._fds_lane
 
     def _strangers_open(self, now: float) -> bool:
         if self._lane is None or not self.gate.alive():
@@ -340,12 +347,21 @@ class UdpTransport:
     def send(self, data: bytes) -> None:
         """Send one datagram, best effort: a full buffer, a refused port or a network
         that is down or unreachable for a moment drops it (counted in ``unsent``, the
-        errno names in ``send_errors``); any other OSError (a bad address) raises."""
-        if self.remote is None:
+        errno names in ``send_errors``); any other OSError (a bad address) raises.
+
+        To the peer of a lane it goes out through the lane (connected to the peer and
+        bound to the server's address: the same datagram from the same port, without
+        an address to resolve and route per send)."""
+        remote = self.remote
+        if remote is None:
             self.unsent += 1
             return
         try:
-            self._sock.sendto(data, self.remote)
+            lane = self._lane
+            if lane is not None and remote is self._lane_peer:
+                lane.send(data)
+            else:
+                self._sock.sendto(data, remote)
             self.sent += 1
         except (BlockingIOError, ConnectionRefusedError):
             self.unsent += 1
@@ -361,8 +377,8 @@ class UdpTransport:
         return got[0] if got is not None else b""
 
     @staticmethod
-    def _take(sock: socket.socket) -> tuple[bytes, tuple[str, int]] | None:
-        for _ in range(3):  # an ICMP error of an earlier send surfaces here once
+    def _take(sock: socket.socket, tries: int = 3) -> tuple[bytes, tuple[str, int]] | None:
+        for _ in range(tries):  # an ICMP error of an earlier send surfaces here once
             try:
                 return sock.recvfrom(65535)
             except ConnectionRefusedError:
@@ -379,8 +395,13 @@ class UdpTransport:
         """
         got = None
         lane = self._lane
-        if lane is not None:
-            got = self._take(lane)
+        if lane is not None:  # _take(lane), inline: the peer's datagram of each step
+            try:
+                got = lane.recvfrom(65535)
+            except BlockingIOError:
+                pass
+            except ConnectionRefusedError:
+                got = self._take(lane, 2)
         if got is None:
             got = self._take_stranger()
         if got is None and timeout_s > 0:
@@ -451,6 +472,8 @@ class UdpTransport:
                 pass
         lane.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 0)
         self._lane = lane
+        self._fds_lane = [lane.fileno()]
+        self._fds_both = [lane.fileno(), listener.fileno()]
         self.lanes += 1
 
     def _close_lane(self) -> None:
@@ -486,6 +509,7 @@ class UdpTransport:
     def close(self) -> None:
         self._close_lane()
         self._sock.close()
+        self._fds_sock = []  # fds() as before: the closed socket's -1
 
     def __enter__(self) -> UdpTransport:
         return self
@@ -834,6 +858,8 @@ class TcpClientTransport(_SocketStream):
         self.retry_s = retry_s
         self._next_try = 0.0
         self._closed = False
+        self._fds_of: socket.socket | None = None  # the socket of _fds
+        self._fds: list[int] = []
 
     def _connect(self) -> socket.socket | None:
         now = time.monotonic()
@@ -855,9 +881,14 @@ class TcpClientTransport(_SocketStream):
         return sock
 
     def fds(self) -> list[int]:
-        """The file descriptor to select on while connected (none between dials)."""
+        """The file descriptor to select on while connected (none between dials); the
+        same list object while the connection stays (do not modify it)."""
         sock = self._sock
-        return [sock.fileno()] if sock is not None else []
+        if sock is None:
+            return []
+        if sock is not self._fds_of:
+            self._fds_of, self._fds = sock, [sock.fileno()]
+        return self._fds
 
     def recv(self, timeout_s: float) -> bytes:
         sock = self._sock or self._connect()

@@ -133,6 +133,8 @@ MIN_MAX_SPEED = 0.01
 #: Datagrams handled per port before the loop looks at the others (the peer's first).
 _BATCH = 64
 
+#: The file descriptors of a port that has none (never modified).
+_NO_FDS: list[int] = []
 #: The plant driver of every flight here (it holds no state).
 _MOTORS = MotorDriver()
 _DUPLICATE, _RESET = aj.FrameKind.DUPLICATE, aj.FrameKind.RESET
@@ -782,13 +784,27 @@ class ArduPilotServer(_MocapServer):
         relay = self.relay
         v, sel = self.v, select.select
         json_fds_of, mocap_fds_of = self.json.udp.fds, self.mocap.fds
-        relay_fds_of = relay.fds if relay is not None else list
+        no_fds: list[int] = []
+        relay_fds = no_fds
+        # the select list, rebuilt when a part is another list (the ports keep theirs
+        # while their sockets stay: UdpTransport.fds)
+        parts: tuple[list[int], ...] = ()
+        fds: list[int] = []
         try:
             while not should_stop():
                 if v.t >= duration_s:
                     return ServeEnd("duration", "duration reached")
-                json_fds, mocap_fds, relay_fds = json_fds_of(), mocap_fds_of(), relay_fds_of()
-                r = sel(json_fds + mocap_fds + relay_fds, [], [], 0.2)[0]
+                json_fds, mocap_fds = json_fds_of(), mocap_fds_of()
+                if relay is not None:
+                    relay_fds = relay.fds()
+                if (
+                    not parts
+                    or json_fds is not parts[0]
+                    or mocap_fds is not parts[1]
+                    or relay_fds is not parts[2]
+                ):
+                    parts, fds = (json_fds, mocap_fds, relay_fds), json_fds + mocap_fds + relay_fds
+                r = sel(fds, [], [], 0.2)[0]
                 try:
                     if relay is not None and relay.due(r, relay_fds):
                         self._relay_in(r)
@@ -809,7 +825,8 @@ class ArduPilotServer(_MocapServer):
         """The autopilot's waiting servo packets up to the first new step, which is
         stepped and answered (the autopilot sends its next one only after the reply:
         the serve loop's ``select`` waits for it, and reads the radio before it)."""
-        recv = self.json.udp.recv_datagram  # UdpPort.drain, without its generator
+        udp = self.json.udp
+        recv = udp.recv_datagram  # UdpPort.drain, without its generator
         for _ in range(_BATCH):
             got = recv(0.0)
             if got is None:
@@ -818,10 +835,13 @@ class ArduPilotServer(_MocapServer):
             if not offer.from_peer:
                 continue  # refused and counted by the gate: not stepped, not answered
             # from the peer: the gate's ServoCheck passed these bytes
-            kind, fields, _ = self._frame(data, offer.changed)
+            if offer.changed:
+                kind, fields, _ = self._frame(data, True)
+            else:  # _frame's usual case
+                kind, fields, _ = self.rx.classify(data, True)
             if kind is _DUPLICATE:
                 if self._last_reply is not None:
-                    self.json.send(self._last_reply)
+                    udp.send(self._last_reply)
                 continue
             if kind is _RESET:
                 self._say(
@@ -857,12 +877,19 @@ class ArduPilotServer(_MocapServer):
             except ValueError as exc:  # the FMU failed, or its state is not finite
                 self._flush_safely()
                 return ServeEnd("plant_failed", f"the plant failed: {exc}")
-            if self.relay is not None:
-                self._flush_autopilot()  # the radio's arrivals first: read at this step
-            self.json.send(reply)
+            relay = self.relay
+            if relay is not None and relay.v._for_autopilot:  # _flush_autopilot, inline
+                relay.send_to_autopilot()  # the radio's arrivals first: read at this step
+            udp.send(reply)  # UdpPort.send
             self._last_reply = reply
             self.replies += 1
-            self._flush_ground()
+            # _flush_ground when it has something to do (mocap, events, the downlink)
+            if (
+                v.mocap_out
+                or len(v.side.events) > self._printed
+                or (relay is not None and relay.v._for_ground)
+            ):
+                self._flush_ground()
             return None
         return None
 
@@ -1008,6 +1035,9 @@ class AutopilotRelay:
         bring (PX4's :class:`GroundTicks`); None: not watched."""
         self.join_ground = False
         """Send the frames of one flush to the ground in as few datagrams as fit."""
+        self._tx_fds = getattr(autopilot, "fds", None)
+        self._fds_parts: tuple[list[int], list[int]] = ([], [])
+        self._fds: list[int] = []
 
     @classmethod
     def open(
@@ -1040,8 +1070,13 @@ class AutopilotRelay:
         return f"radio: udp {self.radio.address[1]} <-> autopilot {self.url}"
 
     def fds(self) -> list[int]:
-        fds = getattr(self.tx, "fds", None)
-        return self.radio.fds() + (fds() if fds is not None else [])
+        """The radio port's file descriptors, then the autopilot port's; the same list
+        object while both parts stay (do not modify it)."""
+        tx_fds = self._tx_fds() if self._tx_fds is not None else _NO_FDS
+        radio_fds = self.radio.fds()
+        if radio_fds is not self._fds_parts[0] or tx_fds is not self._fds_parts[1]:
+            self._fds_parts, self._fds = (radio_fds, tx_fds), radio_fds + tx_fds
+        return self._fds
 
     def due(self, ready: Sequence[int], fds: Sequence[int]) -> bool:
         """:meth:`receive` would read a port: one of ``fds`` (:meth:`fds` as passed to
@@ -1049,7 +1084,7 @@ class AutopilotRelay:
         redials)."""
         if _hit(fds, ready):
             return True
-        tx_fds = getattr(self.tx, "fds", None)
+        tx_fds = self._tx_fds
         return tx_fds is None or not tx_fds()
 
     def receive(self, limit: int = _BATCH, ready: Sequence[int] | None = None) -> None:
@@ -1061,7 +1096,7 @@ class AutopilotRelay:
         is, so that it redials). None: read both."""
         tx_due = ground_due = True
         if ready is not None:
-            fds = getattr(self.tx, "fds", None)
+            fds = self._tx_fds
             tx_fds = fds() if fds is not None else ()
             tx_due = not tx_fds or _hit(tx_fds, ready)
             ground_due = _hit(self.radio.fds(), ready)
