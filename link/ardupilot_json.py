@@ -123,7 +123,8 @@ def _parse(data: bytes) -> tuple[str, tuple[int, ...]]:
 
 _MAGIC_BYTES = {_MAGIC.pack(m) for m in _BY_MAGIC}
 _BY_MAGIC_BYTES = {_MAGIC.pack(m): layout for m, layout in _BY_MAGIC.items()}
-_VERDICTS: dict[str, Verdict] = {}
+_PASS = Verdict("")
+_VERDICTS: dict[str, Verdict] = {"": _PASS}
 
 
 class ServoCheck:
@@ -134,6 +135,14 @@ class ServoCheck:
     authenticates = False
 
     def check(self, data: bytes) -> Verdict:
+        # a valid packet, _refusal's "" without its call (the usual: one a physics step)
+        layout = _BY_MAGIC_BYTES.get(data[:2])
+        if (
+            layout is not None
+            and len(data) == layout.size
+            and MIN_FRAME_RATE_HZ <= data[2] | data[3] << 8 <= MAX_FRAME_RATE_HZ
+        ):
+            return _PASS
         why = _refusal(data)
         v = _VERDICTS.get(why)
         if v is None:

@@ -782,14 +782,17 @@ class ArduPilotServer(_MocapServer):
         or a failure of the plant; how it ended."""
         self._say(self.listening_line())
         relay = self.relay
-        v, sel = self.v, select.select
-        json_fds_of, mocap_fds_of = self.json.udp.fds, self.mocap.fds
-        no_fds: list[int] = []
-        relay_fds = no_fds
+        v, sel, mocap = self.v, select.select, self.mocap
+        json_fds_of = self.json.udp.fds
+        mocap_fds_of = mocap.udp.fds if type(mocap) is UdpPort else mocap.fds  # UdpPort.fds
+        relay_fds = _NO_FDS
         # the select list, rebuilt when a part is another list (the ports keep theirs
-        # while their sockets stay: UdpTransport.fds)
+        # while their sockets stay: UdpTransport.fds), and the part of each of its file
+        # descriptors (0 JSON, 1 mocap, 2 relay): one ready, the usual (the autopilot's
+        # next frame), needs no _hit
         parts: tuple[list[int], ...] = ()
         fds: list[int] = []
+        part_of: dict[int, int] = {}
         try:
             while not should_stop():
                 if v.t >= duration_s:
@@ -804,17 +807,25 @@ class ArduPilotServer(_MocapServer):
                     or relay_fds is not parts[2]
                 ):
                     parts, fds = (json_fds, mocap_fds, relay_fds), json_fds + mocap_fds + relay_fds
+                    part_of = {fd: k for k, p in enumerate(parts) for fd in p}
                 r = sel(fds, [], [], 0.2)[0]
+                if len(r) == 1:
+                    part = part_of[r[0]]
+                    json_hit, mocap_hit, relay_hit = part == 0, part == 1, part == 2
+                else:
+                    json_hit, mocap_hit = _hit(json_fds, r), _hit(mocap_fds, r)
+                    relay_hit = _hit(relay_fds, r)
                 try:
-                    if relay is not None and relay.due(r, relay_fds):
+                    # relay.due(r, relay_fds), from what its fds() saw
+                    if relay is not None and (relay_hit or relay.tx_idle):
                         self._relay_in(r)
-                    end = self._servo_in() if _hit(json_fds, r) else None
+                    end = self._servo_in() if json_hit else None
                 except RelayFailed as exc:
                     self._flush_safely()
                     return ServeEnd("autopilot_port_failed", str(exc))
                 if end is not None:
                     return end
-                if _hit(mocap_fds, r):
+                if mocap_hit:
                     self._mocap_in()
             return ServeEnd("stopped", "stopped")
         finally:
@@ -1036,8 +1047,13 @@ class AutopilotRelay:
         self.join_ground = False
         """Send the frames of one flush to the ground in as few datagrams as fit."""
         self._tx_fds = getattr(autopilot, "fds", None)
+        udp = getattr(radio, "udp", None)
+        self._radio_fds = udp.fds if type(radio) is UdpPort else radio.fds  # UdpPort.fds
         self._fds_parts: tuple[list[int], list[int]] = ([], [])
         self._fds: list[int] = []
+        self.tx_idle = True
+        """At the last :meth:`fds`: the autopilot port has no file descriptor (no
+        connection: :meth:`due` then, so that it redials)."""
 
     @classmethod
     def open(
@@ -1071,11 +1087,12 @@ class AutopilotRelay:
 
     def fds(self) -> list[int]:
         """The radio port's file descriptors, then the autopilot port's; the same list
-        object while both parts stay (do not modify it)."""
+        object while both parts stay (do not modify it). Sets :attr:`tx_idle`."""
         tx_fds = self._tx_fds() if self._tx_fds is not None else _NO_FDS
-        radio_fds = self.radio.fds()
+        radio_fds = self._radio_fds()
         if radio_fds is not self._fds_parts[0] or tx_fds is not self._fds_parts[1]:
             self._fds_parts, self._fds = (radio_fds, tx_fds), radio_fds + tx_fds
+            self.tx_idle = not tx_fds  # (a connected port keeps its list: TcpClientTransport)
         return self._fds
 
     def due(self, ready: Sequence[int], fds: Sequence[int]) -> bool:

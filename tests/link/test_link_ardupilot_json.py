@@ -272,3 +272,24 @@ def test_the_c_reply_is_the_python_twins_byte_for_byte():
     assert _C(1.0, tuple(v), 0, 3, 6, 9, 12) is None  # a list only
     with pytest.raises(TypeError):
         _C(1.0, v, 0, 3, 6, 9)
+
+
+def test_the_checks_fast_path_is_refusals():
+    """ServoCheck.check's valid-packet shortcut against _refusal: the same reason for
+    packets of both layouts at rates in and out of range, cut or padded, other magics
+    and random bytes."""
+    import random
+
+    rng = random.Random(5)
+    rates = (1, 49, 50, 800, 1200, 10_000, 10_001, 65535)
+    datas = [b"", b"\x1a", b"\x1aH", b"\x1aH\x00", b"\x81s\x00\x00"]
+    for _ in range(3000):
+        pwm = [rng.getrandbits(16) for _ in range(rng.choice((16, 32)))]
+        raw = aj.pack_servo(rng.choice(rates), rng.getrandbits(32), pwm)
+        datas += [raw, raw[:-1], raw + b"\x00", raw[: rng.randint(0, len(raw))]]
+        datas.append(rng.randbytes(rng.choice((4, 39, 40, 41, 72))))
+        datas.append(rng.choice((b"\x1aH", b"\x81s")) + rng.randbytes(rng.choice((38, 70))))
+    check = aj.ServoCheck()
+    assert sum(check.check(d).ok for d in datas) > 1000
+    for d in datas:
+        assert check.check(d).reason == aj._refusal(d), d
