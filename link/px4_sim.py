@@ -33,14 +33,20 @@ is never served.
 from __future__ import annotations
 
 import math
+import os
 from collections import Counter
 from collections.abc import Sequence
 from typing import NamedTuple
 
 from . import _wire
 from . import dialect as _dialect
-from .frames import Quat, Vec3, enu_to_ned, flu_to_frd, quat_o_flu_to_ned_frd, rates_flu_to_frd
+from .frames import Quat, Vec3, enu_to_ned
 from .messages import MAV_AUTOPILOT_INVALID, MAV_CMD_SET_MESSAGE_INTERVAL
+
+try:
+    from . import _cwire
+except ImportError:  # pragma: no cover - not built
+    _cwire = None
 
 __all__ = [
     "DEFAULT_PORT",
@@ -89,6 +95,17 @@ if (
     raise ImportError(
         "unexpected wire order of HIL_SENSOR, HIL_STATE_QUATERNION or HIL_ACTUATOR_CONTROLS"
     )
+_SENSOR_ID, _SENSOR_CRC = _SENSOR.id, _SENSOR.crc_extra
+_STATE_ID, _STATE_CRC = _STATE.id, _STATE.crc_extra
+#: :func:`flypend.link._wire.pack_frame` in C (``flypend.link._cwire.frame``: the same
+#: bytes; None while signing), unless FLYPEND_NO_C_KERNELS is set or it is not built.
+_CFRAME = (
+    _cwire.frame if _cwire is not None and not os.environ.get("FLYPEND_NO_C_KERNELS") else None
+)
+_S = math.sqrt(0.5)  # flypend.link.frames' quat_o_flu_to_ned_frd
+_MG = 1000.0 / 9.80665  # [mG] per [m/s^2]
+_I32_LO, _I32_HI = -(2**31), 2**31 - 1
+_isfinite = math.isfinite
 
 
 class ActuatorControls(NamedTuple):
@@ -152,6 +169,10 @@ class Px4SimEnd:
 
     def _frame(self, msg_id: int, extra: bytes, payload: bytes) -> bytes:
         """``payload`` framed as :meth:`_pack` frames it (the next sequence number)."""
+        if _CFRAME is not None:
+            b = _CFRAME(self.mav, msg_id, extra[0], payload)
+            if b is not None:
+                return b
         return _wire.pack_frame(self.mav, msg_id, extra, payload)
 
     # --- simulator -> PX4 -------------------------------------------------------------
@@ -182,20 +203,30 @@ class Px4SimEnd:
             Set the reset bit (31).
         """
         fields = HIL_SENSOR_ACCEL | HIL_SENSOR_GYRO
-        a = flu_to_frd(accel_flu)
-        w = rates_flu_to_frd(gyro_flu)
-        m = (0.0, 0.0, 0.0)
+        # flu_to_frd and rates_flu_to_frd written out: (x, -y, -z)
         if mag_flu_gauss is not None:
-            m = flu_to_frd(mag_flu_gauss)
+            m0, m1, m2 = mag_flu_gauss[0], -mag_flu_gauss[1], -mag_flu_gauss[2]
             fields |= HIL_SENSOR_MAG
+        else:
+            m0 = m1 = m2 = 0.0
         p_hpa = alt = temp = 0.0
         if baro is not None:
             p_hpa, alt, temp = baro
             fields |= HIL_SENSOR_BARO
         if reset:
             fields |= HIL_SENSOR_RESET
-        payload = _SENSOR_PACK(int(time_usec), *a, *w, *m, p_hpa, 0.0, alt, temp, fields, 0)
-        return self._frame(_SENSOR.id, _SENSOR_EXTRA, payload)
+        payload = _SENSOR_PACK(
+            int(time_usec),
+            accel_flu[0], -accel_flu[1], -accel_flu[2],
+            gyro_flu[0], -gyro_flu[1], -gyro_flu[2],
+            m0, m1, m2,
+            p_hpa, 0.0, alt, temp, fields, 0,
+        )  # fmt: skip
+        if _CFRAME is not None:
+            b = _CFRAME(self.mav, _SENSOR_ID, _SENSOR_CRC, payload)
+            if b is not None:
+                return b
+        return _wire.pack_frame(self.mav, _SENSOR_ID, _SENSOR_EXTRA, payload)
 
     def pack_hil_gps(
         self,
@@ -263,28 +294,39 @@ class Px4SimEnd:
         Quaternion body FRD -> NED, rates FRD [rad/s], lat/lon [degE7], alt [mm],
         velocity NED [cm/s], specific force FRD [mG] with g0 = 9.80665 m/s^2.
         """
-        q = quat_o_flu_to_ned_frd(quat_o_flu)
-        w = rates_flu_to_frd(omega_flu)
-        v = enu_to_ned(velocity_o)
-        a = flu_to_frd(accel_flu)
-        mg = 1000.0 / 9.80665
+        # quat_o_flu_to_ned_frd, rates_flu_to_frd, enu_to_ned, flu_to_frd and _sat
+        # written out (the same operations in the same order)
+        qw, qx, qy, qz = quat_o_flu
+        fin = _isfinite
+        r = round(x) if fin(x := lat_deg * 1e7) else 0
+        lat = _I32_LO if r < _I32_LO else _I32_HI if r > _I32_HI else r
+        r = round(x) if fin(x := lon_deg * 1e7) else 0
+        lon = _I32_LO if r < _I32_LO else _I32_HI if r > _I32_HI else r
+        r = round(x) if fin(x := alt_m * 1e3) else 0
+        alt = _I32_LO if r < _I32_LO else _I32_HI if r > _I32_HI else r
+        i16 = []
+        for x in (
+            velocity_o[1] * 100,
+            velocity_o[0] * 100,
+            -velocity_o[2] * 100,
+            accel_flu[0] * _MG,
+            -accel_flu[1] * _MG,
+            -accel_flu[2] * _MG,
+        ):
+            r = round(x) if fin(x) else 0
+            i16.append(-32768 if r < -32768 else 32767 if r > 32767 else r)
+        vn, ve, vd, an, ae, ad = i16
         payload = _STATE_PACK(
             int(time_usec),
-            *q,
-            *w,
-            _sat(lat_deg * 1e7, -(2**31), 2**31 - 1),
-            _sat(lon_deg * 1e7, -(2**31), 2**31 - 1),
-            _sat(alt_m * 1e3, -(2**31), 2**31 - 1),
-            _i16(v[0] * 100),
-            _i16(v[1] * 100),
-            _i16(v[2] * 100),
-            0,
-            0,
-            _i16(a[0] * mg),
-            _i16(a[1] * mg),
-            _i16(a[2] * mg),
-        )
-        return self._frame(_STATE.id, _STATE_EXTRA, payload)
+            _S * (qw + qz), _S * (qx + qy), _S * (qx - qy), _S * (qw - qz),
+            omega_flu[0], -omega_flu[1], -omega_flu[2],
+            lat, lon, alt, vn, ve, vd, 0, 0, an, ae, ad,
+        )  # fmt: skip
+        if _CFRAME is not None:
+            b = _CFRAME(self.mav, _STATE_ID, _STATE_CRC, payload)
+            if b is not None:
+                return b
+        return _wire.pack_frame(self.mav, _STATE_ID, _STATE_EXTRA, payload)
 
     def pack_heartbeat(self) -> bytes:
         """HEARTBEAT of a simulator (type generic, autopilot invalid)."""
@@ -351,25 +393,22 @@ class Px4SimEnd:
         of ``data`` (PX4's one message per step), decoded as :meth:`feed` decodes them
         through pymavlink; the bytes from the first other frame on, for pymavlink."""
         i, n = 0, len(data)
+        crc16, fin = _wire.crc16, math.isfinite
         while n - i >= 12 and data[i] == 0xFD and data[i + 2] == 0:
             mlen = data[i + 1]
             end = i + 12 + mlen
-            if (
-                end > n
-                or mlen > _CONTROLS_SIZE
-                or data[i + 7] != 93
-                or data[i + 8]
-                or data[i + 9]
-                or not _wire.crc_ok(data[i:end], mlen, _CONTROLS_EXTRA)
-            ):
+            if end > n or mlen > _CONTROLS_SIZE or data[i + 7] != 93 or data[i + 8] or data[i + 9]:
                 break
-            payload = data[i + 10 : i + 10 + mlen]
+            crc = crc16(data[i + 1 : end - 2], _CONTROLS_EXTRA)  # _wire.crc_ok written out
+            if data[end - 2] != (crc & 0xFF) or data[end - 1] != (crc >> 8):
+                break
+            payload = data[i + 10 : end - 2]
             if mlen < _CONTROLS_SIZE:
                 payload += bytes(_CONTROLS_SIZE - mlen)  # MAVLink 2 cuts trailing zeros
-            fields = _CONTROLS_UNPACK(payload[:_CONTROLS_SIZE])
+            fields = _CONTROLS_UNPACK(payload)
             self.counts["frames"] += 1
             controls = fields[2:18]
-            if all(map(math.isfinite, controls)):
+            if all(map(fin, controls)):
                 out.append(ActuatorControls(fields[0], controls, fields[18], fields[1]))
             else:
                 self.refused["bad_value"] += 1

@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import math
 import select
+import struct
 import sys
 import time
 from collections import Counter
@@ -140,6 +141,19 @@ _OFF = HandState.OFF
 _PACK_C = aj.pack_state_at_c
 #: :func:`flypend.link.ardupilot_json.pwm_to_unit`'s range, as the servo path uses it.
 _PWM_LO, _PWM_SPAN = aj.PWM_MIN_US, aj.PWM_MAX_US - aj.PWM_MIN_US
+_degrees, _isfinite = math.degrees, math.isfinite
+_select = select.select
+_U64_AT = struct.Struct("<Q").unpack_from
+#: ATT_POS_MOCAP's id in a MAVLink 2 header: three bytes, little endian.
+_MOCAP_ID = tuple(MSGID_ATT_POS_MOCAP.to_bytes(3, "little"))
+
+
+def _pose_stamp_s(d: bytes) -> float | None:
+    """``frame_stamp_s(d)`` if ``d`` is an ATT_POS_MOCAP frame (``frame_msgid``), else
+    None; a MAVLink 2 frame whose stamp is not cut read here at once (the capture's)."""
+    if d[0] == 0xFD and len(d) >= 18 and d[1] >= 8 and (d[7], d[8], d[9]) == _MOCAP_ID:
+        return _U64_AT(d, 10)[0] * 1e-6
+    return frame_stamp_s(d) if frame_msgid(d) == MSGID_ATT_POS_MOCAP else None
 
 
 def _hit(fds: Sequence[int], ready: Sequence[int]) -> bool:
@@ -1341,8 +1355,19 @@ class Px4Server(_MocapServer):
         hold_for_ground: bool = False,
         ground_wait_s: float = 0.5,
     ) -> None:
-        from flypend.harness.nodes.air_sensors import GeoOrigin, MagneticField, SensorNoise
-        from flypend.link.px4_sim import Px4SimEnd, SimulatorHello
+        from flypend.harness.nodes.air_sensors import (
+            GeoOrigin,
+            MagneticField,
+            SensorNoise,
+            isa,
+            pressure_altitude,
+        )
+        from flypend.link.px4_sim import (
+            MSGID_HIL_STATE_QUATERNION,
+            ActuatorControls,
+            Px4SimEnd,
+            SimulatorHello,
+        )
 
         if not (max_speed >= MIN_MAX_SPEED):  # NaN too
             raise ValueError(
@@ -1350,12 +1375,17 @@ class Px4Server(_MocapServer):
                 f"got {max_speed}"
             )
         self.end = Px4SimEnd()
+        self._px4_msgs = (ActuatorControls, MSGID_HIL_STATE_QUATERNION)  # for _handle
         self.origin = origin or GeoOrigin()
+        # GeoOrigin.geodetic's constants (its tangent plane), for _send_sensors
+        self._geo = self.origin.plane() if type(self.origin) is GeoOrigin else None
+        self._isa, self._pressure_altitude = isa, pressure_altitude
         self.field = field or MagneticField()
         self.noise = noise or SensorNoise()
         seed = np.random.SeedSequence(vehicle.sc.seed).spawn(2)[1]  # not the mocap's
         self._rng = np.random.default_rng(seed)
         self.h = 1.0 / sensor_rate_hz
+        self._heartbeat_every = round(1.0 / self.h)  # 1 Hz
         self._baro_every = max(1, round(sensor_rate_hz / baro_rate_hz))
         if not gps_rate_hz >= 0:
             raise ValueError(f"gps_rate_hz must be >= 0, got {gps_rate_hz}")
@@ -1476,12 +1506,21 @@ class Px4Server(_MocapServer):
             self._flush_autopilot()  # the radio's arrivals go before the next HIL_SENSOR
 
     def _flush_ground(self) -> None:
-        """:meth:`_MocapServer._flush_ground`; the captures' stamps to :attr:`ground_ticks`."""
-        ticks = self.ground_ticks
-        if ticks is not None:
-            for d in self.v.mocap_out:
-                if frame_msgid(d) == MSGID_ATT_POS_MOCAP:
-                    ticks.sent(frame_stamp_s(d))
+        """:meth:`_MocapServer._flush_ground`; the captures' stamps to :attr:`ground_ticks`.
+        Nothing to send (most steps without a capture): no call."""
+        v = self.v
+        out = v.mocap_out
+        if out:
+            ticks = self.ground_ticks
+            if ticks is not None:
+                for d in out:
+                    stamp = _pose_stamp_s(d)
+                    if stamp is not None:
+                        ticks.sent(stamp)
+        elif len(v.side.events) <= self._printed:
+            relay = self.relay
+            if relay is None or not relay.v._for_ground:
+                return  # _MocapServer._flush_ground would send and print nothing
         super()._flush_ground()
 
     def _left(self, why: str) -> ServeEnd:
@@ -1492,42 +1531,54 @@ class Px4Server(_MocapServer):
 
     def _send_sensors(self) -> ServeEnd | None:
         v, k, end, nz = self.v, self.k, self.end, self.noise
-        try:
-            gyro, acc, pos, vel, quat = v.imu_and_pose()
-            usec = int(round((k + 1) * self.h * 1e6))  # PX4's clock must not start at 0
-            lat, lon, alt = self.origin.geodetic(pos)
-        except ValueError as exc:
-            return ServeEnd("plant_failed", f"the plant failed: {exc}")
+        # PhysicsVehicle.imu_and_pose and GeoOrigin.geodetic written out (the same floats)
+        o = v.side.out.tolist()
+        g, a, p, u, q = v.pose_at
+        usec = int(round((k + 1) * self.h * 1e6))  # PX4's clock must not start at 0
+        px, py, pz = o[p], o[p + 1], o[p + 2]
+        geo = self._geo
+        if geo is None:  # another origin than a GeoOrigin
+            try:
+                lat, lon, alt = self.origin.geodetic((px, py, pz))
+            except ValueError as exc:
+                return ServeEnd("plant_failed", f"the plant failed: {exc}")
+        else:
+            lat0, lon0, r_n, r_e_cos, alt0 = geo
+            lat = lat0 + _degrees(py / r_n)
+            lon = lon0 + _degrees(px / r_e_cos)
+            alt = alt0 + pz
         w = self._rng.standard_normal(10).tolist()  # the same doubles, as Python floats
         sa, sg, sm = nz.accel_mps2, nz.gyro_rad_s, nz.mag_gauss
+        gyro = (o[g], o[g + 1], o[g + 2])
+        acc = (o[a], o[a + 1], o[a + 2])
+        quat = (o[q], o[q + 1], o[q + 2], o[q + 3])
         acc_n = (acc[0] + sa * w[0], acc[1] + sa * w[1], acc[2] + sa * w[2])
         gyro_n = (gyro[0] + sg * w[3], gyro[1] + sg * w[4], gyro[2] + sg * w[5])
         mag = self.field.body(quat)
         mag_n = (mag[0] + sm * w[6], mag[1] + sm * w[7], mag[2] + sm * w[8])
         baro = None
         if k % self._baro_every == 0:
-            from flypend.harness.nodes.air_sensors import isa, pressure_altitude
-
-            p_pa, temp_k = isa(alt)
+            p_pa, temp_k = self._isa(alt)
             p_pa += nz.baro_pa * w[9]
-            baro = (p_pa / 100.0, pressure_altitude(p_pa), temp_k - 273.15)
-        frames = [end.pack_hil_sensor(usec, acc_n, gyro_n, mag_n, baro, k == 0)]
+            baro = (p_pa / 100.0, self._pressure_altitude(p_pa), temp_k - 273.15)
+        data = end.pack_hil_sensor(usec, acc_n, gyro_n, mag_n, baro, k == 0)
         if self._gps_every and k % self._gps_every == 0:
-            frames.append(end.pack_hil_gps(usec, lat, lon, alt, vel))
+            vel = (o[u], o[u + 1], o[u + 2])
+            data += end.pack_hil_gps(usec, lat, lon, alt, vel)
         if self.state_every and k % self.state_every == 0:
-            frames.append(end.pack_hil_state_quaternion(usec, quat, gyro, lat, lon, alt, vel, acc))
-        if k % round(1.0 / self.h) == 0:
-            frames.append(end.pack_heartbeat())
+            vel = (o[u], o[u + 1], o[u + 2])
+            data += end.pack_hil_state_quaternion(usec, quat, gyro, lat, lon, alt, vel, acc)
+        if k % self._heartbeat_every == 0:
+            data += end.pack_heartbeat()
         try:
-            self.conn.send(b"".join(frames))
+            self.conn.send(data)  # the step's frames in one write
         except OSError as exc:
             return self._left(f"PX4's connection broke: {exc.strerror or exc}")
         return None
 
     def _handle(self, msgs: list) -> bool:
         """PX4's messages; True if they held its controls for the step."""
-        from flypend.link.px4_sim import MSGID_HIL_STATE_QUATERNION, ActuatorControls
-
+        ActuatorControls, MSGID_HIL_STATE_QUATERNION = self._px4_msgs  # noqa: N806
         got = False
         for m in msgs:
             if type(m) is ActuatorControls:
@@ -1546,7 +1597,7 @@ class Px4Server(_MocapServer):
         relay = self.relay
         if relay is not None:
             fds = relay.fds()
-            r = select.select(fds, [], [], 0.0)[0] if fds else []
+            r = _select(fds, [], [], 0.0)[0] if fds else []
             if relay.due(r, fds):  # else its receive would read nothing
                 self._relay_in(r)
 
@@ -1554,39 +1605,50 @@ class Px4Server(_MocapServer):
         """Wait for PX4's HIL_ACTUATOR_CONTROLS of this step, reading the other ports
         that ``select`` finds readable meanwhile (a boot step's wait is shortened
         as soon as the ground attaches)."""
-        start = time.monotonic()
+        monotonic = time.monotonic
+        start = monotonic()
         conn, tcp, relay, ticks = self.conn, self.tcp, self.relay, self.ground_ticks
+        mocap = self.mocap
         cfd = conn.fileno()
         answered = False  # PX4's controls came; waiting for the ground's command
         while not should_stop():
             if answered:
                 if not ticks.pending:
                     return None
-                wait = start + self.ground_wait_s - time.monotonic()
+                wait = start + self.ground_wait_s - monotonic()
                 if wait <= 0:
                     ticks.timed_out()
                     return None
             else:
-                booting = not self.answered and self.mocap.peer is not None
+                booting = not self.answered and mocap.peer is not None
                 wait = start + (self.boot_wait_s if booting else self.answer_timeout_s)
-                wait -= time.monotonic()
+                wait -= monotonic()
                 if wait <= 0:
                     self.unanswered += 1
                     return None
-            tcp_fds, mocap_fds = tcp.fds(), self.mocap.fds()
-            relay_fds = relay.fds() if relay is not None else []
-            fds = [*tcp_fds, *mocap_fds, *relay_fds]
+            tcp_fds, mocap_fds = tcp.fds(), mocap.fds()
+            if relay is not None:
+                relay_fds = relay.fds()
+                fds = tcp_fds + mocap_fds + relay_fds
+            else:
+                fds = tcp_fds + mocap_fds
             if not answered:  # once PX4 answered, its next bytes wait for the next step
                 fds.append(cfd)
-            r, _, _ = select.select(fds, [], [], min(wait, 0.2))
-            if tcp.waiting or _hit(tcp_fds, r):
-                tcp.service(r)  # a second client is refused, a silent one timed out
-            if _hit(mocap_fds, r):
-                self._mocap_in()
-            if relay is not None and relay.due(r, relay_fds):  # else it would read nothing
-                self._relay_in(r)
-            if answered or cfd not in r:
-                continue
+            r = _select(fds, [], [], wait if wait < 0.2 else 0.2)[0]  # min(wait, 0.2)
+            if r == [cfd]:  # PX4's answer alone (most steps): no other port is read
+                if tcp.waiting:
+                    tcp.service(r)
+                if relay is not None and relay.due(r, relay_fds):  # it redials
+                    self._relay_in(r)
+            else:
+                if tcp.waiting or _hit(tcp_fds, r):
+                    tcp.service(r)  # a second client is refused, a silent one timed out
+                if _hit(mocap_fds, r):
+                    self._mocap_in()
+                if relay is not None and relay.due(r, relay_fds):  # else it reads nothing
+                    self._relay_in(r)
+                if answered or cfd not in r:
+                    continue
             try:
                 data = conn.recv()
             except OSError as exc:

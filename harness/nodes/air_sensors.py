@@ -108,13 +108,19 @@ class GeoOrigin:
     def geodetic(self, pos_o: tuple[float, float, float]) -> tuple[float, float, float]:
         """``(lat [deg], lon [deg], alt [m] AMSL)`` of a position [m] in O (ENU), on
         the tangent plane at the origin (WGS-84 meridian and prime-vertical radii)."""
+        lat0, lon0, r_n, r_e_cos, alt0 = self.plane()
+        lat = lat0 + math.degrees(pos_o[1] / r_n)
+        lon = lon0 + math.degrees(pos_o[0] / r_e_cos)
+        return lat, lon, alt0 + pos_o[2]
+
+    def plane(self) -> tuple[float, float, float, float, float]:
+        """The constants of :meth:`geodetic`: ``(lat [deg], lon [deg], meridian radius
+        [m], prime-vertical radius times cos(lat) [m], alt [m])`` of the origin."""
         phi = math.radians(self.lat_deg)
         s2 = 1.0 - _E2 * math.sin(phi) ** 2
         r_n = _A * (1.0 - _E2) / s2**1.5  # meridian radius of curvature
         r_e = _A / math.sqrt(s2)  # prime vertical radius of curvature
-        lat = self.lat_deg + math.degrees(pos_o[1] / r_n)
-        lon = self.lon_deg + math.degrees(pos_o[0] / (r_e * math.cos(phi)))
-        return lat, lon, self.alt_m + pos_o[2]
+        return self.lat_deg, self.lon_deg, r_n, r_e * math.cos(phi), self.alt_m
 
 
 @dataclass(frozen=True)

@@ -146,22 +146,36 @@ def test_simulator_hello_is_a_valid_frame_of_px4s_protocol():
         assert not ps.SimulatorHello()(data), data
 
 
-def test_hil_sensor_and_state_frames_are_pymavlinks_byte_for_byte():
-    """The per-step frames are packed from the generated payload structs: the same
-    bytes as pymavlink's message objects, each frame with the next sequence number."""
+@pytest.mark.parametrize("c_frame", [True, False], ids=["c", "python"])
+def test_hil_sensor_and_state_frames_are_pymavlinks_byte_for_byte(c_frame, monkeypatch):
+    """The per-step frames are packed from the generated payload structs, the frame
+    conversions and saturations written out: the same bytes as pymavlink's message
+    objects of the converted fields (non-finite and out-of-range values too), each frame
+    with the next sequence number; framed in C (``_cwire.frame``) or by
+    ``_wire.pack_frame``."""
     import numpy as np
 
+    from flypend.link.frames import enu_to_ned, flu_to_frd, quat_o_flu_to_ned_frd, rates_flu_to_frd
+
+    if c_frame and ps._CFRAME is None:
+        pytest.skip("the C kernel is not built or FLYPEND_NO_C_KERNELS is set")
+    if not c_frame:
+        monkeypatch.setattr(ps, "_CFRAME", None)
     mod = ps._mod
     rng = np.random.default_rng(5)
+    odd = [math.inf, -math.inf, math.nan, -0.0, 1e30, -1e30]
     for k in range(400):
         end, ref = ps.Px4SimEnd(), ps.Px4SimEnd()
         v = [float(x) for x in rng.standard_normal(20) * 10.0 ** rng.integers(-3, 6, 20)]
+        if k % 7 == 6:  # the state's saturated fields: not finite, out of range
+            for i in (0, 1, 2, 15, 16, 17):
+                v[i] = odd[int(rng.integers(0, len(odd)))]
         t = int(rng.integers(0, 2**40))
         mag = tuple(v[6:9]) if k % 3 else None
         baro = (v[9], v[10], v[11]) if k % 2 else None
         got = end.pack_hil_sensor(t, v[0:3], v[3:6], mag, baro, k % 5 == 0)
-        a, w = ps.flu_to_frd(v[0:3]), ps.rates_flu_to_frd(v[3:6])
-        m = ps.flu_to_frd(mag) if mag else (0.0, 0.0, 0.0)
+        a, w = flu_to_frd(v[0:3]), rates_flu_to_frd(v[3:6])
+        m = flu_to_frd(mag) if mag else (0.0, 0.0, 0.0)
         p, alt, temp = baro or (0.0, 0.0, 0.0)
         fields = ps.HIL_SENSOR_ACCEL | ps.HIL_SENSOR_GYRO
         fields |= (ps.HIL_SENSOR_MAG if mag else 0) | (ps.HIL_SENSOR_BARO if baro else 0)
@@ -172,8 +186,8 @@ def test_hil_sensor_and_state_frames_are_pymavlinks_byte_for_byte():
         q = tuple(rng.standard_normal(4))
         args = (t, q, v[12:15], v[15] * 100, v[16] * 100, v[17] * 1e4, v[0:3], v[3:6])
         got = end.pack_hil_state_quaternion(*args)
-        qn, wn = ps.quat_o_flu_to_ned_frd(q), ps.rates_flu_to_frd(v[12:15])
-        vel, acc = ps.enu_to_ned(v[0:3]), ps.flu_to_frd(v[3:6])
+        qn, wn = quat_o_flu_to_ned_frd(q), rates_flu_to_frd(v[12:15])
+        vel, acc = enu_to_ned(v[0:3]), flu_to_frd(v[3:6])
         mg = 1000.0 / 9.80665
         msg = mod.MAVLink_hil_state_quaternion_message(
             t,

@@ -206,3 +206,38 @@ def test_the_hold_without_the_relay_is_refused():
             Px4Server(v, "127.0.0.1", 0, 0, out=io.StringIO(), hold_for_ground=True)
     finally:
         plant.close()
+
+
+def test_the_pose_stamps_read_as_frame_stamp_s_reads_them():
+    """Px4Server's shortcut to the captures' stamps (``_pose_stamp_s``) is
+    ``frame_stamp_s`` of every ATT_POS_MOCAP and None for any other frame: MAVLink 1
+    and 2, stamps cut by MAVLink 2's trailing zeros, other messages, short frames."""
+    from flypend.harness.live.physics import _pose_stamp_s
+    from flypend.link import dialect
+    from flypend.link.framing import MSGID_ATT_POS_MOCAP, frame_msgid, frame_stamp_s
+
+    mod = dialect.mavlink()
+    frames = []
+    for v2 in (True, False):
+        mav = mod.MAVLink(None, 1, 1)
+        if not v2:
+            mav.WIRE_PROTOCOL_VERSION = "1.0"
+        for usec in (0, 1, 255, 2**16 + 3, 2**40 + 5, 2**63 + 7, 1_234_567_890):
+            for q in ([1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]):
+                frames.append(mod.MAVLink_att_pos_mocap_message(usec, q, 0, 0, 0).pack(mav))
+        frames.append(mod.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav))
+        frames.append(
+            mod.MAVLink_set_attitude_target_message(123, 1, 1, 0, [1, 0, 0, 0], 0, 0, 0, 0).pack(
+                mav
+            )
+        )
+    frames.append(frames[0][:12])  # cut short
+    frames.append(bytes([0xFD, 0, 0, 0, 0, 1, 1, MSGID_ATT_POS_MOCAP, 0, 0, 0, 0]))  # empty payload
+    frames.append(b"\x00junk")
+    seen = 0
+    for d in frames:
+        want = frame_stamp_s(d) if frame_msgid(d) == MSGID_ATT_POS_MOCAP else None
+        got = _pose_stamp_s(d)
+        assert got == want and type(got) is type(want)
+        seen += want is not None
+    assert seen > 20
