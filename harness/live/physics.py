@@ -156,6 +156,30 @@ def _pose_stamp_s(d: bytes) -> float | None:
     return frame_stamp_s(d) if frame_msgid(d) == MSGID_ATT_POS_MOCAP else None
 
 
+def _field_body(
+    b: tuple[float, float, float], q: tuple[float, float, float, float]
+) -> tuple[float, float, float]:
+    """:meth:`MagneticField.body` of the field ``b`` (east, north, up [gauss]) for the
+    attitude ``q``, written out: ``quat_to_matrix``'s entries, each component ``R^T b``
+    summed from 0.0 in ``sum``'s order (the same floats, signed zeros too)."""
+    qw, qx, qy, qz = q
+    b0, b1, b2 = b
+    return (
+        0.0
+        + (1 - 2 * (qy * qy + qz * qz)) * b0
+        + (2 * (qx * qy + qw * qz)) * b1
+        + (2 * (qx * qz - qw * qy)) * b2,
+        0.0
+        + (2 * (qx * qy - qw * qz)) * b0
+        + (1 - 2 * (qx * qx + qz * qz)) * b1
+        + (2 * (qy * qz + qw * qx)) * b2,
+        0.0
+        + (2 * (qx * qz + qw * qy)) * b0
+        + (2 * (qy * qz - qw * qx)) * b1
+        + (1 - 2 * (qx * qx + qy * qy)) * b2,
+    )
+
+
 def _hit(fds: Sequence[int], ready: Sequence[int]) -> bool:
     """One of ``fds`` is in ``ready`` (what ``select`` returned)."""
     for fd in fds:
@@ -1381,6 +1405,10 @@ class Px4Server(_MocapServer):
         self._geo = self.origin.plane() if type(self.origin) is GeoOrigin else None
         self._isa, self._pressure_altitude = isa, pressure_altitude
         self.field = field or MagneticField()
+        f = self.field
+        self._field_enu = (
+            (f.east_g, f.north_g, f.up_g) if type(f) is MagneticField else None
+        )  # for _send_sensors
         self.noise = noise or SensorNoise()
         seed = np.random.SeedSequence(vehicle.sc.seed).spawn(2)[1]  # not the mocap's
         self._rng = np.random.default_rng(seed)
@@ -1471,22 +1499,26 @@ class Px4Server(_MocapServer):
                 self._handle(self.end.feed(client.greeting))
                 self._wall0 = time.monotonic()
         wall0 = self._wall0
+        v, h, max_speed, monotonic = self.v, self.h, self.max_speed, time.monotonic
+        send_sensors, flush_ground = self._send_sensors, self._flush_ground
+        await_controls, relay_now = self._await_controls, self._relay_now
+        relay = self.relay
         while True:
-            if should_stop() or self.v.t >= duration_s:
-                self._flush_ground()  # the last step's
+            if should_stop() or v.t >= duration_s:
+                flush_ground()  # the last step's
                 if should_stop():
                     return ServeEnd("stopped", "stopped")
                 return ServeEnd("duration", "duration reached")
-            if self.max_speed < math.inf:
+            if max_speed < math.inf:
                 while not should_stop():
-                    ahead = self.v.t / self.max_speed - (time.monotonic() - wall0)
+                    ahead = v.t / max_speed - (monotonic() - wall0)
                     if ahead <= 0:
                         break
                     time.sleep(min(ahead, 0.2))
-            end = self._send_sensors()
+            end = send_sensors()
             if end is None:
-                self._flush_ground()  # the last step's, while PX4 computes this one
-                end = self._await_controls(should_stop)
+                flush_ground()  # the last step's, while PX4 computes this one
+                end = await_controls(should_stop)
             if end is not None:
                 return end
             c1, c2, c3, c4 = self.controls  # each min(max(c, 0.0), 1.0), NaN kept
@@ -1496,14 +1528,16 @@ class Px4Server(_MocapServer):
                 0.0 if c3 < 0.0 else 1.0 if c3 > 1.0 else c3,
                 0.0 if c4 < 0.0 else 1.0 if c4 > 1.0 else c4,
             )
-            self.k += 1
-            self._relay_now()  # what PX4 sent during the step, at its time
+            self.k = k = self.k + 1
+            if relay is not None:
+                relay_now()  # what PX4 sent during the step, at its time
             try:
-                self.v.step(self.k * self.h, motors)
+                v.step(k * h, motors)
             except ValueError as exc:  # the FMU failed, or its state is not finite
                 self._flush_safely()
                 return ServeEnd("plant_failed", f"the plant failed: {exc}")
-            self._flush_autopilot()  # the radio's arrivals go before the next HIL_SENSOR
+            if relay is not None and relay.v._for_autopilot:
+                relay.send_to_autopilot()  # the radio's arrivals go before the next HIL_SENSOR
 
     def _flush_ground(self) -> None:
         """:meth:`_MocapServer._flush_ground`; the captures' stamps to :attr:`ground_ticks`.
@@ -1554,7 +1588,11 @@ class Px4Server(_MocapServer):
         quat = (o[q], o[q + 1], o[q + 2], o[q + 3])
         acc_n = (acc[0] + sa * w[0], acc[1] + sa * w[1], acc[2] + sa * w[2])
         gyro_n = (gyro[0] + sg * w[3], gyro[1] + sg * w[4], gyro[2] + sg * w[5])
-        mag = self.field.body(quat)
+        b = self._field_enu
+        if b is None:  # another field than a MagneticField
+            mag = self.field.body(quat)
+        else:
+            mag = _field_body(b, quat)
         mag_n = (mag[0] + sm * w[6], mag[1] + sm * w[7], mag[2] + sm * w[8])
         baro = None
         if k % self._baro_every == 0:
