@@ -105,7 +105,6 @@ _CFRAME = (
 _S = math.sqrt(0.5)  # flypend.link.frames' quat_o_flu_to_ned_frd
 _MG = 1000.0 / 9.80665  # [mG] per [m/s^2]
 _I32_LO, _I32_HI = -(2**31), 2**31 - 1
-_isfinite = math.isfinite
 
 
 class ActuatorControls(NamedTuple):
@@ -294,28 +293,27 @@ class Px4SimEnd:
         Quaternion body FRD -> NED, rates FRD [rad/s], lat/lon [degE7], alt [mm],
         velocity NED [cm/s], specific force FRD [mG] with g0 = 9.80665 m/s^2.
         """
-        # quat_o_flu_to_ned_frd, rates_flu_to_frd, enu_to_ned, flu_to_frd and _sat
-        # written out (the same operations in the same order)
+        # quat_o_flu_to_ned_frd, rates_flu_to_frd, enu_to_ned and flu_to_frd written
+        # out; _sat is round() alone for a value in range (NaN fails the test)
         qw, qx, qy, qz = quat_o_flu
-        fin = _isfinite
-        r = round(x) if fin(x := lat_deg * 1e7) else 0
-        lat = _I32_LO if r < _I32_LO else _I32_HI if r > _I32_HI else r
-        r = round(x) if fin(x := lon_deg * 1e7) else 0
-        lon = _I32_LO if r < _I32_LO else _I32_HI if r > _I32_HI else r
-        r = round(x) if fin(x := alt_m * 1e3) else 0
-        alt = _I32_LO if r < _I32_LO else _I32_HI if r > _I32_HI else r
-        i16 = []
-        for x in (
-            velocity_o[1] * 100,
-            velocity_o[0] * 100,
-            -velocity_o[2] * 100,
-            accel_flu[0] * _MG,
-            -accel_flu[1] * _MG,
-            -accel_flu[2] * _MG,
-        ):
-            r = round(x) if fin(x) else 0
-            i16.append(-32768 if r < -32768 else 32767 if r > 32767 else r)
-        vn, ve, vd, an, ae, ad = i16
+        x = lat_deg * 1e7
+        lat = round(x) if -2147483648.0 <= x <= 2147483647.0 else _sat(x, _I32_LO, _I32_HI)
+        x = lon_deg * 1e7
+        lon = round(x) if -2147483648.0 <= x <= 2147483647.0 else _sat(x, _I32_LO, _I32_HI)
+        x = alt_m * 1e3
+        alt = round(x) if -2147483648.0 <= x <= 2147483647.0 else _sat(x, _I32_LO, _I32_HI)
+        x = velocity_o[1] * 100
+        vn = round(x) if -32768.0 <= x <= 32767.0 else _i16(x)
+        x = velocity_o[0] * 100
+        ve = round(x) if -32768.0 <= x <= 32767.0 else _i16(x)
+        x = -velocity_o[2] * 100
+        vd = round(x) if -32768.0 <= x <= 32767.0 else _i16(x)
+        x = accel_flu[0] * _MG
+        an = round(x) if -32768.0 <= x <= 32767.0 else _i16(x)
+        x = -accel_flu[1] * _MG
+        ae = round(x) if -32768.0 <= x <= 32767.0 else _i16(x)
+        x = -accel_flu[2] * _MG
+        ad = round(x) if -32768.0 <= x <= 32767.0 else _i16(x)
         payload = _STATE_PACK(
             int(time_usec),
             _S * (qw + qz), _S * (qx + qy), _S * (qx - qy), _S * (qw - qz),

@@ -167,9 +167,14 @@ def test_hil_sensor_and_state_frames_are_pymavlinks_byte_for_byte(c_frame, monke
     for k in range(400):
         end, ref = ps.Px4SimEnd(), ps.Px4SimEnd()
         v = [float(x) for x in rng.standard_normal(20) * 10.0 ** rng.integers(-3, 6, 20)]
-        if k % 7 == 6:  # the state's saturated fields: not finite, out of range
-            for i in (0, 1, 2, 15, 16, 17):
-                v[i] = odd[int(rng.integers(0, len(odd)))]
+        if k % 7 == 6:  # the state's saturated fields: not finite, out of range, at the edges
+            for i, scale in ((0, 100), (1, 100), (2, 100), (15, 1e9), (16, 1e9), (17, 1e7)):
+                edges = [e / scale for e in (32767.4, 32767.5, 32767.6, -32768.5, -32768.6)]
+                edges += [e / scale for e in (2147483647.4, 2147483647.6, -2147483648.6)]
+                pick = odd + edges
+                v[i] = pick[int(rng.integers(0, len(pick)))]
+            for i in (3, 4, 5):  # the acceleration [mG]
+                v[i] = float(rng.choice([32767.4, 32767.6, -32768.6, 1e30, math.nan])) / 101.97
         t = int(rng.integers(0, 2**40))
         mag = tuple(v[6:9]) if k % 3 else None
         baro = (v[9], v[10], v[11]) if k % 2 else None
