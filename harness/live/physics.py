@@ -1569,7 +1569,7 @@ class Px4Server(_MocapServer):
         o = v.side.out.tolist()
         g, a, p, u, q = v.pose_at
         usec = int(round((k + 1) * self.h * 1e6))  # PX4's clock must not start at 0
-        px, py, pz = o[p], o[p + 1], o[p + 2]
+        px, py, pz = o[p : p + 3]
         geo = self._geo
         if geo is None:  # another origin than a GeoOrigin
             try:
@@ -1581,23 +1581,24 @@ class Px4Server(_MocapServer):
             lat = lat0 + _degrees(py / r_n)
             lon = lon0 + _degrees(px / r_e_cos)
             alt = alt0 + pz
-        w = self._rng.standard_normal(10).tolist()  # the same doubles, as Python floats
+        # the same doubles, as Python floats
+        w0, w1, w2, w3, w4, w5, w6, w7, w8, w9 = self._rng.standard_normal(10).tolist()
         sa, sg, sm = nz.accel_mps2, nz.gyro_rad_s, nz.mag_gauss
-        gyro = (o[g], o[g + 1], o[g + 2])
-        acc = (o[a], o[a + 1], o[a + 2])
-        quat = (o[q], o[q + 1], o[q + 2], o[q + 3])
-        acc_n = (acc[0] + sa * w[0], acc[1] + sa * w[1], acc[2] + sa * w[2])
-        gyro_n = (gyro[0] + sg * w[3], gyro[1] + sg * w[4], gyro[2] + sg * w[5])
+        gx, gy, gz = o[g : g + 3]
+        ax, ay, az = o[a : a + 3]
+        quat = tuple(o[q : q + 4])
+        acc_n = (ax + sa * w0, ay + sa * w1, az + sa * w2)
+        gyro_n = (gx + sg * w3, gy + sg * w4, gz + sg * w5)
         b = self._field_enu
         if b is None:  # another field than a MagneticField
             mag = self.field.body(quat)
         else:
             mag = _field_body(b, quat)
-        mag_n = (mag[0] + sm * w[6], mag[1] + sm * w[7], mag[2] + sm * w[8])
+        mag_n = (mag[0] + sm * w6, mag[1] + sm * w7, mag[2] + sm * w8)
         baro = None
         if k % self._baro_every == 0:
             p_pa, temp_k = self._isa(alt)
-            p_pa += nz.baro_pa * w[9]
+            p_pa += nz.baro_pa * w9
             baro = (p_pa / 100.0, self._pressure_altitude(p_pa), temp_k - 273.15)
         data = end.pack_hil_sensor(usec, acc_n, gyro_n, mag_n, baro, k == 0)
         if self._gps_every and k % self._gps_every == 0:
@@ -1605,7 +1606,9 @@ class Px4Server(_MocapServer):
             data += end.pack_hil_gps(usec, lat, lon, alt, vel)
         if self.state_every and k % self.state_every == 0:
             vel = (o[u], o[u + 1], o[u + 2])
-            data += end.pack_hil_state_quaternion(usec, quat, gyro, lat, lon, alt, vel, acc)
+            data += end.pack_hil_state_quaternion(
+                usec, quat, (gx, gy, gz), lat, lon, alt, vel, (ax, ay, az)
+            )
         if k % self._heartbeat_every == 0:
             data += end.pack_heartbeat()
         try:
