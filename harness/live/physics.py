@@ -1619,13 +1619,13 @@ class Px4Server(_MocapServer):
 
     def _handle(self, msgs: list) -> bool:
         """PX4's messages; True if they held its controls for the step."""
-        ActuatorControls, MSGID_HIL_STATE_QUATERNION = self._px4_msgs  # noqa: N806
+        controls_type, state_id = self._px4_msgs
         got = False
         for m in msgs:
-            if type(m) is ActuatorControls:
+            if type(m) is controls_type:
                 self.controls = m.controls[:4]
                 got = True
-            elif m.message_id != MSGID_HIL_STATE_QUATERNION:
+            elif m.message_id != state_id:
                 self.intervals_ignored += 1
             elif m.interval_us < 0:
                 self.state_every = None  # -1: stop
