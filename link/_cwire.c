@@ -1365,6 +1365,178 @@ done:
 
 /* --- ArduPilot's JSON state reply (flypend.link.ardupilot_json.pack_state_at) ---------- */
 
+/* The shortest decimal digits of a double, for its repr: D * 10^-p with the fewest
+   digits that reads back as x (inside x's rounding interval: the midpoints to its
+   neighbours, included for an even significand as round-half-even reads them), the
+   nearest to x of those. Exact in 128-bit integers for 1e-5 <= x < 2^54 (the JSON
+   reply's values); 0 elsewhere, for a tie, or for a subnormal: the caller then asks
+   CPython's dtoa (PyOS_double_to_string), as also without a 128-bit integer type. */
+#ifdef __SIZEOF_INT128__
+static unsigned __int128 pow10_u128[22];
+
+static void init_pow10(void) {
+    pow10_u128[0] = 1;
+    for (int k = 1; k < 22; k++)
+        pow10_u128[k] = pow10_u128[k - 1] * 10u;
+}
+
+static int shortest_digits(double x, uint64_t *digits, int *p_out) {
+    uint64_t bits;
+    memcpy(&bits, &x, sizeof bits);
+    uint64_t mant = bits & ((1ull << 52) - 1);
+    int expo = (int)((bits >> 52) & 0x7ff);
+    if (expo == 0 || expo == 0x7ff)
+        return 0;
+    uint64_t m = mant | (1ull << 52);
+    int b = expo - 1023; /* floor(log2(x)) */
+    if (b > 53)
+        return 0;
+    /* floor(log10(x)) is k or k + 1 (log10(x) lies within 0.302 of b * log10(2)) */
+    int k = (int)floor(b * 0.30102999566398120);
+    int p = 16 - k; /* 17 or 18 digits: finer than any rounding interval of x */
+    if (k < -5 || p > 21)
+        return 0;
+    int s = 54 - b; /* x = 4m * 2^-s */
+    unsigned __int128 ten = pow10_u128[p];
+    unsigned __int128 lo = ((unsigned __int128)(4 * m - (mant == 0 && expo > 1 ? 1 : 2))) * ten;
+    unsigned __int128 hi = ((unsigned __int128)(4 * m + 2)) * ten;
+    unsigned __int128 one = (unsigned __int128)1 << s;
+    uint64_t dmin, dmax;
+    if (m % 2 == 0) { /* the interval's ends read back as x */
+        dmin = (uint64_t)((lo + one - 1) >> s);
+        dmax = (uint64_t)(hi >> s);
+    } else {
+        dmin = (uint64_t)((lo >> s) + 1);
+        dmax = (uint64_t)((hi - 1) >> s);
+    }
+    if (dmin > dmax)
+        return 0; /* (cannot happen: 10^-p is finer than the interval) */
+    while (p > 0) { /* one digit fewer while a candidate is left */
+        uint64_t a = (dmin + 9) / 10, c = dmax / 10;
+        if (a > c)
+            break;
+        dmin = a, dmax = c, p--;
+    }
+    /* the nearest to x * 10^p of the candidates dmin..dmax */
+    unsigned __int128 num = ((unsigned __int128)(4 * m)) * pow10_u128[p];
+    uint64_t r = (uint64_t)(num >> s);
+    unsigned __int128 rem = num & (one - 1), half = one >> 1;
+    if (rem > half)
+        r++;
+    else if (rem == half)
+        return 0; /* a tie: dtoa decides */
+    *digits = r < dmin ? dmin : r > dmax ? dmax : r;
+    *p_out = p;
+    return 1;
+}
+#else
+static void init_pow10(void) {}
+
+static int shortest_digits(double x, uint64_t *digits, int *p_out) {
+    (void)x, (void)digits, (void)p_out;
+    return 0;
+}
+#endif
+
+/* repr(x) of a finite double x into out (at most 24 characters; returns how many), as
+   PyOS_double_to_string(x, 'r', 0, Py_DTSF_ADD_DOT_0, NULL) writes it (float_repr): the
+   shortest digits that read back as x, the nearest to x of those, then pystrtod.c's
+   layout for 'r': an exponent (signed, at least two digits) when the decimal point's
+   place is <= -4 or > 16, else fixed, with ".0" for an integer. -1 with an exception
+   set if dtoa fails. */
+static int json_repr(double x, char *out) {
+    uint64_t m;
+    int p;
+    char *o = out;
+    double ax = fabs(x);
+    if (ax == 0.0 || !shortest_digits(ax, &m, &p)) {
+        char *r = PyOS_double_to_string(x, 'r', 0, Py_DTSF_ADD_DOT_0, NULL);
+        if (r == NULL)
+            return -1;
+        size_t n = strlen(r);
+        if (n > 24) {
+            PyMem_Free(r);
+            PyErr_SetString(PyExc_RuntimeError, "json_repr: a repr longer than 24");
+            return -1;
+        }
+        memcpy(out, r, n);
+        PyMem_Free(r);
+        return (int)n;
+    }
+    if (signbit(x))
+        *o++ = '-';
+    while (m % 10 == 0) { /* (no trailing zero is left by the shortening; kept safe) */
+        m /= 10;
+        p--;
+    }
+    char digits[20];
+    int n = 0;
+    for (uint64_t v = m; v; v /= 10)
+        n++;
+    for (int i = n - 1; i >= 0; i--, m /= 10)
+        digits[i] = (char)('0' + m % 10);
+    int decpt = n - p; /* x = 0.d1d2...dn * 10^decpt */
+    if (decpt <= -4 || decpt > 16) {
+        *o++ = digits[0];
+        if (n > 1) {
+            *o++ = '.';
+            memcpy(o, digits + 1, (size_t)(n - 1));
+            o += n - 1;
+        }
+        int ex = decpt - 1;
+        *o++ = 'e';
+        *o++ = ex < 0 ? '-' : '+';
+        if (ex < 0)
+            ex = -ex;
+        if (ex >= 100) {
+            *o++ = (char)('0' + ex / 100);
+            ex %= 100;
+        }
+        *o++ = (char)('0' + ex / 10);
+        *o++ = (char)('0' + ex % 10);
+    } else if (decpt <= 0) {
+        *o++ = '0';
+        *o++ = '.';
+        memset(o, '0', (size_t)(-decpt));
+        o += -decpt;
+        memcpy(o, digits, (size_t)n);
+        o += n;
+    } else if (decpt < n) {
+        memcpy(o, digits, (size_t)decpt);
+        o += decpt;
+        *o++ = '.';
+        memcpy(o, digits + decpt, (size_t)(n - decpt));
+        o += n - decpt;
+    } else {
+        memcpy(o, digits, (size_t)n);
+        o += n;
+        memset(o, '0', (size_t)(decpt - n));
+        o += decpt - n;
+        *o++ = '.';
+        *o++ = '0';
+    }
+    return (int)(o - out);
+}
+
+static const char json_repr_doc[] =
+    "json_repr(x) -> str\n\n"
+    "repr(x) of a finite float as pack_json_state writes each value (the shortest\n"
+    "digits in exact 128-bit integers where they fit, else CPython's dtoa; tested\n"
+    "against repr). ValueError for a value that is not finite.";
+
+static PyObject *json_repr_py(PyObject *self, PyObject *arg) {
+    double x = PyFloat_AsDouble(arg);
+    if (x == -1.0 && PyErr_Occurred())
+        return NULL;
+    if (!isfinite(x)) {
+        PyErr_SetString(PyExc_ValueError, "json_repr: the value is not finite");
+        return NULL;
+    }
+    char buf[32];
+    int n = json_repr(x, buf);
+    return n < 0 ? NULL : PyUnicode_FromStringAndSize(buf, n);
+}
+
 /* The reply's template around its 17 values (ardupilot_json._STATE_FORMAT). */
 static const char *const json_state_sep[18] = {
     "\n{\"timestamp\":", ",\"imu\":{\"gyro\":[", ",", ",", "],\"accel_body\":[", ",", ",",
@@ -1375,8 +1547,8 @@ static const char *const json_state_sep[18] = {
 static const char pack_json_state_doc[] =
     "pack_json_state(t, v, gyro, accel, position, velocity, quat) -> bytes or None\n\n"
     "flypend.link.ardupilot_json.pack_state_at in C, byte for byte (each value as repr\n"
-    "writes a float). None, for the Python twin to answer, unless v is a list, the\n"
-    "vectors' places are inside it, and t and the 16 values are finite floats.";
+    "writes a float: json_repr). None, for the Python twin to answer, unless v is a\n"
+    "list, the vectors' places are inside it, and t and the 16 values are finite floats.";
 
 static PyObject *pack_json_state(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 7) {
@@ -1431,18 +1603,14 @@ static PyObject *pack_json_state(PyObject *self, PyObject *const *args, Py_ssize
         used += m;
         if (k == 17)
             break;
-        char *r = PyOS_double_to_string(val[k], 'r', 0, Py_DTSF_ADD_DOT_0, NULL);
-        if (r == NULL)
-            return NULL;
-        m = strlen(r);
-        if (used + m + 32 > sizeof buf) { /* a float's repr is at most 24 characters */
-            PyMem_Free(r);
+        if (used + 32 > sizeof buf) { /* a float's repr is at most 24 characters */
             PyErr_SetString(PyExc_RuntimeError, "pack_json_state: reply too long");
             return NULL;
         }
-        memcpy(buf + used, r, m);
-        used += m;
-        PyMem_Free(r);
+        int w = json_repr(val[k], buf + used);
+        if (w < 0)
+            return NULL;
+        used += (size_t)w;
     }
     return PyBytes_FromStringAndSize(buf, (Py_ssize_t)used);
 }
@@ -1463,6 +1631,7 @@ static PyMethodDef methods[] = {
     {"capture", (PyCFunction)(void (*)(void))capture, METH_FASTCALL, capture_doc},
     {"pack_json_state", (PyCFunction)(void (*)(void))pack_json_state, METH_FASTCALL,
      pack_json_state_doc},
+    {"json_repr", json_repr_py, METH_O, json_repr_doc},
     {NULL, NULL, 0, NULL},
 };
 
@@ -1478,6 +1647,7 @@ static struct PyModuleDef module = {
     } while (0)
 
 PyMODINIT_FUNC PyInit__cwire(void) {
+    init_pow10();
     S_HALF = sqrt(0.5);
     crc_init();
     INTERN(s_stats, "stats");

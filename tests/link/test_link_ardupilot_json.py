@@ -293,3 +293,37 @@ def test_the_checks_fast_path_is_refusals():
     assert sum(check.check(d).ok for d in datas) > 1000
     for d in datas:
         assert check.check(d).reason == aj._refusal(d), d
+
+
+@pytest.mark.skipif(_C is None, reason="the link's C kernel is not built")
+def test_the_c_floats_are_reprs():
+    """_cwire.json_repr, each value of the C reply, against repr: random significands at
+    every binary exponent in and around its exact range (1e-5 .. 2**54), powers of two
+    (the uneven rounding interval) and ten, short decimals and their neighbours,
+    integers around 2**53, random bit patterns (the dtoa fallback), signed zeros. (A
+    run of 35 million is in the change's note; this is a sample.)"""
+    import numpy as np
+
+    jr = aj._cwire.json_repr
+    rng = np.random.default_rng(31)
+    mant = rng.integers(0, 1 << 52, 100_000, dtype=np.uint64)
+    ex = rng.integers(1023 - 20, 1023 + 57, 100_000, dtype=np.uint64)
+    xs = (mant | (ex << np.uint64(52))).view(np.float64).tolist()
+    xs += rng.integers(0, 1 << 63, 20_000, dtype=np.uint64).view(np.float64).tolist()
+    for scale in (1e-4, 1e-2, 1.0, 1e3):
+        xs += rng.uniform(-scale, scale, 5_000).tolist()
+    d = rng.integers(1, 10 ** rng.integers(1, 16, 20_000), dtype=np.int64)
+    dec = (d * np.power(10.0, rng.integers(-8, 12, 20_000).astype(float))).tolist()
+    xs += dec + np.nextafter(dec, np.inf).tolist() + np.nextafter(dec, -np.inf).tolist()
+    for k in range(-1074, 1024):
+        x = math.ldexp(1.0, k)
+        xs += [x, math.nextafter(x, math.inf), math.nextafter(x, -math.inf)]
+    xs += [float(f"1e{k}") for k in range(-323, 309)]
+    xs += [2.0**53 + k for k in range(-200, 200)] + [0.0, 1e16, 1e-4, 1e-5, 9.81]
+    xs = [x for x in xs if math.isfinite(x)]
+    xs += [-x for x in xs]
+    wrong = [x for x in xs if jr(x) != repr(x)]
+    assert not wrong, [(repr(x), jr(x)) for x in wrong[:5]]
+    for bad in (math.nan, math.inf, -math.inf):
+        with pytest.raises(ValueError):
+            jr(bad)
