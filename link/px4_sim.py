@@ -95,8 +95,8 @@ if (
     raise ImportError(
         "unexpected wire order of HIL_SENSOR, HIL_STATE_QUATERNION or HIL_ACTUATOR_CONTROLS"
     )
-_SENSOR_ID, _SENSOR_CRC = _SENSOR.id, _SENSOR.crc_extra
-_STATE_ID, _STATE_CRC = _STATE.id, _STATE.crc_extra
+_SENSOR_ID = _SENSOR.id
+_STATE_ID = _STATE.id
 #: :func:`flypend.link._wire.pack_frame` in C (``flypend.link._cwire.frame``: the same
 #: bytes; None while signing), unless FLYPEND_NO_C_KERNELS is set or it is not built.
 _CFRAME = (
@@ -221,11 +221,7 @@ class Px4SimEnd:
             m0, m1, m2,
             p_hpa, 0.0, alt, temp, fields, 0,
         )  # fmt: skip
-        if _CFRAME is not None:
-            b = _CFRAME(self.mav, _SENSOR_ID, _SENSOR_CRC, payload)
-            if b is not None:
-                return b
-        return _wire.pack_frame(self.mav, _SENSOR_ID, _SENSOR_EXTRA, payload)
+        return self._frame(_SENSOR_ID, _SENSOR_EXTRA, payload)
 
     def pack_hil_gps(
         self,
@@ -320,11 +316,7 @@ class Px4SimEnd:
             omega_flu[0], -omega_flu[1], -omega_flu[2],
             lat, lon, alt, vn, ve, vd, 0, 0, an, ae, ad,
         )  # fmt: skip
-        if _CFRAME is not None:
-            b = _CFRAME(self.mav, _STATE_ID, _STATE_CRC, payload)
-            if b is not None:
-                return b
-        return _wire.pack_frame(self.mav, _STATE_ID, _STATE_EXTRA, payload)
+        return self._frame(_STATE_ID, _STATE_EXTRA, payload)
 
     def pack_heartbeat(self) -> bytes:
         """HEARTBEAT of a simulator (type generic, autopilot invalid)."""
