@@ -36,6 +36,7 @@ import sys
 from pathlib import Path
 
 import sympy as sp
+from sympy.core import random as sp_random
 
 __all__ = [
     "HEADER_PATH",
@@ -66,6 +67,12 @@ SYMBOLS = dict(
     fy=sp.Symbol("fy", real=True),
     fz=sp.Symbol("fz", real=True),
 )
+
+
+#: The seed of sympy's random numbers before each derivation: ``sp.factor`` picks random
+#: evaluation points (Wang's algorithm), and some draws take it many minutes where
+#: others take seconds; fixed, every run does the same work (the result is the same).
+FACTOR_SEED = 0
 
 
 @functools.cache
@@ -99,7 +106,9 @@ def forcing() -> tuple[sp.Expr, sp.Expr]:
     S = SYMBOLS
     f = (S["fx"], S["fy"], S["fz"])
     out = []
-    for full, free in zip(derive_forced(), derive(), strict=True):
+    pairs = list(zip(derive_forced(), derive(), strict=True))
+    sp_random.seed(FACTOR_SEED)
+    for full, free in pairs:
         e = sp.factor(sp.cancel(full - free))
         if sp.simplify(e - sum(e.diff(c) * c for c in f)) != 0:
             raise RuntimeError("the generalised force must enter linearly")
@@ -110,6 +119,7 @@ def forcing() -> tuple[sp.Expr, sp.Expr]:
 
 
 def _lagrange(forced: bool) -> tuple[sp.Expr, sp.Expr]:
+    sp_random.seed(FACTOR_SEED)
     t = sp.Symbol("t", real=True)
     S = SYMBOLS
     r, s = sp.Function("r")(t), sp.Function("s")(t)
