@@ -143,7 +143,6 @@ _OFF = HandState.OFF
 _PACK_C = aj.pack_state_at_c
 #: :func:`flypend.link.ardupilot_json.pwm_to_unit`'s range, as the servo path uses it.
 _PWM_LO, _PWM_SPAN = aj.PWM_MIN_US, aj.PWM_MAX_US - aj.PWM_MIN_US
-_degrees, _isfinite = math.degrees, math.isfinite
 _select = select.select
 _U64_AT = struct.Struct("<Q").unpack_from
 #: ATT_POS_MOCAP's id in a MAVLink 2 header: three bytes, little endian.
@@ -156,30 +155,6 @@ def _pose_stamp_s(d: bytes) -> float | None:
     if d[0] == 0xFD and len(d) >= 18 and d[1] >= 8 and (d[7], d[8], d[9]) == _MOCAP_ID:
         return _U64_AT(d, 10)[0] * 1e-6
     return frame_stamp_s(d) if frame_msgid(d) == MSGID_ATT_POS_MOCAP else None
-
-
-def _field_body(
-    b: tuple[float, float, float], q: tuple[float, float, float, float]
-) -> tuple[float, float, float]:
-    """:meth:`MagneticField.body` of the field ``b`` (east, north, up [gauss]) for the
-    attitude ``q``, written out: ``quat_to_matrix``'s entries, each component ``R^T b``
-    summed from 0.0 in ``sum``'s order (the same floats, signed zeros too)."""
-    qw, qx, qy, qz = q
-    b0, b1, b2 = b
-    return (
-        0.0
-        + (1 - 2 * (qy * qy + qz * qz)) * b0
-        + (2 * (qx * qy + qw * qz)) * b1
-        + (2 * (qx * qz - qw * qy)) * b2,
-        0.0
-        + (2 * (qx * qy - qw * qz)) * b0
-        + (1 - 2 * (qx * qx + qz * qz)) * b1
-        + (2 * (qy * qz + qw * qx)) * b2,
-        0.0
-        + (2 * (qx * qz + qw * qy)) * b0
-        + (2 * (qy * qz - qw * qx)) * b1
-        + (1 - 2 * (qx * qx + qy * qy)) * b2,
-    )
 
 
 def _hit(fds: Sequence[int], ready: Sequence[int]) -> bool:
@@ -1453,14 +1428,8 @@ class Px4Server(_MocapServer):
         self.end = Px4SimEnd()
         self._px4_msgs = (ActuatorControls, MSGID_HIL_STATE_QUATERNION)  # for _handle
         self.origin = origin or GeoOrigin()
-        # GeoOrigin.geodetic's constants (its tangent plane), for _send_sensors
-        self._geo = self.origin.plane() if type(self.origin) is GeoOrigin else None
         self._isa, self._pressure_altitude = isa, pressure_altitude
         self.field = field or MagneticField()
-        f = self.field
-        self._field_enu = (
-            (f.east_g, f.north_g, f.up_g) if type(f) is MagneticField else None
-        )  # for _send_sensors
         self.noise = noise or SensorNoise()
         seed = np.random.SeedSequence(vehicle.sc.seed).spawn(2)[1]  # not the mocap's
         self._rng = np.random.default_rng(seed)
@@ -1617,22 +1586,15 @@ class Px4Server(_MocapServer):
 
     def _send_sensors(self) -> ServeEnd | None:
         v, k, end, nz = self.v, self.k, self.end, self.noise
-        # PhysicsVehicle.imu_and_pose and GeoOrigin.geodetic written out (the same floats)
+        # PhysicsVehicle.imu_and_pose written out (the same floats)
         o = v.side.out.tolist()
         g, a, p, u, q = v.pose_at
         usec = int(round((k + 1) * self.h * 1e6))  # PX4's clock must not start at 0
         px, py, pz = o[p : p + 3]
-        geo = self._geo
-        if geo is None:  # another origin than a GeoOrigin
-            try:
-                lat, lon, alt = self.origin.geodetic((px, py, pz))
-            except ValueError as exc:
-                return ServeEnd("plant_failed", f"the plant failed: {exc}")
-        else:
-            lat0, lon0, r_n, r_e_cos, alt0 = geo
-            lat = lat0 + _degrees(py / r_n)
-            lon = lon0 + _degrees(px / r_e_cos)
-            alt = alt0 + pz
+        try:
+            lat, lon, alt = self.origin.geodetic((px, py, pz))
+        except ValueError as exc:
+            return ServeEnd("plant_failed", f"the plant failed: {exc}")
         # the same doubles, as Python floats
         w0, w1, w2, w3, w4, w5, w6, w7, w8, w9 = self._rng.standard_normal(10).tolist()
         sa, sg, sm = nz.accel_mps2, nz.gyro_rad_s, nz.mag_gauss
@@ -1641,11 +1603,7 @@ class Px4Server(_MocapServer):
         quat = tuple(o[q : q + 4])
         acc_n = (ax + sa * w0, ay + sa * w1, az + sa * w2)
         gyro_n = (gx + sg * w3, gy + sg * w4, gz + sg * w5)
-        b = self._field_enu
-        if b is None:  # another field than a MagneticField
-            mag = self.field.body(quat)
-        else:
-            mag = _field_body(b, quat)
+        mag = self.field.body(quat)
         mag_n = (mag[0] + sm * w6, mag[1] + sm * w7, mag[2] + sm * w8)
         baro = None
         if k % self._baro_every == 0:

@@ -104,11 +104,12 @@ class GeoOrigin:
             raise ValueError(
                 f"altitude must be in [-2000, 11000] m AMSL (ISA troposphere), got {alt}"
             )
+        object.__setattr__(self, "_plane", self._tangent_plane())  # (geodetic's, once)
 
     def geodetic(self, pos_o: tuple[float, float, float]) -> tuple[float, float, float]:
         """``(lat [deg], lon [deg], alt [m] AMSL)`` of a position [m] in O (ENU), on
         the tangent plane at the origin (WGS-84 meridian and prime-vertical radii)."""
-        lat0, lon0, r_n, r_e_cos, alt0 = self.plane()
+        lat0, lon0, r_n, r_e_cos, alt0 = self._plane
         lat = lat0 + math.degrees(pos_o[1] / r_n)
         lon = lon0 + math.degrees(pos_o[0] / r_e_cos)
         return lat, lon, alt0 + pos_o[2]
@@ -116,6 +117,9 @@ class GeoOrigin:
     def plane(self) -> tuple[float, float, float, float, float]:
         """The constants of :meth:`geodetic`: ``(lat [deg], lon [deg], meridian radius
         [m], prime-vertical radius times cos(lat) [m], alt [m])`` of the origin."""
+        return self._plane
+
+    def _tangent_plane(self) -> tuple[float, float, float, float, float]:
         phi = math.radians(self.lat_deg)
         s2 = 1.0 - _E2 * math.sin(phi) ** 2
         r_n = _A * (1.0 - _E2) / s2**1.5  # meridian radius of curvature

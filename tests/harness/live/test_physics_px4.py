@@ -162,30 +162,22 @@ def test_boot_steps_go_on_once_the_ground_attached_until_the_first_answer(px4_li
     ground.close()
 
 
-def test_the_sensor_steps_field_and_tangent_plane_are_the_models_floats():
-    """Px4Server's written-out magnetometer (``_field_body``) and tangent plane
-    (``GeoOrigin.plane``) give MagneticField.body's and GeoOrigin.geodetic's floats bit
-    for bit (signed zeros too)."""
+def test_the_tangent_plane_is_geodetics_floats():
+    """GeoOrigin.plane (computed once per origin) gives GeoOrigin.geodetic's floats bit
+    for bit."""
     import math
     import struct
 
     import numpy as np
 
-    from flypend.harness.live.physics import _field_body
-    from flypend.harness.nodes.air_sensors import GeoOrigin, MagneticField
+    from flypend.harness.nodes.air_sensors import GeoOrigin
 
     def bits(t):
         return struct.pack(f"<{len(t)}d", *t)
 
     rng = np.random.default_rng(11)
-    fields = [MagneticField(), MagneticField(0.0, 0.0, 0.0), MagneticField(-0.0, 0.2, -0.0)]
-    quats = [(1.0, 0.0, 0.0, 0.0), (-0.0, -0.0, -0.0, 1.0), (0.5, -0.5, 0.5, -0.5)]
-    quats += [tuple(float(x) for x in q / np.linalg.norm(q)) for q in rng.standard_normal((200, 4))]
-    for f in fields:
-        for q in quats:
-            want = f.body(q)
-            assert bits(_field_body((f.east_g, f.north_g, f.up_g), q)) == bits(want)
     for o in (GeoOrigin(), GeoOrigin(-33.9, 151.2, 3.0)):
+        assert o == GeoOrigin(o.lat_deg, o.lon_deg, o.alt_m)  # (the cache is no field)
         lat0, lon0, r_n, r_e_cos, alt0 = o.plane()
         for p in rng.standard_normal((200, 3)) * 50.0:
             x, y, z = (float(c) for c in p)
