@@ -71,7 +71,7 @@ import select
 import socket
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Container, Iterator, Sequence
 from typing import Literal, Protocol, runtime_checkable
 
 from .framing import frame_msgid
@@ -387,23 +387,36 @@ class UdpTransport:
                 return None
         return None
 
-    def recv_datagram(self, timeout_s: float) -> tuple[bytes, Offer | None] | None:
+    def recv_datagram(
+        self, timeout_s: float, ready: Container[int] | None = None
+    ) -> tuple[bytes, Offer | None] | None:
         """Wait up to ``timeout_s`` [s] for one datagram; ``(data, offer)`` or None.
 
         The peer's lane is read first. ``offer`` is the server gate's decision on it
-        (None with a fixed remote).
+        (None with a fixed remote). ``ready``: the file descriptors a ``select`` on
+        :meth:`fds` found readable; a socket without its own is not read (no call
+        that would find nothing); None: both are.
         """
         got = None
         lane = self._lane
-        if lane is not None:  # _take(lane), inline: the peer's datagram of each step
+        if lane is not None and (ready is None or self._fds_lane[0] in ready):
+            # _take(lane), inline: the peer's datagram of each step
             try:
                 got = lane.recvfrom(65535)
             except BlockingIOError:
                 pass
             except ConnectionRefusedError:
                 got = self._take(lane, 2)
-        if got is None:
-            got = self._take_stranger()
+        if got is None and (ready is None or self._sock.fileno() in ready):
+            if lane is None:  # _take_stranger without a lane (always open): _take, inline
+                try:
+                    got = self._sock.recvfrom(65535)
+                except BlockingIOError:
+                    pass
+                except ConnectionRefusedError:
+                    got = self._take(self._sock, 2)
+            else:
+                got = self._take_stranger()
         if got is None and timeout_s > 0:
             r, _, _ = select.select(self.fds(), [], [], timeout_s)
             if r:
@@ -584,13 +597,17 @@ class UdpPort:
         """The file descriptors to select on (the peer's lane first)."""
         return self.udp.fds()
 
-    def drain(self, limit: int | None = None) -> Iterator[tuple[bytes, Offer]]:
+    def drain(
+        self, limit: int | None = None, ready: Container[int] | None = None
+    ) -> Iterator[tuple[bytes, Offer]]:
         """The waiting datagrams (at most ``limit``), each with its gate's decision,
-        the peer's first; one at a time, so each is handled before the next is read."""
+        the peer's first; one at a time, so each is handled before the next is read.
+        ``ready``: what a ``select`` on :meth:`fds` found readable (only those sockets
+        are read, :meth:`UdpTransport.recv_datagram`); None: every socket."""
         recv = self.udp.recv_datagram
         n = 0
         while limit is None or n < limit:
-            got = recv(0.0)
+            got = recv(0.0, ready)
             if got is None:
                 return
             n += 1
@@ -664,11 +681,13 @@ class UdpPorts:
     def fds(self) -> list[int]:
         return [fd for p in self.ports for fd in p.fds()]
 
-    def drain(self, limit: int | None = None) -> Iterator[tuple[bytes, Offer]]:
+    def drain(
+        self, limit: int | None = None, ready: Container[int] | None = None
+    ) -> Iterator[tuple[bytes, Offer]]:
         """Each port's waiting datagrams in turn (at most ``limit`` each), with its
-        gate's decision."""
+        gate's decision (``ready``: :meth:`UdpPort.drain`)."""
         for p in self.ports:
-            for data, offer in p.drain(limit):
+            for data, offer in p.drain(limit, ready):
                 if offer.changed:
                     self._last = p
                 yield data, offer
@@ -1300,6 +1319,7 @@ class TcpServer:
         self.max_greeting = int(max_greeting)
         self._clock = clock
         self._waiting: dict[int, _Waiting] = {}
+        self._fds_idle: list[int] = []  # fds() while none wait, from its first call
         self.client: TcpClient | None = None
         self.accepted = 0
         self.refused: dict[str, int] = {}
@@ -1333,8 +1353,13 @@ class TcpServer:
         return len(self._waiting)
 
     def fds(self) -> list[int]:
-        """File descriptors to select on: the listening socket and the waiting clients."""
-        return [self._sock.fileno(), *self._waiting]
+        """File descriptors to select on: the listening socket and the waiting clients;
+        while none wait, the same list object (do not modify it)."""
+        if self._waiting:
+            return [self._sock.fileno(), *self._waiting]
+        if not self._fds_idle:
+            self._fds_idle = [self._sock.fileno()]
+        return self._fds_idle
 
     def _refuse(self, reason: str, sock: socket.socket) -> None:
         self.refused[reason] = self.refused.get(reason, 0) + 1
@@ -1407,6 +1432,7 @@ class TcpServer:
         if self.client is not None:
             self.client.close()
         self._sock.close()
+        self._fds_idle = []  # fds() as before: the closed socket's -1
 
 
 class WallClockChannel:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import select
 import socket
 import time
 
@@ -10,9 +11,11 @@ import pytest
 from flypend.link.codec import LinkEnd, ThrustScale
 from flypend.link.peer import FrameCheck, PeerGate
 from flypend.link.signing import SigningConfig, timestamp_from_unix
-from flypend.link.transport import MavutilTransport, UdpTransport
+from flypend.link.transport import MavutilTransport, UdpPort, UdpTransport
 
 SCALE = ThrustScale(20.0)
+#: Only keeps a broken run from hanging (no time budget).
+HANG_S = 60.0
 KEY = bytes(range(32))
 UNIX0 = 1_800_000_000.0
 
@@ -289,3 +292,45 @@ def test_a_flooded_lane_server_reads_strangers_in_batches(monkeypatch):
         assert server.fds() == server.fds()[:1]  # the server socket waits for its turn
         peer.sendto(ground.pack_heartbeat(6, 8, 0, 0, 4), addr)
         assert server.recv_datagram(5.0)[1].from_peer  # the peer still gets through
+
+
+def test_a_drain_reads_only_the_sockets_select_found_ready():
+    """``ready`` (what a ``select`` on ``fds()`` found): the lane and the server
+    socket are each read only with their own file descriptor in it, so a drain makes
+    no read that would find nothing; without ``ready`` both are read, as before."""
+    gate = PeerGate(FrameCheck(None))
+    port = UdpPort("127.0.0.1", 0, "radio", gate, lane=True)
+    addr = port.address
+    ground = LinkEnd.ground(thrust_scale=SCALE)
+    other = LinkEnd.ground(thrust_scale=SCALE, system_id=42)
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger,
+    ):
+        try:
+            peer.bind(("127.0.0.1", 0))
+            stranger.bind(("127.0.0.1", 0))
+            peer.sendto(ground.pack_heartbeat(6, 8, 0, 0, 4), addr)
+            (server_fd,) = port.fds()
+            r, _, _ = select.select(port.fds(), [], [], HANG_S)
+            assert r == [server_fd] and len(list(port.drain(ready=r))) == 1
+            lane_fd, server_fd = port.fds()  # the lane opened
+            peer.sendto(ground.pack_heartbeat(6, 8, 0, 0, 4), addr)
+            stranger.sendto(other.pack_heartbeat(6, 8, 0, 0, 4), addr)
+            end = time.monotonic() + HANG_S
+            while len(select.select(port.fds(), [], [], 0.05)[0]) < 2:
+                assert time.monotonic() < end
+            assert list(port.drain(ready=[])) == []  # none ready: nothing read
+            (got,) = list(port.drain(ready=[lane_fd]))  # the lane's alone
+            assert got[1].from_peer
+            assert [o.from_peer for _, o in port.drain(ready=[server_fd])] == [False]
+            assert select.select(port.fds(), [], [], 0.0)[0] == []
+            for _ in range(2):
+                peer.sendto(ground.pack_heartbeat(6, 8, 0, 0, 4), addr)
+                stranger.sendto(other.pack_heartbeat(6, 8, 0, 0, 4), addr)
+            while len(select.select(port.fds(), [], [], 0.05)[0]) < 2:
+                assert time.monotonic() < end
+            got = list(port.drain())  # None: every socket, the lane's first
+            assert [o.from_peer for _, o in got] == [True, True, False, False]
+        finally:
+            port.close()

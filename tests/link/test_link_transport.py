@@ -431,3 +431,27 @@ def test_unix_socket_free_removes_only_a_leftover(tmp_path):
         assert not unix_socket_free(path) and path.exists()  # someone listens
     assert path.exists()  # closed without unlink: a leftover, as a killed PX4 leaves
     assert unix_socket_free(path) and not path.exists()
+
+
+def test_tcp_server_keeps_its_fd_list_while_no_client_waits():
+    """``fds()`` is the same list object while no client waits (a serve loop compares
+    it by identity), a new one with the waiting client, and the closed socket's -1
+    after ``close``."""
+    import select
+    import socket
+
+    from flypend.link.transport import TcpServer
+
+    server = TcpServer.open(("127.0.0.1", 0), lambda: lambda data: False)
+    try:
+        idle = server.fds()
+        assert server.fds() is idle and idle == [server._sock.fileno()]
+        with socket.create_connection(server.local_address):
+            end = time.monotonic() + HANG_S
+            while not server.waiting:
+                assert time.monotonic() < end
+                server.service(select.select(server.fds(), [], [], 0.05)[0])
+            assert len(server.fds()) == 2 and server.fds()[0] == idle[0]
+    finally:
+        server.close()
+    assert server.fds() == [-1]
