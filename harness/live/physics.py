@@ -134,6 +134,8 @@ MIN_MAX_SPEED = 0.01
 #: Datagrams handled per port before the loop looks at the others (the peer's first).
 _BATCH = 64
 
+#: Normal draws of the PX4 sensor noise taken at once (ten a step).
+_NOISE_BLOCK = 2560
 #: The file descriptors of a port that has none (never modified).
 _NO_FDS: list[int] = []
 #: The plant driver of every flight here (it holds no state).
@@ -626,10 +628,11 @@ class _MocapServer:
     def _say(self, text: str) -> None:
         print(f"[physics {self.v.t:10.3f}] {text}", file=self.out, flush=True)
 
-    def _mocap_in(self, limit: int = _BATCH // 4) -> None:
+    def _mocap_in(self, limit: int = _BATCH // 4, ready: Sequence[int] | None = None) -> None:
         """The ground's datagrams on the mocap port (call it when ``select`` found
-        one of :meth:`_mocap_fds` readable)."""
-        for data, offer in self.mocap.drain(limit):
+        one of its ``fds()`` readable; ``ready``: what it found, only those sockets
+        are read; None: all)."""
+        for data, offer in self.mocap.drain(limit, ready):
             if offer.changed:
                 peer = self.mocap.peer
                 self._say(f"mocap peer {peer[0]}:{peer[1]}")
@@ -1064,6 +1067,10 @@ class AutopilotRelay:
         self._radio_fds = udp.fds if type(radio) is UdpPort else radio.fds  # UdpPort.fds
         self._fds_parts: tuple[list[int], list[int]] = ([], [])
         self._fds: list[int] = []
+        # _watch_autopilot has something to see after a read: always for a stream
+        # (it redials), else only once the port's gate has another peer
+        self._tx_stream = hasattr(autopilot, "connects") or hasattr(autopilot, "disconnects")
+        self._tx_gate = getattr(autopilot, "gate", None)
         self.tx_idle = True
         """At the last :meth:`fds`: the autopilot port has no file descriptor (no
         connection: :meth:`due` then, so that it redials)."""
@@ -1121,27 +1128,29 @@ class AutopilotRelay:
         """What waits on both ports, into the channels at the simulated time now: the
         autopilot's first (sent before its next servo frame), then the ground's.
 
-        ``ready``: the file descriptors a ``select`` on :meth:`fds` found readable; a
-        port with none of them is not read (the autopilot port without a connection
-        is, so that it redials). None: read both."""
+        ``ready``: the file descriptors a ``select`` on the last :meth:`fds` found
+        readable; a port with none of them is not read (the autopilot port without a
+        connection is, so that it redials), nor a socket of the radio port without
+        its own. None: read both."""
         tx_due = ground_due = True
         if ready is not None:
-            fds = self._tx_fds
-            tx_fds = fds() if fds is not None else ()
+            radio_fds, tx_fds = self._fds_parts  # the last fds()'s, what select saw
             tx_due = not tx_fds or _hit(tx_fds, ready)
-            ground_due = _hit(self.radio.fds(), ready)
+            ground_due = _hit(radio_fds, ready)
         if tx_due:
             self._receive_autopilot(limit)
         if ground_due:
-            self._receive_ground(limit)
+            self._receive_ground(limit, ready)
 
     def _receive_autopilot(self, limit: int) -> None:
         v, tx = self.v, self.tx
         recv = tx.recv_from_peer if hasattr(tx, "recv_from_peer") else tx.recv
+        stream, gate = self._tx_stream, self._tx_gate
         try:
             for _ in range(limit):
                 data = recv(0.0)
-                self._watch_autopilot()  # a new connection starts a new stream
+                if stream or (gate is not None and gate.peer != self._ap_peer):
+                    self._watch_autopilot()  # a new connection starts a new stream
                 if not data:
                     break
                 frames = self._from_ap.feed(data)
@@ -1152,9 +1161,9 @@ class AutopilotRelay:
         except OSError as exc:
             raise RelayFailed(f"the autopilot port {self.url} failed: {exc}") from exc
 
-    def _receive_ground(self, limit: int) -> None:
+    def _receive_ground(self, limit: int, ready: Sequence[int] | None = None) -> None:
         v, radio, strict = self.v, self.radio, self.strict
-        for data, offer in radio.drain(limit):
+        for data, offer in radio.drain(limit, ready):
             if offer.changed:
                 self.said.append(f"radio peer {radio.peer[0]}:{radio.peer[1]}")
             if not offer.from_peer:
@@ -1433,6 +1442,8 @@ class Px4Server(_MocapServer):
         self.noise = noise or SensorNoise()
         seed = np.random.SeedSequence(vehicle.sc.seed).spawn(2)[1]  # not the mocap's
         self._rng = np.random.default_rng(seed)
+        self._noise: list[float] = []  # the block of the sensor noise's draws
+        self._noise_at = _NOISE_BLOCK  # the next step's in it
         self.h = 1.0 / sensor_rate_hz
         self._heartbeat_every = round(1.0 / self.h)  # 1 Hz
         self._baro_every = max(1, round(sensor_rate_hz / baro_rate_hz))
@@ -1522,8 +1533,10 @@ class Px4Server(_MocapServer):
         wall0 = self._wall0
         v, h, max_speed, monotonic = self.v, self.h, self.max_speed, time.monotonic
         send_sensors, flush_ground = self._send_sensors, self._flush_ground
-        await_controls, relay_now = self._await_controls, self._relay_now
+        await_controls = self._await_controls
         relay = self.relay
+        self._cfd = self.conn.fileno()
+        self._wait_parts: tuple[list[int], ...] = ()  # _await_controls' select lists
         while True:
             if should_stop() or v.t >= duration_s:
                 flush_ground()  # the last step's
@@ -1549,9 +1562,8 @@ class Px4Server(_MocapServer):
                 0.0 if c3 < 0.0 else 1.0 if c3 > 1.0 else c3,
                 0.0 if c4 < 0.0 else 1.0 if c4 > 1.0 else c4,
             )
+            # (what PX4 sent on its MAVLink port before its controls was read with them)
             self.k = k = self.k + 1
-            if relay is not None:
-                relay_now()  # what PX4 sent during the step, at its time
             try:
                 v.step(k * h, motors)
             except ValueError as exc:  # the FMU failed, or its state is not finite
@@ -1595,8 +1607,14 @@ class Px4Server(_MocapServer):
             lat, lon, alt = self.origin.geodetic((px, py, pz))
         except ValueError as exc:
             return ServeEnd("plant_failed", f"the plant failed: {exc}")
-        # the same doubles, as Python floats
-        w0, w1, w2, w3, w4, w5, w6, w7, w8, w9 = self._rng.standard_normal(10).tolist()
+        # ten normal doubles a step, as Python floats: the generator's stream drawn in
+        # blocks (a block is the same doubles as its draws of ten, in order)
+        i = self._noise_at
+        if i >= _NOISE_BLOCK:
+            self._noise = self._rng.standard_normal(_NOISE_BLOCK).tolist()
+            i = 0
+        self._noise_at = i + 10
+        w0, w1, w2, w3, w4, w5, w6, w7, w8, w9 = self._noise[i : i + 10]
         sa, sg, sm = nz.accel_mps2, nz.gyro_rad_s, nz.mag_gauss
         gx, gy, gz = o[g : g + 3]
         ax, ay, az = o[a : a + 3]
@@ -1643,24 +1661,18 @@ class Px4Server(_MocapServer):
                 self.state_every = max(1, round(m.interval_us * 1e-6 / self.h))
         return got
 
-    def _relay_now(self) -> None:
-        """What waits on the relay's ports now (a ``select`` that does not wait)."""
-        relay = self.relay
-        if relay is not None:
-            fds = relay.fds()
-            r = _select(fds, [], [], 0.0)[0] if fds else []
-            if relay.due(r, fds):  # else its receive would read nothing
-                self._relay_in(r)
-
     def _await_controls(self, should_stop: Callable[[], bool]) -> ServeEnd | None:
         """Wait for PX4's HIL_ACTUATOR_CONTROLS of this step, reading the other ports
         that ``select`` finds readable meanwhile (a boot step's wait is shortened
-        as soon as the ground attaches)."""
+        as soon as the ground attaches). What PX4 sent on its MAVLink port before
+        its controls is read in the ``select`` that finds them, before the step."""
         monotonic = time.monotonic
         start = monotonic()
         conn, tcp, relay, ticks = self.conn, self.tcp, self.relay, self.ground_ticks
         mocap = self.mocap
-        cfd = conn.fileno()
+        mocap_fds_of = mocap.udp.fds if type(mocap) is UdpPort else mocap.fds  # UdpPort.fds
+        cfd = self._cfd
+        relay_fds = _NO_FDS
         answered = False  # PX4's controls came; waiting for the ground's command
         while not should_stop():
             if answered:
@@ -1677,26 +1689,36 @@ class Px4Server(_MocapServer):
                 if wait <= 0:
                     self.unanswered += 1
                     return None
-            tcp_fds, mocap_fds = tcp.fds(), mocap.fds()
+            tcp_fds, mocap_fds = tcp.fds(), mocap_fds_of()
             if relay is not None:
                 relay_fds = relay.fds()
-                fds = tcp_fds + mocap_fds + relay_fds
-            else:
-                fds = tcp_fds + mocap_fds
-            if not answered:  # once PX4 answered, its next bytes wait for the next step
-                fds.append(cfd)
+            # the select lists (with PX4's connection, without), rebuilt when a part
+            # is another list (the ports keep theirs while their sockets stay)
+            parts = self._wait_parts
+            if (
+                not parts
+                or tcp_fds is not parts[0]
+                or mocap_fds is not parts[1]
+                or relay_fds is not parts[2]
+            ):
+                rest = tcp_fds + mocap_fds + relay_fds
+                self._wait_parts = parts = (tcp_fds, mocap_fds, relay_fds, rest + [cfd], rest)
+            # once PX4 answered, its next bytes wait for the next step
+            fds = parts[4] if answered else parts[3]
             r = _select(fds, [], [], wait if wait < 0.2 else 0.2)[0]  # min(wait, 0.2)
+            waiting = len(tcp_fds) > 1  # tcp.waiting (TcpServer.fds)
             if r == [cfd]:  # PX4's answer alone (most steps): no other port is read
-                if tcp.waiting:
+                if waiting:
                     tcp.service(r)
-                if relay is not None and relay.due(r, relay_fds):  # it redials
+                if relay is not None and relay.tx_idle:  # relay.due(r, relay_fds): it redials
                     self._relay_in(r)
             else:
-                if tcp.waiting or _hit(tcp_fds, r):
+                if waiting or _hit(tcp_fds, r):
                     tcp.service(r)  # a second client is refused, a silent one timed out
                 if _hit(mocap_fds, r):
-                    self._mocap_in()
-                if relay is not None and relay.due(r, relay_fds):  # else it reads nothing
+                    self._mocap_in(ready=r)
+                # relay.due(r, relay_fds), from what its fds() saw
+                if relay is not None and (relay.tx_idle or _hit(relay_fds, r)):
                     self._relay_in(r)
                 if answered or cfd not in r:
                     continue

@@ -183,3 +183,25 @@ def test_the_tangent_plane_is_geodetics_floats():
             x, y, z = (float(c) for c in p)
             got = (lat0 + math.degrees(y / r_n), lon0 + math.degrees(x / r_e_cos), alt0 + z)
             assert bits(got) == bits(o.geodetic((x, y, z)))
+
+
+def test_the_sensor_noise_drawn_in_blocks_is_its_draws_of_ten():
+    """The sensor step takes its ten normal draws from blocks of ``_NOISE_BLOCK``: the
+    same doubles, in the same order, as ``standard_normal(10)`` at every step (over
+    block boundaries too); a block holds whole steps."""
+    import struct
+
+    import numpy as np
+
+    from flypend.harness.live.physics import _NOISE_BLOCK
+
+    assert _NOISE_BLOCK % 10 == 0
+    seed = np.random.SeedSequence(1234).spawn(2)[1]
+    per_step, blocks = np.random.default_rng(seed), np.random.default_rng(seed)
+    steps = 3 * _NOISE_BLOCK // 10 + 7
+    want = [x for _ in range(steps) for x in per_step.standard_normal(10).tolist()]
+    got: list[float] = []
+    while len(got) < len(want):
+        got += blocks.standard_normal(_NOISE_BLOCK).tolist()
+    n = len(want)
+    assert struct.pack(f"<{n}d", *got[:n]) == struct.pack(f"<{n}d", *want)
