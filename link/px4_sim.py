@@ -83,17 +83,43 @@ MAX_INTERVAL_US = 1e8
 _SENSOR = _mod.MAVLink_hil_sensor_message
 _STATE = _mod.MAVLink_hil_state_quaternion_message
 _CONTROLS = _mod.MAVLink_hil_actuator_controls_message
+_GPS = _mod.MAVLink_hil_gps_message
+_GPS_PACK, _GPS_EXTRA, _GPS_ID = _GPS.unpacker.pack, bytes((_GPS.crc_extra,)), _GPS.id
 _SENSOR_PACK, _SENSOR_EXTRA = _SENSOR.unpacker.pack, bytes((_SENSOR.crc_extra,))
 _STATE_PACK, _STATE_EXTRA = _STATE.unpacker.pack, bytes((_STATE.crc_extra,))
 _CONTROLS_UNPACK, _CONTROLS_SIZE = _CONTROLS.unpacker.unpack, _CONTROLS.unpacker.size
 _CONTROLS_EXTRA = bytes((_CONTROLS.crc_extra,))
+#: The zeros MAVLink 2 cut from a payload of each length.
+_ZEROS = [bytes(_CONTROLS_SIZE - n) for n in range(_CONTROLS_SIZE + 1)]
+#: pymavlink's CRC (``_wire.crc16``'s, called directly), or None without fastcrc.
+_CRC = _mod.mcrf4xx
+_new_tuple = tuple.__new__  # a NamedTuple's __new__, without its Python frame
 if (
     list(_SENSOR.ordered_fieldnames) != list(_SENSOR.fieldnames)
     or list(_STATE.ordered_fieldnames) != list(_STATE.fieldnames)
     or list(_CONTROLS.ordered_fieldnames) != ["time_usec", "flags", "controls", "mode"]
+    or list(_GPS.ordered_fieldnames)
+    != [
+        "time_usec",
+        "lat",
+        "lon",
+        "alt",
+        "eph",
+        "epv",
+        "vel",
+        "vn",
+        "ve",
+        "vd",
+        "cog",
+        "fix_type",
+        "satellites_visible",
+        "id",
+        "yaw",
+    ]  # fmt: skip
 ):  # the packing below writes the fields in these orders
     raise ImportError(
-        "unexpected wire order of HIL_SENSOR, HIL_STATE_QUATERNION or HIL_ACTUATOR_CONTROLS"
+        "unexpected wire order of HIL_SENSOR, HIL_STATE_QUATERNION, HIL_ACTUATOR_CONTROLS "
+        "or HIL_GPS"
     )
 _SENSOR_ID = _SENSOR.id
 _STATE_ID = _STATE.id
@@ -253,25 +279,25 @@ class Px4SimEnd:
         vn, ve, vd = enu_to_ned(velocity_o)
         ground = math.hypot(vn, ve)
         cog = math.degrees(math.atan2(ve, vn)) % 360.0 if ground > 0.01 else None
-        return self._pack(
-            _mod.MAVLink_hil_gps_message(
-                int(time_usec),
-                3,
-                _sat(lat_deg * 1e7, -(2**31), 2**31 - 1),
-                _sat(lon_deg * 1e7, -(2**31), 2**31 - 1),
-                _sat(alt_m * 1e3, -(2**31), 2**31 - 1),
-                _u16(eph_m * 100),
-                _u16(epv_m * 100),
-                _u16(ground * 100),
-                _i16(vn * 100),
-                _i16(ve * 100),
-                _i16(vd * 100),
-                65535 if cog is None else _sat(cog * 100, 0, 35999),
-                satellites,
-                0,
-                0,
-            )
+        # the fields in their wire order (pymavlink's pack of the message object)
+        payload = _GPS_PACK(
+            int(time_usec),
+            _sat(lat_deg * 1e7, _I32_LO, _I32_HI),
+            _sat(lon_deg * 1e7, _I32_LO, _I32_HI),
+            _sat(alt_m * 1e3, _I32_LO, _I32_HI),
+            _u16(eph_m * 100),
+            _u16(epv_m * 100),
+            _u16(ground * 100),
+            _i16(vn * 100),
+            _i16(ve * 100),
+            _i16(vd * 100),
+            65535 if cog is None else _sat(cog * 100, 0, 35999),
+            3,  # fix_type: 3D
+            satellites,
+            0,  # id
+            0,  # yaw
         )
+        return self._frame(_GPS_ID, _GPS_EXTRA, payload)
 
     def pack_hil_state_quaternion(
         self,
@@ -383,23 +409,30 @@ class Px4SimEnd:
         of ``data`` (PX4's one message per step), decoded as :meth:`feed` decodes them
         through pymavlink; the bytes from the first other frame on, for pymavlink."""
         i, n = 0, len(data)
-        crc16, fin = _wire.crc16, math.isfinite
+        crc, fin = _CRC, math.isfinite
         while n - i >= 12 and data[i] == 0xFD and data[i + 2] == 0:
             mlen = data[i + 1]
             end = i + 12 + mlen
             if end > n or mlen > _CONTROLS_SIZE or data[i + 7] != 93 or data[i + 8] or data[i + 9]:
                 break
-            crc = crc16(data[i + 1 : end - 2], _CONTROLS_EXTRA)  # _wire.crc_ok written out
-            if data[end - 2] != (crc & 0xFF) or data[end - 1] != (crc >> 8):
+            if _CRC is None:
+                c = _wire.crc16(data[i + 1 : end - 2], _CONTROLS_EXTRA)
+            else:  # _wire.crc_ok written out
+                c = crc(_CONTROLS_EXTRA, crc(data[i + 1 : end - 2], 0xFFFF))
+            if data[end - 2] != (c & 0xFF) or data[end - 1] != (c >> 8):
                 break
             payload = data[i + 10 : end - 2]
             if mlen < _CONTROLS_SIZE:
-                payload += bytes(_CONTROLS_SIZE - mlen)  # MAVLink 2 cuts trailing zeros
+                payload += _ZEROS[mlen]  # MAVLink 2 cuts trailing zeros
             fields = _CONTROLS_UNPACK(payload)
             self.counts["frames"] += 1
             controls = fields[2:18]
-            if all(map(fin, controls)):
-                out.append(ActuatorControls(fields[0], controls, fields[18], fields[1]))
+            # the sum of float32 values is finite exactly when each one is (it cannot
+            # overflow a double); else each is looked at
+            if fin(sum(controls)) or all(map(fin, controls)):
+                out.append(
+                    _new_tuple(ActuatorControls, (fields[0], controls, fields[18], fields[1]))
+                )
             else:
                 self.refused["bad_value"] += 1
             i = end

@@ -210,6 +210,49 @@ def test_hil_sensor_and_state_frames_are_pymavlinks_byte_for_byte(c_frame, monke
         assert end.mav.seq == 2
 
 
+@pytest.mark.parametrize("c_frame", [True, False], ids=["c", "python"])
+def test_hil_gps_frames_are_pymavlinks_byte_for_byte(c_frame, monkeypatch):
+    """HIL_GPS packed from its payload struct: the same bytes as pymavlink's message
+    object of the same fields (saturated, not finite, no course), with the next
+    sequence number; framed in C or by ``_wire.pack_frame``."""
+    import numpy as np
+
+    from flypend.link.frames import enu_to_ned
+
+    if c_frame and ps._CFRAME is None:
+        pytest.skip("the C kernel is not built or FLYPEND_NO_C_KERNELS is set")
+    if not c_frame:
+        monkeypatch.setattr(ps, "_CFRAME", None)
+    mod = ps._mod
+    rng = np.random.default_rng(7)
+    odd = [math.inf, -math.inf, math.nan, -0.0, 0.0, 1e30, -1e30, 327.675, -327.685]
+    end, ref = ps.Px4SimEnd(), ps.Px4SimEnd()
+    for k in range(300):
+        v = [float(x) for x in rng.standard_normal(8) * 10.0 ** rng.integers(-3, 4, 8)]
+        if k % 4 == 3:
+            v[int(rng.integers(0, 8))] = odd[int(rng.integers(0, len(odd)))]
+        lat, lon, alt = 47.0 + v[0], 8.0 + v[1], 400.0 + v[2] * 100
+        if k % 9 == 8:
+            lat, lon, alt = 250.0, -250.0, 3e6  # past int32 [degE7], [mm]
+        vel = (v[3], v[4], v[5]) if k % 5 else (0.001, -0.002, v[5])  # no course
+        t = int(rng.integers(0, 2**40))
+        got = end.pack_hil_gps(t, lat, lon, alt, vel, abs(v[6]), abs(v[7]), k % 20)
+        vn, ve, vd = enu_to_ned(vel)
+        ground = math.hypot(vn, ve)
+        cog = math.degrees(math.atan2(ve, vn)) % 360.0 if ground > 0.01 else None
+        msg = mod.MAVLink_hil_gps_message(
+            t, 3,
+            ps._sat(lat * 1e7, -(2**31), 2**31 - 1), ps._sat(lon * 1e7, -(2**31), 2**31 - 1),
+            ps._sat(alt * 1e3, -(2**31), 2**31 - 1),
+            ps._u16(abs(v[6]) * 100), ps._u16(abs(v[7]) * 100), ps._u16(ground * 100),
+            ps._i16(vn * 100), ps._i16(ve * 100), ps._i16(vd * 100),
+            65535 if cog is None else ps._sat(cog * 100, 0, 35999), k % 20, 0, 0,
+        )  # fmt: skip
+        assert got == msg.pack(ref.mav), k
+        ref.mav.seq = (ref.mav.seq + 1) & 0xFF
+        assert end.mav.seq == ref.mav.seq
+
+
 class _PymavlinkOnly(ps.Px4SimEnd):
     """Px4SimEnd with every byte through pymavlink's parser (no fast path)."""
 
@@ -232,6 +275,9 @@ def test_the_controls_fast_path_reads_what_pymavlink_reads():
                 c = [float(x) for x in rng.random(int(rng.integers(0, 17)))]
                 if rng.random() < 0.1:
                     c[:1] = [math.nan]
+                elif c and rng.random() < 0.15:  # not finite, or float32's largest
+                    big = [math.inf, -math.inf, 3.4028234e38, -3.4028234e38]
+                    c[int(rng.integers(0, len(c)))] = big[int(rng.integers(0, 4))]
                 f = px4.pack_actuator_controls(int(rng.integers(0, 2**50)), c, 129, 1)
             elif kind == 5:
                 f = px4.pack_heartbeat()
