@@ -1543,12 +1543,11 @@ class Px4Server(_MocapServer):
                 if should_stop():
                     return ServeEnd("stopped", "stopped")
                 return ServeEnd("duration", "duration reached")
-            if max_speed < math.inf:
-                while not should_stop():
-                    ahead = v.t / max_speed - (monotonic() - wall0)
-                    if ahead <= 0:
-                        break
+            if max_speed < math.inf:  # (should_stop() was just asked)
+                ahead = v.t / max_speed - (monotonic() - wall0)
+                while ahead > 0 and not should_stop():
                     time.sleep(min(ahead, 0.2))
+                    ahead = v.t / max_speed - (monotonic() - wall0)
             end = send_sensors()
             if end is None:
                 flush_ground()  # the last step's, while PX4 computes this one
@@ -1601,7 +1600,7 @@ class Px4Server(_MocapServer):
         # PhysicsVehicle.imu_and_pose written out (the same floats)
         o = v.side.out.tolist()
         g, a, p, u, q = v.pose_at
-        usec = int(round((k + 1) * self.h * 1e6))  # PX4's clock must not start at 0
+        usec = round((k + 1) * self.h * 1e6)  # PX4's clock must not start at 0 (an int)
         px, py, pz = o[p : p + 3]
         try:
             lat, lon, alt = self.origin.geodetic((px, py, pz))
