@@ -18,7 +18,7 @@ from __future__ import annotations
 from typing import Literal
 
 from . import dialect as _dialect
-from .framing import FrameSplitter, frame_msgid
+from .framing import FrameSplitter, frame_bounds, frame_msgid
 
 __all__ = ["FrameFeed", "message_name"]
 
@@ -70,7 +70,18 @@ class FrameFeed:
         return self._splitter.flush()
 
     def feed(self, data: bytes) -> list[tuple[str, bytes]]:
-        frames = self._splitter.feed(data)
         if self.framing == "datagram":
-            self._splitter.flush()
-        return [(message_name(frame_msgid(f)), f) for f in frames]
+            # whole MAVLink 2 frames back to back (the usual datagram): the frames the
+            # splitter would cut, with no garbage, without it
+            bounds = frame_bounds(data) if type(data) is bytes else None
+            if bounds is None:
+                frames = self._splitter.feed(data)
+                self._splitter.flush()
+            elif len(bounds) == 1:
+                frames = [data]
+            else:
+                frames = [data[a:b] for a, b in bounds]
+        else:
+            frames = self._splitter.feed(data)
+        names = _NAMES
+        return [(names.get(frame_msgid(f)) or message_name(frame_msgid(f)), f) for f in frames]

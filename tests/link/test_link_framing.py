@@ -63,3 +63,38 @@ def test_command_long_commands_reads_every_command_of_a_datagram():
     assert command_long_commands(bytes(hb)) == []
     assert command_long_commands(bytes(long1[:-3])) == []  # not whole frames
     assert command_long_commands(b"") == []
+
+
+def test_a_datagram_feed_cuts_what_the_splitter_cuts():
+    """FrameFeed("datagram"): a datagram of whole MAVLink 2 frames is cut by its
+    bounds, anything else by the splitter; both give the splitter's frames, names and
+    garbage count (random datagrams of v2 and v1 frames, signed ones, garbage, cuts)."""
+    import numpy as np
+
+    from flypend.link.relay import FrameFeed, message_name
+
+    g = LinkEnd.ground(thrust_scale=SCALE)
+    gs = LinkEnd.ground(thrust_scale=SCALE, signing=SigningConfig(bytes(32), 1, 10**9))
+    mav1 = v1.MAVLink(None, 1, 1)
+    pool = [
+        g.pack_command(5, (0.1, 0.0, 0.0), 9.0),
+        gs.pack_command(6, (0.0, 0.2, 0.0), 9.0),
+        g.pack_heartbeat(6, 8, 0, 0, 4),
+        bytes(v1.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(mav1)),
+        b"\xfd\x09\x00\x00\x00\x01\x01\x99\x99\x99" + bytes(11),  # an id of no dialect
+        b"junk",
+        b"\xfd",
+    ]
+    rng = np.random.default_rng(3)
+    feed, sp = FrameFeed("datagram"), framing.FrameSplitter()
+    for k in range(2000):
+        parts = [pool[int(i)] for i in rng.integers(0, len(pool), int(rng.integers(1, 5)))]
+        data = b"".join(parts)
+        if k % 5 == 4:
+            data = data[: int(rng.integers(1, len(data) + 1))]
+        want = [(message_name(framing.frame_msgid(f)), f) for f in sp.feed(data)]
+        sp.flush()
+        got = feed.feed(data)
+        assert got == want and all(type(f) is bytes for _, f in got)
+        assert feed.garbage_bytes == sp.garbage_bytes
+    assert feed.garbage_bytes > 0
