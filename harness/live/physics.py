@@ -1536,7 +1536,7 @@ class Px4Server(_MocapServer):
         await_controls = self._await_controls
         relay = self.relay
         self._cfd = self.conn.fileno()
-        self._wait_parts: tuple[list[int], ...] = ()  # _await_controls' select lists
+        self._wait_parts: tuple[Any, ...] = ()  # _await_controls' select lists, parts
         while True:
             if should_stop() or v.t >= duration_s:
                 flush_ground()  # the last step's
@@ -1701,7 +1701,10 @@ class Px4Server(_MocapServer):
                 or relay_fds is not parts[2]
             ):
                 rest = tcp_fds + mocap_fds + relay_fds
-                self._wait_parts = parts = (tcp_fds, mocap_fds, relay_fds, rest + [cfd], rest)
+                # each file descriptor's part: 1 TCP port, 2 mocap, 4 relay, 8 PX4
+                bit = {fd: b for b, p in ((1, tcp_fds), (2, mocap_fds), (4, relay_fds)) for fd in p}
+                bit[cfd] = 8
+                self._wait_parts = parts = (tcp_fds, mocap_fds, relay_fds, rest + [cfd], rest, bit)
             # once PX4 answered, its next bytes wait for the next step
             fds = parts[4] if answered else parts[3]
             r = _select(fds, [], [], wait if wait < 0.2 else 0.2)[0]  # min(wait, 0.2)
@@ -1712,14 +1715,17 @@ class Px4Server(_MocapServer):
                 if relay is not None and relay.tx_idle:  # relay.due(r, relay_fds): it redials
                     self._relay_in(r)
             else:
-                if waiting or _hit(tcp_fds, r):
+                bit, hits = parts[5], 0
+                for fd in r:
+                    hits |= bit[fd]
+                if waiting or hits & 1:
                     tcp.service(r)  # a second client is refused, a silent one timed out
-                if _hit(mocap_fds, r):
+                if hits & 2:
                     self._mocap_in(ready=r)
                 # relay.due(r, relay_fds), from what its fds() saw
-                if relay is not None and (relay.tx_idle or _hit(relay_fds, r)):
+                if relay is not None and (hits & 4 or relay.tx_idle):
                     self._relay_in(r)
-                if answered or cfd not in r:
+                if answered or not hits & 8:
                     continue
             try:
                 data = conn.recv()
