@@ -52,11 +52,11 @@ static unsigned command_mask; /* kinds that are commands (unsigned_command) */
 static double S_HALF;        /* sqrt(0.5), as frames._S */
 
 static PyObject *s_stats, *s_hot_mask, *s_peer_system, *s_state_component, *s_state_ids,
-    *s_signs, *s_full, *s_system_id, *s_component_id, *s_reject, *s_signature,
-    *s_feed_pymavlink, *s_seq, *s_src_system, *s_src_component, *s_signing, *s_sign_outgoing;
+    *s_signs, *s_full, *s_system_id, *s_component_id, *s_reject, *s_signature, *s_unheard,
+    *s_ignore, *s_feed_pymavlink, *s_seq, *s_src_system, *s_src_component, *s_signing, *s_sign_outgoing;
 static PyObject *s_cfeed, *s_datagram, *s_buf, *s_buf_index, *s_mav_c;
-static PyObject *r_foreign_system, *r_foreign_component, *r_unsigned_command, *r_not_for_us,
-    *r_bad_type_mask, *r_bad_value;
+static PyObject *r_unexpected, *r_foreign_system, *r_foreign_component, *r_unsigned_command,
+    *r_not_for_us, *r_bad_type_mask, *r_bad_value;
 
 /* --- CRC-16/MCRF4XX, MAVLink's crc_accumulate, from tables, 8 bytes at a time --------- */
 
@@ -543,6 +543,42 @@ static int kind_of(uint32_t id, unsigned long mask) {
     return -1;
 }
 
+/* An unsigned frame of a dialect message the end has no handler for (end._unheard):
+   counted as pymavlink's decode and _dispatch count it (corrupted for a bad CRC, else
+   ignored as "unexpected"), 1; 0 if the id is not there; -1 with an exception */
+static int unheard(Ctx *c, const uint8_t *d, uint32_t id) {
+    PyObject *map = attr(c->end, c->dict, s_unheard);
+    if (map == NULL)
+        return -1;
+    PyObject *key = PyLong_FromUnsignedLong(id);
+    PyObject *extra = key ? PyObject_GetItem(map, key) : NULL;
+    Py_XDECREF(key);
+    Py_DECREF(map);
+    if (extra == NULL) {
+        if (!PyErr_ExceptionMatches(PyExc_KeyError))
+            return -1;
+        PyErr_Clear();
+        return 0;
+    }
+    if (!PyBytes_Check(extra) || PyBytes_GET_SIZE(extra) != 1) {
+        Py_DECREF(extra);
+        PyErr_SetString(PyExc_TypeError, "_unheard maps message ids to one CRC-extra byte");
+        return -1;
+    }
+    uint8_t e = (uint8_t)PyBytes_AS_STRING(extra)[0];
+    Py_DECREF(extra);
+    Py_ssize_t mlen = d[1];
+    uint16_t crc = crc_acc(d + 1, 9 + mlen, 0xFFFF);
+    crc = crc_acc(&e, 1, crc);
+    if (d[10 + mlen] != (crc & 0xFF) || d[11 + mlen] != (crc >> 8))
+        return add_one(c->stats, F_CORRUPTED) < 0 ? -1 : 1;
+    PyObject *r = PyObject_CallMethodOneArg(c->end, s_ignore, r_unexpected);
+    if (r == NULL)
+        return -1;
+    Py_DECREF(r);
+    return 1;
+}
+
 /* LinkEnd._feed_frame on the frame at [off, off + n) of c->data; 0, or -1 with an
    exception that Python's _feed_frame would raise too */
 static int feed_frame(Ctx *c, Py_ssize_t off, Py_ssize_t n, Py_ssize_t total) {
@@ -553,6 +589,9 @@ static int feed_frame(Ctx *c, Py_ssize_t off, Py_ssize_t n, Py_ssize_t total) {
     uint32_t id = (uint32_t)d[7] | ((uint32_t)d[8] << 8) | ((uint32_t)d[9] << 16);
     int k = kind_of(id, c->hot_mask);
     if (k < 0) {
+        int u = flags ? 0 : unheard(c, d, id);
+        if (u != 0)
+            return u < 0 ? -1 : 0;
         PyObject *f = frame_obj(c, off, n, total);
         if (f == NULL)
             return -1;
@@ -1660,6 +1699,8 @@ PyMODINIT_FUNC PyInit__cwire(void) {
     INTERN(s_system_id, "system_id");
     INTERN(s_component_id, "component_id");
     INTERN(s_reject, "_reject");
+    INTERN(s_unheard, "_unheard");
+    INTERN(s_ignore, "_ignore");
     INTERN(s_signature, "_signature");
     INTERN(s_feed_pymavlink, "_feed_pymavlink");
     INTERN(field_names[F_CORRUPTED], "corrupted");
@@ -1684,6 +1725,7 @@ PyMODINIT_FUNC PyInit__cwire(void) {
     INTERN(s_signing, "signing");
     INTERN(s_sign_outgoing, "sign_outgoing");
     INTERN(r_foreign_system, "foreign_system");
+    INTERN(r_unexpected, "unexpected");
     INTERN(r_foreign_component, "foreign_component");
     INTERN(r_unsigned_command, "unsigned_command");
     INTERN(r_not_for_us, "not_for_us");

@@ -53,6 +53,7 @@ Malformed or unexpected bytes never become a command.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import struct
@@ -207,6 +208,18 @@ _HOT_CLASSES = {
     "ATTITUDE": Attitude,
     "LOCAL_POSITION_NED": LocalPosition,
 }
+
+
+@functools.cache
+def _unheard_of(handled: frozenset[int]) -> dict[int, bytes]:
+    return {i: bytes((c.crc_extra,)) for i, c in _mod.mavlink_map.items() if i not in handled}
+
+
+def _unheard(handlers: dict) -> dict[int, bytes]:
+    """The dialect's message ids without a handler, each with its CRC-extra byte."""
+    return _unheard_of(frozenset(handlers))
+
+
 _HOT_ORDER = tuple(HOT_BY_ID.values())  # the C kernel's order (_wire.HOT's)
 #: One motion capture from :meth:`LinkEnd.feed_capture`: ``(time_usec, position_o,
 #: quat_o_flu, marker_o, quality)``.
@@ -335,6 +348,10 @@ class LinkEnd(Validators):
         self._cfeed = _cwire.feed if self.compiled else None
         self._mav, self._direct = self._new_mavs()
         self._signs = signing is not None
+        # dialect messages this end has no handler for, with their CRC-extra byte: a
+        # valid, unsigned one is ignored without pymavlink's decode (a signing end
+        # decodes them all)
+        self._unheard = {} if self._signs else _unheard(self._handlers)
         self._state_component = 0  # 0: the state from any component of the peer
         self._state_ids = frozenset(_ID[n] for n in accept & STATE_MESSAGES)
 
@@ -913,9 +930,20 @@ class LinkEnd(Validators):
         if flags & 0xFE:
             self.stats.corrupted += 1
             return
-        fast = self._fast.get(data[7] | (data[8] << 8) | (data[9] << 16))
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        fast = self._fast.get(msg_id)
         if fast is None:
-            self._feed_pymavlink(data, t_arrival, out)
+            extra = self._unheard.get(msg_id)
+            if extra is None or flags:
+                self._feed_pymavlink(data, t_arrival, out)
+                return
+            # what pymavlink's decode and _dispatch make of it: a bad CRC, or "unexpected"
+            mlen = data[1]
+            crc = _crc16(data[1 : 10 + mlen], extra)
+            if data[10 + mlen] != (crc & 0xFF) or data[11 + mlen] != (crc >> 8):
+                self.stats.corrupted += 1
+            else:
+                self._ignore("unexpected")
             return
         # a high-rate message: the checks of pymavlink's decode and _dispatch, in order
         try:  # never raise on input bytes

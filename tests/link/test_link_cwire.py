@@ -531,3 +531,55 @@ def test_pack_command_gives_the_same_bytes_counters_and_errors(signing):
     assert p.stats.thrust_clipped > 100 and p.stats.sent > 1500
     with pytest.raises(TypeError, match="7 arguments"):
         codec._cwire.pack_command(c._mav, 1)
+
+
+# --- messages an end has no handler for --------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["ground", "vehicle", "mocap_rx"])
+@pytest.mark.parametrize("signing", [False, True])
+def test_unheard_messages_count_as_pymavlink_decode_counts_them(kind, signing, monkeypatch):
+    """Frames of every dialect message (random payloads, trailing zeros cut, some
+    damaged, some of ids the dialect lacks): the C end and the Python end, which skip
+    pymavlink's decode for a message they have no handler for, deliver and count what
+    an end that decodes every frame with pymavlink does."""
+    rng = np.random.default_rng(1000 + 2 * ["ground", "vehicle", "mocap_rx"].index(kind) + signing)
+    c, p = pair(kind, signing)
+    ref, _ = pair(kind, signing)
+    ref.compiled, ref._cfeed, ref._unheard = False, None, {}  # pymavlink for all
+    assert bool(c._unheard) is bool(p._unheard) is (not signing)
+    decoded = []
+    real = LinkEnd._feed_pymavlink
+
+    def spy(self, data, t, out):
+        if self is not ref:
+            decoded.append((data[7] | data[8] << 8 | data[9] << 16, data[2]))
+        return real(self, data, t, out)
+
+    monkeypatch.setattr(LinkEnd, "_feed_pymavlink", spy)
+    sender = _senders(kind, signing)[0]
+    ids = sorted(mod.mavlink_map)
+    for k in range(3000):
+        frames = []
+        for _ in range(int(rng.choice((1, 1, 2)))):
+            mid = int(rng.choice(ids)) if rng.random() < 0.95 else int(rng.integers(60000, 2**24))
+            cls = mod.mavlink_map.get(mid)
+            size = cls.unpacker.size if cls is not None else int(rng.integers(1, 60))
+            payload = bytes(rng.integers(0, 256, size=size, dtype=np.uint8))
+            if rng.random() < 0.3:  # zeros at the end, cut by the framing
+                payload = payload[: int(rng.integers(1, size + 1))] + bytes(size)
+            extra = bytes((cls.crc_extra,)) if cls is not None else b"\x00"
+            frames.append(_wire.pack_frame(sender._mav, mid, extra, payload))
+        if rng.random() < 0.15:
+            i = int(rng.integers(0, len(frames)))
+            frames[i] = _damage(rng, frames[i])
+        data = b"".join(frames)
+        t = 50.0 + 0.01 * k
+        want = ref.feed(data, t)
+        assert same(check_feed(c, p, data, t), want), data
+        assert same(state(p), state(ref)), data
+    st = ref.stats
+    assert st.ignored_reasons.get("unexpected", 0) > 1500 and st.corrupted > 100
+    # pymavlink decoded only what they handle, unknown ids and frames flagged as signed
+    skipped = [m for m, flags in decoded if m in c._unheard and not flags & 1]
+    assert decoded and not skipped
