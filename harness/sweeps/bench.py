@@ -3,17 +3,19 @@ sweep``), and the same with real firmware (``--target firmware-sweep``)."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import resource
 import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from flypend.harness.core.processes import bytecode_env
 from flypend.harness.sweeps.config import SweepConfig, build_config
 from flypend.harness.sweeps.sweep import SweepResult, run_sweep
 
@@ -303,6 +305,25 @@ def format_firmware_bench(b: Mapping[str, Any]) -> str:
     )
 
 
+#: The flight of ``flypend bench --target ardupilot|px4`` that writes the programs'
+#: bytecode before the timed one [s of flight after the release].
+WARM_UP_S = 2.0
+
+
+@contextlib.contextmanager
+def _environ(env: Mapping[str, str]) -> Iterator[None]:
+    """This process's environment is ``env`` in the block (the sweep's programs inherit
+    it), and what it was after."""
+    saved = dict(os.environ)
+    os.environ.clear()
+    os.environ.update(env)
+    try:
+        yield
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+
+
 #: The pace of ``flypend bench --target ardupilot|px4`` by default [x real time]: as
 #: fast as the lockstep exchange with the physics goes (the largest ``speedup``).
 BENCH_SPEEDUP = 1000.0
@@ -324,7 +345,10 @@ def bench_autopilot(
     worker), so the autopilot runs in its own network namespace; without one, or
     without the binary (``FLYPEND_ARDUCOPTER`` / ``FLYPEND_PX4``), nothing is flown and
     the row says why. A flight that is not flown (the autopilot did not start, e.g.
-    its instance taken by another job) is tried once more.
+    its instance taken by another job) is tried once more. The programs have their
+    modules' bytecode, as an installed flypend (in a private folder, written by a
+    first, untimed flight of :data:`WARM_UP_S`:
+    :func:`~flypend.harness.core.processes.bytecode_env`).
 
     Parameters
     ----------
@@ -348,24 +372,33 @@ def bench_autopilot(
 
     if unshare_prefix() is None:
         return {"vehicle": vehicle, "skipped": "no private network namespace (unshare -n)"}
-    for _ in range(2):
+
+    def fly(seconds: float) -> dict[str, Any]:
+        return bench_firmware_sweep(
+            1,
+            workers=1,
+            vehicle=vehicle,
+            scenario=scenario,
+            duration_s=seconds,
+            loss=loss,
+            binary=binary,
+            speedup=BENCH_SPEEDUP if speedup is None else speedup,
+        )
+
+    with (
+        tempfile.TemporaryDirectory(prefix="flypend-bytecode-") as pycache,
+        _environ(bytecode_env(pycache)),
+    ):
         try:
-            b = bench_firmware_sweep(
-                1,
-                workers=1,
-                vehicle=vehicle,
-                scenario=scenario,
-                duration_s=duration_s,
-                loss=loss,
-                binary=binary,
-                speedup=BENCH_SPEEDUP if speedup is None else speedup,
-            )
+            fly(WARM_UP_S)
+            for _ in range(2):
+                b = fly(duration_s)
+                if b["flown"]:
+                    break
+            else:
+                return {"vehicle": vehicle, "skipped": f"not flown: {b['not_flown'][0]}"}
         except SweepError as e:
             return {"vehicle": vehicle, "skipped": str(e)}
-        if b["flown"]:
-            break
-    else:
-        return {"vehicle": vehicle, "skipped": f"not flown: {b['not_flown'][0]}"}
     return {
         "vehicle": vehicle,
         "speedup": b["speedup"],

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import pytest
 
@@ -151,3 +152,34 @@ def test_cpu_per_simulated_second_of_each_program_from_flown_runs():
     got = _cpu_per_sim_s(rows)
     assert got == {"physics": 300.0, "autopilot": 200.0, "control": 50.0}
     assert all(math.isnan(v) for v in _cpu_per_sim_s([]).values())
+
+
+def test_autopilot_bench_flies_with_bytecode_after_an_untimed_flight(monkeypatch):
+    """Its programs find their modules' bytecode as in an installed flypend: a first,
+    untimed flight writes it into a private folder, and the environment is this
+    process's own again afterwards."""
+    from flypend.harness.sweeps import bench as sweeps_bench
+    from flypend.harness.sweeps import launch
+
+    monkeypatch.setattr(launch, "unshare_prefix", lambda: ["unshare"])
+    monkeypatch.setenv("PYTHONDONTWRITEBYTECODE", "1")
+    before = dict(os.environ)
+    flights = []
+
+    def sweep(n, **kw):
+        env = os.environ
+        flights.append((kw["duration_s"], env.get("PYTHONPYCACHEPREFIX"), env.copy()))
+        return {
+            "flown": 1, "balanced": 1, "speedup": kw["speedup"], "real_time_factor_mean": 9.0,
+            "max_angle_median_deg": 4.0, "run_wall_mean_s": 5.0, "cpu_ms_per_sim_s": {},
+            "load_before": 0.1, "load_after": 0.2, "not_flown": [],
+        }  # fmt: skip
+
+    monkeypatch.setattr(sweeps_bench, "bench_firmware_sweep", sweep)
+    row = bench_autopilot("px4", duration_s=20.0)
+    assert row["real_time_factor"] == 9.0 and row["flown"]
+    (warm_s, warm_dir, warm_env), (timed_s, timed_dir, timed_env) = flights
+    assert (warm_s, timed_s) == (sweeps_bench.WARM_UP_S, 20.0)
+    assert warm_dir and warm_dir == timed_dir  # the timed flight reads what the first wrote
+    assert "PYTHONDONTWRITEBYTECODE" not in warm_env and "PYTHONDONTWRITEBYTECODE" not in timed_env
+    assert dict(os.environ) == before
