@@ -1438,6 +1438,28 @@ static int shortest_digits(double x, uint64_t *digits, int *p_out) {
 }
 #endif
 
+/* "00" to "99": the two decimal digits of each number below 100. */
+static const char digit_pairs[201] =
+    "00010203040506070809101112131415161718192021222324252627282930313233343536373839"
+    "40414243444546474849505152535455565758596061626364656667686970717273747576777879"
+    "8081828384858687888990919293949596979899";
+
+/* The number of decimal digits of m > 0 (1 to 20). */
+static int digit_count(uint64_t m) {
+    static const uint64_t pow10_u64[20] = {
+        1ull, 10ull, 100ull, 1000ull, 10000ull, 100000ull, 1000000ull, 10000000ull,
+        100000000ull, 1000000000ull, 10000000000ull, 100000000000ull, 1000000000000ull,
+        10000000000000ull, 100000000000000ull, 1000000000000000ull, 10000000000000000ull,
+        100000000000000000ull, 1000000000000000000ull, 10000000000000000000ull,
+    };
+    int n = 17; /* the usual: a double's 15 to 17 digits */
+    while (n > 1 && m < pow10_u64[n - 1])
+        n--;
+    while (n < 20 && m >= pow10_u64[n])
+        n++;
+    return n;
+}
+
 /* repr(x) of a finite double x into out (at most 24 characters; returns how many), as
    PyOS_double_to_string(x, 'r', 0, Py_DTSF_ADD_DOT_0, NULL) writes it (float_repr): the
    shortest digits that read back as x, the nearest to x of those, then pystrtod.c's
@@ -1449,7 +1471,13 @@ static int json_repr(double x, char *out) {
     int p;
     char *o = out;
     double ax = fabs(x);
-    if (ax == 0.0 || !shortest_digits(ax, &m, &p)) {
+    if (ax == 0.0) { /* repr's "0.0" and "-0.0" */
+        static const char zero[] = "-0.0";
+        int neg = signbit(x) != 0;
+        memcpy(out, zero + 1 - neg, (size_t)(3 + neg));
+        return 3 + neg;
+    }
+    if (!shortest_digits(ax, &m, &p)) {
         char *r = PyOS_double_to_string(x, 'r', 0, Py_DTSF_ADD_DOT_0, NULL);
         if (r == NULL)
             return -1;
@@ -1470,11 +1498,21 @@ static int json_repr(double x, char *out) {
         p--;
     }
     char digits[20];
-    int n = 0;
-    for (uint64_t v = m; v; v /= 10)
-        n++;
-    for (int i = n - 1; i >= 0; i--, m /= 10)
-        digits[i] = (char)('0' + m % 10);
+    int n = digit_count(m);
+    int i = n;
+    while (m >= 100) { /* two digits a step, from the last */
+        unsigned d = (unsigned)(m % 100);
+        m /= 100;
+        i -= 2;
+        digits[i] = digit_pairs[2 * d];
+        digits[i + 1] = digit_pairs[2 * d + 1];
+    }
+    if (m >= 10) {
+        digits[i - 2] = digit_pairs[2 * m];
+        digits[i - 1] = digit_pairs[2 * m + 1];
+    } else {
+        digits[i - 1] = (char)('0' + m);
+    }
     int decpt = n - p; /* x = 0.d1d2...dn * 10^decpt */
     if (decpt <= -4 || decpt > 16) {
         *o++ = digits[0];
