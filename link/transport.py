@@ -915,10 +915,13 @@ class TcpClientTransport(_SocketStream):
             time.sleep(max(0.0, min(timeout_s, self._next_try - time.monotonic())))
             return b""
         try:
-            r, _, _ = select.select([sock], [], [], max(timeout_s, 0.0))
-            if not r:
-                return b""
-            data = sock.recv(65536)
+            if timeout_s > 0.0:
+                r, _, _ = select.select([sock], [], [], timeout_s)
+                if not r:
+                    return b""
+            data = sock.recv(65536)  # (non-blocking: nothing there is BlockingIOError)
+        except BlockingIOError:
+            return b""
         except (OSError, ValueError):
             self._drop(sock)
             return b""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+import socket
 import time
 
 import pytest
@@ -455,3 +456,32 @@ def test_tcp_server_keeps_its_fd_list_while_no_client_waits():
     finally:
         server.close()
     assert server.fds() == [-1]
+
+
+def test_tcp_client_recv_without_a_wait_reads_what_is_there_and_sees_the_close():
+    """``recv(0.0)`` (the relay's read) is one non-blocking read: nothing there is b""
+    with the connection kept, the server's bytes come whole, its close drops the
+    connection (to redial)."""
+    from flypend.link.transport import TcpClientTransport
+
+    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    cli = TcpClientTransport(*srv.getsockname(), retry_s=0.05)
+    try:
+        assert cli.recv(0.0) == b""  # dials
+        conn, _ = srv.accept()
+        assert cli.fds() and cli.recv(0.0) == b"" and cli.fds()  # nothing yet: still connected
+        conn.sendall(b"abc" * 1000)
+        got, end = b"", time.monotonic() + 5.0
+        while len(got) < 3000 and time.monotonic() < end:
+            got += cli.recv(0.0) or cli.recv(0.05)
+        assert got == b"abc" * 1000 and cli.bytes_in == 3000
+        conn.close()
+        end = time.monotonic() + 5.0
+        while cli.fds() and time.monotonic() < end:
+            cli.recv(0.0)
+        assert cli.fds() == []  # dropped, to redial
+    finally:
+        cli.close()
+        srv.close()
