@@ -33,6 +33,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <structmember.h>
 #include <math.h>
 #include <string.h>
 
@@ -901,23 +902,42 @@ enum {
     M_LIM2, M_HOVER, M_G, M_L, M_TR, M_TT, M_D, M_ITAU, M_BASED, M_GAIN, M_GAINV, N_MODEL
 };
 
-/* The types whose instances observe() reads and writes through their __dict__ (as the
-   generic attribute access does, without its type lookups): the generic getattro and
-   setattro and no data descriptor of the names observe() stores, checked once per type
-   and version (a change to the class, or to a base, checks again). One per role. */
+/* The types whose instances observe() reads and writes directly (as the generic attribute
+   access does, without its type lookups): the generic getattro and setattro, and each name
+   either a writable object slot (a __slots__ entry: read and written at its offset) or
+   no data descriptor at all (in the instance __dict__); checked once per type and version
+   (a change to the class, or to a base, checks again). One per role. Anything else takes
+   the generic attribute access. */
+#define MAX_NAMES 12
 typedef struct {
     PyTypeObject *tp;
     unsigned int version;
-    int plain;
+    int plain, dict;           /* plain: as above; dict: some name lives in the __dict__ */
+    Py_ssize_t off[MAX_NAMES]; /* > 0: the slot's offset; 0: the __dict__ */
 } Plain;
 
+/* an instance as observe() reaches it: its names, and its dict and slots where plain */
+typedef struct {
+    PyObject *obj, *dict, **names[MAX_NAMES];
+    const Py_ssize_t *off; /* NULL: the generic attribute access */
+} Inst;
+
 static Plain plain_ctl, plain_obs;
-static PyObject **ctl_names[] = {&n_run, &n_stamp_offset, &n_c_gate, &n_observer,
-                                 &n_last_sample, &n_t_step, &n_meas, &n_seen, &n_last_seen,
-                                 &n_on_ground, &n_estimate, &n_learn_from};
-static PyObject **obs_names[] = {&n_t, &n_max_horizon, &n_c_model, &n_x, &n_pendulum_valid,
-                                 &n_hist_t, &n_hist_u, &n_ua, &n_max_substep, &n_hold, &n_dvz,
-                                 &n_dt_update};
+/* the names, in the orders of C_* and O_* */
+enum {
+    C_RUN, C_STAMP_OFFSET, C_C_GATE, C_OBSERVER, C_LAST_SAMPLE, C_T_STEP, C_MEAS, C_SEEN,
+    C_LAST_SEEN, C_ON_GROUND, C_ESTIMATE, C_LEARN_FROM, N_CTL
+};
+enum {
+    O_T, O_MAX_HORIZON, O_C_MODEL, O_X, O_PENDULUM_VALID, O_HIST_T, O_HIST_U, O_UA,
+    O_MAX_SUBSTEP, O_HOLD, O_DVZ, O_DT_UPDATE, N_OBS
+};
+static PyObject **ctl_names[N_CTL] = {&n_run, &n_stamp_offset, &n_c_gate, &n_observer,
+                                      &n_last_sample, &n_t_step, &n_meas, &n_seen,
+                                      &n_last_seen, &n_on_ground, &n_estimate, &n_learn_from};
+static PyObject **obs_names[N_OBS] = {&n_t, &n_max_horizon, &n_c_model, &n_x,
+                                      &n_pendulum_valid, &n_hist_t, &n_hist_u, &n_ua,
+                                      &n_max_substep, &n_hold, &n_dvz, &n_dt_update};
 
 static int valid_version(PyTypeObject *tp) {
 #ifdef Py_TPFLAGS_VALID_VERSION_TAG
@@ -927,53 +947,97 @@ static int valid_version(PyTypeObject *tp) {
     return tp->tp_version_tag != 0;
 }
 
-/* obj's __dict__ (a new reference) if its type is plain for names, else NULL (no
-   exception): then observe() takes the generic attribute access */
-static PyObject *plain_dict(PyObject *obj, Plain *c, PyObject **names[], size_t n) {
+/* the offset of name's writable object slot in tp's instances, 0 for no data descriptor
+   (the instance __dict__), -1 for anything else */
+static Py_ssize_t slot_offset(PyTypeObject *tp, PyObject *name) {
+    PyObject *d = _PyType_Lookup(tp, name); /* borrowed; never raises */
+    if (d == NULL || Py_TYPE(d)->tp_descr_set == NULL)
+        return 0;
+    if (!Py_IS_TYPE(d, &PyMemberDescr_Type))
+        return -1;
+    PyMemberDef *m = ((PyMemberDescrObject *)d)->d_member;
+    if (m->type != T_OBJECT_EX || (m->flags & READONLY) || m->offset <= 0 ||
+        !PyType_IsSubtype(tp, PyDescr_TYPE(d)) ||
+        m->offset + (Py_ssize_t)sizeof(PyObject *) > tp->tp_basicsize)
+        return -1;
+    return m->offset;
+}
+
+/* obj as observe() reaches it (in->dict a new reference, or NULL): directly where its
+   type is plain for names (above), else through the generic attribute access */
+static void reach(PyObject *obj, Plain *c, PyObject **names[], int n, Inst *in) {
     PyTypeObject *tp = Py_TYPE(obj);
+    in->obj = obj;
+    in->dict = NULL;
+    in->off = NULL;
+    memcpy(in->names, names, n * sizeof names[0]);
     if (!(tp == c->tp && valid_version(tp) && tp->tp_version_tag == c->version)) {
         int plain = tp->tp_getattro == PyObject_GenericGetAttr &&
                     tp->tp_setattro == PyObject_GenericSetAttr;
-        for (size_t i = 0; plain && i < n; i++) {
-            PyObject *d = _PyType_Lookup(tp, *names[i]); /* borrowed; never raises */
-            plain = d == NULL || Py_TYPE(d)->tp_descr_set == NULL;
+        c->dict = 0;
+        for (int i = 0; plain && i < n; i++) {
+            c->off[i] = slot_offset(tp, *names[i]);
+            plain = c->off[i] >= 0;
+            c->dict |= c->off[i] == 0;
         }
         c->tp = NULL;
         if (!valid_version(tp)) /* (a type without a version: checked each time) */
-            return NULL;
+            return;
         c->tp = tp;
         c->version = tp->tp_version_tag;
         c->plain = plain;
     }
     if (!c->plain)
-        return NULL;
-    PyObject *dict = PyObject_GenericGetDict(obj, NULL);
-    if (dict == NULL)
-        PyErr_Clear();
-    return dict;
+        return;
+    if (c->dict) {
+        in->dict = PyObject_GenericGetDict(obj, NULL);
+        if (in->dict == NULL) {
+            PyErr_Clear();
+            return;
+        }
+    }
+    in->off = c->off;
 }
 
-/* obj.name (a new reference), from dict where it is obj's plain __dict__ */
-static PyObject *get(PyObject *obj, PyObject *dict, PyObject *name) {
-    if (dict != NULL) {
-        PyObject *v = PyDict_GetItemWithError(dict, name);
+/* in's attribute i (a new reference) */
+static PyObject *get(const Inst *in, int i) {
+    PyObject *name = *in->names[i];
+    if (in->off != NULL) {
+        if (in->off[i] > 0) {
+            PyObject *v = *(PyObject **)((char *)in->obj + in->off[i]);
+            if (v != NULL)
+                return Py_NewRef(v);
+            PyErr_Format(PyExc_AttributeError, "'%.200s' object has no attribute '%U'",
+                         Py_TYPE(in->obj)->tp_name, name);
+            return NULL;
+        }
+        PyObject *v = PyDict_GetItemWithError(in->dict, name);
         if (v != NULL)
             return Py_NewRef(v);
         if (PyErr_Occurred())
             return NULL;
     }
-    return PyObject_GetAttr(obj, name);
+    return PyObject_GetAttr(in->obj, name);
 }
 
-/* obj.name = v; -1 with an exception */
-static int put(PyObject *obj, PyObject *dict, PyObject *name, PyObject *v) {
-    return dict != NULL ? PyDict_SetItem(dict, name, v) : PyObject_SetAttr(obj, name, v);
+/* in's attribute i = v; -1 with an exception */
+static int put(const Inst *in, int i, PyObject *v) {
+    if (in->off == NULL)
+        return PyObject_SetAttr(in->obj, *in->names[i], v);
+    if (in->off[i] > 0) {
+        PyObject **p = (PyObject **)((char *)in->obj + in->off[i]);
+        PyObject *old = *p;
+        *p = Py_NewRef(v);
+        Py_XDECREF(old);
+        return 0;
+    }
+    return PyDict_SetItem(in->dict, *in->names[i], v);
 }
 
-/* obj.name as a double: 1 if it is an exact float, 0 if not (the Python decides), -1 with
-   an exception */
-static int float_attr(PyObject *obj, PyObject *dict, PyObject *name, double *out) {
-    PyObject *v = get(obj, dict, name);
+/* in's attribute i as a double: 1 if it is an exact float, 0 if not (the Python decides),
+   -1 with an exception */
+static int float_attr(const Inst *in, int i, double *out) {
+    PyObject *v = get(in, i);
     if (v == NULL)
         return -1;
     int ok = PyFloat_CheckExact(v);
@@ -983,11 +1047,11 @@ static int float_attr(PyObject *obj, PyObject *dict, PyObject *name, double *out
     return ok;
 }
 
-/* obj.name = v (a new reference, stolen); -1 with an exception */
-static int put_new(PyObject *obj, PyObject *dict, PyObject *name, PyObject *v) {
+/* in's attribute i = v (a new reference, stolen); -1 with an exception */
+static int put_new(const Inst *in, int i, PyObject *v) {
     if (v == NULL)
         return -1;
-    int r = put(obj, dict, name, v);
+    int r = put(in, i, v);
     Py_DECREF(v);
     return r;
 }
@@ -1003,8 +1067,9 @@ PyDoc_STRVAR(observe_doc,
              "a re-initialisation, the end of a refused run, values that are not exact\n"
              "floats, a missing attribute): observe_values' Python, the twin, takes the\n"
              "sample then. Where the classes of the controller and the observer have\n"
-             "the generic attribute access and no data descriptor of these names, their\n"
-             "instance dicts are read and written directly (the same values).");
+             "the generic attribute access and each of these names a writable slot or no\n"
+             "data descriptor, their slots and instance dicts are read and written\n"
+             "directly (the same values).");
 
 static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
@@ -1022,12 +1087,14 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     if (!(isfinite(t) && isfinite(p[0] + p[1] + p[2]) && isfinite(qn) && qn > 1e-12))
         Py_RETURN_NONE; /* rejected: counted by the Python */
     /* owned references, released at the end */
-    PyObject *cd = NULL, *od = NULL, *obs = NULL, *gate = NULL, *model = NULL, *x0 = NULL,
+    PyObject *obs = NULL, *gate = NULL, *model = NULL, *x0 = NULL,
              *valid = NULL, *ht = NULL, *hu = NULL, *res = NULL, *meas = NULL, *tobj = NULL;
     double gv[N_GATE], off, t_obs, last, ts, horizon, lim2 = 0.0;
     int k, committed = 0;
-    cd = plain_dict(ctl, &plain_ctl, ctl_names, sizeof ctl_names / sizeof ctl_names[0]);
-    PyObject *run = get(ctl, cd, n_run);
+    Inst ci, oi;
+    oi.dict = NULL;
+    reach(ctl, &plain_ctl, ctl_names, N_CTL, &ci);
+    PyObject *run = get(&ci, C_RUN);
     if (run == NULL)
         goto done;
     int quiet = PyLong_CheckExact(run) && PyLong_AsLong(run) == 0;
@@ -1036,35 +1103,35 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         PyErr_Clear();
         goto python; /* a refused run ends: the Python notes it */
     }
-    gate = get(ctl, cd, n_c_gate);
+    gate = get(&ci, C_C_GATE);
     if (gate == NULL)
         goto done;
     if (!exact_tuple(gate, N_GATE, gv))
         goto python;
-    if ((k = float_attr(ctl, cd, n_stamp_offset, &off)) <= 0)
+    if ((k = float_attr(&ci, C_STAMP_OFFSET, &off)) <= 0)
         goto fail_or_python;
     t += off;
     double mp = gv[G_MAXP];
     if (!(fabs(p[0]) <= mp && fabs(p[1]) <= mp && fabs(p[2]) <= mp))
         goto python;
-    obs = get(ctl, cd, n_observer);
+    obs = get(&ci, C_OBSERVER);
     if (obs == NULL)
         goto done;
-    od = plain_dict(obs, &plain_obs, obs_names, sizeof obs_names / sizeof obs_names[0]);
-    if ((k = float_attr(obs, od, n_t, &t_obs)) <= 0) /* None: the first sample initialises */
+    reach(obs, &plain_obs, obs_names, N_OBS, &oi);
+    if ((k = float_attr(&oi, O_T, &t_obs)) <= 0) /* None: the first sample initialises */
         goto fail_or_python;
-    if ((k = float_attr(ctl, cd, n_last_sample, &last)) <= 0)
+    if ((k = float_attr(&ci, C_LAST_SAMPLE, &last)) <= 0)
         goto fail_or_python;
     if (t <= t_obs)
         goto python;
-    if ((k = float_attr(ctl, cd, n_t_step, &ts)) <= 0)
+    if ((k = float_attr(&ci, C_T_STEP, &ts)) <= 0)
         goto fail_or_python;
     double clock = ts > t_obs ? ts : t_obs;
     if (t - clock > gv[G_LEAD] && clock > -INFINITY)
         goto python;
     if (t < ts - gv[G_TIMEOUT])
         goto python;
-    if ((k = float_attr(obs, od, n_max_horizon, &horizon)) <= 0)
+    if ((k = float_attr(&oi, O_MAX_HORIZON, &horizon)) <= 0)
         goto fail_or_python;
     if (t - t_obs > horizon)
         goto python; /* re-initialised */
@@ -1072,9 +1139,9 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     Prop pr;
     double xv[NX], uv[NU], x[NX], u[NU], v[8], dvz;
     int seen, pvalid;
-    if ((model = get(obs, od, n_c_model)) == NULL ||
-        (x0 = get(obs, od, n_x)) == NULL ||
-        (valid = get(obs, od, n_pendulum_valid)) == NULL)
+    if ((model = get(&oi, O_C_MODEL)) == NULL ||
+        (x0 = get(&oi, O_X)) == NULL ||
+        (valid = get(&oi, O_PENDULUM_VALID)) == NULL)
         goto done;
     if (!PyTuple_CheckExact(model) || PyTuple_GET_SIZE(model) != N_MODEL ||
         !PyList_CheckExact(x0) || PyList_GET_SIZE(x0) != NX ||
@@ -1102,8 +1169,8 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     double gap = t - last;
     double lims[2] = {gv[G_PJ] + gv[G_V] * gap, gv[G_AJ] + gv[G_W] * gap};
     /* Observer.update: the propagation's arguments (read_prop's) */
-    if ((ht = get(obs, od, n_hist_t)) == NULL ||
-        (hu = get(obs, od, n_hist_u)) == NULL)
+    if ((ht = get(&oi, O_HIST_T)) == NULL ||
+        (hu = get(&oi, O_HIST_U)) == NULL)
         goto done;
     if (!PyList_Check(ht) || !PyList_Check(hu) || PyList_GET_SIZE(ht) != PyList_GET_SIZE(hu)) {
         PyErr_SetString(PyExc_TypeError, "hist_t and hist_u must be lists of one length");
@@ -1111,16 +1178,16 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     }
     if (read_floats(x0, xv, NX, "xs") || read_floats(mv[M_HOVER], pr.hover, NU, "hover"))
         goto done;
-    PyObject *ua = get(obs, od, n_ua);
+    PyObject *ua = get(&oi, O_UA);
     if (ua == NULL)
         goto done;
     k = read_floats(ua, uv, NU, "ua");
     Py_DECREF(ua);
     if (k)
         goto done;
-    if ((k = float_attr(obs, od, n_max_substep, &pr.max_sub)) <= 0)
+    if ((k = float_attr(&oi, O_MAX_SUBSTEP, &pr.max_sub)) <= 0)
         goto fail_or_python;
-    PyObject *hold_o = get(obs, od, n_hold);
+    PyObject *hold_o = get(&oi, O_HOLD);
     if (hold_o == NULL)
         goto done;
     int hold = PyObject_IsTrue(hold_o);
@@ -1150,14 +1217,14 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     if (tobj == NULL || meas == NULL)
         goto done;
     PyObject *sobj = seen ? Py_True : Py_False;
-    if (put_new(obs, od, n_x, float_list(x, NX)) || put_new(obs, od, n_ua, float_list(u, NU)) ||
-        put(obs, od, n_pendulum_valid, pvalid ? Py_True : Py_False) ||
-        put_new(obs, od, n_dvz, PyFloat_FromDouble(dvz)) ||
-        put_new(obs, od, n_dt_update, PyFloat_FromDouble(t - t_obs)) ||
-        put(obs, od, n_t, tobj) || put(ctl, cd, n_meas, meas) || put(ctl, cd, n_seen, sobj) ||
-        put(ctl, cd, n_last_sample, tobj) || (seen && put(ctl, cd, n_last_seen, tobj)))
+    if (put_new(&oi, O_X, float_list(x, NX)) || put_new(&oi, O_UA, float_list(u, NU)) ||
+        put(&oi, O_PENDULUM_VALID, pvalid ? Py_True : Py_False) ||
+        put_new(&oi, O_DVZ, PyFloat_FromDouble(dvz)) ||
+        put_new(&oi, O_DT_UPDATE, PyFloat_FromDouble(t - t_obs)) ||
+        put(&oi, O_T, tobj) || put(&ci, C_MEAS, meas) || put(&ci, C_SEEN, sobj) ||
+        put(&ci, C_LAST_SAMPLE, tobj) || (seen && put(&ci, C_LAST_SEEN, tobj)))
         goto done;
-    PyObject *flag = get(ctl, cd, n_on_ground);
+    PyObject *flag = get(&ci, C_ON_GROUND);
     if (flag == NULL)
         goto done;
     k = PyObject_IsTrue(flag);
@@ -1170,13 +1237,13 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         r = PyObject_VectorcallMethod(n_ground_check, cargs,
                                       3 | PY_VECTORCALL_ARGUMENTS_OFFSET, NULL);
     } else {
-        flag = get(ctl, cd, n_estimate);
+        flag = get(&ci, C_ESTIMATE);
         if (flag == NULL)
             goto done;
         k = PyObject_IsTrue(flag);
         Py_DECREF(flag);
         if (k > 0) { /* and t >= self._learn_from: self._learn_thrust() */
-            PyObject *from = get(ctl, cd, n_learn_from);
+            PyObject *from = get(&ci, C_LEARN_FROM);
             k = from == NULL ? -1 : PyObject_RichCompareBool(tobj, from, Py_GE);
             Py_XDECREF(from);
         }
@@ -1203,8 +1270,8 @@ done:
         PyErr_Clear(); /* not the attributes of a PendulumController and an Observer */
         res = Py_NewRef(Py_None);
     }
-    Py_XDECREF(cd);
-    Py_XDECREF(od);
+    Py_XDECREF(ci.dict);
+    Py_XDECREF(oi.dict);
     Py_XDECREF(obs);
     Py_XDECREF(gate);
     Py_XDECREF(model);

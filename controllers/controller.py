@@ -390,6 +390,15 @@ class PendulumController:
         estimate. Each is (controller time [s], text). A consumer may clear it.
     """
 
+    # the gate's and the sample's state, in slots: read and written at their offsets by
+    # the compiled accepted sample (_kernels.observe), and by attribute access without a
+    # dict look-up; every other attribute in the instance __dict__
+    __slots__ = (
+        "_run", "_stamp_offset", "_c_gate", "observer", "_last_sample", "_t_step", "_meas",
+        "_seen", "_last_seen", "_on_ground", "_estimate", "_learn_from", "__dict__",
+        "__weakref__",
+    )  # fmt: skip
+
     def __init__(
         self, config: ControllerConfig | None = None, *, design_cache: SolutionCache | None = None
     ) -> None:

@@ -451,6 +451,14 @@ class Observer:
         initialisation).
     """
 
+    # the state a sample changes, in slots: read and written at their offsets by the
+    # compiled controller's accepted sample (_kernels.observe), and by attribute access
+    # without a dict look-up; every other attribute in the instance __dict__
+    __slots__ = (
+        "t", "_x", "_ua", "pendulum_valid", "dvz", "dt_update", "hold", "max_horizon",
+        "max_substep", "_c_model", "_hist_t", "_hist_u", "__dict__", "__weakref__",
+    )  # fmt: skip
+
     def __init__(
         self,
         plant: PlantModel,

@@ -878,17 +878,17 @@ def _held_observer(obs: Observer) -> None:
         def hold(self, value: bool) -> None:
             self.__dict__["_held"] = value
 
-    obs.__dict__["_held"] = obs.__dict__.pop("hold")
+    obs.__dict__["_held"] = obs.hold  # (a slot of Observer's: Held's property shadows it)
     obs.__class__ = Held
 
 
 @_needs_c
 @pytest.mark.parametrize("options", [{}, {"start_on_ground": True, "thrust_estimator": True}])
 def test_compiled_observe_goes_through_the_attribute_access_of_other_classes(options, monkeypatch):
-    """_kernels.observe reads and writes the instance dicts only for classes with the
-    generic attribute access and no data descriptor of its names: a controller with a
-    __setattr__ and an observer whose hold is a property get the same floats as in pure
-    Python, the writes and reads going through them."""
+    """_kernels.observe reads and writes the slots and instance dicts only for classes
+    with the generic attribute access and no data descriptor of its names but slots: a
+    controller with a __setattr__ and an observer whose hold is a property get the same
+    floats as in pure Python, the writes and reads going through them."""
     c, py = _pair(_Noting, monkeypatch, **options)
     for ctl in (c, py):
         _held_observer(ctl.observer)
@@ -915,10 +915,54 @@ def test_compiled_observe_checks_a_class_again_when_it_changes(monkeypatch):
         self.__dict__["_seen_v"] = value
 
     for ctl in (c, py):
-        ctl.__dict__["_seen_v"] = ctl.__dict__.pop("_seen")
+        ctl.__dict__["_seen_v"] = ctl._seen  # (a slot: the property shadows it)
     Later._seen = property(lambda self: self.__dict__["_seen_v"], set_seen)
     _observe_stream(c, py, 200, seed=3, t0=10.0)
     assert seen_writes.count(True) == seen_writes.count(False) > 100
+
+
+@_needs_c
+def test_compiled_observe_reaches_slots_and_dict_entries_alike(monkeypatch):
+    # the gate's and the observer's state in slots (read at their offsets); a subclass
+    # that shadows some slots with plain class attributes keeps those in the instance
+    # dict: the kernel reads each where the attribute access finds it, the same floats
+    assert {"t", "_x", "hold"} <= set(Observer.__slots__)
+    assert {"_run", "_last_sample", "observer"} <= set(PendulumController.__slots__)
+
+    class Loose(PendulumController):
+        _meas = _seen = None  # (no data descriptor: these two in the instance dict)
+
+    c, py = _pair(Loose, monkeypatch, start_on_ground=True, thrust_estimator=True)
+    for ctl in (c, py):
+        obs = ctl.observer
+        hold, dvz = obs.hold, obs.dvz
+        obs.__class__ = type("LooseObserver", (Observer,), {"hold": None, "dvz": None})
+        obs.hold, obs.dvz = hold, dvz  # (now instance-dict entries)
+    assert "_seen" in vars(c) and "hold" in vars(c.observer)
+    assert c._c_observe is not None
+    _observe_stream(c, py, 600)
+    assert vars(c)["_seen"] == c._seen and vars(c.observer)["dvz"] == c.observer.dvz
+    t, z = c.observer.t + 0.005, c._meas[2]
+    sample = ((0.0, 0.0, z), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, z + 0.9))
+    assert observer_mod._kernels_c.observe(c, t, *sample) is True  # (taken in C)
+    py.observe_values(t, *sample)
+    assert _same(c.observer.estimate, py.observer.estimate) and c._seen == py._seen
+
+
+@_needs_c
+def test_compiled_observe_leaves_an_empty_slot_to_python(monkeypatch):
+    # a slot deleted: the kernel changes nothing and hands the sample back; the Python
+    # raises the AttributeError
+    c, _ = _pair(PendulumController, monkeypatch)
+    p, q, m = (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.9)
+    c.observe_values(0.01, p, q, m)
+    c.observe_values(0.015, p, q, m)
+    before = (list(c.observer.estimate), c.observer.t, c._last_sample)
+    del c.observer.max_substep
+    assert observer_mod._kernels_c.observe(c, 0.02, p, q, m) is None
+    assert (list(c.observer.estimate), c.observer.t, c._last_sample) == before
+    with pytest.raises(AttributeError):
+        c.observe_values(0.02, p, q, m)
 
 
 @_needs_c
