@@ -155,6 +155,11 @@ class FmuPlant:
             plant.set_command(wx, wy, wz, a)
     """
 
+    # what _cplant.step reads and writes at every step, in slots (read at their offsets,
+    # and by attribute access without a dict look-up); every other attribute in the
+    # instance __dict__
+    __slots__ = ("_terminated", "_time", "_cstep", "__dict__", "__weakref__")
+
     output_names: tuple[str, ...] = OUTPUT_NAMES
 
     def __init__(self, fmu_path: Path | None = None, instance_name: str = "plant") -> None:

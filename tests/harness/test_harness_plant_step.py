@@ -104,8 +104,8 @@ def test_c_command_is_the_ctypes_command(plant):
 
 
 def test_c_step_reads_the_plants_attributes_as_attribute_access_does():
-    """step() reads _terminated, _time and _cstep from the instance dict only where that
-    is what attribute access gives: a class's data descriptor of one of them is obeyed."""
+    """step() reads _terminated, _time and _cstep from the slots and the instance dict only
+    where that is what attribute access gives: a data descriptor of one of them is obeyed."""
     step = plant_mod._cplant.step
 
     class Plain:
@@ -133,3 +133,23 @@ def test_c_step_reads_the_plants_attributes_as_attribute_access_does():
     assert step(p, 1.0) is False
     with pytest.raises(AttributeError):
         step(object(), 1.0)
+
+    # slots (FmuPlant's): read and written at their offsets, with a dict entry beside
+    class Slotted:
+        __slots__ = ("_terminated", "_time", "__dict__")
+
+        def __init__(self, time: float) -> None:
+            self._terminated, self._time, self._cstep = False, time, None
+
+    assert {"_terminated", "_time", "_cstep"} <= set(plant_mod.FmuPlant.__slots__)
+    assert step(Slotted(0.5), 1.0) is None and "_cstep" in vars(Slotted(0.5))
+    assert step(Slotted(2.0), 1.0) is False
+    s = Slotted(0.5)
+    del s._time  # an empty slot: the AttributeError of attribute access
+    with pytest.raises(AttributeError, match="_time"):
+        step(s, 1.0)
+
+    class Stopping(Slotted):
+        _terminated = property(lambda self: True, lambda self, v: None)
+
+    assert step(Stopping(0.5), 1.0) is None  # the property shadows the slot
