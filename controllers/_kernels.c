@@ -172,6 +172,21 @@ static int rk2(const Model *m, double x[NX], double u[NU], const double c[NU], d
 
 /* n floats from a list or tuple; -1 with an exception set otherwise */
 static int read_floats(PyObject *obj, double *out, Py_ssize_t n, const char *what) {
+    /* an exact list or tuple of n exact floats: their values, as PyFloat_AsDouble gives */
+    PyObject **fast = NULL;
+    if (PyList_CheckExact(obj) && PyList_GET_SIZE(obj) == n)
+        fast = ((PyListObject *)obj)->ob_item;
+    else if (PyTuple_CheckExact(obj) && PyTuple_GET_SIZE(obj) == n)
+        fast = ((PyTupleObject *)obj)->ob_item;
+    if (fast != NULL) {
+        Py_ssize_t i = 0;
+        while (i < n && PyFloat_CheckExact(fast[i])) {
+            out[i] = PyFloat_AS_DOUBLE(fast[i]);
+            i++;
+        }
+        if (i == n)
+            return 0;
+    }
     PyObject *seq = PySequence_Fast(obj, what);
     if (seq == NULL)
         return -1;
@@ -833,6 +848,37 @@ PyDoc_STRVAR(circle_step_doc,
              "falls), the hold, then circle_law() with law = (nom, center, xc0, kc,\n"
              "tau_rate, yaw_gain): the same 32 floats and the same exceptions.");
 
+/* the last law tuple circle_step() read where none of its constants can change (a
+   strong reference: its identity stays its own), and what it read */
+static PyObject *last_law;
+static Law last_w;
+static double last_yaw;
+
+/* an exact tuple of n exact floats (nothing in it can change) */
+static int float_tuple_of(PyObject *obj, Py_ssize_t n) {
+    if (!PyTuple_CheckExact(obj) || PyTuple_GET_SIZE(obj) != n)
+        return 0;
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (!PyFloat_CheckExact(PyTuple_GET_ITEM(obj, i)))
+            return 0;
+    return 1;
+}
+
+/* law's center, xc0, kc, tau_rate and yaw_gain are exact tuples and floats (the
+   nominal, item 0, is read at every call) */
+static int frozen_law(PyObject *law) {
+    PyObject *kc = PyTuple_GET_ITEM(law, 3);
+    if (!PyTuple_CheckExact(law) || !float_tuple_of(PyTuple_GET_ITEM(law, 1), 3) ||
+        !float_tuple_of(PyTuple_GET_ITEM(law, 2), 12) || !PyTuple_CheckExact(kc) ||
+        PyTuple_GET_SIZE(kc) != 3 || !PyFloat_CheckExact(PyTuple_GET_ITEM(law, 4)) ||
+        !PyFloat_CheckExact(PyTuple_GET_ITEM(law, 5)))
+        return 0;
+    for (int i = 0; i < 3; i++)
+        if (!float_tuple_of(PyTuple_GET_ITEM(kc, i), 12))
+            return 0;
+    return 1;
+}
+
 static PyObject *circle_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
     if (nargs != 19) {
@@ -853,13 +899,27 @@ static PyObject *circle_step(PyObject *self, PyObject *const *args, Py_ssize_t n
         return NULL;
     }
     Law w;
-    if (read_law(PyTuple_GET_ITEM(law, 1), PyTuple_GET_ITEM(law, 2), PyTuple_GET_ITEM(law, 3),
-                 PyTuple_GET_ITEM(law, 4), &w))
-        return NULL;
-    double tau_c = PyFloat_AsDouble(args[17]);
-    double yaw_gain = PyFloat_AsDouble(PyTuple_GET_ITEM(law, 5));
-    if (PyErr_Occurred())
-        return NULL;
+    double tau_c, yaw_gain;
+    if (law == last_law) { /* (read before, and nothing in it can change) */
+        w = last_w;
+        yaw_gain = last_yaw;
+        tau_c = PyFloat_AsDouble(args[17]);
+        if (PyErr_Occurred())
+            return NULL;
+    } else {
+        if (read_law(PyTuple_GET_ITEM(law, 1), PyTuple_GET_ITEM(law, 2),
+                     PyTuple_GET_ITEM(law, 3), PyTuple_GET_ITEM(law, 4), &w))
+            return NULL;
+        tau_c = PyFloat_AsDouble(args[17]);
+        yaw_gain = PyFloat_AsDouble(PyTuple_GET_ITEM(law, 5));
+        if (PyErr_Occurred())
+            return NULL;
+        if (frozen_law(law)) {
+            Py_XSETREF(last_law, Py_NewRef(law));
+            last_w = w;
+            last_yaw = yaw_gain;
+        }
+    }
     memcpy(x0, x, sizeof x0);
     memcpy(u0, u, sizeof u0);
     if (run_prop(&p, x, u)) {
@@ -1056,6 +1116,38 @@ static int put_new(const Inst *in, int i, PyObject *v) {
     return r;
 }
 
+/* in's attribute i set to a list of the n floats v. Where in is reached directly (a slot
+   or a dict entry) and its value is an exact list of n exact floats that nothing else
+   references (the list: only that slot or entry, and held, our own reference, if it is
+   held; each float: only the list), the floats take the values in place: nobody can tell
+   it from a new list (and nothing is allocated or freed). Else a new list. -1 with an
+   exception. */
+static int put_floats(const Inst *in, int i, const double *v, Py_ssize_t n, PyObject *held) {
+    if (in->off != NULL) {
+        PyObject *cur;
+        if (in->off[i] > 0) {
+            cur = *(PyObject **)((char *)in->obj + in->off[i]);
+        } else {
+            cur = PyDict_GetItemWithError(in->dict, *in->names[i]); /* borrowed */
+            if (cur == NULL && PyErr_Occurred())
+                return -1;
+        }
+        if (cur != NULL && PyList_CheckExact(cur) && PyList_GET_SIZE(cur) == n &&
+            Py_REFCNT(cur) == 1 + (cur == held)) {
+            PyObject **items = ((PyListObject *)cur)->ob_item;
+            Py_ssize_t k = 0;
+            while (k < n && PyFloat_CheckExact(items[k]) && Py_REFCNT(items[k]) == 1)
+                k++;
+            if (k == n) {
+                for (k = 0; k < n; k++)
+                    ((PyFloatObject *)items[k])->ob_fval = v[k];
+                return 0;
+            }
+        }
+    }
+    return put_new(in, i, float_list(v, n));
+}
+
 PyDoc_STRVAR(observe_doc,
              "observe(controller, t, position, quaternion, marker) -> True or None\n\n"
              "PendulumController.observe_values for a sample it accepts, in C: its gates,\n"
@@ -1217,7 +1309,7 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     if (tobj == NULL || meas == NULL)
         goto done;
     PyObject *sobj = seen ? Py_True : Py_False;
-    if (put_new(&oi, O_X, float_list(x, NX)) || put_new(&oi, O_UA, float_list(u, NU)) ||
+    if (put_floats(&oi, O_X, x, NX, x0) || put_floats(&oi, O_UA, u, NU, NULL) ||
         put(&oi, O_PENDULUM_VALID, pvalid ? Py_True : Py_False) ||
         put_new(&oi, O_DVZ, PyFloat_FromDouble(dvz)) ||
         put_new(&oi, O_DT_UPDATE, PyFloat_FromDouble(t - t_obs)) ||

@@ -950,6 +950,40 @@ def test_compiled_observe_reaches_slots_and_dict_entries_alike(monkeypatch):
 
 
 @_needs_c
+def test_compiled_observe_writes_in_place_only_what_nobody_else_holds(monkeypatch):
+    # the estimate and the acting input: their lists' floats take the new values in
+    # place while only the observer holds them; a list (or a float of it) held elsewhere
+    # keeps its values, the observer gets a new one, as in the Python
+    c, py = _pair(PendulumController, monkeypatch)
+    p, q, m = (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), (0.01, 0.0, 1.9)
+    t = 0.0
+    for k in range(40):
+        t += 0.005
+        p = (0.001 * k, 0.0, 1.0 + 0.002 * k)
+        ids = id(c.observer.estimate), id(c.observer.acting_input)
+        held = None
+        if k % 4 == 1:
+            held = c.observer.estimate
+        elif k % 4 == 2:
+            held = c.observer.acting_input[2]  # one float of the list
+        elif k % 4 == 3:
+            held = c.observer.acting_input
+        copy = list(held) if isinstance(held, list) else held
+        for ctl in (c, py):
+            ctl.observe_values(t, p, q, m)
+        assert _same(c.observer.estimate, py.observer.estimate)
+        assert _same(c.observer.acting_input, py.observer.acting_input)
+        if isinstance(held, list):
+            assert held == copy and held is not c.observer.estimate
+            assert held is not c.observer.acting_input
+        elif held is not None:
+            assert held == copy
+            assert id(c.observer.estimate) == ids[0]
+        elif k > 1:  # (taken in C: the same lists, new values)
+            assert (id(c.observer.estimate), id(c.observer.acting_input)) == ids
+
+
+@_needs_c
 def test_compiled_observe_leaves_an_empty_slot_to_python(monkeypatch):
     # a slot deleted: the kernel changes nothing and hands the sample back; the Python
     # raises the AttributeError
@@ -1026,9 +1060,15 @@ def test_c_and_python_circle_steps_are_one_function():
     ctl = _circle_controller()
     rng = random.Random(2031)
     kinds, refalls = set(), 0
-    for _ in range(3000):
+    # a few laws used again and again (the kernel keeps the last one it read), one with
+    # lists (read at every call), and a new one now and then
+    laws = [_step_law(ctl, rng) for _ in range(3)]
+    nom, center, xc0, kc, lag, yaw = laws[0]
+    laws.append((nom, list(center), list(xc0), [list(r) for r in kc], lag, yaw))
+    for k in range(3000):
         prop = _random_propagate_args(rng)
-        args = (*prop, rng.random() < 0.3, rng.uniform(-1.0, 30.0), _step_law(ctl, rng))
+        law = _step_law(ctl, rng) if k % 7 == 0 else laws[(k // 3) % len(laws)]
+        args = (*prop, rng.random() < 0.3, rng.uniform(-1.0, 30.0), law)
         got = _outcome(observer_mod._kernels_c.circle_step, *args)
         want = _outcome(_kernels_py.circle_step, *args)
         assert _same(got, want), (args, got, want)
