@@ -1116,36 +1116,74 @@ static int put_new(const Inst *in, int i, PyObject *v) {
     return r;
 }
 
-/* in's attribute i set to a list of the n floats v. Where in is reached directly (a slot
-   or a dict entry) and its value is an exact list of n exact floats that nothing else
-   references (the list: only that slot or entry, and held, our own reference, if it is
-   held; each float: only the list), the floats take the values in place: nobody can tell
-   it from a new list (and nothing is allocated or freed). Else a new list. -1 with an
-   exception. */
-static int put_floats(const Inst *in, int i, const double *v, Py_ssize_t n, PyObject *held) {
-    if (in->off != NULL) {
-        PyObject *cur;
-        if (in->off[i] > 0) {
-            cur = *(PyObject **)((char *)in->obj + in->off[i]);
-        } else {
-            cur = PyDict_GetItemWithError(in->dict, *in->names[i]); /* borrowed */
-            if (cur == NULL && PyErr_Occurred())
-                return -1;
-        }
-        if (cur != NULL && PyList_CheckExact(cur) && PyList_GET_SIZE(cur) == n &&
-            Py_REFCNT(cur) == 1 + (cur == held)) {
-            PyObject **items = ((PyListObject *)cur)->ob_item;
-            Py_ssize_t k = 0;
-            while (k < n && PyFloat_CheckExact(items[k]) && Py_REFCNT(items[k]) == 1)
-                k++;
-            if (k == n) {
-                for (k = 0; k < n; k++)
-                    ((PyFloatObject *)items[k])->ob_fval = v[k];
-                return 0;
-            }
+/* The values observe() stores take their new floats in place where nobody can tell it
+   from new objects (and nothing is allocated or freed): where in is reached directly (a
+   slot or a dict entry) and the value there is referenced only from there (and by held,
+   our own reference, if it is held): an exact float, or an exact list or tuple of n
+   exact floats each referenced only by it. */
+
+/* in's attribute i, borrowed, where in is reached directly; else NULL (-1 in *err with an
+   exception) */
+static PyObject *current(const Inst *in, int i, int *err) {
+    *err = 0;
+    if (in->off == NULL)
+        return NULL;
+    if (in->off[i] > 0)
+        return *(PyObject **)((char *)in->obj + in->off[i]);
+    PyObject *cur = PyDict_GetItemWithError(in->dict, *in->names[i]);
+    if (cur == NULL && PyErr_Occurred())
+        *err = -1;
+    return cur;
+}
+
+/* in's attribute i set to the n floats v, a tuple (tuple true) or a list: in place as
+   above, else new; the object stored in *out (a new reference) unless out is NULL. -1
+   with an exception. */
+static int put_floats(const Inst *in, int i, const double *v, Py_ssize_t n, PyObject *held,
+                      int tuple, PyObject **out) {
+    int err;
+    PyObject *cur = current(in, i, &err);
+    if (err)
+        return -1;
+    if (cur != NULL && Py_REFCNT(cur) == 1 + (cur == held) &&
+        (tuple ? PyTuple_CheckExact(cur) && PyTuple_GET_SIZE(cur) == n
+               : PyList_CheckExact(cur) && PyList_GET_SIZE(cur) == n)) {
+        PyObject **items = tuple ? ((PyTupleObject *)cur)->ob_item : ((PyListObject *)cur)->ob_item;
+        Py_ssize_t k = 0;
+        while (k < n && PyFloat_CheckExact(items[k]) && Py_REFCNT(items[k]) == 1)
+            k++;
+        if (k == n) {
+            for (k = 0; k < n; k++)
+                ((PyFloatObject *)items[k])->ob_fval = v[k];
+            if (out != NULL)
+                *out = Py_NewRef(cur);
+            return 0;
         }
     }
-    return put_new(in, i, float_list(v, n));
+    PyObject *obj = tuple ? float_tuple(v, n) : float_list(v, n);
+    if (obj == NULL || put(in, i, obj) < 0) {
+        Py_XDECREF(obj);
+        return -1;
+    }
+    if (out != NULL)
+        *out = obj;
+    else
+        Py_DECREF(obj);
+    return 0;
+}
+
+/* in's attribute i set to the float v: in place as above, else a new float. -1 with an
+   exception. */
+static int put_float(const Inst *in, int i, double v) {
+    int err;
+    PyObject *cur = current(in, i, &err);
+    if (err)
+        return -1;
+    if (cur != NULL && PyFloat_CheckExact(cur) && Py_REFCNT(cur) == 1) {
+        ((PyFloatObject *)cur)->ob_fval = v;
+        return 0;
+    }
+    return put_new(in, i, PyFloat_FromDouble(v));
 }
 
 PyDoc_STRVAR(observe_doc,
@@ -1305,15 +1343,13 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     /* accepted: the observer's new state (Observer.update), then _taken's bookkeeping */
     committed = 1;
     tobj = PyFloat_FromDouble(t);
-    meas = float_tuple(v, 8);
-    if (tobj == NULL || meas == NULL)
+    if (tobj == NULL)
         goto done;
     PyObject *sobj = seen ? Py_True : Py_False;
-    if (put_floats(&oi, O_X, x, NX, x0) || put_floats(&oi, O_UA, u, NU, NULL) ||
-        put(&oi, O_PENDULUM_VALID, pvalid ? Py_True : Py_False) ||
-        put_new(&oi, O_DVZ, PyFloat_FromDouble(dvz)) ||
-        put_new(&oi, O_DT_UPDATE, PyFloat_FromDouble(t - t_obs)) ||
-        put(&oi, O_T, tobj) || put(&ci, C_MEAS, meas) || put(&ci, C_SEEN, sobj) ||
+    if (put_floats(&oi, O_X, x, NX, x0, 0, NULL) || put_floats(&oi, O_UA, u, NU, NULL, 0, NULL) ||
+        put(&oi, O_PENDULUM_VALID, pvalid ? Py_True : Py_False) || put_float(&oi, O_DVZ, dvz) ||
+        put_float(&oi, O_DT_UPDATE, t - t_obs) || put(&oi, O_T, tobj) ||
+        put_floats(&ci, C_MEAS, v, 8, NULL, 1, &meas) || put(&ci, C_SEEN, sobj) ||
         put(&ci, C_LAST_SAMPLE, tobj) || (seen && put(&ci, C_LAST_SEEN, tobj)))
         goto done;
     PyObject *flag = get(&ci, C_ON_GROUND);

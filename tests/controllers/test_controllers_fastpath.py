@@ -951,9 +951,10 @@ def test_compiled_observe_reaches_slots_and_dict_entries_alike(monkeypatch):
 
 @_needs_c
 def test_compiled_observe_writes_in_place_only_what_nobody_else_holds(monkeypatch):
-    # the estimate and the acting input: their lists' floats take the new values in
-    # place while only the observer holds them; a list (or a float of it) held elsewhere
-    # keeps its values, the observer gets a new one, as in the Python
+    # the estimate, the acting input, the measurement and the update's scalars: their
+    # floats take the new values in place while only the observer (the controller) holds
+    # them; a list, tuple or float held elsewhere keeps its values, the observer gets a
+    # new one, as in the Python
     c, py = _pair(PendulumController, monkeypatch)
     p, q, m = (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), (0.01, 0.0, 1.9)
     t = 0.0
@@ -969,10 +970,17 @@ def test_compiled_observe_writes_in_place_only_what_nobody_else_holds(monkeypatc
         elif k % 4 == 3:
             held = c.observer.acting_input
         copy = list(held) if isinstance(held, list) else held
+        # the sample's measurement and the update's scalars (a tuple, floats: the same)
+        kept = (c._meas, c.observer.dvz, c.observer.dt_update) if k % 3 == 0 else None
+        kept_values = None if kept is None else (tuple(kept[0]), *kept[1:])
         for ctl in (c, py):
             ctl.observe_values(t, p, q, m)
         assert _same(c.observer.estimate, py.observer.estimate)
         assert _same(c.observer.acting_input, py.observer.acting_input)
+        assert _same(c._meas, py._meas) and c._seen == py._seen
+        assert (c.observer.dvz, c.observer.dt_update) == (py.observer.dvz, py.observer.dt_update)
+        if kept is not None:
+            assert _same((tuple(kept[0]), *kept[1:]), kept_values)
         if isinstance(held, list):
             assert held == copy and held is not c.observer.estimate
             assert held is not c.observer.acting_input
