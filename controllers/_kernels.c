@@ -23,6 +23,9 @@
  * anything else (a refusal, the first sample, ...) it hands back untouched, and the
  * Python, its twin, takes the sample.
  *
+ * record() is Observer.record_command's usual command (the history appended to); anything
+ * else it hands back to the Python, its twin.
+ *
  * circle_law() is the circle law without integral action or learning, and
  * circle_step() the command step on the circle: propagate() (again without the pendulum
  * if it falls on the way), the ground hold, then circle_law() (Observer.project_circle).
@@ -664,9 +667,50 @@ static int divide(double a, double b, double *out) {
    string at every call) */
 static PyObject *n_omega, *n_a0, *n_mu0, *n_nu0, *n_radius, *n_p0;
 
-static int attr_float(PyObject *obj, PyObject *name, double *out) {
-    PyObject *v = PyObject_GetAttr(obj, name);
-    if (v == NULL)
+static int valid_version(PyTypeObject *tp);
+
+/* The nominal's attributes at their slots' offsets where that is what attribute access
+   gives (the generic getattro, each name an object slot's member descriptor: a slots
+   dataclass, as CircleNominal), checked once per type and version; else generically. */
+enum { A_OMEGA, A_A0, A_MU0, A_NU0, A_RADIUS, A_P0, N_NOM };
+static PyObject **nom_names[N_NOM] = {&n_omega, &n_a0, &n_mu0, &n_nu0, &n_radius, &n_p0};
+static PyTypeObject *nom_tp;
+static unsigned int nom_version;
+static int nom_ok;
+static Py_ssize_t nom_off[N_NOM];
+
+/* obj's slot offsets for the nominal's names, or NULL: the generic access */
+static const Py_ssize_t *nom_slots(PyObject *obj) {
+    PyTypeObject *tp = Py_TYPE(obj);
+    if (!(tp == nom_tp && valid_version(tp) && tp->tp_version_tag == nom_version)) {
+        int ok = tp->tp_getattro == PyObject_GenericGetAttr;
+        for (int i = 0; ok && i < N_NOM; i++) {
+            PyObject *d = _PyType_Lookup(tp, *nom_names[i]); /* borrowed; never raises */
+            PyMemberDef *m = d != NULL && Py_IS_TYPE(d, &PyMemberDescr_Type)
+                                 ? ((PyMemberDescrObject *)d)->d_member
+                                 : NULL;
+            ok = m != NULL && m->type == T_OBJECT_EX && m->offset > 0 &&
+                 PyType_IsSubtype(tp, PyDescr_TYPE(d)) &&
+                 m->offset + (Py_ssize_t)sizeof(PyObject *) <= tp->tp_basicsize;
+            nom_off[i] = ok ? m->offset : 0;
+        }
+        nom_tp = NULL;
+        if (!valid_version(tp)) /* (a type without a version: checked each time) */
+            return NULL;
+        nom_tp = tp;
+        nom_version = tp->tp_version_tag;
+        nom_ok = ok;
+    }
+    return nom_ok ? nom_off : NULL;
+}
+
+/* the nominal's attribute i as a double (as the Python reads nom.omega, ...) */
+static int attr_float(PyObject *obj, int i, double *out) {
+    const Py_ssize_t *off = nom_slots(obj);
+    PyObject *v = off != NULL ? *(PyObject **)((char *)obj + off[i]) : NULL;
+    if (v != NULL) /* (an empty slot: the generic access raises) */
+        Py_INCREF(v);
+    else if ((v = PyObject_GetAttr(obj, *nom_names[i])) == NULL)
         return -1;
     *out = PyFloat_AsDouble(v);
     Py_DECREF(v);
@@ -722,7 +766,7 @@ static int law_core(const double xs[NX], double tau_c, PyObject *nom, const Law 
     const double(*k)[12] = w->k;
     double tau_rate = w->tau_rate;
     double omega, a0, radius, p0, mu0, nu0;
-    if (attr_float(nom, n_omega, &omega))
+    if (attr_float(nom, A_OMEGA, &omega))
         return -1;
     double theta = omega * tau_c;
     /* conversion.to_rotating */
@@ -756,14 +800,14 @@ static int law_core(const double xs[NX], double tau_c, PyObject *nom, const Law 
     for (int i = 0; i < 12; i++)
         err[i] = xc[i] - xc0[i];
     double mu_dot = -dot_n(k[0], err, 12), nu_dot = -dot_n(k[1], err, 12);
-    if (attr_float(nom, n_a0, &a0))
+    if (attr_float(nom, A_A0, &a0))
         return -1;
     double a = a0 - dot_n(k[2], err, 12);
     double lead[3] = {0.0, 0.0, 0.0};
     if (tau_rate > 0.0) { /* CircleNominal.body_rate_derivatives(tau_c) */
         double W;
-        if (attr_float(nom, n_omega, &W) || attr_float(nom, n_mu0, &mu0) ||
-            attr_float(nom, n_nu0, &nu0))
+        if (attr_float(nom, A_OMEGA, &W) || attr_float(nom, A_MU0, &mu0) ||
+            attr_float(nom, A_NU0, &nu0))
             return -1;
         double tc, ts, sm0, cm0, sn0, cn0; /* thrust_direction(tau_c) */
         if (trig(W * tau_c, &tc, &ts))
@@ -809,7 +853,7 @@ static int law_core(const double xs[NX], double tau_c, PyObject *nom, const Law 
         wy += tau_rate * lead[1];
         wz += tau_rate * lead[2];
     }
-    if (attr_float(nom, n_radius, &radius) || attr_float(nom, n_p0, &p0))
+    if (attr_float(nom, A_RADIUS, &radius) || attr_float(nom, A_P0, &p0))
         return -1;
     double nx = ctr[0] + radius * c, ny = ctr[1] + radius * s, cz = ctr[2];
     double nr = p0 * c, ns = p0 * s;
@@ -1412,7 +1456,55 @@ done:
     return res;
 }
 
+PyDoc_STRVAR(record_doc,
+             "record(hist_t, hist_u, t_apply, inputs) -> True or None\n\n"
+             "Observer.record_command's usual command in C: hist_t, hist_u lists of one\n"
+             "length under 256 (no trim due), t_apply an exact float not before\n"
+             "hist_t[-1] (an exact float), inputs an exact tuple of four exact floats:\n"
+             "t_apply appended to hist_t and a new tuple of the four to hist_u, True.\n"
+             "None, nothing changed, for anything else (the Python, its twin, decides).");
+
+static PyObject *record(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 4) {
+        PyErr_Format(PyExc_TypeError, "record takes 4 arguments, got %zd", nargs);
+        return NULL;
+    }
+    PyObject *ht = args[0], *hu = args[1], *ta = args[2], *in = args[3];
+    if (!PyList_CheckExact(ht) || !PyList_CheckExact(hu) || !PyFloat_CheckExact(ta) ||
+        !PyTuple_CheckExact(in) || PyTuple_GET_SIZE(in) != NU)
+        Py_RETURN_NONE;
+    Py_ssize_t n = PyList_GET_SIZE(ht);
+    if (n != PyList_GET_SIZE(hu) || n + 1 > 256) /* (the trim: the Python) */
+        Py_RETURN_NONE;
+    for (int i = 0; i < NU; i++)
+        if (!PyFloat_CheckExact(PyTuple_GET_ITEM(in, i)))
+            Py_RETURN_NONE;
+    if (n) {
+        PyObject *last = PyList_GET_ITEM(ht, n - 1);
+        if (!PyFloat_CheckExact(last) || PyFloat_AS_DOUBLE(ta) < PyFloat_AS_DOUBLE(last))
+            Py_RETURN_NONE; /* out of order: the Python raises */
+    }
+    /* (float() of an exact float is that float: the same objects as the Python's) */
+    PyObject *u = PyTuple_Pack(NU, PyTuple_GET_ITEM(in, 0), PyTuple_GET_ITEM(in, 1),
+                               PyTuple_GET_ITEM(in, 2), PyTuple_GET_ITEM(in, 3));
+    if (u == NULL)
+        return NULL;
+    if (PyList_Append(ht, ta) < 0) {
+        Py_DECREF(u);
+        return NULL;
+    }
+    int r = PyList_Append(hu, u);
+    Py_DECREF(u);
+    if (r < 0) { /* (both lists, or neither) */
+        PyList_SetSlice(ht, n, n + 1, NULL);
+        return NULL;
+    }
+    Py_RETURN_TRUE;
+}
+
 static PyMethodDef methods[] = {
+    {"record", (PyCFunction)(void (*)(void))record, METH_FASTCALL, record_doc},
     {"propagate", (PyCFunction)(void (*)(void))propagate, METH_FASTCALL, propagate_doc},
     {"correct", (PyCFunction)(void (*)(void))correct, METH_FASTCALL, correct_doc},
     {"update", (PyCFunction)(void (*)(void))update, METH_FASTCALL, update_doc},

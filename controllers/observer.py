@@ -482,6 +482,7 @@ class Observer:
         self._kernel_propagate = kernels.propagate
         self._kernel_circle_step = kernels.circle_step
         self._kernel_update = kernels.update
+        self._kernel_record = _kernels_c.record if self.compiled else None
         self.timing = timing
         self.tuning = tuning
         self.max_substep = float(max_substep)
@@ -553,7 +554,14 @@ class Observer:
         return self.t is not None
 
     def record_command(self, t_apply: float, inputs: tuple[float, float, float, float]) -> None:
-        """Remember that ``inputs`` (omega_x, omega_y, omega_z, a) act from ``t_apply`` [s]."""
+        """Remember that ``inputs`` (omega_x, omega_y, omega_z, a) act from ``t_apply`` [s].
+
+        ``_kernels.record`` where :attr:`compiled` (the usual command: an exact float and
+        a tuple of four, in time order, the history short of its trim); the Python below,
+        its twin, for anything else."""
+        fast = self._kernel_record
+        if fast is not None and fast(self._hist_t, self._hist_u, t_apply, inputs):
+            return
         ht = self._hist_t
         if ht and t_apply < ht[-1]:
             raise ValueError("commands must be recorded in time order")

@@ -23,7 +23,7 @@ import shutil
 import subprocess
 import sys
 from bisect import bisect_right
-from dataclasses import replace
+from dataclasses import fields, replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -761,9 +761,31 @@ def test_circle_law_twin_is_the_controllers_general_law():
 @_needs_c
 def test_compiled_circle_law_gives_the_same_floats_as_python():
     ctl = _circle_controller()
-    nom = ctl.nominal
     rng = random.Random(29)
+    # the nominal: a slots dataclass (its slots read at their offsets), the same values
+    # through a __getattr__ (attribute access), one with an int (float() of it), one whose
+    # class shadows a slot with a property, and one with a slot deleted (AttributeError)
+    base = ctl.nominal
+
+    class Proxy:  # (a __getattr__: attribute access the generic way)
+        def __getattr__(self, name: str) -> object:
+            return getattr(base, name)
+
+    plain = Proxy()
+    with_int = replace(base, p0=0)
+
+    class Shadowed(type(base)):
+        __slots__ = ()
+        radius = property(lambda self: 0.7)
+
+    shadowed = object.__new__(Shadowed)
+    for f in fields(base):  # (through the slots: radius is the property's)
+        vars(type(base))[f.name].__set__(shadowed, getattr(base, f.name))
+    emptied = replace(base)
+    object.__delattr__(emptied, "a0")
+    noms = (base, plain, with_int, shadowed)
     for k in range(600):
+        nom = noms[k % len(noms)]
         xs, tau_c, alpha_dot = _circle_inputs(rng)
         if k % 50 == 7:
             xs[rng.choice((0, 6, 7, 10))] = rng.choice((math.nan, math.inf))
@@ -772,6 +794,9 @@ def test_compiled_circle_law_gives_the_same_floats_as_python():
         want = _outcome(_kernels_py.circle_law, *args)
         got = _outcome(observer_mod._kernels_c.circle_law, *args)
         assert _same(got, want), (k, got, want)
+    for law in (_kernels_py.circle_law, observer_mod._kernels_c.circle_law):
+        with pytest.raises(AttributeError, match="a0"):
+            law(xs, tau_c, emptied, *args[3:])
     with pytest.raises(TypeError, match="8 arguments"):
         observer_mod._kernels_c.circle_law([0.0] * 13)
     with pytest.raises(ValueError, match="13 values"):
@@ -1172,3 +1197,66 @@ def test_record_command_takes_four_numbers_or_nothing():
     with pytest.raises(TypeError):
         obs.record_command(None, (0.0, 0.0, 0.0, 9.8))
     assert len(obs._hist_t) == len(obs._hist_u) == 1
+
+
+@_needs_c
+def test_c_and_python_record_commands_are_one_function(monkeypatch):
+    """``_kernels.record`` takes Observer.record_command's usual command (an exact float,
+    a tuple of four exact floats, in time order, no trim due) and leaves the rest to the
+    Python: the same histories (values and types), through the trims, the same errors."""
+    c, py = _pair(PendulumController, monkeypatch)
+    oc, op = c.observer, py.observer
+    assert oc._kernel_record is not None and op._kernel_record is None
+    rng = random.Random(7)
+    t, taken, trims, prev = 0.0, 0, 0, 0
+    for k in range(1200):
+        t += rng.choice((0.0, 0.02, 0.01))
+        u = tuple(rng.uniform(-2.0, 12.0) for _ in range(4))
+        kind = k % 9
+        args = (t, u)
+        if kind == 1:
+            args = (t, list(u))  # a list: the Python
+        elif kind == 2:
+            args = (t, (1, 2.0, 3.0, 9))  # ints: float() of them
+        elif kind == 3:
+            args = (t, u[:3])  # three: the Python's unpacking error
+        elif kind == 4:
+            args = (t - 1.0, u)  # out of order: ValueError
+        if k == 600:
+            args = (math.nan, u)  # (NaN compares false: appended, as in the Python)
+        if kind == 0 and len(oc._hist_t) < 256:
+            before = len(oc._hist_t)
+            assert oc._kernel_record(oc._hist_t, oc._hist_u, *args) is True
+            del oc._hist_t[before:], oc._hist_u[before:]
+            taken += 1
+        outcomes = []
+        for obs in (oc, op):
+            try:
+                obs.record_command(*args)
+                outcomes.append(None)
+            except (ValueError, TypeError) as exc:
+                outcomes.append((type(exc), str(exc)))
+        assert outcomes[0] == outcomes[1]
+        assert _same(oc._hist_t, op._hist_t) and oc._hist_u == op._hist_u
+        assert [type(v) for v in oc._hist_t] == [type(v) for v in op._hist_t]
+        assert [tuple(map(type, u)) for u in oc._hist_u] == [
+            tuple(map(type, u)) for u in op._hist_u
+        ]
+        if k == 600:  # (a NaN stamp ends the time order: start the histories again)
+            for obs in (oc, op):
+                obs.reset()
+        if k == 900:  # an estimate: the trim keeps what its time can still need
+            for obs in (oc, op):
+                obs.t = t - 0.5
+        trims += len(op._hist_t) < prev
+        prev = len(op._hist_t)
+    assert taken > 100 and trims >= 3
+    for obs in (oc, op):
+        obs.record_command(int(t) + 1, u)  # an int stamp: float() of it
+    assert oc._hist_t[-1] == op._hist_t[-1] and type(oc._hist_t[-1]) is float
+    kernel = observer_mod._kernels_c.record
+    assert kernel([], [], 0.0, (0.0, 0.0, 0.0, 9.8)) is True
+    assert kernel([0.0] * 256, [(0.0,) * 4] * 256, 1.0, (0.0,) * 4) is None  # a trim due
+    assert kernel([], [()], 0.0, (0.0,) * 4) is None  # (not one length)
+    with pytest.raises(TypeError, match="4 arguments"):
+        kernel([], [], 0.0)
