@@ -23,6 +23,9 @@
  * anything else (a refusal, the first sample, ...) it hands back untouched, and the
  * Python, its twin, takes the sample.
  *
+ * record() is Observer.record_command's usual command (the history appended to); anything
+ * else it hands back to the Python, its twin.
+ *
  * circle_law() is the circle law without integral action or learning, and
  * circle_step() the command step on the circle: propagate() (again without the pendulum
  * if it falls on the way), the ground hold, then circle_law() (Observer.project_circle).
@@ -33,6 +36,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <structmember.h>
 #include <math.h>
 #include <string.h>
 
@@ -171,6 +175,21 @@ static int rk2(const Model *m, double x[NX], double u[NU], const double c[NU], d
 
 /* n floats from a list or tuple; -1 with an exception set otherwise */
 static int read_floats(PyObject *obj, double *out, Py_ssize_t n, const char *what) {
+    /* an exact list or tuple of n exact floats: their values, as PyFloat_AsDouble gives */
+    PyObject **fast = NULL;
+    if (PyList_CheckExact(obj) && PyList_GET_SIZE(obj) == n)
+        fast = ((PyListObject *)obj)->ob_item;
+    else if (PyTuple_CheckExact(obj) && PyTuple_GET_SIZE(obj) == n)
+        fast = ((PyTupleObject *)obj)->ob_item;
+    if (fast != NULL) {
+        Py_ssize_t i = 0;
+        while (i < n && PyFloat_CheckExact(fast[i])) {
+            out[i] = PyFloat_AS_DOUBLE(fast[i]);
+            i++;
+        }
+        if (i == n)
+            return 0;
+    }
     PyObject *seq = PySequence_Fast(obj, what);
     if (seq == NULL)
         return -1;
@@ -648,9 +667,50 @@ static int divide(double a, double b, double *out) {
    string at every call) */
 static PyObject *n_omega, *n_a0, *n_mu0, *n_nu0, *n_radius, *n_p0;
 
-static int attr_float(PyObject *obj, PyObject *name, double *out) {
-    PyObject *v = PyObject_GetAttr(obj, name);
-    if (v == NULL)
+static int valid_version(PyTypeObject *tp);
+
+/* The nominal's attributes at their slots' offsets where that is what attribute access
+   gives (the generic getattro, each name an object slot's member descriptor: a slots
+   dataclass, as CircleNominal), checked once per type and version; else generically. */
+enum { A_OMEGA, A_A0, A_MU0, A_NU0, A_RADIUS, A_P0, N_NOM };
+static PyObject **nom_names[N_NOM] = {&n_omega, &n_a0, &n_mu0, &n_nu0, &n_radius, &n_p0};
+static PyTypeObject *nom_tp;
+static unsigned int nom_version;
+static int nom_ok;
+static Py_ssize_t nom_off[N_NOM];
+
+/* obj's slot offsets for the nominal's names, or NULL: the generic access */
+static const Py_ssize_t *nom_slots(PyObject *obj) {
+    PyTypeObject *tp = Py_TYPE(obj);
+    if (!(tp == nom_tp && valid_version(tp) && tp->tp_version_tag == nom_version)) {
+        int ok = tp->tp_getattro == PyObject_GenericGetAttr;
+        for (int i = 0; ok && i < N_NOM; i++) {
+            PyObject *d = _PyType_Lookup(tp, *nom_names[i]); /* borrowed; never raises */
+            PyMemberDef *m = d != NULL && Py_IS_TYPE(d, &PyMemberDescr_Type)
+                                 ? ((PyMemberDescrObject *)d)->d_member
+                                 : NULL;
+            ok = m != NULL && m->type == T_OBJECT_EX && m->offset > 0 &&
+                 PyType_IsSubtype(tp, PyDescr_TYPE(d)) &&
+                 m->offset + (Py_ssize_t)sizeof(PyObject *) <= tp->tp_basicsize;
+            nom_off[i] = ok ? m->offset : 0;
+        }
+        nom_tp = NULL;
+        if (!valid_version(tp)) /* (a type without a version: checked each time) */
+            return NULL;
+        nom_tp = tp;
+        nom_version = tp->tp_version_tag;
+        nom_ok = ok;
+    }
+    return nom_ok ? nom_off : NULL;
+}
+
+/* the nominal's attribute i as a double (as the Python reads nom.omega, ...) */
+static int attr_float(PyObject *obj, int i, double *out) {
+    const Py_ssize_t *off = nom_slots(obj);
+    PyObject *v = off != NULL ? *(PyObject **)((char *)obj + off[i]) : NULL;
+    if (v != NULL) /* (an empty slot: the generic access raises) */
+        Py_INCREF(v);
+    else if ((v = PyObject_GetAttr(obj, *nom_names[i])) == NULL)
         return -1;
     *out = PyFloat_AsDouble(v);
     Py_DECREF(v);
@@ -706,7 +766,7 @@ static int law_core(const double xs[NX], double tau_c, PyObject *nom, const Law 
     const double(*k)[12] = w->k;
     double tau_rate = w->tau_rate;
     double omega, a0, radius, p0, mu0, nu0;
-    if (attr_float(nom, n_omega, &omega))
+    if (attr_float(nom, A_OMEGA, &omega))
         return -1;
     double theta = omega * tau_c;
     /* conversion.to_rotating */
@@ -740,14 +800,14 @@ static int law_core(const double xs[NX], double tau_c, PyObject *nom, const Law 
     for (int i = 0; i < 12; i++)
         err[i] = xc[i] - xc0[i];
     double mu_dot = -dot_n(k[0], err, 12), nu_dot = -dot_n(k[1], err, 12);
-    if (attr_float(nom, n_a0, &a0))
+    if (attr_float(nom, A_A0, &a0))
         return -1;
     double a = a0 - dot_n(k[2], err, 12);
     double lead[3] = {0.0, 0.0, 0.0};
     if (tau_rate > 0.0) { /* CircleNominal.body_rate_derivatives(tau_c) */
         double W;
-        if (attr_float(nom, n_omega, &W) || attr_float(nom, n_mu0, &mu0) ||
-            attr_float(nom, n_nu0, &nu0))
+        if (attr_float(nom, A_OMEGA, &W) || attr_float(nom, A_MU0, &mu0) ||
+            attr_float(nom, A_NU0, &nu0))
             return -1;
         double tc, ts, sm0, cm0, sn0, cn0; /* thrust_direction(tau_c) */
         if (trig(W * tau_c, &tc, &ts))
@@ -793,7 +853,7 @@ static int law_core(const double xs[NX], double tau_c, PyObject *nom, const Law 
         wy += tau_rate * lead[1];
         wz += tau_rate * lead[2];
     }
-    if (attr_float(nom, n_radius, &radius) || attr_float(nom, n_p0, &p0))
+    if (attr_float(nom, A_RADIUS, &radius) || attr_float(nom, A_P0, &p0))
         return -1;
     double nx = ctr[0] + radius * c, ny = ctr[1] + radius * s, cz = ctr[2];
     double nr = p0 * c, ns = p0 * s;
@@ -832,6 +892,37 @@ PyDoc_STRVAR(circle_step_doc,
              "falls), the hold, then circle_law() with law = (nom, center, xc0, kc,\n"
              "tau_rate, yaw_gain): the same 32 floats and the same exceptions.");
 
+/* the last law tuple circle_step() read where none of its constants can change (a
+   strong reference: its identity stays its own), and what it read */
+static PyObject *last_law;
+static Law last_w;
+static double last_yaw;
+
+/* an exact tuple of n exact floats (nothing in it can change) */
+static int float_tuple_of(PyObject *obj, Py_ssize_t n) {
+    if (!PyTuple_CheckExact(obj) || PyTuple_GET_SIZE(obj) != n)
+        return 0;
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (!PyFloat_CheckExact(PyTuple_GET_ITEM(obj, i)))
+            return 0;
+    return 1;
+}
+
+/* law's center, xc0, kc, tau_rate and yaw_gain are exact tuples and floats (the
+   nominal, item 0, is read at every call) */
+static int frozen_law(PyObject *law) {
+    PyObject *kc = PyTuple_GET_ITEM(law, 3);
+    if (!PyTuple_CheckExact(law) || !float_tuple_of(PyTuple_GET_ITEM(law, 1), 3) ||
+        !float_tuple_of(PyTuple_GET_ITEM(law, 2), 12) || !PyTuple_CheckExact(kc) ||
+        PyTuple_GET_SIZE(kc) != 3 || !PyFloat_CheckExact(PyTuple_GET_ITEM(law, 4)) ||
+        !PyFloat_CheckExact(PyTuple_GET_ITEM(law, 5)))
+        return 0;
+    for (int i = 0; i < 3; i++)
+        if (!float_tuple_of(PyTuple_GET_ITEM(kc, i), 12))
+            return 0;
+    return 1;
+}
+
 static PyObject *circle_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
     if (nargs != 19) {
@@ -852,13 +943,27 @@ static PyObject *circle_step(PyObject *self, PyObject *const *args, Py_ssize_t n
         return NULL;
     }
     Law w;
-    if (read_law(PyTuple_GET_ITEM(law, 1), PyTuple_GET_ITEM(law, 2), PyTuple_GET_ITEM(law, 3),
-                 PyTuple_GET_ITEM(law, 4), &w))
-        return NULL;
-    double tau_c = PyFloat_AsDouble(args[17]);
-    double yaw_gain = PyFloat_AsDouble(PyTuple_GET_ITEM(law, 5));
-    if (PyErr_Occurred())
-        return NULL;
+    double tau_c, yaw_gain;
+    if (law == last_law) { /* (read before, and nothing in it can change) */
+        w = last_w;
+        yaw_gain = last_yaw;
+        tau_c = PyFloat_AsDouble(args[17]);
+        if (PyErr_Occurred())
+            return NULL;
+    } else {
+        if (read_law(PyTuple_GET_ITEM(law, 1), PyTuple_GET_ITEM(law, 2),
+                     PyTuple_GET_ITEM(law, 3), PyTuple_GET_ITEM(law, 4), &w))
+            return NULL;
+        tau_c = PyFloat_AsDouble(args[17]);
+        yaw_gain = PyFloat_AsDouble(PyTuple_GET_ITEM(law, 5));
+        if (PyErr_Occurred())
+            return NULL;
+        if (frozen_law(law)) {
+            Py_XSETREF(last_law, Py_NewRef(law));
+            last_w = w;
+            last_yaw = yaw_gain;
+        }
+    }
     memcpy(x0, x, sizeof x0);
     memcpy(u0, u, sizeof u0);
     if (run_prop(&p, x, u)) {
@@ -901,23 +1006,42 @@ enum {
     M_LIM2, M_HOVER, M_G, M_L, M_TR, M_TT, M_D, M_ITAU, M_BASED, M_GAIN, M_GAINV, N_MODEL
 };
 
-/* The types whose instances observe() reads and writes through their __dict__ (as the
-   generic attribute access does, without its type lookups): the generic getattro and
-   setattro and no data descriptor of the names observe() stores, checked once per type
-   and version (a change to the class, or to a base, checks again). One per role. */
+/* The types whose instances observe() reads and writes directly (as the generic attribute
+   access does, without its type lookups): the generic getattro and setattro, and each name
+   either a writable object slot (a __slots__ entry: read and written at its offset) or
+   no data descriptor at all (in the instance __dict__); checked once per type and version
+   (a change to the class, or to a base, checks again). One per role. Anything else takes
+   the generic attribute access. */
+#define MAX_NAMES 12
 typedef struct {
     PyTypeObject *tp;
     unsigned int version;
-    int plain;
+    int plain, dict;           /* plain: as above; dict: some name lives in the __dict__ */
+    Py_ssize_t off[MAX_NAMES]; /* > 0: the slot's offset; 0: the __dict__ */
 } Plain;
 
+/* an instance as observe() reaches it: its names, and its dict and slots where plain */
+typedef struct {
+    PyObject *obj, *dict, **names[MAX_NAMES];
+    const Py_ssize_t *off; /* NULL: the generic attribute access */
+} Inst;
+
 static Plain plain_ctl, plain_obs;
-static PyObject **ctl_names[] = {&n_run, &n_stamp_offset, &n_c_gate, &n_observer,
-                                 &n_last_sample, &n_t_step, &n_meas, &n_seen, &n_last_seen,
-                                 &n_on_ground, &n_estimate, &n_learn_from};
-static PyObject **obs_names[] = {&n_t, &n_max_horizon, &n_c_model, &n_x, &n_pendulum_valid,
-                                 &n_hist_t, &n_hist_u, &n_ua, &n_max_substep, &n_hold, &n_dvz,
-                                 &n_dt_update};
+/* the names, in the orders of C_* and O_* */
+enum {
+    C_RUN, C_STAMP_OFFSET, C_C_GATE, C_OBSERVER, C_LAST_SAMPLE, C_T_STEP, C_MEAS, C_SEEN,
+    C_LAST_SEEN, C_ON_GROUND, C_ESTIMATE, C_LEARN_FROM, N_CTL
+};
+enum {
+    O_T, O_MAX_HORIZON, O_C_MODEL, O_X, O_PENDULUM_VALID, O_HIST_T, O_HIST_U, O_UA,
+    O_MAX_SUBSTEP, O_HOLD, O_DVZ, O_DT_UPDATE, N_OBS
+};
+static PyObject **ctl_names[N_CTL] = {&n_run, &n_stamp_offset, &n_c_gate, &n_observer,
+                                      &n_last_sample, &n_t_step, &n_meas, &n_seen,
+                                      &n_last_seen, &n_on_ground, &n_estimate, &n_learn_from};
+static PyObject **obs_names[N_OBS] = {&n_t, &n_max_horizon, &n_c_model, &n_x,
+                                      &n_pendulum_valid, &n_hist_t, &n_hist_u, &n_ua,
+                                      &n_max_substep, &n_hold, &n_dvz, &n_dt_update};
 
 static int valid_version(PyTypeObject *tp) {
 #ifdef Py_TPFLAGS_VALID_VERSION_TAG
@@ -927,53 +1051,97 @@ static int valid_version(PyTypeObject *tp) {
     return tp->tp_version_tag != 0;
 }
 
-/* obj's __dict__ (a new reference) if its type is plain for names, else NULL (no
-   exception): then observe() takes the generic attribute access */
-static PyObject *plain_dict(PyObject *obj, Plain *c, PyObject **names[], size_t n) {
+/* the offset of name's writable object slot in tp's instances, 0 for no data descriptor
+   (the instance __dict__), -1 for anything else */
+static Py_ssize_t slot_offset(PyTypeObject *tp, PyObject *name) {
+    PyObject *d = _PyType_Lookup(tp, name); /* borrowed; never raises */
+    if (d == NULL || Py_TYPE(d)->tp_descr_set == NULL)
+        return 0;
+    if (!Py_IS_TYPE(d, &PyMemberDescr_Type))
+        return -1;
+    PyMemberDef *m = ((PyMemberDescrObject *)d)->d_member;
+    if (m->type != T_OBJECT_EX || (m->flags & READONLY) || m->offset <= 0 ||
+        !PyType_IsSubtype(tp, PyDescr_TYPE(d)) ||
+        m->offset + (Py_ssize_t)sizeof(PyObject *) > tp->tp_basicsize)
+        return -1;
+    return m->offset;
+}
+
+/* obj as observe() reaches it (in->dict a new reference, or NULL): directly where its
+   type is plain for names (above), else through the generic attribute access */
+static void reach(PyObject *obj, Plain *c, PyObject **names[], int n, Inst *in) {
     PyTypeObject *tp = Py_TYPE(obj);
+    in->obj = obj;
+    in->dict = NULL;
+    in->off = NULL;
+    memcpy(in->names, names, n * sizeof names[0]);
     if (!(tp == c->tp && valid_version(tp) && tp->tp_version_tag == c->version)) {
         int plain = tp->tp_getattro == PyObject_GenericGetAttr &&
                     tp->tp_setattro == PyObject_GenericSetAttr;
-        for (size_t i = 0; plain && i < n; i++) {
-            PyObject *d = _PyType_Lookup(tp, *names[i]); /* borrowed; never raises */
-            plain = d == NULL || Py_TYPE(d)->tp_descr_set == NULL;
+        c->dict = 0;
+        for (int i = 0; plain && i < n; i++) {
+            c->off[i] = slot_offset(tp, *names[i]);
+            plain = c->off[i] >= 0;
+            c->dict |= c->off[i] == 0;
         }
         c->tp = NULL;
         if (!valid_version(tp)) /* (a type without a version: checked each time) */
-            return NULL;
+            return;
         c->tp = tp;
         c->version = tp->tp_version_tag;
         c->plain = plain;
     }
     if (!c->plain)
-        return NULL;
-    PyObject *dict = PyObject_GenericGetDict(obj, NULL);
-    if (dict == NULL)
-        PyErr_Clear();
-    return dict;
+        return;
+    if (c->dict) {
+        in->dict = PyObject_GenericGetDict(obj, NULL);
+        if (in->dict == NULL) {
+            PyErr_Clear();
+            return;
+        }
+    }
+    in->off = c->off;
 }
 
-/* obj.name (a new reference), from dict where it is obj's plain __dict__ */
-static PyObject *get(PyObject *obj, PyObject *dict, PyObject *name) {
-    if (dict != NULL) {
-        PyObject *v = PyDict_GetItemWithError(dict, name);
+/* in's attribute i (a new reference) */
+static PyObject *get(const Inst *in, int i) {
+    PyObject *name = *in->names[i];
+    if (in->off != NULL) {
+        if (in->off[i] > 0) {
+            PyObject *v = *(PyObject **)((char *)in->obj + in->off[i]);
+            if (v != NULL)
+                return Py_NewRef(v);
+            PyErr_Format(PyExc_AttributeError, "'%.200s' object has no attribute '%U'",
+                         Py_TYPE(in->obj)->tp_name, name);
+            return NULL;
+        }
+        PyObject *v = PyDict_GetItemWithError(in->dict, name);
         if (v != NULL)
             return Py_NewRef(v);
         if (PyErr_Occurred())
             return NULL;
     }
-    return PyObject_GetAttr(obj, name);
+    return PyObject_GetAttr(in->obj, name);
 }
 
-/* obj.name = v; -1 with an exception */
-static int put(PyObject *obj, PyObject *dict, PyObject *name, PyObject *v) {
-    return dict != NULL ? PyDict_SetItem(dict, name, v) : PyObject_SetAttr(obj, name, v);
+/* in's attribute i = v; -1 with an exception */
+static int put(const Inst *in, int i, PyObject *v) {
+    if (in->off == NULL)
+        return PyObject_SetAttr(in->obj, *in->names[i], v);
+    if (in->off[i] > 0) {
+        PyObject **p = (PyObject **)((char *)in->obj + in->off[i]);
+        PyObject *old = *p;
+        *p = Py_NewRef(v);
+        Py_XDECREF(old);
+        return 0;
+    }
+    return PyDict_SetItem(in->dict, *in->names[i], v);
 }
 
-/* obj.name as a double: 1 if it is an exact float, 0 if not (the Python decides), -1 with
-   an exception */
-static int float_attr(PyObject *obj, PyObject *dict, PyObject *name, double *out) {
-    PyObject *v = get(obj, dict, name);
+/* in's attribute i as a double: 1 if it is an exact float, 0 if not (the Python decides),
+   -1 with an exception */
+static int float_attr(const Inst *in, int i, double *out) {
+    PyObject *v = get(in, i);
     if (v == NULL)
         return -1;
     int ok = PyFloat_CheckExact(v);
@@ -983,13 +1151,83 @@ static int float_attr(PyObject *obj, PyObject *dict, PyObject *name, double *out
     return ok;
 }
 
-/* obj.name = v (a new reference, stolen); -1 with an exception */
-static int put_new(PyObject *obj, PyObject *dict, PyObject *name, PyObject *v) {
+/* in's attribute i = v (a new reference, stolen); -1 with an exception */
+static int put_new(const Inst *in, int i, PyObject *v) {
     if (v == NULL)
         return -1;
-    int r = put(obj, dict, name, v);
+    int r = put(in, i, v);
     Py_DECREF(v);
     return r;
+}
+
+/* The values observe() stores take their new floats in place where nobody can tell it
+   from new objects (and nothing is allocated or freed): where in is reached directly (a
+   slot or a dict entry) and the value there is referenced only from there (and by held,
+   our own reference, if it is held): an exact float, or an exact list or tuple of n
+   exact floats each referenced only by it. */
+
+/* in's attribute i, borrowed, where in is reached directly; else NULL (-1 in *err with an
+   exception) */
+static PyObject *current(const Inst *in, int i, int *err) {
+    *err = 0;
+    if (in->off == NULL)
+        return NULL;
+    if (in->off[i] > 0)
+        return *(PyObject **)((char *)in->obj + in->off[i]);
+    PyObject *cur = PyDict_GetItemWithError(in->dict, *in->names[i]);
+    if (cur == NULL && PyErr_Occurred())
+        *err = -1;
+    return cur;
+}
+
+/* in's attribute i set to the n floats v, a tuple (tuple true) or a list: in place as
+   above, else new; the object stored in *out (a new reference) unless out is NULL. -1
+   with an exception. */
+static int put_floats(const Inst *in, int i, const double *v, Py_ssize_t n, PyObject *held,
+                      int tuple, PyObject **out) {
+    int err;
+    PyObject *cur = current(in, i, &err);
+    if (err)
+        return -1;
+    if (cur != NULL && Py_REFCNT(cur) == 1 + (cur == held) &&
+        (tuple ? PyTuple_CheckExact(cur) && PyTuple_GET_SIZE(cur) == n
+               : PyList_CheckExact(cur) && PyList_GET_SIZE(cur) == n)) {
+        PyObject **items = tuple ? ((PyTupleObject *)cur)->ob_item : ((PyListObject *)cur)->ob_item;
+        Py_ssize_t k = 0;
+        while (k < n && PyFloat_CheckExact(items[k]) && Py_REFCNT(items[k]) == 1)
+            k++;
+        if (k == n) {
+            for (k = 0; k < n; k++)
+                ((PyFloatObject *)items[k])->ob_fval = v[k];
+            if (out != NULL)
+                *out = Py_NewRef(cur);
+            return 0;
+        }
+    }
+    PyObject *obj = tuple ? float_tuple(v, n) : float_list(v, n);
+    if (obj == NULL || put(in, i, obj) < 0) {
+        Py_XDECREF(obj);
+        return -1;
+    }
+    if (out != NULL)
+        *out = obj;
+    else
+        Py_DECREF(obj);
+    return 0;
+}
+
+/* in's attribute i set to the float v: in place as above, else a new float. -1 with an
+   exception. */
+static int put_float(const Inst *in, int i, double v) {
+    int err;
+    PyObject *cur = current(in, i, &err);
+    if (err)
+        return -1;
+    if (cur != NULL && PyFloat_CheckExact(cur) && Py_REFCNT(cur) == 1) {
+        ((PyFloatObject *)cur)->ob_fval = v;
+        return 0;
+    }
+    return put_new(in, i, PyFloat_FromDouble(v));
 }
 
 PyDoc_STRVAR(observe_doc,
@@ -1003,8 +1241,9 @@ PyDoc_STRVAR(observe_doc,
              "a re-initialisation, the end of a refused run, values that are not exact\n"
              "floats, a missing attribute): observe_values' Python, the twin, takes the\n"
              "sample then. Where the classes of the controller and the observer have\n"
-             "the generic attribute access and no data descriptor of these names, their\n"
-             "instance dicts are read and written directly (the same values).");
+             "the generic attribute access and each of these names a writable slot or no\n"
+             "data descriptor, their slots and instance dicts are read and written\n"
+             "directly (the same values).");
 
 static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
@@ -1022,12 +1261,14 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     if (!(isfinite(t) && isfinite(p[0] + p[1] + p[2]) && isfinite(qn) && qn > 1e-12))
         Py_RETURN_NONE; /* rejected: counted by the Python */
     /* owned references, released at the end */
-    PyObject *cd = NULL, *od = NULL, *obs = NULL, *gate = NULL, *model = NULL, *x0 = NULL,
+    PyObject *obs = NULL, *gate = NULL, *model = NULL, *x0 = NULL,
              *valid = NULL, *ht = NULL, *hu = NULL, *res = NULL, *meas = NULL, *tobj = NULL;
     double gv[N_GATE], off, t_obs, last, ts, horizon, lim2 = 0.0;
     int k, committed = 0;
-    cd = plain_dict(ctl, &plain_ctl, ctl_names, sizeof ctl_names / sizeof ctl_names[0]);
-    PyObject *run = get(ctl, cd, n_run);
+    Inst ci, oi;
+    oi.dict = NULL;
+    reach(ctl, &plain_ctl, ctl_names, N_CTL, &ci);
+    PyObject *run = get(&ci, C_RUN);
     if (run == NULL)
         goto done;
     int quiet = PyLong_CheckExact(run) && PyLong_AsLong(run) == 0;
@@ -1036,35 +1277,35 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         PyErr_Clear();
         goto python; /* a refused run ends: the Python notes it */
     }
-    gate = get(ctl, cd, n_c_gate);
+    gate = get(&ci, C_C_GATE);
     if (gate == NULL)
         goto done;
     if (!exact_tuple(gate, N_GATE, gv))
         goto python;
-    if ((k = float_attr(ctl, cd, n_stamp_offset, &off)) <= 0)
+    if ((k = float_attr(&ci, C_STAMP_OFFSET, &off)) <= 0)
         goto fail_or_python;
     t += off;
     double mp = gv[G_MAXP];
     if (!(fabs(p[0]) <= mp && fabs(p[1]) <= mp && fabs(p[2]) <= mp))
         goto python;
-    obs = get(ctl, cd, n_observer);
+    obs = get(&ci, C_OBSERVER);
     if (obs == NULL)
         goto done;
-    od = plain_dict(obs, &plain_obs, obs_names, sizeof obs_names / sizeof obs_names[0]);
-    if ((k = float_attr(obs, od, n_t, &t_obs)) <= 0) /* None: the first sample initialises */
+    reach(obs, &plain_obs, obs_names, N_OBS, &oi);
+    if ((k = float_attr(&oi, O_T, &t_obs)) <= 0) /* None: the first sample initialises */
         goto fail_or_python;
-    if ((k = float_attr(ctl, cd, n_last_sample, &last)) <= 0)
+    if ((k = float_attr(&ci, C_LAST_SAMPLE, &last)) <= 0)
         goto fail_or_python;
     if (t <= t_obs)
         goto python;
-    if ((k = float_attr(ctl, cd, n_t_step, &ts)) <= 0)
+    if ((k = float_attr(&ci, C_T_STEP, &ts)) <= 0)
         goto fail_or_python;
     double clock = ts > t_obs ? ts : t_obs;
     if (t - clock > gv[G_LEAD] && clock > -INFINITY)
         goto python;
     if (t < ts - gv[G_TIMEOUT])
         goto python;
-    if ((k = float_attr(obs, od, n_max_horizon, &horizon)) <= 0)
+    if ((k = float_attr(&oi, O_MAX_HORIZON, &horizon)) <= 0)
         goto fail_or_python;
     if (t - t_obs > horizon)
         goto python; /* re-initialised */
@@ -1072,9 +1313,9 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     Prop pr;
     double xv[NX], uv[NU], x[NX], u[NU], v[8], dvz;
     int seen, pvalid;
-    if ((model = get(obs, od, n_c_model)) == NULL ||
-        (x0 = get(obs, od, n_x)) == NULL ||
-        (valid = get(obs, od, n_pendulum_valid)) == NULL)
+    if ((model = get(&oi, O_C_MODEL)) == NULL ||
+        (x0 = get(&oi, O_X)) == NULL ||
+        (valid = get(&oi, O_PENDULUM_VALID)) == NULL)
         goto done;
     if (!PyTuple_CheckExact(model) || PyTuple_GET_SIZE(model) != N_MODEL ||
         !PyList_CheckExact(x0) || PyList_GET_SIZE(x0) != NX ||
@@ -1102,8 +1343,8 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     double gap = t - last;
     double lims[2] = {gv[G_PJ] + gv[G_V] * gap, gv[G_AJ] + gv[G_W] * gap};
     /* Observer.update: the propagation's arguments (read_prop's) */
-    if ((ht = get(obs, od, n_hist_t)) == NULL ||
-        (hu = get(obs, od, n_hist_u)) == NULL)
+    if ((ht = get(&oi, O_HIST_T)) == NULL ||
+        (hu = get(&oi, O_HIST_U)) == NULL)
         goto done;
     if (!PyList_Check(ht) || !PyList_Check(hu) || PyList_GET_SIZE(ht) != PyList_GET_SIZE(hu)) {
         PyErr_SetString(PyExc_TypeError, "hist_t and hist_u must be lists of one length");
@@ -1111,16 +1352,16 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     }
     if (read_floats(x0, xv, NX, "xs") || read_floats(mv[M_HOVER], pr.hover, NU, "hover"))
         goto done;
-    PyObject *ua = get(obs, od, n_ua);
+    PyObject *ua = get(&oi, O_UA);
     if (ua == NULL)
         goto done;
     k = read_floats(ua, uv, NU, "ua");
     Py_DECREF(ua);
     if (k)
         goto done;
-    if ((k = float_attr(obs, od, n_max_substep, &pr.max_sub)) <= 0)
+    if ((k = float_attr(&oi, O_MAX_SUBSTEP, &pr.max_sub)) <= 0)
         goto fail_or_python;
-    PyObject *hold_o = get(obs, od, n_hold);
+    PyObject *hold_o = get(&oi, O_HOLD);
     if (hold_o == NULL)
         goto done;
     int hold = PyObject_IsTrue(hold_o);
@@ -1146,18 +1387,16 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     /* accepted: the observer's new state (Observer.update), then _taken's bookkeeping */
     committed = 1;
     tobj = PyFloat_FromDouble(t);
-    meas = float_tuple(v, 8);
-    if (tobj == NULL || meas == NULL)
+    if (tobj == NULL)
         goto done;
     PyObject *sobj = seen ? Py_True : Py_False;
-    if (put_new(obs, od, n_x, float_list(x, NX)) || put_new(obs, od, n_ua, float_list(u, NU)) ||
-        put(obs, od, n_pendulum_valid, pvalid ? Py_True : Py_False) ||
-        put_new(obs, od, n_dvz, PyFloat_FromDouble(dvz)) ||
-        put_new(obs, od, n_dt_update, PyFloat_FromDouble(t - t_obs)) ||
-        put(obs, od, n_t, tobj) || put(ctl, cd, n_meas, meas) || put(ctl, cd, n_seen, sobj) ||
-        put(ctl, cd, n_last_sample, tobj) || (seen && put(ctl, cd, n_last_seen, tobj)))
+    if (put_floats(&oi, O_X, x, NX, x0, 0, NULL) || put_floats(&oi, O_UA, u, NU, NULL, 0, NULL) ||
+        put(&oi, O_PENDULUM_VALID, pvalid ? Py_True : Py_False) || put_float(&oi, O_DVZ, dvz) ||
+        put_float(&oi, O_DT_UPDATE, t - t_obs) || put(&oi, O_T, tobj) ||
+        put_floats(&ci, C_MEAS, v, 8, NULL, 1, &meas) || put(&ci, C_SEEN, sobj) ||
+        put(&ci, C_LAST_SAMPLE, tobj) || (seen && put(&ci, C_LAST_SEEN, tobj)))
         goto done;
-    PyObject *flag = get(ctl, cd, n_on_ground);
+    PyObject *flag = get(&ci, C_ON_GROUND);
     if (flag == NULL)
         goto done;
     k = PyObject_IsTrue(flag);
@@ -1170,13 +1409,13 @@ static PyObject *observe(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         r = PyObject_VectorcallMethod(n_ground_check, cargs,
                                       3 | PY_VECTORCALL_ARGUMENTS_OFFSET, NULL);
     } else {
-        flag = get(ctl, cd, n_estimate);
+        flag = get(&ci, C_ESTIMATE);
         if (flag == NULL)
             goto done;
         k = PyObject_IsTrue(flag);
         Py_DECREF(flag);
         if (k > 0) { /* and t >= self._learn_from: self._learn_thrust() */
-            PyObject *from = get(ctl, cd, n_learn_from);
+            PyObject *from = get(&ci, C_LEARN_FROM);
             k = from == NULL ? -1 : PyObject_RichCompareBool(tobj, from, Py_GE);
             Py_XDECREF(from);
         }
@@ -1203,8 +1442,8 @@ done:
         PyErr_Clear(); /* not the attributes of a PendulumController and an Observer */
         res = Py_NewRef(Py_None);
     }
-    Py_XDECREF(cd);
-    Py_XDECREF(od);
+    Py_XDECREF(ci.dict);
+    Py_XDECREF(oi.dict);
     Py_XDECREF(obs);
     Py_XDECREF(gate);
     Py_XDECREF(model);
@@ -1217,7 +1456,55 @@ done:
     return res;
 }
 
+PyDoc_STRVAR(record_doc,
+             "record(hist_t, hist_u, t_apply, inputs) -> True or None\n\n"
+             "Observer.record_command's usual command in C: hist_t, hist_u lists of one\n"
+             "length under 256 (no trim due), t_apply an exact float not before\n"
+             "hist_t[-1] (an exact float), inputs an exact tuple of four exact floats:\n"
+             "t_apply appended to hist_t and a new tuple of the four to hist_u, True.\n"
+             "None, nothing changed, for anything else (the Python, its twin, decides).");
+
+static PyObject *record(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 4) {
+        PyErr_Format(PyExc_TypeError, "record takes 4 arguments, got %zd", nargs);
+        return NULL;
+    }
+    PyObject *ht = args[0], *hu = args[1], *ta = args[2], *in = args[3];
+    if (!PyList_CheckExact(ht) || !PyList_CheckExact(hu) || !PyFloat_CheckExact(ta) ||
+        !PyTuple_CheckExact(in) || PyTuple_GET_SIZE(in) != NU)
+        Py_RETURN_NONE;
+    Py_ssize_t n = PyList_GET_SIZE(ht);
+    if (n != PyList_GET_SIZE(hu) || n + 1 > 256) /* (the trim: the Python) */
+        Py_RETURN_NONE;
+    for (int i = 0; i < NU; i++)
+        if (!PyFloat_CheckExact(PyTuple_GET_ITEM(in, i)))
+            Py_RETURN_NONE;
+    if (n) {
+        PyObject *last = PyList_GET_ITEM(ht, n - 1);
+        if (!PyFloat_CheckExact(last) || PyFloat_AS_DOUBLE(ta) < PyFloat_AS_DOUBLE(last))
+            Py_RETURN_NONE; /* out of order: the Python raises */
+    }
+    /* (float() of an exact float is that float: the same objects as the Python's) */
+    PyObject *u = PyTuple_Pack(NU, PyTuple_GET_ITEM(in, 0), PyTuple_GET_ITEM(in, 1),
+                               PyTuple_GET_ITEM(in, 2), PyTuple_GET_ITEM(in, 3));
+    if (u == NULL)
+        return NULL;
+    if (PyList_Append(ht, ta) < 0) {
+        Py_DECREF(u);
+        return NULL;
+    }
+    int r = PyList_Append(hu, u);
+    Py_DECREF(u);
+    if (r < 0) { /* (both lists, or neither) */
+        PyList_SetSlice(ht, n, n + 1, NULL);
+        return NULL;
+    }
+    Py_RETURN_TRUE;
+}
+
 static PyMethodDef methods[] = {
+    {"record", (PyCFunction)(void (*)(void))record, METH_FASTCALL, record_doc},
     {"propagate", (PyCFunction)(void (*)(void))propagate, METH_FASTCALL, propagate_doc},
     {"correct", (PyCFunction)(void (*)(void))correct, METH_FASTCALL, correct_doc},
     {"update", (PyCFunction)(void (*)(void))update, METH_FASTCALL, update_doc},

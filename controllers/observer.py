@@ -451,6 +451,14 @@ class Observer:
         initialisation).
     """
 
+    # the state a sample changes, in slots: read and written at their offsets by the
+    # compiled controller's accepted sample (_kernels.observe), and by attribute access
+    # without a dict look-up; every other attribute in the instance __dict__
+    __slots__ = (
+        "t", "_x", "_ua", "pendulum_valid", "dvz", "dt_update", "hold", "max_horizon",
+        "max_substep", "_c_model", "_hist_t", "_hist_u", "__dict__", "__weakref__",
+    )  # fmt: skip
+
     def __init__(
         self,
         plant: PlantModel,
@@ -474,6 +482,7 @@ class Observer:
         self._kernel_propagate = kernels.propagate
         self._kernel_circle_step = kernels.circle_step
         self._kernel_update = kernels.update
+        self._kernel_record = _kernels_c.record if self.compiled else None
         self.timing = timing
         self.tuning = tuning
         self.max_substep = float(max_substep)
@@ -545,7 +554,14 @@ class Observer:
         return self.t is not None
 
     def record_command(self, t_apply: float, inputs: tuple[float, float, float, float]) -> None:
-        """Remember that ``inputs`` (omega_x, omega_y, omega_z, a) act from ``t_apply`` [s]."""
+        """Remember that ``inputs`` (omega_x, omega_y, omega_z, a) act from ``t_apply`` [s].
+
+        ``_kernels.record`` where :attr:`compiled` (the usual command: an exact float and
+        a tuple of four, in time order, the history short of its trim); the Python below,
+        its twin, for anything else."""
+        fast = self._kernel_record
+        if fast is not None and fast(self._hist_t, self._hist_u, t_apply, inputs):
+            return
         ht = self._hist_t
         if ht and t_apply < ht[-1]:
             raise ValueError("commands must be recorded in time order")

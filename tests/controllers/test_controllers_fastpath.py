@@ -23,7 +23,7 @@ import shutil
 import subprocess
 import sys
 from bisect import bisect_right
-from dataclasses import replace
+from dataclasses import fields, replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -761,9 +761,31 @@ def test_circle_law_twin_is_the_controllers_general_law():
 @_needs_c
 def test_compiled_circle_law_gives_the_same_floats_as_python():
     ctl = _circle_controller()
-    nom = ctl.nominal
     rng = random.Random(29)
+    # the nominal: a slots dataclass (its slots read at their offsets), the same values
+    # through a __getattr__ (attribute access), one with an int (float() of it), one whose
+    # class shadows a slot with a property, and one with a slot deleted (AttributeError)
+    base = ctl.nominal
+
+    class Proxy:  # (a __getattr__: attribute access the generic way)
+        def __getattr__(self, name: str) -> object:
+            return getattr(base, name)
+
+    plain = Proxy()
+    with_int = replace(base, p0=0)
+
+    class Shadowed(type(base)):
+        __slots__ = ()
+        radius = property(lambda self: 0.7)
+
+    shadowed = object.__new__(Shadowed)
+    for f in fields(base):  # (through the slots: radius is the property's)
+        vars(type(base))[f.name].__set__(shadowed, getattr(base, f.name))
+    emptied = replace(base)
+    object.__delattr__(emptied, "a0")
+    noms = (base, plain, with_int, shadowed)
     for k in range(600):
+        nom = noms[k % len(noms)]
         xs, tau_c, alpha_dot = _circle_inputs(rng)
         if k % 50 == 7:
             xs[rng.choice((0, 6, 7, 10))] = rng.choice((math.nan, math.inf))
@@ -772,6 +794,9 @@ def test_compiled_circle_law_gives_the_same_floats_as_python():
         want = _outcome(_kernels_py.circle_law, *args)
         got = _outcome(observer_mod._kernels_c.circle_law, *args)
         assert _same(got, want), (k, got, want)
+    for law in (_kernels_py.circle_law, observer_mod._kernels_c.circle_law):
+        with pytest.raises(AttributeError, match="a0"):
+            law(xs, tau_c, emptied, *args[3:])
     with pytest.raises(TypeError, match="8 arguments"):
         observer_mod._kernels_c.circle_law([0.0] * 13)
     with pytest.raises(ValueError, match="13 values"):
@@ -878,17 +903,17 @@ def _held_observer(obs: Observer) -> None:
         def hold(self, value: bool) -> None:
             self.__dict__["_held"] = value
 
-    obs.__dict__["_held"] = obs.__dict__.pop("hold")
+    obs.__dict__["_held"] = obs.hold  # (a slot of Observer's: Held's property shadows it)
     obs.__class__ = Held
 
 
 @_needs_c
 @pytest.mark.parametrize("options", [{}, {"start_on_ground": True, "thrust_estimator": True}])
 def test_compiled_observe_goes_through_the_attribute_access_of_other_classes(options, monkeypatch):
-    """_kernels.observe reads and writes the instance dicts only for classes with the
-    generic attribute access and no data descriptor of its names: a controller with a
-    __setattr__ and an observer whose hold is a property get the same floats as in pure
-    Python, the writes and reads going through them."""
+    """_kernels.observe reads and writes the slots and instance dicts only for classes
+    with the generic attribute access and no data descriptor of its names but slots: a
+    controller with a __setattr__ and an observer whose hold is a property get the same
+    floats as in pure Python, the writes and reads going through them."""
     c, py = _pair(_Noting, monkeypatch, **options)
     for ctl in (c, py):
         _held_observer(ctl.observer)
@@ -915,10 +940,96 @@ def test_compiled_observe_checks_a_class_again_when_it_changes(monkeypatch):
         self.__dict__["_seen_v"] = value
 
     for ctl in (c, py):
-        ctl.__dict__["_seen_v"] = ctl.__dict__.pop("_seen")
+        ctl.__dict__["_seen_v"] = ctl._seen  # (a slot: the property shadows it)
     Later._seen = property(lambda self: self.__dict__["_seen_v"], set_seen)
     _observe_stream(c, py, 200, seed=3, t0=10.0)
     assert seen_writes.count(True) == seen_writes.count(False) > 100
+
+
+@_needs_c
+def test_compiled_observe_reaches_slots_and_dict_entries_alike(monkeypatch):
+    # the gate's and the observer's state in slots (read at their offsets); a subclass
+    # that shadows some slots with plain class attributes keeps those in the instance
+    # dict: the kernel reads each where the attribute access finds it, the same floats
+    assert {"t", "_x", "hold"} <= set(Observer.__slots__)
+    assert {"_run", "_last_sample", "observer"} <= set(PendulumController.__slots__)
+
+    class Loose(PendulumController):
+        _meas = _seen = None  # (no data descriptor: these two in the instance dict)
+
+    c, py = _pair(Loose, monkeypatch, start_on_ground=True, thrust_estimator=True)
+    for ctl in (c, py):
+        obs = ctl.observer
+        hold, dvz = obs.hold, obs.dvz
+        obs.__class__ = type("LooseObserver", (Observer,), {"hold": None, "dvz": None})
+        obs.hold, obs.dvz = hold, dvz  # (now instance-dict entries)
+    assert "_seen" in vars(c) and "hold" in vars(c.observer)
+    assert c._c_observe is not None
+    _observe_stream(c, py, 600)
+    assert vars(c)["_seen"] == c._seen and vars(c.observer)["dvz"] == c.observer.dvz
+    t, z = c.observer.t + 0.005, c._meas[2]
+    sample = ((0.0, 0.0, z), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, z + 0.9))
+    assert observer_mod._kernels_c.observe(c, t, *sample) is True  # (taken in C)
+    py.observe_values(t, *sample)
+    assert _same(c.observer.estimate, py.observer.estimate) and c._seen == py._seen
+
+
+@_needs_c
+def test_compiled_observe_writes_in_place_only_what_nobody_else_holds(monkeypatch):
+    # the estimate, the acting input, the measurement and the update's scalars: their
+    # floats take the new values in place while only the observer (the controller) holds
+    # them; a list, tuple or float held elsewhere keeps its values, the observer gets a
+    # new one, as in the Python
+    c, py = _pair(PendulumController, monkeypatch)
+    p, q, m = (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), (0.01, 0.0, 1.9)
+    t = 0.0
+    for k in range(40):
+        t += 0.005
+        p = (0.001 * k, 0.0, 1.0 + 0.002 * k)
+        ids = id(c.observer.estimate), id(c.observer.acting_input)
+        held = None
+        if k % 4 == 1:
+            held = c.observer.estimate
+        elif k % 4 == 2:
+            held = c.observer.acting_input[2]  # one float of the list
+        elif k % 4 == 3:
+            held = c.observer.acting_input
+        copy = list(held) if isinstance(held, list) else held
+        # the sample's measurement and the update's scalars (a tuple, floats: the same)
+        kept = (c._meas, c.observer.dvz, c.observer.dt_update) if k % 3 == 0 else None
+        kept_values = None if kept is None else (tuple(kept[0]), *kept[1:])
+        for ctl in (c, py):
+            ctl.observe_values(t, p, q, m)
+        assert _same(c.observer.estimate, py.observer.estimate)
+        assert _same(c.observer.acting_input, py.observer.acting_input)
+        assert _same(c._meas, py._meas) and c._seen == py._seen
+        assert (c.observer.dvz, c.observer.dt_update) == (py.observer.dvz, py.observer.dt_update)
+        if kept is not None:
+            assert _same((tuple(kept[0]), *kept[1:]), kept_values)
+        if isinstance(held, list):
+            assert held == copy and held is not c.observer.estimate
+            assert held is not c.observer.acting_input
+        elif held is not None:
+            assert held == copy
+            assert id(c.observer.estimate) == ids[0]
+        elif k > 1:  # (taken in C: the same lists, new values)
+            assert (id(c.observer.estimate), id(c.observer.acting_input)) == ids
+
+
+@_needs_c
+def test_compiled_observe_leaves_an_empty_slot_to_python(monkeypatch):
+    # a slot deleted: the kernel changes nothing and hands the sample back; the Python
+    # raises the AttributeError
+    c, _ = _pair(PendulumController, monkeypatch)
+    p, q, m = (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.9)
+    c.observe_values(0.01, p, q, m)
+    c.observe_values(0.015, p, q, m)
+    before = (list(c.observer.estimate), c.observer.t, c._last_sample)
+    del c.observer.max_substep
+    assert observer_mod._kernels_c.observe(c, 0.02, p, q, m) is None
+    assert (list(c.observer.estimate), c.observer.t, c._last_sample) == before
+    with pytest.raises(AttributeError):
+        c.observe_values(0.02, p, q, m)
 
 
 @_needs_c
@@ -982,9 +1093,15 @@ def test_c_and_python_circle_steps_are_one_function():
     ctl = _circle_controller()
     rng = random.Random(2031)
     kinds, refalls = set(), 0
-    for _ in range(3000):
+    # a few laws used again and again (the kernel keeps the last one it read), one with
+    # lists (read at every call), and a new one now and then
+    laws = [_step_law(ctl, rng) for _ in range(3)]
+    nom, center, xc0, kc, lag, yaw = laws[0]
+    laws.append((nom, list(center), list(xc0), [list(r) for r in kc], lag, yaw))
+    for k in range(3000):
         prop = _random_propagate_args(rng)
-        args = (*prop, rng.random() < 0.3, rng.uniform(-1.0, 30.0), _step_law(ctl, rng))
+        law = _step_law(ctl, rng) if k % 7 == 0 else laws[(k // 3) % len(laws)]
+        args = (*prop, rng.random() < 0.3, rng.uniform(-1.0, 30.0), law)
         got = _outcome(observer_mod._kernels_c.circle_step, *args)
         want = _outcome(_kernels_py.circle_step, *args)
         assert _same(got, want), (args, got, want)
@@ -1080,3 +1197,66 @@ def test_record_command_takes_four_numbers_or_nothing():
     with pytest.raises(TypeError):
         obs.record_command(None, (0.0, 0.0, 0.0, 9.8))
     assert len(obs._hist_t) == len(obs._hist_u) == 1
+
+
+@_needs_c
+def test_c_and_python_record_commands_are_one_function(monkeypatch):
+    """``_kernels.record`` takes Observer.record_command's usual command (an exact float,
+    a tuple of four exact floats, in time order, no trim due) and leaves the rest to the
+    Python: the same histories (values and types), through the trims, the same errors."""
+    c, py = _pair(PendulumController, monkeypatch)
+    oc, op = c.observer, py.observer
+    assert oc._kernel_record is not None and op._kernel_record is None
+    rng = random.Random(7)
+    t, taken, trims, prev = 0.0, 0, 0, 0
+    for k in range(1200):
+        t += rng.choice((0.0, 0.02, 0.01))
+        u = tuple(rng.uniform(-2.0, 12.0) for _ in range(4))
+        kind = k % 9
+        args = (t, u)
+        if kind == 1:
+            args = (t, list(u))  # a list: the Python
+        elif kind == 2:
+            args = (t, (1, 2.0, 3.0, 9))  # ints: float() of them
+        elif kind == 3:
+            args = (t, u[:3])  # three: the Python's unpacking error
+        elif kind == 4:
+            args = (t - 1.0, u)  # out of order: ValueError
+        if k == 600:
+            args = (math.nan, u)  # (NaN compares false: appended, as in the Python)
+        if kind == 0 and len(oc._hist_t) < 256:
+            before = len(oc._hist_t)
+            assert oc._kernel_record(oc._hist_t, oc._hist_u, *args) is True
+            del oc._hist_t[before:], oc._hist_u[before:]
+            taken += 1
+        outcomes = []
+        for obs in (oc, op):
+            try:
+                obs.record_command(*args)
+                outcomes.append(None)
+            except (ValueError, TypeError) as exc:
+                outcomes.append((type(exc), str(exc)))
+        assert outcomes[0] == outcomes[1]
+        assert _same(oc._hist_t, op._hist_t) and oc._hist_u == op._hist_u
+        assert [type(v) for v in oc._hist_t] == [type(v) for v in op._hist_t]
+        assert [tuple(map(type, u)) for u in oc._hist_u] == [
+            tuple(map(type, u)) for u in op._hist_u
+        ]
+        if k == 600:  # (a NaN stamp ends the time order: start the histories again)
+            for obs in (oc, op):
+                obs.reset()
+        if k == 900:  # an estimate: the trim keeps what its time can still need
+            for obs in (oc, op):
+                obs.t = t - 0.5
+        trims += len(op._hist_t) < prev
+        prev = len(op._hist_t)
+    assert taken > 100 and trims >= 3
+    for obs in (oc, op):
+        obs.record_command(int(t) + 1, u)  # an int stamp: float() of it
+    assert oc._hist_t[-1] == op._hist_t[-1] and type(oc._hist_t[-1]) is float
+    kernel = observer_mod._kernels_c.record
+    assert kernel([], [], 0.0, (0.0, 0.0, 0.0, 9.8)) is True
+    assert kernel([0.0] * 256, [(0.0,) * 4] * 256, 1.0, (0.0,) * 4) is None  # a trim due
+    assert kernel([], [()], 0.0, (0.0,) * 4) is None  # (not one length)
+    with pytest.raises(TypeError, match="4 arguments"):
+        kernel([], [], 0.0)
