@@ -367,16 +367,9 @@ class GroundNode:
                 if self._pose is not None:
                     self._flush_pose(_NAN3)
                 usec, p, q, marker, quality = out
-                # _take spelled out (_takes_plain: not overridden; the same steps, without
-                # a frame per capture)
-                if not quality:
-                    marker = _NAN3
-                ts = usec * 1e-6
-                fast = self._observe_c
-                if fast is None or not fast(self._controller, ts, p, q, marker):
-                    self._observe_values(ts, p, q, marker)
-                if t >= self.recorder.next_mocap_t:
-                    self.recorder.mocap(t, (*p, *q, *marker))
+                # GroundNode._take from a global (_takes_plain: not overridden): a method
+                # of an instance of more than 30 attributes is looked up generically
+                _take(self, t, usec, p, q, marker if quality else _NAN3)
                 return
         else:
             out = self.mocap.feed(data, t)
@@ -642,5 +635,5 @@ class GroundNode:
         )
 
 
-#: what receive_mocap spells out (see _takes_plain)
+#: receive_mocap's call of it (see _takes_plain)
 _take = GroundNode._take
