@@ -94,7 +94,7 @@ HARNESS_LAYERS = {
     "figures": set(),
     "cosim": {"core", "nodes", "figures"},
     "live": {"core", "nodes"},
-    "sweeps": {"cosim"},
+    "sweeps": {"cosim", "core"},
     "experiments": {"cosim", "sweeps"},
     "viz": {"cosim", "core", "nodes"},
 }
