@@ -15,6 +15,7 @@ setup(
         Extension(
             "flypend.controllers._kernels",
             sources=["controllers/_kernels.c"],
+            depends=["controllers/_slots.h"],
             # IEEE doubles exactly as CPython computes them: no contraction into FMA
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math"],
             optional=True,
@@ -34,6 +35,8 @@ setup(
         Extension(
             "flypend.harness.core._cplant",
             sources=["harness/core/_cplant.c"],
+            include_dirs=["controllers"],  # _slots.h (harness builds on controllers)
+            depends=["controllers/_slots.h"],
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math"],
             optional=True,
         ),

@@ -40,6 +40,8 @@
 #include <math.h>
 #include <string.h>
 
+#include "_slots.h"
+
 #define NX 13
 #define NU 4
 
@@ -667,8 +669,6 @@ static int divide(double a, double b, double *out) {
    string at every call) */
 static PyObject *n_omega, *n_a0, *n_mu0, *n_nu0, *n_radius, *n_p0;
 
-static int valid_version(PyTypeObject *tp);
-
 /* The nominal's attributes at their slots' offsets where that is what attribute access
    gives (the generic getattro, each name an object slot's member descriptor: a slots
    dataclass, as CircleNominal), checked once per type and version; else generically. */
@@ -685,14 +685,8 @@ static const Py_ssize_t *nom_slots(PyObject *obj) {
     if (!(tp == nom_tp && valid_version(tp) && tp->tp_version_tag == nom_version)) {
         int ok = tp->tp_getattro == PyObject_GenericGetAttr;
         for (int i = 0; ok && i < N_NOM; i++) {
-            PyObject *d = _PyType_Lookup(tp, *nom_names[i]); /* borrowed; never raises */
-            PyMemberDef *m = d != NULL && Py_IS_TYPE(d, &PyMemberDescr_Type)
-                                 ? ((PyMemberDescrObject *)d)->d_member
-                                 : NULL;
-            ok = m != NULL && m->type == T_OBJECT_EX && m->offset > 0 &&
-                 PyType_IsSubtype(tp, PyDescr_TYPE(d)) &&
-                 m->offset + (Py_ssize_t)sizeof(PyObject *) <= tp->tp_basicsize;
-            nom_off[i] = ok ? m->offset : 0;
+            nom_off[i] = slot_offset(tp, *nom_names[i]);
+            ok = nom_off[i] > 0; /* a slot (not the __dict__: a frozen dataclass has none) */
         }
         nom_tp = NULL;
         if (!valid_version(tp)) /* (a type without a version: checked each time) */
@@ -1006,26 +1000,6 @@ enum {
     M_LIM2, M_HOVER, M_G, M_L, M_TR, M_TT, M_D, M_ITAU, M_BASED, M_GAIN, M_GAINV, N_MODEL
 };
 
-/* The types whose instances observe() reads and writes directly (as the generic attribute
-   access does, without its type lookups): the generic getattro and setattro, and each name
-   either a writable object slot (a __slots__ entry: read and written at its offset) or
-   no data descriptor at all (in the instance __dict__); checked once per type and version
-   (a change to the class, or to a base, checks again). One per role. Anything else takes
-   the generic attribute access. */
-#define MAX_NAMES 12
-typedef struct {
-    PyTypeObject *tp;
-    unsigned int version;
-    int plain, dict;           /* plain: as above; dict: some name lives in the __dict__ */
-    Py_ssize_t off[MAX_NAMES]; /* > 0: the slot's offset; 0: the __dict__ */
-} Plain;
-
-/* an instance as observe() reaches it: its names, and its dict and slots where plain */
-typedef struct {
-    PyObject *obj, *dict, **names[MAX_NAMES];
-    const Py_ssize_t *off; /* NULL: the generic attribute access */
-} Inst;
-
 static Plain plain_ctl, plain_obs;
 /* the names, in the orders of C_* and O_* */
 enum {
@@ -1042,101 +1016,6 @@ static PyObject **ctl_names[N_CTL] = {&n_run, &n_stamp_offset, &n_c_gate, &n_obs
 static PyObject **obs_names[N_OBS] = {&n_t, &n_max_horizon, &n_c_model, &n_x,
                                       &n_pendulum_valid, &n_hist_t, &n_hist_u, &n_ua,
                                       &n_max_substep, &n_hold, &n_dvz, &n_dt_update};
-
-static int valid_version(PyTypeObject *tp) {
-#ifdef Py_TPFLAGS_VALID_VERSION_TAG
-    if (!PyType_HasFeature(tp, Py_TPFLAGS_VALID_VERSION_TAG))
-        return 0;
-#endif
-    return tp->tp_version_tag != 0;
-}
-
-/* the offset of name's writable object slot in tp's instances, 0 for no data descriptor
-   (the instance __dict__), -1 for anything else */
-static Py_ssize_t slot_offset(PyTypeObject *tp, PyObject *name) {
-    PyObject *d = _PyType_Lookup(tp, name); /* borrowed; never raises */
-    if (d == NULL || Py_TYPE(d)->tp_descr_set == NULL)
-        return 0;
-    if (!Py_IS_TYPE(d, &PyMemberDescr_Type))
-        return -1;
-    PyMemberDef *m = ((PyMemberDescrObject *)d)->d_member;
-    if (m->type != T_OBJECT_EX || (m->flags & READONLY) || m->offset <= 0 ||
-        !PyType_IsSubtype(tp, PyDescr_TYPE(d)) ||
-        m->offset + (Py_ssize_t)sizeof(PyObject *) > tp->tp_basicsize)
-        return -1;
-    return m->offset;
-}
-
-/* obj as observe() reaches it (in->dict a new reference, or NULL): directly where its
-   type is plain for names (above), else through the generic attribute access */
-static void reach(PyObject *obj, Plain *c, PyObject **names[], int n, Inst *in) {
-    PyTypeObject *tp = Py_TYPE(obj);
-    in->obj = obj;
-    in->dict = NULL;
-    in->off = NULL;
-    memcpy(in->names, names, n * sizeof names[0]);
-    if (!(tp == c->tp && valid_version(tp) && tp->tp_version_tag == c->version)) {
-        int plain = tp->tp_getattro == PyObject_GenericGetAttr &&
-                    tp->tp_setattro == PyObject_GenericSetAttr;
-        c->dict = 0;
-        for (int i = 0; plain && i < n; i++) {
-            c->off[i] = slot_offset(tp, *names[i]);
-            plain = c->off[i] >= 0;
-            c->dict |= c->off[i] == 0;
-        }
-        c->tp = NULL;
-        if (!valid_version(tp)) /* (a type without a version: checked each time) */
-            return;
-        c->tp = tp;
-        c->version = tp->tp_version_tag;
-        c->plain = plain;
-    }
-    if (!c->plain)
-        return;
-    if (c->dict) {
-        in->dict = PyObject_GenericGetDict(obj, NULL);
-        if (in->dict == NULL) {
-            PyErr_Clear();
-            return;
-        }
-    }
-    in->off = c->off;
-}
-
-/* in's attribute i (a new reference) */
-static PyObject *get(const Inst *in, int i) {
-    PyObject *name = *in->names[i];
-    if (in->off != NULL) {
-        if (in->off[i] > 0) {
-            PyObject *v = *(PyObject **)((char *)in->obj + in->off[i]);
-            if (v != NULL)
-                return Py_NewRef(v);
-            PyErr_Format(PyExc_AttributeError, "'%.200s' object has no attribute '%U'",
-                         Py_TYPE(in->obj)->tp_name, name);
-            return NULL;
-        }
-        PyObject *v = PyDict_GetItemWithError(in->dict, name);
-        if (v != NULL)
-            return Py_NewRef(v);
-        if (PyErr_Occurred())
-            return NULL;
-    }
-    return PyObject_GetAttr(in->obj, name);
-}
-
-/* in's attribute i = v; -1 with an exception */
-static int put(const Inst *in, int i, PyObject *v) {
-    if (in->off == NULL)
-        return PyObject_SetAttr(in->obj, *in->names[i], v);
-    if (in->off[i] > 0) {
-        PyObject **p = (PyObject **)((char *)in->obj + in->off[i]);
-        PyObject *old = *p;
-        *p = Py_NewRef(v);
-        Py_XDECREF(old);
-        return 0;
-    }
-    return PyDict_SetItem(in->dict, *in->names[i], v);
-}
 
 /* in's attribute i as a double: 1 if it is an exact float, 0 if not (the Python decides),
    -1 with an exception */
@@ -1457,25 +1336,28 @@ done:
 }
 
 PyDoc_STRVAR(record_doc,
-             "record(hist_t, hist_u, t_apply, inputs) -> True or None\n\n"
+             "record(hist_t, hist_u, t_apply, inputs, limit) -> True or None\n\n"
              "Observer.record_command's usual command in C: hist_t, hist_u lists of one\n"
-             "length under 256 (no trim due), t_apply an exact float not before\n"
+             "length under limit (no trim due), t_apply an exact float not before\n"
              "hist_t[-1] (an exact float), inputs an exact tuple of four exact floats:\n"
              "t_apply appended to hist_t and a new tuple of the four to hist_u, True.\n"
              "None, nothing changed, for anything else (the Python, its twin, decides).");
 
 static PyObject *record(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 4) {
-        PyErr_Format(PyExc_TypeError, "record takes 4 arguments, got %zd", nargs);
+    if (nargs != 5) {
+        PyErr_Format(PyExc_TypeError, "record takes 5 arguments, got %zd", nargs);
         return NULL;
     }
     PyObject *ht = args[0], *hu = args[1], *ta = args[2], *in = args[3];
+    Py_ssize_t limit = PyLong_AsSsize_t(args[4]);
+    if (limit == -1 && PyErr_Occurred())
+        return NULL;
     if (!PyList_CheckExact(ht) || !PyList_CheckExact(hu) || !PyFloat_CheckExact(ta) ||
         !PyTuple_CheckExact(in) || PyTuple_GET_SIZE(in) != NU)
         Py_RETURN_NONE;
     Py_ssize_t n = PyList_GET_SIZE(ht);
-    if (n != PyList_GET_SIZE(hu) || n + 1 > 256) /* (the trim: the Python) */
+    if (n != PyList_GET_SIZE(hu) || n + 1 > limit) /* (the trim: the Python) */
         Py_RETURN_NONE;
     for (int i = 0; i < NU; i++)
         if (!PyFloat_CheckExact(PyTuple_GET_ITEM(in, i)))

@@ -401,6 +401,10 @@ def _cached_gains(
     return None if hit is None else hit[:2]
 
 
+#: Commands the history holds before it is trimmed to what the estimate can still need.
+HISTORY_MAX = 256
+
+
 class Observer:
     """Luenberger observer of the 13-state model with latency projection.
 
@@ -560,7 +564,7 @@ class Observer:
         a tuple of four, in time order, the history short of its trim); the Python below,
         its twin, for anything else."""
         fast = self._kernel_record
-        if fast is not None and fast(self._hist_t, self._hist_u, t_apply, inputs):
+        if fast is not None and fast(self._hist_t, self._hist_u, t_apply, inputs, HISTORY_MAX):
             return
         ht = self._hist_t
         if ht and t_apply < ht[-1]:
@@ -569,7 +573,7 @@ class Observer:
         u = (float(wx), float(wy), float(wz), float(a))  # (both lists, or neither)
         ht.append(float(t_apply))
         self._hist_u.append(u)
-        if len(ht) > 256:  # keep what the estimate time can still need
+        if len(ht) > HISTORY_MAX:  # keep what the estimate time can still need
             # (no estimate yet: the first sample can only need the latest commands)
             keep = len(ht) - 2 if self.t is None else max(0, bisect_right(ht, self.t) - 2)
             del ht[:keep]

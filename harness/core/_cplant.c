@@ -18,6 +18,8 @@
 #include <stddef.h>
 #include <string.h>
 
+#include "_slots.h" /* controllers/ */
+
 typedef int (*do_step_t)(void *, double, double, int);
 typedef int (*get_real_t)(void *, const unsigned int *, size_t, double *);
 typedef int (*set_real_t)(void *, const unsigned int *, size_t, const double *);
@@ -102,113 +104,11 @@ static PyObject *set_real(PyObject *self, PyObject *const *args, Py_ssize_t narg
 static PyObject *s_cstep, *s_terminated, *s_time;
 
 /* The plant's attributes straight from its slots and __dict__ where that is what attribute
-   access gives: a type with the generic getattr and setattr and each of these three names
-   a writable object slot (an FmuPlant __slots__ entry: read and written at its offset) or
-   no data descriptor (the __dict__), checked once per type and version tag; else the
-   generic access. */
+   access gives (controllers/_slots.h: an FmuPlant's __slots__ entries), else the generic
+   access. */
 enum { A_TERMINATED, A_TIME, A_CSTEP, N_ATTR };
-static PyTypeObject *plain_tp;
-static unsigned int plain_version;
-static int plain_ok, plain_dict_used;
-static Py_ssize_t plain_off[N_ATTR]; /* > 0: the slot's offset; 0: the __dict__ */
-
-static int valid_version(PyTypeObject *tp) {
-#ifdef Py_TPFLAGS_VALID_VERSION_TAG
-    if (!PyType_HasFeature(tp, Py_TPFLAGS_VALID_VERSION_TAG))
-        return 0;
-#endif
-    return tp->tp_version_tag != 0;
-}
-
-/* the offset of name's writable object slot in tp's instances, 0 for no data descriptor
-   (the instance __dict__), -1 for anything else */
-static Py_ssize_t slot_offset(PyTypeObject *tp, PyObject *name) {
-    PyObject *d = _PyType_Lookup(tp, name); /* borrowed; never raises */
-    if (d == NULL || Py_TYPE(d)->tp_descr_set == NULL)
-        return 0;
-    if (!Py_IS_TYPE(d, &PyMemberDescr_Type))
-        return -1;
-    PyMemberDef *m = ((PyMemberDescrObject *)d)->d_member;
-    if (m->type != T_OBJECT_EX || (m->flags & READONLY) || m->offset <= 0 ||
-        !PyType_IsSubtype(tp, PyDescr_TYPE(d)) ||
-        m->offset + (Py_ssize_t)sizeof(PyObject *) > tp->tp_basicsize)
-        return -1;
-    return m->offset;
-}
-
-/* the plant as step() reaches it: its __dict__ where one of the names lives there */
-typedef struct {
-    PyObject *obj, *dict;
-    const Py_ssize_t *off; /* NULL: the generic access */
-} Plant;
-
-static void reach(PyObject *plant, Plant *p) {
-    PyTypeObject *tp = Py_TYPE(plant);
-    p->obj = plant;
-    p->dict = NULL;
-    p->off = NULL;
-    if (!(tp == plain_tp && valid_version(tp) && tp->tp_version_tag == plain_version)) {
-        PyObject *names[N_ATTR] = {s_terminated, s_time, s_cstep};
-        int ok = tp->tp_getattro == PyObject_GenericGetAttr &&
-                 tp->tp_setattro == PyObject_GenericSetAttr;
-        plain_dict_used = 0;
-        for (int i = 0; ok && i < N_ATTR; i++) {
-            plain_off[i] = slot_offset(tp, names[i]);
-            ok = plain_off[i] >= 0;
-            plain_dict_used |= plain_off[i] == 0;
-        }
-        plain_tp = NULL;
-        if (!valid_version(tp)) /* (a type without a version: checked each time) */
-            return;
-        plain_tp = tp;
-        plain_version = tp->tp_version_tag;
-        plain_ok = ok;
-    }
-    if (!plain_ok)
-        return;
-    if (plain_dict_used) {
-        p->dict = PyObject_GenericGetDict(plant, NULL);
-        if (p->dict == NULL) {
-            PyErr_Clear();
-            return;
-        }
-    }
-    p->off = plain_off;
-}
-
-/* the plant's attribute i (a new reference): its slot, its dict entry or generically */
-static PyObject *get(const Plant *p, int i, PyObject *name) {
-    if (p->off != NULL) {
-        if (p->off[i] > 0) {
-            PyObject *v = *(PyObject **)((char *)p->obj + p->off[i]);
-            if (v != NULL)
-                return Py_NewRef(v);
-            PyErr_Format(PyExc_AttributeError, "'%.200s' object has no attribute '%U'",
-                         Py_TYPE(p->obj)->tp_name, name);
-            return NULL;
-        }
-        PyObject *v = PyDict_GetItemWithError(p->dict, name);
-        if (v != NULL)
-            return Py_NewRef(v);
-        if (PyErr_Occurred())
-            return NULL;
-    }
-    return PyObject_GetAttr(p->obj, name);
-}
-
-/* the plant's attribute i = v; -1 with an exception */
-static int put(const Plant *p, int i, PyObject *name, PyObject *v) {
-    if (p->off == NULL)
-        return PyObject_SetAttr(p->obj, name, v);
-    if (p->off[i] > 0) {
-        PyObject **slot = (PyObject **)((char *)p->obj + p->off[i]);
-        PyObject *old = *slot;
-        *slot = Py_NewRef(v);
-        Py_XDECREF(old);
-        return 0;
-    }
-    return PyDict_SetItem(p->dict, name, v);
-}
+static PyObject **plant_names[N_ATTR] = {&s_terminated, &s_time, &s_cstep};
+static Plain plain_plant;
 
 /* the last _cstep tuple read (a strong reference: its identity stays its own) and the
    addresses and count it gave */
@@ -234,9 +134,9 @@ static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     PyObject *plant = args[0], *tobj = args[1], *res = NULL;
     if (!PyFloat_CheckExact(tobj))
         Py_RETURN_NONE;
-    Plant pl;
-    reach(plant, &pl);
-    PyObject *term = get(&pl, A_TERMINATED, s_terminated);
+    Inst pl;
+    reach(plant, &plain_plant, plant_names, N_ATTR, &pl);
+    PyObject *term = get(&pl, A_TERMINATED);
     if (term == NULL)
         goto done;
     int terminated = PyObject_IsTrue(term);
@@ -247,7 +147,7 @@ static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
         res = Py_NewRef(Py_None);
         goto done;
     }
-    PyObject *tm = get(&pl, A_TIME, s_time);
+    PyObject *tm = get(&pl, A_TIME);
     if (tm == NULL)
         goto done;
     if (!PyFloat_Check(tm)) {
@@ -261,7 +161,7 @@ static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
         res = Py_NewRef(Py_False);
         goto done;
     }
-    PyObject *cs = get(&pl, A_CSTEP, s_cstep);
+    PyObject *cs = get(&pl, A_CSTEP);
     if (cs == NULL)
         goto done;
     if (cs == Py_None) {
@@ -298,7 +198,7 @@ static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (s1 == 0) {
         s2 = get_real(c, (const unsigned int *)vr, n, (double *)buf);
         if (s2 == 0 || s2 == 1) {
-            if (put(&pl, A_TIME, s_time, tobj) < 0)
+            if (put(&pl, A_TIME, tobj) < 0)
                 goto done;
             res = Py_NewRef(Py_True);
             goto done;

@@ -1224,9 +1224,10 @@ def test_c_and_python_record_commands_are_one_function(monkeypatch):
             args = (t - 1.0, u)  # out of order: ValueError
         if k == 600:
             args = (math.nan, u)  # (NaN compares false: appended, as in the Python)
-        if kind == 0 and len(oc._hist_t) < 256:
+        limit = observer_mod.HISTORY_MAX
+        if kind == 0 and len(oc._hist_t) < limit:
             before = len(oc._hist_t)
-            assert oc._kernel_record(oc._hist_t, oc._hist_u, *args) is True
+            assert oc._kernel_record(oc._hist_t, oc._hist_u, *args, limit) is True
             del oc._hist_t[before:], oc._hist_u[before:]
             taken += 1
         outcomes = []
@@ -1254,9 +1255,9 @@ def test_c_and_python_record_commands_are_one_function(monkeypatch):
     for obs in (oc, op):
         obs.record_command(int(t) + 1, u)  # an int stamp: float() of it
     assert oc._hist_t[-1] == op._hist_t[-1] and type(oc._hist_t[-1]) is float
-    kernel = observer_mod._kernels_c.record
-    assert kernel([], [], 0.0, (0.0, 0.0, 0.0, 9.8)) is True
-    assert kernel([0.0] * 256, [(0.0,) * 4] * 256, 1.0, (0.0,) * 4) is None  # a trim due
-    assert kernel([], [()], 0.0, (0.0,) * 4) is None  # (not one length)
-    with pytest.raises(TypeError, match="4 arguments"):
-        kernel([], [], 0.0)
+    kernel, n = observer_mod._kernels_c.record, observer_mod.HISTORY_MAX
+    assert kernel([], [], 0.0, (0.0, 0.0, 0.0, 9.8), n) is True
+    assert kernel([0.0] * n, [(0.0,) * 4] * n, 1.0, (0.0,) * 4, n) is None  # a trim due
+    assert kernel([], [()], 0.0, (0.0,) * 4, n) is None  # (not one length)
+    with pytest.raises(TypeError, match="5 arguments"):
+        kernel([], [], 0.0, (0.0,) * 4)
