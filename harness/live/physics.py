@@ -1708,9 +1708,8 @@ class Px4Server(_MocapServer):
             # once PX4 answered, its next bytes wait for the next step
             fds = parts[4] if answered else parts[3]
             r = _select(fds, [], [], wait if wait < 0.2 else 0.2)[0]  # min(wait, 0.2)
-            waiting = len(tcp_fds) > 1  # tcp.waiting (TcpServer.fds)
             if r == [cfd]:  # PX4's answer alone (most steps): no other port is read
-                if waiting:
+                if tcp.waiting:
                     tcp.service(r)
                 if relay is not None and relay.tx_idle:  # relay.due(r, relay_fds): it redials
                     self._relay_in(r)
@@ -1718,7 +1717,7 @@ class Px4Server(_MocapServer):
                 bit, hits = parts[5], 0
                 for fd in r:
                     hits |= bit[fd]
-                if waiting or hits & 1:
+                if tcp.waiting or hits & 1:
                     tcp.service(r)  # a second client is refused, a silent one timed out
                 if hits & 2:
                     self._mocap_in(ready=r)
