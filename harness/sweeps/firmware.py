@@ -46,7 +46,7 @@ import shlex
 import shutil
 import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -124,6 +124,9 @@ AUTOPILOT_PARAMS_DIR = next(
 )
 _ARDUCOPTER_PARAMS = ("arducopter-flypend.parm", "arducopter-json.parm", "arducopter-sweep.parm")
 _PX4_PARAMS = ("px4-iris.params", "px4-sweep.params")
+#: flypend's PX4 start-up files, put on PX4's PATH ahead of the build's own (its rcS
+#: sources ``px4-rc.mavlink`` from PATH): only the offboard link is started.
+_PX4_SCRIPTS = ("px4-rc.mavlink",)
 
 #: Run outcomes: only ``flown`` runs count towards the success rate.
 OUTCOMES: dict[str, str] = {
@@ -168,6 +171,9 @@ class Firmware:
         ``copter.parm`` first); PX4 ``NAME VALUE`` files set as ``PX4_PARAM_*``.
     digest : str
         SHA-256 of the binary (PX4: of ``bin/px4``): a worker checks it runs the same.
+    scripts : tuple of Path
+        PX4: start-up files a run puts on PX4's PATH ahead of the build's
+        ``etc/init.d-posix`` (:data:`_PX4_SCRIPTS`); ArduCopter: none.
     """
 
     vehicle: str
@@ -175,6 +181,7 @@ class Firmware:
     speedup: float
     params: tuple[Path, ...]
     digest: str
+    scripts: tuple[Path, ...] = ()
 
     def __post_init__(self) -> None:
         if self.vehicle not in FIRMWARE_VEHICLES:
@@ -191,7 +198,7 @@ class Firmware:
     def manifest(self) -> dict[str, Any]:
         """What of the firmware and of a run's protocol decides the results (paths do
         not: a Dask worker may hold the same build elsewhere)."""
-        return {
+        out = {
             "vehicle": self.vehicle,
             "speedup": float(self.speedup),
             "binary_sha256": self.digest,
@@ -202,6 +209,9 @@ class Firmware:
             "wait_s": WAIT_S,
             "heartbeat_timeout_s": HEARTBEAT_TIMEOUT_S,
         }
+        if self.scripts:  # (an ArduCopter sweep's manifest as before)
+            out["scripts"] = {p.name: _sha256(p) for p in self.scripts}
+        return out
 
     def check(self) -> None:
         """Raise :class:`SweepError` unless the binary is here and the one of the manifest."""
@@ -216,6 +226,9 @@ class Firmware:
         for p in self.params:
             if not p.is_file():
                 raise SweepError(f"no parameter file {p} on this machine")
+        for p in self.scripts:
+            if not p.is_file():
+                raise SweepError(f"no start-up file {p} on this machine")
 
 
 #: The library's parameter names for the binaries (the CLI maps them to its options).
@@ -268,6 +281,7 @@ def find_firmware(
     pdir = Path(params_dir) if params_dir is not None else AUTOPILOT_PARAMS_DIR
     own = _ARDUCOPTER_PARAMS if vehicle == "ardupilot" else _PX4_PARAMS
     params = [pdir / n for n in own]
+    scripts = [pdir / n for n in _PX4_SCRIPTS] if vehicle == "px4" else []
     if vehicle == "ardupilot":
         copter = Path(os.environ.get("FLYPEND_ARDUCOPTER_PARM") or path.with_name("copter.parm"))
         if not copter.is_file():
@@ -276,7 +290,7 @@ def find_firmware(
                 f"{path}: set FLYPEND_ARDUCOPTER_PARM"
             )
         params.insert(0, copter.resolve())
-    missing = [p for p in params if not p.is_file()]
+    missing = [p for p in (*params, *scripts) if not p.is_file()]
     if missing:
         raise SweepError(
             f"`autopilot_params`: no {missing[0].name} in {missing[0].parent} (flypend's "
@@ -288,11 +302,12 @@ def find_firmware(
         DEFAULT_SPEEDUP[vehicle] if speedup is None else speedup,
         tuple(p.resolve() for p in params),
         "",
+        tuple(p.resolve() for p in scripts),
     )
     exe = fw.executable
     if not exe.is_file():
         raise SweepError(f"`{flag}`: no {exe} beside {path}")
-    return Firmware(fw.vehicle, fw.binary, fw.speedup, fw.params, _sha256(exe))
+    return replace(fw, digest=_sha256(exe))
 
 
 # --- one run ---------------------------------------------------------------------------

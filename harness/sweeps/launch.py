@@ -196,8 +196,10 @@ def _prepare(flight, run_dir: Path, procs) -> None:  # noqa: ANN001
         # the build may hold them as plain files)
         links = run_dir / "px4bin"
         links.mkdir()
+        for f in fw.scripts:  # flypend's start-up files, found before the build's
+            shutil.copyfile(f, links / f.name)
         for f in (fw.binary.parent / "bin").glob("px4-*"):
-            if f.suffix != ".sh":
+            if f.suffix != ".sh" and not (links / f.name).exists():
                 (links / f.name).symlink_to(fw.executable)
         (run_dir / "px4wd").mkdir()
     plan = {

@@ -216,6 +216,36 @@ def test_px4_commands(tmp_path):
     assert px4.env["PATH"].startswith(str(tmp_path / "px4bin"))
 
 
+def test_px4_runs_get_flypends_mavlink_start_up_first_on_path(tmp_path, fake):
+    """A PX4 run's PATH folder holds flypend's px4-rc.mavlink (only the offboard link:
+    PX4's rcS sources it from PATH) beside links to ``bin/px4`` for its modules, and the
+    start-up file's digest is part of what a run is (a resumed sweep needs the same)."""
+    root = tmp_path / "px4"
+    (root / "bin").mkdir(parents=True)
+    for name in ("px4", "px4-mavlink", "px4-commander", "px4-alias.sh"):
+        (root / "bin" / name).write_text("#!/bin/sh\n")
+        (root / "bin" / name).chmod(0o755)
+    (root / "run-px4.sh").write_text("#!/bin/sh\n")
+    (root / "run-px4.sh").chmod(0o755)
+    fw = find_firmware("px4", root)
+    assert [p.name for p in fw.scripts] == ["px4-rc.mavlink"]
+    assert fw.manifest()["scripts"] == {"px4-rc.mavlink": fwm._sha256(fw.scripts[0])}
+    assert fake.scripts == () and "scripts" not in fake.manifest()
+    f = flight_for(fw, "hover", load_scenario("hover"), [], 5)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    procs = flight_commands(f, Ports(0, True), run_dir)
+    launch._prepare(f, run_dir, procs)
+    links = run_dir / "px4bin"
+    rc = (links / "px4-rc.mavlink").read_text()
+    assert rc == fw.scripts[0].read_text() and not (links / "px4-rc.mavlink").is_symlink()
+    starts = [ln for ln in rc.splitlines() if ln.startswith("mavlink start")]
+    assert len(starts) == 1 and "-m onboard" in starts[0]
+    assert "$udp_offboard_port_local" in starts[0]
+    assert (links / "px4-mavlink").resolve() == (root / "bin" / "px4").resolve()
+    assert not (links / "px4-alias.sh").exists()
+
+
 def test_px4_parameter_files_are_checked(tmp_path):
     f = tmp_path / "bad.params"
     f.write_text("# fine\nMC_ROLLRATE_P 0.4\nMC_ROLLRATE_I\n")
