@@ -61,3 +61,27 @@ def test_an_arducopter_sweep_of_2_losses_by_2_seeds(tmp_path):
     assert (out / "figures" / "success.png").is_file()
     again = run_sweep(cfg, out, workers=4, progress=False, figures=False)
     assert (again.resumed, again.ran) == (4, 0)
+
+
+def test_a_px4_sweep_run_starts_only_the_offboard_link_and_flies(tmp_path):
+    """One run of a PX4 sweep (hover, real time), its folder kept: PX4 sourced flypend's
+    ``px4-rc.mavlink`` (docs/autopilots) from the run's PATH, so its log shows one MAVLink
+    instance, the offboard link on UDP 14580 + instance, where the build's own file
+    starts four; the flight is flown and balances through it."""
+    from autopilots import px4
+
+    from flypend.harness.scenario import load_scenario
+    from flypend.harness.sweeps.launch import run_flight
+
+    fw = fwm.find_firmware("px4", px4())
+    flight = fwm.flight_for(fw, "hover", load_scenario("hover", [("duration_s", 4.0)]), [], 7)
+    kept = tmp_path / "run"
+    row = run_flight(flight, keep_dir=kept)
+    assert row["outcome"] == "flown", {k: row.get(k) for k in ("outcome", "reason", "logs")}
+    assert row["balanced"] and row["client_result"] == "flight complete", row["reason"]
+    log = (kept / "px4.log").read_text(errors="replace")
+    starts = [ln for ln in log.splitlines() if "[mavlink] mode:" in ln]
+    slot = row["timings"]["slot"]
+    assert len(starts) == 1, starts
+    assert "Onboard" in starts[0] and f"udp port {14580 + slot}" in starts[0], starts[0]
+    assert (kept / "px4bin" / "px4-rc.mavlink").read_text() == fw.scripts[0].read_text()
