@@ -7,7 +7,8 @@ pendulum after a steady hover, balancing engages, 1.5 s later the R = 0.1 m circ
 starts and runs for 4 s (``duration_s = 6``, as the co-simulation's circle counts its
 time). Every run must be flown and balance to the end; the loss counters of the link
 the loss acts on must show the loss (binomial 99 % interval); the cells carry their
-Wilson intervals; a rerun resumes all four runs and flies none.
+Wilson intervals; a rerun resumes all four runs and flies none. One PX4 run (skipped
+without PX4) keeps its folder, to show which MAVLink links PX4 started.
 """
 
 from __future__ import annotations
