@@ -60,6 +60,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from flypend.fmu import spec
+from flypend.harness.core.plant import COMPILED as _PLANT_C
 from flypend.harness.core.plant import FmuPlant
 from flypend.harness.core.wiring import (
     GROUND_SYSTEM,
@@ -194,6 +195,12 @@ class Hand:
     hold_s : float or None
         Fixed hold after placing [s].
     """
+
+    # state and placed read at every capture (the C loop reads them at their slots)
+    __slots__ = (
+        "place_at_s", "release_delay_s", "hold_s", "state", "placed", "t_place",
+        "t_release", "engaged_at",
+    )  # fmt: skip
 
     def __init__(self, place_at_s: float, release_delay_s: float, hold_s: float | None) -> None:
         self.place_at_s = place_at_s
@@ -482,6 +489,22 @@ class VehicleSide:
         the actuation and a start on the ground).
     """
 
+    # every attribute in a slot, no __dict__: the C loop (_cplant.advance) reads and
+    # writes its per-event state at the slots' offsets, and CPython 3.11 reads a slot
+    # fast (it does not specialise a __dict__ beside __slots__)
+    __slots__ = (
+        # per event or capture (the C loop's)
+        "flying", "_plant_t0", "plant_steps", "held", "dropped_at", "_outv",
+        "_samples_left", "inputs", "_mode", "recorder", "_ird",
+        # the rest
+        "driver", "plant", "sc", "_params", "_starts", "constants", "uplink", "downlink",
+        "mocap_ch", "vehicle", "_uplink_rx", "mocap_end", "_ccapture", "idx", "_capacity",
+        "_noise_seeds", "sampler", "ipos", "_ivel", "_iq", "_iomega", "ir", "_itip",
+        "_records", "hand", "_peer_hears_heartbeats", "_rates", "_k", "_t_ev", "events",
+        "flights", "max_angle_after_release_rad", "released_at", "air", "out",
+        "__weakref__",
+    )  # fmt: skip
+
     def __init__(
         self,
         plant: FmuPlant,
@@ -732,7 +755,14 @@ class VehicleSide:
         :meth:`step_plant` catches up). Returns False if the plant terminated (with
         ``terminate_on_drop``; :attr:`dropped_at` set, the events at that time not
         run), else True.
+
+        Where compiled, the loop runs in C (``_cplant.advance``, the same events, order
+        and floats; this loop is its twin and the fallback).
         """
+        if _cloop is not None:
+            done = _cloop(self, t_until, peer, after)  # None: not taken (nothing run)
+            if done is not None:
+                return done
         # next_time, step_plant and events_at inline (the same order; state in locals,
         # no frame per event time): _AirVehicleSide, with one more event source, runs
         # them as methods
@@ -840,32 +870,69 @@ class VehicleSide:
             if after is not None:
                 after(t)
 
+    # --- what the C loop (_cplant.advance) calls back in Python --------------------------
+
+    def _plant_rest(self, r: tuple[int, int] | None, tp: float) -> bool:
+        """The plant step to ``tp`` [s] on the plant's clock after its C step gave
+        ``r`` (None: not called; else both FMI statuses): :meth:`step_plant`'s rest
+        (False: terminated, :attr:`dropped_at` set)."""
+        plant = self.plant
+        if r is not None or tp > plant.time:
+            self.plant_steps += 1
+            if not plant.finish_step(r, tp):
+                self._drop(plant.time + self._plant_t0)
+                return False
+        return True
+
+    def _new_noise_block(self) -> None:
+        """The sampler's next block of pre-drawn noise (from the next seed)."""
+        self.sampler.reset(self._noise_seeds.spawn(1)[0])
+        self._samples_left = self._capacity
+
+    def _node_control(self, t: float) -> tuple[float, float, float, float]:
+        """The vehicle node's own inputs at ``t`` [s] from the attitude (no fresh
+        command): body rates [rad/s] and collective thrust [m/s^2]."""
+        iq = self._iq
+        return self.vehicle.control(t, self.out[iq : iq + 4].tolist())
+
     def _periodic(self, t: float, peer: Peer) -> None:
-        """The events at ``t`` [s] after the capture: the tick, telemetry, heartbeats."""
+        """The events at ``t`` [s] after the capture: the tick, telemetry, heartbeats
+        (the C loop runs the tick inline, the same steps)."""
         ev, k, rates = self._t_ev, self._k, self._rates
         if t == ev[1]:
             peer.tick(t)  # a Ticking peer (else ev[1] is inf)
             k[1] += 1
             ev[1] = k[1] / rates[1]
         if t == ev[2]:  # telemetry and heartbeats: only with a vehicle node
-            v = self.out.tolist()
-            ip, iv, iw, iq = self.ipos, self._ivel, self._iomega, self._iq
-            for frame in self.vehicle.telemetry(
-                t,
-                tuple(v[iq : iq + 4]),
-                tuple(v[iw : iw + 3]),
-                tuple(v[ip : ip + 3]),
-                tuple(v[iv : iv + 3]),
-            ):
-                self.downlink.send(t, frame)
-            k[2] += 1
-            ev[2] = k[2] / rates[2]
+            self._telemetry(t)
         if t == ev[3]:
-            self.downlink.send(t, self.vehicle.heartbeat(self.driver.hb_flags))
-            if self._peer_hears_heartbeats:
-                peer.heartbeat(t)
-            k[3] += 1
-            ev[3] = k[3] / rates[3]
+            self._heartbeat(t, peer)
+
+    def _telemetry(self, t: float) -> None:
+        """The vehicle node's telemetry at ``t`` [s] onto the downlink (from the plant's
+        attitude, body rates, position and velocity)."""
+        v = self.out.tolist()
+        ip, iv, iw, iq = self.ipos, self._ivel, self._iomega, self._iq
+        for frame in self.vehicle.telemetry(
+            t,
+            tuple(v[iq : iq + 4]),
+            tuple(v[iw : iw + 3]),
+            tuple(v[ip : ip + 3]),
+            tuple(v[iv : iv + 3]),
+        ):
+            self.downlink.send(t, frame)
+        k = self._k
+        k[2] += 1
+        self._t_ev[2] = k[2] / self._rates[2]
+
+    def _heartbeat(self, t: float, peer: Peer) -> None:
+        """The vehicle node's heartbeat at ``t`` [s] onto the downlink."""
+        self.downlink.send(t, self.vehicle.heartbeat(self.driver.hb_flags))
+        if self._peer_hears_heartbeats:
+            peer.heartbeat(t)
+        k = self._k
+        k[3] += 1
+        self._t_ev[3] = k[3] / self._rates[3]
 
     def events_at(self, t: float, peer: Peer) -> None:
         """Run every event due at ``t`` [s] (the plant is at ``t``), in the order of
@@ -937,6 +1004,7 @@ class _AirVehicleSide(VehicleSide):
     """A :class:`VehicleSide` whose air changes the FMU's inputs over time (turbulence,
     gusts, a push): its events come first at their time (module doc)."""
 
+    __slots__ = ()  # (VehicleSide's layout: the class is assigned in its __init__)
     air: AirSchedule
 
     def next_time(self) -> float:
@@ -962,3 +1030,13 @@ class _AirVehicleSide(VehicleSide):
                 self._apply_air(what)
                 self.out = self.plant.read()  # the outputs (accelerometer) with the new inputs
         VehicleSide.events_at(self, t, peer)
+
+
+#: The C event loop (``_cplant.advance``; None: the Python loop), off with the plant's C
+#: step (``FLYPEND_NO_C_KERNELS``)
+_cloop = None
+if _PLANT_C:
+    from flypend.harness.core import _cplant
+
+    _cloop = _cplant.advance
+    _cplant.bind_loop(_WAITING, _HOLDING, _OFFBOARD, NodeDriver, VehicleSide, FmuPlant)
