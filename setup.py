@@ -4,8 +4,9 @@
 propagation in C; ``flypend.link._cwire`` (link/_cwire.c) the link ends' datagram path
 and high-rate frames; ``flypend.link._cradio`` (link/_cradio.c) a plain FIFO radio
 channel's queue, send and pop; ``flypend.harness.core._cplant`` (harness/core/_cplant.c)
-the plant's step and output read in one call. All are optional: without a compiler the
-install goes on and the pure-Python twins run, which give the same floats and bytes.
+the plant's step and output read in one call, and the vehicle side's event loop. All are
+optional: without a compiler the install goes on and the pure-Python twins run, which give
+the same floats and bytes.
 """
 
 from setuptools import Extension, setup

@@ -11,6 +11,16 @@
  * usual path on the FmuPlant itself (its _cstep addresses, _terminated and _time
  * read, _time set), so that the vehicle side's loop steps the plant without a Python
  * frame. tests/harness/test_harness_plant_step.py compares both paths.
+ *
+ * advance() is VehicleSide.advance_to's inline loop (harness/core/vehicle_side.py, its
+ * Python twin and fallback): the same events in the same order with the same floats.
+ * The plant's step, the motion capture's steps, NodeDriver's uplink, in_flight and
+ * actuate, the tick and FmuPlant.set_command's C path run here; everything rare or
+ * overridden (the peer's arrivals and tick, the vehicle node, the hand, telemetry and
+ * heartbeats, a drop, the recorder, a driver's own methods) is called back in Python.
+ * What changes per event is read at each use, as the Python loop reads it: the side's
+ * state in its __slots__ (at their offsets), the channels' next_t in their C member.
+ * tests/harness/test_harness_vehicle_loop.py compares it with the Python loops.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -234,8 +244,8 @@ static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
 NAMES(DECLARE)
 #undef DECLARE
 
-/* bind_loop's objects: the hand's WAITING and HOLDING, VehicleMode.OFFBOARD and the class
-   NodeDriver (strong references) */
+/* bind_loop's objects: the hand's WAITING and HOLDING, VehicleMode.OFFBOARD and the classes
+   NodeDriver, VehicleSide and FmuPlant (strong references) */
 static PyObject *k_waiting, *k_holding, *k_offboard, *k_node, *k_side, *k_plant;
 static PyObject *step_fn; /* this module's step (the plant's fast_step where compiled) */
 
@@ -315,6 +325,13 @@ static int call_method(PyObject *obj, PyObject *name, PyObject *a) {
     PyObject *r = PyObject_VectorcallMethod(name, args, a ? 2 : 1, NULL);
     Py_XDECREF(r);
     return r == NULL ? -1 : 0;
+}
+
+/* obj.name (a bound method) into *f where not there yet; -1 with an exception */
+static int bind(PyObject **f, PyObject *obj, PyObject *name) {
+    if (*f == NULL)
+        *f = PyObject_GetAttr(obj, name);
+    return *f == NULL ? -1 : 0;
 }
 
 /* one attribute read in its object slot where the type has one for it (a __slots__ entry
@@ -536,12 +553,14 @@ static int iincr(const Inst *in, int i, long by) {
     return rc;
 }
 
-/* the loop's objects, looked up once per call (as the Python loop's locals) */
+/* the loop's objects, looked up once per call (as the Python loop's locals; a bound method
+   where first needed) */
 typedef struct {
     PyObject *side, *peer, *after, *ev, *k, *rates, *plant, *fast, *driver, *uplink;
     PyObject *radio, *mocap, *in_flight, *actuate, *periodic, *hand, *sampler, *end;
     PyObject *cap, *vehicle, *vd, *down_pop, *mc_pop, *mc_send, *set_command, *two;
-    PyObject *tick, *up_pop, *down_send, *receive; /* (looked up where first needed) */
+    /* (looked up where first needed) */
+    PyObject *tick, *up_pop, *down_send, *receive;
     Inst si; /* the side */
     Slot up, down, mc, hand_state, hand_placed;
     int node_drop, node_actuate, node_uplink, own_periodic, own_set;
@@ -596,7 +615,9 @@ static int set_command(Loop *L, PyObject *inputs) {
     PyObject *args = PyTuple_CheckExact(inputs) ? Py_NewRef(inputs) : PySequence_Tuple(inputs);
     if (args == NULL)
         return -1;
-    PyObject *o = PyObject_Call(L->set_command, args, NULL);
+    PyObject *o = bind(&L->set_command, L->plant, n_set_command) < 0
+                      ? NULL
+                      : PyObject_Call(L->set_command, args, NULL);
     Py_DECREF(args);
     Py_XDECREF(o);
     return o == NULL ? -1 : 0;
@@ -647,13 +668,6 @@ act_fail:
     return -1;
 }
 
-/* obj.name (a bound method) into *f where not there yet; -1 with an exception */
-static int bind(PyObject **f, PyObject *obj, PyObject *name) {
-    if (*f == NULL)
-        *f = PyObject_GetAttr(obj, name);
-    return *f == NULL ? -1 : 0;
-}
-
 /* NodeDriver.uplink at t (its deliver of the uplink's arrivals: into the vehicle node, its
    answers onto the downlink, the mode watch, the actuator update); -1 with an exception */
 static int uplink_node(Loop *L, PyObject *tobj, double t) {
@@ -684,8 +698,9 @@ static int uplink_node(Loop *L, PyObject *tobj, double t) {
         Py_XDECREF(seq);
         if (b == 0) { /* vehicle.outbox.clear() */
             PyObject *ob = aget(v, L->vd, n_outbox);
-            b = ob == NULL ? -1 : PyList_CheckExact(ob) ? PyList_SetSlice(ob, 0, PY_SSIZE_T_MAX, NULL)
-                                                         : call_method(ob, n_clear, NULL);
+            b = ob == NULL               ? -1
+                : PyList_CheckExact(ob) ? PyList_SetSlice(ob, 0, PY_SSIZE_T_MAX, NULL)
+                                        : call_method(ob, n_clear, NULL);
             Py_XDECREF(ob);
         }
     }
@@ -747,7 +762,8 @@ static int capture_at(Loop *L, PyObject *tobj, double t) {
         return -1;
     if (!b) {
     } else if (!L->node_drop) {
-        if ((o = call(L->in_flight, side, tobj, NULL)) == NULL)
+        if (bind(&L->in_flight, L->driver, n_in_flight) < 0 ||
+            (o = call(L->in_flight, side, tobj, NULL)) == NULL)
             return -1;
         Py_DECREF(o);
     } else { /* NodeDriver.in_flight: a free pendulum, not dropped yet, on the vehicle, and
@@ -818,7 +834,8 @@ static int capture_at(Loop *L, PyObject *tobj, double t) {
         if (data == NULL)
             goto fail;
     }
-    if ((o = call(L->mc_send, tobj, data, L->two)) == NULL)
+    if (bind(&L->mc_send, L->mc.obj, n_send) < 0 ||
+        (o = call(L->mc_send, tobj, data, L->two)) == NULL)
         goto fail;
     Py_DECREF(o);
     Py_CLEAR(data);
@@ -826,7 +843,8 @@ static int capture_at(Loop *L, PyObject *tobj, double t) {
     Py_CLEAR(quality);
     /* the actuator update */
     if (!L->node_actuate) {
-        if ((o = call(L->actuate, side, tobj, NULL)) == NULL)
+        if (bind(&L->actuate, L->driver, n_actuate) < 0 ||
+            (o = call(L->actuate, side, tobj, NULL)) == NULL)
             return -1;
         Py_DECREF(o);
     } else if (actuate_node(L, tobj, t) < 0)
@@ -908,14 +926,21 @@ static int run_loop(Loop *L, double t_until, double e0, double ep) {
             if (L->node_uplink) {
                 if (uplink_node(L, tobj, t) < 0)
                     goto fail;
-            } else if ((o = call(L->uplink, side, tobj, L->peer)) == NULL)
+            } else if (bind(&L->uplink, L->driver, n_uplink) < 0 ||
+                       (o = call(L->uplink, side, tobj, L->peer)) == NULL)
                 goto fail;
             else
                 Py_DECREF(o);
         }
-        if (chan_next(&L->down, &tn) < 0 || (tn <= t && deliver(L->down_pop, L->radio, tobj) < 0))
+        if (chan_next(&L->down, &tn) < 0 ||
+            (tn <= t && (bind(&L->down_pop, L->down.obj, n_pop_due) < 0 ||
+                         bind(&L->radio, L->peer, n_radio) < 0 ||
+                         deliver(L->down_pop, L->radio, tobj) < 0)))
             goto fail;
-        if (chan_next(&L->mc, &tn) < 0 || (tn <= t && deliver(L->mc_pop, L->mocap, tobj) < 0))
+        if (chan_next(&L->mc, &tn) < 0 ||
+            (tn <= t && (bind(&L->mc_pop, L->mc.obj, n_pop_due) < 0 ||
+                         bind(&L->mocap, L->peer, n_mocap) < 0 ||
+                         deliver(L->mc_pop, L->mocap, tobj) < 0)))
             goto fail;
         if (t == e0) {
             if (capture_at(L, tobj, t) < 0)
@@ -940,7 +965,8 @@ static int run_loop(Loop *L, double t_until, double e0, double ep) {
             if (L->own_periodic) {
                 if (periodic_at(L, tobj, t) < 0)
                     goto fail;
-            } else if ((o = call(L->periodic, tobj, L->peer, NULL)) == NULL)
+            } else if (bind(&L->periodic, side, n__periodic) < 0 ||
+                       (o = call(L->periodic, tobj, L->peer, NULL)) == NULL)
                 goto fail;
             else
                 Py_DECREF(o);
@@ -1000,10 +1026,10 @@ static PyObject *advance(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     GET(L.ev, side, NULL, _t_ev)
     GET(L.k, side, NULL, _k)
     GET(L.rates, side, NULL, _rates)
-    if (!PyList_Check(L.k) || item_d(L.rates, 0, &L.rate0) < 0 || item_d(L.ev, 0, &e0) < 0 ||
-        item_d(L.ev, 1, &ep) < 0 || item_d(L.ev, 2, &x) < 0) {
+    if (!PyList_Check(L.k) || PyList_GET_SIZE(L.k) < 4 || item_d(L.rates, 0, &L.rate0) < 0 ||
+        item_d(L.ev, 0, &e0) < 0 || item_d(L.ev, 1, &ep) < 0 || item_d(L.ev, 2, &x) < 0) {
         if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_TypeError, "advance: the side's _k must be a list");
+            PyErr_SetString(PyExc_TypeError, "advance: the side's _k must be a list of 4");
         goto done;
     }
     if (x < ep) /* min(ev[1], ev[2], ev[3]), as min compares */
@@ -1018,21 +1044,11 @@ static PyObject *advance(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     GET(L.plant, side, NULL, plant)
     GET(L.fast, L.plant, NULL, fast_step)
     GET(L.driver, side, NULL, driver)
-    GET(L.uplink, L.driver, NULL, uplink)
-    GET(L.radio, L.peer, NULL, radio)
-    GET(L.mocap, L.peer, NULL, mocap)
-    GET(L.in_flight, L.driver, NULL, in_flight)
-    GET(L.actuate, L.driver, NULL, actuate)
-    GET(L.periodic, side, NULL, _periodic)
     GET(L.hand, side, NULL, hand)
     GET(L.sampler, side, NULL, sampler)
     GET(L.end, side, NULL, mocap_end)
     GET(L.cap, side, NULL, _ccapture)
     GET(L.vehicle, side, NULL, vehicle)
-    GET(L.down_pop, down, NULL, pop_due)
-    GET(L.mc_pop, mc, NULL, pop_due)
-    GET(L.mc_send, mc, NULL, send)
-    GET(L.set_command, L.plant, NULL, set_command)
 #undef GET
     if ((L.two = PyLong_FromLong(2)) == NULL)
         goto done;
@@ -1083,7 +1099,10 @@ static PyMethodDef methods[] = {
 };
 
 static struct PyModuleDef module = {
-    PyModuleDef_HEAD_INIT, "_cplant", "The plant's step in C (see harness/core/plant.py).", -1,
+    PyModuleDef_HEAD_INIT, "_cplant",
+    "The plant's step and the vehicle side's event loop in C (see harness/core/plant.py and\n"
+    "vehicle_side.py).",
+    -1,
     methods,
 };
 
