@@ -30,6 +30,9 @@
  * circle_step() the command step on the circle: propagate() (again without the pendulum
  * if it falls on the way), the ground hold, then circle_law() (Observer.project_circle).
  *
+ * track_row() writes one row of a flight log's tracking errors (the truth against the
+ * nominal, in O and in the rotating frame C) as doubles into a buffer.
+ *
  * Units and frames as in the Python: frame O z up, states STATE_NAMES order
  * (x y z vx vy vz alpha beta gamma r s r_dot s_dot) [m, m/s, rad], inputs
  * (omega_x, omega_y, omega_z [rad/s], a [m/s^2]), times [s].
@@ -1385,6 +1388,119 @@ static PyObject *record(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     Py_RETURN_TRUE;
 }
 
+/* --- a row of tracking errors (controllers/_kernels_py.py track_row) --- */
+
+PyDoc_STRVAR(track_row_doc,
+             "track_row(dst, k, t, out, ip, ir, L, nominal, dropped, on_vehicle, held, mode,\n"
+             "          engaged, circling, vmode, failsafe, est, cmd, inputs) -> None\n\n"
+             "One row of tracking errors as doubles into the writable buffer dst from byte\n"
+             "k on: t, the float64 outputs out, the flags and the nominal's errors, in\n"
+             "O and in the frame C turned by eta, then est, cmd and inputs (see the twin).");
+
+#define ROW_HEAD 9 /* dropped .. failsafe, the height among them */
+#define ROW_MAX 256
+
+/* the doubles of a float sequence after row[*n] (its length checked against the room) */
+static int row_floats(PyObject *obj, double *row, Py_ssize_t *n, const char *what) {
+    Py_ssize_t len = PyObject_Length(obj);
+    if (len < 0)
+        return -1;
+    if (*n + len > ROW_MAX) {
+        PyErr_Format(PyExc_ValueError, "track_row: %s makes the row over %d values", what,
+                     ROW_MAX);
+        return -1;
+    }
+    if (read_floats(obj, row + *n, len, what) < 0)
+        return -1;
+    *n += len;
+    return 0;
+}
+
+static PyObject *track_row(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 19) {
+        PyErr_Format(PyExc_TypeError, "track_row takes 19 arguments, got %zd", nargs);
+        return NULL;
+    }
+    double row[ROW_MAX], nom[6];
+    Py_ssize_t k = PyLong_AsSsize_t(args[1]), ip = PyLong_AsSsize_t(args[4]);
+    Py_ssize_t ir = PyLong_AsSsize_t(args[5]);
+    double t = PyFloat_AsDouble(args[2]), L = PyFloat_AsDouble(args[6]);
+    if (PyErr_Occurred() || read_floats(args[7], nom, 6, "track_row: nominal") < 0)
+        return NULL;
+    Py_buffer ob;
+    if (PyObject_GetBuffer(args[3], &ob, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+        return NULL;
+    Py_ssize_t n_out = ob.len / 8;
+    if (ob.itemsize != 8 || ob.format == NULL || strcmp(ob.format, "d") != 0 ||
+        n_out + 1 + ROW_HEAD + 16 > ROW_MAX || ip < 0 || ip + 3 > n_out || ir < 0 ||
+        ir + 2 > n_out) {
+        PyBuffer_Release(&ob);
+        PyErr_SetString(PyExc_ValueError,
+                        "track_row: out must be float64 outputs holding x, y, z at ip and "
+                        "r, s at ir");
+        return NULL;
+    }
+    const double *o = (const double *)ob.buf;
+    double x = o[ip], y = o[ip + 1], z = o[ip + 2], r = o[ir], s = o[ir + 1];
+    row[0] = t;
+    memcpy(row + 1, o, (size_t)n_out * sizeof(double));
+    PyBuffer_Release(&ob);
+    Py_ssize_t n = 1 + n_out;
+    /* the flags as float() takes them (struct's 'd'), the height second */
+    for (int i = 0; i < ROW_HEAD - 1; i++) {
+        double v = PyFloat_AsDouble(args[8 + i]);
+        if (v == -1.0 && PyErr_Occurred())
+            return NULL;
+        row[n + (i ? i + 1 : 0)] = v;
+    }
+    int on = PyObject_IsTrue(args[9]);
+    if (on < 0)
+        return NULL;
+    double ex = x - nom[0], ey = y - nom[1], ez = z - nom[2];
+    double er = on ? r - nom[3] : Py_NAN, es = on ? s - nom[4] : Py_NAN;
+    double ce, se, eta = nom[5];
+    if (trig(eta, &ce, &se) < 0)
+        return NULL;
+    double h2 = L * L - r * r - s * s;
+    row[n + 1] = sqrt(h2 < 0.0 ? 0.0 : h2);
+    n += ROW_HEAD;
+    double tail[16] = {eta,
+                       nom[0],
+                       nom[1],
+                       nom[2],
+                       nom[3],
+                       nom[4],
+                       ex,
+                       ey,
+                       ez,
+                       er,
+                       es,
+                       ce * ex + se * ey,
+                       -se * ex + ce * ey,
+                       ez,
+                       ce * er + se * es,
+                       -se * er + ce * es};
+    memcpy(row + n, tail, sizeof tail);
+    n += 16;
+    if (row_floats(args[16], row, &n, "est") < 0 || row_floats(args[17], row, &n, "cmd") < 0 ||
+        row_floats(args[18], row, &n, "inputs") < 0)
+        return NULL;
+    Py_buffer db;
+    if (PyObject_GetBuffer(args[0], &db, PyBUF_WRITABLE) < 0)
+        return NULL;
+    Py_ssize_t bytes = n * (Py_ssize_t)sizeof(double);
+    if (k < 0 || k > db.len - bytes) {
+        PyErr_Format(PyExc_ValueError, "track_row: a row of %zd bytes at %zd overruns %zd",
+                     bytes, k, db.len);
+        PyBuffer_Release(&db);
+        return NULL;
+    }
+    memcpy((char *)db.buf + k, row, (size_t)bytes);
+    PyBuffer_Release(&db);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"record", (PyCFunction)(void (*)(void))record, METH_FASTCALL, record_doc},
     {"propagate", (PyCFunction)(void (*)(void))propagate, METH_FASTCALL, propagate_doc},
@@ -1394,6 +1510,7 @@ static PyMethodDef methods[] = {
     {"circle_law", (PyCFunction)(void (*)(void))circle_law, METH_FASTCALL, circle_law_doc},
     {"circle_step", (PyCFunction)(void (*)(void))circle_step, METH_FASTCALL, circle_step_doc},
     {"observe", (PyCFunction)(void (*)(void))observe, METH_FASTCALL, observe_doc},
+    {"track_row", (PyCFunction)(void (*)(void))track_row, METH_FASTCALL, track_row_doc},
     {NULL, NULL, 0, NULL},
 };
 

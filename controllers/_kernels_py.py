@@ -19,6 +19,7 @@ inputs (omega_x, omega_y, omega_z [rad/s], a [m/s^2]), times [s].
 from __future__ import annotations
 
 import math
+import struct
 from bisect import bisect_right
 
 from .conversion import body_rates_from_w_rates, to_rotating, yaw_rate_hold
@@ -32,6 +33,7 @@ __all__ = [
     "wrap_angle",
     "circle_law",
     "circle_step",
+    "track_row",
 ]
 
 _NX, _NU = 13, 4
@@ -383,6 +385,67 @@ def circle_step(
     nom, center, xc0, kc, law_tau_rate, yaw_gain = law
     r = circle_law(x, tau_c, nom, center, xc0, kc, law_tau_rate, -yaw_gain * x[6])
     return (*r[:4], *x, *r[9:19], *r[4:9])
+
+
+def track_row(
+    dst: memoryview,
+    k: int,
+    t: float,
+    out: memoryview,
+    ip: int,
+    ir: int,
+    L: float,
+    nominal: tuple[float, ...],
+    dropped: object,
+    on_vehicle: object,
+    held: object,
+    mode: object,
+    engaged: object,
+    circling: object,
+    vmode: object,
+    failsafe: object,
+    est,  # noqa: ANN001
+    cmd,  # noqa: ANN001
+    inputs,  # noqa: ANN001
+) -> None:
+    """One row of tracking errors as doubles into the bytes ``dst`` from byte ``k`` on.
+
+    ``out`` the vehicle's true outputs (float64 items; position x, y, z [m, O] from
+    ``ip``, pendulum offset r, s [m, O] from ``ir``), ``nominal`` the nominal
+    (x, y, z, r, s [m, O], phase eta [rad]) and ``L`` the pendulum's length [m]. The row:
+    ``t`` [s], the outputs, ``dropped``, the pendulum height ``sqrt(max(L^2 - r^2 - s^2,
+    0))`` [m], ``on_vehicle``, ``held``, ``mode``, ``engaged``, ``circling``, ``vmode``,
+    ``failsafe`` (numbers, as ``float``), eta, the nominal (x..s), the errors truth minus
+    nominal (x..s in O; r, s NaN unless ``on_vehicle`` is true), the errors in the frame
+    C turned by eta (u, v, w, p, q), then ``est``, ``cmd`` and ``inputs`` (float
+    sequences).
+    """
+    t, L = float(t * 1.0), float(L * 1.0)
+    nx, ny, nz, nr, ns, eta = _floats(nominal, 6, "track_row: nominal")
+    flags = _floats((dropped, on_vehicle, held, mode, engaged, circling, vmode, failsafe), 8, "")
+    if out.format != "d" or not 0 <= ip <= len(out) - 3 or not 0 <= ir <= len(out) - 2:
+        raise ValueError(
+            "track_row: out must be float64 outputs holding x, y, z at ip and r, s at ir"
+        )
+    x, y, z, r, s = out[ip], out[ip + 1], out[ip + 2], out[ir], out[ir + 1]
+    ex, ey, ez = x - nx, y - ny, z - nz
+    er, es = (r - nr, s - ns) if on_vehicle else (math.nan, math.nan)
+    ce, se = math.cos(eta), math.sin(eta)
+    h2 = L * L - r * r - s * s
+    row = [t, *out.tolist(), flags[0], math.sqrt(0.0 if h2 < 0.0 else h2), *flags[1:]]
+    row += (
+        eta,
+        nx, ny, nz, nr, ns,
+        ex, ey, ez, er, es,
+        ce * ex + se * ey, -se * ex + ce * ey, ez,
+        ce * er + se * es, -se * er + ce * es,
+    )  # fmt: skip
+    for seq, what in ((est, "est"), (cmd, "cmd"), (inputs, "inputs")):
+        row += _floats(seq, len(seq), what)
+    n = 8 * len(row)
+    if k < 0 or k > dst.nbytes - n:
+        raise ValueError(f"track_row: a row of {n} bytes at {k} overruns {dst.nbytes}")
+    dst[k : k + n] = struct.pack(f"{len(row)}d", *row)
 
 
 def _dot(k, x) -> float:  # noqa: ANN001

@@ -58,6 +58,8 @@ except ImportError:  # pragma: no cover - installs without a C compiler
 #: True if observers use the C kernels by default: they are built in this install and
 #: the environment variable ``FLYPEND_NO_C_KERNELS`` is unset or empty.
 COMPILED: bool = _kernels_c is not None and not os.environ.get("FLYPEND_NO_C_KERNELS")
+#: A flight log's row of tracking errors (``_kernels_py.track_row``): in C where COMPILED
+track_row = (_kernels_c if COMPILED else _kernels_py).track_row
 
 __all__ = [
     "COMPILED",

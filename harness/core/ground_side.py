@@ -17,8 +17,6 @@ drivers: frame O of the pose source turned about z to the heading held).
 
 from __future__ import annotations
 
-import math
-import struct
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -27,6 +25,7 @@ import numpy as np
 from flypend.controllers.controller import DIAGNOSTIC_KEYS, ControllerConfig, PendulumController
 from flypend.controllers.interface import Command, Controller, MocapSample
 from flypend.controllers.modes import Mode
+from flypend.controllers.observer import track_row as _track_row
 from flypend.harness import results
 from flypend.harness.core.design_cache import DiskDesignCache
 from flypend.harness.core.flight_log import PLANT_COLUMNS, TIMESERIES_COLUMNS
@@ -46,12 +45,8 @@ __all__ = ["GroundSide", "Reframe"]
 
 # the row's columns up to the plant outputs' end (t, then the outputs)
 _N_TRUTH = 1 + TIMESERIES_COLUMNS.index(PLANT_COLUMNS[-1])
-# a row as doubles in native byte order (numpy's): the time, then the plant outputs
-# (their bytes), then the rest from Python values
-_pack_t = struct.Struct("d").pack
-_pack_rest = struct.Struct(f"{len(TIMESERIES_COLUMNS) - _N_TRUTH}d").pack
+# a row as doubles in native byte order (numpy's), written by track_row
 _ROW_BYTES = 8 * len(TIMESERIES_COLUMNS)
-_TRUTH_BYTES = 8 * _N_TRUTH
 # the ``ground`` stream from the time series' row (true errors) or from the controller's
 # diagnostics (its estimated errors, ``*_est_err``, in their place)
 _row_fields = fields_getter(TIMESERIES_COLUMNS, GROUND_FIELDS)
@@ -63,7 +58,6 @@ _D_STAMP_BACK = DIAGNOSTIC_KEYS.index("refused_stamp_back")
 # enum class costs about 85 ns on Python 3.11)
 _CIRCLING, _FAILSAFE, _LAND = Mode.CIRCLING, VehicleMode.FAILSAFE, VehicleMode.LAND
 _BALANCING = Mode.BALANCING
-_sqrt = math.sqrt
 _D_STAMP_AHEAD = DIAGNOSTIC_KEYS.index("refused_stamp_ahead")
 
 
@@ -283,16 +277,15 @@ class GroundSide:
         self._rows_mv = memoryview(data).cast("B")
 
     def _bind_out(self, out: Any) -> None:
-        """Bind the plant outputs ``out`` as float64 items and bytes for :meth:`log`
-        (kept while :meth:`log` gets that very array; a converted copy only for this
-        row: its values as ``tolist`` gives them, packed as doubles)."""
+        """Bind the plant outputs ``out`` as float64 items for :meth:`log` (kept while
+        :meth:`log` gets that very array; a converted copy only for this row: its values
+        as ``tolist`` gives them, written as doubles)."""
         a = np.ascontiguousarray(out, dtype=np.float64)
         if a.shape != (_N_TRUTH - 1,):
             n = _N_TRUTH - 1
             raise ValueError(f"the plant gives {a.size} outputs, the time series has {n}")
         self._out_src = out if a is out else None
-        d = memoryview(a)
-        self._out_d, self._out_b = d, d.cast("B")
+        self._out_d = memoryview(a)
 
     def log(self, t: float, out: np.ndarray) -> None:
         """Append one time-series row at time ``t`` [s] from the plant outputs ``out``
@@ -310,53 +303,33 @@ class GroundSide:
         ts.n = n + 1  # (TimeSeries.row: the row committed at once)
         if out is not self._out_src:
             self._bind_out(out)
-        # the plant outputs as Python floats (the same floats as the array's)
-        o = self._out_d
-        ip, iq = self._ipos, self._ir
-        x, y, z, r, s = o[ip], o[ip + 1], o[ip + 2], o[iq], o[iq + 1]
-        controller = self.controller
-        mode = controller.mode
-        nominal_at, estimate_values, plant_dropped = (
-            self._nominal_at,
-            self._estimate_values,
-            self._plant_dropped,
-        )
-        nx, ny, nz, nr, ns, eta = nominal_at(t)
-        ex, ey, ez = x - nx, y - ny, z - nz
         side = self._side
-        on_vehicle = side.on_vehicle
-        er, es = (r - nr, s - ns) if on_vehicle else (math.nan, math.nan)
-        ce, se = math.cos(eta), math.sin(eta)
+        mode = self.controller.mode
         vmode = side.vehicle.mode
-        L = self._L
-        h2 = L * L - r * r - s * s  # pendulum_height(L, r, s), spelled out
         circling = mode is _CIRCLING
-        # the row as C doubles written into the array's bytes (the same floats as row
-        # assignments, without numpy's per-call cost): the time, the outputs' own bytes,
-        # the rest in one call
-        k = n * _ROW_BYTES
-        rows = self._rows_mv
-        rows[k : k + 8] = _pack_t(t)
-        rows[k + 8 : k + _TRUTH_BYTES] = self._out_b
-        rows[k + _TRUTH_BYTES : k + _ROW_BYTES] = _pack_rest(
-            side.dropped_at is not None or plant_dropped(),
-            _sqrt(0.0 if h2 < 0.0 else h2),
-            on_vehicle,
+        # the row written as C doubles into the array's bytes (the same floats as row
+        # assignments, without numpy's per-call cost), in one call
+        _track_row(
+            self._rows_mv,
+            n * _ROW_BYTES,
+            t,
+            self._out_d,
+            self._ipos,
+            self._ir,
+            self._L,
+            self._nominal_at(t),
+            side.dropped_at is not None or self._plant_dropped(),
+            side.on_vehicle,
             side.held,
             mode,
             circling or mode is _BALANCING,
             circling,
             vmode,
             vmode is _FAILSAFE or vmode is _LAND,
-            eta,
-            nx, ny, nz, nr, ns,
-            ex, ey, ez, er, es,
-            ce * ex + se * ey, -se * ex + ce * ey, ez,
-            ce * er + se * es, -se * er + ce * es,
-            *estimate_values(),
-            *self.node.last_command,
-            *side.inputs,
-        )  # fmt: skip
+            self._estimate_values(),
+            self.node.last_command,
+            side.inputs,
+        )
 
     # --- results -----------------------------------------------------------------------
 

@@ -35,6 +35,7 @@ from flypend.controllers import observer as observer_mod
 from flypend.controllers.controller import ControllerConfig, PendulumController
 from flypend.controllers.dynamics import euler_to_quat, full_dynamics, mount_point, rot_zyx
 from flypend.controllers.interface import Command, MocapSample
+from flypend.controllers.modes import Mode
 from flypend.controllers.observer import Observer
 from flypend.controllers.params import ModeTuning, PlantModel
 
@@ -1261,3 +1262,49 @@ def test_c_and_python_record_commands_are_one_function(monkeypatch):
     assert kernel([], [()], 0.0, (0.0,) * 4, n) is None  # (not one length)
     with pytest.raises(TypeError, match="5 arguments"):
         kernel([], [], 0.0, (0.0,) * 4)
+
+
+def _track_args(rng: random.Random, n_out: int) -> list:
+    """Random track_row arguments past ``dst`` and ``k``: NaNs, signed zeros, flags of
+    several types (bools, ints, an IntEnum, a float) and lists or tuples."""
+
+    def num() -> float:
+        return rng.choice((rng.uniform(-2, 2), 0.0, -0.0, math.nan, rng.uniform(-1e3, 1e3)))
+
+    out = memoryview(np.array([num() for _ in range(n_out)]))
+    flags = [rng.choice((True, False, 0, 3, Mode.CIRCLING, 2.5)) for _ in range(8)]
+    eta = rng.choice((0.0, -0.0, rng.uniform(-50, 50), math.nan))
+    nominal = (*(num() for _ in range(5)), eta)
+    ip, ir = rng.randrange(0, n_out - 2), rng.randrange(0, n_out - 1)
+    tails = [[num() for _ in range(13)], tuple(num() for _ in range(4)), [num() for _ in range(4)]]
+    return [rng.uniform(0, 30), out, ip, ir, rng.uniform(0.2, 1.0), nominal, *flags, *tails]
+
+
+@_needs_c
+def test_track_row_c_and_python_write_the_same_bytes():
+    """Bit for bit (signed zeros too; a NaN as any NaN, as :func:`_same`): the same row
+    at the same place, nothing written around it; the same errors for a bad row."""
+    rng = random.Random(23)
+    row = 8 * (1 + 20 + 9 + 16 + 21)
+    for _ in range(400):
+        args = _track_args(rng, 20)
+        k = rng.randrange(0, 3) * row
+        bufs = [bytearray(b"\xa5" * (3 * row + 5)) for _ in range(2)]
+        for kernels, buf in zip((observer_mod._kernels_c, _kernels_py), bufs, strict=True):
+            assert kernels.track_row(memoryview(buf), k, *args) is None
+        c, py = (np.frombuffer(bytes(b), dtype=np.float64, count=3 * row // 8) for b in bufs)
+        nan = np.isnan(c)
+        assert (nan == np.isnan(py)).all() and c[~nan].tobytes() == py[~nan].tobytes()
+        assert bufs[0][:k] == b"\xa5" * k and bufs[0][k + row :] == b"\xa5" * (2 * row + 5 - k)
+        got = np.frombuffer(bytes(bufs[0][k : k + row]), dtype=np.float64)
+        assert got[0] == args[0] and got[1:21].tobytes() == args[1].tobytes()
+    args = _track_args(rng, 20)
+    for kernels in (observer_mod._kernels_c, _kernels_py):
+        with pytest.raises(ValueError, match="overruns"):
+            kernels.track_row(memoryview(bytearray(row)), 8, *args)
+        with pytest.raises(TypeError):  # a flag that is not a number
+            kernels.track_row(memoryview(bytearray(row)), 0, *args[:6], "x", *args[7:])
+        with pytest.raises(ValueError, match="nominal"):
+            kernels.track_row(memoryview(bytearray(row)), 0, *args[:5], (0.0,), *args[6:])
+        with pytest.raises(ValueError, match="out must be"):
+            kernels.track_row(memoryview(bytearray(row)), 0, args[0], args[1], 18, *args[3:])
