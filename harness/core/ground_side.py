@@ -307,6 +307,12 @@ class GroundSide:
         mode = self.controller.mode
         vmode = side.vehicle.mode
         circling = mode is _CIRCLING
+        # (bound methods from attributes: called from locals)
+        nominal_at, estimate_values, plant_dropped = (
+            self._nominal_at,
+            self._estimate_values,
+            self._plant_dropped,
+        )
         # the row written as C doubles into the array's bytes (the same floats as row
         # assignments, without numpy's per-call cost), in one call
         _track_row(
@@ -317,8 +323,8 @@ class GroundSide:
             self._ipos,
             self._ir,
             self._L,
-            self._nominal_at(t),
-            side.dropped_at is not None or self._plant_dropped(),
+            nominal_at(t),
+            side.dropped_at is not None or plant_dropped(),
             side.on_vehicle,
             side.held,
             mode,
@@ -326,7 +332,7 @@ class GroundSide:
             circling,
             vmode,
             vmode is _FAILSAFE or vmode is _LAND,
-            self._estimate_values(),
+            estimate_values(),
             self.node.last_command,
             side.inputs,
         )
