@@ -367,9 +367,15 @@ class GroundNode:
                 if self._pose is not None:
                     self._flush_pose(_NAN3)
                 usec, p, q, marker, quality = out
-                # GroundNode._take from a global (_takes_plain: not overridden): a method
-                # of an instance of more than 30 attributes is looked up generically
-                _take(self, t, usec, p, q, marker if quality else _NAN3)
+                if not quality:
+                    marker = _NAN3
+                # GroundNode._take inline (_takes_plain: not overridden; no frame)
+                ts = usec * 1e-6
+                fast = self._observe_c
+                if fast is None or not fast(self._controller, ts, p, q, marker):
+                    self._observe_values(ts, p, q, marker)
+                if t >= self.recorder.next_mocap_t:
+                    self.recorder.mocap(t, (*p, *q, *marker))
                 return
         else:
             out = self.mocap.feed(data, t)
@@ -635,5 +641,5 @@ class GroundNode:
         )
 
 
-#: receive_mocap's call of it (see _takes_plain)
+#: the _take that receive_mocap runs inline (see _takes_plain)
 _take = GroundNode._take
