@@ -158,30 +158,26 @@ class ModeMachine:
             if t - self._back_at > tu.marker_timeout:  # no marker since the return
                 return self._enter(_DROPPED, t)
             return mode  # a marker frame may be missing: wait as while balancing
-        if mode is _BALANCING or mode is _CIRCLING:  # the usual case first
-            return self._balance_on(mode, t, seen, last_seen, angle)
-        if mode is _DROPPED:  # latched
-            return mode
-        thr = tu.engage_threshold
-        upright = seen and abs(r_err) < thr and abs(s_err) < thr
-        if mode is _WAITING:
-            if upright:
-                mode = self._enter(_SETTLING, t)
-        if mode is _SETTLING:
+        if mode is not _BALANCING and mode is not _CIRCLING:  # (the usual case below)
+            if mode is _DROPPED:  # latched
+                return mode
+            thr = tu.engage_threshold
+            upright = seen and abs(r_err) < thr and abs(s_err) < thr
+            if mode is _WAITING:
+                if upright:
+                    mode = self._enter(_SETTLING, t)
+            if mode is not _SETTLING:
+                return mode
             if not upright:
                 return self._enter(_WAITING, t)
-            if t - self.since >= tu.engage_hold_time:
-                mode = self._enter(_BALANCING, t)
-                if self.engaged_at is None:
-                    self.engaged_at = t
-                    if self.circle_delay is not None:
-                        self._switch_at = t + self.circle_delay
-                return self._balance_on(mode, t, seen, last_seen, angle)
-        return mode
-
-    def _balance_on(self, mode: Mode, t: float, seen: bool, last_seen: float, angle: float) -> Mode:
-        """BALANCING or CIRCLING at ``t`` [s]: dropped, on to the circle, or on."""
-        tu = self.tuning
+            if not t - self.since >= tu.engage_hold_time:
+                return mode
+            mode = self._enter(_BALANCING, t)
+            if self.engaged_at is None:
+                self.engaged_at = t
+                if self.circle_delay is not None:
+                    self._switch_at = t + self.circle_delay
+        # BALANCING or CIRCLING: dropped, on to the circle, or on
         if t - last_seen > tu.marker_timeout or (seen and angle > tu.drop_angle):
             return self._enter(_DROPPED, t)
         if mode is _BALANCING:
