@@ -23,6 +23,9 @@
  * anything else (a refusal, the first sample, ...) it hands back untouched, and the
  * Python, its twin, takes the sample.
  *
+ * observe_capture() is observe() of a decoded motion-capture datagram (the ground node's
+ * usual capture) without unpacking it in Python.
+ *
  * record() is Observer.record_command's usual command (the history appended to); anything
  * else it hands back to the Python, its twin.
  *
@@ -1338,6 +1341,43 @@ done:
     return res;
 }
 
+PyDoc_STRVAR(observe_capture_doc,
+             "observe_capture(controller, capture) -> True or None\n\n"
+             "observe() of a decoded capture (time_usec, position, quaternion, marker,\n"
+             "quality): the sample at time_usec * 1e-6 [s], its marker NaN where quality is\n"
+             "0. True: taken; None, nothing changed: the Python takes the capture (as for\n"
+             "observe; also for a capture that is not an exact tuple of five with an int\n"
+             "time_usec).");
+
+static PyObject *nan3; /* (nan, nan, nan): the marker of a capture of quality 0 */
+
+static PyObject *observe_capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 2) {
+        PyErr_Format(PyExc_TypeError, "observe_capture takes 2 arguments, got %zd", nargs);
+        return NULL;
+    }
+    PyObject *cap = args[1];
+    if (!PyTuple_CheckExact(cap) || PyTuple_GET_SIZE(cap) != 5 ||
+        !PyLong_CheckExact(PyTuple_GET_ITEM(cap, 0)))
+        Py_RETURN_NONE;
+    double us = PyLong_AsDouble(PyTuple_GET_ITEM(cap, 0));
+    if (us == -1.0 && PyErr_Occurred()) {
+        PyErr_Clear(); /* (the Python raises its own) */
+        Py_RETURN_NONE;
+    }
+    int good = PyObject_IsTrue(PyTuple_GET_ITEM(cap, 4));
+    if (good < 0)
+        return NULL;
+    PyObject *ts = PyFloat_FromDouble(us * 1e-6); /* (usec * 1e-6 of an int: the same) */
+    if (ts == NULL)
+        return NULL;
+    PyObject *a[5] = {args[0], ts, PyTuple_GET_ITEM(cap, 1), PyTuple_GET_ITEM(cap, 2),
+                      good ? PyTuple_GET_ITEM(cap, 3) : nan3};
+    PyObject *res = observe(self, a, 5);
+    Py_DECREF(ts);
+    return res;
+}
+
 PyDoc_STRVAR(record_doc,
              "record(hist_t, hist_u, t_apply, inputs, limit) -> True or None\n\n"
              "Observer.record_command's usual command in C: hist_t, hist_u lists of one\n"
@@ -1510,6 +1550,8 @@ static PyMethodDef methods[] = {
     {"circle_law", (PyCFunction)(void (*)(void))circle_law, METH_FASTCALL, circle_law_doc},
     {"circle_step", (PyCFunction)(void (*)(void))circle_step, METH_FASTCALL, circle_step_doc},
     {"observe", (PyCFunction)(void (*)(void))observe, METH_FASTCALL, observe_doc},
+    {"observe_capture", (PyCFunction)(void (*)(void))observe_capture, METH_FASTCALL,
+     observe_capture_doc},
     {"track_row", (PyCFunction)(void (*)(void))track_row, METH_FASTCALL, track_row_doc},
     {NULL, NULL, 0, NULL},
 };
@@ -1535,5 +1577,7 @@ PyMODINIT_FUNC PyInit__kernels(void) {
     for (size_t i = 0; i < sizeof names / sizeof names[0]; i++)
         if ((*names[i] = PyUnicode_InternFromString(texts[i])) == NULL)
             return NULL;
+    if ((nan3 = Py_BuildValue("(ddd)", Py_NAN, Py_NAN, Py_NAN)) == NULL)
+        return NULL;
     return PyModule_Create(&module);
 }

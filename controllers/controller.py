@@ -695,6 +695,13 @@ class PendulumController:
         """
         return self._c_observe, self._observe_python
 
+    def capture_kernel(self) -> Callable[..., bool | None] | None:
+        """:meth:`observe_parts`' kernel for a decoded capture, or None where that is
+        None: ``kernel(controller, (time_usec, p, q, marker, quality))``
+        (``_kernels.observe_capture``) takes the sample at ``time_usec * 1e-6`` [s]
+        (its marker NaN for ``quality`` 0) as the kernel does, or returns None."""
+        return None if self._c_observe is None else self.observer.kernels.observe_capture
+
     def _observe_python(
         self,
         t: float,

@@ -312,10 +312,12 @@ class GroundNode:
         # samples the kernel leaves; unless a subclass changed what observe does
         cls = type(controller)
         self._observe_c: Callable[..., bool | None] | None = None
+        self._capture_c: Callable[..., bool | None] | None = None  # (of a whole capture)
         if getattr(cls, "observe", None) is not PendulumController.observe:
             self._observe_values = partial(_observe_sample, controller)
         elif getattr(cls, "observe_values", None) is PendulumController.observe_values:
             self._observe_c, self._observe_values = controller.observe_parts()
+            self._capture_c = controller.capture_kernel()
         else:
             self._observe_values = controller.observe_values
         # and its step as a tuple, without building the Command, unless a subclass
@@ -366,16 +368,18 @@ class GroundNode:
             if type(out) is tuple:
                 if self._pose is not None:
                     self._flush_pose(_NAN3)
+                # the capture to the controller's kernel as it is (no unpacking, no
+                # frame), recorded if due; else GroundNode._take from a global
+                # (_takes_plain: not overridden; a method of an instance of more than
+                # 30 attributes is looked up generically)
+                fast = self._capture_c
+                if fast is not None and fast(self._controller, out):
+                    if t >= self.recorder.next_mocap_t:
+                        _, p, q, marker, quality = out
+                        self.recorder.mocap(t, (*p, *q, *(marker if quality else _NAN3)))
+                    return
                 usec, p, q, marker, quality = out
-                if not quality:
-                    marker = _NAN3
-                # GroundNode._take inline (_takes_plain: not overridden; no frame)
-                ts = usec * 1e-6
-                fast = self._observe_c
-                if fast is None or not fast(self._controller, ts, p, q, marker):
-                    self._observe_values(ts, p, q, marker)
-                if t >= self.recorder.next_mocap_t:
-                    self.recorder.mocap(t, (*p, *q, *marker))
+                _take(self, t, usec, p, q, marker if quality else _NAN3)
                 return
         else:
             out = self.mocap.feed(data, t)
@@ -641,5 +645,5 @@ class GroundNode:
         )
 
 
-#: the _take that receive_mocap runs inline (see _takes_plain)
+#: receive_mocap's call of it (see _takes_plain)
 _take = GroundNode._take

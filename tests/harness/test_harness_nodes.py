@@ -243,38 +243,57 @@ def test_ground_node_gives_a_pendulum_controller_its_kernel_then_its_python(monk
         m.setattr(observer_mod, "COMPILED", False)
         python = PendulumController()
     ctls = [compiled, python, Values()]
-    nodes = []
+    nodes, rows = [], []
     for ctl in ctls:
         rx = LinkEnd.mocap(system_id=255, component_id=190, peer_system=1)
         nodes.append(GroundNode(ctl, LinkEnd.ground(thrust_scale=SCALE), rx))
-    kernel = nodes[0]._observe_c
-    if compiled.observer.compiled:
-        assert kernel is not None
-    assert nodes[1]._observe_c is None and nodes[2]._observe_c is None
-    taken = [0, 0]
+        rows.append([])
 
-    def counted(*args):
-        r = kernel(*args)
-        taken[r is None] += 1
-        return r
+        class _Rec:  # every capture recorded, from 0.3 s on
+            next_mocap_t = 0.3
+
+            def mocap(self, t, values, rows=rows[-1]):
+                rows.append((t, values))
+
+        nodes[-1].recorder = _Rec()
+    kernel, capture = nodes[0]._observe_c, nodes[0]._capture_c
+    if compiled.observer.compiled:
+        assert kernel is not None and capture is not None
+    assert all(n._observe_c is None and n._capture_c is None for n in nodes[1:])
+    # the whole capture's kernel first, the sample's kernel and the Python for what it
+    # leaves: taken[kernel][left]
+    taken = [[0, 0], [0, 0]]
+
+    def counting(which, f):
+        def counted(*args):
+            r = f(*args)
+            taken[which][r is None] += 1
+            return r
+
+        return counted
 
     if kernel is not None:
-        nodes[0]._observe_c = counted
+        nodes[0]._observe_c = counting(0, kernel)
+        nodes[0]._capture_c = counting(1, capture)
     rng = np.random.default_rng(11)
     for k in range(200):
         usec = 5000 * (k + 1)
         p = (float(rng.normal(0.0, 0.01)), 0.0, 1.0)
         if k == 150:
             p = (5.0, 0.0, 1.0)  # a jump the gate refuses
-        data = sender.pack_mocap(usec, p, LEVEL) + sender.pack_marker(usec, (p[0], 0.0, 1.9))
+        quality = 0 if k % 7 == 3 else 255  # (a lost marker: NaN)
+        data = sender.pack_mocap(usec, p, LEVEL)
+        data += sender.pack_marker(usec, (p[0], 0.0, 1.9), quality=quality)
         for node in nodes:
             node.receive_mocap(usec * 1e-6 + 0.002, data)
     est = [list(c.observer.estimate) for c in ctls]
     assert repr(est[0]) == repr(est[1]) == repr(est[2])
+    assert repr(compiled.diagnostic_values()) == repr(python.diagnostic_values())
     assert compiled.refusals() == python.refusals() and sum(python.refusals().values()) == 1
     assert ctls[2].n == 200
+    assert len(rows[0]) == 141 and repr(rows[0]) == repr(rows[1]) == repr(rows[2])
     if kernel is not None:
-        assert taken[0] > 190 and taken[1] >= 3
+        assert taken[1][0] > 190 and taken[1][1] >= 3 and taken[0] == [0, taken[1][1]]
 
 
 def test_ground_node_steps_a_pendulum_controller_without_the_command():
