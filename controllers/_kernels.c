@@ -23,6 +23,9 @@
  * anything else (a refusal, the first sample, ...) it hands back untouched, and the
  * Python, its twin, takes the sample.
  *
+ * project_circle() is Observer.project_circle's call of circle_step on the observer's
+ * attributes.
+ *
  * observe_capture() is observe() of a decoded motion-capture datagram (the ground node's
  * usual capture) without unpacking it in Python.
  *
@@ -1341,6 +1344,77 @@ done:
     return res;
 }
 
+PyDoc_STRVAR(project_circle_doc,
+             "project_circle(observer, t, tau_c, law) -> 32 floats or None\n\n"
+             "Observer.project_circle's call of circle_step in C, on the observer's\n"
+             "attributes (the model constants from _c_model): for an exact float t after\n"
+             "the estimate's time (an exact float) by at most max_horizon, circle_step's\n"
+             "32 floats; None, nothing changed, for anything else (the Python decides).");
+
+static PyObject *project_circle(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 4) {
+        PyErr_Format(PyExc_TypeError, "project_circle takes 4 arguments, got %zd", nargs);
+        return NULL;
+    }
+    if (!PyFloat_CheckExact(args[1]))
+        Py_RETURN_NONE;
+    double t = PyFloat_AS_DOUBLE(args[1]), t0, horizon;
+    PyObject *res = NULL, *t0o = NULL, *model = NULL, *x0 = NULL, *valid = NULL, *ua = NULL,
+             *ht = NULL, *hu = NULL, *maxsub = NULL, *hold = NULL;
+    Inst oi;
+    reach(args[0], &plain_obs, obs_names, N_OBS, &oi);
+    int k;
+    if ((k = float_attr(&oi, O_T, &t0)) <= 0 ||
+        (k = float_attr(&oi, O_MAX_HORIZON, &horizon)) <= 0)
+        goto fail_or_python;
+    if (!(t0 < t && t - t0 <= horizon))
+        goto python; /* no span, or too long a one: project_with_input */
+    if ((t0o = get(&oi, O_T)) == NULL || (model = get(&oi, O_C_MODEL)) == NULL ||
+        (x0 = get(&oi, O_X)) == NULL || (valid = get(&oi, O_PENDULUM_VALID)) == NULL ||
+        (ua = get(&oi, O_UA)) == NULL || (ht = get(&oi, O_HIST_T)) == NULL ||
+        (hu = get(&oi, O_HIST_U)) == NULL || (maxsub = get(&oi, O_MAX_SUBSTEP)) == NULL ||
+        (hold = get(&oi, O_HOLD)) == NULL)
+        goto done;
+    if (!PyTuple_CheckExact(model) || PyTuple_GET_SIZE(model) != N_MODEL)
+        goto python;
+    PyObject **mv = ((PyTupleObject *)model)->ob_item;
+    /* the pendulum if valid and r^2 + s^2 < _pend_limit2 (_pendulum_ok) */
+    int pend = PyObject_IsTrue(valid);
+    if (pend < 0)
+        goto done;
+    if (pend) {
+        double xv[NX];
+        if (!PyFloat_CheckExact(mv[M_LIM2]) || read_floats(x0, xv, NX, "xs") < 0) {
+            PyErr_Clear(); /* (the Python raises its own) */
+            goto python;
+        }
+        pend = xv[9] * xv[9] + xv[10] * xv[10] < PyFloat_AS_DOUBLE(mv[M_LIM2]);
+    }
+    PyObject *a[19] = {x0,        ua,        t0o,       args[1],    ht,        hu,
+                       mv[M_HOVER], pend ? Py_True : Py_False, maxsub, mv[M_G], mv[M_L],
+                       mv[M_TR],  mv[M_TT],  mv[M_D],   mv[M_ITAU], mv[M_BASED], hold,
+                       args[2],   args[3]};
+    res = circle_step(self, a, 19);
+    goto done;
+fail_or_python:
+    if (k < 0)
+        goto done;
+python:
+    res = Py_NewRef(Py_None);
+done:
+    Py_XDECREF(oi.dict);
+    Py_XDECREF(t0o);
+    Py_XDECREF(model);
+    Py_XDECREF(x0);
+    Py_XDECREF(valid);
+    Py_XDECREF(ua);
+    Py_XDECREF(ht);
+    Py_XDECREF(hu);
+    Py_XDECREF(maxsub);
+    Py_XDECREF(hold);
+    return res;
+}
+
 PyDoc_STRVAR(observe_capture_doc,
              "observe_capture(controller, capture) -> True or None\n\n"
              "observe() of a decoded capture (time_usec, position, quaternion, marker,\n"
@@ -1552,6 +1626,8 @@ static PyMethodDef methods[] = {
     {"observe", (PyCFunction)(void (*)(void))observe, METH_FASTCALL, observe_doc},
     {"observe_capture", (PyCFunction)(void (*)(void))observe_capture, METH_FASTCALL,
      observe_capture_doc},
+    {"project_circle", (PyCFunction)(void (*)(void))project_circle, METH_FASTCALL,
+     project_circle_doc},
     {"track_row", (PyCFunction)(void (*)(void))track_row, METH_FASTCALL, track_row_doc},
     {NULL, NULL, 0, NULL},
 };

@@ -487,6 +487,8 @@ class Observer:
         self.kernels = kernels = _kernels_c if self.compiled else _kernels_py
         self._kernel_propagate = kernels.propagate
         self._kernel_circle_step = kernels.circle_step
+        # project_circle's kernel call on these attributes in C (None: the Python's)
+        self._kernel_project_circle = _kernels_c.project_circle if self.compiled else None
         self._kernel_update = kernels.update
         self._kernel_record = _kernels_c.record if self.compiled else None
         self.timing = timing
@@ -782,7 +784,8 @@ class Observer:
     def project_circle(self, t: float, tau_c: float, law: tuple) -> tuple[float, ...]:
         """The estimate projected to ``t`` [s] (:meth:`project`) and the circle law at
         ``tau_c`` [s] on the circle applied to it, in one kernel call
-        (``kernels.circle_step``; the command step of ``PendulumController``).
+        (``kernels.circle_step``; the command step of ``PendulumController``), which
+        ``_kernels.project_circle`` makes on these attributes in C where compiled.
 
         ``law`` is ``(nom, center, xc0, kc, tau_rate, yaw_gain)``: the
         ``CircleNominal``, its centre in O [m], the rotating-frame nominal (12 floats),
@@ -797,6 +800,11 @@ class Observer:
             Before the first sample; :class:`HorizonError` if ``t`` is more than
             :attr:`max_horizon` after the estimate.
         """
+        fast = self._kernel_project_circle  # (the steps below in one C call)
+        if fast is not None:
+            r = fast(self, t, tau_c, law)
+            if r is not None:
+                return r
         t0 = self.t
         if t0 is not None and t0 < t and t - t0 <= self.max_horizon:
             x0 = self._x

@@ -1184,6 +1184,32 @@ def test_project_circle_without_a_span_is_project_and_circle_law():
         obs.project_circle(1.0 + 2.0 * obs.max_horizon, 0.5, law)
 
 
+@_needs_c
+def test_project_circle_in_one_c_call_is_its_python():
+    """``_kernels.project_circle`` (circle_step on the observer's attributes) against
+    the Python's call of circle_step: the same 32 floats or the same exception, with
+    and without the pendulum, held or not, at times inside and beyond the horizon and
+    at an int time (which the Python takes)."""
+    rng = random.Random(77)
+    pair = [_circle_controller(), _circle_controller()]
+    assert pair[0].observer._kernel_project_circle is not None
+    pair[1].observer._kernel_project_circle = None
+    for k in range(300):
+        x = [rng.gauss(0.0, 0.1) for _ in range(13)]
+        x[9], x[10] = rng.choice(((0.01, -0.02), (0.9, 0.9), (x[9], x[10])))
+        u = (rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(5, 15))
+        t0 = 0.02 * k
+        t = rng.choice((t0 + 0.02, t0 + rng.uniform(0.0, 0.3), t0, t0 - 0.01, k + 1))
+        hold, valid, law = rng.random() < 0.3, rng.random() < 0.7, _step_law(pair[0], rng)
+        tau_c, got = rng.uniform(-1.0, 30.0), []
+        for ctl in pair:
+            obs = ctl.observer
+            obs.record_command(t0 - 0.01, u)
+            obs.t, obs._x, obs._ua, obs.hold, obs.pendulum_valid = t0, list(x), u, hold, valid
+            got.append(_outcome(obs.project_circle, t, tau_c, law))
+        assert _same(got[0], got[1]), (k, got)
+
+
 def test_record_command_takes_four_numbers_or_nothing():
     """The history's two lists stay one length: a command that is not four numbers is
     refused before either list changes; ints and numpy floats are kept as floats."""
