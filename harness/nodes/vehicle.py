@@ -243,9 +243,19 @@ class VehicleNode:
                 if mode is _FAILSAFE or mode is _LAND:
                     self.command = None
                 elif mode is _OFFBOARD:
-                    # (msg[1], msg[2]: omega_flu, a_mps2; a named tuple's field by name
-                    # is a generic attribute look-up in CPython 3.11)
-                    self.command = self._clamp(msg[1], msg[2])
+                    # the rates clamped to the limits, counted (msg[1], msg[2]: omega_flu,
+                    # a_mps2; a named tuple's field by name is a generic attribute
+                    # look-up in CPython 3.11)
+                    mx, my, mz = self._max_rates
+                    wx, wy, wz = msg[1]
+                    if not (-mx <= wx <= mx and -my <= wy <= my and -mz <= wz <= mz):
+                        self.clamped_commands += 1
+                        wx, wy, wz = (
+                            min(max(wx, -mx), mx),
+                            min(max(wy, -my), my),
+                            min(max(wz, -mz), mz),
+                        )
+                    self.command = (wx, wy, wz, msg[2])
                     applied = True
             elif type(msg) is CommandLong and msg.command == MAV_CMD_NAV_LAND:
                 self._on_land(t, msg)
@@ -275,19 +285,6 @@ class VehicleNode:
         self.command = None
         self._set_mode(t, VehicleMode.LAND, "land requested by the ground")
         self._ack(msg, MAV_RESULT_ACCEPTED)
-
-    def _clamp(self, omega: tuple[float, float, float], a: float) -> tuple:
-        mx, my, mz = self._max_rates
-        wx, wy, wz = omega
-        if -mx <= wx <= mx and -my <= wy <= my and -mz <= wz <= mz:
-            return (wx, wy, wz, a)
-        self.clamped_commands += 1
-        return (
-            min(max(wx, -mx), mx),
-            min(max(wy, -my), my),
-            min(max(wz, -mz), mz),
-            a,
-        )
 
     def _ack(self, msg: CommandLong, result: int) -> None:
         self.outbox.append(
