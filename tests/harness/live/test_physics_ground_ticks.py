@@ -172,8 +172,8 @@ def test_px4_steps_wait_for_the_command_of_the_capture_that_brings_a_tick():
             radio.sendto(cmd, ("127.0.0.1", relay.radio.address[1]))
             k += 1
         # while the ground took 0.2 s, PX4's clock stood still, a few captures on at most
-        for s, t1, t2 in held:
-            assert t1 == t2 and t1 - s < 4 * CAPTURE, held
+        for s, t1, t2 in held:  # (the difference of two stamps [s] rounds: 1e-9)
+            assert t1 == t2 and t1 - s <= 4 * CAPTURE + 1e-9, held
         assert server.ground_ticks.holds >= 4 and server.ground_ticks.timeouts == 0
         assert server.ground_ticks.period == pytest.approx(P)
     finally:
