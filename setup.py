@@ -24,6 +24,7 @@ setup(
         Extension(
             "flypend.link._cwire",
             sources=["link/_cwire.c"],
+            depends=["link/_attr.h"],
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math"],
             optional=True,
         ),
@@ -36,8 +37,9 @@ setup(
         Extension(
             "flypend.harness.core._cplant",
             sources=["harness/core/_cplant.c"],
-            include_dirs=["controllers"],  # _slots.h (harness builds on controllers)
-            depends=["controllers/_slots.h"],
+            # _slots.h and _attr.h (harness builds on controllers and link)
+            include_dirs=["controllers", "link"],
+            depends=["controllers/_slots.h", "link/_attr.h"],
             extra_compile_args=["-O2", "-ffp-contract=off", "-fno-fast-math"],
             optional=True,
         ),

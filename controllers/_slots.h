@@ -3,9 +3,9 @@
  * offsets) or in the instance __dict__, checked once per type and version tag.
  *
  * Included by controllers/_kernels.c and harness/core/_cplant.c (harness may build on
- * controllers; link/ may not, so link/_cwire.c keeps its own dict reads). Every function
- * is static: each extension has its own copy. Include it after Python.h and
- * structmember.h.
+ * controllers; link/ may not, so link/_cwire.c reads its dicts through link/_attr.h).
+ * Every function is static: each extension has its own copy. Include it after Python.h
+ * and structmember.h.
  */
 #ifndef FLYPEND_SLOTS_H
 #define FLYPEND_SLOTS_H

@@ -31,6 +31,8 @@
 #include <string.h>
 #include <structmember.h>
 
+#include "_attr.h"
+
 enum { K_SAT, K_MOCAP, K_MARK, K_ATT, K_LPOS, NK };
 
 static const char *const FORMATS[NK] = {"<I4fffffBBB", "<Q4ffff21f", "<QfffB", "<Iffffff",
@@ -210,20 +212,9 @@ static PyObject *inst_dict(PyObject *obj) {
     return NULL;
 }
 
-/* obj.name (new reference), through dict when it is obj's safe __dict__ */
-static PyObject *attr(PyObject *obj, PyObject *dict, PyObject *name) {
-    if (dict != NULL) {
-        PyObject *v = PyDict_GetItemWithError(dict, name);
-        if (v != NULL)
-            return Py_NewRef(v);
-        if (PyErr_Occurred())
-            return NULL;
-    }
-    return PyObject_GetAttr(obj, name);
-}
 
 static long attr_long(PyObject *obj, PyObject *dict, PyObject *name) {
-    PyObject *v = attr(obj, dict, name);
+    PyObject *v = dict_attr(obj, dict, name);
     if (v == NULL)
         return -1;
     long r = PyLong_AsLong(v);
@@ -232,7 +223,7 @@ static long attr_long(PyObject *obj, PyObject *dict, PyObject *name) {
 }
 
 static double attr_double(PyObject *obj, PyObject *dict, PyObject *name) {
-    PyObject *v = attr(obj, dict, name);
+    PyObject *v = dict_attr(obj, dict, name);
     if (v == NULL)
         return -1.0;
     double r = PyFloat_AsDouble(v);
@@ -547,7 +538,7 @@ static int kind_of(uint32_t id, unsigned long mask) {
    counted as pymavlink's decode and _dispatch count it (corrupted for a bad CRC, else
    ignored as "unexpected"), 1; 0 if the id is not there; -1 with an exception */
 static int unheard(Ctx *c, const uint8_t *d, uint32_t id) {
-    PyObject *map = attr(c->end, c->dict, s_unheard);
+    PyObject *map = dict_attr(c->end, c->dict, s_unheard);
     if (map == NULL)
         return -1;
     PyObject *key = PyLong_FromUnsignedLong(id);
@@ -632,7 +623,7 @@ static int feed_frame(Ctx *c, Py_ssize_t off, Py_ssize_t n, Py_ssize_t total) {
         return reject(c, r_foreign_system);
     long comp = c->state_component;
     if (comp && d[6] != comp) {
-        PyObject *ids = attr(c->end, c->dict, s_state_ids);
+        PyObject *ids = dict_attr(c->end, c->dict, s_state_ids);
         if (ids == NULL)
             return swallow(c);
         PyObject *idobj = PyLong_FromUnsignedLong(id);
@@ -725,7 +716,7 @@ static PyObject *feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     c.dict = inst_dict(c.end);
     if (c.dict == NULL && PyErr_Occurred())
         goto done;
-    c.stats = attr(c.end, c.dict, s_stats);
+    c.stats = dict_attr(c.end, c.dict, s_stats);
     if (c.stats == NULL)
         goto done;
     long v;
@@ -737,7 +728,7 @@ static PyObject *feed(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if ((c.state_component = attr_long(c.end, c.dict, s_state_component)) == -1 &&
         PyErr_Occurred())
         goto done;
-    PyObject *signs = attr(c.end, c.dict, s_signs);
+    PyObject *signs = dict_attr(c.end, c.dict, s_signs);
     if (signs == NULL)
         goto done;
     c.signs = PyObject_IsTrue(signs);
@@ -811,27 +802,27 @@ static int capture_path(PyObject *end) {
     PyObject *dict = inst_dict(end);
     if (dict == NULL && PyErr_Occurred())
         return -1;
-    if ((v = attr(end, dict, s_cfeed)) == NULL)
+    if ((v = dict_attr(end, dict, s_cfeed)) == NULL)
         goto done;
     ok = v != Py_None;
     Py_DECREF(v);
     if (ok) {
         ok = -1;
-        if ((v = attr(end, dict, s_datagram)) == NULL)
+        if ((v = dict_attr(end, dict, s_datagram)) == NULL)
             goto done;
         ok = PyObject_IsTrue(v);
         Py_DECREF(v);
     }
     if (ok == 1) {
         ok = -1;
-        if ((mav = attr(end, dict, s_mav_c)) == NULL)
+        if ((mav = dict_attr(end, dict, s_mav_c)) == NULL)
             goto done;
         mdict = inst_dict(mav);
         if (mdict == NULL && PyErr_Occurred())
             goto done;
-        if ((v = attr(mav, mdict, s_buf_index)) == NULL)
+        if ((v = dict_attr(mav, mdict, s_buf_index)) == NULL)
             goto done;
-        buf = attr(mav, mdict, s_buf);
+        buf = dict_attr(mav, mdict, s_buf);
         Py_ssize_t n = buf != NULL ? PyObject_Size(buf) : -1;
         PyObject *len = n >= 0 ? PyLong_FromSsize_t(n) : NULL;
         ok = len != NULL ? PyObject_RichCompareBool(v, len, Py_EQ) : -1;
@@ -905,11 +896,11 @@ static int mav_header(PyObject *mav, long *seq, long *sys, long *comp) {
     PyObject *dict = inst_dict(mav);
     if (dict == NULL && PyErr_Occurred())
         return -1;
-    PyObject *signing = attr(mav, dict, s_signing);
+    PyObject *signing = dict_attr(mav, dict, s_signing);
     if (signing == NULL)
         goto fail;
     PyObject *sdict = inst_dict(signing);
-    PyObject *so = sdict != NULL || !PyErr_Occurred() ? attr(signing, sdict, s_sign_outgoing)
+    PyObject *so = sdict != NULL || !PyErr_Occurred() ? dict_attr(signing, sdict, s_sign_outgoing)
                                                      : NULL;
     Py_XDECREF(sdict);
     Py_DECREF(signing);
@@ -1330,8 +1321,8 @@ static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     PyObject *end = args[0], *sampler = args[1], *out = NULL;
     PyObject *sdict = sampler_dict(sampler), *edict = NULL, *kobj = NULL, *cidx = NULL;
     PyObject *noise = NULL, *mav = NULL, *usec = NULL;
-    if ((kobj = attr(sampler, sdict, s_k)) == NULL ||
-        (cidx = attr(sampler, sdict, s_cidx)) == NULL)
+    if ((kobj = dict_attr(sampler, sdict, s_k)) == NULL ||
+        (cidx = dict_attr(sampler, sdict, s_cidx)) == NULL)
         goto done;
     if (!PyLong_CheckExact(kobj) || !PyTuple_CheckExact(cidx) || PyTuple_GET_SIZE(cidx) != 4) {
         PyErr_SetString(PyExc_TypeError, "capture: sampler._k an int, _cidx a tuple of 4");
@@ -1360,8 +1351,8 @@ static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs
         rounded = 2.0 * round(x / 2.0);
     edict = inst_dict(end);
     if ((edict == NULL && PyErr_Occurred()) || (usec = PyLong_FromDouble(rounded)) == NULL ||
-        (noise = attr(sampler, sdict, s_noise_mv)) == NULL ||
-        (mav = attr(end, edict, s_mav)) == NULL)
+        (noise = dict_attr(sampler, sdict, s_noise_mv)) == NULL ||
+        (mav = dict_attr(end, edict, s_mav)) == NULL)
         goto done;
     PyObject *pargs[9] = {mav,
                           usec,
@@ -1380,7 +1371,7 @@ static PyObject *capture(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     int bad = k1 == NULL || (sdict != NULL ? PyDict_SetItem(sdict, s_k, k1)
                                            : PyObject_SetAttr(sampler, s_k, k1)) < 0;
     Py_XDECREF(k1);
-    PyObject *stats = bad ? NULL : attr(end, edict, s_stats);
+    PyObject *stats = bad ? NULL : dict_attr(end, edict, s_stats);
     PyObject *sent = stats ? get_field(stats, F_SENT) : NULL;
     PyObject *two = sent ? PyLong_FromLong(2) : NULL;
     PyObject *sum = two ? PyNumber_Add(sent, two) : NULL;

@@ -30,6 +30,7 @@
 #include <stddef.h>
 #include <string.h>
 
+#include "_attr.h"  /* link/ */
 #include "_slots.h" /* controllers/ */
 
 typedef int (*do_step_t)(void *, double, double, int);
@@ -271,21 +272,10 @@ static PyObject *plain_dict(PyObject *obj, PyObject **const names[], int n, int 
     return dict;
 }
 
-/* obj.name (a new reference), through dict where not NULL (plain_dict) */
-static PyObject *aget(PyObject *obj, PyObject *dict, PyObject *name) {
-    if (dict != NULL) {
-        PyObject *v = PyDict_GetItemWithError(dict, name);
-        if (v != NULL)
-            return Py_NewRef(v);
-        if (PyErr_Occurred())
-            return NULL;
-    }
-    return PyObject_GetAttr(obj, name);
-}
 
 /* *v = float(obj.name) (a float or an int); -1 with an exception */
 static int aget_d(PyObject *obj, PyObject *dict, PyObject *name, double *v) {
-    PyObject *o = aget(obj, dict, name);
+    PyObject *o = dict_attr(obj, dict, name);
     if (o == NULL)
         return -1;
     *v = PyFloat_AsDouble(o);
@@ -295,7 +285,7 @@ static int aget_d(PyObject *obj, PyObject *dict, PyObject *name, double *v) {
 
 /* truth of obj.name: 0, 1, or -1 with an exception */
 static int aget_b(PyObject *obj, PyObject *dict, PyObject *name) {
-    PyObject *o = aget(obj, dict, name);
+    PyObject *o = dict_attr(obj, dict, name);
     if (o == NULL)
         return -1;
     int b = o == Py_True ? 1 : o == Py_False || o == Py_None ? 0 : PyObject_IsTrue(o);
@@ -305,7 +295,7 @@ static int aget_b(PyObject *obj, PyObject *dict, PyObject *name) {
 
 /* obj.name is v: 0, 1, or -1 with an exception */
 static int aget_is(PyObject *obj, PyObject *dict, PyObject *name, PyObject *v) {
-    PyObject *o = aget(obj, dict, name);
+    PyObject *o = dict_attr(obj, dict, name);
     if (o == NULL)
         return -1;
     Py_DECREF(o); /* (only its identity is compared) */
@@ -570,13 +560,13 @@ typedef struct {
 /* if vehicle.events or vehicle.mode is not side._mode: side._watch_mode(t); -1 with an
    exception */
 static int watch_node(Loop *L, PyObject *tobj) {
-    PyObject *v = L->vehicle, *o = aget(v, L->vd, n_events);
+    PyObject *v = L->vehicle, *o = dict_attr(v, L->vd, n_events);
     if (o == NULL)
         return -1;
     int b = PyList_CheckExact(o) ? PyList_GET_SIZE(o) > 0 : PyObject_IsTrue(o);
     Py_DECREF(o);
     if (b == 0) {
-        PyObject *mode = aget(v, L->vd, n_mode);
+        PyObject *mode = dict_attr(v, L->vd, n_mode);
         if (mode == NULL)
             return -1;
         b = iget_is(&L->si, S_MODE, mode);
@@ -628,7 +618,7 @@ static int set_command(Loop *L, PyObject *inputs) {
 static int actuate_node(Loop *L, PyObject *tobj, double t) {
     PyObject *side = L->side;
     int b;
-    PyObject *v = L->vehicle, *vd = L->vd, *inputs = aget(v, vd, n_command), *cur;
+    PyObject *v = L->vehicle, *vd = L->vd, *inputs = dict_attr(v, vd, n_command), *cur;
     if (inputs == NULL)
         return -1;
     b = inputs == Py_None;
@@ -675,7 +665,7 @@ static int uplink_node(Loop *L, PyObject *tobj, double t) {
     if (bind(&L->up_pop, L->up.obj, n_pop_due) < 0 || bind(&L->receive, v, n_receive) < 0 ||
         deliver(L->up_pop, L->receive, tobj) < 0)
         return -1;
-    PyObject *outbox = aget(v, L->vd, n_outbox);
+    PyObject *outbox = dict_attr(v, L->vd, n_outbox);
     if (outbox == NULL)
         return -1;
     int b = PyList_CheckExact(outbox) ? PyList_GET_SIZE(outbox) > 0 : PyObject_IsTrue(outbox);
@@ -697,7 +687,7 @@ static int uplink_node(Loop *L, PyObject *tobj, double t) {
         }
         Py_XDECREF(seq);
         if (b == 0) { /* vehicle.outbox.clear() */
-            PyObject *ob = aget(v, L->vd, n_outbox);
+            PyObject *ob = dict_attr(v, L->vd, n_outbox);
             b = ob == NULL               ? -1
                 : PyList_CheckExact(ob) ? PyList_SetSlice(ob, 0, PY_SSIZE_T_MAX, NULL)
                                         : call_method(ob, n_clear, NULL);
@@ -1021,7 +1011,7 @@ static PyObject *advance(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     PyObject *res = NULL, *up = NULL, *down = NULL, *mc = NULL;
     double e0, ep, x;
 #define GET(var, obj, dict, name)                                                          \
-    if ((var = aget(obj, dict, n_##name)) == NULL)                                         \
+    if ((var = dict_attr(obj, dict, n_##name)) == NULL)                                         \
         goto done;
     GET(L.ev, side, NULL, _t_ev)
     GET(L.k, side, NULL, _k)
