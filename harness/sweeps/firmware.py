@@ -495,9 +495,10 @@ class Ports:
 
     @property
     def px4_radio(self) -> int:
-        """The radio port of a PX4 run: in a network namespace not 14550, where PX4's
-        ground-station link sends its whole stream by itself (about 360 datagrams a
-        simulated second, each refused by the port: the autopilot's own system)."""
+        """The radio port of a PX4 run: in a network namespace not 14550, where the
+        build's own ground-station link sends its whole stream by itself (about 360
+        datagrams a simulated second); a sweep's PX4 starts without that link
+        (:data:`_PX4_SCRIPTS`), and the port stays clear of it either way."""
         return 14650 if self.netns else self.radio
 
     @property
@@ -517,9 +518,11 @@ class Ports:
         return (*tcp, *udp, ("udp", self.mocap), ("udp", self.radio))
 
     def px4_block(self) -> tuple[tuple[str, int], ...]:
-        """The ports of PX4 instance :attr:`slot` and of the run's flypend programs."""
+        """The ports of PX4 instance :attr:`slot` and of the run's flypend programs: the
+        simulator's TCP port, the offboard link's pair (the only MAVLink link a sweep's
+        PX4 starts, :data:`_PX4_SCRIPTS`), the mocap and the radio."""
         n = self.slot
-        udp = [("udp", p + n) for p in (14540, 14580, 18570, 14280, 13030)]
+        udp = [("udp", p + n) for p in (14540, 14580)]
         return (("tcp", 4560 + n), *udp, ("udp", self.mocap), ("udp", self.px4_radio))
 
 

@@ -242,6 +242,10 @@ def test_px4_runs_get_flypends_mavlink_start_up_first_on_path(tmp_path, fake):
     starts = [ln for ln in rc.splitlines() if ln.startswith("mavlink start")]
     assert len(starts) == 1 and "-m onboard" in starts[0]
     assert "$udp_offboard_port_local" in starts[0]
+    # the slot's ports: that link's pair, not the build's other links'
+    block = Ports(3, False).px4_block()
+    assert ("udp", 14583) in block and ("udp", 14543) in block
+    assert not {("udp", 18573), ("udp", 14283), ("udp", 13033)} & set(block)
     assert (links / "px4-mavlink").resolve() == (root / "bin" / "px4").resolve()
     assert not (links / "px4-alias.sh").exists()
 
