@@ -1,6 +1,8 @@
 """The child of the start-up benchmark (:mod:`flypend.harness.cosim.startup`): what
 ``flypend run SCENARIO`` does before its first step, then the Unix times (launch of
-this module's code, imports done, ready) as one JSON line.
+this module's code, imports done, ready) and the CPU time used up to ready (user and
+system, this process's threads and its waited-for children: ``ldconfig``, the
+compiler's ``--version``) as one JSON line.
 
 ``python -m flypend.harness.startup_child SCENARIO [DESIGN_DIR]``: DESIGN_DIR is
 the designs' disk cache to use (default: the user's).
@@ -9,6 +11,7 @@ the designs' disk cache to use (default: the user's).
 from __future__ import annotations
 
 import json
+import resource
 import sys
 import time
 
@@ -32,7 +35,10 @@ def main(scenario: str, design_dir: str | None) -> None:
     sc = load_scenario(args.scenario, scenario_overrides(args))
     Simulation(Runner().plant, sc)
     ready = time.time()
-    print(json.dumps({"start": t_start, "imported": t_imported, "ready": ready}))
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_s = me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+    print(json.dumps({"start": t_start, "imported": t_imported, "ready": ready, "cpu_s": cpu_s}))
 
 
 if __name__ == "__main__":

@@ -5,14 +5,17 @@ that does what ``flypend run SCENARIO`` does before its first step: the command 
 (:func:`~flypend.harness.cli.main.parse_command_line`, as ``flypend`` parses: every
 command's parser, the BLAS thread limit, the collector frozen after it), the
 scenario, the FMU instance and the run (controller designs included), then prints the
-Unix time; the parent subtracts the time it launched the child, and also reports the
-child's whole CPU time (user + system, which a busy machine inflates less than wall
-time). The median of ``runs`` is reported: with the designs' disk cache
-(:mod:`flypend.harness.core.design_cache`) warm and the modules' bytecode there, as in
-an installed flypend (``warm``; the bytecode in a private folder of this benchmark's,
-``PYTHONPYCACHEPREFIX``); warm but every module compiled at import, as in a source tree
-with ``PYTHONDONTWRITEBYTECODE=1`` (``no_bytecode``); and with the design cache empty
-(``empty_design_cache``: the designs solved again, python-control imported).
+Unix time and its CPU time so far; the parent subtracts the time it launched the
+child. The CPU time (user + system, which a busy machine inflates less than wall
+time) is the child's up to its first step, the goal's measure; its whole CPU time, to
+its exit (the interpreter's teardown, 25-40 ms here), is reported beside it. The
+median of ``runs`` is reported: with the designs' disk cache
+(:mod:`flypend.harness.core.design_cache`) warm and the modules' bytecode there, as
+in an installed flypend (``warm``; the bytecode in a private folder of this
+benchmark's, ``PYTHONPYCACHEPREFIX``); warm but every module compiled at import, as in
+a source tree with ``PYTHONDONTWRITEBYTECODE=1`` (``no_bytecode``); and with the
+design cache empty (``empty_design_cache``: the designs solved again, python-control
+imported).
 """
 
 from __future__ import annotations
@@ -45,7 +48,8 @@ def _once(scenario: str, design_dir: str | None, pycache: str | None) -> dict[st
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return {
         "to_first_step_s": t["ready"] - launched,
-        "process_cpu_s": cpu,
+        "process_cpu_s": t["cpu_s"],
+        "process_cpu_to_exit_s": cpu,
         "interpreter_s": t["start"] - launched,
         "imports_s": t["imported"] - t["start"],
         "setup_s": t["ready"] - t["imported"],
@@ -65,8 +69,10 @@ def bench_startup(scenario: str = "circle", runs: int = 5) -> dict[str, Any]:
     Returns ``{"scenario", "runs", "warm": {...}, "no_bytecode": {...},
     "empty_design_cache": {...}}``, each
     with ``to_first_step_s`` (launch to first step), ``process_cpu_s`` (the child's CPU
-    time, to its exit right after), ``interpreter_s``, ``imports_s`` and ``setup_s``
-    (scenario, FMU instance, designs).
+    time up to its first step, its own children's included), ``process_cpu_to_exit_s``
+    (the same to its exit right after: the interpreter's teardown added, which is not
+    start-up), ``interpreter_s``, ``imports_s`` and ``setup_s`` (scenario, FMU
+    instance, designs).
     """
     if runs < 1:
         raise ValueError(f"runs must be at least 1, got {runs}")

@@ -58,6 +58,21 @@ def test_lockstep_bench_refuses_bad_arguments():
         bench_lockstep(runs=0)
 
 
+def test_startup_child_reports_its_cpu_to_the_first_step_and_to_its_exit(tmp_path):
+    """One real start-up child (no timing asserted): the row's CPU is the child's own
+    up to its first step, at most its CPU to exit, and the phases add up."""
+    from flypend.harness.cosim.startup import _once
+
+    t = _once("hover", None, str(tmp_path / "pyc"))
+    assert set(t) == {
+        "to_first_step_s", "process_cpu_s", "process_cpu_to_exit_s",
+        "interpreter_s", "imports_s", "setup_s",
+    }  # fmt: skip
+    assert 0.0 < t["process_cpu_s"] <= t["process_cpu_to_exit_s"]
+    assert all(t[k] >= 0.0 for k in ("interpreter_s", "imports_s", "setup_s"))
+    assert t["interpreter_s"] + t["imports_s"] + t["setup_s"] == pytest.approx(t["to_first_step_s"])
+
+
 @pytest.mark.parametrize("vehicle", ["ardupilot", "px4"])
 def test_missing_autopilot_makes_its_row_say_so(vehicle, tmp_path):
     row = bench_autopilot(vehicle, binary=str(tmp_path / "absent"))
