@@ -7,8 +7,6 @@ velocities are in O (ENU, z up) [m, m/s], body rates about body FLU axes
 integer units (``time_boot_ms`` [ms], ``time_usec`` [us]) of the sender's clock.
 """
 
-from __future__ import annotations
-
 from typing import NamedTuple
 
 __all__ = [
