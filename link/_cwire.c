@@ -17,6 +17,9 @@
  * LinkEnd.pack_mocap / pack_marker / pack_command for an end that does not sign: the
  * same bytes.
  *
+ * servo_motors() is link/ardupilot_json.ServoReceiver.motors for ArduPilot's servo packets
+ * (frame_count rules, counters, PWM to motor units).
+ *
  * Anything outside what they handle exactly (not whole frames, an argument that is not
  * an exact float or int, a value out of a field's range, a signing end when packing)
  * returns None, and the caller runs the Python path, which gives the same result or
@@ -1683,6 +1686,173 @@ static PyObject *pack_json_state(PyObject *self, PyObject *const *args, Py_ssize
     return PyBytes_FromStringAndSize(buf, (Py_ssize_t)used);
 }
 
+/* --- ArduPilot's servo packets (link/ardupilot_json.py) -------------------------------- */
+
+static PyObject *s_counts, *s_last_count, *s_received, *s_lost, *s_kind_key[4];
+
+/* counts[key] += n, as a Counter's: a missing key counts 0 (its insertion order kept) */
+static int count_add(PyObject *counts, PyObject *key, PyObject *n) {
+    PyObject *old = PyDict_GetItemWithError(counts, key);
+    if (old == NULL && PyErr_Occurred())
+        return -1;
+    PyObject *sum = old == NULL ? Py_NewRef(n) : PyNumber_Add(old, n);
+    if (sum == NULL)
+        return -1;
+    int rc = PyDict_SetItem(counts, key, sum);
+    Py_DECREF(sum);
+    return rc;
+}
+
+static const char servo_motors_doc[] =
+    "servo_motors(rx, data, at, kinds) -> (kind, frame_rate, frame_count, motors) or None\n\n"
+    "flypend.link.ardupilot_json.ServoReceiver.motors(data, at) of the receiver rx in C:\n"
+    "its classify(data, checked=True) (rx.counts and rx.last_count updated as there) and\n"
+    "pwm_to_unit of the fields at the 4 places at. kinds: (FIRST, NEW, DUPLICATE, RESET).\n"
+    "None, with rx untouched, for the Python twin to answer, unless data is bytes of a\n"
+    "servo packet's layout (magic and length), at 4 ints that are channel places\n"
+    "(3 <= i < 3 + channels), rx.counts a dict whose counts it touches are ints and\n"
+    "rx.last_count None or an int in [0, 2**32).";
+
+static PyObject *servo_motors(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "servo_motors takes 4 arguments");
+        return NULL;
+    }
+    PyObject *rx = args[0], *data = args[1], *at = args[2], *kinds = args[3];
+    if (!PyBytes_CheckExact(data) || !PyTuple_CheckExact(at) || PyTuple_GET_SIZE(at) != 4 ||
+        !PyTuple_CheckExact(kinds) || PyTuple_GET_SIZE(kinds) != 4)
+        Py_RETURN_NONE;
+    const uint8_t *d = (const uint8_t *)PyBytes_AS_STRING(data);
+    Py_ssize_t n = PyBytes_GET_SIZE(data), channels;
+    if (n == 40 && d[0] == 0x1A && d[1] == 0x48) /* MAGIC_16 = 18458 */
+        channels = 16;
+    else if (n == 72 && d[0] == 0x81 && d[1] == 0x73) /* MAGIC_32 = 29569 */
+        channels = 32;
+    else
+        Py_RETURN_NONE;
+    long place[4];
+    for (int k = 0; k < 4; k++) {
+        PyObject *i = PyTuple_GET_ITEM(at, k);
+        if (!PyLong_CheckExact(i))
+            Py_RETURN_NONE;
+        int over;
+        place[k] = PyLong_AsLongAndOverflow(i, &over);
+        if (over || (place[k] == -1 && PyErr_Occurred())) {
+            PyErr_Clear();
+            Py_RETURN_NONE;
+        }
+        if (place[k] < 3 || place[k] >= 3 + channels)
+            Py_RETURN_NONE;
+    }
+    PyObject *counts = PyObject_GetAttr(rx, s_counts);
+    if (counts == NULL)
+        return NULL;
+    PyObject *last_obj = NULL, *out = NULL, *count_obj = NULL;
+    if (!PyDict_Check(counts))
+        goto none;
+    last_obj = PyObject_GetAttr(rx, s_last_count);
+    if (last_obj == NULL)
+        goto fail;
+    int have_last = last_obj != Py_None;
+    uint32_t last = 0;
+    if (have_last) {
+        if (!PyLong_CheckExact(last_obj))
+            goto none;
+        int over;
+        long long v = PyLong_AsLongLongAndOverflow(last_obj, &over);
+        if (over || (v == -1 && PyErr_Occurred())) {
+            PyErr_Clear();
+            goto none;
+        }
+        if (v < 0 || v > 0xFFFFFFFFLL)
+            goto none;
+        last = (uint32_t)v;
+    }
+    uint32_t count = u32(d + 4);
+    int rate = d[2] | d[3] << 8;
+    uint32_t lost = 0;
+    int kind; /* 0 FIRST, 1 NEW, 2 DUPLICATE, 3 RESET: ServoReceiver.classify's rules */
+    if (!have_last)
+        kind = 0;
+    else if (count == last)
+        kind = 2;
+    else if (count == (uint32_t)(last + 1u))
+        kind = 1;
+    else if (count < last && last - count < 0x80000000u)
+        kind = 3;
+    else {
+        kind = 1;
+        lost = count - last - 1u; /* (count - last - 1) % 2**32 */
+    }
+    /* the counts it adds to must be ints (a Counter's), so that nothing fails halfway */
+    PyObject *keys[3] = {s_received, s_kind_key[kind], s_lost};
+    for (int k = 0; k < 3; k++) {
+        PyObject *v = PyDict_GetItemWithError(counts, keys[k]);
+        if (v == NULL && PyErr_Occurred())
+            goto fail;
+        if (v != NULL && !PyLong_CheckExact(v))
+            goto none;
+    }
+    double u[4];
+    for (int k = 0; k < 4; k++) {
+        const uint8_t *p = d + 8 + 2 * (place[k] - 3);
+        /* pwm_to_unit: (pwm - PWM_MIN_US) / (PWM_MAX_US - PWM_MIN_US), clipped to [0, 1] */
+        double x = (double)((long)(p[0] | p[1] << 8) - 1000L) / 1000.0;
+        u[k] = x < 0.0 ? 0.0 : x > 1.0 ? 1.0 : x;
+    }
+    count_obj = PyLong_FromUnsignedLong(count);
+    if (count_obj == NULL)
+        goto fail;
+    PyObject *one = PyLong_FromLong(1), *lost_obj = PyLong_FromUnsignedLong(lost);
+    if (one == NULL || lost_obj == NULL) {
+        Py_XDECREF(one);
+        Py_XDECREF(lost_obj);
+        goto fail;
+    }
+    int rc = count_add(counts, s_received, one);
+    if (rc == 0)
+        rc = PyObject_SetAttr(rx, s_last_count, count_obj);
+    if (rc == 0)
+        rc = count_add(counts, s_kind_key[kind], one);
+    if (rc == 0)
+        rc = count_add(counts, s_lost, lost_obj);
+    Py_DECREF(one);
+    Py_DECREF(lost_obj);
+    if (rc < 0)
+        goto fail;
+    PyObject *motors = floats(4, u);
+    if (motors == NULL)
+        goto fail;
+    PyObject *rate_obj = PyLong_FromLong(rate);
+    if (rate_obj == NULL) {
+        Py_DECREF(motors);
+        goto fail;
+    }
+    out = PyTuple_New(4);
+    if (out == NULL) {
+        Py_DECREF(motors);
+        Py_DECREF(rate_obj);
+        goto fail;
+    }
+    PyTuple_SET_ITEM(out, 0, Py_NewRef(PyTuple_GET_ITEM(kinds, kind)));
+    PyTuple_SET_ITEM(out, 1, rate_obj);
+    PyTuple_SET_ITEM(out, 2, count_obj);
+    count_obj = NULL;
+    PyTuple_SET_ITEM(out, 3, motors);
+    Py_DECREF(counts);
+    Py_DECREF(last_obj);
+    return out;
+none:
+    Py_DECREF(counts);
+    Py_XDECREF(last_obj);
+    Py_RETURN_NONE;
+fail:
+    Py_DECREF(counts);
+    Py_XDECREF(last_obj);
+    Py_XDECREF(count_obj);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"configure", configure, METH_VARARGS, configure_doc},
     {"feed", (PyCFunction)(void (*)(void))feed, METH_FASTCALL, feed_doc},
@@ -1700,6 +1870,8 @@ static PyMethodDef methods[] = {
     {"pack_json_state", (PyCFunction)(void (*)(void))pack_json_state, METH_FASTCALL,
      pack_json_state_doc},
     {"json_repr", json_repr_py, METH_O, json_repr_doc},
+    {"servo_motors", (PyCFunction)(void (*)(void))servo_motors, METH_FASTCALL,
+     servo_motors_doc},
     {NULL, NULL, 0, NULL},
 };
 
@@ -1760,5 +1932,13 @@ PyMODINIT_FUNC PyInit__cwire(void) {
     INTERN(r_not_for_us, "not_for_us");
     INTERN(r_bad_type_mask, "bad_type_mask");
     INTERN(r_bad_value, "bad_value");
+    INTERN(s_counts, "counts");
+    INTERN(s_last_count, "last_count");
+    INTERN(s_received, "received");
+    INTERN(s_lost, "lost");
+    INTERN(s_kind_key[0], "first");
+    INTERN(s_kind_key[1], "new");
+    INTERN(s_kind_key[2], "duplicate");
+    INTERN(s_kind_key[3], "reset");
     return PyModule_Create(&module);
 }

@@ -71,6 +71,7 @@ __all__ = [
     "FrameKind",
     "ServoFrame",
     "ServoCheck",
+    "SERVO_KINDS",
     "ServoReceiver",
     "pack_servo",
     "pack_state",
@@ -78,6 +79,7 @@ __all__ = [
     "pack_state_at_c",
     "pack_state_json",
     "pwm_to_unit",
+    "servo_motors_c",
 ]
 
 DEFAULT_PORT = 9002
@@ -263,9 +265,43 @@ class ServoReceiver:
         counts["lost"] += lost
         return kind, fields, lost
 
+    def motors(
+        self, data: bytes, at: tuple[int, int, int, int]
+    ) -> tuple[FrameKind, int, int, tuple[float, float, float, float]]:
+        """A packet that passed :class:`ServoCheck` (``classify(data, checked=True)``,
+        counted as there) as ``(kind, frame_rate, frame_count, motors)``: ``motors``
+        the :func:`pwm_to_unit` of the fields at the places ``at`` (``3 + channel``
+        in ``fields``) [0, 1]. :data:`servo_motors_c` is this method in C."""
+        kind, fields, _ = self.classify(data, True)
+        a, b, c, d = at
+        return (
+            kind,
+            fields[1],
+            fields[2],
+            (
+                pwm_to_unit(fields[a]),
+                pwm_to_unit(fields[b]),
+                pwm_to_unit(fields[c]),
+                pwm_to_unit(fields[d]),
+            ),
+        )
+
     def stats(self) -> dict[str, object]:
         """Counters as plain data."""
         return {**{k: int(v) for k, v in self.counts.items()}, "refused_by": dict(self.refused)}
+
+
+#: ``(FIRST, NEW, DUPLICATE, RESET)``, the ``kinds`` argument of :data:`servo_motors_c`.
+SERVO_KINDS = (_FIRST, _NEW, _DUPLICATE, _RESET)
+
+#: :meth:`ServoReceiver.motors` in C: ``servo_motors_c(rx, data, at, SERVO_KINDS)`` is
+#: ``rx.motors(data, at)`` (the same result and the same counts, tested), or None, with
+#: ``rx`` untouched, for what it leaves to the Python twin (another layout, a place
+#: outside the channels, counts that are not ints); None itself where
+#: ``flypend.link._cwire`` is not built or ``FLYPEND_NO_C_KERNELS`` is set.
+servo_motors_c = (
+    getattr(_cwire, "servo_motors", None) if not os.environ.get("FLYPEND_NO_C_KERNELS") else None
+)
 
 
 def pack_servo(frame_rate: int, frame_count: int, pwm: Sequence[int]) -> bytes:

@@ -143,8 +143,7 @@ _MOTORS = MotorDriver()
 _DUPLICATE, _RESET = aj.FrameKind.DUPLICATE, aj.FrameKind.RESET
 _OFF = HandState.OFF
 _PACK_C = aj.pack_state_at_c
-#: :func:`flypend.link.ardupilot_json.pwm_to_unit`'s range, as the servo path uses it.
-_PWM_LO, _PWM_SPAN = aj.PWM_MIN_US, aj.PWM_MAX_US - aj.PWM_MIN_US
+_SERVO_C, _KINDS = aj.servo_motors_c, aj.SERVO_KINDS
 _select = select.select
 _U64_AT = struct.Struct("<Q").unpack_from
 #: ATT_POS_MOCAP's id in a MAVLink 2 header: three bytes, little endian.
@@ -854,6 +853,7 @@ class ArduPilotServer(_MocapServer):
         the serve loop's ``select`` waits for it, and reads the radio before it)."""
         udp = self.json.udp
         recv = udp.recv_datagram  # UdpPort.drain, without its generator
+        rx, at = self.rx, self._motor_fields
         for _ in range(_BATCH):
             got = recv(0.0)
             if got is None:
@@ -863,37 +863,25 @@ class ArduPilotServer(_MocapServer):
                 continue  # refused and counted by the gate: not stepped, not answered
             # from the peer: the gate's ServoCheck passed these bytes
             if offer.changed:
-                kind, fields, _ = self._frame(data, True)
-            else:  # _frame's usual case
-                kind, fields, _ = self.rx.classify(data, True)
+                kind, rate, count, motors = self._frame(data, True)
+            else:  # _frame's usual case: rx.motors, in C where built
+                got = _SERVO_C(rx, data, at, _KINDS) if _SERVO_C is not None else None
+                kind, rate, count, motors = got if got is not None else rx.motors(data, at)
             if kind is _DUPLICATE:
                 if self._last_reply is not None:
                     udp.send(self._last_reply)
                 continue
             if kind is _RESET:
                 self._say(
-                    f"frame_count went back ({fields[2]}): the autopilot restarted, "
+                    f"frame_count went back ({count}): the autopilot restarted, "
                     f"a new flight (flight {self.v.restarts + 1} kept)"
                 )
                 self._restart()
-            rate = fields[1]
             if rate != self._rate:
                 self._t_base = self.v.t
                 self._n = 0
                 self._rate = rate
             self._n += 1
-            a, b, c, d = self._motor_fields
-            # aj.pwm_to_unit of each motor's channel (PWM_MIN_US..PWM_MAX_US, clipped)
-            u1 = (fields[a] - _PWM_LO) / _PWM_SPAN
-            u2 = (fields[b] - _PWM_LO) / _PWM_SPAN
-            u3 = (fields[c] - _PWM_LO) / _PWM_SPAN
-            u4 = (fields[d] - _PWM_LO) / _PWM_SPAN
-            motors = (
-                0.0 if u1 < 0.0 else 1.0 if u1 > 1.0 else u1,
-                0.0 if u2 < 0.0 else 1.0 if u2 > 1.0 else u2,
-                0.0 if u3 < 0.0 else 1.0 if u3 > 1.0 else u3,
-                0.0 if u4 < 0.0 else 1.0 if u4 > 1.0 else u4,
-            )
             v = self.v
             try:
                 v.step(self._t_base + self._n / rate, motors)
@@ -920,18 +908,21 @@ class ArduPilotServer(_MocapServer):
             return None
         return None
 
-    def _frame(self, data: bytes, new_peer: bool) -> tuple[aj.FrameKind, tuple[int, ...], int]:
-        """A packet of the autopilot (it passed the gate's check), classified
-        (:meth:`flypend.link.ardupilot_json.ServoReceiver.classify`); a new autopilot's
-        first starts a new flight when there was one before."""
+    def _frame(
+        self, data: bytes, new_peer: bool
+    ) -> tuple[aj.FrameKind, int, int, tuple[float, float, float, float]]:
+        """A packet of the autopilot (it passed the gate's check), classified with its
+        motors (:meth:`flypend.link.ardupilot_json.ServoReceiver.motors`); a new
+        autopilot's first starts a new flight when there was one before."""
+        at = self._motor_fields
         if new_peer:
             addr = self.json.peer
             first = self._wall_first is None
             self.rx.forget()
-            got = self.rx.classify(data, checked=True)
+            got = self.rx.motors(data, at)
             if first:
                 self._wall_first = time.monotonic()
-                self._say(f"autopilot at {addr[0]}:{addr[1]} ({got[1][1]} Hz frames)")
+                self._say(f"autopilot at {addr[0]}:{addr[1]} ({got[1]} Hz frames)")
             else:
                 self._say(
                     f"autopilot at {addr[0]}:{addr[1]}, after {self.v.options.peer_timeout_s:g} s "
@@ -939,7 +930,7 @@ class ArduPilotServer(_MocapServer):
                 )
                 self._restart()
             return got
-        return self.rx.classify(data, checked=True)
+        return self.rx.motors(data, at)
 
     def _restart(self) -> None:
         self._new_flight()

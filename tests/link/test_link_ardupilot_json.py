@@ -327,3 +327,87 @@ def test_the_c_floats_are_reprs():
     for bad in (math.nan, math.inf, -math.inf):
         with pytest.raises(ValueError):
             jr(bad)
+
+
+_SERVO_C = getattr(aj._cwire, "servo_motors", None)
+
+
+def _rx_state(rx: aj.ServoReceiver) -> tuple:
+    return list(rx.counts.items()), rx.last_count, dict(rx.refused)
+
+
+@pytest.mark.skipif(_SERVO_C is None, reason="flypend.link._cwire not built")
+def test_servo_motors_in_c_is_its_python_twin():
+    """_cwire.servo_motors is ServoReceiver.motors: kind, frame rate, count, motors and
+    the counters (their insertion order too) on valid, new, duplicate, lost, reset and
+    wrapping packets of both layouts, any PWM values and motor places."""
+    import random
+
+    rnd = random.Random(5)
+    for n in (16, 32):
+        rc, rp = aj.ServoReceiver(), aj.ServoReceiver()
+        count = 7
+        for i in range(3000):
+            step = rnd.choice((0, 1, 1, 1, 2, 9, -1, -5, 2**31, 2**31 + 1, 2**32 - 1))
+            count = (count + step) % 2**32 if i else count
+            pwm = [rnd.choice((rnd.randrange(0, 65536), rnd.randrange(900, 2100), 1000, 2000))
+                   for _ in range(n)]  # fmt: skip
+            raw = aj.pack_servo(rnd.randrange(50, 10_001), count, pwm)
+            at = tuple(3 + rnd.randrange(n) for _ in range(4))
+            if rnd.random() < 0.01:
+                rc.forget()
+                rp.forget()
+            got = _SERVO_C(rc, raw, at, aj.SERVO_KINDS)
+            assert got == rp.motors(raw, at)
+            assert all(type(u) is float for u in got[3])
+            assert _rx_state(rc) == _rx_state(rp)
+    rx = aj.ServoReceiver()
+    for count, kind in ((5, "FIRST"), (5, "DUPLICATE"), (6, "NEW"), (2, "RESET"), (9, "NEW")):
+        raw = aj.pack_servo(800, count, [1000, 1500, 2000, 2500] + [900] * 12)
+        got = _SERVO_C(rx, raw, (3, 4, 5, 6), aj.SERVO_KINDS)
+        assert got == (aj.FrameKind[kind], 800, count, (0.0, 0.5, 1.0, 1.0))
+    assert rx.counts["lost"] == 6 and rx.counts["received"] == 5
+
+
+@pytest.mark.skipif(_SERVO_C is None, reason="flypend.link._cwire not built")
+def test_servo_motors_in_c_leaves_the_rest_to_python_untouched():
+    """None, with the receiver untouched, for short, wrong-magic and wrong-length
+    packets (which the gate's ServoCheck refuses before), places outside the channels,
+    and state it does not read exactly; the Python twin answers or raises there."""
+    good = aj.pack_servo(800, 3, [1500] * 16)
+    bad = [
+        b"",
+        good[:1],
+        good[:8],
+        good[:-1],
+        good + b"\x00",
+        b"\x00\x00" + good[2:],
+        aj.MAGIC_32.to_bytes(2, "little") + good[2:],  # a 32-channel magic on 40 bytes
+        aj.MAGIC_16.to_bytes(2, "little") + aj.pack_servo(800, 3, [1500] * 32)[2:],
+        bytearray(good),
+    ]
+    for raw in bad:
+        rx = aj.ServoReceiver()
+        rx.motors(good, (3, 4, 5, 6))
+        before = _rx_state(rx)
+        assert _SERVO_C(rx, raw, (3, 4, 5, 6), aj.SERVO_KINDS) is None
+        assert _rx_state(rx) == before
+        if type(raw) is bytes:
+            with pytest.raises((KeyError, struct.error)):
+                rx.motors(raw, (3, 4, 5, 6))
+    places = [(2, 4, 5, 6), (3, 4, 5, 19), (3, 4, 5, -1), (3, 4, 5), (3, 4, 5, 2**70)]
+    for at in (*places, [3, 4, 5, 6], (3, 4, 5, 6.0)):
+        rx = aj.ServoReceiver()
+        assert _SERVO_C(rx, good, at, aj.SERVO_KINDS) is None
+        assert _rx_state(rx) == ([], None, {})
+    for last in (-1, 2**32, 2**80, 3.0, True):
+        rx = aj.ServoReceiver(last_count=last)
+        assert _SERVO_C(rx, good, (3, 4, 5, 6), aj.SERVO_KINDS) is None
+        assert rx.last_count is last and not rx.counts
+    rx = aj.ServoReceiver()
+    rx.counts["received"] = 1.5
+    assert _SERVO_C(rx, good, (3, 4, 5, 6), aj.SERVO_KINDS) is None
+    assert rx.counts == {"received": 1.5} and rx.last_count is None
+    assert _SERVO_C(aj.ServoReceiver(), good, (3, 4, 5, 6), aj.SERVO_KINDS[:3]) is None
+    with pytest.raises(TypeError):
+        _SERVO_C(aj.ServoReceiver(), good, (3, 4, 5, 6))
