@@ -17,7 +17,8 @@
  * LinkEnd.pack_mocap / pack_marker / pack_command for an end that does not sign: the
  * same bytes.
  *
- * servo_motors() is link/ardupilot_json.ServoReceiver.motors for ArduPilot's servo packets
+ * servo_ok() is link/ardupilot_json.ServoCheck's test of a valid packet and servo_motors()
+ * ServoReceiver.motors for ArduPilot's servo packets
  * (frame_count rules, counters, PWM to motor units).
  *
  * Anything outside what they handle exactly (not whole frames, an argument that is not
@@ -1853,6 +1854,23 @@ fail:
     return NULL;
 }
 
+static const char servo_ok_doc[] =
+    "servo_ok(data) -> bool\n\n"
+    "True if data (bytes) passes flypend.link.ardupilot_json.ServoCheck: a servo packet's\n"
+    "magic and length, and a frame_rate in [MIN_FRAME_RATE_HZ, MAX_FRAME_RATE_HZ]\n"
+    "(50, 10000); False for anything else (the Python check names the reason).";
+
+static PyObject *servo_ok(PyObject *self, PyObject *data) {
+    if (!PyBytes_CheckExact(data))
+        Py_RETURN_FALSE;
+    const uint8_t *d = (const uint8_t *)PyBytes_AS_STRING(data);
+    Py_ssize_t n = PyBytes_GET_SIZE(data);
+    if (!((n == 40 && d[0] == 0x1A && d[1] == 0x48) || (n == 72 && d[0] == 0x81 && d[1] == 0x73)))
+        Py_RETURN_FALSE;
+    int rate = d[2] | d[3] << 8;
+    return PyBool_FromLong(rate >= 50 && rate <= 10000);
+}
+
 static PyMethodDef methods[] = {
     {"configure", configure, METH_VARARGS, configure_doc},
     {"feed", (PyCFunction)(void (*)(void))feed, METH_FASTCALL, feed_doc},
@@ -1870,6 +1888,7 @@ static PyMethodDef methods[] = {
     {"pack_json_state", (PyCFunction)(void (*)(void))pack_json_state, METH_FASTCALL,
      pack_json_state_doc},
     {"json_repr", json_repr_py, METH_O, json_repr_doc},
+    {"servo_ok", servo_ok, METH_O, servo_ok_doc},
     {"servo_motors", (PyCFunction)(void (*)(void))servo_motors, METH_FASTCALL,
      servo_motors_doc},
     {NULL, NULL, 0, NULL},

@@ -126,6 +126,10 @@ def _parse(data: bytes) -> tuple[str, tuple[int, ...]]:
 _MAGIC_BYTES = {_MAGIC.pack(m) for m in _BY_MAGIC}
 _BY_MAGIC_BYTES = {_MAGIC.pack(m): layout for m, layout in _BY_MAGIC.items()}
 _PASS = Verdict("")
+#: ``_cwire.servo_ok``: True for a packet :class:`ServoCheck` passes, False for the rest.
+_SERVO_OK_C = (
+    getattr(_cwire, "servo_ok", None) if not os.environ.get("FLYPEND_NO_C_KERNELS") else None
+)
 _VERDICTS: dict[str, Verdict] = {"": _PASS}
 
 
@@ -137,6 +141,8 @@ class ServoCheck:
     authenticates = False
 
     def check(self, data: bytes) -> Verdict:
+        if _SERVO_OK_C is not None and _SERVO_OK_C(data):  # a valid packet, in C (tested)
+            return _PASS
         # a valid packet, _refusal's "" without its call (the usual: one a physics step)
         layout = _BY_MAGIC_BYTES.get(data[:2])
         if (

@@ -238,6 +238,8 @@ class PeerGate:
         self._heard = -float("inf")
         self.refused: dict[str, int] = {}
         self.changes = 0
+        self._peer_verdict: Verdict | None = None  # of _peer_offer, Offer(it, True, False)
+        self._peer_offer: Offer | None = None
 
     def _refuse(self, reason: str) -> None:
         self.refused[reason] = self.refused.get(reason, 0) + 1
@@ -250,7 +252,7 @@ class PeerGate:
         """A datagram ``data`` arrived from ``addr``: does it come from the peer, and
         does the reply address move to ``addr``?"""
         v = self.check.check(data)
-        if not v.ok:
+        if v.reason:  # not v.ok
             self._refuse(v.reason)
             return Offer(v, False, False)
         if self.system is not None and v.system_id != self.system:
@@ -262,7 +264,11 @@ class PeerGate:
         now = self._clock()
         if addr == self.peer:
             self._heard = now
-            return Offer(v, True, False)
+            # the peer's usual datagram: one Offer per verdict object (both frozen; a
+            # check that shares its verdicts, ServoCheck's, builds none per datagram)
+            if v is not self._peer_verdict:
+                self._peer_verdict, self._peer_offer = v, Offer(v, True, False)
+            return self._peer_offer
         if self.peer is not None and now - self._heard <= self.peer_timeout_s:
             if v.system_id != self.peer_system:
                 self._refuse("other_system")

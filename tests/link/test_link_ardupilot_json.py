@@ -411,3 +411,34 @@ def test_servo_motors_in_c_leaves_the_rest_to_python_untouched():
     assert _SERVO_C(aj.ServoReceiver(), good, (3, 4, 5, 6), aj.SERVO_KINDS[:3]) is None
     with pytest.raises(TypeError):
         _SERVO_C(aj.ServoReceiver(), good, (3, 4, 5, 6))
+
+
+@pytest.mark.skipif(_SERVO_C is None, reason="flypend.link._cwire not built")
+def test_servo_ok_in_c_is_servo_checks_pass():
+    """_cwire.servo_ok(data) is True exactly where ServoCheck's Python verdict passes:
+    valid packets of both layouts at every frame-rate boundary, short, wrong-magic,
+    wrong-length and random datagrams."""
+    import random
+
+    ok_c = aj._cwire.servo_ok
+    rnd = random.Random(9)
+    samples: list = [b"", b"\x1a", b"\x1aH", b"\x1aH\x20\x03", bytearray(40), None, 40]
+    for n in (16, 32):
+        for rate in (0, 1, 49, 50, 51, 800, 9999, 10_000, 10_001, 65535):
+            raw = aj.pack_servo(rate, rnd.randrange(2**32), [rnd.randrange(65536)] * n)
+            samples += [raw, raw[:-1], raw + b"\x00", raw[:4], b"\x00\x00" + raw[2:]]
+            samples.append(bytes([raw[0] ^ 0x80]) + raw[1:])
+    samples += [rnd.randbytes(rnd.choice((40, 72, rnd.randrange(80)))) for _ in range(2000)]
+    samples += [aj.MAGIC_16.to_bytes(2, "little") + rnd.randbytes(38) for _ in range(500)]
+    python = aj.ServoCheck()
+    for raw in samples:
+        if type(raw) is not bytes:
+            assert ok_c(raw) is False
+            continue
+        saved, aj._SERVO_OK_C = aj._SERVO_OK_C, None
+        try:
+            want = python.check(raw)
+        finally:
+            aj._SERVO_OK_C = saved
+        assert ok_c(raw) is want.ok, raw
+        assert python.check(raw) == want
