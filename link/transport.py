@@ -85,6 +85,7 @@ __all__ = [
     "UdpPort",
     "UdpPorts",
     "DATAGRAM_BATCH_BYTES",
+    "FDS_CHANGES",
     "MavutilTransport",
     "TcpClientTransport",
     "TcpServerTransport",
@@ -165,6 +166,12 @@ SERVER_RCVBUF = 4 << 20
 #: core; a restarted peer on a new port is still seen within milliseconds). Assumed.
 STRANGER_BATCH = 64
 STRANGER_EVERY_S = 0.005
+#: ``[n]``: bumped whenever the ``fds()`` of a :class:`UdpTransport` or a
+#: :class:`TcpClientTransport` may return another list than before (a socket, a lane or a
+#: connection opened or closed; a lane's batch of others' datagrams used up or open
+#: again). A loop that selects on such lists may keep them while ``n`` stays and none of
+#: its transports is ``fds_timed()``.
+FDS_CHANGES = [0]
 #: Largest datagram :meth:`UdpPort.send_frames` joins frames into [bytes]: an Ethernet
 #: MTU of 1500 bytes (RFC 894) less the IPv4 and UDP headers (20 + 8, RFC 791, RFC 768),
 #: so a batch is never fragmented on a LAN.
@@ -318,12 +325,20 @@ class UdpTransport:
             return self._fds_both
         return self._fds_lane
 
+    def fds_timed(self) -> bool:
+        """:meth:`fds` may return another list with the clock alone (a lane whose
+        batch of others' datagrams is used up: it opens again after a while, or when
+        the peer falls silent); otherwise it changes only with a bump of
+        :data:`FDS_CHANGES`."""
+        return self._lane is not None and self._strangers_left <= 0
+
     def _strangers_open(self, now: float) -> bool:
         if self._lane is None or not self.gate.alive():
             return True
         if self._strangers_left <= 0 and now >= self._strangers_due:
             self._strangers_left = STRANGER_BATCH
             self._strangers_due = now + STRANGER_EVERY_S
+            FDS_CHANGES[0] += 1
         return self._strangers_left > 0
 
     def _take_stranger(self) -> tuple[bytes, tuple[str, int]] | None:
@@ -332,6 +347,8 @@ class UdpTransport:
         got = self._take(self._sock)
         if got is not None and self._lane is not None:
             self._strangers_left -= 1
+            if self._strangers_left <= 0:
+                FDS_CHANGES[0] += 1
         return got
 
     @property
@@ -488,12 +505,14 @@ class UdpTransport:
         self._fds_lane = [lane.fileno()]
         self._fds_both = [lane.fileno(), listener.fileno()]
         self.lanes += 1
+        FDS_CHANGES[0] += 1
 
     def _close_lane(self) -> None:
         if self._lane is not None:
             self._lane_drops += udp_drops(self._lane) or 0
             self._lane.close()
             self._lane = None
+            FDS_CHANGES[0] += 1
 
     def drops(self) -> dict[str, int | None]:
         """Datagrams the kernel dropped on a full receive queue: ``server`` (the
@@ -523,6 +542,7 @@ class UdpTransport:
         self._close_lane()
         self._sock.close()
         self._fds_sock = []  # fds() as before: the closed socket's -1
+        FDS_CHANGES[0] += 1
 
     def __enter__(self) -> UdpTransport:
         return self
@@ -680,6 +700,10 @@ class UdpPorts:
 
     def fds(self) -> list[int]:
         return [fd for p in self.ports for fd in p.fds()]
+
+    def fds_timed(self) -> bool:
+        """:meth:`UdpTransport.fds_timed` of a port's (the lists change with theirs)."""
+        return any(p.udp.fds_timed() for p in self.ports)
 
     def drain(
         self, limit: int | None = None, ready: Container[int] | None = None
@@ -839,6 +863,7 @@ class _SocketStream(_StreamCounters):
             if self._sock is sock:
                 self._sock = None
                 self.disconnects += 1
+                FDS_CHANGES[0] += 1
         sock.close()
 
     def send(self, data: bytes) -> None:
@@ -897,7 +922,12 @@ class TcpClientTransport(_SocketStream):
         with self._lock:
             self._sock = sock
         self.connects += 1
+        FDS_CHANGES[0] += 1
         return sock
+
+    def fds_timed(self) -> bool:
+        """False: :meth:`fds` changes only with a bump of :data:`FDS_CHANGES`."""
+        return False
 
     def fds(self) -> list[int]:
         """The file descriptor to select on while connected (none between dials); the

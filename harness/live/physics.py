@@ -95,6 +95,7 @@ from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, PeerGate
 from flypend.link.radio import VirtualChannel, channel_record
 from flypend.link.relay import FrameFeed
 from flypend.link.transport import (
+    FDS_CHANGES,
     SERVER_RCVBUF,
     TcpServer,
     Transport,
@@ -156,6 +157,14 @@ def _pose_stamp_s(d: bytes) -> float | None:
     if d[0] == 0xFD and len(d) >= 18 and d[1] >= 8 and (d[7], d[8], d[9]) == _MOCAP_ID:
         return _U64_AT(d, 10)[0] * 1e-6
     return frame_stamp_s(d) if frame_msgid(d) == MSGID_ATT_POS_MOCAP else None
+
+
+def _fds_timed(port: object) -> bool:
+    """``port.fds_timed()`` where it has one (the transports of
+    :data:`flypend.link.transport.FDS_CHANGES`), else True: its ``fds()`` is asked
+    every time."""
+    timed = getattr(port, "fds_timed", None)
+    return True if timed is None else timed()
 
 
 def _hit(fds: Sequence[int], ready: Sequence[int]) -> bool:
@@ -798,31 +807,43 @@ class ArduPilotServer(_MocapServer):
         self._say(self.listening_line())
         relay = self.relay
         v, sel, mocap = self.v, select.select, self.mocap
-        json_fds_of = self.json.udp.fds
+        json_udp = self.json.udp
+        json_fds_of = json_udp.fds
         mocap_fds_of = mocap.udp.fds if type(mocap) is UdpPort else mocap.fds  # UdpPort.fds
+        mocap_timed = mocap.udp.fds_timed if type(mocap) is UdpPort else mocap.fds_timed
         relay_fds = _NO_FDS
         # the select list, rebuilt when a part is another list (the ports keep theirs
         # while their sockets stay: UdpTransport.fds), and the part of each of its file
         # descriptors (0 JSON, 1 mocap, 2 relay): one ready, the usual (the autopilot's
-        # next frame), needs no _hit
+        # next frame), needs no _hit. The parts are asked again only after a bump of
+        # FDS_CHANGES, or at every pass while one of them may change with the clock
         parts: tuple[list[int], ...] = ()
         fds: list[int] = []
         part_of: dict[int, int] = {}
+        changes, seen, timed = FDS_CHANGES, -1, True
         try:
             while not should_stop():
                 if v.t >= duration_s:
                     return ServeEnd("duration", "duration reached")
-                json_fds, mocap_fds = json_fds_of(), mocap_fds_of()
-                if relay is not None:
-                    relay_fds = relay.fds()
-                if (
-                    not parts
-                    or json_fds is not parts[0]
-                    or mocap_fds is not parts[1]
-                    or relay_fds is not parts[2]
-                ):
-                    parts, fds = (json_fds, mocap_fds, relay_fds), json_fds + mocap_fds + relay_fds
-                    part_of = {fd: k for k, p in enumerate(parts) for fd in p}
+                if timed or changes[0] != seen:
+                    seen = changes[0]
+                    json_fds, mocap_fds = json_fds_of(), mocap_fds_of()
+                    if relay is not None:
+                        relay_fds = relay.fds()
+                    if (
+                        not parts
+                        or json_fds is not parts[0]
+                        or mocap_fds is not parts[1]
+                        or relay_fds is not parts[2]
+                    ):
+                        parts = (json_fds, mocap_fds, relay_fds)
+                        fds = json_fds + mocap_fds + relay_fds
+                        part_of = {fd: k for k, p in enumerate(parts) for fd in p}
+                    timed = (
+                        json_udp.fds_timed()
+                        or mocap_timed()
+                        or (relay is not None and relay.fds_timed())
+                    )
                 r = sel(fds, [], [], 0.2)[0]
                 if len(r) == 1:
                     part = part_of[r[0]]
@@ -1105,6 +1126,15 @@ class AutopilotRelay:
             self._fds_parts, self._fds = (radio_fds, tx_fds), radio_fds + tx_fds
             self.tx_idle = not tx_fds  # (a connected port keeps its list: TcpClientTransport)
         return self._fds
+
+    def fds_timed(self) -> bool:
+        """:meth:`fds` may change with the clock alone, not only with a bump of
+        :data:`flypend.link.transport.FDS_CHANGES` (``fds_timed`` of its ports; a
+        port of another kind: True)."""
+        radio, tx = self.radio, self.tx
+        if radio.udp.fds_timed() if type(radio) is UdpPort else _fds_timed(radio):
+            return True
+        return self._tx_fds is not None and _fds_timed(tx)
 
     def due(self, ready: Sequence[int], fds: Sequence[int]) -> bool:
         """:meth:`receive` would read a port: one of ``fds`` (:meth:`fds` as passed to

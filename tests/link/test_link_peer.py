@@ -334,3 +334,72 @@ def test_a_drain_reads_only_the_sockets_select_found_ready():
             assert [o.from_peer for _, o in got] == [True, True, False, False]
         finally:
             port.close()
+
+
+def test_fds_change_only_with_a_bump_or_while_timed(monkeypatch):
+    """The contract of FDS_CHANGES: between two fds() calls of a lane server the list is
+    the same object unless FDS_CHANGES moved or fds_timed() was true at the first (the
+    lane opened, a stranger batch used up, opened again, the peer fell silent, close)."""
+    from flypend.link import transport
+    from flypend.link.transport import FDS_CHANGES, STRANGER_BATCH
+
+    monkeypatch.setattr(transport, "STRANGER_EVERY_S", 0.05)
+    gate = PeerGate(FrameCheck(None), peer_timeout_s=0.3)
+    server = UdpTransport.open(gate=gate, lane=True, rcvbuf=1 << 20)
+    addr = server.local_address
+    ground = LinkEnd.ground(thrust_scale=SCALE)
+    state = {"fds": server.fds(), "n": FDS_CHANGES[0], "timed": server.fds_timed()}
+    seen = {"bumps": 0, "timed": 0}
+
+    def watch() -> None:
+        fds, n = server.fds(), FDS_CHANGES[0]
+        if fds is not state["fds"]:
+            assert n != state["n"] or state["timed"], (fds, state)
+            seen["bumps" if n != state["n"] else "timed"] += 1
+        state.update(fds=fds, n=n, timed=server.fds_timed())
+
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger,
+    ):
+        peer.bind(("127.0.0.1", 0))
+        for k in range(6 * STRANGER_BATCH):
+            if k % 3 == 0:
+                peer.sendto(ground.pack_heartbeat(6, 8, 0, 0, 4), addr)
+            stranger.sendto(b"junk", addr)
+            if k % 50 == 0:
+                time.sleep(0.06)
+            watch()
+            while server.recv_datagram(0.0) is not None:
+                watch()
+            watch()
+        time.sleep(0.4)  # the peer falls silent
+        watch()
+        server.close()
+        watch()
+    assert server.lanes == 1 and seen["bumps"] >= 2
+    assert not transport.TcpClientTransport("127.0.0.1", 9).fds_timed()
+
+
+def test_a_tcp_client_bumps_fds_changes_on_connect_and_drop():
+    from flypend.link.transport import FDS_CHANGES, TcpClientTransport
+
+    listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    client = TcpClientTransport(*listener.getsockname())
+    try:
+        n = FDS_CHANGES[0]
+        assert client.fds() == []
+        client.recv(0.0)  # dials
+        assert FDS_CHANGES[0] == n + 1 and len(client.fds()) == 1
+        conn, _ = listener.accept()
+        conn.close()
+        for _ in range(100):
+            client.recv(0.05)
+            if not client.fds():
+                break
+        assert client.fds() == [] and FDS_CHANGES[0] == n + 2
+    finally:
+        client.close()
+        listener.close()
