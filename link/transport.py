@@ -451,11 +451,13 @@ class UdpTransport:
         if gate is None:
             return data, None
         offer = gate.offer(data, addr)
-        if gate.peer is not None:
-            self.remote = gate.peer
-            if self._use_lane and gate.peer != self._lane_peer:
-                self._open_lane(gate.peer)
-            if self.peer_only and addr != gate.peer:
+        peer = gate.peer
+        if peer is not None:
+            self.remote = peer
+            lane_peer = self._lane_peer  # (the lane's peer is the gate's object itself)
+            if self._use_lane and peer is not lane_peer and peer != lane_peer:
+                self._open_lane(peer)
+            if self.peer_only and addr != peer:
                 self.not_from_peer += 1
                 return None
         return data, offer
