@@ -95,6 +95,7 @@ from flypend.link.peer import DEFAULT_PEER_TIMEOUT_S, FrameCheck, PeerGate
 from flypend.link.radio import VirtualChannel, channel_record
 from flypend.link.relay import FrameFeed
 from flypend.link.transport import (
+    FDS_CHANGES,
     SERVER_RCVBUF,
     TcpServer,
     Transport,
@@ -143,8 +144,7 @@ _MOTORS = MotorDriver()
 _DUPLICATE, _RESET = aj.FrameKind.DUPLICATE, aj.FrameKind.RESET
 _OFF = HandState.OFF
 _PACK_C = aj.pack_state_at_c
-#: :func:`flypend.link.ardupilot_json.pwm_to_unit`'s range, as the servo path uses it.
-_PWM_LO, _PWM_SPAN = aj.PWM_MIN_US, aj.PWM_MAX_US - aj.PWM_MIN_US
+_SERVO_C, _KINDS = aj.servo_motors_c, aj.SERVO_KINDS
 _select = select.select
 _U64_AT = struct.Struct("<Q").unpack_from
 #: ATT_POS_MOCAP's id in a MAVLink 2 header: three bytes, little endian.
@@ -157,6 +157,14 @@ def _pose_stamp_s(d: bytes) -> float | None:
     if d[0] == 0xFD and len(d) >= 18 and d[1] >= 8 and (d[7], d[8], d[9]) == _MOCAP_ID:
         return _U64_AT(d, 10)[0] * 1e-6
     return frame_stamp_s(d) if frame_msgid(d) == MSGID_ATT_POS_MOCAP else None
+
+
+def _fds_timed(port: object) -> bool:
+    """``port.fds_timed()`` where it has one (the transports of
+    :data:`flypend.link.transport.FDS_CHANGES`), else True: its ``fds()`` is asked
+    every time."""
+    timed = getattr(port, "fds_timed", None)
+    return True if timed is None else timed()
 
 
 def _hit(fds: Sequence[int], ready: Sequence[int]) -> bool:
@@ -799,31 +807,43 @@ class ArduPilotServer(_MocapServer):
         self._say(self.listening_line())
         relay = self.relay
         v, sel, mocap = self.v, select.select, self.mocap
-        json_fds_of = self.json.udp.fds
+        json_udp = self.json.udp
+        json_fds_of = json_udp.fds
         mocap_fds_of = mocap.udp.fds if type(mocap) is UdpPort else mocap.fds  # UdpPort.fds
+        mocap_timed = mocap.udp.fds_timed if type(mocap) is UdpPort else mocap.fds_timed
         relay_fds = _NO_FDS
         # the select list, rebuilt when a part is another list (the ports keep theirs
         # while their sockets stay: UdpTransport.fds), and the part of each of its file
         # descriptors (0 JSON, 1 mocap, 2 relay): one ready, the usual (the autopilot's
-        # next frame), needs no _hit
+        # next frame), needs no _hit. The parts are asked again only after a bump of
+        # FDS_CHANGES, or at every pass while one of them may change with the clock
         parts: tuple[list[int], ...] = ()
         fds: list[int] = []
         part_of: dict[int, int] = {}
+        changes, seen, timed = FDS_CHANGES, -1, True
         try:
             while not should_stop():
                 if v.t >= duration_s:
                     return ServeEnd("duration", "duration reached")
-                json_fds, mocap_fds = json_fds_of(), mocap_fds_of()
-                if relay is not None:
-                    relay_fds = relay.fds()
-                if (
-                    not parts
-                    or json_fds is not parts[0]
-                    or mocap_fds is not parts[1]
-                    or relay_fds is not parts[2]
-                ):
-                    parts, fds = (json_fds, mocap_fds, relay_fds), json_fds + mocap_fds + relay_fds
-                    part_of = {fd: k for k, p in enumerate(parts) for fd in p}
+                if timed or changes[0] != seen:
+                    seen = changes[0]
+                    json_fds, mocap_fds = json_fds_of(), mocap_fds_of()
+                    if relay is not None:
+                        relay_fds = relay.fds()
+                    if (
+                        not parts
+                        or json_fds is not parts[0]
+                        or mocap_fds is not parts[1]
+                        or relay_fds is not parts[2]
+                    ):
+                        parts = (json_fds, mocap_fds, relay_fds)
+                        fds = json_fds + mocap_fds + relay_fds
+                        part_of = {fd: k for k, p in enumerate(parts) for fd in p}
+                    timed = (
+                        json_udp.fds_timed()
+                        or mocap_timed()
+                        or (relay is not None and relay.fds_timed())
+                    )
                 r = sel(fds, [], [], 0.2)[0]
                 if len(r) == 1:
                     part = part_of[r[0]]
@@ -854,6 +874,7 @@ class ArduPilotServer(_MocapServer):
         the serve loop's ``select`` waits for it, and reads the radio before it)."""
         udp = self.json.udp
         recv = udp.recv_datagram  # UdpPort.drain, without its generator
+        rx, at = self.rx, self._motor_fields
         for _ in range(_BATCH):
             got = recv(0.0)
             if got is None:
@@ -863,37 +884,25 @@ class ArduPilotServer(_MocapServer):
                 continue  # refused and counted by the gate: not stepped, not answered
             # from the peer: the gate's ServoCheck passed these bytes
             if offer.changed:
-                kind, fields, _ = self._frame(data, True)
-            else:  # _frame's usual case
-                kind, fields, _ = self.rx.classify(data, True)
+                kind, rate, count, motors = self._frame(data, True)
+            else:  # _frame's usual case: rx.motors, in C where built
+                got = _SERVO_C(rx, data, at, _KINDS) if _SERVO_C is not None else None
+                kind, rate, count, motors = got if got is not None else rx.motors(data, at)
             if kind is _DUPLICATE:
                 if self._last_reply is not None:
                     udp.send(self._last_reply)
                 continue
             if kind is _RESET:
                 self._say(
-                    f"frame_count went back ({fields[2]}): the autopilot restarted, "
+                    f"frame_count went back ({count}): the autopilot restarted, "
                     f"a new flight (flight {self.v.restarts + 1} kept)"
                 )
                 self._restart()
-            rate = fields[1]
             if rate != self._rate:
                 self._t_base = self.v.t
                 self._n = 0
                 self._rate = rate
             self._n += 1
-            a, b, c, d = self._motor_fields
-            # aj.pwm_to_unit of each motor's channel (PWM_MIN_US..PWM_MAX_US, clipped)
-            u1 = (fields[a] - _PWM_LO) / _PWM_SPAN
-            u2 = (fields[b] - _PWM_LO) / _PWM_SPAN
-            u3 = (fields[c] - _PWM_LO) / _PWM_SPAN
-            u4 = (fields[d] - _PWM_LO) / _PWM_SPAN
-            motors = (
-                0.0 if u1 < 0.0 else 1.0 if u1 > 1.0 else u1,
-                0.0 if u2 < 0.0 else 1.0 if u2 > 1.0 else u2,
-                0.0 if u3 < 0.0 else 1.0 if u3 > 1.0 else u3,
-                0.0 if u4 < 0.0 else 1.0 if u4 > 1.0 else u4,
-            )
             v = self.v
             try:
                 v.step(self._t_base + self._n / rate, motors)
@@ -920,18 +929,21 @@ class ArduPilotServer(_MocapServer):
             return None
         return None
 
-    def _frame(self, data: bytes, new_peer: bool) -> tuple[aj.FrameKind, tuple[int, ...], int]:
-        """A packet of the autopilot (it passed the gate's check), classified
-        (:meth:`flypend.link.ardupilot_json.ServoReceiver.classify`); a new autopilot's
-        first starts a new flight when there was one before."""
+    def _frame(
+        self, data: bytes, new_peer: bool
+    ) -> tuple[aj.FrameKind, int, int, tuple[float, float, float, float]]:
+        """A packet of the autopilot (it passed the gate's check), classified with its
+        motors (:meth:`flypend.link.ardupilot_json.ServoReceiver.motors`); a new
+        autopilot's first starts a new flight when there was one before."""
+        at = self._motor_fields
         if new_peer:
             addr = self.json.peer
             first = self._wall_first is None
             self.rx.forget()
-            got = self.rx.classify(data, checked=True)
+            got = self.rx.motors(data, at)
             if first:
                 self._wall_first = time.monotonic()
-                self._say(f"autopilot at {addr[0]}:{addr[1]} ({got[1][1]} Hz frames)")
+                self._say(f"autopilot at {addr[0]}:{addr[1]} ({got[1]} Hz frames)")
             else:
                 self._say(
                     f"autopilot at {addr[0]}:{addr[1]}, after {self.v.options.peer_timeout_s:g} s "
@@ -939,7 +951,7 @@ class ArduPilotServer(_MocapServer):
                 )
                 self._restart()
             return got
-        return self.rx.classify(data, checked=True)
+        return self.rx.motors(data, at)
 
     def _restart(self) -> None:
         self._new_flight()
@@ -1114,6 +1126,15 @@ class AutopilotRelay:
             self._fds_parts, self._fds = (radio_fds, tx_fds), radio_fds + tx_fds
             self.tx_idle = not tx_fds  # (a connected port keeps its list: TcpClientTransport)
         return self._fds
+
+    def fds_timed(self) -> bool:
+        """:meth:`fds` may change with the clock alone, not only with a bump of
+        :data:`flypend.link.transport.FDS_CHANGES` (``fds_timed`` of its ports; a
+        port of another kind: True)."""
+        radio, tx = self.radio, self.tx
+        if radio.udp.fds_timed() if type(radio) is UdpPort else _fds_timed(radio):
+            return True
+        return self._tx_fds is not None and _fds_timed(tx)
 
     def due(self, ready: Sequence[int], fds: Sequence[int]) -> bool:
         """:meth:`receive` would read a port: one of ``fds`` (:meth:`fds` as passed to
