@@ -619,6 +619,10 @@ class UdpPort:
         """The file descriptors to select on (the peer's lane first)."""
         return self.udp.fds()
 
+    def fds_timed(self) -> bool:
+        """:meth:`UdpTransport.fds_timed` of its socket's."""
+        return self.udp.fds_timed()
+
     def drain(
         self, limit: int | None = None, ready: Container[int] | None = None
     ) -> Iterator[tuple[bytes, Offer]]:
@@ -705,7 +709,7 @@ class UdpPorts:
 
     def fds_timed(self) -> bool:
         """:meth:`UdpTransport.fds_timed` of a port's (the lists change with theirs)."""
-        return any(p.udp.fds_timed() for p in self.ports)
+        return any(p.fds_timed() for p in self.ports)
 
     def drain(
         self, limit: int | None = None, ready: Container[int] | None = None

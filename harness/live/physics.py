@@ -810,7 +810,7 @@ class ArduPilotServer(_MocapServer):
         json_udp = self.json.udp
         json_fds_of = json_udp.fds
         mocap_fds_of = mocap.udp.fds if type(mocap) is UdpPort else mocap.fds  # UdpPort.fds
-        mocap_timed = mocap.udp.fds_timed if type(mocap) is UdpPort else mocap.fds_timed
+        mocap_timed = mocap.fds_timed
         relay_fds = _NO_FDS
         # the select list, rebuilt when a part is another list (the ports keep theirs
         # while their sockets stay: UdpTransport.fds), and the part of each of its file
@@ -1131,10 +1131,9 @@ class AutopilotRelay:
         """:meth:`fds` may change with the clock alone, not only with a bump of
         :data:`flypend.link.transport.FDS_CHANGES` (``fds_timed`` of its ports; a
         port of another kind: True)."""
-        radio, tx = self.radio, self.tx
-        if radio.udp.fds_timed() if type(radio) is UdpPort else _fds_timed(radio):
+        if _fds_timed(self.radio):
             return True
-        return self._tx_fds is not None and _fds_timed(tx)
+        return self._tx_fds is not None and _fds_timed(self.tx)
 
     def due(self, ready: Sequence[int], fds: Sequence[int]) -> bool:
         """:meth:`receive` would read a port: one of ``fds`` (:meth:`fds` as passed to
